@@ -1,0 +1,43 @@
+# Every target creates .venv on first use; `make demo` and `make test` are the
+# README's quick start, `.ci/run` calls `make test`.
+PYTHON ?= python3
+VENV ?= .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed-stamp
+EXTRAS := test,continuous,minari,dask,bench,dev
+
+.PHONY: demo test test-slow test-all lint format bench docs clean venv
+
+venv: $(STAMP)
+
+$(STAMP): pyproject.toml constraints.txt
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -c constraints.txt -e '.[$(EXTRAS)]'
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(VENV)/bin/factored-reco demo
+
+test: $(STAMP)
+	$(PY) -m pytest -q
+
+test-slow: $(STAMP)
+	$(PY) -m pytest -q -m slow
+
+test-all: $(STAMP)
+	$(PY) -m pytest -q -m 'slow or not slow'
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check factored_reco tests benchmarks
+	$(VENV)/bin/ruff format --check factored_reco tests benchmarks
+
+format: $(STAMP)
+	$(VENV)/bin/ruff format factored_reco tests benchmarks
+	$(VENV)/bin/ruff check --fix factored_reco tests benchmarks
+
+bench: $(STAMP)
+	$(PY) benchmarks/bench_recovery.py
+
+clean:
+	rm -rf $(VENV) build *.egg-info .pytest_cache results

@@ -1,0 +1,70 @@
+"""factored_reco: behavior cloning that recovers (RECO, ICAPS 2021).
+
+Names are imported lazily, so that ``import factored_reco`` stays fast; the
+heavy dependencies (scipy, pgmpy, pomegranate, torch) load only when a feature
+needs them.
+
+Examples
+--------
+>>> import factored_reco as fr
+>>> fr.load_model("taxi").name
+'taxi'
+"""
+
+from __future__ import annotations
+
+import importlib
+
+__version__ = "0.1.0"
+
+_EXPORTS = {
+    # models and data
+    "FactoredModel": "factored_reco.model",
+    "Variable": "factored_reco.model",
+    "load_model": "factored_reco.model",
+    "bundled_models": "factored_reco.model",
+    "DBN": "factored_reco.dbn",
+    "FactoredSpace": "factored_reco.space",
+    "AbstractionIndex": "factored_reco.space",
+    "Dataset": "factored_reco.dataset",
+    "AbstractData": "factored_reco.dataset",
+    # recovery
+    "RecoveryMDP": "factored_reco.recovery",
+    "RecoverySolution": "factored_reco.recovery",
+    "value_iteration": "factored_reco.solvers",
+    "shortest_path_lengths": "factored_reco.solvers",
+    # agents
+    "REQUEST": "factored_reco.recovery",
+    "Policy": "factored_reco.policies",
+    "ImitationPolicy": "factored_reco.policies",
+    "RecoAgent": "factored_reco.policies",
+    "DynamicReco": "factored_reco.policies",
+    "Supervisor": "factored_reco.policies",
+    "SupervisedPolicy": "factored_reco.policies",
+    # consistency
+    "check_consistency": "factored_reco.consistency",
+    "ConsistencyReport": "factored_reco.consistency",
+    # errors
+    "FactoredRecoError": "factored_reco.exceptions",
+    "ModelFileError": "factored_reco.exceptions",
+    "DatasetError": "factored_reco.exceptions",
+    "AbstractionError": "factored_reco.exceptions",
+    "NotFittedError": "factored_reco.exceptions",
+    "PersistenceError": "factored_reco.exceptions",
+    "ConfigError": "factored_reco.exceptions",
+}
+
+__all__ = sorted(_EXPORTS) + ["__version__"]
+
+
+def __getattr__(name: str):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'factored_reco' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return __all__

@@ -1,0 +1,537 @@
+"""Expert data sets: transitions ``(s, a, s')`` with optional rewards, ends and episodes.
+
+A :class:`Dataset` is validated against its :class:`~factored_reco.model.FactoredModel`
+on construction (shapes, dtypes, domains, NaN); every error is a
+:class:`~factored_reco.exceptions.DatasetError` naming the array, the row and
+the column. Files are ``.npz`` (read with ``allow_pickle=False``) or ``.csv``
+(header: the variable names, ``action``, ``next_<variable>`` ..., then the
+optional ``reward``, ``terminated``, ``episode``).
+
+Examples
+--------
+>>> import numpy as np
+>>> from factored_reco import load_model
+>>> model = load_model("taxi")
+>>> data = Dataset(model, states=[[0, 0, 1, 2], [1, 0, 1, 2]], actions=[0, 0],
+...                next_states=[[1, 0, 1, 2], [2, 0, 1, 2]])
+>>> len(data), data.n_visited
+(2, 2)
+>>> data.contains([[0, 0, 1, 2], [2, 0, 1, 2]])      # s' alone is not in S_D
+array([ True, False])
+>>> Dataset(model, states=[[0, 0, 9, 2]], actions=[0], next_states=[[1, 0, 1, 2]])
+Traceback (most recent call last):
+...
+factored_reco.exceptions.DatasetError: <arrays>: states[0, 2] (passenger) = 9 is outside the domain 0..4
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+
+from factored_reco.exceptions import DatasetError
+from factored_reco.model import FactoredModel, load_model
+from factored_reco.space import AbstractionIndex, FactoredSpace
+
+__all__ = ["Dataset", "AbstractData", "DATASET_KEYS", "OPTIONAL_KEYS"]
+
+#: Required arrays of a data set file.
+DATASET_KEYS = ("states", "actions", "next_states")
+#: Optional arrays of a data set file.
+OPTIONAL_KEYS = ("rewards", "terminated", "episode")
+
+
+class Dataset:
+    """Expert transitions of a factored model.
+
+    Parameters
+    ----------
+    model : FactoredModel or str
+        The model the data belongs to (a path or bundled name is loaded).
+    states, next_states : array_like, shape (T, k)
+        Value indices (tabular models) or values (continuous models), in the
+        model's variable order.
+    actions : array_like of int, shape (T,)
+        Indices into ``model.actions``.
+    rewards : array_like of float, shape (T,), optional
+    terminated : array_like of bool, shape (T,), optional
+    episode : array_like of int, shape (T,), optional
+        Episode id of each transition. Without it, every transition forms an
+        episode with the ones before it until a ``terminated`` flag (or the data
+        is one episode).
+    source : str
+        Named in error messages (the file path when loaded).
+
+    Raises
+    ------
+    DatasetError
+        Wrong shapes or dtypes, NaN/inf, values outside a variable's domain,
+        action ids out of range, or arrays of different lengths.
+    """
+
+    def __init__(
+        self,
+        model: FactoredModel | str,
+        states,
+        actions,
+        next_states,
+        rewards=None,
+        terminated=None,
+        episode=None,
+        *,
+        source: str = "<arrays>",
+    ):
+        self.model = load_model(model)
+        self.source = source
+        self.states = self._check_states("states", states)
+        T = len(self.states)
+        self.actions = self._check_int_vector("actions", actions, T)
+        bad = np.flatnonzero((self.actions < 0) | (self.actions >= self.model.n_actions))
+        if len(bad):
+            r = int(bad[0])
+            raise DatasetError(
+                f"{source}: actions[{r}] = {self.actions[r]} is not an action index "
+                f"(0..{self.model.n_actions - 1}: {', '.join(self.model.actions)})"
+            )
+        self.next_states = self._check_states("next_states", next_states, T)
+        self.rewards = None if rewards is None else self._check_float_vector("rewards", rewards, T)
+        self.terminated = None if terminated is None else self._check_bool_vector("terminated", terminated, T)
+        if episode is None:
+            if self.terminated is not None and T:
+                ends = np.concatenate([[0], np.cumsum(self.terminated[:-1])])
+                episode = ends
+            else:
+                episode = np.zeros(T, dtype=np.int64)
+        self.episode = self._check_int_vector("episode", episode, T)
+        for name in ("states", "actions", "next_states", "rewards", "terminated", "episode"):
+            arr = getattr(self, name)
+            if arr is not None:
+                arr.flags.writeable = False
+
+    # ------------------------------------------------------------ validation
+    def _fail(self, msg: str) -> DatasetError:
+        return DatasetError(f"{self.source}: {msg}")
+
+    def _as_array(self, name: str, value) -> np.ndarray:
+        try:
+            arr = np.asarray(value)
+        except (ValueError, TypeError) as exc:
+            raise self._fail(f"{name} is not a rectangular numeric array ({exc})") from None
+        if arr.dtype == object:
+            raise self._fail(f"{name} has dtype object; give a numeric array (int or float)")
+        return arr
+
+    def _check_states(self, name: str, value, T: int | None = None) -> np.ndarray:
+        arr = self._as_array(name, value)
+        k = self.model.n_variables
+        if arr.ndim == 2 and arr.shape[0] == 0 and arr.shape[1] in (0, k):
+            arr = arr.reshape(0, k)
+        if arr.ndim != 2 or arr.shape[1] != k:
+            raise self._fail(
+                f"{name} must have shape (T, {k}) for the variables {', '.join(self.model.variable_names)}; "
+                f"got shape {arr.shape}"
+            )
+        if T is not None and arr.shape[0] != T:
+            raise self._fail(f"{name} has {arr.shape[0]} rows but states has {T}; every array needs one row per transition")
+        if arr.dtype.kind == "b" or arr.dtype.kind not in "iuf":
+            raise self._fail(f"{name} has dtype {arr.dtype}; expected integers (value indices) or floats (continuous values)")
+        if self.model.is_discrete:
+            if arr.dtype.kind == "f":
+                raise self._fail(
+                    f"{name} has dtype {arr.dtype} but every variable of model {self.model.name!r} is discrete; "
+                    "give value indices as integers (e.g. states.astype(int))"
+                )
+            arr = arr.astype(np.int64, copy=False)
+            sizes = self.model.sizes
+            bad = (arr < 0) | (arr >= sizes)
+            if bad.any():
+                r, c = map(int, np.argwhere(bad)[0])
+                raise self._fail(
+                    f"{name}[{r}, {c}] ({self.model.variables[c].name}) = {arr[r, c]} is outside the domain 0..{sizes[c] - 1}"
+                )
+            return np.ascontiguousarray(arr)
+        arr = arr.astype(np.float64, copy=False)
+        finite = np.isfinite(arr)
+        if not finite.all():
+            r, c = map(int, np.argwhere(~finite)[0])
+            raise self._fail(f"{name}[{r}, {c}] ({self.model.variables[c].name}) is {arr[r, c]}; values must be finite")
+        lows, highs = self.model.lows, self.model.highs
+        for c, var in enumerate(self.model.variables):
+            col = arr[:, c]
+            if var.is_discrete:
+                bad = (col != np.round(col)) | (col < 0) | (col > var.size - 1)
+                what = f"a value index 0..{var.size - 1}"
+            else:
+                span = highs[c] - lows[c]
+                bad = (col < lows[c] - 1e-9 * span) | (col > highs[c] + 1e-9 * span)
+                what = f"within [{var.low}, {var.high}]"
+            if bad.any():
+                r = int(np.flatnonzero(bad)[0])
+                raise self._fail(f"{name}[{r}, {c}] ({var.name}) = {col[r]} is not {what}")
+        return np.ascontiguousarray(arr)
+
+    def _check_vector(self, name: str, value, T: int) -> np.ndarray:
+        arr = self._as_array(name, value)
+        if arr.ndim != 1 or arr.shape[0] != T:
+            raise self._fail(f"{name} must have shape ({T},), one entry per transition; got shape {arr.shape}")
+        return arr
+
+    def _check_int_vector(self, name: str, value, T: int) -> np.ndarray:
+        arr = self._check_vector(name, value, T)
+        if arr.dtype.kind not in "iu" and not (arr.dtype.kind == "f" and T == 0):
+            raise self._fail(f"{name} has dtype {arr.dtype}; expected integers")
+        return np.ascontiguousarray(arr.astype(np.int64))
+
+    def _check_float_vector(self, name: str, value, T: int) -> np.ndarray:
+        arr = self._check_vector(name, value, T)
+        if arr.dtype.kind not in "iuf" or arr.dtype.kind == "b":
+            raise self._fail(f"{name} has dtype {arr.dtype}; expected floats")
+        arr = arr.astype(np.float64)
+        bad = np.flatnonzero(~np.isfinite(arr))
+        if len(bad):
+            raise self._fail(f"{name}[{int(bad[0])}] is {arr[bad[0]]}; rewards must be finite")
+        return arr
+
+    def _check_bool_vector(self, name: str, value, T: int) -> np.ndarray:
+        arr = self._check_vector(name, value, T)
+        if arr.dtype.kind == "b":
+            return arr.copy()
+        if arr.dtype.kind in "iu" and np.isin(arr, (0, 1)).all():
+            return arr.astype(bool)
+        raise self._fail(f"{name} has dtype {arr.dtype}; expected booleans (or 0/1 integers)")
+
+    # -------------------------------------------------------------- basics
+    def __len__(self) -> int:
+        return len(self.states)
+
+    def __repr__(self) -> str:
+        return f"Dataset(model={self.model.name!r}, transitions={len(self)}, episodes={self.n_episodes})"
+
+    @property
+    def n_episodes(self) -> int:
+        """Number of distinct episode ids."""
+        return int(len(np.unique(self.episode)))
+
+    def episode_ids(self) -> np.ndarray:
+        """Distinct episode ids in order of first appearance."""
+        _, first = np.unique(self.episode, return_index=True)
+        return self.episode[np.sort(first)]
+
+    def select(self, mask_or_index) -> Dataset:
+        """The transitions picked by a boolean mask or an index array."""
+        idx = np.asarray(mask_or_index)
+        return Dataset(
+            self.model,
+            self.states[idx],
+            self.actions[idx],
+            self.next_states[idx],
+            None if self.rewards is None else self.rewards[idx],
+            None if self.terminated is None else self.terminated[idx],
+            self.episode[idx],
+            source=self.source,
+        )
+
+    def first_episodes(self, n: int) -> Dataset:
+        """The transitions of the first ``n`` episodes (in order of appearance)."""
+        keep = self.episode_ids()[: max(int(n), 0)]
+        return self.select(np.isin(self.episode, keep))
+
+    @classmethod
+    def concatenate(cls, parts: list[Dataset]) -> Dataset:
+        """Join data sets of the same model; episode ids are renumbered to stay distinct."""
+        if not parts:
+            raise DatasetError("concatenate needs at least one data set")
+        model = parts[0].model
+        for p in parts[1:]:
+            if p.model.content_hash != model.content_hash:
+                raise DatasetError(f"{p.source}: belongs to model {p.model.name!r}, not {model.name!r}")
+        episodes, offset = [], 0
+        for p in parts:
+            _, inv = np.unique(p.episode, return_inverse=True)
+            episodes.append(inv + offset)
+            offset += int(inv.max()) + 1 if len(inv) else 0
+        has_r = all(p.rewards is not None for p in parts)
+        has_t = all(p.terminated is not None for p in parts)
+        return cls(
+            model,
+            np.concatenate([p.states for p in parts]),
+            np.concatenate([p.actions for p in parts]),
+            np.concatenate([p.next_states for p in parts]),
+            np.concatenate([p.rewards for p in parts]) if has_r else None,
+            np.concatenate([p.terminated for p in parts]) if has_t else None,
+            np.concatenate(episodes),
+        )
+
+    # ------------------------------------------------------- tabular views
+    @cached_property
+    def space(self) -> FactoredSpace:
+        """The ground state space of the (tabular) model."""
+        self.model.require_discrete("Dataset.space")
+        return FactoredSpace(self.model.sizes)
+
+    @cached_property
+    def state_ids(self) -> np.ndarray:
+        """Flat ids of ``states``."""
+        return self.space.encode(self.states)
+
+    @cached_property
+    def next_state_ids(self) -> np.ndarray:
+        """Flat ids of ``next_states``."""
+        return self.space.encode(self.next_states)
+
+    @cached_property
+    def visited_ids(self) -> np.ndarray:
+        """``S_D``: sorted distinct ids of the states actions were taken from."""
+        return np.unique(self.state_ids)
+
+    @property
+    def n_visited(self) -> int:
+        """``|S_D|``."""
+        return len(self.visited_ids)
+
+    @cached_property
+    def action_counts(self) -> np.ndarray:
+        """``N(s, a)``: an ``(|S_D|, n_actions)`` int64 array, rows in ``visited_ids`` order."""
+        rows = np.searchsorted(self.visited_ids, self.state_ids)
+        counts = np.zeros((self.n_visited, self.model.n_actions), dtype=np.int64)
+        np.add.at(counts, (rows, self.actions), 1)
+        return counts
+
+    def contains_ids(self, ids) -> np.ndarray:
+        """Whether flat ground ids are in ``S_D``."""
+        ids = np.asarray(ids, dtype=np.int64)
+        if self.n_visited == 0:
+            return np.zeros(ids.shape, dtype=bool)
+        pos = np.searchsorted(self.visited_ids, ids).clip(max=self.n_visited - 1)
+        return self.visited_ids[pos] == ids
+
+    def contains(self, states) -> np.ndarray:
+        """Whether states (``(n, k)`` value indices) are in ``S_D``."""
+        return self.contains_ids(self.space.encode(states))
+
+    def abstract(self, abstraction) -> AbstractData:
+        """The abstract data set ``D_bar = {(mu(s), a, mu(s'))}`` for an abstraction.
+
+        ``abstraction`` is a declared name or a list of variable names.
+        """
+        names = self.model.abstraction(abstraction)
+        index = AbstractionIndex(self.space, [self.model.variable_index(n) for n in names])
+        return AbstractData(
+            variables=names,
+            index=index,
+            n_actions=self.model.n_actions,
+            states=index.abstract_ids(self.states),
+            actions=self.actions,
+            next_states=index.abstract_ids(self.next_states),
+            contexts=index.context_ids(self.states),
+        )
+
+    # -------------------------------------------------------------- files
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the data set atomically as ``.npz`` or ``.csv`` (by extension)."""
+        from factored_reco._io import atomic_write, atomic_write_text
+
+        path = Path(path)
+        if path.suffix == ".csv":
+            return atomic_write_text(path, self.to_csv())
+        if path.suffix != ".npz":
+            raise DatasetError(f"{path}: unknown data set format {path.suffix!r} (allowed: .npz, .csv)")
+        arrays = {k: getattr(self, k) for k in DATASET_KEYS + OPTIONAL_KEYS if getattr(self, k) is not None}
+
+        def write(tmp: str) -> None:
+            with open(tmp, "wb") as fh:
+                np.savez_compressed(fh, **arrays)
+
+        return atomic_write(path, write)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, model: FactoredModel | str) -> Dataset:
+        """Read a ``.npz`` (``allow_pickle=False``) or ``.csv`` data set.
+
+        Raises
+        ------
+        DatasetError
+            The file is missing or unreadable, has unknown or missing keys, or
+            its arrays do not match the model.
+        """
+        model = load_model(model)
+        path = Path(path)
+        if not path.is_file():
+            raise DatasetError(f"{path}: no such data set file")
+        if path.suffix == ".csv":
+            return cls.from_csv(path.read_text(encoding="utf-8"), model, source=str(path))
+        if path.suffix != ".npz":
+            raise DatasetError(f"{path}: unknown data set format {path.suffix!r} (allowed: .npz, .csv)")
+        try:
+            with np.load(path, allow_pickle=False) as npz:
+                keys = list(npz.files)
+                unknown = [k for k in keys if k not in DATASET_KEYS + OPTIONAL_KEYS]
+                if unknown:
+                    raise DatasetError(
+                        f"{path}: unknown array {unknown[0]!r} (allowed: {', '.join(DATASET_KEYS + OPTIONAL_KEYS)})"
+                    )
+                missing = [k for k in DATASET_KEYS if k not in keys]
+                if missing:
+                    raise DatasetError(f"{path}: missing array {missing[0]!r} (required: {', '.join(DATASET_KEYS)})")
+                arrays = {k: npz[k] for k in keys}
+        except DatasetError:
+            raise
+        except ValueError as exc:
+            if "pickle" in str(exc):
+                raise DatasetError(
+                    f"{path}: holds object arrays, which would need pickle to load; save numeric arrays only"
+                ) from None
+            raise DatasetError(f"{path}: not a readable .npz file ({exc})") from None
+        except (OSError, EOFError) as exc:
+            raise DatasetError(f"{path}: not a readable .npz file ({exc})") from None
+        return cls(model, **arrays, source=str(path))
+
+    def csv_header(self) -> list[str]:
+        names = list(self.model.variable_names)
+        header = names + ["action"] + [f"next_{n}" for n in names]
+        for k, col in (("rewards", "reward"), ("terminated", "terminated")):
+            if getattr(self, k) is not None:
+                header.append(col)
+        return header + ["episode"]
+
+    def to_csv(self) -> str:
+        """The data set as CSV text (value indices, action indices)."""
+        buf = io.StringIO()
+        w = csv.writer(buf, lineterminator="\n")
+        w.writerow(self.csv_header())
+        fmt = (lambda v: str(int(v))) if self.model.is_discrete else (lambda v: repr(float(v)))
+        for t in range(len(self)):
+            row = [fmt(v) for v in self.states[t]] + [str(int(self.actions[t]))] + [fmt(v) for v in self.next_states[t]]
+            if self.rewards is not None:
+                row.append(repr(float(self.rewards[t])))
+            if self.terminated is not None:
+                row.append("1" if self.terminated[t] else "0")
+            row.append(str(int(self.episode[t])))
+            w.writerow(row)
+        return buf.getvalue()
+
+    @classmethod
+    def from_csv(cls, text: str, model: FactoredModel | str, source: str = "<csv>") -> Dataset:
+        """Parse CSV text; ``action`` may hold action indices or names."""
+        model = load_model(model)
+        rows = list(csv.reader(io.StringIO(text)))
+        if not rows:
+            raise DatasetError(f"{source}: empty CSV file; the first line must be the header")
+        header = [h.strip() for h in rows[0]]
+        names = list(model.variable_names)
+        required = names + ["action"] + [f"next_{n}" for n in names]
+        optional = ["reward", "terminated", "episode"]
+        for h in header:
+            if h not in required + optional:
+                raise DatasetError(
+                    f"{source}: line 1: unknown column {h!r} (columns: {', '.join(required)}, optional {', '.join(optional)})"
+                )
+        for h in required:
+            if h not in header:
+                raise DatasetError(f"{source}: line 1: missing column {h!r} (required: {', '.join(required)})")
+        if len(set(header)) != len(header):
+            dup = next(h for h in header if header.count(h) > 1)
+            raise DatasetError(f"{source}: line 1: column {dup!r} appears twice")
+        body = [r for r in rows[1:] if r and any(c.strip() for c in r)]
+        col = {h: i for i, h in enumerate(header)}
+        for i, r in enumerate(body):
+            if len(r) != len(header):
+                raise DatasetError(f"{source}: line {i + 2}: {len(r)} fields, the header has {len(header)}")
+        table = np.array(body, dtype=str).reshape(len(body), len(header)) if body else np.empty((0, len(header)), dtype=str)
+
+        actions_by_name = {a: i for i, a in enumerate(model.actions)}
+        converters = {
+            "int": (int, np.int64, "an integer"),
+            "float": (float, np.float64, "a number"),
+            "bool": (_parse_bool, bool, "0/1 or true/false"),
+            "action": (lambda v: actions_by_name[v] if v in actions_by_name else int(v), np.int64,
+                       f"an action index or name ({', '.join(model.actions)})"),
+        }
+
+        def column(h: str, kind: str) -> np.ndarray:
+            convert, dtype, expect = converters[kind]
+            out = []
+            for i, v in enumerate(np.char.strip(table[:, col[h]]).tolist()):
+                try:
+                    out.append(convert(v))
+                except ValueError:
+                    raise DatasetError(f"{source}: line {i + 2}, column {h}: {v!r} is not {expect}") from None
+            return np.array(out, dtype=dtype)
+
+        vkind = "int" if model.is_discrete else "float"
+        states = np.stack([column(n, vkind) for n in names], axis=1) if body else np.empty((0, len(names)))
+        nxt = np.stack([column(f"next_{n}", vkind) for n in names], axis=1) if body else np.empty((0, len(names)))
+        if model.is_discrete:
+            states, nxt = states.astype(np.int64), nxt.astype(np.int64)
+        return cls(
+            model,
+            states,
+            column("action", "action"),
+            nxt,
+            column("reward", "float") if "reward" in col else None,
+            column("terminated", "bool") if "terminated" in col else None,
+            column("episode", "int") if "episode" in col else None,
+            source=source,
+        )
+
+
+def _parse_bool(v: str) -> bool:
+    low = v.lower()
+    if low in ("1", "true"):
+        return True
+    if low in ("0", "false"):
+        return False
+    raise ValueError(v)
+
+
+@dataclass(frozen=True)
+class AbstractData:
+    """The abstract data set of one abstraction, as flat ids.
+
+    Attributes
+    ----------
+    variables : tuple of str
+        The abstraction's variables (model order).
+    index : AbstractionIndex
+        Splits ground states into (abstract id, context id).
+    states, actions, next_states : ndarray of int64, shape (T,)
+        ``mu(s)``, ``a`` and ``mu(s')`` of every transition.
+    contexts : ndarray of int64, shape (T,)
+        Context id (the non-abstracted variables) of every ``s``.
+    """
+
+    variables: tuple[str, ...]
+    index: AbstractionIndex
+    n_actions: int
+    states: np.ndarray
+    actions: np.ndarray
+    next_states: np.ndarray
+    contexts: np.ndarray
+
+    @property
+    def n_abstract(self) -> int:
+        return self.index.n_abstract
+
+    def transition_counts(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Distinct ``(s_bar, a, s_bar')`` triples and their counts.
+
+        Returns ``(s_bar, a, s_bar_next, count)``, sorted by ``(a, s_bar, s_bar')``.
+        """
+        n = self.n_abstract
+        key = (self.actions * n + self.states) * n + self.next_states
+        uniq, counts = np.unique(key, return_counts=True)
+        nxt = uniq % n
+        sa = uniq // n
+        return sa % n, sa // n, nxt, counts
+
+    def action_counts(self) -> np.ndarray:
+        """``N(s_bar, a)`` pooled over ground states: an ``(n_abstract, n_actions)`` array."""
+        counts = np.zeros((self.n_abstract, self.n_actions), dtype=np.int64)
+        np.add.at(counts, (self.states, self.actions), 1)
+        return counts

@@ -1,0 +1,718 @@
+"""Factored models: variables, actions, a two-slice DBN and candidate abstractions.
+
+A model is declared in a TOML file (schema in ``docs/model-format.md``) and
+loaded with :func:`load_model`; :meth:`FactoredModel.from_dict` builds one
+from the same structure in Python, and :meth:`FactoredModel.to_toml` writes it
+back. Every schema error raises :class:`~factored_reco.exceptions.ModelFileError`
+naming the file, the TOML key path, what was found and what is allowed.
+
+Examples
+--------
+>>> model = load_model("taxi")
+>>> model.variable_names
+('y', 'x', 'passenger', 'destination')
+>>> model.n_states, model.n_actions
+(500, 6)
+>>> model.abstraction("xy")
+('y', 'x')
+>>> model.dbn.parents("x", "east")
+('y', 'x')
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import os
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from factored_reco.dbn import DBN
+from factored_reco.exceptions import AbstractionError, ModelFileError
+
+__all__ = ["Variable", "FactoredModel", "load_model", "bundled_models", "MODEL_DIRS"]
+
+#: Folders searched, in order, for a bundled model given by name.
+MODEL_DIRS = (Path(__file__).resolve().parent / "models", Path(__file__).resolve().parent.parent / "models")
+
+_TOP_TABLES = ("model", "variables", "actions", "dbn", "abstractions")
+_MODEL_KEYS = ("name", "description", "env", "grid")
+_DISCRETE_KEYS = ("size", "values")
+_CONTINUOUS_KEYS = ("low", "high", "weight")
+_DBN_KEYS = ("default", "action", "reward", "terminal")
+
+
+@dataclass(frozen=True)
+class Variable:
+    """One state variable: discrete (finite domain) or continuous (an interval).
+
+    Parameters
+    ----------
+    name : str
+        The variable's name, unique in its model.
+    values : tuple or None
+        Labels of a discrete variable's values; the data stores indices into it.
+    low, high : float or None
+        Bounds of a continuous variable.
+    weight : float
+        Weight of the variable in weighted-L1 distances (continuous RECO).
+
+    Examples
+    --------
+    >>> Variable("y", values=(0, 1, 2)).size
+    3
+    >>> Variable("px", low=0.0, high=10.0).is_discrete
+    False
+    """
+
+    name: str
+    values: tuple | None = None
+    low: float | None = None
+    high: float | None = None
+    weight: float = 1.0
+
+    @property
+    def is_discrete(self) -> bool:
+        """True for a finite domain."""
+        return self.values is not None
+
+    @property
+    def size(self) -> int:
+        """Number of values of a discrete variable (0 for a continuous one)."""
+        return len(self.values) if self.values is not None else 0
+
+    def describe(self) -> str:
+        """A one-line description, e.g. ``'y: 5 values'`` or ``'px: [0.0, 10.0]'``."""
+        if self.is_discrete:
+            return f"{self.name}: {self.size} values"
+        return f"{self.name}: [{self.low}, {self.high}]"
+
+
+@dataclass(frozen=True, eq=False)
+class FactoredModel:
+    """A factored MDP description: variables, actions, DBN and abstractions.
+
+    Build one with :func:`load_model` (from TOML) or :meth:`from_dict`.
+
+    Attributes
+    ----------
+    name : str
+    variables : tuple of Variable
+        In state-vector order.
+    actions : tuple of str
+        Action names; the data stores indices into it.
+    dbn : DBN
+        Parents of every next-slice variable under every action.
+    abstractions : dict of str to tuple of str
+        Named candidate abstractions, each a tuple of variable names in model order.
+    description, env : str
+    grid : tuple of str or None
+        Two variables ``(row, column)`` drawn as a grid in plots.
+    source : str
+        The file it was read from, or ``"<dict>"``.
+    content_hash : str
+        SHA-256 of the model's canonical TOML text; saved files record it so that
+        loading them against another model is refused.
+    """
+
+    name: str
+    variables: tuple[Variable, ...]
+    actions: tuple[str, ...]
+    dbn: DBN
+    abstractions: dict[str, tuple[str, ...]] = field(default_factory=dict)
+    description: str = ""
+    env: str = ""
+    grid: tuple[str, ...] | None = None
+    source: str = "<dict>"
+    content_hash: str = ""
+
+    # ------------------------------------------------------------------ queries
+    @property
+    def variable_names(self) -> tuple[str, ...]:
+        """Names of the variables in state-vector order."""
+        return tuple(v.name for v in self.variables)
+
+    @property
+    def n_variables(self) -> int:
+        return len(self.variables)
+
+    @property
+    def n_actions(self) -> int:
+        return len(self.actions)
+
+    @property
+    def is_discrete(self) -> bool:
+        """True when every variable is discrete (a tabular model)."""
+        return all(v.is_discrete for v in self.variables)
+
+    @property
+    def sizes(self) -> np.ndarray:
+        """Domain sizes as an int64 array (0 for continuous variables)."""
+        return np.array([v.size for v in self.variables], dtype=np.int64)
+
+    @property
+    def n_states(self) -> int:
+        """Number of ground states of a tabular model."""
+        self.require_discrete("n_states")
+        return math.prod(v.size for v in self.variables)
+
+    @property
+    def weights(self) -> np.ndarray:
+        """Distance weights of the variables, as a float64 array."""
+        return np.array([v.weight for v in self.variables], dtype=np.float64)
+
+    @property
+    def lows(self) -> np.ndarray:
+        """Lower bounds (0 for a discrete variable)."""
+        return np.array([0.0 if v.is_discrete else v.low for v in self.variables])
+
+    @property
+    def highs(self) -> np.ndarray:
+        """Upper bounds (size - 1 for a discrete variable)."""
+        return np.array([v.size - 1.0 if v.is_discrete else v.high for v in self.variables])
+
+    def require_discrete(self, what: str) -> None:
+        """Raise unless the model is tabular; ``what`` names the caller."""
+        if not self.is_discrete:
+            cont = ", ".join(v.name for v in self.variables if not v.is_discrete)
+            raise ModelFileError(
+                f"{self.source}: {what} needs a tabular model (every variable discrete); "
+                f"continuous variables: {cont}"
+            )
+
+    def variable_index(self, name: str) -> int:
+        """Position of variable ``name`` in the state vector."""
+        try:
+            return self.variable_names.index(name)
+        except ValueError:
+            raise AbstractionError(
+                f"{self.source}: unknown variable {name!r} (variables: {', '.join(self.variable_names)})"
+            ) from None
+
+    def action_index(self, action: str | int) -> int:
+        """Index of an action given by name or index."""
+        if isinstance(action, (int, np.integer)) and not isinstance(action, bool):
+            if 0 <= int(action) < self.n_actions:
+                return int(action)
+            raise AbstractionError(
+                f"{self.source}: action index {action} out of range 0..{self.n_actions - 1}"
+            )
+        try:
+            return self.actions.index(action)
+        except ValueError:
+            raise AbstractionError(
+                f"{self.source}: unknown action {action!r} (actions: {', '.join(self.actions)})"
+            ) from None
+
+    def abstraction(self, spec: str | list[str] | tuple[str, ...]) -> tuple[str, ...]:
+        """Resolve an abstraction given by declared name or by variable names.
+
+        Returns the variable names in model order.
+
+        Raises
+        ------
+        AbstractionError
+            For an unknown name, unknown variables, a duplicate or an empty set.
+
+        Examples
+        --------
+        >>> m = load_model("taxi")
+        >>> m.abstraction(["x", "y"])
+        ('y', 'x')
+        >>> m.abstraction("nope")
+        Traceback (most recent call last):
+        ...
+        factored_reco.exceptions.AbstractionError: ...unknown abstraction 'nope' (declared: y, xy, xyp; or give a list of variables)
+        """
+        if isinstance(spec, str):
+            if spec in self.abstractions:
+                return self.abstractions[spec]
+            if spec in self.variable_names:  # a single variable by its name
+                return (spec,)
+            declared = ", ".join(self.abstractions) or "none"
+            raise AbstractionError(
+                f"{self.source}: unknown abstraction {spec!r} (declared: {declared}; "
+                "or give a list of variables)"
+            )
+        names = list(spec)
+        if not names:
+            raise AbstractionError(f"{self.source}: an abstraction needs at least one variable")
+        for n in names:
+            if not isinstance(n, str) or n not in self.variable_names:
+                raise AbstractionError(
+                    f"{self.source}: abstraction {names}: unknown variable {n!r} "
+                    f"(variables: {', '.join(self.variable_names)})"
+                )
+        if len(set(names)) != len(names):
+            raise AbstractionError(f"{self.source}: abstraction {names} names a variable twice")
+        return tuple(v for v in self.variable_names if v in names)
+
+    def abstraction_name(self, variables: tuple[str, ...]) -> str:
+        """The declared name of an abstraction, or its variables joined by '+'."""
+        for name, vs in self.abstractions.items():
+            if vs == tuple(variables):
+                return name
+        return "+".join(variables)
+
+    def abstract_size(self, spec) -> int:
+        """``|S_bar|``: the product of the abstraction's domain sizes."""
+        names = self.abstraction(spec)
+        return math.prod(self.variables[self.variable_index(n)].size for n in names)
+
+    def format_state(self, state) -> str:
+        """A state as ``name=value`` pairs, using value labels.
+
+        Examples
+        --------
+        >>> load_model("taxi").format_state([0, 1, 4, 2])
+        'y=0, x=1, passenger=taxi, destination=Y'
+        """
+        parts = []
+        for var, v in zip(self.variables, np.asarray(state).tolist()):
+            if var.is_discrete:
+                parts.append(f"{var.name}={var.values[int(v)]}")
+            else:
+                parts.append(f"{var.name}={v:.4g}")
+        return ", ".join(parts)
+
+    def __repr__(self) -> str:
+        return (
+            f"FactoredModel(name={self.name!r}, variables={list(self.variable_names)}, "
+            f"actions={list(self.actions)}, abstractions={list(self.abstractions)})"
+        )
+
+    # ----------------------------------------------------------- construction
+    @classmethod
+    def from_dict(cls, data: dict, source: str = "<dict>") -> FactoredModel:
+        """Build and validate a model from the TOML structure (a dict).
+
+        Parameters
+        ----------
+        data : dict
+            The parsed TOML document.
+        source : str
+            Named in error messages (the file path for :func:`load_model`).
+
+        Examples
+        --------
+        >>> m = FactoredModel.from_dict({
+        ...     "variables": {"a": {"size": 2}, "b": {"values": ["lo", "hi"]}},
+        ...     "actions": {"names": ["stay", "flip"]},
+        ...     "dbn": {"default": {"a": ["a"], "b": ["a", "b"]}},
+        ...     "abstractions": {"only_b": ["b"]},
+        ... })
+        >>> m.n_states, m.dbn.parents("b", "flip")
+        (4, ('a', 'b'))
+        """
+        return _parse(data, source)
+
+    def to_dict(self) -> dict:
+        """The TOML structure of this model (inverse of :meth:`from_dict`)."""
+        model: dict[str, Any] = {"name": self.name}
+        if self.description:
+            model["description"] = self.description
+        if self.env:
+            model["env"] = self.env
+        if self.grid:
+            model["grid"] = list(self.grid)
+        variables: dict[str, Any] = {}
+        for v in self.variables:
+            if v.is_discrete:
+                if v.values == tuple(range(v.size)):
+                    variables[v.name] = {"size": v.size}
+                else:
+                    variables[v.name] = {"values": list(v.values)}
+            else:
+                d = {"low": v.low, "high": v.high}
+                if v.weight != 1.0:
+                    d["weight"] = v.weight
+                variables[v.name] = d
+        out: dict[str, Any] = {
+            "model": model,
+            "variables": variables,
+            "actions": {"names": list(self.actions)},
+            "dbn": self.dbn.to_dict(),
+        }
+        if self.abstractions:
+            out["abstractions"] = {k: list(v) for k, v in self.abstractions.items()}
+        return out
+
+    def to_toml(self) -> str:
+        """This model as TOML text that :func:`load_model` reads back.
+
+        Examples
+        --------
+        >>> m = load_model("taxi")
+        >>> FactoredModel.from_dict(tomllib.loads(m.to_toml())).content_hash == m.content_hash
+        True
+        """
+        return _dumps_toml(self.to_dict())
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write :meth:`to_toml` to ``path`` atomically; returns the path."""
+        from factored_reco._io import atomic_write_text
+
+        return atomic_write_text(path, self.to_toml())
+
+
+def bundled_models() -> list[str]:
+    """Names of the models shipped with the toolkit.
+
+    Examples
+    --------
+    >>> "taxi" in bundled_models()
+    True
+    """
+    names: set[str] = set()
+    for d in MODEL_DIRS:
+        if d.is_dir():
+            names.update(p.stem for p in d.glob("*.toml"))
+    return sorted(names)
+
+
+def load_model(path_or_name: str | os.PathLike | FactoredModel) -> FactoredModel:
+    """Load a model file, or a bundled model by name (``"taxi"``).
+
+    Parameters
+    ----------
+    path_or_name : str or path-like or FactoredModel
+        A path to a ``.toml`` file, or the name of a bundled model
+        (see :func:`bundled_models`). A model is returned as it is.
+
+    Raises
+    ------
+    ModelFileError
+        The file does not exist, is not valid TOML, or breaks the schema.
+
+    Examples
+    --------
+    >>> load_model("taxi").name
+    'taxi'
+    >>> load_model("no_such_model")
+    Traceback (most recent call last):
+    ...
+    factored_reco.exceptions.ModelFileError: no_such_model: no such model file, and no bundled model of that name (bundled: ...)
+    """
+    if isinstance(path_or_name, FactoredModel):
+        return path_or_name
+    path = Path(path_or_name)
+    if not path.is_file():
+        for d in MODEL_DIRS:
+            candidate = d / f"{path_or_name}.toml"
+            if str(path_or_name) and os.sep not in str(path_or_name) and candidate.is_file():
+                path = candidate
+                break
+        else:
+            raise ModelFileError(
+                f"{path_or_name}: no such model file, and no bundled model of that name "
+                f"(bundled: {', '.join(bundled_models())})"
+            )
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ModelFileError(f"{path}: cannot read the model file ({exc})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ModelFileError(f"{path}: not valid TOML: {exc}") from None
+    return _parse(data, str(path))
+
+
+# ---------------------------------------------------------------------------
+# Parsing and validation
+# ---------------------------------------------------------------------------
+
+
+def _type_name(value: Any) -> str:
+    return {dict: "table", list: "array", str: "string", bool: "boolean", int: "integer", float: "float"}.get(
+        type(value), type(value).__name__
+    )
+
+
+def _err(source: str, key: str, msg: str) -> ModelFileError:
+    return ModelFileError(f"{source}: [{key}] {msg}")
+
+
+def _expect_table(source: str, key: str, value: Any) -> dict:
+    if not isinstance(value, dict):
+        raise _err(source, key, f"must be a table; got {_type_name(value)} {value!r}")
+    return value
+
+
+def _expect_name_list(source: str, key: str, value: Any, allowed: tuple[str, ...] | None, what: str, *, allow_empty: bool) -> tuple[str, ...]:
+    if not isinstance(value, list):
+        raise _err(source, key, f"must be an array of {what} names; got {_type_name(value)} {value!r}")
+    if not value and not allow_empty:
+        raise _err(source, key, f"must name at least one {what}; got an empty array")
+    seen: list[str] = []
+    for item in value:
+        if not isinstance(item, str):
+            raise _err(source, key, f"must be an array of {what} names (strings); got {_type_name(item)} {item!r}")
+        if allowed is not None and item not in allowed:
+            raise _err(source, key, f"unknown {what} {item!r} (allowed: {', '.join(allowed)})")
+        if item in seen:
+            raise _err(source, key, f"names {what} {item!r} twice")
+        seen.append(item)
+    return tuple(seen)
+
+
+def _check_unknown(source: str, key: str, table: dict, allowed: tuple[str, ...]) -> None:
+    for k in table:
+        if k not in allowed:
+            raise _err(source, key, f"unknown key {k!r} (allowed: {', '.join(allowed)})")
+
+
+def _check_identifier(source: str, key: str, name: Any, what: str) -> str:
+    if not isinstance(name, str) or not name.strip():
+        raise _err(source, key, f"{what} names must be non-empty strings; got {name!r}")
+    return name
+
+
+def _parse_variable(source: str, name: str, spec: Any) -> Variable:
+    key = "variables"
+    _check_identifier(source, key, name, "variable")
+    if not isinstance(spec, dict):
+        raise _err(source, key, f"{name}: must be a table such as {{ size = 5 }}, {{ values = [...] }} "
+                   f"or {{ low = 0.0, high = 1.0 }}; got {_type_name(spec)} {spec!r}")
+    keys = set(spec)
+    discrete = keys & set(_DISCRETE_KEYS)
+    continuous = keys & {"low", "high"}
+    unknown = keys - set(_DISCRETE_KEYS) - set(_CONTINUOUS_KEYS)
+    if unknown:
+        k = sorted(unknown)[0]
+        raise _err(source, key, f"{name}: unknown key {k!r} (allowed: size, values for discrete; low, high, weight for continuous)")
+    if discrete and continuous:
+        raise _err(source, key, f"{name}: mixes discrete ({', '.join(sorted(discrete))}) and continuous "
+                   f"({', '.join(sorted(continuous))}) keys; give either size/values or low/high")
+    if not discrete and not continuous:
+        raise _err(source, key, f"{name}: needs a domain: size = N, values = [...], or low = ..., high = ...")
+    if discrete:
+        if "size" in spec and "values" in spec:
+            raise _err(source, key, f"{name}: give either size or values, not both")
+        if "weight" in spec:
+            w = spec["weight"]
+            if isinstance(w, bool) or not isinstance(w, (int, float)) or not math.isfinite(w) or w < 0:
+                raise _err(source, key, f"{name}: weight must be a finite number >= 0; got {w!r}")
+        weight = float(spec.get("weight", 1.0))
+        if "size" in spec:
+            size = spec["size"]
+            if isinstance(size, bool) or not isinstance(size, int):
+                raise _err(source, key, f"{name}: size must be a positive integer; got {_type_name(size)} {size!r}")
+            if size < 1:
+                raise _err(source, key, f"{name}: size must be a positive integer; got {size} (an empty domain)")
+            return Variable(name, values=tuple(range(size)), weight=weight)
+        values = spec["values"]
+        if not isinstance(values, list):
+            raise _err(source, key, f"{name}: values must be an array of strings or integers; got {_type_name(values)} {values!r}")
+        if not values:
+            raise _err(source, key, f"{name}: values must not be empty (an empty domain)")
+        for v in values:
+            if isinstance(v, bool) or not isinstance(v, (str, int)):
+                raise _err(source, key, f"{name}: values must be strings or integers; got {_type_name(v)} {v!r}")
+        if len(set(values)) != len(values):
+            dup = next(v for v in values if values.count(v) > 1)
+            raise _err(source, key, f"{name}: values name {dup!r} twice")
+        return Variable(name, values=tuple(values), weight=weight)
+    for bound in ("low", "high"):
+        if bound not in spec:
+            raise _err(source, key, f"{name}: a continuous variable needs both low and high; {bound} is missing")
+        b = spec[bound]
+        if isinstance(b, bool) or not isinstance(b, (int, float)) or not math.isfinite(b):
+            raise _err(source, key, f"{name}: {bound} must be a finite number; got {_type_name(b)} {b!r}")
+    low, high = float(spec["low"]), float(spec["high"])
+    if not low < high:
+        raise _err(source, key, f"{name}: low ({low}) must be < high ({high})")
+    w = spec.get("weight", 1.0)
+    if isinstance(w, bool) or not isinstance(w, (int, float)) or not math.isfinite(w) or w < 0:
+        raise _err(source, key, f"{name}: weight must be a finite number >= 0; got {w!r}")
+    return Variable(name, low=low, high=high, weight=float(w))
+
+
+def _parse(data: dict, source: str) -> FactoredModel:
+    if not isinstance(data, dict):
+        raise ModelFileError(f"{source}: the model must be a TOML document (a table); got {_type_name(data)}")
+    for k in data:
+        if k not in _TOP_TABLES:
+            raise ModelFileError(f"{source}: unknown table [{k}] (allowed: {', '.join(_TOP_TABLES)})")
+    for k in ("variables", "actions", "dbn"):
+        if k not in data:
+            raise ModelFileError(f"{source}: missing table [{k}] (required: variables, actions, dbn)")
+
+    meta = _expect_table(source, "model", data.get("model", {}))
+    _check_unknown(source, "model", meta, _MODEL_KEYS)
+    default_name = Path(source).stem if source != "<dict>" else "model"
+    name = meta.get("name", default_name)
+    for k in ("name", "description", "env"):
+        if k in meta and not isinstance(meta[k], str):
+            raise _err(source, "model", f"{k} must be a string; got {_type_name(meta[k])} {meta[k]!r}")
+    if not name.strip():
+        raise _err(source, "model", "name must be a non-empty string")
+
+    var_table = _expect_table(source, "variables", data["variables"])
+    if not var_table:
+        raise _err(source, "variables", "declares no variables; add one such as y = { size = 5 }")
+    variables = tuple(_parse_variable(source, n, s) for n, s in var_table.items())
+    var_names = tuple(v.name for v in variables)
+
+    act_table = _expect_table(source, "actions", data["actions"])
+    _check_unknown(source, "actions", act_table, ("names",))
+    if "names" not in act_table:
+        raise _err(source, "actions", 'missing key names (e.g. names = ["left", "right"])')
+    actions = _expect_name_list(source, "actions", act_table["names"], None, "action", allow_empty=False)
+    for a in actions:
+        if not a.strip():
+            raise _err(source, "actions", "action names must be non-empty strings")
+
+    dbn_table = _expect_table(source, "dbn", data["dbn"])
+    _check_unknown(source, "dbn", dbn_table, _DBN_KEYS)
+    if "default" not in dbn_table:
+        raise ModelFileError(f"{source}: missing table [dbn.default] (parents of every variable under all actions)")
+    default_t = _expect_table(source, "dbn.default", dbn_table["default"])
+    default: dict[str, tuple[str, ...]] = {}
+    for var, parents in default_t.items():
+        if var not in var_names:
+            raise _err(source, "dbn.default", f"{var!r} is not a variable (variables: {', '.join(var_names)})")
+        default[var] = _parents(source, "dbn.default", var, parents, var_names)
+    missing = [v for v in var_names if v not in default]
+    if missing:
+        raise _err(source, "dbn.default", f"variable {missing[0]!r} has no parents declared; every variable must "
+                   f"appear in [dbn.default] (missing: {', '.join(missing)})")
+    overrides: dict[str, dict[str, tuple[str, ...]]] = {}
+    action_t = _expect_table(source, "dbn.action", dbn_table.get("action", {}))
+    for act, table in action_t.items():
+        key = f"dbn.action.{act}"
+        if act not in actions:
+            raise _err(source, key, f"unknown action {act!r} (actions: {', '.join(actions)})")
+        table = _expect_table(source, key, table)
+        overrides[act] = {}
+        for var, parents in table.items():
+            if var not in var_names:
+                raise _err(source, key, f"{var!r} is not a variable (variables: {', '.join(var_names)})")
+            overrides[act][var] = _parents(source, key, var, parents, var_names)
+    reward = terminal = None
+    if "reward" in dbn_table:
+        reward = _parents(source, "dbn", "reward", dbn_table["reward"], var_names)
+    if "terminal" in dbn_table:
+        terminal = _parents(source, "dbn", "terminal", dbn_table["terminal"], var_names)
+    dbn = DBN(var_names, actions, default, overrides, reward, terminal)
+
+    abs_table = _expect_table(source, "abstractions", data.get("abstractions", {}))
+    abstractions: dict[str, tuple[str, ...]] = {}
+    for aname, vars_ in abs_table.items():
+        key = "abstractions"
+        _check_identifier(source, key, aname, "abstraction")
+        if not isinstance(vars_, list):
+            raise _err(source, key, f"{aname}: must be an array of variable names; got {_type_name(vars_)} {vars_!r}")
+        if not vars_:
+            raise _err(source, key, f"{aname}: must name at least one variable; got an empty array")
+        for v in vars_:
+            if not isinstance(v, str):
+                raise _err(source, key, f"{aname}: must be an array of variable names (strings); got {_type_name(v)} {v!r}")
+            if v not in var_names:
+                raise _err(source, key, f"{aname}: {v!r} is not a variable (variables: {', '.join(var_names)})")
+        if len(set(vars_)) != len(vars_):
+            dup = next(v for v in vars_ if vars_.count(v) > 1)
+            raise _err(source, key, f"{aname}: names variable {dup!r} twice")
+        abstractions[aname] = tuple(v for v in var_names if v in vars_)
+
+    grid = None
+    if "grid" in meta:
+        g = meta["grid"]
+        if not isinstance(g, list) or len(g) != 2 or not all(isinstance(x, str) for x in g):
+            raise _err(source, "model", f"grid must be an array of two variable names [row, column]; got {g!r}")
+        for gv in g:
+            if gv not in var_names:
+                raise _err(source, "model", f"grid: {gv!r} is not a variable (variables: {', '.join(var_names)})")
+            if not variables[var_names.index(gv)].is_discrete:
+                raise _err(source, "model", f"grid: {gv!r} must be a discrete variable")
+        if g[0] == g[1]:
+            raise _err(source, "model", f"grid: needs two different variables; got {g!r}")
+        grid = tuple(g)
+
+    model = FactoredModel(
+        name=name,
+        variables=variables,
+        actions=actions,
+        dbn=dbn,
+        abstractions=abstractions,
+        description=meta.get("description", ""),
+        env=meta.get("env", ""),
+        grid=grid,
+        source=source,
+    )
+    digest = hashlib.sha256(_dumps_toml(model.to_dict()).encode()).hexdigest()
+    object.__setattr__(model, "content_hash", digest)
+    return model
+
+
+def _parents(source: str, key: str, var: str, parents: Any, var_names: tuple[str, ...]) -> tuple[str, ...]:
+    if not isinstance(parents, list):
+        raise _err(source, key, f"{var}: parents must be an array of variable names; got {_type_name(parents)} {parents!r}")
+    out: list[str] = []
+    for p in parents:
+        if not isinstance(p, str):
+            raise _err(source, key, f"{var}: parents must be variable names (strings); got {_type_name(p)} {p!r}")
+        if p not in var_names:
+            raise _err(source, key, f"{var}: parent {p!r} is not a variable (variables: {', '.join(var_names)})")
+        if p in out:
+            raise _err(source, key, f"{var}: parent {p!r} is listed twice")
+        out.append(p)
+    return tuple(v for v in var_names if v in out)
+
+
+# ---------------------------------------------------------------------------
+# A small TOML writer for the model structure (tomllib reads only)
+# ---------------------------------------------------------------------------
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, float):
+        return repr(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{_toml_key(k)} = {_toml_value(x)}" for k, x in v.items()) + " }"
+    raise TypeError(f"cannot write {type(v).__name__} to TOML")
+
+
+def _toml_key(k: str) -> str:
+    if k and all(c.isalnum() or c in "_-" for c in k):
+        return k
+    return _toml_value(k)
+
+
+def _dumps_toml(doc: dict) -> str:
+    lines: list[str] = []
+    for table in ("model", "variables", "actions"):
+        if table in doc:
+            lines.append(f"[{table}]")
+            lines += [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in doc[table].items()]
+            lines.append("")
+    dbn = doc["dbn"]
+    lines.append("[dbn]")
+    for k in ("reward", "terminal"):
+        if k in dbn:
+            lines.append(f"{k} = {_toml_value(dbn[k])}")
+    lines.append("")
+    lines.append("[dbn.default]")
+    lines += [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in dbn["default"].items()]
+    lines.append("")
+    for act, table in dbn.get("action", {}).items():
+        lines.append(f"[dbn.action.{_toml_key(act)}]")
+        lines += [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in table.items()]
+        lines.append("")
+    if doc.get("abstractions"):
+        lines.append("[abstractions]")
+        lines += [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in doc["abstractions"].items()]
+        lines.append("")
+    return "\n".join(lines)

@@ -1,0 +1,312 @@
+"""Recovery MDPs of tabular RECO (Definition 1 of the paper, SPEC.md).
+
+The recovery MDP of an abstraction ``mu`` has the ground states plus a sink
+``z``. States of ``S_D`` earn 1 and move to ``z``; elsewhere an action seen
+from ``mu(s)`` in the data moves the abstracted variables as the abstract data
+says (maximum likelihood, pooled over ground states) and leaves every other
+variable as it is; an unseen ``(mu(s), a)`` leads to ``z``.
+
+Because the non-abstracted variables never change, the ground MDP is one copy
+of the abstract MDP per *context* (assignment of the other variables), the
+copies differing only in their goal states. :class:`RecoveryMDP` therefore
+keeps one sparse abstract matrix per action and a goal matrix
+``G[s_bar, context]``; :meth:`RecoveryMDP.solve` finds the values of every
+ground state at once, as a matrix ``V[s_bar, context]``, by exact reverse BFS
+(deterministic abstract data: ``V = gamma ** d``) or sparse value iteration
+(stochastic data). The ground transition matrix is never built.
+
+Examples
+--------
+>>> from factored_reco import load_model, Dataset
+>>> model = load_model("taxi")
+>>> # one expert step east along row 0 with the passenger at R going to G
+>>> data = Dataset(model, states=[[0, 0, 0, 1]], actions=[2], next_states=[[0, 1, 0, 1]])
+>>> mdp = RecoveryMDP.build(model, data, "xy")
+>>> mdp.deterministic, mdp.n_abstract, mdp.n_context
+(True, 25, 20)
+>>> sol = mdp.solve(gamma=0.95)
+>>> # taxi at (0, 0), passenger at Y: the data never saw this state, but it saw
+>>> # (y=0, x=0) with "east"... which leads to (0, 1), also not in S_D
+>>> sol.value([[0, 0, 2, 1], [0, 0, 0, 1]])
+array([0., 1.])
+>>> data2 = Dataset(model, states=[[0, 0, 0, 1], [0, 1, 0, 1]], actions=[2, 2],
+...                 next_states=[[0, 1, 0, 1], [0, 2, 0, 1]])
+>>> sol2 = RecoveryMDP.build(model, data2, "xy").solve()
+>>> sol2.value([[0, 0, 2, 1]]), sol2.policy([[0, 0, 2, 1]]), sol2.recoverable([[0, 0, 2, 1]])
+(array([0.]), array([-1]), array([False]))
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+from factored_reco.dataset import AbstractData, Dataset
+from factored_reco.exceptions import ConfigError, DatasetError
+from factored_reco.model import FactoredModel, load_model
+from factored_reco.solvers import (
+    discounted_reach_values,
+    greedy_actions,
+    shortest_path_lengths,
+    support_graph,
+    value_iteration,
+)
+
+__all__ = ["RecoveryMDP", "RecoverySolution", "REQUEST"]
+
+#: Action returned where an agent asks the supervisor (no policy applies).
+REQUEST = -1
+
+
+class RecoveryMDP:
+    """The recovery MDP of one abstraction, held in abstract form.
+
+    Build it with :meth:`build`.
+
+    Attributes
+    ----------
+    model : FactoredModel
+    variables : tuple of str
+        The abstraction.
+    abstract : AbstractData
+        The abstract data set ``D_bar``.
+    transitions : list of scipy.sparse.csr_matrix
+        ``transitions[a][s_bar, s_bar']`` = MLE ``N(s_bar, a, s_bar') / N(s_bar, a)``;
+        a row of zeros where ``(s_bar, a)`` was never seen (the move to ``z``).
+    goal : ndarray of bool, shape (n_abstract, n_context)
+        ``S_D`` in the ``(s_bar, context)`` layout.
+    deterministic : bool
+        Whether every seen ``(s_bar, a)`` had a single outcome ``s_bar'``.
+    expert_counts : ndarray of int64, shape (n_abstract, n_actions)
+        ``N(s_bar, a)``: how often the expert took each action from each
+        abstract state (used to break ties between recovery actions).
+    """
+
+    def __init__(self, model: FactoredModel, abstract: AbstractData, goal: np.ndarray, transitions, deterministic: bool):
+        self.model = model
+        self.abstract = abstract
+        self.variables = abstract.variables
+        self.index = abstract.index
+        self.goal = goal
+        self.transitions = transitions
+        self.deterministic = deterministic
+        self.expert_counts = abstract.action_counts()
+
+    @classmethod
+    def build(cls, model: FactoredModel | str, data: Dataset, abstraction) -> RecoveryMDP:
+        """Build the recovery MDP of ``abstraction`` from expert data.
+
+        Parameters
+        ----------
+        model : FactoredModel or str
+        data : Dataset
+            Expert transitions of the same model.
+        abstraction : str or list of str
+            A declared abstraction name, or the variables to keep.
+
+        Raises
+        ------
+        DatasetError
+            The data belongs to another model.
+        AbstractionError
+            Unknown abstraction or variables.
+        """
+        model = load_model(model)
+        if data.model.content_hash != model.content_hash:
+            raise DatasetError(
+                f"{data.source}: the data set belongs to model {data.model.name!r} "
+                f"({data.model.source}), not to {model.name!r} ({model.source})"
+            )
+        model.require_discrete("RecoveryMDP.build")
+        abstract = data.abstract(abstraction)
+        n = abstract.n_abstract
+        s, a, s2, cnt = abstract.transition_counts()
+        # N(s_bar, a), for the maximum-likelihood probabilities
+        sa = a * n + s
+        sa_tot = np.bincount(sa, weights=cnt, minlength=n * model.n_actions)
+        prob = cnt / sa_tot[sa]
+        deterministic = bool(np.all(np.bincount(sa, minlength=n * model.n_actions) <= 1))
+        transitions = []
+        for act in range(model.n_actions):
+            m = a == act
+            transitions.append(sp.csr_matrix((prob[m], (s[m], s2[m])), shape=(n, n)))
+        goal = np.zeros((n, abstract.index.n_context), dtype=bool)
+        sd = data.visited_ids
+        sb, ctx = abstract.index.split_ids(sd)
+        goal[sb, ctx] = True
+        return cls(model, abstract, goal, transitions, deterministic)
+
+    @property
+    def n_abstract(self) -> int:
+        """``|S_bar|``."""
+        return self.index.n_abstract
+
+    @property
+    def n_context(self) -> int:
+        """Number of assignments of the non-abstracted variables."""
+        return self.index.n_context
+
+    @property
+    def name(self) -> str:
+        """The abstraction's declared name, or its variables joined by '+'."""
+        return self.model.abstraction_name(self.variables)
+
+    def relevant_actions(self) -> list[int]:
+        """Recovery-relevant actions (Definition 4): those that change ``s_bar`` in ``D_bar``."""
+        ab = self.abstract
+        return sorted(set(np.unique(ab.actions[ab.states != ab.next_states]).tolist()))
+
+    def action_priority(self) -> np.ndarray:
+        """Per abstract state, actions from most to least taken by the expert (ties: lowest index)."""
+        return np.argsort(-self.expert_counts, axis=1, kind="stable")
+
+    def solve(self, gamma: float = 0.95, *, method: str = "auto", tol: float = 1e-12, max_iter: int = 100_000) -> RecoverySolution:
+        """Solve the recovery MDP for every ground state.
+
+        Parameters
+        ----------
+        gamma : float
+            Discount ``gamma_O``, ``0 < gamma < 1`` (paper: 0.95).
+        method : {"auto", "bfs", "vi"}
+            ``"bfs"``: exact reverse BFS, ``V = gamma ** d`` (deterministic data
+            only); ``"vi"``: sparse value iteration; ``"auto"`` picks ``"bfs"``
+            when the abstract data is deterministic.
+        tol : float
+            Value iteration stops when the values are within ``tol`` of the
+            fixed point.
+        max_iter : int
+            Cap on value-iteration sweeps.
+
+        Returns
+        -------
+        RecoverySolution
+        """
+        if not 0.0 < gamma < 1.0:
+            raise ConfigError(f"gamma must satisfy 0 < gamma < 1; got {gamma}")
+        if method not in ("auto", "bfs", "vi"):
+            raise ConfigError(f"method must be one of auto, bfs, vi; got {method!r}")
+        if method == "bfs" and not self.deterministic:
+            raise ConfigError(
+                f"method 'bfs' needs deterministic abstract data, but abstraction {self.name!r} saw several "
+                "outcomes for some (s_bar, a); use method 'vi' or 'auto'"
+            )
+        use_bfs = method == "bfs" or (method == "auto" and self.deterministic)
+        adjacency = support_graph(self.transitions)
+        distance = shortest_path_lengths(adjacency, self.goal)
+        iterations, residual = 0, 0.0
+        if use_bfs:
+            values = discounted_reach_values(distance, gamma)
+        else:
+            res = value_iteration(self.transitions, gamma=gamma, fixed=self.goal, fixed_values=1.0, tol=tol, max_iter=max_iter)
+            values, iterations, residual = res.values, res.iterations, res.residual
+            values[distance < 0] = 0.0  # exact: no path to S_D
+        actions, _ = greedy_actions(self.transitions, values, gamma, priority=self.action_priority())
+        recoverable = distance > 0
+        dtype = np.int8 if self.model.n_actions < 127 else np.int32
+        policy = np.where(recoverable, actions, REQUEST).astype(dtype)
+        return RecoverySolution(
+            mdp=self,
+            gamma=gamma,
+            values=values,
+            distance=distance,
+            policy_table=policy,
+            method="bfs" if use_bfs else "vi",
+            iterations=iterations,
+            residual=residual,
+        )
+
+    def __repr__(self) -> str:
+        return (
+            f"RecoveryMDP(abstraction={list(self.variables)}, abstract_states={self.n_abstract}, "
+            f"contexts={self.n_context}, deterministic={self.deterministic})"
+        )
+
+
+@dataclass(eq=False)
+class RecoverySolution:
+    """Values, recovery policy and recoverable set over all ground states.
+
+    Arrays are in the ``(s_bar, context)`` layout of the MDP's
+    :class:`~factored_reco.space.AbstractionIndex`; the query methods take
+    ground states as ``(n, k)`` value-index arrays.
+
+    Attributes
+    ----------
+    values : ndarray of float64, shape (n_abstract, n_context)
+        ``V`` of the recovery MDP: 1 on ``S_D``, 0 where ``S_D`` cannot be reached.
+    distance : ndarray of int32
+        Fewest steps to ``S_D`` over transitions of positive probability
+        (0 on ``S_D``, -1 where unreachable); exact.
+    policy_table : ndarray of int8
+        ``pi_O`` on ``S_P``, :data:`REQUEST` elsewhere (including ``S_D``, where
+        RECO follows the imitation policy instead).
+    method : str
+        ``"bfs"`` or ``"vi"``.
+    iterations : int
+        Value-iteration sweeps (0 for BFS).
+    residual : float
+        Last sweep's sup-norm change (0 for BFS).
+    """
+
+    mdp: RecoveryMDP
+    gamma: float
+    values: np.ndarray
+    distance: np.ndarray
+    policy_table: np.ndarray
+    method: str
+    iterations: int = 0
+    residual: float = 0.0
+    _flat_cache: dict = field(default_factory=dict, repr=False)
+
+    def _flat(self, states) -> np.ndarray:
+        states = np.asarray(states, dtype=np.int64)
+        if states.ndim == 1:
+            states = states[None, :]
+        a, c = self.mdp.index.split(states)
+        return a * self.mdp.n_context + c
+
+    def value(self, states) -> np.ndarray:
+        """Recovery values of ground states (``(n, k)`` value indices)."""
+        return self.values.ravel()[self._flat(states)]
+
+    def policy(self, states) -> np.ndarray:
+        """``pi_O`` of ground states; :data:`REQUEST` outside ``S_P``."""
+        return self.policy_table.ravel()[self._flat(states)].astype(np.int64)
+
+    def recoverable(self, states) -> np.ndarray:
+        """Whether ground states are in ``S_P`` (not in ``S_D``, ``S_D`` reachable)."""
+        return self.distance.ravel()[self._flat(states)] > 0
+
+    def steps_to_data(self, states) -> np.ndarray:
+        """Fewest recovery steps to ``S_D`` (0 on ``S_D``, -1 when unreachable)."""
+        return self.distance.ravel()[self._flat(states)].astype(np.int64)
+
+    @property
+    def recoverable_mask(self) -> np.ndarray:
+        """``S_P`` as a boolean ``(n_abstract, n_context)`` matrix."""
+        return self.distance > 0
+
+    @property
+    def n_recoverable(self) -> int:
+        """``|S_P|``."""
+        return int(np.count_nonzero(self.distance > 0))
+
+    @property
+    def n_unrecoverable(self) -> int:
+        """Ground states neither in ``S_D`` nor in ``S_P``."""
+        return int(np.count_nonzero(self.distance < 0))
+
+    def by_ground_id(self, table: str = "values") -> np.ndarray:
+        """A table (``values``, ``distance`` or ``policy_table``) reindexed by flat ground id."""
+        arr = getattr(self, table)
+        out = np.empty(self.mdp.index.space.n, dtype=arr.dtype)
+        out[self.mdp.index.ground_id_matrix().ravel()] = arr.ravel()
+        return out
+
+    def __repr__(self) -> str:
+        return (
+            f"RecoverySolution(abstraction={list(self.mdp.variables)}, method={self.method!r}, "
+            f"recoverable={self.n_recoverable}, unrecoverable={self.n_unrecoverable})"
+        )

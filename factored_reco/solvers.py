@@ -1,0 +1,296 @@
+"""Solvers for sparse MDPs: value iteration, exact reverse BFS, greedy policies.
+
+Every function here works on any MDP given as one scipy.sparse matrix per
+action (``transitions[a][i, j] = P(j | i, a)``; an empty row means the action
+leads to an absorbing zero-value sink). Values may be a vector ``(n,)`` or a
+matrix ``(n, m)``: a matrix solves ``m`` MDPs that share the transitions and
+differ in their rewards or fixed (goal) states, which is how the recovery MDPs
+of all contexts are solved at once.
+
+Examples
+--------
+A chain ``0 -> 1 -> 2`` where state 2 is a goal worth 1:
+
+>>> import numpy as np, scipy.sparse as sp
+>>> P = [sp.csr_matrix(([1.0, 1.0], ([0, 1], [1, 2])), shape=(3, 3))]
+>>> goal = np.array([False, False, True])
+>>> res = value_iteration(P, gamma=0.5, fixed=goal)
+>>> res.values, res.converged
+(array([0.25, 0.5 , 1.  ]), True)
+>>> shortest_path_lengths(P, goal)
+array([2, 1, 0], dtype=int32)
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+__all__ = [
+    "ValueIterationResult",
+    "value_iteration",
+    "shortest_path_lengths",
+    "discounted_reach_values",
+    "greedy_actions",
+    "support_graph",
+]
+
+
+@dataclass(frozen=True)
+class ValueIterationResult:
+    """Outcome of :func:`value_iteration`.
+
+    Attributes
+    ----------
+    values : ndarray
+        Converged values, shape ``(n,)`` or ``(n, m)``.
+    iterations : int
+        Number of sweeps done.
+    residual : float
+        Sup-norm change of the last sweep; the values are within
+        ``residual * gamma / (1 - gamma)`` of the fixed point.
+    converged : bool
+        Whether that bound fell below ``tol`` before ``max_iter``.
+    """
+
+    values: np.ndarray
+    iterations: int
+    residual: float
+    converged: bool
+
+
+def _as_csr_list(transitions) -> list[sp.csr_matrix]:
+    mats = [sp.csr_matrix(P) for P in transitions]
+    if not mats:
+        raise ValueError("transitions must hold one matrix per action; got none")
+    n = mats[0].shape[0]
+    for a, P in enumerate(mats):
+        if P.shape != (n, n):
+            raise ValueError(f"transitions[{a}] has shape {P.shape}; every matrix must be ({n}, {n})")
+    return mats
+
+
+def value_iteration(
+    transitions: Sequence,
+    rewards=None,
+    gamma: float = 0.95,
+    *,
+    fixed=None,
+    fixed_values=1.0,
+    v0=None,
+    tol: float = 1e-9,
+    max_iter: int = 100_000,
+) -> ValueIterationResult:
+    """Synchronous value iteration ``V = max_a R_a + gamma P_a V`` on sparse matrices.
+
+    Parameters
+    ----------
+    transitions : sequence of sparse matrices, each (n, n)
+        One row-(sub)stochastic matrix per action.
+    rewards : array_like, optional
+        Expected immediate reward, broadcastable to ``(n_actions, n)`` or
+        ``(n_actions, n, m)``; default 0.
+    gamma : float
+        Discount, ``0 <= gamma < 1``.
+    fixed : bool array of the values' shape, optional
+        States whose value is held at ``fixed_values`` (goals, terminal states).
+        Its shape ``(n,)`` or ``(n, m)`` decides the shape of the values.
+    fixed_values : float or array
+        Values of the fixed states.
+    v0 : array, optional
+        Starting values (default: 0, with the fixed states set).
+    tol : float
+        Stop when the bound on the distance to the fixed point,
+        ``residual * gamma / (1 - gamma)``, is below ``tol``.
+    max_iter : int
+        Cap on the number of sweeps.
+
+    Returns
+    -------
+    ValueIterationResult
+    """
+    mats = _as_csr_list(transitions)
+    if not 0.0 <= gamma < 1.0:
+        raise ValueError(f"gamma must satisfy 0 <= gamma < 1; got {gamma}")
+    n = mats[0].shape[0]
+    if fixed is not None:
+        fixed = np.asarray(fixed, dtype=bool)
+        shape = fixed.shape
+    elif v0 is not None:
+        shape = np.shape(v0)
+    elif rewards is not None and np.ndim(rewards) == 3:
+        shape = np.shape(rewards)[1:]
+    else:
+        shape = (n,)
+    if shape[0] != n:
+        raise ValueError(f"values must have {n} rows (one per state); got shape {shape}")
+    V = np.zeros(shape) if v0 is None else np.array(v0, dtype=np.float64)
+    if fixed is not None:
+        fv = np.broadcast_to(np.asarray(fixed_values, dtype=np.float64), shape)
+        V[fixed] = fv[fixed]
+    R = None if rewards is None else np.asarray(rewards, dtype=np.float64)
+    if R is not None and R.ndim == 2 and len(shape) == 2:
+        R = R[:, :, None]
+    bound = gamma / (1.0 - gamma) if gamma > 0 else 0.0
+    new = np.empty_like(V)
+    q = np.empty_like(V)
+    residual = np.inf
+    it = 0
+    for it in range(1, max_iter + 1):
+        for a, P in enumerate(mats):
+            q[...] = P @ V
+            q *= gamma
+            if R is not None:
+                q += R[a] if R.shape[0] > 1 else R[0]
+            if a == 0:
+                new[...] = q
+            else:
+                np.maximum(new, q, out=new)
+        if fixed is not None:
+            new[fixed] = fv[fixed]
+        residual = float(np.max(np.abs(new - V))) if V.size else 0.0
+        V, new = new, V
+        if residual * bound <= tol:
+            return ValueIterationResult(V, it, residual, True)
+    return ValueIterationResult(V, it, residual, False)
+
+
+def support_graph(transitions: Sequence) -> sp.csr_matrix:
+    """Boolean adjacency ``A[i, j]``: some action moves ``i`` to ``j`` with positive probability."""
+    mats = _as_csr_list(transitions)
+    A = mats[0].astype(bool)
+    for P in mats[1:]:
+        A = A + P.astype(bool)
+    A.eliminate_zeros()
+    return sp.csr_matrix(A)
+
+
+def shortest_path_lengths(transitions: Sequence, goal, *, max_depth: int | None = None) -> np.ndarray:
+    """Fewest steps from every state to a goal, by multi-source reverse BFS.
+
+    Exact (no floating point): the step count over transitions of positive
+    probability, ``0`` on goals and ``-1`` where no goal can be reached. With a
+    goal matrix ``(n, m)`` each column is searched separately over the same
+    graph, in one vectorized pass. Transitions *out of* goal states are ignored
+    (goals are absorbing for this question).
+
+    Parameters
+    ----------
+    transitions : sequence of sparse matrices, or one sparse adjacency matrix
+    goal : bool array, shape (n,) or (n, m)
+    max_depth : int, optional
+        Stop after this many levels (states further away get -1).
+
+    Returns
+    -------
+    ndarray of int32, the shape of ``goal``
+    """
+    A = transitions if sp.issparse(transitions) else support_graph(transitions)
+    goal = np.asarray(goal, dtype=bool)
+    squeeze = goal.ndim == 1
+    G = goal[:, None] if squeeze else goal
+    n, m = G.shape
+    if A.shape != (n, n):
+        raise ValueError(f"goal has {n} rows but the transitions have shape {A.shape}")
+    R = sp.csr_matrix(A.T)  # R[j] lists the predecessors of j
+    indptr, indices = R.indptr.astype(np.int64), R.indices.astype(np.int64)
+    dist = np.full(n * m, -1, dtype=np.int32)
+    frontier = np.flatnonzero(G.ravel())
+    dist[frontier] = 0
+    depth = 0
+    while len(frontier) and (max_depth is None or depth < max_depth):
+        depth += 1
+        rows, cols = np.divmod(frontier, m)
+        starts = indptr[rows]
+        counts = indptr[rows + 1] - starts
+        total = int(counts.sum())
+        if total == 0:
+            break
+        offs = np.repeat(starts - np.cumsum(counts) + counts, counts) + np.arange(total, dtype=np.int64)
+        cand = indices[offs] * m + np.repeat(cols, counts)
+        cand = cand[dist[cand] < 0]
+        if len(cand) == 0:
+            break
+        cand = np.unique(cand)
+        dist[cand] = depth
+        frontier = cand
+    out = dist.reshape(n, m)
+    return out[:, 0] if squeeze else out
+
+
+def discounted_reach_values(distances, gamma: float) -> np.ndarray:
+    """``gamma ** d`` where ``d >= 0``, else 0: the values of a deterministic recovery MDP.
+
+    Examples
+    --------
+    >>> discounted_reach_values(np.array([0, 2, -1]), 0.5)
+    array([1.  , 0.25, 0.  ])
+    """
+    d = np.asarray(distances)
+    out = np.zeros(d.shape)
+    ok = d >= 0
+    out[ok] = np.power(gamma, d[ok].astype(np.float64))
+    return out
+
+
+def greedy_actions(
+    transitions: Sequence,
+    values,
+    gamma: float,
+    rewards=None,
+    *,
+    priority=None,
+    tie_tol: float = 1e-12,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Greedy actions of a value function, with a per-state preference among ties.
+
+    Parameters
+    ----------
+    transitions : sequence of sparse (n, n) matrices
+    values : array, shape (n,) or (n, m)
+    gamma : float
+    rewards : array_like, optional
+        As in :func:`value_iteration`.
+    priority : int array (n, n_actions), optional
+        ``priority[i]`` lists the actions of state ``i`` from most to least
+        preferred; among actions whose backed-up values are within ``tie_tol``
+        of the best, the most preferred wins. Default: lowest index first.
+    tie_tol : float
+        Values closer than this count as tied.
+
+    Returns
+    -------
+    actions : int array, the shape of ``values``
+    best : float array, the backed-up value of the chosen action
+    """
+    mats = _as_csr_list(transitions)
+    V = np.asarray(values, dtype=np.float64)
+    n_actions = len(mats)
+    n = V.shape[0]
+    if priority is None:
+        rank = np.broadcast_to(np.arange(n_actions), (n, n_actions))
+    else:
+        priority = np.asarray(priority)
+        rank = np.empty_like(priority)
+        np.put_along_axis(rank, priority, np.arange(n_actions)[None, :], axis=1)
+    R = None if rewards is None else np.asarray(rewards, dtype=np.float64)
+    if R is not None and R.ndim == 2 and V.ndim == 2:
+        R = R[:, :, None]
+    extra = (slice(None),) + (None,) * (V.ndim - 1)
+    best = np.full(V.shape, -np.inf)
+    best_rank = np.full(V.shape, n_actions, dtype=np.int64)
+    actions = np.zeros(V.shape, dtype=np.int64)
+    for a, P in enumerate(mats):
+        q = P @ V
+        q *= gamma
+        if R is not None:
+            q += R[a] if R.shape[0] > 1 else R[0]
+        r = rank[:, a][extra]
+        better = (q > best + tie_tol) | ((q >= best - tie_tol) & (r < best_rank))
+        best = np.where(better, q, best)
+        best_rank = np.where(better, r, best_rank)
+        actions = np.where(better, a, actions)
+    return actions, best
