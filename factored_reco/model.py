@@ -40,7 +40,7 @@ __all__ = ["Variable", "FactoredModel", "load_model", "bundled_models", "MODEL_D
 MODEL_DIRS = (Path(__file__).resolve().parent / "models", Path(__file__).resolve().parent.parent / "models")
 
 _TOP_TABLES = ("model", "variables", "actions", "dbn", "abstractions")
-_MODEL_KEYS = ("name", "description", "env", "grid")
+_MODEL_KEYS = ("name", "description", "env", "env_kwargs", "grid")
 _DISCRETE_KEYS = ("size", "values")
 _CONTINUOUS_KEYS = ("low", "high", "weight")
 _DBN_KEYS = ("default", "action", "reward", "terminal")
@@ -110,6 +110,9 @@ class FactoredModel:
     abstractions : dict of str to tuple of str
         Named candidate abstractions, each a tuple of variable names in model order.
     description, env : str
+        ``env`` is the gymnasium id the model describes (optional).
+    env_kwargs : dict
+        Keyword arguments for ``gymnasium.make(env, **env_kwargs)``.
     grid : tuple of str or None
         Two variables ``(row, column)`` drawn as a grid in plots.
     source : str
@@ -127,6 +130,7 @@ class FactoredModel:
     description: str = ""
     env: str = ""
     grid: tuple[str, ...] | None = None
+    env_kwargs: dict = field(default_factory=dict)
     source: str = "<dict>"
     content_hash: str = ""
 
@@ -317,6 +321,8 @@ class FactoredModel:
             model["description"] = self.description
         if self.env:
             model["env"] = self.env
+        if self.env_kwargs:
+            model["env_kwargs"] = dict(self.env_kwargs)
         if self.grid:
             model["grid"] = list(self.grid)
         variables: dict[str, Any] = {}
@@ -619,6 +625,10 @@ def _parse(data: dict, source: str) -> FactoredModel:
             raise _err(source, key, f"{aname}: names variable {dup!r} twice")
         abstractions[aname] = tuple(v for v in var_names if v in vars_)
 
+    env_kwargs = _expect_table(source, "model", meta.get("env_kwargs", {})) if "env_kwargs" in meta else {}
+    for k, v in env_kwargs.items():
+        if isinstance(v, (dict, list)):
+            raise _err(source, "model", f"env_kwargs.{k}: must be a string, number or boolean; got {_type_name(v)}")
     grid = None
     if "grid" in meta:
         g = meta["grid"]
@@ -642,6 +652,7 @@ def _parse(data: dict, source: str) -> FactoredModel:
         description=meta.get("description", ""),
         env=meta.get("env", ""),
         grid=grid,
+        env_kwargs=dict(env_kwargs),
         source=source,
     )
     digest = hashlib.sha256(_dumps_toml(model.to_dict()).encode()).hexdigest()

@@ -1,0 +1,1 @@
+"""Baselines of the paper's experiments: Expert, Nearest Neighbor, Factored Batch RL."""

@@ -1,0 +1,220 @@
+"""The Expert baseline: the optimal policy of a tabular environment, and data collection.
+
+:class:`OptimalExpert` solves the true MDP (gymnasium's ``P`` table, as
+:class:`~factored_reco.envs.tabular.TabularDynamics`) by the project's sparse
+value iteration and acts greedily (ties to the lowest action index).
+:func:`collect` rolls the expert out from random start states, many episodes
+at once, into a :class:`~factored_reco.dataset.Dataset`.
+
+Examples
+--------
+>>> from factored_reco.envs.taxi import taxi_dynamics
+>>> expert = OptimalExpert(taxi_dynamics())
+>>> round(float(expert.values_[taxi_dynamics().initial > 0].mean()), 2)
+7.58
+>>> data = collect("taxi", n_trajectories=5, seed=0)
+>>> data.n_episodes, bool(data.terminated[-1])
+(5, True)
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from factored_reco.dataset import Dataset
+from factored_reco.envs.tabular import TabularDynamics
+from factored_reco.exceptions import ConfigError, ModelFileError
+from factored_reco.model import FactoredModel, load_model
+from factored_reco.policies import BasePolicy, as_rng
+from factored_reco.solvers import greedy_actions, value_iteration
+from factored_reco.space import FactoredSpace
+
+__all__ = ["OptimalExpert", "collect", "dynamics_for", "rollout", "run_collect_command"]
+
+
+class OptimalExpert(BasePolicy):
+    """Greedy policy of the optimal values of a tabular MDP.
+
+    Parameters
+    ----------
+    dynamics : TabularDynamics
+        The true environment.
+    gamma : float
+        Discount used to plan (0.99 makes the shortest successful route optimal
+        in taxi).
+    tol : float
+        Value-iteration tolerance.
+
+    Attributes
+    ----------
+    values_ : ndarray (S,)
+        Optimal values.
+    actions_ : ndarray (S,)
+        Greedy action of every state id.
+    """
+
+    def __init__(self, dynamics: TabularDynamics, gamma: float = 0.99, tol: float = 1e-10):
+        self.dynamics = dynamics
+        self.gamma = gamma
+        P = dynamics.transition_matrices(absorbing_terminal=True)
+        R = dynamics.expected_rewards().T  # (A, S)
+        res = value_iteration(P, R, gamma, tol=tol)
+        self.values_ = res.values
+        self.actions_, _ = greedy_actions(P, res.values, gamma, R, tie_tol=1e-9)
+        self._space = None
+
+    def act_ids(self, ids) -> np.ndarray:
+        """Actions for state ids."""
+        return self.actions_[np.asarray(ids, dtype=np.int64)]
+
+    def bind(self, model: FactoredModel) -> OptimalExpert:
+        """Let ``act_batch`` take the model's factored states; returns self."""
+        self._space = FactoredSpace(load_model(model).sizes)
+        return self
+
+    def act_batch(self, states) -> np.ndarray:
+        if self._space is None:
+            raise ConfigError("call bind(model) before act_batch on factored states, or use act_ids on state ids")
+        s = np.asarray(states)
+        return self.act_ids(self._space.encode(s[None, :] if s.ndim == 1 else s))
+
+
+def dynamics_for(model: FactoredModel | str) -> TabularDynamics:
+    """The true tabular dynamics of the gymnasium environment a model names (``[model] env``)."""
+    import gymnasium as gym
+
+    model = load_model(model)
+    model.require_discrete("collecting expert data")
+    if not model.env:
+        raise ModelFileError(f"{model.source}: [model] env is not set; name the gymnasium id the model describes")
+    try:
+        env = gym.make(model.env, **model.env_kwargs)
+    except Exception as exc:  # gymnasium raises several kinds
+        raise ModelFileError(f"{model.source}: [model] env {model.env!r} cannot be made: {exc}") from None
+    if not hasattr(env.unwrapped, "P"):
+        raise ModelFileError(f"{model.source}: [model] env {model.env!r} has no P table (a tabular toy-text environment is needed)")
+    dyn = TabularDynamics.from_gymnasium(env)
+    if dyn.n_states != model.n_states or dyn.n_actions != model.n_actions:
+        raise ModelFileError(
+            f"{model.source}: env {model.env!r} has {dyn.n_states} states and {dyn.n_actions} actions; "
+            f"the model declares {model.n_states} and {model.n_actions}"
+        )
+    return dyn
+
+
+def rollout(dynamics: TabularDynamics, act_ids, starts, rng: np.random.Generator, max_steps: int = 200):
+    """Roll out a policy over state ids from many start states at once.
+
+    Parameters
+    ----------
+    act_ids : callable
+        Maps an array of state ids to actions.
+    starts : int array (n,)
+    max_steps : int
+        Episode cap (Taxi-v4's time limit is 200).
+
+    Returns
+    -------
+    dict of arrays
+        ``states, actions, next_states, rewards, terminated, episode`` for every
+        step taken, in episode-major order.
+    """
+    starts = np.asarray(starts, dtype=np.int64)
+    n = len(starts)
+    cur = starts.copy()
+    alive = np.ones(n, dtype=bool)
+    log = {k: [] for k in ("s", "a", "s2", "r", "t", "e", "step")}
+    for t in range(max_steps):
+        idx = np.flatnonzero(alive)
+        if len(idx) == 0:
+            break
+        s = cur[idx]
+        a = np.asarray(act_ids(s), dtype=np.int64)
+        s2, r, term = dynamics.step(s, a, rng)
+        for k, v in zip(log, (s, a, s2, r, term, idx, np.full(len(idx), t))):
+            log[k].append(v)
+        cur[idx] = s2
+        alive[idx[term]] = False
+    cat = {k: np.concatenate(v) if v else np.zeros(0, dtype=np.int64) for k, v in log.items()}
+    order = np.lexsort((cat["step"], cat["e"]))
+    return {
+        "states": cat["s"][order],
+        "actions": cat["a"][order],
+        "next_states": cat["s2"][order],
+        "rewards": cat["r"][order].astype(np.float64),
+        "terminated": cat["t"][order].astype(bool),
+        "episode": cat["e"][order],
+    }
+
+
+def collect(
+    model: FactoredModel | str,
+    n_trajectories: int,
+    seed: int | np.random.Generator | None = 0,
+    *,
+    start: str = "reset",
+    expert: OptimalExpert | None = None,
+    max_steps: int = 200,
+    dynamics: TabularDynamics | None = None,
+) -> Dataset:
+    """Collect expert trajectories from random start states.
+
+    Parameters
+    ----------
+    model : FactoredModel or str
+        A tabular model whose ``[model] env`` names a toy-text environment.
+    n_trajectories : int
+        Number of episodes.
+    seed : int, Generator or None
+    start : {"reset", "uniform"}
+        Start states from the environment's reset distribution (Taxi: 300
+        states), or uniformly from all states.
+    expert : OptimalExpert, optional
+        Default: the optimal expert of the environment.
+    max_steps : int
+        Episode cap.
+    dynamics : TabularDynamics, optional
+        Default: read from the environment.
+
+    Returns
+    -------
+    Dataset
+    """
+    model = load_model(model)
+    if start not in ("reset", "uniform"):
+        raise ConfigError(f"start must be 'reset' or 'uniform'; got {start!r}")
+    if n_trajectories < 0:
+        raise ConfigError(f"n_trajectories must be >= 0; got {n_trajectories}")
+    dyn = dynamics if dynamics is not None else dynamics_for(model)
+    expert = expert if expert is not None else OptimalExpert(dyn)
+    rng = as_rng(seed)
+    if start == "reset":
+        starts = dyn.sample_initial(n_trajectories, rng)
+    else:
+        starts = rng.integers(0, dyn.n_states, size=n_trajectories)
+    out = rollout(dyn, expert.act_ids, starts, rng, max_steps)
+    space = FactoredSpace(model.sizes)
+    return Dataset(
+        model,
+        space.decode(out["states"]),
+        out["actions"],
+        space.decode(out["next_states"]),
+        out["rewards"],
+        out["terminated"],
+        out["episode"],
+        source=f"<collect {model.name} n={n_trajectories}>",
+    )
+
+
+def run_collect_command(args) -> int:
+    """``factored-reco collect``: write an expert data set."""
+    model = load_model(args.model)
+    data = collect(model, args.trajectories, args.seed, start=args.start)
+    data.save(args.output)
+    print(f"collected {data.n_episodes} trajectories, {len(data)} transitions, {data.n_visited} distinct states; wrote {args.output}")
+    if getattr(args, "minari", None):
+        from factored_reco.minari_io import to_minari
+
+        to_minari(data, args.minari)
+        print(f"exported Minari data set {args.minari}")
+    return 0

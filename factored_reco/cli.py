@@ -1,0 +1,214 @@
+"""The ``factored-reco`` command line.
+
+Subcommands (``factored-reco COMMAND --help`` for each):
+
+- ``check MODEL --data DATA``: consistency report of the model's abstractions.
+- ``collect MODEL --trajectories N --seed S -o DATA.npz``: expert data set.
+- ``solve MODEL --data DATA --abstraction NAME -o RECOVERY.npz``: recovery solution.
+- ``experiment taxi|taxi-rainy|navigation``: reproduce the paper's experiments.
+- ``demo``: the main job on its defaults (what ``make demo`` runs).
+
+Bad input (model files, data sets, arguments) exits with code 2 and one line
+on stderr, never a traceback. Only the standard library is imported at start,
+so ``--help`` is instant; each command imports what it needs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+__all__ = ["main", "build_parser"]
+
+EXPERIMENTS = ("taxi", "taxi-rainy", "navigation")
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that exits 2 with one line (no usage dump) on bad arguments."""
+
+    def error(self, message: str):  # noqa: D401 - argparse API
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer; got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer; got {v}")
+    return v
+
+
+def _nonneg_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0; got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0; got {v}")
+    return v
+
+
+def _int_list(text: str) -> list[int]:
+    try:
+        vals = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated positive integers such as 1,5,10; got {text!r}") from None
+    if not vals or any(v < 1 for v in vals):
+        raise argparse.ArgumentTypeError(f"expected comma-separated positive integers such as 1,5,10; got {text!r}")
+    return vals
+
+
+def _gamma(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number in (0, 1); got {text!r}") from None
+    if not 0.0 < v < 1.0:
+        raise argparse.ArgumentTypeError(f"expected a number in (0, 1); got {v}")
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``factored-reco``."""
+    p = _Parser(prog="factored-reco", description="RECO: behavior cloning that recovers (ICAPS 2021).")
+    p.add_argument("--version", action="version", version="factored-reco 0.1.0")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+
+    c = sub.add_parser("check", help="consistency report of a model's abstractions on a data set")
+    c.add_argument("model", metavar="MODEL", help="model file or bundled model name")
+    c.add_argument("--data", required=True, metavar="DATA", help="expert data set (.npz or .csv)")
+    c.add_argument("--format", choices=("md", "json"), default="md", help="report format (default: md)")
+    c.add_argument("-o", "--output", metavar="OUT", help="write the report here instead of stdout")
+    c.add_argument("--abstraction", action="append", metavar="NAME", help="check only these (repeatable; default: all declared)")
+    c.add_argument("--suggest", action="store_true", help="also check every suggested abstraction")
+    c.add_argument("--strict", action="store_true", help="exit 1 when a declared abstraction is inconsistent")
+    c.add_argument("--plot", metavar="DIR", help="draw S_D/S_P grids and relevant actions (models with [model] grid)")
+    c.add_argument("--context", metavar="STATE", help="assignment of the non-grid variables for --plot, e.g. passenger=R,destination=G")
+
+    c = sub.add_parser("collect", help="collect an expert data set from the model's environment")
+    c.add_argument("model", metavar="MODEL", help="model file or bundled model name (its [model] env is used)")
+    c.add_argument("--trajectories", type=_positive_int, required=True, metavar="N")
+    c.add_argument("--seed", type=_nonneg_int, default=0, metavar="S")
+    c.add_argument("--start", choices=("reset", "uniform"), default="reset",
+                   help="start states: the environment's reset distribution, or uniform over all states")
+    c.add_argument("-o", "--output", required=True, metavar="DATA", help="output file (.npz or .csv)")
+    c.add_argument("--minari", metavar="DATASET_ID", help="also export as a Minari data set with this id")
+
+    c = sub.add_parser("solve", help="solve the recovery MDP of one abstraction")
+    c.add_argument("model", metavar="MODEL")
+    c.add_argument("--data", required=True, metavar="DATA")
+    c.add_argument("--abstraction", required=True, metavar="NAME", help="declared name, or variables joined by commas")
+    c.add_argument("--gamma", type=_gamma, default=0.95)
+    c.add_argument("--method", choices=("auto", "bfs", "vi"), default="auto")
+    c.add_argument("-o", "--output", required=True, metavar="RECOVERY.npz")
+
+    c = sub.add_parser("experiment", help="reproduce one of the paper's experiments")
+    c.add_argument("name", choices=EXPERIMENTS, metavar="NAME", help=f"one of: {', '.join(EXPERIMENTS)}")
+    c.add_argument("--trials", type=_positive_int, metavar="T", help="trials per data size (default: the experiment's)")
+    c.add_argument("--trajectories", type=_int_list, metavar="N1,N2,...", help="data sizes to sweep")
+    c.add_argument("--episodes", type=_positive_int, metavar="E", help="test episodes per trial")
+    c.add_argument("--seed", type=_nonneg_int, metavar="S", help="master seed")
+    c.add_argument("--out", metavar="DIR", help="output folder (default: results/NAME)")
+    c.add_argument("--n-jobs", type=int, default=1, metavar="J", help="parallel workers (joblib; -1: all cores)")
+    c.add_argument("--backend", choices=("loky", "threading", "dask"), default="loky")
+    c.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler address (with --backend dask)")
+    c.add_argument("--quick", action="store_true", help="a reduced grid that shows the shapes in well under a minute")
+    c.add_argument("--no-progress", action="store_true", help="no progress bar")
+    c.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                   help="override any field of the experiment's config (repeatable)")
+
+    c = sub.add_parser("demo", help="run the main job on its defaults and print where the outputs are")
+    c.add_argument("--out", metavar="DIR", default="results/taxi")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the CLI; returns the exit code."""
+    args = build_parser().parse_args(argv)
+    from factored_reco.exceptions import FactoredRecoError
+
+    try:
+        return int(_COMMANDS[args.command](args) or 0)
+    except FactoredRecoError as exc:
+        print(f"factored-reco {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"factored-reco {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+# ---------------------------------------------------------------- commands
+
+
+def _load(model_arg: str, data_arg: str | None = None):
+    from factored_reco.dataset import Dataset
+    from factored_reco.model import load_model
+
+    model = load_model(model_arg)
+    data = Dataset.load(data_arg, model) if data_arg else None
+    return model, data
+
+
+def _write_or_print(text: str, output: str | None) -> None:
+    if output:
+        from factored_reco._io import atomic_write_text
+
+        atomic_write_text(output, text)
+        print(f"wrote {output}", file=sys.stderr)
+    else:
+        sys.stdout.write(text if text.endswith("\n") else text + "\n")
+
+
+def _cmd_check(args) -> int:
+    from factored_reco.consistency import run_check_command
+
+    return run_check_command(args)
+
+
+def _cmd_collect(args) -> int:
+    from factored_reco.baselines.expert import run_collect_command
+
+    return run_collect_command(args)
+
+
+def _cmd_solve(args) -> int:
+    from factored_reco.persistence import save_solution
+    from factored_reco.recovery import RecoveryMDP
+
+    model, data = _load(args.model, args.data)
+    spec = args.abstraction
+    if spec not in model.abstractions and "," in spec:
+        spec = [s.strip() for s in spec.split(",")]
+    sol = RecoveryMDP.build(model, data, spec).solve(args.gamma, method=args.method)
+    save_solution(sol, args.output)
+    print(
+        f"{sol.mdp.name}: {sol.n_recoverable} recoverable, {sol.n_unrecoverable} unrecoverable, "
+        f"{data.n_visited} in the data ({sol.method}); wrote {args.output}"
+    )
+    return 0
+
+
+def _cmd_experiment(args) -> int:
+    import importlib
+
+    module = importlib.import_module(f"factored_reco.experiments.{args.name.replace('-', '_')}")
+    return module.run_command(args)
+
+
+def _cmd_demo(args) -> int:
+    from factored_reco.experiments.demo import run_demo
+
+    return run_demo(args)
+
+
+_COMMANDS = {
+    "check": _cmd_check,
+    "collect": _cmd_collect,
+    "solve": _cmd_solve,
+    "experiment": _cmd_experiment,
+    "demo": _cmd_demo,
+}

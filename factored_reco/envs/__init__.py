@@ -1,0 +1,1 @@
+"""Environments: gymnasium's Taxi-v4 adapter, continuous navigation, scalable grid taxi."""
