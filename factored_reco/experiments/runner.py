@@ -1,0 +1,246 @@
+"""Run experiment tasks in parallel, resumably, with results independent of scheduling.
+
+An experiment is a list of *tasks* (small dicts such as ``{"n_trajectories":
+10, "trial": 3}``) and a *task function* that turns one task into result rows
+(dicts). :func:`run_tasks` runs them through joblib (``loky`` processes, or
+Dask's joblib backend on a cluster), writes each finished task's rows at once
+and atomically under ``OUT/parts/``, skips tasks already finished when a run
+is restarted with the same ``OUT``, and finally writes ``OUT/results.csv`` in
+task order, so the file is byte-identical whatever ``n_jobs`` or interruptions.
+
+Task functions must derive all randomness from the task itself (see
+:func:`task_seed`), never from the order in which tasks run.
+
+Examples
+--------
+>>> import tempfile
+>>> def square(task):
+...     return [{"x": task["x"], "y": task["x"] ** 2}]
+>>> out = tempfile.mkdtemp()
+>>> rows = run_tasks(square, [{"x": i} for i in range(3)], out_dir=out, progress=False)
+>>> [r["y"] for r in rows]
+[0, 1, 4]
+>>> print(open(f"{out}/results.csv").read().strip())
+x,y
+0,0
+1,1
+2,4
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import json
+import os
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from factored_reco._io import atomic_write_text
+from factored_reco.exceptions import ConfigError
+
+__all__ = ["run_tasks", "task_seed", "task_key", "rows_to_csv", "read_results_csv", "check_run_config"]
+
+CONFIG_FILE = "config.json"
+PARTS_DIR = "parts"
+
+
+def task_key(task: dict) -> str:
+    """A stable file-name-safe key of a task (its sorted items)."""
+    text = json.dumps(task, sort_keys=True, default=str)
+    return hashlib.sha1(text.encode()).hexdigest()[:16]
+
+
+def task_seed(master_seed: int, *parts: int) -> np.random.SeedSequence:
+    """A seed sequence for one task, from the master seed and the task's integers.
+
+    The same ``(master_seed, parts)`` always gives the same stream, whatever
+    order tasks run in.
+
+    Examples
+    --------
+    >>> a = np.random.default_rng(task_seed(0, 10, 3)).integers(1 << 30)
+    >>> b = np.random.default_rng(task_seed(0, 10, 3)).integers(1 << 30)
+    >>> bool(a == b)
+    True
+    """
+    return np.random.SeedSequence(entropy=int(master_seed), spawn_key=tuple(int(p) for p in parts))
+
+
+def _format(v) -> str:
+    if isinstance(v, (bool, np.bool_)):
+        return "1" if v else "0"
+    if isinstance(v, (float, np.floating)):
+        return repr(float(v))
+    return str(v.item() if isinstance(v, np.generic) else v)
+
+
+def rows_to_csv(rows: Sequence[dict], columns: Sequence[str] | None = None) -> str:
+    """Rows as CSV text (floats written with ``repr``, so they read back exactly)."""
+    if columns is None:
+        columns = list(rows[0]) if rows else []
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(columns)
+    for r in rows:
+        w.writerow([_format(r[c]) for c in columns])
+    return buf.getvalue()
+
+
+def read_results_csv(path: str | os.PathLike) -> list[dict]:
+    """Read a results CSV back, converting numeric fields."""
+
+    def conv(v: str):
+        for f in (int, float):
+            try:
+                return f(v)
+            except ValueError:
+                pass
+        return v
+
+    with open(path, newline="") as fh:
+        return [{k: conv(v) for k, v in row.items()} for row in csv.DictReader(fh)]
+
+
+def check_run_config(out_dir: str | os.PathLike, config: dict, *, resume: bool = True) -> None:
+    """Record ``config`` in ``OUT/config.json``; refuse to resume a run with another config.
+
+    Raises
+    ------
+    ConfigError
+        ``OUT`` holds parts of a run with a different configuration.
+    """
+    out = Path(out_dir)
+    path = out / CONFIG_FILE
+    text = json.dumps(config, sort_keys=True, indent=2, default=str) + "\n"
+    if path.exists() and resume:
+        old = path.read_text()
+        if old != text and any((out / PARTS_DIR).glob("*.json")):
+            raise ConfigError(
+                f"{out}: holds a run with a different configuration ({path}); "
+                "use another --out, or delete the folder to start over"
+            )
+    atomic_write_text(path, text)
+
+
+def _run_one(fn: Callable, task: dict, part_path: str) -> list[dict]:
+    rows = fn(task)
+    atomic_write_text(part_path, json.dumps(rows, default=_json_default))
+    return rows
+
+
+def _json_default(v):
+    if isinstance(v, np.generic):
+        return v.item()
+    raise TypeError(f"cannot serialize {type(v).__name__}")
+
+
+def run_tasks(
+    fn: Callable[[dict], list[dict]],
+    tasks: Sequence[dict],
+    *,
+    out_dir: str | os.PathLike | None = None,
+    n_jobs: int = 1,
+    backend: str = "loky",
+    scheduler: str | None = None,
+    progress: bool = True,
+    description: str = "trials",
+    columns: Sequence[str] | None = None,
+) -> list[dict]:
+    """Run ``fn`` on every task; returns all rows in task order.
+
+    Parameters
+    ----------
+    fn : callable
+        ``fn(task) -> list of row dicts``; must be picklable (a module-level function).
+    tasks : sequence of dict
+        JSON-serializable task descriptions; each must be distinct.
+    out_dir : path, optional
+        Where parts and ``results.csv`` go. Without it nothing is written and
+        nothing is resumed.
+    n_jobs : int
+        joblib workers (1: run in this process; -1: all cores).
+    backend : {"loky", "threading", "dask"}
+        joblib backend; ``"dask"`` connects to ``scheduler`` (a
+        ``dask.distributed`` address) or starts a local cluster.
+    progress : bool
+        Show a tqdm bar over tasks.
+    columns : sequence of str, optional
+        Column order of ``results.csv`` (default: the first row's keys).
+    """
+    keys = [task_key(t) for t in tasks]
+    if len(set(keys)) != len(keys):
+        raise ConfigError("run_tasks: two tasks are identical; every task must be distinct")
+    parts: Path | None = None
+    done: dict[str, list[dict]] = {}
+    if out_dir is not None:
+        parts = Path(out_dir) / PARTS_DIR
+        parts.mkdir(parents=True, exist_ok=True)
+        for k in keys:
+            p = parts / f"{k}.json"
+            if p.exists():
+                try:
+                    done[k] = json.loads(p.read_text())
+                except json.JSONDecodeError:
+                    p.unlink()  # a part is written atomically; a bad one is not ours
+    todo = [(k, t) for k, t in zip(keys, tasks) if k not in done]
+
+    bar = None
+    if progress and todo:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=len(tasks), initial=len(tasks) - len(todo), desc=description, unit="task")
+
+    def part_path(k: str) -> str:
+        return str(parts / f"{k}.json") if parts is not None else os.devnull
+
+    if todo:
+        if n_jobs == 1 and backend != "dask":
+            for k, t in todo:
+                done[k] = _run_one(fn, t, part_path(k)) if parts is not None else fn(t)
+                if bar is not None:
+                    bar.update(1)
+        else:
+            import joblib
+
+            client = None
+            if backend == "dask":
+                try:
+                    from dask.distributed import Client
+                except ImportError:
+                    raise ConfigError("backend 'dask' needs dask[distributed]; pip install 'dask[distributed]'") from None
+                client = Client(scheduler) if scheduler else Client(processes=True, n_workers=max(n_jobs, 1), threads_per_worker=1)
+            try:
+                with joblib.parallel_backend(backend) if backend == "dask" else _nullcontext():
+                    par = joblib.Parallel(n_jobs=n_jobs if backend != "dask" else -1,
+                                          backend=None if backend == "dask" else backend,
+                                          return_as="generator_unordered")
+                    jobs = (joblib.delayed(_run_keyed)(fn, k, t, part_path(k)) for k, t in todo)
+                    for k, rows in par(jobs):
+                        done[k] = rows
+                        if bar is not None:
+                            bar.update(1)
+            finally:
+                if client is not None:
+                    client.close()
+    if bar is not None:
+        bar.close()
+    rows = [r for k in keys for r in done[k]]
+    if out_dir is not None:
+        atomic_write_text(Path(out_dir) / "results.csv", rows_to_csv(rows, columns))
+    return rows
+
+
+def _run_keyed(fn, k, task, part_path):
+    return k, (_run_one(fn, task, part_path) if part_path != os.devnull else fn(task))
+
+
+class _nullcontext:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
