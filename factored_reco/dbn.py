@@ -14,8 +14,8 @@ Examples
 (('y', 'x'), ('x',))
 >>> sorted(dbn.parent_closure({"x"}, ["east"]))
 ['x', 'y']
->>> dbn.closed_abstractions(["south", "north", "east", "west"])[:3]
-[('y',), ('y', 'x'), ('y', 'passenger')]
+>>> dbn.closed_abstractions()[:4]    # closed under the parents of every action
+[('y',), ('destination',), ('y', 'x'), ('y', 'destination')]
 """
 
 from __future__ import annotations

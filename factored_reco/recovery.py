@@ -19,21 +19,20 @@ Examples
 --------
 >>> from factored_reco import load_model, Dataset
 >>> model = load_model("taxi")
->>> # one expert step east along row 0 with the passenger at R going to G
->>> data = Dataset(model, states=[[0, 0, 0, 1]], actions=[2], next_states=[[0, 1, 0, 1]])
+>>> # two expert steps, in two contexts (passenger at R, and at Y; destination G)
+>>> data = Dataset(model, states=[[0, 0, 0, 1], [0, 1, 2, 1]], actions=[2, 0],
+...                next_states=[[0, 1, 0, 1], [1, 1, 2, 1]])
 >>> mdp = RecoveryMDP.build(model, data, "xy")
 >>> mdp.deterministic, mdp.n_abstract, mdp.n_context
 (True, 25, 20)
 >>> sol = mdp.solve(gamma=0.95)
->>> # taxi at (0, 0), passenger at Y: the data never saw this state, but it saw
->>> # (y=0, x=0) with "east"... which leads to (0, 1), also not in S_D
->>> sol.value([[0, 0, 2, 1], [0, 0, 0, 1]])
-array([0., 1.])
->>> data2 = Dataset(model, states=[[0, 0, 0, 1], [0, 1, 0, 1]], actions=[2, 2],
-...                 next_states=[[0, 1, 0, 1], [0, 2, 0, 1]])
->>> sol2 = RecoveryMDP.build(model, data2, "xy").solve()
->>> sol2.value([[0, 0, 2, 1]]), sol2.policy([[0, 0, 2, 1]]), sol2.recoverable([[0, 0, 2, 1]])
-(array([0.]), array([-1]), array([False]))
+>>> # (0, 0, Y, G) is not in the data, but "east" was seen from (y=0, x=0): it
+>>> # moves the taxi to (0, 1) and keeps the passenger at Y: a state of S_D
+>>> state = [[0, 0, 2, 1]]
+>>> sol.value(state), sol.policy(state), sol.recoverable(state)
+(array([0.95]), array([2]), array([ True]))
+>>> sol.value([[4, 4, 2, 1]]), sol.recoverable([[4, 4, 2, 1]])   # no way back
+(array([0.]), array([False]))
 """
 
 from __future__ import annotations

@@ -13,8 +13,8 @@ Examples
 >>> import numpy as np
 >>> space = FactoredSpace([5, 5, 5, 4])
 >>> space.encode([[1, 2, 3, 0], [4, 4, 4, 3]])
-array([148, 499])
->>> space.decode(np.array([148]))
+array([152, 499])
+>>> space.decode(np.array([152]))
 array([[1, 2, 3, 0]])
 >>> ab = AbstractionIndex(space, [0, 1])          # keep y and x
 >>> ab.n_abstract, ab.n_context

@@ -10,8 +10,8 @@ Examples
 --------
 >>> from factored_reco.envs.taxi import taxi_dynamics
 >>> expert = OptimalExpert(taxi_dynamics())
->>> round(float(expert.values_[taxi_dynamics().initial > 0].mean()), 2)
-7.58
+>>> round(float(expert.values_[taxi_dynamics().initial > 0].mean()), 2)   # discounted, gamma 0.99
+6.33
 >>> data = collect("taxi", n_trajectories=5, seed=0)
 >>> data.n_episodes, bool(data.terminated[-1])
 (5, True)
