@@ -1,0 +1,45 @@
+"""Shared fixtures: the bundled taxi models and expert data from gymnasium's Taxi-v4."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+
+@pytest.fixture(scope="session")
+def taxi_model():
+    from factored_reco import load_model
+
+    return load_model("taxi")
+
+
+@pytest.fixture(scope="session")
+def rainy_model():
+    from factored_reco import load_model
+
+    return load_model("taxi_rainy")
+
+
+@pytest.fixture(scope="session")
+def taxi_data(taxi_model):
+    """50 expert trajectories of gymnasium's Taxi-v4, seed 0."""
+    from factored_reco.baselines.expert import collect
+
+    return collect(taxi_model, 50, seed=0)
+
+
+@pytest.fixture(scope="session")
+def rainy_data(rainy_model):
+    """80 expert trajectories of Taxi-v4 with is_rainy=True, seed 0."""
+    from factored_reco.baselines.expert import collect
+
+    return collect(rainy_model, 80, seed=0)
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(12345)

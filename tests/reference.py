@@ -1,0 +1,93 @@
+"""Brute-force references for tests: the ground recovery MDP built state by state.
+
+Nothing here is used by the library; it is a deliberately plain re-statement of
+SPEC.md (Definition 1) that enumerates every ground state with Python loops.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections import Counter, defaultdict, deque
+
+import numpy as np
+
+
+def ground_states(sizes):
+    """Every ground state as a tuple, in mixed-radix order (first variable most significant)."""
+    return list(itertools.product(*[range(int(n)) for n in sizes]))
+
+
+def dense_recovery_mdp(sizes, n_actions, keep, states, actions, next_states):
+    """The ground recovery MDP of Definition 1 as dense arrays.
+
+    Returns ``(P, R, goal)`` with ``P`` of shape ``(A, S + 1, S + 1)`` (the last
+    state is the sink ``z``), ``R`` of shape ``(A, S + 1)`` and ``goal`` the
+    boolean ``S_D`` mask over the ``S`` ground states.
+    """
+    all_states = ground_states(sizes)
+    pos = {s: i for i, s in enumerate(all_states)}
+    S = len(all_states)
+    z = S
+    sd = {tuple(map(int, s)) for s in states}
+    keep = list(keep)
+    counts = defaultdict(Counter)
+    for s, a, s2 in zip(states, actions, next_states):
+        sbar = tuple(int(s[i]) for i in keep)
+        sbar2 = tuple(int(s2[i]) for i in keep)
+        counts[(sbar, int(a))][sbar2] += 1
+    P = np.zeros((n_actions, S + 1, S + 1))
+    R = np.zeros((n_actions, S + 1))
+    for s in all_states:
+        i = pos[s]
+        sbar = tuple(s[j] for j in keep)
+        for a in range(n_actions):
+            if s in sd:
+                P[a, i, z] = 1.0
+                R[a, i] = 1.0
+            elif (sbar, a) in counts:
+                c = counts[(sbar, a)]
+                total = sum(c.values())
+                for sbar2, n in c.items():
+                    s2 = list(s)
+                    for j, v in zip(keep, sbar2):
+                        s2[j] = v
+                    P[a, i, pos[tuple(s2)]] += n / total
+            else:
+                P[a, i, z] = 1.0
+    P[:, z, z] = 1.0
+    goal = np.array([s in sd for s in all_states])
+    return P, R, goal
+
+
+def dense_value_iteration(P, R, gamma, tol=1e-14, max_iter=200_000):
+    """Plain dense value iteration to (near) machine precision."""
+    V = np.zeros(P.shape[1])
+    for _ in range(max_iter):
+        Q = R + gamma * np.einsum("aij,j->ai", P, V)
+        new = Q.max(axis=0)
+        if np.max(np.abs(new - V)) < tol:
+            return new
+        V = new
+    return V
+
+
+def bfs_distances(P, goal):
+    """Fewest steps to a goal over positive-probability edges (-1 unreachable); ignores the sink."""
+    A, n1, _ = P.shape
+    S = n1 - 1
+    preds = defaultdict(set)
+    for a in range(A):
+        src, dst = np.nonzero(P[a, :S, :S])
+        for i, j in zip(src.tolist(), dst.tolist()):
+            if not goal[i]:
+                preds[j].add(i)
+    dist = np.full(S, -1)
+    q = deque(np.flatnonzero(goal).tolist())
+    dist[goal] = 0
+    while q:
+        j = q.popleft()
+        for i in preds[j]:
+            if dist[i] < 0:
+                dist[i] = dist[j] + 1
+                q.append(i)
+    return dist
