@@ -55,9 +55,13 @@ def _int_list(text: str) -> list[int]:
     try:
         vals = [int(x) for x in text.split(",") if x.strip()]
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected comma-separated positive integers such as 1,5,10; got {text!r}") from None
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated positive integers such as 1,5,10; got {text!r}"
+        ) from None
     if not vals or any(v < 1 for v in vals):
-        raise argparse.ArgumentTypeError(f"expected comma-separated positive integers such as 1,5,10; got {text!r}")
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated positive integers such as 1,5,10; got {text!r}"
+        )
     return vals
 
 
@@ -73,7 +77,9 @@ def _gamma(text: str) -> float:
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``factored-reco``."""
-    p = _Parser(prog="factored-reco", description="RECO: behavior cloning that recovers (ICAPS 2021).")
+    p = _Parser(
+        prog="factored-reco", description="RECO: behavior cloning that recovers (ICAPS 2021)."
+    )
     p.add_argument("--version", action="version", version="factored-reco 0.1.0")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
@@ -81,47 +87,107 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("check", help="consistency report of a model's abstractions on a data set")
     c.add_argument("model", metavar="MODEL", help="model file or bundled model name")
     c.add_argument("--data", required=True, metavar="DATA", help="expert data set (.npz or .csv)")
-    c.add_argument("--format", choices=("md", "json"), default="md", help="report format (default: md)")
+    c.add_argument(
+        "--format", choices=("md", "json"), default="md", help="report format (default: md)"
+    )
     c.add_argument("-o", "--output", metavar="OUT", help="write the report here instead of stdout")
-    c.add_argument("--abstraction", action="append", metavar="NAME", help="check only these (repeatable; default: all declared)")
+    c.add_argument(
+        "--abstraction",
+        action="append",
+        metavar="NAME",
+        help="check only these (repeatable; default: all declared)",
+    )
     c.add_argument("--suggest", action="store_true", help="also check every suggested abstraction")
-    c.add_argument("--strict", action="store_true", help="exit 1 when a declared abstraction is inconsistent")
-    c.add_argument("--plot", metavar="DIR", help="draw S_D/S_P grids and relevant actions (models with [model] grid)")
-    c.add_argument("--context", metavar="STATE", help="assignment of the non-grid variables for --plot, e.g. passenger=R,destination=G")
+    c.add_argument(
+        "--strict", action="store_true", help="exit 1 when a declared abstraction is inconsistent"
+    )
+    c.add_argument(
+        "--plot",
+        metavar="DIR",
+        help="draw S_D/S_P grids and relevant actions (models with [model] grid)",
+    )
+    c.add_argument(
+        "--context",
+        metavar="STATE",
+        help="assignment of the non-grid variables for --plot, e.g. passenger=R,destination=G",
+    )
 
     c = sub.add_parser("collect", help="collect an expert data set from the model's environment")
-    c.add_argument("model", metavar="MODEL", help="model file or bundled model name (its [model] env is used)")
+    c.add_argument(
+        "model", metavar="MODEL", help="model file or bundled model name (its [model] env is used)"
+    )
     c.add_argument("--trajectories", type=_positive_int, required=True, metavar="N")
     c.add_argument("--seed", type=_nonneg_int, default=0, metavar="S")
-    c.add_argument("--start", choices=("reset", "uniform"), default="reset",
-                   help="start states: the environment's reset distribution, or uniform over all states")
-    c.add_argument("-o", "--output", required=True, metavar="DATA", help="output file (.npz or .csv)")
-    c.add_argument("--minari", metavar="DATASET_ID", help="also export as a Minari data set with this id")
+    c.add_argument(
+        "--start",
+        choices=("reset", "uniform"),
+        default="reset",
+        help="start states: the environment's reset distribution, or uniform over all states",
+    )
+    c.add_argument(
+        "-o", "--output", required=True, metavar="DATA", help="output file (.npz or .csv)"
+    )
+    c.add_argument(
+        "--minari", metavar="DATASET_ID", help="also export as a Minari data set with this id"
+    )
 
     c = sub.add_parser("solve", help="solve the recovery MDP of one abstraction")
     c.add_argument("model", metavar="MODEL")
     c.add_argument("--data", required=True, metavar="DATA")
-    c.add_argument("--abstraction", required=True, metavar="NAME", help="declared name, or variables joined by commas")
+    c.add_argument(
+        "--abstraction",
+        required=True,
+        metavar="NAME",
+        help="declared name, or variables joined by commas",
+    )
     c.add_argument("--gamma", type=_gamma, default=0.95)
     c.add_argument("--method", choices=("auto", "bfs", "vi"), default="auto")
     c.add_argument("-o", "--output", required=True, metavar="RECOVERY.npz")
 
     c = sub.add_parser("experiment", help="reproduce one of the paper's experiments")
-    c.add_argument("name", choices=EXPERIMENTS, metavar="NAME", help=f"one of: {', '.join(EXPERIMENTS)}")
-    c.add_argument("--trials", type=_positive_int, metavar="T", help="trials per data size (default: the experiment's)")
-    c.add_argument("--trajectories", type=_int_list, metavar="N1,N2,...", help="data sizes to sweep")
+    c.add_argument(
+        "name", choices=EXPERIMENTS, metavar="NAME", help=f"one of: {', '.join(EXPERIMENTS)}"
+    )
+    c.add_argument(
+        "--trials",
+        type=_positive_int,
+        metavar="T",
+        help="trials per data size (default: the experiment's)",
+    )
+    c.add_argument(
+        "--trajectories", type=_int_list, metavar="N1,N2,...", help="data sizes to sweep"
+    )
     c.add_argument("--episodes", type=_positive_int, metavar="E", help="test episodes per trial")
     c.add_argument("--seed", type=_nonneg_int, metavar="S", help="master seed")
     c.add_argument("--out", metavar="DIR", help="output folder (default: results/NAME)")
-    c.add_argument("--n-jobs", type=int, default=1, metavar="J", help="parallel workers (joblib; -1: all cores)")
+    c.add_argument(
+        "--n-jobs",
+        type=int,
+        default=1,
+        metavar="J",
+        help="parallel workers (joblib; -1: all cores)",
+    )
     c.add_argument("--backend", choices=("loky", "threading", "dask"), default="loky")
-    c.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler address (with --backend dask)")
-    c.add_argument("--quick", action="store_true", help="a reduced grid that shows the shapes in well under a minute")
+    c.add_argument(
+        "--scheduler", metavar="ADDRESS", help="Dask scheduler address (with --backend dask)"
+    )
+    c.add_argument(
+        "--quick",
+        action="store_true",
+        help="a reduced grid that shows the shapes in well under a minute",
+    )
     c.add_argument("--no-progress", action="store_true", help="no progress bar")
-    c.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
-                   help="override any field of the experiment's config (repeatable)")
+    c.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="override any field of the experiment's config (repeatable)",
+    )
 
-    c = sub.add_parser("demo", help="run the main job on its defaults and print where the outputs are")
+    c = sub.add_parser(
+        "demo", help="run the main job on its defaults and print where the outputs are"
+    )
     c.add_argument("--out", metavar="DIR", default="results/taxi")
     return p
 

@@ -101,7 +101,9 @@ class Dataset:
             )
         self.next_states = self._check_states("next_states", next_states, T)
         self.rewards = None if rewards is None else self._check_float_vector("rewards", rewards, T)
-        self.terminated = None if terminated is None else self._check_bool_vector("terminated", terminated, T)
+        self.terminated = (
+            None if terminated is None else self._check_bool_vector("terminated", terminated, T)
+        )
         if episode is None:
             if self.terminated is not None and T:
                 ends = np.concatenate([[0], np.cumsum(self.terminated[:-1])])
@@ -138,9 +140,13 @@ class Dataset:
                 f"got shape {arr.shape}"
             )
         if T is not None and arr.shape[0] != T:
-            raise self._fail(f"{name} has {arr.shape[0]} rows but states has {T}; every array needs one row per transition")
+            raise self._fail(
+                f"{name} has {arr.shape[0]} rows but states has {T}; every array needs one row per transition"
+            )
         if arr.dtype.kind == "b" or arr.dtype.kind not in "iuf":
-            raise self._fail(f"{name} has dtype {arr.dtype}; expected integers (value indices) or floats (continuous values)")
+            raise self._fail(
+                f"{name} has dtype {arr.dtype}; expected integers (value indices) or floats (continuous values)"
+            )
         if self.model.is_discrete:
             if arr.dtype.kind == "f":
                 raise self._fail(
@@ -160,7 +166,9 @@ class Dataset:
         finite = np.isfinite(arr)
         if not finite.all():
             r, c = map(int, np.argwhere(~finite)[0])
-            raise self._fail(f"{name}[{r}, {c}] ({self.model.variables[c].name}) is {arr[r, c]}; values must be finite")
+            raise self._fail(
+                f"{name}[{r}, {c}] ({self.model.variables[c].name}) is {arr[r, c]}; values must be finite"
+            )
         lows, highs = self.model.lows, self.model.highs
         for c, var in enumerate(self.model.variables):
             col = arr[:, c]
@@ -179,7 +187,9 @@ class Dataset:
     def _check_vector(self, name: str, value, T: int) -> np.ndarray:
         arr = self._as_array(name, value)
         if arr.ndim != 1 or arr.shape[0] != T:
-            raise self._fail(f"{name} must have shape ({T},), one entry per transition; got shape {arr.shape}")
+            raise self._fail(
+                f"{name} must have shape ({T},), one entry per transition; got shape {arr.shape}"
+            )
         return arr
 
     def _check_int_vector(self, name: str, value, T: int) -> np.ndarray:
@@ -250,7 +260,9 @@ class Dataset:
         model = parts[0].model
         for p in parts[1:]:
             if p.model.content_hash != model.content_hash:
-                raise DatasetError(f"{p.source}: belongs to model {p.model.name!r}, not {model.name!r}")
+                raise DatasetError(
+                    f"{p.source}: belongs to model {p.model.name!r}, not {model.name!r}"
+                )
         episodes, offset = [], 0
         for p in parts:
             _, inv = np.unique(p.episode, return_inverse=True)
@@ -341,8 +353,14 @@ class Dataset:
         if path.suffix == ".csv":
             return atomic_write_text(path, self.to_csv())
         if path.suffix != ".npz":
-            raise DatasetError(f"{path}: unknown data set format {path.suffix!r} (allowed: .npz, .csv)")
-        arrays = {k: getattr(self, k) for k in DATASET_KEYS + OPTIONAL_KEYS if getattr(self, k) is not None}
+            raise DatasetError(
+                f"{path}: unknown data set format {path.suffix!r} (allowed: .npz, .csv)"
+            )
+        arrays = {
+            k: getattr(self, k)
+            for k in DATASET_KEYS + OPTIONAL_KEYS
+            if getattr(self, k) is not None
+        }
 
         def write(tmp: str) -> None:
             with open(tmp, "wb") as fh:
@@ -367,7 +385,9 @@ class Dataset:
         if path.suffix == ".csv":
             return cls.from_csv(path.read_text(encoding="utf-8"), model, source=str(path))
         if path.suffix != ".npz":
-            raise DatasetError(f"{path}: unknown data set format {path.suffix!r} (allowed: .npz, .csv)")
+            raise DatasetError(
+                f"{path}: unknown data set format {path.suffix!r} (allowed: .npz, .csv)"
+            )
         try:
             with np.load(path, allow_pickle=False) as npz:
                 keys = list(npz.files)
@@ -378,7 +398,9 @@ class Dataset:
                     )
                 missing = [k for k in DATASET_KEYS if k not in keys]
                 if missing:
-                    raise DatasetError(f"{path}: missing array {missing[0]!r} (required: {', '.join(DATASET_KEYS)})")
+                    raise DatasetError(
+                        f"{path}: missing array {missing[0]!r} (required: {', '.join(DATASET_KEYS)})"
+                    )
                 arrays = {k: npz[k] for k in keys}
         except DatasetError:
             raise
@@ -407,7 +429,11 @@ class Dataset:
         w.writerow(self.csv_header())
         fmt = (lambda v: str(int(v))) if self.model.is_discrete else (lambda v: repr(float(v)))
         for t in range(len(self)):
-            row = [fmt(v) for v in self.states[t]] + [str(int(self.actions[t]))] + [fmt(v) for v in self.next_states[t]]
+            row = (
+                [fmt(v) for v in self.states[t]]
+                + [str(int(self.actions[t]))]
+                + [fmt(v) for v in self.next_states[t]]
+            )
             if self.rewards is not None:
                 row.append(repr(float(self.rewards[t])))
             if self.terminated is not None:
@@ -434,7 +460,9 @@ class Dataset:
                 )
         for h in required:
             if h not in header:
-                raise DatasetError(f"{source}: line 1: missing column {h!r} (required: {', '.join(required)})")
+                raise DatasetError(
+                    f"{source}: line 1: missing column {h!r} (required: {', '.join(required)})"
+                )
         if len(set(header)) != len(header):
             dup = next(h for h in header if header.count(h) > 1)
             raise DatasetError(f"{source}: line 1: column {dup!r} appears twice")
@@ -442,16 +470,25 @@ class Dataset:
         col = {h: i for i, h in enumerate(header)}
         for i, r in enumerate(body):
             if len(r) != len(header):
-                raise DatasetError(f"{source}: line {i + 2}: {len(r)} fields, the header has {len(header)}")
-        table = np.array(body, dtype=str).reshape(len(body), len(header)) if body else np.empty((0, len(header)), dtype=str)
+                raise DatasetError(
+                    f"{source}: line {i + 2}: {len(r)} fields, the header has {len(header)}"
+                )
+        table = (
+            np.array(body, dtype=str).reshape(len(body), len(header))
+            if body
+            else np.empty((0, len(header)), dtype=str)
+        )
 
         actions_by_name = {a: i for i, a in enumerate(model.actions)}
         converters = {
             "int": (int, np.int64, "an integer"),
             "float": (float, np.float64, "a number"),
             "bool": (_parse_bool, bool, "0/1 or true/false"),
-            "action": (lambda v: actions_by_name[v] if v in actions_by_name else int(v), np.int64,
-                       f"an action index or name ({', '.join(model.actions)})"),
+            "action": (
+                lambda v: actions_by_name[v] if v in actions_by_name else int(v),
+                np.int64,
+                f"an action index or name ({', '.join(model.actions)})",
+            ),
         }
 
         def column(h: str, kind: str) -> np.ndarray:
@@ -461,12 +498,22 @@ class Dataset:
                 try:
                     out.append(convert(v))
                 except ValueError:
-                    raise DatasetError(f"{source}: line {i + 2}, column {h}: {v!r} is not {expect}") from None
+                    raise DatasetError(
+                        f"{source}: line {i + 2}, column {h}: {v!r} is not {expect}"
+                    ) from None
             return np.array(out, dtype=dtype)
 
         vkind = "int" if model.is_discrete else "float"
-        states = np.stack([column(n, vkind) for n in names], axis=1) if body else np.empty((0, len(names)))
-        nxt = np.stack([column(f"next_{n}", vkind) for n in names], axis=1) if body else np.empty((0, len(names)))
+        states = (
+            np.stack([column(n, vkind) for n in names], axis=1)
+            if body
+            else np.empty((0, len(names)))
+        )
+        nxt = (
+            np.stack([column(f"next_{n}", vkind) for n in names], axis=1)
+            if body
+            else np.empty((0, len(names)))
+        )
         if model.is_discrete:
             states, nxt = states.astype(np.int64), nxt.astype(np.int64)
         return cls(

@@ -72,7 +72,9 @@ class DBN:
         """Current-slice parents of ``variable'`` under ``action`` (model order)."""
         a = self._action_name(action)
         if variable not in self.default:
-            raise KeyError(f"unknown variable {variable!r} (variables: {', '.join(self.variables)})")
+            raise KeyError(
+                f"unknown variable {variable!r} (variables: {', '.join(self.variables)})"
+            )
         return self.overrides.get(a, {}).get(variable, self.default[variable])
 
     def reward_parents(self) -> tuple[str, ...]:
@@ -83,7 +85,9 @@ class DBN:
         """Parents of the episode-end node (all variables when not declared)."""
         return self.terminal if self.terminal is not None else self.variables
 
-    def parent_closure(self, variables: Iterable[str], actions: Iterable[str | int] | None = None) -> set[str]:
+    def parent_closure(
+        self, variables: Iterable[str], actions: Iterable[str | int] | None = None
+    ) -> set[str]:
         """Smallest superset of ``variables`` closed under parents for ``actions``.
 
         ``actions`` defaults to all actions.
@@ -100,12 +104,16 @@ class DBN:
                         frontier.append(p)
         return closed
 
-    def is_closed(self, variables: Iterable[str], actions: Iterable[str | int] | None = None) -> bool:
+    def is_closed(
+        self, variables: Iterable[str], actions: Iterable[str | int] | None = None
+    ) -> bool:
         """True when no parent of ``variables`` under ``actions`` lies outside them."""
         vs = set(variables)
         return self.parent_closure(vs, actions) == vs
 
-    def closed_abstractions(self, actions: Iterable[str | int] | None = None) -> list[tuple[str, ...]]:
+    def closed_abstractions(
+        self, actions: Iterable[str | int] | None = None
+    ) -> list[tuple[str, ...]]:
         """Every non-empty variable set closed under parents for ``actions``.
 
         Sorted by size, then by model order; each set is in model order. The
@@ -117,7 +125,9 @@ class DBN:
         found: set[tuple[str, ...]] = set()
         # closures of single variables generate the lattice: a closed set is a
         # union of closures of its members, and a union of closed sets is closed
-        atoms = {tuple(sorted(self.parent_closure({v}, acts), key=order.get)) for v in self.variables}
+        atoms = {
+            tuple(sorted(self.parent_closure({v}, acts), key=order.get)) for v in self.variables
+        }
         atoms_list = sorted(atoms, key=lambda t: (len(t), [order[v] for v in t]))
         for r in range(1, len(atoms_list) + 1):
             for combo in itertools.combinations(atoms_list, r):
@@ -125,7 +135,9 @@ class DBN:
                 found.add(tuple(sorted(union, key=order.get)))
         return sorted(found, key=lambda t: (len(t), [order[v] for v in t]))
 
-    def violations(self, variables: Iterable[str], actions: Iterable[str | int]) -> list[tuple[str, str, str]]:
+    def violations(
+        self, variables: Iterable[str], actions: Iterable[str | int]
+    ) -> list[tuple[str, str, str]]:
         """``(action, variable, parent)`` triples with a parent outside ``variables``."""
         vs = set(variables)
         out = []
@@ -165,7 +177,10 @@ class DBN:
                         g.edges[(p, 0), (v, 1)]["actions"].append(a)
                     else:
                         g.add_edge((p, 0), (v, 1), actions=[a])
-        for node, parents in (("reward", self.reward_parents()), ("terminal", self.terminal_parents())):
+        for node, parents in (
+            ("reward", self.reward_parents()),
+            ("terminal", self.terminal_parents()),
+        ):
             g.add_node((node, 1), variable=node, slice=1)
             for p in parents:
                 g.add_edge((p, 0), (node, 1), actions=list(acts))
@@ -199,7 +214,9 @@ class DBN:
             out["terminal"] = list(self.terminal)
         out["default"] = {v: list(ps) for v, ps in self.default.items()}
         if self.overrides:
-            out["action"] = {a: {v: list(ps) for v, ps in t.items()} for a, t in self.overrides.items()}
+            out["action"] = {
+                a: {v: list(ps) for v, ps in t.items()} for a, t in self.overrides.items()
+            }
         return out
 
     def __repr__(self) -> str:

@@ -24,12 +24,12 @@ from __future__ import annotations
 import hashlib
 import math
 import os
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import tomllib
 
 from factored_reco.dbn import DBN
 from factored_reco.exceptions import AbstractionError, ModelFileError
@@ -37,7 +37,10 @@ from factored_reco.exceptions import AbstractionError, ModelFileError
 __all__ = ["Variable", "FactoredModel", "load_model", "bundled_models", "MODEL_DIRS"]
 
 #: Folders searched, in order, for a bundled model given by name.
-MODEL_DIRS = (Path(__file__).resolve().parent / "models", Path(__file__).resolve().parent.parent / "models")
+MODEL_DIRS = (
+    Path(__file__).resolve().parent / "models",
+    Path(__file__).resolve().parent.parent / "models",
+)
 
 _TOP_TABLES = ("model", "variables", "actions", "dbn", "abstractions")
 _MODEL_KEYS = ("name", "description", "env", "env_kwargs", "grid")
@@ -434,9 +437,14 @@ def load_model(path_or_name: str | os.PathLike | FactoredModel) -> FactoredModel
 
 
 def _type_name(value: Any) -> str:
-    return {dict: "table", list: "array", str: "string", bool: "boolean", int: "integer", float: "float"}.get(
-        type(value), type(value).__name__
-    )
+    return {
+        dict: "table",
+        list: "array",
+        str: "string",
+        bool: "boolean",
+        int: "integer",
+        float: "float",
+    }.get(type(value), type(value).__name__)
 
 
 def _err(source: str, key: str, msg: str) -> ModelFileError:
@@ -449,15 +457,29 @@ def _expect_table(source: str, key: str, value: Any) -> dict:
     return value
 
 
-def _expect_name_list(source: str, key: str, value: Any, allowed: tuple[str, ...] | None, what: str, *, allow_empty: bool) -> tuple[str, ...]:
+def _expect_name_list(
+    source: str,
+    key: str,
+    value: Any,
+    allowed: tuple[str, ...] | None,
+    what: str,
+    *,
+    allow_empty: bool,
+) -> tuple[str, ...]:
     if not isinstance(value, list):
-        raise _err(source, key, f"must be an array of {what} names; got {_type_name(value)} {value!r}")
+        raise _err(
+            source, key, f"must be an array of {what} names; got {_type_name(value)} {value!r}"
+        )
     if not value and not allow_empty:
         raise _err(source, key, f"must name at least one {what}; got an empty array")
     seen: list[str] = []
     for item in value:
         if not isinstance(item, str):
-            raise _err(source, key, f"must be an array of {what} names (strings); got {_type_name(item)} {item!r}")
+            raise _err(
+                source,
+                key,
+                f"must be an array of {what} names (strings); got {_type_name(item)} {item!r}",
+            )
         if allowed is not None and item not in allowed:
             raise _err(source, key, f"unknown {what} {item!r} (allowed: {', '.join(allowed)})")
         if item in seen:
@@ -482,53 +504,96 @@ def _parse_variable(source: str, name: str, spec: Any) -> Variable:
     key = "variables"
     _check_identifier(source, key, name, "variable")
     if not isinstance(spec, dict):
-        raise _err(source, key, f"{name}: must be a table such as {{ size = 5 }}, {{ values = [...] }} "
-                   f"or {{ low = 0.0, high = 1.0 }}; got {_type_name(spec)} {spec!r}")
+        raise _err(
+            source,
+            key,
+            f"{name}: must be a table such as {{ size = 5 }}, {{ values = [...] }} "
+            f"or {{ low = 0.0, high = 1.0 }}; got {_type_name(spec)} {spec!r}",
+        )
     keys = set(spec)
     discrete = keys & set(_DISCRETE_KEYS)
     continuous = keys & {"low", "high"}
     unknown = keys - set(_DISCRETE_KEYS) - set(_CONTINUOUS_KEYS)
     if unknown:
         k = sorted(unknown)[0]
-        raise _err(source, key, f"{name}: unknown key {k!r} (allowed: size, values for discrete; low, high, weight for continuous)")
+        raise _err(
+            source,
+            key,
+            f"{name}: unknown key {k!r} (allowed: size, values for discrete; low, high, weight for continuous)",
+        )
     if discrete and continuous:
-        raise _err(source, key, f"{name}: mixes discrete ({', '.join(sorted(discrete))}) and continuous "
-                   f"({', '.join(sorted(continuous))}) keys; give either size/values or low/high")
+        raise _err(
+            source,
+            key,
+            f"{name}: mixes discrete ({', '.join(sorted(discrete))}) and continuous "
+            f"({', '.join(sorted(continuous))}) keys; give either size/values or low/high",
+        )
     if not discrete and not continuous:
-        raise _err(source, key, f"{name}: needs a domain: size = N, values = [...], or low = ..., high = ...")
+        raise _err(
+            source,
+            key,
+            f"{name}: needs a domain: size = N, values = [...], or low = ..., high = ...",
+        )
     if discrete:
         if "size" in spec and "values" in spec:
             raise _err(source, key, f"{name}: give either size or values, not both")
         if "weight" in spec:
             w = spec["weight"]
-            if isinstance(w, bool) or not isinstance(w, (int, float)) or not math.isfinite(w) or w < 0:
+            if (
+                isinstance(w, bool)
+                or not isinstance(w, (int, float))
+                or not math.isfinite(w)
+                or w < 0
+            ):
                 raise _err(source, key, f"{name}: weight must be a finite number >= 0; got {w!r}")
         weight = float(spec.get("weight", 1.0))
         if "size" in spec:
             size = spec["size"]
             if isinstance(size, bool) or not isinstance(size, int):
-                raise _err(source, key, f"{name}: size must be a positive integer; got {_type_name(size)} {size!r}")
+                raise _err(
+                    source,
+                    key,
+                    f"{name}: size must be a positive integer; got {_type_name(size)} {size!r}",
+                )
             if size < 1:
-                raise _err(source, key, f"{name}: size must be a positive integer; got {size} (an empty domain)")
+                raise _err(
+                    source,
+                    key,
+                    f"{name}: size must be a positive integer; got {size} (an empty domain)",
+                )
             return Variable(name, values=tuple(range(size)), weight=weight)
         values = spec["values"]
         if not isinstance(values, list):
-            raise _err(source, key, f"{name}: values must be an array of strings or integers; got {_type_name(values)} {values!r}")
+            raise _err(
+                source,
+                key,
+                f"{name}: values must be an array of strings or integers; got {_type_name(values)} {values!r}",
+            )
         if not values:
             raise _err(source, key, f"{name}: values must not be empty (an empty domain)")
         for v in values:
             if isinstance(v, bool) or not isinstance(v, (str, int)):
-                raise _err(source, key, f"{name}: values must be strings or integers; got {_type_name(v)} {v!r}")
+                raise _err(
+                    source,
+                    key,
+                    f"{name}: values must be strings or integers; got {_type_name(v)} {v!r}",
+                )
         if len(set(values)) != len(values):
             dup = next(v for v in values if values.count(v) > 1)
             raise _err(source, key, f"{name}: values name {dup!r} twice")
         return Variable(name, values=tuple(values), weight=weight)
     for bound in ("low", "high"):
         if bound not in spec:
-            raise _err(source, key, f"{name}: a continuous variable needs both low and high; {bound} is missing")
+            raise _err(
+                source,
+                key,
+                f"{name}: a continuous variable needs both low and high; {bound} is missing",
+            )
         b = spec[bound]
         if isinstance(b, bool) or not isinstance(b, (int, float)) or not math.isfinite(b):
-            raise _err(source, key, f"{name}: {bound} must be a finite number; got {_type_name(b)} {b!r}")
+            raise _err(
+                source, key, f"{name}: {bound} must be a finite number; got {_type_name(b)} {b!r}"
+            )
     low, high = float(spec["low"]), float(spec["high"])
     if not low < high:
         raise _err(source, key, f"{name}: low ({low}) must be < high ({high})")
@@ -540,13 +605,19 @@ def _parse_variable(source: str, name: str, spec: Any) -> Variable:
 
 def _parse(data: dict, source: str) -> FactoredModel:
     if not isinstance(data, dict):
-        raise ModelFileError(f"{source}: the model must be a TOML document (a table); got {_type_name(data)}")
+        raise ModelFileError(
+            f"{source}: the model must be a TOML document (a table); got {_type_name(data)}"
+        )
     for k in data:
         if k not in _TOP_TABLES:
-            raise ModelFileError(f"{source}: unknown table [{k}] (allowed: {', '.join(_TOP_TABLES)})")
+            raise ModelFileError(
+                f"{source}: unknown table [{k}] (allowed: {', '.join(_TOP_TABLES)})"
+            )
     for k in ("variables", "actions", "dbn"):
         if k not in data:
-            raise ModelFileError(f"{source}: missing table [{k}] (required: variables, actions, dbn)")
+            raise ModelFileError(
+                f"{source}: missing table [{k}] (required: variables, actions, dbn)"
+            )
 
     meta = _expect_table(source, "model", data.get("model", {}))
     _check_unknown(source, "model", meta, _MODEL_KEYS)
@@ -554,7 +625,9 @@ def _parse(data: dict, source: str) -> FactoredModel:
     name = meta.get("name", default_name)
     for k in ("name", "description", "env"):
         if k in meta and not isinstance(meta[k], str):
-            raise _err(source, "model", f"{k} must be a string; got {_type_name(meta[k])} {meta[k]!r}")
+            raise _err(
+                source, "model", f"{k} must be a string; got {_type_name(meta[k])} {meta[k]!r}"
+            )
     if not name.strip():
         raise _err(source, "model", "name must be a non-empty string")
 
@@ -568,7 +641,9 @@ def _parse(data: dict, source: str) -> FactoredModel:
     _check_unknown(source, "actions", act_table, ("names",))
     if "names" not in act_table:
         raise _err(source, "actions", 'missing key names (e.g. names = ["left", "right"])')
-    actions = _expect_name_list(source, "actions", act_table["names"], None, "action", allow_empty=False)
+    actions = _expect_name_list(
+        source, "actions", act_table["names"], None, "action", allow_empty=False
+    )
     for a in actions:
         if not a.strip():
             raise _err(source, "actions", "action names must be non-empty strings")
@@ -576,17 +651,27 @@ def _parse(data: dict, source: str) -> FactoredModel:
     dbn_table = _expect_table(source, "dbn", data["dbn"])
     _check_unknown(source, "dbn", dbn_table, _DBN_KEYS)
     if "default" not in dbn_table:
-        raise ModelFileError(f"{source}: missing table [dbn.default] (parents of every variable under all actions)")
+        raise ModelFileError(
+            f"{source}: missing table [dbn.default] (parents of every variable under all actions)"
+        )
     default_t = _expect_table(source, "dbn.default", dbn_table["default"])
     default: dict[str, tuple[str, ...]] = {}
     for var, parents in default_t.items():
         if var not in var_names:
-            raise _err(source, "dbn.default", f"{var!r} is not a variable (variables: {', '.join(var_names)})")
+            raise _err(
+                source,
+                "dbn.default",
+                f"{var!r} is not a variable (variables: {', '.join(var_names)})",
+            )
         default[var] = _parents(source, "dbn.default", var, parents, var_names)
     missing = [v for v in var_names if v not in default]
     if missing:
-        raise _err(source, "dbn.default", f"variable {missing[0]!r} has no parents declared; every variable must "
-                   f"appear in [dbn.default] (missing: {', '.join(missing)})")
+        raise _err(
+            source,
+            "dbn.default",
+            f"variable {missing[0]!r} has no parents declared; every variable must "
+            f"appear in [dbn.default] (missing: {', '.join(missing)})",
+        )
     overrides: dict[str, dict[str, tuple[str, ...]]] = {}
     action_t = _expect_table(source, "dbn.action", dbn_table.get("action", {}))
     for act, table in action_t.items():
@@ -597,7 +682,9 @@ def _parse(data: dict, source: str) -> FactoredModel:
         overrides[act] = {}
         for var, parents in table.items():
             if var not in var_names:
-                raise _err(source, key, f"{var!r} is not a variable (variables: {', '.join(var_names)})")
+                raise _err(
+                    source, key, f"{var!r} is not a variable (variables: {', '.join(var_names)})"
+                )
             overrides[act][var] = _parents(source, key, var, parents, var_names)
     reward = terminal = None
     if "reward" in dbn_table:
@@ -612,31 +699,57 @@ def _parse(data: dict, source: str) -> FactoredModel:
         key = "abstractions"
         _check_identifier(source, key, aname, "abstraction")
         if not isinstance(vars_, list):
-            raise _err(source, key, f"{aname}: must be an array of variable names; got {_type_name(vars_)} {vars_!r}")
+            raise _err(
+                source,
+                key,
+                f"{aname}: must be an array of variable names; got {_type_name(vars_)} {vars_!r}",
+            )
         if not vars_:
             raise _err(source, key, f"{aname}: must name at least one variable; got an empty array")
         for v in vars_:
             if not isinstance(v, str):
-                raise _err(source, key, f"{aname}: must be an array of variable names (strings); got {_type_name(v)} {v!r}")
+                raise _err(
+                    source,
+                    key,
+                    f"{aname}: must be an array of variable names (strings); got {_type_name(v)} {v!r}",
+                )
             if v not in var_names:
-                raise _err(source, key, f"{aname}: {v!r} is not a variable (variables: {', '.join(var_names)})")
+                raise _err(
+                    source,
+                    key,
+                    f"{aname}: {v!r} is not a variable (variables: {', '.join(var_names)})",
+                )
         if len(set(vars_)) != len(vars_):
             dup = next(v for v in vars_ if vars_.count(v) > 1)
             raise _err(source, key, f"{aname}: names variable {dup!r} twice")
         abstractions[aname] = tuple(v for v in var_names if v in vars_)
 
-    env_kwargs = _expect_table(source, "model", meta.get("env_kwargs", {})) if "env_kwargs" in meta else {}
+    env_kwargs = (
+        _expect_table(source, "model", meta.get("env_kwargs", {})) if "env_kwargs" in meta else {}
+    )
     for k, v in env_kwargs.items():
         if isinstance(v, (dict, list)):
-            raise _err(source, "model", f"env_kwargs.{k}: must be a string, number or boolean; got {_type_name(v)}")
+            raise _err(
+                source,
+                "model",
+                f"env_kwargs.{k}: must be a string, number or boolean; got {_type_name(v)}",
+            )
     grid = None
     if "grid" in meta:
         g = meta["grid"]
         if not isinstance(g, list) or len(g) != 2 or not all(isinstance(x, str) for x in g):
-            raise _err(source, "model", f"grid must be an array of two variable names [row, column]; got {g!r}")
+            raise _err(
+                source,
+                "model",
+                f"grid must be an array of two variable names [row, column]; got {g!r}",
+            )
         for gv in g:
             if gv not in var_names:
-                raise _err(source, "model", f"grid: {gv!r} is not a variable (variables: {', '.join(var_names)})")
+                raise _err(
+                    source,
+                    "model",
+                    f"grid: {gv!r} is not a variable (variables: {', '.join(var_names)})",
+                )
             if not variables[var_names.index(gv)].is_discrete:
                 raise _err(source, "model", f"grid: {gv!r} must be a discrete variable")
         if g[0] == g[1]:
@@ -660,15 +773,29 @@ def _parse(data: dict, source: str) -> FactoredModel:
     return model
 
 
-def _parents(source: str, key: str, var: str, parents: Any, var_names: tuple[str, ...]) -> tuple[str, ...]:
+def _parents(
+    source: str, key: str, var: str, parents: Any, var_names: tuple[str, ...]
+) -> tuple[str, ...]:
     if not isinstance(parents, list):
-        raise _err(source, key, f"{var}: parents must be an array of variable names; got {_type_name(parents)} {parents!r}")
+        raise _err(
+            source,
+            key,
+            f"{var}: parents must be an array of variable names; got {_type_name(parents)} {parents!r}",
+        )
     out: list[str] = []
     for p in parents:
         if not isinstance(p, str):
-            raise _err(source, key, f"{var}: parents must be variable names (strings); got {_type_name(p)} {p!r}")
+            raise _err(
+                source,
+                key,
+                f"{var}: parents must be variable names (strings); got {_type_name(p)} {p!r}",
+            )
         if p not in var_names:
-            raise _err(source, key, f"{var}: parent {p!r} is not a variable (variables: {', '.join(var_names)})")
+            raise _err(
+                source,
+                key,
+                f"{var}: parent {p!r} is not a variable (variables: {', '.join(var_names)})",
+            )
         if p in out:
             raise _err(source, key, f"{var}: parent {p!r} is listed twice")
         out.append(p)

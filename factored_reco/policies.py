@@ -75,7 +75,9 @@ class BasePolicy:
 
     def _check_fitted(self, attr: str) -> None:
         if not hasattr(self, attr):
-            raise NotFittedError(f"this {type(self).__name__} is not fitted yet; call fit(data) first")
+            raise NotFittedError(
+                f"this {type(self).__name__} is not fitted yet; call fit(data) first"
+            )
 
 
 def _as_states(states) -> np.ndarray:
@@ -120,7 +122,9 @@ class ImitationPolicy(BasePolicy):
         self.space_ = data.space
         counts = data.action_counts
         self.cumulative_ = np.cumsum(counts, axis=1)
-        self.greedy_actions_ = np.argmax(counts, axis=1) if len(counts) else np.zeros(0, dtype=np.int64)
+        self.greedy_actions_ = (
+            np.argmax(counts, axis=1) if len(counts) else np.zeros(0, dtype=np.int64)
+        )
         self.rng_ = as_rng(self.seed)
         return self
 
@@ -225,7 +229,10 @@ class RecoAgent(BasePolicy):
 
     def fit(self, data: Dataset) -> RecoAgent:
         """Fit the imitation policy and solve one recovery MDP per abstraction."""
-        solutions = [RecoveryMDP.build(self.model, data, a).solve(self.gamma, method=self.method) for a in self.abstractions]
+        solutions = [
+            RecoveryMDP.build(self.model, data, a).solve(self.gamma, method=self.method)
+            for a in self.abstractions
+        ]
         # coarsest first; Python's sort is stable, so ties keep the given order
         order = sorted(range(len(solutions)), key=lambda i: -solutions[i].mdp.n_abstract)
         self.solutions_: list[RecoverySolution] = [solutions[i] for i in order]
@@ -334,7 +341,9 @@ class Supervisor:
         """The expert's actions for requested states; counts one call per state."""
         states = _as_states(states)
         n = len(states)
-        episodes = np.zeros(n, dtype=np.int64) if episodes is None else np.broadcast_to(episodes, (n,))
+        episodes = (
+            np.zeros(n, dtype=np.int64) if episodes is None else np.broadcast_to(episodes, (n,))
+        )
         steps = np.full(n, -1, dtype=np.int64) if steps is None else np.broadcast_to(steps, (n,))
         self.calls += n
         for e, t in zip(episodes.tolist(), steps.tolist()):

@@ -83,7 +83,14 @@ class RecoveryMDP:
         abstract state (used to break ties between recovery actions).
     """
 
-    def __init__(self, model: FactoredModel, abstract: AbstractData, goal: np.ndarray, transitions, deterministic: bool):
+    def __init__(
+        self,
+        model: FactoredModel,
+        abstract: AbstractData,
+        goal: np.ndarray,
+        transitions,
+        deterministic: bool,
+    ):
         self.model = model
         self.abstract = abstract
         self.variables = abstract.variables
@@ -161,7 +168,14 @@ class RecoveryMDP:
         """Per abstract state, actions from most to least taken by the expert (ties: lowest index)."""
         return np.argsort(-self.expert_counts, axis=1, kind="stable")
 
-    def solve(self, gamma: float = 0.95, *, method: str = "auto", tol: float = 1e-12, max_iter: int = 100_000) -> RecoverySolution:
+    def solve(
+        self,
+        gamma: float = 0.95,
+        *,
+        method: str = "auto",
+        tol: float = 1e-12,
+        max_iter: int = 100_000,
+    ) -> RecoverySolution:
         """Solve the recovery MDP for every ground state.
 
         Parameters
@@ -198,10 +212,19 @@ class RecoveryMDP:
         if use_bfs:
             values = discounted_reach_values(distance, gamma)
         else:
-            res = value_iteration(self.transitions, gamma=gamma, fixed=self.goal, fixed_values=1.0, tol=tol, max_iter=max_iter)
+            res = value_iteration(
+                self.transitions,
+                gamma=gamma,
+                fixed=self.goal,
+                fixed_values=1.0,
+                tol=tol,
+                max_iter=max_iter,
+            )
             values, iterations, residual = res.values, res.iterations, res.residual
             values[distance < 0] = 0.0  # exact: no path to S_D
-        actions, _ = greedy_actions(self.transitions, values, gamma, priority=self.action_priority())
+        actions, _ = greedy_actions(
+            self.transitions, values, gamma, priority=self.action_priority()
+        )
         recoverable = distance > 0
         dtype = np.int8 if self.model.n_actions < 127 else np.int32
         policy = np.where(recoverable, actions, REQUEST).astype(dtype)

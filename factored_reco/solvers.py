@@ -69,7 +69,9 @@ def _as_csr_list(transitions) -> list[sp.csr_matrix]:
     n = mats[0].shape[0]
     for a, P in enumerate(mats):
         if P.shape != (n, n):
-            raise ValueError(f"transitions[{a}] has shape {P.shape}; every matrix must be ({n}, {n})")
+            raise ValueError(
+                f"transitions[{a}] has shape {P.shape}; every matrix must be ({n}, {n})"
+            )
     return mats
 
 
@@ -168,7 +170,9 @@ def support_graph(transitions: Sequence) -> sp.csr_matrix:
     return sp.csr_matrix(A)
 
 
-def shortest_path_lengths(transitions: Sequence, goal, *, max_depth: int | None = None) -> np.ndarray:
+def shortest_path_lengths(
+    transitions: Sequence, goal, *, max_depth: int | None = None
+) -> np.ndarray:
     """Fewest steps from every state to a goal, by multi-source reverse BFS.
 
     Exact (no floating point): the step count over transitions of positive
@@ -209,7 +213,9 @@ def shortest_path_lengths(transitions: Sequence, goal, *, max_depth: int | None 
         total = int(counts.sum())
         if total == 0:
             break
-        offs = np.repeat(starts - np.cumsum(counts) + counts, counts) + np.arange(total, dtype=np.int64)
+        offs = np.repeat(starts - np.cumsum(counts) + counts, counts) + np.arange(
+            total, dtype=np.int64
+        )
         cand = indices[offs] * m + np.repeat(cols, counts)
         cand = cand[dist[cand] < 0]
         if len(cand) == 0:

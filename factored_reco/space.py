@@ -112,9 +112,13 @@ class AbstractionIndex:
         self.keep = np.array(sorted(set(int(i) for i in keep)), dtype=np.int64)
         if len(self.keep) == 0 or self.keep[0] < 0 or self.keep[-1] >= space.k:
             raise ValueError(f"keep must name variables 0..{space.k - 1}; got {list(keep)}")
-        self.rest = np.array([i for i in range(space.k) if i not in set(self.keep.tolist())], dtype=np.int64)
+        self.rest = np.array(
+            [i for i in range(space.k) if i not in set(self.keep.tolist())], dtype=np.int64
+        )
         self.abstract_space = FactoredSpace(space.sizes[self.keep])
-        self.context_space = FactoredSpace(space.sizes[self.rest]) if len(self.rest) else FactoredSpace([1])
+        self.context_space = (
+            FactoredSpace(space.sizes[self.rest]) if len(self.rest) else FactoredSpace([1])
+        )
         # ground id = abstract part + context part, each a dot product with the
         # ground multipliers restricted to its variables
         self._abs_ground_mult = space.multipliers[self.keep]
@@ -152,9 +156,13 @@ class AbstractionIndex:
         a = np.zeros(ground_ids.shape, dtype=np.int64)
         c = np.zeros(ground_ids.shape, dtype=np.int64)
         for j, i in enumerate(self.keep):
-            a += ((ground_ids // self.space.multipliers[i]) % self.space.sizes[i]) * self.abstract_space.multipliers[j]
+            a += (
+                (ground_ids // self.space.multipliers[i]) % self.space.sizes[i]
+            ) * self.abstract_space.multipliers[j]
         for j, i in enumerate(self.rest):
-            c += ((ground_ids // self.space.multipliers[i]) % self.space.sizes[i]) * self.context_space.multipliers[j]
+            c += (
+                (ground_ids // self.space.multipliers[i]) % self.space.sizes[i]
+            ) * self.context_space.multipliers[j]
         return a, c
 
     def ground_ids(self, abstract_ids, context_ids) -> np.ndarray:

@@ -37,7 +37,13 @@ def test_episodes(taxi_data):
 
 
 def test_episodes_from_terminated_flags(taxi_model):
-    d = Dataset(taxi_model, [[0, 0, 0, 1]] * 3, [0, 0, 0], [[1, 0, 0, 1]] * 3, terminated=[True, False, True])
+    d = Dataset(
+        taxi_model,
+        [[0, 0, 0, 1]] * 3,
+        [0, 0, 0],
+        [[1, 0, 0, 1]] * 3,
+        terminated=[True, False, True],
+    )
     assert d.episode.tolist() == [0, 1, 1]
 
 
@@ -46,7 +52,10 @@ def test_episodes_from_terminated_flags(taxi_model):
     [
         ({"states": [[0, 0, 0]]}, r"states must have shape \(T, 4\)"),
         ({"actions": [6]}, r"actions\[0\] = 6 is not an action index \(0..5"),
-        ({"next_states": [[0, 5, 0, 0]]}, r"next_states\[0, 1\] \(x\) = 5 is outside the domain 0..4"),
+        (
+            {"next_states": [[0, 5, 0, 0]]},
+            r"next_states\[0, 1\] \(x\) = 5 is outside the domain 0..4",
+        ),
         ({"states": [[0.0, 0, 0, 0]]}, "give value indices as integers"),
         ({"rewards": [np.nan]}, r"rewards\[0\] is nan"),
         ({"actions": [0, 1]}, r"actions must have shape \(1,\)"),

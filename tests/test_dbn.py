@@ -34,7 +34,10 @@ def test_violations_name_action_variable_parent(taxi_model):
 
 def test_networkx_graph(taxi_model):
     g = taxi_model.dbn.graph()
-    assert g.has_edge(("y", 0), ("x", 1)) and g.edges[("y", 0), ("x", 1)]["actions"] == ["east", "west"]
+    assert g.has_edge(("y", 0), ("x", 1)) and g.edges[("y", 0), ("x", 1)]["actions"] == [
+        "east",
+        "west",
+    ]
     assert not taxi_model.dbn.graph("north").has_edge(("y", 0), ("x", 1))
     assert g.in_degree(("reward", 1)) == 4
 

@@ -18,5 +18,7 @@ def test_quickstart_runs_and_prints_what_it_shows():
     text = (DOCS / "quickstart.md").read_text()
     code = python_blocks(DOCS / "quickstart.md")[0]
     shown = re.search(r"which prints\n\n```text\n(.*?)```", text, flags=re.S).group(1)
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True).stdout
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True
+    ).stdout
     assert out == shown

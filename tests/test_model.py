@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-import tomllib
-
 import pytest
+import tomllib
 
 from factored_reco import FactoredModel, ModelFileError, bundled_models, load_model
 from factored_reco.exceptions import AbstractionError
@@ -32,7 +31,11 @@ def test_taxi_model_describes_gymnasium_taxi(taxi_model):
     assert taxi_model.variable_names == ("y", "x", "passenger", "destination")
     assert taxi_model.actions == ("south", "north", "east", "west", "pickup", "dropoff")
     assert taxi_model.n_states == 500 and taxi_model.env == "Taxi-v4"
-    assert taxi_model.abstractions == {"y": ("y",), "xy": ("y", "x"), "xyp": ("y", "x", "passenger")}
+    assert taxi_model.abstractions == {
+        "y": ("y",),
+        "xy": ("y", "x"),
+        "xyp": ("y", "x", "passenger"),
+    }
     assert taxi_model.grid == ("y", "x")
 
 
@@ -42,7 +45,9 @@ def test_abstraction_resolution(taxi_model):
     assert taxi_model.abstract_size("xyp") == 125
     assert taxi_model.abstraction_name(("y", "x")) == "xy"
     assert taxi_model.abstraction_name(("y", "destination")) == "y+destination"
-    with pytest.raises(AbstractionError, match=r"unknown variable 'z' \(variables: y, x, passenger, destination\)"):
+    with pytest.raises(
+        AbstractionError, match=r"unknown variable 'z' \(variables: y, x, passenger, destination\)"
+    ):
         taxi_model.abstraction(["y", "z"])
     with pytest.raises(AbstractionError, match="names a variable twice"):
         taxi_model.abstraction(["y", "y"])
@@ -61,14 +66,17 @@ def test_continuous_variables():
     assert not m.is_discrete and m.weights.tolist() == [2.0, 1.0]
     assert m.lows.tolist() == [0.0, 0.0] and m.highs.tolist() == [10.0, 1.0]
     with pytest.raises(ModelFileError, match="needs a tabular model"):
-        m.n_states
+        _ = m.n_states
 
 
 def test_error_names_file_key_and_allowed_values(tmp_path):
-    text = (tmp_path / "m.toml")
+    text = tmp_path / "m.toml"
     text.write_text(
         '[variables]\ny = { size = 5 }\nx = { size = 5 }\n[actions]\nnames = ["a"]\n'
         '[dbn.default]\ny = ["y"]\nx = ["z"]\n'
     )
-    with pytest.raises(ModelFileError, match=r"m.toml: \[dbn.default\] x: parent 'z' is not a variable \(variables: y, x\)"):
+    with pytest.raises(
+        ModelFileError,
+        match=r"m.toml: \[dbn.default\] x: parent 'z' is not a variable \(variables: y, x\)",
+    ):
         load_model(text)

@@ -13,8 +13,8 @@ from factored_reco import (
     ImitationPolicy,
     RecoAgent,
     RecoveryMDP,
-    Supervisor,
     SupervisedPolicy,
+    Supervisor,
 )
 from factored_reco.exceptions import ConfigError, NotFittedError
 
@@ -26,7 +26,10 @@ def line_model():
         {
             "variables": {"p": {"size": 4}, "f": {"size": 2}, "m": {"size": 3}},
             "actions": {"names": ["left", "right", "toggle"]},
-            "dbn": {"default": {"p": ["p"], "f": ["f"], "m": ["m"]}, "action": {"toggle": {"f": ["p", "f"]}}},
+            "dbn": {
+                "default": {"p": ["p"], "f": ["f"], "m": ["m"]},
+                "action": {"toggle": {"f": ["p", "f"]}},
+            },
             "abstractions": {"p": ["p"], "pf": ["p", "f"]},
         }
     )
@@ -50,7 +53,9 @@ def test_dynamic_reco_follows_algorithm_1(line_model):
     np.testing.assert_array_equal(actions, [1, REQUEST])
     assert agent.explain([0, 0, 1]).startswith("request")
     # with (1, 1, 0) -right-> (2, 1, 0) added, pf recovers (1, 1, 2) too, and wins as the coarser
-    agent = DynamicReco(line_model, Dataset(line_model, s + [[1, 1, 0]], a + [1], s2 + [[2, 1, 0]]), greedy=True)
+    agent = DynamicReco(
+        line_model, Dataset(line_model, s + [[1, 1, 0]], a + [1], s2 + [[2, 1, 0]]), greedy=True
+    )
     state = np.array([[1, 1, 2]])
     assert all(sol.recoverable(state)[0] for sol in agent.solutions_)
     assert agent.decide_batch(state)[1][0] == 1
@@ -79,12 +84,18 @@ def test_single_abstraction_reco_is_definition_3(taxi_model, taxi_data):
     agent = RecoAgent(taxi_model, taxi_data, abstractions="xy", greedy=True)
     sol = RecoveryMDP.build(taxi_model, taxi_data, "xy").solve(0.95)
     states = taxi_data.space.all_states()
-    expected = np.where(taxi_data.contains(states), ImitationPolicy(greedy=True).fit(taxi_data).act_batch(states), sol.policy(states))
+    expected = np.where(
+        taxi_data.contains(states),
+        ImitationPolicy(greedy=True).fit(taxi_data).act_batch(states),
+        sol.policy(states),
+    )
     np.testing.assert_array_equal(agent.act_batch(states), expected)
 
 
 def test_imitation_samples_in_proportion_to_counts(taxi_model):
-    data = Dataset(taxi_model, [[0, 0, 0, 1]] * 4, [2, 2, 2, 0], [[0, 1, 0, 1]] * 3 + [[1, 0, 0, 1]])
+    data = Dataset(
+        taxi_model, [[0, 0, 0, 1]] * 4, [2, 2, 2, 0], [[0, 1, 0, 1]] * 3 + [[1, 0, 0, 1]]
+    )
     acts = ImitationPolicy(seed=1).fit(data).act_batch(np.repeat([[0, 0, 0, 1]], 20000, axis=0))
     assert np.mean(acts == 2) == pytest.approx(0.75, abs=0.02)
     assert set(np.unique(acts)) == {0, 2}
@@ -126,6 +137,12 @@ def test_errors(taxi_model, taxi_data):
         RecoAgent(taxi_model).act([0, 0, 0, 0])
     with pytest.raises(ConfigError, match="at least one abstraction"):
         RecoAgent(taxi_model, abstractions=[])
-    bare = FactoredModel.from_dict({"variables": {"a": {"size": 2}}, "actions": {"names": ["x"]}, "dbn": {"default": {"a": ["a"]}}})
+    bare = FactoredModel.from_dict(
+        {
+            "variables": {"a": {"size": 2}},
+            "actions": {"names": ["x"]},
+            "dbn": {"default": {"a": ["a"]}},
+        }
+    )
     with pytest.raises(ConfigError, match="declares no abstractions; pass abstractions"):
         RecoAgent(bare)

@@ -50,7 +50,9 @@ def random_domain(seed: int, stochastic: bool):
 
 
 def brute_force(model, data, keep, gamma):
-    P, R, goal = dense_recovery_mdp(model.sizes, model.n_actions, keep, data.states, data.actions, data.next_states)
+    P, R, goal = dense_recovery_mdp(
+        model.sizes, model.n_actions, keep, data.states, data.actions, data.next_states
+    )
     V = dense_value_iteration(P, R, gamma)[:-1]
     return P, V, goal
 
@@ -58,7 +60,13 @@ def brute_force(model, data, keep, gamma):
 def ground_order(sol, model):
     """Values/distances/policy indexed by ground id (itertools order = mixed radix)."""
     states = np.array(ground_states(model.sizes))
-    return states, sol.value(states), sol.steps_to_data(states), sol.policy(states), sol.recoverable(states)
+    return (
+        states,
+        sol.value(states),
+        sol.steps_to_data(states),
+        sol.policy(states),
+        sol.recoverable(states),
+    )
 
 
 @pytest.mark.parametrize("stochastic", [False, True], ids=["deterministic", "stochastic"])
@@ -87,7 +95,9 @@ def test_deterministic_values_are_gamma_to_the_distance(seed):
     model, names, keep, data = random_domain(seed, stochastic=False)
     sol = RecoveryMDP.build(model, data, names).solve(0.95)
     assert sol.method == "bfs"
-    P, R, goal = dense_recovery_mdp(model.sizes, model.n_actions, keep, data.states, data.actions, data.next_states)
+    P, R, goal = dense_recovery_mdp(
+        model.sizes, model.n_actions, keep, data.states, data.actions, data.next_states
+    )
     d = bfs_distances(P, goal)
     states = np.array(ground_states(model.sizes))
     expected = np.where(d >= 0, 0.95 ** np.maximum(d, 0), 0.0)
@@ -163,7 +173,7 @@ def recovery_reaches_data_in_gymnasium(model, data, abstraction, is_rainy):
             while not in_sd[s]:
                 a = int(policy[s])
                 assert a != REQUEST, f"left S_P at {model.format_state(space.decode(s))}"
-                (p, s, _r, _t), = env.P[s][a]
+                ((p, s, _r, _t),) = env.P[s][a]
                 steps += 1
                 assert steps <= sol.steps_to_data(states[s0])[0]
         return
@@ -200,7 +210,9 @@ def test_policy_ties_prefer_the_expert_action(taxi_model):
     # context (passenger R, destination G): (0,1) and (1,0) are data states
     assert sol.policy([[1, 1, 0, 1]])[0] == taxi_model.action_index("west")
     # with counts tied, the lowest action index wins (north=1 < west=3)
-    data2 = Dataset(taxi_model, s[:2] + s[2:3] + s[4:], a[:2] + a[2:3] + a[4:], s2[:2] + s2[2:3] + s2[4:])
+    data2 = Dataset(
+        taxi_model, s[:2] + s[2:3] + s[4:], a[:2] + a[2:3] + a[4:], s2[:2] + s2[2:3] + s2[4:]
+    )
     sol2 = RecoveryMDP.build(taxi_model, data2, "xy").solve()
     assert sol2.policy([[1, 1, 0, 1]])[0] == taxi_model.action_index("north")
 
@@ -214,7 +226,12 @@ def test_solution_tables_by_ground_id(taxi_model, taxi_data):
 
 def test_relevant_actions_of_xy_are_the_moves(taxi_model, taxi_data):
     mdp = RecoveryMDP.build(taxi_model, taxi_data, "xy")
-    assert [taxi_model.actions[a] for a in mdp.relevant_actions()] == ["south", "north", "east", "west"]
+    assert [taxi_model.actions[a] for a in mdp.relevant_actions()] == [
+        "south",
+        "north",
+        "east",
+        "west",
+    ]
 
 
 def test_bad_arguments(taxi_model, taxi_data, rainy_data):

@@ -97,7 +97,9 @@ def test_max_depth_cuts_the_search():
 
 
 def test_discounted_reach_values():
-    np.testing.assert_allclose(discounted_reach_values([[0, 1], [-1, 3]], 0.5), [[1, 0.5], [0, 0.125]])
+    np.testing.assert_allclose(
+        discounted_reach_values([[0, 1], [-1, 3]], 0.5), [[1, 0.5], [0, 0.125]]
+    )
 
 
 def test_greedy_actions_break_ties_by_priority():
@@ -111,7 +113,9 @@ def test_greedy_actions_break_ties_by_priority():
 
 
 def test_shape_errors():
-    with pytest.raises(ValueError, match=r"transitions\[1\] has shape \(2, 2\); every matrix must be \(3, 3\)"):
+    with pytest.raises(
+        ValueError, match=r"transitions\[1\] has shape \(2, 2\); every matrix must be \(3, 3\)"
+    ):
         value_iteration([sp.eye(3), sp.eye(2)], gamma=0.5)
     with pytest.raises(ValueError, match="gamma must satisfy 0 <= gamma < 1; got 1.5"):
         value_iteration([sp.eye(3)], gamma=1.5)

@@ -74,7 +74,9 @@ class OptimalExpert(BasePolicy):
 
     def act_batch(self, states) -> np.ndarray:
         if self._space is None:
-            raise ConfigError("call bind(model) before act_batch on factored states, or use act_ids on state ids")
+            raise ConfigError(
+                "call bind(model) before act_batch on factored states, or use act_ids on state ids"
+            )
         s = np.asarray(states)
         return self.act_ids(self._space.encode(s[None, :] if s.ndim == 1 else s))
 
@@ -86,13 +88,19 @@ def dynamics_for(model: FactoredModel | str) -> TabularDynamics:
     model = load_model(model)
     model.require_discrete("collecting expert data")
     if not model.env:
-        raise ModelFileError(f"{model.source}: [model] env is not set; name the gymnasium id the model describes")
+        raise ModelFileError(
+            f"{model.source}: [model] env is not set; name the gymnasium id the model describes"
+        )
     try:
         env = gym.make(model.env, **model.env_kwargs)
     except Exception as exc:  # gymnasium raises several kinds
-        raise ModelFileError(f"{model.source}: [model] env {model.env!r} cannot be made: {exc}") from None
+        raise ModelFileError(
+            f"{model.source}: [model] env {model.env!r} cannot be made: {exc}"
+        ) from None
     if not hasattr(env.unwrapped, "P"):
-        raise ModelFileError(f"{model.source}: [model] env {model.env!r} has no P table (a tabular toy-text environment is needed)")
+        raise ModelFileError(
+            f"{model.source}: [model] env {model.env!r} has no P table (a tabular toy-text environment is needed)"
+        )
     dyn = TabularDynamics.from_gymnasium(env)
     if dyn.n_states != model.n_states or dyn.n_actions != model.n_actions:
         raise ModelFileError(
@@ -102,7 +110,9 @@ def dynamics_for(model: FactoredModel | str) -> TabularDynamics:
     return dyn
 
 
-def rollout(dynamics: TabularDynamics, act_ids, starts, rng: np.random.Generator, max_steps: int = 200):
+def rollout(
+    dynamics: TabularDynamics, act_ids, starts, rng: np.random.Generator, max_steps: int = 200
+):
     """Roll out a policy over state ids from many start states at once.
 
     Parameters
@@ -211,7 +221,9 @@ def run_collect_command(args) -> int:
     model = load_model(args.model)
     data = collect(model, args.trajectories, args.seed, start=args.start)
     data.save(args.output)
-    print(f"collected {data.n_episodes} trajectories, {len(data)} transitions, {data.n_visited} distinct states; wrote {args.output}")
+    print(
+        f"collected {data.n_episodes} trajectories, {len(data)} transitions, {data.n_visited} distinct states; wrote {args.output}"
+    )
     if getattr(args, "minari", None):
         from factored_reco.minari_io import to_minari
 

@@ -61,7 +61,11 @@ class TabularDynamics:
                     probs[s, a, k], nxt[s, a, k], rew[s, a, k], term[s, a, k] = p, s2, r, t
                 # padding repeats the first outcome with probability 0
                 for k in range(len(P[s][a]), K):
-                    nxt[s, a, k], rew[s, a, k], term[s, a, k] = nxt[s, a, 0], rew[s, a, 0], term[s, a, 0]
+                    nxt[s, a, k], rew[s, a, k], term[s, a, k] = (
+                        nxt[s, a, 0],
+                        rew[s, a, 0],
+                        term[s, a, 0],
+                    )
         return cls(probs, nxt, rew, term, np.asarray(initial, dtype=np.float64))
 
     @classmethod
@@ -134,7 +138,11 @@ class TabularDynamics:
             if rng is None:
                 raise ValueError("stochastic dynamics need an rng to step")
             k = self.sample_outcomes(states, actions, rng)
-        return self.next_states[states, actions, k], self.rewards[states, actions, k], self.terminated[states, actions, k]
+        return (
+            self.next_states[states, actions, k],
+            self.rewards[states, actions, k],
+            self.terminated[states, actions, k],
+        )
 
     def sample_initial(self, n: int, rng: np.random.Generator) -> np.ndarray:
         """``n`` start states drawn from the reset distribution."""

@@ -42,7 +42,14 @@ import numpy as np
 from factored_reco._io import atomic_write_text
 from factored_reco.exceptions import ConfigError
 
-__all__ = ["run_tasks", "task_seed", "task_key", "rows_to_csv", "read_results_csv", "check_run_config"]
+__all__ = [
+    "run_tasks",
+    "task_seed",
+    "task_key",
+    "rows_to_csv",
+    "read_results_csv",
+    "check_run_config",
+]
 
 CONFIG_FILE = "config.json"
 PARTS_DIR = "parts"
@@ -211,13 +218,21 @@ def run_tasks(
                 try:
                     from dask.distributed import Client
                 except ImportError:
-                    raise ConfigError("backend 'dask' needs dask[distributed]; pip install 'dask[distributed]'") from None
-                client = Client(scheduler) if scheduler else Client(processes=True, n_workers=max(n_jobs, 1), threads_per_worker=1)
+                    raise ConfigError(
+                        "backend 'dask' needs dask[distributed]; pip install 'dask[distributed]'"
+                    ) from None
+                client = (
+                    Client(scheduler)
+                    if scheduler
+                    else Client(processes=True, n_workers=max(n_jobs, 1), threads_per_worker=1)
+                )
             try:
                 with joblib.parallel_backend(backend) if backend == "dask" else _nullcontext():
-                    par = joblib.Parallel(n_jobs=n_jobs if backend != "dask" else -1,
-                                          backend=None if backend == "dask" else backend,
-                                          return_as="generator_unordered")
+                    par = joblib.Parallel(
+                        n_jobs=n_jobs if backend != "dask" else -1,
+                        backend=None if backend == "dask" else backend,
+                        return_as="generator_unordered",
+                    )
                     jobs = (joblib.delayed(_run_keyed)(fn, k, t, part_path(k)) for k, t in todo)
                     for k, rows in par(jobs):
                         done[k] = rows
