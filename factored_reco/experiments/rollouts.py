@@ -1,0 +1,278 @@
+"""Vectorized test rollouts of many tabular agents, with a supervisor, at once.
+
+A tabular agent is turned into a :class:`PolicyTable`: for every ground state,
+the distribution of the action it takes and whether it *requests*. A request
+is answered by the supervisor (the expert), so a requesting row holds the
+expert's action and counts one call each time it is used. Any number of
+tables (agents, trials, data sizes) are stacked, and all their test episodes
+step together on the numpy tables of :class:`~factored_reco.envs.tabular.TabularDynamics`:
+one gather per step for the whole batch, finished episodes dropped as they
+end. Per episode the result holds the total reward, the number of requests and
+the number of steps; episodes are capped at ``max_steps`` (Taxi-v4's
+``TimeLimit`` is 200).
+
+Randomness (sampling a stochastic agent's action, a stochastic environment's
+outcome) comes from one of two sources:
+
+- counter-based uniforms (the default, :func:`episode_keys`): each episode has
+  a 64-bit key, and the uniform of step ``t`` is a hash (splitmix64) of the
+  key, ``t`` and the stream (0: the agent, 1: the environment). An episode's
+  outcome then depends only on its key and never on what else is in the batch,
+  so results do not change with how work is batched or parallelized;
+- a ``numpy.random.Generator``: uniforms drawn in order, the agent's first and
+  the environment's second at every step, one per live episode in batch order.
+  A single episode with a deterministic agent then consumes the generator
+  exactly as gymnasium's toy-text ``step`` does (one ``random()`` per step),
+  which the tests use to replay ``env.step`` rollouts of the rainy taxi.
+
+Examples
+--------
+>>> from factored_reco.envs.taxi import taxi_dynamics
+>>> from factored_reco.baselines.expert import OptimalExpert
+>>> dyn = taxi_dynamics()
+>>> expert = OptimalExpert(dyn)
+>>> table = PolicyTable.from_actions(expert.actions_, dyn.n_actions)
+>>> starts = np.array([0, 17, 123])
+>>> out = rollout_tables(dyn, [table], starts, keys=episode_keys(0, 3))
+>>> out.returns, out.requests, out.terminated
+(array([19., 12., 10.]), array([0, 0, 0]), array([ True,  True,  True]))
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from factored_reco.envs.tabular import TabularDynamics
+from factored_reco.exceptions import ConfigError
+from factored_reco.recovery import REQUEST
+
+__all__ = ["PolicyTable", "RolloutResult", "rollout_tables", "episode_keys", "counter_uniforms"]
+
+_MASK64 = (1 << 64) - 1
+_GOLDEN = 0x9E3779B97F4A7C15
+_M1 = np.uint64(0xBF58476D1CE4E5B9)
+_M2 = np.uint64(0x94D049BB133111EB)
+_S30, _S27, _S31, _S11 = (np.uint64(k) for k in (30, 27, 31, 11))
+
+
+def _mix64(z: np.ndarray) -> np.ndarray:
+    """splitmix64's finalizer on a uint64 array (wrapping arithmetic)."""
+    z = (z ^ (z >> _S30)) * _M1
+    z = (z ^ (z >> _S27)) * _M2
+    return z ^ (z >> _S31)
+
+
+def episode_keys(seed, n: int) -> np.ndarray:
+    """``n`` distinct-looking 64-bit episode keys from a seed (int or ``SeedSequence``).
+
+    Examples
+    --------
+    >>> k = episode_keys(3, 4)
+    >>> k.dtype, len(set(k.tolist())), bool((k == episode_keys(3, 4)).all())
+    (dtype('uint64'), 4, True)
+    """
+    ss = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(int(seed))
+    base = np.uint64(int(ss.generate_state(1, dtype=np.uint64)[0]))
+    with np.errstate(over="ignore"):
+        return _mix64(base + np.arange(n, dtype=np.uint64) * np.uint64(_GOLDEN))
+
+
+def counter_uniforms(keys: np.ndarray, step: int, stream: int) -> np.ndarray:
+    """Uniforms in ``[0, 1)``, one per key, for one step and stream (53-bit precision)."""
+    offset = np.uint64(((2 * int(step) + int(stream) + 1) * _GOLDEN) & _MASK64)
+    z = _mix64(_mix64(keys + offset) ^ offset)
+    return (z >> _S11).astype(np.float64) * (1.0 / 9007199254740992.0)
+
+
+@dataclass(frozen=True, eq=False)
+class PolicyTable:
+    """A tabular agent under supervision: an action distribution and a request flag per state.
+
+    Attributes
+    ----------
+    probs : float64 array (S, A)
+        Action probabilities of every state; a requesting state holds the
+        supervisor's (expert's) action.
+    request : bool array (S,)
+        Whether the agent asks the supervisor in that state.
+    """
+
+    probs: np.ndarray
+    request: np.ndarray
+
+    @classmethod
+    def from_actions(cls, actions, n_actions: int, request=None) -> PolicyTable:
+        """A deterministic agent: one action per state (``request`` default: none)."""
+        actions = np.asarray(actions, dtype=np.int64)
+        if np.any(actions < 0) or np.any(actions >= n_actions):
+            raise ConfigError(
+                f"actions must lie in 0..{n_actions - 1}; replace REQUEST ({REQUEST}) rows with the "
+                "supervisor's action and flag them in request"
+            )
+        probs = np.zeros((len(actions), n_actions))
+        probs[np.arange(len(actions)), actions] = 1.0
+        req = (
+            np.zeros(len(actions), dtype=bool)
+            if request is None
+            else np.asarray(request, dtype=bool)
+        )
+        return cls(probs, req)
+
+    @classmethod
+    def supervised(cls, probs, requested, supervisor_actions) -> PolicyTable:
+        """An agent's probabilities where ``requested`` rows are answered by ``supervisor_actions``."""
+        probs = np.array(probs, dtype=np.float64)
+        requested = np.asarray(requested, dtype=bool)
+        sup = np.asarray(supervisor_actions, dtype=np.int64)
+        probs[requested] = 0.0
+        probs[np.flatnonzero(requested), sup[requested]] = 1.0
+        return cls(probs, requested)
+
+    @property
+    def n_states(self) -> int:
+        return self.probs.shape[0]
+
+
+@dataclass(frozen=True, eq=False)
+class RolloutResult:
+    """Per-episode outcomes of :func:`rollout_tables`, in the order of the inputs.
+
+    Attributes
+    ----------
+    returns : float64 (n,)
+        Total (undiscounted) reward.
+    requests : int64 (n,)
+        Supervisor calls.
+    steps : int64 (n,)
+        Steps taken (``max_steps`` for a truncated episode).
+    terminated : bool (n,)
+        Whether the episode ended by itself before the cap.
+    """
+
+    returns: np.ndarray
+    requests: np.ndarray
+    steps: np.ndarray
+    terminated: np.ndarray
+
+
+def _stack(tables: Sequence[PolicyTable], n_states: int, n_actions: int):
+    probs = np.stack([t.probs for t in tables]) if tables else np.zeros((0, n_states, n_actions))
+    if probs.shape[1:] != (n_states, n_actions):
+        raise ConfigError(
+            f"policy tables must have shape ({n_states}, {n_actions}); got {probs.shape[1:]}"
+        )
+    request = np.stack([t.request for t in tables]).reshape(-1)
+    probs = probs.reshape(-1, n_actions)
+    cdf = np.cumsum(probs, axis=1)
+    cdf /= cdf[:, -1:]
+    # a deterministic row needs no uniform: its action, or -1 for a stochastic row
+    det = np.where(probs.max(axis=1) >= 1.0, probs.argmax(axis=1), -1).astype(np.int64)
+    return cdf, request, det
+
+
+def rollout_tables(
+    dynamics: TabularDynamics,
+    tables: Sequence[PolicyTable],
+    starts,
+    *,
+    table_index=None,
+    keys=None,
+    rng: np.random.Generator | None = None,
+    max_steps: int = 200,
+) -> RolloutResult:
+    """Roll out episodes of many supervised tabular agents in one vectorized loop.
+
+    Parameters
+    ----------
+    dynamics : TabularDynamics
+        The true environment.
+    tables : sequence of PolicyTable
+        The agents.
+    starts : int array (n,)
+        Start state id of every episode.
+    table_index : int array (n,), optional
+        Which table each episode follows (default: all follow ``tables[0]``).
+    keys : uint64 array (n,), optional
+        Counter-based randomness, one key per episode (see :func:`episode_keys`).
+    rng : numpy.random.Generator, optional
+        Sequential randomness instead of ``keys`` (exactly one of the two).
+    max_steps : int
+        Episode cap.
+
+    Returns
+    -------
+    RolloutResult
+    """
+    if (keys is None) == (rng is None):
+        raise ConfigError(
+            "rollout_tables needs exactly one source of randomness: keys=... or rng=..."
+        )
+    if max_steps < 1:
+        raise ConfigError(f"max_steps must be >= 1; got {max_steps}")
+    S, A, K = dynamics.probs.shape
+    starts = np.asarray(starts, dtype=np.int64)
+    n = len(starts)
+    tix = (
+        np.zeros(n, dtype=np.int64)
+        if table_index is None
+        else np.asarray(table_index, dtype=np.int64)
+    )
+    if tix.shape != (n,) or (n and (tix.min() < 0 or tix.max() >= len(tables))):
+        raise ConfigError(
+            f"table_index must hold one index in 0..{len(tables) - 1} per start state"
+        )
+    if keys is not None:
+        keys = np.asarray(keys, dtype=np.uint64)
+        if keys.shape != (n,):
+            raise ConfigError(f"keys must have shape ({n},); got {keys.shape}")
+    cdf, request, det = _stack(tables, S, A)
+    nxt = dynamics.next_states.reshape(S * A, K)
+    rew = dynamics.rewards.reshape(S * A, K)
+    term = dynamics.terminated.reshape(S * A, K)
+    outcome_cdf = np.cumsum(dynamics.probs.reshape(S * A, K), axis=1) if K > 1 else None
+
+    def uniforms(live_keys, count, t, stream):
+        if rng is not None:
+            return rng.random(count)
+        return counter_uniforms(live_keys, t, stream)
+
+    returns = np.zeros(n)
+    requests = np.zeros(n, dtype=np.int64)
+    steps = np.full(n, max_steps, dtype=np.int64)
+    terminated = np.zeros(n, dtype=bool)
+    live = np.arange(n)
+    s = starts.copy()
+    base = tix * S
+    k_live = keys
+    with np.errstate(over="ignore"):
+        for t in range(max_steps):
+            if len(live) == 0:
+                break
+            row = base + s
+            a = det[row]
+            sto = np.flatnonzero(a < 0)
+            if len(sto):
+                u = uniforms(None if k_live is None else k_live[sto], len(sto), t, 0)
+                a[sto] = np.minimum((u[:, None] >= cdf[row[sto]]).sum(axis=1), A - 1)
+            requests[live] += request[row]
+            sa = s * A + a
+            if K == 1:
+                s2, r, done = nxt[sa, 0], rew[sa, 0], term[sa, 0]
+            else:
+                u = uniforms(k_live, len(live), t, 1)
+                k = np.minimum((u[:, None] >= outcome_cdf[sa]).sum(axis=1), K - 1)
+                s2, r, done = nxt[sa, k], rew[sa, k], term[sa, k]
+            returns[live] += r
+            if done.any():
+                ended = live[done]
+                steps[ended] = t + 1
+                terminated[ended] = True
+                keep = ~done
+                live, s2, base = live[keep], s2[keep], base[keep]
+                if k_live is not None:
+                    k_live = k_live[keep]
+            s = s2
+    return RolloutResult(returns, requests, steps, terminated)

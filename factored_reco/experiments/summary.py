@@ -1,0 +1,158 @@
+"""Summaries of experiment results: means with confidence intervals per agent and data size.
+
+Rows are the per-trial records of ``results.csv`` (dicts with at least
+``agent``, ``n_trajectories`` and the metric columns). A confidence interval
+is Student's t interval of the mean over trials,
+``mean ± t_{(1 + c) / 2, n - 1} * sd / sqrt(n)`` (98% by default, as in the
+paper's figures).
+
+Examples
+--------
+>>> rows = [{"agent": "a", "n_trajectories": 1, "mean_reward": r,
+...          "frac_episodes_with_request": 0.5, "requests_per_episode": 1.0} for r in (1.0, 3.0)]
+>>> s = summarize(rows)[0]
+>>> s["agent"], s["n_trials"], s["mean_reward"], round(s["mean_reward_half_width"], 2)
+('a', 2, 2.0, 31.82)
+>>> print(summary_markdown(rows, metrics=["mean_reward"]))
+### Mean episode reward
+<BLANKLINE>
+| agent | 1 |
+|---|---|
+| a | 2.00 ± 31.82 |
+<BLANKLINE>
+Cells: mean ± half-width of the 98% confidence interval over 2 trials (Student's t).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+__all__ = [
+    "METRICS",
+    "summarize",
+    "summary_markdown",
+    "confidence_half_width",
+    "AGENT_LABELS",
+    "agent_label",
+]
+
+#: Metric column -> (title, scale for display, format).
+METRICS = {
+    "frac_episodes_with_request": (
+        "Percent of episodes with at least one request",
+        100.0,
+        "{:.1f}",
+    ),
+    "requests_per_episode": ("Requests per episode", 1.0, "{:.2f}"),
+    "mean_reward": ("Mean episode reward", 1.0, "{:.2f}"),
+}
+
+#: Display names of the taxi agents (others are shown as they are).
+AGENT_LABELS = {
+    "expert": "Expert",
+    "imitation": "Imitation",
+    "nearest_neighbor": "Nearest Neighbor",
+    "factored_batch_rl": "Factored Batch RL",
+    "reco_dynamic": "Dynamic RECO",
+}
+
+
+def agent_label(name: str) -> str:
+    """Display name of an agent (``reco_xy`` -> ``RECO xy``)."""
+    if name in AGENT_LABELS:
+        return AGENT_LABELS[name]
+    if name.startswith("reco_"):
+        return f"RECO {name[5:]}"
+    return name
+
+
+def confidence_half_width(values, confidence: float = 0.98) -> float:
+    """Half-width of the t confidence interval of the mean (``nan`` for fewer than 2 values)."""
+    from scipy import stats
+
+    v = np.asarray(values, dtype=np.float64)
+    if len(v) < 2:
+        return float("nan")
+    sd = v.std(ddof=1)
+    return float(stats.t.ppf(0.5 + confidence / 2.0, len(v) - 1) * sd / np.sqrt(len(v)))
+
+
+def _groups(rows: Sequence[dict]):
+    agents: list[str] = []
+    sizes: set[int] = set()
+    groups: dict[tuple[str, int], list[dict]] = {}
+    for r in rows:
+        a, n = str(r["agent"]), int(r["n_trajectories"])
+        if a not in agents:
+            agents.append(a)
+        sizes.add(n)
+        groups.setdefault((a, n), []).append(r)
+    return agents, sorted(sizes), groups
+
+
+def summarize(
+    rows: Sequence[dict], metrics: Sequence[str] | None = None, confidence: float = 0.98
+) -> list[dict]:
+    """One record per (agent, n_trajectories): ``n_trials``, and per metric its mean and CI.
+
+    Each metric ``m`` gives keys ``m``, ``m_half_width``, ``m_low``, ``m_high``.
+    Agents keep the order of their first appearance; sizes are ascending.
+    """
+    metrics = list(METRICS) if metrics is None else list(metrics)
+    agents, sizes, groups = _groups(rows)
+    out = []
+    for a in agents:
+        for n in sizes:
+            g = groups.get((a, n))
+            if not g:
+                continue
+            rec = {"agent": a, "n_trajectories": n, "n_trials": len(g)}
+            for m in metrics:
+                v = np.array([float(r[m]) for r in g])
+                mean, hw = float(v.mean()), confidence_half_width(v, confidence)
+                rec.update(
+                    {m: mean, f"{m}_half_width": hw, f"{m}_low": mean - hw, f"{m}_high": mean + hw}
+                )
+            out.append(rec)
+    return out
+
+
+def summary_markdown(
+    rows: Sequence[dict],
+    metrics: Sequence[str] | None = None,
+    confidence: float = 0.98,
+    title: str | None = None,
+) -> str:
+    """Markdown tables (agents x data sizes), one per metric, cells ``mean ± half-width``."""
+    metrics = list(METRICS) if metrics is None else list(metrics)
+    summ = summarize(rows, metrics, confidence)
+    agents, sizes, _ = _groups(rows)
+    by = {(s["agent"], s["n_trajectories"]): s for s in summ}
+    lines = [f"## {title}", ""] if title else []
+    for m in metrics:
+        head, scale, fmt = METRICS.get(m, (m, 1.0, "{:.3g}"))
+        lines += [
+            f"### {head}",
+            "",
+            "| agent | " + " | ".join(str(n) for n in sizes) + " |",
+            "|---|" + "---|" * len(sizes),
+        ]
+        for a in agents:
+            cells = []
+            for n in sizes:
+                s = by.get((a, n))
+                if s is None:
+                    cells.append("")
+                    continue
+                mean, hw = s[m] * scale, s[f"{m}_half_width"] * scale
+                cells.append(fmt.format(mean) + ("" if np.isnan(hw) else " ± " + fmt.format(hw)))
+            lines.append(f"| {a} | " + " | ".join(cells) + " |")
+        lines.append("")
+    trials = sorted({s["n_trials"] for s in summ})
+    tr = str(trials[0]) if len(trials) == 1 else f"{trials[0]}-{trials[-1]}"
+    lines.append(
+        f"Cells: mean ± half-width of the {confidence:.0%} confidence interval over {tr} trials (Student's t)."
+    )
+    return "\n".join(lines)

@@ -1,0 +1,32 @@
+"""The taxi experiment on the rainy variant (``models/taxi_rainy.toml``).
+
+Identical to :mod:`factored_reco.experiments.taxi` with ``model="taxi_rainy"``:
+moves slip sideways with probability 0.2, so the abstract data is stochastic
+and the recovery MDPs are solved by value iteration on maximum-likelihood
+transitions. Outputs go to ``results/taxi-rainy`` by default.
+
+Examples
+--------
+>>> rainy_config().model
+'taxi_rainy'
+"""
+
+from __future__ import annotations
+
+from factored_reco.experiments.taxi import TaxiConfig
+from factored_reco.experiments.taxi import run_command as _run_taxi
+
+__all__ = ["MODEL", "rainy_config", "run_command"]
+
+#: The bundled model of the rainy taxi.
+MODEL = "taxi_rainy"
+
+
+def rainy_config(**overrides) -> TaxiConfig:
+    """A :class:`~factored_reco.experiments.taxi.TaxiConfig` for the rainy taxi."""
+    return TaxiConfig(model=MODEL, **overrides)
+
+
+def run_command(args) -> int:
+    """``factored-reco experiment taxi-rainy``."""
+    return _run_taxi(args, model=MODEL, default_out="results/taxi-rainy")
