@@ -1,0 +1,618 @@
+"""Factored Batch RL: fit the declared DBN's parameters on the data, then plan on them.
+
+The paper's upper baseline (Ponnambalam et al. 2021, after Simão and Spaan
+2019): the structure of the dynamics is known (the model's DBN), its
+parameters are not. :class:`FactoredBatchRL` fits, for every action ``a``,
+
+- every next-state CPD ``P(v' | pa_a(v), a)`` (parents from
+  ``model.dbn.parents(v, a)``),
+- the reward node: a discrete variable over the distinct rewards seen in the
+  data, with parents ``model.dbn.reward_parents()``; the planner uses its
+  expectation ``E[r | pa_r, a]`` (for maximum likelihood, the mean reward of
+  the transitions with that parent configuration),
+- the terminal node ``P(terminated | pa_d, a)``, parents
+  ``model.dbn.terminal_parents()``,
+
+either with pgmpy's estimators or with an equivalent vectorized count, builds
+the ground MDP (``P(s' | s, a) = prod_v P(v' | pa_a(v), a)``, times the
+probability of not terminating), and solves it with the project's sparse
+value iteration. Nothing is specific to a domain: the tables follow from the
+DBN alone.
+
+Examples
+--------
+>>> from factored_reco import load_model, Dataset
+>>> model = load_model("taxi")
+>>> data = Dataset(model, states=[[0, 0, 0, 1], [0, 1, 0, 1]], actions=[2, 2],
+...                next_states=[[0, 1, 0, 1], [0, 2, 0, 1]], rewards=[-1.0, 20.0])
+>>> fbrl = FactoredBatchRL(model).fit(data)
+>>> fbrl.cpds_["east"]["x"].shape            # x' | (y, x) under east: 25 configurations
+(25, 5)
+>>> fbrl.cpds_["east"]["x"][0]               # seen once: (y=0, x=0) -> x' = 1
+array([0., 1., 0., 0., 0.])
+>>> sid = int(fbrl.space_.encode([0, 0, 0, 1]))
+>>> fbrl.unseen_[:, sid]                     # only east's parent configurations were all seen
+array([ True,  True, False,  True,  True,  True])
+>>> fbrl.act([0, 0, 0, 1])                   # east, towards the reward of 20
+2
+>>> float(fbrl.rewards_[0, sid])             # unseen: r_min = -1 forever, -1 / (1 - 0.99)
+-100.0
+"""
+
+from __future__ import annotations
+
+import math
+import weakref
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from factored_reco.dataset import Dataset
+from factored_reco.exceptions import ConfigError, DatasetError
+from factored_reco.model import FactoredModel, load_model
+from factored_reco.policies import BasePolicy
+from factored_reco.solvers import greedy_actions, value_iteration
+from factored_reco.space import FactoredSpace, radix_multipliers
+
+__all__ = ["FactoredBatchRL", "UNSEEN_MODES", "ESTIMATORS", "MAX_TRANSITION_ENTRIES"]
+
+#: Allowed values of ``unseen``.
+UNSEEN_MODES = ("pessimistic", "prior")
+#: Allowed values of ``estimator``.
+ESTIMATORS = ("counts", "pgmpy")
+#: Largest number of nonzero entries, over all actions, of the ground transition
+#: matrices :class:`FactoredBatchRL` builds (about 0.3 GB while building).
+MAX_TRANSITION_ENTRIES = 20_000_000
+
+
+# --------------------------------------------------------------------- structure
+@dataclass(frozen=True)
+class _ParentSet:
+    """One distinct tuple of parent variables and its configuration indexing."""
+
+    indices: tuple[int, ...]  # variable indices, model order
+    multipliers: np.ndarray  # mixed radix over the parents' sizes (first most significant)
+    n_configs: int
+    state_configs: np.ndarray  # configuration id of every ground state, (S,)
+
+    def configs(self, states: np.ndarray) -> np.ndarray:
+        if not self.indices:
+            return np.zeros(len(states), dtype=np.int64)
+        return states[:, list(self.indices)] @ self.multipliers
+
+
+class _Structure:
+    """Parent sets of every (action, variable) and of the reward and terminal nodes.
+
+    Built once per model (cached): the parent configuration of every ground
+    state for every distinct parent set, which both fitting and the ground
+    tables use.
+    """
+
+    def __init__(self, model: FactoredModel):
+        model.require_discrete("FactoredBatchRL")
+        self.sizes = model.sizes
+        self.space = FactoredSpace(self.sizes)
+        all_states = self.space.all_states()
+        order = {v: i for i, v in enumerate(model.variable_names)}
+        sets: dict[tuple[int, ...], int] = {}
+        self.parent_sets: list[_ParentSet] = []
+
+        def intern(names) -> int:
+            idx = tuple(sorted(order[n] for n in names))
+            if idx not in sets:
+                sizes = self.sizes[list(idx)] if idx else np.zeros(0, dtype=np.int64)
+                mult = radix_multipliers(sizes) if idx else np.zeros(0, dtype=np.int64)
+                n_cfg = math.prod(int(s) for s in sizes) if idx else 1
+                ps = _ParentSet(idx, mult, n_cfg, np.zeros(0, dtype=np.int64))
+                ps = _ParentSet(idx, mult, n_cfg, ps.configs(all_states))
+                sets[idx] = len(self.parent_sets)
+                self.parent_sets.append(ps)
+            return sets[idx]
+
+        # var_sets[a][v]: index into parent_sets of the parents of v' under a
+        self.var_sets = [
+            [intern(model.dbn.parents(v, a)) for v in model.variable_names] for a in model.actions
+        ]
+        self.reward_set = intern(model.dbn.reward_parents())
+        self.terminal_set = intern(model.dbn.terminal_parents())
+
+
+_STRUCTURES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _structure(model: FactoredModel) -> _Structure:
+    s = _STRUCTURES.get(model)
+    if s is None:
+        s = _STRUCTURES[model] = _Structure(model)
+    return s
+
+
+def _count(actions, configs, values, n_actions: int, n_configs: int, n_values: int) -> np.ndarray:
+    """``N[a, c, x]``: how often value ``x`` follows configuration ``c`` under action ``a``."""
+    key = (actions * n_configs + configs) * n_values + values
+    return np.bincount(key, minlength=n_actions * n_configs * n_values).reshape(n_actions, n_configs, n_values)
+
+
+def _normalize(counts: np.ndarray, prior: float) -> np.ndarray:
+    """Rows of ``counts + prior`` divided by their sums; an all-zero row becomes uniform.
+
+    Maximum likelihood (``prior=0``) follows pgmpy's convention for a parent
+    configuration never seen: a uniform distribution.
+    """
+    c = counts.astype(np.float64) + prior
+    tot = c.sum(axis=-1, keepdims=True)
+    n = c.shape[-1]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = np.where(tot > 0, c / np.where(tot > 0, tot, 1.0), 1.0 / n)
+    return out
+
+
+# ------------------------------------------------------------------------ policy
+class FactoredBatchRL(BasePolicy):
+    """The Factored Batch RL baseline: DBN parameters fitted on the data, then planned on.
+
+    Parameters
+    ----------
+    model : FactoredModel or str
+        A tabular model; its DBN (``model.dbn``) gives the parents of every
+        next-state variable under every action, and of the reward and
+        terminal nodes.
+    gamma : float
+        Discount of the planning problem, ``0 <= gamma < 1`` (0.99, as the
+        expert's, makes the shortest successful route optimal in taxi).
+    unseen : {"pessimistic", "prior"}
+        How parent configurations never seen in the data are treated (see
+        Notes).
+    prior : float
+        Dirichlet pseudo-count per value of every node, used with
+        ``unseen="prior"`` (pgmpy: ``DiscreteBayesianEstimator(prior_type=
+        "dirichlet", pseudo_counts=prior)``); must be > 0 there.
+    estimator : {"counts", "pgmpy"}
+        ``"counts"``: vectorized counting (fast; the default, for sweeps).
+        ``"pgmpy"``: pgmpy's ``pgmpy.parameter_estimator.DiscreteMLE`` (with
+        ``unseen="pessimistic"``) or ``DiscreteBayesianEstimator`` (with
+        ``unseen="prior"``), ``state_names`` always given, one Bayesian
+        network per action. Both give the same CPDs (tested to 1e-12).
+    tol : float
+        Value-iteration tolerance on the values.
+
+    Attributes
+    ----------
+    cpds_ : dict of str to dict of str to ndarray
+        ``cpds_[action][variable][c, x] = P(v' = x | parents in configuration c, a)``,
+        shape ``(n_parent_configs, |v|)``. Configurations are numbered in
+        mixed radix over the parents in model order (first most significant).
+        A configuration never seen is uniform (pgmpy's maximum-likelihood
+        convention) unless a prior smooths it.
+    reward_values_ : ndarray (K,)
+        Distinct rewards of the data: the states of the reward node.
+    reward_cpds_ : dict of str to ndarray (n_reward_configs, K)
+        ``P(r | reward parents, a)``.
+    reward_ : ndarray (A, n_reward_configs)
+        Expected reward ``E[r | reward parents, a]`` under ``reward_cpds_``.
+    terminal_cpds_ : dict of str to ndarray (n_terminal_configs, 2)
+        ``P(terminated | terminal parents, a)`` over ``(False, True)``.
+    terminal_ : ndarray (A, n_terminal_configs)
+        ``P(terminated = True | terminal parents, a)``.
+    unseen_ : bool ndarray (A, S)
+        ``(a, s)`` pairs with a next-state CPD parent configuration never seen
+        under ``a``.
+    transitions_ : list of scipy.sparse.csr_matrix (S, S)
+        ``transitions_[a][s, s'] = (1 - P(terminated | s, a)) * prod_v P(v' | pa_a(v)(s), a)``:
+        the continuing mass; terminal outcomes leave the MDP (value 0 after),
+        as in :class:`~factored_reco.baselines.expert.OptimalExpert`.
+    rewards_ : ndarray (A, S)
+        Expected immediate reward used by the planner (see Notes for the
+        pessimistic pairs).
+    values_ : ndarray (S,)
+        Optimal values of the fitted MDP.
+    actions_ : ndarray (S,)
+        Greedy action of every ground state id (ties to the lowest index).
+    plan_iterations_ : int
+        Value-iteration sweeps used by the final solve.
+
+    Notes
+    -----
+    **Unseen parent configurations.** With ``unseen="pessimistic"`` (the
+    default) every node is fitted by maximum likelihood, and:
+
+    - a pair ``(s, a)`` for which *some next-state CPD* ``P(v' | pa_a(v), a)``
+      has a parent configuration ``pa_a(v)(s)`` that never occurs under ``a`` in
+      the data is taken to lead to an absorbing state that pays the worst
+      reward seen in the data, ``r_min``, at every step forever: its
+      transition row is empty and ``rewards_[a, s] = r_min / (1 - gamma)``
+      (that absorbing state's value, paid at once; the planner never enters it
+      when anything better exists);
+    - otherwise, when the reward node's parent configuration was never seen
+      under ``a``, the step pays ``r_min``; when the terminal node's was never
+      seen, the episode does not end there (probability 0).
+
+    With ``unseen="prior"`` every node gets a Dirichlet prior with pseudo-count
+    ``prior`` per value, so an unseen configuration has a uniform next-value
+    distribution (every next state becomes possible), the reward of an unseen
+    reward configuration is the mean of the distinct rewards seen, and an
+    unseen terminal configuration ends the episode with probability 1/2. Seen
+    configurations are smoothed the same way: ``(N(x, c) + prior) / (N(c) +
+    prior * |v|)``.
+
+    The fitted model is what the DBN can express: it has no intra-slice edges,
+    so next-state variables are independent given the current state. When the
+    true dynamics correlate them (rainy taxi: a slip moves sideways *instead
+    of* forward), the CPDs converge to the true marginals, but their product is
+    not the true joint.
+
+    **Size.** The ground matrices have ``sum_s prod_v nnz(P(v' | pa(v)(s), a))``
+    entries per action: ``S`` per action for deterministic data, up to ``S**2``
+    with a prior (every row dense). Building refuses more than
+    :data:`MAX_TRANSITION_ENTRIES` (2e7) entries over all actions, which
+    allows about ``10**5`` states with deterministic data and a few thousand
+    with ``unseen="prior"``.
+
+    References
+    ----------
+    Ponnambalam, Oliehoek, Spaan. "Abstraction-Guided Policy Recovery from
+    Expert Demonstrations." ICAPS 2021.
+    Simão, Spaan. "Safe Policy Improvement with Baseline Bootstrapping in
+    Factored Environments." AAAI 2019.
+    """
+
+    def __init__(
+        self,
+        model: FactoredModel | str,
+        gamma: float = 0.99,
+        unseen: str = "pessimistic",
+        prior: float = 1.0,
+        estimator: str = "counts",
+        tol: float = 1e-10,
+    ):
+        self.model = load_model(model)
+        self.model.require_discrete("FactoredBatchRL")
+        if not (isinstance(gamma, (int, float)) and 0.0 <= float(gamma) < 1.0):
+            raise ConfigError(f"The gamma parameter of FactoredBatchRL must satisfy 0 <= gamma < 1. Got {gamma!r} instead.")
+        if unseen not in UNSEEN_MODES:
+            raise ConfigError(
+                f"The unseen parameter of FactoredBatchRL must be one of {', '.join(map(repr, UNSEEN_MODES))}. "
+                f"Got {unseen!r} instead."
+            )
+        if estimator not in ESTIMATORS:
+            raise ConfigError(
+                f"The estimator parameter of FactoredBatchRL must be one of {', '.join(map(repr, ESTIMATORS))}. "
+                f"Got {estimator!r} instead."
+            )
+        if unseen == "prior" and not (isinstance(prior, (int, float)) and prior > 0 and math.isfinite(prior)):
+            raise ConfigError(
+                f"The prior parameter of FactoredBatchRL must be a finite number > 0 with unseen='prior'. Got {prior!r} instead."
+            )
+        if not (isinstance(tol, (int, float)) and tol > 0):
+            raise ConfigError(f"The tol parameter of FactoredBatchRL must be > 0. Got {tol!r} instead.")
+        self.gamma = float(gamma)
+        self.unseen = unseen
+        self.prior = float(prior)
+        self.estimator = estimator
+        self.tol = float(tol)
+
+    def __repr__(self) -> str:
+        return (
+            f"FactoredBatchRL(model={self.model.name!r}, gamma={self.gamma}, unseen={self.unseen!r}, "
+            f"prior={self.prior}, estimator={self.estimator!r})"
+        )
+
+    # ------------------------------------------------------------------- fit
+    def fit(self, data: Dataset) -> FactoredBatchRL:
+        """Fit every CPD, the reward and the terminal node on ``data``, build the tables, plan.
+
+        Parameters
+        ----------
+        data : Dataset
+            Transitions of this model, with rewards. Without ``terminated``,
+            no transition is taken to end an episode.
+
+        Returns
+        -------
+        self
+
+        Raises
+        ------
+        DatasetError
+            The data belongs to another model, is empty, or has no rewards.
+        ConfigError
+            The ground matrices would exceed :data:`MAX_TRANSITION_ENTRIES`.
+        """
+        self._check_data(data)
+        st = _structure(self.model)
+        self._fit_counts(data, st)
+        if self.estimator == "pgmpy":
+            self._fit_pgmpy(data)
+        self._build_tables(st)
+        self._plan()
+        return self
+
+    def _check_data(self, data: Dataset) -> None:
+        if not isinstance(data, Dataset):
+            raise DatasetError(f"FactoredBatchRL.fit needs a Dataset; got {type(data).__name__}")
+        if data.model is not self.model and data.model.content_hash != self.model.content_hash:
+            raise DatasetError(
+                f"{data.source}: the data belongs to model {data.model.name!r}, not {self.model.name!r}; "
+                "fit a FactoredBatchRL of the data's model"
+            )
+        if len(data) == 0:
+            raise DatasetError(f"{data.source}: FactoredBatchRL needs at least one transition; the data set is empty")
+        if data.rewards is None:
+            raise DatasetError(
+                f"{data.source}: FactoredBatchRL needs rewards to plan; the data set has no 'rewards' array "
+                "(collect it with factored_reco.baselines.expert.collect, or give rewards=...)"
+            )
+
+    def _fit_counts(self, data: Dataset, st: _Structure) -> None:
+        """Counts of every node; CPDs by counting (overwritten by pgmpy's when asked)."""
+        model = self.model
+        A = model.n_actions
+        X, N, acts = data.states, data.next_states, data.actions
+        prior = self.prior if self.unseen == "prior" else 0.0
+        data_cfg = {}
+
+        def cfg(j: int) -> np.ndarray:
+            if j not in data_cfg:
+                data_cfg[j] = st.parent_sets[j].configs(X)
+            return data_cfg[j]
+
+        cpds = {a: {} for a in model.actions}
+        var_totals = [[None] * model.n_variables for _ in range(A)]
+        for v, var in enumerate(model.variables):
+            groups: dict[int, list[int]] = {}
+            for a in range(A):
+                groups.setdefault(st.var_sets[a][v], []).append(a)
+            for j, group in groups.items():
+                ps = st.parent_sets[j]
+                if len(group) == A:
+                    counts = _count(acts, cfg(j), N[:, v], A, ps.n_configs, var.size)
+                else:
+                    rows = np.isin(acts, group)
+                    counts = _count(acts[rows], cfg(j)[rows], N[rows, v], A, ps.n_configs, var.size)
+                probs = _normalize(counts, prior)
+                for a in group:
+                    cpds[model.actions[a]][var.name] = probs[a]
+                    var_totals[a][v] = counts[a].sum(axis=1)
+        self.cpds_ = cpds
+        self._var_totals = var_totals
+        self._slice0_counts = [
+            [np.bincount(X[acts == a, v], minlength=var.size) for v, var in enumerate(model.variables)]
+            for a in range(A)
+        ]
+
+        rvals, ridx = np.unique(data.rewards, return_inverse=True)
+        ps_r = st.parent_sets[st.reward_set]
+        rcounts = _count(acts, cfg(st.reward_set), ridx.ravel(), A, ps_r.n_configs, len(rvals))
+        rprobs = _normalize(rcounts, prior)
+        self.reward_values_ = rvals
+        self.reward_cpds_ = {a: rprobs[i] for i, a in enumerate(model.actions)}
+        self.reward_ = rprobs @ rvals
+        self._reward_totals = rcounts.sum(axis=2)
+        self.r_min_ = float(rvals[0])
+
+        term = np.zeros(len(data), dtype=np.int64) if data.terminated is None else data.terminated.astype(np.int64)
+        ps_t = st.parent_sets[st.terminal_set]
+        tcounts = _count(acts, cfg(st.terminal_set), term, A, ps_t.n_configs, 2)
+        tprobs = _normalize(tcounts, prior)
+        self.terminal_cpds_ = {a: tprobs[i] for i, a in enumerate(model.actions)}
+        self.terminal_ = tprobs[:, :, 1]
+        self._terminal_totals = tcounts.sum(axis=2)
+
+    def _fit_pgmpy(self, data: Dataset) -> None:
+        """Refit every CPD with pgmpy (``DiscreteMLE`` or ``DiscreteBayesianEstimator``)."""
+        import pandas as pd
+        from pgmpy.models import DiscreteBayesianNetwork
+        from pgmpy.parameter_estimator import DiscreteBayesianEstimator, DiscreteMLE
+
+        model = self.model
+        k = model.n_variables
+        names = model.variable_names
+        cur = [f"s{i}" for i in range(k)]
+        nxt = [f"n{i}" for i in range(k)]
+        state_names = {c: list(range(var.size)) for c, var in zip(cur, model.variables)}
+        state_names.update({c: list(range(var.size)) for c, var in zip(nxt, model.variables)})
+        state_names["reward"] = self.reward_values_.tolist()
+        state_names["terminal"] = [0, 1]
+        order = {c: i for i, c in enumerate(cur)}
+        term = np.zeros(len(data), dtype=np.int64) if data.terminated is None else data.terminated.astype(np.int64)
+        reward_parents = [cur[model.variable_index(p)] for p in model.dbn.reward_parents()]
+        terminal_parents = [cur[model.variable_index(p)] for p in model.dbn.terminal_parents()]
+        rewards = []
+        terminals = []
+        for a, aname in enumerate(model.actions):
+            rows = data.actions == a
+            frame = {c: data.states[rows, i] for i, c in enumerate(cur)}
+            frame.update({c: data.next_states[rows, i] for i, c in enumerate(nxt)})
+            frame["reward"] = data.rewards[rows]
+            frame["terminal"] = term[rows]
+            df = pd.DataFrame(frame)
+            edges = [(cur[model.variable_index(p)], nxt[i]) for i, v in enumerate(names) for p in model.dbn.parents(v, aname)]
+            edges += [(p, "reward") for p in reward_parents] + [(p, "terminal") for p in terminal_parents]
+            bn = DiscreteBayesianNetwork(edges)
+            bn.add_nodes_from(list(df.columns))
+            if self.unseen == "prior":
+                est = DiscreteBayesianEstimator(state_names=state_names, prior_type="dirichlet", pseudo_counts=self.prior)
+            else:
+                est = DiscreteMLE(state_names=state_names)
+            fitted = {cpd.variable: cpd for cpd in est.fit(bn, df).parameters_}
+            for i, v in enumerate(names):
+                self.cpds_[aname][v] = _pgmpy_table(fitted[nxt[i]], order)
+            rewards.append(_pgmpy_table(fitted["reward"], order))
+            terminals.append(_pgmpy_table(fitted["terminal"], order))
+        self.reward_cpds_ = dict(zip(model.actions, rewards))
+        self.reward_ = np.stack(rewards) @ self.reward_values_
+        self.terminal_cpds_ = dict(zip(model.actions, terminals))
+        self.terminal_ = np.stack(terminals)[:, :, 1]
+
+    # ----------------------------------------------------------------- tables
+    def _build_tables(self, st: _Structure) -> None:
+        model = self.model
+        S = st.space.n
+        A = model.n_actions
+        pessimistic = self.unseen == "pessimistic"
+        mult = st.space.multipliers
+        r_cfg = st.parent_sets[st.reward_set].state_configs
+        t_cfg = st.parent_sets[st.terminal_set].state_configs
+        rewards = np.empty((A, S))
+        unseen = np.zeros((A, S), dtype=bool)
+        transitions = []
+        # entries per row before expansion, to refuse what would not fit in memory
+        plans = []
+        total_entries = 0.0
+        for a, aname in enumerate(model.actions):
+            tables, cfgs = [], []
+            width = np.ones(S)
+            for v, var in enumerate(model.variables):
+                c = st.parent_sets[st.var_sets[a][v]].state_configs
+                unseen[a] |= self._var_totals[a][v][c] == 0
+                tables.append(self.cpds_[aname][var.name])
+                cfgs.append(c)
+                width *= np.count_nonzero(tables[-1] > 0, axis=1)[c]
+            keep = ~unseen[a] if pessimistic else np.ones(S, dtype=bool)
+            total_entries += float(width[keep].sum())
+            plans.append((tables, cfgs, keep))
+        if total_entries > MAX_TRANSITION_ENTRIES:
+            hint = " (unseen='prior' makes every row dense; use unseen='pessimistic')" if not pessimistic else ""
+            raise ConfigError(
+                f"{model.source}: FactoredBatchRL would build ground transition matrices with {total_entries:.3g} "
+                f"entries for {S} states and {A} actions; at most {MAX_TRANSITION_ENTRIES:.3g} fit{hint}"
+            )
+        for a, (tables, cfgs, keep) in enumerate(plans):
+            rows = np.flatnonzero(keep)
+            cols = np.zeros(len(rows), dtype=np.int64)
+            p = np.ones(len(rows))
+            for v in range(model.n_variables):
+                block = tables[v][cfgs[v][rows]]  # (entries, |v|)
+                i, x = np.nonzero(block)
+                p = p[i] * block[i, x]
+                rows, cols = rows[i], cols[i] + x * mult[v]
+            term = self.terminal_[a][t_cfg]
+            r = self.reward_[a][r_cfg]
+            if pessimistic:
+                term = np.where(self._terminal_totals[a][t_cfg] > 0, term, 0.0)
+                r = np.where(self._reward_totals[a][r_cfg] > 0, r, self.r_min_)
+                r = np.where(unseen[a], self.r_min_ / (1.0 - self.gamma), r)
+            p = p * (1.0 - term[rows])
+            live = p > 0
+            rows, cols, p = rows[live], cols[live], p[live]
+            indptr = np.zeros(S + 1, dtype=np.int64)
+            np.cumsum(np.bincount(rows, minlength=S), out=indptr[1:])
+            transitions.append(sp.csr_matrix((p, cols, indptr), shape=(S, S)))
+            rewards[a] = r
+        self.transitions_ = transitions
+        self.rewards_ = rewards
+        self.unseen_ = unseen
+        self.space_ = st.space
+
+    def _plan(self) -> None:
+        res = value_iteration(self.transitions_, self.rewards_, self.gamma, tol=self.tol)
+        self.values_ = res.values
+        self.plan_iterations_ = res.iterations
+        self.actions_, _ = greedy_actions(self.transitions_, res.values, self.gamma, self.rewards_, tie_tol=1e-9)
+
+    # ----------------------------------------------------------------- acting
+    def act_ids(self, ids) -> np.ndarray:
+        """Actions for flat ground state ids (never :data:`~factored_reco.recovery.REQUEST`)."""
+        self._check_fitted("actions_")
+        return self.actions_[np.asarray(ids, dtype=np.int64)]
+
+    def act_batch(self, states) -> np.ndarray:
+        """Actions for an ``(n, k)`` array of factored states (never REQUEST)."""
+        self._check_fitted("actions_")
+        s = np.asarray(states)
+        return self.actions_[self.space_.encode(s[None, :] if s.ndim == 1 else s)]
+
+    # ----------------------------------------------------------------- export
+    def to_pgmpy(self) -> dict:
+        """The fitted model as one pgmpy ``DynamicBayesianNetwork`` per action.
+
+        pgmpy's DBN has a single structure, so each action (by name) gets its
+        own two-slice network: nodes ``(v, 0)`` and ``(v, 1)`` for every
+        variable ``v``, and ``("reward", 1)`` and ``("terminal", 1)`` (a
+        trailing ``_`` is added when a variable has that name). The CPDs are
+        ``TabularCPD`` objects with the variables' value labels as state names:
+
+        - ``(v, 1) | (parents, 0)``: ``cpds_[action][v]``;
+        - ``("reward", 1)`` over ``reward_values_`` and ``("terminal", 1)``
+          over ``(False, True)``;
+        - ``(v, 0)``: the distribution of ``v`` in the states the action was
+          taken from (estimated as the other nodes are), so that slice 0 is a
+          complete Bayesian network.
+
+        Returns
+        -------
+        dict of str to pgmpy.models.DynamicBayesianNetwork
+            Each passes ``check_model()``.
+        """
+        self._check_fitted("actions_")
+        from pgmpy.factors.discrete import TabularCPD
+
+        model = self.model
+        names = set(model.variable_names)
+        reward_node = _fresh("reward", names)
+        terminal_node = _fresh("terminal", names)
+        labels = {v.name: list(v.values) for v in model.variables}
+        out = {}
+        for aname in model.actions:
+            dbn = model.dbn.to_pgmpy(aname)
+            dbn.add_edges_from([((p, 0), (reward_node, 1)) for p in model.dbn.reward_parents()])
+            dbn.add_edges_from([((p, 0), (terminal_node, 1)) for p in model.dbn.terminal_parents()])
+            cpds = []
+            marginals = self._slice0_marginals(aname)
+            for v in model.variables:
+                cpds.append(
+                    TabularCPD((v.name, 0), v.size, marginals[v.name][:, None], state_names={(v.name, 0): labels[v.name]})
+                )
+                cpds.append(
+                    _tabular_cpd((v.name, 1), labels[v.name], self.cpds_[aname][v.name], model.dbn.parents(v.name, aname), labels)
+                )
+            cpds.append(
+                _tabular_cpd((reward_node, 1), self.reward_values_.tolist(), self.reward_cpds_[aname], model.dbn.reward_parents(), labels)
+            )
+            cpds.append(
+                _tabular_cpd((terminal_node, 1), [False, True], self.terminal_cpds_[aname], model.dbn.terminal_parents(), labels)
+            )
+            dbn.add_cpds(*cpds)
+            out[aname] = dbn
+        return out
+
+    def _slice0_marginals(self, aname: str) -> dict:
+        a = self.model.action_index(aname)
+        prior = self.prior if self.unseen == "prior" else 0.0
+        return {
+            var.name: _normalize(self._slice0_counts[a][v], prior) for v, var in enumerate(self.model.variables)
+        }
+
+
+def _fresh(name: str, taken: set) -> str:
+    while name in taken:
+        name += "_"
+    return name
+
+
+def _tabular_cpd(node, node_states, table: np.ndarray, parents, labels: dict):
+    """A pgmpy ``TabularCPD`` from an ``(n_configs, card)`` table (parents in model order)."""
+    from pgmpy.factors.discrete import TabularCPD
+
+    evidence = [(p, 0) for p in parents]
+    state_names = {node: list(node_states)}
+    state_names.update({(p, 0): labels[p] for p in parents})
+    return TabularCPD(
+        node,
+        len(node_states),
+        np.ascontiguousarray(table.T),
+        evidence=evidence or None,
+        evidence_card=[len(labels[p]) for p in parents] or None,
+        state_names=state_names,
+    )
+
+
+def _pgmpy_table(cpd, order: dict) -> np.ndarray:
+    """A pgmpy CPD as an ``(n_configs, card)`` table with its parents in model order."""
+    values = np.asarray(cpd.values, dtype=np.float64)  # (card, *evidence cards), pgmpy's evidence order
+    evidence = list(cpd.variables[1:])
+    perm = [0] + [1 + evidence.index(e) for e in sorted(evidence, key=order.__getitem__)]
+    values = values.transpose(perm)
+    return values.reshape(values.shape[0], -1).T.copy()
