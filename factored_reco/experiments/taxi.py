@@ -61,6 +61,8 @@ __all__ = [
     "COLUMNS",
     "run",
     "run_cell_tables",
+    "cell_inputs",
+    "agent_seed",
     "run_command",
     "quick_config",
     "write_outputs",
@@ -220,8 +222,46 @@ def _context(model_name: str):
     return model, dyn, expert, ids, space.decode(ids)
 
 
-def _agent_key(name: str) -> int:
-    return zlib.crc32(name.encode())
+def agent_seed(roll_seed: np.random.SeedSequence, agent: str) -> np.random.SeedSequence:
+    """The rollout seed of one agent in a cell: a child of the cell's keyed by the agent's name.
+
+    Keyed by name (CRC-32), not position, so an agent's numbers do not depend
+    on which other agents are evaluated.
+    """
+    return np.random.SeedSequence(
+        roll_seed.entropy, spawn_key=roll_seed.spawn_key + (zlib.crc32(agent.encode()),)
+    )
+
+
+def cell_inputs(cfg: TaxiConfig, n_trajectories: int, trial: int):
+    """The expert data set, the test start states and the rollout seed of cell ``(n, trial)``.
+
+    All three derive from ``task_seed(cfg.seed, n, trial)`` (its three spawned
+    children, in this order).
+
+    Returns
+    -------
+    data : Dataset
+        ``n`` expert trajectories.
+    starts : int64 array (episodes,)
+        Test start state ids, shared by every agent.
+    roll_seed : numpy.random.SeedSequence
+        Parent of the agents' rollout seeds (see :func:`agent_seed`).
+    """
+    from factored_reco.baselines.expert import collect
+
+    model, dyn, expert, _, _ = _context(cfg.model)
+    data_ss, start_ss, roll_ss = task_seed(cfg.seed, n_trajectories, trial).spawn(3)
+    data = collect(
+        model,
+        n_trajectories,
+        np.random.default_rng(data_ss),
+        start=cfg.start,
+        expert=expert,
+        dynamics=dyn,
+        max_steps=cfg.max_steps,
+    )
+    return data, _start_states(cfg, dyn, np.random.default_rng(start_ss)), roll_ss
 
 
 def _fbrl_class():
@@ -307,35 +347,20 @@ def _start_states(cfg: TaxiConfig, dyn, rng: np.random.Generator) -> np.ndarray:
 
 def _run_task(config: dict, task: dict) -> list[dict]:
     """One task: the cells ``(n, trial)`` for ``trial`` in ``[trial_start, trial_stop)``."""
-    from factored_reco.baselines.expert import collect
-
     cfg = TaxiConfig(**config)
-    model, dyn, expert, ids, _ = _context(cfg.model)
+    dyn = _context(cfg.model)[1]
     n = int(task["n_trajectories"])
     E = cfg.episodes
     trials = range(int(task["trial_start"]), int(task["trial_stop"]))
     tables, starts, tix, keys, cells = [], [], [], [], []
     for trial in trials:
-        data_ss, start_ss, roll_ss = task_seed(cfg.seed, n, trial).spawn(3)
-        data = collect(
-            model,
-            n,
-            np.random.default_rng(data_ss),
-            start=cfg.start,
-            expert=expert,
-            dynamics=dyn,
-            max_steps=cfg.max_steps,
-        )
-        st = _start_states(cfg, dyn, np.random.default_rng(start_ss))
+        data, st, roll_ss = cell_inputs(cfg, n, trial)
         cell_tables = run_cell_tables(cfg, data)
         for name, table in cell_tables.items():
-            agent_ss = np.random.SeedSequence(
-                roll_ss.entropy, spawn_key=roll_ss.spawn_key + (_agent_key(name),)
-            )
             tix.append(np.full(E, len(tables)))
             tables.append(table)
             starts.append(st)
-            keys.append(episode_keys(agent_ss, E))
+            keys.append(episode_keys(agent_seed(roll_ss, name), E))
             cells.append((trial, name, len(data), data.n_visited))
     out = rollout_tables(
         dyn,
