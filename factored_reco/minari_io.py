@@ -64,11 +64,15 @@ def _import_minari():
         import minari.storage.datasets_root_dir as roots
         from minari.data_collector import EpisodeBuffer
     except ImportError as exc:
-        raise ConfigError(f"Minari import/export needs the minari package ({exc}); install it with: {PIP_COMMAND}") from None
+        raise ConfigError(
+            f"Minari import/export needs the minari package ({exc}); install it with: {PIP_COMMAND}"
+        ) from None
     try:
         import h5py  # noqa: F401  (Minari's default storage)
     except ImportError:
-        raise ConfigError(f"Minari's HDF5 storage needs h5py; install it with: {PIP_COMMAND}") from None
+        raise ConfigError(
+            f"Minari's HDF5 storage needs h5py; install it with: {PIP_COMMAND}"
+        ) from None
     return minari, minari_dataset, roots, EpisodeBuffer
 
 
@@ -163,14 +167,20 @@ def to_minari(data: Dataset, dataset_id: str, *, root=None) -> Path:
     buffers = []
     for rows in _episode_chunks(data):
         obs = np.concatenate([data.states[rows], data.next_states[rows[-1:]]]).astype(dtype)
-        term = np.zeros(len(rows), dtype=bool) if data.terminated is None else data.terminated[rows].copy()
+        term = (
+            np.zeros(len(rows), dtype=bool)
+            if data.terminated is None
+            else data.terminated[rows].copy()
+        )
         trunc = np.zeros(len(rows), dtype=bool)
         trunc[-1] = not term[-1]
         buffers.append(
             EpisodeBuffer(
                 observations=obs,
                 actions=data.actions[rows].astype(np.int64),
-                rewards=(np.zeros(len(rows)) if data.rewards is None else data.rewards[rows]).astype(np.float64),
+                rewards=(
+                    np.zeros(len(rows)) if data.rewards is None else data.rewards[rows]
+                ).astype(np.float64),
                 terminations=term,
                 truncations=trunc,
             )
@@ -183,7 +193,8 @@ def to_minari(data: Dataset, dataset_id: str, *, root=None) -> Path:
                 "or delete it with minari.delete_dataset"
             )
         with warnings.catch_warnings():
-            warnings.simplefilter("ignore", UserWarning)  # Minari's nags about authors and permalinks
+            # Minari's nags about authors and permalinks
+            warnings.simplefilter("ignore", UserWarning)
             ds = minari.create_dataset_from_buffers(
                 dataset_id,
                 buffers,
@@ -215,9 +226,13 @@ def _open(minari, minari_dataset, dataset_id_or_path):
         try:
             return minari_dataset.MinariDataset(data_dir), str(p)
         except Exception as exc:  # Minari raises several kinds on a foreign folder
-            raise DatasetError(f"{p}: not a readable Minari dataset ({type(exc).__name__}: {exc})") from None
+            raise DatasetError(
+                f"{p}: not a readable Minari dataset ({type(exc).__name__}: {exc})"
+            ) from None
     try:
-        return minari.load_dataset(str(dataset_id_or_path), download=False), f"minari:{dataset_id_or_path}"
+        return minari.load_dataset(
+            str(dataset_id_or_path), download=False
+        ), f"minari:{dataset_id_or_path}"
     except FileNotFoundError:
         local = ", ".join(sorted(minari.list_local_datasets())) or "none"
         raise DatasetError(
@@ -225,7 +240,9 @@ def _open(minari, minari_dataset, dataset_id_or_path):
             "nothing is downloaded"
         ) from None
     except ValueError as exc:
-        raise DatasetError(f"{dataset_id_or_path}: cannot read the Minari dataset ({exc})") from None
+        raise DatasetError(
+            f"{dataset_id_or_path}: cannot read the Minari dataset ({exc})"
+        ) from None
 
 
 def from_minari(dataset_id_or_path, model: FactoredModel | str, *, root=None) -> Dataset:
@@ -272,7 +289,9 @@ def from_minari(dataset_id_or_path, model: FactoredModel | str, *, root=None) ->
             n = len(ep.rewards)
             if obs.ndim == 1:
                 if not model.is_discrete:
-                    raise DatasetError(f"{source}: episode {ep.id}: scalar observations, but model {model.name!r} has continuous variables")
+                    raise DatasetError(
+                        f"{source}: episode {ep.id}: scalar observations, but model {model.name!r} has continuous variables"
+                    )
                 obs = FactoredSpace(model.sizes).decode(obs.astype(np.int64))
             if obs.ndim != 2 or len(obs) != n + 1:
                 raise DatasetError(

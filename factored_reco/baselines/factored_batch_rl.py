@@ -132,7 +132,9 @@ def _structure(model: FactoredModel) -> _Structure:
 def _count(actions, configs, values, n_actions: int, n_configs: int, n_values: int) -> np.ndarray:
     """``N[a, c, x]``: how often value ``x`` follows configuration ``c`` under action ``a``."""
     key = (actions * n_configs + configs) * n_values + values
-    return np.bincount(key, minlength=n_actions * n_configs * n_values).reshape(n_actions, n_configs, n_values)
+    return np.bincount(key, minlength=n_actions * n_configs * n_values).reshape(
+        n_actions, n_configs, n_values
+    )
 
 
 def _normalize(counts: np.ndarray, prior: float) -> np.ndarray:
@@ -270,7 +272,9 @@ class FactoredBatchRL(BasePolicy):
         self.model = load_model(model)
         self.model.require_discrete("FactoredBatchRL")
         if not (isinstance(gamma, (int, float)) and 0.0 <= float(gamma) < 1.0):
-            raise ConfigError(f"The gamma parameter of FactoredBatchRL must satisfy 0 <= gamma < 1. Got {gamma!r} instead.")
+            raise ConfigError(
+                f"The gamma parameter of FactoredBatchRL must satisfy 0 <= gamma < 1. Got {gamma!r} instead."
+            )
         if unseen not in UNSEEN_MODES:
             raise ConfigError(
                 f"The unseen parameter of FactoredBatchRL must be one of {', '.join(map(repr, UNSEEN_MODES))}. "
@@ -281,12 +285,16 @@ class FactoredBatchRL(BasePolicy):
                 f"The estimator parameter of FactoredBatchRL must be one of {', '.join(map(repr, ESTIMATORS))}. "
                 f"Got {estimator!r} instead."
             )
-        if unseen == "prior" and not (isinstance(prior, (int, float)) and prior > 0 and math.isfinite(prior)):
+        if unseen == "prior" and not (
+            isinstance(prior, (int, float)) and prior > 0 and math.isfinite(prior)
+        ):
             raise ConfigError(
                 f"The prior parameter of FactoredBatchRL must be a finite number > 0 with unseen='prior'. Got {prior!r} instead."
             )
         if not (isinstance(tol, (int, float)) and tol > 0):
-            raise ConfigError(f"The tol parameter of FactoredBatchRL must be > 0. Got {tol!r} instead.")
+            raise ConfigError(
+                f"The tol parameter of FactoredBatchRL must be > 0. Got {tol!r} instead."
+            )
         self.gamma = float(gamma)
         self.unseen = unseen
         self.prior = float(prior)
@@ -338,7 +346,9 @@ class FactoredBatchRL(BasePolicy):
                 "fit a FactoredBatchRL of the data's model"
             )
         if len(data) == 0:
-            raise DatasetError(f"{data.source}: FactoredBatchRL needs at least one transition; the data set is empty")
+            raise DatasetError(
+                f"{data.source}: FactoredBatchRL needs at least one transition; the data set is empty"
+            )
         if data.rewards is None:
             raise DatasetError(
                 f"{data.source}: FactoredBatchRL needs rewards to plan; the data set has no 'rewards' array "
@@ -378,7 +388,10 @@ class FactoredBatchRL(BasePolicy):
         self.cpds_ = cpds
         self._var_totals = var_totals
         self._slice0_counts = [
-            [np.bincount(X[acts == a, v], minlength=var.size) for v, var in enumerate(model.variables)]
+            [
+                np.bincount(X[acts == a, v], minlength=var.size)
+                for v, var in enumerate(model.variables)
+            ]
             for a in range(A)
         ]
 
@@ -392,7 +405,11 @@ class FactoredBatchRL(BasePolicy):
         self._reward_totals = rcounts.sum(axis=2)
         self.r_min_ = float(rvals[0])
 
-        term = np.zeros(len(data), dtype=np.int64) if data.terminated is None else data.terminated.astype(np.int64)
+        term = (
+            np.zeros(len(data), dtype=np.int64)
+            if data.terminated is None
+            else data.terminated.astype(np.int64)
+        )
         ps_t = st.parent_sets[st.terminal_set]
         tcounts = _count(acts, cfg(st.terminal_set), term, A, ps_t.n_configs, 2)
         tprobs = _normalize(tcounts, prior)
@@ -416,7 +433,11 @@ class FactoredBatchRL(BasePolicy):
         state_names["reward"] = self.reward_values_.tolist()
         state_names["terminal"] = [0, 1]
         order = {c: i for i, c in enumerate(cur)}
-        term = np.zeros(len(data), dtype=np.int64) if data.terminated is None else data.terminated.astype(np.int64)
+        term = (
+            np.zeros(len(data), dtype=np.int64)
+            if data.terminated is None
+            else data.terminated.astype(np.int64)
+        )
         reward_parents = [cur[model.variable_index(p)] for p in model.dbn.reward_parents()]
         terminal_parents = [cur[model.variable_index(p)] for p in model.dbn.terminal_parents()]
         rewards = []
@@ -428,12 +449,20 @@ class FactoredBatchRL(BasePolicy):
             frame["reward"] = data.rewards[rows]
             frame["terminal"] = term[rows]
             df = pd.DataFrame(frame)
-            edges = [(cur[model.variable_index(p)], nxt[i]) for i, v in enumerate(names) for p in model.dbn.parents(v, aname)]
-            edges += [(p, "reward") for p in reward_parents] + [(p, "terminal") for p in terminal_parents]
+            edges = [
+                (cur[model.variable_index(p)], nxt[i])
+                for i, v in enumerate(names)
+                for p in model.dbn.parents(v, aname)
+            ]
+            edges += [(p, "reward") for p in reward_parents] + [
+                (p, "terminal") for p in terminal_parents
+            ]
             bn = DiscreteBayesianNetwork(edges)
             bn.add_nodes_from(list(df.columns))
             if self.unseen == "prior":
-                est = DiscreteBayesianEstimator(state_names=state_names, prior_type="dirichlet", pseudo_counts=self.prior)
+                est = DiscreteBayesianEstimator(
+                    state_names=state_names, prior_type="dirichlet", pseudo_counts=self.prior
+                )
             else:
                 est = DiscreteMLE(state_names=state_names)
             fitted = {cpd.variable: cpd for cpd in est.fit(bn, df).parameters_}
@@ -474,7 +503,11 @@ class FactoredBatchRL(BasePolicy):
             total_entries += float(width[keep].sum())
             plans.append((tables, cfgs, keep))
         if total_entries > MAX_TRANSITION_ENTRIES:
-            hint = " (unseen='prior' makes every row dense; use unseen='pessimistic')" if not pessimistic else ""
+            hint = (
+                " (unseen='prior' makes every row dense; use unseen='pessimistic')"
+                if not pessimistic
+                else ""
+            )
             raise ConfigError(
                 f"{model.source}: FactoredBatchRL would build ground transition matrices with {total_entries:.3g} "
                 f"entries for {S} states and {A} actions; at most {MAX_TRANSITION_ENTRIES:.3g} fit{hint}"
@@ -510,7 +543,9 @@ class FactoredBatchRL(BasePolicy):
         res = value_iteration(self.transitions_, self.rewards_, self.gamma, tol=self.tol)
         self.values_ = res.values
         self.plan_iterations_ = res.iterations
-        self.actions_, _ = greedy_actions(self.transitions_, res.values, self.gamma, self.rewards_, tie_tol=1e-9)
+        self.actions_, _ = greedy_actions(
+            self.transitions_, res.values, self.gamma, self.rewards_, tie_tol=1e-9
+        )
 
     # ----------------------------------------------------------------- acting
     def act_ids(self, ids) -> np.ndarray:
@@ -563,16 +598,39 @@ class FactoredBatchRL(BasePolicy):
             marginals = self._slice0_marginals(aname)
             for v in model.variables:
                 cpds.append(
-                    TabularCPD((v.name, 0), v.size, marginals[v.name][:, None], state_names={(v.name, 0): labels[v.name]})
+                    TabularCPD(
+                        (v.name, 0),
+                        v.size,
+                        marginals[v.name][:, None],
+                        state_names={(v.name, 0): labels[v.name]},
+                    )
                 )
                 cpds.append(
-                    _tabular_cpd((v.name, 1), labels[v.name], self.cpds_[aname][v.name], model.dbn.parents(v.name, aname), labels)
+                    _tabular_cpd(
+                        (v.name, 1),
+                        labels[v.name],
+                        self.cpds_[aname][v.name],
+                        model.dbn.parents(v.name, aname),
+                        labels,
+                    )
                 )
             cpds.append(
-                _tabular_cpd((reward_node, 1), self.reward_values_.tolist(), self.reward_cpds_[aname], model.dbn.reward_parents(), labels)
+                _tabular_cpd(
+                    (reward_node, 1),
+                    self.reward_values_.tolist(),
+                    self.reward_cpds_[aname],
+                    model.dbn.reward_parents(),
+                    labels,
+                )
             )
             cpds.append(
-                _tabular_cpd((terminal_node, 1), [False, True], self.terminal_cpds_[aname], model.dbn.terminal_parents(), labels)
+                _tabular_cpd(
+                    (terminal_node, 1),
+                    [False, True],
+                    self.terminal_cpds_[aname],
+                    model.dbn.terminal_parents(),
+                    labels,
+                )
             )
             dbn.add_cpds(*cpds)
             out[aname] = dbn
@@ -582,7 +640,8 @@ class FactoredBatchRL(BasePolicy):
         a = self.model.action_index(aname)
         prior = self.prior if self.unseen == "prior" else 0.0
         return {
-            var.name: _normalize(self._slice0_counts[a][v], prior) for v, var in enumerate(self.model.variables)
+            var.name: _normalize(self._slice0_counts[a][v], prior)
+            for v, var in enumerate(self.model.variables)
         }
 
 
@@ -611,7 +670,8 @@ def _tabular_cpd(node, node_states, table: np.ndarray, parents, labels: dict):
 
 def _pgmpy_table(cpd, order: dict) -> np.ndarray:
     """A pgmpy CPD as an ``(n_configs, card)`` table with its parents in model order."""
-    values = np.asarray(cpd.values, dtype=np.float64)  # (card, *evidence cards), pgmpy's evidence order
+    # (card, *evidence cards), evidence in pgmpy's (sorted) order
+    values = np.asarray(cpd.values, dtype=np.float64)
     evidence = list(cpd.variables[1:])
     perm = [0] + [1 + evidence.index(e) for e in sorted(evidence, key=order.__getitem__)]
     values = values.transpose(perm)
