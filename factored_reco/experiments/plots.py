@@ -36,8 +36,16 @@ def plot_results(
     title: str | None = None,
     confidence: float = 0.98,
     dpi: int = 110,
+    reward_ylim: tuple[float, float] | None = None,
 ) -> Path:
-    """Draw the two panels from result rows and write a PNG atomically; returns the path."""
+    """Draw the two panels from result rows and write a PNG atomically; returns the path.
+
+    ``reward_ylim`` fixes the reward axis; by default it spans the best
+    agents' confidence bands and at most ``4 * max(|top|, 10)`` below their
+    top, so that a very poor agent (taxi's Nearest Neighbor loses up to
+    ~2000 per episode) does not flatten the others; agents that fall below
+    the axis are named in a note with their lowest mean.
+    """
     import matplotlib
 
     matplotlib.use("Agg", force=False)
@@ -71,6 +79,24 @@ def plot_results(
                 label=agent_label(a),
             )
             ax.fill_between(x, lo, hi, color=color, alpha=0.18, linewidth=0)
+    lo, hi = _reward_limits(summ, reward_ylim)
+    bottom.set_ylim(lo, hi)
+    below = [
+        (agent_label(a), min(s["mean_reward"] for s in summ if s["agent"] == a)) for a in agents
+    ]
+    below = [(name, v) for name, v in below if v < lo]
+    if below:
+        note = "below the axis: " + ", ".join(f"{name} (lowest {v:.0f})" for name, v in below)
+        bottom.text(
+            0.99,
+            0.02,
+            note,
+            transform=bottom.transAxes,
+            ha="right",
+            va="bottom",
+            fontsize=7,
+            color="dimgray",
+        )
     top.set_ylabel("% episodes with a request")
     top.set_ylim(-2, 102)
     bottom.set_ylabel("mean episode reward")
@@ -93,6 +119,25 @@ def plot_results(
         return atomic_write(path, write, suffix=".png")
     finally:
         plt.close(fig)
+
+
+def _reward_limits(summ, fixed):
+    if fixed is not None:
+        return fixed
+    top = max(
+        s["mean_reward_high"]
+        if s["mean_reward_high"] == s["mean_reward_high"]
+        else s["mean_reward"]
+        for s in summ
+    )
+    low = min(
+        s["mean_reward_low"] if s["mean_reward_low"] == s["mean_reward_low"] else s["mean_reward"]
+        for s in summ
+    )
+    span = 4.0 * max(abs(top), 10.0)
+    lo = max(low, top - span)
+    pad = 0.05 * (top - lo) if top > lo else 1.0
+    return lo - pad, top + pad
 
 
 def plot_from_csv(csv_path: str | os.PathLike, path: str | os.PathLike, **kwargs) -> Path:
