@@ -1,0 +1,668 @@
+"""Tests of factored_reco.consistency: relevant actions, structural and empirical checks, report, CLI."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import subprocess
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from factored_reco import Dataset, FactoredModel, RecoveryMDP, load_model
+from factored_reco.baselines.expert import OptimalExpert, collect, dynamics_for
+from factored_reco.consistency import (
+    ABSTRACTION_KEYS,
+    REPORT_KEYS,
+    ConsistencyWarning,
+    _holm,
+    check_consistency,
+)
+from factored_reco.envs.tabular import TabularDynamics
+from factored_reco.envs.taxi import taxi_dynamics
+from factored_reco.exceptions import AbstractionError, ConfigError, DatasetError, ModelFileError
+from factored_reco.space import FactoredSpace
+
+ROOT = Path(__file__).resolve().parent.parent
+NO_WALL_MODEL = ROOT / "tests" / "data" / "consistency" / "taxi_no_wall_parent.toml"
+PY = (
+    str(ROOT / ".venv" / "bin" / "python")
+    if (ROOT / ".venv" / "bin" / "python").exists()
+    else sys.executable
+)
+
+
+class EpsilonExpert:
+    """The optimal expert, with a uniformly random action with probability ``eps`` (it hits walls)."""
+
+    def __init__(self, dynamics: TabularDynamics, eps: float, seed: int):
+        self.expert = OptimalExpert(dynamics)
+        self.eps = eps
+        self.n_actions = dynamics.n_actions
+        self.rng = np.random.default_rng(seed)
+
+    def act_ids(self, ids):
+        a = self.expert.act_ids(ids).copy()
+        explore = self.rng.random(len(a)) < self.eps
+        a[explore] = self.rng.integers(0, self.n_actions, int(explore.sum()))
+        return a
+
+
+def planted_dynamics(
+    dyn: TabularDynamics, model, column: int, value: int, action: int, p_fail: float = 0.5
+):
+    """``dyn`` where ``action`` fails (the state stays) with probability ``p_fail`` when ``column == value``.
+
+    A move's outcome then depends on a variable that the DBN does not name.
+    """
+    states = FactoredSpace(model.sizes).all_states()
+    S, A, _ = dyn.probs.shape
+
+    def pad(x):
+        return np.concatenate([x, x[:, :, :1]], axis=2)
+
+    probs = np.concatenate([dyn.probs, np.zeros((S, A, 1))], axis=2)
+    nxt, rew, term = pad(dyn.next_states), pad(dyn.rewards), pad(dyn.terminated)
+    sel = np.flatnonzero(states[:, column] == value)
+    sel = sel[nxt[sel, action, 0] != sel]  # where the intended move happens
+    probs[sel, action, 3] = probs[sel, action, 0] * p_fail
+    probs[sel, action, 0] *= 1 - p_fail
+    nxt[sel, action, 3] = sel
+    return TabularDynamics(probs, nxt, rew, term, dyn.initial)
+
+
+def quiet_check(*args, **kwargs):
+    kwargs.setdefault("warn", False)
+    return check_consistency(*args, **kwargs)
+
+
+# ---------------------------------------------------------------- fixtures
+
+
+@pytest.fixture(scope="module")
+def taxi():
+    return load_model("taxi")
+
+
+@pytest.fixture(scope="module")
+def taxi_data():
+    return collect("taxi", 50, seed=0)
+
+
+@pytest.fixture(scope="module")
+def taxi_report(taxi, taxi_data):
+    return quiet_check(taxi, taxi_data, ["y", "xy", "xyp", "x"])
+
+
+@pytest.fixture(scope="module")
+def explore_data():
+    """gymnasium Taxi-v4 driven by an expert that takes a random action 30% of the time."""
+    return collect("taxi", 60, seed=3, expert=EpsilonExpert(dynamics_for("taxi"), 0.3, seed=3))
+
+
+@pytest.fixture(scope="module")
+def rainy():
+    return load_model("taxi_rainy")
+
+
+@pytest.fixture(scope="module")
+def rainy_data(rainy):
+    return collect(rainy, 100, seed=0)
+
+
+@pytest.fixture(scope="module")
+def planted_data(rainy):
+    """Rainy taxi where south fails half the time while the passenger is in the taxi."""
+    dyn = dynamics_for(rainy)
+    bad = planted_dynamics(
+        dyn, rainy, rainy.variable_index("passenger"), 4, rainy.action_index("south")
+    )
+    return collect(rainy, 100, seed=0, expert=OptimalExpert(dyn), dynamics=bad)
+
+
+# ------------------------------------------------- structural (Definition 5)
+
+
+@pytest.mark.parametrize("name", ["y", "xy", "xyp"])
+def test_taxi_declared_abstractions_are_structurally_consistent(taxi_report, name):
+    assert taxi_report[name].structurally_consistent
+    assert taxi_report[name].structural_violations == []
+
+
+def test_taxi_x_alone_is_structurally_inconsistent_because_of_the_walls(taxi_report):
+    chk = taxi_report["x"]
+    assert not chk.structurally_consistent and not chk.consistent
+    got = {(v.action, v.variable, v.parent) for v in chk.structural_violations}
+    assert got == {("east", "x", "y"), ("west", "x", "y")}
+    assert chk.relevant_actions == ["east", "west"]
+    assert taxi_report.inconsistent == ["x"]
+
+
+# ------------------------------------------------- relevant actions (Definition 4)
+
+
+def test_relevant_actions_of_xy_are_the_four_moves(taxi_report):
+    assert taxi_report["xy"].relevant_actions == ["south", "north", "east", "west"]
+    assert taxi_report["y"].relevant_actions == ["south", "north"]
+    assert taxi_report["xyp"].relevant_actions == list(load_model("taxi").actions)
+
+
+def _brute_relevant(model, data, variables) -> list[str]:
+    cols = [model.variable_index(v) for v in variables]
+    out = set()
+    for s, a, s2 in zip(data.states.tolist(), data.actions.tolist(), data.next_states.tolist()):
+        if any(s[c] != s2[c] for c in cols):
+            out.add(int(a))
+    return [model.actions[a] for a in sorted(out)]
+
+
+@pytest.mark.parametrize(
+    "variables",
+    [
+        v
+        for r in range(1, 5)
+        for v in itertools.combinations(("y", "x", "passenger", "destination"), r)
+    ],
+    ids=lambda v: "+".join(v),
+)
+def test_relevant_actions_match_brute_force(taxi, explore_data, variables):
+    report = quiet_check(taxi, explore_data, [list(variables)])
+    assert next(iter(report)).relevant_actions == _brute_relevant(taxi, explore_data, variables)
+
+
+# ------------------------------------------------- coverage and recoverable counts
+
+
+def test_recoverable_counts_come_from_the_recovery_mdp(taxi, taxi_data, taxi_report):
+    assert taxi_report.data.n_visited == taxi_data.n_visited == len(np.unique(taxi_data.state_ids))
+    for chk in taxi_report:
+        sol = RecoveryMDP.build(taxi, taxi_data, list(chk.variables)).solve(0.95)
+        assert (chk.recoverable_states, chk.unrecoverable_states) == (
+            sol.n_recoverable,
+            sol.n_unrecoverable,
+        )
+        assert (
+            chk.recoverable_states + chk.unrecoverable_states + taxi_data.n_visited == taxi.n_states
+        )
+        assert chk.request_share == pytest.approx(chk.unrecoverable_states / taxi.n_states)
+        ab = taxi_data.abstract(list(chk.variables))
+        assert chk.abstract_states_seen == len(set(ab.states.tolist()))
+        assert chk.abstract_transitions == len(
+            set(zip(ab.states.tolist(), ab.actions.tolist(), ab.next_states.tolist()))
+        )
+    assert taxi_report.imitation_request_share == pytest.approx(
+        1 - taxi_data.n_visited / taxi.n_states
+    )
+    # Dynamic RECO over the consistent ones: states recovered by none of y, xy, xyp
+    covered = set(taxi_data.visited_ids.tolist())
+    for name in ("y", "xy", "xyp"):
+        covered |= set(
+            np.flatnonzero(taxi_report[name].solution.by_ground_id("distance") > 0).tolist()
+        )
+    assert taxi_report.dynamic_request_share == pytest.approx(1 - len(covered) / taxi.n_states)
+
+
+def _reach_data_in_real_taxi(data, sol) -> tuple[int, int]:
+    """Follow pi_O in gymnasium's Taxi from every state of S_P; how many reach S_D?"""
+    dyn = taxi_dynamics()
+    dist = sol.by_ground_id("distance")
+    start = np.flatnonzero(dist > 0)
+    cur = start.copy()
+    for _ in range(int(dist.max())):
+        a = sol.policy(data.space.decode(cur))
+        done = data.contains_ids(cur)
+        cur = np.where(done, cur, dyn.next_states[cur, np.maximum(a, 0), 0])
+    return int(data.contains_ids(cur).sum()), len(start)
+
+
+def test_consistent_abstractions_recover_in_the_real_environment(taxi_data, taxi_report):
+    """SPEC: with model-consistency, every state of S_P reaches S_D in the real environment under pi_O."""
+    for name in ("y", "xy", "xyp"):
+        reached, total = _reach_data_in_real_taxi(taxi_data, taxi_report[name].solution)
+        assert total > 0 and reached == total, name
+    reached, total = _reach_data_in_real_taxi(taxi_data, taxi_report["x"].solution)
+    assert reached < total  # {x} steers into walls
+
+
+# ------------------------------------------------- empirical, deterministic
+
+
+def _brute_conflicts(model, data, variables, relevant) -> set[tuple[str, str]]:
+    cols = [model.variable_index(v) for v in variables]
+    seen: dict[tuple, set] = {}
+    for s, a, s2 in zip(data.states.tolist(), data.actions.tolist(), data.next_states.tolist()):
+        if model.actions[a] in relevant:
+            seen.setdefault((tuple(s[c] for c in cols), a), set()).add(tuple(s2[c] for c in cols))
+    out = set()
+    for (sb, a), outs in seen.items():
+        if len(outs) > 1:
+            out.add(
+                (
+                    ", ".join(
+                        f"{v}={model.variables[c].values[x]}"
+                        for v, c, x in zip(variables, cols, sb)
+                    ),
+                    model.actions[a],
+                )
+            )
+    return out
+
+
+def test_x_is_contradicted_by_data_that_hits_walls(taxi, explore_data):
+    report = quiet_check(taxi, explore_data, ["x", "xy"])
+    chk = report["x"]
+    got = {(v.abstract_state, v.action) for v in chk.empirical_violations}
+    assert got and got == _brute_conflicts(taxi, explore_data, ("x",), chk.relevant_actions)
+    v = chk.empirical_violations[0]
+    assert v.test == "conflict" and len(v.outcomes) >= 2 and len(v.examples) == 2
+    e1, e2 = v.examples
+    # the two examples are real rows, with different outcomes, decoded by the model
+    for e in v.examples:
+        row = e["row"]
+        assert e["state"] == taxi.format_state(explore_data.states[row])
+        assert e["next_state"] == taxi.format_state(explore_data.next_states[row])
+        assert e["action"] == v.action
+    x = taxi.variable_index("x")
+    assert explore_data.next_states[e1["row"], x] != explore_data.next_states[e2["row"], x]
+    assert report["xy"].empirically_consistent
+
+
+def _random_domain(seed: int):
+    """A random small deterministic factored domain: variable 'b' depends on 'a' under action 'go'."""
+    rng = np.random.default_rng(seed)
+    sizes = rng.integers(2, 4, size=3)
+    model = FactoredModel.from_dict(
+        {
+            "variables": {n: {"size": int(k)} for n, k in zip("abc", sizes)},
+            "actions": {"names": ["go", "wait"]},
+            "dbn": {"default": {"a": ["a"], "b": ["a", "b"], "c": ["c"]}},
+            "abstractions": {"b_only": ["b"], "ab": ["a", "b"]},
+        }
+    )
+    table = rng.integers(0, sizes[1], size=(sizes[0], sizes[1]))  # b' = table[a, b] under go
+    T = 60
+    s = np.stack([rng.integers(0, k, T) for k in sizes], 1)
+    act = rng.integers(0, 2, T)
+    s2 = s.copy()
+    go = act == 0
+    s2[go, 1] = table[s[go, 0], s[go, 1]]
+    return model, Dataset(model, s, act, s2)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_random_domain_conflicts_match_brute_force(seed):
+    model, data = _random_domain(seed)
+    report = quiet_check(model, data)
+    for chk in report:
+        got = {(v.abstract_state, v.action) for v in chk.empirical_violations}
+        assert got == _brute_conflicts(model, data, chk.variables, chk.relevant_actions)
+    assert report["ab"].consistent
+    assert {(v.action, v.variable, v.parent) for v in report["b_only"].structural_violations} <= {
+        ("go", "b", "a")
+    }
+    assert report.dbn_violations == []  # the declared DBN is the truth
+
+
+def test_random_domain_wrong_dbn_is_caught():
+    """Declaring b' to depend on b only, while it follows a, is a DBN contradiction."""
+    model, data = _random_domain(1)
+    wrong = FactoredModel.from_dict(
+        {**model.to_dict(), "dbn": {"default": {"a": ["a"], "b": ["b"], "c": ["c"]}}}
+    )
+    data = Dataset(wrong, data.states, data.actions, data.next_states)
+    report = quiet_check(wrong, data)
+    assert {(v.action, v.variable, v.parent) for v in report.dbn_violations} == {("go", "b", "a")}
+
+
+# ------------------------------------------------- the DBN against the data
+
+
+def test_model_omitting_a_real_parent_is_caught_on_gymnasium_taxi(explore_data):
+    bad = load_model(NO_WALL_MODEL)
+    data = Dataset(
+        bad,
+        explore_data.states,
+        explore_data.actions,
+        explore_data.next_states,
+        explore_data.rewards,
+        explore_data.terminated,
+        explore_data.episode,
+    )
+    with pytest.warns(ConsistencyWarning) as caught:
+        report = check_consistency(bad, data)
+    assert any("contradicts the declared DBN: x' under" in str(w.message) for w in caught)
+    got = {(v.action, v.variable, v.parent) for v in report.dbn_violations}
+    assert got and got <= {("east", "x", "y"), ("west", "x", "y")}
+    v = report.dbn_violations[0]
+    assert v.declared_parents == ("x",) and v.test == "conflict"
+    assert any("given x=" in line for line in v.evidence)
+    assert sum(line.strip().startswith("row ") for line in v.evidence) >= 2
+    # the wrong DBN makes {x} look structurally fine; the data still contradicts it
+    assert report["x"].structurally_consistent and not report["x"].empirically_consistent
+
+
+def test_correct_taxi_model_gives_no_false_dbn_violation(taxi, explore_data, taxi_data):
+    for data in (explore_data, taxi_data):
+        assert quiet_check(taxi, data, ["xy"]).dbn_violations == []
+
+
+# ------------------------------------------------- stochastic (taxi is_rainy)
+
+
+def test_rainy_homogeneity_test_gives_no_false_violation(rainy, rainy_data):
+    report = quiet_check(rainy, rainy_data, seed=0)
+    assert report.stochastic_actions == ["south", "north", "east", "west"]
+    for name in ("xy", "xyp"):
+        chk = report[name]
+        assert chk.consistent, chk.empirical_violations
+        assert chk.tests > 0 and chk.stochastic_actions
+    assert not report["y"].structurally_consistent  # slips: y' under east depends on the walls
+    assert report.dbn_violations == []
+    assert report.dbn_tests > 0
+
+
+def test_rainy_planted_dependence_is_found(rainy, planted_data):
+    report = quiet_check(rainy, planted_data, seed=0)
+    chk = report["xy"]
+    assert not chk.empirically_consistent
+    v = chk.empirical_violations[0]
+    assert v.action == "south" and v.varies_with == "passenger"
+    assert v.test in ("monte-carlo", "chi2") and v.adjusted_p_value <= report.settings["alpha"]
+    assert (
+        v.abstract_state.startswith("y=") and len(v.context_outcomes) == 2 and len(v.examples) == 2
+    )
+    assert report["xyp"].empirically_consistent  # passenger is inside {y, x, passenger}
+    assert ("south", "y", "passenger") in {
+        (d.action, d.variable, d.parent) for d in report.dbn_violations
+    }
+
+
+def test_same_seed_gives_the_same_report(rainy, planted_data):
+    a = quiet_check(rainy, planted_data, ["xy"], seed=7).to_dict()
+    b = quiet_check(rainy, planted_data, ["xy"], seed=7).to_dict()
+    assert a == b
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("n_trajectories", [50, 150])
+def test_rainy_false_violations_are_rare_over_seeds(rainy, n_trajectories):
+    runs_with_findings = 0
+    for seed in range(10):
+        report = quiet_check(
+            rainy, collect(rainy, n_trajectories, seed=100 + seed), ["xy", "xyp"], seed=seed
+        )
+        runs_with_findings += bool(report.inconsistent or report.dbn_violations)
+    assert runs_with_findings <= 1
+
+
+@pytest.mark.slow
+def test_rainy_planted_dependence_is_found_over_seeds(rainy):
+    dyn = dynamics_for(rainy)
+    bad = planted_dynamics(
+        dyn, rainy, rainy.variable_index("passenger"), 4, rainy.action_index("south")
+    )
+    expert = OptimalExpert(dyn)
+    found = 0
+    for seed in range(6):
+        report = quiet_check(
+            rainy, collect(rainy, 150, seed, expert=expert, dynamics=bad), ["xy"], seed=seed
+        )
+        found += not report["xy"].empirically_consistent
+    assert found >= 5
+
+
+def test_holm_matches_a_direct_computation():
+    rng = np.random.default_rng(0)
+    p = rng.random(7) ** 3
+    order = np.argsort(p)
+    ref = np.empty(7)
+    running = 0.0
+    for i, j in enumerate(order):
+        running = max(running, min(1.0, (7 - i) * p[j]))
+        ref[j] = running
+    np.testing.assert_allclose(_holm(p), ref)
+
+
+# ------------------------------------------------- suggestions
+
+
+def _brute_closed_sets(model, data):
+    """Variable sets whose relevant actions keep every abstracted variable's parents inside."""
+    out = set()
+    names = model.variable_names
+    for r in range(1, len(names) + 1):
+        for vs in itertools.combinations(names, r):
+            rel = _brute_relevant(model, data, vs)
+            if not model.dbn.violations(vs, rel):
+                out.add(vs)
+    return out
+
+
+def test_suggestions_are_the_closed_sets_ranked(taxi, taxi_data, taxi_report):
+    suggested = [s.variables for s in taxi_report.suggestions]
+    assert set(suggested) | set(taxi_report.not_suggested) == _brute_closed_sets(taxi, taxi_data)
+    assert ("x",) not in suggested
+    for vs in [("y",), ("y", "x"), ("y", "x", "passenger")]:
+        assert vs in suggested
+    assert all(s.recoverable_states > 0 for s in taxi_report.suggestions)
+    keys = [(not s.empirically_consistent, -s.abstract_states) for s in taxi_report.suggestions]
+    assert keys == sorted(keys)
+    assert taxi_report.to_dict()["suggested_abstractions"] == [list(v) for v in suggested]
+
+
+def test_suggest_adds_full_checks(taxi, taxi_data):
+    report = quiet_check(taxi, taxi_data, ["xy"], suggest=True)
+    assert report["xy"].declared
+    extra = [c for c in report if not c.declared]
+    assert {c.variables for c in extra} == {s.variables for s in report.suggestions} - {("y", "x")}
+    assert all(c.structurally_consistent for c in extra)
+
+
+# ------------------------------------------------- outputs
+
+
+def test_json_has_the_documented_keys(taxi_report):
+    d = json.loads(json.dumps(taxi_report.to_dict()))
+    assert set(REPORT_KEYS) <= set(d)
+    assert d["model"] == "taxi" and d["transitions"] == 658 and d["states_in_data"] == 194
+    assert list(d["abstractions"]) == ["y", "xy", "xyp", "x"]
+    for entry in d["abstractions"].values():
+        assert set(ABSTRACTION_KEYS) <= set(entry)
+        assert isinstance(entry["recoverable_states"], int) and isinstance(
+            entry["structurally_consistent"], bool
+        )
+    assert d["abstractions"]["x"]["structural_violations"][0] == {
+        "action": "east",
+        "variable": "x",
+        "parent": "y",
+    }
+    assert d["abstractions"]["xy"]["relevant_actions"] == ["south", "north", "east", "west"]
+    assert isinstance(d["dbn_violations"], list)
+
+
+def test_json_dbn_violation_entries(explore_data):
+    bad = load_model(NO_WALL_MODEL)
+    data = Dataset(bad, explore_data.states, explore_data.actions, explore_data.next_states)
+    d = quiet_check(bad, data).to_dict()
+    assert d["dbn_violations"]
+    for v in d["dbn_violations"]:
+        assert {"action", "variable", "parent", "evidence"} <= set(v)
+        assert all(isinstance(line, str) for line in v["evidence"])
+
+
+def test_markdown_has_the_summary_table_first(taxi_report):
+    md = taxi_report.to_markdown()
+    assert md.index("## Summary") < md.index("## Evidence")
+    lines = md.splitlines()
+    head = lines.index(next(ln for ln in lines if ln.startswith("| abstraction | variables |")))
+    assert (
+        "structural" in lines[head]
+        and "recoverable" in lines[head]
+        and lines[head + 1].startswith("|---")
+    )
+    rows = lines[head + 2 : head + 6]
+    assert [r.split("|")[1].strip() for r in rows] == ["`y`", "`xy`", "`xyp`", "`x`"]
+    assert "**violated** (2)" in rows[3]
+    assert "`x'` under `east` has parent `y`" in md
+
+
+def test_markdown_decodes_ground_states(taxi, explore_data):
+    md = quiet_check(taxi, explore_data, ["x"]).to_markdown()
+    assert "passenger=" in md and "destination=" in md and "--east-->" in md
+
+
+# ------------------------------------------------- errors and warnings
+
+
+def test_inconsistent_abstraction_warns(taxi, taxi_data):
+    with pytest.warns(ConsistencyWarning, match="abstraction 'x'.*x' under east has parent y"):
+        check_consistency(taxi, taxi_data, ["x"])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        check_consistency(taxi, taxi_data, ["xy"])
+
+
+def test_bad_inputs_raise(taxi, taxi_data, rainy):
+    with pytest.raises(DatasetError, match="belongs to model 'taxi'"):
+        check_consistency(rainy, taxi_data)
+    with pytest.raises(DatasetError, match="no transitions"):
+        check_consistency(taxi, taxi_data.select(np.zeros(len(taxi_data), dtype=bool)))
+    with pytest.raises(AbstractionError, match="unknown abstraction 'nope'"):
+        check_consistency(taxi, taxi_data, ["nope"])
+    with pytest.raises(ConfigError, match="alpha must satisfy"):
+        check_consistency(taxi, taxi_data, alpha=1.5)
+    with pytest.raises(ConfigError, match="min_count must be an integer >= 1"):
+        check_consistency(taxi, taxi_data, min_count=0)
+    with pytest.raises(DatasetError, match="no such data set file"):
+        check_consistency(taxi, "no/such/file.npz")
+    cont = FactoredModel.from_dict(
+        {
+            "variables": {"p": {"low": 0.0, "high": 1.0}},
+            "actions": {"names": ["a"]},
+            "dbn": {"default": {"p": ["p"]}},
+        }
+    )
+    with pytest.raises(ModelFileError, match="needs a tabular model"):
+        check_consistency(cont, Dataset(cont, [[0.5]], [0], [[0.6]]))
+
+
+# ------------------------------------------------- CLI
+
+
+def _cli(*args, cwd=ROOT):
+    return subprocess.run(
+        [PY, "-m", "factored_reco", *map(str, args)],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        timeout=120,
+    )
+
+
+@pytest.fixture(scope="module")
+def taxi_npz(tmp_path_factory, taxi_data):
+    path = tmp_path_factory.mktemp("data") / "taxi50.npz"
+    taxi_data.save(path)
+    return path
+
+
+def test_cli_markdown_and_strict(taxi_npz):
+    r = _cli("check", "models/taxi.toml", "--data", taxi_npz)
+    assert r.returncode == 0, r.stderr
+    assert "## Summary" in r.stdout and "| `xy` | y, x | 25 |" in r.stdout
+    r = _cli(
+        "check",
+        "models/taxi.toml",
+        "--data",
+        taxi_npz,
+        "--abstraction",
+        "x",
+        "--abstraction",
+        "xy",
+        "--strict",
+    )
+    assert r.returncode == 1
+    assert "warning: abstraction 'x'" in r.stderr and "Traceback" not in r.stderr
+    r = _cli("check", "models/taxi.toml", "--data", taxi_npz, "--abstraction", "y,x", "--strict")
+    assert r.returncode == 0, r.stderr
+    assert "| `xy` |" in r.stdout  # the list y,x is the declared xy
+
+
+def test_cli_json_to_file(taxi_npz, tmp_path):
+    out = tmp_path / "report.json"
+    r = _cli(
+        "check", "models/taxi.toml", "--data", taxi_npz, "--format", "json", "-o", out, "--suggest"
+    )
+    assert r.returncode == 0, r.stderr
+    d = json.loads(out.read_text())
+    assert set(REPORT_KEYS) <= set(d)
+    assert {"y", "xy", "xyp", "y+x+destination"} <= set(d["abstractions"])
+    assert d["abstractions"]["y+x+destination"]["declared"] is False
+
+
+def test_cli_catches_the_wrong_model_file(explore_data, tmp_path):
+    bad = load_model(NO_WALL_MODEL)
+    path = tmp_path / "explore.npz"
+    Dataset(bad, explore_data.states, explore_data.actions, explore_data.next_states).save(path)
+    r = _cli("check", NO_WALL_MODEL, "--data", path, "--format", "json")
+    assert r.returncode == 0, r.stderr
+    d = json.loads(r.stdout)
+    assert {(v["action"], v["variable"], v["parent"]) for v in d["dbn_violations"]} <= {
+        ("east", "x", "y"),
+        ("west", "x", "y"),
+    }
+    assert d["dbn_violations"] and "contradicts the declared DBN" in r.stderr
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--abstraction", "nope"], "unknown abstraction 'nope'"),
+        (["--context", "passenger=R"], "give --plot DIR too"),
+        (["--plot", "PLOTDIR", "--context", "passenger=Q"], "unknown value 'Q'"),
+        (["--plot", "PLOTDIR", "--context", "y=1"], "'y' is a grid axis"),
+    ],
+    ids=["abstraction", "context-without-plot", "context-value", "context-grid-axis"],
+)
+def test_cli_bad_input_exits_2_with_one_line(taxi_npz, tmp_path, extra, message):
+    extra = [str(tmp_path / "plots") if e == "PLOTDIR" else e for e in extra]
+    r = _cli("check", "models/taxi.toml", "--data", taxi_npz, *extra)
+    assert r.returncode == 2
+    assert (
+        message in r.stderr
+        and len(r.stderr.strip().splitlines()) == 1
+        and "Traceback" not in r.stderr
+    )
+    assert not (tmp_path / "plots").exists()
+
+
+def test_cli_missing_data_and_no_grid(taxi_npz, tmp_path):
+    r = _cli("check", "models/taxi.toml", "--data", tmp_path / "missing.npz")
+    assert r.returncode == 2 and "no such data set file" in r.stderr
+    text = (ROOT / "models" / "taxi.toml").read_text().replace('grid = ["y", "x"]\n', "")
+    nogrid = tmp_path / "taxi_nogrid.toml"
+    nogrid.write_text(text)
+    r = _cli("check", nogrid, "--data", taxi_npz, "--plot", tmp_path / "plots")
+    assert r.returncode == 2 and "plots need [model] grid" in r.stderr
+
+
+def test_cli_plot_writes_the_figures(taxi_npz, tmp_path):
+    r = _cli(
+        "check",
+        "models/taxi.toml",
+        "--data",
+        taxi_npz,
+        "--plot",
+        tmp_path / "figs",
+        "--context",
+        "passenger=R,destination=G",
+        "-o",
+        tmp_path / "r.md",
+    )
+    assert r.returncode == 0, r.stderr
+    for name in ("consistency_coverage.png", "consistency_relevant_actions.png"):
+        data = (tmp_path / "figs" / name).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) < 300_000
