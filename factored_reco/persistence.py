@@ -83,16 +83,23 @@ _ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 def _write_archive(path: str | os.PathLike, meta: dict, arrays: dict[str, np.ndarray]) -> Path:
     from factored_reco._io import atomic_write
 
-    meta_bytes = json.dumps(meta, sort_keys=True, separators=(",", ":"), default=_json_default).encode("utf-8")
+    meta_bytes = json.dumps(
+        meta, sort_keys=True, separators=(",", ":"), default=_json_default
+    ).encode("utf-8")
     members = {META_KEY: np.frombuffer(meta_bytes, dtype=np.uint8)}
     for key, arr in arrays.items():
         arr = np.ascontiguousarray(arr)
         if arr.dtype.hasobject:  # pragma: no cover - our arrays are numeric
-            raise PersistenceError(f"{path}: array {key!r} has dtype object; only numeric arrays can be saved")
+            raise PersistenceError(
+                f"{path}: array {key!r} has dtype object; only numeric arrays can be saved"
+            )
         members[key] = arr
 
     def write(tmp: str) -> None:
-        with open(tmp, "wb") as fh, zipfile.ZipFile(fh, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+        with (
+            open(tmp, "wb") as fh,
+            zipfile.ZipFile(fh, "w", compression=zipfile.ZIP_DEFLATED) as zf,
+        ):
             for key, arr in members.items():
                 info = zipfile.ZipInfo(f"{key}.npy", date_time=_ZIP_DATE)
                 info.compress_type = zipfile.ZIP_DEFLATED
@@ -119,7 +126,11 @@ def _header(kind: str, model) -> dict:
         "format_version": FORMAT_VERSION,
         "kind": kind,
         "library_version": __version__,
-        "model": {"name": model.name, "content_hash": model.content_hash, "source": str(model.source)},
+        "model": {
+            "name": model.name,
+            "content_hash": model.content_hash,
+            "source": str(model.source),
+        },
     }
 
 
@@ -159,7 +170,12 @@ def _solution_arrays(solution, prefix: str) -> tuple[dict, dict[str, np.ndarray]
 
 
 def _dataset_arrays(data, prefix: str) -> tuple[dict, dict[str, np.ndarray]]:
-    arrays = {"states": data.states, "actions": data.actions, "next_states": data.next_states, "episode": data.episode}
+    arrays = {
+        "states": data.states,
+        "actions": data.actions,
+        "next_states": data.next_states,
+        "episode": data.episode,
+    }
     if data.rewards is not None:
         arrays["rewards"] = data.rewards
     if data.terminated is not None:
@@ -180,7 +196,10 @@ def _rng_state(rng: np.random.Generator) -> dict:
 
 def _seed_meta(seed) -> dict:
     if seed is None or (isinstance(seed, (int, np.integer)) and not isinstance(seed, bool)):
-        return {"seed": None if seed is None else int(seed), "seed_kind": "none" if seed is None else "int"}
+        return {
+            "seed": None if seed is None else int(seed),
+            "seed_kind": "none" if seed is None else "int",
+        }
     return {"seed": None, "seed_kind": type(seed).__name__}
 
 
@@ -205,7 +224,9 @@ def save_solution(solution, path: str | os.PathLike) -> Path:
     from factored_reco.recovery import RecoverySolution
 
     if not isinstance(solution, RecoverySolution):
-        raise PersistenceError(f"save_solution needs a RecoverySolution; got {type(solution).__name__}")
+        raise PersistenceError(
+            f"save_solution needs a RecoverySolution; got {type(solution).__name__}"
+        )
     meta = _header("recovery_solution", solution.mdp.model)
     meta["solution"], arrays = _solution_arrays(solution, "")
     return _write_archive(path, meta, arrays)
@@ -232,7 +253,9 @@ def save_agent(agent, path: str | os.PathLike) -> Path:
         agent._check_fitted("solutions_")
         meta = _header("reco_agent", agent.model)
         meta["agent"] = {
-            "class": type(agent).__name__ if type(agent).__name__ in _AGENT_CLASSES else "RecoAgent",
+            "class": type(agent).__name__
+            if type(agent).__name__ in _AGENT_CLASSES
+            else "RecoAgent",
             "abstractions": [list(a) for a in agent.abstractions],
             "gamma": float(agent.gamma),
             "greedy": bool(agent.greedy),
@@ -257,8 +280,11 @@ def save_agent(agent, path: str | os.PathLike) -> Path:
         raise PersistenceError(
             f"save_agent can save RecoAgent, DynamicReco and ImitationPolicy; got {type(agent).__name__}"
         )
-    meta["imitation"] = {"greedy": bool(imitation.greedy), **_seed_meta(imitation.seed),
-                         "rng_state": _rng_state(imitation.rng_)}
+    meta["imitation"] = {
+        "greedy": bool(imitation.greedy),
+        **_seed_meta(imitation.seed),
+        "rng_state": _rng_state(imitation.rng_),
+    }
     meta["data"], data_arrays = _dataset_arrays(imitation.data_, "data.")
     arrays.update(data_arrays)
     arrays["imitation.action_counts"] = np.asarray(imitation.data_.action_counts, dtype=np.int64)
@@ -286,7 +312,9 @@ class _Archive:
             with np.load(self.path, allow_pickle=False) as npz:
                 self.arrays = {k: npz[k] for k in npz.files}
         except ValueError as exc:
-            raise PersistenceError(f"{self.path}: holds arrays that would need pickle to load ({exc})") from None
+            raise PersistenceError(
+                f"{self.path}: holds arrays that would need pickle to load ({exc})"
+            ) from None
         except (OSError, EOFError, zipfile.BadZipFile) as exc:
             raise PersistenceError(f"{self.path}: not a readable .npz archive ({exc})") from None
         if META_KEY not in self.arrays:
@@ -296,17 +324,23 @@ class _Archive:
             )
         raw = self.arrays.pop(META_KEY)
         if raw.dtype != np.uint8 or raw.ndim != 1:
-            raise PersistenceError(f"{self.path}: {META_KEY} must be a 1-D uint8 array; got {raw.dtype} {raw.shape}")
+            raise PersistenceError(
+                f"{self.path}: {META_KEY} must be a 1-D uint8 array; got {raw.dtype} {raw.shape}"
+            )
         try:
             meta = json.loads(raw.tobytes().decode("utf-8"))
         except (UnicodeDecodeError, json.JSONDecodeError) as exc:
             raise PersistenceError(f"{self.path}: {META_KEY} is not UTF-8 JSON ({exc})") from None
         if not isinstance(meta, dict) or meta.get("format") != FORMAT:
             found = meta.get("format") if isinstance(meta, dict) else type(meta).__name__
-            raise PersistenceError(f"{self.path}: metadata format is {found!r}; expected {FORMAT!r}")
+            raise PersistenceError(
+                f"{self.path}: metadata format is {found!r}; expected {FORMAT!r}"
+            )
         version = meta.get("format_version")
         if isinstance(version, bool) or not isinstance(version, int) or version < 1:
-            raise PersistenceError(f"{self.path}: format_version must be a positive integer; got {version!r}")
+            raise PersistenceError(
+                f"{self.path}: format_version must be a positive integer; got {version!r}"
+            )
         if version > FORMAT_VERSION:
             raise PersistenceError(
                 f"{self.path}: written in format version {version}, newer than this factored_reco reads "
@@ -324,7 +358,9 @@ class _Archive:
         types = types if isinstance(types, tuple) else (types,)
         if not isinstance(v, types) or (isinstance(v, bool) and bool not in types):
             expected = " or ".join(t.__name__ for t in types)
-            raise self.fail(f"metadata {where}.{key} has type {type(v).__name__}; expected {expected}")
+            raise self.fail(
+                f"metadata {where}.{key} has type {type(v).__name__}; expected {expected}"
+            )
         return v
 
     def require_kind(self, kinds: tuple[str, ...], loader: str) -> str:
@@ -351,8 +387,10 @@ class _Archive:
             raise self.fail(f"missing array {key!r}")
         arr = self.arrays[key]
         if arr.dtype.kind not in kinds or arr.ndim != ndim:
-            raise self.fail(f"array {key!r} has dtype {arr.dtype} and {arr.ndim} dimensions; expected "
-                            f"{ndim} dimension(s) of kind {kinds!r}")
+            raise self.fail(
+                f"array {key!r} has dtype {arr.dtype} and {arr.ndim} dimensions; expected "
+                f"{ndim} dimension(s) of kind {kinds!r}"
+            )
         if shape is not None and arr.shape != shape:
             raise self.fail(f"array {key!r} has shape {arr.shape}; the model needs {shape}")
         return arr
@@ -360,7 +398,9 @@ class _Archive:
     def ints_in(self, key: str, arr: np.ndarray, low: int, high: int) -> np.ndarray:
         bad = np.flatnonzero((arr.ravel() < low) | (arr.ravel() > high))
         if len(bad):
-            raise self.fail(f"{key}[{int(bad[0])}] = {arr.ravel()[bad[0]]} is outside {low}..{high}")
+            raise self.fail(
+                f"{key}[{int(bad[0])}] = {arr.ravel()[bad[0]]} is outside {low}..{high}"
+            )
         return arr.astype(np.int64)
 
 
@@ -404,14 +444,25 @@ def _load_solution_part(ar: _Archive, model, meta: Any, prefix: str, where: str)
     ar.ints_in(prefix + "policy_table", policy, -1, A - 1)
     goal = ar.array(prefix + "goal", "b", 2, shape)
     ab = {}
-    for key, high in (("states", n - 1), ("actions", A - 1), ("next_states", n - 1), ("contexts", m - 1)):
+    for key, high in (
+        ("states", n - 1),
+        ("actions", A - 1),
+        ("next_states", n - 1),
+        ("contexts", m - 1),
+    ):
         arr = ar.array(prefix + "abstract_" + key, "iu", 1)
         ab[key] = ar.ints_in(prefix + "abstract_" + key, arr, 0, high)
     if len({len(v) for v in ab.values()}) != 1:
         raise ar.fail(f"arrays {prefix}abstract_* have different lengths")
-    t_act = ar.ints_in(prefix + "transition_action", ar.array(prefix + "transition_action", "iu", 1), 0, A - 1)
-    t_row = ar.ints_in(prefix + "transition_row", ar.array(prefix + "transition_row", "iu", 1), 0, n - 1)
-    t_col = ar.ints_in(prefix + "transition_col", ar.array(prefix + "transition_col", "iu", 1), 0, n - 1)
+    t_act = ar.ints_in(
+        prefix + "transition_action", ar.array(prefix + "transition_action", "iu", 1), 0, A - 1
+    )
+    t_row = ar.ints_in(
+        prefix + "transition_row", ar.array(prefix + "transition_row", "iu", 1), 0, n - 1
+    )
+    t_col = ar.ints_in(
+        prefix + "transition_col", ar.array(prefix + "transition_col", "iu", 1), 0, n - 1
+    )
     t_prob = ar.array(prefix + "transition_prob", "f", 1)
     if not (len(t_act) == len(t_row) == len(t_col) == len(t_prob)):
         raise ar.fail(f"arrays {prefix}transition_* have different lengths")
@@ -419,7 +470,8 @@ def _load_solution_part(ar: _Archive, model, meta: Any, prefix: str, where: str)
         raise ar.fail(f"array {prefix}transition_prob holds values outside (0, 1]")
     abstract = AbstractData(variables=names, index=index, n_actions=A, **ab)
     transitions = [
-        sp.csr_matrix((t_prob[t_act == a], (t_row[t_act == a], t_col[t_act == a])), shape=(n, n)) for a in range(A)
+        sp.csr_matrix((t_prob[t_act == a], (t_row[t_act == a], t_col[t_act == a])), shape=(n, n))
+        for a in range(A)
     ]
     mdp = RecoveryMDP(model, abstract, goal.astype(bool), transitions, deterministic)
     return RecoverySolution(
@@ -462,7 +514,9 @@ def load_solution(path: str | os.PathLike, model) -> Any:
 
 def _restore_rng(ar: _Archive, state: Any) -> np.random.Generator:
     if not isinstance(state, dict) or state.get("bit_generator") not in _BIT_GENERATORS:
-        raise ar.fail(f"metadata imitation.rng_state is not the state of one of {', '.join(_BIT_GENERATORS)}")
+        raise ar.fail(
+            f"metadata imitation.rng_state is not the state of one of {', '.join(_BIT_GENERATORS)}"
+        )
 
     def arrays_back(v):
         if isinstance(v, dict):
@@ -502,7 +556,9 @@ def _load_imitation(ar: _Archive, model):
     imitation = ImitationPolicy(greedy=greedy, seed=seed).fit(data)
     counts = ar.array("imitation.action_counts", "iu", 2, imitation.data_.action_counts.shape)
     if not np.array_equal(counts, data.action_counts):
-        raise ar.fail("imitation.action_counts does not match the saved data set (the file is corrupt)")
+        raise ar.fail(
+            "imitation.action_counts does not match the saved data set (the file is corrupt)"
+        )
     imitation.rng_ = _restore_rng(ar, imeta.get("rng_state"))
     return data, imitation
 
@@ -540,7 +596,9 @@ def load_agent(path: str | os.PathLike, model) -> Any:
         raise ar.fail("metadata has no agent table")
     cls_name = ar.field(ameta, "class", str, "agent")
     if cls_name not in _AGENT_CLASSES:
-        raise ar.fail(f"metadata agent.class is {cls_name!r}; expected one of {', '.join(_AGENT_CLASSES)}")
+        raise ar.fail(
+            f"metadata agent.class is {cls_name!r}; expected one of {', '.join(_AGENT_CLASSES)}"
+        )
     abstractions = ar.field(ameta, "abstractions", list, "agent")
     sol_meta = ar.meta.get("solutions")
     if not isinstance(sol_meta, list) or len(sol_meta) != len(abstractions):
@@ -558,7 +616,8 @@ def load_agent(path: str | os.PathLike, model) -> Any:
     except FactoredRecoError as exc:
         raise ar.fail(f"metadata agent does not fit model {model.name!r}: {exc}") from None
     agent.solutions_ = [
-        _load_solution_part(ar, model, m, f"solution{i}.", f"solutions[{i}]") for i, m in enumerate(sol_meta)
+        _load_solution_part(ar, model, m, f"solution{i}.", f"solutions[{i}]")
+        for i, m in enumerate(sol_meta)
     ]
     agent.imitation_ = imitation
     agent.data_ = data

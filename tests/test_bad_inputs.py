@@ -124,62 +124,146 @@ _T = "taxi"
 _C = str(CONTINUOUS)
 DATASET_CASES = {
     # keys
-    "missing_states.npz": (_T, r"missing array 'states' \(required: states, actions, next_states\)"),
-    "missing_next_states.npz": (_T, r"missing array 'next_states' \(required: states, actions, next_states\)"),
-    "missing_actions.npz": (_T, r"missing array 'actions' \(required: states, actions, next_states\)"),
-    "unknown_key.npz": (_T, r"unknown array 'reward' \(allowed: states, actions, next_states, rewards, terminated, episode\)"),
+    "missing_states.npz": (
+        _T,
+        r"missing array 'states' \(required: states, actions, next_states\)",
+    ),
+    "missing_next_states.npz": (
+        _T,
+        r"missing array 'next_states' \(required: states, actions, next_states\)",
+    ),
+    "missing_actions.npz": (
+        _T,
+        r"missing array 'actions' \(required: states, actions, next_states\)",
+    ),
+    "unknown_key.npz": (
+        _T,
+        r"unknown array 'reward' \(allowed: states, actions, next_states, rewards, terminated, episode\)",
+    ),
     # shapes
-    "states_1d.npz": (_T, r"states must have shape \(T, 4\) for the variables y, x, passenger, destination; got shape \(3,\)"),
-    "states_wrong_k.npz": (_T, r"states must have shape \(T, 4\) for the variables y, x, passenger, destination; got shape \(3, 3\)"),
+    "states_1d.npz": (
+        _T,
+        r"states must have shape \(T, 4\) for the variables y, x, passenger, destination; got shape \(3,\)",
+    ),
+    "states_wrong_k.npz": (
+        _T,
+        r"states must have shape \(T, 4\) for the variables y, x, passenger, destination; got shape \(3, 3\)",
+    ),
     "next_states_wrong_k.npz": (_T, r"next_states must have shape \(T, 4\) .*; got shape \(3, 5\)"),
     "states_3d.npz": (_T, r"states must have shape \(T, 4\) .*; got shape \(3, 4, 1\)"),
-    "actions_2d.npz": (_T, r"actions must have shape \(3,\), one entry per transition; got shape \(3, 1\)"),
+    "actions_2d.npz": (
+        _T,
+        r"actions must have shape \(3,\), one entry per transition; got shape \(3, 1\)",
+    ),
     # lengths
-    "next_states_fewer_rows.npz": (_T, r"next_states has 2 rows but states has 3; every array needs one row per transition"),
-    "actions_length_mismatch.npz": (_T, r"actions must have shape \(3,\), one entry per transition; got shape \(2,\)"),
-    "rewards_length_mismatch.npz": (_T, r"rewards must have shape \(3,\), one entry per transition; got shape \(4,\)"),
-    "episode_length_mismatch.npz": (_T, r"episode must have shape \(3,\), one entry per transition; got shape \(2,\)"),
+    "next_states_fewer_rows.npz": (
+        _T,
+        r"next_states has 2 rows but states has 3; every array needs one row per transition",
+    ),
+    "actions_length_mismatch.npz": (
+        _T,
+        r"actions must have shape \(3,\), one entry per transition; got shape \(2,\)",
+    ),
+    "rewards_length_mismatch.npz": (
+        _T,
+        r"rewards must have shape \(3,\), one entry per transition; got shape \(4,\)",
+    ),
+    "episode_length_mismatch.npz": (
+        _T,
+        r"episode must have shape \(3,\), one entry per transition; got shape \(2,\)",
+    ),
     # dtypes
-    "states_float.npz": (_T, r"states has dtype float64 but every variable of model 'taxi' is discrete; give value indices as integers"),
-    "states_bool.npz": (_T, r"states has dtype bool; expected integers \(value indices\) or floats \(continuous values\)"),
-    "states_string.npz": (_T, r"states has dtype <U\d+; expected integers \(value indices\) or floats"),
-    "states_complex.npz": (_T, r"states has dtype complex128; expected integers \(value indices\) or floats"),
+    "states_float.npz": (
+        _T,
+        r"states has dtype float64 but every variable of model 'taxi' is discrete; give value indices as integers",
+    ),
+    "states_bool.npz": (
+        _T,
+        r"states has dtype bool; expected integers \(value indices\) or floats \(continuous values\)",
+    ),
+    "states_string.npz": (
+        _T,
+        r"states has dtype <U\d+; expected integers \(value indices\) or floats",
+    ),
+    "states_complex.npz": (
+        _T,
+        r"states has dtype complex128; expected integers \(value indices\) or floats",
+    ),
     "actions_float.npz": (_T, r"actions has dtype float64; expected integers"),
     "actions_bool.npz": (_T, r"actions has dtype bool; expected integers"),
     "rewards_string.npz": (_T, r"rewards has dtype <U1; expected floats"),
     "episode_float.npz": (_T, r"episode has dtype float64; expected integers"),
-    "terminated_float.npz": (_T, r"terminated has dtype float64; expected booleans \(or 0/1 integers\)"),
+    "terminated_float.npz": (
+        _T,
+        r"terminated has dtype float64; expected booleans \(or 0/1 integers\)",
+    ),
     # values
     "states_out_of_domain.npz": (_T, r"states\[1, 1\] \(x\) = 7 is outside the domain 0\.\.4"),
     "states_negative.npz": (_T, r"states\[2, 2\] \(passenger\) = -1 is outside the domain 0\.\.4"),
-    "next_states_out_of_domain.npz": (_T, r"next_states\[1, 3\] \(destination\) = 4 is outside the domain 0\.\.3"),
-    "actions_negative.npz": (_T, r"actions\[1\] = -1 is not an action index \(0\.\.5: south, north, east, west, pickup, dropoff\)"),
-    "actions_out_of_range.npz": (_T, r"actions\[2\] = 6 is not an action index \(0\.\.5: south, north, east, west, pickup, dropoff\)"),
+    "next_states_out_of_domain.npz": (
+        _T,
+        r"next_states\[1, 3\] \(destination\) = 4 is outside the domain 0\.\.3",
+    ),
+    "actions_negative.npz": (
+        _T,
+        r"actions\[1\] = -1 is not an action index \(0\.\.5: south, north, east, west, pickup, dropoff\)",
+    ),
+    "actions_out_of_range.npz": (
+        _T,
+        r"actions\[2\] = 6 is not an action index \(0\.\.5: south, north, east, west, pickup, dropoff\)",
+    ),
     "rewards_nan.npz": (_T, r"rewards\[1\] is nan; rewards must be finite"),
     "rewards_inf.npz": (_T, r"rewards\[2\] is inf; rewards must be finite"),
-    "terminated_not_boolean.npz": (_T, r"terminated\[1\] = 2 is not a boolean \(allowed: true/false or 0/1\)"),
+    "terminated_not_boolean.npz": (
+        _T,
+        r"terminated\[1\] = 2 is not a boolean \(allowed: true/false or 0/1\)",
+    ),
     # arrays that would need pickle, and files that are not .npz archives
-    "object_states.npz": (_T, r"holds object arrays, which would need pickle to load; save numeric arrays only"),
-    "object_actions.npz": (_T, r"holds object arrays, which would need pickle to load; save numeric arrays only"),
+    "object_states.npz": (
+        _T,
+        r"holds object arrays, which would need pickle to load; save numeric arrays only",
+    ),
+    "object_actions.npz": (
+        _T,
+        r"holds object arrays, which would need pickle to load; save numeric arrays only",
+    ),
     "empty.npz": (_T, r"not (a readable|an) \.npz file"),
     "not_a_zip.npz": (_T, r"not an \.npz file \(a zip archive of \.npy arrays"),
-    "npy_renamed.npz": (_T, r"not an \.npz file \(a zip archive of \.npy arrays.*a single \.npy array"),
+    "npy_renamed.npz": (
+        _T,
+        r"not an \.npz file \(a zip archive of \.npy arrays.*a single \.npy array",
+    ),
     "truncated.npz": (_T, r"not a readable \.npz file"),
     "data.txt": (_T, r"unknown data set format '\.txt' \(allowed: \.npz, \.csv\)"),
     # continuous model
     "continuous_nan.npz": (_C, r"states\[1, 0\] \(px\) is nan; values must be finite"),
     "continuous_inf.npz": (_C, r"next_states\[1, 1\] \(py\) is -inf; values must be finite"),
-    "continuous_out_of_bounds.npz": (_C, r"states\[1, 1\] \(py\) = 1\.5 is not within \[-1\.0, 1\.0\]"),
-    "continuous_wrong_k.npz": (_C, r"states must have shape \(T, 2\) for the variables px, py; got shape \(2, 1\)"),
+    "continuous_out_of_bounds.npz": (
+        _C,
+        r"states\[1, 1\] \(py\) = 1\.5 is not within \[-1\.0, 1\.0\]",
+    ),
+    "continuous_wrong_k.npz": (
+        _C,
+        r"states must have shape \(T, 2\) for the variables px, py; got shape \(2, 1\)",
+    ),
     "continuous_csv_nan.csv": (_C, r"states\[1, 0\] \(px\) is nan; values must be finite"),
     # CSV
     "csv_empty.csv": (_T, r"empty CSV file; the first line must be the header"),
-    "csv_unknown_column.csv": (_T, r"line 1: unknown column 'row' \(columns: y, x, passenger, destination, action, next_y, .*optional reward, terminated, episode\)"),
-    "csv_missing_column.csv": (_T, r"line 1: missing column 'next_destination' \(required: y, x, passenger, destination, action, "),
+    "csv_unknown_column.csv": (
+        _T,
+        r"line 1: unknown column 'row' \(columns: y, x, passenger, destination, action, next_y, .*optional reward, terminated, episode\)",
+    ),
+    "csv_missing_column.csv": (
+        _T,
+        r"line 1: missing column 'next_destination' \(required: y, x, passenger, destination, action, ",
+    ),
     "csv_duplicate_column.csv": (_T, r"line 1: column 'episode' appears twice"),
     "csv_not_a_number.csv": (_T, r"line 3, column x: 'abc' is not an integer"),
     "csv_float_in_discrete.csv": (_T, r"line 3, column x: '1\.5' is not an integer"),
-    "csv_unknown_action.csv": (_T, r"line 3, column action: 'jump' is not an action index or name \(south, north, east, west, pickup, dropoff\)"),
+    "csv_unknown_action.csv": (
+        _T,
+        r"line 3, column action: 'jump' is not an action index or name \(south, north, east, west, pickup, dropoff\)",
+    ),
     "csv_negative_action.csv": (_T, r"actions\[1\] = -1 is not an action index \(0\.\.5: "),
     "csv_field_count.csv": (_T, r"line 3: 8 fields, the header has 9"),
     "csv_out_of_domain.csv": (_T, r"states\[1, 1\] \(x\) = 9 is outside the domain 0\.\.4"),
@@ -214,7 +298,9 @@ def test_corpus_is_complete():
 
 def test_dataset_files_come_from_the_script():
     """The committed data sets are what make_bad_datasets.py writes, byte for byte."""
-    spec = importlib.util.spec_from_file_location("make_bad_datasets", DATA / "make_bad_datasets.py")
+    spec = importlib.util.spec_from_file_location(
+        "make_bad_datasets", DATA / "make_bad_datasets.py"
+    )
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     for name, arrays in mod.npz_cases().items():
@@ -262,7 +348,9 @@ def test_bad_dataset(name):
 # ------------------------------------------------------------------- the CLI
 
 
-def _solve_args(model: str | Path, data: str | Path, out: Path, abstraction: str = "a") -> list[str]:
+def _solve_args(
+    model: str | Path, data: str | Path, out: Path, abstraction: str = "a"
+) -> list[str]:
     return ["solve", str(model), "--data", str(data), "--abstraction", abstraction, "-o", str(out)]
 
 
@@ -288,7 +376,9 @@ def test_bad_model_file_cli(stem, capsys, tmp_path):
 def test_bad_dataset_cli(name, capsys, tmp_path):
     model, _ = DATASET_CASES[name]
     path = DATASETS / name
-    code = main(_solve_args(model, path, tmp_path / "r.npz", abstraction="px" if model == _C else "xy"))
+    code = main(
+        _solve_args(model, path, tmp_path / "r.npz", abstraction="px" if model == _C else "xy")
+    )
     cap = capsys.readouterr()
     assert code == 2
     _check_one_line(cap.err, cap.out, path)
@@ -317,8 +407,14 @@ def test_bad_input_subprocess(kind, name, tmp_path):
         path = DATASETS / name
         args = _solve_args("taxi", path, tmp_path / "r.npz", abstraction="xy")
     env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONWARNINGS="ignore")
-    proc = subprocess.run([sys.executable, "-m", "factored_reco", *args], capture_output=True, text=True,
-                          cwd=ROOT, env=env, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-m", "factored_reco", *args],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        env=env,
+        timeout=120,
+    )
     assert proc.returncode == 2, proc.stderr
     _check_one_line(proc.stderr, proc.stdout, path)
 

@@ -147,10 +147,14 @@ def test_agent_acts_identically_after_loading(taxi_model, taxi_data, tmp_path):
         a, b, c = agent.act_batch(states), loaded.act_batch(states), fresh.act_batch(states)
         assert np.array_equal(a, b) and np.array_equal(a, c)
     assert loaded.source_names == agent.source_names
-    assert [s.mdp.variables for s in loaded.solutions_] == [s.mdp.variables for s in agent.solutions_]
+    assert [s.mdp.variables for s in loaded.solutions_] == [
+        s.mdp.variables for s in agent.solutions_
+    ]
     for s, t in zip(agent.solutions_, loaded.solutions_, strict=True):
         _same_solution(s, t)
-    assert np.array_equal(loaded.imitation_.data_.action_counts, agent.imitation_.data_.action_counts)
+    assert np.array_equal(
+        loaded.imitation_.data_.action_counts, agent.imitation_.data_.action_counts
+    )
     assert (loaded.gamma, loaded.greedy, loaded.method, loaded.seed) == (0.95, False, "auto", 7)
 
 
@@ -196,9 +200,14 @@ def test_imitation_policy_round_trip(taxi_data, taxi_model, tmp_path):
 def test_save_agent_refuses_unfitted_and_unknown(taxi_model, taxi_solution, tmp_path):
     with pytest.raises(NotFittedError, match="not fitted yet"):
         save_agent(RecoAgent(taxi_model, abstractions=["xy"]), tmp_path / "a.npz")
-    with pytest.raises(PersistenceError, match="save_agent can save RecoAgent, DynamicReco and ImitationPolicy; got RecoverySolution"):
+    with pytest.raises(
+        PersistenceError,
+        match="save_agent can save RecoAgent, DynamicReco and ImitationPolicy; got RecoverySolution",
+    ):
         save_agent(taxi_solution, tmp_path / "a.npz")
-    with pytest.raises(PersistenceError, match="save_solution needs a RecoverySolution; got RecoAgent"):
+    with pytest.raises(
+        PersistenceError, match="save_solution needs a RecoverySolution; got RecoAgent"
+    ):
         save_solution(RecoAgent(taxi_model, abstractions=["xy"]), tmp_path / "a.npz")
     assert not (tmp_path / "a.npz").exists()
 
@@ -209,14 +218,19 @@ def test_save_agent_refuses_unfitted_and_unknown(taxi_model, taxi_solution, tmp_
 def test_other_model_is_refused(taxi_solution, taxi_model, rainy_model, tmp_path):
     path = save_solution(taxi_solution, tmp_path / "s.npz")
     assert rainy_model.content_hash != taxi_model.content_hash
-    with pytest.raises(PersistenceError, match=r"s\.npz: saved for model 'taxi' \(content hash [0-9a-f]{12}, .*\), "
-                       r"not for model 'taxi_rainy' .*; load it with the model it was saved with"):
+    with pytest.raises(
+        PersistenceError,
+        match=r"s\.npz: saved for model 'taxi' \(content hash [0-9a-f]{12}, .*\), "
+        r"not for model 'taxi_rainy' .*; load it with the model it was saved with",
+    ):
         load_solution(path, rainy_model)
     # same name, one more abstraction: another content, another hash
     doc = taxi_model.to_dict()
     doc["abstractions"]["x_only"] = ["x"]
     edited = FactoredModel.from_dict(doc, source="edited.toml")
-    with pytest.raises(PersistenceError, match="saved for model 'taxi'.*not for model 'taxi' .*edited.toml"):
+    with pytest.raises(
+        PersistenceError, match="saved for model 'taxi'.*not for model 'taxi' .*edited.toml"
+    ):
         load_solution(path, edited)
 
 
@@ -230,10 +244,18 @@ def test_model_file_comments_do_not_change_the_hash(taxi_solution, taxi_model, t
 
 def test_wrong_kind_is_refused(taxi_model, taxi_data, taxi_solution, tmp_path):
     sol_path = save_solution(taxi_solution, tmp_path / "s.npz")
-    agent_path = save_agent(RecoAgent(taxi_model, taxi_data, abstractions=["xy"]), tmp_path / "a.npz")
-    with pytest.raises(PersistenceError, match=r"a\.npz: holds a RECO agent \(load it with load_agent\), not a recovery solution"):
+    agent_path = save_agent(
+        RecoAgent(taxi_model, taxi_data, abstractions=["xy"]), tmp_path / "a.npz"
+    )
+    with pytest.raises(
+        PersistenceError,
+        match=r"a\.npz: holds a RECO agent \(load it with load_agent\), not a recovery solution",
+    ):
         load_solution(agent_path, taxi_model)
-    with pytest.raises(PersistenceError, match=r"s\.npz: holds a recovery solution \(load it with load_solution\), not a RECO agent or an imitation policy"):
+    with pytest.raises(
+        PersistenceError,
+        match=r"s\.npz: holds a recovery solution \(load it with load_solution\), not a RECO agent or an imitation policy",
+    ):
         load_agent(sol_path, taxi_model)
 
 
@@ -242,11 +264,16 @@ def test_newer_format_is_refused(taxi_solution, tmp_path):
     meta = read_metadata(path)
     meta["format_version"] = FORMAT_VERSION + 1
     _rewrite(path, tmp_path / "new.npz", meta=meta)
-    with pytest.raises(PersistenceError, match=rf"new\.npz: written in format version {FORMAT_VERSION + 1}, newer than .*upgrade factored_reco"):
+    with pytest.raises(
+        PersistenceError,
+        match=rf"new\.npz: written in format version {FORMAT_VERSION + 1}, newer than .*upgrade factored_reco",
+    ):
         load_solution(tmp_path / "new.npz", "taxi")
     meta["format_version"] = "1"
     _rewrite(path, tmp_path / "bad.npz", meta=meta)
-    with pytest.raises(PersistenceError, match=r"format_version must be a positive integer; got '1'"):
+    with pytest.raises(
+        PersistenceError, match=r"format_version must be a positive integer; got '1'"
+    ):
         load_solution(tmp_path / "bad.npz", "taxi")
 
 
@@ -254,10 +281,16 @@ def test_files_that_are_not_saves(taxi_data, taxi_solution, tmp_path):
     with pytest.raises(PersistenceError, match=r"missing\.npz: no such file"):
         load_solution(tmp_path / "missing.npz", "taxi")
     data_path = taxi_data.save(tmp_path / "data.npz")
-    with pytest.raises(PersistenceError, match=r"data\.npz: has no __meta__ array, so it was not written by factored_reco\.persistence \(arrays: actions, episode, "):
+    with pytest.raises(
+        PersistenceError,
+        match=r"data\.npz: has no __meta__ array, so it was not written by factored_reco\.persistence \(arrays: actions, episode, ",
+    ):
         load_solution(data_path, "taxi")
     (tmp_path / "text.npz").write_text("hello")
-    with pytest.raises(PersistenceError, match=r"text\.npz: not a file saved by factored_reco\.persistence \(expected an \.npz zip archive"):
+    with pytest.raises(
+        PersistenceError,
+        match=r"text\.npz: not a file saved by factored_reco\.persistence \(expected an \.npz zip archive",
+    ):
         load_agent(tmp_path / "text.npz", "taxi")
     good = save_solution(taxi_solution, tmp_path / "s.npz").read_bytes()
     (tmp_path / "cut.npz").write_bytes(good[: len(good) // 2])
@@ -266,10 +299,15 @@ def test_files_that_are_not_saves(taxi_data, taxi_solution, tmp_path):
     buf = io.BytesIO()
     np.savez(buf, **{META_KEY: np.array([{"format": "factored_reco"}], dtype=object)})
     (tmp_path / "pickled.npz").write_bytes(buf.getvalue())
-    with pytest.raises(PersistenceError, match=r"pickled\.npz: holds arrays that would need pickle to load"):
+    with pytest.raises(
+        PersistenceError, match=r"pickled\.npz: holds arrays that would need pickle to load"
+    ):
         load_solution(tmp_path / "pickled.npz", "taxi")
-    _rewrite(save_solution(taxi_solution, tmp_path / "s2.npz"), tmp_path / "nojson.npz",
-             arrays={META_KEY: np.frombuffer(b"\xff{", dtype=np.uint8)})
+    _rewrite(
+        save_solution(taxi_solution, tmp_path / "s2.npz"),
+        tmp_path / "nojson.npz",
+        arrays={META_KEY: np.frombuffer(b"\xff{", dtype=np.uint8)},
+    )
     with pytest.raises(PersistenceError, match=r"nojson\.npz: __meta__ is not UTF-8 JSON"):
         load_solution(tmp_path / "nojson.npz", "taxi")
 
@@ -277,13 +315,31 @@ def test_files_that_are_not_saves(taxi_data, taxi_solution, tmp_path):
 @pytest.mark.parametrize(
     "key,value,message",
     [
-        ("values", np.zeros((25, 19)), r"array 'values' has shape \(25, 19\); the model needs \(25, 20\)"),
-        ("distance", np.zeros((25, 20)), r"array 'distance' has dtype float64 and 2 dimensions; expected 2 dimension\(s\) of kind 'iu'"),
-        ("policy_table", np.full((25, 20), 6, dtype=np.int8), r"policy_table\[0\] = 6 is outside -1\.\.5"),
+        (
+            "values",
+            np.zeros((25, 19)),
+            r"array 'values' has shape \(25, 19\); the model needs \(25, 20\)",
+        ),
+        (
+            "distance",
+            np.zeros((25, 20)),
+            r"array 'distance' has dtype float64 and 2 dimensions; expected 2 dimension\(s\) of kind 'iu'",
+        ),
+        (
+            "policy_table",
+            np.full((25, 20), 6, dtype=np.int8),
+            r"policy_table\[0\] = 6 is outside -1\.\.5",
+        ),
         ("abstract_actions", np.full(3, 9), r"abstract_actions\[0\] = 9 is outside 0\.\.5"),
         ("transition_prob", None, r"missing array 'transition_prob'"),
     ],
-    ids=["values-shape", "distance-dtype", "policy-range", "abstract-action-range", "missing-array"],
+    ids=[
+        "values-shape",
+        "distance-dtype",
+        "policy-range",
+        "abstract-action-range",
+        "missing-array",
+    ],
 )
 def test_corrupt_arrays_are_refused(taxi_solution, tmp_path, key, value, message):
     path = save_solution(taxi_solution, tmp_path / "s.npz")
@@ -301,7 +357,9 @@ def test_tampered_counts_are_refused(taxi_model, taxi_data, tmp_path):
         counts = npz["imitation.action_counts"].copy()
     counts[0, 0] += 1
     _rewrite(path, tmp_path / "bad.npz", arrays={"imitation.action_counts": counts})
-    with pytest.raises(PersistenceError, match="imitation.action_counts does not match the saved data set"):
+    with pytest.raises(
+        PersistenceError, match="imitation.action_counts does not match the saved data set"
+    ):
         load_agent(tmp_path / "bad.npz", taxi_model)
 
 
@@ -314,9 +372,26 @@ def test_cli_solve_writes_a_loadable_solution(taxi_model, taxi_data, tmp_path):
     out = tmp_path / "recovery.npz"
     env = dict(os.environ, OMP_NUM_THREADS="1")
     proc = subprocess.run(
-        [sys.executable, "-m", "factored_reco", "solve", "taxi", "--data", str(data_path), "--abstraction", "xy",
-         "--gamma", "0.9", "-o", str(out)],
-        capture_output=True, text=True, cwd=ROOT, env=env, timeout=120,
+        [
+            sys.executable,
+            "-m",
+            "factored_reco",
+            "solve",
+            "taxi",
+            "--data",
+            str(data_path),
+            "--abstraction",
+            "xy",
+            "--gamma",
+            "0.9",
+            "-o",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        env=env,
+        timeout=120,
     )
     assert proc.returncode == 0, proc.stderr
     assert f"wrote {out}" in proc.stdout
@@ -329,11 +404,29 @@ def test_cli_solve_writes_a_loadable_solution(taxi_model, taxi_data, tmp_path):
 def test_cli_solve_variable_list_and_vi(taxi_model, taxi_data, tmp_path, capsys):
     data_path = taxi_data.save(tmp_path / "expert.csv")
     out = tmp_path / "r.npz"
-    assert main(["solve", "taxi", "--data", str(data_path), "--abstraction", "x,y", "--method", "vi", "-o", str(out)]) == 0
+    assert (
+        main(
+            [
+                "solve",
+                "taxi",
+                "--data",
+                str(data_path),
+                "--abstraction",
+                "x,y",
+                "--method",
+                "vi",
+                "-o",
+                str(out),
+            ]
+        )
+        == 0
+    )
     capsys.readouterr()
     loaded = load_solution(out, taxi_model)
     assert loaded.mdp.variables == ("y", "x") and loaded.method == "vi"
-    _same_solution(RecoveryMDP.build(taxi_model, taxi_data, ["y", "x"]).solve(0.95, method="vi"), loaded)
+    _same_solution(
+        RecoveryMDP.build(taxi_model, taxi_data, ["y", "x"]).solve(0.95, method="vi"), loaded
+    )
 
 
 def test_saved_archive_members_are_plain_npy(taxi_solution, tmp_path):

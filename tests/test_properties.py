@@ -138,7 +138,9 @@ def domains(draw, stochastic: bool | None = None):
             rows_s2.append(states[s2])
             rows_e.append(e)
             s = s2
-    data = Dataset(model, np.array(rows_s), np.array(rows_a), np.array(rows_s2), episode=np.array(rows_e))
+    data = Dataset(
+        model, np.array(rows_s), np.array(rows_a), np.array(rows_s2), episode=np.array(rows_e)
+    )
     return Domain(model, sizes, names, affected, parents, states, P, data, stochastic)
 
 
@@ -146,7 +148,9 @@ def abstractions(dom: Domain, draw, min_size: int = 1) -> list[list[str]]:
     """A few distinct random abstractions of the domain (non-empty variable sets)."""
     k = len(dom.sizes)
     # the full set never recovers (a state outside S_D was never seen); it is one option of many
-    subsets = [c for r in range(1, k) for c in itertools.combinations(range(k), r)] + [tuple(range(k))]
+    subsets = [c for r in range(1, k) for c in itertools.combinations(range(k), r)] + [
+        tuple(range(k))
+    ]
     picks = draw(st.lists(st.sampled_from(subsets), min_size=min_size, max_size=3, unique=True))
     return [[dom.names[i] for i in p] for p in picks]
 
@@ -177,7 +181,9 @@ def ground_recovery_mdp(dom: Domain, keep_names: list[str]):
     z = S
     sd = {tuple(map(int, s)) for s in dom.data.states}
     counts: dict[tuple, dict[tuple, int]] = {}
-    for s, a, s2 in zip(dom.data.states.tolist(), dom.data.actions.tolist(), dom.data.next_states.tolist()):
+    for s, a, s2 in zip(
+        dom.data.states.tolist(), dom.data.actions.tolist(), dom.data.next_states.tolist()
+    ):
         key = (tuple(s[i] for i in keep), a)
         nxt = tuple(s2[i] for i in keep)
         counts.setdefault(key, {})
@@ -284,8 +290,12 @@ def test_distances_values_and_recoverable_sets_are_exact(data, dom, gamma):
         assert np.all((policy == REQUEST) == (d <= 0))
         keep = [dom.names.index(n) for n in abstraction]
         outcomes: dict[tuple, set] = {}
-        for s, a, s2 in zip(dom.data.states.tolist(), dom.data.actions.tolist(), dom.data.next_states.tolist()):
-            outcomes.setdefault((tuple(s[i] for i in keep), a), set()).add(tuple(s2[i] for i in keep))
+        for s, a, s2 in zip(
+            dom.data.states.tolist(), dom.data.actions.tolist(), dom.data.next_states.tolist()
+        ):
+            outcomes.setdefault((tuple(s[i] for i in keep), a), set()).add(
+                tuple(s2[i] for i in keep)
+            )
         deterministic = all(len(o) == 1 for o in outcomes.values())
         assert mdp.deterministic == deterministic
         if deterministic:
@@ -350,7 +360,9 @@ def test_recoverable_states_reach_the_data_under_consistent_abstractions(dom, da
         assert mdp.deterministic  # consistent + deterministic dynamics: one outcome per (s_bar, a)
     sol = mdp.solve(data.draw(st.sampled_from([0.5, 0.9, 0.95])))
     P, _, goal = ground_recovery_mdp(dom, abstraction)
-    event(f"stochastic={dom.stochastic}, S_P empty={sol.n_recoverable == 0}, all variables={len(abstraction) == k}")
+    event(
+        f"stochastic={dom.stochastic}, S_P empty={sol.n_recoverable == 0}, all variables={len(abstraction) == k}"
+    )
     _reaches_data_in_true_dynamics(dom, sol, goal, bfs_steps(P, goal))
 
 
@@ -393,7 +405,9 @@ def test_dynamic_reco_follows_the_coarsest_recoverable_abstraction(dom, data):
     in_data = dom.data.contains(X)
     sols = [RecoveryMDP.build(dom.model, dom.data, a).solve(gamma) for a in abs_list]
     sizes = [int(np.prod([dom.sizes[dom.names.index(n)] for n in a])) for a in abs_list]
-    order = sorted(range(len(abs_list)), key=lambda i: -sizes[i])  # stable: ties keep the given order
+    order = sorted(
+        range(len(abs_list)), key=lambda i: -sizes[i]
+    )  # stable: ties keep the given order
     assert [s.mdp.variables for s in agent.solutions_] == [tuple(abs_list[i]) for i in order]
     recoverable = np.stack([sols[i].recoverable(X) for i in order])  # coarsest first
     any_rec = recoverable.any(axis=0)

@@ -98,14 +98,18 @@ def npz_cases() -> dict[str, dict[str, np.ndarray]]:
         # values
         "states_out_of_domain": with_(states=np.array([[0, 0, 0, 1], [0, 7, 0, 1], [0, 2, 0, 1]])),
         "states_negative": with_(states=np.array([[0, 0, 0, 1], [0, 1, 0, 1], [0, 2, -1, 1]])),
-        "next_states_out_of_domain": with_(next_states=np.array([[0, 1, 0, 1], [0, 2, 0, 4], [1, 2, 0, 1]])),
+        "next_states_out_of_domain": with_(
+            next_states=np.array([[0, 1, 0, 1], [0, 2, 0, 4], [1, 2, 0, 1]])
+        ),
         "actions_negative": with_(actions=np.array([2, -1, 0])),
         "actions_out_of_range": with_(actions=np.array([2, 2, 6])),
         "rewards_nan": with_(rewards=np.array([-1.0, np.nan, -1.0])),
         "rewards_inf": with_(rewards=np.array([-1.0, -1.0, np.inf])),
         "terminated_not_boolean": with_(terminated=np.array([0, 2, 1])),
         # pickle
-        "object_states": with_(states=np.array([[0, 0, 0, 1], [0, 1, 0, 1], [0, 2, 0, None]], dtype=object)),
+        "object_states": with_(
+            states=np.array([[0, 0, 0, 1], [0, 1, 0, 1], [0, 2, 0, None]], dtype=object)
+        ),
         "object_actions": with_(actions=np.array(["east", "east", "south"], dtype=object)),
         # continuous model
         "continuous_nan": continuous(states=np.array([[1.0, 0.0], [np.nan, 0.5]])),
@@ -135,7 +139,10 @@ def csv_cases() -> dict[str, str]:
     return {
         "csv_empty.csv": "",
         "csv_unknown_column.csv": HEADER.replace("y,", "row,", 1) + "\n" + row + "\n",
-        "csv_missing_column.csv": HEADER.replace(",next_destination", "") + "\n" + row.rsplit(",", 1)[0] + "\n",
+        "csv_missing_column.csv": HEADER.replace(",next_destination", "")
+        + "\n"
+        + row.rsplit(",", 1)[0]
+        + "\n",
         "csv_duplicate_column.csv": HEADER + ",episode,episode\n" + row + ",0,0\n",
         "csv_not_a_number.csv": HEADER + "\n" + row + "\n0,abc,0,1,2,0,1,0,1\n",
         "csv_float_in_discrete.csv": HEADER + "\n" + row + "\n0,1.5,0,1,2,0,1,0,1\n",
@@ -160,7 +167,9 @@ def main() -> None:
     for name, text in csv_cases().items():
         (OUT / name).write_text(text, encoding="utf-8")
     # a valid CSV saved by a spreadsheet: UTF-8 with a byte-order mark
-    (OUT / "ok_bom.csv").write_bytes("\ufeff".encode() + (HEADER + "\n0,0,0,1,2,0,1,0,1\n").encode())
+    (OUT / "ok_bom.csv").write_bytes(
+        "\ufeff".encode() + (HEADER + "\n0,0,0,1,2,0,1,0,1\n").encode()
+    )
     (OUT / "ok_taxi.npz").write_bytes(npz_bytes(good()))
     print(f"wrote {len(list(OUT.iterdir()))} files to {OUT}")
 
