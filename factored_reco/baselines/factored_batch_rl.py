@@ -212,8 +212,16 @@ class FactoredBatchRL(BasePolicy):
         Optimal values of the fitted MDP.
     actions_ : ndarray (S,)
         Greedy action of every ground state id (ties to the lowest index).
+    r_min_ : float
+        The worst reward of the data (the pessimistic reward).
     plan_iterations_ : int
-        Value-iteration sweeps used by the final solve.
+        Value-iteration sweeps of the solve.
+    plan_evaluations_ : int
+        Exact policy evaluations used to warm-start it (see ``_plan``).
+    space_ : FactoredSpace
+        Encodes factored states to ground ids.
+    data_ : Dataset
+        The data it was fitted on.
 
     Notes
     -----
@@ -329,6 +337,7 @@ class FactoredBatchRL(BasePolicy):
             The ground matrices would exceed :data:`MAX_TRANSITION_ENTRIES`.
         """
         self._check_data(data)
+        self.data_ = data
         st = _structure(self.model)
         self._fit_counts(data, st)
         if self.estimator == "pgmpy":
@@ -387,13 +396,6 @@ class FactoredBatchRL(BasePolicy):
                     var_totals[a][v] = counts[a].sum(axis=1)
         self.cpds_ = cpds
         self._var_totals = var_totals
-        self._slice0_counts = [
-            [
-                np.bincount(X[acts == a, v], minlength=var.size)
-                for v, var in enumerate(model.variables)
-            ]
-            for a in range(A)
-        ]
 
         rvals, ridx = np.unique(data.rewards, return_inverse=True)
         ps_r = st.parent_sets[st.reward_set]
@@ -540,12 +542,32 @@ class FactoredBatchRL(BasePolicy):
         self.space_ = st.space
 
     def _plan(self) -> None:
-        res = value_iteration(self.transitions_, self.rewards_, self.gamma, tol=self.tol)
+        """Value iteration; when it is slow, warm starts from exact policy evaluations.
+
+        Plain sweeps converge at rate ``gamma`` where the fitted model loops
+        (0.99: thousands of sweeps). After :data:`_SWEEPS` sweeps without
+        convergence, the greedy policy is evaluated exactly (a sparse LU
+        solve, refined once) and value iteration restarts from its values,
+        which are a lower bound of the optimal ones; when that policy is
+        optimal the restart converges in one sweep. The values returned are
+        always those of a converged value iteration.
+        """
+        P, R, gamma = self.transitions_, self.rewards_, self.gamma
+        res = value_iteration(P, R, gamma, tol=self.tol, max_iter=_SWEEPS)
+        sweeps, evaluations = res.iterations, 0
+        while not res.converged and evaluations < _MAX_EVALUATIONS:
+            policy, _ = greedy_actions(P, res.values, gamma, R, tie_tol=0.0)
+            v0 = _evaluate_policy(P, R, gamma, policy)
+            evaluations += 1
+            last = evaluations == _MAX_EVALUATIONS
+            res = value_iteration(
+                P, R, gamma, v0=v0, tol=self.tol, max_iter=10**6 if last else _SWEEPS
+            )
+            sweeps += res.iterations
         self.values_ = res.values
-        self.plan_iterations_ = res.iterations
-        self.actions_, _ = greedy_actions(
-            self.transitions_, res.values, self.gamma, self.rewards_, tie_tol=1e-9
-        )
+        self.plan_iterations_ = sweeps
+        self.plan_evaluations_ = evaluations
+        self.actions_, _ = greedy_actions(P, res.values, gamma, R, tie_tol=1e-9)
 
     # ----------------------------------------------------------------- acting
     def act_ids(self, ids) -> np.ndarray:
@@ -637,12 +659,37 @@ class FactoredBatchRL(BasePolicy):
         return out
 
     def _slice0_marginals(self, aname: str) -> dict:
+        """Distribution of every variable in the states ``aname`` was taken from."""
         a = self.model.action_index(aname)
         prior = self.prior if self.unseen == "prior" else 0.0
+        states = self.data_.states[self.data_.actions == a]
         return {
-            var.name: _normalize(self._slice0_counts[a][v], prior)
+            var.name: _normalize(np.bincount(states[:, v], minlength=var.size), prior)
             for v, var in enumerate(self.model.variables)
         }
+
+
+#: Value-iteration sweeps before a policy-evaluation warm start.
+_SWEEPS = 60
+#: Policy evaluations before value iteration is left to converge on its own.
+_MAX_EVALUATIONS = 20
+
+
+def _evaluate_policy(P, R, gamma: float, policy: np.ndarray) -> np.ndarray:
+    """``V`` solving ``V = R_pi + gamma P_pi V`` (sparse LU with one refinement step)."""
+    from scipy.sparse.linalg import splu
+
+    n = len(policy)
+    P_pi = sp.csr_matrix((n, n))
+    for a, M in enumerate(P):
+        mask = policy == a
+        if mask.any():
+            P_pi = P_pi + sp.diags(mask.astype(np.float64)) @ M
+    r = R[policy, np.arange(n)]
+    lu = splu(sp.csc_matrix(sp.identity(n) - gamma * P_pi))
+    v = lu.solve(r)
+    v += lu.solve(r + gamma * (P_pi @ v) - v)
+    return v
 
 
 def _fresh(name: str, taken: set) -> str:
