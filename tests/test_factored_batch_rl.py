@@ -340,6 +340,25 @@ def test_pessimistic_is_optimal_on_the_expert_data(taxi_model, n):
     assert np.all(fbrl.values_ <= expert.values_ + 1e-8)
 
 
+def test_warm_started_planning_equals_plain_value_iteration(taxi_model, rainy_model):
+    """Fits whose model loops (slow plain sweeps) are warm-started by policy evaluation; same answer."""
+    from factored_reco.solvers import greedy_actions, value_iteration
+
+    warm = 0
+    for model in (taxi_model, rainy_model):
+        for seed in range(6):
+            fbrl = FactoredBatchRL(model).fit(collect(model, 5, seed=seed))
+            warm += fbrl.plan_evaluations_ > 0
+            plain = value_iteration(fbrl.transitions_, fbrl.rewards_, fbrl.gamma, tol=1e-10)
+            assert plain.converged
+            np.testing.assert_allclose(fbrl.values_, plain.values, atol=1e-8, rtol=0)
+            acts, _ = greedy_actions(
+                fbrl.transitions_, plain.values, fbrl.gamma, fbrl.rewards_, tie_tol=1e-9
+            )
+            np.testing.assert_array_equal(fbrl.actions_, acts)
+    assert warm >= 2  # the warm start was exercised
+
+
 # ----------------------------------------------------------------- export
 def test_to_pgmpy_gives_checked_networks_with_the_fitted_cpds(taxi_model, taxi_data):
     from pgmpy.inference import VariableElimination
