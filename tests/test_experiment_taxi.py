@@ -330,3 +330,13 @@ def test_demo_prints_the_table_and_the_figure(tmp_path):
         s["reco_dynamic"]["frac_episodes_with_request"]
         < 0.2 * s["imitation"]["frac_episodes_with_request"]
     )
+
+
+def test_another_config_in_the_same_folder_is_refused_unless_replaced(tmp_path):
+    """The demo shares results/taxi with the full experiment: it replaces the config, never mixes parts."""
+    first = T.run(small(trials=2), tmp_path, progress=False)
+    with pytest.raises(ConfigError, match="different configuration"):
+        T.run(small(trials=2, seed=5), tmp_path, progress=False)
+    other = T.run(small(trials=2, seed=5), tmp_path, progress=False, replace_config=True)
+    assert other == T.run(small(trials=2, seed=5), progress=False) and other != first
+    assert read_results_csv(tmp_path / "results.csv") == other

@@ -42,6 +42,8 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import hashlib
+import json
 import sys
 import time
 import zlib
@@ -67,6 +69,7 @@ __all__ = [
     "quick_config",
     "write_outputs",
     "apply_overrides",
+    "config_tag",
 ]
 
 #: Baseline agents (RECO agents are ``reco_<abstraction>`` and ``reco_dynamic``).
@@ -396,10 +399,22 @@ def _run_task(config: dict, task: dict) -> list[dict]:
     return rows
 
 
+def config_tag(cfg: TaxiConfig) -> str:
+    """A short hash of the configuration; every task carries it, so parts of two configs never mix."""
+    text = json.dumps(cfg.to_dict(), sort_keys=True)
+    return hashlib.sha1(text.encode()).hexdigest()[:12]
+
+
 def _tasks(cfg: TaxiConfig) -> list[dict]:
     b = cfg.trials_per_task
+    tag = config_tag(cfg)
     return [
-        {"n_trajectories": n, "trial_start": lo, "trial_stop": min(lo + b, cfg.trials)}
+        {
+            "config": tag,
+            "n_trajectories": n,
+            "trial_start": lo,
+            "trial_stop": min(lo + b, cfg.trials),
+        }
         for n in cfg.trajectories
         for lo in range(0, cfg.trials, b)
     ]
@@ -412,17 +427,21 @@ def run(
     backend: str = "loky",
     scheduler: str | None = None,
     progress: bool = True,
+    replace_config: bool = False,
 ) -> list[dict]:
     """Run the experiment; returns the result rows (one per agent, data size and trial).
 
     With ``out_dir``, writes ``results.csv``, ``summary.md``, ``figure.png`` and
     ``config.json`` there, and resumes an interrupted run of the same
-    configuration.
+    configuration. A folder holding a run of another configuration is refused
+    (:class:`~factored_reco.exceptions.ConfigError`), unless ``replace_config``:
+    then the new configuration is recorded and runs beside the old parts, which
+    it never reads (each task carries :func:`config_tag`).
     """
     cfg = (config or TaxiConfig()).validate()
     conf = cfg.to_dict()
     if out_dir is not None:
-        check_run_config(out_dir, conf)
+        check_run_config(out_dir, conf, resume=not replace_config)
     _context(cfg.model)  # fail early (and warm the cache) before starting workers
     rows = run_tasks(
         functools.partial(_run_task, conf),
