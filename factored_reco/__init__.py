@@ -41,6 +41,12 @@ _EXPORTS = {
     "DynamicReco": "factored_reco.policies",
     "Supervisor": "factored_reco.policies",
     "SupervisedPolicy": "factored_reco.policies",
+    # baselines and data exchange
+    "OptimalExpert": "factored_reco.baselines.expert",
+    "collect": "factored_reco.baselines.expert",
+    "FactoredBatchRL": "factored_reco.baselines.factored_batch_rl",
+    "to_minari": "factored_reco.minari_io",
+    "from_minari": "factored_reco.minari_io",
     # consistency
     "check_consistency": "factored_reco.consistency",
     "ConsistencyReport": "factored_reco.consistency",
