@@ -1513,7 +1513,8 @@ def _markdown(r: ConsistencyReport) -> str:
             add("")
         if c.empirical_violations:
             add(
-                f"Empirical (data): {len(c.empirical_violations)} (s_bar, a) group(s) disagree between contexts."
+                f"Empirical (data): {len(c.empirical_violations)} contradiction(s); each shows the (s_bar, a) "
+                "group where the outcome depends most on the context."
             )
             add("")
             for v in c.empirical_violations[: max(1, 2 * r.settings.get("max_examples", 3))]:
