@@ -1391,6 +1391,11 @@ def _markdown(r: ConsistencyReport) -> str:
     add("")
     add("## Summary")
     add("")
+    if not r.checks:
+        add(
+            "No abstraction checked: the model declares none and none was requested; see the suggestions."
+        )
+        add("")
     add(
         "| abstraction | variables | abstract states | relevant actions | structural | empirical "
         "| recoverable `S_P` | unrecoverable | requests (uniform states) |"
