@@ -156,3 +156,55 @@ def summary_markdown(
         f"Cells: mean ± half-width of the {confidence:.0%} confidence interval over {tr} trials (Student's t)."
     )
     return "\n".join(lines)
+
+
+def key_sizes(sizes: Sequence[int]) -> list[int]:
+    """The data sizes a compact table shows: 10, 80 and 150 when swept, else first, middle and last."""
+    sizes = sorted(set(int(n) for n in sizes))
+    chosen = [n for n in (10, 80, 150) if n in sizes]
+    if len(chosen) < 3:
+        chosen = sorted({sizes[0], sizes[len(sizes) // 2], sizes[-1]})
+    return chosen
+
+
+def compact_markdown(
+    rows: Sequence[dict], sizes: Sequence[int] | None = None, confidence: float = 0.98
+) -> str:
+    """One table, one row per agent: percent of episodes with a request and mean reward at a few sizes.
+
+    Examples
+    --------
+    >>> rows = [{"agent": "reco_xy", "n_trajectories": n, "mean_reward": 7.0,
+    ...          "frac_episodes_with_request": 0.25, "requests_per_episode": 1.0} for n in (10, 10)]
+    >>> print(compact_markdown(rows))
+    | agent | % requests @10 | reward @10 |
+    |---|---|---|
+    | RECO xy (`reco_xy`) | 25.0 ± 0.0 | 7.00 ± 0.00 |
+    """
+    summ = summarize(rows, ["frac_episodes_with_request", "mean_reward"], confidence)
+    agents, all_sizes, _ = _groups(rows)
+    sizes = key_sizes(all_sizes) if sizes is None else list(sizes)
+    by = {(s["agent"], s["n_trajectories"]): s for s in summ}
+
+    def cell(s, m, scale, fmt):
+        hw = s[f"{m}_half_width"] * scale
+        return fmt.format(s[m] * scale) + ("" if np.isnan(hw) else " ± " + fmt.format(hw))
+
+    lines = [
+        "| agent | " + " | ".join(f"% requests @{n} | reward @{n}" for n in sizes) + " |",
+        "|---|" + "---|---|" * len(sizes),
+    ]
+    for a in agents:
+        cells = []
+        for n in sizes:
+            s = by.get((a, n))
+            cells += (
+                ["", ""]
+                if s is None
+                else [
+                    cell(s, "frac_episodes_with_request", 100.0, "{:.1f}"),
+                    cell(s, "mean_reward", 1.0, "{:.2f}"),
+                ]
+            )
+        lines.append(f"| {agent_label(a)} (`{a}`) | " + " | ".join(cells) + " |")
+    return "\n".join(lines)

@@ -428,6 +428,7 @@ def run(
     scheduler: str | None = None,
     progress: bool = True,
     replace_config: bool = False,
+    command: str | None = None,
 ) -> list[dict]:
     """Run the experiment; returns the result rows (one per agent, data size and trial).
 
@@ -455,26 +456,34 @@ def run(
         columns=COLUMNS,
     )
     if out_dir is not None:
-        write_outputs(rows, out_dir, cfg)
+        write_outputs(rows, out_dir, cfg, command)
     return rows
 
 
-def write_outputs(rows: list[dict], out_dir, cfg: TaxiConfig) -> dict[str, Path]:
+def write_outputs(
+    rows: list[dict], out_dir, cfg: TaxiConfig, command: str | None = None
+) -> dict[str, Path]:
     """Write ``summary.md`` and ``figure.png`` from the rows; returns the paths."""
     from factored_reco._io import atomic_write_text
     from factored_reco.experiments.plots import plot_results
-    from factored_reco.experiments.summary import summary_markdown
+    from factored_reco.experiments.summary import compact_markdown, summary_markdown
 
     out = Path(out_dir)
     trials = cfg.trials
     head = (
         f"# {cfg.model}: {trials} trials x {cfg.episodes} test episodes per data size\n\n"
         f"Start states: {cfg.start}; gamma_O = {cfg.gamma_o}; seed {cfg.seed}; "
-        f"episodes capped at {cfg.max_steps} steps. Remake with: "
-        f"`factored-reco experiment {'taxi' if cfg.model == 'taxi' else cfg.model} ...` "
-        f"(config in config.json).\n\n"
+        f"episodes capped at {cfg.max_steps} steps; the full configuration is in config.json.\n\n"
+        + (f"Command: `{command}`\n\n" if command else "")
     )
-    text = head + summary_markdown(rows) + "\n"
+    text = (
+        head
+        + "## Key sizes\n\n"
+        + compact_markdown(rows)
+        + "\n\n## All sizes\n\n"
+        + summary_markdown(rows)
+        + "\n"
+    )
     paths = {
         "results": out / "results.csv",
         "summary": out / "summary.md",
@@ -546,6 +555,12 @@ def config_from_args(args, model: str = "taxi") -> TaxiConfig:
     return apply_overrides(cfg, getattr(args, "set", None))
 
 
+def _command_line() -> str:
+    import shlex
+
+    return "factored-reco " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+
+
 def run_command(args, *, model: str = "taxi", default_out: str = "results/taxi") -> int:
     """``factored-reco experiment taxi``: run, write the outputs, print the summary and paths."""
     cfg = config_from_args(args, model).validate()
@@ -558,11 +573,14 @@ def run_command(args, *, model: str = "taxi", default_out: str = "results/taxi")
         backend=args.backend,
         scheduler=args.scheduler,
         progress=not args.no_progress,
+        command=_command_line(),
     )
     elapsed = time.perf_counter() - t0
-    from factored_reco.experiments.summary import summary_markdown
+    from factored_reco.experiments.summary import compact_markdown, summary_markdown
 
     print(summary_markdown(rows))
+    print()
+    print(compact_markdown(rows))
     print()
     print(f"{len(rows)} rows in {elapsed:.1f} s")
     for name in ("results.csv", "summary.md", "figure.png", "config.json"):
