@@ -50,6 +50,7 @@ _EXPORTS = {
     # consistency
     "check_consistency": "factored_reco.consistency",
     "ConsistencyReport": "factored_reco.consistency",
+    "ConsistencyWarning": "factored_reco.consistency",
     # errors
     "FactoredRecoError": "factored_reco.exceptions",
     "ModelFileError": "factored_reco.exceptions",
