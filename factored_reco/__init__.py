@@ -47,6 +47,11 @@ _EXPORTS = {
     "FactoredBatchRL": "factored_reco.baselines.factored_batch_rl",
     "to_minari": "factored_reco.minari_io",
     "from_minari": "factored_reco.minari_io",
+    # persistence
+    "save_solution": "factored_reco.persistence",
+    "load_solution": "factored_reco.persistence",
+    "save_agent": "factored_reco.persistence",
+    "load_agent": "factored_reco.persistence",
     # consistency
     "check_consistency": "factored_reco.consistency",
     "ConsistencyReport": "factored_reco.consistency",

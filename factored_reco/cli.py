@@ -51,6 +51,18 @@ def _nonneg_int(text: str) -> int:
     return v
 
 
+def _n_jobs(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected -1 (all cores) or a positive integer; got {text!r}"
+        ) from None
+    if v == 0 or v < -1:
+        raise argparse.ArgumentTypeError(f"expected -1 (all cores) or a positive integer; got {v}")
+    return v
+
+
 def _int_list(text: str) -> list[int]:
     try:
         vals = [int(x) for x in text.split(",") if x.strip()]
@@ -162,7 +174,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--out", metavar="DIR", help="output folder (default: results/NAME)")
     c.add_argument(
         "--n-jobs",
-        type=int,
+        type=_n_jobs,
         default=1,
         metavar="J",
         help="parallel workers (joblib; -1: all cores)",

@@ -29,6 +29,7 @@ from __future__ import annotations
 import csv
 import io
 import os
+import zipfile
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -212,8 +213,14 @@ class Dataset:
         arr = self._check_vector(name, value, T)
         if arr.dtype.kind == "b":
             return arr.copy()
-        if arr.dtype.kind in "iu" and np.isin(arr, (0, 1)).all():
-            return arr.astype(bool)
+        if arr.dtype.kind in "iu":
+            bad = np.flatnonzero((arr != 0) & (arr != 1))
+            if len(bad) == 0:
+                return arr.astype(bool)
+            r = int(bad[0])
+            raise self._fail(
+                f"{name}[{r}] = {arr[r]} is not a boolean (allowed: true/false or 0/1)"
+            )
         raise self._fail(f"{name} has dtype {arr.dtype}; expected booleans (or 0/1 integers)")
 
     # -------------------------------------------------------------- basics
@@ -383,10 +390,31 @@ class Dataset:
         if not path.is_file():
             raise DatasetError(f"{path}: no such data set file")
         if path.suffix == ".csv":
-            return cls.from_csv(path.read_text(encoding="utf-8"), model, source=str(path))
+            try:
+                # utf-8-sig: spreadsheets put a byte-order mark before the header
+                text = path.read_text(encoding="utf-8-sig")
+            except UnicodeDecodeError as exc:
+                raise DatasetError(
+                    f"{path}: not UTF-8 text (byte 0x{exc.object[exc.start]:02x} at offset {exc.start}); "
+                    "save the file as UTF-8"
+                ) from None
+            return cls.from_csv(text, model, source=str(path))
         if path.suffix != ".npz":
             raise DatasetError(
                 f"{path}: unknown data set format {path.suffix!r} (allowed: .npz, .csv)"
+            )
+        with open(path, "rb") as fh:
+            magic = fh.read(6)
+        if not magic.startswith(b"PK"):
+            if not magic:
+                found = "the file is empty"
+            elif magic == b"\x93NUMPY":
+                found = "it holds a single .npy array"
+            else:
+                found = f"it starts with {magic!r}"
+            raise DatasetError(
+                f"{path}: not an .npz file (a zip archive of .npy arrays, as numpy.savez writes); "
+                f"{found}; save with numpy.savez(path, states=..., actions=..., next_states=...)"
             )
         try:
             with np.load(path, allow_pickle=False) as npz:
@@ -410,7 +438,7 @@ class Dataset:
                     f"{path}: holds object arrays, which would need pickle to load; save numeric arrays only"
                 ) from None
             raise DatasetError(f"{path}: not a readable .npz file ({exc})") from None
-        except (OSError, EOFError) as exc:
+        except (OSError, EOFError, zipfile.BadZipFile) as exc:
             raise DatasetError(f"{path}: not a readable .npz file ({exc})") from None
         return cls(model, **arrays, source=str(path))
 

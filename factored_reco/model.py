@@ -46,7 +46,12 @@ _TOP_TABLES = ("model", "variables", "actions", "dbn", "abstractions")
 _MODEL_KEYS = ("name", "description", "env", "env_kwargs", "grid")
 _DISCRETE_KEYS = ("size", "values")
 _CONTINUOUS_KEYS = ("low", "high", "weight")
+#: Largest domain of one discrete variable (its values are held as a tuple).
+MAX_DOMAIN_SIZE = 1_000_000
+#: Tabular models index their ground states with int64 ids.
+MAX_STATES = 2**62
 _DBN_KEYS = ("default", "action", "reward", "terminal")
+_RESERVED_NAMES = ("action", "reward", "terminated", "episode")
 
 
 @dataclass(frozen=True)
@@ -561,6 +566,12 @@ def _parse_variable(source: str, name: str, spec: Any) -> Variable:
                     key,
                     f"{name}: size must be a positive integer; got {size} (an empty domain)",
                 )
+            if size > MAX_DOMAIN_SIZE:
+                raise _err(
+                    source,
+                    key,
+                    f"{name}: size must be at most {MAX_DOMAIN_SIZE:_} values; got {size}",
+                )
             return Variable(name, values=tuple(range(size)), weight=weight)
         values = spec["values"]
         if not isinstance(values, list):
@@ -636,6 +647,25 @@ def _parse(data: dict, source: str) -> FactoredModel:
         raise _err(source, "variables", "declares no variables; add one such as y = { size = 5 }")
     variables = tuple(_parse_variable(source, n, s) for n, s in var_table.items())
     var_names = tuple(v.name for v in variables)
+    for n in var_names:
+        # these are the data set's own CSV columns (see Dataset.to_csv)
+        if n in _RESERVED_NAMES or (n.startswith("next_") and n[5:] in var_names):
+            raise _err(
+                source,
+                "variables",
+                f"{n!r} is reserved for a data set column; rename the variable "
+                f"(reserved: {', '.join(_RESERVED_NAMES)}, and next_<variable>)",
+            )
+    if all(v.is_discrete for v in variables):
+        n_states = math.prod(v.size for v in variables)
+        if n_states >= MAX_STATES:
+            sizes = ", ".join(f"{v.name}={v.size}" for v in variables)
+            raise _err(
+                source,
+                "variables",
+                f"the {len(variables)} variables make {n_states} states; a tabular model can index "
+                f"at most 2**62 (sizes: {sizes})",
+            )
 
     act_table = _expect_table(source, "actions", data["actions"])
     _check_unknown(source, "actions", act_table, ("names",))
@@ -724,9 +754,14 @@ def _parse(data: dict, source: str) -> FactoredModel:
             raise _err(source, key, f"{aname}: names variable {dup!r} twice")
         abstractions[aname] = tuple(v for v in var_names if v in vars_)
 
-    env_kwargs = (
-        _expect_table(source, "model", meta.get("env_kwargs", {})) if "env_kwargs" in meta else {}
-    )
+    env_kwargs = meta.get("env_kwargs", {})
+    if not isinstance(env_kwargs, dict):
+        raise _err(
+            source,
+            "model",
+            "env_kwargs must be a table of keyword arguments for gymnasium.make, such as "
+            f"{{ is_rainy = true }}; got {_type_name(env_kwargs)} {env_kwargs!r}",
+        )
     for k, v in env_kwargs.items():
         if isinstance(v, (dict, list)):
             raise _err(

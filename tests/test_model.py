@@ -80,3 +80,13 @@ def test_error_names_file_key_and_allowed_values(tmp_path):
         match=r"m.toml: \[dbn.default\] x: parent 'z' is not a variable \(variables: y, x\)",
     ):
         load_model(text)
+
+
+@pytest.mark.parametrize("name", ["action", "episode", "next_y"])
+def test_names_of_data_set_columns_are_reserved(name):
+    """Regression: a variable named like a CSV column made to_csv write a file from_csv refused."""
+    variables = {"y": {"size": 2}, name: {"size": 2}}
+    with pytest.raises(ModelFileError, match=rf"'{name}' is reserved for a data set column"):
+        FactoredModel.from_dict(
+            {"variables": variables, "actions": {"names": ["a"]}, "dbn": {"default": {v: [v] for v in variables}}}
+        )

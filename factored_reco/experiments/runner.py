@@ -178,6 +178,10 @@ def run_tasks(
     columns : sequence of str, optional
         Column order of ``results.csv`` (default: the first row's keys).
     """
+    if not isinstance(n_jobs, int) or n_jobs == 0 or n_jobs < -1:
+        raise ConfigError(f"n_jobs must be -1 (all cores) or a positive integer; got {n_jobs!r}")
+    if backend not in ("loky", "threading", "dask"):
+        raise ConfigError(f"backend must be one of loky, threading, dask; got {backend!r}")
     keys = [task_key(t) for t in tasks]
     if len(set(keys)) != len(keys):
         raise ConfigError("run_tasks: two tasks are identical; every task must be distinct")
