@@ -38,6 +38,7 @@ format: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) benchmarks/bench_recovery.py
+	$(PY) benchmarks/bench_taxi.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache results

@@ -45,6 +45,7 @@ _EXPORTS = {
     "OptimalExpert": "factored_reco.baselines.expert",
     "collect": "factored_reco.baselines.expert",
     "FactoredBatchRL": "factored_reco.baselines.factored_batch_rl",
+    "NearestNeighborPolicy": "factored_reco.baselines.nearest_neighbor",
     "to_minari": "factored_reco.minari_io",
     "from_minari": "factored_reco.minari_io",
     # persistence

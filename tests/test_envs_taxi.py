@@ -51,11 +51,6 @@ def test_factored_observation_decodes_like_gymnasium():
         assert env.observation(s).tolist() == list(unwrapped.decode(s))
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="core bug (envs/taxi.py): FactoredObservation does not inherit gymnasium.utils.RecordConstructorArgs, "
-    "so check_env cannot recreate it from env.spec; remove this mark once fixed",
-)
 @pytest.mark.parametrize("is_rainy", RAINY)
 def test_factored_observation_passes_check_env(is_rainy):
     env = make_taxi(is_rainy=is_rainy)

@@ -34,7 +34,7 @@ __all__ = ["FactoredObservation", "make_taxi", "taxi_dynamics", "taxi_model", "T
 TAXI_ID = "Taxi-v4"
 
 
-class FactoredObservation(gym.ObservationWrapper):
+class FactoredObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
     """Expose a ``Discrete`` state id as the model's factored value vector.
 
     Works for any environment whose state id is the mixed-radix encoding of
@@ -48,6 +48,8 @@ class FactoredObservation(gym.ObservationWrapper):
     """
 
     def __init__(self, env: gym.Env, model: FactoredModel | str):
+        # recorded so that gymnasium can rebuild the wrapper from env.spec (check_env does)
+        gym.utils.RecordConstructorArgs.__init__(self, model=model)
         super().__init__(env)
         self.model = load_model(model)
         self.space = FactoredSpace(self.model.sizes)
