@@ -1,0 +1,591 @@
+"""Statistics and data-side checks behind :func:`factored_reco.consistency.check_consistency`.
+
+- :class:`_Context`: the model, data, settings and random generator of one check;
+- homogeneity tests on contingency tables (:class:`_Test`: the G statistic with
+  a chi-square or Monte Carlo conditional p-value), Holm's correction
+  (:func:`_holm`, :func:`_decide`);
+- the empirical check of one abstraction (:func:`_empirical`): conflicts under
+  deterministic actions, homogeneity tests with forward selection
+  (:class:`_Unit`) under stochastic ones;
+- the declared DBN against the data (:func:`_dbn_check`).
+
+Each finding comes back as an :class:`EmpiricalViolation` or
+:class:`DBNViolation` with readable evidence; the method is described in the
+docstring of :mod:`factored_reco.consistency`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from factored_reco._consistency_types import DBNViolation, EmpiricalViolation, _example_text
+from factored_reco.dataset import AbstractData, Dataset
+from factored_reco.model import FactoredModel
+from factored_reco.space import radix_multipliers
+
+_MC_CHUNK = 20_000  # Monte Carlo tables drawn at once
+_MAX_RESAMPLES = 200_000
+
+
+# ---------------------------------------------------------------------------
+# Shared state of one check
+# ---------------------------------------------------------------------------
+
+
+@dataclass
+class _Context:
+    model: FactoredModel
+    data: Dataset
+    rng: np.random.Generator
+    alpha: float
+    min_count: int
+    n_resamples: int
+    max_examples: int
+
+    def example(self, row: int) -> dict:
+        d, m = self.data, self.model
+        return {
+            "row": int(row),
+            "state": m.format_state(d.states[row]),
+            "action": m.actions[int(d.actions[row])],
+            "next_state": m.format_state(d.next_states[row]),
+        }
+
+    def example_line(self, row: int) -> str:
+        return _example_text(self.example(row))
+
+    def fmt_values(self, columns, values) -> str:
+        """``name=label`` pairs of some variables (columns of the state vector)."""
+        parts = []
+        for c, v in zip(columns, np.asarray(values).tolist()):
+            var = self.model.variables[int(c)]
+            parts.append(f"{var.name}={var.values[int(v)]}")
+        return ", ".join(parts)
+
+
+def _key(states: np.ndarray, columns, sizes) -> np.ndarray:
+    """Mixed-radix key of some columns of value vectors (0 for no columns)."""
+    columns = list(columns)
+    if not columns:
+        return np.zeros(len(states), dtype=np.int64)
+    return states[:, columns] @ radix_multipliers(np.asarray(sizes)[columns])
+
+
+def _stochastic_actions(data: Dataset, outcome: np.ndarray) -> np.ndarray:
+    """Per action: did some ground ``(s, a)`` of the data lead to two different ``outcome`` values?"""
+    pairs = np.unique(np.stack([data.state_ids, data.actions, outcome], axis=1), axis=0)
+    sa, counts = np.unique(pairs[:, :2], axis=0, return_counts=True)
+    out = np.zeros(data.model.n_actions, dtype=bool)
+    out[np.unique(sa[counts > 1, 1])] = True
+    return out
+
+
+# ---------------------------------------------------------------------------
+# Statistics: homogeneity tests on contingency tables
+# ---------------------------------------------------------------------------
+
+
+def _reduce_table(table: np.ndarray) -> np.ndarray | None:
+    t = table[table.sum(axis=1) > 0][:, table.sum(axis=0) > 0]
+    return t if t.shape[0] >= 2 and t.shape[1] >= 2 else None
+
+
+def _g_statistic(tables: np.ndarray, row: np.ndarray, col: np.ndarray) -> np.ndarray:
+    """The G statistic (log-likelihood ratio) of tables with the given margins."""
+    expected = np.outer(row, col) / row.sum()
+    tables = np.asarray(tables, dtype=np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        terms = np.where(tables > 0, tables * np.log(tables / expected), 0.0)
+    return 2.0 * terms.sum(axis=(-2, -1))
+
+
+@dataclass
+class _Test:
+    """One homogeneity test: the sum of G statistics over independent tables."""
+
+    tables: list
+    statistic: float = 0.0
+    p_value: float = 1.0
+    method: str = "none"
+    resamples: int = 0
+    adjusted: float = 1.0
+    # chi-square approximation, to rank tests tied at the Monte Carlo floor
+    asymptotic_p: float = 1.0
+
+    @property
+    def n(self) -> int:
+        return int(sum(t.sum() for t in self.tables))
+
+    @property
+    def margins(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """``(row sums, column sums)`` of each table."""
+        return [(t.sum(axis=1), t.sum(axis=0)) for t in self.tables]
+
+    def run(self, rng: np.random.Generator, n_resamples: int) -> _Test:
+        from scipy.stats import chi2
+
+        self.tables = [
+            t for t in (_reduce_table(np.asarray(t)) for t in self.tables) if t is not None
+        ]
+        if not self.tables:
+            self.statistic, self.p_value, self.method = 0.0, 1.0, "none"
+            return self
+        margins = self.margins
+        self.statistic = float(
+            sum(_g_statistic(t, r, c) for t, (r, c) in zip(self.tables, margins))
+        )
+        min_expected = min(float(np.outer(r, c).min() / r.sum()) for r, c in margins)
+        df = sum((t.shape[0] - 1) * (t.shape[1] - 1) for t in self.tables)
+        self.asymptotic_p = float(chi2.sf(self.statistic, df))
+        if min_expected >= 5.0:
+            self.p_value, self.method = self.asymptotic_p, "chi2"
+            return self
+        self._monte_carlo(rng, n_resamples, margins)
+        return self
+
+    def _monte_carlo(self, rng, n_resamples: int, margins=None) -> None:
+        from scipy.stats import random_table
+
+        margins = margins or self.margins
+        null = np.zeros(n_resamples)
+        for r, c in margins:
+            dist = random_table(r, c)
+            for start in range(0, n_resamples, _MC_CHUNK):
+                size = min(_MC_CHUNK, n_resamples - start)
+                null[start : start + size] += _g_statistic(
+                    dist.rvs(size=size, random_state=rng), r, c
+                )
+        tol = 1e-9 * max(1.0, self.statistic)
+        exceed = int(np.count_nonzero(null >= self.statistic - tol))
+        self.p_value = (1 + exceed) / (n_resamples + 1)
+        self.method, self.resamples = "monte-carlo", n_resamples
+
+
+def _holm(p: np.ndarray) -> np.ndarray:
+    """Holm's step-down adjusted p-values.
+
+    >>> _holm(np.array([0.01, 0.04, 0.03]))
+    array([0.03, 0.06, 0.06])
+    """
+    p = np.asarray(p, dtype=np.float64)
+    m = len(p)
+    if m == 0:
+        return p
+    order = np.argsort(p, kind="stable")
+    adj = np.maximum.accumulate((m - np.arange(m)) * p[order]).clip(max=1.0)
+    out = np.empty(m)
+    out[order] = adj
+    return out
+
+
+def _resamples_needed(ctx: _Context, m: int) -> int:
+    """Monte Carlo tables that resolve Holm's (or Bonferroni's) threshold in a family of ``m`` tests."""
+    return min(_MAX_RESAMPLES, max(ctx.n_resamples, math.ceil(20 * max(m, 1) / ctx.alpha)))
+
+
+def _decide(tests: list[_Test], ctx: _Context) -> None:
+    """Holm-adjust a family of tests; redraw Monte Carlo tests that could be rejected."""
+    if not tests:
+        return
+    needed = _resamples_needed(ctx, len(tests))
+    for t in tests:
+        if t.method == "monte-carlo" and t.p_value <= ctx.alpha and t.resamples < needed:
+            t._monte_carlo(ctx.rng, needed)
+    adj = _holm(np.array([t.p_value for t in tests]))
+    for t, a in zip(tests, adj):
+        t.adjusted = float(a)
+
+
+def _empirical(ctx: _Context, ab: AbstractData, relevant: list[int]):
+    model = ctx.model
+    n = ab.n_abstract
+    stochastic = _stochastic_actions(ctx.data, ab.next_states)
+    rows = np.flatnonzero(np.isin(ab.actions, relevant))
+    stats = {
+        "groups_compared": 0,
+        "groups_single_context": 0,
+        "tests": 0,
+        "tests_without_verdict": 0,
+        "stochastic_actions": [model.actions[a] for a in relevant if stochastic[a]],
+    }
+    if len(rows) == 0:
+        return [], stats
+    g = ab.actions[rows] * n + ab.states[rows]
+    order = np.argsort(g, kind="stable")
+    rows, g = rows[order], g[order]
+    groups, start, size = np.unique(g, return_index=True, return_counts=True)
+    # distinct contexts and outcomes per (s_bar, a) group, vectorized
+    ctx_of = np.searchsorted(groups, np.unique(np.stack([g, ab.contexts[rows]], 1), axis=0)[:, 0])
+    out_of = np.searchsorted(
+        groups, np.unique(np.stack([g, ab.next_states[rows]], 1), axis=0)[:, 0]
+    )
+    ctx_count = np.bincount(ctx_of, minlength=len(groups))
+    out_count = np.bincount(out_of, minlength=len(groups))
+    multi = ctx_count >= 2
+    stats["groups_single_context"] = int(np.count_nonzero(~multi))
+    stats["groups_compared"] = int(np.count_nonzero(multi))
+
+    violations = []
+    # deterministic actions: two contexts, two outcomes
+    for i in np.flatnonzero(multi & ~stochastic[groups // n] & (out_count >= 2)):
+        r = rows[start[i] : start[i] + size[i]]
+        violations.append(_empirical_violation(ctx, ab, int(groups[i]), r))
+
+    # stochastic actions: does s_bar' depend on an outside variable (or on all of them
+    # jointly) given s_bar? One unit per action, forward selection names the variables.
+    held = [model.variable_index(v) for v in ab.variables]
+    rest = [int(c) for c in ab.index.rest]
+    units = []
+    for a in relevant:
+        if stochastic[a]:
+            ra = np.flatnonzero(ab.actions == a)
+            units.append(_Unit(ra, ctx.data.states[ra], ab.next_states[ra], held, rest, joint=True))
+    tests = [t for u in units for t in u.run_first(ctx)]
+    stats["tests"] = len(tests)
+    stats["tests_without_verdict"] = sum(u.no_verdict for u in units)
+    _decide(tests, ctx)
+    for u in units:
+        for q, t, before in u.select(ctx, len(tests)):
+            codes = u.S[:, q] if q is not None else _key(u.S, rest, model.sizes)
+            strata = _key(u.S, before, model.sizes)
+            tables, ids = _strata_tables(strata, codes, u.out, return_ids=True)
+            # show the abstract state whose table speaks loudest
+            loud = ids[int(np.argmax([_g_statistic(tb, tb.sum(1), tb.sum(0)) for tb in tables]))]
+            in_s = np.flatnonzero(strata == loud)
+            group = int(ab.actions[u.rows[0]]) * n + int(ab.states[u.rows[in_s[0]]])
+            violations.append(_empirical_violation(ctx, ab, group, u.rows[in_s], t, q, codes[in_s]))
+    violations.sort(
+        key=lambda v: (v.test != "conflict", -v.transitions, v.action, v.abstract_state)
+    )
+    return violations, stats
+
+
+def _empirical_violation(
+    ctx: _Context,
+    ab: AbstractData,
+    group: int,
+    rows: np.ndarray,
+    test: _Test | None = None,
+    q: int | None = None,
+    codes=None,
+):
+    """Evidence for one (s_bar, a) group; ``q`` is the variable a test found (None: all of the context)."""
+    model = ctx.model
+    n = ab.n_abstract
+    cols = [model.variable_index(v) for v in ab.variables]
+    decode = ab.index.abstract_space.decode
+    s_bar, action = group % n, group // n
+    nxt, ctxs = ab.next_states[rows], ab.contexts[rows]
+    outs, inv, counts = np.unique(nxt, return_inverse=True, return_counts=True)
+    by_freq = np.argsort(-counts, kind="stable")
+    outcomes = []
+    for k in by_freq:
+        outcomes.append(
+            {
+                "next": ctx.fmt_values(cols, decode(outs[k])),
+                "count": int(counts[k]),
+                "contexts": int(len(np.unique(ctxs[inv == k]))),
+            }
+        )
+    rest = [int(c) for c in ab.index.rest]
+    if test is None:
+        codes, varies_with = ctxs, None
+    else:
+        varies_with = (
+            model.variable_names[q]
+            if q is not None
+            else "context (" + ", ".join(model.variable_names[c] for c in rest) + ")"
+        )
+    if q is not None:
+        var = model.variables[q]
+        label = lambda c: f"{var.name}={var.values[int(c)]}"  # noqa: E731
+    else:
+        decode_c = ab.index.context_space.decode
+        label = lambda c: ctx.fmt_values(rest, decode_c(c))  # noqa: E731
+    # the two values (contexts, or values of q) whose outcome shares differ most
+    cu, ci = np.unique(codes, return_inverse=True)
+    t = np.zeros((len(cu), len(outs)), dtype=np.int64)
+    np.add.at(t, (ci, inv), 1)
+    tot = t.sum(1)
+    share = t / tot[:, None]
+    weight = np.minimum(tot[:, None], tot[None, :])
+    d = np.abs(share[:, None, :] - share[None, :, :]).sum(-1) * np.sqrt(weight)
+    i1, i2 = np.unravel_index(np.argmax(d), d.shape)
+    lines, examples = [], []
+    for j in (i1, i2):
+        parts = "; ".join(
+            f"{ctx.fmt_values(cols, decode(outs[k]))} ({int(t[j, k])})"
+            for k in np.argsort(-t[j], kind="stable")
+            if t[j, k]
+        )
+        lines.append(f"{label(cu[j])}: {parts}")
+    # example rows: the most frequent outcome of each of the two, preferring different outcomes
+    k1 = int(np.argmax(t[i1]))
+    k2 = int(np.argmax(np.where(np.arange(len(outs)) == k1, -1, t[i2])))
+    if t[i2, k2] == 0:
+        k2 = int(np.argmax(t[i2]))
+    for j, k in ((i1, k1), (i2, k2)):
+        examples.append(ctx.example(int(rows[np.flatnonzero((ci == j) & (inv == k))[0]])))
+    return EmpiricalViolation(
+        abstract_state=ctx.fmt_values(cols, decode(s_bar)),
+        action=model.actions[int(action)],
+        test="conflict" if test is None else test.method,
+        transitions=int(len(rows)),
+        contexts=int(len(np.unique(ctxs))),
+        outcomes=outcomes,
+        examples=examples,
+        varies_with=varies_with,
+        p_value=None if test is None else test.p_value,
+        adjusted_p_value=None if test is None else test.adjusted,
+        statistic=None if test is None else test.statistic,
+        context_outcomes=lines,
+    )
+
+
+# ---------------------------------------------------------------------------
+# The declared DBN against the data
+# ---------------------------------------------------------------------------
+
+
+def _dbn_check(ctx: _Context) -> tuple[list[DBNViolation], int, int]:
+    model, data = ctx.model, ctx.data
+    names = model.variable_names
+    k = model.n_variables
+    violations: list[DBNViolation] = []
+    pairs = 0
+    units = []  # stochastic (action, variable) pairs
+    for a in range(model.n_actions):
+        rows = np.flatnonzero(data.actions == a)
+        if len(rows) == 0:
+            continue
+        S, S2 = data.states[rows], data.next_states[rows]
+        for j in range(k):
+            parents = [names.index(p) for p in model.dbn.parents(names[j], a)]
+            others = [c for c in range(k) if c not in parents]
+            if not others:
+                continue
+            pairs += 1
+            out = S2[:, j]
+            if len(np.unique(out)) < 2:
+                continue
+            # deterministic: one outcome per ground (s, a) in the data
+            if not _conflicting_rows(data.state_ids[rows], out).any():
+                violations += _deterministic_dbn(ctx, a, j, parents, others, rows, S, out)
+            else:
+                units.append((a, j, _Unit(rows, S, out, parents, others, joint=False)))
+    tests = [t for _, _, u in units for t in u.run_first(ctx)]
+    _decide(tests, ctx)
+    for a, j, u in units:
+        for q, t, before in u.select(ctx, len(tests)):
+            selected = [c for c in before if c not in u.held]
+            violations.append(_dbn_violation(ctx, a, j, u.held, selected, q, u.rows, u.S, u.out, t))
+    order = {a: i for i, a in enumerate(model.actions)}
+    violations.sort(key=lambda v: (order[v.action], names.index(v.variable), names.index(v.parent)))
+    return violations, pairs, len(tests)
+
+
+@dataclass(eq=False)
+class _Unit:
+    """Does ``out`` depend on a ``candidates`` column of ``S`` given the ``held`` columns?
+
+    One action's rows and one outcome (a variable's next value, or ``s_bar'``).
+    :meth:`run_first` tests every candidate (and, with ``joint``, all of them at
+    once); after the family's Holm adjustment, :meth:`select` names the
+    dependences by forward selection: the most significant candidate, then
+    the others re-tested with it held fixed (Bonferroni with the family's size).
+    """
+
+    rows: np.ndarray
+    S: np.ndarray
+    out: np.ndarray
+    held: list
+    candidates: list
+    joint: bool = False
+    first: dict = field(default_factory=dict)
+    no_verdict: int = 0
+
+    def _test(self, ctx: _Context, held: list, codes: np.ndarray) -> _Test | None:
+        tables = _strata_tables(_key(self.S, held, ctx.model.sizes), codes, self.out)
+        if not tables:
+            return None
+        t = _Test(tables).run(ctx.rng, ctx.n_resamples)
+        if t.n < ctx.min_count:
+            self.no_verdict += 1
+            return None
+        return t
+
+    def run_first(self, ctx: _Context) -> list[_Test]:
+        cands = [(q, self.S[:, q]) for q in self.candidates]
+        if self.joint and len(self.candidates) > 1:
+            cands.append((None, _key(self.S, self.candidates, ctx.model.sizes)))
+        for q, codes in cands:
+            t = self._test(ctx, self.held, codes)
+            if t is not None:
+                self.first[q] = t
+        return list(self.first.values())
+
+    def select(self, ctx: _Context, m: int) -> list[tuple]:
+        """``(column or None for jointly, test, columns held fixed)`` of each dependence found."""
+        sig = {q: t for q, t in self.first.items() if q is not None and t.adjusted <= ctx.alpha}
+        if not sig:
+            t = self.first.get(None)
+            return [(None, t, list(self.held))] if t is not None and t.adjusted <= ctx.alpha else []
+        needed = _resamples_needed(ctx, m)
+        found, selected = [], []
+        while sig:
+            q = min(sig, key=lambda c: (sig[c].p_value, sig[c].asymptotic_p, c))
+            found.append((q, sig[q], self.held + selected))
+            selected.append(q)
+            sig = {}
+            for c in self.candidates:
+                if c in selected:
+                    continue
+                t = self._test(ctx, self.held + selected, self.S[:, c])
+                if t is None:
+                    continue
+                if t.method == "monte-carlo" and t.p_value <= ctx.alpha:
+                    t._monte_carlo(ctx.rng, needed)
+                t.adjusted = min(1.0, t.p_value * max(m, 1))
+                if t.adjusted <= ctx.alpha:
+                    sig[c] = t
+        return found
+
+
+def _strata_tables(
+    strata: np.ndarray, rows: np.ndarray, cols: np.ndarray, return_ids: bool = False
+):
+    """One (row value x column value) table per stratum where both vary (and the strata ids)."""
+    triples, counts = np.unique(np.stack([strata, rows, cols], 1), axis=0, return_counts=True)
+    out, ids = [], []
+    su, start = np.unique(triples[:, 0], return_index=True)
+    bounds = list(start) + [len(triples)]
+    for i in range(len(su)):
+        tr, cn = triples[bounds[i] : bounds[i + 1]], counts[bounds[i] : bounds[i + 1]]
+        if len(np.unique(tr[:, 1])) < 2 or len(np.unique(tr[:, 2])) < 2:
+            continue
+        _, ri = np.unique(tr[:, 1], return_inverse=True)
+        _, ci = np.unique(tr[:, 2], return_inverse=True)
+        t = np.zeros((ri.max() + 1, ci.max() + 1), dtype=np.int64)
+        t[ri, ci] = cn
+        out.append(t)
+        ids.append(int(su[i]))
+    return (out, np.array(ids, dtype=np.int64)) if return_ids else out
+
+
+def _conflicting_rows(keys: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """Rows whose key shows two or more outcomes."""
+    pairs = np.unique(np.stack([keys, out], 1), axis=0)
+    ku, kc = np.unique(pairs[:, 0], return_counts=True)
+    return np.isin(keys, ku[kc > 1])
+
+
+def _deterministic_dbn(ctx, a, j, parents, others, rows, S, out) -> list[DBNViolation]:
+    """Greedy attribution: add the non-parent that removes most conflicts, until none remain."""
+    sizes = ctx.model.sizes
+    selected: list[int] = []
+    conflict = _conflicting_rows(_key(S, parents, sizes), out)
+    found = []
+    while conflict.any():
+        best, best_n = None, int(conflict.sum())
+        for q in others:
+            if q in selected:
+                continue
+            n_q = int(_conflicting_rows(_key(S, parents + selected + [q], sizes), out).sum())
+            if n_q < best_n:
+                best, best_n = q, n_q
+        if best is None:  # no single variable helps (e.g. an XOR): name every one that varies
+            rest = [q for q in others if q not in selected and len(np.unique(S[conflict, q])) > 1]
+            for q in rest:
+                found.append(
+                    _dbn_violation(
+                        ctx, a, j, parents, selected, q, rows, S, out, None, jointly=rest
+                    )
+                )
+            break
+        found.append(_dbn_violation(ctx, a, j, parents, selected, best, rows, S, out, None))
+        selected.append(best)
+        conflict = _conflicting_rows(_key(S, parents + selected, sizes), out)
+    return found
+
+
+def _dbn_violation(
+    ctx, a, j, parents, selected, q, rows, S, out, test: _Test | None, jointly=None
+) -> DBNViolation:
+    """Evidence: outcome of variable j per value of q, with parents (and earlier finds) held fixed."""
+    model = ctx.model
+    names = model.variable_names
+    var, qname = model.variables[j], names[q]
+    held = parents + selected
+    keys = _key(S, held, model.sizes)
+    # strata where q and the outcome both vary, largest first
+    _, strata = _strata_tables(keys, S[:, q], out, return_ids=True)
+    cand = list(strata)
+    cand.sort(key=lambda s: -int(np.count_nonzero(keys == s)))
+    evidence = []
+    if jointly:
+        evidence.append(
+            f"no single variable explains the conflicts; {var.name}' varies jointly with "
+            f"{', '.join(names[c] for c in jointly)}"
+        )
+    if test is not None:
+        evidence.append(
+            f"{test.method} test of {var.name}' against {qname} given "
+            f"{', '.join(names[c] for c in held) or 'nothing'}: statistic {test.statistic:.3g}, "
+            f"p = {test.p_value:.3g} (Holm-adjusted {test.adjusted:.3g}, alpha {ctx.alpha})"
+        )
+    for s in cand[: ctx.max_examples]:
+        in_s = np.flatnonzero(keys == s)
+        given = ctx.fmt_values(held, S[in_s[0], held]) if held else "no declared parents"
+        per_q = []
+        for qv in np.unique(S[in_s, q]):
+            sel = in_s[S[in_s, q] == qv]
+            vals, cnt = np.unique(out[sel], return_counts=True)
+            o = ", ".join(
+                f"{var.name}'={var.values[int(v)]} ({int(c)})"
+                for v, c in sorted(zip(vals, cnt), key=lambda x: -x[1])
+            )
+            per_q.append(f"{qname}={model.variables[q].values[int(qv)]}: {o}")
+        evidence.append(
+            f"under {model.actions[a]}, given {given}: "
+            + "; ".join(per_q[:6])
+            + ("; ..." if len(per_q) > 6 else "")
+        )
+        r1, r2 = _example_pair(S, out, in_s, q)
+        evidence += ["  " + ctx.example_line(int(rows[r1])), "  " + ctx.example_line(int(rows[r2]))]
+    return DBNViolation(
+        action=model.actions[a],
+        variable=var.name,
+        parent=qname,
+        declared_parents=tuple(names[c] for c in parents),
+        test="conflict" if test is None else test.method,
+        evidence=evidence,
+        p_value=None if test is None else test.p_value,
+        adjusted_p_value=None if test is None else test.adjusted,
+    )
+
+
+def _example_pair(S, out, in_s, q) -> tuple[int, int]:
+    """Two rows of a stratum with different q and different outcome, alike elsewhere if possible."""
+
+    def partners(r1, rows) -> list:
+        return [r for r in rows if out[r] != out[r1] and S[r, q] != S[r1, q]]
+
+    others = [c for c in range(S.shape[1]) if c != q]
+    rest = S[in_s][:, others]
+    _, ri = np.unique(rest, axis=0, return_inverse=True)
+    ri = ri.ravel()
+    for g in np.unique(ri):
+        m = in_s[ri == g]
+        if len(np.unique(out[m])) > 1 and len(np.unique(S[m, q])) > 1:
+            cand = partners(m[0], m)
+            if cand:
+                return int(m[0]), int(cand[0])
+    # else the first row whose q and outcome both differ from another row's
+    for r1 in in_s:
+        cand = partners(r1, in_s)
+        if cand:
+            break
+    return int(r1), int(cand[0]) if cand else int(in_s[-1])

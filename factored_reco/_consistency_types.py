@@ -1,0 +1,234 @@
+"""The records of a consistency check: violations, per-abstraction checks, suggestions.
+
+Plain dataclasses with a ``to_dict`` in the JSON shape of DESIGN.md, shared by
+:mod:`factored_reco.consistency` (which re-exports them: import them from
+there) and its private helpers, which need not import the public module.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+
+@dataclass(frozen=True)
+class StructuralViolation:
+    """Under relevant ``action``, ``variable'`` has ``parent`` outside the abstraction."""
+
+    action: str
+    variable: str
+    parent: str
+
+    def to_dict(self) -> dict:
+        return {"action": self.action, "variable": self.variable, "parent": self.parent}
+
+    def describe(self) -> str:
+        return f"`{self.variable}'` under `{self.action}` has parent `{self.parent}`, which the abstraction drops"
+
+
+@dataclass(frozen=True)
+class EmpiricalViolation:
+    """The data contradicts an abstraction at one ``(s_bar, a)``.
+
+    Attributes
+    ----------
+    abstract_state : str
+        ``s_bar`` decoded, e.g. ``"x=1"``.
+    action : str
+    test : str
+        ``"conflict"`` (deterministic action: two contexts, two outcomes),
+        ``"chi2"`` or ``"monte-carlo"`` (homogeneity test, stochastic action).
+    transitions, contexts : int
+        Transitions of the group and distinct ground contexts among them.
+    outcomes : list of dict
+        ``{"next": s_bar' decoded, "count": n, "contexts": distinct contexts}``,
+        most frequent first.
+    examples : list of dict
+        ``{"row", "state", "action", "next_state"}``: data rows, ground states decoded.
+    p_value, adjusted_p_value, statistic : float or None
+        For a homogeneity test (Holm-adjusted within the abstraction).
+    context_outcomes : list of str
+        For a test: the outcome counts of the contexts that differ most.
+    """
+
+    abstract_state: str
+    action: str
+    test: str
+    transitions: int
+    contexts: int
+    outcomes: list
+    examples: list
+    varies_with: str | None = None
+    p_value: float | None = None
+    adjusted_p_value: float | None = None
+    statistic: float | None = None
+    context_outcomes: list = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        return {
+            "abstract_state": self.abstract_state,
+            "action": self.action,
+            "test": self.test,
+            "varies_with": self.varies_with,
+            "transitions": self.transitions,
+            "contexts": self.contexts,
+            "outcomes": list(self.outcomes),
+            "p_value": self.p_value,
+            "adjusted_p_value": self.adjusted_p_value,
+            "statistic": self.statistic,
+            "context_outcomes": list(self.context_outcomes),
+            "examples": list(self.examples),
+        }
+
+
+def _example_text(e: dict) -> str:
+    """One example row of a finding (a dict of ``EmpiricalViolation.examples``) as text.
+
+    >>> _example_text({"row": 4, "state": "x=1", "action": "east", "next_state": "x=2"})
+    'row 4: x=1 --east--> x=2'
+    """
+    return f"row {e['row']}: {e['state']} --{e['action']}--> {e['next_state']}"
+
+
+@dataclass(frozen=True)
+class DBNViolation:
+    """The data contradicts the declared DBN: ``variable'`` under ``action`` varies with ``parent``.
+
+    ``evidence`` holds readable lines: the outcome of ``variable'`` per value of
+    ``parent`` with the declared parents held fixed, example rows, and the
+    p-value for a stochastic action.
+    """
+
+    action: str
+    variable: str
+    parent: str
+    declared_parents: tuple
+    test: str
+    evidence: list
+    p_value: float | None = None
+    adjusted_p_value: float | None = None
+
+    def to_dict(self) -> dict:
+        return {
+            "action": self.action,
+            "variable": self.variable,
+            "parent": self.parent,
+            "declared_parents": list(self.declared_parents),
+            "test": self.test,
+            "p_value": self.p_value,
+            "adjusted_p_value": self.adjusted_p_value,
+            "evidence": list(self.evidence),
+        }
+
+
+@dataclass(eq=False)
+class AbstractionCheck:
+    """Everything the report says about one abstraction.
+
+    Attributes
+    ----------
+    name : str
+    variables : tuple of str
+    declared : bool
+        Named by the caller (or the model) rather than suggested.
+    abstract_states : int
+        ``|S_bar|``.
+    relevant_actions : list of str
+        ``Delta(mu, D)``.
+    structural_violations : list of StructuralViolation
+    empirical_violations : list of EmpiricalViolation
+    recoverable_states, unrecoverable_states : int
+        ``|S_P|`` and the ground states neither in ``S_D`` nor in ``S_P``.
+    request_share : float
+        Share of uniformly drawn ground states in which RECO with this
+        abstraction requests (``unrecoverable_states / |S|``).
+    abstract_states_seen, abstract_transitions : int
+        Distinct ``mu(s)`` of the data and distinct ``(s_bar, a, s_bar')``.
+    groups_compared : int
+        Relevant ``(s_bar, a)`` groups seen from at least two contexts (and,
+        for stochastic actions, with at least ``min_count`` transitions).
+    groups_single_context : int
+        Groups seen from one context only (nothing to compare).
+    tests, tests_without_verdict : int
+        Homogeneity tests run (stochastic actions), and those skipped for
+        having fewer than ``min_count`` transitions.
+    stochastic_actions : list of str
+        Relevant actions treated as stochastic for these variables.
+    solution : RecoverySolution
+        The solved recovery MDP (for plots; not serialized).
+    """
+
+    name: str
+    variables: tuple
+    declared: bool
+    abstract_states: int
+    relevant_actions: list
+    structural_violations: list
+    empirical_violations: list
+    recoverable_states: int
+    unrecoverable_states: int
+    request_share: float
+    abstract_states_seen: int
+    abstract_transitions: int
+    groups_compared: int
+    groups_single_context: int
+    tests: int
+    tests_without_verdict: int
+    stochastic_actions: list
+    solution: object = field(default=None, repr=False)
+
+    @property
+    def structurally_consistent(self) -> bool:
+        return not self.structural_violations
+
+    @property
+    def empirically_consistent(self) -> bool:
+        """No contradiction in the data (not a proof: unseen groups are not checked)."""
+        return not self.empirical_violations
+
+    @property
+    def consistent(self) -> bool:
+        return self.structurally_consistent and self.empirically_consistent
+
+    def to_dict(self) -> dict:
+        return {
+            "variables": list(self.variables),
+            "declared": self.declared,
+            "abstract_states": self.abstract_states,
+            "relevant_actions": list(self.relevant_actions),
+            "structurally_consistent": self.structurally_consistent,
+            "structural_violations": [v.to_dict() for v in self.structural_violations],
+            "empirically_consistent": self.empirically_consistent,
+            "empirical_violations": [v.to_dict() for v in self.empirical_violations],
+            "recoverable_states": self.recoverable_states,
+            "unrecoverable_states": self.unrecoverable_states,
+            "request_share_uniform": self.request_share,
+            "abstract_states_seen": self.abstract_states_seen,
+            "abstract_transitions": self.abstract_transitions,
+            "groups_compared": self.groups_compared,
+            "groups_single_context": self.groups_single_context,
+            "tests": self.tests,
+            "tests_without_verdict": self.tests_without_verdict,
+            "stochastic_actions": list(self.stochastic_actions),
+        }
+
+
+@dataclass(frozen=True)
+class Suggestion:
+    """A variable set closed under DBN parents for its own relevant actions."""
+
+    variables: tuple
+    abstract_states: int
+    relevant_actions: list
+    empirically_consistent: bool
+    recoverable_states: int
+    unrecoverable_states: int
+
+    def to_dict(self) -> dict:
+        return {
+            "variables": list(self.variables),
+            "abstract_states": self.abstract_states,
+            "relevant_actions": list(self.relevant_actions),
+            "empirically_consistent": self.empirically_consistent,
+            "recoverable_states": self.recoverable_states,
+            "unrecoverable_states": self.unrecoverable_states,
+        }
