@@ -387,17 +387,17 @@ def test_to_pgmpy_gives_checked_networks_with_the_fitted_cpds(taxi_model, taxi_d
 
 
 def test_to_pgmpy_renames_nodes_that_clash_with_variables():
+    # "reward" is reserved for a data set column (model.py); "terminal" is not
     model = FactoredModel.from_dict(
         {
-            "variables": {"reward": {"size": 2}, "terminal": {"size": 2}},
+            "variables": {"level": {"size": 2}, "terminal": {"size": 2}},
             "actions": {"names": ["stay", "flip"]},
-            "dbn": {"default": {"reward": ["reward"], "terminal": ["terminal"]}},
+            "dbn": {"default": {"level": ["level"], "terminal": ["terminal"]}},
         }
     )
     data = Dataset(model, [[0, 0], [1, 1]], [0, 1], [[0, 0], [0, 0]], rewards=[0.0, 1.0])
     nets = FactoredBatchRL(model).fit(data).to_pgmpy()
     assert nets["flip"].check_model()
-    assert nets["flip"].get_cpds(("reward_", 1)) is not None
     assert nets["flip"].get_cpds(("terminal_", 1)) is not None
 
 
