@@ -580,3 +580,243 @@ def _codes_to_values(code_planes: list, value_of_code: np.ndarray) -> list:
             rowmask = np.where((value_of_code[:, c] >> b) & 1, _ALL_ONES, np.uint64(0))
             out[b] |= match & rowmask[:, None]
     return out
+
+
+# ---------------------------------------------------------------------------
+# Recovery MDPs: V = 1 on goal pairs, V = gamma max_a P_a V elsewhere (private)
+# ---------------------------------------------------------------------------
+#
+# RecoveryMDP.solve calls these; they take the abstract matrices and the goal
+# matrix G[s_bar, context] and never build a ground matrix. Outputs are compact where that is
+# exact: policies int8 (int32 with 127+ actions), distances int32 (int16 once
+# saved solutions keep that dtype: _COMPACT_DISTANCES), values float64 (float32
+# would round gamma ** d by up to 6e-8, above the 1e-9 the solvers promise).
+
+
+#: Store distances as int16 when they fit (set by RecoveryMDP's persistence contract).
+_COMPACT_DISTANCES = False
+
+
+def _distance_dtype(levels: int):
+    if _COMPACT_DISTANCES and levels < np.iinfo(np.int16).max - 1:
+        return np.int16
+    return np.int32
+
+
+def _deterministic_successors(transitions: Sequence, n: int) -> np.ndarray:
+    """``succ[a, s]``: the one successor of ``(s, a)``; ``n`` when unseen or a self-loop."""
+    succ = np.full((len(transitions), n), n, dtype=np.int32)
+    for a, P in enumerate(transitions):
+        P = sp.csr_matrix(P)
+        rows = np.flatnonzero(np.diff(P.indptr))
+        succ[a, rows] = P.indices[P.indptr[rows]]
+    succ[succ == np.arange(n, dtype=np.int32)] = n  # a self-loop never brings S_D closer
+    return succ
+
+
+def _deterministic_recovery(
+    transitions: Sequence, goal: np.ndarray, priority: np.ndarray, gamma: float, policy_dtype
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Exact values ``gamma ** d``, distances ``d`` and policy of a deterministic recovery MDP.
+
+    One bit-parallel reverse BFS gives ``d`` and, for every pair, the most
+    preferred action (``priority[s]`` order) whose successor is one step
+    closer. Returns ``(values, distance, policy)`` over ``goal``'s shape.
+    """
+    n, m = goal.shape
+    succ = _deterministic_successors(transitions, n)
+    ordered = np.take_along_axis(succ.T, priority.astype(np.int64), axis=1).T  # priority order
+    slots, deg, pos = _successor_slots(np.ascontiguousarray(ordered), n)
+    reach = _reverse_bfs(slots, deg, goal, record=True)
+    stored = reach.stored_levels()  # d + 1, 0 where S_D is out of reach
+    lut = np.zeros(reach.levels + 2)
+    lut[1:] = np.power(gamma, np.arange(reach.levels + 1, dtype=np.float64))
+    if reach.rows is None:
+        values = np.take(lut, stored)
+    else:
+        values = np.zeros((n, m))
+        values[reach.rows] = np.take(lut, stored)
+    ddt = _distance_dtype(reach.levels)
+    dpart = stored.astype(ddt)
+    dpart -= 1
+    distance = reach.scatter(dpart, -1, ddt)
+    del stored, dpart
+    rows = np.arange(n) if reach.rows is None else reach.rows
+    qq = reach.origin.shape[0]
+    if qq == 0:
+        return values, distance, np.full((n, m), -1, dtype=policy_dtype)
+    # code c (1..qq) of a pair = 1 + the recorded slot; map it to the action (+1)
+    rank = pos[reach.origin, rows[None, :]]  # (qq, rows): rank in priority order
+    action = np.take_along_axis(priority[rows].T, rank, axis=0)
+    table = np.zeros((len(rows), qq + 1), dtype=np.int64)
+    table[:, 1:] = action.T + 1
+    code = _unpack_planes(_codes_to_values(reach.code_planes, table), m)
+    ppart = code.astype(policy_dtype, copy=False) if code.dtype.itemsize > 1 else code.view(np.int8)
+    if ppart.dtype != policy_dtype:
+        ppart = ppart.astype(policy_dtype)
+    ppart -= 1  # 0 (no action: S_D or out of reach) becomes REQUEST = -1
+    return values, distance, reach.scatter(ppart, -1, policy_dtype)
+
+
+def _support_reach(transitions: Sequence, goal: np.ndarray) -> np.ndarray:
+    """Exact fewest steps to a goal pair over positive-probability moves (int16/int32, -1 unreachable)."""
+    slots, deg = _csr_slots(support_graph(transitions))
+    reach = _reverse_bfs(slots, deg, goal)
+    ddt = _distance_dtype(reach.levels)
+    part = reach.stored_levels().astype(ddt)
+    part -= 1
+    return reach.scatter(part, -1, ddt)
+
+
+def _goal_value_iteration(
+    mats: list, goal: np.ndarray, gamma: float, tol: float, max_iter: int
+) -> tuple[np.ndarray, int, float, bool]:
+    """Value iteration ``V = gamma max_a mats[a] @ V`` with the goal pairs held at 1.
+
+    Starts from the goal indicator, below the fixed point, so the values rise
+    monotonically. Sweeps touch only the rows with a successor whose values
+    changed by more than a tiny threshold in the previous sweep; once no row
+    is left, full sweeps run until ``residual * gamma / (1 - gamma) <= tol``
+    (the stopping rule of :func:`value_iteration`). Actions whose matrix holds
+    only self-loops are skipped: from below they never give the maximum.
+    Returns ``(V, sweeps, residual, converged)``.
+    """
+    n, m = goal.shape
+    V = goal.astype(np.float64)
+    mats = [
+        M for M in mats if M.nnz and np.any(M.indices != np.repeat(np.arange(n), np.diff(M.indptr)))
+    ]
+    if not mats or n == 0 or m == 0:
+        return V, 0, 0.0, True
+    bound = gamma / (1.0 - gamma)
+    quiet = tol / bound * 1e-1  # a change below this does not wake the predecessors up
+    pattern = mats[0].astype(bool)
+    for M in mats[1:]:
+        pattern = pattern + M.astype(bool)
+    pattern = sp.csr_matrix(pattern, dtype=np.int8)
+    gflat = np.flatnonzero(goal)
+
+    def backup(sub, rows):
+        new = None
+        for M in sub:
+            q = M @ V
+            if new is None:
+                new = q
+            else:
+                np.maximum(new, q, out=new)
+        new *= gamma
+        if rows is None:
+            new.ravel()[gflat] = 1.0
+        else:
+            np.copyto(new, 1.0, where=goal[rows])
+        return new
+
+    changed = np.ones(n, dtype=np.int8)
+    sweeps, residual = 0, np.inf
+    while sweeps < max_iter:  # asynchronous phase: only rows that can still change
+        active = np.flatnonzero(pattern @ changed)
+        if len(active) == 0:
+            break
+        sweeps += 1
+        changed[:] = 0
+        if len(active) * 2 > n:
+            new = backup(mats, None)
+            old = V
+            V = new
+            old -= new
+            np.negative(old, out=old)
+            changed[old.max(axis=1) > quiet] = 1
+        else:
+            new = backup([M[active] for M in mats], active)
+            change = (new - V[active]).max(axis=1)
+            V[active] = new
+            changed[active[change > quiet]] = 1
+    while sweeps < max_iter:  # certify with full sweeps
+        new = backup(mats, None)
+        sweeps += 1
+        old = V
+        V = new
+        old -= new
+        residual = float(-old.min())
+        if residual * bound <= tol:
+            return V, sweeps, residual, True
+    return V, sweeps, residual, False
+
+
+def _stochastic_recovery(
+    transitions: Sequence,
+    goal: np.ndarray,
+    priority: np.ndarray,
+    gamma: float,
+    tol: float,
+    max_iter: int,
+    policy_dtype,
+):
+    """Values, distances and policy of a recovery MDP with stochastic abstract data.
+
+    Exact reverse BFS over positive-probability moves gives the distances and
+    so the recoverable set; value iteration runs on the rows holding
+    recoverable pairs only (reading the rows that reach ``S_D`` at all), and
+    the policy is greedy with ties to ``priority``. Where the values are too
+    small to rank the actions (``best <= 10 tol``) or the greedy action cannot
+    reach ``S_D``, the most preferred action that reaches a state one step
+    closer is taken. Returns ``(values, distance, policy, sweeps, residual)``.
+    """
+    n, m = goal.shape
+    mats = _as_csr_list(transitions)
+    A = len(mats)
+    distance = _support_reach(mats, goal)
+    keep = np.flatnonzero((distance >= 0).any(axis=1))  # rows that can reach S_D at all
+    upd = np.flatnonzero((distance > 0).any(axis=1))  # rows with recoverable pairs
+    values = np.zeros((n, m))
+    policy = np.full((n, m), -1, dtype=policy_dtype)
+    if len(upd) == 0:
+        return goal.astype(np.float64), distance, policy, 0, 0.0
+    # iterate on the rows that reach S_D at all (the others stay 0)
+    sub_k = [sp.csr_matrix(P[keep][:, keep]) for P in mats]
+    V, sweeps, residual, _ = _goal_value_iteration(sub_k, goal[keep], gamma, tol, max_iter)
+    d_k = distance[keep]
+    V[d_k < 0] = 0.0  # exact: no path to S_D
+    values[keep] = V
+    in_k = np.full(n, -1, dtype=np.int64)
+    in_k[keep] = np.arange(len(keep))
+    sub = [M[in_k[upd]] for M in sub_k]
+    # greedy actions on the recoverable rows, ties to the expert's preference
+    rank = np.empty_like(priority[upd])
+    np.put_along_axis(rank, priority[upd], np.arange(A)[None, :], axis=1)
+    shape = (len(upd), m)
+    best = np.full(shape, -np.inf)
+    best_rank = np.full(shape, A, dtype=np.int64)
+    actions = np.zeros(shape, dtype=np.int64)
+    big = np.iinfo(np.int32).max
+    reach = np.where(d_k >= 0, d_k, big).astype(np.int32)
+    d_u = distance[upd]
+    closer = np.zeros(shape, dtype=np.int64)
+    closer_rank = np.full(shape, A, dtype=np.int64)
+    for a, M in enumerate(sub):
+        q = M @ V
+        q *= gamma
+        r = rank[:, a][:, None]
+        better = (q > best + 1e-12) | ((q >= best - 1e-12) & (r < best_rank))
+        best = np.where(better, q, best)
+        best_rank = np.where(better, r, best_rank)
+        actions = np.where(better, a, actions)
+    del best_rank
+    chosen_safe = np.zeros(shape, dtype=bool)
+    for a, M in enumerate(sub):
+        # the successor pair nearest to S_D under a (exact, over positive probabilities)
+        nearest = np.full(shape, big, dtype=np.int32)
+        counts = np.diff(M.indptr)
+        for k in range(int(counts.max(initial=0))):
+            rows = np.flatnonzero(counts > k)
+            nearest[rows] = np.minimum(nearest[rows], reach[M.indices[M.indptr[rows] + k]])
+        r = rank[:, a][:, None]
+        ok = (d_u > 0) & (nearest == d_u - 1) & (r < closer_rank)
+        closer = np.where(ok, a, closer)
+        closer_rank = np.where(ok, r, closer_rank)
+        chosen_safe |= (actions == a) & (nearest < big)
+    recoverable = d_u > 0
+    unresolved = recoverable & ((best <= 10.0 * tol) | ~chosen_safe)
+    actions = np.where(unresolved, closer, actions)
+    policy[upd] = np.where(recoverable, actions, -1)
+    return values, distance, policy, sweeps, residual
