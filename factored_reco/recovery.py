@@ -45,13 +45,7 @@ import scipy.sparse as sp
 from factored_reco.dataset import AbstractData, Dataset
 from factored_reco.exceptions import ConfigError, DatasetError
 from factored_reco.model import FactoredModel, load_model
-from factored_reco.solvers import (
-    discounted_reach_values,
-    greedy_actions,
-    shortest_path_lengths,
-    support_graph,
-    value_iteration,
-)
+from factored_reco.solvers import _deterministic_recovery, _stochastic_recovery
 
 __all__ = ["RecoveryMDP", "RecoverySolution", "REQUEST"]
 
@@ -206,37 +200,22 @@ class RecoveryMDP:
                 "outcomes for some (s_bar, a); use method 'vi' or 'auto'"
             )
         use_bfs = method == "bfs" or (method == "auto" and self.deterministic)
-        adjacency = support_graph(self.transitions)
-        distance = shortest_path_lengths(adjacency, self.goal)
+        priority = self.action_priority()
+        dtype = np.int8 if self.model.n_actions < 127 else np.int32
         iterations, residual = 0, 0.0
         if use_bfs:
-            values = discounted_reach_values(distance, gamma)
-        else:
-            res = value_iteration(
-                self.transitions,
-                gamma=gamma,
-                fixed=self.goal,
-                fixed_values=1.0,
-                tol=tol,
-                max_iter=max_iter,
+            # exact: one bit-parallel reverse BFS gives d, V = gamma ** d and, per pair,
+            # the most preferred action that reaches a state one step closer to S_D
+            values, distance, policy = _deterministic_recovery(
+                self.transitions, self.goal, priority, gamma, dtype
             )
-            values, iterations, residual = res.values, res.iterations, res.residual
-            values[distance < 0] = 0.0  # exact: no path to S_D
-        priority = self.action_priority()
-        recoverable = distance > 0
-        if use_bfs:
-            # exact: V = gamma ** d, so the best actions are those that reach a state one
-            # step closer to S_D (compared as integers, never as nearly-equal floats)
-            actions, _ = self._progress(distance, priority)
         else:
-            actions, best = greedy_actions(self.transitions, values, gamma, priority=priority)
-            closer, chosen_safe = self._progress(distance, priority, chosen=actions)
-            # where the values are too small to rank the actions (value iteration is
+            # exact reachability first, then value iteration on the rows that can reach
+            # S_D; where the values are too small to rank the actions (value iteration is
             # accurate to tol), or the greedy action cannot reach S_D, move one step closer
-            unresolved = recoverable & ((best <= 10.0 * tol) | ~chosen_safe)
-            actions = np.where(unresolved, closer, actions)
-        dtype = np.int8 if self.model.n_actions < 127 else np.int32
-        policy = np.where(recoverable, actions, REQUEST).astype(dtype)
+            values, distance, policy, iterations, residual = _stochastic_recovery(
+                self.transitions, self.goal, priority, gamma, tol, max_iter, dtype
+            )
         return RecoverySolution(
             mdp=self,
             gamma=gamma,
@@ -300,10 +279,13 @@ class RecoverySolution:
     ----------
     values : ndarray of float64, shape (n_abstract, n_context)
         ``V`` of the recovery MDP: 1 on ``S_D``, 0 where ``S_D`` cannot be reached.
+        Kept in float64: float32 would round ``gamma ** d`` by up to 6e-8,
+        above the 1e-9 agreement with a ground-matrix solver that is promised
+        (deterministic data: exactly ``numpy.power(gamma, d)``).
     distance : ndarray of int32
         Fewest steps to ``S_D`` over transitions of positive probability
-        (0 on ``S_D``, -1 where unreachable); exact.
-    policy_table : ndarray of int8
+        (0 on ``S_D``, -1 where unreachable); exact (integer reverse BFS).
+    policy_table : ndarray of int8 (int32 for 127 actions or more)
         ``pi_O`` on ``S_P``, :data:`REQUEST` elsewhere (including ``S_D``, where
         RECO follows the imitation policy instead).
     method : str
