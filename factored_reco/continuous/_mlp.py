@@ -1,0 +1,87 @@
+"""One-hidden-layer networks: trained with torch, evaluated with numpy.
+
+The paper's imitation policy and transition model are networks with a
+single hidden layer of 100 units. They are trained here with torch (one
+thread, full-batch Adam, a seeded initialization) and then kept as numpy
+arrays, so that acting needs no torch, is exactly reproducible, and saves to
+``.npz`` without pickle.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["fit_mlp", "mlp_forward", "scale_to_unit"]
+
+
+def scale_to_unit(x: np.ndarray, lows: np.ndarray, highs: np.ndarray) -> np.ndarray:
+    """Map values in ``[lows, highs]`` to ``[-1, 1]`` (column by column)."""
+    span = np.where(highs > lows, highs - lows, 1.0)
+    return 2.0 * (np.asarray(x, dtype=np.float64) - lows) / span - 1.0
+
+
+def mlp_forward(weights: dict, x: np.ndarray) -> np.ndarray:
+    """``relu(x W1 + b1) W2 + b2`` with numpy; ``x`` is ``(n, d_in)``."""
+    h = np.maximum(x @ weights["w1"] + weights["b1"], 0.0)
+    return h @ weights["w2"] + weights["b2"]
+
+
+def fit_mlp(
+    x: np.ndarray,
+    y: np.ndarray,
+    *,
+    task: str,
+    hidden: int = 100,
+    epochs: int = 500,
+    lr: float = 1e-2,
+    weight_decay: float = 0.0,
+    seed: int = 0,
+    n_outputs: int | None = None,
+) -> dict:
+    """Fit a one-hidden-layer network with full-batch Adam; returns numpy weights.
+
+    Parameters
+    ----------
+    x : ndarray (n, d_in)
+    y : ndarray
+        Class indices ``(n,)`` for ``task="classify"`` (cross-entropy), or
+        targets ``(n, d_out)`` for ``task="regress"`` (mean squared error).
+    n_outputs : int, optional
+        Number of classes (default: ``y.max() + 1``).
+
+    Returns
+    -------
+    dict with ``w1 (d_in, hidden), b1, w2 (hidden, d_out), b2`` as float64 arrays.
+    """
+    import torch
+
+    torch.set_num_threads(1)
+    gen = torch.Generator().manual_seed(int(seed))
+    x_t = torch.as_tensor(np.array(x, dtype=np.float32))
+    d_in = x_t.shape[1]
+    if task == "classify":
+        y_t = torch.as_tensor(np.array(y, dtype=np.int64))
+        d_out = int(n_outputs if n_outputs is not None else int(y_t.max()) + 1)
+        loss_fn = torch.nn.functional.cross_entropy
+    elif task == "regress":
+        y_t = torch.as_tensor(np.array(y, dtype=np.float32))
+        d_out = y_t.shape[1]
+        loss_fn = torch.nn.functional.mse_loss
+    else:  # pragma: no cover - internal
+        raise ValueError(task)
+    bound1 = 1.0 / np.sqrt(d_in)
+    bound2 = 1.0 / np.sqrt(hidden)
+    w1 = ((torch.rand(d_in, hidden, generator=gen) * 2 - 1) * bound1).requires_grad_()
+    b1 = ((torch.rand(hidden, generator=gen) * 2 - 1) * bound1).requires_grad_()
+    w2 = ((torch.rand(hidden, d_out, generator=gen) * 2 - 1) * bound2).requires_grad_()
+    b2 = ((torch.rand(d_out, generator=gen) * 2 - 1) * bound2).requires_grad_()
+    params = [w1, b1, w2, b2]
+    opt = torch.optim.Adam(params, lr=lr, weight_decay=weight_decay)
+    if len(x_t):
+        for _ in range(int(epochs)):
+            opt.zero_grad()
+            out = torch.relu(x_t @ w1 + b1) @ w2 + b2
+            loss = loss_fn(out, y_t)
+            loss.backward()
+            opt.step()
+    return {k: p.detach().double().numpy().copy() for k, p in zip(("w1", "b1", "w2", "b2"), params)}

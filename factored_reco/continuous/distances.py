@@ -1,0 +1,281 @@
+"""How far a state is from the data: weighted L1 (the paper) and a density score.
+
+Continuous RECO asks two questions (Definitions 6 and 7):
+
+- ``d(s, D) < zeta_D``: is ``s`` close to a state of the data? Then the
+  imitation policy is trusted, and the recovery simulator pays 1.
+- ``d_a((s_bar, a), D_bar) < zeta_mu``: was action ``a`` taken from an
+  abstract state close to ``s_bar``? Then the recovery simulator may take it.
+
+Both are answered by an *out-of-distribution measure* with ``fit``,
+``score`` (lower = closer to the data) and ``near`` (``score < threshold``):
+
+- :class:`WeightedL1` (name ``"l1"``): the weighted L1 distance to the
+  nearest data point, by a ``scipy.spatial.cKDTree`` over the points scaled
+  by their weights (L1 metric), so one query answers many states;
+  ``threshold`` is ``zeta`` itself.
+- :class:`DensityScore` (name ``"density"``): minus the log-likelihood under
+  a pomegranate ``GeneralMixtureModel`` of diagonal normals fit on the data
+  (scaled by the weights); ``threshold`` is the ``quantile`` of the training
+  points' scores, so ``near`` rejects that share of the data itself and
+  everything less likely.
+
+With ``actions``, both fit one index per action, over the points from which
+that action was taken (``d_a``).
+
+Examples
+--------
+>>> pts = np.array([[0.0, 0.0], [10.0, 0.0]])
+>>> d = WeightedL1(weights=[1.0, 0.5], threshold=3.0).fit(pts)
+>>> d.score([[1.0, 2.0], [10.0, 10.0]]).tolist()      # 1 + 0.5 * 2; 0.5 * 10
+[2.0, 5.0]
+>>> d.near([[1.0, 2.0], [10.0, 10.0]]).tolist()
+[True, False]
+>>> da = WeightedL1([1.0, 1.0], 3.0).fit(pts, actions=[0, 1], n_actions=3)
+>>> da.score([[1.0, 0.0]] * 3, actions=[0, 1, 2]).tolist()   # action 2 never taken
+[1.0, 9.0, inf]
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from factored_reco.exceptions import ConfigError, NotFittedError
+
+__all__ = ["WeightedL1", "DensityScore", "make_measure", "MEASURES"]
+
+#: Names accepted by :func:`make_measure`.
+MEASURES = ("l1", "density")
+
+
+def _as_points(x) -> np.ndarray:
+    a = np.asarray(x, dtype=np.float64)
+    return a[None, :] if a.ndim == 1 else a
+
+
+class _Measure:
+    """Shared logic: one index over all points, or one per action."""
+
+    def _check(self) -> None:
+        if not hasattr(self, "parts_"):
+            raise NotFittedError(f"this {type(self).__name__} is not fitted yet; call fit(points) first")
+
+    def fit(self, points, actions=None, n_actions: int | None = None):
+        """Index ``points`` (``(n, d)``); with ``actions``, one index per action.
+
+        Returns self.
+        """
+        pts = _as_points(points)
+        w = np.asarray(self.weights, dtype=np.float64)
+        if pts.shape[1] != len(w):
+            raise ConfigError(f"{type(self).__name__}: points have {pts.shape[1]} columns but {len(w)} weights")
+        if actions is None:
+            self.per_action_ = False
+            self.parts_ = [self._fit_part(pts)]
+        else:
+            acts = np.asarray(actions, dtype=np.int64)
+            if len(acts) != len(pts):
+                raise ConfigError(f"{type(self).__name__}: {len(pts)} points but {len(acts)} actions")
+            k = int(n_actions if n_actions is not None else (acts.max() + 1 if len(acts) else 0))
+            self.per_action_ = True
+            self.parts_ = [self._fit_part(pts[acts == a]) for a in range(k)]
+        self.n_points_ = len(pts)
+        return self
+
+    def score(self, points, actions=None) -> np.ndarray:
+        """Distance-like score of every point (lower = closer to the data; ``inf`` without data)."""
+        self._check()
+        pts = _as_points(points)
+        if not self.per_action_:
+            return self._score_part(self.parts_[0], pts)
+        if actions is None:
+            raise ConfigError(f"this {type(self).__name__} was fit per action; pass actions=")
+        acts = np.broadcast_to(np.asarray(actions, dtype=np.int64), (len(pts),))
+        out = np.full(len(pts), np.inf)
+        for a, part in enumerate(self.parts_):
+            sel = np.flatnonzero(acts == a)
+            if len(sel):
+                out[sel] = self._score_part(part, pts[sel])
+        return out
+
+    def near(self, points, actions=None) -> np.ndarray:
+        """``score < threshold`` for every point."""
+        return self.score(points, actions) < self.thresholds(actions, len(_as_points(points)))
+
+    def thresholds(self, actions=None, n: int = 1) -> np.ndarray:
+        """The threshold of each point (per action for a per-action density)."""
+        self._check()
+        return np.full(n, float(self.threshold))
+
+
+class WeightedL1(_Measure):
+    """Weighted L1 distance to the nearest data point (the paper's ``d`` and ``d_a``).
+
+    Parameters
+    ----------
+    weights : array_like
+        One weight per column (the model's variable weights, or those of the
+        abstraction's variables).
+    threshold : float
+        ``near`` means ``distance < threshold`` (``zeta_D`` or ``zeta_mu``).
+
+    Attributes
+    ----------
+    parts_ : list of cKDTree or None
+        One tree (or one per action; ``None`` for an action never taken).
+    """
+
+    name = "l1"
+
+    def __init__(self, weights, threshold: float = 10.0):
+        self.weights = weights
+        self.threshold = threshold
+
+    def _fit_part(self, pts: np.ndarray):
+        from scipy.spatial import cKDTree
+
+        if len(pts) == 0:
+            return None
+        return cKDTree(pts * np.asarray(self.weights, dtype=np.float64))
+
+    def _score_part(self, tree, pts: np.ndarray) -> np.ndarray:
+        if tree is None:
+            return np.full(len(pts), np.inf)
+        d, _ = tree.query(pts * np.asarray(self.weights, dtype=np.float64), k=1, p=1)
+        return np.asarray(d, dtype=np.float64)
+
+
+class DensityScore(_Measure):
+    """Minus the log-likelihood under a Gaussian mixture fit on the data (pomegranate).
+
+    Parameters
+    ----------
+    weights : array_like
+        Columns are multiplied by their weights before fitting (a weight of 0
+        drops the column), so that important variables separate the data as
+        they do in the weighted L1 distance.
+    quantile : float
+        ``threshold_`` is this quantile of the training points' scores.
+    n_components : int
+        Mixture components (fewer when there are few points).
+    min_cov : float
+        Variance (in weighted units) of the jitter added to the training
+        points and to every component's initial variances: the resolution of
+        the density.
+    max_iter : int
+        EM iterations.
+    seed : int
+        Initialization (k-means) of the mixture.
+
+    Attributes
+    ----------
+    parts_ : list of (GeneralMixtureModel or None, ndarray, float)
+        The mixture, the center subtracted before it, and its threshold; for
+        all points or per action.
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(0)
+    >>> pts = rng.normal(size=(400, 2))
+    >>> d = DensityScore([1.0, 1.0], quantile=0.05, n_components=2).fit(pts)
+    >>> d.near([[0.0, 0.0], [6.0, 6.0]]).tolist()
+    [True, False]
+    """
+
+    name = "density"
+
+    def __init__(self, weights, quantile: float = 0.02, n_components: int = 8, min_cov: float = 0.25,
+                 max_iter: int = 50, seed: int = 0):
+        self.weights = weights
+        self.quantile = quantile
+        self.n_components = n_components
+        self.min_cov = min_cov
+        self.max_iter = max_iter
+        self.seed = seed
+
+    @property
+    def threshold(self) -> float:
+        """The threshold of the (single) mixture."""
+        self._check()
+        return self.parts_[0][2]
+
+    def _cols(self) -> np.ndarray:
+        return np.asarray(self.weights, dtype=np.float64) > 0
+
+    def _fit_part(self, pts: np.ndarray):
+        if not 0.0 < self.quantile < 1.0:
+            raise ConfigError(f"DensityScore: quantile must be in (0, 1); got {self.quantile}")
+        if len(pts) < 2:
+            return (None, 0.0, -np.inf)
+        import torch
+        from pomegranate.distributions import Normal
+        from pomegranate.gmm import GeneralMixtureModel
+        from scipy.cluster.vq import kmeans2
+
+        torch.set_num_threads(1)
+        rng = np.random.default_rng(int(self.seed))
+        x = self._weighted(pts)
+        center = x.mean(axis=0)
+        # pomegranate 1.x applies no variance floor in EM: centering plus a jitter of
+        # variance min_cov keeps every component's variances positive (a constant column
+        # such as the goal within one cluster would otherwise give zero variance)
+        x = x - center + rng.normal(0.0, np.sqrt(self.min_cov), size=x.shape)
+        k = int(max(1, min(self.n_components, len(x) // 10)))
+        _, labels = kmeans2(x, k, seed=rng, minit="++")
+        comps = []
+        for c in np.unique(labels):
+            xs = x[labels == c]
+            if len(xs) >= 2:
+                comps.append(Normal(means=xs.mean(axis=0), covs=xs.var(axis=0) + self.min_cov,
+                                    covariance_type="diag"))
+        if not comps:
+            comps = [Normal(means=x.mean(axis=0), covs=x.var(axis=0) + self.min_cov, covariance_type="diag")]
+        gmm = GeneralMixtureModel(comps, max_iter=self.max_iter, tol=1e-3)
+        gmm.fit(torch.as_tensor(x, dtype=torch.float64))
+        part = (gmm, center, 0.0)
+        train = self._score_part(part, pts)
+        return (gmm, center, float(np.quantile(train, 1.0 - self.quantile)))
+
+    def _weighted(self, pts: np.ndarray) -> np.ndarray:
+        cols = self._cols()
+        return pts[:, cols] * np.asarray(self.weights, dtype=np.float64)[cols]
+
+    def _score_part(self, part, pts: np.ndarray) -> np.ndarray:
+        import torch
+
+        gmm, center, _ = part
+        if gmm is None:
+            return np.full(len(pts), np.inf)
+        x = torch.as_tensor(self._weighted(pts) - center, dtype=torch.float64)
+        with torch.no_grad():
+            ll = gmm.log_probability(x).double().numpy()
+        return -ll
+
+    def thresholds(self, actions=None, n: int = 1) -> np.ndarray:
+        self._check()
+        if not self.per_action_:
+            return np.full(n, self.parts_[0][2])
+        acts = np.broadcast_to(np.asarray(actions, dtype=np.int64), (n,))
+        table = np.array([p[2] for p in self.parts_])
+        return np.where((acts >= 0) & (acts < len(table)), table[np.clip(acts, 0, len(table) - 1)], -np.inf)
+
+
+def make_measure(name: str, weights, *, threshold: float, quantile: float = 0.02, seed: int = 0, **kwargs):
+    """An out-of-distribution measure by name: ``"l1"`` or ``"density"``.
+
+    ``threshold`` is the L1 measure's ``zeta``; ``quantile`` the density's.
+
+    Examples
+    --------
+    >>> type(make_measure("l1", [1.0], threshold=2.0)).__name__
+    'WeightedL1'
+    >>> make_measure("cosine", [1.0], threshold=2.0)
+    Traceback (most recent call last):
+    ...
+    factored_reco.exceptions.ConfigError: unknown distance 'cosine' (allowed: l1, density)
+    """
+    if name == "l1":
+        return WeightedL1(weights, threshold)
+    if name == "density":
+        return DensityScore(weights, quantile=quantile, seed=seed, **kwargs)
+    raise ConfigError(f"unknown distance {name!r} (allowed: {', '.join(MEASURES)})")
