@@ -92,7 +92,11 @@ class RecoveryMDP:
         self.goal = goal
         self.transitions = transitions
         self.deterministic = deterministic
-        self.expert_counts = abstract.action_counts()
+        # N(s_bar, a) by one bincount (abstract.action_counts() without np.add.at)
+        n_act = abstract.n_actions
+        self.expert_counts = np.bincount(
+            abstract.states * n_act + abstract.actions, minlength=abstract.n_abstract * n_act
+        ).reshape(abstract.n_abstract, n_act)
 
     @classmethod
     def build(cls, model: FactoredModel | str, data: Dataset, abstraction) -> RecoveryMDP:
