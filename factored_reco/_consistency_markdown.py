@@ -24,6 +24,20 @@ def _pct(x: float | None) -> str:
     return "-" if x is None else f"{100 * x:.1f}%"
 
 
+def _empirical_cell(n_groups: int, n_context: int) -> str:
+    """The *empirical* cell of the summary: contradicting groups and context changes.
+
+    >>> _empirical_cell(0, 0), _empirical_cell(4, 0), _empirical_cell(0, 1), _empirical_cell(2, 3)
+    ('no contradiction', '**contradicted** (4)', '**context changes** (1)', '**contradicted** (2), **context changes** (3)')
+    """
+    parts = []
+    if n_groups:
+        parts.append(f"**contradicted** ({n_groups})")
+    if n_context:
+        parts.append(f"**context changes** ({n_context})")
+    return ", ".join(parts) or "no contradiction"
+
+
 def _markdown(r: ConsistencyReport) -> str:
     m, d = r.model, r.data
     L: list[str] = []
@@ -60,11 +74,7 @@ def _markdown(r: ConsistencyReport) -> str:
             if c.structurally_consistent
             else f"**violated** ({len(c.structural_violations)})"
         )
-        empirical = (
-            "no contradiction"
-            if c.empirically_consistent
-            else f"**contradicted** ({len(c.empirical_violations)})"
-        )
+        empirical = _empirical_cell(len(c.empirical_violations), len(c.context_violations))
         label = f"`{c.name}`" + ("" if c.declared else " (suggested)")
         add(
             f"| {label} | {', '.join(c.variables)} | {c.abstract_states} | {', '.join(c.relevant_actions) or '-'} "
@@ -84,9 +94,15 @@ def _markdown(r: ConsistencyReport) -> str:
             f"Not model-consistent: {', '.join(f'`{n}`' for n in r.inconsistent)}; their recoverable counts are "
             "optimistic (recovery may not reach the data in the real environment)."
         )
+    hinted = [c for c in r.checks.values() if c.structural_context_warnings]
+    if hinted:
+        add(
+            "The DBN hints that a dropped variable may change under a relevant action (its parents include a "
+            "kept variable) for " + ", ".join(f"`{c.name}`" for c in hinted) + "; see the evidence."
+        )
     add(
         f"DBN against the data: {len(r.dbn_violations)} contradiction(s) in {r.dbn_pairs_checked} "
-        "(action, variable) pairs checked."
+        "(action, node) pairs checked."
     )
     add("")
 
@@ -94,14 +110,16 @@ def _markdown(r: ConsistencyReport) -> str:
     add("")
     add(
         "| abstraction | abstract states seen | abstract transitions | (s_bar, a) groups compared "
-        "| one context only | tests | tests without verdict | stochastic relevant actions |"
+        "| one context only | tests | tests without verdict | stochastic relevant actions "
+        "| checked for context changes (episode ends skipped) |"
     )
-    add("|---|---:|---:|---:|---:|---:|---:|---|")
+    add("|---|---:|---:|---:|---:|---:|---:|---|---:|")
     for c in r.checks.values():
         add(
             f"| `{c.name}` | {c.abstract_states_seen} of {c.abstract_states} | {c.abstract_transitions} "
             f"| {c.groups_compared} | {c.groups_single_context} | {c.tests} | {c.tests_without_verdict} "
-            f"| {', '.join(c.stochastic_actions) or '-'} |"
+            f"| {', '.join(c.stochastic_actions) or '-'} "
+            f"| {c.context_transitions_checked} ({c.terminal_transitions_skipped}) |"
         )
     add("")
 
@@ -110,7 +128,8 @@ def _markdown(r: ConsistencyReport) -> str:
     if r.suggestions:
         add(
             "Variable sets closed under the DBN's parents for their own relevant actions (so structurally "
-            "consistent), ranked: no contradiction in the data first, then larger `|S_bar|`."
+            "consistent), ranked: no contradiction in the data (no contradicting group, no dropped variable "
+            "that changes under a relevant action) first, then larger `|S_bar|`."
         )
         add("")
         add(
@@ -119,6 +138,8 @@ def _markdown(r: ConsistencyReport) -> str:
         add("|---:|---|---:|---|---|---:|---:|")
         for i, s in enumerate(r.suggestions, 1):
             emp = "no contradiction" if s.empirically_consistent else "**contradicted**"
+            if s.context_violations:
+                emp += f" ({s.context_violations} context change(s))"
             add(
                 f"| {i} | {', '.join(s.variables)} | {s.abstract_states} | {', '.join(s.relevant_actions)} | {emp} "
                 f"| {s.recoverable_states} | {_pct(s.unrecoverable_states / r.n_states)} |"
@@ -140,13 +161,14 @@ def _markdown(r: ConsistencyReport) -> str:
     add("")
     if not r.dbn_violations:
         add(
-            f"No contradiction: under every action, each next-slice variable is explained by its declared "
-            f"parents in the data ({r.dbn_pairs_checked} (action, variable) pairs, {r.dbn_tests} tests)."
+            f"No contradiction: under every action, each next-slice variable (and the reward and episode "
+            f"end, where the data has them) is explained by its declared parents in the data "
+            f"({r.dbn_pairs_checked} (action, node) pairs, {r.dbn_tests} tests)."
         )
     for v in r.dbn_violations:
         add(
-            f"- **`{v.variable}'` under `{v.action}` varies with `{v.parent}`** (declared parents: "
-            f"{', '.join(v.declared_parents) or 'none'}); add `{v.parent}` to `[dbn.action.{v.action}] {v.variable}` "
+            f"- **`{v.shown}` under `{v.action}` varies with `{v.parent}`** (declared parents: "
+            f"{', '.join(v.declared_parents) or 'none'}); add `{v.parent}` to `{v.model_key}` "
             "if the data is right."
         )
         for line in v.evidence:
@@ -158,10 +180,12 @@ def _markdown(r: ConsistencyReport) -> str:
         if c.consistent:
             add(
                 f"Model-consistent as far as the data shows: the DBN keeps every relevant action's parents inside the "
-                f"abstraction, and no (s_bar, a) group of the data disagrees between contexts "
-                f"({c.groups_compared} groups compared)."
+                f"abstraction, no (s_bar, a) group of the data disagrees between contexts "
+                f"({c.groups_compared} groups compared), and no dropped variable changes under a relevant action "
+                f"({c.context_transitions_checked} transitions checked)."
             )
             add("")
+            _context_hints(c, add)
             continue
         if c.structural_violations:
             add("Structural (declared DBN):")
@@ -200,7 +224,21 @@ def _markdown(r: ConsistencyReport) -> str:
             if hidden > 0:
                 add(f"- ... and {hidden} more (all of them are in the JSON report).")
             add("")
-        if not c.empirical_violations:
+        if c.context_violations:
+            add(
+                f"Context changes (data): the recovery MDP keeps the dropped variables at their values, but under "
+                f"these relevant actions they change ({c.context_transitions_checked} transitions checked, "
+                f"{c.terminal_transitions_skipped} that end the episode skipped); keep the variable in the "
+                "abstraction, or do not recover with it."
+            )
+            add("")
+            for v in c.context_violations:
+                add(f"- {v.describe()}:")
+                for e in v.examples:
+                    add(f"    - `{_example_text(e)}`")
+            add("")
+        _context_hints(c, add)
+        if c.structural_violations and c.empirically_consistent:
             add(
                 f"The data does not contradict it ({c.groups_compared} groups compared): the contexts in which "
                 "the dropped parent changes the outcome of a relevant action do not occur in the data. The "
@@ -224,8 +262,28 @@ def _markdown(r: ConsistencyReport) -> str:
         f"{s['seed']}). "
         f"The DBN check groups each action's transitions by a variable's declared parents and asks whether "
         f"its next value still changes with another variable (the same rules; when several do, forward "
-        f"selection names the one that explains most, then re-tests the others with it held fixed). "
+        f"selection names the one that explains most, then re-tests the others with it held fixed), and "
+        f"does the same for the reward and episode-end nodes with their declared parents when the data has "
+        f"rewards and episode ends. "
+        f"Context changes: the recovery MDP keeps the dropped variables at their values (Definition 1), so "
+        f"any transition under a relevant action in which one of them changes is reported; transitions that "
+        f"end the episode are skipped (nothing follows them). The DBN cannot say that a variable keeps its "
+        f"value, so a dropped variable whose parents under a relevant action include a kept one is only a hint. "
         f"Recoverable counts solve the recovery MDP with gamma = {s['gamma']}."
     )
     add("")
     return "\n".join(L)
+
+
+def _context_hints(c, add) -> None:
+    """The DBN's hints that a dropped variable may change (not violations)."""
+    if not c.structural_context_warnings:
+        return
+    add(
+        "Hint from the DBN (not a violation: a DBN cannot say that a variable keeps its value; the data "
+        "check above decides):"
+    )
+    add("")
+    for w in c.structural_context_warnings:
+        add(f"- {w.describe()}.")
+    add("")

@@ -7,11 +7,12 @@
 - the empirical check of one abstraction (:func:`_empirical`): conflicts under
   deterministic actions, homogeneity tests with forward selection
   (:class:`_Unit`) under stochastic ones;
+- dropped variables that change under a relevant action (:func:`_context_changes`);
 - the declared DBN against the data (:func:`_dbn_check`).
 
-Each finding comes back as an :class:`EmpiricalViolation` or
-:class:`DBNViolation` with readable evidence; the method is described in the
-docstring of :mod:`factored_reco.consistency`.
+Each finding comes back as an :class:`EmpiricalViolation`,
+:class:`ContextViolation` or :class:`DBNViolation` with readable evidence;
+the method is described in the docstring of :mod:`factored_reco.consistency`.
 """
 
 from __future__ import annotations
@@ -21,7 +22,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from factored_reco._consistency_types import DBNViolation, EmpiricalViolation, _example_text
+from factored_reco._consistency_types import (
+    ContextViolation,
+    DBNViolation,
+    EmpiricalViolation,
+    _example_text,
+)
 from factored_reco.dataset import AbstractData, Dataset
 from factored_reco.model import FactoredModel
 from factored_reco.space import radix_multipliers
@@ -346,44 +352,182 @@ def _empirical_violation(
 
 
 # ---------------------------------------------------------------------------
+# Context changes: dropped variables that change under a relevant action
+# ---------------------------------------------------------------------------
+
+
+def _context_changes(
+    ctx: _Context, ab: AbstractData, relevant: list[int]
+) -> tuple[list[ContextViolation], int, int]:
+    """Dropped variables that change under a relevant action, per (action, variable).
+
+    The recovery MDP copies the abstract transition onto every context, so it
+    assumes that under a relevant action the variables outside the abstraction
+    keep their values; every transition with ``s[v] != s'[v]`` for such a ``v``
+    contradicts it. Transitions that end the episode (``terminated``) are left
+    out: the episode is over there, and no recovery continues from ``s'``.
+
+    Returns the violations (most transitions first), the transitions checked
+    and the terminal transitions skipped.
+    """
+    model, data = ctx.model, ctx.data
+    rows = np.flatnonzero(np.isin(data.actions, relevant))
+    skipped = 0
+    if data.terminated is not None:
+        ends = data.terminated[rows]
+        skipped = int(np.count_nonzero(ends))
+        rows = rows[~ends]
+    rest = [int(c) for c in ab.index.rest]
+    if not rest or len(rows) == 0:
+        return [], int(len(rows)), skipped
+    acts = data.actions[rows]
+    before, after = data.states[rows][:, rest], data.next_states[rows][:, rest]
+    changed = before != after  # (rows, dropped variables)
+    totals = np.bincount(acts, minlength=model.n_actions)
+    counts = np.zeros((model.n_actions, len(rest)), dtype=np.int64)
+    np.add.at(counts, acts, changed.astype(np.int64))
+    found = []
+    for a, qi in zip(*np.nonzero(counts)):
+        sel = np.flatnonzero((acts == a) & changed[:, qi])
+        # examples: one row per distinct change (from, to), most frequent first, then the rest
+        pairs = before[sel, qi] * model.sizes[rest[qi]] + after[sel, qi]
+        _, first, n_pair = np.unique(pairs, return_index=True, return_counts=True)
+        lead = first[np.argsort(-n_pair, kind="stable")]
+        order = np.concatenate([lead, np.setdiff1d(np.arange(len(sel)), lead)])
+        examples = [ctx.example(int(rows[sel[i]])) for i in order[: ctx.max_examples]]
+        found.append(
+            ContextViolation(
+                action=model.actions[int(a)],
+                variable=model.variable_names[rest[qi]],
+                transitions=int(counts[a, qi]),
+                action_transitions=int(totals[a]),
+                share=float(counts[a, qi] / totals[a]),
+                examples=examples,
+            )
+        )
+    found.sort(key=lambda v: (-v.transitions, model.action_index(v.action), v.variable))
+    return found, int(len(rows)), skipped
+
+
+# ---------------------------------------------------------------------------
 # The declared DBN against the data
 # ---------------------------------------------------------------------------
 
 
-def _dbn_check(ctx: _Context) -> tuple[list[DBNViolation], int, int]:
-    model, data = ctx.model, ctx.data
+@dataclass(frozen=True)
+class _Node:
+    """A next-slice node of the DBN compared with the data: a variable, the reward or the episode end."""
+
+    name: str
+    kind: str  # "variable", "reward" or "terminal"
+    out: np.ndarray  # (T,) value codes
+    labels: tuple  # label of each code
+    parents_of: object  # action index -> declared parent columns
+    rank: int  # position in the report's order
+
+    @property
+    def shown(self) -> str:
+        """``x'`` for a next-slice variable, ``reward``/``terminal`` for the other nodes."""
+        return f"{self.name}'" if self.kind == "variable" else self.name
+
+
+def _nodes(model: FactoredModel, data: Dataset) -> list[_Node]:
+    """The variables' next-slice nodes, then the reward and episode-end nodes the data has."""
     names = model.variable_names
+    k = model.n_variables
+    dbn = model.dbn
+    nodes = [
+        _Node(
+            names[j],
+            "variable",
+            data.next_states[:, j],
+            tuple(model.variables[j].values),
+            lambda a, j=j: [names.index(p) for p in dbn.parents(names[j], a)],
+            j,
+        )
+        for j in range(k)
+    ]
+    if data.rewards is not None:
+        values, codes = np.unique(data.rewards, return_inverse=True)
+        parents = [names.index(p) for p in dbn.reward_parents()]
+        nodes.append(
+            _Node(
+                "reward",
+                "reward",
+                codes.ravel(),
+                tuple(f"{v:g}" for v in values),
+                lambda a: parents,
+                k,
+            )
+        )
+    if data.terminated is not None:
+        parents_t = [names.index(p) for p in dbn.terminal_parents()]
+        nodes.append(
+            _Node(
+                "terminal",
+                "terminal",
+                data.terminated.astype(np.int64),
+                ("False", "True"),
+                lambda a: parents_t,
+                k + 1,
+            )
+        )
+    return nodes
+
+
+def _dbn_check(ctx: _Context) -> tuple[list[DBNViolation], int, int]:
+    """Does a node's value, given its declared parents and the action, change with another variable?
+
+    Every next-slice variable, and the reward and episode-end nodes when the
+    data has rewards and ``terminated`` flags (their parents are
+    ``[dbn] reward`` and ``[dbn] terminal``; the action is always a parent).
+    Returns the violations, the ``(action, node)`` pairs checked and the
+    tests run.
+    """
+    model, data = ctx.model, ctx.data
     k = model.n_variables
     violations: list[DBNViolation] = []
     pairs = 0
-    units = []  # stochastic (action, variable) pairs
+    units = []  # stochastic (action, node) pairs
+    nodes = _nodes(model, data)
     for a in range(model.n_actions):
         rows = np.flatnonzero(data.actions == a)
         if len(rows) == 0:
             continue
-        S, S2 = data.states[rows], data.next_states[rows]
-        for j in range(k):
-            parents = [names.index(p) for p in model.dbn.parents(names[j], a)]
+        S = data.states[rows]
+        for node in nodes:
+            parents = node.parents_of(a)
             others = [c for c in range(k) if c not in parents]
             if not others:
                 continue
             pairs += 1
-            out = S2[:, j]
+            out = node.out[rows]
             if len(np.unique(out)) < 2:
                 continue
             # deterministic: one outcome per ground (s, a) in the data
             if not _conflicting_rows(data.state_ids[rows], out).any():
-                violations += _deterministic_dbn(ctx, a, j, parents, others, rows, S, out)
+                violations += _deterministic_dbn(ctx, a, node, parents, others, rows, S, out)
             else:
-                units.append((a, j, _Unit(rows, S, out, parents, others, joint=False)))
+                units.append((a, node, _Unit(rows, S, out, parents, others, joint=False)))
     tests = [t for _, _, u in units for t in u.run_first(ctx)]
     _decide(tests, ctx)
-    for a, j, u in units:
+    for a, node, u in units:
         for q, t, before in u.select(ctx, len(tests)):
             selected = [c for c in before if c not in u.held]
-            violations.append(_dbn_violation(ctx, a, j, u.held, selected, q, u.rows, u.S, u.out, t))
+            violations.append(
+                _dbn_violation(ctx, a, node, u.held, selected, q, u.rows, u.S, u.out, t)
+            )
     order = {a: i for i, a in enumerate(model.actions)}
-    violations.sort(key=lambda v: (order[v.action], names.index(v.variable), names.index(v.parent)))
+    rank = {n.name: n.rank for n in nodes if n.kind == "variable"}
+    rank.update({n.kind: n.rank for n in nodes if n.kind != "variable"})
+    names = model.variable_names
+    violations.sort(
+        key=lambda v: (
+            order[v.action],
+            rank[v.variable if v.node == "variable" else v.node],
+            names.index(v.parent),
+        )
+    )
     return violations, pairs, len(tests)
 
 
@@ -482,7 +626,7 @@ def _conflicting_rows(keys: np.ndarray, out: np.ndarray) -> np.ndarray:
     return np.isin(keys, ku[kc > 1])
 
 
-def _deterministic_dbn(ctx, a, j, parents, others, rows, S, out) -> list[DBNViolation]:
+def _deterministic_dbn(ctx, a, node, parents, others, rows, S, out) -> list[DBNViolation]:
     """Greedy attribution: add the non-parent that removes most conflicts, until none remain."""
     sizes = ctx.model.sizes
     selected: list[int] = []
@@ -501,23 +645,23 @@ def _deterministic_dbn(ctx, a, j, parents, others, rows, S, out) -> list[DBNViol
             for q in rest:
                 found.append(
                     _dbn_violation(
-                        ctx, a, j, parents, selected, q, rows, S, out, None, jointly=rest
+                        ctx, a, node, parents, selected, q, rows, S, out, None, jointly=rest
                     )
                 )
             break
-        found.append(_dbn_violation(ctx, a, j, parents, selected, best, rows, S, out, None))
+        found.append(_dbn_violation(ctx, a, node, parents, selected, best, rows, S, out, None))
         selected.append(best)
         conflict = _conflicting_rows(_key(S, parents + selected, sizes), out)
     return found
 
 
 def _dbn_violation(
-    ctx, a, j, parents, selected, q, rows, S, out, test: _Test | None, jointly=None
+    ctx, a, node: _Node, parents, selected, q, rows, S, out, test: _Test | None, jointly=None
 ) -> DBNViolation:
-    """Evidence: outcome of variable j per value of q, with parents (and earlier finds) held fixed."""
+    """Evidence: outcome of a node per value of q, with parents (and earlier finds) held fixed."""
     model = ctx.model
     names = model.variable_names
-    var, qname = model.variables[j], names[q]
+    qname = names[q]
     held = parents + selected
     keys = _key(S, held, model.sizes)
     # strata where q and the outcome both vary, largest first
@@ -527,12 +671,12 @@ def _dbn_violation(
     evidence = []
     if jointly:
         evidence.append(
-            f"no single variable explains the conflicts; {var.name}' varies jointly with "
+            f"no single variable explains the conflicts; {node.shown} varies jointly with "
             f"{', '.join(names[c] for c in jointly)}"
         )
     if test is not None:
         evidence.append(
-            f"{test.method} test of {var.name}' against {qname} given "
+            f"{test.method} test of {node.shown} against {qname} given "
             f"{', '.join(names[c] for c in held) or 'nothing'}: statistic {test.statistic:.3g}, "
             f"p = {test.p_value:.3g} (Holm-adjusted {test.adjusted:.3g}, alpha {ctx.alpha})"
         )
@@ -544,7 +688,7 @@ def _dbn_violation(
             sel = in_s[S[in_s, q] == qv]
             vals, cnt = np.unique(out[sel], return_counts=True)
             o = ", ".join(
-                f"{var.name}'={var.values[int(v)]} ({int(c)})"
+                f"{node.shown}={node.labels[int(v)]} ({int(c)})"
                 for v, c in sorted(zip(vals, cnt), key=lambda x: -x[1])
             )
             per_q.append(f"{qname}={model.variables[q].values[int(qv)]}: {o}")
@@ -553,17 +697,21 @@ def _dbn_violation(
             + "; ".join(per_q[:6])
             + ("; ..." if len(per_q) > 6 else "")
         )
-        r1, r2 = _example_pair(S, out, in_s, q)
-        evidence += ["  " + ctx.example_line(int(rows[r1])), "  " + ctx.example_line(int(rows[r2]))]
+        for r in _example_pair(S, out, in_s, q):
+            line = "  " + ctx.example_line(int(rows[r]))
+            if node.kind != "variable":  # the row's next state does not show the node's value
+                line += f" ({node.shown}={node.labels[int(out[r])]})"
+            evidence.append(line)
     return DBNViolation(
         action=model.actions[a],
-        variable=var.name,
+        variable=node.name,
         parent=qname,
         declared_parents=tuple(names[c] for c in parents),
         test="conflict" if test is None else test.method,
         evidence=evidence,
         p_value=None if test is None else test.p_value,
         adjusted_p_value=None if test is None else test.adjusted,
+        node=node.kind,
     )
 
 

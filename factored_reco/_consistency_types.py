@@ -80,6 +80,78 @@ class EmpiricalViolation:
         }
 
 
+@dataclass(frozen=True)
+class StructuralContextWarning:
+    """A hint from the DBN: under relevant ``action``, dropped ``variable'`` has kept ``parent``.
+
+    The recovery MDP keeps every dropped variable at its value. A DBN declares
+    parents, not whether a value stays the same, so it cannot say that this
+    fails; but a dropped variable whose next value depends on a kept one is
+    likely to change with it under ``action``. Not a violation: the data check
+    (:class:`ContextViolation`) decides.
+    """
+
+    action: str
+    variable: str
+    parent: str
+
+    def to_dict(self) -> dict:
+        return {"action": self.action, "variable": self.variable, "parent": self.parent}
+
+    def describe(self) -> str:
+        return (
+            f"`{self.variable}'` under `{self.action}` has parent `{self.parent}`, which the "
+            f"abstraction keeps: `{self.variable}` may change there, which the recovery MDP does not model"
+        )
+
+
+@dataclass(frozen=True)
+class ContextViolation:
+    """In the data, dropped ``variable`` changed under relevant ``action``.
+
+    The recovery MDP (Definition 1) keeps every variable outside the
+    abstraction at its value under every action; such a transition shows that
+    the real environment does not, so a recoverable state need not reach the
+    data. Transitions that end the episode (``terminated``) are not counted.
+
+    Attributes
+    ----------
+    action, variable : str
+    transitions : int
+        Transitions under ``action`` with ``s[variable] != s'[variable]``.
+    action_transitions : int
+        Transitions under ``action`` that were checked (those not ending the episode).
+    share : float
+        ``transitions / action_transitions``.
+    examples : list of dict
+        ``{"row", "state", "action", "next_state"}``: data rows, ground states
+        decoded, different changes of ``variable`` first.
+    """
+
+    action: str
+    variable: str
+    transitions: int
+    action_transitions: int
+    share: float
+    examples: list
+
+    def to_dict(self) -> dict:
+        return {
+            "action": self.action,
+            "variable": self.variable,
+            "transitions": self.transitions,
+            "action_transitions": self.action_transitions,
+            "share": self.share,
+            "examples": list(self.examples),
+        }
+
+    def describe(self) -> str:
+        return (
+            f"`{self.variable}` changes under `{self.action}` in {self.transitions} of "
+            f"{self.action_transitions} transitions ({100 * self.share:.1f}%)"
+        )
+
+
 def _example_text(e: dict) -> str:
     """One example row of a finding (a dict of ``EmpiricalViolation.examples``) as text.
 
@@ -95,7 +167,10 @@ class DBNViolation:
 
     ``evidence`` holds readable lines: the outcome of ``variable'`` per value of
     ``parent`` with the declared parents held fixed, example rows, and the
-    p-value for a stochastic action.
+    p-value for a stochastic action. ``node`` says which DBN node it is about:
+    ``"variable"`` (a next-slice variable), ``"reward"`` or ``"terminal"`` (the
+    reward and episode-end nodes, whose ``variable`` is ``"reward"`` and
+    ``"terminal"``).
     """
 
     action: str
@@ -106,11 +181,25 @@ class DBNViolation:
     evidence: list
     p_value: float | None = None
     adjusted_p_value: float | None = None
+    node: str = "variable"
+
+    @property
+    def shown(self) -> str:
+        """``x'`` for a next-slice variable, ``reward`` or ``terminal`` for the other nodes."""
+        return f"{self.variable}'" if self.node == "variable" else self.node
+
+    @property
+    def model_key(self) -> str:
+        """The model-file key that declares the parents, e.g. ``[dbn.action.east] x`` or ``[dbn] reward``."""
+        if self.node == "variable":
+            return f"[dbn.action.{self.action}] {self.variable}"
+        return f"[dbn] {self.node}"
 
     def to_dict(self) -> dict:
         return {
             "action": self.action,
             "variable": self.variable,
+            "node": self.node,
             "parent": self.parent,
             "declared_parents": list(self.declared_parents),
             "test": self.test,
@@ -136,6 +225,12 @@ class AbstractionCheck:
         ``Delta(mu, D)``.
     structural_violations : list of StructuralViolation
     empirical_violations : list of EmpiricalViolation
+    context_violations : list of ContextViolation
+        Transitions of the data under a relevant action in which a dropped
+        variable changed (the recovery MDP keeps them fixed).
+    structural_context_warnings : list of StructuralContextWarning
+        Dropped variables whose DBN parents under a relevant action include a
+        kept one (a hint, not a violation).
     recoverable_states, unrecoverable_states : int
         ``|S_P|`` and the ground states neither in ``S_D`` nor in ``S_P``.
     request_share : float
@@ -153,6 +248,9 @@ class AbstractionCheck:
         having fewer than ``min_count`` transitions.
     stochastic_actions : list of str
         Relevant actions treated as stochastic for these variables.
+    context_transitions_checked, terminal_transitions_skipped : int
+        Transitions under relevant actions checked for context changes, and
+        those left out because they end the episode.
     solution : RecoverySolution
         The solved recovery MDP (for plots; not serialized).
     """
@@ -174,6 +272,10 @@ class AbstractionCheck:
     tests: int
     tests_without_verdict: int
     stochastic_actions: list
+    context_violations: list = field(default_factory=list)
+    structural_context_warnings: list = field(default_factory=list)
+    context_transitions_checked: int = 0
+    terminal_transitions_skipped: int = 0
     solution: object = field(default=None, repr=False)
 
     @property
@@ -182,8 +284,12 @@ class AbstractionCheck:
 
     @property
     def empirically_consistent(self) -> bool:
-        """No contradiction in the data (not a proof: unseen groups are not checked)."""
-        return not self.empirical_violations
+        """No contradiction in the data (not a proof: unseen groups are not checked).
+
+        Neither an ``(s_bar, a)`` group whose outcome depends on the context,
+        nor a dropped variable that changes under a relevant action.
+        """
+        return not self.empirical_violations and not self.context_violations
 
     @property
     def consistent(self) -> bool:
@@ -199,6 +305,8 @@ class AbstractionCheck:
             "structural_violations": [v.to_dict() for v in self.structural_violations],
             "empirically_consistent": self.empirically_consistent,
             "empirical_violations": [v.to_dict() for v in self.empirical_violations],
+            "context_violations": [v.to_dict() for v in self.context_violations],
+            "structural_context_warnings": [v.to_dict() for v in self.structural_context_warnings],
             "recoverable_states": self.recoverable_states,
             "unrecoverable_states": self.unrecoverable_states,
             "request_share_uniform": self.request_share,
@@ -209,12 +317,19 @@ class AbstractionCheck:
             "tests": self.tests,
             "tests_without_verdict": self.tests_without_verdict,
             "stochastic_actions": list(self.stochastic_actions),
+            "context_transitions_checked": self.context_transitions_checked,
+            "terminal_transitions_skipped": self.terminal_transitions_skipped,
         }
 
 
 @dataclass(frozen=True)
 class Suggestion:
-    """A variable set closed under DBN parents for its own relevant actions."""
+    """A variable set closed under DBN parents for its own relevant actions.
+
+    ``empirically_consistent`` is that of its :class:`AbstractionCheck`;
+    ``context_violations`` counts its (action, dropped variable) pairs that
+    change in the data.
+    """
 
     variables: tuple
     abstract_states: int
@@ -222,6 +337,7 @@ class Suggestion:
     empirically_consistent: bool
     recoverable_states: int
     unrecoverable_states: int
+    context_violations: int = 0
 
     def to_dict(self) -> dict:
         return {
@@ -231,4 +347,5 @@ class Suggestion:
             "empirically_consistent": self.empirically_consistent,
             "recoverable_states": self.recoverable_states,
             "unrecoverable_states": self.unrecoverable_states,
+            "context_violations": self.context_violations,
         }

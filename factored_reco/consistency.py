@@ -12,9 +12,17 @@ an expert data set and returns a :class:`ConsistencyReport`:
   by ``(s_bar, a)``; under a deterministic action two ground contexts with
   different ``s_bar'`` contradict the abstraction, under a stochastic action a
   test of homogeneity across contexts does;
+- **context changes**: the recovery MDP keeps the variables outside the
+  abstraction at their values (Definition 1), so a transition of the data
+  under a relevant action in which one of them changes contradicts it too
+  (transitions that end the episode are not counted: nothing follows them).
+  The DBN cannot express "keeps its value", so this is a data check; the DBN
+  only gives a hint (``structural_context_warnings``): a dropped variable
+  whose parents under a relevant action include a kept one;
 - the **DBN against the data**: a next-slice variable whose value, given its
   declared parents and the action, changes with another variable means the
-  model file is wrong;
+  model file is wrong; the same for the reward and the episode end (``[dbn]
+  reward`` and ``terminal``) when the data has rewards and ``terminated``;
 - coverage: ``|S_D|``, recoverable and unrecoverable ground states, and the
   share of uniformly drawn states in which an agent would have to request;
 - suggested abstractions: every variable set closed under DBN parents for its
@@ -77,6 +85,7 @@ import numpy as np
 from factored_reco._consistency_markdown import _markdown
 from factored_reco._consistency_stats import (
     _Context,
+    _context_changes,
     _dbn_check,
     _empirical,
     _holm,  # noqa: F401  (re-exported: tests import it from here)
@@ -84,8 +93,10 @@ from factored_reco._consistency_stats import (
 )
 from factored_reco._consistency_types import (
     AbstractionCheck,
+    ContextViolation,
     DBNViolation,
     EmpiricalViolation,
+    StructuralContextWarning,
     StructuralViolation,
     Suggestion,
 )
@@ -99,6 +110,8 @@ __all__ = [
     "AbstractionCheck",
     "StructuralViolation",
     "EmpiricalViolation",
+    "ContextViolation",
+    "StructuralContextWarning",
     "DBNViolation",
     "Suggestion",
     "ConsistencyWarning",
@@ -123,6 +136,8 @@ ABSTRACTION_KEYS = (
     "structural_violations",
     "empirically_consistent",
     "empirical_violations",
+    "context_violations",
+    "structural_context_warnings",
     "recoverable_states",
     "unrecoverable_states",
 )
@@ -429,6 +444,7 @@ def check_consistency(
                 chk.empirically_consistent,
                 chk.recoverable_states,
                 chk.unrecoverable_states,
+                context_violations=len(chk.context_violations),
             )
         )
         if name not in checks:
@@ -487,6 +503,21 @@ def _warn(report: ConsistencyReport) -> None:
                 f"data: {len(c.empirical_violations)} contradicting (s_bar, a) group(s), e.g. "
                 f"{c.empirical_violations[0].abstract_state} under {c.empirical_violations[0].action}"
             )
+        if c.context_violations:
+            why.append(
+                "data: dropped variables change under relevant actions (the recovery MDP keeps them "
+                "fixed): "
+                + "; ".join(
+                    f"{v.variable} under {v.action} in {v.transitions} of {v.action_transitions} "
+                    "transitions"
+                    for v in c.context_violations[:3]
+                )
+                + (
+                    f"; and {len(c.context_violations) - 3} more"
+                    if len(c.context_violations) > 3
+                    else ""
+                )
+            )
         warnings.warn(
             f"abstraction {c.name!r} ({', '.join(c.variables)}) is not model-consistent: {'; '.join(why)}",
             ConsistencyWarning,
@@ -494,7 +525,7 @@ def _warn(report: ConsistencyReport) -> None:
         )
     if report.dbn_violations:
         parts = [
-            f"{v.variable}' under {v.action} varies with {v.parent} (declared parents: "
+            f"{v.shown} under {v.action} varies with {v.parent} (declared parents: "
             f"{', '.join(v.declared_parents) or 'none'})"
             for v in report.dbn_violations[:3]
         ]
@@ -520,6 +551,7 @@ def _check_abstraction(ctx: _Context, mdp, gamma: float, declared: bool) -> Abst
     rel_names = [model.actions[a] for a in relevant]
     structural = [StructuralViolation(*t) for t in model.dbn.violations(vs, rel_names)]
     empirical, stats = _empirical(ctx, ab, relevant)
+    context, checked, skipped = _context_changes(ctx, ab, relevant)
     sol = mdp.solve(gamma)
     s, _, _, _ = ab.transition_counts()
     return AbstractionCheck(
@@ -530,6 +562,10 @@ def _check_abstraction(ctx: _Context, mdp, gamma: float, declared: bool) -> Abst
         relevant_actions=rel_names,
         structural_violations=structural,
         empirical_violations=empirical,
+        context_violations=context,
+        structural_context_warnings=_structural_context_warnings(model, vs, rel_names),
+        context_transitions_checked=checked,
+        terminal_transitions_skipped=skipped,
         recoverable_states=sol.n_recoverable,
         unrecoverable_states=sol.n_unrecoverable,
         request_share=sol.n_unrecoverable / model.n_states,
@@ -538,6 +574,24 @@ def _check_abstraction(ctx: _Context, mdp, gamma: float, declared: bool) -> Abst
         solution=sol,
         **stats,
     )
+
+
+def _structural_context_warnings(model: FactoredModel, variables, actions) -> list:
+    """Dropped variables whose parents under a relevant action include a kept variable.
+
+    >>> m = load_model("taxi_rainy")
+    >>> _structural_context_warnings(m, ("y",), ["east"])
+    [StructuralContextWarning(action='east', variable='x', parent='y')]
+    """
+    keep = set(variables)
+    return [
+        StructuralContextWarning(a, v, p)
+        for a in actions
+        for v in model.variable_names
+        if v not in keep
+        for p in model.dbn.parents(v, a)
+        if p in keep
+    ]
 
 
 # ---------------------------------------------------------------------------

@@ -666,3 +666,347 @@ def test_cli_plot_writes_the_figures(taxi_npz, tmp_path):
     for name in ("consistency_coverage.png", "consistency_relevant_actions.png"):
         data = (tmp_path / "figs" / name).read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) < 300_000
+
+
+# ------------------------------------------------- context changes (Definition 1 keeps the context)
+
+
+def _two_variable_model(v1_parents_under_a1=("v1",)):
+    """a1 sets v0 := 1 (no parents) and toggles v1; a0 changes nothing."""
+    return FactoredModel.from_dict(
+        {
+            "model": {"name": "toggle"},
+            "variables": {"v0": {"size": 2}, "v1": {"size": 2}},
+            "actions": {"names": ["a0", "a1"]},
+            "dbn": {
+                "default": {"v0": ["v0"], "v1": ["v1"]},
+                "action": {"a1": {"v0": [], "v1": list(v1_parents_under_a1)}},
+            },
+            "abstractions": {"v0_only": ["v0"]},
+        }
+    )
+
+
+def _toggle_step(state, action):
+    """The true dynamics of the two-variable domain."""
+    v0, v1 = state
+    return (1, 1 - v1) if action == 1 else (v0, v1)
+
+
+def _toggle_data(model):
+    # (0,1) -a1-> (1,0), then a0 at (1,0) ends the episode: S_D = {(0,1), (1,0)}
+    return Dataset(
+        model, [[0, 1], [1, 0]], [1, 0], [[1, 0], [1, 0]], terminated=[False, True], source="toggle"
+    )
+
+
+def test_context_change_voids_an_abstraction_the_dbn_calls_closed():
+    """Regression: {v0} is closed under the DBN for a1, yet a1 toggles the dropped v1, so the
+    recovery MDP's (0,0) -> (1,0) is (1,1) in truth and S_P need not reach S_D."""
+    model = _two_variable_model()
+    data = _toggle_data(model)
+    with pytest.warns(ConsistencyWarning, match=r"v1 under a1 in 1 of 1 transitions"):
+        report = check_consistency(model, data)
+    chk = report["v0_only"]
+    assert chk.relevant_actions == ["a1"]
+    assert chk.structurally_consistent and chk.empirical_violations == []
+    assert chk.structural_context_warnings == []  # v1' <- v1 only: the DBN cannot see it
+    assert report.dbn_violations == []
+    (v,) = chk.context_violations
+    assert (v.action, v.variable, v.transitions, v.action_transitions, v.share) == (
+        "a1",
+        "v1",
+        1,
+        1,
+        1.0,
+    )
+    assert v.examples == [
+        {"row": 0, "state": "v0=0, v1=1", "action": "a1", "next_state": "v0=1, v1=0"}
+    ]
+    assert not chk.empirically_consistent and not chk.consistent
+    assert report.inconsistent == ["v0_only"] and report.dynamic_request_share is None
+    # what the finding protects against: the recovery MDP calls (0,0) recoverable via a1 ...
+    sol = chk.solution
+    assert sol.recoverable([[0, 0]])[0] and sol.policy([[0, 0]])[0] == 1
+    # ... but in truth a1 leads to (1,1), outside S_D, from which the recovery MDP has no way back
+    nxt = _toggle_step((0, 0), 1)
+    assert nxt == (1, 1) and not data.contains([nxt])[0] and not sol.recoverable([nxt])[0]
+    # JSON: a new key per abstraction, every old one kept
+    d = json.loads(json.dumps(report.to_dict()))["abstractions"]["v0_only"]
+    assert set(ABSTRACTION_KEYS) <= set(d)
+    assert d["empirically_consistent"] is False and d["empirical_violations"] == []
+    assert d["context_violations"] == [
+        {
+            "action": "a1",
+            "variable": "v1",
+            "transitions": 1,
+            "action_transitions": 1,
+            "share": 1.0,
+            "examples": v.examples,
+        }
+    ]
+    assert d["structural_context_warnings"] == []
+    md = report.to_markdown()
+    assert "**context changes** (1)" in md
+    assert "`v1` changes under `a1` in 1 of 1 transitions (100.0%)" in md
+    assert "`row 0: v0=0, v1=1 --a1--> v0=1, v1=0`" in md
+    # the suggestion ranking puts uncontradicted sets first; {v0} is contradicted
+    (s0,) = [s for s in report.suggestions if s.variables == ("v0",)]
+    assert not s0.empirically_consistent and s0.context_violations == 1
+
+
+def test_structural_context_warning_is_a_hint_not_a_violation():
+    model = _two_variable_model(v1_parents_under_a1=("v0", "v1"))
+    report = quiet_check(model, _toggle_data(model))
+    chk = report["v0_only"]
+    assert [w.to_dict() for w in chk.structural_context_warnings] == [
+        {"action": "a1", "variable": "v1", "parent": "v0"}
+    ]
+    assert chk.structurally_consistent  # a hint does not make it structurally inconsistent
+    assert "Hint from the DBN" in report.to_markdown()
+    # with data in which v1 keeps its value, the hint stays a hint: the abstraction is consistent
+    data = Dataset(model, [[0, 1], [1, 1]], [1, 0], [[1, 1], [1, 1]])
+    report = quiet_check(model, data)
+    assert report["v0_only"].consistent and report["v0_only"].structural_context_warnings
+
+
+def test_taxi_declared_abstractions_keep_their_context(taxi_report, taxi, rainy):
+    """Passenger and destination never change under the moves; under pickup/dropoff the
+    passenger is inside {y, x, passenger}; and the DBN gives no hint either."""
+    for name in ("y", "xy", "xyp"):
+        chk = taxi_report[name]
+        assert chk.context_violations == [] and chk.structural_context_warnings == []
+        assert chk.consistent
+    assert taxi_report["xyp"].terminal_transitions_skipped == taxi_report.data.n_episodes == 50
+    rainy_report = quiet_check(rainy, collect(rainy, 80, seed=0))
+    for name in ("xy", "xyp"):
+        assert rainy_report[name].consistent, rainy_report[name].context_violations
+    # rainy {y}: x moves under every move (slips under south/north), and the DBN says x' <- y
+    y = rainy_report["y"]
+    assert {(v.action, v.variable) for v in y.context_violations} == {
+        (a, "x") for a in ("south", "north", "east", "west")
+    }
+    assert {(w.action, w.variable, w.parent) for w in y.structural_context_warnings} == {
+        (a, "x", "y") for a in ("south", "north", "east", "west")
+    }
+
+
+def _brute_context_changes(model, data, variables, relevant):
+    """``{(action, variable): (changed, checked)}`` row by row, skipping episode ends."""
+    keep = {model.variable_index(v) for v in variables}
+    counts, totals = {}, {}
+    term = data.terminated if data.terminated is not None else np.zeros(len(data), bool)
+    for s, a, s2, t in zip(
+        data.states.tolist(), data.actions.tolist(), data.next_states.tolist(), term
+    ):
+        name = model.actions[a]
+        if name not in relevant or t:
+            continue
+        totals[name] = totals.get(name, 0) + 1
+        for c in range(model.n_variables):
+            if c not in keep and s[c] != s2[c]:
+                key = (name, model.variable_names[c])
+                counts[key] = counts.get(key, 0) + 1
+    return {k: (n, totals[k[0]]) for k, n in counts.items()}
+
+
+def test_planted_context_change_on_taxi_data(taxi, taxi_data):
+    north = taxi.action_index("north")
+    dest = taxi.variable_index("destination")
+    ends = taxi_data.terminated
+    planted = np.flatnonzero((taxi_data.actions == north) & ~ends)[[0, 5, 9]]
+    end_row = int(np.flatnonzero(ends)[0])  # a dropoff that ends the episode
+    nxt = taxi_data.next_states.copy()
+    nxt[planted, dest] = (nxt[planted, dest] + 1) % 4
+    nxt[end_row, dest] = (nxt[end_row, dest] + 1) % 4
+    data = Dataset(
+        taxi, taxi_data.states, taxi_data.actions, nxt, taxi_data.rewards, ends, taxi_data.episode
+    )
+    report = quiet_check(taxi, data)
+    n_north = int(np.count_nonzero((taxi_data.actions == north) & ~ends))
+    for name in ("y", "xy", "xyp"):
+        chk = report[name]
+        got = {
+            (v.action, v.variable): (v.transitions, v.action_transitions)
+            for v in chk.context_violations
+        }
+        assert got == {("north", "destination"): (3, n_north)}, name
+        assert got == _brute_context_changes(taxi, data, chk.variables, chk.relevant_actions)
+        (v,) = chk.context_violations
+        assert v.share == pytest.approx(3 / n_north)
+        assert {e["row"] for e in v.examples} == set(planted.tolist())
+        for e in v.examples:
+            assert e["state"] == taxi.format_state(data.states[e["row"]])
+            assert e["next_state"] == taxi.format_state(data.next_states[e["row"]])
+        assert not chk.empirically_consistent
+    assert report.inconsistent == ["y", "xy", "xyp"]
+    # the changed dropoff ends its episode, so it is not counted (documented choice); without
+    # terminated flags it is
+    no_flags = Dataset(taxi, data.states, data.actions, data.next_states)
+    chk = quiet_check(taxi, no_flags, ["xyp"])["xyp"]
+    assert {(v.action, v.variable) for v in chk.context_violations} == {
+        ("north", "destination"),
+        ("dropoff", "destination"),
+    }
+    assert chk.terminal_transitions_skipped == 0
+
+
+def _random_deterministic_domain(seed: int):
+    """Random true dynamics on 3 small variables: per (action, variable) the identity or a
+    random function of a random parent set; full data (every state and action) and expert data."""
+    rng = np.random.default_rng(seed)
+    sizes = [int(x) for x in rng.integers(2, 4, size=3)]
+    n_actions = int(rng.integers(2, 4))
+    names = ["v0", "v1", "v2"]
+    space = FactoredSpace(sizes)
+    S = space.all_states()
+    nxt = np.repeat(S[:, None, :], n_actions, axis=1)
+    for a in range(n_actions):
+        for v in range(3):
+            if rng.random() < 0.7:
+                continue
+            ps = [p for p in range(3) if rng.random() < 0.3]
+            table = rng.integers(0, sizes[v], size=[sizes[p] for p in ps] or [1])
+            nxt[:, a, v] = table[tuple(S[:, p] for p in ps)] if ps else table[0]
+    model = FactoredModel.from_dict(
+        {
+            "variables": {n: {"size": s} for n, s in zip(names, sizes)},
+            "actions": {"names": [f"a{a}" for a in range(n_actions)]},
+            "dbn": {"default": {n: list(names) for n in names}},
+        }
+    )
+    full = Dataset(
+        model, np.repeat(S, n_actions, 0), np.tile(np.arange(n_actions), len(S)), nxt.reshape(-1, 3)
+    )
+    policy = rng.integers(0, n_actions, len(S))
+    rows = []
+    for _ in range(int(rng.integers(1, 8))):
+        s = int(rng.integers(len(S)))
+        for _ in range(int(rng.integers(1, 8))):
+            a = int(policy[s]) if rng.random() < 0.7 else int(rng.integers(n_actions))
+            s2 = int(space.encode(nxt[s, a]))
+            rows.append((s, a, s2))
+            s = s2
+    ids = np.array(rows)
+    expert = Dataset(model, S[ids[:, 0]], ids[:, 1], S[ids[:, 2]])
+    return model, space, nxt, full, expert
+
+
+def test_empirically_consistent_on_full_data_means_recovery_reaches_the_data():
+    """SPEC: with model-consistency every state of S_P reaches S_D in the real environment under
+    pi_O. On data with every (state, action) the empirical verdict is exact. Regression: before
+    the context-change finding, abstractions whose relevant action moves a dropped variable
+    passed, and their S_P did not always reach S_D."""
+    checked = groups_only_failures = 0
+    for seed in range(40):
+        model, space, nxt, full, expert = _random_deterministic_domain(seed)
+        subsets = [list(c) for r in (1, 2) for c in itertools.combinations(model.variable_names, r)]
+        for chk in quiet_check(model, full, subsets):
+            got = {
+                (v.action, v.variable): (v.transitions, v.action_transitions)
+                for v in chk.context_violations
+            }
+            assert got == _brute_context_changes(model, full, chk.variables, chk.relevant_actions)
+            if chk.empirical_violations:
+                continue
+            sol = RecoveryMDP.build(model, expert, list(chk.variables)).solve(0.95)
+            dist = sol.by_ground_id("distance")
+            cur = np.flatnonzero(dist > 0)
+            if len(cur) == 0:
+                continue
+            for _ in range(int(dist.max())):
+                a = sol.policy(space.decode(cur))
+                step = nxt[cur, np.maximum(a, 0)]
+                cur = np.where(expert.contains_ids(cur), cur, space.encode(step))
+            reached = bool(expert.contains_ids(cur).all())
+            if chk.empirically_consistent:
+                checked += 1
+                assert reached, (seed, chk.variables)
+            else:
+                groups_only_failures += not reached
+    assert checked >= 20  # enough non-trivial cases
+    assert groups_only_failures > 0  # without the context finding the property would fail
+
+
+# ------------------------------------------------- the reward and episode-end nodes
+
+
+def test_reward_and_terminal_parents_are_checked_against_gymnasium_taxi(taxi, explore_data):
+    """A model file whose reward and episode end forget the destination (a dropoff at another
+    landmark gives -1 and goes on; at the destination +20 and ends)."""
+    d = taxi.to_dict()
+    d["dbn"]["reward"] = d["dbn"]["terminal"] = ["y", "x", "passenger"]
+    bad = FactoredModel.from_dict(d, source="taxi_no_destination.toml")
+    e = explore_data
+    data = Dataset(bad, e.states, e.actions, e.next_states, e.rewards, e.terminated, e.episode)
+    with pytest.warns(ConsistencyWarning, match="reward under dropoff varies with destination"):
+        report = check_consistency(bad, data, ["xy"])
+    got = {(v.action, v.node, v.variable, v.parent) for v in report.dbn_violations}
+    assert got == {
+        ("dropoff", "reward", "reward", "destination"),
+        ("dropoff", "terminal", "terminal", "destination"),
+    }
+    v = next(v for v in report.dbn_violations if v.node == "reward")
+    assert v.declared_parents == ("y", "x", "passenger") and v.test == "conflict"
+    assert any("reward=20" in line and "reward=-1" in line for line in v.evidence)
+    rows = [line for line in v.evidence if line.strip().startswith("row ")]
+    assert len(rows) >= 2 and all(line.endswith(")") and "(reward=" in line for line in rows)
+    md = report.to_markdown()
+    assert (
+        "add `destination` to `[dbn] reward`" in md
+        and "add `destination` to `[dbn] terminal`" in md
+    )
+    j = report.to_dict()["dbn_violations"]
+    assert {x["node"] for x in j} == {"reward", "terminal"}
+    # 24 (action, variable) pairs plus 6 actions x 2 nodes whose parents leave out a variable
+    assert report.dbn_pairs_checked == 24 + 12
+    # the taxi model declares every variable a parent of both: nothing to check, nothing found
+    good = quiet_check(taxi, explore_data, ["xy"])
+    assert good.dbn_violations == [] and good.dbn_pairs_checked == 24
+
+
+def _reward_domain(reward_parents):
+    return FactoredModel.from_dict(
+        {
+            "variables": {"b": {"size": 3}, "c": {"size": 2}},
+            "actions": {"names": ["go", "stay"]},
+            "dbn": {"default": {"b": ["b"], "c": ["c"]}, "reward": list(reward_parents)},
+        }
+    )
+
+
+@pytest.mark.parametrize(("declared", "found"), [([], True), (["c"], False)], ids=["none", "c"])
+def test_stochastic_reward_depending_on_an_undeclared_parent(declared, found):
+    """Bernoulli rewards with P(1) = 0.2 if c == 0 else 0.8: a homogeneity test decides."""
+    model = _reward_domain(declared)
+    rng = np.random.default_rng(5)
+    T = 400
+    s = np.stack([rng.integers(0, 3, T), rng.integers(0, 2, T)], 1)
+    r = (rng.random(T) < np.where(s[:, 1] == 0, 0.2, 0.8)).astype(float)
+    data = Dataset(model, s, rng.integers(0, 2, T), s, rewards=r)
+    report = quiet_check(model, data, [["b"]], seed=0)
+    got = {(v.action, v.node, v.parent) for v in report.dbn_violations}
+    if found:
+        assert got == {("go", "reward", "c"), ("stay", "reward", "c")}
+        v = report.dbn_violations[0]
+        assert v.test in ("chi2", "monte-carlo") and v.adjusted_p_value <= 0.01
+    else:
+        assert got == set()
+    assert report.dbn_tests > 0
+    # without rewards in the data the node is skipped
+    bare = quiet_check(model, Dataset(model, s, data.actions, s), [["b"]])
+    assert bare.dbn_violations == [] and bare.dbn_pairs_checked == 4
+
+
+def test_cli_strict_fails_on_a_context_change(tmp_path):
+    model = _two_variable_model()
+    model_path = model.save(tmp_path / "toggle.toml")
+    data_path = _toggle_data(model).save(tmp_path / "toggle.npz")
+    r = _cli("check", model_path, "--data", data_path, "--strict", "--format", "json")
+    assert r.returncode == 1, r.stderr
+    assert "warning: abstraction 'v0_only'" in r.stderr and "v1 under a1" in r.stderr
+    entry = json.loads(r.stdout)["abstractions"]["v0_only"]
+    assert entry["empirically_consistent"] is False
+    assert [(v["action"], v["variable"]) for v in entry["context_violations"]] == [("a1", "v1")]
+    r = _cli("check", model_path, "--data", data_path)
+    assert r.returncode == 0 and "**context changes** (1)" in r.stdout
