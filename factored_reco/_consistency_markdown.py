@@ -24,6 +24,15 @@ def _pct(x: float | None) -> str:
     return "-" if x is None else f"{100 * x:.1f}%"
 
 
+def _n(count: int, noun: str) -> str:
+    """A count with its noun, plural when needed.
+
+    >>> _n(1, "transition"), _n(3, "transition")
+    ('1 transition', '3 transitions')
+    """
+    return f"{count} {noun}" + ("" if count == 1 else "s")
+
+
 def _empirical_cell(n_groups: int, n_context: int) -> str:
     """The *empirical* cell of the summary: contradicting groups and context changes.
 
@@ -182,7 +191,7 @@ def _markdown(r: ConsistencyReport) -> str:
                 f"Model-consistent as far as the data shows: the DBN keeps every relevant action's parents inside the "
                 f"abstraction, no (s_bar, a) group of the data disagrees between contexts "
                 f"({c.groups_compared} groups compared), and no dropped variable changes under a relevant action "
-                f"({c.context_transitions_checked} transitions checked)."
+                f"({_n(c.context_transitions_checked, 'transition')} checked)."
             )
             add("")
             _context_hints(c, add)
@@ -227,8 +236,8 @@ def _markdown(r: ConsistencyReport) -> str:
         if c.context_violations:
             add(
                 f"Context changes (data): the recovery MDP keeps the dropped variables at their values, but under "
-                f"these relevant actions they change ({c.context_transitions_checked} transitions checked, "
-                f"{c.terminal_transitions_skipped} that end the episode skipped); keep the variable in the "
+                f"these relevant actions they change ({_n(c.context_transitions_checked, 'transition')} "
+                f"checked, {c.terminal_transitions_skipped} that end the episode skipped); keep the variable in the "
                 "abstraction, or do not recover with it."
             )
             add("")

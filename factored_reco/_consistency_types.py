@@ -146,9 +146,10 @@ class ContextViolation:
         }
 
     def describe(self) -> str:
+        noun = "transition" if self.action_transitions == 1 else "transitions"
         return (
             f"`{self.variable}` changes under `{self.action}` in {self.transitions} of "
-            f"{self.action_transitions} transitions ({100 * self.share:.1f}%)"
+            f"{self.action_transitions} {noun} ({100 * self.share:.1f}%)"
         )
 
 

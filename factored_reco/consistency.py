@@ -509,7 +509,7 @@ def _warn(report: ConsistencyReport) -> None:
                 "fixed): "
                 + "; ".join(
                     f"{v.variable} under {v.action} in {v.transitions} of {v.action_transitions} "
-                    "transitions"
+                    + ("transition" if v.action_transitions == 1 else "transitions")
                     for v in c.context_violations[:3]
                 )
                 + (

@@ -114,7 +114,7 @@ def planted_dynamics(dyn, model, column: int, value: int, action: int, p_fail: f
 
 
 def main() -> None:
-    from factored_reco import Dataset, load_model
+    from factored_reco import Dataset, FactoredModel, load_model
     from factored_reco.baselines.expert import OptimalExpert, collect, dynamics_for
     from factored_reco.consistency import check_consistency
 
@@ -225,6 +225,74 @@ def main() -> None:
     planted_data = collect(rainy, 100, seed=0, expert=OptimalExpert(dyn), dynamics=planted)
     planted_md = check_consistency(rainy, planted_data, ["xy"], warn=False).to_markdown()
     blocks["planted"] = section(planted_md, "### `xy`", "## Method")
+
+    # the reward and episode end, with parents that forget the destination
+    d = load_model(ROOT / "models" / "taxi.toml").to_dict()
+    d["dbn"]["reward"] = d["dbn"]["terminal"] = ["y", "x", "passenger"]
+    forgetful = FactoredModel.from_dict(d, source="taxi_no_destination.toml")
+    explore_r = Dataset(
+        forgetful,
+        explore.states,
+        explore.actions,
+        explore.next_states,
+        explore.rewards,
+        explore.terminated,
+        explore.episode,
+        source="explore60.npz",
+    )
+    reward_md = check_consistency(forgetful, explore_r, ["xy"], warn=False).to_markdown()
+    blocks["dbn-reward"] = section(reward_md, "### The DBN against the data", "### `xy`")
+
+    # context changes: a1 sets v0 := 1 and toggles v1; {v0} is closed under the DBN
+    toggle = FactoredModel.from_dict(
+        {
+            "model": {"name": "toggle"},
+            "variables": {"v0": {"size": 2}, "v1": {"size": 2}},
+            "actions": {"names": ["a0", "a1"]},
+            "dbn": {
+                "default": {"v0": ["v0"], "v1": ["v1"]},
+                "action": {"a1": {"v0": [], "v1": ["v1"]}},
+            },
+            "abstractions": {"v0_only": ["v0"]},
+        },
+        source="toggle.toml",
+    )
+    toggle_data = Dataset(
+        toggle,
+        [[0, 1], [1, 0]],
+        [1, 0],
+        [[1, 0], [1, 0]],
+        terminated=[False, True],
+        source="toggle.npz",
+    )
+    toggle_report = check_consistency(toggle, toggle_data, warn=False)
+    toggle_md = toggle_report.to_markdown()
+    blocks["context"] = (
+        section(toggle_md, "| abstraction | variables |", "Without recovery")
+        + "\n"
+        + section(toggle_md, "### `v0_only`", "## Method")
+    )
+    sol = toggle_report["v0_only"].solution
+    start = np.array([[0, 0]])
+    a = int(sol.policy(start)[0])
+    predicted = start[0].copy()  # the recovery MDP: v0 as in the data, the context v1 kept
+    predicted[0] = toggle_data.next_states[0, 0]
+    truth = [1, 1 - int(start[0, 1])]  # the true a1: v0 := 1, v1 toggles
+    facts = (
+        bool(sol.recoverable(start)[0]),
+        bool(toggle_data.contains([predicted])[0]),
+        bool(toggle_data.contains([truth])[0]),
+        bool(sol.recoverable([truth])[0]),
+    )
+    if facts != (True, True, False, False):
+        raise SystemExit(f"the context-change example no longer shows the failure: {facts}")
+    blocks["context-truth"] = (
+        f"The recovery MDP calls `{toggle.format_state(start[0])}` recoverable: its recovery "
+        f"action `{toggle.actions[a]}` leads, it predicts, to `{toggle.format_state(predicted)}`, "
+        f"a state of the data. In truth `{toggle.actions[a]}` leads to "
+        f"`{toggle.format_state(truth)}`, which is neither in the data nor recoverable.\n"
+    )
+    blocks["rainy-y"] = section(rainy_md, "### `y`", "### `xy`")
 
     text = PAGE.read_text()
     for name, body in blocks.items():

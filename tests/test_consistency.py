@@ -705,7 +705,7 @@ def test_context_change_voids_an_abstraction_the_dbn_calls_closed():
     recovery MDP's (0,0) -> (1,0) is (1,1) in truth and S_P need not reach S_D."""
     model = _two_variable_model()
     data = _toggle_data(model)
-    with pytest.warns(ConsistencyWarning, match=r"v1 under a1 in 1 of 1 transitions"):
+    with pytest.warns(ConsistencyWarning, match=r"v1 under a1 in 1 of 1 transition"):
         report = check_consistency(model, data)
     chk = report["v0_only"]
     assert chk.relevant_actions == ["a1"]
@@ -748,7 +748,7 @@ def test_context_change_voids_an_abstraction_the_dbn_calls_closed():
     assert d["structural_context_warnings"] == []
     md = report.to_markdown()
     assert "**context changes** (1)" in md
-    assert "`v1` changes under `a1` in 1 of 1 transitions (100.0%)" in md
+    assert "`v1` changes under `a1` in 1 of 1 transition (100.0%)" in md
     assert "`row 0: v0=0, v1=1 --a1--> v0=1, v1=0`" in md
     # the suggestion ranking puts uncontradicted sets first; {v0} is contradicted
     (s0,) = [s for s in report.suggestions if s.variables == ("v0",)]
