@@ -487,9 +487,10 @@ def _reverse_bfs(
     NR = ~G  # not yet reached
     NR[nn * W :] = 0
     planes = [G.copy()]
-    ncb = max(qq, 1).bit_length()
+    # recorded code of a pair = its slot r (0-based); slot 0, the commonest, writes nothing
+    ncb = max(qq - 1, 1).bit_length()
     cplanes = [np.zeros(size, dtype=np.uint64) for _ in range(ncb)] if record else None
-    code_bits = [[j for j in range(ncb) if (r + 1) >> j & 1] for r in range(qq)]
+    code_bits = [[j for j in range(ncb) if r >> j & 1] for r in range(qq)]
     fw = np.flatnonzero(G)
     mark = np.zeros(size, dtype=bool)
     level = 0
@@ -520,6 +521,7 @@ def _reverse_bfs(
         free = free0.copy()
         if record:
             codes = [np.zeros(len(cand), dtype=np.uint64) for _ in range(ncb)]
+            used = [False] * ncb
         for r in range(qq):
             k = len(cr) if bound[r] >= nn else int(np.searchsorted(cr, bound[r]))
             if k == 0:
@@ -533,6 +535,7 @@ def _reverse_bfs(
             if record:
                 for j in code_bits[r]:
                     codes[j][:k] |= g
+                    used[j] = True
         F[fw] = 0
         new = free0 ^ free
         nz = np.flatnonzero(new)
@@ -553,29 +556,34 @@ def _reverse_bfs(
                     planes[j][cand] |= new
         if record:
             for j in range(ncb):
-                cplanes[j][cand] |= codes[j]
+                if used[j]:
+                    cplanes[j][cand] |= codes[j]
         fw = cand[nz] if len(nz) < len(cand) else cand
     back = new_id[:nn]
     level_planes = [p.reshape(nn + 1, W)[back] for p in planes]
-    code_planes = [p.reshape(nn + 1, W)[back] for p in cplanes] if record else None
+    code_planes = None
+    if record:
+        # a code means something only on recoverable pairs: reached and not a goal
+        recoverable = (~NR & ~G).reshape(nn + 1, W)[back]
+        code_planes = [p.reshape(nn + 1, W)[back] for p in cplanes] + [recoverable]
     return _Reach(n, m, rows, level_planes, code_planes, level, origin[:qq] if record else None)
 
 
 def _codes_to_values(code_planes: list, value_of_code: np.ndarray) -> list:
-    """Map per-pair codes (bit planes) through a per-row table, still as bit planes.
+    """Map per-pair slot codes (bit planes) through a per-row table, still as bit planes.
 
-    ``value_of_code[s, c]`` (non-negative ints) is the value stored for code
-    ``c`` in row ``s``; returns the planes of the mapped values.
+    ``code_planes`` are the planes of the recorded slot ``c`` followed by the
+    mask of pairs that have one; ``value_of_code[s, c]`` (positive ints) is
+    the value stored for slot ``c`` in row ``s``. Pairs outside the mask get 0.
     """
-    n, W = code_planes[0].shape
-    ncb = len(code_planes)
+    *planes, mask = code_planes
+    n, W = mask.shape
     nv = max(int(value_of_code.max()) if value_of_code.size else 0, 1).bit_length()
     out = [np.zeros((n, W), dtype=np.uint64) for _ in range(nv)]
-    for c in range(1, value_of_code.shape[1]):
-        match = None
-        for j in range(ncb):
-            p = code_planes[j] if c >> j & 1 else ~code_planes[j]
-            match = p.copy() if match is None else np.bitwise_and(match, p, out=match)
+    for c in range(value_of_code.shape[1]):
+        match = mask.copy()
+        for j, p in enumerate(planes):
+            np.bitwise_and(match, p if c >> j & 1 else ~p, out=match)
         for b in range(nv):
             rowmask = np.where((value_of_code[:, c] >> b) & 1, _ALL_ONES, np.uint64(0))
             out[b] |= match & rowmask[:, None]
@@ -645,12 +653,10 @@ def _deterministic_recovery(
     qq = reach.origin.shape[0]
     if qq == 0:
         return values, distance, np.full((n, m), -1, dtype=policy_dtype)
-    # code c (1..qq) of a pair = 1 + the recorded slot; map it to the action (+1)
+    # the recorded slot of a pair -> its action (+1, so that 0 means no action)
     rank = pos[reach.origin, rows[None, :]]  # (qq, rows): rank in priority order
     action = np.take_along_axis(priority[rows].T, rank, axis=0)
-    table = np.zeros((len(rows), qq + 1), dtype=np.int64)
-    table[:, 1:] = action.T + 1
-    code = _unpack_planes(_codes_to_values(reach.code_planes, table), m)
+    code = _unpack_planes(_codes_to_values(reach.code_planes, action.T + 1), m)
     ppart = code.astype(policy_dtype, copy=False) if code.dtype.itemsize > 1 else code.view(np.int8)
     if ppart.dtype != policy_dtype:
         ppart = ppart.astype(policy_dtype)
