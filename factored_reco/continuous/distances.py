@@ -169,9 +169,12 @@ class DensityScore(_Measure):
 
     Attributes
     ----------
-    parts_ : list of (GeneralMixtureModel or None, ndarray, float)
-        The mixture, the center subtracted before it, and its threshold; for
-        all points or per action.
+    parts_ : list of (dict or None, ndarray, float)
+        The fitted mixture's parameters (``means``, ``covs``, ``log_priors``,
+        scored with numpy, and the pomegranate ``GeneralMixtureModel`` itself
+        as ``mixture``), the
+        center subtracted before fitting, and the threshold; for all points
+        or per action.
 
     Examples
     --------
@@ -230,26 +233,34 @@ class DensityScore(_Measure):
                                     covariance_type="diag"))
         if not comps:
             comps = [Normal(means=x.mean(axis=0), covs=x.var(axis=0) + self.min_cov, covariance_type="diag")]
-        gmm = GeneralMixtureModel(comps, max_iter=self.max_iter, tol=1e-3)
+        gmm = GeneralMixtureModel(comps, max_iter=self.max_iter, tol=1e-2)
         gmm.fit(torch.as_tensor(x, dtype=torch.float64))
-        part = (gmm, center, 0.0)
+        # scored with numpy from the fitted parameters: exact, and fast on small batches
+        params = {
+            "means": np.stack([d.means.detach().double().numpy() for d in gmm.distributions]),
+            "covs": np.stack([d.covs.detach().double().numpy() for d in gmm.distributions]),
+            "log_priors": np.log(gmm.priors.detach().double().numpy()),
+            "mixture": gmm,
+        }
+        part = (params, center, 0.0)
         train = self._score_part(part, pts)
-        return (gmm, center, float(np.quantile(train, 1.0 - self.quantile)))
+        return (params, center, float(np.quantile(train, 1.0 - self.quantile)))
 
     def _weighted(self, pts: np.ndarray) -> np.ndarray:
         cols = self._cols()
         return pts[:, cols] * np.asarray(self.weights, dtype=np.float64)[cols]
 
     def _score_part(self, part, pts: np.ndarray) -> np.ndarray:
-        import torch
+        from scipy.special import logsumexp
 
-        gmm, center, _ = part
-        if gmm is None:
+        params, center, _ = part
+        if params is None:
             return np.full(len(pts), np.inf)
-        x = torch.as_tensor(self._weighted(pts) - center, dtype=torch.float64)
-        with torch.no_grad():
-            ll = gmm.log_probability(x).double().numpy()
-        return -ll
+        x = self._weighted(pts) - center
+        m, c = params["means"], params["covs"]
+        diff = x[:, None, :] - m[None]
+        log_comp = -0.5 * (np.sum(diff * diff / c[None], axis=2) + np.sum(np.log(2 * np.pi * c), axis=1)[None])
+        return -logsumexp(log_comp + params["log_priors"][None], axis=1)
 
     def thresholds(self, actions=None, n: int = 1) -> np.ndarray:
         self._check()

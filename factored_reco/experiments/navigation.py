@@ -1,0 +1,566 @@
+"""The continuous navigation experiment (the paper's Figures 5 and 6).
+
+For every number of expert trajectories and every trial: collect
+demonstrations that start on the goal's vertical half
+(:func:`~factored_reco.envs.navigation.collect_navigation`), fit the
+Imitation baseline and continuous RECO (weighted L1, and the pomegranate
+density measure as ``reco_density``) on them, and run every agent from the
+same test start states anywhere in the arena. A trial's randomness (data,
+test starts, learners) comes from ``task_seed(seed, n_trajectories, trial)``.
+
+Outputs (``--out``, default ``results/navigation``): ``results.csv`` (one row
+per agent, data size and trial), ``summary.md`` (means with 98% confidence
+intervals), ``figure.png`` (Figure 6: mean reward against the number of
+trajectories) and ``episode.png`` (Figure 5: one test episode of RECO over the
+demonstrations, each action marked by the policy that chose it), and
+``config.json``.
+
+Examples
+--------
+>>> cfg = NavigationConfig(trajectories=(10,), trials=1, episodes=5, ppo_timesteps=1024,
+...                        imitation_epochs=50, transition_epochs=50, distances=("l1",))
+>>> rows = run(cfg, progress=False)
+>>> sorted({r["agent"] for r in rows})
+['expert', 'imitation', 'reco']
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import os
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from factored_reco.exceptions import ConfigError
+from factored_reco.experiments.runner import check_run_config, run_tasks, task_seed
+
+__all__ = [
+    "NavigationConfig",
+    "quick_config",
+    "run",
+    "run_task",
+    "fit_agents",
+    "episode_trace",
+    "write_outputs",
+    "plot_figure6",
+    "plot_episode",
+    "summary_text",
+    "run_command",
+    "COLUMNS",
+]
+
+#: Columns of ``results.csv``.
+COLUMNS = (
+    "agent", "n_trajectories", "trial", "mean_reward", "success_rate", "crash_rate", "timeout_rate",
+    "mean_length", "frac_recovery_steps", "frac_fallback_steps", "frac_episodes_with_request",
+    "requests_per_episode", "transitions", "seed",
+)
+
+_AGENT_STYLE = {
+    "expert": ("Expert", "black", "--"),
+    "imitation": ("Imitation", "tab:red", "-"),
+    "reco": ("RECO (weighted L1)", "tab:blue", "-"),
+    "reco_density": ("RECO (density)", "tab:green", "-"),
+}
+
+
+@dataclass
+class NavigationConfig:
+    """Configuration of the navigation experiment (defaults sized for a few minutes on 2 cores)."""
+
+    trajectories: tuple[int, ...] = (10, 25, 50, 100)
+    """Numbers of expert trajectories (data sizes) to sweep."""
+    trials: int = 3
+    """Trials per data size (fresh data, test starts and learners each); the paper used 200."""
+    episodes: int = 100
+    """Test episodes per trial, the same start states for every agent."""
+    seed: int = 0
+    """Master seed; cell (n, trial) uses ``task_seed(seed, n, trial)``."""
+    model: str = "navigation"
+    """Model file or bundled name (continuous variables with bounds and weights)."""
+    abstraction: str = "xyv"
+    """Abstraction of RECO (the model's ``{x, y, dx, dy}``)."""
+    distances: tuple[str, ...] = ("l1", "density")
+    """Out-of-distribution measures, one RECO agent each: ``l1`` -> ``reco``, ``density`` -> ``reco_density``."""
+    demo_start: str = "goal_half"
+    """Start states of demonstrations: ``goal_half`` (the paper) or ``anywhere``."""
+    test_start: str = "anywhere"
+    """Start states of test episodes: ``anywhere`` or ``goal_half``."""
+    zeta_d: float = 10.0
+    """Threshold of ``d(s, D)`` (paper: 10)."""
+    zeta_mu: float = 6.0
+    """Threshold of ``d_a((s_bar, a), D_bar)`` (paper: 6)."""
+    quantile_d: float = 0.02
+    """Density measure: share of the data's own states counted as out of distribution (``d``)."""
+    quantile_mu: float = 0.02
+    """Density measure: the same for the per-action abstract test (``d_a``)."""
+    gamma: float = 0.99
+    """Discount of the recovery MDP (paper: 0.99)."""
+    ppo_timesteps: int = 30_000
+    """PPO steps on the recovery simulator (paper: 3e4)."""
+    sim_max_steps: int = 50
+    """Step limit of a recovery-simulator episode."""
+    timeout_reward: float = -1.0
+    """Reward at the simulator's step limit."""
+    hidden: int = 100
+    """Hidden units of the imitation and transition networks (paper: 100)."""
+    imitation_epochs: int = 1000
+    """Full-batch Adam steps of the imitation network."""
+    transition_epochs: int = 1000
+    """Full-batch Adam steps of the transition network."""
+    figure_trajectories: int = 100
+    """Data size of the Figure 5 episode (trial 0)."""
+
+    def __post_init__(self):
+        self.trajectories = tuple(int(n) for n in self.trajectories)
+        self.distances = tuple(self.distances)
+
+    @classmethod
+    def field_names(cls) -> list[str]:
+        return [f.name for f in dataclasses.fields(cls)]
+
+    def to_dict(self) -> dict:
+        """The configuration as JSON-ready values (what ``config.json`` records)."""
+        return {f.name: (list(v) if isinstance(v := getattr(self, f.name), tuple) else v)
+                for f in dataclasses.fields(self)}
+
+    def agent_names(self) -> list[str]:
+        """Agents in result order: expert, imitation, then one RECO per distance."""
+        return ["expert", "imitation"] + [_reco_name(d) for d in self.distances]
+
+    def validate(self) -> NavigationConfig:
+        """Check ranges and names; returns self.
+
+        Raises
+        ------
+        ConfigError, AbstractionError, ModelFileError
+        """
+        from factored_reco.continuous.distances import MEASURES
+        from factored_reco.model import load_model
+
+        if not self.trajectories or any(n < 1 for n in self.trajectories):
+            raise ConfigError(f"trajectories must be positive integers such as 10,50; got {list(self.trajectories)}")
+        if len(set(self.trajectories)) != len(self.trajectories):
+            raise ConfigError(f"trajectories lists a size twice: {list(self.trajectories)}")
+        for name in ("trials", "episodes", "ppo_timesteps", "sim_max_steps", "hidden", "imitation_epochs",
+                     "transition_epochs", "figure_trajectories"):
+            if int(getattr(self, name)) < 1:
+                raise ConfigError(f"{name} must be >= 1; got {getattr(self, name)}")
+        if self.seed < 0:
+            raise ConfigError(f"seed must be >= 0; got {self.seed}")
+        for name in ("zeta_d", "zeta_mu"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"{name} must be > 0; got {getattr(self, name)}")
+        for name in ("quantile_d", "quantile_mu"):
+            if not 0.0 < getattr(self, name) < 1.0:
+                raise ConfigError(f"{name} must satisfy 0 < {name} < 1; got {getattr(self, name)}")
+        if not 0.0 < self.gamma < 1.0:
+            raise ConfigError(f"gamma must satisfy 0 < gamma < 1; got {self.gamma}")
+        for name in ("demo_start", "test_start"):
+            if getattr(self, name) not in ("goal_half", "anywhere"):
+                raise ConfigError(f"{name} must be 'goal_half' or 'anywhere'; got {getattr(self, name)!r}")
+        for d in self.distances:
+            if d not in MEASURES:
+                raise ConfigError(f"distances: unknown distance {d!r} (allowed: {', '.join(MEASURES)})")
+        if len(set(self.distances)) != len(self.distances):
+            raise ConfigError(f"distances lists a measure twice: {list(self.distances)}")
+        model = load_model(self.model)
+        if model.n_variables != 6 or model.n_actions != 4 or model.is_discrete:
+            raise ConfigError(f"{model.source}: the navigation experiment needs the variables (x, y, dx, dy, "
+                              "goal_x, goal_y) as continuous variables and 4 actions (north, south, west, east)")
+        model.abstraction(self.abstraction)
+        return self
+
+
+def quick_config(**overrides) -> NavigationConfig:
+    """The reduced grid of ``--quick``: 2 sizes x 1 trial, smaller training budgets."""
+    base = {"trajectories": (25, 100), "trials": 1, "episodes": 50, "ppo_timesteps": 8192,
+            "imitation_epochs": 400, "transition_epochs": 400}
+    base.update(overrides)
+    return NavigationConfig(**base)
+
+
+def _reco_name(distance: str) -> str:
+    return "reco" if distance == "l1" else f"reco_{distance}"
+
+
+# ------------------------------------------------------------------ one trial
+
+
+@functools.lru_cache(maxsize=2)
+def _expert():
+    from factored_reco.envs.navigation import NavigationExpert
+
+    expert = NavigationExpert()
+    expert._fields  # noqa: B018 - build the distance fields once per process
+    return expert
+
+
+def _seeds(cfg: NavigationConfig, n_trajectories: int, trial: int) -> dict:
+    """The trial's seeds, all from ``task_seed(seed, n_trajectories, trial)``."""
+    data_ss, test_ss, learn_ss = task_seed(cfg.seed, n_trajectories, trial).spawn(3)
+    return {"data": data_ss, "test": test_ss, "learner": int(learn_ss.generate_state(1)[0] % (2**31 - 1))}
+
+
+def fit_agents(cfg: NavigationConfig, n_trajectories: int, trial: int) -> tuple:
+    """Data and fitted agents of one trial: ``(data, {agent name: policy}, seeds)``."""
+    from factored_reco.continuous.agent import ContinuousImitationAgent, ContinuousReco
+    from factored_reco.continuous.transition import AbstractTransition
+    from factored_reco.envs.navigation import collect_navigation
+    from factored_reco.model import load_model
+
+    model = load_model(cfg.model)
+    seeds = _seeds(cfg, n_trajectories, trial)
+    expert = _expert()
+    data = collect_navigation(expert, n_trajectories, np.random.default_rng(seeds["data"]), cfg.demo_start, model)
+    ls = seeds["learner"]
+    imitation = ContinuousImitationAgent(cfg.hidden, cfg.imitation_epochs, seed=ls).fit(data)
+    agents = {"expert": expert, "imitation": imitation}
+    transition = None
+    for d in cfg.distances:
+        reco = ContinuousReco(
+            model, cfg.abstraction, distance=d, zeta_d=cfg.zeta_d, zeta_mu=cfg.zeta_mu, quantile_d=cfg.quantile_d,
+            quantile_mu=cfg.quantile_mu, gamma=cfg.gamma, ppo_timesteps=cfg.ppo_timesteps,
+            sim_max_steps=cfg.sim_max_steps, timeout_reward=cfg.timeout_reward, hidden=cfg.hidden,
+            imitation_epochs=cfg.imitation_epochs, transition_epochs=cfg.transition_epochs, seed=ls,
+        )
+        if transition is None:
+            transition = AbstractTransition(reco.variables, cfg.hidden, cfg.transition_epochs, seed=ls).fit(data)
+        agents[_reco_name(d)] = reco.fit(data, imitation=imitation.imitation_, transition=transition)
+    return data, agents, seeds
+
+
+def _test_starts(cfg: NavigationConfig, seeds: dict) -> np.ndarray:
+    from factored_reco.envs.navigation import sample_starts
+
+    return sample_starts(_expert().params, cfg.episodes, np.random.default_rng(seeds["test"]), cfg.test_start)
+
+
+def run_task(config: dict, task: dict) -> list[dict]:
+    """The rows of one trial (a task ``{"n_trajectories": n, "trial": t}``)."""
+    import torch
+
+    from factored_reco.continuous.agent import FALLBACK, RECOVERY
+    from factored_reco.envs.navigation import OUTCOME_CRASH, OUTCOME_GOAL, OUTCOME_TIMEOUT, rollout_navigation
+
+    torch.set_num_threads(1)
+    cfg = NavigationConfig(**config)
+    n, trial = int(task["n_trajectories"]), int(task["trial"])
+    data, agents, seeds = fit_agents(cfg, n, trial)
+    starts = _test_starts(cfg, seeds)
+    rows = []
+    for name in cfg.agent_names():
+        batch = rollout_navigation(_expert().params, agents[name], starts)
+        steps = max(len(batch.sources), 1)
+        rows.append({
+            "agent": name,
+            "n_trajectories": n,
+            "trial": trial,
+            "mean_reward": float(batch.returns.mean()),
+            "success_rate": float(np.mean(batch.outcomes == OUTCOME_GOAL)),
+            "crash_rate": float(np.mean(batch.outcomes == OUTCOME_CRASH)),
+            "timeout_rate": float(np.mean(batch.outcomes == OUTCOME_TIMEOUT)),
+            "mean_length": float(batch.lengths.mean()),
+            "frac_recovery_steps": float(np.sum(batch.sources == RECOVERY) / steps) if name.startswith("reco") else 0.0,
+            "frac_fallback_steps": float(np.sum(batch.sources == FALLBACK) / steps) if name.startswith("reco") else 0.0,
+            "frac_episodes_with_request": 0.0,  # continuous agents never ask (Definition 7 falls back to pi_D)
+            "requests_per_episode": 0.0,
+            "transitions": len(data),
+            "seed": cfg.seed,
+        })
+    return rows
+
+
+def _tasks(cfg: NavigationConfig) -> list[dict]:
+    return [{"n_trajectories": n, "trial": t} for n in cfg.trajectories for t in range(cfg.trials)]
+
+
+def run(config: NavigationConfig | None = None, out_dir=None, n_jobs: int = 1, backend: str = "loky",
+        scheduler: str | None = None, progress: bool = True) -> list[dict]:
+    """Run every trial; returns the result rows (one per agent, data size and trial).
+
+    With ``out_dir``, records ``config.json`` (refusing a folder that holds
+    another configuration's parts), writes each finished trial at once and
+    ``results.csv`` at the end, and resumes an interrupted run.
+    """
+    cfg = (config or NavigationConfig()).validate()
+    conf = cfg.to_dict()
+    if out_dir is not None:
+        check_run_config(out_dir, conf)
+    return run_tasks(functools.partial(run_task, conf), _tasks(cfg), out_dir=out_dir, n_jobs=n_jobs,
+                     backend=backend, scheduler=scheduler, progress=progress, description="navigation trials",
+                     columns=COLUMNS)
+
+
+# ------------------------------------------------------------------ Figure 5
+
+
+def episode_trace(cfg: NavigationConfig, n_trajectories: int | None = None, trial: int = 0) -> dict:
+    """Refit one trial's agents and pick a test episode of RECO for Figure 5.
+
+    The episode is the test episode that shows recovery best: RECO reached
+    the goal where Imitation, from the same start, did not, with the most
+    recovery steps (else any success of RECO with recovery steps, else the
+    first episode). Returns a dict with the demonstrations, RECO's episode
+    (states and action sources) and Imitation's episode from the same start.
+    """
+    from factored_reco.continuous.agent import RECOVERY
+    from factored_reco.envs.navigation import OUTCOME_GOAL, rollout_navigation
+
+    n = int(n_trajectories if n_trajectories is not None else cfg.figure_trajectories)
+    data, agents, seeds = fit_agents(cfg, n, trial)
+    starts = _test_starts(cfg, seeds)
+    params = _expert().params
+    name = _reco_name(cfg.distances[0]) if cfg.distances else "imitation"
+    batch = rollout_navigation(params, agents[name], starts)
+    imit_all = rollout_navigation(params, agents["imitation"], starts)
+    n_rec = np.bincount(batch.episode[batch.sources == RECOVERY], minlength=len(starts))
+    win = (batch.outcomes == OUTCOME_GOAL) & (imit_all.outcomes != OUTCOME_GOAL)
+    score = 4.0 * (win & (n_rec > 0)) + 2.0 * ((batch.outcomes == OUTCOME_GOAL) & (n_rec > 0)) + n_rec / (n_rec.max() + 1.0)
+    e = int(np.argmax(score))
+    sel = batch.episode == e
+    imit = rollout_navigation(params, agents["imitation"], starts[e : e + 1])
+    return {
+        "agent": name, "n_trajectories": n, "trial": trial, "episode": e,
+        "demo_states": data.states, "demo_next_states": data.next_states, "demo_episode": data.episode,
+        "states": batch.states[sel], "next_states": batch.next_states[sel], "sources": batch.sources[sel],
+        "outcome": int(batch.outcomes[e]), "reward": float(batch.returns[e]),
+        "imitation_states": imit.states, "imitation_next_states": imit.next_states,
+        "imitation_outcome": int(imit.outcomes[0]), "imitation_reward": float(imit.returns[0]),
+        "layout": params.layout,
+    }
+
+
+def plot_episode(trace: dict, path: str | os.PathLike, dpi: int = 110) -> Path:
+    """Figure 5: demonstrations translucent by goal, one RECO episode, X = recovery, o = imitation."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Rectangle
+
+    from factored_reco._io import atomic_write
+    from factored_reco.continuous.agent import FALLBACK, IMITATION, RECOVERY
+    from factored_reco.envs.navigation import OUTCOME_CRASH, OUTCOME_GOAL
+
+    layout = trace["layout"]
+    goals = layout.goal_array
+    colors = ["tab:blue", "tab:orange", "tab:green", "tab:purple", "tab:brown", "tab:pink"]
+    fig, ax = plt.subplots(figsize=(6.4, 6.4))
+    for x0, y0, x1, y1 in layout.wall_array:
+        ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, color="0.35"))
+    ax.add_patch(Rectangle((0, 0), layout.width, layout.height, fill=False, color="0.35", linewidth=2))
+    ax.axvline(layout.width / 2, color="0.7", linewidth=0.8, linestyle=":")
+
+    def goal_of(states):
+        return np.argmin(np.abs(states[:, None, 4:6] - goals[None]).sum(axis=2), axis=1)
+
+    ds, dn, de = trace["demo_states"], trace["demo_next_states"], trace["demo_episode"]
+    for e in np.unique(de):
+        sel = de == e
+        path_xy = np.vstack([ds[sel][:, :2], dn[sel][-1:, :2]])
+        g = int(goal_of(ds[sel][:1])[0])
+        ax.plot(path_xy[:, 0], path_xy[:, 1], color=colors[g % len(colors)], alpha=0.18, linewidth=1.0)
+    for g, (gx, gy) in enumerate(goals):
+        ax.scatter([gx], [gy], marker="*", s=260, color=colors[g % len(colors)], edgecolor="black", zorder=5)
+    ist, inx = trace["imitation_states"], trace["imitation_next_states"]
+    if len(ist):
+        ip = np.vstack([ist[:, :2], inx[-1:, :2]])
+        out = {OUTCOME_GOAL: "reached the goal", OUTCOME_CRASH: "crashed"}.get(trace["imitation_outcome"], "timed out")
+        ax.plot(ip[:, 0], ip[:, 1], color="tab:red", linestyle="--", linewidth=1.2,
+                label=f"Imitation from the same start ({out}, reward {trace['imitation_reward']:.0f})")
+    st, nx, src = trace["states"], trace["next_states"], trace["sources"]
+    g = int(goal_of(st[:1])[0]) if len(st) else 0
+    p = np.vstack([st[:, :2], nx[-1:, :2]]) if len(st) else np.zeros((0, 2))
+    c = colors[g % len(colors)]
+    ax.plot(p[:, 0], p[:, 1], color="black", linewidth=1.0, zorder=6)
+    for code, marker, label in ((RECOVERY, "X", "recovery policy"), (IMITATION, "o", "imitation policy (near D)"),
+                                (FALLBACK, "s", "imitation policy (fallback)")):
+        m = src == code
+        if m.any():
+            ax.scatter(st[m, 0], st[m, 1], marker=marker, s=60 if marker == "X" else 36, color=c,
+                       edgecolor="black", linewidth=0.6, zorder=7, label=label)
+    out = {OUTCOME_GOAL: "reached the goal", OUTCOME_CRASH: "crashed"}.get(trace["outcome"], "timed out")
+    ax.set_title(f"One test episode of RECO ({trace['n_trajectories']} demonstrations): {out}, "
+                 f"reward {trace['reward']:.0f}", fontsize=10)
+    ax.set_xlim(-1, layout.width + 1)
+    ax.set_ylim(-1, layout.height + 1)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x")
+    ax.set_ylabel("y")
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.08), fontsize=8, ncol=2, frameon=False)
+    fig.tight_layout()
+
+    def write(tmp: str) -> None:
+        fig.savefig(tmp, dpi=dpi, format="png")
+
+    try:
+        return atomic_write(path, write, suffix=".png")
+    finally:
+        plt.close(fig)
+
+
+# ------------------------------------------------------------------ Figure 6 and summary
+
+
+def plot_figure6(rows, path: str | os.PathLike, title: str | None = None, confidence: float = 0.98,
+                 dpi: int = 110) -> Path:
+    """Figure 6 from result rows: mean reward (top) and success rate (bottom) against data size."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    from factored_reco._io import atomic_write
+    from factored_reco.experiments.summary import summarize
+
+    summ = summarize(rows, ["mean_reward", "success_rate"], confidence)
+    agents = list(dict.fromkeys(s["agent"] for s in summ))
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(7.0, 6.8), sharex=True,
+                                      gridspec_kw={"height_ratios": [2, 1]})
+    for a in agents:
+        label, color, ls = _AGENT_STYLE.get(a, (a, None, "-"))
+        recs = [s for s in summ if s["agent"] == a]
+        x = [s["n_trajectories"] for s in recs]
+        for ax, m, scale in ((top, "mean_reward", 1.0), (bottom, "success_rate", 100.0)):
+            y = np.array([s[m] for s in recs]) * scale
+            lo = np.array([s[f"{m}_low"] for s in recs]) * scale
+            hi = np.array([s[f"{m}_high"] for s in recs]) * scale
+            (line,) = ax.plot(x, y, color=color, linestyle=ls, marker="o", markersize=3, linewidth=1.5, label=label)
+            if np.isfinite(lo).all():
+                ax.fill_between(x, lo, hi, color=line.get_color(), alpha=0.18, linewidth=0)
+    top.set_ylabel("mean episode reward")
+    bottom.set_ylabel("% episodes at the goal")
+    bottom.set_xlabel("number of expert trajectories")
+    top.legend(fontsize=8, loc="lower right")
+    top.grid(alpha=0.3)
+    bottom.grid(alpha=0.3)
+    if title:
+        top.set_title(title, fontsize=10)
+    fig.tight_layout()
+
+    def write(tmp: str) -> None:
+        fig.savefig(tmp, dpi=dpi, format="png")
+
+    try:
+        return atomic_write(path, write, suffix=".png")
+    finally:
+        plt.close(fig)
+
+
+def summary_text(rows, cfg: NavigationConfig, command: str | None = None, seconds: float | None = None) -> str:
+    """``summary.md``: the experiment, then tables of means with 98% confidence intervals."""
+    from factored_reco.experiments.summary import summary_markdown
+
+    head = (
+        f"# navigation: {cfg.trials} trials x {cfg.episodes} test episodes per data size\n\n"
+        f"Demonstrations start on the goal's half ({cfg.demo_start}), test episodes {cfg.test_start}; "
+        f"zeta_D = {cfg.zeta_d}, zeta_mu = {cfg.zeta_mu}, gamma = {cfg.gamma}, PPO {cfg.ppo_timesteps} steps; "
+        f"seed {cfg.seed}; the full configuration is in config.json.\n\n"
+        + (f"Command: `{command}`\n\n" if command else "")
+        + (f"Wall time: {seconds:.0f} s\n\n" if seconds is not None else "")
+    )
+    return head + summary_markdown(
+        rows, metrics=["mean_reward", "success_rate", "crash_rate", "timeout_rate", "frac_recovery_steps"]
+    ) + "\n"
+
+
+def write_outputs(rows, out_dir, cfg: NavigationConfig, command: str | None = None,
+                  seconds: float | None = None, trace: dict | None = None) -> dict[str, Path]:
+    """Write ``summary.md``, ``figure.png`` and (with ``trace``) ``episode.png``; returns the paths."""
+    from factored_reco._io import atomic_write_text
+
+    out = Path(out_dir)
+    paths = {"results": out / "results.csv", "summary": out / "summary.md", "figure": out / "figure.png",
+             "config": out / "config.json"}
+    atomic_write_text(paths["summary"], summary_text(rows, cfg, command, seconds))
+    plot_figure6(rows, paths["figure"], title=f"navigation: mean over {cfg.trials} trials of {cfg.episodes} test "
+                 "episodes, shaded: 98% confidence interval")
+    if trace is not None:
+        paths["episode"] = plot_episode(trace, out / "episode.png")
+    return paths
+
+
+# ------------------------------------------------------------------ command line
+
+
+def _convert(name: str, text: str):
+    ann = {f.name: f.type for f in dataclasses.fields(NavigationConfig)}[name]
+    ann = ann if isinstance(ann, str) else getattr(ann, "__name__", str(ann))
+    try:
+        if ann.startswith("tuple[int"):
+            return tuple(int(v) for v in text.split(",") if v.strip())
+        if ann.startswith("tuple"):
+            return tuple(v.strip() for v in text.split(",") if v.strip())
+        if ann == "int":
+            return int(text)
+        if ann == "float":
+            return float(text)
+        return text.strip()
+    except ValueError:
+        raise ConfigError(f"--set {name}={text}: expected {ann}") from None
+
+
+def apply_overrides(cfg: NavigationConfig, assignments) -> NavigationConfig:
+    """Apply ``FIELD=VALUE`` strings (``--set``) to a config, converting by the field's type.
+
+    Examples
+    --------
+    >>> apply_overrides(NavigationConfig(), ["ppo_timesteps=2048", "distances=l1"]).distances
+    ('l1',)
+    >>> apply_overrides(NavigationConfig(), ["zeta=3"])
+    Traceback (most recent call last):
+    ...
+    factored_reco.exceptions.ConfigError: --set 'zeta=3': expected FIELD=VALUE with FIELD one of: trajectories, ...
+    """
+    allowed = NavigationConfig.field_names()
+    changes = {}
+    for item in assignments or []:
+        name, sep, value = item.partition("=")
+        name = name.strip()
+        if not sep or name not in allowed:
+            raise ConfigError(f"--set {item!r}: expected FIELD=VALUE with FIELD one of: {', '.join(allowed)}")
+        changes[name] = _convert(name, value)
+    return dataclasses.replace(cfg, **changes) if changes else cfg
+
+
+def config_from_args(args) -> NavigationConfig:
+    """A :class:`NavigationConfig` from the ``experiment`` command's arguments."""
+    cfg = quick_config() if getattr(args, "quick", False) else NavigationConfig()
+    for name in ("trials", "trajectories", "episodes", "seed"):
+        v = getattr(args, name, None)
+        if v is not None:
+            cfg = dataclasses.replace(cfg, **{name: tuple(v) if isinstance(v, list) else v})
+    cfg = apply_overrides(cfg, getattr(args, "set", None))
+    if getattr(args, "quick", False) and cfg.figure_trajectories not in cfg.trajectories:
+        cfg = dataclasses.replace(cfg, figure_trajectories=max(cfg.trajectories))
+    return cfg
+
+
+def run_command(args) -> int:
+    """``factored-reco experiment navigation``: run, write the outputs, print the summary; returns 0."""
+    import shlex
+
+    cfg = config_from_args(args).validate()
+    out = Path(args.out or "results/navigation")
+    t0 = time.perf_counter()
+    rows = run(cfg, out, n_jobs=args.n_jobs, backend=args.backend, scheduler=args.scheduler,
+               progress=not args.no_progress)
+    trace = episode_trace(cfg)
+    elapsed = time.perf_counter() - t0
+    command = "factored-reco " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    paths = write_outputs(rows, out, cfg, command, elapsed, trace)
+    from factored_reco.experiments.summary import summary_markdown
+
+    print(summary_markdown(rows, metrics=["mean_reward", "success_rate"]))
+    print()
+    print(f"{len(rows)} rows in {elapsed:.1f} s")
+    for p in paths.values():
+        print(f"wrote {p}")
+    sys.stdout.flush()
+    return 0

@@ -1,0 +1,122 @@
+"""The navigation experiment end to end: CLI outputs, --set errors, determinism, and RECO beating Imitation."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from factored_reco.exceptions import ConfigError
+from factored_reco.experiments import navigation as NV
+from factored_reco.experiments.runner import read_results_csv
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ["--set", "ppo_timesteps=1024", "--set", "imitation_epochs=60", "--set", "transition_epochs=60",
+        "--set", "episodes=8"]
+
+
+def tiny_config(**kw) -> NV.NavigationConfig:
+    base = {"trajectories": (5, 10), "trials": 2, "episodes": 6, "ppo_timesteps": 1024, "imitation_epochs": 60,
+            "transition_epochs": 60}
+    base.update(kw)
+    return NV.NavigationConfig(**base)
+
+
+def test_cli_quick_writes_all_outputs(tmp_path):
+    out = tmp_path / "nav"
+    proc = subprocess.run(
+        [sys.executable, "-m", "factored_reco", "experiment", "navigation", "--quick", "--out", str(out),
+         "--no-progress", *TINY],
+        cwd=ROOT, capture_output=True, text=True, timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr
+    for name in ("results.csv", "summary.md", "figure.png", "episode.png", "config.json"):
+        assert (out / name).stat().st_size > 0, name
+    rows = read_results_csv(out / "results.csv")
+    assert list(rows[0])[:4] == ["agent", "n_trajectories", "trial", "mean_reward"]
+    assert {r["agent"] for r in rows} == {"expert", "imitation", "reco", "reco_density"}
+    assert {r["n_trajectories"] for r in rows} == set(NV.quick_config().trajectories)
+    assert all(r["success_rate"] == 1.0 for r in rows if r["agent"] == "expert")
+    conf = json.loads((out / "config.json").read_text())
+    assert conf["ppo_timesteps"] == 1024 and conf["episodes"] == 8
+    assert "98% confidence interval" in (out / "summary.md").read_text()
+    assert (out / "figure.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_cli_rejects_an_unknown_field(tmp_path):
+    proc = subprocess.run(
+        [sys.executable, "-m", "factored_reco", "experiment", "navigation", "--out", str(tmp_path),
+         "--set", "zeta=4"],
+        cwd=ROOT, capture_output=True, text=True, timeout=120,
+    )
+    assert proc.returncode == 2
+    assert "FIELD one of: trajectories, trials, episodes" in proc.stderr and "zeta_d" in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ({"distances": ("l2",)}, r"unknown distance 'l2' \(allowed: l1, density\)"),
+        ({"trials": 0}, "trials must be >= 1"),
+        ({"gamma": 1.0}, "0 < gamma < 1"),
+        ({"test_start": "left"}, "test_start must be 'goal_half' or 'anywhere'"),
+        ({"trajectories": (5, 5)}, "lists a size twice"),
+        ({"model": "taxi"}, "needs the variables"),
+    ],
+    ids=["distance", "trials", "gamma", "start", "sizes", "model"],
+)
+def test_bad_configs_are_rejected(change, message):
+    with pytest.raises(ConfigError, match=message):
+        dataclasses.replace(tiny_config(), **change).validate()
+    with pytest.raises(ConfigError, match="expected int"):
+        NV.apply_overrides(NV.NavigationConfig(), ["trials=many"])
+
+
+def test_results_do_not_depend_on_resuming(tmp_path):
+    cfg = tiny_config(distances=("l1",))
+    full = tmp_path / "full"
+    rows = NV.run(cfg, full, progress=False)
+    assert len(rows) == 2 * 2 * 3  # sizes x trials x (expert, imitation, reco)
+    first = (full / "results.csv").read_bytes()
+    # an interrupted run: drop two finished tasks, then resume in the same folder
+    parts = sorted((full / "parts").glob("*.json"))
+    for p in parts[:2]:
+        p.unlink()
+    NV.run(cfg, full, progress=False)
+    assert (full / "results.csv").read_bytes() == first
+    with pytest.raises(ConfigError, match="different configuration"):
+        NV.run(dataclasses.replace(cfg, zeta_d=5.0), full, progress=False)
+
+
+def test_trial_seeds_come_from_the_task():
+    cfg = tiny_config(distances=("l1",), trajectories=(5,), trials=1)
+    a = NV.run_task(cfg.to_dict(), {"n_trajectories": 5, "trial": 0})
+    b = NV.run_task(cfg.to_dict(), {"n_trajectories": 5, "trial": 0})
+    c = NV.run_task(cfg.to_dict(), {"n_trajectories": 5, "trial": 1})
+    assert a == b
+    assert [r["mean_reward"] for r in a] != [r["mean_reward"] for r in c]
+
+
+def test_figures_from_rows_and_trace(tmp_path):
+    cfg = tiny_config(distances=("l1",), trajectories=(10,), trials=1)
+    rows = NV.run(cfg, progress=False)
+    trace = NV.episode_trace(cfg, 10)
+    assert trace["states"].shape[1] == 6 and len(trace["sources"]) == len(trace["states"])
+    paths = NV.write_outputs(rows, tmp_path, cfg, trace=trace)
+    assert paths["episode"].stat().st_size > 10_000 and paths["figure"].stat().st_size > 10_000
+
+
+@pytest.mark.slow
+def test_reco_beats_imitation_with_moderate_data():
+    """Fixed seed, 100 demonstrations, 3 trials of 100 test episodes: RECO's mean reward is higher."""
+    cfg = NV.NavigationConfig(trajectories=(100,), trials=3, distances=("l1",), seed=0)
+    rows = NV.run(cfg, progress=False)
+    mean = {a: np.mean([r["mean_reward"] for r in rows if r["agent"] == a]) for a in ("imitation", "reco")}
+    assert mean["reco"] > mean["imitation"] + 5.0, mean
+    assert np.mean([r["frac_recovery_steps"] for r in rows if r["agent"] == "reco"]) > 0.05
