@@ -7,7 +7,13 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from factored_reco import Dataset, load_model
-from factored_reco.continuous.agent import FALLBACK, IMITATION, RECOVERY, ContinuousImitationAgent, ContinuousReco
+from factored_reco.continuous.agent import (
+    FALLBACK,
+    IMITATION,
+    RECOVERY,
+    ContinuousImitationAgent,
+    ContinuousReco,
+)
 from factored_reco.continuous.distances import DensityScore, WeightedL1, make_measure
 from factored_reco.continuous.imitation import ContinuousImitation
 from factored_reco.continuous.recovery import PPORecovery
@@ -42,7 +48,11 @@ def demos():
 
 
 def brute_l1(points, data, w):
-    return np.min(np.abs(points[:, None, :] - data[None, :, :]) @ w, axis=1) if len(data) else np.full(len(points), np.inf)
+    return (
+        np.min(np.abs(points[:, None, :] - data[None, :, :]) @ w, axis=1)
+        if len(data)
+        else np.full(len(points), np.inf)
+    )
 
 
 def test_weighted_l1_equals_brute_force(model, rng):
@@ -115,7 +125,9 @@ def test_imitation_learns_the_expert_and_round_trips(demos, tmp_path):
     back = ContinuousImitation.load(tmp_path / "pi.npz")
     np.testing.assert_array_equal(back.logits(demos.states), pi.logits(demos.states))
     again = ContinuousImitation(epochs=600, seed=0).fit(demos)
-    np.testing.assert_array_equal(again.weights_["w1"], pi.weights_["w1"])  # same seed, same network
+    np.testing.assert_array_equal(
+        again.weights_["w1"], pi.weights_["w1"]
+    )  # same seed, same network
     with pytest.raises(NotFittedError, match="call fit"):
         ContinuousImitation().act_batch(demos.states)
     with pytest.raises(PersistenceError, match="no such file"):
@@ -156,10 +168,16 @@ class ExactMotion:
 def tiny(model):
     """D: two eastward moves at y = 10 towards goal (45, 12), and one north move at x = 30, y = 40."""
     g = [45.0, 12.0]
-    s = np.array([[10.0, 10.0, 0.0, 0.0, *g], [12.0, 10.0, 2.0, 0.0, *g], [30.0, 40.0, 0.0, 0.0, *g]])
-    nxt = np.array([[12.0, 10.0, 2.0, 0.0, *g], [15.0, 10.0, 3.0, 0.0, *g], [30.0, 42.0, 0.0, 2.0, *g]])
+    s = np.array(
+        [[10.0, 10.0, 0.0, 0.0, *g], [12.0, 10.0, 2.0, 0.0, *g], [30.0, 40.0, 0.0, 0.0, *g]]
+    )
+    nxt = np.array(
+        [[12.0, 10.0, 2.0, 0.0, *g], [15.0, 10.0, 3.0, 0.0, *g], [30.0, 42.0, 0.0, 2.0, *g]]
+    )
     data = Dataset(model, s, [E, E, N], nxt)
-    return RecoverySimulator.from_data(data, "xyv", ExactMotion(), zeta_d=10.0, zeta_mu=6.0, max_steps=3)
+    return RecoverySimulator.from_data(
+        data, "xyv", ExactMotion(), zeta_d=10.0, zeta_mu=6.0, max_steps=3
+    )
 
 
 def test_reward_one_when_the_next_state_is_near_the_data(tiny):
@@ -189,7 +207,13 @@ def test_reward_zero_for_a_supported_move_away_from_the_data(tiny):
 def test_support_uses_the_state_before_the_move(tiny):
     """d_a is measured at (s_bar_t, a_t): east was taken at (10, 10, 0, 0) and (12, 10, 2, 0)."""
     other = [15.0, 48.0]  # another goal: the next states are far from D whatever they are
-    s = np.array([[15.0, 11.0, 2.0, 0.0, *other], [17.0, 12.0, 2.0, 0.0, *other], [15.0, 11.0, 2.0, 0.0, *other]])
+    s = np.array(
+        [
+            [15.0, 11.0, 2.0, 0.0, *other],
+            [17.0, 12.0, 2.0, 0.0, *other],
+            [15.0, 11.0, 2.0, 0.0, *other],
+        ]
+    )
     nxt, r, _ = tiny.step(s, [E, E, N])
     # 3 + 1 = 4 < 6 from (12, 10, 2, 0): supported; 5 + 2 = 7: not; north was taken only at (30, 40)
     assert r.tolist() == [0.0, -1.0, -1.0]
@@ -201,7 +225,9 @@ def test_starts_keep_the_data_context_and_resample_the_abstraction(tiny):
     assert np.all(s[:, 4:] == [45.0, 12.0])
     lo, hi = tiny.lows[:4], tiny.highs[:4]
     assert np.all((s[:, :4] >= lo) & (s[:, :4] <= hi))
-    assert np.all(np.abs(s[:, :4].mean(axis=0) - (lo + hi) / 2) < 0.05 * (hi - lo))  # uniform within bounds
+    assert np.all(
+        np.abs(s[:, :4].mean(axis=0) - (lo + hi) / 2) < 0.05 * (hi - lo)
+    )  # uniform within bounds
 
 
 def test_recovery_env_step_limit_and_check_env(tiny):
@@ -230,7 +256,9 @@ def test_vec_env_matches_the_simulator(tiny):
     np.testing.assert_array_equal(done, done_ref)
     for i in range(5):
         if done[i]:
-            np.testing.assert_allclose(infos[i]["terminal_observation"], tiny.observe(nxt[i : i + 1])[0])
+            np.testing.assert_allclose(
+                infos[i]["terminal_observation"], tiny.observe(nxt[i : i + 1])[0]
+            )
         else:
             np.testing.assert_allclose(obs2[i], tiny.observe(nxt[i : i + 1])[0])
     # step limit (3): a never-ending supported loop is cut with the timeout reward
@@ -245,7 +273,9 @@ def test_vec_env_matches_the_simulator(tiny):
 
 @pytest.fixture(scope="module")
 def fitted(model, demos):
-    return ContinuousReco(model, ppo_timesteps=2048, imitation_epochs=300, transition_epochs=300, seed=0).fit(demos)
+    return ContinuousReco(
+        model, ppo_timesteps=2048, imitation_epochs=300, transition_epochs=300, seed=0
+    ).fit(demos)
 
 
 def test_reco_decision_rule(fitted):
@@ -270,7 +300,11 @@ def test_recoverable_is_a_positive_value(fitted):
 
 def test_saved_agent_acts_the_same(fitted, tmp_path):
     folder = fitted.save(tmp_path / "agent")
-    assert sorted(p.name for p in folder.iterdir()) == ["agent.json", "networks.npz", "recovery.zip"]
+    assert sorted(p.name for p in folder.iterdir()) == [
+        "agent.json",
+        "networks.npz",
+        "recovery.zip",
+    ]
     back = ContinuousReco.load(folder)
     s = sample_starts(NavigationParams(), 300, seed=12, start="anywhere")
     a1, s1 = fitted.decide_batch(s)
@@ -291,8 +325,14 @@ def test_ppo_is_deterministic_under_a_seed(tiny):
 
 
 def test_density_reco_and_errors(model, demos):
-    agent = ContinuousReco(model, distance="density", ppo_timesteps=1024, imitation_epochs=100,
-                           transition_epochs=100, seed=0).fit(demos)
+    agent = ContinuousReco(
+        model,
+        distance="density",
+        ppo_timesteps=1024,
+        imitation_epochs=100,
+        transition_epochs=100,
+        seed=0,
+    ).fit(demos)
     _, src = agent.decide_batch(demos.states)
     assert np.mean(src == IMITATION) > 0.9  # the data's own states are in distribution
     assert "-log p(s)" in agent.explain(demos.states[0])

@@ -16,13 +16,27 @@ from factored_reco.experiments import navigation as NV
 from factored_reco.experiments.runner import read_results_csv
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY = ["--set", "ppo_timesteps=1024", "--set", "imitation_epochs=60", "--set", "transition_epochs=60",
-        "--set", "episodes=8"]
+TINY = [
+    "--set",
+    "ppo_timesteps=1024",
+    "--set",
+    "imitation_epochs=60",
+    "--set",
+    "transition_epochs=60",
+    "--set",
+    "episodes=8",
+]
 
 
 def tiny_config(**kw) -> NV.NavigationConfig:
-    base = {"trajectories": (5, 10), "trials": 2, "episodes": 6, "ppo_timesteps": 1024, "imitation_epochs": 60,
-            "transition_epochs": 60}
+    base = {
+        "trajectories": (5, 10),
+        "trials": 2,
+        "episodes": 6,
+        "ppo_timesteps": 1024,
+        "imitation_epochs": 60,
+        "transition_epochs": 60,
+    }
     base.update(kw)
     return NV.NavigationConfig(**base)
 
@@ -30,9 +44,22 @@ def tiny_config(**kw) -> NV.NavigationConfig:
 def test_cli_quick_writes_all_outputs(tmp_path):
     out = tmp_path / "nav"
     proc = subprocess.run(
-        [sys.executable, "-m", "factored_reco", "experiment", "navigation", "--quick", "--out", str(out),
-         "--no-progress", *TINY],
-        cwd=ROOT, capture_output=True, text=True, timeout=300,
+        [
+            sys.executable,
+            "-m",
+            "factored_reco",
+            "experiment",
+            "navigation",
+            "--quick",
+            "--out",
+            str(out),
+            "--no-progress",
+            *TINY,
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
     assert proc.returncode == 0, proc.stderr
     for name in ("results.csv", "summary.md", "figure.png", "episode.png", "config.json"):
@@ -50,9 +77,21 @@ def test_cli_quick_writes_all_outputs(tmp_path):
 
 def test_cli_rejects_an_unknown_field(tmp_path):
     proc = subprocess.run(
-        [sys.executable, "-m", "factored_reco", "experiment", "navigation", "--out", str(tmp_path),
-         "--set", "zeta=4"],
-        cwd=ROOT, capture_output=True, text=True, timeout=120,
+        [
+            sys.executable,
+            "-m",
+            "factored_reco",
+            "experiment",
+            "navigation",
+            "--out",
+            str(tmp_path),
+            "--set",
+            "zeta=4",
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
     assert proc.returncode == 2
     assert "FIELD one of: trajectories, trials, episodes" in proc.stderr and "zeta_d" in proc.stderr
@@ -117,6 +156,9 @@ def test_reco_beats_imitation_with_moderate_data():
     """Fixed seed, 100 demonstrations, 3 trials of 100 test episodes: RECO's mean reward is higher."""
     cfg = NV.NavigationConfig(trajectories=(100,), trials=3, distances=("l1",), seed=0)
     rows = NV.run(cfg, progress=False)
-    mean = {a: np.mean([r["mean_reward"] for r in rows if r["agent"] == a]) for a in ("imitation", "reco")}
+    mean = {
+        a: np.mean([r["mean_reward"] for r in rows if r["agent"] == a])
+        for a in ("imitation", "reco")
+    }
     assert mean["reco"] > mean["imitation"] + 5.0, mean
     assert np.mean([r["frac_recovery_steps"] for r in rows if r["agent"] == "reco"]) > 0.05

@@ -36,8 +36,13 @@ def state(x, y, dx=0.0, dy=0.0, goal=GOAL):
 def test_acceleration_and_decay_by_hand():
     """dx' = 0.5 dx + 2 (east), x' = x + dx'; the other axis decays."""
     s = state(10.0, 10.0)
-    expected = [((12.0, 10.0), (2.0, 0.0)), ((15.0, 10.0), (3.0, 0.0)), ((16.5, 12.0), (1.5, 2.0)),
-                ((17.25, 11.0), (0.75, -1.0)), ((15.625, 10.5), (-1.625, -0.5))]
+    expected = [
+        ((12.0, 10.0), (2.0, 0.0)),
+        ((15.0, 10.0), (3.0, 0.0)),
+        ((16.5, 12.0), (1.5, 2.0)),
+        ((17.25, 11.0), (0.75, -1.0)),
+        ((15.625, 10.5), (-1.625, -0.5)),
+    ]
     for a, (pos, vel) in zip((E, E, N, S, W), expected):
         s, r, out = navigation_step(PARAMS, s, [a])
         np.testing.assert_allclose(s[0, :2], pos)
@@ -91,7 +96,12 @@ def test_goal_reached_when_the_move_passes_within_the_radius():
 
 
 def test_whichever_comes_first_goal_or_wall():
-    layout = NavigationLayout(width=40.0, height=40.0, walls=((20.0, 0.0, 22.0, 40.0),), goals=((17.0, 10.0), (25.0, 10.0)))
+    layout = NavigationLayout(
+        width=40.0,
+        height=40.0,
+        walls=((20.0, 0.0, 22.0, 40.0),),
+        goals=((17.0, 10.0), (25.0, 10.0)),
+    )
     p = NavigationParams(layout=layout, accel=4.0, decay=0.5)  # speed up to 8
     _, r, out = navigation_step(p, state(12.0, 10.0, 8.0, 0.0, (17.0, 10.0)), [E])
     assert out[0] == OUTCOME_GOAL and r[0] == 100.0  # goal at t = 3/8, wall at t = 1
@@ -161,7 +171,9 @@ def test_bad_layouts_are_rejected():
 def test_expert_solves_the_task_from_anywhere():
     """The planner reaches the goal from every one of 500 random starts (both halves)."""
     expert = NavigationExpert()
-    batch = rollout_navigation(PARAMS, expert, sample_starts(PARAMS, 500, seed=11, start="anywhere"))
+    batch = rollout_navigation(
+        PARAMS, expert, sample_starts(PARAMS, 500, seed=11, start="anywhere")
+    )
     assert batch.success_rate == 1.0
     assert batch.returns.min() > 50.0  # well under 50 steps everywhere
 
@@ -174,6 +186,8 @@ def test_demonstrations_fit_the_model_file():
     half = PARAMS.layout.width / 2
     _, first = np.unique(data.episode, return_index=True)
     starts = data.states[first]
-    assert np.all((starts[:, 0] < half) == (starts[:, 4] < half))  # every demonstration starts on its goal's half
+    assert np.all(
+        (starts[:, 0] < half) == (starts[:, 4] < half)
+    )  # every demonstration starts on its goal's half
     again = collect_navigation(NavigationExpert(), 30, seed=5)
     np.testing.assert_array_equal(data.states, again.states)

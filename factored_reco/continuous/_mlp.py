@@ -11,7 +11,21 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["fit_mlp", "mlp_forward", "scale_to_unit"]
+__all__ = ["fit_mlp", "mlp_forward", "scale_to_unit", "require"]
+
+
+def require(module: str):
+    """Import an optional dependency of continuous RECO, or say how to install it."""
+    import importlib
+
+    from factored_reco.exceptions import ConfigError
+
+    try:
+        return importlib.import_module(module)
+    except ImportError:
+        raise ConfigError(
+            f"continuous RECO needs {module.split('.')[0]}; install the extra: pip install 'factored_reco[continuous]'"
+        ) from None
 
 
 def scale_to_unit(x: np.ndarray, lows: np.ndarray, highs: np.ndarray) -> np.ndarray:
@@ -53,8 +67,7 @@ def fit_mlp(
     -------
     dict with ``w1 (d_in, hidden), b1, w2 (hidden, d_out), b2`` as float64 arrays.
     """
-    import torch
-
+    torch = require("torch")
     torch.set_num_threads(1)
     gen = torch.Generator().manual_seed(int(seed))
     x_t = torch.as_tensor(np.array(x, dtype=np.float32))

@@ -69,7 +69,9 @@ class ContinuousImitationAgent(BasePolicy):
         self.seed = seed
 
     def fit(self, data: Dataset) -> ContinuousImitationAgent:
-        self.imitation_ = ContinuousImitation(self.hidden, self.epochs, self.lr, seed=self.seed).fit(data)
+        self.imitation_ = ContinuousImitation(
+            self.hidden, self.epochs, self.lr, seed=self.seed
+        ).fit(data)
         return self
 
     def decide_batch(self, states):
@@ -129,11 +131,25 @@ class ContinuousReco(BasePolicy):
     Expert Demonstrations." ICAPS 2021, Definitions 6 and 7.
     """
 
-    def __init__(self, model: FactoredModel | str, abstraction=None, distance: str = "l1", zeta_d: float = 10.0,
-                 zeta_mu: float = 6.0, quantile_d: float = 0.02, quantile_mu: float = 0.02, gamma: float = 0.99,
-                 ppo_timesteps: int = 30_000, sim_max_steps: int = 50, timeout_reward: float = -1.0,
-                 hidden: int = 100, imitation_epochs: int = 1000, transition_epochs: int = 1000,
-                 ppo_kwargs: dict | None = None, seed: int = 0):
+    def __init__(
+        self,
+        model: FactoredModel | str,
+        abstraction=None,
+        distance: str = "l1",
+        zeta_d: float = 10.0,
+        zeta_mu: float = 6.0,
+        quantile_d: float = 0.02,
+        quantile_mu: float = 0.02,
+        gamma: float = 0.99,
+        ppo_timesteps: int = 30_000,
+        sim_max_steps: int = 50,
+        timeout_reward: float = -1.0,
+        hidden: int = 100,
+        imitation_epochs: int = 1000,
+        transition_epochs: int = 1000,
+        ppo_kwargs: dict | None = None,
+        seed: int = 0,
+    ):
         self.model = load_model(model)
         if abstraction is None:
             if len(self.model.abstractions) != 1:
@@ -144,7 +160,9 @@ class ContinuousReco(BasePolicy):
             abstraction = next(iter(self.model.abstractions))
         self.abstraction = abstraction
         if distance not in MEASURES:
-            raise ConfigError(f"ContinuousReco: unknown distance {distance!r} (allowed: {', '.join(MEASURES)})")
+            raise ConfigError(
+                f"ContinuousReco: unknown distance {distance!r} (allowed: {', '.join(MEASURES)})"
+            )
         self.distance = distance
         self.zeta_d = zeta_d
         self.zeta_mu = zeta_mu
@@ -162,16 +180,38 @@ class ContinuousReco(BasePolicy):
         self.variables = self.model.abstraction(abstraction)
 
     def _params(self) -> dict:
-        return {k: getattr(self, k) for k in (
-            "distance", "zeta_d", "zeta_mu", "quantile_d", "quantile_mu", "gamma", "ppo_timesteps",
-            "sim_max_steps", "timeout_reward", "hidden", "imitation_epochs", "transition_epochs",
-            "ppo_kwargs", "seed")}
+        return {
+            k: getattr(self, k)
+            for k in (
+                "distance",
+                "zeta_d",
+                "zeta_mu",
+                "quantile_d",
+                "quantile_mu",
+                "gamma",
+                "ppo_timesteps",
+                "sim_max_steps",
+                "timeout_reward",
+                "hidden",
+                "imitation_epochs",
+                "transition_epochs",
+                "ppo_kwargs",
+                "seed",
+            )
+        }
 
     def _ppo(self) -> PPORecovery:
-        return PPORecovery(total_timesteps=self.ppo_timesteps, gamma=self.gamma, seed=self.seed, **self.ppo_kwargs)
+        return PPORecovery(
+            total_timesteps=self.ppo_timesteps, gamma=self.gamma, seed=self.seed, **self.ppo_kwargs
+        )
 
-    def fit(self, data: Dataset, *, imitation: ContinuousImitation | None = None,
-            transition: AbstractTransition | None = None) -> ContinuousReco:
+    def fit(
+        self,
+        data: Dataset,
+        *,
+        imitation: ContinuousImitation | None = None,
+        transition: AbstractTransition | None = None,
+    ) -> ContinuousReco:
         """Fit ``pi_D``, the measures, ``phi_T``, the simulator and PPO on ``data``; returns self.
 
         ``imitation`` and ``transition``, when given, are used as they are
@@ -179,20 +219,33 @@ class ContinuousReco(BasePolicy):
         distance measure share them.
         """
         if data.model.content_hash != self.model.content_hash:
-            raise ConfigError(f"{data.source}: the data belongs to model {data.model.name!r}, not {self.model.name!r}")
+            raise ConfigError(
+                f"{data.source}: the data belongs to model {data.model.name!r}, not {self.model.name!r}"
+            )
         self.data_states_ = np.array(data.states)
         self.data_actions_ = np.array(data.actions)
         if imitation is None:
-            imitation = ContinuousImitation(self.hidden, self.imitation_epochs, seed=self.seed).fit(data)
+            imitation = ContinuousImitation(self.hidden, self.imitation_epochs, seed=self.seed).fit(
+                data
+            )
         if transition is None:
-            transition = AbstractTransition(self.variables, self.hidden, self.transition_epochs,
-                                            seed=self.seed).fit(data)
+            transition = AbstractTransition(
+                self.variables, self.hidden, self.transition_epochs, seed=self.seed
+            ).fit(data)
         self.imitation_ = imitation
         self.transition_ = transition
         self.simulator_ = RecoverySimulator.from_data(
-            data, self.variables, self.transition_, distance=self.distance, zeta_d=self.zeta_d,
-            zeta_mu=self.zeta_mu, quantile_d=self.quantile_d, quantile_mu=self.quantile_mu,
-            max_steps=self.sim_max_steps, timeout_reward=self.timeout_reward, seed=self.seed,
+            data,
+            self.variables,
+            self.transition_,
+            distance=self.distance,
+            zeta_d=self.zeta_d,
+            zeta_mu=self.zeta_mu,
+            quantile_d=self.quantile_d,
+            quantile_mu=self.quantile_mu,
+            max_steps=self.sim_max_steps,
+            timeout_reward=self.timeout_reward,
+            seed=self.seed,
         )
         self.data_measure_ = self.simulator_.data_measure
         self.action_measure_ = self.simulator_.action_measure
@@ -247,9 +300,12 @@ class ContinuousReco(BasePolicy):
         self._check_fitted("recovery_")
         folder = Path(folder)
         folder.mkdir(parents=True, exist_ok=True)
-        arrays = {**{f"imitation_{k}": v for k, v in self.imitation_.weights_.items()},
-                  **self.transition_.to_arrays(), "data_states": self.data_states_,
-                  "data_actions": self.data_actions_}
+        arrays = {
+            **{f"imitation_{k}": v for k, v in self.imitation_.weights_.items()},
+            **self.transition_.to_arrays(),
+            "data_states": self.data_states_,
+            "data_actions": self.data_actions_,
+        }
 
         def write(tmp: str) -> None:
             with open(tmp, "wb") as fh:
@@ -257,13 +313,21 @@ class ContinuousReco(BasePolicy):
 
         atomic_write(folder / "networks.npz", write)
         self.recovery_.save(folder / "recovery.zip")
-        meta = {"kind": "ContinuousReco", "version": _FORMAT_VERSION, "model": self.model.name,
-                "model_hash": self.model.content_hash, "abstraction": list(self.variables), **self._params()}
+        meta = {
+            "kind": "ContinuousReco",
+            "version": _FORMAT_VERSION,
+            "model": self.model.name,
+            "model_hash": self.model.content_hash,
+            "abstraction": list(self.variables),
+            **self._params(),
+        }
         atomic_write_text(folder / "agent.json", json.dumps(meta, indent=2, sort_keys=True) + "\n")
         return folder
 
     @classmethod
-    def load(cls, folder: str | os.PathLike, model: FactoredModel | str | None = None) -> ContinuousReco:
+    def load(
+        cls, folder: str | os.PathLike, model: FactoredModel | str | None = None
+    ) -> ContinuousReco:
         """Read an agent written by :meth:`save` (``model`` defaults to the bundled one it names)."""
         folder = Path(folder)
         meta_path = folder / "agent.json"
@@ -271,12 +335,16 @@ class ContinuousReco(BasePolicy):
             raise PersistenceError(f"{folder}: no agent.json; not a saved ContinuousReco folder")
         meta = json.loads(meta_path.read_text())
         if meta.get("kind") != "ContinuousReco" or meta.get("version") != _FORMAT_VERSION:
-            raise PersistenceError(f"{meta_path}: kind {meta.get('kind')!r} version {meta.get('version')} "
-                                   f"(expected ContinuousReco version {_FORMAT_VERSION})")
+            raise PersistenceError(
+                f"{meta_path}: kind {meta.get('kind')!r} version {meta.get('version')} "
+                f"(expected ContinuousReco version {_FORMAT_VERSION})"
+            )
         model = load_model(model if model is not None else meta["model"])
         if model.content_hash != meta["model_hash"]:
-            raise PersistenceError(f"{meta_path}: saved for another version of model {meta['model']!r} "
-                                   "(content hash differs); refit the agent")
+            raise PersistenceError(
+                f"{meta_path}: saved for another version of model {meta['model']!r} "
+                "(content hash differs); refit the agent"
+            )
         params = {k: meta[k] for k in cls(model, meta["abstraction"])._params()}
         obj = cls(model, meta["abstraction"], **params)
         with np.load(folder / "networks.npz", allow_pickle=False) as npz:
@@ -289,17 +357,32 @@ class ContinuousReco(BasePolicy):
         states, actions = arrays["data_states"], arrays["data_actions"]
         data = Dataset(model, states, actions, states, source=str(folder / "networks.npz"))
         obj.simulator_ = RecoverySimulator.from_data(
-            data, obj.variables, obj.transition_, distance=obj.distance, zeta_d=obj.zeta_d, zeta_mu=obj.zeta_mu,
-            quantile_d=obj.quantile_d, quantile_mu=obj.quantile_mu, max_steps=obj.sim_max_steps,
-            timeout_reward=obj.timeout_reward, seed=obj.seed,
+            data,
+            obj.variables,
+            obj.transition_,
+            distance=obj.distance,
+            zeta_d=obj.zeta_d,
+            zeta_mu=obj.zeta_mu,
+            quantile_d=obj.quantile_d,
+            quantile_mu=obj.quantile_mu,
+            max_steps=obj.sim_max_steps,
+            timeout_reward=obj.timeout_reward,
+            seed=obj.seed,
         )
         obj.data_measure_ = obj.simulator_.data_measure
         obj.action_measure_ = obj.simulator_.action_measure
         obj.data_states_, obj.data_actions_ = states, actions
-        obj.recovery_ = PPORecovery.load(folder / "recovery.zip", total_timesteps=obj.ppo_timesteps,
-                                         gamma=obj.gamma, seed=obj.seed, **obj.ppo_kwargs)
+        obj.recovery_ = PPORecovery.load(
+            folder / "recovery.zip",
+            total_timesteps=obj.ppo_timesteps,
+            gamma=obj.gamma,
+            seed=obj.seed,
+            **obj.ppo_kwargs,
+        )
         return obj
 
     def __repr__(self) -> str:
-        return (f"ContinuousReco(model={self.model.name!r}, abstraction={list(self.variables)}, "
-                f"distance={self.distance!r}, zeta_d={self.zeta_d}, zeta_mu={self.zeta_mu})")
+        return (
+            f"ContinuousReco(model={self.model.name!r}, abstraction={list(self.variables)}, "
+            f"distance={self.distance!r}, zeta_d={self.zeta_d}, zeta_mu={self.zeta_mu})"
+        )

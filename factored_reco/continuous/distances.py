@@ -58,7 +58,9 @@ class _Measure:
 
     def _check(self) -> None:
         if not hasattr(self, "parts_"):
-            raise NotFittedError(f"this {type(self).__name__} is not fitted yet; call fit(points) first")
+            raise NotFittedError(
+                f"this {type(self).__name__} is not fitted yet; call fit(points) first"
+            )
 
     def fit(self, points, actions=None, n_actions: int | None = None):
         """Index ``points`` (``(n, d)``); with ``actions``, one index per action.
@@ -68,14 +70,18 @@ class _Measure:
         pts = _as_points(points)
         w = np.asarray(self.weights, dtype=np.float64)
         if pts.shape[1] != len(w):
-            raise ConfigError(f"{type(self).__name__}: points have {pts.shape[1]} columns but {len(w)} weights")
+            raise ConfigError(
+                f"{type(self).__name__}: points have {pts.shape[1]} columns but {len(w)} weights"
+            )
         if actions is None:
             self.per_action_ = False
             self.parts_ = [self._fit_part(pts)]
         else:
             acts = np.asarray(actions, dtype=np.int64)
             if len(acts) != len(pts):
-                raise ConfigError(f"{type(self).__name__}: {len(pts)} points but {len(acts)} actions")
+                raise ConfigError(
+                    f"{type(self).__name__}: {len(pts)} points but {len(acts)} actions"
+                )
             k = int(n_actions if n_actions is not None else (acts.max() + 1 if len(acts) else 0))
             self.per_action_ = True
             self.parts_ = [self._fit_part(pts[acts == a]) for a in range(k)]
@@ -187,8 +193,15 @@ class DensityScore(_Measure):
 
     name = "density"
 
-    def __init__(self, weights, quantile: float = 0.02, n_components: int = 8, min_cov: float = 0.25,
-                 max_iter: int = 50, seed: int = 0):
+    def __init__(
+        self,
+        weights,
+        quantile: float = 0.02,
+        n_components: int = 8,
+        min_cov: float = 0.25,
+        max_iter: int = 50,
+        seed: int = 0,
+    ):
         self.weights = weights
         self.quantile = quantile
         self.n_components = n_components
@@ -229,10 +242,19 @@ class DensityScore(_Measure):
         for c in np.unique(labels):
             xs = x[labels == c]
             if len(xs) >= 2:
-                comps.append(Normal(means=xs.mean(axis=0), covs=xs.var(axis=0) + self.min_cov,
-                                    covariance_type="diag"))
+                comps.append(
+                    Normal(
+                        means=xs.mean(axis=0),
+                        covs=xs.var(axis=0) + self.min_cov,
+                        covariance_type="diag",
+                    )
+                )
         if not comps:
-            comps = [Normal(means=x.mean(axis=0), covs=x.var(axis=0) + self.min_cov, covariance_type="diag")]
+            comps = [
+                Normal(
+                    means=x.mean(axis=0), covs=x.var(axis=0) + self.min_cov, covariance_type="diag"
+                )
+            ]
         gmm = GeneralMixtureModel(comps, max_iter=self.max_iter, tol=1e-2)
         gmm.fit(torch.as_tensor(x, dtype=torch.float64))
         # scored with numpy from the fitted parameters: exact, and fast on small batches
@@ -259,7 +281,9 @@ class DensityScore(_Measure):
         x = self._weighted(pts) - center
         m, c = params["means"], params["covs"]
         diff = x[:, None, :] - m[None]
-        log_comp = -0.5 * (np.sum(diff * diff / c[None], axis=2) + np.sum(np.log(2 * np.pi * c), axis=1)[None])
+        log_comp = -0.5 * (
+            np.sum(diff * diff / c[None], axis=2) + np.sum(np.log(2 * np.pi * c), axis=1)[None]
+        )
         return -logsumexp(log_comp + params["log_priors"][None], axis=1)
 
     def thresholds(self, actions=None, n: int = 1) -> np.ndarray:
@@ -268,10 +292,14 @@ class DensityScore(_Measure):
             return np.full(n, self.parts_[0][2])
         acts = np.broadcast_to(np.asarray(actions, dtype=np.int64), (n,))
         table = np.array([p[2] for p in self.parts_])
-        return np.where((acts >= 0) & (acts < len(table)), table[np.clip(acts, 0, len(table) - 1)], -np.inf)
+        return np.where(
+            (acts >= 0) & (acts < len(table)), table[np.clip(acts, 0, len(table) - 1)], -np.inf
+        )
 
 
-def make_measure(name: str, weights, *, threshold: float, quantile: float = 0.02, seed: int = 0, **kwargs):
+def make_measure(
+    name: str, weights, *, threshold: float, quantile: float = 0.02, seed: int = 0, **kwargs
+):
     """An out-of-distribution measure by name: ``"l1"`` or ``"density"``.
 
     ``threshold`` is the L1 measure's ``zeta``; ``quantile`` the density's.

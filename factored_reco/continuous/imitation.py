@@ -56,8 +56,14 @@ class ContinuousImitation(BasePolicy):
     n_actions_ : int
     """
 
-    def __init__(self, hidden: int = 100, epochs: int = 500, lr: float = 1e-2, weight_decay: float = 0.0,
-                 seed: int = 0):
+    def __init__(
+        self,
+        hidden: int = 100,
+        epochs: int = 500,
+        lr: float = 1e-2,
+        weight_decay: float = 0.0,
+        seed: int = 0,
+    ):
         self.hidden = hidden
         self.epochs = epochs
         self.lr = lr
@@ -72,9 +78,17 @@ class ContinuousImitation(BasePolicy):
         self.lows_, self.highs_ = model.lows, model.highs
         self.n_actions_ = model.n_actions
         x = scale_to_unit(data.states, self.lows_, self.highs_)
-        self.weights_ = fit_mlp(x, data.actions, task="classify", hidden=self.hidden, epochs=self.epochs,
-                                lr=self.lr, weight_decay=self.weight_decay, seed=self.seed,
-                                n_outputs=self.n_actions_)
+        self.weights_ = fit_mlp(
+            x,
+            data.actions,
+            task="classify",
+            hidden=self.hidden,
+            epochs=self.epochs,
+            lr=self.lr,
+            weight_decay=self.weight_decay,
+            seed=self.seed,
+            n_outputs=self.n_actions_,
+        )
         return self
 
     def logits(self, states) -> np.ndarray:
@@ -94,11 +108,22 @@ class ContinuousImitation(BasePolicy):
         from factored_reco._io import atomic_write
 
         self._check_fitted("weights_")
-        meta = {"kind": "ContinuousImitation", "version": 1, "hidden": self.hidden, "epochs": self.epochs,
-                "lr": self.lr, "weight_decay": self.weight_decay, "seed": self.seed,
-                "n_actions": self.n_actions_}
-        arrays = {**self.weights_, "lows": self.lows_, "highs": self.highs_,
-                  "meta": np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)}
+        meta = {
+            "kind": "ContinuousImitation",
+            "version": 1,
+            "hidden": self.hidden,
+            "epochs": self.epochs,
+            "lr": self.lr,
+            "weight_decay": self.weight_decay,
+            "seed": self.seed,
+            "n_actions": self.n_actions_,
+        }
+        arrays = {
+            **self.weights_,
+            "lows": self.lows_,
+            "highs": self.highs_,
+            "meta": np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8),
+        }
 
         def write(tmp: str) -> None:
             with open(tmp, "wb") as fh:
@@ -130,5 +155,7 @@ def _load_npz(path, kind: str) -> tuple[dict, dict]:
     if meta.get("kind") != kind:
         raise PersistenceError(f"{path}: holds a {meta.get('kind')!r}, not a {kind}")
     if meta.get("version") != 1:
-        raise PersistenceError(f"{path}: format version {meta.get('version')} is not supported (supported: 1)")
+        raise PersistenceError(
+            f"{path}: format version {meta.get('version')} is not supported (supported: 1)"
+        )
     return meta, arrays

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from factored_reco.continuous._mlp import scale_to_unit
+from factored_reco.continuous._mlp import require, scale_to_unit
 from factored_reco.continuous.simulator import RecoverySimulator, make_recovery_vec_env
 from factored_reco.exceptions import ConfigError, PersistenceError
 from factored_reco.policies import BasePolicy
@@ -48,9 +48,20 @@ class PPORecovery(BasePolicy):
         Bounds used to scale states into observations.
     """
 
-    def __init__(self, total_timesteps: int = 30_000, gamma: float = 0.99, n_envs: int = 8, n_steps: int = 128,
-                 batch_size: int = 256, n_epochs: int = 10, learning_rate: float = 1e-3, ent_coef: float = 0.01,
-                 gae_lambda: float = 0.95, net_arch: tuple = (64, 64), seed: int = 0):
+    def __init__(
+        self,
+        total_timesteps: int = 30_000,
+        gamma: float = 0.99,
+        n_envs: int = 8,
+        n_steps: int = 128,
+        batch_size: int = 256,
+        n_epochs: int = 10,
+        learning_rate: float = 1e-3,
+        ent_coef: float = 0.01,
+        gae_lambda: float = 0.95,
+        net_arch: tuple = (64, 64),
+        seed: int = 0,
+    ):
         self.total_timesteps = total_timesteps
         self.gamma = gamma
         self.n_envs = n_envs
@@ -65,18 +76,29 @@ class PPORecovery(BasePolicy):
 
     def fit(self, simulator: RecoverySimulator) -> PPORecovery:
         """Train PPO on the simulator; returns self."""
-        import torch
-        from stable_baselines3 import PPO
+        torch = require("torch")
+        PPO = require("stable_baselines3").PPO
 
         torch.set_num_threads(1)
         if int(self.total_timesteps) < 1:
-            raise ConfigError(f"PPORecovery: total_timesteps must be >= 1; got {self.total_timesteps}")
+            raise ConfigError(
+                f"PPORecovery: total_timesteps must be >= 1; got {self.total_timesteps}"
+            )
         venv = make_recovery_vec_env(simulator, n_envs=self.n_envs, seed=self.seed)
         self.ppo_ = PPO(
-            "MlpPolicy", venv, gamma=self.gamma, n_steps=self.n_steps, batch_size=self.batch_size,
-            n_epochs=self.n_epochs, learning_rate=self.learning_rate, ent_coef=self.ent_coef,
-            gae_lambda=self.gae_lambda, policy_kwargs={"net_arch": list(self.net_arch)}, seed=int(self.seed),
-            device="cpu", verbose=0,
+            "MlpPolicy",
+            venv,
+            gamma=self.gamma,
+            n_steps=self.n_steps,
+            batch_size=self.batch_size,
+            n_epochs=self.n_epochs,
+            learning_rate=self.learning_rate,
+            ent_coef=self.ent_coef,
+            gae_lambda=self.gae_lambda,
+            policy_kwargs={"net_arch": list(self.net_arch)},
+            seed=int(self.seed),
+            device="cpu",
+            verbose=0,
         )
         self.ppo_.learn(total_timesteps=int(self.total_timesteps), progress_bar=False)
         self.lows_, self.highs_ = simulator.lows, simulator.highs
@@ -126,8 +148,7 @@ class PPORecovery(BasePolicy):
     @classmethod
     def load(cls, path: str | os.PathLike, **params) -> PPORecovery:
         """Read a model written by :meth:`save` (hyperparameters from ``params``)."""
-        from stable_baselines3 import PPO
-
+        PPO = require("stable_baselines3").PPO
         path = Path(path)
         if not path.is_file():
             raise PersistenceError(f"{path}: no such file")

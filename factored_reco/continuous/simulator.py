@@ -74,11 +74,24 @@ class RecoverySimulator:
         Reward of the step that reaches the limit (the "large penalty").
     """
 
-    def __init__(self, start_states, columns, lows, highs, transition, data_measure, action_measure,
-                 n_actions: int, max_steps: int = 50, timeout_reward: float = -1.0):
+    def __init__(
+        self,
+        start_states,
+        columns,
+        lows,
+        highs,
+        transition,
+        data_measure,
+        action_measure,
+        n_actions: int,
+        max_steps: int = 50,
+        timeout_reward: float = -1.0,
+    ):
         self.start_states = np.asarray(start_states, dtype=np.float64)
         if len(self.start_states) == 0:
-            raise ConfigError("RecoverySimulator: needs at least one start state (an empty data set?)")
+            raise ConfigError(
+                "RecoverySimulator: needs at least one start state (an empty data set?)"
+            )
         self.columns = np.asarray(columns, dtype=np.int64)
         self.lows = np.asarray(lows, dtype=np.float64)
         self.highs = np.asarray(highs, dtype=np.float64)
@@ -92,9 +105,21 @@ class RecoverySimulator:
         self.timeout_reward = float(timeout_reward)
 
     @classmethod
-    def from_data(cls, data: Dataset, abstraction, transition, *, distance: str = "l1", zeta_d: float = 10.0,
-                  zeta_mu: float = 6.0, quantile_d: float = 0.02, quantile_mu: float = 0.02,
-                  max_steps: int = 50, timeout_reward: float = -1.0, seed: int = 0) -> RecoverySimulator:
+    def from_data(
+        cls,
+        data: Dataset,
+        abstraction,
+        transition,
+        *,
+        distance: str = "l1",
+        zeta_d: float = 10.0,
+        zeta_mu: float = 6.0,
+        quantile_d: float = 0.02,
+        quantile_mu: float = 0.02,
+        max_steps: int = 50,
+        timeout_reward: float = -1.0,
+        seed: int = 0,
+    ) -> RecoverySimulator:
         """Build the simulator of a data set: fit both distance measures on ``D`` and ``D_bar``.
 
         ``distance`` is ``"l1"`` (thresholds ``zeta_d``, ``zeta_mu``) or
@@ -104,12 +129,24 @@ class RecoverySimulator:
         names = model.abstraction(abstraction)
         cols = np.array([model.variable_index(v) for v in names], dtype=np.int64)
         w = model.weights
-        data_measure = make_measure(distance, w, threshold=zeta_d, quantile=quantile_d, seed=seed).fit(data.states)
-        action_measure = make_measure(distance, w[cols], threshold=zeta_mu, quantile=quantile_mu, seed=seed).fit(
-            data.states[:, cols], actions=data.actions, n_actions=model.n_actions
+        data_measure = make_measure(
+            distance, w, threshold=zeta_d, quantile=quantile_d, seed=seed
+        ).fit(data.states)
+        action_measure = make_measure(
+            distance, w[cols], threshold=zeta_mu, quantile=quantile_mu, seed=seed
+        ).fit(data.states[:, cols], actions=data.actions, n_actions=model.n_actions)
+        return cls(
+            data.states,
+            cols,
+            model.lows,
+            model.highs,
+            transition,
+            data_measure,
+            action_measure,
+            model.n_actions,
+            max_steps=max_steps,
+            timeout_reward=timeout_reward,
         )
-        return cls(data.states, cols, model.lows, model.highs, transition, data_measure, action_measure,
-                   model.n_actions, max_steps=max_steps, timeout_reward=timeout_reward)
 
     @property
     def n_variables(self) -> int:
@@ -181,7 +218,9 @@ class RecoveryEnv(gym.Env):
         super().reset(seed=seed)
         options = options or {}
         if "state" in options:
-            self._state = np.asarray(options["state"], dtype=np.float64).reshape(self.simulator.n_variables)
+            self._state = np.asarray(options["state"], dtype=np.float64).reshape(
+                self.simulator.n_variables
+            )
         else:
             self._state = self.simulator.sample_starts(1, self.np_random)[0]
         self._t = 0
@@ -197,7 +236,13 @@ class RecoveryEnv(gym.Env):
         truncated = False
         if not terminated and self._t >= self.simulator.max_steps:
             reward, terminated = self.simulator.timeout_reward, True
-        return self.simulator.observe(nxt)[0], reward, terminated, truncated, {"state": self._state.copy()}
+        return (
+            self.simulator.observe(nxt)[0],
+            reward,
+            terminated,
+            truncated,
+            {"state": self._state.copy()},
+        )
 
 
 def make_recovery_vec_env(simulator: RecoverySimulator, n_envs: int = 8, seed: int = 0):
@@ -260,8 +305,10 @@ def make_recovery_vec_env(simulator: RecoverySimulator, n_envs: int = 8, seed: i
             setattr(self, attr_name, value)
 
         def env_method(self, method_name, *method_args, indices=None, **method_kwargs):
-            return [getattr(self, method_name)(*method_args, **method_kwargs)
-                    for _ in self._get_indices(indices)]
+            return [
+                getattr(self, method_name)(*method_args, **method_kwargs)
+                for _ in self._get_indices(indices)
+            ]
 
         def env_is_wrapped(self, wrapper_class, indices=None):
             return [False] * len(list(self._get_indices(indices)))

@@ -50,8 +50,15 @@ class AbstractTransition:
     weights_ : dict of ndarray
     """
 
-    def __init__(self, abstraction, hidden: int = 100, epochs: int = 1000, lr: float = 1e-2,
-                 weight_decay: float = 0.0, seed: int = 0):
+    def __init__(
+        self,
+        abstraction,
+        hidden: int = 100,
+        epochs: int = 1000,
+        lr: float = 1e-2,
+        weight_decay: float = 0.0,
+        seed: int = 0,
+    ):
         self.abstraction = abstraction
         self.hidden = hidden
         self.epochs = epochs
@@ -73,8 +80,16 @@ class AbstractTransition:
         x = self._inputs(s, data.actions)
         y = scale_to_unit(nxt, self.lows_, self.highs_) - scale_to_unit(s, self.lows_, self.highs_)
         self.target_scale_ = np.maximum(np.abs(y).std(axis=0), 1e-6)
-        self.weights_ = fit_mlp(x, y / self.target_scale_, task="regress", hidden=self.hidden, epochs=self.epochs,
-                                lr=self.lr, weight_decay=self.weight_decay, seed=self.seed)
+        self.weights_ = fit_mlp(
+            x,
+            y / self.target_scale_,
+            task="regress",
+            hidden=self.hidden,
+            epochs=self.epochs,
+            lr=self.lr,
+            weight_decay=self.weight_decay,
+            seed=self.seed,
+        )
         return self
 
     def _inputs(self, s: np.ndarray, actions) -> np.ndarray:
@@ -105,18 +120,38 @@ class AbstractTransition:
         """The fitted model as numpy arrays plus JSON metadata (for ``.npz``)."""
         if not hasattr(self, "weights_"):
             raise NotFittedError("this AbstractTransition is not fitted yet; call fit(data) first")
-        meta = {"kind": "AbstractTransition", "version": 1, "variables": list(self.variables_),
-                "hidden": self.hidden, "epochs": self.epochs, "lr": self.lr,
-                "weight_decay": self.weight_decay, "seed": self.seed, "n_actions": self.n_actions_}
-        return {**{f"phi_{k}": v for k, v in self.weights_.items()}, "phi_columns": self.columns_,
-                "phi_lows": self.lows_, "phi_highs": self.highs_, "phi_target_scale": self.target_scale_,
-                "phi_meta": np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)}
+        meta = {
+            "kind": "AbstractTransition",
+            "version": 1,
+            "variables": list(self.variables_),
+            "hidden": self.hidden,
+            "epochs": self.epochs,
+            "lr": self.lr,
+            "weight_decay": self.weight_decay,
+            "seed": self.seed,
+            "n_actions": self.n_actions_,
+        }
+        return {
+            **{f"phi_{k}": v for k, v in self.weights_.items()},
+            "phi_columns": self.columns_,
+            "phi_lows": self.lows_,
+            "phi_highs": self.highs_,
+            "phi_target_scale": self.target_scale_,
+            "phi_meta": np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8),
+        }
 
     @classmethod
     def from_arrays(cls, arrays: dict) -> AbstractTransition:
         """Inverse of :meth:`to_arrays`."""
         meta = json.loads(arrays["phi_meta"].tobytes().decode())
-        obj = cls(meta["variables"], meta["hidden"], meta["epochs"], meta["lr"], meta["weight_decay"], meta["seed"])
+        obj = cls(
+            meta["variables"],
+            meta["hidden"],
+            meta["epochs"],
+            meta["lr"],
+            meta["weight_decay"],
+            meta["seed"],
+        )
         obj.variables_ = tuple(meta["variables"])
         obj.n_actions_ = int(meta["n_actions"])
         obj.columns_ = arrays["phi_columns"].astype(np.int64)

@@ -106,19 +106,30 @@ class NavigationLayout:
         (6.0, 28.0, 24.0, 32.0),  # a bar across each half, open in the middle and at the border
         (36.0, 28.0, 54.0, 32.0),
     )
-    goals: tuple[tuple[float, float], ...] = ((15.0, 48.0), (15.0, 12.0), (45.0, 48.0), (45.0, 12.0))
+    goals: tuple[tuple[float, float], ...] = (
+        (15.0, 48.0),
+        (15.0, 12.0),
+        (45.0, 48.0),
+        (45.0, 12.0),
+    )
     goal_radius: float = 2.0
 
     def __post_init__(self):
         if not (self.width > 0 and self.height > 0):
-            raise ConfigError(f"NavigationLayout: width and height must be > 0; got {self.width}, {self.height}")
+            raise ConfigError(
+                f"NavigationLayout: width and height must be > 0; got {self.width}, {self.height}"
+            )
         if not self.goals:
             raise ConfigError("NavigationLayout: goals must name at least one (x, y) location")
         for w in self.walls:
             if len(w) != 4 or not (w[0] < w[2] and w[1] < w[3]):
-                raise ConfigError(f"NavigationLayout: a wall must be (x0, y0, x1, y1) with x0 < x1, y0 < y1; got {w}")
+                raise ConfigError(
+                    f"NavigationLayout: a wall must be (x0, y0, x1, y1) with x0 < x1, y0 < y1; got {w}"
+                )
         g = self.goal_array
-        inside = (g[:, 0] <= 0) | (g[:, 0] >= self.width) | (g[:, 1] <= 0) | (g[:, 1] >= self.height)
+        inside = (
+            (g[:, 0] <= 0) | (g[:, 0] >= self.width) | (g[:, 1] <= 0) | (g[:, 1] >= self.height)
+        )
         if inside.any() or not self.free(g, margin=self.goal_radius).all():
             bad = tuple(g[int(np.flatnonzero(inside | ~self.free(g, margin=self.goal_radius))[0])])
             raise ConfigError(
@@ -144,7 +155,12 @@ class NavigationLayout:
         w = self.wall_array
         if len(w):
             x, y = p[:, 0:1], p[:, 1:2]
-            hit = (x > w[:, 0] - margin) & (x < w[:, 2] + margin) & (y > w[:, 1] - margin) & (y < w[:, 3] + margin)
+            hit = (
+                (x > w[:, 0] - margin)
+                & (x < w[:, 2] + margin)
+                & (y > w[:, 1] - margin)
+                & (y < w[:, 3] + margin)
+            )
             ok &= ~hit.any(axis=1)
         return ok
 
@@ -221,8 +237,12 @@ def _segment_box_entry(p: np.ndarray, d: np.ndarray, box: np.ndarray) -> np.ndar
             pa, da = p[:, axis : axis + 1], d[:, axis : axis + 1]
             t1, t2 = (lo - pa) / da, (hi - pa) / da
             moving = da != 0
-            a_lo = np.where(moving, np.minimum(t1, t2), np.where((pa > lo) & (pa < hi), -np.inf, np.inf))
-            a_hi = np.where(moving, np.maximum(t1, t2), np.where((pa > lo) & (pa < hi), np.inf, -np.inf))
+            a_lo = np.where(
+                moving, np.minimum(t1, t2), np.where((pa > lo) & (pa < hi), -np.inf, np.inf)
+            )
+            a_hi = np.where(
+                moving, np.maximum(t1, t2), np.where((pa > lo) & (pa < hi), np.inf, -np.inf)
+            )
             t_lo = np.maximum(t_lo, a_lo)
             t_hi = np.minimum(t_hi, a_hi)
     hit = (t_hi > t_lo) & (t_hi > 0) & (t_lo <= 1)
@@ -255,7 +275,9 @@ def _segment_goal_entry(p: np.ndarray, d: np.ndarray, g: np.ndarray, r: float) -
     return np.where(inside, 0.0, np.where(hit, np.maximum(t1, 0.0), np.inf))
 
 
-def navigation_step(params: NavigationParams, states, actions) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def navigation_step(
+    params: NavigationParams, states, actions
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Step many states at once (the step limit is the caller's).
 
     Parameters
@@ -287,7 +309,9 @@ def navigation_step(params: NavigationParams, states, actions) -> tuple[np.ndarr
     if len(a) != len(s):
         raise ConfigError(f"navigation_step: {len(s)} states but {len(a)} actions")
     if len(a) and (a.min() < 0 or a.max() >= len(ACTIONS)):
-        raise ConfigError(f"navigation_step: actions must be in 0..{len(ACTIONS) - 1} ({', '.join(ACTIONS)})")
+        raise ConfigError(
+            f"navigation_step: actions must be in 0..{len(ACTIONS) - 1} ({', '.join(ACTIONS)})"
+        )
     layout = params.layout
     p, g = s[:, 0:2], s[:, 4:6]
     vel = params.decay * s[:, 2:4] + params.accel * DIRECTIONS[a]
@@ -302,12 +326,18 @@ def navigation_step(params: NavigationParams, states, actions) -> tuple[np.ndarr
     nxt = s.copy()
     nxt[:, 0:2] = np.clip(p + t_end[:, None] * vel, [0.0, 0.0], [layout.width, layout.height])
     nxt[:, 2:4] = vel
-    rewards = np.where(goal, params.goal_reward, np.where(crash, params.crash_reward, params.step_reward))
-    outcomes = np.where(goal, OUTCOME_GOAL, np.where(crash, OUTCOME_CRASH, OUTCOME_RUNNING)).astype(np.int64)
+    rewards = np.where(
+        goal, params.goal_reward, np.where(crash, params.crash_reward, params.step_reward)
+    )
+    outcomes = np.where(goal, OUTCOME_GOAL, np.where(crash, OUTCOME_CRASH, OUTCOME_RUNNING)).astype(
+        np.int64
+    )
     return nxt, rewards, outcomes
 
 
-def sample_starts(params: NavigationParams, n: int, seed=None, start: str = "anywhere", goals=None) -> np.ndarray:
+def sample_starts(
+    params: NavigationParams, n: int, seed=None, start: str = "anywhere", goals=None
+) -> np.ndarray:
     """Random start states: a goal, and a free position at rest.
 
     Parameters
@@ -457,7 +487,9 @@ def rollout_navigation(params: NavigationParams, policy, starts) -> EpisodeBatch
     )
 
 
-def collect_navigation(expert, n_trajectories: int, seed=None, start: str = "goal_half", model="navigation"):
+def collect_navigation(
+    expert, n_trajectories: int, seed=None, start: str = "goal_half", model="navigation"
+):
     """Expert demonstrations as a :class:`~factored_reco.dataset.Dataset`.
 
     Parameters
@@ -474,7 +506,9 @@ def collect_navigation(expert, n_trajectories: int, seed=None, start: str = "goa
     from factored_reco.dataset import Dataset
 
     params = getattr(expert, "params", NavigationParams())
-    batch = rollout_navigation(params, expert, sample_starts(params, int(n_trajectories), seed, start))
+    batch = rollout_navigation(
+        params, expert, sample_starts(params, int(n_trajectories), seed, start)
+    )
     return Dataset(
         model,
         states=batch.states,
@@ -507,13 +541,19 @@ class NavigationEnv(gym.Env):
 
     metadata = {"render_modes": []}
 
-    def __init__(self, params: NavigationParams | None = None, start: str = "anywhere", render_mode=None):
+    def __init__(
+        self, params: NavigationParams | None = None, start: str = "anywhere", render_mode=None
+    ):
         self.params = params if params is not None else NavigationParams()
         if start not in ("anywhere", "goal_half"):
-            raise ConfigError(f"NavigationEnv: start must be 'anywhere' or 'goal_half'; got {start!r}")
+            raise ConfigError(
+                f"NavigationEnv: start must be 'anywhere' or 'goal_half'; got {start!r}"
+            )
         self.start = start
         self.render_mode = render_mode
-        self.observation_space = gym.spaces.Box(self.params.lows, self.params.highs, dtype=np.float64)
+        self.observation_space = gym.spaces.Box(
+            self.params.lows, self.params.highs, dtype=np.float64
+        )
         self.action_space = gym.spaces.Discrete(len(ACTIONS))
         self._state = None
         self._t = 0
@@ -524,7 +564,9 @@ class NavigationEnv(gym.Env):
         if "state" in options:
             state = np.asarray(options["state"], dtype=np.float64).reshape(6)
         else:
-            state = sample_starts(self.params, 1, self.np_random, self.start, options.get("goal"))[0]
+            state = sample_starts(self.params, 1, self.np_random, self.start, options.get("goal"))[
+                0
+            ]
         self._state = state
         self._t = 0
         return state.copy(), {"outcome": OUTCOME_RUNNING}
@@ -541,7 +583,13 @@ class NavigationEnv(gym.Env):
             reward = float(self.params.timeout_reward)
             outcome = OUTCOME_TIMEOUT
         self._state = nxt[0]
-        return self._state.copy(), reward, outcome in (OUTCOME_GOAL, OUTCOME_CRASH), truncated, {"outcome": outcome}
+        return (
+            self._state.copy(),
+            reward,
+            outcome in (OUTCOME_GOAL, OUTCOME_CRASH),
+            truncated,
+            {"outcome": outcome},
+        )
 
 
 class NavigationExpert(BasePolicy):
@@ -572,8 +620,13 @@ class NavigationExpert(BasePolicy):
     'east'
     """
 
-    def __init__(self, params: NavigationParams | None = None, depth: int = 3, resolution: float = 1.0,
-                 clearance: float = 2.0):
+    def __init__(
+        self,
+        params: NavigationParams | None = None,
+        depth: int = 3,
+        resolution: float = 1.0,
+        clearance: float = 2.0,
+    ):
         self.params = params if params is not None else NavigationParams()
         self.depth = int(depth)
         self.resolution = float(resolution)
@@ -637,7 +690,9 @@ class NavigationExpert(BasePolicy):
         if n == 0:
             return np.zeros(0, dtype=np.int64)
         gidx = self.goal_index(s)
-        seqs = np.array(np.meshgrid(*[np.arange(k)] * depth, indexing="ij")).reshape(depth, -1).T  # (m, depth)
+        seqs = (
+            np.array(np.meshgrid(*[np.arange(k)] * depth, indexing="ij")).reshape(depth, -1).T
+        )  # (m, depth)
         m = len(seqs)
         cur = np.repeat(s, m, axis=0)
         g_rep = np.repeat(gidx, m)
@@ -664,4 +719,6 @@ class NavigationExpert(BasePolicy):
 
     def with_params(self, **changes) -> NavigationExpert:
         """A copy planning for modified dynamics (``NavigationParams`` fields)."""
-        return NavigationExpert(replace(self.params, **changes), self.depth, self.resolution, self.clearance)
+        return NavigationExpert(
+            replace(self.params, **changes), self.depth, self.resolution, self.clearance
+        )

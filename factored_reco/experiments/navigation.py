@@ -56,9 +56,20 @@ __all__ = [
 
 #: Columns of ``results.csv``.
 COLUMNS = (
-    "agent", "n_trajectories", "trial", "mean_reward", "success_rate", "crash_rate", "timeout_rate",
-    "mean_length", "frac_recovery_steps", "frac_fallback_steps", "frac_episodes_with_request",
-    "requests_per_episode", "transitions", "seed",
+    "agent",
+    "n_trajectories",
+    "trial",
+    "mean_reward",
+    "success_rate",
+    "crash_rate",
+    "timeout_rate",
+    "mean_length",
+    "frac_recovery_steps",
+    "frac_fallback_steps",
+    "frac_episodes_with_request",
+    "requests_per_episode",
+    "transitions",
+    "seed",
 )
 
 _AGENT_STYLE = {
@@ -126,8 +137,10 @@ class NavigationConfig:
 
     def to_dict(self) -> dict:
         """The configuration as JSON-ready values (what ``config.json`` records)."""
-        return {f.name: (list(v) if isinstance(v := getattr(self, f.name), tuple) else v)
-                for f in dataclasses.fields(self)}
+        return {
+            f.name: (list(v) if isinstance(v := getattr(self, f.name), tuple) else v)
+            for f in dataclasses.fields(self)
+        }
 
     def agent_names(self) -> list[str]:
         """Agents in result order: expert, imitation, then one RECO per distance."""
@@ -144,11 +157,21 @@ class NavigationConfig:
         from factored_reco.model import load_model
 
         if not self.trajectories or any(n < 1 for n in self.trajectories):
-            raise ConfigError(f"trajectories must be positive integers such as 10,50; got {list(self.trajectories)}")
+            raise ConfigError(
+                f"trajectories must be positive integers such as 10,50; got {list(self.trajectories)}"
+            )
         if len(set(self.trajectories)) != len(self.trajectories):
             raise ConfigError(f"trajectories lists a size twice: {list(self.trajectories)}")
-        for name in ("trials", "episodes", "ppo_timesteps", "sim_max_steps", "hidden", "imitation_epochs",
-                     "transition_epochs", "figure_trajectories"):
+        for name in (
+            "trials",
+            "episodes",
+            "ppo_timesteps",
+            "sim_max_steps",
+            "hidden",
+            "imitation_epochs",
+            "transition_epochs",
+            "figure_trajectories",
+        ):
             if int(getattr(self, name)) < 1:
                 raise ConfigError(f"{name} must be >= 1; got {getattr(self, name)}")
         if self.seed < 0:
@@ -163,24 +186,36 @@ class NavigationConfig:
             raise ConfigError(f"gamma must satisfy 0 < gamma < 1; got {self.gamma}")
         for name in ("demo_start", "test_start"):
             if getattr(self, name) not in ("goal_half", "anywhere"):
-                raise ConfigError(f"{name} must be 'goal_half' or 'anywhere'; got {getattr(self, name)!r}")
+                raise ConfigError(
+                    f"{name} must be 'goal_half' or 'anywhere'; got {getattr(self, name)!r}"
+                )
         for d in self.distances:
             if d not in MEASURES:
-                raise ConfigError(f"distances: unknown distance {d!r} (allowed: {', '.join(MEASURES)})")
+                raise ConfigError(
+                    f"distances: unknown distance {d!r} (allowed: {', '.join(MEASURES)})"
+                )
         if len(set(self.distances)) != len(self.distances):
             raise ConfigError(f"distances lists a measure twice: {list(self.distances)}")
         model = load_model(self.model)
         if model.n_variables != 6 or model.n_actions != 4 or model.is_discrete:
-            raise ConfigError(f"{model.source}: the navigation experiment needs the variables (x, y, dx, dy, "
-                              "goal_x, goal_y) as continuous variables and 4 actions (north, south, west, east)")
+            raise ConfigError(
+                f"{model.source}: the navigation experiment needs the variables (x, y, dx, dy, "
+                "goal_x, goal_y) as continuous variables and 4 actions (north, south, west, east)"
+            )
         model.abstraction(self.abstraction)
         return self
 
 
 def quick_config(**overrides) -> NavigationConfig:
     """The reduced grid of ``--quick``: 2 sizes x 1 trial, smaller training budgets."""
-    base = {"trajectories": (25, 100), "trials": 1, "episodes": 50, "ppo_timesteps": 8192,
-            "imitation_epochs": 400, "transition_epochs": 400}
+    base = {
+        "trajectories": (25, 100),
+        "trials": 1,
+        "episodes": 50,
+        "ppo_timesteps": 8192,
+        "imitation_epochs": 400,
+        "transition_epochs": 400,
+    }
     base.update(overrides)
     return NavigationConfig(**base)
 
@@ -204,7 +239,11 @@ def _expert():
 def _seeds(cfg: NavigationConfig, n_trajectories: int, trial: int) -> dict:
     """The trial's seeds, all from ``task_seed(seed, n_trajectories, trial)``."""
     data_ss, test_ss, learn_ss = task_seed(cfg.seed, n_trajectories, trial).spawn(3)
-    return {"data": data_ss, "test": test_ss, "learner": int(learn_ss.generate_state(1)[0] % (2**31 - 1))}
+    return {
+        "data": data_ss,
+        "test": test_ss,
+        "learner": int(learn_ss.generate_state(1)[0] % (2**31 - 1)),
+    }
 
 
 def fit_agents(cfg: NavigationConfig, n_trajectories: int, trial: int) -> tuple:
@@ -217,28 +256,47 @@ def fit_agents(cfg: NavigationConfig, n_trajectories: int, trial: int) -> tuple:
     model = load_model(cfg.model)
     seeds = _seeds(cfg, n_trajectories, trial)
     expert = _expert()
-    data = collect_navigation(expert, n_trajectories, np.random.default_rng(seeds["data"]), cfg.demo_start, model)
+    data = collect_navigation(
+        expert, n_trajectories, np.random.default_rng(seeds["data"]), cfg.demo_start, model
+    )
     ls = seeds["learner"]
     imitation = ContinuousImitationAgent(cfg.hidden, cfg.imitation_epochs, seed=ls).fit(data)
     agents = {"expert": expert, "imitation": imitation}
     transition = None
     for d in cfg.distances:
         reco = ContinuousReco(
-            model, cfg.abstraction, distance=d, zeta_d=cfg.zeta_d, zeta_mu=cfg.zeta_mu, quantile_d=cfg.quantile_d,
-            quantile_mu=cfg.quantile_mu, gamma=cfg.gamma, ppo_timesteps=cfg.ppo_timesteps,
-            sim_max_steps=cfg.sim_max_steps, timeout_reward=cfg.timeout_reward, hidden=cfg.hidden,
-            imitation_epochs=cfg.imitation_epochs, transition_epochs=cfg.transition_epochs, seed=ls,
+            model,
+            cfg.abstraction,
+            distance=d,
+            zeta_d=cfg.zeta_d,
+            zeta_mu=cfg.zeta_mu,
+            quantile_d=cfg.quantile_d,
+            quantile_mu=cfg.quantile_mu,
+            gamma=cfg.gamma,
+            ppo_timesteps=cfg.ppo_timesteps,
+            sim_max_steps=cfg.sim_max_steps,
+            timeout_reward=cfg.timeout_reward,
+            hidden=cfg.hidden,
+            imitation_epochs=cfg.imitation_epochs,
+            transition_epochs=cfg.transition_epochs,
+            seed=ls,
         )
         if transition is None:
-            transition = AbstractTransition(reco.variables, cfg.hidden, cfg.transition_epochs, seed=ls).fit(data)
-        agents[_reco_name(d)] = reco.fit(data, imitation=imitation.imitation_, transition=transition)
+            transition = AbstractTransition(
+                reco.variables, cfg.hidden, cfg.transition_epochs, seed=ls
+            ).fit(data)
+        agents[_reco_name(d)] = reco.fit(
+            data, imitation=imitation.imitation_, transition=transition
+        )
     return data, agents, seeds
 
 
 def _test_starts(cfg: NavigationConfig, seeds: dict) -> np.ndarray:
     from factored_reco.envs.navigation import sample_starts
 
-    return sample_starts(_expert().params, cfg.episodes, np.random.default_rng(seeds["test"]), cfg.test_start)
+    return sample_starts(
+        _expert().params, cfg.episodes, np.random.default_rng(seeds["test"]), cfg.test_start
+    )
 
 
 def run_task(config: dict, task: dict) -> list[dict]:
@@ -246,7 +304,12 @@ def run_task(config: dict, task: dict) -> list[dict]:
     import torch
 
     from factored_reco.continuous.agent import FALLBACK, RECOVERY
-    from factored_reco.envs.navigation import OUTCOME_CRASH, OUTCOME_GOAL, OUTCOME_TIMEOUT, rollout_navigation
+    from factored_reco.envs.navigation import (
+        OUTCOME_CRASH,
+        OUTCOME_GOAL,
+        OUTCOME_TIMEOUT,
+        rollout_navigation,
+    )
 
     torch.set_num_threads(1)
     cfg = NavigationConfig(**config)
@@ -257,22 +320,28 @@ def run_task(config: dict, task: dict) -> list[dict]:
     for name in cfg.agent_names():
         batch = rollout_navigation(_expert().params, agents[name], starts)
         steps = max(len(batch.sources), 1)
-        rows.append({
-            "agent": name,
-            "n_trajectories": n,
-            "trial": trial,
-            "mean_reward": float(batch.returns.mean()),
-            "success_rate": float(np.mean(batch.outcomes == OUTCOME_GOAL)),
-            "crash_rate": float(np.mean(batch.outcomes == OUTCOME_CRASH)),
-            "timeout_rate": float(np.mean(batch.outcomes == OUTCOME_TIMEOUT)),
-            "mean_length": float(batch.lengths.mean()),
-            "frac_recovery_steps": float(np.sum(batch.sources == RECOVERY) / steps) if name.startswith("reco") else 0.0,
-            "frac_fallback_steps": float(np.sum(batch.sources == FALLBACK) / steps) if name.startswith("reco") else 0.0,
-            "frac_episodes_with_request": 0.0,  # continuous agents never ask (Definition 7 falls back to pi_D)
-            "requests_per_episode": 0.0,
-            "transitions": len(data),
-            "seed": cfg.seed,
-        })
+        rows.append(
+            {
+                "agent": name,
+                "n_trajectories": n,
+                "trial": trial,
+                "mean_reward": float(batch.returns.mean()),
+                "success_rate": float(np.mean(batch.outcomes == OUTCOME_GOAL)),
+                "crash_rate": float(np.mean(batch.outcomes == OUTCOME_CRASH)),
+                "timeout_rate": float(np.mean(batch.outcomes == OUTCOME_TIMEOUT)),
+                "mean_length": float(batch.lengths.mean()),
+                "frac_recovery_steps": float(np.sum(batch.sources == RECOVERY) / steps)
+                if name.startswith("reco")
+                else 0.0,
+                "frac_fallback_steps": float(np.sum(batch.sources == FALLBACK) / steps)
+                if name.startswith("reco")
+                else 0.0,
+                "frac_episodes_with_request": 0.0,  # continuous agents never ask (Definition 7 falls back to pi_D)
+                "requests_per_episode": 0.0,
+                "transitions": len(data),
+                "seed": cfg.seed,
+            }
+        )
     return rows
 
 
@@ -280,8 +349,14 @@ def _tasks(cfg: NavigationConfig) -> list[dict]:
     return [{"n_trajectories": n, "trial": t} for n in cfg.trajectories for t in range(cfg.trials)]
 
 
-def run(config: NavigationConfig | None = None, out_dir=None, n_jobs: int = 1, backend: str = "loky",
-        scheduler: str | None = None, progress: bool = True) -> list[dict]:
+def run(
+    config: NavigationConfig | None = None,
+    out_dir=None,
+    n_jobs: int = 1,
+    backend: str = "loky",
+    scheduler: str | None = None,
+    progress: bool = True,
+) -> list[dict]:
     """Run every trial; returns the result rows (one per agent, data size and trial).
 
     With ``out_dir``, records ``config.json`` (refusing a folder that holds
@@ -292,9 +367,17 @@ def run(config: NavigationConfig | None = None, out_dir=None, n_jobs: int = 1, b
     conf = cfg.to_dict()
     if out_dir is not None:
         check_run_config(out_dir, conf)
-    return run_tasks(functools.partial(run_task, conf), _tasks(cfg), out_dir=out_dir, n_jobs=n_jobs,
-                     backend=backend, scheduler=scheduler, progress=progress, description="navigation trials",
-                     columns=COLUMNS)
+    return run_tasks(
+        functools.partial(run_task, conf),
+        _tasks(cfg),
+        out_dir=out_dir,
+        n_jobs=n_jobs,
+        backend=backend,
+        scheduler=scheduler,
+        progress=progress,
+        description="navigation trials",
+        columns=COLUMNS,
+    )
 
 
 # ------------------------------------------------------------------ Figure 5
@@ -321,17 +404,31 @@ def episode_trace(cfg: NavigationConfig, n_trajectories: int | None = None, tria
     imit_all = rollout_navigation(params, agents["imitation"], starts)
     n_rec = np.bincount(batch.episode[batch.sources == RECOVERY], minlength=len(starts))
     win = (batch.outcomes == OUTCOME_GOAL) & (imit_all.outcomes != OUTCOME_GOAL)
-    score = 4.0 * (win & (n_rec > 0)) + 2.0 * ((batch.outcomes == OUTCOME_GOAL) & (n_rec > 0)) + n_rec / (n_rec.max() + 1.0)
+    score = (
+        4.0 * (win & (n_rec > 0))
+        + 2.0 * ((batch.outcomes == OUTCOME_GOAL) & (n_rec > 0))
+        + n_rec / (n_rec.max() + 1.0)
+    )
     e = int(np.argmax(score))
     sel = batch.episode == e
     imit = rollout_navigation(params, agents["imitation"], starts[e : e + 1])
     return {
-        "agent": name, "n_trajectories": n, "trial": trial, "episode": e,
-        "demo_states": data.states, "demo_next_states": data.next_states, "demo_episode": data.episode,
-        "states": batch.states[sel], "next_states": batch.next_states[sel], "sources": batch.sources[sel],
-        "outcome": int(batch.outcomes[e]), "reward": float(batch.returns[e]),
-        "imitation_states": imit.states, "imitation_next_states": imit.next_states,
-        "imitation_outcome": int(imit.outcomes[0]), "imitation_reward": float(imit.returns[0]),
+        "agent": name,
+        "n_trajectories": n,
+        "trial": trial,
+        "episode": e,
+        "demo_states": data.states,
+        "demo_next_states": data.next_states,
+        "demo_episode": data.episode,
+        "states": batch.states[sel],
+        "next_states": batch.next_states[sel],
+        "sources": batch.sources[sel],
+        "outcome": int(batch.outcomes[e]),
+        "reward": float(batch.returns[e]),
+        "imitation_states": imit.states,
+        "imitation_next_states": imit.next_states,
+        "imitation_outcome": int(imit.outcomes[0]),
+        "imitation_reward": float(imit.returns[0]),
         "layout": params.layout,
     }
 
@@ -354,7 +451,9 @@ def plot_episode(trace: dict, path: str | os.PathLike, dpi: int = 110) -> Path:
     fig, ax = plt.subplots(figsize=(6.4, 6.4))
     for x0, y0, x1, y1 in layout.wall_array:
         ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, color="0.35"))
-    ax.add_patch(Rectangle((0, 0), layout.width, layout.height, fill=False, color="0.35", linewidth=2))
+    ax.add_patch(
+        Rectangle((0, 0), layout.width, layout.height, fill=False, color="0.35", linewidth=2)
+    )
     ax.axvline(layout.width / 2, color="0.7", linewidth=0.8, linestyle=":")
 
     def goal_of(states):
@@ -365,29 +464,64 @@ def plot_episode(trace: dict, path: str | os.PathLike, dpi: int = 110) -> Path:
         sel = de == e
         path_xy = np.vstack([ds[sel][:, :2], dn[sel][-1:, :2]])
         g = int(goal_of(ds[sel][:1])[0])
-        ax.plot(path_xy[:, 0], path_xy[:, 1], color=colors[g % len(colors)], alpha=0.18, linewidth=1.0)
+        ax.plot(
+            path_xy[:, 0], path_xy[:, 1], color=colors[g % len(colors)], alpha=0.18, linewidth=1.0
+        )
     for g, (gx, gy) in enumerate(goals):
-        ax.scatter([gx], [gy], marker="*", s=260, color=colors[g % len(colors)], edgecolor="black", zorder=5)
+        ax.scatter(
+            [gx],
+            [gy],
+            marker="*",
+            s=260,
+            color=colors[g % len(colors)],
+            edgecolor="black",
+            zorder=5,
+        )
     ist, inx = trace["imitation_states"], trace["imitation_next_states"]
     if len(ist):
         ip = np.vstack([ist[:, :2], inx[-1:, :2]])
-        out = {OUTCOME_GOAL: "reached the goal", OUTCOME_CRASH: "crashed"}.get(trace["imitation_outcome"], "timed out")
-        ax.plot(ip[:, 0], ip[:, 1], color="tab:red", linestyle="--", linewidth=1.2,
-                label=f"Imitation from the same start ({out}, reward {trace['imitation_reward']:.0f})")
+        out = {OUTCOME_GOAL: "reached the goal", OUTCOME_CRASH: "crashed"}.get(
+            trace["imitation_outcome"], "timed out"
+        )
+        ax.plot(
+            ip[:, 0],
+            ip[:, 1],
+            color="tab:red",
+            linestyle="--",
+            linewidth=1.2,
+            label=f"Imitation from the same start ({out}, reward {trace['imitation_reward']:.0f})",
+        )
     st, nx, src = trace["states"], trace["next_states"], trace["sources"]
     g = int(goal_of(st[:1])[0]) if len(st) else 0
     p = np.vstack([st[:, :2], nx[-1:, :2]]) if len(st) else np.zeros((0, 2))
     c = colors[g % len(colors)]
     ax.plot(p[:, 0], p[:, 1], color="black", linewidth=1.0, zorder=6)
-    for code, marker, label in ((RECOVERY, "X", "recovery policy"), (IMITATION, "o", "imitation policy (near D)"),
-                                (FALLBACK, "s", "imitation policy (fallback)")):
+    for code, marker, label in (
+        (RECOVERY, "X", "recovery policy"),
+        (IMITATION, "o", "imitation policy (near D)"),
+        (FALLBACK, "s", "imitation policy (fallback)"),
+    ):
         m = src == code
         if m.any():
-            ax.scatter(st[m, 0], st[m, 1], marker=marker, s=60 if marker == "X" else 36, color=c,
-                       edgecolor="black", linewidth=0.6, zorder=7, label=label)
-    out = {OUTCOME_GOAL: "reached the goal", OUTCOME_CRASH: "crashed"}.get(trace["outcome"], "timed out")
-    ax.set_title(f"One test episode of RECO ({trace['n_trajectories']} demonstrations): {out}, "
-                 f"reward {trace['reward']:.0f}", fontsize=10)
+            ax.scatter(
+                st[m, 0],
+                st[m, 1],
+                marker=marker,
+                s=60 if marker == "X" else 36,
+                color=c,
+                edgecolor="black",
+                linewidth=0.6,
+                zorder=7,
+                label=label,
+            )
+    out = {OUTCOME_GOAL: "reached the goal", OUTCOME_CRASH: "crashed"}.get(
+        trace["outcome"], "timed out"
+    )
+    ax.set_title(
+        f"One test episode of RECO ({trace['n_trajectories']} demonstrations): {out}, "
+        f"reward {trace['reward']:.0f}",
+        fontsize=10,
+    )
     ax.set_xlim(-1, layout.width + 1)
     ax.set_ylim(-1, layout.height + 1)
     ax.set_aspect("equal")
@@ -408,8 +542,13 @@ def plot_episode(trace: dict, path: str | os.PathLike, dpi: int = 110) -> Path:
 # ------------------------------------------------------------------ Figure 6 and summary
 
 
-def plot_figure6(rows, path: str | os.PathLike, title: str | None = None, confidence: float = 0.98,
-                 dpi: int = 110) -> Path:
+def plot_figure6(
+    rows,
+    path: str | os.PathLike,
+    title: str | None = None,
+    confidence: float = 0.98,
+    dpi: int = 110,
+) -> Path:
     """Figure 6 from result rows: mean reward (top) and success rate (bottom) against data size."""
     import matplotlib
 
@@ -421,8 +560,9 @@ def plot_figure6(rows, path: str | os.PathLike, title: str | None = None, confid
 
     summ = summarize(rows, ["mean_reward", "success_rate"], confidence)
     agents = list(dict.fromkeys(s["agent"] for s in summ))
-    fig, (top, bottom) = plt.subplots(2, 1, figsize=(7.0, 6.8), sharex=True,
-                                      gridspec_kw={"height_ratios": [2, 1]})
+    fig, (top, bottom) = plt.subplots(
+        2, 1, figsize=(7.0, 6.8), sharex=True, gridspec_kw={"height_ratios": [2, 1]}
+    )
     for a in agents:
         label, color, ls = _AGENT_STYLE.get(a, (a, None, "-"))
         recs = [s for s in summ if s["agent"] == a]
@@ -431,9 +571,24 @@ def plot_figure6(rows, path: str | os.PathLike, title: str | None = None, confid
             y = np.array([s[m] for s in recs]) * scale
             lo = np.array([s[f"{m}_low"] for s in recs]) * scale
             hi = np.array([s[f"{m}_high"] for s in recs]) * scale
-            (line,) = ax.plot(x, y, color=color, linestyle=ls, marker="o", markersize=3, linewidth=1.5, label=label)
+            (line,) = ax.plot(
+                x,
+                y,
+                color=color,
+                linestyle=ls,
+                marker="o",
+                markersize=3,
+                linewidth=1.5,
+                label=label,
+            )
             if np.isfinite(lo).all():
                 ax.fill_between(x, lo, hi, color=line.get_color(), alpha=0.18, linewidth=0)
+    sizes = sorted({s["n_trajectories"] for s in summ})
+    if len(sizes) > 1:
+        bottom.set_xscale("log")
+        bottom.set_xticks(sizes)
+        bottom.set_xticklabels([str(n) for n in sizes])
+        bottom.minorticks_off()
     top.set_ylabel("mean episode reward")
     bottom.set_ylabel("% episodes at the goal")
     bottom.set_xlabel("number of expert trajectories")
@@ -453,7 +608,9 @@ def plot_figure6(rows, path: str | os.PathLike, title: str | None = None, confid
         plt.close(fig)
 
 
-def summary_text(rows, cfg: NavigationConfig, command: str | None = None, seconds: float | None = None) -> str:
+def summary_text(
+    rows, cfg: NavigationConfig, command: str | None = None, seconds: float | None = None
+) -> str:
     """``summary.md``: the experiment, then tables of means with 98% confidence intervals."""
     from factored_reco.experiments.summary import summary_markdown
 
@@ -465,22 +622,47 @@ def summary_text(rows, cfg: NavigationConfig, command: str | None = None, second
         + (f"Command: `{command}`\n\n" if command else "")
         + (f"Wall time: {seconds:.0f} s\n\n" if seconds is not None else "")
     )
-    return head + summary_markdown(
-        rows, metrics=["mean_reward", "success_rate", "crash_rate", "timeout_rate", "frac_recovery_steps"]
-    ) + "\n"
+    return (
+        head
+        + summary_markdown(
+            rows,
+            metrics=[
+                "mean_reward",
+                "success_rate",
+                "crash_rate",
+                "timeout_rate",
+                "frac_recovery_steps",
+            ],
+        )
+        + "\n"
+    )
 
 
-def write_outputs(rows, out_dir, cfg: NavigationConfig, command: str | None = None,
-                  seconds: float | None = None, trace: dict | None = None) -> dict[str, Path]:
+def write_outputs(
+    rows,
+    out_dir,
+    cfg: NavigationConfig,
+    command: str | None = None,
+    seconds: float | None = None,
+    trace: dict | None = None,
+) -> dict[str, Path]:
     """Write ``summary.md``, ``figure.png`` and (with ``trace``) ``episode.png``; returns the paths."""
     from factored_reco._io import atomic_write_text
 
     out = Path(out_dir)
-    paths = {"results": out / "results.csv", "summary": out / "summary.md", "figure": out / "figure.png",
-             "config": out / "config.json"}
+    paths = {
+        "results": out / "results.csv",
+        "summary": out / "summary.md",
+        "figure": out / "figure.png",
+        "config": out / "config.json",
+    }
     atomic_write_text(paths["summary"], summary_text(rows, cfg, command, seconds))
-    plot_figure6(rows, paths["figure"], title=f"navigation: mean over {cfg.trials} trials of {cfg.episodes} test "
-                 "episodes, shaded: 98% confidence interval")
+    plot_figure6(
+        rows,
+        paths["figure"],
+        title=f"navigation: mean over {cfg.trials} trials of {cfg.episodes} test "
+        "episodes, shaded: 98% confidence interval",
+    )
     if trace is not None:
         paths["episode"] = plot_episode(trace, out / "episode.png")
     return paths
@@ -524,7 +706,9 @@ def apply_overrides(cfg: NavigationConfig, assignments) -> NavigationConfig:
         name, sep, value = item.partition("=")
         name = name.strip()
         if not sep or name not in allowed:
-            raise ConfigError(f"--set {item!r}: expected FIELD=VALUE with FIELD one of: {', '.join(allowed)}")
+            raise ConfigError(
+                f"--set {item!r}: expected FIELD=VALUE with FIELD one of: {', '.join(allowed)}"
+            )
         changes[name] = _convert(name, value)
     return dataclasses.replace(cfg, **changes) if changes else cfg
 
@@ -549,8 +733,14 @@ def run_command(args) -> int:
     cfg = config_from_args(args).validate()
     out = Path(args.out or "results/navigation")
     t0 = time.perf_counter()
-    rows = run(cfg, out, n_jobs=args.n_jobs, backend=args.backend, scheduler=args.scheduler,
-               progress=not args.no_progress)
+    rows = run(
+        cfg,
+        out,
+        n_jobs=args.n_jobs,
+        backend=args.backend,
+        scheduler=args.scheduler,
+        progress=not args.no_progress,
+    )
     trace = episode_trace(cfg)
     elapsed = time.perf_counter() - t0
     command = "factored-reco " + " ".join(shlex.quote(a) for a in sys.argv[1:])
