@@ -1,0 +1,555 @@
+"""Recovery MDPs at scale: the batched abstract solver against ground-matrix solvers.
+
+Run by ``make bench`` (``.venv/bin/python benchmarks/bench_recovery.py``); writes
+``benchmarks/results.md``. For grid-taxi domains of 10^3 .. 10^7 ground states,
+the abstractions ``{y, x}`` and ``{y, x, passenger}``, deterministic and slippery
+(``slip = 0.2``) dynamics and expert data from sparse to covering, it measures
+
+- ``RecoveryMDP.build`` and ``.solve`` (wall time, best of two runs up to 10^6
+  states) and their peak traced memory (``tracemalloc``, a separate run);
+- baseline 1: the ground recovery MDP built explicitly as one CSR matrix per
+  action (``kron(abstract, identity)`` plus the sink), solved by the project's
+  vectorized :func:`~factored_reco.solvers.value_iteration`;
+- baseline 2: pymdptoolbox's ``ValueIteration`` on the same matrices, with the
+  two setup steps that are quadratic in the state count replaced (see
+  :func:`patched_mdptoolbox`); the unpatched constructor is timed at 10^3 and
+  10^4 states.
+
+Every baseline result is checked against the batched solution (max value
+difference). A baseline is skipped where its estimated time exceeds 5 minutes
+or its matrices would not fit in memory; the table says so.
+
+Examples
+--------
+``python benchmarks/bench_recovery.py --quick`` (sizes up to 10^5, about a
+minute) or ``--max-states 1000000``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import os
+import platform
+import resource
+import sys
+import time
+import tracemalloc
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import scipy
+import scipy.sparse as sp
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from factored_reco import RecoAgent, RecoveryMDP  # noqa: E402
+from factored_reco.envs.grid_taxi import GridTaxi, collect_grid_taxi  # noqa: E402
+from factored_reco.solvers import value_iteration  # noqa: E402
+
+GAMMA = 0.95
+TOL = 1e-12  # RecoveryMDP.solve's default; the baselines stop on the same rule
+BASELINE_BUDGET_S = 300.0
+#: (width, height, locations, destinations) per size
+SIZES = {
+    10**3: (10, 10, 4, 2),
+    10**4: (25, 20, 4, 4),
+    10**5: (50, 50, 7, 5),
+    10**6: (100, 100, 19, 5),
+    10**7: (100, 100, 39, 25),
+}
+
+
+def data_levels(n_states: int) -> dict[str, int]:
+    """Expert trajectories: sparse, medium, covering."""
+    return {
+        "sparse": 10,
+        "medium": max(30, n_states // 10_000),
+        "covering": max(100, n_states // 1_000),
+    }
+
+
+@dataclass
+class Row:
+    states: int
+    dynamics: str
+    abstraction: str
+    data: str
+    trajectories: int
+    transitions: int
+    in_data: float
+    recoverable: float
+    method: str = ""
+    sweeps: int = 0
+    build_s: float = float("nan")
+    solve_s: float = float("nan")
+    peak_mb: float = float("nan")
+    ground_build_s: float | None = None
+    ground_vi_s: float | None = None
+    ground_sweeps: int | None = None
+    mdpt_s: float | None = None
+    baseline_note: str = ""
+    max_diff: float | None = None
+    notes: list = field(default_factory=list)
+
+    @property
+    def ours_s(self) -> float:
+        return self.build_s + self.solve_s
+
+
+# ----------------------------------------------------------------- baselines
+
+
+def ground_matrices(mdp: RecoveryMDP) -> list[sp.csr_matrix]:
+    """The ground recovery MDP as explicit ``(S + 1) x (S + 1)`` CSR matrices (last state: the sink).
+
+    Ground states are ordered ``s_bar * n_context + context`` (a relabeling of
+    the ground ids). Rows of ``S_D`` and of unseen ``(s_bar, a)`` move to the
+    sink with probability 1; the sink loops; all rows are stochastic, as
+    pymdptoolbox requires.
+    """
+    n, m = mdp.n_abstract, mdp.n_context
+    S = n * m
+    goal = mdp.goal.ravel()
+    mats = []
+    for T in mdp.transitions:
+        K = sp.kron(sp.csr_matrix(T), sp.identity(m, format="csr"), format="csr")
+        K = sp.csr_matrix(K.multiply(~goal[:, None]))  # S_D rows: no abstract move
+        K.eliminate_zeros()
+        to_sink = np.flatnonzero(np.diff(K.indptr) == 0)
+        sink = sp.csr_matrix(
+            (np.ones(len(to_sink) + 1), (np.r_[to_sink, S], np.full(len(to_sink) + 1, S))),
+            shape=(S + 1, S + 1),
+        )
+        K.resize((S + 1, S + 1))
+        mats.append(sp.csr_matrix(K + sink))
+        del K, sink
+    return mats
+
+
+def ground_rewards(mdp: RecoveryMDP) -> np.ndarray:
+    """Reward 1 for any action from a state of ``S_D`` (then the sink), else 0."""
+    return np.r_[mdp.goal.ravel().astype(np.float64), 0.0]
+
+
+def patched_mdptoolbox():
+    """pymdptoolbox's ``ValueIteration`` with its two quadratic setup steps replaced.
+
+    - ``mdptoolbox.util.check`` tests ``(P >= 0).all()`` on each sparse matrix,
+      which materializes an ``S x S`` boolean matrix of True entries (74.5 GiB at
+      10^5 states); the replacement checks shape, ``P.data >= 0`` and the row
+      sums in ``O(nnz)``.
+    - ``ValueIteration._boundIter`` (the a-priori bound on the number of sweeps)
+      extracts every column of every matrix in a Python loop, ``O(S^2 A)``; it
+      is skipped, and ``max_iter`` is the cap given (the solver still stops on
+      its own epsilon rule).
+
+    Nothing else changes: the iterations are pymdptoolbox's own ``run``.
+    """
+    import mdptoolbox.mdp
+    import mdptoolbox.util
+
+    def sparse_check(P, R):
+        S = P[0].shape[0]
+        for M in P:
+            if M.shape != (S, S):
+                raise ValueError("P must be square")
+            if (M.data < 0).any():
+                raise ValueError("P must be non-negative")
+            if np.abs(np.asarray(M.sum(axis=1)).ravel() - 1).max() > 10 * np.spacing(1.0):
+                raise ValueError("P must be row-stochastic")
+
+    class ValueIterationLarge(mdptoolbox.mdp.ValueIteration):
+        def _boundIter(self, epsilon):  # noqa: N802 - pymdptoolbox's name
+            pass
+
+    original = mdptoolbox.util.check
+    mdptoolbox.util.check = sparse_check
+    return ValueIterationLarge, lambda: setattr(mdptoolbox.util, "check", original)
+
+
+def unpatched_constructor_seconds(S: int) -> float:
+    """Seconds of pymdptoolbox's own ``ValueIteration(P, R, ...)`` constructor on a random S-state MDP."""
+    import warnings
+
+    import mdptoolbox.mdp
+
+    rng = np.random.default_rng(0)
+    P = [
+        sp.csr_matrix((np.ones(S), (np.arange(S), rng.integers(0, S, size=S))), shape=(S, S))
+        for _ in range(6)
+    ]
+    R = np.zeros(S)
+    R[: max(S // 100, 1)] = 1.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        t0 = time.perf_counter()
+        mdptoolbox.mdp.ValueIteration(P, R, GAMMA, epsilon=TOL)
+        return time.perf_counter() - t0
+
+
+def run_baselines(mdp: RecoveryMDP, sol, row: Row, est: dict) -> None:
+    """Ground CSR value iteration and pymdptoolbox on the same matrices, checked against ``sol``."""
+    t0 = time.perf_counter()
+    mats = ground_matrices(mdp)
+    R = ground_rewards(mdp)
+    row.ground_build_s = time.perf_counter() - t0
+    ours = sol.values.ravel()
+    t0 = time.perf_counter()
+    res = value_iteration(mats, R[None, :], GAMMA, tol=TOL, max_iter=100_000)
+    row.ground_vi_s = time.perf_counter() - t0
+    row.ground_sweeps = res.iterations
+    diff = float(np.abs(res.values[:-1] - ours).max())
+    del res
+    gc.collect()
+    if est.get("mdpt_skip"):
+        row.baseline_note = est["mdpt_skip"]
+    else:
+        VI, restore = patched_mdptoolbox()
+        try:
+            t0 = time.perf_counter()
+            vi = VI(mats, R, GAMMA, epsilon=TOL, max_iter=100_000)
+            vi.run()
+            row.mdpt_s = time.perf_counter() - t0
+            diff = max(diff, float(np.abs(np.asarray(vi.V)[:-1] - ours).max()))
+            del vi
+        except MemoryError:
+            row.baseline_note = "pymdptoolbox: MemoryError"
+        finally:
+            restore()
+    row.max_diff = diff
+    del mats
+    gc.collect()
+
+
+# ------------------------------------------------------------------ measure
+
+
+def timed(fn, repeats: int):
+    best, out = np.inf, None
+    for _ in range(repeats):
+        gc.collect()
+        t0 = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t0)
+    return best, out
+
+
+def peak_mb(fn) -> float:
+    gc.collect()
+    tracemalloc.start()
+    try:
+        fn()
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    return peak / 2**20
+
+
+def measure(taxi: GridTaxi, data, abstraction: str, repeats: int, memory: bool):
+    model = taxi.model()
+    build_s, mdp = timed(lambda: RecoveryMDP.build(model, data, abstraction), repeats)
+    solve_s, sol = timed(lambda: mdp.solve(GAMMA), repeats)
+    mem = (
+        peak_mb(lambda: RecoveryMDP.build(model, data, abstraction).solve(GAMMA))
+        if memory
+        else np.nan
+    )
+    return mdp, sol, build_s, solve_s, mem
+
+
+def ground_bytes(mdp: RecoveryMDP) -> int:
+    """Bytes of the ground CSR matrices (data + indices + indptr), plus value-iteration arrays."""
+    m = mdp.n_context
+    nnz = sum(T.nnz for T in mdp.transitions) * m + len(mdp.transitions) * mdp.n_abstract * m
+    S = mdp.n_abstract * m
+    return nnz * 12 + len(mdp.transitions) * (S + 2) * 4 + 12 * S * 8
+
+
+def available_bytes() -> int:
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return 8 * 2**30
+
+
+# -------------------------------------------------------------------- report
+
+
+def fmt_s(x) -> str:
+    if x is None or (isinstance(x, float) and np.isnan(x)):
+        return "-"
+    return f"{x:.3f}" if x < 10 else f"{x:.1f}"
+
+
+def fmt_ratio(base, ours) -> str:
+    if base is None or not np.isfinite(ours) or ours <= 0:
+        return "-"
+    return f"{base / ours:,.0f}x"
+
+
+def table(rows: list[Row]) -> str:
+    head = (
+        "| states | dynamics | abstraction | data (traj.) | S_D | S_P | method (sweeps) | build s | solve s "
+        "| peak MB | ground build s | ground VI s (sweeps) | pymdptoolbox s | VI / ours | mdpt / ours "
+        "| max abs diff | note |"
+    )
+    sep = "|" + "---|" * (head.count("|") - 1)
+    lines = [head, sep]
+    for r in rows:
+        ours = r.ours_s
+        vi = None if r.ground_vi_s is None else r.ground_build_s + r.ground_vi_s
+        mdpt = None if r.mdpt_s is None else r.ground_build_s + r.mdpt_s
+        lines.append(
+            f"| {r.states:.0e} | {r.dynamics} | {r.abstraction} | {r.data} ({r.trajectories}) "
+            f"| {r.in_data:.1%} | {r.recoverable:.1%} | {r.method} ({r.sweeps}) | {fmt_s(r.build_s)} "
+            f"| {fmt_s(r.solve_s)} | {r.peak_mb:.0f} | {fmt_s(r.ground_build_s)} "
+            f"| {fmt_s(r.ground_vi_s)}{'' if r.ground_sweeps is None else f' ({r.ground_sweeps})'} "
+            f"| {fmt_s(r.mdpt_s)} | {fmt_ratio(vi, ours)} | {fmt_ratio(mdpt, ours)} "
+            f"| {'-' if r.max_diff is None else f'{r.max_diff:.1e}'} | {r.baseline_note} |"
+        )
+    return "\n".join(lines).replace(" nan |", " - |")
+
+
+def target_lines(rows: list[Row]) -> list[str]:
+    out = []
+    big = [r for r in rows if r.states >= 10**7]
+    if not big:
+        return ["(no 10^7 run: targets not evaluated)"]
+    det = [r for r in big if r.dynamics == "deterministic"]
+    sto = [r for r in big if r.dynamics == "slip 0.2"]
+    if det:
+        worst = max(det, key=lambda r: r.ours_s)
+        ok = worst.ours_s <= 0.5
+        out.append(
+            f"- deterministic 10^7, build + solve <= 0.5 s: {'met' if ok else 'missed'} "
+            f"(worst {worst.ours_s:.3f} s: {worst.abstraction}, {worst.data}"
+            f"{'' if ok else f'; over by {worst.ours_s - 0.5:.3f} s'})"
+        )
+        ratios = [
+            ((r.ground_build_s + r.ground_vi_s) / r.ours_s, (r.ground_vi_s / r.solve_s), r)
+            for r in det
+            if r.ground_vi_s is not None
+        ]
+        if ratios:
+            lo = min(ratios, key=lambda t: t[0])
+            out.append(
+                f"- deterministic 10^7, >= 200x faster than ground-CSR value iteration: "
+                f"{'met' if lo[0] >= 200 else 'missed'} (lowest {lo[0]:,.0f}x build+solve vs ground build+VI, "
+                f"{lo[1]:,.0f}x solve vs VI alone; {lo[2].abstraction}, {lo[2].data})"
+            )
+    if sto:
+        worst = max(sto, key=lambda r: r.ours_s)
+        ok = worst.ours_s <= 10
+        out.append(
+            f"- stochastic 10^7, build + solve <= 10 s: {'met' if ok else 'missed'} "
+            f"(worst {worst.ours_s:.1f} s: {worst.abstraction}, {worst.data}"
+            f"{'' if ok else f'; over by {worst.ours_s - 10:.1f} s'})"
+        )
+    mems = [r.peak_mb for r in big if np.isfinite(r.peak_mb)]
+    if mems:
+        out.append(
+            f"- peak memory at 10^7 <= 1.5 GB: {'met' if max(mems) <= 1536 else 'missed'} "
+            f"(largest traced peak of build + solve {max(mems):.0f} MB)"
+        )
+    return out
+
+
+# ---------------------------------------------------------------------- main
+
+
+def dynamic_reco(taxi: GridTaxi, data, n_queries: int, rng) -> str:
+    """Dynamic RECO over {y, x} and {y, x, passenger}: fit time vs separate solves, act_batch time."""
+    model = taxi.model()
+    t0 = time.perf_counter()
+    separate = [RecoveryMDP.build(model, data, a).solve(GAMMA) for a in ("xy", "xyp")]
+    t_sep = time.perf_counter() - t0
+    del separate
+    t0 = time.perf_counter()
+    agent = RecoAgent(model, data, abstractions=["xy", "xyp"], gamma=GAMMA, greedy=True)
+    t_fit = time.perf_counter() - t0
+    queries = taxi.space.decode(rng.integers(0, taxi.n_states, size=n_queries))
+    agent.act_batch(queries[:1000])
+    t_act, acts = timed(lambda: agent.act_batch(queries), 3)
+    _, sources = agent.decide_batch(queries)
+    share = {name: float(np.mean(sources == i)) for i, name in enumerate(agent.source_names)}
+    share["request"] = float(np.mean(sources == -1))
+    parts = ", ".join(f"{k} {v:.1%}" for k, v in share.items())
+    return (
+        f"| {taxi.n_states:.0e} | {len(data)} | {t_sep:.3f} | {t_fit:.3f} | {n_queries:,} | {t_act:.3f} "
+        f"| {parts} |"
+    )
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument(
+        "--quick", action="store_true", help="sizes up to 10^5, one repeat, no unpatched 10^4"
+    )
+    p.add_argument(
+        "--max-states", type=float, default=None, help="largest size to run (default 1e7)"
+    )
+    p.add_argument("--out", default=str(ROOT / "benchmarks" / "results.md"))
+    args = p.parse_args(argv)
+    max_states = args.max_states or (1e5 if args.quick else 1e7)
+    sizes = [s for s in SIZES if s <= max_states]
+    rng = np.random.default_rng(0)
+    rows: list[Row] = []
+    dyn_lines: list[str] = []
+    est_cost: dict = {}  # (dynamics, abstraction) -> seconds per ground state of VI + mdpt
+    started = time.perf_counter()
+    for n_states in sizes:
+        W, H, P, G = SIZES[n_states]
+        for slip in (0.0, 0.2):
+            dyn = "deterministic" if slip == 0 else "slip 0.2"
+            taxi = GridTaxi.random(W, H, P, G, slip=slip, seed=0)
+            assert taxi.n_states == n_states
+            for level, n_traj in data_levels(n_states).items():
+                data = collect_grid_taxi(taxi, n_traj, seed=1)
+                data.visited_ids  # noqa: B018 - cached on the data set (shared by every abstraction)
+                for ab in ("xy", "xyp"):
+                    repeats = 1 if args.quick or n_states >= 10**7 else 2
+                    memory = n_states < 10**7 or level == "medium" or slip == 0
+                    mdp, sol, b, s, mem = measure(taxi, data, ab, repeats, memory)
+                    row = Row(
+                        n_states,
+                        dyn,
+                        ab,
+                        level,
+                        n_traj,
+                        len(data),
+                        data.n_visited / n_states,
+                        sol.n_recoverable / n_states,
+                        sol.method,
+                        sol.iterations,
+                        b,
+                        s,
+                        mem,
+                    )
+                    # baselines: every configuration up to 10^5; the medium data set above
+                    # (xy only at 10^7), when the estimate stays within budget and memory
+                    want = n_states <= 10**5 or (
+                        level == "medium" and (n_states < 10**7 or ab == "xy")
+                    )
+                    key = (dyn, ab)
+                    if want:
+                        per_state = est_cost.get(key)
+                        est = None if per_state is None else per_state * n_states
+                        need = ground_bytes(mdp)
+                        if need > 0.6 * available_bytes():
+                            row.baseline_note = (
+                                f"baselines skipped: ground matrices need {need / 2**30:.1f} GB"
+                            )
+                        elif est is not None and est > 2 * BASELINE_BUDGET_S:
+                            row.baseline_note = (
+                                f"baselines skipped: estimated {est:.0f} s > 2 x 300 s"
+                            )
+                        else:
+                            skip = {}
+                            if est is not None and est / 2 > BASELINE_BUDGET_S:
+                                skip["mdpt_skip"] = (
+                                    f"pymdptoolbox skipped: estimated {est / 2:.0f} s > 300 s"
+                                )
+                            run_baselines(mdp, sol, row, skip)
+                            spent = (
+                                row.ground_build_s
+                                + row.ground_vi_s
+                                + (row.mdpt_s or row.ground_vi_s)
+                            )
+                            # per ground state, with room for more sweeps on larger grids
+                            est_cost[key] = spent / n_states * (1.5 if slip else 1.2)
+                    else:
+                        row.baseline_note = "baselines run on the medium data set only"
+                    rows.append(row)
+                    print(table([row]).splitlines()[-1], flush=True)
+                    del mdp, sol
+                    gc.collect()
+                if slip == 0 and level == "medium" and n_states >= 10**6:
+                    dyn_lines.append(dynamic_reco(taxi, data, 10**6, rng))
+                    print(dyn_lines[-1], flush=True)
+                del data
+                gc.collect()
+    unpatched = [(10**3, unpatched_constructor_seconds(10**3))]
+    if not args.quick:
+        unpatched.append((10**4, unpatched_constructor_seconds(10**4)))
+    total = time.perf_counter() - started
+    maxrss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    text = report(rows, dyn_lines, unpatched, total, maxrss, args)
+    Path(args.out).write_text(text, encoding="utf-8")
+    print(text)
+    print(f"wrote {args.out}")
+    return 0
+
+
+def report(rows, dyn_lines, unpatched, total, maxrss, args) -> str:
+    import mdptoolbox  # noqa: F401 - version probe
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as fh:
+            cpu = next(
+                line.split(":", 1)[1].strip() for line in fh if line.startswith("model name")
+            )
+    except (OSError, StopIteration):
+        pass
+    cmd = (
+        "python benchmarks/bench_recovery.py"
+        + (" --quick" if args.quick else "")
+        + (f" --max-states {args.max_states:.0e}" if args.max_states else "")
+    )
+    lines = [
+        "# Recovery MDP benchmark",
+        "",
+        f"`{cmd}` (what `make bench` runs), {time.strftime('%Y-%m-%d')}, {cpu}, {os.cpu_count()} cores "
+        f"(shared), Python {platform.python_version()}, numpy {np.__version__}, scipy {scipy.__version__}. "
+        f"Total {total:.0f} s; process peak RSS {maxrss:.0f} MB (including the baselines).",
+        "",
+        "Domains: grid taxi (`factored_reco.envs.grid_taxi`), sizes "
+        + ", ".join(
+            f"{n:.0e} = {w}x{h} grid, {p} locations, {g} destinations"
+            for n, (w, h, p, g) in SIZES.items()
+        )
+        + "; expert data from the shortest-path expert (trajectories per level: sparse 10, medium "
+        "max(30, S/10^4), covering max(100, S/10^3)). `S_D` and `S_P` are shares of all ground states. "
+        "`build s` / `solve s`: `RecoveryMDP.build` / `.solve(0.95)` wall time (best of 2 below 10^7); "
+        "`peak MB`: tracemalloc peak of build + solve. Ground baselines: the explicit ground CSR matrices "
+        "(`ground build s`), then value iteration with the same stopping rule (tol 1e-12) by the project's "
+        "vectorized `value_iteration` and by pymdptoolbox `ValueIteration` (patched, below); the ratios "
+        "compare ground build + solve with our build + solve. `max abs diff`: largest value difference "
+        "between the baselines and the batched solution.",
+        "",
+        table(rows),
+        "",
+        "## Targets",
+        "",
+        *target_lines(rows),
+        "",
+        "## Dynamic RECO (RecoAgent with xy and xyp, deterministic, medium data)",
+        "",
+        "| states | transitions | separate build+solve s | RecoAgent fit s | queries | act_batch s | decision sources |",
+        "|---|---|---|---|---|---|---|",
+        *dyn_lines,
+        "",
+        "## pymdptoolbox",
+        "",
+        "Unpatched, `mdptoolbox.mdp.ValueIteration(P, R, 0.95)` spends its constructor in two steps "
+        "quadratic in the state count: `util.check` evaluates `(P >= 0).all()` on each sparse matrix, "
+        "which builds an S x S boolean matrix (74.5 GiB at 10^5 states), and `_boundIter` extracts every "
+        "column of every matrix in a Python loop. Measured constructor times (random 6-action MDP): "
+        + ", ".join(f"{n:.0e} states {t:.1f} s" for n, t in unpatched)
+        + " (x100 per x10 states; 10^5 would take hours and the memory above). The benchmark replaces "
+        "`util.check` with an O(nnz) check and skips `_boundIter` (see `patched_mdptoolbox` in "
+        "`bench_recovery.py`); the value iteration itself is pymdptoolbox's own `run()`.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
