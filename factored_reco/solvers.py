@@ -555,9 +555,16 @@ def _reverse_bfs(
                 else:
                     planes[j][cand] |= new
         if record:
-            for j in range(ncb):
-                if used[j]:
-                    cplanes[j][cand] |= codes[j]
+            if any(used):
+                # most pairs take slot 0, which writes nothing: update the few other words
+                anyc = codes[0].copy()
+                for j in range(1, ncb):
+                    anyc |= codes[j]
+                hit = np.flatnonzero(anyc)
+                at = cand[hit]
+                for j in range(ncb):
+                    if used[j]:
+                        cplanes[j][at] |= codes[j][hit]
         fw = cand[nz] if len(nz) < len(cand) else cand
     back = new_id[:nn]
     level_planes = [p.reshape(nn + 1, W)[back] for p in planes]
