@@ -707,45 +707,58 @@ def _goal_value_iteration(
     for M in mats[1:]:
         pattern = pattern + M.astype(bool)
     pattern = sp.csr_matrix(pattern, dtype=np.int8)
-    gflat = np.flatnonzero(goal)
 
-    def backup(sub, rows):
+    def backup(sub, W, g, rows):
+        """``gamma max_a sub[a] @ W`` with the goal pairs ``g`` (of ``rows``) held at 1."""
         new = None
         for M in sub:
-            q = M @ V
+            q = M @ W
             if new is None:
                 new = q
             else:
                 np.maximum(new, q, out=new)
         new *= gamma
-        if rows is None:
-            new.ravel()[gflat] = 1.0
-        else:
-            np.copyto(new, 1.0, where=goal[rows])
+        gr = g if rows is None else g[rows]
+        np.copyto(new, 1.0, where=gr)
         return new
 
+    # asynchronous phase. The columns (contexts) are independent problems: one whose
+    # values did not move is settled. Work on a compacted copy of the columns still
+    # moving (recompacted when a fifth has settled), and on the rows with a moving successor.
+    cols = np.arange(m)
+    Vc, gc = V, goal
     changed = np.ones(n, dtype=np.int8)
+    live_cols = np.ones(m, dtype=bool)
     sweeps, residual = 0, np.inf
-    while sweeps < max_iter:  # asynchronous phase: only rows that can still change
+    while sweeps < max_iter:
         active = np.flatnonzero(pattern @ changed)
-        if len(active) == 0:
+        if len(active) == 0 or not live_cols.any():
             break
+        if live_cols.sum() < 0.8 * len(cols):  # recompact the columns
+            V[:, cols] = Vc
+            cols = cols[live_cols]
+            Vc, gc = V[:, cols], goal[:, cols]
+            live_cols = np.ones(len(cols), dtype=bool)
         sweeps += 1
         changed[:] = 0
         if len(active) * 2 > n:
-            new = backup(mats, None)
-            old = V
-            V = new
+            new = backup(mats, Vc, gc, None)
+            old = Vc
+            Vc = new
             old -= new
-            np.negative(old, out=old)
-            changed[old.max(axis=1) > quiet] = 1
+            np.negative(old, out=old)  # the change, >= 0 (values only rise)
         else:
-            new = backup([M[active] for M in mats], active)
-            change = (new - V[active]).max(axis=1)
-            V[active] = new
-            changed[active[change > quiet]] = 1
+            new = backup([M[active] for M in mats], Vc, gc, active)
+            old = new - Vc[active]
+            Vc[active] = new
+        moved = old > quiet
+        live_cols = moved.any(axis=0)
+        rows_moved = moved.any(axis=1)
+        changed[active[rows_moved] if len(active) * 2 <= n else rows_moved] = 1
+    if Vc is not V:
+        V[:, cols] = Vc
     while sweeps < max_iter:  # certify with full sweeps
-        new = backup(mats, None)
+        new = backup(mats, V, goal, None)
         sweeps += 1
         old = V
         V = new
