@@ -50,6 +50,8 @@ __all__ = [
     "plot_figure6",
     "plot_episode",
     "summary_text",
+    "summary_tables",
+    "remake_outputs",
     "run_command",
     "COLUMNS",
 ]
@@ -496,6 +498,17 @@ def plot_episode(trace: dict, path: str | os.PathLike, dpi: int = 110) -> Path:
     p = np.vstack([st[:, :2], nx[-1:, :2]]) if len(st) else np.zeros((0, 2))
     c = colors[g % len(colors)]
     ax.plot(p[:, 0], p[:, 1], color="black", linewidth=1.0, zorder=6)
+    if len(st):
+        ax.scatter(
+            st[:1, 0],
+            st[:1, 1],
+            s=260,
+            facecolor="none",
+            edgecolor="black",
+            linewidth=1.2,
+            zorder=8,
+            label="start",
+        )
     for code, marker, label in (
         (RECOVERY, "X", "recovery policy"),
         (IMITATION, "o", "imitation policy (near D)"),
@@ -608,12 +621,72 @@ def plot_figure6(
         plt.close(fig)
 
 
+#: Metric column -> (title, scale, format) of ``summary.md``.
+SUMMARY_METRICS = {
+    "mean_reward": ("Mean episode reward", 1.0, "{:.1f}"),
+    "success_rate": ("Percent of test episodes that reach the goal", 100.0, "{:.1f}"),
+    "crash_rate": ("Percent of test episodes that hit a wall", 100.0, "{:.1f}"),
+    "timeout_rate": ("Percent of test episodes that reach the step limit", 100.0, "{:.1f}"),
+    "frac_recovery_steps": ("Percent of steps taken by the recovery policy", 100.0, "{:.1f}"),
+}
+
+
+def summary_tables(rows, metrics=None, confidence: float = 0.98) -> str:
+    """Markdown tables (agents x data sizes) of ``mean ± half-width`` of the confidence interval.
+
+    Examples
+    --------
+    >>> rows = [{"agent": "reco", "n_trajectories": 10, "mean_reward": r, "success_rate": 0.5} for r in (1.0, 3.0)]
+    >>> print(summary_tables(rows, ["mean_reward"]))
+    ### Mean episode reward
+    <BLANKLINE>
+    | agent | 10 |
+    |---|---|
+    | reco | 2.0 ± 31.8 |
+    <BLANKLINE>
+    Cells: mean ± half-width of the 98% confidence interval over 2 trials (Student's t).
+    """
+    from factored_reco.experiments.summary import summarize
+
+    metrics = list(SUMMARY_METRICS) if metrics is None else list(metrics)
+    summ = summarize(rows, metrics, confidence)
+    agents = list(dict.fromkeys(s["agent"] for s in summ))
+    sizes = sorted({s["n_trajectories"] for s in summ})
+    by = {(s["agent"], s["n_trajectories"]): s for s in summ}
+    lines = []
+    for m in metrics:
+        title, scale, fmt = SUMMARY_METRICS.get(m, (m, 1.0, "{:.3g}"))
+        lines += [
+            f"### {title}",
+            "",
+            "| agent | " + " | ".join(map(str, sizes)) + " |",
+            "|---|" + "---|" * len(sizes),
+        ]
+        for a in agents:
+            cells = []
+            for n in sizes:
+                rec = by.get((a, n))
+                if rec is None:
+                    cells.append("")
+                    continue
+                hw = rec[f"{m}_half_width"] * scale
+                cells.append(
+                    fmt.format(rec[m] * scale) + ("" if np.isnan(hw) else " ± " + fmt.format(hw))
+                )
+            lines.append(f"| {a} | " + " | ".join(cells) + " |")
+        lines.append("")
+    trials = sorted({s["n_trials"] for s in summ})
+    tr = str(trials[0]) if len(trials) == 1 else f"{trials[0]}-{trials[-1]}"
+    lines.append(
+        f"Cells: mean ± half-width of the {confidence:.0%} confidence interval over {tr} trials (Student's t)."
+    )
+    return "\n".join(lines)
+
+
 def summary_text(
     rows, cfg: NavigationConfig, command: str | None = None, seconds: float | None = None
 ) -> str:
     """``summary.md``: the experiment, then tables of means with 98% confidence intervals."""
-    from factored_reco.experiments.summary import summary_markdown
-
     head = (
         f"# navigation: {cfg.trials} trials x {cfg.episodes} test episodes per data size\n\n"
         f"Demonstrations start on the goal's half ({cfg.demo_start}), test episodes {cfg.test_start}; "
@@ -622,20 +695,29 @@ def summary_text(
         + (f"Command: `{command}`\n\n" if command else "")
         + (f"Wall time: {seconds:.0f} s\n\n" if seconds is not None else "")
     )
-    return (
-        head
-        + summary_markdown(
-            rows,
-            metrics=[
-                "mean_reward",
-                "success_rate",
-                "crash_rate",
-                "timeout_rate",
-                "frac_recovery_steps",
-            ],
-        )
-        + "\n"
-    )
+    return head + summary_tables(rows) + "\n"
+
+
+def remake_outputs(
+    out_dir, with_episode: bool = True, command: str | None = None, seconds: float | None = None
+) -> dict[str, Path]:
+    """Rebuild ``summary.md``, ``figure.png`` (and ``episode.png``) from ``results.csv`` and ``config.json``.
+
+    Figure 6 needs only the CSV; Figure 5 refits its trial's agents from the
+    recorded configuration (deterministic, about one trial's time).
+    """
+    import json
+
+    from factored_reco.experiments.runner import read_results_csv
+
+    out = Path(out_dir)
+    cfg = NavigationConfig(**json.loads((out / "config.json").read_text())).validate()
+    rows = read_results_csv(out / "results.csv")
+    trace = episode_trace(cfg) if with_episode else None
+    paths = write_outputs(rows, out, cfg, command, seconds, trace)
+    if not with_episode and (out / "episode.png").exists():
+        paths["episode"] = out / "episode.png"
+    return paths
 
 
 def write_outputs(
@@ -745,9 +827,7 @@ def run_command(args) -> int:
     elapsed = time.perf_counter() - t0
     command = "factored-reco " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     paths = write_outputs(rows, out, cfg, command, elapsed, trace)
-    from factored_reco.experiments.summary import summary_markdown
-
-    print(summary_markdown(rows, metrics=["mean_reward", "success_rate"]))
+    print(summary_tables(rows, ["mean_reward", "success_rate"]))
     print()
     print(f"{len(rows)} rows in {elapsed:.1f} s")
     for p in paths.values():
