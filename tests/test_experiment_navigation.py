@@ -133,6 +133,15 @@ def test_results_do_not_depend_on_resuming(tmp_path):
         NV.run(dataclasses.replace(cfg, zeta_d=5.0), full, progress=False)
 
 
+def test_results_do_not_depend_on_the_number_of_workers(tmp_path):
+    cfg = tiny_config(distances=("l1",), trajectories=(5,), episodes=4, ppo_timesteps=512)
+    NV.run(cfg, tmp_path / "one", progress=False)
+    NV.run(cfg, tmp_path / "two", n_jobs=2, progress=False)
+    assert (tmp_path / "one" / "results.csv").read_bytes() == (
+        tmp_path / "two" / "results.csv"
+    ).read_bytes()
+
+
 def test_trial_seeds_come_from_the_task():
     cfg = tiny_config(distances=("l1",), trajectories=(5,), trials=1)
     a = NV.run_task(cfg.to_dict(), {"n_trajectories": 5, "trial": 0})
