@@ -48,6 +48,18 @@ _EXPORTS = {
     "NearestNeighborPolicy": "factored_reco.baselines.nearest_neighbor",
     "to_minari": "factored_reco.minari_io",
     "from_minari": "factored_reco.minari_io",
+    # continuous RECO (needs the `continuous` extra: torch, stable-baselines3)
+    "ContinuousReco": "factored_reco.continuous.agent",
+    "ContinuousImitationAgent": "factored_reco.continuous.agent",
+    "ContinuousImitation": "factored_reco.continuous.imitation",
+    "AbstractTransition": "factored_reco.continuous.transition",
+    "RecoverySimulator": "factored_reco.continuous.simulator",
+    "RecoveryEnv": "factored_reco.continuous.simulator",
+    "PPORecovery": "factored_reco.continuous.recovery",
+    "WeightedL1": "factored_reco.continuous.distances",
+    "DensityScore": "factored_reco.continuous.distances",
+    "NavigationEnv": "factored_reco.envs.navigation",
+    "NavigationExpert": "factored_reco.envs.navigation",
     # persistence
     "save_solution": "factored_reco.persistence",
     "load_solution": "factored_reco.persistence",
