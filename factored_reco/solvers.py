@@ -708,25 +708,30 @@ def _goal_value_iteration(
         pattern = pattern + M.astype(bool)
     pattern = sp.csr_matrix(pattern, dtype=np.int8)
 
-    def backup(sub, W, g, rows):
-        """``gamma max_a sub[a] @ W`` with the goal pairs ``g`` (of ``rows``) held at 1."""
-        new = None
-        for M in sub:
-            q = M @ W
-            if new is None:
-                new = q
-            else:
-                np.maximum(new, q, out=new)
-        new *= gamma
-        gr = g if rows is None else g[rows]
-        np.copyto(new, 1.0, where=gr)
-        return new
+    buffers: dict = {}
+
+    def buffer(name, shape):
+        buf = buffers.get(name)
+        if buf is None or buf.shape != shape:
+            buf = buffers[name] = np.empty(shape)
+        return buf
+
+    def backup(sub, W, g, rows, out):
+        """``out = gamma max_a sub[a] @ W``, the goal pairs ``g`` (of ``rows``) held at 1."""
+        tmp = buffer("q", out.shape)
+        for i, M in enumerate(sub):
+            _spmm_into(M, W, out if i == 0 else tmp)
+            if i:
+                np.maximum(out, tmp, out=out)
+        out *= gamma
+        np.copyto(out, 1.0, where=g if rows is None else g[rows])
+        return out
 
     # asynchronous phase. The columns (contexts) are independent problems: one whose
     # values did not move is settled. Work on a compacted copy of the columns still
     # moving (recompacted when a fifth has settled), and on the rows with a moving successor.
     cols = np.arange(m)
-    Vc, gc = V, goal
+    Vc, gc = V.copy(), goal
     changed = np.ones(n, dtype=np.int8)
     live_cols = np.ones(m, dtype=bool)
     sweeps, residual = 0, np.inf
@@ -737,36 +742,55 @@ def _goal_value_iteration(
         if live_cols.sum() < 0.8 * len(cols):  # recompact the columns
             V[:, cols] = Vc
             cols = cols[live_cols]
-            Vc, gc = V[:, cols], goal[:, cols]
+            Vc, gc = np.ascontiguousarray(V[:, cols]), goal[:, cols]
             live_cols = np.ones(len(cols), dtype=bool)
         sweeps += 1
         changed[:] = 0
-        if len(active) * 2 > n:
-            new = backup(mats, Vc, gc, None)
-            old = Vc
-            Vc = new
+        full = len(active) * 2 > n
+        if full:
+            new = backup(mats, Vc, gc, None, buffer("new", Vc.shape))
+            buffers["new"] = Vc  # the old values become the next output buffer
+            Vc, old = new, buffers["new"]
             old -= new
             np.negative(old, out=old)  # the change, >= 0 (values only rise)
         else:
-            new = backup([M[active] for M in mats], Vc, gc, active)
+            new = backup(
+                [M[active] for M in mats], Vc, gc, active, np.empty((len(active), len(cols)))
+            )
             old = new - Vc[active]
             Vc[active] = new
         moved = old > quiet
         live_cols = moved.any(axis=0)
         rows_moved = moved.any(axis=1)
-        changed[active[rows_moved] if len(active) * 2 <= n else rows_moved] = 1
-    if Vc is not V:
-        V[:, cols] = Vc
+        changed[rows_moved if full else active[rows_moved]] = 1
+    V[:, cols] = Vc
+    buffers.clear()
     while sweeps < max_iter:  # certify with full sweeps
-        new = backup(mats, V, goal, None)
+        new = backup(mats, V, goal, None, buffer("new", V.shape))
         sweeps += 1
-        old = V
-        V = new
+        buffers["new"] = V
+        V, old = new, V
         old -= new
         residual = float(-old.min())
         if residual * bound <= tol:
             return V, sweeps, residual, True
     return V, sweeps, residual, False
+
+
+def _spmm_into(M: sp.csr_matrix, X: np.ndarray, out: np.ndarray) -> None:
+    """``out[...] = M @ X`` for a CSR matrix and a C-contiguous float64 matrix, without allocating."""
+    if not (out.flags.c_contiguous and X.flags.c_contiguous and out.dtype == X.dtype == np.float64):
+        out[...] = M @ X
+        return
+    out.fill(0.0)
+    try:
+        from scipy.sparse import _sparsetools
+
+        _sparsetools.csr_matvecs(
+            M.shape[0], M.shape[1], X.shape[1], M.indptr, M.indices, M.data, X.ravel(), out.ravel()
+        )
+    except (ImportError, AttributeError, TypeError, ValueError):  # a scipy without it
+        out[...] = M @ X
 
 
 def _stochastic_recovery(
