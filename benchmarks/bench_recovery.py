@@ -414,7 +414,9 @@ def main(argv=None) -> int:
                 data = collect_grid_taxi(taxi, n_traj, seed=1)
                 data.visited_ids  # noqa: B018 - cached on the data set (shared by every abstraction)
                 for ab in ("xy", "xyp"):
-                    repeats = 1 if args.quick or n_states >= 10**7 else 2
+                    # best of two (the first solve of a size pays page faults); one slow
+                    # stochastic run at 10^7
+                    repeats = 1 if args.quick or (n_states >= 10**7 and slip) else 2
                     memory = n_states < 10**7 or level == "medium" or slip == 0
                     mdp, sol, b, s, mem = measure(taxi, data, ab, repeats, memory)
                     row = Row(
@@ -517,7 +519,8 @@ def report(rows, dyn_lines, unpatched, total, maxrss, args) -> str:
         )
         + "; expert data from the shortest-path expert (trajectories per level: sparse 10, medium "
         "max(30, S/10^4), covering max(100, S/10^3)). `S_D` and `S_P` are shares of all ground states. "
-        "`build s` / `solve s`: `RecoveryMDP.build` / `.solve(0.95)` wall time (best of 2 below 10^7); "
+        "`build s` / `solve s`: `RecoveryMDP.build` / `.solve(0.95)` wall time (best of 2, one run for the "
+        "stochastic 10^7 cases); "
         "`peak MB`: tracemalloc peak of build + solve. Ground baselines: the explicit ground CSR matrices "
         "(`ground build s`), then value iteration with the same stopping rule (tol 1e-12) by the project's "
         "vectorized `value_iteration` and by pymdptoolbox `ValueIteration` (patched, below); the ratios "

@@ -173,3 +173,19 @@ def test_memory_of_a_million_state_solve(slip):
             tracemalloc.stop()
         assert sol.n_recoverable > 0
         assert peak <= 160 * 2**20, f"{abstraction}: peak {peak / 2**20:.0f} MB"
+
+
+def test_scaling_doc_example_prints_what_it_shows():
+    """docs/scaling.md: its example runs and prints the output shown."""
+    import re
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parent.parent / "docs" / "scaling.md").read_text()
+    code = re.findall(r"```python\n(.*?)```", text, flags=re.S)[0]
+    shown = re.search(r"which prints\n\n```text\n(.*?)```", text, flags=re.S).group(1)
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True
+    ).stdout
+    assert out == shown
