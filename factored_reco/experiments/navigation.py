@@ -37,6 +37,8 @@ from pathlib import Path
 import numpy as np
 
 from factored_reco.exceptions import ConfigError
+from factored_reco.experiments.config import ExperimentConfig
+from factored_reco.experiments.config import apply_overrides as _apply_overrides
 from factored_reco.experiments.runner import check_run_config, run_tasks, task_seed
 
 __all__ = [
@@ -83,7 +85,7 @@ _AGENT_STYLE = {
 
 
 @dataclass
-class NavigationConfig:
+class NavigationConfig(ExperimentConfig):
     """Configuration of the navigation experiment (defaults sized for a few minutes on 2 cores)."""
 
     trajectories: tuple[int, ...] = (10, 25, 50, 100)
@@ -133,17 +135,6 @@ class NavigationConfig:
         self.trajectories = tuple(int(n) for n in self.trajectories)
         self.distances = tuple(self.distances)
 
-    @classmethod
-    def field_names(cls) -> list[str]:
-        return [f.name for f in dataclasses.fields(cls)]
-
-    def to_dict(self) -> dict:
-        """The configuration as JSON-ready values (what ``config.json`` records)."""
-        return {
-            f.name: (list(v) if isinstance(v := getattr(self, f.name), tuple) else v)
-            for f in dataclasses.fields(self)
-        }
-
     def agent_names(self) -> list[str]:
         """Agents in result order: expert, imitation, then one RECO per distance."""
         return ["expert", "imitation"] + [_reco_name(d) for d in self.distances]
@@ -158,26 +149,19 @@ class NavigationConfig:
         from factored_reco.continuous.distances import MEASURES
         from factored_reco.model import load_model
 
-        if not self.trajectories or any(n < 1 for n in self.trajectories):
-            raise ConfigError(
-                f"trajectories must be positive integers such as 10,50; got {list(self.trajectories)}"
-            )
-        if len(set(self.trajectories)) != len(self.trajectories):
-            raise ConfigError(f"trajectories lists a size twice: {list(self.trajectories)}")
-        for name in (
-            "trials",
-            "episodes",
-            "ppo_timesteps",
-            "sim_max_steps",
-            "hidden",
-            "imitation_epochs",
-            "transition_epochs",
-            "figure_trajectories",
-        ):
-            if int(getattr(self, name)) < 1:
-                raise ConfigError(f"{name} must be >= 1; got {getattr(self, name)}")
-        if self.seed < 0:
-            raise ConfigError(f"seed must be >= 0; got {self.seed}")
+        self.check_sweep(
+            (
+                "trials",
+                "episodes",
+                "ppo_timesteps",
+                "sim_max_steps",
+                "hidden",
+                "imitation_epochs",
+                "transition_epochs",
+                "figure_trajectories",
+            ),
+            example="10,50",
+        )
         for name in ("zeta_d", "zeta_mu"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"{name} must be > 0; got {getattr(self, name)}")
@@ -646,41 +630,10 @@ def summary_tables(rows, metrics=None, confidence: float = 0.98) -> str:
     <BLANKLINE>
     Cells: mean ± half-width of the 98% confidence interval over 2 trials (Student's t).
     """
-    from factored_reco.experiments.summary import summarize
+    from factored_reco.experiments.summary import summary_markdown
 
     metrics = list(SUMMARY_METRICS) if metrics is None else list(metrics)
-    summ = summarize(rows, metrics, confidence)
-    agents = list(dict.fromkeys(s["agent"] for s in summ))
-    sizes = sorted({s["n_trajectories"] for s in summ})
-    by = {(s["agent"], s["n_trajectories"]): s for s in summ}
-    lines = []
-    for m in metrics:
-        title, scale, fmt = SUMMARY_METRICS.get(m, (m, 1.0, "{:.3g}"))
-        lines += [
-            f"### {title}",
-            "",
-            "| agent | " + " | ".join(map(str, sizes)) + " |",
-            "|---|" + "---|" * len(sizes),
-        ]
-        for a in agents:
-            cells = []
-            for n in sizes:
-                rec = by.get((a, n))
-                if rec is None:
-                    cells.append("")
-                    continue
-                hw = rec[f"{m}_half_width"] * scale
-                cells.append(
-                    fmt.format(rec[m] * scale) + ("" if np.isnan(hw) else " ± " + fmt.format(hw))
-                )
-            lines.append(f"| {a} | " + " | ".join(cells) + " |")
-        lines.append("")
-    trials = sorted({s["n_trials"] for s in summ})
-    tr = str(trials[0]) if len(trials) == 1 else f"{trials[0]}-{trials[-1]}"
-    lines.append(
-        f"Cells: mean ± half-width of the {confidence:.0%} confidence interval over {tr} trials (Student's t)."
-    )
-    return "\n".join(lines)
+    return summary_markdown(rows, metrics, confidence, labels=SUMMARY_METRICS)
 
 
 def summary_text(
@@ -753,23 +706,6 @@ def write_outputs(
 # ------------------------------------------------------------------ command line
 
 
-def _convert(name: str, text: str):
-    ann = {f.name: f.type for f in dataclasses.fields(NavigationConfig)}[name]
-    ann = ann if isinstance(ann, str) else getattr(ann, "__name__", str(ann))
-    try:
-        if ann.startswith("tuple[int"):
-            return tuple(int(v) for v in text.split(",") if v.strip())
-        if ann.startswith("tuple"):
-            return tuple(v.strip() for v in text.split(",") if v.strip())
-        if ann == "int":
-            return int(text)
-        if ann == "float":
-            return float(text)
-        return text.strip()
-    except ValueError:
-        raise ConfigError(f"--set {name}={text}: expected {ann}") from None
-
-
 def apply_overrides(cfg: NavigationConfig, assignments) -> NavigationConfig:
     """Apply ``FIELD=VALUE`` strings (``--set``) to a config, converting by the field's type.
 
@@ -782,17 +718,7 @@ def apply_overrides(cfg: NavigationConfig, assignments) -> NavigationConfig:
     ...
     factored_reco.exceptions.ConfigError: --set 'zeta=3': expected FIELD=VALUE with FIELD one of: trajectories, ...
     """
-    allowed = NavigationConfig.field_names()
-    changes = {}
-    for item in assignments or []:
-        name, sep, value = item.partition("=")
-        name = name.strip()
-        if not sep or name not in allowed:
-            raise ConfigError(
-                f"--set {item!r}: expected FIELD=VALUE with FIELD one of: {', '.join(allowed)}"
-            )
-        changes[name] = _convert(name, value)
-    return dataclasses.replace(cfg, **changes) if changes else cfg
+    return _apply_overrides(cfg, assignments)
 
 
 def config_from_args(args) -> NavigationConfig:

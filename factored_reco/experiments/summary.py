@@ -124,15 +124,20 @@ def summary_markdown(
     metrics: Sequence[str] | None = None,
     confidence: float = 0.98,
     title: str | None = None,
+    labels: dict | None = None,
 ) -> str:
-    """Markdown tables (agents x data sizes), one per metric, cells ``mean ± half-width``."""
-    metrics = list(METRICS) if metrics is None else list(metrics)
+    """Markdown tables (agents x data sizes), one per metric, cells ``mean ± half-width``.
+
+    ``labels`` maps a metric to ``(title, display scale, format)`` (default: :data:`METRICS`).
+    """
+    labels = METRICS if labels is None else labels
+    metrics = list(labels) if metrics is None else list(metrics)
     summ = summarize(rows, metrics, confidence)
     agents, sizes, _ = _groups(rows)
     by = {(s["agent"], s["n_trajectories"]): s for s in summ}
     lines = [f"## {title}", ""] if title else []
     for m in metrics:
-        head, scale, fmt = METRICS.get(m, (m, 1.0, "{:.3g}"))
+        head, scale, fmt = labels.get(m, (m, 1.0, "{:.3g}"))
         lines += [
             f"### {head}",
             "",

@@ -53,6 +53,8 @@ from pathlib import Path
 import numpy as np
 
 from factored_reco.exceptions import ConfigError
+from factored_reco.experiments.config import ExperimentConfig
+from factored_reco.experiments.config import apply_overrides as _apply_overrides
 from factored_reco.experiments.rollouts import PolicyTable, episode_keys, rollout_tables
 from factored_reco.experiments.runner import check_run_config, run_tasks, task_seed
 from factored_reco.recovery import REQUEST
@@ -96,7 +98,7 @@ COLUMNS = (
 
 
 @dataclass
-class TaxiConfig:
+class TaxiConfig(ExperimentConfig):
     """Configuration of the tabular experiment (defaults: the paper's Figure 4)."""
 
     trajectories: tuple[int, ...] = (1, 5, 10, 20, 40, 60, 80, 100, 120, 150)
@@ -144,18 +146,6 @@ class TaxiConfig:
         self.abstractions = tuple(self.abstractions)
         self.agents = tuple(self.agents)
 
-    def to_dict(self) -> dict:
-        """The configuration as JSON-ready values (what ``config.json`` records)."""
-        return {
-            f.name: (list(v) if isinstance(v := getattr(self, f.name), tuple) else v)
-            for f in dataclasses.fields(self)
-            if not f.name.startswith("_")
-        }
-
-    @classmethod
-    def field_names(cls) -> list[str]:
-        return [f.name for f in dataclasses.fields(cls) if not f.name.startswith("_")]
-
     def validate(self) -> TaxiConfig:
         """Check ranges and names; returns self.
 
@@ -165,23 +155,13 @@ class TaxiConfig:
         """
         from factored_reco.model import load_model
 
-        if not self.trajectories or any(n < 1 for n in self.trajectories):
-            raise ConfigError(
-                f"trajectories must be positive integers such as 1,5,10; got {list(self.trajectories)}"
-            )
-        if len(set(self.trajectories)) != len(self.trajectories):
-            raise ConfigError(f"trajectories lists a size twice: {list(self.trajectories)}")
-        for name in ("trials", "episodes", "max_steps", "trials_per_task"):
-            if int(getattr(self, name)) < 1:
-                raise ConfigError(f"{name} must be >= 1; got {getattr(self, name)}")
+        self.check_sweep(("trials", "episodes", "max_steps", "trials_per_task"))
         if not 0.0 < self.gamma_o < 1.0:
             raise ConfigError(f"gamma_o must satisfy 0 < gamma_o < 1; got {self.gamma_o}")
         if not 0.0 < self.fbrl_gamma < 1.0:
             raise ConfigError(f"fbrl_gamma must satisfy 0 < fbrl_gamma < 1; got {self.fbrl_gamma}")
         if self.start not in ("reset", "uniform"):
             raise ConfigError(f"start must be 'reset' or 'uniform'; got {self.start!r}")
-        if self.seed < 0:
-            raise ConfigError(f"seed must be >= 0; got {self.seed}")
         model = load_model(self.model)
         model.require_discrete("the taxi experiment")
         for a in self.abstractions:
@@ -503,41 +483,9 @@ def write_outputs(
 # ------------------------------------------------------------------- command line
 
 
-def _convert(cls, name: str, text: str):
-    ann = {f.name: f.type for f in dataclasses.fields(cls)}[name]
-    ann = ann if isinstance(ann, str) else getattr(ann, "__name__", str(ann))
-    try:
-        if ann.startswith("tuple[int"):
-            return tuple(int(v) for v in text.split(",") if v.strip())
-        if ann.startswith("tuple"):
-            return tuple(v.strip() for v in text.split(",") if v.strip())
-        if ann == "bool":
-            low = text.strip().lower()
-            if low not in ("1", "0", "true", "false", "yes", "no"):
-                raise ValueError(text)
-            return low in ("1", "true", "yes")
-        if ann == "int":
-            return int(text)
-        if ann == "float":
-            return float(text)
-        return text
-    except ValueError:
-        raise ConfigError(f"--set {name}={text}: expected {ann}") from None
-
-
-def apply_overrides(cfg, assignments, cls=TaxiConfig):
+def apply_overrides(cfg: TaxiConfig, assignments) -> TaxiConfig:
     """Apply ``FIELD=VALUE`` strings (``--set``) to a config, converting by the field's type."""
-    allowed = cls.field_names()
-    changes = {}
-    for item in assignments or []:
-        name, sep, value = item.partition("=")
-        name = name.strip()
-        if not sep or name not in allowed:
-            raise ConfigError(
-                f"--set {item!r}: expected FIELD=VALUE with FIELD one of: {', '.join(allowed)}"
-            )
-        changes[name] = _convert(cls, name, value)
-    return dataclasses.replace(cfg, **changes) if changes else cfg
+    return _apply_overrides(cfg, assignments)
 
 
 def config_from_args(args, model: str = "taxi") -> TaxiConfig:
