@@ -154,7 +154,7 @@ def _solution_arrays(solution, prefix: str) -> tuple[dict, dict[str, np.ndarray]
     }
     arrays = {
         "values": np.asarray(solution.values, dtype=np.float64),
-        "distance": np.asarray(solution.distance, dtype=np.int32),
+        "distance": np.asarray(solution.distance),  # int16 or int32, as the solver stored it
         "policy_table": np.asarray(solution.policy_table),
         "goal": np.asarray(mdp.goal, dtype=bool),
         "abstract_states": np.asarray(ab.states, dtype=np.int64),
@@ -478,7 +478,7 @@ def _load_solution_part(ar: _Archive, model, meta: Any, prefix: str, where: str)
         mdp=mdp,
         gamma=gamma,
         values=values,
-        distance=distance.astype(np.int32),
+        distance=distance if distance.dtype in (np.int16, np.int32) else distance.astype(np.int32),
         policy_table=policy,
         method=method,
         iterations=int(ar.field(meta, "iterations", int, where)),

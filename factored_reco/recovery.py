@@ -231,39 +231,6 @@ class RecoveryMDP:
             residual=residual,
         )
 
-    def _progress(
-        self, distance: np.ndarray, priority: np.ndarray, chosen: np.ndarray | None = None
-    ) -> tuple[np.ndarray, np.ndarray | None]:
-        """Actions that move each ground state one step closer to ``S_D``.
-
-        Returns ``closer`` (``n_abstract x n_context``): the expert's most
-        preferred action that reaches, with positive probability, a state at
-        distance ``d - 1`` (0 where ``d <= 0``); and, when ``chosen`` actions
-        are given, whether each reaches with positive probability some state
-        from which ``S_D`` can be reached. Loops over actions and over the
-        outcomes of a row, never over states; memory of a few ground-size arrays.
-        """
-        big = np.iinfo(np.int32).max
-        reach = np.where(distance >= 0, distance, big).astype(np.int32)
-        rank = np.empty_like(priority)
-        np.put_along_axis(rank, priority, np.arange(self.model.n_actions)[None, :], axis=1)
-        closer = np.zeros(distance.shape, dtype=np.int64)
-        closer_rank = np.full(distance.shape, self.model.n_actions, dtype=np.int64)
-        chosen_safe = None if chosen is None else np.zeros(distance.shape, dtype=bool)
-        for a, P in enumerate(self.transitions):
-            nearest = np.full(distance.shape, big, dtype=np.int32)
-            counts = np.diff(P.indptr)
-            for k in range(int(counts.max(initial=0))):
-                rows = np.flatnonzero(counts > k)
-                nearest[rows] = np.minimum(nearest[rows], reach[P.indices[P.indptr[rows] + k]])
-            if chosen is not None:
-                chosen_safe |= (chosen == a) & (nearest < big)
-            r = rank[:, a][:, None]
-            better = (distance > 0) & (nearest == distance - 1) & (r < closer_rank)
-            closer = np.where(better, a, closer)
-            closer_rank = np.where(better, r, closer_rank)
-        return closer, chosen_safe
-
     def __repr__(self) -> str:
         return (
             f"RecoveryMDP(abstraction={list(self.variables)}, abstract_states={self.n_abstract}, "

@@ -603,13 +603,13 @@ def _codes_to_values(code_planes: list, value_of_code: np.ndarray) -> list:
 #
 # RecoveryMDP.solve calls these; they take the abstract matrices and the goal
 # matrix G[s_bar, context] and never build a ground matrix. Outputs are compact where that is
-# exact: policies int8 (int32 with 127+ actions), distances int32 (int16 once
-# saved solutions keep that dtype: _COMPACT_DISTANCES), values float64 (float32
-# would round gamma ** d by up to 6e-8, above the 1e-9 the solvers promise).
+# exact: policies int8 (int32 with 127+ actions), distances int16 when the BFS depth fits
+# (else int32; saved solutions keep the dtype), values float64 (float32 would round
+# gamma ** d by up to 6e-8, above the 1e-9 the solvers promise).
 
 
-#: Store distances as int16 when they fit (set by RecoveryMDP's persistence contract).
-_COMPACT_DISTANCES = False
+#: Store distances as int16 when they fit.
+_COMPACT_DISTANCES = True
 
 
 def _distance_dtype(levels: int):

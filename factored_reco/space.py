@@ -47,6 +47,20 @@ def radix_multipliers(sizes: Sequence[int]) -> np.ndarray:
     return mult
 
 
+def _weighted_columns(states, columns, multipliers) -> np.ndarray:
+    """``sum_j states[..., columns[j]] * multipliers[j]`` in int64.
+
+    A column-by-column sum: numpy's integer matmul has no BLAS kernel and is
+    several times slower on millions of rows.
+    """
+    states = np.asarray(states)
+    out = np.zeros(states.shape[:-1], dtype=np.int64)
+    for c, m in zip(np.asarray(columns).tolist(), np.asarray(multipliers).tolist()):
+        col = states[..., c]
+        out += col * m if m != 1 else col
+    return out
+
+
 class FactoredSpace:
     """The product of finite domains, with vectorized encode/decode.
 
@@ -72,8 +86,7 @@ class FactoredSpace:
 
     def encode(self, states) -> np.ndarray:
         """Flat ids of an ``(n, k)`` array of value indices (or one state of shape ``(k,)``)."""
-        states = np.asarray(states, dtype=np.int64)
-        return states @ self.multipliers
+        return _weighted_columns(states, np.arange(self.k), self.multipliers)
 
     def decode(self, ids) -> np.ndarray:
         """Value indices (``(n, k)`` int64) of flat ids."""
@@ -136,15 +149,11 @@ class AbstractionIndex:
 
     def abstract_ids(self, states) -> np.ndarray:
         """Abstract ids ``mu(s)`` of ground states given as value vectors."""
-        states = np.asarray(states, dtype=np.int64)
-        return states[..., self.keep] @ self.abstract_space.multipliers
+        return _weighted_columns(states, self.keep, self.abstract_space.multipliers)
 
     def context_ids(self, states) -> np.ndarray:
         """Context ids of ground states given as value vectors."""
-        states = np.asarray(states, dtype=np.int64)
-        if len(self.rest) == 0:
-            return np.zeros(states.shape[:-1], dtype=np.int64)
-        return states[..., self.rest] @ self.context_space.multipliers
+        return _weighted_columns(states, self.rest, self.context_space.multipliers)
 
     def split(self, states) -> tuple[np.ndarray, np.ndarray]:
         """``(abstract_ids, context_ids)`` of ground states."""
