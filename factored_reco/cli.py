@@ -6,6 +6,7 @@ Subcommands (``factored-reco COMMAND --help`` for each):
 - ``collect MODEL --trajectories N --seed S -o DATA.npz``: expert data set.
 - ``solve MODEL --data DATA --abstraction NAME -o RECOVERY.npz``: recovery solution.
 - ``experiment taxi|taxi-rainy|navigation``: reproduce the paper's experiments.
+- ``grid-taxi OUT.toml --width W --height H``: a scalable taxi model (and expert data).
 - ``demo``: the main job on its defaults (what ``make demo`` runs).
 
 Bad input (model files, data sets, arguments) exits with code 2 and one line
@@ -75,6 +76,16 @@ def _int_list(text: str) -> list[int]:
             f"expected comma-separated positive integers such as 1,5,10; got {text!r}"
         )
     return vals
+
+
+def _unit_interval(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number in [0, 1]; got {text!r}") from None
+    if not 0.0 <= v <= 1.0:
+        raise argparse.ArgumentTypeError(f"expected a number in [0, 1]; got {v}")
+    return v
 
 
 def _gamma(text: str) -> float:
@@ -198,6 +209,54 @@ def build_parser() -> argparse.ArgumentParser:
     )
 
     c = sub.add_parser(
+        "grid-taxi", help="generate a scalable grid-taxi model file (and expert data)"
+    )
+    c.add_argument("output", metavar="OUT.toml", help="model file to write")
+    c.add_argument("--width", type=_positive_int, required=True, metavar="W")
+    c.add_argument("--height", type=_positive_int, required=True, metavar="H")
+    c.add_argument(
+        "--locations",
+        type=_positive_int,
+        default=4,
+        metavar="P",
+        help="pickup locations (default: 4)",
+    )
+    c.add_argument(
+        "--destinations",
+        type=_positive_int,
+        metavar="G",
+        help="destinations (default: the locations)",
+    )
+    c.add_argument(
+        "--wall-density",
+        type=_unit_interval,
+        default=0.3,
+        metavar="F",
+        help="share of removable walls kept, in [0, 1] (default: 0.3)",
+    )
+    c.add_argument(
+        "--slip",
+        type=_unit_interval,
+        default=0.0,
+        metavar="P",
+        help="slip probability of a move (default: 0)",
+    )
+    c.add_argument("--seed", type=_nonneg_int, default=0, metavar="S", help="layout seed")
+    c.add_argument(
+        "--trajectories",
+        type=_nonneg_int,
+        default=0,
+        metavar="N",
+        help="also collect N expert episodes",
+    )
+    c.add_argument(
+        "--data",
+        metavar="OUT.npz",
+        help="where the expert data goes (default: OUT with suffix .npz)",
+    )
+    c.add_argument("--data-seed", type=_nonneg_int, default=0, metavar="S")
+
+    c = sub.add_parser(
         "demo", help="run the main job on its defaults and print where the outputs are"
     )
     c.add_argument("--out", metavar="DIR", default="results/taxi")
@@ -277,6 +336,31 @@ def _cmd_experiment(args) -> int:
     return module.run_command(args)
 
 
+def _cmd_grid_taxi(args) -> int:
+    from factored_reco.envs.grid_taxi import write_grid_taxi
+
+    taxi = write_grid_taxi(
+        args.output,
+        args.width,
+        args.height,
+        args.locations,
+        args.destinations,
+        wall_density=args.wall_density,
+        slip=args.slip,
+        seed=args.seed,
+        trajectories=args.trajectories,
+        data_path=args.data,
+        data_seed=args.data_seed,
+    )
+    print(f"wrote {args.output} ({taxi.n_states} states)")
+    if args.trajectories:
+        from pathlib import Path
+
+        data = args.data or Path(args.output).with_suffix(".npz")
+        print(f"wrote {data} ({args.trajectories} expert episodes)")
+    return 0
+
+
 def _cmd_demo(args) -> int:
     from factored_reco.experiments.demo import run_demo
 
@@ -288,5 +372,6 @@ _COMMANDS = {
     "collect": _cmd_collect,
     "solve": _cmd_solve,
     "experiment": _cmd_experiment,
+    "grid-taxi": _cmd_grid_taxi,
     "demo": _cmd_demo,
 }
