@@ -88,5 +88,9 @@ def test_names_of_data_set_columns_are_reserved(name):
     variables = {"y": {"size": 2}, name: {"size": 2}}
     with pytest.raises(ModelFileError, match=rf"'{name}' is reserved for a data set column"):
         FactoredModel.from_dict(
-            {"variables": variables, "actions": {"names": ["a"]}, "dbn": {"default": {v: [v] for v in variables}}}
+            {
+                "variables": variables,
+                "actions": {"names": ["a"]},
+                "dbn": {"default": {v: [v] for v in variables}},
+            }
         )
