@@ -687,11 +687,16 @@ def _goal_value_iteration(
     """Value iteration ``V = gamma max_a mats[a] @ V`` with the goal pairs held at 1.
 
     Starts from the goal indicator, below the fixed point, so the values rise
-    monotonically. Sweeps touch only the rows with a successor whose values
-    changed by more than a tiny threshold in the previous sweep; once no row
-    is left, full sweeps run until ``residual * gamma / (1 - gamma) <= tol``
-    (the stopping rule of :func:`value_iteration`). Actions whose matrix holds
-    only self-loops are skipped: from below they never give the maximum.
+    monotonically. The asynchronous sweeps use the self-loop-eliminated
+    operator ``V(s) = gamma max_a sum_{s' != s} P_a(s'|s) V(s') / (1 - gamma
+    P_a(s|s))``: it has the same fixed point (and keeps iterates below it), but
+    a state that slips back into itself no longer converges geometrically at
+    rate ``gamma P_a(s|s)``. Sweeps touch only the rows with a successor whose
+    values changed by more than a tiny threshold in the previous sweep; once
+    no row is left, full sweeps of the plain operator run until
+    ``residual * gamma / (1 - gamma) <= tol`` (the stopping rule of
+    :func:`value_iteration`). Actions whose matrix holds only self-loops are
+    skipped: from below they never give the maximum.
     Returns ``(V, sweeps, residual, converged)``.
     """
     n, m = goal.shape
@@ -703,10 +708,13 @@ def _goal_value_iteration(
         return V, 0, 0.0, True
     bound = gamma / (1.0 - gamma)
     quiet = tol / bound * 1e-1  # a change below this does not wake the predecessors up
-    pattern = mats[0].astype(bool)
-    for M in mats[1:]:
+    loopless = [_eliminate_self_loops(M, gamma) for M in mats]
+    pattern = loopless[0].astype(bool)
+    for M in loopless[1:]:
         pattern = pattern + M.astype(bool)
-    pattern = sp.csr_matrix(pattern, dtype=np.int8)
+    pattern = sp.csr_matrix(pattern, dtype=np.int32)  # counts cannot wrap around
+    blocks = _row_blocks(loopless, max(16, min(4096, 2**16 // m)))
+    starts = np.array([r0 for r0, _, _ in blocks])
 
     buffers: dict = {}
 
@@ -736,7 +744,8 @@ def _goal_value_iteration(
     live_cols = np.ones(m, dtype=bool)
     sweeps, residual = 0, np.inf
     while sweeps < max_iter:
-        active = np.flatnonzero(pattern @ changed)
+        mask = (pattern @ changed) != 0
+        active = np.flatnonzero(mask)
         if len(active) == 0 or not live_cols.any():
             break
         if live_cols.sum() < 0.8 * len(cols):  # recompact the columns
@@ -745,24 +754,15 @@ def _goal_value_iteration(
             Vc, gc = np.ascontiguousarray(V[:, cols]), goal[:, cols]
             live_cols = np.ones(len(cols), dtype=bool)
         sweeps += 1
+        hit = (
+            np.logical_or.reduceat(mask, starts) if len(active) < n else np.ones(len(blocks), bool)
+        )
         changed[:] = 0
-        full = len(active) * 2 > n
-        if full:
-            new = backup(mats, Vc, gc, None, buffer("new", Vc.shape))
-            buffers["new"] = Vc  # the old values become the next output buffer
-            Vc, old = new, buffers["new"]
-            old -= new
-            np.negative(old, out=old)  # the change, >= 0 (values only rise)
-        else:
-            new = backup(
-                [M[active] for M in mats], Vc, gc, active, np.empty((len(active), len(cols)))
-            )
-            old = new - Vc[active]
-            Vc[active] = new
-        moved = old > quiet
-        live_cols = moved.any(axis=0)
-        rows_moved = moved.any(axis=1)
-        changed[rows_moved if full else active[rows_moved]] = 1
+        # in place, block after block in the order of _stochastic_recovery's rows
+        # (nearer S_D first), skipping the blocks without an active row
+        live_cols = np.zeros(len(cols), dtype=bool)
+        todo = [blocks[b] for b in np.flatnonzero(hit)]
+        _gauss_seidel_sweep(todo, Vc, gc, gamma, quiet, live_cols, changed.view(bool))
     V[:, cols] = Vc
     buffers.clear()
     while sweeps < max_iter:  # certify with full sweeps
@@ -771,10 +771,92 @@ def _goal_value_iteration(
         buffers["new"] = V
         V, old = new, V
         old -= new
-        residual = float(-old.min())
+        residual = float(np.abs(old).max())
         if residual * bound <= tol:
             return V, sweeps, residual, True
     return V, sweeps, residual, False
+
+
+def _row_blocks(mats: list, size: int) -> list:
+    """Consecutive row blocks of CSR matrices: ``(r0, r1, [(indptr, indices, data) per matrix])``."""
+    n = mats[0].shape[0]
+    out = []
+    for r0 in range(0, n, size):
+        r1 = min(n, r0 + size)
+        parts = []
+        for M in mats:
+            a, b = M.indptr[r0], M.indptr[r1]
+            parts.append((M.indptr[r0 : r1 + 1] - a, M.indices[a:b], M.data[a:b]))
+        out.append((r0, r1, parts))
+    return out
+
+
+def _gauss_seidel_sweep(blocks, V, goal, gamma, quiet, live_cols, rows_moved) -> None:
+    """One in-place sweep ``V[rows] = gamma max_a M_a[rows] @ V`` over row blocks, in order.
+
+    Rows of a block read the values already written by the blocks before it
+    (Gauss-Seidel between blocks); the block's own rows are backed up from the
+    previous values. Goal pairs stay at 1. Marks in ``live_cols`` / ``rows_moved``
+    the columns / rows whose values rose by more than ``quiet``.
+    """
+    if not blocks:
+        return
+    n, k = V.shape
+    size = max(r1 - r0 for r0, r1, _ in blocks)
+    out = np.empty((size, k))
+    tmp = np.empty((size, k))
+    flat = V.reshape(-1)
+    matvecs = _csr_matvecs()
+    for r0, r1, parts in blocks:
+        h = r1 - r0
+        o, t = out[:h], tmp[:h]
+        for i, (indptr, indices, data) in enumerate(parts):
+            x = o if i == 0 else t
+            if matvecs is None:
+                x[...] = sp.csr_matrix((data, indices, indptr), shape=(h, n)) @ V
+            else:
+                x.fill(0.0)
+                matvecs(h, n, k, indptr, indices, data, flat, x.reshape(-1))
+            if i:
+                np.maximum(o, t, out=o)
+        o *= gamma
+        np.copyto(o, 1.0, where=goal[r0:r1])
+        old = V[r0:r1]
+        np.subtract(o, old, out=t)
+        moved = t > quiet
+        live_cols |= moved.any(axis=0)
+        rows_moved[r0:r1] = moved.any(axis=1)
+        old[...] = o
+
+
+def _csr_matvecs():
+    """scipy's in-place kernel ``Y += A @ X`` for CSR ``A`` and C-ordered ``X``, or None."""
+    try:
+        from scipy.sparse._sparsetools import csr_matvecs
+    except ImportError:  # a scipy without it
+        return None
+    return csr_matvecs
+
+
+def _eliminate_self_loops(M: sp.csr_matrix, gamma: float) -> sp.csr_matrix:
+    """``M`` without its diagonal, row ``s`` divided by ``1 - gamma M[s, s]``.
+
+    ``gamma * (result @ V)`` is the value of taking the action until it leaves
+    ``s`` (a geometric series over the self-loop), so ``max_a`` of it has the
+    fixed point of ``gamma max_a M_a V``. Rows with ``M[s, s] = 1`` come out empty.
+    """
+    M = sp.csr_matrix(M, dtype=np.float64, copy=True)
+    M.sum_duplicates()
+    n = M.shape[0]
+    rows = np.repeat(np.arange(n), np.diff(M.indptr))
+    on_diag = M.indices == rows
+    p_self = np.zeros(n)
+    p_self[rows[on_diag]] = M.data[on_diag]
+    scale = 1.0 / (1.0 - gamma * p_self)
+    M.data = M.data * scale[rows]
+    M.data[on_diag] = 0.0
+    M.eliminate_zeros()
+    return M
 
 
 def _spmm_into(M: sp.csr_matrix, X: np.ndarray, out: np.ndarray) -> None:
@@ -823,9 +905,17 @@ def _stochastic_recovery(
     if len(upd) == 0:
         return goal.astype(np.float64), distance, policy, 0, 0.0
     # iterate on the rows that reach S_D at all (the others stay 0)
-    sub_k = [sp.csr_matrix(P[keep][:, keep]) for P in mats]
-    V, sweeps, residual, _ = _goal_value_iteration(sub_k, goal[keep], gamma, tol, max_iter)
     d_k = distance[keep]
+    # Gauss-Seidel order: rows nearer S_D (on average over their contexts) first
+    reached = d_k >= 0
+    mean_d = np.where(reached, d_k, 0).sum(axis=1) / np.maximum(reached.sum(axis=1), 1)
+    perm = np.argsort(mean_d, kind="stable")
+    sub_p = [sp.csr_matrix(P[keep[perm]][:, keep[perm]]) for P in mats]
+    Vp, sweeps, residual, _ = _goal_value_iteration(sub_p, goal[keep[perm]], gamma, tol, max_iter)
+    V = np.empty_like(Vp)
+    V[perm] = Vp
+    del Vp, sub_p
+    sub_k = [sp.csr_matrix(P[keep][:, keep]) for P in mats]
     V[d_k < 0] = 0.0  # exact: no path to S_D
     values[keep] = V
     in_k = np.full(n, -1, dtype=np.int64)
@@ -835,36 +925,56 @@ def _stochastic_recovery(
     rank = np.empty_like(priority[upd])
     np.put_along_axis(rank, priority[upd], np.arange(A)[None, :], axis=1)
     shape = (len(upd), m)
+    small = np.int16 if A < np.iinfo(np.int16).max else np.int64
+    rank = rank.astype(small)
     best = np.full(shape, -np.inf)
-    best_rank = np.full(shape, A, dtype=np.int64)
-    actions = np.zeros(shape, dtype=np.int64)
+    best_rank = np.full(shape, A, dtype=small)
+    actions = np.zeros(shape, dtype=small)
     big = np.iinfo(np.int32).max
     reach = np.where(d_k >= 0, d_k, big).astype(np.int32)
     d_u = distance[upd]
-    closer = np.zeros(shape, dtype=np.int64)
-    closer_rank = np.full(shape, A, dtype=np.int64)
+    closer = np.zeros(shape, dtype=small)
+    closer_rank = np.full(shape, A, dtype=small)
+    better = np.empty(shape, dtype=bool)
+    tie = np.empty(shape, dtype=bool)
+    lim = np.empty(shape)
     for a, M in enumerate(sub):
         q = M @ V
         q *= gamma
         r = rank[:, a][:, None]
-        better = (q > best + 1e-12) | ((q >= best - 1e-12) & (r < best_rank))
-        best = np.where(better, q, best)
-        best_rank = np.where(better, r, best_rank)
-        actions = np.where(better, a, actions)
-    del best_rank
+        # better = (q > best + 1e-12) | ((q >= best - 1e-12) & (r < best_rank)), in place
+        np.add(best, 1e-12, out=lim)
+        np.greater(q, lim, out=better)
+        np.subtract(best, 1e-12, out=lim)
+        np.greater_equal(q, lim, out=tie)
+        tie &= r < best_rank
+        better |= tie
+        np.copyto(best, q, where=better)
+        np.copyto(best_rank, r, where=better)
+        np.copyto(actions, a, where=better)
+        del q
+    del best_rank, lim, tie
+    target = d_u.astype(np.int32)
+    target -= 1  # a successor one step closer; never matches where d_u <= 0
+    target[d_u <= 0] = -2
     chosen_safe = np.zeros(shape, dtype=bool)
+    nearest = np.empty(shape, dtype=np.int32)
     for a, M in enumerate(sub):
         # the successor pair nearest to S_D under a (exact, over positive probabilities)
-        nearest = np.full(shape, big, dtype=np.int32)
+        nearest.fill(big)
         counts = np.diff(M.indptr)
         for k in range(int(counts.max(initial=0))):
             rows = np.flatnonzero(counts > k)
             nearest[rows] = np.minimum(nearest[rows], reach[M.indices[M.indptr[rows] + k]])
         r = rank[:, a][:, None]
-        ok = (d_u > 0) & (nearest == d_u - 1) & (r < closer_rank)
-        closer = np.where(ok, a, closer)
-        closer_rank = np.where(ok, r, closer_rank)
-        chosen_safe |= (actions == a) & (nearest < big)
+        np.equal(nearest, target, out=better)
+        better &= r < closer_rank
+        np.copyto(closer, a, where=better)
+        np.copyto(closer_rank, r, where=better)
+        np.equal(actions, a, out=better)
+        better &= nearest < big
+        chosen_safe |= better
+    del nearest, better
     recoverable = d_u > 0
     unresolved = recoverable & ((best <= 10.0 * tol) | ~chosen_safe)
     actions = np.where(unresolved, closer, actions)
