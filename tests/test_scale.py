@@ -189,3 +189,49 @@ def test_scaling_doc_example_prints_what_it_shows():
         [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True
     ).stdout
     assert out == shown
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_stochastic_solver_with_heavy_self_loops_and_many_row_blocks(seed):
+    """Self-loop elimination and block Gauss-Seidel sweeps keep the plain fixed point.
+
+    A random sparse MDP whose actions mostly stay put (self-loops up to 0.95), with
+    700 goal columns so that the sweeps run over several row blocks, in a row order
+    unrelated to the distances. Reference: plain synchronous value iteration.
+    """
+    from factored_reco.solvers import _stochastic_recovery, shortest_path_lengths, value_iteration
+
+    rng = np.random.default_rng(seed)
+    n, m, A = 400, 700, 4
+    mats = []
+    for _ in range(A):
+        succ = rng.integers(0, n, size=(n, 2))
+        p_self = rng.uniform(0.0, 0.95, size=n) * (rng.random(n) < 0.7)
+        w = rng.dirichlet([1.0, 1.0], size=n) * (1 - p_self)[:, None]
+        rows = np.repeat(np.arange(n), 3)
+        cols = np.column_stack([np.arange(n), succ]).ravel()
+        vals = np.column_stack([p_self, w]).ravel()
+        M = sp.csr_matrix((vals, (rows, cols)), shape=(n, n))
+        M.eliminate_zeros()
+        drop = rng.random(n) < 0.1  # unseen (s_bar, a): an empty row
+        M = sp.csr_matrix(sp.diags((~drop).astype(float)) @ M)
+        mats.append(M)
+    goal = rng.random((n, m)) < 0.01
+    priority = np.argsort(rng.random((n, A)), axis=1)
+    V, d, pol, sweeps, residual = _stochastic_recovery(
+        mats, goal, priority, GAMMA, 1e-12, 100_000, np.int8
+    )
+    ref = value_iteration(mats, gamma=GAMMA, fixed=goal, tol=1e-13)
+    assert ref.converged and residual * GAMMA / (1 - GAMMA) <= 1e-12
+    # the self-loop-free operator and block Gauss-Seidel settle in clearly fewer sweeps
+    # than plain value iteration (about half here; without the rescaling, more than it)
+    assert sweeps < 0.75 * ref.iterations
+    np.testing.assert_allclose(V, ref.values, atol=1e-9, rtol=0)
+    d_ref = shortest_path_lengths(mats, goal)
+    np.testing.assert_array_equal(d, d_ref)
+    assert ((V > 0) == (d_ref >= 0)).all()
+    assert (pol[d_ref <= 0] == -1).all() and (pol[d_ref > 0] >= 0).all()
+    # greedy: the chosen action backs the value up (where values rank the actions)
+    Q = np.stack([GAMMA * (M @ ref.values) for M in mats])
+    i, j = np.nonzero((d_ref > 0) & (ref.values > 1e-10))
+    np.testing.assert_allclose(Q[pol[i, j], i, j], ref.values[i, j], atol=1e-9)
