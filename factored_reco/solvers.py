@@ -708,7 +708,7 @@ def _goal_value_iteration(
         return V, 0, 0.0, True
     bound = gamma / (1.0 - gamma)
     quiet = tol / bound * 1e-1  # a change below this does not wake the predecessors up
-    loopless = [_eliminate_self_loops(M, gamma) for M in mats]
+    loopless = [_eliminate_self_loops(M, gamma) for M in mats]  # gamma folded in
     pattern = loopless[0].astype(bool)
     for M in loopless[1:]:
         pattern = pattern + M.astype(bool)
@@ -737,7 +737,7 @@ def _goal_value_iteration(
 
     # asynchronous phase. The columns (contexts) are independent problems: one whose
     # values did not move is settled. Work on a compacted copy of the columns still
-    # moving (recompacted when a fifth has settled), and on the rows with a moving successor.
+    # moving (recompacted when a tenth has settled), and on the rows with a moving successor.
     cols = np.arange(m)
     Vc, gc = V.copy(), goal
     changed = np.ones(n, dtype=np.int8)
@@ -748,7 +748,7 @@ def _goal_value_iteration(
         active = np.flatnonzero(mask)
         if len(active) == 0 or not live_cols.any():
             break
-        if live_cols.sum() < 0.8 * len(cols):  # recompact the columns
+        if live_cols.sum() < 0.9 * len(cols):  # recompact the columns
             V[:, cols] = Vc
             cols = cols[live_cols]
             Vc, gc = np.ascontiguousarray(V[:, cols]), goal[:, cols]
@@ -762,7 +762,7 @@ def _goal_value_iteration(
         # (nearer S_D first), skipping the blocks without an active row
         live_cols = np.zeros(len(cols), dtype=bool)
         todo = [blocks[b] for b in np.flatnonzero(hit)]
-        _gauss_seidel_sweep(todo, Vc, gc, gamma, quiet, live_cols, changed.view(bool))
+        _gauss_seidel_sweep(todo, Vc, gc, quiet, live_cols, changed.view(bool))
     V[:, cols] = Vc
     buffers.clear()
     while sweeps < max_iter:  # certify with full sweeps
@@ -791,8 +791,8 @@ def _row_blocks(mats: list, size: int) -> list:
     return out
 
 
-def _gauss_seidel_sweep(blocks, V, goal, gamma, quiet, live_cols, rows_moved) -> None:
-    """One in-place sweep ``V[rows] = gamma max_a M_a[rows] @ V`` over row blocks, in order.
+def _gauss_seidel_sweep(blocks, V, goal, quiet, live_cols, rows_moved) -> None:
+    """One in-place sweep ``V[rows] = max_a M_a[rows] @ V`` over row blocks, in order.
 
     Rows of a block read the values already written by the blocks before it
     (Gauss-Seidel between blocks); the block's own rows are backed up from the
@@ -819,7 +819,6 @@ def _gauss_seidel_sweep(blocks, V, goal, gamma, quiet, live_cols, rows_moved) ->
                 matvecs(h, n, k, indptr, indices, data, flat, x.reshape(-1))
             if i:
                 np.maximum(o, t, out=o)
-        o *= gamma
         np.copyto(o, 1.0, where=goal[r0:r1])
         old = V[r0:r1]
         np.subtract(o, old, out=t)
@@ -839,9 +838,9 @@ def _csr_matvecs():
 
 
 def _eliminate_self_loops(M: sp.csr_matrix, gamma: float) -> sp.csr_matrix:
-    """``M`` without its diagonal, row ``s`` divided by ``1 - gamma M[s, s]``.
+    """``gamma M`` without its diagonal, row ``s`` divided by ``1 - gamma M[s, s]``.
 
-    ``gamma * (result @ V)`` is the value of taking the action until it leaves
+    ``result @ V`` is the value of taking the action until it leaves
     ``s`` (a geometric series over the self-loop), so ``max_a`` of it has the
     fixed point of ``gamma max_a M_a V``. Rows with ``M[s, s] = 1`` come out empty.
     """
@@ -852,7 +851,7 @@ def _eliminate_self_loops(M: sp.csr_matrix, gamma: float) -> sp.csr_matrix:
     on_diag = M.indices == rows
     p_self = np.zeros(n)
     p_self[rows[on_diag]] = M.data[on_diag]
-    scale = 1.0 / (1.0 - gamma * p_self)
+    scale = gamma / (1.0 - gamma * p_self)
     M.data = M.data * scale[rows]
     M.data[on_diag] = 0.0
     M.eliminate_zeros()
