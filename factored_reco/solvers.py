@@ -908,15 +908,15 @@ def _stochastic_recovery(
     # Gauss-Seidel order: rows nearer S_D (on average over their contexts) first
     reached = d_k >= 0
     mean_d = np.where(reached, d_k, 0).sum(axis=1) / np.maximum(reached.sum(axis=1), 1)
-    perm = np.argsort(mean_d, kind="stable")
-    sub_p = [sp.csr_matrix(P[keep[perm]][:, keep[perm]]) for P in mats]
-    Vp, sweeps, residual, _ = _goal_value_iteration(sub_p, goal[keep[perm]], gamma, tol, max_iter)
-    V = np.empty_like(Vp)
-    V[perm] = Vp
-    del Vp, sub_p
+    order = keep[np.argsort(mean_d, kind="stable")]
+    del reached, mean_d
+    sub_o = [sp.csr_matrix(P[order][:, order]) for P in mats]
+    Vo, sweeps, residual, _ = _goal_value_iteration(sub_o, goal[order], gamma, tol, max_iter)
+    Vo[distance[order] < 0] = 0.0  # exact: no path to S_D
+    values[order] = Vo
+    del Vo, sub_o
+    V = values[keep]
     sub_k = [sp.csr_matrix(P[keep][:, keep]) for P in mats]
-    V[d_k < 0] = 0.0  # exact: no path to S_D
-    values[keep] = V
     in_k = np.full(n, -1, dtype=np.int64)
     in_k[keep] = np.arange(len(keep))
     sub = [M[in_k[upd]] for M in sub_k]
