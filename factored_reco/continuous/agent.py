@@ -234,6 +234,12 @@ class ContinuousReco(BasePolicy):
             ).fit(data)
         self.imitation_ = imitation
         self.transition_ = transition
+        self._build_simulator(data)
+        self.recovery_ = self._ppo().fit(self.simulator_)
+        return self
+
+    def _build_simulator(self, data: Dataset) -> None:
+        """The recovery simulator of Definition 6 on ``data``, and its two distance measures."""
         self.simulator_ = RecoverySimulator.from_data(
             data,
             self.variables,
@@ -249,8 +255,6 @@ class ContinuousReco(BasePolicy):
         )
         self.data_measure_ = self.simulator_.data_measure
         self.action_measure_ = self.simulator_.action_measure
-        self.recovery_ = self._ppo().fit(self.simulator_)
-        return self
 
     # ----------------------------------------------------------------- acting
     def decide_batch(self, states) -> tuple[np.ndarray, np.ndarray]:
@@ -356,21 +360,7 @@ class ContinuousReco(BasePolicy):
         obj.transition_ = AbstractTransition.from_arrays(arrays)
         states, actions = arrays["data_states"], arrays["data_actions"]
         data = Dataset(model, states, actions, states, source=str(folder / "networks.npz"))
-        obj.simulator_ = RecoverySimulator.from_data(
-            data,
-            obj.variables,
-            obj.transition_,
-            distance=obj.distance,
-            zeta_d=obj.zeta_d,
-            zeta_mu=obj.zeta_mu,
-            quantile_d=obj.quantile_d,
-            quantile_mu=obj.quantile_mu,
-            max_steps=obj.sim_max_steps,
-            timeout_reward=obj.timeout_reward,
-            seed=obj.seed,
-        )
-        obj.data_measure_ = obj.simulator_.data_measure
-        obj.action_measure_ = obj.simulator_.action_measure
+        obj._build_simulator(data)
         obj.data_states_, obj.data_actions_ = states, actions
         obj.recovery_ = PPORecovery.load(
             folder / "recovery.zip",
