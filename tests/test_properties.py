@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import itertools
 import os
-from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -26,6 +25,7 @@ from hypothesis import strategies as st
 
 from factored_reco import Dataset, FactoredModel, RecoAgent, RecoveryMDP
 from factored_reco.recovery import REQUEST
+from tests.reference import bfs_distances, dense_recovery_mdp
 
 PROPERTY = settings(
     max_examples=int(os.environ.get("FR_PROPERTY_EXAMPLES", "100")),
@@ -177,38 +177,8 @@ def consistent_abstraction(dom: Domain, seed_vars) -> list[str]:
 def ground_recovery_mdp(dom: Domain, keep_names: list[str]):
     """Definition 1, state by state: ``(P, R, goal)`` with the sink ``z`` as the last state."""
     keep = [dom.names.index(n) for n in keep_names]
-    S, A = len(dom.states), dom.n_actions
-    z = S
-    sd = {tuple(map(int, s)) for s in dom.data.states}
-    counts: dict[tuple, dict[tuple, int]] = {}
-    for s, a, s2 in zip(
-        dom.data.states.tolist(), dom.data.actions.tolist(), dom.data.next_states.tolist()
-    ):
-        key = (tuple(s[i] for i in keep), a)
-        nxt = tuple(s2[i] for i in keep)
-        counts.setdefault(key, {})
-        counts[key][nxt] = counts[key].get(nxt, 0) + 1
-    pos = {s: i for i, s in enumerate(dom.states)}
-    P = np.zeros((A, S + 1, S + 1))
-    R = np.zeros((A, S + 1))
-    for i, s in enumerate(dom.states):
-        sbar = tuple(s[j] for j in keep)
-        for a in range(A):
-            if s in sd:
-                P[a, i, z], R[a, i] = 1.0, 1.0
-            elif (sbar, a) in counts:
-                outcomes = counts[(sbar, a)]
-                total = sum(outcomes.values())
-                for sbar2, n in outcomes.items():
-                    s2 = list(s)
-                    for j, v in zip(keep, sbar2):
-                        s2[j] = v
-                    P[a, i, pos[tuple(s2)]] += n / total
-            else:
-                P[a, i, z] = 1.0
-    P[:, z, z] = 1.0
-    goal = np.array([s in sd for s in dom.states])
-    return P, R, goal
+    d = dom.data
+    return dense_recovery_mdp(dom.sizes, dom.n_actions, keep, d.states, d.actions, d.next_states)
 
 
 def policy_iteration(P, R, gamma):
@@ -228,25 +198,8 @@ def policy_iteration(P, R, gamma):
     raise AssertionError("policy iteration did not converge")
 
 
-def bfs_steps(P, goal):
-    """Fewest steps from each ground state to S_D over edges of positive probability (-1: never)."""
-    A, n1, _ = P.shape
-    S = n1 - 1
-    preds = [set() for _ in range(S)]
-    for a in range(A):
-        for i, j in zip(*np.nonzero(P[a, :S, :S])):
-            if not goal[i]:
-                preds[j].add(int(i))
-    dist = np.full(S, -1)
-    queue = deque(np.flatnonzero(goal).tolist())
-    dist[goal] = 0
-    while queue:
-        j = queue.popleft()
-        for i in preds[j]:
-            if dist[i] < 0:
-                dist[i] = dist[j] + 1
-                queue.append(i)
-    return dist
+#: Fewest steps from each ground state to S_D over edges of positive probability (-1: never).
+bfs_steps = bfs_distances
 
 
 def all_states(dom: Domain) -> np.ndarray:
