@@ -32,36 +32,26 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer; got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer; got {v}")
-    return v
+def _checked(convert, ok, expected: str):
+    """An argparse type: ``convert(text)``, accepted when ``ok(value)``, else "expected ...; got ..."."""
+
+    def parse(text: str):
+        try:
+            v = convert(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {expected}; got {text!r}") from None
+        if not ok(v):
+            raise argparse.ArgumentTypeError(f"expected {expected}; got {v}")
+        return v
+
+    return parse
 
 
-def _nonneg_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0; got {text!r}") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0; got {v}")
-    return v
-
-
-def _n_jobs(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected -1 (all cores) or a positive integer; got {text!r}"
-        ) from None
-    if v == 0 or v < -1:
-        raise argparse.ArgumentTypeError(f"expected -1 (all cores) or a positive integer; got {v}")
-    return v
+_positive_int = _checked(int, lambda v: v >= 1, "a positive integer")
+_nonneg_int = _checked(int, lambda v: v >= 0, "an integer >= 0")
+_n_jobs = _checked(int, lambda v: v >= 1 or v == -1, "-1 (all cores) or a positive integer")
+_unit_interval = _checked(float, lambda v: 0.0 <= v <= 1.0, "a number in [0, 1]")
+_gamma = _checked(float, lambda v: 0.0 < v < 1.0, "a number in (0, 1)")
 
 
 def _int_list(text: str) -> list[int]:
@@ -76,26 +66,6 @@ def _int_list(text: str) -> list[int]:
             f"expected comma-separated positive integers such as 1,5,10; got {text!r}"
         )
     return vals
-
-
-def _unit_interval(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number in [0, 1]; got {text!r}") from None
-    if not 0.0 <= v <= 1.0:
-        raise argparse.ArgumentTypeError(f"expected a number in [0, 1]; got {v}")
-    return v
-
-
-def _gamma(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number in (0, 1); got {text!r}") from None
-    if not 0.0 < v < 1.0:
-        raise argparse.ArgumentTypeError(f"expected a number in (0, 1); got {v}")
-    return v
 
 
 def build_parser() -> argparse.ArgumentParser:

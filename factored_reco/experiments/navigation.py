@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from factored_reco.exceptions import ConfigError
-from factored_reco.experiments.config import ExperimentConfig
+from factored_reco.experiments.config import ExperimentConfig, command_line, from_cli_args
 from factored_reco.experiments.config import apply_overrides as _apply_overrides
 from factored_reco.experiments.runner import check_run_config, run_tasks, task_seed
 
@@ -723,12 +723,9 @@ def apply_overrides(cfg: NavigationConfig, assignments) -> NavigationConfig:
 
 def config_from_args(args) -> NavigationConfig:
     """A :class:`NavigationConfig` from the ``experiment`` command's arguments."""
-    cfg = quick_config() if getattr(args, "quick", False) else NavigationConfig()
-    for name in ("trials", "trajectories", "episodes", "seed"):
-        v = getattr(args, name, None)
-        if v is not None:
-            cfg = dataclasses.replace(cfg, **{name: tuple(v) if isinstance(v, list) else v})
-    cfg = apply_overrides(cfg, getattr(args, "set", None))
+    cfg = from_cli_args(
+        quick_config() if getattr(args, "quick", False) else NavigationConfig(), args
+    )
     if getattr(args, "quick", False) and cfg.figure_trajectories not in cfg.trajectories:
         cfg = dataclasses.replace(cfg, figure_trajectories=max(cfg.trajectories))
     return cfg
@@ -736,8 +733,6 @@ def config_from_args(args) -> NavigationConfig:
 
 def run_command(args) -> int:
     """``factored-reco experiment navigation``: run, write the outputs, print the summary; returns 0."""
-    import shlex
-
     cfg = config_from_args(args).validate()
     out = Path(args.out or "results/navigation")
     t0 = time.perf_counter()
@@ -751,7 +746,7 @@ def run_command(args) -> int:
     )
     trace = episode_trace(cfg)
     elapsed = time.perf_counter() - t0
-    command = "factored-reco " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    command = command_line()
     paths = write_outputs(rows, out, cfg, command, elapsed, trace)
     print(summary_tables(rows, ["mean_reward", "success_rate"]))
     print()

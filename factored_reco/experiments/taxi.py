@@ -40,7 +40,6 @@ Examples
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import hashlib
 import json
@@ -53,7 +52,7 @@ from pathlib import Path
 import numpy as np
 
 from factored_reco.exceptions import ConfigError
-from factored_reco.experiments.config import ExperimentConfig
+from factored_reco.experiments.config import ExperimentConfig, command_line, from_cli_args
 from factored_reco.experiments.config import apply_overrides as _apply_overrides
 from factored_reco.experiments.rollouts import PolicyTable, episode_keys, rollout_tables
 from factored_reco.experiments.runner import check_run_config, run_tasks, task_seed
@@ -491,22 +490,7 @@ def apply_overrides(cfg: TaxiConfig, assignments) -> TaxiConfig:
 def config_from_args(args, model: str = "taxi") -> TaxiConfig:
     """A :class:`TaxiConfig` from the ``experiment`` command's arguments."""
     cfg = quick_config(model=model) if getattr(args, "quick", False) else TaxiConfig(model=model)
-    for arg, name in (
-        ("trials", "trials"),
-        ("trajectories", "trajectories"),
-        ("episodes", "episodes"),
-        ("seed", "seed"),
-    ):
-        v = getattr(args, arg, None)
-        if v is not None:
-            cfg = dataclasses.replace(cfg, **{name: tuple(v) if isinstance(v, list) else v})
-    return apply_overrides(cfg, getattr(args, "set", None))
-
-
-def _command_line() -> str:
-    import shlex
-
-    return "factored-reco " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    return from_cli_args(cfg, args)
 
 
 def run_command(args, *, model: str = "taxi", default_out: str = "results/taxi") -> int:
@@ -521,7 +505,7 @@ def run_command(args, *, model: str = "taxi", default_out: str = "results/taxi")
         backend=args.backend,
         scheduler=args.scheduler,
         progress=not args.no_progress,
-        command=_command_line(),
+        command=command_line(),
     )
     elapsed = time.perf_counter() - t0
     from factored_reco.experiments.summary import compact_markdown, summary_markdown
