@@ -50,6 +50,12 @@ class _Context:
     min_count: int
     n_resamples: int
     max_examples: int
+    #: Per action: stochastic in the data (:func:`_stochastic_actions` over the whole outcome).
+    stochastic: np.ndarray = field(default=None)
+
+    def __post_init__(self):
+        if self.stochastic is None:
+            self.stochastic = _stochastic_actions(self.data, _outcome_ids(self.data))
 
     def example(self, row: int) -> dict:
         d, m = self.data, self.model
@@ -78,6 +84,19 @@ def _key(states: np.ndarray, columns, sizes) -> np.ndarray:
     if not columns:
         return np.zeros(len(states), dtype=np.int64)
     return states[:, columns] @ radix_multipliers(np.asarray(sizes)[columns])
+
+
+def _outcome_ids(data: Dataset) -> np.ndarray:
+    """One code per distinct ``(s', reward, terminated)`` of the data: a transition's whole outcome."""
+    if len(data) == 0:
+        return np.zeros(0, dtype=np.int64)
+    cols = [data.next_state_ids.astype(np.int64)]
+    if data.rewards is not None:
+        cols.append(np.unique(data.rewards, return_inverse=True)[1].ravel().astype(np.int64))
+    if data.terminated is not None:
+        cols.append(data.terminated.astype(np.int64))
+    _, inv = np.unique(np.stack(cols, axis=1), axis=0, return_inverse=True)
+    return inv.ravel().astype(np.int64)
 
 
 def _stochastic_actions(data: Dataset, outcome: np.ndarray) -> np.ndarray:
@@ -208,7 +227,9 @@ def _decide(tests: list[_Test], ctx: _Context) -> None:
 def _empirical(ctx: _Context, ab: AbstractData, relevant: list[int]):
     model = ctx.model
     n = ab.n_abstract
-    stochastic = _stochastic_actions(ctx.data, ab.next_states)
+    # an action stochastic anywhere in the data (its whole outcome) gets the test, not
+    # the "outcomes differ" rule, even where its s_bar' looks deterministic
+    stochastic = ctx.stochastic | _stochastic_actions(ctx.data, ab.next_states)
     rows = np.flatnonzero(np.isin(ab.actions, relevant))
     stats = {
         "groups_compared": 0,
@@ -416,10 +437,10 @@ def _context_changes(
 
 @dataclass(frozen=True)
 class _Node:
-    """A next-slice node of the DBN compared with the data: a variable, the reward or the episode end."""
+    """A next-slice node of the DBN compared with the data: a variable or an end node."""
 
     name: str
-    kind: str  # "variable", "reward" or "terminal"
+    kind: str  # "variable", "reward", "terminal" or "failure"
     out: np.ndarray  # (T,) value codes
     labels: tuple  # label of each code
     parents_of: object  # action index -> declared parent columns
@@ -427,15 +448,23 @@ class _Node:
 
     @property
     def shown(self) -> str:
-        """``x'`` for a next-slice variable, ``reward``/``terminal`` for the other nodes."""
+        """``x'`` for a next-slice variable, the node's name for an end node."""
         return f"{self.name}'" if self.kind == "variable" else self.name
 
 
 def _nodes(model: FactoredModel, data: Dataset) -> list[_Node]:
-    """The variables' next-slice nodes, then the reward and episode-end nodes the data has."""
+    """The variables' next-slice nodes, then the reward, episode-end and failure nodes the data has.
+
+    The failure node needs both rewards and ``terminated``: its value is
+    :func:`failing_ends` (the data has no failure flag of its own).
+    """
     names = model.variable_names
     k = model.n_variables
     dbn = model.dbn
+
+    def end_parents(node: str):
+        return lambda a: [names.index(p) for p in dbn.end_parents(node, a)]
+
     nodes = [
         _Node(
             names[j],
@@ -449,30 +478,76 @@ def _nodes(model: FactoredModel, data: Dataset) -> list[_Node]:
     ]
     if data.rewards is not None:
         values, codes = np.unique(data.rewards, return_inverse=True)
-        parents = [names.index(p) for p in dbn.reward_parents()]
         nodes.append(
             _Node(
                 "reward",
                 "reward",
                 codes.ravel(),
                 tuple(f"{v:g}" for v in values),
-                lambda a: parents,
+                end_parents("reward"),
                 k,
             )
         )
     if data.terminated is not None:
-        parents_t = [names.index(p) for p in dbn.terminal_parents()]
         nodes.append(
             _Node(
                 "terminal",
                 "terminal",
                 data.terminated.astype(np.int64),
                 ("False", "True"),
-                lambda a: parents_t,
+                end_parents("terminal"),
                 k + 1,
             )
         )
+        if data.rewards is not None:
+            nodes.append(
+                _Node(
+                    "failure",
+                    "failure",
+                    failing_ends(data).astype(np.int64),
+                    ("False", "True"),
+                    end_parents("failure"),
+                    k + 2,
+                )
+            )
     return nodes
+
+
+def failing_ends(data: Dataset) -> np.ndarray:
+    """Transitions of the data that end the episode as a (possible) failure, by their reward.
+
+    An end (``terminated``) whose reward is below the highest reward of any
+    end in the data: the best end seen is taken as the goal, and an end that
+    pays less may be one the user does not want (a hole, a crash). Without
+    rewards every end counts; without ``terminated`` none does. The model's
+    declarations are not used here (see :func:`possible_failures`).
+
+    >>> from factored_reco import load_model, Dataset
+    >>> d = Dataset("taxi", [[0, 0, 0, 1]] * 3, [5, 5, 2], [[0, 0, 0, 1]] * 2 + [[0, 1, 0, 1]],
+    ...             rewards=[20.0, 5.0, -1.0], terminated=[True, True, False])
+    >>> failing_ends(d).tolist()
+    [False, True, False]
+    """
+    if data.terminated is None:
+        return np.zeros(len(data), dtype=bool)
+    ends = data.terminated.astype(bool)
+    if data.rewards is None or not ends.any():
+        return ends.copy()
+    return ends & (data.rewards < data.rewards[ends].max())
+
+
+def possible_failures(model: FactoredModel, data: Dataset) -> np.ndarray:
+    """:func:`failing_ends`, except under actions whose failure node has no parents.
+
+    ``failure = []`` (or ``terminal = []``) for an action declares that no end
+    under it is a failure; the episode-end check believes the model there and
+    the DBN check (the failure node against the data) tests the declaration.
+    """
+    out = failing_ends(data)
+    never = np.array([not model.dbn.failure_parents(a) for a in model.actions], dtype=bool)
+    if len(data):
+        out &= ~never[data.actions]
+    return out
 
 
 def _dbn_check(ctx: _Context) -> tuple[list[DBNViolation], int, int]:
@@ -504,8 +579,9 @@ def _dbn_check(ctx: _Context) -> tuple[list[DBNViolation], int, int]:
             out = node.out[rows]
             if len(np.unique(out)) < 2:
                 continue
-            # deterministic: one outcome per ground (s, a) in the data
-            if not _conflicting_rows(data.state_ids[rows], out).any():
+            # the "outcomes differ" rule only for an action deterministic in the data;
+            # under a stochastic one a contradiction needs the homogeneity test
+            if not ctx.stochastic[a]:
                 violations += _deterministic_dbn(ctx, a, node, parents, others, rows, S, out)
             else:
                 units.append((a, node, _Unit(rows, S, out, parents, others, joint=False)))
@@ -712,7 +788,20 @@ def _dbn_violation(
         p_value=None if test is None else test.p_value,
         adjusted_p_value=None if test is None else test.adjusted,
         node=node.kind,
+        key=_model_key(model, model.actions[a], node),
     )
+
+
+def _model_key(model: FactoredModel, action: str, node: _Node) -> str:
+    """Where the model file declares the parents of ``node`` under ``action`` (where to add one)."""
+    if node.kind == "variable":
+        return f"[dbn.action.{action}] {node.name}"
+    dbn = model.dbn
+    if node.kind not in dbn.ends.get(action, {}) and dbn.declares(node.kind):
+        top = {"reward": dbn.reward, "terminal": dbn.terminal, "failure": dbn.failure}[node.kind]
+        if top is not None:
+            return f"[dbn] {node.kind}"
+    return f"[dbn.ends.{action}] {node.kind}"
 
 
 def _example_pair(S, out, in_s, q) -> tuple[int, int]:

@@ -169,9 +169,9 @@ class DBNViolation:
     ``evidence`` holds readable lines: the outcome of ``variable'`` per value of
     ``parent`` with the declared parents held fixed, example rows, and the
     p-value for a stochastic action. ``node`` says which DBN node it is about:
-    ``"variable"`` (a next-slice variable), ``"reward"`` or ``"terminal"`` (the
-    reward and episode-end nodes, whose ``variable`` is ``"reward"`` and
-    ``"terminal"``).
+    ``"variable"`` (a next-slice variable), ``"reward"``, ``"terminal"`` or
+    ``"failure"`` (the end nodes, whose ``variable`` is the node's name).
+    ``key`` is the model-file key that declares the parents in question.
     """
 
     action: str
@@ -183,18 +183,22 @@ class DBNViolation:
     p_value: float | None = None
     adjusted_p_value: float | None = None
     node: str = "variable"
+    key: str = ""
 
     @property
     def shown(self) -> str:
-        """``x'`` for a next-slice variable, ``reward`` or ``terminal`` for the other nodes."""
+        """``x'`` for a next-slice variable, the node's name for an end node."""
         return f"{self.variable}'" if self.node == "variable" else self.node
 
     @property
     def model_key(self) -> str:
-        """The model-file key that declares the parents, e.g. ``[dbn.action.east] x`` or ``[dbn] reward``."""
+        """The model-file key that declares the parents, e.g. ``[dbn.action.east] x``,
+        ``[dbn] reward`` or ``[dbn.ends.dropoff] terminal``."""
+        if self.key:
+            return self.key
         if self.node == "variable":
             return f"[dbn.action.{self.action}] {self.variable}"
-        return f"[dbn] {self.node}"
+        return f"[dbn.ends.{self.action}] {self.node}"
 
     def to_dict(self) -> dict:
         return {
@@ -203,6 +207,7 @@ class DBNViolation:
             "node": self.node,
             "parent": self.parent,
             "declared_parents": list(self.declared_parents),
+            "model_key": self.model_key,
             "test": self.test,
             "p_value": self.p_value,
             "adjusted_p_value": self.adjusted_p_value,

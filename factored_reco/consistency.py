@@ -21,8 +21,10 @@ an expert data set and returns a :class:`ConsistencyReport`:
   whose parents under a relevant action include a kept one;
 - the **DBN against the data**: a next-slice variable whose value, given its
   declared parents and the action, changes with another variable means the
-  model file is wrong; the same for the reward and the episode end (``[dbn]
-  reward`` and ``terminal``) when the data has rewards and ``terminated``;
+  model file is wrong; the same for the reward, the episode end and the
+  failure end (``[dbn] reward``, ``terminal``, ``failure`` and their
+  per-action ``[dbn.ends.ACTION]`` overrides) when the data has rewards and
+  ``terminated`` (the failure node's value: :func:`failing_ends`);
 - coverage: ``|S_D|``, recoverable and unrecoverable ground states, and the
   share of uniformly drawn states in which an agent would have to request;
 - suggested abstractions: every variable set closed under DBN parents for its
@@ -37,7 +39,10 @@ Statistics
 An action is *stochastic* for a set of variables when some ground pair
 ``(s, a)`` of the data led to two different values of them; otherwise it is
 treated as deterministic, and any disagreement between contexts is a
-violation. For a stochastic action, the outcome is tested against each
+violation. An action stochastic anywhere in the data (some ``(s, a)`` led to
+two different next states, rewards or ends) gets the test for every node and
+abstraction, never the "outcomes differ" rule, even where one node looks
+deterministic on few transitions. For a stochastic action, the outcome is tested against each
 variable outside the abstraction (and against all of them jointly), stratified
 by the abstract state: the G statistic (log-likelihood ratio) summed over the
 strata, with the chi-square p-value when every expected count is at least 5
@@ -90,6 +95,7 @@ from factored_reco._consistency_stats import (
     _empirical,
     _holm,  # noqa: F401  (re-exported: tests import it from here)
     _stochastic_actions,
+    failing_ends,
 )
 from factored_reco._consistency_types import (
     AbstractionCheck,
@@ -115,6 +121,7 @@ __all__ = [
     "DBNViolation",
     "Suggestion",
     "ConsistencyWarning",
+    "failing_ends",
     "run_check_command",
 ]
 

@@ -4,7 +4,11 @@ The DBN is the single source for structural consistency, candidate
 abstractions (variable sets closed under parents), the Factored Batch RL
 baseline and the export to pgmpy. Nodes are ``(variable, 0)`` (current slice)
 and ``(variable, 1)`` (next slice); edges carry the actions under which they
-hold.
+hold. Three more next-slice nodes describe how a step ends, per action: the
+reward, the episode end (``terminal``) and the *failure* end (an episode end
+the user does not want: a hole, a crash). In graphs they are the plain
+strings ``"reward"``, ``"terminal"`` and ``"failure"``, which can never equal a
+variable's ``(name, slice)`` key, so a variable may have any of those names.
 
 Examples
 --------
@@ -16,6 +20,10 @@ Examples
 ['x', 'y']
 >>> dbn.closed_abstractions()[:4]    # closed under the parents of every action
 [('y',), ('destination',), ('y', 'x'), ('y', 'destination')]
+>>> dbn.terminal_parents("north"), dbn.terminal_parents("dropoff")  # only dropoff ends
+((), ('y', 'x', 'passenger', 'destination'))
+>>> dbn.failure_parents("dropoff")      # ... and that end is the goal, never a failure
+()
 """
 
 from __future__ import annotations
@@ -23,7 +31,10 @@ from __future__ import annotations
 import itertools
 from collections.abc import Iterable, Sequence
 
-__all__ = ["DBN"]
+__all__ = ["DBN", "END_NODES"]
+
+#: The nodes of a step's end, in report order: reward, episode end, failure end.
+END_NODES = ("reward", "terminal", "failure")
 
 
 class DBN:
@@ -39,9 +50,21 @@ class DBN:
         Parents of each next-slice variable under every action.
     overrides : dict of str to dict, optional
         ``overrides[action][variable]`` replaces the default parents under that action.
-    reward, terminal : tuple of str or None
-        Parents of the reward and episode-end nodes (None: not declared,
-        treated as all variables).
+    reward, terminal, failure : tuple of str or None
+        Parents of the reward, episode-end and failure-end nodes under every
+        action (``[dbn]`` of the model file); None: not declared.
+    ends : dict of str to dict, optional
+        ``ends[action][node]`` (node one of :data:`END_NODES`) replaces the
+        parents of that node under that action (``[dbn.ends.ACTION]``).
+
+    Notes
+    -----
+    Undeclared end nodes are read conservatively (:meth:`end_parents`): the
+    reward and the episode end depend on every variable; a failure end has
+    the parents of the episode end under the same action, so that every end
+    counts as a possible failure. A failure is an end: under an action whose
+    episode end has no parents (``terminal = []``: the action never ends an
+    episode) the failure node has none either.
     """
 
     def __init__(
@@ -52,6 +75,8 @@ class DBN:
         overrides: dict[str, dict[str, tuple[str, ...]]] | None = None,
         reward: tuple[str, ...] | None = None,
         terminal: tuple[str, ...] | None = None,
+        failure: tuple[str, ...] | None = None,
+        ends: dict[str, dict[str, tuple[str, ...]]] | None = None,
     ):
         self.variables = tuple(variables)
         self.actions = tuple(actions)
@@ -59,6 +84,14 @@ class DBN:
         self.overrides = {a: dict(t) for a, t in (overrides or {}).items()}
         self.reward = tuple(reward) if reward is not None else None
         self.terminal = tuple(terminal) if terminal is not None else None
+        self.failure = tuple(failure) if failure is not None else None
+        self.ends = {a: {n: tuple(ps) for n, ps in t.items()} for a, t in (ends or {}).items() if t}
+        for a, t in self.ends.items():
+            if a not in self.actions:
+                raise KeyError(f"unknown action {a!r} (actions: {', '.join(self.actions)})")
+            for n in t:
+                if n not in END_NODES:
+                    raise KeyError(f"unknown end node {n!r} (nodes: {', '.join(END_NODES)})")
 
     # ----------------------------------------------------------------- queries
     def _action_name(self, action: str | int) -> str:
@@ -77,13 +110,72 @@ class DBN:
             )
         return self.overrides.get(a, {}).get(variable, self.default[variable])
 
-    def reward_parents(self) -> tuple[str, ...]:
-        """Parents of the reward node (all variables when not declared)."""
-        return self.reward if self.reward is not None else self.variables
+    def end_parents(self, node: str, action: str | int | None = None) -> tuple[str, ...]:
+        """Parents of an end node (``"reward"``, ``"terminal"`` or ``"failure"``) under ``action``.
 
-    def terminal_parents(self) -> tuple[str, ...]:
-        """Parents of the episode-end node (all variables when not declared)."""
-        return self.terminal if self.terminal is not None else self.variables
+        The action's ``[dbn.ends.ACTION]`` entry, else the ``[dbn]`` one, else
+        the conservative default: every variable for the reward and the
+        episode end, the episode end's parents for the failure end. Under an
+        action that never ends an episode (no terminal parents) the failure
+        node has no parents. Without ``action``: the union over all actions
+        (model order), the parents the node has under some action.
+
+        Examples
+        --------
+        >>> dbn = DBN(["a", "b"], ["stay", "jump"], {"a": ("a",), "b": ("b",)},
+        ...           terminal=(), ends={"jump": {"terminal": ("a", "b"), "failure": ("b",)}})
+        >>> dbn.end_parents("terminal", "stay"), dbn.end_parents("terminal", "jump")
+        ((), ('a', 'b'))
+        >>> dbn.end_parents("failure", "jump"), dbn.end_parents("failure")
+        (('b',), ('b',))
+        >>> dbn.end_parents("reward", "stay")        # not declared: every variable
+        ('a', 'b')
+        """
+        if node not in END_NODES:
+            raise KeyError(f"unknown end node {node!r} (nodes: {', '.join(END_NODES)})")
+        if action is None:
+            union = {p for a in self.actions for p in self.end_parents(node, a)}
+            return tuple(v for v in self.variables if v in union)
+        a = self._action_name(action)
+        own = self.ends.get(a, {})
+        if node in own:
+            return own[node]
+        if node == "failure":
+            terminal = self.end_parents("terminal", a)
+            if not terminal:
+                return ()
+            return self.failure if self.failure is not None else terminal
+        declared = self.reward if node == "reward" else self.terminal
+        return declared if declared is not None else self.variables
+
+    def reward_parents(self, action: str | int | None = None) -> tuple[str, ...]:
+        """Parents of the reward node under ``action`` (see :meth:`end_parents`)."""
+        return self.end_parents("reward", action)
+
+    def terminal_parents(self, action: str | int | None = None) -> tuple[str, ...]:
+        """Parents of the episode-end node under ``action`` (see :meth:`end_parents`)."""
+        return self.end_parents("terminal", action)
+
+    def failure_parents(self, action: str | int | None = None) -> tuple[str, ...]:
+        """Parents of the failure-end node under ``action`` (see :meth:`end_parents`)."""
+        return self.end_parents("failure", action)
+
+    def declares(self, node: str, action: str | int | None = None) -> bool:
+        """Whether the model file gives the parents of an end node (under ``action``, or anywhere).
+
+        >>> from factored_reco import load_model
+        >>> dbn = load_model("taxi").dbn
+        >>> dbn.declares("failure"), dbn.declares("terminal", "dropoff")
+        (True, True)
+        """
+        if node not in END_NODES:
+            raise KeyError(f"unknown end node {node!r} (nodes: {', '.join(END_NODES)})")
+        top = {"reward": self.reward, "terminal": self.terminal, "failure": self.failure}[node]
+        if top is not None:
+            return True
+        if action is None:
+            return any(node in t for t in self.ends.values())
+        return node in self.ends.get(self._action_name(action), {})
 
     def parent_closure(
         self, variables: Iterable[str], actions: Iterable[str | int] | None = None
@@ -147,14 +239,35 @@ class DBN:
                     out += [(a, v, p) for p in self.parents(v, a) if p not in vs]
         return out
 
+    def end_violations(
+        self, variables: Iterable[str], actions: Iterable[str | int], node: str = "failure"
+    ) -> list[tuple[str, tuple[str, ...]]]:
+        """``(action, parents outside variables)`` of an end node, for the actions where some are.
+
+        >>> from factored_reco import load_model
+        >>> dbn = load_model("taxi").dbn
+        >>> dbn.end_violations(["y"], ["north", "dropoff"], node="terminal")
+        [('dropoff', ('x', 'passenger', 'destination'))]
+        >>> dbn.end_violations(["y"], ["north", "dropoff"])    # failure: none declared
+        []
+        """
+        vs = set(variables)
+        out = []
+        for a in (self._action_name(x) for x in actions):
+            outside = tuple(p for p in self.end_parents(node, a) if p not in vs)
+            if outside:
+                out.append((a, outside))
+        return out
+
     # ------------------------------------------------------------------ graphs
     def graph(self, action: str | int | None = None):
         """The two-slice DBN as a networkx ``DiGraph``.
 
-        Nodes are ``(variable, 0)`` and ``(variable, 1)`` plus ``("reward", 1)``
-        and ``("terminal", 1)``; each edge has an ``actions`` attribute, the
-        list of actions under which it holds. With ``action`` given, only the
-        edges that hold under it.
+        Nodes are ``(variable, 0)`` and ``(variable, 1)`` plus the end nodes
+        ``"reward"``, ``"terminal"`` and ``"failure"`` (plain strings, so they
+        never collide with a variable of the same name); each edge has an
+        ``actions`` attribute, the list of actions under which it holds. With
+        ``action`` given, only the edges that hold under it.
 
         Examples
         --------
@@ -162,6 +275,8 @@ class DBN:
         >>> g = load_model("taxi").dbn.graph()
         >>> g.edges[("y", 0), ("x", 1)]["actions"]
         ['east', 'west']
+        >>> g.edges[("passenger", 0), "terminal"]["actions"]
+        ['dropoff']
         """
         import networkx as nx
 
@@ -177,13 +292,14 @@ class DBN:
                         g.edges[(p, 0), (v, 1)]["actions"].append(a)
                     else:
                         g.add_edge((p, 0), (v, 1), actions=[a])
-        for node, parents in (
-            ("reward", self.reward_parents()),
-            ("terminal", self.terminal_parents()),
-        ):
-            g.add_node((node, 1), variable=node, slice=1)
-            for p in parents:
-                g.add_edge((p, 0), (node, 1), actions=list(acts))
+        for node in END_NODES:
+            g.add_node(node, node=node, slice=1)
+            for a in acts:
+                for p in self.end_parents(node, a):
+                    if g.has_edge((p, 0), node):
+                        g.edges[(p, 0), node]["actions"].append(a)
+                    else:
+                        g.add_edge((p, 0), node, actions=[a])
         return g
 
     def to_pgmpy(self, action: str | int):
@@ -212,10 +328,18 @@ class DBN:
             out["reward"] = list(self.reward)
         if self.terminal is not None:
             out["terminal"] = list(self.terminal)
+        if self.failure is not None:
+            out["failure"] = list(self.failure)
         out["default"] = {v: list(ps) for v, ps in self.default.items()}
         if self.overrides:
             out["action"] = {
                 a: {v: list(ps) for v, ps in t.items()} for a, t in self.overrides.items()
+            }
+        if self.ends:
+            out["ends"] = {
+                a: {n: list(t[n]) for n in END_NODES if n in t}
+                for a in self.actions
+                if (t := self.ends.get(a))
             }
         return out
 

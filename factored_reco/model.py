@@ -50,7 +50,9 @@ _CONTINUOUS_KEYS = ("low", "high", "weight")
 MAX_DOMAIN_SIZE = 1_000_000
 #: Tabular models index their ground states with int64 ids.
 MAX_STATES = 2**62
-_DBN_KEYS = ("default", "action", "reward", "terminal")
+_DBN_KEYS = ("default", "action", "ends", "reward", "terminal", "failure")
+#: Keys of ``[dbn.ends.ACTION]``: the end nodes whose parents it overrides.
+_END_KEYS = ("reward", "terminal", "failure")
 _RESERVED_NAMES = ("action", "reward", "terminated", "episode")
 
 
@@ -691,7 +693,8 @@ def _parse(data: dict, source: str) -> FactoredModel:
             raise _err(
                 source,
                 "dbn.default",
-                f"{var!r} is not a variable (variables: {', '.join(var_names)})",
+                f"{var!r} is not a variable (variables: {', '.join(var_names)})"
+                + _end_key_hint(var, None),
             )
         default[var] = _parents(source, "dbn.default", var, parents, var_names)
     missing = [v for v in var_names if v not in default]
@@ -713,15 +716,50 @@ def _parse(data: dict, source: str) -> FactoredModel:
         for var, parents in table.items():
             if var not in var_names:
                 raise _err(
-                    source, key, f"{var!r} is not a variable (variables: {', '.join(var_names)})"
+                    source,
+                    key,
+                    f"{var!r} is not a variable (variables: {', '.join(var_names)})"
+                    + _end_key_hint(var, act),
                 )
             overrides[act][var] = _parents(source, key, var, parents, var_names)
-    reward = terminal = None
-    if "reward" in dbn_table:
-        reward = _parents(source, "dbn", "reward", dbn_table["reward"], var_names)
-    if "terminal" in dbn_table:
-        terminal = _parents(source, "dbn", "terminal", dbn_table["terminal"], var_names)
-    dbn = DBN(var_names, actions, default, overrides, reward, terminal)
+    top: dict[str, tuple[str, ...] | None] = {}
+    for node in _END_KEYS:
+        top[node] = (
+            _parents(source, "dbn", node, dbn_table[node], var_names) if node in dbn_table else None
+        )
+    ends: dict[str, dict[str, tuple[str, ...]]] = {}
+    ends_t = _expect_table(source, "dbn.ends", dbn_table.get("ends", {}))
+    for act, table in ends_t.items():
+        key = f"dbn.ends.{act}"
+        if act not in actions:
+            raise _err(source, key, f"unknown action {act!r} (actions: {', '.join(actions)})")
+        table = _expect_table(source, key, table)
+        _check_unknown(source, key, table, _END_KEYS)
+        ends[act] = {
+            node: _parents(source, key, node, table[node], var_names)
+            for node in _END_KEYS
+            if node in table
+        }
+    dbn = DBN(
+        var_names,
+        actions,
+        default,
+        overrides,
+        top["reward"],
+        top["terminal"],
+        top["failure"],
+        ends,
+    )
+    for act, table in ends.items():
+        if table.get("failure") and not dbn.terminal_parents(act):
+            where = f"[dbn.ends.{act}] terminal" if "terminal" in table else "[dbn] terminal"
+            raise _err(
+                source,
+                f"dbn.ends.{act}",
+                f"failure: a failure is an episode end, but {where} = [] says {act} never "
+                f"ends an episode; give the parents of {act}'s episode end in [dbn.ends.{act}] "
+                "terminal, or drop failure",
+            )
 
     abs_table = _expect_table(source, "abstractions", data.get("abstractions", {}))
     abstractions: dict[str, tuple[str, ...]] = {}
@@ -808,6 +846,16 @@ def _parse(data: dict, source: str) -> FactoredModel:
     return model
 
 
+def _end_key_hint(key: str, action: str | None) -> str:
+    """For a DBN key named like an end node: where that node's parents go."""
+    if key not in _END_KEYS:
+        return ""
+    what = {"reward": "the reward", "terminal": "the episode end", "failure": "a failure end"}[key]
+    if action is None:
+        return f"; the parents of {what} under every action go in [dbn] {key}"
+    return f"; the parents of {what} under {action} go in [dbn.ends.{action}] {key}"
+
+
 def _parents(
     source: str, key: str, var: str, parents: Any, var_names: tuple[str, ...]
 ) -> tuple[str, ...]:
@@ -873,7 +921,7 @@ def _dumps_toml(doc: dict) -> str:
             lines.append("")
     dbn = doc["dbn"]
     lines.append("[dbn]")
-    for k in ("reward", "terminal"):
+    for k in _END_KEYS:
         if k in dbn:
             lines.append(f"{k} = {_toml_value(dbn[k])}")
     lines.append("")
@@ -882,6 +930,10 @@ def _dumps_toml(doc: dict) -> str:
     lines.append("")
     for act, table in dbn.get("action", {}).items():
         lines.append(f"[dbn.action.{_toml_key(act)}]")
+        lines += [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in table.items()]
+        lines.append("")
+    for act, table in dbn.get("ends", {}).items():
+        lines.append(f"[dbn.ends.{_toml_key(act)}]")
         lines += [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in table.items()]
         lines.append("")
     if doc.get("abstractions"):

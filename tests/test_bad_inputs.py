@@ -95,7 +95,7 @@ MODEL_CASES = {
     "actions_not_table": r"\[actions\] must be a table; got array \['left', 'right'\]",
     # [dbn]
     "dbn_missing_default": r"missing table \[dbn\.default\] \(parents of every variable under all actions\)",
-    "dbn_unknown_key": r"\[dbn\] unknown key 'defaults' \(allowed: default, action, reward, terminal\)",
+    "dbn_unknown_key": r"\[dbn\] unknown key 'defaults' \(allowed: default, action, ends, reward, terminal, failure\)",
     "dbn_default_not_table": r"\[dbn\.default\] must be a table; got array \['a', 'b'\]",
     "dbn_default_missing_variable": r"\[dbn\.default\] variable 'b' has no parents declared; every variable must appear in \[dbn\.default\] \(missing: b\)",
     "dbn_default_unknown_variable": r"\[dbn\.default\] 'c' is not a variable \(variables: a, b\)",
@@ -109,6 +109,18 @@ MODEL_CASES = {
     "dbn_action_not_table": r"\[dbn\.action\.right\] must be a table; got integer 3",
     "dbn_reward_not_variable": r"\[dbn\] reward: parent 'z' is not a variable \(variables: a, b\)",
     "dbn_terminal_not_array": r"\[dbn\] terminal: parents must be an array of variable names; got string 'a'",
+    "dbn_failure_not_variable": r"\[dbn\] failure: parent 'z' is not a variable \(variables: a, b\)",
+    # [dbn.ends.ACTION]: per-action parents of the reward, episode end and failure end
+    "dbn_ends_unknown_action": r"\[dbn\.ends\.jump\] unknown action 'jump' \(actions: left, right\)",
+    "dbn_ends_unknown_key": r"\[dbn\.ends\.right\] unknown key 'done' \(allowed: reward, terminal, failure\)",
+    "dbn_ends_not_table": r"\[dbn\.ends\] must be a table; got integer 3",
+    "dbn_ends_action_not_table": r"\[dbn\.ends\.right\] must be a table; got array \['a'\]",
+    "dbn_ends_parent_not_variable": r"\[dbn\.ends\.right\] failure: parent 'z' is not a variable \(variables: a, b\)",
+    "dbn_ends_parents_not_array": r"\[dbn\.ends\.left\] terminal: parents must be an array of variable names; got string 'a'",
+    "dbn_action_end_key": r"\[dbn\.action\.right\] 'terminal' is not a variable \(variables: a, b\); the parents of the episode end under right go in \[dbn\.ends\.right\] terminal",
+    "dbn_default_end_key": r"\[dbn\.default\] 'failure' is not a variable \(variables: a, b\); the parents of a failure end under every action go in \[dbn\] failure",
+    "dbn_ends_failure_never_ends": r"\[dbn\.ends\.right\] failure: a failure is an episode end, but \[dbn\.ends\.right\] terminal = \[\] says right never ends an episode; give the parents of right's episode end in \[dbn\.ends\.right\] terminal, or drop failure",
+    "dbn_ends_failure_top_never_ends": r"\[dbn\.ends\.left\] failure: a failure is an episode end, but \[dbn\] terminal = \[\] says left never ends an episode",
     # [abstractions]
     "abs_unknown_variable": r"\[abstractions\] ac: 'c' is not a variable \(variables: a, b\)",
     "abs_empty": r"\[abstractions\] nothing: must name at least one variable; got an empty array",
@@ -272,7 +284,7 @@ DATASET_CASES = {
     "csv_not_utf8.csv": (_T, r"not UTF-8 text .*byte 0xe9.*save the file as UTF-8"),
 }
 
-GOOD_MODELS = ["ok_tiny", "ok_continuous"]
+GOOD_MODELS = ["ok_tiny", "ok_continuous", "ok_ends"]
 GOOD_DATASETS = {"ok_taxi.npz": _T, "ok_bom.csv": _T}
 
 

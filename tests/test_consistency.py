@@ -935,7 +935,7 @@ def test_reward_and_terminal_parents_are_checked_against_gymnasium_taxi(taxi, ex
     """A model file whose reward and episode end forget the destination (a dropoff at another
     landmark gives -1 and goes on; at the destination +20 and ends)."""
     d = taxi.to_dict()
-    d["dbn"]["reward"] = d["dbn"]["terminal"] = ["y", "x", "passenger"]
+    d["dbn"]["reward"] = d["dbn"]["ends"]["dropoff"]["terminal"] = ["y", "x", "passenger"]
     bad = FactoredModel.from_dict(d, source="taxi_no_destination.toml")
     e = explore_data
     data = Dataset(bad, e.states, e.actions, e.next_states, e.rewards, e.terminated, e.episode)
@@ -954,15 +954,18 @@ def test_reward_and_terminal_parents_are_checked_against_gymnasium_taxi(taxi, ex
     md = report.to_markdown()
     assert (
         "add `destination` to `[dbn] reward`" in md
-        and "add `destination` to `[dbn] terminal`" in md
+        and "add `destination` to `[dbn.ends.dropoff] terminal`" in md
     )
     j = report.to_dict()["dbn_violations"]
     assert {x["node"] for x in j} == {"reward", "terminal"}
-    # 24 (action, variable) pairs plus 6 actions x 2 nodes whose parents leave out a variable
-    assert report.dbn_pairs_checked == 24 + 12
-    # the taxi model declares every variable a parent of both: nothing to check, nothing found
+    assert {x["model_key"] for x in j} == {"[dbn] reward", "[dbn.ends.dropoff] terminal"}
+    # 24 (action, variable) pairs plus, per action, the reward, the episode end and the
+    # failure end, whose parents all leave out a variable
+    assert report.dbn_pairs_checked == 24 + 18
+    # the taxi model: every variable is a parent of the reward (nothing to check); the episode
+    # end (no parents except under dropoff) and the failure end (none) are checked, and hold
     good = quiet_check(taxi, explore_data, ["xy"])
-    assert good.dbn_violations == [] and good.dbn_pairs_checked == 24
+    assert good.dbn_violations == [] and good.dbn_pairs_checked == 24 + 5 + 6
 
 
 def _reward_domain(reward_parents):
@@ -1010,3 +1013,51 @@ def test_cli_strict_fails_on_a_context_change(tmp_path):
     assert [(v["action"], v["variable"]) for v in entry["context_violations"]] == [("a1", "v1")]
     r = _cli("check", model_path, "--data", data_path)
     assert r.returncode == 0 and "**context changes** (1)" in r.stdout
+
+
+# ------------------------------------------- stochastic evidence before a verdict
+
+
+def _slippery_lake(terminal):
+    """gymnasium's own FrozenLake-v1 4x4, slippery: a move goes one of three ways."""
+    return FactoredModel.from_dict(
+        {
+            "model": {
+                "name": "slippery_lake",
+                "env": "FrozenLake-v1",
+                "env_kwargs": {"map_name": "4x4", "is_slippery": True},
+            },
+            "variables": {"row": {"size": 4}, "col": {"size": 4}},
+            "actions": {"names": ["left", "down", "right", "up"]},
+            "dbn": {"default": {"row": ["row"], "col": ["col"]}, "terminal": list(terminal)},
+            "abstractions": {"row": ["row"], "col": ["col"]},
+        }
+    )
+
+
+def test_few_slippery_trajectories_give_no_false_contradiction():
+    """Regression (issue 10, item 8): with 3 slippery trajectories, a (s, left) seen once per
+    state looked deterministic for col', so "outcomes differ" declared "add row to
+    [dbn.action.left] col" (seed 5) and contradicted {col}. The DBN is right: row' depends on
+    row only, col' on col only. Left is stochastic in the data, so only a test may decide."""
+    model = _slippery_lake(["row", "col"])
+    for seed in range(8):
+        data = collect(model, 3, seed=seed)
+        report = quiet_check(model, data)
+        assert "left" in report.stochastic_actions
+        assert report.dbn_violations == [], seed
+        for chk in report:
+            assert chk.empirical_violations == [], (seed, chk.name)
+
+
+def test_a_planted_wrong_dbn_is_still_caught_on_slippery_data():
+    """Declared: the episode ends depending on the row only; the holes say otherwise."""
+    model = _slippery_lake(["row"])
+    few = quiet_check(model, collect(model, 3, seed=1))
+    assert few.dbn_violations == []  # too little data for a verdict
+    report = quiet_check(model, collect(model, 30, seed=1))
+    got = {(v.action, v.node, v.parent) for v in report.dbn_violations}
+    assert ("left", "terminal", "col") in got and ("left", "failure", "col") in got
+    v = next(v for v in report.dbn_violations if v.node == "terminal")
+    assert v.test in ("chi2", "monte-carlo") and v.adjusted_p_value <= 0.01
+    assert v.model_key == "[dbn] terminal"

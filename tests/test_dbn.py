@@ -6,6 +6,8 @@ import itertools
 
 import pytest
 
+from factored_reco.dbn import DBN
+
 
 def test_parents_and_overrides(taxi_model):
     dbn = taxi_model.dbn
@@ -39,7 +41,74 @@ def test_networkx_graph(taxi_model):
         "west",
     ]
     assert not taxi_model.dbn.graph("north").has_edge(("y", 0), ("x", 1))
-    assert g.in_degree(("reward", 1)) == 4
+    # end nodes are plain strings; taxi's reward depends on all four under every action,
+    # its episode end on all four under dropoff only, and no end is a failure
+    assert g.in_degree("reward") == 4 and g.in_degree("terminal") == 4
+    assert g.in_degree("failure") == 0
+    assert g.edges[("destination", 0), "terminal"]["actions"] == ["dropoff"]
+    assert g.edges[("y", 0), "reward"]["actions"] == list(taxi_model.actions)
+    assert taxi_model.dbn.graph("north").in_degree("terminal") == 0
+
+
+def test_per_action_end_parents_and_their_defaults():
+    dbn = DBN(
+        ["a", "b", "c"],
+        ["stay", "move", "jump"],
+        {"a": ("a",), "b": ("b",), "c": ("c",)},
+        reward=("a",),
+        failure=("b",),
+        ends={
+            "stay": {"terminal": ()},
+            "jump": {"terminal": ("a", "c"), "failure": ("c",), "reward": ("a", "b")},
+        },
+    )
+    # terminal: per action, else undeclared = every variable
+    assert dbn.terminal_parents("stay") == ()
+    assert dbn.terminal_parents("move") == ("a", "b", "c")
+    assert dbn.terminal_parents("jump") == ("a", "c")
+    # failure: per action, else [dbn] failure, except where the action never ends
+    assert dbn.failure_parents("stay") == ()
+    assert dbn.failure_parents("move") == ("b",)
+    assert dbn.failure_parents("jump") == ("c",)
+    assert dbn.reward_parents("move") == ("a",) and dbn.reward_parents("jump") == ("a", "b")
+    # without an action: the union over actions
+    assert dbn.failure_parents() == ("b", "c") and dbn.reward_parents() == ("a", "b")
+    assert dbn.end_violations(["a", "c"], ["stay", "move", "jump"]) == [("move", ("b",))]
+    assert dbn.end_violations(["c"], ["jump"], node="terminal") == [("jump", ("a",))]
+    # failure undeclared anywhere: the episode end's parents (every end may be a failure)
+    plain = DBN(["a", "b"], ["go"], {"a": ("a",), "b": ("b",)}, terminal=("a",))
+    assert plain.failure_parents("go") == ("a",)
+    assert DBN(["a"], ["go"], {"a": ("a",)}).failure_parents("go") == ("a",)
+    with pytest.raises(KeyError, match="unknown end node 'done'"):
+        dbn.end_parents("done", "stay")
+
+
+def test_variables_named_like_end_nodes_do_not_collide():
+    """A variable may be called reward, terminal or failure: graph keys stay distinct."""
+    names = ["reward", "terminal", "failure"]
+    dbn = DBN(
+        names,
+        ["go", "stop"],
+        {v: (v,) for v in names},
+        overrides={"go": {"failure": ("reward", "failure")}},
+        terminal=("terminal",),
+        failure=("failure",),
+        ends={"stop": {"reward": ("reward", "terminal")}},
+    )
+    g = dbn.graph()
+    for v in names:
+        assert (v, 0) in g and (v, 1) in g and v in g
+    assert g.nodes["reward"]["node"] == "reward" and g.nodes[("reward", 1)]["variable"] == "reward"
+    assert g.edges[("reward", 0), ("failure", 1)]["actions"] == ["go"]
+    assert g.edges[("failure", 0), "failure"]["actions"] == ["go", "stop"]
+    # reward: every variable under go (not declared), reward and terminal under stop
+    assert g.edges[("terminal", 0), "reward"]["actions"] == ["go", "stop"]
+    assert g.edges[("failure", 0), "reward"]["actions"] == ["go"]
+    assert set(g.predecessors("terminal")) == {("terminal", 0)}
+    assert set(g.predecessors(("terminal", 1))) == {("terminal", 0)}
+    pytest.importorskip("pgmpy")
+    net = dbn.to_pgmpy("go")
+    assert (("reward", 0), ("failure", 1)) in set(net.edges())
 
 
 def test_pgmpy_structure(taxi_model):

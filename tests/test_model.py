@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
+import numpy as np
 import pytest
 import tomllib
 
@@ -94,3 +97,90 @@ def test_names_of_data_set_columns_are_reserved(name):
                 "dbn": {"default": {v: [v] for v in variables}},
             }
         )
+
+
+OK_ENDS = Path(__file__).resolve().parent / "data" / "models" / "ok_ends.toml"
+
+
+def test_per_action_end_parents_parse_and_round_trip(tmp_path):
+    """[dbn] reward/terminal/failure and [dbn.ends.ACTION] survive to_dict, to_toml and save."""
+    m = load_model(OK_ENDS)
+    dbn = m.dbn
+    # variables named like the end nodes stay variables: [dbn.action.*] holds variables only
+    assert m.variable_names == ("terminal", "failure")
+    assert dbn.parents("failure", "jump") == ("terminal", "failure")
+    assert dbn.terminal_parents("left") == () and dbn.terminal_parents("right") == ("terminal",)
+    assert dbn.terminal_parents("jump") == ("terminal", "failure")
+    assert dbn.failure_parents("left") == dbn.failure_parents("right") == ()
+    assert dbn.failure_parents("jump") == ("failure",)
+    assert dbn.reward_parents("left") == ("terminal",)
+    assert dbn.reward_parents("jump") == ("terminal", "failure")
+    d = m.to_dict()["dbn"]
+    assert d["terminal"] == [] and d["failure"] == [] and d["reward"] == ["terminal"]
+    assert d["ends"] == {
+        "right": {"terminal": ["terminal"]},
+        "jump": {
+            "reward": ["terminal", "failure"],
+            "terminal": ["terminal", "failure"],
+            "failure": ["failure"],
+        },
+    }
+    again = FactoredModel.from_dict(tomllib.loads(m.to_toml()))
+    assert again.content_hash == m.content_hash and again.dbn.to_dict() == dbn.to_dict()
+    saved = load_model(m.save(tmp_path / "ends.toml"))
+    assert saved.content_hash == m.content_hash
+    for a in m.actions:
+        for node in ("reward", "terminal", "failure"):
+            assert saved.dbn.end_parents(node, a) == dbn.end_parents(node, a), (a, node)
+    # undeclared stays undeclared: the round trip does not invent [dbn] keys
+    tiny = FactoredModel.from_dict(
+        {
+            "variables": {"a": {"size": 2}},
+            "actions": {"names": ["go"]},
+            "dbn": {"default": {"a": ["a"]}},
+        }
+    )
+    assert set(tiny.to_dict()["dbn"]) == {"default"}
+    assert "failure" not in tiny.to_toml() and "[dbn.ends" not in tiny.to_toml()
+
+
+def _end_is_a_function_of(states, flags, columns) -> bool:
+    """Whether the flag of every (state, action) is determined by the given state columns."""
+    keys = np.unique(np.column_stack([states[:, columns], flags]), axis=0)
+    return len(np.unique(keys[:, :-1], axis=0)) == len(keys)
+
+
+@pytest.mark.parametrize("name", ["taxi", "taxi_rainy"])
+def test_taxi_episode_end_matches_gymnasium_P(name):
+    """Only a dropoff ends an episode (gymnasium's own P table), it needs all four variables
+    to decide, and it always pays the goal's reward: no end is a failure."""
+    import gymnasium as gym
+
+    from factored_reco.space import FactoredSpace
+
+    m = load_model(name)
+    env = gym.make(m.env, **m.env_kwargs)
+    P = env.unwrapped.P
+    states = FactoredSpace(m.sizes).all_states()
+    for a, action in enumerate(m.actions):
+        rows, flags, rewards = [], [], []
+        for s in range(m.n_states):
+            for prob, _, r, term in P[s][a]:
+                if prob > 0:
+                    rows.append(s)
+                    flags.append(term)
+                    rewards.append(r)
+        flags = np.array(flags, dtype=np.int64)
+        parents = [m.variable_index(v) for v in m.dbn.terminal_parents(action)]
+        assert _end_is_a_function_of(states[rows], flags, parents), action
+        if flags.any():
+            # none of the declared parents can be dropped
+            for drop in parents:
+                fewer = [c for c in parents if c != drop]
+                assert not _end_is_a_function_of(states[rows], flags, fewer), (action, drop)
+            assert set(np.array(rewards)[flags == 1]) == {20}
+        else:
+            assert m.dbn.terminal_parents(action) == ()
+        assert m.dbn.failure_parents(action) == ()
+    assert [a for a in m.actions if m.dbn.terminal_parents(a)] == ["dropoff"]
+    env.close()

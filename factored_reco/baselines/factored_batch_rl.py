@@ -13,6 +13,9 @@ parameters are not. :class:`FactoredBatchRL` fits, for every action ``a``,
 - the terminal node ``P(terminated | pa_d, a)``, parents
   ``model.dbn.terminal_parents()``,
 
+(for the reward and terminal nodes, the parents the node has under some
+action, so one parent set serves every action; the action is a parent too),
+
 either with pgmpy's estimators or with an equivalent vectorized count, builds
 the ground MDP (``P(s' | s, a) = prod_v P(v' | pa_a(v), a)``, times the
 probability of not terminating), and solves it with the project's sparse
