@@ -45,7 +45,11 @@ import scipy.sparse as sp
 from factored_reco.dataset import AbstractData, Dataset
 from factored_reco.exceptions import ConfigError, DatasetError
 from factored_reco.model import FactoredModel, load_model
-from factored_reco.solvers import _deterministic_recovery, _stochastic_recovery
+from factored_reco.solvers import (
+    _deterministic_recovery,
+    _stochastic_recovery,
+    values_from_distances,
+)
 
 __all__ = ["RecoveryMDP", "RecoverySolution", "REQUEST"]
 
@@ -210,9 +214,8 @@ class RecoveryMDP:
         if use_bfs:
             # exact: one bit-parallel reverse BFS gives d, V = gamma ** d and, per pair,
             # the most preferred action that reaches a state one step closer to S_D
-            values, distance, policy = _deterministic_recovery(
-                self.transitions, self.goal, priority, gamma, dtype
-            )
+            distance, policy = _deterministic_recovery(self.transitions, self.goal, priority, dtype)
+            values = None  # gamma ** d, computed on first access
         else:
             # exact reachability first, then value iteration on the rows that can reach
             # S_D; where the values are too small to rank the actions (value iteration is
@@ -252,7 +255,10 @@ class RecoverySolution:
         ``V`` of the recovery MDP: 1 on ``S_D``, 0 where ``S_D`` cannot be reached.
         Kept in float64: float32 would round ``gamma ** d`` by up to 6e-8,
         above the 1e-9 agreement with a ground-matrix solver that is promised
-        (deterministic data: exactly ``numpy.power(gamma, d)``).
+        (deterministic data: exactly ``numpy.power(gamma, d)``). A BFS
+        solution computes it from ``distance`` on first access (and keeps
+        it): the agents only need ``distance`` and ``policy_table``, so an
+        unread value matrix costs neither time nor memory.
     distance : ndarray of int32
         Fewest steps to ``S_D`` over transitions of positive probability
         (0 on ``S_D``, -1 where unreachable); exact (integer reverse BFS).
@@ -327,3 +333,21 @@ class RecoverySolution:
             f"RecoverySolution(abstraction={list(self.mdp.variables)}, method={self.method!r}, "
             f"recoverable={self.n_recoverable}, unrecoverable={self.n_unrecoverable})"
         )
+
+
+def _solution_values(self: RecoverySolution) -> np.ndarray:
+    values = self.__dict__.get("_values")
+    if values is None:
+        values = self.__dict__["_values"] = values_from_distances(self.distance, self.gamma)
+    return values
+
+
+def _set_solution_values(self: RecoverySolution, values) -> None:
+    self.__dict__["_values"] = None if values is None else np.asarray(values)
+
+
+# `values` stays a dataclass field (constructor argument) and reads through this property:
+# None means "gamma ** distance", computed on first access
+RecoverySolution.values = property(
+    _solution_values, _set_solution_values, doc="Recovery values ``V`` (see the class attributes)."
+)

@@ -393,7 +393,7 @@ def _csr_slots(A: sp.csr_matrix) -> tuple[np.ndarray, np.ndarray]:
 
 @dataclass
 class _Reach:
-    """Result of :func:`_reverse_bfs` over the rows ``rows`` (all rows when None)."""
+    """Result of :func:`_reverse_bfs` over the rows ``rows`` and columns ``cols`` (all when None)."""
 
     n: int
     m: int
@@ -402,17 +402,27 @@ class _Reach:
     code_planes: list | None
     levels: int
     origin: np.ndarray | None = None  # (q', len(rows)): caller's slot index of each recorded slot
+    cols: np.ndarray | None = None  # the columns searched (those holding a goal)
+
+    @property
+    def n_cols(self) -> int:
+        """Number of columns searched."""
+        return self.m if self.cols is None else len(self.cols)
 
     def stored_levels(self) -> np.ndarray:
-        """``(len(rows), m)``: distance + 1, 0 where unreached (uint8 or uint16)."""
-        return _unpack_planes(self.level_planes, self.m)
+        """``(len(rows), n_cols)``: distance + 1, 0 where unreached (uint8 or uint16)."""
+        return _unpack_planes(self.level_planes, self.n_cols)
 
     def scatter(self, part: np.ndarray, fill, dtype) -> np.ndarray:
-        """A full ``(n, m)`` array with ``part`` at ``rows`` and ``fill`` elsewhere."""
-        if self.rows is None:
+        """A full ``(n, m)`` array with ``part`` at ``(rows, cols)`` and ``fill`` elsewhere."""
+        if self.rows is None and self.cols is None:
             return part.astype(dtype, copy=False)
         out = np.full((self.n, self.m), fill, dtype=dtype)
-        out[self.rows] = part
+        if self.cols is None:
+            out[self.rows] = part
+        else:  # np.ix_ is several times faster than out[:, cols] = part
+            rows = np.arange(self.n) if self.rows is None else self.rows
+            out[np.ix_(rows, self.cols)] = part
         return out
 
 
@@ -440,6 +450,13 @@ def _reverse_bfs(
     """
     n, m = goal.shape
     q = slots.shape[0]
+    cols = None
+    if m:
+        # a column without a goal is unreachable everywhere: search the others only
+        goal_cols = goal.any(axis=0)
+        if not goal_cols.all():
+            cols = np.flatnonzero(goal_cols)
+            goal = goal[:, cols]
     goal_rows = goal.any(axis=1) if m else np.zeros(n, dtype=bool)
     live = (deg > 0) | goal_rows
     rows = None
@@ -476,9 +493,16 @@ def _reverse_bfs(
     pred = src[np.argsort(dst, kind="stable")]
     indptr = np.zeros(nn + 2, dtype=np.int64)
     np.cumsum(np.bincount(dst, minlength=nn + 1), out=indptr[1:])
-    if W > 1:
-        S *= W  # flat word id of the successor row's first word
     size = (nn + 1) * W
+    widx = np.int32 if size < 2**31 - 1 else np.int64
+    if W > 1:
+        # per word: its row, and the word ids of its successor row's matching word
+        row_of = np.repeat(np.arange(nn + 1, dtype=widx), W)
+        word_of = np.tile(np.arange(W, dtype=widx), nn + 1)
+        Sw = [np.append(S[r], nn).astype(widx)[row_of] * W + word_of for r in range(qq)]
+    else:
+        Sw = [S[r].astype(widx) for r in range(qq)]
+    wbound = [b * W for b in bound]  # rows below bound[r] <=> words below bound[r] * W
     G = np.empty((nn + 1, W), dtype=np.uint64)
     G[:nn] = bits[:nn][order]
     G[nn] = 0
@@ -495,7 +519,7 @@ def _reverse_bfs(
     mark = np.zeros(size, dtype=bool)
     level = 0
     while len(fw) and (max_depth is None or level < max_depth):
-        ft, fwd = np.divmod(fw, W) if W > 1 else (fw, None)
+        ft = row_of[fw] if W > 1 else fw
         starts = indptr[ft]
         cnt = indptr[ft + 1] - starts
         tot = int(cnt.sum())
@@ -504,7 +528,7 @@ def _reverse_bfs(
         offs = np.repeat(starts - (np.cumsum(cnt) - cnt), cnt) + np.arange(tot)
         cand = pred[offs]
         if W > 1:
-            cand = cand * W + np.repeat(fwd, cnt)
+            cand = cand * W + np.repeat(word_of[fw], cnt)
         if tot * 64 < size:
             cand = np.unique(cand)
         else:
@@ -517,19 +541,15 @@ def _reverse_bfs(
             cand, free0 = cand[ok], free0[ok]
         if len(cand) == 0:
             break
-        cr, cw = np.divmod(cand, W) if W > 1 else (cand, None)
         free = free0.copy()
         if record:
             codes = [np.zeros(len(cand), dtype=np.uint64) for _ in range(ncb)]
             used = [False] * ncb
         for r in range(qq):
-            k = len(cr) if bound[r] >= nn else int(np.searchsorted(cr, bound[r]))
+            k = len(cand) if bound[r] >= nn else int(np.searchsorted(cand, wbound[r]))
             if k == 0:
                 break
-            idx = S[r][cr[:k]]
-            if W > 1:
-                idx += cw[:k]
-            g = F[idx]
+            g = F[Sw[r][cand[:k]]]
             g &= free[:k]
             free[:k] ^= g
             if record:
@@ -537,15 +557,20 @@ def _reverse_bfs(
                     codes[j][:k] |= g
                     used[j] = True
         F[fw] = 0
-        new = free0 ^ free
+        new = free0
+        new ^= free  # the bits reached at this level
         nz = np.flatnonzero(new)
         if len(nz) == 0:
             break
         level += 1
-        NR[cand] = free
-        F[cand] = new
+        if len(nz) < len(cand):
+            at_new, new = cand[nz], new[nz]
+        else:
+            at_new = cand
+        NR[at_new] ^= new
+        F[at_new] = new
         code = level + 1
-        dense = len(cand) * 8 > size
+        dense = len(at_new) * 4 > size
         for j in range(code.bit_length()):
             if j == len(planes):
                 planes.append(np.zeros(size, dtype=np.uint64))
@@ -553,7 +578,7 @@ def _reverse_bfs(
                 if dense:
                     planes[j] |= F
                 else:
-                    planes[j][cand] |= new
+                    planes[j][at_new] |= new
         if record:
             if any(used):
                 # most pairs take slot 0, which writes nothing: update the few other words
@@ -565,7 +590,7 @@ def _reverse_bfs(
                 for j in range(ncb):
                     if used[j]:
                         cplanes[j][at] |= codes[j][hit]
-        fw = cand[nz] if len(nz) < len(cand) else cand
+        fw = at_new
     back = new_id[:nn]
     level_planes = [p.reshape(nn + 1, W)[back] for p in planes]
     code_planes = None
@@ -573,7 +598,8 @@ def _reverse_bfs(
         # a code means something only on recoverable pairs: reached and not a goal
         recoverable = (~NR & ~G).reshape(nn + 1, W)[back]
         code_planes = [p.reshape(nn + 1, W)[back] for p in cplanes] + [recoverable]
-    return _Reach(n, m, rows, level_planes, code_planes, level, origin[:qq] if record else None)
+    origin = origin[:qq] if record else None
+    return _Reach(n, m, rows, level_planes, code_planes, level, origin, cols)
 
 
 def _codes_to_values(code_planes: list, value_of_code: np.ndarray) -> list:
@@ -630,13 +656,14 @@ def _deterministic_successors(transitions: Sequence, n: int) -> np.ndarray:
 
 
 def _deterministic_recovery(
-    transitions: Sequence, goal: np.ndarray, priority: np.ndarray, gamma: float, policy_dtype
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Exact values ``gamma ** d``, distances ``d`` and policy of a deterministic recovery MDP.
+    transitions: Sequence, goal: np.ndarray, priority: np.ndarray, policy_dtype
+) -> tuple[np.ndarray, np.ndarray]:
+    """Exact distances ``d`` and policy of a deterministic recovery MDP (values are ``gamma ** d``).
 
     One bit-parallel reverse BFS gives ``d`` and, for every pair, the most
     preferred action (``priority[s]`` order) whose successor is one step
-    closer. Returns ``(values, distance, policy)`` over ``goal``'s shape.
+    closer. Returns ``(distance, policy)`` over ``goal``'s shape;
+    :func:`values_from_distances` turns ``d`` into the values.
     """
     n, m = goal.shape
     succ = _deterministic_successors(transitions, n)
@@ -644,13 +671,6 @@ def _deterministic_recovery(
     slots, deg, pos = _successor_slots(np.ascontiguousarray(ordered), n)
     reach = _reverse_bfs(slots, deg, goal, record=True)
     stored = reach.stored_levels()  # d + 1, 0 where S_D is out of reach
-    lut = np.zeros(reach.levels + 2)
-    lut[1:] = np.power(gamma, np.arange(reach.levels + 1, dtype=np.float64))
-    if reach.rows is None:
-        values = np.take(lut, stored)
-    else:
-        values = np.zeros((n, m))
-        values[reach.rows] = np.take(lut, stored)
     ddt = _distance_dtype(reach.levels)
     dpart = stored.astype(ddt)
     dpart -= 1
@@ -659,16 +679,37 @@ def _deterministic_recovery(
     rows = np.arange(n) if reach.rows is None else reach.rows
     qq = reach.origin.shape[0]
     if qq == 0:
-        return values, distance, np.full((n, m), -1, dtype=policy_dtype)
+        return distance, np.full((n, m), -1, dtype=policy_dtype)
     # the recorded slot of a pair -> its action (+1, so that 0 means no action)
     rank = pos[reach.origin, rows[None, :]]  # (qq, rows): rank in priority order
     action = np.take_along_axis(priority[rows].T, rank, axis=0)
-    code = _unpack_planes(_codes_to_values(reach.code_planes, action.T + 1), m)
+    code = _unpack_planes(_codes_to_values(reach.code_planes, action.T + 1), reach.n_cols)
     ppart = code.astype(policy_dtype, copy=False) if code.dtype.itemsize > 1 else code.view(np.int8)
     if ppart.dtype != policy_dtype:
         ppart = ppart.astype(policy_dtype)
     ppart -= 1  # 0 (no action: S_D or out of reach) becomes REQUEST = -1
-    return values, distance, reach.scatter(ppart, -1, policy_dtype)
+    return distance, reach.scatter(ppart, -1, policy_dtype)
+
+
+def values_from_distances(distance: np.ndarray, gamma: float) -> np.ndarray:
+    """``gamma ** d`` where ``d >= 0``, 0 where ``d = -1``, by one table look-up.
+
+    Bit for bit :func:`discounted_reach_values` (the table holds
+    ``numpy.power(gamma, k)``), without a temporary of the distances' size.
+
+    Examples
+    --------
+    >>> values_from_distances(np.array([[0, 2], [-1, 1]], dtype=np.int16), 0.5)
+    array([[1.  , 0.25],
+           [0.  , 0.5 ]])
+    """
+    d = np.asarray(distance)
+    top = int(d.max()) if d.size else 0
+    lut = np.zeros(max(top, 0) + 2)
+    lut[:-1] = np.power(gamma, np.arange(max(top, 0) + 1, dtype=np.float64))
+    if d.size and int(d.min()) < -1:
+        raise ValueError("distances must be >= -1")
+    return np.take(lut, d)  # -1 picks the trailing 0
 
 
 def _support_reach(transitions: Sequence, goal: np.ndarray) -> np.ndarray:
