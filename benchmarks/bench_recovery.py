@@ -47,7 +47,12 @@ sys.path.insert(0, str(ROOT))
 
 from factored_reco import RecoAgent, RecoveryMDP  # noqa: E402
 from factored_reco.envs.grid_taxi import GridTaxi, collect_grid_taxi  # noqa: E402
-from factored_reco.solvers import value_iteration  # noqa: E402
+from factored_reco.solvers import (  # noqa: E402
+    _eliminate_self_loops,
+    _gauss_seidel_sweep,
+    _row_blocks,
+    value_iteration,
+)
 
 GAMMA = 0.95
 TOL = 1e-12  # RecoveryMDP.solve's default; the baselines stop on the same rule
@@ -59,7 +64,10 @@ SIZES = {
     10**5: (50, 50, 7, 5),
     10**6: (100, 100, 19, 5),
     10**7: (100, 100, 39, 25),
+    10**8: (100, 100, 124, 80),
 }
+#: the largest size runs the medium data set only (deterministic: both abstractions)
+HUGE = 10**8
 
 
 def data_levels(n_states: int) -> dict[str, int]:
@@ -92,6 +100,10 @@ class Row:
     mdpt_s: float | None = None
     baseline_note: str = ""
     max_diff: float | None = None
+    plain_sweeps: int | None = None
+    plain_s: float | None = None
+    plain_diff: float | None = None
+    sweep: dict | None = None
     notes: list = field(default_factory=list)
 
     @property
@@ -260,6 +272,71 @@ def measure(taxi: GridTaxi, data, abstraction: str, repeats: int, memory: bool):
     return mdp, sol, build_s, solve_s, mem
 
 
+def plain_value_iteration(mdp: RecoveryMDP, sol, row: Row) -> None:
+    """Plain synchronous value iteration on the same batched problem, the same stopping rule.
+
+    ``value_iteration(transitions, fixed=goal)`` on the rows that can reach
+    ``S_D`` at all and the contexts holding a goal (the other values are 0 and
+    never change, so the sweep count is that of the full problem).
+    """
+    d = sol.distance
+    rows = np.flatnonzero((d >= 0).any(axis=1))
+    cols = np.flatnonzero(mdp.goal.any(axis=0))
+    mats = [sp.csr_matrix(T)[rows][:, rows] for T in mdp.transitions]
+    goal = np.ascontiguousarray(mdp.goal[np.ix_(rows, cols)])
+    gc.collect()
+    t0 = time.perf_counter()
+    res = value_iteration(mats, gamma=GAMMA, fixed=goal, tol=TOL, max_iter=100_000)
+    row.plain_s = time.perf_counter() - t0
+    row.plain_sweeps = res.iterations
+    row.plain_diff = float(np.abs(res.values - sol.values[np.ix_(rows, cols)]).max())
+    del res, mats, goal
+    gc.collect()
+
+
+def memory_bandwidth() -> float:
+    """Bytes per second of a large in-memory copy (read + write), best of three."""
+    a = np.ones(2**25)  # 256 MiB
+    b = np.empty_like(a)
+    best = np.inf
+    for _ in range(3):
+        t0 = time.perf_counter()
+        np.copyto(b, a)
+        best = min(best, time.perf_counter() - t0)
+    return 2 * a.nbytes / best
+
+
+def sweep_cost(mdp: RecoveryMDP, sol, bandwidth: float) -> dict:
+    """One full-width settling sweep of the stochastic solver: bytes touched, floor, measured time.
+
+    Bytes: every stored entry of the self-loop-free matrices reads its
+    successor's row of values (``nnz x contexts x 8``), every action's block
+    product is written and read back for the maximum (``2 x rows x contexts x 8``
+    per action with an entry), and the values are read and written
+    (``2 x rows x contexts x 8``). Floor = bytes / the measured copy bandwidth.
+    """
+    d = sol.distance
+    rows = np.flatnonzero((d >= 0).any(axis=1))
+    cols = np.flatnonzero(mdp.goal.any(axis=0))
+    n, m = len(rows), len(cols)
+    loop = [_eliminate_self_loops(sp.csr_matrix(T)[rows][:, rows], GAMMA) for T in mdp.transitions]
+    loop = [M for M in loop if M.nnz]
+    goal = np.ascontiguousarray(mdp.goal[np.ix_(rows, cols)])
+    V = goal.astype(np.float64)
+    blocks = _row_blocks(loop, max(16, min(4096, 2**16 // max(m, 1))))
+    live, moved = np.zeros(m, dtype=bool), np.zeros(n, dtype=bool)
+    nbytes = 8 * m * (sum(M.nnz for M in loop) + 2 * n * len(loop) + 2 * n)
+    _gauss_seidel_sweep(blocks, V.copy(), goal, 0.0, live, moved)  # warm-up (page faults)
+    best = np.inf
+    for _ in range(2):
+        W = V.copy()
+        t0 = time.perf_counter()
+        _gauss_seidel_sweep(blocks, W, goal, 0.0, live, moved)
+        best = min(best, time.perf_counter() - t0)
+    del W, V
+    return {"pairs": n * m, "bytes": nbytes, "floor_s": nbytes / bandwidth, "sweep_s": best}
+
+
 def ground_bytes(mdp: RecoveryMDP) -> int:
     """Bytes of the ground CSR matrices (data + indices + indptr), plus value-iteration arrays."""
     m = mdp.n_context
@@ -291,14 +368,15 @@ def fmt_s(x) -> str:
 def fmt_ratio(base, ours) -> str:
     if base is None or not np.isfinite(ours) or ours <= 0:
         return "-"
-    return f"{base / ours:,.0f}x"
+    r = base / ours
+    return f"{r:.1f}x" if r < 10 else f"{r:,.0f}x"
 
 
 def table(rows: list[Row]) -> str:
     head = (
         "| states | dynamics | abstraction | data (traj.) | S_D | S_P | method (sweeps) | build s | solve s "
-        "| peak MB | ground build s | ground VI s (sweeps) | pymdptoolbox s | VI / ours | mdpt / ours "
-        "| max abs diff | note |"
+        "| peak MB | plain VI s (sweeps) | plain / ours | ground build s | ground VI s (sweeps) "
+        "| pymdptoolbox s | VI / ours | mdpt / ours | max abs diff | note |"
     )
     sep = "|" + "---|" * (head.count("|") - 1)
     lines = [head, sep]
@@ -306,32 +384,53 @@ def table(rows: list[Row]) -> str:
         ours = r.ours_s
         vi = None if r.ground_vi_s is None else r.ground_build_s + r.ground_vi_s
         mdpt = None if r.mdpt_s is None else r.ground_build_s + r.mdpt_s
+        diffs = [x for x in (r.max_diff, r.plain_diff) if x is not None]
         lines.append(
             f"| {r.states:.0e} | {r.dynamics} | {r.abstraction} | {r.data} ({r.trajectories}) "
             f"| {r.in_data:.1%} | {r.recoverable:.1%} | {r.method} ({r.sweeps}) | {fmt_s(r.build_s)} "
-            f"| {fmt_s(r.solve_s)} | {r.peak_mb:.0f} | {fmt_s(r.ground_build_s)} "
+            f"| {fmt_s(r.solve_s)} | {r.peak_mb:.0f} "
+            f"| {fmt_s(r.plain_s)}{'' if r.plain_sweeps is None else f' ({r.plain_sweeps})'} "
+            f"| {fmt_ratio(r.plain_s, r.solve_s)} | {fmt_s(r.ground_build_s)} "
             f"| {fmt_s(r.ground_vi_s)}{'' if r.ground_sweeps is None else f' ({r.ground_sweeps})'} "
             f"| {fmt_s(r.mdpt_s)} | {fmt_ratio(vi, ours)} | {fmt_ratio(mdpt, ours)} "
-            f"| {'-' if r.max_diff is None else f'{r.max_diff:.1e}'} | {r.baseline_note} |"
+            f"| {'-' if not diffs else f'{max(diffs):.1e}'} | {r.baseline_note} |"
         )
     return "\n".join(lines).replace(" nan |", " - |")
 
 
+def sweep_table(rows: list[Row]) -> list[str]:
+    out = [
+        "| states | abstraction | data | pairs swept | MB touched / sweep | floor ms | measured ms | measured / floor |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        if r.sweep:
+            w = r.sweep
+            out.append(
+                f"| {r.states:.0e} | {r.abstraction} | {r.data} | {w['pairs']:,} | {w['bytes'] / 2**20:,.0f} "
+                f"| {w['floor_s'] * 1e3:.1f} | {w['sweep_s'] * 1e3:.1f} | {w['sweep_s'] / w['floor_s']:.1f}x |"
+            )
+    return out
+
+
 def target_lines(rows: list[Row]) -> list[str]:
     out = []
-    big = [r for r in rows if r.states >= 10**7]
+    big = [r for r in rows if r.states == 10**7]
     if not big:
         return ["(no 10^7 run: targets not evaluated)"]
     det = [r for r in big if r.dynamics == "deterministic"]
     sto = [r for r in big if r.dynamics == "slip 0.2"]
-    if det:
-        worst = max(det, key=lambda r: r.ours_s)
-        ok = worst.ours_s <= 0.5
-        out.append(
-            f"- deterministic 10^7, build + solve <= 0.5 s: {'met' if ok else 'missed'} "
+
+    def line(name, worst, limit, unit="s"):
+        ok = worst.ours_s <= limit
+        return (
+            f"- {name}, build + solve <= {limit} {unit}: {'met' if ok else 'missed'} "
             f"(worst {worst.ours_s:.3f} s: {worst.abstraction}, {worst.data}"
-            f"{'' if ok else f'; over by {worst.ours_s - 0.5:.3f} s'})"
+            f"{'' if ok else f'; over by {worst.ours_s - limit:.3f} s'})"
         )
+
+    if det:
+        out.append(line("deterministic 10^7", max(det, key=lambda r: r.ours_s), 0.35))
         ratios = [
             ((r.ground_build_s + r.ground_vi_s) / r.ours_s, (r.ground_vi_s / r.solve_s), r)
             for r in det
@@ -340,24 +439,42 @@ def target_lines(rows: list[Row]) -> list[str]:
         if ratios:
             lo = min(ratios, key=lambda t: t[0])
             out.append(
-                f"- deterministic 10^7, >= 200x faster than ground-CSR value iteration: "
-                f"{'met' if lo[0] >= 200 else 'missed'} (lowest {lo[0]:,.0f}x build+solve vs ground build+VI, "
-                f"{lo[1]:,.0f}x solve vs VI alone; {lo[2].abstraction}, {lo[2].data})"
+                f"- deterministic 10^7 vs ground-CSR value iteration: lowest {lo[0]:,.0f}x build+solve vs "
+                f"ground build+VI, {lo[1]:,.0f}x solve vs VI alone ({lo[2].abstraction}, {lo[2].data})"
             )
     if sto:
-        worst = max(sto, key=lambda r: r.ours_s)
-        ok = worst.ours_s <= 10
-        out.append(
-            f"- stochastic 10^7, build + solve <= 10 s: {'met' if ok else 'missed'} "
-            f"(worst {worst.ours_s:.1f} s: {worst.abstraction}, {worst.data}"
-            f"{'' if ok else f'; over by {worst.ours_s - 10:.1f} s'})"
-        )
+        out.append(line("stochastic 10^7", max(sto, key=lambda r: r.ours_s), 4))
+        for r in sto:
+            if r.plain_sweeps:
+                out.append(
+                    f"  - {r.abstraction}, {r.data}: {r.sweeps} sweeps vs {r.plain_sweeps} of plain value "
+                    f"iteration ({r.plain_sweeps / max(r.sweeps, 1):.1f}x fewer); values within "
+                    f"{r.plain_diff:.1e} of it"
+                )
     mems = [r.peak_mb for r in big if np.isfinite(r.peak_mb)]
     if mems:
         out.append(
             f"- peak memory at 10^7 <= 1.5 GB: {'met' if max(mems) <= 1536 else 'missed'} "
             f"(largest traced peak of build + solve {max(mems):.0f} MB)"
         )
+    huge = [r for r in rows if r.states == HUGE]
+    hdet = [r for r in huge if r.dynamics == "deterministic"]
+    if hdet:
+        worst = max(hdet, key=lambda r: r.ours_s)
+        out.append(line("deterministic 10^8", worst, 6))
+        hm = [r.peak_mb for r in hdet if np.isfinite(r.peak_mb)]
+        if hm:
+            out.append(
+                f"- deterministic 10^8, peak memory <= 8 GB: {'met' if max(hm) <= 8192 else 'missed'} "
+                f"(largest traced peak {max(hm):,.0f} MB)"
+            )
+    for r in huge:
+        if r.dynamics != "deterministic":
+            out.append(
+                f"- stochastic 10^8 (reported, no target): {r.abstraction}, {r.data}: build + solve "
+                f"{r.ours_s:.1f} s, {r.sweeps} sweeps"
+                + (f", traced peak {r.peak_mb:,.0f} MB" if np.isfinite(r.peak_mb) else "")
+            )
     return out
 
 
@@ -393,16 +510,19 @@ def main(argv=None) -> int:
         "--quick", action="store_true", help="sizes up to 10^5, one repeat, no unpatched 10^4"
     )
     p.add_argument(
-        "--max-states", type=float, default=None, help="largest size to run (default 1e7)"
+        "--max-states", type=float, default=None, help="largest size to run (default 1e8)"
     )
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "results.md"))
     args = p.parse_args(argv)
-    max_states = args.max_states or (1e5 if args.quick else 1e7)
+    max_states = args.max_states or (1e5 if args.quick else 1e8)
     sizes = [s for s in SIZES if s <= max_states]
     rng = np.random.default_rng(0)
     rows: list[Row] = []
     dyn_lines: list[str] = []
     est_cost: dict = {}  # (dynamics, abstraction) -> seconds per ground state of VI + mdpt
+    load_before = os.getloadavg()
+    bandwidth = memory_bandwidth()
+    print(f"load {load_before}, copy bandwidth {bandwidth / 1e9:.1f} GB/s", flush=True)
     started = time.perf_counter()
     for n_states in sizes:
         W, H, P, G = SIZES[n_states]
@@ -411,13 +531,19 @@ def main(argv=None) -> int:
             taxi = GridTaxi.random(W, H, P, G, slip=slip, seed=0)
             assert taxi.n_states == n_states
             for level, n_traj in data_levels(n_states).items():
+                if n_states >= HUGE and level != "medium":
+                    continue
                 data = collect_grid_taxi(taxi, n_traj, seed=1)
                 data.visited_ids  # noqa: B018 - cached on the data set (shared by every abstraction)
                 for ab in ("xy", "xyp"):
                     # best of two (the first solve of a size pays page faults); one slow
                     # stochastic run at 10^7
-                    repeats = 1 if args.quick or (n_states >= 10**7 and slip) else 2
-                    memory = n_states < 10**7 or level == "medium" or slip == 0
+                    repeats = (
+                        1 if args.quick or (n_states >= 10**7 and slip) or n_states >= HUGE else 2
+                    )
+                    memory = (n_states < 10**7 or level == "medium" or slip == 0) and not (
+                        n_states >= HUGE and slip
+                    )
                     mdp, sol, b, s, mem = measure(taxi, data, ab, repeats, memory)
                     row = Row(
                         n_states,
@@ -439,8 +565,14 @@ def main(argv=None) -> int:
                     want = n_states <= 10**5 or (
                         level == "medium" and (n_states < 10**7 or ab == "xy")
                     )
+                    if slip and n_states < HUGE:
+                        plain_value_iteration(mdp, sol, row)
+                        if n_states >= 10**6 and level != "sparse":
+                            row.sweep = sweep_cost(mdp, sol, bandwidth)
                     key = (dyn, ab)
-                    if want:
+                    if n_states >= HUGE:
+                        row.baseline_note = "baselines skipped at 10^8"
+                    elif want:
                         per_state = est_cost.get(key)
                         est = None if per_state is None else per_state * n_states
                         need = ground_bytes(mdp)
@@ -482,14 +614,17 @@ def main(argv=None) -> int:
         unpatched.append((10**4, unpatched_constructor_seconds(10**4)))
     total = time.perf_counter() - started
     maxrss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    text = report(rows, dyn_lines, unpatched, total, maxrss, args)
+    load_after = os.getloadavg()
+    text = report(
+        rows, dyn_lines, unpatched, total, maxrss, args, (load_before, load_after), bandwidth
+    )
     Path(args.out).write_text(text, encoding="utf-8")
     print(text)
     print(f"wrote {args.out}")
     return 0
 
 
-def report(rows, dyn_lines, unpatched, total, maxrss, args) -> str:
+def report(rows, dyn_lines, unpatched, total, maxrss, args, loads, bandwidth) -> str:
     import mdptoolbox  # noqa: F401 - version probe
 
     cpu = platform.processor() or platform.machine()
@@ -510,7 +645,9 @@ def report(rows, dyn_lines, unpatched, total, maxrss, args) -> str:
         "",
         f"`{cmd}` (what `make bench` runs), {time.strftime('%Y-%m-%d')}, {cpu}, {os.cpu_count()} cores "
         f"(shared), Python {platform.python_version()}, numpy {np.__version__}, scipy {scipy.__version__}. "
-        f"Total {total:.0f} s; process peak RSS {maxrss:.0f} MB (including the baselines).",
+        f"Total {total:.0f} s; process peak RSS {maxrss:.0f} MB (including the baselines). "
+        f"Load average (1, 5, 15 min) {', '.join(f'{x:.2f}' for x in loads[0])} at the start, "
+        f"{', '.join(f'{x:.2f}' for x in loads[1])} at the end; copy bandwidth {bandwidth / 1e9:.1f} GB/s.",
         "",
         "Domains: grid taxi (`factored_reco.envs.grid_taxi`), sizes "
         + ", ".join(
@@ -520,7 +657,9 @@ def report(rows, dyn_lines, unpatched, total, maxrss, args) -> str:
         + "; expert data from the shortest-path expert (trajectories per level: sparse 10, medium "
         "max(30, S/10^4), covering max(100, S/10^3)). `S_D` and `S_P` are shares of all ground states. "
         "`build s` / `solve s`: `RecoveryMDP.build` / `.solve(0.95)` wall time (best of 2, one run for the "
-        "stochastic 10^7 cases); "
+        "stochastic 10^7 cases and at 10^8, where only the medium data set runs); "
+        "`plain VI s (sweeps)`: the same batched problem solved by plain synchronous value iteration "
+        "(`value_iteration(transitions, fixed=goal)`, same stopping rule) in the same run; "
         "`peak MB`: tracemalloc peak of build + solve. Ground baselines: the explicit ground CSR matrices "
         "(`ground build s`), then value iteration with the same stopping rule (tol 1e-12) by the project's "
         "vectorized `value_iteration` and by pymdptoolbox `ValueIteration` (patched, below); the ratios "
@@ -532,6 +671,15 @@ def report(rows, dyn_lines, unpatched, total, maxrss, args) -> str:
         "## Targets",
         "",
         *target_lines(rows),
+        "",
+        "## Cost of one settling sweep (stochastic solver, full width)",
+        "",
+        "Bytes touched: each stored entry of the self-loop-free matrices reads its successor's row of "
+        "values, each action's product is written and read back for the maximum, the values are read and "
+        "written (`sweep_cost` in `bench_recovery.py`); floor = bytes / the copy bandwidth measured at the "
+        "start of the run. Measured: one full-width `_gauss_seidel_sweep`, best of two.",
+        "",
+        *sweep_table(rows),
         "",
         "## Dynamic RECO (RecoAgent with xy and xyp, deterministic, medium data)",
         "",
