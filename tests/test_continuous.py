@@ -107,7 +107,7 @@ def test_density_score_is_deterministic(model, demos):
 def test_measures_by_name_and_errors(model):
     assert isinstance(make_measure("l1", model.weights, threshold=1.0), WeightedL1)
     assert isinstance(make_measure("density", model.weights, threshold=1.0), DensityScore)
-    with pytest.raises(ConfigError, match=r"unknown distance 'knn' \(allowed: l1, density\)"):
+    with pytest.raises(ConfigError, match=r"unknown distance 'knn' \(allowed: l1, density, ensemble\)"):
         make_measure("knn", model.weights, threshold=1.0)
     with pytest.raises(NotFittedError, match="not fitted yet"):
         WeightedL1(model.weights).score(np.zeros((1, 6)))
@@ -274,7 +274,14 @@ def test_vec_env_matches_the_simulator(tiny):
 @pytest.fixture(scope="module")
 def fitted(model, demos):
     return ContinuousReco(
-        model, ppo_timesteps=2048, imitation_epochs=300, transition_epochs=300, seed=0
+        model,
+        zeta_d=10.0,
+        zeta_mu=6.0,
+        scale="raw",
+        ppo_timesteps=2048,
+        imitation_epochs=300,
+        transition_epochs=300,
+        seed=0,
     ).fit(demos)
 
 
@@ -299,20 +306,17 @@ def test_recoverable_is_a_positive_value(fitted):
 
 
 def test_saved_agent_acts_the_same(fitted, tmp_path):
-    folder = fitted.save(tmp_path / "agent")
-    assert sorted(p.name for p in folder.iterdir()) == [
-        "agent.json",
-        "networks.npz",
-        "recovery.zip",
-    ]
-    back = ContinuousReco.load(folder)
+    path = fitted.save(tmp_path / "agent.npz")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["agent.npz"]
+    back = ContinuousReco.load(path)
     s = sample_starts(NavigationParams(), 300, seed=12, start="anywhere")
     a1, s1 = fitted.decide_batch(s)
     a2, s2 = back.decide_batch(s)
     np.testing.assert_array_equal(a1, a2)
     np.testing.assert_array_equal(s1, s2)
     np.testing.assert_allclose(back.recovery_.value(s), fitted.recovery_.value(s), rtol=1e-6)
-    with pytest.raises(PersistenceError, match="no agent.json"):
+    assert back.thresholds_["zeta_d"] == 10.0 and back.thresholds_["zeta_mu"] == {"xyv": 6.0}
+    with pytest.raises(PersistenceError, match="is a folder"):
         ContinuousReco.load(tmp_path)
 
 
@@ -336,7 +340,7 @@ def test_density_reco_and_errors(model, demos):
     _, src = agent.decide_batch(demos.states)
     assert np.mean(src == IMITATION) > 0.9  # the data's own states are in distribution
     assert "-log p(s)" in agent.explain(demos.states[0])
-    with pytest.raises(ConfigError, match=r"unknown distance 'cos' \(allowed: l1, density\)"):
+    with pytest.raises(ConfigError, match=r"unknown distance 'cos' \(allowed: l1, density, ensemble\)"):
         ContinuousReco(model, distance="cos")
     with pytest.raises(NotFittedError, match="call fit"):
         ContinuousReco(model).act_batch(demos.states)

@@ -42,10 +42,87 @@ import numpy as np
 
 from factored_reco.exceptions import ConfigError, NotFittedError
 
-__all__ = ["WeightedL1", "DensityScore", "make_measure", "MEASURES"]
+__all__ = [
+    "WeightedL1",
+    "DensityScore",
+    "EnsembleDisagreement",
+    "make_measure",
+    "MEASURES",
+    "SCALES",
+    "scaled_weights",
+    "heldout_nn_distances",
+]
 
 #: Names accepted by :func:`make_measure`.
-MEASURES = ("l1", "density")
+MEASURES = ("l1", "density", "ensemble")
+#: How a variable's weight is applied: ``"range"`` (per unit of its range
+#: ``high - low``: unit-free, the default of the agents) or ``"raw"`` (per unit
+#: of the variable itself, as in the paper).
+SCALES = ("range", "raw")
+
+
+def scaled_weights(weights, lows, highs, scale: str = "range") -> np.ndarray:
+    """The per-column factors of the weighted L1 distance.
+
+    ``"range"`` divides each weight by its variable's range, so that a
+    difference of the whole range counts ``weight``, whatever the variable's
+    units (multiplying a variable and its bounds by 1000 changes nothing);
+    ``"raw"`` uses the weights as they are (per unit of the variable).
+
+    Examples
+    --------
+    >>> scaled_weights([1.0, 2.0], [0.0, -1.0], [10.0, 1.0]).tolist()
+    [0.1, 1.0]
+    >>> scaled_weights([1.0, 2.0], [0.0, -1.0], [10.0, 1.0], "raw").tolist()
+    [1.0, 2.0]
+    """
+    w = np.asarray(weights, dtype=np.float64)
+    if scale == "raw":
+        return w.copy()
+    if scale != "range":
+        raise ConfigError(f"unknown scale {scale!r} (allowed: {', '.join(SCALES)})")
+    span = np.asarray(highs, dtype=np.float64) - np.asarray(lows, dtype=np.float64)
+    return w / np.where(span > 0, span, 1.0)
+
+
+def heldout_nn_distances(points, weights, groups=None, folds: int = 20) -> np.ndarray:
+    """Weighted L1 distance from every point to the nearest point of *other* episodes.
+
+    The episodes (``groups``) are split into at most ``folds`` folds; a point's
+    distance is to the nearest point outside its fold, so that a
+    demonstration is compared with the others, not with its own neighbouring
+    steps. Without groups (or with one), each point is compared with all
+    other points. These distances are how far a fresh demonstration of the
+    same expert typically lies from the data: their upper quantiles are the
+    data-relative thresholds ``zeta_D`` and ``zeta_mu``.
+
+    Examples
+    --------
+    >>> pts = np.array([[0.0], [0.1], [5.0], [5.2]])
+    >>> heldout_nn_distances(pts, [1.0], groups=[0, 0, 1, 1]).round(2).tolist()
+    [5.0, 4.9, 4.9, 5.1]
+    >>> heldout_nn_distances(pts, [1.0]).round(2).tolist()
+    [0.1, 0.1, 0.2, 0.2]
+    """
+    from scipy.spatial import cKDTree
+
+    x = _as_points(points) * np.asarray(weights, dtype=np.float64)
+    n = len(x)
+    out = np.full(n, np.inf)
+    if n < 2:
+        return out
+    g = np.zeros(n, dtype=np.int64) if groups is None else np.asarray(groups)
+    _, gid = np.unique(g, return_inverse=True)
+    n_groups = int(gid.max()) + 1
+    if n_groups < 2:
+        d, _ = cKDTree(x).query(x, k=2, p=1)
+        return np.asarray(d[:, 1], dtype=np.float64)
+    fold = gid % max(2, min(int(folds), n_groups))
+    for f in np.unique(fold):
+        sel = fold == f
+        d, _ = cKDTree(x[~sel]).query(x[sel], k=1, p=1)
+        out[sel] = d
+    return out
 
 
 def _as_points(x) -> np.ndarray:
@@ -87,6 +164,17 @@ class _Measure:
             self.parts_ = [self._fit_part(pts[acts == a]) for a in range(k)]
         self.n_points_ = len(pts)
         return self
+
+    def fit_dataset(self, data, columns=None, per_action: bool = False):
+        """Fit on a :class:`~factored_reco.dataset.Dataset`: its states (``columns`` of them).
+
+        With ``per_action``, one index per action (``d_a`` on ``D_bar``). Returns self.
+        """
+        cols = np.arange(data.model.n_variables) if columns is None else np.asarray(columns)
+        pts = data.states[:, cols]
+        if per_action:
+            return self.fit(pts, actions=data.actions, n_actions=data.model.n_actions)
+        return self.fit(pts)
 
     def score(self, points, actions=None) -> np.ndarray:
         """Distance-like score of every point (lower = closer to the data; ``inf`` without data)."""
@@ -164,10 +252,12 @@ class DensityScore(_Measure):
         ``threshold_`` is this quantile of the training points' scores.
     n_components : int
         Mixture components (fewer when there are few points).
-    min_cov : float
+    min_cov : float, optional
         Variance (in weighted units) of the jitter added to the training
         points and to every component's initial variances: the resolution of
-        the density.
+        the density. Default: ``(median weighted range / 120) ** 2`` over the
+        columns, where a column's weighted range is that of its points (0.25
+        for the navigation task with the paper's weights).
     max_iter : int
         EM iterations.
     seed : int
@@ -198,7 +288,7 @@ class DensityScore(_Measure):
         weights,
         quantile: float = 0.02,
         n_components: int = 8,
-        min_cov: float = 0.25,
+        min_cov: float | None = None,
         max_iter: int = 50,
         seed: int = 0,
     ):
@@ -235,7 +325,12 @@ class DensityScore(_Measure):
         # pomegranate 1.x applies no variance floor in EM: centering plus a jitter of
         # variance min_cov keeps every component's variances positive (a constant column
         # such as the goal within one cluster would otherwise give zero variance)
-        x = x - center + rng.normal(0.0, np.sqrt(self.min_cov), size=x.shape)
+        min_cov = self.min_cov
+        if min_cov is None:
+            spread = np.ptp(x, axis=0) if len(x) else np.ones(x.shape[1])
+            min_cov = float(np.median(spread) / 120.0) ** 2 or 1e-12
+        self.min_cov_ = min_cov
+        x = x - center + rng.normal(0.0, np.sqrt(min_cov), size=x.shape)
         k = int(max(1, min(self.n_components, len(x) // 10)))
         _, labels = kmeans2(x, k, seed=rng, minit="++")
         comps = []
@@ -245,15 +340,13 @@ class DensityScore(_Measure):
                 comps.append(
                     Normal(
                         means=xs.mean(axis=0),
-                        covs=xs.var(axis=0) + self.min_cov,
+                        covs=xs.var(axis=0) + min_cov,
                         covariance_type="diag",
                     )
                 )
         if not comps:
             comps = [
-                Normal(
-                    means=x.mean(axis=0), covs=x.var(axis=0) + self.min_cov, covariance_type="diag"
-                )
+                Normal(means=x.mean(axis=0), covs=x.var(axis=0) + min_cov, covariance_type="diag")
             ]
         gmm = GeneralMixtureModel(comps, max_iter=self.max_iter, tol=1e-2)
         gmm.fit(torch.as_tensor(x, dtype=torch.float64))
@@ -297,12 +390,201 @@ class DensityScore(_Measure):
         )
 
 
+class EnsembleDisagreement(_Measure):
+    """How much an ensemble of networks fit on the data disagrees: an uncertainty-aware ``d``.
+
+    For ``d(s, D)`` the members are imitation classifiers (each on a bootstrap
+    resample of the episodes) and the score of a state is the ensemble's
+    mutual information between member and action, ``H(mean_m p_m) -
+    mean_m H(p_m)`` (in nats): zero where every member predicts the same
+    action distribution, large where they were never taught to agree. For
+    ``d_a`` (``per_action=True``) the members are transition regressors of
+    ``s_bar' - s_bar`` from ``(s_bar, a)`` and the score is the mean weighted
+    L1 distance of the members' predictions to their mean, in the weighted
+    units of :class:`WeightedL1` (the disagreement of ``phi_T`` at that
+    abstract state and action). A state is near the data when its score is
+    below the ``1 - quantile`` quantile of the data's own scores (per action
+    for ``d_a``).
+
+    Parameters
+    ----------
+    weights : array_like
+        Per-column factors (see :func:`scaled_weights`); inputs are scaled
+        to ``[-1, 1]`` by the bounds of the data's model.
+    quantile : float
+        Share of the data's own points counted as out of distribution.
+    n_members : int
+        Networks in the ensemble.
+    hidden, epochs, lr : int, int, float
+        Each member: one hidden layer, full-batch Adam.
+    seed : int
+
+    Examples
+    --------
+    >>> from factored_reco.envs.navigation import NavigationExpert, collect_navigation
+    >>> data = collect_navigation(NavigationExpert(), n_trajectories=10, seed=0)
+    >>> d = EnsembleDisagreement(data.model.weights, n_members=3, epochs=100).fit_dataset(data)
+    >>> far = data.states[:5].copy(); far[:, 4:] = 60.0 - far[:, 4:]   # another goal
+    >>> bool(d.score(data.states[:5]).mean() < d.score(far).mean())
+    True
+    """
+
+    name = "ensemble"
+
+    def __init__(
+        self,
+        weights,
+        quantile: float = 0.02,
+        n_members: int = 5,
+        hidden: int = 100,
+        epochs: int = 300,
+        lr: float = 1e-2,
+        seed: int = 0,
+    ):
+        self.weights = weights
+        self.quantile = quantile
+        self.n_members = n_members
+        self.hidden = hidden
+        self.epochs = epochs
+        self.lr = lr
+        self.seed = seed
+
+    def _check(self) -> None:
+        if not hasattr(self, "members_"):
+            raise NotFittedError(
+                f"this {type(self).__name__} is not fitted yet; call fit_dataset(data) first"
+            )
+
+    def fit(self, points, actions=None, n_actions=None):
+        raise ConfigError(
+            "EnsembleDisagreement learns from actions (or next states) as well as states; "
+            "call fit_dataset(data, columns, per_action) instead of fit(points)"
+        )
+
+    def fit_dataset(self, data, columns=None, per_action: bool = False):
+        from factored_reco.continuous._mlp import fit_mlp
+
+        if not 0.0 < self.quantile < 1.0:
+            raise ConfigError(
+                f"EnsembleDisagreement: quantile must be in (0, 1); got {self.quantile}"
+            )
+        if int(self.n_members) < 2:
+            raise ConfigError(f"EnsembleDisagreement: n_members must be >= 2; got {self.n_members}")
+        model = data.model
+        cols = np.arange(model.n_variables) if columns is None else np.asarray(columns)
+        self.columns_ = cols
+        self.lows_, self.highs_ = model.lows[cols], model.highs[cols]
+        self.n_actions_ = model.n_actions
+        self.per_action_ = bool(per_action)
+        w = np.asarray(self.weights, dtype=np.float64)
+        if len(w) != len(cols):
+            raise ConfigError(f"EnsembleDisagreement: {len(cols)} columns but {len(w)} weights")
+        s = data.states[:, cols]
+        x = self._inputs(s, data.actions)
+        rng = np.random.default_rng(int(self.seed))
+        episodes = np.unique(data.episode)
+        self.members_ = []
+        for m in range(int(self.n_members)):
+            pick = rng.choice(episodes, size=len(episodes), replace=True)
+            idx = np.concatenate([np.flatnonzero(data.episode == e) for e in pick])
+            if per_action:
+                y = (data.next_states[:, cols] - s) * w
+                self.target_scale_ = np.maximum(np.abs(y).std(axis=0), 1e-12)
+                net = fit_mlp(
+                    x[idx],
+                    y[idx] / self.target_scale_,
+                    task="regress",
+                    hidden=self.hidden,
+                    epochs=self.epochs,
+                    lr=self.lr,
+                    seed=int(self.seed) + m,
+                )
+            else:
+                net = fit_mlp(
+                    x[idx],
+                    data.actions[idx],
+                    task="classify",
+                    hidden=self.hidden,
+                    epochs=self.epochs,
+                    lr=self.lr,
+                    seed=int(self.seed) + m,
+                    n_outputs=model.n_actions,
+                )
+            self.members_.append(net)
+        train = self._raw_score(s, data.actions)
+        if per_action:
+            self.thresholds_ = np.array(
+                [
+                    float(np.quantile(train[data.actions == a], 1.0 - self.quantile))
+                    if np.any(data.actions == a)
+                    else -np.inf
+                    for a in range(model.n_actions)
+                ]
+            )
+        else:
+            self.thresholds_ = np.array([float(np.quantile(train, 1.0 - self.quantile))])
+        self.n_points_ = len(s)
+        self.parts_ = self.members_
+        return self
+
+    def _inputs(self, s, actions=None):
+        from factored_reco.continuous._mlp import scale_to_unit
+
+        x = scale_to_unit(s, self.lows_, self.highs_)
+        if self.per_action_:
+            onehot = np.eye(self.n_actions_)[np.asarray(actions, dtype=np.int64)]
+            x = np.hstack([x, onehot])
+        return x
+
+    def _raw_score(self, s, actions=None) -> np.ndarray:
+        from scipy.special import log_softmax
+
+        from factored_reco.continuous._mlp import mlp_forward
+
+        x = self._inputs(s, actions)
+        outs = np.stack([mlp_forward(m, x) for m in self.members_])  # (M, n, d)
+        if self.per_action_:
+            pred = outs * self.target_scale_
+            return np.abs(pred - pred.mean(axis=0)).sum(axis=2).mean(axis=0)
+        logp = log_softmax(outs, axis=2)
+        p = np.exp(logp)
+        mean = p.mean(axis=0)
+        h_mean = -(mean * np.log(np.maximum(mean, 1e-300))).sum(axis=1)
+        h_each = -(p * logp).sum(axis=2).mean(axis=0)
+        return np.maximum(h_mean - h_each, 0.0)
+
+    def score(self, points, actions=None) -> np.ndarray:
+        self._check()
+        pts = _as_points(points)
+        if not self.per_action_:
+            return self._raw_score(pts)
+        if actions is None:
+            raise ConfigError(f"this {type(self).__name__} was fit per action; pass actions=")
+        acts = np.broadcast_to(np.asarray(actions, dtype=np.int64), (len(pts),))
+        out = self._raw_score(pts, np.clip(acts, 0, self.n_actions_ - 1))
+        return np.where((acts >= 0) & (acts < self.n_actions_), out, np.inf)
+
+    def thresholds(self, actions=None, n: int = 1) -> np.ndarray:
+        self._check()
+        if not self.per_action_:
+            return np.full(n, self.thresholds_[0])
+        acts = np.broadcast_to(np.asarray(actions, dtype=np.int64), (n,))
+        ok = (acts >= 0) & (acts < self.n_actions_)
+        return np.where(ok, self.thresholds_[np.clip(acts, 0, self.n_actions_ - 1)], -np.inf)
+
+    @property
+    def threshold(self) -> float:
+        self._check()
+        return float(self.thresholds_[0])
+
+
 def make_measure(
     name: str, weights, *, threshold: float, quantile: float = 0.02, seed: int = 0, **kwargs
 ):
-    """An out-of-distribution measure by name: ``"l1"`` or ``"density"``.
+    """An out-of-distribution measure by name: ``"l1"``, ``"density"`` or ``"ensemble"``.
 
-    ``threshold`` is the L1 measure's ``zeta``; ``quantile`` the density's.
+    ``threshold`` is the L1 measure's ``zeta``; ``quantile`` the density's and
+    the ensemble's.
 
     Examples
     --------
@@ -311,10 +593,12 @@ def make_measure(
     >>> make_measure("cosine", [1.0], threshold=2.0)
     Traceback (most recent call last):
     ...
-    factored_reco.exceptions.ConfigError: unknown distance 'cosine' (allowed: l1, density)
+    factored_reco.exceptions.ConfigError: unknown distance 'cosine' (allowed: l1, density, ensemble)
     """
     if name == "l1":
         return WeightedL1(weights, threshold)
     if name == "density":
         return DensityScore(weights, quantile=quantile, seed=seed, **kwargs)
+    if name == "ensemble":
+        return EnsembleDisagreement(weights, quantile=quantile, seed=seed, **kwargs)
     raise ConfigError(f"unknown distance {name!r} (allowed: {', '.join(MEASURES)})")

@@ -17,7 +17,6 @@ True
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 
@@ -25,7 +24,7 @@ import numpy as np
 
 from factored_reco.continuous._mlp import fit_mlp, mlp_forward, scale_to_unit
 from factored_reco.dataset import Dataset
-from factored_reco.exceptions import DatasetError, PersistenceError
+from factored_reco.exceptions import DatasetError
 from factored_reco.policies import BasePolicy
 
 __all__ = ["ContinuousImitation"]
@@ -103,59 +102,61 @@ class ContinuousImitation(BasePolicy):
         return np.argmax(self.logits(states), axis=1).astype(np.int64)
 
     # ----------------------------------------------------------- persistence
-    def save(self, path: str | os.PathLike) -> Path:
-        """Write the fitted network to ``path`` (``.npz``, no pickle)."""
-        from factored_reco._io import atomic_write
-
+    def to_archive(self, prefix: str = "") -> tuple[dict, dict]:
+        """The fitted network as JSON metadata and arrays (see :mod:`factored_reco.continuous._archive`)."""
         self._check_fitted("weights_")
         meta = {
             "kind": "ContinuousImitation",
-            "version": 1,
-            "hidden": self.hidden,
-            "epochs": self.epochs,
-            "lr": self.lr,
-            "weight_decay": self.weight_decay,
-            "seed": self.seed,
-            "n_actions": self.n_actions_,
+            "hidden": int(self.hidden),
+            "epochs": int(self.epochs),
+            "lr": float(self.lr),
+            "weight_decay": float(self.weight_decay),
+            "seed": int(self.seed),
+            "n_actions": int(self.n_actions_),
+            "n_variables": len(self.lows_),
         }
-        arrays = {
-            **self.weights_,
-            "lows": self.lows_,
-            "highs": self.highs_,
-            "meta": np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8),
+        arrays = {f"{prefix}{k}": v for k, v in self.weights_.items()}
+        arrays[f"{prefix}lows"] = np.asarray(self.lows_, dtype=np.float64)
+        arrays[f"{prefix}highs"] = np.asarray(self.highs_, dtype=np.float64)
+        return meta, arrays
+
+    @classmethod
+    def from_archive(cls, reader, meta, prefix: str = "", where: str = "imitation"):
+        """Inverse of :meth:`to_archive`; every array is checked against the metadata."""
+        if not isinstance(meta, dict) or meta.get("kind") != "ContinuousImitation":
+            raise reader.fail(f"metadata {where} is not a ContinuousImitation table")
+        h = reader.positive_int("hidden", meta, where)
+        a = reader.positive_int("n_actions", meta, where)
+        k = reader.positive_int("n_variables", meta, where)
+        obj = cls(
+            h,
+            reader.get("epochs", int, meta, where),
+            reader.get("lr", float, meta, where),
+            reader.get("weight_decay", float, meta, where),
+            reader.get("seed", int, meta, where),
+        )
+        shapes = {"w1": (k, h), "b1": (h,), "w2": (h, a), "b2": (a,)}
+        obj.weights_ = {
+            n: reader.floats(prefix + n, shape=sh).astype(np.float64) for n, sh in shapes.items()
         }
+        obj.lows_ = reader.floats(prefix + "lows", shape=(k,)).astype(np.float64)
+        obj.highs_ = reader.floats(prefix + "highs", shape=(k,)).astype(np.float64)
+        if not np.all(obj.lows_ < obj.highs_):
+            raise reader.fail(f"arrays {prefix}lows/{prefix}highs: every low must be < its high")
+        obj.n_actions_ = a
+        return obj
 
-        def write(tmp: str) -> None:
-            with open(tmp, "wb") as fh:
-                np.savez(fh, **arrays)
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the fitted network to one archive (``.npz``, no pickle)."""
+        from factored_reco.continuous._archive import write_archive
 
-        return atomic_write(path, write)
+        meta, arrays = self.to_archive()
+        return write_archive(path, "continuous_imitation", None, meta, arrays)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> ContinuousImitation:
         """Read a network written by :meth:`save`."""
-        meta, arrays = _load_npz(path, "ContinuousImitation")
-        obj = cls(meta["hidden"], meta["epochs"], meta["lr"], meta["weight_decay"], meta["seed"])
-        obj.weights_ = {k: arrays[k] for k in ("w1", "b1", "w2", "b2")}
-        obj.lows_, obj.highs_ = arrays["lows"], arrays["highs"]
-        obj.n_actions_ = int(meta["n_actions"])
-        return obj
+        from factored_reco.continuous._archive import read_archive
 
-
-def _load_npz(path, kind: str) -> tuple[dict, dict]:
-    path = Path(path)
-    if not path.is_file():
-        raise PersistenceError(f"{path}: no such file")
-    try:
-        with np.load(path, allow_pickle=False) as npz:
-            arrays = {k: npz[k] for k in npz.files}
-        meta = json.loads(arrays.pop("meta").tobytes().decode())
-    except (OSError, ValueError, KeyError) as exc:
-        raise PersistenceError(f"{path}: not a saved {kind} ({exc})") from None
-    if meta.get("kind") != kind:
-        raise PersistenceError(f"{path}: holds a {meta.get('kind')!r}, not a {kind}")
-    if meta.get("version") != 1:
-        raise PersistenceError(
-            f"{path}: format version {meta.get('version')} is not supported (supported: 1)"
-        )
-    return meta, arrays
+        reader = read_archive(path, "continuous_imitation")
+        return cls.from_archive(reader, reader.meta)

@@ -5,7 +5,9 @@
 the policy protocol on ground states: ``act_batch`` (the greedy action),
 ``value`` (the critic's estimate) and ``recoverable`` (``value > 0``: the
 paper's ``S_P``, states from which the policy expects to reach the data).
-It saves in SB3's own zip format.
+It saves the policy's ``state_dict`` as plain arrays in the project's
+archive format (see :mod:`factored_reco.continuous._archive`) and rebuilds a
+fresh ``ActorCriticPolicy`` from them on load: nothing is unpickled.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ import numpy as np
 
 from factored_reco.continuous._mlp import require, scale_to_unit
 from factored_reco.continuous.simulator import RecoverySimulator, make_recovery_vec_env
-from factored_reco.exceptions import ConfigError, PersistenceError
+from factored_reco.exceptions import ConfigError
 from factored_reco.policies import BasePolicy
 
 __all__ = ["PPORecovery"]
@@ -43,7 +45,9 @@ class PPORecovery(BasePolicy):
 
     Attributes
     ----------
-    ppo_ : stable_baselines3.PPO
+    policy_ : stable_baselines3.common.policies.ActorCriticPolicy
+        The trained actor-critic (the whole ``PPO`` object is kept as
+        ``ppo_`` after :meth:`fit`, not after :meth:`load`).
     lows_, highs_ : ndarray
         Bounds used to scale states into observations.
     """
@@ -74,6 +78,21 @@ class PPORecovery(BasePolicy):
         self.net_arch = net_arch
         self.seed = seed
 
+    def _params(self) -> dict:
+        return {
+            "total_timesteps": int(self.total_timesteps),
+            "gamma": float(self.gamma),
+            "n_envs": int(self.n_envs),
+            "n_steps": int(self.n_steps),
+            "batch_size": int(self.batch_size),
+            "n_epochs": int(self.n_epochs),
+            "learning_rate": float(self.learning_rate),
+            "ent_coef": float(self.ent_coef),
+            "gae_lambda": float(self.gae_lambda),
+            "net_arch": [int(n) for n in self.net_arch],
+            "seed": int(self.seed),
+        }
+
     def fit(self, simulator: RecoverySimulator) -> PPORecovery:
         """Train PPO on the simulator; returns self."""
         torch = require("torch")
@@ -101,11 +120,14 @@ class PPORecovery(BasePolicy):
             verbose=0,
         )
         self.ppo_.learn(total_timesteps=int(self.total_timesteps), progress_bar=False)
+        self.policy_ = self.ppo_.policy
+        self.policy_.set_training_mode(False)
         self.lows_, self.highs_ = simulator.lows, simulator.highs
+        self.n_actions_ = int(simulator.n_actions)
         return self
 
     def _obs(self, states) -> np.ndarray:
-        self._check_fitted("ppo_")
+        self._check_fitted("policy_")
         s = np.asarray(states, dtype=np.float64)
         s = s[None, :] if s.ndim == 1 else s
         return scale_to_unit(s, self.lows_, self.highs_).astype(np.float32)
@@ -115,7 +137,7 @@ class PPORecovery(BasePolicy):
         obs = self._obs(states)
         if len(obs) == 0:
             return np.zeros(0, dtype=np.int64)
-        actions, _ = self.ppo_.predict(obs, deterministic=True)
+        actions, _ = self.policy_.predict(obs, deterministic=True)
         return np.asarray(actions, dtype=np.int64).reshape(len(obs))
 
     def value(self, states) -> np.ndarray:
@@ -127,7 +149,7 @@ class PPORecovery(BasePolicy):
         if len(obs) == 0:
             return np.zeros(0)
         with torch.no_grad():
-            v = self.ppo_.policy.predict_values(torch.as_tensor(obs))
+            v = self.policy_.predict_values(torch.as_tensor(obs))
         return v.numpy().astype(np.float64).reshape(len(obs))
 
     def recoverable(self, states) -> np.ndarray:
@@ -135,29 +157,88 @@ class PPORecovery(BasePolicy):
         return self.value(states) > 0.0
 
     # ----------------------------------------------------------- persistence
-    def save(self, path: str | os.PathLike) -> Path:
-        """Write the PPO model in stable-baselines3's zip format (bounds included)."""
-        from factored_reco._io import atomic_write
-
-        self._check_fitted("ppo_")
-        path = Path(path)
-        self.ppo_.lows_, self.ppo_.highs_ = self.lows_.tolist(), self.highs_.tolist()
-        atomic_write(path, lambda tmp: self.ppo_.save(tmp), suffix=".zip")
-        return path
+    def to_archive(self, prefix: str = "") -> tuple[dict, dict]:
+        """The fitted policy as JSON metadata and plain arrays (its ``state_dict``, float32)."""
+        self._check_fitted("policy_")
+        state = self.policy_.state_dict()
+        keys = list(state)
+        meta = {
+            "kind": "PPORecovery",
+            "params": self._params(),
+            "n_variables": len(self.lows_),
+            "n_actions": self.n_actions_,
+            "state_dict": keys,
+        }
+        arrays = {f"{prefix}lows": np.asarray(self.lows_, dtype=np.float64)}
+        arrays[f"{prefix}highs"] = np.asarray(self.highs_, dtype=np.float64)
+        for i, k in enumerate(keys):
+            arrays[f"{prefix}policy{i}"] = state[k].detach().cpu().numpy()
+        return meta, arrays
 
     @classmethod
-    def load(cls, path: str | os.PathLike, **params) -> PPORecovery:
-        """Read a model written by :meth:`save` (hyperparameters from ``params``)."""
-        PPO = require("stable_baselines3").PPO
-        path = Path(path)
-        if not path.is_file():
-            raise PersistenceError(f"{path}: no such file")
+    def from_archive(cls, reader, meta, prefix: str = "", where: str = "recovery") -> PPORecovery:
+        """Rebuild the policy of :meth:`to_archive`: a fresh ``ActorCriticPolicy``, then its state."""
+        torch = require("torch")
+        from gymnasium import spaces
+        from stable_baselines3.common.policies import ActorCriticPolicy
+
+        torch.set_num_threads(1)
+        if not isinstance(meta, dict) or meta.get("kind") != "PPORecovery":
+            raise reader.fail(f"metadata {where} is not a PPORecovery table")
+        params = reader.get("params", dict, meta, where)
+        allowed = cls().__dict__
+        unknown = sorted(set(params) - set(allowed))
+        if unknown:
+            raise reader.fail(f"metadata {where}.params has unknown keys {unknown}")
         try:
-            ppo = PPO.load(path, device="cpu")
-        except Exception as exc:  # SB3 raises many kinds on a bad zip
-            raise PersistenceError(f"{path}: not a stable-baselines3 PPO zip ({exc})") from None
-        obj = cls(**params)
-        obj.ppo_ = ppo
-        obj.lows_ = np.asarray(ppo.lows_, dtype=np.float64)
-        obj.highs_ = np.asarray(ppo.highs_, dtype=np.float64)
+            obj = cls(**params)
+            net_arch = [int(n) for n in obj.net_arch]
+        except (TypeError, ValueError) as exc:
+            raise reader.fail(f"metadata {where}.params: {exc}") from None
+        if not net_arch or any(n < 1 or n > 4096 for n in net_arch) or len(net_arch) > 8:
+            raise reader.fail(
+                f"metadata {where}.params.net_arch is {net_arch}; expected 1..8 layer sizes in 1..4096"
+            )
+        k = reader.positive_int("n_variables", meta, where)
+        n_actions = reader.positive_int("n_actions", meta, where)
+        keys = reader.get("state_dict", list, meta, where)
+        obj.lows_ = reader.floats(f"{prefix}lows", shape=(k,)).astype(np.float64)
+        obj.highs_ = reader.floats(f"{prefix}highs", shape=(k,)).astype(np.float64)
+        if not np.all(obj.lows_ < obj.highs_):
+            raise reader.fail(f"arrays {prefix}lows/{prefix}highs: every low must be < its high")
+        obj.n_actions_ = n_actions
+        policy = ActorCriticPolicy(
+            spaces.Box(-1.0, 1.0, shape=(k,), dtype=np.float32),
+            spaces.Discrete(n_actions),
+            lambda _: 0.0,
+            net_arch=net_arch,
+        )
+        expected = policy.state_dict()
+        if list(keys) != list(expected):
+            raise reader.fail(
+                f"metadata {where}.state_dict names {len(keys)} tensors that do not match the "
+                f"policy of net_arch {net_arch} ({len(expected)} tensors)"
+            )
+        state = {}
+        for i, key in enumerate(keys):
+            arr = reader.floats(f"{prefix}policy{i}", shape=tuple(expected[key].shape))
+            state[key] = torch.as_tensor(arr.astype(np.float32))
+        policy.load_state_dict(state, strict=True)
+        policy.set_training_mode(False)
+        obj.policy_ = policy
         return obj
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the fitted policy to one archive (``.npz``; no pickle, no SB3 zip)."""
+        from factored_reco.continuous._archive import write_archive
+
+        meta, arrays = self.to_archive()
+        return write_archive(path, "ppo_recovery", None, meta, arrays)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> PPORecovery:
+        """Read a policy written by :meth:`save`."""
+        from factored_reco.continuous._archive import read_archive
+
+        reader = read_archive(path, "ppo_recovery")
+        return cls.from_archive(reader, reader.meta)

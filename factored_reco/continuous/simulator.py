@@ -116,25 +116,36 @@ class RecoverySimulator:
         zeta_mu: float = 6.0,
         quantile_d: float = 0.02,
         quantile_mu: float = 0.02,
+        scale: str = "raw",
         max_steps: int = 50,
         timeout_reward: float = -1.0,
         seed: int = 0,
+        data_measure=None,
+        action_measure=None,
     ) -> RecoverySimulator:
         """Build the simulator of a data set: fit both distance measures on ``D`` and ``D_bar``.
 
-        ``distance`` is ``"l1"`` (thresholds ``zeta_d``, ``zeta_mu``) or
-        ``"density"`` (thresholds at the quantiles ``quantile_d``, ``quantile_mu``).
+        ``distance`` is ``"l1"`` (thresholds ``zeta_d``, ``zeta_mu``),
+        ``"density"`` or ``"ensemble"`` (thresholds at the quantiles
+        ``quantile_d``, ``quantile_mu``); ``scale`` says how the model's
+        weights apply (:func:`~factored_reco.continuous.distances.scaled_weights`).
+        Measures already fit (``data_measure``, ``action_measure``) are used as
+        they are.
         """
+        from factored_reco.continuous.distances import scaled_weights
+
         model = data.model
         names = model.abstraction(abstraction)
         cols = np.array([model.variable_index(v) for v in names], dtype=np.int64)
-        w = model.weights
-        data_measure = make_measure(
-            distance, w, threshold=zeta_d, quantile=quantile_d, seed=seed
-        ).fit(data.states)
-        action_measure = make_measure(
-            distance, w[cols], threshold=zeta_mu, quantile=quantile_mu, seed=seed
-        ).fit(data.states[:, cols], actions=data.actions, n_actions=model.n_actions)
+        w = scaled_weights(model.weights, model.lows, model.highs, scale)
+        if data_measure is None:
+            data_measure = make_measure(
+                distance, w, threshold=zeta_d, quantile=quantile_d, seed=seed
+            ).fit_dataset(data)
+        if action_measure is None:
+            action_measure = make_measure(
+                distance, w[cols], threshold=zeta_mu, quantile=quantile_mu, seed=seed
+            ).fit_dataset(data, cols, per_action=True)
         return cls(
             data.states,
             cols,

@@ -17,7 +17,6 @@ True
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 
@@ -116,70 +115,76 @@ class AbstractTransition:
         return s
 
     # ----------------------------------------------------------- persistence
-    def to_arrays(self) -> dict:
-        """The fitted model as numpy arrays plus JSON metadata (for ``.npz``)."""
+    def to_archive(self, prefix: str = "") -> tuple[dict, dict]:
+        """The fitted model as JSON metadata and arrays (see :mod:`factored_reco.continuous._archive`)."""
         if not hasattr(self, "weights_"):
             raise NotFittedError("this AbstractTransition is not fitted yet; call fit(data) first")
         meta = {
             "kind": "AbstractTransition",
-            "version": 1,
             "variables": list(self.variables_),
-            "hidden": self.hidden,
-            "epochs": self.epochs,
-            "lr": self.lr,
-            "weight_decay": self.weight_decay,
-            "seed": self.seed,
-            "n_actions": self.n_actions_,
+            "hidden": int(self.hidden),
+            "epochs": int(self.epochs),
+            "lr": float(self.lr),
+            "weight_decay": float(self.weight_decay),
+            "seed": int(self.seed),
+            "n_actions": int(self.n_actions_),
         }
-        return {
-            **{f"phi_{k}": v for k, v in self.weights_.items()},
-            "phi_columns": self.columns_,
-            "phi_lows": self.lows_,
-            "phi_highs": self.highs_,
-            "phi_target_scale": self.target_scale_,
-            "phi_meta": np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8),
-        }
+        arrays = {f"{prefix}{k}": v for k, v in self.weights_.items()}
+        arrays[f"{prefix}columns"] = self.columns_
+        arrays[f"{prefix}lows"] = self.lows_
+        arrays[f"{prefix}highs"] = self.highs_
+        arrays[f"{prefix}target_scale"] = self.target_scale_
+        return meta, arrays
 
     @classmethod
-    def from_arrays(cls, arrays: dict) -> AbstractTransition:
-        """Inverse of :meth:`to_arrays`."""
-        meta = json.loads(arrays["phi_meta"].tobytes().decode())
+    def from_archive(
+        cls, reader, meta, prefix: str = "", where: str = "transition", n_columns=None
+    ):
+        """Inverse of :meth:`to_archive`; every array is checked against the metadata."""
+        if not isinstance(meta, dict) or meta.get("kind") != "AbstractTransition":
+            raise reader.fail(f"metadata {where} is not an AbstractTransition table")
+        variables = reader.get("variables", list, meta, where)
+        if not variables or not all(isinstance(v, str) for v in variables):
+            raise reader.fail(f"metadata {where}.variables must be a non-empty list of names")
+        h = reader.positive_int("hidden", meta, where)
+        a = reader.positive_int("n_actions", meta, where)
+        d = len(variables)
         obj = cls(
-            meta["variables"],
-            meta["hidden"],
-            meta["epochs"],
-            meta["lr"],
-            meta["weight_decay"],
-            meta["seed"],
+            list(variables),
+            h,
+            reader.get("epochs", int, meta, where),
+            reader.get("lr", float, meta, where),
+            reader.get("weight_decay", float, meta, where),
+            reader.get("seed", int, meta, where),
         )
-        obj.variables_ = tuple(meta["variables"])
-        obj.n_actions_ = int(meta["n_actions"])
-        obj.columns_ = arrays["phi_columns"].astype(np.int64)
-        obj.lows_, obj.highs_ = arrays["phi_lows"], arrays["phi_highs"]
-        obj.target_scale_ = arrays["phi_target_scale"]
-        obj.weights_ = {k: arrays[f"phi_{k}"] for k in ("w1", "b1", "w2", "b2")}
+        obj.variables_ = tuple(variables)
+        obj.n_actions_ = a
+        high = (n_columns - 1) if n_columns is not None else 2**31
+        obj.columns_ = reader.ints(prefix + "columns", 0, high, shape=(d,))
+        obj.lows_ = reader.floats(prefix + "lows", shape=(d,)).astype(np.float64)
+        obj.highs_ = reader.floats(prefix + "highs", shape=(d,)).astype(np.float64)
+        if not np.all(obj.lows_ < obj.highs_):
+            raise reader.fail(f"arrays {prefix}lows/{prefix}highs: every low must be < its high")
+        obj.target_scale_ = reader.floats(prefix + "target_scale", shape=(d,)).astype(np.float64)
+        if not np.all(obj.target_scale_ > 0):
+            raise reader.fail(f"array {prefix}target_scale must be positive")
+        shapes = {"w1": (d + a, h), "b1": (h,), "w2": (h, d), "b2": (d,)}
+        obj.weights_ = {
+            n: reader.floats(prefix + n, shape=sh).astype(np.float64) for n, sh in shapes.items()
+        }
         return obj
 
     def save(self, path: str | os.PathLike) -> Path:
-        """Write to ``.npz`` (no pickle)."""
-        from factored_reco._io import atomic_write
+        """Write to one archive (``.npz``, no pickle)."""
+        from factored_reco.continuous._archive import write_archive
 
-        arrays = self.to_arrays()
-
-        def write(tmp: str) -> None:
-            with open(tmp, "wb") as fh:
-                np.savez(fh, **arrays)
-
-        return atomic_write(path, write)
+        meta, arrays = self.to_archive()
+        return write_archive(path, "abstract_transition", None, meta, arrays)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> AbstractTransition:
         """Read a model written by :meth:`save`."""
-        from factored_reco.exceptions import PersistenceError
+        from factored_reco.continuous._archive import read_archive
 
-        try:
-            with np.load(path, allow_pickle=False) as npz:
-                arrays = {k: npz[k] for k in npz.files}
-            return cls.from_arrays(arrays)
-        except (OSError, KeyError, ValueError) as exc:
-            raise PersistenceError(f"{path}: not a saved AbstractTransition ({exc})") from None
+        reader = read_archive(path, "abstract_transition")
+        return cls.from_archive(reader, reader.meta)

@@ -81,6 +81,7 @@ _AGENT_STYLE = {
     "imitation": ("Imitation", "tab:red", "-"),
     "reco": ("RECO (weighted L1)", "tab:blue", "-"),
     "reco_density": ("RECO (density)", "tab:green", "-"),
+    "reco_ensemble": ("RECO (ensemble disagreement)", "tab:purple", "-"),
 }
 
 
@@ -106,6 +107,8 @@ class NavigationConfig(ExperimentConfig):
     """Start states of demonstrations: ``goal_half`` (the paper) or ``anywhere``."""
     test_start: str = "anywhere"
     """Start states of test episodes: ``anywhere`` or ``goal_half``."""
+    scale: str = "raw"
+    """How the model's distance weights apply: ``raw`` (per unit of a variable, the paper) or ``range``."""
     zeta_d: float = 10.0
     """Threshold of ``d(s, D)`` (paper: 10)."""
     zeta_mu: float = 6.0
@@ -175,6 +178,8 @@ class NavigationConfig(ExperimentConfig):
                 raise ConfigError(
                     f"{name} must be 'goal_half' or 'anywhere'; got {getattr(self, name)!r}"
                 )
+        if self.scale not in ("raw", "range"):
+            raise ConfigError(f"scale must be 'raw' or 'range'; got {self.scale!r}")
         for d in self.distances:
             if d not in MEASURES:
                 raise ConfigError(
@@ -256,6 +261,7 @@ def fit_agents(cfg: NavigationConfig, n_trajectories: int, trial: int) -> tuple:
             distance=d,
             zeta_d=cfg.zeta_d,
             zeta_mu=cfg.zeta_mu,
+            scale=cfg.scale,
             quantile_d=cfg.quantile_d,
             quantile_mu=cfg.quantile_mu,
             gamma=cfg.gamma,
