@@ -107,7 +107,9 @@ def test_density_score_is_deterministic(model, demos):
 def test_measures_by_name_and_errors(model):
     assert isinstance(make_measure("l1", model.weights, threshold=1.0), WeightedL1)
     assert isinstance(make_measure("density", model.weights, threshold=1.0), DensityScore)
-    with pytest.raises(ConfigError, match=r"unknown distance 'knn' \(allowed: l1, density, ensemble\)"):
+    with pytest.raises(
+        ConfigError, match=r"unknown distance 'knn' \(allowed: l1, density, ensemble\)"
+    ):
         make_measure("knn", model.weights, threshold=1.0)
     with pytest.raises(NotFittedError, match="not fitted yet"):
         WeightedL1(model.weights).score(np.zeros((1, 6)))
@@ -340,7 +342,9 @@ def test_density_reco_and_errors(model, demos):
     _, src = agent.decide_batch(demos.states)
     assert np.mean(src == IMITATION) > 0.9  # the data's own states are in distribution
     assert "-log p(s)" in agent.explain(demos.states[0])
-    with pytest.raises(ConfigError, match=r"unknown distance 'cos' \(allowed: l1, density, ensemble\)"):
+    with pytest.raises(
+        ConfigError, match=r"unknown distance 'cos' \(allowed: l1, density, ensemble\)"
+    ):
         ContinuousReco(model, distance="cos")
     with pytest.raises(NotFittedError, match="call fit"):
         ContinuousReco(model).act_batch(demos.states)

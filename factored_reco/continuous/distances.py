@@ -394,10 +394,16 @@ class EnsembleDisagreement(_Measure):
     """How much an ensemble of networks fit on the data disagrees: an uncertainty-aware ``d``.
 
     For ``d(s, D)`` the members are imitation classifiers (each on a bootstrap
-    resample of the episodes) and the score of a state is the ensemble's
-    mutual information between member and action, ``H(mean_m p_m) -
-    mean_m H(p_m)`` (in nats): zero where every member predicts the same
-    action distribution, large where they were never taught to agree. For
+    resample of the episodes) and the score of a state is the spread of their
+    action scores: the standard deviation across members of each action's
+    logit (centered per member and state, since adding a constant to every
+    logit changes nothing), averaged over the actions. It is small where the
+    members were taught to agree and grows as they extrapolate away from the
+    data. (The mutual information of the predicted *probabilities* does not
+    work for this: ReLU networks saturate off the data and agree on a
+    confident answer, while near the expert's decision boundaries they
+    disagree; on the navigation task it ranked held-out demonstrations
+    *above* unvisited states, AUC 0.35, against 0.84 for the logit spread.) For
     ``d_a`` (``per_action=True``) the members are transition regressors of
     ``s_bar' - s_bar`` from ``(s_bar, a)`` and the score is the mean weighted
     L1 distance of the members' predictions to their mean, in the weighted
@@ -537,8 +543,6 @@ class EnsembleDisagreement(_Measure):
         return x
 
     def _raw_score(self, s, actions=None) -> np.ndarray:
-        from scipy.special import log_softmax
-
         from factored_reco.continuous._mlp import mlp_forward
 
         x = self._inputs(s, actions)
@@ -546,12 +550,8 @@ class EnsembleDisagreement(_Measure):
         if self.per_action_:
             pred = outs * self.target_scale_
             return np.abs(pred - pred.mean(axis=0)).sum(axis=2).mean(axis=0)
-        logp = log_softmax(outs, axis=2)
-        p = np.exp(logp)
-        mean = p.mean(axis=0)
-        h_mean = -(mean * np.log(np.maximum(mean, 1e-300))).sum(axis=1)
-        h_each = -(p * logp).sum(axis=2).mean(axis=0)
-        return np.maximum(h_mean - h_each, 0.0)
+        centered = outs - outs.mean(axis=2, keepdims=True)
+        return centered.std(axis=0).mean(axis=1)
 
     def score(self, points, actions=None) -> np.ndarray:
         self._check()
