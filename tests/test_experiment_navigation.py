@@ -101,7 +101,7 @@ def test_cli_rejects_an_unknown_field(tmp_path):
 @pytest.mark.parametrize(
     "change, message",
     [
-        ({"distances": ("l2",)}, r"unknown distance 'l2' \(allowed: l1, density\)"),
+        ({"distances": ("l2",)}, r"unknown distance 'l2' \(allowed: l1, density, ensemble\)"),
         ({"trials": 0}, "trials must be >= 1"),
         ({"gamma": 1.0}, "0 < gamma < 1"),
         ({"test_start": "left"}, "test_start must be 'goal_half' or 'anywhere'"),

@@ -427,11 +427,16 @@ class EnsembleDisagreement(_Measure):
 
     Examples
     --------
-    >>> from factored_reco.envs.navigation import NavigationExpert, collect_navigation
-    >>> data = collect_navigation(NavigationExpert(), n_trajectories=10, seed=0)
-    >>> d = EnsembleDisagreement(data.model.weights, n_members=3, epochs=100).fit_dataset(data)
-    >>> far = data.states[:5].copy(); far[:, 4:] = 60.0 - far[:, 4:]   # another goal
-    >>> bool(d.score(data.states[:5]).mean() < d.score(far).mean())
+    >>> from factored_reco.envs.navigation import (NavigationExpert, NavigationParams,
+    ...                                            collect_navigation, sample_starts)
+    >>> data = collect_navigation(NavigationExpert(), n_trajectories=30, seed=0)
+    >>> m = data.model
+    >>> d = EnsembleDisagreement(scaled_weights(m.weights, m.lows, m.highs), n_members=4,
+    ...                          epochs=200).fit_dataset(data)
+    >>> fresh = collect_navigation(NavigationExpert(), n_trajectories=10, seed=7).states
+    >>> s = sample_starts(NavigationParams(), 500, seed=8)
+    >>> unvisited = s[(s[:, 0] < 30) != (s[:, 4] < 30)]    # the half no demonstration of the goal saw
+    >>> bool(np.median(d.score(fresh)) < np.median(d.score(unvisited)))
     True
     """
 
