@@ -51,6 +51,7 @@ _EXPORTS = {
     # continuous RECO (needs the `continuous` extra: torch, stable-baselines3)
     "ContinuousReco": "factored_reco.continuous.agent",
     "ContinuousImitationAgent": "factored_reco.continuous.agent",
+    "DynamicContinuousReco": "factored_reco.continuous.agent",
     "ContinuousImitation": "factored_reco.continuous.imitation",
     "AbstractTransition": "factored_reco.continuous.transition",
     "RecoverySimulator": "factored_reco.continuous.simulator",
