@@ -32,6 +32,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
 
+from factored_reco.experiments import tabular as TB  # noqa: E402
 from factored_reco.experiments import taxi as T  # noqa: E402
 
 
@@ -40,7 +41,7 @@ def plain_loop_subset(cfg: T.TaxiConfig, episodes: int) -> tuple[float, float, i
     from factored_reco.baselines.nearest_neighbor import NearestNeighborPolicy
     from factored_reco.policies import ImitationPolicy, RecoAgent, SupervisedPolicy, Supervisor
 
-    model, dyn, expert, _, _ = T._context(cfg.model)
+    model, dyn, expert, _, _ = TB._context(cfg.model)
     expert.bind(model)
     env = gym.make("Taxi-v4", **model.env_kwargs)
     fit_time = play_time = 0.0
@@ -54,7 +55,7 @@ def plain_loop_subset(cfg: T.TaxiConfig, episodes: int) -> tuple[float, float, i
             "nearest_neighbor": NearestNeighborPolicy(model, cfg.nn_abstraction, seed=0).fit(data),
         }
         if "factored_batch_rl" in cfg.agents:
-            agents["factored_batch_rl"] = T._fbrl_class()(model).fit(data)
+            agents["factored_batch_rl"] = TB._fbrl_class()(model).fit(data)
         for a in cfg.abstractions:
             agents[f"reco_{a}"] = RecoAgent(model, data, [a], gamma=cfg.gamma_o, seed=0)
         agents["reco_dynamic"] = RecoAgent(
@@ -92,11 +93,11 @@ def main(argv=None) -> int:
     )
     args = p.parse_args(argv)
 
-    cfg = T.TaxiConfig(trials=args.trials)
+    cfg = T.TaxiConfig(trials=args.trials).validate()
     if importlib.util.find_spec("factored_reco.baselines.factored_batch_rl") is None:
         cfg = T.TaxiConfig(
             trials=args.trials, agents=tuple(a for a in cfg.agents if a != "factored_batch_rl")
-        )
+        ).validate()
     cells = len(cfg.trajectories) * cfg.trials
     episodes = cells * len(cfg.agents) * cfg.episodes
     print(

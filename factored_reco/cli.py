@@ -5,7 +5,8 @@ Subcommands (``factored-reco COMMAND --help`` for each):
 - ``check MODEL --data DATA``: consistency report of the model's abstractions.
 - ``collect MODEL --trajectories N --seed S -o DATA.npz``: expert data set.
 - ``solve MODEL --data DATA --abstraction NAME -o RECOVERY.npz``: recovery solution.
-- ``experiment taxi|taxi-rainy|navigation``: reproduce the paper's experiments.
+- ``experiment MODEL``: the tabular experiment on any tabular model file
+  (``taxi`` and ``taxi-rainy``: with the paper's settings), or ``navigation``.
 - ``grid-taxi OUT.toml --width W --height H``: a scalable taxi model (and expert data).
 - ``demo``: the main job on its defaults (what ``make demo`` runs).
 
@@ -22,6 +23,7 @@ from collections.abc import Sequence
 
 __all__ = ["main", "build_parser"]
 
+#: The paper's experiments, by name (anything else is a model file or bundled model name).
 EXPERIMENTS = ("taxi", "taxi-rainy", "navigation")
 
 
@@ -115,7 +117,15 @@ def build_parser() -> argparse.ArgumentParser:
         "--start",
         choices=("reset", "uniform"),
         default="reset",
-        help="start states: the environment's reset distribution, or uniform over all states",
+        help="start states: the environment's reset distribution, or uniform over the states "
+        "an episode can be in (no episode ends, nothing unreachable from the reset)",
+    )
+    c.add_argument(
+        "--max-steps",
+        type=_positive_int,
+        metavar="K",
+        help="episode cap (default: the environment's registered max_episode_steps, "
+        "200 where it registers none)",
     )
     c.add_argument(
         "-o", "--output", required=True, metavar="DATA", help="output file (.npz or .csv)"
@@ -137,9 +147,16 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--method", choices=("auto", "bfs", "vi"), default="auto")
     c.add_argument("-o", "--output", required=True, metavar="RECOVERY.npz")
 
-    c = sub.add_parser("experiment", help="reproduce one of the paper's experiments")
+    c = sub.add_parser(
+        "experiment",
+        help="the tabular experiment on a model file, or one of the paper's experiments",
+    )
     c.add_argument(
-        "name", choices=EXPERIMENTS, metavar="NAME", help=f"one of: {', '.join(EXPERIMENTS)}"
+        "name",
+        metavar="MODEL",
+        help=f"the paper's experiments: {', '.join(EXPERIMENTS)}; otherwise a tabular model "
+        "file or bundled model name whose [model] env has a transition table P "
+        "(a file of one of those names: write ./NAME)",
     )
     c.add_argument(
         "--trials",
@@ -152,7 +169,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     c.add_argument("--episodes", type=_positive_int, metavar="E", help="test episodes per trial")
     c.add_argument("--seed", type=_nonneg_int, metavar="S", help="master seed")
-    c.add_argument("--out", metavar="DIR", help="output folder (default: results/NAME)")
+    c.add_argument(
+        "--out", metavar="DIR", help="output folder (default: results/NAME, the model's name)"
+    )
     c.add_argument(
         "--n-jobs",
         type=_n_jobs,
@@ -300,10 +319,9 @@ def _cmd_solve(args) -> int:
 
 
 def _cmd_experiment(args) -> int:
-    import importlib
+    from factored_reco.experiments.dispatch import run_command
 
-    module = importlib.import_module(f"factored_reco.experiments.{args.name.replace('-', '_')}")
-    return module.run_command(args)
+    return run_command(args)
 
 
 def _cmd_grid_taxi(args) -> int:

@@ -40,7 +40,8 @@ CASES = {
     ),
     "bad-experiment": (
         ["experiment", "taxi-sunny"],
-        r"argument NAME: invalid choice: 'taxi-sunny' \(choose from 'taxi', 'taxi-rainy', 'navigation'\)",
+        r"experiment: error: 'taxi-sunny' is not one of the paper's experiments \(taxi, "
+        r"taxi-rainy, navigation\), a model file, or a bundled model \(bundled: .*taxi.*\)",
     ),
     "negative-trials": (
         ["experiment", "taxi", "--trials", "-3"],

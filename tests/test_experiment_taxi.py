@@ -14,6 +14,7 @@ import pytest
 
 from factored_reco import RecoAgent
 from factored_reco.exceptions import ConfigError
+from factored_reco.experiments import tabular as TB
 from factored_reco.experiments import taxi as T
 from factored_reco.experiments.runner import read_results_csv
 from factored_reco.experiments.summary import confidence_half_width, summarize
@@ -22,7 +23,7 @@ from factored_reco.recovery import REQUEST
 
 ROOT = Path(__file__).resolve().parents[1]
 HAVE_FBRL = importlib.util.find_spec("factored_reco.baselines.factored_batch_rl") is not None
-AGENTS = tuple(a for a in T.TaxiConfig().agents if HAVE_FBRL or a != "factored_batch_rl")
+AGENTS = tuple(a for a in T.TaxiConfig().validate().agents if HAVE_FBRL or a != "factored_batch_rl")
 
 
 def small(**kw) -> T.TaxiConfig:
@@ -213,7 +214,7 @@ def test_tables_match_the_core_agents(taxi_model, taxi_data, abstractions):
     cfg = T.TaxiConfig(abstractions=abstractions, agents=agents)
     tables = T.run_cell_tables(cfg, taxi_data)
     states = taxi_data.space.all_states()
-    expert = T._context("taxi")[2].actions_
+    expert = TB._context("taxi")[2].actions_
     references = {
         "imitation": ImitationPolicy(greedy=True).fit(taxi_data).act_batch(states),
         "reco_dynamic": RecoAgent(taxi_model, taxi_data, list(abstractions), greedy=True).act_batch(
@@ -244,7 +245,7 @@ def test_rows_match_env_step_with_the_core_agents_and_a_supervisor():
     rows = {r["agent"]: r for r in T.run(cfg, progress=False)}
     data, starts, _ = T.cell_inputs(cfg, 20, 0)
     model = load_model("taxi")
-    expert = T._context("taxi")[2].bind(model)
+    expert = TB._context("taxi")[2].bind(model)
     agents = {
         "imitation": ImitationPolicy(seed=0).fit(data),
         "reco_xy": RecoAgent(model, data, ["xy"], seed=0),

@@ -4,7 +4,17 @@
 :class:`~factored_reco.envs.tabular.TabularDynamics`) by the project's sparse
 value iteration and acts greedily (ties to the lowest action index).
 :func:`collect` rolls the expert out from random start states, many episodes
-at once, into a :class:`~factored_reco.dataset.Dataset`.
+at once, into a :class:`~factored_reco.dataset.Dataset`: from the
+environment's reset distribution (``start="reset"``) or uniformly from the
+states an episode can be in (``start="uniform"``, see
+:meth:`~factored_reco.envs.tabular.TabularDynamics.start_states`), each episode
+capped at the environment's registered ``max_episode_steps`` (200 where it
+registers none) unless ``max_steps`` says otherwise. Only a real end of the
+task is flagged ``terminated``; an episode cut by the cap ends with
+``terminated == False``. When every trajectory is the same (a deterministic
+environment with one reset state), :func:`collect` warns
+(:class:`CollectWarning`): such data covers one path, and uniform starts are
+what varies it.
 
 Examples
 --------
@@ -19,17 +29,31 @@ Examples
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
 from factored_reco.dataset import Dataset
-from factored_reco.envs.tabular import TabularDynamics
+from factored_reco.envs.tabular import START_RULES, TabularDynamics
 from factored_reco.exceptions import ConfigError, ModelFileError
 from factored_reco.model import FactoredModel, load_model
 from factored_reco.policies import BasePolicy, as_rng
 from factored_reco.solvers import greedy_actions, value_iteration
 from factored_reco.space import FactoredSpace
 
-__all__ = ["OptimalExpert", "collect", "dynamics_for", "rollout", "run_collect_command"]
+__all__ = [
+    "OptimalExpert",
+    "CollectWarning",
+    "collect",
+    "dynamics_for",
+    "rollout",
+    "run_collect_command",
+    "identical_trajectories",
+]
+
+
+class CollectWarning(UserWarning):
+    """A collected data set is degenerate (every trajectory the same)."""
 
 
 class OptimalExpert(BasePolicy):
@@ -82,14 +106,37 @@ class OptimalExpert(BasePolicy):
 
 
 def dynamics_for(model: FactoredModel | str) -> TabularDynamics:
-    """The true tabular dynamics of the gymnasium environment a model names (``[model] env``)."""
+    """The true tabular dynamics of the gymnasium environment a model names (``[model] env``).
+
+    The environments of :mod:`factored_reco.envs` (``factored_reco/HazardGrid-v0``)
+    are registered first, so a model file can name them. The registered
+    ``max_episode_steps`` is kept (:attr:`TabularDynamics.max_episode_steps`).
+
+    Raises
+    ------
+    ModelFileError
+        No ``[model] env``; an id with a module prefix (``module:Env``, which
+        would make gymnasium import code a model file names) other than one of
+        factored_reco's own modules; an environment
+        that cannot be made, has no ``P`` table, or whose state or action count
+        differs from the model's.
+    """
     import gymnasium as gym
+
+    import factored_reco.envs  # noqa: F401  (registers factored_reco/... ids)
 
     model = load_model(model)
     model.require_discrete("collecting expert data")
     if not model.env:
         raise ModelFileError(
             f"{model.source}: [model] env is not set; name the gymnasium id the model describes"
+        )
+    prefix = model.env.partition(":")[0] if ":" in model.env else ""
+    if prefix and prefix != "factored_reco" and not prefix.startswith("factored_reco."):
+        raise ModelFileError(
+            f"{model.source}: [model] env {model.env!r}: the prefix '{prefix}:' would make "
+            "gymnasium import a module named by the model file; register the environment in "
+            "your own program and give its id only"
         )
     try:
         env = gym.make(model.env, **model.env_kwargs)
@@ -164,8 +211,9 @@ def collect(
     *,
     start: str = "reset",
     expert: OptimalExpert | None = None,
-    max_steps: int = 200,
+    max_steps: int | None = None,
     dynamics: TabularDynamics | None = None,
+    warn: bool = True,
 ) -> Dataset:
     """Collect expert trajectories from random start states.
 
@@ -178,31 +226,71 @@ def collect(
     seed : int, Generator or None
     start : {"reset", "uniform"}
         Start states from the environment's reset distribution (Taxi: 300
-        states), or uniformly from all states.
+        states), or uniformly from the states an episode can be in
+        (:meth:`~factored_reco.envs.tabular.TabularDynamics.start_states`: no
+        episode end, nothing unreachable from the reset; Taxi: 400 states).
     expert : OptimalExpert, optional
         Default: the optimal expert of the environment.
-    max_steps : int
-        Episode cap.
+    max_steps : int, optional
+        Episode cap; default: the environment's registered
+        ``max_episode_steps`` (Taxi-v4: 200, FrozenLake-v1: 100), 200 where it
+        registers none.
     dynamics : TabularDynamics, optional
         Default: read from the environment.
+    warn : bool
+        Warn (:class:`CollectWarning`) when every trajectory is the same.
 
     Returns
     -------
     Dataset
+        ``terminated`` is true only where the task itself ended; an episode
+        cut by ``max_steps`` ends on a transition with ``terminated == False``.
+
+    Warns
+    -----
+    CollectWarning
+        Two or more trajectories, all identical.
+
+    Examples
+    --------
+    FrozenLake without slipping: one reset state and a deterministic expert.
+
+    >>> import warnings
+    >>> from factored_reco import FactoredModel
+    >>> lake = FactoredModel.from_dict({
+    ...     "model": {"name": "lake", "env": "FrozenLake-v1", "env_kwargs": {"is_slippery": False}},
+    ...     "variables": {"row": {"size": 4}, "col": {"size": 4}},
+    ...     "actions": {"names": ["left", "down", "right", "up"]},
+    ...     "dbn": {"default": {"row": ["row"], "col": ["col"]}},
+    ... })
+    >>> with warnings.catch_warnings(record=True) as caught:
+    ...     warnings.simplefilter("always")
+    ...     data = collect(lake, 3, seed=0)
+    >>> print(caught[0].message)
+    all 3 trajectories are identical, so the data covers one path (as when a deterministic environment's reset has one start state); start="uniform" (--start uniform) starts them in varied states
+    >>> data.n_visited, collect(lake, 10, seed=0, start="uniform").n_visited
+    (6, 11)
     """
     model = load_model(model)
-    if start not in ("reset", "uniform"):
+    if start not in START_RULES:
         raise ConfigError(f"start must be 'reset' or 'uniform'; got {start!r}")
     if n_trajectories < 0:
         raise ConfigError(f"n_trajectories must be >= 0; got {n_trajectories}")
+    if max_steps is not None and max_steps < 1:
+        raise ConfigError(f"max_steps must be >= 1; got {max_steps}")
     dyn = dynamics if dynamics is not None else dynamics_for(model)
     expert = expert if expert is not None else OptimalExpert(dyn)
     rng = as_rng(seed)
-    if start == "reset":
-        starts = dyn.sample_initial(n_trajectories, rng)
-    else:
-        starts = rng.integers(0, dyn.n_states, size=n_trajectories)
-    out = rollout(dyn, expert.act_ids, starts, rng, max_steps)
+    starts = dyn.sample_starts(n_trajectories, rng, start)
+    out = rollout(dyn, expert.act_ids, starts, rng, dyn.episode_limit(max_steps))
+    if warn and identical_trajectories(out["states"], out["actions"], out["episode"]):
+        warnings.warn(
+            f"all {n_trajectories} trajectories are identical, so the data covers one path "
+            "(as when a deterministic environment's reset has one start state); "
+            'start="uniform" (--start uniform) starts them in varied states',
+            CollectWarning,
+            stacklevel=2,
+        )
     space = FactoredSpace(model.sizes)
     return Dataset(
         model,
@@ -216,13 +304,55 @@ def collect(
     )
 
 
+def identical_trajectories(states, actions, episode) -> bool:
+    """Whether there are two or more episodes and all are the same sequence of (state, action).
+
+    ``states`` are state ids or ``(T, k)`` rows, in episode-major order.
+
+    Examples
+    --------
+    >>> identical_trajectories([0, 1, 0, 1], [2, 2, 2, 2], [0, 0, 1, 1])
+    True
+    >>> identical_trajectories([0, 1, 0, 2], [2, 2, 2, 2], [0, 0, 1, 1])
+    False
+    """
+    states = np.asarray(states)
+    states = states.reshape(len(states), -1)
+    actions = np.asarray(actions).reshape(-1, 1)
+    _, first, lengths = np.unique(np.asarray(episode), return_index=True, return_counts=True)
+    if len(lengths) < 2 or np.any(lengths != lengths[0]):
+        return False
+    rows = np.hstack([states, actions])
+    # episode-major order: episode i occupies rows first[i] .. first[i] + L - 1
+    idx = np.sort(first)[:, None] + np.arange(lengths[0])
+    seq = rows[idx]
+    return bool(np.all(seq == seq[:1]))
+
+
 def run_collect_command(args) -> int:
     """``factored-reco collect``: write an expert data set."""
+    import sys
+
     model = load_model(args.model)
-    data = collect(model, args.trajectories, args.seed, start=args.start)
+    dyn = dynamics_for(model)
+    cap = dyn.episode_limit(getattr(args, "max_steps", None))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", CollectWarning)
+        data = collect(model, args.trajectories, args.seed, start=args.start, max_steps=cap, dynamics=dyn)
+    for w in caught:
+        if issubclass(w.category, CollectWarning):
+            print(f"factored-reco collect: warning: {w.message}", file=sys.stderr)
+        else:
+            warnings.showwarning(w.message, w.category, w.filename, w.lineno)
     data.save(args.output)
+    ends = np.flatnonzero(np.r_[data.episode[1:] != data.episode[:-1], True])
+    truncated = int(np.count_nonzero(~data.terminated[ends])) if len(data) else 0
+    where = "" if getattr(args, "max_steps", None) else (
+        " (the environment's limit)" if dyn.max_episode_steps else " (the environment registers none)"
+    )
     print(
-        f"collected {data.n_episodes} trajectories, {len(data)} transitions, {data.n_visited} distinct states; wrote {args.output}"
+        f"collected {data.n_episodes} trajectories, {len(data)} transitions, {data.n_visited} distinct states; "
+        f"{truncated} cut at {cap} steps{where}; wrote {args.output}"
     )
     if getattr(args, "minari", None):
         from factored_reco.minari_io import to_minari

@@ -1,1 +1,27 @@
-"""Environments: gymnasium's Taxi-v4 adapter, continuous navigation, scalable grid taxi."""
+"""Environments: gymnasium's Taxi-v4 adapter, continuous navigation, scalable grid taxi, hazard grid.
+
+Importing this package registers the toolkit's gymnasium ids (the modules are
+imported only when ``gymnasium.make`` builds one):
+
+- ``factored_reco/HazardGrid-v0``: :mod:`factored_reco.envs.hazard_grid`
+  (``models/hazard_grid.toml``), episodes capped at 50 steps;
+- ``factored_reco/GridTaxi-v0``: :mod:`factored_reco.envs.grid_taxi`.
+
+Examples
+--------
+>>> import gymnasium as gym
+>>> import factored_reco.envs
+>>> gym.spec("factored_reco/HazardGrid-v0").max_episode_steps
+50
+"""
+
+import gymnasium as _gym
+
+_REGISTERED = {
+    "factored_reco/HazardGrid-v0": ("factored_reco.envs.hazard_grid:HazardGridEnv", 50),
+    "factored_reco/GridTaxi-v0": ("factored_reco.envs.grid_taxi:GridTaxiEnv", None),
+}
+
+for _id, (_entry, _limit) in _REGISTERED.items():
+    if _id not in _gym.registry:
+        _gym.register(id=_id, entry_point=_entry, max_episode_steps=_limit)

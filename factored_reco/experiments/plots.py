@@ -2,7 +2,9 @@
 
 Top panel: percent of test episodes with at least one request; bottom panel:
 mean episode reward; one line per agent with its 98% confidence interval
-shaded (Figure 4 of the paper). The figure is drawn from the result rows
+shaded (Figure 4 of the paper). Where some episode failed
+(``frac_episodes_failed`` not all zero), a third panel shows the percent of
+failed episodes. The figure is drawn from the result rows
 alone, so it can be remade from ``results.csv``::
 
     from factored_reco.experiments.plots import plot_from_csv
@@ -15,7 +17,7 @@ import os
 from collections.abc import Sequence
 from pathlib import Path
 
-from factored_reco.experiments.summary import agent_label, summarize
+from factored_reco.experiments.summary import agent_label, shown_metrics, summarize
 
 __all__ = ["plot_results", "plot_from_csv"]
 
@@ -25,6 +27,7 @@ _STYLE = {
     "nearest_neighbor": ("tab:brown", ":"),
     "factored_batch_rl": ("tab:gray", "-."),
     "reco_dynamic": ("tab:blue", "-"),
+    "reco_safe": ("navy", "--"),
 }
 _PALETTE = ["tab:orange", "tab:green", "tab:purple", "tab:olive", "tab:cyan", "tab:pink"]
 
@@ -53,18 +56,24 @@ def plot_results(
 
     from factored_reco._io import atomic_write
 
-    summ = summarize(rows, ["frac_episodes_with_request", "mean_reward"], confidence)
+    failed = bool(shown_metrics(rows, ["frac_episodes_failed"]))
+    metrics = ["frac_episodes_with_request", "mean_reward"] + (
+        ["frac_episodes_failed"] if failed else []
+    )
+    summ = summarize(rows, metrics, confidence)
     agents = list(dict.fromkeys(s["agent"] for s in summ))
-    fig, (top, bottom) = plt.subplots(2, 1, figsize=(7.0, 7.5), sharex=True)
+    if failed:
+        fig, (top, bottom, third) = plt.subplots(3, 1, figsize=(7.0, 10.0), sharex=True)
+        panels = ((top, metrics[0], 100.0), (bottom, metrics[1], 1.0), (third, metrics[2], 100.0))
+    else:
+        fig, (top, bottom) = plt.subplots(2, 1, figsize=(7.0, 7.5), sharex=True)
+        panels = ((top, metrics[0], 100.0), (bottom, metrics[1], 1.0))
     extra = iter(_PALETTE * 4)
     for a in agents:
         color, ls = _STYLE.get(a) or (next(extra), "-")
         recs = [s for s in summ if s["agent"] == a]
         x = [s["n_trajectories"] for s in recs]
-        for ax, m, scale in (
-            (top, "frac_episodes_with_request", 100.0),
-            (bottom, "mean_reward", 1.0),
-        ):
+        for ax, m, scale in panels:
             y = [s[m] * scale for s in recs]
             lo = [s[f"{m}_low"] * scale for s in recs]
             hi = [s[f"{m}_high"] * scale for s in recs]
@@ -100,8 +109,11 @@ def plot_results(
     top.set_ylabel("% episodes with a request")
     top.set_ylim(-2, 102)
     bottom.set_ylabel("mean episode reward")
-    bottom.set_xlabel("number of expert trajectories")
-    for ax in (top, bottom):
+    if failed:
+        third.set_ylabel("% episodes failed")
+        third.set_ylim(-2, 102)
+    panels[-1][0].set_xlabel("number of expert trajectories")
+    for ax, _, _ in panels:
         ax.grid(True, alpha=0.3)
     trials = max((s["n_trials"] for s in summ), default=0)
     top.set_title(

@@ -8,8 +8,9 @@ tables (agents, trials, data sizes) are stacked, and all their test episodes
 step together on the numpy tables of :class:`~factored_reco.envs.tabular.TabularDynamics`:
 one gather per step for the whole batch, finished episodes dropped as they
 end. Per episode the result holds the total reward, the number of requests and
-the number of steps; episodes are capped at ``max_steps`` (Taxi-v4's
-``TimeLimit`` is 200).
+the number of steps, whether it ended by itself and the reward of the step
+that ended it; episodes are capped at ``max_steps`` (Taxi-v4's ``TimeLimit``
+is 200).
 
 Randomness (sampling a stochastic agent's action, a stochastic environment's
 outcome) comes from one of two sources:
@@ -150,12 +151,16 @@ class RolloutResult:
         Steps taken (``max_steps`` for a truncated episode).
     terminated : bool (n,)
         Whether the episode ended by itself before the cap.
+    end_rewards : float64 (n,)
+        Reward of the transition that ended the episode by itself (``nan``
+        for an episode cut by the cap).
     """
 
     returns: np.ndarray
     requests: np.ndarray
     steps: np.ndarray
     terminated: np.ndarray
+    end_rewards: np.ndarray
 
 
 def _stack(tables: Sequence[PolicyTable], n_states: int, n_actions: int):
@@ -243,6 +248,7 @@ def rollout_tables(
     requests = np.zeros(n, dtype=np.int64)
     steps = np.full(n, max_steps, dtype=np.int64)
     terminated = np.zeros(n, dtype=bool)
+    end_rewards = np.full(n, np.nan)
     live = np.arange(n)
     s = starts.copy()
     base = tix * S
@@ -270,9 +276,10 @@ def rollout_tables(
                 ended = live[done]
                 steps[ended] = t + 1
                 terminated[ended] = True
+                end_rewards[ended] = r[done]
                 keep = ~done
                 live, s2, base = live[keep], s2[keep], base[keep]
                 if k_live is not None:
                     k_live = k_live[keep]
             s = s2
-    return RolloutResult(returns, requests, steps, terminated)
+    return RolloutResult(returns, requests, steps, terminated, end_rewards)

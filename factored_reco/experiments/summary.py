@@ -31,6 +31,9 @@ import numpy as np
 
 __all__ = [
     "METRICS",
+    "OPTIONAL_METRICS",
+    "shown_metrics",
+    "compact_markdown",
     "summarize",
     "summary_markdown",
     "confidence_half_width",
@@ -47,7 +50,33 @@ METRICS = {
     ),
     "requests_per_episode": ("Requests per episode", 1.0, "{:.2f}"),
     "mean_reward": ("Mean episode reward", 1.0, "{:.2f}"),
+    "frac_episodes_failed": ("Percent of episodes that failed", 100.0, "{:.1f}"),
 }
+
+#: Metrics shown only where some row has a nonzero value (no failures: no failure table).
+OPTIONAL_METRICS = ("frac_episodes_failed",)
+
+
+def shown_metrics(rows: Sequence[dict], metrics: Sequence[str] | None = None) -> list[str]:
+    """The metrics to show: ``metrics`` (default :data:`METRICS`) present in the rows,
+    an optional one only where it is not all zero.
+
+    Examples
+    --------
+    >>> shown_metrics([{"mean_reward": 1.0, "frac_episodes_failed": 0.0}])
+    ['mean_reward']
+    >>> shown_metrics([{"mean_reward": 1.0, "frac_episodes_failed": 0.25}])
+    ['mean_reward', 'frac_episodes_failed']
+    """
+    metrics = list(METRICS) if metrics is None else list(metrics)
+    out = []
+    for m in metrics:
+        if not rows or m not in rows[0]:
+            continue
+        if m in OPTIONAL_METRICS and not any(float(r[m]) != 0.0 for r in rows):
+            continue
+        out.append(m)
+    return out
 
 #: Display names of the taxi agents (others are shown as they are).
 AGENT_LABELS = {
@@ -56,6 +85,7 @@ AGENT_LABELS = {
     "nearest_neighbor": "Nearest Neighbor",
     "factored_batch_rl": "Factored Batch RL",
     "reco_dynamic": "Dynamic RECO",
+    "reco_safe": "Safe Dynamic RECO",
 }
 
 
@@ -97,10 +127,12 @@ def summarize(
 ) -> list[dict]:
     """One record per (agent, n_trajectories): ``n_trials``, and per metric its mean and CI.
 
-    Each metric ``m`` gives keys ``m``, ``m_half_width``, ``m_low``, ``m_high``.
-    Agents keep the order of their first appearance; sizes are ascending.
+    Each metric ``m`` gives keys ``m``, ``m_half_width``, ``m_low``, ``m_high``
+    (default metrics: those of :data:`METRICS` the rows have). Agents keep the
+    order of their first appearance; sizes are ascending.
     """
-    metrics = list(METRICS) if metrics is None else list(metrics)
+    if metrics is None:
+        metrics = [m for m in METRICS if rows and m in rows[0]]
     agents, sizes, groups = _groups(rows)
     out = []
     for a in agents:
@@ -128,10 +160,11 @@ def summary_markdown(
 ) -> str:
     """Markdown tables (agents x data sizes), one per metric, cells ``mean ± half-width``.
 
-    ``labels`` maps a metric to ``(title, display scale, format)`` (default: :data:`METRICS`).
+    ``labels`` maps a metric to ``(title, display scale, format)`` (default:
+    :data:`METRICS`); by default the metrics are :func:`shown_metrics` of the labels.
     """
     labels = METRICS if labels is None else labels
-    metrics = list(labels) if metrics is None else list(metrics)
+    metrics = shown_metrics(rows, list(labels)) if metrics is None else list(metrics)
     summ = summarize(rows, metrics, confidence)
     agents, sizes, _ = _groups(rows)
     by = {(s["agent"], s["n_trajectories"]): s for s in summ}
@@ -177,6 +210,9 @@ def compact_markdown(
 ) -> str:
     """One table, one row per agent: percent of episodes with a request and mean reward at a few sizes.
 
+    Where some episode failed (``frac_episodes_failed``), the percent of failed
+    episodes is shown too.
+
     Examples
     --------
     >>> rows = [{"agent": "reco_xy", "n_trajectories": n, "mean_reward": 7.0,
@@ -186,7 +222,11 @@ def compact_markdown(
     |---|---|---|
     | RECO xy (`reco_xy`) | 25.0 ± 0.0 | 7.00 ± 0.00 |
     """
-    summ = summarize(rows, ["frac_episodes_with_request", "mean_reward"], confidence)
+    columns = [("frac_episodes_with_request", "% requests", 100.0, "{:.1f}")]
+    columns.append(("mean_reward", "reward", 1.0, "{:.2f}"))
+    if shown_metrics(rows, ["frac_episodes_failed"]):
+        columns.append(("frac_episodes_failed", "% failed", 100.0, "{:.1f}"))
+    summ = summarize(rows, [c[0] for c in columns], confidence)
     agents, all_sizes, _ = _groups(rows)
     sizes = key_sizes(all_sizes) if sizes is None else list(sizes)
     by = {(s["agent"], s["n_trajectories"]): s for s in summ}
@@ -195,21 +235,16 @@ def compact_markdown(
         hw = s[f"{m}_half_width"] * scale
         return fmt.format(s[m] * scale) + ("" if np.isnan(hw) else " ± " + fmt.format(hw))
 
-    lines = [
-        "| agent | " + " | ".join(f"% requests @{n} | reward @{n}" for n in sizes) + " |",
-        "|---|" + "---|---|" * len(sizes),
-    ]
+    head = [f"{title} @{n}" for n in sizes for _, title, _, _ in columns]
+    lines = ["| agent | " + " | ".join(head) + " |", "|---|" + "---|" * len(head)]
     for a in agents:
         cells = []
         for n in sizes:
             s = by.get((a, n))
             cells += (
-                ["", ""]
+                [""] * len(columns)
                 if s is None
-                else [
-                    cell(s, "frac_episodes_with_request", 100.0, "{:.1f}"),
-                    cell(s, "mean_reward", 1.0, "{:.2f}"),
-                ]
+                else [cell(s, m, scale, fmt) for m, _, scale, fmt in columns]
             )
         lines.append(f"| {agent_label(a)} (`{a}`) | " + " | ".join(cells) + " |")
     return "\n".join(lines)

@@ -1,31 +1,21 @@
-"""The paper's tabular experiment (Figure 4): RECO against the baselines on gymnasium's Taxi-v4.
+"""The paper's tabular experiment (Figure 4): the tabular experiment on gymnasium's Taxi-v4.
 
-For every number of expert trajectories ``n`` and every trial, one expert data
-set of ``n`` trajectories is collected and shared by all agents, which are
-then tested on the same ``episodes`` start states; a request is answered by
-the expert's action and counted. Per (agent, n, trial) a row records the mean
-episode reward, the fraction of episodes with at least one request and the
-requests per episode (DESIGN.md, "Experiment outputs").
+``factored-reco experiment taxi`` is :mod:`factored_reco.experiments.tabular`
+on ``models/taxi.toml`` with the paper's settings; nothing in the machinery
+knows about taxi. The preset :class:`TaxiConfig` differs from the generic
+:class:`~factored_reco.experiments.tabular.TabularConfig` in two defaults:
 
-Agents: ``expert`` (the optimal policy), ``imitation`` (requests outside
-``S_D``), ``nearest_neighbor``, ``factored_batch_rl``, ``reco_<abstraction>``
-for each configured abstraction, and ``reco_dynamic`` (Algorithm 1 over all of
-them).
+- ``model = "taxi"``;
+- ``nn_abstraction = "xy"``: the paper's Nearest Neighbor measures distances
+  in the ``{x, y}`` projection (the generic default is the finest declared
+  abstraction, ``xyp``).
 
-Randomness. Everything in the cell ``(n, trial)`` derives from
-``task_seed(seed, n, trial)``: its data set, its test start states, and each
-agent's rollout randomness (an episode key per agent and episode; see
-:mod:`factored_reco.experiments.rollouts`). Data sets of different sizes are
-independent collections (not nested prefixes), so a cell's numbers do not
-depend on which other sizes, trials or agents are in the grid, nor on how
-cells are grouped into tasks or spread over workers.
-
-Speed. Every agent is tabulated on all ground states once per cell
-(:class:`~factored_reco.experiments.rollouts.PolicyTable`), and the test
-episodes of all agents and all trials of a task step together in one
-vectorized loop. The three single-abstraction RECO agents reuse the recovery
-solutions of the Dynamic RECO agent (the same MDPs), so each recovery MDP is
-solved once per cell.
+Everything else is the generic default, which is the paper's protocol: data
+sizes 1-150, 200 trials of 100 test episodes, ``gamma_O = 0.95``, gymnasium's
+reset start states, the declared abstractions ``y``, ``xy``, ``xyp``, episodes
+capped at Taxi-v4's registered limit (200 steps). So
+``factored-reco experiment models/taxi.toml --set nn_abstraction=xy`` writes
+the same ``results.csv``.
 
 Examples
 --------
@@ -36,27 +26,28 @@ Examples
 [('expert', 0), ('imitation', 0), ('reco_dynamic', 0)]
 >>> rows[0]["frac_episodes_with_request"]
 0.0
+>>> TaxiConfig().validate().agents[4:]
+('reco_y', 'reco_xy', 'reco_xyp', 'reco_dynamic', 'reco_safe')
 """
 
 from __future__ import annotations
 
-import functools
-import hashlib
-import json
-import sys
-import time
-import zlib
 from dataclasses import dataclass
-from pathlib import Path
 
-import numpy as np
-
-from factored_reco.exceptions import ConfigError
-from factored_reco.experiments.config import ExperimentConfig, command_line, from_cli_args
-from factored_reco.experiments.config import apply_overrides as _apply_overrides
-from factored_reco.experiments.rollouts import PolicyTable, episode_keys, rollout_tables
-from factored_reco.experiments.runner import check_run_config, run_tasks, task_seed
-from factored_reco.recovery import REQUEST
+from factored_reco.experiments.tabular import (
+    BASELINES,
+    COLUMNS,
+    QUICK,
+    TabularConfig,
+    agent_seed,
+    apply_overrides,
+    cell_inputs,
+    config_tag,
+    run,
+    run_cell_tables,
+    write_outputs,
+)
+from factored_reco.experiments.tabular import run_command as _run_tabular
 
 __all__ = [
     "TaxiConfig",
@@ -73,449 +64,21 @@ __all__ = [
     "config_tag",
 ]
 
-#: Baseline agents (RECO agents are ``reco_<abstraction>`` and ``reco_dynamic``).
-BASELINES = ("expert", "imitation", "nearest_neighbor", "factored_batch_rl")
-
-#: Columns of ``results.csv``: the DESIGN.md metrics, then what a figure needs to be remade.
-COLUMNS = (
-    "agent",
-    "n_trajectories",
-    "trial",
-    "mean_reward",
-    "frac_episodes_with_request",
-    "requests_per_episode",
-    "mean_steps",
-    "n_transitions",
-    "n_states_in_data",
-    "episodes",
-    "model",
-    "start",
-    "gamma_o",
-    "max_steps",
-    "seed",
-)
-
-
 @dataclass
-class TaxiConfig(ExperimentConfig):
-    """Configuration of the tabular experiment (defaults: the paper's Figure 4)."""
+class TaxiConfig(TabularConfig):
+    """:class:`~factored_reco.experiments.tabular.TabularConfig` with the paper's taxi settings."""
 
-    trajectories: tuple[int, ...] = (1, 5, 10, 20, 40, 60, 80, 100, 120, 150)
-    """Numbers of expert trajectories (data sizes) to sweep."""
-    trials: int = 200
-    """Trials per data size (a fresh data set and fresh test start states each)."""
-    episodes: int = 100
-    """Test episodes per trial, the same start states for every agent."""
-    gamma_o: float = 0.95
-    """Discount of the recovery MDPs."""
-    seed: int = 0
-    """Master seed; cell (n, trial) uses ``task_seed(seed, n, trial)``."""
-    start: str = "reset"
-    """Start states of expert and test episodes: ``reset`` (the environment's reset distribution) or ``uniform`` (all states)."""
     model: str = "taxi"
-    """Model name or file; its ``[model] env`` must be a tabular gymnasium environment."""
-    abstractions: tuple[str, ...] = ("y", "xy", "xyp")
-    """Abstractions of the single-abstraction RECO agents; Dynamic RECO uses them all."""
+    """Model name or file (the rainy variant: ``taxi_rainy``)."""
     nn_abstraction: str = "xy"
     """Abstraction in which Nearest Neighbor measures distances (the paper's {x, y})."""
-    max_steps: int = 200
-    """Episode cap (Taxi-v4's time limit)."""
-    agents: tuple[str, ...] = (
-        "expert",
-        "imitation",
-        "nearest_neighbor",
-        "factored_batch_rl",
-        "reco_y",
-        "reco_xy",
-        "reco_xyp",
-        "reco_dynamic",
-    )
-    """Agents to evaluate: baselines, ``reco_<abstraction>`` for a configured abstraction, ``reco_dynamic``."""
-    greedy_imitation: bool = False
-    """Imitation policy takes the most frequent action instead of sampling by counts."""
-    fbrl_gamma: float = 0.99
-    """Planning discount of Factored Batch RL."""
-    fbrl_unseen: str = "pessimistic"
-    """How Factored Batch RL treats unseen parent configurations."""
-    trials_per_task: int = 25
-    """Trials batched into one task (a speed setting; results do not depend on it)."""
-
-    def __post_init__(self):
-        self.trajectories = tuple(int(n) for n in self.trajectories)
-        self.abstractions = tuple(self.abstractions)
-        self.agents = tuple(self.agents)
-
-    def validate(self) -> TaxiConfig:
-        """Check ranges and names; returns self.
-
-        Raises
-        ------
-        ConfigError, AbstractionError, ModelFileError
-        """
-        from factored_reco.model import load_model
-
-        self.check_sweep(("trials", "episodes", "max_steps", "trials_per_task"))
-        if not 0.0 < self.gamma_o < 1.0:
-            raise ConfigError(f"gamma_o must satisfy 0 < gamma_o < 1; got {self.gamma_o}")
-        if not 0.0 < self.fbrl_gamma < 1.0:
-            raise ConfigError(f"fbrl_gamma must satisfy 0 < fbrl_gamma < 1; got {self.fbrl_gamma}")
-        if self.start not in ("reset", "uniform"):
-            raise ConfigError(f"start must be 'reset' or 'uniform'; got {self.start!r}")
-        model = load_model(self.model)
-        model.require_discrete("the taxi experiment")
-        for a in self.abstractions:
-            model.abstraction(a)
-        model.abstraction(self.nn_abstraction)
-        allowed = list(BASELINES) + [f"reco_{a}" for a in self.abstractions] + ["reco_dynamic"]
-        if not self.agents:
-            raise ConfigError(
-                f"agents must name at least one agent (allowed: {', '.join(allowed)})"
-            )
-        for a in self.agents:
-            if a not in allowed:
-                raise ConfigError(f"unknown agent {a!r} (allowed: {', '.join(allowed)})")
-        if len(set(self.agents)) != len(self.agents):
-            raise ConfigError(f"agents lists an agent twice: {list(self.agents)}")
-        return self
 
 
 def quick_config(**overrides) -> TaxiConfig:
     """The reduced grid of ``--quick`` and ``make demo``: 6 sizes x 30 trials."""
-    base = {"trajectories": (1, 10, 20, 50, 80, 150), "trials": 30}
-    base.update(overrides)
-    return TaxiConfig(**base)
-
-
-# ------------------------------------------------------------ one process's context
-
-
-@functools.lru_cache(maxsize=8)
-def _context(model_name: str):
-    """Model, true dynamics, optimal expert and the enumerated states (cached per process)."""
-    from factored_reco.baselines.expert import OptimalExpert, dynamics_for
-    from factored_reco.model import load_model
-    from factored_reco.space import FactoredSpace
-
-    model = load_model(model_name)
-    dyn = dynamics_for(model)
-    expert = OptimalExpert(dyn)
-    space = FactoredSpace(model.sizes)
-    ids = np.arange(space.n, dtype=np.int64)
-    return model, dyn, expert, ids, space.decode(ids)
-
-
-def agent_seed(roll_seed: np.random.SeedSequence, agent: str) -> np.random.SeedSequence:
-    """The rollout seed of one agent in a cell: a child of the cell's keyed by the agent's name.
-
-    Keyed by name (CRC-32), not position, so an agent's numbers do not depend
-    on which other agents are evaluated.
-    """
-    return np.random.SeedSequence(
-        roll_seed.entropy, spawn_key=roll_seed.spawn_key + (zlib.crc32(agent.encode()),)
-    )
-
-
-def cell_inputs(cfg: TaxiConfig, n_trajectories: int, trial: int):
-    """The expert data set, the test start states and the rollout seed of cell ``(n, trial)``.
-
-    All three derive from ``task_seed(cfg.seed, n, trial)`` (its three spawned
-    children, in this order).
-
-    Returns
-    -------
-    data : Dataset
-        ``n`` expert trajectories.
-    starts : int64 array (episodes,)
-        Test start state ids, shared by every agent.
-    roll_seed : numpy.random.SeedSequence
-        Parent of the agents' rollout seeds (see :func:`agent_seed`).
-    """
-    from factored_reco.baselines.expert import collect
-
-    model, dyn, expert, _, _ = _context(cfg.model)
-    data_ss, start_ss, roll_ss = task_seed(cfg.seed, n_trajectories, trial).spawn(3)
-    data = collect(
-        model,
-        n_trajectories,
-        np.random.default_rng(data_ss),
-        start=cfg.start,
-        expert=expert,
-        dynamics=dyn,
-        max_steps=cfg.max_steps,
-    )
-    return data, _start_states(cfg, dyn, np.random.default_rng(start_ss)), roll_ss
-
-
-def _fbrl_class():
-    try:
-        from factored_reco.baselines.factored_batch_rl import FactoredBatchRL
-    except ImportError as exc:
-        raise ConfigError(
-            f"agent 'factored_batch_rl' needs factored_reco.baselines.factored_batch_rl ({exc}); "
-            "leave it out with --set agents=..."
-        ) from None
-    return FactoredBatchRL
-
-
-def run_cell_tables(cfg: TaxiConfig, data, expert_actions=None) -> dict[str, PolicyTable]:
-    """Tabulate every configured agent, fitted on ``data``, over all ground states.
-
-    Requests are answered by the expert. Returns ``{agent name: PolicyTable}``
-    in ``cfg.agents`` order.
-    """
-    from factored_reco.policies import ImitationPolicy, RecoAgent
-
-    model, dyn, expert, ids, states = _context(cfg.model)
-    sup = expert.actions_ if expert_actions is None else np.asarray(expert_actions)
-    S, A = len(ids), model.n_actions
-    imit = ImitationPolicy(greedy=cfg.greedy_imitation).fit(data)
-    sd = data.visited_ids
-    in_sd = np.zeros(S, dtype=bool)
-    in_sd[sd] = True
-    imit_probs = np.zeros((S, A))
-    if cfg.greedy_imitation:
-        imit_probs[sd, imit.greedy_actions_] = 1.0
-    else:
-        imit_probs[sd] = np.diff(imit.cumulative_, axis=1, prepend=0) / imit.cumulative_[:, -1:]
-
-    def recovering(actions, requested) -> PolicyTable:
-        """Imitation on S_D, the given deterministic actions elsewhere, the expert on requests."""
-        probs = imit_probs.copy()
-        out = ~in_sd & ~requested
-        probs[out] = 0.0
-        probs[np.flatnonzero(out), actions[out]] = 1.0
-        return PolicyTable.supervised(probs, requested, sup)
-
-    reco = None
-    if any(a.startswith("reco_") for a in cfg.agents):
-        reco = RecoAgent(
-            model,
-            data,
-            abstractions=list(cfg.abstractions),
-            gamma=cfg.gamma_o,
-            greedy=cfg.greedy_imitation,
-        )
-    tables: dict[str, PolicyTable] = {}
-    for name in cfg.agents:
-        if name == "expert":
-            tables[name] = PolicyTable.from_actions(expert.actions_, A)
-        elif name == "imitation":
-            tables[name] = PolicyTable.supervised(imit_probs, ~in_sd, sup)
-        elif name == "nearest_neighbor":
-            from factored_reco.baselines.nearest_neighbor import NearestNeighborPolicy
-
-            nn = NearestNeighborPolicy(model, cfg.nn_abstraction).fit(data)
-            tables[name] = PolicyTable(nn.action_probabilities(ids=ids), np.zeros(S, dtype=bool))
-        elif name == "factored_batch_rl":
-            fbrl = _fbrl_class()(model, gamma=cfg.fbrl_gamma, unseen=cfg.fbrl_unseen).fit(data)
-            tables[name] = PolicyTable.from_actions(fbrl.act_ids(ids), A)
-        elif name == "reco_dynamic":
-            acts, sources = reco.decide_batch(states)
-            tables[name] = recovering(np.where(acts == REQUEST, 0, acts), sources == -1)
-        else:  # reco_<abstraction>: Definition 3 with that abstraction's recovery solution
-            variables = model.abstraction(name[len("reco_") :])
-            sol = next(s for s in reco.solutions_ if s.mdp.variables == variables)
-            pol = sol.by_ground_id("policy_table").astype(np.int64)
-            requested = ~in_sd & (pol == REQUEST)
-            tables[name] = recovering(np.where(pol == REQUEST, 0, pol), requested)
-    return tables
-
-
-def _start_states(cfg: TaxiConfig, dyn, rng: np.random.Generator) -> np.ndarray:
-    if cfg.start == "reset":
-        return dyn.sample_initial(cfg.episodes, rng)
-    return rng.integers(0, dyn.n_states, size=cfg.episodes)
-
-
-def _run_task(config: dict, task: dict) -> list[dict]:
-    """One task: the cells ``(n, trial)`` for ``trial`` in ``[trial_start, trial_stop)``."""
-    cfg = TaxiConfig(**config)
-    dyn = _context(cfg.model)[1]
-    n = int(task["n_trajectories"])
-    E = cfg.episodes
-    trials = range(int(task["trial_start"]), int(task["trial_stop"]))
-    tables, starts, tix, keys, cells = [], [], [], [], []
-    for trial in trials:
-        data, st, roll_ss = cell_inputs(cfg, n, trial)
-        cell_tables = run_cell_tables(cfg, data)
-        for name, table in cell_tables.items():
-            tix.append(np.full(E, len(tables)))
-            tables.append(table)
-            starts.append(st)
-            keys.append(episode_keys(agent_seed(roll_ss, name), E))
-            cells.append((trial, name, len(data), data.n_visited))
-    out = rollout_tables(
-        dyn,
-        tables,
-        np.concatenate(starts),
-        table_index=np.concatenate(tix),
-        keys=np.concatenate(keys),
-        max_steps=cfg.max_steps,
-    )
-    rows = []
-    for i, (trial, name, n_tr, n_sd) in enumerate(cells):
-        sl = slice(i * E, (i + 1) * E)
-        req = out.requests[sl]
-        rows.append(
-            {
-                "agent": name,
-                "n_trajectories": n,
-                "trial": trial,
-                "mean_reward": float(out.returns[sl].mean()),
-                "frac_episodes_with_request": float(np.mean(req > 0)),
-                "requests_per_episode": float(req.mean()),
-                "mean_steps": float(out.steps[sl].mean()),
-                "n_transitions": n_tr,
-                "n_states_in_data": n_sd,
-                "episodes": E,
-                "model": cfg.model,
-                "start": cfg.start,
-                "gamma_o": cfg.gamma_o,
-                "max_steps": cfg.max_steps,
-                "seed": cfg.seed,
-            }
-        )
-    return rows
-
-
-def config_tag(cfg: TaxiConfig) -> str:
-    """A short hash of the configuration; every task carries it, so parts of two configs never mix."""
-    text = json.dumps(cfg.to_dict(), sort_keys=True)
-    return hashlib.sha1(text.encode()).hexdigest()[:12]
-
-
-def _tasks(cfg: TaxiConfig) -> list[dict]:
-    b = cfg.trials_per_task
-    tag = config_tag(cfg)
-    return [
-        {
-            "config": tag,
-            "n_trajectories": n,
-            "trial_start": lo,
-            "trial_stop": min(lo + b, cfg.trials),
-        }
-        for n in cfg.trajectories
-        for lo in range(0, cfg.trials, b)
-    ]
-
-
-def run(
-    config: TaxiConfig | None = None,
-    out_dir=None,
-    n_jobs: int = 1,
-    backend: str = "loky",
-    scheduler: str | None = None,
-    progress: bool = True,
-    replace_config: bool = False,
-    command: str | None = None,
-) -> list[dict]:
-    """Run the experiment; returns the result rows (one per agent, data size and trial).
-
-    With ``out_dir``, writes ``results.csv``, ``summary.md``, ``figure.png`` and
-    ``config.json`` there, and resumes an interrupted run of the same
-    configuration. A folder holding a run of another configuration is refused
-    (:class:`~factored_reco.exceptions.ConfigError`), unless ``replace_config``:
-    then the new configuration is recorded and runs beside the old parts, which
-    it never reads (each task carries :func:`config_tag`).
-    """
-    cfg = (config or TaxiConfig()).validate()
-    conf = cfg.to_dict()
-    if out_dir is not None:
-        check_run_config(out_dir, conf, resume=not replace_config)
-    _context(cfg.model)  # fail early (and warm the cache) before starting workers
-    rows = run_tasks(
-        functools.partial(_run_task, conf),
-        _tasks(cfg),
-        out_dir=out_dir,
-        n_jobs=n_jobs,
-        backend=backend,
-        scheduler=scheduler,
-        progress=progress,
-        description=f"{cfg.model} tasks",
-        columns=COLUMNS,
-    )
-    if out_dir is not None:
-        write_outputs(rows, out_dir, cfg, command)
-    return rows
-
-
-def write_outputs(
-    rows: list[dict], out_dir, cfg: TaxiConfig, command: str | None = None
-) -> dict[str, Path]:
-    """Write ``summary.md`` and ``figure.png`` from the rows; returns the paths."""
-    from factored_reco._io import atomic_write_text
-    from factored_reco.experiments.plots import plot_results
-    from factored_reco.experiments.summary import compact_markdown, summary_markdown
-
-    out = Path(out_dir)
-    trials = cfg.trials
-    head = (
-        f"# {cfg.model}: {trials} trials x {cfg.episodes} test episodes per data size\n\n"
-        f"Start states: {cfg.start}; gamma_O = {cfg.gamma_o}; seed {cfg.seed}; "
-        f"episodes capped at {cfg.max_steps} steps; the full configuration is in config.json.\n\n"
-        + (f"Command: `{command}`\n\n" if command else "")
-    )
-    text = (
-        head
-        + "## Key sizes\n\n"
-        + compact_markdown(rows)
-        + "\n\n## All sizes\n\n"
-        + summary_markdown(rows)
-        + "\n"
-    )
-    paths = {
-        "results": out / "results.csv",
-        "summary": out / "summary.md",
-        "figure": out / "figure.png",
-        "config": out / "config.json",
-    }
-    atomic_write_text(paths["summary"], text)
-    plot_results(
-        rows,
-        paths["figure"],
-        title=f"{cfg.model}: mean over {trials} trials of {cfg.episodes} "
-        "test episodes, shaded: 98% confidence interval",
-    )
-    return paths
-
-
-# ------------------------------------------------------------------- command line
-
-
-def apply_overrides(cfg: TaxiConfig, assignments) -> TaxiConfig:
-    """Apply ``FIELD=VALUE`` strings (``--set``) to a config, converting by the field's type."""
-    return _apply_overrides(cfg, assignments)
-
-
-def config_from_args(args, model: str = "taxi") -> TaxiConfig:
-    """A :class:`TaxiConfig` from the ``experiment`` command's arguments."""
-    cfg = quick_config(model=model) if getattr(args, "quick", False) else TaxiConfig(model=model)
-    return from_cli_args(cfg, args)
+    return TaxiConfig(**(QUICK | overrides))
 
 
 def run_command(args, *, model: str = "taxi", default_out: str = "results/taxi") -> int:
     """``factored-reco experiment taxi``: run, write the outputs, print the summary and paths."""
-    cfg = config_from_args(args, model).validate()
-    out = Path(args.out or default_out)
-    t0 = time.perf_counter()
-    rows = run(
-        cfg,
-        out,
-        n_jobs=args.n_jobs,
-        backend=args.backend,
-        scheduler=args.scheduler,
-        progress=not args.no_progress,
-        command=command_line(),
-    )
-    elapsed = time.perf_counter() - t0
-    from factored_reco.experiments.summary import compact_markdown, summary_markdown
-
-    print(summary_markdown(rows))
-    print()
-    print(compact_markdown(rows))
-    print()
-    print(f"{len(rows)} rows in {elapsed:.1f} s")
-    for name in ("results.csv", "summary.md", "figure.png", "config.json"):
-        print(f"wrote {out / name}")
-    sys.stdout.flush()
-    return 0
+    return _run_tabular(args, base=TaxiConfig(model=model), default_out=default_out)

@@ -1,0 +1,79 @@
+"""``factored-reco experiment NAME``: which experiment a name means.
+
+1. The paper's experiments by name: ``taxi`` and ``taxi-rainy`` (the tabular
+   experiment with the paper's settings, :mod:`factored_reco.experiments.taxi`)
+   and ``navigation`` (continuous RECO, :mod:`factored_reco.experiments.navigation`).
+   These names win over a bundled model of the same name, so the bundled
+   continuous model ``navigation`` still means the navigation experiment; a
+   file of one of these names is reached as ``./NAME``.
+2. Anything else is a model file or a bundled model name (:func:`~factored_reco.model.load_model`):
+   a tabular model runs the generic tabular experiment
+   (:mod:`factored_reco.experiments.tabular`); a model with a continuous
+   variable is refused with a clear message (the continuous experiment on a
+   user's model file is not available yet).
+
+Examples
+--------
+>>> experiment_for("taxi-rainy")
+('preset', 'factored_reco.experiments.taxi_rainy')
+>>> experiment_for("navigation")
+('preset', 'factored_reco.experiments.navigation')
+>>> experiment_for("hazard_grid")
+('tabular', 'hazard_grid')
+"""
+
+from __future__ import annotations
+
+__all__ = ["PRESETS", "experiment_for", "run_command"]
+
+#: The paper's experiments: name -> module with a ``run_command(args)``.
+PRESETS = {
+    "taxi": "factored_reco.experiments.taxi",
+    "taxi-rainy": "factored_reco.experiments.taxi_rainy",
+    "navigation": "factored_reco.experiments.navigation",
+}
+
+
+def experiment_for(name: str) -> tuple[str, str]:
+    """``("preset", module)`` for the paper's experiments, ``("tabular", name)`` for a tabular model.
+
+    Raises
+    ------
+    ConfigError
+        ``name`` is neither an experiment, nor a file, nor a bundled model; or
+        the model has a continuous variable.
+    ModelFileError
+        The model file is invalid.
+    """
+    if name in PRESETS:
+        return "preset", PRESETS[name]
+    from pathlib import Path
+
+    from factored_reco.exceptions import ConfigError
+    from factored_reco.model import bundled_models, load_model
+
+    if not Path(name).is_file() and name not in bundled_models():
+        raise ConfigError(
+            f"{name!r} is not one of the paper's experiments ({', '.join(PRESETS)}), a model "
+            f"file, or a bundled model (bundled: {', '.join(bundled_models())})"
+        )
+    model = load_model(name)
+    if not model.is_discrete:
+        raise ConfigError(
+            f"{model.source}: the model has continuous variables; the experiment on a continuous "
+            "model file is not available yet (the paper's continuous experiment is "
+            "'factored-reco experiment navigation')"
+        )
+    return "tabular", name
+
+
+def run_command(args) -> int:
+    """Run the experiment ``args.name`` names; returns the exit code."""
+    import importlib
+
+    kind, target = experiment_for(args.name)
+    if kind == "preset":
+        return importlib.import_module(target).run_command(args)
+    from factored_reco.experiments.tabular import run_command as run_tabular
+
+    return run_tabular(args, model=target)

@@ -1,0 +1,634 @@
+"""The tabular experiment on any model file: RECO against the baselines (the paper's Figure 4).
+
+Any tabular model file whose ``[model] env`` names a gymnasium environment
+with a transition table ``P`` (gymnasium's toy-text tasks, the bundled
+``factored_reco/HazardGrid-v0``, your own registered environment) runs here;
+``factored-reco experiment taxi`` is this experiment on ``models/taxi.toml``
+with the paper's settings (:mod:`factored_reco.experiments.taxi`).
+
+For every number of expert trajectories ``n`` and every trial, one expert data
+set of ``n`` trajectories is collected (the optimal expert of ``P``) and shared
+by all agents, which are then tested on the same ``episodes`` start states; a
+request is answered by the expert's action and counted. Per (agent, n, trial)
+a row records the mean episode reward, the fraction of episodes with at least
+one request, the requests per episode and the fraction of *failed* episodes
+(DESIGN.md, "Experiment outputs").
+
+Agents: ``expert`` (the optimal policy), ``imitation`` (requests outside
+``S_D``), ``nearest_neighbor`` (in the projection on ``nn_abstraction``,
+default: the finest declared abstraction, the one with the largest
+``|S_bar|``), ``factored_batch_rl``, ``reco_<abstraction>`` for each configured
+abstraction (default: every declared one), ``reco_dynamic`` (Algorithm 1 over
+all of them) and ``reco_safe`` (Dynamic RECO over the abstractions the
+consistency report calls safe).
+
+Failed episodes. An episode *fails* when it terminates (is not cut by the
+step cap) on a transition whose reward is below the lowest reward of any
+terminating transition in that trial's expert data: the expert never ended an
+episode that way. Where the data has no terminating transition, no episode
+counts as failed.
+
+Start states and episode limits: ``start="reset"`` is the environment's own
+reset distribution; ``start="uniform"`` draws from the states an episode can be
+in (:meth:`~factored_reco.envs.tabular.TabularDynamics.start_states`).
+Episodes are capped at ``max_steps``, by default the environment's registered
+``max_episode_steps`` (200 where it registers none).
+
+Randomness. Everything in the cell ``(n, trial)`` derives from
+``task_seed(seed, n, trial)``: its data set, its test start states, and each
+agent's rollout randomness (an episode key per agent and episode; see
+:mod:`factored_reco.experiments.rollouts`). Data sets of different sizes are
+independent collections (not nested prefixes), so a cell's numbers do not
+depend on which other sizes, trials or agents are in the grid, nor on how
+cells are grouped into tasks or spread over workers.
+
+Speed. Every agent is tabulated on all ground states once per cell
+(:class:`~factored_reco.experiments.rollouts.PolicyTable`), and the test
+episodes of all agents and all trials of a task step together in one
+vectorized loop. The single-abstraction RECO agents reuse the recovery
+solutions of the Dynamic RECO agent (the same MDPs), so each recovery MDP is
+solved once per cell.
+
+Examples
+--------
+>>> cfg = TabularConfig(model="hazard_grid", trajectories=(5,), trials=2, episodes=10,
+...                     agents=("expert", "imitation", "reco_dynamic")).validate()
+>>> cfg.abstractions, cfg.nn_abstraction, cfg.max_steps
+(('row', 'cell'), 'cell', 50)
+>>> rows = run(cfg, progress=False)
+>>> [(r["agent"], r["trial"]) for r in rows[:3]]
+[('expert', 0), ('imitation', 0), ('reco_dynamic', 0)]
+>>> rows[0]["frac_episodes_with_request"], rows[0]["frac_episodes_failed"]
+(0.0, 0.0)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import hashlib
+import json
+import sys
+import time
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from factored_reco.exceptions import ConfigError
+from factored_reco.experiments.config import ExperimentConfig, command_line, from_cli_args
+from factored_reco.experiments.config import apply_overrides as _apply_overrides
+from factored_reco.experiments.rollouts import PolicyTable, episode_keys, rollout_tables
+from factored_reco.experiments.runner import check_run_config, run_tasks, task_seed
+from factored_reco.recovery import REQUEST
+
+__all__ = [
+    "TabularConfig",
+    "BASELINES",
+    "COLUMNS",
+    "RESERVED_AGENTS",
+    "run",
+    "run_cell_tables",
+    "cell_inputs",
+    "agent_seed",
+    "failure_threshold",
+    "run_command",
+    "quick_config",
+    "QUICK",
+    "write_outputs",
+    "apply_overrides",
+    "config_tag",
+    "config_from_args",
+]
+
+#: Baseline agents (RECO agents are ``reco_<abstraction>``, ``reco_dynamic`` and ``reco_safe``).
+BASELINES = ("expert", "imitation", "nearest_neighbor", "factored_batch_rl")
+
+#: RECO agents that are not ``reco_<abstraction>``: an abstraction may not be named after them.
+RESERVED_AGENTS = ("reco_dynamic", "reco_safe")
+
+#: Columns of ``results.csv``: the DESIGN.md metrics, then what a figure needs to be remade.
+COLUMNS = (
+    "agent",
+    "n_trajectories",
+    "trial",
+    "mean_reward",
+    "frac_episodes_with_request",
+    "requests_per_episode",
+    "frac_episodes_failed",
+    "mean_steps",
+    "n_transitions",
+    "n_states_in_data",
+    "episodes",
+    "model",
+    "start",
+    "gamma_o",
+    "max_steps",
+    "seed",
+)
+
+
+@dataclass
+class TabularConfig(ExperimentConfig):
+    """Configuration of the tabular experiment (the paper's protocol; empty fields: from the model)."""
+
+    trajectories: tuple[int, ...] = (1, 5, 10, 20, 40, 60, 80, 100, 120, 150)
+    """Numbers of expert trajectories (data sizes) to sweep."""
+    trials: int = 200
+    """Trials per data size (a fresh data set and fresh test start states each)."""
+    episodes: int = 100
+    """Test episodes per trial, the same start states for every agent."""
+    gamma_o: float = 0.95
+    """Discount of the recovery MDPs."""
+    seed: int = 0
+    """Master seed; cell (n, trial) uses ``task_seed(seed, n, trial)``."""
+    start: str = "reset"
+    """Start states of expert and test episodes: ``reset`` (the environment's reset distribution) or ``uniform`` (the states an episode can be in)."""
+    model: str = ""
+    """Model name or file; its ``[model] env`` must be a gymnasium environment with a ``P`` table."""
+    abstractions: tuple[str, ...] = ()
+    """Abstractions of the single-abstraction RECO agents; Dynamic RECO uses them all (empty: every declared one)."""
+    nn_abstraction: str = ""
+    """Abstraction in which Nearest Neighbor measures distances: a declared name or variables joined by ``+`` (empty: the finest declared, largest ``|S_bar|``)."""
+    max_steps: int = 0
+    """Episode cap (0: the environment's registered ``max_episode_steps``, 200 where it registers none)."""
+    agents: tuple[str, ...] = ()
+    """Agents to evaluate: baselines, ``reco_<abstraction>``, ``reco_dynamic``, ``reco_safe`` (empty: all)."""
+    greedy_imitation: bool = False
+    """Imitation policy takes the most frequent action instead of sampling by counts."""
+    fbrl_gamma: float = 0.99
+    """Planning discount of Factored Batch RL."""
+    fbrl_unseen: str = "pessimistic"
+    """How Factored Batch RL treats unseen parent configurations."""
+    trials_per_task: int = 25
+    """Trials batched into one task (a speed setting; results do not depend on it)."""
+
+    def __post_init__(self):
+        self.trajectories = tuple(int(n) for n in self.trajectories)
+        self.abstractions = tuple(self.abstractions)
+        self.agents = tuple(self.agents)
+
+    def validate(self) -> TabularConfig:
+        """Check ranges and names; returns a copy with every empty field filled from the model.
+
+        Raises
+        ------
+        ConfigError, AbstractionError, ModelFileError
+        """
+        self.check_sweep(("trials", "episodes", "trials_per_task"))
+        if self.max_steps < 0:
+            raise ConfigError(
+                f"max_steps must be >= 1 (or 0: the environment's limit); got {self.max_steps}"
+            )
+        if not 0.0 < self.gamma_o < 1.0:
+            raise ConfigError(f"gamma_o must satisfy 0 < gamma_o < 1; got {self.gamma_o}")
+        if not 0.0 < self.fbrl_gamma < 1.0:
+            raise ConfigError(f"fbrl_gamma must satisfy 0 < fbrl_gamma < 1; got {self.fbrl_gamma}")
+        if self.start not in ("reset", "uniform"):
+            raise ConfigError(f"start must be 'reset' or 'uniform'; got {self.start!r}")
+        if not self.model:
+            raise ConfigError(
+                "model must name a model file or a bundled model (--set model=... or "
+                "factored-reco experiment MODEL)"
+            )
+        model, dyn = _context(self.model)[:2]
+        abstractions = self.abstractions or tuple(model.abstractions)
+        for a in abstractions:
+            model.abstraction(a)
+            if f"reco_{a}" in RESERVED_AGENTS:
+                raise ConfigError(
+                    f"{model.source}: abstraction {a!r} would give the agent 'reco_{a}', which is "
+                    f"{'Dynamic' if a == 'dynamic' else 'Safe Dynamic'} RECO; rename it in [abstractions]"
+                )
+        if len(set(abstractions)) != len(abstractions):
+            raise ConfigError(f"abstractions lists an abstraction twice: {list(abstractions)}")
+        nn = self.nn_abstraction or _finest(model, abstractions)
+        _nn_variables(model, nn)
+        allowed = list(BASELINES) + [f"reco_{a}" for a in abstractions]
+        if abstractions:
+            allowed += [a for a in RESERVED_AGENTS if a != "reco_safe" or _HAVE_SAFE]
+        agents = self.agents or tuple(allowed)
+        if not agents:
+            raise ConfigError(
+                f"agents must name at least one agent (allowed: {', '.join(allowed)})"
+            )
+        for a in agents:
+            if a not in allowed:
+                raise ConfigError(f"unknown agent {a!r} (allowed: {', '.join(allowed)})")
+        if len(set(agents)) != len(agents):
+            raise ConfigError(f"agents lists an agent twice: {list(agents)}")
+        return dataclasses.replace(
+            self,
+            abstractions=abstractions,
+            nn_abstraction=nn,
+            max_steps=dyn.episode_limit(self.max_steps or None),
+            agents=agents,
+        )
+
+
+def _finest(model, abstractions) -> str:
+    """The abstraction keeping the most state information (largest ``|S_bar|``, first on ties).
+
+    Without abstractions: all variables (Nearest Neighbor on the full state).
+    """
+    if not abstractions:
+        return "+".join(model.variable_names)
+    sizes = [model.abstract_size(a) for a in abstractions]
+    return abstractions[int(np.argmax(sizes))]
+
+
+def _nn_variables(model, spec: str) -> tuple[str, ...]:
+    """Variables of ``nn_abstraction``: a declared name, a variable, or names joined by ``+``/``,``."""
+    if spec in model.abstractions or spec in model.variable_names:
+        return model.abstraction(spec)
+    parts = [p.strip() for p in spec.replace(",", "+").split("+") if p.strip()]
+    return model.abstraction(parts if len(parts) > 1 else spec)
+
+
+#: The reduced grid of ``--quick`` (and ``make demo``): 6 sizes x 30 trials.
+QUICK = {"trajectories": (1, 10, 20, 50, 80, 150), "trials": 30}
+
+
+def quick_config(**overrides) -> TabularConfig:
+    """A :class:`TabularConfig` on the reduced grid of ``--quick``: 6 sizes x 30 trials."""
+    return TabularConfig(**(QUICK | overrides))
+
+
+# ------------------------------------------------------------ one process's context
+
+
+@functools.lru_cache(maxsize=8)
+def _context(model_name: str):
+    """Model, true dynamics, optimal expert and the enumerated states (cached per process)."""
+    from factored_reco.baselines.expert import OptimalExpert, dynamics_for
+    from factored_reco.model import load_model
+    from factored_reco.space import FactoredSpace
+
+    model = load_model(model_name)
+    dyn = dynamics_for(model)
+    expert = OptimalExpert(dyn)
+    space = FactoredSpace(model.sizes)
+    ids = np.arange(space.n, dtype=np.int64)
+    return model, dyn, expert, ids, space.decode(ids)
+
+
+def agent_seed(roll_seed: np.random.SeedSequence, agent: str) -> np.random.SeedSequence:
+    """The rollout seed of one agent in a cell: a child of the cell's keyed by the agent's name.
+
+    Keyed by name (CRC-32), not position, so an agent's numbers do not depend
+    on which other agents are evaluated.
+    """
+    return np.random.SeedSequence(
+        roll_seed.entropy, spawn_key=roll_seed.spawn_key + (zlib.crc32(agent.encode()),)
+    )
+
+
+def cell_inputs(cfg: TabularConfig, n_trajectories: int, trial: int):
+    """The expert data set, the test start states and the rollout seed of cell ``(n, trial)``.
+
+    All three derive from ``task_seed(cfg.seed, n, trial)`` (its three spawned
+    children, in this order).
+
+    Returns
+    -------
+    data : Dataset
+        ``n`` expert trajectories.
+    starts : int64 array (episodes,)
+        Test start state ids, shared by every agent.
+    roll_seed : numpy.random.SeedSequence
+        Parent of the agents' rollout seeds (see :func:`agent_seed`).
+    """
+    from factored_reco.baselines.expert import collect
+
+    cfg = cfg.validate()
+    model, dyn, expert, _, _ = _context(cfg.model)
+    data_ss, start_ss, roll_ss = task_seed(cfg.seed, n_trajectories, trial).spawn(3)
+    data = collect(
+        model,
+        n_trajectories,
+        np.random.default_rng(data_ss),
+        start=cfg.start,
+        expert=expert,
+        dynamics=dyn,
+        max_steps=cfg.max_steps,
+        warn=False,
+    )
+    starts = dyn.sample_starts(cfg.episodes, np.random.default_rng(start_ss), cfg.start)
+    return data, starts, roll_ss
+
+
+def failure_threshold(data) -> float:
+    """The lowest reward of a terminating transition in ``data`` (``-inf`` when there is none).
+
+    An episode that terminates on a transition whose reward is below it has
+    failed: the expert never ended an episode that way.
+
+    Examples
+    --------
+    >>> from factored_reco.baselines.expert import collect
+    >>> failure_threshold(collect("taxi", 3, seed=0))   # taxi ends only on a delivery, +20
+    20.0
+    """
+    if data.rewards is None or data.terminated is None or not data.terminated.any():
+        return float("-inf")
+    return float(data.rewards[data.terminated].min())
+
+
+def _fbrl_class():
+    try:
+        from factored_reco.baselines.factored_batch_rl import FactoredBatchRL
+    except ImportError as exc:
+        raise ConfigError(
+            f"agent 'factored_batch_rl' needs factored_reco.baselines.factored_batch_rl ({exc}); "
+            "leave it out with --set agents=..."
+        ) from None
+    return FactoredBatchRL
+
+
+def run_cell_tables(cfg: TabularConfig, data, expert_actions=None) -> dict[str, PolicyTable]:
+    """Tabulate every configured agent, fitted on ``data``, over all ground states.
+
+    Requests are answered by the expert. ``cfg`` is validated first. Returns
+    ``{agent name: PolicyTable}`` in ``cfg.agents`` order.
+    """
+    from factored_reco.policies import ImitationPolicy, RecoAgent
+
+    cfg = cfg.validate()
+    model, dyn, expert, ids, states = _context(cfg.model)
+    sup = expert.actions_ if expert_actions is None else np.asarray(expert_actions)
+    S, A = len(ids), model.n_actions
+    imit = ImitationPolicy(greedy=cfg.greedy_imitation).fit(data)
+    sd = data.visited_ids
+    in_sd = np.zeros(S, dtype=bool)
+    in_sd[sd] = True
+    imit_probs = np.zeros((S, A))
+    if cfg.greedy_imitation:
+        imit_probs[sd, imit.greedy_actions_] = 1.0
+    else:
+        imit_probs[sd] = np.diff(imit.cumulative_, axis=1, prepend=0) / imit.cumulative_[:, -1:]
+
+    def recovering(actions, requested) -> PolicyTable:
+        """Imitation on S_D, the given deterministic actions elsewhere, the expert on requests."""
+        probs = imit_probs.copy()
+        out = ~in_sd & ~requested
+        probs[out] = 0.0
+        probs[np.flatnonzero(out), actions[out]] = 1.0
+        return PolicyTable.supervised(probs, requested, sup)
+
+    def agent_table(agent) -> PolicyTable:
+        acts, sources = agent.decide_batch(states)
+        return recovering(np.where(acts == REQUEST, 0, acts), sources == -1)
+
+    reco = None
+    if any(a.startswith("reco_") and a != "reco_safe" for a in cfg.agents):
+        reco = RecoAgent(
+            model,
+            data,
+            abstractions=list(cfg.abstractions),
+            gamma=cfg.gamma_o,
+            greedy=cfg.greedy_imitation,
+        )
+    tables: dict[str, PolicyTable] = {}
+    for name in cfg.agents:
+        if name == "expert":
+            tables[name] = PolicyTable.from_actions(expert.actions_, A)
+        elif name == "imitation":
+            tables[name] = PolicyTable.supervised(imit_probs, ~in_sd, sup)
+        elif name == "nearest_neighbor":
+            from factored_reco.baselines.nearest_neighbor import NearestNeighborPolicy
+
+            nn = NearestNeighborPolicy(model, _nn_variables(model, cfg.nn_abstraction)).fit(data)
+            tables[name] = PolicyTable(nn.action_probabilities(ids=ids), np.zeros(S, dtype=bool))
+        elif name == "factored_batch_rl":
+            fbrl = _fbrl_class()(model, gamma=cfg.fbrl_gamma, unseen=cfg.fbrl_unseen).fit(data)
+            tables[name] = PolicyTable.from_actions(fbrl.act_ids(ids), A)
+        elif name == "reco_dynamic":
+            tables[name] = agent_table(reco)
+        elif name == "reco_safe":
+            tables[name] = agent_table(_safe_agent(cfg, model, data))
+        else:  # reco_<abstraction>: Definition 3 with that abstraction's recovery solution
+            variables = model.abstraction(name[len("reco_") :])
+            sol = next(s for s in reco.solutions_ if s.mdp.variables == variables)
+            pol = sol.by_ground_id("policy_table").astype(np.int64)
+            requested = ~in_sd & (pol == REQUEST)
+            tables[name] = recovering(np.where(pol == REQUEST, 0, pol), requested)
+    return tables
+
+
+#: Whether RecoAgent(abstractions="safe") exists (issue 10, part A).
+_HAVE_SAFE = False
+
+
+def _safe_agent(cfg: TabularConfig, model, data):
+    """Safe Dynamic RECO: RecoAgent over the configured abstractions the report calls safe."""
+    raise ConfigError("agent 'reco_safe' is not available yet; leave it out with --set agents=...")
+
+
+def _run_task(config: dict, task: dict) -> list[dict]:
+    """One task: the cells ``(n, trial)`` for ``trial`` in ``[trial_start, trial_stop)``."""
+    cfg = TabularConfig(**config)
+    model, dyn = _context(cfg.model)[:2]
+    n = int(task["n_trajectories"])
+    E = cfg.episodes
+    trials = range(int(task["trial_start"]), int(task["trial_stop"]))
+    tables, starts, tix, keys, cells = [], [], [], [], []
+    for trial in trials:
+        data, st, roll_ss = cell_inputs(cfg, n, trial)
+        cell_tables = run_cell_tables(cfg, data)
+        threshold = failure_threshold(data)
+        for name, table in cell_tables.items():
+            tix.append(np.full(E, len(tables)))
+            tables.append(table)
+            starts.append(st)
+            keys.append(episode_keys(agent_seed(roll_ss, name), E))
+            cells.append((trial, name, len(data), data.n_visited, threshold))
+    out = rollout_tables(
+        dyn,
+        tables,
+        np.concatenate(starts),
+        table_index=np.concatenate(tix),
+        keys=np.concatenate(keys),
+        max_steps=cfg.max_steps,
+    )
+    rows = []
+    for i, (trial, name, n_tr, n_sd, threshold) in enumerate(cells):
+        sl = slice(i * E, (i + 1) * E)
+        req = out.requests[sl]
+        failed = out.terminated[sl] & (out.end_rewards[sl] < threshold)
+        rows.append(
+            {
+                "agent": name,
+                "n_trajectories": n,
+                "trial": trial,
+                "mean_reward": float(out.returns[sl].mean()),
+                "frac_episodes_with_request": float(np.mean(req > 0)),
+                "requests_per_episode": float(req.mean()),
+                "frac_episodes_failed": float(np.mean(failed)),
+                "mean_steps": float(out.steps[sl].mean()),
+                "n_transitions": n_tr,
+                "n_states_in_data": n_sd,
+                "episodes": E,
+                "model": model.name,
+                "start": cfg.start,
+                "gamma_o": cfg.gamma_o,
+                "max_steps": cfg.max_steps,
+                "seed": cfg.seed,
+            }
+        )
+    return rows
+
+
+def config_tag(cfg: TabularConfig) -> str:
+    """A short hash of the configuration; every task carries it, so parts of two configs never mix."""
+    text = json.dumps(cfg.to_dict(), sort_keys=True)
+    return hashlib.sha1(text.encode()).hexdigest()[:12]
+
+
+def _tasks(cfg: TabularConfig) -> list[dict]:
+    b = cfg.trials_per_task
+    tag = config_tag(cfg)
+    return [
+        {
+            "config": tag,
+            "n_trajectories": n,
+            "trial_start": lo,
+            "trial_stop": min(lo + b, cfg.trials),
+        }
+        for n in cfg.trajectories
+        for lo in range(0, cfg.trials, b)
+    ]
+
+
+def run(
+    config: TabularConfig,
+    out_dir=None,
+    n_jobs: int = 1,
+    backend: str = "loky",
+    scheduler: str | None = None,
+    progress: bool = True,
+    replace_config: bool = False,
+    command: str | None = None,
+) -> list[dict]:
+    """Run the experiment; returns the result rows (one per agent, data size and trial).
+
+    With ``out_dir``, writes ``results.csv``, ``summary.md``, ``figure.png`` and
+    ``config.json`` there (the configuration with every empty field filled
+    from the model), and resumes an interrupted run of the same configuration.
+    A folder holding a run of another configuration is refused
+    (:class:`~factored_reco.exceptions.ConfigError`), unless ``replace_config``:
+    then the new configuration is recorded and runs beside the old parts, which
+    it never reads (each task carries :func:`config_tag`).
+    """
+    cfg = config.validate()  # fails early (and warms the cache) before starting workers
+    conf = cfg.to_dict()
+    if out_dir is not None:
+        check_run_config(out_dir, conf, resume=not replace_config)
+    rows = run_tasks(
+        functools.partial(_run_task, conf),
+        _tasks(cfg),
+        out_dir=out_dir,
+        n_jobs=n_jobs,
+        backend=backend,
+        scheduler=scheduler,
+        progress=progress,
+        description=f"{_context(cfg.model)[0].name} tasks",
+        columns=COLUMNS,
+    )
+    if out_dir is not None:
+        write_outputs(rows, out_dir, cfg, command)
+    return rows
+
+
+def write_outputs(
+    rows: list[dict], out_dir, cfg: TabularConfig, command: str | None = None
+) -> dict[str, Path]:
+    """Write ``summary.md`` and ``figure.png`` from the rows; returns the paths of all four outputs."""
+    from factored_reco._io import atomic_write_text
+    from factored_reco.experiments.plots import plot_results
+    from factored_reco.experiments.summary import compact_markdown, summary_markdown
+
+    cfg = cfg.validate()
+    name = _context(cfg.model)[0].name
+    out = Path(out_dir)
+    trials = cfg.trials
+    head = (
+        f"# {name}: {trials} trials x {cfg.episodes} test episodes per data size\n\n"
+        f"Model: {cfg.model}; start states: {cfg.start}; gamma_O = {cfg.gamma_o}; "
+        f"seed {cfg.seed}; episodes capped at {cfg.max_steps} steps; "
+        "the full configuration is in config.json.\n\n"
+        + (f"Command: `{command}`\n\n" if command else "")
+    )
+    text = (
+        head
+        + "## Key sizes\n\n"
+        + compact_markdown(rows)
+        + "\n\n## All sizes\n\n"
+        + summary_markdown(rows)
+        + "\n"
+    )
+    paths = {
+        "results": out / "results.csv",
+        "summary": out / "summary.md",
+        "figure": out / "figure.png",
+        "config": out / "config.json",
+    }
+    atomic_write_text(paths["summary"], text)
+    plot_results(
+        rows,
+        paths["figure"],
+        title=f"{name}: mean over {trials} trials of {cfg.episodes} "
+        "test episodes, shaded: 98% confidence interval",
+    )
+    return paths
+
+
+# ------------------------------------------------------------------- command line
+
+
+def apply_overrides(cfg: TabularConfig, assignments) -> TabularConfig:
+    """Apply ``FIELD=VALUE`` strings (``--set``) to a config, converting by the field's type."""
+    return _apply_overrides(cfg, assignments)
+
+
+def config_from_args(args, base: TabularConfig) -> TabularConfig:
+    """``base`` (on the :data:`QUICK` grid with ``--quick``) with the ``experiment`` command's options applied."""
+    if getattr(args, "quick", False):
+        base = dataclasses.replace(base, **QUICK)
+    return from_cli_args(base, args)
+
+
+def run_command(
+    args, *, model: str | None = None, base: TabularConfig | None = None, default_out=None
+) -> int:
+    """``factored-reco experiment MODEL``: run, write the outputs, print the summary and paths.
+
+    ``base`` is the preset (default: :class:`TabularConfig` on ``model``);
+    the outputs go to ``--out``, else ``default_out``, else ``results/<model name>``.
+    """
+    base = base if base is not None else TabularConfig(model=model or "")
+    cfg = config_from_args(args, base).validate()
+    name = _context(cfg.model)[0].name
+    out = Path(args.out or default_out or f"results/{name}")
+    t0 = time.perf_counter()
+    rows = run(
+        cfg,
+        out,
+        n_jobs=args.n_jobs,
+        backend=args.backend,
+        scheduler=args.scheduler,
+        progress=not args.no_progress,
+        command=command_line(),
+    )
+    elapsed = time.perf_counter() - t0
+    from factored_reco.experiments.summary import compact_markdown, summary_markdown
+
+    print(summary_markdown(rows))
+    print()
+    print(compact_markdown(rows))
+    print()
+    print(f"{len(rows)} rows in {elapsed:.1f} s")
+    for fname in ("results.csv", "summary.md", "figure.png", "config.json"):
+        print(f"wrote {out / fname}")
+    sys.stdout.flush()
+    return 0
