@@ -338,7 +338,9 @@ def run_collect_command(args) -> int:
     cap = dyn.episode_limit(getattr(args, "max_steps", None))
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", CollectWarning)
-        data = collect(model, args.trajectories, args.seed, start=args.start, max_steps=cap, dynamics=dyn)
+        data = collect(
+            model, args.trajectories, args.seed, start=args.start, max_steps=cap, dynamics=dyn
+        )
     for w in caught:
         if issubclass(w.category, CollectWarning):
             print(f"factored-reco collect: warning: {w.message}", file=sys.stderr)
@@ -347,8 +349,14 @@ def run_collect_command(args) -> int:
     data.save(args.output)
     ends = np.flatnonzero(np.r_[data.episode[1:] != data.episode[:-1], True])
     truncated = int(np.count_nonzero(~data.terminated[ends])) if len(data) else 0
-    where = "" if getattr(args, "max_steps", None) else (
-        " (the environment's limit)" if dyn.max_episode_steps else " (the environment registers none)"
+    where = (
+        ""
+        if getattr(args, "max_steps", None)
+        else (
+            " (the environment's limit)"
+            if dyn.max_episode_steps
+            else " (the environment registers none)"
+        )
     )
     print(
         f"collected {data.n_episodes} trajectories, {len(data)} transitions, {data.n_visited} distinct states; "

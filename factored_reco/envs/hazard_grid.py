@@ -155,7 +155,7 @@ class HazardGrid:
     @cached_property
     def dynamics(self) -> TabularDynamics:
         """The exact transition table, as :class:`~factored_reco.envs.tabular.TabularDynamics`."""
-        H, W, G = self.height, self.width, len(self.goals)
+        H, W = self.height, self.width
         r, c, g = self.decode(np.arange(self.n_states))
         r2 = np.clip(r[:, None] + _MOVES[:, 0], 0, H - 1)  # (S, A)
         c2 = np.clip(c[:, None] + _MOVES[:, 1], 0, W - 1)
@@ -193,8 +193,11 @@ class HazardGridEnv(gym.Env):
         self.observation_space = gym.spaces.Discrete(self.grid.n_states)
         self.action_space = gym.spaces.Discrete(len(ACTIONS))
         self.initial_state_distrib = dyn.initial
-        nxt, rew, term = (dyn.next_states[..., 0].tolist(), dyn.rewards[..., 0].tolist(),
-                          dyn.terminated[..., 0].tolist())
+        nxt, rew, term = (
+            dyn.next_states[..., 0].tolist(),
+            dyn.rewards[..., 0].tolist(),
+            dyn.terminated[..., 0].tolist(),
+        )
         self.P = {
             s: {a: [(1.0, nxt[s][a], rew[s][a], term[s][a])] for a in range(len(ACTIONS))}
             for s in range(self.grid.n_states)

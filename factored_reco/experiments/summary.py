@@ -78,6 +78,7 @@ def shown_metrics(rows: Sequence[dict], metrics: Sequence[str] | None = None) ->
         out.append(m)
     return out
 
+
 #: Display names of the taxi agents (others are shown as they are).
 AGENT_LABELS = {
     "expert": "Expert",

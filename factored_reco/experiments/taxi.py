@@ -64,6 +64,7 @@ __all__ = [
     "config_tag",
 ]
 
+
 @dataclass
 class TaxiConfig(TabularConfig):
     """:class:`~factored_reco.experiments.tabular.TabularConfig` with the paper's taxi settings."""
