@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
+from factored_reco._consistency_model import dbn_markdown
 from factored_reco._consistency_types import _example_text
 
 if TYPE_CHECKING:
@@ -47,6 +48,35 @@ def _empirical_cell(n_groups: int, n_context: int) -> str:
     return ", ".join(parts) or "no contradiction"
 
 
+def _end_cell(c) -> str:
+    """The *episode end* cell of the summary.
+
+    >>> from types import SimpleNamespace as NS
+    >>> _end_cell(NS(terminal_violations=[]))
+    'consistent'
+    >>> _end_cell(NS(terminal_violations=[NS(structural=True), NS(structural=False)]))
+    '**unsafe** (1 declared, 1 in the data)'
+    """
+    if not c.terminal_violations:
+        return "consistent"
+    declared = sum(1 for v in c.terminal_violations if v.structural)
+    data = len(c.terminal_violations) - declared
+    parts = ([f"{declared} declared"] if declared else []) + (
+        [f"{data} in the data"] if data else []
+    )
+    return f"**unsafe** ({', '.join(parts)})"
+
+
+def _verdict_cell(c) -> str:
+    """The overall verdict of one abstraction.
+
+    >>> from types import SimpleNamespace as NS
+    >>> _verdict_cell(NS(safe=True, verdict="safe")), _verdict_cell(NS(safe=False, verdict="unsafe ends"))
+    ('**safe**', 'not safe (unsafe ends)')
+    """
+    return "**safe**" if c.safe else f"not safe ({c.verdict})"
+
+
 def _markdown(r: ConsistencyReport) -> str:
     m, d = r.model, r.data
     L: list[str] = []
@@ -74,9 +104,9 @@ def _markdown(r: ConsistencyReport) -> str:
         add("")
     add(
         "| abstraction | variables | abstract states | relevant actions | structural | empirical "
-        "| recoverable `S_P` | unrecoverable | requests (uniform states) |"
+        "| episode end | verdict | recoverable `S_P` | unrecoverable | requests (uniform states) |"
     )
-    add("|---|---|---:|---|---|---|---:|---:|---:|")
+    add("|---|---|---:|---|---|---|---|---|---:|---:|---:|")
     for c in r.checks.values():
         structural = (
             "consistent"
@@ -87,7 +117,8 @@ def _markdown(r: ConsistencyReport) -> str:
         label = f"`{c.name}`" + ("" if c.declared else " (suggested)")
         add(
             f"| {label} | {', '.join(c.variables)} | {c.abstract_states} | {', '.join(c.relevant_actions) or '-'} "
-            f"| {structural} | {empirical} | {c.recoverable_states} | {c.unrecoverable_states} | {_pct(c.request_share)} |"
+            f"| {structural} | {empirical} | {_end_cell(c)} | {_verdict_cell(c)} "
+            f"| {c.recoverable_states} | {c.unrecoverable_states} | {_pct(c.request_share)} |"
         )
     add("")
     add(
@@ -103,6 +134,25 @@ def _markdown(r: ConsistencyReport) -> str:
             f"Not model-consistent: {', '.join(f'`{n}`' for n in r.inconsistent)}; their recoverable counts are "
             "optimistic (recovery may not reach the data in the real environment)."
         )
+    declared = [c for c in r.checks.values() if c.declared]
+    if declared:
+        if r.safe:
+            add(
+                f"Safe (structurally, empirically, context and episode-end consistent): "
+                f"{', '.join(f'`{n}`' for n in r.safe)}; Safe Dynamic RECO (`reco_safe`) recovers with "
+                f"them and requests in {_pct(r.safe_request_share)}."
+            )
+        else:
+            add(
+                "No requested abstraction is safe: Safe Dynamic RECO (`reco_safe`) falls back to the full "
+                f"state (imitation, with requests in {_pct(r.safe_request_share)})."
+            )
+        ends = [c.name for c in declared if c.consistent and not c.terminal_consistent]
+        if ends:
+            add(
+                f"Consistent for transitions but not for episode ends: {', '.join(f'`{n}`' for n in ends)}; "
+                "recovering with them may end episodes as failures the abstraction cannot see."
+            )
     hinted = [c for c in r.checks.values() if c.structural_context_warnings]
     if hinted:
         add(
@@ -142,16 +192,18 @@ def _markdown(r: ConsistencyReport) -> str:
         )
         add("")
         add(
-            "| rank | variables | abstract states | relevant actions | empirical | recoverable `S_P` | requests (uniform states) |"
+            "| rank | variables | abstract states | relevant actions | empirical | episode end "
+            "| recoverable `S_P` | requests (uniform states) |"
         )
-        add("|---:|---|---:|---|---|---:|---:|")
+        add("|---:|---|---:|---|---|---|---:|---:|")
         for i, s in enumerate(r.suggestions, 1):
             emp = "no contradiction" if s.empirically_consistent else "**contradicted**"
             if s.context_violations:
                 emp += f" ({s.context_violations} context change(s))"
+            end = "consistent" if s.terminal_consistent else "**unsafe**"
             add(
                 f"| {i} | {', '.join(s.variables)} | {s.abstract_states} | {', '.join(s.relevant_actions)} | {emp} "
-                f"| {s.recoverable_states} | {_pct(s.unrecoverable_states / r.n_states)} |"
+                f"| {end} | {s.recoverable_states} | {_pct(s.unrecoverable_states / r.n_states)} |"
             )
     else:
         add("No closed variable set recovers any state on this data.")
@@ -195,6 +247,7 @@ def _markdown(r: ConsistencyReport) -> str:
             )
             add("")
             _context_hints(c, add)
+            _episode_ends(c, add)
             continue
         if c.structural_violations:
             add("Structural (declared DBN):")
@@ -254,6 +307,17 @@ def _markdown(r: ConsistencyReport) -> str:
                 "declared DBN says they exist, so recovery may fail there in the real environment."
             )
             add("")
+        _episode_ends(c, add)
+
+    add("## Declared DBN")
+    add("")
+    add(
+        "Parents (current slice) of each next-slice variable and of the reward, episode-end and "
+        "failure-end nodes, per action, with the defaults applied:"
+    )
+    add("")
+    dbn_markdown(m, add)
+    add("")
 
     s = r.settings
     add("## Method")
@@ -278,10 +342,53 @@ def _markdown(r: ConsistencyReport) -> str:
         f"any transition under a relevant action in which one of them changes is reported; transitions that "
         f"end the episode are skipped (nothing follows them). The DBN cannot say that a variable keeps its "
         f"value, so a dropped variable whose parents under a relevant action include a kept one is only a hint. "
-        f"Recoverable counts solve the recovery MDP with gamma = {s['gamma']}."
+        f"Recoverable counts solve the recovery MDP with gamma = {s['gamma']}. "
+        f"Episode ends: an abstraction is episode-end consistent when, under every relevant action, the "
+        f"declared parents of the failure end (`[dbn] failure`, `[dbn.ends.ACTION] failure`; undeclared: "
+        f"the episode end's, so every end may be a failure) are kept, and the data shows no failing end "
+        f"(an end whose reward is below the best reward of any end in the data; every end without rewards; "
+        f"none under an action declared `failure = []`) from an (s_bar, a) whose outcome changes with the "
+        f"context (the same rules as above, the episode-end tests a family of their own), or that the "
+        f"recovery policy takes in a context outside the data. Safe = structurally, empirically, context "
+        f"and episode-end consistent."
     )
     add("")
     return "\n".join(L)
+
+
+def _episode_ends(c, add) -> None:
+    """The episode-end evidence of one abstraction."""
+    if c.terminal_consistent:
+        add(
+            f"Episode ends: consistent (the failure end's parents are kept under every relevant action; "
+            f"{_n(c.failing_transitions, 'failing end')} in the data under relevant actions, none that "
+            "changes with the context or that recovery would repeat)."
+        )
+        add("")
+        return
+    declared = [v for v in c.terminal_violations if v.structural]
+    data = [v for v in c.terminal_violations if not v.structural]
+    add(
+        "Not episode-end consistent: the recovery MDP copies relevant actions onto contexts where they "
+        "may end the episode as a failure."
+    )
+    add("")
+    for v in declared:
+        add(f"- {v.describe()}.")
+    for v in data:
+        add(f"- {v.describe()}:")
+        for e in v.examples:
+            tail = ""
+            if e.get("terminated") is not None:
+                tail = (
+                    " (ends"
+                    + (f", reward {e['reward']:g}" if e.get("reward") is not None else "")
+                    + ")"
+                )
+                if not e["terminated"]:
+                    tail = " (goes on)"
+            add(f"    - `{_example_text(e)}`{tail}")
+    add("")
 
 
 def _context_hints(c, add) -> None:

@@ -81,6 +81,111 @@ class EmpiricalViolation:
 
 
 @dataclass(frozen=True)
+class TerminalViolation:
+    """An abstraction is not episode-end consistent under ``action``.
+
+    Three kinds (``test``):
+
+    - ``"declared"`` (structural, from the DBN): the failure node's parents
+      under ``action`` include ``parents_outside``, which the abstraction
+      drops, so the recovery MDP copies ``action`` onto contexts where it may
+      end the episode as a failure that the abstraction cannot see;
+    - ``"conflict"``, ``"chi2"`` or ``"monte-carlo"`` (empirical): in the data,
+      whether ``action`` from ``abstract_state`` ends in a failure depends on
+      the context (the dropped variables ``parents_outside``): a conflict
+      between two contexts under an action deterministic in the data, a
+      homogeneity test under a stochastic one;
+    - ``"failing move"`` (empirical): the data shows a failing end from
+      ``(abstract_state, action)``, and the recovery policy takes ``action``
+      from ``abstract_state`` in contexts outside the data (``contexts_used``).
+
+    Attributes
+    ----------
+    action : str
+    parents_outside : tuple of str
+        The dropped variables the failure depends on (declared, or found).
+    test : str
+    abstract_state : str or None
+        ``s_bar`` decoded (empirical kinds).
+    transitions, failures, contexts : int
+        Transitions of the group, those ending in a failure, distinct contexts.
+    contexts_used : int
+        ``"failing move"``: ground states outside the data where the recovery
+        policy takes the action from this abstract state.
+    examples : list of dict
+        ``{"row", "state", "action", "next_state", "reward", "terminated"}``:
+        data rows, a failing one first.
+    p_value, adjusted_p_value : float or None
+        For a homogeneity test (Holm-adjusted among the abstraction's
+        episode-end tests).
+    """
+
+    action: str
+    parents_outside: tuple
+    test: str = "declared"
+    abstract_state: str | None = None
+    transitions: int = 0
+    failures: int = 0
+    contexts: int = 0
+    contexts_used: int = 0
+    examples: list = field(default_factory=list)
+    p_value: float | None = None
+    adjusted_p_value: float | None = None
+
+    @property
+    def structural(self) -> bool:
+        """True for a violation read off the declared DBN."""
+        return self.test == "declared"
+
+    def to_dict(self) -> dict:
+        out = {
+            "action": self.action,
+            "parents_outside": list(self.parents_outside),
+            "kind": "structural" if self.structural else "empirical",
+            "test": self.test,
+        }
+        if not self.structural:
+            out.update(
+                {
+                    "abstract_state": self.abstract_state,
+                    "transitions": self.transitions,
+                    "failures": self.failures,
+                    "contexts": self.contexts,
+                    "contexts_used": self.contexts_used,
+                    "p_value": self.p_value,
+                    "adjusted_p_value": self.adjusted_p_value,
+                    "evidence": list(self.examples),
+                }
+            )
+        return out
+
+    def describe(self) -> str:
+        outside = ", ".join(f"`{v}`" for v in self.parents_outside)
+        if self.structural:
+            return (
+                f"under `{self.action}` the failure end has parents {outside}, which the "
+                "abstraction drops"
+            )
+        if self.test == "failing move":
+            return (
+                f"`{self.abstract_state}` under `{self.action}`: {self.failures} of "
+                f"{self.transitions} transitions of the data end in a failure, and the recovery "
+                f"policy takes `{self.action}` there in {self.contexts_used} ground states "
+                "outside the data"
+            )
+        how = (
+            "in two contexts with different outcomes"
+            if self.test == "conflict"
+            else f"({self.test} test, p = {self.p_value:.3g}, Holm-adjusted {self.adjusted_p_value:.3g})"
+        )
+        return (
+            f"`{self.abstract_state}` under `{self.action}`: whether the episode ends in a failure "
+            f"changes with {outside} {how}; {self.failures} of {self.transitions} transitions from "
+            f"{self.contexts} contexts fail"
+        )
+
+
+@dataclass(frozen=True)
 class StructuralContextWarning:
     """A hint from the DBN: under relevant ``action``, dropped ``variable'`` has kept ``parent``.
 
@@ -257,6 +362,15 @@ class AbstractionCheck:
     context_transitions_checked, terminal_transitions_skipped : int
         Transitions under relevant actions checked for context changes, and
         those left out because they end the episode.
+    terminal_violations : list of TerminalViolation
+        Why the abstraction is not episode-end consistent: declared failure
+        parents it drops under a relevant action, and failing ends of the data
+        that depend on the context or that the recovery policy would repeat.
+    failing_transitions : int
+        Transitions of the data under relevant actions that end in a
+        (possible) failure (:func:`~factored_reco.consistency.possible_failures`).
+    terminal_tests : int
+        Homogeneity tests of the failure outcome (stochastic relevant actions).
     solution : RecoverySolution
         The solved recovery MDP (for plots; not serialized).
     """
@@ -282,6 +396,9 @@ class AbstractionCheck:
     structural_context_warnings: list = field(default_factory=list)
     context_transitions_checked: int = 0
     terminal_transitions_skipped: int = 0
+    terminal_violations: list = field(default_factory=list)
+    failing_transitions: int = 0
+    terminal_tests: int = 0
     solution: object = field(default=None, repr=False)
 
     @property
@@ -299,7 +416,38 @@ class AbstractionCheck:
 
     @property
     def consistent(self) -> bool:
+        """Model-consistent for transitions: structurally and empirically (context changes included)."""
         return self.structurally_consistent and self.empirically_consistent
+
+    @property
+    def terminal_consistent(self) -> bool:
+        """Episode-end consistent: no failure end that depends on a dropped variable.
+
+        Structurally (the failure node's parents under every relevant action
+        are kept) and empirically (no failing end of the data that changes with
+        the context, or that the recovery policy would repeat elsewhere).
+        """
+        return not self.terminal_violations
+
+    @property
+    def safe(self) -> bool:
+        """Structurally, empirically, context and episode-end consistent: recover with it."""
+        return self.consistent and self.terminal_consistent
+
+    @property
+    def verdict(self) -> str:
+        """One word for the summary: ``"safe"``, or what breaks first.
+
+        ``"inconsistent"`` (transitions: DBN or data), ``"context changes"``,
+        ``"unsafe ends"`` (episode end only).
+        """
+        if self.safe:
+            return "safe"
+        if not self.structurally_consistent or self.empirical_violations:
+            return "inconsistent"
+        if self.context_violations:
+            return "context changes"
+        return "unsafe ends"
 
     def to_dict(self) -> dict:
         return {
@@ -325,6 +473,12 @@ class AbstractionCheck:
             "stochastic_actions": list(self.stochastic_actions),
             "context_transitions_checked": self.context_transitions_checked,
             "terminal_transitions_skipped": self.terminal_transitions_skipped,
+            "terminal_consistent": self.terminal_consistent,
+            "terminal_violations": [v.to_dict() for v in self.terminal_violations],
+            "failing_transitions": self.failing_transitions,
+            "terminal_tests": self.terminal_tests,
+            "safe": self.safe,
+            "verdict": self.verdict,
         }
 
 
@@ -332,9 +486,9 @@ class AbstractionCheck:
 class Suggestion:
     """A variable set closed under DBN parents for its own relevant actions.
 
-    ``empirically_consistent`` is that of its :class:`AbstractionCheck`;
-    ``context_violations`` counts its (action, dropped variable) pairs that
-    change in the data.
+    ``empirically_consistent``, ``terminal_consistent`` and ``safe`` are those
+    of its :class:`AbstractionCheck`; ``context_violations`` counts its
+    (action, dropped variable) pairs that change in the data.
     """
 
     variables: tuple
@@ -344,6 +498,8 @@ class Suggestion:
     recoverable_states: int
     unrecoverable_states: int
     context_violations: int = 0
+    terminal_consistent: bool = True
+    safe: bool = True
 
     def to_dict(self) -> dict:
         return {
@@ -354,4 +510,6 @@ class Suggestion:
             "recoverable_states": self.recoverable_states,
             "unrecoverable_states": self.unrecoverable_states,
             "context_violations": self.context_violations,
+            "terminal_consistent": self.terminal_consistent,
+            "safe": self.safe,
         }

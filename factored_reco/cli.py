@@ -2,7 +2,8 @@
 
 Subcommands (``factored-reco COMMAND --help`` for each):
 
-- ``check MODEL --data DATA``: consistency report of the model's abstractions.
+- ``check MODEL [--data DATA]``: validate a model file; which abstractions are
+  safe, from the DBN alone or on a data set.
 - ``collect MODEL --trajectories N --seed S -o DATA.npz``: expert data set.
 - ``solve MODEL --data DATA --abstraction NAME -o RECOVERY.npz``: recovery solution.
 - ``experiment taxi|taxi-rainy|navigation``: reproduce the paper's experiments.
@@ -77,9 +78,16 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
 
-    c = sub.add_parser("check", help="consistency report of a model's abstractions on a data set")
+    c = sub.add_parser(
+        "check",
+        help="validate a model file and report which abstractions are safe (with --data: on a data set)",
+    )
     c.add_argument("model", metavar="MODEL", help="model file or bundled model name")
-    c.add_argument("--data", required=True, metavar="DATA", help="expert data set (.npz or .csv)")
+    c.add_argument(
+        "--data",
+        metavar="DATA",
+        help="expert data set (.npz or .csv); without it, the structural report of the model alone",
+    )
     c.add_argument(
         "--format", choices=("md", "json"), default="md", help="report format (default: md)"
     )

@@ -88,14 +88,17 @@ from pathlib import Path
 import numpy as np
 
 from factored_reco._consistency_markdown import _markdown
+from factored_reco._consistency_model import ModelReport, check_model, dbn_table
 from factored_reco._consistency_stats import (
     _Context,
     _context_changes,
     _dbn_check,
     _empirical,
+    _end_empirical,
     _holm,  # noqa: F401  (re-exported: tests import it from here)
     _stochastic_actions,
     failing_ends,
+    possible_failures,
 )
 from factored_reco._consistency_types import (
     AbstractionCheck,
@@ -105,6 +108,7 @@ from factored_reco._consistency_types import (
     StructuralContextWarning,
     StructuralViolation,
     Suggestion,
+    TerminalViolation,
 )
 from factored_reco.dataset import AbstractData, Dataset
 from factored_reco.exceptions import ConfigError, DatasetError
@@ -112,16 +116,21 @@ from factored_reco.model import FactoredModel, load_model
 
 __all__ = [
     "check_consistency",
+    "check_abstractions",
+    "check_model",
     "ConsistencyReport",
+    "ModelReport",
     "AbstractionCheck",
     "StructuralViolation",
     "EmpiricalViolation",
     "ContextViolation",
     "StructuralContextWarning",
     "DBNViolation",
+    "TerminalViolation",
     "Suggestion",
     "ConsistencyWarning",
     "failing_ends",
+    "possible_failures",
     "run_check_command",
 ]
 
@@ -147,6 +156,9 @@ ABSTRACTION_KEYS = (
     "structural_context_warnings",
     "recoverable_states",
     "unrecoverable_states",
+    "terminal_consistent",
+    "terminal_violations",
+    "safe",
 )
 
 _MAX_CANDIDATES = 256  # suggested abstractions examined at most
@@ -237,9 +249,32 @@ class ConsistencyReport:
         return (self.n_states - int(covered.sum())) / self.n_states
 
     @property
+    def safe_request_share(self) -> float:
+        """Share of uniform states that no safe requested abstraction recovers (Safe Dynamic RECO).
+
+        With no safe abstraction this is Imitation's share (the full-state fallback
+        recovers nothing).
+        """
+        covered = np.zeros(self.n_states, dtype=bool)
+        covered[self.data.visited_ids] = True
+        for sol in (c.solution for c in self.checks.values() if c.declared and c.safe):
+            covered |= sol.by_ground_id("distance") > 0
+        return (self.n_states - int(covered.sum())) / self.n_states
+
+    @property
     def inconsistent(self) -> list[str]:
         """Names of the requested abstractions that are not model-consistent."""
         return [c.name for c in self.checks.values() if c.declared and not c.consistent]
+
+    @property
+    def safe(self) -> list[str]:
+        """Names of the requested abstractions that are safe (what ``reco_safe`` recovers with)."""
+        return [c.name for c in self.checks.values() if c.declared and c.safe]
+
+    @property
+    def unsafe(self) -> list[str]:
+        """Names of the requested abstractions that are not safe."""
+        return [c.name for c in self.checks.values() if c.declared and not c.safe]
 
     # ------------------------------------------------------------ serialize
     def to_dict(self) -> dict:
@@ -257,12 +292,15 @@ class ConsistencyReport:
             "coverage": {
                 "imitation_request_share_uniform": self.imitation_request_share,
                 "dynamic_request_share_uniform": dyn,
+                "safe_request_share_uniform": self.safe_request_share,
             },
+            "safe_abstractions": self.safe,
             "abstractions": {name: c.to_dict() for name, c in self.checks.items()},
             "suggested_abstractions": [list(s.variables) for s in self.suggestions],
             "suggestions": [s.to_dict() for s in self.suggestions],
             "not_suggested": [list(v) for v in self.not_suggested],
             "dbn_violations": [v.to_dict() for v in self.dbn_violations],
+            "dbn": dbn_table(self.model),
             "dbn_pairs_checked": self.dbn_pairs_checked,
             "dbn_tests": self.dbn_tests,
             "settings": dict(self.settings),
@@ -279,7 +317,7 @@ class ConsistencyReport:
     def __repr__(self) -> str:
         return (
             f"ConsistencyReport(model={self.model.name!r}, transitions={len(self.data)}, "
-            f"abstractions={list(self.checks)}, inconsistent={self.inconsistent}, "
+            f"abstractions={list(self.checks)}, inconsistent={self.inconsistent}, safe={self.safe}, "
             f"dbn_violations={len(self.dbn_violations)})"
         )
 
@@ -360,60 +398,12 @@ def check_consistency(
     >>> report["xy"].relevant_actions
     ['south', 'north', 'east', 'west']
     """
-    from factored_reco.policies import as_rng
     from factored_reco.recovery import RecoveryMDP
 
-    model = load_model(model)
-    model.require_discrete("check_consistency")
-    if isinstance(data, (str, Path)):
-        data = Dataset.load(data, model)
-    if not isinstance(data, Dataset):
-        raise DatasetError(f"data must be a Dataset or a data set path; got {type(data).__name__}")
-    if data.model.content_hash != model.content_hash:
-        raise DatasetError(
-            f"{data.source}: the data set belongs to model {data.model.name!r} ({data.model.source}), "
-            f"not to {model.name!r} ({model.source}); load it with Dataset.load(path, model)"
-        )
-    if len(data) == 0:
-        raise DatasetError(f"{data.source}: the data set has no transitions; nothing to check")
-    if not (isinstance(alpha, (int, float)) and 0.0 < alpha < 1.0):
-        raise ConfigError(f"alpha must satisfy 0 < alpha < 1; got {alpha!r}")
-    for name, value, low in (
-        ("min_count", min_count, 1),
-        ("n_resamples", n_resamples, 99),
-        ("max_examples", max_examples, 1),
-    ):
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
-            raise ConfigError(f"{name} must be an integer >= {low}; got {value!r}")
-    if not 0.0 < gamma < 1.0:
-        raise ConfigError(f"gamma must satisfy 0 < gamma < 1; got {gamma!r}")
-    rng = as_rng(seed)
-    settings = {
-        "alpha": float(alpha),
-        "min_count": int(min_count),
-        "n_resamples": int(n_resamples),
-        "seed": seed if isinstance(seed, (int, type(None))) else "Generator",
-        "gamma": float(gamma),
-        "correction": "holm",
-        "max_examples": int(max_examples),
-        "statistic": "G (log-likelihood ratio); chi-square p-value if every expected count >= 5, "
-        "else a Monte Carlo conditional test",
-    }
-    ctx = _Context(
-        model, data, rng, float(alpha), int(min_count), int(n_resamples), int(max_examples)
+    model, data, ctx, settings = _setup(
+        model, data, alpha, min_count, n_resamples, seed, gamma, max_examples, "check_consistency"
     )
-
-    if abstractions is None:
-        specs = list(model.abstractions.values())
-    elif isinstance(abstractions, str):
-        specs = [abstractions]
-    else:
-        specs = list(abstractions)
-    variable_sets: list[tuple[str, ...]] = []
-    for spec in specs:
-        vs = model.abstraction(spec)
-        if vs not in variable_sets:
-            variable_sets.append(vs)
+    variable_sets = _variable_sets(model, abstractions)
 
     mdps: dict[tuple, object] = {}
 
@@ -452,6 +442,8 @@ def check_consistency(
                 chk.recoverable_states,
                 chk.unrecoverable_states,
                 context_violations=len(chk.context_violations),
+                terminal_consistent=chk.terminal_consistent,
+                safe=chk.safe,
             )
         )
         if name not in checks:
@@ -460,6 +452,7 @@ def check_consistency(
     suggestions.sort(
         key=lambda s: (
             not s.empirically_consistent,
+            not s.terminal_consistent,
             -s.abstract_states,
             -s.recoverable_states,
             [order[v] for v in s.variables],
@@ -490,6 +483,115 @@ def check_consistency(
     if warn:
         _warn(report)
     return report
+
+
+def _setup(model, data, alpha, min_count, n_resamples, seed, gamma, max_examples, caller: str):
+    """Validate the inputs of a check; returns ``(model, data, context, settings)``."""
+    from factored_reco.policies import as_rng
+
+    model = load_model(model)
+    model.require_discrete(caller)
+    if isinstance(data, (str, Path)):
+        data = Dataset.load(data, model)
+    if not isinstance(data, Dataset):
+        raise DatasetError(f"data must be a Dataset or a data set path; got {type(data).__name__}")
+    if data.model.content_hash != model.content_hash:
+        raise DatasetError(
+            f"{data.source}: the data set belongs to model {data.model.name!r} ({data.model.source}), "
+            f"not to {model.name!r} ({model.source}); load it with Dataset.load(path, model)"
+        )
+    if len(data) == 0:
+        raise DatasetError(f"{data.source}: the data set has no transitions; nothing to check")
+    if not (isinstance(alpha, (int, float)) and 0.0 < alpha < 1.0):
+        raise ConfigError(f"alpha must satisfy 0 < alpha < 1; got {alpha!r}")
+    for name, value, low in (
+        ("min_count", min_count, 1),
+        ("n_resamples", n_resamples, 99),
+        ("max_examples", max_examples, 1),
+    ):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+            raise ConfigError(f"{name} must be an integer >= {low}; got {value!r}")
+    if not (isinstance(gamma, (int, float)) and 0.0 < gamma < 1.0):
+        raise ConfigError(f"gamma must satisfy 0 < gamma < 1; got {gamma!r}")
+    rng = as_rng(seed)
+    settings = {
+        "alpha": float(alpha),
+        "min_count": int(min_count),
+        "n_resamples": int(n_resamples),
+        "seed": seed if isinstance(seed, (int, type(None))) else "Generator",
+        "gamma": float(gamma),
+        "correction": "holm",
+        "max_examples": int(max_examples),
+        "statistic": "G (log-likelihood ratio); chi-square p-value if every expected count >= 5, "
+        "else a Monte Carlo conditional test",
+    }
+    ctx = _Context(
+        model, data, rng, float(alpha), int(min_count), int(n_resamples), int(max_examples)
+    )
+    return model, data, ctx, settings
+
+
+def _variable_sets(model: FactoredModel, abstractions) -> list[tuple[str, ...]]:
+    """The distinct abstractions asked for (default: every declared one), in model order each."""
+    if abstractions is None:
+        specs = list(model.abstractions.values())
+    elif isinstance(abstractions, str):
+        specs = [abstractions]
+    else:
+        specs = list(abstractions)
+    variable_sets: list[tuple[str, ...]] = []
+    for spec in specs:
+        vs = model.abstraction(spec)
+        if vs not in variable_sets:
+            variable_sets.append(vs)
+    return variable_sets
+
+
+def check_abstractions(
+    model: FactoredModel | str,
+    data: Dataset | str,
+    abstractions=None,
+    *,
+    alpha: float = 0.01,
+    min_count: int = 10,
+    n_resamples: int = 1999,
+    seed: int | np.random.Generator | None = 0,
+    gamma: float = 0.95,
+    method: str = "auto",
+    max_examples: int = 3,
+) -> dict[str, AbstractionCheck]:
+    """The per-abstraction verdicts of :func:`check_consistency`, and nothing else.
+
+    What :class:`~factored_reco.policies.RecoAgent` uses with
+    ``abstractions="safe"``: no DBN check, no suggestions, no warnings. Each
+    check carries its solved recovery MDP (``check.solution``), solved with
+    ``gamma`` and ``method`` (see :meth:`RecoveryMDP.solve`), so an agent
+    reuses it. The arguments are those of :func:`check_consistency`.
+
+    Returns
+    -------
+    dict of str to AbstractionCheck
+        By abstraction name, in the order given.
+
+    Examples
+    --------
+    >>> from factored_reco.baselines.expert import collect
+    >>> checks = check_abstractions("taxi", collect("taxi", 20, seed=0))
+    >>> [(name, c.safe) for name, c in checks.items()]
+    [('y', True), ('xy', True), ('xyp', True)]
+    """
+    from factored_reco.recovery import RecoveryMDP
+
+    model, data, ctx, _ = _setup(
+        model, data, alpha, min_count, n_resamples, seed, gamma, max_examples, "check_abstractions"
+    )
+    out: dict[str, AbstractionCheck] = {}
+    for vs in _variable_sets(model, abstractions):
+        chk = _check_abstraction(
+            ctx, RecoveryMDP.build(model, data, list(vs)), gamma, declared=True, method=method
+        )
+        out[chk.name] = chk
+    return out
 
 
 def _warn(report: ConsistencyReport) -> None:
@@ -530,6 +632,26 @@ def _warn(report: ConsistencyReport) -> None:
             ConsistencyWarning,
             stacklevel=3,
         )
+    for c in report.checks.values():
+        if not c.declared or c.terminal_consistent:
+            continue
+        v = c.terminal_violations[0]
+        more = len(c.terminal_violations) - 1
+        if v.structural:
+            why = (
+                f"the failure end under {v.action} has parents {', '.join(v.parents_outside)}, which "
+                "it drops"
+            )
+            if not report.model.dbn.declares("failure", v.action):
+                why += " (no failure end declared: every end counts as a possible failure)"
+        else:
+            why = f"the data shows failing ends under {v.action} from {v.abstract_state} ({v.test})"
+        warnings.warn(
+            f"abstraction {c.name!r} ({', '.join(c.variables)}) is not safe: {why}"
+            + (f"; and {more} more" if more else ""),
+            ConsistencyWarning,
+            stacklevel=3,
+        )
     if report.dbn_violations:
         parts = [
             f"{v.shown} under {v.action} varies with {v.parent} (declared parents: "
@@ -550,7 +672,9 @@ def _warn(report: ConsistencyReport) -> None:
 # ---------------------------------------------------------------------------
 
 
-def _check_abstraction(ctx: _Context, mdp, gamma: float, declared: bool) -> AbstractionCheck:
+def _check_abstraction(
+    ctx: _Context, mdp, gamma: float, declared: bool, method: str = "auto"
+) -> AbstractionCheck:
     model = ctx.model
     ab: AbstractData = mdp.abstract
     vs = mdp.variables
@@ -559,7 +683,12 @@ def _check_abstraction(ctx: _Context, mdp, gamma: float, declared: bool) -> Abst
     structural = [StructuralViolation(*t) for t in model.dbn.violations(vs, rel_names)]
     empirical, stats = _empirical(ctx, ab, relevant)
     context, checked, skipped = _context_changes(ctx, ab, relevant)
-    sol = mdp.solve(gamma)
+    sol = mdp.solve(gamma, method=method)
+    ends = [
+        TerminalViolation(a, outside)
+        for a, outside in model.dbn.end_violations(vs, rel_names, node="failure")
+    ]
+    found, end_stats = _end_empirical(ctx, ab, relevant, sol)
     s, _, _, _ = ab.transition_counts()
     return AbstractionCheck(
         name=mdp.name,
@@ -578,8 +707,10 @@ def _check_abstraction(ctx: _Context, mdp, gamma: float, declared: bool) -> Abst
         request_share=sol.n_unrecoverable / model.n_states,
         abstract_states_seen=int(len(np.unique(ab.states))),
         abstract_transitions=int(len(s)),
+        terminal_violations=ends + found,
         solution=sol,
         **stats,
+        **end_stats,
     )
 
 
@@ -659,19 +790,17 @@ def _closed_candidates(model: FactoredModel, relevant_of) -> list[tuple[str, ...
 def run_check_command(args) -> int:
     """``factored-reco check``: write the report; returns the exit code.
 
-    0, or 1 with ``--strict`` when a requested abstraction is not
-    model-consistent. Bad input raises :class:`FactoredRecoError` (exit 2).
+    Without ``--data`` the model-only report (:func:`check_model`). 0, or 1
+    with ``--strict`` when a requested abstraction is not model-consistent
+    (without data: has a transition violation under some action). Bad input
+    raises :class:`FactoredRecoError` (exit 2).
     """
     from factored_reco.cli import _load, _write_or_print
 
     model, data = _load(args.model, args.data)
-    specs = None
-    if getattr(args, "abstraction", None):
-        specs = []
-        for spec in args.abstraction:
-            if spec not in model.abstractions and "," in spec:
-                spec = [s.strip() for s in spec.split(",") if s.strip()]
-            specs.append(spec)
+    if data is None:
+        return _run_model_check(args, model)
+    specs = _abstraction_specs(model, args)
     plot_dir = getattr(args, "plot", None)
     context = None
     if getattr(args, "context", None):
@@ -701,6 +830,34 @@ def run_check_command(args) -> int:
     for w in caught:
         if issubclass(w.category, ConsistencyWarning):
             print(f"factored-reco check: warning: {w.message}", file=sys.stderr)
+    if getattr(args, "strict", False) and report.inconsistent:
+        return 1
+    return 0
+
+
+def _abstraction_specs(model: FactoredModel, args) -> list | None:
+    if not getattr(args, "abstraction", None):
+        return None
+    specs = []
+    for spec in args.abstraction:
+        if spec not in model.abstractions and "," in spec:
+            spec = [s.strip() for s in spec.split(",") if s.strip()]
+        specs.append(spec)
+    return specs
+
+
+def _run_model_check(args, model: FactoredModel) -> int:
+    """``factored-reco check MODEL`` without ``--data``: the structural, data-free report."""
+    from factored_reco.cli import _write_or_print
+
+    for flag in ("plot", "context"):
+        if getattr(args, flag, None):
+            raise ConfigError(f"--{flag} draws the data's coverage; give --data DATA too")
+    report = check_model(model, _abstraction_specs(model, args))
+    fmt = getattr(args, "format", "md") or "md"
+    _write_or_print(
+        report.to_json() if fmt == "json" else report.to_markdown(), getattr(args, "output", None)
+    )
     if getattr(args, "strict", False) and report.inconsistent:
         return 1
     return 0

@@ -256,7 +256,8 @@ def save_agent(agent, path: str | os.PathLike) -> Path:
             "class": type(agent).__name__
             if type(agent).__name__ in _AGENT_CLASSES
             else "RecoAgent",
-            "abstractions": [list(a) for a in agent.abstractions],
+            # the abstractions in use (abstractions="safe" keeps only some, or the full state)
+            "abstractions": [list(a) for a in getattr(agent, "abstractions_", agent.abstractions)],
             "gamma": float(agent.gamma),
             "greedy": bool(agent.greedy),
             "method": agent.method,

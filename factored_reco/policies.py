@@ -46,6 +46,10 @@ __all__ = [
 ]
 
 
+#: The words ``RecoAgent(abstractions=...)`` accepts besides abstraction names.
+SELECTIONS = ("declared", "safe")
+
+
 def as_rng(seed: int | np.random.Generator | None) -> np.random.Generator:
     """Turn a seed argument into a ``numpy.random.Generator``."""
     if isinstance(seed, np.random.Generator):
@@ -170,10 +174,17 @@ class RecoAgent(BasePolicy):
     model : FactoredModel or str
     data : Dataset, optional
         When given, the agent is fitted on construction.
-    abstractions : sequence, optional
-        Declared abstraction names or variable lists; default: every
-        abstraction the model declares. One abstraction gives RECO, several
-        give Dynamic RECO.
+    abstractions : sequence or {"declared", "safe"}, optional
+        Declared abstraction names or variable lists; default (or
+        ``"declared"``): every abstraction the model declares. One abstraction
+        gives RECO, several give Dynamic RECO. ``"safe"``: Safe Dynamic RECO,
+        the declared abstractions that the consistency check calls *safe* on
+        the data it is fitted on (structurally, empirically, context and
+        episode-end consistent; :func:`~factored_reco.consistency.check_abstractions`),
+        coarsest first; when none is, the full state (every variable), which
+        recovers nothing: imitation with requests. The two words take
+        precedence over abstraction names; pass ``["safe"]`` for an
+        abstraction called that.
     gamma : float
         Discount of the recovery MDPs (paper: 0.95).
     greedy : bool
@@ -186,8 +197,28 @@ class RecoAgent(BasePolicy):
     Attributes
     ----------
     solutions_ : list of RecoverySolution
-        One per abstraction, coarsest first.
+        One per abstraction used, coarsest first.
+    abstractions_ : list of tuple of str
+        The abstractions used (with ``"safe"``: the safe ones, or the full state).
     imitation_ : ImitationPolicy
+    checks_ : dict of str to AbstractionCheck
+        With ``"safe"``: the check of every declared abstraction (why it is safe or not).
+    fallback_ : bool
+        With ``"safe"``: no declared abstraction is safe, so the agent uses the full state.
+
+    Notes
+    -----
+    **Safe Dynamic RECO, the trade-off.** A model-consistent abstraction
+    reaches the data from every state it calls recoverable (Definition 5),
+    but only if nothing it drops decides where an episode ends: where a
+    dropped variable is a parent of the failure end, the recovery MDP copies
+    a move onto contexts where it ends the episode badly (a grid with holes:
+    ``{row}`` copies "down from row r" onto the column whose cell below is a
+    hole). ``"safe"`` recovers only with abstractions that cannot do that, so
+    it recovers from fewer states (more requests, at most Imitation's), and
+    never steers into an end the abstraction cannot see. With taxi's honest
+    model (its only end, the dropoff, is the goal) every declared abstraction
+    is safe and ``"safe"`` equals ``"declared"``.
 
     References
     ----------
@@ -209,6 +240,10 @@ class RecoAgent(BasePolicy):
         method: str = "auto",
     ):
         self.model = load_model(model)
+        self.selection = "all"
+        if isinstance(abstractions, str) and abstractions in SELECTIONS:
+            self.selection = "safe" if abstractions == "safe" else "all"
+            abstractions = None
         if abstractions is None:
             abstractions = list(self.model.abstractions)
             if not abstractions:
@@ -228,14 +263,40 @@ class RecoAgent(BasePolicy):
             self.fit(data)
 
     def fit(self, data: Dataset) -> RecoAgent:
-        """Fit the imitation policy and solve one recovery MDP per abstraction."""
-        solutions = [
-            RecoveryMDP.build(self.model, data, a).solve(self.gamma, method=self.method)
-            for a in self.abstractions
-        ]
+        """Fit the imitation policy and solve one recovery MDP per abstraction.
+
+        With ``abstractions="safe"``, first check every candidate on ``data``
+        (:func:`~factored_reco.consistency.check_abstractions`) and keep the
+        safe ones, reusing the recovery solutions the check solved.
+        """
+        if self.selection == "safe":
+            from factored_reco.consistency import check_abstractions
+
+            self.checks_ = check_abstractions(
+                self.model, data, self.abstractions, gamma=self.gamma, method=self.method
+            )
+            safe = [c for c in self.checks_.values() if c.safe]
+            self.fallback_ = not safe
+            if safe:
+                used = [c.variables for c in safe]
+                solutions = [c.solution for c in safe]
+            else:
+                used = [self.model.variable_names]
+                solutions = [
+                    RecoveryMDP.build(self.model, data, list(used[0])).solve(
+                        self.gamma, method=self.method
+                    )
+                ]
+        else:
+            used = list(self.abstractions)
+            solutions = [
+                RecoveryMDP.build(self.model, data, a).solve(self.gamma, method=self.method)
+                for a in used
+            ]
         # coarsest first; Python's sort is stable, so ties keep the given order
         order = sorted(range(len(solutions)), key=lambda i: -solutions[i].mdp.n_abstract)
         self.solutions_: list[RecoverySolution] = [solutions[i] for i in order]
+        self.abstractions_ = [tuple(used[i]) for i in order]
         self.imitation_ = ImitationPolicy(self.greedy, self.seed).fit(data)
         self.data_ = data
         return self
@@ -287,12 +348,23 @@ class RecoAgent(BasePolicy):
             sol = self.solutions_[src - 1]
             d = int(sol.steps_to_data(states)[0])
             return f"recovery with {sol.mdp.name} ({d} step{'s' if d != 1 else ''} to the data)"
+        if getattr(self, "fallback_", False):
+            why = "; ".join(
+                f"{name}: {c.verdict}" for name, c in getattr(self, "checks_", {}).items()
+            )
+            return (
+                "request: not in the data; no declared abstraction is safe "
+                f"({why}), so the agent recovers with the full state, which recovers nothing"
+            )
         names = ", ".join(s.mdp.name for s in self.solutions_)
         return f"request: not in the data, and no abstraction ({names}) recovers from it"
 
     def __repr__(self) -> str:
-        names = [self.model.abstraction_name(a) for a in self.abstractions]
-        return f"{type(self).__name__}(model={self.model.name!r}, abstractions={names}, gamma={self.gamma})"
+        if self.selection == "safe":
+            names = "safe"
+        else:
+            names = [self.model.abstraction_name(a) for a in self.abstractions]
+        return f"{type(self).__name__}(model={self.model.name!r}, abstractions={names!r}, gamma={self.gamma})"
 
 
 class DynamicReco(RecoAgent):

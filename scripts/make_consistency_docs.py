@@ -30,6 +30,8 @@ ROOT = Path(__file__).resolve().parent.parent
 PAGE = ROOT / "docs" / "consistency-report.md"
 IMG = ROOT / "docs" / "img"
 PY = sys.executable
+#: The 8x8 FrozenLake map of the episode-end example (the same as tests/test_episode_ends.py).
+HOLES = ["SFFFFFFF", "FFFFFFFF", "FFFHFFFF", "FFFFFHFF", "FFFHFFFF", "FHHFFFHF", "FHFFHFHF", "FFFHFFFG"]
 
 
 def run(cmd: list[str], cwd: Path) -> subprocess.CompletedProcess:
@@ -224,7 +226,7 @@ def main() -> None:
     )
     planted_data = collect(rainy, 100, seed=0, expert=OptimalExpert(dyn), dynamics=planted)
     planted_md = check_consistency(rainy, planted_data, ["xy"], warn=False).to_markdown()
-    blocks["planted"] = section(planted_md, "### `xy`", "## Method")
+    blocks["planted"] = section(planted_md, "### `xy`", "## Declared DBN")
 
     # the reward and episode end, with parents that forget the destination
     d = load_model(ROOT / "models" / "taxi.toml").to_dict()
@@ -252,6 +254,7 @@ def main() -> None:
             "dbn": {
                 "default": {"v0": ["v0"], "v1": ["v1"]},
                 "action": {"a1": {"v0": [], "v1": ["v1"]}},
+                "failure": [],
             },
             "abstractions": {"v0_only": ["v0"]},
         },
@@ -270,7 +273,7 @@ def main() -> None:
     blocks["context"] = (
         section(toggle_md, "| abstraction | variables |", "Without recovery")
         + "\n"
-        + section(toggle_md, "### `v0_only`", "## Method")
+        + section(toggle_md, "### `v0_only`", "## Declared DBN")
     )
     sol = toggle_report["v0_only"].solution
     start = np.array([[0, 0]])
@@ -293,6 +296,40 @@ def main() -> None:
         f"`{toggle.format_state(truth)}`, which is neither in the data nor recoverable.\n"
     )
     blocks["rainy-y"] = section(rainy_md, "### `y`", "### `xy`")
+
+    # episode ends: gymnasium's FrozenLake-v1 on an 8x8 map with holes, not slippery
+    import gymnasium as gym
+
+    from factored_reco.envs.tabular import TabularDynamics
+
+    lake_env = gym.make("FrozenLake-v1", desc=HOLES, is_slippery=False)
+    lake = FactoredModel.from_dict(
+        {
+            "model": {"name": "holes"},
+            "variables": {"row": {"size": 8}, "col": {"size": 8}},
+            "actions": {"names": ["left", "down", "right", "up"]},
+            "dbn": {"default": {"row": ["row"], "col": ["col"]}, "terminal": ["row", "col"]},
+            "abstractions": {"row": ["row"], "col": ["col"]},
+        },
+        source="holes.toml",
+    )
+    lake_data = collect(lake, 3, seed=0, dynamics=TabularDynamics.from_gymnasium(lake_env))
+    lake_data = Dataset(
+        lake,
+        lake_data.states,
+        lake_data.actions,
+        lake_data.next_states,
+        lake_data.rewards,
+        lake_data.terminated,
+        lake_data.episode,
+        source="holes3.npz",
+    )
+    lake_md = check_consistency(lake, lake_data, warn=False).to_markdown()
+    blocks["holes"] = (
+        section(lake_md, "| abstraction | variables |", "DBN against the data")
+        + "\n"
+        + section(lake_md, "### `row`", "### `col`")
+    )
 
     text = PAGE.read_text()
     for name, body in blocks.items():

@@ -384,6 +384,24 @@ def test_bad_model_file_cli(stem, capsys, tmp_path):
     assert not (tmp_path / "r.npz").exists()
 
 
+@pytest.mark.parametrize("stem", sorted(MODEL_CASES), ids=sorted(MODEL_CASES))
+def test_model_only_check_rejects_bad_model_file(stem, capsys):
+    """``check MODEL`` without data: exit 2, the same one line as loading it."""
+    path = _model_path(stem)
+    assert main(["check", str(path)]) == 2
+    cap = capsys.readouterr()
+    lines = cap.err.splitlines()
+    assert len(lines) == 1 and cap.out == "" and "Traceback" not in cap.err
+    assert lines[0].startswith("factored-reco check: error: ")
+    assert re.search(_expect(path, MODEL_CASES[stem]), lines[0])
+
+
+@pytest.mark.parametrize("stem", GOOD_MODELS)
+def test_model_only_check_accepts_reference_models(stem, capsys):
+    assert main(["check", str(_model_path(stem)), "--format", "json"]) == 0
+    assert '"valid": true' in capsys.readouterr().out
+
+
 @pytest.mark.parametrize("name", sorted(DATASET_CASES), ids=sorted(DATASET_CASES))
 def test_bad_dataset_cli(name, capsys, tmp_path):
     model, _ = DATASET_CASES[name]
