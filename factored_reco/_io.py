@@ -1,36 +1,232 @@
-"""Atomic file writes: write a temporary file beside the target, then rename."""
+"""File access with one-line errors: atomic writes and the output-path rules.
+
+Every file the toolkit writes goes through :func:`atomic_write`: the data is
+written to a temporary file in the target's directory, then renamed onto the
+target. The rename happens only onto a regular file or a new name; anything
+else at the target (a directory, a symbolic link, a FIFO, a device such as
+``/dev/null``) is refused before any work is done, with a
+:class:`~factored_reco.exceptions.PathError` naming the path and the reason.
+Every ``OSError`` on the way (a parent that is a file, a read-only folder, a
+name too long, a full disk) becomes the same one-line error. The rules are
+stated in ``docs/robustness.md`` ("Output paths").
+
+Examples
+--------
+>>> import os, tempfile
+>>> folder = tempfile.mkdtemp()
+>>> _ = atomic_write_text(os.path.join(folder, "a.txt"), "hello")
+>>> open(os.path.join(folder, "a.txt")).read()
+'hello'
+>>> atomic_write_text(folder, "x")
+Traceback (most recent call last):
+...
+factored_reco.exceptions.PathError: ...: is a directory, not a regular file; refusing to replace it (give a file name)
+"""
 
 from __future__ import annotations
 
+import errno
 import os
+import stat
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
-__all__ = ["atomic_write", "atomic_write_text", "atomic_write_bytes"]
+from factored_reco.exceptions import FactoredRecoError, PathError
+
+__all__ = [
+    "STDOUT",
+    "atomic_write",
+    "atomic_write_text",
+    "atomic_write_bytes",
+    "check_output_file",
+    "check_output_dir",
+    "ensure_output_dir",
+    "check_input_file",
+    "read_input_bytes",
+    "os_reason",
+]
+
+#: The output name that means "write to standard output" on the command line.
+STDOUT = "-"
+
+
+def os_reason(exc: OSError) -> str:
+    """The reason of an ``OSError`` in words (``'Permission denied'``), without the path."""
+    if exc.strerror:
+        return exc.strerror
+    if exc.errno:
+        return os.strerror(exc.errno)
+    return str(exc) or type(exc).__name__
+
+
+def _kind(mode: int) -> str:
+    if stat.S_ISDIR(mode):
+        return "a directory"
+    if stat.S_ISLNK(mode):
+        return "a symbolic link"
+    if stat.S_ISFIFO(mode):
+        return "a FIFO (named pipe)"
+    if stat.S_ISCHR(mode):
+        return "a character device"
+    if stat.S_ISBLK(mode):
+        return "a block device"
+    if stat.S_ISSOCK(mode):
+        return "a socket"
+    return "not a regular file"
+
+
+def _os_error(path, action: str, exc: OSError) -> PathError:
+    where = f" ({exc.filename})" if exc.filename and str(exc.filename) != str(path) else ""
+    return PathError(f"{path}: cannot {action}: {os_reason(exc)}{where}")
+
+
+def _name_max(folder: Path) -> int:
+    try:
+        return int(os.pathconf(folder, "PC_NAME_MAX"))
+    except (OSError, ValueError):
+        return 255
+
+
+def _check_creatable(path: Path, what: str) -> None:
+    """The nearest existing ancestor is a writable directory, and every new name fits."""
+    to_create = [path.name]
+    ancestor = path.parent
+    while True:
+        try:
+            st = os.stat(ancestor)
+            break
+        except FileNotFoundError:
+            to_create.append(ancestor.name)
+            if ancestor.parent == ancestor:
+                raise PathError(f"{path}: cannot write: no existing folder above it") from None
+            ancestor = ancestor.parent
+        except NotADirectoryError:
+            # a component of the ancestor is a regular file
+            to_create.append(ancestor.name)
+            ancestor = ancestor.parent
+        except OSError as exc:
+            raise _os_error(path, f"write the {what}", exc) from None
+    if not stat.S_ISDIR(st.st_mode):
+        raise PathError(
+            f"{path}: cannot write the {what}: {ancestor} is {_kind(st.st_mode)}, not a folder"
+        )
+    if not os.access(ancestor, os.W_OK | os.X_OK):
+        raise PathError(f"{path}: cannot write the {what}: permission denied on folder {ancestor}")
+    limit = _name_max(ancestor)
+    for name in to_create:
+        n = len(os.fsencode(name))
+        if n > limit:
+            raise PathError(
+                f"{path}: cannot write the {what}: file name too long ({n} bytes; at most {limit})"
+            )
+
+
+def check_output_file(
+    path: str | os.PathLike, *, what: str = "file", stdout_ok: bool = False
+) -> Path:
+    """Check that ``path`` can be written before any work is done; returns it as a Path.
+
+    Parameters
+    ----------
+    path : path-like
+        The output file.
+    what : str
+        What is written, for the message (``"report"``, ``"data set"``).
+    stdout_ok : bool
+        Mention ``-`` (standard output) in the message of a refused target.
+
+    Raises
+    ------
+    PathError
+        The target exists and is not a regular file (a directory, a symbolic
+        link, a FIFO, a device), an ancestor is not a folder, the folder is not
+        writable, or a name is too long.
+
+    Examples
+    --------
+    >>> check_output_file("/dev/null")
+    Traceback (most recent call last):
+    ...
+    factored_reco.exceptions.PathError: /dev/null: is a character device, not a regular file; refusing to replace it (give a file name)
+    """
+    if str(path) == "":
+        raise PathError(f"an empty path is not a {what} name")
+    path = Path(path)
+    try:
+        st = os.lstat(path)
+    except FileNotFoundError:
+        st = None
+    except NotADirectoryError:
+        st = None  # a parent is a file: reported below with its name
+    except OSError as exc:
+        if exc.errno == errno.ENAMETOOLONG:
+            st = None  # reported below with the limit
+        else:
+            raise _os_error(path, f"write the {what}", exc) from None
+    if st is not None:
+        if not stat.S_ISREG(st.st_mode):
+            hint = "give a file name, or - for standard output" if stdout_ok else "give a file name"
+            raise PathError(
+                f"{path}: is {_kind(st.st_mode)}, not a regular file; refusing to replace it ({hint})"
+            )
+        folder = path.parent
+        if not os.access(folder, os.W_OK | os.X_OK):
+            raise PathError(
+                f"{path}: cannot write the {what}: permission denied on folder {folder}"
+            )
+        return path
+    _check_creatable(path, what)
+    return path
 
 
 def atomic_write(path: str | os.PathLike, write: Callable[[str], None], suffix: str = "") -> Path:
     """Call ``write(tmp_path)`` and rename the result onto ``path``.
 
     A reader never sees a half-written file, and a failed write leaves the old
-    file as it was. ``suffix`` keeps the extension some writers insist on
-    (``np.savez`` appends ``.npz`` to names without it).
+    file as it was. Missing parent folders are created. ``suffix`` keeps the
+    extension some writers insist on (``np.savez`` appends ``.npz`` to names
+    without it).
+
+    Raises
+    ------
+    PathError
+        ``path`` is not a regular file or a new name (see
+        :func:`check_output_file`), or any ``OSError`` while writing.
     """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + suffix, dir=path.parent)
-    os.close(fd)
+    path = check_output_file(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        # a short prefix: the temporary name must fit where the target's name fits
+        fd, tmp = tempfile.mkstemp(
+            prefix=f".{path.name[:40]}.", suffix=".tmp" + suffix, dir=path.parent
+        )
+        os.close(fd)
+    except OSError as exc:
+        raise _os_error(path, "write", exc) from None
     try:
         write(tmp)
         # mkstemp creates the file 0600; give it the mode a plain open() would
         umask = os.umask(0)
         os.umask(umask)
         os.chmod(tmp, 0o666 & ~umask)
+        # the target may have become something else while we wrote
+        try:
+            st = os.lstat(path)
+        except FileNotFoundError:
+            st = None
+        if st is not None and not stat.S_ISREG(st.st_mode):
+            raise PathError(
+                f"{path}: is {_kind(st.st_mode)}, not a regular file; refusing to replace it"
+            )
         os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
+    except BaseException as exc:
+        try:
             os.unlink(tmp)
+        except OSError:
+            pass
+        if isinstance(exc, OSError) and not isinstance(exc, FactoredRecoError):
+            raise _os_error(path, "write", exc) from None
         raise
     return path
 
@@ -43,3 +239,89 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
     """Write ``data`` to ``path`` atomically."""
     return atomic_write(path, lambda tmp: Path(tmp).write_bytes(data))
+
+
+def check_output_dir(path: str | os.PathLike, *, what: str = "output folder") -> Path:
+    """Check that ``path`` is a folder, or can be created as one; returns it as a Path.
+
+    A symbolic link to a folder is accepted (the files go into the folder it
+    names).
+
+    Raises
+    ------
+    PathError
+        ``path`` exists and is not a folder, or it cannot be created or written.
+    """
+    if str(path) == "":
+        raise PathError(f"an empty path is not an {what} name")
+    path = Path(path)
+    try:
+        st = os.stat(path)
+    except (FileNotFoundError, NotADirectoryError):
+        st = None
+    except OSError as exc:
+        if exc.errno != errno.ENAMETOOLONG:
+            raise _os_error(path, f"use the {what}", exc) from None
+        st = None
+    if st is None:
+        _check_creatable(path, what)
+        return path
+    if not stat.S_ISDIR(st.st_mode):
+        raise PathError(
+            f"{path}: is {_kind(st.st_mode)}, not a folder; give a folder for the {what} "
+            "(it is created if missing)"
+        )
+    if not os.access(path, os.W_OK | os.X_OK):
+        raise PathError(f"{path}: cannot write into the {what}: permission denied")
+    return path
+
+
+def ensure_output_dir(path: str | os.PathLike, *, what: str = "output folder") -> Path:
+    """:func:`check_output_dir`, then create the folder (and its parents)."""
+    path = check_output_dir(path, what=what)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise _os_error(path, f"create the {what}", exc) from None
+    return path
+
+
+def check_input_file(path: str | os.PathLike, what: str, error=PathError) -> Path:
+    """Check that ``path`` is a readable regular file (symbolic links followed).
+
+    Parameters
+    ----------
+    path : path-like
+    what : str
+        What the file should be, for the message (``"data set file"``).
+    error : type
+        The :class:`~factored_reco.exceptions.FactoredRecoError` subclass to raise.
+
+    Examples
+    --------
+    >>> check_input_file("/no/such/file.npz", "data set file")
+    Traceback (most recent call last):
+    ...
+    factored_reco.exceptions.PathError: /no/such/file.npz: no such data set file
+    """
+    path = Path(path)
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        raise error(f"{path}: no such {what}") from None
+    except OSError as exc:
+        raise error(f"{path}: cannot read the {what}: {os_reason(exc)}") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise error(f"{path}: is {_kind(st.st_mode)}, not a {what}")
+    if not os.access(path, os.R_OK):
+        raise error(f"{path}: cannot read the {what}: Permission denied")
+    return path
+
+
+def read_input_bytes(path: str | os.PathLike, what: str, error=PathError) -> bytes:
+    """The bytes of a regular input file; every ``OSError`` becomes ``error`` naming the path."""
+    path = check_input_file(path, what, error)
+    try:
+        return path.read_bytes()
+    except OSError as exc:
+        raise error(f"{path}: cannot read the {what}: {os_reason(exc)}") from None

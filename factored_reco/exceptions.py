@@ -13,6 +13,8 @@ True
 
 from __future__ import annotations
 
+from factored_reco._names import one_line
+
 __all__ = [
     "FactoredRecoError",
     "ModelFileError",
@@ -21,11 +23,27 @@ __all__ = [
     "NotFittedError",
     "PersistenceError",
     "ConfigError",
+    "PathError",
 ]
 
 
 class FactoredRecoError(Exception):
-    """Base class of every error raised by factored_reco on bad input or misuse."""
+    r"""Base class of every error raised by factored_reco on bad input or misuse.
+
+    A message is one line: control characters and line breaks in it (from a
+    name or a path) are escaped as ``repr`` would, so printing an error never
+    sends terminal control codes.
+
+    Examples
+    --------
+    >>> print(FactoredRecoError("bad name " + repr("a") + chr(10) + chr(27) + "[2J"))
+    bad name 'a'\n\x1b[2J
+    """
+
+    def __init__(self, *args):
+        if len(args) == 1 and isinstance(args[0], str):
+            args = (one_line(args[0]),)
+        super().__init__(*args)
 
 
 class ModelFileError(FactoredRecoError, ValueError):
@@ -59,3 +77,14 @@ class PersistenceError(FactoredRecoError, ValueError):
 
 class ConfigError(FactoredRecoError, ValueError):
     """An experiment configuration or CLI argument is out of range."""
+
+
+class PathError(FactoredRecoError, OSError):
+    """A file or folder cannot be read or written.
+
+    Raised for an output path that is not a regular file (a directory, a
+    symbolic link, a FIFO, a device), a parent that is not a directory, a
+    missing permission, a name too long, a full disk, and every other
+    ``OSError`` on input or output. The message names the path and the reason,
+    e.g. ``out/xy.npz: cannot write: Permission denied``.
+    """

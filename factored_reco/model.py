@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 import tomllib
 
+from factored_reco._names import name_problem, quote
 from factored_reco.dbn import DBN
 from factored_reco.exceptions import AbstractionError, ModelFileError
 
@@ -51,7 +52,13 @@ MAX_DOMAIN_SIZE = 1_000_000
 #: Tabular models index their ground states with int64 ids.
 MAX_STATES = 2**62
 _DBN_KEYS = ("default", "action", "reward", "terminal")
-_RESERVED_NAMES = ("action", "reward", "terminated", "episode")
+_RESERVED_NAMES = ("action", "action_name", "action_index", "reward", "terminated", "episode")
+#: The name rules, as error messages state them.
+NAME_RULES = (
+    "names are printable, without leading or trailing whitespace, ',' or '=' "
+    "(see docs/robustness.md, Names)"
+)
+
 
 
 @dataclass(frozen=True)
@@ -414,6 +421,10 @@ def load_model(path_or_name: str | os.PathLike | FactoredModel) -> FactoredModel
     if isinstance(path_or_name, FactoredModel):
         return path_or_name
     path = Path(path_or_name)
+    if os.path.lexists(path) and not path.is_file():
+        from factored_reco._io import check_input_file
+
+        check_input_file(path, "model file", ModelFileError)
     if not path.is_file():
         for d in MODEL_DIRS:
             candidate = d / f"{path_or_name}.toml"
@@ -425,15 +436,35 @@ def load_model(path_or_name: str | os.PathLike | FactoredModel) -> FactoredModel
                 f"{path_or_name}: no such model file, and no bundled model of that name "
                 f"(bundled: {', '.join(bundled_models())})"
             )
+    from factored_reco._io import read_input_bytes
+
+    raw = read_input_bytes(path, "model file", ModelFileError)
     try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ModelFileError(f"{path}: cannot read the model file ({exc})") from None
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ModelFileError(
+            f"{path}: cannot read the model file (not UTF-8: byte 0x{raw[exc.start]:02x} at "
+            f"offset {exc.start}); save it as UTF-8"
+        ) from None
+    data = _parse_toml(text, str(path))
     try:
-        data = tomllib.loads(text)
+        return _parse(data, str(path))
+    except RecursionError:  # quoting a deeply nested value in a message
+        raise ModelFileError(
+            f"{path}: not valid for a model file: values nested too deep"
+        ) from None
+
+
+def _parse_toml(text: str, source: str) -> dict:
+    """``tomllib.loads`` with every failure (syntax, nesting too deep) as a ModelFileError."""
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ModelFileError(f"{path}: not valid TOML: {exc}") from None
-    return _parse(data, str(path))
+        raise ModelFileError(f"{source}: not valid TOML: {exc}") from None
+    except RecursionError:
+        raise ModelFileError(
+            f"{source}: not valid for a model file: nested too deep for the TOML parser"
+        ) from None
 
 
 # ---------------------------------------------------------------------------
@@ -453,6 +484,8 @@ def _type_name(value: Any) -> str:
 
 
 def _err(source: str, key: str, msg: str) -> ModelFileError:
+    if len(msg) > 1000:  # a huge value quoted in the message
+        msg = msg[:1000] + "... (message cut at 1000 characters)"
     return ModelFileError(f"{source}: [{key}] {msg}")
 
 
@@ -477,7 +510,8 @@ def _expect_name_list(
         )
     if not value and not allow_empty:
         raise _err(source, key, f"must name at least one {what}; got an empty array")
-    seen: list[str] = []
+    seen: dict[str, None] = {}
+    allowed_set = None if allowed is None else set(allowed)
     for item in value:
         if not isinstance(item, str):
             raise _err(
@@ -485,11 +519,16 @@ def _expect_name_list(
                 key,
                 f"must be an array of {what} names (strings); got {_type_name(item)} {item!r}",
             )
-        if allowed is not None and item not in allowed:
+        if not item.strip():
+            raise _err(source, key, f"{what} names must be non-empty strings; got {quote(item)}")
+        problem = name_problem(item)
+        if problem is not None:
+            raise _err(source, key, f"{what} name {quote(item)} {problem}; {NAME_RULES}")
+        if allowed_set is not None and item not in allowed_set:
             raise _err(source, key, f"unknown {what} {item!r} (allowed: {', '.join(allowed)})")
         if item in seen:
             raise _err(source, key, f"names {what} {item!r} twice")
-        seen.append(item)
+        seen[item] = None
     return tuple(seen)
 
 
@@ -501,7 +540,10 @@ def _check_unknown(source: str, key: str, table: dict, allowed: tuple[str, ...])
 
 def _check_identifier(source: str, key: str, name: Any, what: str) -> str:
     if not isinstance(name, str) or not name.strip():
-        raise _err(source, key, f"{what} names must be non-empty strings; got {name!r}")
+        raise _err(source, key, f"{what} names must be non-empty strings; got {quote(name)}")
+    problem = name_problem(name)
+    if problem is not None:
+        raise _err(source, key, f"{what} name {quote(name)} {problem}; {NAME_RULES}")
     return name
 
 
@@ -589,6 +631,13 @@ def _parse_variable(source: str, name: str, spec: Any) -> Variable:
                     key,
                     f"{name}: values must be strings or integers; got {_type_name(v)} {v!r}",
                 )
+            if isinstance(v, str) and name_problem(v) is not None:
+                raise _err(
+                    source,
+                    key,
+                    f"{name}: value label {quote(v)} {name_problem(v)}; labels follow the name "
+                    f"rules: {NAME_RULES}",
+                )
         if len(set(values)) != len(values):
             dup = next(v for v in values if values.count(v) > 1)
             raise _err(source, key, f"{name}: values name {dup!r} twice")
@@ -641,6 +690,14 @@ def _parse(data: dict, source: str) -> FactoredModel:
             )
     if not name.strip():
         raise _err(source, "model", "name must be a non-empty string")
+    for k in ("name", "env"):
+        v = meta.get(k, name if k == "name" else "")
+        if v and (v != v.strip() or not v.isprintable()):
+            raise _err(
+                source,
+                "model",
+                f"{k} {quote(v)} must be printable, without leading or trailing whitespace",
+            )
 
     var_table = _expect_table(source, "variables", data["variables"])
     if not var_table:
@@ -753,6 +810,14 @@ def _parse(data: dict, source: str) -> FactoredModel:
             dup = next(v for v in vars_ if vars_.count(v) > 1)
             raise _err(source, key, f"{aname}: names variable {dup!r} twice")
         abstractions[aname] = tuple(v for v in var_names if v in vars_)
+        if aname in var_names and abstractions[aname] != (aname,):
+            raise _err(
+                source,
+                key,
+                f"{aname}: is named like the variable {aname!r} but keeps "
+                f"{', '.join(abstractions[aname])}; a name given to --abstraction would mean "
+                f"either, so rename the abstraction (or make it [{quote(aname)}])",
+            )
 
     env_kwargs = meta.get("env_kwargs", {})
     if not isinstance(env_kwargs, dict):
@@ -763,7 +828,7 @@ def _parse(data: dict, source: str) -> FactoredModel:
             f"{{ is_rainy = true }}; got {_type_name(env_kwargs)} {env_kwargs!r}",
         )
     for k, v in env_kwargs.items():
-        if isinstance(v, (dict, list)):
+        if not isinstance(v, (str, int, float, bool)):
             raise _err(
                 source,
                 "model",
@@ -848,9 +913,9 @@ def _toml_value(v: Any) -> str:
     if isinstance(v, (int, np.integer)):
         return str(int(v))
     if isinstance(v, float):
-        return repr(v)
+        return repr(v)  # inf, -inf and nan are TOML too
     if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+        return '"' + v.translate(_TOML_ESCAPES) + '"'
     if isinstance(v, (list, tuple)):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
     if isinstance(v, dict):
@@ -858,8 +923,17 @@ def _toml_value(v: Any) -> str:
     raise TypeError(f"cannot write {type(v).__name__} to TOML")
 
 
+# TOML basic strings: escape the backslash, the quote and every control character
+_TOML_ESCAPES = {i: f"\\u{i:04x}" for i in [*range(0x20), 0x7F]}
+_TOML_ESCAPES.update(
+    {ord("\\"): "\\\\", ord('"'): '\\"', 8: "\\b", 9: "\\t", 10: "\\n", 12: "\\f", 13: "\\r"}
+)
+_BARE_KEY_CHARS = frozenset("ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789_-")
+
+
 def _toml_key(k: str) -> str:
-    if k and all(c.isalnum() or c in "_-" for c in k):
+    # TOML bare keys are ASCII letters, digits, '_' and '-' only; quote everything else
+    if k and all(c in _BARE_KEY_CHARS for c in k):
         return k
     return _toml_value(k)
 

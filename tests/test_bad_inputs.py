@@ -36,7 +36,7 @@ MODEL_CASES = {
     "syntax_unterminated_string": r"not valid TOML: .*\(at line 3",
     "syntax_duplicate_variable": r"not valid TOML: Cannot overwrite a value \(at line 8",
     "syntax_duplicate_table": r"not valid TOML: Cannot declare \('dbn', 'default'\) twice",
-    "not_utf8": r"cannot read the model file \('utf-8' codec can't decode byte 0xe9",
+    "not_utf8": r"cannot read the model file \(not UTF-8: byte 0xe9 at offset \d+\); save it as UTF-8",
     "empty_file": r"missing table \[variables\] \(required: variables, actions, dbn\)",
     # top-level tables
     "missing_variables": r"missing table \[variables\] \(required: variables, actions, dbn\)",
