@@ -28,8 +28,11 @@ from __future__ import annotations
 
 import csv
 import io
+import math
 import os
+import re
 import zipfile
+import zlib
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -40,7 +43,7 @@ from factored_reco.exceptions import DatasetError
 from factored_reco.model import FactoredModel, load_model
 from factored_reco.space import AbstractionIndex, FactoredSpace
 
-__all__ = ["Dataset", "AbstractData", "DATASET_KEYS", "OPTIONAL_KEYS"]
+__all__ = ["Dataset", "AbstractData", "DATASET_KEYS", "OPTIONAL_KEYS", "MAX_ROWS"]
 
 #: Required arrays of a data set file.
 DATASET_KEYS = ("states", "actions", "next_states")
@@ -154,7 +157,8 @@ class Dataset:
                     f"{name} has dtype {arr.dtype} but every variable of model {self.model.name!r} is discrete; "
                     "give value indices as integers (e.g. states.astype(int))"
                 )
-            arr = arr.astype(np.int64, copy=False)
+            # the domain check runs on the original dtype: a uint64 above 2**63 must not
+            # wrap to a negative number (in the check or in the message)
             sizes = self.model.sizes
             bad = (arr < 0) | (arr >= sizes)
             if bad.any():
@@ -162,7 +166,7 @@ class Dataset:
                 raise self._fail(
                     f"{name}[{r}, {c}] ({self.model.variables[c].name}) = {arr[r, c]} is outside the domain 0..{sizes[c] - 1}"
                 )
-            return np.ascontiguousarray(arr)
+            return np.ascontiguousarray(arr.astype(np.int64, copy=False))
         arr = arr.astype(np.float64, copy=False)
         finite = np.isfinite(arr)
         if not finite.all():
@@ -197,6 +201,14 @@ class Dataset:
         arr = self._check_vector(name, value, T)
         if arr.dtype.kind not in "iu" and not (arr.dtype.kind == "f" and T == 0):
             raise self._fail(f"{name} has dtype {arr.dtype}; expected integers")
+        if arr.dtype.kind == "u" and arr.dtype.itemsize >= 8 and T:
+            big = np.flatnonzero(arr > np.iinfo(np.int64).max)
+            if len(big):
+                r = int(big[0])
+                raise self._fail(
+                    f"{name}[{r}] = {arr[r]} does not fit a 64-bit signed integer "
+                    f"(at most {np.iinfo(np.int64).max})"
+                )
         return np.ascontiguousarray(arr.astype(np.int64))
 
     def _check_float_vector(self, name: str, value, T: int) -> np.ndarray:
@@ -379,87 +391,67 @@ class Dataset:
     def load(cls, path: str | os.PathLike, model: FactoredModel | str) -> Dataset:
         """Read a ``.npz`` (``allow_pickle=False``) or ``.csv`` data set.
 
+        Before any array is read, the ``.npz`` members' declared shapes are
+        checked against the bytes the archive holds, against :data:`MAX_ROWS`
+        and against the memory available, so a damaged or hostile file fails
+        without allocating what it claims.
+
         Raises
         ------
         DatasetError
-            The file is missing or unreadable, has unknown or missing keys, or
-            its arrays do not match the model.
+            The file is missing, unreadable or damaged, has unknown or missing
+            keys, or its arrays do not match the model.
         """
+        from factored_reco._io import read_input_bytes
+
         model = load_model(model)
         path = Path(path)
-        if not path.is_file():
-            raise DatasetError(f"{path}: no such data set file")
+        if path.suffix not in (".csv", ".npz"):
+            raise DatasetError(
+                f"{path}: unknown data set format {path.suffix!r} (allowed: .npz, .csv)"
+            )
         if path.suffix == ".csv":
+            raw = read_input_bytes(path, "data set file", DatasetError)
             try:
                 # utf-8-sig: spreadsheets put a byte-order mark before the header
-                text = path.read_text(encoding="utf-8-sig")
+                text = raw.decode("utf-8-sig")
             except UnicodeDecodeError as exc:
                 raise DatasetError(
                     f"{path}: not UTF-8 text (byte 0x{exc.object[exc.start]:02x} at offset {exc.start}); "
                     "save the file as UTF-8"
                 ) from None
             return cls.from_csv(text, model, source=str(path))
-        if path.suffix != ".npz":
-            raise DatasetError(
-                f"{path}: unknown data set format {path.suffix!r} (allowed: .npz, .csv)"
-            )
-        with open(path, "rb") as fh:
-            magic = fh.read(6)
-        if not magic.startswith(b"PK"):
-            if not magic:
-                found = "the file is empty"
-            elif magic == b"\x93NUMPY":
-                found = "it holds a single .npy array"
-            else:
-                found = f"it starts with {magic!r}"
-            raise DatasetError(
-                f"{path}: not an .npz file (a zip archive of .npy arrays, as numpy.savez writes); "
-                f"{found}; save with numpy.savez(path, states=..., actions=..., next_states=...)"
-            )
-        try:
-            with np.load(path, allow_pickle=False) as npz:
-                keys = list(npz.files)
-                unknown = [k for k in keys if k not in DATASET_KEYS + OPTIONAL_KEYS]
-                if unknown:
-                    raise DatasetError(
-                        f"{path}: unknown array {unknown[0]!r} (allowed: {', '.join(DATASET_KEYS + OPTIONAL_KEYS)})"
-                    )
-                missing = [k for k in DATASET_KEYS if k not in keys]
-                if missing:
-                    raise DatasetError(
-                        f"{path}: missing array {missing[0]!r} (required: {', '.join(DATASET_KEYS)})"
-                    )
-                arrays = {k: npz[k] for k in keys}
-        except DatasetError:
-            raise
-        except ValueError as exc:
-            if "pickle" in str(exc):
-                raise DatasetError(
-                    f"{path}: holds object arrays, which would need pickle to load; save numeric arrays only"
-                ) from None
-            raise DatasetError(f"{path}: not a readable .npz file ({exc})") from None
-        except (OSError, EOFError, zipfile.BadZipFile) as exc:
-            raise DatasetError(f"{path}: not a readable .npz file ({exc})") from None
+        arrays = _read_npz(path)
         return cls(model, **arrays, source=str(path))
 
     def csv_header(self) -> list[str]:
+        """The CSV columns :meth:`to_csv` writes: ``action_name`` holds action names."""
         names = list(self.model.variable_names)
-        header = names + ["action"] + [f"next_{n}" for n in names]
+        header = names + ["action_name"] + [f"next_{n}" for n in names]
         for k, col in (("rewards", "reward"), ("terminated", "terminated")):
             if getattr(self, k) is not None:
                 header.append(col)
         return header + ["episode"]
 
     def to_csv(self) -> str:
-        """The data set as CSV text (value indices, action indices)."""
+        """The data set as CSV text: value indices, action names (column ``action_name``).
+
+        Examples
+        --------
+        >>> data = Dataset("taxi", states=[[0, 0, 1, 2]], actions=[2], next_states=[[0, 1, 1, 2]])
+        >>> print(data.to_csv().strip())
+        y,x,passenger,destination,action_name,next_y,next_x,next_passenger,next_destination,episode
+        0,0,1,2,east,0,1,1,2,0
+        """
         buf = io.StringIO()
         w = csv.writer(buf, lineterminator="\n")
         w.writerow(self.csv_header())
         fmt = (lambda v: str(int(v))) if self.model.is_discrete else (lambda v: repr(float(v)))
+        names = self.model.actions
         for t in range(len(self)):
             row = (
                 [fmt(v) for v in self.states[t]]
-                + [str(int(self.actions[t]))]
+                + [names[int(self.actions[t])]]
                 + [fmt(v) for v in self.next_states[t]]
             )
             if self.rewards is not None:
@@ -472,19 +464,53 @@ class Dataset:
 
     @classmethod
     def from_csv(cls, text: str, model: FactoredModel | str, source: str = "<csv>") -> Dataset:
-        """Parse CSV text; ``action`` may hold action indices or names."""
+        """Parse CSV text.
+
+        The action column is one of ``action_name`` (action names),
+        ``action_index`` (indices into ``model.actions``) or ``action`` (each
+        entry a name or an index; an entry that is the name of one action and
+        the index of another is refused as ambiguous). Numbers are ASCII:
+        integers are ``[+-]digits``, floats as Python writes them (``1.5``,
+        ``-2e-3``, ``inf``).
+
+        Examples
+        --------
+        >>> text = "y,x,passenger,destination,action,next_y,next_x,next_passenger,next_destination\\n"
+        >>> Dataset.from_csv(text + "0,0,1,2,east,0,1,1,2\\n", "taxi").actions
+        array([2])
+        >>> Dataset.from_csv(text + "0,0,1,2,٣,0,1,1,2\\n", "taxi")
+        Traceback (most recent call last):
+        ...
+        factored_reco.exceptions.DatasetError: <csv>: line 2, column action: '٣' is not an action index or name (south, north, east, west, pickup, dropoff)
+        """
         model = load_model(model)
-        rows = list(csv.reader(io.StringIO(text)))
-        if not rows:
+        reader = csv.reader(io.StringIO(text, newline=""))
+        records: list[tuple[int, list[str]]] = []  # (first line of the record, fields)
+        line = 1
+        try:
+            for fields in reader:
+                records.append((line, fields))
+                line = reader.line_num + 1
+        except csv.Error as exc:
+            raise DatasetError(f"{source}: line {line}: not valid CSV ({exc})") from None
+        if not records:
             raise DatasetError(f"{source}: empty CSV file; the first line must be the header")
-        header = [h.strip() for h in rows[0]]
+        header = [h.strip(_BLANKS) for h in records[0][1]]
         names = list(model.variable_names)
-        required = names + ["action"] + [f"next_{n}" for n in names]
+        action_cols = [h for h in _ACTION_COLUMNS if h in header]
+        action_col = action_cols[0] if len(action_cols) == 1 else "action"
+        required = names + [action_col] + [f"next_{n}" for n in names]
         optional = ["reward", "terminated", "episode"]
+        if len(action_cols) > 1:
+            raise DatasetError(
+                f"{source}: line 1: columns {' and '.join(action_cols)} both give the action; keep one"
+            )
         for h in header:
             if h not in required + optional:
                 raise DatasetError(
-                    f"{source}: line 1: unknown column {h!r} (columns: {', '.join(required)}, optional {', '.join(optional)})"
+                    f"{source}: line 1: unknown column {h!r} (columns: {', '.join(required)}, "
+                    f"optional {', '.join(optional)}); the action column may instead be "
+                    "action_name (names) or action_index (indices)"
                 )
         for h in required:
             if h not in header:
@@ -494,66 +520,228 @@ class Dataset:
         if len(set(header)) != len(header):
             dup = next(h for h in header if header.count(h) > 1)
             raise DatasetError(f"{source}: line 1: column {dup!r} appears twice")
-        body = [r for r in rows[1:] if r and any(c.strip() for c in r)]
-        col = {h: i for i, h in enumerate(header)}
-        for i, r in enumerate(body):
+        body = [(n, r) for n, r in records[1:] if r and any(c.strip(_BLANKS) for c in r)]
+        if len(body) > MAX_ROWS:
+            raise DatasetError(f"{source}: {len(body)} rows; at most {MAX_ROWS} can be read")
+        for n, r in body:
             if len(r) != len(header):
                 raise DatasetError(
-                    f"{source}: line {i + 2}: {len(r)} fields, the header has {len(header)}"
+                    f"{source}: line {n}: {len(r)} fields, the header has {len(header)}"
                 )
-        table = (
-            np.array(body, dtype=str).reshape(len(body), len(header))
-            if body
-            else np.empty((0, len(header)), dtype=str)
-        )
+        lines = [n for n, _ in body]
+        col = {h: i for i, h in enumerate(header)}
+        by_name = {a: i for i, a in enumerate(model.actions)}
+        action_list = ", ".join(model.actions)
 
-        actions_by_name = {a: i for i, a in enumerate(model.actions)}
+        def action_index(v: str) -> int:
+            i = _parse_int(v)
+            if not 0 <= i < model.n_actions:
+                raise ValueError(v)
+            return i
+
+        def action_any(v: str) -> int:
+            named = by_name.get(v)
+            try:
+                indexed = action_index(v)
+            except ValueError:
+                indexed = None
+            if named is not None and indexed is not None and named != indexed:
+                raise _Ambiguous(
+                    f"{v!r} is the name of action {named} and the index of action {indexed} "
+                    f"({model.actions[indexed]}); name the column action_name (names) or "
+                    "action_index (indices)"
+                )
+            if named is None and indexed is None:
+                raise ValueError(v)
+            return named if named is not None else indexed
+
         converters = {
-            "int": (int, np.int64, "an integer"),
-            "float": (float, np.float64, "a number"),
+            "int": (_parse_int, np.int64, "an integer (ASCII digits)"),
+            "float": (_parse_float, np.float64, "a number"),
             "bool": (_parse_bool, bool, "0/1 or true/false"),
-            "action": (
-                lambda v: actions_by_name[v] if v in actions_by_name else int(v),
+            "action_name": (lambda v: by_name[v], np.int64, f"an action name ({action_list})"),
+            "action_index": (
+                action_index,
                 np.int64,
-                f"an action index or name ({', '.join(model.actions)})",
+                f"an action index 0..{model.n_actions - 1} ({action_list})",
             ),
+            "action": (action_any, np.int64, f"an action index or name ({action_list})"),
         }
 
         def column(h: str, kind: str) -> np.ndarray:
             convert, dtype, expect = converters[kind]
+            j = col[h]
             out = []
-            for i, v in enumerate(np.char.strip(table[:, col[h]]).tolist()):
+            for (n, r) in body:
+                v = r[j].strip(_BLANKS)
                 try:
                     out.append(convert(v))
-                except ValueError:
+                except (ValueError, KeyError):
                     raise DatasetError(
-                        f"{source}: line {i + 2}, column {h}: {v!r} is not {expect}"
+                        f"{source}: line {n}, column {h}: {v[:100]!r} is not {expect}"
                     ) from None
+                except _Ambiguous as exc:
+                    raise DatasetError(f"{source}: line {n}, column {h}: {exc}") from None
             return np.array(out, dtype=dtype)
 
         vkind = "int" if model.is_discrete else "float"
-        states = (
-            np.stack([column(n, vkind) for n in names], axis=1)
-            if body
-            else np.empty((0, len(names)))
+        k = len(names)
+        if body:
+            states = np.stack([column(n, vkind) for n in names], axis=1)
+            nxt = np.stack([column(f"next_{n}", vkind) for n in names], axis=1)
+        else:
+            dt = np.int64 if model.is_discrete else np.float64
+            states, nxt = np.empty((0, k), dtype=dt), np.empty((0, k), dtype=dt)
+        try:
+            return cls(
+                model,
+                states,
+                column(action_col, action_col),
+                nxt,
+                column("reward", "float") if "reward" in col else None,
+                column("terminated", "bool") if "terminated" in col else None,
+                column("episode", "int") if "episode" in col else None,
+                source=source,
+            )
+        except DatasetError as exc:
+            # arrays report rows; a CSV reader wants the line too
+            raise DatasetError(_with_csv_line(str(exc), lines)) from None
+
+
+#: Most rows a data set file may declare (a guard against damaged headers).
+MAX_ROWS = 2**31
+_BLANKS = " \t\r\n"
+_ACTION_COLUMNS = ("action", "action_name", "action_index")
+_INT_RE = re.compile(r"[+-]?[0-9]{1,19}", re.ASCII)
+_FLOAT_RE = re.compile(
+    r"[+-]?(?:(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?|inf|infinity|nan)",
+    re.ASCII | re.IGNORECASE,
+)
+_INT64 = np.iinfo(np.int64)
+
+
+class _Ambiguous(Exception):
+    """A CSV action entry that names one action and indexes another."""
+
+
+def _parse_int(v: str) -> int:
+    if not _INT_RE.fullmatch(v):
+        raise ValueError(v)
+    i = int(v)
+    if not _INT64.min <= i <= _INT64.max:
+        raise ValueError(v)
+    return i
+
+
+def _parse_float(v: str) -> float:
+    if len(v) > 400 or not _FLOAT_RE.fullmatch(v):
+        raise ValueError(v)
+    return float(v)
+
+
+def _with_csv_line(msg: str, lines: list[int]) -> str:
+    """Add the CSV line to an array-row message (``states[3, 1]`` -> ``line 5``)."""
+    m = re.search(r"\b[a-z_]+\[(\d+)[,\]]", msg)
+    if m is None:
+        return msg
+    row = int(m.group(1))
+    if row >= len(lines):
+        return msg
+    return msg.replace(m.group(0), f"line {lines[row]}: {m.group(0)}", 1)
+
+
+def _read_npz(path: Path) -> dict[str, np.ndarray]:
+    """The arrays of a data set ``.npz``, checked before they are read (see :meth:`Dataset.load`)."""
+    from factored_reco._io import check_input_file, os_reason
+    from factored_reco._memory import available_memory, format_bytes
+
+    check_input_file(path, "data set file", DatasetError)
+    try:
+        with open(path, "rb") as fh:
+            magic = fh.read(6)
+    except OSError as exc:
+        raise DatasetError(f"{path}: cannot read the data set file: {os_reason(exc)}") from None
+    if not magic.startswith(b"PK"):
+        if not magic:
+            found = "the file is empty"
+        elif magic == b"\x93NUMPY":
+            found = "it holds a single .npy array"
+        else:
+            found = f"it starts with {magic!r}"
+        raise DatasetError(
+            f"{path}: not an .npz file (a zip archive of .npy arrays, as numpy.savez writes); "
+            f"{found}; save with numpy.savez(path, states=..., actions=..., next_states=...)"
         )
-        nxt = (
-            np.stack([column(f"next_{n}", vkind) for n in names], axis=1)
-            if body
-            else np.empty((0, len(names)))
+    allowed = DATASET_KEYS + OPTIONAL_KEYS
+    try:
+        with zipfile.ZipFile(path) as zf:
+            members = {}
+            for info in zf.infolist():
+                key = info.filename[:-4] if info.filename.endswith(".npy") else info.filename
+                if key not in allowed:
+                    raise DatasetError(
+                        f"{path}: unknown array {key!r} (allowed: {', '.join(allowed)})"
+                    )
+                members[key] = info
+            missing = [k for k in DATASET_KEYS if k not in members]
+            if missing:
+                raise DatasetError(
+                    f"{path}: missing array {missing[0]!r} (required: {', '.join(DATASET_KEYS)})"
+                )
+            total = 0
+            for key, info in members.items():
+                total += _check_npy_member(path, zf, key, info)
+            room = available_memory()
+            if room is not None and total > room:
+                raise DatasetError(
+                    f"{path}: the arrays need {format_bytes(total)}, more than the "
+                    f"{format_bytes(room)} of memory available"
+                )
+            arrays = {}
+            for key, info in members.items():
+                with zf.open(info) as fh:
+                    arrays[key] = np.lib.format.read_array(fh, allow_pickle=False)
+            return arrays
+    except DatasetError:
+        raise
+    except (zipfile.BadZipFile, zlib.error, EOFError, ValueError, NotImplementedError) as exc:
+        raise DatasetError(f"{path}: not a readable .npz file (damaged zip archive: {exc})") from None
+    except OSError as exc:
+        raise DatasetError(f"{path}: cannot read the data set file: {os_reason(exc)}") from None
+
+
+def _check_npy_member(path: Path, zf: zipfile.ZipFile, key: str, info: zipfile.ZipInfo) -> int:
+    """Bytes of one ``.npy`` member's data, after checking its header against the archive."""
+    fmt = np.lib.format
+    with zf.open(info) as fh:
+        try:
+            version = fmt.read_magic(fh)
+            if version == (1, 0):
+                shape, _, dtype = fmt.read_array_header_1_0(fh)
+            elif version == (2, 0):
+                shape, _, dtype = fmt.read_array_header_2_0(fh)
+            else:
+                shape, _, dtype = fmt._read_array_header(fh, version)
+        except (ValueError, SyntaxError, TypeError, KeyError, EOFError) as exc:
+            raise DatasetError(f"{path}: array {key!r} has no valid .npy header ({exc})") from None
+        header_len = fh.tell()
+    if dtype.hasobject:
+        raise DatasetError(
+            f"{path}: holds object arrays, which would need pickle to load; save numeric arrays only"
         )
-        if model.is_discrete:
-            states, nxt = states.astype(np.int64), nxt.astype(np.int64)
-        return cls(
-            model,
-            states,
-            column("action", "action"),
-            nxt,
-            column("reward", "float") if "reward" in col else None,
-            column("terminated", "bool") if "terminated" in col else None,
-            column("episode", "int") if "episode" in col else None,
-            source=source,
+    if any(d < 0 for d in shape):
+        raise DatasetError(f"{path}: array {key!r} declares the invalid shape {shape}")
+    rows = shape[0] if shape else 1
+    if rows > MAX_ROWS:
+        raise DatasetError(f"{path}: array {key!r} declares {rows} rows; at most {MAX_ROWS}")
+    nbytes = math.prod(shape) * dtype.itemsize
+    held = info.file_size - header_len
+    if nbytes != held:
+        raise DatasetError(
+            f"{path}: array {key!r} declares shape {shape} of {dtype} ({nbytes} bytes) but the "
+            f"archive holds {held} bytes of data; the file is damaged"
         )
+    return nbytes
 
 
 def _parse_bool(v: str) -> bool:

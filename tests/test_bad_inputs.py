@@ -246,7 +246,7 @@ DATASET_CASES = {
         _C,
         r"states must have shape \(T, 2\) for the variables px, py; got shape \(2, 1\)",
     ),
-    "continuous_csv_nan.csv": (_C, r"states\[1, 0\] \(px\) is nan; values must be finite"),
+    "continuous_csv_nan.csv": (_C, r"line 3: states\[1, 0\] \(px\) is nan; values must be finite"),
     # CSV
     "csv_empty.csv": (_T, r"empty CSV file; the first line must be the header"),
     "csv_unknown_column.csv": (
@@ -264,9 +264,12 @@ DATASET_CASES = {
         _T,
         r"line 3, column action: 'jump' is not an action index or name \(south, north, east, west, pickup, dropoff\)",
     ),
-    "csv_negative_action.csv": (_T, r"actions\[1\] = -1 is not an action index \(0\.\.5: "),
+    "csv_negative_action.csv": (
+        _T,
+        r"line 3, column action: '-1' is not an action index or name \(south, north, ",
+    ),
     "csv_field_count.csv": (_T, r"line 3: 8 fields, the header has 9"),
-    "csv_out_of_domain.csv": (_T, r"states\[1, 1\] \(x\) = 9 is outside the domain 0\.\.4"),
+    "csv_out_of_domain.csv": (_T, r"line 3: states\[1, 1\] \(x\) = 9 is outside the domain 0\.\.4"),
     "csv_bad_terminated.csv": (_T, r"line 2, column terminated: 'maybe' is not 0/1 or true/false"),
     "csv_bad_reward.csv": (_T, r"line 3, column reward: 'lots' is not a number"),
     "csv_not_utf8.csv": (_T, r"not UTF-8 text .*byte 0xe9.*save the file as UTF-8"),
