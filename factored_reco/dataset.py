@@ -28,17 +28,15 @@ from __future__ import annotations
 
 import csv
 import io
-import math
 import os
 import re
-import zipfile
-import zlib
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
 
 import numpy as np
 
+from factored_reco._npz import MAX_ROWS
 from factored_reco.exceptions import DatasetError
 from factored_reco.model import FactoredModel, load_model
 from factored_reco.space import AbstractionIndex, FactoredSpace
@@ -344,7 +342,9 @@ class Dataset:
 
     def contains(self, states) -> np.ndarray:
         """Whether states (``(n, k)`` value indices) are in ``S_D``."""
-        return self.contains_ids(self.space.encode(states))
+        from factored_reco._validation import as_states
+
+        return self.contains_ids(self.space.encode(as_states(self.model, states)))
 
     def abstract(self, abstraction) -> AbstractData:
         """The abstract data set ``D_bar = {(mu(s), a, mu(s'))}`` for an abstraction.
@@ -608,8 +608,6 @@ class Dataset:
             raise DatasetError(_with_csv_line(str(exc), lines)) from None
 
 
-#: Most rows a data set file may declare (a guard against damaged headers).
-MAX_ROWS = 2**31
 _BLANKS = " \t\r\n"
 _ACTION_COLUMNS = ("action", "action_name", "action_index")
 _INT_RE = re.compile(r"[+-]?[0-9]{1,19}", re.ASCII)
@@ -652,96 +650,21 @@ def _with_csv_line(msg: str, lines: list[int]) -> str:
 
 def _read_npz(path: Path) -> dict[str, np.ndarray]:
     """The arrays of a data set ``.npz``, checked before they are read (see :meth:`Dataset.load`)."""
-    from factored_reco._io import check_input_file, os_reason
-    from factored_reco._memory import available_memory, format_bytes
+    from factored_reco._npz import read_npz
 
-    check_input_file(path, "data set file", DatasetError)
-    try:
-        with open(path, "rb") as fh:
-            magic = fh.read(6)
-    except OSError as exc:
-        raise DatasetError(f"{path}: cannot read the data set file: {os_reason(exc)}") from None
-    if not magic.startswith(b"PK"):
-        if not magic:
-            found = "the file is empty"
-        elif magic == b"\x93NUMPY":
-            found = "it holds a single .npy array"
-        else:
-            found = f"it starts with {magic!r}"
-        raise DatasetError(
-            f"{path}: not an .npz file (a zip archive of .npy arrays, as numpy.savez writes); "
-            f"{found}; save with numpy.savez(path, states=..., actions=..., next_states=...)"
-        )
     allowed = DATASET_KEYS + OPTIONAL_KEYS
-    try:
-        with zipfile.ZipFile(path) as zf:
-            members = {}
-            for info in zf.infolist():
-                key = info.filename[:-4] if info.filename.endswith(".npy") else info.filename
-                if key not in allowed:
-                    raise DatasetError(
-                        f"{path}: unknown array {key!r} (allowed: {', '.join(allowed)})"
-                    )
-                members[key] = info
-            missing = [k for k in DATASET_KEYS if k not in members]
-            if missing:
-                raise DatasetError(
-                    f"{path}: missing array {missing[0]!r} (required: {', '.join(DATASET_KEYS)})"
-                )
-            total = 0
-            for key, info in members.items():
-                total += _check_npy_member(path, zf, key, info)
-            room = available_memory()
-            if room is not None and total > room:
-                raise DatasetError(
-                    f"{path}: the arrays need {format_bytes(total)}, more than the "
-                    f"{format_bytes(room)} of memory available"
-                )
-            arrays = {}
-            for key, info in members.items():
-                with zf.open(info) as fh:
-                    arrays[key] = np.lib.format.read_array(fh, allow_pickle=False)
-            return arrays
-    except DatasetError:
-        raise
-    except (zipfile.BadZipFile, zlib.error, EOFError, ValueError, NotImplementedError) as exc:
-        raise DatasetError(f"{path}: not a readable .npz file (damaged zip archive: {exc})") from None
-    except OSError as exc:
-        raise DatasetError(f"{path}: cannot read the data set file: {os_reason(exc)}") from None
 
+    def check_keys(keys: list[str]) -> None:
+        for key in keys:
+            if key not in allowed:
+                raise DatasetError(f"{path}: unknown array {key!r} (allowed: {', '.join(allowed)})")
+        missing = [k for k in DATASET_KEYS if k not in keys]
+        if missing:
+            raise DatasetError(
+                f"{path}: missing array {missing[0]!r} (required: {', '.join(DATASET_KEYS)})"
+            )
 
-def _check_npy_member(path: Path, zf: zipfile.ZipFile, key: str, info: zipfile.ZipInfo) -> int:
-    """Bytes of one ``.npy`` member's data, after checking its header against the archive."""
-    fmt = np.lib.format
-    with zf.open(info) as fh:
-        try:
-            version = fmt.read_magic(fh)
-            if version == (1, 0):
-                shape, _, dtype = fmt.read_array_header_1_0(fh)
-            elif version == (2, 0):
-                shape, _, dtype = fmt.read_array_header_2_0(fh)
-            else:
-                shape, _, dtype = fmt._read_array_header(fh, version)
-        except (ValueError, SyntaxError, TypeError, KeyError, EOFError) as exc:
-            raise DatasetError(f"{path}: array {key!r} has no valid .npy header ({exc})") from None
-        header_len = fh.tell()
-    if dtype.hasobject:
-        raise DatasetError(
-            f"{path}: holds object arrays, which would need pickle to load; save numeric arrays only"
-        )
-    if any(d < 0 for d in shape):
-        raise DatasetError(f"{path}: array {key!r} declares the invalid shape {shape}")
-    rows = shape[0] if shape else 1
-    if rows > MAX_ROWS:
-        raise DatasetError(f"{path}: array {key!r} declares {rows} rows; at most {MAX_ROWS}")
-    nbytes = math.prod(shape) * dtype.itemsize
-    held = info.file_size - header_len
-    if nbytes != held:
-        raise DatasetError(
-            f"{path}: array {key!r} declares shape {shape} of {dtype} ({nbytes} bytes) but the "
-            f"archive holds {held} bytes of data; the file is damaged"
-        )
-    return nbytes
+    return read_npz(path, DatasetError, "data set file", check_keys)
 
 
 def _parse_bool(v: str) -> bool:

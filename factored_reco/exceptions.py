@@ -24,6 +24,9 @@ __all__ = [
     "PersistenceError",
     "ConfigError",
     "PathError",
+    "ParameterError",
+    "CapacityError",
+    "ConvergenceWarning",
 ]
 
 
@@ -88,3 +91,25 @@ class PathError(FactoredRecoError, OSError):
     ``OSError`` on input or output. The message names the path and the reason,
     e.g. ``out/xy.npz: cannot write: Permission denied``.
     """
+
+
+class ParameterError(ConfigError, TypeError):
+    """A function argument has the wrong type or value (a state, ``gamma``, ``max_iter``).
+
+    Also a ``TypeError``, like scikit-learn's ``InvalidParameterError``: a
+    string where a number belongs and a number out of range are both caught by
+    ``except ValueError`` and by ``except TypeError``. The message names the
+    argument and what is allowed.
+    """
+
+
+class CapacityError(FactoredRecoError, MemoryError):
+    """A computation would need more memory than is available.
+
+    Raised before allocating (a recovery MDP over more ground states than fit,
+    say); the message states the size, the memory available and what would fit.
+    """
+
+
+class ConvergenceWarning(RuntimeWarning):
+    """An iterative solver stopped at its iteration cap before converging."""

@@ -290,8 +290,10 @@ class FactoredModel:
         >>> load_model("taxi").format_state([0, 1, 4, 2])
         'y=0, x=1, passenger=taxi, destination=Y'
         """
+        from factored_reco._validation import as_states
+
         parts = []
-        for var, v in zip(self.variables, np.asarray(state).tolist()):
+        for var, v in zip(self.variables, as_states(self, state, single=True)[0].tolist()):
             if var.is_discrete:
                 parts.append(f"{var.name}={var.values[int(v)]}")
             else:

@@ -37,8 +37,10 @@ factored_reco.exceptions.PersistenceError: ...xy.npz: saved for model 'taxi' (co
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
+import math
 import os
 import zipfile
 from pathlib import Path
@@ -52,6 +54,7 @@ __all__ = [
     "FORMAT",
     "FORMAT_VERSION",
     "META_KEY",
+    "content_checksum",
     "save_solution",
     "load_solution",
     "save_agent",
@@ -61,8 +64,12 @@ __all__ = [
 
 #: Name recorded in every file written here.
 FORMAT = "factored_reco"
-#: Version of the layout; files of a newer version are refused.
-FORMAT_VERSION = 1
+#: Version of the layout; files of a newer version are refused. Version 2 added
+#: the content checksum; version-1 files (no checksum) are still read, with every
+#: invariant checked.
+FORMAT_VERSION = 2
+#: Algorithm of the content checksum (metadata ``checksum``).
+CHECKSUM_ALGORITHM = "sha256"
 #: The archive member holding the metadata (UTF-8 JSON as uint8).
 META_KEY = "__meta__"
 
@@ -80,13 +87,42 @@ _ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 # --------------------------------------------------------------------- writing
 
 
-def _write_archive(path: str | os.PathLike, meta: dict, arrays: dict[str, np.ndarray]) -> Path:
-    from factored_reco._io import atomic_write
+def _meta_bytes(meta: dict) -> bytes:
+    return json.dumps(meta, sort_keys=True, separators=(",", ":"), default=_json_default).encode(
+        "utf-8"
+    )
 
-    meta_bytes = json.dumps(
-        meta, sort_keys=True, separators=(",", ":"), default=_json_default
-    ).encode("utf-8")
-    members = {META_KEY: np.frombuffer(meta_bytes, dtype=np.uint8)}
+
+def content_checksum(meta: dict, arrays: dict[str, np.ndarray]) -> str:
+    """The SHA-256 digest that a saved file's metadata ``checksum`` holds.
+
+    It covers the metadata without its ``checksum`` entry (canonical JSON: sorted
+    keys, no spaces) and every array in key order: its name, dtype, shape and
+    bytes in C order. :func:`load_solution` and :func:`load_agent` recompute it
+    and refuse a file whose content changed after it was saved.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> a = content_checksum({"kind": "x"}, {"v": np.arange(3)})
+    >>> a == content_checksum({"kind": "x"}, {"v": np.arange(3)}), a == content_checksum({"kind": "x"}, {"v": np.arange(1, 4)})
+    (True, False)
+    """
+    h = hashlib.sha256()
+    h.update(_meta_bytes({k: v for k, v in meta.items() if k != "checksum"}))
+    for key in sorted(arrays):
+        arr = np.ascontiguousarray(arrays[key])
+        h.update(b"\0" + key.encode("utf-8") + b"\0" + arr.dtype.str.encode("ascii"))
+        h.update(b"\0" + repr(tuple(int(d) for d in arr.shape)).encode("ascii") + b"\0")
+        h.update(arr.reshape(-1).view(np.uint8))
+    return h.hexdigest()
+
+
+def _write_archive(path: str | os.PathLike, meta: dict, arrays: dict[str, np.ndarray]) -> Path:
+    from factored_reco._io import atomic_write, check_output_file
+
+    check_output_file(path)
+    members = {}
     for key, arr in arrays.items():
         arr = np.ascontiguousarray(arr)
         if arr.dtype.hasobject:  # pragma: no cover - our arrays are numeric
@@ -94,6 +130,12 @@ def _write_archive(path: str | os.PathLike, meta: dict, arrays: dict[str, np.nda
                 f"{path}: array {key!r} has dtype object; only numeric arrays can be saved"
             )
         members[key] = arr
+    meta = json.loads(_meta_bytes(meta))  # plain JSON types, as a reader sees them
+    meta["checksum"] = {
+        "algorithm": CHECKSUM_ALGORITHM,
+        "digest": content_checksum(meta, members),
+    }
+    members = {META_KEY: np.frombuffer(_meta_bytes(meta), dtype=np.uint8), **members}
 
     def write(tmp: str) -> None:
         with (
@@ -150,6 +192,7 @@ def _solution_arrays(solution, prefix: str) -> tuple[dict, dict[str, np.ndarray]
         "method": solution.method,
         "iterations": int(solution.iterations),
         "residual": float(solution.residual),
+        "converged": bool(getattr(solution, "converged", True)),
         "deterministic": bool(mdp.deterministic),
     }
     arrays = {
@@ -294,29 +337,40 @@ def save_agent(agent, path: str | os.PathLike) -> Path:
 # --------------------------------------------------------------------- reading
 
 
+#: Exceptions that a damaged file can raise from numpy, scipy or json while it is
+#: rebuilt, after the explicit checks; each becomes one PersistenceError.
+_DAMAGE = (
+    TypeError,
+    ValueError,
+    KeyError,
+    IndexError,
+    AttributeError,
+    OverflowError,
+    RecursionError,
+    ZeroDivisionError,
+)
+
+
 class _Archive:
     """The arrays and metadata of one saved file, with checks that name the file."""
 
     def __init__(self, path: str | os.PathLike):
+        from factored_reco._io import check_input_file, os_reason
+        from factored_reco._npz import read_npz
+
         self.path = Path(path)
-        if not self.path.is_file():
-            raise PersistenceError(f"{self.path}: no such file")
-        with open(self.path, "rb") as fh:
-            magic = fh.read(4)
+        check_input_file(self.path, "file", PersistenceError)
+        try:
+            with open(self.path, "rb") as fh:
+                magic = fh.read(4)
+        except OSError as exc:
+            raise self.fail(f"cannot read the file: {os_reason(exc)}") from None
         if not magic.startswith(b"PK"):
             raise PersistenceError(
                 f"{self.path}: not a file saved by factored_reco.persistence (expected an .npz zip archive; "
                 f"the file starts with {magic!r})"
             )
-        try:
-            with np.load(self.path, allow_pickle=False) as npz:
-                self.arrays = {k: npz[k] for k in npz.files}
-        except ValueError as exc:
-            raise PersistenceError(
-                f"{self.path}: holds arrays that would need pickle to load ({exc})"
-            ) from None
-        except (OSError, EOFError, zipfile.BadZipFile) as exc:
-            raise PersistenceError(f"{self.path}: not a readable .npz archive ({exc})") from None
+        self.arrays = read_npz(self.path, PersistenceError, "file")
         if META_KEY not in self.arrays:
             raise PersistenceError(
                 f"{self.path}: has no {META_KEY} array, so it was not written by factored_reco.persistence "
@@ -331,6 +385,8 @@ class _Archive:
             meta = json.loads(raw.tobytes().decode("utf-8"))
         except (UnicodeDecodeError, json.JSONDecodeError) as exc:
             raise PersistenceError(f"{self.path}: {META_KEY} is not UTF-8 JSON ({exc})") from None
+        except RecursionError:
+            raise PersistenceError(f"{self.path}: {META_KEY} is JSON nested too deep") from None
         if not isinstance(meta, dict) or meta.get("format") != FORMAT:
             found = meta.get("format") if isinstance(meta, dict) else type(meta).__name__
             raise PersistenceError(
@@ -347,9 +403,31 @@ class _Archive:
                 f"(versions 1..{FORMAT_VERSION}); upgrade factored_reco"
             )
         self.meta = meta
+        self.version = version
 
     def fail(self, msg: str) -> PersistenceError:
         return PersistenceError(f"{self.path}: {msg}")
+
+    def verify_checksum(self) -> None:
+        """Recompute the content checksum (format version 2 and later)."""
+        if self.version < 2:
+            return  # version 1 had no checksum; the invariants were checked
+        entry = self.meta.get("checksum")
+        if (
+            not isinstance(entry, dict)
+            or entry.get("algorithm") != CHECKSUM_ALGORITHM
+            or not isinstance(entry.get("digest"), str)
+        ):
+            raise self.fail(
+                f"metadata has no {CHECKSUM_ALGORITHM} content checksum (format version "
+                f"{self.version} requires one); the file is damaged"
+            )
+        digest = content_checksum(self.meta, self.arrays)
+        if digest != entry["digest"]:
+            raise self.fail(
+                f"content checksum mismatch (stored {entry['digest'][:12]}, content "
+                f"{digest[:12]}): the file was changed or damaged after it was saved"
+            )
 
     def field(self, table: dict, key: str, types, where: str):
         if key not in table:
@@ -363,10 +441,19 @@ class _Archive:
             )
         return v
 
+    def number(self, table: dict, key: str, where: str, low: float, high: float, *, open_=True):
+        """A finite number in ``(low, high)`` (``[low, high]`` with ``open_=False``)."""
+        v = self.field(table, key, (int, float), where)
+        ok = math.isfinite(v) and ((low < v < high) if open_ else (low <= v <= high))
+        if not ok:
+            span = f"({low}, {high})" if open_ else f"[{low}, {high}]"
+            raise self.fail(f"metadata {where}.{key} = {v!r} is not a finite number in {span}")
+        return float(v)
+
     def require_kind(self, kinds: tuple[str, ...], loader: str) -> str:
         kind = self.meta.get("kind")
         if kind not in kinds:
-            what = _KINDS.get(kind, f"an object of unknown kind {kind!r}")
+            what = _KINDS.get(kind, f"an object of unknown kind {kind!r}") if isinstance(kind, str) else f"an object of kind {kind!r}"
             wanted = " or ".join(_KINDS[k].split(" (")[0] for k in kinds)
             raise self.fail(f"holds {what}, not {wanted}; {loader} cannot read it")
         return kind
@@ -405,7 +492,7 @@ class _Archive:
 
 
 def read_metadata(path: str | os.PathLike) -> dict:
-    """The JSON metadata of a saved file (format, version, kind, model, ...)."""
+    """The JSON metadata of a saved file (format, version, kind, model, checksum, ...)."""
     return _Archive(path).meta
 
 
@@ -415,7 +502,123 @@ def _model(model):
     return load_model(model)
 
 
-def _load_solution_part(ar: _Archive, model, meta: Any, prefix: str, where: str):
+def _first(mask: np.ndarray) -> tuple[int, int]:
+    r, c = np.argwhere(mask)[0]
+    return int(r), int(c)
+
+
+def _check_solution(ar: _Archive, prefix: str, mdp, values, distance, policy, gamma, method):
+    """Every invariant of a recovery solution, against its own MDP (SPEC.md, Definition 1).
+
+    Values in [0, 1], 1 exactly on the goal, 0 where S_D is out of reach and at
+    most ``gamma ** d`` elsewhere (``= gamma ** d`` for BFS solutions); distances
+    are exactly the reverse-BFS distances over the transitions of positive
+    probability; the policy is REQUEST exactly outside S_P and, in S_P, an
+    action that moves one step closer (BFS) or that reaches S_D (VI).
+    """
+    goal = mdp.goal
+    n, m = goal.shape
+    if not np.all(np.isfinite(values)) or values.min(initial=0.0) < 0 or values.max(initial=0.0) > 1:
+        bad = ~np.isfinite(values) | (values < 0) | (values > 1)
+        r, c = _first(bad)
+        raise ar.fail(f"{prefix}values[{r}, {c}] = {values[r, c]!r} is not a value in [0, 1]")
+    D = distance.astype(np.int64)
+    for mask, what in (
+        ((D == 0) != goal, "distance is 0 exactly on S_D (the goal)"),
+        (goal & (values != 1.0), "values are 1 on S_D"),
+        ((D < 0) & (values != 0.0), "values are 0 where S_D is out of reach (distance -1)"),
+        ((D > 0) != (policy >= 0), "the policy acts exactly on S_P (distance > 0)"),
+    ):
+        if mask.any():
+            r, c = _first(mask)
+            raise ar.fail(
+                f"{prefix}: entry [{r}, {c}] breaks the invariant that {what} "
+                f"(goal {bool(goal[r, c])}, distance {int(D[r, c])}, value {values[r, c]!r}, "
+                f"policy {int(policy[r, c])}); the file is damaged"
+            )
+    bound = np.zeros((n, m))
+    reach = D >= 0
+    bound[reach] = np.power(gamma, D[reach].astype(np.float64))
+    if method == "bfs":
+        bad = reach & ~np.isclose(values, bound, rtol=1e-12, atol=0.0)
+        what = "values are gamma ** distance (a BFS solution)"
+    else:
+        bad = reach & (values > bound * (1 + 1e-12))
+        what = "values are at most gamma ** distance"
+    if bad.any():
+        r, c = _first(bad)
+        raise ar.fail(
+            f"{prefix}: entry [{r}, {c}] breaks the invariant that {what} "
+            f"(value {values[r, c]!r}, distance {int(D[r, c])}, gamma {gamma}); the file is damaged"
+        )
+    del bound
+    # distances: d(s) <= d(s') + 1 on every positive-probability move from a non-goal pair, and
+    # some move reaches d(s) - 1 (together: exactly the reverse-BFS distances); the policy's
+    # action moves one step closer (BFS) or reaches S_D with positive probability (VI)
+    witness = goal | (D < 0)
+    big = np.iinfo(np.int64).max // 4
+    Dn = np.where(D >= 0, D, big)
+    for a, P in enumerate(mdp.transitions):
+        P = P.tocsr()
+        degree = np.diff(P.indptr)
+        rows = np.repeat(np.arange(n), degree)
+        cols = P.indices.astype(np.int64)
+        has = np.flatnonzero(degree)  # rows with at least one move, in order
+        starts = P.indptr[has]
+        step = max(1, (1 << 22) // max(len(rows), 1))
+        for c0 in range(0, m, step):
+            sl = slice(c0, min(m, c0 + step))
+            okrow = np.zeros((n, sl.stop - sl.start), dtype=bool)
+            if len(rows):
+                dr, dc = Dn[rows, sl], Dn[cols, sl]
+                bad = ~goal[rows, sl] & (dc < big) & (dr > dc + 1)
+                if bad.any():
+                    e, c = _first(bad)
+                    raise ar.fail(
+                        f"{prefix}distance[{int(rows[e])}, {c0 + c}] = {int(D[rows[e], c0 + c])}, "
+                        f"but action {a} moves to abstract state {int(cols[e])} at distance "
+                        f"{int(D[cols[e], c0 + c])}; the distances are not the BFS distances "
+                        "(the file is damaged)"
+                    )
+                hit = (dr < big) & (dc == dr - 1)
+                witness[has, sl] |= np.logical_or.reduceat(hit, starts, axis=0)
+                ok = hit if method == "bfs" else dc < big
+                okrow[has] = np.logical_or.reduceat(ok, starts, axis=0)
+            badp = (policy[:, sl] == a) & ~okrow
+            if badp.any():
+                r, c = _first(badp)
+                need = "one step closer to" if method == "bfs" else "towards"
+                raise ar.fail(
+                    f"{prefix}policy_table[{r}, {c0 + c}] = {a} does not move {need} S_D "
+                    "(the file is damaged)"
+                )
+    if not witness.all():
+        r, c = _first(~witness)
+        raise ar.fail(
+            f"{prefix}distance[{r}, {c}] = {int(D[r, c])}, but no move reaches distance "
+            f"{int(D[r, c]) - 1}; the distances are not the BFS distances (the file is damaged)"
+        )
+
+
+def _bellman_check(ar: _Archive, prefix: str, mdp, values, distance, gamma, residual) -> None:
+    """A converged value-iteration solution satisfies ``V = gamma max_a P_a V`` off the goal."""
+    rec = distance > 0
+    if not rec.any():
+        return
+    best = np.zeros_like(values)
+    for P in mdp.transitions:
+        np.maximum(best, gamma * (P.tocsr() @ values), out=best)
+    err = np.abs(np.where(rec, best - values, 0.0))
+    tol = max(10.0 * residual, 1e-9)
+    if err.max() > tol:
+        r, c = _first(err > tol)
+        raise ar.fail(
+            f"{prefix}values[{r}, {c}] = {values[r, c]!r} is not the value-iteration fixed point "
+            f"(Bellman error {err[r, c]:.3g} > {tol:.3g}); the file is damaged"
+        )
+
+
+def _load_solution_part(ar: _Archive, model, meta: Any, prefix: str, where: str, data=None):
     import scipy.sparse as sp
 
     from factored_reco.dataset import AbstractData
@@ -429,11 +632,20 @@ def _load_solution_part(ar: _Archive, model, meta: Any, prefix: str, where: str)
         names = model.abstraction(list(variables))
     except FactoredRecoError as exc:
         raise ar.fail(f"metadata {where}.variables: {exc}") from None
-    gamma = float(ar.field(meta, "gamma", (int, float), where))
+    if list(names) != list(variables):
+        raise ar.fail(f"metadata {where}.variables {variables} are not in model order")
+    gamma = ar.number(meta, "gamma", where, 0.0, 1.0)
     method = ar.field(meta, "method", str, where)
     if method not in ("bfs", "vi"):
         raise ar.fail(f"metadata {where}.method is {method!r}; expected 'bfs' or 'vi'")
     deterministic = bool(ar.field(meta, "deterministic", bool, where))
+    iterations = ar.field(meta, "iterations", int, where)
+    if iterations < 0:
+        raise ar.fail(f"metadata {where}.iterations = {iterations} is negative")
+    residual = ar.number(meta, "residual", where, 0.0, math.inf, open_=False)
+    converged = meta.get("converged", True)
+    if not isinstance(converged, bool):
+        raise ar.fail(f"metadata {where}.converged must be true or false; got {converged!r}")
     index = AbstractionIndex(FactoredSpace(model.sizes), [model.variable_index(n) for n in names])
     n, m, A = index.n_abstract, index.n_context, model.n_actions
     shape = (n, m)
@@ -468,26 +680,96 @@ def _load_solution_part(ar: _Archive, model, meta: Any, prefix: str, where: str)
         raise ar.fail(f"arrays {prefix}transition_* have different lengths")
     if not np.all((t_prob > 0) & (t_prob <= 1)):
         raise ar.fail(f"array {prefix}transition_prob holds values outside (0, 1]")
+    if data is not None:
+        # an agent's solutions belong to its data set: the same abstract data
+        own = data.abstract(names)
+        for key in ("states", "actions", "next_states", "contexts"):
+            if not np.array_equal(ab[key], getattr(own, key)):
+                raise ar.fail(
+                    f"array {prefix}abstract_{key} does not match the saved data set "
+                    f"abstracted to {', '.join(names)} (the file is damaged)"
+                )
     abstract = AbstractData(variables=names, index=index, n_actions=A, **ab)
+    # the transitions are the maximum-likelihood estimates of the abstract data (Definition 1)
+    rebuilt = _abstract_transitions(abstract, n, A)
+    order = np.lexsort((t_col, t_row, t_act))
+    stored = (t_act[order], t_row[order], t_col[order])
+    if (
+        len(order) != len(rebuilt[0])
+        or not all(np.array_equal(x, y) for x, y in zip(stored, rebuilt[:3]))
+        or not np.allclose(t_prob[order], rebuilt[3], rtol=1e-12, atol=0)
+    ):
+        raise ar.fail(
+            f"arrays {prefix}transition_* are not the maximum-likelihood transitions of "
+            f"{prefix}abstract_* (the file is damaged)"
+        )
+    sa = rebuilt[0] * n + rebuilt[1]
+    if deterministic != bool(np.all(np.bincount(sa, minlength=1) <= 1)):
+        raise ar.fail(f"metadata {where}.deterministic = {deterministic} does not match the transitions")
+    if method == "bfs" and not deterministic:
+        raise ar.fail(f"metadata {where}.method is 'bfs' but the transitions are stochastic")
+    expected_goal = np.zeros(shape, dtype=bool)
+    expected_goal[ab["states"], ab["contexts"]] = True
+    if not np.array_equal(goal, expected_goal):
+        r, c = _first(goal != expected_goal)
+        raise ar.fail(
+            f"array {prefix}goal[{r}, {c}] = {bool(goal[r, c])} does not match the abstract data "
+            "(S_D is where the data has transitions)"
+        )
     transitions = [
         sp.csr_matrix((t_prob[t_act == a], (t_row[t_act == a], t_col[t_act == a])), shape=(n, n))
         for a in range(A)
     ]
     mdp = RecoveryMDP(model, abstract, goal.astype(bool), transitions, deterministic)
-    return RecoverySolution(
+    _check_solution(ar, prefix, mdp, values, distance, policy, gamma, method)
+    if method == "vi" and converged:
+        _bellman_check(ar, prefix, mdp, values, distance, gamma, residual)
+    sol = RecoverySolution(
         mdp=mdp,
         gamma=gamma,
         values=values,
         distance=distance if distance.dtype in (np.int16, np.int32) else distance.astype(np.int32),
         policy_table=policy,
         method=method,
-        iterations=int(ar.field(meta, "iterations", int, where)),
-        residual=float(ar.field(meta, "residual", (int, float), where)),
+        iterations=iterations,
+        residual=residual,
+        converged=converged,
     )
+    return sol
+
+
+def _abstract_transitions(abstract, n: int, A: int):
+    """``(action, row, col, prob)`` of the MLE transitions, sorted, as RecoveryMDP.build makes them."""
+    s, a, s2, cnt = abstract.transition_counts()
+    sa = a * n + s
+    tot = np.bincount(sa, weights=cnt, minlength=n * A)
+    prob = cnt / tot[sa]
+    order = np.lexsort((s2, s, a))
+    return a[order], s[order], s2[order], prob[order]
+
+
+def _guarded(path, fn):
+    """Run a loader; a damaged file that slips past the explicit checks is one PersistenceError."""
+    try:
+        return fn()
+    except FactoredRecoError:
+        raise
+    except MemoryError:
+        raise PersistenceError(f"{path}: the saved arrays do not fit in memory") from None
+    except _DAMAGE as exc:
+        raise PersistenceError(
+            f"{path}: damaged file ({type(exc).__name__}: {str(exc)[:200]})"
+        ) from None
 
 
 def load_solution(path: str | os.PathLike, model) -> Any:
     """Load a file written by :func:`save_solution`.
+
+    Every array is checked against the model (dtype, shape, range), the
+    solution against its own recovery MDP (values in [0, 1], exact distances,
+    a policy that moves towards the data, transitions that are the
+    maximum-likelihood estimates of the stored abstract data), and the whole
+    content against its checksum.
 
     Parameters
     ----------
@@ -503,13 +785,20 @@ def load_solution(path: str | os.PathLike, model) -> Any:
     ------
     PersistenceError
         Not such a file, a newer format version, another kind of object, a
-        different model (content hash), or arrays that do not fit the model.
+        different model (content hash), arrays that do not fit the model, a
+        broken invariant, or a checksum that does not match.
     """
     model = _model(model)
-    ar = _Archive(path)
-    ar.require_kind(("recovery_solution",), "load_solution")
-    ar.check_model(model)
-    return _load_solution_part(ar, model, ar.meta.get("solution"), "", "solution")
+
+    def load():
+        ar = _Archive(path)
+        ar.require_kind(("recovery_solution",), "load_solution")
+        ar.check_model(model)
+        sol = _load_solution_part(ar, model, ar.meta.get("solution"), "", "solution")
+        ar.verify_checksum()
+        return sol
+
+    return _guarded(path, load)
 
 
 def _restore_rng(ar: _Archive, state: Any) -> np.random.Generator:
@@ -528,9 +817,21 @@ def _restore_rng(ar: _Archive, state: Any) -> np.random.Generator:
     bitgen = getattr(np.random, state["bit_generator"])()
     try:
         bitgen.state = arrays_back(state)
-    except (TypeError, ValueError, KeyError) as exc:
+    except (TypeError, ValueError, KeyError, OverflowError) as exc:
         raise ar.fail(f"metadata imitation.rng_state cannot be restored ({exc})") from None
     return np.random.Generator(bitgen)
+
+
+def _seed(ar: _Archive, table: dict, where: str):
+    kind = table.get("seed_kind", "int" if isinstance(table.get("seed"), int) else "none")
+    seed = table.get("seed")
+    if kind == "int":
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+            raise ar.fail(f"metadata {where}.seed must be an integer >= 0; got {seed!r}")
+        return seed
+    if seed is not None:
+        raise ar.fail(f"metadata {where}.seed must be null when seed_kind is {kind!r}; got {seed!r}")
+    return None
 
 
 def _load_imitation(ar: _Archive, model):
@@ -552,7 +853,7 @@ def _load_imitation(ar: _Archive, model):
     except FactoredRecoError as exc:
         raise ar.fail(f"the saved data set does not fit model {model.name!r}: {exc}") from None
     greedy = bool(ar.field(imeta, "greedy", bool, "imitation"))
-    seed = imeta.get("seed") if imeta.get("seed_kind") == "int" else None
+    seed = _seed(ar, imeta, "imitation")
     imitation = ImitationPolicy(greedy=greedy, seed=seed).fit(data)
     counts = ar.array("imitation.action_counts", "iu", 2, imitation.data_.action_counts.shape)
     if not np.array_equal(counts, data.action_counts):
@@ -565,6 +866,11 @@ def _load_imitation(ar: _Archive, model):
 
 def load_agent(path: str | os.PathLike, model) -> Any:
     """Load a file written by :func:`save_agent`.
+
+    The checks of :func:`load_solution` apply to every solution; besides, each
+    solution must belong to the saved data set, the abstractions must be the
+    solutions' (in the order the agent uses them), the imitation counts must
+    match the data, and the checksum must match the content.
 
     Parameters
     ----------
@@ -582,14 +888,19 @@ def load_agent(path: str | os.PathLike, model) -> Any:
     PersistenceError
         As :func:`load_solution`.
     """
+    model = _model(model)
+    return _guarded(path, lambda: _load_agent(path, model))
+
+
+def _load_agent(path, model):
     from factored_reco import policies
 
-    model = _model(model)
     ar = _Archive(path)
     kind = ar.require_kind(("reco_agent", "imitation_policy"), "load_agent")
     ar.check_model(model)
     data, imitation = _load_imitation(ar, model)
     if kind == "imitation_policy":
+        ar.verify_checksum()
         return imitation
     ameta = ar.meta.get("agent")
     if not isinstance(ameta, dict):
@@ -600,25 +911,57 @@ def load_agent(path: str | os.PathLike, model) -> Any:
             f"metadata agent.class is {cls_name!r}; expected one of {', '.join(_AGENT_CLASSES)}"
         )
     abstractions = ar.field(ameta, "abstractions", list, "agent")
+    if not abstractions or not all(isinstance(a, list) for a in abstractions):
+        raise ar.fail("metadata agent.abstractions must be a non-empty list of variable lists")
     sol_meta = ar.meta.get("solutions")
     if not isinstance(sol_meta, list) or len(sol_meta) != len(abstractions):
         raise ar.fail("metadata solutions must list one solution per abstraction")
+    n_solutions = ameta.get("n_solutions", len(sol_meta))
+    if n_solutions != len(sol_meta):
+        raise ar.fail(
+            f"metadata agent.n_solutions = {n_solutions!r} but {len(sol_meta)} solutions are listed"
+        )
+    method = ar.field(ameta, "method", str, "agent")
+    gamma = ar.number(ameta, "gamma", "agent", 0.0, 1.0)
+    greedy = bool(ar.field(ameta, "greedy", bool, "agent"))
+    if greedy != imitation.greedy:
+        raise ar.fail("metadata agent.greedy does not match imitation.greedy")
     try:
         agent = getattr(policies, cls_name)(
             model,
             None,
             abstractions=[list(a) for a in abstractions],
-            gamma=float(ar.field(ameta, "gamma", (int, float), "agent")),
-            greedy=bool(ar.field(ameta, "greedy", bool, "agent")),
-            seed=ameta.get("seed") if ameta.get("seed_kind") == "int" else None,
-            method=ar.field(ameta, "method", str, "agent"),
+            gamma=gamma,
+            greedy=greedy,
+            seed=_seed(ar, ameta, "agent"),
+            method=method,
         )
     except FactoredRecoError as exc:
         raise ar.fail(f"metadata agent does not fit model {model.name!r}: {exc}") from None
-    agent.solutions_ = [
-        _load_solution_part(ar, model, m, f"solution{i}.", f"solutions[{i}]")
+    solutions = [
+        _load_solution_part(ar, model, m, f"solution{i}.", f"solutions[{i}]", data=data)
         for i, m in enumerate(sol_meta)
     ]
+    # the solutions are the agent's abstractions, coarsest first (ties: the order given)
+    sizes = [model.abstract_size(list(a)) for a in agent.abstractions]
+    order = sorted(range(len(sizes)), key=lambda i: -sizes[i])
+    expected = [agent.abstractions[i] for i in order]
+    found = [s.mdp.variables for s in solutions]
+    if found != expected:
+        raise ar.fail(
+            f"the solutions are for {[list(v) for v in found]}, but the agent's abstractions "
+            f"are {[list(v) for v in expected]} (coarsest first); the file is damaged"
+        )
+    for i, sol in enumerate(solutions):
+        if sol.gamma != gamma:
+            raise ar.fail(f"solutions[{i}].gamma = {sol.gamma} differs from agent.gamma = {gamma}")
+        want = {"bfs": "bfs", "vi": "vi"}.get(method, "bfs" if sol.mdp.deterministic else "vi")
+        if sol.method != want:
+            raise ar.fail(
+                f"solutions[{i}].method = {sol.method!r}, but agent.method {method!r} gives {want!r}"
+            )
+    ar.verify_checksum()
+    agent.solutions_ = solutions
     agent.imitation_ = imitation
     agent.data_ = data
     return agent

@@ -28,8 +28,9 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from factored_reco._validation import as_states
 from factored_reco.dataset import Dataset
-from factored_reco.exceptions import ConfigError, NotFittedError
+from factored_reco.exceptions import ConfigError, NotFittedError, ParameterError
 from factored_reco.model import FactoredModel, load_model
 from factored_reco.recovery import REQUEST, RecoveryMDP, RecoverySolution
 
@@ -68,7 +69,14 @@ class BasePolicy:
     """Implements ``act`` through ``act_batch``; subclasses write ``act_batch``."""
 
     def act(self, state) -> int:
+        model = self._state_model()
+        if model is not None:
+            return int(self.act_batch(as_states(model, state, single=True))[0])
         return int(self.act_batch(np.asarray(state)[None, :])[0])
+
+    def _state_model(self):
+        """The model whose states this policy takes (for validation), or None."""
+        return None
 
     def act_batch(self, states) -> np.ndarray:  # pragma: no cover - abstract
         raise NotImplementedError
@@ -83,6 +91,15 @@ class BasePolicy:
 def _as_states(states) -> np.ndarray:
     s = np.asarray(states)
     return s[None, :] if s.ndim == 1 else s
+
+
+def _check_data(data) -> Dataset:
+    if not isinstance(data, Dataset):
+        raise ParameterError(
+            f"data must be a Dataset (Dataset.load(path, model) reads a file); got "
+            f"{type(data).__name__}"
+        )
+    return data
 
 
 class ImitationPolicy(BasePolicy):
@@ -118,6 +135,7 @@ class ImitationPolicy(BasePolicy):
 
     def fit(self, data: Dataset) -> ImitationPolicy:
         """Count ``N(s, a)`` on ``data``; returns self."""
+        _check_data(data)
         self.data_ = data
         self.space_ = data.space
         counts = data.action_counts
@@ -128,10 +146,13 @@ class ImitationPolicy(BasePolicy):
         self.rng_ = as_rng(self.seed)
         return self
 
+    def _state_model(self):
+        return self.data_.model if hasattr(self, "data_") else None
+
     def covers(self, states) -> np.ndarray:
         """Whether states are in ``S_D``."""
         self._check_fitted("data_")
-        return self.data_.contains(_as_states(states))
+        return self.data_.contains(states)
 
     def act_ids(self, ids) -> np.ndarray:
         """Actions for flat ground ids (REQUEST outside ``S_D``)."""
@@ -154,7 +175,7 @@ class ImitationPolicy(BasePolicy):
 
     def act_batch(self, states) -> np.ndarray:
         self._check_fitted("data_")
-        return self.act_ids(self.space_.encode(_as_states(states)))
+        return self.act_ids(self.space_.encode(as_states(self.data_.model, states)))
 
 
 class RecoAgent(BasePolicy):
@@ -227,8 +248,12 @@ class RecoAgent(BasePolicy):
         if data is not None:
             self.fit(data)
 
+    def _state_model(self):
+        return self.model
+
     def fit(self, data: Dataset) -> RecoAgent:
         """Fit the imitation policy and solve one recovery MDP per abstraction."""
+        _check_data(data)
         solutions = [
             RecoveryMDP.build(self.model, data, a).solve(self.gamma, method=self.method)
             for a in self.abstractions
@@ -258,7 +283,7 @@ class RecoAgent(BasePolicy):
             ``-1`` a request.
         """
         self._check_fitted("solutions_")
-        states = _as_states(states)
+        states = as_states(self.model, states)
         ids = self.data_.space.encode(states)
         actions = self.imitation_.act_ids(ids)
         sources = np.where(actions != REQUEST, self.IMITATION, -1)
@@ -278,7 +303,8 @@ class RecoAgent(BasePolicy):
 
     def explain(self, state) -> str:
         """Why the agent acts as it does in ``state``, in words."""
-        states = _as_states(state)
+        self._check_fitted("solutions_")
+        states = as_states(self.model, state, single=True)
         _, sources = self.decide_batch(states)
         src = int(sources[0])
         if src == self.IMITATION:

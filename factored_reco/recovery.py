@@ -37,13 +37,20 @@ Examples
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
 
 from factored_reco.dataset import AbstractData, Dataset
-from factored_reco.exceptions import ConfigError, DatasetError
+from factored_reco._validation import (
+    as_states,
+    check_open_unit,
+    check_positive_float,
+    check_positive_int,
+)
+from factored_reco.exceptions import ConfigError, ConvergenceWarning, DatasetError, ParameterError
 from factored_reco.model import FactoredModel, load_model
 from factored_reco.solvers import _deterministic_recovery, _stochastic_recovery
 
@@ -118,12 +125,18 @@ class RecoveryMDP:
             Unknown abstraction or variables.
         """
         model = load_model(model)
+        if not isinstance(data, Dataset):
+            raise ParameterError(
+                f"data must be a Dataset (Dataset.load(path, model) reads a file); got "
+                f"{type(data).__name__}"
+            )
         if data.model.content_hash != model.content_hash:
             raise DatasetError(
                 f"{data.source}: the data set belongs to model {data.model.name!r} "
                 f"({data.model.source}), not to {model.name!r} ({model.source})"
             )
         model.require_discrete("RecoveryMDP.build")
+        _check_capacity(model, model.abstraction(abstraction))
         abstract = data.abstract(abstraction)
         n = abstract.n_abstract
         s, a, s2, cnt = abstract.transition_counts()
@@ -188,15 +201,25 @@ class RecoveryMDP:
             Value iteration stops when the values are within ``tol`` of the
             fixed point.
         max_iter : int
-            Cap on value-iteration sweeps.
+            Cap on value-iteration sweeps (at least 1). When it is reached before
+        convergence, a :class:`~factored_reco.exceptions.ConvergenceWarning`
+        is issued and the solution's ``converged`` is False.
 
         Returns
         -------
         RecoverySolution
+
+        Raises
+        ------
+        ParameterError
+            ``gamma`` not a number in (0, 1), ``tol`` not a finite number > 0,
+            ``max_iter`` not an integer >= 1 (integral floats such as ``2.0`` are
+            accepted), or an unknown ``method``.
         """
-        if not 0.0 < gamma < 1.0:
-            raise ConfigError(f"gamma must satisfy 0 < gamma < 1; got {gamma}")
-        if method not in ("auto", "bfs", "vi"):
+        gamma = check_open_unit("gamma", gamma)
+        tol = check_positive_float("tol", tol)
+        max_iter = check_positive_int("max_iter", max_iter)
+        if not isinstance(method, str) or method not in ("auto", "bfs", "vi"):
             raise ConfigError(f"method must be one of auto, bfs, vi; got {method!r}")
         if method == "bfs" and not self.deterministic:
             raise ConfigError(
@@ -206,7 +229,7 @@ class RecoveryMDP:
         use_bfs = method == "bfs" or (method == "auto" and self.deterministic)
         priority = self.action_priority()
         dtype = np.int8 if self.model.n_actions < 127 else np.int32
-        iterations, residual = 0, 0.0
+        iterations, residual, converged = 0, 0.0, True
         if use_bfs:
             # exact: one bit-parallel reverse BFS gives d, V = gamma ** d and, per pair,
             # the most preferred action that reaches a state one step closer to S_D
@@ -220,6 +243,16 @@ class RecoveryMDP:
             values, distance, policy, iterations, residual = _stochastic_recovery(
                 self.transitions, self.goal, priority, gamma, tol, max_iter, dtype
             )
+            converged = iterations < max_iter
+            if not converged:
+                warnings.warn(
+                    ConvergenceWarning(
+                        f"recovery MDP {self.name!r}: value iteration stopped at max_iter="
+                        f"{max_iter} sweeps before converging (last change {residual:.3g}, "
+                        f"tol {tol:g}); the values are lower bounds: raise max_iter"
+                    ),
+                    stacklevel=2,
+                )
         return RecoverySolution(
             mdp=self,
             gamma=gamma,
@@ -229,6 +262,7 @@ class RecoveryMDP:
             method="bfs" if use_bfs else "vi",
             iterations=iterations,
             residual=residual,
+            converged=converged,
         )
 
     def __repr__(self) -> str:
@@ -265,6 +299,9 @@ class RecoverySolution:
         Value-iteration sweeps (0 for BFS).
     residual : float
         Last sweep's sup-norm change (0 for BFS).
+    converged : bool
+        False when value iteration stopped at ``max_iter`` (a
+        :class:`~factored_reco.exceptions.ConvergenceWarning` was issued).
     """
 
     mdp: RecoveryMDP
@@ -275,12 +312,11 @@ class RecoverySolution:
     method: str
     iterations: int = 0
     residual: float = 0.0
+    converged: bool = True
     _flat_cache: dict = field(default_factory=dict, repr=False)
 
     def _flat(self, states) -> np.ndarray:
-        states = np.asarray(states, dtype=np.int64)
-        if states.ndim == 1:
-            states = states[None, :]
+        states = as_states(self.mdp.model, states)
         a, c = self.mdp.index.split(states)
         return a * self.mdp.n_context + c
 
@@ -327,3 +363,30 @@ class RecoverySolution:
             f"RecoverySolution(abstraction={list(self.mdp.variables)}, method={self.method!r}, "
             f"recoverable={self.n_recoverable}, unrecoverable={self.n_unrecoverable})"
         )
+
+
+#: Bytes per ground state of a solved recovery MDP: values (float64), distances
+#: (int32 at most), policy (int8), goal (bool), and the solvers' working arrays
+#: (about two more value-sized arrays).
+BYTES_PER_GROUND_STATE = 8 + 4 + 1 + 1 + 16
+
+
+def _check_capacity(model: FactoredModel, variables: tuple[str, ...]) -> None:
+    """Refuse, before allocating, a recovery MDP whose ``(s_bar, context)`` tables do not fit."""
+    from factored_reco._memory import available_memory, format_bytes
+    from factored_reco.exceptions import CapacityError
+
+    n_states = model.n_states
+    need = n_states * BYTES_PER_GROUND_STATE
+    room = available_memory()
+    if room is None or need <= room:
+        return
+    n_abstract = model.abstract_size(list(variables))
+    fits = room // BYTES_PER_GROUND_STATE
+    raise CapacityError(
+        f"{model.source}: the recovery MDP of {model.abstraction_name(variables)!r} holds a value per "
+        f"ground state: {n_abstract} abstract states x {n_states // n_abstract} contexts = "
+        f"{n_states} states, about {format_bytes(need)} ({BYTES_PER_GROUND_STATE} bytes each), "
+        f"but {format_bytes(room)} of memory is available (room for about {fits} states); "
+        "use a model with smaller domains, or a machine with more memory"
+    )
