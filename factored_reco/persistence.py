@@ -24,7 +24,7 @@ Examples
 >>> bool(np.array_equal(again.values, sol.values)), again.policy([[0, 0, 2, 1]])
 (True, array([2]))
 >>> read_metadata(path)["kind"], read_metadata(path)["format_version"]
-('recovery_solution', 1)
+('recovery_solution', 2)
 >>> agent = RecoAgent(model, data, abstractions=["y", "xy"], seed=0)
 >>> _ = save_agent(agent, path)
 >>> load_agent(path, model).act([0, 0, 2, 1])
