@@ -89,7 +89,9 @@ def read_npz(
             for info in zf.infolist():
                 key = _member_key(info)
                 if key in members:
-                    raise error(f"{path}: the archive holds array {key!r} twice; the file is damaged")
+                    raise error(
+                        f"{path}: the archive holds array {key!r} twice; the file is damaged"
+                    )
                 members[key] = info
             if check_keys is not None:
                 check_keys(list(members))

@@ -116,9 +116,7 @@ def as_states(model, states, *, single: bool = False, name: str | None = None) -
         if arr.ndim == 2 and arr.shape[0] == 1:
             arr = arr[0]
         if arr.ndim != 1 or arr.shape[0] != k:
-            raise ParameterError(
-                f"{name} must have {k} values ({names}); got shape {arr.shape}"
-            )
+            raise ParameterError(f"{name} must have {k} values ({names}); got shape {arr.shape}")
         arr = arr[None, :]
         label = lambda r, c: f"{name}[{c}]"  # noqa: E731
     else:

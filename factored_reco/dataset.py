@@ -572,7 +572,7 @@ class Dataset:
             convert, dtype, expect = converters[kind]
             j = col[h]
             out = []
-            for (n, r) in body:
+            for n, r in body:
                 v = r[j].strip(_BLANKS)
                 try:
                     out.append(convert(v))

@@ -453,7 +453,11 @@ class _Archive:
     def require_kind(self, kinds: tuple[str, ...], loader: str) -> str:
         kind = self.meta.get("kind")
         if kind not in kinds:
-            what = _KINDS.get(kind, f"an object of unknown kind {kind!r}") if isinstance(kind, str) else f"an object of kind {kind!r}"
+            what = (
+                _KINDS.get(kind, f"an object of unknown kind {kind!r}")
+                if isinstance(kind, str)
+                else f"an object of kind {kind!r}"
+            )
             wanted = " or ".join(_KINDS[k].split(" (")[0] for k in kinds)
             raise self.fail(f"holds {what}, not {wanted}; {loader} cannot read it")
         return kind
@@ -518,7 +522,11 @@ def _check_solution(ar: _Archive, prefix: str, mdp, values, distance, policy, ga
     """
     goal = mdp.goal
     n, m = goal.shape
-    if not np.all(np.isfinite(values)) or values.min(initial=0.0) < 0 or values.max(initial=0.0) > 1:
+    if (
+        not np.all(np.isfinite(values))
+        or values.min(initial=0.0) < 0
+        or values.max(initial=0.0) > 1
+    ):
         bad = ~np.isfinite(values) | (values < 0) | (values > 1)
         r, c = _first(bad)
         raise ar.fail(f"{prefix}values[{r}, {c}] = {values[r, c]!r} is not a value in [0, 1]")
@@ -705,7 +713,9 @@ def _load_solution_part(ar: _Archive, model, meta: Any, prefix: str, where: str,
         )
     sa = rebuilt[0] * n + rebuilt[1]
     if deterministic != bool(np.all(np.bincount(sa, minlength=1) <= 1)):
-        raise ar.fail(f"metadata {where}.deterministic = {deterministic} does not match the transitions")
+        raise ar.fail(
+            f"metadata {where}.deterministic = {deterministic} does not match the transitions"
+        )
     if method == "bfs" and not deterministic:
         raise ar.fail(f"metadata {where}.method is 'bfs' but the transitions are stochastic")
     expected_goal = np.zeros(shape, dtype=bool)
@@ -830,7 +840,9 @@ def _seed(ar: _Archive, table: dict, where: str):
             raise ar.fail(f"metadata {where}.seed must be an integer >= 0; got {seed!r}")
         return seed
     if seed is not None:
-        raise ar.fail(f"metadata {where}.seed must be null when seed_kind is {kind!r}; got {seed!r}")
+        raise ar.fail(
+            f"metadata {where}.seed must be null when seed_kind is {kind!r}; got {seed!r}"
+        )
     return None
 
 

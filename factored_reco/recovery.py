@@ -43,13 +43,13 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
-from factored_reco.dataset import AbstractData, Dataset
 from factored_reco._validation import (
     as_states,
     check_open_unit,
     check_positive_float,
     check_positive_int,
 )
+from factored_reco.dataset import AbstractData, Dataset
 from factored_reco.exceptions import ConfigError, ConvergenceWarning, DatasetError, ParameterError
 from factored_reco.model import FactoredModel, load_model
 from factored_reco.solvers import _deterministic_recovery, _stochastic_recovery

@@ -294,13 +294,16 @@ def test_files_that_are_not_saves(taxi_data, taxi_solution, tmp_path):
         load_agent(tmp_path / "text.npz", "taxi")
     good = save_solution(taxi_solution, tmp_path / "s.npz").read_bytes()
     (tmp_path / "cut.npz").write_bytes(good[: len(good) // 2])
-    with pytest.raises(PersistenceError, match=r"cut\.npz: not a readable \.npz file \(damaged zip archive"):
+    with pytest.raises(
+        PersistenceError, match=r"cut\.npz: not a readable \.npz file \(damaged zip archive"
+    ):
         load_solution(tmp_path / "cut.npz", "taxi")
     buf = io.BytesIO()
     np.savez(buf, **{META_KEY: np.array([{"format": "factored_reco"}], dtype=object)})
     (tmp_path / "pickled.npz").write_bytes(buf.getvalue())
     with pytest.raises(
-        PersistenceError, match=r"pickled\.npz: holds object arrays, which would need pickle to load"
+        PersistenceError,
+        match=r"pickled\.npz: holds object arrays, which would need pickle to load",
     ):
         load_solution(tmp_path / "pickled.npz", "taxi")
     _rewrite(
