@@ -441,14 +441,12 @@ def _end_empirical(ctx: _Context, ab: AbstractData, relevant: list[int], solutio
 
     found: dict[int, TerminalViolation] = {}
     # deterministic actions: a failing and a non-failing context of one (s_bar, a)
-    for i in range(len(groups)):
+    fails = np.add.reduceat(flag[rows].astype(np.int64), start)
+    conflict = ~ctx.stochastic[groups // n] & (fails < size)
+    for i in np.flatnonzero(conflict):
         gid = int(groups[i])
-        if ctx.stochastic[gid // n]:
-            continue
         r = rows[start[i] : start[i] + size[i]]
         out = flag[r]
-        if out.all():
-            continue
         # the dropped variables that differ between a failing and a non-failing row
         fr, okr = ctx.data.states[r[out]][:, rest], ctx.data.states[r[~out]][:, rest]
         diff = fr[:, None, :] != okr[None, :, :]

@@ -193,6 +193,9 @@ class RecoAgent(BasePolicy):
         Randomness of the imitation policy.
     method : {"auto", "bfs", "vi"}
         Recovery solver (see :meth:`RecoveryMDP.solve`).
+    only_safe : bool
+        Keep only the given abstractions that are safe on the data (what
+        ``abstractions="safe"`` does with the declared ones).
 
     Attributes
     ----------
@@ -238,11 +241,14 @@ class RecoAgent(BasePolicy):
         greedy: bool = False,
         seed: int | np.random.Generator | None = None,
         method: str = "auto",
+        only_safe: bool = False,
     ):
         self.model = load_model(model)
-        self.selection = "all"
+        self.only_safe = bool(only_safe)
+        self.selection = "safe" if only_safe else "all"
         if isinstance(abstractions, str) and abstractions in SELECTIONS:
-            self.selection = "safe" if abstractions == "safe" else "all"
+            if abstractions == "safe":
+                self.selection = "safe"
             abstractions = None
         if abstractions is None:
             abstractions = list(self.model.abstractions)
@@ -360,8 +366,10 @@ class RecoAgent(BasePolicy):
         return f"request: not in the data, and no abstraction ({names}) recovers from it"
 
     def __repr__(self) -> str:
-        if self.selection == "safe":
+        if self.selection == "safe" and [*self.abstractions] == [*self.model.abstractions.values()]:
             names = "safe"
+        elif self.selection == "safe":
+            names = "safe: " + ", ".join(self.model.abstraction_name(a) for a in self.abstractions)
         else:
             names = [self.model.abstraction_name(a) for a in self.abstractions]
         return f"{type(self).__name__}(model={self.model.name!r}, abstractions={names!r}, gamma={self.gamma})"

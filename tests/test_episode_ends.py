@@ -330,6 +330,10 @@ def test_taxi_is_safe_with_its_honest_episode_end(taxi_model, taxi_data, conserv
     dynamic = RecoAgent(taxi_model, taxi_data, greedy=True)
     np.testing.assert_array_equal(safe.act_batch(states), dynamic.act_batch(states))
     assert not safe.fallback_ and [s.mdp.name for s in safe.solutions_] == ["xyp", "xy", "y"]
+    # a given list, safe ones only: {x} is not (the walls)
+    some = RecoAgent(taxi_model, taxi_data, abstractions=["x", "y"], only_safe=True)
+    assert some.abstractions_ == [("y",)] and set(some.checks_) == {"x", "y"}
+    assert repr(some) == "RecoAgent(model='taxi', abstractions='safe: x, y', gamma=0.95)"
     fallback = RecoAgent(conservative_taxi, data, abstractions="safe", greedy=True)
     assert fallback.fallback_ and fallback.abstractions_ == [conservative_taxi.variable_names]
     acts = fallback.act_batch(states)
