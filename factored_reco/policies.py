@@ -28,8 +28,9 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from factored_reco._validation import as_states
 from factored_reco.dataset import Dataset
-from factored_reco.exceptions import ConfigError, NotFittedError
+from factored_reco.exceptions import ConfigError, NotFittedError, ParameterError
 from factored_reco.model import FactoredModel, load_model
 from factored_reco.recovery import REQUEST, RecoveryMDP, RecoverySolution
 
@@ -44,6 +45,10 @@ __all__ = [
     "SupervisedPolicy",
     "as_rng",
 ]
+
+
+#: The words ``RecoAgent(abstractions=...)`` accepts besides abstraction names.
+SELECTIONS = ("declared", "safe")
 
 
 def as_rng(seed: int | np.random.Generator | None) -> np.random.Generator:
@@ -68,7 +73,14 @@ class BasePolicy:
     """Implements ``act`` through ``act_batch``; subclasses write ``act_batch``."""
 
     def act(self, state) -> int:
+        model = self._state_model()
+        if model is not None:
+            return int(self.act_batch(as_states(model, state, single=True))[0])
         return int(self.act_batch(np.asarray(state)[None, :])[0])
+
+    def _state_model(self):
+        """The model whose states this policy takes (for validation), or None."""
+        return None
 
     def act_batch(self, states) -> np.ndarray:  # pragma: no cover - abstract
         raise NotImplementedError
@@ -83,6 +95,15 @@ class BasePolicy:
 def _as_states(states) -> np.ndarray:
     s = np.asarray(states)
     return s[None, :] if s.ndim == 1 else s
+
+
+def _check_data(data) -> Dataset:
+    if not isinstance(data, Dataset):
+        raise ParameterError(
+            f"data must be a Dataset (Dataset.load(path, model) reads a file); got "
+            f"{type(data).__name__}"
+        )
+    return data
 
 
 class ImitationPolicy(BasePolicy):
@@ -118,6 +139,7 @@ class ImitationPolicy(BasePolicy):
 
     def fit(self, data: Dataset) -> ImitationPolicy:
         """Count ``N(s, a)`` on ``data``; returns self."""
+        _check_data(data)
         self.data_ = data
         self.space_ = data.space
         counts = data.action_counts
@@ -128,10 +150,13 @@ class ImitationPolicy(BasePolicy):
         self.rng_ = as_rng(self.seed)
         return self
 
+    def _state_model(self):
+        return self.data_.model if hasattr(self, "data_") else None
+
     def covers(self, states) -> np.ndarray:
         """Whether states are in ``S_D``."""
         self._check_fitted("data_")
-        return self.data_.contains(_as_states(states))
+        return self.data_.contains(states)
 
     def act_ids(self, ids) -> np.ndarray:
         """Actions for flat ground ids (REQUEST outside ``S_D``)."""
@@ -154,7 +179,7 @@ class ImitationPolicy(BasePolicy):
 
     def act_batch(self, states) -> np.ndarray:
         self._check_fitted("data_")
-        return self.act_ids(self.space_.encode(_as_states(states)))
+        return self.act_ids(self.space_.encode(as_states(self.data_.model, states)))
 
 
 class RecoAgent(BasePolicy):
@@ -170,10 +195,17 @@ class RecoAgent(BasePolicy):
     model : FactoredModel or str
     data : Dataset, optional
         When given, the agent is fitted on construction.
-    abstractions : sequence, optional
-        Declared abstraction names or variable lists; default: every
-        abstraction the model declares. One abstraction gives RECO, several
-        give Dynamic RECO.
+    abstractions : sequence or {"declared", "safe"}, optional
+        Declared abstraction names or variable lists; default (or
+        ``"declared"``): every abstraction the model declares. One abstraction
+        gives RECO, several give Dynamic RECO. ``"safe"``: Safe Dynamic RECO,
+        the declared abstractions that the consistency check calls *safe* on
+        the data it is fitted on (structurally, empirically, context and
+        episode-end consistent; :func:`~factored_reco.consistency.check_abstractions`),
+        coarsest first; when none is, the full state (every variable), which
+        recovers nothing: imitation with requests. The two words take
+        precedence over abstraction names; pass ``["safe"]`` for an
+        abstraction called that.
     gamma : float
         Discount of the recovery MDPs (paper: 0.95).
     greedy : bool
@@ -182,12 +214,35 @@ class RecoAgent(BasePolicy):
         Randomness of the imitation policy.
     method : {"auto", "bfs", "vi"}
         Recovery solver (see :meth:`RecoveryMDP.solve`).
+    only_safe : bool
+        Keep only the given abstractions that are safe on the data (what
+        ``abstractions="safe"`` does with the declared ones).
 
     Attributes
     ----------
     solutions_ : list of RecoverySolution
-        One per abstraction, coarsest first.
+        One per abstraction used, coarsest first.
+    abstractions_ : list of tuple of str
+        The abstractions used (with ``"safe"``: the safe ones, or the full state).
     imitation_ : ImitationPolicy
+    checks_ : dict of str to AbstractionCheck
+        With ``"safe"``: the check of every declared abstraction (why it is safe or not).
+    fallback_ : bool
+        With ``"safe"``: no declared abstraction is safe, so the agent uses the full state.
+
+    Notes
+    -----
+    **Safe Dynamic RECO, the trade-off.** A model-consistent abstraction
+    reaches the data from every state it calls recoverable (Definition 5),
+    but only if nothing it drops decides where an episode ends: where a
+    dropped variable is a parent of the failure end, the recovery MDP copies
+    a move onto contexts where it ends the episode badly (a grid with holes:
+    ``{row}`` copies "down from row r" onto the column whose cell below is a
+    hole). ``"safe"`` recovers only with abstractions that cannot do that, so
+    it recovers from fewer states (more requests, at most Imitation's), and
+    never steers into an end the abstraction cannot see. With taxi's honest
+    model (its only end, the dropoff, is the goal) every declared abstraction
+    is safe and ``"safe"`` equals ``"declared"``.
 
     References
     ----------
@@ -207,8 +262,15 @@ class RecoAgent(BasePolicy):
         greedy: bool = False,
         seed: int | np.random.Generator | None = None,
         method: str = "auto",
+        only_safe: bool = False,
     ):
         self.model = load_model(model)
+        self.only_safe = bool(only_safe)
+        self.selection = "safe" if only_safe else "all"
+        if isinstance(abstractions, str) and abstractions in SELECTIONS:
+            if abstractions == "safe":
+                self.selection = "safe"
+            abstractions = None
         if abstractions is None:
             abstractions = list(self.model.abstractions)
             if not abstractions:
@@ -227,15 +289,45 @@ class RecoAgent(BasePolicy):
         if data is not None:
             self.fit(data)
 
+    def _state_model(self):
+        return self.model
+
     def fit(self, data: Dataset) -> RecoAgent:
-        """Fit the imitation policy and solve one recovery MDP per abstraction."""
-        solutions = [
-            RecoveryMDP.build(self.model, data, a).solve(self.gamma, method=self.method)
-            for a in self.abstractions
-        ]
+        """Fit the imitation policy and solve one recovery MDP per abstraction.
+
+        With ``abstractions="safe"``, first check every candidate on ``data``
+        (:func:`~factored_reco.consistency.check_abstractions`) and keep the
+        safe ones, reusing the recovery solutions the check solved.
+        """
+        _check_data(data)
+        if self.selection == "safe":
+            from factored_reco.consistency import check_abstractions
+
+            self.checks_ = check_abstractions(
+                self.model, data, self.abstractions, gamma=self.gamma, method=self.method
+            )
+            safe = [c for c in self.checks_.values() if c.safe]
+            self.fallback_ = not safe
+            if safe:
+                used = [c.variables for c in safe]
+                solutions = [c.solution for c in safe]
+            else:
+                used = [self.model.variable_names]
+                solutions = [
+                    RecoveryMDP.build(self.model, data, list(used[0])).solve(
+                        self.gamma, method=self.method
+                    )
+                ]
+        else:
+            used = list(self.abstractions)
+            solutions = [
+                RecoveryMDP.build(self.model, data, a).solve(self.gamma, method=self.method)
+                for a in used
+            ]
         # coarsest first; Python's sort is stable, so ties keep the given order
         order = sorted(range(len(solutions)), key=lambda i: -solutions[i].mdp.n_abstract)
         self.solutions_: list[RecoverySolution] = [solutions[i] for i in order]
+        self.abstractions_ = [tuple(used[i]) for i in order]
         self.imitation_ = ImitationPolicy(self.greedy, self.seed).fit(data)
         self.data_ = data
         return self
@@ -258,7 +350,7 @@ class RecoAgent(BasePolicy):
             ``-1`` a request.
         """
         self._check_fitted("solutions_")
-        states = _as_states(states)
+        states = as_states(self.model, states)
         ids = self.data_.space.encode(states)
         actions = self.imitation_.act_ids(ids)
         sources = np.where(actions != REQUEST, self.IMITATION, -1)
@@ -278,7 +370,8 @@ class RecoAgent(BasePolicy):
 
     def explain(self, state) -> str:
         """Why the agent acts as it does in ``state``, in words."""
-        states = _as_states(state)
+        self._check_fitted("solutions_")
+        states = as_states(self.model, state, single=True)
         _, sources = self.decide_batch(states)
         src = int(sources[0])
         if src == self.IMITATION:
@@ -287,12 +380,25 @@ class RecoAgent(BasePolicy):
             sol = self.solutions_[src - 1]
             d = int(sol.steps_to_data(states)[0])
             return f"recovery with {sol.mdp.name} ({d} step{'s' if d != 1 else ''} to the data)"
+        if getattr(self, "fallback_", False):
+            why = "; ".join(
+                f"{name}: {c.verdict}" for name, c in getattr(self, "checks_", {}).items()
+            )
+            return (
+                "request: not in the data; no declared abstraction is safe "
+                f"({why}), so the agent recovers with the full state, which recovers nothing"
+            )
         names = ", ".join(s.mdp.name for s in self.solutions_)
         return f"request: not in the data, and no abstraction ({names}) recovers from it"
 
     def __repr__(self) -> str:
-        names = [self.model.abstraction_name(a) for a in self.abstractions]
-        return f"{type(self).__name__}(model={self.model.name!r}, abstractions={names}, gamma={self.gamma})"
+        if self.selection == "safe" and [*self.abstractions] == [*self.model.abstractions.values()]:
+            names = "safe"
+        elif self.selection == "safe":
+            names = "safe: " + ", ".join(self.model.abstraction_name(a) for a in self.abstractions)
+        else:
+            names = [self.model.abstraction_name(a) for a in self.abstractions]
+        return f"{type(self).__name__}(model={self.model.name!r}, abstractions={names!r}, gamma={self.gamma})"
 
 
 class DynamicReco(RecoAgent):

@@ -36,7 +36,7 @@ MODEL_CASES = {
     "syntax_unterminated_string": r"not valid TOML: .*\(at line 3",
     "syntax_duplicate_variable": r"not valid TOML: Cannot overwrite a value \(at line 8",
     "syntax_duplicate_table": r"not valid TOML: Cannot declare \('dbn', 'default'\) twice",
-    "not_utf8": r"cannot read the model file \('utf-8' codec can't decode byte 0xe9",
+    "not_utf8": r"cannot read the model file \(not UTF-8: byte 0xe9 at offset \d+\); save it as UTF-8",
     "empty_file": r"missing table \[variables\] \(required: variables, actions, dbn\)",
     # top-level tables
     "missing_variables": r"missing table \[variables\] \(required: variables, actions, dbn\)",
@@ -258,7 +258,7 @@ DATASET_CASES = {
         _C,
         r"states must have shape \(T, 2\) for the variables px, py; got shape \(2, 1\)",
     ),
-    "continuous_csv_nan.csv": (_C, r"states\[1, 0\] \(px\) is nan; values must be finite"),
+    "continuous_csv_nan.csv": (_C, r"line 3: states\[1, 0\] \(px\) is nan; values must be finite"),
     # CSV
     "csv_empty.csv": (_T, r"empty CSV file; the first line must be the header"),
     "csv_unknown_column.csv": (
@@ -276,9 +276,12 @@ DATASET_CASES = {
         _T,
         r"line 3, column action: 'jump' is not an action index or name \(south, north, east, west, pickup, dropoff\)",
     ),
-    "csv_negative_action.csv": (_T, r"actions\[1\] = -1 is not an action index \(0\.\.5: "),
+    "csv_negative_action.csv": (
+        _T,
+        r"line 3, column action: '-1' is not an action index or name \(south, north, ",
+    ),
     "csv_field_count.csv": (_T, r"line 3: 8 fields, the header has 9"),
-    "csv_out_of_domain.csv": (_T, r"states\[1, 1\] \(x\) = 9 is outside the domain 0\.\.4"),
+    "csv_out_of_domain.csv": (_T, r"line 3: states\[1, 1\] \(x\) = 9 is outside the domain 0\.\.4"),
     "csv_bad_terminated.csv": (_T, r"line 2, column terminated: 'maybe' is not 0/1 or true/false"),
     "csv_bad_reward.csv": (_T, r"line 3, column reward: 'lots' is not a number"),
     "csv_not_utf8.csv": (_T, r"not UTF-8 text .*byte 0xe9.*save the file as UTF-8"),
@@ -382,6 +385,24 @@ def test_bad_model_file_cli(stem, capsys, tmp_path):
     assert code == 2
     _check_one_line(cap.err, cap.out, path)
     assert not (tmp_path / "r.npz").exists()
+
+
+@pytest.mark.parametrize("stem", sorted(MODEL_CASES), ids=sorted(MODEL_CASES))
+def test_model_only_check_rejects_bad_model_file(stem, capsys):
+    """``check MODEL`` without data: exit 2, the same one line as loading it."""
+    path = _model_path(stem)
+    assert main(["check", str(path)]) == 2
+    cap = capsys.readouterr()
+    lines = cap.err.splitlines()
+    assert len(lines) == 1 and cap.out == "" and "Traceback" not in cap.err
+    assert lines[0].startswith("factored-reco check: error: ")
+    assert re.search(_expect(path, MODEL_CASES[stem]), lines[0])
+
+
+@pytest.mark.parametrize("stem", GOOD_MODELS)
+def test_model_only_check_accepts_reference_models(stem, capsys):
+    assert main(["check", str(_model_path(stem)), "--format", "json"]) == 0
+    assert '"valid": true' in capsys.readouterr().out
 
 
 @pytest.mark.parametrize("name", sorted(DATASET_CASES), ids=sorted(DATASET_CASES))
