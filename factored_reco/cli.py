@@ -141,6 +141,19 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument(
         "--minari", metavar="DATASET_ID", help="also export as a Minari data set with this id"
     )
+    c.add_argument(
+        "--expert",
+        metavar="MODULE:FUNCTION",
+        help="continuous models: the scripted expert, a callable state -> action imported from "
+        "package.module:function (code you name here runs; a model file never names code)",
+    )
+    c.add_argument(
+        "--start-box",
+        action="append",
+        metavar="VAR=LOW:HIGH",
+        help="continuous models: start with VAR uniform in [LOW, HIGH] (repeatable; the other "
+        "variables as the environment's reset left them)",
+    )
 
     c = sub.add_parser("solve", help="solve the recovery MDP of one abstraction")
     c.add_argument("model", metavar="MODEL")
@@ -304,6 +317,20 @@ def _cmd_check(args) -> int:
 
 
 def _cmd_collect(args) -> int:
+    from factored_reco.model import load_model
+
+    if not load_model(args.model).is_discrete:
+        from factored_reco.continuous.collect import run_collect_command as run_continuous
+
+        return run_continuous(args)
+    from factored_reco.exceptions import ConfigError
+
+    for flag in ("expert", "start_box"):
+        if getattr(args, flag, None):
+            raise ConfigError(
+                f"--{flag.replace('_', '-')} is for models with continuous variables; "
+                f"{args.model} is tabular (its expert is the optimal policy of the environment)"
+            )
     from factored_reco.baselines.expert import run_collect_command
 
     return run_collect_command(args)
