@@ -311,6 +311,12 @@ def _write_or_print(text: str, output: str | None) -> None:
 
 
 def _cmd_check(args) -> int:
+    from factored_reco.model import load_model
+
+    if not load_model(args.model).is_discrete:
+        from factored_reco.continuous.consistency import run_check_command as run_continuous
+
+        return run_continuous(args)
     from factored_reco.consistency import run_check_command
 
     return run_check_command(args)

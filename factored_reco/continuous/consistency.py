@@ -1,0 +1,538 @@
+"""Model-consistency of abstractions of a continuous model (Definition 5 in continuous form).
+
+:func:`check_continuous_consistency` gives, per abstraction ``mu`` and per
+recovery-relevant action (an action under which the abstract state changes
+in the data):
+
+- **structural** consistency from the declared DBN, as for tabular models:
+  under every relevant action the parents of every kept variable lie inside
+  ``mu`` (:meth:`~factored_reco.dbn.DBN.violations`);
+- **context changes**: the recovery simulator keeps the dropped variables
+  fixed, so a dropped variable that changes under a relevant action (outside
+  the episode's last transition) contradicts it;
+- **empirical** consistency, a held-out-residual test: does a dropped
+  variable predict the abstract next state beyond what the abstraction
+  explains? The change ``s_bar' - s_bar`` (scaled by the variables' ranges)
+  is predicted by k-nearest-neighbour regression from ``s_bar`` alone and
+  from ``s_bar`` plus the dropped variables, with folds of whole episodes
+  (so that a trajectory's own neighbouring steps never predict it). The
+  per-episode mean of the squared-error differences is tested with a
+  one-sided t-test across episodes (episodes are the independent units);
+  the effect size is the relative reduction of the held-out error,
+  ``1 - MSE(with) / MSE(without)``. A relevant action is a violation when
+  its Holm-adjusted p-value is below ``alpha`` *and* the effect size is at
+  least ``min_effect``; the dropped variable with the largest effect alone is
+  named.
+
+The report has the shape of the tabular one (``to_dict``/``to_json``/
+``to_markdown``; keys of DESIGN.md, with ``abstract_states`` and the
+recoverable counts ``None``: a continuous state space is not enumerated).
+
+Examples
+--------
+>>> from factored_reco import load_model
+>>> from factored_reco.continuous.collect import collect_continuous
+>>> from factored_reco.envs.experts import mountain_car_expert
+>>> data, _ = collect_continuous("mountain_car", mountain_car_expert, 30, seed=0, start="uniform")
+>>> report = check_continuous_consistency("mountain_car", data, warn=False)
+>>> report["velocity"].structurally_consistent, report["velocity"].empirically_consistent
+(False, False)
+>>> report["velocity"].empirical_violations[0]["dropped_variable"]
+'position'
+>>> report["state"].consistent
+True
+"""
+
+from __future__ import annotations
+
+import json
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from factored_reco.dataset import Dataset
+from factored_reco.exceptions import ConfigError, DatasetError
+from factored_reco.model import FactoredModel, load_model
+
+__all__ = [
+    "check_continuous_consistency",
+    "ContinuousConsistencyReport",
+    "ContinuousAbstractionCheck",
+    "residual_test",
+    "run_check_command",
+]
+
+
+@dataclass
+class ContinuousAbstractionCheck:
+    """The verdicts and evidence for one abstraction of a continuous model."""
+
+    name: str
+    variables: tuple
+    relevant_actions: list
+    structural_violations: list
+    empirical_violations: list = field(default_factory=list)
+    empirical_tests: list = field(default_factory=list)
+    context_violations: list = field(default_factory=list)
+    has_data: bool = True
+
+    @property
+    def structurally_consistent(self) -> bool:
+        return not self.structural_violations
+
+    @property
+    def empirically_consistent(self) -> bool | None:
+        return (not self.empirical_violations) if self.has_data else None
+
+    @property
+    def consistent(self) -> bool:
+        return (
+            self.structurally_consistent
+            and self.empirically_consistent is not False
+            and not self.context_violations
+        )
+
+    def to_dict(self) -> dict:
+        return {
+            "variables": list(self.variables),
+            "abstract_states": None,
+            "relevant_actions": list(self.relevant_actions),
+            "structurally_consistent": self.structurally_consistent,
+            "structural_violations": [
+                {"action": a, "variable": v, "parent": p} for a, v, p in self.structural_violations
+            ],
+            "empirically_consistent": self.empirically_consistent,
+            "empirical_violations": list(self.empirical_violations),
+            "empirical_tests": list(self.empirical_tests),
+            "context_violations": list(self.context_violations),
+            "structural_context_warnings": [],
+            "recoverable_states": None,
+            "unrecoverable_states": None,
+            "consistent": self.consistent,
+        }
+
+
+@dataclass
+class ContinuousConsistencyReport:
+    """The result of :func:`check_continuous_consistency`; index it by abstraction name."""
+
+    model: FactoredModel
+    data: Dataset | None
+    checks: dict
+    suggestions: list
+    settings: dict
+
+    def __getitem__(self, name: str) -> ContinuousAbstractionCheck:
+        try:
+            return self.checks[name]
+        except KeyError:
+            raise KeyError(
+                f"no abstraction {name!r} in the report (checked: {', '.join(self.checks)})"
+            ) from None
+
+    def __iter__(self):
+        return iter(self.checks.values())
+
+    @property
+    def inconsistent(self) -> list[str]:
+        return [c.name for c in self.checks.values() if not c.consistent]
+
+    def to_dict(self) -> dict:
+        d = self.data
+        return {
+            "model": self.model.name,
+            "model_source": self.model.source,
+            "kind": "continuous",
+            "data_source": None if d is None else d.source,
+            "transitions": 0 if d is None else len(d),
+            "episodes": 0 if d is None else d.n_episodes,
+            "states_in_data": 0 if d is None else int(len(np.unique(d.states, axis=0))),
+            "abstractions": {n: c.to_dict() for n, c in self.checks.items()},
+            "suggested_abstractions": [list(s) for s in self.suggestions],
+            "dbn_violations": [],
+            "settings": dict(self.settings),
+        }
+
+    def to_json(self, indent: int | None = 2) -> str:
+        return json.dumps(self.to_dict(), indent=indent) + "\n"
+
+    def to_markdown(self) -> str:
+        m, d = self.model, self.data
+        lines = [f"# Consistency report: {m.name} (continuous)", ""]
+        lines.append(
+            f"Model `{m.source}`; "
+            + (
+                f"data `{d.source}`: {len(d)} transitions in {d.n_episodes} episodes."
+                if d is not None
+                else "no data: the structural check only."
+            )
+        )
+        lines += [
+            "",
+            "| abstraction | variables | relevant actions | structural | empirical | context | consistent |",
+            "|---|---|---|---|---|---|---|",
+        ]
+
+        def yes(v):
+            return "n/a" if v is None else ("yes" if v else "**no**")
+
+        for c in self.checks.values():
+            lines.append(
+                f"| {c.name} | {', '.join(c.variables)} | {', '.join(c.relevant_actions) or '-'} | "
+                f"{yes(c.structurally_consistent)} | {yes(c.empirically_consistent)} | "
+                f"{yes(not c.context_violations) if c.has_data else 'n/a'} | {yes(c.consistent)} |"
+            )
+        for c in self.checks.values():
+            if c.consistent and not c.empirical_tests:
+                continue
+            lines += ["", f"## {c.name}", ""]
+            for a, v, p in c.structural_violations:
+                lines.append(
+                    f"- DBN: `{v}'` under `{a}` has parent `{p}`, outside the abstraction."
+                )
+            for v in c.context_violations:
+                lines.append(
+                    f"- data: `{v['variable']}` (dropped) changes under `{v['action']}` in "
+                    f"{v['transitions']} of {v['action_transitions']} transitions (largest change "
+                    f"{v['max_change']:.3g}); the recovery simulator keeps it fixed."
+                )
+            for t in c.empirical_tests:
+                mark = (
+                    "**violation**"
+                    if t["violation"]
+                    else ("no verdict" if t["p_value"] is None else "ok")
+                )
+                if t["p_value"] is None:
+                    lines.append(
+                        f"- `{t['action']}`: {t['transitions']} transitions in {t['episodes']} episodes; {t['note']}."
+                    )
+                    continue
+                lines.append(
+                    f"- `{t['action']}`: held-out error {t['mse_without']:.3g} without the dropped variables, "
+                    f"{t['mse_with']:.3g} with them (effect {t['effect_size']:.2f}, p = {t['p_value']:.2g}, "
+                    f"Holm-adjusted {t['p_adjusted']:.2g}, {t['episodes']} episodes): {mark}"
+                    + (
+                        f"; strongest: `{t['dropped_variable']}` (effect {t['variable_effect']:.2f})"
+                        if t["violation"]
+                        else ""
+                    )
+                )
+        s = self.settings
+        lines += [
+            "",
+            f"Settings: alpha {s['alpha']} (Holm within each abstraction), minimum effect size "
+            f"{s['min_effect']}, {s['folds']} folds of whole episodes, k = {s['k']} nearest neighbours, "
+            f"at least {s['min_episodes']} episodes per test.",
+            "",
+        ]
+        return "\n".join(lines)
+
+
+def _scaled(model: FactoredModel, x: np.ndarray, cols) -> np.ndarray:
+    lo, hi = model.lows[cols], model.highs[cols]
+    return (x - lo) / np.where(hi > lo, hi - lo, 1.0)
+
+
+def _knn_errors(x, y, folds, k):
+    """Held-out squared errors of k-NN regression, fold by fold."""
+    from scipy.spatial import cKDTree
+
+    err = np.empty(len(x))
+    for f in np.unique(folds):
+        test = folds == f
+        train = ~test
+        kk = int(min(k, train.sum()))
+        tree = cKDTree(x[train])
+        _, idx = tree.query(x[test], k=kk)
+        idx = idx.reshape(int(test.sum()), kk)
+        pred = y[train][idx].mean(axis=1)
+        err[test] = ((y[test] - pred) ** 2).sum(axis=1)
+    return err
+
+
+def residual_test(x_kept, x_dropped, y, episodes, *, folds: int = 5, k: int = 10):
+    """The held-out-residual test of one relevant action: ``(p_value, effect, mse_without, mse_with, n_episodes)``.
+
+    ``x_kept``: the abstract state, ``x_dropped``: the dropped variables (both
+    scaled), ``y``: the scaled abstract change. ``p_value`` is None with
+    fewer than two episodes.
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(0)
+    >>> a, c = rng.random((400, 1)), rng.random((400, 1))
+    >>> ep = np.repeat(np.arange(40), 10)
+    >>> p, effect, *_ = residual_test(a, c, 0.1 * a + 0.5 * c, ep)      # c matters
+    >>> bool(p < 0.01 and effect > 0.5)
+    True
+    >>> p, effect, *_ = residual_test(a, c, 0.1 * a, ep)                # it does not
+    >>> bool(p > 0.01)
+    True
+    """
+    from scipy import stats
+
+    _, gid = np.unique(episodes, return_inverse=True)
+    n_groups = int(gid.max()) + 1 if len(gid) else 0
+    if n_groups < 2:
+        return None, None, None, None, n_groups
+    fold = gid % min(int(folds), n_groups)
+    e_without = _knn_errors(x_kept, y, fold, k)
+    e_with = _knn_errors(np.hstack([x_kept, x_dropped]), y, fold, k)
+    diff = e_without - e_with
+    per_episode = np.bincount(gid, weights=diff) / np.bincount(gid)
+    mse_without, mse_with = float(e_without.mean()), float(e_with.mean())
+    effect = 0.0 if mse_without <= 0 else 1.0 - mse_with / mse_without
+    if np.allclose(per_episode, per_episode[0]):
+        p = 0.0 if per_episode[0] > 0 else 1.0
+    else:
+        p = float(stats.ttest_1samp(per_episode, 0.0, alternative="greater").pvalue)
+    return p, float(effect), mse_without, mse_with, n_groups
+
+
+def _holm(p: list[float]) -> list[float]:
+    order = np.argsort(p)
+    m = len(p)
+    adj = np.empty(m)
+    running = 0.0
+    for rank, i in enumerate(order):
+        running = max(running, min(1.0, (m - rank) * p[i]))
+        adj[i] = running
+    return adj.tolist()
+
+
+def check_continuous_consistency(
+    model: FactoredModel | str,
+    data: Dataset | str | None = None,
+    abstractions=None,
+    *,
+    alpha: float = 0.01,
+    min_effect: float = 0.05,
+    folds: int = 5,
+    k: int = 10,
+    min_episodes: int = 5,
+    max_examples: int = 3,
+    warn: bool = True,
+) -> ContinuousConsistencyReport:
+    """Check abstractions of a continuous model: structurally (DBN) and, with data, empirically.
+
+    Parameters
+    ----------
+    model : FactoredModel or str
+    data : Dataset or str, optional
+        Without data, only the structural verdict (every action counts as relevant).
+    abstractions : sequence, optional
+        Names or variable lists; default: every declared abstraction.
+    alpha : float
+        Family-wise level of the residual tests (Holm within each abstraction).
+    min_effect : float
+        Smallest relative reduction of the held-out error that counts as a violation.
+    folds, k, min_episodes : int
+        Folds of whole episodes, neighbours of the k-NN regressions, fewest
+        episodes with the action for a verdict.
+    max_examples : int
+        Unused for continuous data (kept for the tabular signature).
+    warn : bool
+        Issue a :class:`~factored_reco.consistency.ConsistencyWarning` per inconsistent abstraction.
+    """
+    from factored_reco.consistency import ConsistencyWarning
+
+    model = load_model(model)
+    if model.is_discrete:
+        raise ConfigError(
+            f"{model.source}: every variable is discrete; use factored_reco.check_consistency"
+        )
+    if isinstance(data, str):
+        data = Dataset.load(data, model)
+    if data is not None:
+        if not isinstance(data, Dataset):
+            raise DatasetError(f"data must be a Dataset or a path; got {type(data).__name__}")
+        if data.model.content_hash != model.content_hash:
+            raise DatasetError(
+                f"{data.source}: the data set belongs to model {data.model.name!r}, not {model.name!r}"
+            )
+        if len(data) == 0:
+            raise DatasetError(f"{data.source}: the data set has no transitions; nothing to check")
+    if not 0.0 < alpha < 1.0:
+        raise ConfigError(f"alpha must satisfy 0 < alpha < 1; got {alpha!r}")
+    if not 0.0 <= min_effect < 1.0:
+        raise ConfigError(f"min_effect must satisfy 0 <= min_effect < 1; got {min_effect!r}")
+    for name, v, low in (("folds", folds, 2), ("k", k, 1), ("min_episodes", min_episodes, 2)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
+            raise ConfigError(f"{name} must be an integer >= {low}; got {v!r}")
+    specs = (
+        list(model.abstractions.values())
+        if abstractions is None
+        else ([abstractions] if isinstance(abstractions, str) else list(abstractions))
+    )
+    checks = {}
+    for spec in specs:
+        vs = model.abstraction(spec)
+        chk = _check_one(model, data, vs, alpha, min_effect, folds, k, min_episodes)
+        checks[chk.name] = chk
+    all_actions = list(model.actions)
+    suggestions = sorted(
+        {
+            tuple(v for v in model.variable_names if v in s)
+            for s in _closed_sets(model, all_actions)
+        },
+        key=lambda t: (-len(t), t),
+    )
+    report = ContinuousConsistencyReport(
+        model=model,
+        data=data,
+        checks=checks,
+        suggestions=suggestions,
+        settings={
+            "alpha": float(alpha),
+            "min_effect": float(min_effect),
+            "folds": int(folds),
+            "k": int(k),
+            "min_episodes": int(min_episodes),
+            "correction": "holm",
+            "statistic": "held-out squared error of k-NN regression of the scaled abstract change, "
+            "without and with the dropped variables; one-sided t-test of per-episode mean differences",
+        },
+    )
+    if warn:
+        for c in report.checks.values():
+            if not c.consistent:
+                why = [f"{v}' under {a} has parent {p}" for a, v, p in c.structural_violations[:3]]
+                why += [
+                    f"{v['dropped_variable']} predicts the abstract change under {v['action']} "
+                    f"(effect {v['effect_size']:.2f}, p = {v['p_adjusted']:.2g})"
+                    for v in c.empirical_violations[:3]
+                ]
+                why += [
+                    f"{v['variable']} changes under {v['action']}" for v in c.context_violations[:3]
+                ]
+                warnings.warn(
+                    f"abstraction {c.name!r} ({', '.join(c.variables)}) is not model-consistent: "
+                    + "; ".join(why),
+                    ConsistencyWarning,
+                    stacklevel=2,
+                )
+    return report
+
+
+def _closed_sets(model: FactoredModel, actions) -> list[frozenset]:
+    out = set()
+    for v in model.variable_names:
+        out.add(frozenset(model.dbn.parent_closure([v], actions)))
+    return sorted(out, key=len)
+
+
+def _check_one(
+    model, data, vs, alpha, min_effect, folds, k, min_episodes
+) -> ContinuousAbstractionCheck:
+    cols = np.array([model.variable_index(v) for v in vs])
+    dropped = np.array(
+        [i for i in range(model.n_variables) if i not in set(cols.tolist())], dtype=int
+    )
+    name = model.abstraction_name(vs)
+    if data is None:
+        rel = list(model.actions)
+        return ContinuousAbstractionCheck(
+            name, tuple(vs), rel, [tuple(t) for t in model.dbn.violations(vs, rel)], has_data=False
+        )
+    span = model.highs - model.lows
+    delta = data.next_states - data.states
+    tol = 1e-9 * span
+    changes = np.abs(delta[:, cols]) > tol[cols]
+    relevant = [a for a in range(model.n_actions) if np.any(changes[data.actions == a])]
+    rel_names = [model.actions[a] for a in relevant]
+    structural = [tuple(t) for t in model.dbn.violations(vs, rel_names)]
+    term = data.terminated if data.terminated is not None else np.zeros(len(data), dtype=bool)
+    last = np.r_[data.episode[1:] != data.episode[:-1], True] | term
+    context = []
+    for a in relevant:
+        sel = (data.actions == a) & ~last
+        for j in dropped:
+            moved = np.abs(delta[sel, j]) > tol[j]
+            if moved.any():
+                context.append(
+                    {
+                        "action": model.actions[a],
+                        "variable": model.variable_names[j],
+                        "transitions": int(moved.sum()),
+                        "action_transitions": int(sel.sum()),
+                        "max_change": float(np.abs(delta[sel, j]).max()),
+                    }
+                )
+    tests = []
+    if len(dropped):
+        xs = _scaled(model, data.states[:, cols], cols)
+        xd = _scaled(model, data.states[:, dropped], dropped)
+        y = delta[:, cols] / np.where(span[cols] > 0, span[cols], 1.0)
+        for a in relevant:
+            sel = data.actions == a
+            n_ep = int(len(np.unique(data.episode[sel])))
+            entry = {"action": model.actions[a], "transitions": int(sel.sum()), "episodes": n_ep}
+            if n_ep < min_episodes:
+                entry.update(
+                    p_value=None,
+                    note=f"fewer than {min_episodes} episodes: no verdict",
+                    violation=False,
+                )
+                tests.append(entry)
+                continue
+            p, eff, mw, mf, _ = residual_test(
+                xs[sel], xd[sel], y[sel], data.episode[sel], folds=folds, k=k
+            )
+            best, best_eff = None, -np.inf
+            for jj, j in enumerate(dropped):
+                _, e1, *_ = residual_test(
+                    xs[sel], xd[sel][:, [jj]], y[sel], data.episode[sel], folds=folds, k=k
+                )
+                if e1 is not None and e1 > best_eff:
+                    best, best_eff = model.variable_names[j], e1
+            entry.update(
+                p_value=p,
+                effect_size=eff,
+                mse_without=mw,
+                mse_with=mf,
+                dropped_variable=best,
+                variable_effect=float(best_eff),
+            )
+            tests.append(entry)
+        done = [t for t in tests if t["p_value"] is not None]
+        for t, adj in zip(done, _holm([t["p_value"] for t in done])):
+            t["p_adjusted"] = adj
+            t["violation"] = bool(adj < alpha and t["effect_size"] >= min_effect)
+    empirical = [t for t in tests if t.get("violation")]
+    return ContinuousAbstractionCheck(
+        name, tuple(vs), rel_names, structural, empirical, tests, context, has_data=True
+    )
+
+
+def run_check_command(args) -> int:
+    """``factored-reco check`` for a continuous model; returns the exit code (1 with --strict and a violation)."""
+    import sys
+
+    from factored_reco.cli import _write_or_print
+    from factored_reco.consistency import ConsistencyWarning
+
+    model = load_model(args.model)
+    data = Dataset.load(args.data, model) if getattr(args, "data", None) else None
+    for flag in ("plot", "context", "explore"):
+        if getattr(args, flag, None):
+            raise ConfigError(
+                f"--{flag} is for tabular models; {args.model} has continuous variables"
+            )
+    specs = None
+    if getattr(args, "abstraction", None):
+        specs = [
+            s if s in model.abstractions or "," not in s else [x.strip() for x in s.split(",")]
+            for s in args.abstraction
+        ]
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ConsistencyWarning)
+        report = check_continuous_consistency(model, data, specs)
+    fmt = getattr(args, "format", "md") or "md"
+    _write_or_print(
+        report.to_json() if fmt == "json" else report.to_markdown(), getattr(args, "output", None)
+    )
+    for w in caught:
+        if issubclass(w.category, ConsistencyWarning):
+            print(f"factored-reco check: warning: {w.message}", file=sys.stderr)
+    return 1 if getattr(args, "strict", False) and report.inconsistent else 0
