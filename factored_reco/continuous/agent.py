@@ -899,6 +899,37 @@ class DynamicContinuousReco(ContinuousReco):
             raise ConfigError("DynamicContinuousReco: give at least one abstraction")
         return out
 
+    def fit_from(self, first: ContinuousReco, singles: list) -> DynamicContinuousReco:
+        """Assemble from single-abstraction agents fit on the same data (one per abstraction, in order).
+
+        Their ``pi_D``, ``d(s, D)``, ``phi_T``, simulators and PPO policies are
+        shared, so Dynamic RECO costs no training beyond theirs; returns self.
+        """
+        if len(singles) != len(self.abstractions_) or any(
+            tuple(a.abstractions_[0]) != tuple(vs) for a, vs in zip(singles, self.abstractions_)
+        ):
+            raise ConfigError("fit_from needs one fitted ContinuousReco per abstraction, in order")
+        for a in singles:
+            a._check_fitted("recoveries_")
+            if a.imitation_ is not first.imitation_ or a.distance != self.distance:
+                raise ConfigError("fit_from: the agents must share pi_D and the distance measure")
+        for k in (
+            "data_states_",
+            "data_actions_",
+            "data_episodes_",
+            "data_next_states_",
+            "imitation_",
+            "data_measure_",
+        ):
+            setattr(self, k, getattr(first, k))
+        self.thresholds_ = {**first.thresholds_, "zeta_mu": {}, "zeta_mu_source": {}}
+        for a in singles:
+            self.thresholds_["zeta_mu"].update(a.thresholds_["zeta_mu"])
+            self.thresholds_["zeta_mu_source"].update(a.thresholds_["zeta_mu_source"])
+        self.recoveries_ = [a.recoveries_[0] for a in singles]
+        self._alias_first()
+        return self
+
 
 def _ensemble_to_archive(measure, prefix: str) -> tuple[dict, dict]:
     meta = {

@@ -9,8 +9,8 @@
 2. Anything else is a model file or a bundled model name (:func:`~factored_reco.model.load_model`):
    a tabular model runs the generic tabular experiment
    (:mod:`factored_reco.experiments.tabular`); a model with a continuous
-   variable is refused with a clear message (the continuous experiment on a
-   user's model file is not available yet).
+   variable runs the generic continuous experiment
+   (:mod:`factored_reco.experiments.continuous`, with ``--set expert=MODULE:FUNCTION``).
 
 Examples
 --------
@@ -20,6 +20,8 @@ Examples
 ('preset', 'factored_reco.experiments.navigation')
 >>> experiment_for("hazard_grid")
 ('tabular', 'hazard_grid')
+>>> experiment_for("mountain_car")
+('continuous', 'mountain_car')
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ PRESETS = {
 
 
 def experiment_for(name: str) -> tuple[str, str]:
-    """``("preset", module)`` for the paper's experiments, ``("tabular", name)`` for a tabular model.
+    """``("preset", module)`` for the paper's experiments, ``("tabular" | "continuous", name)`` for a model.
 
     Raises
     ------
@@ -59,11 +61,7 @@ def experiment_for(name: str) -> tuple[str, str]:
         )
     model = load_model(name)
     if not model.is_discrete:
-        raise ConfigError(
-            f"{model.source}: the model has continuous variables; the experiment on a continuous "
-            "model file is not available yet (the paper's continuous experiment is "
-            "'factored-reco experiment navigation')"
-        )
+        return "continuous", name
     return "tabular", name
 
 
@@ -74,6 +72,10 @@ def run_command(args) -> int:
     kind, target = experiment_for(args.name)
     if kind == "preset":
         return importlib.import_module(target).run_command(args)
+    if kind == "continuous":
+        from factored_reco.experiments.continuous import run_command as run_continuous
+
+        return run_continuous(args, model=target)
     from factored_reco.experiments.tabular import run_command as run_tabular
 
     return run_tabular(args, model=target)

@@ -1,0 +1,470 @@
+"""The generic continuous experiment: any continuous model file with a gymnasium env and a scripted expert.
+
+``factored-reco experiment MODEL --set expert=package.module:function`` runs,
+for every number of expert trajectories and trial: collect demonstrations
+from ``demo_start`` (:func:`~factored_reco.continuous.collect.collect_continuous`),
+fit Imitation, continuous RECO per abstraction and distance, and (with two
+or more abstractions) Dynamic continuous RECO, then run every agent from the
+same perturbed test starts (``test_start``: ``reset``, ``uniform`` within the
+bounds, or a box ``VAR=LOW:HIGH,...``). A trial's randomness comes from
+``task_seed(seed, n_trajectories, trial)``.
+
+An episode *succeeds* when it ends as the expert's demonstrations end:
+``success="terminated"`` (reaching a goal, as MountainCar) or
+``"survived"`` (not terminated before the time limit, as CartPole);
+``"auto"`` picks the one most demonstrations show.
+
+Outputs (``--out``, default ``results/<model>``): ``results.csv`` (one row
+per agent, data size and trial: mean return, success rate, episode length,
+share of steps by source), ``summary.md``, ``figure.png``, ``config.json``.
+
+Examples
+--------
+>>> cfg = ContinuousConfig(model="mountain_car", expert="factored_reco.envs.experts:mountain_car_expert",
+...                        trajectories=(3,), trials=1, episodes=4, ppo_timesteps=256,
+...                        imitation_epochs=20, transition_epochs=20, abstractions=("state",))
+>>> rows = run(cfg, progress=False)
+>>> sorted({r["agent"] for r in rows})
+['expert', 'imitation', 'reco_state']
+"""
+
+from __future__ import annotations
+
+import functools
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from factored_reco.exceptions import ConfigError
+from factored_reco.experiments.config import ExperimentConfig, command_line, from_cli_args
+from factored_reco.experiments.runner import check_run_config, run_tasks, task_seed
+
+__all__ = [
+    "ContinuousConfig",
+    "run",
+    "run_task",
+    "rollout_env",
+    "write_outputs",
+    "run_command",
+    "COLUMNS",
+]
+
+#: Columns of ``results.csv``.
+COLUMNS = (
+    "agent",
+    "n_trajectories",
+    "trial",
+    "mean_reward",
+    "success_rate",
+    "mean_length",
+    "frac_imitation_steps",
+    "frac_recovery_steps",
+    "frac_fallback_steps",
+    "frac_episodes_with_request",
+    "transitions",
+    "seed",
+)
+
+
+@dataclass
+class ContinuousConfig(ExperimentConfig):
+    """Configuration of the generic continuous experiment."""
+
+    model: str = ""
+    """Model file or bundled name (continuous variables, ``[model] env``)."""
+    expert: str = ""
+    """Scripted expert ``package.module:function`` (a callable state -> action)."""
+    trajectories: tuple[int, ...] = (5, 20)
+    """Numbers of expert trajectories to sweep."""
+    trials: int = 3
+    """Trials per data size."""
+    episodes: int = 50
+    """Test episodes per trial, the same start states for every agent."""
+    seed: int = 0
+    """Master seed."""
+    demo_start: str = "reset"
+    """Start states of demonstrations: ``reset``, ``uniform`` or ``VAR=LOW:HIGH,...``."""
+    test_start: str = "uniform"
+    """Start states of test episodes (perturbed): ``reset``, ``uniform`` or ``VAR=LOW:HIGH,...``."""
+    max_steps: int = 0
+    """Episode limit (0: the environment's registered TimeLimit)."""
+    abstractions: tuple[str, ...] = ()
+    """Abstractions of RECO (declared names); empty: every declared one."""
+    distances: tuple[str, ...] = ("l1",)
+    """Out-of-distribution measures: ``l1``, ``density``, ``ensemble``."""
+    dynamic: bool = True
+    """Also run Dynamic continuous RECO (with two or more abstractions)."""
+    scale: str = "range"
+    """How the model's weights apply: ``range`` (unit-free) or ``raw``."""
+    quantile_d: float = 0.02
+    """Share of held-out demonstration states counted out of distribution (zeta_D)."""
+    quantile_mu: float = 0.02
+    """The same for the per-action support test (zeta_mu)."""
+    gamma: float = 0.99
+    """Discount of the recovery simulator."""
+    ppo_timesteps: int = 30_000
+    """PPO steps per abstraction."""
+    sim_max_steps: int = 50
+    """Step limit of a recovery-simulator episode."""
+    hidden: int = 100
+    """Hidden units of the imitation and transition networks."""
+    imitation_epochs: int = 1000
+    """Full-batch Adam steps of the imitation network."""
+    transition_epochs: int = 1000
+    """Full-batch Adam steps of the transition network."""
+    success: str = "auto"
+    """``terminated``, ``survived`` or ``auto`` (what most demonstrations show)."""
+
+    def __post_init__(self):
+        self.trajectories = tuple(int(n) for n in self.trajectories)
+        self.abstractions = tuple(self.abstractions)
+        self.distances = tuple(self.distances)
+
+    def resolved_abstractions(self, model) -> list[str]:
+        return list(self.abstractions) or list(model.abstractions)
+
+    def agent_names(self, model) -> list[str]:
+        names = ["expert", "imitation"]
+        abstractions = self.resolved_abstractions(model)
+        for d in self.distances:
+            suffix = "" if d == "l1" else f"_{d}"
+            names += [f"reco_{a}{suffix}" for a in abstractions]
+            if self.dynamic and len(abstractions) > 1:
+                names.append(f"reco_dynamic{suffix}")
+        return names
+
+    def validate(self):
+        from factored_reco.continuous.collect import load_expert, parse_start_box
+        from factored_reco.continuous.distances import MEASURES, SCALES
+        from factored_reco.model import load_model
+
+        self.check_sweep(
+            (
+                "trials",
+                "episodes",
+                "ppo_timesteps",
+                "sim_max_steps",
+                "hidden",
+                "imitation_epochs",
+                "transition_epochs",
+            ),
+            example="5,20",
+        )
+        if not self.model:
+            raise ConfigError("the continuous experiment needs a model file (experiment MODEL)")
+        model = load_model(self.model)
+        if model.is_discrete:
+            raise ConfigError(
+                f"{model.source}: every variable is discrete; use the tabular experiment"
+            )
+        if not self.expert:
+            raise ConfigError(
+                f"{model.source}: the continuous experiment needs a scripted expert: "
+                "--set expert=package.module:function (e.g. factored_reco.envs.experts:mountain_car_expert)"
+            )
+        load_expert(self.expert)
+        for name in ("demo_start", "test_start"):
+            v = getattr(self, name)
+            if v not in ("reset", "uniform"):
+                parse_start_box(model, [x for x in v.split(",") if x.strip()])
+        for a in self.resolved_abstractions(model):
+            if a not in model.abstractions:
+                raise ConfigError(
+                    f"abstractions: {a!r} is not declared in {model.source} (declared: {', '.join(model.abstractions) or 'none'})"
+                )
+        if not self.resolved_abstractions(model):
+            raise ConfigError(f"{model.source}: declares no abstraction; RECO needs one")
+        for d in self.distances:
+            if d not in MEASURES:
+                raise ConfigError(
+                    f"distances: unknown distance {d!r} (allowed: {', '.join(MEASURES)})"
+                )
+        if self.scale not in SCALES:
+            raise ConfigError(f"scale must be one of {', '.join(SCALES)}; got {self.scale!r}")
+        if self.success not in ("auto", "terminated", "survived"):
+            raise ConfigError(f"success must be auto, terminated or survived; got {self.success!r}")
+        if self.max_steps < 0:
+            raise ConfigError(f"max_steps must be >= 0; got {self.max_steps}")
+        return self
+
+
+def _start(model, spec: str):
+    from factored_reco.continuous.collect import parse_start_box
+
+    if spec in ("reset", "uniform"):
+        return spec
+    return parse_start_box(model, [x for x in spec.split(",") if x.strip()])
+
+
+def rollout_env(
+    model, policy, n: int, rng: np.random.Generator, start, max_steps: int | None
+) -> dict:
+    """Run ``n`` episodes of ``policy`` in ``[model] env`` at once (one env each, batched decisions).
+
+    Returns ``returns, lengths, terminated`` per episode and the decision ``sources`` of every step.
+    """
+    from factored_reco.continuous.collect import StartSetter, _map_obs, _tolerance, make_env
+
+    envs = [make_env(model, max_steps) for _ in range(n)]
+    setter = StartSetter(model)
+    tol = _tolerance(model)
+    clipped = np.zeros(model.n_variables, dtype=np.int64)
+    states = np.zeros((n, model.n_variables))
+    for i, env in enumerate(envs):
+        ep_seed = int(rng.integers(2**31 - 1))
+        obs, _ = env.reset(seed=ep_seed)
+        if start == "uniform" or isinstance(start, dict):
+            s0 = np.asarray(obs, dtype=np.float64).ravel().copy()
+            if start == "uniform":
+                s0 = model.lows + rng.random(model.n_variables) * (model.highs - model.lows)
+            else:
+                for name, (lo, hi) in start.items():
+                    s0[model.variable_index(name)] = lo + rng.random() * (hi - lo)
+            obs = setter(env, obs, s0, ep_seed)
+        states[i] = _map_obs(model, obs, tol, clipped, f"{model.env} test episode {i}")
+    returns, lengths = np.zeros(n), np.zeros(n, dtype=np.int64)
+    terminated = np.zeros(n, dtype=bool)
+    alive = np.arange(n)
+    sources = []
+    decide = getattr(policy, "decide_batch", None)
+    from factored_reco.continuous.collect import as_policy
+
+    act = as_policy(policy) if decide is None else None
+    while len(alive):
+        if decide is not None:
+            a, src = decide(states[alive])
+        else:
+            a, src = act(states[alive]), np.zeros(len(alive), dtype=np.int64)
+        sources.append(np.asarray(src))
+        keep = []
+        for j, i in enumerate(alive.tolist()):
+            obs, r, term, trunc, _ = envs[i].step(int(a[j]))
+            returns[i] += float(r)
+            lengths[i] += 1
+            states[i] = _map_obs(model, obs, tol, clipped, f"{model.env} test episode {i}")
+            if term:
+                terminated[i] = True
+            if not (term or trunc):
+                keep.append(i)
+        alive = np.array(keep, dtype=np.int64)
+    for env in envs:
+        env.close()
+    return {
+        "returns": returns,
+        "lengths": lengths,
+        "terminated": terminated,
+        "sources": np.concatenate(sources) if sources else np.zeros(0, dtype=np.int64),
+    }
+
+
+def run_task(config: dict, task: dict) -> list[dict]:
+    """The rows of one trial."""
+    import torch
+
+    from factored_reco.continuous.agent import (
+        FALLBACK,
+        IMITATION,
+        RECOVERY,
+        ContinuousImitationAgent,
+        ContinuousReco,
+        DynamicContinuousReco,
+    )
+    from factored_reco.continuous.collect import collect_continuous, load_expert
+    from factored_reco.continuous.transition import AbstractTransition
+    from factored_reco.model import load_model
+
+    torch.set_num_threads(1)
+    cfg = ContinuousConfig(**config)
+    model = load_model(cfg.model)
+    n, trial = int(task["n_trajectories"]), int(task["trial"])
+    data_ss, test_ss, learn_ss = task_seed(cfg.seed, n, trial).spawn(3)
+    ls = int(learn_ss.generate_state(1)[0] % (2**31 - 1))
+    expert = load_expert(cfg.expert)
+    max_steps = cfg.max_steps or None
+    data, _ = collect_continuous(
+        model,
+        expert,
+        n,
+        int(data_ss.generate_state(1)[0]),
+        start=_start(model, cfg.demo_start),
+        max_steps=max_steps,
+    )
+    success = cfg.success
+    if success == "auto":
+        ends = np.r_[data.episode[1:] != data.episode[:-1], True]
+        success = "terminated" if np.mean(data.terminated[ends]) >= 0.5 else "survived"
+    imitation = ContinuousImitationAgent(cfg.hidden, cfg.imitation_epochs, seed=ls).fit(data)
+    agents = {"expert": expert, "imitation": imitation}
+    names = cfg.resolved_abstractions(model)
+    transitions = {
+        model.abstraction(a): AbstractTransition(a, cfg.hidden, cfg.transition_epochs, seed=ls).fit(
+            data
+        )
+        for a in names
+    }
+    common = dict(
+        quantile_d=cfg.quantile_d,
+        quantile_mu=cfg.quantile_mu,
+        scale=cfg.scale,
+        gamma=cfg.gamma,
+        ppo_timesteps=cfg.ppo_timesteps,
+        sim_max_steps=cfg.sim_max_steps,
+        hidden=cfg.hidden,
+        imitation_epochs=cfg.imitation_epochs,
+        transition_epochs=cfg.transition_epochs,
+        seed=ls,
+        warn=False,
+    )
+    for d in cfg.distances:
+        suffix = "" if d == "l1" else f"_{d}"
+        singles = {}
+        for a in names:
+            singles[a] = ContinuousReco(model, a, distance=d, **common).fit(
+                data, imitation=imitation.imitation_, transition=transitions
+            )
+            agents[f"reco_{a}{suffix}"] = singles[a]
+        if cfg.dynamic and len(names) > 1:
+            dyn = DynamicContinuousReco(model, names, distance=d, **common)
+            # the same pi_D, measures, phi_T and PPO as the single agents: only the rule differs
+            dyn.fit_from(singles[names[0]], [singles[a] for a in names])
+            agents[f"reco_dynamic{suffix}"] = dyn
+    rows = []
+    for name in cfg.agent_names(model):
+        out = rollout_env(
+            model,
+            agents[name],
+            cfg.episodes,
+            np.random.default_rng(test_ss),
+            _start(model, cfg.test_start),
+            max_steps,
+        )
+        ok = out["terminated"] if success == "terminated" else ~out["terminated"]
+        src = out["sources"]
+        steps = max(len(src), 1)
+        is_reco = name.startswith("reco")
+        rows.append(
+            {
+                "agent": name,
+                "n_trajectories": n,
+                "trial": trial,
+                "mean_reward": float(out["returns"].mean()),
+                "success_rate": float(ok.mean()),
+                "mean_length": float(out["lengths"].mean()),
+                "frac_imitation_steps": float(np.sum(src == IMITATION) / steps)
+                if name != "expert"
+                else 0.0,
+                "frac_recovery_steps": float(np.sum(src == RECOVERY) / steps) if is_reco else 0.0,
+                "frac_fallback_steps": float(np.sum(src == FALLBACK) / steps) if is_reco else 0.0,
+                "frac_episodes_with_request": 0.0,
+                "transitions": len(data),
+                "seed": cfg.seed,
+            }
+        )
+    return rows
+
+
+def run(
+    config: ContinuousConfig,
+    out_dir=None,
+    n_jobs: int = 1,
+    backend: str = "loky",
+    scheduler=None,
+    progress: bool = True,
+) -> list[dict]:
+    """Run every trial; returns the result rows (resumable with ``out_dir``)."""
+    cfg = config.validate()
+    conf = cfg.to_dict()
+    if out_dir is not None:
+        check_run_config(out_dir, conf)
+    tasks = [{"n_trajectories": n, "trial": t} for n in cfg.trajectories for t in range(cfg.trials)]
+    return run_tasks(
+        functools.partial(run_task, conf),
+        tasks,
+        out_dir=out_dir,
+        n_jobs=n_jobs,
+        backend=backend,
+        scheduler=scheduler,
+        progress=progress,
+        description=f"{Path(cfg.model).stem} trials",
+        columns=COLUMNS,
+    )
+
+
+def write_outputs(rows, out_dir, cfg: ContinuousConfig, command=None, seconds=None) -> dict:
+    """``summary.md`` and ``figure.png`` beside ``results.csv``; returns the paths."""
+    from factored_reco._io import atomic_write_text
+    from factored_reco.experiments.navigation import plot_figure6
+    from factored_reco.experiments.summary import summary_markdown
+
+    out = Path(out_dir)
+    metrics = [
+        "mean_reward",
+        "success_rate",
+        "mean_length",
+        "frac_recovery_steps",
+        "frac_fallback_steps",
+    ]
+    labels = {
+        "mean_reward": ("Mean episode return", 1.0, "{:.1f}"),
+        "success_rate": (f"Percent of test episodes that succeed ({cfg.success})", 100.0, "{:.1f}"),
+        "mean_length": ("Mean episode length", 1.0, "{:.1f}"),
+        "frac_recovery_steps": ("Percent of steps chosen by a recovery policy", 100.0, "{:.1f}"),
+        "frac_fallback_steps": (
+            "Percent of steps with no recovery (fallback to imitation)",
+            100.0,
+            "{:.1f}",
+        ),
+    }
+    head = (
+        f"# {Path(cfg.model).stem}: {cfg.trials} trials x {cfg.episodes} test episodes per data size\n\n"
+        f"Expert `{cfg.expert}`; demonstrations start `{cfg.demo_start}`, test episodes `{cfg.test_start}`; "
+        f"thresholds data-relative (quantiles {cfg.quantile_d}, {cfg.quantile_mu}, scale {cfg.scale}); "
+        f"PPO {cfg.ppo_timesteps} steps; seed {cfg.seed}; the full configuration is in config.json.\n\n"
+        + (f"Command: `{command}`\n\n" if command else "")
+        + (f"Wall time: {seconds:.0f} s\n\n" if seconds is not None else "")
+    )
+    atomic_write_text(
+        out / "summary.md", head + summary_markdown(rows, metrics, 0.98, labels=labels) + "\n"
+    )
+    plot_figure6(
+        rows,
+        out / "figure.png",
+        title=f"{Path(cfg.model).stem}: mean over {cfg.trials} trials of {cfg.episodes} test episodes",
+    )
+    return {
+        k: out / f
+        for k, f in (
+            ("results", "results.csv"),
+            ("summary", "summary.md"),
+            ("figure", "figure.png"),
+            ("config", "config.json"),
+        )
+    }
+
+
+def run_command(args, model: str) -> int:
+    """``factored-reco experiment MODEL`` for a continuous model."""
+    from factored_reco.experiments.navigation import summary_tables
+
+    cfg = from_cli_args(ContinuousConfig(model=model), args).validate()
+    out = Path(args.out or f"results/{Path(model).stem}")
+    t0 = time.perf_counter()
+    rows = run(
+        cfg,
+        out,
+        n_jobs=args.n_jobs,
+        backend=args.backend,
+        scheduler=args.scheduler,
+        progress=not args.no_progress,
+    )
+    elapsed = time.perf_counter() - t0
+    paths = write_outputs(rows, out, cfg, command_line(), elapsed)
+    print(summary_tables(rows, ["mean_reward", "success_rate"]))
+    print(f"\n{len(rows)} rows in {elapsed:.1f} s")
+    for p in paths.values():
+        print(f"wrote {p}")
+    sys.stdout.flush()
+    return 0
