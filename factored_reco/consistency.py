@@ -559,6 +559,7 @@ def check_abstractions(
     gamma: float = 0.95,
     method: str = "auto",
     max_examples: int = 3,
+    solutions=None,
 ) -> dict[str, AbstractionCheck]:
     """The per-abstraction verdicts of :func:`check_consistency`, and nothing else.
 
@@ -566,7 +567,12 @@ def check_abstractions(
     ``abstractions="safe"``: no DBN check, no suggestions, no warnings. Each
     check carries its solved recovery MDP (``check.solution``), solved with
     ``gamma`` and ``method`` (see :meth:`RecoveryMDP.solve`), so an agent
-    reuses it. The arguments are those of :func:`check_consistency`.
+    reuses it. The arguments are those of :func:`check_consistency`, and:
+
+    solutions : mapping of tuple of str to RecoverySolution, optional
+        Recovery solutions already solved on ``data`` (with ``gamma``), by
+        the abstraction's variables (model order); they are used instead of
+        solving again (what :meth:`RecoAgent.update` passes).
 
     Returns
     -------
@@ -586,10 +592,11 @@ def check_abstractions(
         model, data, alpha, min_count, n_resamples, seed, gamma, max_examples, "check_abstractions"
     )
     out: dict[str, AbstractionCheck] = {}
+    given = dict(solutions or {})
     for vs in _variable_sets(model, abstractions):
-        chk = _check_abstraction(
-            ctx, RecoveryMDP.build(model, data, list(vs)), gamma, declared=True, method=method
-        )
+        sol = given.get(tuple(vs))
+        mdp = sol.mdp if sol is not None else RecoveryMDP.build(model, data, list(vs))
+        chk = _check_abstraction(ctx, mdp, gamma, declared=True, method=method, solution=sol)
         out[chk.name] = chk
     return out
 
@@ -673,7 +680,7 @@ def _warn(report: ConsistencyReport) -> None:
 
 
 def _check_abstraction(
-    ctx: _Context, mdp, gamma: float, declared: bool, method: str = "auto"
+    ctx: _Context, mdp, gamma: float, declared: bool, method: str = "auto", solution=None
 ) -> AbstractionCheck:
     model = ctx.model
     ab: AbstractData = mdp.abstract
@@ -683,7 +690,7 @@ def _check_abstraction(
     structural = [StructuralViolation(*t) for t in model.dbn.violations(vs, rel_names)]
     empirical, stats = _empirical(ctx, ab, relevant)
     context, checked, skipped = _context_changes(ctx, ab, relevant)
-    sol = mdp.solve(gamma, method=method)
+    sol = solution if solution is not None else mdp.solve(gamma, method=method)
     ends = [
         TerminalViolation(a, outside)
         for a, outside in model.dbn.end_violations(vs, rel_names, node="failure")

@@ -5,7 +5,12 @@ on construction (shapes, dtypes, domains, NaN); every error is a
 :class:`~factored_reco.exceptions.DatasetError` naming the array, the row and
 the column. Files are ``.npz`` (read with ``allow_pickle=False``) or ``.csv``
 (header: the variable names, ``action``, ``next_<variable>`` ..., then the
-optional ``reward``, ``terminated``, ``episode``).
+optional ``reward``, ``terminated``, ``episode``, ``supervised``).
+
+The optional ``supervised`` flags say which transitions a supervisor labelled
+(the answers of ``factored-reco play``, :mod:`factored_reco.deployment`): the
+action is the supervisor's, taken where the agent asked. A data set without
+the flags is the same as one with every flag false.
 
 Examples
 --------
@@ -45,7 +50,7 @@ __all__ = ["Dataset", "AbstractData", "DATASET_KEYS", "OPTIONAL_KEYS"]
 #: Required arrays of a data set file.
 DATASET_KEYS = ("states", "actions", "next_states")
 #: Optional arrays of a data set file.
-OPTIONAL_KEYS = ("rewards", "terminated", "episode")
+OPTIONAL_KEYS = ("rewards", "terminated", "episode", "supervised")
 
 
 class Dataset:
@@ -66,6 +71,9 @@ class Dataset:
         Episode id of each transition. Without it, every transition forms an
         episode with the ones before it until a ``terminated`` flag (or the data
         is one episode).
+    supervised : array_like of bool, shape (T,), optional
+        Whether a supervisor labelled the transition (answered a request with
+        its action); absent means no transition was.
     source : str
         Named in error messages (the file path when loaded).
 
@@ -85,6 +93,7 @@ class Dataset:
         rewards=None,
         terminated=None,
         episode=None,
+        supervised=None,
         *,
         source: str = "<arrays>",
     ):
@@ -112,7 +121,10 @@ class Dataset:
             else:
                 episode = np.zeros(T, dtype=np.int64)
         self.episode = self._check_int_vector("episode", episode, T)
-        for name in ("states", "actions", "next_states", "rewards", "terminated", "episode"):
+        self.supervised = (
+            None if supervised is None else self._check_bool_vector("supervised", supervised, T)
+        )
+        for name in ("states", "actions", "next_states") + OPTIONAL_KEYS:
             arr = getattr(self, name)
             if arr is not None:
                 arr.flags.writeable = False
@@ -231,6 +243,11 @@ class Dataset:
         return f"Dataset(model={self.model.name!r}, transitions={len(self)}, episodes={self.n_episodes})"
 
     @property
+    def n_supervised(self) -> int:
+        """Number of transitions a supervisor labelled (``supervised`` flags set)."""
+        return 0 if self.supervised is None else int(np.count_nonzero(self.supervised))
+
+    @property
     def n_episodes(self) -> int:
         """Number of distinct episode ids."""
         return int(len(np.unique(self.episode)))
@@ -251,6 +268,7 @@ class Dataset:
             None if self.rewards is None else self.rewards[idx],
             None if self.terminated is None else self.terminated[idx],
             self.episode[idx],
+            None if self.supervised is None else self.supervised[idx],
             source=self.source,
         )
 
@@ -277,6 +295,12 @@ class Dataset:
             offset += int(inv.max()) + 1 if len(inv) else 0
         has_r = all(p.rewards is not None for p in parts)
         has_t = all(p.terminated is not None for p in parts)
+        # supervised flags: kept when any part has them (absent = none labelled)
+        sup = None
+        if any(p.supervised is not None for p in parts):
+            sup = np.concatenate(
+                [np.zeros(len(p), dtype=bool) if p.supervised is None else p.supervised for p in parts]
+            )
         return cls(
             model,
             np.concatenate([p.states for p in parts]),
@@ -285,6 +309,7 @@ class Dataset:
             np.concatenate([p.rewards for p in parts]) if has_r else None,
             np.concatenate([p.terminated for p in parts]) if has_t else None,
             np.concatenate(episodes),
+            sup,
         )
 
     # ------------------------------------------------------- tabular views
@@ -448,7 +473,8 @@ class Dataset:
         for k, col in (("rewards", "reward"), ("terminated", "terminated")):
             if getattr(self, k) is not None:
                 header.append(col)
-        return header + ["episode"]
+        header.append("episode")
+        return header + (["supervised"] if self.supervised is not None else [])
 
     def to_csv(self) -> str:
         """The data set as CSV text (value indices, action indices)."""
@@ -467,6 +493,8 @@ class Dataset:
             if self.terminated is not None:
                 row.append("1" if self.terminated[t] else "0")
             row.append(str(int(self.episode[t])))
+            if self.supervised is not None:
+                row.append("1" if self.supervised[t] else "0")
             w.writerow(row)
         return buf.getvalue()
 
@@ -480,7 +508,7 @@ class Dataset:
         header = [h.strip() for h in rows[0]]
         names = list(model.variable_names)
         required = names + ["action"] + [f"next_{n}" for n in names]
-        optional = ["reward", "terminated", "episode"]
+        optional = ["reward", "terminated", "episode", "supervised"]
         for h in header:
             if h not in required + optional:
                 raise DatasetError(
@@ -552,6 +580,7 @@ class Dataset:
             column("reward", "float") if "reward" in col else None,
             column("terminated", "bool") if "terminated" in col else None,
             column("episode", "int") if "episode" in col else None,
+            column("supervised", "bool") if "supervised" in col else None,
             source=source,
         )
 

@@ -40,7 +40,9 @@ __all__ = [
     "ImitationPolicy",
     "RecoAgent",
     "DynamicReco",
+    "BaseSupervisor",
     "Supervisor",
+    "SupervisorQuit",
     "SupervisedPolicy",
     "as_rng",
 ]
@@ -89,6 +91,31 @@ def _as_states(states) -> np.ndarray:
     return s[None, :] if s.ndim == 1 else s
 
 
+def _same_model_data(data: Dataset, transitions) -> Dataset:
+    """``transitions`` checked to be a Dataset of ``data``'s model."""
+    from factored_reco.exceptions import DatasetError
+
+    if not isinstance(transitions, Dataset):
+        raise DatasetError(
+            f"transitions must be a Dataset of model {data.model.name!r}; got {type(transitions).__name__}"
+        )
+    if transitions.model.content_hash != data.model.content_hash:
+        raise DatasetError(
+            f"{transitions.source}: the transitions belong to model {transitions.model.name!r}, "
+            f"not to {data.model.name!r}, which the agent was fitted on"
+        )
+    return transitions
+
+
+def _merge_counts(ids, counts, new_ids, new_actions) -> tuple[np.ndarray, np.ndarray]:
+    """``(visited ids, N(s, a))`` of a count table with transitions ``(new_ids, new_actions)`` added."""
+    merged = np.union1d(ids, new_ids)
+    out = np.zeros((len(merged), counts.shape[1]), dtype=np.int64)
+    out[np.searchsorted(merged, ids)] = counts
+    np.add.at(out, (np.searchsorted(merged, new_ids), np.asarray(new_actions)), 1)
+    return merged, out
+
+
 class ImitationPolicy(BasePolicy):
     """The tabular imitation policy ``pi_D`` on ``S_D``.
 
@@ -131,6 +158,49 @@ class ImitationPolicy(BasePolicy):
         )
         self.rng_ = as_rng(self.seed)
         return self
+
+    def update(self, transitions: Dataset) -> ImitationPolicy:
+        """Add transitions (a supervisor's answers) to the data; returns self.
+
+        Equals :meth:`fit` on the union of the data and ``transitions``
+        (:meth:`Dataset.concatenate`), except that the sampling randomness
+        goes on where it was. Only the counts of the states in
+        ``transitions`` change; they are merged into the table, not counted
+        again.
+
+        Examples
+        --------
+        >>> from factored_reco import Dataset
+        >>> pi = ImitationPolicy(greedy=True).fit(
+        ...     Dataset("taxi", states=[[0, 0, 0, 1]], actions=[2], next_states=[[0, 1, 0, 1]]))
+        >>> pi.act([3, 3, 0, 1])
+        -1
+        >>> answer = Dataset("taxi", states=[[3, 3, 0, 1]], actions=[1], next_states=[[2, 3, 0, 1]])
+        >>> pi.update(answer).act([3, 3, 0, 1])
+        1
+        """
+        self._check_fitted("data_")
+        transitions = _same_model_data(self.data_, transitions)
+        if len(transitions) == 0:
+            return self
+        old = self.data_
+        data = Dataset.concatenate([old, transitions])
+        ids, counts = _merge_counts(
+            old.visited_ids, old.action_counts, transitions.state_ids, transitions.actions
+        )
+        # the merged tables are what the union data set would count
+        data.__dict__["visited_ids"] = ids
+        data.__dict__["action_counts"] = counts
+        self.data_ = data
+        self.cumulative_ = np.cumsum(counts, axis=1)
+        self.greedy_actions_ = np.argmax(counts, axis=1)
+        return self
+
+    def explain(self, state) -> str:
+        """Why the policy acts as it does in ``state``, in words."""
+        if bool(self.covers(state).ravel()[0]):
+            return "imitation (the state is in the data)"
+        return "request: the state is not in the data (imitation has no recovery)"
 
     def covers(self, states) -> np.ndarray:
         """Whether states are in ``S_D``."""
@@ -269,11 +339,108 @@ class RecoAgent(BasePolicy):
         (:func:`~factored_reco.consistency.check_abstractions`) and keep the
         safe ones, reusing the recovery solutions the check solved.
         """
+        self.imitation_ = ImitationPolicy(self.greedy, self.seed).fit(data)
+        self._solve(data, previous=None)
+        self.data_ = data
+        return self
+
+    def update(self, transitions: Dataset) -> RecoAgent:
+        """Add transitions (a supervisor's answers) and refit only what they change; returns self.
+
+        The result equals :meth:`fit` on the union of the data and
+        ``transitions`` (same values, recoverable sets, policies and so the
+        same requests; only the imitation policy's sampling randomness goes
+        on where it was). Per recovery MDP, the update re-solves as little as
+        it can (see :attr:`last_update_`):
+
+        - ``"unchanged"``: the abstract data and the goal states are the same;
+        - ``"columns"``: the abstract transition matrices are the same, so only
+          the contexts (assignments of the dropped variables) that gained a
+          state of the data are solved again, and the policy rows of abstract
+          states whose tie-break order changed are recomputed;
+        - ``"full"``: a new abstract transition or outcome; the MDP is solved
+          again.
+
+        With ``abstractions="safe"`` the abstractions are checked again on the
+        union data (an answer can contradict one), with the recovery
+        solutions updated as above.
+
+        Parameters
+        ----------
+        transitions : Dataset
+            Transitions of the same model, typically the supervisor's answers
+            (``supervised`` flags set).
+
+        Examples
+        --------
+        >>> from factored_reco import load_model, Dataset
+        >>> model = load_model("taxi")
+        >>> agent = RecoAgent(model, Dataset(model, states=[[0, 1, 2, 1]], actions=[0],
+        ...                   next_states=[[1, 1, 2, 1]]), abstractions=["xy"], greedy=True)
+        >>> agent.act([0, 0, 2, 1]) == REQUEST     # west of the data: xy saw no move from there
+        True
+        >>> answer = Dataset(model, states=[[0, 0, 2, 1]], actions=[2], next_states=[[0, 1, 2, 1]],
+        ...                  supervised=[True])
+        >>> agent.update(answer).act([0, 0, 2, 1]), agent.explain([0, 0, 2, 1])
+        (2, 'imitation (the state is in the data)')
+        >>> agent.last_update_["abstractions"]["xy"]["kind"]    # a new abstract transition
+        'full'
+        """
+        import time
+
+        self._check_fitted("solutions_")
+        t0 = time.perf_counter()
+        transitions = _same_model_data(self.data_, transitions)
+        before = self.data_.n_visited
+        if len(transitions):
+            self.imitation_.update(transitions)
+            data = self.imitation_.data_
+            infos = self._solve(data, previous=self._previous_solutions())
+            self.data_ = data
+        else:
+            same = {"kind": "unchanged", "reason": "", "columns": 0, "rows": 0, "seconds": 0.0}
+            infos = {name: dict(same) for name in self.source_names[1:]}
+        self.last_update_ = {
+            "transitions": len(transitions),
+            "new_states": self.data_.n_visited - before,
+            "abstractions": infos,
+            "seconds": time.perf_counter() - t0,
+        }
+        return self
+
+    def _previous_solutions(self) -> dict:
+        """Every solution the agent holds, by variables (the checked ones too, with ``"safe"``)."""
+        out = {tuple(s.mdp.variables): s for s in self.solutions_}
+        for c in getattr(self, "checks_", {}).values():
+            out.setdefault(tuple(c.variables), c.solution)
+        return out
+
+    def _solve(self, data: Dataset, previous: dict | None) -> dict:
+        """Solve the recovery MDPs on ``data`` (updating ``previous`` solutions); returns update infos."""
+        infos: dict[str, dict] = {}
+
+        def solve(variables) -> RecoverySolution:
+            mdp = RecoveryMDP.build(self.model, data, list(variables))
+            old = None if previous is None else previous.get(tuple(mdp.variables))
+            if old is None:
+                return mdp.solve(self.gamma, method=self.method)
+            from factored_reco._recovery_update import update_solution
+
+            sol, info = update_solution(old, mdp, method=self.method)
+            infos[mdp.name] = info
+            return sol
+
         if self.selection == "safe":
             from factored_reco.consistency import check_abstractions
 
+            given = {tuple(self.model.abstraction(a)): solve(a) for a in self.abstractions}
             self.checks_ = check_abstractions(
-                self.model, data, self.abstractions, gamma=self.gamma, method=self.method
+                self.model,
+                data,
+                self.abstractions,
+                gamma=self.gamma,
+                method=self.method,
+                solutions=given,
             )
             safe = [c for c in self.checks_.values() if c.safe]
             self.fallback_ = not safe
@@ -282,24 +449,15 @@ class RecoAgent(BasePolicy):
                 solutions = [c.solution for c in safe]
             else:
                 used = [self.model.variable_names]
-                solutions = [
-                    RecoveryMDP.build(self.model, data, list(used[0])).solve(
-                        self.gamma, method=self.method
-                    )
-                ]
+                solutions = [solve(used[0])]
         else:
             used = list(self.abstractions)
-            solutions = [
-                RecoveryMDP.build(self.model, data, a).solve(self.gamma, method=self.method)
-                for a in used
-            ]
+            solutions = [solve(a) for a in used]
         # coarsest first; Python's sort is stable, so ties keep the given order
         order = sorted(range(len(solutions)), key=lambda i: -solutions[i].mdp.n_abstract)
         self.solutions_: list[RecoverySolution] = [solutions[i] for i in order]
         self.abstractions_ = [tuple(used[i]) for i in order]
-        self.imitation_ = ImitationPolicy(self.greedy, self.seed).fit(data)
-        self.data_ = data
-        return self
+        return infos
 
     @property
     def source_names(self) -> list[str]:
@@ -375,14 +533,21 @@ class DynamicReco(RecoAgent):
     """
 
 
-class Supervisor:
-    """Answers requests with an expert's action and counts the calls.
+class SupervisorQuit(Exception):
+    """Raised by a supervisor that stops answering (a person typed ``q``, a recording ran out).
 
-    Parameters
-    ----------
-    expert : Policy or callable
-        Supplies the action for a state (``expert.act_batch`` or
-        ``expert(states)`` over an ``(n, k)`` array).
+    Not an error: a deployment loop catches it and ends cleanly, keeping what
+    was recorded so far.
+    """
+
+
+class BaseSupervisor:
+    """What every supervisor answers: the action for a state the agent asked about.
+
+    Subclasses write :meth:`_answers`; the counting is shared. Supervisors:
+    :class:`Supervisor` (a scripted expert), and in :mod:`factored_reco.deployment`
+    ``TerminalSupervisor`` (a person at the terminal) and ``RecordedSupervisor``
+    (answers replayed from a file).
 
     Attributes
     ----------
@@ -394,8 +559,7 @@ class Supervisor:
         When each request came.
     """
 
-    def __init__(self, expert):
-        self.expert = expert
+    def __init__(self):
         self.reset()
 
     def reset(self) -> None:
@@ -404,34 +568,86 @@ class Supervisor:
         self.calls_per_episode: dict[int, int] = {}
         self.call_log: list[tuple[int, int]] = []
 
-    def _expert_actions(self, states: np.ndarray) -> np.ndarray:
-        if hasattr(self.expert, "act_batch"):
-            return np.asarray(self.expert.act_batch(states), dtype=np.int64)
-        return np.asarray(self.expert(states), dtype=np.int64)
+    def _answers(self, states: np.ndarray, requests) -> np.ndarray:  # pragma: no cover - abstract
+        """Actions for ``(n, k)`` requested states; ``requests`` holds their context or None."""
+        raise NotImplementedError
 
-    def answer_batch(self, states, episodes=None, steps=None) -> np.ndarray:
-        """The expert's actions for requested states; counts one call per state."""
+    def answer_batch(self, states, episodes=None, steps=None, requests=None) -> np.ndarray:
+        """Actions for requested states; counts one call per state.
+
+        Parameters
+        ----------
+        states : array_like (n, k)
+        episodes, steps : array_like of int (n,), optional
+            Where the requests came from (for the counts and the log).
+        requests : sequence of Request, optional
+            What a person needs to answer (:class:`~factored_reco.deployment.Request`);
+            a scripted supervisor ignores it.
+
+        Raises
+        ------
+        SupervisorQuit
+            The supervisor stops answering; nothing is counted for the states.
+        """
         states = _as_states(states)
         n = len(states)
         episodes = (
             np.zeros(n, dtype=np.int64) if episodes is None else np.broadcast_to(episodes, (n,))
         )
         steps = np.full(n, -1, dtype=np.int64) if steps is None else np.broadcast_to(steps, (n,))
+        actions = (
+            np.asarray(self._answers(states, requests), dtype=np.int64)
+            if n
+            else np.zeros(0, dtype=np.int64)
+        )
         self.calls += n
         for e, t in zip(episodes.tolist(), steps.tolist()):
             self.calls_per_episode[e] = self.calls_per_episode.get(e, 0) + 1
             self.call_log.append((e, t))
-        return self._expert_actions(states) if n else np.zeros(0, dtype=np.int64)
+        return actions
 
-    def answer(self, state, episode: int = 0, step: int = -1) -> int:
-        """The expert's action for one requested state."""
-        return int(self.answer_batch(np.asarray(state)[None, :], [episode], [step])[0])
+    def answer(self, state, episode: int = 0, step: int = -1, request=None) -> int:
+        """The action for one requested state (``request``: its context, for a person)."""
+        return int(
+            self.answer_batch(
+                np.asarray(state)[None, :],
+                [episode],
+                [step],
+                None if request is None else [request],
+            )[0]
+        )
+
+
+class Supervisor(BaseSupervisor):
+    """Answers requests with an expert's action (a scripted supervisor) and counts the calls.
+
+    Parameters
+    ----------
+    expert : Policy or callable
+        Supplies the action for a state (``expert.act_batch`` or
+        ``expert(states)`` over an ``(n, k)`` array).
+
+    Examples
+    --------
+    >>> sup = Supervisor(lambda states: np.full(len(states), 3))
+    >>> sup.answer([0, 0, 0, 1], episode=2, step=5), sup.calls, sup.call_log
+    (3, 1, [(2, 5)])
+    """
+
+    def __init__(self, expert):
+        self.expert = expert
+        super().__init__()
+
+    def _answers(self, states: np.ndarray, requests=None) -> np.ndarray:
+        if hasattr(self.expert, "act_batch"):
+            return np.asarray(self.expert.act_batch(states), dtype=np.int64)
+        return np.asarray(self.expert(states), dtype=np.int64)
 
 
 class SupervisedPolicy(BasePolicy):
     """An agent whose requests are answered by a :class:`Supervisor`; never returns REQUEST."""
 
-    def __init__(self, agent: Policy, supervisor: Supervisor):
+    def __init__(self, agent: Policy, supervisor: BaseSupervisor):
         self.agent = agent
         self.supervisor = supervisor
 
