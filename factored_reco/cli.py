@@ -8,6 +8,9 @@ Subcommands (``factored-reco COMMAND --help`` for each):
 - ``solve MODEL --data DATA --abstraction NAME -o RECOVERY.npz``: recovery solution.
 - ``experiment MODEL``: the tabular experiment on any tabular model file
   (``taxi`` and ``taxi-rainy``: with the paper's settings), or ``navigation``.
+- ``play MODEL --data DATA``: deploy an agent in the model's environment; you
+  answer its requests at the terminal (or ``--replay`` a recording), and it
+  learns from the answers.
 - ``grid-taxi OUT.toml --width W --height H``: a scalable taxi model (and expert data).
 - ``demo``: the main job on its defaults (what ``make demo`` runs).
 
@@ -206,6 +209,51 @@ def build_parser() -> argparse.ArgumentParser:
     )
 
     c = sub.add_parser(
+        "play",
+        help="deploy an agent in the model's environment and answer its requests at the terminal",
+        description="Run an agent in the model's gymnasium environment. Where it requests, you "
+        "are shown the state, why it asks and the actions, and type the action (a number or a "
+        "name; ? for help, q to stop). Each answer is added to the agent's data, so it asks "
+        "less and less.",
+    )
+    c.add_argument("model", metavar="MODEL", help="tabular model file or bundled model name")
+    c.add_argument("--data", required=True, metavar="DATA", help="expert data set (.npz or .csv)")
+    c.add_argument(
+        "--agent",
+        default="reco_safe",
+        metavar="AGENT",
+        help="reco_safe (default), reco_dynamic, imitation or reco_<abstraction>",
+    )
+    c.add_argument("--episodes", type=_positive_int, default=1, metavar="N")
+    c.add_argument(
+        "--seed", type=_nonneg_int, default=0, metavar="S", help="seed of the first reset"
+    )
+    c.add_argument("--max-steps", type=_positive_int, metavar="K", help="cap on an episode's steps")
+    c.add_argument(
+        "--learn",
+        choices=("answer", "episode", "none"),
+        default="answer",
+        help="add each answer to the agent's data at once (default), after its episode, or never",
+    )
+    c.add_argument("--gamma", type=_gamma, default=0.95, help="discount of the recovery MDPs")
+    c.add_argument("--greedy", action="store_true", help="imitation takes the most frequent action")
+    c.add_argument(
+        "--record",
+        metavar="ANSWERS.npz",
+        help="write every step (answers flagged supervised) as a data set",
+    )
+    c.add_argument(
+        "--replay",
+        metavar="ANSWERS.npz",
+        help="answer with a recording's answers instead of asking",
+    )
+    c.add_argument(
+        "--save-data",
+        metavar="OUT.npz",
+        help="write the data set with the answers added (to deploy again with --data OUT.npz)",
+    )
+
+    c = sub.add_parser(
         "grid-taxi", help="generate a scalable grid-taxi model file (and expert data)"
     )
     c.add_argument("output", metavar="OUT.toml", help="model file to write")
@@ -332,6 +380,12 @@ def _cmd_experiment(args) -> int:
     return run_command(args)
 
 
+def _cmd_play(args) -> int:
+    from factored_reco.deployment import run_play_command
+
+    return run_play_command(args)
+
+
 def _cmd_grid_taxi(args) -> int:
     from factored_reco.envs.grid_taxi import write_grid_taxi
 
@@ -368,6 +422,7 @@ _COMMANDS = {
     "collect": _cmd_collect,
     "solve": _cmd_solve,
     "experiment": _cmd_experiment,
+    "play": _cmd_play,
     "grid-taxi": _cmd_grid_taxi,
     "demo": _cmd_demo,
 }

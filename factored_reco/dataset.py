@@ -299,7 +299,10 @@ class Dataset:
         sup = None
         if any(p.supervised is not None for p in parts):
             sup = np.concatenate(
-                [np.zeros(len(p), dtype=bool) if p.supervised is None else p.supervised for p in parts]
+                [
+                    np.zeros(len(p), dtype=bool) if p.supervised is None else p.supervised
+                    for p in parts
+                ]
             )
         return cls(
             model,

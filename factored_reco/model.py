@@ -277,16 +277,26 @@ class FactoredModel:
         names = self.abstraction(spec)
         return math.prod(self.variables[self.variable_index(n)].size for n in names)
 
-    def format_state(self, state) -> str:
+    def format_state(self, state, variables=None) -> str:
         """A state as ``name=value`` pairs, using value labels.
+
+        ``variables`` names the variables ``state`` holds, in its order (an
+        abstract state); default: all of them.
 
         Examples
         --------
         >>> load_model("taxi").format_state([0, 1, 4, 2])
         'y=0, x=1, passenger=taxi, destination=Y'
+        >>> load_model("taxi").format_state([4, 2], ["passenger", "destination"])
+        'passenger=taxi, destination=Y'
         """
         parts = []
-        for var, v in zip(self.variables, np.asarray(state).tolist()):
+        vs = (
+            self.variables
+            if variables is None
+            else [self.variables[self.variable_index(n)] for n in variables]
+        )
+        for var, v in zip(vs, np.asarray(state).tolist()):
             if var.is_discrete:
                 parts.append(f"{var.name}={var.values[int(v)]}")
             else:

@@ -514,8 +514,18 @@ class RecoAgent(BasePolicy):
                 "request: not in the data; no declared abstraction is safe "
                 f"({why}), so the agent recovers with the full state, which recovers nothing"
             )
-        names = ", ".join(s.mdp.name for s in self.solutions_)
-        return f"request: not in the data, and no abstraction ({names}) recovers from it"
+        tried = []
+        for sol in self.solutions_:
+            sb = int(sol.mdp.index.abstract_ids(states)[0])
+            seen = bool(np.any(sol.mdp.abstract.states == sb))
+            shown = self.model.format_state(states[0][sol.mdp.index.keep], sol.mdp.variables)
+            why = (
+                "seen in the data, but no recovery path leads back to it"
+                if seen
+                else "never seen in the data"
+            )
+            tried.append(f"{sol.mdp.name} ({shown}: {why})")
+        return "request: not in the data; no abstraction recovers from it: " + "; ".join(tried)
 
     def __repr__(self) -> str:
         if self.selection == "safe":

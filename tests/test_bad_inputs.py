@@ -150,7 +150,7 @@ DATASET_CASES = {
     ),
     "unknown_key.npz": (
         _T,
-        r"unknown array 'reward' \(allowed: states, actions, next_states, rewards, terminated, episode\)",
+        r"unknown array 'reward' \(allowed: states, actions, next_states, rewards, terminated, episode, supervised\)",
     ),
     # shapes
     "states_1d.npz": (
@@ -263,7 +263,7 @@ DATASET_CASES = {
     "csv_empty.csv": (_T, r"empty CSV file; the first line must be the header"),
     "csv_unknown_column.csv": (
         _T,
-        r"line 1: unknown column 'row' \(columns: y, x, passenger, destination, action, next_y, .*optional reward, terminated, episode\)",
+        r"line 1: unknown column 'row' \(columns: y, x, passenger, destination, action, next_y, .*optional reward, terminated, episode, supervised\)",
     ),
     "csv_missing_column.csv": (
         _T,

@@ -72,3 +72,27 @@ def test_validation_messages(taxi_model, kwargs, message):
 def test_data_set_is_read_only(taxi_data):
     with pytest.raises(ValueError):
         taxi_data.states[0, 0] = 1
+
+
+def test_supervised_flags_round_trip_and_join(tmp_path, taxi_model):
+    """The optional supervised column: .npz and .csv, select, concatenate (absent = none)."""
+    labelled = Dataset(
+        taxi_model,
+        states=[[0, 0, 1, 2], [1, 0, 1, 2]],
+        actions=[0, 0],
+        next_states=[[1, 0, 1, 2], [2, 0, 1, 2]],
+        supervised=[False, True],
+    )
+    for name in ("a.npz", "a.csv"):
+        back = Dataset.load(labelled.save(tmp_path / name), taxi_model)
+        np.testing.assert_array_equal(back.supervised, [False, True])
+    assert "supervised" in labelled.to_csv().splitlines()[0].split(",")
+    assert labelled.select([1]).supervised.tolist() == [True]
+    plain = Dataset(taxi_model, states=[[3, 3, 0, 1]], actions=[1], next_states=[[2, 3, 0, 1]])
+    assert plain.supervised is None and plain.n_supervised == 0
+    assert "supervised" not in plain.to_csv()
+    joined = Dataset.concatenate([plain, labelled])
+    assert joined.supervised.tolist() == [False, False, True] and joined.n_supervised == 1
+    assert Dataset.concatenate([plain, plain]).supervised is None
+    with pytest.raises(DatasetError, match=r"supervised\[0\] = 2 is not a boolean"):
+        Dataset(taxi_model, [[0, 0, 0, 0]], [0], [[1, 0, 0, 0]], supervised=[2])

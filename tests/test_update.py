@@ -47,7 +47,11 @@ def _answers(dom, rng, variables) -> Dataset:
         rows_s2.append(st2)
     n = len(rows_s)
     return Dataset(
-        dom.model, np.array(rows_s), np.array(rows_a), np.array(rows_s2), supervised=np.ones(n, dtype=bool)
+        dom.model,
+        np.array(rows_s),
+        np.array(rows_a),
+        np.array(rows_s2),
+        supervised=np.ones(n, dtype=bool),
     )
 
 

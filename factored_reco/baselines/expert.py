@@ -46,6 +46,7 @@ __all__ = [
     "CollectWarning",
     "collect",
     "dynamics_for",
+    "make_env",
     "rollout",
     "run_collect_command",
     "identical_trajectories",
@@ -105,28 +106,33 @@ class OptimalExpert(BasePolicy):
         return self.act_ids(self._space.encode(s[None, :] if s.ndim == 1 else s))
 
 
-def dynamics_for(model: FactoredModel | str) -> TabularDynamics:
-    """The true tabular dynamics of the gymnasium environment a model names (``[model] env``).
+def make_env(model: FactoredModel | str, render_mode: str | None = None):
+    """The gymnasium environment a model names (``[model] env`` and ``env_kwargs``).
 
     The environments of :mod:`factored_reco.envs` (``factored_reco/HazardGrid-v0``)
-    are registered first, so a model file can name them. The registered
-    ``max_episode_steps`` is kept (:attr:`TabularDynamics.max_episode_steps`).
+    are registered first, so a model file can name them. ``render_mode`` is
+    passed to ``gymnasium.make`` only when the environment lists it in its
+    ``metadata["render_modes"]`` (ask for ``"ansi"`` and get text where the
+    environment has it, no rendering elsewhere).
 
     Raises
     ------
     ModelFileError
         No ``[model] env``; an id with a module prefix (``module:Env``, which
         would make gymnasium import code a model file names) other than one of
-        factored_reco's own modules; an environment
-        that cannot be made, has no ``P`` table, or whose state or action count
-        differs from the model's.
+        factored_reco's own modules; an environment that cannot be made.
+
+    Examples
+    --------
+    >>> env = make_env("taxi", render_mode="ansi")
+    >>> env.render_mode, make_env("hazard_grid", render_mode="ansi").render_mode
+    ('ansi', None)
     """
     import gymnasium as gym
 
     import factored_reco.envs  # noqa: F401  (registers factored_reco/... ids)
 
     model = load_model(model)
-    model.require_discrete("collecting expert data")
     if not model.env:
         raise ModelFileError(
             f"{model.source}: [model] env is not set; name the gymnasium id the model describes"
@@ -138,12 +144,37 @@ def dynamics_for(model: FactoredModel | str) -> TabularDynamics:
             "gymnasium import a module named by the model file; register the environment in "
             "your own program and give its id only"
         )
-    try:
-        env = gym.make(model.env, **model.env_kwargs)
-    except Exception as exc:  # gymnasium raises several kinds
-        raise ModelFileError(
-            f"{model.source}: [model] env {model.env!r} cannot be made: {exc}"
-        ) from None
+
+    def make(**extra):
+        try:
+            return gym.make(model.env, **model.env_kwargs, **extra)
+        except Exception as exc:  # gymnasium raises several kinds
+            raise ModelFileError(
+                f"{model.source}: [model] env {model.env!r} cannot be made: {exc}"
+            ) from None
+
+    env = make()
+    if render_mode is not None and render_mode in env.metadata.get("render_modes", []):
+        env.close()
+        env = make(render_mode=render_mode)
+    return env
+
+
+def dynamics_for(model: FactoredModel | str) -> TabularDynamics:
+    """The true tabular dynamics of the gymnasium environment a model names (``[model] env``).
+
+    The environment is made by :func:`make_env`. The registered
+    ``max_episode_steps`` is kept (:attr:`TabularDynamics.max_episode_steps`).
+
+    Raises
+    ------
+    ModelFileError
+        As :func:`make_env`; and an environment that has no ``P`` table, or
+        whose state or action count differs from the model's.
+    """
+    model = load_model(model)
+    model.require_discrete("collecting expert data")
+    env = make_env(model)
     if not hasattr(env.unwrapped, "P"):
         raise ModelFileError(
             f"{model.source}: [model] env {model.env!r} has no P table (a tabular toy-text environment is needed)"
