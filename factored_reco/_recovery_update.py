@@ -141,6 +141,8 @@ def update_solution(
             v, d, p, iterations, residual = _stochastic_recovery(
                 mdp.transitions, goal, prio_new, gamma, tol, max_iter, dtype
             )[:5]
+            if iterations >= max_iter:  # let the full solve warn and report it
+                return full("value iteration did not converge on the new columns")
         values = values.copy()
         values[:, cols] = v
         distance = distance.astype(np.result_type(distance.dtype, d.dtype), copy=True)

@@ -28,8 +28,9 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from factored_reco._validation import as_states
 from factored_reco.dataset import Dataset
-from factored_reco.exceptions import ConfigError, NotFittedError
+from factored_reco.exceptions import ConfigError, NotFittedError, ParameterError
 from factored_reco.model import FactoredModel, load_model
 from factored_reco.recovery import REQUEST, RecoveryMDP, RecoverySolution
 
@@ -74,7 +75,14 @@ class BasePolicy:
     """Implements ``act`` through ``act_batch``; subclasses write ``act_batch``."""
 
     def act(self, state) -> int:
+        model = self._state_model()
+        if model is not None:
+            return int(self.act_batch(as_states(model, state, single=True))[0])
         return int(self.act_batch(np.asarray(state)[None, :])[0])
+
+    def _state_model(self):
+        """The model whose states this policy takes (for validation), or None."""
+        return None
 
     def act_batch(self, states) -> np.ndarray:  # pragma: no cover - abstract
         raise NotImplementedError
@@ -116,6 +124,15 @@ def _merge_counts(ids, counts, new_ids, new_actions) -> tuple[np.ndarray, np.nda
     return merged, out
 
 
+def _check_data(data) -> Dataset:
+    if not isinstance(data, Dataset):
+        raise ParameterError(
+            f"data must be a Dataset (Dataset.load(path, model) reads a file); got "
+            f"{type(data).__name__}"
+        )
+    return data
+
+
 class ImitationPolicy(BasePolicy):
     """The tabular imitation policy ``pi_D`` on ``S_D``.
 
@@ -149,6 +166,7 @@ class ImitationPolicy(BasePolicy):
 
     def fit(self, data: Dataset) -> ImitationPolicy:
         """Count ``N(s, a)`` on ``data``; returns self."""
+        _check_data(data)
         self.data_ = data
         self.space_ = data.space
         counts = data.action_counts
@@ -202,10 +220,13 @@ class ImitationPolicy(BasePolicy):
             return "imitation (the state is in the data)"
         return "request: the state is not in the data (imitation has no recovery)"
 
+    def _state_model(self):
+        return self.data_.model if hasattr(self, "data_") else None
+
     def covers(self, states) -> np.ndarray:
         """Whether states are in ``S_D``."""
         self._check_fitted("data_")
-        return self.data_.contains(_as_states(states))
+        return self.data_.contains(states)
 
     def act_ids(self, ids) -> np.ndarray:
         """Actions for flat ground ids (REQUEST outside ``S_D``)."""
@@ -228,7 +249,7 @@ class ImitationPolicy(BasePolicy):
 
     def act_batch(self, states) -> np.ndarray:
         self._check_fitted("data_")
-        return self.act_ids(self.space_.encode(_as_states(states)))
+        return self.act_ids(self.space_.encode(as_states(self.data_.model, states)))
 
 
 class RecoAgent(BasePolicy):
@@ -263,6 +284,9 @@ class RecoAgent(BasePolicy):
         Randomness of the imitation policy.
     method : {"auto", "bfs", "vi"}
         Recovery solver (see :meth:`RecoveryMDP.solve`).
+    only_safe : bool
+        Keep only the given abstractions that are safe on the data (what
+        ``abstractions="safe"`` does with the declared ones).
 
     Attributes
     ----------
@@ -308,11 +332,14 @@ class RecoAgent(BasePolicy):
         greedy: bool = False,
         seed: int | np.random.Generator | None = None,
         method: str = "auto",
+        only_safe: bool = False,
     ):
         self.model = load_model(model)
-        self.selection = "all"
+        self.only_safe = bool(only_safe)
+        self.selection = "safe" if only_safe else "all"
         if isinstance(abstractions, str) and abstractions in SELECTIONS:
-            self.selection = "safe" if abstractions == "safe" else "all"
+            if abstractions == "safe":
+                self.selection = "safe"
             abstractions = None
         if abstractions is None:
             abstractions = list(self.model.abstractions)
@@ -332,6 +359,9 @@ class RecoAgent(BasePolicy):
         if data is not None:
             self.fit(data)
 
+    def _state_model(self):
+        return self.model
+
     def fit(self, data: Dataset) -> RecoAgent:
         """Fit the imitation policy and solve one recovery MDP per abstraction.
 
@@ -339,6 +369,7 @@ class RecoAgent(BasePolicy):
         (:func:`~factored_reco.consistency.check_abstractions`) and keep the
         safe ones, reusing the recovery solutions the check solved.
         """
+        _check_data(data)
         self.imitation_ = ImitationPolicy(self.greedy, self.seed).fit(data)
         self._solve(data, previous=None)
         self.data_ = data
@@ -477,7 +508,7 @@ class RecoAgent(BasePolicy):
             ``-1`` a request.
         """
         self._check_fitted("solutions_")
-        states = _as_states(states)
+        states = as_states(self.model, states)
         ids = self.data_.space.encode(states)
         actions = self.imitation_.act_ids(ids)
         sources = np.where(actions != REQUEST, self.IMITATION, -1)
@@ -497,7 +528,8 @@ class RecoAgent(BasePolicy):
 
     def explain(self, state) -> str:
         """Why the agent acts as it does in ``state``, in words."""
-        states = _as_states(state)
+        self._check_fitted("solutions_")
+        states = as_states(self.model, state, single=True)
         _, sources = self.decide_batch(states)
         src = int(sources[0])
         if src == self.IMITATION:
@@ -528,8 +560,10 @@ class RecoAgent(BasePolicy):
         return "request: not in the data; no abstraction recovers from it: " + "; ".join(tried)
 
     def __repr__(self) -> str:
-        if self.selection == "safe":
+        if self.selection == "safe" and [*self.abstractions] == [*self.model.abstractions.values()]:
             names = "safe"
+        elif self.selection == "safe":
+            names = "safe: " + ", ".join(self.model.abstraction_name(a) for a in self.abstractions)
         else:
             names = [self.model.abstraction_name(a) for a in self.abstractions]
         return f"{type(self).__name__}(model={self.model.name!r}, abstractions={names!r}, gamma={self.gamma})"
