@@ -31,9 +31,18 @@ def run_cli(args: list[str], capsys) -> tuple[int, str, str]:
 CASES = {
     "bad-subcommand": (
         ["bogus"],
-        r"argument COMMAND: invalid choice: 'bogus' \(choose from 'check', 'collect', 'solve', 'experiment', 'grid-taxi', 'demo'\)",
+        r"argument COMMAND: invalid choice: 'bogus' \(choose from 'check', 'collect', 'solve', 'experiment', 'play', 'grid-taxi', 'demo'\)",
     ),
     "no-subcommand": ([], r"the following arguments are required: COMMAND"),
+    "play-no-data": (["play", "taxi"], r"the following arguments are required: --data"),
+    "play-bad-learn": (
+        ["play", "taxi", "--data", str(DATA), "--learn", "always"],
+        r"argument --learn: invalid choice: 'always' \(choose from 'answer', 'episode', 'none'\)",
+    ),
+    "play-episodes-zero": (
+        ["play", "taxi", "--data", str(DATA), "--episodes", "0"],
+        r"argument --episodes: expected a positive integer; got 0",
+    ),
     "bad-format": (
         ["check", "taxi", "--data", str(DATA), "--format", "xml"],
         r"argument --format: invalid choice: 'xml' \(choose from 'md', 'json'\)",
