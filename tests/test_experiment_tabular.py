@@ -92,7 +92,8 @@ def test_names_resolve_to_the_right_experiment(tmp_path, capsys):
     code, _, err = _cli(capsys, "experiment", "taxi-sunny")
     assert code == 2 and "'taxi-sunny' is not one of the paper's experiments" in err
     code, _, err = _cli(capsys, "experiment", ROOT / "models" / "navigation.toml")
-    assert code == 2 and "continuous variables" in err and "experiment navigation" in err
+    # a continuous model file runs the generic continuous experiment, which needs an expert
+    assert code == 2 and "needs a scripted expert" in err
     bad = tmp_path / "bad.toml"
     bad.write_text(LAKE + 'safe = ["row", "col"]\n')
     code, _, err = _cli(capsys, "experiment", bad, "--trials", "1")
