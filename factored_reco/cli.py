@@ -361,7 +361,9 @@ def _write_or_print(text: str, output: str | None) -> None:
 def _cmd_check(args) -> int:
     from factored_reco.model import load_model
 
-    if not load_model(args.model).is_discrete:
+    # continuous model with data: the continuous check; without data the model-only
+    # check (structural, any model) answers
+    if getattr(args, "data", None) and not load_model(args.model).is_discrete:
         from factored_reco.continuous.consistency import run_check_command as run_continuous
 
         return run_continuous(args)

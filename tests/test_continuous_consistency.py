@@ -95,8 +95,10 @@ def test_cli_check_on_a_continuous_model(tmp_path, capsys):
     a = out["abstractions"]["a_only"]
     assert a["structurally_consistent"] is False and a["empirically_consistent"] is False
     assert a["empirical_violations"][0]["dropped_variable"] == "c"
-    assert main(["check", str(path)]) == 0  # no data: the structural part, as markdown
-    text = capsys.readouterr()
-    assert (
-        "no data: the structural check only" in text.out and "a' under up has parent c" in text.err
-    )
+    # without data the model-only check answers (structural, for any model)
+    assert main(["check", str(path)]) == 0
+    capsys.readouterr()
+    no_data = check_continuous_consistency(model, None, warn=False)
+    assert not no_data["a_only"].structurally_consistent
+    assert no_data["a_only"].empirically_consistent is None
+    assert "no data: the structural check only" in no_data.to_markdown()
