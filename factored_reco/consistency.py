@@ -87,6 +87,7 @@ from pathlib import Path
 
 import numpy as np
 
+from factored_reco._consistency_ends import _end_empirical
 from factored_reco._consistency_markdown import _markdown
 from factored_reco._consistency_model import ModelReport, check_model, dbn_table
 from factored_reco._consistency_stats import (
@@ -94,7 +95,6 @@ from factored_reco._consistency_stats import (
     _context_changes,
     _dbn_check,
     _empirical,
-    _end_empirical,
     _holm,  # noqa: F401  (re-exported: tests import it from here)
     _stochastic_actions,
     failing_ends,

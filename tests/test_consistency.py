@@ -1061,3 +1061,21 @@ def test_a_planted_wrong_dbn_is_still_caught_on_slippery_data():
     v = next(v for v in report.dbn_violations if v.node == "terminal")
     assert v.test in ("chi2", "monte-carlo") and v.adjusted_p_value <= 0.01
     assert v.model_key == "[dbn] terminal"
+
+
+def test_stochastic_failing_ends_need_a_test():
+    """Declared: falling into a hole depends on the row only; {row} keeps it, so only the
+    data can say otherwise. Under slippery moves a contradiction takes the homogeneity test:
+    no conflict from a few trajectories (only the failing moves the expert made, which
+    recovery would repeat), the column named once the data suffices."""
+    d = _slippery_lake(["row", "col"]).to_dict()
+    d["dbn"]["failure"] = ["row"]
+    model = FactoredModel.from_dict(d, source="slippery_wrong_failure.toml")
+    for seed in range(4):
+        few = quiet_check(model, collect(model, 3, seed=seed), ["row"])["row"]
+        assert all(v.test == "failing move" for v in few.terminal_violations), seed
+    chk = quiet_check(model, collect(model, 30, seed=1), ["row"])["row"]
+    assert chk.terminal_tests > 0 and not chk.terminal_consistent
+    tested = [v for v in chk.terminal_violations if v.test in ("chi2", "monte-carlo")]
+    assert tested and all(v.parents_outside == ("col",) for v in tested)
+    assert all(v.adjusted_p_value <= 0.01 for v in tested)

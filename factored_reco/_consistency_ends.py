@@ -1,0 +1,153 @@
+"""Episode-end consistency of one abstraction, from the data (:func:`_end_empirical`).
+
+The structural half (failure parents the abstraction drops) is
+:meth:`factored_reco.dbn.DBN.end_violations`; this module reads the data:
+failing ends (:func:`~factored_reco._consistency_stats.possible_failures`)
+whose outcome changes with the context, under deterministic actions (a
+conflict) or stochastic ones (the homogeneity tests of
+:mod:`factored_reco._consistency_stats`), and failing moves that the
+recovery policy would repeat outside the data. Findings are
+:class:`~factored_reco._consistency_types.TerminalViolation` records.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from factored_reco._consistency_stats import (
+    _Context,
+    _decide,
+    _g_statistic,
+    _key,
+    _strata_tables,
+    _Unit,
+)
+from factored_reco._consistency_types import TerminalViolation
+from factored_reco.dataset import AbstractData
+
+
+def _end_empirical(ctx: _Context, ab: AbstractData, relevant: list[int], solution):
+    """Empirical episode-end consistency of one abstraction (see :class:`TerminalViolation`).
+
+    Only ``(s_bar, a)`` groups of relevant actions with a failing end in the
+    data matter. Under an action deterministic in the data, a group with a
+    failing and a non-failing context is a conflict; under a stochastic one,
+    the failure outcome is tested against the dropped variables (a family of
+    its own per abstraction, Holm-adjusted). A group with a failing end and no
+    contradiction is still a violation when the recovery policy takes its
+    action from its abstract state somewhere outside the data: recovery would
+    repeat a move the data saw fail.
+
+    Returns the violations and ``{"failing_transitions", "terminal_tests"}``.
+    """
+    model = ctx.model
+    n = ab.n_abstract
+    flag = ctx.failures
+    rows = np.flatnonzero(np.isin(ab.actions, relevant))
+    stats = {"failing_transitions": int(np.count_nonzero(flag[rows])), "terminal_tests": 0}
+    if stats["failing_transitions"] == 0:
+        return [], stats
+    cols = [model.variable_index(v) for v in ab.variables]
+    rest = [int(c) for c in ab.index.rest]
+    decode = ab.index.abstract_space.decode
+    g = ab.actions[rows] * n + ab.states[rows]
+    failing_groups = np.unique(g[flag[rows]])
+    keep = np.isin(g, failing_groups)
+    rows, g = rows[keep], g[keep]
+    order = np.argsort(g, kind="stable")
+    rows, g = rows[order], g[order]
+    groups, start, size = np.unique(g, return_index=True, return_counts=True)
+
+    def record(gid: int, r: np.ndarray, test: str, outside, t=None) -> TerminalViolation:
+        out = flag[r]
+        first = [int(x) for x in r[out][:1]] + [int(x) for x in r[~out][: ctx.max_examples - 1]]
+        return TerminalViolation(
+            action=model.actions[gid // n],
+            parents_outside=tuple(outside),
+            test=test,
+            abstract_state=ctx.fmt_values(cols, decode(gid % n)),
+            transitions=int(len(r)),
+            failures=int(np.count_nonzero(out)),
+            contexts=int(len(np.unique(ab.contexts[r]))),
+            examples=[ctx.end_example(x) for x in first],
+            p_value=None if t is None else t.p_value,
+            adjusted_p_value=None if t is None else t.adjusted,
+        )
+
+    found: dict[int, TerminalViolation] = {}
+    # deterministic actions: a failing and a non-failing context of one (s_bar, a)
+    fails = np.add.reduceat(flag[rows].astype(np.int64), start)
+    conflict = ~ctx.stochastic[groups // n] & (fails < size)
+    for i in np.flatnonzero(conflict):
+        gid = int(groups[i])
+        r = rows[start[i] : start[i] + size[i]]
+        out = flag[r]
+        # the dropped variables that differ between a failing and a non-failing row
+        fr, okr = ctx.data.states[r[out]][:, rest], ctx.data.states[r[~out]][:, rest]
+        diff = fr[:, None, :] != okr[None, :, :]
+        f, o = np.unravel_index(np.argmin(diff.sum(-1)), diff.shape[:2])
+        outside = [model.variable_names[rest[j]] for j in np.flatnonzero(diff[f, o])]
+        v = record(
+            gid, np.concatenate([r[out][f : f + 1], r[~out][o : o + 1]]), "conflict", outside
+        )
+        found[gid] = replace(
+            v,
+            transitions=int(len(r)),
+            failures=int(np.count_nonzero(out)),
+            contexts=int(len(np.unique(ab.contexts[r]))),
+        )
+    # stochastic actions: does the failure outcome depend on a dropped variable, given s_bar?
+    units = []
+    for a in relevant:
+        if not ctx.stochastic[a] or not rest:
+            continue
+        ra = np.flatnonzero(ab.actions == a)
+        if not flag[ra].any():
+            continue
+        units.append(
+            _Unit(ra, ctx.data.states[ra], flag[ra].astype(np.int64), cols, rest, joint=True)
+        )
+    tests = [t for u in units for t in u.run_first(ctx)]
+    stats["terminal_tests"] = len(tests)
+    _decide(tests, ctx)
+    for u in units:
+        for q, t, before in u.select(ctx, len(tests)):
+            strata = _key(u.S, before, model.sizes)
+            codes = u.S[:, q] if q is not None else _key(u.S, rest, model.sizes)
+            tables, ids = _strata_tables(strata, codes, u.out, return_ids=True)
+            loud = ids[int(np.argmax([_g_statistic(tb, tb.sum(1), tb.sum(0)) for tb in tables]))]
+            in_s = u.rows[strata == loud]
+            gid = int(ab.actions[in_s[0]]) * n + int(ab.states[in_s[0]])
+            outside = (
+                [model.variable_names[q]]
+                if q is not None
+                else [model.variable_names[c] for c in rest]
+            )
+            if gid in found:
+                continue
+            found[gid] = record(gid, in_s, t.method, outside, t)
+    # a failing end that recovery would repeat in contexts outside the data
+    if solution is not None:
+        for i in range(len(groups)):
+            gid = int(groups[i])
+            if gid in found:
+                continue
+            sb, a = gid % n, gid // n
+            used = int(
+                np.count_nonzero((solution.policy_table[sb] == a) & (solution.distance[sb] > 0))
+            )
+            if used:
+                v = record(gid, rows[start[i] : start[i] + size[i]], "failing move", ())
+                found[gid] = replace(v, contexts_used=used)
+    violations = sorted(
+        found.values(),
+        key=lambda v: (
+            v.test == "failing move",
+            -v.failures,
+            model.action_index(v.action),
+            v.abstract_state,
+        ),
+    )
+    return violations, stats
