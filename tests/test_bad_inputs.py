@@ -10,6 +10,7 @@ through ``main([...])``, a representative subset in a real subprocess.
 from __future__ import annotations
 
 import importlib.util
+import json
 import os
 import re
 import subprocess
@@ -402,7 +403,10 @@ def test_model_only_check_rejects_bad_model_file(stem, capsys):
 @pytest.mark.parametrize("stem", GOOD_MODELS)
 def test_model_only_check_accepts_reference_models(stem, capsys):
     assert main(["check", str(_model_path(stem)), "--format", "json"]) == 0
-    assert '"valid": true' in capsys.readouterr().out
+    out = json.loads(capsys.readouterr().out)
+    # tabular: the model-only report; continuous: the continuous report without data
+    assert out["model"] == load_model(_model_path(stem)).name
+    assert out.get("valid", True) is True
 
 
 @pytest.mark.parametrize("name", sorted(DATASET_CASES), ids=sorted(DATASET_CASES))
