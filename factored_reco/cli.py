@@ -8,6 +8,9 @@ Subcommands (``factored-reco COMMAND --help`` for each):
 - ``solve MODEL --data DATA --abstraction NAME -o RECOVERY.npz``: recovery solution.
 - ``experiment MODEL``: the tabular experiment on any tabular model file
   (``taxi`` and ``taxi-rainy``: with the paper's settings), or ``navigation``.
+- ``play MODEL --data DATA``: deploy an agent in the model's environment; you
+  answer its requests at the terminal (or ``--replay`` a recording), and it
+  learns from the answers.
 - ``grid-taxi OUT.toml --width W --height H``: a scalable taxi model (and expert data).
 - ``demo``: the main job on its defaults (what ``make demo`` runs).
 
@@ -141,6 +144,19 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument(
         "--minari", metavar="DATASET_ID", help="also export as a Minari data set with this id"
     )
+    c.add_argument(
+        "--expert",
+        metavar="MODULE:FUNCTION",
+        help="continuous models: the scripted expert, a callable state -> action imported from "
+        "package.module:function (code you name here runs; a model file never names code)",
+    )
+    c.add_argument(
+        "--start-box",
+        action="append",
+        metavar="VAR=LOW:HIGH",
+        help="continuous models: start with VAR uniform in [LOW, HIGH] (repeatable; the other "
+        "variables as the environment's reset left them)",
+    )
 
     c = sub.add_parser("solve", help="solve the recovery MDP of one abstraction")
     c.add_argument("model", metavar="MODEL")
@@ -203,6 +219,51 @@ def build_parser() -> argparse.ArgumentParser:
         default=[],
         metavar="FIELD=VALUE",
         help="override any field of the experiment's config (repeatable)",
+    )
+
+    c = sub.add_parser(
+        "play",
+        help="deploy an agent in the model's environment and answer its requests at the terminal",
+        description="Run an agent in the model's gymnasium environment. Where it requests, you "
+        "are shown the state, why it asks and the actions, and type the action (a number or a "
+        "name; ? for help, q to stop). Each answer is added to the agent's data, so it asks "
+        "less and less.",
+    )
+    c.add_argument("model", metavar="MODEL", help="tabular model file or bundled model name")
+    c.add_argument("--data", required=True, metavar="DATA", help="expert data set (.npz or .csv)")
+    c.add_argument(
+        "--agent",
+        default="reco_safe",
+        metavar="AGENT",
+        help="reco_safe (default), reco_dynamic, imitation or reco_<abstraction>",
+    )
+    c.add_argument("--episodes", type=_positive_int, default=1, metavar="N")
+    c.add_argument(
+        "--seed", type=_nonneg_int, default=0, metavar="S", help="seed of the first reset"
+    )
+    c.add_argument("--max-steps", type=_positive_int, metavar="K", help="cap on an episode's steps")
+    c.add_argument(
+        "--learn",
+        choices=("answer", "episode", "none"),
+        default="answer",
+        help="add each answer to the agent's data at once (default), after its episode, or never",
+    )
+    c.add_argument("--gamma", type=_gamma, default=0.95, help="discount of the recovery MDPs")
+    c.add_argument("--greedy", action="store_true", help="imitation takes the most frequent action")
+    c.add_argument(
+        "--record",
+        metavar="ANSWERS.npz",
+        help="write every step (answers flagged supervised) as a data set",
+    )
+    c.add_argument(
+        "--replay",
+        metavar="ANSWERS.npz",
+        help="answer with a recording's answers instead of asking",
+    )
+    c.add_argument(
+        "--save-data",
+        metavar="OUT.npz",
+        help="write the data set with the answers added (to deploy again with --data OUT.npz)",
     )
 
     c = sub.add_parser(
@@ -298,12 +359,34 @@ def _write_or_print(text: str, output: str | None) -> None:
 
 
 def _cmd_check(args) -> int:
+    from factored_reco.model import load_model
+
+    # continuous model with data: the continuous check; without data the model-only
+    # check (structural, any model) answers
+    if getattr(args, "data", None) and not load_model(args.model).is_discrete:
+        from factored_reco.continuous.consistency import run_check_command as run_continuous
+
+        return run_continuous(args)
     from factored_reco.consistency import run_check_command
 
     return run_check_command(args)
 
 
 def _cmd_collect(args) -> int:
+    from factored_reco.model import load_model
+
+    if not load_model(args.model).is_discrete:
+        from factored_reco.continuous.collect import run_collect_command as run_continuous
+
+        return run_continuous(args)
+    from factored_reco.exceptions import ConfigError
+
+    for flag in ("expert", "start_box"):
+        if getattr(args, flag, None):
+            raise ConfigError(
+                f"--{flag.replace('_', '-')} is for models with continuous variables; "
+                f"{args.model} is tabular (its expert is the optimal policy of the environment)"
+            )
     from factored_reco.baselines.expert import run_collect_command
 
     return run_collect_command(args)
@@ -330,6 +413,12 @@ def _cmd_experiment(args) -> int:
     from factored_reco.experiments.dispatch import run_command
 
     return run_command(args)
+
+
+def _cmd_play(args) -> int:
+    from factored_reco.deployment import run_play_command
+
+    return run_play_command(args)
 
 
 def _cmd_grid_taxi(args) -> int:
@@ -368,6 +457,7 @@ _COMMANDS = {
     "collect": _cmd_collect,
     "solve": _cmd_solve,
     "experiment": _cmd_experiment,
+    "play": _cmd_play,
     "grid-taxi": _cmd_grid_taxi,
     "demo": _cmd_demo,
 }

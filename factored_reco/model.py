@@ -283,18 +283,33 @@ class FactoredModel:
         names = self.abstraction(spec)
         return math.prod(self.variables[self.variable_index(n)].size for n in names)
 
-    def format_state(self, state) -> str:
+    def format_state(self, state, variables=None) -> str:
         """A state as ``name=value`` pairs, using value labels.
+
+        ``variables`` names the variables ``state`` holds, in its order (an
+        abstract state); default: all of them.
 
         Examples
         --------
         >>> load_model("taxi").format_state([0, 1, 4, 2])
         'y=0, x=1, passenger=taxi, destination=Y'
+        >>> load_model("taxi").format_state([4, 2], ["passenger", "destination"])
+        'passenger=taxi, destination=Y'
         """
         from factored_reco._validation import as_states
 
         parts = []
-        for var, v in zip(self.variables, as_states(self, state, single=True)[0].tolist()):
+        vs = (
+            self.variables
+            if variables is None
+            else [self.variables[self.variable_index(n)] for n in variables]
+        )
+        values = (
+            as_states(self, state, single=True)[0]
+            if variables is None
+            else np.asarray(state).reshape(-1)
+        )
+        for var, v in zip(vs, values.tolist()):
             if var.is_discrete:
                 parts.append(f"{var.name}={var.values[int(v)]}")
             else:

@@ -10,6 +10,7 @@ through ``main([...])``, a representative subset in a real subprocess.
 from __future__ import annotations
 
 import importlib.util
+import json
 import os
 import re
 import subprocess
@@ -150,7 +151,7 @@ DATASET_CASES = {
     ),
     "unknown_key.npz": (
         _T,
-        r"unknown array 'reward' \(allowed: states, actions, next_states, rewards, terminated, episode\)",
+        r"unknown array 'reward' \(allowed: states, actions, next_states, rewards, terminated, episode, supervised\)",
     ),
     # shapes
     "states_1d.npz": (
@@ -263,7 +264,7 @@ DATASET_CASES = {
     "csv_empty.csv": (_T, r"empty CSV file; the first line must be the header"),
     "csv_unknown_column.csv": (
         _T,
-        r"line 1: unknown column 'row' \(columns: y, x, passenger, destination, action, next_y, .*optional reward, terminated, episode\)",
+        r"line 1: unknown column 'row' \(columns: y, x, passenger, destination, action, next_y, .*optional reward, terminated, episode, supervised\)",
     ),
     "csv_missing_column.csv": (
         _T,
@@ -402,7 +403,10 @@ def test_model_only_check_rejects_bad_model_file(stem, capsys):
 @pytest.mark.parametrize("stem", GOOD_MODELS)
 def test_model_only_check_accepts_reference_models(stem, capsys):
     assert main(["check", str(_model_path(stem)), "--format", "json"]) == 0
-    assert '"valid": true' in capsys.readouterr().out
+    out = json.loads(capsys.readouterr().out)
+    # tabular: the model-only report; continuous: the continuous report without data
+    assert out["model"] == load_model(_model_path(stem)).name
+    assert out.get("valid", True) is True
 
 
 @pytest.mark.parametrize("name", sorted(DATASET_CASES), ids=sorted(DATASET_CASES))
