@@ -140,6 +140,34 @@ def _g_statistic(tables: np.ndarray, row: np.ndarray, col: np.ndarray) -> np.nda
     return 2.0 * terms.sum(axis=(-2, -1))
 
 
+def _table_sampler(row: np.ndarray, col: np.ndarray):
+    """``draw(size, rng)``: random tables with these margins, as ``scipy.stats.random_table``.
+
+    The same draws as ``random_table(row, col).rvs(size=size, random_state=rng)``
+    (scipy's own method choice and generator, called directly: the
+    per-call argument checks cost more than small tables take to draw).
+    """
+    from scipy.stats import random_table
+
+    r = np.asarray(row, dtype=np.int64)
+    c = np.asarray(col, dtype=np.int64)
+    try:
+        from scipy.stats import _rcont
+
+        n = int(r.sum())
+        # scipy's rule (random_table_gen._rvs_select): Patefield when n > log(n + 1) * cells
+        fast = _rcont.rvs_rcont2 if n > np.log(n + 1) * (len(r) * len(c)) else _rcont.rvs_rcont1
+        shape = (len(r), len(c))
+
+        def draw(size, rng):
+            return fast(r, c, n, size, rng).reshape((size,) + shape)
+
+        return draw
+    except (ImportError, AttributeError):  # another scipy: the public sampler
+        dist = random_table(r, c)
+        return lambda size, rng: dist.rvs(size=size, random_state=rng)
+
+
 @dataclass
 class _Test:
     """One homogeneity test: the sum of G statistics over independent tables."""
@@ -185,17 +213,13 @@ class _Test:
         return self
 
     def _monte_carlo(self, rng, n_resamples: int, margins=None) -> None:
-        from scipy.stats import random_table
-
         margins = margins or self.margins
         null = np.zeros(n_resamples)
         for r, c in margins:
-            dist = random_table(r, c)
+            draw = _table_sampler(r, c)
             for start in range(0, n_resamples, _MC_CHUNK):
                 size = min(_MC_CHUNK, n_resamples - start)
-                null[start : start + size] += _g_statistic(
-                    dist.rvs(size=size, random_state=rng), r, c
-                )
+                null[start : start + size] += _g_statistic(draw(size, rng), r, c)
         tol = 1e-9 * max(1.0, self.statistic)
         exceed = int(np.count_nonzero(null >= self.statistic - tol))
         self.p_value = (1 + exceed) / (n_resamples + 1)
@@ -690,21 +714,38 @@ class _Unit:
 def _strata_tables(
     strata: np.ndarray, rows: np.ndarray, cols: np.ndarray, return_ids: bool = False
 ):
-    """One (row value x column value) table per stratum where both vary (and the strata ids)."""
+    """One (row value x column value) table per stratum where both vary (and the strata ids).
+
+    Rows and columns of a table are the stratum's distinct row and column
+    values in increasing order. Vectorized over the strata: only the
+    (small) tables themselves are filled one by one.
+    """
     triples, counts = np.unique(np.stack([strata, rows, cols], 1), axis=0, return_counts=True)
+    if len(triples) == 0:
+        return ([], np.zeros(0, dtype=np.int64)) if return_ids else []
+    s, r, c = triples[:, 0], triples[:, 1], triples[:, 2]
+    # sorted by (stratum, row, column): a stratum's triples, and its rows, are contiguous
+    s_new = np.r_[True, s[1:] != s[:-1]]
+    s_id = np.cumsum(s_new) - 1
+    s_first = np.flatnonzero(s_new)
+    sr_id = np.cumsum(s_new | np.r_[True, r[1:] != r[:-1]]) - 1
+    ri = sr_id - sr_id[s_first][s_id]
+    n_rows = np.maximum.reduceat(ri, s_first) + 1
+    # column ranks: the same in (stratum, column) order, where each stratum keeps its positions
+    order = np.lexsort((c, s))
+    cs = c[order]
+    sc_id = np.cumsum(s_new | np.r_[True, cs[1:] != cs[:-1]]) - 1
+    ci = np.empty(len(c), dtype=np.int64)
+    ci[order] = sc_id - sc_id[s_first][s_id]
+    n_cols = np.maximum.reduceat(ci, s_first) + 1
+    bounds = np.r_[s_first, len(triples)]
     out, ids = [], []
-    su, start = np.unique(triples[:, 0], return_index=True)
-    bounds = list(start) + [len(triples)]
-    for i in range(len(su)):
-        tr, cn = triples[bounds[i] : bounds[i + 1]], counts[bounds[i] : bounds[i + 1]]
-        if len(np.unique(tr[:, 1])) < 2 or len(np.unique(tr[:, 2])) < 2:
-            continue
-        _, ri = np.unique(tr[:, 1], return_inverse=True)
-        _, ci = np.unique(tr[:, 2], return_inverse=True)
-        t = np.zeros((ri.max() + 1, ci.max() + 1), dtype=np.int64)
-        t[ri, ci] = cn
+    for i in np.flatnonzero((n_rows >= 2) & (n_cols >= 2)):
+        a, b = bounds[i], bounds[i + 1]
+        t = np.zeros((n_rows[i], n_cols[i]), dtype=np.int64)
+        t[ri[a:b], ci[a:b]] = counts[a:b]
         out.append(t)
-        ids.append(int(su[i]))
+        ids.append(int(s[a]))
     return (out, np.array(ids, dtype=np.int64)) if return_ids else out
 
 
