@@ -118,7 +118,7 @@ def update_solution(
             "seconds": time.perf_counter() - t0,
         }
 
-    if old_mdp.variables != mdp.variables or old.values.shape != mdp.goal.shape:
+    if old_mdp.variables != mdp.variables or old.distance.shape != mdp.goal.shape:
         return full("another abstraction")
     use_bfs = method == "bfs" or (method == "auto" and mdp.deterministic)
     if ("bfs" if use_bfs else "vi") != old.method:
@@ -130,21 +130,23 @@ def update_solution(
     rows = np.flatnonzero((prio_old != prio_new).any(axis=1))
     if len(rows) and not use_bfs:
         return full("the expert's action order changed (stochastic data)")
-    values, distance, policy = old.values, old.distance, old.policy_table
+    # a BFS solution's values are gamma ** distance, computed on first access: keep None
+    values = None if use_bfs else old.values
+    distance, policy = old.distance, old.policy_table
     iterations, residual = old.iterations, old.residual
     if len(cols):
         goal = np.ascontiguousarray(mdp.goal[:, cols])
         dtype = old.policy_table.dtype
         if use_bfs:
-            v, d, p = _deterministic_recovery(mdp.transitions, goal, prio_new, gamma, dtype)
+            d, p = _deterministic_recovery(mdp.transitions, goal, prio_new, dtype)
         else:
             v, d, p, iterations, residual = _stochastic_recovery(
                 mdp.transitions, goal, prio_new, gamma, tol, max_iter, dtype
             )[:5]
             if iterations >= max_iter:  # let the full solve warn and report it
                 return full("value iteration did not converge on the new columns")
-        values = values.copy()
-        values[:, cols] = v
+            values = values.copy()
+            values[:, cols] = v
         distance = distance.astype(np.result_type(distance.dtype, d.dtype), copy=True)
         distance[:, cols] = d
         policy = policy.copy()
