@@ -255,3 +255,81 @@ def test_failure_threshold_is_minus_infinity_without_terminating_transitions():
 
     data = collect("hazard_grid", 3, seed=0, max_steps=2)  # cut before any goal
     assert not data.terminated.any() and TB.failure_threshold(data) == float("-inf")
+
+
+# ------------------------------------------------------------------ the hazard domain: why `safe` exists
+
+
+@pytest.fixture(scope="module")
+def hazard_rows():
+    """One small experiment on the bundled hazard grid, shared by the assertions below."""
+    cfg = TB.TabularConfig(
+        model="hazard_grid",
+        trajectories=(2, 5, 10),
+        trials=10,
+        episodes=50,
+        agents=("imitation", "reco_row", "reco_cell", "reco_dynamic", "reco_safe"),
+        trials_per_task=10,
+    )
+    return TB.run(cfg, progress=False)
+
+
+def test_hazard_reco_safe_never_fails(hazard_rows):
+    safe = [r for r in hazard_rows if r["agent"] == "reco_safe"]
+    assert len(safe) == 30 and all(r["frac_episodes_failed"] == 0.0 for r in safe)
+
+
+def test_hazard_reco_safe_never_requests_more_than_imitation_and_clearly_less(hazard_rows):
+    by = {(r["agent"], r["n_trajectories"], r["trial"]): r for r in hazard_rows}
+    key = "frac_episodes_with_request"
+    for (agent, n, trial), r in by.items():
+        if agent == "reco_safe":
+            assert r[key] <= by["imitation", n, trial][key], (n, trial)
+            assert r["requests_per_episode"] <= by["imitation", n, trial]["requests_per_episode"]
+    s = {(r["agent"], r["n_trajectories"]): r for r in summarize(hazard_rows)}
+    safe, imitation = (sum(s[a, n][key] for n in (5, 10)) for a in ("reco_safe", "imitation"))
+    assert safe < 0.75 * imitation  # measured over 200 trials: 0.55
+
+
+def test_hazard_reco_dynamic_fails_where_reco_safe_does_not(hazard_rows):
+    """Dynamic RECO over all declared abstractions uses {row} where {row, col} cannot recover:
+    straight down a column, onto a hazard the abstraction cannot see."""
+    failed = {a: sum(r["frac_episodes_failed"] for r in hazard_rows if r["agent"] == a)
+              for a in ("reco_row", "reco_dynamic", "reco_cell", "imitation")}
+    assert failed["reco_dynamic"] > 0 and failed["reco_row"] > 0
+    assert failed["reco_cell"] == 0 and failed["imitation"] == 0
+    # and it is the safe agent that recovers with {row, col} only
+    s = {(r["agent"], r["n_trajectories"]): r for r in summarize(hazard_rows)}
+    assert s["reco_safe", 5]["frac_episodes_with_request"] == s["reco_cell", 5]["frac_episodes_with_request"]
+
+
+@pytest.mark.parametrize(
+    ("model", "abstractions"),
+    [("hazard_grid", ()), ("taxi", ()), ("taxi_rainy", ()), ("hazard_grid", ("row",))],
+    ids=["hazard", "taxi", "rainy", "hazard-row-only"],
+)
+def test_reco_safe_table_matches_the_core_agent(model, abstractions):
+    """The tabulated reco_safe equals RecoAgent(..., abstractions="safe") in every state."""
+    from factored_reco.baselines.expert import collect
+    from factored_reco.consistency import check_abstractions
+    from factored_reco.recovery import REQUEST
+
+    cfg = TB.TabularConfig(model=model, abstractions=abstractions, greedy_imitation=True,
+                           agents=("reco_dynamic", "reco_safe")).validate()
+    m, _, expert, _, states = TB._context(model)
+    data = collect(m, 20, seed=3)
+    tables = TB.run_cell_tables(cfg, data)
+    if abstractions:
+        checks = check_abstractions(m, data, list(abstractions))
+        safe = [list(c.variables) for c in checks.values() if c.safe] or [list(m.variable_names)]
+        ref_agent = RecoAgent(m, data, safe, greedy=True)
+    else:
+        ref_agent = RecoAgent(m, data, "safe", greedy=True)
+    ref = ref_agent.act_batch(states)
+    table = tables["reco_safe"]
+    np.testing.assert_array_equal(table.request, ref == REQUEST)
+    np.testing.assert_array_equal(table.probs.argmax(axis=1), np.where(ref == REQUEST, expert.actions_, ref))
+    dynamic = tables["reco_dynamic"]
+    same = (table.probs == dynamic.probs).all() and (table.request == dynamic.request).all()
+    # taxi's declared abstractions are all safe (its one end is the goal); not so on the hazard grid
+    assert same == (model == "taxi")

@@ -207,7 +207,7 @@ class TabularConfig(ExperimentConfig):
         _nn_variables(model, nn)
         allowed = list(BASELINES) + [f"reco_{a}" for a in abstractions]
         if abstractions:
-            allowed += [a for a in RESERVED_AGENTS if a != "reco_safe" or _HAVE_SAFE]
+            allowed += list(RESERVED_AGENTS)
         agents = self.agents or tuple(allowed)
         if not agents:
             raise ConfigError(
@@ -416,13 +416,25 @@ def run_cell_tables(cfg: TabularConfig, data, expert_actions=None) -> dict[str, 
     return tables
 
 
-#: Whether RecoAgent(abstractions="safe") exists (issue 10, part A).
-_HAVE_SAFE = False
-
-
 def _safe_agent(cfg: TabularConfig, model, data):
-    """Safe Dynamic RECO: RecoAgent over the configured abstractions the report calls safe."""
-    raise ConfigError("agent 'reco_safe' is not available yet; leave it out with --set agents=...")
+    """Safe Dynamic RECO over the configured abstractions (``RecoAgent(..., abstractions="safe")``).
+
+    The configured abstractions that :func:`~factored_reco.consistency.check_abstractions`
+    calls safe on this data, coarsest first; when none is, the full state
+    (every variable), which recovers nothing: imitation with requests.
+    """
+    from factored_reco.consistency import check_abstractions
+    from factored_reco.policies import RecoAgent
+
+    if tuple(model.abstraction(a) for a in cfg.abstractions) == tuple(
+        model.abstractions.values()
+    ):
+        return RecoAgent(
+            model, data, "safe", gamma=cfg.gamma_o, greedy=cfg.greedy_imitation
+        )
+    checks = check_abstractions(model, data, list(cfg.abstractions), gamma=cfg.gamma_o)
+    safe = [c.variables for c in checks.values() if c.safe] or [model.variable_names]
+    return RecoAgent(model, data, [list(v) for v in safe], gamma=cfg.gamma_o, greedy=cfg.greedy_imitation)
 
 
 def _run_task(config: dict, task: dict) -> list[dict]:

@@ -27,7 +27,7 @@ Examples
 >>> rows[0]["frac_episodes_with_request"]
 0.0
 >>> TaxiConfig().validate().agents[4:]
-('reco_y', 'reco_xy', 'reco_xyp', 'reco_dynamic')
+('reco_y', 'reco_xy', 'reco_xyp', 'reco_dynamic', 'reco_safe')
 """
 
 from __future__ import annotations
