@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 DOCS = Path(__file__).resolve().parent.parent / "docs"
 
 
@@ -22,3 +24,84 @@ def test_quickstart_runs_and_prints_what_it_shows():
         [sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True
     ).stdout
     assert out == shown
+
+
+# ------------------------------------------------------------------ docs/own-domain.md
+
+ROOT = DOCS.parent
+OWN = DOCS / "own-domain.md"
+
+
+def command_outputs(path: Path) -> list[tuple[str, str | None]]:
+    """Every ``sh`` block of one ``factored-reco`` command, with the ``text`` block after it (if any)."""
+    text = path.read_text()
+    blocks = re.findall(r"```(sh|text|toml|python)\n(.*?)```", text, flags=re.S)
+    pairs = []
+    for i, (kind, body) in enumerate(blocks):
+        if kind == "sh":
+            after = blocks[i + 1] if i + 1 < len(blocks) else None
+            pairs.append((body.strip(), after[1] if after and after[0] == "text" else None))
+    return pairs
+
+
+def assert_excerpt(expected: str, printed: str) -> None:
+    """Every line of ``expected`` appears in ``printed``, in order; a line ``...`` skips any lines."""
+    lines = printed.splitlines()
+    at = 0
+    for want in expected.splitlines():
+        if want == "...":
+            continue
+        assert want in lines[at:], f"not printed (in order): {want!r}"
+        at = lines.index(want, at) + 1
+
+
+def run_cli(command: str, cwd: Path) -> tuple[int, str]:
+    """Run a ``factored-reco ...`` line as a user would; returns the exit code and stdout + stderr."""
+    import shlex
+
+    res = subprocess.run(
+        [sys.executable, "-m", "factored_reco", *shlex.split(command)[1:]],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    return res.returncode, res.stdout + res.stderr
+
+
+def test_own_domain_shows_the_bundled_model_file():
+    toml = re.search(r"```toml\n(.*?)```", OWN.read_text(), flags=re.S).group(1)
+    assert toml == (ROOT / "models" / "hazard_grid.toml").read_text()
+
+
+def test_own_domain_commands_print_what_the_page_shows(tmp_path):
+    """check (no data), collect, check --data: run in order, outputs as shown; the experiment runs (small)."""
+    (tmp_path / "models").symlink_to(ROOT / "models")
+    pairs = command_outputs(OWN)
+    assert [c.split()[1] for c, _ in pairs] == ["check", "collect", "check", "experiment"]
+    for command, shown in pairs:
+        if command.split()[1] == "experiment":
+            # the page's run is checked by the slow test below; here: the same command, tiny
+            code, printed = run_cli(command + " --trials 2 --episodes 5 --no-progress", tmp_path)
+            assert code == 0, printed
+            for name in ("results.csv", "summary.md", "figure.png", "config.json"):
+                assert (tmp_path / "results" / "hazard_grid" / name).is_file()
+            continue
+        code, printed = run_cli(command, tmp_path)
+        assert code == 0, printed
+        assert_excerpt(shown, printed)
+
+
+@pytest.mark.slow
+def test_own_domain_results_are_those_of_the_page_command(tmp_path):
+    """The page's experiment, rerun as shown (200 trials): the generated table is its compact table."""
+    sys.path.insert(0, str(ROOT / "scripts"))
+    import make_own_domain_docs as make
+
+    out = make.run_page_experiment(tmp_path)
+    text = OWN.read_text()
+    start = "<!-- generated:hazard-experiment -->\n"
+    block = text[
+        text.index(start) + len(start) : text.index("<!-- /generated:hazard-experiment -->")
+    ]
+    assert block == make.results_block(out)

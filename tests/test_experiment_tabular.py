@@ -294,13 +294,18 @@ def test_hazard_reco_safe_never_requests_more_than_imitation_and_clearly_less(ha
 def test_hazard_reco_dynamic_fails_where_reco_safe_does_not(hazard_rows):
     """Dynamic RECO over all declared abstractions uses {row} where {row, col} cannot recover:
     straight down a column, onto a hazard the abstraction cannot see."""
-    failed = {a: sum(r["frac_episodes_failed"] for r in hazard_rows if r["agent"] == a)
-              for a in ("reco_row", "reco_dynamic", "reco_cell", "imitation")}
+    failed = {
+        a: sum(r["frac_episodes_failed"] for r in hazard_rows if r["agent"] == a)
+        for a in ("reco_row", "reco_dynamic", "reco_cell", "imitation")
+    }
     assert failed["reco_dynamic"] > 0 and failed["reco_row"] > 0
     assert failed["reco_cell"] == 0 and failed["imitation"] == 0
     # and it is the safe agent that recovers with {row, col} only
     s = {(r["agent"], r["n_trajectories"]): r for r in summarize(hazard_rows)}
-    assert s["reco_safe", 5]["frac_episodes_with_request"] == s["reco_cell", 5]["frac_episodes_with_request"]
+    assert (
+        s["reco_safe", 5]["frac_episodes_with_request"]
+        == s["reco_cell", 5]["frac_episodes_with_request"]
+    )
 
 
 @pytest.mark.parametrize(
@@ -314,8 +319,12 @@ def test_reco_safe_table_matches_the_core_agent(model, abstractions):
     from factored_reco.consistency import check_abstractions
     from factored_reco.recovery import REQUEST
 
-    cfg = TB.TabularConfig(model=model, abstractions=abstractions, greedy_imitation=True,
-                           agents=("reco_dynamic", "reco_safe")).validate()
+    cfg = TB.TabularConfig(
+        model=model,
+        abstractions=abstractions,
+        greedy_imitation=True,
+        agents=("reco_dynamic", "reco_safe"),
+    ).validate()
     m, _, expert, _, states = TB._context(model)
     data = collect(m, 20, seed=3)
     tables = TB.run_cell_tables(cfg, data)
@@ -328,7 +337,9 @@ def test_reco_safe_table_matches_the_core_agent(model, abstractions):
     ref = ref_agent.act_batch(states)
     table = tables["reco_safe"]
     np.testing.assert_array_equal(table.request, ref == REQUEST)
-    np.testing.assert_array_equal(table.probs.argmax(axis=1), np.where(ref == REQUEST, expert.actions_, ref))
+    np.testing.assert_array_equal(
+        table.probs.argmax(axis=1), np.where(ref == REQUEST, expert.actions_, ref)
+    )
     dynamic = tables["reco_dynamic"]
     same = (table.probs == dynamic.probs).all() and (table.request == dynamic.request).all()
     # taxi's declared abstractions are all safe (its one end is the goal); not so on the hazard grid

@@ -426,15 +426,13 @@ def _safe_agent(cfg: TabularConfig, model, data):
     from factored_reco.consistency import check_abstractions
     from factored_reco.policies import RecoAgent
 
-    if tuple(model.abstraction(a) for a in cfg.abstractions) == tuple(
-        model.abstractions.values()
-    ):
-        return RecoAgent(
-            model, data, "safe", gamma=cfg.gamma_o, greedy=cfg.greedy_imitation
-        )
+    if tuple(model.abstraction(a) for a in cfg.abstractions) == tuple(model.abstractions.values()):
+        return RecoAgent(model, data, "safe", gamma=cfg.gamma_o, greedy=cfg.greedy_imitation)
     checks = check_abstractions(model, data, list(cfg.abstractions), gamma=cfg.gamma_o)
     safe = [c.variables for c in checks.values() if c.safe] or [model.variable_names]
-    return RecoAgent(model, data, [list(v) for v in safe], gamma=cfg.gamma_o, greedy=cfg.greedy_imitation)
+    return RecoAgent(
+        model, data, [list(v) for v in safe], gamma=cfg.gamma_o, greedy=cfg.greedy_imitation
+    )
 
 
 def _run_task(config: dict, task: dict) -> list[dict]:
