@@ -280,7 +280,7 @@ def test_taxi_experiment_is_byte_identical_across_n_jobs(tmp_path, taxi_referenc
     _taxi(tmp_path / "two", "--n-jobs", "2")
     assert (tmp_path / "two" / "results.csv").read_bytes() == taxi_reference
     rows = read_results_csv(tmp_path / "two" / "results.csv")
-    assert len(rows) == 2 * 3 * 8  # sizes x trials x agents
+    assert len(rows) == 2 * 3 * 9  # sizes x trials x agents
     assert {r["agent"] for r in rows} == {
         "expert",
         "imitation",
@@ -290,6 +290,7 @@ def test_taxi_experiment_is_byte_identical_across_n_jobs(tmp_path, taxi_referenc
         "reco_xy",
         "reco_xyp",
         "reco_dynamic",
+        "reco_safe",
     }
 
 
