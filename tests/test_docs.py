@@ -82,7 +82,8 @@ def test_own_domain_commands_print_what_the_page_shows(tmp_path):
     for command, shown in pairs:
         if command.split()[1] == "experiment":
             # the page's run is checked by the slow test below; here: the same command, tiny
-            code, printed = run_cli(command + " --trials 2 --episodes 5 --no-progress", tmp_path)
+            tiny = " --trajectories 2 --trials 2 --episodes 5 --no-progress"
+            code, printed = run_cli(command + tiny, tmp_path)
             assert code == 0, printed
             for name in ("results.csv", "summary.md", "figure.png", "config.json"):
                 assert (tmp_path / "results" / "hazard_grid" / name).is_file()

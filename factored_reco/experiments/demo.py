@@ -1,7 +1,7 @@
 """``factored-reco demo`` (what ``make demo`` runs): the taxi benchmark on a reduced grid.
 
 Runs :func:`factored_reco.experiments.taxi.quick_config` (6 data sizes x 30
-trials x 100 test episodes, all eight agents) into ``results/taxi`` (or
+trials x 100 test episodes, all nine agents) into ``results/taxi`` (or
 ``--out``), prints the summary table and the paths of the outputs. It shows
 the shapes of the paper's Figure 4 in well under a minute; the full grid is
 ``factored-reco experiment taxi``.
