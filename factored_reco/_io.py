@@ -61,6 +61,8 @@ def os_reason(exc: OSError) -> str:
 
 
 def _kind(mode: int) -> str:
+    if stat.S_ISREG(mode):
+        return "a regular file"
     if stat.S_ISDIR(mode):
         return "a directory"
     if stat.S_ISLNK(mode):
@@ -268,7 +270,7 @@ def check_output_dir(path: str | os.PathLike, *, what: str = "output folder") ->
         return path
     if not stat.S_ISDIR(st.st_mode):
         raise PathError(
-            f"{path}: is {_kind(st.st_mode)}, not a folder; give a folder for the {what} "
+            f"{path}: is {_kind(st.st_mode)}, not a folder; give a folder name for the {what} "
             "(it is created if missing)"
         )
     if not os.access(path, os.W_OK | os.X_OK):

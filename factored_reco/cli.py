@@ -14,6 +14,12 @@ Subcommands (``factored-reco COMMAND --help`` for each):
 Bad input (model files, data sets, arguments) exits with code 2 and one line
 on stderr, never a traceback. Only the standard library is imported at start,
 so ``--help`` is instant; each command imports what it needs.
+
+Output paths are checked before any work (``docs/robustness.md``, "Output
+paths"): a file is written to a temporary name in its folder and renamed
+onto a regular file or a new name only; ``-o -`` writes text (a report, a CSV
+data set, a model file) to standard output; binary outputs (``.npz``) need a
+file name.
 """
 
 from __future__ import annotations
@@ -69,6 +75,17 @@ def _int_list(text: str) -> list[int]:
             f"expected comma-separated positive integers such as 1,5,10; got {text!r}"
         )
     return vals
+
+
+def _allow_env_module_option(c) -> None:
+    c.add_argument(
+        "--allow-env-module",
+        action="append",
+        metavar="MODULE",
+        help="allow importing MODULE (its code runs) to register the model's [model] env; "
+        "repeatable. Without it a model file can name only environments registered by "
+        "gymnasium and factored_reco",
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -136,11 +153,16 @@ def build_parser() -> argparse.ArgumentParser:
         "200 where it registers none)",
     )
     c.add_argument(
-        "-o", "--output", required=True, metavar="DATA", help="output file (.npz or .csv)"
+        "-o",
+        "--output",
+        required=True,
+        metavar="DATA",
+        help="output file (.npz or .csv; - writes CSV to stdout)",
     )
     c.add_argument(
         "--minari", metavar="DATASET_ID", help="also export as a Minari data set with this id"
     )
+    _allow_env_module_option(c)
 
     c = sub.add_parser("solve", help="solve the recovery MDP of one abstraction")
     c.add_argument("model", metavar="MODEL")
@@ -153,7 +175,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     c.add_argument("--gamma", type=_gamma, default=0.95)
     c.add_argument("--method", choices=("auto", "bfs", "vi"), default="auto")
-    c.add_argument("-o", "--output", required=True, metavar="RECOVERY.npz")
+    c.add_argument(
+        "-o", "--output", required=True, metavar="RECOVERY.npz", help="output file (.npz)"
+    )
 
     c = sub.add_parser(
         "experiment",
@@ -204,11 +228,12 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="FIELD=VALUE",
         help="override any field of the experiment's config (repeatable)",
     )
+    _allow_env_module_option(c)
 
     c = sub.add_parser(
         "grid-taxi", help="generate a scalable grid-taxi model file (and expert data)"
     )
-    c.add_argument("output", metavar="OUT.toml", help="model file to write")
+    c.add_argument("output", metavar="OUT.toml", help="model file to write (- for stdout)")
     c.add_argument("--width", type=_positive_int, required=True, metavar="W")
     c.add_argument("--height", type=_positive_int, required=True, metavar="H")
     c.add_argument(
@@ -263,16 +288,82 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; returns the exit code."""
     args = build_parser().parse_args(argv)
+    from factored_reco._names import one_line
     from factored_reco.exceptions import FactoredRecoError
 
+    def fail(message: str) -> int:
+        print(f"factored-reco {args.command}: error: {one_line(message)}", file=sys.stderr)
+        return 2
+
     try:
+        _check_outputs(args)
         return int(_COMMANDS[args.command](args) or 0)
     except FactoredRecoError as exc:
-        print(f"factored-reco {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+        return fail(str(exc))
+    except OSError as exc:  # an input or output the command did not check itself
+        from factored_reco._io import os_reason
+
+        where = f"{exc.filename}: " if exc.filename else ""
+        return fail(f"{where}{os_reason(exc)}")
+    except MemoryError:
+        return fail(
+            "ran out of memory; the model or data set is too large for this machine "
+            "(see docs/scaling.md)"
+        )
     except KeyboardInterrupt:
         print(f"factored-reco {args.command}: interrupted", file=sys.stderr)
         return 130
+
+
+#: Per command, its output arguments: (attribute, "file" or "dir", what, text to stdout allowed).
+_OUTPUTS = {
+    "check": (("output", "file", "report", True), ("plot", "dir", "figure folder", False)),
+    "collect": (("output", "file", "data set", True),),
+    "solve": (("output", "file", "recovery solution", False),),
+    "experiment": (("out", "dir", "output folder", False),),
+    "grid-taxi": (("output", "file", "model file", True), ("data", "file", "data set", False)),
+    "demo": (("out", "dir", "output folder", False),),
+}
+
+
+def _check_outputs(args) -> None:
+    """Refuse a bad output path before any work (the rules of docs/robustness.md)."""
+    from factored_reco._io import STDOUT, check_output_dir, check_output_file
+    from factored_reco.exceptions import PathError
+
+    for attr, kind, what, text in _OUTPUTS.get(args.command, ()):
+        path = getattr(args, attr, None)
+        if path is None:
+            continue
+        if path == STDOUT:
+            if kind == "dir" or not text:
+                binary = " (binary)" if kind == "file" else ""
+                raise PathError(
+                    f"-: the {what}{binary} cannot go to standard output; give a "
+                    f"{'folder' if kind == 'dir' else 'file'} name"
+                )
+            continue
+        if kind == "dir":
+            check_output_dir(path, what=what)
+        else:
+            check_output_file(path, what=what, stdout_ok=text)
+    if args.command == "collect" and args.output != STDOUT:
+        from pathlib import Path
+
+        if Path(args.output).suffix not in (".npz", ".csv"):
+            raise PathError(
+                f"{args.output}: unknown data set format {Path(args.output).suffix!r} "
+                "(allowed: .npz, .csv, or - for CSV on standard output)"
+            )
+    if args.command == "grid-taxi" and args.trajectories:
+        from pathlib import Path
+
+        if args.data is None:
+            if args.output == STDOUT:
+                raise PathError(
+                    "-: with --trajectories and the model on standard output, give --data FILE"
+                )
+            check_output_file(Path(args.output).with_suffix(".npz"), what="data set")
 
 
 # ---------------------------------------------------------------- commands
@@ -288,7 +379,8 @@ def _load(model_arg: str, data_arg: str | None = None):
 
 
 def _write_or_print(text: str, output: str | None) -> None:
-    if output:
+    """Write ``text`` to the file ``output`` (atomically), or to stdout (no output, or ``-``)."""
+    if output and output != "-":
         from factored_reco._io import atomic_write_text
 
         atomic_write_text(output, text)
@@ -334,6 +426,25 @@ def _cmd_experiment(args) -> int:
 
 def _cmd_grid_taxi(args) -> int:
     from factored_reco.envs.grid_taxi import write_grid_taxi
+
+    if args.output == "-":
+        from factored_reco.envs.grid_taxi import GridTaxi, collect_grid_taxi
+
+        taxi = GridTaxi.random(
+            args.width,
+            args.height,
+            args.locations,
+            args.destinations,
+            wall_density=args.wall_density,
+            slip=args.slip,
+            seed=args.seed,
+        )
+        sys.stdout.write(taxi.model().to_toml())
+        print(f"wrote the model to standard output ({taxi.n_states} states)", file=sys.stderr)
+        if args.trajectories:
+            collect_grid_taxi(taxi, args.trajectories, args.data_seed).save(args.data)
+            print(f"wrote {args.data} ({args.trajectories} expert episodes)", file=sys.stderr)
+        return 0
 
     taxi = write_grid_taxi(
         args.output,

@@ -404,8 +404,10 @@ class Dataset:
         """
         from factored_reco._io import read_input_bytes
 
+        from factored_reco._io import check_input_file
+
         model = load_model(model)
-        path = Path(path)
+        path = check_input_file(path, "data set file", DatasetError)
         if path.suffix not in (".csv", ".npz"):
             raise DatasetError(
                 f"{path}: unknown data set format {path.suffix!r} (allowed: .npz, .csv)"

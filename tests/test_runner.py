@@ -174,7 +174,7 @@ def test_corrupt_part_is_recomputed(tmp_path):
     (tmp_path / "results.csv").unlink()
     run_tasks(noisy_task, TASKS, out_dir=tmp_path, progress=False)
     assert (tmp_path / "results.csv").read_bytes() == expected
-    assert json.loads(part.read_text()) == noisy_task(TASKS[3])
+    assert json.loads(part.read_text())["rows"] == noisy_task(TASKS[3])
 
 
 def test_identical_tasks_are_refused(tmp_path):

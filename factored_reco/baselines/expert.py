@@ -30,6 +30,7 @@ Examples
 from __future__ import annotations
 
 import warnings
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -105,45 +106,36 @@ class OptimalExpert(BasePolicy):
         return self.act_ids(self._space.encode(s[None, :] if s.ndim == 1 else s))
 
 
-def dynamics_for(model: FactoredModel | str) -> TabularDynamics:
+def dynamics_for(
+    model: FactoredModel | str, *, allow_env_module: str | Sequence[str] | None = None
+) -> TabularDynamics:
     """The true tabular dynamics of the gymnasium environment a model names (``[model] env``).
 
     The environments of :mod:`factored_reco.envs` (``factored_reco/HazardGrid-v0``)
     are registered first, so a model file can name them. The registered
     ``max_episode_steps`` is kept (:attr:`TabularDynamics.max_episode_steps`).
 
+    Parameters
+    ----------
+    model : FactoredModel or str
+    allow_env_module : str or sequence of str, optional
+        Modules you allow to be imported to register the environment (the
+        ``--allow-env-module`` opt-in; see :func:`factored_reco.envs.make_env`).
+
     Raises
     ------
     ModelFileError
         No ``[model] env``; an id with a module prefix (``module:Env``, which
-        would make gymnasium import code a model file names) other than one of
-        factored_reco's own modules; an environment
-        that cannot be made, has no ``P`` table, or whose state or action count
-        differs from the model's.
+        would make gymnasium import code a model file names) that is not
+        factored_reco's own and not allowed; an id that is not registered; an
+        environment that cannot be made, has no ``P`` table, or whose state or
+        action count differs from the model's.
     """
-    import gymnasium as gym
-
-    import factored_reco.envs  # noqa: F401  (registers factored_reco/... ids)
+    from factored_reco.envs import make_env
 
     model = load_model(model)
     model.require_discrete("collecting expert data")
-    if not model.env:
-        raise ModelFileError(
-            f"{model.source}: [model] env is not set; name the gymnasium id the model describes"
-        )
-    prefix = model.env.partition(":")[0] if ":" in model.env else ""
-    if prefix and prefix != "factored_reco" and not prefix.startswith("factored_reco."):
-        raise ModelFileError(
-            f"{model.source}: [model] env {model.env!r}: the prefix '{prefix}:' would make "
-            "gymnasium import a module named by the model file; register the environment in "
-            "your own program and give its id only"
-        )
-    try:
-        env = gym.make(model.env, **model.env_kwargs)
-    except Exception as exc:  # gymnasium raises several kinds
-        raise ModelFileError(
-            f"{model.source}: [model] env {model.env!r} cannot be made: {exc}"
-        ) from None
+    env = make_env(model, allow_env_module=allow_env_module)
     if not hasattr(env.unwrapped, "P"):
         raise ModelFileError(
             f"{model.source}: [model] env {model.env!r} has no P table (a tabular toy-text environment is needed)"
@@ -214,6 +206,7 @@ def collect(
     max_steps: int | None = None,
     dynamics: TabularDynamics | None = None,
     warn: bool = True,
+    allow_env_module: str | Sequence[str] | None = None,
 ) -> Dataset:
     """Collect expert trajectories from random start states.
 
@@ -239,6 +232,9 @@ def collect(
         Default: read from the environment.
     warn : bool
         Warn (:class:`CollectWarning`) when every trajectory is the same.
+    allow_env_module : str or sequence of str, optional
+        Modules you allow to be imported to register the environment (see
+        :func:`dynamics_for`).
 
     Returns
     -------
@@ -278,7 +274,9 @@ def collect(
         raise ConfigError(f"n_trajectories must be >= 0; got {n_trajectories}")
     if max_steps is not None and max_steps < 1:
         raise ConfigError(f"max_steps must be >= 1; got {max_steps}")
-    dyn = dynamics if dynamics is not None else dynamics_for(model)
+    dyn = (
+        dynamics if dynamics is not None else dynamics_for(model, allow_env_module=allow_env_module)
+    )
     expert = expert if expert is not None else OptimalExpert(dyn)
     rng = as_rng(seed)
     starts = dyn.sample_starts(n_trajectories, rng, start)
@@ -334,7 +332,7 @@ def run_collect_command(args) -> int:
     import sys
 
     model = load_model(args.model)
-    dyn = dynamics_for(model)
+    dyn = dynamics_for(model, allow_env_module=getattr(args, "allow_env_module", None))
     cap = dyn.episode_limit(getattr(args, "max_steps", None))
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", CollectWarning)
@@ -346,7 +344,13 @@ def run_collect_command(args) -> int:
             print(f"factored-reco collect: warning: {w.message}", file=sys.stderr)
         else:
             warnings.showwarning(w.message, w.category, w.filename, w.lineno)
-    data.save(args.output)
+    to_stdout = args.output == "-"
+    if to_stdout:
+        sys.stdout.write(data.to_csv())
+        sys.stdout.flush()
+    else:
+        data.save(args.output)
+    status = sys.stderr if to_stdout else sys.stdout
     ends = np.flatnonzero(np.r_[data.episode[1:] != data.episode[:-1], True])
     truncated = int(np.count_nonzero(~data.terminated[ends])) if len(data) else 0
     where = (
@@ -360,11 +364,13 @@ def run_collect_command(args) -> int:
     )
     print(
         f"collected {data.n_episodes} trajectories, {len(data)} transitions, {data.n_visited} distinct states; "
-        f"{truncated} cut at {cap} steps{where}; wrote {args.output}"
+        f"{truncated} cut at {cap} steps{where}; "
+        f"wrote {'the CSV to standard output' if to_stdout else args.output}",
+        file=status,
     )
     if getattr(args, "minari", None):
         from factored_reco.minari_io import to_minari
 
         to_minari(data, args.minari)
-        print(f"exported Minari data set {args.minari}")
+        print(f"exported Minari data set {args.minari}", file=status)
     return 0

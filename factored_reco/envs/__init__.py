@@ -25,3 +25,8 @@ _REGISTERED = {
 for _id, (_entry, _limit) in _REGISTERED.items():
     if _id not in _gym.registry:
         _gym.register(id=_id, entry_point=_entry, max_episode_steps=_limit)
+
+# the one way the toolkit makes the environment a model file names (no code from the file)
+from factored_reco.envs._make import make_env, resolve_env_id  # noqa: E402
+
+__all__ = ["make_env", "resolve_env_id"]

@@ -787,6 +787,13 @@ def write_grid_taxi(
     >>> grid_taxi_from_model(m).n_states == taxi.n_states
     True
     """
+    from factored_reco._io import check_output_file
+
+    path = check_output_file(path, what="model file")
+    if trajectories:  # both outputs checked before either is written
+        check_output_file(
+            Path(data_path) if data_path is not None else path.with_suffix(".npz"), what="data set"
+        )
     taxi = GridTaxi.random(
         width,
         height,
@@ -797,7 +804,6 @@ def write_grid_taxi(
         seed=seed,
         name=name,
     )
-    path = Path(path)
     taxi.model().save(path)
     if trajectories:
         data = collect_grid_taxi(taxi, trajectories, data_seed)

@@ -113,13 +113,18 @@ def apply_overrides(cfg, assignments: Iterable[str] | None):
 
 
 #: The ``experiment`` command's options that set config fields of the same name.
-CLI_FIELDS = ("trials", "trajectories", "episodes", "seed")
+CLI_FIELDS = ("trials", "trajectories", "episodes", "seed", "allow_env_module")
 
 
 def from_cli_args(cfg, args):
     """``cfg`` with the ``experiment`` command's options and ``--set`` overrides applied."""
     for name in CLI_FIELDS:
         v = getattr(args, name, None)
+        if v is not None and name not in type(cfg).field_names():
+            raise ConfigError(
+                f"--{name.replace('_', '-')} does not apply to this experiment "
+                f"(its settings: {', '.join(type(cfg).field_names())})"
+            )
         if v is not None:
             cfg = dataclasses.replace(cfg, **{name: tuple(v) if isinstance(v, list) else v})
     return apply_overrides(cfg, getattr(args, "set", None))

@@ -26,6 +26,7 @@ Examples
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import os
@@ -39,7 +40,7 @@ import numpy as np
 from factored_reco.exceptions import ConfigError
 from factored_reco.experiments.config import ExperimentConfig, command_line, from_cli_args
 from factored_reco.experiments.config import apply_overrides as _apply_overrides
-from factored_reco.experiments.runner import check_run_config, run_tasks, task_seed
+from factored_reco.experiments.runner import check_run_config, folder_lock, run_tasks, task_seed
 
 __all__ = [
     "NavigationConfig",
@@ -351,19 +352,20 @@ def run(
     """
     cfg = (config or NavigationConfig()).validate()
     conf = cfg.to_dict()
-    if out_dir is not None:
-        check_run_config(out_dir, conf)
-    return run_tasks(
-        functools.partial(run_task, conf),
-        _tasks(cfg),
-        out_dir=out_dir,
-        n_jobs=n_jobs,
-        backend=backend,
-        scheduler=scheduler,
-        progress=progress,
-        description="navigation trials",
-        columns=COLUMNS,
-    )
+    with folder_lock(out_dir) if out_dir is not None else contextlib.nullcontext():
+        if out_dir is not None:
+            check_run_config(out_dir, conf)
+        return run_tasks(
+            functools.partial(run_task, conf),
+            _tasks(cfg),
+            out_dir=out_dir,
+            n_jobs=n_jobs,
+            backend=backend,
+            scheduler=scheduler,
+            progress=progress,
+            description="navigation trials",
+            columns=COLUMNS,
+        )
 
 
 # ------------------------------------------------------------------ Figure 5
@@ -736,18 +738,19 @@ def run_command(args) -> int:
     cfg = config_from_args(args).validate()
     out = Path(args.out or "results/navigation")
     t0 = time.perf_counter()
-    rows = run(
-        cfg,
-        out,
-        n_jobs=args.n_jobs,
-        backend=args.backend,
-        scheduler=args.scheduler,
-        progress=not args.no_progress,
-    )
-    trace = episode_trace(cfg)
-    elapsed = time.perf_counter() - t0
-    command = command_line()
-    paths = write_outputs(rows, out, cfg, command, elapsed, trace)
+    with folder_lock(out):  # held until the last output is written
+        rows = run(
+            cfg,
+            out,
+            n_jobs=args.n_jobs,
+            backend=args.backend,
+            scheduler=args.scheduler,
+            progress=not args.no_progress,
+        )
+        trace = episode_trace(cfg)
+        elapsed = time.perf_counter() - t0
+        command = command_line()
+        paths = write_outputs(rows, out, cfg, command, elapsed, trace)
     print(summary_tables(rows, ["mean_reward", "success_rate"]))
     print()
     print(f"{len(rows)} rows in {elapsed:.1f} s")

@@ -34,6 +34,7 @@ import hashlib
 import io
 import json
 import os
+import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -41,6 +42,7 @@ import numpy as np
 
 from factored_reco._io import atomic_write_text
 from factored_reco.exceptions import ConfigError
+from factored_reco.experiments._lock import folder_lock
 
 __all__ = [
     "run_tasks",
@@ -49,6 +51,8 @@ __all__ = [
     "rows_to_csv",
     "read_results_csv",
     "check_run_config",
+    "read_part",
+    "folder_lock",
 ]
 
 CONFIG_FILE = "config.json"
@@ -115,16 +119,24 @@ def read_results_csv(path: str | os.PathLike) -> list[dict]:
 def check_run_config(out_dir: str | os.PathLike, config: dict, *, resume: bool = True) -> None:
     """Record ``config`` in ``OUT/config.json``; refuse to resume a run with another config.
 
+    Call it while holding :func:`folder_lock` (the experiments do), so that no
+    other run changes the folder in between.
+
     Raises
     ------
     ConfigError
         ``OUT`` holds parts of a run with a different configuration.
     """
-    out = Path(out_dir)
+    from factored_reco._io import ensure_output_dir
+
+    out = ensure_output_dir(out_dir)
     path = out / CONFIG_FILE
     text = json.dumps(config, sort_keys=True, indent=2, default=str) + "\n"
     if path.exists() and resume:
-        old = path.read_text()
+        try:
+            old = path.read_bytes().decode("utf-8")
+        except (OSError, UnicodeDecodeError):
+            old = None  # not ours: a run with an unknown configuration
         if old != text and any((out / PARTS_DIR).glob("*.json")):
             raise ConfigError(
                 f"{out}: holds a run with a different configuration ({path}); "
@@ -133,9 +145,61 @@ def check_run_config(out_dir: str | os.PathLike, config: dict, *, resume: bool =
     atomic_write_text(path, text)
 
 
+#: Version of the part files' layout (``{"format", "version", "task", "rows"}``).
+PART_VERSION = 1
+_PART_FORMAT = "factored_reco.part"
+_SCALARS = (str, int, float, bool, type(None))
+
+
+def _part_text(task: dict, rows: list[dict]) -> str:
+    return json.dumps(
+        {"format": _PART_FORMAT, "version": PART_VERSION, "task": task, "rows": rows},
+        default=_json_default,
+    )
+
+
+def _canonical(task) -> str:
+    return json.dumps(task, sort_keys=True, default=str)
+
+
+def read_part(path: str | os.PathLike, task: dict, columns: Sequence[str] | None = None):
+    """The rows of a finished task's part file, or ``None`` when the file is not a valid part.
+
+    A valid part is UTF-8 JSON ``{"format": "factored_reco.part", "version": 1,
+    "task": TASK, "rows": [ROW, ...]}`` whose task is ``task`` and whose rows
+    are objects of scalars holding every column of ``columns``. (A bare list
+    of such rows, as earlier versions wrote, is read too when it is not empty.)
+    """
+    try:
+        doc = json.loads(Path(path).read_bytes().decode("utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError, RecursionError):
+        return None
+    if isinstance(doc, dict):
+        if (
+            doc.get("format") != _PART_FORMAT
+            or doc.get("version") != PART_VERSION
+            or _canonical(doc.get("task")) != _canonical(task)
+        ):
+            return None
+        rows = doc.get("rows")
+    elif isinstance(doc, list) and doc:
+        rows = doc  # a part of an earlier version: rows only
+    else:
+        return None
+    if not isinstance(rows, list):
+        return None
+    need = set(columns or ())
+    for row in rows:
+        if not isinstance(row, dict) or not need <= set(row):
+            return None
+        if not all(isinstance(k, str) and isinstance(v, _SCALARS) for k, v in row.items()):
+            return None
+    return rows
+
+
 def _run_one(fn: Callable, task: dict, part_path: str) -> list[dict]:
     rows = fn(task)
-    atomic_write_text(part_path, json.dumps(rows, default=_json_default))
+    atomic_write_text(part_path, _part_text(task, rows))
     return rows
 
 
@@ -143,6 +207,23 @@ def _json_default(v):
     if isinstance(v, np.generic):
         return v.item()
     raise TypeError(f"cannot serialize {type(v).__name__}")
+
+
+def _watch_parent(parent_pid: int, interval: float = 0.5) -> None:
+    """Worker initializer: exit as soon as the process that started the run is gone.
+
+    loky workers otherwise outlive a killed run (they wait for work for
+    minutes); a worker whose parent died is re-parented, which this notices.
+    """
+    import threading
+
+    def watch():
+        while True:
+            time.sleep(interval)
+            if os.getppid() != parent_pid:
+                os._exit(1)
+
+    threading.Thread(target=watch, name="factored_reco-watch-parent", daemon=True).start()
 
 
 def run_tasks(
@@ -185,18 +266,40 @@ def run_tasks(
     keys = [task_key(t) for t in tasks]
     if len(set(keys)) != len(keys):
         raise ConfigError("run_tasks: two tasks are identical; every task must be distinct")
+    if out_dir is None:
+        return _run_tasks(
+            fn, tasks, keys, None, n_jobs, backend, scheduler, progress, description, columns
+        )
+    with folder_lock(out_dir):
+        return _run_tasks(
+            fn,
+            tasks,
+            keys,
+            Path(out_dir),
+            n_jobs,
+            backend,
+            scheduler,
+            progress,
+            description,
+            columns,
+        )
+
+
+def _run_tasks(fn, tasks, keys, out, n_jobs, backend, scheduler, progress, description, columns):
     parts: Path | None = None
     done: dict[str, list[dict]] = {}
-    if out_dir is not None:
-        parts = Path(out_dir) / PARTS_DIR
-        parts.mkdir(parents=True, exist_ok=True)
-        for k in keys:
+    if out is not None:
+        from factored_reco._io import ensure_output_dir
+
+        parts = ensure_output_dir(out / PARTS_DIR)
+        for k, t in zip(keys, tasks):
             p = parts / f"{k}.json"
             if p.exists():
-                try:
-                    done[k] = json.loads(p.read_text())
-                except json.JSONDecodeError:
-                    p.unlink()  # a part is written atomically; a bad one is not ours
+                rows = read_part(p, t, columns)
+                if rows is None:
+                    p.unlink()  # not a valid part (parts are written atomically): run it again
+                else:
+                    done[k] = rows
     todo = [(k, t) for k, t in zip(keys, tasks) if k not in done]
 
     bar = None
@@ -230,11 +333,20 @@ def run_tasks(
                     if scheduler
                     else Client(processes=True, n_workers=max(n_jobs, 1), threads_per_worker=1)
                 )
+            if backend == "dask":
+                context = joblib.parallel_backend("dask")
+            elif backend == "loky":
+                # workers exit when this process dies (SIGKILL included)
+                context = joblib.parallel_config(
+                    backend="loky", initializer=_watch_parent, initargs=(os.getpid(),)
+                )
+            else:
+                context = _nullcontext()
             try:
-                with joblib.parallel_backend(backend) if backend == "dask" else _nullcontext():
+                with context:
                     par = joblib.Parallel(
                         n_jobs=n_jobs if backend != "dask" else -1,
-                        backend=None if backend == "dask" else backend,
+                        backend="threading" if backend == "threading" else None,
                         return_as="generator_unordered",
                     )
                     jobs = (joblib.delayed(_run_keyed)(fn, k, t, part_path(k)) for k, t in todo)
@@ -248,8 +360,8 @@ def run_tasks(
     if bar is not None:
         bar.close()
     rows = [r for k in keys for r in done[k]]
-    if out_dir is not None:
-        atomic_write_text(Path(out_dir) / "results.csv", rows_to_csv(rows, columns))
+    if out is not None:
+        atomic_write_text(out / "results.csv", rows_to_csv(rows, columns))
     return rows
 
 

@@ -64,6 +64,7 @@ Examples
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import hashlib
@@ -80,7 +81,7 @@ from factored_reco.exceptions import ConfigError
 from factored_reco.experiments.config import ExperimentConfig, command_line, from_cli_args
 from factored_reco.experiments.config import apply_overrides as _apply_overrides
 from factored_reco.experiments.rollouts import PolicyTable, episode_keys, rollout_tables
-from factored_reco.experiments.runner import check_run_config, run_tasks, task_seed
+from factored_reco.experiments.runner import check_run_config, folder_lock, run_tasks, task_seed
 from factored_reco.recovery import REQUEST
 
 __all__ = [
@@ -163,11 +164,14 @@ class TabularConfig(ExperimentConfig):
     """How Factored Batch RL treats unseen parent configurations."""
     trials_per_task: int = 25
     """Trials batched into one task (a speed setting; results do not depend on it)."""
+    allow_env_module: tuple[str, ...] = ()
+    """Modules allowed to be imported to register the model's environment (``--allow-env-module``; recorded, so a resumed run and every worker import the same)."""
 
     def __post_init__(self):
         self.trajectories = tuple(int(n) for n in self.trajectories)
         self.abstractions = tuple(self.abstractions)
         self.agents = tuple(self.agents)
+        self.allow_env_module = tuple(self.allow_env_module)
 
     def validate(self) -> TabularConfig:
         """Check ranges and names; returns a copy with every empty field filled from the model.
@@ -192,7 +196,7 @@ class TabularConfig(ExperimentConfig):
                 "model must name a model file or a bundled model (--set model=... or "
                 "factored-reco experiment MODEL)"
             )
-        model, dyn = _context(self.model)[:2]
+        model, dyn = _context(self.model, self.allow_env_module)[:2]
         abstractions = self.abstractions or tuple(model.abstractions)
         for a in abstractions:
             model.abstraction(a)
@@ -259,14 +263,14 @@ def quick_config(**overrides) -> TabularConfig:
 
 
 @functools.lru_cache(maxsize=8)
-def _context(model_name: str):
+def _context(model_name: str, allow_env_module: tuple[str, ...] = ()):
     """Model, true dynamics, optimal expert and the enumerated states (cached per process)."""
     from factored_reco.baselines.expert import OptimalExpert, dynamics_for
     from factored_reco.model import load_model
     from factored_reco.space import FactoredSpace
 
     model = load_model(model_name)
-    dyn = dynamics_for(model)
+    dyn = dynamics_for(model, allow_env_module=allow_env_module)
     expert = OptimalExpert(dyn)
     space = FactoredSpace(model.sizes)
     ids = np.arange(space.n, dtype=np.int64)
@@ -302,7 +306,7 @@ def cell_inputs(cfg: TabularConfig, n_trajectories: int, trial: int):
     from factored_reco.baselines.expert import collect
 
     cfg = cfg.validate()
-    model, dyn, expert, _, _ = _context(cfg.model)
+    model, dyn, expert, _, _ = _context(cfg.model, cfg.allow_env_module)
     data_ss, start_ss, roll_ss = task_seed(cfg.seed, n_trajectories, trial).spawn(3)
     data = collect(
         model,
@@ -355,7 +359,7 @@ def run_cell_tables(cfg: TabularConfig, data, expert_actions=None) -> dict[str, 
     from factored_reco.policies import ImitationPolicy, RecoAgent
 
     cfg = cfg.validate()
-    model, dyn, expert, ids, states = _context(cfg.model)
+    model, dyn, expert, ids, states = _context(cfg.model, cfg.allow_env_module)
     sup = expert.actions_ if expert_actions is None else np.asarray(expert_actions)
     S, A = len(ids), model.n_actions
     imit = ImitationPolicy(greedy=cfg.greedy_imitation).fit(data)
@@ -428,7 +432,7 @@ def _safe_agent(cfg: TabularConfig, model, data):
 def _run_task(config: dict, task: dict) -> list[dict]:
     """One task: the cells ``(n, trial)`` for ``trial`` in ``[trial_start, trial_stop)``."""
     cfg = TabularConfig(**config)
-    model, dyn = _context(cfg.model)[:2]
+    model, dyn = _context(cfg.model, cfg.allow_env_module)[:2]
     n = int(task["n_trajectories"])
     E = cfg.episodes
     trials = range(int(task["trial_start"]), int(task["trial_stop"]))
@@ -522,21 +526,23 @@ def run(
     """
     cfg = config.validate()  # fails early (and warms the cache) before starting workers
     conf = cfg.to_dict()
-    if out_dir is not None:
-        check_run_config(out_dir, conf, resume=not replace_config)
-    rows = run_tasks(
-        functools.partial(_run_task, conf),
-        _tasks(cfg),
-        out_dir=out_dir,
-        n_jobs=n_jobs,
-        backend=backend,
-        scheduler=scheduler,
-        progress=progress,
-        description=f"{_context(cfg.model)[0].name} tasks",
-        columns=COLUMNS,
-    )
-    if out_dir is not None:
-        write_outputs(rows, out_dir, cfg, command)
+    # one run at a time in a folder: the lock is held from the config check to the last output
+    with folder_lock(out_dir) if out_dir is not None else contextlib.nullcontext():
+        if out_dir is not None:
+            check_run_config(out_dir, conf, resume=not replace_config)
+        rows = run_tasks(
+            functools.partial(_run_task, conf),
+            _tasks(cfg),
+            out_dir=out_dir,
+            n_jobs=n_jobs,
+            backend=backend,
+            scheduler=scheduler,
+            progress=progress,
+            description=f"{_context(cfg.model, cfg.allow_env_module)[0].name} tasks",
+            columns=COLUMNS,
+        )
+        if out_dir is not None:
+            write_outputs(rows, out_dir, cfg, command)
     return rows
 
 
@@ -549,7 +555,7 @@ def write_outputs(
     from factored_reco.experiments.summary import compact_markdown, summary_markdown
 
     cfg = cfg.validate()
-    name = _context(cfg.model)[0].name
+    name = _context(cfg.model, cfg.allow_env_module)[0].name
     out = Path(out_dir)
     trials = cfg.trials
     head = (
@@ -608,7 +614,7 @@ def run_command(
     """
     base = base if base is not None else TabularConfig(model=model or "")
     cfg = config_from_args(args, base).validate()
-    name = _context(cfg.model)[0].name
+    name = _context(cfg.model, cfg.allow_env_module)[0].name
     out = Path(args.out or default_out or f"results/{name}")
     t0 = time.perf_counter()
     rows = run(

@@ -1,0 +1,169 @@
+"""Make the environment a model file names, without running code the file names.
+
+``[model] env`` may only name an id that is registered with gymnasium once
+gymnasium itself and :mod:`factored_reco.envs` (the toolkit's own ids) are
+imported. gymnasium's ``"module:Env-v0"`` form, which imports ``module``
+(from the current directory, under ``python -m``), is refused: a model file
+is data and must never run code. A user who needs a third-party
+registration opts in explicitly, naming the module: ``--allow-env-module
+MODULE`` on the command line, ``allow_env_module="MODULE"`` in Python. The
+allowed modules are imported (their code runs) before the id is looked up,
+and only they may appear as a prefix. See ``docs/robustness.md`` ("Code from
+model files").
+
+Examples
+--------
+>>> from factored_reco import load_model
+>>> resolve_env_id(load_model("taxi"))
+'Taxi-v4'
+>>> doc = load_model("taxi").to_dict()
+>>> doc["model"]["env"] = "evil_module:Taxi-v4"
+>>> from factored_reco.model import FactoredModel
+>>> resolve_env_id(FactoredModel.from_dict(doc, source="m.toml"))
+Traceback (most recent call last):
+...
+factored_reco.exceptions.ModelFileError: m.toml: [model] env 'evil_module:Taxi-v4' names the Python module 'evil_module', which gymnasium would import (running its code); a model file may not run code. If you trust that module, allow it: --allow-env-module evil_module (Python: allow_env_module='evil_module')
+"""
+
+from __future__ import annotations
+
+import difflib
+import importlib
+from collections.abc import Iterable
+
+from factored_reco.exceptions import ModelFileError, ParameterError
+
+__all__ = ["PROJECT_ENV_MODULES", "allowed_modules", "resolve_env_id", "make_env"]
+
+#: The toolkit's own modules that register gymnasium ids; a prefix naming one
+#: of them is accepted (generated grid-taxi model files use it).
+PROJECT_ENV_MODULES = (
+    "factored_reco.envs",
+    "factored_reco.envs.grid_taxi",
+    "factored_reco.envs.hazard_grid",
+)
+
+
+def allowed_modules(allow_env_module: str | Iterable[str] | None) -> tuple[str, ...]:
+    """The opt-in as a tuple of module names (one name, several, or none).
+
+    Raises
+    ------
+    ParameterError
+        Not a string or an iterable of strings, or a name that is not a dotted
+        Python module name.
+    """
+    if allow_env_module is None:
+        return ()
+    names = [allow_env_module] if isinstance(allow_env_module, str) else list(allow_env_module)
+    for name in names:
+        if not isinstance(name, str) or not all(part.isidentifier() for part in name.split(".")):
+            raise ParameterError(
+                f"allow_env_module must name Python modules (such as 'my_envs' or "
+                f"'pkg.envs'); got {name!r}"
+            )
+    return tuple(dict.fromkeys(names))
+
+
+def _hint(module: str) -> str:
+    return (
+        f"If you trust that module, allow it: --allow-env-module {module} "
+        f"(Python: allow_env_module={module!r})"
+    )
+
+
+def resolve_env_id(model, allow_env_module: str | Iterable[str] | None = None) -> str:
+    """The registered gymnasium id that ``[model] env`` names, importing only allowed modules.
+
+    Parameters
+    ----------
+    model : FactoredModel
+    allow_env_module : str or iterable of str, optional
+        Modules the user allows to be imported to register environments.
+
+    Returns
+    -------
+    str
+        The id without any module prefix; ``gymnasium.make`` of it imports nothing
+        the model file chose.
+
+    Raises
+    ------
+    ModelFileError
+        ``[model] env`` is missing, names a module that is not allowed, or names
+        an id that is not registered.
+    """
+    import gymnasium as gym
+
+    import factored_reco.envs  # noqa: F401  (registers the toolkit's ids)
+
+    allowed = allowed_modules(allow_env_module)
+    env = model.env
+    if not env:
+        raise ModelFileError(
+            f"{model.source}: [model] env is not set; name the gymnasium id the model describes"
+        )
+    module, sep, env_id = env.rpartition(":")
+    if sep and module not in PROJECT_ENV_MODULES and module not in allowed:
+        raise ModelFileError(
+            f"{model.source}: [model] env {env!r} names the Python module {module!r}, which "
+            f"gymnasium would import (running its code); a model file may not run code. "
+            f"{_hint(module)}"
+        )
+    for name in allowed:
+        try:
+            importlib.import_module(name)
+        except Exception as exc:  # the user's module: any error it raises
+            raise ModelFileError(
+                f"{model.source}: --allow-env-module {name}: the module cannot be imported "
+                f"({type(exc).__name__}: {exc})"
+            ) from None
+    if not env_id or env_id not in gym.registry:
+        close = difflib.get_close_matches(env_id, list(gym.registry), n=3)
+        hints = [f"did you mean {' or '.join(close)}?"] if close else []
+        if not allowed:
+            hints.append(
+                "an environment registered by another package needs that package allowed "
+                "(--allow-env-module PACKAGE)"
+            )
+        raise ModelFileError(
+            f"{model.source}: [model] env {env!r} is not a registered gymnasium id"
+            + "".join(f"; {h}" for h in hints)
+        )
+    return env_id
+
+
+def make_env(model, *, allow_env_module: str | Iterable[str] | None = None, **kwargs):
+    """``gymnasium.make`` of the id ``[model] env`` names, with ``[model] env_kwargs``.
+
+    Parameters
+    ----------
+    model : FactoredModel or str
+    allow_env_module : str or iterable of str, optional
+        See :func:`resolve_env_id`.
+    **kwargs
+        Passed to ``gymnasium.make`` after the model's ``env_kwargs``.
+
+    Raises
+    ------
+    ModelFileError
+        As :func:`resolve_env_id`, or the environment cannot be made.
+
+    Examples
+    --------
+    >>> env = make_env("taxi")
+    >>> env.spec.id
+    'Taxi-v4'
+    """
+    import gymnasium as gym
+
+    from factored_reco.model import load_model
+
+    model = load_model(model)
+    env_id = resolve_env_id(model, allow_env_module)
+    try:
+        return gym.make(env_id, **{**model.env_kwargs, **kwargs})
+    except Exception as exc:  # gymnasium and the environments raise several kinds
+        raise ModelFileError(
+            f"{model.source}: [model] env {model.env!r} cannot be made: {type(exc).__name__}: {exc}"
+        ) from None
