@@ -402,9 +402,7 @@ class Dataset:
             The file is missing, unreadable or damaged, has unknown or missing
             keys, or its arrays do not match the model.
         """
-        from factored_reco._io import read_input_bytes
-
-        from factored_reco._io import check_input_file
+        from factored_reco._io import check_input_file, read_input_bytes
 
         model = load_model(model)
         path = check_input_file(path, "data set file", DatasetError)
@@ -712,11 +710,20 @@ class AbstractData:
         Returns ``(s_bar, a, s_bar_next, count)``, sorted by ``(a, s_bar, s_bar')``.
         """
         n = self.n_abstract
-        key = (self.actions * n + self.states) * n + self.next_states
-        uniq, counts = np.unique(key, return_counts=True)
-        nxt = uniq % n
-        sa = uniq // n
-        return sa % n, sa // n, nxt, counts
+        if self.n_actions * n * n < 2**62:  # one int64 key per transition
+            key = (self.actions * n + self.states) * n + self.next_states
+            uniq, counts = np.unique(key, return_counts=True)
+            nxt = uniq % n
+            sa = uniq // n
+            return sa % n, sa // n, nxt, counts
+        # the key would overflow int64: sort the triples instead
+        order = np.lexsort((self.next_states, self.states, self.actions))
+        a, s, s2 = self.actions[order], self.states[order], self.next_states[order]
+        new = np.ones(len(order), dtype=bool)
+        new[1:] = (a[1:] != a[:-1]) | (s[1:] != s[:-1]) | (s2[1:] != s2[:-1])
+        first = np.flatnonzero(new)
+        counts = np.diff(np.append(first, len(order)))
+        return s[first], a[first], s2[first], counts
 
     def action_counts(self) -> np.ndarray:
         """``N(s_bar, a)`` pooled over ground states: an ``(n_abstract, n_actions)`` array."""

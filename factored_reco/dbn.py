@@ -96,7 +96,10 @@ class DBN:
     # ----------------------------------------------------------------- queries
     def _action_name(self, action: str | int) -> str:
         if isinstance(action, str):
-            if action not in self.actions:
+            known = self.__dict__.get("_action_set")
+            if known is None:  # a set, not the tuple: O(1) per query with 10^4 actions
+                known = self.__dict__["_action_set"] = frozenset(self.actions)
+            if action not in known:
                 raise KeyError(f"unknown action {action!r} (actions: {', '.join(self.actions)})")
             return action
         return self.actions[int(action)]

@@ -145,10 +145,18 @@ class RecoveryMDP:
         sa_tot = np.bincount(sa, weights=cnt, minlength=n * model.n_actions)
         prob = cnt / sa_tot[sa]
         deterministic = bool(np.all(np.bincount(sa, minlength=n * model.n_actions) <= 1))
+        # transition_counts sorts by action: one slice per action (O(T + A), not O(T * A)),
+        # and one shared empty matrix for every action the data never took
+        bounds = np.searchsorted(a, np.arange(model.n_actions + 1))
+        empty = sp.csr_matrix((n, n), dtype=np.float64)
         transitions = []
         for act in range(model.n_actions):
-            m = a == act
-            transitions.append(sp.csr_matrix((prob[m], (s[m], s2[m])), shape=(n, n)))
+            lo, hi = bounds[act], bounds[act + 1]
+            transitions.append(
+                empty
+                if lo == hi
+                else sp.csr_matrix((prob[lo:hi], (s[lo:hi], s2[lo:hi])), shape=(n, n))
+            )
         goal = np.zeros((n, abstract.index.n_context), dtype=bool)
         sd = data.visited_ids
         sb, ctx = abstract.index.split_ids(sd)
@@ -369,6 +377,9 @@ class RecoverySolution:
 #: (int32 at most), policy (int8), goal (bool), and the solvers' working arrays
 #: (about two more value-sized arrays).
 BYTES_PER_GROUND_STATE = 8 + 4 + 1 + 1 + 16
+#: Bytes per (abstract state, action) pair: the counts N(s_bar, a) and their totals,
+#: the expert's action priority and the deterministic successor table.
+BYTES_PER_ABSTRACT_ACTION = 8 + 8 + 8 + 8 + 4
 
 
 def _check_capacity(model: FactoredModel, variables: tuple[str, ...]) -> None:
@@ -377,16 +388,28 @@ def _check_capacity(model: FactoredModel, variables: tuple[str, ...]) -> None:
     from factored_reco.exceptions import CapacityError
 
     n_states = model.n_states
-    need = n_states * BYTES_PER_GROUND_STATE
+    n_abstract = model.abstract_size(list(variables))
+    per_action = n_abstract * model.n_actions * BYTES_PER_ABSTRACT_ACTION
+    need = n_states * BYTES_PER_GROUND_STATE + per_action
     room = available_memory()
     if room is None or need <= room:
         return
-    n_abstract = model.abstract_size(list(variables))
+    name = model.abstraction_name(variables)
+    if per_action > room // 2:
+        raise CapacityError(
+            f"{model.source}: the recovery MDP of {name!r} has {n_abstract} abstract states x "
+            f"{model.n_actions} actions, about {format_bytes(per_action)} of tables "
+            f"({BYTES_PER_ABSTRACT_ACTION} bytes each) beside {format_bytes(need - per_action)} "
+            f"for the {n_states} ground states, but {format_bytes(room)} of memory is available; "
+            "use an abstraction that keeps fewer variables, a model with fewer actions or "
+            "smaller domains, or a machine with more memory"
+        )
     fits = room // BYTES_PER_GROUND_STATE
     raise CapacityError(
-        f"{model.source}: the recovery MDP of {model.abstraction_name(variables)!r} holds a value per "
+        f"{model.source}: the recovery MDP of {name!r} holds a value per "
         f"ground state: {n_abstract} abstract states x {n_states // n_abstract} contexts = "
         f"{n_states} states, about {format_bytes(need)} ({BYTES_PER_GROUND_STATE} bytes each), "
         f"but {format_bytes(room)} of memory is available (room for about {fits} states); "
-        "use a model with smaller domains, or a machine with more memory"
+        "every abstraction of this model needs as much (a value per ground state): use a model "
+        "with smaller domains, or a machine with more memory"
     )
