@@ -214,5 +214,7 @@ def test_a_model_file_cannot_make_gymnasium_import_a_module(tmp_path):
 
     model = load_model("taxi").to_dict()
     model["model"]["env"] = "os:Taxi-v4"
-    with pytest.raises(ModelFileError, match=r"\[model\] env 'os:Taxi-v4': the prefix 'os:'"):
+    with pytest.raises(
+        ModelFileError, match=r"\[model\] env 'os:Taxi-v4' names the Python module 'os'"
+    ):
         dynamics_for(FactoredModel.from_dict(model))
