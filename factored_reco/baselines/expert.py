@@ -47,6 +47,7 @@ __all__ = [
     "CollectWarning",
     "collect",
     "dynamics_for",
+    "make_env",
     "rollout",
     "run_collect_command",
     "identical_trajectories",
@@ -106,21 +107,29 @@ class OptimalExpert(BasePolicy):
         return self.act_ids(self._space.encode(s[None, :] if s.ndim == 1 else s))
 
 
-def dynamics_for(
-    model: FactoredModel | str, *, allow_env_module: str | Sequence[str] | None = None
-) -> TabularDynamics:
-    """The true tabular dynamics of the gymnasium environment a model names (``[model] env``).
+def make_env(
+    model: FactoredModel | str,
+    render_mode: str | None = None,
+    *,
+    allow_env_module: str | Sequence[str] | None = None,
+):
+    """The gymnasium environment a model names (``[model] env`` and ``env_kwargs``).
 
     The environments of :mod:`factored_reco.envs` (``factored_reco/HazardGrid-v0``)
-    are registered first, so a model file can name them. The registered
-    ``max_episode_steps`` is kept (:attr:`TabularDynamics.max_episode_steps`).
+    are registered first, so a model file can name them; the id is resolved
+    by :func:`factored_reco.envs.make_env`, which never imports a module the
+    model file names unless ``allow_env_module`` allows it. ``render_mode`` is
+    passed to ``gymnasium.make`` only when the environment lists it in its
+    ``metadata["render_modes"]`` (ask for ``"ansi"`` and get text where the
+    environment has it, no rendering elsewhere).
 
     Parameters
     ----------
     model : FactoredModel or str
+    render_mode : str, optional
     allow_env_module : str or sequence of str, optional
         Modules you allow to be imported to register the environment (the
-        ``--allow-env-module`` opt-in; see :func:`factored_reco.envs.make_env`).
+        ``--allow-env-module`` opt-in).
 
     Raises
     ------
@@ -128,11 +137,44 @@ def dynamics_for(
         No ``[model] env``; an id with a module prefix (``module:Env``, which
         would make gymnasium import code a model file names) that is not
         factored_reco's own and not allowed; an id that is not registered; an
-        environment that cannot be made, has no ``P`` table, or whose state or
-        action count differs from the model's.
-    """
-    from factored_reco.envs import make_env
+        environment that cannot be made.
 
+    Examples
+    --------
+    >>> env = make_env("taxi", render_mode="ansi")
+    >>> env.render_mode, make_env("hazard_grid", render_mode="ansi").render_mode
+    ('ansi', None)
+    """
+    from factored_reco.envs import make_env as make
+
+    model = load_model(model)
+    env = make(model, allow_env_module=allow_env_module)
+    if render_mode is not None and render_mode in env.metadata.get("render_modes", []):
+        env.close()
+        env = make(model, allow_env_module=allow_env_module, render_mode=render_mode)
+    return env
+
+
+def dynamics_for(
+    model: FactoredModel | str, *, allow_env_module: str | Sequence[str] | None = None
+) -> TabularDynamics:
+    """The true tabular dynamics of the gymnasium environment a model names (``[model] env``).
+
+    The environment is made by :func:`make_env`. The registered
+    ``max_episode_steps`` is kept (:attr:`TabularDynamics.max_episode_steps`).
+
+    Parameters
+    ----------
+    model : FactoredModel or str
+    allow_env_module : str or sequence of str, optional
+        See :func:`make_env`.
+
+    Raises
+    ------
+    ModelFileError
+        As :func:`make_env`; and an environment that has no ``P`` table, or
+        whose state or action count differs from the model's.
+    """
     model = load_model(model)
     model.require_discrete("collecting expert data")
     env = make_env(model, allow_env_module=allow_env_module)
