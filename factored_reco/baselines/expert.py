@@ -30,6 +30,7 @@ Examples
 from __future__ import annotations
 
 import warnings
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -106,21 +107,37 @@ class OptimalExpert(BasePolicy):
         return self.act_ids(self._space.encode(s[None, :] if s.ndim == 1 else s))
 
 
-def make_env(model: FactoredModel | str, render_mode: str | None = None):
+def make_env(
+    model: FactoredModel | str,
+    render_mode: str | None = None,
+    *,
+    allow_env_module: str | Sequence[str] | None = None,
+):
     """The gymnasium environment a model names (``[model] env`` and ``env_kwargs``).
 
     The environments of :mod:`factored_reco.envs` (``factored_reco/HazardGrid-v0``)
-    are registered first, so a model file can name them. ``render_mode`` is
+    are registered first, so a model file can name them; the id is resolved
+    by :func:`factored_reco.envs.make_env`, which never imports a module the
+    model file names unless ``allow_env_module`` allows it. ``render_mode`` is
     passed to ``gymnasium.make`` only when the environment lists it in its
     ``metadata["render_modes"]`` (ask for ``"ansi"`` and get text where the
     environment has it, no rendering elsewhere).
+
+    Parameters
+    ----------
+    model : FactoredModel or str
+    render_mode : str, optional
+    allow_env_module : str or sequence of str, optional
+        Modules you allow to be imported to register the environment (the
+        ``--allow-env-module`` opt-in).
 
     Raises
     ------
     ModelFileError
         No ``[model] env``; an id with a module prefix (``module:Env``, which
-        would make gymnasium import code a model file names) other than one of
-        factored_reco's own modules; an environment that cannot be made.
+        would make gymnasium import code a model file names) that is not
+        factored_reco's own and not allowed; an id that is not registered; an
+        environment that cannot be made.
 
     Examples
     --------
@@ -128,43 +145,29 @@ def make_env(model: FactoredModel | str, render_mode: str | None = None):
     >>> env.render_mode, make_env("hazard_grid", render_mode="ansi").render_mode
     ('ansi', None)
     """
-    import gymnasium as gym
-
-    import factored_reco.envs  # noqa: F401  (registers factored_reco/... ids)
+    from factored_reco.envs import make_env as make
 
     model = load_model(model)
-    if not model.env:
-        raise ModelFileError(
-            f"{model.source}: [model] env is not set; name the gymnasium id the model describes"
-        )
-    prefix = model.env.partition(":")[0] if ":" in model.env else ""
-    if prefix and prefix != "factored_reco" and not prefix.startswith("factored_reco."):
-        raise ModelFileError(
-            f"{model.source}: [model] env {model.env!r}: the prefix '{prefix}:' would make "
-            "gymnasium import a module named by the model file; register the environment in "
-            "your own program and give its id only"
-        )
-
-    def make(**extra):
-        try:
-            return gym.make(model.env, **model.env_kwargs, **extra)
-        except Exception as exc:  # gymnasium raises several kinds
-            raise ModelFileError(
-                f"{model.source}: [model] env {model.env!r} cannot be made: {exc}"
-            ) from None
-
-    env = make()
+    env = make(model, allow_env_module=allow_env_module)
     if render_mode is not None and render_mode in env.metadata.get("render_modes", []):
         env.close()
-        env = make(render_mode=render_mode)
+        env = make(model, allow_env_module=allow_env_module, render_mode=render_mode)
     return env
 
 
-def dynamics_for(model: FactoredModel | str) -> TabularDynamics:
+def dynamics_for(
+    model: FactoredModel | str, *, allow_env_module: str | Sequence[str] | None = None
+) -> TabularDynamics:
     """The true tabular dynamics of the gymnasium environment a model names (``[model] env``).
 
     The environment is made by :func:`make_env`. The registered
     ``max_episode_steps`` is kept (:attr:`TabularDynamics.max_episode_steps`).
+
+    Parameters
+    ----------
+    model : FactoredModel or str
+    allow_env_module : str or sequence of str, optional
+        See :func:`make_env`.
 
     Raises
     ------
@@ -174,7 +177,7 @@ def dynamics_for(model: FactoredModel | str) -> TabularDynamics:
     """
     model = load_model(model)
     model.require_discrete("collecting expert data")
-    env = make_env(model)
+    env = make_env(model, allow_env_module=allow_env_module)
     if not hasattr(env.unwrapped, "P"):
         raise ModelFileError(
             f"{model.source}: [model] env {model.env!r} has no P table (a tabular toy-text environment is needed)"
@@ -245,6 +248,7 @@ def collect(
     max_steps: int | None = None,
     dynamics: TabularDynamics | None = None,
     warn: bool = True,
+    allow_env_module: str | Sequence[str] | None = None,
 ) -> Dataset:
     """Collect expert trajectories from random start states.
 
@@ -270,6 +274,9 @@ def collect(
         Default: read from the environment.
     warn : bool
         Warn (:class:`CollectWarning`) when every trajectory is the same.
+    allow_env_module : str or sequence of str, optional
+        Modules you allow to be imported to register the environment (see
+        :func:`dynamics_for`).
 
     Returns
     -------
@@ -309,7 +316,9 @@ def collect(
         raise ConfigError(f"n_trajectories must be >= 0; got {n_trajectories}")
     if max_steps is not None and max_steps < 1:
         raise ConfigError(f"max_steps must be >= 1; got {max_steps}")
-    dyn = dynamics if dynamics is not None else dynamics_for(model)
+    dyn = (
+        dynamics if dynamics is not None else dynamics_for(model, allow_env_module=allow_env_module)
+    )
     expert = expert if expert is not None else OptimalExpert(dyn)
     rng = as_rng(seed)
     starts = dyn.sample_starts(n_trajectories, rng, start)
@@ -365,7 +374,7 @@ def run_collect_command(args) -> int:
     import sys
 
     model = load_model(args.model)
-    dyn = dynamics_for(model)
+    dyn = dynamics_for(model, allow_env_module=getattr(args, "allow_env_module", None))
     cap = dyn.episode_limit(getattr(args, "max_steps", None))
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", CollectWarning)
@@ -377,7 +386,13 @@ def run_collect_command(args) -> int:
             print(f"factored-reco collect: warning: {w.message}", file=sys.stderr)
         else:
             warnings.showwarning(w.message, w.category, w.filename, w.lineno)
-    data.save(args.output)
+    to_stdout = args.output == "-"
+    if to_stdout:
+        sys.stdout.write(data.to_csv())
+        sys.stdout.flush()
+    else:
+        data.save(args.output)
+    status = sys.stderr if to_stdout else sys.stdout
     ends = np.flatnonzero(np.r_[data.episode[1:] != data.episode[:-1], True])
     truncated = int(np.count_nonzero(~data.terminated[ends])) if len(data) else 0
     where = (
@@ -391,11 +406,13 @@ def run_collect_command(args) -> int:
     )
     print(
         f"collected {data.n_episodes} trajectories, {len(data)} transitions, {data.n_visited} distinct states; "
-        f"{truncated} cut at {cap} steps{where}; wrote {args.output}"
+        f"{truncated} cut at {cap} steps{where}; "
+        f"wrote {'the CSV to standard output' if to_stdout else args.output}",
+        file=status,
     )
     if getattr(args, "minari", None):
         from factored_reco.minari_io import to_minari
 
         to_minari(data, args.minari)
-        print(f"exported Minari data set {args.minari}")
+        print(f"exported Minari data set {args.minari}", file=status)
     return 0

@@ -205,23 +205,16 @@ def parse_start_box(model: FactoredModel, specs) -> dict:
     return box
 
 
-def make_env(model: FactoredModel, max_steps: int | None = None):
-    """``gymnasium.make([model] env, **env_kwargs)`` with its ``TimeLimit`` (``max_steps`` overrides it)."""
-    import gymnasium as gym
+def make_env(model: FactoredModel, max_steps: int | None = None, *, allow_env_module=None):
+    """``gymnasium.make([model] env, **env_kwargs)`` with its ``TimeLimit`` (``max_steps`` overrides it).
 
-    if not model.env:
-        raise ModelFileError(
-            f"{model.source}: [model] env is not set; name the gymnasium id the model describes"
-        )
-    kwargs = dict(model.env_kwargs)
-    if max_steps is not None:
-        kwargs["max_episode_steps"] = int(max_steps)
-    try:
-        env = gym.make(model.env, **kwargs)
-    except Exception as exc:  # gymnasium raises several kinds
-        raise ModelFileError(
-            f"{model.source}: [model] env {model.env!r} cannot be made: {exc}"
-        ) from None
+    The id is resolved by :func:`factored_reco.envs.make_env`: a module the
+    model file names is imported only when ``allow_env_module`` allows it.
+    """
+    from factored_reco.envs import make_env as make
+
+    extra = {} if max_steps is None else {"max_episode_steps": int(max_steps)}
+    env = make(model, allow_env_module=allow_env_module, **extra)
     space = env.observation_space
     shape = getattr(space, "shape", None)
     if shape is None or int(np.prod(shape)) != model.n_variables:
@@ -328,6 +321,7 @@ def collect_continuous(
     *,
     start="reset",
     max_steps: int | None = None,
+    allow_env_module=None,
 ) -> tuple[Dataset, CollectSummary]:
     """Roll ``expert`` out for ``n_trajectories`` episodes of ``[model] env``.
 
@@ -345,6 +339,9 @@ def collect_continuous(
         See the module notes; a dict is a box ``{variable: (low, high)}``.
     max_steps : int, optional
         Episode limit (default: the environment's registered ``TimeLimit``).
+    allow_env_module : str or sequence of str, optional
+        Modules you allow to be imported to register the environment
+        (``--allow-env-module``).
 
     Returns
     -------
@@ -364,7 +361,7 @@ def collect_continuous(
     if box is not None:
         box = parse_start_box(model, [f"{k}={lo}:{hi}" for k, (lo, hi) in box.items()])
     act = as_policy(expert)
-    env = make_env(model, max_steps)
+    env = make_env(model, max_steps, allow_env_module=allow_env_module)
     limit = getattr(env.spec, "max_episode_steps", None) if env.spec is not None else None
     rng = np.random.default_rng(seed)
     tol = _tolerance(model)
@@ -457,6 +454,7 @@ def run_collect_command(args) -> int:
         args.seed,
         start=start,
         max_steps=getattr(args, "max_steps", None),
+        allow_env_module=getattr(args, "allow_env_module", None),
     )
     data.save(args.output)
     print(f"{summary.describe()}; wrote {args.output}")

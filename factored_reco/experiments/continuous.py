@@ -30,6 +30,7 @@ Examples
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import sys
 import time
@@ -40,7 +41,7 @@ import numpy as np
 
 from factored_reco.exceptions import ConfigError
 from factored_reco.experiments.config import ExperimentConfig, command_line, from_cli_args
-from factored_reco.experiments.runner import check_run_config, run_tasks, task_seed
+from factored_reco.experiments.runner import check_run_config, folder_lock, run_tasks, task_seed
 
 __all__ = [
     "ContinuousConfig",
@@ -117,11 +118,14 @@ class ContinuousConfig(ExperimentConfig):
     """Full-batch Adam steps of the transition network."""
     success: str = "auto"
     """``terminated``, ``survived`` or ``auto`` (what most demonstrations show)."""
+    allow_env_module: tuple[str, ...] = ()
+    """Modules allowed to be imported to register the model's environment (``--allow-env-module``)."""
 
     def __post_init__(self):
         self.trajectories = tuple(int(n) for n in self.trajectories)
         self.abstractions = tuple(self.abstractions)
         self.distances = tuple(self.distances)
+        self.allow_env_module = tuple(self.allow_env_module)
 
     def resolved_abstractions(self, model) -> list[str]:
         return list(self.abstractions) or list(model.abstractions)
@@ -200,7 +204,13 @@ def _start(model, spec: str):
 
 
 def rollout_env(
-    model, policy, n: int, rng: np.random.Generator, start, max_steps: int | None
+    model,
+    policy,
+    n: int,
+    rng: np.random.Generator,
+    start,
+    max_steps: int | None,
+    allow_env_module=(),
 ) -> dict:
     """Run ``n`` episodes of ``policy`` in ``[model] env`` at once (one env each, batched decisions).
 
@@ -208,7 +218,7 @@ def rollout_env(
     """
     from factored_reco.continuous.collect import StartSetter, _map_obs, _tolerance, make_env
 
-    envs = [make_env(model, max_steps) for _ in range(n)]
+    envs = [make_env(model, max_steps, allow_env_module=allow_env_module) for _ in range(n)]
     setter = StartSetter(model)
     tol = _tolerance(model)
     clipped = np.zeros(model.n_variables, dtype=np.int64)
@@ -291,6 +301,7 @@ def run_task(config: dict, task: dict) -> list[dict]:
         int(data_ss.generate_state(1)[0]),
         start=_start(model, cfg.demo_start),
         max_steps=max_steps,
+        allow_env_module=cfg.allow_env_module,
     )
     success = cfg.success
     if success == "auto":
@@ -340,6 +351,7 @@ def run_task(config: dict, task: dict) -> list[dict]:
             np.random.default_rng(test_ss),
             _start(model, cfg.test_start),
             max_steps,
+            cfg.allow_env_module,
         )
         ok = out["terminated"] if success == "terminated" else ~out["terminated"]
         src = out["sources"]
@@ -377,20 +389,21 @@ def run(
     """Run every trial; returns the result rows (resumable with ``out_dir``)."""
     cfg = config.validate()
     conf = cfg.to_dict()
-    if out_dir is not None:
-        check_run_config(out_dir, conf)
     tasks = [{"n_trajectories": n, "trial": t} for n in cfg.trajectories for t in range(cfg.trials)]
-    return run_tasks(
-        functools.partial(run_task, conf),
-        tasks,
-        out_dir=out_dir,
-        n_jobs=n_jobs,
-        backend=backend,
-        scheduler=scheduler,
-        progress=progress,
-        description=f"{Path(cfg.model).stem} trials",
-        columns=COLUMNS,
-    )
+    with folder_lock(out_dir) if out_dir is not None else contextlib.nullcontext():
+        if out_dir is not None:
+            check_run_config(out_dir, conf)
+        return run_tasks(
+            functools.partial(run_task, conf),
+            tasks,
+            out_dir=out_dir,
+            n_jobs=n_jobs,
+            backend=backend,
+            scheduler=scheduler,
+            progress=progress,
+            description=f"{Path(cfg.model).stem} trials",
+            columns=COLUMNS,
+        )
 
 
 def write_outputs(rows, out_dir, cfg: ContinuousConfig, command=None, seconds=None) -> dict:
@@ -452,16 +465,17 @@ def run_command(args, model: str) -> int:
     cfg = from_cli_args(ContinuousConfig(model=model), args).validate()
     out = Path(args.out or f"results/{Path(model).stem}")
     t0 = time.perf_counter()
-    rows = run(
-        cfg,
-        out,
-        n_jobs=args.n_jobs,
-        backend=args.backend,
-        scheduler=args.scheduler,
-        progress=not args.no_progress,
-    )
-    elapsed = time.perf_counter() - t0
-    paths = write_outputs(rows, out, cfg, command_line(), elapsed)
+    with folder_lock(out):  # held until the last output is written
+        rows = run(
+            cfg,
+            out,
+            n_jobs=args.n_jobs,
+            backend=args.backend,
+            scheduler=args.scheduler,
+            progress=not args.no_progress,
+        )
+        elapsed = time.perf_counter() - t0
+        paths = write_outputs(rows, out, cfg, command_line(), elapsed)
     print(summary_tables(rows, ["mean_reward", "success_rate"]))
     print(f"\n{len(rows)} rows in {elapsed:.1f} s")
     for p in paths.values():
