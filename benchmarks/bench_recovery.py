@@ -504,6 +504,47 @@ def dynamic_reco(taxi: GridTaxi, data, n_queries: int, rng) -> str:
     )
 
 
+def pipeline(n_traj: int, rng_seed: int = 1) -> str:
+    """The user path on one data set: Dataset.load + check + RecoAgent fit, against solve alone.
+
+    Stochastic grid taxi with 10^7 states; ``solve`` = build + solve of the
+    two declared abstractions on the same data (what ``factored-reco solve``
+    does per abstraction). The data set is saved to ``.npz`` first and loaded
+    back, as a user would.
+    """
+    import tempfile
+
+    from factored_reco import Dataset, check_consistency
+
+    W, H, P, G = SIZES[10**7]
+    taxi = GridTaxi.random(W, H, P, G, slip=0.2, seed=0)
+    model = taxi.model()
+    data = collect_grid_taxi(taxi, n_traj, seed=rng_seed)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = data.save(Path(tmp) / "data.npz")
+        gc.collect()
+        t0 = time.perf_counter()
+        loaded = Dataset.load(path, model)
+        t_load = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for ab in ("xy", "xyp"):
+        RecoveryMDP.build(model, loaded, ab).solve(GAMMA)
+    t_solve = time.perf_counter() - t0
+    gc.collect()
+    t0 = time.perf_counter()
+    check_consistency(model, loaded, warn=False)
+    t_check = time.perf_counter() - t0
+    gc.collect()
+    t0 = time.perf_counter()
+    RecoAgent(model, loaded, abstractions=["xy", "xyp"], gamma=GAMMA)
+    t_fit = time.perf_counter() - t0
+    total = t_load + t_check + t_fit
+    return (
+        f"| {len(loaded):,} | {t_load:.2f} | {t_check:.1f} | {t_fit:.2f} | {t_solve:.2f} "
+        f"| {t_check / t_solve:.1f}x | {total / t_solve:.1f}x |"
+    )
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument(
@@ -513,6 +554,13 @@ def main(argv=None) -> int:
         "--max-states", type=float, default=None, help="largest size to run (default 1e8)"
     )
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "results.md"))
+    p.add_argument(
+        "--pipeline-trajectories",
+        type=int,
+        nargs="*",
+        default=None,
+        help="trajectories of the user-path data sets (default 300 1000; none with --quick)",
+    )
     args = p.parse_args(argv)
     max_states = args.max_states or (1e5 if args.quick else 1e8)
     sizes = [s for s in SIZES if s <= max_states]
@@ -609,6 +657,11 @@ def main(argv=None) -> int:
                     print(dyn_lines[-1], flush=True)
                 del data
                 gc.collect()
+    pipe_lines = []
+    if max_states >= 10**7:
+        for n_traj in args.pipeline_trajectories or [300, 1000]:
+            pipe_lines.append(pipeline(n_traj))
+            print(pipe_lines[-1], flush=True)
     unpatched = [(10**3, unpatched_constructor_seconds(10**3))]
     if not args.quick:
         unpatched.append((10**4, unpatched_constructor_seconds(10**4)))
@@ -624,7 +677,7 @@ def main(argv=None) -> int:
     return 0
 
 
-def report(rows, dyn_lines, unpatched, total, maxrss, args, loads, bandwidth) -> str:
+def report(rows, dyn_lines, unpatched, total, maxrss, args, loads, bandwidth, pipe_lines) -> str:
     import mdptoolbox  # noqa: F401 - version probe
 
     cpu = platform.processor() or platform.machine()
@@ -686,6 +739,17 @@ def report(rows, dyn_lines, unpatched, total, maxrss, args, loads, bandwidth) ->
         "| states | transitions | separate build+solve s | RecoAgent fit s | queries | act_batch s | decision sources |",
         "|---|---|---|---|---|---|---|",
         *dyn_lines,
+        "",
+        "## The user path: load, check, fit against solve (stochastic grid taxi, 10^7 states)",
+        "",
+        "`Dataset.load` of the saved `.npz`, `check_consistency` (declared abstractions, default "
+        "settings), `RecoAgent` fit over `xy` and `xyp`, against build + solve of the same two "
+        "abstractions on the same data. Targets: check <= 2x solve (issue 12), load + check + fit "
+        "<= 3x solve (issue 13), at 10^7 rows.",
+        "",
+        "| rows | load s | check s | fit s | solve s | check / solve | load+check+fit / solve |",
+        "|---|---|---|---|---|---|---|",
+        *pipe_lines,
         "",
         "## pymdptoolbox",
         "",

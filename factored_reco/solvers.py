@@ -779,10 +779,14 @@ def _goal_value_iteration(
     # asynchronous phase. The columns (contexts) are independent problems: one whose
     # values did not move is settled. Work on a compacted copy of the columns still
     # moving (recompacted when a tenth has settled), and on the rows with a moving successor.
-    cols = np.arange(m)
-    Vc, gc = V.copy(), goal
+    # a column without a goal stays 0: sweep (and certify) the others only
+    cols = np.flatnonzero(goal.any(axis=0))
+    if len(cols) == 0:
+        return V, 0, 0.0, True
+    Vc, gc = np.ascontiguousarray(V[:, cols]), np.ascontiguousarray(goal[:, cols])
+    held = cols  # the columns certified below
     changed = np.ones(n, dtype=np.int8)
-    live_cols = np.ones(m, dtype=bool)
+    live_cols = np.ones(len(cols), dtype=bool)
     sweeps, residual = 0, np.inf
     while sweeps < max_iter:
         mask = (pattern @ changed) != 0
@@ -805,17 +809,26 @@ def _goal_value_iteration(
         todo = [blocks[b] for b in np.flatnonzero(hit)]
         _gauss_seidel_sweep(todo, Vc, gc, quiet, live_cols, changed.view(bool))
     V[:, cols] = Vc
+    del Vc
     buffers.clear()
+    full = len(held) == m
+    W = V if full else np.ascontiguousarray(V[:, held])
+    gw = goal if full else np.ascontiguousarray(goal[:, held])
+    converged = False
     while sweeps < max_iter:  # certify with full sweeps
-        new = backup(mats, V, goal, None, buffer("new", V.shape))
+        new = backup(mats, W, gw, None, buffer("new", W.shape))
         sweeps += 1
-        buffers["new"] = V
-        V, old = new, V
+        buffers["new"] = W
+        W, old = new, W
         old -= new
         residual = float(np.abs(old).max())
         if residual * bound <= tol:
-            return V, sweeps, residual, True
-    return V, sweeps, residual, False
+            converged = True
+            break
+    if full:
+        return W, sweeps, residual, converged
+    V[:, held] = W
+    return V, sweeps, residual, converged
 
 
 def _row_blocks(mats: list, size: int) -> list:
