@@ -404,9 +404,7 @@ def test_model_only_check_rejects_bad_model_file(stem, capsys):
 def test_model_only_check_accepts_reference_models(stem, capsys):
     assert main(["check", str(_model_path(stem)), "--format", "json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    # tabular: the model-only report; continuous: the continuous report without data
-    assert out["model"] == load_model(_model_path(stem)).name
-    assert out.get("valid", True) is True
+    assert out["model"] == load_model(_model_path(stem)).name and out["valid"] is True
 
 
 @pytest.mark.parametrize("name", sorted(DATASET_CASES), ids=sorted(DATASET_CASES))

@@ -378,11 +378,6 @@ def test_model_only_check_of_every_bundled_model(name, fmt, capsys):
     assert main(["check", name, "--format", fmt]) == 0
     out = capsys.readouterr().out
     model = load_model(name)
-    if not model.is_discrete:  # the continuous report (factored_reco.continuous.consistency)
-        assert out.strip()
-        if fmt == "json":
-            json.loads(out)
-        return
     if fmt == "json":
         j = json.loads(out)
         assert j["valid"] is True and j["data_source"] is None
