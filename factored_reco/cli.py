@@ -7,7 +7,9 @@ Subcommands (``factored-reco COMMAND --help`` for each):
 - ``collect MODEL --trajectories N --seed S -o DATA.npz``: expert data set.
 - ``solve MODEL --data DATA --abstraction NAME -o RECOVERY.npz``: recovery solution.
 - ``experiment MODEL``: the tabular experiment on any tabular model file
-  (``taxi`` and ``taxi-rainy``: with the paper's settings), or ``navigation``.
+  (``taxi`` and ``taxi-rainy``: with the paper's settings), or ``navigation``;
+  ``experiment deployment MODEL``: deployment episodes in sequence, a scripted
+  supervisor answering, agents learning from the answers.
 - ``play MODEL --data DATA``: deploy an agent in the model's environment; you
   answer its requests at the terminal (or ``--replay`` a recording), and it
   learns from the answers.
@@ -165,9 +167,15 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument(
         "name",
         metavar="MODEL",
-        help=f"the paper's experiments: {', '.join(EXPERIMENTS)}; otherwise a tabular model "
-        "file or bundled model name whose [model] env has a transition table P "
-        "(a file of one of those names: write ./NAME)",
+        help=f"the paper's experiments: {', '.join(EXPERIMENTS)}; deployment (then MODEL2); "
+        "otherwise a tabular model file or bundled model name whose [model] env has a "
+        "transition table P (a file of one of those names: write ./NAME)",
+    )
+    c.add_argument(
+        "target",
+        nargs="?",
+        metavar="MODEL2",
+        help="with 'deployment': the tabular model to deploy on (experiment deployment MODEL)",
     )
     c.add_argument(
         "--trials",

@@ -351,6 +351,7 @@ def deploy(
     seed: int | None = None,
     learn: str = "answer",
     max_steps: int | None = None,
+    takeover: bool | None = None,
     on_episode=None,
 ) -> DeploymentResult:
     """Run ``agent`` in ``env`` for a few episodes, the supervisor answering its requests.
@@ -374,6 +375,14 @@ def deploy(
         episode, or never.
     max_steps : int, optional
         Cap on an episode's steps (the environment's own limit applies too).
+    takeover : bool, optional
+        After a request, the supervisor keeps control (is asked at every
+        step) until the agent is back in its data ``S_D`` (HG-DAgger's
+        gating). Default: when learning (``learn != "none"``). Without it, an
+        answer ``s -> s'`` whose ``s'`` lies outside the data makes ``s`` a
+        recovery target from which the answer leads away again, and a RECO
+        agent can steer back and forth between ``s`` and ``s'`` forever; the
+        takeover labels a path that ends in the data instead.
     on_episode : callable, optional
         Called with each episode's summary dict when it ends.
 
@@ -388,6 +397,9 @@ def deploy(
     if max_steps is not None and max_steps < 1:
         raise ConfigError(f"max_steps must be >= 1; got {max_steps}")
     model = load_model(model) if model is not None else _agent_model(agent)
+    if takeover is None:
+        takeover = learn != "none"
+    imitation = getattr(agent, "imitation_", agent)
     space = FactoredSpace(model.sizes)
     ansi = getattr(env, "render_mode", None) == "ansi"
     log = {k: [] for k in ("s", "a", "s2", "r", "t", "e", "sup")}
@@ -417,24 +429,28 @@ def deploy(
         state = _factored(obs, space, model)
         total, requests, t, terminated, truncated = 0.0, 0, 0, False, False
         answered: list[int] = []
+        holding = False  # the supervisor has control (takeover)
         while True:
-            action = int(agent.act(state))
+            if holding and bool(imitation.covers(state)[0]):
+                holding = False
+            action = REQUEST if holding else int(agent.act(state))
             supervised = action == REQUEST
             if supervised:
-                req = Request(
-                    model,
-                    state,
-                    e,
-                    t,
-                    agent.explain(state) if hasattr(agent, "explain") else "",
-                    env.render() if ansi else None,
+                why = (
+                    "the supervisor has control until the agent is back in its data"
+                    if holding
+                    else agent.explain(state)
+                    if hasattr(agent, "explain")
+                    else ""
                 )
+                req = Request(model, state, e, t, why, env.render() if ansi else None)
                 try:
                     action = supervisor.answer(state, e, t, request=req)
                 except SupervisorQuit as stop:
                     stopped = str(stop) or "stopped"
                     break
                 requests += 1
+                holding = takeover
             obs, r, terminated, truncated, _ = env.step(action)
             nxt = _factored(obs, space, model)
             for k, v in zip(log, (state, action, nxt, float(r), bool(terminated), e, supervised)):
@@ -558,6 +574,7 @@ def run_play_command(args) -> int:
         seed=args.seed,
         learn=args.learn,
         max_steps=args.max_steps,
+        takeover=False if args.no_takeover else None,
         on_episode=show,
     )
     env.close()

@@ -1,5 +1,8 @@
 """``factored-reco experiment NAME``: which experiment a name means.
 
+0. ``deployment MODEL``: the deployment experiment on a tabular model
+   (:mod:`factored_reco.experiments.deployment`); a file named
+   ``deployment`` is reached as ``./deployment``.
 1. The paper's experiments by name: ``taxi`` and ``taxi-rainy`` (the tabular
    experiment with the paper's settings, :mod:`factored_reco.experiments.taxi`)
    and ``navigation`` (continuous RECO, :mod:`factored_reco.experiments.navigation`).
@@ -34,7 +37,7 @@ PRESETS = {
 }
 
 
-def experiment_for(name: str) -> tuple[str, str]:
+def experiment_for(name: str, presets: bool = True) -> tuple[str, str]:
     """``("preset", module)`` for the paper's experiments, ``("tabular", name)`` for a tabular model.
 
     Raises
@@ -45,7 +48,7 @@ def experiment_for(name: str) -> tuple[str, str]:
     ModelFileError
         The model file is invalid.
     """
-    if name in PRESETS:
+    if presets and name in PRESETS:
         return "preset", PRESETS[name]
     from pathlib import Path
 
@@ -67,10 +70,29 @@ def experiment_for(name: str) -> tuple[str, str]:
     return "tabular", name
 
 
+#: Experiments that take a model as a second name (``experiment deployment MODEL``).
+WITH_MODEL = {"deployment": "factored_reco.experiments.deployment"}
+
+
 def run_command(args) -> int:
     """Run the experiment ``args.name`` names; returns the exit code."""
     import importlib
 
+    from factored_reco.exceptions import ConfigError
+
+    second = getattr(args, "target", None)
+    if args.name in WITH_MODEL:
+        if not second:
+            raise ConfigError(
+                f"experiment {args.name} needs a model: factored-reco experiment {args.name} MODEL"
+            )
+        _, target = experiment_for(second, presets=False)
+        return importlib.import_module(WITH_MODEL[args.name]).run_command(args, model=target)
+    if second:
+        raise ConfigError(
+            f"experiment {args.name} takes one name; got a second one, {second!r} "
+            f"(only {', '.join(WITH_MODEL)} takes a model: experiment deployment MODEL)"
+        )
     kind, target = experiment_for(args.name)
     if kind == "preset":
         return importlib.import_module(target).run_command(args)

@@ -19,7 +19,7 @@ from pathlib import Path
 
 from factored_reco.experiments.summary import agent_label, shown_metrics, summarize
 
-__all__ = ["plot_results", "plot_from_csv"]
+__all__ = ["plot_results", "plot_from_csv", "plot_curves"]
 
 _STYLE = {
     "expert": ("black", "--"),
@@ -28,7 +28,11 @@ _STYLE = {
     "factored_batch_rl": ("tab:gray", "-."),
     "reco_dynamic": ("tab:blue", "-"),
     "reco_safe": ("navy", "--"),
+    "d3rlpy_bc": ("tab:olive", "-."),
+    "d3rlpy_cql": ("tab:pink", "-."),
+    "d3rlpy_bcq": ("tab:cyan", "-."),
 }
+
 _PALETTE = ["tab:orange", "tab:green", "tab:purple", "tab:olive", "tab:cyan", "tab:pink"]
 
 
@@ -157,3 +161,71 @@ def plot_from_csv(csv_path: str | os.PathLike, path: str | os.PathLike, **kwargs
     from factored_reco.experiments.runner import read_results_csv
 
     return plot_results(read_results_csv(csv_path), path, **kwargs)
+
+
+def plot_curves(
+    rows: Sequence[dict],
+    path: str | os.PathLike,
+    *,
+    x: str,
+    panels: Sequence[tuple[str, str, float]],
+    xlabel: str,
+    title: str | None = None,
+    confidence: float = 0.98,
+    dpi: int = 110,
+    dotted: Sequence[str] = (),
+) -> Path:
+    """One panel per metric against an integer column ``x``, a line per agent with its CI shaded.
+
+    ``panels`` holds ``(metric, y label, display scale)``; ``dotted`` names
+    agents drawn dotted (the deployment figure: the agents without
+    aggregation). Writes a PNG atomically; returns the path.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    from factored_reco._io import atomic_write
+
+    summ = summarize(rows, [m for m, _, _ in panels], confidence, x=x)
+    agents = list(dict.fromkeys(s["agent"] for s in summ))
+    fig, axes = plt.subplots(
+        len(panels), 1, figsize=(7.0, 2.0 + 2.8 * len(panels)), sharex=True, squeeze=False
+    )
+    axes = axes[:, 0]
+    extra = iter(_PALETTE * 4)
+    colors: dict[str, str] = {}
+    for a in agents:
+        base = a.partition("+")[0]
+        if base not in colors:
+            colors[base] = (_STYLE.get(base) or (next(extra), "-"))[0]
+        ls = ":" if a in dotted else "-"
+        recs = [s for s in summ if s["agent"] == a]
+        xs = [s[x] for s in recs]
+        for ax, (m, _, scale) in zip(axes, panels):
+            y = [s[m] * scale for s in recs]
+            lo = [s[f"{m}_low"] * scale for s in recs]
+            hi = [s[f"{m}_high"] * scale for s in recs]
+            ax.plot(xs, y, color=colors[base], linestyle=ls, linewidth=1.5, label=agent_label(a))
+            ax.fill_between(xs, lo, hi, color=colors[base], alpha=0.15, linewidth=0)
+    for ax, (_, ylabel, _) in zip(axes, panels):
+        ax.set_ylabel(ylabel)
+        ax.grid(True, alpha=0.3)
+    axes[-1].set_xlabel(xlabel)
+    trials = max((s["n_trials"] for s in summ), default=0)
+    axes[0].set_title(
+        title or f"mean over {trials} trials, shaded: {confidence:.0%} confidence interval",
+        fontsize=10,
+    )
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=3, fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
+
+    def write(tmp: str) -> None:
+        fig.savefig(tmp, format="png", dpi=dpi)
+
+    try:
+        return atomic_write(path, write, suffix=".png")
+    finally:
+        plt.close(fig)

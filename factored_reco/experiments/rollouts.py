@@ -154,6 +154,11 @@ class RolloutResult:
     end_rewards : float64 (n,)
         Reward of the transition that ended the episode by itself (``nan``
         for an episode cut by the cap).
+    request_log : dict of arrays, or None
+        With ``log_requests=True``: every requested step, as arrays
+        ``episode`` (index into the inputs), ``state``, ``action`` (the
+        supervisor's), ``next_state``, ``reward``, ``terminated``, in the order
+        the steps were taken (by step, then by episode).
     """
 
     returns: np.ndarray
@@ -161,6 +166,7 @@ class RolloutResult:
     steps: np.ndarray
     terminated: np.ndarray
     end_rewards: np.ndarray
+    request_log: dict | None = None
 
 
 def _stack(tables: Sequence[PolicyTable], n_states: int, n_actions: int):
@@ -187,6 +193,10 @@ def rollout_tables(
     keys=None,
     rng: np.random.Generator | None = None,
     max_steps: int = 200,
+    log_requests: bool = False,
+    takeover=None,
+    covered=None,
+    supervisor_actions=None,
 ) -> RolloutResult:
     """Roll out episodes of many supervised tabular agents in one vectorized loop.
 
@@ -206,6 +216,19 @@ def rollout_tables(
         Sequential randomness instead of ``keys`` (exactly one of the two).
     max_steps : int
         Episode cap.
+    log_requests : bool
+        Also return every requested step (:attr:`RolloutResult.request_log`):
+        what a supervisor's answers add to an agent's data.
+    takeover : bool array (n_tables,), optional
+        Tables whose requests hand control to the supervisor until the
+        episode is back in ``covered`` (HG-DAgger's gating: the supervisor
+        takes over where the agent asks and gives control back on the
+        agent's data); every step under the supervisor's control counts as
+        a request. Needs ``covered`` and ``supervisor_actions``.
+    covered : bool array (n_tables, S), optional
+        Per table, the states where a takeover ends (the agent's ``S_D``).
+    supervisor_actions : int array (S,), optional
+        The supervisor's action in every state (during a takeover).
 
     Returns
     -------
@@ -234,6 +257,19 @@ def rollout_tables(
         if keys.shape != (n,):
             raise ConfigError(f"keys must have shape ({n},); got {keys.shape}")
     cdf, request, det = _stack(tables, S, A)
+    if takeover is not None:
+        takeover = np.asarray(takeover, dtype=bool)
+        if covered is None or supervisor_actions is None or takeover.shape != (len(tables),):
+            raise ConfigError(
+                "takeover needs one flag per table, with covered (n_tables, S) and "
+                "supervisor_actions (S,)"
+            )
+        cov = np.asarray(covered, dtype=bool).reshape(-1)
+        if cov.shape != (len(tables) * S,):
+            raise ConfigError(f"covered must have shape ({len(tables)}, {S})")
+        sup = np.asarray(supervisor_actions, dtype=np.int64)
+        taking = np.zeros(n, dtype=bool)
+        tk_live = takeover[tix]
     nxt = dynamics.next_states.reshape(S * A, K)
     rew = dynamics.rewards.reshape(S * A, K)
     term = dynamics.terminated.reshape(S * A, K)
@@ -253,6 +289,7 @@ def rollout_tables(
     s = starts.copy()
     base = tix * S
     k_live = keys
+    log: list[tuple] = []
     with np.errstate(over="ignore"):
         for t in range(max_steps):
             if len(live) == 0:
@@ -263,7 +300,13 @@ def rollout_tables(
             if len(sto):
                 u = uniforms(None if k_live is None else k_live[sto], len(sto), t, 0)
                 a[sto] = np.minimum((u[:, None] >= cdf[row[sto]]).sum(axis=1), A - 1)
-            requests[live] += request[row]
+            asked = request[row]
+            if takeover is not None:
+                hold = taking & ~cov[row]
+                a[hold] = sup[s[hold]]
+                asked = asked | hold
+                taking = hold | (request[row] & tk_live)
+            requests[live] += asked
             sa = s * A + a
             if K == 1:
                 s2, r, done = nxt[sa, 0], rew[sa, 0], term[sa, 0]
@@ -272,6 +315,9 @@ def rollout_tables(
                 k = np.minimum((u[:, None] >= outcome_cdf[sa]).sum(axis=1), K - 1)
                 s2, r, done = nxt[sa, k], rew[sa, k], term[sa, k]
             returns[live] += r
+            if log_requests:
+                if asked.any():
+                    log.append((live[asked], s[asked], a[asked], s2[asked], r[asked], done[asked]))
             if done.any():
                 ended = live[done]
                 steps[ended] = t + 1
@@ -281,5 +327,15 @@ def rollout_tables(
                 live, s2, base = live[keep], s2[keep], base[keep]
                 if k_live is not None:
                     k_live = k_live[keep]
+                if takeover is not None:
+                    taking, tk_live = taking[keep], tk_live[keep]
             s = s2
-    return RolloutResult(returns, requests, steps, terminated, end_rewards)
+    request_log = None
+    if log_requests:
+        names = ("episode", "state", "action", "next_state", "reward", "terminated")
+        dtypes = (np.int64, np.int64, np.int64, np.int64, np.float64, bool)
+        request_log = {
+            k: (np.concatenate([e[i] for e in log]) if log else np.zeros(0, dtype=dt)).astype(dt)
+            for i, (k, dt) in enumerate(zip(names, dtypes))
+        }
+    return RolloutResult(returns, requests, steps, terminated, end_rewards, request_log)

@@ -87,11 +87,23 @@ AGENT_LABELS = {
     "factored_batch_rl": "Factored Batch RL",
     "reco_dynamic": "Dynamic RECO",
     "reco_safe": "Safe Dynamic RECO",
+    "d3rlpy_bc": "d3rlpy DiscreteBC",
+    "d3rlpy_cql": "d3rlpy DiscreteCQL",
+    "d3rlpy_bcq": "d3rlpy DiscreteBCQ",
 }
 
 
 def agent_label(name: str) -> str:
-    """Display name of an agent (``reco_xy`` -> ``RECO xy``)."""
+    """Display name of an agent (``reco_xy`` -> ``RECO xy``; ``X+aggregation`` -> ``X + aggregation``).
+
+    Examples
+    --------
+    >>> agent_label("reco_dynamic+aggregation"), agent_label("d3rlpy_cql")
+    ('Dynamic RECO + aggregation', 'd3rlpy DiscreteCQL')
+    """
+    base, plus, extra = name.partition("+")
+    if plus:
+        return f"{agent_label(base)} + {extra}"
     if name in AGENT_LABELS:
         return AGENT_LABELS[name]
     if name.startswith("reco_"):
@@ -110,12 +122,12 @@ def confidence_half_width(values, confidence: float = 0.98) -> float:
     return float(stats.t.ppf(0.5 + confidence / 2.0, len(v) - 1) * sd / np.sqrt(len(v)))
 
 
-def _groups(rows: Sequence[dict]):
+def _groups(rows: Sequence[dict], x: str = "n_trajectories"):
     agents: list[str] = []
     sizes: set[int] = set()
     groups: dict[tuple[str, int], list[dict]] = {}
     for r in rows:
-        a, n = str(r["agent"]), int(r["n_trajectories"])
+        a, n = str(r["agent"]), int(r[x])
         if a not in agents:
             agents.append(a)
         sizes.add(n)
@@ -124,24 +136,29 @@ def _groups(rows: Sequence[dict]):
 
 
 def summarize(
-    rows: Sequence[dict], metrics: Sequence[str] | None = None, confidence: float = 0.98
+    rows: Sequence[dict],
+    metrics: Sequence[str] | None = None,
+    confidence: float = 0.98,
+    x: str = "n_trajectories",
 ) -> list[dict]:
-    """One record per (agent, n_trajectories): ``n_trials``, and per metric its mean and CI.
+    """One record per (agent, ``x``): ``n_trials``, and per metric its mean and CI.
 
     Each metric ``m`` gives keys ``m``, ``m_half_width``, ``m_low``, ``m_high``
     (default metrics: those of :data:`METRICS` the rows have). Agents keep the
-    order of their first appearance; sizes are ascending.
+    order of their first appearance; the values of ``x`` (an integer column:
+    the data size by default, the episode index of the deployment experiment)
+    are ascending.
     """
     if metrics is None:
         metrics = [m for m in METRICS if rows and m in rows[0]]
-    agents, sizes, groups = _groups(rows)
+    agents, sizes, groups = _groups(rows, x)
     out = []
     for a in agents:
         for n in sizes:
             g = groups.get((a, n))
             if not g:
                 continue
-            rec = {"agent": a, "n_trajectories": n, "n_trials": len(g)}
+            rec = {"agent": a, x: n, "n_trials": len(g)}
             for m in metrics:
                 v = np.array([float(r[m]) for r in g])
                 mean, hw = float(v.mean()), confidence_half_width(v, confidence)
@@ -158,17 +175,19 @@ def summary_markdown(
     confidence: float = 0.98,
     title: str | None = None,
     labels: dict | None = None,
+    x: str = "n_trajectories",
 ) -> str:
     """Markdown tables (agents x data sizes), one per metric, cells ``mean ± half-width``.
 
     ``labels`` maps a metric to ``(title, display scale, format)`` (default:
     :data:`METRICS`); by default the metrics are :func:`shown_metrics` of the labels.
+    ``x`` is the integer column of the table's columns (default: the data size).
     """
     labels = METRICS if labels is None else labels
     metrics = shown_metrics(rows, list(labels)) if metrics is None else list(metrics)
-    summ = summarize(rows, metrics, confidence)
-    agents, sizes, _ = _groups(rows)
-    by = {(s["agent"], s["n_trajectories"]): s for s in summ}
+    summ = summarize(rows, metrics, confidence, x)
+    agents, sizes, _ = _groups(rows, x)
+    by = {(s["agent"], s[x]): s for s in summ}
     lines = [f"## {title}", ""] if title else []
     for m in metrics:
         head, scale, fmt = labels.get(m, (m, 1.0, "{:.3g}"))

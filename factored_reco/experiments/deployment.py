@@ -1,0 +1,544 @@
+"""The deployment experiment: K episodes in sequence, a scripted supervisor answering, agents learning from it.
+
+``factored-reco experiment deployment MODEL`` (any tabular model file whose
+``[model] env`` has a transition table). Per trial, an agent is fitted on
+``n`` expert trajectories (the data set of cell ``(n, trial)`` of the tabular
+experiment, :func:`~factored_reco.experiments.tabular.cell_inputs`) and
+deployed for ``episodes`` episodes in sequence from the cell's test start
+states; the expert (the optimal policy) answers every request. With
+*aggregation* (``<agent>+aggregation``) the answers of each episode are added
+to the agent's data before the next episode (``agent.update``): HG-DAgger's
+rule, labelling only the states where the learner asks. Without it, the agent
+stays as fitted, so its requests per episode stay flat.
+
+Agents: ``imitation``, ``reco_dynamic``, ``reco_safe`` and ``reco_<abstraction>``,
+each alone or with ``+aggregation``; default: ``imitation``, ``reco_dynamic``
+and ``reco_safe``, with and without aggregation.
+
+Outputs (``--out DIR``): ``results.csv`` with one row per (agent, data size,
+trial, episode index): ``requests``, ``reward``, ``failed`` (the tabular
+experiment's rule, :func:`~factored_reco.experiments.tabular.failure_threshold`),
+``steps``, the size of ``S_D`` after the episode, and how the agent was
+refitted (``refits_full``, ``refits_columns``, ``refits_unchanged``:
+recovery MDPs solved again, solved again on some contexts, reused;
+``update_seconds``); ``summary.md``; ``figure.png`` (requests and reward per
+episode against the episode index, 98% confidence intervals over trials).
+
+Randomness: as the tabular experiment (:mod:`factored_reco.experiments.tabular`):
+episode ``k`` of agent ``A`` in cell ``(n, trial)`` uses the ``k``-th key of
+``agent_seed(roll_seed, A)``, so a row does not depend on the other agents,
+trials or the batching.
+
+Examples
+--------
+>>> cfg = DeploymentConfig(model="hazard_grid", trajectories=(1,), trials=2, episodes=4,
+...                        agents=("reco_dynamic+aggregation",)).validate()
+>>> rows = run(cfg, progress=False)
+>>> [(r["trial"], r["episode"], r["requests"]) for r in rows][:4]
+[(0, 0, 4), (0, 1, 9), (0, 2, 0), (0, 3, 0)]
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import hashlib
+import json
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from factored_reco.exceptions import ConfigError
+from factored_reco.experiments.config import ExperimentConfig, command_line, from_cli_args
+from factored_reco.experiments.rollouts import PolicyTable, episode_keys, rollout_tables
+from factored_reco.experiments.runner import check_run_config, run_tasks
+
+__all__ = [
+    "DeploymentConfig",
+    "COLUMNS",
+    "QUICK",
+    "AGGREGATION",
+    "run",
+    "write_outputs",
+    "run_command",
+    "first_last_tenth",
+]
+
+#: Suffix of an agent name that adds the answers to its data after each episode.
+AGGREGATION = "+aggregation"
+
+#: The deployed agents (each also with :data:`AGGREGATION`), besides ``reco_<abstraction>``.
+BASE_AGENTS = ("imitation", "reco_dynamic", "reco_safe")
+
+#: Columns of ``results.csv``.
+COLUMNS = (
+    "agent",
+    "n_trajectories",
+    "trial",
+    "episode",
+    "requests",
+    "reward",
+    "failed",
+    "steps",
+    "n_states_in_data",
+    "refits_full",
+    "refits_columns",
+    "refits_unchanged",
+    "update_seconds",
+    "model",
+    "start",
+    "gamma_o",
+    "max_steps",
+    "seed",
+)
+
+#: ``--quick``: 10 trials of 40 deployment episodes.
+QUICK = {"trials": 10, "episodes": 40}
+
+
+@dataclass
+class DeploymentConfig(ExperimentConfig):
+    """Configuration of the deployment experiment (empty fields: from the model)."""
+
+    model: str = ""
+    """Model name or file; its ``[model] env`` must be a gymnasium environment with a ``P`` table."""
+    trajectories: tuple[int, ...] = (10,)
+    """Expert trajectories the agents start from (one run of deployment episodes per size)."""
+    trials: int = 30
+    """Trials per data size (a fresh data set and fresh start states each)."""
+    episodes: int = 100
+    """Deployment episodes in sequence per trial (K)."""
+    agents: tuple[str, ...] = ()
+    """Agents: ``imitation``, ``reco_dynamic``, ``reco_safe``, ``reco_<abstraction>``, each optionally with ``+aggregation`` (empty: the first three, with and without)."""
+    gamma_o: float = 0.95
+    """Discount of the recovery MDPs."""
+    seed: int = 0
+    """Master seed (the tabular experiment's: the same data sets and start states)."""
+    start: str = "reset"
+    """Start states: ``reset`` (the environment's reset distribution) or ``uniform``."""
+    max_steps: int = 0
+    """Episode cap (0: the environment's registered ``max_episode_steps``, 200 where it registers none)."""
+    greedy_imitation: bool = False
+    """Imitation takes the most frequent action instead of sampling by counts."""
+    trials_per_task: int = 10
+    """Trials batched into one task (a speed setting; results do not depend on it)."""
+
+    def __post_init__(self):
+        self.trajectories = tuple(int(n) for n in self.trajectories)
+        self.agents = tuple(self.agents)
+
+    def tabular(self):
+        """The tabular experiment's configuration of the same cells (data sets, start states)."""
+        from factored_reco.experiments.tabular import TabularConfig
+
+        return TabularConfig(
+            model=self.model,
+            trajectories=self.trajectories,
+            trials=self.trials,
+            episodes=self.episodes,
+            gamma_o=self.gamma_o,
+            seed=self.seed,
+            start=self.start,
+            max_steps=self.max_steps,
+            agents=("expert",),
+            greedy_imitation=self.greedy_imitation,
+        )
+
+    def validate(self) -> DeploymentConfig:
+        """Check ranges and names; returns a copy with every empty field filled.
+
+        Raises
+        ------
+        ConfigError, ModelFileError
+        """
+        from factored_reco.experiments.tabular import _context
+
+        self.check_sweep(("trials", "episodes", "trials_per_task"))
+        tab = self.tabular().validate()
+        model = _context(tab.model)[0]
+        bases = list(BASE_AGENTS) + [f"reco_{a}" for a in model.abstractions]
+        allowed = [a for b in bases for a in (b, b + AGGREGATION)]
+        agents = self.agents or tuple(a for b in BASE_AGENTS for a in (b + AGGREGATION, b))
+        for a in agents:
+            if a not in allowed:
+                raise ConfigError(f"unknown agent {a!r} (allowed: {', '.join(allowed)})")
+        if len(set(agents)) != len(agents):
+            raise ConfigError(f"agents lists an agent twice: {list(agents)}")
+        if any(a.startswith("reco_") for a in agents) and not model.abstractions:
+            raise ConfigError(
+                f"{model.source}: the RECO agents need declared abstractions ([abstractions])"
+            )
+        return dataclasses.replace(self, agents=agents, max_steps=tab.max_steps)
+
+
+def quick_config(**overrides) -> DeploymentConfig:
+    """A :class:`DeploymentConfig` on the reduced grid of ``--quick``."""
+    return DeploymentConfig(**(QUICK | overrides))
+
+
+def config_tag(cfg: DeploymentConfig) -> str:
+    """A short hash of the configuration (every task carries it)."""
+    text = json.dumps(cfg.to_dict(), sort_keys=True)
+    return hashlib.sha1(("deployment" + text).encode()).hexdigest()[:12]
+
+
+# ------------------------------------------------------------------------ agents
+
+
+def _make(name: str, model, data, cfg: DeploymentConfig):
+    from factored_reco.policies import ImitationPolicy, RecoAgent
+
+    base = name.partition("+")[0]
+    if base == "imitation":
+        return ImitationPolicy(greedy=cfg.greedy_imitation).fit(data)
+    selection = {"reco_dynamic": "declared", "reco_safe": "safe"}.get(base, [base[len("reco_") :]])
+    return RecoAgent(model, data, selection, gamma=cfg.gamma_o, greedy=cfg.greedy_imitation)
+
+
+def _table(agent, states: np.ndarray, expert_actions: np.ndarray, n_actions: int) -> PolicyTable:
+    """The agent over every ground state: imitation's counts on S_D, its own actions, the expert on requests."""
+    imit = getattr(agent, "imitation_", agent)
+    S = len(states)
+    sd = imit.data_.visited_ids
+    probs = np.zeros((S, n_actions))
+    if imit.greedy:
+        probs[sd, imit.greedy_actions_] = 1.0
+    else:
+        probs[sd] = np.diff(imit.cumulative_, axis=1, prepend=0) / imit.cumulative_[:, -1:]
+    if hasattr(agent, "decide_batch"):
+        acts, sources = agent.decide_batch(states)
+        own = sources > 0
+        probs[own] = 0.0
+        probs[np.flatnonzero(own), acts[own]] = 1.0
+        requested = sources == -1
+    else:
+        requested = np.ones(S, dtype=bool)
+        requested[sd] = False
+    return PolicyTable.supervised(probs, requested, expert_actions)
+
+
+# ------------------------------------------------------------------------ tasks
+
+
+def _run_task(config: dict, task: dict) -> list[dict]:
+    """The trials ``[trial_start, trial_stop)`` of one data size, every agent, every episode."""
+    from factored_reco.dataset import Dataset
+    from factored_reco.experiments.tabular import (
+        _context,
+        agent_seed,
+        cell_inputs,
+        failure_threshold,
+    )
+
+    cfg = DeploymentConfig(**config)
+    tab = cfg.tabular()
+    model, dyn, expert, _, states = _context(cfg.model)
+    A = model.n_actions
+    n = int(task["n_trajectories"])
+    K = cfg.episodes
+    # one deployed agent per (trial, agent name)
+    runs = []  # (trial, name, agent, starts, keys, threshold, aggregate)
+    for trial in range(int(task["trial_start"]), int(task["trial_stop"])):
+        data, starts, roll_ss = cell_inputs(tab, n, trial)
+        threshold = failure_threshold(data)
+        for name in cfg.agents:
+            agent = _make(name, model, data, cfg)
+            keys = episode_keys(agent_seed(roll_ss, name), K)
+            runs.append((trial, name, agent, starts, keys, threshold, name.endswith(AGGREGATION)))
+    rows = []
+    for k in range(K):
+        tables = [_table(r[2], states, expert.actions_, A) for r in runs]
+        covered = np.zeros((len(runs), len(states)), dtype=bool)
+        for i, r in enumerate(runs):
+            covered[i, getattr(r[2], "imitation_", r[2]).data_.visited_ids] = True
+        out = rollout_tables(
+            dyn,
+            tables,
+            np.array([r[3][k] for r in runs], dtype=np.int64),
+            table_index=np.arange(len(runs)),
+            keys=np.array([r[4][k] for r in runs], dtype=np.uint64),
+            max_steps=cfg.max_steps,
+            log_requests=True,
+            takeover=np.array([r[6] for r in runs], dtype=bool),
+            covered=covered,
+            supervisor_actions=expert.actions_,
+        )
+        log = out.request_log
+        for i, (trial, name, agent, _, _, threshold, aggregate) in enumerate(runs):
+            kinds = {"full": 0, "columns": 0, "unchanged": 0}
+            seconds = 0.0
+            mine = log["episode"] == i
+            if aggregate and mine.any():
+                t0 = time.perf_counter()
+                answers = Dataset(
+                    model,
+                    states[log["state"][mine]],
+                    log["action"][mine],
+                    states[log["next_state"][mine]],
+                    log["reward"][mine],
+                    log["terminated"][mine],
+                    np.full(int(mine.sum()), k, dtype=np.int64),
+                    np.ones(int(mine.sum()), dtype=bool),
+                    source="<answers>",
+                )
+                agent.update(answers)
+                seconds = time.perf_counter() - t0
+                for info in getattr(agent, "last_update_", {}).get("abstractions", {}).values():
+                    kinds[info["kind"]] += 1
+            failed = bool(out.terminated[i] and out.end_rewards[i] < threshold)
+            rows.append(
+                {
+                    "agent": name,
+                    "n_trajectories": n,
+                    "trial": trial,
+                    "episode": k,
+                    "requests": int(out.requests[i]),
+                    "reward": float(out.returns[i]),
+                    "failed": int(failed),
+                    "steps": int(out.steps[i]),
+                    "n_states_in_data": int(getattr(agent, "imitation_", agent).data_.n_visited),
+                    "refits_full": kinds["full"],
+                    "refits_columns": kinds["columns"],
+                    "refits_unchanged": kinds["unchanged"],
+                    "update_seconds": seconds,
+                    "model": model.name,
+                    "start": cfg.start,
+                    "gamma_o": cfg.gamma_o,
+                    "max_steps": cfg.max_steps,
+                    "seed": cfg.seed,
+                }
+            )
+    # rows in (agent, trial, episode) order, whatever the loop order
+    order = {name: j for j, name in enumerate(cfg.agents)}
+    rows.sort(key=lambda r: (order[r["agent"]], r["trial"], r["episode"]))
+    return rows
+
+
+def _tasks(cfg: DeploymentConfig) -> list[dict]:
+    b, tag = cfg.trials_per_task, config_tag(cfg)
+    return [
+        {
+            "config": tag,
+            "n_trajectories": n,
+            "trial_start": lo,
+            "trial_stop": min(lo + b, cfg.trials),
+        }
+        for n in cfg.trajectories
+        for lo in range(0, cfg.trials, b)
+    ]
+
+
+def run(
+    config: DeploymentConfig,
+    out_dir=None,
+    n_jobs: int = 1,
+    backend: str = "loky",
+    scheduler: str | None = None,
+    progress: bool = True,
+    command: str | None = None,
+) -> list[dict]:
+    """Run the experiment; returns the rows (one per agent, data size, trial and episode).
+
+    With ``out_dir``, writes ``results.csv``, ``summary.md``, ``figure.png`` and
+    ``config.json`` there, and resumes an interrupted run of the same
+    configuration (:func:`~factored_reco.experiments.runner.run_tasks`).
+    """
+    from factored_reco.experiments.tabular import _context
+
+    cfg = config.validate()
+    conf = cfg.to_dict()
+    if out_dir is not None:
+        check_run_config(out_dir, conf)
+    rows = run_tasks(
+        functools.partial(_run_task, conf),
+        _tasks(cfg),
+        out_dir=out_dir,
+        n_jobs=n_jobs,
+        backend=backend,
+        scheduler=scheduler,
+        progress=progress,
+        description=f"{_context(cfg.model)[0].name} deployment tasks",
+        columns=COLUMNS,
+    )
+    if out_dir is not None:
+        write_outputs(rows, out_dir, cfg, command)
+    return rows
+
+
+# ----------------------------------------------------------------------- outputs
+
+
+def first_last_tenth(rows, episodes: int) -> list[dict]:
+    """Per (agent, data size, trial): mean requests in the first and last tenth of the episodes, and totals.
+
+    Returns rows with ``agent``, ``n_trajectories``, ``trial``,
+    ``requests_first_tenth``, ``requests_last_tenth``, ``requests_total``,
+    ``reward_mean``, ``failed_share``, ``refits_full``, ``refits_columns``,
+    ``update_ms`` (mean per update).
+    """
+    tenth = max(1, episodes // 10)
+    groups: dict[tuple, list[dict]] = {}
+    for r in rows:
+        groups.setdefault((r["agent"], int(r["n_trajectories"]), int(r["trial"])), []).append(r)
+    out = []
+    for (agent, n, trial), g in groups.items():
+        g = sorted(g, key=lambda r: int(r["episode"]))
+        req = np.array([float(r["requests"]) for r in g])
+        updates = sum(
+            1 for r in g if r["refits_full"] or r["refits_columns"] or r["refits_unchanged"]
+        )
+        out.append(
+            {
+                "agent": agent,
+                "n_trajectories": n,
+                "trial": trial,
+                "requests_first_tenth": float(req[:tenth].mean()),
+                "requests_last_tenth": float(req[-tenth:].mean()),
+                "requests_total": float(req.sum()),
+                "reward_mean": float(np.mean([float(r["reward"]) for r in g])),
+                "failed_share": float(np.mean([float(r["failed"]) for r in g])),
+                "refits_full": float(sum(int(r["refits_full"]) for r in g)),
+                "refits_columns": float(sum(int(r["refits_columns"]) for r in g)),
+                "update_ms": 1000.0 * sum(float(r["update_seconds"]) for r in g) / max(updates, 1),
+            }
+        )
+    return out
+
+
+#: The summary's per-trial metrics: (title, scale, format).
+SUMMARY_METRICS = {
+    "requests_first_tenth": ("Requests per episode, first tenth of the episodes", 1.0, "{:.2f}"),
+    "requests_last_tenth": ("Requests per episode, last tenth of the episodes", 1.0, "{:.2f}"),
+    "requests_total": ("Requests in all episodes", 1.0, "{:.1f}"),
+    "reward_mean": ("Mean episode reward", 1.0, "{:.2f}"),
+    "failed_share": ("Percent of episodes that failed", 100.0, "{:.1f}"),
+    "refits_full": ("Recovery MDPs solved again in full (all episodes)", 1.0, "{:.1f}"),
+    "refits_columns": (
+        "Recovery MDPs re-solved on some contexts only (all episodes)",
+        1.0,
+        "{:.1f}",
+    ),
+    "update_ms": ("Milliseconds per update (agent.update)", 1.0, "{:.2f}"),
+}
+
+
+def _binned(rows, width: int) -> list[dict]:
+    """Per (agent, trial): requests and reward averaged over bins of ``width`` episodes."""
+    groups: dict[tuple, list[dict]] = {}
+    for r in rows:
+        b = int(r["episode"]) // width
+        groups.setdefault((r["agent"], int(r["n_trajectories"]), int(r["trial"]), b), []).append(r)
+    return [
+        {
+            "agent": a,
+            "n_trajectories": n,
+            "trial": t,
+            "episode": b * width + 1,
+            "requests": float(np.mean([float(r["requests"]) for r in g])),
+            "reward": float(np.mean([float(r["reward"]) for r in g])),
+            "failed": float(np.mean([float(r["failed"]) for r in g])),
+        }
+        for (a, n, t, b), g in groups.items()
+    ]
+
+
+def write_outputs(rows, out_dir, cfg: DeploymentConfig, command: str | None = None) -> dict:
+    """Write ``summary.md`` and ``figure.png`` from the rows; returns the paths of the four outputs."""
+    from factored_reco._io import atomic_write_text
+    from factored_reco.experiments.plots import plot_curves
+    from factored_reco.experiments.summary import summary_markdown
+    from factored_reco.experiments.tabular import _context
+
+    cfg = cfg.validate()
+    name = _context(cfg.model)[0].name
+    out = Path(out_dir)
+    per_trial = first_last_tenth(rows, cfg.episodes)
+    metrics = [
+        m
+        for m in SUMMARY_METRICS
+        if m != "failed_share" or any(r["failed_share"] for r in per_trial)
+    ]
+    if not any(r["refits_full"] or r["refits_columns"] for r in per_trial):
+        metrics = [m for m in metrics if not m.startswith("refits") and m != "update_ms"]
+    text = (
+        f"# {name}: deployment, {cfg.trials} trials x {cfg.episodes} episodes in sequence\n\n"
+        f"Model: {cfg.model}; start states: {cfg.start}; gamma_O = {cfg.gamma_o}; seed "
+        f"{cfg.seed}; episodes capped at {cfg.max_steps} steps; the expert answers every "
+        "request; `+aggregation`: the answers of each episode are added to the agent's data "
+        "before the next (HG-DAgger). The full configuration is in config.json.\n\n"
+        + (f"Command: `{command}`\n\n" if command else "")
+        + "Columns: expert trajectories the agents start from.\n\n"
+        + summary_markdown(per_trial, metrics=metrics, labels=SUMMARY_METRICS)
+        + "\n"
+    )
+    paths = {
+        k: out / f
+        for k, f in (
+            ("results", "results.csv"),
+            ("summary", "summary.md"),
+            ("figure", "figure.png"),
+            ("config", "config.json"),
+        )
+    }
+    atomic_write_text(paths["summary"], text)
+    width = max(1, cfg.episodes // 25)
+    plot_rows = _binned([r for r in rows if int(r["n_trajectories"]) == cfg.trajectories[0]], width)
+    panels = [("requests", "requests per episode", 1.0), ("reward", "mean episode reward", 1.0)]
+    if any(float(r["failed"]) for r in plot_rows):
+        panels.append(("failed", "% episodes failed", 100.0))
+    plot_curves(
+        plot_rows,
+        paths["figure"],
+        x="episode",
+        panels=panels,
+        xlabel="deployment episode" + (f" (mean over bins of {width})" if width > 1 else ""),
+        title=f"{name}: {cfg.trajectories[0]} expert trajectories, then {cfg.episodes} episodes; "
+        f"mean over {cfg.trials} trials, shaded: 98% CI",
+        dotted=[a for a in cfg.agents if not a.endswith(AGGREGATION)],
+    )
+    return paths
+
+
+def run_command(args, model: str) -> int:
+    """``factored-reco experiment deployment MODEL``: run, write the outputs, print the summary."""
+    from factored_reco.experiments.summary import summary_markdown
+    from factored_reco.experiments.tabular import _context
+
+    base = DeploymentConfig(model=model)
+    if getattr(args, "quick", False):
+        base = dataclasses.replace(base, **QUICK)
+    cfg = from_cli_args(base, args).validate()
+    name = _context(cfg.model)[0].name
+    out = Path(args.out or f"results/deployment-{name}")
+    t0 = time.perf_counter()
+    rows = run(
+        cfg,
+        out,
+        n_jobs=args.n_jobs,
+        backend=args.backend,
+        scheduler=args.scheduler,
+        progress=not args.no_progress,
+        command=command_line(),
+    )
+    per_trial = first_last_tenth(rows, cfg.episodes)
+    print(
+        summary_markdown(
+            per_trial,
+            metrics=[
+                "requests_first_tenth",
+                "requests_last_tenth",
+                "requests_total",
+                "reward_mean",
+            ],
+            labels=SUMMARY_METRICS,
+        )
+    )
+    print()
+    print(f"{len(rows)} rows in {time.perf_counter() - t0:.1f} s")
+    for fname in ("results.csv", "summary.md", "figure.png", "config.json"):
+        print(f"wrote {out / fname}")
+    sys.stdout.flush()
+    return 0

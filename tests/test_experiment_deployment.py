@@ -1,0 +1,159 @@
+"""The deployment experiment: requests fall with aggregation, RECO below imitation; outputs, seeds, CLI."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from factored_reco.cli import main
+from factored_reco.exceptions import ConfigError
+from factored_reco.experiments.deployment import (
+    COLUMNS,
+    DeploymentConfig,
+    first_last_tenth,
+    run,
+)
+from factored_reco.experiments.runner import read_results_csv
+from tests.domains import LAKE
+
+GRID = DeploymentConfig(model="hazard_grid", trajectories=(1,), trials=6, episodes=30)
+
+
+@pytest.fixture(scope="module")
+def grid_rows():
+    return run(GRID, progress=False)
+
+
+def _per_agent(rows, episodes):
+    out: dict[str, dict[str, float]] = {}
+    for r in first_last_tenth(rows, episodes):
+        d = out.setdefault(r["agent"], {"first": [], "last": [], "total": []})
+        d["first"].append(r["requests_first_tenth"])
+        d["last"].append(r["requests_last_tenth"])
+        d["total"].append(r["requests_total"])
+    return {a: {k: float(np.mean(v)) for k, v in d.items()} for a, d in out.items()}
+
+
+def test_requests_fall_with_aggregation_and_reco_asks_less(grid_rows):
+    means = _per_agent(grid_rows, GRID.episodes)
+    for agent in ("imitation+aggregation", "reco_dynamic+aggregation", "reco_safe+aggregation"):
+        assert means[agent]["last"] < means[agent]["first"], (agent, means[agent])
+    assert means["reco_dynamic+aggregation"]["total"] < means["imitation+aggregation"]["total"]
+    assert means["reco_safe+aggregation"]["total"] < means["imitation+aggregation"]["total"]
+    # aggregation is what makes them fall: the same agents without it ask more
+    for base in ("imitation", "reco_dynamic", "reco_safe"):
+        assert means[base + "+aggregation"]["total"] < means[base]["total"]
+
+
+def test_rows_columns_and_refits(grid_rows):
+    assert list(grid_rows[0]) == list(COLUMNS)
+    assert len(grid_rows) == 6 * GRID.trials * GRID.episodes
+    plain = [r for r in grid_rows if "+" not in r["agent"]]
+    assert all(r["refits_full"] == r["refits_columns"] == 0 for r in plain)
+    # without aggregation the data never grows
+    for trial in range(GRID.trials):
+        sizes = {
+            r["n_states_in_data"]
+            for r in plain
+            if r["trial"] == trial and r["agent"] == "imitation"
+        }
+        assert len(sizes) == 1
+    reco = [r for r in grid_rows if r["agent"] == "reco_dynamic+aggregation"]
+    assert sum(r["refits_full"] + r["refits_columns"] for r in reco) > 0
+    # with aggregation, S_D only grows, by at most the requests of the episode
+    for trial in range(GRID.trials):
+        seq = [r for r in reco if r["trial"] == trial]
+        grown = np.diff([r["n_states_in_data"] for r in seq])
+        assert (grown >= 0).all()
+        assert (grown <= np.array([r["requests"] for r in seq[1:]])).all()
+
+
+def test_rows_do_not_depend_on_batching_or_other_agents(grid_rows):
+    cfg = dataclasses.replace(
+        GRID, trials=3, trials_per_task=1, agents=("reco_dynamic+aggregation", "imitation")
+    )
+    rows = run(cfg, progress=False)
+    key = ("agent", "trial", "episode")
+    ref = {tuple(r[k] for k in key): r for r in grid_rows}
+    for r in rows:
+        other = ref[tuple(r[k] for k in key)]
+        for c in ("requests", "reward", "failed", "steps", "n_states_in_data"):
+            assert r[c] == other[c], (r, other)
+
+
+def test_outputs_and_resume(tmp_path):
+    cfg = dataclasses.replace(
+        GRID, trials=2, episodes=10, agents=("reco_safe+aggregation", "reco_safe")
+    )
+    rows = run(cfg, tmp_path, progress=False)
+    for name in ("results.csv", "summary.md", "figure.png", "config.json"):
+        assert (tmp_path / name).stat().st_size > 0
+    back = read_results_csv(tmp_path / "results.csv")
+    assert [(r["agent"], r["trial"], r["episode"], r["requests"]) for r in back] == [
+        (r["agent"], r["trial"], r["episode"], r["requests"]) for r in rows
+    ]
+    text = (tmp_path / "summary.md").read_text()
+    assert "Requests per episode, last tenth of the episodes" in text
+    assert "| reco_safe+aggregation |" in text
+    again = run(cfg, tmp_path, progress=False)  # resumed from the parts
+    assert again == rows
+    with pytest.raises(ConfigError, match="different configuration"):
+        run(dataclasses.replace(cfg, episodes=11), tmp_path, progress=False)
+
+
+def test_any_tabular_model_file(tmp_path):
+    path = tmp_path / "lake.toml"
+    path.write_text(LAKE)
+    cfg = DeploymentConfig(
+        model=str(path),
+        trajectories=(2,),
+        trials=2,
+        episodes=6,
+        start="uniform",
+        agents=("imitation+aggregation", "reco_row+aggregation", "reco_col"),
+    )
+    rows = run(cfg, progress=False)
+    assert {r["agent"] for r in rows} == set(cfg.agents)
+    assert all(r["model"] == "lake" for r in rows)
+
+
+def test_bad_configs():
+    with pytest.raises(
+        ConfigError,
+        match=r"unknown agent 'dqn\+aggregation' \(allowed: imitation, imitation\+aggregation",
+    ):
+        DeploymentConfig(model="hazard_grid", agents=("dqn+aggregation",)).validate()
+    with pytest.raises(ConfigError, match="episodes must be >= 1"):
+        DeploymentConfig(model="hazard_grid", episodes=0).validate()
+
+
+def test_cli(tmp_path, capsys):
+    out = tmp_path / "dep"
+    rc = main(
+        [
+            "experiment",
+            "deployment",
+            "hazard_grid",
+            "--trials",
+            "2",
+            "--episodes",
+            "5",
+            "--trajectories",
+            "1",
+            "--out",
+            str(out),
+            "--no-progress",
+        ]
+    )
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "Requests in all episodes" in text and f"wrote {out / 'figure.png'}" in text
+    assert main(["experiment", "deployment"]) == 2
+    err = capsys.readouterr().err
+    assert "experiment deployment needs a model: factored-reco experiment deployment MODEL" in err
+    assert main(["experiment", "taxi", "hazard_grid"]) == 2
+    assert "experiment taxi takes one name" in capsys.readouterr().err
+    assert main(["experiment", "deployment", "navigation"]) == 2
+    assert "continuous variables" in capsys.readouterr().err
