@@ -273,6 +273,12 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="OUT.npz",
         help="write the data set with the answers added (to deploy again with --data OUT.npz)",
     )
+    c.add_argument(
+        "--no-takeover",
+        action="store_true",
+        help="while learning, answer only the requested step (default: after a request you keep "
+        "control until the agent is back in its data)",
+    )
 
     c = sub.add_parser(
         "grid-taxi", help="generate a scalable grid-taxi model file (and expert data)"
