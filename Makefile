@@ -4,7 +4,10 @@ PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
-EXTRAS := test,continuous,minari,dask,bench,dev
+EXTRAS := test,continuous,minari,dask,bench,dev,peers
+# d3rlpy pins gymnasium==1.0.0 (no Taxi-v4): installed without its dependencies, which the
+# `peers` extra lists (factored_reco/baselines/peers.py)
+D3RLPY := d3rlpy==2.8.1
 
 .PHONY: demo test test-slow test-all lint format bench docs clean venv
 
@@ -14,6 +17,7 @@ $(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -c constraints.txt -e '.[$(EXTRAS)]'
+	$(PY) -m pip install --quiet --no-deps $(D3RLPY)
 	touch $(STAMP)
 
 demo: $(STAMP)

@@ -88,6 +88,7 @@ __all__ = [
     "BASELINES",
     "COLUMNS",
     "RESERVED_AGENTS",
+    "PEERS",
     "run",
     "run_cell_tables",
     "cell_inputs",
@@ -104,6 +105,9 @@ __all__ = [
 
 #: Baseline agents (RECO agents are ``reco_<abstraction>``, ``reco_dynamic`` and ``reco_safe``).
 BASELINES = ("expert", "imitation", "nearest_neighbor", "factored_batch_rl")
+
+#: Peer agents from d3rlpy (the optional extra ``peers``); evaluated only when named in ``agents``.
+PEERS = ("d3rlpy_bc", "d3rlpy_cql", "d3rlpy_bcq")
 
 #: RECO agents that are not ``reco_<abstraction>``: an abstraction may not be named after them.
 RESERVED_AGENTS = ("reco_dynamic", "reco_safe")
@@ -154,7 +158,7 @@ class TabularConfig(ExperimentConfig):
     max_steps: int = 0
     """Episode cap (0: the environment's registered ``max_episode_steps``, 200 where it registers none)."""
     agents: tuple[str, ...] = ()
-    """Agents to evaluate: baselines, ``reco_<abstraction>``, ``reco_dynamic``, ``reco_safe`` (empty: all)."""
+    """Agents to evaluate: baselines, ``reco_<abstraction>``, ``reco_dynamic``, ``reco_safe`` (empty: all of these), and the d3rlpy peers ``d3rlpy_bc``, ``d3rlpy_cql``, ``d3rlpy_bcq`` when named (extra ``peers``)."""
     greedy_imitation: bool = False
     """Imitation policy takes the most frequent action instead of sampling by counts."""
     fbrl_gamma: float = 0.99
@@ -163,6 +167,8 @@ class TabularConfig(ExperimentConfig):
     """How Factored Batch RL treats unseen parent configurations."""
     trials_per_task: int = 25
     """Trials batched into one task (a speed setting; results do not depend on it)."""
+    peer_steps: int = 0
+    """Training steps of the d3rlpy agents (0: each algorithm's documented default, :data:`factored_reco.baselines.peers.SETTINGS`)."""
 
     def __post_init__(self):
         self.trajectories = tuple(int(n) for n in self.trajectories)
@@ -213,9 +219,18 @@ class TabularConfig(ExperimentConfig):
             raise ConfigError(
                 f"agents must name at least one agent (allowed: {', '.join(allowed)})"
             )
+        if self.peer_steps < 0:
+            raise ConfigError(f"peer_steps must be >= 0 (0: the defaults); got {self.peer_steps}")
         for a in agents:
+            if a in PEERS:
+                from factored_reco.baselines.peers import require
+
+                require(f"agent {a!r}")
+                continue
             if a not in allowed:
-                raise ConfigError(f"unknown agent {a!r} (allowed: {', '.join(allowed)})")
+                raise ConfigError(
+                    f"unknown agent {a!r} (allowed: {', '.join(allowed + list(PEERS))})"
+                )
         if len(set(agents)) != len(agents):
             raise ConfigError(f"agents lists an agent twice: {list(agents)}")
         return dataclasses.replace(
@@ -346,11 +361,14 @@ def _fbrl_class():
     return FactoredBatchRL
 
 
-def run_cell_tables(cfg: TabularConfig, data, expert_actions=None) -> dict[str, PolicyTable]:
+def run_cell_tables(
+    cfg: TabularConfig, data, expert_actions=None, roll_seed=None
+) -> dict[str, PolicyTable]:
     """Tabulate every configured agent, fitted on ``data``, over all ground states.
 
     Requests are answered by the expert. ``cfg`` is validated first. Returns
-    ``{agent name: PolicyTable}`` in ``cfg.agents`` order.
+    ``{agent name: PolicyTable}`` in ``cfg.agents`` order. ``roll_seed`` (the
+    cell's rollout seed) seeds the d3rlpy agents' training (default: seed 0).
     """
     from factored_reco.policies import ImitationPolicy, RecoAgent
 
@@ -407,6 +425,14 @@ def run_cell_tables(cfg: TabularConfig, data, expert_actions=None) -> dict[str, 
             tables[name] = agent_table(reco)
         elif name == "reco_safe":
             tables[name] = agent_table(_safe_agent(cfg, model, data))
+        elif name in PEERS:
+            from factored_reco.baselines.peers import PEER_AGENTS, D3rlpyPolicy
+
+            seed = 0 if roll_seed is None else int(agent_seed(roll_seed, name).generate_state(1)[0])
+            peer = D3rlpyPolicy(
+                model, PEER_AGENTS[name], n_steps=cfg.peer_steps or None, seed=seed
+            ).fit(data)
+            tables[name] = PolicyTable.from_actions(peer.act_ids(ids), A)
         else:  # reco_<abstraction>: Definition 3 with that abstraction's recovery solution
             variables = model.abstraction(name[len("reco_") :])
             sol = next(s for s in reco.solutions_ if s.mdp.variables == variables)
@@ -435,7 +461,7 @@ def _run_task(config: dict, task: dict) -> list[dict]:
     tables, starts, tix, keys, cells = [], [], [], [], []
     for trial in trials:
         data, st, roll_ss = cell_inputs(cfg, n, trial)
-        cell_tables = run_cell_tables(cfg, data)
+        cell_tables = run_cell_tables(cfg, data, roll_seed=roll_ss)
         threshold = failure_threshold(data)
         for name, table in cell_tables.items():
             tix.append(np.full(E, len(tables)))
