@@ -61,9 +61,10 @@ def test_without_the_extra_a_clear_message(monkeypatch):
 @pytest.mark.parametrize("algo", ["bc", "cql", "bcq"])
 def test_peer_fits_and_acts_through_the_policy_protocol(algo):
     data = collect("hazard_grid", 3, seed=0)
-    state = np.random.get_state()[1][:5].copy()
+    state = np.random.get_state()[1][:5].copy()  # noqa: NPY002
     pi = peers.D3rlpyPolicy("hazard_grid", algo, n_steps=30, seed=3).fit(data)
-    np.testing.assert_array_equal(np.random.get_state()[1][:5], state)  # global RNG restored
+    after = np.random.get_state()[1][:5]  # noqa: NPY002
+    np.testing.assert_array_equal(after, state)  # the global generator is restored
     assert isinstance(pi, Policy)
     states = data.space.all_states()
     acts = pi.act_batch(states)

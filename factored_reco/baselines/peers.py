@@ -172,16 +172,16 @@ def _isolated_seed(seed: int):
     """Seed Python's, numpy's and torch's global generators (d3rlpy samples from them), then restore."""
     import torch
 
-    py_state, np_state = random.getstate(), np.random.get_state()
+    py_state, np_state = random.getstate(), np.random.get_state()  # noqa: NPY002
     with torch.random.fork_rng(devices=[]):
         random.seed(seed)
-        np.random.seed(seed)
+        np.random.seed(seed)  # noqa: NPY002 - d3rlpy samples minibatches from it
         torch.manual_seed(seed)
         try:
             yield
         finally:
             random.setstate(py_state)
-            np.random.set_state(np_state)
+            np.random.set_state(np_state)  # noqa: NPY002
 
 
 @contextlib.contextmanager
