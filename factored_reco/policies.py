@@ -557,7 +557,11 @@ class RecoAgent(BasePolicy):
                 else "never seen in the data"
             )
             tried.append(f"{sol.mdp.name} ({shown}: {why})")
-        return "request: not in the data; no abstraction recovers from it: " + "; ".join(tried)
+        text = "request: not in the data; no abstraction recovers from it: " + "; ".join(tried)
+        unsafe = [c for c in getattr(self, "checks_", {}).values() if not c.safe]
+        if unsafe:
+            text += "; not used, not safe: " + "; ".join(f"{c.name} ({c.verdict})" for c in unsafe)
+        return text
 
     def __repr__(self) -> str:
         if self.selection == "safe" and [*self.abstractions] == [*self.model.abstractions.values()]:
