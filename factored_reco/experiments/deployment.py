@@ -125,10 +125,13 @@ class DeploymentConfig(ExperimentConfig):
     """Imitation takes the most frequent action instead of sampling by counts."""
     trials_per_task: int = 10
     """Trials batched into one task (a speed setting; results do not depend on it)."""
+    allow_env_module: tuple[str, ...] = ()
+    """Modules allowed to be imported to register the model's environment (``--allow-env-module``)."""
 
     def __post_init__(self):
         self.trajectories = tuple(int(n) for n in self.trajectories)
         self.agents = tuple(self.agents)
+        self.allow_env_module = tuple(self.allow_env_module)
 
     def tabular(self):
         """The tabular experiment's configuration of the same cells (data sets, start states)."""
@@ -145,6 +148,7 @@ class DeploymentConfig(ExperimentConfig):
             max_steps=self.max_steps,
             agents=("expert",),
             greedy_imitation=self.greedy_imitation,
+            allow_env_module=self.allow_env_module,
         )
 
     def validate(self) -> DeploymentConfig:
@@ -158,7 +162,7 @@ class DeploymentConfig(ExperimentConfig):
 
         self.check_sweep(("trials", "episodes", "trials_per_task"))
         tab = self.tabular().validate()
-        model = _context(tab.model)[0]
+        model = _context(tab.model, tab.allow_env_module)[0]
         bases = list(BASE_AGENTS) + [f"reco_{a}" for a in model.abstractions]
         allowed = [a for b in bases for a in (b, b + AGGREGATION)]
         agents = self.agents or tuple(a for b in BASE_AGENTS for a in (b + AGGREGATION, b))
@@ -235,7 +239,7 @@ def _run_task(config: dict, task: dict) -> list[dict]:
 
     cfg = DeploymentConfig(**config)
     tab = cfg.tabular()
-    model, dyn, expert, _, states = _context(cfg.model)
+    model, dyn, expert, _, states = _context(cfg.model, cfg.allow_env_module)
     A = model.n_actions
     n = int(task["n_trajectories"])
     K = cfg.episodes
@@ -360,7 +364,7 @@ def run(
         backend=backend,
         scheduler=scheduler,
         progress=progress,
-        description=f"{_context(cfg.model)[0].name} deployment tasks",
+        description=f"{_context(cfg.model, cfg.allow_env_module)[0].name} deployment tasks",
         columns=COLUMNS,
     )
     if out_dir is not None:
@@ -453,7 +457,7 @@ def write_outputs(rows, out_dir, cfg: DeploymentConfig, command: str | None = No
     from factored_reco.experiments.tabular import _context
 
     cfg = cfg.validate()
-    name = _context(cfg.model)[0].name
+    name = _context(cfg.model, cfg.allow_env_module)[0].name
     out = Path(out_dir)
     per_trial = first_last_tenth(rows, cfg.episodes)
     metrics = [
@@ -511,7 +515,7 @@ def run_command(args, model: str) -> int:
     if getattr(args, "quick", False):
         base = dataclasses.replace(base, **QUICK)
     cfg = from_cli_args(base, args).validate()
-    name = _context(cfg.model)[0].name
+    name = _context(cfg.model, cfg.allow_env_module)[0].name
     out = Path(args.out or f"results/deployment-{name}")
     t0 = time.perf_counter()
     rows = run(
