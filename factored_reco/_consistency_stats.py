@@ -52,6 +52,8 @@ class _Context:
     max_examples: int
     #: Per action: stochastic in the data (:func:`_stochastic_actions` over the whole outcome).
     stochastic: np.ndarray = field(default=None)
+    #: Chi-square p-values below this are taken without a Monte Carlo test (0: never).
+    decisive: float = 0.0
 
     def __post_init__(self):
         if self.stochastic is None:
@@ -149,7 +151,13 @@ class _Test:
         """``(row sums, column sums)`` of each table."""
         return [(t.sum(axis=1), t.sum(axis=0)) for t in self.tables]
 
-    def run(self, rng: np.random.Generator, n_resamples: int) -> _Test:
+    def run(self, rng: np.random.Generator, n_resamples: int, decisive: float = 0.0) -> _Test:
+        """Compute the statistic and p-value; ``decisive``: take a chi-square p-value below it as is.
+
+        Sparse tables get the Monte Carlo test, unless the chi-square p-value is
+        so far below any threshold in use (``decisive``, e.g. ``1e-9 * alpha``)
+        that the Monte Carlo p-value could only be its floor.
+        """
         from scipy.stats import chi2
 
         self.tables = [
@@ -165,7 +173,7 @@ class _Test:
         min_expected = min(float(np.outer(r, c).min() / r.sum()) for r, c in margins)
         df = sum((t.shape[0] - 1) * (t.shape[1] - 1) for t in self.tables)
         self.asymptotic_p = float(chi2.sf(self.statistic, df))
-        if min_expected >= 5.0:
+        if min_expected >= 5.0 or self.asymptotic_p < decisive:
             self.p_value, self.method = self.asymptotic_p, "chi2"
             return self
         self._monte_carlo(rng, n_resamples, margins)
@@ -631,7 +639,7 @@ class _Unit:
         tables = _strata_tables(_key(self.S, held, ctx.model.sizes), codes, self.out)
         if not tables:
             return None
-        t = _Test(tables).run(ctx.rng, ctx.n_resamples)
+        t = _Test(tables).run(ctx.rng, ctx.n_resamples, ctx.decisive)
         if t.n < ctx.min_count:
             self.no_verdict += 1
             return None
@@ -677,19 +685,37 @@ class _Unit:
 def _strata_tables(
     strata: np.ndarray, rows: np.ndarray, cols: np.ndarray, return_ids: bool = False
 ):
-    """One (row value x column value) table per stratum where both vary (and the strata ids)."""
-    triples, counts = np.unique(np.stack([strata, rows, cols], 1), axis=0, return_counts=True)
+    """One (row value x column value) table per stratum where both vary (and the strata ids).
+
+    Only 1-D sorts of int64 codes (``np.unique(..., axis=0)`` sorts rows far slower).
+
+    >>> tables, ids = _strata_tables(np.array([0, 0, 0, 1, 1]), np.array([0, 1, 1, 0, 1]),
+    ...                              np.array([5, 5, 6, 5, 5]), return_ids=True)
+    >>> ids.tolist(), tables[0].tolist()          # stratum 1: the column never varies
+    ([0], [[1, 0], [1, 1]])
+    """
+    if len(strata) == 0:
+        return ([], np.zeros(0, dtype=np.int64)) if return_ids else []
+    su, si = np.unique(strata, return_inverse=True)
+    ru, ri = np.unique(rows, return_inverse=True)
+    cu, ci = np.unique(cols, return_inverse=True)
+    si, ri, ci = (x.ravel().astype(np.int64) for x in (si, ri, ci))
+    # codes in (stratum, row, column) order, kept below 2**63 by compressing in two steps
+    rc_u, rc = np.unique(ri * len(cu) + ci, return_inverse=True)
+    codes, counts = np.unique(si * len(rc_u) + rc.ravel(), return_counts=True)
+    s_of = codes // len(rc_u)
+    rc_of = rc_u[codes % len(rc_u)]
+    r_of, c_of = rc_of // len(cu), rc_of % len(cu)
+    n_rows = np.bincount(np.unique(s_of * len(ru) + r_of) // len(ru), minlength=len(su))
+    n_cols = np.bincount(np.unique(s_of * len(cu) + c_of) // len(cu), minlength=len(su))
+    bounds = np.searchsorted(s_of, np.arange(len(su) + 1))
     out, ids = [], []
-    su, start = np.unique(triples[:, 0], return_index=True)
-    bounds = list(start) + [len(triples)]
-    for i in range(len(su)):
-        tr, cn = triples[bounds[i] : bounds[i + 1]], counts[bounds[i] : bounds[i + 1]]
-        if len(np.unique(tr[:, 1])) < 2 or len(np.unique(tr[:, 2])) < 2:
-            continue
-        _, ri = np.unique(tr[:, 1], return_inverse=True)
-        _, ci = np.unique(tr[:, 2], return_inverse=True)
-        t = np.zeros((ri.max() + 1, ci.max() + 1), dtype=np.int64)
-        t[ri, ci] = cn
+    for i in np.flatnonzero((n_rows >= 2) & (n_cols >= 2)):
+        lo, hi = bounds[i], bounds[i + 1]
+        _, tr = np.unique(r_of[lo:hi], return_inverse=True)
+        _, tc = np.unique(c_of[lo:hi], return_inverse=True)
+        t = np.zeros((tr.max() + 1, tc.max() + 1), dtype=np.int64)
+        t[tr.ravel(), tc.ravel()] = counts[lo:hi]
         out.append(t)
         ids.append(int(su[i]))
     return (out, np.array(ids, dtype=np.int64)) if return_ids else out

@@ -115,8 +115,10 @@ class FactoredModel:
         In state-vector order.
     actions : tuple of str
         Action names; the data stores indices into it.
-    dbn : DBN
-        Parents of every next-slice variable under every action.
+    dbn : DBN or None
+        Parents of every next-slice variable under every action; None when the
+        model file declares no ``[dbn]`` (learn one with
+        :func:`~factored_reco.learn.learn_dbn`).
     abstractions : dict of str to tuple of str
         Named candidate abstractions, each a tuple of variable names in model order.
     description, env : str
@@ -135,7 +137,7 @@ class FactoredModel:
     name: str
     variables: tuple[Variable, ...]
     actions: tuple[str, ...]
-    dbn: DBN
+    dbn: DBN | None
     abstractions: dict[str, tuple[str, ...]] = field(default_factory=dict)
     description: str = ""
     env: str = ""
@@ -188,6 +190,34 @@ class FactoredModel:
     def highs(self) -> np.ndarray:
         """Upper bounds (size - 1 for a discrete variable)."""
         return np.array([v.size - 1.0 if v.is_discrete else v.high for v in self.variables])
+
+    @property
+    def has_dbn(self) -> bool:
+        """True when the model declares a DBN (``[dbn]`` tables)."""
+        return self.dbn is not None
+
+    def require_dbn(self, what: str) -> DBN:
+        """The DBN; raise a :class:`ModelFileError` naming ``what`` needs it when there is none.
+
+        Examples
+        --------
+        >>> m = FactoredModel.from_dict({"variables": {"a": {"size": 2}},
+        ...                              "actions": {"names": ["go"]}}, source="m.toml")
+        >>> m.has_dbn
+        False
+        >>> m.require_dbn("Factored Batch RL")
+        Traceback (most recent call last):
+        ...
+        factored_reco.exceptions.ModelFileError: m.toml: Factored Batch RL needs the DBN, and the model file declares none ([dbn] tables); learn one from data with `factored-reco learn-dbn m.toml --data DATA -o learned.toml` (or learn_dbn in Python)
+        """
+        if self.dbn is None:
+            raise ModelFileError(
+                f"{self.source}: {what} needs the DBN, and the model file declares none "
+                f"([dbn] tables); learn one from data with `factored-reco learn-dbn "
+                f"{self.source if self.source != '<dict>' else 'MODEL'} --data DATA -o learned.toml` "
+                "(or learn_dbn in Python)"
+            )
+        return self.dbn
 
     def require_discrete(self, what: str) -> None:
         """Raise unless the model is tabular; ``what`` names the caller."""
@@ -351,8 +381,9 @@ class FactoredModel:
             "model": model,
             "variables": variables,
             "actions": {"names": list(self.actions)},
-            "dbn": self.dbn.to_dict(),
         }
+        if self.dbn is not None:
+            out["dbn"] = self.dbn.to_dict()
         if self.abstractions:
             out["abstractions"] = {k: list(v) for k, v in self.abstractions.items()}
         return out
@@ -626,10 +657,11 @@ def _parse(data: dict, source: str) -> FactoredModel:
             raise ModelFileError(
                 f"{source}: unknown table [{k}] (allowed: {', '.join(_TOP_TABLES)})"
             )
-    for k in ("variables", "actions", "dbn"):
+    for k in ("variables", "actions"):
         if k not in data:
             raise ModelFileError(
-                f"{source}: missing table [{k}] (required: variables, actions, dbn)"
+                f"{source}: missing table [{k}] (required: variables, actions; optional: "
+                "model, dbn, abstractions)"
             )
 
     meta = _expect_table(source, "model", data.get("model", {}))
@@ -680,86 +712,7 @@ def _parse(data: dict, source: str) -> FactoredModel:
         if not a.strip():
             raise _err(source, "actions", "action names must be non-empty strings")
 
-    dbn_table = _expect_table(source, "dbn", data["dbn"])
-    _check_unknown(source, "dbn", dbn_table, _DBN_KEYS)
-    if "default" not in dbn_table:
-        raise ModelFileError(
-            f"{source}: missing table [dbn.default] (parents of every variable under all actions)"
-        )
-    default_t = _expect_table(source, "dbn.default", dbn_table["default"])
-    default: dict[str, tuple[str, ...]] = {}
-    for var, parents in default_t.items():
-        if var not in var_names:
-            raise _err(
-                source,
-                "dbn.default",
-                f"{var!r} is not a variable (variables: {', '.join(var_names)})"
-                + _end_key_hint(var, None),
-            )
-        default[var] = _parents(source, "dbn.default", var, parents, var_names)
-    missing = [v for v in var_names if v not in default]
-    if missing:
-        raise _err(
-            source,
-            "dbn.default",
-            f"variable {missing[0]!r} has no parents declared; every variable must "
-            f"appear in [dbn.default] (missing: {', '.join(missing)})",
-        )
-    overrides: dict[str, dict[str, tuple[str, ...]]] = {}
-    action_t = _expect_table(source, "dbn.action", dbn_table.get("action", {}))
-    for act, table in action_t.items():
-        key = f"dbn.action.{act}"
-        if act not in actions:
-            raise _err(source, key, f"unknown action {act!r} (actions: {', '.join(actions)})")
-        table = _expect_table(source, key, table)
-        overrides[act] = {}
-        for var, parents in table.items():
-            if var not in var_names:
-                raise _err(
-                    source,
-                    key,
-                    f"{var!r} is not a variable (variables: {', '.join(var_names)})"
-                    + _end_key_hint(var, act),
-                )
-            overrides[act][var] = _parents(source, key, var, parents, var_names)
-    top: dict[str, tuple[str, ...] | None] = {}
-    for node in _END_KEYS:
-        top[node] = (
-            _parents(source, "dbn", node, dbn_table[node], var_names) if node in dbn_table else None
-        )
-    ends: dict[str, dict[str, tuple[str, ...]]] = {}
-    ends_t = _expect_table(source, "dbn.ends", dbn_table.get("ends", {}))
-    for act, table in ends_t.items():
-        key = f"dbn.ends.{act}"
-        if act not in actions:
-            raise _err(source, key, f"unknown action {act!r} (actions: {', '.join(actions)})")
-        table = _expect_table(source, key, table)
-        _check_unknown(source, key, table, _END_KEYS)
-        ends[act] = {
-            node: _parents(source, key, node, table[node], var_names)
-            for node in _END_KEYS
-            if node in table
-        }
-    dbn = DBN(
-        var_names,
-        actions,
-        default,
-        overrides,
-        top["reward"],
-        top["terminal"],
-        top["failure"],
-        ends,
-    )
-    for act, table in ends.items():
-        if table.get("failure") and not dbn.terminal_parents(act):
-            where = f"[dbn.ends.{act}] terminal" if "terminal" in table else "[dbn] terminal"
-            raise _err(
-                source,
-                f"dbn.ends.{act}",
-                f"failure: a failure is an episode end, but {where} = [] says {act} never "
-                f"ends an episode; give the parents of {act}'s episode end in [dbn.ends.{act}] "
-                "terminal, or drop failure",
-            )
+    dbn = _parse_dbn(source, data["dbn"], var_names, actions) if "dbn" in data else None
 
     abs_table = _expect_table(source, "abstractions", data.get("abstractions", {}))
     abstractions: dict[str, tuple[str, ...]] = {}
@@ -846,6 +799,92 @@ def _parse(data: dict, source: str) -> FactoredModel:
     return model
 
 
+def _parse_dbn(source: str, table: Any, var_names: tuple, actions: tuple) -> DBN:
+    """The ``[dbn]`` tables of a model file (present: ``[dbn.default]`` names every variable)."""
+    dbn_table = _expect_table(source, "dbn", table)
+    _check_unknown(source, "dbn", dbn_table, _DBN_KEYS)
+    if "default" not in dbn_table:
+        raise ModelFileError(
+            f"{source}: missing table [dbn.default] (parents of every variable under all actions)"
+        )
+    default_t = _expect_table(source, "dbn.default", dbn_table["default"])
+    default: dict[str, tuple[str, ...]] = {}
+    for var, parents in default_t.items():
+        if var not in var_names:
+            raise _err(
+                source,
+                "dbn.default",
+                f"{var!r} is not a variable (variables: {', '.join(var_names)})"
+                + _end_key_hint(var, None),
+            )
+        default[var] = _parents(source, "dbn.default", var, parents, var_names)
+    missing = [v for v in var_names if v not in default]
+    if missing:
+        raise _err(
+            source,
+            "dbn.default",
+            f"variable {missing[0]!r} has no parents declared; every variable must "
+            f"appear in [dbn.default] (missing: {', '.join(missing)})",
+        )
+    overrides: dict[str, dict[str, tuple[str, ...]]] = {}
+    action_t = _expect_table(source, "dbn.action", dbn_table.get("action", {}))
+    for act, table in action_t.items():
+        key = f"dbn.action.{act}"
+        if act not in actions:
+            raise _err(source, key, f"unknown action {act!r} (actions: {', '.join(actions)})")
+        table = _expect_table(source, key, table)
+        overrides[act] = {}
+        for var, parents in table.items():
+            if var not in var_names:
+                raise _err(
+                    source,
+                    key,
+                    f"{var!r} is not a variable (variables: {', '.join(var_names)})"
+                    + _end_key_hint(var, act),
+                )
+            overrides[act][var] = _parents(source, key, var, parents, var_names)
+    top: dict[str, tuple[str, ...] | None] = {}
+    for node in _END_KEYS:
+        top[node] = (
+            _parents(source, "dbn", node, dbn_table[node], var_names) if node in dbn_table else None
+        )
+    ends: dict[str, dict[str, tuple[str, ...]]] = {}
+    ends_t = _expect_table(source, "dbn.ends", dbn_table.get("ends", {}))
+    for act, table in ends_t.items():
+        key = f"dbn.ends.{act}"
+        if act not in actions:
+            raise _err(source, key, f"unknown action {act!r} (actions: {', '.join(actions)})")
+        table = _expect_table(source, key, table)
+        _check_unknown(source, key, table, _END_KEYS)
+        ends[act] = {
+            node: _parents(source, key, node, table[node], var_names)
+            for node in _END_KEYS
+            if node in table
+        }
+    dbn = DBN(
+        var_names,
+        actions,
+        default,
+        overrides,
+        top["reward"],
+        top["terminal"],
+        top["failure"],
+        ends,
+    )
+    for act, table in ends.items():
+        if table.get("failure") and not dbn.terminal_parents(act):
+            where = f"[dbn.ends.{act}] terminal" if "terminal" in table else "[dbn] terminal"
+            raise _err(
+                source,
+                f"dbn.ends.{act}",
+                f"failure: a failure is an episode end, but {where} = [] says {act} never "
+                f"ends an episode; give the parents of {act}'s episode end in [dbn.ends.{act}] "
+                "terminal, or drop failure",
+            )
+
+    return dbn
+
+
 def _end_key_hint(key: str, action: str | None) -> str:
     """For a DBN key named like an end node: where that node's parents go."""
     if key not in _END_KEYS:
@@ -912,32 +951,42 @@ def _toml_key(k: str) -> str:
     return _toml_value(k)
 
 
-def _dumps_toml(doc: dict) -> str:
+def _dumps_toml(doc: dict, comments: dict | None = None) -> str:
+    """The model structure as TOML text.
+
+    ``comments`` (optional) maps ``(table, key)`` to comment lines written
+    above that key, ``(table, None)`` to lines above the table's header and
+    ``("", None)`` to the file's header; tables are named with raw names
+    (``"dbn.action.east"``), whatever quoting the header needs.
+    """
+    comments = comments or {}
     lines: list[str] = []
-    for table in ("model", "variables", "actions"):
-        if table in doc:
-            lines.append(f"[{table}]")
-            lines += [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in doc[table].items()]
-            lines.append("")
-    dbn = doc["dbn"]
-    lines.append("[dbn]")
-    for k in _END_KEYS:
-        if k in dbn:
-            lines.append(f"{k} = {_toml_value(dbn[k])}")
-    lines.append("")
-    lines.append("[dbn.default]")
-    lines += [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in dbn["default"].items()]
-    lines.append("")
-    for act, table in dbn.get("action", {}).items():
-        lines.append(f"[dbn.action.{_toml_key(act)}]")
-        lines += [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in table.items()]
+
+    def note(table: str, key: str | None) -> None:
+        lines.extend(f"# {c}" if c else "#" for c in comments.get((table, key), ()))
+
+    def table(name: str, header: str, items) -> None:
+        note(name, None)
+        lines.append(f"[{header}]")
+        for k, v in items:
+            note(name, k)
+            lines.append(f"{_toml_key(k)} = {_toml_value(v)}")
         lines.append("")
-    for act, table in dbn.get("ends", {}).items():
-        lines.append(f"[dbn.ends.{_toml_key(act)}]")
-        lines += [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in table.items()]
+
+    if ("", None) in comments:
+        note("", None)
         lines.append("")
+    for name in ("model", "variables", "actions"):
+        if name in doc:
+            table(name, name, doc[name].items())
+    dbn = doc.get("dbn")
+    if dbn is not None:
+        table("dbn", "dbn", [(k, dbn[k]) for k in _END_KEYS if k in dbn])
+        table("dbn.default", "dbn.default", dbn["default"].items())
+        for act, t in dbn.get("action", {}).items():
+            table(f"dbn.action.{act}", f"dbn.action.{_toml_key(act)}", t.items())
+        for act, t in dbn.get("ends", {}).items():
+            table(f"dbn.ends.{act}", f"dbn.ends.{_toml_key(act)}", t.items())
     if doc.get("abstractions"):
-        lines.append("[abstractions]")
-        lines += [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in doc["abstractions"].items()]
-        lines.append("")
+        table("abstractions", "abstractions", doc["abstractions"].items())
     return "\n".join(lines)

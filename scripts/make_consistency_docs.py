@@ -228,7 +228,8 @@ def main() -> None:
 
     # the reward and episode end, with parents that forget the destination
     d = load_model(ROOT / "models" / "taxi.toml").to_dict()
-    d["dbn"]["reward"] = d["dbn"]["ends"]["dropoff"]["terminal"] = ["y", "x", "passenger"]
+    d["dbn"]["ends"]["dropoff"]["reward"] = ["y", "x", "passenger"]
+    d["dbn"]["ends"]["dropoff"]["terminal"] = ["y", "x", "passenger"]
     forgetful = FactoredModel.from_dict(d, source="taxi_no_destination.toml")
     explore_r = Dataset(
         forgetful,

@@ -91,3 +91,47 @@ def bfs_distances(P, goal):
                 dist[i] = dist[j] + 1
                 q.append(i)
     return dist
+
+
+def true_parents(sizes, P, node):
+    """The variables a node's distribution depends on under each action, from a full ``P`` table.
+
+    ``P[s][a]`` is a list of ``(probability, next_state_id, reward, terminated)``
+    (gymnasium's form) over every state of the mixed-radix space ``sizes``.
+    ``node`` is a variable index, ``"reward"`` or ``"terminal"``. A variable is a
+    parent when changing it alone (every other variable fixed) changes the
+    node's distribution somewhere: on a full product space that is the smallest
+    parent set. Returns one sorted tuple of variable indices per action.
+    """
+    states = ground_states(sizes)
+    pos = {s: i for i, s in enumerate(states)}
+    n_actions = len(P[0])
+
+    def dist(s, a):
+        d = Counter()
+        for p, s2, r, t in P[pos[s]][a]:
+            if node == "reward":
+                d[float(r)] += p
+            elif node == "terminal":
+                d[bool(t)] += p
+            else:
+                d[states[s2][node]] += p
+        return {k: round(v, 12) for k, v in d.items() if v > 0}
+
+    out = []
+    for a in range(n_actions):
+        parents = set()
+        for s in states:
+            base = dist(s, a)
+            for q in range(len(sizes)):
+                if q in parents:
+                    continue
+                for v in range(int(sizes[q])):
+                    if v != s[q]:
+                        t = list(s)
+                        t[q] = v
+                        if dist(tuple(t), a) != base:
+                            parents.add(q)
+                            break
+        out.append(tuple(sorted(parents)))
+    return out

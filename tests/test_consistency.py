@@ -935,7 +935,8 @@ def test_reward_and_terminal_parents_are_checked_against_gymnasium_taxi(taxi, ex
     """A model file whose reward and episode end forget the destination (a dropoff at another
     landmark gives -1 and goes on; at the destination +20 and ends)."""
     d = taxi.to_dict()
-    d["dbn"]["reward"] = d["dbn"]["ends"]["dropoff"]["terminal"] = ["y", "x", "passenger"]
+    d["dbn"]["ends"]["dropoff"]["reward"] = ["y", "x", "passenger"]
+    d["dbn"]["ends"]["dropoff"]["terminal"] = ["y", "x", "passenger"]
     bad = FactoredModel.from_dict(d, source="taxi_no_destination.toml")
     e = explore_data
     data = Dataset(bad, e.states, e.actions, e.next_states, e.rewards, e.terminated, e.episode)
@@ -953,19 +954,20 @@ def test_reward_and_terminal_parents_are_checked_against_gymnasium_taxi(taxi, ex
     assert len(rows) >= 2 and all(line.endswith(")") and "(reward=" in line for line in rows)
     md = report.to_markdown()
     assert (
-        "add `destination` to `[dbn] reward`" in md
+        "add `destination` to `[dbn.ends.dropoff] reward`" in md
         and "add `destination` to `[dbn.ends.dropoff] terminal`" in md
     )
     j = report.to_dict()["dbn_violations"]
     assert {x["node"] for x in j} == {"reward", "terminal"}
-    assert {x["model_key"] for x in j} == {"[dbn] reward", "[dbn.ends.dropoff] terminal"}
+    assert {x["model_key"] for x in j} == {"[dbn.ends.dropoff] reward", "[dbn.ends.dropoff] terminal"}
     # 24 (action, variable) pairs plus, per action, the reward, the episode end and the
     # failure end, whose parents all leave out a variable
     assert report.dbn_pairs_checked == 24 + 18
-    # the taxi model: every variable is a parent of the reward (nothing to check); the episode
-    # end (no parents except under dropoff) and the failure end (none) are checked, and hold
+    # the taxi model: every variable is a parent of the reward under dropoff only (nothing to
+    # check there); the reward elsewhere, the episode end (no parents except under dropoff)
+    # and the failure end (none) are checked, and hold
     good = quiet_check(taxi, explore_data, ["xy"])
-    assert good.dbn_violations == [] and good.dbn_pairs_checked == 24 + 5 + 6
+    assert good.dbn_violations == [] and good.dbn_pairs_checked == 24 + 5 + 5 + 6
 
 
 def _reward_domain(reward_parents):

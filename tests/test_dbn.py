@@ -46,7 +46,8 @@ def test_networkx_graph(taxi_model):
     assert g.in_degree("reward") == 4 and g.in_degree("terminal") == 4
     assert g.in_degree("failure") == 0
     assert g.edges[("destination", 0), "terminal"]["actions"] == ["dropoff"]
-    assert g.edges[("y", 0), "reward"]["actions"] == list(taxi_model.actions)
+    assert g.edges[("y", 0), "reward"]["actions"] == ["pickup", "dropoff"]
+    assert g.edges[("destination", 0), "reward"]["actions"] == ["dropoff"]
     assert taxi_model.dbn.graph("north").in_degree("terminal") == 0
 
 
