@@ -6,6 +6,7 @@ Subcommands (``factored-reco COMMAND --help`` for each):
 - ``collect MODEL --trajectories N --seed S -o DATA.npz``: expert data set.
 - ``solve MODEL --data DATA --abstraction NAME -o RECOVERY.npz``: recovery solution.
 - ``experiment taxi|taxi-rainy|navigation``: reproduce the paper's experiments.
+- ``learn-dbn MODEL --data DATA [--explore FILE ...] -o LEARNED.toml``: learn the DBN.
 - ``grid-taxi OUT.toml --width W --height H``: a scalable taxi model (and expert data).
 - ``demo``: the main job on its defaults (what ``make demo`` runs).
 
@@ -52,6 +53,7 @@ _nonneg_int = _checked(int, lambda v: v >= 0, "an integer >= 0")
 _n_jobs = _checked(int, lambda v: v >= 1 or v == -1, "-1 (all cores) or a positive integer")
 _unit_interval = _checked(float, lambda v: 0.0 <= v <= 1.0, "a number in [0, 1]")
 _gamma = _checked(float, lambda v: 0.0 < v < 1.0, "a number in (0, 1)")
+_coverage = _checked(float, lambda v: 0.0 < v <= 1.0, "a number in (0, 1]")
 
 
 def _int_list(text: str) -> list[int]:
@@ -177,6 +179,68 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="FIELD=VALUE",
         help="override any field of the experiment's config (repeatable)",
     )
+
+    c = sub.add_parser(
+        "learn-dbn",
+        help="learn the DBN from transitions and write it as a model file, with the evidence",
+    )
+    c.add_argument(
+        "model",
+        metavar="MODEL",
+        help="model file or bundled model name (variables and actions; its [dbn] may be absent)",
+    )
+    c.add_argument("--data", required=True, metavar="DATA", help="expert data set (.npz or .csv)")
+    c.add_argument(
+        "--explore",
+        action="append",
+        metavar="FILE",
+        help="more transitions of the environment, e.g. from collect --epsilon (repeatable)",
+    )
+    c.add_argument(
+        "--method",
+        choices=("test", "score"),
+        default="test",
+        help="conditional-independence tests (default) or pgmpy score-based hill climbing",
+    )
+    c.add_argument(
+        "--score", choices=("bic", "bdeu"), default="bic", help="score of --method score"
+    )
+    c.add_argument(
+        "--assume",
+        choices=("conservative", "optimistic"),
+        default="conservative",
+        help="keep (default) or drop the edges the data cannot test",
+    )
+    c.add_argument(
+        "--alpha", type=_gamma, default=0.01, metavar="A", help="test level (default 0.01)"
+    )
+    c.add_argument(
+        "--min-count",
+        type=_positive_int,
+        default=10,
+        metavar="N",
+        help="fewest transitions that vary a candidate parent for a verdict (default 10)",
+    )
+    c.add_argument(
+        "--min-coverage",
+        type=_coverage,
+        default=1.0,
+        metavar="F",
+        help="share of the configurations seen in the data that must be tried under the "
+        "action for an absent edge to count as tested (default 1)",
+    )
+    c.add_argument("--seed", type=_nonneg_int, default=0, metavar="S")
+    c.add_argument(
+        "--failure",
+        choices=("auto", "copy", "learn", "none"),
+        default="auto",
+        help="the failure node: copy the input's, learn it from the reward rule, or leave it "
+        "undeclared (default auto: copy if declared, else learn if the data has rewards and ends)",
+    )
+    c.add_argument(
+        "-o", "--output", required=True, metavar="LEARNED.toml", help="model file to write"
+    )
+    c.add_argument("--report", metavar="FILE.json", help="also write the evidence as JSON")
 
     c = sub.add_parser(
         "grid-taxi", help="generate a scalable grid-taxi model file (and expert data)"
@@ -306,6 +370,12 @@ def _cmd_experiment(args) -> int:
     return module.run_command(args)
 
 
+def _cmd_learn_dbn(args) -> int:
+    from factored_reco.learn import run_learn_command
+
+    return run_learn_command(args)
+
+
 def _cmd_grid_taxi(args) -> int:
     from factored_reco.envs.grid_taxi import write_grid_taxi
 
@@ -342,6 +412,7 @@ _COMMANDS = {
     "collect": _cmd_collect,
     "solve": _cmd_solve,
     "experiment": _cmd_experiment,
+    "learn-dbn": _cmd_learn_dbn,
     "grid-taxi": _cmd_grid_taxi,
     "demo": _cmd_demo,
 }

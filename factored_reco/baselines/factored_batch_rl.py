@@ -282,6 +282,7 @@ class FactoredBatchRL(BasePolicy):
     ):
         self.model = load_model(model)
         self.model.require_discrete("FactoredBatchRL")
+        self.model.require_dbn("Factored Batch RL (the DBN's parents of every CPD)")
         if not (isinstance(gamma, (int, float)) and 0.0 <= float(gamma) < 1.0):
             raise ConfigError(
                 f"The gamma parameter of FactoredBatchRL must satisfy 0 <= gamma < 1. Got {gamma!r} instead."
