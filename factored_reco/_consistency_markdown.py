@@ -58,7 +58,7 @@ def _end_cell(c) -> str:
     '**unsafe** (1 declared, 1 in the data)'
     """
     if not c.terminal_violations:
-        return "consistent"
+        return "consistent" if getattr(c, "dbn_declared", True) else "no DBN"
     declared = sum(1 for v in c.terminal_violations if v.structural)
     data = len(c.terminal_violations) - declared
     parts = ([f"{declared} declared"] if declared else []) + (
@@ -87,6 +87,13 @@ def _markdown(r: ConsistencyReport) -> str:
         f"Model `{m.source}`, data `{d.source}`: {len(d)} transitions in {d.n_episodes} episodes, "
         f"{d.n_visited} distinct states in the data (`S_D`) of {r.n_states} ground states."
     )
+    dyn = getattr(r, "dynamics", None)
+    if dyn is not None and len(dyn) != len(d):
+        add(
+            f"The data-driven tests also use {len(dyn) - len(d)} exploration transitions "
+            f"(`{dyn.source}`: explored steps and exploration data); `S_D`, the recovery MDPs and "
+            "the relevant actions come from the expert's steps only."
+        )
     if r.stochastic_actions:
         add(
             f"Stochastic actions (some `(s, a)` of the data led to two different states): "
@@ -109,7 +116,9 @@ def _markdown(r: ConsistencyReport) -> str:
     add("|---|---|---:|---|---|---|---|---|---:|---:|---:|")
     for c in r.checks.values():
         structural = (
-            "consistent"
+            "no DBN"
+            if not c.dbn_declared
+            else "consistent"
             if c.structurally_consistent
             else f"**violated** ({len(c.structural_violations)})"
         )
@@ -159,10 +168,18 @@ def _markdown(r: ConsistencyReport) -> str:
             "The DBN hints that a dropped variable may change under a relevant action (its parents include a "
             "kept variable) for " + ", ".join(f"`{c.name}`" for c in hinted) + "; see the evidence."
         )
-    add(
-        f"DBN against the data: {len(r.dbn_violations)} contradiction(s) in {r.dbn_pairs_checked} "
-        "(action, node) pairs checked."
-    )
+    if m.dbn is None:
+        add(
+            f"The model declares no DBN: the structural and episode-end verdicts, the DBN check and "
+            f"the suggestions need one, so no abstraction is shown safe. Learn it from data: "
+            f"`factored-reco learn-dbn {m.source} --data {d.source} -o learned.toml`, review it, "
+            "and check `learned.toml` (see docs/learning-the-dbn.md)."
+        )
+    else:
+        add(
+            f"DBN against the data: {len(r.dbn_violations)} contradiction(s) in {r.dbn_pairs_checked} "
+            "(action, node) pairs checked."
+        )
     add("")
 
     add("## Coverage")
@@ -205,6 +222,8 @@ def _markdown(r: ConsistencyReport) -> str:
                 f"| {i} | {', '.join(s.variables)} | {s.abstract_states} | {', '.join(s.relevant_actions)} | {emp} "
                 f"| {end} | {s.recoverable_states} | {_pct(s.unrecoverable_states / r.n_states)} |"
             )
+    elif m.dbn is None:
+        add("None: the suggestions are the variable sets closed under the DBN's parents (no DBN).")
     else:
         add("No closed variable set recovers any state on this data.")
     if r.not_suggested:
@@ -220,7 +239,9 @@ def _markdown(r: ConsistencyReport) -> str:
     add("")
     add("### The DBN against the data")
     add("")
-    if not r.dbn_violations:
+    if m.dbn is None:
+        add("Not checked: the model declares no DBN.")
+    elif not r.dbn_violations:
         add(
             f"No contradiction: under every action, each next-slice variable (and the reward and episode "
             f"end, where the data has them) is explained by its declared parents in the data "
@@ -238,6 +259,16 @@ def _markdown(r: ConsistencyReport) -> str:
     for c in r.checks.values():
         add(f"### `{c.name}` ({', '.join(c.variables)})")
         add("")
+        if not c.dbn_declared and c.empirically_consistent:
+            add(
+                f"No contradiction in the data ({c.groups_compared} groups compared, "
+                f"{_n(c.context_transitions_checked, 'transition')} checked for context changes); "
+                "without a DBN that is not model-consistency: the contexts the data does not show "
+                "are unknown."
+            )
+            add("")
+            _episode_ends(c, add)
+            continue
         if c.consistent:
             add(
                 f"Model-consistent as far as the data shows: the DBN keeps every relevant action's parents inside the "
@@ -311,12 +342,15 @@ def _markdown(r: ConsistencyReport) -> str:
 
     add("## Declared DBN")
     add("")
-    add(
-        "Parents (current slice) of each next-slice variable and of the reward, episode-end and "
-        "failure-end nodes, per action, with the defaults applied:"
-    )
-    add("")
-    dbn_markdown(m, add)
+    if m.dbn is None:
+        add("None (the model file has no `[dbn]` tables).")
+    else:
+        add(
+            "Parents (current slice) of each next-slice variable and of the reward, episode-end and "
+            "failure-end nodes, per action, with the defaults applied:"
+        )
+        add("")
+        dbn_markdown(m, add)
     add("")
 
     s = r.settings
@@ -358,6 +392,13 @@ def _markdown(r: ConsistencyReport) -> str:
 
 def _episode_ends(c, add) -> None:
     """The episode-end evidence of one abstraction."""
+    if not c.dbn_declared and not c.terminal_violations:
+        add(
+            f"Episode ends: no contradiction in the data ({_n(c.failing_transitions, 'failing end')} "
+            "under relevant actions); the failure end's parents are unknown without a DBN."
+        )
+        add("")
+        return
     if c.terminal_consistent:
         add(
             f"Episode ends: consistent (the failure end's parents are kept under every relevant action; "

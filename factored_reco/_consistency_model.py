@@ -61,16 +61,18 @@ class ModelAbstractionCheck:
     structural_violations: list
     terminal_violations: list
     safe_actions: list = field(default_factory=list)
+    #: False for a model without a DBN: nothing structural is known (the verdicts are False).
+    dbn_declared: bool = True
 
     @property
     def structurally_consistent(self) -> bool:
-        """No transition violation under any action."""
-        return not self.structural_violations
+        """No transition violation under any action (False without a DBN)."""
+        return self.dbn_declared and not self.structural_violations
 
     @property
     def terminal_consistent(self) -> bool:
-        """No failure parent dropped under any action."""
-        return not self.terminal_violations
+        """No failure parent dropped under any action (False without a DBN)."""
+        return self.dbn_declared and not self.terminal_violations
 
     @property
     def safe(self) -> bool:
@@ -82,6 +84,8 @@ class ModelAbstractionCheck:
         """``"structurally safe"``, or which part needs the data to decide."""
         if self.safe:
             return "structurally safe"
+        if not self.dbn_declared:
+            return "no DBN"
         parts = []
         if self.structural_violations:
             parts.append("transitions")
@@ -94,9 +98,9 @@ class ModelAbstractionCheck:
             "variables": list(self.variables),
             "declared": self.declared,
             "abstract_states": self.abstract_states,
-            "structurally_consistent": self.structurally_consistent,
+            "structurally_consistent": self.structurally_consistent if self.dbn_declared else None,
             "structural_violations": [v.to_dict() for v in self.structural_violations],
-            "terminal_consistent": self.terminal_consistent,
+            "terminal_consistent": self.terminal_consistent if self.dbn_declared else None,
             "terminal_violations": [v.to_dict() for v in self.terminal_violations],
             "safe_actions": list(self.safe_actions),
             "structurally_safe": self.safe,
@@ -115,8 +119,12 @@ def dbn_table(model: FactoredModel) -> dict:
     ['y', 'x']
     >>> dbn_table(load_model("taxi"))["dropoff"]["ends"]["failure"]
     []
+
+    None for a model without a DBN.
     """
     dbn = model.dbn
+    if dbn is None:
+        return None
     return {
         a: {
             "variables": {v: list(dbn.parents(v, a)) for v in model.variable_names},
@@ -212,6 +220,16 @@ def _abstract_states(model: FactoredModel, variables) -> int | None:
 
 def _check(model: FactoredModel, variables, declared: bool) -> ModelAbstractionCheck:
     dbn = model.dbn
+    if dbn is None:
+        return ModelAbstractionCheck(
+            name=model.abstraction_name(tuple(variables)),
+            variables=tuple(variables),
+            declared=declared,
+            abstract_states=_abstract_states(model, variables),
+            structural_violations=[],
+            terminal_violations=[],
+            dbn_declared=False,
+        )
     acts = list(model.actions)
     structural = [StructuralViolation(*t) for t in dbn.violations(variables, acts)]
     ends = [TerminalViolation(a, o) for a, o in dbn.end_violations(variables, acts)]
@@ -340,12 +358,19 @@ def _markdown(r: ModelReport) -> str:
     add("")
     add("## Declared DBN")
     add("")
-    add(
-        "Parents (current slice) of each next-slice variable and of the reward, episode-end and "
-        "failure-end nodes, per action, with the defaults applied:"
-    )
-    add("")
-    dbn_markdown(m, add)
+    if m.dbn is None:
+        add(
+            "None: the model file has no `[dbn]` tables, so nothing structural can be checked and "
+            "nothing suggested. Learn the DBN from transitions: `factored-reco learn-dbn "
+            f"{m.source} --data DATA -o learned.toml` (see docs/learning-the-dbn.md)."
+        )
+    else:
+        add(
+            "Parents (current slice) of each next-slice variable and of the reward, episode-end and "
+            "failure-end nodes, per action, with the defaults applied:"
+        )
+        add("")
+        dbn_markdown(m, add)
     add("")
     add("## Abstractions")
     add("")
@@ -362,13 +387,19 @@ def _markdown(r: ModelReport) -> str:
             t_acts = sorted({v.action for v in c.structural_violations}, key=m.actions.index)
             e_acts = [v.action for v in c.terminal_violations]
             verdict = "**structurally safe**" if c.safe else c.verdict
+            if not c.dbn_declared:
+                add(
+                    f"| `{c.name}` | {', '.join(c.variables)} | {c.abstract_states or '-'} | "
+                    "unknown (no DBN) | unknown (no DBN) | - | no DBN |"
+                )
+                continue
             add(
                 f"| `{c.name}` | {', '.join(c.variables)} | {c.abstract_states or '-'} | "
                 f"{_names(t_acts)} | {_names(e_acts)} | {_names(c.safe_actions)} | {verdict} |"
             )
         add("")
         for c in r.checks.values():
-            if c.safe:
+            if c.safe or not c.dbn_declared:
                 continue
             add(f"### `{c.name}` ({', '.join(c.variables)})")
             add("")
@@ -400,6 +431,8 @@ def _markdown(r: ModelReport) -> str:
                 + ", ".join(v.action for v in s.terminal_violations)
             )
             add(f"| {i} | {', '.join(s.variables)} | {s.abstract_states or '-'} | {end} |")
+    elif m.dbn is None:
+        add("None: the suggestions are the variable sets closed under the DBN's parents (no DBN).")
     else:
         add("No proper variable set is closed under the DBN's parents for every action.")
     add("")

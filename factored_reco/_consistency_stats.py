@@ -698,6 +698,8 @@ def possible_failures(model: FactoredModel, data: Dataset) -> np.ndarray:
     the DBN check (the failure node against the data) tests the declaration.
     """
     out = failing_ends(data)
+    if model.dbn is None:  # nothing declared: every end is a possible failure
+        return out
     never = np.array([not model.dbn.failure_parents(a) for a in model.actions], dtype=bool)
     if len(data):
         out &= ~never[data.actions]

@@ -400,10 +400,13 @@ class AbstractionCheck:
     failing_transitions: int = 0
     terminal_tests: int = 0
     solution: object = field(default=None, repr=False)
+    #: False for a model without a DBN: the structural verdicts are unknown (hence False).
+    dbn_declared: bool = True
 
     @property
     def structurally_consistent(self) -> bool:
-        return not self.structural_violations
+        """No declared parent outside the abstraction (False when the model has no DBN)."""
+        return self.dbn_declared and not self.structural_violations
 
     @property
     def empirically_consistent(self) -> bool:
@@ -425,9 +428,10 @@ class AbstractionCheck:
 
         Structurally (the failure node's parents under every relevant action
         are kept) and empirically (no failing end of the data that changes with
-        the context, or that the recovery policy would repeat elsewhere).
+        the context, or that the recovery policy would repeat elsewhere); False
+        when the model has no DBN (the failure node's parents are unknown).
         """
-        return not self.terminal_violations
+        return self.dbn_declared and not self.terminal_violations
 
     @property
     def safe(self) -> bool:
@@ -443,10 +447,12 @@ class AbstractionCheck:
         """
         if self.safe:
             return "safe"
-        if not self.structurally_consistent or self.empirical_violations:
+        if self.structural_violations or self.empirical_violations:
             return "inconsistent"
         if self.context_violations:
             return "context changes"
+        if not self.dbn_declared:
+            return "no DBN" if not self.terminal_violations else "unsafe ends"
         return "unsafe ends"
 
     def to_dict(self) -> dict:
@@ -455,7 +461,7 @@ class AbstractionCheck:
             "declared": self.declared,
             "abstract_states": self.abstract_states,
             "relevant_actions": list(self.relevant_actions),
-            "structurally_consistent": self.structurally_consistent,
+            "structurally_consistent": self.structurally_consistent if self.dbn_declared else None,
             "structural_violations": [v.to_dict() for v in self.structural_violations],
             "empirically_consistent": self.empirically_consistent,
             "empirical_violations": [v.to_dict() for v in self.empirical_violations],
@@ -473,7 +479,7 @@ class AbstractionCheck:
             "stochastic_actions": list(self.stochastic_actions),
             "context_transitions_checked": self.context_transitions_checked,
             "terminal_transitions_skipped": self.terminal_transitions_skipped,
-            "terminal_consistent": self.terminal_consistent,
+            "terminal_consistent": self.terminal_consistent if self.dbn_declared else None,
             "terminal_violations": [v.to_dict() for v in self.terminal_violations],
             "failing_transitions": self.failing_transitions,
             "terminal_tests": self.terminal_tests,

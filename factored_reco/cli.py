@@ -93,6 +93,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="expert data set (.npz or .csv); without it, the structural report of the model alone",
     )
     c.add_argument(
+        "--explore",
+        action="append",
+        metavar="FILE",
+        help="more transitions for the data-driven tests, e.g. from collect --epsilon "
+        "(repeatable); S_D stays the expert's",
+    )
+    c.add_argument(
         "--format", choices=("md", "json"), default="md", help="report format (default: md)"
     )
     c.add_argument("-o", "--output", metavar="OUT", help="write the report here instead of stdout")
@@ -136,6 +143,14 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="K",
         help="episode cap (default: the environment's registered max_episode_steps, "
         "200 where it registers none)",
+    )
+    c.add_argument(
+        "--epsilon",
+        type=_unit_interval,
+        default=0.0,
+        metavar="E",
+        help="epsilon-greedy exploration: a uniform action with probability E (the data set's "
+        "explored column marks those steps), the expert's otherwise (default 0)",
     )
     c.add_argument(
         "-o", "--output", required=True, metavar="DATA", help="output file (.npz or .csv)"

@@ -212,6 +212,8 @@ class ConsistencyReport:
     dbn_tests: int
     stochastic_actions: list
     settings: dict
+    #: Every transition the data-driven checks used: the expert data's, and the exploration data's.
+    dynamics: Dataset | None = None
 
     def __getitem__(self, name: str) -> AbstractionCheck:
         try:
@@ -286,6 +288,10 @@ class ConsistencyReport:
             "data_source": self.data.source,
             "transitions": len(self.data),
             "episodes": self.data.n_episodes,
+            "dynamics_transitions": len(self.dynamics)
+            if self.dynamics is not None
+            else len(self.data),
+            "dynamics_source": (self.dynamics or self.data).source,
             "states_in_data": self.data.n_visited,
             "ground_states": self.n_states,
             "stochastic_actions": list(self.stochastic_actions),
@@ -340,6 +346,7 @@ def check_consistency(
     gamma: float = 0.95,
     max_examples: int = 3,
     warn: bool = True,
+    explore=None,
 ) -> ConsistencyReport:
     """Check abstractions and the declared DBN of a tabular model against expert data.
 
@@ -372,6 +379,13 @@ def check_consistency(
         Example rows per finding.
     warn : bool
         Issue a :class:`ConsistencyWarning` per soft finding.
+    explore : Dataset, path or a list of them, optional
+        More transitions of the same environment (e.g. ``collect --epsilon``).
+        They inform every data-driven test (empirical, context, episode-end
+        and DBN checks) with the expert data's, and so do the expert data's
+        own ``explored`` steps; only the expert's steps
+        (:meth:`Dataset.expert_steps`) define ``S_D``, the recovery MDPs and
+        the relevant actions.
 
     Returns
     -------
@@ -401,8 +415,18 @@ def check_consistency(
     from factored_reco.recovery import RecoveryMDP
 
     model, data, ctx, settings = _setup(
-        model, data, alpha, min_count, n_resamples, seed, gamma, max_examples, "check_consistency"
+        model,
+        data,
+        alpha,
+        min_count,
+        n_resamples,
+        seed,
+        gamma,
+        max_examples,
+        "check_consistency",
+        explore,
     )
+    dynamics = ctx.data
     variable_sets = _variable_sets(model, abstractions)
 
     mdps: dict[tuple, object] = {}
@@ -464,9 +488,12 @@ def check_consistency(
             if name in extra:
                 checks[name] = extra[name]
 
-    dbn_violations, pairs_checked, dbn_tests = _dbn_check(ctx)
+    dbn_violations, pairs_checked, dbn_tests = (
+        _dbn_check(ctx) if model.dbn is not None else ([], 0, 0)
+    )
     stochastic = [
-        model.actions[a] for a in np.flatnonzero(_stochastic_actions(data, data.next_state_ids))
+        model.actions[a]
+        for a in np.flatnonzero(_stochastic_actions(dynamics, dynamics.next_state_ids))
     ]
     report = ConsistencyReport(
         model=model,
@@ -479,18 +506,14 @@ def check_consistency(
         dbn_tests=dbn_tests,
         stochastic_actions=stochastic,
         settings=settings,
+        dynamics=dynamics,
     )
     if warn:
         _warn(report)
     return report
 
 
-def _setup(model, data, alpha, min_count, n_resamples, seed, gamma, max_examples, caller: str):
-    """Validate the inputs of a check; returns ``(model, data, context, settings)``."""
-    from factored_reco.policies import as_rng
-
-    model = load_model(model)
-    model.require_discrete(caller)
+def _as_data(model: FactoredModel, data) -> Dataset:
     if isinstance(data, (str, Path)):
         data = Dataset.load(data, model)
     if not isinstance(data, Dataset):
@@ -500,8 +523,47 @@ def _setup(model, data, alpha, min_count, n_resamples, seed, gamma, max_examples
             f"{data.source}: the data set belongs to model {data.model.name!r} ({data.model.source}), "
             f"not to {model.name!r} ({model.source}); load it with Dataset.load(path, model)"
         )
+    return data
+
+
+def _setup(
+    model,
+    data,
+    alpha,
+    min_count,
+    n_resamples,
+    seed,
+    gamma,
+    max_examples,
+    caller: str,
+    explore=None,
+):
+    """Validate the inputs of a check; returns ``(model, expert data, context, settings)``.
+
+    The context's data (every data-driven test) holds the expert data with its
+    explored steps and the exploration data; the expert data returned holds
+    the expert's steps only (``S_D``).
+    """
+    from factored_reco.policies import as_rng
+
+    model = load_model(model)
+    model.require_discrete(caller)
+    data = _as_data(model, data)
     if len(data) == 0:
         raise DatasetError(f"{data.source}: the data set has no transitions; nothing to check")
+    if isinstance(explore, (Dataset, str, Path)):
+        explore = [explore]
+    extra = [_as_data(model, e) for e in (explore or [])]
+    dynamics = data
+    if extra:
+        dynamics = Dataset.concatenate([data, *extra])
+        dynamics.source = " + ".join(d.source for d in [data, *extra])
+    data = data.expert_steps()
+    if len(data) == 0:
+        raise DatasetError(
+            f"{dynamics.source}: every step of the data is marked explored; S_D needs the "
+            "expert's own steps (give them with --data and the exploration with --explore)"
+        )
     if not (isinstance(alpha, (int, float)) and 0.0 < alpha < 1.0):
         raise ConfigError(f"alpha must satisfy 0 < alpha < 1; got {alpha!r}")
     for name, value, low in (
@@ -526,7 +588,7 @@ def _setup(model, data, alpha, min_count, n_resamples, seed, gamma, max_examples
         "else a Monte Carlo conditional test",
     }
     ctx = _Context(
-        model, data, rng, float(alpha), int(min_count), int(n_resamples), int(max_examples)
+        model, dynamics, rng, float(alpha), int(min_count), int(n_resamples), int(max_examples)
     )
     return model, data, ctx, settings
 
@@ -595,6 +657,14 @@ def check_abstractions(
 
 
 def _warn(report: ConsistencyReport) -> None:
+    if report.model.dbn is None:
+        warnings.warn(
+            f"{report.model.source}: the model declares no DBN, so no abstraction can be shown "
+            "structurally consistent or safe, and nothing is suggested; learn one with "
+            "`factored-reco learn-dbn` (learn_dbn in Python), then check the learned file",
+            ConsistencyWarning,
+            stacklevel=3,
+        )
     for c in report.checks.values():
         if not c.declared or c.consistent:
             continue
@@ -627,13 +697,15 @@ def _warn(report: ConsistencyReport) -> None:
                     else ""
                 )
             )
+        if not why:  # only the missing DBN (warned above)
+            continue
         warnings.warn(
             f"abstraction {c.name!r} ({', '.join(c.variables)}) is not model-consistent: {'; '.join(why)}",
             ConsistencyWarning,
             stacklevel=3,
         )
     for c in report.checks.values():
-        if not c.declared or c.terminal_consistent:
+        if not c.declared or not c.terminal_violations:
             continue
         v = c.terminal_violations[0]
         more = len(c.terminal_violations) - 1
@@ -679,16 +751,25 @@ def _check_abstraction(
     ab: AbstractData = mdp.abstract
     vs = mdp.variables
     relevant = mdp.relevant_actions()
+    # the tests see every transition (exploration too); the recovery MDP the expert's only
+    seen = ab if len(ctx.data) == len(ab.states) else ctx.data.abstract(list(vs))
     rel_names = [model.actions[a] for a in relevant]
-    structural = [StructuralViolation(*t) for t in model.dbn.violations(vs, rel_names)]
-    empirical, stats = _empirical(ctx, ab, relevant)
-    context, checked, skipped = _context_changes(ctx, ab, relevant)
+    dbn = model.dbn
+    structural = (
+        [StructuralViolation(*t) for t in dbn.violations(vs, rel_names)] if dbn is not None else []
+    )
+    empirical, stats = _empirical(ctx, seen, relevant)
+    context, checked, skipped = _context_changes(ctx, seen, relevant)
     sol = mdp.solve(gamma, method=method)
-    ends = [
-        TerminalViolation(a, outside)
-        for a, outside in model.dbn.end_violations(vs, rel_names, node="failure")
-    ]
-    found, end_stats = _end_empirical(ctx, ab, relevant, sol)
+    ends = (
+        [
+            TerminalViolation(a, outside)
+            for a, outside in dbn.end_violations(vs, rel_names, node="failure")
+        ]
+        if dbn is not None
+        else []
+    )
+    found, end_stats = _end_empirical(ctx, seen, relevant, sol)
     s, _, _, _ = ab.transition_counts()
     return AbstractionCheck(
         name=mdp.name,
@@ -709,6 +790,7 @@ def _check_abstraction(
         abstract_transitions=int(len(s)),
         terminal_violations=ends + found,
         solution=sol,
+        dbn_declared=dbn is not None,
         **stats,
         **end_stats,
     )
@@ -722,6 +804,8 @@ def _structural_context_warnings(model: FactoredModel, variables, actions) -> li
     [StructuralContextWarning(action='east', variable='x', parent='y')]
     """
     keep = set(variables)
+    if model.dbn is None:
+        return []
     return [
         StructuralContextWarning(a, v, p)
         for a in actions
@@ -745,6 +829,8 @@ def _closed_candidates(model: FactoredModel, relevant_of) -> list[tuple[str, ...
     Every closed set is the closure of the union of its members' closures, so
     the closures of unions of single-variable closures are all of them.
     """
+    if model.dbn is None:  # the suggestions are the DBN's closed sets
+        return []
     order = {v: i for i, v in enumerate(model.variable_names)}
     cache: dict[frozenset, tuple] = {}
 
@@ -798,7 +884,13 @@ def run_check_command(args) -> int:
     from factored_reco.cli import _load, _write_or_print
 
     model, data = _load(args.model, args.data)
+    explore = list(getattr(args, "explore", None) or [])
     if data is None:
+        if explore:
+            raise ConfigError(
+                "--explore adds transitions to the expert data's; give the expert data with "
+                "--data DATA too"
+            )
         return _run_model_check(args, model)
     specs = _abstraction_specs(model, args)
     plot_dir = getattr(args, "plot", None)
@@ -816,7 +908,11 @@ def run_check_command(args) -> int:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", ConsistencyWarning)
         report = check_consistency(
-            model, data, specs, suggest=bool(getattr(args, "suggest", False))
+            model,
+            data,
+            specs,
+            suggest=bool(getattr(args, "suggest", False)),
+            explore=[Dataset.load(e, model) for e in explore] or None,
         )
     fmt = getattr(args, "format", "md") or "md"
     _write_or_print(

@@ -5,7 +5,13 @@ on construction (shapes, dtypes, domains, NaN); every error is a
 :class:`~factored_reco.exceptions.DatasetError` naming the array, the row and
 the column. Files are ``.npz`` (read with ``allow_pickle=False``) or ``.csv``
 (header: the variable names, ``action``, ``next_<variable>`` ..., then the
-optional ``reward``, ``terminated``, ``episode``).
+optional ``reward``, ``terminated``, ``episode``, ``explored``).
+
+A data set may mark the steps on which its policy explored (``explored``, as
+``collect --epsilon`` records): those transitions are true dynamics, and
+inform the DBN (:func:`~factored_reco.learn.learn_dbn`) and the consistency
+tests, but they are not the expert's choices, so :meth:`Dataset.expert_steps`
+leaves them out of ``S_D`` and the imitation policy.
 
 Examples
 --------
@@ -46,7 +52,7 @@ __all__ = ["Dataset", "AbstractData", "DATASET_KEYS", "OPTIONAL_KEYS", "MAX_ROWS
 #: Required arrays of a data set file.
 DATASET_KEYS = ("states", "actions", "next_states")
 #: Optional arrays of a data set file.
-OPTIONAL_KEYS = ("rewards", "terminated", "episode")
+OPTIONAL_KEYS = ("rewards", "terminated", "episode", "explored")
 
 
 class Dataset:
@@ -67,6 +73,10 @@ class Dataset:
         Episode id of each transition. Without it, every transition forms an
         episode with the ones before it until a ``terminated`` flag (or the data
         is one episode).
+    explored : array_like of bool, shape (T,), optional
+        True where the policy that collected the data explored (took an action
+        other than the expert's choice, e.g. an epsilon-greedy random action);
+        see :meth:`expert_steps`.
     source : str
         Named in error messages (the file path when loaded).
 
@@ -86,6 +96,7 @@ class Dataset:
         rewards=None,
         terminated=None,
         episode=None,
+        explored=None,
         *,
         source: str = "<arrays>",
     ):
@@ -113,7 +124,18 @@ class Dataset:
             else:
                 episode = np.zeros(T, dtype=np.int64)
         self.episode = self._check_int_vector("episode", episode, T)
-        for name in ("states", "actions", "next_states", "rewards", "terminated", "episode"):
+        self.explored = (
+            None if explored is None else self._check_bool_vector("explored", explored, T)
+        )
+        for name in (
+            "states",
+            "actions",
+            "next_states",
+            "rewards",
+            "terminated",
+            "episode",
+            "explored",
+        ):
             arr = getattr(self, name)
             if arr is not None:
                 arr.flags.writeable = False
@@ -261,8 +283,32 @@ class Dataset:
             None if self.rewards is None else self.rewards[idx],
             None if self.terminated is None else self.terminated[idx],
             self.episode[idx],
+            None if self.explored is None else self.explored[idx],
             source=self.source,
         )
+
+    @property
+    def n_explored(self) -> int:
+        """Transitions marked ``explored`` (0 without the column)."""
+        return 0 if self.explored is None else int(np.count_nonzero(self.explored))
+
+    def expert_steps(self) -> Dataset:
+        """The transitions on which the expert chose the action: all but the ``explored`` ones.
+
+        ``S_D``, the imitation policy and the recovery MDP's abstract data come
+        from these (SPEC: the expert's transitions); the explored ones are
+        dynamics only. Without an ``explored`` column the data set itself.
+
+        Examples
+        --------
+        >>> d = Dataset("taxi", [[0, 0, 0, 1], [0, 1, 0, 1]], [2, 1], [[0, 1, 0, 1], [0, 1, 0, 1]],
+        ...             explored=[False, True])
+        >>> len(d.expert_steps()), d.expert_steps().n_visited, d.n_explored
+        (1, 1, 1)
+        """
+        if self.explored is None or not self.explored.any():
+            return self
+        return self.select(~self.explored)
 
     def first_episodes(self, n: int) -> Dataset:
         """The transitions of the first ``n`` episodes (in order of appearance)."""
@@ -287,6 +333,7 @@ class Dataset:
             offset += int(inv.max()) + 1 if len(inv) else 0
         has_r = all(p.rewards is not None for p in parts)
         has_t = all(p.terminated is not None for p in parts)
+        has_x = any(p.explored is not None for p in parts)
         return cls(
             model,
             np.concatenate([p.states for p in parts]),
@@ -295,6 +342,11 @@ class Dataset:
             np.concatenate([p.rewards for p in parts]) if has_r else None,
             np.concatenate([p.terminated for p in parts]) if has_t else None,
             np.concatenate(episodes),
+            np.concatenate(
+                [np.zeros(len(p), bool) if p.explored is None else p.explored for p in parts]
+            )
+            if has_x
+            else None,
         )
 
     # ------------------------------------------------------- tabular views
@@ -431,7 +483,7 @@ class Dataset:
         for k, col in (("rewards", "reward"), ("terminated", "terminated")):
             if getattr(self, k) is not None:
                 header.append(col)
-        return header + ["episode"]
+        return header + ["episode"] + (["explored"] if self.explored is not None else [])
 
     def to_csv(self) -> str:
         """The data set as CSV text: value indices, action names (column ``action_name``).
@@ -459,6 +511,8 @@ class Dataset:
             if self.terminated is not None:
                 row.append("1" if self.terminated[t] else "0")
             row.append(str(int(self.episode[t])))
+            if self.explored is not None:
+                row.append("1" if self.explored[t] else "0")
             w.writerow(row)
         return buf.getvalue()
 
@@ -500,7 +554,7 @@ class Dataset:
         action_cols = [h for h in _ACTION_COLUMNS if h in header]
         action_col = action_cols[0] if len(action_cols) == 1 else "action"
         required = names + [action_col] + [f"next_{n}" for n in names]
-        optional = ["reward", "terminated", "episode"]
+        optional = ["reward", "terminated", "episode", "explored"]
         if len(action_cols) > 1:
             raise DatasetError(
                 f"{source}: line 1: columns {' and '.join(action_cols)} both give the action; keep one"
@@ -601,6 +655,7 @@ class Dataset:
                 column("reward", "float") if "reward" in col else None,
                 column("terminated", "bool") if "terminated" in col else None,
                 column("episode", "int") if "episode" in col else None,
+                column("explored", "bool") if "explored" in col else None,
                 source=source,
             )
         except DatasetError as exc:

@@ -54,7 +54,15 @@ MAX_STATES = 2**62
 _DBN_KEYS = ("default", "action", "ends", "reward", "terminal", "failure")
 #: Keys of ``[dbn.ends.ACTION]``: the end nodes whose parents it overrides.
 _END_KEYS = ("reward", "terminal", "failure")
-_RESERVED_NAMES = ("action", "action_name", "action_index", "reward", "terminated", "episode")
+_RESERVED_NAMES = (
+    "action",
+    "action_name",
+    "action_index",
+    "reward",
+    "terminated",
+    "episode",
+    "explored",
+)
 #: The name rules, as error messages state them.
 NAME_RULES = (
     "names are printable, without leading or trailing whitespace, ',' or '=' "

@@ -138,8 +138,9 @@ class ImitationPolicy(BasePolicy):
         self.seed = seed
 
     def fit(self, data: Dataset) -> ImitationPolicy:
-        """Count ``N(s, a)`` on ``data``; returns self."""
+        """Count ``N(s, a)`` on the expert's steps of ``data`` (explored ones left out); returns self."""
         _check_data(data)
+        data = data.expert_steps()
         self.data_ = data
         self.space_ = data.space
         counts = data.action_counts

@@ -137,6 +137,7 @@ class RecoveryMDP:
             )
         model.require_discrete("RecoveryMDP.build")
         _check_capacity(model, model.abstraction(abstraction))
+        data = data.expert_steps()  # explored steps are dynamics, not the expert's D
         abstract = data.abstract(abstraction)
         n = abstract.n_abstract
         s, a, s2, cnt = abstract.transition_counts()

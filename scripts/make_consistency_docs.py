@@ -31,7 +31,16 @@ PAGE = ROOT / "docs" / "consistency-report.md"
 IMG = ROOT / "docs" / "img"
 PY = sys.executable
 #: The 8x8 FrozenLake map of the episode-end example (the same as tests/test_episode_ends.py).
-HOLES = ["SFFFFFFF", "FFFFFFFF", "FFFHFFFF", "FFFFFHFF", "FFFHFFFF", "FHHFFFHF", "FHFFHFHF", "FFFHFFFG"]
+HOLES = [
+    "SFFFFFFF",
+    "FFFFFFFF",
+    "FFFHFFFF",
+    "FFFFFHFF",
+    "FFFHFFFF",
+    "FHHFFFHF",
+    "FHFFHFHF",
+    "FFFHFFFG",
+]
 
 
 def run(cmd: list[str], cwd: Path) -> subprocess.CompletedProcess:

@@ -31,7 +31,7 @@ def run_cli(args: list[str], capsys) -> tuple[int, str, str]:
 CASES = {
     "bad-subcommand": (
         ["bogus"],
-        r"argument COMMAND: invalid choice: 'bogus' \(choose from 'check', 'collect', 'solve', 'experiment', 'grid-taxi', 'demo'\)",
+        r"argument COMMAND: invalid choice: 'bogus' \(choose from 'check', 'collect', 'solve', 'experiment', 'learn-dbn', 'grid-taxi', 'demo'\)",
     ),
     "no-subcommand": ([], r"the following arguments are required: COMMAND"),
     "bad-format": (

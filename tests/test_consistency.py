@@ -959,7 +959,10 @@ def test_reward_and_terminal_parents_are_checked_against_gymnasium_taxi(taxi, ex
     )
     j = report.to_dict()["dbn_violations"]
     assert {x["node"] for x in j} == {"reward", "terminal"}
-    assert {x["model_key"] for x in j} == {"[dbn.ends.dropoff] reward", "[dbn.ends.dropoff] terminal"}
+    assert {x["model_key"] for x in j} == {
+        "[dbn.ends.dropoff] reward",
+        "[dbn.ends.dropoff] terminal",
+    }
     # 24 (action, variable) pairs plus, per action, the reward, the episode end and the
     # failure end, whose parents all leave out a variable
     assert report.dbn_pairs_checked == 24 + 18

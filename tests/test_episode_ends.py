@@ -422,7 +422,10 @@ def test_model_only_check_of_taxi_says_what_data_can_change(capsys, tmp_path):
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--plot draws the data's coverage; give --data DATA too" in err
     report = check_model("taxi_rainy")
+    # rainy: y' under east and west has parent x (slips north and south are blocked by walls)
     assert not report["y"].structurally_consistent and report["y"].safe_actions == [
+        "south",
+        "north",
         "pickup",
         "dropoff",
     ]

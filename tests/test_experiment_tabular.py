@@ -57,7 +57,10 @@ def test_figure4_numbers_did_not_move(tmp_path, model, reference, grid):
     The reference CSVs were written by that commit's ``experiment taxi`` code
     with these settings; the generic experiment must give the same rows, apart
     from the new column ``frac_episodes_failed`` (all zero on taxi: it ends
-    only on a delivery).
+    only on a delivery). The rainy one was rewritten by the same code after
+    ``models/taxi_rainy.toml`` lost its spurious parent ``x`` of ``y'`` under
+    south and north (gymnasium's P table has none; ``learn_dbn`` found it), which
+    changes the Factored Batch RL rows only.
     """
     agents = tuple(a for a in T.TaxiConfig().validate().agents if a != "reco_safe")
     cfg = T.TaxiConfig(model=model, agents=agents, trials_per_task=grid["trials"], **grid)

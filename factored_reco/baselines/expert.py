@@ -158,7 +158,12 @@ def dynamics_for(model: FactoredModel | str) -> TabularDynamics:
 
 
 def rollout(
-    dynamics: TabularDynamics, act_ids, starts, rng: np.random.Generator, max_steps: int = 200
+    dynamics: TabularDynamics,
+    act_ids,
+    starts,
+    rng: np.random.Generator,
+    max_steps: int = 200,
+    epsilon: float = 0.0,
 ):
     """Roll out a policy over state ids from many start states at once.
 
@@ -169,32 +174,41 @@ def rollout(
     starts : int array (n,)
     max_steps : int
         Episode cap (Taxi-v4's time limit is 200).
+    epsilon : float
+        Epsilon-greedy exploration: on each step, with probability ``epsilon``
+        a uniformly drawn action replaces the policy's (it may draw the same
+        one). With ``epsilon == 0`` the random stream is that of the plain policy.
 
     Returns
     -------
     dict of arrays
         ``states, actions, next_states, rewards, terminated, episode`` for every
-        step taken, in episode-major order.
+        step taken, in episode-major order; with ``epsilon > 0`` also
+        ``explored`` (the step's action came from the uniform draw).
     """
     starts = np.asarray(starts, dtype=np.int64)
     n = len(starts)
     cur = starts.copy()
     alive = np.ones(n, dtype=bool)
-    log = {k: [] for k in ("s", "a", "s2", "r", "t", "e", "step")}
+    log = {k: [] for k in ("s", "a", "s2", "r", "t", "e", "step", "x")}
     for t in range(max_steps):
         idx = np.flatnonzero(alive)
         if len(idx) == 0:
             break
         s = cur[idx]
-        a = np.asarray(act_ids(s), dtype=np.int64)
+        a = np.array(act_ids(s), dtype=np.int64)
+        x = np.zeros(len(idx), dtype=bool)
+        if epsilon > 0:
+            x = rng.random(len(idx)) < epsilon
+            a[x] = rng.integers(0, dynamics.n_actions, int(np.count_nonzero(x)))
         s2, r, term = dynamics.step(s, a, rng)
-        for k, v in zip(log, (s, a, s2, r, term, idx, np.full(len(idx), t))):
+        for k, v in zip(log, (s, a, s2, r, term, idx, np.full(len(idx), t), x)):
             log[k].append(v)
         cur[idx] = s2
         alive[idx[term]] = False
     cat = {k: np.concatenate(v) if v else np.zeros(0, dtype=np.int64) for k, v in log.items()}
     order = np.lexsort((cat["step"], cat["e"]))
-    return {
+    out = {
         "states": cat["s"][order],
         "actions": cat["a"][order],
         "next_states": cat["s2"][order],
@@ -202,6 +216,9 @@ def rollout(
         "terminated": cat["t"][order].astype(bool),
         "episode": cat["e"][order],
     }
+    if epsilon > 0:
+        out["explored"] = cat["x"][order].astype(bool)
+    return out
 
 
 def collect(
@@ -214,6 +231,7 @@ def collect(
     max_steps: int | None = None,
     dynamics: TabularDynamics | None = None,
     warn: bool = True,
+    epsilon: float = 0.0,
 ) -> Dataset:
     """Collect expert trajectories from random start states.
 
@@ -239,6 +257,12 @@ def collect(
         Default: read from the environment.
     warn : bool
         Warn (:class:`CollectWarning`) when every trajectory is the same.
+    epsilon : float
+        Epsilon-greedy exploration, in [0, 1]: each step takes the expert's
+        action with probability ``1 - epsilon`` and a uniformly drawn one
+        otherwise; the data set's ``explored`` column marks the drawn steps
+        (they inform :func:`~factored_reco.learn.learn_dbn` and the consistency
+        tests, never ``S_D``: :meth:`Dataset.expert_steps`).
 
     Returns
     -------
@@ -270,6 +294,12 @@ def collect(
     all 3 trajectories are identical, so the data covers one path (as when a deterministic environment's reset has one start state); start="uniform" (--start uniform) starts them in varied states
     >>> data.n_visited, collect(lake, 10, seed=0, start="uniform").n_visited
     (6, 11)
+
+    Epsilon-greedy exploration marks the steps that drew a random action:
+
+    >>> e = collect("taxi", 20, seed=0, epsilon=0.3)
+    >>> round(e.n_explored / len(e), 1), len(e.expert_steps()) == len(e) - e.n_explored
+    (0.3, True)
     """
     model = load_model(model)
     if start not in START_RULES:
@@ -278,11 +308,15 @@ def collect(
         raise ConfigError(f"n_trajectories must be >= 0; got {n_trajectories}")
     if max_steps is not None and max_steps < 1:
         raise ConfigError(f"max_steps must be >= 1; got {max_steps}")
+    if isinstance(epsilon, bool) or not (
+        isinstance(epsilon, (int, float)) and 0.0 <= float(epsilon) <= 1.0
+    ):
+        raise ConfigError(f"epsilon must be a number in [0, 1]; got {epsilon!r}")
     dyn = dynamics if dynamics is not None else dynamics_for(model)
     expert = expert if expert is not None else OptimalExpert(dyn)
     rng = as_rng(seed)
     starts = dyn.sample_starts(n_trajectories, rng, start)
-    out = rollout(dyn, expert.act_ids, starts, rng, dyn.episode_limit(max_steps))
+    out = rollout(dyn, expert.act_ids, starts, rng, dyn.episode_limit(max_steps), float(epsilon))
     if warn and identical_trajectories(out["states"], out["actions"], out["episode"]):
         warnings.warn(
             f"all {n_trajectories} trajectories are identical, so the data covers one path "
@@ -300,7 +334,10 @@ def collect(
         out["rewards"],
         out["terminated"],
         out["episode"],
-        source=f"<collect {model.name} n={n_trajectories}>",
+        out.get("explored"),
+        source=f"<collect {model.name} n={n_trajectories}"
+        + (f" epsilon={float(epsilon):g}" if epsilon else "")
+        + ">",
     )
 
 
@@ -339,7 +376,13 @@ def run_collect_command(args) -> int:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", CollectWarning)
         data = collect(
-            model, args.trajectories, args.seed, start=args.start, max_steps=cap, dynamics=dyn
+            model,
+            args.trajectories,
+            args.seed,
+            start=args.start,
+            max_steps=cap,
+            dynamics=dyn,
+            epsilon=getattr(args, "epsilon", 0.0) or 0.0,
         )
     for w in caught:
         if issubclass(w.category, CollectWarning):
@@ -358,9 +401,14 @@ def run_collect_command(args) -> int:
             else " (the environment registers none)"
         )
     )
+    explored = (
+        f" ({data.n_explored} explored: epsilon {args.epsilon:g})"
+        if getattr(args, "epsilon", 0.0)
+        else ""
+    )
     print(
-        f"collected {data.n_episodes} trajectories, {len(data)} transitions, {data.n_visited} distinct states; "
-        f"{truncated} cut at {cap} steps{where}; wrote {args.output}"
+        f"collected {data.n_episodes} trajectories, {len(data)} transitions{explored}, "
+        f"{data.n_visited} distinct states; {truncated} cut at {cap} steps{where}; wrote {args.output}"
     )
     if getattr(args, "minari", None):
         from factored_reco.minari_io import to_minari

@@ -103,7 +103,11 @@ class NearestNeighborPolicy(BasePolicy):
         )
 
     def fit(self, data: Dataset) -> NearestNeighborPolicy:
-        """Count the data and precompute the action probabilities of every abstract state."""
+        """Count the data and precompute the action probabilities of every abstract state.
+
+        Only the expert's steps count (:meth:`~factored_reco.Dataset.expert_steps`).
+        """
+        data = data.expert_steps()
         if len(data) == 0:
             raise DatasetError(
                 f"{data.source}: NearestNeighborPolicy needs at least one transition to fit"

@@ -205,7 +205,11 @@ class TabularConfig(ExperimentConfig):
             raise ConfigError(f"abstractions lists an abstraction twice: {list(abstractions)}")
         nn = self.nn_abstraction or _finest(model, abstractions)
         _nn_variables(model, nn)
-        allowed = list(BASELINES) + [f"reco_{a}" for a in abstractions]
+        # Factored Batch RL plans on the DBN: a model without one leaves it out
+        baselines = [b for b in BASELINES if b != "factored_batch_rl" or model.dbn is not None]
+        if model.dbn is None and "factored_batch_rl" in self.agents:
+            model.require_dbn("agent 'factored_batch_rl'")
+        allowed = baselines + [f"reco_{a}" for a in abstractions]
         if abstractions:
             allowed += [a for a in RESERVED_AGENTS if a != "reco_safe" or _HAVE_SAFE]
         agents = self.agents or tuple(allowed)
