@@ -35,8 +35,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from factored_reco._consistency_stats import (
+    _MC_CHUNK,
     _Context,
-    _decide,
+    _holm,
     _key,
     _resamples_needed,
     _Test,
@@ -271,8 +272,46 @@ def _deterministic_node(ctx: _Context, res: _NodeSearch) -> None:
 # ---------------------------------------------------------------------------
 
 
+def _resolve(ctx: _Context, t: _Test, threshold: float, most: int) -> None:
+    """Draw more Monte Carlo tables for ``t`` until its p-value is clearly on one side of ``threshold``.
+
+    A Monte Carlo p-value ``(1 + e) / (n + 1)`` (``e`` of ``n`` null tables at
+    least as extreme) is refined in chunks, doubling, while a 3-sigma band
+    around ``e / n`` still holds ``threshold``, up to ``most`` tables (the
+    consistency check's resolution). Tests far from the threshold stop early:
+    the verdict is the same, the p-value coarser.
+    """
+    if t.method != "monte-carlo" or t.p_value > 2 * ctx.alpha:
+        return
+    n = t.resamples
+    e = int(round(t.p_value * (n + 1))) - 1
+    while n < most:
+        band = 3.0 * np.sqrt(e + 1.0)
+        if (e + band + 1) / n < threshold or (e - band) / n > threshold:
+            break
+        extra = min(max(n, _MC_CHUNK), most - n)
+        probe = _Test(t.tables)
+        probe.statistic = t.statistic
+        probe._monte_carlo(ctx.rng, extra)
+        e += int(round(probe.p_value * (extra + 1))) - 1
+        n += extra
+    t.p_value = (1 + e) / (n + 1)
+    t.resamples = n
+
+
 def _stochastic_nodes(ctx: _Context, results: list[_NodeSearch]) -> None:
-    """Forward selection (Holm over the family's first round), then backward elimination."""
+    """Forward-backward search with homogeneity tests, per stochastic ``(action, node)``.
+
+    The first round (every candidate alone, per node) is one family,
+    Holm-adjusted; every later test is Bonferroni-adjusted with that family's
+    size. Forward, the most significant candidate joins the
+    parents; when no single one is significant but the remaining candidates
+    jointly are (an interaction such as an XOR, where each parent alone says
+    nothing), the most significant pair joins, or, failing that, every
+    remaining candidate that varies. Backward, the parent least significant
+    given the others leaves while one is not significant. The two alternate
+    until neither changes the set.
+    """
     k = ctx.model.n_variables
     sizes = ctx.model.sizes
     units = []
@@ -280,41 +319,76 @@ def _stochastic_nodes(ctx: _Context, results: list[_NodeSearch]) -> None:
         S = ctx.data.states[res.rows]
         units.append(_Unit(res.rows, S, res.node.out[res.rows], [], list(range(k))))
     tests = [t for u in units for t in u.run_first(ctx)]
-    _decide(tests, ctx)
     m = max(len(tests), 1)
     needed = _resamples_needed(ctx, m)
+    for t in tests:
+        _resolve(ctx, t, ctx.alpha / m, needed)
+    for t, a in zip(tests, _holm(np.array([t.p_value for t in tests]))):
+        t.adjusted = float(a)
 
-    def test(u: _Unit, held: list, q: int) -> _Test | None:
-        t = u._test(ctx, sorted(held), u.S[:, q])
+    def test(u: _Unit, held: list, codes: np.ndarray) -> _Test | None:
+        t = u._test(ctx, sorted(held), codes)
         if t is None:
             return None
-        if t.method == "monte-carlo" and t.p_value <= ctx.alpha and t.resamples < needed:
-            t._monte_carlo(ctx.rng, needed)
+        _resolve(ctx, t, ctx.alpha / m, needed)
         t.adjusted = min(1.0, t.p_value * m)
         return t
 
+    def significant(t: _Test | None) -> bool:
+        return t is not None and t.adjusted <= ctx.alpha
+
+    def best(tests: dict):
+        return min(tests, key=lambda q: (tests[q].p_value, tests[q].asymptotic_p, q))
+
+    def forward(u: _Unit, chosen: list, first: bool) -> list[int]:
+        """The candidates that join ``chosen`` in one forward step (none: stop)."""
+        rest = [q for q in range(k) if q not in chosen]
+        if not rest:
+            return []
+        if first:  # the Holm-adjusted first round
+            single = {q: u.first.get(q) for q in rest}
+        else:
+            single = {q: test(u, chosen, u.S[:, q]) for q in rest}
+        sig = {q: t for q, t in single.items() if significant(t)}
+        if sig:
+            return [best(sig)]
+        if len(rest) < 2:
+            return []
+        # only now the joint test (a large table, often a Monte Carlo one: not in the first round)
+        joint = test(u, chosen, _key(u.S, rest, sizes))
+        if not significant(joint):
+            return []
+        pairs = {}
+        for i, q1 in enumerate(rest):
+            for q2 in rest[i + 1 :]:
+                t = test(u, chosen, _key(u.S, [q1, q2], sizes))
+                if significant(t):
+                    pairs[(q1, q2)] = t
+        if pairs:
+            return list(best(pairs))
+        return [q for q in rest if len(np.unique(u.S[:, q])) > 1]
+
     for res, u in zip(results, units):
-        chosen = [q for q, _, _ in u.select(ctx, len(tests))]
+        chosen: list[int] = []
         final: dict[int, _Test | None] = {}
-        absent: dict[int, _Test | None] = {}
-        for _ in range(2 * k + 1):
+        first = True
+        for _ in range(2 * k + 2):
+            added = forward(u, chosen, first)
+            first = False
+            if not added:
+                break
+            chosen += added
             # backward: drop the parent least significant given the others, while one is not
             while chosen:
-                final = {p: test(u, [c for c in chosen if c != p], p) for p in chosen}
-                weak = [p for p in chosen if final[p] is None or final[p].adjusted > ctx.alpha]
+                final = {p: test(u, [c for c in chosen if c != p], u.S[:, p]) for p in chosen}
+                weak = [p for p in chosen if not significant(final[p])]
                 if not weak:
                     break
                 drop = max(weak, key=lambda p: (1.0 if final[p] is None else final[p].p_value, p))
                 chosen.remove(drop)
-            # forward again: a candidate significant given the smaller set joins it
-            absent = {q: test(u, chosen, q) for q in range(k) if q not in chosen}
-            sig = [q for q, t in absent.items() if t is not None and t.adjusted <= ctx.alpha]
-            if not sig:
-                break
-            chosen.append(min(sig, key=lambda q: (absent[q].p_value, absent[q].asymptotic_p, q)))
         res.parents = sorted(chosen)
-        if set(final) != set(chosen):  # the last round added a parent: its evidence
-            final = {p: test(u, [c for c in chosen if c != p], p) for p in chosen}
+        if set(final) != set(chosen):
+            final = {p: test(u, [c for c in chosen if c != p], u.S[:, p]) for p in chosen}
         for p in res.parents:
             t = final[p]
             rest = [c for c in res.parents if c != p]
@@ -331,7 +405,9 @@ def _stochastic_nodes(ctx: _Context, results: list[_NodeSearch]) -> None:
                     adjusted_p_value=t.adjusted,
                 )
             )
-        res.absent_tests = absent
+        res.absent_tests = {
+            q: test(u, res.parents, u.S[:, q]) for q in range(k) if q not in res.parents
+        }
 
 
 def _names(ctx: _Context, cols) -> str:

@@ -796,7 +796,7 @@ def _assemble(model: FactoredModel, chosen: dict, copied: dict) -> tuple[DBN, li
             for a, ps in zip(acts, per):
                 if ps != top[node]:
                     ends.setdefault(a, {})[node] = ps
-        elif src is not None and src.declares(node):
+        elif src is not None and src.declares(node) and not copied[node].startswith("not "):
             top[node] = getattr(src, node)
             for a in acts:
                 if node in src.ends.get(a, {}):

@@ -93,19 +93,26 @@ def bfs_distances(P, goal):
     return dist
 
 
-def true_parents(sizes, P, node):
-    """The variables a node's distribution depends on under each action, from a full ``P`` table.
+def true_parents(sizes, P, node, live=None):
+    """The variables a node's distribution depends on under each action, from a ``P`` table.
 
     ``P[s][a]`` is a list of ``(probability, next_state_id, reward, terminated)``
-    (gymnasium's form) over every state of the mixed-radix space ``sizes``.
-    ``node`` is a variable index, ``"reward"`` or ``"terminal"``. A variable is a
-    parent when changing it alone (every other variable fixed) changes the
-    node's distribution somewhere: on a full product space that is the smallest
-    parent set. Returns one sorted tuple of variable indices per action.
+    (gymnasium's form) over the states of the mixed-radix space ``sizes``.
+    ``node`` is a variable index, ``"reward"``, ``"terminal"`` or ``"failure"``
+    (an end whose reward is below the best end's). ``live`` (state ids,
+    default all) are the states an episode can act from: a variable is a parent
+    when changing it alone (every other variable fixed, both states live)
+    changes the node's distribution somewhere. Returns one sorted tuple of
+    variable indices per action.
     """
     states = ground_states(sizes)
     pos = {s: i for i, s in enumerate(states)}
     n_actions = len(P[0])
+    live_set = set(range(len(states))) if live is None else {int(i) for i in live}
+    best_end = max(
+        (r for i in live_set for a in range(n_actions) for p, _, r, t in P[i][a] if t and p > 0),
+        default=None,
+    )
 
     def dist(s, a):
         d = Counter()
@@ -114,6 +121,8 @@ def true_parents(sizes, P, node):
                 d[float(r)] += p
             elif node == "terminal":
                 d[bool(t)] += p
+            elif node == "failure":
+                d[bool(t) and best_end is not None and r < best_end] += p
             else:
                 d[states[s2][node]] += p
         return {k: round(v, 12) for k, v in d.items() if v > 0}
@@ -122,16 +131,31 @@ def true_parents(sizes, P, node):
     for a in range(n_actions):
         parents = set()
         for s in states:
+            if pos[s] not in live_set:
+                continue
             base = dist(s, a)
             for q in range(len(sizes)):
                 if q in parents:
                     continue
                 for v in range(int(sizes[q])):
-                    if v != s[q]:
-                        t = list(s)
-                        t[q] = v
-                        if dist(tuple(t), a) != base:
-                            parents.add(q)
-                            break
+                    if v == s[q]:
+                        continue
+                    t = list(s)
+                    t[q] = v
+                    if pos[tuple(t)] in live_set and dist(tuple(t), a) != base:
+                        parents.add(q)
+                        break
         out.append(tuple(sorted(parents)))
+    return out
+
+
+def true_dbn(model, P, live=None, nodes=None):
+    """``{(action, node): parent names}`` of a model's variables and end nodes, from ``P``."""
+    names = model.variable_names
+    nodes = list(range(len(names))) + ["reward", "terminal", "failure"] if nodes is None else nodes
+    out = {}
+    for node in nodes:
+        label = names[node] if isinstance(node, int) else node
+        for a, ps in enumerate(true_parents(model.sizes, P, node, live)):
+            out[(model.actions[a], label)] = tuple(names[p] for p in ps)
     return out
