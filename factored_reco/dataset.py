@@ -5,10 +5,15 @@ on construction (shapes, dtypes, domains, NaN); every error is a
 :class:`~factored_reco.exceptions.DatasetError` naming the array, the row and
 the column. Files are ``.npz`` (read with ``allow_pickle=False``) or ``.csv``
 (header: the variable names, ``action``, ``next_<variable>`` ..., then the
-optional ``reward``, ``terminated``, ``episode``, ``explored``).
+optional ``reward``, ``terminated``, ``episode``, ``supervised``, ``explored``).
 
-A data set may mark the steps on which its policy explored (``explored``, as
-``collect --epsilon`` records): those transitions are true dynamics, and
+The optional ``supervised`` flags say which transitions a supervisor labelled
+(the answers of ``factored-reco play``, :mod:`factored_reco.deployment`): the
+action is the supervisor's, taken where the agent asked. A data set without
+the flags is the same as one with every flag false.
+
+A data set may also mark the steps on which its policy explored (``explored``,
+as ``collect --epsilon`` records): those transitions are true dynamics, and
 inform the DBN (:func:`~factored_reco.learn.learn_dbn`) and the consistency
 tests, but they are not the expert's choices, so :meth:`Dataset.expert_steps`
 leaves them out of ``S_D`` and the imitation policy.
@@ -52,7 +57,7 @@ __all__ = ["Dataset", "AbstractData", "DATASET_KEYS", "OPTIONAL_KEYS", "MAX_ROWS
 #: Required arrays of a data set file.
 DATASET_KEYS = ("states", "actions", "next_states")
 #: Optional arrays of a data set file.
-OPTIONAL_KEYS = ("rewards", "terminated", "episode", "explored")
+OPTIONAL_KEYS = ("rewards", "terminated", "episode", "supervised", "explored")
 
 
 class Dataset:
@@ -73,6 +78,9 @@ class Dataset:
         Episode id of each transition. Without it, every transition forms an
         episode with the ones before it until a ``terminated`` flag (or the data
         is one episode).
+    supervised : array_like of bool, shape (T,), optional
+        Whether a supervisor labelled the transition (answered a request with
+        its action); absent means no transition was.
     explored : array_like of bool, shape (T,), optional
         True where the policy that collected the data explored (took an action
         other than the expert's choice, e.g. an epsilon-greedy random action);
@@ -96,6 +104,7 @@ class Dataset:
         rewards=None,
         terminated=None,
         episode=None,
+        supervised=None,
         explored=None,
         *,
         source: str = "<arrays>",
@@ -124,18 +133,13 @@ class Dataset:
             else:
                 episode = np.zeros(T, dtype=np.int64)
         self.episode = self._check_int_vector("episode", episode, T)
+        self.supervised = (
+            None if supervised is None else self._check_bool_vector("supervised", supervised, T)
+        )
         self.explored = (
             None if explored is None else self._check_bool_vector("explored", explored, T)
         )
-        for name in (
-            "states",
-            "actions",
-            "next_states",
-            "rewards",
-            "terminated",
-            "episode",
-            "explored",
-        ):
+        for name in ("states", "actions", "next_states") + OPTIONAL_KEYS:
             arr = getattr(self, name)
             if arr is not None:
                 arr.flags.writeable = False
@@ -263,6 +267,11 @@ class Dataset:
         return f"Dataset(model={self.model.name!r}, transitions={len(self)}, episodes={self.n_episodes})"
 
     @property
+    def n_supervised(self) -> int:
+        """Number of transitions a supervisor labelled (``supervised`` flags set)."""
+        return 0 if self.supervised is None else int(np.count_nonzero(self.supervised))
+
+    @property
     def n_episodes(self) -> int:
         """Number of distinct episode ids."""
         return int(len(np.unique(self.episode)))
@@ -283,6 +292,7 @@ class Dataset:
             None if self.rewards is None else self.rewards[idx],
             None if self.terminated is None else self.terminated[idx],
             self.episode[idx],
+            None if self.supervised is None else self.supervised[idx],
             None if self.explored is None else self.explored[idx],
             source=self.source,
         )
@@ -333,6 +343,15 @@ class Dataset:
             offset += int(inv.max()) + 1 if len(inv) else 0
         has_r = all(p.rewards is not None for p in parts)
         has_t = all(p.terminated is not None for p in parts)
+        # supervised flags: kept when any part has them (absent = none labelled)
+        sup = None
+        if any(p.supervised is not None for p in parts):
+            sup = np.concatenate(
+                [
+                    np.zeros(len(p), dtype=bool) if p.supervised is None else p.supervised
+                    for p in parts
+                ]
+            )
         has_x = any(p.explored is not None for p in parts)
         return cls(
             model,
@@ -342,6 +361,7 @@ class Dataset:
             np.concatenate([p.rewards for p in parts]) if has_r else None,
             np.concatenate([p.terminated for p in parts]) if has_t else None,
             np.concatenate(episodes),
+            sup,
             np.concatenate(
                 [np.zeros(len(p), bool) if p.explored is None else p.explored for p in parts]
             )
@@ -483,7 +503,9 @@ class Dataset:
         for k, col in (("rewards", "reward"), ("terminated", "terminated")):
             if getattr(self, k) is not None:
                 header.append(col)
-        return header + ["episode"] + (["explored"] if self.explored is not None else [])
+        header.append("episode")
+        header += ["supervised"] if self.supervised is not None else []
+        return header + (["explored"] if self.explored is not None else [])
 
     def to_csv(self) -> str:
         """The data set as CSV text: value indices, action names (column ``action_name``).
@@ -511,6 +533,8 @@ class Dataset:
             if self.terminated is not None:
                 row.append("1" if self.terminated[t] else "0")
             row.append(str(int(self.episode[t])))
+            if self.supervised is not None:
+                row.append("1" if self.supervised[t] else "0")
             if self.explored is not None:
                 row.append("1" if self.explored[t] else "0")
             w.writerow(row)
@@ -554,7 +578,7 @@ class Dataset:
         action_cols = [h for h in _ACTION_COLUMNS if h in header]
         action_col = action_cols[0] if len(action_cols) == 1 else "action"
         required = names + [action_col] + [f"next_{n}" for n in names]
-        optional = ["reward", "terminated", "episode", "explored"]
+        optional = ["reward", "terminated", "episode", "supervised", "explored"]
         if len(action_cols) > 1:
             raise DatasetError(
                 f"{source}: line 1: columns {' and '.join(action_cols)} both give the action; keep one"
@@ -655,6 +679,7 @@ class Dataset:
                 column("reward", "float") if "reward" in col else None,
                 column("terminated", "bool") if "terminated" in col else None,
                 column("episode", "int") if "episode" in col else None,
+                column("supervised", "bool") if "supervised" in col else None,
                 column("explored", "bool") if "explored" in col else None,
                 source=source,
             )

@@ -729,6 +729,8 @@ def _bind(model: FactoredModel, data) -> tuple[Dataset, object]:
             data.rewards,
             data.terminated,
             data.episode,
+            data.supervised,
+            data.explored,
             source=data.source,
         ),
         None,
