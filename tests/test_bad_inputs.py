@@ -149,7 +149,7 @@ DATASET_CASES = {
     ),
     "unknown_key.npz": (
         _T,
-        r"unknown array 'reward' \(allowed: states, actions, next_states, rewards, terminated, episode, supervised\)",
+        r"unknown array 'reward' \(allowed: states, actions, next_states, rewards, terminated, episode, supervised, explored\)",
     ),
     # shapes
     "states_1d.npz": (
@@ -262,7 +262,7 @@ DATASET_CASES = {
     "csv_empty.csv": (_T, r"empty CSV file; the first line must be the header"),
     "csv_unknown_column.csv": (
         _T,
-        r"line 1: unknown column 'row' \(columns: y, x, passenger, destination, action, next_y, .*optional reward, terminated, episode, supervised\)",
+        r"line 1: unknown column 'row' \(columns: y, x, passenger, destination, action, next_y, .*optional reward, terminated, episode, supervised, explored\)",
     ),
     "csv_missing_column.csv": (
         _T,

@@ -365,7 +365,7 @@ def collect(
         out["rewards"],
         out["terminated"],
         out["episode"],
-        out.get("explored"),
+        explored=out.get("explored"),
         source=f"<collect {model.name} n={n_trajectories}"
         + (f" epsilon={float(epsilon):g}" if epsilon else "")
         + ">",
