@@ -66,6 +66,10 @@ _EXPORTS = {
     "load_solution": "factored_reco.persistence",
     "save_agent": "factored_reco.persistence",
     "load_agent": "factored_reco.persistence",
+    # learning the DBN
+    "learn_dbn": "factored_reco.learn",
+    "LearnedDBN": "factored_reco.learn",
+    "LearnedEdge": "factored_reco.learn",
     # consistency
     "check_consistency": "factored_reco.consistency",
     "ConsistencyReport": "factored_reco.consistency",
