@@ -141,16 +141,23 @@ def _conflict_evidence(ctx: _Context, S, out, node, held: list, p: int) -> tuple
     k = ku[int(np.argmax(kc))]
     in_s = np.flatnonzero(keys == k)
     pv, pi = np.unique(S[in_s, p], return_inverse=True)
-    parts = []
+    tops = []
     for j in range(len(pv)):
         vals, cnt = np.unique(out[in_s[pi.ravel() == j]], return_counts=True)
-        top = vals[int(np.argmax(cnt))]
-        parts.append(
-            f"{names[p]}={ctx.model.variables[p].values[int(pv[j])]} -> "
-            f"{node.shown}={node.labels[int(top)]}"
-        )
-        if len(parts) == 2:
-            break
+        tops.append(int(vals[int(np.argmax(cnt))]))
+    # two values of p whose usual outcomes differ (the conflict), else the first two
+    pair = next(
+        ((0, j) for j in range(1, len(pv)) if tops[j] != tops[0]),
+        next(
+            ((i, j) for i in range(len(pv)) for j in range(i + 1, len(pv)) if tops[i] != tops[j]),
+            (0, min(1, len(pv) - 1)),
+        ),
+    )
+    parts = [
+        f"{names[p]}={ctx.model.variables[p].values[int(pv[j])]} -> "
+        f"{node.shown}={node.labels[tops[j]]}"
+        for j in pair
+    ]
     given = ctx.fmt_values(rest, S[in_s[0], rest]) if rest else "nothing else"
     strata = int(len(ku))
     return n_bad, (

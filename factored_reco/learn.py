@@ -63,18 +63,14 @@ Three binary variables; ``b`` copies ``a`` under ``copy`` and stays under
 (('a',), ('b',))
 >>> [e.status for e in learned.edges if e.action == "copy" and e.node == "b"]
 ['learned', 'rejected', 'rejected']
->>> print(learned.to_toml().split("[dbn.default]")[1].split("[dbn.action")[0].strip())
-# a' = [a] under copy, stay
+>>> text = learned.to_toml()          # a comment per edge: the evidence
+>>> print(text.split("[dbn.action.copy]")[1].split("[dbn")[0].strip())
+# b' = [a] under copy
 #   copy (16 transitions, deterministic):
-#     a            learned     without a, 16 transitions in 1 stratum disagree (given nothing else: a=0 -> a'=0; a=1 -> a'=1)
-#     b            rejected    no effect on 16 transitions in which b varies given a, 4/4 configurations
-#     c            rejected    no effect on 16 transitions in which c varies given a, 4/4 configurations
-#   stay (16 transitions, deterministic):
-#     a            learned     without a, 16 transitions in 1 stratum disagree (given nothing else: a=0 -> a'=0; a=1 -> a'=1)
-#     b            rejected    no effect on 16 transitions in which b varies given a, 4/4 configurations
-#     c            rejected    no effect on 16 transitions in which c varies given a, 4/4 configurations
-a = ["a"]
-...
+#     a            learned           without a, 16 transitions in 1 stratum disagree (given nothing else: a=0 -> b'=0; a=1 -> b'=1)
+#     b            rejected          no effect on 16 transitions in which b varies given a, 4/4 configurations
+#     c            rejected          no effect on 16 transitions in which c varies given a, 4/4 configurations
+b = ["a"]
 
 References
 ----------
@@ -909,7 +905,7 @@ def _comments(learned: LearnedDBN) -> dict:
             status = e.status
             if status == "untestable":
                 status += " (kept)" if e.kept else " (dropped)"
-            lines.append(f"    {e.parent:<12} {status:<11} {e.reason}")
+            lines.append(f"    {e.parent:<12} {status:<17} {e.reason}")
         return lines
 
     def block(table: str, key: str, node: str, actions: list[str]) -> None:
@@ -952,7 +948,16 @@ def _comments(learned: LearnedDBN) -> dict:
 
 
 def run_learn_command(args) -> int:
-    """``factored-reco learn-dbn``: learn the DBN and write the model file; returns 0."""
+    """``factored-reco learn-dbn``: learn the DBN and write the model file; returns 0.
+
+    The output paths are checked before any work (``docs/robustness.md``,
+    Output paths).
+    """
+    from factored_reco._io import check_output_file
+
+    check_output_file(args.output, what="model file")
+    if getattr(args, "report", None):
+        check_output_file(args.report, what="report")
     model = load_model(args.model)
     learned = learn_dbn(
         model,

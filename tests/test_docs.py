@@ -22,3 +22,19 @@ def test_quickstart_runs_and_prints_what_it_shows():
         [sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True
     ).stdout
     assert out == shown
+
+
+def test_learning_the_dbn_page_runs_and_prints_what_it_shows(tmp_path):
+    path = DOCS / "learning-the-dbn.md"
+    code = python_blocks(path)[0]
+    shown = re.search(r"```\n\nprints\n\n```text\n(.*?)```", path.read_text(), flags=re.S).group(1)
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=True,
+        cwd=tmp_path,
+    ).stdout
+    assert out == shown
+    assert (tmp_path / "learned.toml").is_file()

@@ -617,6 +617,25 @@ def test_a_model_without_a_dbn_is_valid_and_the_dbn_users_say_so(tmp_path, capsy
     assert "learn-dbn" in report.to_markdown()
     code, out, _ = _cli(capsys, "check", DATA / "frozen_lake.toml")
     assert code == 0 and "no DBN" in out and "learn-dbn" in out
+    # solve and imitation need no DBN
+    path = data.save(tmp_path / "lake.npz")
+    code, out, err = _cli(
+        capsys,
+        "solve",
+        DATA / "frozen_lake.toml",
+        "--data",
+        path,
+        "--abstraction",
+        "cell",
+        "-o",
+        tmp_path / "cell.npz",
+    )
+    assert code == 0, err
+    from factored_reco import RecoAgent
+
+    agent = RecoAgent(model, data, abstractions="safe")  # nothing is safe without a DBN
+    assert agent.fallback_ and agent.abstractions_ == [model.variable_names]
+    assert 0 <= agent.act(data.states[0]) < model.n_actions  # a state of the data: imitation
     from factored_reco.experiments.tabular import TabularConfig
 
     cfg = TabularConfig(model=str(DATA / "frozen_lake.toml")).validate()
@@ -700,3 +719,10 @@ def test_held_out_frozen_lake_whole_pipeline(tmp_path, capsys):
     rows = (tmp_path / "exp" / "results.csv").read_text().splitlines()
     assert any(r.startswith("factored_batch_rl,") for r in rows)
     assert any(r.startswith("reco_cell,") for r in rows)
+
+
+def test_learn_dbn_refuses_an_output_path_before_any_work(tmp_path, capsys, taxi_expert):
+    expert = taxi_expert.save(tmp_path / "expert.npz")
+    (tmp_path / "folder").mkdir()
+    code, out, err = _cli(capsys, "learn-dbn", "taxi", "--data", expert, "-o", tmp_path / "folder")
+    assert code == 2 and "is a directory" in err and out == "" and err.count("\n") == 1
