@@ -142,6 +142,34 @@ def _g_statistic(tables: np.ndarray, row: np.ndarray, col: np.ndarray) -> np.nda
     return 2.0 * terms.sum(axis=(-2, -1))
 
 
+def _table_sampler(row: np.ndarray, col: np.ndarray):
+    """``draw(size, rng)``: random tables with these margins, as ``scipy.stats.random_table``.
+
+    The same draws as ``random_table(row, col).rvs(size=size, random_state=rng)``
+    (scipy's own method choice and generator, called directly: the
+    per-call argument checks cost more than small tables take to draw).
+    """
+    from scipy.stats import random_table
+
+    r = np.asarray(row, dtype=np.int64)
+    c = np.asarray(col, dtype=np.int64)
+    try:
+        from scipy.stats import _rcont
+
+        n = int(r.sum())
+        # scipy's rule (random_table_gen._rvs_select): Patefield when n > log(n + 1) * cells
+        fast = _rcont.rvs_rcont2 if n > np.log(n + 1) * (len(r) * len(c)) else _rcont.rvs_rcont1
+        shape = (len(r), len(c))
+
+        def draw(size, rng):
+            return fast(r, c, n, size, rng).reshape((size,) + shape)
+
+        return draw
+    except (ImportError, AttributeError):  # another scipy: the public sampler
+        dist = random_table(r, c)
+        return lambda size, rng: dist.rvs(size=size, random_state=rng)
+
+
 @dataclass
 class _Test:
     """One homogeneity test: the sum of G statistics over independent tables."""
@@ -193,17 +221,13 @@ class _Test:
         return self
 
     def _monte_carlo(self, rng, n_resamples: int, margins=None) -> None:
-        from scipy.stats import random_table
-
         margins = margins or self.margins
         null = np.zeros(n_resamples)
         for r, c in margins:
-            dist = random_table(r, c)
+            draw = _table_sampler(r, c)
             for start in range(0, n_resamples, _MC_CHUNK):
                 size = min(_MC_CHUNK, n_resamples - start)
-                null[start : start + size] += _g_statistic(
-                    dist.rvs(size=size, random_state=rng), r, c
-                )
+                null[start : start + size] += _g_statistic(draw(size, rng), r, c)
         tol = 1e-9 * max(1.0, self.statistic)
         exceed = int(np.count_nonzero(null >= self.statistic - tol))
         self.p_value = (1 + exceed) / (n_resamples + 1)
@@ -697,42 +721,74 @@ class _Unit:
         return found
 
 
+def _unique_triples(strata: np.ndarray, rows: np.ndarray, cols: np.ndarray):
+    """``np.unique(np.stack([strata, rows, cols], 1), axis=0, return_counts=True)`` by 1-D sorts.
+
+    Each column is ranked, the ranks are combined into int64 codes (two steps
+    keep them below ``T**2``), and the sorted distinct codes decode back to
+    the triples in the same (lexicographic) order.
+
+    >>> t, n = _unique_triples(np.array([1, 0, 1, 1]), np.array([7, 7, 3, 7]), np.array([0, 0, 0, 0]))
+    >>> t.tolist(), n.tolist()
+    ([[0, 7, 0], [1, 3, 0], [1, 7, 0]], [1, 1, 2])
+    """
+    if len(strata) == 0:
+        return np.zeros((0, 3), dtype=np.int64), np.zeros(0, dtype=np.int64)
+    su, si = np.unique(strata, return_inverse=True)
+    ru, ri = np.unique(rows, return_inverse=True)
+    cu, ci = np.unique(cols, return_inverse=True)
+    si, ri, ci = (x.ravel().astype(np.int64) for x in (si, ri, ci))
+    rc_u, rc = np.unique(ri * len(cu) + ci, return_inverse=True)
+    codes, counts = np.unique(si * len(rc_u) + rc.ravel(), return_counts=True)
+    rc_of = rc_u[codes % len(rc_u)]
+    triples = np.stack(
+        [su[codes // len(rc_u)], ru[rc_of // len(cu)], cu[rc_of % len(cu)]], axis=1
+    ).astype(np.int64)
+    return triples, counts
+
+
 def _strata_tables(
     strata: np.ndarray, rows: np.ndarray, cols: np.ndarray, return_ids: bool = False
 ):
     """One (row value x column value) table per stratum where both vary (and the strata ids).
 
-    Only 1-D sorts of int64 codes (``np.unique(..., axis=0)`` sorts rows far slower).
+    Rows and columns of a table are the stratum's distinct row and column
+    values in increasing order. Vectorized over the strata: only the
+    (small) tables themselves are filled one by one, and the distinct
+    (stratum, row, column) triples come from 1-D sorts of int64 codes
+    (:func:`_unique_triples`; ``np.unique(..., axis=0)`` sorts rows far slower).
 
     >>> tables, ids = _strata_tables(np.array([0, 0, 0, 1, 1]), np.array([0, 1, 1, 0, 1]),
     ...                              np.array([5, 5, 6, 5, 5]), return_ids=True)
     >>> ids.tolist(), tables[0].tolist()          # stratum 1: the column never varies
     ([0], [[1, 0], [1, 1]])
     """
-    if len(strata) == 0:
+    triples, counts = _unique_triples(strata, rows, cols)
+    if len(triples) == 0:
         return ([], np.zeros(0, dtype=np.int64)) if return_ids else []
-    su, si = np.unique(strata, return_inverse=True)
-    ru, ri = np.unique(rows, return_inverse=True)
-    cu, ci = np.unique(cols, return_inverse=True)
-    si, ri, ci = (x.ravel().astype(np.int64) for x in (si, ri, ci))
-    # codes in (stratum, row, column) order, kept below 2**63 by compressing in two steps
-    rc_u, rc = np.unique(ri * len(cu) + ci, return_inverse=True)
-    codes, counts = np.unique(si * len(rc_u) + rc.ravel(), return_counts=True)
-    s_of = codes // len(rc_u)
-    rc_of = rc_u[codes % len(rc_u)]
-    r_of, c_of = rc_of // len(cu), rc_of % len(cu)
-    n_rows = np.bincount(np.unique(s_of * len(ru) + r_of) // len(ru), minlength=len(su))
-    n_cols = np.bincount(np.unique(s_of * len(cu) + c_of) // len(cu), minlength=len(su))
-    bounds = np.searchsorted(s_of, np.arange(len(su) + 1))
+    s, r, c = triples[:, 0], triples[:, 1], triples[:, 2]
+    # sorted by (stratum, row, column): a stratum's triples, and its rows, are contiguous
+    s_new = np.r_[True, s[1:] != s[:-1]]
+    s_id = np.cumsum(s_new) - 1
+    s_first = np.flatnonzero(s_new)
+    sr_id = np.cumsum(s_new | np.r_[True, r[1:] != r[:-1]]) - 1
+    ri = sr_id - sr_id[s_first][s_id]
+    n_rows = np.maximum.reduceat(ri, s_first) + 1
+    # column ranks: the same in (stratum, column) order, where each stratum keeps its positions
+    order = np.lexsort((c, s))
+    cs = c[order]
+    sc_id = np.cumsum(s_new | np.r_[True, cs[1:] != cs[:-1]]) - 1
+    ci = np.empty(len(c), dtype=np.int64)
+    ci[order] = sc_id - sc_id[s_first][s_id]
+    n_cols = np.maximum.reduceat(ci, s_first) + 1
+    bounds = np.r_[s_first, len(triples)]
     out, ids = [], []
     for i in np.flatnonzero((n_rows >= 2) & (n_cols >= 2)):
-        lo, hi = bounds[i], bounds[i + 1]
-        _, tr = np.unique(r_of[lo:hi], return_inverse=True)
-        _, tc = np.unique(c_of[lo:hi], return_inverse=True)
-        t = np.zeros((tr.max() + 1, tc.max() + 1), dtype=np.int64)
-        t[tr.ravel(), tc.ravel()] = counts[lo:hi]
+        a, b = bounds[i], bounds[i + 1]
+        t = np.zeros((n_rows[i], n_cols[i]), dtype=np.int64)
+        t[ri[a:b], ci[a:b]] = counts[a:b]
         out.append(t)
-        ids.append(int(su[i]))
+        ids.append(int(s[a]))
     return (out, np.array(ids, dtype=np.int64)) if return_ids else out
 
 

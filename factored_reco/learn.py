@@ -953,9 +953,11 @@ def run_learn_command(args) -> int:
     The output paths are checked before any work (``docs/robustness.md``,
     Output paths).
     """
-    from factored_reco._io import check_output_file
+    from factored_reco._io import STDOUT, check_output_file
 
-    check_output_file(args.output, what="model file")
+    to_stdout = args.output == STDOUT
+    if not to_stdout:
+        check_output_file(args.output, what="model file", stdout_ok=True)
     if getattr(args, "report", None):
         check_output_file(args.report, what="report")
     model = load_model(args.model)
@@ -972,12 +974,17 @@ def run_learn_command(args) -> int:
         seed=args.seed,
         failure=args.failure,
     )
-    learned.save(args.output)
+    status = sys.stderr if to_stdout else sys.stdout
+    if to_stdout:
+        sys.stdout.write(learned.to_toml())
+        sys.stdout.flush()
+    else:
+        learned.save(args.output)
     if getattr(args, "report", None):
         from factored_reco._io import atomic_write_text
 
         atomic_write_text(args.report, learned.to_json())
         print(f"wrote {args.report}", file=sys.stderr)
-    print(learned.summary())
-    print(f"wrote {args.output}")
+    print(learned.summary(), file=status)
+    print(f"wrote {'the model file to standard output' if to_stdout else args.output}", file=status)
     return 0

@@ -78,9 +78,24 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         (work / "models").symlink_to(ROOT / "models")
-        run(["collect", "models/taxi.toml", "--trajectories", "100", "--seed", "0", "-o", "expert.npz"], work)
+        run(
+            [
+                "collect",
+                "models/taxi.toml",
+                "--trajectories",
+                "100",
+                "--seed",
+                "0",
+                "-o",
+                "expert.npz",
+            ],
+            work,
+        )
         explore = ["--trajectories", "2000", "--seed", "1", "--start", "uniform", "--epsilon", "1"]
-        run(["collect", "models/taxi.toml", *explore, "--max-steps", "50", "-o", "explore.npz"], work)
+        run(
+            ["collect", "models/taxi.toml", *explore, "--max-steps", "50", "-o", "explore.npz"],
+            work,
+        )
         summary = run(
             [
                 "learn-dbn",
@@ -97,7 +112,10 @@ def main() -> None:
         blocks["taxi-summary"] = "```text\n" + summary.strip() + "\n```"
         learned = (work / "learned.toml").read_text()
         blocks["wall-learned"] = "```toml\n" + table_block(learned, "dbn.action.east") + "\n```"
-        run(["learn-dbn", "models/taxi.toml", "--data", "expert.npz", "-o", "expert_only.toml"], work)
+        run(
+            ["learn-dbn", "models/taxi.toml", "--data", "expert.npz", "-o", "expert_only.toml"],
+            work,
+        )
         expert_only = (work / "expert_only.toml").read_text()
         blocks["wall-untestable"] = "```toml\n" + node_block(expert_only, "x' = ", "east") + "\n```"
         rainy = ["collect", "models/taxi_rainy.toml"]

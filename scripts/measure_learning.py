@@ -45,7 +45,9 @@ def truth_of(model):
     env = gym.make(model.env, **model.env_kwargs)
     dyn = dynamics_for(model)
     live = np.flatnonzero(dyn.start_states())
-    return true_dbn(model, env.unwrapped.P, live, nodes=list(range(model.n_variables)) + ["reward", "terminal"])
+    return true_dbn(
+        model, env.unwrapped.P, live, nodes=list(range(model.n_variables)) + ["reward", "terminal"]
+    )
 
 
 def score_edges(learned, truth) -> dict:
@@ -121,13 +123,19 @@ def methods_table(quick: bool) -> str:
             t = time.perf_counter()
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", FutureWarning)
-                learned = learn_dbn(model, expert, explore, method=method, score=score, assume="optimistic")
+                learned = learn_dbn(
+                    model, expert, explore, method=method, score=score, assume="optimistic"
+                )
             dt = time.perf_counter() - t
             s = score_edges(learned, truth)
             wrong = [
                 f"{n}{chr(39) if n in model.variable_names else ''} under {a}"
                 for (a, n), ps in truth.items()
-                if set(learned.dbn.end_parents(n, a) if n in ("reward", "terminal") else learned.dbn.parents(n, a))
+                if set(
+                    learned.dbn.end_parents(n, a)
+                    if n in ("reward", "terminal")
+                    else learned.dbn.parents(n, a)
+                )
                 != set(ps)
             ]
             label = "test" if method == "test" else f"score ({score.upper()})"
@@ -157,12 +165,18 @@ def random_domains_table(quick: bool) -> str:
                 learned = learn_dbn(model, data, method=method, score=score, failure="none")
             for (a, node), ps in truth.items():
                 act = model.actions[a]
-                got = learned.dbn.end_parents(node, act) if node == "reward" else learned.dbn.parents(node, act)
+                got = (
+                    learned.dbn.end_parents(node, act)
+                    if node == "reward"
+                    else learned.dbn.parents(node, act)
+                )
                 total += 1
                 exact += set(got) == set(ps)
                 missed += len(set(ps) - set(got))
         label = "test" if method == "test" else f"score ({score.upper()})"
-        lines.append(f"| {label} | {exact}/{total} ({exact / total:.1%}) | {missed} | {time.perf_counter() - t:.1f} |")
+        lines.append(
+            f"| {label} | {exact}/{total} ({exact / total:.1%}) | {missed} | {time.perf_counter() - t:.1f} |"
+        )
     return "\n".join(lines)
 
 

@@ -726,3 +726,11 @@ def test_learn_dbn_refuses_an_output_path_before_any_work(tmp_path, capsys, taxi
     (tmp_path / "folder").mkdir()
     code, out, err = _cli(capsys, "learn-dbn", "taxi", "--data", expert, "-o", tmp_path / "folder")
     assert code == 2 and "is a directory" in err and out == "" and err.count("\n") == 1
+
+
+def test_learn_dbn_to_stdout(tmp_path, capsys, taxi_expert):
+    expert = taxi_expert.save(tmp_path / "expert.npz")
+    code, out, err = _cli(capsys, "learn-dbn", "taxi", "--data", expert, "-o", "-")
+    assert code == 0 and out.startswith("# Learned by factored-reco learn-dbn")
+    assert tomllib.loads(out)["model"]["name"] == "taxi"
+    assert "wrote the model file to standard output" in err
