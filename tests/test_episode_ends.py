@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from factored_reco import REQUEST, Dataset, FactoredModel, RecoAgent, bundled_models, load_model
-from factored_reco.baselines.expert import OptimalExpert, collect
+from factored_reco.baselines.expert import CollectWarning, OptimalExpert, collect
 from factored_reco.cli import main
 from factored_reco.consistency import (
     ABSTRACTION_KEYS,
@@ -86,7 +86,8 @@ def lake(tmp_path_factory):
     path.write_text(LAKE_TOML)
     model = load_model(path)
     # the environment's own reset: every trajectory is the expert's one path from (0, 0)
-    data = collect(model, 3, seed=0, dynamics=dyn)
+    with pytest.warns(CollectWarning, match="all 3 trajectories are identical"):
+        data = collect(model, 3, seed=0, dynamics=dyn)
     yield model, env, dyn, data
     env.close()
 
