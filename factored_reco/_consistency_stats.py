@@ -52,6 +52,8 @@ class _Context:
     max_examples: int
     #: Per action: stochastic in the data (:func:`_stochastic_actions` over the whole outcome).
     stochastic: np.ndarray = field(default=None)
+    #: Chi-square p-values below this are taken without a Monte Carlo test (0: never).
+    decisive: float = 0.0
 
     #: Per transition: ends in a (possible) failure (:func:`possible_failures`).
     failures: np.ndarray = field(default=None)
@@ -190,7 +192,13 @@ class _Test:
         """``(row sums, column sums)`` of each table."""
         return [(t.sum(axis=1), t.sum(axis=0)) for t in self.tables]
 
-    def run(self, rng: np.random.Generator, n_resamples: int) -> _Test:
+    def run(self, rng: np.random.Generator, n_resamples: int, decisive: float = 0.0) -> _Test:
+        """Compute the statistic and p-value; ``decisive``: take a chi-square p-value below it as is.
+
+        Sparse tables get the Monte Carlo test, unless the chi-square p-value is
+        so far below any threshold in use (``decisive``, e.g. ``1e-9 * alpha``)
+        that the Monte Carlo p-value could only be its floor.
+        """
         from scipy.stats import chi2
 
         self.tables = [
@@ -206,7 +214,7 @@ class _Test:
         min_expected = min(float(np.outer(r, c).min() / r.sum()) for r, c in margins)
         df = sum((t.shape[0] - 1) * (t.shape[1] - 1) for t in self.tables)
         self.asymptotic_p = float(chi2.sf(self.statistic, df))
-        if min_expected >= 5.0:
+        if min_expected >= 5.0 or self.asymptotic_p < decisive:
             self.p_value, self.method = self.asymptotic_p, "chi2"
             return self
         self._monte_carlo(rng, n_resamples, margins)
@@ -581,6 +589,8 @@ def possible_failures(model: FactoredModel, data: Dataset) -> np.ndarray:
     the DBN check (the failure node against the data) tests the declaration.
     """
     out = failing_ends(data)
+    if model.dbn is None:  # nothing declared: every end is a possible failure
+        return out
     never = np.array([not model.dbn.failure_parents(a) for a in model.actions], dtype=bool)
     if len(data):
         out &= ~never[data.actions]
@@ -668,7 +678,7 @@ class _Unit:
         tables = _strata_tables(_key(self.S, held, ctx.model.sizes), codes, self.out)
         if not tables:
             return None
-        t = _Test(tables).run(ctx.rng, ctx.n_resamples)
+        t = _Test(tables).run(ctx.rng, ctx.n_resamples, ctx.decisive)
         if t.n < ctx.min_count:
             self.no_verdict += 1
             return None
@@ -711,6 +721,32 @@ class _Unit:
         return found
 
 
+def _unique_triples(strata: np.ndarray, rows: np.ndarray, cols: np.ndarray):
+    """``np.unique(np.stack([strata, rows, cols], 1), axis=0, return_counts=True)`` by 1-D sorts.
+
+    Each column is ranked, the ranks are combined into int64 codes (two steps
+    keep them below ``T**2``), and the sorted distinct codes decode back to
+    the triples in the same (lexicographic) order.
+
+    >>> t, n = _unique_triples(np.array([1, 0, 1, 1]), np.array([7, 7, 3, 7]), np.array([0, 0, 0, 0]))
+    >>> t.tolist(), n.tolist()
+    ([[0, 7, 0], [1, 3, 0], [1, 7, 0]], [1, 1, 2])
+    """
+    if len(strata) == 0:
+        return np.zeros((0, 3), dtype=np.int64), np.zeros(0, dtype=np.int64)
+    su, si = np.unique(strata, return_inverse=True)
+    ru, ri = np.unique(rows, return_inverse=True)
+    cu, ci = np.unique(cols, return_inverse=True)
+    si, ri, ci = (x.ravel().astype(np.int64) for x in (si, ri, ci))
+    rc_u, rc = np.unique(ri * len(cu) + ci, return_inverse=True)
+    codes, counts = np.unique(si * len(rc_u) + rc.ravel(), return_counts=True)
+    rc_of = rc_u[codes % len(rc_u)]
+    triples = np.stack(
+        [su[codes // len(rc_u)], ru[rc_of // len(cu)], cu[rc_of % len(cu)]], axis=1
+    ).astype(np.int64)
+    return triples, counts
+
+
 def _strata_tables(
     strata: np.ndarray, rows: np.ndarray, cols: np.ndarray, return_ids: bool = False
 ):
@@ -718,9 +754,16 @@ def _strata_tables(
 
     Rows and columns of a table are the stratum's distinct row and column
     values in increasing order. Vectorized over the strata: only the
-    (small) tables themselves are filled one by one.
+    (small) tables themselves are filled one by one, and the distinct
+    (stratum, row, column) triples come from 1-D sorts of int64 codes
+    (:func:`_unique_triples`; ``np.unique(..., axis=0)`` sorts rows far slower).
+
+    >>> tables, ids = _strata_tables(np.array([0, 0, 0, 1, 1]), np.array([0, 1, 1, 0, 1]),
+    ...                              np.array([5, 5, 6, 5, 5]), return_ids=True)
+    >>> ids.tolist(), tables[0].tolist()          # stratum 1: the column never varies
+    ([0], [[1, 0], [1, 1]])
     """
-    triples, counts = np.unique(np.stack([strata, rows, cols], 1), axis=0, return_counts=True)
+    triples, counts = _unique_triples(strata, rows, cols)
     if len(triples) == 0:
         return ([], np.zeros(0, dtype=np.int64)) if return_ids else []
     s, r, c = triples[:, 0], triples[:, 1], triples[:, 2]
