@@ -54,6 +54,10 @@ class _Context:
     stochastic: np.ndarray = field(default=None)
     #: Chi-square p-values below this are taken without a Monte Carlo test (0: never).
     decisive: float = 0.0
+    #: Chi-square p-values at or above this are taken without a Monte Carlo test (inf: never).
+    clear: float = math.inf
+    #: Monte Carlo only over the sparse tables of a test (chi-square for the others).
+    split: bool = False
 
     #: Per transition: ends in a (possible) failure (:func:`possible_failures`).
     failures: np.ndarray = field(default=None)
@@ -110,16 +114,55 @@ def _outcome_ids(data: Dataset) -> np.ndarray:
         cols.append(np.unique(data.rewards, return_inverse=True)[1].ravel().astype(np.int64))
     if data.terminated is not None:
         cols.append(data.terminated.astype(np.int64))
-    _, inv = np.unique(np.stack(cols, axis=1), axis=0, return_inverse=True)
-    return inv.ravel().astype(np.int64)
+    codes = cols[0]
+    for c in cols[1:]:  # lexicographic codes of the rows, without np.unique(axis=0)
+        codes = _pair_codes(np.unique(codes, return_inverse=True)[1].ravel(), c)[0]
+    return np.unique(codes, return_inverse=True)[1].ravel().astype(np.int64)
+
+
+def _pair_codes(major: np.ndarray, minor: np.ndarray) -> tuple[np.ndarray, int]:
+    """int64 codes of ``(major, minor)`` pairs of non-negative ints, in lexicographic order.
+
+    Returns ``(codes, radix)`` with ``codes = major * radix + minor'``, where
+    ``minor'`` is ``minor`` itself when that fits in int64, else its ranks
+    (so ``codes // radix`` is ``major`` again). A 1-D sort of the codes is
+    many times faster than ``np.unique(..., axis=0)`` on the stacked pairs.
+
+    >>> codes, radix = _pair_codes(np.array([1, 0, 1]), np.array([5, 7, 0]))
+    >>> codes.tolist(), radix
+    ([13, 7, 8], 8)
+    """
+    major = np.asarray(major, dtype=np.int64)
+    minor = np.asarray(minor, dtype=np.int64)
+    if len(minor) == 0:
+        return major.copy(), 1
+    radix = int(minor.max()) + 1
+    if (int(major.max()) + 1) * radix >= 2**62:
+        minor = np.unique(minor, return_inverse=True)[1].ravel().astype(np.int64)
+        radix = int(minor.max()) + 1
+    return major * radix + minor, radix
+
+
+def _multi_outcome_groups(keys: np.ndarray, outcome: np.ndarray) -> np.ndarray:
+    """The distinct ``keys`` (sorted) under which two or more distinct ``outcome`` values occur.
+
+    >>> _multi_outcome_groups(np.array([3, 3, 1, 1, 2]), np.array([0, 1, 4, 4, 0])).tolist()
+    [3]
+    """
+    ku, ki = np.unique(keys, return_inverse=True)
+    codes, radix = _pair_codes(ki.ravel(), outcome)
+    g = np.unique(codes) // radix
+    return ku[np.unique(g[1:][g[1:] == g[:-1]])]
 
 
 def _stochastic_actions(data: Dataset, outcome: np.ndarray) -> np.ndarray:
     """Per action: did some ground ``(s, a)`` of the data lead to two different ``outcome`` values?"""
-    pairs = np.unique(np.stack([data.state_ids, data.actions, outcome], axis=1), axis=0)
-    sa, counts = np.unique(pairs[:, :2], axis=0, return_counts=True)
-    out = np.zeros(data.model.n_actions, dtype=bool)
-    out[np.unique(sa[counts > 1, 1])] = True
+    A = data.model.n_actions
+    out = np.zeros(A, dtype=bool)
+    if len(data) == 0:
+        return out
+    sa = _multi_outcome_groups(data.state_ids.astype(np.int64) * A + data.actions, outcome)
+    out[np.unique(sa % A)] = True
     return out
 
 
@@ -140,6 +183,26 @@ def _g_statistic(tables: np.ndarray, row: np.ndarray, col: np.ndarray) -> np.nda
     with np.errstate(divide="ignore", invalid="ignore"):
         terms = np.where(tables > 0, tables * np.log(tables / expected), 0.0)
     return 2.0 * terms.sum(axis=(-2, -1))
+
+
+def _g_null(tables: np.ndarray, row: np.ndarray, col: np.ndarray) -> np.ndarray:
+    """:func:`_g_statistic` of integer tables that all have the margins ``row`` and ``col``.
+
+    With the margins fixed, ``sum t log E = sum_i r_i log r_i + sum_j c_j log c_j
+    - n log n`` is the same for every table, so ``G = 2 (sum t log t - that)``,
+    and ``t log t`` is a table look-up (the counts are integers ``<= n``):
+    a few times faster than :func:`_g_statistic`, equal to it up to rounding.
+
+    >>> t = np.array([[[2, 0], [1, 3]], [[1, 1], [2, 2]]])
+    >>> r, c = np.array([2, 4]), np.array([3, 3])
+    >>> bool(np.allclose(_g_null(t, r, c), _g_statistic(t, r, c)))
+    True
+    """
+    n = int(row.sum())
+    k = np.arange(n + 1, dtype=np.float64)
+    xlogx = k * np.log(np.maximum(k, 1.0))
+    const = xlogx[row].sum() + xlogx[col].sum() - xlogx[n]
+    return 2.0 * (xlogx[tables].sum(axis=(-2, -1)) - const)
 
 
 def _table_sampler(row: np.ndarray, col: np.ndarray):
@@ -192,14 +255,27 @@ class _Test:
         """``(row sums, column sums)`` of each table."""
         return [(t.sum(axis=1), t.sum(axis=0)) for t in self.tables]
 
-    def run(self, rng: np.random.Generator, n_resamples: int, decisive: float = 0.0) -> _Test:
-        """Compute the statistic and p-value; ``decisive``: take a chi-square p-value below it as is.
+    def run(
+        self,
+        rng: np.random.Generator,
+        n_resamples: int,
+        decisive: float = 0.0,
+        clear: float = math.inf,
+        split: bool = False,
+    ) -> _Test:
+        """Compute the statistic and p-value.
 
-        Sparse tables get the Monte Carlo test, unless the chi-square p-value is
-        so far below any threshold in use (``decisive``, e.g. ``1e-9 * alpha``)
-        that the Monte Carlo p-value could only be its floor.
+        Every table with all expected counts at least 5: the chi-square
+        p-value. Otherwise the Monte Carlo conditional test, except when the
+        chi-square p-value is below ``decisive`` or at least ``clear`` (taken
+        as it is: far from any threshold in use). With ``split``, the Monte
+        Carlo test draws only the sparse tables (an expected count below 5)
+        and the other tables' G, chi-square distributed, is added exactly:
+        the p-value is ``(1 + sum_i F(G_obs - G_i)) / (n + 1)`` with ``G_i``
+        the sparse tables' G in draw ``i`` and ``F`` the chi-square
+        survival function with the dense tables' degrees of freedom.
         """
-        from scipy.stats import chi2
+        from scipy.special import chdtrc
 
         self.tables = [
             t for t in (_reduce_table(np.asarray(t)) for t in self.tables) if t is not None
@@ -211,26 +287,53 @@ class _Test:
         self.statistic = float(
             sum(_g_statistic(t, r, c) for t, (r, c) in zip(self.tables, margins))
         )
-        min_expected = min(float(np.outer(r, c).min() / r.sum()) for r, c in margins)
+        expected = [float(np.outer(r, c).min() / r.sum()) for r, c in margins]
         df = sum((t.shape[0] - 1) * (t.shape[1] - 1) for t in self.tables)
-        self.asymptotic_p = float(chi2.sf(self.statistic, df))
-        if min_expected >= 5.0 or self.asymptotic_p < decisive:
+        self.asymptotic_p = float(chdtrc(df, self.statistic))  # chi2.sf(statistic, df)
+        if min(expected) >= 5.0 or self.asymptotic_p < decisive or self.asymptotic_p >= clear:
             self.p_value, self.method = self.asymptotic_p, "chi2"
             return self
+        if split:
+            dense = [i for i, e in enumerate(expected) if e >= 5.0]
+            if dense:
+                self.dense = dense
+                self.dense_df = sum(
+                    (self.tables[i].shape[0] - 1) * (self.tables[i].shape[1] - 1) for i in dense
+                )
         self._monte_carlo(rng, n_resamples, margins)
         return self
 
+    #: Tables (indices) whose G is taken as chi-square distributed (``split``), and their df.
+    dense: tuple = ()
+    dense_df: int = 0
+
     def _monte_carlo(self, rng, n_resamples: int, margins=None) -> None:
         margins = margins or self.margins
+        dense = set(self.dense)
         null = np.zeros(n_resamples)
-        for r, c in margins:
+        observed = 0.0
+        for i, (r, c) in enumerate(margins):
+            if i in dense:
+                continue
             draw = _table_sampler(r, c)
+            observed += float(_g_null(self.tables[i], r, c))
             for start in range(0, n_resamples, _MC_CHUNK):
                 size = min(_MC_CHUNK, n_resamples - start)
-                null[start : start + size] += _g_statistic(draw(size, rng), r, c)
+                null[start : start + size] += _g_null(draw(size, rng), r, c)
         tol = 1e-9 * max(1.0, self.statistic)
-        exceed = int(np.count_nonzero(null >= self.statistic - tol))
-        self.p_value = (1 + exceed) / (n_resamples + 1)
+        if dense:
+            from scipy.special import chdtrc
+
+            # the dense tables' G of the observed data, computed as the draws' are
+            rest = self.statistic - sum(
+                float(_g_statistic(self.tables[i], *margins[i])) for i in dense
+            )
+            gap = self.statistic - tol - (null - observed + rest)
+            exceed = float(chdtrc(self.dense_df, np.maximum(gap, 0.0)).sum())
+            self.p_value = (1 + exceed) / (n_resamples + 1)
+        else:
+            exceed = int(np.count_nonzero(null >= observed - tol))
+            self.p_value = (1 + exceed) / (n_resamples + 1)
         self.method, self.resamples = "monte-carlo", n_resamples
 
 
@@ -290,12 +393,11 @@ def _empirical(ctx: _Context, ab: AbstractData, relevant: list[int]):
     rows, g = rows[order], g[order]
     groups, start, size = np.unique(g, return_index=True, return_counts=True)
     # distinct contexts and outcomes per (s_bar, a) group, vectorized
-    ctx_of = np.searchsorted(groups, np.unique(np.stack([g, ab.contexts[rows]], 1), axis=0)[:, 0])
-    out_of = np.searchsorted(
-        groups, np.unique(np.stack([g, ab.next_states[rows]], 1), axis=0)[:, 0]
-    )
-    ctx_count = np.bincount(ctx_of, minlength=len(groups))
-    out_count = np.bincount(out_of, minlength=len(groups))
+    gi = np.repeat(np.arange(len(groups)), size)  # g is sorted: its group index
+    ctx_codes, ctx_radix = _pair_codes(gi, ab.contexts[rows])
+    out_codes, out_radix = _pair_codes(gi, ab.next_states[rows])
+    ctx_count = np.bincount(np.unique(ctx_codes) // ctx_radix, minlength=len(groups))
+    out_count = np.bincount(np.unique(out_codes) // out_radix, minlength=len(groups))
     multi = ctx_count >= 2
     stats["groups_single_context"] = int(np.count_nonzero(~multi))
     stats["groups_compared"] = int(np.count_nonzero(multi))
@@ -678,7 +780,11 @@ class _Unit:
         tables = _strata_tables(_key(self.S, held, ctx.model.sizes), codes, self.out)
         if not tables:
             return None
-        t = _Test(tables).run(ctx.rng, ctx.n_resamples, ctx.decisive)
+        t = _Test(tables)
+        if ctx.split and t.n < ctx.min_count:  # no verdict: no Monte Carlo test either
+            self.no_verdict += 1
+            return None
+        t.run(ctx.rng, ctx.n_resamples, ctx.decisive, ctx.clear, ctx.split)
         if t.n < ctx.min_count:
             self.no_verdict += 1
             return None
@@ -794,9 +900,7 @@ def _strata_tables(
 
 def _conflicting_rows(keys: np.ndarray, out: np.ndarray) -> np.ndarray:
     """Rows whose key shows two or more outcomes."""
-    pairs = np.unique(np.stack([keys, out], 1), axis=0)
-    ku, kc = np.unique(pairs[:, 0], return_counts=True)
-    return np.isin(keys, ku[kc > 1])
+    return np.isin(keys, _multi_outcome_groups(keys, out))
 
 
 def _deterministic_dbn(ctx, a, node, parents, others, rows, S, out) -> list[DBNViolation]:

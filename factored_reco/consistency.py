@@ -162,6 +162,12 @@ ABSTRACTION_KEYS = (
 )
 
 _MAX_CANDIDATES = 256  # suggested abstractions examined at most
+#: A test whose chi-square p-value is at least this many times alpha is not significant
+#: without a Monte Carlo test (docs/consistency-report.md, "Statistics").
+_CLEAR = 20.0
+#: The Monte Carlo shortcuts (``_CLEAR``, dense tables by chi-square, no test without a
+#: verdict); False gives the exhaustive Monte Carlo rule the tests compare them with.
+_MC_SHORTCUTS = True
 
 
 class ConsistencyWarning(UserWarning):
@@ -590,6 +596,9 @@ def _setup(
     ctx = _Context(
         model, dynamics, rng, float(alpha), int(min_count), int(n_resamples), int(max_examples)
     )
+    if _MC_SHORTCUTS:
+        ctx.clear = _CLEAR * float(alpha)
+        ctx.split = True
     return model, data, ctx, settings
 
 

@@ -402,12 +402,21 @@ def run_cell_tables(
         probs[np.flatnonzero(out), actions[out]] = 1.0
         return PolicyTable.supervised(probs, requested, sup)
 
-    def agent_table(agent) -> PolicyTable:
-        acts, sources = agent.decide_batch(states)
-        return recovering(np.where(acts == REQUEST, 0, acts), sources == -1)
+    def reco_table(solutions) -> PolicyTable:
+        """Dynamic RECO (``RecoAgent.decide_batch``) with these solutions, coarsest first."""
+        acts = np.zeros(S, dtype=np.int64)
+        todo = ~in_sd
+        for sol in solutions:
+            pol = sol.by_ground_id("policy_table")
+            take = todo & (pol != REQUEST)
+            acts[take] = pol[take]
+            todo &= ~take
+        return recovering(acts, todo)
 
     reco = None
-    if any(a.startswith("reco_") and a != "reco_safe" for a in cfg.agents):
+    if any(a.startswith("reco_") for a in cfg.agents):
+        # the recovery MDPs of every configured abstraction, solved once per cell and
+        # shared by reco_<abstraction>, reco_dynamic and the consistency check of reco_safe
         reco = RecoAgent(
             model,
             data,
@@ -430,9 +439,9 @@ def run_cell_tables(
             fbrl = _fbrl_class()(model, gamma=cfg.fbrl_gamma, unseen=cfg.fbrl_unseen).fit(data)
             tables[name] = PolicyTable.from_actions(fbrl.act_ids(ids), A)
         elif name == "reco_dynamic":
-            tables[name] = agent_table(reco)
+            tables[name] = reco_table(reco.solutions_)
         elif name == "reco_safe":
-            tables[name] = agent_table(_safe_agent(cfg, model, data))
+            tables[name] = reco_table(_safe_solutions(cfg, model, data, reco))
         elif name in PEERS:
             from factored_reco.baselines.peers import PEER_AGENTS, D3rlpyPolicy
 
@@ -450,23 +459,26 @@ def run_cell_tables(
     return tables
 
 
-def _safe_agent(cfg: TabularConfig, model, data):
-    """Safe Dynamic RECO over the configured abstractions (``RecoAgent(..., abstractions="safe")``).
+def _safe_solutions(cfg: TabularConfig, model, data, reco) -> list:
+    """The recovery solutions of Safe Dynamic RECO (``RecoAgent(..., abstractions="safe")``).
 
     The configured abstractions that :func:`~factored_reco.consistency.check_abstractions`
-    calls safe on this data, coarsest first; when none is, the full state
-    (every variable), which recovers nothing: imitation with requests.
+    calls safe on this data, coarsest first, with the solutions ``reco`` (Dynamic
+    RECO over the same abstractions) already holds; when none is safe, the full
+    state (every variable), which recovers nothing: imitation with requests.
     """
     from factored_reco.consistency import check_abstractions
-    from factored_reco.policies import RecoAgent
+    from factored_reco.recovery import RecoveryMDP
 
-    if tuple(model.abstraction(a) for a in cfg.abstractions) == tuple(model.abstractions.values()):
-        return RecoAgent(model, data, "safe", gamma=cfg.gamma_o, greedy=cfg.greedy_imitation)
-    checks = check_abstractions(model, data, list(cfg.abstractions), gamma=cfg.gamma_o)
-    safe = [c.variables for c in checks.values() if c.safe] or [model.variable_names]
-    return RecoAgent(
-        model, data, [list(v) for v in safe], gamma=cfg.gamma_o, greedy=cfg.greedy_imitation
+    given = {tuple(s.mdp.variables): s for s in reco.solutions_}
+    checks = check_abstractions(
+        model, data, list(cfg.abstractions), gamma=cfg.gamma_o, solutions=given
     )
+    safe = [c.solution for c in checks.values() if c.safe]
+    if not safe:
+        return [RecoveryMDP.build(model, data, list(model.variable_names)).solve(cfg.gamma_o)]
+    # coarsest first; Python's sort is stable, so ties keep the configured order
+    return sorted(safe, key=lambda s: -s.mdp.n_abstract)
 
 
 def _run_task(config: dict, task: dict) -> list[dict]:
