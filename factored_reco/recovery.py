@@ -155,13 +155,16 @@ class RecoveryMDP:
         bounds = np.searchsorted(a, np.arange(model.n_actions + 1))
         empty = sp.csr_matrix((n, n), dtype=np.float64)
         transitions = []
+        s2 = s2.astype(np.int32 if n < 2**31 else np.int64, copy=False)
         for act in range(model.n_actions):
             lo, hi = bounds[act], bounds[act + 1]
-            transitions.append(
-                empty
-                if lo == hi
-                else sp.csr_matrix((prob[lo:hi], (s[lo:hi], s2[lo:hi])), shape=(n, n))
-            )
+            if lo == hi:
+                transitions.append(empty)
+                continue
+            # sorted by (s_bar, s_bar') within the action: the CSR arrays directly
+            indptr = np.zeros(n + 1, dtype=s2.dtype)
+            np.cumsum(np.bincount(s[lo:hi], minlength=n), out=indptr[1:])
+            transitions.append(sp.csr_matrix((prob[lo:hi], s2[lo:hi], indptr), shape=(n, n)))
         goal = np.zeros((n, abstract.index.n_context), dtype=bool)
         sd = data.visited_ids
         sb, ctx = abstract.index.split_ids(sd)

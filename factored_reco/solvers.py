@@ -62,6 +62,10 @@ class ValueIterationResult:
     converged: bool
 
 
+#: value_iteration stacks the action matrices when values x actions hold at most this many entries.
+_STACKED_VI_ENTRIES = 1 << 22
+
+
 def _as_csr_list(transitions) -> list[sp.csr_matrix]:
     mats = [sp.csr_matrix(P) for P in transitions]
     if not mats:
@@ -138,9 +142,28 @@ def value_iteration(
         R = R[:, :, None]
     bound = gamma / (1.0 - gamma) if gamma > 0 else 0.0
     new = np.empty_like(V)
-    q = np.empty_like(V)
     residual = np.inf
     it = 0
+    stackable = R is None or (R.ndim >= 2 and R.shape[0] in (1, len(mats)))
+    if stackable and V.size * len(mats) <= _STACKED_VI_ENTRIES:
+        # small problems: one product with the stacked matrices per sweep (the same
+        # row sums, so the same values bit for bit, without a sparse call per action)
+        stacked = sp.vstack(mats, format="csr") if len(mats) > 1 else mats[0]
+        qshape = (len(mats),) + shape
+        for it in range(1, max_iter + 1):
+            Q = (stacked @ V).reshape(qshape)
+            Q *= gamma
+            if R is not None:
+                Q += R
+            np.max(Q, axis=0, out=new)
+            if fixed is not None:
+                new[fixed] = fv[fixed]
+            residual = float(np.max(np.abs(new - V))) if V.size else 0.0
+            V, new = new, V
+            if residual * bound <= tol:
+                return ValueIterationResult(V, it, residual, True)
+        return ValueIterationResult(V, it, residual, False)
+    q = np.empty_like(V)
     for it in range(1, max_iter + 1):
         for a, P in enumerate(mats):
             q[...] = P @ V
