@@ -31,6 +31,9 @@ from factored_reco.dataset import AbstractData
 def _end_empirical(ctx: _Context, ab: AbstractData, relevant: list[int], solution):
     """Empirical episode-end consistency of one abstraction (see :class:`TerminalViolation`).
 
+    ``solution``: the recovery solution, or a function returning it (called
+    only when a failing group is left to compare with the recovery policy).
+
     Only ``(s_bar, a)`` groups of relevant actions with a failing end in the
     data matter. Under an action deterministic in the data, a group with a
     failing and a non-failing context is a conflict; under a stochastic one,
@@ -129,7 +132,9 @@ def _end_empirical(ctx: _Context, ab: AbstractData, relevant: list[int], solutio
                 continue
             found[gid] = record(gid, in_s, t.method, outside, t)
     # a failing end that recovery would repeat in contexts outside the data
-    if solution is not None:
+    if solution is not None and any(int(gid) not in found for gid in groups):
+        if callable(solution):  # a deferred solve (see consistency._Deferred)
+            solution = solution()
         for i in range(len(groups)):
             gid = int(groups[i])
             if gid in found:

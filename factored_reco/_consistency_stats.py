@@ -294,6 +294,11 @@ class _Test:
             self.p_value, self.method = self.asymptotic_p, "chi2"
             return self
         if split:
+            # every row total 1 (or every column total 1): every table with these margins
+            # has sum t log t = 0, so its G is a constant and drawing it is pointless
+            self.constant = tuple(
+                i for i, (r, c) in enumerate(margins) if (r == 1).all() or (c == 1).all()
+            )
             dense = [i for i, e in enumerate(expected) if e >= 5.0]
             if dense:
                 self.dense = dense
@@ -306,14 +311,17 @@ class _Test:
     #: Tables (indices) whose G is taken as chi-square distributed (``split``), and their df.
     dense: tuple = ()
     dense_df: int = 0
+    #: Tables (indices) whose G is the same for every table with their margins (``split``).
+    constant: tuple = ()
 
     def _monte_carlo(self, rng, n_resamples: int, margins=None) -> None:
         margins = margins or self.margins
         dense = set(self.dense)
+        skip = dense | set(self.constant)
         null = np.zeros(n_resamples)
         observed = 0.0
         for i, (r, c) in enumerate(margins):
-            if i in dense:
+            if i in skip:
                 continue
             draw = _table_sampler(r, c)
             observed += float(_g_null(self.tables[i], r, c))

@@ -372,7 +372,9 @@ class AbstractionCheck:
     terminal_tests : int
         Homogeneity tests of the failure outcome (stochastic relevant actions).
     solution : RecoverySolution
-        The solved recovery MDP (for plots; not serialized).
+        The solved recovery MDP (for plots and agents; not serialized). A check
+        may hold a zero-argument function instead, which solves on first
+        access (the recoverable counts need only the exact reachability).
     """
 
     name: str
@@ -519,3 +521,21 @@ class Suggestion:
             "terminal_consistent": self.terminal_consistent,
             "safe": self.safe,
         }
+
+
+def _check_solution(self: AbstractionCheck):
+    sol = self.__dict__.get("_solution")
+    if callable(sol):
+        sol = self.__dict__["_solution"] = sol()
+    return sol
+
+
+def _set_check_solution(self: AbstractionCheck, sol) -> None:
+    self.__dict__["_solution"] = sol
+
+
+# `solution` stays a dataclass field (constructor argument) and reads through this property:
+# a callable is solved on first access (what check_consistency stores for the suggestions)
+AbstractionCheck.solution = property(
+    _check_solution, _set_check_solution, doc="The recovery solution (see the class attributes)."
+)

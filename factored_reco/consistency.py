@@ -776,7 +776,17 @@ def _check_abstraction(
     )
     empirical, stats = _empirical(ctx, seen, relevant)
     context, checked, skipped = _context_changes(ctx, seen, relevant)
-    sol = solution if solution is not None else mdp.solve(gamma, method=method)
+    if solution is not None or mdp.deterministic or method == "bfs":
+        # given, or a reverse BFS (cheap): solved now
+        sol = solution if solution is not None else mdp.solve(gamma, method=method)
+        distance = sol.distance
+    else:
+        # the recoverable counts need only the exact reachability (the solution's
+        # distances); value iteration runs when the policy is first needed
+        from factored_reco.solvers import _support_reach
+
+        distance = _support_reach(mdp.transitions, mdp.goal)
+        sol = _Deferred(mdp, gamma, method)
     ends = (
         [
             TerminalViolation(a, outside)
@@ -799,9 +809,9 @@ def _check_abstraction(
         structural_context_warnings=_structural_context_warnings(model, vs, rel_names),
         context_transitions_checked=checked,
         terminal_transitions_skipped=skipped,
-        recoverable_states=sol.n_recoverable,
-        unrecoverable_states=sol.n_unrecoverable,
-        request_share=sol.n_unrecoverable / model.n_states,
+        recoverable_states=int(np.count_nonzero(distance > 0)),
+        unrecoverable_states=int(np.count_nonzero(distance < 0)),
+        request_share=int(np.count_nonzero(distance < 0)) / model.n_states,
         abstract_states_seen=int(len(np.unique(ab.states))),
         abstract_transitions=int(len(s)),
         terminal_violations=ends + found,
@@ -810,6 +820,18 @@ def _check_abstraction(
         **stats,
         **end_stats,
     )
+
+
+class _Deferred:
+    """``mdp.solve(gamma, method=method)`` on the first call, the same solution after."""
+
+    def __init__(self, mdp, gamma: float, method: str):
+        self.mdp, self.gamma, self.method, self.solution = mdp, gamma, method, None
+
+    def __call__(self):
+        if self.solution is None:
+            self.solution = self.mdp.solve(self.gamma, method=self.method)
+        return self.solution
 
 
 def _structural_context_warnings(model: FactoredModel, variables, actions) -> list:

@@ -253,6 +253,28 @@ class ImitationPolicy(BasePolicy):
         return self.act_ids(self.space_.encode(as_states(self.data_.model, states)))
 
 
+def _given_solutions(solutions, gamma: float) -> dict:
+    """``{variables: RecoverySolution}`` from what :meth:`RecoAgent.fit` accepts as ``solutions``."""
+    if solutions is None:
+        return {}
+    checks = getattr(solutions, "checks", None)
+    items = (checks or solutions).values() if checks is not None else None
+    out = {}
+    if items is None:
+        if not hasattr(solutions, "items"):
+            raise ConfigError(
+                "solutions must be a ConsistencyReport or a mapping of abstractions to "
+                f"recovery solutions; got {type(solutions).__name__}"
+            )
+        for key, sol in solutions.items():
+            if hasattr(sol, "variables") and hasattr(sol, "solution"):  # an AbstractionCheck
+                key, sol = tuple(sol.variables), sol.solution
+            out[tuple(key)] = sol
+    else:
+        out = {tuple(c.variables): c.solution for c in items}
+    return {k: s for k, s in out.items() if s is not None and float(s.gamma) == float(gamma)}
+
+
 class RecoAgent(BasePolicy):
     """Tabular RECO (Definition 3), and Dynamic RECO (Algorithm 1) with several abstractions.
 
@@ -363,16 +385,39 @@ class RecoAgent(BasePolicy):
     def _state_model(self):
         return self.model
 
-    def fit(self, data: Dataset) -> RecoAgent:
+    def fit(self, data: Dataset, solutions=None) -> RecoAgent:
         """Fit the imitation policy and solve one recovery MDP per abstraction.
 
         With ``abstractions="safe"``, first check every candidate on ``data``
         (:func:`~factored_reco.consistency.check_abstractions`) and keep the
         safe ones, reusing the recovery solutions the check solved.
+
+        Parameters
+        ----------
+        data : Dataset
+        solutions : ConsistencyReport, mapping, optional
+            Recovery solutions already solved on this ``data`` with this
+            agent's ``gamma`` and ``method``, used instead of solving again: a
+            :class:`~factored_reco.consistency.ConsistencyReport` of ``data``
+            (its checks' solutions), a mapping of names to
+            :class:`~factored_reco.consistency.AbstractionCheck`, or a mapping
+            of variable tuples (model order) to
+            :class:`~factored_reco.recovery.RecoverySolution`. A solution with
+            another ``gamma`` is not used.
+
+        Examples
+        --------
+        >>> from factored_reco import check_consistency
+        >>> from factored_reco.baselines.expert import collect
+        >>> data = collect("taxi", 10, seed=0)
+        >>> report = check_consistency("taxi", data, warn=False)
+        >>> agent = RecoAgent("taxi", abstractions=["xy", "xyp"]).fit(data, solutions=report)
+        >>> all(s is report[s.mdp.name].solution for s in agent.solutions_)  # solved once
+        True
         """
         _check_data(data)
         self.imitation_ = ImitationPolicy(self.greedy, self.seed).fit(data)
-        self._solve(data, previous=None)
+        self._solve(data, previous=None, given=_given_solutions(solutions, self.gamma))
         self.data_ = data
         return self
 
@@ -447,11 +492,17 @@ class RecoAgent(BasePolicy):
             out.setdefault(tuple(c.variables), c.solution)
         return out
 
-    def _solve(self, data: Dataset, previous: dict | None) -> dict:
-        """Solve the recovery MDPs on ``data`` (updating ``previous`` solutions); returns update infos."""
+    def _solve(self, data: Dataset, previous: dict | None, given: dict | None = None) -> dict:
+        """Solve the recovery MDPs on ``data`` (updating ``previous`` solutions); returns update infos.
+
+        ``given``: solutions already solved on ``data``, by variables (used as they are).
+        """
         infos: dict[str, dict] = {}
 
         def solve(variables) -> RecoverySolution:
+            key = tuple(self.model.abstraction(list(variables)))
+            if given and key in given:
+                return given[key]
             mdp = RecoveryMDP.build(self.model, data, list(variables))
             old = None if previous is None else previous.get(tuple(mdp.variables))
             if old is None:
