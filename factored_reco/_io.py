@@ -79,7 +79,9 @@ def _kind(mode: int) -> str:
 
 
 def _os_error(path, action: str, exc: OSError) -> PathError:
-    where = f" ({exc.filename})" if exc.filename and str(exc.filename) != str(path) else ""
+    # name the other path only when it is not the target or our temporary file beside it
+    other = exc.filename and Path(str(exc.filename)).parent != Path(path).parent
+    where = f" ({exc.filename})" if other and str(exc.filename) != str(path) else ""
     return PathError(f"{path}: cannot {action}: {os_reason(exc)}{where}")
 
 

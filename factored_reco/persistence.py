@@ -530,7 +530,9 @@ def _check_solution(ar: _Archive, prefix: str, mdp, values, distance, policy, ga
     ):
         bad = ~np.isfinite(values) | (values < 0) | (values > 1)
         r, c = _first(bad)
-        raise ar.fail(f"{prefix}values[{r}, {c}] = {values[r, c]!r} is not a value in [0, 1]")
+        raise ar.fail(
+            f"{prefix}values[{r}, {c}] = {float(values[r, c])!r} is not a value in [0, 1]"
+        )
     D = distance.astype(np.int64)
     for mask, what in (
         ((D == 0) != goal, "distance is 0 exactly on S_D (the goal)"),
@@ -542,7 +544,7 @@ def _check_solution(ar: _Archive, prefix: str, mdp, values, distance, policy, ga
             r, c = _first(mask)
             raise ar.fail(
                 f"{prefix}: entry [{r}, {c}] breaks the invariant that {what} "
-                f"(goal {bool(goal[r, c])}, distance {int(D[r, c])}, value {values[r, c]!r}, "
+                f"(goal {bool(goal[r, c])}, distance {int(D[r, c])}, value {float(values[r, c])!r}, "
                 f"policy {int(policy[r, c])}); the file is damaged"
             )
     bound = np.zeros((n, m))
@@ -558,7 +560,7 @@ def _check_solution(ar: _Archive, prefix: str, mdp, values, distance, policy, ga
         r, c = _first(bad)
         raise ar.fail(
             f"{prefix}: entry [{r}, {c}] breaks the invariant that {what} "
-            f"(value {values[r, c]!r}, distance {int(D[r, c])}, gamma {gamma}); the file is damaged"
+            f"(value {float(values[r, c])!r}, distance {int(D[r, c])}, gamma {gamma}); the file is damaged"
         )
     del bound
     # distances: d(s) <= d(s') + 1 on every positive-probability move from a non-goal pair, and
@@ -622,7 +624,7 @@ def _bellman_check(ar: _Archive, prefix: str, mdp, values, distance, gamma, resi
     if err.max() > tol:
         r, c = _first(err > tol)
         raise ar.fail(
-            f"{prefix}values[{r}, {c}] = {values[r, c]!r} is not the value-iteration fixed point "
+            f"{prefix}values[{r}, {c}] = {float(values[r, c])!r} is not the value-iteration fixed point "
             f"(Bellman error {err[r, c]:.3g} > {tol:.3g}); the file is damaged"
         )
 
