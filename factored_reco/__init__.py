@@ -78,6 +78,10 @@ _EXPORTS = {
     "NotFittedError": "factored_reco.exceptions",
     "PersistenceError": "factored_reco.exceptions",
     "ConfigError": "factored_reco.exceptions",
+    "ParameterError": "factored_reco.exceptions",
+    "PathError": "factored_reco.exceptions",
+    "CapacityError": "factored_reco.exceptions",
+    "ConvergenceWarning": "factored_reco.exceptions",
 }
 
 __all__ = sorted(_EXPORTS) + ["__version__"]

@@ -49,7 +49,7 @@ ROOT = Path(__file__).resolve().parent.parent
 MODELS = ROOT / "tests" / "data" / "models"
 SEED = int(os.environ.get("FR_FUZZ_SEED", "0"))
 #: Cases per fuzzer in the default run (the slow tests run ten times as many).
-CASES = {"models": 120, "datasets": 110, "archives": 90, "paths": 40, "memory": 16}
+CASES = {"models": 200, "datasets": 200, "archives": 150, "paths": 60, "memory": 16}
 #: The memory limit of the subprocess fuzzer (a real solve fits in it).
 MEMORY_LIMIT = 768 * 2**20
 

@@ -1133,3 +1133,57 @@ def test_security_no_loader_unpickles(saved, tmp_path, taxi_data, taxi_model, mo
     (tmp_path / "pickled.npz").write_bytes(buf.getvalue())
     with pytest.raises(DatasetError, match="would need pickle"):
         Dataset.load(tmp_path / "pickled.npz", "taxi")
+
+
+def test_security_no_continuous_loader_unpickles(tmp_path, monkeypatch):
+    """The continuous artefacts too (issue 16 made them pickle-free): a continuous RECO agent,
+    its imitation network, transition model and PPO policy, and a continuous data set, load
+    with pickle and torch.load patched to raise."""
+    pytest.importorskip("torch")
+    import torch
+
+    from factored_reco.continuous.agent import ContinuousReco
+    from factored_reco.continuous.imitation import ContinuousImitation
+    from factored_reco.continuous.recovery import PPORecovery
+    from factored_reco.continuous.transition import AbstractTransition
+    from factored_reco.envs.navigation import NavigationExpert, collect_navigation
+
+    data = collect_navigation(NavigationExpert(), 6, seed=3)
+    agent = ContinuousReco(
+        "navigation",
+        ["x", "y"],
+        ppo_timesteps=128,
+        ppo_kwargs={"n_envs": 2, "n_steps": 32, "batch_size": 32},
+        imitation_epochs=5,
+        transition_epochs=5,
+        seed=1,
+    ).fit(data)
+    files = {
+        ContinuousReco.load: agent.save(tmp_path / "agent.npz"),
+        ContinuousImitation.load: agent.imitation_.save(tmp_path / "imitation.npz"),
+        AbstractTransition.load: agent.transition_.save(tmp_path / "transition.npz"),
+        PPORecovery.load: agent.recovery_.save(tmp_path / "recovery.npz"),
+    }
+    npz, csv = data.save(tmp_path / "d.npz"), data.save(tmp_path / "d.csv")
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("a loader unpickled")
+
+    class Refusing(pickle.Unpickler):
+        def __init__(self, *args, **kwargs):
+            refuse()
+
+    for target, name, value in (
+        (pickle, "load", refuse),
+        (pickle, "loads", refuse),
+        (pickle, "Unpickler", Refusing),
+        (torch, "load", refuse),
+    ):
+        monkeypatch.setattr(target, name, value)
+    loaded = {loader: loader(path) for loader, path in files.items()}
+    states = data.states[:50]
+    np.testing.assert_array_equal(
+        loaded[ContinuousReco.load].decide_batch(states)[0], agent.decide_batch(states)[0]
+    )
+    for path in (npz, csv):
+        assert len(Dataset.load(path, "navigation")) == len(data)
