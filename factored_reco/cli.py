@@ -41,7 +41,9 @@ class _Parser(argparse.ArgumentParser):
     """argparse that exits 2 with one line (no usage dump) on bad arguments."""
 
     def error(self, message: str):  # noqa: D401 - argparse API
-        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+        from factored_reco._names import one_line
+
+        self.exit(2, one_line(f"{self.prog}: error: {message} (see {self.prog} --help)") + "\n")
 
 
 def _checked(convert, ok, expected: str):
