@@ -52,6 +52,14 @@ SEED = int(os.environ.get("FR_FUZZ_SEED", "0"))
 CASES = {"models": 200, "datasets": 200, "archives": 150, "paths": 60, "memory": 16}
 #: The memory limit of the subprocess fuzzer (a real solve fits in it).
 MEMORY_LIMIT = 768 * 2**20
+#: One BLAS/OpenMP thread in the subprocesses: thread buffers count against RLIMIT_AS.
+ENV = dict(
+    os.environ,
+    OMP_NUM_THREADS="1",
+    OPENBLAS_NUM_THREADS="1",
+    MKL_NUM_THREADS="1",
+    PYTHONWARNINGS="ignore",
+)
 
 HOSTILE_VALUES = [
     "-1", "0", "1", "2.5", "1e400", "-1e400", "nan", "inf", "99999999999999999999",
@@ -683,12 +691,13 @@ def test_fuzz_memory_bound_in_subprocesses(tmp_path, small_data):
         text=True,
         timeout=300,
         cwd=ROOT,
+        env=ENV,
     )
     assert res.returncode == 0, res.stderr
     results = json.loads(res.stdout)
     for (case, path), (code, err) in zip(runs, results, strict=True):
         if case == "good data":
-            assert code == 0, err
+            assert code == 0, f"a real solve under the limit: {code} {err}"
             continue
         assert code == 2, f"{case}: {code} {err}"
         _check_error(case, "solve", err, path)
@@ -705,6 +714,7 @@ def test_fuzz_memory_bound_in_subprocesses(tmp_path, small_data):
             text=True,
             timeout=120,
             cwd=ROOT,
+            env=ENV,
         )
         assert res.returncode == expect, (args, res.stderr)
         if expect == 2:
