@@ -3,10 +3,11 @@
 :func:`read_npz` opens the zip itself, reads every ``.npy`` member's header,
 and checks, before one array byte is read, that the member's dtype needs no
 pickle, that its declared shape matches the bytes the archive holds for it,
-that it has at most :data:`MAX_ROWS` rows, and that all arrays together fit in
-the memory available. A file claiming 10^10 rows with 64 bytes of data, or a
-zip bomb, fails with one message instead of allocating what it claims; a
-damaged zip or deflate stream is the same one-line error.
+that it has at most :data:`MAX_ROWS` rows, and that all arrays together,
+twice over (:data:`CHECK_FACTOR`: reading, then checking), fit in the memory
+available. A file claiming 10^10 rows with 64 bytes of data, or a zip bomb,
+fails with one message instead of allocating what it claims; a damaged zip or
+deflate stream is the same one-line error.
 
 Examples
 --------
@@ -27,10 +28,13 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["read_npz", "MAX_ROWS"]
+__all__ = ["read_npz", "MAX_ROWS", "CHECK_FACTOR"]
 
 #: Most rows (first dimension) an array in a file may declare.
 MAX_ROWS = 2**31
+#: Reading and checking arrays takes about this many times their size (the arrays,
+#: then the temporaries of the checks and conversions); the memory check asks for it.
+CHECK_FACTOR = 2
 
 
 def _member_key(info: zipfile.ZipInfo) -> str:
@@ -97,10 +101,10 @@ def read_npz(
                 check_keys(list(members))
             total = sum(_check_member(path, zf, k, i, error) for k, i in members.items())
             room = available_memory()
-            if room is not None and total > room:
+            if room is not None and CHECK_FACTOR * total > room:
                 raise error(
-                    f"{path}: the arrays need {format_bytes(total)}, more than the "
-                    f"{format_bytes(room)} of memory available"
+                    f"{path}: the arrays need {format_bytes(total)}, and checking them about as "
+                    f"much again, more than the {format_bytes(room)} of memory available"
                 )
             arrays = {}
             for key, info in members.items():

@@ -583,7 +583,8 @@ def test_datasets_zip_bomb_under_a_memory_limit(tmp_path, taxi_data):
     res = solve_under_limit(path)
     assert res.returncode == 2, res.stderr
     line = one_error_line(res.stderr, "solve")
-    assert "bomb.npz: the arrays need 687 MiB, more than the" in line and "memory available" in line
+    assert "bomb.npz: the arrays need 687 MiB, and checking them about as much again" in line
+    assert "memory available" in line
 
 
 @pytest.mark.parametrize(
