@@ -7,7 +7,10 @@ Subcommands (``factored-reco COMMAND --help`` for each):
 - ``collect MODEL --trajectories N --seed S -o DATA.npz``: expert data set.
 - ``solve MODEL --data DATA --abstraction NAME -o RECOVERY.npz``: recovery solution.
 - ``experiment MODEL``: the tabular experiment on any tabular model file
-  (``taxi`` and ``taxi-rainy``: with the paper's settings), or ``navigation``.
+  (``taxi`` and ``taxi-rainy``: with the paper's settings), or ``navigation``;
+  ``experiment deployment MODEL``: deployment episodes in sequence, a scripted
+  supervisor answering, agents learning from the answers.
+- ``learn-dbn MODEL --data DATA [--explore FILE ...] -o LEARNED.toml``: learn the DBN.
 - ``play MODEL --data DATA``: deploy an agent in the model's environment; you
   answer its requests at the terminal (or ``--replay`` a recording), and it
   learns from the answers.
@@ -66,6 +69,7 @@ _nonneg_int = _checked(int, lambda v: v >= 0, "an integer >= 0")
 _n_jobs = _checked(int, lambda v: v >= 1 or v == -1, "-1 (all cores) or a positive integer")
 _unit_interval = _checked(float, lambda v: 0.0 <= v <= 1.0, "a number in [0, 1]")
 _gamma = _checked(float, lambda v: 0.0 < v < 1.0, "a number in (0, 1)")
+_coverage = _checked(float, lambda v: 0.0 < v <= 1.0, "a number in (0, 1]")
 
 
 def _int_list(text: str) -> list[int]:
@@ -113,6 +117,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="expert data set (.npz or .csv); without it, the structural report of the model alone",
     )
     c.add_argument(
+        "--explore",
+        action="append",
+        metavar="FILE",
+        help="more transitions for the data-driven tests, e.g. from collect --epsilon "
+        "(repeatable); S_D stays the expert's",
+    )
+    c.add_argument(
         "--format", choices=("md", "json"), default="md", help="report format (default: md)"
     )
     c.add_argument("-o", "--output", metavar="OUT", help="write the report here instead of stdout")
@@ -156,6 +167,14 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="K",
         help="episode cap (default: the environment's registered max_episode_steps, "
         "200 where it registers none)",
+    )
+    c.add_argument(
+        "--epsilon",
+        type=_unit_interval,
+        default=0.0,
+        metavar="E",
+        help="epsilon-greedy exploration: a uniform action with probability E (the data set's "
+        "explored column marks those steps), the expert's otherwise (default 0)",
     )
     c.add_argument(
         "-o",
@@ -204,9 +223,15 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument(
         "name",
         metavar="MODEL",
-        help=f"the paper's experiments: {', '.join(EXPERIMENTS)}; otherwise a tabular model "
-        "file or bundled model name whose [model] env has a transition table P "
-        "(a file of one of those names: write ./NAME)",
+        help=f"the paper's experiments: {', '.join(EXPERIMENTS)}; deployment (then MODEL2); "
+        "otherwise a tabular model file or bundled model name whose [model] env has a "
+        "transition table P (a file of one of those names: write ./NAME)",
+    )
+    c.add_argument(
+        "target",
+        nargs="?",
+        metavar="MODEL2",
+        help="with 'deployment': the tabular model to deploy on (experiment deployment MODEL)",
     )
     c.add_argument(
         "--trials",
@@ -247,6 +272,72 @@ def build_parser() -> argparse.ArgumentParser:
         help="override any field of the experiment's config (repeatable)",
     )
     _allow_env_module_option(c)
+
+    c = sub.add_parser(
+        "learn-dbn",
+        help="learn the DBN from transitions and write it as a model file, with the evidence",
+    )
+    c.add_argument(
+        "model",
+        metavar="MODEL",
+        help="model file or bundled model name (variables and actions; its [dbn] may be absent)",
+    )
+    c.add_argument("--data", required=True, metavar="DATA", help="expert data set (.npz or .csv)")
+    c.add_argument(
+        "--explore",
+        action="append",
+        metavar="FILE",
+        help="more transitions of the environment, e.g. from collect --epsilon (repeatable)",
+    )
+    c.add_argument(
+        "--method",
+        choices=("test", "score"),
+        default="test",
+        help="conditional-independence tests (default) or pgmpy score-based hill climbing",
+    )
+    c.add_argument(
+        "--score", choices=("bic", "bdeu"), default="bic", help="score of --method score"
+    )
+    c.add_argument(
+        "--assume",
+        choices=("conservative", "optimistic"),
+        default="conservative",
+        help="keep (default) or drop the edges the data cannot test",
+    )
+    c.add_argument(
+        "--alpha", type=_gamma, default=0.01, metavar="A", help="test level (default 0.01)"
+    )
+    c.add_argument(
+        "--min-count",
+        type=_positive_int,
+        default=10,
+        metavar="N",
+        help="fewest transitions that vary a candidate parent for a verdict (default 10)",
+    )
+    c.add_argument(
+        "--min-coverage",
+        type=_coverage,
+        default=1.0,
+        metavar="F",
+        help="share of the configurations seen in the data that must be tried under the "
+        "action for an absent edge to count as tested (default 1)",
+    )
+    c.add_argument("--seed", type=_nonneg_int, default=0, metavar="S")
+    c.add_argument(
+        "--failure",
+        choices=("auto", "copy", "learn", "none"),
+        default="auto",
+        help="the failure node: copy the input's, learn it from the reward rule, or leave it "
+        "undeclared (default auto: copy if declared, else learn if the data has rewards and ends)",
+    )
+    c.add_argument(
+        "-o",
+        "--output",
+        required=True,
+        metavar="LEARNED.toml",
+        help="model file to write (- writes it to stdout, the summary to stderr)",
+    )
+    c.add_argument("--report", metavar="FILE.json", help="also write the evidence as JSON")
 
     c = sub.add_parser(
         "play",
@@ -291,6 +382,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--save-data",
         metavar="OUT.npz",
         help="write the data set with the answers added (to deploy again with --data OUT.npz)",
+    )
+    c.add_argument(
+        "--no-takeover",
+        action="store_true",
+        help="while learning, answer only the requested step (default: after a request you keep "
+        "control until the agent is back in its data)",
     )
     _allow_env_module_option(c)
 
@@ -388,6 +485,7 @@ _OUTPUTS = {
     "grid-taxi": (("output", "file", "model file", True), ("data", "file", "data set", False)),
     "demo": (("out", "dir", "output folder", False),),
     "play": (("record", "file", "recording", False), ("save_data", "file", "data set", False)),
+    "learn-dbn": (("output", "file", "model file", True), ("report", "file", "report", False)),
 }
 
 
@@ -511,6 +609,12 @@ def _cmd_experiment(args) -> int:
     return run_command(args)
 
 
+def _cmd_learn_dbn(args) -> int:
+    from factored_reco.learn import run_learn_command
+
+    return run_learn_command(args)
+
+
 def _cmd_play(args) -> int:
     from factored_reco.deployment import run_play_command
 
@@ -572,6 +676,7 @@ _COMMANDS = {
     "collect": _cmd_collect,
     "solve": _cmd_solve,
     "experiment": _cmd_experiment,
+    "learn-dbn": _cmd_learn_dbn,
     "play": _cmd_play,
     "grid-taxi": _cmd_grid_taxi,
     "demo": _cmd_demo,

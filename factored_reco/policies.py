@@ -165,8 +165,9 @@ class ImitationPolicy(BasePolicy):
         self.seed = seed
 
     def fit(self, data: Dataset) -> ImitationPolicy:
-        """Count ``N(s, a)`` on ``data``; returns self."""
+        """Count ``N(s, a)`` on the expert's steps of ``data`` (explored ones left out); returns self."""
         _check_data(data)
+        data = data.expert_steps()
         self.data_ = data
         self.space_ = data.space
         counts = data.action_counts
@@ -557,7 +558,11 @@ class RecoAgent(BasePolicy):
                 else "never seen in the data"
             )
             tried.append(f"{sol.mdp.name} ({shown}: {why})")
-        return "request: not in the data; no abstraction recovers from it: " + "; ".join(tried)
+        text = "request: not in the data; no abstraction recovers from it: " + "; ".join(tried)
+        unsafe = [c for c in getattr(self, "checks_", {}).values() if not c.safe]
+        if unsafe:
+            text += "; not used, not safe: " + "; ".join(f"{c.name} ({c.verdict})" for c in unsafe)
+        return text
 
     def __repr__(self) -> str:
         if self.selection == "safe" and [*self.abstractions] == [*self.model.abstractions.values()]:

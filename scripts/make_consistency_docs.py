@@ -31,7 +31,16 @@ PAGE = ROOT / "docs" / "consistency-report.md"
 IMG = ROOT / "docs" / "img"
 PY = sys.executable
 #: The 8x8 FrozenLake map of the episode-end example (the same as tests/test_episode_ends.py).
-HOLES = ["SFFFFFFF", "FFFFFFFF", "FFFHFFFF", "FFFFFHFF", "FFFHFFFF", "FHHFFFHF", "FHFFHFHF", "FFFHFFFG"]
+HOLES = [
+    "SFFFFFFF",
+    "FFFFFFFF",
+    "FFFHFFFF",
+    "FFFFFHFF",
+    "FFFHFFFF",
+    "FHHFFFHF",
+    "FHFFHFHF",
+    "FFFHFFFG",
+]
 
 
 def run(cmd: list[str], cwd: Path) -> subprocess.CompletedProcess:
@@ -230,7 +239,8 @@ def main() -> None:
 
     # the reward and episode end, with parents that forget the destination
     d = load_model(ROOT / "models" / "taxi.toml").to_dict()
-    d["dbn"]["reward"] = d["dbn"]["ends"]["dropoff"]["terminal"] = ["y", "x", "passenger"]
+    d["dbn"]["ends"]["dropoff"]["reward"] = ["y", "x", "passenger"]
+    d["dbn"]["ends"]["dropoff"]["terminal"] = ["y", "x", "passenger"]
     forgetful = FactoredModel.from_dict(d, source="taxi_no_destination.toml")
     explore_r = Dataset(
         forgetful,
