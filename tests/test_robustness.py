@@ -685,6 +685,30 @@ def test_api_misuse_states_are_checked(taxi_agent, state, message):
         taxi_agent.model.format_state(state)
 
 
+def test_api_misuse_states_are_checked_by_every_tabular_agent(taxi_model, taxi_data):
+    """Issue 12.7, every policy: the baselines encoded unchecked states too (an out-of-domain
+    value aliased to another state's action)."""
+    from factored_reco import FactoredBatchRL, ImitationPolicy, NearestNeighborPolicy
+    from factored_reco.baselines.expert import OptimalExpert
+    from factored_reco.envs.taxi import taxi_dynamics
+
+    agents = [
+        ImitationPolicy(seed=0).fit(taxi_data),
+        NearestNeighborPolicy(taxi_model, seed=0).fit(taxi_data),
+        FactoredBatchRL(taxi_model).fit(taxi_data),
+        OptimalExpert(taxi_dynamics()).bind(taxi_model),
+    ]
+    for agent in agents:
+        name = type(agent).__name__
+        assert agent.act([0, 1, 2, 1]) in range(-1, 6), name
+        with pytest.raises(ParameterError, match=r"state\[1\] \(x\) = 5 is outside"):
+            agent.act([0, 5, 0, 0])
+        with pytest.raises(ParameterError, match=r"states\[1, 0\] \(y\) = -1 is outside"):
+            agent.act_batch([[0, 1, 2, 1], [-1, 0, 0, 0]])
+        with pytest.raises(ParameterError, match="must have shape"):
+            agent.act_batch([[0, 1, 2]])
+
+
 def test_api_misuse_integral_floats_and_unsigned_states_are_accepted(taxi_agent):
     """Issue 12.7: integral floats (``2.0``) and unsigned dtypes are value indices."""
     s = [0, 1, 2, 1]

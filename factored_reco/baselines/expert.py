@@ -34,6 +34,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from factored_reco._validation import as_states
 from factored_reco.dataset import Dataset
 from factored_reco.envs.tabular import START_RULES, TabularDynamics
 from factored_reco.exceptions import ConfigError, ModelFileError
@@ -95,16 +96,19 @@ class OptimalExpert(BasePolicy):
 
     def bind(self, model: FactoredModel) -> OptimalExpert:
         """Let ``act_batch`` take the model's factored states; returns self."""
-        self._space = FactoredSpace(load_model(model).sizes)
+        self._model = load_model(model)
+        self._space = FactoredSpace(self._model.sizes)
         return self
+
+    def _state_model(self):
+        return getattr(self, "_model", None)
 
     def act_batch(self, states) -> np.ndarray:
         if self._space is None:
             raise ConfigError(
                 "call bind(model) before act_batch on factored states, or use act_ids on state ids"
             )
-        s = np.asarray(states)
-        return self.act_ids(self._space.encode(s[None, :] if s.ndim == 1 else s))
+        return self.act_ids(self._space.encode(as_states(self._model, states)))
 
 
 def make_env(

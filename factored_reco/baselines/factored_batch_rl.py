@@ -51,6 +51,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from factored_reco._validation import as_states
 from factored_reco.dataset import Dataset
 from factored_reco.exceptions import ConfigError, DatasetError
 from factored_reco.model import FactoredModel, load_model
@@ -582,8 +583,10 @@ class FactoredBatchRL(BasePolicy):
     def act_batch(self, states) -> np.ndarray:
         """Actions for an ``(n, k)`` array of factored states (never REQUEST)."""
         self._check_fitted("actions_")
-        s = np.asarray(states)
-        return self.actions_[self.space_.encode(s[None, :] if s.ndim == 1 else s)]
+        return self.actions_[self.space_.encode(as_states(self.model, states))]
+
+    def _state_model(self):
+        return self.model
 
     # ----------------------------------------------------------------- export
     def to_pgmpy(self) -> dict:

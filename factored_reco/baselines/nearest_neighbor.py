@@ -48,6 +48,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from factored_reco._validation import as_states
 from factored_reco.dataset import Dataset
 from factored_reco.exceptions import DatasetError
 from factored_reco.model import FactoredModel, load_model
@@ -148,8 +149,7 @@ class NearestNeighborPolicy(BasePolicy):
         """The ``(n, n_actions)`` action distribution of states (or flat ``ids``)."""
         self._check_fitted("data_")
         if ids is None:
-            s = np.asarray(states)
-            ids = self.data_.space.encode(s[None, :] if s.ndim == 1 else s)
+            ids = self.data_.space.encode(as_states(self.model, states))
         ids = np.asarray(ids, dtype=np.int64)
         out = self.abstract_probabilities_[self.index_.split_ids(ids)[0]]
         sd = self.data_.visited_ids
@@ -167,10 +167,12 @@ class NearestNeighborPolicy(BasePolicy):
         u = self.rng_.random(len(cum)) * cum[:, -1]
         return np.argmax(cum > u[:, None], axis=1).astype(np.int64).reshape(ids.shape)
 
+    def _state_model(self):
+        return self.model
+
     def act_batch(self, states) -> np.ndarray:
         self._check_fitted("data_")
-        s = np.asarray(states)
-        return self.act_ids(self.data_.space.encode(s[None, :] if s.ndim == 1 else s))
+        return self.act_ids(self.data_.space.encode(as_states(self.model, states)))
 
     def __repr__(self) -> str:
         return (
