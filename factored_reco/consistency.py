@@ -80,7 +80,6 @@ from __future__ import annotations
 
 import itertools
 import json
-import sys
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -131,7 +130,6 @@ __all__ = [
     "ConsistencyWarning",
     "failing_ends",
     "possible_failures",
-    "run_check_command",
 ]
 
 #: Keys every report's :meth:`ConsistencyReport.to_dict` has (DESIGN.md).
@@ -873,94 +871,3 @@ def _closed_candidates(model: FactoredModel, relevant_of) -> list[tuple[str, ...
                 )
                 return sorted(found, key=by_size)
     return sorted(found, key=by_size)
-
-
-# ---------------------------------------------------------------------------
-# CLI
-# ---------------------------------------------------------------------------
-
-
-def run_check_command(args) -> int:
-    """``factored-reco check``: write the report; returns the exit code.
-
-    Without ``--data`` the model-only report (:func:`check_model`). 0, or 1
-    with ``--strict`` when a requested abstraction is not model-consistent
-    (without data: has a transition violation under some action). Bad input
-    raises :class:`FactoredRecoError` (exit 2).
-    """
-    from factored_reco.cli import _load, _write_or_print
-
-    model, data = _load(args.model, args.data)
-    explore = list(getattr(args, "explore", None) or [])
-    if data is None:
-        if explore:
-            raise ConfigError(
-                "--explore adds transitions to the expert data's; give the expert data with "
-                "--data DATA too"
-            )
-        return _run_model_check(args, model)
-    specs = _abstraction_specs(model, args)
-    plot_dir = getattr(args, "plot", None)
-    context = None
-    if getattr(args, "context", None):
-        if not plot_dir:
-            raise ConfigError(
-                "--context chooses the assignment drawn by --plot; give --plot DIR too"
-            )
-    if plot_dir:
-        from factored_reco.plots import parse_context, require_grid
-
-        require_grid(model)
-        context = parse_context(model, args.context) if getattr(args, "context", None) else None
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", ConsistencyWarning)
-        report = check_consistency(
-            model,
-            data,
-            specs,
-            suggest=bool(getattr(args, "suggest", False)),
-            explore=[Dataset.load(e, model) for e in explore] or None,
-        )
-    fmt = getattr(args, "format", "md") or "md"
-    _write_or_print(
-        report.to_json() if fmt == "json" else report.to_markdown(), getattr(args, "output", None)
-    )
-    if plot_dir:
-        from factored_reco.plots import write_figures
-
-        for p in write_figures(report, plot_dir, context):
-            print(f"wrote {p}", file=sys.stderr)
-    for w in caught:
-        if issubclass(w.category, ConsistencyWarning):
-            print(f"factored-reco check: warning: {w.message}", file=sys.stderr)
-    if getattr(args, "strict", False) and report.inconsistent:
-        return 1
-    return 0
-
-
-def _abstraction_specs(model: FactoredModel, args) -> list | None:
-    if not getattr(args, "abstraction", None):
-        return None
-    specs = []
-    for spec in args.abstraction:
-        if spec not in model.abstractions and "," in spec:
-            spec = [s.strip() for s in spec.split(",") if s.strip()]
-        specs.append(spec)
-    return specs
-
-
-def _run_model_check(args, model: FactoredModel) -> int:
-    """``factored-reco check MODEL`` without ``--data``: the structural, data-free report."""
-    from factored_reco.cli import _write_or_print
-
-    for flag in ("plot", "context"):
-        if getattr(args, flag, None):
-            raise ConfigError(f"--{flag} draws the data's coverage; give --data DATA too")
-    report = check_model(model, _abstraction_specs(model, args))
-    fmt = getattr(args, "format", "md") or "md"
-    _write_or_print(
-        report.to_json() if fmt == "json" else report.to_markdown(), getattr(args, "output", None)
-    )
-    if getattr(args, "strict", False) and report.inconsistent:
-        return 1
-    return 0

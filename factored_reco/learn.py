@@ -85,7 +85,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import sys
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -102,7 +101,6 @@ __all__ = [
     "LearnedDBN",
     "LearnedEdge",
     "dbn_differences",
-    "run_learn_command",
     "METHODS",
     "ASSUMPTIONS",
 ]
@@ -940,51 +938,3 @@ def _comments(learned: LearnedDBN) -> dict:
         for a in own:
             block(f"dbn.ends.{a}", node, node, [a])
     return comments
-
-
-# ---------------------------------------------------------------------------
-# CLI
-# ---------------------------------------------------------------------------
-
-
-def run_learn_command(args) -> int:
-    """``factored-reco learn-dbn``: learn the DBN and write the model file; returns 0.
-
-    The output paths are checked before any work (``docs/robustness.md``,
-    Output paths).
-    """
-    from factored_reco._io import STDOUT, check_output_file
-
-    to_stdout = args.output == STDOUT
-    if not to_stdout:
-        check_output_file(args.output, what="model file", stdout_ok=True)
-    if getattr(args, "report", None):
-        check_output_file(args.report, what="report")
-    model = load_model(args.model)
-    learned = learn_dbn(
-        model,
-        args.data,
-        list(args.explore or []),
-        method=args.method,
-        assume=args.assume,
-        score=args.score,
-        alpha=args.alpha,
-        min_count=args.min_count,
-        min_coverage=args.min_coverage,
-        seed=args.seed,
-        failure=args.failure,
-    )
-    status = sys.stderr if to_stdout else sys.stdout
-    if to_stdout:
-        sys.stdout.write(learned.to_toml())
-        sys.stdout.flush()
-    else:
-        learned.save(args.output)
-    if getattr(args, "report", None):
-        from factored_reco._io import atomic_write_text
-
-        atomic_write_text(args.report, learned.to_json())
-        print(f"wrote {args.report}", file=sys.stderr)
-    print(learned.summary(), file=status)
-    print(f"wrote {'the model file to standard output' if to_stdout else args.output}", file=status)
-    return 0

@@ -50,7 +50,6 @@ __all__ = [
     "dynamics_for",
     "make_env",
     "rollout",
-    "run_collect_command",
     "identical_trajectories",
 ]
 
@@ -408,63 +407,3 @@ def identical_trajectories(states, actions, episode) -> bool:
     idx = np.sort(first)[:, None] + np.arange(lengths[0])
     seq = rows[idx]
     return bool(np.all(seq == seq[:1]))
-
-
-def run_collect_command(args) -> int:
-    """``factored-reco collect``: write an expert data set."""
-    import sys
-
-    model = load_model(args.model)
-    dyn = dynamics_for(model, allow_env_module=getattr(args, "allow_env_module", None))
-    cap = dyn.episode_limit(getattr(args, "max_steps", None))
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", CollectWarning)
-        data = collect(
-            model,
-            args.trajectories,
-            args.seed,
-            start=args.start,
-            max_steps=cap,
-            dynamics=dyn,
-            epsilon=getattr(args, "epsilon", 0.0) or 0.0,
-        )
-    for w in caught:
-        if issubclass(w.category, CollectWarning):
-            print(f"factored-reco collect: warning: {w.message}", file=sys.stderr)
-        else:
-            warnings.showwarning(w.message, w.category, w.filename, w.lineno)
-    to_stdout = args.output == "-"
-    if to_stdout:
-        sys.stdout.write(data.to_csv())
-        sys.stdout.flush()
-    else:
-        data.save(args.output)
-    status = sys.stderr if to_stdout else sys.stdout
-    ends = np.flatnonzero(np.r_[data.episode[1:] != data.episode[:-1], True])
-    truncated = int(np.count_nonzero(~data.terminated[ends])) if len(data) else 0
-    where = (
-        ""
-        if getattr(args, "max_steps", None)
-        else (
-            " (the environment's limit)"
-            if dyn.max_episode_steps
-            else " (the environment registers none)"
-        )
-    )
-    explored = (
-        f" ({data.n_explored} explored: epsilon {args.epsilon:g})"
-        if getattr(args, "epsilon", 0.0)
-        else ""
-    )
-    print(
-        f"collected {data.n_episodes} trajectories, {len(data)} transitions{explored}, "
-        f"{data.n_visited} distinct states; {truncated} cut at {cap} steps{where}; "
-        f"wrote {'the CSV to standard output' if to_stdout else args.output}",
-        file=status,
-    )
-    if getattr(args, "minari", None):
-        from factored_reco.minari_io import to_minari
-
-        to_minari(data, args.minari)
-        print(f"exported Minari data set {args.minari}", file=status)
-    return 0

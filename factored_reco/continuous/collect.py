@@ -65,7 +65,6 @@ __all__ = [
     "parse_start_box",
     "make_env",
     "StartSetter",
-    "run_collect_command",
 ]
 
 
@@ -428,40 +427,3 @@ def collect_continuous(
         max_steps=limit,
     )
     return data, summary
-
-
-def run_collect_command(args) -> int:
-    """``factored-reco collect`` for a continuous model: write the data set, print the summary."""
-    import sys
-
-    model = load_model(args.model)
-    if not getattr(args, "expert", None):
-        raise ConfigError(
-            f"{model.source}: a continuous model needs --expert package.module:function, a scripted "
-            "expert state -> action (e.g. factored_reco.envs.experts:mountain_car_expert)"
-        )
-    expert = load_expert(args.expert)
-    if getattr(args, "start_box", None):
-        if args.start != "reset":
-            raise ConfigError("--start-box replaces --start; give one of them")
-        start = parse_start_box(model, args.start_box)
-    else:
-        start = args.start
-    data, summary = collect_continuous(
-        model,
-        expert,
-        args.trajectories,
-        args.seed,
-        start=start,
-        max_steps=getattr(args, "max_steps", None),
-        allow_env_module=getattr(args, "allow_env_module", None),
-    )
-    data.save(args.output)
-    print(f"{summary.describe()}; wrote {args.output}")
-    if getattr(args, "minari", None):
-        from factored_reco.minari_io import to_minari
-
-        to_minari(data, args.minari)
-        print(f"exported Minari data set {args.minari}")
-    sys.stdout.flush()
-    return 0

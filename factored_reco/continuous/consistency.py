@@ -60,7 +60,6 @@ __all__ = [
     "ContinuousConsistencyReport",
     "ContinuousAbstractionCheck",
     "residual_test",
-    "run_check_command",
 ]
 
 
@@ -503,36 +502,3 @@ def _check_one(
     return ContinuousAbstractionCheck(
         name, tuple(vs), rel_names, structural, empirical, tests, context, has_data=True
     )
-
-
-def run_check_command(args) -> int:
-    """``factored-reco check`` for a continuous model; returns the exit code (1 with --strict and a violation)."""
-    import sys
-
-    from factored_reco.cli import _write_or_print
-    from factored_reco.consistency import ConsistencyWarning
-
-    model = load_model(args.model)
-    data = Dataset.load(args.data, model) if getattr(args, "data", None) else None
-    for flag in ("plot", "context", "explore"):
-        if getattr(args, flag, None):
-            raise ConfigError(
-                f"--{flag} is for tabular models; {args.model} has continuous variables"
-            )
-    specs = None
-    if getattr(args, "abstraction", None):
-        specs = [
-            s if s in model.abstractions or "," not in s else [x.strip() for x in s.split(",")]
-            for s in args.abstraction
-        ]
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", ConsistencyWarning)
-        report = check_continuous_consistency(model, data, specs)
-    fmt = getattr(args, "format", "md") or "md"
-    _write_or_print(
-        report.to_json() if fmt == "json" else report.to_markdown(), getattr(args, "output", None)
-    )
-    for w in caught:
-        if issubclass(w.category, ConsistencyWarning):
-            print(f"factored-reco check: warning: {w.message}", file=sys.stderr)
-    return 1 if getattr(args, "strict", False) and report.inconsistent else 0

@@ -31,7 +31,10 @@ import difflib
 import importlib
 from collections.abc import Iterable
 
+import gymnasium as gym
+
 from factored_reco.exceptions import ModelFileError, ParameterError
+from factored_reco.model import load_model
 
 __all__ = ["PROJECT_ENV_MODULES", "allowed_modules", "resolve_env_id", "make_env"]
 
@@ -93,10 +96,7 @@ def resolve_env_id(model, allow_env_module: str | Iterable[str] | None = None) -
         ``[model] env`` is missing, names a module that is not allowed, or names
         an id that is not registered.
     """
-    import gymnasium as gym
-
-    import factored_reco.envs  # noqa: F401  (registers the toolkit's ids)
-
+    # the toolkit's ids are registered: importing this module ran factored_reco.envs first
     allowed = allowed_modules(allow_env_module)
     env = model.env
     if not env:
@@ -155,10 +155,6 @@ def make_env(model, *, allow_env_module: str | Iterable[str] | None = None, **kw
     >>> env.spec.id
     'Taxi-v4'
     """
-    import gymnasium as gym
-
-    from factored_reco.model import load_model
-
     model = load_model(model)
     env_id = resolve_env_id(model, allow_env_module)
     try:

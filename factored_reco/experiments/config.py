@@ -30,7 +30,7 @@ from collections.abc import Iterable, Sequence
 
 from factored_reco.exceptions import ConfigError
 
-__all__ = ["ExperimentConfig", "apply_overrides", "convert_field", "from_cli_args", "command_line"]
+__all__ = ["ExperimentConfig", "apply_overrides", "convert_field"]
 
 _TRUE = ("1", "true", "yes")
 _FALSE = ("0", "false", "no")
@@ -110,29 +110,3 @@ def apply_overrides(cfg, assignments: Iterable[str] | None):
             )
         changes[name] = convert_field(cls, name, value)
     return dataclasses.replace(cfg, **changes) if changes else cfg
-
-
-#: The ``experiment`` command's options that set config fields of the same name.
-CLI_FIELDS = ("trials", "trajectories", "episodes", "seed", "allow_env_module")
-
-
-def from_cli_args(cfg, args):
-    """``cfg`` with the ``experiment`` command's options and ``--set`` overrides applied."""
-    for name in CLI_FIELDS:
-        v = getattr(args, name, None)
-        if v is not None and name not in type(cfg).field_names():
-            raise ConfigError(
-                f"--{name.replace('_', '-')} does not apply to this experiment "
-                f"(its settings: {', '.join(type(cfg).field_names())})"
-            )
-        if v is not None:
-            cfg = dataclasses.replace(cfg, **{name: tuple(v) if isinstance(v, list) else v})
-    return apply_overrides(cfg, getattr(args, "set", None))
-
-
-def command_line() -> str:
-    """The running ``factored-reco`` command, quoted (recorded in ``summary.md``)."""
-    import shlex
-    import sys
-
-    return "factored-reco " + " ".join(shlex.quote(a) for a in sys.argv[1:])

@@ -32,15 +32,13 @@ from __future__ import annotations
 
 import contextlib
 import functools
-import sys
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from factored_reco.exceptions import ConfigError
-from factored_reco.experiments.config import ExperimentConfig, command_line, from_cli_args
+from factored_reco.experiments.config import ExperimentConfig
 from factored_reco.experiments.runner import check_run_config, folder_lock, run_tasks, task_seed
 
 __all__ = [
@@ -49,7 +47,6 @@ __all__ = [
     "run_task",
     "rollout_env",
     "write_outputs",
-    "run_command",
     "COLUMNS",
 ]
 
@@ -456,29 +453,3 @@ def write_outputs(rows, out_dir, cfg: ContinuousConfig, command=None, seconds=No
             ("config", "config.json"),
         )
     }
-
-
-def run_command(args, model: str) -> int:
-    """``factored-reco experiment MODEL`` for a continuous model."""
-    from factored_reco.experiments.navigation import summary_tables
-
-    cfg = from_cli_args(ContinuousConfig(model=model), args).validate()
-    out = Path(args.out or f"results/{Path(model).stem}")
-    t0 = time.perf_counter()
-    with folder_lock(out):  # held until the last output is written
-        rows = run(
-            cfg,
-            out,
-            n_jobs=args.n_jobs,
-            backend=args.backend,
-            scheduler=args.scheduler,
-            progress=not args.no_progress,
-        )
-        elapsed = time.perf_counter() - t0
-        paths = write_outputs(rows, out, cfg, command_line(), elapsed)
-    print(summary_tables(rows, ["mean_reward", "success_rate"]))
-    print(f"\n{len(rows)} rows in {elapsed:.1f} s")
-    for p in paths.values():
-        print(f"wrote {p}")
-    sys.stdout.flush()
-    return 0

@@ -45,7 +45,6 @@ import dataclasses
 import functools
 import hashlib
 import json
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -53,7 +52,7 @@ from pathlib import Path
 import numpy as np
 
 from factored_reco.exceptions import ConfigError
-from factored_reco.experiments.config import ExperimentConfig, command_line, from_cli_args
+from factored_reco.experiments.config import ExperimentConfig
 from factored_reco.experiments.rollouts import PolicyTable, episode_keys, rollout_tables
 from factored_reco.experiments.runner import check_run_config, folder_lock, run_tasks
 
@@ -64,7 +63,6 @@ __all__ = [
     "AGGREGATION",
     "run",
     "write_outputs",
-    "run_command",
     "first_last_tenth",
 ]
 
@@ -507,45 +505,3 @@ def write_outputs(rows, out_dir, cfg: DeploymentConfig, command: str | None = No
         dotted=[a for a in cfg.agents if not a.endswith(AGGREGATION)],
     )
     return paths
-
-
-def run_command(args, model: str) -> int:
-    """``factored-reco experiment deployment MODEL``: run, write the outputs, print the summary."""
-    from factored_reco.experiments.summary import summary_markdown
-    from factored_reco.experiments.tabular import _context
-
-    base = DeploymentConfig(model=model)
-    if getattr(args, "quick", False):
-        base = dataclasses.replace(base, **QUICK)
-    cfg = from_cli_args(base, args).validate()
-    name = _context(cfg.model, cfg.allow_env_module)[0].name
-    out = Path(args.out or f"results/deployment-{name}")
-    t0 = time.perf_counter()
-    rows = run(
-        cfg,
-        out,
-        n_jobs=args.n_jobs,
-        backend=args.backend,
-        scheduler=args.scheduler,
-        progress=not args.no_progress,
-        command=command_line(),
-    )
-    per_trial = first_last_tenth(rows, cfg.episodes)
-    print(
-        summary_markdown(
-            per_trial,
-            metrics=[
-                "requests_first_tenth",
-                "requests_last_tenth",
-                "requests_total",
-                "reward_mean",
-            ],
-            labels=SUMMARY_METRICS,
-        )
-    )
-    print()
-    print(f"{len(rows)} rows in {time.perf_counter() - t0:.1f} s")
-    for fname in ("results.csv", "summary.md", "figure.png", "config.json"):
-        print(f"wrote {out / fname}")
-    sys.stdout.flush()
-    return 0

@@ -29,9 +29,9 @@ Examples
 
 from __future__ import annotations
 
-__all__ = ["PRESETS", "experiment_for", "run_command"]
+__all__ = ["PRESETS", "experiment_for"]
 
-#: The paper's experiments: name -> module with a ``run_command(args)``.
+#: The paper's experiments: name -> the module of its configuration (the CLI runs it).
 PRESETS = {
     "taxi": "factored_reco.experiments.taxi",
     "taxi-rainy": "factored_reco.experiments.taxi_rainy",
@@ -68,43 +68,3 @@ def experiment_for(name: str, presets: bool = True) -> tuple[str, str]:
     if not model.is_discrete:
         return "continuous", name
     return "tabular", name
-
-
-#: Experiments that take a model as a second name (``experiment deployment MODEL``).
-WITH_MODEL = {"deployment": "factored_reco.experiments.deployment"}
-
-
-def run_command(args) -> int:
-    """Run the experiment ``args.name`` names; returns the exit code."""
-    import importlib
-
-    from factored_reco.exceptions import ConfigError
-
-    second = getattr(args, "target", None)
-    if args.name in WITH_MODEL:
-        if not second:
-            raise ConfigError(
-                f"experiment {args.name} needs a model: factored-reco experiment {args.name} MODEL"
-            )
-        kind, target = experiment_for(second, presets=False)
-        if kind != "tabular":
-            raise ConfigError(
-                f"experiment {args.name} runs on a tabular model; {second!r} has continuous "
-                "variables"
-            )
-        return importlib.import_module(WITH_MODEL[args.name]).run_command(args, model=target)
-    if second:
-        raise ConfigError(
-            f"experiment {args.name} takes one name; got a second one, {second!r} "
-            f"(only {', '.join(WITH_MODEL)} takes a model: experiment deployment MODEL)"
-        )
-    kind, target = experiment_for(args.name)
-    if kind == "preset":
-        return importlib.import_module(target).run_command(args)
-    if kind == "continuous":
-        from factored_reco.experiments.continuous import run_command as run_continuous
-
-        return run_continuous(args, model=target)
-    from factored_reco.experiments.tabular import run_command as run_tabular
-
-    return run_tabular(args, model=target)

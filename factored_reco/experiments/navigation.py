@@ -27,18 +27,15 @@ Examples
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import functools
 import os
-import sys
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from factored_reco.exceptions import ConfigError
-from factored_reco.experiments.config import ExperimentConfig, command_line, from_cli_args
+from factored_reco.experiments.config import ExperimentConfig
 from factored_reco.experiments.config import apply_overrides as _apply_overrides
 from factored_reco.experiments.runner import check_run_config, folder_lock, run_tasks, task_seed
 
@@ -55,7 +52,6 @@ __all__ = [
     "summary_text",
     "summary_tables",
     "remake_outputs",
-    "run_command",
     "COLUMNS",
 ]
 
@@ -711,7 +707,7 @@ def write_outputs(
     return paths
 
 
-# ------------------------------------------------------------------ command line
+# ------------------------------------------------------------------ configuration
 
 
 def apply_overrides(cfg: NavigationConfig, assignments) -> NavigationConfig:
@@ -727,40 +723,3 @@ def apply_overrides(cfg: NavigationConfig, assignments) -> NavigationConfig:
     factored_reco.exceptions.ConfigError: --set 'zeta=3': expected FIELD=VALUE with FIELD one of: trajectories, ...
     """
     return _apply_overrides(cfg, assignments)
-
-
-def config_from_args(args) -> NavigationConfig:
-    """A :class:`NavigationConfig` from the ``experiment`` command's arguments."""
-    cfg = from_cli_args(
-        quick_config() if getattr(args, "quick", False) else NavigationConfig(), args
-    )
-    if getattr(args, "quick", False) and cfg.figure_trajectories not in cfg.trajectories:
-        cfg = dataclasses.replace(cfg, figure_trajectories=max(cfg.trajectories))
-    return cfg
-
-
-def run_command(args) -> int:
-    """``factored-reco experiment navigation``: run, write the outputs, print the summary; returns 0."""
-    cfg = config_from_args(args).validate()
-    out = Path(args.out or "results/navigation")
-    t0 = time.perf_counter()
-    with folder_lock(out):  # held until the last output is written
-        rows = run(
-            cfg,
-            out,
-            n_jobs=args.n_jobs,
-            backend=args.backend,
-            scheduler=args.scheduler,
-            progress=not args.no_progress,
-        )
-        trace = episode_trace(cfg)
-        elapsed = time.perf_counter() - t0
-        command = command_line()
-        paths = write_outputs(rows, out, cfg, command, elapsed, trace)
-    print(summary_tables(rows, ["mean_reward", "success_rate"]))
-    print()
-    print(f"{len(rows)} rows in {elapsed:.1f} s")
-    for p in paths.values():
-        print(f"wrote {p}")
-    sys.stdout.flush()
-    return 0

@@ -69,8 +69,6 @@ import dataclasses
 import functools
 import hashlib
 import json
-import sys
-import time
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
@@ -78,7 +76,7 @@ from pathlib import Path
 import numpy as np
 
 from factored_reco.exceptions import ConfigError
-from factored_reco.experiments.config import ExperimentConfig, command_line, from_cli_args
+from factored_reco.experiments.config import ExperimentConfig
 from factored_reco.experiments.config import apply_overrides as _apply_overrides
 from factored_reco.experiments.rollouts import PolicyTable, episode_keys, rollout_tables
 from factored_reco.experiments.runner import check_run_config, folder_lock, run_tasks, task_seed
@@ -95,13 +93,12 @@ __all__ = [
     "cell_inputs",
     "agent_seed",
     "failure_threshold",
-    "run_command",
     "quick_config",
     "QUICK",
     "write_outputs",
     "apply_overrides",
     "config_tag",
-    "config_from_args",
+    "config_model",
 ]
 
 #: Baseline agents (RECO agents are ``reco_<abstraction>``, ``reco_dynamic`` and ``reco_safe``).
@@ -629,7 +626,7 @@ def write_outputs(
     return paths
 
 
-# ------------------------------------------------------------------- command line
+# ------------------------------------------------------------------- configuration
 
 
 def apply_overrides(cfg: TabularConfig, assignments) -> TabularConfig:
@@ -637,44 +634,6 @@ def apply_overrides(cfg: TabularConfig, assignments) -> TabularConfig:
     return _apply_overrides(cfg, assignments)
 
 
-def config_from_args(args, base: TabularConfig) -> TabularConfig:
-    """``base`` (on the :data:`QUICK` grid with ``--quick``) with the ``experiment`` command's options applied."""
-    if getattr(args, "quick", False):
-        base = dataclasses.replace(base, **QUICK)
-    return from_cli_args(base, args)
-
-
-def run_command(
-    args, *, model: str | None = None, base: TabularConfig | None = None, default_out=None
-) -> int:
-    """``factored-reco experiment MODEL``: run, write the outputs, print the summary and paths.
-
-    ``base`` is the preset (default: :class:`TabularConfig` on ``model``);
-    the outputs go to ``--out``, else ``default_out``, else ``results/<model name>``.
-    """
-    base = base if base is not None else TabularConfig(model=model or "")
-    cfg = config_from_args(args, base).validate()
-    name = _context(cfg.model, cfg.allow_env_module)[0].name
-    out = Path(args.out or default_out or f"results/{name}")
-    t0 = time.perf_counter()
-    rows = run(
-        cfg,
-        out,
-        n_jobs=args.n_jobs,
-        backend=args.backend,
-        scheduler=args.scheduler,
-        progress=not args.no_progress,
-        command=command_line(),
-    )
-    elapsed = time.perf_counter() - t0
-    from factored_reco.experiments.summary import compact_markdown, summary_markdown
-
-    print(summary_markdown(rows))
-    print()
-    print(compact_markdown(rows))
-    print()
-    print(f"{len(rows)} rows in {elapsed:.1f} s")
-    for fname in ("results.csv", "summary.md", "figure.png", "config.json"):
-        print(f"wrote {out / fname}")
-    sys.stdout.flush()
-    return 0
+def config_model(cfg: TabularConfig):
+    """The :class:`~factored_reco.model.FactoredModel` a configuration runs on (cached per process)."""
+    return _context(cfg.model, cfg.allow_env_module)[0]

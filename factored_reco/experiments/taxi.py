@@ -47,7 +47,6 @@ from factored_reco.experiments.tabular import (
     run_cell_tables,
     write_outputs,
 )
-from factored_reco.experiments.tabular import run_command as _run_tabular
 
 __all__ = [
     "TaxiConfig",
@@ -57,7 +56,6 @@ __all__ = [
     "run_cell_tables",
     "cell_inputs",
     "agent_seed",
-    "run_command",
     "quick_config",
     "write_outputs",
     "apply_overrides",
@@ -78,8 +76,3 @@ class TaxiConfig(TabularConfig):
 def quick_config(**overrides) -> TaxiConfig:
     """The reduced grid of ``--quick`` and ``make demo``: 6 sizes x 30 trials."""
     return TaxiConfig(**(QUICK | overrides))
-
-
-def run_command(args, *, model: str = "taxi", default_out: str = "results/taxi") -> int:
-    """``factored-reco experiment taxi``: run, write the outputs, print the summary and paths."""
-    return _run_tabular(args, base=TaxiConfig(model=model), default_out=default_out)

@@ -14,9 +14,8 @@ Examples
 from __future__ import annotations
 
 from factored_reco.experiments.taxi import TaxiConfig
-from factored_reco.experiments.taxi import run_command as _run_taxi
 
-__all__ = ["MODEL", "rainy_config", "run_command"]
+__all__ = ["MODEL", "rainy_config"]
 
 #: The bundled model of the rainy taxi.
 MODEL = "taxi_rainy"
@@ -25,8 +24,3 @@ MODEL = "taxi_rainy"
 def rainy_config(**overrides) -> TaxiConfig:
     """A :class:`~factored_reco.experiments.taxi.TaxiConfig` for the rainy taxi."""
     return TaxiConfig(model=MODEL, **overrides)
-
-
-def run_command(args) -> int:
-    """``factored-reco experiment taxi-rainy``."""
-    return _run_taxi(args, model=MODEL, default_out="results/taxi-rainy")

@@ -1,40 +1,25 @@
-"""The ``factored-reco`` command line.
+"""The argument parser of ``factored-reco`` (standard library only, so ``--help`` is instant).
 
-Subcommands (``factored-reco COMMAND --help`` for each):
+:func:`build_parser` declares every subcommand and its options; the argument
+types check a value's form (a positive integer, a number in (0, 1), ...) and
+give one line naming the option and what is allowed. What the values mean is
+the library's to check.
 
-- ``check MODEL [--data DATA]``: validate a model file; which abstractions are
-  safe, from the DBN alone or on a data set.
-- ``collect MODEL --trajectories N --seed S -o DATA.npz``: expert data set.
-- ``solve MODEL --data DATA --abstraction NAME -o RECOVERY.npz``: recovery solution.
-- ``experiment MODEL``: the tabular experiment on any tabular model file
-  (``taxi`` and ``taxi-rainy``: with the paper's settings), or ``navigation``;
-  ``experiment deployment MODEL``: deployment episodes in sequence, a scripted
-  supervisor answering, agents learning from the answers.
-- ``learn-dbn MODEL --data DATA [--explore FILE ...] -o LEARNED.toml``: learn the DBN.
-- ``play MODEL --data DATA``: deploy an agent in the model's environment; you
-  answer its requests at the terminal (or ``--replay`` a recording), and it
-  learns from the answers.
-- ``grid-taxi OUT.toml --width W --height H``: a scalable taxi model (and expert data).
-- ``demo``: the main job on its defaults (what ``make demo`` runs).
-
-Bad input (model files, data sets, arguments) exits with code 2 and one line
-on stderr, never a traceback. Only the standard library is imported at start,
-so ``--help`` is instant; each command imports what it needs.
-
-Output paths are checked before any work (``docs/robustness.md``, "Output
-paths"): a file is written to a temporary name in its folder and renamed
-onto a regular file or a new name only; ``-o -`` writes text (a report, a CSV
-data set, a model file) to standard output; binary outputs (``.npz``) need a
-file name.
+Examples
+--------
+>>> args = build_parser().parse_args(["solve", "taxi", "--data", "d.npz", "--abstraction", "xy", "-o", "s.npz"])
+>>> args.command, args.gamma, args.method
+('solve', 0.95, 'auto')
 """
 
 from __future__ import annotations
 
 import argparse
-import sys
-from collections.abc import Sequence
 
-__all__ = ["main", "build_parser"]
+from factored_reco import __version__
+from factored_reco._names import one_line
+
+__all__ = ["build_parser", "EXPERIMENTS"]
 
 #: The paper's experiments, by name (anything else is a model file or bundled model name).
 EXPERIMENTS = ("taxi", "taxi-rainy", "navigation")
@@ -44,8 +29,6 @@ class _Parser(argparse.ArgumentParser):
     """argparse that exits 2 with one line (no usage dump) on bad arguments."""
 
     def error(self, message: str):  # noqa: D401 - argparse API
-        from factored_reco._names import one_line
-
         self.exit(2, one_line(f"{self.prog}: error: {message} (see {self.prog} --help)") + "\n")
 
 
@@ -102,7 +85,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = _Parser(
         prog="factored-reco", description="RECO: behavior cloning that recovers (ICAPS 2021)."
     )
-    p.add_argument("--version", action="version", version="factored-reco 0.1.0")
+    p.add_argument("--version", action="version", version=f"factored-reco {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
 
@@ -444,240 +427,3 @@ def build_parser() -> argparse.ArgumentParser:
     )
     c.add_argument("--out", metavar="DIR", default="results/taxi")
     return p
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """Run the CLI; returns the exit code."""
-    args = build_parser().parse_args(argv)
-    from factored_reco._names import one_line
-    from factored_reco.exceptions import FactoredRecoError
-
-    def fail(message: str) -> int:
-        print(f"factored-reco {args.command}: error: {one_line(message)}", file=sys.stderr)
-        return 2
-
-    try:
-        _check_outputs(args)
-        return int(_COMMANDS[args.command](args) or 0)
-    except FactoredRecoError as exc:
-        return fail(str(exc))
-    except OSError as exc:  # an input or output the command did not check itself
-        from factored_reco._io import os_reason
-
-        where = f"{exc.filename}: " if exc.filename else ""
-        return fail(f"{where}{os_reason(exc)}")
-    except MemoryError:
-        return fail(
-            "ran out of memory; the model or data set is too large for this machine "
-            "(see docs/scaling.md)"
-        )
-    except KeyboardInterrupt:
-        print(f"factored-reco {args.command}: interrupted", file=sys.stderr)
-        return 130
-
-
-#: Per command, its output arguments: (attribute, "file" or "dir", what, text to stdout allowed).
-_OUTPUTS = {
-    "check": (("output", "file", "report", True), ("plot", "dir", "figure folder", False)),
-    "collect": (("output", "file", "data set", True),),
-    "solve": (("output", "file", "recovery solution", False),),
-    "experiment": (("out", "dir", "output folder", False),),
-    "grid-taxi": (("output", "file", "model file", True), ("data", "file", "data set", False)),
-    "demo": (("out", "dir", "output folder", False),),
-    "play": (("record", "file", "recording", False), ("save_data", "file", "data set", False)),
-    "learn-dbn": (("output", "file", "model file", True), ("report", "file", "report", False)),
-}
-
-
-def _check_outputs(args) -> None:
-    """Refuse a bad output path before any work (the rules of docs/robustness.md)."""
-    from factored_reco._io import STDOUT, check_output_dir, check_output_file
-    from factored_reco.exceptions import PathError
-
-    for attr, kind, what, text in _OUTPUTS.get(args.command, ()):
-        path = getattr(args, attr, None)
-        if path is None:
-            continue
-        if path == STDOUT:
-            if kind == "dir" or not text:
-                binary = " (binary)" if kind == "file" else ""
-                raise PathError(
-                    f"-: the {what}{binary} cannot go to standard output; give a "
-                    f"{'folder' if kind == 'dir' else 'file'} name"
-                )
-            continue
-        if kind == "dir":
-            check_output_dir(path, what=what)
-        else:
-            check_output_file(path, what=what, stdout_ok=text)
-    if args.command == "collect" and args.output != STDOUT:
-        from pathlib import Path
-
-        if Path(args.output).suffix not in (".npz", ".csv"):
-            raise PathError(
-                f"{args.output}: unknown data set format {Path(args.output).suffix!r} "
-                "(allowed: .npz, .csv, or - for CSV on standard output)"
-            )
-    if args.command == "grid-taxi" and args.trajectories:
-        from pathlib import Path
-
-        if args.data is None:
-            if args.output == STDOUT:
-                raise PathError(
-                    "-: with --trajectories and the model on standard output, give --data FILE"
-                )
-            check_output_file(Path(args.output).with_suffix(".npz"), what="data set")
-
-
-# ---------------------------------------------------------------- commands
-
-
-def _load(model_arg: str, data_arg: str | None = None):
-    from factored_reco.dataset import Dataset
-    from factored_reco.model import load_model
-
-    model = load_model(model_arg)
-    data = Dataset.load(data_arg, model) if data_arg else None
-    return model, data
-
-
-def _write_or_print(text: str, output: str | None) -> None:
-    """Write ``text`` to the file ``output`` (atomically), or to stdout (no output, or ``-``)."""
-    if output and output != "-":
-        from factored_reco._io import atomic_write_text
-
-        atomic_write_text(output, text)
-        print(f"wrote {output}", file=sys.stderr)
-    else:
-        sys.stdout.write(text if text.endswith("\n") else text + "\n")
-
-
-def _cmd_check(args) -> int:
-    from factored_reco.model import load_model
-
-    # continuous model with data: the continuous check; without data the model-only
-    # check (structural, any model) answers
-    if getattr(args, "data", None) and not load_model(args.model).is_discrete:
-        from factored_reco.continuous.consistency import run_check_command as run_continuous
-
-        return run_continuous(args)
-    from factored_reco.consistency import run_check_command
-
-    return run_check_command(args)
-
-
-def _cmd_collect(args) -> int:
-    from factored_reco.model import load_model
-
-    if not load_model(args.model).is_discrete:
-        from factored_reco.continuous.collect import run_collect_command as run_continuous
-
-        return run_continuous(args)
-    from factored_reco.exceptions import ConfigError
-
-    for flag in ("expert", "start_box"):
-        if getattr(args, flag, None):
-            raise ConfigError(
-                f"--{flag.replace('_', '-')} is for models with continuous variables; "
-                f"{args.model} is tabular (its expert is the optimal policy of the environment)"
-            )
-    from factored_reco.baselines.expert import run_collect_command
-
-    return run_collect_command(args)
-
-
-def _cmd_solve(args) -> int:
-    from factored_reco.persistence import save_solution
-    from factored_reco.recovery import RecoveryMDP
-
-    model, data = _load(args.model, args.data)
-    spec = args.abstraction
-    if spec not in model.abstractions and "," in spec:
-        spec = [s.strip() for s in spec.split(",")]
-    sol = RecoveryMDP.build(model, data, spec).solve(args.gamma, method=args.method)
-    save_solution(sol, args.output)
-    print(
-        f"{sol.mdp.name}: {sol.n_recoverable} recoverable, {sol.n_unrecoverable} unrecoverable, "
-        f"{data.n_visited} in the data ({sol.method}); wrote {args.output}"
-    )
-    return 0
-
-
-def _cmd_experiment(args) -> int:
-    from factored_reco.experiments.dispatch import run_command
-
-    return run_command(args)
-
-
-def _cmd_learn_dbn(args) -> int:
-    from factored_reco.learn import run_learn_command
-
-    return run_learn_command(args)
-
-
-def _cmd_play(args) -> int:
-    from factored_reco.deployment import run_play_command
-
-    return run_play_command(args)
-
-
-def _cmd_grid_taxi(args) -> int:
-    from factored_reco.envs.grid_taxi import write_grid_taxi
-
-    if args.output == "-":
-        from factored_reco.envs.grid_taxi import GridTaxi, collect_grid_taxi
-
-        taxi = GridTaxi.random(
-            args.width,
-            args.height,
-            args.locations,
-            args.destinations,
-            wall_density=args.wall_density,
-            slip=args.slip,
-            seed=args.seed,
-        )
-        sys.stdout.write(taxi.model().to_toml())
-        print(f"wrote the model to standard output ({taxi.n_states} states)", file=sys.stderr)
-        if args.trajectories:
-            collect_grid_taxi(taxi, args.trajectories, args.data_seed).save(args.data)
-            print(f"wrote {args.data} ({args.trajectories} expert episodes)", file=sys.stderr)
-        return 0
-
-    taxi = write_grid_taxi(
-        args.output,
-        args.width,
-        args.height,
-        args.locations,
-        args.destinations,
-        wall_density=args.wall_density,
-        slip=args.slip,
-        seed=args.seed,
-        trajectories=args.trajectories,
-        data_path=args.data,
-        data_seed=args.data_seed,
-    )
-    print(f"wrote {args.output} ({taxi.n_states} states)")
-    if args.trajectories:
-        from pathlib import Path
-
-        data = args.data or Path(args.output).with_suffix(".npz")
-        print(f"wrote {data} ({args.trajectories} expert episodes)")
-    return 0
-
-
-def _cmd_demo(args) -> int:
-    from factored_reco.experiments.demo import run_demo
-
-    return run_demo(args)
-
-
-_COMMANDS = {
-    "check": _cmd_check,
-    "collect": _cmd_collect,
-    "solve": _cmd_solve,
-    "experiment": _cmd_experiment,
-    "learn-dbn": _cmd_learn_dbn,
-    "play": _cmd_play,
-    "grid-taxi": _cmd_grid_taxi,
-    "demo": _cmd_demo,
-}

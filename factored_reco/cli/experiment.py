@@ -1,0 +1,250 @@
+"""``factored-reco experiment NAME`` and ``factored-reco demo``: configure, run, print.
+
+Which experiment a name means is :func:`~factored_reco.experiments.dispatch.experiment_for`;
+this module turns the command's options into that experiment's
+configuration (``--quick``, ``--trials``, ``--trajectories``, ``--episodes``,
+``--seed``, ``--allow-env-module``, then every ``--set FIELD=VALUE``), runs it
+into ``--out`` and prints the summary and the paths of the outputs.
+
+Examples
+--------
+>>> import argparse
+>>> from factored_reco.experiments.tabular import QUICK, TabularConfig
+>>> args = argparse.Namespace(quick=True, trials=3, trajectories=None, episodes=None,
+...                           seed=None, allow_env_module=None, set=["gamma_o=0.9"])
+>>> cfg = config_from_args(TabularConfig(model="hazard_grid"), args, quick=QUICK)
+>>> cfg.trials, cfg.trajectories, cfg.gamma_o
+(3, (1, 10, 20, 50, 80, 150), 0.9)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import shlex
+import sys
+import time
+from pathlib import Path
+
+from factored_reco.exceptions import ConfigError
+from factored_reco.experiments import continuous as continuous_experiment
+from factored_reco.experiments import deployment as deployment_experiment
+from factored_reco.experiments import navigation as navigation_experiment
+from factored_reco.experiments import tabular as tabular_experiment
+from factored_reco.experiments.config import apply_overrides
+from factored_reco.experiments.dispatch import experiment_for
+from factored_reco.experiments.runner import folder_lock
+from factored_reco.experiments.summary import compact_markdown, summary_markdown
+from factored_reco.experiments.taxi import TaxiConfig, quick_config
+from factored_reco.experiments.taxi_rainy import rainy_config
+
+__all__ = ["run_experiment", "run_demo", "config_from_args", "command_line", "CLI_FIELDS"]
+
+#: The ``experiment`` command's options that set config fields of the same name.
+CLI_FIELDS = ("trials", "trajectories", "episodes", "seed", "allow_env_module")
+
+#: Experiments that take a model as a second name (``experiment deployment MODEL``).
+WITH_MODEL = ("deployment",)
+
+
+def command_line() -> str:
+    """The running ``factored-reco`` command, quoted (recorded in ``summary.md``)."""
+    return "factored-reco " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+
+
+def config_from_args(cfg, args, quick: dict | None = None):
+    """``cfg`` (on the ``quick`` grid with ``--quick``) with the command's options and ``--set`` applied.
+
+    Raises
+    ------
+    ConfigError
+        An option the experiment has no field for, or a bad ``--set``.
+    """
+    if quick is not None and args.quick:
+        cfg = dataclasses.replace(cfg, **quick)
+    for name in CLI_FIELDS:
+        v = getattr(args, name, None)
+        if v is not None and name not in type(cfg).field_names():
+            raise ConfigError(
+                f"--{name.replace('_', '-')} does not apply to this experiment "
+                f"(its settings: {', '.join(type(cfg).field_names())})"
+            )
+        if v is not None:
+            cfg = dataclasses.replace(cfg, **{name: tuple(v) if isinstance(v, list) else v})
+    return apply_overrides(cfg, args.set)
+
+
+def run_experiment(args) -> int:
+    """Run the experiment ``args.name`` names; returns the exit code."""
+    second = args.target
+    if args.name in WITH_MODEL:
+        if not second:
+            raise ConfigError(
+                f"experiment {args.name} needs a model: factored-reco experiment {args.name} MODEL"
+            )
+        kind, target = experiment_for(second, presets=False)
+        if kind != "tabular":
+            raise ConfigError(
+                f"experiment {args.name} runs on a tabular model; {second!r} has continuous "
+                "variables"
+            )
+        return _deployment(args, target)
+    if second:
+        raise ConfigError(
+            f"experiment {args.name} takes one name; got a second one, {second!r} "
+            f"(only {', '.join(WITH_MODEL)} takes a model: experiment deployment MODEL)"
+        )
+    kind, target = experiment_for(args.name)
+    if kind == "preset":
+        return _PRESETS[args.name](args)
+    if kind == "continuous":
+        return _continuous(args, target)
+    return _tabular(args, tabular_experiment.TabularConfig(model=target))
+
+
+def _tabular(args, base, default_out: str | None = None) -> int:
+    """The tabular experiment from the preset ``base``; outputs to ``--out``, else ``default_out``."""
+    cfg = config_from_args(base, args, tabular_experiment.QUICK).validate()
+    name = tabular_experiment.config_model(cfg).name
+    out = Path(args.out or default_out or f"results/{name}")
+    t0 = time.perf_counter()
+    rows = tabular_experiment.run(
+        cfg,
+        out,
+        n_jobs=args.n_jobs,
+        backend=args.backend,
+        scheduler=args.scheduler,
+        progress=not args.no_progress,
+        command=command_line(),
+    )
+    elapsed = time.perf_counter() - t0
+    print(summary_markdown(rows))
+    print()
+    print(compact_markdown(rows))
+    print()
+    print(f"{len(rows)} rows in {elapsed:.1f} s")
+    for fname in ("results.csv", "summary.md", "figure.png", "config.json"):
+        print(f"wrote {out / fname}")
+    sys.stdout.flush()
+    return 0
+
+
+def _navigation(args) -> int:
+    """``experiment navigation``: the paper's continuous experiment (Figures 5 and 6)."""
+    nav = navigation_experiment
+    base = nav.quick_config() if args.quick else nav.NavigationConfig()
+    cfg = config_from_args(base, args)
+    if args.quick and cfg.figure_trajectories not in cfg.trajectories:
+        cfg = dataclasses.replace(cfg, figure_trajectories=max(cfg.trajectories))
+    cfg = cfg.validate()
+    out = Path(args.out or "results/navigation")
+    t0 = time.perf_counter()
+    with folder_lock(out):  # held until the last output is written
+        rows = nav.run(
+            cfg,
+            out,
+            n_jobs=args.n_jobs,
+            backend=args.backend,
+            scheduler=args.scheduler,
+            progress=not args.no_progress,
+        )
+        trace = nav.episode_trace(cfg)
+        elapsed = time.perf_counter() - t0
+        paths = nav.write_outputs(rows, out, cfg, command_line(), elapsed, trace)
+    print(nav.summary_tables(rows, ["mean_reward", "success_rate"]))
+    print()
+    print(f"{len(rows)} rows in {elapsed:.1f} s")
+    for p in paths.values():
+        print(f"wrote {p}")
+    sys.stdout.flush()
+    return 0
+
+
+def _continuous(args, model: str) -> int:
+    """The generic continuous experiment on a model with continuous variables."""
+    cont = continuous_experiment
+    cfg = config_from_args(cont.ContinuousConfig(model=model), args).validate()
+    out = Path(args.out or f"results/{Path(model).stem}")
+    t0 = time.perf_counter()
+    with folder_lock(out):  # held until the last output is written
+        rows = cont.run(
+            cfg,
+            out,
+            n_jobs=args.n_jobs,
+            backend=args.backend,
+            scheduler=args.scheduler,
+            progress=not args.no_progress,
+        )
+        elapsed = time.perf_counter() - t0
+        paths = cont.write_outputs(rows, out, cfg, command_line(), elapsed)
+    print(navigation_experiment.summary_tables(rows, ["mean_reward", "success_rate"]))
+    print(f"\n{len(rows)} rows in {elapsed:.1f} s")
+    for p in paths.values():
+        print(f"wrote {p}")
+    sys.stdout.flush()
+    return 0
+
+
+def _deployment(args, model: str) -> int:
+    """``experiment deployment MODEL``: deployment episodes in sequence, agents learning."""
+    dep = deployment_experiment
+    base = dep.DeploymentConfig(model=model)
+    cfg = config_from_args(base, args, dep.QUICK).validate()
+    name = tabular_experiment.config_model(cfg).name
+    out = Path(args.out or f"results/deployment-{name}")
+    t0 = time.perf_counter()
+    rows = dep.run(
+        cfg,
+        out,
+        n_jobs=args.n_jobs,
+        backend=args.backend,
+        scheduler=args.scheduler,
+        progress=not args.no_progress,
+        command=command_line(),
+    )
+    per_trial = dep.first_last_tenth(rows, cfg.episodes)
+    print(
+        summary_markdown(
+            per_trial,
+            metrics=[
+                "requests_first_tenth",
+                "requests_last_tenth",
+                "requests_total",
+                "reward_mean",
+            ],
+            labels=dep.SUMMARY_METRICS,
+        )
+    )
+    print()
+    print(f"{len(rows)} rows in {time.perf_counter() - t0:.1f} s")
+    for fname in ("results.csv", "summary.md", "figure.png", "config.json"):
+        print(f"wrote {out / fname}")
+    sys.stdout.flush()
+    return 0
+
+
+#: The paper's experiments by name (:data:`~factored_reco.experiments.dispatch.PRESETS`).
+_PRESETS = {
+    "taxi": lambda args: _tabular(args, TaxiConfig(), default_out="results/taxi"),
+    "taxi-rainy": lambda args: _tabular(args, rainy_config(), default_out="results/taxi-rainy"),
+    "navigation": _navigation,
+}
+
+
+def run_demo(args) -> int:
+    """``factored-reco demo``: the reduced taxi grid into ``--out``; prints the summary."""
+    out = Path(args.out or "results/taxi")
+    cfg = quick_config()
+    t0 = time.perf_counter()
+    rows = tabular_experiment.run(cfg, out, n_jobs=1, progress=True)
+    elapsed = time.perf_counter() - t0
+    print(
+        f"Taxi (gymnasium Taxi-v4), {cfg.trials} trials x {cfg.episodes} test episodes per data size, "
+        f"{elapsed:.1f} s\n"
+    )
+    print(summary_markdown(rows))
+    print()
+    print(f"figure:  {out / 'figure.png'}")
+    print(f"summary: {out / 'summary.md'}")
+    print(f"results: {out / 'results.csv'}")
+    print("full grid (200 trials, 10 sizes): factored-reco experiment taxi")
+    return 0

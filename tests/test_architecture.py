@@ -1,0 +1,240 @@
+"""The layout of the package: imports go down the layers, never round a circle, never into the CLI.
+
+Every module's imports are read with :mod:`ast` (module-level, function-level
+and ``TYPE_CHECKING`` ones alike), ``from factored_reco import NAME`` resolved
+through the lazy export table of ``factored_reco/__init__.py``. The layers
+follow the layout of the redesign (issue 11): the library below, the CLI on
+top. A module may import its own layer and the layers below it.
+"""
+
+from __future__ import annotations
+
+import ast
+import fnmatch
+from pathlib import Path
+
+import pytest
+
+PACKAGE = Path(__file__).resolve().parent.parent / "factored_reco"
+
+#: The layers, lowest first: (name, module patterns). A module matches exactly one.
+LAYERS = (
+    (
+        "foundations",  # the exception family, names in messages, I/O, memory, validation
+        (
+            "factored_reco",  # the package itself: __version__ and the lazy exports
+            "factored_reco.exceptions",
+            "factored_reco._names",
+            "factored_reco._io",
+            "factored_reco._npz",
+            "factored_reco._memory",
+            "factored_reco._validation",
+        ),
+    ),
+    ("model", ("factored_reco.dbn", "factored_reco.space", "factored_reco.model")),
+    ("data", ("factored_reco.dataset", "factored_reco.minari_io")),
+    ("envs", ("factored_reco.envs", "factored_reco.envs.*")),
+    ("solvers", ("factored_reco.solvers",)),
+    ("recovery", ("factored_reco.recovery", "factored_reco._recovery_update")),
+    (
+        "consistency",
+        ("factored_reco.consistency", "factored_reco._consistency_*", "factored_reco.plots"),
+    ),
+    ("policies", ("factored_reco.policies",)),
+    (
+        "baselines",  # what builds on the policies: experts, collection, persistence, learning
+        (
+            "factored_reco.baselines",
+            "factored_reco.baselines.*",
+            "factored_reco.persistence",
+            "factored_reco.learn",
+            "factored_reco._learn_search",
+        ),
+    ),
+    (
+        "applications",
+        ("factored_reco.continuous", "factored_reco.continuous.*", "factored_reco.deployment"),
+    ),
+    ("experiments", ("factored_reco.experiments", "factored_reco.experiments.*")),
+    ("cli", ("factored_reco.cli", "factored_reco.cli.*", "factored_reco.__main__")),
+)
+
+#: Imports that break the order today, each with the redesign part that removes it
+#: (issue 11). An entry that no longer exists fails the test: delete it with the fix.
+ALLOWED = {
+    # part 2 (one policy protocol in base.py, as_rng in a utilities module; experts out of envs/)
+    ("factored_reco.consistency", "factored_reco.policies"): "part 2: as_rng moves to _utils",
+    (
+        "factored_reco.envs.grid_taxi",
+        "factored_reco.policies",
+    ): "part 2: ShortestPathExpert moves to experts",
+    (
+        "factored_reco.envs.navigation",
+        "factored_reco.policies",
+    ): "part 2: NavigationExpert moves to experts",
+    # part 3 (the consistency/ subpackage; _closed_candidates reuses DBN.closed_abstractions)
+    (
+        "factored_reco._consistency_markdown",
+        "factored_reco.consistency",
+    ): "part 3: consistency/ subpackage",
+    (
+        "factored_reco._consistency_model",
+        "factored_reco.consistency",
+    ): "part 3: consistency/ subpackage",
+}
+
+
+def _module_name(path: Path) -> str:
+    parts = list(path.relative_to(PACKAGE.parent).with_suffix("").parts)
+    if parts[-1] == "__init__":
+        parts.pop()
+    return ".".join(parts)
+
+
+MODULES = {_module_name(p): p for p in sorted(PACKAGE.rglob("*.py"))}
+
+
+def _lazy_exports() -> dict[str, str]:
+    """``factored_reco.__init__._EXPORTS``: public name -> the module defining it (read, not run)."""
+    tree = ast.parse((PACKAGE / "__init__.py").read_text())
+    for node in tree.body:
+        if isinstance(node, ast.Assign) and any(
+            isinstance(t, ast.Name) and t.id == "_EXPORTS" for t in node.targets
+        ):
+            return ast.literal_eval(node.value)
+    raise AssertionError("factored_reco/__init__.py has no _EXPORTS table")
+
+
+EXPORTS = _lazy_exports()
+
+
+def _owner(name: str) -> str | None:
+    """The longest module of the package that ``name`` (a dotted import path) names or is inside."""
+    while name:
+        if name in MODULES:
+            return name
+        name = name.rpartition(".")[0]
+    return None
+
+
+def _imports(module: str) -> set[str]:
+    """The package modules ``module`` imports, anywhere in its source."""
+    path = MODULES[module]
+    tree = ast.parse(path.read_text(), filename=str(path))
+    package = module if path.name == "__init__.py" else module.rpartition(".")[0]
+    found: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            targets = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:  # relative: from .x import y
+                anchor = package.split(".")[: len(package.split(".")) - node.level + 1]
+                base = ".".join(anchor + ([base] if base else []))
+            targets = []
+            for alias in node.names:
+                full = f"{base}.{alias.name}"
+                if full in MODULES:
+                    targets.append(full)  # a submodule: from factored_reco import policies
+                elif base == "factored_reco" and alias.name in EXPORTS:
+                    targets.append(EXPORTS[alias.name])  # a lazy export
+                else:
+                    targets.append(base)
+        else:
+            continue
+        for t in targets:
+            owner = _owner(t) if t.startswith("factored_reco") else None
+            if owner is not None and owner != module:
+                found.add(owner)
+    return found
+
+
+GRAPH = {m: _imports(m) for m in MODULES}
+
+
+def _layer(module: str) -> int:
+    hits = [
+        i
+        for i, (_, patterns) in enumerate(LAYERS)
+        if any(fnmatch.fnmatchcase(module, p) for p in patterns)
+    ]
+    assert len(hits) == 1, f"{module} matches {len(hits)} layers; give it exactly one in LAYERS"
+    return hits[0]
+
+
+def test_every_module_has_one_layer():
+    for module in MODULES:
+        _layer(module)
+
+
+def test_no_module_imports_a_higher_layer():
+    upward = []
+    for module, targets in GRAPH.items():
+        for t in sorted(targets):
+            if _layer(t) > _layer(module) and (module, t) not in ALLOWED:
+                upward.append(
+                    f"{module} ({LAYERS[_layer(module)][0]}) imports {t} ({LAYERS[_layer(t)][0]})"
+                )
+    assert not upward, "imports against the layer order:\n" + "\n".join(upward)
+
+
+def test_the_allow_list_holds_only_edges_that_exist():
+    stale = [edge for edge in ALLOWED if edge[1] not in GRAPH.get(edge[0], ())]
+    assert not stale, f"fixed: delete these from ALLOWED: {stale}"
+
+
+def test_no_library_module_imports_the_cli():
+    cli = {m for m in MODULES if _layer(m) == len(LAYERS) - 1}
+    offenders = [(m, sorted(GRAPH[m] & cli)) for m in MODULES if m not in cli and GRAPH[m] & cli]
+    assert not offenders
+
+
+def _cycle(graph: dict[str, set[str]]) -> list[str] | None:
+    """One import circle of ``graph`` (as a path that returns to its start), or None."""
+    state: dict[str, int] = {}  # 1: on the current path, 2: done
+    path: list[str] = []
+
+    def visit(m: str) -> list[str] | None:
+        state[m] = 1
+        path.append(m)
+        for t in sorted(graph[m]):
+            if state.get(t) == 1:
+                return path[path.index(t) :] + [t]
+            if t not in state:
+                found = visit(t)
+                if found:
+                    return found
+        path.pop()
+        state[m] = 2
+        return None
+
+    for m in sorted(graph):
+        if m not in state:
+            found = visit(m)
+            if found:
+                return found
+    return None
+
+
+def test_the_import_graph_has_no_cycle():
+    pruned = {m: {t for t in ts if (m, t) not in ALLOWED} for m, ts in GRAPH.items()}
+    circle = _cycle(pruned)
+    assert circle is None, "import circle: " + " -> ".join(circle)
+
+
+def test_the_cycle_finder_finds_one():
+    assert _cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": set()}) == ["a", "b", "c", "a"]
+    assert _cycle({"a": {"b"}, "b": set()}) is None
+
+
+@pytest.mark.parametrize("module", sorted(MODULES))
+def test_every_module_says_what_it_holds(module):
+    doc = ast.get_docstring(ast.parse(MODULES[module].read_text()))
+    assert doc and doc.splitlines()[0].strip(), f"{module} has no docstring first line"
+
+
+def test_the_cli_runs_every_preset_experiment():
+    from factored_reco.cli.experiment import _PRESETS
+    from factored_reco.experiments.dispatch import PRESETS
+
+    assert set(_PRESETS) == set(PRESETS)
