@@ -1,11 +1,13 @@
-"""Environments: gymnasium's Taxi-v4 adapter, continuous navigation, scalable grid taxi, hazard grid.
+"""Environments: gymnasium's Taxi-v4 adapter, continuous navigation and taxi, scalable grid taxi, hazard grid.
 
 Importing this package registers the toolkit's gymnasium ids (the modules are
 imported only when ``gymnasium.make`` builds one):
 
 - ``factored_reco/HazardGrid-v0``: :mod:`factored_reco.envs.hazard_grid`
   (``models/hazard_grid.toml``), episodes capped at 50 steps;
-- ``factored_reco/GridTaxi-v0``: :mod:`factored_reco.envs.grid_taxi`.
+- ``factored_reco/GridTaxi-v0``: :mod:`factored_reco.envs.grid_taxi`;
+- ``factored_reco/ContinuousTaxi-v0``: :mod:`factored_reco.envs.continuous_taxi`
+  (``models/continuous_taxi.toml``), episodes capped at 100 steps.
 
 Examples
 --------
@@ -20,6 +22,7 @@ import gymnasium as _gym
 _REGISTERED = {
     "factored_reco/HazardGrid-v0": ("factored_reco.envs.hazard_grid:HazardGridEnv", 50),
     "factored_reco/GridTaxi-v0": ("factored_reco.envs.grid_taxi:GridTaxiEnv", None),
+    "factored_reco/ContinuousTaxi-v0": ("factored_reco.envs.continuous_taxi:ContinuousTaxiEnv", 100),
 }
 
 for _id, (_entry, _limit) in _REGISTERED.items():

@@ -535,7 +535,8 @@ class NavigationEnv(gym.Env):
     Notes
     -----
     ``reset(options={"state": s})`` starts from a given state,
-    ``reset(options={"goal": i})`` fixes the goal index. ``info`` carries
+    ``reset(options={"goal": i})`` fixes the goal index and
+    ``reset(options={"start": "anywhere"})`` overrides ``start`` for one episode. ``info`` carries
     ``"outcome"`` (see :data:`OUTCOME_GOAL` and friends).
     """
 
@@ -564,9 +565,12 @@ class NavigationEnv(gym.Env):
         if "state" in options:
             state = np.asarray(options["state"], dtype=np.float64).reshape(6)
         else:
-            state = sample_starts(self.params, 1, self.np_random, self.start, options.get("goal"))[
-                0
-            ]
+            start = options.get("start", self.start)
+            if start not in ("anywhere", "goal_half"):
+                raise ConfigError(
+                    f"NavigationEnv.reset: options['start'] must be 'anywhere' or 'goal_half'; got {start!r}"
+                )
+            state = sample_starts(self.params, 1, self.np_random, start, options.get("goal"))[0]
         self._state = state
         self._t = 0
         return state.copy(), {"outcome": OUTCOME_RUNNING}
