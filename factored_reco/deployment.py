@@ -530,7 +530,9 @@ def run_play_command(args) -> int:
     agent = make_agent(
         args.agent, model, data, gamma=args.gamma, greedy=args.greedy, seed=args.seed
     )
-    env = make_env(model, render_mode="ansi")
+    env = make_env(
+        model, render_mode="ansi", allow_env_module=getattr(args, "allow_env_module", None)
+    )
     if args.replay:
         supervisor: BaseSupervisor = RecordedSupervisor(args.replay, model, output=sys.stdout)
     else:

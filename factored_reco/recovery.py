@@ -52,7 +52,11 @@ from factored_reco._validation import (
 from factored_reco.dataset import AbstractData, Dataset
 from factored_reco.exceptions import ConfigError, ConvergenceWarning, DatasetError, ParameterError
 from factored_reco.model import FactoredModel, load_model
-from factored_reco.solvers import _deterministic_recovery, _stochastic_recovery
+from factored_reco.solvers import (
+    _deterministic_recovery,
+    _stochastic_recovery,
+    values_from_distances,
+)
 
 __all__ = ["RecoveryMDP", "RecoverySolution", "REQUEST"]
 
@@ -145,10 +149,18 @@ class RecoveryMDP:
         sa_tot = np.bincount(sa, weights=cnt, minlength=n * model.n_actions)
         prob = cnt / sa_tot[sa]
         deterministic = bool(np.all(np.bincount(sa, minlength=n * model.n_actions) <= 1))
+        # transition_counts sorts by action: one slice per action (O(T + A), not O(T * A)),
+        # and one shared empty matrix for every action the data never took
+        bounds = np.searchsorted(a, np.arange(model.n_actions + 1))
+        empty = sp.csr_matrix((n, n), dtype=np.float64)
         transitions = []
         for act in range(model.n_actions):
-            m = a == act
-            transitions.append(sp.csr_matrix((prob[m], (s[m], s2[m])), shape=(n, n)))
+            lo, hi = bounds[act], bounds[act + 1]
+            transitions.append(
+                empty
+                if lo == hi
+                else sp.csr_matrix((prob[lo:hi], (s[lo:hi], s2[lo:hi])), shape=(n, n))
+            )
         goal = np.zeros((n, abstract.index.n_context), dtype=bool)
         sd = data.visited_ids
         sb, ctx = abstract.index.split_ids(sd)
@@ -233,9 +245,8 @@ class RecoveryMDP:
         if use_bfs:
             # exact: one bit-parallel reverse BFS gives d, V = gamma ** d and, per pair,
             # the most preferred action that reaches a state one step closer to S_D
-            values, distance, policy = _deterministic_recovery(
-                self.transitions, self.goal, priority, gamma, dtype
-            )
+            distance, policy = _deterministic_recovery(self.transitions, self.goal, priority, dtype)
+            values = None  # gamma ** d, computed on first access
         else:
             # exact reachability first, then value iteration on the rows that can reach
             # S_D; where the values are too small to rank the actions (value iteration is
@@ -286,7 +297,10 @@ class RecoverySolution:
         ``V`` of the recovery MDP: 1 on ``S_D``, 0 where ``S_D`` cannot be reached.
         Kept in float64: float32 would round ``gamma ** d`` by up to 6e-8,
         above the 1e-9 agreement with a ground-matrix solver that is promised
-        (deterministic data: exactly ``numpy.power(gamma, d)``).
+        (deterministic data: exactly ``numpy.power(gamma, d)``). A BFS
+        solution computes it from ``distance`` on first access (and keeps
+        it): the agents only need ``distance`` and ``policy_table``, so an
+        unread value matrix costs neither time nor memory.
     distance : ndarray of int32
         Fewest steps to ``S_D`` over transitions of positive probability
         (0 on ``S_D``, -1 where unreachable); exact (integer reverse BFS).
@@ -369,6 +383,9 @@ class RecoverySolution:
 #: (int32 at most), policy (int8), goal (bool), and the solvers' working arrays
 #: (about two more value-sized arrays).
 BYTES_PER_GROUND_STATE = 8 + 4 + 1 + 1 + 16
+#: Bytes per (abstract state, action) pair: the counts N(s_bar, a) and their totals,
+#: the expert's action priority and the deterministic successor table.
+BYTES_PER_ABSTRACT_ACTION = 8 + 8 + 8 + 8 + 4
 
 
 def _check_capacity(model: FactoredModel, variables: tuple[str, ...]) -> None:
@@ -377,16 +394,46 @@ def _check_capacity(model: FactoredModel, variables: tuple[str, ...]) -> None:
     from factored_reco.exceptions import CapacityError
 
     n_states = model.n_states
-    need = n_states * BYTES_PER_GROUND_STATE
+    n_abstract = model.abstract_size(list(variables))
+    per_action = n_abstract * model.n_actions * BYTES_PER_ABSTRACT_ACTION
+    need = n_states * BYTES_PER_GROUND_STATE + per_action
     room = available_memory()
     if room is None or need <= room:
         return
-    n_abstract = model.abstract_size(list(variables))
+    name = model.abstraction_name(variables)
+    if per_action > room // 2:
+        raise CapacityError(
+            f"{model.source}: the recovery MDP of {name!r} has {n_abstract} abstract states x "
+            f"{model.n_actions} actions, about {format_bytes(per_action)} of tables "
+            f"({BYTES_PER_ABSTRACT_ACTION} bytes each) beside {format_bytes(need - per_action)} "
+            f"for the {n_states} ground states, but {format_bytes(room)} of memory is available; "
+            "use an abstraction that keeps fewer variables, a model with fewer actions or "
+            "smaller domains, or a machine with more memory"
+        )
     fits = room // BYTES_PER_GROUND_STATE
     raise CapacityError(
-        f"{model.source}: the recovery MDP of {model.abstraction_name(variables)!r} holds a value per "
+        f"{model.source}: the recovery MDP of {name!r} holds a value per "
         f"ground state: {n_abstract} abstract states x {n_states // n_abstract} contexts = "
         f"{n_states} states, about {format_bytes(need)} ({BYTES_PER_GROUND_STATE} bytes each), "
         f"but {format_bytes(room)} of memory is available (room for about {fits} states); "
-        "use a model with smaller domains, or a machine with more memory"
+        "every abstraction of this model needs as much (a value per ground state): use a model "
+        "with smaller domains, or a machine with more memory"
     )
+
+
+def _solution_values(self: RecoverySolution) -> np.ndarray:
+    values = self.__dict__.get("_values")
+    if values is None:
+        values = self.__dict__["_values"] = values_from_distances(self.distance, self.gamma)
+    return values
+
+
+def _set_solution_values(self: RecoverySolution, values) -> None:
+    self.__dict__["_values"] = None if values is None else np.asarray(values)
+
+
+# `values` stays a dataclass field (constructor argument) and reads through this property:
+# None means "gamma ** distance", computed on first access
+RecoverySolution.values = property(
+    _solution_values, _set_solution_values, doc="Recovery values ``V`` (see the class attributes)."
+)
