@@ -178,6 +178,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="continuous models: start with VAR uniform in [LOW, HIGH] (repeatable; the other "
         "variables as the environment's reset left them)",
     )
+    c.add_argument(
+        "--reset-option",
+        action="append",
+        metavar="KEY=VALUE",
+        help="continuous models: pass KEY=VALUE to every env.reset(options=...) (repeatable), "
+        "e.g. start=anywhere for the bundled continuous_taxi, low=-1.0 for MountainCar",
+    )
     _allow_env_module_option(c)
 
     c = sub.add_parser("solve", help="solve the recovery MDP of one abstraction")
@@ -475,7 +482,7 @@ def _cmd_collect(args) -> int:
         return run_continuous(args)
     from factored_reco.exceptions import ConfigError
 
-    for flag in ("expert", "start_box"):
+    for flag in ("expert", "start_box", "reset_option"):
         if getattr(args, flag, None):
             raise ConfigError(
                 f"--{flag.replace('_', '-')} is for models with continuous variables; "

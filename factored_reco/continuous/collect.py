@@ -16,6 +16,11 @@ Start states
 - a box ``{"position": (-0.6, -0.4)}``: the named variables uniform in their
   intervals, the others as the environment's reset left them.
 
+``reset_options`` (``--reset-option KEY=VALUE``) are passed to every
+``env.reset(options=...)``: the environment's own ways to vary its starts,
+such as gymnasium's classic-control ``low``/``high`` or the bundled
+continuous taxi's ``start=anywhere``.
+
 A start other than the reset is set into the environment in one of two ways,
 checked on the first episode: ``env.unwrapped.state`` when it exists and
 equals the reset observation (gymnasium's classic-control environments:
@@ -63,7 +68,9 @@ __all__ = [
     "load_expert",
     "as_policy",
     "parse_start_box",
+    "parse_reset_options",
     "make_env",
+    "reset_env",
     "StartSetter",
     "run_collect_command",
 ]
@@ -205,6 +212,53 @@ def parse_start_box(model: FactoredModel, specs) -> dict:
     return box
 
 
+def parse_reset_options(specs) -> dict:
+    """``["start=anywhere", "low=-1.0"]`` (or ``"start=anywhere,low=-1.0"``) as ``env.reset`` options.
+
+    Values that read as an integer or a float become one, ``true``/``false``
+    become booleans, anything else stays a string. gymnasium's
+    classic-control environments take ``low``/``high`` options for their
+    reset range; the bundled navigation and continuous-taxi environments a
+    ``start`` option.
+
+    Examples
+    --------
+    >>> parse_reset_options(["start=anywhere", "low=-1.0", "goal=2"])
+    {'start': 'anywhere', 'low': -1.0, 'goal': 2}
+    >>> parse_reset_options("low=-0.9,high=-0.1")
+    {'low': -0.9, 'high': -0.1}
+    >>> parse_reset_options(["start"])
+    Traceback (most recent call last):
+    ...
+    factored_reco.exceptions.ConfigError: --reset-option 'start': expected KEY=VALUE, e.g. start=anywhere or low=-1.0
+    """
+    if isinstance(specs, dict):
+        return dict(specs)
+    if isinstance(specs, str):
+        specs = [x for x in specs.split(",") if x.strip()]
+    out = {}
+    for spec in specs or ():
+        key, sep, text = str(spec).partition("=")
+        key, text = key.strip(), text.strip()
+        if not sep or not key.isidentifier() or not text:
+            raise ConfigError(
+                f"--reset-option {spec!r}: expected KEY=VALUE, e.g. start=anywhere or low=-1.0"
+            )
+        if key in out:
+            raise ConfigError(f"--reset-option names {key!r} twice")
+        value: object = text
+        for conv in (int, float):
+            try:
+                value = conv(text)
+                break
+            except ValueError:
+                pass
+        if isinstance(value, str) and text.lower() in ("true", "false"):
+            value = text.lower() == "true"
+        out[key] = value
+    return out
+
+
 def make_env(model: FactoredModel, max_steps: int | None = None, *, allow_env_module=None):
     """``gymnasium.make([model] env, **env_kwargs)`` with its ``TimeLimit`` (``max_steps`` overrides it).
 
@@ -229,6 +283,19 @@ def make_env(model: FactoredModel, max_steps: int | None = None, *, allow_env_mo
             f"{model.n_actions} actions ({', '.join(model.actions)})"
         )
     return env
+
+
+def reset_env(env, seed: int, options: dict | None, model: FactoredModel):
+    """``env.reset(seed=seed, options=options)``; an environment that refuses the options is a ConfigError."""
+    if not options:
+        return env.reset(seed=seed)
+    try:
+        return env.reset(seed=seed, options=dict(options))
+    except Exception as exc:  # the environment's own error for options it does not take
+        raise ConfigError(
+            f"{model.source}: env {model.env!r} refuses the reset options {options}: "
+            f"{type(exc).__name__}: {exc}"
+        ) from None
 
 
 class StartSetter:
@@ -321,6 +388,7 @@ def collect_continuous(
     *,
     start="reset",
     max_steps: int | None = None,
+    reset_options: dict | None = None,
     allow_env_module=None,
 ) -> tuple[Dataset, CollectSummary]:
     """Roll ``expert`` out for ``n_trajectories`` episodes of ``[model] env``.
@@ -339,6 +407,8 @@ def collect_continuous(
         See the module notes; a dict is a box ``{variable: (low, high)}``.
     max_steps : int, optional
         Episode limit (default: the environment's registered ``TimeLimit``).
+    reset_options : dict, optional
+        Passed to every ``env.reset(options=...)`` (see :func:`parse_reset_options`).
     allow_env_module : str or sequence of str, optional
         Modules you allow to be imported to register the environment
         (``--allow-env-module``).
@@ -361,6 +431,7 @@ def collect_continuous(
     if box is not None:
         box = parse_start_box(model, [f"{k}={lo}:{hi}" for k, (lo, hi) in box.items()])
     act = as_policy(expert)
+    options = parse_reset_options(reset_options) if reset_options else None
     env = make_env(model, max_steps, allow_env_module=allow_env_module)
     limit = getattr(env.spec, "max_episode_steps", None) if env.spec is not None else None
     rng = np.random.default_rng(seed)
@@ -372,7 +443,7 @@ def collect_continuous(
     returns = []
     for ep in range(int(n_trajectories)):
         ep_seed = int(rng.integers(2**31 - 1))
-        obs, _ = env.reset(seed=ep_seed)
+        obs, _ = reset_env(env, ep_seed, options, model)
         where = f"{model.env} episode {ep}"
         if start == "uniform" or box is not None:
             s0 = np.asarray(obs, dtype=np.float64).ravel().copy()
@@ -454,6 +525,7 @@ def run_collect_command(args) -> int:
         args.seed,
         start=start,
         max_steps=getattr(args, "max_steps", None),
+        reset_options=parse_reset_options(getattr(args, "reset_option", None) or []),
         allow_env_module=getattr(args, "allow_env_module", None),
     )
     data.save(args.output)

@@ -2,7 +2,7 @@
 
 The 5 x 5 map of gymnasium's ``Taxi-v4`` (the paper's tabular domain), with
 its walls and its four stands R, G, Y and B, becomes a continuous arena of
-``cell`` units per cell (default 10: a 50 x 50 arena). The taxi carries its
+``cell`` units per cell (default 20: a 100 x 100 arena, walls 4 thick). The taxi carries its
 passenger and must drive to the destination stand; the state is
 ``(x, y, dx, dy, dest_x, dest_y)``. The dynamics are the navigation task's
 (:func:`~factored_reco.envs.navigation.navigation_step`): the actions
@@ -13,9 +13,10 @@ gives +100, hitting one of the map's walls or the border gives -100, and both
 end the episode; the 100-step limit gives -100.
 
 Where episodes start is the point of the task: demonstrations start on the
-destination's side of the map (``start="goal_half"``: R and Y are on the left
-of ``x = 25``, G and B on the right), so no demonstration for Y ever drives
-out of B's bay. Test episodes start anywhere (``reset(options={"start":
+destination's half of the map (``start="goal_half_y"``: R and G are in the
+north half, ``y > 50``, Y and B in the south half), so no demonstration for
+R ever leaves B's bay and no demonstration for Y ever drives round the
+northern wall. Test episodes start anywhere (``reset(options={"start":
 "anywhere"})``), and half of them start where no demonstration for their
 destination went.
 
@@ -27,14 +28,14 @@ Examples
 --------
 >>> layout = taxi_layout()
 >>> layout.width, layout.goals               # R, G, Y, B as in Taxi-v4
-(50.0, ((5.0, 45.0), (45.0, 45.0), (5.0, 5.0), (35.0, 5.0)))
->>> layout.walls                             # the map's three walls, 2 units thick
-((19.0, 30.0, 21.0, 50.0), (9.0, 0.0, 11.0, 20.0), (29.0, 0.0, 31.0, 20.0))
+(100.0, ((10.0, 90.0), (90.0, 90.0), (10.0, 10.0), (70.0, 10.0)))
+>>> layout.walls                             # the map's three walls, 4 units thick
+((38.0, 60.0, 42.0, 100.0), (18.0, 0.0, 22.0, 40.0), (58.0, 0.0, 62.0, 40.0))
 >>> import gymnasium as gym
 >>> import factored_reco.envs
 >>> env = gym.make(CONTINUOUS_TAXI_ID)
 >>> obs, _ = env.reset(seed=0)
->>> obs.shape, env.spec.max_episode_steps, bool(obs[0] < 25) == bool(obs[4] < 25)
+>>> obs.shape, env.spec.max_episode_steps, bool(obs[1] < 50) == bool(obs[5] < 50)
 ((6,), 100, True)
 """
 
@@ -56,7 +57,7 @@ CONTINUOUS_TAXI_ID = "factored_reco/ContinuousTaxi-v0"
 STANDS = ("R", "G", "Y", "B")
 
 
-def taxi_layout(cell: float = 10.0, wall: float = 2.0, goal_radius: float = 2.0):
+def taxi_layout(cell: float = 20.0, wall: float = 4.0, goal_radius: float = 2.0):
     """The arena of gymnasium's Taxi map: its walls as bars ``wall`` thick, its stands as goals.
 
     The map is read from ``gymnasium.envs.toy_text.taxi.MAP``: a ``|``
@@ -112,7 +113,8 @@ def taxi_layout(cell: float = 10.0, wall: float = 2.0, goal_radius: float = 2.0)
 
 def taxi_params(**changes) -> NavigationParams:
     """The task's dynamics and rewards: the navigation task's, on :func:`taxi_layout`."""
-    return NavigationParams(layout=taxi_layout(), **changes)
+    changes.setdefault("layout", taxi_layout())
+    return NavigationParams(**changes)
 
 
 class ContinuousTaxiEnv(NavigationEnv):
@@ -122,13 +124,15 @@ class ContinuousTaxiEnv(NavigationEnv):
     ----------
     params : NavigationParams, optional
         Default :func:`taxi_params`.
-    start : {"goal_half", "anywhere"}
-        Start distribution of :meth:`reset`; ``reset(options={"start": ...})``
-        overrides it for one episode, ``options={"state": s}`` starts from ``s``.
+    start : {"goal_half_y", "goal_half", "anywhere"}
+        Start distribution of :meth:`reset` (see
+        :func:`~factored_reco.envs.navigation.sample_starts`);
+        ``reset(options={"start": ...})`` overrides it for one episode,
+        ``options={"state": s}`` starts from ``s``.
     render_mode : None
     """
 
     def __init__(
-        self, params: NavigationParams | None = None, start: str = "goal_half", render_mode=None
+        self, params: NavigationParams | None = None, start: str = "goal_half_y", render_mode=None
     ):
         super().__init__(params if params is not None else taxi_params(), start, render_mode)

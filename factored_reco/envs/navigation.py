@@ -54,6 +54,7 @@ from factored_reco.policies import BasePolicy, as_rng
 __all__ = [
     "ACTIONS",
     "DIRECTIONS",
+    "START_KINDS",
     "NavigationLayout",
     "NavigationParams",
     "NavigationEnv",
@@ -73,6 +74,9 @@ __all__ = [
 ACTIONS = ("north", "south", "west", "east")
 #: Unit direction of every action, shape (4, 2): north = +y, east = +x.
 DIRECTIONS = np.array([[0.0, 1.0], [0.0, -1.0], [-1.0, 0.0], [1.0, 0.0]])
+
+#: Start distributions of :func:`sample_starts` and :class:`NavigationEnv`.
+START_KINDS = ("anywhere", "goal_half", "goal_half_y")
 
 #: Outcome codes of a step or an episode.
 OUTCOME_RUNNING, OUTCOME_GOAL, OUTCOME_CRASH, OUTCOME_TIMEOUT = 0, 1, 2, 3
@@ -345,9 +349,11 @@ def sample_starts(
     params : NavigationParams
     n : int
     seed : int, Generator or None
-    start : {"anywhere", "goal_half"}
+    start : {"anywhere", "goal_half", "goal_half_y"}
         ``"goal_half"``: the position is on the goal's side of ``x = width / 2``
-        (how demonstrations start); ``"anywhere"``: in the whole arena.
+        (how the navigation task's demonstrations start); ``"goal_half_y"``:
+        on the goal's side of ``y = height / 2``; ``"anywhere"``: in the
+        whole arena.
     goals : array_like of int, optional
         Goal index of every start (default: uniform).
 
@@ -362,8 +368,10 @@ def sample_starts(
     >>> bool(np.all((s[:, 0] < 30) == (s[:, 4] < 30))), bool(p.layout.free(s[:, :2], 2.0).all())
     (True, True)
     """
-    if start not in ("anywhere", "goal_half"):
-        raise ConfigError(f"sample_starts: start must be 'anywhere' or 'goal_half'; got {start!r}")
+    if start not in START_KINDS:
+        raise ConfigError(
+            f"sample_starts: start must be one of {', '.join(START_KINDS)}; got {start!r}"
+        )
     rng = as_rng(seed)
     layout = params.layout
     goal_xy = layout.goal_array
@@ -383,6 +391,10 @@ def sample_starts(
         if start == "goal_half":
             left = out[todo, 4] < half
             xy[:, 0] = np.where(left, xy[:, 0] * 0.5, half + xy[:, 0] * 0.5)
+        elif start == "goal_half_y":
+            mid = layout.height / 2.0
+            low = out[todo, 5] < mid
+            xy[:, 1] = np.where(low, xy[:, 1] * 0.5, mid + xy[:, 1] * 0.5)
         ok = layout.free(xy, params.start_margin)
         ok &= np.hypot(*(xy - out[todo, 4:6]).T) > layout.goal_radius + params.start_margin
         out[todo[ok], 0:2] = xy[ok]
@@ -527,7 +539,7 @@ class NavigationEnv(gym.Env):
     Parameters
     ----------
     params : NavigationParams, optional
-    start : {"anywhere", "goal_half"}
+    start : {"anywhere", "goal_half", "goal_half_y"}
         Start distribution of :meth:`reset` (see :func:`sample_starts`).
     render_mode : None
         No rendering; the experiment draws episodes with matplotlib.
@@ -546,9 +558,9 @@ class NavigationEnv(gym.Env):
         self, params: NavigationParams | None = None, start: str = "anywhere", render_mode=None
     ):
         self.params = params if params is not None else NavigationParams()
-        if start not in ("anywhere", "goal_half"):
+        if start not in START_KINDS:
             raise ConfigError(
-                f"NavigationEnv: start must be 'anywhere' or 'goal_half'; got {start!r}"
+                f"NavigationEnv: start must be one of {', '.join(START_KINDS)}; got {start!r}"
             )
         self.start = start
         self.render_mode = render_mode
@@ -566,9 +578,10 @@ class NavigationEnv(gym.Env):
             state = np.asarray(options["state"], dtype=np.float64).reshape(6)
         else:
             start = options.get("start", self.start)
-            if start not in ("anywhere", "goal_half"):
+            if start not in START_KINDS:
                 raise ConfigError(
-                    f"NavigationEnv.reset: options['start'] must be 'anywhere' or 'goal_half'; got {start!r}"
+                    f"NavigationEnv.reset: options['start'] must be one of {', '.join(START_KINDS)}; "
+                    f"got {start!r}"
                 )
             state = sample_starts(self.params, 1, self.np_random, start, options.get("goal"))[0]
         self._state = state

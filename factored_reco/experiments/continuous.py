@@ -10,9 +10,19 @@ bounds, or a box ``VAR=LOW:HIGH,...``). A trial's randomness comes from
 ``task_seed(seed, n_trajectories, trial)``.
 
 An episode *succeeds* when it ends as the expert's demonstrations end:
-``success="terminated"`` (reaching a goal, as MountainCar) or
-``"survived"`` (not terminated before the time limit, as CartPole);
-``"auto"`` picks the one most demonstrations show.
+``success="terminated"`` (reaching a goal, as MountainCar: the episode
+terminates on a transition whose reward is at least the lowest reward of any
+terminating transition of the demonstrations, so a crash that also ends an
+episode is a *failure*, as SPEC's tabular rule) or ``"survived"`` (not
+terminated before the time limit, as CartPole; a termination is a failure);
+``"auto"`` picks the one most demonstrations show. Episodes cut by the time
+limit are neither.
+
+The environment's own reset options vary its starts without a box:
+``demo_reset_options`` and ``test_reset_options`` (``KEY=VALUE,...``) go to
+every ``env.reset(options=...)``, e.g. ``test_reset_options=start=anywhere``
+for the bundled continuous taxi, whose reset otherwise starts on the
+destination's side of the map.
 
 Outputs (``--out``, default ``results/<model>``): ``results.csv`` (one row
 per agent, data size and trial: mean return, success rate, episode length,
@@ -48,6 +58,7 @@ __all__ = [
     "run",
     "run_task",
     "rollout_env",
+    "episode_outcomes",
     "write_outputs",
     "run_command",
     "COLUMNS",
@@ -60,6 +71,7 @@ COLUMNS = (
     "trial",
     "mean_reward",
     "success_rate",
+    "failure_rate",
     "mean_length",
     "frac_imitation_steps",
     "frac_recovery_steps",
@@ -90,6 +102,10 @@ class ContinuousConfig(ExperimentConfig):
     """Start states of demonstrations: ``reset``, ``uniform`` or ``VAR=LOW:HIGH,...``."""
     test_start: str = "uniform"
     """Start states of test episodes (perturbed): ``reset``, ``uniform`` or ``VAR=LOW:HIGH,...``."""
+    demo_reset_options: str = ""
+    """``KEY=VALUE,...`` passed to ``env.reset(options=...)`` of demonstrations."""
+    test_reset_options: str = ""
+    """``KEY=VALUE,...`` passed to ``env.reset(options=...)`` of test episodes."""
     max_steps: int = 0
     """Episode limit (0: the environment's registered TimeLimit)."""
     abstractions: tuple[str, ...] = ()
@@ -141,7 +157,11 @@ class ContinuousConfig(ExperimentConfig):
         return names
 
     def validate(self):
-        from factored_reco.continuous.collect import load_expert, parse_start_box
+        from factored_reco.continuous.collect import (
+            load_expert,
+            parse_reset_options,
+            parse_start_box,
+        )
         from factored_reco.continuous.distances import MEASURES, SCALES
         from factored_reco.model import load_model
 
@@ -174,6 +194,8 @@ class ContinuousConfig(ExperimentConfig):
             v = getattr(self, name)
             if v not in ("reset", "uniform"):
                 parse_start_box(model, [x for x in v.split(",") if x.strip()])
+        for name in ("demo_reset_options", "test_reset_options"):
+            parse_reset_options(getattr(self, name))
         for a in self.resolved_abstractions(model):
             if a not in model.abstractions:
                 raise ConfigError(
@@ -211,12 +233,20 @@ def rollout_env(
     start,
     max_steps: int | None,
     allow_env_module=(),
+    reset_options: dict | None = None,
 ) -> dict:
     """Run ``n`` episodes of ``policy`` in ``[model] env`` at once (one env each, batched decisions).
 
-    Returns ``returns, lengths, terminated`` per episode and the decision ``sources`` of every step.
+    Returns ``returns, lengths, terminated, last_rewards`` per episode and the
+    decision ``sources`` of every step.
     """
-    from factored_reco.continuous.collect import StartSetter, _map_obs, _tolerance, make_env
+    from factored_reco.continuous.collect import (
+        StartSetter,
+        _map_obs,
+        _tolerance,
+        make_env,
+        reset_env,
+    )
 
     envs = [make_env(model, max_steps, allow_env_module=allow_env_module) for _ in range(n)]
     setter = StartSetter(model)
@@ -225,7 +255,7 @@ def rollout_env(
     states = np.zeros((n, model.n_variables))
     for i, env in enumerate(envs):
         ep_seed = int(rng.integers(2**31 - 1))
-        obs, _ = env.reset(seed=ep_seed)
+        obs, _ = reset_env(env, ep_seed, reset_options, model)
         if start == "uniform" or isinstance(start, dict):
             s0 = np.asarray(obs, dtype=np.float64).ravel().copy()
             if start == "uniform":
@@ -235,7 +265,7 @@ def rollout_env(
                     s0[model.variable_index(name)] = lo + rng.random() * (hi - lo)
             obs = setter(env, obs, s0, ep_seed)
         states[i] = _map_obs(model, obs, tol, clipped, f"{model.env} test episode {i}")
-    returns, lengths = np.zeros(n), np.zeros(n, dtype=np.int64)
+    returns, lengths, last = np.zeros(n), np.zeros(n, dtype=np.int64), np.zeros(n)
     terminated = np.zeros(n, dtype=bool)
     alive = np.arange(n)
     sources = []
@@ -253,6 +283,7 @@ def rollout_env(
         for j, i in enumerate(alive.tolist()):
             obs, r, term, trunc, _ = envs[i].step(int(a[j]))
             returns[i] += float(r)
+            last[i] = float(r)
             lengths[i] += 1
             states[i] = _map_obs(model, obs, tol, clipped, f"{model.env} test episode {i}")
             if term:
@@ -266,8 +297,32 @@ def rollout_env(
         "returns": returns,
         "lengths": lengths,
         "terminated": terminated,
+        "last_rewards": last,
         "sources": np.concatenate(sources) if sources else np.zeros(0, dtype=np.int64),
     }
+
+
+def episode_outcomes(out: dict, success: str, floor: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per episode of :func:`rollout_env`: (succeeded, failed); truncated episodes are neither.
+
+    ``success="terminated"``: an episode that terminates with a last reward
+    of at least ``floor`` (the lowest reward of a terminating demonstration
+    transition) succeeds, one that terminates lower fails.
+    ``"survived"``: an episode that was not terminated succeeds, one that was fails.
+
+    Examples
+    --------
+    >>> out = {"terminated": np.array([True, True, False]), "last_rewards": np.array([100.0, -100.0, -1.0])}
+    >>> [v.tolist() for v in episode_outcomes(out, "terminated", 100.0)]
+    [[True, False, False], [False, True, False]]
+    >>> [v.tolist() for v in episode_outcomes(out, "survived", 100.0)]
+    [[False, False, True], [True, True, False]]
+    """
+    term = np.asarray(out["terminated"], dtype=bool)
+    if success == "survived":
+        return ~term, term
+    good = np.asarray(out["last_rewards"], dtype=np.float64) >= floor
+    return term & good, term & ~good
 
 
 def run_task(config: dict, task: dict) -> list[dict]:
@@ -282,7 +337,11 @@ def run_task(config: dict, task: dict) -> list[dict]:
         ContinuousReco,
         DynamicContinuousReco,
     )
-    from factored_reco.continuous.collect import collect_continuous, load_expert
+    from factored_reco.continuous.collect import (
+        collect_continuous,
+        load_expert,
+        parse_reset_options,
+    )
     from factored_reco.continuous.transition import AbstractTransition
     from factored_reco.model import load_model
 
@@ -301,12 +360,15 @@ def run_task(config: dict, task: dict) -> list[dict]:
         int(data_ss.generate_state(1)[0]),
         start=_start(model, cfg.demo_start),
         max_steps=max_steps,
+        reset_options=parse_reset_options(cfg.demo_reset_options),
         allow_env_module=cfg.allow_env_module,
     )
     success = cfg.success
     if success == "auto":
         ends = np.r_[data.episode[1:] != data.episode[:-1], True]
         success = "terminated" if np.mean(data.terminated[ends]) >= 0.5 else "survived"
+    # SPEC's rule: a termination below every terminating reward of the demonstrations is a failure
+    floor = float(data.rewards[data.terminated].min()) if data.terminated.any() else -np.inf
     imitation = ContinuousImitationAgent(cfg.hidden, cfg.imitation_epochs, seed=ls).fit(data)
     agents = {"expert": expert, "imitation": imitation}
     names = cfg.resolved_abstractions(model)
@@ -352,8 +414,9 @@ def run_task(config: dict, task: dict) -> list[dict]:
             _start(model, cfg.test_start),
             max_steps,
             cfg.allow_env_module,
+            parse_reset_options(cfg.test_reset_options),
         )
-        ok = out["terminated"] if success == "terminated" else ~out["terminated"]
+        ok, failed = episode_outcomes(out, success, floor)
         src = out["sources"]
         steps = max(len(src), 1)
         is_reco = name.startswith("reco")
@@ -364,6 +427,7 @@ def run_task(config: dict, task: dict) -> list[dict]:
                 "trial": trial,
                 "mean_reward": float(out["returns"].mean()),
                 "success_rate": float(ok.mean()),
+                "failure_rate": float(failed.mean()),
                 "mean_length": float(out["lengths"].mean()),
                 "frac_imitation_steps": float(np.sum(src == IMITATION) / steps)
                 if name != "expert"
@@ -406,6 +470,10 @@ def run(
         )
 
 
+def _start_text(start: str, options: str) -> str:
+    return f"{start} (reset options {options})" if options else start
+
+
 def write_outputs(rows, out_dir, cfg: ContinuousConfig, command=None, seconds=None) -> dict:
     """``summary.md`` and ``figure.png`` beside ``results.csv``; returns the paths."""
     from factored_reco._io import atomic_write_text
@@ -416,13 +484,22 @@ def write_outputs(rows, out_dir, cfg: ContinuousConfig, command=None, seconds=No
     metrics = [
         "mean_reward",
         "success_rate",
+        "failure_rate",
         "mean_length",
+        "frac_imitation_steps",
         "frac_recovery_steps",
         "frac_fallback_steps",
     ]
     labels = {
         "mean_reward": ("Mean episode return", 1.0, "{:.1f}"),
         "success_rate": (f"Percent of test episodes that succeed ({cfg.success})", 100.0, "{:.1f}"),
+        "failure_rate": (
+            "Percent of test episodes that fail (terminated below every terminating reward of the "
+            "demonstrations, or terminated at all when success is survival)",
+            100.0,
+            "{:.1f}",
+        ),
+        "frac_imitation_steps": ("Percent of steps chosen by the imitation policy in distribution", 100.0, "{:.1f}"),
         "mean_length": ("Mean episode length", 1.0, "{:.1f}"),
         "frac_recovery_steps": ("Percent of steps chosen by a recovery policy", 100.0, "{:.1f}"),
         "frac_fallback_steps": (
@@ -433,7 +510,8 @@ def write_outputs(rows, out_dir, cfg: ContinuousConfig, command=None, seconds=No
     }
     head = (
         f"# {Path(cfg.model).stem}: {cfg.trials} trials x {cfg.episodes} test episodes per data size\n\n"
-        f"Expert `{cfg.expert}`; demonstrations start `{cfg.demo_start}`, test episodes `{cfg.test_start}`; "
+        f"Expert `{cfg.expert}`; demonstrations start `{_start_text(cfg.demo_start, cfg.demo_reset_options)}`, "
+        f"test episodes `{_start_text(cfg.test_start, cfg.test_reset_options)}`; "
         f"thresholds data-relative (quantiles {cfg.quantile_d}, {cfg.quantile_mu}, scale {cfg.scale}); "
         f"PPO {cfg.ppo_timesteps} steps; seed {cfg.seed}; the full configuration is in config.json.\n\n"
         + (f"Command: `{command}`\n\n" if command else "")
