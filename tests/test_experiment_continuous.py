@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
+import pytest
+
 from factored_reco.cli import main
 from factored_reco.experiments.runner import read_results_csv
 
@@ -58,3 +61,77 @@ def test_generic_continuous_experiment_writes_all_outputs(tmp_path, capsys):
     capsys.readouterr()
     assert main(["experiment", "mountain_car", "--out", str(tmp_path / "x"), "--no-progress"]) == 2
     assert "needs a scripted expert" in capsys.readouterr().err
+
+
+TAXI = "factored_reco.envs.experts:ContinuousTaxiExpert"
+
+
+def test_continuous_taxi_with_reset_options_and_failures(tmp_path, capsys):
+    """Test starts from the env's own reset option; a crash is a failure, not a success."""
+    out = tmp_path / "taxi"
+    argv = [
+        "experiment",
+        "continuous_taxi",
+        "--out",
+        str(out),
+        "--trajectories",
+        "4",
+        "--trials",
+        "1",
+        "--episodes",
+        "6",
+        "--no-progress",
+        "--set",
+        f"expert={TAXI}",
+        "--set",
+        "test_start=reset",
+        "--set",
+        "test_reset_options=start=anywhere",
+        "--set",
+        "abstractions=xyv",
+        "--set",
+        "ppo_timesteps=256",
+        "--set",
+        "imitation_epochs=30",
+        "--set",
+        "transition_epochs=20",
+    ]
+    assert main(argv) == 0
+    rows = {r["agent"]: r for r in read_results_csv(out / "results.csv")}
+    assert list(rows) == ["expert", "imitation", "reco_xyv"]
+    assert rows["expert"]["success_rate"] == 1.0 and rows["expert"]["failure_rate"] == 0.0
+    for r in rows.values():
+        assert r["success_rate"] + r["failure_rate"] <= 1.0 + 1e-12
+    # 4 demonstrations and 30 epochs: imitation crashes somewhere, and a crash is not a success
+    assert rows["imitation"]["failure_rate"] > 0.0
+    summary = (out / "summary.md").read_text()
+    assert (
+        "reset (reset options start=anywhere)" in summary
+        and "Percent of test episodes that fail" in summary
+    )
+    assert json.loads((out / "config.json").read_text())["test_reset_options"] == "start=anywhere"
+    capsys.readouterr()
+    bad = [*argv[:3], str(tmp_path / "y"), *argv[4:], "--set", "demo_reset_options=start"]
+    assert main(bad) == 2
+    assert "expected KEY=VALUE" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_reco_beats_imitation_on_continuous_taxi():
+    """The documented configuration at 100 trajectories, first three trials (docs/continuous_taxi.md)."""
+    from factored_reco.experiments.continuous import ContinuousConfig, run
+
+    cfg = ContinuousConfig(
+        model="continuous_taxi",
+        expert=TAXI,
+        trajectories=(100,),
+        trials=3,
+        episodes=100,
+        test_start="reset",
+        test_reset_options="start=anywhere",
+        abstractions=("xyv",),
+    )
+    rows = run(cfg, progress=False)
+    mean = lambda agent, m: np.mean([r[m] for r in rows if r["agent"] == agent])  # noqa: E731
+    assert mean("reco_xyv", "success_rate") > mean("imitation", "success_rate") + 0.05
+    assert mean("reco_xyv", "mean_reward") > mean("imitation", "mean_reward") + 5.0

@@ -22,7 +22,10 @@ import gymnasium as _gym
 _REGISTERED = {
     "factored_reco/HazardGrid-v0": ("factored_reco.envs.hazard_grid:HazardGridEnv", 50),
     "factored_reco/GridTaxi-v0": ("factored_reco.envs.grid_taxi:GridTaxiEnv", None),
-    "factored_reco/ContinuousTaxi-v0": ("factored_reco.envs.continuous_taxi:ContinuousTaxiEnv", 100),
+    "factored_reco/ContinuousTaxi-v0": (
+        "factored_reco.envs.continuous_taxi:ContinuousTaxiEnv",
+        100,
+    ),
 }
 
 for _id, (_entry, _limit) in _REGISTERED.items():

@@ -499,7 +499,11 @@ def write_outputs(rows, out_dir, cfg: ContinuousConfig, command=None, seconds=No
             100.0,
             "{:.1f}",
         ),
-        "frac_imitation_steps": ("Percent of steps chosen by the imitation policy in distribution", 100.0, "{:.1f}"),
+        "frac_imitation_steps": (
+            "Percent of steps chosen by the imitation policy in distribution",
+            100.0,
+            "{:.1f}",
+        ),
         "mean_length": ("Mean episode length", 1.0, "{:.1f}"),
         "frac_recovery_steps": ("Percent of steps chosen by a recovery policy", 100.0, "{:.1f}"),
         "frac_fallback_steps": (
