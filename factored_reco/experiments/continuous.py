@@ -57,6 +57,7 @@ __all__ = [
     "ContinuousConfig",
     "run",
     "run_task",
+    "fit_task",
     "rollout_env",
     "episode_outcomes",
     "write_outputs",
@@ -325,14 +326,18 @@ def episode_outcomes(out: dict, success: str, floor: float) -> tuple[np.ndarray,
     return term & good, term & ~good
 
 
-def run_task(config: dict, task: dict) -> list[dict]:
-    """The rows of one trial."""
+def fit_task(config: dict, n: int, trial: int) -> dict:
+    """Collect one trial's demonstrations and fit its agents (what :func:`run_task` then tests).
+
+    Returns a dict: ``config`` (a :class:`ContinuousConfig`), ``model``,
+    ``data``, ``agents`` (name -> policy, in :meth:`ContinuousConfig.agent_names`
+    order), ``test_seed`` (the seed sequence of the test starts), ``success``
+    (the resolved rule) and ``floor`` (the lowest terminating reward of the
+    demonstrations).
+    """
     import torch
 
     from factored_reco.continuous.agent import (
-        FALLBACK,
-        IMITATION,
-        RECOVERY,
         ContinuousImitationAgent,
         ContinuousReco,
         DynamicContinuousReco,
@@ -348,7 +353,7 @@ def run_task(config: dict, task: dict) -> list[dict]:
     torch.set_num_threads(1)
     cfg = ContinuousConfig(**config)
     model = load_model(cfg.model)
-    n, trial = int(task["n_trajectories"]), int(task["trial"])
+    n, trial = int(n), int(trial)
     data_ss, test_ss, learn_ss = task_seed(cfg.seed, n, trial).spawn(3)
     ls = int(learn_ss.generate_state(1)[0] % (2**31 - 1))
     expert = load_expert(cfg.expert)
@@ -404,6 +409,27 @@ def run_task(config: dict, task: dict) -> list[dict]:
             # the same pi_D, measures, phi_T and PPO as the single agents: only the rule differs
             dyn.fit_from(singles[names[0]], [singles[a] for a in names])
             agents[f"reco_dynamic{suffix}"] = dyn
+    return {
+        "config": cfg,
+        "model": model,
+        "data": data,
+        "agents": {name: agents[name] for name in cfg.agent_names(model)},
+        "test_seed": test_ss,
+        "success": success,
+        "floor": floor,
+    }
+
+
+def run_task(config: dict, task: dict) -> list[dict]:
+    """The rows of one trial."""
+    from factored_reco.continuous.agent import FALLBACK, IMITATION, RECOVERY
+    from factored_reco.continuous.collect import parse_reset_options
+
+    n, trial = int(task["n_trajectories"]), int(task["trial"])
+    fit = fit_task(config, n, trial)
+    cfg, model, data, agents = fit["config"], fit["model"], fit["data"], fit["agents"]
+    success, floor, test_ss = fit["success"], fit["floor"], fit["test_seed"]
+    max_steps = cfg.max_steps or None
     rows = []
     for name in cfg.agent_names(model):
         out = rollout_env(
@@ -478,7 +504,7 @@ def write_outputs(rows, out_dir, cfg: ContinuousConfig, command=None, seconds=No
     """``summary.md`` and ``figure.png`` beside ``results.csv``; returns the paths."""
     from factored_reco._io import atomic_write_text
     from factored_reco.experiments.navigation import plot_figure6
-    from factored_reco.experiments.summary import summary_markdown
+    from factored_reco.experiments.summary import paired_markdown, summary_markdown
 
     out = Path(out_dir)
     metrics = [
@@ -521,8 +547,13 @@ def write_outputs(rows, out_dir, cfg: ContinuousConfig, command=None, seconds=No
         + (f"Command: `{command}`\n\n" if command else "")
         + (f"Wall time: {seconds:.0f} s\n\n" if seconds is not None else "")
     )
+    paired = paired_markdown(rows, ["success_rate", "mean_reward"], "imitation", 0.98, labels)
     atomic_write_text(
-        out / "summary.md", head + summary_markdown(rows, metrics, 0.98, labels=labels) + "\n"
+        out / "summary.md",
+        head
+        + summary_markdown(rows, metrics, 0.98, labels=labels)
+        + ("\n\n## RECO against imitation\n\n" + paired if paired else "")
+        + "\n",
     )
     plot_figure6(
         rows,

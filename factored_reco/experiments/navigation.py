@@ -428,7 +428,12 @@ def episode_trace(cfg: NavigationConfig, n_trajectories: int | None = None, tria
 
 
 def plot_episode(trace: dict, path: str | os.PathLike, dpi: int = 110) -> Path:
-    """Figure 5: demonstrations translucent by goal, one RECO episode, X = recovery, o = imitation."""
+    """Figure 5: demonstrations translucent by goal, one RECO episode, X = recovery, o = imitation.
+
+    ``trace`` is what :func:`episode_trace` returns; an optional ``"split"``
+    (``"x"``, default, or ``"y"``) says which midline the demonstrations'
+    starts are cut at (drawn dotted).
+    """
     import matplotlib
 
     matplotlib.use("Agg", force=False)
@@ -448,7 +453,10 @@ def plot_episode(trace: dict, path: str | os.PathLike, dpi: int = 110) -> Path:
     ax.add_patch(
         Rectangle((0, 0), layout.width, layout.height, fill=False, color="0.35", linewidth=2)
     )
-    ax.axvline(layout.width / 2, color="0.7", linewidth=0.8, linestyle=":")
+    if trace.get("split", "x") == "y":  # where the demonstrations' start region is cut
+        ax.axhline(layout.height / 2, color="0.7", linewidth=0.8, linestyle=":")
+    else:
+        ax.axvline(layout.width / 2, color="0.7", linewidth=0.8, linestyle=":")
 
     def goal_of(states):
         return np.argmin(np.abs(states[:, None, 4:6] - goals[None]).sum(axis=2), axis=1)
@@ -568,8 +576,14 @@ def plot_figure6(
     fig, (top, bottom) = plt.subplots(
         2, 1, figsize=(7.0, 6.8), sharex=True, gridspec_kw={"height_ratios": [2, 1]}
     )
+    styles = ("-", "--", "-.", ":")
+    unknown = [a for a in agents if a not in _AGENT_STYLE]
     for a in agents:
-        label, color, ls = _AGENT_STYLE.get(a, (a, None, "-"))
+        # agents without a style (reco_<abstraction>, ...) cycle line styles and get thinner,
+        # so that two agents with identical results (e.g. Dynamic RECO = one abstraction) both show
+        k = unknown.index(a) if a in unknown else 0
+        label, color, ls = _AGENT_STYLE.get(a, (a, None, styles[k % len(styles)]))
+        width = max(1.0, 2.6 - 0.5 * k) if a in unknown else 1.5
         recs = [s for s in summ if s["agent"] == a]
         x = [s["n_trajectories"] for s in recs]
         for ax, m, scale in ((top, "mean_reward", 1.0), (bottom, "success_rate", 100.0)):
@@ -583,7 +597,7 @@ def plot_figure6(
                 linestyle=ls,
                 marker="o",
                 markersize=3,
-                linewidth=1.5,
+                linewidth=width,
                 label=label,
             )
             if np.isfinite(lo).all():

@@ -36,6 +36,7 @@ __all__ = [
     "compact_markdown",
     "summarize",
     "summary_markdown",
+    "paired_markdown",
     "confidence_half_width",
     "AGENT_LABELS",
     "agent_label",
@@ -193,6 +194,74 @@ def summary_markdown(
     tr = str(trials[0]) if len(trials) == 1 else f"{trials[0]}-{trials[-1]}"
     lines.append(
         f"Cells: mean ± half-width of the {confidence:.0%} confidence interval over {tr} trials (Student's t)."
+    )
+    return "\n".join(lines)
+
+
+def paired_markdown(
+    rows: Sequence[dict],
+    metrics: Sequence[str],
+    baseline: str = "imitation",
+    confidence: float = 0.98,
+    labels: dict | None = None,
+    skip: Sequence[str] = ("expert",),
+) -> str:
+    """Per agent and data size, the difference to ``baseline`` paired by trial.
+
+    Every trial runs all agents on the same data and test starts, so the
+    per-trial differences are the fair comparison: a cell is ``mean ±
+    half-width`` of their ``confidence`` interval and ``(k/n)``, the number
+    of trials in which the agent is above the baseline.
+
+    Examples
+    --------
+    >>> rows = [{"agent": a, "n_trajectories": 5, "trial": t, "success_rate": v}
+    ...         for t, (i, r) in enumerate([(0.5, 0.7), (0.6, 0.7), (0.4, 0.6)])
+    ...         for a, v in (("imitation", i), ("reco_x", r))]
+    >>> print(paired_markdown(rows, ["success_rate"], labels={"success_rate": ("Success", 100.0, "{:.1f}")}))
+    ### Success: difference to imitation, paired by trial
+    <BLANKLINE>
+    | agent | 5 |
+    |---|---|
+    | reco_x | 16.7 ± 23.2 (3/3) |
+    <BLANKLINE>
+    Cells: mean ± half-width of the 98% confidence interval of the per-trial difference (Student's t), and (k/n): the trials in which the agent is above imitation.
+    """
+    labels = METRICS if labels is None else labels
+    agents, sizes, groups = _groups(rows)
+    others = [a for a in agents if a != baseline and a not in skip]
+    if baseline not in agents or not others:
+        return ""
+    lines = []
+    for m in metrics:
+        head, scale, fmt = labels.get(m, (m, 1.0, "{:.3g}"))
+        lines += [
+            f"### {head}: difference to {baseline}, paired by trial",
+            "",
+            "| agent | " + " | ".join(str(n) for n in sizes) + " |",
+            "|---|" + "---|" * len(sizes),
+        ]
+        for a in others:
+            cells = []
+            for n in sizes:
+                base = {int(r["trial"]): float(r[m]) for r in groups.get((baseline, n), [])}
+                mine = {int(r["trial"]): float(r[m]) for r in groups.get((a, n), [])}
+                common = sorted(set(base) & set(mine))
+                if not common:
+                    cells.append("")
+                    continue
+                d = np.array([mine[t] - base[t] for t in common]) * scale
+                hw = confidence_half_width(d, confidence)
+                cells.append(
+                    fmt.format(d.mean())
+                    + ("" if np.isnan(hw) else " ± " + fmt.format(hw))
+                    + f" ({int(np.sum(d > 0))}/{len(d)})"
+                )
+            lines.append(f"| {a} | " + " | ".join(cells) + " |")
+        lines.append("")
+    lines.append(
+        f"Cells: mean ± half-width of the {confidence:.0%} confidence interval of the per-trial "
+        f"difference (Student's t), and (k/n): the trials in which the agent is above {baseline}."
     )
     return "\n".join(lines)
 
