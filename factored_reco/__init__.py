@@ -66,6 +66,10 @@ _EXPORTS = {
     "load_solution": "factored_reco.persistence",
     "save_agent": "factored_reco.persistence",
     "load_agent": "factored_reco.persistence",
+    # learning the DBN
+    "learn_dbn": "factored_reco.learn",
+    "LearnedDBN": "factored_reco.learn",
+    "LearnedEdge": "factored_reco.learn",
     # consistency
     "check_consistency": "factored_reco.consistency",
     "ConsistencyReport": "factored_reco.consistency",
@@ -78,6 +82,10 @@ _EXPORTS = {
     "NotFittedError": "factored_reco.exceptions",
     "PersistenceError": "factored_reco.exceptions",
     "ConfigError": "factored_reco.exceptions",
+    "ParameterError": "factored_reco.exceptions",
+    "PathError": "factored_reco.exceptions",
+    "CapacityError": "factored_reco.exceptions",
+    "ConvergenceWarning": "factored_reco.exceptions",
 }
 
 __all__ = sorted(_EXPORTS) + ["__version__"]

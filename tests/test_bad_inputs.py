@@ -38,11 +38,10 @@ MODEL_CASES = {
     "syntax_duplicate_variable": r"not valid TOML: Cannot overwrite a value \(at line 8",
     "syntax_duplicate_table": r"not valid TOML: Cannot declare \('dbn', 'default'\) twice",
     "not_utf8": r"cannot read the model file \(not UTF-8: byte 0xe9 at offset \d+\); save it as UTF-8",
-    "empty_file": r"missing table \[variables\] \(required: variables, actions, dbn\)",
+    "empty_file": r"missing table \[variables\] \(required: variables, actions; optional: model, dbn, abstractions\)",
     # top-level tables
-    "missing_variables": r"missing table \[variables\] \(required: variables, actions, dbn\)",
-    "missing_actions": r"missing table \[actions\] \(required: variables, actions, dbn\)",
-    "missing_dbn": r"missing table \[dbn\] \(required: variables, actions, dbn\)",
+    "missing_variables": r"missing table \[variables\] \(required: variables, actions; optional: model, dbn, abstractions\)",
+    "missing_actions": r"missing table \[actions\] \(required: variables, actions; optional: model, dbn, abstractions\)",
     "unknown_table": r"unknown table \[rewards\] \(allowed: model, variables, actions, dbn, abstractions\)",
     "variables_not_table": r"\[variables\] must be a table; got integer 3",
     "variables_empty": r"\[variables\] declares no variables; add one such as y = \{ size = 5 \}",
@@ -151,7 +150,7 @@ DATASET_CASES = {
     ),
     "unknown_key.npz": (
         _T,
-        r"unknown array 'reward' \(allowed: states, actions, next_states, rewards, terminated, episode, supervised\)",
+        r"unknown array 'reward' \(allowed: states, actions, next_states, rewards, terminated, episode, supervised, explored\)",
     ),
     # shapes
     "states_1d.npz": (
@@ -264,7 +263,7 @@ DATASET_CASES = {
     "csv_empty.csv": (_T, r"empty CSV file; the first line must be the header"),
     "csv_unknown_column.csv": (
         _T,
-        r"line 1: unknown column 'row' \(columns: y, x, passenger, destination, action, next_y, .*optional reward, terminated, episode, supervised\)",
+        r"line 1: unknown column 'row' \(columns: y, x, passenger, destination, action, next_y, .*optional reward, terminated, episode, supervised, explored\)",
     ),
     "csv_missing_column.csv": (
         _T,
@@ -404,9 +403,7 @@ def test_model_only_check_rejects_bad_model_file(stem, capsys):
 def test_model_only_check_accepts_reference_models(stem, capsys):
     assert main(["check", str(_model_path(stem)), "--format", "json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    # tabular: the model-only report; continuous: the continuous report without data
-    assert out["model"] == load_model(_model_path(stem)).name
-    assert out.get("valid", True) is True
+    assert out["model"] == load_model(_model_path(stem)).name and out["valid"] is True
 
 
 @pytest.mark.parametrize("name", sorted(DATASET_CASES), ids=sorted(DATASET_CASES))

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from factored_reco import REQUEST, Dataset, FactoredModel, RecoAgent, bundled_models, load_model
-from factored_reco.baselines.expert import OptimalExpert, collect
+from factored_reco.baselines.expert import CollectWarning, OptimalExpert, collect
 from factored_reco.cli import main
 from factored_reco.consistency import (
     ABSTRACTION_KEYS,
@@ -86,7 +86,8 @@ def lake(tmp_path_factory):
     path.write_text(LAKE_TOML)
     model = load_model(path)
     # the environment's own reset: every trajectory is the expert's one path from (0, 0)
-    data = collect(model, 3, seed=0, dynamics=dyn)
+    with pytest.warns(CollectWarning, match="all 3 trajectories are identical"):
+        data = collect(model, 3, seed=0, dynamics=dyn)
     yield model, env, dyn, data
     env.close()
 
@@ -378,11 +379,6 @@ def test_model_only_check_of_every_bundled_model(name, fmt, capsys):
     assert main(["check", name, "--format", fmt]) == 0
     out = capsys.readouterr().out
     model = load_model(name)
-    if not model.is_discrete:  # the continuous report (factored_reco.continuous.consistency)
-        assert out.strip()
-        if fmt == "json":
-            json.loads(out)
-        return
     if fmt == "json":
         j = json.loads(out)
         assert j["valid"] is True and j["data_source"] is None
@@ -431,7 +427,10 @@ def test_model_only_check_of_taxi_says_what_data_can_change(capsys, tmp_path):
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--plot draws the data's coverage; give --data DATA too" in err
     report = check_model("taxi_rainy")
+    # rainy: y' under east and west has parent x (slips north and south are blocked by walls)
     assert not report["y"].structurally_consistent and report["y"].safe_actions == [
+        "south",
+        "north",
         "pickup",
         "dropoff",
     ]
