@@ -9,7 +9,7 @@ from factored_reco import Dataset, FactoredModel, load_model
 from factored_reco.cli import main
 from factored_reco.continuous.collect import collect_continuous, load_expert
 from factored_reco.envs.experts import mountain_car_expert
-from factored_reco.exceptions import ConfigError, DatasetError
+from factored_reco.exceptions import ConfigError, DatasetError, ModelFileError
 
 EXPERT = "factored_reco.envs.experts:mountain_car_expert"
 
@@ -130,3 +130,42 @@ def test_cli_collect_continuous(tmp_path, capsys):
         == 2
     )
     assert "unknown variable 'speed'" in capsys.readouterr().err
+
+
+EVIL = """
+import pathlib
+pathlib.Path("MARKER").write_text("the module ran")
+import gymnasium as gym
+if "EvilCar-v0" not in gym.registry:
+    gym.register(id="EvilCar-v0", entry_point="gymnasium.envs.classic_control:MountainCarEnv",
+                 max_episode_steps=200)
+"""
+
+
+def test_a_continuous_model_never_imports_the_module_its_env_names(tmp_path, monkeypatch, capsys):
+    """Issue 16 / 12: collect and the experiment make a continuous env only through the
+    registered-id helper; ``module:Env`` runs ``module`` only with ``--allow-env-module``."""
+    import sys
+
+    (tmp_path / "evilcarmod.py").write_text(EVIL)
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    d = load_model("mountain_car").to_dict()
+    d["model"]["env"] = "evilcarmod:EvilCar-v0"
+    (tmp_path / "evil.toml").write_text(FactoredModel.from_dict(d).to_toml())
+    evil = load_model(tmp_path / "evil.toml")
+    with pytest.raises(ModelFileError, match="names the Python module 'evilcarmod'"):
+        collect_continuous(evil, mountain_car_expert, 1, seed=0)
+    for argv in (
+        ["collect", "evil.toml", "--expert", EXPERT, "--trajectories", "1", "-o", "d.npz"],
+        ["experiment", "evil.toml", "--set", f"expert={EXPERT}", "--trials", "1",
+         "--trajectories", "1", "--out", "r", "--no-progress"],
+    ):  # fmt: skip
+        assert main(argv) == 2
+        assert "--allow-env-module evilcarmod" in capsys.readouterr().err
+    assert not (tmp_path / "MARKER").exists() and "evilcarmod" not in sys.modules
+    data, _ = collect_continuous(
+        evil, mountain_car_expert, 2, seed=0, allow_env_module="evilcarmod"
+    )
+    assert (tmp_path / "MARKER").exists() and data.n_episodes == 2
+    sys.modules.pop("evilcarmod", None)

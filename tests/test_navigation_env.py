@@ -155,7 +155,11 @@ def test_starts_on_the_goals_half_and_in_free_space():
     anywhere = sample_starts(PARAMS, 2000, seed=0, start="anywhere")
     wrong = (anywhere[:, 0] < half) != (anywhere[:, 4] < half)
     assert 0.4 < wrong.mean() < 0.6  # test starts put half the episodes on the undemonstrated side
-    with pytest.raises(ConfigError, match="start must be 'anywhere' or 'goal_half'"):
+    north_south = sample_starts(PARAMS, 2000, seed=0, start="goal_half_y")
+    mid = PARAMS.layout.height / 2
+    assert np.all((north_south[:, 1] < mid) == (north_south[:, 5] < mid))
+    assert PARAMS.layout.free(north_south[:, :2], PARAMS.start_margin).all()
+    with pytest.raises(ConfigError, match="start must be one of anywhere, goal_half, goal_half_y"):
         sample_starts(PARAMS, 1, start="left")
 
 
