@@ -104,6 +104,38 @@ def test_density_score_is_deterministic(model, demos):
     np.testing.assert_array_equal(a.score(q), b.score(q))
 
 
+def test_density_fit_survives_a_collapsing_component(model, monkeypatch):
+    """pomegranate 1.x has no variance floor in EM: on the navigation experiment's data of 25
+    trajectories, trial 3, one action's mixture collapsed ("Variances must be positive") and
+    the experiment stopped. The fit now retries with one component fewer."""
+    from pomegranate.gmm import GeneralMixtureModel
+
+    data = collect_navigation(
+        NavigationExpert(),
+        25,
+        np.random.default_rng(np.random.SeedSequence(0, spawn_key=(25, 3, 0))),
+        "goal_half",
+        model,
+    )
+    sizes, fit = [], GeneralMixtureModel.fit
+
+    def spy(self, X, *args, **kwargs):
+        sizes.append(len(self.distributions))
+        return fit(self, X, *args, **kwargs)
+
+    monkeypatch.setattr(GeneralMixtureModel, "fit", spy)
+    cols = [model.variable_index(v) for v in ABS]
+    d = DensityScore(model.weights[cols], seed=1065850485).fit_dataset(data, cols, per_action=True)
+    assert len(sizes) > 4  # four actions, one mixture each, and at least one retry
+    for params, _, thr in d.parts_:
+        assert np.all(params["covs"] > 0) and np.isfinite(thr)
+    again = DensityScore(model.weights[cols], seed=1065850485).fit_dataset(
+        data, cols, per_action=True
+    )
+    q = data.states[:20, cols]
+    np.testing.assert_array_equal(d.score(q, data.actions[:20]), again.score(q, data.actions[:20]))
+
+
 def test_measures_by_name_and_errors(model):
     assert isinstance(make_measure("l1", model.weights, threshold=1.0), WeightedL1)
     assert isinstance(make_measure("density", model.weights, threshold=1.0), DensityScore)

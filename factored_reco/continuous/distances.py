@@ -332,6 +332,33 @@ class DensityScore(_Measure):
         self.min_cov_ = min_cov
         x = x - center + rng.normal(0.0, np.sqrt(min_cov), size=x.shape)
         k = int(max(1, min(self.n_components, len(x) // 10)))
+        while True:
+            gmm = self._em(x, k, min_cov, rng, kmeans2, Normal, GeneralMixtureModel, torch)
+            if gmm is not None or k == 1:
+                break
+            # pomegranate 1.x has no variance floor in EM: a component that collapses onto
+            # (nearly) identical points, such as demonstration starts at rest, gets a zero
+            # variance and the fit raises; one component fewer (the same generator, so the
+            # retry is as deterministic as the first fit)
+            k -= 1
+        if gmm is None:
+            raise ConfigError(
+                f"DensityScore: the mixture of one component cannot be fit on {len(x)} points "
+                "(a variable with no spread?); use distance='l1'"
+            )
+        # scored with numpy from the fitted parameters: exact, and fast on small batches
+        params = {
+            "means": np.stack([d.means.detach().double().numpy() for d in gmm.distributions]),
+            "covs": np.stack([d.covs.detach().double().numpy() for d in gmm.distributions]),
+            "log_priors": np.log(gmm.priors.detach().double().numpy()),
+            "mixture": gmm,
+        }
+        part = (params, center, 0.0)
+        train = self._score_part(part, pts)
+        return (params, center, float(np.quantile(train, 1.0 - self.quantile)))
+
+    def _em(self, x, k, min_cov, rng, kmeans2, Normal, GeneralMixtureModel, torch):
+        """EM of a ``k``-component diagonal mixture from k-means++; ``None`` when it collapses."""
         _, labels = kmeans2(x, k, seed=rng, minit="++")
         comps = []
         for c in np.unique(labels):
@@ -349,17 +376,16 @@ class DensityScore(_Measure):
                 Normal(means=x.mean(axis=0), covs=x.var(axis=0) + min_cov, covariance_type="diag")
             ]
         gmm = GeneralMixtureModel(comps, max_iter=self.max_iter, tol=1e-2)
-        gmm.fit(torch.as_tensor(x, dtype=torch.float64))
-        # scored with numpy from the fitted parameters: exact, and fast on small batches
-        params = {
-            "means": np.stack([d.means.detach().double().numpy() for d in gmm.distributions]),
-            "covs": np.stack([d.covs.detach().double().numpy() for d in gmm.distributions]),
-            "log_priors": np.log(gmm.priors.detach().double().numpy()),
-            "mixture": gmm,
-        }
-        part = (params, center, 0.0)
-        train = self._score_part(part, pts)
-        return (params, center, float(np.quantile(train, 1.0 - self.quantile)))
+        try:
+            gmm.fit(torch.as_tensor(x, dtype=torch.float64))
+        except ValueError as exc:  # "Variances must be positive." from a collapsed component
+            if "positive" not in str(exc):
+                raise
+            return None
+        covs = [d.covs.detach().double().numpy() for d in gmm.distributions]
+        if not all(np.all(np.isfinite(c)) and np.all(c > 0) for c in covs):
+            return None
+        return gmm
 
     def _weighted(self, pts: np.ndarray) -> np.ndarray:
         cols = self._cols()
