@@ -77,7 +77,9 @@ def check_outputs(args) -> None:
             check_output_file(Path(args.output).with_suffix(".npz"), what="data set")
 
 
-def load_inputs(model_arg: str, data_arg: str | None = None) -> tuple[FactoredModel, Dataset | None]:
+def load_inputs(
+    model_arg: str, data_arg: str | None = None
+) -> tuple[FactoredModel, Dataset | None]:
     """The model file resolved once, and the data set (if given) read against it."""
     model = load_model(model_arg)
     data = Dataset.load(data_arg, model) if data_arg else None

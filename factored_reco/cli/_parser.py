@@ -182,6 +182,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="continuous models: start with VAR uniform in [LOW, HIGH] (repeatable; the other "
         "variables as the environment's reset left them)",
     )
+    c.add_argument(
+        "--reset-option",
+        action="append",
+        metavar="KEY=VALUE",
+        help="continuous models: pass KEY=VALUE to every env.reset(options=...) (repeatable), "
+        "e.g. start=anywhere for the bundled continuous_taxi, low=-1.0 for MountainCar",
+    )
     _allow_env_module_option(c)
 
     c = sub.add_parser("solve", help="solve the recovery MDP of one abstraction")

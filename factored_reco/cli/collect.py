@@ -17,7 +17,12 @@ import numpy as np
 from factored_reco._io import STDOUT
 from factored_reco.baselines.expert import CollectWarning, collect, dynamics_for
 from factored_reco.cli._common import recorded_warnings, relay
-from factored_reco.continuous.collect import collect_continuous, load_expert, parse_start_box
+from factored_reco.continuous.collect import (
+    collect_continuous,
+    load_expert,
+    parse_reset_options,
+    parse_start_box,
+)
 from factored_reco.envs.grid_taxi import GridTaxi, collect_grid_taxi, write_grid_taxi
 from factored_reco.exceptions import ConfigError
 from factored_reco.minari_io import to_minari
@@ -26,7 +31,7 @@ from factored_reco.model import FactoredModel, load_model
 __all__ = ["run_collect", "run_grid_taxi"]
 
 #: Options of the continuous collect only.
-_CONTINUOUS_ONLY = ("expert", "start_box")
+_CONTINUOUS_ONLY = ("expert", "start_box", "reset_option")
 
 
 def run_collect(args) -> int:
@@ -102,6 +107,7 @@ def _continuous(args, model: FactoredModel) -> int:
         args.seed,
         start=start,
         max_steps=args.max_steps,
+        reset_options=parse_reset_options(args.reset_option or []),
         allow_env_module=args.allow_env_module,
     )
     data.save(args.output)
