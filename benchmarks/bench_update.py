@@ -28,7 +28,7 @@ import numpy as np
 
 from factored_reco import Dataset, RecoAgent, load_model
 from factored_reco.baselines.expert import collect
-from factored_reco.envs.grid_taxi import write_grid_taxi
+from factored_reco.generators import write_grid_taxi
 
 
 def _answers(model, data, agent):

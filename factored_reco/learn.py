@@ -91,10 +91,11 @@ from pathlib import Path
 
 import numpy as np
 
+from factored_reco._toml import dumps
 from factored_reco.dataset import Dataset
 from factored_reco.dbn import DBN, END_NODES
 from factored_reco.exceptions import ConfigError, DatasetError
-from factored_reco.model import FactoredModel, _dumps_toml, load_model
+from factored_reco.model import FactoredModel, load_model
 
 __all__ = [
     "learn_dbn",
@@ -284,7 +285,7 @@ class LearnedDBN:
 
     def to_toml(self) -> str:
         """The learned model file: header, the input's tables, the learned DBN, evidence comments."""
-        return _dumps_toml(self.model.to_dict(), _comments(self))
+        return dumps(self.model.to_dict(), _comments(self))
 
     def save(self, path: str | os.PathLike) -> Path:
         """Write :meth:`to_toml` atomically; :func:`~factored_reco.load_model` reads it back."""

@@ -31,7 +31,16 @@ LAYERS = (
             "factored_reco._validation",
         ),
     ),
-    ("model", ("factored_reco.dbn", "factored_reco.space", "factored_reco.model")),
+    (
+        "model",  # the DBN, the state space, the model file (schema, writer)
+        (
+            "factored_reco.dbn",
+            "factored_reco.space",
+            "factored_reco.model",
+            "factored_reco._schema",
+            "factored_reco._toml",
+        ),
+    ),
     ("data", ("factored_reco.dataset", "factored_reco.minari_io")),
     ("envs", ("factored_reco.envs", "factored_reco.envs.*")),
     ("solvers", ("factored_reco.solvers",)),
@@ -49,6 +58,7 @@ LAYERS = (
             "factored_reco.persistence",
             "factored_reco.learn",
             "factored_reco._learn_search",
+            "factored_reco.generators",  # model files of generated domains, with expert data
         ),
     ),
     (

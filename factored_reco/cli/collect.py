@@ -23,8 +23,9 @@ from factored_reco.continuous.collect import (
     parse_reset_options,
     parse_start_box,
 )
-from factored_reco.envs.grid_taxi import GridTaxi, collect_grid_taxi, write_grid_taxi
+from factored_reco.envs.grid_taxi import GridTaxi, collect_grid_taxi
 from factored_reco.exceptions import ConfigError
+from factored_reco.generators import write_grid_taxi
 from factored_reco.minari_io import to_minari
 from factored_reco.model import FactoredModel, load_model
 

@@ -24,9 +24,10 @@ parallel without enumerating the state space. For sizes where tables fit,
 :class:`~factored_reco.envs.tabular.TabularDynamics`. :meth:`GridTaxi.model`
 is the matching :class:`~factored_reco.model.FactoredModel` (DBN and the
 abstractions ``xy = {y, x}`` and ``xyp = {y, x, passenger}``);
-:func:`write_grid_taxi` writes it (and optionally expert data) to disk, and
-the registered gymnasium environment ``factored_reco/GridTaxi-v0`` rebuilds
-the domain from the model file's ``env_kwargs``.
+:func:`factored_reco.generators.write_grid_taxi` writes it (and optionally
+expert data) to disk, and the registered gymnasium environment
+``factored_reco/GridTaxi-v0`` rebuilds the domain from the model file's
+``env_kwargs`` (:func:`grid_taxi_from_kwargs`).
 
 Examples
 --------
@@ -46,10 +47,8 @@ True
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass
 from functools import cached_property
-from pathlib import Path
 
 import numpy as np
 
@@ -62,8 +61,7 @@ __all__ = [
     "GridTaxi",
     "ShortestPathExpert",
     "collect_grid_taxi",
-    "write_grid_taxi",
-    "grid_taxi_from_model",
+    "grid_taxi_from_kwargs",
     "GridTaxiEnv",
     "GRID_TAXI_ID",
     "ACTIONS",
@@ -105,7 +103,8 @@ MAX_TABLE_STATES = 1_000_000
 class GridTaxi:
     """A taxi domain on a grid with walls (see the module docstring).
 
-    Build one with :meth:`standard` or :meth:`random` (or :func:`grid_taxi_from_model`).
+    Build one with :meth:`standard` or :meth:`random` (or
+    :func:`factored_reco.generators.grid_taxi_from_model` from a model file).
 
     Parameters
     ----------
@@ -602,27 +601,6 @@ def grid_taxi_from_kwargs(layout: str = "random", **kwargs) -> GridTaxi:
     return GridTaxi.random(**kwargs)
 
 
-def grid_taxi_from_model(model: FactoredModel | str) -> GridTaxi:
-    """The :class:`GridTaxi` a generated model file describes (from ``[model] env_kwargs``)."""
-    from factored_reco.model import load_model
-
-    model = load_model(model)
-    if not model.env.endswith(GRID_TAXI_ID):
-        raise ConfigError(
-            f"{model.source}: [model] env is {model.env!r}, not a grid taxi ({GRID_TAXI_ID})"
-        )
-    kwargs = dict(model.env_kwargs)
-    if kwargs.get("layout", "random") == "random":
-        kwargs["name"] = model.name
-    taxi = grid_taxi_from_kwargs(**kwargs)
-    if taxi.model().content_hash != model.content_hash:
-        raise ConfigError(
-            f"{model.source}: the grid taxi rebuilt from [model] env_kwargs differs from the model file "
-            "(edited by hand?); regenerate it with write_grid_taxi"
-        )
-    return taxi
-
-
 class ShortestPathExpert(BasePolicy):
     """Drives to the passenger, picks up, drives to the destination, drops off, on shortest paths.
 
@@ -739,76 +717,6 @@ def collect_grid_taxi(
         cat["e"][order],
         source=f"<collect {taxi.name} n={n_trajectories}>",
     )
-
-
-def write_grid_taxi(
-    path: str | os.PathLike,
-    width: int,
-    height: int,
-    n_locations: int = 4,
-    n_destinations: int | None = None,
-    *,
-    wall_density: float = 0.3,
-    slip: float = 0.0,
-    seed: int = 0,
-    name: str | None = None,
-    trajectories: int = 0,
-    data_path: str | os.PathLike | None = None,
-    data_seed: int = 0,
-) -> GridTaxi:
-    """Generate a random grid taxi and write its model file (and expert data).
-
-    Parameters
-    ----------
-    path : path-like
-        The ``.toml`` model file to write (atomically).
-    width, height, n_locations, n_destinations, wall_density, slip, seed, name
-        As in :meth:`GridTaxi.random`.
-    trajectories : int
-        When positive, also collect this many expert episodes ...
-    data_path : path-like, optional
-        ... into this ``.npz`` or ``.csv`` file (default: ``path`` with suffix ``.npz``).
-    data_seed : int
-        Seed of the expert rollouts.
-
-    Returns
-    -------
-    GridTaxi
-
-    Examples
-    --------
-    >>> import tempfile, pathlib
-    >>> from factored_reco import load_model, Dataset
-    >>> d = pathlib.Path(tempfile.mkdtemp())
-    >>> taxi = write_grid_taxi(d / "gt.toml", 6, 4, n_locations=3, trajectories=5)
-    >>> m = load_model(d / "gt.toml")
-    >>> m.n_states == taxi.n_states, len(Dataset.load(d / "gt.npz", m)) > 0
-    (True, True)
-    >>> grid_taxi_from_model(m).n_states == taxi.n_states
-    True
-    """
-    from factored_reco._io import check_output_file
-
-    path = check_output_file(path, what="model file")
-    if trajectories:  # both outputs checked before either is written
-        check_output_file(
-            Path(data_path) if data_path is not None else path.with_suffix(".npz"), what="data set"
-        )
-    taxi = GridTaxi.random(
-        width,
-        height,
-        n_locations,
-        n_destinations,
-        wall_density=wall_density,
-        slip=slip,
-        seed=seed,
-        name=name,
-    )
-    taxi.model().save(path)
-    if trajectories:
-        data = collect_grid_taxi(taxi, trajectories, data_seed)
-        data.save(Path(data_path) if data_path is not None else path.with_suffix(".npz"))
-    return taxi
 
 
 # ---------------------------------------------------------------------------
