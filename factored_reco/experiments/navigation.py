@@ -27,18 +27,15 @@ Examples
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import functools
 import os
-import sys
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from factored_reco.exceptions import ConfigError
-from factored_reco.experiments.config import ExperimentConfig, command_line, from_cli_args
+from factored_reco.experiments.config import ExperimentConfig
 from factored_reco.experiments.config import apply_overrides as _apply_overrides
 from factored_reco.experiments.runner import check_run_config, folder_lock, run_tasks, task_seed
 
@@ -55,7 +52,6 @@ __all__ = [
     "summary_text",
     "summary_tables",
     "remake_outputs",
-    "run_command",
     "COLUMNS",
 ]
 
@@ -428,7 +424,12 @@ def episode_trace(cfg: NavigationConfig, n_trajectories: int | None = None, tria
 
 
 def plot_episode(trace: dict, path: str | os.PathLike, dpi: int = 110) -> Path:
-    """Figure 5: demonstrations translucent by goal, one RECO episode, X = recovery, o = imitation."""
+    """Figure 5: demonstrations translucent by goal, one RECO episode, X = recovery, o = imitation.
+
+    ``trace`` is what :func:`episode_trace` returns; an optional ``"split"``
+    (``"x"``, default, or ``"y"``) says which midline the demonstrations'
+    starts are cut at (drawn dotted).
+    """
     import matplotlib
 
     matplotlib.use("Agg", force=False)
@@ -448,7 +449,10 @@ def plot_episode(trace: dict, path: str | os.PathLike, dpi: int = 110) -> Path:
     ax.add_patch(
         Rectangle((0, 0), layout.width, layout.height, fill=False, color="0.35", linewidth=2)
     )
-    ax.axvline(layout.width / 2, color="0.7", linewidth=0.8, linestyle=":")
+    if trace.get("split", "x") == "y":  # where the demonstrations' start region is cut
+        ax.axhline(layout.height / 2, color="0.7", linewidth=0.8, linestyle=":")
+    else:
+        ax.axvline(layout.width / 2, color="0.7", linewidth=0.8, linestyle=":")
 
     def goal_of(states):
         return np.argmin(np.abs(states[:, None, 4:6] - goals[None]).sum(axis=2), axis=1)
@@ -568,8 +572,14 @@ def plot_figure6(
     fig, (top, bottom) = plt.subplots(
         2, 1, figsize=(7.0, 6.8), sharex=True, gridspec_kw={"height_ratios": [2, 1]}
     )
+    styles = ("-", "--", "-.", ":")
+    unknown = [a for a in agents if a not in _AGENT_STYLE]
     for a in agents:
-        label, color, ls = _AGENT_STYLE.get(a, (a, None, "-"))
+        # agents without a style (reco_<abstraction>, ...) cycle line styles and get thinner,
+        # so that two agents with identical results (e.g. Dynamic RECO = one abstraction) both show
+        k = unknown.index(a) if a in unknown else 0
+        label, color, ls = _AGENT_STYLE.get(a, (a, None, styles[k % len(styles)]))
+        width = max(1.0, 2.6 - 0.5 * k) if a in unknown else 1.5
         recs = [s for s in summ if s["agent"] == a]
         x = [s["n_trajectories"] for s in recs]
         for ax, m, scale in ((top, "mean_reward", 1.0), (bottom, "success_rate", 100.0)):
@@ -583,7 +593,7 @@ def plot_figure6(
                 linestyle=ls,
                 marker="o",
                 markersize=3,
-                linewidth=1.5,
+                linewidth=width,
                 label=label,
             )
             if np.isfinite(lo).all():
@@ -711,7 +721,7 @@ def write_outputs(
     return paths
 
 
-# ------------------------------------------------------------------ command line
+# ------------------------------------------------------------------ configuration
 
 
 def apply_overrides(cfg: NavigationConfig, assignments) -> NavigationConfig:
@@ -727,40 +737,3 @@ def apply_overrides(cfg: NavigationConfig, assignments) -> NavigationConfig:
     factored_reco.exceptions.ConfigError: --set 'zeta=3': expected FIELD=VALUE with FIELD one of: trajectories, ...
     """
     return _apply_overrides(cfg, assignments)
-
-
-def config_from_args(args) -> NavigationConfig:
-    """A :class:`NavigationConfig` from the ``experiment`` command's arguments."""
-    cfg = from_cli_args(
-        quick_config() if getattr(args, "quick", False) else NavigationConfig(), args
-    )
-    if getattr(args, "quick", False) and cfg.figure_trajectories not in cfg.trajectories:
-        cfg = dataclasses.replace(cfg, figure_trajectories=max(cfg.trajectories))
-    return cfg
-
-
-def run_command(args) -> int:
-    """``factored-reco experiment navigation``: run, write the outputs, print the summary; returns 0."""
-    cfg = config_from_args(args).validate()
-    out = Path(args.out or "results/navigation")
-    t0 = time.perf_counter()
-    with folder_lock(out):  # held until the last output is written
-        rows = run(
-            cfg,
-            out,
-            n_jobs=args.n_jobs,
-            backend=args.backend,
-            scheduler=args.scheduler,
-            progress=not args.no_progress,
-        )
-        trace = episode_trace(cfg)
-        elapsed = time.perf_counter() - t0
-        command = command_line()
-        paths = write_outputs(rows, out, cfg, command, elapsed, trace)
-    print(summary_tables(rows, ["mean_reward", "success_rate"]))
-    print()
-    print(f"{len(rows)} rows in {elapsed:.1f} s")
-    for p in paths.values():
-        print(f"wrote {p}")
-    sys.stdout.flush()
-    return 0
