@@ -54,8 +54,6 @@ class _Context:
     stochastic: np.ndarray = field(default=None)
     #: Chi-square p-values below this are taken without a Monte Carlo test (0: never).
     decisive: float = 0.0
-    #: Chi-square p-values at or above this are taken without a Monte Carlo test (inf: never).
-    clear: float = math.inf
     #: Monte Carlo only over the sparse tables of a test (chi-square for the others).
     split: bool = False
 
@@ -260,20 +258,21 @@ class _Test:
         rng: np.random.Generator,
         n_resamples: int,
         decisive: float = 0.0,
-        clear: float = math.inf,
         split: bool = False,
     ) -> _Test:
-        """Compute the statistic and p-value.
+        """Compute the statistic and p-value (Cochran's rule, per table).
 
         Every table with all expected counts at least 5: the chi-square
-        p-value. Otherwise the Monte Carlo conditional test, except when the
-        chi-square p-value is below ``decisive`` or at least ``clear`` (taken
-        as it is: far from any threshold in use). With ``split``, the Monte
-        Carlo test draws only the sparse tables (an expected count below 5)
-        and the other tables' G, chi-square distributed, is added exactly:
-        the p-value is ``(1 + sum_i F(G_obs - G_i)) / (n + 1)`` with ``G_i``
-        the sparse tables' G in draw ``i`` and ``F`` the chi-square
-        survival function with the dense tables' degrees of freedom.
+        p-value. Otherwise the Monte Carlo conditional test, unless the
+        chi-square p-value is below ``decisive`` (so far below any threshold in
+        use that the Monte Carlo p-value could only be its floor). With
+        ``split``, the Monte Carlo test draws only the sparse tables (some
+        expected count below 5) and the dense tables' G, chi-square
+        distributed, is added exactly: the p-value is
+        ``(1 + sum_i F(G_obs - G_i)) / (n + 1)`` with ``G_i`` the sparse
+        tables' G in draw ``i`` and ``F`` the chi-square survival function with
+        the dense tables' degrees of freedom. A test without a dense table is
+        the plain Monte Carlo test, with the same draws as without ``split``.
         """
         from scipy.special import chdtrc
 
@@ -290,15 +289,10 @@ class _Test:
         expected = [float(np.outer(r, c).min() / r.sum()) for r, c in margins]
         df = sum((t.shape[0] - 1) * (t.shape[1] - 1) for t in self.tables)
         self.asymptotic_p = float(chdtrc(df, self.statistic))  # chi2.sf(statistic, df)
-        if min(expected) >= 5.0 or self.asymptotic_p < decisive or self.asymptotic_p >= clear:
+        if min(expected) >= 5.0 or self.asymptotic_p < decisive:
             self.p_value, self.method = self.asymptotic_p, "chi2"
             return self
         if split:
-            # every row total 1 (or every column total 1): every table with these margins
-            # has sum t log t = 0, so its G is a constant and drawing it is pointless
-            self.constant = tuple(
-                i for i, (r, c) in enumerate(margins) if (r == 1).all() or (c == 1).all()
-            )
             dense = [i for i, e in enumerate(expected) if e >= 5.0]
             if dense:
                 self.dense = dense
@@ -311,17 +305,14 @@ class _Test:
     #: Tables (indices) whose G is taken as chi-square distributed (``split``), and their df.
     dense: tuple = ()
     dense_df: int = 0
-    #: Tables (indices) whose G is the same for every table with their margins (``split``).
-    constant: tuple = ()
 
     def _monte_carlo(self, rng, n_resamples: int, margins=None) -> None:
         margins = margins or self.margins
         dense = set(self.dense)
-        skip = dense | set(self.constant)
         null = np.zeros(n_resamples)
         observed = 0.0
         for i, (r, c) in enumerate(margins):
-            if i in skip:
+            if i in dense:
                 continue
             draw = _table_sampler(r, c)
             observed += float(_g_null(self.tables[i], r, c))
@@ -788,11 +779,7 @@ class _Unit:
         tables = _strata_tables(_key(self.S, held, ctx.model.sizes), codes, self.out)
         if not tables:
             return None
-        t = _Test(tables)
-        if ctx.split and t.n < ctx.min_count:  # no verdict: no Monte Carlo test either
-            self.no_verdict += 1
-            return None
-        t.run(ctx.rng, ctx.n_resamples, ctx.decisive, ctx.clear, ctx.split)
+        t = _Test(tables).run(ctx.rng, ctx.n_resamples, ctx.decisive, ctx.split)
         if t.n < ctx.min_count:
             self.no_verdict += 1
             return None

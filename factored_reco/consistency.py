@@ -47,7 +47,9 @@ variable outside the abstraction (and against all of them jointly), stratified
 by the abstract state: the G statistic (log-likelihood ratio) summed over the
 strata, with the chi-square p-value when every expected count is at least 5
 and otherwise a Monte Carlo conditional test (tables with the observed margins
-drawn by ``scipy.stats.random_table``, exact for any counts). A test with fewer
+drawn by ``scipy.stats.random_table``, exact for any counts) over the sparse
+tables, the dense tables' G taken as chi-square distributed (Cochran's rule per
+table; docs/consistency-report.md, "Stochastic domains"). A test with fewer
 than ``min_count`` transitions gives no verdict. The p-values of one
 abstraction (and those of the DBN check) are adjusted with Holm's step-down
 method, so the chance of a false violation is at most ``alpha`` per
@@ -160,12 +162,11 @@ ABSTRACTION_KEYS = (
 )
 
 _MAX_CANDIDATES = 256  # suggested abstractions examined at most
-#: A test whose chi-square p-value is at least this many times alpha is not significant
-#: without a Monte Carlo test (docs/consistency-report.md, "Statistics").
-_CLEAR = 20.0
-#: The Monte Carlo shortcuts (``_CLEAR``, dense tables by chi-square, no test without a
-#: verdict); False gives the exhaustive Monte Carlo rule the tests compare them with.
-_MC_SHORTCUTS = True
+#: Cochran's rule per table: in a test with sparse tables, the dense ones (every expected
+#: count >= 5) by their chi-square distribution, the sparse ones by Monte Carlo
+#: (docs/consistency-report.md, "Stochastic domains"); False: Monte Carlo over every table of such
+#: a test (the rule before, which the tests compare with).
+_SPLIT_DENSE = True
 
 
 class ConsistencyWarning(UserWarning):
@@ -594,9 +595,7 @@ def _setup(
     ctx = _Context(
         model, dynamics, rng, float(alpha), int(min_count), int(n_resamples), int(max_examples)
     )
-    if _MC_SHORTCUTS:
-        ctx.clear = _CLEAR * float(alpha)
-        ctx.split = True
+    ctx.split = _SPLIT_DENSE
     return model, data, ctx, settings
 
 

@@ -118,3 +118,158 @@ def test_stochastic_solver_on_long_chains_equals_plain_value_iteration(p_stay):
     np.testing.assert_array_equal(d >= 0, ref.values > 0)
     assert (V[:, -1] == 0).all() and (pol[:, -1] == -1).all()
     assert (pol[d_ref > 0] >= 0).all() and (pol[d_ref <= 0] == -1).all()
+
+
+# --- the consistency check's speed-ups (issue 13 / issue 12 item 10) ----------------------
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_pair_codes_order_and_multi_outcome_groups_equal_unique_axis0(seed):
+    """1-D pair codes sort like the stacked pairs; groups with two outcomes by brute force."""
+    from factored_reco._consistency_stats import _multi_outcome_groups, _pair_codes
+
+    rng = np.random.default_rng(seed)
+    hi = [5, 2**40][seed % 2]  # large minors take the ranks path (codes would overflow)
+    major = rng.integers(0, 2**31 if seed % 2 else 50, size=3000)
+    minor = rng.integers(0, hi, size=3000)
+    codes, radix = _pair_codes(major, minor)
+    np.testing.assert_array_equal(codes // radix, major)
+    pairs = np.stack([major, minor], axis=1)
+    ref_u, ref_inv = np.unique(pairs, axis=0, return_inverse=True)
+    u, inv = np.unique(codes, return_inverse=True)
+    assert len(u) == len(ref_u)
+    np.testing.assert_array_equal(inv.ravel(), ref_inv.ravel())  # the same lexicographic order
+    keys = rng.integers(0, 300, size=3000)
+    out = rng.integers(0, 2, size=3000) * (keys % 3 == 0)  # every third key may vary
+    want = [k for k in np.unique(keys) if len(np.unique(out[keys == k])) > 1]
+    assert _multi_outcome_groups(keys, out).tolist() == want
+
+
+def test_g_by_the_tlogt_table_equals_the_g_statistic():
+    from factored_reco._consistency_stats import _g_null, _g_statistic
+
+    rng = np.random.default_rng(0)
+    for _ in range(30):
+        row = rng.integers(1, 30, size=rng.integers(2, 5))
+        col = np.bincount(rng.integers(0, 3, size=row.sum()), minlength=3)
+        col = col[col > 0]
+        if len(col) < 2:
+            continue
+        draws = _table_sampler(row, col)(50, rng)
+        np.testing.assert_allclose(
+            _g_null(draws, row, col), _g_statistic(draws, row, col), rtol=1e-10, atol=1e-9
+        )
+
+
+def _mixed_tables(rng, shift: float):
+    """Stratified 2 x 3 tables: two dense strata (hundreds of rows) and five sparse ones."""
+    tables = []
+    for n in (400, 300, 6, 5, 8, 7, 6):
+        p = np.array([[0.5, 0.3, 0.2], [0.5 - shift, 0.3, 0.2 + shift]])
+        t = np.stack([rng.multinomial(n // 2, p[0]), rng.multinomial(n - n // 2, p[1])])
+        tables.append(t)
+    return tables
+
+
+@pytest.mark.parametrize("shift", [0.0, 0.08, 0.2])
+def test_dense_tables_by_chi_square_agree_with_monte_carlo_over_every_table(shift):
+    """Cochran's rule per table: the hybrid p-value is the all-Monte-Carlo one up to MC error."""
+    from factored_reco._consistency_stats import _Test
+
+    rng = np.random.default_rng(int(shift * 100))
+    tables = _mixed_tables(rng, shift)
+    n = 20_000
+    split = _Test([t.copy() for t in tables]).run(np.random.default_rng(1), n, split=True)
+    full = _Test([t.copy() for t in tables]).run(np.random.default_rng(2), n, split=False)
+    assert split.method == full.method == "monte-carlo"
+    assert len(split.dense) == 2 and not full.dense
+    assert split.statistic == full.statistic
+    p = full.p_value
+    se = np.sqrt(max(p * (1 - p), 1 / n) / n)
+    # the chi-square law of the dense strata is itself an approximation: a little slack
+    assert abs(split.p_value - p) <= 5 * se + 0.1 * p, (split.p_value, p)
+
+
+def test_a_test_without_dense_tables_draws_what_it_drew_before():
+    """Only sparse tables: the same draws, p-value and generator state with and without split."""
+    from factored_reco._consistency_stats import _Test
+
+    rng = np.random.default_rng(5)
+    tables = [
+        np.stack([rng.multinomial(4, [0.5, 0.5]), rng.multinomial(3, [0.5, 0.5])]) for _ in range(6)
+    ]
+    a_rng, b_rng = np.random.default_rng(9), np.random.default_rng(9)
+    a = _Test([t.copy() for t in tables]).run(a_rng, 1999, split=True)
+    b = _Test([t.copy() for t in tables]).run(b_rng, 1999, split=False)
+    assert a.method == "monte-carlo" and a.p_value == b.p_value
+    assert a_rng.random() == b_rng.random()
+
+
+@pytest.fixture(scope="module")
+def rainy_data():
+    from factored_reco.baselines.expert import collect
+
+    return collect("taxi_rainy", 400, seed=1, epsilon=0.2)
+
+
+def test_check_verdicts_unchanged_by_the_dense_split(rainy_data, monkeypatch):
+    """The per-table rule changes no verdict and no violation of the rainy taxi check."""
+    import factored_reco.consistency as consistency
+    from factored_reco import check_consistency
+
+    def summary(report):
+        return {
+            name: (
+                c.verdict,
+                sorted((v.abstract_state, v.action) for v in c.empirical_violations),
+                c.recoverable_states,
+            )
+            for name, c in report.checks.items()
+        }
+
+    from factored_reco._consistency_stats import _Test
+
+    mixed = []
+    run = _Test.run
+
+    def spy(self, *args, **kwargs):
+        out = run(self, *args, **kwargs)
+        mixed.append(bool(out.dense))
+        return out
+
+    monkeypatch.setattr(_Test, "run", spy)
+    new = check_consistency("taxi_rainy", rainy_data, warn=False)
+    assert any(mixed)  # some test mixed dense and sparse tables
+    monkeypatch.setattr(consistency, "_SPLIT_DENSE", False)
+    old = check_consistency("taxi_rainy", rainy_data, warn=False)
+    assert summary(new) == summary(old)
+    assert any(c.empirical_violations for c in new.checks.values())  # the tests did decide
+
+
+def test_recoverable_counts_from_reachability_equal_the_solved_ones(rainy_data):
+    """The check counts recoverable states without value iteration; the solution agrees."""
+    from factored_reco import check_consistency
+    from factored_reco.recovery import RecoveryMDP
+
+    report = check_consistency("taxi_rainy", rainy_data, warn=False)
+    for name, c in report.checks.items():
+        sol = RecoveryMDP.build(report.model, rainy_data, name).solve(0.95)
+        assert (c.recoverable_states, c.unrecoverable_states) == (
+            sol.n_recoverable,
+            sol.n_unrecoverable,
+        )
+        assert c.solution.n_recoverable == sol.n_recoverable  # solved on first access
+        np.testing.assert_allclose(c.solution.values, sol.values, atol=1e-12)
+
+
+def test_reco_agent_fit_with_the_checks_solutions_acts_as_a_fresh_fit(rainy_data):
+    from factored_reco import RecoAgent, check_consistency
+
+    report = check_consistency("taxi_rainy", rainy_data, warn=False)
+    reused = RecoAgent("taxi_rainy", abstractions=["xy", "xyp"], seed=0).fit(
+        rainy_data, solutions=report
+    )
+    fresh = RecoAgent("taxi_rainy", abstractions=["xy", "xyp"], seed=0).fit(rainy_data)
+    assert all(s is report[s.mdp.name].solution for s in reused.solutions_)
+    states = rainy_data.space.decode(np.arange(rainy_data.space.n))
+    np.testing.assert_array_equal(reused.act_batch(states), fresh.act_batch(states))
