@@ -78,6 +78,8 @@ _EXPORTS = {
     "FactoredRecoError": "factored_reco.exceptions",
     "ModelFileError": "factored_reco.exceptions",
     "DatasetError": "factored_reco.exceptions",
+    "ModelMismatchError": "factored_reco.exceptions",
+    "UnknownNameError": "factored_reco.exceptions",
     "AbstractionError": "factored_reco.exceptions",
     "NotFittedError": "factored_reco.exceptions",
     "PersistenceError": "factored_reco.exceptions",

@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 
 from factored_reco._consistency_types import StructuralViolation, TerminalViolation
 from factored_reco.dbn import END_NODES
+from factored_reco.exceptions import UnknownNameError
 from factored_reco.model import FactoredModel, load_model
 
 __all__ = ["check_model", "ModelReport", "ModelAbstractionCheck", "dbn_table"]
@@ -156,7 +157,7 @@ class ModelReport:
         try:
             return self.checks[name]
         except KeyError:
-            raise KeyError(
+            raise UnknownNameError(
                 f"no abstraction {name!r} in the report (checked: {', '.join(self.checks)})"
             ) from None
 

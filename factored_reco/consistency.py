@@ -110,8 +110,8 @@ from factored_reco._consistency_types import (
     TerminalViolation,
 )
 from factored_reco.dataset import AbstractData, Dataset
-from factored_reco.exceptions import ConfigError, DatasetError
-from factored_reco.model import FactoredModel, load_model
+from factored_reco.exceptions import ConfigError, DatasetError, UnknownNameError
+from factored_reco.model import FactoredModel, load_model, require_same_model
 
 __all__ = [
     "check_consistency",
@@ -217,7 +217,7 @@ class ConsistencyReport:
         try:
             return self.checks[name]
         except KeyError:
-            raise KeyError(
+            raise UnknownNameError(
                 f"no abstraction {name!r} in the report (checked: {', '.join(self.checks)})"
             ) from None
 
@@ -516,11 +516,9 @@ def _as_data(model: FactoredModel, data) -> Dataset:
         data = Dataset.load(data, model)
     if not isinstance(data, Dataset):
         raise DatasetError(f"data must be a Dataset or a data set path; got {type(data).__name__}")
-    if data.model.content_hash != model.content_hash:
-        raise DatasetError(
-            f"{data.source}: the data set belongs to model {data.model.name!r} ({data.model.source}), "
-            f"not to {model.name!r} ({model.source}); load it with Dataset.load(path, model)"
-        )
+    require_same_model(
+        data.model, model, where=data.source, fix="load it with Dataset.load(path, model)"
+    )
     return data
 
 

@@ -49,7 +49,7 @@ import numpy as np
 
 from factored_reco._npz import MAX_ROWS
 from factored_reco.exceptions import DatasetError
-from factored_reco.model import FactoredModel, load_model
+from factored_reco.model import FactoredModel, load_model, require_same_model
 from factored_reco.space import AbstractionIndex, FactoredSpace
 
 __all__ = ["Dataset", "AbstractData", "DATASET_KEYS", "OPTIONAL_KEYS", "MAX_ROWS"]
@@ -332,10 +332,9 @@ class Dataset:
             raise DatasetError("concatenate needs at least one data set")
         model = parts[0].model
         for p in parts[1:]:
-            if p.model.content_hash != model.content_hash:
-                raise DatasetError(
-                    f"{p.source}: belongs to model {p.model.name!r}, not {model.name!r}"
-                )
+            require_same_model(
+                p.model, model, where=p.source, fix="concatenate data sets of one model"
+            )
         episodes, offset = [], 0
         for p in parts:
             _, inv = np.unique(p.episode, return_inverse=True)

@@ -31,6 +31,8 @@ from __future__ import annotations
 import itertools
 from collections.abc import Iterable, Sequence
 
+from factored_reco.exceptions import UnknownNameError
+
 __all__ = ["DBN", "END_NODES"]
 
 #: The nodes of a step's end, in report order: reward, episode end, failure end.
@@ -88,10 +90,12 @@ class DBN:
         self.ends = {a: {n: tuple(ps) for n, ps in t.items()} for a, t in (ends or {}).items() if t}
         for a, t in self.ends.items():
             if a not in self.actions:
-                raise KeyError(f"unknown action {a!r} (actions: {', '.join(self.actions)})")
+                raise UnknownNameError(f"unknown action {a!r} (actions: {', '.join(self.actions)})")
             for n in t:
                 if n not in END_NODES:
-                    raise KeyError(f"unknown end node {n!r} (nodes: {', '.join(END_NODES)})")
+                    raise UnknownNameError(
+                        f"unknown end node {n!r} (nodes: {', '.join(END_NODES)})"
+                    )
 
     # ----------------------------------------------------------------- queries
     def _action_name(self, action: str | int) -> str:
@@ -100,7 +104,9 @@ class DBN:
             if known is None:  # a set, not the tuple: O(1) per query with 10^4 actions
                 known = self.__dict__["_action_set"] = frozenset(self.actions)
             if action not in known:
-                raise KeyError(f"unknown action {action!r} (actions: {', '.join(self.actions)})")
+                raise UnknownNameError(
+                    f"unknown action {action!r} (actions: {', '.join(self.actions)})"
+                )
             return action
         return self.actions[int(action)]
 
@@ -108,7 +114,7 @@ class DBN:
         """Current-slice parents of ``variable'`` under ``action`` (model order)."""
         a = self._action_name(action)
         if variable not in self.default:
-            raise KeyError(
+            raise UnknownNameError(
                 f"unknown variable {variable!r} (variables: {', '.join(self.variables)})"
             )
         return self.overrides.get(a, {}).get(variable, self.default[variable])
@@ -135,7 +141,7 @@ class DBN:
         ('a', 'b')
         """
         if node not in END_NODES:
-            raise KeyError(f"unknown end node {node!r} (nodes: {', '.join(END_NODES)})")
+            raise UnknownNameError(f"unknown end node {node!r} (nodes: {', '.join(END_NODES)})")
         if action is None:
             union = {p for a in self.actions for p in self.end_parents(node, a)}
             return tuple(v for v in self.variables if v in union)
@@ -172,7 +178,7 @@ class DBN:
         (True, True)
         """
         if node not in END_NODES:
-            raise KeyError(f"unknown end node {node!r} (nodes: {', '.join(END_NODES)})")
+            raise UnknownNameError(f"unknown end node {node!r} (nodes: {', '.join(END_NODES)})")
         top = {"reward": self.reward, "terminal": self.terminal, "failure": self.failure}[node]
         if top is not None:
             return True

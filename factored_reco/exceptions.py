@@ -19,6 +19,8 @@ __all__ = [
     "FactoredRecoError",
     "ModelFileError",
     "DatasetError",
+    "ModelMismatchError",
+    "UnknownNameError",
     "AbstractionError",
     "NotFittedError",
     "PersistenceError",
@@ -66,6 +68,23 @@ class DatasetError(FactoredRecoError, ValueError):
     """
 
 
+class UnknownNameError(FactoredRecoError, KeyError):
+    """A lookup by name found nothing: an action or variable of a DBN, an end node, a report entry.
+
+    Also a ``KeyError`` (``except KeyError`` keeps working), whose message reads
+    as the others (not quoted as a key): it names what was looked up and
+    what is known, e.g. ``unknown end node 'done' (nodes: reward, terminal, failure)``.
+
+    Examples
+    --------
+    >>> print(UnknownNameError("unknown action 'fly' (actions: go, stay)"))
+    unknown action 'fly' (actions: go, stay)
+    """
+
+    def __str__(self) -> str:
+        return Exception.__str__(self)
+
+
 class AbstractionError(FactoredRecoError, ValueError):
     """An abstraction names unknown variables, is empty, or is not declared."""
 
@@ -76,6 +95,17 @@ class NotFittedError(FactoredRecoError, ValueError):
 
 class PersistenceError(FactoredRecoError, ValueError):
     """A saved file cannot be loaded: wrong format, version or model."""
+
+
+class ModelMismatchError(DatasetError, PersistenceError):
+    """Data, transitions or a saved file belong to another model (another content hash).
+
+    The one error of the one check, :func:`factored_reco.model.require_same_model`;
+    a :class:`DatasetError` (data in memory) and a :class:`PersistenceError`
+    (a saved file) at once. The message names where, what, the model it belongs
+    to and the model it was given to, e.g. ``d.npz: the data set belongs to model
+    'taxi_rainy', not 'taxi'; load it with Dataset.load(path, model)``.
+    """
 
 
 class ConfigError(FactoredRecoError, ValueError):

@@ -21,7 +21,7 @@ from factored_reco.envs.grid_taxi import (
     collect_grid_taxi,
     grid_taxi_from_kwargs,
 )
-from factored_reco.exceptions import ConfigError
+from factored_reco.exceptions import ModelFileError
 from factored_reco.model import FactoredModel, load_model
 
 __all__ = ["write_grid_taxi", "grid_taxi_from_model"]
@@ -96,10 +96,17 @@ def write_grid_taxi(
 
 
 def grid_taxi_from_model(model: FactoredModel | str) -> GridTaxi:
-    """The :class:`GridTaxi` a generated model file describes (from ``[model] env_kwargs``)."""
+    """The :class:`GridTaxi` a generated model file describes (from ``[model] env_kwargs``).
+
+    Raises
+    ------
+    ModelFileError
+        The model is not a grid taxi, or its tables differ from the domain its
+        ``env_kwargs`` rebuild (an edited file).
+    """
     model = load_model(model)
     if not model.env.endswith(GRID_TAXI_ID):
-        raise ConfigError(
+        raise ModelFileError(
             f"{model.source}: [model] env is {model.env!r}, not a grid taxi ({GRID_TAXI_ID})"
         )
     kwargs = dict(model.env_kwargs)
@@ -107,7 +114,7 @@ def grid_taxi_from_model(model: FactoredModel | str) -> GridTaxi:
         kwargs["name"] = model.name
     taxi = grid_taxi_from_kwargs(**kwargs)
     if taxi.model().content_hash != model.content_hash:
-        raise ConfigError(
+        raise ModelFileError(
             f"{model.source}: the grid taxi rebuilt from [model] env_kwargs differs from the model file "
             "(edited by hand?); regenerate it with write_grid_taxi"
         )

@@ -94,7 +94,7 @@ import numpy as np
 from factored_reco._toml import dumps
 from factored_reco.dataset import Dataset
 from factored_reco.dbn import DBN, END_NODES
-from factored_reco.exceptions import ConfigError, DatasetError
+from factored_reco.exceptions import ConfigError, DatasetError, ModelMismatchError, UnknownNameError
 from factored_reco.model import FactoredModel, load_model
 
 __all__ = [
@@ -242,13 +242,13 @@ class LearnedDBN:
 
         Raises
         ------
-        KeyError
-            No such learned edge candidate.
+        UnknownNameError
+            No such learned edge candidate (also a ``KeyError``).
         """
         for e in self.edges:
             if (e.action, e.node, e.parent) == (action, node, parent):
                 return e
-        raise KeyError(f"no candidate edge {parent} -> {node} under {action} was learned")
+        raise UnknownNameError(f"no candidate edge {parent} -> {node} under {action} was learned")
 
     def differences(self, other: DBN | FactoredModel | None = None) -> list[dict]:
         """Where the learned DBN differs from another (default: the input model's DBN).
@@ -706,12 +706,11 @@ def _bind(model: FactoredModel, data) -> tuple[Dataset, object]:
         and tuple(other.sizes) == tuple(model.sizes)
         and other.actions == model.actions
     )
-    if not same:
-        raise DatasetError(
-            f"{data.source}: the data set belongs to model {other.name!r} ({other.source}), whose "
-            f"variables ({', '.join(v.describe() for v in other.variables)}) or actions "
-            f"({', '.join(other.actions)}) differ from {model.name!r} ({model.source}); "
-            "load it with Dataset.load(path, model)"
+    if not same:  # another DBN is fine (that is what is learned); other variables are not
+        raise ModelMismatchError(
+            f"{data.source}: the data set belongs to model {other.name!r}, not {model.name!r}: "
+            f"its variables ({', '.join(v.describe() for v in other.variables)}) or actions "
+            f"({', '.join(other.actions)}) differ; load it with Dataset.load(path, model)"
         )
     if other is model:
         return data, None

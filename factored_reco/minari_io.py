@@ -45,8 +45,8 @@ from pathlib import Path
 import numpy as np
 
 from factored_reco.dataset import Dataset
-from factored_reco.exceptions import ConfigError, DatasetError, PersistenceError
-from factored_reco.model import FactoredModel, load_model
+from factored_reco.exceptions import ConfigError, DatasetError
+from factored_reco.model import FactoredModel, load_model, require_same_model
 from factored_reco.space import FactoredSpace
 
 __all__ = ["to_minari", "from_minari", "minari_spaces", "PIP_COMMAND"]
@@ -278,10 +278,16 @@ def from_minari(dataset_id_or_path, model: FactoredModel | str, *, root=None) ->
     with _datasets_root(root):
         ds, source = _open(minari, minari_dataset, dataset_id_or_path)
         meta = ds.storage.metadata.get(_META)
-        if meta is not None and meta.get("content_hash") != model.content_hash:
-            raise PersistenceError(
-                f"{source}: exported for model {meta.get('model')!r} (content hash {str(meta.get('content_hash'))[:12]}), "
-                f"not for {model.name!r} ({model.content_hash[:12]}); load it with the model it was saved for"
+        if meta is not None:
+            require_same_model(
+                {"name": meta.get("model"), "content_hash": meta.get("content_hash")},
+                model,
+                where=str(source),
+                what="",
+                verb="exported for",
+                against="for ",
+                fix="load it with the model it was saved for",
+                saved=True,
             )
         parts = {k: [] for k in ("s", "a", "s2", "r", "t", "e")}
         for i, ep in enumerate(ds.iterate_episodes()):

@@ -26,6 +26,7 @@ from __future__ import annotations
 import hashlib
 import math
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -37,9 +38,16 @@ from factored_reco._schema import parse_toml, validate
 from factored_reco._toml import dumps
 from factored_reco._validation import as_states
 from factored_reco.dbn import DBN
-from factored_reco.exceptions import AbstractionError, ModelFileError
+from factored_reco.exceptions import AbstractionError, ModelFileError, ModelMismatchError
 
-__all__ = ["Variable", "FactoredModel", "load_model", "bundled_models", "MODEL_DIRS"]
+__all__ = [
+    "Variable",
+    "FactoredModel",
+    "load_model",
+    "bundled_models",
+    "require_same_model",
+    "MODEL_DIRS",
+]
 
 #: Folders searched, in order, for a bundled model given by name.
 MODEL_DIRS = (
@@ -481,6 +489,62 @@ def load_model(path_or_name: str | os.PathLike | FactoredModel) -> FactoredModel
         raise ModelFileError(
             f"{path}: not valid for a model file: values nested too deep"
         ) from None
+
+
+def require_same_model(
+    found: FactoredModel | Mapping,
+    model: FactoredModel,
+    *,
+    where: str,
+    what: str = "the data set",
+    verb: str = "belongs to",
+    against: str = "",
+    fix: str = "",
+    saved: bool = False,
+) -> None:
+    """The one check that data, transitions or a saved file belong to ``model``.
+
+    ``found`` is the model the data was validated against, or the
+    ``{"name", "content_hash", "source"}`` record a saved file holds
+    (``saved=True``). Two models are the same when their content hashes are.
+
+    Raises
+    ------
+    ModelMismatchError
+        ``WHERE: WHAT VERB model 'A', not AGAINST'B'; FIX``; each model is
+        shown with its content hash and source where the names do not tell
+        them apart, and always for a saved file (what it records).
+
+    Examples
+    --------
+    >>> taxi, rainy = load_model("taxi"), load_model("taxi_rainy")
+    >>> require_same_model(load_model("taxi"), taxi, where="d.npz")   # the same content
+    >>> require_same_model(rainy, taxi, where="d.npz", fix="load it with Dataset.load(path, model)")
+    Traceback (most recent call last):
+    ...
+    factored_reco.exceptions.ModelMismatchError: d.npz: the data set belongs to model 'taxi_rainy', not 'taxi'; load it with Dataset.load(path, model)
+    """
+    if isinstance(found, FactoredModel):
+        if found is model or found.content_hash == model.content_hash:
+            return
+        name, digest, source = found.name, found.content_hash, found.source
+    else:
+        name, digest, source = found.get("name"), found.get("content_hash"), found.get("source")
+        if digest == model.content_hash:
+            return
+    detailed = saved or name == model.name
+
+    def describe(n, h, src) -> str:
+        if not detailed:
+            return repr(n)
+        where_from = f", {src}" if src else ""
+        return f"{n!r} (content hash {str(h)[:12]}{where_from})"
+
+    subject = f"{what} " if what else ""
+    raise ModelMismatchError(
+        f"{where}: {subject}{verb} model {describe(name, digest, source)}, not {against}"
+        f"{describe(model.name, model.content_hash, model.source)}" + (f"; {fix}" if fix else "")
+    )
 
 
 def _build(data: Any, source: str) -> FactoredModel:

@@ -32,7 +32,7 @@ Examples
 >>> load_agent(path, "taxi_rainy")
 Traceback (most recent call last):
 ...
-factored_reco.exceptions.PersistenceError: ...xy.npz: saved for model 'taxi' (content hash ...), not for model 'taxi_rainy' (...); load it with the model it was saved with
+factored_reco.exceptions.ModelMismatchError: ...xy.npz: saved for model 'taxi' (content hash ...), not for model 'taxi_rainy' (...); load it with the model it was saved with
 """
 
 from __future__ import annotations
@@ -48,7 +48,8 @@ from typing import Any
 
 import numpy as np
 
-from factored_reco.exceptions import FactoredRecoError, PersistenceError
+from factored_reco.exceptions import FactoredRecoError, ParameterError, PersistenceError
+from factored_reco.model import require_same_model
 
 __all__ = [
     "FORMAT",
@@ -157,7 +158,7 @@ def _json_default(v):
         return v.item()
     if isinstance(v, np.ndarray):
         return {"__ndarray__": v.tolist(), "dtype": str(v.dtype)}
-    raise TypeError(f"cannot write {type(v).__name__} to JSON")
+    raise ParameterError(f"cannot write {type(v).__name__} to JSON")
 
 
 def _header(kind: str, model) -> dict:
@@ -467,12 +468,16 @@ class _Archive:
         saved = self.meta.get("model")
         if not isinstance(saved, dict) or not isinstance(saved.get("content_hash"), str):
             raise self.fail("metadata has no model content_hash")
-        if saved["content_hash"] != model.content_hash:
-            raise self.fail(
-                f"saved for model {saved.get('name')!r} (content hash {saved['content_hash'][:12]}, "
-                f"{saved.get('source')}), not for model {model.name!r} (content hash "
-                f"{model.content_hash[:12]}, {model.source}); load it with the model it was saved with"
-            )
+        require_same_model(
+            saved,
+            model,
+            where=str(self.path),
+            what="",
+            verb="saved for",
+            against="for model ",
+            fix="load it with the model it was saved with",
+            saved=True,
+        )
 
     def array(self, key: str, kinds: str, ndim: int, shape: tuple | None = None) -> np.ndarray:
         if key not in self.arrays:

@@ -314,7 +314,7 @@ def _panel_names(report, abstractions) -> list[str]:
         ]
     )
     for n in names:
-        report[n]  # raises KeyError naming the checked ones
+        report[n]  # raises UnknownNameError (a KeyError) naming the checked ones
     if not names:
         raise ConfigError("the report checks no abstraction; nothing to draw")
     return names

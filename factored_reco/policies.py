@@ -31,7 +31,7 @@ import numpy as np
 from factored_reco._validation import as_states
 from factored_reco.dataset import Dataset
 from factored_reco.exceptions import ConfigError, NotFittedError, ParameterError
-from factored_reco.model import FactoredModel, load_model
+from factored_reco.model import FactoredModel, load_model, require_same_model
 from factored_reco.recovery import REQUEST, RecoveryMDP, RecoverySolution
 
 __all__ = [
@@ -107,11 +107,14 @@ def _same_model_data(data: Dataset, transitions) -> Dataset:
         raise DatasetError(
             f"transitions must be a Dataset of model {data.model.name!r}; got {type(transitions).__name__}"
         )
-    if transitions.model.content_hash != data.model.content_hash:
-        raise DatasetError(
-            f"{transitions.source}: the transitions belong to model {transitions.model.name!r}, "
-            f"not to {data.model.name!r}, which the agent was fitted on"
-        )
+    require_same_model(
+        transitions.model,
+        data.model,
+        where=transitions.source,
+        what="the transitions",
+        verb="belong to",
+        fix="the agent was fitted on data of the second",
+    )
     return transitions
 
 

@@ -50,8 +50,8 @@ from factored_reco._validation import (
     check_positive_int,
 )
 from factored_reco.dataset import AbstractData, Dataset
-from factored_reco.exceptions import ConfigError, ConvergenceWarning, DatasetError, ParameterError
-from factored_reco.model import FactoredModel, load_model
+from factored_reco.exceptions import ConfigError, ConvergenceWarning, ParameterError
+from factored_reco.model import FactoredModel, load_model, require_same_model
 from factored_reco.solvers import (
     _deterministic_recovery,
     _stochastic_recovery,
@@ -134,11 +134,9 @@ class RecoveryMDP:
                 f"data must be a Dataset (Dataset.load(path, model) reads a file); got "
                 f"{type(data).__name__}"
             )
-        if data.model.content_hash != model.content_hash:
-            raise DatasetError(
-                f"{data.source}: the data set belongs to model {data.model.name!r} "
-                f"({data.model.source}), not to {model.name!r} ({model.source})"
-            )
+        require_same_model(
+            data.model, model, where=data.source, fix="load it with Dataset.load(path, model)"
+        )
         model.require_discrete("RecoveryMDP.build")
         _check_capacity(model, model.abstraction(abstraction))
         data = data.expert_steps()  # explored steps are dynamics, not the expert's D

@@ -29,6 +29,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from factored_reco.exceptions import ParameterError
+
 __all__ = [
     "ValueIterationResult",
     "value_iteration",
@@ -65,11 +67,11 @@ class ValueIterationResult:
 def _as_csr_list(transitions) -> list[sp.csr_matrix]:
     mats = [sp.csr_matrix(P) for P in transitions]
     if not mats:
-        raise ValueError("transitions must hold one matrix per action; got none")
+        raise ParameterError("transitions must hold one matrix per action; got none")
     n = mats[0].shape[0]
     for a, P in enumerate(mats):
         if P.shape != (n, n):
-            raise ValueError(
+            raise ParameterError(
                 f"transitions[{a}] has shape {P.shape}; every matrix must be ({n}, {n})"
             )
     return mats
@@ -116,7 +118,7 @@ def value_iteration(
     """
     mats = _as_csr_list(transitions)
     if not 0.0 <= gamma < 1.0:
-        raise ValueError(f"gamma must satisfy 0 <= gamma < 1; got {gamma}")
+        raise ParameterError(f"gamma must satisfy 0 <= gamma < 1; got {gamma}")
     n = mats[0].shape[0]
     if fixed is not None:
         fixed = np.asarray(fixed, dtype=bool)
@@ -128,7 +130,7 @@ def value_iteration(
     else:
         shape = (n,)
     if shape[0] != n:
-        raise ValueError(f"values must have {n} rows (one per state); got shape {shape}")
+        raise ParameterError(f"values must have {n} rows (one per state); got shape {shape}")
     V = np.zeros(shape) if v0 is None else np.array(v0, dtype=np.float64)
     if fixed is not None:
         fv = np.broadcast_to(np.asarray(fixed_values, dtype=np.float64), shape)
@@ -198,7 +200,7 @@ def shortest_path_lengths(
     G = goal[:, None] if squeeze else goal
     n, m = G.shape
     if A.shape != (n, n):
-        raise ValueError(f"goal has {n} rows but the transitions have shape {A.shape}")
+        raise ParameterError(f"goal has {n} rows but the transitions have shape {A.shape}")
     slots, deg = _csr_slots(sp.csr_matrix(A))
     if slots.size <= 4 * max(int(deg.sum()), n):
         reach = _reverse_bfs(slots, deg, G, max_depth=max_depth)
@@ -708,7 +710,7 @@ def values_from_distances(distance: np.ndarray, gamma: float) -> np.ndarray:
     lut = np.zeros(max(top, 0) + 2)
     lut[:-1] = np.power(gamma, np.arange(max(top, 0) + 1, dtype=np.float64))
     if d.size and int(d.min()) < -1:
-        raise ValueError("distances must be >= -1")
+        raise ParameterError("distances must be >= -1")
     return np.take(lut, d)  # -1 picks the trailing 0
 
 

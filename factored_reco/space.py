@@ -29,6 +29,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from factored_reco.exceptions import ParameterError
+
 __all__ = ["FactoredSpace", "AbstractionIndex", "radix_multipliers"]
 
 
@@ -73,11 +75,13 @@ class FactoredSpace:
     def __init__(self, sizes: Sequence[int]):
         self.sizes = np.asarray(sizes, dtype=np.int64)
         if self.sizes.ndim != 1 or np.any(self.sizes < 1):
-            raise ValueError(f"sizes must be a 1-D array of positive integers; got {sizes!r}")
+            raise ParameterError(f"sizes must be a 1-D array of positive integers; got {sizes!r}")
         self.multipliers = radix_multipliers(self.sizes)
         self.n = int(np.prod(self.sizes, dtype=object))
         if self.n >= 2**62:
-            raise ValueError(f"the state space has {self.n} states; at most 2**62 can be indexed")
+            raise ParameterError(
+                f"the state space has {self.n} states; at most 2**62 can be indexed"
+            )
 
     @property
     def k(self) -> int:
@@ -124,7 +128,7 @@ class AbstractionIndex:
         self.space = space
         self.keep = np.array(sorted(set(int(i) for i in keep)), dtype=np.int64)
         if len(self.keep) == 0 or self.keep[0] < 0 or self.keep[-1] >= space.k:
-            raise ValueError(f"keep must name variables 0..{space.k - 1}; got {list(keep)}")
+            raise ParameterError(f"keep must name variables 0..{space.k - 1}; got {list(keep)}")
         self.rest = np.array(
             [i for i in range(space.k) if i not in set(self.keep.tolist())], dtype=np.int64
         )

@@ -248,3 +248,51 @@ def test_the_cli_runs_every_preset_experiment():
     from factored_reco.experiments.dispatch import PRESETS
 
     assert set(_PRESETS) == set(PRESETS)
+
+
+#: Modules that compare content hashes for another reason than "this data belongs to another model".
+HASH_COMPARISONS = {
+    "factored_reco.model": "require_same_model, the one check",
+    "factored_reco.generators": "a generated model file rebuilt from its env_kwargs (edited by hand?)",
+}
+
+
+def test_one_check_that_data_belongs_to_the_model():
+    """Issue 11.9: ``content_hash`` is compared in require_same_model only (one check, one type)."""
+    found = set()
+    for module, path in MODULES.items():
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Compare) and any(
+                isinstance(op, (ast.Eq, ast.NotEq)) for op in node.ops
+            ):
+                names = [node.left, *node.comparators]
+                if any(isinstance(n, ast.Attribute) and n.attr == "content_hash" for n in names):
+                    found.add(module)
+    assert found == set(HASH_COMPARISONS)
+
+
+def test_require_same_model_raises_one_type_for_data_and_files():
+    from factored_reco import DatasetError, ModelMismatchError, PersistenceError, load_model
+    from factored_reco.model import require_same_model
+
+    taxi, rainy = load_model("taxi"), load_model("taxi_rainy")
+    require_same_model(load_model("taxi"), taxi, where="d.npz")  # equal content, another object
+    with pytest.raises(ModelMismatchError) as err:
+        require_same_model(rainy, taxi, where="d.npz")
+    assert isinstance(err.value, DatasetError) and isinstance(err.value, PersistenceError)
+    assert str(err.value) == "d.npz: the data set belongs to model 'taxi_rainy', not 'taxi'"
+    saved = {"name": "taxi", "content_hash": "0" * 64, "source": "old.toml"}
+    with pytest.raises(
+        ModelMismatchError,
+        match=r"saved for model 'taxi' \(content hash 000000000000, old\.toml\), not for model 'taxi' \(content hash [0-9a-f]{12}, .*taxi\.toml\); re-save",
+    ):
+        require_same_model(
+            saved,
+            taxi,
+            where="s.npz",
+            what="",
+            verb="saved for",
+            against="for model ",
+            fix="re-save",
+            saved=True,
+        )

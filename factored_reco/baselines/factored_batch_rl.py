@@ -54,7 +54,7 @@ import scipy.sparse as sp
 from factored_reco._validation import as_states
 from factored_reco.dataset import Dataset
 from factored_reco.exceptions import ConfigError, DatasetError
-from factored_reco.model import FactoredModel, load_model
+from factored_reco.model import FactoredModel, load_model, require_same_model
 from factored_reco.policies import BasePolicy
 from factored_reco.solvers import greedy_actions, value_iteration
 from factored_reco.space import FactoredSpace, radix_multipliers
@@ -354,11 +354,13 @@ class FactoredBatchRL(BasePolicy):
     def _check_data(self, data: Dataset) -> None:
         if not isinstance(data, Dataset):
             raise DatasetError(f"FactoredBatchRL.fit needs a Dataset; got {type(data).__name__}")
-        if data.model is not self.model and data.model.content_hash != self.model.content_hash:
-            raise DatasetError(
-                f"{data.source}: the data belongs to model {data.model.name!r}, not {self.model.name!r}; "
-                "fit a FactoredBatchRL of the data's model"
-            )
+        require_same_model(
+            data.model,
+            self.model,
+            where=data.source,
+            what="the data",
+            fix="fit a FactoredBatchRL of the data's model",
+        )
         if len(data) == 0:
             raise DatasetError(
                 f"{data.source}: FactoredBatchRL needs at least one transition; the data set is empty"

@@ -54,7 +54,7 @@ import time
 import numpy as np
 
 from factored_reco.exceptions import ConfigError, DatasetError
-from factored_reco.model import FactoredModel, load_model
+from factored_reco.model import FactoredModel, load_model, require_same_model
 from factored_reco.policies import BasePolicy
 from factored_reco.space import FactoredSpace
 
@@ -262,10 +262,7 @@ class D3rlpyPolicy(BasePolicy):
 
         model = self.model
         model.require_discrete("the d3rlpy agents")
-        if data.model.content_hash != model.content_hash:
-            raise DatasetError(
-                f"{data.source}: the data set belongs to model {data.model.name!r}, not {model.name!r}"
-            )
+        require_same_model(data.model, model, where=data.source)
         if len(data) == 0:
             raise DatasetError(f"{data.source}: the data set has no transitions to train on")
         if self.algo != "bc" and data.rewards is None:

@@ -9,17 +9,17 @@ arrays, so that acting needs no torch, is exactly reproducible, and saves to
 
 from __future__ import annotations
 
+import importlib
+
 import numpy as np
+
+from factored_reco.exceptions import ConfigError, ParameterError
 
 __all__ = ["fit_mlp", "mlp_forward", "scale_to_unit", "require"]
 
 
 def require(module: str):
     """Import an optional dependency of continuous RECO, or say how to install it."""
-    import importlib
-
-    from factored_reco.exceptions import ConfigError
-
     try:
         return importlib.import_module(module)
     except ImportError:
@@ -81,7 +81,7 @@ def fit_mlp(
         d_out = y_t.shape[1]
         loss_fn = torch.nn.functional.mse_loss
     else:  # pragma: no cover - internal
-        raise ValueError(task)
+        raise ParameterError(f"task must be 'classify' or 'regress'; got {task!r}")
     bound1 = 1.0 / np.sqrt(d_in)
     bound2 = 1.0 / np.sqrt(hidden)
     w1 = ((torch.rand(d_in, hidden, generator=gen) * 2 - 1) * bound1).requires_grad_()

@@ -68,7 +68,7 @@ from factored_reco.continuous.simulator import RecoverySimulator
 from factored_reco.continuous.transition import AbstractTransition
 from factored_reco.dataset import Dataset
 from factored_reco.exceptions import ConfigError, FactoredRecoError, PersistenceError
-from factored_reco.model import FactoredModel, load_model
+from factored_reco.model import FactoredModel, load_model, require_same_model
 from factored_reco.policies import BasePolicy
 
 __all__ = [
@@ -340,10 +340,7 @@ class ContinuousReco(BasePolicy):
         """
         if not isinstance(data, Dataset):
             raise ConfigError(f"ContinuousReco.fit needs a Dataset; got {type(data).__name__}")
-        if data.model.content_hash != self.model.content_hash:
-            raise ConfigError(
-                f"{data.source}: the data belongs to model {data.model.name!r}, not {self.model.name!r}"
-            )
+        require_same_model(data.model, self.model, where=data.source, what="the data")
         if len(data) == 0:
             raise ConfigError(f"{data.source}: the data set has no transitions to fit on")
         self.data_states_ = np.array(data.states)

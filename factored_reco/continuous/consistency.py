@@ -52,8 +52,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from factored_reco.dataset import Dataset
-from factored_reco.exceptions import ConfigError, DatasetError
-from factored_reco.model import FactoredModel, load_model
+from factored_reco.exceptions import ConfigError, DatasetError, UnknownNameError
+from factored_reco.model import FactoredModel, load_model, require_same_model
 
 __all__ = [
     "check_continuous_consistency",
@@ -126,7 +126,7 @@ class ContinuousConsistencyReport:
         try:
             return self.checks[name]
         except KeyError:
-            raise KeyError(
+            raise UnknownNameError(
                 f"no abstraction {name!r} in the report (checked: {', '.join(self.checks)})"
             ) from None
 
@@ -346,10 +346,9 @@ def check_continuous_consistency(
     if data is not None:
         if not isinstance(data, Dataset):
             raise DatasetError(f"data must be a Dataset or a path; got {type(data).__name__}")
-        if data.model.content_hash != model.content_hash:
-            raise DatasetError(
-                f"{data.source}: the data set belongs to model {data.model.name!r}, not {model.name!r}"
-            )
+        require_same_model(
+            data.model, model, where=data.source, fix="load it with Dataset.load(path, model)"
+        )
         if len(data) == 0:
             raise DatasetError(f"{data.source}: the data set has no transitions; nothing to check")
     if not 0.0 < alpha < 1.0:

@@ -25,6 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from factored_reco.exceptions import ConfigError, ParameterError
+
 __all__ = ["TabularDynamics", "DEFAULT_MAX_STEPS", "START_RULES"]
 
 #: Episode cap where the environment registers no ``max_episode_steps``.
@@ -154,7 +156,7 @@ class TabularDynamics:
             k = np.zeros(states.shape, dtype=np.int64)
         else:
             if rng is None:
-                raise ValueError("stochastic dynamics need an rng to step")
+                raise ParameterError("stochastic dynamics need an rng to step (rng=...)")
             k = self.sample_outcomes(states, actions, rng)
         return (
             self.next_states[states, actions, k],
@@ -237,8 +239,6 @@ class TabularDynamics:
         ConfigError
             An unknown rule, or no state qualifies for ``"uniform"``.
         """
-        from factored_reco.exceptions import ConfigError
-
         if start == "reset":
             return self.sample_initial(n, rng)
         if start != "uniform":

@@ -25,6 +25,7 @@ import gymnasium as gym
 import numpy as np
 
 from factored_reco.envs.tabular import TabularDynamics
+from factored_reco.exceptions import ModelFileError
 from factored_reco.model import FactoredModel, load_model
 from factored_reco.space import FactoredSpace
 
@@ -55,7 +56,7 @@ class FactoredObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArg
         self.space = FactoredSpace(self.model.sizes)
         n = getattr(env.observation_space, "n", None)
         if n != self.space.n:
-            raise ValueError(
+            raise ModelFileError(
                 f"the environment has observation space {env.observation_space}; model {self.model.name!r} "
                 f"has {self.space.n} states"
             )

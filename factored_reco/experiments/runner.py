@@ -41,7 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from factored_reco._io import atomic_write_text
-from factored_reco.exceptions import ConfigError
+from factored_reco.exceptions import ConfigError, ParameterError
 from factored_reco.experiments._lock import folder_lock
 
 __all__ = [
@@ -206,7 +206,7 @@ def _run_one(fn: Callable, task: dict, part_path: str) -> list[dict]:
 def _json_default(v):
     if isinstance(v, np.generic):
         return v.item()
-    raise TypeError(f"cannot serialize {type(v).__name__}")
+    raise ParameterError(f"cannot serialize {type(v).__name__} to JSON")
 
 
 def _watch_parent(parent_pid: int, interval: float = 0.5) -> None:
