@@ -208,7 +208,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _allow_env_module_option(c)
 
-    c = sub.add_parser("solve", help="solve the recovery MDP of one abstraction")
+    c = sub.add_parser(
+        "solve",
+        help="solve the recovery MDP of one abstraction (continuous models: fit continuous RECO "
+        "and save the agent)",
+    )
     c.add_argument("model", metavar="MODEL")
     c.add_argument("--data", required=True, metavar="DATA")
     c.add_argument(
@@ -217,10 +221,31 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="NAME",
         help="declared name, or variables joined by commas",
     )
-    c.add_argument("--gamma", type=_gamma, default=0.95)
+    c.add_argument(
+        "--gamma", type=_gamma, default=None, help="discount (default 0.95; continuous 0.99)"
+    )
     c.add_argument("--method", choices=("auto", "bfs", "vi"), default="auto")
     c.add_argument(
-        "-o", "--output", required=True, metavar="RECOVERY.npz", help="output file (.npz)"
+        "--distance",
+        choices=("l1", "density", "ensemble"),
+        help="continuous models: the out-of-distribution measure (default l1)",
+    )
+    c.add_argument(
+        "--ppo-timesteps",
+        type=_positive_int,
+        metavar="N",
+        help="continuous models: PPO steps on the recovery simulator (default 30000)",
+    )
+    c.add_argument(
+        "--seed", type=_nonneg_int, metavar="S", help="continuous models: seed of every learner"
+    )
+    c.add_argument(
+        "-o",
+        "--output",
+        required=True,
+        metavar="RECOVERY.npz",
+        help="output file (.npz): the recovery solution, or for a continuous model the agent "
+        "(ContinuousReco.load)",
     )
 
     c = sub.add_parser(
@@ -487,7 +512,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 _OUTPUTS = {
     "check": (("output", "file", "report", True), ("plot", "dir", "figure folder", False)),
     "collect": (("output", "file", "data set", True),),
-    "solve": (("output", "file", "recovery solution", False),),
+    "solve": (("output", "file", "recovery solution or agent", False),),
     "experiment": (("out", "dir", "output folder", False),),
     "grid-taxi": (("output", "file", "model file", True), ("data", "file", "data set", False)),
     "demo": (("out", "dir", "output folder", False),),
@@ -594,14 +619,28 @@ def _cmd_collect(args) -> int:
 
 
 def _cmd_solve(args) -> int:
+    from factored_reco.exceptions import ConfigError
+    from factored_reco.model import load_model
     from factored_reco.persistence import save_solution
     from factored_reco.recovery import RecoveryMDP
 
+    if load_model(args.model).is_discrete:
+        for flag in ("distance", "ppo_timesteps", "seed"):
+            if getattr(args, flag, None) is not None:
+                raise ConfigError(
+                    f"--{flag.replace('_', '-')} is for models with continuous variables; "
+                    f"{args.model} is tabular"
+                )
     model, data = _load(args.model, args.data)
     spec = args.abstraction
     if spec not in model.abstractions and "," in spec:
         spec = [s.strip() for s in spec.split(",")]
-    sol = RecoveryMDP.build(model, data, spec).solve(args.gamma, method=args.method)
+    if not model.is_discrete:
+        from factored_reco.continuous.agent import run_solve_command
+
+        return run_solve_command(args, model, data, spec)
+    gamma = 0.95 if args.gamma is None else args.gamma
+    sol = RecoveryMDP.build(model, data, spec).solve(gamma, method=args.method)
     save_solution(sol, args.output)
     print(
         f"{sol.mdp.name}: {sol.n_recoverable} recoverable, {sol.n_unrecoverable} unrecoverable, "

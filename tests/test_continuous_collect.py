@@ -169,3 +169,31 @@ def test_a_continuous_model_never_imports_the_module_its_env_names(tmp_path, mon
     )
     assert (tmp_path / "MARKER").exists() and data.n_episodes == 2
     sys.modules.pop("evilcarmod", None)
+
+
+def test_cli_fits_and_saves_a_continuous_agent(tmp_path, capsys):
+    """``factored-reco solve`` on a continuous model: collect -> solve -> ContinuousReco.load."""
+    from factored_reco.continuous.agent import IMITATION, ContinuousReco, ThresholdWarning
+
+    data = tmp_path / "mc.npz"
+    assert main(["collect", "mountain_car", "--expert", EXPERT, "--trajectories", "6",
+                 "--start", "uniform", "-o", str(data)]) == 0  # fmt: skip
+    agent_path = tmp_path / "agent.npz"
+    argv = ["solve", "mountain_car", "--data", str(data), "--abstraction", "state"]
+    # 6 uniform MountainCar episodes cover the whole box: the CLI says RECO will act as imitation
+    with pytest.warns(ThresholdWarning, match="in distribution"):
+        code = main([*argv, "--ppo-timesteps", "256", "--seed", "3", "-o", str(agent_path)])
+    assert code == 0
+    out = capsys.readouterr().out
+    assert "continuous RECO with abstraction 'state' (position, velocity)" in out
+    assert "zeta_D = " in out and "PPO 256 steps" in out and "wrote" in out
+    agent = ContinuousReco.load(agent_path)  # no model argument: the archive holds it
+    assert agent.seed == 3 and agent.ppo_timesteps == 256
+    states = Dataset.load(data, "mountain_car").states[:5]
+    actions, sources = agent.decide_batch(states)
+    assert np.all(sources == IMITATION) and actions.shape == (5,)
+    assert main([*argv, "--method", "vi", "-o", str(tmp_path / "x.npz")]) == 2
+    assert "--method vi is for tabular recovery MDPs" in capsys.readouterr().err
+    assert main(["solve", "taxi", "--data", str(data), "--abstraction", "taxi",
+                 "--distance", "l1", "-o", str(tmp_path / "y.npz")]) == 2  # fmt: skip
+    assert "--distance is for models with continuous variables" in capsys.readouterr().err

@@ -80,6 +80,7 @@ __all__ = [
     "RECOVERY",
     "FALLBACK",
     "SOURCE_NAMES",
+    "run_solve_command",
 ]
 
 #: Decision sources of :meth:`ContinuousReco.decide_batch`: ``pi_D`` in
@@ -997,3 +998,40 @@ def _ensemble_from_archive(reader, meta, prefix: str, weights, where: str):
     obj.parts_ = obj.members_
     obj.n_points_ = 0
     return obj
+
+
+def run_solve_command(args, model: FactoredModel, data: Dataset, abstraction) -> int:
+    """``factored-reco solve`` for a continuous model: fit :class:`ContinuousReco`, save the agent.
+
+    The archive is the one :meth:`ContinuousReco.save` writes (model file
+    included); :meth:`ContinuousReco.load` reads it back.
+    """
+    import sys
+    import time
+
+    if getattr(args, "method", "auto") != "auto":
+        raise ConfigError(
+            f"--method {args.method} is for tabular recovery MDPs; a continuous model's recovery "
+            "policy is PPO on the recovery simulator"
+        )
+    kwargs = {"warn": True}
+    if args.gamma is not None:
+        kwargs["gamma"] = args.gamma
+    if args.ppo_timesteps is not None:
+        kwargs["ppo_timesteps"] = args.ppo_timesteps
+    if args.seed is not None:
+        kwargs["seed"] = args.seed
+    t0 = time.perf_counter()
+    agent = ContinuousReco(model, abstraction, distance=args.distance or "l1", **kwargs).fit(data)
+    path = agent.save(args.output)
+    t = agent.thresholds_
+    name = agent.abstraction_names[0]
+    print(
+        f"continuous RECO with abstraction '{name}' ({', '.join(agent.variables)}) on {len(data)} "
+        f"transitions: zeta_D = {t['zeta_d']:.4g} ({t['zeta_d_source']}), zeta_mu = "
+        f"{t['zeta_mu'][name]:.4g}; {t['uniform_in_distribution']:.0%} of uniform states in "
+        f"distribution; PPO {agent.ppo_timesteps} steps; {time.perf_counter() - t0:.1f} s; "
+        f"wrote {path} (ContinuousReco.load)"
+    )
+    sys.stdout.flush()
+    return 0
