@@ -118,13 +118,14 @@ def test_continuous_taxi_with_reset_options_and_failures(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_reco_beats_imitation_on_continuous_taxi():
-    """The documented configuration at 100 trajectories, first three trials (docs/continuous_taxi.md)."""
+    """The documented configuration at 200 trajectories, first three trials (docs/continuous_taxi.md:
+    +10.0 points of success and +16.6 of return there)."""
     from factored_reco.experiments.continuous import ContinuousConfig, run
 
     cfg = ContinuousConfig(
         model="continuous_taxi",
         expert=TAXI,
-        trajectories=(100,),
+        trajectories=(200,),
         trials=3,
         episodes=100,
         test_start="reset",
@@ -134,4 +135,4 @@ def test_reco_beats_imitation_on_continuous_taxi():
     rows = run(cfg, progress=False)
     mean = lambda agent, m: np.mean([r[m] for r in rows if r["agent"] == agent])  # noqa: E731
     assert mean("reco_xyv", "success_rate") > mean("imitation", "success_rate") + 0.05
-    assert mean("reco_xyv", "mean_reward") > mean("imitation", "mean_reward") + 5.0
+    assert mean("reco_xyv", "mean_reward") > mean("imitation", "mean_reward") + 8.0
