@@ -173,7 +173,7 @@ def test_a_continuous_model_never_imports_the_module_its_env_names(tmp_path, mon
 
 def test_cli_fits_and_saves_a_continuous_agent(tmp_path, capsys):
     """``factored-reco solve`` on a continuous model: collect -> solve -> ContinuousReco.load."""
-    from factored_reco.continuous.agent import IMITATION, ContinuousReco, ThresholdWarning
+    from factored_reco.continuous.agent import IMITATION, ContinuousReco
 
     data = tmp_path / "mc.npz"
     assert main(["collect", "mountain_car", "--expert", EXPERT, "--trajectories", "6",
@@ -181,10 +181,10 @@ def test_cli_fits_and_saves_a_continuous_agent(tmp_path, capsys):
     agent_path = tmp_path / "agent.npz"
     argv = ["solve", "mountain_car", "--data", str(data), "--abstraction", "state"]
     # 6 uniform MountainCar episodes cover the whole box: the CLI says RECO will act as imitation
-    with pytest.warns(ThresholdWarning, match="in distribution"):
-        code = main([*argv, "--ppo-timesteps", "256", "--seed", "3", "-o", str(agent_path)])
+    code = main([*argv, "--ppo-timesteps", "256", "--seed", "3", "-o", str(agent_path)])
     assert code == 0
-    out = capsys.readouterr().out
+    out, err = capsys.readouterr()
+    assert "factored-reco solve: warning: " in err and "in distribution" in err
     assert "continuous RECO with abstraction 'state' (position, velocity)" in out
     assert "zeta_D = " in out and "PPO 256 steps" in out and "wrote" in out
     agent = ContinuousReco.load(agent_path)  # no model argument: the archive holds it
