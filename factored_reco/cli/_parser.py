@@ -9,7 +9,7 @@ Examples
 --------
 >>> args = build_parser().parse_args(["solve", "taxi", "--data", "d.npz", "--abstraction", "xy", "-o", "s.npz"])
 >>> args.command, args.gamma, args.method
-('solve', 0.95, 'auto')
+('solve', None, 'auto')
 """
 
 from __future__ import annotations
@@ -191,7 +191,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _allow_env_module_option(c)
 
-    c = sub.add_parser("solve", help="solve the recovery MDP of one abstraction")
+    c = sub.add_parser(
+        "solve",
+        help="solve the recovery MDP of one abstraction (continuous models: fit continuous RECO "
+        "and save the agent)",
+    )
     c.add_argument("model", metavar="MODEL")
     c.add_argument("--data", required=True, metavar="DATA")
     c.add_argument(
@@ -200,10 +204,31 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="NAME",
         help="declared name, or variables joined by commas",
     )
-    c.add_argument("--gamma", type=_gamma, default=0.95)
+    c.add_argument(
+        "--gamma", type=_gamma, default=None, help="discount (default 0.95; continuous 0.99)"
+    )
     c.add_argument("--method", choices=("auto", "bfs", "vi"), default="auto")
     c.add_argument(
-        "-o", "--output", required=True, metavar="RECOVERY.npz", help="output file (.npz)"
+        "--distance",
+        choices=("l1", "density", "ensemble"),
+        help="continuous models: the out-of-distribution measure (default l1)",
+    )
+    c.add_argument(
+        "--ppo-timesteps",
+        type=_positive_int,
+        metavar="N",
+        help="continuous models: PPO steps on the recovery simulator (default 30000)",
+    )
+    c.add_argument(
+        "--seed", type=_nonneg_int, metavar="S", help="continuous models: seed of every learner"
+    )
+    c.add_argument(
+        "-o",
+        "--output",
+        required=True,
+        metavar="RECOVERY.npz",
+        help="output file (.npz): the recovery solution, or for a continuous model the agent "
+        "(ContinuousReco.load)",
     )
 
     c = sub.add_parser(
