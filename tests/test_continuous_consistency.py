@@ -102,3 +102,90 @@ def test_cli_check_on_a_continuous_model(tmp_path, capsys):
     assert not no_data["a_only"].structurally_consistent
     assert no_data["a_only"].empirically_consistent is None
     assert "no data: the structural check only" in no_data.to_markdown()
+
+
+def _ends_model(dbn):
+    return FactoredModel.from_dict(
+        {
+            "model": {"name": "ends"},
+            "variables": {v: {"low": 0.0, "high": 1.0} for v in ("a", "b", "c")},
+            "actions": {"names": ["up", "down"]},
+            **(
+                {"dbn": {"default": {"a": ["a"], "b": ["b"], "c": ["c"]}, **dbn}}
+                if dbn is not None
+                else {}
+            ),
+            "abstractions": {"a_only": ["a"], "ab": ["a", "b"]},
+        }
+    )
+
+
+def test_an_abstraction_dropping_a_failure_parent_is_not_safe():
+    """Episode ends (SPEC "Episode ends"): consistent for transitions, unsafe when the failure needs c."""
+    cases = {
+        # failure depends on c: every abstraction drops it
+        "failure on c": ({"terminal": ["a", "c"], "failure": ["c"]}, set(), {"a_only", "ab"}),
+        # failure on a alone; the goal end (terminal) needs c, which is no failure
+        "goal on c": ({"terminal": ["a", "c"], "failure": ["a"]}, {"a_only", "ab"}, set()),
+        # no failure node: every end counts as a possible failure, b and c decide it
+        "no failure node": ({"terminal": ["a", "b"]}, {"ab"}, {"a_only"}),
+        # per action: only down fails on b
+        "per action": (
+            {"terminal": [], "ends": {"down": {"terminal": ["b"], "failure": ["b"]}}},
+            {"ab"},
+            {"a_only"},
+        ),  # fmt: skip
+    }
+    for case, (dbn, safe, unsafe) in cases.items():
+        model = _ends_model(dbn)
+        for data in (None, _episodes(model, 0, False)):
+            report = check_continuous_consistency(model, data, warn=False)
+            assert set(report.safe) == safe and set(report.unsafe) == unsafe, case
+            for name in unsafe:
+                chk = report[name]
+                assert chk.consistent and not chk.terminal_consistent, case
+                assert chk.verdict == "unsafe ends"
+                assert all(v.structural for v in chk.terminal_violations)
+            d = report.to_dict()
+            assert d["safe_abstractions"] == report.safe
+            assert {n for n, a in d["abstractions"].items() if a["safe"]} == safe
+            md = report.to_markdown()
+            assert ("the failure end has parents" in md) == bool(unsafe), case
+    chk = check_continuous_consistency(_ends_model({"failure": ["c"]}), None, warn=False)["a_only"]
+    assert [(v.action, v.parents_outside) for v in chk.terminal_violations] == [
+        ("up", ("c",)),
+        ("down", ("c",)),
+    ]
+
+
+def test_a_continuous_model_without_a_dbn_is_never_called_safe():
+    model = _ends_model(None)
+    report = check_continuous_consistency(model, _episodes(model, 0, False), warn=False)
+    for chk in report:
+        assert not chk.safe and chk.verdict == "no DBN"
+        assert chk.to_dict()["structurally_consistent"] is None
+        assert chk.empirically_consistent is not None  # the data still answers
+    assert report.safe == [] and "no DBN" in report.to_markdown()
+
+
+def test_bundled_continuous_models_declare_their_failures_honestly():
+    """Crashes depend on the motion only, the goal end on the goal: dropping the goal is safe."""
+    for name, abstraction in (("navigation", "xyv"), ("continuous_taxi", "xyv")):
+        report = check_continuous_consistency(name, None, warn=False)
+        assert report[abstraction].terminal_consistent, name
+        # the goal end is no failure, but it does depend on the goal: declared so
+        dbn = report.model.dbn
+        assert set(dbn.end_parents("terminal", "north")) > set(
+            report.model.abstraction(abstraction)
+        )
+
+
+def test_the_unsafe_warning_names_the_failure_parents():
+    import pytest
+
+    from factored_reco.consistency import ConsistencyWarning
+
+    model = _ends_model({"terminal": ["a", "b"]})
+    with pytest.warns(ConsistencyWarning, match="'a_only' .* is not safe: the failure end under up "
+                      r"has parents b, which it drops \(no failure end declared"):  # fmt: skip
+        check_continuous_consistency(model, _episodes(model, 0, False))

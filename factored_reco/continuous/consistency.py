@@ -10,6 +10,11 @@ in the data):
 - **context changes**: the recovery simulator keeps the dropped variables
   fixed, so a dropped variable that changes under a relevant action (outside
   the episode's last transition) contradicts it;
+- **episode-end** consistency from the declared DBN, as for tabular models:
+  under every relevant action the parents of the *failure* end lie inside
+  ``mu`` (:meth:`~factored_reco.dbn.DBN.end_violations`; a model without a
+  failure node counts every end as a possible failure). ``safe`` is
+  consistent and episode-end consistent;
 - **empirical** consistency, a held-out-residual test: does a dropped
   variable predict the abstract next state beyond what the abstraction
   explains? The change ``s_bar' - s_bar`` (scaled by the variables' ranges)
@@ -51,6 +56,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from factored_reco._consistency_types import TerminalViolation
 from factored_reco.dataset import Dataset
 from factored_reco.exceptions import ConfigError, DatasetError
 from factored_reco.model import FactoredModel, load_model
@@ -75,10 +81,15 @@ class ContinuousAbstractionCheck:
     empirical_tests: list = field(default_factory=list)
     context_violations: list = field(default_factory=list)
     has_data: bool = True
+    #: Episode-end violations (:class:`~factored_reco._consistency_types.TerminalViolation`,
+    #: structural: the failure end's parents the abstraction drops).
+    terminal_violations: list = field(default_factory=list)
+    #: False for a model without a DBN: the structural verdicts are unknown (hence False).
+    dbn_declared: bool = True
 
     @property
     def structurally_consistent(self) -> bool:
-        return not self.structural_violations
+        return self.dbn_declared and not self.structural_violations
 
     @property
     def empirically_consistent(self) -> bool | None:
@@ -92,12 +103,36 @@ class ContinuousAbstractionCheck:
             and not self.context_violations
         )
 
+    @property
+    def terminal_consistent(self) -> bool:
+        """Episode-end consistent: under no relevant action does the failure end depend on a dropped variable."""
+        return self.dbn_declared and not self.terminal_violations
+
+    @property
+    def safe(self) -> bool:
+        """Consistent and episode-end consistent: recover with it."""
+        return self.consistent and self.terminal_consistent
+
+    @property
+    def verdict(self) -> str:
+        """One word, as in the tabular report: ``"safe"``, ``"inconsistent"``,
+        ``"context changes"``, ``"unsafe ends"`` or ``"no DBN"``."""
+        if self.safe:
+            return "safe"
+        if self.structural_violations or self.empirical_violations:
+            return "inconsistent"
+        if self.context_violations:
+            return "context changes"
+        if not self.dbn_declared:
+            return "no DBN"
+        return "unsafe ends"
+
     def to_dict(self) -> dict:
         return {
             "variables": list(self.variables),
             "abstract_states": None,
             "relevant_actions": list(self.relevant_actions),
-            "structurally_consistent": self.structurally_consistent,
+            "structurally_consistent": self.structurally_consistent if self.dbn_declared else None,
             "structural_violations": [
                 {"action": a, "variable": v, "parent": p} for a, v, p in self.structural_violations
             ],
@@ -109,6 +144,10 @@ class ContinuousAbstractionCheck:
             "recoverable_states": None,
             "unrecoverable_states": None,
             "consistent": self.consistent,
+            "terminal_consistent": self.terminal_consistent if self.dbn_declared else None,
+            "terminal_violations": [v.to_dict() for v in self.terminal_violations],
+            "safe": self.safe,
+            "verdict": self.verdict,
         }
 
 
@@ -137,6 +176,16 @@ class ContinuousConsistencyReport:
     def inconsistent(self) -> list[str]:
         return [c.name for c in self.checks.values() if not c.consistent]
 
+    @property
+    def safe(self) -> list[str]:
+        """Names of the checked abstractions that are safe (consistent, episode ends included)."""
+        return [c.name for c in self.checks.values() if c.safe]
+
+    @property
+    def unsafe(self) -> list[str]:
+        """Names of the checked abstractions that are not safe."""
+        return [c.name for c in self.checks.values() if not c.safe]
+
     def to_dict(self) -> dict:
         d = self.data
         return {
@@ -147,6 +196,7 @@ class ContinuousConsistencyReport:
             "transitions": 0 if d is None else len(d),
             "episodes": 0 if d is None else d.n_episodes,
             "states_in_data": 0 if d is None else int(len(np.unique(d.states, axis=0))),
+            "safe_abstractions": self.safe,
             "abstractions": {n: c.to_dict() for n, c in self.checks.items()},
             "suggested_abstractions": [list(s) for s in self.suggestions],
             "dbn_violations": [],
@@ -169,8 +219,8 @@ class ContinuousConsistencyReport:
         )
         lines += [
             "",
-            "| abstraction | variables | relevant actions | structural | empirical | context | consistent |",
-            "|---|---|---|---|---|---|---|",
+            "| abstraction | variables | relevant actions | structural | empirical | context | consistent | episode ends | safe |",
+            "|---|---|---|---|---|---|---|---|---|",
         ]
 
         def yes(v):
@@ -180,12 +230,21 @@ class ContinuousConsistencyReport:
             lines.append(
                 f"| {c.name} | {', '.join(c.variables)} | {', '.join(c.relevant_actions) or '-'} | "
                 f"{yes(c.structurally_consistent)} | {yes(c.empirically_consistent)} | "
-                f"{yes(not c.context_violations) if c.has_data else 'n/a'} | {yes(c.consistent)} |"
+                f"{yes(not c.context_violations) if c.has_data else 'n/a'} | {yes(c.consistent)} | "
+                f"{yes(c.terminal_consistent if c.dbn_declared else None)} | {yes(c.safe)} |"
             )
         for c in self.checks.values():
-            if c.consistent and not c.empirical_tests:
+            if c.safe and not c.empirical_tests:
                 continue
             lines += ["", f"## {c.name}", ""]
+            if not c.dbn_declared:
+                lines.append(
+                    f"- no DBN in `{m.source}`: the structural and episode-end verdicts are "
+                    "unknown, so the abstraction is not called safe (declare `[dbn]`, or learn it "
+                    "with `factored-reco learn-dbn`)."
+                )
+            for v in c.terminal_violations:
+                lines.append(f"- episode ends: {v.describe()}.")
             for a, v, p in c.structural_violations:
                 lines.append(
                     f"- DBN: `{v}'` under `{a}` has parent `{p}`, outside the abstraction."
@@ -373,7 +432,7 @@ def check_continuous_consistency(
     suggestions = sorted(
         {
             tuple(v for v in model.variable_names if v in s)
-            for s in _closed_sets(model, all_actions)
+            for s in (_closed_sets(model, all_actions) if model.has_dbn else [])
         },
         key=lambda t: (-len(t), t),
     )
@@ -395,6 +454,23 @@ def check_continuous_consistency(
     )
     if warn:
         for c in report.checks.values():
+            if c.consistent and not c.safe:
+                why = [
+                    f"the failure end under {v.action} has parents {', '.join(v.parents_outside)}, "
+                    "which it drops"
+                    + (
+                        ""
+                        if model.dbn.declares("failure", v.action)
+                        else " (no failure end declared: every end counts as a possible failure)"
+                    )
+                    for v in c.terminal_violations[:3]
+                ] or ["the model declares no DBN"]
+                warnings.warn(
+                    f"abstraction {c.name!r} ({', '.join(c.variables)}) is not safe: "
+                    + "; ".join(why),
+                    ConsistencyWarning,
+                    stacklevel=2,
+                )
             if not c.consistent:
                 why = [f"{v}' under {a} has parent {p}" for a, v, p in c.structural_violations[:3]]
                 why += [
@@ -429,10 +505,25 @@ def _check_one(
         [i for i in range(model.n_variables) if i not in set(cols.tolist())], dtype=int
     )
     name = model.abstraction_name(vs)
+    dbn = model.dbn if model.has_dbn else None
+
+    def structure(rel_names):
+        if dbn is None:
+            return [], [], False
+        ends = [TerminalViolation(a, out) for a, out in dbn.end_violations(vs, rel_names)]
+        return [tuple(t) for t in dbn.violations(vs, rel_names)], ends, True
+
     if data is None:
         rel = list(model.actions)
+        structural, ends, declared = structure(rel)
         return ContinuousAbstractionCheck(
-            name, tuple(vs), rel, [tuple(t) for t in model.dbn.violations(vs, rel)], has_data=False
+            name,
+            tuple(vs),
+            rel,
+            structural,
+            has_data=False,
+            terminal_violations=ends,
+            dbn_declared=declared,
         )
     span = model.highs - model.lows
     delta = data.next_states - data.states
@@ -440,7 +531,7 @@ def _check_one(
     changes = np.abs(delta[:, cols]) > tol[cols]
     relevant = [a for a in range(model.n_actions) if np.any(changes[data.actions == a])]
     rel_names = [model.actions[a] for a in relevant]
-    structural = [tuple(t) for t in model.dbn.violations(vs, rel_names)]
+    structural, ends, declared = structure(rel_names)
     term = data.terminated if data.terminated is not None else np.zeros(len(data), dtype=bool)
     last = np.r_[data.episode[1:] != data.episode[:-1], True] | term
     context = []
@@ -500,5 +591,14 @@ def _check_one(
             t["violation"] = bool(adj < alpha and t["effect_size"] >= min_effect)
     empirical = [t for t in tests if t.get("violation")]
     return ContinuousAbstractionCheck(
-        name, tuple(vs), rel_names, structural, empirical, tests, context, has_data=True
+        name,
+        tuple(vs),
+        rel_names,
+        structural,
+        empirical,
+        tests,
+        context,
+        has_data=True,
+        terminal_violations=ends,
+        dbn_declared=declared,
     )
