@@ -5,7 +5,8 @@ Subcommands (``factored-reco COMMAND --help`` for each):
 - ``check MODEL [--data DATA]``: validate a model file; which abstractions are
   safe, from the DBN alone or on a data set.
 - ``collect MODEL --trajectories N --seed S -o DATA.npz``: expert data set.
-- ``solve MODEL --data DATA --abstraction NAME -o RECOVERY.npz``: recovery solution.
+- ``solve MODEL --data DATA --abstraction NAME -o RECOVERY.npz``: recovery solution
+  (a continuous model: the fitted continuous RECO agent).
 - ``experiment MODEL``: the tabular experiment on any tabular model file
   (``taxi`` and ``taxi-rainy``: with the paper's settings), or ``navigation``;
   ``experiment deployment MODEL``: deployment episodes in sequence, a scripted

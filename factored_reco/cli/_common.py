@@ -35,7 +35,7 @@ __all__ = [
 OUTPUTS = {
     "check": (("output", "file", "report", True), ("plot", "dir", "figure folder", False)),
     "collect": (("output", "file", "data set", True),),
-    "solve": (("output", "file", "recovery solution", False),),
+    "solve": (("output", "file", "recovery solution or agent", False),),
     "experiment": (("out", "dir", "output folder", False),),
     "grid-taxi": (("output", "file", "model file", True), ("data", "file", "data set", False)),
     "demo": (("out", "dir", "output folder", False),),
