@@ -307,31 +307,44 @@ class _Test:
     dense_df: int = 0
 
     def _monte_carlo(self, rng, n_resamples: int, margins=None) -> None:
+        """Draw ``n_resamples`` table sets (the sparse tables only with ``split``); set the p-value.
+
+        With the margins fixed, a table's G is ``2 (sum t log t - const)`` with
+        ``const`` the same for every draw (:func:`_g_null`), so the draws are
+        compared with the observed tables by ``sum t log t`` alone, a table
+        look-up summed by one matrix product per table.
+        """
         margins = margins or self.margins
         dense = set(self.dense)
         null = np.zeros(n_resamples)
         observed = 0.0
-        for i, (r, c) in enumerate(margins):
-            if i in dense:
-                continue
+        sparse = [i for i in range(len(margins)) if i not in dense]
+        top = max((int(margins[i][0].sum()) for i in sparse), default=0)
+        k = np.arange(top + 1, dtype=np.float64)
+        xlogx = k * np.log(np.maximum(k, 1.0))  # t log t of every count up to the largest n
+        for i in sparse:
+            r, c = margins[i]
             draw = _table_sampler(r, c)
-            observed += float(_g_null(self.tables[i], r, c))
+            ones = np.ones(len(r) * len(c))
+            observed += float(np.take(xlogx, self.tables[i].ravel()) @ ones)
             for start in range(0, n_resamples, _MC_CHUNK):
                 size = min(_MC_CHUNK, n_resamples - start)
-                null[start : start + size] += _g_null(draw(size, rng), r, c)
+                null[start : start + size] += (
+                    np.take(xlogx, draw(size, rng).reshape(size, -1)) @ ones
+                )
         tol = 1e-9 * max(1.0, self.statistic)
         if dense:
             from scipy.special import chdtrc
 
-            # the dense tables' G of the observed data, computed as the draws' are
+            # the sparse tables' observed G, computed as the statistic's terms are
             rest = self.statistic - sum(
                 float(_g_statistic(self.tables[i], *margins[i])) for i in dense
             )
-            gap = self.statistic - tol - (null - observed + rest)
+            gap = self.statistic - tol - (2.0 * (null - observed) + rest)
             exceed = float(chdtrc(self.dense_df, np.maximum(gap, 0.0)).sum())
             self.p_value = (1 + exceed) / (n_resamples + 1)
         else:
-            exceed = int(np.count_nonzero(null >= observed - tol))
+            exceed = int(np.count_nonzero(2.0 * (null - observed) >= -tol))
             self.p_value = (1 + exceed) / (n_resamples + 1)
         self.method, self.resamples = "monte-carlo", n_resamples
 
