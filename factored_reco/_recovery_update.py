@@ -102,7 +102,7 @@ def update_solution(
         again), ``rows`` (abstract states whose policy row was recomputed) and
         ``seconds``.
     """
-    from factored_reco.solvers import _deterministic_recovery, _stochastic_recovery
+    from factored_reco._recovery_solve import _deterministic_recovery, _stochastic_recovery
 
     t0 = time.perf_counter()
     gamma = old.gamma

@@ -778,7 +778,7 @@ def _check_abstraction(
     else:
         # the recoverable counts need only the exact reachability (the solution's
         # distances); value iteration runs when the policy is first needed
-        from factored_reco.solvers import _support_reach
+        from factored_reco._recovery_solve import _support_reach
 
         distance = _support_reach(mdp.transitions, mdp.goal)
         sol = _Deferred(mdp, gamma, method)

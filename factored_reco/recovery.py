@@ -43,6 +43,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
+from factored_reco._recovery_solve import _deterministic_recovery, _stochastic_recovery
 from factored_reco._validation import (
     as_states,
     check_open_unit,
@@ -52,11 +53,7 @@ from factored_reco._validation import (
 from factored_reco.dataset import AbstractData, Dataset
 from factored_reco.exceptions import ConfigError, ConvergenceWarning, ParameterError
 from factored_reco.model import FactoredModel, load_model, require_same_model
-from factored_reco.solvers import (
-    _deterministic_recovery,
-    _stochastic_recovery,
-    values_from_distances,
-)
+from factored_reco.solvers import values_from_distances
 
 __all__ = ["RecoveryMDP", "RecoverySolution", "REQUEST"]
 

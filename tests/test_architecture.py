@@ -43,8 +43,16 @@ LAYERS = (
     ),
     ("data", ("factored_reco.dataset", "factored_reco.minari_io")),
     ("envs", ("factored_reco.envs", "factored_reco.envs.*")),
-    ("solvers", ("factored_reco.solvers",)),
-    ("recovery", ("factored_reco.recovery", "factored_reco._recovery_update")),
+    # the sparse-MDP toolkit on its bit-parallel BFS engine; nothing recovery-specific
+    ("solvers", ("factored_reco._bfs", "factored_reco.solvers")),
+    (
+        "recovery",  # recovery MDPs, their solvers and the incremental update
+        (
+            "factored_reco._recovery_solve",
+            "factored_reco.recovery",
+            "factored_reco._recovery_update",
+        ),
+    ),
     (
         "consistency",
         ("factored_reco.consistency", "factored_reco._consistency_*", "factored_reco.plots"),
@@ -296,3 +304,8 @@ def test_require_same_model_raises_one_type_for_data_and_files():
             fix="re-save",
             saved=True,
         )
+
+
+def test_the_bfs_engine_imports_nothing_of_the_package():
+    """The reverse BFS engine works on arrays alone: the toolkit and the recovery solvers share it."""
+    assert GRAPH["factored_reco._bfs"] == set()

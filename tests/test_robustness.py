@@ -864,7 +864,7 @@ def test_tampered_archives_checksum_catches_any_other_change(saved, tmp_path):
     mdp = sol.mdp
     # find a pair with two actions one step closer: swapping them keeps every invariant
     policy = sol.policy_table.copy()
-    from factored_reco.solvers import _deterministic_successors
+    from factored_reco._recovery_solve import _deterministic_successors
 
     succ = _deterministic_successors(mdp.transitions, mdp.n_abstract)
     swapped = False

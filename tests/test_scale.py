@@ -199,7 +199,8 @@ def test_stochastic_solver_with_heavy_self_loops_and_many_row_blocks(seed):
     700 goal columns so that the sweeps run over several row blocks, in a row order
     unrelated to the distances. Reference: plain synchronous value iteration.
     """
-    from factored_reco.solvers import _stochastic_recovery, shortest_path_lengths, value_iteration
+    from factored_reco._recovery_solve import _stochastic_recovery
+    from factored_reco.solvers import shortest_path_lengths, value_iteration
 
     rng = np.random.default_rng(seed)
     n, m, A = 400, 700, 4

@@ -1,4 +1,4 @@
-"""Sparse value iteration, reverse BFS and greedy actions against dense references."""
+"""Sparse value iteration, policy evaluation, reverse BFS and greedy actions against dense references."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ import scipy.sparse as sp
 
 from factored_reco.solvers import (
     discounted_reach_values,
+    evaluate_policy,
     greedy_actions,
     shortest_path_lengths,
     support_graph,
@@ -41,6 +42,28 @@ def test_value_iteration_equals_dense(seed):
     assert res.converged
     np.testing.assert_allclose(res.values, V, atol=1e-10)
     assert res.residual * 0.9 / 0.1 <= 1e-12
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_evaluate_policy_equals_the_dense_linear_solve(seed):
+    rng = np.random.default_rng(seed)
+    dense = random_mdp(rng)
+    R = rng.normal(size=(3, 30))
+    policy = rng.integers(3, size=30)
+    P_pi = np.stack([dense[a][s] for s, a in enumerate(policy)])
+    ref = np.linalg.solve(np.eye(30) - 0.9 * P_pi, R[policy, np.arange(30)])
+    V = evaluate_policy([sp.csr_matrix(M) for M in dense], R, 0.9, policy)
+    np.testing.assert_allclose(V, ref, atol=1e-12, rtol=0)
+
+
+def test_evaluating_the_greedy_policy_gives_the_optimal_values(rng):
+    """Policy evaluation of the greedy policy of converged value iteration is its fixed point."""
+    mats = [sp.csr_matrix(M) for M in random_mdp(rng)]
+    R = rng.normal(size=(3, 30))
+    res = value_iteration(mats, R, 0.9, tol=1e-12)
+    policy, best = greedy_actions(mats, res.values, 0.9, R)
+    np.testing.assert_allclose(evaluate_policy(mats, R, 0.9, policy), res.values, atol=1e-9)
+    np.testing.assert_allclose(best, res.values, atol=1e-9)
 
 
 def test_value_iteration_batched_columns_equal_separate_solves(rng):

@@ -8,8 +8,8 @@ import scipy.sparse as sp
 from scipy.stats import random_table
 
 from factored_reco._consistency_stats import _strata_tables, _table_sampler
+from factored_reco._recovery_solve import _stochastic_recovery
 from factored_reco.solvers import (
-    _stochastic_recovery,
     discounted_reach_values,
     shortest_path_lengths,
     value_iteration,

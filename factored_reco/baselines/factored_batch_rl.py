@@ -56,7 +56,7 @@ from factored_reco.dataset import Dataset
 from factored_reco.exceptions import ConfigError, DatasetError
 from factored_reco.model import FactoredModel, load_model, require_same_model
 from factored_reco.policies import BasePolicy
-from factored_reco.solvers import greedy_actions, value_iteration
+from factored_reco.solvers import evaluate_policy, greedy_actions, value_iteration
 from factored_reco.space import FactoredSpace, radix_multipliers
 
 __all__ = ["FactoredBatchRL", "UNSEEN_MODES", "ESTIMATORS", "MAX_TRANSITION_ENTRIES"]
@@ -564,7 +564,7 @@ class FactoredBatchRL(BasePolicy):
         sweeps, evaluations = res.iterations, 0
         while not res.converged and evaluations < _MAX_EVALUATIONS:
             policy, _ = greedy_actions(P, res.values, gamma, R, tie_tol=0.0)
-            v0 = _evaluate_policy(P, R, gamma, policy)
+            v0 = evaluate_policy(P, R, gamma, policy)
             evaluations += 1
             last = evaluations == _MAX_EVALUATIONS
             res = value_iteration(
@@ -682,23 +682,6 @@ class FactoredBatchRL(BasePolicy):
 _SWEEPS = 60
 #: Policy evaluations before value iteration is left to converge on its own.
 _MAX_EVALUATIONS = 20
-
-
-def _evaluate_policy(P, R, gamma: float, policy: np.ndarray) -> np.ndarray:
-    """``V`` solving ``V = R_pi + gamma P_pi V`` (sparse LU with one refinement step)."""
-    from scipy.sparse.linalg import splu
-
-    n = len(policy)
-    P_pi = sp.csr_matrix((n, n))
-    for a, M in enumerate(P):
-        mask = policy == a
-        if mask.any():
-            P_pi = P_pi + sp.diags(mask.astype(np.float64)) @ M
-    r = R[policy, np.arange(n)]
-    lu = splu(sp.csc_matrix(sp.identity(n) - gamma * P_pi))
-    v = lu.solve(r)
-    v += lu.solve(r + gamma * (P_pi @ v) - v)
-    return v
 
 
 def _fresh(name: str, taken: set) -> str:
