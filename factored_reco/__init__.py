@@ -2,7 +2,10 @@
 
 Names are imported lazily, so that ``import factored_reco`` stays fast; the
 heavy dependencies (scipy, pgmpy, pomegranate, torch) load only when a feature
-needs them.
+needs them. ``_CORE`` lists what the base install provides (numpy, scipy,
+gymnasium, pgmpy, pomegranate); ``_EXTRAS`` what needs an optional extra
+(``pip install 'factored_reco[continuous]'``, ``[minari]``). The layout of the
+package and its data flow: docs/api.md, "Architecture".
 
 Examples
 --------
@@ -17,7 +20,8 @@ import importlib
 
 __version__ = "0.1.0"
 
-_EXPORTS = {
+#: Public names of the base install -> the module defining each.
+_CORE = {
     # models and data
     "FactoredModel": "factored_reco.model",
     "Variable": "factored_reco.model",
@@ -41,24 +45,11 @@ _EXPORTS = {
     "DynamicReco": "factored_reco.policies",
     "Supervisor": "factored_reco.policies",
     "SupervisedPolicy": "factored_reco.policies",
-    # baselines and data exchange
+    # baselines and environments
     "OptimalExpert": "factored_reco.baselines.expert",
     "collect": "factored_reco.baselines.expert",
     "FactoredBatchRL": "factored_reco.baselines.factored_batch_rl",
     "NearestNeighborPolicy": "factored_reco.baselines.nearest_neighbor",
-    "to_minari": "factored_reco.minari_io",
-    "from_minari": "factored_reco.minari_io",
-    # continuous RECO (needs the `continuous` extra: torch, stable-baselines3)
-    "ContinuousReco": "factored_reco.continuous.agent",
-    "ContinuousImitationAgent": "factored_reco.continuous.agent",
-    "DynamicContinuousReco": "factored_reco.continuous.agent",
-    "ContinuousImitation": "factored_reco.continuous.imitation",
-    "AbstractTransition": "factored_reco.continuous.transition",
-    "RecoverySimulator": "factored_reco.continuous.simulator",
-    "RecoveryEnv": "factored_reco.continuous.simulator",
-    "PPORecovery": "factored_reco.continuous.recovery",
-    "WeightedL1": "factored_reco.continuous.distances",
-    "DensityScore": "factored_reco.continuous.distances",
     "NavigationEnv": "factored_reco.envs.navigation",
     "NavigationExpert": "factored_reco.envs.navigation",
     # persistence
@@ -89,6 +80,27 @@ _EXPORTS = {
     "CapacityError": "factored_reco.exceptions",
     "ConvergenceWarning": "factored_reco.exceptions",
 }
+
+#: Public names that need an optional extra -> the module defining each. The
+#: modules import without it; fitting (or exporting) says what to install.
+_EXTRAS = {
+    # continuous RECO: the `continuous` extra (torch for the networks, stable-baselines3 for PPO)
+    "ContinuousReco": "factored_reco.continuous.agent",
+    "ContinuousImitationAgent": "factored_reco.continuous.agent",
+    "DynamicContinuousReco": "factored_reco.continuous.agent",
+    "ContinuousImitation": "factored_reco.continuous.imitation",
+    "AbstractTransition": "factored_reco.continuous.transition",
+    "RecoverySimulator": "factored_reco.continuous.simulator",
+    "RecoveryEnv": "factored_reco.continuous.simulator",
+    "PPORecovery": "factored_reco.continuous.recovery",
+    "WeightedL1": "factored_reco.continuous.distances",
+    "DensityScore": "factored_reco.continuous.distances",
+    # Minari data sets: the `minari` extra
+    "to_minari": "factored_reco.minari_io",
+    "from_minari": "factored_reco.minari_io",
+}
+
+_EXPORTS = {**_CORE, **_EXTRAS}
 
 __all__ = sorted(_EXPORTS) + ["__version__"]
 

@@ -1,6 +1,6 @@
 """The records of a consistency check: violations, per-abstraction checks, suggestions.
 
-Plain dataclasses with a ``to_dict`` in the JSON shape of DESIGN.md, shared by
+Plain dataclasses with a ``to_dict`` in the JSON shape of docs/consistency-report.md, shared by
 :mod:`factored_reco.consistency` (which re-exports them: import them from
 there) and its private helpers, which need not import the public module.
 """

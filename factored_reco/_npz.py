@@ -28,6 +28,9 @@ from pathlib import Path
 
 import numpy as np
 
+from factored_reco._io import check_input_file, os_reason
+from factored_reco._memory import available_memory, format_bytes
+
 __all__ = ["read_npz", "MAX_ROWS", "CHECK_FACTOR"]
 
 #: Most rows (first dimension) an array in a file may declare.
@@ -68,8 +71,6 @@ def read_npz(
         damaged, holds object arrays, declares shapes its data does not hold,
         or needs more memory than is available.
     """
-    from factored_reco._io import check_input_file, os_reason
-    from factored_reco._memory import available_memory, format_bytes
 
     path = check_input_file(path, what, error)
     try:

@@ -24,6 +24,7 @@ import time
 import numpy as np
 
 from factored_reco.recovery import RecoveryMDP, RecoverySolution
+from factored_reco.solvers import _deterministic_recovery, _stochastic_recovery
 
 __all__ = ["update_solution", "UPDATE_KINDS"]
 
@@ -102,7 +103,6 @@ def update_solution(
         again), ``rows`` (abstract states whose policy row was recomputed) and
         ``seconds``.
     """
-    from factored_reco.solvers import _deterministic_recovery, _stochastic_recovery
 
     t0 = time.perf_counter()
     gamma = old.gamma

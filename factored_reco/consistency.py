@@ -132,7 +132,7 @@ __all__ = [
     "possible_failures",
 ]
 
-#: Keys every report's :meth:`ConsistencyReport.to_dict` has (DESIGN.md).
+#: Keys every report's :meth:`ConsistencyReport.to_dict` has (docs/consistency-report.md, "JSON").
 REPORT_KEYS = (
     "model",
     "transitions",
@@ -176,7 +176,7 @@ class ConsistencyReport:
     """The result of :func:`check_consistency`.
 
     Index it by abstraction name (``report["xy"]``); :meth:`to_dict` gives the
-    JSON shape of DESIGN.md, :meth:`to_markdown` a report for people.
+    JSON shape of docs/consistency-report.md, :meth:`to_markdown` a report for people.
 
     Attributes
     ----------
@@ -278,7 +278,7 @@ class ConsistencyReport:
 
     # ------------------------------------------------------------ serialize
     def to_dict(self) -> dict:
-        """The report as plain JSON types (keys: see DESIGN.md)."""
+        """The report as plain JSON types (keys: docs/consistency-report.md, "JSON")."""
         dyn = self.dynamic_request_share
         return {
             "model": self.model.name,

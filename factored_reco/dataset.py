@@ -47,7 +47,9 @@ from pathlib import Path
 
 import numpy as np
 
-from factored_reco._npz import MAX_ROWS
+from factored_reco._io import atomic_write, atomic_write_text, check_input_file, read_input_bytes
+from factored_reco._npz import MAX_ROWS, read_npz
+from factored_reco._validation import as_states
 from factored_reco.exceptions import DatasetError
 from factored_reco.model import FactoredModel, load_model, require_same_model
 from factored_reco.space import AbstractionIndex, FactoredSpace
@@ -306,7 +308,7 @@ class Dataset:
         """The transitions on which the expert chose the action: all but the ``explored`` ones.
 
         ``S_D``, the imitation policy and the recovery MDP's abstract data come
-        from these (SPEC: the expert's transitions); the explored ones are
+        from these (the paper's D: the expert's transitions); the explored ones are
         dynamics only. Without an ``explored`` column the data set itself.
 
         Examples
@@ -413,7 +415,6 @@ class Dataset:
 
     def contains(self, states) -> np.ndarray:
         """Whether states (``(n, k)`` value indices) are in ``S_D``."""
-        from factored_reco._validation import as_states
 
         return self.contains_ids(self.space.encode(as_states(self.model, states)))
 
@@ -437,7 +438,6 @@ class Dataset:
     # -------------------------------------------------------------- files
     def save(self, path: str | os.PathLike) -> Path:
         """Write the data set atomically as ``.npz`` or ``.csv`` (by extension)."""
-        from factored_reco._io import atomic_write, atomic_write_text
 
         path = Path(path)
         if path.suffix == ".csv":
@@ -473,7 +473,6 @@ class Dataset:
             The file is missing, unreadable or damaged, has unknown or missing
             keys, or its arrays do not match the model.
         """
-        from factored_reco._io import check_input_file, read_input_bytes
 
         model = load_model(model)
         path = check_input_file(path, "data set file", DatasetError)
@@ -729,7 +728,6 @@ def _with_csv_line(msg: str, lines: list[int]) -> str:
 
 def _read_npz(path: Path) -> dict[str, np.ndarray]:
     """The arrays of a data set ``.npz``, checked before they are read (see :meth:`Dataset.load`)."""
-    from factored_reco._npz import read_npz
 
     allowed = DATASET_KEYS + OPTIONAL_KEYS
 

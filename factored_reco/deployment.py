@@ -46,7 +46,7 @@ import numpy as np
 from factored_reco.dataset import Dataset
 from factored_reco.exceptions import ConfigError, DatasetError
 from factored_reco.model import FactoredModel, load_model
-from factored_reco.policies import BaseSupervisor, SupervisorQuit
+from factored_reco.policies import BaseSupervisor, ImitationPolicy, RecoAgent, SupervisorQuit
 from factored_reco.recovery import REQUEST
 from factored_reco.space import FactoredSpace
 
@@ -519,7 +519,6 @@ def make_agent(
     ConfigError
         An unknown agent name (the message lists the allowed ones).
     """
-    from factored_reco.policies import ImitationPolicy, RecoAgent
 
     model = load_model(model)
     if name == "imitation":

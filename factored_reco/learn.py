@@ -91,6 +91,16 @@ from pathlib import Path
 
 import numpy as np
 
+from factored_reco import __version__
+from factored_reco._consistency_stats import _Context, _nodes
+from factored_reco._io import atomic_write_text
+from factored_reco._learn_search import (
+    _deterministic_node,
+    _edge_evidence,
+    _NodeSearch,
+    _score_search,
+    _stochastic_nodes,
+)
 from factored_reco._toml import dumps
 from factored_reco.dataset import Dataset
 from factored_reco.dbn import DBN, END_NODES
@@ -289,7 +299,6 @@ class LearnedDBN:
 
     def save(self, path: str | os.PathLike) -> Path:
         """Write :meth:`to_toml` atomically; :func:`~factored_reco.load_model` reads it back."""
-        from factored_reco._io import atomic_write_text
 
         return atomic_write_text(path, self.to_toml())
 
@@ -493,14 +502,6 @@ def learn_dbn(
     >>> print(e.reason)
     20 of 25 configurations of (y, x) seen in the data never tried under east (e.g. y=0, x=0; y=0, x=1; y=0, x=4 and 17 more)
     """
-    from factored_reco._consistency_stats import _Context, _nodes
-    from factored_reco._learn_search import (
-        _deterministic_node,
-        _edge_evidence,
-        _NodeSearch,
-        _score_search,
-        _stochastic_nodes,
-    )
     from factored_reco.policies import as_rng
 
     model = load_model(model)
@@ -834,8 +835,6 @@ def _plural(n: int, word: str) -> str:
 
 
 def _comments(learned: LearnedDBN) -> dict:
-    from factored_reco import __version__
-
     s = learned.settings
     model = learned.model
     dbn = model.dbn

@@ -48,8 +48,13 @@ from typing import Any
 
 import numpy as np
 
+from factored_reco import __version__
+from factored_reco._io import atomic_write, check_input_file, check_output_file, os_reason
+from factored_reco._npz import read_npz
+from factored_reco.dataset import OPTIONAL_KEYS, AbstractData, Dataset
 from factored_reco.exceptions import FactoredRecoError, ParameterError, PersistenceError
-from factored_reco.model import require_same_model
+from factored_reco.model import load_model, require_same_model
+from factored_reco.space import AbstractionIndex, FactoredSpace
 
 __all__ = [
     "FORMAT",
@@ -120,8 +125,6 @@ def content_checksum(meta: dict, arrays: dict[str, np.ndarray]) -> str:
 
 
 def _write_archive(path: str | os.PathLike, meta: dict, arrays: dict[str, np.ndarray]) -> Path:
-    from factored_reco._io import atomic_write, check_output_file
-
     check_output_file(path)
     members = {}
     for key, arr in arrays.items():
@@ -162,8 +165,6 @@ def _json_default(v):
 
 
 def _header(kind: str, model) -> dict:
-    from factored_reco import __version__
-
     return {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
@@ -357,9 +358,6 @@ class _Archive:
     """The arrays and metadata of one saved file, with checks that name the file."""
 
     def __init__(self, path: str | os.PathLike):
-        from factored_reco._io import check_input_file, os_reason
-        from factored_reco._npz import read_npz
-
         self.path = Path(path)
         check_input_file(self.path, "file", PersistenceError)
         try:
@@ -507,8 +505,6 @@ def read_metadata(path: str | os.PathLike) -> dict:
 
 
 def _model(model):
-    from factored_reco.model import load_model
-
     return load_model(model)
 
 
@@ -518,7 +514,7 @@ def _first(mask: np.ndarray) -> tuple[int, int]:
 
 
 def _check_solution(ar: _Archive, prefix: str, mdp, values, distance, policy, gamma, method):
-    """Every invariant of a recovery solution, against its own MDP (SPEC.md, Definition 1).
+    """Every invariant of a recovery solution, against its own MDP (Definition 1 of the paper).
 
     Values in [0, 1], 1 exactly on the goal, 0 where S_D is out of reach and at
     most ``gamma ** d`` elsewhere (``= gamma ** d`` for BFS solutions); distances
@@ -637,9 +633,7 @@ def _bellman_check(ar: _Archive, prefix: str, mdp, values, distance, gamma, resi
 def _load_solution_part(ar: _Archive, model, meta: Any, prefix: str, where: str, data=None):
     import scipy.sparse as sp
 
-    from factored_reco.dataset import AbstractData
     from factored_reco.recovery import RecoveryMDP, RecoverySolution
-    from factored_reco.space import AbstractionIndex, FactoredSpace
 
     if not isinstance(meta, dict):
         raise ar.fail(f"metadata {where} must be a table; got {type(meta).__name__}")
@@ -855,7 +849,6 @@ def _seed(ar: _Archive, table: dict, where: str):
 
 
 def _load_imitation(ar: _Archive, model):
-    from factored_reco.dataset import OPTIONAL_KEYS, Dataset
     from factored_reco.policies import ImitationPolicy
 
     dmeta = ar.meta.get("data")

@@ -23,14 +23,16 @@ True
 
 from __future__ import annotations
 
+import time
 from collections.abc import Sequence
 from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from factored_reco._recovery_update import update_solution
 from factored_reco._validation import as_states
 from factored_reco.dataset import Dataset
-from factored_reco.exceptions import ConfigError, NotFittedError, ParameterError
+from factored_reco.exceptions import ConfigError, DatasetError, NotFittedError, ParameterError
 from factored_reco.model import FactoredModel, load_model, require_same_model
 from factored_reco.recovery import REQUEST, RecoveryMDP, RecoverySolution
 
@@ -101,7 +103,6 @@ def _as_states(states) -> np.ndarray:
 
 def _same_model_data(data: Dataset, transitions) -> Dataset:
     """``transitions`` checked to be a Dataset of ``data``'s model."""
-    from factored_reco.exceptions import DatasetError
 
     if not isinstance(transitions, Dataset):
         raise DatasetError(
@@ -421,7 +422,6 @@ class RecoAgent(BasePolicy):
         >>> agent.last_update_["abstractions"]["xy"]["kind"]    # a new abstract transition
         'full'
         """
-        import time
 
         self._check_fitted("solutions_")
         t0 = time.perf_counter()
@@ -459,7 +459,6 @@ class RecoAgent(BasePolicy):
             old = None if previous is None else previous.get(tuple(mdp.variables))
             if old is None:
                 return mdp.solve(self.gamma, method=self.method)
-            from factored_reco._recovery_update import update_solution
 
             sol, info = update_solution(old, mdp, method=self.method)
             infos[mdp.name] = info
@@ -580,8 +579,19 @@ class RecoAgent(BasePolicy):
 class DynamicReco(RecoAgent):
     """Dynamic RECO (Algorithm 1): :class:`RecoAgent` over several abstractions.
 
-    Identical to :class:`RecoAgent`; the name says what the agent is when it is
-    given more than one abstraction (default: all the model declares).
+    Identical to :class:`RecoAgent` (same parameters, same behaviour, saved
+    and loaded under its own name); the name says what the agent is when it
+    is given more than one abstraction (default: all the model declares).
+
+    Examples
+    --------
+    >>> from factored_reco import Dataset
+    >>> data = Dataset("taxi", states=[[0, 1, 2, 1]], actions=[0], next_states=[[1, 1, 2, 1]])
+    >>> agent = DynamicReco("taxi", data, greedy=True)
+    >>> agent.source_names             # imitation, then the declared abstractions, coarsest first
+    ['imitation', 'xyp', 'xy', 'y']
+    >>> isinstance(agent, RecoAgent)
+    True
     """
 
 

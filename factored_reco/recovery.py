@@ -1,4 +1,4 @@
-"""Recovery MDPs of tabular RECO (Definition 1 of the paper, SPEC.md).
+"""Recovery MDPs of tabular RECO (Definition 1 of the paper).
 
 The recovery MDP of an abstraction ``mu`` has the ground states plus a sink
 ``z``. States of ``S_D`` earn 1 and move to ``z``; elsewhere an action seen
@@ -43,6 +43,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
+from factored_reco._memory import available_memory, format_bytes
 from factored_reco._validation import (
     as_states,
     check_open_unit,
@@ -50,7 +51,7 @@ from factored_reco._validation import (
     check_positive_int,
 )
 from factored_reco.dataset import AbstractData, Dataset
-from factored_reco.exceptions import ConfigError, ConvergenceWarning, ParameterError
+from factored_reco.exceptions import CapacityError, ConfigError, ConvergenceWarning, ParameterError
 from factored_reco.model import FactoredModel, load_model, require_same_model
 from factored_reco.solvers import (
     _deterministic_recovery,
@@ -389,8 +390,6 @@ BYTES_PER_ABSTRACT_ACTION = 8 + 8 + 8 + 8 + 4
 
 def _check_capacity(model: FactoredModel, variables: tuple[str, ...]) -> None:
     """Refuse, before allocating, a recovery MDP whose ``(s_bar, context)`` tables do not fit."""
-    from factored_reco._memory import available_memory, format_bytes
-    from factored_reco.exceptions import CapacityError
 
     n_states = model.n_states
     n_abstract = model.abstract_size(list(variables))

@@ -20,7 +20,7 @@ PACKAGE = Path(__file__).resolve().parent.parent / "factored_reco"
 #: The layers, lowest first: (name, module patterns). A module matches exactly one.
 LAYERS = (
     (
-        "foundations",  # the exception family, names in messages, I/O, memory, validation
+        "foundations",  # exceptions, names in messages, I/O, memory, validation, the policy protocol
         (
             "factored_reco",  # the package itself: __version__ and the lazy exports
             "factored_reco.exceptions",
@@ -29,6 +29,8 @@ LAYERS = (
             "factored_reco._npz",
             "factored_reco._memory",
             "factored_reco._validation",
+            "factored_reco._utils",  # as_rng
+            "factored_reco.base",  # the policy protocol: REQUEST, Policy, BasePolicy, BaseEstimator
         ),
     ),
     (
@@ -105,14 +107,16 @@ MODULES = {_module_name(p): p for p in sorted(PACKAGE.rglob("*.py"))}
 
 
 def _lazy_exports() -> dict[str, str]:
-    """``factored_reco.__init__._EXPORTS``: public name -> the module defining it (read, not run)."""
+    """``factored_reco.__init__._CORE`` and ``_EXTRAS``: public name -> the module defining it (read, not run)."""
     tree = ast.parse((PACKAGE / "__init__.py").read_text())
+    tables = {}
     for node in tree.body:
-        if isinstance(node, ast.Assign) and any(
-            isinstance(t, ast.Name) and t.id == "_EXPORTS" for t in node.targets
-        ):
-            return ast.literal_eval(node.value)
-    raise AssertionError("factored_reco/__init__.py has no _EXPORTS table")
+        if isinstance(node, ast.Assign) and isinstance(node.targets[0], ast.Name):
+            if node.targets[0].id in ("_CORE", "_EXTRAS"):
+                tables[node.targets[0].id] = ast.literal_eval(node.value)
+    assert set(tables) == {"_CORE", "_EXTRAS"}, "factored_reco/__init__.py: no _CORE/_EXTRAS tables"
+    assert not set(tables["_CORE"]) & set(tables["_EXTRAS"])
+    return {**tables["_CORE"], **tables["_EXTRAS"]}
 
 
 EXPORTS = _lazy_exports()
@@ -296,3 +300,21 @@ def test_require_same_model_raises_one_type_for_data_and_files():
             fix="re-save",
             saved=True,
         )
+
+
+def test_docstrings_cite_the_docs_or_the_paper_only():
+    """Issue 11.10: no module cites a file outside the repository (the project's SPEC.md, DESIGN.md)."""
+    cited = [
+        m for m, p in MODULES.items() if "SPEC" in p.read_text() or "DESIGN.md" in p.read_text()
+    ]
+    assert cited == []
+
+
+def test_the_cli_version_is_the_package_version(capsys):
+    import factored_reco
+    from factored_reco.cli import main
+
+    with pytest.raises(SystemExit) as stop:
+        main(["--version"])
+    assert stop.value.code == 0
+    assert capsys.readouterr().out.strip() == f"factored-reco {factored_reco.__version__}"

@@ -21,13 +21,13 @@ from pathlib import Path
 import numpy as np
 
 from factored_reco.exceptions import PersistenceError
+from factored_reco.persistence import FORMAT, FORMAT_VERSION, _Archive, _write_archive
 
 __all__ = ["write_archive", "read_archive", "ArchiveReader"]
 
 
 def write_archive(path, kind: str, model, meta: dict, arrays: dict) -> Path:
     """Write one archive of ``kind`` for ``model`` (``model`` may be None for model-free parts)."""
-    from factored_reco.persistence import FORMAT, FORMAT_VERSION, _write_archive
 
     if model is not None:
         from factored_reco.persistence import _header
@@ -50,8 +50,6 @@ class ArchiveReader:
     """Checked access to the members of one archive (wraps ``persistence._Archive``)."""
 
     def __init__(self, path: str | os.PathLike, kind: str):
-        from factored_reco.persistence import _Archive
-
         try:
             self.ar = _Archive(path)
         except PersistenceError:

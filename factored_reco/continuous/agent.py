@@ -54,9 +54,11 @@ from pathlib import Path
 
 import numpy as np
 
+from factored_reco.continuous._archive import read_archive, write_archive
 from factored_reco.continuous.distances import (
     MEASURES,
     SCALES,
+    EnsembleDisagreement,
     WeightedL1,
     heldout_nn_distances,
     make_measure,
@@ -630,7 +632,6 @@ class ContinuousReco(BasePolicy):
         the saved data on :meth:`load`, deterministically; the ensemble's
         members are saved.
         """
-        from factored_reco.continuous._archive import write_archive
 
         self._check_fitted("recoveries_")
         path = Path(path)
@@ -685,8 +686,6 @@ class ContinuousReco(BasePolicy):
         :class:`ContinuousReco` or :class:`DynamicContinuousReco`.
         """
         import tomllib
-
-        from factored_reco.continuous._archive import read_archive
 
         path = Path(path)
         if path.is_dir():
@@ -950,8 +949,6 @@ def _ensemble_to_archive(measure, prefix: str) -> tuple[dict, dict]:
 
 
 def _ensemble_from_archive(reader, meta, prefix: str, weights, where: str):
-    from factored_reco.continuous.distances import EnsembleDisagreement
-
     if not isinstance(meta, dict) or meta.get("kind") != "EnsembleDisagreement":
         raise reader.fail(f"metadata {where} is not an EnsembleDisagreement table")
     per_action = reader.get("per_action", bool, meta, where)

@@ -30,7 +30,7 @@ in the data):
   named.
 
 The report has the shape of the tabular one (``to_dict``/``to_json``/
-``to_markdown``; keys of DESIGN.md, with ``abstract_states`` and the
+``to_markdown``; keys of docs/consistency-report.md, with ``abstract_states`` and the
 recoverable counts ``None``: a continuous state space is not enumerated).
 
 Examples

@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from factored_reco.continuous._mlp import fit_mlp, mlp_forward, scale_to_unit
 from factored_reco.exceptions import ConfigError, NotFittedError
 
 __all__ = [
@@ -499,8 +500,6 @@ class EnsembleDisagreement(_Measure):
         )
 
     def fit_dataset(self, data, columns=None, per_action: bool = False):
-        from factored_reco.continuous._mlp import fit_mlp
-
         if not 0.0 < self.quantile < 1.0:
             raise ConfigError(
                 f"EnsembleDisagreement: quantile must be in (0, 1); got {self.quantile}"
@@ -565,8 +564,6 @@ class EnsembleDisagreement(_Measure):
         return self
 
     def _inputs(self, s, actions=None):
-        from factored_reco.continuous._mlp import scale_to_unit
-
         x = scale_to_unit(s, self.lows_, self.highs_)
         if self.per_action_:
             onehot = np.eye(self.n_actions_)[np.asarray(actions, dtype=np.int64)]
@@ -574,8 +571,6 @@ class EnsembleDisagreement(_Measure):
         return x
 
     def _raw_score(self, s, actions=None) -> np.ndarray:
-        from factored_reco.continuous._mlp import mlp_forward
-
         x = self._inputs(s, actions)
         outs = np.stack([mlp_forward(m, x) for m in self.members_])  # (M, n, d)
         if self.per_action_:

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from factored_reco.continuous._archive import read_archive, write_archive
 from factored_reco.continuous._mlp import fit_mlp, mlp_forward, scale_to_unit
 from factored_reco.dataset import Dataset
 from factored_reco.exceptions import DatasetError
@@ -148,7 +149,6 @@ class ContinuousImitation(BasePolicy):
 
     def save(self, path: str | os.PathLike) -> Path:
         """Write the fitted network to one archive (``.npz``, no pickle)."""
-        from factored_reco.continuous._archive import write_archive
 
         meta, arrays = self.to_archive()
         return write_archive(path, "continuous_imitation", None, meta, arrays)
@@ -156,7 +156,6 @@ class ContinuousImitation(BasePolicy):
     @classmethod
     def load(cls, path: str | os.PathLike) -> ContinuousImitation:
         """Read a network written by :meth:`save`."""
-        from factored_reco.continuous._archive import read_archive
 
         reader = read_archive(path, "continuous_imitation")
         return cls.from_archive(reader, reader.meta)

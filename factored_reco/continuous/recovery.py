@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from factored_reco.continuous._archive import read_archive, write_archive
 from factored_reco.continuous._mlp import require, scale_to_unit
 from factored_reco.continuous.simulator import RecoverySimulator, make_recovery_vec_env
 from factored_reco.exceptions import ConfigError
@@ -230,7 +231,6 @@ class PPORecovery(BasePolicy):
 
     def save(self, path: str | os.PathLike) -> Path:
         """Write the fitted policy to one archive (``.npz``; no pickle, no SB3 zip)."""
-        from factored_reco.continuous._archive import write_archive
 
         meta, arrays = self.to_archive()
         return write_archive(path, "ppo_recovery", None, meta, arrays)
@@ -238,7 +238,6 @@ class PPORecovery(BasePolicy):
     @classmethod
     def load(cls, path: str | os.PathLike) -> PPORecovery:
         """Read a policy written by :meth:`save`."""
-        from factored_reco.continuous._archive import read_archive
 
         reader = read_archive(path, "ppo_recovery")
         return cls.from_archive(reader, reader.meta)

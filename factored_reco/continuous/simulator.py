@@ -42,7 +42,7 @@ import gymnasium as gym
 import numpy as np
 
 from factored_reco.continuous._mlp import scale_to_unit
-from factored_reco.continuous.distances import make_measure
+from factored_reco.continuous.distances import make_measure, scaled_weights
 from factored_reco.dataset import Dataset
 from factored_reco.exceptions import ConfigError
 from factored_reco.policies import as_rng
@@ -132,7 +132,6 @@ class RecoverySimulator:
         Measures already fit (``data_measure``, ``action_measure``) are used as
         they are.
         """
-        from factored_reco.continuous.distances import scaled_weights
 
         model = data.model
         names = model.abstraction(abstraction)

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from factored_reco.continuous._archive import read_archive, write_archive
 from factored_reco.continuous._mlp import fit_mlp, mlp_forward, scale_to_unit
 from factored_reco.dataset import Dataset
 from factored_reco.exceptions import DatasetError, NotFittedError
@@ -176,7 +177,6 @@ class AbstractTransition:
 
     def save(self, path: str | os.PathLike) -> Path:
         """Write to one archive (``.npz``, no pickle)."""
-        from factored_reco.continuous._archive import write_archive
 
         meta, arrays = self.to_archive()
         return write_archive(path, "abstract_transition", None, meta, arrays)
@@ -184,7 +184,6 @@ class AbstractTransition:
     @classmethod
     def load(cls, path: str | os.PathLike) -> AbstractTransition:
         """Read a model written by :meth:`save`."""
-        from factored_reco.continuous._archive import read_archive
 
         reader = read_archive(path, "abstract_transition")
         return cls.from_archive(reader, reader.meta)

@@ -36,7 +36,8 @@ import sys
 import time
 from pathlib import Path
 
-from factored_reco.exceptions import ConfigError
+from factored_reco._io import ensure_output_dir, os_reason
+from factored_reco.exceptions import ConfigError, PathError
 
 __all__ = ["LOCK_FILE", "folder_lock", "holder"]
 
@@ -150,8 +151,6 @@ def folder_lock(out_dir):
     PathError
         The folder cannot be created or written.
     """
-    from factored_reco._io import ensure_output_dir, os_reason
-    from factored_reco.exceptions import PathError
 
     out = ensure_output_dir(out_dir)
     key = os.path.realpath(out)

@@ -13,7 +13,7 @@ An episode *succeeds* when it ends as the expert's demonstrations end:
 ``success="terminated"`` (reaching a goal, as MountainCar: the episode
 terminates on a transition whose reward is at least the lowest reward of any
 terminating transition of the demonstrations, so a crash that also ends an
-episode is a *failure*, as SPEC's tabular rule) or ``"survived"`` (not
+episode is a *failure*, as the tabular rule of docs/reproducing-the-paper.md, "Results columns") or ``"survived"`` (not
 terminated before the time limit, as CartPole; a termination is a failure);
 ``"auto"`` picks the one most demonstrations show. Episodes cut by the time
 limit are neither.
@@ -47,9 +47,27 @@ from pathlib import Path
 
 import numpy as np
 
+from factored_reco._io import atomic_write_text
+from factored_reco.continuous.collect import (
+    StartSetter,
+    _map_obs,
+    _tolerance,
+    as_policy,
+    collect_continuous,
+    load_expert,
+    make_env,
+    parse_reset_options,
+    parse_start_box,
+    reset_env,
+)
+from factored_reco.continuous.distances import MEASURES, SCALES
+from factored_reco.continuous.transition import AbstractTransition
 from factored_reco.exceptions import ConfigError
 from factored_reco.experiments.config import ExperimentConfig
+from factored_reco.experiments.navigation import plot_figure6
 from factored_reco.experiments.runner import check_run_config, folder_lock, run_tasks, task_seed
+from factored_reco.experiments.summary import paired_markdown, summary_markdown
+from factored_reco.model import load_model
 
 __all__ = [
     "ContinuousConfig",
@@ -155,14 +173,6 @@ class ContinuousConfig(ExperimentConfig):
         return names
 
     def validate(self):
-        from factored_reco.continuous.collect import (
-            load_expert,
-            parse_reset_options,
-            parse_start_box,
-        )
-        from factored_reco.continuous.distances import MEASURES, SCALES
-        from factored_reco.model import load_model
-
         self.check_sweep(
             (
                 "trials",
@@ -216,8 +226,6 @@ class ContinuousConfig(ExperimentConfig):
 
 
 def _start(model, spec: str):
-    from factored_reco.continuous.collect import parse_start_box
-
     if spec in ("reset", "uniform"):
         return spec
     return parse_start_box(model, [x for x in spec.split(",") if x.strip()])
@@ -238,13 +246,6 @@ def rollout_env(
     Returns ``returns, lengths, terminated, last_rewards`` per episode and the
     decision ``sources`` of every step.
     """
-    from factored_reco.continuous.collect import (
-        StartSetter,
-        _map_obs,
-        _tolerance,
-        make_env,
-        reset_env,
-    )
 
     envs = [make_env(model, max_steps, allow_env_module=allow_env_module) for _ in range(n)]
     setter = StartSetter(model)
@@ -268,7 +269,6 @@ def rollout_env(
     alive = np.arange(n)
     sources = []
     decide = getattr(policy, "decide_batch", None)
-    from factored_reco.continuous.collect import as_policy
 
     act = as_policy(policy) if decide is None else None
     while len(alive):
@@ -339,13 +339,6 @@ def fit_task(config: dict, n: int, trial: int) -> dict:
         ContinuousReco,
         DynamicContinuousReco,
     )
-    from factored_reco.continuous.collect import (
-        collect_continuous,
-        load_expert,
-        parse_reset_options,
-    )
-    from factored_reco.continuous.transition import AbstractTransition
-    from factored_reco.model import load_model
 
     torch.set_num_threads(1)
     cfg = ContinuousConfig(**config)
@@ -369,7 +362,7 @@ def fit_task(config: dict, n: int, trial: int) -> dict:
     if success == "auto":
         ends = np.r_[data.episode[1:] != data.episode[:-1], True]
         success = "terminated" if np.mean(data.terminated[ends]) >= 0.5 else "survived"
-    # SPEC's rule: a termination below every terminating reward of the demonstrations is a failure
+    # the tabular rule (docs/reproducing-the-paper.md, "Results columns"): a termination below every terminating reward of the demonstrations is a failure
     floor = float(data.rewards[data.terminated].min()) if data.terminated.any() else -np.inf
     imitation = ContinuousImitationAgent(cfg.hidden, cfg.imitation_epochs, seed=ls).fit(data)
     agents = {"expert": expert, "imitation": imitation}
@@ -420,7 +413,6 @@ def fit_task(config: dict, n: int, trial: int) -> dict:
 def run_task(config: dict, task: dict) -> list[dict]:
     """The rows of one trial."""
     from factored_reco.continuous.agent import FALLBACK, IMITATION, RECOVERY
-    from factored_reco.continuous.collect import parse_reset_options
 
     n, trial = int(task["n_trajectories"]), int(task["trial"])
     fit = fit_task(config, n, trial)
@@ -499,9 +491,6 @@ def _start_text(start: str, options: str) -> str:
 
 def write_outputs(rows, out_dir, cfg: ContinuousConfig, command=None, seconds=None) -> dict:
     """``summary.md`` and ``figure.png`` beside ``results.csv``; returns the paths."""
-    from factored_reco._io import atomic_write_text
-    from factored_reco.experiments.navigation import plot_figure6
-    from factored_reco.experiments.summary import paired_markdown, summary_markdown
 
     out = Path(out_dir)
     metrics = [

@@ -51,10 +51,22 @@ from pathlib import Path
 
 import numpy as np
 
+from factored_reco._io import atomic_write_text
+from factored_reco.dataset import Dataset
 from factored_reco.exceptions import ConfigError
 from factored_reco.experiments.config import ExperimentConfig
+from factored_reco.experiments.plots import plot_curves
 from factored_reco.experiments.rollouts import PolicyTable, episode_keys, rollout_tables
 from factored_reco.experiments.runner import check_run_config, folder_lock, run_tasks
+from factored_reco.experiments.summary import summary_markdown
+from factored_reco.experiments.tabular import (
+    TabularConfig,
+    _context,
+    agent_seed,
+    cell_inputs,
+    failure_threshold,
+)
+from factored_reco.policies import ImitationPolicy, RecoAgent
 
 __all__ = [
     "DeploymentConfig",
@@ -134,7 +146,6 @@ class DeploymentConfig(ExperimentConfig):
 
     def tabular(self):
         """The tabular experiment's configuration of the same cells (data sets, start states)."""
-        from factored_reco.experiments.tabular import TabularConfig
 
         return TabularConfig(
             model=self.model,
@@ -157,7 +168,6 @@ class DeploymentConfig(ExperimentConfig):
         ------
         ConfigError, ModelFileError
         """
-        from factored_reco.experiments.tabular import _context
 
         self.check_sweep(("trials", "episodes", "trials_per_task"))
         tab = self.tabular().validate()
@@ -192,8 +202,6 @@ def config_tag(cfg: DeploymentConfig) -> str:
 
 
 def _make(name: str, model, data, cfg: DeploymentConfig):
-    from factored_reco.policies import ImitationPolicy, RecoAgent
-
     base = name.partition("+")[0]
     if base == "imitation":
         return ImitationPolicy(greedy=cfg.greedy_imitation).fit(data)
@@ -228,13 +236,6 @@ def _table(agent, states: np.ndarray, expert_actions: np.ndarray, n_actions: int
 
 def _run_task(config: dict, task: dict) -> list[dict]:
     """The trials ``[trial_start, trial_stop)`` of one data size, every agent, every episode."""
-    from factored_reco.dataset import Dataset
-    from factored_reco.experiments.tabular import (
-        _context,
-        agent_seed,
-        cell_inputs,
-        failure_threshold,
-    )
 
     cfg = DeploymentConfig(**config)
     tab = cfg.tabular()
@@ -349,7 +350,6 @@ def run(
     ``config.json`` there, and resumes an interrupted run of the same
     configuration (:func:`~factored_reco.experiments.runner.run_tasks`).
     """
-    from factored_reco.experiments.tabular import _context
 
     cfg = config.validate()
     conf = cfg.to_dict()
@@ -452,10 +452,6 @@ def _binned(rows, width: int) -> list[dict]:
 
 def write_outputs(rows, out_dir, cfg: DeploymentConfig, command: str | None = None) -> dict:
     """Write ``summary.md`` and ``figure.png`` from the rows; returns the paths of the four outputs."""
-    from factored_reco._io import atomic_write_text
-    from factored_reco.experiments.plots import plot_curves
-    from factored_reco.experiments.summary import summary_markdown
-    from factored_reco.experiments.tabular import _context
 
     cfg = cfg.validate()
     name = _context(cfg.model, cfg.allow_env_module)[0].name

@@ -29,6 +29,11 @@ Examples
 
 from __future__ import annotations
 
+from pathlib import Path
+
+from factored_reco.exceptions import ConfigError
+from factored_reco.model import bundled_models, load_model
+
 __all__ = ["PRESETS", "experiment_for"]
 
 #: The paper's experiments: name -> the module of its configuration (the CLI runs it).
@@ -54,10 +59,6 @@ def experiment_for(name: str, presets: bool = True) -> tuple[str, str]:
     """
     if presets and name in PRESETS:
         return "preset", PRESETS[name]
-    from pathlib import Path
-
-    from factored_reco.exceptions import ConfigError
-    from factored_reco.model import bundled_models, load_model
 
     if not Path(name).is_file() and name not in bundled_models():
         raise ConfigError(

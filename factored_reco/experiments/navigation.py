@@ -28,16 +28,28 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from factored_reco._io import atomic_write, atomic_write_text
+from factored_reco.continuous.distances import MEASURES
+from factored_reco.continuous.transition import AbstractTransition
 from factored_reco.exceptions import ConfigError
 from factored_reco.experiments.config import ExperimentConfig
 from factored_reco.experiments.config import apply_overrides as _apply_overrides
-from factored_reco.experiments.runner import check_run_config, folder_lock, run_tasks, task_seed
+from factored_reco.experiments.runner import (
+    check_run_config,
+    folder_lock,
+    read_results_csv,
+    run_tasks,
+    task_seed,
+)
+from factored_reco.experiments.summary import summarize, summary_markdown
+from factored_reco.model import load_model
 
 __all__ = [
     "NavigationConfig",
@@ -146,8 +158,6 @@ class NavigationConfig(ExperimentConfig):
         ------
         ConfigError, AbstractionError, ModelFileError
         """
-        from factored_reco.continuous.distances import MEASURES
-        from factored_reco.model import load_model
 
         self.check_sweep(
             (
@@ -237,9 +247,7 @@ def _seeds(cfg: NavigationConfig, n_trajectories: int, trial: int) -> dict:
 def fit_agents(cfg: NavigationConfig, n_trajectories: int, trial: int) -> tuple:
     """Data and fitted agents of one trial: ``(data, {agent name: policy}, seeds)``."""
     from factored_reco.continuous.agent import ContinuousImitationAgent, ContinuousReco
-    from factored_reco.continuous.transition import AbstractTransition
     from factored_reco.envs.navigation import collect_navigation
-    from factored_reco.model import load_model
 
     model = load_model(cfg.model)
     seeds = _seeds(cfg, n_trajectories, trial)
@@ -436,7 +444,6 @@ def plot_episode(trace: dict, path: str | os.PathLike, dpi: int = 110) -> Path:
     import matplotlib.pyplot as plt
     from matplotlib.patches import Rectangle
 
-    from factored_reco._io import atomic_write
     from factored_reco.continuous.agent import FALLBACK, IMITATION, RECOVERY
     from factored_reco.envs.navigation import OUTCOME_CRASH, OUTCOME_GOAL
 
@@ -564,9 +571,6 @@ def plot_figure6(
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
-    from factored_reco._io import atomic_write
-    from factored_reco.experiments.summary import summarize
-
     summ = summarize(rows, ["mean_reward", "success_rate"], confidence)
     agents = list(dict.fromkeys(s["agent"] for s in summ))
     fig, (top, bottom) = plt.subplots(
@@ -648,7 +652,6 @@ def summary_tables(rows, metrics=None, confidence: float = 0.98) -> str:
     <BLANKLINE>
     Cells: mean ± half-width of the 98% confidence interval over 2 trials (Student's t).
     """
-    from factored_reco.experiments.summary import summary_markdown
 
     metrics = list(SUMMARY_METRICS) if metrics is None else list(metrics)
     return summary_markdown(rows, metrics, confidence, labels=SUMMARY_METRICS)
@@ -677,9 +680,6 @@ def remake_outputs(
     Figure 6 needs only the CSV; Figure 5 refits its trial's agents from the
     recorded configuration (deterministic, about one trial's time).
     """
-    import json
-
-    from factored_reco.experiments.runner import read_results_csv
 
     out = Path(out_dir)
     cfg = NavigationConfig(**json.loads((out / "config.json").read_text())).validate()
@@ -700,7 +700,6 @@ def write_outputs(
     trace: dict | None = None,
 ) -> dict[str, Path]:
     """Write ``summary.md``, ``figure.png`` and (with ``trace``) ``episode.png``; returns the paths."""
-    from factored_reco._io import atomic_write_text
 
     out = Path(out_dir)
     paths = {

@@ -17,6 +17,8 @@ import os
 from collections.abc import Sequence
 from pathlib import Path
 
+from factored_reco._io import atomic_write
+from factored_reco.experiments.runner import read_results_csv
 from factored_reco.experiments.summary import agent_label, shown_metrics, summarize
 
 __all__ = ["plot_results", "plot_from_csv", "plot_curves"]
@@ -57,8 +59,6 @@ def plot_results(
 
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
-
-    from factored_reco._io import atomic_write
 
     failed = bool(shown_metrics(rows, ["frac_episodes_failed"]))
     metrics = ["frac_episodes_with_request", "mean_reward"] + (
@@ -158,7 +158,6 @@ def _reward_limits(summ, fixed):
 
 def plot_from_csv(csv_path: str | os.PathLike, path: str | os.PathLike, **kwargs) -> Path:
     """Remake the figure from a ``results.csv``."""
-    from factored_reco.experiments.runner import read_results_csv
 
     return plot_results(read_results_csv(csv_path), path, **kwargs)
 
@@ -185,8 +184,6 @@ def plot_curves(
 
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
-
-    from factored_reco._io import atomic_write
 
     summ = summarize(rows, [m for m, _, _ in panels], confidence, x=x)
     agents = list(dict.fromkeys(s["agent"] for s in summ))

@@ -34,13 +34,14 @@ import hashlib
 import io
 import json
 import os
+import threading
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
 
-from factored_reco._io import atomic_write_text
+from factored_reco._io import atomic_write_text, ensure_output_dir
 from factored_reco.exceptions import ConfigError, ParameterError
 from factored_reco.experiments._lock import folder_lock
 
@@ -127,7 +128,6 @@ def check_run_config(out_dir: str | os.PathLike, config: dict, *, resume: bool =
     ConfigError
         ``OUT`` holds parts of a run with a different configuration.
     """
-    from factored_reco._io import ensure_output_dir
 
     out = ensure_output_dir(out_dir)
     path = out / CONFIG_FILE
@@ -215,7 +215,6 @@ def _watch_parent(parent_pid: int, interval: float = 0.5) -> None:
     loky workers otherwise outlive a killed run (they wait for work for
     minutes); a worker whose parent died is re-parented, which this notices.
     """
-    import threading
 
     def watch():
         while True:

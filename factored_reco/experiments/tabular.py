@@ -12,7 +12,7 @@ by all agents, which are then tested on the same ``episodes`` start states; a
 request is answered by the expert's action and counted. Per (agent, n, trial)
 a row records the mean episode reward, the fraction of episodes with at least
 one request, the requests per episode and the fraction of *failed* episodes
-(DESIGN.md, "Experiment outputs").
+(docs/reproducing-the-paper.md, "Results columns").
 
 Agents: ``expert`` (the optimal policy), ``imitation`` (requests outside
 ``S_D``), ``nearest_neighbor`` (in the projection on ``nn_abstraction``,
@@ -110,7 +110,7 @@ PEERS = ("d3rlpy_bc", "d3rlpy_cql", "d3rlpy_bcq")
 #: RECO agents that are not ``reco_<abstraction>``: an abstraction may not be named after them.
 RESERVED_AGENTS = ("reco_dynamic", "reco_safe")
 
-#: Columns of ``results.csv``: the DESIGN.md metrics, then what a figure needs to be remade.
+#: Columns of ``results.csv``: the metrics of docs/reproducing-the-paper.md, then what a figure needs to be remade.
 COLUMNS = (
     "agent",
     "n_trajectories",
