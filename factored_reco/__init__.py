@@ -38,8 +38,8 @@ _CORE = {
     "value_iteration": "factored_reco.solvers",
     "shortest_path_lengths": "factored_reco.solvers",
     # agents
-    "REQUEST": "factored_reco.recovery",
-    "Policy": "factored_reco.policies",
+    "REQUEST": "factored_reco.base",
+    "Policy": "factored_reco.base",
     "ImitationPolicy": "factored_reco.policies",
     "RecoAgent": "factored_reco.policies",
     "DynamicReco": "factored_reco.policies",

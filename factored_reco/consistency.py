@@ -547,7 +547,7 @@ def _setup(
     explored steps and the exploration data; the expert data returned holds
     the expert's steps only (``S_D``).
     """
-    from factored_reco.policies import as_rng
+    from factored_reco._utils import as_rng
 
     model = load_model(model)
     model.require_discrete(caller)

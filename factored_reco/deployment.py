@@ -43,11 +43,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from factored_reco.base import REQUEST
 from factored_reco.dataset import Dataset
 from factored_reco.exceptions import ConfigError, DatasetError
 from factored_reco.model import FactoredModel, load_model
 from factored_reco.policies import BaseSupervisor, ImitationPolicy, RecoAgent, SupervisorQuit
-from factored_reco.recovery import REQUEST
 from factored_reco.space import FactoredSpace
 
 __all__ = [

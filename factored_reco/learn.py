@@ -502,7 +502,7 @@ def learn_dbn(
     >>> print(e.reason)
     20 of 25 configurations of (y, x) seen in the data never tried under east (e.g. y=0, x=0; y=0, x=1; y=0, x=4 and 17 more)
     """
-    from factored_reco.policies import as_rng
+    from factored_reco._utils import as_rng
 
     model = load_model(model)
     model.require_discrete("learn_dbn")

@@ -1,8 +1,11 @@
-"""Agents: the policy protocol, imitation, RECO and Dynamic RECO, and the supervisor.
+"""Agents: imitation, RECO and Dynamic RECO, and the supervisor.
 
-Every agent answers ``act(state) -> action`` and ``act_batch(states) ->
-actions``; an agent that cannot act returns :data:`REQUEST` (``-1``), and a
-:class:`Supervisor` supplies the action and counts the call.
+Every agent answers the protocol of :mod:`factored_reco.base`:
+``act(state) -> action``, ``act_batch(states) -> actions`` and
+``action_probabilities(states)`` (the distribution they sample, with the
+request as the last column); an agent that cannot act returns
+:data:`REQUEST` (``-1``), and a :class:`Supervisor` supplies the action and
+counts the call.
 
 Examples
 --------
@@ -25,16 +28,17 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from typing import Protocol, runtime_checkable
 
 import numpy as np
 
 from factored_reco._recovery_update import update_solution
+from factored_reco._utils import as_rng
 from factored_reco._validation import as_states
+from factored_reco.base import REQUEST, BasePolicy, Policy, probabilities_of_actions
 from factored_reco.dataset import Dataset
-from factored_reco.exceptions import ConfigError, DatasetError, NotFittedError, ParameterError
+from factored_reco.exceptions import ConfigError, DatasetError, ParameterError
 from factored_reco.model import FactoredModel, load_model, require_same_model
-from factored_reco.recovery import REQUEST, RecoveryMDP, RecoverySolution
+from factored_reco.recovery import RecoveryMDP, RecoverySolution
 
 __all__ = [
     "REQUEST",
@@ -53,47 +57,6 @@ __all__ = [
 
 #: The words ``RecoAgent(abstractions=...)`` accepts besides abstraction names.
 SELECTIONS = ("declared", "safe")
-
-
-def as_rng(seed: int | np.random.Generator | None) -> np.random.Generator:
-    """Turn a seed argument into a ``numpy.random.Generator``."""
-    if isinstance(seed, np.random.Generator):
-        return seed
-    return np.random.default_rng(seed)
-
-
-@runtime_checkable
-class Policy(Protocol):
-    """What every agent answers (like stable-baselines3's ``PolicyPredictor``)."""
-
-    def act(self, state) -> int:
-        """One action (or :data:`REQUEST`) for one state."""
-
-    def act_batch(self, states) -> np.ndarray:
-        """Actions (or :data:`REQUEST`) for an ``(n, k)`` array of states."""
-
-
-class BasePolicy:
-    """Implements ``act`` through ``act_batch``; subclasses write ``act_batch``."""
-
-    def act(self, state) -> int:
-        model = self._state_model()
-        if model is not None:
-            return int(self.act_batch(as_states(model, state, single=True))[0])
-        return int(self.act_batch(np.asarray(state)[None, :])[0])
-
-    def _state_model(self):
-        """The model whose states this policy takes (for validation), or None."""
-        return None
-
-    def act_batch(self, states) -> np.ndarray:  # pragma: no cover - abstract
-        raise NotImplementedError
-
-    def _check_fitted(self, attr: str) -> None:
-        if not hasattr(self, attr):
-            raise NotFittedError(
-                f"this {type(self).__name__} is not fitted yet; call fit(data) first"
-            )
 
 
 def _as_states(states) -> np.ndarray:
@@ -232,6 +195,51 @@ class ImitationPolicy(BasePolicy):
         """Whether states are in ``S_D``."""
         self._check_fitted("data_")
         return self.data_.contains(states)
+
+    @property
+    def stochastic(self) -> bool:
+        """Whether ``act`` samples (count-weighted imitation) rather than picks (greedy)."""
+        return not self.greedy
+
+    def probabilities_ids(self, ids) -> np.ndarray:
+        """The ``(n, n_actions + 1)`` distribution of flat ground ids; the last column is REQUEST.
+
+        In ``S_D``: ``N(s, a) / N(s)`` (greedy: all on the most frequent
+        action); elsewhere all on REQUEST.
+        """
+        self._check_fitted("data_")
+        ids = np.asarray(ids, dtype=np.int64).reshape(-1)
+        n_act = self.data_.model.n_actions
+        out = np.zeros((len(ids), n_act + 1))
+        out[:, n_act] = 1.0
+        sd = self.data_.visited_ids
+        if len(sd) == 0:
+            return out
+        pos = np.searchsorted(sd, ids).clip(max=len(sd) - 1)
+        hit = np.flatnonzero(sd[pos] == ids)
+        rows = pos[hit]
+        out[hit, n_act] = 0.0
+        if self.greedy:
+            out[hit, self.greedy_actions_[rows]] = 1.0
+        else:
+            cum = self.cumulative_[rows]
+            out[hit, :n_act] = np.diff(cum, axis=1, prepend=0) / cum[:, -1:]
+        return out
+
+    def action_probabilities(self, states) -> np.ndarray:
+        """The ``(n, n_actions + 1)`` distribution ``act`` samples; the last column is REQUEST.
+
+        Examples
+        --------
+        >>> from factored_reco import Dataset
+        >>> data = Dataset("taxi", states=[[0, 0, 0, 1]] * 2, actions=[2, 0],
+        ...                next_states=[[0, 1, 0, 1], [1, 0, 0, 1]])
+        >>> ImitationPolicy().fit(data).action_probabilities([[0, 0, 0, 1], [3, 3, 0, 1]])
+        array([[0.5, 0. , 0.5, 0. , 0. , 0. , 0. ],
+               [0. , 0. , 0. , 0. , 0. , 0. , 1. ]])
+        """
+        self._check_fitted("data_")
+        return self.probabilities_ids(self.space_.encode(as_states(self.data_.model, states)))
 
     def act_ids(self, ids) -> np.ndarray:
         """Actions for flat ground ids (REQUEST outside ``S_D``)."""
@@ -580,6 +588,44 @@ class RecoAgent(BasePolicy):
     def act_batch(self, states) -> np.ndarray:
         return self.decide_batch(states)[0]
 
+    @property
+    def stochastic(self) -> bool:
+        """Whether ``act`` samples (the count-weighted imitation policy on ``S_D``)."""
+        return not self.greedy
+
+    def action_probabilities(self, states) -> np.ndarray:
+        """Definition 3's distribution: ``(n, n_actions + 1)``, the last column REQUEST.
+
+        On ``S_D`` the imitation policy's ``N(s, a) / N(s)``; elsewhere all on
+        the recovery action of the coarsest abstraction whose ``S_P`` holds
+        the state; where none does, all on REQUEST.
+
+        Examples
+        --------
+        >>> from factored_reco import Dataset
+        >>> data = Dataset("taxi", states=[[0, 1, 2, 1]] * 2, actions=[0, 1],
+        ...                next_states=[[1, 1, 2, 1], [0, 1, 2, 1]])
+        >>> agent = RecoAgent("taxi", data, abstractions=["xy"])
+        >>> agent.action_probabilities([[0, 1, 2, 1], [0, 0, 2, 1], [4, 4, 2, 1]])
+        array([[0.5, 0.5, 0. , 0. , 0. , 0. , 0. ],
+               [0. , 0. , 1. , 0. , 0. , 0. , 0. ],
+               [0. , 0. , 0. , 0. , 0. , 0. , 1. ]])
+        """
+        self._check_fitted("solutions_")
+        states = as_states(self.model, states)
+        probs = self.imitation_.probabilities_ids(self.data_.space.encode(states))
+        todo = np.flatnonzero(probs[:, REQUEST] == 1.0)
+        for sol in self.solutions_:
+            if len(todo) == 0:
+                break
+            acts = sol.policy(states[todo])
+            ok = acts != REQUEST
+            rows = todo[ok]
+            probs[rows] = 0.0
+            probs[rows, acts[ok]] = 1.0
+            todo = todo[~ok]
+        return probs
+
     def explain(self, state) -> str:
         """Why the agent acts as it does in ``state``, in words."""
         self._check_fitted("solutions_")
@@ -763,6 +809,44 @@ class SupervisedPolicy(BasePolicy):
     def __init__(self, agent: Policy, supervisor: BaseSupervisor):
         self.agent = agent
         self.supervisor = supervisor
+
+    @property
+    def stochastic(self) -> bool:
+        return bool(getattr(self.agent, "stochastic", True))
+
+    def _state_model(self):
+        return self.agent._state_model() if hasattr(self.agent, "_state_model") else None
+
+    def action_probabilities(self, states) -> np.ndarray:
+        """The agent's distribution with its REQUEST mass moved to the supervisor's answer.
+
+        Needs a :class:`Supervisor` (a scripted expert; its answers are not
+        counted here). The last column (REQUEST) is zero.
+
+        Raises
+        ------
+        ConfigError
+            The supervisor is not a scripted expert (a person, a recording).
+        """
+        if not isinstance(self.supervisor, Supervisor):
+            raise ConfigError(
+                f"SupervisedPolicy.action_probabilities needs a Supervisor (a scripted expert); "
+                f"{type(self.supervisor).__name__}'s answers have no distribution"
+            )
+        states = _as_states(states)
+        probs = np.array(self.agent.action_probabilities(states), dtype=np.float64)
+        ask = np.flatnonzero(probs[:, REQUEST] > 0)
+        if len(ask):
+            expert = self.supervisor.expert
+            if hasattr(expert, "action_probabilities"):
+                answer = np.asarray(expert.action_probabilities(states[ask]), dtype=np.float64)
+            else:
+                answer = probabilities_of_actions(
+                    self.supervisor._answers(states[ask]), probs.shape[1] - 1
+                )
+            probs[ask] += probs[ask, REQUEST][:, None] * answer
+            probs[ask, REQUEST] = 0.0
+        return probs
 
     def act_batch(self, states, episodes=None, steps=None) -> np.ndarray:
         states = _as_states(states)

@@ -50,6 +50,7 @@ from factored_reco._validation import (
     check_positive_float,
     check_positive_int,
 )
+from factored_reco.base import REQUEST
 from factored_reco.dataset import AbstractData, Dataset
 from factored_reco.exceptions import CapacityError, ConfigError, ConvergenceWarning, ParameterError
 from factored_reco.model import FactoredModel, load_model, require_same_model
@@ -60,9 +61,6 @@ from factored_reco.solvers import (
 )
 
 __all__ = ["RecoveryMDP", "RecoverySolution", "REQUEST"]
-
-#: Action returned where an agent asks the supervisor (no policy applies).
-REQUEST = -1
 
 
 class RecoveryMDP:

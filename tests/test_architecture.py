@@ -74,16 +74,6 @@ LAYERS = (
 #: Imports that break the order today, each with the redesign part that removes it
 #: (issue 11). An entry that no longer exists fails the test: delete it with the fix.
 ALLOWED = {
-    # part 2 (one policy protocol in base.py, as_rng in a utilities module; experts out of envs/)
-    ("factored_reco.consistency", "factored_reco.policies"): "part 2: as_rng moves to _utils",
-    (
-        "factored_reco.envs.grid_taxi",
-        "factored_reco.policies",
-    ): "part 2: ShortestPathExpert moves to experts",
-    (
-        "factored_reco.envs.navigation",
-        "factored_reco.policies",
-    ): "part 2: NavigationExpert moves to experts",
     # part 3 (the consistency/ subpackage; _closed_candidates reuses DBN.closed_abstractions)
     (
         "factored_reco._consistency_markdown",

@@ -7,7 +7,7 @@ import itertools
 import numpy as np
 import pytest
 
-from factored_reco import Dataset, FactoredModel, load_model
+from factored_reco import REQUEST, Dataset, FactoredModel, load_model
 from factored_reco.baselines.nearest_neighbor import NearestNeighborPolicy
 from factored_reco.exceptions import AbstractionError, DatasetError, NotFittedError
 
@@ -58,8 +58,10 @@ def test_probabilities_equal_brute_force_on_a_small_model(abstraction, rng):
         data = Dataset(model, states, actions, states)
         nn = NearestNeighborPolicy(model, abstraction).fit(data)
         all_states = np.array(list(itertools.product(*[range(n) for n in model.sizes])))
+        probs = nn.action_probabilities(all_states)
+        np.testing.assert_array_equal(probs[:, REQUEST], 0.0)  # it never asks
         np.testing.assert_allclose(
-            nn.action_probabilities(all_states),
+            probs[:, :REQUEST],
             brute_force_probabilities(model, keep, states, actions),
             atol=1e-12,
         )
@@ -68,7 +70,9 @@ def test_probabilities_equal_brute_force_on_a_small_model(abstraction, rng):
 def test_taxi_probabilities_equal_brute_force(taxi_model, taxi_data):
     nn = NearestNeighborPolicy(taxi_model, "xy").fit(taxi_data)
     ref = brute_force_probabilities(taxi_model, [0, 1], taxi_data.states, taxi_data.actions)
-    np.testing.assert_allclose(nn.action_probabilities(ids=np.arange(500)), ref, atol=1e-12)
+    np.testing.assert_allclose(
+        nn.action_probabilities(ids=np.arange(500))[:, :REQUEST], ref, atol=1e-12
+    )
 
 
 def test_hand_built_ties_and_pooling(taxi_model):
@@ -81,6 +85,8 @@ def test_hand_built_ties_and_pooling(taxi_model):
     )
     nn = NearestNeighborPolicy(taxi_model, ("y", "x"), seed=0).fit(data)
     p = nn.action_probabilities([[0, 1, 3, 2], [1, 1, 3, 2], [4, 4, 3, 2], [0, 0, 1, 1]])
+    np.testing.assert_array_equal(p[:, REQUEST], 0.0)
+    p = p[:, :REQUEST]  # the actions' columns
     # (0, 1): nearest is (0, 0), pooled counts south 1, east 2
     np.testing.assert_allclose(p[0], [1 / 3, 0, 2 / 3, 0, 0, 0])
     # (1, 1): (0, 0) and (2, 2) both at distance 2: uniform over the two, counts within each

@@ -34,12 +34,13 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from factored_reco._utils import as_rng
 from factored_reco._validation import as_states
+from factored_reco.base import BasePolicy
 from factored_reco.dataset import Dataset
 from factored_reco.envs.tabular import START_RULES, TabularDynamics
 from factored_reco.exceptions import ConfigError, ModelFileError
 from factored_reco.model import FactoredModel, load_model
-from factored_reco.policies import BasePolicy, as_rng
 from factored_reco.solvers import greedy_actions, value_iteration
 from factored_reco.space import FactoredSpace
 

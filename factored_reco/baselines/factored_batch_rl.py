@@ -52,10 +52,10 @@ import numpy as np
 import scipy.sparse as sp
 
 from factored_reco._validation import as_states
+from factored_reco.base import BasePolicy
 from factored_reco.dataset import Dataset
 from factored_reco.exceptions import ConfigError, DatasetError
 from factored_reco.model import FactoredModel, load_model, require_same_model
-from factored_reco.policies import BasePolicy
 from factored_reco.solvers import greedy_actions, value_iteration
 from factored_reco.space import FactoredSpace, radix_multipliers
 

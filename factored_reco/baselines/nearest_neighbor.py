@@ -48,11 +48,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from factored_reco._utils import as_rng
 from factored_reco._validation import as_states
+from factored_reco.base import BasePolicy
 from factored_reco.dataset import Dataset
 from factored_reco.exceptions import DatasetError
 from factored_reco.model import FactoredModel, load_model
-from factored_reco.policies import BasePolicy, as_rng
 from factored_reco.space import AbstractionIndex
 
 __all__ = ["NearestNeighborPolicy"]
@@ -68,9 +69,10 @@ class NearestNeighborPolicy(BasePolicy):
     ----------
     model : FactoredModel or str
         A tabular model.
-    abstraction : str or sequence of str
-        A declared abstraction name or the variables to project on
-        (default ``("y", "x")``, the paper's choice for taxi).
+    abstraction : str or sequence of str, optional
+        A declared abstraction name or the variables to project on. Default:
+        every variable of the model (nearest neighbour on the full state).
+        The paper projects taxi on ``"xy"`` (``("y", "x")``).
     seed : int, Generator or None
         Randomness of the sampling (imitation and tie-breaking).
 
@@ -92,16 +94,19 @@ class NearestNeighborPolicy(BasePolicy):
     def __init__(
         self,
         model: FactoredModel | str,
-        abstraction=("y", "x"),
+        abstraction=None,
         seed: int | np.random.Generator | None = None,
     ):
         self.model = load_model(model)
         self.model.require_discrete("NearestNeighborPolicy")
         self.abstraction = abstraction
         self.seed = seed
-        self.variables = self.model.abstraction(
-            abstraction if isinstance(abstraction, str) else list(abstraction)
-        )
+        if abstraction is None:
+            self.variables = tuple(self.model.variable_names)
+        else:
+            self.variables = self.model.abstraction(
+                abstraction if isinstance(abstraction, str) else list(abstraction)
+            )
 
     def fit(self, data: Dataset) -> NearestNeighborPolicy:
         """Count the data and precompute the action probabilities of every abstract state.
@@ -145,25 +150,33 @@ class NearestNeighborPolicy(BasePolicy):
         self.rng_ = as_rng(self.seed)
         return self
 
+    #: ``act`` samples from :meth:`action_probabilities`.
+    stochastic = True
+
     def action_probabilities(self, states=None, *, ids=None) -> np.ndarray:
-        """The ``(n, n_actions)`` action distribution of states (or flat ``ids``)."""
+        """The ``(n, n_actions + 1)`` action distribution of states (or flat ``ids``).
+
+        The last column is :data:`~factored_reco.base.REQUEST`, always 0: the
+        policy never asks.
+        """
         self._check_fitted("data_")
         if ids is None:
             ids = self.data_.space.encode(as_states(self.model, states))
-        ids = np.asarray(ids, dtype=np.int64)
-        out = self.abstract_probabilities_[self.index_.split_ids(ids)[0]]
+        ids = np.asarray(ids, dtype=np.int64).reshape(-1)
+        out = np.zeros((len(ids), self.model.n_actions + 1))
+        out[:, :-1] = self.abstract_probabilities_[self.index_.split_ids(ids)[0]]
         sd = self.data_.visited_ids
         pos = np.searchsorted(sd, ids).clip(max=len(sd) - 1)
-        hit = sd[pos] == ids
+        hit = np.flatnonzero(sd[pos] == ids)
         counts = self.data_.action_counts[pos[hit]].astype(np.float64)
-        out[hit] = counts / counts.sum(axis=1, keepdims=True)
+        out[hit, :-1] = counts / counts.sum(axis=1, keepdims=True)
         return out
 
     def act_ids(self, ids) -> np.ndarray:
         """Sampled actions for flat ground ids (never REQUEST)."""
         self._check_fitted("data_")
         ids = np.asarray(ids, dtype=np.int64)
-        cum = np.cumsum(self.action_probabilities(ids=ids.ravel()), axis=1)
+        cum = np.cumsum(self.action_probabilities(ids=ids.ravel())[:, :-1], axis=1)
         u = self.rng_.random(len(cum)) * cum[:, -1]
         return np.argmax(cum > u[:, None], axis=1).astype(np.int64).reshape(ids.shape)
 

@@ -53,9 +53,9 @@ import time
 
 import numpy as np
 
+from factored_reco.base import BasePolicy
 from factored_reco.exceptions import ConfigError, DatasetError
 from factored_reco.model import FactoredModel, load_model, require_same_model
-from factored_reco.policies import BasePolicy
 from factored_reco.space import FactoredSpace
 
 __all__ = [

@@ -54,6 +54,7 @@ from pathlib import Path
 
 import numpy as np
 
+from factored_reco.base import BasePolicy
 from factored_reco.continuous._archive import read_archive, write_archive
 from factored_reco.continuous.distances import (
     MEASURES,
@@ -71,7 +72,6 @@ from factored_reco.continuous.transition import AbstractTransition
 from factored_reco.dataset import Dataset
 from factored_reco.exceptions import ConfigError, FactoredRecoError, PersistenceError
 from factored_reco.model import FactoredModel, load_model, require_same_model
-from factored_reco.policies import BasePolicy
 
 __all__ = [
     "ContinuousReco",

@@ -22,11 +22,11 @@ from pathlib import Path
 
 import numpy as np
 
+from factored_reco.base import BasePolicy
 from factored_reco.continuous._archive import read_archive, write_archive
 from factored_reco.continuous._mlp import fit_mlp, mlp_forward, scale_to_unit
 from factored_reco.dataset import Dataset
 from factored_reco.exceptions import DatasetError
-from factored_reco.policies import BasePolicy
 
 __all__ = ["ContinuousImitation"]
 

@@ -17,11 +17,11 @@ from pathlib import Path
 
 import numpy as np
 
+from factored_reco.base import BasePolicy
 from factored_reco.continuous._archive import read_archive, write_archive
 from factored_reco.continuous._mlp import require, scale_to_unit
 from factored_reco.continuous.simulator import RecoverySimulator, make_recovery_vec_env
 from factored_reco.exceptions import ConfigError
-from factored_reco.policies import BasePolicy
 
 __all__ = ["PPORecovery"]
 

@@ -41,11 +41,11 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
+from factored_reco._utils import as_rng
 from factored_reco.continuous._mlp import scale_to_unit
 from factored_reco.continuous.distances import make_measure, scaled_weights
 from factored_reco.dataset import Dataset
 from factored_reco.exceptions import ConfigError
-from factored_reco.policies import as_rng
 
 __all__ = ["RecoverySimulator", "RecoveryEnv", "make_recovery_vec_env"]
 

@@ -52,9 +52,10 @@ from functools import cached_property
 
 import numpy as np
 
+from factored_reco._utils import as_rng
+from factored_reco.base import BasePolicy
 from factored_reco.exceptions import ConfigError
 from factored_reco.model import FactoredModel
-from factored_reco.policies import BasePolicy, as_rng
 from factored_reco.space import FactoredSpace
 
 __all__ = [

@@ -48,8 +48,9 @@ from functools import cached_property
 import gymnasium as gym
 import numpy as np
 
+from factored_reco._utils import as_rng
+from factored_reco.base import BasePolicy
 from factored_reco.exceptions import ConfigError
-from factored_reco.policies import BasePolicy, as_rng
 
 __all__ = [
     "ACTIONS",

@@ -52,6 +52,7 @@ from pathlib import Path
 import numpy as np
 
 from factored_reco._io import atomic_write_text
+from factored_reco.base import REQUEST
 from factored_reco.dataset import Dataset
 from factored_reco.exceptions import ConfigError
 from factored_reco.experiments.config import ExperimentConfig
@@ -210,25 +211,10 @@ def _make(name: str, model, data, cfg: DeploymentConfig):
 
 
 def _table(agent, states: np.ndarray, expert_actions: np.ndarray, n_actions: int) -> PolicyTable:
-    """The agent over every ground state: imitation's counts on S_D, its own actions, the expert on requests."""
-    imit = getattr(agent, "imitation_", agent)
-    S = len(states)
-    sd = imit.data_.visited_ids
-    probs = np.zeros((S, n_actions))
-    if imit.greedy:
-        probs[sd, imit.greedy_actions_] = 1.0
-    else:
-        probs[sd] = np.diff(imit.cumulative_, axis=1, prepend=0) / imit.cumulative_[:, -1:]
-    if hasattr(agent, "decide_batch"):
-        acts, sources = agent.decide_batch(states)
-        own = sources > 0
-        probs[own] = 0.0
-        probs[np.flatnonzero(own), acts[own]] = 1.0
-        requested = sources == -1
-    else:
-        requested = np.ones(S, dtype=bool)
-        requested[sd] = False
-    return PolicyTable.supervised(probs, requested, expert_actions)
+    """The agent over every ground state (its ``action_probabilities``), the expert on requests."""
+    probs = agent.action_probabilities(states)
+    requested = probs[:, REQUEST] > 0  # imitation and RECO ask with probability 0 or 1
+    return PolicyTable.supervised(probs[:, :n_actions], requested, expert_actions)
 
 
 # ------------------------------------------------------------------------ tasks

@@ -46,9 +46,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from factored_reco.base import REQUEST
 from factored_reco.envs.tabular import TabularDynamics
 from factored_reco.exceptions import ConfigError
-from factored_reco.recovery import REQUEST
 
 __all__ = ["PolicyTable", "RolloutResult", "rollout_tables", "episode_keys", "counter_uniforms"]
 

@@ -75,12 +75,12 @@ from pathlib import Path
 
 import numpy as np
 
+from factored_reco.base import REQUEST
 from factored_reco.exceptions import ConfigError
 from factored_reco.experiments.config import ExperimentConfig
 from factored_reco.experiments.config import apply_overrides as _apply_overrides
 from factored_reco.experiments.rollouts import PolicyTable, episode_keys, rollout_tables
 from factored_reco.experiments.runner import check_run_config, folder_lock, run_tasks, task_seed
-from factored_reco.recovery import REQUEST
 
 __all__ = [
     "TabularConfig",
@@ -385,11 +385,7 @@ def run_cell_tables(
     sd = data.visited_ids
     in_sd = np.zeros(S, dtype=bool)
     in_sd[sd] = True
-    imit_probs = np.zeros((S, A))
-    if cfg.greedy_imitation:
-        imit_probs[sd, imit.greedy_actions_] = 1.0
-    else:
-        imit_probs[sd] = np.diff(imit.cumulative_, axis=1, prepend=0) / imit.cumulative_[:, -1:]
+    imit_probs = imit.action_probabilities(states)[:, :A]  # the policy protocol; REQUEST dropped
 
     def recovering(actions, requested) -> PolicyTable:
         """Imitation on S_D, the given deterministic actions elsewhere, the expert on requests."""
@@ -431,7 +427,9 @@ def run_cell_tables(
             from factored_reco.baselines.nearest_neighbor import NearestNeighborPolicy
 
             nn = NearestNeighborPolicy(model, _nn_variables(model, cfg.nn_abstraction)).fit(data)
-            tables[name] = PolicyTable(nn.action_probabilities(ids=ids), np.zeros(S, dtype=bool))
+            tables[name] = PolicyTable(
+                nn.action_probabilities(ids=ids)[:, :A], np.zeros(S, dtype=bool)
+            )
         elif name == "factored_batch_rl":
             fbrl = _fbrl_class()(model, gamma=cfg.fbrl_gamma, unseen=cfg.fbrl_unseen).fit(data)
             tables[name] = PolicyTable.from_actions(fbrl.act_ids(ids), A)
