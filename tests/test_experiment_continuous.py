@@ -46,7 +46,13 @@ def test_generic_continuous_experiment_writes_all_outputs(tmp_path, capsys):
         "reco_state",
         "reco_velocity",
         "reco_dynamic",
+        "reco_safe",
     ]
+    # {velocity} drops position, a parent of velocity': never safe; the whole state is,
+    # so reco_safe is Dynamic RECO over {state} alone and acts as reco_state
+    by = {r["agent"]: r for r in rows}
+    strip = lambda r: {k: v for k, v in r.items() if k != "agent"}  # noqa: E731
+    assert strip(by["reco_safe"]) == strip(by["reco_state"])
     for r in rows:
         assert 0.0 <= r["success_rate"] <= 1.0 and 1 <= r["mean_length"] <= 60
         if r["agent"].startswith("reco"):
@@ -98,7 +104,7 @@ def test_continuous_taxi_with_reset_options_and_failures(tmp_path, capsys):
     ]
     assert main(argv) == 0
     rows = {r["agent"]: r for r in read_results_csv(out / "results.csv")}
-    assert list(rows) == ["expert", "imitation", "reco_xyv"]
+    assert list(rows) == ["expert", "imitation", "reco_xyv", "reco_safe"]
     assert rows["expert"]["success_rate"] == 1.0 and rows["expert"]["failure_rate"] == 0.0
     for r in rows.values():
         assert r["success_rate"] + r["failure_rate"] <= 1.0 + 1e-12

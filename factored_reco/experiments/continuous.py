@@ -3,8 +3,11 @@
 ``factored-reco experiment MODEL --set expert=package.module:function`` runs,
 for every number of expert trajectories and trial: collect demonstrations
 from ``demo_start`` (:func:`~factored_reco.continuous.collect.collect_continuous`),
-fit Imitation, continuous RECO per abstraction and distance, and (with two
-or more abstractions) Dynamic continuous RECO, then run every agent from the
+fit Imitation, continuous RECO per abstraction and distance, (with two
+or more abstractions) Dynamic continuous RECO, and ``reco_safe``: Dynamic
+continuous RECO over the abstractions that
+:func:`~factored_reco.continuous.consistency.check_continuous_consistency`
+calls safe on the trial's own data (Imitation when none is), then run every agent from the
 same perturbed test starts (``test_start``: ``reset``, ``uniform`` within the
 bounds, or a box ``VAR=LOW:HIGH,...``). A trial's randomness comes from
 ``task_seed(seed, n_trajectories, trial)``.
@@ -35,7 +38,7 @@ Examples
 ...                        imitation_epochs=20, transition_epochs=20, abstractions=("state",))
 >>> rows = run(cfg, progress=False)
 >>> sorted({r["agent"] for r in rows})
-['expert', 'imitation', 'reco_state']
+['expert', 'imitation', 'reco_safe', 'reco_state']
 """
 
 from __future__ import annotations
@@ -112,6 +115,8 @@ class ContinuousConfig(ExperimentConfig):
     """Out-of-distribution measures: ``l1``, ``density``, ``ensemble``."""
     dynamic: bool = True
     """Also run Dynamic continuous RECO (with two or more abstractions)."""
+    safe: bool = True
+    """Also run ``reco_safe``: Dynamic continuous RECO over the trial's safe abstractions."""
     scale: str = "range"
     """How the model's weights apply: ``range`` (unit-free) or ``raw``."""
     quantile_d: float = 0.02
@@ -152,6 +157,8 @@ class ContinuousConfig(ExperimentConfig):
             names += [f"reco_{a}{suffix}" for a in abstractions]
             if self.dynamic and len(abstractions) > 1:
                 names.append(f"reco_dynamic{suffix}")
+            if self.safe and abstractions:
+                names.append(f"reco_safe{suffix}")
         return names
 
     def validate(self):
@@ -393,6 +400,12 @@ def fit_task(config: dict, n: int, trial: int) -> dict:
         seed=ls,
         warn=False,
     )
+    safe = []
+    if cfg.safe:
+        from factored_reco.continuous.consistency import check_continuous_consistency
+
+        report = check_continuous_consistency(model, data, names, warn=False)
+        safe = [a for a in names if report[a].safe]
     for d in cfg.distances:
         suffix = "" if d == "l1" else f"_{d}"
         singles = {}
@@ -406,6 +419,13 @@ def fit_task(config: dict, n: int, trial: int) -> dict:
             # the same pi_D, measures, phi_T and PPO as the single agents: only the rule differs
             dyn.fit_from(singles[names[0]], [singles[a] for a in names])
             agents[f"reco_dynamic{suffix}"] = dyn
+        if cfg.safe and safe:
+            agents[f"reco_safe{suffix}"] = DynamicContinuousReco(
+                model, safe, distance=d, **common
+            ).fit_from(singles[safe[0]], [singles[a] for a in safe])
+        elif cfg.safe:
+            # no safe abstraction on this trial's data: recover with none (pi_D everywhere)
+            agents[f"reco_safe{suffix}"] = imitation
     return {
         "config": cfg,
         "model": model,
@@ -414,6 +434,7 @@ def fit_task(config: dict, n: int, trial: int) -> dict:
         "test_seed": test_ss,
         "success": success,
         "floor": floor,
+        "safe_abstractions": safe,
     }
 
 
