@@ -50,8 +50,8 @@ from factored_reco._validation import (
     check_positive_int,
 )
 from factored_reco.dataset import AbstractData, Dataset
-from factored_reco.exceptions import ConfigError, ConvergenceWarning, DatasetError, ParameterError
-from factored_reco.model import FactoredModel, load_model
+from factored_reco.exceptions import ConfigError, ConvergenceWarning, ParameterError
+from factored_reco.model import FactoredModel, load_model, require_same_model
 from factored_reco.solvers import (
     _deterministic_recovery,
     _stochastic_recovery,
@@ -134,11 +134,9 @@ class RecoveryMDP:
                 f"data must be a Dataset (Dataset.load(path, model) reads a file); got "
                 f"{type(data).__name__}"
             )
-        if data.model.content_hash != model.content_hash:
-            raise DatasetError(
-                f"{data.source}: the data set belongs to model {data.model.name!r} "
-                f"({data.model.source}), not to {model.name!r} ({model.source})"
-            )
+        require_same_model(
+            data.model, model, where=data.source, fix="load it with Dataset.load(path, model)"
+        )
         model.require_discrete("RecoveryMDP.build")
         _check_capacity(model, model.abstraction(abstraction))
         data = data.expert_steps()  # explored steps are dynamics, not the expert's D
@@ -155,13 +153,16 @@ class RecoveryMDP:
         bounds = np.searchsorted(a, np.arange(model.n_actions + 1))
         empty = sp.csr_matrix((n, n), dtype=np.float64)
         transitions = []
+        s2 = s2.astype(np.int32 if n < 2**31 else np.int64, copy=False)
         for act in range(model.n_actions):
             lo, hi = bounds[act], bounds[act + 1]
-            transitions.append(
-                empty
-                if lo == hi
-                else sp.csr_matrix((prob[lo:hi], (s[lo:hi], s2[lo:hi])), shape=(n, n))
-            )
+            if lo == hi:
+                transitions.append(empty)
+                continue
+            # sorted by (s_bar, s_bar') within the action: the CSR arrays directly
+            indptr = np.zeros(n + 1, dtype=s2.dtype)
+            np.cumsum(np.bincount(s[lo:hi], minlength=n), out=indptr[1:])
+            transitions.append(sp.csr_matrix((prob[lo:hi], s2[lo:hi], indptr), shape=(n, n)))
         goal = np.zeros((n, abstract.index.n_context), dtype=bool)
         sd = data.visited_ids
         sb, ctx = abstract.index.split_ids(sd)

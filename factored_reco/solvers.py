@@ -29,6 +29,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from factored_reco.exceptions import ParameterError
+
 __all__ = [
     "ValueIterationResult",
     "value_iteration",
@@ -62,14 +64,18 @@ class ValueIterationResult:
     converged: bool
 
 
+#: value_iteration stacks the action matrices when values x actions hold at most this many entries.
+_STACKED_VI_ENTRIES = 1 << 22
+
+
 def _as_csr_list(transitions) -> list[sp.csr_matrix]:
     mats = [sp.csr_matrix(P) for P in transitions]
     if not mats:
-        raise ValueError("transitions must hold one matrix per action; got none")
+        raise ParameterError("transitions must hold one matrix per action; got none")
     n = mats[0].shape[0]
     for a, P in enumerate(mats):
         if P.shape != (n, n):
-            raise ValueError(
+            raise ParameterError(
                 f"transitions[{a}] has shape {P.shape}; every matrix must be ({n}, {n})"
             )
     return mats
@@ -116,7 +122,7 @@ def value_iteration(
     """
     mats = _as_csr_list(transitions)
     if not 0.0 <= gamma < 1.0:
-        raise ValueError(f"gamma must satisfy 0 <= gamma < 1; got {gamma}")
+        raise ParameterError(f"gamma must satisfy 0 <= gamma < 1; got {gamma}")
     n = mats[0].shape[0]
     if fixed is not None:
         fixed = np.asarray(fixed, dtype=bool)
@@ -128,7 +134,7 @@ def value_iteration(
     else:
         shape = (n,)
     if shape[0] != n:
-        raise ValueError(f"values must have {n} rows (one per state); got shape {shape}")
+        raise ParameterError(f"values must have {n} rows (one per state); got shape {shape}")
     V = np.zeros(shape) if v0 is None else np.array(v0, dtype=np.float64)
     if fixed is not None:
         fv = np.broadcast_to(np.asarray(fixed_values, dtype=np.float64), shape)
@@ -138,9 +144,28 @@ def value_iteration(
         R = R[:, :, None]
     bound = gamma / (1.0 - gamma) if gamma > 0 else 0.0
     new = np.empty_like(V)
-    q = np.empty_like(V)
     residual = np.inf
     it = 0
+    stackable = R is None or (R.ndim >= 2 and R.shape[0] in (1, len(mats)))
+    if stackable and V.size * len(mats) <= _STACKED_VI_ENTRIES:
+        # small problems: one product with the stacked matrices per sweep (the same
+        # row sums, so the same values bit for bit, without a sparse call per action)
+        stacked = sp.vstack(mats, format="csr") if len(mats) > 1 else mats[0]
+        qshape = (len(mats),) + shape
+        for it in range(1, max_iter + 1):
+            Q = (stacked @ V).reshape(qshape)
+            Q *= gamma
+            if R is not None:
+                Q += R
+            np.max(Q, axis=0, out=new)
+            if fixed is not None:
+                new[fixed] = fv[fixed]
+            residual = float(np.max(np.abs(new - V))) if V.size else 0.0
+            V, new = new, V
+            if residual * bound <= tol:
+                return ValueIterationResult(V, it, residual, True)
+        return ValueIterationResult(V, it, residual, False)
+    q = np.empty_like(V)
     for it in range(1, max_iter + 1):
         for a, P in enumerate(mats):
             q[...] = P @ V
@@ -198,7 +223,7 @@ def shortest_path_lengths(
     G = goal[:, None] if squeeze else goal
     n, m = G.shape
     if A.shape != (n, n):
-        raise ValueError(f"goal has {n} rows but the transitions have shape {A.shape}")
+        raise ParameterError(f"goal has {n} rows but the transitions have shape {A.shape}")
     slots, deg = _csr_slots(sp.csr_matrix(A))
     if slots.size <= 4 * max(int(deg.sum()), n):
         reach = _reverse_bfs(slots, deg, G, max_depth=max_depth)
@@ -708,7 +733,7 @@ def values_from_distances(distance: np.ndarray, gamma: float) -> np.ndarray:
     lut = np.zeros(max(top, 0) + 2)
     lut[:-1] = np.power(gamma, np.arange(max(top, 0) + 1, dtype=np.float64))
     if d.size and int(d.min()) < -1:
-        raise ValueError("distances must be >= -1")
+        raise ParameterError("distances must be >= -1")
     return np.take(lut, d)  # -1 picks the trailing 0
 
 
