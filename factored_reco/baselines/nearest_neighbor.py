@@ -36,7 +36,7 @@ Examples
 >>> nn.act([3, 3, 3, 2])          # nearest to (2, 2): east
 2
 >>> nn.action_probabilities([[1, 1, 3, 2]])   # (1, 1) is 2 away from both; last: REQUEST
-array([[0.5, 0. , 0.5, 0. , 0. , 0. ]])
+array([[0.5, 0. , 0.5, 0. , 0. , 0. , 0. ]])
 
 References
 ----------
