@@ -23,6 +23,7 @@ import time
 
 import numpy as np
 
+from factored_reco._recovery_solve import _deterministic_recovery, _stochastic_recovery
 from factored_reco.recovery import RecoveryMDP, RecoverySolution
 
 __all__ = ["update_solution", "UPDATE_KINDS"]
@@ -102,8 +103,6 @@ def update_solution(
         again), ``rows`` (abstract states whose policy row was recomputed) and
         ``seconds``.
     """
-    from factored_reco._recovery_solve import _deterministic_recovery, _stochastic_recovery
-
     t0 = time.perf_counter()
     gamma = old.gamma
     old_mdp = old.mdp

@@ -3,8 +3,11 @@
 ``factored-reco experiment MODEL --set expert=package.module:function`` runs,
 for every number of expert trajectories and trial: collect demonstrations
 from ``demo_start`` (:func:`~factored_reco.continuous.collect.collect_continuous`),
-fit Imitation, continuous RECO per abstraction and distance, and (with two
-or more abstractions) Dynamic continuous RECO, then run every agent from the
+fit Imitation, continuous RECO per abstraction and distance, (with two
+or more abstractions) Dynamic continuous RECO, and ``reco_safe``: Dynamic
+continuous RECO over the abstractions that
+:func:`~factored_reco.continuous.consistency.check_continuous_consistency`
+calls safe on the trial's own data (Imitation when none is), then run every agent from the
 same perturbed test starts (``test_start``: ``reset``, ``uniform`` within the
 bounds, or a box ``VAR=LOW:HIGH,...``). A trial's randomness comes from
 ``task_seed(seed, n_trajectories, trial)``.
@@ -13,7 +16,7 @@ An episode *succeeds* when it ends as the expert's demonstrations end:
 ``success="terminated"`` (reaching a goal, as MountainCar: the episode
 terminates on a transition whose reward is at least the lowest reward of any
 terminating transition of the demonstrations, so a crash that also ends an
-episode is a *failure*, as SPEC's tabular rule) or ``"survived"`` (not
+episode is a *failure*, as the tabular rule of docs/reproducing-the-paper.md, "Results columns") or ``"survived"`` (not
 terminated before the time limit, as CartPole; a termination is a failure);
 ``"auto"`` picks the one most demonstrations show. Episodes cut by the time
 limit are neither.
@@ -35,7 +38,7 @@ Examples
 ...                        imitation_epochs=20, transition_epochs=20, abstractions=("state",))
 >>> rows = run(cfg, progress=False)
 >>> sorted({r["agent"] for r in rows})
-['expert', 'imitation', 'reco_state']
+['expert', 'imitation', 'reco_safe', 'reco_state']
 """
 
 from __future__ import annotations
@@ -47,9 +50,27 @@ from pathlib import Path
 
 import numpy as np
 
+from factored_reco._io import atomic_write_text
+from factored_reco.continuous.collect import (
+    StartSetter,
+    _map_obs,
+    _tolerance,
+    as_policy,
+    collect_continuous,
+    load_expert,
+    make_env,
+    parse_reset_options,
+    parse_start_box,
+    reset_env,
+)
+from factored_reco.continuous.distances import MEASURES, SCALES
+from factored_reco.continuous.transition import AbstractTransition
 from factored_reco.exceptions import ConfigError
 from factored_reco.experiments.config import ExperimentConfig
+from factored_reco.experiments.navigation import plot_figure6
 from factored_reco.experiments.runner import check_run_config, folder_lock, run_tasks, task_seed
+from factored_reco.experiments.summary import paired_markdown, summary_markdown
+from factored_reco.model import load_model
 
 __all__ = [
     "ContinuousConfig",
@@ -112,6 +133,8 @@ class ContinuousConfig(ExperimentConfig):
     """Out-of-distribution measures: ``l1``, ``density``, ``ensemble``."""
     dynamic: bool = True
     """Also run Dynamic continuous RECO (with two or more abstractions)."""
+    safe: bool = True
+    """Also run ``reco_safe``: Dynamic continuous RECO over the trial's safe abstractions."""
     scale: str = "range"
     """How the model's weights apply: ``range`` (unit-free) or ``raw``."""
     quantile_d: float = 0.02
@@ -152,17 +175,11 @@ class ContinuousConfig(ExperimentConfig):
             names += [f"reco_{a}{suffix}" for a in abstractions]
             if self.dynamic and len(abstractions) > 1:
                 names.append(f"reco_dynamic{suffix}")
+            if self.safe and abstractions:
+                names.append(f"reco_safe{suffix}")
         return names
 
     def validate(self):
-        from factored_reco.continuous.collect import (
-            load_expert,
-            parse_reset_options,
-            parse_start_box,
-        )
-        from factored_reco.continuous.distances import MEASURES, SCALES
-        from factored_reco.model import load_model
-
         self.check_sweep(
             (
                 "trials",
@@ -216,8 +233,6 @@ class ContinuousConfig(ExperimentConfig):
 
 
 def _start(model, spec: str):
-    from factored_reco.continuous.collect import parse_start_box
-
     if spec in ("reset", "uniform"):
         return spec
     return parse_start_box(model, [x for x in spec.split(",") if x.strip()])
@@ -238,13 +253,6 @@ def rollout_env(
     Returns ``returns, lengths, terminated, last_rewards`` per episode and the
     decision ``sources`` of every step.
     """
-    from factored_reco.continuous.collect import (
-        StartSetter,
-        _map_obs,
-        _tolerance,
-        make_env,
-        reset_env,
-    )
 
     envs = [make_env(model, max_steps, allow_env_module=allow_env_module) for _ in range(n)]
     setter = StartSetter(model)
@@ -268,7 +276,6 @@ def rollout_env(
     alive = np.arange(n)
     sources = []
     decide = getattr(policy, "decide_batch", None)
-    from factored_reco.continuous.collect import as_policy
 
     act = as_policy(policy) if decide is None else None
     while len(alive):
@@ -339,13 +346,6 @@ def fit_task(config: dict, n: int, trial: int) -> dict:
         ContinuousReco,
         DynamicContinuousReco,
     )
-    from factored_reco.continuous.collect import (
-        collect_continuous,
-        load_expert,
-        parse_reset_options,
-    )
-    from factored_reco.continuous.transition import AbstractTransition
-    from factored_reco.model import load_model
 
     torch.set_num_threads(1)
     cfg = ContinuousConfig(**config)
@@ -369,7 +369,7 @@ def fit_task(config: dict, n: int, trial: int) -> dict:
     if success == "auto":
         ends = np.r_[data.episode[1:] != data.episode[:-1], True]
         success = "terminated" if np.mean(data.terminated[ends]) >= 0.5 else "survived"
-    # SPEC's rule: a termination below every terminating reward of the demonstrations is a failure
+    # the tabular rule (docs/reproducing-the-paper.md, "Results columns"): a termination below every terminating reward of the demonstrations is a failure
     floor = float(data.rewards[data.terminated].min()) if data.terminated.any() else -np.inf
     imitation = ContinuousImitationAgent(cfg.hidden, cfg.imitation_epochs, seed=ls).fit(data)
     agents = {"expert": expert, "imitation": imitation}
@@ -393,6 +393,12 @@ def fit_task(config: dict, n: int, trial: int) -> dict:
         seed=ls,
         warn=False,
     )
+    safe = []
+    if cfg.safe:
+        from factored_reco.continuous.consistency import check_continuous_consistency
+
+        report = check_continuous_consistency(model, data, names, warn=False)
+        safe = [a for a in names if report[a].safe]
     for d in cfg.distances:
         suffix = "" if d == "l1" else f"_{d}"
         singles = {}
@@ -406,6 +412,13 @@ def fit_task(config: dict, n: int, trial: int) -> dict:
             # the same pi_D, measures, phi_T and PPO as the single agents: only the rule differs
             dyn.fit_from(singles[names[0]], [singles[a] for a in names])
             agents[f"reco_dynamic{suffix}"] = dyn
+        if cfg.safe and safe:
+            agents[f"reco_safe{suffix}"] = DynamicContinuousReco(
+                model, safe, distance=d, **common
+            ).fit_from(singles[safe[0]], [singles[a] for a in safe])
+        elif cfg.safe:
+            # no safe abstraction on this trial's data: recover with none (pi_D everywhere)
+            agents[f"reco_safe{suffix}"] = imitation
     return {
         "config": cfg,
         "model": model,
@@ -414,13 +427,13 @@ def fit_task(config: dict, n: int, trial: int) -> dict:
         "test_seed": test_ss,
         "success": success,
         "floor": floor,
+        "safe_abstractions": safe,
     }
 
 
 def run_task(config: dict, task: dict) -> list[dict]:
     """The rows of one trial."""
     from factored_reco.continuous.agent import FALLBACK, IMITATION, RECOVERY
-    from factored_reco.continuous.collect import parse_reset_options
 
     n, trial = int(task["n_trajectories"]), int(task["trial"])
     fit = fit_task(config, n, trial)
@@ -499,9 +512,6 @@ def _start_text(start: str, options: str) -> str:
 
 def write_outputs(rows, out_dir, cfg: ContinuousConfig, command=None, seconds=None) -> dict:
     """``summary.md`` and ``figure.png`` beside ``results.csv``; returns the paths."""
-    from factored_reco._io import atomic_write_text
-    from factored_reco.experiments.navigation import plot_figure6
-    from factored_reco.experiments.summary import paired_markdown, summary_markdown
 
     out = Path(out_dir)
     metrics = [
