@@ -46,7 +46,8 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from factored_reco import RecoAgent, RecoveryMDP  # noqa: E402
-from factored_reco.envs.grid_taxi import GridTaxi, collect_grid_taxi  # noqa: E402
+from factored_reco.collection import collect_grid_taxi  # noqa: E402
+from factored_reco.envs.grid_taxi import GridTaxi  # noqa: E402
 from factored_reco.solvers import (  # noqa: E402
     _eliminate_self_loops,
     _gauss_seidel_sweep,

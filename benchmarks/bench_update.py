@@ -26,8 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from factored_reco import Dataset, RecoAgent, load_model
-from factored_reco.baselines.expert import collect
+from factored_reco import Dataset, RecoAgent, collect, load_model
 from factored_reco.generators import write_grid_taxi
 
 

@@ -42,8 +42,8 @@ _EXPORTS = {
     "Supervisor": "factored_reco.policies",
     "SupervisedPolicy": "factored_reco.policies",
     # baselines and data exchange
-    "OptimalExpert": "factored_reco.baselines.expert",
-    "collect": "factored_reco.baselines.expert",
+    "OptimalExpert": "factored_reco.experts",
+    "collect": "factored_reco.collection",
     "FactoredBatchRL": "factored_reco.baselines.factored_batch_rl",
     "NearestNeighborPolicy": "factored_reco.baselines.nearest_neighbor",
     "to_minari": "factored_reco.minari_io",
@@ -60,7 +60,7 @@ _EXPORTS = {
     "WeightedL1": "factored_reco.continuous.distances",
     "DensityScore": "factored_reco.continuous.distances",
     "NavigationEnv": "factored_reco.envs.navigation",
-    "NavigationExpert": "factored_reco.envs.navigation",
+    "NavigationExpert": "factored_reco.experts",
     # persistence
     "save_solution": "factored_reco.persistence",
     "load_solution": "factored_reco.persistence",

@@ -27,7 +27,9 @@ trajectory of the hazard grid, for five episodes; every answer is added to
 the agent's data at once, and the requests fall:
 
 >>> from factored_reco import RecoAgent, Supervisor, load_model
->>> from factored_reco.baselines.expert import OptimalExpert, collect, dynamics_for, make_env
+>>> from factored_reco.collection import collect
+>>> from factored_reco.envs import dynamics_for, make_env
+>>> from factored_reco.experts import OptimalExpert
 >>> model = load_model("hazard_grid")
 >>> agent = RecoAgent(model, collect(model, 1, seed=0), greedy=True)
 >>> expert = OptimalExpert(dynamics_for(model)).bind(model)
@@ -361,7 +363,7 @@ def deploy(
     agent : RecoAgent or ImitationPolicy
         A fitted tabular agent (``act``, ``explain``, ``update``).
     env : gymnasium.Env
-        The model's environment (:func:`~factored_reco.baselines.expert.make_env`);
+        The model's environment (:func:`~factored_reco.envs.make_env`);
         observations are state ids (the mixed-radix code of the model's
         variables) or factored states.
     supervisor : BaseSupervisor

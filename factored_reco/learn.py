@@ -483,7 +483,7 @@ def learn_dbn(
 
     Examples
     --------
-    >>> from factored_reco.baselines.expert import collect
+    >>> from factored_reco.collection import collect
     >>> learned = learn_dbn("taxi", collect("taxi", 20, seed=0))
     >>> learned.edge("south", "y", "y").status
     'learned'

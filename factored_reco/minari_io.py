@@ -26,7 +26,7 @@ backend, h5py) a :class:`~factored_reco.exceptions.ConfigError` gives the
 Examples
 --------
 >>> import tempfile
->>> from factored_reco.baselines.expert import collect
+>>> from factored_reco.collection import collect
 >>> data = collect("taxi", n_trajectories=3, seed=0)
 >>> with tempfile.TemporaryDirectory() as root:
 ...     path = to_minari(data, "factored-reco/taxi-expert-v0", root=root)

@@ -28,6 +28,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from factored_reco._utils import as_rng
 from factored_reco._validation import as_states
 from factored_reco.dataset import Dataset
 from factored_reco.exceptions import ConfigError, NotFittedError, ParameterError
@@ -51,13 +52,6 @@ __all__ = [
 
 #: The words ``RecoAgent(abstractions=...)`` accepts besides abstraction names.
 SELECTIONS = ("declared", "safe")
-
-
-def as_rng(seed: int | np.random.Generator | None) -> np.random.Generator:
-    """Turn a seed argument into a ``numpy.random.Generator``."""
-    if isinstance(seed, np.random.Generator):
-        return seed
-    return np.random.default_rng(seed)
 
 
 @runtime_checkable

@@ -73,7 +73,7 @@ class EpsilonExpert:
     """The optimal expert with a uniformly random action with probability ``eps`` (it drives into walls)."""
 
     def __init__(self, dynamics, eps: float, seed: int):
-        from factored_reco.baselines.expert import OptimalExpert
+        from factored_reco import OptimalExpert
 
         self.expert, self.eps, self.n = OptimalExpert(dynamics), eps, dynamics.n_actions
         self.rng = np.random.default_rng(seed)
@@ -87,7 +87,7 @@ class EpsilonExpert:
 
 def real_recovery(report, name: str) -> tuple[int, int]:
     """States of S_P from which pi_O, followed in the true environment, reaches S_D (deterministic env)."""
-    from factored_reco.baselines.expert import dynamics_for
+    from factored_reco.envs import dynamics_for
 
     dyn = dynamics_for(report.model)
     data, sol = report.data, report[name].solution
@@ -125,9 +125,9 @@ def planted_dynamics(dyn, model, column: int, value: int, action: int, p_fail: f
 
 
 def main() -> None:
-    from factored_reco import Dataset, FactoredModel, load_model
-    from factored_reco.baselines.expert import OptimalExpert, collect, dynamics_for
+    from factored_reco import Dataset, FactoredModel, OptimalExpert, collect, load_model
     from factored_reco.consistency import check_consistency
+    from factored_reco.envs import dynamics_for
 
     blocks: dict[str, str] = {}
     with tempfile.TemporaryDirectory() as tmp:

@@ -21,9 +21,10 @@ from pathlib import Path
 
 import numpy as np
 
+from factored_reco.collection import rollout_navigation
 from factored_reco.continuous.agent import RECOVERY
 from factored_reco.envs.continuous_taxi import taxi_params
-from factored_reco.envs.navigation import OUTCOME_GOAL, rollout_navigation, sample_starts
+from factored_reco.envs.navigation import OUTCOME_GOAL, sample_starts
 from factored_reco.experiments.continuous import ContinuousConfig, fit_task
 from factored_reco.experiments.navigation import plot_episode
 

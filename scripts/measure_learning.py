@@ -29,8 +29,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from factored_reco import load_model  # noqa: E402
-from factored_reco.baselines.expert import collect, dynamics_for  # noqa: E402
+from factored_reco import collect, load_model  # noqa: E402
+from factored_reco.envs import dynamics_for  # noqa: E402
 from factored_reco.learn import learn_dbn  # noqa: E402
 from tests.reference import true_dbn  # noqa: E402
 

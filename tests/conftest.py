@@ -27,7 +27,7 @@ def rainy_model():
 @pytest.fixture(scope="session")
 def taxi_data(taxi_model):
     """50 expert trajectories of gymnasium's Taxi-v4, seed 0."""
-    from factored_reco.baselines.expert import collect
+    from factored_reco import collect
 
     return collect(taxi_model, 50, seed=0)
 
@@ -35,7 +35,7 @@ def taxi_data(taxi_model):
 @pytest.fixture(scope="session")
 def rainy_data(rainy_model):
     """80 expert trajectories of Taxi-v4 with is_rainy=True, seed 0."""
-    from factored_reco.baselines.expert import collect
+    from factored_reco import collect
 
     return collect(rainy_model, 80, seed=0)
 

@@ -29,6 +29,7 @@ LAYERS = (
             "factored_reco._npz",
             "factored_reco._memory",
             "factored_reco._validation",
+            "factored_reco._utils",
         ),
     ),
     (
@@ -50,8 +51,10 @@ LAYERS = (
         ("factored_reco.consistency", "factored_reco._consistency_*", "factored_reco.plots"),
     ),
     ("policies", ("factored_reco.policies",)),
+    # every expert, and the one collect loop with the collectors on it
+    ("experts", ("factored_reco.experts", "factored_reco.collection")),
     (
-        "baselines",  # what builds on the policies: experts, collection, persistence, learning
+        "baselines",  # what builds on the policies and experts: persistence, learning, generators
         (
             "factored_reco.baselines",
             "factored_reco.baselines.*",
@@ -72,16 +75,8 @@ LAYERS = (
 #: Imports that break the order today, each with the redesign part that removes it
 #: (issue 11). An entry that no longer exists fails the test: delete it with the fix.
 ALLOWED = {
-    # part 2 (one policy protocol in base.py, as_rng in a utilities module; experts out of envs/)
-    ("factored_reco.consistency", "factored_reco.policies"): "part 2: as_rng moves to _utils",
-    (
-        "factored_reco.envs.grid_taxi",
-        "factored_reco.policies",
-    ): "part 2: ShortestPathExpert moves to experts",
-    (
-        "factored_reco.envs.navigation",
-        "factored_reco.policies",
-    ): "part 2: NavigationExpert moves to experts",
+    # part 2 (one policy protocol in base.py, as_rng in a utilities module)
+    ("factored_reco.consistency", "factored_reco.policies"): "part 2: as_rng from _utils",
     # part 3 (the consistency/ subpackage; _closed_candidates reuses DBN.closed_abstractions)
     (
         "factored_reco._consistency_markdown",
@@ -91,6 +86,14 @@ ALLOWED = {
         "factored_reco._consistency_model",
         "factored_reco.consistency",
     ): "part 3: consistency/ subpackage",
+}
+
+
+#: Modules that only re-export names from their new home, so that an old import path
+#: keeps working; each sits in the layer of what it re-exports.
+RE_EXPORTS = {
+    "factored_reco.envs.experts": "experts",  # ``--expert factored_reco.envs.experts:NAME``
+    "factored_reco.baselines.expert": "baselines",  # ``from factored_reco.baselines.expert import``
 }
 
 
@@ -163,6 +166,8 @@ GRAPH = {m: _imports(m) for m in MODULES}
 
 
 def _layer(module: str) -> int:
+    if module in RE_EXPORTS:
+        return [name for name, _ in LAYERS].index(RE_EXPORTS[module])
     hits = [
         i
         for i, (_, patterns) in enumerate(LAYERS)
@@ -191,6 +196,58 @@ def test_no_module_imports_a_higher_layer():
 def test_the_allow_list_holds_only_edges_that_exist():
     stale = [edge for edge in ALLOWED if edge[1] not in GRAPH.get(edge[0], ())]
     assert not stale, f"fixed: delete these from ALLOWED: {stale}"
+
+
+def test_envs_import_neither_policies_nor_solvers_nor_experts():
+    """``envs/`` holds environments and their registration; what acts in them lives above."""
+    names = [name for name, _ in LAYERS]
+    above = {names.index(n) for n in ("solvers", "policies", "experts")}
+    envs = [m for m in MODULES if _layer(m) == names.index("envs")]
+    assert "factored_reco.envs.navigation" in envs and "factored_reco.envs.experts" not in envs
+    offenders = {m: sorted(t for t in GRAPH[m] if _layer(t) in above) for m in envs}
+    assert not {m: t for m, t in offenders.items() if t}
+
+
+def test_re_export_modules_hold_nothing_but_imports():
+    for module in RE_EXPORTS:
+        tree = ast.parse(MODULES[module].read_text())
+        body = tree.body[1:] if ast.get_docstring(tree) else tree.body
+        for node in body:
+            ok = isinstance(node, ast.ImportFrom) or (
+                isinstance(node, ast.Assign)
+                and [t.id for t in node.targets if isinstance(t, ast.Name)] == ["__all__"]
+            )
+            assert ok, f"{module} line {node.lineno}: a re-export module holds only imports"
+
+
+def _moved_tables() -> dict[str, dict[str, str]]:
+    """``_MOVED`` of every module that forwards the names it gave away (read, not run)."""
+    out = {}
+    for module, path in MODULES.items():
+        for node in ast.parse(path.read_text()).body:
+            if isinstance(node, ast.Assign) and any(
+                isinstance(t, ast.Name) and t.id == "_MOVED" for t in node.targets
+            ):
+                out[module] = ast.literal_eval(node.value)
+    return out
+
+
+MOVED = _moved_tables()
+
+
+def test_moved_names_still_import_from_their_old_homes():
+    import importlib
+
+    assert {"factored_reco.envs.navigation", "factored_reco.envs.grid_taxi"} <= set(MOVED)
+    for module, table in MOVED.items():
+        old = importlib.import_module(module)
+        for name, target in table.items():
+            assert name not in vars(old), f"{module}.{name} is still defined there"
+            with pytest.warns(DeprecationWarning, match=f"{module}.{name} moved to {target}"):
+                value = getattr(old, name)
+            assert value is getattr(importlib.import_module(target), name)
+        with pytest.raises(AttributeError, match="no attribute 'nothing_here'"):
+            old.nothing_here  # noqa: B018
 
 
 def test_no_library_module_imports_the_cli():

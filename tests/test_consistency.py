@@ -12,8 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from factored_reco import Dataset, FactoredModel, RecoveryMDP, load_model
-from factored_reco.baselines.expert import OptimalExpert, collect, dynamics_for
+from factored_reco import Dataset, FactoredModel, OptimalExpert, RecoveryMDP, collect, load_model
 from factored_reco.consistency import (
     ABSTRACTION_KEYS,
     REPORT_KEYS,
@@ -21,6 +20,7 @@ from factored_reco.consistency import (
     _holm,
     check_consistency,
 )
+from factored_reco.envs import dynamics_for
 from factored_reco.envs.tabular import TabularDynamics
 from factored_reco.envs.taxi import taxi_dynamics
 from factored_reco.exceptions import AbstractionError, ConfigError, DatasetError, ModelFileError

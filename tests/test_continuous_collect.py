@@ -8,10 +8,10 @@ import pytest
 from factored_reco import Dataset, FactoredModel, load_model
 from factored_reco.cli import main
 from factored_reco.continuous.collect import collect_continuous, load_expert
-from factored_reco.envs.experts import mountain_car_expert
 from factored_reco.exceptions import ConfigError, DatasetError, ModelFileError
+from factored_reco.experts import mountain_car_expert
 
-EXPERT = "factored_reco.envs.experts:mountain_car_expert"
+EXPERT = "factored_reco.experts:mountain_car_expert"
 
 
 @pytest.fixture(scope="module")

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from factored_reco import Dataset, FactoredModel
+from factored_reco import Dataset, FactoredModel, NavigationExpert
+from factored_reco.collection import collect_navigation
 from factored_reco.continuous.agent import (
     FALLBACK,
     IMITATION,
@@ -20,12 +21,7 @@ from factored_reco.continuous.distances import (
     heldout_nn_distances,
     scaled_weights,
 )
-from factored_reco.envs.navigation import (
-    NavigationExpert,
-    NavigationParams,
-    collect_navigation,
-    sample_starts,
-)
+from factored_reco.envs.navigation import NavigationParams, sample_starts
 
 SMALL = dict(
     ppo_timesteps=512,

@@ -15,11 +15,9 @@ from factored_reco.envs.continuous_taxi import (
     CONTINUOUS_TAXI_ID,
     ContinuousTaxiEnv,
     taxi_layout,
-    taxi_params,
 )
-from factored_reco.envs.experts import ContinuousTaxiExpert
-from factored_reco.envs.navigation import OUTCOME_GOAL, rollout_navigation, sample_starts
 from factored_reco.exceptions import ConfigError
+from factored_reco.experts import ContinuousTaxiExpert
 
 EXPERT = "factored_reco.envs.experts:ContinuousTaxiExpert"
 
@@ -66,15 +64,6 @@ def test_gymnasium_check_env_and_the_start_distributions():
         env.reset(seed=0, options={"start": "nowhere"})
     with pytest.raises(ConfigError, match="start must be one of"):
         ContinuousTaxiEnv(start="nowhere")
-
-
-def test_the_expert_reaches_the_destination_from_anywhere():
-    params = taxi_params()
-    batch = rollout_navigation(
-        params, ContinuousTaxiExpert(), sample_starts(params, 300, 7, "anywhere")
-    )
-    assert np.all(batch.outcomes == OUTCOME_GOAL)
-    assert ContinuousTaxiExpert()(sample_starts(params, 1, 0)[0]) in range(4)
 
 
 def test_collect_with_reset_options_and_the_cli(tmp_path, capsys):

@@ -12,8 +12,15 @@ import time
 import numpy as np
 import pytest
 
-from factored_reco import Dataset, FactoredModel, RecoAgent, Supervisor, load_model
-from factored_reco.baselines.expert import OptimalExpert, collect, dynamics_for, make_env
+from factored_reco import (
+    Dataset,
+    FactoredModel,
+    OptimalExpert,
+    RecoAgent,
+    Supervisor,
+    collect,
+    load_model,
+)
 from factored_reco.cli import main
 from factored_reco.deployment import (
     RecordedSupervisor,
@@ -21,6 +28,7 @@ from factored_reco.deployment import (
     deploy,
     make_agent,
 )
+from factored_reco.envs import dynamics_for, make_env
 from factored_reco.exceptions import ConfigError, DatasetError
 from factored_reco.policies import SupervisorQuit
 

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from factored_reco.baselines.expert import OptimalExpert
+from factored_reco import OptimalExpert
 from factored_reco.envs.taxi import FactoredObservation, make_taxi, taxi_dynamics
 from factored_reco.experiments.rollouts import (
     PolicyTable,

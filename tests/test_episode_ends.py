@@ -17,9 +17,18 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from factored_reco import REQUEST, Dataset, FactoredModel, RecoAgent, bundled_models, load_model
-from factored_reco.baselines.expert import CollectWarning, OptimalExpert, collect
+from factored_reco import (
+    REQUEST,
+    Dataset,
+    FactoredModel,
+    OptimalExpert,
+    RecoAgent,
+    bundled_models,
+    collect,
+    load_model,
+)
 from factored_reco.cli import main
+from factored_reco.collection import CollectWarning
 from factored_reco.consistency import (
     ABSTRACTION_KEYS,
     ConsistencyWarning,

@@ -10,7 +10,7 @@ import pytest
 from factored_reco.cli import main
 from factored_reco.experiments.runner import read_results_csv
 
-EXPERT = "factored_reco.envs.experts:mountain_car_expert"
+EXPERT = "factored_reco.experts:mountain_car_expert"
 TINY = [
     "--trajectories",
     "3",
@@ -63,7 +63,7 @@ def test_generic_continuous_experiment_writes_all_outputs(tmp_path, capsys):
     assert "needs a scripted expert" in capsys.readouterr().err
 
 
-TAXI = "factored_reco.envs.experts:ContinuousTaxiExpert"
+TAXI = "factored_reco.experts:ContinuousTaxiExpert"
 
 
 def test_continuous_taxi_with_reset_options_and_failures(tmp_path, capsys):

@@ -255,7 +255,7 @@ def test_failed_episodes_match_env_step_with_the_core_agents(tmp_path):
 
 
 def test_failure_threshold_is_minus_infinity_without_terminating_transitions():
-    from factored_reco.baselines.expert import collect
+    from factored_reco import collect
 
     data = collect("hazard_grid", 3, seed=0, max_steps=2)  # cut before any goal
     assert not data.terminated.any() and TB.failure_threshold(data) == float("-inf")
@@ -319,7 +319,7 @@ def test_hazard_reco_dynamic_fails_where_reco_safe_does_not(hazard_rows):
 )
 def test_reco_safe_table_matches_the_core_agent(model, abstractions):
     """The tabulated reco_safe equals RecoAgent(..., abstractions="safe") in every state."""
-    from factored_reco.baselines.expert import collect
+    from factored_reco import collect
     from factored_reco.consistency import check_abstractions
     from factored_reco.recovery import REQUEST
 

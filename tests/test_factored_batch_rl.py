@@ -7,8 +7,7 @@ import itertools
 import numpy as np
 import pytest
 
-from factored_reco import Dataset, FactoredModel, load_model
-from factored_reco.baselines.expert import OptimalExpert, collect
+from factored_reco import Dataset, FactoredModel, OptimalExpert, collect, load_model
 from factored_reco.baselines.factored_batch_rl import MAX_TRANSITION_ENTRIES, FactoredBatchRL
 from factored_reco.envs.taxi import taxi_dynamics
 from factored_reco.exceptions import ConfigError, DatasetError, ModelFileError, NotFittedError

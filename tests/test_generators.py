@@ -5,8 +5,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
-from factored_reco import Dataset, load_model
-from factored_reco.baselines.expert import collect
+from factored_reco import Dataset, collect, load_model
 from factored_reco.envs.grid_taxi import GRID_TAXI_ID
 from factored_reco.generators import grid_taxi_from_model, write_grid_taxi
 

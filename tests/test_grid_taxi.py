@@ -6,14 +6,10 @@ import numpy as np
 import pytest
 
 from factored_reco import load_model
-from factored_reco.baselines.expert import OptimalExpert
-from factored_reco.envs.grid_taxi import (
-    GridTaxi,
-    ShortestPathExpert,
-    collect_grid_taxi,
-)
+from factored_reco.envs.grid_taxi import GridTaxi
 from factored_reco.envs.taxi import taxi_dynamics
 from factored_reco.exceptions import ConfigError
+from factored_reco.experts import ShortestPathExpert
 
 
 @pytest.mark.parametrize("slip", [0.0, 0.2], ids=["dry", "rainy"])
@@ -34,12 +30,6 @@ def test_standard_model_matches_the_bundled_taxi_model():
     for a in ours.actions:
         for v in ours.variable_names:
             assert ours.dbn.parents(v, a) == bundled.dbn.parents(v, a), (a, v)
-
-
-def test_shortest_path_expert_is_optimal_in_taxi():
-    expert = OptimalExpert(taxi_dynamics())  # value iteration on gymnasium's P, gamma 0.99
-    ours = ShortestPathExpert(GridTaxi.standard()).act_ids(np.arange(500))
-    np.testing.assert_array_equal(ours, expert.actions_)
 
 
 def test_random_layouts_are_seeded_and_connected():
@@ -145,35 +135,6 @@ def test_dbn_declares_every_dependency():
                 for g in np.unique(key):
                     rows = dist[key == g]
                     assert np.allclose(rows, rows[0]), (name, var)
-
-
-def test_expert_delivers_on_shortest_paths():
-    taxi = GridTaxi.random(12, 9, 6, 4, wall_density=0.4, seed=5)
-    data = collect_grid_taxi(taxi, 40, seed=1)
-    assert data.n_episodes == 40 and int(data.terminated.sum()) == 40
-    assert (data.rewards[data.terminated] == 20).all()
-    assert not (data.rewards == -10).any()  # never a wrong pickup or drop-off
-    first = data.states[np.r_[0, np.flatnonzero(np.diff(data.episode)) + 1]]
-    dist = taxi.location_distances
-    cell = first[:, 0] * taxi.width + first[:, 1]
-    shortest = dist[first[:, 2], cell] + dist[first[:, 3], taxi.location_cells[first[:, 2]]] + 2
-    np.testing.assert_array_equal(np.bincount(data.episode), shortest)
-    again = collect_grid_taxi(taxi, 40, seed=1)
-    assert np.array_equal(again.states, data.states) and np.array_equal(again.actions, data.actions)
-
-
-def test_slippery_rollouts_follow_the_tables():
-    taxi = GridTaxi.random(6, 5, 4, 2, slip=0.2, seed=0)
-    dyn = taxi.dynamics()
-    data = collect_grid_taxi(taxi, 30, seed=2)
-    s, a, s2 = (taxi.space.encode(data.states), data.actions, taxi.space.encode(data.next_states))
-    possible = (dyn.next_states[s, a] == s2[:, None]) & (dyn.probs[s, a] > 0)
-    assert possible.any(axis=1).all()
-    assert (data.states[:, :2] != data.next_states[:, :2]).any()
-    moves = a < 4
-    # some moves slipped: the cell reached is not where the expert headed
-    intended = dyn.next_states[s[moves], a[moves], 0]
-    assert (intended != s2[moves]).any()
 
 
 def test_sizes_without_tables():

@@ -9,7 +9,7 @@ from gymnasium.utils.env_checker import check_env
 
 import factored_reco.envs  # noqa: F401  (registers the id)
 from factored_reco import load_model
-from factored_reco.baselines.expert import dynamics_for
+from factored_reco.envs import dynamics_for
 from factored_reco.envs.hazard_grid import ACTIONS, DEFAULT_LAYOUT, HAZARD_GRID_ID, HazardGrid
 from factored_reco.exceptions import ConfigError
 

@@ -19,8 +19,7 @@ import tomllib
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from factored_reco import Dataset, FactoredModel, check_consistency, load_model
-from factored_reco.baselines.expert import collect
+from factored_reco import Dataset, FactoredModel, check_consistency, collect, load_model
 from factored_reco.cli import main
 from factored_reco.consistency import ConsistencyWarning
 from factored_reco.exceptions import ConfigError, DatasetError, ModelFileError
@@ -522,7 +521,8 @@ def test_collect_epsilon_marks_the_explored_steps(tmp_path, capsys, taxi):
     eps = collect(taxi, 300, seed=5, epsilon=0.25)
     assert eps.explored is not None and abs(eps.n_explored / len(eps) - 0.25) < 0.03
     # the explored steps' actions are uniform draws; the others the expert's
-    from factored_reco.baselines.expert import OptimalExpert, dynamics_for
+    from factored_reco import OptimalExpert
+    from factored_reco.envs import dynamics_for
 
     expert = OptimalExpert(dynamics_for(taxi))
     ours = ~eps.explored

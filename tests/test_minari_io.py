@@ -9,8 +9,7 @@ import warnings
 import numpy as np
 import pytest
 
-from factored_reco import Dataset, FactoredModel
-from factored_reco.baselines.expert import collect
+from factored_reco import Dataset, FactoredModel, collect
 from factored_reco.exceptions import ConfigError, DatasetError, PersistenceError
 from factored_reco.minari_io import from_minari, minari_spaces, to_minari
 

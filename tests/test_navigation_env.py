@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from factored_reco import Dataset, load_model
+from factored_reco import load_model
 from factored_reco.envs.navigation import (
     ACTIONS,
     OUTCOME_CRASH,
@@ -14,12 +14,9 @@ from factored_reco.envs.navigation import (
     OUTCOME_RUNNING,
     OUTCOME_TIMEOUT,
     NavigationEnv,
-    NavigationExpert,
     NavigationLayout,
     NavigationParams,
-    collect_navigation,
     navigation_step,
-    rollout_navigation,
     sample_starts,
 )
 from factored_reco.exceptions import ConfigError
@@ -170,28 +167,3 @@ def test_bad_layouts_are_rejected():
         NavigationLayout(walls=((5.0, 5.0, 1.0, 9.0),))
     with pytest.raises(ConfigError, match="decay must be in"):
         NavigationParams(decay=1.0)
-
-
-def test_expert_solves_the_task_from_anywhere():
-    """The planner reaches the goal from every one of 500 random starts (both halves)."""
-    expert = NavigationExpert()
-    batch = rollout_navigation(
-        PARAMS, expert, sample_starts(PARAMS, 500, seed=11, start="anywhere")
-    )
-    assert batch.success_rate == 1.0
-    assert batch.returns.min() > 50.0  # well under 50 steps everywhere
-
-
-def test_demonstrations_fit_the_model_file():
-    data = collect_navigation(NavigationExpert(), 30, seed=5)
-    assert isinstance(data, Dataset) and data.n_episodes == 30
-    assert data.model.name == "navigation"
-    assert data.terminated.sum() == 30 and np.all(data.rewards[data.terminated] == 100.0)
-    half = PARAMS.layout.width / 2
-    _, first = np.unique(data.episode, return_index=True)
-    starts = data.states[first]
-    assert np.all(
-        (starts[:, 0] < half) == (starts[:, 4] < half)
-    )  # every demonstration starts on its goal's half
-    again = collect_navigation(NavigationExpert(), 30, seed=5)
-    np.testing.assert_array_equal(data.states, again.states)

@@ -9,9 +9,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from factored_reco import Dataset, Policy, load_model
+from factored_reco import Dataset, Policy, collect, load_model
 from factored_reco.baselines import peers
-from factored_reco.baselines.expert import collect
 from factored_reco.exceptions import ConfigError, DatasetError
 from factored_reco.experiments.tabular import TabularConfig, run
 

@@ -10,8 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from factored_reco import Dataset, FactoredModel, load_model
-from factored_reco.baselines.expert import collect
+from factored_reco import Dataset, FactoredModel, collect, load_model
 from factored_reco.consistency import check_consistency
 from factored_reco.exceptions import ConfigError
 from factored_reco.plots import (

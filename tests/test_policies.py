@@ -113,7 +113,7 @@ def test_same_seed_same_actions(taxi_model, taxi_data):
 
 
 def test_supervisor_counts_calls(taxi_model, taxi_data):
-    from factored_reco.baselines.expert import OptimalExpert
+    from factored_reco import OptimalExpert
     from factored_reco.envs.taxi import taxi_dynamics
 
     expert = OptimalExpert(taxi_dynamics()).bind(taxi_model)

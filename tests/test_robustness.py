@@ -128,7 +128,8 @@ def test_code_from_model_file_module_is_never_imported_without_the_opt_in(tmp_pa
 def test_code_from_model_file_api_keyword(tmp_path, monkeypatch):
     """Issue 12.1, Python side: ``dynamics_for``/``collect`` refuse the prefix unless
     ``allow_env_module`` names the module."""
-    from factored_reco.baselines.expert import collect, dynamics_for
+    from factored_reco import collect
+    from factored_reco.envs import dynamics_for
 
     folder = _evil_folder(tmp_path)
     monkeypatch.chdir(folder)
@@ -345,7 +346,7 @@ def test_names_action_named_like_an_index_round_trips_through_csv(tmp_path):
     silently changed (index vs name). Written as names (column action_name), it reads back
     exactly; an old ``action`` column where an entry is one action's name and another's
     index is refused as ambiguous."""
-    from factored_reco.baselines.expert import collect
+    from factored_reco import collect
 
     model = _lake(["1", "0", "3", "2"])  # FrozenLake: left, down, right, up
     data = collect(model, 30, seed=1, start="uniform")
@@ -688,8 +689,7 @@ def test_api_misuse_states_are_checked(taxi_agent, state, message):
 def test_api_misuse_states_are_checked_by_every_tabular_agent(taxi_model, taxi_data):
     """Issue 12.7, every policy: the baselines encoded unchecked states too (an out-of-domain
     value aliased to another state's action)."""
-    from factored_reco import FactoredBatchRL, ImitationPolicy, NearestNeighborPolicy
-    from factored_reco.baselines.expert import OptimalExpert
+    from factored_reco import FactoredBatchRL, ImitationPolicy, NearestNeighborPolicy, OptimalExpert
     from factored_reco.envs.taxi import taxi_dynamics
 
     agents = [
@@ -1167,11 +1167,12 @@ def test_security_no_continuous_loader_unpickles(tmp_path, monkeypatch):
     pytest.importorskip("torch")
     import torch
 
+    from factored_reco import NavigationExpert
+    from factored_reco.collection import collect_navigation
     from factored_reco.continuous.agent import ContinuousReco
     from factored_reco.continuous.imitation import ContinuousImitation
     from factored_reco.continuous.recovery import PPORecovery
     from factored_reco.continuous.transition import AbstractTransition
-    from factored_reco.envs.navigation import NavigationExpert, collect_navigation
 
     data = collect_navigation(NavigationExpert(), 6, seed=3)
     agent = ContinuousReco(

@@ -15,7 +15,8 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import shortest_path
 
 from factored_reco import RecoveryMDP
-from factored_reco.envs.grid_taxi import GridTaxi, collect_grid_taxi
+from factored_reco.collection import collect_grid_taxi
+from factored_reco.envs.grid_taxi import GridTaxi
 from factored_reco.recovery import REQUEST
 
 GAMMA = 0.95

@@ -16,8 +16,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from factored_reco import Dataset, ImitationPolicy, RecoAgent, load_model
-from factored_reco.baselines.expert import collect
+from factored_reco import Dataset, ImitationPolicy, RecoAgent, collect, load_model
 from factored_reco.exceptions import DatasetError
 from tests.test_properties import PROPERTY, abstractions, domains
 
@@ -127,7 +126,7 @@ def test_update_kinds_on_taxi(taxi_model):
         for act in range(4)
         if agent.solutions_[0].mdp.transitions[act][y * 5 + x].nnz == 0
     )
-    from factored_reco.baselines.expert import dynamics_for
+    from factored_reco.envs import dynamics_for
     from factored_reco.space import FactoredSpace
 
     space = FactoredSpace(taxi_model.sizes)

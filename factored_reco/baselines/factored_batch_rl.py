@@ -208,7 +208,7 @@ class FactoredBatchRL(BasePolicy):
     transitions_ : list of scipy.sparse.csr_matrix (S, S)
         ``transitions_[a][s, s'] = (1 - P(terminated | s, a)) * prod_v P(v' | pa_a(v)(s), a)``:
         the continuing mass; terminal outcomes leave the MDP (value 0 after),
-        as in :class:`~factored_reco.baselines.expert.OptimalExpert`.
+        as in :class:`~factored_reco.experts.OptimalExpert`.
     rewards_ : ndarray (A, S)
         Expected immediate reward used by the planner (see Notes for the
         pessimistic pairs).
@@ -366,7 +366,7 @@ class FactoredBatchRL(BasePolicy):
         if data.rewards is None:
             raise DatasetError(
                 f"{data.source}: FactoredBatchRL needs rewards to plan; the data set has no 'rewards' array "
-                "(collect it with factored_reco.baselines.expert.collect, or give rewards=...)"
+                "(collect it with factored_reco.collect, or give rewards=...)"
             )
 
     def _fit_counts(self, data: Dataset, st: _Structure) -> None:

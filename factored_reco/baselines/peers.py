@@ -33,7 +33,7 @@ loads a d3rlpy file: models are trained in-process only.
 
 Examples
 --------
->>> from factored_reco.baselines.expert import collect
+>>> from factored_reco.collection import collect
 >>> if available():
 ...     pi = D3rlpyPolicy("taxi", "bc", n_steps=20, seed=0).fit(collect("taxi", 2, seed=0))
 ...     acts = pi.act_batch([[0, 0, 0, 1], [4, 4, 2, 0]])

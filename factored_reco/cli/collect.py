@@ -1,7 +1,7 @@
 """``factored-reco collect`` (expert data from the model's environment) and ``grid-taxi``.
 
 A tabular model is rolled out by its optimal expert
-(:func:`~factored_reco.baselines.expert.collect`); a model with continuous
+(:func:`~factored_reco.collection.collect`); a model with continuous
 variables by the scripted expert ``--expert`` names
 (:func:`~factored_reco.continuous.collect.collect_continuous`). ``grid-taxi``
 generates a scalable taxi model file (:func:`~factored_reco.generators.write_grid_taxi`).
@@ -15,15 +15,16 @@ from pathlib import Path
 import numpy as np
 
 from factored_reco._io import STDOUT
-from factored_reco.baselines.expert import CollectWarning, collect, dynamics_for
 from factored_reco.cli._common import recorded_warnings, relay
+from factored_reco.collection import CollectWarning, collect, collect_grid_taxi
 from factored_reco.continuous.collect import (
     collect_continuous,
     load_expert,
     parse_reset_options,
     parse_start_box,
 )
-from factored_reco.envs.grid_taxi import GridTaxi, collect_grid_taxi
+from factored_reco.envs import dynamics_for
+from factored_reco.envs.grid_taxi import GridTaxi
 from factored_reco.exceptions import ConfigError
 from factored_reco.generators import write_grid_taxi
 from factored_reco.minari_io import to_minari
@@ -92,7 +93,7 @@ def _continuous(args, model: FactoredModel) -> int:
     if not args.expert:
         raise ConfigError(
             f"{model.source}: a continuous model needs --expert package.module:function, a scripted "
-            "expert state -> action (e.g. factored_reco.envs.experts:mountain_car_expert)"
+            "expert state -> action (e.g. factored_reco.experts:mountain_car_expert)"
         )
     expert = load_expert(args.expert)
     if args.start_box:

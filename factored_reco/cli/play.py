@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import sys
 
-from factored_reco.baselines.expert import make_env
 from factored_reco.dataset import Dataset
 from factored_reco.deployment import (
     RecordedSupervisor,
@@ -18,6 +17,7 @@ from factored_reco.deployment import (
     deploy,
     make_agent,
 )
+from factored_reco.envs import make_env
 from factored_reco.model import load_model
 from factored_reco.policies import BaseSupervisor
 

@@ -33,7 +33,8 @@ PPO's policy as its ``state_dict``) that also holds its model file, so
 
 Examples
 --------
->>> from factored_reco.envs.navigation import NavigationExpert, collect_navigation
+>>> from factored_reco.collection import collect_navigation
+>>> from factored_reco.experts import NavigationExpert
 >>> data = collect_navigation(NavigationExpert(), n_trajectories=10, seed=0)
 >>> agent = ContinuousReco("navigation", ppo_timesteps=2048, imitation_epochs=100,
 ...                        transition_epochs=100, seed=0, warn=False).fit(data)
@@ -865,7 +866,8 @@ class DynamicContinuousReco(ContinuousReco):
 
     Examples
     --------
-    >>> from factored_reco.envs.navigation import NavigationExpert, collect_navigation
+    >>> from factored_reco.collection import collect_navigation
+    >>> from factored_reco.experts import NavigationExpert
     >>> data = collect_navigation(NavigationExpert(), n_trajectories=10, seed=0)
     >>> agent = DynamicContinuousReco("navigation", [["x", "y"], "xyv"], ppo_timesteps=1024,
     ...                               imitation_epochs=50, transition_epochs=50, seed=0,

@@ -125,17 +125,17 @@ def load_expert(spec: str):
 
     Examples
     --------
-    >>> load_expert("factored_reco.envs.experts:mountain_car_expert")([-0.5, 0.01])
+    >>> load_expert("factored_reco.experts:mountain_car_expert")([-0.5, 0.01])
     2
     >>> load_expert("nomodule")
     Traceback (most recent call last):
     ...
-    factored_reco.exceptions.ConfigError: --expert 'nomodule': expected package.module:function, e.g. factored_reco.envs.experts:mountain_car_expert
+    factored_reco.exceptions.ConfigError: --expert 'nomodule': expected package.module:function, e.g. factored_reco.experts:mountain_car_expert
     """
     if not isinstance(spec, str) or spec.count(":") != 1 or not all(spec.split(":")):
         raise ConfigError(
             f"--expert {spec!r}: expected package.module:function, e.g. "
-            "factored_reco.envs.experts:mountain_car_expert"
+            "factored_reco.experts:mountain_car_expert"
         )
     mod_name, attr = spec.split(":")
     try:
@@ -420,7 +420,7 @@ def collect_continuous(
     if model.is_discrete:
         raise ModelFileError(
             f"{model.source}: collect_continuous is for models with continuous variables; "
-            "use factored_reco.baselines.expert.collect for tabular ones"
+            "use factored_reco.collect for tabular ones"
         )
     if isinstance(n_trajectories, bool) or int(n_trajectories) < 0:
         raise ConfigError(f"n_trajectories must be an integer >= 0; got {n_trajectories!r}")

@@ -32,7 +32,7 @@ Examples
 --------
 >>> from factored_reco import load_model
 >>> from factored_reco.continuous.collect import collect_continuous
->>> from factored_reco.envs.experts import mountain_car_expert
+>>> from factored_reco.experts import mountain_car_expert
 >>> data, _ = collect_continuous("mountain_car", mountain_car_expert, 30, seed=0, start="uniform")
 >>> report = check_continuous_consistency("mountain_car", data, warn=False)
 >>> report["velocity"].structurally_consistent, report["velocity"].empirically_consistent

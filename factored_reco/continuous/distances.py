@@ -453,8 +453,9 @@ class EnsembleDisagreement(_Measure):
 
     Examples
     --------
-    >>> from factored_reco.envs.navigation import (NavigationExpert, NavigationParams,
-    ...                                            collect_navigation, sample_starts)
+    >>> from factored_reco.collection import collect_navigation
+    >>> from factored_reco.envs.navigation import NavigationParams, sample_starts
+    >>> from factored_reco.experts import NavigationExpert
     >>> data = collect_navigation(NavigationExpert(), n_trajectories=30, seed=0)
     >>> m = data.model
     >>> d = EnsembleDisagreement(scaled_weights(m.weights, m.lows, m.highs), n_members=4,

@@ -8,7 +8,8 @@ every state; whether the answer can be trusted is the distance measures' job
 
 Examples
 --------
->>> from factored_reco.envs.navigation import NavigationExpert, collect_navigation
+>>> from factored_reco.collection import collect_navigation
+>>> from factored_reco.experts import NavigationExpert
 >>> data = collect_navigation(NavigationExpert(), n_trajectories=20, seed=0)
 >>> pi = ContinuousImitation(epochs=300, seed=0).fit(data)
 >>> bool(np.mean(pi.act_batch(data.states) == data.actions) > 0.8)

@@ -22,7 +22,8 @@ both views are the states scaled to ``[-1, 1]`` by the model's bounds.
 
 Examples
 --------
->>> from factored_reco.envs.navigation import NavigationExpert, collect_navigation
+>>> from factored_reco.collection import collect_navigation
+>>> from factored_reco.experts import NavigationExpert
 >>> from factored_reco.continuous.distances import WeightedL1
 >>> from factored_reco.continuous.transition import AbstractTransition
 >>> data = collect_navigation(NavigationExpert(), n_trajectories=10, seed=0)

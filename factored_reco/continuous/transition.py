@@ -7,7 +7,8 @@ variables' bounds and a one-hot action, target the scaled change
 
 Examples
 --------
->>> from factored_reco.envs.navigation import NavigationExpert, collect_navigation
+>>> from factored_reco.collection import collect_navigation
+>>> from factored_reco.experts import NavigationExpert
 >>> data = collect_navigation(NavigationExpert(), n_trajectories=20, seed=0)
 >>> phi = AbstractTransition(["x", "y", "dx", "dy"], seed=0).fit(data)
 >>> err = np.abs(phi.predict(data.states[:, :4], data.actions) - data.next_states[:, :4])

@@ -33,6 +33,6 @@ for _id, (_entry, _limit) in _REGISTERED.items():
         _gym.register(id=_id, entry_point=_entry, max_episode_steps=_limit)
 
 # the one way the toolkit makes the environment a model file names (no code from the file)
-from factored_reco.envs._make import make_env, resolve_env_id  # noqa: E402
+from factored_reco.envs._make import dynamics_for, make_env, resolve_env_id  # noqa: E402
 
-__all__ = ["make_env", "resolve_env_id"]
+__all__ = ["make_env", "resolve_env_id", "dynamics_for"]

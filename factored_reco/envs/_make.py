@@ -1,4 +1,4 @@
-"""Make the environment a model file names, without running code the file names.
+"""Make the environment a model file names (and its tabular dynamics), without running code the file names.
 
 ``[model] env`` may only name an id that is registered with gymnasium once
 gymnasium itself and :mod:`factored_reco.envs` (the toolkit's own ids) are
@@ -36,7 +36,7 @@ import gymnasium as gym
 from factored_reco.exceptions import ModelFileError, ParameterError
 from factored_reco.model import load_model
 
-__all__ = ["PROJECT_ENV_MODULES", "allowed_modules", "resolve_env_id", "make_env"]
+__all__ = ["PROJECT_ENV_MODULES", "allowed_modules", "resolve_env_id", "make_env", "dynamics_for"]
 
 #: The toolkit's own modules that register gymnasium ids; a prefix naming one
 #: of them is accepted (generated grid-taxi model files use it).
@@ -133,14 +133,26 @@ def resolve_env_id(model, allow_env_module: str | Iterable[str] | None = None) -
     return env_id
 
 
-def make_env(model, *, allow_env_module: str | Iterable[str] | None = None, **kwargs):
+def make_env(
+    model,
+    render_mode: str | None = None,
+    *,
+    allow_env_module: str | Iterable[str] | None = None,
+    **kwargs,
+):
     """``gymnasium.make`` of the id ``[model] env`` names, with ``[model] env_kwargs``.
+
+    ``render_mode`` is passed to ``gymnasium.make`` only when the environment
+    lists it in its ``metadata["render_modes"]`` (ask for ``"ansi"`` and get
+    text where the environment has it, no rendering elsewhere).
 
     Parameters
     ----------
     model : FactoredModel or str
+    render_mode : str, optional
     allow_env_module : str or iterable of str, optional
-        See :func:`resolve_env_id`.
+        Modules you allow to be imported to register the environment (the
+        ``--allow-env-module`` opt-in); see :func:`resolve_env_id`.
     **kwargs
         Passed to ``gymnasium.make`` after the model's ``env_kwargs``.
 
@@ -154,12 +166,69 @@ def make_env(model, *, allow_env_module: str | Iterable[str] | None = None, **kw
     >>> env = make_env("taxi")
     >>> env.spec.id
     'Taxi-v4'
+    >>> make_env("taxi", render_mode="ansi").render_mode, make_env("hazard_grid", "ansi").render_mode
+    ('ansi', None)
     """
     model = load_model(model)
     env_id = resolve_env_id(model, allow_env_module)
-    try:
-        return gym.make(env_id, **{**model.env_kwargs, **kwargs})
-    except Exception as exc:  # gymnasium and the environments raise several kinds
+
+    def make(**extra):
+        try:
+            return gym.make(env_id, **{**model.env_kwargs, **kwargs, **extra})
+        except Exception as exc:  # gymnasium and the environments raise several kinds
+            raise ModelFileError(
+                f"{model.source}: [model] env {model.env!r} cannot be made: {type(exc).__name__}: {exc}"
+            ) from None
+
+    env = make()
+    if render_mode is not None and render_mode in env.metadata.get("render_modes", []):
+        env.close()
+        env = make(render_mode=render_mode)
+    return env
+
+
+def dynamics_for(model, *, allow_env_module: str | Iterable[str] | None = None):
+    """The true tabular dynamics of the gymnasium environment a model names (``[model] env``).
+
+    The environment is made by :func:`make_env`. The registered
+    ``max_episode_steps`` is kept (:attr:`TabularDynamics.max_episode_steps
+    <factored_reco.envs.tabular.TabularDynamics.max_episode_steps>`).
+
+    Parameters
+    ----------
+    model : FactoredModel or str
+    allow_env_module : str or iterable of str, optional
+        See :func:`make_env`.
+
+    Returns
+    -------
+    TabularDynamics
+
+    Raises
+    ------
+    ModelFileError
+        As :func:`make_env`; and an environment that has no ``P`` table, or
+        whose state or action count differs from the model's.
+
+    Examples
+    --------
+    >>> dyn = dynamics_for("taxi")
+    >>> dyn.n_states, dyn.n_actions, dyn.max_episode_steps
+    (500, 6, 200)
+    """
+    from factored_reco.envs.tabular import TabularDynamics
+
+    model = load_model(model)
+    model.require_discrete("collecting expert data")
+    env = make_env(model, allow_env_module=allow_env_module)
+    if not hasattr(env.unwrapped, "P"):
         raise ModelFileError(
-            f"{model.source}: [model] env {model.env!r} cannot be made: {type(exc).__name__}: {exc}"
-        ) from None
+            f"{model.source}: [model] env {model.env!r} has no P table (a tabular toy-text environment is needed)"
+        )
+    dyn = TabularDynamics.from_gymnasium(env)
+    if dyn.n_states != model.n_states or dyn.n_actions != model.n_actions:
+        raise ModelFileError(
+            f"{model.source}: env {model.env!r} has {dyn.n_states} states and {dyn.n_actions} actions; "
+            f"the model declares {model.n_states} and {model.n_actions}"
+        )
+    return dyn

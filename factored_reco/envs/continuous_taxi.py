@@ -22,7 +22,7 @@ destination went.
 
 Importing :mod:`factored_reco.envs` registers the environment as
 ``factored_reco/ContinuousTaxi-v0`` (``models/continuous_taxi.toml``);
-:class:`~factored_reco.envs.experts.ContinuousTaxiExpert` drives it.
+:class:`~factored_reco.experts.ContinuousTaxiExpert` drives it.
 
 Examples
 --------

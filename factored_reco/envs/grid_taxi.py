@@ -17,9 +17,11 @@ and walls); its transitions equal gymnasium's ``P`` table exactly.
 :meth:`GridTaxi.random` draws seeded walls that keep the grid connected (the
 walls lie off a random spanning tree), so every state can deliver its
 passenger. Everything is vectorized: :meth:`GridTaxi.step` moves many states
-at once, :class:`ShortestPathExpert` acts on millions of states from one BFS
-per location, and :func:`collect_grid_taxi` rolls out thousands of episodes in
-parallel without enumerating the state space. For sizes where tables fit,
+at once, so :class:`~factored_reco.experts.ShortestPathExpert` acts on
+millions of states from one BFS per location
+(:attr:`GridTaxi.location_distances`) and
+:func:`~factored_reco.collection.collect_grid_taxi` rolls out thousands of
+episodes in parallel without enumerating the state space. For sizes where tables fit,
 :meth:`GridTaxi.dynamics` gives a
 :class:`~factored_reco.envs.tabular.TabularDynamics`. :meth:`GridTaxi.model`
 is the matching :class:`~factored_reco.model.FactoredModel` (DBN and the
@@ -34,14 +36,12 @@ Examples
 >>> taxi = GridTaxi.random(width=8, height=6, n_locations=5, n_destinations=3, seed=1)
 >>> taxi.n_states, taxi.model().sizes.tolist()
 (864, [6, 8, 6, 3])
->>> data = collect_grid_taxi(taxi, n_trajectories=20, seed=0)
->>> bool(data.terminated.sum() == 20)          # the expert delivers every passenger
-True
 >>> big = GridTaxi.random(width=100, height=100, n_locations=39, n_destinations=25, seed=0)
 >>> big.n_states
 10000000
->>> ShortestPathExpert(big).act_batch([[0, 0, 39, 3]]).shape
-(1,)
+>>> nxt, reward, done = big.step([[0, 0, 39, 3]], [5])   # drop-off away from a location
+>>> nxt.tolist(), reward.tolist(), done.tolist()
+([[0, 0, 39, 3]], [-10.0], [False])
 """
 
 from __future__ import annotations
@@ -52,20 +52,29 @@ from functools import cached_property
 
 import numpy as np
 
+from factored_reco._utils import as_rng, moved_attribute
 from factored_reco.exceptions import ConfigError
 from factored_reco.model import FactoredModel
-from factored_reco.policies import BasePolicy, as_rng
 from factored_reco.space import FactoredSpace
 
 __all__ = [
     "GridTaxi",
-    "ShortestPathExpert",
-    "collect_grid_taxi",
     "grid_taxi_from_kwargs",
     "GridTaxiEnv",
     "GRID_TAXI_ID",
     "ACTIONS",
 ]
+
+#: Names that moved out of this module (issue 11); the old import paths still work.
+_MOVED = {
+    "ShortestPathExpert": "factored_reco.experts",
+    "collect_grid_taxi": "factored_reco.collection",
+}
+
+
+def __getattr__(name: str):
+    return moved_attribute(__name__, name, _MOVED)
+
 
 #: The gymnasium id registered for :class:`GridTaxiEnv` (``gym.make`` imports this module
 #: when given the ``module:id`` form the generated model files use).
@@ -599,124 +608,6 @@ def grid_taxi_from_kwargs(layout: str = "random", **kwargs) -> GridTaxi:
     if layout != "random":
         raise ConfigError(f"layout must be 'standard' or 'random'; got {layout!r}")
     return GridTaxi.random(**kwargs)
-
-
-class ShortestPathExpert(BasePolicy):
-    """Drives to the passenger, picks up, drives to the destination, drops off, on shortest paths.
-
-    One BFS per location gives every cell's distance to it; among the moves
-    that shorten the distance the lowest action index wins (so at 5x5 the
-    expert matches the optimal greedy policy of Taxi-v4 with ``gamma = 0.99``).
-    With slips it keeps the same plan (optimal without slips).
-
-    Parameters
-    ----------
-    taxi : GridTaxi
-
-    Examples
-    --------
-    >>> expert = ShortestPathExpert(GridTaxi.standard())
-    >>> expert.act([4, 0, 2, 1]), expert.act([4, 0, 4, 1]), expert.act([0, 4, 4, 1])
-    (4, 1, 5)
-    """
-
-    def __init__(self, taxi: GridTaxi):
-        self.taxi = taxi
-        self.distances_ = taxi.location_distances
-
-    def act_batch(self, states) -> np.ndarray:
-        s = np.asarray(states, dtype=np.int64)
-        if s.ndim == 1:
-            s = s[None, :]
-        t = self.taxi
-        cell = s[:, 0] * t.width + s[:, 1]
-        p, d = s[:, 2], s[:, 3]
-        target = np.where(p < t.in_taxi, p, d)
-        dist = self.distances_
-        here = dist[target, cell]
-        best = np.full(len(s), -1, dtype=np.int64)
-        for a in range(3, -1, -1):  # lowest index wins: write it last
-            ok = dist[target, t.next_cell[a, cell]] == here - 1
-            best[ok] = a
-        arrived = cell == t.location_cells[target]
-        return np.where(arrived, np.where(p < t.in_taxi, PICKUP, DROPOFF), best)
-
-    def act_ids(self, ids) -> np.ndarray:
-        """Actions for flat state ids."""
-        return self.act_batch(self.taxi.space.decode(np.asarray(ids, dtype=np.int64)))
-
-
-def collect_grid_taxi(
-    taxi: GridTaxi,
-    n_trajectories: int,
-    seed: int | np.random.Generator | None = 0,
-    *,
-    expert=None,
-    max_steps: int | None = None,
-    start: str = "reset",
-):
-    """Roll out the expert from random start states, all episodes at once.
-
-    Parameters
-    ----------
-    taxi : GridTaxi
-    n_trajectories : int
-    seed : int, Generator or None
-    expert : Policy, optional
-        Default :class:`ShortestPathExpert`.
-    max_steps : int, optional
-        Episode cap (default :attr:`GridTaxi.default_max_steps`).
-    start : {"reset", "uniform"}
-        Taxi's reset distribution, or uniform over all states.
-
-    Returns
-    -------
-    Dataset
-        Of :meth:`GridTaxi.model`, episode-major, with rewards, ends and episode ids.
-    """
-    from factored_reco.dataset import Dataset
-
-    if n_trajectories < 0:
-        raise ConfigError(f"n_trajectories must be >= 0; got {n_trajectories}")
-    if start not in ("reset", "uniform"):
-        raise ConfigError(f"start must be 'reset' or 'uniform'; got {start!r}")
-    rng = as_rng(seed)
-    expert = expert if expert is not None else ShortestPathExpert(taxi)
-    max_steps = taxi.default_max_steps if max_steps is None else int(max_steps)
-    if start == "reset":
-        cur = taxi.sample_initial(n_trajectories, rng)
-    else:
-        cur = taxi.space.decode(rng.integers(0, taxi.n_states, size=n_trajectories))
-    alive = np.arange(n_trajectories)
-    log: dict[str, list] = {k: [] for k in ("s", "a", "s2", "r", "t", "e", "step")}
-    for step in range(max_steps):
-        if len(alive) == 0:
-            break
-        s = cur[alive]
-        a = np.asarray(expert.act_batch(s), dtype=np.int64)
-        s2, r, term = taxi.step(s, a, rng)
-        for k, v in zip(log, (s, a, s2, r, term, alive, np.full(len(alive), step))):
-            log[k].append(v)
-        cur[alive] = s2
-        alive = alive[~term]
-    k = taxi.space.k
-    cat = {
-        key: np.concatenate(v)
-        if v
-        else np.zeros((0, k) if key in ("s", "s2") else 0, dtype=np.int64)
-        for key, v in log.items()
-    }
-    order = np.lexsort((cat["step"], cat["e"]))
-    return Dataset(
-        taxi.model(),
-        cat["s"][order],
-        cat["a"][order],
-        cat["s2"][order],
-        cat["r"][order].astype(np.float64),
-        cat["t"][order].astype(bool),
-        cat["e"][order],
-        source=f"<collect {taxi.name} n={n_trajectories}>",
-    )
 
 
 # ---------------------------------------------------------------------------

@@ -21,9 +21,11 @@ same side of ``x = width / 2`` as the goal), so part of the state space is
 never demonstrated; test episodes start anywhere (``start="anywhere"``).
 
 All dynamics are vectorized (:func:`navigation_step` steps many states at
-once); :class:`NavigationEnv` is the one-episode gymnasium view of them and
-:class:`NavigationExpert` a planner (geodesic distance fields plus a short
-lookahead over the true dynamics) that solves the task.
+once); :class:`NavigationEnv` is the one-episode gymnasium view of them.
+:class:`~factored_reco.experts.NavigationExpert` is a planner (geodesic
+distance fields plus a short lookahead over the true dynamics) that solves
+the task, and :func:`~factored_reco.collection.rollout_navigation` rolls any
+policy out from many start states at once.
 
 Examples
 --------
@@ -34,22 +36,17 @@ Examples
 >>> obs, reward, terminated, truncated, info = env.step(ACTIONS.index("east"))
 >>> float(obs[2]), float(obs[3]), reward       # dx = 0.5 * 0 + 2, dy = 0
 (2.0, 0.0, -1.0)
->>> expert = NavigationExpert()
->>> data = collect_navigation(expert, n_trajectories=4, seed=0)
->>> data.n_episodes, float(data.rewards[data.terminated].min())
-(4, 100.0)
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
-from functools import cached_property
+from dataclasses import dataclass, field
 
 import gymnasium as gym
 import numpy as np
 
+from factored_reco._utils import as_rng, moved_attribute
 from factored_reco.exceptions import ConfigError
-from factored_reco.policies import BasePolicy, as_rng
 
 __all__ = [
     "ACTIONS",
@@ -58,17 +55,26 @@ __all__ = [
     "NavigationLayout",
     "NavigationParams",
     "NavigationEnv",
-    "NavigationExpert",
     "navigation_step",
     "sample_starts",
-    "rollout_navigation",
-    "collect_navigation",
-    "EpisodeBatch",
     "OUTCOME_GOAL",
     "OUTCOME_CRASH",
     "OUTCOME_TIMEOUT",
     "OUTCOME_RUNNING",
 ]
+
+#: Names that moved out of this module (issue 11); the old import paths still work.
+_MOVED = {
+    "NavigationExpert": "factored_reco.experts",
+    "EpisodeBatch": "factored_reco.collection",
+    "rollout_navigation": "factored_reco.collection",
+    "collect_navigation": "factored_reco.collection",
+}
+
+
+def __getattr__(name: str):
+    return moved_attribute(__name__, name, _MOVED)
+
 
 #: Action names, in index order (as in ``models/navigation.toml``).
 ACTIONS = ("north", "south", "west", "east")
@@ -404,135 +410,6 @@ def sample_starts(
     return out
 
 
-@dataclass
-class EpisodeBatch:
-    """Many episodes rolled out at once.
-
-    Attributes
-    ----------
-    states, actions, next_states, rewards, episode : ndarray
-        The transitions of all episodes, episode by episode.
-    sources : ndarray of int
-        Who chose each action (the agent's ``decide_batch`` sources, else 0).
-    returns : ndarray (n_episodes,)
-        Undiscounted episode rewards.
-    outcomes : ndarray of int (n_episodes,)
-        :data:`OUTCOME_GOAL`, :data:`OUTCOME_CRASH` or :data:`OUTCOME_TIMEOUT`.
-    lengths : ndarray of int (n_episodes,)
-    """
-
-    states: np.ndarray
-    actions: np.ndarray
-    next_states: np.ndarray
-    rewards: np.ndarray
-    terminated: np.ndarray
-    episode: np.ndarray
-    sources: np.ndarray
-    returns: np.ndarray
-    outcomes: np.ndarray
-    lengths: np.ndarray
-
-    @property
-    def success_rate(self) -> float:
-        """Share of episodes that reached their goal."""
-        return float(np.mean(self.outcomes == OUTCOME_GOAL)) if len(self.outcomes) else float("nan")
-
-
-def rollout_navigation(params: NavigationParams, policy, starts) -> EpisodeBatch:
-    """Run one episode from every start state, all at once.
-
-    ``policy`` answers ``act_batch(states)`` (or ``decide_batch(states) ->
-    (actions, sources)``, whose sources are recorded). Episodes end at the
-    goal, at a crash, or at ``params.max_steps`` (timeout).
-    """
-    starts = np.asarray(starts, dtype=np.float64).reshape(-1, 6)
-    n = len(starts)
-    cur = starts.copy()
-    alive = np.arange(n)
-    returns = np.zeros(n)
-    outcomes = np.full(n, OUTCOME_TIMEOUT, dtype=np.int64)
-    lengths = np.zeros(n, dtype=np.int64)
-    logs: list[tuple] = []
-    decide = getattr(policy, "decide_batch", None)
-    for t in range(int(params.max_steps)):
-        if len(alive) == 0:
-            break
-        s = cur[alive]
-        if decide is not None:
-            acts, src = decide(s)
-            acts, src = np.asarray(acts, dtype=np.int64), np.asarray(src, dtype=np.int64)
-        else:
-            acts = np.asarray(policy.act_batch(s), dtype=np.int64)
-            src = np.zeros(len(s), dtype=np.int64)
-        if len(acts) and (acts.min() < 0 or acts.max() >= len(ACTIONS)):
-            raise ConfigError(
-                f"rollout_navigation: the policy returned action {int(acts.min() if acts.min() < 0 else acts.max())}; "
-                f"expected 0..{len(ACTIONS) - 1} (a REQUEST needs a Supervisor)"
-            )
-        nxt, r, out = navigation_step(params, s, acts)
-        last = t == params.max_steps - 1
-        r = np.where((out == OUTCOME_RUNNING) & last, params.timeout_reward, r)
-        logs.append((alive, s, acts, nxt, r, out != OUTCOME_RUNNING, src))
-        returns[alive] += r
-        lengths[alive] += 1
-        done = out != OUTCOME_RUNNING
-        outcomes[alive[done]] = out[done]
-        cur[alive] = nxt
-        alive = alive[~done]
-    ep = np.concatenate([x[0] for x in logs]) if logs else np.zeros(0, dtype=np.int64)
-    order = np.argsort(ep, kind="stable")
-
-    def cat(i, shape):
-        return np.concatenate([x[i] for x in logs])[order] if logs else np.zeros(shape)
-
-    return EpisodeBatch(
-        states=cat(1, (0, 6)),
-        actions=cat(2, (0,)).astype(np.int64),
-        next_states=cat(3, (0, 6)),
-        rewards=cat(4, (0,)),
-        terminated=cat(5, (0,)).astype(bool),
-        episode=ep[order],
-        sources=cat(6, (0,)).astype(np.int64),
-        returns=returns,
-        outcomes=outcomes,
-        lengths=lengths,
-    )
-
-
-def collect_navigation(
-    expert, n_trajectories: int, seed=None, start: str = "goal_half", model="navigation"
-):
-    """Expert demonstrations as a :class:`~factored_reco.dataset.Dataset`.
-
-    Parameters
-    ----------
-    expert : Policy
-        Usually :class:`NavigationExpert`; its ``params`` are the dynamics.
-    n_trajectories : int
-    seed : int, Generator or None
-    start : {"goal_half", "anywhere"}
-        Start distribution (the paper's demonstrations: ``"goal_half"``).
-    model : FactoredModel or str
-        The model of the data set (default: the bundled ``navigation``).
-    """
-    from factored_reco.dataset import Dataset
-
-    params = getattr(expert, "params", NavigationParams())
-    batch = rollout_navigation(
-        params, expert, sample_starts(params, int(n_trajectories), seed, start)
-    )
-    return Dataset(
-        model,
-        states=batch.states,
-        actions=batch.actions,
-        next_states=batch.next_states,
-        rewards=batch.rewards,
-        terminated=batch.terminated,
-        episode=batch.episode,
-        source=f"<navigation expert, {n_trajectories} trajectories>",
-    )
-
-
 class NavigationEnv(gym.Env):
     """The navigation task as a gymnasium environment (one episode at a time).
 
@@ -606,136 +483,4 @@ class NavigationEnv(gym.Env):
             outcome in (OUTCOME_GOAL, OUTCOME_CRASH),
             truncated,
             {"outcome": outcome},
-        )
-
-
-class NavigationExpert(BasePolicy):
-    """A planner that solves the navigation task: geodesic distances plus lookahead.
-
-    For every goal, Dijkstra over a grid of ``resolution``-sized cells (walls
-    inflated by ``clearance``) gives the walking distance to the goal. In a
-    state, the expert tries every action sequence of length ``depth`` on the
-    true dynamics and takes the first action of the best: reaching the goal
-    soonest, else the fewest steps plus remaining distance over the top speed;
-    sequences that crash are never chosen while another survives.
-
-    Parameters
-    ----------
-    params : NavigationParams, optional
-    depth : int
-        Lookahead depth (``4 ** depth`` sequences per state).
-    resolution : float
-        Grid cell size of the distance fields.
-    clearance : float
-        Distance the planned route keeps from walls.
-
-    Examples
-    --------
-    >>> expert = NavigationExpert()
-    >>> s = np.array([[3.0, 48.0, 0.0, 0.0, 15.0, 48.0]])   # goal straight east
-    >>> ACTIONS[expert.act(s[0])]
-    'east'
-    """
-
-    def __init__(
-        self,
-        params: NavigationParams | None = None,
-        depth: int = 3,
-        resolution: float = 1.0,
-        clearance: float = 2.0,
-    ):
-        self.params = params if params is not None else NavigationParams()
-        self.depth = int(depth)
-        self.resolution = float(resolution)
-        self.clearance = float(clearance)
-
-    @cached_property
-    def _fields(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Distance fields ``(n_goals, ny, nx)`` on cell centers, and the centers."""
-        from scipy.sparse import coo_matrix
-        from scipy.sparse.csgraph import dijkstra
-
-        lay = self.params.layout
-        res = self.resolution
-        xs = np.arange(res / 2, lay.width, res)
-        ys = np.arange(res / 2, lay.height, res)
-        gx, gy = np.meshgrid(xs, ys)
-        pts = np.column_stack([gx.ravel(), gy.ravel()])
-        free = lay.free(pts, self.clearance)
-        ny, nx = len(ys), len(xs)
-        ids = np.arange(ny * nx).reshape(ny, nx)
-        rows, cols, w = [], [], []
-        for di, dj in ((0, 1), (1, 0), (1, 1), (1, -1)):
-            j0, j1 = max(0, -dj), nx - max(0, dj)
-            a = ids[0 : ny - di, j0:j1].ravel()
-            b = ids[di:ny, j0 + dj : j1 + dj].ravel()
-            ok = free[a] & free[b]
-            rows.append(a[ok])
-            cols.append(b[ok])
-            w.append(np.full(int(ok.sum()), res * np.hypot(di, dj)))
-        r, c, ww = np.concatenate(rows), np.concatenate(cols), np.concatenate(w)
-        graph = coo_matrix((ww, (r, c)), shape=(ny * nx, ny * nx)).tocsr()
-        goals = lay.goal_array
-        gi = np.clip(np.floor(goals / res).astype(np.int64), 0, [nx - 1, ny - 1])
-        sources = ids[gi[:, 1], gi[:, 0]]
-        dist = dijkstra(graph, directed=False, indices=sources)
-        dist[:, ~free] = np.inf
-        return dist.reshape(len(goals), ny, nx), xs, ys
-
-    def distance_to_goal(self, points, goal_index) -> np.ndarray:
-        """Walking distance from points ``(n, 2)`` to their goals (``inf`` near walls)."""
-        fields, xs, ys = self._fields
-        p = np.asarray(points, dtype=np.float64).reshape(-1, 2)
-        res = self.resolution
-        i = np.clip(np.floor(p[:, 0] / res).astype(np.int64), 0, len(xs) - 1)
-        j = np.clip(np.floor(p[:, 1] / res).astype(np.int64), 0, len(ys) - 1)
-        gp = self.params.layout.goal_array[goal_index]
-        straight = np.hypot(*(p - gp).T)
-        d = fields[goal_index, j, i]
-        # inside the goal's own cell neighborhood, the straight distance is exact
-        return np.where(straight < 2 * res, straight, d)
-
-    def goal_index(self, states) -> np.ndarray:
-        """Index of each state's goal among the layout's goals."""
-        g = self.params.layout.goal_array
-        s = np.asarray(states, dtype=np.float64).reshape(-1, 6)
-        return np.argmin(np.abs(s[:, None, 4:6] - g[None]).sum(axis=2), axis=1)
-
-    def act_batch(self, states) -> np.ndarray:
-        s = np.asarray(states, dtype=np.float64).reshape(-1, 6)
-        n, k, depth = len(s), len(ACTIONS), self.depth
-        if n == 0:
-            return np.zeros(0, dtype=np.int64)
-        gidx = self.goal_index(s)
-        seqs = (
-            np.array(np.meshgrid(*[np.arange(k)] * depth, indexing="ij")).reshape(depth, -1).T
-        )  # (m, depth)
-        m = len(seqs)
-        cur = np.repeat(s, m, axis=0)
-        g_rep = np.repeat(gidx, m)
-        cost = np.zeros(n * m)
-        done = np.zeros(n * m, dtype=bool)
-        vmax = self.params.max_speed
-        for t in range(depth):
-            acts = np.tile(seqs[:, t], n)
-            live = ~done
-            nxt, _, out = navigation_step(self.params, cur[live], acts[live])
-            idx = np.flatnonzero(live)
-            goal = out == OUTCOME_GOAL
-            crash = out == OUTCOME_CRASH
-            cost[idx[goal]] = t - 1e6
-            cost[idx[crash]] = 1e9
-            done[idx[goal | crash]] = True
-            cur[idx] = nxt
-        live = ~done
-        d = self.distance_to_goal(cur[live, 0:2], g_rep[live])
-        cost[live] = depth + np.where(np.isfinite(d), d / vmax, 1e7)
-        cost = cost.reshape(n, m)
-        best = np.argmin(cost, axis=1)  # ties: the lowest sequence index (lowest first action)
-        return seqs[best, 0].astype(np.int64)
-
-    def with_params(self, **changes) -> NavigationExpert:
-        """A copy planning for modified dynamics (``NavigationParams`` fields)."""
-        return NavigationExpert(
-            replace(self.params, **changes), self.depth, self.resolution, self.clearance
         )

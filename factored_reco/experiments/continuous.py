@@ -30,7 +30,7 @@ share of steps by source), ``summary.md``, ``figure.png``, ``config.json``.
 
 Examples
 --------
->>> cfg = ContinuousConfig(model="mountain_car", expert="factored_reco.envs.experts:mountain_car_expert",
+>>> cfg = ContinuousConfig(model="mountain_car", expert="factored_reco.experts:mountain_car_expert",
 ...                        trajectories=(3,), trials=1, episodes=4, ppo_timesteps=256,
 ...                        imitation_epochs=20, transition_epochs=20, abstractions=("state",))
 >>> rows = run(cfg, progress=False)
@@ -185,7 +185,7 @@ class ContinuousConfig(ExperimentConfig):
         if not self.expert:
             raise ConfigError(
                 f"{model.source}: the continuous experiment needs a scripted expert: "
-                "--set expert=package.module:function (e.g. factored_reco.envs.experts:mountain_car_expert)"
+                "--set expert=package.module:function (e.g. factored_reco.experts:mountain_car_expert)"
             )
         load_expert(self.expert)
         for name in ("demo_start", "test_start"):

@@ -217,7 +217,7 @@ def _reco_name(distance: str) -> str:
 
 @functools.lru_cache(maxsize=2)
 def _expert():
-    from factored_reco.envs.navigation import NavigationExpert
+    from factored_reco.experts import NavigationExpert
 
     expert = NavigationExpert()
     expert._fields  # noqa: B018 - build the distance fields once per process
@@ -236,9 +236,9 @@ def _seeds(cfg: NavigationConfig, n_trajectories: int, trial: int) -> dict:
 
 def fit_agents(cfg: NavigationConfig, n_trajectories: int, trial: int) -> tuple:
     """Data and fitted agents of one trial: ``(data, {agent name: policy}, seeds)``."""
+    from factored_reco.collection import collect_navigation
     from factored_reco.continuous.agent import ContinuousImitationAgent, ContinuousReco
     from factored_reco.continuous.transition import AbstractTransition
-    from factored_reco.envs.navigation import collect_navigation
     from factored_reco.model import load_model
 
     model = load_model(cfg.model)
@@ -292,13 +292,9 @@ def run_task(config: dict, task: dict) -> list[dict]:
     """The rows of one trial (a task ``{"n_trajectories": n, "trial": t}``)."""
     import torch
 
+    from factored_reco.collection import rollout_navigation
     from factored_reco.continuous.agent import FALLBACK, RECOVERY
-    from factored_reco.envs.navigation import (
-        OUTCOME_CRASH,
-        OUTCOME_GOAL,
-        OUTCOME_TIMEOUT,
-        rollout_navigation,
-    )
+    from factored_reco.envs.navigation import OUTCOME_CRASH, OUTCOME_GOAL, OUTCOME_TIMEOUT
 
     torch.set_num_threads(1)
     cfg = NavigationConfig(**config)
@@ -382,8 +378,9 @@ def episode_trace(cfg: NavigationConfig, n_trajectories: int | None = None, tria
     first episode). Returns a dict with the demonstrations, RECO's episode
     (states and action sources) and Imitation's episode from the same start.
     """
+    from factored_reco.collection import rollout_navigation
     from factored_reco.continuous.agent import RECOVERY
-    from factored_reco.envs.navigation import OUTCOME_GOAL, rollout_navigation
+    from factored_reco.envs.navigation import OUTCOME_GOAL
 
     n = int(n_trajectories if n_trajectories is not None else cfg.figure_trajectories)
     data, agents, seeds = fit_agents(cfg, n, trial)

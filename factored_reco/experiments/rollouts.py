@@ -29,7 +29,7 @@ outcome) comes from one of two sources:
 Examples
 --------
 >>> from factored_reco.envs.taxi import taxi_dynamics
->>> from factored_reco.baselines.expert import OptimalExpert
+>>> from factored_reco.experts import OptimalExpert
 >>> dyn = taxi_dynamics()
 >>> expert = OptimalExpert(dyn)
 >>> table = PolicyTable.from_actions(expert.actions_, dyn.n_actions)

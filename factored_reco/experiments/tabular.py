@@ -281,7 +281,8 @@ def quick_config(**overrides) -> TabularConfig:
 @functools.lru_cache(maxsize=8)
 def _context(model_name: str, allow_env_module: tuple[str, ...] = ()):
     """Model, true dynamics, optimal expert and the enumerated states (cached per process)."""
-    from factored_reco.baselines.expert import OptimalExpert, dynamics_for
+    from factored_reco.envs import dynamics_for
+    from factored_reco.experts import OptimalExpert
     from factored_reco.model import load_model
     from factored_reco.space import FactoredSpace
 
@@ -319,7 +320,7 @@ def cell_inputs(cfg: TabularConfig, n_trajectories: int, trial: int):
     roll_seed : numpy.random.SeedSequence
         Parent of the agents' rollout seeds (see :func:`agent_seed`).
     """
-    from factored_reco.baselines.expert import collect
+    from factored_reco.collection import collect
 
     cfg = cfg.validate()
     model, dyn, expert, _, _ = _context(cfg.model, cfg.allow_env_module)
@@ -346,7 +347,7 @@ def failure_threshold(data) -> float:
 
     Examples
     --------
-    >>> from factored_reco.baselines.expert import collect
+    >>> from factored_reco.collection import collect
     >>> failure_threshold(collect("taxi", 3, seed=0))   # taxi ends only on a delivery, +20
     20.0
     """

@@ -1,4 +1,4 @@
-"""The optimal expert and expert data collection, against gymnasium's Taxi-v4 itself."""
+"""The experts (factored_reco.experts) against gymnasium's environments and brute-force references."""
 
 from __future__ import annotations
 
@@ -6,9 +6,15 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from factored_reco.baselines.expert import OptimalExpert, collect, dynamics_for
+from factored_reco import NavigationExpert, OptimalExpert
+from factored_reco.collection import collect_grid_taxi, rollout_navigation
+from factored_reco.envs.continuous_taxi import taxi_params
+from factored_reco.envs.grid_taxi import GridTaxi
+from factored_reco.envs.navigation import OUTCOME_GOAL, NavigationParams, sample_starts
 from factored_reco.envs.taxi import taxi_dynamics
-from factored_reco.space import FactoredSpace
+from factored_reco.experts import ContinuousTaxiExpert, ShortestPathExpert
+
+PARAMS = NavigationParams()
 
 RAINY = [pytest.param(False, id="deterministic"), pytest.param(True, id="rainy")]
 
@@ -102,34 +108,41 @@ def test_mean_reset_return_matches_gymnasium_episodes():
     assert abs(totals.mean() - 7.93) < 4 * totals.std() / np.sqrt(len(totals))
 
 
-@pytest.mark.parametrize("start", ["reset", "uniform"])
-def test_collect_follows_the_expert_and_the_true_dynamics(start):
-    dyn = taxi_dynamics()
-    expert = OptimalExpert(dyn)
-    data = collect("taxi", 60, seed=3, start=start)
-    space = FactoredSpace([5, 5, 5, 4])
-    s, s2 = space.encode(data.states), space.encode(data.next_states)
-    assert data.n_episodes == 60
-    np.testing.assert_array_equal(data.actions, expert.actions_[s])
-    np.testing.assert_array_equal(s2, dyn.next_states[s, data.actions, 0])
-    np.testing.assert_array_equal(data.rewards, dyn.rewards[s, data.actions, 0])
-    # every episode runs to its end, and each one's first state is a start state
-    ends = np.flatnonzero(np.r_[data.episode[1:] != data.episode[:-1], True])
-    assert data.terminated[ends].all() and data.terminated.sum() == 60
-    firsts = s[np.r_[0, ends[:-1] + 1]]
-    if start == "reset":
-        assert (dyn.initial[firsts] > 0).all()
-    else:
-        assert (dyn.initial[firsts] == 0).any()  # e.g. passenger already in the taxi
+def test_shortest_path_expert_is_optimal_in_taxi():
+    expert = OptimalExpert(taxi_dynamics())  # value iteration on gymnasium's P, gamma 0.99
+    ours = ShortestPathExpert(GridTaxi.standard()).act_ids(np.arange(500))
+    np.testing.assert_array_equal(ours, expert.actions_)
 
 
-def test_collect_is_reproducible():
-    a, b = collect("taxi", 20, seed=5), collect("taxi", 20, seed=5)
-    np.testing.assert_array_equal(a.states, b.states)
-    assert not np.array_equal(a.states[:10], collect("taxi", 20, seed=6).states[:10])
+def test_expert_delivers_on_shortest_paths():
+    taxi = GridTaxi.random(12, 9, 6, 4, wall_density=0.4, seed=5)
+    data = collect_grid_taxi(taxi, 40, seed=1)
+    assert data.n_episodes == 40 and int(data.terminated.sum()) == 40
+    assert (data.rewards[data.terminated] == 20).all()
+    assert not (data.rewards == -10).any()  # never a wrong pickup or drop-off
+    first = data.states[np.r_[0, np.flatnonzero(np.diff(data.episode)) + 1]]
+    dist = taxi.location_distances
+    cell = first[:, 0] * taxi.width + first[:, 1]
+    shortest = dist[first[:, 2], cell] + dist[first[:, 3], taxi.location_cells[first[:, 2]]] + 2
+    np.testing.assert_array_equal(np.bincount(data.episode), shortest)
+    again = collect_grid_taxi(taxi, 40, seed=1)
+    assert np.array_equal(again.states, data.states) and np.array_equal(again.actions, data.actions)
 
 
-def test_dynamics_for_reads_the_models_environment():
-    rainy = dynamics_for("taxi_rainy")
-    assert not rainy.deterministic
-    np.testing.assert_array_equal(rainy.probs, taxi_dynamics(True).probs)
+def test_expert_solves_the_task_from_anywhere():
+    """The planner reaches the goal from every one of 500 random starts (both halves)."""
+    expert = NavigationExpert()
+    batch = rollout_navigation(
+        PARAMS, expert, sample_starts(PARAMS, 500, seed=11, start="anywhere")
+    )
+    assert batch.success_rate == 1.0
+    assert batch.returns.min() > 50.0  # well under 50 steps everywhere
+
+
+def test_the_expert_reaches_the_destination_from_anywhere():
+    params = taxi_params()
+    batch = rollout_navigation(
+        params, ContinuousTaxiExpert(), sample_starts(params, 300, 7, "anywhere")
+    )
+    assert np.all(batch.outcomes == OUTCOME_GOAL)
+    assert ContinuousTaxiExpert()(sample_starts(params, 1, 0)[0]) in range(4)
