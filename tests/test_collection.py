@@ -177,3 +177,35 @@ def test_rollout_navigation_replays_the_gymnasium_env_episode_by_episode():
         assert batch.returns[e] == total
         outcomes.add(info["outcome"])
     assert len(outcomes) >= 2  # some reach the goal within 12 steps, some time out
+
+
+#: The last commit before the one collect loop (issue 11, item 5): four near-copies of it.
+BEFORE_ONE_LOOP = "8fbda9453eb9fd5ab7e740916010af044a5e1c8e"
+
+
+def test_every_collector_gives_the_data_sets_of_the_four_loops_it_replaced():
+    """Byte for byte, at fixed seeds: taxi, rainy taxi, hazard grid, FrozenLake, grid taxi, navigation,
+    continuous taxi (scripts/compare_collect.py runs the old tree and this one side by side)."""
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    if shutil.which("git") is None or not (root / ".git").exists():
+        pytest.skip("needs the git history")
+    known = subprocess.run(
+        ["git", "cat-file", "-e", f"{BEFORE_ONE_LOOP}^{{commit}}"], cwd=root, capture_output=True
+    )
+    if known.returncode:
+        pytest.skip(f"commit {BEFORE_ONE_LOOP} not in this clone")
+    res = subprocess.run(
+        [sys.executable, str(root / "scripts" / "compare_collect.py"), BEFORE_ONE_LOOP],
+        cwd=root,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "DIFFERENT" not in res.stdout and " 0 differ" in res.stdout
+    assert res.stdout.count("same") >= 15
