@@ -47,7 +47,9 @@ variable outside the abstraction (and against all of them jointly), stratified
 by the abstract state: the G statistic (log-likelihood ratio) summed over the
 strata, with the chi-square p-value when every expected count is at least 5
 and otherwise a Monte Carlo conditional test (tables with the observed margins
-drawn by ``scipy.stats.random_table``, exact for any counts). A test with fewer
+drawn by ``scipy.stats.random_table``, exact for any counts) over the sparse
+tables, the dense tables' G taken as chi-square distributed (Cochran's rule per
+table; docs/consistency-report.md, "Stochastic domains"). A test with fewer
 than ``min_count`` transitions gives no verdict. The p-values of one
 abstraction (and those of the DBN check) are adjusted with Holm's step-down
 method, so the chance of a false violation is at most ``alpha`` per
@@ -160,6 +162,11 @@ ABSTRACTION_KEYS = (
 )
 
 _MAX_CANDIDATES = 256  # suggested abstractions examined at most
+#: Cochran's rule per table: in a test with sparse tables, the dense ones (every expected
+#: count >= 5) by their chi-square distribution, the sparse ones by Monte Carlo
+#: (docs/consistency-report.md, "Stochastic domains"); False: Monte Carlo over every table of such
+#: a test (the rule before, which the tests compare with).
+_SPLIT_DENSE = True
 
 
 class ConsistencyWarning(UserWarning):
@@ -586,6 +593,7 @@ def _setup(
     ctx = _Context(
         model, dynamics, rng, float(alpha), int(min_count), int(n_resamples), int(max_examples)
     )
+    ctx.split = _SPLIT_DENSE
     return model, data, ctx, settings
 
 
@@ -763,7 +771,17 @@ def _check_abstraction(
     )
     empirical, stats = _empirical(ctx, seen, relevant)
     context, checked, skipped = _context_changes(ctx, seen, relevant)
-    sol = solution if solution is not None else mdp.solve(gamma, method=method)
+    if solution is not None or mdp.deterministic or method == "bfs":
+        # given, or a reverse BFS (cheap): solved now
+        sol = solution if solution is not None else mdp.solve(gamma, method=method)
+        distance = sol.distance
+    else:
+        # the recoverable counts need only the exact reachability (the solution's
+        # distances); value iteration runs when the policy is first needed
+        from factored_reco.solvers import _support_reach
+
+        distance = _support_reach(mdp.transitions, mdp.goal)
+        sol = _Deferred(mdp, gamma, method)
     ends = (
         [
             TerminalViolation(a, outside)
@@ -786,9 +804,9 @@ def _check_abstraction(
         structural_context_warnings=_structural_context_warnings(model, vs, rel_names),
         context_transitions_checked=checked,
         terminal_transitions_skipped=skipped,
-        recoverable_states=sol.n_recoverable,
-        unrecoverable_states=sol.n_unrecoverable,
-        request_share=sol.n_unrecoverable / model.n_states,
+        recoverable_states=int(np.count_nonzero(distance > 0)),
+        unrecoverable_states=int(np.count_nonzero(distance < 0)),
+        request_share=int(np.count_nonzero(distance < 0)) / model.n_states,
         abstract_states_seen=int(len(np.unique(ab.states))),
         abstract_transitions=int(len(s)),
         terminal_violations=ends + found,
@@ -797,6 +815,18 @@ def _check_abstraction(
         **stats,
         **end_stats,
     )
+
+
+class _Deferred:
+    """``mdp.solve(gamma, method=method)`` on the first call, the same solution after."""
+
+    def __init__(self, mdp, gamma: float, method: str):
+        self.mdp, self.gamma, self.method, self.solution = mdp, gamma, method, None
+
+    def __call__(self):
+        if self.solution is None:
+            self.solution = self.mdp.solve(self.gamma, method=self.method)
+        return self.solution
 
 
 def _structural_context_warnings(model: FactoredModel, variables, actions) -> list:
