@@ -1,9 +1,10 @@
-"""Small helpers every layer uses: seeds as generators, and forwarding the names a module moved.
+"""Small helpers shared by every layer: seeds to random generators, forwarding the names a module moved.
 
 Examples
 --------
->>> as_rng(0).integers(10) == as_rng(0).integers(10)
-np.True_
+>>> rng = as_rng(0)
+>>> as_rng(rng) is rng
+True
 """
 
 from __future__ import annotations
@@ -17,7 +18,16 @@ __all__ = ["as_rng", "moved_attribute"]
 
 
 def as_rng(seed: int | np.random.Generator | None) -> np.random.Generator:
-    """Turn a seed argument into a ``numpy.random.Generator``."""
+    """Turn a seed argument into a ``numpy.random.Generator``.
+
+    A ``Generator`` is returned as it is (so that a caller's stream goes on);
+    an int or ``None`` seeds a new one (``numpy.random.default_rng``).
+
+    Examples
+    --------
+    >>> int(as_rng(1).integers(10)) == int(as_rng(1).integers(10))
+    True
+    """
     if isinstance(seed, np.random.Generator):
         return seed
     return np.random.default_rng(seed)

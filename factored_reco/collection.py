@@ -54,6 +54,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from factored_reco._utils import as_rng
 from factored_reco.dataset import Dataset
 from factored_reco.envs import dynamics_for
 from factored_reco.envs.grid_taxi import ACTIONS as TAXI_ACTIONS
@@ -71,7 +72,6 @@ from factored_reco.envs.tabular import START_RULES, TabularDynamics
 from factored_reco.exceptions import ConfigError
 from factored_reco.experts import OptimalExpert, ShortestPathExpert
 from factored_reco.model import FactoredModel, load_model
-from factored_reco.policies import as_rng
 from factored_reco.space import FactoredSpace
 
 __all__ = [

@@ -41,6 +41,7 @@ from functools import cached_property
 import numpy as np
 
 from factored_reco._validation import as_states
+from factored_reco.base import BasePolicy
 from factored_reco.envs.grid_taxi import DROPOFF, PICKUP, GridTaxi
 from factored_reco.envs.navigation import (
     ACTIONS,
@@ -52,7 +53,6 @@ from factored_reco.envs.navigation import (
 from factored_reco.envs.tabular import TabularDynamics
 from factored_reco.exceptions import ConfigError
 from factored_reco.model import FactoredModel, load_model
-from factored_reco.policies import BasePolicy
 from factored_reco.solvers import greedy_actions, value_iteration
 from factored_reco.space import FactoredSpace
 
