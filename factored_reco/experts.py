@@ -90,6 +90,7 @@ class OptimalExpert(BasePolicy):
     def __init__(self, dynamics: TabularDynamics, gamma: float = 0.99, tol: float = 1e-10):
         self.dynamics = dynamics
         self.gamma = gamma
+        self.tol = tol
         P = dynamics.transition_matrices(absorbing_terminal=True)
         R = dynamics.expected_rewards().T  # (A, S)
         res = value_iteration(P, R, gamma, tol=tol)

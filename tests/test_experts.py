@@ -146,3 +146,17 @@ def test_the_expert_reaches_the_destination_from_anywhere():
     )
     assert np.all(batch.outcomes == OUTCOME_GOAL)
     assert ContinuousTaxiExpert()(sample_starts(params, 1, 0)[0]) in range(4)
+
+
+def test_every_expert_reports_its_parameters():
+    """``get_params`` (read from ``__init__``'s signature) works on every expert class."""
+    dyn = taxi_dynamics()
+    assert OptimalExpert(dyn, gamma=0.9, tol=1e-8).get_params() == {
+        "dynamics": dyn,
+        "gamma": 0.9,
+        "tol": 1e-8,
+    }
+    taxi = GridTaxi.standard()
+    assert ShortestPathExpert(taxi).get_params() == {"taxi": taxi}
+    nav = NavigationExpert(PARAMS, depth=2).get_params()
+    assert nav["depth"] == 2 and nav["params"] is PARAMS
