@@ -51,7 +51,8 @@ from factored_reco._recovery_solve import (  # noqa: E402
     _gauss_seidel_sweep,
     _row_blocks,
 )
-from factored_reco.envs.grid_taxi import GridTaxi, collect_grid_taxi  # noqa: E402
+from factored_reco.collection import collect_grid_taxi  # noqa: E402
+from factored_reco.envs.grid_taxi import GridTaxi  # noqa: E402
 from factored_reco.solvers import value_iteration  # noqa: E402
 
 GAMMA = 0.95
