@@ -12,7 +12,10 @@ the tabular ``collect`` (Taxi-v4 reset and uniform starts, epsilon-greedy,
 the rainy taxi, hazard grid, slippery FrozenLake-v1), the grid taxi (a
 slippery random layout), the navigation task (``collect_navigation`` and
 ``rollout_navigation`` with its per-episode outcomes) and the continuous taxi
-(``collect_continuous`` with ``ContinuousTaxiExpert``), all at fixed seeds.
+(``collect_continuous`` with ``ContinuousTaxiExpert``), all at fixed seeds,
+and the files ``factored-reco collect`` and ``factored-reco grid-taxi`` write
+for the same domains (their CSV bytes; the navigation model names no
+gymnasium id, so the command line does not collect it).
 It imports each function from its current home when it exists there, else
 from its old one, so both trees run their own code. Exit status 1 on any
 difference.
@@ -125,6 +128,35 @@ d, _ = collect_continuous("continuous_taxi", load_expert(
     "factored_reco.envs.experts:ContinuousTaxiExpert"), 5, seed=14,
     reset_options={"start": "anywhere"})
 out["continuous_taxi_anywhere"] = data(d)
+# the command line: the same data sets as files (CSV bytes)
+import contextlib, io, tempfile
+from pathlib import Path
+from factored_reco.cli import main
+tmp = Path(tempfile.mkdtemp())
+Path(tmp, "lake.toml").write_text(lake.to_toml())
+commands = {
+    "cli taxi": ["collect", "taxi", "--trajectories", "20", "--seed", "1"],
+    "cli taxi uniform eps": ["collect", "taxi", "--trajectories", "20", "--seed", "2",
+                             "--start", "uniform", "--epsilon", "0.2"],
+    "cli hazard_grid": ["collect", "hazard_grid", "--trajectories", "20", "--seed", "3",
+                        "--start", "uniform", "--max-steps", "30"],
+    "cli frozenlake": ["collect", str(tmp / "lake.toml"), "--trajectories", "20", "--seed", "4"],
+    "cli continuous_taxi": ["collect", "continuous_taxi", "--trajectories", "4", "--seed", "6",
+                            "--expert", "factored_reco.envs.experts:ContinuousTaxiExpert",
+                            "--reset-option", "start=anywhere"],
+}
+for key, argv in commands.items():
+    path = tmp / (key.replace(" ", "_") + ".csv")
+    err = io.StringIO()
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(err):
+        rc = main(argv + ["-o", str(path)])
+    out[key] = [rc, hashlib.sha256(path.read_bytes()).hexdigest() if path.exists() else err.getvalue()]
+with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+    rc = main(["grid-taxi", str(tmp / "g.toml"), "--width", "7", "--height", "6", "--slip", "0.2",
+               "--seed", "3", "--trajectories", "25", "--data", str(tmp / "g.csv"), "--data-seed", "4"])
+out["cli grid-taxi"] = [rc, hashlib.sha256((tmp / "g.csv").read_bytes()).hexdigest(),
+                        hashlib.sha256((tmp / "g.toml").read_bytes()).hexdigest()]
+
 root = os.path.realpath(os.environ["COMPARE_ROOT"])
 for name, mod in list(sys.modules.items()):
     if name.startswith("factored_reco") and getattr(mod, "__file__", None):

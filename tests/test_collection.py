@@ -185,7 +185,8 @@ BEFORE_ONE_LOOP = "8fbda9453eb9fd5ab7e740916010af044a5e1c8e"
 
 def test_every_collector_gives_the_data_sets_of_the_four_loops_it_replaced():
     """Byte for byte, at fixed seeds: taxi, rainy taxi, hazard grid, FrozenLake, grid taxi, navigation,
-    continuous taxi (scripts/compare_collect.py runs the old tree and this one side by side)."""
+    continuous taxi, and the files of `collect` and `grid-taxi` (scripts/compare_collect.py runs the
+    old tree and this one side by side)."""
     import shutil
     import subprocess
     import sys
@@ -208,4 +209,4 @@ def test_every_collector_gives_the_data_sets_of_the_four_loops_it_replaced():
     )
     assert res.returncode == 0, res.stdout + res.stderr
     assert "DIFFERENT" not in res.stdout and " 0 differ" in res.stdout
-    assert res.stdout.count("same") >= 15
+    assert res.stdout.count("same") >= 20
