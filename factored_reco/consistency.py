@@ -134,7 +134,7 @@ __all__ = [
     "possible_failures",
 ]
 
-#: Keys every report's :meth:`ConsistencyReport.to_dict` has (DESIGN.md).
+#: Keys every report's :meth:`ConsistencyReport.to_dict` has (docs/consistency-report.md, "JSON").
 REPORT_KEYS = (
     "model",
     "transitions",
@@ -183,7 +183,7 @@ class ConsistencyReport:
     """The result of :func:`check_consistency`.
 
     Index it by abstraction name (``report["xy"]``); :meth:`to_dict` gives the
-    JSON shape of DESIGN.md, :meth:`to_markdown` a report for people.
+    JSON shape of docs/consistency-report.md, :meth:`to_markdown` a report for people.
 
     Attributes
     ----------
@@ -285,7 +285,7 @@ class ConsistencyReport:
 
     # ------------------------------------------------------------ serialize
     def to_dict(self) -> dict:
-        """The report as plain JSON types (keys: see DESIGN.md)."""
+        """The report as plain JSON types (keys: docs/consistency-report.md, "JSON")."""
         dyn = self.dynamic_request_share
         return {
             "model": self.model.name,
@@ -547,7 +547,7 @@ def _setup(
     explored steps and the exploration data; the expert data returned holds
     the expert's steps only (``S_D``).
     """
-    from factored_reco.policies import as_rng
+    from factored_reco._utils import as_rng
 
     model = load_model(model)
     model.require_discrete(caller)
@@ -778,7 +778,7 @@ def _check_abstraction(
     else:
         # the recoverable counts need only the exact reachability (the solution's
         # distances); value iteration runs when the policy is first needed
-        from factored_reco.solvers import _support_reach
+        from factored_reco._recovery_solve import _support_reach
 
         distance = _support_reach(mdp.transitions, mdp.goal)
         sol = _Deferred(mdp, gamma, method)

@@ -27,7 +27,9 @@ trajectory of the hazard grid, for five episodes; every answer is added to
 the agent's data at once, and the requests fall:
 
 >>> from factored_reco import RecoAgent, Supervisor, load_model
->>> from factored_reco.baselines.expert import OptimalExpert, collect, dynamics_for, make_env
+>>> from factored_reco.collection import collect
+>>> from factored_reco.envs import dynamics_for, make_env
+>>> from factored_reco.experts import OptimalExpert
 >>> model = load_model("hazard_grid")
 >>> agent = RecoAgent(model, collect(model, 1, seed=0), greedy=True)
 >>> expert = OptimalExpert(dynamics_for(model)).bind(model)
@@ -43,11 +45,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from factored_reco.base import REQUEST
 from factored_reco.dataset import Dataset
 from factored_reco.exceptions import ConfigError, DatasetError
 from factored_reco.model import FactoredModel, load_model
-from factored_reco.policies import BaseSupervisor, SupervisorQuit
-from factored_reco.recovery import REQUEST
+from factored_reco.policies import BaseSupervisor, ImitationPolicy, RecoAgent, SupervisorQuit
 from factored_reco.space import FactoredSpace
 
 __all__ = [
@@ -361,7 +363,7 @@ def deploy(
     agent : RecoAgent or ImitationPolicy
         A fitted tabular agent (``act``, ``explain``, ``update``).
     env : gymnasium.Env
-        The model's environment (:func:`~factored_reco.baselines.expert.make_env`);
+        The model's environment (:func:`~factored_reco.envs.make_env`);
         observations are state ids (the mixed-radix code of the model's
         variables) or factored states.
     supervisor : BaseSupervisor
@@ -519,7 +521,6 @@ def make_agent(
     ConfigError
         An unknown agent name (the message lists the allowed ones).
     """
-    from factored_reco.policies import ImitationPolicy, RecoAgent
 
     model = load_model(model)
     if name == "imitation":

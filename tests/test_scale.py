@@ -15,7 +15,8 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import shortest_path
 
 from factored_reco import RecoveryMDP
-from factored_reco.envs.grid_taxi import GridTaxi, collect_grid_taxi
+from factored_reco.collection import collect_grid_taxi
+from factored_reco.envs.grid_taxi import GridTaxi
 from factored_reco.recovery import REQUEST
 
 GAMMA = 0.95
@@ -199,7 +200,8 @@ def test_stochastic_solver_with_heavy_self_loops_and_many_row_blocks(seed):
     700 goal columns so that the sweeps run over several row blocks, in a row order
     unrelated to the distances. Reference: plain synchronous value iteration.
     """
-    from factored_reco.solvers import _stochastic_recovery, shortest_path_lengths, value_iteration
+    from factored_reco._recovery_solve import _stochastic_recovery
+    from factored_reco.solvers import shortest_path_lengths, value_iteration
 
     rng = np.random.default_rng(seed)
     n, m, A = 400, 700, 4

@@ -52,11 +52,11 @@ import numpy as np
 import scipy.sparse as sp
 
 from factored_reco._validation import as_states
+from factored_reco.base import BasePolicy
 from factored_reco.dataset import Dataset
 from factored_reco.exceptions import ConfigError, DatasetError
 from factored_reco.model import FactoredModel, load_model, require_same_model
-from factored_reco.policies import BasePolicy
-from factored_reco.solvers import greedy_actions, value_iteration
+from factored_reco.solvers import evaluate_policy, greedy_actions, value_iteration
 from factored_reco.space import FactoredSpace, radix_multipliers
 
 __all__ = ["FactoredBatchRL", "UNSEEN_MODES", "ESTIMATORS", "MAX_TRANSITION_ENTRIES"]
@@ -208,7 +208,7 @@ class FactoredBatchRL(BasePolicy):
     transitions_ : list of scipy.sparse.csr_matrix (S, S)
         ``transitions_[a][s, s'] = (1 - P(terminated | s, a)) * prod_v P(v' | pa_a(v)(s), a)``:
         the continuing mass; terminal outcomes leave the MDP (value 0 after),
-        as in :class:`~factored_reco.baselines.expert.OptimalExpert`.
+        as in :class:`~factored_reco.experts.OptimalExpert`.
     rewards_ : ndarray (A, S)
         Expected immediate reward used by the planner (see Notes for the
         pessimistic pairs).
@@ -368,7 +368,7 @@ class FactoredBatchRL(BasePolicy):
         if data.rewards is None:
             raise DatasetError(
                 f"{data.source}: FactoredBatchRL needs rewards to plan; the data set has no 'rewards' array "
-                "(collect it with factored_reco.baselines.expert.collect, or give rewards=...)"
+                "(collect it with factored_reco.collect, or give rewards=...)"
             )
 
     def _fit_counts(self, data: Dataset, st: _Structure) -> None:
@@ -564,7 +564,7 @@ class FactoredBatchRL(BasePolicy):
         sweeps, evaluations = res.iterations, 0
         while not res.converged and evaluations < _MAX_EVALUATIONS:
             policy, _ = greedy_actions(P, res.values, gamma, R, tie_tol=0.0)
-            v0 = _evaluate_policy(P, R, gamma, policy)
+            v0 = evaluate_policy(P, R, gamma, policy)
             evaluations += 1
             last = evaluations == _MAX_EVALUATIONS
             res = value_iteration(
@@ -682,23 +682,6 @@ class FactoredBatchRL(BasePolicy):
 _SWEEPS = 60
 #: Policy evaluations before value iteration is left to converge on its own.
 _MAX_EVALUATIONS = 20
-
-
-def _evaluate_policy(P, R, gamma: float, policy: np.ndarray) -> np.ndarray:
-    """``V`` solving ``V = R_pi + gamma P_pi V`` (sparse LU with one refinement step)."""
-    from scipy.sparse.linalg import splu
-
-    n = len(policy)
-    P_pi = sp.csr_matrix((n, n))
-    for a, M in enumerate(P):
-        mask = policy == a
-        if mask.any():
-            P_pi = P_pi + sp.diags(mask.astype(np.float64)) @ M
-    r = R[policy, np.arange(n)]
-    lu = splu(sp.csc_matrix(sp.identity(n) - gamma * P_pi))
-    v = lu.solve(r)
-    v += lu.solve(r + gamma * (P_pi @ v) - v)
-    return v
 
 
 def _fresh(name: str, taken: set) -> str:

@@ -33,7 +33,8 @@ PPO's policy as its ``state_dict``) that also holds its model file, so
 
 Examples
 --------
->>> from factored_reco.envs.navigation import NavigationExpert, collect_navigation
+>>> from factored_reco.collection import collect_navigation
+>>> from factored_reco.experts import NavigationExpert
 >>> data = collect_navigation(NavigationExpert(), n_trajectories=10, seed=0)
 >>> agent = ContinuousReco("navigation", ppo_timesteps=2048, imitation_epochs=100,
 ...                        transition_epochs=100, seed=0, warn=False).fit(data)
@@ -54,9 +55,12 @@ from pathlib import Path
 
 import numpy as np
 
+from factored_reco.base import BasePolicy
+from factored_reco.continuous._archive import read_archive, write_archive
 from factored_reco.continuous.distances import (
     MEASURES,
     SCALES,
+    EnsembleDisagreement,
     WeightedL1,
     heldout_nn_distances,
     make_measure,
@@ -69,7 +73,6 @@ from factored_reco.continuous.transition import AbstractTransition
 from factored_reco.dataset import Dataset
 from factored_reco.exceptions import ConfigError, FactoredRecoError, PersistenceError
 from factored_reco.model import FactoredModel, load_model, require_same_model
-from factored_reco.policies import BasePolicy
 
 __all__ = [
     "ContinuousReco",
@@ -630,7 +633,6 @@ class ContinuousReco(BasePolicy):
         the saved data on :meth:`load`, deterministically; the ensemble's
         members are saved.
         """
-        from factored_reco.continuous._archive import write_archive
 
         self._check_fitted("recoveries_")
         path = Path(path)
@@ -685,8 +687,6 @@ class ContinuousReco(BasePolicy):
         :class:`ContinuousReco` or :class:`DynamicContinuousReco`.
         """
         import tomllib
-
-        from factored_reco.continuous._archive import read_archive
 
         path = Path(path)
         if path.is_dir():
@@ -862,7 +862,8 @@ class DynamicContinuousReco(ContinuousReco):
 
     Examples
     --------
-    >>> from factored_reco.envs.navigation import NavigationExpert, collect_navigation
+    >>> from factored_reco.collection import collect_navigation
+    >>> from factored_reco.experts import NavigationExpert
     >>> data = collect_navigation(NavigationExpert(), n_trajectories=10, seed=0)
     >>> agent = DynamicContinuousReco("navigation", [["x", "y"], "xyv"], ppo_timesteps=1024,
     ...                               imitation_epochs=50, transition_epochs=50, seed=0,
@@ -950,8 +951,6 @@ def _ensemble_to_archive(measure, prefix: str) -> tuple[dict, dict]:
 
 
 def _ensemble_from_archive(reader, meta, prefix: str, weights, where: str):
-    from factored_reco.continuous.distances import EnsembleDisagreement
-
     if not isinstance(meta, dict) or meta.get("kind") != "EnsembleDisagreement":
         raise reader.fail(f"metadata {where} is not an EnsembleDisagreement table")
     per_action = reader.get("per_action", bool, meta, where)

@@ -22,7 +22,8 @@ both views are the states scaled to ``[-1, 1]`` by the model's bounds.
 
 Examples
 --------
->>> from factored_reco.envs.navigation import NavigationExpert, collect_navigation
+>>> from factored_reco.collection import collect_navigation
+>>> from factored_reco.experts import NavigationExpert
 >>> from factored_reco.continuous.distances import WeightedL1
 >>> from factored_reco.continuous.transition import AbstractTransition
 >>> data = collect_navigation(NavigationExpert(), n_trajectories=10, seed=0)
@@ -41,11 +42,11 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
+from factored_reco._utils import as_rng
 from factored_reco.continuous._mlp import scale_to_unit
-from factored_reco.continuous.distances import make_measure
+from factored_reco.continuous.distances import make_measure, scaled_weights
 from factored_reco.dataset import Dataset
 from factored_reco.exceptions import ConfigError
-from factored_reco.policies import as_rng
 
 __all__ = ["RecoverySimulator", "RecoveryEnv", "make_recovery_vec_env"]
 
@@ -132,7 +133,6 @@ class RecoverySimulator:
         Measures already fit (``data_measure``, ``action_measure``) are used as
         they are.
         """
-        from factored_reco.continuous.distances import scaled_weights
 
         model = data.model
         names = model.abstraction(abstraction)

@@ -7,7 +7,8 @@ variables' bounds and a one-hot action, target the scaled change
 
 Examples
 --------
->>> from factored_reco.envs.navigation import NavigationExpert, collect_navigation
+>>> from factored_reco.collection import collect_navigation
+>>> from factored_reco.experts import NavigationExpert
 >>> data = collect_navigation(NavigationExpert(), n_trajectories=20, seed=0)
 >>> phi = AbstractTransition(["x", "y", "dx", "dy"], seed=0).fit(data)
 >>> err = np.abs(phi.predict(data.states[:, :4], data.actions) - data.next_states[:, :4])
@@ -22,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from factored_reco.continuous._archive import read_archive, write_archive
 from factored_reco.continuous._mlp import fit_mlp, mlp_forward, scale_to_unit
 from factored_reco.dataset import Dataset
 from factored_reco.exceptions import DatasetError, NotFittedError
@@ -176,7 +178,6 @@ class AbstractTransition:
 
     def save(self, path: str | os.PathLike) -> Path:
         """Write to one archive (``.npz``, no pickle)."""
-        from factored_reco.continuous._archive import write_archive
 
         meta, arrays = self.to_archive()
         return write_archive(path, "abstract_transition", None, meta, arrays)
@@ -184,7 +185,6 @@ class AbstractTransition:
     @classmethod
     def load(cls, path: str | os.PathLike) -> AbstractTransition:
         """Read a model written by :meth:`save`."""
-        from factored_reco.continuous._archive import read_archive
 
         reader = read_archive(path, "abstract_transition")
         return cls.from_archive(reader, reader.meta)

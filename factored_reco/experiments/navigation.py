@@ -28,16 +28,28 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from factored_reco._io import atomic_write, atomic_write_text
+from factored_reco.continuous.distances import MEASURES
+from factored_reco.continuous.transition import AbstractTransition
 from factored_reco.exceptions import ConfigError
 from factored_reco.experiments.config import ExperimentConfig
 from factored_reco.experiments.config import apply_overrides as _apply_overrides
-from factored_reco.experiments.runner import check_run_config, folder_lock, run_tasks, task_seed
+from factored_reco.experiments.runner import (
+    check_run_config,
+    folder_lock,
+    read_results_csv,
+    run_tasks,
+    task_seed,
+)
+from factored_reco.experiments.summary import summarize, summary_markdown
+from factored_reco.model import load_model
 
 __all__ = [
     "NavigationConfig",
@@ -146,8 +158,6 @@ class NavigationConfig(ExperimentConfig):
         ------
         ConfigError, AbstractionError, ModelFileError
         """
-        from factored_reco.continuous.distances import MEASURES
-        from factored_reco.model import load_model
 
         self.check_sweep(
             (
@@ -217,7 +227,7 @@ def _reco_name(distance: str) -> str:
 
 @functools.lru_cache(maxsize=2)
 def _expert():
-    from factored_reco.envs.navigation import NavigationExpert
+    from factored_reco.experts import NavigationExpert
 
     expert = NavigationExpert()
     expert._fields  # noqa: B018 - build the distance fields once per process
@@ -236,10 +246,8 @@ def _seeds(cfg: NavigationConfig, n_trajectories: int, trial: int) -> dict:
 
 def fit_agents(cfg: NavigationConfig, n_trajectories: int, trial: int) -> tuple:
     """Data and fitted agents of one trial: ``(data, {agent name: policy}, seeds)``."""
+    from factored_reco.collection import collect_navigation
     from factored_reco.continuous.agent import ContinuousImitationAgent, ContinuousReco
-    from factored_reco.continuous.transition import AbstractTransition
-    from factored_reco.envs.navigation import collect_navigation
-    from factored_reco.model import load_model
 
     model = load_model(cfg.model)
     seeds = _seeds(cfg, n_trajectories, trial)
@@ -292,13 +300,9 @@ def run_task(config: dict, task: dict) -> list[dict]:
     """The rows of one trial (a task ``{"n_trajectories": n, "trial": t}``)."""
     import torch
 
+    from factored_reco.collection import rollout_navigation
     from factored_reco.continuous.agent import FALLBACK, RECOVERY
-    from factored_reco.envs.navigation import (
-        OUTCOME_CRASH,
-        OUTCOME_GOAL,
-        OUTCOME_TIMEOUT,
-        rollout_navigation,
-    )
+    from factored_reco.envs.navigation import OUTCOME_CRASH, OUTCOME_GOAL, OUTCOME_TIMEOUT
 
     torch.set_num_threads(1)
     cfg = NavigationConfig(**config)
@@ -382,8 +386,9 @@ def episode_trace(cfg: NavigationConfig, n_trajectories: int | None = None, tria
     first episode). Returns a dict with the demonstrations, RECO's episode
     (states and action sources) and Imitation's episode from the same start.
     """
+    from factored_reco.collection import rollout_navigation
     from factored_reco.continuous.agent import RECOVERY
-    from factored_reco.envs.navigation import OUTCOME_GOAL, rollout_navigation
+    from factored_reco.envs.navigation import OUTCOME_GOAL
 
     n = int(n_trajectories if n_trajectories is not None else cfg.figure_trajectories)
     data, agents, seeds = fit_agents(cfg, n, trial)
@@ -436,7 +441,6 @@ def plot_episode(trace: dict, path: str | os.PathLike, dpi: int = 110) -> Path:
     import matplotlib.pyplot as plt
     from matplotlib.patches import Rectangle
 
-    from factored_reco._io import atomic_write
     from factored_reco.continuous.agent import FALLBACK, IMITATION, RECOVERY
     from factored_reco.envs.navigation import OUTCOME_CRASH, OUTCOME_GOAL
 
@@ -564,9 +568,6 @@ def plot_figure6(
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
-    from factored_reco._io import atomic_write
-    from factored_reco.experiments.summary import summarize
-
     summ = summarize(rows, ["mean_reward", "success_rate"], confidence)
     agents = list(dict.fromkeys(s["agent"] for s in summ))
     fig, (top, bottom) = plt.subplots(
@@ -648,7 +649,6 @@ def summary_tables(rows, metrics=None, confidence: float = 0.98) -> str:
     <BLANKLINE>
     Cells: mean ± half-width of the 98% confidence interval over 2 trials (Student's t).
     """
-    from factored_reco.experiments.summary import summary_markdown
 
     metrics = list(SUMMARY_METRICS) if metrics is None else list(metrics)
     return summary_markdown(rows, metrics, confidence, labels=SUMMARY_METRICS)
@@ -677,9 +677,6 @@ def remake_outputs(
     Figure 6 needs only the CSV; Figure 5 refits its trial's agents from the
     recorded configuration (deterministic, about one trial's time).
     """
-    import json
-
-    from factored_reco.experiments.runner import read_results_csv
 
     out = Path(out_dir)
     cfg = NavigationConfig(**json.loads((out / "config.json").read_text())).validate()
@@ -700,7 +697,6 @@ def write_outputs(
     trace: dict | None = None,
 ) -> dict[str, Path]:
     """Write ``summary.md``, ``figure.png`` and (with ``trace``) ``episode.png``; returns the paths."""
-    from factored_reco._io import atomic_write_text
 
     out = Path(out_dir)
     paths = {

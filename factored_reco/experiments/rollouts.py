@@ -29,7 +29,7 @@ outcome) comes from one of two sources:
 Examples
 --------
 >>> from factored_reco.envs.taxi import taxi_dynamics
->>> from factored_reco.baselines.expert import OptimalExpert
+>>> from factored_reco.experts import OptimalExpert
 >>> dyn = taxi_dynamics()
 >>> expert = OptimalExpert(dyn)
 >>> table = PolicyTable.from_actions(expert.actions_, dyn.n_actions)
@@ -46,9 +46,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from factored_reco.base import REQUEST
 from factored_reco.envs.tabular import TabularDynamics
 from factored_reco.exceptions import ConfigError
-from factored_reco.recovery import REQUEST
 
 __all__ = ["PolicyTable", "RolloutResult", "rollout_tables", "episode_keys", "counter_uniforms"]
 

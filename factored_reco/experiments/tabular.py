@@ -12,7 +12,7 @@ by all agents, which are then tested on the same ``episodes`` start states; a
 request is answered by the expert's action and counted. Per (agent, n, trial)
 a row records the mean episode reward, the fraction of episodes with at least
 one request, the requests per episode and the fraction of *failed* episodes
-(DESIGN.md, "Experiment outputs").
+(docs/reproducing-the-paper.md, "Results columns").
 
 Agents: ``expert`` (the optimal policy), ``imitation`` (requests outside
 ``S_D``), ``nearest_neighbor`` (in the projection on ``nn_abstraction``,
@@ -75,12 +75,12 @@ from pathlib import Path
 
 import numpy as np
 
+from factored_reco.base import REQUEST
 from factored_reco.exceptions import ConfigError
 from factored_reco.experiments.config import ExperimentConfig
 from factored_reco.experiments.config import apply_overrides as _apply_overrides
 from factored_reco.experiments.rollouts import PolicyTable, episode_keys, rollout_tables
 from factored_reco.experiments.runner import check_run_config, folder_lock, run_tasks, task_seed
-from factored_reco.recovery import REQUEST
 
 __all__ = [
     "TabularConfig",
@@ -110,7 +110,7 @@ PEERS = ("d3rlpy_bc", "d3rlpy_cql", "d3rlpy_bcq")
 #: RECO agents that are not ``reco_<abstraction>``: an abstraction may not be named after them.
 RESERVED_AGENTS = ("reco_dynamic", "reco_safe")
 
-#: Columns of ``results.csv``: the DESIGN.md metrics, then what a figure needs to be remade.
+#: Columns of ``results.csv``: the metrics of docs/reproducing-the-paper.md, then what a figure needs to be remade.
 COLUMNS = (
     "agent",
     "n_trajectories",
@@ -281,7 +281,8 @@ def quick_config(**overrides) -> TabularConfig:
 @functools.lru_cache(maxsize=8)
 def _context(model_name: str, allow_env_module: tuple[str, ...] = ()):
     """Model, true dynamics, optimal expert and the enumerated states (cached per process)."""
-    from factored_reco.baselines.expert import OptimalExpert, dynamics_for
+    from factored_reco.envs import dynamics_for
+    from factored_reco.experts import OptimalExpert
     from factored_reco.model import load_model
     from factored_reco.space import FactoredSpace
 
@@ -319,7 +320,7 @@ def cell_inputs(cfg: TabularConfig, n_trajectories: int, trial: int):
     roll_seed : numpy.random.SeedSequence
         Parent of the agents' rollout seeds (see :func:`agent_seed`).
     """
-    from factored_reco.baselines.expert import collect
+    from factored_reco.collection import collect
 
     cfg = cfg.validate()
     model, dyn, expert, _, _ = _context(cfg.model, cfg.allow_env_module)
@@ -346,7 +347,7 @@ def failure_threshold(data) -> float:
 
     Examples
     --------
-    >>> from factored_reco.baselines.expert import collect
+    >>> from factored_reco.collection import collect
     >>> failure_threshold(collect("taxi", 3, seed=0))   # taxi ends only on a delivery, +20
     20.0
     """
@@ -385,11 +386,7 @@ def run_cell_tables(
     sd = data.visited_ids
     in_sd = np.zeros(S, dtype=bool)
     in_sd[sd] = True
-    imit_probs = np.zeros((S, A))
-    if cfg.greedy_imitation:
-        imit_probs[sd, imit.greedy_actions_] = 1.0
-    else:
-        imit_probs[sd] = np.diff(imit.cumulative_, axis=1, prepend=0) / imit.cumulative_[:, -1:]
+    imit_probs = imit.action_probabilities(states)[:, :A]  # the policy protocol; REQUEST dropped
 
     def recovering(actions, requested) -> PolicyTable:
         """Imitation on S_D, the given deterministic actions elsewhere, the expert on requests."""
@@ -431,7 +428,9 @@ def run_cell_tables(
             from factored_reco.baselines.nearest_neighbor import NearestNeighborPolicy
 
             nn = NearestNeighborPolicy(model, _nn_variables(model, cfg.nn_abstraction)).fit(data)
-            tables[name] = PolicyTable(nn.action_probabilities(ids=ids), np.zeros(S, dtype=bool))
+            tables[name] = PolicyTable(
+                nn.action_probabilities(ids=ids)[:, :A], np.zeros(S, dtype=bool)
+            )
         elif name == "factored_batch_rl":
             fbrl = _fbrl_class()(model, gamma=cfg.fbrl_gamma, unseen=cfg.fbrl_unseen).fit(data)
             tables[name] = PolicyTable.from_actions(fbrl.act_ids(ids), A)
