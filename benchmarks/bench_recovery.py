@@ -670,7 +670,15 @@ def main(argv=None) -> int:
     maxrss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     load_after = os.getloadavg()
     text = report(
-        rows, dyn_lines, unpatched, total, maxrss, args, (load_before, load_after), bandwidth
+        rows,
+        dyn_lines,
+        unpatched,
+        total,
+        maxrss,
+        args,
+        (load_before, load_after),
+        bandwidth,
+        pipe_lines,
     )
     Path(args.out).write_text(text, encoding="utf-8")
     print(text)
