@@ -13,7 +13,7 @@ variables the data needs:
   consistency check (the G statistic with a chi-square or Monte Carlo
   conditional p-value, Holm's correction over the first round of every
   stochastic node, Bonferroni with the same family size afterwards): forward
-  selection (:class:`~factored_reco._consistency_stats._Unit`), then backward
+  selection (:class:`~factored_reco.consistency._stats._Unit`), then backward
   elimination of the parents that lost their significance given the others;
 - ``method="score"``: pgmpy's hill climbing on the two-slice data of one action
   (:func:`_score_search`), with every edge into the current slice and between
@@ -34,15 +34,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from factored_reco._consistency_stats import (
+from factored_reco.consistency._stats import (
     _MC_CHUNK,
     _Context,
     _holm,
-    _key,
     _resamples_needed,
     _Test,
     _Unit,
 )
+from factored_reco.space import column_ids
 
 #: Configurations named in a reason at most.
 _MAX_SHOWN = 3
@@ -69,7 +69,7 @@ class _NodeSearch:
     """The result for one ``(action, node)``: learned parents and per-candidate evidence."""
 
     action: int
-    node: object  # a _Node of _consistency_stats
+    node: object  # a _Node of factored_reco.consistency._stats
     rows: np.ndarray
     stochastic: bool
     parents: list = field(default_factory=list)  # learned columns, model order
@@ -107,13 +107,13 @@ def _varying_rows(S: np.ndarray, held: list, q: int, sizes) -> int:
     """Rows in strata of ``held`` where column ``q`` takes two or more values."""
     if len(S) == 0:
         return 0
-    return int(np.count_nonzero(_several(_key(S, held, sizes), S[:, q])))
+    return int(np.count_nonzero(_several(column_ids(S, held, sizes), S[:, q])))
 
 
 def _coverage(S_a: np.ndarray, S_all: np.ndarray, cols: list, sizes):
     """Configurations of ``cols`` tried under the action, seen in all the data, and the first missing."""
-    seen = np.unique(_key(S_all, cols, sizes))
-    tried = np.unique(_key(S_a, cols, sizes)) if len(S_a) else np.zeros(0, dtype=np.int64)
+    seen = np.unique(column_ids(S_all, cols, sizes))
+    tried = np.unique(column_ids(S_a, cols, sizes)) if len(S_a) else np.zeros(0, dtype=np.int64)
     missing = np.setdiff1d(seen, tried, assume_unique=True)
     return len(seen) - len(missing), len(seen), missing
 
@@ -130,7 +130,7 @@ def _conflict_evidence(ctx: _Context, S, out, node, held: list, p: int) -> tuple
     """Transitions that disagree once ``p`` is dropped from the parents, and one example."""
     sizes = ctx.model.sizes
     rest = [c for c in held if c != p]
-    keys = _key(S, rest, sizes)
+    keys = column_ids(S, rest, sizes)
     bad = _conflicting_rows(keys, out)
     n_bad = int(np.count_nonzero(bad))
     if n_bad == 0:
@@ -227,13 +227,13 @@ def _functional_search(S: np.ndarray, out: np.ndarray, sizes) -> list[int]:
     """
     k = S.shape[1]
     chosen: list[int] = []
-    conflict = _conflicting_rows(_key(S, chosen, sizes), out) if len(S) else np.zeros(0, bool)
+    conflict = _conflicting_rows(column_ids(S, chosen, sizes), out) if len(S) else np.zeros(0, bool)
     while conflict.any():
         best, best_n = None, int(conflict.sum())
         for q in range(k):
             if q in chosen:
                 continue
-            n_q = int(_conflicting_rows(_key(S, sorted(chosen + [q]), sizes), out).sum())
+            n_q = int(_conflicting_rows(column_ids(S, sorted(chosen + [q]), sizes), out).sum())
             if n_q < best_n:
                 best, best_n = q, n_q
         if best is None:  # no single column helps (an XOR): take all that vary, prune below
@@ -242,14 +242,14 @@ def _functional_search(S: np.ndarray, out: np.ndarray, sizes) -> list[int]:
             ]
             break
         chosen.append(best)
-        conflict = _conflicting_rows(_key(S, sorted(chosen), sizes), out)
+        conflict = _conflicting_rows(column_ids(S, sorted(chosen), sizes), out)
     # backward: drop a parent the outcome does not need given the others (earliest added first)
     changed = True
     while changed:
         changed = False
         for p in list(chosen):
             rest = sorted(c for c in chosen if c != p)
-            if not _conflicting_rows(_key(S, rest, sizes), out).any():
+            if not _conflicting_rows(column_ids(S, rest, sizes), out).any():
                 chosen.remove(p)
                 changed = True
                 break
@@ -362,13 +362,13 @@ def _stochastic_nodes(ctx: _Context, results: list[_NodeSearch]) -> None:
         if len(rest) < 2:
             return []
         # only now the joint test (a large table, often a Monte Carlo one: not in the first round)
-        joint = test(u, chosen, _key(u.S, rest, sizes))
+        joint = test(u, chosen, column_ids(u.S, rest, sizes))
         if not significant(joint):
             return []
         pairs = {}
         for i, q1 in enumerate(rest):
             for q2 in rest[i + 1 :]:
-                t = test(u, chosen, _key(u.S, [q1, q2], sizes))
+                t = test(u, chosen, column_ids(u.S, [q1, q2], sizes))
                 if significant(t):
                     pairs[(q1, q2)] = t
         if pairs:

@@ -29,7 +29,7 @@ Examples
 from __future__ import annotations
 
 import itertools
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 
 from factored_reco.exceptions import UnknownNameError
 
@@ -213,28 +213,76 @@ class DBN:
         return self.parent_closure(vs, actions) == vs
 
     def closed_abstractions(
-        self, actions: Iterable[str | int] | None = None
+        self, actions: Iterable[str | int] | Callable | None = None, *, limit: int | None = None
     ) -> list[tuple[str, ...]]:
         """Every non-empty variable set closed under parents for ``actions``.
 
         Sorted by size, then by model order; each set is in model order. The
-        enumeration walks the closures of all subsets, so it is meant for
-        models with up to about 20 variables.
+        enumeration walks the closures of unions of single-variable closures,
+        so it is meant for models with up to about 20 variables.
+
+        Parameters
+        ----------
+        actions : sequence of action names or indices, or callable, optional
+            The actions whose parents count (default: all). A callable maps a
+            variable set (a tuple in model order) to the actions *it* is
+            closed under, e.g. its recovery-relevant actions (Definition 4):
+            a set is then closed when it holds the parents of its members
+            under its own actions, and each candidate is grown until it is.
+        limit : int, optional
+            Stop after this many sets (the first ones the enumeration finds).
+
+        Examples
+        --------
+        >>> from factored_reco import load_model
+        >>> dbn = load_model("taxi").dbn
+        >>> dbn.closed_abstractions(["north", "south"])[:3]
+        [('y',), ('x',), ('passenger',)]
+        >>> dbn.closed_abstractions(lambda vs: ["east"] if vs == ("x",) else [])[:2]
+        [('y',), ('passenger',)]
         """
-        acts = list(self.actions if actions is None else actions)
         order = {v: i for i, v in enumerate(self.variables)}
+
+        def canon(vs) -> tuple[str, ...]:
+            return tuple(sorted(vs, key=order.get))
+
+        def by_size(t: tuple[str, ...]):
+            return (len(t), [order[v] for v in t])
+
+        if callable(actions):
+            actions_of = actions
+            cache: dict[frozenset, tuple[str, ...]] = {}
+
+            def close(vs: frozenset) -> tuple[str, ...]:
+                # the actions grow with the set: close again until it stops growing
+                if vs not in cache:
+                    grown = vs
+                    while True:
+                        bigger = frozenset(self.parent_closure(grown, actions_of(canon(grown))))
+                        if bigger == grown:
+                            break
+                        grown = bigger
+                    cache[vs] = canon(grown)
+                return cache[vs]
+
+        else:
+            acts = list(self.actions if actions is None else actions)
+
+            def close(vs: frozenset) -> tuple[str, ...]:
+                return canon(self.parent_closure(vs, acts))
+
+        # closures of single variables generate the lattice: a closed set is the
+        # closure of the union of its members' closures
+        atoms = sorted({close(frozenset([v])) for v in self.variables}, key=by_size)
         found: set[tuple[str, ...]] = set()
-        # closures of single variables generate the lattice: a closed set is a
-        # union of closures of its members, and a union of closed sets is closed
-        atoms = {
-            tuple(sorted(self.parent_closure({v}, acts), key=order.get)) for v in self.variables
-        }
-        atoms_list = sorted(atoms, key=lambda t: (len(t), [order[v] for v in t]))
-        for r in range(1, len(atoms_list) + 1):
-            for combo in itertools.combinations(atoms_list, r):
-                union = set().union(*combo)
-                found.add(tuple(sorted(union, key=order.get)))
-        return sorted(found, key=lambda t: (len(t), [order[v] for v in t]))
+        for r in range(1, len(atoms) + 1):
+            for combo in itertools.combinations(atoms, r):
+                union = frozenset().union(*combo)
+                # under fixed actions a union of closed sets is closed already
+                found.add(close(union) if callable(actions) else canon(union))
+                if limit is not None and len(found) >= limit:
+                    return sorted(found, key=by_size)
+        return sorted(found, key=by_size)
 
     def violations(
         self, variables: Iterable[str], actions: Iterable[str | int]

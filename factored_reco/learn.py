@@ -493,7 +493,6 @@ def learn_dbn(
     >>> print(e.reason)
     20 of 25 configurations of (y, x) seen in the data never tried under east (e.g. y=0, x=0; y=0, x=1; y=0, x=4 and 17 more)
     """
-    from factored_reco._consistency_stats import _Context, _nodes
     from factored_reco._learn_search import (
         _deterministic_node,
         _edge_evidence,
@@ -501,6 +500,7 @@ def learn_dbn(
         _score_search,
         _stochastic_nodes,
     )
+    from factored_reco.consistency._stats import _Context, _nodes
     from factored_reco.policies import as_rng
 
     model = load_model(model)

@@ -31,7 +31,7 @@ import numpy as np
 
 from factored_reco.exceptions import ParameterError
 
-__all__ = ["FactoredSpace", "AbstractionIndex", "radix_multipliers"]
+__all__ = ["FactoredSpace", "AbstractionIndex", "radix_multipliers", "column_ids"]
 
 
 def radix_multipliers(sizes: Sequence[int]) -> np.ndarray:
@@ -49,6 +49,25 @@ def radix_multipliers(sizes: Sequence[int]) -> np.ndarray:
     return mult
 
 
+def column_ids(states, columns, sizes) -> np.ndarray:
+    """Mixed-radix ids of some columns of value vectors, the first column given most significant.
+
+    The id of the values ``states[:, columns]`` in the space of those
+    variables (domain sizes ``sizes[columns]``): what
+    :meth:`FactoredSpace.encode` gives for every column, for a subset such as
+    the parents of a DBN node. ``0`` for every state when ``columns`` is empty.
+
+    Examples
+    --------
+    >>> column_ids([[1, 2, 3, 0], [4, 4, 4, 3]], [2, 0], [5, 5, 5, 4])     # 5 * s[2] + s[0]
+    array([16, 24])
+    >>> column_ids([[1, 2, 3, 0]], [], [5, 5, 5, 4])
+    array([0])
+    """
+    columns = np.asarray(columns, dtype=np.int64)
+    return _weighted_columns(states, columns, radix_multipliers(np.asarray(sizes)[columns]))
+
+
 def _weighted_columns(states, columns, multipliers) -> np.ndarray:
     """``sum_j states[..., columns[j]] * multipliers[j]`` in int64.
 
@@ -59,7 +78,7 @@ def _weighted_columns(states, columns, multipliers) -> np.ndarray:
     out = np.zeros(states.shape[:-1], dtype=np.int64)
     for c, m in zip(np.asarray(columns).tolist(), np.asarray(multipliers).tolist()):
         col = states[..., c]
-        out += col * m if m != 1 else col
+        out += np.multiply(col, m, dtype=np.int64) if m != 1 else col
     return out
 
 

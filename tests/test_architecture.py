@@ -54,8 +54,8 @@ LAYERS = (
         ),
     ),
     (
-        "consistency",
-        ("factored_reco.consistency", "factored_reco._consistency_*", "factored_reco.plots"),
+        "consistency",  # the consistency/ subpackage; factored_reco.plots re-exports its figures
+        ("factored_reco.consistency", "factored_reco.consistency.*", "factored_reco.plots"),
     ),
     ("policies", ("factored_reco.policies",)),
     (
@@ -81,7 +81,10 @@ LAYERS = (
 #: (issue 11). An entry that no longer exists fails the test: delete it with the fix.
 ALLOWED = {
     # part 2 (one policy protocol in base.py, as_rng in a utilities module; experts out of envs/)
-    ("factored_reco.consistency", "factored_reco.policies"): "part 2: as_rng moves to _utils",
+    (
+        "factored_reco.consistency._report",
+        "factored_reco.policies",
+    ): "part 2: as_rng moves to _utils",
     (
         "factored_reco.envs.grid_taxi",
         "factored_reco.policies",
@@ -90,15 +93,6 @@ ALLOWED = {
         "factored_reco.envs.navigation",
         "factored_reco.policies",
     ): "part 2: NavigationExpert moves to experts",
-    # part 3 (the consistency/ subpackage; _closed_candidates reuses DBN.closed_abstractions)
-    (
-        "factored_reco._consistency_markdown",
-        "factored_reco.consistency",
-    ): "part 3: consistency/ subpackage",
-    (
-        "factored_reco._consistency_model",
-        "factored_reco.consistency",
-    ): "part 3: consistency/ subpackage",
 }
 
 

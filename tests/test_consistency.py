@@ -18,9 +18,9 @@ from factored_reco.consistency import (
     ABSTRACTION_KEYS,
     REPORT_KEYS,
     ConsistencyWarning,
-    _holm,
     check_consistency,
 )
+from factored_reco.consistency._stats import _holm
 from factored_reco.envs.tabular import TabularDynamics
 from factored_reco.envs.taxi import taxi_dynamics
 from factored_reco.exceptions import AbstractionError, ConfigError, DatasetError, ModelFileError

@@ -1,4 +1,4 @@
-"""Tests of factored_reco.plots: grid data behind Figures 2 and 3, and the PNGs."""
+"""Tests of factored_reco.consistency.plots: grid data behind Figures 2 and 3, and the PNGs."""
 
 from __future__ import annotations
 
@@ -13,8 +13,7 @@ import pytest
 from factored_reco import Dataset, FactoredModel, load_model
 from factored_reco.baselines.expert import collect
 from factored_reco.consistency import check_consistency
-from factored_reco.exceptions import ConfigError
-from factored_reco.plots import (
+from factored_reco.consistency.plots import (
     FIGURE_NAMES,
     action_displacements,
     coverage_grid,
@@ -26,6 +25,7 @@ from factored_reco.plots import (
     require_grid,
     write_figures,
 )
+from factored_reco.exceptions import ConfigError
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -221,7 +221,7 @@ def test_plots_do_not_touch_pyplot(tmp_path):
         "import sys\n"
         "from factored_reco.baselines.expert import collect\n"
         "from factored_reco.consistency import check_consistency\n"
-        "from factored_reco.plots import write_figures\n"
+        "from factored_reco.consistency.plots import write_figures\n"
         "r = check_consistency('taxi', collect('taxi', 5, seed=0), ['xy'], warn=False)\n"
         f"write_figures(r, {str(tmp_path)!r})\n"
         "assert 'matplotlib.pyplot' not in sys.modules, 'pyplot was imported'\n"
@@ -230,3 +230,11 @@ def test_plots_do_not_touch_pyplot(tmp_path):
         [sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120
     )
     assert out.returncode == 0, out.stderr
+
+
+def test_the_old_import_path_gives_the_same_functions():
+    import factored_reco.consistency.plots as new
+    import factored_reco.plots as old
+
+    assert old.__all__ == new.__all__
+    assert all(getattr(old, name) is getattr(new, name) for name in new.__all__)

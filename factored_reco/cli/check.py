@@ -2,7 +2,7 @@
 
 A tabular model (or any model without ``--data``) gets
 :func:`~factored_reco.consistency.check_consistency` (with data) or
-:func:`~factored_reco._consistency_model.check_model` (the structural,
+:func:`~factored_reco.consistency.check_model` (the structural,
 data-free report); a model with continuous variables and data gets
 :func:`~factored_reco.continuous.consistency.check_continuous_consistency`.
 Exit code 0, or 1 with ``--strict`` when a requested abstraction is
@@ -22,11 +22,11 @@ from factored_reco.cli._common import (
     write_or_print,
 )
 from factored_reco.consistency import ConsistencyWarning, check_consistency, check_model
+from factored_reco.consistency.plots import parse_context, require_grid, write_figures
 from factored_reco.continuous.consistency import check_continuous_consistency
 from factored_reco.dataset import Dataset
 from factored_reco.exceptions import ConfigError
 from factored_reco.model import FactoredModel
-from factored_reco.plots import parse_context, require_grid, write_figures
 
 __all__ = ["run_check"]
 

@@ -56,7 +56,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from factored_reco._consistency_types import TerminalViolation
+from factored_reco.consistency._records import ConsistencyWarning, TerminalViolation
+from factored_reco.consistency._stats import _holm
 from factored_reco.dataset import Dataset
 from factored_reco.exceptions import ConfigError, DatasetError, UnknownNameError
 from factored_reco.model import FactoredModel, load_model, require_same_model
@@ -81,7 +82,7 @@ class ContinuousAbstractionCheck:
     empirical_tests: list = field(default_factory=list)
     context_violations: list = field(default_factory=list)
     has_data: bool = True
-    #: Episode-end violations (:class:`~factored_reco._consistency_types.TerminalViolation`,
+    #: Episode-end violations (:class:`~factored_reco.consistency._records.TerminalViolation`,
     #: structural: the failure end's parents the abstraction drops).
     terminal_violations: list = field(default_factory=list)
     #: False for a model without a DBN: the structural verdicts are unknown (hence False).
@@ -348,17 +349,6 @@ def residual_test(x_kept, x_dropped, y, episodes, *, folds: int = 5, k: int = 10
     return p, float(effect), mse_without, mse_with, n_groups
 
 
-def _holm(p: list[float]) -> list[float]:
-    order = np.argsort(p)
-    m = len(p)
-    adj = np.empty(m)
-    running = 0.0
-    for rank, i in enumerate(order):
-        running = max(running, min(1.0, (m - rank) * p[i]))
-        adj[i] = running
-    return adj.tolist()
-
-
 def check_continuous_consistency(
     model: FactoredModel | str,
     data: Dataset | str | None = None,
@@ -393,8 +383,6 @@ def check_continuous_consistency(
     warn : bool
         Issue a :class:`~factored_reco.consistency.ConsistencyWarning` per inconsistent abstraction.
     """
-    from factored_reco.consistency import ConsistencyWarning
-
     model = load_model(model)
     if model.is_discrete:
         raise ConfigError(
@@ -585,7 +573,7 @@ def _check_one(
             )
             tests.append(entry)
         done = [t for t in tests if t["p_value"] is not None]
-        for t, adj in zip(done, _holm([t["p_value"] for t in done])):
+        for t, adj in zip(done, _holm(np.array([t["p_value"] for t in done])).tolist()):
             t["p_adjusted"] = adj
             t["violation"] = bool(adj < alpha and t["effect_size"] >= min_effect)
     empirical = [t for t in tests if t.get("violation")]

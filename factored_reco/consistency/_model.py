@@ -25,9 +25,14 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 from dataclasses import dataclass, field
 
-from factored_reco._consistency_types import StructuralViolation, TerminalViolation
+from factored_reco.consistency._records import (
+    ConsistencyWarning,
+    StructuralViolation,
+    TerminalViolation,
+)
 from factored_reco.dbn import END_NODES
 from factored_reco.exceptions import UnknownNameError
 from factored_reco.model import FactoredModel, load_model
@@ -246,6 +251,30 @@ def _check(model: FactoredModel, variables, declared: bool) -> ModelAbstractionC
     )
 
 
+#: Closed variable sets examined at most (the suggestions of both reports).
+_MAX_CANDIDATES = 256
+
+
+def _closed_candidates(model: FactoredModel, actions) -> list[tuple[str, ...]]:
+    """Every variable set closed under DBN parents for ``actions`` (or its own ``actions(set)``).
+
+    :meth:`DBN.closed_abstractions <factored_reco.dbn.DBN.closed_abstractions>`
+    with a cap of :data:`_MAX_CANDIDATES` sets and a warning when the cap is
+    reached; none without a DBN (the suggestions are the DBN's closed sets).
+    """
+    if model.dbn is None:
+        return []
+    found = model.dbn.closed_abstractions(actions, limit=_MAX_CANDIDATES)
+    if len(found) >= _MAX_CANDIDATES:
+        warnings.warn(
+            f"{model.source}: more than {_MAX_CANDIDATES} closed variable sets; the suggestions "
+            "list only the first ones found",
+            ConsistencyWarning,
+            stacklevel=4,
+        )
+    return found
+
+
 def check_model(model: FactoredModel | str, abstractions=None) -> ModelReport:
     """The structural, data-free part of the consistency check.
 
@@ -281,11 +310,9 @@ def check_model(model: FactoredModel | str, abstractions=None) -> ModelReport:
         chk = _check(model, vs, declared=True)
         checks.setdefault(chk.name, chk)
     order = {v: i for i, v in enumerate(model.variable_names)}
-    from factored_reco.consistency import _closed_candidates
-
     suggestions = [
         _check(model, vs, declared=False)
-        for vs in _closed_candidates(model, lambda vs: list(model.actions))
+        for vs in _closed_candidates(model, model.actions)
         if len(vs) < model.n_variables  # the full state recovers nothing
     ]
     suggestions.sort(

@@ -2,12 +2,12 @@
 
 The structural half (failure parents the abstraction drops) is
 :meth:`factored_reco.dbn.DBN.end_violations`; this module reads the data:
-failing ends (:func:`~factored_reco._consistency_stats.possible_failures`)
+failing ends (:func:`~factored_reco.consistency._stats.possible_failures`)
 whose outcome changes with the context, under deterministic actions (a
 conflict) or stochastic ones (the homogeneity tests of
-:mod:`factored_reco._consistency_stats`), and failing moves that the
+:mod:`factored_reco.consistency._stats`), and failing moves that the
 recovery policy would repeat outside the data. Findings are
-:class:`~factored_reco._consistency_types.TerminalViolation` records.
+:class:`~factored_reco.consistency._records.TerminalViolation` records.
 """
 
 from __future__ import annotations
@@ -16,16 +16,16 @@ from dataclasses import replace
 
 import numpy as np
 
-from factored_reco._consistency_stats import (
+from factored_reco.consistency._records import TerminalViolation
+from factored_reco.consistency._stats import (
     _Context,
     _decide,
     _g_statistic,
-    _key,
     _strata_tables,
     _Unit,
 )
-from factored_reco._consistency_types import TerminalViolation
 from factored_reco.dataset import AbstractData
+from factored_reco.space import column_ids
 
 
 def _end_empirical(ctx: _Context, ab: AbstractData, relevant: list[int], solution):
@@ -117,8 +117,8 @@ def _end_empirical(ctx: _Context, ab: AbstractData, relevant: list[int], solutio
     _decide(tests, ctx)
     for u in units:
         for q, t, before in u.select(ctx, len(tests)):
-            strata = _key(u.S, before, model.sizes)
-            codes = u.S[:, q] if q is not None else _key(u.S, rest, model.sizes)
+            strata = column_ids(u.S, before, model.sizes)
+            codes = u.S[:, q] if q is not None else column_ids(u.S, rest, model.sizes)
             tables, ids = _strata_tables(strata, codes, u.out, return_ids=True)
             loud = ids[int(np.argmax([_g_statistic(tb, tb.sum(1), tb.sum(0)) for tb in tables]))]
             in_s = u.rows[strata == loud]
@@ -133,7 +133,7 @@ def _end_empirical(ctx: _Context, ab: AbstractData, relevant: list[int], solutio
             found[gid] = record(gid, in_s, t.method, outside, t)
     # a failing end that recovery would repeat in contexts outside the data
     if solution is not None and any(int(gid) not in found for gid in groups):
-        if callable(solution):  # a deferred solve (see consistency._Deferred)
+        if callable(solution):  # a deferred solve (see consistency._report._Deferred)
             solution = solution()
         for i in range(len(groups)):
             gid = int(groups[i])

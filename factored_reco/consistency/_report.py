@@ -1,86 +1,18 @@
-"""Which abstractions are safe to recover with, and why: the consistency report.
+"""The consistency report of a tabular model: its entry points, its verdicts and its suggestions.
 
-:func:`check_consistency` examines every abstraction of a tabular model against
-an expert data set and returns a :class:`ConsistencyReport`:
-
-- the recovery-relevant actions ``Delta(mu, D)`` (Definition 4 of the paper,
-  from :meth:`RecoveryMDP.relevant_actions`);
-- **structural** model-consistency (Definition 5) from the declared DBN: under
-  every relevant action, the parents of every abstracted variable lie inside
-  the abstraction (:meth:`DBN.violations`);
-- **empirical** model-consistency from the data: the transitions are grouped
-  by ``(s_bar, a)``; under a deterministic action two ground contexts with
-  different ``s_bar'`` contradict the abstraction, under a stochastic action a
-  test of homogeneity across contexts does;
-- **context changes**: the recovery MDP keeps the variables outside the
-  abstraction at their values (Definition 1), so a transition of the data
-  under a relevant action in which one of them changes contradicts it too
-  (transitions that end the episode are not counted: nothing follows them).
-  The DBN cannot express "keeps its value", so this is a data check; the DBN
-  only gives a hint (``structural_context_warnings``): a dropped variable
-  whose parents under a relevant action include a kept one;
-- the **DBN against the data**: a next-slice variable whose value, given its
-  declared parents and the action, changes with another variable means the
-  model file is wrong; the same for the reward, the episode end and the
-  failure end (``[dbn] reward``, ``terminal``, ``failure`` and their
-  per-action ``[dbn.ends.ACTION]`` overrides) when the data has rewards and
-  ``terminated`` (the failure node's value: :func:`failing_ends`);
-- coverage: ``|S_D|``, recoverable and unrecoverable ground states, and the
-  share of uniformly drawn states in which an agent would have to request;
-- suggested abstractions: every variable set closed under DBN parents for its
-  own relevant actions, ranked.
-
-Hard input errors raise :class:`~factored_reco.exceptions.FactoredRecoError`
-subclasses; findings (an inconsistent abstraction, a contradicted DBN) go into
-the report and a :class:`ConsistencyWarning`, like gymnasium's env checker.
-
-Statistics
-----------
-An action is *stochastic* for a set of variables when some ground pair
-``(s, a)`` of the data led to two different values of them; otherwise it is
-treated as deterministic, and any disagreement between contexts is a
-violation. An action stochastic anywhere in the data (some ``(s, a)`` led to
-two different next states, rewards or ends) gets the test for every node and
-abstraction, never the "outcomes differ" rule, even where one node looks
-deterministic on few transitions. For a stochastic action, the outcome is tested against each
-variable outside the abstraction (and against all of them jointly), stratified
-by the abstract state: the G statistic (log-likelihood ratio) summed over the
-strata, with the chi-square p-value when every expected count is at least 5
-and otherwise a Monte Carlo conditional test (tables with the observed margins
-drawn by ``scipy.stats.random_table``, exact for any counts) over the sparse
-tables, the dense tables' G taken as chi-square distributed (Cochran's rule per
-table; docs/consistency-report.md, "Stochastic domains"). A test with fewer
-than ``min_count`` transitions gives no verdict. The p-values of one
-abstraction (and those of the DBN check) are adjusted with Holm's step-down
-method, so the chance of a false violation is at most ``alpha`` per
-abstraction; when several variables are significant, forward selection names
-the strongest and re-tests the others with it held fixed.
-
-Examples
---------
->>> from factored_reco import load_model, Dataset
->>> model = load_model("taxi")
->>> # two steps east in row 0 and one in row 2 (passenger at R, going to G)
->>> data = Dataset(model, states=[[0, 0, 0, 1], [0, 1, 0, 1], [2, 1, 0, 1]], actions=[2, 2, 2],
-...                next_states=[[0, 1, 0, 1], [0, 1, 0, 1], [2, 2, 0, 1]])
->>> report = check_consistency(model, data, ["x", "xy"], warn=False)
->>> report["x"].structurally_consistent, report["x"].structural_violations[0]
-(False, StructuralViolation(action='east', variable='x', parent='y'))
->>> v = report["x"].empirical_violations[0]        # the wall between x=1 and x=2 in row 0
->>> v.abstract_state, v.action, [o["next"] for o in v.outcomes]
-('x=1', 'east', ['x=1', 'x=2'])
->>> report["xy"].consistent, report["xy"].relevant_actions
-(True, ['east'])
-
-References
-----------
-Ponnambalam, Oliehoek, Spaan. "Abstraction-Guided Policy Recovery from Expert
-Demonstrations." ICAPS 2021 (Definitions 4 and 5).
+:func:`check_consistency` validates the model, the expert data and the
+settings, builds and solves the recovery MDP of every abstraction asked for,
+runs the data-side checks of :mod:`factored_reco.consistency._stats` and
+:mod:`factored_reco.consistency._ends` on each, ranks the suggested
+abstractions (the variable sets closed under the DBN's parents for their own
+relevant actions) and returns a :class:`ConsistencyReport`, with a
+:class:`ConsistencyWarning` per finding. :func:`check_abstractions` gives the
+per-abstraction verdicts alone. The method is described in the docstring of
+:mod:`factored_reco.consistency`.
 """
 
 from __future__ import annotations
 
-import itertools
 import json
 import warnings
 from dataclasses import dataclass
@@ -88,28 +20,23 @@ from pathlib import Path
 
 import numpy as np
 
-from factored_reco._consistency_ends import _end_empirical
-from factored_reco._consistency_markdown import _markdown
-from factored_reco._consistency_model import ModelReport, check_model, dbn_table
-from factored_reco._consistency_stats import (
-    _Context,
-    _context_changes,
-    _dbn_check,
-    _empirical,
-    _holm,  # noqa: F401  (re-exported: tests import it from here)
-    _stochastic_actions,
-    failing_ends,
-    possible_failures,
-)
-from factored_reco._consistency_types import (
+from factored_reco.consistency._ends import _end_empirical
+from factored_reco.consistency._markdown import _markdown
+from factored_reco.consistency._model import _closed_candidates, dbn_table
+from factored_reco.consistency._records import (
     AbstractionCheck,
-    ContextViolation,
-    DBNViolation,
-    EmpiricalViolation,
+    ConsistencyWarning,
     StructuralContextWarning,
     StructuralViolation,
     Suggestion,
     TerminalViolation,
+)
+from factored_reco.consistency._stats import (
+    _Context,
+    _context_changes,
+    _dbn_check,
+    _empirical,
+    _stochastic_actions,
 )
 from factored_reco.dataset import AbstractData, Dataset
 from factored_reco.exceptions import ConfigError, DatasetError, UnknownNameError
@@ -118,20 +45,9 @@ from factored_reco.model import FactoredModel, load_model, require_same_model
 __all__ = [
     "check_consistency",
     "check_abstractions",
-    "check_model",
     "ConsistencyReport",
-    "ModelReport",
-    "AbstractionCheck",
-    "StructuralViolation",
-    "EmpiricalViolation",
-    "ContextViolation",
-    "StructuralContextWarning",
-    "DBNViolation",
-    "TerminalViolation",
-    "Suggestion",
-    "ConsistencyWarning",
-    "failing_ends",
-    "possible_failures",
+    "REPORT_KEYS",
+    "ABSTRACTION_KEYS",
 ]
 
 #: Keys every report's :meth:`ConsistencyReport.to_dict` has (DESIGN.md).
@@ -161,16 +77,11 @@ ABSTRACTION_KEYS = (
     "safe",
 )
 
-_MAX_CANDIDATES = 256  # suggested abstractions examined at most
 #: Cochran's rule per table: in a test with sparse tables, the dense ones (every expected
 #: count >= 5) by their chi-square distribution, the sparse ones by Monte Carlo
 #: (docs/consistency-report.md, "Stochastic domains"); False: Monte Carlo over every table of such
 #: a test (the rule before, which the tests compare with).
 _SPLIT_DENSE = True
-
-
-class ConsistencyWarning(UserWarning):
-    """A soft finding of the consistency check (the report has the details)."""
 
 
 # ---------------------------------------------------------------------------
@@ -847,55 +758,3 @@ def _structural_context_warnings(model: FactoredModel, variables, actions) -> li
         for p in model.dbn.parents(v, a)
         if p in keep
     ]
-
-
-# ---------------------------------------------------------------------------
-# Suggested abstractions
-# ---------------------------------------------------------------------------
-
-
-def _closed_candidates(model: FactoredModel, relevant_of) -> list[tuple[str, ...]]:
-    """Every variable set closed under DBN parents for its own relevant actions.
-
-    The closure of a set alternates ``parent_closure`` under the set's relevant
-    actions until it stops growing (relevant actions only grow with the set).
-    Every closed set is the closure of the union of its members' closures, so
-    the closures of unions of single-variable closures are all of them.
-    """
-    if model.dbn is None:  # the suggestions are the DBN's closed sets
-        return []
-    order = {v: i for i, v in enumerate(model.variable_names)}
-    cache: dict[frozenset, tuple] = {}
-
-    def canon(vs) -> tuple[str, ...]:
-        return tuple(sorted(vs, key=order.get))
-
-    def by_size(t: tuple[str, ...]):
-        return (len(t), [order[v] for v in t])
-
-    def close(vs: frozenset) -> tuple[str, ...]:
-        start = vs
-        if start in cache:
-            return cache[start]
-        while True:
-            grown = frozenset(model.dbn.parent_closure(vs, relevant_of(canon(vs))))
-            if grown == vs:
-                break
-            vs = grown
-        cache[start] = canon(vs)
-        return cache[start]
-
-    atoms = sorted({close(frozenset([v])) for v in model.variable_names}, key=by_size)
-    found: set[tuple[str, ...]] = set()
-    for r in range(1, len(atoms) + 1):
-        for combo in itertools.combinations(atoms, r):
-            found.add(close(frozenset().union(*combo)))
-            if len(found) >= _MAX_CANDIDATES:
-                warnings.warn(
-                    f"{model.source}: more than {_MAX_CANDIDATES} closed variable sets; the suggestions "
-                    "list only the first ones found",
-                    ConsistencyWarning,
-                    stacklevel=4,
-                )
-                return sorted(found, key=by_size)
-    return sorted(found, key=by_size)

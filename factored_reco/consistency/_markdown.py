@@ -7,13 +7,8 @@ method with the settings used.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
-from factored_reco._consistency_model import dbn_markdown
-from factored_reco._consistency_types import _example_text
-
-if TYPE_CHECKING:
-    from factored_reco.consistency import ConsistencyReport
+from factored_reco.consistency._model import dbn_markdown
+from factored_reco.consistency._records import _example_text
 
 
 def _pct(x: float | None) -> str:
@@ -77,7 +72,8 @@ def _verdict_cell(c) -> str:
     return "**safe**" if c.safe else f"not safe ({c.verdict})"
 
 
-def _markdown(r: ConsistencyReport) -> str:
+def _markdown(r) -> str:
+    """The Markdown text of ``r``, a :class:`~factored_reco.consistency.ConsistencyReport`."""
     m, d = r.model, r.data
     L: list[str] = []
     add = L.append

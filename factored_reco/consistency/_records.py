@@ -1,13 +1,18 @@
-"""The records of a consistency check: violations, per-abstraction checks, suggestions.
+"""The records of a consistency check: violations, per-abstraction checks, suggestions, the warning.
 
-Plain dataclasses with a ``to_dict`` in the JSON shape of DESIGN.md, shared by
+Plain dataclasses with a ``to_dict`` in the JSON shape of the report
+(docs/consistency-report.md), shared by every part of
 :mod:`factored_reco.consistency` (which re-exports them: import them from
-there) and its private helpers, which need not import the public module.
+there).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+
+
+class ConsistencyWarning(UserWarning):
+    """A soft finding of the consistency check (the report has the details)."""
 
 
 @dataclass(frozen=True)

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from factored_reco._consistency_types import (
+from factored_reco.consistency._records import (
     ContextViolation,
     DBNViolation,
     EmpiricalViolation,
@@ -30,7 +30,7 @@ from factored_reco._consistency_types import (
 )
 from factored_reco.dataset import AbstractData, Dataset
 from factored_reco.model import FactoredModel
-from factored_reco.space import radix_multipliers
+from factored_reco.space import column_ids
 
 _MC_CHUNK = 20_000  # Monte Carlo tables drawn at once
 _MAX_RESAMPLES = 200_000
@@ -93,14 +93,6 @@ class _Context:
             var = self.model.variables[int(c)]
             parts.append(f"{var.name}={var.values[int(v)]}")
         return ", ".join(parts)
-
-
-def _key(states: np.ndarray, columns, sizes) -> np.ndarray:
-    """Mixed-radix key of some columns of value vectors (0 for no columns)."""
-    columns = list(columns)
-    if not columns:
-        return np.zeros(len(states), dtype=np.int64)
-    return states[:, columns] @ radix_multipliers(np.asarray(sizes)[columns])
 
 
 def _outcome_ids(data: Dataset) -> np.ndarray:
@@ -422,8 +414,8 @@ def _empirical(ctx: _Context, ab: AbstractData, relevant: list[int]):
     _decide(tests, ctx)
     for u in units:
         for q, t, before in u.select(ctx, len(tests)):
-            codes = u.S[:, q] if q is not None else _key(u.S, rest, model.sizes)
-            strata = _key(u.S, before, model.sizes)
+            codes = u.S[:, q] if q is not None else column_ids(u.S, rest, model.sizes)
+            strata = column_ids(u.S, before, model.sizes)
             tables, ids = _strata_tables(strata, codes, u.out, return_ids=True)
             # show the abstract state whose table speaks loudest
             loud = ids[int(np.argmax([_g_statistic(tb, tb.sum(1), tb.sum(0)) for tb in tables]))]
@@ -776,7 +768,7 @@ class _Unit:
     no_verdict: int = 0
 
     def _test(self, ctx: _Context, held: list, codes: np.ndarray) -> _Test | None:
-        tables = _strata_tables(_key(self.S, held, ctx.model.sizes), codes, self.out)
+        tables = _strata_tables(column_ids(self.S, held, ctx.model.sizes), codes, self.out)
         if not tables:
             return None
         t = _Test(tables).run(ctx.rng, ctx.n_resamples, ctx.decisive, ctx.split)
@@ -788,7 +780,7 @@ class _Unit:
     def run_first(self, ctx: _Context) -> list[_Test]:
         cands = [(q, self.S[:, q]) for q in self.candidates]
         if self.joint and len(self.candidates) > 1:
-            cands.append((None, _key(self.S, self.candidates, ctx.model.sizes)))
+            cands.append((None, column_ids(self.S, self.candidates, ctx.model.sizes)))
         for q, codes in cands:
             t = self._test(ctx, self.held, codes)
             if t is not None:
@@ -902,14 +894,14 @@ def _deterministic_dbn(ctx, a, node, parents, others, rows, S, out) -> list[DBNV
     """Greedy attribution: add the non-parent that removes most conflicts, until none remain."""
     sizes = ctx.model.sizes
     selected: list[int] = []
-    conflict = _conflicting_rows(_key(S, parents, sizes), out)
+    conflict = _conflicting_rows(column_ids(S, parents, sizes), out)
     found = []
     while conflict.any():
         best, best_n = None, int(conflict.sum())
         for q in others:
             if q in selected:
                 continue
-            n_q = int(_conflicting_rows(_key(S, parents + selected + [q], sizes), out).sum())
+            n_q = int(_conflicting_rows(column_ids(S, parents + selected + [q], sizes), out).sum())
             if n_q < best_n:
                 best, best_n = q, n_q
         if best is None:  # no single variable helps (e.g. an XOR): name every one that varies
@@ -923,7 +915,7 @@ def _deterministic_dbn(ctx, a, node, parents, others, rows, S, out) -> list[DBNV
             break
         found.append(_dbn_violation(ctx, a, node, parents, selected, best, rows, S, out, None))
         selected.append(best)
-        conflict = _conflicting_rows(_key(S, parents + selected, sizes), out)
+        conflict = _conflicting_rows(column_ids(S, parents + selected, sizes), out)
     return found
 
 
@@ -935,7 +927,7 @@ def _dbn_violation(
     names = model.variable_names
     qname = names[q]
     held = parents + selected
-    keys = _key(S, held, model.sizes)
+    keys = column_ids(S, held, model.sizes)
     # strata where q and the outcome both vary, largest first
     _, strata = _strata_tables(keys, S[:, q], out, return_ids=True)
     cand = list(strata)
