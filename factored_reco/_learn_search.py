@@ -34,9 +34,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from factored_reco.consistency._checks import _Context
 from factored_reco.consistency._stats import (
     _MC_CHUNK,
-    _Context,
     _holm,
     _resamples_needed,
     _Test,
@@ -69,7 +69,7 @@ class _NodeSearch:
     """The result for one ``(action, node)``: learned parents and per-candidate evidence."""
 
     action: int
-    node: object  # a _Node of factored_reco.consistency._stats
+    node: object  # a _Node of factored_reco.consistency._checks
     rows: np.ndarray
     stochastic: bool
     parents: list = field(default_factory=list)  # learned columns, model order

@@ -500,7 +500,7 @@ def learn_dbn(
         _score_search,
         _stochastic_nodes,
     )
-    from factored_reco.consistency._stats import _Context, _nodes
+    from factored_reco.consistency._checks import _Context, _nodes
     from factored_reco.policies import as_rng
 
     model = load_model(model)

@@ -82,8 +82,10 @@ The report flows from the inputs to its renderings:
   (:class:`~factored_reco.recovery.RecoveryMDP`), run the checks, search the
   closed variable sets for suggestions and assemble the
   :class:`ConsistencyReport`;
-- ``_stats``: the data-side checks and their statistics (homogeneity tests,
-  Holm's correction, forward selection; the DBN against the data);
+- ``_checks``: the data-side checks (an abstraction's transitions, the
+  dropped variables that change, the DBN against the data);
+- ``_stats``: their statistics (homogeneity tests on contingency tables,
+  Holm's correction, forward selection);
 - ``_ends``: the episode-end (failure) consistency of an abstraction;
 - ``_model``: the data-free report (:func:`check_model`, :class:`ModelReport`)
   and the closed variable sets of the DBN
@@ -101,6 +103,7 @@ Ponnambalam, Oliehoek, Spaan. "Abstraction-Guided Policy Recovery from Expert
 Demonstrations." ICAPS 2021 (Definitions 4 and 5).
 """
 
+from factored_reco.consistency._checks import failing_ends, possible_failures
 from factored_reco.consistency._model import ModelReport, check_model
 from factored_reco.consistency._records import (
     AbstractionCheck,
@@ -120,7 +123,6 @@ from factored_reco.consistency._report import (
     check_abstractions,
     check_consistency,
 )
-from factored_reco.consistency._stats import failing_ends, possible_failures
 
 __all__ = [
     "check_consistency",

@@ -2,7 +2,7 @@
 
 The structural half (failure parents the abstraction drops) is
 :meth:`factored_reco.dbn.DBN.end_violations`; this module reads the data:
-failing ends (:func:`~factored_reco.consistency._stats.possible_failures`)
+failing ends (:func:`~factored_reco.consistency._checks.possible_failures`)
 whose outcome changes with the context, under deterministic actions (a
 conflict) or stochastic ones (the homogeneity tests of
 :mod:`factored_reco.consistency._stats`), and failing moves that the
@@ -16,9 +16,9 @@ from dataclasses import replace
 
 import numpy as np
 
+from factored_reco.consistency._checks import _Context
 from factored_reco.consistency._records import TerminalViolation
 from factored_reco.consistency._stats import (
-    _Context,
     _decide,
     _g_statistic,
     _strata_tables,

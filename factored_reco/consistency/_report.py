@@ -2,7 +2,7 @@
 
 :func:`check_consistency` validates the model, the expert data and the
 settings, builds and solves the recovery MDP of every abstraction asked for,
-runs the data-side checks of :mod:`factored_reco.consistency._stats` and
+runs the data-side checks of :mod:`factored_reco.consistency._checks` and
 :mod:`factored_reco.consistency._ends` on each, ranks the suggested
 abstractions (the variable sets closed under the DBN's parents for their own
 relevant actions) and returns a :class:`ConsistencyReport`, with a
@@ -20,6 +20,13 @@ from pathlib import Path
 
 import numpy as np
 
+from factored_reco.consistency._checks import (
+    _Context,
+    _context_changes,
+    _dbn_check,
+    _empirical,
+    _stochastic_actions,
+)
 from factored_reco.consistency._ends import _end_empirical
 from factored_reco.consistency._markdown import _markdown
 from factored_reco.consistency._model import _closed_candidates, dbn_table
@@ -30,13 +37,6 @@ from factored_reco.consistency._records import (
     StructuralViolation,
     Suggestion,
     TerminalViolation,
-)
-from factored_reco.consistency._stats import (
-    _Context,
-    _context_changes,
-    _dbn_check,
-    _empirical,
-    _stochastic_actions,
 )
 from factored_reco.dataset import AbstractData, Dataset
 from factored_reco.exceptions import ConfigError, DatasetError, UnknownNameError
