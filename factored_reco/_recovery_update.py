@@ -23,6 +23,11 @@ import time
 
 import numpy as np
 
+from factored_reco._recovery_solve import (
+    _deterministic_recovery,
+    _deterministic_successors,
+    _stochastic_recovery,
+)
 from factored_reco.recovery import RecoveryMDP, RecoverySolution
 
 __all__ = ["update_solution", "UPDATE_KINDS"]
@@ -52,11 +57,7 @@ def _policy_rows(mdp: RecoveryMDP, distance: np.ndarray, rows: np.ndarray, dtype
     """
     n, m = distance.shape
     A = len(mdp.transitions)
-    succ = np.full((A, n), -1, dtype=np.int64)
-    for a, P in enumerate(mdp.transitions):
-        P = P.tocsr()
-        has = np.diff(P.indptr) > 0
-        succ[a, has] = P.indices[P.indptr[:-1][has]]
+    succ = _deterministic_successors(mdp.transitions, n)  # n: unseen, or a self-loop
     d = distance[rows].astype(np.int64)  # (r, m)
     order = mdp.action_priority()[rows]  # (r, A)
     out = np.full((len(rows), m), -1, dtype=dtype)
@@ -66,7 +67,7 @@ def _policy_rows(mdp: RecoveryMDP, distance: np.ndarray, rows: np.ndarray, dtype
             break
         act = order[:, rank]  # (r,)
         nxt = succ[act, rows]  # (r,)
-        ok = nxt >= 0
+        ok = nxt < n  # a self-loop is never one step closer
         closer = np.zeros_like(todo)
         closer[ok] = distance[nxt[ok]].astype(np.int64) == d[ok] - 1
         hit = todo & closer
@@ -102,8 +103,6 @@ def update_solution(
         again), ``rows`` (abstract states whose policy row was recomputed) and
         ``seconds``.
     """
-    from factored_reco._recovery_solve import _deterministic_recovery, _stochastic_recovery
-
     t0 = time.perf_counter()
     gamma = old.gamma
     old_mdp = old.mdp
