@@ -1,4 +1,4 @@
-"""Recovery MDPs of tabular RECO (Definition 1 of the paper, SPEC.md).
+"""Recovery MDPs of tabular RECO (Definition 1 of the paper).
 
 The recovery MDP of an abstraction ``mu`` has the ground states plus a sink
 ``z``. States of ``S_D`` earn 1 and move to ``z``; elsewhere an action seen
@@ -43,6 +43,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
+from factored_reco._memory import available_memory, format_bytes
 from factored_reco._recovery_solve import _deterministic_recovery, _stochastic_recovery
 from factored_reco._validation import (
     as_states,
@@ -50,15 +51,13 @@ from factored_reco._validation import (
     check_positive_float,
     check_positive_int,
 )
+from factored_reco.base import REQUEST
 from factored_reco.dataset import AbstractData, Dataset
-from factored_reco.exceptions import ConfigError, ConvergenceWarning, ParameterError
+from factored_reco.exceptions import CapacityError, ConfigError, ConvergenceWarning, ParameterError
 from factored_reco.model import FactoredModel, load_model, require_same_model
 from factored_reco.solvers import values_from_distances
 
 __all__ = ["RecoveryMDP", "RecoverySolution", "REQUEST"]
-
-#: Action returned where an agent asks the supervisor (no policy applies).
-REQUEST = -1
 
 
 class RecoveryMDP:
@@ -389,8 +388,6 @@ BYTES_PER_ABSTRACT_ACTION = 8 + 8 + 8 + 8 + 4
 
 def _check_capacity(model: FactoredModel, variables: tuple[str, ...]) -> None:
     """Refuse, before allocating, a recovery MDP whose ``(s_bar, context)`` tables do not fit."""
-    from factored_reco._memory import available_memory, format_bytes
-    from factored_reco.exceptions import CapacityError
 
     n_states = model.n_states
     n_abstract = model.abstract_size(list(variables))

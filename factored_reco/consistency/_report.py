@@ -50,7 +50,7 @@ __all__ = [
     "ABSTRACTION_KEYS",
 ]
 
-#: Keys every report's :meth:`ConsistencyReport.to_dict` has (DESIGN.md).
+#: Keys every report's :meth:`ConsistencyReport.to_dict` has (docs/consistency-report.md, "JSON").
 REPORT_KEYS = (
     "model",
     "transitions",
@@ -94,7 +94,7 @@ class ConsistencyReport:
     """The result of :func:`check_consistency`.
 
     Index it by abstraction name (``report["xy"]``); :meth:`to_dict` gives the
-    JSON shape of DESIGN.md, :meth:`to_markdown` a report for people.
+    JSON shape of docs/consistency-report.md, :meth:`to_markdown` a report for people.
 
     Attributes
     ----------
@@ -196,7 +196,7 @@ class ConsistencyReport:
 
     # ------------------------------------------------------------ serialize
     def to_dict(self) -> dict:
-        """The report as plain JSON types (keys: see DESIGN.md)."""
+        """The report as plain JSON types (keys: docs/consistency-report.md, "JSON")."""
         dyn = self.dynamic_request_share
         return {
             "model": self.model.name,
@@ -458,7 +458,7 @@ def _setup(
     explored steps and the exploration data; the expert data returned holds
     the expert's steps only (``S_D``).
     """
-    from factored_reco.policies import as_rng
+    from factored_reco._utils import as_rng
 
     model = load_model(model)
     model.require_discrete(caller)
