@@ -29,6 +29,36 @@ def test_closed_abstractions_are_exactly_the_closed_subsets(taxi_model):
         assert set(dbn.closed_abstractions(actions)) == brute
 
 
+@pytest.mark.parametrize("seed", range(3))
+def test_closed_abstractions_under_their_own_actions_are_exactly_the_self_closed_subsets(
+    taxi_model, seed
+):
+    """With the actions a function of the set (growing with it, as relevant actions do), every
+    set closed under its own actions is found, and nothing else."""
+    import numpy as np
+
+    dbn = taxi_model.dbn
+    names = taxi_model.variable_names
+    rng = np.random.default_rng(seed)
+    # each variable brings some actions; a set's actions are the union of its variables'
+    brings = {v: [a for a in dbn.actions if rng.random() < 0.4] for v in names}
+
+    def actions_of(vs):
+        return sorted({a for v in vs for a in brings[v]})
+
+    brute = {
+        combo
+        for r in range(1, len(names) + 1)
+        for combo in itertools.combinations(names, r)
+        if dbn.is_closed(combo, actions_of(combo))
+    }
+    found = dbn.closed_abstractions(actions_of)
+    assert set(found) == brute and len(found) == len(brute)
+    assert found == sorted(found, key=lambda t: (len(t), [names.index(v) for v in t]))
+    first = dbn.closed_abstractions(actions_of, limit=2)
+    assert len(first) == min(2, len(brute)) and set(first) <= brute
+
+
 def test_violations_name_action_variable_parent(taxi_model):
     assert taxi_model.dbn.violations(["x"], ["east", "north"]) == [("east", "x", "y")]
     assert taxi_model.dbn.violations(["y", "x"], range(6)) == []

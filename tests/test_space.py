@@ -8,7 +8,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from factored_reco.space import AbstractionIndex, FactoredSpace, radix_multipliers
+from factored_reco.space import AbstractionIndex, FactoredSpace, column_ids, radix_multipliers
 
 
 def test_round_trip_every_taxi_state_and_gymnasium_encoding(taxi_model):
@@ -51,3 +51,17 @@ def test_multipliers_and_bad_sizes():
         FactoredSpace([3, 0])
     with pytest.raises(ValueError, match="keep must name variables 0..1"):
         AbstractionIndex(FactoredSpace([2, 2]), [2])
+
+
+@pytest.mark.parametrize("dtype", [np.int64, np.int8])
+def test_column_ids_are_the_mixed_radix_ids_of_the_columns_in_the_order_given(dtype):
+    rng = np.random.default_rng(0)
+    sizes = np.array([5, 7, 3, 11, 2])
+    states = (rng.random((200, 5)) * sizes).astype(dtype)
+    for cols in ([3, 0], [4, 1, 2], [0, 1, 2, 3, 4], [2]):
+        ref = states[:, cols].astype(np.int64) @ radix_multipliers(sizes[cols])
+        np.testing.assert_array_equal(column_ids(states, cols, sizes), ref)
+    np.testing.assert_array_equal(
+        column_ids(states, [0, 1, 2, 3, 4], sizes), FactoredSpace(sizes).encode(states)
+    )
+    assert column_ids(states, [], sizes).tolist() == [0] * 200
