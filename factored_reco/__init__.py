@@ -46,12 +46,12 @@ _CORE = {
     "Supervisor": "factored_reco.policies",
     "SupervisedPolicy": "factored_reco.policies",
     # baselines and environments
-    "OptimalExpert": "factored_reco.baselines.expert",
-    "collect": "factored_reco.baselines.expert",
+    "OptimalExpert": "factored_reco.experts",
+    "collect": "factored_reco.collection",
     "FactoredBatchRL": "factored_reco.baselines.factored_batch_rl",
     "NearestNeighborPolicy": "factored_reco.baselines.nearest_neighbor",
     "NavigationEnv": "factored_reco.envs.navigation",
-    "NavigationExpert": "factored_reco.envs.navigation",
+    "NavigationExpert": "factored_reco.experts",
     # persistence
     "save_solution": "factored_reco.persistence",
     "load_solution": "factored_reco.persistence",
