@@ -321,7 +321,7 @@ def check_consistency(
 
     Examples
     --------
-    >>> from factored_reco.baselines.expert import collect
+    >>> from factored_reco.collection import collect
     >>> report = check_consistency("taxi", collect("taxi", 20, seed=0), warn=False)
     >>> [(c.name, c.consistent) for c in report]
     [('y', True), ('xy', True), ('xyp', True)]
@@ -558,7 +558,7 @@ def check_abstractions(
 
     Examples
     --------
-    >>> from factored_reco.baselines.expert import collect
+    >>> from factored_reco.collection import collect
     >>> checks = check_abstractions("taxi", collect("taxi", 20, seed=0))
     >>> [(name, c.safe) for name, c in checks.items()]
     [('y', True), ('xy', True), ('xyp', True)]
