@@ -32,9 +32,9 @@ from factored_reco.consistency._records import (
     ConsistencyWarning,
     StructuralViolation,
     TerminalViolation,
+    _ChecksByName,
 )
 from factored_reco.dbn import END_NODES
-from factored_reco.exceptions import UnknownNameError
 from factored_reco.model import FactoredModel, load_model
 
 __all__ = ["check_model", "ModelReport", "ModelAbstractionCheck", "dbn_table"]
@@ -141,7 +141,7 @@ def dbn_table(model: FactoredModel) -> dict:
 
 
 @dataclass(eq=False)
-class ModelReport:
+class ModelReport(_ChecksByName):
     """The result of :func:`check_model`; index it by abstraction name.
 
     Attributes
@@ -157,17 +157,6 @@ class ModelReport:
     model: FactoredModel
     checks: dict
     suggestions: list
-
-    def __getitem__(self, name: str) -> ModelAbstractionCheck:
-        try:
-            return self.checks[name]
-        except KeyError:
-            raise UnknownNameError(
-                f"no abstraction {name!r} in the report (checked: {', '.join(self.checks)})"
-            ) from None
-
-    def __iter__(self):
-        return iter(self.checks.values())
 
     @property
     def inconsistent(self) -> list[str]:
@@ -251,6 +240,22 @@ def _check(model: FactoredModel, variables, declared: bool) -> ModelAbstractionC
     )
 
 
+def _variable_sets(model: FactoredModel, abstractions) -> list[tuple[str, ...]]:
+    """The distinct abstractions asked for (default: every declared one), in model order each."""
+    if abstractions is None:
+        specs = list(model.abstractions.values())
+    elif isinstance(abstractions, str):
+        specs = [abstractions]
+    else:
+        specs = list(abstractions)
+    variable_sets: list[tuple[str, ...]] = []
+    for spec in specs:
+        vs = model.abstraction(spec)
+        if vs not in variable_sets:
+            variable_sets.append(vs)
+    return variable_sets
+
+
 #: Closed variable sets examined at most (the suggestions of both reports).
 _MAX_CANDIDATES = 256
 
@@ -298,17 +303,10 @@ def check_model(model: FactoredModel | str, abstractions=None) -> ModelReport:
         An unknown abstraction or variable.
     """
     model = load_model(model)
-    if abstractions is None:
-        specs = list(model.abstractions.values())
-    elif isinstance(abstractions, str):
-        specs = [abstractions]
-    else:
-        specs = list(abstractions)
     checks: dict[str, ModelAbstractionCheck] = {}
-    for spec in specs:
-        vs = model.abstraction(spec)
+    for vs in _variable_sets(model, abstractions):
         chk = _check(model, vs, declared=True)
-        checks.setdefault(chk.name, chk)
+        checks[chk.name] = chk
     order = {v: i for i, v in enumerate(model.variable_names)}
     suggestions = [
         _check(model, vs, declared=False)

@@ -10,9 +10,33 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from factored_reco.exceptions import UnknownNameError
+
 
 class ConsistencyWarning(UserWarning):
     """A soft finding of the consistency check (the report has the details)."""
+
+
+class _ChecksByName:
+    """What the reports share: ``report[name]`` is an abstraction's check, iterating gives them all.
+
+    A report keeps its checks in a ``checks`` dict by abstraction name; an
+    unknown name raises :class:`~factored_reco.exceptions.UnknownNameError`
+    (a ``KeyError``) naming those checked.
+    """
+
+    checks: dict
+
+    def __getitem__(self, name: str):
+        try:
+            return self.checks[name]
+        except KeyError:
+            raise UnknownNameError(
+                f"no abstraction {name!r} in the report (checked: {', '.join(self.checks)})"
+            ) from None
+
+    def __iter__(self):
+        return iter(self.checks.values())
 
 
 @dataclass(frozen=True)

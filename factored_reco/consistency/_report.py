@@ -29,7 +29,7 @@ from factored_reco.consistency._checks import (
 )
 from factored_reco.consistency._ends import _end_empirical
 from factored_reco.consistency._markdown import _markdown
-from factored_reco.consistency._model import _closed_candidates, dbn_table
+from factored_reco.consistency._model import _closed_candidates, _variable_sets, dbn_table
 from factored_reco.consistency._records import (
     AbstractionCheck,
     ConsistencyWarning,
@@ -37,9 +37,10 @@ from factored_reco.consistency._records import (
     StructuralViolation,
     Suggestion,
     TerminalViolation,
+    _ChecksByName,
 )
 from factored_reco.dataset import AbstractData, Dataset
-from factored_reco.exceptions import ConfigError, DatasetError, UnknownNameError
+from factored_reco.exceptions import ConfigError, DatasetError
 from factored_reco.model import FactoredModel, load_model, require_same_model
 
 __all__ = [
@@ -90,7 +91,7 @@ _SPLIT_DENSE = True
 
 
 @dataclass(eq=False)
-class ConsistencyReport:
+class ConsistencyReport(_ChecksByName):
     """The result of :func:`check_consistency`.
 
     Index it by abstraction name (``report["xy"]``); :meth:`to_dict` gives the
@@ -130,17 +131,6 @@ class ConsistencyReport:
     settings: dict
     #: Every transition the data-driven checks used: the expert data's, and the exploration data's.
     dynamics: Dataset | None = None
-
-    def __getitem__(self, name: str) -> AbstractionCheck:
-        try:
-            return self.checks[name]
-        except KeyError:
-            raise UnknownNameError(
-                f"no abstraction {name!r} in the report (checked: {', '.join(self.checks)})"
-            ) from None
-
-    def __iter__(self):
-        return iter(self.checks.values())
 
     @property
     def n_states(self) -> int:
@@ -506,22 +496,6 @@ def _setup(
     )
     ctx.split = _SPLIT_DENSE
     return model, data, ctx, settings
-
-
-def _variable_sets(model: FactoredModel, abstractions) -> list[tuple[str, ...]]:
-    """The distinct abstractions asked for (default: every declared one), in model order each."""
-    if abstractions is None:
-        specs = list(model.abstractions.values())
-    elif isinstance(abstractions, str):
-        specs = [abstractions]
-    else:
-        specs = list(abstractions)
-    variable_sets: list[tuple[str, ...]] = []
-    for spec in specs:
-        vs = model.abstraction(spec)
-        if vs not in variable_sets:
-            variable_sets.append(vs)
-    return variable_sets
 
 
 def check_abstractions(

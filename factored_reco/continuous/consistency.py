@@ -56,10 +56,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from factored_reco.consistency._records import ConsistencyWarning, TerminalViolation
+from factored_reco.consistency._model import _variable_sets
+from factored_reco.consistency._records import ConsistencyWarning, TerminalViolation, _ChecksByName
 from factored_reco.consistency._stats import _holm
 from factored_reco.dataset import Dataset
-from factored_reco.exceptions import ConfigError, DatasetError, UnknownNameError
+from factored_reco.exceptions import ConfigError, DatasetError
 from factored_reco.model import FactoredModel, load_model, require_same_model
 
 __all__ = [
@@ -153,7 +154,7 @@ class ContinuousAbstractionCheck:
 
 
 @dataclass
-class ContinuousConsistencyReport:
+class ContinuousConsistencyReport(_ChecksByName):
     """The result of :func:`check_continuous_consistency`; index it by abstraction name."""
 
     model: FactoredModel
@@ -161,17 +162,6 @@ class ContinuousConsistencyReport:
     checks: dict
     suggestions: list
     settings: dict
-
-    def __getitem__(self, name: str) -> ContinuousAbstractionCheck:
-        try:
-            return self.checks[name]
-        except KeyError:
-            raise UnknownNameError(
-                f"no abstraction {name!r} in the report (checked: {', '.join(self.checks)})"
-            ) from None
-
-    def __iter__(self):
-        return iter(self.checks.values())
 
     @property
     def inconsistent(self) -> list[str]:
@@ -405,14 +395,8 @@ def check_continuous_consistency(
     for name, v, low in (("folds", folds, 2), ("k", k, 1), ("min_episodes", min_episodes, 2)):
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
             raise ConfigError(f"{name} must be an integer >= {low}; got {v!r}")
-    specs = (
-        list(model.abstractions.values())
-        if abstractions is None
-        else ([abstractions] if isinstance(abstractions, str) else list(abstractions))
-    )
     checks = {}
-    for spec in specs:
-        vs = model.abstraction(spec)
+    for vs in _variable_sets(model, abstractions):
         chk = _check_one(model, data, vs, alpha, min_effect, folds, k, min_episodes)
         checks[chk.name] = chk
     all_actions = list(model.actions)
