@@ -23,8 +23,8 @@ import time
 
 import numpy as np
 
+from factored_reco._recovery_solve import _deterministic_recovery, _stochastic_recovery
 from factored_reco.recovery import RecoveryMDP, RecoverySolution
-from factored_reco.solvers import _deterministic_recovery, _stochastic_recovery
 
 __all__ = ["update_solution", "UPDATE_KINDS"]
 
@@ -103,7 +103,6 @@ def update_solution(
         again), ``rows`` (abstract states whose policy row was recomputed) and
         ``seconds``.
     """
-
     t0 = time.perf_counter()
     gamma = old.gamma
     old_mdp = old.mdp
