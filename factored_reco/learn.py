@@ -92,7 +92,6 @@ from pathlib import Path
 import numpy as np
 
 from factored_reco import __version__
-from factored_reco._consistency_stats import _Context, _nodes
 from factored_reco._io import atomic_write_text
 from factored_reco._learn_search import (
     _deterministic_node,
@@ -102,6 +101,7 @@ from factored_reco._learn_search import (
     _stochastic_nodes,
 )
 from factored_reco._toml import dumps
+from factored_reco.consistency._checks import _Context, _nodes
 from factored_reco.dataset import Dataset
 from factored_reco.dbn import DBN, END_NODES
 from factored_reco.exceptions import ConfigError, DatasetError, ModelMismatchError, UnknownNameError

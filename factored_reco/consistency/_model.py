@@ -25,11 +25,16 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 from dataclasses import dataclass, field
 
-from factored_reco._consistency_types import StructuralViolation, TerminalViolation
+from factored_reco.consistency._records import (
+    ConsistencyWarning,
+    StructuralViolation,
+    TerminalViolation,
+    _ChecksByName,
+)
 from factored_reco.dbn import END_NODES
-from factored_reco.exceptions import UnknownNameError
 from factored_reco.model import FactoredModel, load_model
 
 __all__ = ["check_model", "ModelReport", "ModelAbstractionCheck", "dbn_table"]
@@ -136,7 +141,7 @@ def dbn_table(model: FactoredModel) -> dict:
 
 
 @dataclass(eq=False)
-class ModelReport:
+class ModelReport(_ChecksByName):
     """The result of :func:`check_model`; index it by abstraction name.
 
     Attributes
@@ -152,17 +157,6 @@ class ModelReport:
     model: FactoredModel
     checks: dict
     suggestions: list
-
-    def __getitem__(self, name: str) -> ModelAbstractionCheck:
-        try:
-            return self.checks[name]
-        except KeyError:
-            raise UnknownNameError(
-                f"no abstraction {name!r} in the report (checked: {', '.join(self.checks)})"
-            ) from None
-
-    def __iter__(self):
-        return iter(self.checks.values())
 
     @property
     def inconsistent(self) -> list[str]:
@@ -246,6 +240,46 @@ def _check(model: FactoredModel, variables, declared: bool) -> ModelAbstractionC
     )
 
 
+def _variable_sets(model: FactoredModel, abstractions) -> list[tuple[str, ...]]:
+    """The distinct abstractions asked for (default: every declared one), in model order each."""
+    if abstractions is None:
+        specs = list(model.abstractions.values())
+    elif isinstance(abstractions, str):
+        specs = [abstractions]
+    else:
+        specs = list(abstractions)
+    variable_sets: list[tuple[str, ...]] = []
+    for spec in specs:
+        vs = model.abstraction(spec)
+        if vs not in variable_sets:
+            variable_sets.append(vs)
+    return variable_sets
+
+
+#: Closed variable sets examined at most (the suggestions of both reports).
+_MAX_CANDIDATES = 256
+
+
+def _closed_candidates(model: FactoredModel, actions) -> list[tuple[str, ...]]:
+    """Every variable set closed under DBN parents for ``actions`` (or its own ``actions(set)``).
+
+    :meth:`DBN.closed_abstractions <factored_reco.dbn.DBN.closed_abstractions>`
+    with a cap of :data:`_MAX_CANDIDATES` sets and a warning when the cap is
+    reached; none without a DBN (the suggestions are the DBN's closed sets).
+    """
+    if model.dbn is None:
+        return []
+    found = model.dbn.closed_abstractions(actions, limit=_MAX_CANDIDATES)
+    if len(found) >= _MAX_CANDIDATES:
+        warnings.warn(
+            f"{model.source}: more than {_MAX_CANDIDATES} closed variable sets; the suggestions "
+            "list only the first ones found",
+            ConsistencyWarning,
+            stacklevel=4,
+        )
+    return found
+
+
 def check_model(model: FactoredModel | str, abstractions=None) -> ModelReport:
     """The structural, data-free part of the consistency check.
 
@@ -269,23 +303,14 @@ def check_model(model: FactoredModel | str, abstractions=None) -> ModelReport:
         An unknown abstraction or variable.
     """
     model = load_model(model)
-    if abstractions is None:
-        specs = list(model.abstractions.values())
-    elif isinstance(abstractions, str):
-        specs = [abstractions]
-    else:
-        specs = list(abstractions)
     checks: dict[str, ModelAbstractionCheck] = {}
-    for spec in specs:
-        vs = model.abstraction(spec)
+    for vs in _variable_sets(model, abstractions):
         chk = _check(model, vs, declared=True)
-        checks.setdefault(chk.name, chk)
+        checks[chk.name] = chk
     order = {v: i for i, v in enumerate(model.variable_names)}
-    from factored_reco.consistency import _closed_candidates
-
     suggestions = [
         _check(model, vs, declared=False)
-        for vs in _closed_candidates(model, lambda vs: list(model.actions))
+        for vs in _closed_candidates(model, model.actions)
         if len(vs) < model.n_variables  # the full state recovers nothing
     ]
     suggestions.sort(
