@@ -92,18 +92,33 @@ class BaseEstimator:
     """scikit-learn's estimator contract: parameters from ``__init__``, fitted attributes with ``_``.
 
     ``get_params`` reads the parameter names from the signature of
-    ``__init__`` (no list kept by hand) and returns the attributes of those
-    names; ``set_params`` sets them (refit afterwards).
+    ``__init__`` (no list kept by hand; an ``__init__`` that passes
+    ``**kwargs`` on adds its parent's) and returns the attributes of those
+    names; ``set_params`` sets them (refit afterwards). A constructor may take
+    the data as a documented shortcut (``RecoAgent(model, data)`` calls
+    ``fit(data)``): such arguments, and a parent's argument that a subclass
+    fixes, are listed in ``_not_params``.
     """
+
+    #: Constructor arguments that are not parameters (a ``fit`` shortcut, a fixed parent argument).
+    _not_params: tuple[str, ...] = ()
 
     @classmethod
     def _param_names(cls) -> list[str]:
-        sig = inspect.signature(cls.__init__)
-        return [
-            p.name
-            for p in sig.parameters.values()
-            if p.name != "self" and p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)
-        ]
+        names: list[str] = []
+        for klass in cls.__mro__:
+            init = klass.__dict__.get("__init__")
+            if init is None:
+                continue
+            params = inspect.signature(init).parameters.values()
+            for p in params:
+                if p.name == "self" or p.kind in (p.VAR_POSITIONAL, p.VAR_KEYWORD):
+                    continue
+                if p.name not in names and p.name not in cls._not_params:
+                    names.append(p.name)
+            if not any(p.kind == p.VAR_KEYWORD for p in params):
+                break
+        return names
 
     def get_params(self, deep: bool = False) -> dict:
         """The constructor parameters, by name (``deep`` is accepted for scikit-learn; unused)."""

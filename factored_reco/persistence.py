@@ -302,7 +302,7 @@ def save_agent(agent, path: str | os.PathLike) -> Path:
             if type(agent).__name__ in _AGENT_CLASSES
             else "RecoAgent",
             # the abstractions in use (abstractions="safe" keeps only some, or the full state)
-            "abstractions": [list(a) for a in getattr(agent, "abstractions_", agent.abstractions)],
+            "abstractions": [list(a) for a in getattr(agent, "abstractions_", agent._candidates)],
             "gamma": float(agent.gamma),
             "greedy": bool(agent.greedy),
             "method": agent.method,
@@ -956,9 +956,9 @@ def _load_agent(path, model):
         for i, m in enumerate(sol_meta)
     ]
     # the solutions are the agent's abstractions, coarsest first (ties: the order given)
-    sizes = [model.abstract_size(list(a)) for a in agent.abstractions]
+    sizes = [model.abstract_size(list(a)) for a in agent._candidates]
     order = sorted(range(len(sizes)), key=lambda i: -sizes[i])
-    expected = [agent.abstractions[i] for i in order]
+    expected = [agent._candidates[i] for i in order]
     found = [s.mdp.variables for s in solutions]
     if found != expected:
         raise ar.fail(

@@ -358,6 +358,8 @@ class RecoAgent(BasePolicy):
     #: Source code of a decision taken by the imitation policy.
     IMITATION = 0
 
+    _not_params = ("data",)
+
     def __init__(
         self,
         model: FactoredModel | str,
@@ -369,12 +371,25 @@ class RecoAgent(BasePolicy):
         method: str = "auto",
         only_safe: bool = False,
     ):
+        # the parameters as given (get_params, clone); the model resolved and the
+        # abstractions checked here, so that a bad one fails at construction
         self.model = load_model(model)
-        self.only_safe = bool(only_safe)
-        self.selection = "safe" if only_safe else "all"
+        self.abstractions = abstractions
+        self.gamma = gamma
+        self.greedy = greedy
+        self.seed = seed
+        self.method = method
+        self.only_safe = only_safe
+        self._selection, self._candidates = self._resolve(abstractions)
+        if data is not None:  # the documented shortcut: RecoAgent(model, data) == .fit(data)
+            self.fit(data)
+
+    def _resolve(self, abstractions) -> tuple[str, list[tuple[str, ...]]]:
+        """``("safe" or "all", the candidate abstractions' variables)`` of the parameters."""
+        selection = "safe" if self.only_safe else "all"
         if isinstance(abstractions, str) and abstractions in SELECTIONS:
             if abstractions == "safe":
-                self.selection = "safe"
+                selection = "safe"
             abstractions = None
         if abstractions is None:
             abstractions = list(self.model.abstractions)
@@ -386,13 +401,7 @@ class RecoAgent(BasePolicy):
             abstractions = [abstractions]
         if len(abstractions) == 0:
             raise ConfigError("abstractions must name at least one abstraction")
-        self.abstractions = [self.model.abstraction(a) for a in abstractions]
-        self.gamma = gamma
-        self.greedy = greedy
-        self.seed = seed
-        self.method = method
-        if data is not None:
-            self.fit(data)
+        return selection, [self.model.abstraction(a) for a in abstractions]
 
     def _state_model(self):
         return self.model
@@ -523,14 +532,14 @@ class RecoAgent(BasePolicy):
             infos[mdp.name] = info
             return sol
 
-        if self.selection == "safe":
+        if self._selection == "safe":
             from factored_reco.consistency import check_abstractions
 
-            given = {tuple(self.model.abstraction(a)): solve(a) for a in self.abstractions}
+            given = {tuple(self.model.abstraction(a)): solve(a) for a in self._candidates}
             self.checks_ = check_abstractions(
                 self.model,
                 data,
-                self.abstractions,
+                self._candidates,
                 gamma=self.gamma,
                 method=self.method,
                 solutions=given,
@@ -544,7 +553,7 @@ class RecoAgent(BasePolicy):
                 used = [self.model.variable_names]
                 solutions = [solve(used[0])]
         else:
-            used = list(self.abstractions)
+            used = list(self._candidates)
             solutions = [solve(a) for a in used]
         # coarsest first; Python's sort is stable, so ties keep the given order
         order = sorted(range(len(solutions)), key=lambda i: -solutions[i].mdp.n_abstract)
@@ -664,12 +673,12 @@ class RecoAgent(BasePolicy):
         return text
 
     def __repr__(self) -> str:
-        if self.selection == "safe" and [*self.abstractions] == [*self.model.abstractions.values()]:
+        if self._selection == "safe" and [*self._candidates] == [*self.model.abstractions.values()]:
             names = "safe"
-        elif self.selection == "safe":
-            names = "safe: " + ", ".join(self.model.abstraction_name(a) for a in self.abstractions)
+        elif self._selection == "safe":
+            names = "safe: " + ", ".join(self.model.abstraction_name(a) for a in self._candidates)
         else:
-            names = [self.model.abstraction_name(a) for a in self.abstractions]
+            names = [self.model.abstraction_name(a) for a in self._candidates]
         return f"{type(self).__name__}(model={self.model.name!r}, abstractions={names!r}, gamma={self.gamma})"
 
 

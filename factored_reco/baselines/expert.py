@@ -62,15 +62,23 @@ class CollectWarning(UserWarning):
 class OptimalExpert(BasePolicy):
     """Greedy policy of the optimal values of a tabular MDP.
 
+    An estimator (:class:`~factored_reco.base.BaseEstimator`): ``fit(dynamics)``
+    solves the MDP and returns self; ``OptimalExpert(dynamics)`` is the
+    documented shortcut that calls it. ``model`` (or :meth:`bind`) lets
+    ``act_batch`` take the model's factored states; without it the expert
+    acts on state ids (:meth:`act_ids`).
+
     Parameters
     ----------
-    dynamics : TabularDynamics
-        The true environment.
+    dynamics : TabularDynamics, optional
+        The true environment; given here, the expert is fitted on construction.
     gamma : float
         Discount used to plan (0.99 makes the shortest successful route optimal
         in taxi).
     tol : float
         Value-iteration tolerance.
+    model : FactoredModel or str, optional
+        The model whose factored states ``act_batch`` takes (as :meth:`bind`).
 
     Attributes
     ----------
@@ -80,23 +88,51 @@ class OptimalExpert(BasePolicy):
         Greedy action of every state id.
     """
 
-    def __init__(self, dynamics: TabularDynamics, gamma: float = 0.99, tol: float = 1e-10):
+    def __init__(
+        self,
+        dynamics: TabularDynamics | None = None,
+        gamma: float = 0.99,
+        tol: float = 1e-10,
+        model: FactoredModel | str | None = None,
+    ):
         self.dynamics = dynamics
         self.gamma = gamma
+        self.tol = tol
+        self.model = model
+        self._space = None
+        if model is not None:
+            self.bind(model)
+        if (
+            dynamics is not None
+        ):  # the documented shortcut: OptimalExpert(dynamics) == .fit(dynamics)
+            self.fit(dynamics)
+
+    def fit(self, dynamics: TabularDynamics | None = None) -> OptimalExpert:
+        """Solve the MDP of ``dynamics`` (default: the constructor's) by value iteration; returns self."""
+        if dynamics is None:
+            dynamics = self.dynamics
+        if dynamics is None:
+            raise ConfigError(
+                "OptimalExpert.fit needs the environment's dynamics (a TabularDynamics)"
+            )
+        self.dynamics = dynamics
         P = dynamics.transition_matrices(absorbing_terminal=True)
         R = dynamics.expected_rewards().T  # (A, S)
-        res = value_iteration(P, R, gamma, tol=tol)
+        res = value_iteration(P, R, self.gamma, tol=self.tol)
         self.values_ = res.values
-        self.actions_, _ = greedy_actions(P, res.values, gamma, R, tie_tol=1e-9)
-        self._space = None
+        self.actions_, _ = greedy_actions(P, res.values, self.gamma, R, tie_tol=1e-9)
+        self.n_actions_ = dynamics.n_actions
+        return self
 
     def act_ids(self, ids) -> np.ndarray:
         """Actions for state ids."""
+        self._check_fitted("actions_")
         return self.actions_[np.asarray(ids, dtype=np.int64)]
 
-    def bind(self, model: FactoredModel) -> OptimalExpert:
-        """Let ``act_batch`` take the model's factored states; returns self."""
+    def bind(self, model: FactoredModel | str) -> OptimalExpert:
+        """Let ``act_batch`` take the model's factored states (the ``model`` parameter); returns self."""
         self._model = load_model(model)
+        self.model = self._model
         self._space = FactoredSpace(self._model.sizes)
         return self
 

@@ -212,24 +212,9 @@ class ContinuousReco(BasePolicy):
     Expert Demonstrations." ICAPS 2021, Definitions 6 and 7.
     """
 
-    _PARAMS = (
-        "distance",
-        "zeta_d",
-        "zeta_mu",
-        "quantile_d",
-        "quantile_mu",
-        "scale",
-        "gamma",
-        "ppo_timesteps",
-        "sim_max_steps",
-        "timeout_reward",
-        "hidden",
-        "imitation_epochs",
-        "transition_epochs",
-        "ppo_kwargs",
-        "measure_kwargs",
-        "seed",
-    )
+    #: Constructor arguments a saved agent does not record as tuning parameters
+    #: (the model and abstractions are stored on their own; ``warn`` is not saved).
+    _NOT_SAVED = ("model", "abstraction", "abstractions", "warn")
 
     def __init__(
         self,
@@ -312,8 +297,13 @@ class ContinuousReco(BasePolicy):
             spec = next(iter(self.model.abstractions))
         return [self.model.abstraction(spec)]
 
+    @classmethod
+    def _saved_param_names(cls) -> list[str]:
+        """The tuning parameters a saved agent records: the constructor's (introspected), less ``_NOT_SAVED``."""
+        return [k for k in cls._param_names() if k not in cls._NOT_SAVED]
+
     def _params(self) -> dict:
-        return {k: getattr(self, k) for k in self._PARAMS}
+        return {k: getattr(self, k) for k in self._saved_param_names()}
 
     @property
     def abstraction_names(self) -> list[str]:
@@ -720,8 +710,8 @@ class ContinuousReco(BasePolicy):
             )
         abstractions = reader.get("abstractions", list)
         params = reader.get("params", dict)
-        unknown = sorted(set(params) - set(cls._PARAMS))
-        missing = sorted(set(cls._PARAMS) - set(params))
+        unknown = sorted(set(params) - set(klass._saved_param_names()))
+        missing = sorted(set(klass._saved_param_names()) - set(params))
         if unknown or missing:
             raise reader.fail(
                 f"metadata {_KIND}.params: unknown keys {unknown}, missing keys {missing}"
@@ -871,6 +861,9 @@ class DynamicContinuousReco(ContinuousReco):
     >>> [agent.abstraction_names[i] for i in agent._order()]    # coarsest first
     ['xyv', 'x+y']
     """
+
+    #: The parent's ``abstraction`` is fixed (None): ``abstractions`` replaces it.
+    _not_params = ("abstraction",)
 
     def __init__(self, model: FactoredModel | str, abstractions=None, **kwargs):
         self.abstractions = abstractions

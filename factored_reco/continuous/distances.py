@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from factored_reco.base import BaseEstimator
 from factored_reco.continuous._mlp import fit_mlp, mlp_forward, scale_to_unit
 from factored_reco.exceptions import ConfigError, NotFittedError
 
@@ -131,7 +132,7 @@ def _as_points(x) -> np.ndarray:
     return a[None, :] if a.ndim == 1 else a
 
 
-class _Measure:
+class _Measure(BaseEstimator):
     """Shared logic: one index over all points, or one per action."""
 
     def _check(self) -> None:

@@ -80,19 +80,18 @@ class PPORecovery(BasePolicy):
         self.seed = seed
 
     def _params(self) -> dict:
-        return {
-            "total_timesteps": int(self.total_timesteps),
-            "gamma": float(self.gamma),
-            "n_envs": int(self.n_envs),
-            "n_steps": int(self.n_steps),
-            "batch_size": int(self.batch_size),
-            "n_epochs": int(self.n_epochs),
-            "learning_rate": float(self.learning_rate),
-            "ent_coef": float(self.ent_coef),
-            "gae_lambda": float(self.gae_lambda),
-            "net_arch": [int(n) for n in self.net_arch],
-            "seed": int(self.seed),
-        }
+        """:meth:`get_params` as JSON values (numbers as ``int``/``float``, ``net_arch`` a list)."""
+        out = {}
+        for k, v in self.get_params().items():
+            if isinstance(v, (tuple, list)):
+                out[k] = [int(n) for n in v]
+            elif isinstance(v, (bool, np.bool_)):
+                out[k] = bool(v)
+            elif isinstance(v, (int, np.integer)):
+                out[k] = int(v)
+            else:
+                out[k] = float(v)
+        return out
 
     def fit(self, simulator: RecoverySimulator) -> PPORecovery:
         """Train PPO on the simulator; returns self."""

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from factored_reco.base import BaseEstimator
 from factored_reco.continuous._archive import read_archive, write_archive
 from factored_reco.continuous._mlp import fit_mlp, mlp_forward, scale_to_unit
 from factored_reco.dataset import Dataset
@@ -30,7 +31,7 @@ from factored_reco.exceptions import DatasetError, NotFittedError
 __all__ = ["AbstractTransition"]
 
 
-class AbstractTransition:
+class AbstractTransition(BaseEstimator):
     """A regressor of the abstract next state (the paper's ``phi_T``).
 
     Parameters
