@@ -36,7 +36,7 @@ def _tabular(model):
         "dynamic_reco": (DynamicReco(model, greedy=True), "data"),
         "nearest_neighbor": (NearestNeighborPolicy(model, "xy", seed=2), "data"),
         "factored_batch_rl": (FactoredBatchRL(model, gamma=0.9), "data"),
-        "expert": (OptimalExpert(gamma=0.95, model=model), "dynamics"),
+        "expert": (OptimalExpert(gamma=0.95), "dynamics"),
     }
 
 
@@ -116,7 +116,7 @@ def test_the_data_shortcuts_equal_fit(taxi_model, taxi_data):
     np.testing.assert_array_equal(short.act_batch(states), long.act_batch(states))
     assert "data" not in short.get_params()
     dyn = dynamics_for(taxi_model)
-    a, b = OptimalExpert(dyn).bind(taxi_model), OptimalExpert(model=taxi_model).fit(dyn)
+    a, b = OptimalExpert(dyn).bind(taxi_model), OptimalExpert().fit(dyn).bind(taxi_model)
     np.testing.assert_array_equal(a.act_batch(states), b.act_batch(states))
     np.testing.assert_array_equal(a.values_, b.values_)
 
