@@ -103,7 +103,9 @@ class OptimalExpert(BasePolicy):
         self.gamma = gamma
         self.tol = tol
         self._space = None
-        if dynamics is not None:  # the documented shortcut: OptimalExpert(dynamics) == .fit(dynamics)
+        if (
+            dynamics is not None
+        ):  # the documented shortcut: OptimalExpert(dynamics) == .fit(dynamics)
             self.fit(dynamics)
 
     def fit(self, dynamics: TabularDynamics | None = None) -> OptimalExpert:
@@ -111,7 +113,9 @@ class OptimalExpert(BasePolicy):
         if dynamics is None:
             dynamics = self.dynamics
         if dynamics is None:
-            raise ConfigError("OptimalExpert.fit needs the environment's dynamics (a TabularDynamics)")
+            raise ConfigError(
+                "OptimalExpert.fit needs the environment's dynamics (a TabularDynamics)"
+            )
         self.dynamics = dynamics
         P = dynamics.transition_matrices(absorbing_terminal=True)
         R = dynamics.expected_rewards().T  # (A, S)
