@@ -28,9 +28,11 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 
+from factored_reco._agent_io import read_agent, write_agent
 from factored_reco._recovery_update import update_solution
 from factored_reco._utils import as_rng
 from factored_reco._validation import as_states
@@ -181,6 +183,21 @@ class ImitationPolicy(BasePolicy):
         self.cumulative_ = np.cumsum(counts, axis=1)
         self.greedy_actions_ = np.argmax(counts, axis=1)
         return self
+
+    def save(self, path) -> Path:
+        """Write the fitted policy (data, counts, random state) to one archive; returns the path.
+
+        The one file format of :mod:`factored_reco._archive` (``.npz``, no
+        pickle); :meth:`load` gives a policy that acts as this one would from
+        now on (same random stream).
+        """
+        self._check_fitted("data_")
+        return write_agent(self, path, "imitation_policy")
+
+    @classmethod
+    def load(cls, path, model) -> ImitationPolicy:
+        """Read a policy :meth:`save` wrote, for ``model`` (its content hash must match)."""
+        return read_agent(path, model, AGENT_CLASSES, ("imitation_policy",), f"{cls.__name__}.load")
 
     def explain(self, state) -> str:
         """Why the policy acts as it does in ``state``, in words."""
@@ -635,6 +652,31 @@ class RecoAgent(BasePolicy):
             todo = todo[~ok]
         return probs
 
+    def save(self, path) -> Path:
+        """Write the fitted agent (data, imitation, every recovery solution, random state); returns the path.
+
+        The one file format of :mod:`factored_reco._archive` (``.npz``, no
+        pickle); :meth:`load` gives an agent that acts as this one would from
+        now on.
+
+        Examples
+        --------
+        >>> import tempfile
+        >>> from factored_reco import Dataset
+        >>> data = Dataset("taxi", states=[[0, 1, 2, 1]], actions=[0], next_states=[[1, 1, 2, 1]])
+        >>> agent = DynamicReco("taxi", data, seed=0)
+        >>> again = RecoAgent.load(agent.save(tempfile.mkdtemp() + "/agent.npz"), "taxi")
+        >>> type(again).__name__, again.act([0, 0, 2, 1]) == agent.act([0, 0, 2, 1])
+        ('DynamicReco', True)
+        """
+        self._check_fitted("solutions_")
+        return write_agent(self, path, "reco_agent")
+
+    @classmethod
+    def load(cls, path, model) -> RecoAgent:
+        """Read an agent :meth:`save` wrote (a RecoAgent or DynamicReco, as saved), for ``model``."""
+        return read_agent(path, model, AGENT_CLASSES, ("reco_agent",), f"{cls.__name__}.load")
+
     def explain(self, state) -> str:
         """Why the agent acts as it does in ``state``, in words."""
         self._check_fitted("solutions_")
@@ -699,6 +741,16 @@ class DynamicReco(RecoAgent):
     >>> isinstance(agent, RecoAgent)
     True
     """
+
+
+#: The classes a saved tabular agent file builds (:mod:`factored_reco._agent_io`).
+AGENT_CLASSES = {
+    "ImitationPolicy": ImitationPolicy,
+    "RecoAgent": RecoAgent,
+    "DynamicReco": DynamicReco,
+    "RecoveryMDP": RecoveryMDP,
+    "RecoverySolution": RecoverySolution,
+}
 
 
 class SupervisorQuit(Exception):

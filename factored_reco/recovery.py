@@ -39,11 +39,13 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import scipy.sparse as sp
 
 from factored_reco._memory import available_memory, format_bytes
+from factored_reco._solution_io import read_solution, write_solution
 from factored_reco._validation import (
     as_states,
     check_open_unit,
@@ -372,6 +374,39 @@ class RecoverySolution:
         out = np.empty(self.mdp.index.space.n, dtype=arr.dtype)
         out[self.mdp.index.ground_id_matrix().ravel()] = arr.ravel()
         return out
+
+    # ------------------------------------------------------------ persistence
+    def save(self, path) -> Path:
+        """Write the solution and its MDP to one archive (``.npz``, no pickle); returns the path.
+
+        The one file format of :mod:`factored_reco._archive`; :meth:`load`
+        rebuilds the same solution and its :class:`RecoveryMDP`.
+
+        Examples
+        --------
+        >>> import tempfile
+        >>> from factored_reco import Dataset
+        >>> data = Dataset("taxi", states=[[0, 1, 2, 1]], actions=[0], next_states=[[1, 1, 2, 1]])
+        >>> sol = RecoveryMDP.build("taxi", data, "xy").solve(0.95)
+        >>> path = sol.save(tempfile.mkdtemp() + "/xy.npz")
+        >>> bool((RecoverySolution.load(path, "taxi").values == sol.values).all())
+        True
+        """
+        return write_solution(self, path)
+
+    @classmethod
+    def load(cls, path, model, *, _loader: str = "RecoverySolution.load") -> RecoverySolution:
+        """Read a solution :meth:`save` wrote, for ``model`` (its content hash must match).
+
+        Every array is checked against the model, the solution against its own
+        MDP, and the content against its checksum.
+
+        Raises
+        ------
+        PersistenceError
+            Not such a file, another kind or model, or a broken invariant.
+        """
+        return read_solution(path, model, (RecoveryMDP, cls), loader=_loader)
 
     def __repr__(self) -> str:
         return (

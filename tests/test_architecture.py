@@ -43,15 +43,19 @@ LAYERS = (
             "factored_reco._toml",
         ),
     ),
-    ("data", ("factored_reco.dataset", "factored_reco.minari_io")),
+    # the data set, its Minari exchange, and the one file format (the archive)
+    ("data", ("factored_reco.dataset", "factored_reco.minari_io", "factored_reco._archive")),
     ("envs", ("factored_reco.envs", "factored_reco.envs.*")),
     ("solvers", ("factored_reco.solvers",)),
-    ("recovery", ("factored_reco.recovery", "factored_reco._recovery_update")),
+    (
+        "recovery",
+        ("factored_reco.recovery", "factored_reco._recovery_update", "factored_reco._solution_io"),
+    ),
     (
         "consistency",
         ("factored_reco.consistency", "factored_reco._consistency_*", "factored_reco.plots"),
     ),
-    ("policies", ("factored_reco.policies",)),
+    ("policies", ("factored_reco.policies", "factored_reco._agent_io")),
     # every expert, and the one collect loop with the collectors on it
     ("experts", ("factored_reco.experts", "factored_reco.collection")),
     (

@@ -2,7 +2,7 @@
 
 Every continuous artefact (the imitation network, the transition model, the
 PPO recovery policy, a whole continuous agent) is one archive of
-:mod:`factored_reco.persistence`: numeric ``.npy`` members plus a JSON
+:mod:`factored_reco._archive`: numeric ``.npy`` members plus a JSON
 metadata record, read with ``allow_pickle=False``. PPO's policy is stored as
 its ``state_dict`` tensors (float32 arrays) and the hyperparameters needed
 to rebuild it; nothing is unpickled on load (stable-baselines3's own
@@ -20,8 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
+from factored_reco import __version__
+from factored_reco._archive import FORMAT, FORMAT_VERSION, _Archive, _header, _write_archive
 from factored_reco.exceptions import PersistenceError
-from factored_reco.persistence import FORMAT, FORMAT_VERSION, _Archive, _write_archive
 
 __all__ = ["write_archive", "read_archive", "ArchiveReader"]
 
@@ -30,12 +31,8 @@ def write_archive(path, kind: str, model, meta: dict, arrays: dict) -> Path:
     """Write one archive of ``kind`` for ``model`` (``model`` may be None for model-free parts)."""
 
     if model is not None:
-        from factored_reco.persistence import _header
-
         head = _header(kind, model)
     else:
-        from factored_reco import __version__
-
         head = {
             "format": FORMAT,
             "format_version": FORMAT_VERSION,
@@ -47,7 +44,7 @@ def write_archive(path, kind: str, model, meta: dict, arrays: dict) -> Path:
 
 
 class ArchiveReader:
-    """Checked access to the members of one archive (wraps ``persistence._Archive``)."""
+    """Checked access to the members of one archive (wraps ``factored_reco._archive.Archive``)."""
 
     def __init__(self, path: str | os.PathLike, kind: str):
         try:
