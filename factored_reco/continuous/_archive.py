@@ -1,4 +1,4 @@
-"""The project's pickle-free archive format for the continuous learners.
+"""Typed access to the one archive format (:mod:`factored_reco._archive`) for the continuous learners.
 
 Every continuous artefact (the imitation network, the transition model, the
 PPO recovery policy, a whole continuous agent) is one archive of
