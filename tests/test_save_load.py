@@ -101,9 +101,9 @@ def test_the_supervised_column_is_saved(taxi_model, taxi_data, tmp_path):
 
 def test_continuous_learners_round_trip(tmp_path):
     pytest.importorskip("torch")
+    from factored_reco.collection import collect_navigation
     from factored_reco.continuous.imitation import ContinuousImitation
     from factored_reco.continuous.transition import AbstractTransition
-    from factored_reco.collection import collect_navigation
     from factored_reco.experts import NavigationExpert
 
     data = collect_navigation(NavigationExpert(), n_trajectories=4, seed=0)
