@@ -45,6 +45,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from factored_reco._memory import available_memory, format_bytes
+from factored_reco._recovery_solve import _deterministic_recovery, _stochastic_recovery
 from factored_reco._solution_io import read_solution, write_solution
 from factored_reco._validation import (
     as_states,
@@ -56,11 +57,7 @@ from factored_reco.base import REQUEST
 from factored_reco.dataset import AbstractData, Dataset
 from factored_reco.exceptions import CapacityError, ConfigError, ConvergenceWarning, ParameterError
 from factored_reco.model import FactoredModel, load_model, require_same_model
-from factored_reco.solvers import (
-    _deterministic_recovery,
-    _stochastic_recovery,
-    values_from_distances,
-)
+from factored_reco.solvers import values_from_distances
 
 __all__ = ["RecoveryMDP", "RecoverySolution", "REQUEST"]
 

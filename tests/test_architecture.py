@@ -46,10 +46,16 @@ LAYERS = (
     # the data set, its Minari exchange, and the one file format (the archive)
     ("data", ("factored_reco.dataset", "factored_reco.minari_io", "factored_reco._archive")),
     ("envs", ("factored_reco.envs", "factored_reco.envs.*")),
-    ("solvers", ("factored_reco.solvers",)),
+    # the sparse-MDP toolkit on its bit-parallel BFS engine; nothing recovery-specific
+    ("solvers", ("factored_reco._bfs", "factored_reco.solvers")),
     (
-        "recovery",
-        ("factored_reco.recovery", "factored_reco._recovery_update", "factored_reco._solution_io"),
+        "recovery",  # recovery MDPs, their solvers, the incremental update, their file format
+        (
+            "factored_reco._recovery_solve",
+            "factored_reco.recovery",
+            "factored_reco._recovery_update",
+            "factored_reco._solution_io",
+        ),
     ),
     (
         "consistency",
@@ -376,3 +382,8 @@ def test_the_cli_version_is_the_package_version(capsys):
         main(["--version"])
     assert stop.value.code == 0
     assert capsys.readouterr().out.strip() == f"factored-reco {factored_reco.__version__}"
+
+
+def test_the_bfs_engine_imports_nothing_of_the_package():
+    """The reverse BFS engine works on arrays alone: the toolkit and the recovery solvers share it."""
+    assert GRAPH["factored_reco._bfs"] == set()
