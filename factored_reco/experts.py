@@ -42,6 +42,7 @@ import numpy as np
 
 from factored_reco._validation import as_states
 from factored_reco.base import BasePolicy
+from factored_reco.envs.grid_taxi import ACTIONS as TAXI_ACTIONS
 from factored_reco.envs.grid_taxi import DROPOFF, PICKUP, GridTaxi
 from factored_reco.envs.navigation import (
     ACTIONS,
@@ -170,6 +171,9 @@ class ShortestPathExpert(BasePolicy):
         self.taxi = taxi
         self.distances_ = taxi.location_distances
 
+    def _n_actions(self) -> int:
+        return len(TAXI_ACTIONS)
+
     def act_batch(self, states) -> np.ndarray:
         s = np.asarray(states, dtype=np.int64)
         if s.ndim == 1:
@@ -283,6 +287,9 @@ class NavigationExpert(BasePolicy):
         g = self.params.layout.goal_array
         s = np.asarray(states, dtype=np.float64).reshape(-1, 6)
         return np.argmin(np.abs(s[:, None, 4:6] - g[None]).sum(axis=2), axis=1)
+
+    def _n_actions(self) -> int:
+        return len(ACTIONS)
 
     def act_batch(self, states) -> np.ndarray:
         s = np.asarray(states, dtype=np.float64).reshape(-1, 6)

@@ -142,3 +142,23 @@ def test_nearest_neighbor_default_projects_on_every_variable():
     nn = NearestNeighborPolicy(model)
     assert nn.variables == tuple(model.variable_names)
     assert nn.get_params()["abstraction"] is None
+
+
+def test_the_scripted_experts_answer_the_protocol():
+    """Deterministic experts: all the mass on ``act_batch``'s action, nothing on REQUEST."""
+    from factored_reco.collection import collect_navigation
+    from factored_reco.envs.grid_taxi import GridTaxi
+    from factored_reco.experts import NavigationExpert, ShortestPathExpert
+
+    taxi = GridTaxi.standard()
+    nav = NavigationExpert()
+    cases = [
+        (ShortestPathExpert(taxi), taxi.sample_initial(50, 0)),
+        (nav, collect_navigation(nav, n_trajectories=2, seed=0).states[:50]),
+    ]
+    for expert, states in cases:
+        probs = expert.action_probabilities(states)
+        actions = expert.act_batch(states)
+        assert probs.shape[1] == probs[:, :REQUEST].shape[1] + 1
+        np.testing.assert_array_equal(probs[np.arange(len(states)), actions], 1.0)
+        np.testing.assert_array_equal(probs.sum(axis=1), 1.0)
