@@ -58,8 +58,8 @@ LAYERS = (
         ),
     ),
     (
-        "consistency",
-        ("factored_reco.consistency", "factored_reco._consistency_*", "factored_reco.plots"),
+        "consistency",  # the consistency/ subpackage; factored_reco.plots re-exports its figures
+        ("factored_reco.consistency", "factored_reco.consistency.*", "factored_reco.plots"),
     ),
     ("policies", ("factored_reco.policies", "factored_reco._agent_io")),
     # every expert, and the one collect loop with the collectors on it
@@ -85,17 +85,7 @@ LAYERS = (
 
 #: Imports that break the order today, each with the redesign part that removes it
 #: (issue 11). An entry that no longer exists fails the test: delete it with the fix.
-ALLOWED = {
-    # part 3 (the consistency/ subpackage; _closed_candidates reuses DBN.closed_abstractions)
-    (
-        "factored_reco._consistency_markdown",
-        "factored_reco.consistency",
-    ): "part 3: consistency/ subpackage",
-    (
-        "factored_reco._consistency_model",
-        "factored_reco.consistency",
-    ): "part 3: consistency/ subpackage",
-}
+ALLOWED: dict[tuple[str, str], str] = {}
 
 
 #: Modules that only re-export names from their new home, so that an old import path

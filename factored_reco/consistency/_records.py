@@ -1,13 +1,42 @@
-"""The records of a consistency check: violations, per-abstraction checks, suggestions.
+"""The records of a consistency check: violations, per-abstraction checks, suggestions, the warning.
 
-Plain dataclasses with a ``to_dict`` in the JSON shape of docs/consistency-report.md, shared by
+Plain dataclasses with a ``to_dict`` in the JSON shape of the report
+(docs/consistency-report.md), shared by every part of
 :mod:`factored_reco.consistency` (which re-exports them: import them from
-there) and its private helpers, which need not import the public module.
+there).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+
+from factored_reco.exceptions import UnknownNameError
+
+
+class ConsistencyWarning(UserWarning):
+    """A soft finding of the consistency check (the report has the details)."""
+
+
+class _ChecksByName:
+    """What the reports share: ``report[name]`` is an abstraction's check, iterating gives them all.
+
+    A report keeps its checks in a ``checks`` dict by abstraction name; an
+    unknown name raises :class:`~factored_reco.exceptions.UnknownNameError`
+    (a ``KeyError``) naming those checked.
+    """
+
+    checks: dict
+
+    def __getitem__(self, name: str):
+        try:
+            return self.checks[name]
+        except KeyError:
+            raise UnknownNameError(
+                f"no abstraction {name!r} in the report (checked: {', '.join(self.checks)})"
+            ) from None
+
+    def __iter__(self):
+        return iter(self.checks.values())
 
 
 @dataclass(frozen=True)

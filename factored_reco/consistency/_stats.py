@@ -1,0 +1,412 @@
+"""Homogeneity tests on contingency tables: the G statistic, its p-value, Holm's correction, forward selection.
+
+- the tables: one per stratum where both the row and the column value vary
+  (:func:`_strata_tables`, from 1-D sorts of int64 codes, :func:`_pair_codes`);
+- one test (:class:`_Test`): the G statistic (log-likelihood ratio) summed
+  over independent tables, with the chi-square p-value when every expected
+  count is at least 5 and otherwise a Monte Carlo conditional test (tables
+  with the observed margins drawn as ``scipy.stats.random_table`` draws them,
+  :func:`_table_sampler`);
+- a family of tests: Holm's step-down adjustment (:func:`_holm`), Monte Carlo
+  tests redrawn where they could be rejected (:func:`_decide`), and forward
+  selection of the variables an outcome depends on (:class:`_Unit`).
+
+The checks of :mod:`factored_reco.consistency._checks`,
+:mod:`factored_reco.consistency._ends` and :func:`factored_reco.learn.learn_dbn`
+run these; the ``ctx`` they pass is a
+:class:`~factored_reco.consistency._checks._Context` (its random generator,
+``alpha``, ``min_count``, ``n_resamples``, ``split`` and model). The method is
+described in the docstring of :mod:`factored_reco.consistency`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from factored_reco.space import column_ids
+
+_MC_CHUNK = 20_000  # Monte Carlo tables drawn at once
+_MAX_RESAMPLES = 200_000
+
+
+def _pair_codes(major: np.ndarray, minor: np.ndarray) -> tuple[np.ndarray, int]:
+    """int64 codes of ``(major, minor)`` pairs of non-negative ints, in lexicographic order.
+
+    Returns ``(codes, radix)`` with ``codes = major * radix + minor'``, where
+    ``minor'`` is ``minor`` itself when that fits in int64, else its ranks
+    (so ``codes // radix`` is ``major`` again). A 1-D sort of the codes is
+    many times faster than ``np.unique(..., axis=0)`` on the stacked pairs.
+
+    >>> codes, radix = _pair_codes(np.array([1, 0, 1]), np.array([5, 7, 0]))
+    >>> codes.tolist(), radix
+    ([13, 7, 8], 8)
+    """
+    major = np.asarray(major, dtype=np.int64)
+    minor = np.asarray(minor, dtype=np.int64)
+    if len(minor) == 0:
+        return major.copy(), 1
+    radix = int(minor.max()) + 1
+    if (int(major.max()) + 1) * radix >= 2**62:
+        minor = np.unique(minor, return_inverse=True)[1].ravel().astype(np.int64)
+        radix = int(minor.max()) + 1
+    return major * radix + minor, radix
+
+
+def _multi_outcome_groups(keys: np.ndarray, outcome: np.ndarray) -> np.ndarray:
+    """The distinct ``keys`` (sorted) under which two or more distinct ``outcome`` values occur.
+
+    >>> _multi_outcome_groups(np.array([3, 3, 1, 1, 2]), np.array([0, 1, 4, 4, 0])).tolist()
+    [3]
+    """
+    ku, ki = np.unique(keys, return_inverse=True)
+    codes, radix = _pair_codes(ki.ravel(), outcome)
+    g = np.unique(codes) // radix
+    return ku[np.unique(g[1:][g[1:] == g[:-1]])]
+
+
+def _reduce_table(table: np.ndarray) -> np.ndarray | None:
+    t = table[table.sum(axis=1) > 0][:, table.sum(axis=0) > 0]
+    return t if t.shape[0] >= 2 and t.shape[1] >= 2 else None
+
+
+def _g_statistic(tables: np.ndarray, row: np.ndarray, col: np.ndarray) -> np.ndarray:
+    """The G statistic (log-likelihood ratio) of tables with the given margins."""
+    expected = np.outer(row, col) / row.sum()
+    tables = np.asarray(tables, dtype=np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        terms = np.where(tables > 0, tables * np.log(tables / expected), 0.0)
+    return 2.0 * terms.sum(axis=(-2, -1))
+
+
+def _g_null(tables: np.ndarray, row: np.ndarray, col: np.ndarray) -> np.ndarray:
+    """:func:`_g_statistic` of integer tables that all have the margins ``row`` and ``col``.
+
+    With the margins fixed, ``sum t log E = sum_i r_i log r_i + sum_j c_j log c_j
+    - n log n`` is the same for every table, so ``G = 2 (sum t log t - that)``,
+    and ``t log t`` is a table look-up (the counts are integers ``<= n``):
+    a few times faster than :func:`_g_statistic`, equal to it up to rounding.
+
+    >>> t = np.array([[[2, 0], [1, 3]], [[1, 1], [2, 2]]])
+    >>> r, c = np.array([2, 4]), np.array([3, 3])
+    >>> bool(np.allclose(_g_null(t, r, c), _g_statistic(t, r, c)))
+    True
+    """
+    n = int(row.sum())
+    k = np.arange(n + 1, dtype=np.float64)
+    xlogx = k * np.log(np.maximum(k, 1.0))
+    const = xlogx[row].sum() + xlogx[col].sum() - xlogx[n]
+    return 2.0 * (xlogx[tables].sum(axis=(-2, -1)) - const)
+
+
+def _table_sampler(row: np.ndarray, col: np.ndarray):
+    """``draw(size, rng)``: random tables with these margins, as ``scipy.stats.random_table``.
+
+    The same draws as ``random_table(row, col).rvs(size=size, random_state=rng)``
+    (scipy's own method choice and generator, called directly: the
+    per-call argument checks cost more than small tables take to draw).
+    """
+    from scipy.stats import random_table
+
+    r = np.asarray(row, dtype=np.int64)
+    c = np.asarray(col, dtype=np.int64)
+    try:
+        from scipy.stats import _rcont
+
+        n = int(r.sum())
+        # scipy's rule (random_table_gen._rvs_select): Patefield when n > log(n + 1) * cells
+        fast = _rcont.rvs_rcont2 if n > np.log(n + 1) * (len(r) * len(c)) else _rcont.rvs_rcont1
+        shape = (len(r), len(c))
+
+        def draw(size, rng):
+            return fast(r, c, n, size, rng).reshape((size,) + shape)
+
+        return draw
+    except (ImportError, AttributeError):  # another scipy: the public sampler
+        dist = random_table(r, c)
+        return lambda size, rng: dist.rvs(size=size, random_state=rng)
+
+
+@dataclass
+class _Test:
+    """One homogeneity test: the sum of G statistics over independent tables."""
+
+    tables: list
+    statistic: float = 0.0
+    p_value: float = 1.0
+    method: str = "none"
+    resamples: int = 0
+    adjusted: float = 1.0
+    # chi-square approximation, to rank tests tied at the Monte Carlo floor
+    asymptotic_p: float = 1.0
+
+    @property
+    def n(self) -> int:
+        return int(sum(t.sum() for t in self.tables))
+
+    @property
+    def margins(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """``(row sums, column sums)`` of each table."""
+        return [(t.sum(axis=1), t.sum(axis=0)) for t in self.tables]
+
+    def run(
+        self,
+        rng: np.random.Generator,
+        n_resamples: int,
+        decisive: float = 0.0,
+        split: bool = False,
+    ) -> _Test:
+        """Compute the statistic and p-value (Cochran's rule, per table).
+
+        Every table with all expected counts at least 5: the chi-square
+        p-value. Otherwise the Monte Carlo conditional test, unless the
+        chi-square p-value is below ``decisive`` (so far below any threshold in
+        use that the Monte Carlo p-value could only be its floor). With
+        ``split``, the Monte Carlo test draws only the sparse tables (some
+        expected count below 5) and the dense tables' G, chi-square
+        distributed, is added exactly: the p-value is
+        ``(1 + sum_i F(G_obs - G_i)) / (n + 1)`` with ``G_i`` the sparse
+        tables' G in draw ``i`` and ``F`` the chi-square survival function with
+        the dense tables' degrees of freedom. A test without a dense table is
+        the plain Monte Carlo test, with the same draws as without ``split``.
+        """
+        from scipy.special import chdtrc
+
+        self.tables = [
+            t for t in (_reduce_table(np.asarray(t)) for t in self.tables) if t is not None
+        ]
+        if not self.tables:
+            self.statistic, self.p_value, self.method = 0.0, 1.0, "none"
+            return self
+        margins = self.margins
+        self.statistic = float(
+            sum(_g_statistic(t, r, c) for t, (r, c) in zip(self.tables, margins))
+        )
+        expected = [float(np.outer(r, c).min() / r.sum()) for r, c in margins]
+        df = sum((t.shape[0] - 1) * (t.shape[1] - 1) for t in self.tables)
+        self.asymptotic_p = float(chdtrc(df, self.statistic))  # chi2.sf(statistic, df)
+        if min(expected) >= 5.0 or self.asymptotic_p < decisive:
+            self.p_value, self.method = self.asymptotic_p, "chi2"
+            return self
+        if split:
+            dense = [i for i, e in enumerate(expected) if e >= 5.0]
+            if dense:
+                self.dense = dense
+                self.dense_df = sum(
+                    (self.tables[i].shape[0] - 1) * (self.tables[i].shape[1] - 1) for i in dense
+                )
+        self._monte_carlo(rng, n_resamples, margins)
+        return self
+
+    #: Tables (indices) whose G is taken as chi-square distributed (``split``), and their df.
+    dense: tuple = ()
+    dense_df: int = 0
+
+    def _monte_carlo(self, rng, n_resamples: int, margins=None) -> None:
+        margins = margins or self.margins
+        dense = set(self.dense)
+        null = np.zeros(n_resamples)
+        observed = 0.0
+        for i, (r, c) in enumerate(margins):
+            if i in dense:
+                continue
+            draw = _table_sampler(r, c)
+            observed += float(_g_null(self.tables[i], r, c))
+            for start in range(0, n_resamples, _MC_CHUNK):
+                size = min(_MC_CHUNK, n_resamples - start)
+                null[start : start + size] += _g_null(draw(size, rng), r, c)
+        tol = 1e-9 * max(1.0, self.statistic)
+        if dense:
+            from scipy.special import chdtrc
+
+            # the dense tables' G of the observed data, computed as the draws' are
+            rest = self.statistic - sum(
+                float(_g_statistic(self.tables[i], *margins[i])) for i in dense
+            )
+            gap = self.statistic - tol - (null - observed + rest)
+            exceed = float(chdtrc(self.dense_df, np.maximum(gap, 0.0)).sum())
+            self.p_value = (1 + exceed) / (n_resamples + 1)
+        else:
+            exceed = int(np.count_nonzero(null >= observed - tol))
+            self.p_value = (1 + exceed) / (n_resamples + 1)
+        self.method, self.resamples = "monte-carlo", n_resamples
+
+
+def _holm(p: np.ndarray) -> np.ndarray:
+    """Holm's step-down adjusted p-values.
+
+    >>> _holm(np.array([0.01, 0.04, 0.03]))
+    array([0.03, 0.06, 0.06])
+    """
+    p = np.asarray(p, dtype=np.float64)
+    m = len(p)
+    if m == 0:
+        return p
+    order = np.argsort(p, kind="stable")
+    adj = np.maximum.accumulate((m - np.arange(m)) * p[order]).clip(max=1.0)
+    out = np.empty(m)
+    out[order] = adj
+    return out
+
+
+def _resamples_needed(ctx, m: int) -> int:
+    """Monte Carlo tables that resolve Holm's (or Bonferroni's) threshold in a family of ``m`` tests."""
+    return min(_MAX_RESAMPLES, max(ctx.n_resamples, math.ceil(20 * max(m, 1) / ctx.alpha)))
+
+
+def _decide(tests: list[_Test], ctx) -> None:
+    """Holm-adjust a family of tests; redraw Monte Carlo tests that could be rejected."""
+    if not tests:
+        return
+    needed = _resamples_needed(ctx, len(tests))
+    for t in tests:
+        if t.method == "monte-carlo" and t.p_value <= ctx.alpha and t.resamples < needed:
+            t._monte_carlo(ctx.rng, needed)
+    adj = _holm(np.array([t.p_value for t in tests]))
+    for t, a in zip(tests, adj):
+        t.adjusted = float(a)
+
+
+@dataclass(eq=False)
+class _Unit:
+    """Does ``out`` depend on a ``candidates`` column of ``S`` given the ``held`` columns?
+
+    One action's rows and one outcome (a variable's next value, or ``s_bar'``).
+    :meth:`run_first` tests every candidate (and, with ``joint``, all of them at
+    once); after the family's Holm adjustment, :meth:`select` names the
+    dependences by forward selection: the most significant candidate, then
+    the others re-tested with it held fixed (Bonferroni with the family's size).
+    """
+
+    rows: np.ndarray
+    S: np.ndarray
+    out: np.ndarray
+    held: list
+    candidates: list
+    joint: bool = False
+    first: dict = field(default_factory=dict)
+    no_verdict: int = 0
+
+    def _test(self, ctx, held: list, codes: np.ndarray) -> _Test | None:
+        tables = _strata_tables(column_ids(self.S, held, ctx.model.sizes), codes, self.out)
+        if not tables:
+            return None
+        t = _Test(tables).run(ctx.rng, ctx.n_resamples, ctx.decisive, ctx.split)
+        if t.n < ctx.min_count:
+            self.no_verdict += 1
+            return None
+        return t
+
+    def run_first(self, ctx) -> list[_Test]:
+        cands = [(q, self.S[:, q]) for q in self.candidates]
+        if self.joint and len(self.candidates) > 1:
+            cands.append((None, column_ids(self.S, self.candidates, ctx.model.sizes)))
+        for q, codes in cands:
+            t = self._test(ctx, self.held, codes)
+            if t is not None:
+                self.first[q] = t
+        return list(self.first.values())
+
+    def select(self, ctx, m: int) -> list[tuple]:
+        """``(column or None for jointly, test, columns held fixed)`` of each dependence found."""
+        sig = {q: t for q, t in self.first.items() if q is not None and t.adjusted <= ctx.alpha}
+        if not sig:
+            t = self.first.get(None)
+            return [(None, t, list(self.held))] if t is not None and t.adjusted <= ctx.alpha else []
+        needed = _resamples_needed(ctx, m)
+        found, selected = [], []
+        while sig:
+            q = min(sig, key=lambda c: (sig[c].p_value, sig[c].asymptotic_p, c))
+            found.append((q, sig[q], self.held + selected))
+            selected.append(q)
+            sig = {}
+            for c in self.candidates:
+                if c in selected:
+                    continue
+                t = self._test(ctx, self.held + selected, self.S[:, c])
+                if t is None:
+                    continue
+                if t.method == "monte-carlo" and t.p_value <= ctx.alpha:
+                    t._monte_carlo(ctx.rng, needed)
+                t.adjusted = min(1.0, t.p_value * max(m, 1))
+                if t.adjusted <= ctx.alpha:
+                    sig[c] = t
+        return found
+
+
+def _unique_triples(strata: np.ndarray, rows: np.ndarray, cols: np.ndarray):
+    """``np.unique(np.stack([strata, rows, cols], 1), axis=0, return_counts=True)`` by 1-D sorts.
+
+    Each column is ranked, the ranks are combined into int64 codes (two steps
+    keep them below ``T**2``), and the sorted distinct codes decode back to
+    the triples in the same (lexicographic) order.
+
+    >>> t, n = _unique_triples(np.array([1, 0, 1, 1]), np.array([7, 7, 3, 7]), np.array([0, 0, 0, 0]))
+    >>> t.tolist(), n.tolist()
+    ([[0, 7, 0], [1, 3, 0], [1, 7, 0]], [1, 1, 2])
+    """
+    if len(strata) == 0:
+        return np.zeros((0, 3), dtype=np.int64), np.zeros(0, dtype=np.int64)
+    su, si = np.unique(strata, return_inverse=True)
+    ru, ri = np.unique(rows, return_inverse=True)
+    cu, ci = np.unique(cols, return_inverse=True)
+    si, ri, ci = (x.ravel().astype(np.int64) for x in (si, ri, ci))
+    rc_u, rc = np.unique(ri * len(cu) + ci, return_inverse=True)
+    codes, counts = np.unique(si * len(rc_u) + rc.ravel(), return_counts=True)
+    rc_of = rc_u[codes % len(rc_u)]
+    triples = np.stack(
+        [su[codes // len(rc_u)], ru[rc_of // len(cu)], cu[rc_of % len(cu)]], axis=1
+    ).astype(np.int64)
+    return triples, counts
+
+
+def _strata_tables(
+    strata: np.ndarray, rows: np.ndarray, cols: np.ndarray, return_ids: bool = False
+):
+    """One (row value x column value) table per stratum where both vary (and the strata ids).
+
+    Rows and columns of a table are the stratum's distinct row and column
+    values in increasing order. Vectorized over the strata: only the
+    (small) tables themselves are filled one by one, and the distinct
+    (stratum, row, column) triples come from 1-D sorts of int64 codes
+    (:func:`_unique_triples`; ``np.unique(..., axis=0)`` sorts rows far slower).
+
+    >>> tables, ids = _strata_tables(np.array([0, 0, 0, 1, 1]), np.array([0, 1, 1, 0, 1]),
+    ...                              np.array([5, 5, 6, 5, 5]), return_ids=True)
+    >>> ids.tolist(), tables[0].tolist()          # stratum 1: the column never varies
+    ([0], [[1, 0], [1, 1]])
+    """
+    triples, counts = _unique_triples(strata, rows, cols)
+    if len(triples) == 0:
+        return ([], np.zeros(0, dtype=np.int64)) if return_ids else []
+    s, r, c = triples[:, 0], triples[:, 1], triples[:, 2]
+    # sorted by (stratum, row, column): a stratum's triples, and its rows, are contiguous
+    s_new = np.r_[True, s[1:] != s[:-1]]
+    s_id = np.cumsum(s_new) - 1
+    s_first = np.flatnonzero(s_new)
+    sr_id = np.cumsum(s_new | np.r_[True, r[1:] != r[:-1]]) - 1
+    ri = sr_id - sr_id[s_first][s_id]
+    n_rows = np.maximum.reduceat(ri, s_first) + 1
+    # column ranks: the same in (stratum, column) order, where each stratum keeps its positions
+    order = np.lexsort((c, s))
+    cs = c[order]
+    sc_id = np.cumsum(s_new | np.r_[True, cs[1:] != cs[:-1]]) - 1
+    ci = np.empty(len(c), dtype=np.int64)
+    ci[order] = sc_id - sc_id[s_first][s_id]
+    n_cols = np.maximum.reduceat(ci, s_first) + 1
+    bounds = np.r_[s_first, len(triples)]
+    out, ids = [], []
+    for i in np.flatnonzero((n_rows >= 2) & (n_cols >= 2)):
+        a, b = bounds[i], bounds[i + 1]
+        t = np.zeros((n_rows[i], n_cols[i]), dtype=np.int64)
+        t[ri[a:b], ci[a:b]] = counts[a:b]
+        out.append(t)
+        ids.append(int(s[a]))
+    return (out, np.array(ids, dtype=np.int64)) if return_ids else out
+
+
+def _conflicting_rows(keys: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """Rows whose key shows two or more outcomes."""
+    return np.isin(keys, _multi_outcome_groups(keys, out))
