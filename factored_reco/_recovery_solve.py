@@ -297,6 +297,62 @@ def _csr_product_into(indptr, indices, data, n_cols: int, X: np.ndarray, out: np
     out[...] = sp.csr_matrix((data, indices, indptr), shape=(h, n_cols)) @ X
 
 
+def _closer_actions(mats, distance, d_rows, rank, dtype, chosen=None):
+    """Per ``(row, column)``: the most preferred action with a successor pair one step closer.
+
+    Parameters
+    ----------
+    mats : list of CSR matrices, each ``(r, n)``
+        The rows asked about of each action's transitions (any subset of the MDP's rows).
+    distance : int array ``(n, m)``
+        Fewest steps to ``S_D`` of every pair (``-1``: unreachable).
+    d_rows : int array ``(r, m)``
+        The distances of the rows asked about.
+    rank : int array ``(r, n_actions)``
+        ``rank[i, a]``: action ``a``'s place in row ``i``'s preference (0 first).
+    dtype
+        Of the actions returned.
+    chosen : int array ``(r, m)``, optional
+        Actions already chosen (the greedy ones).
+
+    Returns
+    -------
+    closer : ``(r, m)`` of ``dtype``
+        The most preferred action that reaches a successor at distance ``d - 1``
+        (exact, over positive probabilities); -1 where ``d <= 0`` or none does.
+    chosen_safe : bool ``(r, m)`` or None
+        With ``chosen``: whether the chosen action reaches a pair that can reach ``S_D``.
+    """
+    big = np.iinfo(np.int32).max
+    reach = np.where(distance >= 0, distance, big).astype(np.int32)
+    shape = d_rows.shape
+    closer = np.full(shape, -1, dtype=dtype)
+    closer_rank = np.full(shape, len(mats), dtype=dtype)
+    better = np.empty(shape, dtype=bool)
+    target = d_rows.astype(np.int32)
+    target -= 1  # a successor one step closer; never matches where d <= 0
+    target[d_rows <= 0] = -2
+    chosen_safe = None if chosen is None else np.zeros(shape, dtype=bool)
+    nearest = np.empty(shape, dtype=np.int32)
+    for a, M in enumerate(mats):
+        # the successor pair nearest to S_D under a
+        nearest.fill(big)
+        counts = np.diff(M.indptr)
+        for k in range(int(counts.max(initial=0))):
+            rows = np.flatnonzero(counts > k)
+            nearest[rows] = np.minimum(nearest[rows], reach[M.indices[M.indptr[rows] + k]])
+        r = rank[:, a][:, None]
+        np.equal(nearest, target, out=better)
+        better &= r < closer_rank
+        np.copyto(closer, a, where=better)
+        np.copyto(closer_rank, r, where=better)
+        if chosen is not None:
+            np.equal(chosen, a, out=better)
+            better &= nearest < big
+            chosen_safe |= better
+    return closer, chosen_safe
+
+
 def _stochastic_recovery(
     transitions: Sequence,
     goal: np.ndarray,
@@ -346,37 +402,11 @@ def _stochastic_recovery(
     # greedy actions on the recoverable rows, ties to the expert's preference
     rank = np.empty_like(priority[upd])
     np.put_along_axis(rank, priority[upd], np.arange(A)[None, :], axis=1)
-    shape = (len(upd), m)
     small = np.int16 if A < np.iinfo(np.int16).max else np.int64
     rank = rank.astype(small)
     actions, best = _greedy(sub, V, gamma, None, rank, 1e-12, small)
-    big = np.iinfo(np.int32).max
-    reach = np.where(d_k >= 0, d_k, big).astype(np.int32)
     d_u = distance[upd]
-    closer = np.zeros(shape, dtype=small)
-    closer_rank = np.full(shape, A, dtype=small)
-    better = np.empty(shape, dtype=bool)
-    target = d_u.astype(np.int32)
-    target -= 1  # a successor one step closer; never matches where d_u <= 0
-    target[d_u <= 0] = -2
-    chosen_safe = np.zeros(shape, dtype=bool)
-    nearest = np.empty(shape, dtype=np.int32)
-    for a, M in enumerate(sub):
-        # the successor pair nearest to S_D under a (exact, over positive probabilities)
-        nearest.fill(big)
-        counts = np.diff(M.indptr)
-        for k in range(int(counts.max(initial=0))):
-            rows = np.flatnonzero(counts > k)
-            nearest[rows] = np.minimum(nearest[rows], reach[M.indices[M.indptr[rows] + k]])
-        r = rank[:, a][:, None]
-        np.equal(nearest, target, out=better)
-        better &= r < closer_rank
-        np.copyto(closer, a, where=better)
-        np.copyto(closer_rank, r, where=better)
-        np.equal(actions, a, out=better)
-        better &= nearest < big
-        chosen_safe |= better
-    del nearest, better
+    closer, chosen_safe = _closer_actions(sub, d_k, d_u, rank, small, chosen=actions)
     recoverable = d_u > 0
     unresolved = recoverable & ((best <= 10.0 * tol) | ~chosen_safe)
     actions = np.where(unresolved, closer, actions)

@@ -24,8 +24,8 @@ import time
 import numpy as np
 
 from factored_reco._recovery_solve import (
+    _closer_actions,
     _deterministic_recovery,
-    _deterministic_successors,
     _stochastic_recovery,
 )
 from factored_reco.recovery import RecoveryMDP, RecoverySolution
@@ -55,25 +55,12 @@ def _policy_rows(mdp: RecoveryMDP, distance: np.ndarray, rows: np.ndarray, dtype
     one step closer to ``S_D``; :data:`REQUEST` where the pair is in ``S_D`` or
     cannot reach it.
     """
-    n, m = distance.shape
-    A = len(mdp.transitions)
-    succ = _deterministic_successors(mdp.transitions, n)  # n: unseen, or a self-loop
-    d = distance[rows].astype(np.int64)  # (r, m)
-    order = mdp.action_priority()[rows]  # (r, A)
-    out = np.full((len(rows), m), -1, dtype=dtype)
-    todo = d > 0
-    for rank in range(A):
-        if not todo.any():
-            break
-        act = order[:, rank]  # (r,)
-        nxt = succ[act, rows]  # (r,)
-        ok = nxt < n  # a self-loop is never one step closer
-        closer = np.zeros_like(todo)
-        closer[ok] = distance[nxt[ok]].astype(np.int64) == d[ok] - 1
-        hit = todo & closer
-        out[hit] = np.broadcast_to(act[:, None], hit.shape)[hit]
-        todo &= ~hit
-    return out
+    order = mdp.action_priority()[rows]  # (r, A): the actions, most preferred first
+    rank = np.empty_like(order)
+    np.put_along_axis(rank, order, np.arange(order.shape[1])[None, :], axis=1)
+    mats = [P[rows] for P in mdp.transitions]
+    closer, _ = _closer_actions(mats, distance, distance[rows], rank, dtype)
+    return closer
 
 
 def update_solution(
