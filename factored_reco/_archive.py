@@ -215,6 +215,28 @@ _DAMAGE = (
 )
 
 
+#: The kinds the continuous learners wrote in their own ``.npz`` layout (a ``meta`` JSON member).
+_EARLY_CONTINUOUS_KINDS = (
+    "ContinuousImitation",
+    "AbstractTransition",
+    "PPORecovery",
+    "ContinuousReco",
+)
+
+
+def _early_continuous_kind(arrays: dict) -> str | None:
+    """The kind of a file of the continuous learners' early layout (version 1), or None."""
+    raw = arrays.get("meta")
+    if raw is None or raw.dtype != np.uint8 or raw.ndim != 1:
+        return None
+    try:
+        meta = json.loads(raw.tobytes().decode("utf-8"))
+    except (UnicodeDecodeError, ValueError):
+        return None
+    kind = meta.get("kind") if isinstance(meta, dict) else None
+    return kind if kind in _EARLY_CONTINUOUS_KINDS else None
+
+
 class _Archive:
     """The arrays and metadata of one saved file, with checks that name the file."""
 
@@ -232,6 +254,13 @@ class _Archive:
                 f"the file starts with {magic!r})"
             )
         self.arrays = read_npz(self.path, PersistenceError, "file")
+        early = _early_continuous_kind(self.arrays)
+        if META_KEY not in self.arrays and early is not None:
+            raise PersistenceError(
+                f"{self.path}: a {early} saved by an early version of factored_reco (its own .npz "
+                "layout, before the one archive format); it cannot be read any more: fit it again "
+                "and save it with .save(path)"
+            )
         if META_KEY not in self.arrays:
             raise PersistenceError(
                 f"{self.path}: has no {META_KEY} array, so it was not written by factored_reco.persistence "

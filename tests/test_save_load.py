@@ -123,3 +123,19 @@ def test_continuous_learners_round_trip(tmp_path):
     np.testing.assert_array_equal(
         again.predict(sbar, data.actions[:50]), trans.predict(sbar, data.actions[:50])
     )
+
+
+@pytest.mark.parametrize("kind", ["ContinuousImitation", "AbstractTransition"])
+def test_a_file_of_the_early_continuous_layout_says_how_to_resave(kind, tmp_path):
+    """Before the one format, the continuous learners wrote their own .npz (a ``meta`` JSON member)."""
+    import json
+
+    from factored_reco.continuous.imitation import ContinuousImitation
+    from factored_reco.continuous.transition import AbstractTransition
+
+    path = tmp_path / "early.npz"
+    meta = np.frombuffer(json.dumps({"kind": kind, "version": 1}).encode(), dtype=np.uint8)
+    np.savez(path, w1=np.zeros((2, 3)), b1=np.zeros(3), meta=meta)
+    loader = {"ContinuousImitation": ContinuousImitation, "AbstractTransition": AbstractTransition}
+    with pytest.raises(PersistenceError, match=f"a {kind} saved by an early version.*fit it again"):
+        loader[kind].load(path)
