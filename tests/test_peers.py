@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from factored_reco import Dataset, Policy, collect, load_model
+from factored_reco.base import probabilities_of_actions
 from factored_reco.baselines import peers
 from factored_reco.exceptions import ConfigError, DatasetError
 from factored_reco.experiments.tabular import TabularConfig, run
@@ -71,6 +72,9 @@ def test_peer_fits_and_acts_through_the_policy_protocol(algo):
     assert ((acts >= 0) & (acts < 4)).all()  # never REQUEST
     assert pi.act(states[5]) == acts[5]
     np.testing.assert_array_equal(pi.act_ids(np.arange(len(states))), acts)
+    # the protocol's distribution: all on the greedy action, nothing on REQUEST
+    probs = pi.action_probabilities(states)
+    np.testing.assert_array_equal(probs, probabilities_of_actions(acts, data.model.n_actions))
     # a fixed seed gives the same policy
     again = peers.D3rlpyPolicy("hazard_grid", algo, n_steps=30, seed=3).fit(data)
     np.testing.assert_array_equal(again.act_batch(states), acts)

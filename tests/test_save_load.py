@@ -22,6 +22,7 @@ from factored_reco import (
     load_model,
 )
 from factored_reco._archive import META_KEY, read_metadata
+from factored_reco.base import probabilities_of_actions
 from factored_reco.exceptions import PersistenceError
 from factored_reco.persistence import load_agent, load_solution, save_agent, save_solution
 
@@ -115,6 +116,11 @@ def test_continuous_learners_round_trip(tmp_path):
         ContinuousImitation.load(path).act_batch(states), imit.act_batch(states)
     )
     model = data.model
+    # the policy protocol of a deterministic continuous policy: all the mass on its action
+    np.testing.assert_array_equal(
+        imit.action_probabilities(states),
+        probabilities_of_actions(imit.act_batch(states), model.n_actions),
+    )
     trans = AbstractTransition(model.abstraction(["x", "y"]), hidden=8, epochs=20).fit(data)
     path = trans.save(tmp_path / "transition.npz")
     _members_without_pickle(path)
