@@ -42,6 +42,7 @@ import numpy as np
 
 from factored_reco._validation import as_states
 from factored_reco.base import BasePolicy
+from factored_reco.envs.continuous_taxi import taxi_params
 from factored_reco.envs.grid_taxi import ACTIONS as TAXI_ACTIONS
 from factored_reco.envs.grid_taxi import DROPOFF, PICKUP, GridTaxi
 from factored_reco.envs.navigation import (
@@ -342,8 +343,6 @@ class ContinuousTaxiExpert:
     """
 
     def __init__(self):
-        from factored_reco.envs.continuous_taxi import taxi_params
-
         self.planner = NavigationExpert(taxi_params())
 
     def act_batch(self, states) -> np.ndarray:

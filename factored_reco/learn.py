@@ -101,6 +101,7 @@ from factored_reco._learn_search import (
     _stochastic_nodes,
 )
 from factored_reco._toml import dumps
+from factored_reco._utils import as_rng
 from factored_reco.consistency._checks import _Context, _nodes
 from factored_reco.dataset import Dataset
 from factored_reco.dbn import DBN, END_NODES
@@ -502,7 +503,6 @@ def learn_dbn(
     >>> print(e.reason)
     20 of 25 configurations of (y, x) seen in the data never tried under east (e.g. y=0, x=0; y=0, x=1; y=0, x=4 and 17 more)
     """
-    from factored_reco._utils import as_rng
 
     model = load_model(model)
     model.require_discrete("learn_dbn")

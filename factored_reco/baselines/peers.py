@@ -48,6 +48,7 @@ from __future__ import annotations
 import contextlib
 import importlib.util
 import io
+import logging
 import random
 import time
 
@@ -187,7 +188,6 @@ def _isolated_seed(seed: int):
 @contextlib.contextmanager
 def _quiet():
     """d3rlpy logs through structlog to standard output; keep warnings and errors only."""
-    import logging
 
     import structlog
 

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from factored_reco._utils import as_rng
 from factored_reco.consistency._checks import (
     _Context,
     _context_changes,
@@ -448,7 +449,6 @@ def _setup(
     explored steps and the exploration data; the expert data returned holds
     the expert's steps only (``S_D``).
     """
-    from factored_reco._utils import as_rng
 
     model = load_model(model)
     model.require_discrete(caller)

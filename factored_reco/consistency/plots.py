@@ -34,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
+from factored_reco._io import atomic_write
 from factored_reco.exceptions import ConfigError
 
 __all__ = [
@@ -517,7 +518,6 @@ def write_figures(
     Figure 2 uses ``context`` (completed by :func:`default_context`); Figure 3
     uses it only when given.
     """
-    from factored_reco._io import atomic_write
 
     require_grid(report.model)
     out_dir = Path(out_dir)

@@ -33,6 +33,7 @@ from collections.abc import Iterable
 
 import gymnasium as gym
 
+from factored_reco.envs.tabular import TabularDynamics
 from factored_reco.exceptions import ModelFileError, ParameterError
 from factored_reco.model import load_model
 
@@ -216,7 +217,6 @@ def dynamics_for(model, *, allow_env_module: str | Iterable[str] | None = None):
     >>> dyn.n_states, dyn.n_actions, dyn.max_episode_steps
     (500, 6, 200)
     """
-    from factored_reco.envs.tabular import TabularDynamics
 
     model = load_model(model)
     model.require_discrete("collecting expert data")

@@ -75,12 +75,19 @@ from pathlib import Path
 
 import numpy as np
 
+from factored_reco._io import atomic_write_text
 from factored_reco.base import REQUEST
+from factored_reco.consistency import check_abstractions
+from factored_reco.envs import dynamics_for
 from factored_reco.exceptions import ConfigError
 from factored_reco.experiments.config import ExperimentConfig
 from factored_reco.experiments.config import apply_overrides as _apply_overrides
+from factored_reco.experiments.plots import plot_results
 from factored_reco.experiments.rollouts import PolicyTable, episode_keys, rollout_tables
 from factored_reco.experiments.runner import check_run_config, folder_lock, run_tasks, task_seed
+from factored_reco.experiments.summary import compact_markdown, summary_markdown
+from factored_reco.model import load_model
+from factored_reco.space import FactoredSpace
 
 __all__ = [
     "TabularConfig",
@@ -281,10 +288,7 @@ def quick_config(**overrides) -> TabularConfig:
 @functools.lru_cache(maxsize=8)
 def _context(model_name: str, allow_env_module: tuple[str, ...] = ()):
     """Model, true dynamics, optimal expert and the enumerated states (cached per process)."""
-    from factored_reco.envs import dynamics_for
     from factored_reco.experts import OptimalExpert
-    from factored_reco.model import load_model
-    from factored_reco.space import FactoredSpace
 
     model = load_model(model_name)
     dyn = dynamics_for(model, allow_env_module=allow_env_module)
@@ -463,7 +467,6 @@ def _safe_solutions(cfg: TabularConfig, model, data, reco) -> list:
     RECO over the same abstractions) already holds; when none is safe, the full
     state (every variable), which recovers nothing: imitation with requests.
     """
-    from factored_reco.consistency import check_abstractions
     from factored_reco.recovery import RecoveryMDP
 
     given = {tuple(s.mdp.variables): s for s in reco.solutions_}
@@ -598,9 +601,6 @@ def write_outputs(
     rows: list[dict], out_dir, cfg: TabularConfig, command: str | None = None
 ) -> dict[str, Path]:
     """Write ``summary.md`` and ``figure.png`` from the rows; returns the paths of all four outputs."""
-    from factored_reco._io import atomic_write_text
-    from factored_reco.experiments.plots import plot_results
-    from factored_reco.experiments.summary import compact_markdown, summary_markdown
 
     cfg = cfg.validate()
     name = _context(cfg.model, cfg.allow_env_module)[0].name
