@@ -22,6 +22,7 @@ from factored_reco import (
     load_model,
 )
 from factored_reco._archive import META_KEY, read_metadata
+from factored_reco.base import probabilities_of_actions
 from factored_reco.exceptions import PersistenceError
 from factored_reco.persistence import load_agent, load_solution, save_agent, save_solution
 
@@ -115,6 +116,11 @@ def test_continuous_learners_round_trip(tmp_path):
         ContinuousImitation.load(path).act_batch(states), imit.act_batch(states)
     )
     model = data.model
+    # the policy protocol of a deterministic continuous policy: all the mass on its action
+    np.testing.assert_array_equal(
+        imit.action_probabilities(states),
+        probabilities_of_actions(imit.act_batch(states), model.n_actions),
+    )
     trans = AbstractTransition(model.abstraction(["x", "y"]), hidden=8, epochs=20).fit(data)
     path = trans.save(tmp_path / "transition.npz")
     _members_without_pickle(path)
@@ -123,3 +129,19 @@ def test_continuous_learners_round_trip(tmp_path):
     np.testing.assert_array_equal(
         again.predict(sbar, data.actions[:50]), trans.predict(sbar, data.actions[:50])
     )
+
+
+@pytest.mark.parametrize("kind", ["ContinuousImitation", "AbstractTransition"])
+def test_a_file_of_the_early_continuous_layout_says_how_to_resave(kind, tmp_path):
+    """Before the one format, the continuous learners wrote their own .npz (a ``meta`` JSON member)."""
+    import json
+
+    from factored_reco.continuous.imitation import ContinuousImitation
+    from factored_reco.continuous.transition import AbstractTransition
+
+    path = tmp_path / "early.npz"
+    meta = np.frombuffer(json.dumps({"kind": kind, "version": 1}).encode(), dtype=np.uint8)
+    np.savez(path, w1=np.zeros((2, 3)), b1=np.zeros(3), meta=meta)
+    loader = {"ContinuousImitation": ContinuousImitation, "AbstractTransition": AbstractTransition}
+    with pytest.raises(PersistenceError, match=f"a {kind} saved by an early version.*fit it again"):
+        loader[kind].load(path)
