@@ -349,8 +349,50 @@ class DBNViolation:
         }
 
 
+class _SafetyVerdicts:
+    """``terminal_consistent``, ``safe`` and ``verdict`` of a tabular or continuous abstraction check.
+
+    The host has ``consistent``, ``dbn_declared`` and the lists
+    ``structural_violations``, ``empirical_violations``, ``context_violations``
+    and ``terminal_violations``.
+    """
+
+    @property
+    def terminal_consistent(self) -> bool:
+        """Episode-end consistent: no failure end that depends on a dropped variable.
+
+        Structurally (the failure node's parents under every relevant action
+        are kept) and empirically (no failing end of the data that changes with
+        the context, or that the recovery policy would repeat elsewhere); False
+        when the model has no DBN (the failure node's parents are unknown).
+        """
+        return self.dbn_declared and not self.terminal_violations
+
+    @property
+    def safe(self) -> bool:
+        """Structurally, empirically, context and episode-end consistent: recover with it."""
+        return self.consistent and self.terminal_consistent
+
+    @property
+    def verdict(self) -> str:
+        """One word for the summary: ``"safe"``, or what breaks first.
+
+        ``"inconsistent"`` (transitions: DBN or data), ``"context changes"``,
+        ``"unsafe ends"`` (episode end only).
+        """
+        if self.safe:
+            return "safe"
+        if self.structural_violations or self.empirical_violations:
+            return "inconsistent"
+        if self.context_violations:
+            return "context changes"
+        if not self.dbn_declared:
+            return "no DBN" if not self.terminal_violations else "unsafe ends"
+        return "unsafe ends"
+
+
 @dataclass(eq=False)
-class AbstractionCheck:
+class AbstractionCheck(_SafetyVerdicts):
     """Everything the report says about one abstraction.
 
     Attributes
@@ -452,39 +494,6 @@ class AbstractionCheck:
     def consistent(self) -> bool:
         """Model-consistent for transitions: structurally and empirically (context changes included)."""
         return self.structurally_consistent and self.empirically_consistent
-
-    @property
-    def terminal_consistent(self) -> bool:
-        """Episode-end consistent: no failure end that depends on a dropped variable.
-
-        Structurally (the failure node's parents under every relevant action
-        are kept) and empirically (no failing end of the data that changes with
-        the context, or that the recovery policy would repeat elsewhere); False
-        when the model has no DBN (the failure node's parents are unknown).
-        """
-        return self.dbn_declared and not self.terminal_violations
-
-    @property
-    def safe(self) -> bool:
-        """Structurally, empirically, context and episode-end consistent: recover with it."""
-        return self.consistent and self.terminal_consistent
-
-    @property
-    def verdict(self) -> str:
-        """One word for the summary: ``"safe"``, or what breaks first.
-
-        ``"inconsistent"`` (transitions: DBN or data), ``"context changes"``,
-        ``"unsafe ends"`` (episode end only).
-        """
-        if self.safe:
-            return "safe"
-        if self.structural_violations or self.empirical_violations:
-            return "inconsistent"
-        if self.context_violations:
-            return "context changes"
-        if not self.dbn_declared:
-            return "no DBN" if not self.terminal_violations else "unsafe ends"
-        return "unsafe ends"
 
     def to_dict(self) -> dict:
         return {

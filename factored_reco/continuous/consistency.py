@@ -57,7 +57,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from factored_reco.consistency._model import _variable_sets
-from factored_reco.consistency._records import ConsistencyWarning, TerminalViolation, _ChecksByName
+from factored_reco.consistency._records import (
+    ConsistencyWarning,
+    TerminalViolation,
+    _ChecksByName,
+    _SafetyVerdicts,
+)
 from factored_reco.consistency._stats import _holm
 from factored_reco.dataset import Dataset
 from factored_reco.exceptions import ConfigError, DatasetError
@@ -72,7 +77,7 @@ __all__ = [
 
 
 @dataclass
-class ContinuousAbstractionCheck:
+class ContinuousAbstractionCheck(_SafetyVerdicts):
     """The verdicts and evidence for one abstraction of a continuous model."""
 
     name: str
@@ -104,30 +109,6 @@ class ContinuousAbstractionCheck:
             and self.empirically_consistent is not False
             and not self.context_violations
         )
-
-    @property
-    def terminal_consistent(self) -> bool:
-        """Episode-end consistent: under no relevant action does the failure end depend on a dropped variable."""
-        return self.dbn_declared and not self.terminal_violations
-
-    @property
-    def safe(self) -> bool:
-        """Consistent and episode-end consistent: recover with it."""
-        return self.consistent and self.terminal_consistent
-
-    @property
-    def verdict(self) -> str:
-        """One word, as in the tabular report: ``"safe"``, ``"inconsistent"``,
-        ``"context changes"``, ``"unsafe ends"`` or ``"no DBN"``."""
-        if self.safe:
-            return "safe"
-        if self.structural_violations or self.empirical_violations:
-            return "inconsistent"
-        if self.context_violations:
-            return "context changes"
-        if not self.dbn_declared:
-            return "no DBN"
-        return "unsafe ends"
 
     def to_dict(self) -> dict:
         return {
