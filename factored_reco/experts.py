@@ -42,6 +42,8 @@ import numpy as np
 
 from factored_reco._validation import as_states
 from factored_reco.base import BasePolicy
+from factored_reco.envs.continuous_taxi import taxi_params
+from factored_reco.envs.grid_taxi import ACTIONS as TAXI_ACTIONS
 from factored_reco.envs.grid_taxi import DROPOFF, PICKUP, GridTaxi
 from factored_reco.envs.navigation import (
     ACTIONS,
@@ -69,10 +71,16 @@ __all__ = [
 class OptimalExpert(BasePolicy):
     """Greedy policy of the optimal values of a tabular MDP.
 
+    An estimator (:class:`~factored_reco.base.BaseEstimator`): ``fit(dynamics)``
+    solves the MDP and returns self; ``OptimalExpert(dynamics)`` is the
+    documented shortcut that calls it. :meth:`bind` lets ``act_batch`` take
+    the model's factored states; without it the expert acts on state ids
+    (:meth:`act_ids`).
+
     Parameters
     ----------
-    dynamics : TabularDynamics
-        The true environment.
+    dynamics : TabularDynamics, optional
+        The true environment; given here, the expert is fitted on construction.
     gamma : float
         Discount used to plan (0.99 makes the shortest successful route optimal
         in taxi).
@@ -87,22 +95,44 @@ class OptimalExpert(BasePolicy):
         Greedy action of every state id.
     """
 
-    def __init__(self, dynamics: TabularDynamics, gamma: float = 0.99, tol: float = 1e-10):
+    def __init__(
+        self,
+        dynamics: TabularDynamics | None = None,
+        gamma: float = 0.99,
+        tol: float = 1e-10,
+    ):
         self.dynamics = dynamics
         self.gamma = gamma
         self.tol = tol
+        self._space = None
+        if (
+            dynamics is not None
+        ):  # the documented shortcut: OptimalExpert(dynamics) == .fit(dynamics)
+            self.fit(dynamics)
+
+    def fit(self, dynamics: TabularDynamics | None = None) -> OptimalExpert:
+        """Solve the MDP of ``dynamics`` (default: the constructor's) by value iteration; returns self."""
+        if dynamics is None:
+            dynamics = self.dynamics
+        if dynamics is None:
+            raise ConfigError(
+                "OptimalExpert.fit needs the environment's dynamics (a TabularDynamics)"
+            )
+        self.dynamics = dynamics
         P = dynamics.transition_matrices(absorbing_terminal=True)
         R = dynamics.expected_rewards().T  # (A, S)
-        res = value_iteration(P, R, gamma, tol=tol)
+        res = value_iteration(P, R, self.gamma, tol=self.tol)
         self.values_ = res.values
-        self.actions_, _ = greedy_actions(P, res.values, gamma, R, tie_tol=1e-9)
-        self._space = None
+        self.actions_, _ = greedy_actions(P, res.values, self.gamma, R, tie_tol=1e-9)
+        self.n_actions_ = dynamics.n_actions
+        return self
 
     def act_ids(self, ids) -> np.ndarray:
         """Actions for state ids."""
+        self._check_fitted("actions_")
         return self.actions_[np.asarray(ids, dtype=np.int64)]
 
-    def bind(self, model: FactoredModel) -> OptimalExpert:
+    def bind(self, model: FactoredModel | str) -> OptimalExpert:
         """Let ``act_batch`` take the model's factored states; returns self."""
         self._model = load_model(model)
         self._space = FactoredSpace(self._model.sizes)
@@ -141,6 +171,9 @@ class ShortestPathExpert(BasePolicy):
     def __init__(self, taxi: GridTaxi):
         self.taxi = taxi
         self.distances_ = taxi.location_distances
+
+    def _n_actions(self) -> int:
+        return len(TAXI_ACTIONS)
 
     def act_batch(self, states) -> np.ndarray:
         s = np.asarray(states, dtype=np.int64)
@@ -256,6 +289,9 @@ class NavigationExpert(BasePolicy):
         s = np.asarray(states, dtype=np.float64).reshape(-1, 6)
         return np.argmin(np.abs(s[:, None, 4:6] - g[None]).sum(axis=2), axis=1)
 
+    def _n_actions(self) -> int:
+        return len(ACTIONS)
+
     def act_batch(self, states) -> np.ndarray:
         s = np.asarray(states, dtype=np.float64).reshape(-1, 6)
         n, k, depth = len(s), len(ACTIONS), self.depth
@@ -307,8 +343,6 @@ class ContinuousTaxiExpert:
     """
 
     def __init__(self):
-        from factored_reco.envs.continuous_taxi import taxi_params
-
         self.planner = NavigationExpert(taxi_params())
 
     def act_batch(self, states) -> np.ndarray:

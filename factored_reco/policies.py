@@ -28,9 +28,11 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 
+from factored_reco._agent_io import read_agent, write_agent
 from factored_reco._recovery_update import update_solution
 from factored_reco._utils import as_rng
 from factored_reco._validation import as_states
@@ -181,6 +183,21 @@ class ImitationPolicy(BasePolicy):
         self.cumulative_ = np.cumsum(counts, axis=1)
         self.greedy_actions_ = np.argmax(counts, axis=1)
         return self
+
+    def save(self, path) -> Path:
+        """Write the fitted policy (data, counts, random state) to one archive; returns the path.
+
+        The one file format of :mod:`factored_reco._archive` (``.npz``, no
+        pickle); :meth:`load` gives a policy that acts as this one would from
+        now on (same random stream).
+        """
+        self._check_fitted("data_")
+        return write_agent(self, path, "imitation_policy")
+
+    @classmethod
+    def load(cls, path, model) -> ImitationPolicy:
+        """Read a policy :meth:`save` wrote, for ``model`` (its content hash must match)."""
+        return read_agent(path, model, AGENT_CLASSES, ("imitation_policy",), f"{cls.__name__}.load")
 
     def explain(self, state) -> str:
         """Why the policy acts as it does in ``state``, in words."""
@@ -358,6 +375,8 @@ class RecoAgent(BasePolicy):
     #: Source code of a decision taken by the imitation policy.
     IMITATION = 0
 
+    _not_params = ("data",)
+
     def __init__(
         self,
         model: FactoredModel | str,
@@ -369,12 +388,25 @@ class RecoAgent(BasePolicy):
         method: str = "auto",
         only_safe: bool = False,
     ):
+        # the parameters as given (get_params, clone); the model resolved and the
+        # abstractions checked here, so that a bad one fails at construction
         self.model = load_model(model)
-        self.only_safe = bool(only_safe)
-        self.selection = "safe" if only_safe else "all"
+        self.abstractions = abstractions
+        self.gamma = gamma
+        self.greedy = greedy
+        self.seed = seed
+        self.method = method
+        self.only_safe = only_safe
+        self._selection, self._candidates = self._resolve(abstractions)
+        if data is not None:  # the documented shortcut: RecoAgent(model, data) == .fit(data)
+            self.fit(data)
+
+    def _resolve(self, abstractions) -> tuple[str, list[tuple[str, ...]]]:
+        """``("safe" or "all", the candidate abstractions' variables)`` of the parameters."""
+        selection = "safe" if self.only_safe else "all"
         if isinstance(abstractions, str) and abstractions in SELECTIONS:
             if abstractions == "safe":
-                self.selection = "safe"
+                selection = "safe"
             abstractions = None
         if abstractions is None:
             abstractions = list(self.model.abstractions)
@@ -386,13 +418,7 @@ class RecoAgent(BasePolicy):
             abstractions = [abstractions]
         if len(abstractions) == 0:
             raise ConfigError("abstractions must name at least one abstraction")
-        self.abstractions = [self.model.abstraction(a) for a in abstractions]
-        self.gamma = gamma
-        self.greedy = greedy
-        self.seed = seed
-        self.method = method
-        if data is not None:
-            self.fit(data)
+        return selection, [self.model.abstraction(a) for a in abstractions]
 
     def _state_model(self):
         return self.model
@@ -523,14 +549,14 @@ class RecoAgent(BasePolicy):
             infos[mdp.name] = info
             return sol
 
-        if self.selection == "safe":
+        if self._selection == "safe":
             from factored_reco.consistency import check_abstractions
 
-            given = {tuple(self.model.abstraction(a)): solve(a) for a in self.abstractions}
+            given = {tuple(self.model.abstraction(a)): solve(a) for a in self._candidates}
             self.checks_ = check_abstractions(
                 self.model,
                 data,
-                self.abstractions,
+                self._candidates,
                 gamma=self.gamma,
                 method=self.method,
                 solutions=given,
@@ -544,7 +570,7 @@ class RecoAgent(BasePolicy):
                 used = [self.model.variable_names]
                 solutions = [solve(used[0])]
         else:
-            used = list(self.abstractions)
+            used = list(self._candidates)
             solutions = [solve(a) for a in used]
         # coarsest first; Python's sort is stable, so ties keep the given order
         order = sorted(range(len(solutions)), key=lambda i: -solutions[i].mdp.n_abstract)
@@ -626,6 +652,31 @@ class RecoAgent(BasePolicy):
             todo = todo[~ok]
         return probs
 
+    def save(self, path) -> Path:
+        """Write the fitted agent (data, imitation, every recovery solution, random state); returns the path.
+
+        The one file format of :mod:`factored_reco._archive` (``.npz``, no
+        pickle); :meth:`load` gives an agent that acts as this one would from
+        now on.
+
+        Examples
+        --------
+        >>> import tempfile
+        >>> from factored_reco import Dataset
+        >>> data = Dataset("taxi", states=[[0, 1, 2, 1]], actions=[0], next_states=[[1, 1, 2, 1]])
+        >>> agent = DynamicReco("taxi", data, seed=0)
+        >>> again = RecoAgent.load(agent.save(tempfile.mkdtemp() + "/agent.npz"), "taxi")
+        >>> type(again).__name__, again.act([0, 0, 2, 1]) == agent.act([0, 0, 2, 1])
+        ('DynamicReco', True)
+        """
+        self._check_fitted("solutions_")
+        return write_agent(self, path, "reco_agent")
+
+    @classmethod
+    def load(cls, path, model) -> RecoAgent:
+        """Read an agent :meth:`save` wrote (a RecoAgent or DynamicReco, as saved), for ``model``."""
+        return read_agent(path, model, AGENT_CLASSES, ("reco_agent",), f"{cls.__name__}.load")
+
     def explain(self, state) -> str:
         """Why the agent acts as it does in ``state``, in words."""
         self._check_fitted("solutions_")
@@ -664,12 +715,12 @@ class RecoAgent(BasePolicy):
         return text
 
     def __repr__(self) -> str:
-        if self.selection == "safe" and [*self.abstractions] == [*self.model.abstractions.values()]:
+        if self._selection == "safe" and [*self._candidates] == [*self.model.abstractions.values()]:
             names = "safe"
-        elif self.selection == "safe":
-            names = "safe: " + ", ".join(self.model.abstraction_name(a) for a in self.abstractions)
+        elif self._selection == "safe":
+            names = "safe: " + ", ".join(self.model.abstraction_name(a) for a in self._candidates)
         else:
-            names = [self.model.abstraction_name(a) for a in self.abstractions]
+            names = [self.model.abstraction_name(a) for a in self._candidates]
         return f"{type(self).__name__}(model={self.model.name!r}, abstractions={names!r}, gamma={self.gamma})"
 
 
@@ -690,6 +741,16 @@ class DynamicReco(RecoAgent):
     >>> isinstance(agent, RecoAgent)
     True
     """
+
+
+#: The classes a saved tabular agent file builds (:mod:`factored_reco._agent_io`).
+AGENT_CLASSES = {
+    "ImitationPolicy": ImitationPolicy,
+    "RecoAgent": RecoAgent,
+    "DynamicReco": DynamicReco,
+    "RecoveryMDP": RecoveryMDP,
+    "RecoverySolution": RecoverySolution,
+}
 
 
 class SupervisorQuit(Exception):

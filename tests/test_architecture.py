@@ -43,23 +43,25 @@ LAYERS = (
             "factored_reco._toml",
         ),
     ),
-    ("data", ("factored_reco.dataset", "factored_reco.minari_io")),
+    # the data set, its Minari exchange, and the one file format (the archive)
+    ("data", ("factored_reco.dataset", "factored_reco.minari_io", "factored_reco._archive")),
     ("envs", ("factored_reco.envs", "factored_reco.envs.*")),
     # the sparse-MDP toolkit on its bit-parallel BFS engine; nothing recovery-specific
     ("solvers", ("factored_reco._bfs", "factored_reco.solvers")),
     (
-        "recovery",  # recovery MDPs, their solvers and the incremental update
+        "recovery",  # recovery MDPs, their solvers, the incremental update, their file format
         (
             "factored_reco._recovery_solve",
             "factored_reco.recovery",
             "factored_reco._recovery_update",
+            "factored_reco._solution_io",
         ),
     ),
     (
         "consistency",  # the consistency/ subpackage; factored_reco.plots re-exports its figures
         ("factored_reco.consistency", "factored_reco.consistency.*", "factored_reco.plots"),
     ),
-    ("policies", ("factored_reco.policies",)),
+    ("policies", ("factored_reco.policies", "factored_reco._agent_io")),
     # every expert, and the one collect loop with the collectors on it
     ("experts", ("factored_reco.experts", "factored_reco.collection")),
     (
