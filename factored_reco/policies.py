@@ -454,6 +454,8 @@ class RecoAgent(BasePolicy):
         True
         """
         _check_data(data)
+        # the parameters as they are now (set_params may have changed them since __init__)
+        self._selection, self._candidates = self._resolve(self.abstractions)
         self.imitation_ = ImitationPolicy(self.greedy, self.seed).fit(data)
         self._solve(data, previous=None, given=_given_solutions(solutions, self.gamma))
         self.data_ = data

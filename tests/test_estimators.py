@@ -160,3 +160,32 @@ def test_continuous_reco_saves_the_introspected_parameters():
     assert DynamicContinuousReco._saved_param_names() == names
     agent = ContinuousReco("navigation", ["x", "y"], gamma=0.9, warn=False)
     assert agent._params()["gamma"] == 0.9 and set(agent._params()) == set(names)
+
+
+def test_set_params_then_fit_equals_a_new_estimator(taxi_model, taxi_data):
+    """A parameter set after construction counts at the next fit (nothing resolved stays stale)."""
+    states = taxi_data.states[:80]
+    for est, change in [
+        (RecoAgent(taxi_model, abstractions=["xyp"], seed=0), {"abstractions": ["y"]}),
+        (NearestNeighborPolicy(taxi_model, seed=1), {"abstraction": "xy"}),
+    ]:
+        fresh = type(est)(**{**est.get_params(), **change}).fit(taxi_data)
+        est.set_params(**change).fit(taxi_data)
+        np.testing.assert_array_equal(
+            est.action_probabilities(states), fresh.action_probabilities(states)
+        )
+    agent = RecoAgent(taxi_model, abstractions=["xyp"]).set_params(abstractions=["y"])
+    assert agent.fit(taxi_data).abstractions_ == [("y",)]
+
+
+def test_continuous_set_params_is_checked_at_fit():
+    pytest.importorskip("torch")
+    from factored_reco.collection import collect_navigation
+    from factored_reco.continuous.agent import ContinuousReco
+    from factored_reco.exceptions import ConfigError
+    from factored_reco.experts import NavigationExpert
+
+    data = collect_navigation(NavigationExpert(), n_trajectories=2, seed=0)
+    agent = ContinuousReco("navigation", warn=False).set_params(distance="nope")
+    with pytest.raises(ConfigError, match="unknown distance 'nope'"):
+        agent.fit(data)

@@ -101,12 +101,15 @@ class NearestNeighborPolicy(BasePolicy):
         self.model.require_discrete("NearestNeighborPolicy")
         self.abstraction = abstraction
         self.seed = seed
+        self.variables = self._resolve(abstraction)
+
+    def _resolve(self, abstraction) -> tuple[str, ...]:
+        """The variables of the ``abstraction`` parameter (every variable for None)."""
         if abstraction is None:
-            self.variables = tuple(self.model.variable_names)
-        else:
-            self.variables = self.model.abstraction(
-                abstraction if isinstance(abstraction, str) else list(abstraction)
-            )
+            return tuple(self.model.variable_names)
+        return self.model.abstraction(
+            abstraction if isinstance(abstraction, str) else list(abstraction)
+        )
 
     def fit(self, data: Dataset) -> NearestNeighborPolicy:
         """Count the data and precompute the action probabilities of every abstract state.
@@ -118,6 +121,7 @@ class NearestNeighborPolicy(BasePolicy):
             raise DatasetError(
                 f"{data.source}: NearestNeighborPolicy needs at least one transition to fit"
             )
+        self.variables = self._resolve(self.abstraction)  # as set now (set_params)
         model = self.model
         space = data.space
         index = AbstractionIndex(space, [model.variable_index(v) for v in self.variables])

@@ -336,6 +336,10 @@ class ContinuousReco(BasePolicy):
         require_same_model(data.model, self.model, where=data.source, what="the data")
         if len(data) == 0:
             raise ConfigError(f"{data.source}: the data set has no transitions to fit on")
+        # the parameters as they are now (set_params may have changed them since __init__)
+        self._set_params(**{k: getattr(self, k) for k in self._saved_param_names()})
+        self.abstractions_ = self._resolve_abstractions()
+        self.variables = self.abstractions_[0]
         self.data_states_ = np.array(data.states)
         self.data_actions_ = np.array(data.actions)
         self.data_episodes_ = np.array(data.episode)
