@@ -169,3 +169,30 @@ def test_ensemble_disagreement_orders_in_below_out_of_distribution(demos):
     assert np.median(da.score(fresh.states[:, :4], a)) < np.median(
         da.score(s[other_half][:, :4], 0)
     )
+
+
+def test_safe_dynamic_continuous_reco_recovers_with_the_safe_abstractions_only():
+    """``abstractions="safe"``: the check decides on the fit data; none safe -> the whole state."""
+    from factored_reco.continuous.collect import collect_continuous
+    from factored_reco.experts import mountain_car_expert
+
+    data, _ = collect_continuous("mountain_car", mountain_car_expert, 8, seed=0, start="uniform")
+    tiny = dict(ppo_timesteps=256, imitation_epochs=20, transition_epochs=20, seed=0, warn=False)
+    agent = DynamicContinuousReco("mountain_car", "safe", **tiny).fit(data)
+    # {velocity} drops position, a parent of velocity': inconsistent, so not safe
+    assert not agent.checks_["velocity"].safe and agent.checks_["state"].safe
+    assert agent.abstraction_names == ["state"] and not agent.fallback_
+    assert agent.get_params()["abstractions"] == "safe"  # the parameter is kept as given
+    # the same fit with the safe list given explicitly decides alike
+    explicit = DynamicContinuousReco("mountain_car", ["state"], **tiny).fit(data)
+    states = data.states[:50]
+    assert np.array_equal(agent.decide_batch(states)[0], explicit.decide_batch(states)[0])
+    # a model whose only abstraction is unsafe: the whole state, which drops nothing
+    spec = agent.model.to_dict()
+    spec["abstractions"] = {"velocity": ["velocity"]}
+    only_unsafe = FactoredModel.from_dict(spec, source="mc_unsafe.toml")
+    moved = Dataset(only_unsafe, data.states, data.actions, data.next_states,
+                    rewards=data.rewards, terminated=data.terminated, episode=data.episode)  # fmt: skip
+    fallback = DynamicContinuousReco(only_unsafe, "safe", **tiny).fit(moved)
+    assert fallback.fallback_ and fallback.abstractions_ == [("position", "velocity")]
+    assert set(fallback.checks_) == {"velocity"}

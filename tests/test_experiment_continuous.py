@@ -142,3 +142,18 @@ def test_reco_beats_imitation_on_continuous_taxi():
     mean = lambda agent, m: np.mean([r[m] for r in rows if r["agent"] == agent])  # noqa: E731
     assert mean("reco_xyv", "success_rate") > mean("imitation", "success_rate") + 0.05
     assert mean("reco_xyv", "mean_reward") > mean("imitation", "mean_reward") + 8.0
+
+
+def test_reco_safe_falls_back_to_the_whole_state_when_no_abstraction_is_safe():
+    from dataclasses import asdict
+
+    from factored_reco.experiments.continuous import ContinuousConfig, fit_task
+
+    cfg = ContinuousConfig(model="mountain_car", expert=EXPERT, trajectories=(4,), trials=1,
+                           episodes=2, ppo_timesteps=256, imitation_epochs=20,
+                           transition_epochs=20, abstractions=("velocity",))  # fmt: skip
+    fit = fit_task(asdict(cfg), 4, 0)
+    assert fit["safe_abstractions"] == []  # {velocity} drops position, a parent of velocity'
+    safe = fit["agents"]["reco_safe"]
+    assert safe.abstractions_ == [("position", "velocity")]
+    assert fit["agents"]["reco_velocity"].abstractions_ == [("velocity",)]

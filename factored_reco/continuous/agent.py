@@ -849,10 +849,24 @@ class DynamicContinuousReco(ContinuousReco):
     Parameters
     ----------
     model : FactoredModel or str
-    abstractions : list, optional
-        Declared names or variable lists; default: every declared abstraction.
+    abstractions : list or {"declared", "safe"}, optional
+        Declared names or variable lists; default (or ``"declared"``): every
+        declared abstraction. ``"safe"``: the declared abstractions that
+        :func:`~factored_reco.continuous.consistency.check_continuous_consistency`
+        calls *safe* on the data the agent is fitted on (DBN, data, context and
+        episode-end consistent), in the declared order; when none is, the
+        whole state (which drops nothing, so it is always safe). The two
+        words take precedence over abstraction names; pass ``["safe"]`` for
+        an abstraction called that.
     **kwargs
         As :class:`ContinuousReco`.
+
+    Attributes
+    ----------
+    checks_ : dict of str to ContinuousAbstractionCheck
+        With ``"safe"``: the check of every declared abstraction (why it is safe or not).
+    fallback_ : bool
+        With ``"safe"``: no declared abstraction is safe, so the agent recovers with the whole state.
 
     Examples
     --------
@@ -873,10 +887,35 @@ class DynamicContinuousReco(ContinuousReco):
 
     def __init__(self, model: FactoredModel | str, abstractions=None, **kwargs):
         self.abstractions = abstractions
+        self._safe_abstractions = None
         super().__init__(model, None, **kwargs)
 
+    def fit(self, data: Dataset, **kwargs) -> DynamicContinuousReco:
+        """As :meth:`ContinuousReco.fit`; with ``abstractions="safe"``, check the declared ones on ``data`` first."""
+        self._safe_abstractions = None
+        if (
+            isinstance(data, Dataset)
+            and isinstance(self.abstractions, str)
+            and self.abstractions == "safe"
+        ):
+            from factored_reco.continuous.consistency import check_continuous_consistency
+
+            require_same_model(data.model, self.model, where=data.source, what="the data")
+            report = check_continuous_consistency(
+                self.model, data, list(self.model.abstractions), warn=False
+            )
+            self.checks_ = dict(report.checks)
+            safe = [self.model.abstraction(name) for name in report.safe]
+            self.fallback_ = not safe
+            self._safe_abstractions = safe or [tuple(self.model.variable_names)]
+        return super().fit(data, **kwargs)
+
     def _resolve_abstractions(self) -> list[tuple[str, ...]]:
+        if self._safe_abstractions is not None:
+            return list(self._safe_abstractions)
         specs = self.abstractions
+        if isinstance(specs, str) and specs in ("declared", "safe"):
+            specs = None
         if specs is None:
             specs = list(self.model.abstractions)
             if not specs:

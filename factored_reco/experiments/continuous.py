@@ -7,7 +7,7 @@ fit Imitation, continuous RECO per abstraction and distance, (with two
 or more abstractions) Dynamic continuous RECO, and ``reco_safe``: Dynamic
 continuous RECO over the abstractions that
 :func:`~factored_reco.continuous.consistency.check_continuous_consistency`
-calls safe on the trial's own data (Imitation when none is), then run every agent from the
+calls safe on the trial's own data (the whole state when none is), then run every agent from the
 same perturbed test starts (``test_start``: ``reset``, ``uniform`` within the
 bounds, or a box ``VAR=LOW:HIGH,...``). A trial's randomness comes from
 ``task_seed(seed, n_trajectories, trial)``.
@@ -417,8 +417,17 @@ def fit_task(config: dict, n: int, trial: int) -> dict:
                 model, safe, distance=d, **common
             ).fit_from(singles[safe[0]], [singles[a] for a in safe])
         elif cfg.safe:
-            # no safe abstraction on this trial's data: recover with none (pi_D everywhere)
-            agents[f"reco_safe{suffix}"] = imitation
+            # no safe abstraction on this trial's data: the whole state, which drops nothing
+            # (DynamicContinuousReco(abstractions="safe")'s rule)
+            whole = tuple(model.variable_names)
+            single = next((singles[a] for a in names if model.abstraction(a) == whole), None)
+            if single is None:
+                single = ContinuousReco(model, list(whole), distance=d, **common).fit(
+                    data, imitation=imitation.imitation_
+                )
+            agents[f"reco_safe{suffix}"] = DynamicContinuousReco(
+                model, [list(whole)], distance=d, **common
+            ).fit_from(single, [single])
     return {
         "config": cfg,
         "model": model,
