@@ -120,6 +120,19 @@ class ArchiveReader:
             )
         return arr.astype(np.int64)
 
+    def bounds(self, prefix: str, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """The ``k`` variables' ``{prefix}lows`` and ``{prefix}highs``, every low below its high."""
+        lows = self.floats(prefix + "lows", shape=(k,)).astype(np.float64)
+        highs = self.floats(prefix + "highs", shape=(k,)).astype(np.float64)
+        if not np.all(lows < highs):
+            raise self.fail(f"arrays {prefix}lows/{prefix}highs: every low must be < its high")
+        return lows, highs
+
+    def mlp_weights(self, prefix: str, d_in: int, hidden: int, d_out: int) -> dict:
+        """The float64 weights ``w1, b1, w2, b2`` of a one-hidden-layer network (:mod:`._mlp`)."""
+        shapes = {"w1": (d_in, hidden), "b1": (hidden,), "w2": (hidden, d_out), "b2": (d_out,)}
+        return {n: self.floats(prefix + n, shape=sh).astype(np.float64) for n, sh in shapes.items()}
+
     def has(self, key: str) -> bool:
         return key in self.ar.arrays
 

@@ -15,7 +15,15 @@ import numpy as np
 
 from factored_reco.exceptions import ConfigError, ParameterError
 
-__all__ = ["fit_mlp", "mlp_forward", "scale_to_unit", "require"]
+__all__ = [
+    "fit_mlp",
+    "fit_network",
+    "training_meta",
+    "read_training",
+    "mlp_forward",
+    "scale_to_unit",
+    "require",
+]
 
 
 def require(module: str):
@@ -98,3 +106,43 @@ def fit_mlp(
             loss.backward()
             opt.step()
     return {k: p.detach().double().numpy().copy() for k, p in zip(("w1", "b1", "w2", "b2"), params)}
+
+
+#: The training parameters of a network estimator (``hidden`` first), as archived.
+TRAINING = ("hidden", "epochs", "lr", "weight_decay", "seed")
+
+
+def fit_network(est, x: np.ndarray, y: np.ndarray, *, task: str, n_outputs: int | None = None):
+    """:func:`fit_mlp` with the training parameters of ``est`` (``hidden, epochs, lr, weight_decay, seed``)."""
+    return fit_mlp(
+        x,
+        y,
+        task=task,
+        hidden=est.hidden,
+        epochs=est.epochs,
+        lr=est.lr,
+        weight_decay=est.weight_decay,
+        seed=est.seed,
+        n_outputs=n_outputs,
+    )
+
+
+def training_meta(est) -> dict:
+    """The training parameters of ``est`` as archive metadata (JSON numbers)."""
+    return {
+        "hidden": int(est.hidden),
+        "epochs": int(est.epochs),
+        "lr": float(est.lr),
+        "weight_decay": float(est.weight_decay),
+        "seed": int(est.seed),
+    }
+
+
+def read_training(reader, meta: dict, where: str) -> tuple[int, float, float, int]:
+    """``epochs, lr, weight_decay, seed`` of :func:`training_meta`, checked by ``reader``."""
+    return (
+        reader.get("epochs", int, meta, where),
+        reader.get("lr", float, meta, where),
+        reader.get("weight_decay", float, meta, where),
+        reader.get("seed", int, meta, where),
+    )

@@ -979,13 +979,8 @@ def _ensemble_from_archive(reader, meta, prefix: str, weights, where: str):
     ):
         raise reader.fail(f"array {prefix}thresholds is missing or does not fit the measure")
     obj.thresholds_ = thr.astype(np.float64)
-    shapes = {"w1": (d_in, h), "b1": (h,), "w2": (h, d_out), "b2": (d_out,)}
     obj.members_ = [
-        {
-            k: reader.floats(f"{prefix}member{m}.{k}", shape=sh).astype(np.float64)
-            for k, sh in shapes.items()
-        }
-        for m in range(n_members)
+        reader.mlp_weights(f"{prefix}member{m}.", d_in, h, d_out) for m in range(n_members)
     ]
     obj.parts_ = obj.members_
     obj.n_points_ = 0

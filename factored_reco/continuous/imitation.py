@@ -25,7 +25,13 @@ import numpy as np
 
 from factored_reco.base import BasePolicy
 from factored_reco.continuous._archive import read_archive, write_archive
-from factored_reco.continuous._mlp import fit_mlp, mlp_forward, scale_to_unit
+from factored_reco.continuous._mlp import (
+    fit_network,
+    mlp_forward,
+    read_training,
+    scale_to_unit,
+    training_meta,
+)
 from factored_reco.dataset import Dataset
 from factored_reco.exceptions import DatasetError
 
@@ -79,16 +85,8 @@ class ContinuousImitation(BasePolicy):
         self.lows_, self.highs_ = model.lows, model.highs
         self.n_actions_ = model.n_actions
         x = scale_to_unit(data.states, self.lows_, self.highs_)
-        self.weights_ = fit_mlp(
-            x,
-            data.actions,
-            task="classify",
-            hidden=self.hidden,
-            epochs=self.epochs,
-            lr=self.lr,
-            weight_decay=self.weight_decay,
-            seed=self.seed,
-            n_outputs=self.n_actions_,
+        self.weights_ = fit_network(
+            self, x, data.actions, task="classify", n_outputs=self.n_actions_
         )
         return self
 
@@ -109,11 +107,7 @@ class ContinuousImitation(BasePolicy):
         self._check_fitted("weights_")
         meta = {
             "kind": "ContinuousImitation",
-            "hidden": int(self.hidden),
-            "epochs": int(self.epochs),
-            "lr": float(self.lr),
-            "weight_decay": float(self.weight_decay),
-            "seed": int(self.seed),
+            **training_meta(self),
             "n_actions": int(self.n_actions_),
             "n_variables": len(self.lows_),
         }
@@ -130,21 +124,9 @@ class ContinuousImitation(BasePolicy):
         h = reader.positive_int("hidden", meta, where)
         a = reader.positive_int("n_actions", meta, where)
         k = reader.positive_int("n_variables", meta, where)
-        obj = cls(
-            h,
-            reader.get("epochs", int, meta, where),
-            reader.get("lr", float, meta, where),
-            reader.get("weight_decay", float, meta, where),
-            reader.get("seed", int, meta, where),
-        )
-        shapes = {"w1": (k, h), "b1": (h,), "w2": (h, a), "b2": (a,)}
-        obj.weights_ = {
-            n: reader.floats(prefix + n, shape=sh).astype(np.float64) for n, sh in shapes.items()
-        }
-        obj.lows_ = reader.floats(prefix + "lows", shape=(k,)).astype(np.float64)
-        obj.highs_ = reader.floats(prefix + "highs", shape=(k,)).astype(np.float64)
-        if not np.all(obj.lows_ < obj.highs_):
-            raise reader.fail(f"arrays {prefix}lows/{prefix}highs: every low must be < its high")
+        obj = cls(h, *read_training(reader, meta, where))
+        obj.weights_ = reader.mlp_weights(prefix, k, h, a)
+        obj.lows_, obj.highs_ = reader.bounds(prefix, k)
         obj.n_actions_ = a
         return obj
 

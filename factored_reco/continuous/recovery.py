@@ -202,10 +202,7 @@ class PPORecovery(BasePolicy):
         k = reader.positive_int("n_variables", meta, where)
         n_actions = reader.positive_int("n_actions", meta, where)
         keys = reader.get("state_dict", list, meta, where)
-        obj.lows_ = reader.floats(f"{prefix}lows", shape=(k,)).astype(np.float64)
-        obj.highs_ = reader.floats(f"{prefix}highs", shape=(k,)).astype(np.float64)
-        if not np.all(obj.lows_ < obj.highs_):
-            raise reader.fail(f"arrays {prefix}lows/{prefix}highs: every low must be < its high")
+        obj.lows_, obj.highs_ = reader.bounds(prefix, k)
         obj.n_actions_ = n_actions
         policy = ActorCriticPolicy(
             spaces.Box(-1.0, 1.0, shape=(k,), dtype=np.float32),

@@ -25,7 +25,13 @@ import numpy as np
 
 from factored_reco.base import BaseEstimator
 from factored_reco.continuous._archive import read_archive, write_archive
-from factored_reco.continuous._mlp import fit_mlp, mlp_forward, scale_to_unit
+from factored_reco.continuous._mlp import (
+    fit_network,
+    mlp_forward,
+    read_training,
+    scale_to_unit,
+    training_meta,
+)
 from factored_reco.dataset import Dataset
 from factored_reco.exceptions import DatasetError, NotFittedError
 
@@ -82,16 +88,7 @@ class AbstractTransition(BaseEstimator):
         x = self._inputs(s, data.actions)
         y = scale_to_unit(nxt, self.lows_, self.highs_) - scale_to_unit(s, self.lows_, self.highs_)
         self.target_scale_ = np.maximum(np.abs(y).std(axis=0), 1e-6)
-        self.weights_ = fit_mlp(
-            x,
-            y / self.target_scale_,
-            task="regress",
-            hidden=self.hidden,
-            epochs=self.epochs,
-            lr=self.lr,
-            weight_decay=self.weight_decay,
-            seed=self.seed,
-        )
+        self.weights_ = fit_network(self, x, y / self.target_scale_, task="regress")
         return self
 
     def _inputs(self, s: np.ndarray, actions) -> np.ndarray:
@@ -125,11 +122,7 @@ class AbstractTransition(BaseEstimator):
         meta = {
             "kind": "AbstractTransition",
             "variables": list(self.variables_),
-            "hidden": int(self.hidden),
-            "epochs": int(self.epochs),
-            "lr": float(self.lr),
-            "weight_decay": float(self.weight_decay),
-            "seed": int(self.seed),
+            **training_meta(self),
             "n_actions": int(self.n_actions_),
         }
         arrays = {f"{prefix}{k}": v for k, v in self.weights_.items()}
@@ -152,29 +145,16 @@ class AbstractTransition(BaseEstimator):
         h = reader.positive_int("hidden", meta, where)
         a = reader.positive_int("n_actions", meta, where)
         d = len(variables)
-        obj = cls(
-            list(variables),
-            h,
-            reader.get("epochs", int, meta, where),
-            reader.get("lr", float, meta, where),
-            reader.get("weight_decay", float, meta, where),
-            reader.get("seed", int, meta, where),
-        )
+        obj = cls(list(variables), h, *read_training(reader, meta, where))
         obj.variables_ = tuple(variables)
         obj.n_actions_ = a
         high = (n_columns - 1) if n_columns is not None else 2**31
         obj.columns_ = reader.ints(prefix + "columns", 0, high, shape=(d,))
-        obj.lows_ = reader.floats(prefix + "lows", shape=(d,)).astype(np.float64)
-        obj.highs_ = reader.floats(prefix + "highs", shape=(d,)).astype(np.float64)
-        if not np.all(obj.lows_ < obj.highs_):
-            raise reader.fail(f"arrays {prefix}lows/{prefix}highs: every low must be < its high")
+        obj.lows_, obj.highs_ = reader.bounds(prefix, d)
         obj.target_scale_ = reader.floats(prefix + "target_scale", shape=(d,)).astype(np.float64)
         if not np.all(obj.target_scale_ > 0):
             raise reader.fail(f"array {prefix}target_scale must be positive")
-        shapes = {"w1": (d + a, h), "b1": (h,), "w2": (h, d), "b2": (d,)}
-        obj.weights_ = {
-            n: reader.floats(prefix + n, shape=sh).astype(np.float64) for n, sh in shapes.items()
-        }
+        obj.weights_ = reader.mlp_weights(prefix, d + a, h, d)
         return obj
 
     def save(self, path: str | os.PathLike) -> Path:

@@ -43,7 +43,6 @@ Examples
 
 from __future__ import annotations
 
-import contextlib
 import functools
 from dataclasses import dataclass
 from pathlib import Path
@@ -68,7 +67,7 @@ from factored_reco.continuous.transition import AbstractTransition
 from factored_reco.exceptions import ConfigError
 from factored_reco.experiments.config import ExperimentConfig
 from factored_reco.experiments.navigation import plot_figure6
-from factored_reco.experiments.runner import check_run_config, folder_lock, run_tasks, task_seed
+from factored_reco.experiments.runner import run_in_folder, task_seed, trial_tasks
 from factored_reco.experiments.summary import paired_markdown, summary_markdown
 from factored_reco.model import load_model
 
@@ -489,21 +488,18 @@ def run(
     """Run every trial; returns the result rows (resumable with ``out_dir``)."""
     cfg = config.validate()
     conf = cfg.to_dict()
-    tasks = [{"n_trajectories": n, "trial": t} for n in cfg.trajectories for t in range(cfg.trials)]
-    with folder_lock(out_dir) if out_dir is not None else contextlib.nullcontext():
-        if out_dir is not None:
-            check_run_config(out_dir, conf)
-        return run_tasks(
-            functools.partial(run_task, conf),
-            tasks,
-            out_dir=out_dir,
-            n_jobs=n_jobs,
-            backend=backend,
-            scheduler=scheduler,
-            progress=progress,
-            description=f"{Path(cfg.model).stem} trials",
-            columns=COLUMNS,
-        )
+    return run_in_folder(
+        functools.partial(run_task, conf),
+        trial_tasks(cfg.trajectories, cfg.trials),
+        conf,
+        out_dir,
+        n_jobs=n_jobs,
+        backend=backend,
+        scheduler=scheduler,
+        progress=progress,
+        description=f"{Path(cfg.model).stem} trials",
+        columns=COLUMNS,
+    )
 
 
 def _start_text(start: str, options: str) -> str:

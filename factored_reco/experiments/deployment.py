@@ -40,7 +40,6 @@ Examples
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import functools
 import hashlib
@@ -58,7 +57,7 @@ from factored_reco.exceptions import ConfigError
 from factored_reco.experiments.config import ExperimentConfig
 from factored_reco.experiments.plots import plot_curves
 from factored_reco.experiments.rollouts import PolicyTable, episode_keys, rollout_tables
-from factored_reco.experiments.runner import check_run_config, folder_lock, run_tasks
+from factored_reco.experiments.runner import run_in_folder, trial_tasks
 from factored_reco.experiments.summary import summary_markdown
 from factored_reco.experiments.tabular import (
     TabularConfig,
@@ -307,20 +306,6 @@ def _run_task(config: dict, task: dict) -> list[dict]:
     return rows
 
 
-def _tasks(cfg: DeploymentConfig) -> list[dict]:
-    b, tag = cfg.trials_per_task, config_tag(cfg)
-    return [
-        {
-            "config": tag,
-            "n_trajectories": n,
-            "trial_start": lo,
-            "trial_stop": min(lo + b, cfg.trials),
-        }
-        for n in cfg.trajectories
-        for lo in range(0, cfg.trials, b)
-    ]
-
-
 def run(
     config: DeploymentConfig,
     out_dir=None,
@@ -339,24 +324,19 @@ def run(
 
     cfg = config.validate()
     conf = cfg.to_dict()
-    # one run at a time in a folder: the lock is held from the config check to the last output
-    with folder_lock(out_dir) if out_dir is not None else contextlib.nullcontext():
-        if out_dir is not None:
-            check_run_config(out_dir, conf)
-        rows = run_tasks(
-            functools.partial(_run_task, conf),
-            _tasks(cfg),
-            out_dir=out_dir,
-            n_jobs=n_jobs,
-            backend=backend,
-            scheduler=scheduler,
-            progress=progress,
-            description=f"{_context(cfg.model, cfg.allow_env_module)[0].name} deployment tasks",
-            columns=COLUMNS,
-        )
-        if out_dir is not None:
-            write_outputs(rows, out_dir, cfg, command)
-    return rows
+    return run_in_folder(
+        functools.partial(_run_task, conf),
+        trial_tasks(cfg.trajectories, cfg.trials, cfg.trials_per_task, config_tag(cfg)),
+        conf,
+        out_dir,
+        write=lambda rows: write_outputs(rows, out_dir, cfg, command),
+        n_jobs=n_jobs,
+        backend=backend,
+        scheduler=scheduler,
+        progress=progress,
+        description=f"{_context(cfg.model, cfg.allow_env_module)[0].name} deployment tasks",
+        columns=COLUMNS,
+    )
 
 
 # ----------------------------------------------------------------------- outputs

@@ -26,7 +26,6 @@ Examples
 
 from __future__ import annotations
 
-import contextlib
 import functools
 import json
 import os
@@ -42,11 +41,10 @@ from factored_reco.exceptions import ConfigError
 from factored_reco.experiments.config import ExperimentConfig
 from factored_reco.experiments.config import apply_overrides as _apply_overrides
 from factored_reco.experiments.runner import (
-    check_run_config,
-    folder_lock,
     read_results_csv,
-    run_tasks,
+    run_in_folder,
     task_seed,
+    trial_tasks,
 )
 from factored_reco.experiments.summary import summarize, summary_markdown
 from factored_reco.model import load_model
@@ -338,10 +336,6 @@ def run_task(config: dict, task: dict) -> list[dict]:
     return rows
 
 
-def _tasks(cfg: NavigationConfig) -> list[dict]:
-    return [{"n_trajectories": n, "trial": t} for n in cfg.trajectories for t in range(cfg.trials)]
-
-
 def run(
     config: NavigationConfig | None = None,
     out_dir=None,
@@ -358,20 +352,18 @@ def run(
     """
     cfg = (config or NavigationConfig()).validate()
     conf = cfg.to_dict()
-    with folder_lock(out_dir) if out_dir is not None else contextlib.nullcontext():
-        if out_dir is not None:
-            check_run_config(out_dir, conf)
-        return run_tasks(
-            functools.partial(run_task, conf),
-            _tasks(cfg),
-            out_dir=out_dir,
-            n_jobs=n_jobs,
-            backend=backend,
-            scheduler=scheduler,
-            progress=progress,
-            description="navigation trials",
-            columns=COLUMNS,
-        )
+    return run_in_folder(
+        functools.partial(run_task, conf),
+        trial_tasks(cfg.trajectories, cfg.trials),
+        conf,
+        out_dir,
+        n_jobs=n_jobs,
+        backend=backend,
+        scheduler=scheduler,
+        progress=progress,
+        description="navigation trials",
+        columns=COLUMNS,
+    )
 
 
 # ------------------------------------------------------------------ Figure 5

@@ -29,6 +29,7 @@ x,y
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import hashlib
 import io
@@ -54,6 +55,8 @@ __all__ = [
     "check_run_config",
     "read_part",
     "folder_lock",
+    "run_in_folder",
+    "trial_tasks",
 ]
 
 CONFIG_FILE = "config.json"
@@ -282,6 +285,72 @@ def run_tasks(
             description,
             columns,
         )
+
+
+def trial_tasks(
+    trajectories: Sequence[int], trials: int, per_task: int | None = None, tag: str | None = None
+) -> list[dict]:
+    """The tasks of a sweep over data sizes and trials, in (size, trial) order.
+
+    Without ``per_task``, one task a trial: ``{"n_trajectories": n, "trial": t}``.
+    With it, trials in batches of ``per_task``, each task tagged with ``tag``
+    (the configuration's hash, so parts of two configurations never mix):
+    ``{"config": tag, "n_trajectories": n, "trial_start": lo, "trial_stop": hi}``.
+
+    Examples
+    --------
+    >>> trial_tasks((5,), 2)
+    [{'n_trajectories': 5, 'trial': 0}, {'n_trajectories': 5, 'trial': 1}]
+    >>> [(t["trial_start"], t["trial_stop"]) for t in trial_tasks((5,), 5, per_task=2, tag="ab")]
+    [(0, 2), (2, 4), (4, 5)]
+    """
+    if per_task is None:
+        return [{"n_trajectories": n, "trial": t} for n in trajectories for t in range(trials)]
+    return [
+        {
+            "config": tag,
+            "n_trajectories": n,
+            "trial_start": lo,
+            "trial_stop": min(lo + per_task, trials),
+        }
+        for n in trajectories
+        for lo in range(0, trials, per_task)
+    ]
+
+
+def run_in_folder(
+    fn: Callable[[dict], list[dict]],
+    tasks: Sequence[dict],
+    config: dict,
+    out_dir: str | os.PathLike | None = None,
+    *,
+    resume: bool = True,
+    write: Callable[[list[dict]], object] | None = None,
+    **options,
+) -> list[dict]:
+    """An experiment's run: :func:`run_tasks` in ``out_dir``, one run at a time.
+
+    With ``out_dir``, :func:`folder_lock` is held from :func:`check_run_config`
+    (``config``, ``resume``) to the end of ``write(rows)`` (the experiment's
+    other outputs); without it, nothing is written. ``options`` go to
+    :func:`run_tasks`.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> out = tempfile.mkdtemp()
+    >>> rows = run_in_folder(lambda t: [dict(t)], trial_tasks((3,), 2), {"seed": 0}, out,
+    ...                      progress=False)
+    >>> len(rows), (Path(out) / "config.json").exists(), (Path(out) / "results.csv").exists()
+    (2, True, True)
+    """
+    with folder_lock(out_dir) if out_dir is not None else contextlib.nullcontext():
+        if out_dir is not None:
+            check_run_config(out_dir, config, resume=resume)
+        rows = run_tasks(fn, tasks, out_dir=out_dir, **options)
+        if out_dir is not None and write is not None:
+            write(rows)
+    return rows
 
 
 def _run_tasks(fn, tasks, keys, out, n_jobs, backend, scheduler, progress, description, columns):

@@ -64,7 +64,6 @@ Examples
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import functools
 import hashlib
@@ -84,7 +83,7 @@ from factored_reco.experiments.config import ExperimentConfig
 from factored_reco.experiments.config import apply_overrides as _apply_overrides
 from factored_reco.experiments.plots import plot_results
 from factored_reco.experiments.rollouts import PolicyTable, episode_keys, rollout_tables
-from factored_reco.experiments.runner import check_run_config, folder_lock, run_tasks, task_seed
+from factored_reco.experiments.runner import run_in_folder, task_seed, trial_tasks
 from factored_reco.experiments.summary import compact_markdown, summary_markdown
 from factored_reco.model import load_model
 from factored_reco.space import FactoredSpace
@@ -540,21 +539,6 @@ def config_tag(cfg: TabularConfig) -> str:
     return hashlib.sha1(text.encode()).hexdigest()[:12]
 
 
-def _tasks(cfg: TabularConfig) -> list[dict]:
-    b = cfg.trials_per_task
-    tag = config_tag(cfg)
-    return [
-        {
-            "config": tag,
-            "n_trajectories": n,
-            "trial_start": lo,
-            "trial_stop": min(lo + b, cfg.trials),
-        }
-        for n in cfg.trajectories
-        for lo in range(0, cfg.trials, b)
-    ]
-
-
 def run(
     config: TabularConfig,
     out_dir=None,
@@ -577,24 +561,20 @@ def run(
     """
     cfg = config.validate()  # fails early (and warms the cache) before starting workers
     conf = cfg.to_dict()
-    # one run at a time in a folder: the lock is held from the config check to the last output
-    with folder_lock(out_dir) if out_dir is not None else contextlib.nullcontext():
-        if out_dir is not None:
-            check_run_config(out_dir, conf, resume=not replace_config)
-        rows = run_tasks(
-            functools.partial(_run_task, conf),
-            _tasks(cfg),
-            out_dir=out_dir,
-            n_jobs=n_jobs,
-            backend=backend,
-            scheduler=scheduler,
-            progress=progress,
-            description=f"{_context(cfg.model, cfg.allow_env_module)[0].name} tasks",
-            columns=COLUMNS,
-        )
-        if out_dir is not None:
-            write_outputs(rows, out_dir, cfg, command)
-    return rows
+    return run_in_folder(
+        functools.partial(_run_task, conf),
+        trial_tasks(cfg.trajectories, cfg.trials, cfg.trials_per_task, config_tag(cfg)),
+        conf,
+        out_dir,
+        resume=not replace_config,
+        write=lambda rows: write_outputs(rows, out_dir, cfg, command),
+        n_jobs=n_jobs,
+        backend=backend,
+        scheduler=scheduler,
+        progress=progress,
+        description=f"{_context(cfg.model, cfg.allow_env_module)[0].name} tasks",
+        columns=COLUMNS,
+    )
 
 
 def write_outputs(
