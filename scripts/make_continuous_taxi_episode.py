@@ -26,7 +26,7 @@ from factored_reco.continuous.agent import RECOVERY
 from factored_reco.envs.continuous_taxi import taxi_params
 from factored_reco.envs.navigation import OUTCOME_GOAL, sample_starts
 from factored_reco.experiments.continuous import ContinuousConfig, fit_task
-from factored_reco.experiments.navigation import plot_episode
+from factored_reco.experiments.navigation import episode_record, plot_episode
 
 ROOT = Path(__file__).resolve().parent.parent
 OUT = ROOT / "docs" / "img" / "continuous_taxi_episode.png"
@@ -51,33 +51,14 @@ def main(n: int = 200, trial: int = 0) -> Path:
     win = (batch.outcomes == OUTCOME_GOAL) & (imit_all.outcomes != OUTCOME_GOAL)
     score = 4.0 * (win & (n_rec > 0)) + n_rec / (n_rec.max() + 1.0)
     e = int(np.argmax(score))
-    sel = batch.episode == e
     imit = rollout_navigation(params, imitation, starts[e : e + 1])
     print(
         f"{n} trajectories, trial {trial}: RECO reaches the stand from {np.mean(batch.outcomes == OUTCOME_GOAL):.0%} "
         f"of 300 starts anywhere, Imitation from {np.mean(imit_all.outcomes == OUTCOME_GOAL):.0%}; "
         f"episode {e}: {int(n_rec[e])} recovery steps"
     )
-    trace = {
-        "agent": "reco_xyv",
-        "n_trajectories": n,
-        "trial": trial,
-        "episode": e,
-        "demo_states": data.states,
-        "demo_next_states": data.next_states,
-        "demo_episode": data.episode,
-        "states": batch.states[sel],
-        "next_states": batch.next_states[sel],
-        "sources": batch.sources[sel],
-        "outcome": int(batch.outcomes[e]),
-        "reward": float(batch.returns[e]),
-        "imitation_states": imit.states,
-        "imitation_next_states": imit.next_states,
-        "imitation_outcome": int(imit.outcomes[0]),
-        "imitation_reward": float(imit.returns[0]),
-        "layout": params.layout,
-        "split": "y",
-    }
+    trace = episode_record("reco_xyv", n, trial, e, data, batch, imit, params.layout)
+    trace["split"] = "y"
     return plot_episode(trace, OUT)
 
 

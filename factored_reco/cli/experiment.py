@@ -73,6 +73,28 @@ def config_from_args(cfg, args, quick: dict | None = None):
     return apply_overrides(cfg, args.set)
 
 
+#: What the tabular and deployment experiments write into ``--out``.
+_OUTPUTS = ("results.csv", "summary.md", "figure.png", "config.json")
+
+
+def _run_options(args) -> dict:
+    """How to run the tasks: ``--n-jobs``, ``--backend``, ``--scheduler``, ``--no-progress``."""
+    return {
+        "n_jobs": args.n_jobs,
+        "backend": args.backend,
+        "scheduler": args.scheduler,
+        "progress": not args.no_progress,
+    }
+
+
+def _print_written(rows, elapsed: float, paths) -> None:
+    """The last lines of a run: how many rows in how long, and every file written."""
+    print(f"{len(rows)} rows in {elapsed:.1f} s")
+    for p in paths:
+        print(f"wrote {p}")
+    sys.stdout.flush()
+
+
 def run_experiment(args) -> int:
     """Run the experiment ``args.name`` names; returns the exit code."""
     second = args.target
@@ -110,10 +132,7 @@ def _tabular(args, base, default_out: str | None = None) -> int:
     rows = tabular_experiment.run(
         cfg,
         out,
-        n_jobs=args.n_jobs,
-        backend=args.backend,
-        scheduler=args.scheduler,
-        progress=not args.no_progress,
+        **_run_options(args),
         command=command_line(),
     )
     elapsed = time.perf_counter() - t0
@@ -121,10 +140,7 @@ def _tabular(args, base, default_out: str | None = None) -> int:
     print()
     print(compact_markdown(rows))
     print()
-    print(f"{len(rows)} rows in {elapsed:.1f} s")
-    for fname in ("results.csv", "summary.md", "figure.png", "config.json"):
-        print(f"wrote {out / fname}")
-    sys.stdout.flush()
+    _print_written(rows, elapsed, [out / f for f in _OUTPUTS])
     return 0
 
 
@@ -142,20 +158,14 @@ def _navigation(args) -> int:
         rows = nav.run(
             cfg,
             out,
-            n_jobs=args.n_jobs,
-            backend=args.backend,
-            scheduler=args.scheduler,
-            progress=not args.no_progress,
+            **_run_options(args),
         )
         trace = nav.episode_trace(cfg)
         elapsed = time.perf_counter() - t0
         paths = nav.write_outputs(rows, out, cfg, command_line(), elapsed, trace)
     print(nav.summary_tables(rows, ["mean_reward", "success_rate"]))
     print()
-    print(f"{len(rows)} rows in {elapsed:.1f} s")
-    for p in paths.values():
-        print(f"wrote {p}")
-    sys.stdout.flush()
+    _print_written(rows, elapsed, paths.values())
     return 0
 
 
@@ -169,18 +179,13 @@ def _continuous(args, model: str) -> int:
         rows = cont.run(
             cfg,
             out,
-            n_jobs=args.n_jobs,
-            backend=args.backend,
-            scheduler=args.scheduler,
-            progress=not args.no_progress,
+            **_run_options(args),
         )
         elapsed = time.perf_counter() - t0
         paths = cont.write_outputs(rows, out, cfg, command_line(), elapsed)
     print(navigation_experiment.summary_tables(rows, ["mean_reward", "success_rate"]))
-    print(f"\n{len(rows)} rows in {elapsed:.1f} s")
-    for p in paths.values():
-        print(f"wrote {p}")
-    sys.stdout.flush()
+    print()
+    _print_written(rows, elapsed, paths.values())
     return 0
 
 
@@ -195,10 +200,7 @@ def _deployment(args, model: str) -> int:
     rows = dep.run(
         cfg,
         out,
-        n_jobs=args.n_jobs,
-        backend=args.backend,
-        scheduler=args.scheduler,
-        progress=not args.no_progress,
+        **_run_options(args),
         command=command_line(),
     )
     per_trial = dep.first_last_tenth(rows, cfg.episodes)
@@ -215,10 +217,7 @@ def _deployment(args, model: str) -> int:
         )
     )
     print()
-    print(f"{len(rows)} rows in {time.perf_counter() - t0:.1f} s")
-    for fname in ("results.csv", "summary.md", "figure.png", "config.json"):
-        print(f"wrote {out / fname}")
-    sys.stdout.flush()
+    _print_written(rows, time.perf_counter() - t0, [out / f for f in _OUTPUTS])
     return 0
 
 

@@ -397,10 +397,19 @@ def episode_trace(cfg: NavigationConfig, n_trajectories: int | None = None, tria
         + n_rec / (n_rec.max() + 1.0)
     )
     e = int(np.argmax(score))
-    sel = batch.episode == e
     imit = rollout_navigation(params, agents["imitation"], starts[e : e + 1])
+    return episode_record(name, n, trial, e, data, batch, imit, params.layout)
+
+
+def episode_record(agent: str, n: int, trial: int, e: int, data, batch, imit, layout) -> dict:
+    """The dict :func:`plot_episode` draws: episode ``e`` of ``batch`` and Imitation's ``imit``.
+
+    ``data`` holds the demonstrations, ``batch`` the agent's rollouts (with
+    action sources), ``imit`` Imitation's one rollout from the same start.
+    """
+    sel = batch.episode == e
     return {
-        "agent": name,
+        "agent": agent,
         "n_trajectories": n,
         "trial": trial,
         "episode": e,
@@ -416,7 +425,7 @@ def episode_trace(cfg: NavigationConfig, n_trajectories: int | None = None, tria
         "imitation_next_states": imit.next_states,
         "imitation_outcome": int(imit.outcomes[0]),
         "imitation_reward": float(imit.returns[0]),
-        "layout": params.layout,
+        "layout": layout,
     }
 
 

@@ -170,6 +170,19 @@ def summarize(
     return out
 
 
+def _table_head(columns: Sequence) -> list[str]:
+    """The header and rule of a markdown table with an ``agent`` column, then ``columns``."""
+    return [
+        "| agent | " + " | ".join(str(c) for c in columns) + " |",
+        "|---|" + "---|" * len(columns),
+    ]
+
+
+def _mean_pm(mean: float, half_width: float, fmt: str) -> str:
+    """``mean ± half_width`` in ``fmt`` (the mean alone where the half-width is NaN)."""
+    return fmt.format(mean) + ("" if np.isnan(half_width) else " ± " + fmt.format(half_width))
+
+
 def summary_markdown(
     rows: Sequence[dict],
     metrics: Sequence[str] | None = None,
@@ -192,12 +205,7 @@ def summary_markdown(
     lines = [f"## {title}", ""] if title else []
     for m in metrics:
         head, scale, fmt = labels.get(m, (m, 1.0, "{:.3g}"))
-        lines += [
-            f"### {head}",
-            "",
-            "| agent | " + " | ".join(str(n) for n in sizes) + " |",
-            "|---|" + "---|" * len(sizes),
-        ]
+        lines += [f"### {head}", ""] + _table_head(sizes)
         for a in agents:
             cells = []
             for n in sizes:
@@ -205,8 +213,7 @@ def summary_markdown(
                 if s is None:
                     cells.append("")
                     continue
-                mean, hw = s[m] * scale, s[f"{m}_half_width"] * scale
-                cells.append(fmt.format(mean) + ("" if np.isnan(hw) else " ± " + fmt.format(hw)))
+                cells.append(_mean_pm(s[m] * scale, s[f"{m}_half_width"] * scale, fmt))
             lines.append(f"| {a} | " + " | ".join(cells) + " |")
         lines.append("")
     trials = sorted({s["n_trials"] for s in summ})
@@ -254,12 +261,8 @@ def paired_markdown(
     lines = []
     for m in metrics:
         head, scale, fmt = labels.get(m, (m, 1.0, "{:.3g}"))
-        lines += [
-            f"### {head}: difference to {baseline}, paired by trial",
-            "",
-            "| agent | " + " | ".join(str(n) for n in sizes) + " |",
-            "|---|" + "---|" * len(sizes),
-        ]
+        lines += [f"### {head}: difference to {baseline}, paired by trial", ""]
+        lines += _table_head(sizes)
         for a in others:
             cells = []
             for n in sizes:
@@ -271,11 +274,7 @@ def paired_markdown(
                     continue
                 d = np.array([mine[t] - base[t] for t in common]) * scale
                 hw = confidence_half_width(d, confidence)
-                cells.append(
-                    fmt.format(d.mean())
-                    + ("" if np.isnan(hw) else " ± " + fmt.format(hw))
-                    + f" ({int(np.sum(d > 0))}/{len(d)})"
-                )
+                cells.append(_mean_pm(d.mean(), hw, fmt) + f" ({int(np.sum(d > 0))}/{len(d)})")
             lines.append(f"| {a} | " + " | ".join(cells) + " |")
         lines.append("")
     lines.append(
@@ -321,11 +320,9 @@ def compact_markdown(
     by = {(s["agent"], s["n_trajectories"]): s for s in summ}
 
     def cell(s, m, scale, fmt):
-        hw = s[f"{m}_half_width"] * scale
-        return fmt.format(s[m] * scale) + ("" if np.isnan(hw) else " ± " + fmt.format(hw))
+        return _mean_pm(s[m] * scale, s[f"{m}_half_width"] * scale, fmt)
 
-    head = [f"{title} @{n}" for n in sizes for _, title, _, _ in columns]
-    lines = ["| agent | " + " | ".join(head) + " |", "|---|" + "---|" * len(head)]
+    lines = _table_head([f"{title} @{n}" for n in sizes for _, title, _, _ in columns])
     for a in agents:
         cells = []
         for n in sizes:
