@@ -183,16 +183,7 @@ def _parse_variable(source: str, name: str, spec: Any) -> dict:
     if discrete:
         if "size" in spec and "values" in spec:
             raise _err(source, key, f"{name}: give either size or values, not both")
-        if "weight" in spec:
-            w = spec["weight"]
-            if (
-                isinstance(w, bool)
-                or not isinstance(w, (int, float))
-                or not math.isfinite(w)
-                or w < 0
-            ):
-                raise _err(source, key, f"{name}: weight must be a finite number >= 0; got {w!r}")
-        weight = float(spec.get("weight", 1.0))
+        weight = _weight(source, key, name, spec)
         if "size" in spec:
             size = spec["size"]
             if isinstance(size, bool) or not isinstance(size, int):
@@ -237,8 +228,7 @@ def _parse_variable(source: str, name: str, spec: Any) -> dict:
                     f"{name}: value label {quote(v)} {name_problem(v)}; labels follow the name "
                     f"rules: {NAME_RULES}",
                 )
-        if len(set(values)) != len(values):
-            dup = next(v for v in values if values.count(v) > 1)
+        if (dup := _first_twice(values)) is not None:
             raise _err(source, key, f"{name}: values name {dup!r} twice")
         return {"name": name, "values": tuple(values), "weight": weight}
     for bound in ("low", "high"):
@@ -256,10 +246,24 @@ def _parse_variable(source: str, name: str, spec: Any) -> dict:
     low, high = float(spec["low"]), float(spec["high"])
     if not low < high:
         raise _err(source, key, f"{name}: low ({low}) must be < high ({high})")
+    return {"name": name, "low": low, "high": high, "weight": _weight(source, key, name, spec)}
+
+
+def _weight(source: str, key: str, name: str, spec: dict) -> float:
+    """Variable ``name``'s distance ``weight`` (default 1), a finite number >= 0."""
     w = spec.get("weight", 1.0)
     if isinstance(w, bool) or not isinstance(w, (int, float)) or not math.isfinite(w) or w < 0:
         raise _err(source, key, f"{name}: weight must be a finite number >= 0; got {w!r}")
-    return {"name": name, "low": low, "high": high, "weight": float(w)}
+    return float(w)
+
+
+def _first_twice(items: list):
+    """The first item of ``items`` that stands in it twice, else None.
+
+    >>> _first_twice(["a", "b", "a"]), _first_twice([1, 2])
+    ('a', None)
+    """
+    return next((v for v in items if items.count(v) > 1), None)
 
 
 def validate(data: Any, source: str) -> dict:
@@ -363,8 +367,7 @@ def validate(data: Any, source: str) -> dict:
                     key,
                     f"{aname}: {v!r} is not a variable (variables: {', '.join(var_names)})",
                 )
-        if len(set(vars_)) != len(vars_):
-            dup = next(v for v in vars_ if vars_.count(v) > 1)
+        if (dup := _first_twice(vars_)) is not None:
             raise _err(source, key, f"{aname}: names variable {dup!r} twice")
         abstractions[aname] = tuple(v for v in var_names if v in vars_)
         if aname in var_names and abstractions[aname] != (aname,):

@@ -123,16 +123,10 @@ def _continuous(args, model: FactoredModel) -> int:
 
 def run_grid_taxi(args) -> int:
     """Write a generated grid-taxi model file (and expert data); returns 0."""
+    layout = (args.width, args.height, args.locations, args.destinations)
+    options = {"wall_density": args.wall_density, "slip": args.slip, "seed": args.seed}
     if args.output == STDOUT:
-        taxi = GridTaxi.random(
-            args.width,
-            args.height,
-            args.locations,
-            args.destinations,
-            wall_density=args.wall_density,
-            slip=args.slip,
-            seed=args.seed,
-        )
+        taxi = GridTaxi.random(*layout, **options)
         sys.stdout.write(taxi.model().to_toml())
         print(f"wrote the model to standard output ({taxi.n_states} states)", file=sys.stderr)
         if args.trajectories:
@@ -141,13 +135,8 @@ def run_grid_taxi(args) -> int:
         return 0
     taxi = write_grid_taxi(
         args.output,
-        args.width,
-        args.height,
-        args.locations,
-        args.destinations,
-        wall_density=args.wall_density,
-        slip=args.slip,
-        seed=args.seed,
+        *layout,
+        **options,
         trajectories=args.trajectories,
         data_path=args.data,
         data_seed=args.data_seed,

@@ -341,11 +341,6 @@ def _markdown(r) -> str:
     if m.dbn is None:
         add("None (the model file has no `[dbn]` tables).")
     else:
-        add(
-            "Parents (current slice) of each next-slice variable and of the reward, episode-end and "
-            "failure-end nodes, per action, with the defaults applied:"
-        )
-        add("")
         dbn_markdown(m, add)
     add("")
 

@@ -338,7 +338,12 @@ def _names(xs) -> str:
 
 
 def dbn_markdown(model: FactoredModel, add) -> None:
-    """The declared DBN as one table row per action (defaults applied)."""
+    """The declared DBN, introduced, as one table row per action (defaults applied)."""
+    add(
+        "Parents (current slice) of each next-slice variable and of the reward, episode-end and "
+        "failure-end nodes, per action, with the defaults applied:"
+    )
+    add("")
     table = dbn_table(model)
     head = [f"`{v}'`" for v in model.variable_names] + ["reward", "terminal", "failure"]
     add("| action | " + " | ".join(head) + " |")
@@ -391,11 +396,6 @@ def _markdown(r: ModelReport) -> str:
             f"{m.source} --data DATA -o learned.toml` (see docs/learning-the-dbn.md)."
         )
     else:
-        add(
-            "Parents (current slice) of each next-slice variable and of the reward, episode-end and "
-            "failure-end nodes, per action, with the defaults applied:"
-        )
-        add("")
         dbn_markdown(m, add)
     add("")
     add("## Abstractions")

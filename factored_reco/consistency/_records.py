@@ -40,8 +40,8 @@ class _ChecksByName:
 
 
 @dataclass(frozen=True)
-class StructuralViolation:
-    """Under relevant ``action``, ``variable'`` has ``parent`` outside the abstraction."""
+class _ActionParent:
+    """A DBN edge under ``action``: ``parent`` is a parent of ``variable'``."""
 
     action: str
     variable: str
@@ -49,6 +49,11 @@ class StructuralViolation:
 
     def to_dict(self) -> dict:
         return {"action": self.action, "variable": self.variable, "parent": self.parent}
+
+
+@dataclass(frozen=True)
+class StructuralViolation(_ActionParent):
+    """Under relevant ``action``, ``variable'`` has ``parent`` outside the abstraction."""
 
     def describe(self) -> str:
         return f"`{self.variable}'` under `{self.action}` has parent `{self.parent}`, which the abstraction drops"
@@ -215,7 +220,7 @@ class TerminalViolation:
 
 
 @dataclass(frozen=True)
-class StructuralContextWarning:
+class StructuralContextWarning(_ActionParent):
     """A hint from the DBN: under relevant ``action``, dropped ``variable'`` has kept ``parent``.
 
     The recovery MDP keeps every dropped variable at its value. A DBN declares
@@ -224,13 +229,6 @@ class StructuralContextWarning:
     likely to change with it under ``action``. Not a violation: the data check
     (:class:`ContextViolation`) decides.
     """
-
-    action: str
-    variable: str
-    parent: str
-
-    def to_dict(self) -> dict:
-        return {"action": self.action, "variable": self.variable, "parent": self.parent}
 
     def describe(self) -> str:
         return (

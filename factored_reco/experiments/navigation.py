@@ -34,12 +34,13 @@ from pathlib import Path
 
 import numpy as np
 
-from factored_reco._io import atomic_write, atomic_write_text
+from factored_reco._io import atomic_write_text
 from factored_reco.continuous.distances import MEASURES
 from factored_reco.continuous.transition import AbstractTransition
 from factored_reco.exceptions import ConfigError
 from factored_reco.experiments.config import ExperimentConfig
 from factored_reco.experiments.config import apply_overrides as _apply_overrides
+from factored_reco.experiments.plots import save_png
 from factored_reco.experiments.runner import (
     read_results_csv,
     run_in_folder,
@@ -543,14 +544,7 @@ def plot_episode(trace: dict, path: str | os.PathLike, dpi: int = 110) -> Path:
     ax.set_ylabel("y")
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.08), fontsize=8, ncol=2, frameon=False)
     fig.tight_layout()
-
-    def write(tmp: str) -> None:
-        fig.savefig(tmp, dpi=dpi, format="png")
-
-    try:
-        return atomic_write(path, write, suffix=".png")
-    finally:
-        plt.close(fig)
+    return save_png(fig, path, dpi)
 
 
 # ------------------------------------------------------------------ Figure 6 and summary
@@ -615,14 +609,7 @@ def plot_figure6(
     if title:
         top.set_title(title, fontsize=10)
     fig.tight_layout()
-
-    def write(tmp: str) -> None:
-        fig.savefig(tmp, dpi=dpi, format="png")
-
-    try:
-        return atomic_write(path, write, suffix=".png")
-    finally:
-        plt.close(fig)
+    return save_png(fig, path, dpi)
 
 
 #: Metric column -> (title, scale, format) of ``summary.md``.

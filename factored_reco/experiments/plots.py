@@ -38,6 +38,18 @@ _STYLE = {
 _PALETTE = ["tab:orange", "tab:green", "tab:purple", "tab:olive", "tab:cyan", "tab:pink"]
 
 
+def save_png(fig, path: str | os.PathLike, dpi: int) -> Path:
+    """Write the matplotlib figure ``fig`` to ``path`` as PNG (atomically), then close it."""
+    import matplotlib.pyplot as plt
+
+    try:
+        return atomic_write(
+            path, lambda tmp: fig.savefig(tmp, format="png", dpi=dpi), suffix=".png"
+        )
+    finally:
+        plt.close(fig)
+
+
 def plot_results(
     rows: Sequence[dict],
     path: str | os.PathLike,
@@ -127,14 +139,7 @@ def plot_results(
     handles, labels = top.get_legend_handles_labels()
     fig.legend(handles, labels, loc="lower center", ncol=4, fontsize=8, frameon=False)
     fig.tight_layout(rect=(0, 0.07, 1, 1))
-
-    def write(tmp: str) -> None:
-        fig.savefig(tmp, format="png", dpi=dpi)
-
-    try:
-        return atomic_write(path, write, suffix=".png")
-    finally:
-        plt.close(fig)
+    return save_png(fig, path, dpi)
 
 
 def _reward_limits(summ, fixed):
@@ -218,11 +223,4 @@ def plot_curves(
     handles, labels = axes[0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="lower center", ncol=3, fontsize=8, frameon=False)
     fig.tight_layout(rect=(0, 0.08, 1, 1))
-
-    def write(tmp: str) -> None:
-        fig.savefig(tmp, format="png", dpi=dpi)
-
-    try:
-        return atomic_write(path, write, suffix=".png")
-    finally:
-        plt.close(fig)
+    return save_png(fig, path, dpi)
