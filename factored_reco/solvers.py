@@ -160,30 +160,31 @@ def value_iteration(
         # row sums, so the same values bit for bit, without a sparse call per action)
         stacked = sp.vstack(mats, format="csr") if len(mats) > 1 else mats[0]
         qshape = (len(mats),) + shape
-        for it in range(1, max_iter + 1):
+
+        def sweep(V, new):
             Q = (stacked @ V).reshape(qshape)
             Q *= gamma
             if R is not None:
                 Q += R
             np.max(Q, axis=0, out=new)
-            if fixed is not None:
-                new[fixed] = fv[fixed]
-            residual = float(np.max(np.abs(new - V))) if V.size else 0.0
-            V, new = new, V
-            if residual * bound <= tol:
-                return ValueIterationResult(V, it, residual, True)
-        return ValueIterationResult(V, it, residual, False)
-    q = np.empty_like(V)
+
+    else:
+        q = np.empty_like(V)
+
+        def sweep(V, new):
+            nonlocal q  # the in-place operators below rebind it to itself
+            for a, P in enumerate(mats):
+                q[...] = P @ V
+                q *= gamma
+                if R is not None:
+                    q += R[a] if R.shape[0] > 1 else R[0]
+                if a == 0:
+                    new[...] = q
+                else:
+                    np.maximum(new, q, out=new)
+
     for it in range(1, max_iter + 1):
-        for a, P in enumerate(mats):
-            q[...] = P @ V
-            q *= gamma
-            if R is not None:
-                q += R[a] if R.shape[0] > 1 else R[0]
-            if a == 0:
-                new[...] = q
-            else:
-                np.maximum(new, q, out=new)
+        sweep(V, new)
         if fixed is not None:
             new[fixed] = fv[fixed]
         residual = float(np.max(np.abs(new - V))) if V.size else 0.0
