@@ -26,7 +26,6 @@ Examples
 
 from __future__ import annotations
 
-import contextlib
 import functools
 import json
 import os
@@ -35,18 +34,18 @@ from pathlib import Path
 
 import numpy as np
 
-from factored_reco._io import atomic_write, atomic_write_text
+from factored_reco._io import atomic_write_text
 from factored_reco.continuous.distances import MEASURES
 from factored_reco.continuous.transition import AbstractTransition
 from factored_reco.exceptions import ConfigError
 from factored_reco.experiments.config import ExperimentConfig
 from factored_reco.experiments.config import apply_overrides as _apply_overrides
+from factored_reco.experiments.plots import save_png
 from factored_reco.experiments.runner import (
-    check_run_config,
-    folder_lock,
     read_results_csv,
-    run_tasks,
+    run_in_folder,
     task_seed,
+    trial_tasks,
 )
 from factored_reco.experiments.summary import summarize, summary_markdown
 from factored_reco.model import load_model
@@ -338,10 +337,6 @@ def run_task(config: dict, task: dict) -> list[dict]:
     return rows
 
 
-def _tasks(cfg: NavigationConfig) -> list[dict]:
-    return [{"n_trajectories": n, "trial": t} for n in cfg.trajectories for t in range(cfg.trials)]
-
-
 def run(
     config: NavigationConfig | None = None,
     out_dir=None,
@@ -358,20 +353,18 @@ def run(
     """
     cfg = (config or NavigationConfig()).validate()
     conf = cfg.to_dict()
-    with folder_lock(out_dir) if out_dir is not None else contextlib.nullcontext():
-        if out_dir is not None:
-            check_run_config(out_dir, conf)
-        return run_tasks(
-            functools.partial(run_task, conf),
-            _tasks(cfg),
-            out_dir=out_dir,
-            n_jobs=n_jobs,
-            backend=backend,
-            scheduler=scheduler,
-            progress=progress,
-            description="navigation trials",
-            columns=COLUMNS,
-        )
+    return run_in_folder(
+        functools.partial(run_task, conf),
+        trial_tasks(cfg.trajectories, cfg.trials),
+        conf,
+        out_dir,
+        n_jobs=n_jobs,
+        backend=backend,
+        scheduler=scheduler,
+        progress=progress,
+        description="navigation trials",
+        columns=COLUMNS,
+    )
 
 
 # ------------------------------------------------------------------ Figure 5
@@ -405,10 +398,19 @@ def episode_trace(cfg: NavigationConfig, n_trajectories: int | None = None, tria
         + n_rec / (n_rec.max() + 1.0)
     )
     e = int(np.argmax(score))
-    sel = batch.episode == e
     imit = rollout_navigation(params, agents["imitation"], starts[e : e + 1])
+    return episode_record(name, n, trial, e, data, batch, imit, params.layout)
+
+
+def episode_record(agent: str, n: int, trial: int, e: int, data, batch, imit, layout) -> dict:
+    """The dict :func:`plot_episode` draws: episode ``e`` of ``batch`` and Imitation's ``imit``.
+
+    ``data`` holds the demonstrations, ``batch`` the agent's rollouts (with
+    action sources), ``imit`` Imitation's one rollout from the same start.
+    """
+    sel = batch.episode == e
     return {
-        "agent": name,
+        "agent": agent,
         "n_trajectories": n,
         "trial": trial,
         "episode": e,
@@ -424,7 +426,7 @@ def episode_trace(cfg: NavigationConfig, n_trajectories: int | None = None, tria
         "imitation_next_states": imit.next_states,
         "imitation_outcome": int(imit.outcomes[0]),
         "imitation_reward": float(imit.returns[0]),
-        "layout": params.layout,
+        "layout": layout,
     }
 
 
@@ -542,14 +544,7 @@ def plot_episode(trace: dict, path: str | os.PathLike, dpi: int = 110) -> Path:
     ax.set_ylabel("y")
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.08), fontsize=8, ncol=2, frameon=False)
     fig.tight_layout()
-
-    def write(tmp: str) -> None:
-        fig.savefig(tmp, dpi=dpi, format="png")
-
-    try:
-        return atomic_write(path, write, suffix=".png")
-    finally:
-        plt.close(fig)
+    return save_png(fig, path, dpi)
 
 
 # ------------------------------------------------------------------ Figure 6 and summary
@@ -614,14 +609,7 @@ def plot_figure6(
     if title:
         top.set_title(title, fontsize=10)
     fig.tight_layout()
-
-    def write(tmp: str) -> None:
-        fig.savefig(tmp, dpi=dpi, format="png")
-
-    try:
-        return atomic_write(path, write, suffix=".png")
-    finally:
-        plt.close(fig)
+    return save_png(fig, path, dpi)
 
 
 #: Metric column -> (title, scale, format) of ``summary.md``.
