@@ -24,7 +24,7 @@ from factored_reco import __version__
 from factored_reco._archive import FORMAT, FORMAT_VERSION, _Archive, _header, _write_archive
 from factored_reco.exceptions import PersistenceError
 
-__all__ = ["write_archive", "read_archive", "ArchiveReader"]
+__all__ = ["write_archive", "read_archive", "ArchiveReader", "ArchivedPart"]
 
 
 def write_archive(path, kind: str, model, meta: dict, arrays: dict) -> Path:
@@ -151,3 +151,25 @@ class ArchiveReader:
 def read_archive(path, kind: str) -> ArchiveReader:
     """Open an archive and check that it holds ``kind``."""
     return ArchiveReader(path, kind)
+
+
+class ArchivedPart:
+    """``save``/``load`` of a model-free part (one archive of kind ``ARCHIVE_KIND``).
+
+    The class writes :meth:`to_archive` and reads ``from_archive(reader, meta)``;
+    a whole agent stores its parts in its own archive through the same two methods.
+    """
+
+    #: The archive's ``kind`` (set by each class).
+    ARCHIVE_KIND: str = ""
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the fitted part to one archive (``.npz``, no pickle)."""
+        meta, arrays = self.to_archive()
+        return write_archive(path, self.ARCHIVE_KIND, None, meta, arrays)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike):
+        """Read a part written by :meth:`save`."""
+        reader = read_archive(path, cls.ARCHIVE_KIND)
+        return cls.from_archive(reader, reader.meta)

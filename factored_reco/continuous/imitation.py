@@ -18,13 +18,10 @@ True
 
 from __future__ import annotations
 
-import os
-from pathlib import Path
-
 import numpy as np
 
 from factored_reco.base import BasePolicy
-from factored_reco.continuous._archive import read_archive, write_archive
+from factored_reco.continuous._archive import ArchivedPart
 from factored_reco.continuous._mlp import (
     fit_network,
     mlp_forward,
@@ -38,7 +35,7 @@ from factored_reco.exceptions import DatasetError
 __all__ = ["ContinuousImitation"]
 
 
-class ContinuousImitation(BasePolicy):
+class ContinuousImitation(ArchivedPart, BasePolicy):
     """A one-hidden-layer classifier of the expert's action (the paper's ``pi_D``).
 
     Parameters
@@ -62,6 +59,8 @@ class ContinuousImitation(BasePolicy):
         The model's bounds, used to scale the inputs.
     n_actions_ : int
     """
+
+    ARCHIVE_KIND = "continuous_imitation"
 
     def __init__(
         self,
@@ -129,16 +128,3 @@ class ContinuousImitation(BasePolicy):
         obj.lows_, obj.highs_ = reader.bounds(prefix, k)
         obj.n_actions_ = a
         return obj
-
-    def save(self, path: str | os.PathLike) -> Path:
-        """Write the fitted network to one archive (``.npz``, no pickle)."""
-
-        meta, arrays = self.to_archive()
-        return write_archive(path, "continuous_imitation", None, meta, arrays)
-
-    @classmethod
-    def load(cls, path: str | os.PathLike) -> ContinuousImitation:
-        """Read a network written by :meth:`save`."""
-
-        reader = read_archive(path, "continuous_imitation")
-        return cls.from_archive(reader, reader.meta)

@@ -12,13 +12,10 @@ fresh ``ActorCriticPolicy`` from them on load: nothing is unpickled.
 
 from __future__ import annotations
 
-import os
-from pathlib import Path
-
 import numpy as np
 
 from factored_reco.base import BasePolicy
-from factored_reco.continuous._archive import read_archive, write_archive
+from factored_reco.continuous._archive import ArchivedPart
 from factored_reco.continuous._mlp import require, scale_to_unit
 from factored_reco.continuous.simulator import RecoverySimulator, make_recovery_vec_env
 from factored_reco.exceptions import ConfigError
@@ -26,7 +23,7 @@ from factored_reco.exceptions import ConfigError
 __all__ = ["PPORecovery"]
 
 
-class PPORecovery(BasePolicy):
+class PPORecovery(ArchivedPart, BasePolicy):
     """PPO on the recovery simulator (the paper's ``pi_O``; 3e4 steps by default).
 
     Parameters
@@ -52,6 +49,8 @@ class PPORecovery(BasePolicy):
     lows_, highs_ : ndarray
         Bounds used to scale states into observations.
     """
+
+    ARCHIVE_KIND = "ppo_recovery"
 
     def __init__(
         self,
@@ -224,16 +223,3 @@ class PPORecovery(BasePolicy):
         policy.set_training_mode(False)
         obj.policy_ = policy
         return obj
-
-    def save(self, path: str | os.PathLike) -> Path:
-        """Write the fitted policy to one archive (``.npz``; no pickle, no SB3 zip)."""
-
-        meta, arrays = self.to_archive()
-        return write_archive(path, "ppo_recovery", None, meta, arrays)
-
-    @classmethod
-    def load(cls, path: str | os.PathLike) -> PPORecovery:
-        """Read a policy written by :meth:`save`."""
-
-        reader = read_archive(path, "ppo_recovery")
-        return cls.from_archive(reader, reader.meta)

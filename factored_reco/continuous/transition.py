@@ -18,13 +18,10 @@ True
 
 from __future__ import annotations
 
-import os
-from pathlib import Path
-
 import numpy as np
 
 from factored_reco.base import BaseEstimator
-from factored_reco.continuous._archive import read_archive, write_archive
+from factored_reco.continuous._archive import ArchivedPart
 from factored_reco.continuous._mlp import (
     fit_network,
     mlp_forward,
@@ -38,7 +35,7 @@ from factored_reco.exceptions import DatasetError, NotFittedError
 __all__ = ["AbstractTransition"]
 
 
-class AbstractTransition(BaseEstimator):
+class AbstractTransition(ArchivedPart, BaseEstimator):
     """A regressor of the abstract next state (the paper's ``phi_T``).
 
     Parameters
@@ -57,6 +54,8 @@ class AbstractTransition(BaseEstimator):
         Bounds of the abstract variables.
     weights_ : dict of ndarray
     """
+
+    ARCHIVE_KIND = "abstract_transition"
 
     def __init__(
         self,
@@ -156,16 +155,3 @@ class AbstractTransition(BaseEstimator):
             raise reader.fail(f"array {prefix}target_scale must be positive")
         obj.weights_ = reader.mlp_weights(prefix, d + a, h, d)
         return obj
-
-    def save(self, path: str | os.PathLike) -> Path:
-        """Write to one archive (``.npz``, no pickle)."""
-
-        meta, arrays = self.to_archive()
-        return write_archive(path, "abstract_transition", None, meta, arrays)
-
-    @classmethod
-    def load(cls, path: str | os.PathLike) -> AbstractTransition:
-        """Read a model written by :meth:`save`."""
-
-        reader = read_archive(path, "abstract_transition")
-        return cls.from_archive(reader, reader.meta)
