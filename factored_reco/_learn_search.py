@@ -291,7 +291,7 @@ def _resolve(ctx: _Context, t: _Test, threshold: float, most: int) -> None:
     if t.method != "monte-carlo" or t.p_value > 2 * ctx.alpha:
         return
     n = t.resamples
-    e = int(round(t.p_value * (n + 1))) - 1
+    e = t.exceed  # draws as extreme, of the n made (fewer than asked if the test stopped)
     while n < most:
         band = 3.0 * np.sqrt(e + 1.0)
         if (e + band + 1) / n < threshold or (e - band) / n > threshold:
@@ -300,7 +300,7 @@ def _resolve(ctx: _Context, t: _Test, threshold: float, most: int) -> None:
         probe = _Test(t.tables)
         probe.statistic = t.statistic
         probe._monte_carlo(ctx.rng, extra)
-        e += int(round(probe.p_value * (extra + 1))) - 1
+        e += probe.exceed
         n += extra
     t.p_value = (1 + e) / (n + 1)
     t.resamples = n

@@ -205,31 +205,32 @@ class _Test:
     dense_df: int = 0
 
     def _monte_carlo(self, rng, n_resamples: int, margins=None) -> None:
-        """Draw ``n_resamples`` table sets (the sparse tables only with ``split``); set the p-value.
+        """Draw up to ``n_resamples`` table sets (the sparse tables only with ``split``); set the p-value.
 
         With the margins fixed, a table's G is ``2 (sum t log t - const)`` with
         ``const`` the same for every draw (:func:`_g_null`), so the draws are
         compared with the observed tables by ``sum t log t`` alone, a table
         look-up summed by one matrix product per table.
+
+        ``rng`` is a generator (every draw from it, in table order: the
+        shared stream of ``SEQUENTIAL = False``) or a :class:`_Streams`: then
+        the test draws from its own stream, in batches, and stops once the
+        draws as extreme as the observed tables reach ``_stop_count`` (the
+        sequential test of Besag & Clifford, 1991; the p-value at the stop
+        is ``h / l``, ``l`` the draws made). Without a stop the p-value is
+        ``(1 + k) / (1 + n)`` as before.
         """
         margins = margins or self.margins
         dense = set(self.dense)
-        null = np.zeros(n_resamples)
-        observed = 0.0
         sparse = [i for i in range(len(margins)) if i not in dense]
         top = max((int(margins[i][0].sum()) for i in sparse), default=0)
         k = np.arange(top + 1, dtype=np.float64)
         xlogx = k * np.log(np.maximum(k, 1.0))  # t log t of every count up to the largest n
-        for i in sparse:
-            r, c = margins[i]
-            draw = _table_sampler(r, c)
-            ones = np.ones(len(r) * len(c))
-            observed += float(np.take(xlogx, self.tables[i].ravel()) @ ones)
-            for start in range(0, n_resamples, _MC_CHUNK):
-                size = min(_MC_CHUNK, n_resamples - start)
-                null[start : start + size] += (
-                    np.take(xlogx, draw(size, rng).reshape(size, -1)) @ ones
-                )
+        draws = [_table_sampler(*margins[i]) for i in sparse]
+        ones = [np.ones(margins[i][0].size * margins[i][1].size) for i in sparse]
+        observed = sum(
+            float(np.take(xlogx, self.tables[i].ravel()) @ o) for i, o in zip(sparse, ones)
+        )
         tol = 1e-9 * max(1.0, self.statistic)
         if dense:
             from scipy.special import chdtrc
@@ -238,13 +239,126 @@ class _Test:
             rest = self.statistic - sum(
                 float(_g_statistic(self.tables[i], *margins[i])) for i in dense
             )
-            gap = self.statistic - tol - (2.0 * (null - observed) + rest)
-            exceed = float(chdtrc(self.dense_df, np.maximum(gap, 0.0)).sum())
-            self.p_value = (1 + exceed) / (n_resamples + 1)
+
+        def exceedances(null: np.ndarray) -> float:
+            if dense:
+                gap = self.statistic - tol - (2.0 * (null - observed) + rest)
+                return float(chdtrc(self.dense_df, np.maximum(gap, 0.0)).sum())
+            return float(np.count_nonzero(2.0 * (null - observed) >= -tol))
+
+        if isinstance(rng, _Streams):
+            gen, h = rng.generator(self.tables), _stop_count(rng.alpha, n_resamples)
+            batches = _batches(n_resamples)
         else:
-            exceed = int(np.count_nonzero(2.0 * (null - observed) >= -tol))
+            gen, h = rng, math.inf
+            batches = [(s, min(_MC_CHUNK, n_resamples - s)) for s in range(0, n_resamples, _MC_CHUNK)]
+        exceed, made, self.stopped = 0.0, 0, False
+        if batches and not isinstance(rng, _Streams):
+            # the shared stream: each table's draws together, as before the sequential test
+            null = np.zeros(n_resamples)
+            for draw, o in zip(draws, ones):
+                for start, size in batches:
+                    null[start : start + size] += np.take(xlogx, draw(size, gen).reshape(size, -1)) @ o
+            exceed, made = exceedances(null), n_resamples
+        else:
+            for _, size in batches:
+                null = np.zeros(size)
+                for draw, o in zip(draws, ones):
+                    null += np.take(xlogx, draw(size, gen).reshape(size, -1)) @ o
+                e = exceedances(null)
+                if exceed + e >= h:
+                    # stop at the draw where the count reaches h
+                    if dense:
+                        gap = self.statistic - tol - (2.0 * (null - observed) + rest)
+                        each = chdtrc(self.dense_df, np.maximum(gap, 0.0))
+                    else:
+                        each = (2.0 * (null - observed) >= -tol).astype(np.float64)
+                    at = int(np.searchsorted(exceed + np.cumsum(each), h - 1e-12))
+                    made += at + 1
+                    exceed = float(exceed + each[: at + 1].sum())
+                    self.stopped = made < n_resamples
+                    break
+                exceed += e
+                made += size
+        self.exceed = exceed
+        if self.stopped:
+            self.p_value = min(1.0, exceed / made)
+        else:
             self.p_value = (1 + exceed) / (n_resamples + 1)
-        self.method, self.resamples = "monte-carlo", n_resamples
+        self.method, self.resamples = "monte-carlo", made
+
+    #: Draws as extreme as the observed tables (fractional with dense tables), and whether
+    #: the sequential test stopped before ``n_resamples`` draws.
+    exceed: float = 0.0
+    stopped: bool = False
+
+
+#: Monte Carlo tests: ``True``, each test draws from its own stream (from the
+#: check's seed and the test's tables) and stops early (Besag & Clifford's
+#: sequential test); ``False``, one stream shared by every test, every draw made.
+SEQUENTIAL = True
+_FIRST_BATCH = 100  # first batch of the sequential test; each next one doubles
+
+
+def _stop_count(alpha: float, n_resamples: int) -> int:
+    """Draws as extreme as the observed at which the sequential test stops (``h``).
+
+    ``h = max(10, ceil(alpha (n + 1)))``: a test stopped within ``n`` draws has
+    ``k >= h`` extremes among all ``n``, so its full Monte Carlo p-value
+    ``(1 + k) / (n + 1)`` would have been above ``alpha`` too: stopping never
+    changes a verdict at ``alpha`` or any stricter threshold (Holm, Bonferroni),
+    and ``h >= 10`` keeps the p-value ``h / l`` at the stop within about a
+    third of its value (Besag & Clifford 1991).
+
+    >>> _stop_count(0.01, 1999), _stop_count(0.01, 200_000), _stop_count(0.05, 99)
+    (20, 2001, 10)
+    """
+    return max(10, math.ceil(alpha * (n_resamples + 1) - 1e-9))
+
+
+def _batches(n: int) -> list[tuple[int, int]]:
+    """``(start, size)`` of the sequential test's batches: 100, 200, 400, ... up to ``n`` draws."""
+    out, start, size = [], 0, _FIRST_BATCH
+    while start < n:
+        size = min(size, n - start, _MC_CHUNK)
+        out.append((start, size))
+        start += size
+        size *= 2
+    return out
+
+
+class _Streams:
+    """One random stream per Monte Carlo test: from the check's entropy and the test's tables.
+
+    A test's p-value depends only on the seed and its own tables, not on which
+    tests ran before it; a test redrawn with more tables replays its stream
+    and continues it (so it is the sequential test with the larger ``n``).
+    """
+
+    def __init__(self, entropy: int, alpha: float):
+        self.entropy, self.alpha = int(entropy), float(alpha)
+
+    def generator(self, tables) -> np.random.Generator:
+        import hashlib
+
+        h = hashlib.blake2b(digest_size=16)
+        for t in tables:
+            t = np.ascontiguousarray(t, dtype=np.int64)
+            h.update(np.array(t.shape, dtype=np.int64).tobytes())
+            h.update(t.tobytes())
+        key = np.frombuffer(h.digest(), dtype=np.uint32).tolist()
+        return np.random.default_rng(np.random.SeedSequence(self.entropy, spawn_key=key))
+
+
+def _mc_rng(ctx):
+    """The Monte Carlo randomness of ``ctx``: its :class:`_Streams` (``SEQUENTIAL``) or its generator."""
+    if not SEQUENTIAL:
+        return ctx.rng
+    streams = ctx.__dict__.get("_mc_streams")
+    if streams is None:
+        streams = _Streams(int(ctx.rng.integers(2**63)), ctx.alpha)
+        ctx.__dict__["_mc_streams"] = streams
+    return streams
 
 
 def _holm(p: np.ndarray) -> np.ndarray:
@@ -276,7 +390,7 @@ def _decide(tests: list[_Test], ctx) -> None:
     needed = _resamples_needed(ctx, len(tests))
     for t in tests:
         if t.method == "monte-carlo" and t.p_value <= ctx.alpha and t.resamples < needed:
-            t._monte_carlo(ctx.rng, needed)
+            t._monte_carlo(_mc_rng(ctx), needed)
     adj = _holm(np.array([t.p_value for t in tests]))
     for t, a in zip(tests, adj):
         t.adjusted = float(a)
@@ -306,7 +420,7 @@ class _Unit:
         tables = _strata_tables(column_ids(self.S, held, ctx.model.sizes), codes, self.out)
         if not tables:
             return None
-        t = _Test(tables).run(ctx.rng, ctx.n_resamples, ctx.decisive, ctx.split)
+        t = _Test(tables).run(_mc_rng(ctx), ctx.n_resamples, ctx.decisive, ctx.split)
         if t.n < ctx.min_count:
             self.no_verdict += 1
             return None
@@ -342,7 +456,7 @@ class _Unit:
                 if t is None:
                     continue
                 if t.method == "monte-carlo" and t.p_value <= ctx.alpha:
-                    t._monte_carlo(ctx.rng, needed)
+                    t._monte_carlo(_mc_rng(ctx), needed)
                 t.adjusted = min(1.0, t.p_value * max(m, 1))
                 if t.adjusted <= ctx.alpha:
                     sig[c] = t
