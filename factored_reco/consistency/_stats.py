@@ -108,25 +108,68 @@ def _table_sampler(row: np.ndarray, col: np.ndarray):
     (scipy's own method choice and generator, called directly: the
     per-call argument checks cost more than small tables take to draw).
     """
-    from scipy.stats import random_table
-
     r = np.asarray(row, dtype=np.int64)
     c = np.asarray(col, dtype=np.int64)
-    try:
-        from scipy.stats import _rcont
+    rcont = _rcont_module()
+    if rcont is None:  # another scipy: the public sampler
+        from scipy.stats import random_table
 
-        n = int(r.sum())
-        # scipy's rule (random_table_gen._rvs_select): Patefield when n > log(n + 1) * cells
-        fast = _rcont.rvs_rcont2 if n > np.log(n + 1) * (len(r) * len(c)) else _rcont.rvs_rcont1
-        shape = (len(r), len(c))
-
-        def draw(size, rng):
-            return fast(r, c, n, size, rng).reshape((size,) + shape)
-
-        return draw
-    except (ImportError, AttributeError):  # another scipy: the public sampler
         dist = random_table(r, c)
         return lambda size, rng: dist.rvs(size=size, random_state=rng)
+    n = int(r.sum())
+    # scipy's rule (random_table_gen._rvs_select): Patefield when n > log(n + 1) * cells
+    fast = rcont.rvs_rcont2 if n > math.log(n + 1) * (len(r) * len(c)) else rcont.rvs_rcont1
+    shape = (len(r), len(c))
+
+    def draw(size, rng):
+        return fast(r, c, n, size, rng).reshape((size,) + shape)
+
+    return draw
+
+
+_RCONT = []
+
+
+def _rcont_module():
+    """scipy's private table samplers (``scipy.stats._rcont``), or None in a scipy without them."""
+    if not _RCONT:
+        try:
+            from scipy.stats import _rcont
+
+            _RCONT.append(_rcont if hasattr(_rcont, "rvs_rcont2") else None)
+        except ImportError:
+            _RCONT.append(None)
+    return _RCONT[0]
+
+
+def _table_summaries(tables: list) -> tuple[list, np.ndarray, np.ndarray]:
+    """``(margins, G, smallest expected count)`` of each table, vectorized over tables of one shape.
+
+    >>> m, g, e = _table_summaries([np.array([[2, 0], [1, 3]]), np.array([[1, 1, 2], [2, 2, 0]])])
+    >>> [r.tolist() for r, _ in m], bool(np.isclose(g[0], _g_statistic(np.array([[2, 0], [1, 3]]),
+    ...     np.array([2, 4]), np.array([3, 3])))), e.round(2).tolist()
+    ([[2, 4], [4, 4]], True, [1.0, 1.0])
+    """
+    k = len(tables)
+    margins: list = [None] * k
+    g = np.zeros(k)
+    emin = np.zeros(k)
+    groups: dict = {}
+    for i, t in enumerate(tables):
+        groups.setdefault(t.shape, []).append(i)
+    for idx in groups.values():
+        T = np.stack([tables[i] for i in idx])
+        R, C = T.sum(axis=2), T.sum(axis=1)
+        n = R.sum(axis=1)
+        E = R[:, :, None] * C[:, None, :] / n[:, None, None]
+        Tf = T.astype(np.float64)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            terms = np.where(Tf > 0, Tf * np.log(Tf / E), 0.0)
+        g[idx] = 2.0 * terms.sum(axis=(1, 2))
+        emin[idx] = E.min(axis=(1, 2))
+        for j, i in enumerate(idx):
+            margins[i] = (R[j], C[j])
+    return margins, g, emin
 
 
 @dataclass
@@ -180,11 +223,9 @@ class _Test:
         if not self.tables:
             self.statistic, self.p_value, self.method = 0.0, 1.0, "none"
             return self
-        margins = self.margins
-        self.statistic = float(
-            sum(_g_statistic(t, r, c) for t, (r, c) in zip(self.tables, margins))
-        )
-        expected = [float(np.outer(r, c).min() / r.sum()) for r, c in margins]
+        margins, g, expected = _table_summaries(self.tables)
+        self.statistic = float(sum(g.tolist()))
+        expected = expected.tolist()
         df = sum((t.shape[0] - 1) * (t.shape[1] - 1) for t in self.tables)
         self.asymptotic_p = float(chdtrc(df, self.statistic))  # chi2.sf(statistic, df)
         if min(expected) >= 5.0 or self.asymptotic_p < decisive:
