@@ -12,7 +12,8 @@ stop):
   ``bench_recovery.pipeline`` builds it) at the given trajectory counts.
 
 Run: ``python benchmarks/bench_seqmc.py verdicts`` or
-``python benchmarks/bench_seqmc.py timing 100 1000``.
+``python benchmarks/bench_seqmc.py timing 300 1000`` (``timing-new`` or
+``timing-old`` for one of the two).
 """
 
 from __future__ import annotations
@@ -70,8 +71,15 @@ def _check(model, data, seed, sequential: bool):
 
 
 def verdicts() -> int:
-    cases = [("taxi", 50), ("taxi_rainy", 50), ("taxi_rainy", 300), ("hazard_grid", 50),
-             ("hazard_grid", 300), ("frozen_lake_8x8", 50), ("frozen_lake_8x8", 500)]
+    cases = [
+        ("taxi", 50),
+        ("taxi_rainy", 50),
+        ("taxi_rainy", 300),
+        ("hazard_grid", 50),
+        ("hazard_grid", 300),
+        ("frozen_lake_8x8", 50),
+        ("frozen_lake_8x8", 500),
+    ]
     lake = frozen_lake_8x8()
     differ, runs, t_old, t_new = 0, 0, 0.0, 0.0
     for name, n in cases:
@@ -85,15 +93,20 @@ def verdicts() -> int:
             verdict = [(c.name, c.verdict) for c in old], [(c.name, c.verdict) for c in new]
             if not same:
                 differ += 1
-            print(f"{name:16s} n={n:4d} seed={seed} transitions={len(data):7,d} "
-                  f"old {a:6.2f} s new {b:6.2f} s  reports equal: {same}"
-                  + ("" if same else f"  verdicts {verdict}"), flush=True)
-    print(f"{runs} runs, {differ} with a different report; check time old {t_old:.1f} s, "
-          f"new {t_new:.1f} s")
+            print(
+                f"{name:16s} n={n:4d} seed={seed} transitions={len(data):7,d} "
+                f"old {a:6.2f} s new {b:6.2f} s  reports equal: {same}"
+                + ("" if same else f"  verdicts {verdict}"),
+                flush=True,
+            )
+    print(
+        f"{runs} runs, {differ} with a different report; check time old {t_old:.1f} s, "
+        f"new {t_new:.1f} s"
+    )
     return 1 if differ else 0
 
 
-def timing(trajectories) -> int:
+def timing(trajectories, modes=(True, False)) -> int:
     sys.path.insert(0, "benchmarks")
     from bench_recovery import SIZES
 
@@ -105,13 +118,16 @@ def timing(trajectories) -> int:
     model = taxi.model()
     for n_traj in trajectories:
         data = collect_grid_taxi(taxi, n_traj, seed=1)
-        for sequential in (True, False):
+        for sequential in modes:
             gc.collect()
             r, t = _check(model, data, 0, sequential)
             tests = [c.tests for c in r]
-            print(f"grid taxi 10^7 slip 0.2, {n_traj} trajectories, {len(data):,} transitions: "
-                  f"check {'sequential' if sequential else 'shared-stream full'} {t:.1f} s "
-                  f"(tests {sum(tests)}, verdicts {[(c.name, c.verdict) for c in r]})", flush=True)
+            print(
+                f"grid taxi 10^7 slip 0.2, {n_traj} trajectories, {len(data):,} transitions: "
+                f"check {'sequential' if sequential else 'shared-stream full'} {t:.1f} s "
+                f"(tests {sum(tests)}, verdicts {[(c.name, c.verdict) for c in r]})",
+                flush=True,
+            )
     return 0
 
 
@@ -119,4 +135,5 @@ if __name__ == "__main__":
     warnings.simplefilter("ignore")
     if sys.argv[1] == "verdicts":
         sys.exit(verdicts())
-    sys.exit(timing([int(x) for x in sys.argv[2:]]))
+    modes = {"timing": (True, False), "timing-new": (True,), "timing-old": (False,)}[sys.argv[1]]
+    sys.exit(timing([int(x) for x in sys.argv[2:]], modes))

@@ -11,6 +11,25 @@ from factored_reco.consistency._model import dbn_markdown
 from factored_reco.consistency._records import _example_text
 
 
+def _monte_carlo_text(s: dict) -> str:
+    """How the Monte Carlo p-values were drawn, for the report's method paragraph."""
+    if "sequential" not in s.get("statistic", ""):
+        return (
+            f"{s['n_resamples']} Monte Carlo tables, more for p-values near the threshold; a Monte Carlo "
+            f"p-value is (1 + tables as extreme) / (1 + tables), so with none as extreme it is an upper bound"
+        )
+    from factored_reco.consistency._stats import _stop_count
+
+    h = _stop_count(s["alpha"], s["n_resamples"])
+    return (
+        f"up to {s['n_resamples']} Monte Carlo tables per test, more for p-values near the threshold, each "
+        f"test from its own random stream (the seed and the test's tables); sequential (Besag & Clifford): a "
+        f"test stops once {h} tables are as extreme as the data, with p = {h} / tables drawn, which could not "
+        f"have been significant at alpha after all the draws; otherwise p = (1 + tables as extreme) / "
+        f"(1 + tables), so with none as extreme it is an upper bound"
+    )
+
+
 def _pct(x: float | None) -> str:
     """A share as a percentage, ``-`` for none.
 
@@ -355,9 +374,7 @@ def _markdown(r) -> str:
         f"stochastic one, a test of s_bar' against each outside variable (and against all of them jointly), "
         f"stratified by s_bar ({s['statistic']}); a test with fewer than {s['min_count']} transitions in "
         f"informative strata gives no verdict; p-values Holm-adjusted per abstraction at alpha = {s['alpha']} "
-        f"({s['n_resamples']} Monte Carlo tables, more for p-values near the threshold; a Monte Carlo p-value "
-        f"is (1 + tables as extreme) / (1 + tables), so with none as extreme it is an upper bound; seed "
-        f"{s['seed']}). "
+        f"({_monte_carlo_text(s)}; seed {s['seed']}). "
         f"The DBN check groups each action's transitions by a variable's declared parents and asks whether "
         f"its next value still changes with another variable (the same rules; when several do, forward "
         f"selection names the one that explains most, then re-tests the others with it held fixed), and "

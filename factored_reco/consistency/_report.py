@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from factored_reco._utils import as_rng
+from factored_reco.consistency import _stats
 from factored_reco.consistency._checks import (
     _Context,
     _context_changes,
@@ -489,7 +490,11 @@ def _setup(
         "correction": "holm",
         "max_examples": int(max_examples),
         "statistic": "G (log-likelihood ratio); chi-square p-value if every expected count >= 5, "
-        "else a Monte Carlo conditional test",
+        + (
+            "else a sequential Monte Carlo conditional test (Besag & Clifford; one random stream per test)"
+            if _stats.SEQUENTIAL
+            else "else a Monte Carlo conditional test"
+        ),
     }
     ctx = _Context(
         model, dynamics, rng, float(alpha), int(min_count), int(n_resamples), int(max_examples)

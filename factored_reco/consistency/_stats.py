@@ -292,14 +292,18 @@ class _Test:
             batches = _batches(n_resamples)
         else:
             gen, h = rng, math.inf
-            batches = [(s, min(_MC_CHUNK, n_resamples - s)) for s in range(0, n_resamples, _MC_CHUNK)]
+            batches = [
+                (s, min(_MC_CHUNK, n_resamples - s)) for s in range(0, n_resamples, _MC_CHUNK)
+            ]
         exceed, made, self.stopped = 0.0, 0, False
         if batches and not isinstance(rng, _Streams):
             # the shared stream: each table's draws together, as before the sequential test
             null = np.zeros(n_resamples)
             for draw, o in zip(draws, ones):
                 for start, size in batches:
-                    null[start : start + size] += np.take(xlogx, draw(size, gen).reshape(size, -1)) @ o
+                    null[start : start + size] += (
+                        np.take(xlogx, draw(size, gen).reshape(size, -1)) @ o
+                    )
             exceed, made = exceedances(null), n_resamples
         else:
             for _, size in batches:
