@@ -5,9 +5,10 @@ Two parts, both comparing ``factored_reco.consistency._stats.SEQUENTIAL`` off
 by every test) and on (each test its own stream, Besag & Clifford's sequential
 stop):
 
-- ``verdicts``: the reports of ``check_consistency`` over seeds 0-9 on taxi,
-  taxi_rainy, hazard_grid and gymnasium's FrozenLake-v1 8x8 (slippery), with
-  every p-value and resample count removed, must be equal;
+- ``verdicts``: the verdicts of ``check_consistency`` (per abstraction, and the
+  DBN violations) over seeds 0-9 on taxi, taxi_rainy, hazard_grid and
+  gymnasium's FrozenLake-v1 8x8 (slippery) must be equal; the whole reports
+  without p-values and resample counts are compared too, and told;
 - ``timing``: ``check_consistency`` on stochastic grid taxi (10^7 states, as
   ``bench_recovery.pipeline`` builds it) at the given trajectory counts.
 
@@ -36,6 +37,11 @@ def _strip(x):
     if isinstance(x, list):
         return [_strip(v) for v in x]
     return x
+
+
+def _dbn(report) -> list:
+    """The DBN violations found: (action, node, variable, parent, test)."""
+    return [(v.action, v.node, v.variable, v.parent, v.test) for v in report.dbn_violations]
 
 
 def frozen_lake_8x8() -> FactoredModel:
@@ -81,7 +87,7 @@ def verdicts() -> int:
         ("frozen_lake_8x8", 500),
     ]
     lake = frozen_lake_8x8()
-    differ, runs, t_old, t_new = 0, 0, 0.0, 0.0
+    differ, verdicts_differ, runs, t_old, t_new = 0, 0, 0, 0.0, 0.0
     for name, n in cases:
         model = lake if name == "frozen_lake_8x8" else name
         for seed in range(10):
@@ -93,6 +99,8 @@ def verdicts() -> int:
             verdict = [(c.name, c.verdict) for c in old], [(c.name, c.verdict) for c in new]
             if not same:
                 differ += 1
+            if verdict[0] != verdict[1] or _dbn(old) != _dbn(new):
+                verdicts_differ += 1
             print(
                 f"{name:16s} n={n:4d} seed={seed} transitions={len(data):7,d} "
                 f"old {a:6.2f} s new {b:6.2f} s  reports equal: {same}"
