@@ -108,10 +108,10 @@ def verdicts() -> int:
                 flush=True,
             )
     print(
-        f"{runs} runs, {differ} with a different report; check time old {t_old:.1f} s, "
-        f"new {t_new:.1f} s"
+        f"{runs} runs, {verdicts_differ} with different verdicts, {differ} with a different report "
+        f"(p-values and resample counts aside); check time old {t_old:.1f} s, new {t_new:.1f} s"
     )
-    return 1 if differ else 0
+    return 1 if verdicts_differ else 0
 
 
 def timing(trajectories, modes=(True, False)) -> int:
