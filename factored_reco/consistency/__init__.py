@@ -49,7 +49,10 @@ strata, with the chi-square p-value when every expected count is at least 5
 and otherwise a Monte Carlo conditional test (tables with the observed margins
 drawn by ``scipy.stats.random_table``, exact for any counts) over the sparse
 tables, the dense tables' G taken as chi-square distributed (Cochran's rule per
-table; docs/consistency-report.md, "Stochastic domains"). A test with fewer
+table; docs/consistency-report.md, "Stochastic domains"). The Monte Carlo test
+is sequential (Besag & Clifford 1991): each test draws from its own random
+stream (the seed and the test's tables) and stops once enough draws are as
+extreme as the data that it could not be significant. A test with fewer
 than ``min_count`` transitions gives no verdict. The p-values of one
 abstraction (and those of the DBN check) are adjusted with Holm's step-down
 method, so the chance of a false violation is at most ``alpha`` per

@@ -6,7 +6,8 @@
   over independent tables, with the chi-square p-value when every expected
   count is at least 5 and otherwise a Monte Carlo conditional test (tables
   with the observed margins drawn as ``scipy.stats.random_table`` draws them,
-  :func:`_table_sampler`);
+  :func:`_table_sampler`), sequential with one stream per test
+  (``SEQUENTIAL``, :class:`_Streams`, :func:`_stop_count`);
 - a family of tests: Holm's step-down adjustment (:func:`_holm`), Monte Carlo
   tests redrawn where they could be rejected (:func:`_decide`), and forward
   selection of the variables an outcome depends on (:class:`_Unit`).
