@@ -39,6 +39,18 @@ _FALSE = ("0", "false", "no")
 class ExperimentConfig:
     """Mixin of experiment dataclasses (fields whose names start with ``_`` are private)."""
 
+    def __post_init__(self):
+        """Sequence fields as tuples, whatever the caller passed (``tuple[int, ...]``: of ints)."""
+        for f in dataclasses.fields(self):
+            ann = f.type if isinstance(f.type, str) else str(f.type)
+            if ann.startswith("tuple[") and ann.endswith(", ...]"):
+                items = getattr(self, f.name)
+                setattr(
+                    self,
+                    f.name,
+                    tuple(int(n) for n in items) if ann == "tuple[int, ...]" else tuple(items),
+                )
+
     @classmethod
     def field_names(cls) -> list[str]:
         """The public fields, in declaration order (what ``--set`` accepts)."""

@@ -157,12 +157,6 @@ class ContinuousConfig(ExperimentConfig):
     allow_env_module: tuple[str, ...] = ()
     """Modules allowed to be imported to register the model's environment (``--allow-env-module``)."""
 
-    def __post_init__(self):
-        self.trajectories = tuple(int(n) for n in self.trajectories)
-        self.abstractions = tuple(self.abstractions)
-        self.distances = tuple(self.distances)
-        self.allow_env_module = tuple(self.allow_env_module)
-
     def resolved_abstractions(self, model) -> list[str]:
         return list(self.abstractions) or list(model.abstractions)
 

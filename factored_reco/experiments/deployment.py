@@ -139,11 +139,6 @@ class DeploymentConfig(ExperimentConfig):
     allow_env_module: tuple[str, ...] = ()
     """Modules allowed to be imported to register the model's environment (``--allow-env-module``)."""
 
-    def __post_init__(self):
-        self.trajectories = tuple(int(n) for n in self.trajectories)
-        self.agents = tuple(self.agents)
-        self.allow_env_module = tuple(self.allow_env_module)
-
     def tabular(self):
         """The tabular experiment's configuration of the same cells (data sets, start states)."""
 

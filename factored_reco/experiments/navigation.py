@@ -142,10 +142,6 @@ class NavigationConfig(ExperimentConfig):
     figure_trajectories: int = 100
     """Data size of the Figure 5 episode (trial 0)."""
 
-    def __post_init__(self):
-        self.trajectories = tuple(int(n) for n in self.trajectories)
-        self.distances = tuple(self.distances)
-
     def agent_names(self) -> list[str]:
         """Agents in result order: expert, imitation, then one RECO per distance."""
         return ["expert", "imitation"] + [_reco_name(d) for d in self.distances]

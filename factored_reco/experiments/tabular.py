@@ -176,12 +176,6 @@ class TabularConfig(ExperimentConfig):
     allow_env_module: tuple[str, ...] = ()
     """Modules allowed to be imported to register the model's environment (``--allow-env-module``; recorded, so a resumed run and every worker import the same)."""
 
-    def __post_init__(self):
-        self.trajectories = tuple(int(n) for n in self.trajectories)
-        self.abstractions = tuple(self.abstractions)
-        self.agents = tuple(self.agents)
-        self.allow_env_module = tuple(self.allow_env_module)
-
     def validate(self) -> TabularConfig:
         """Check ranges and names; returns a copy with every empty field filled from the model.
 
