@@ -168,6 +168,12 @@ class Dataset:
             raise self._fail(
                 f"{name} must have shape (T, {k}) for the variables {', '.join(self.model.variable_names)}; "
                 f"got shape {arr.shape}"
+                + (
+                    f" (a data set of another model? read it with the model file it was collected "
+                    f"for, not {self.model.name!r})"
+                    if arr.ndim == 2 and arr.shape[0]
+                    else ""
+                )
             )
         if T is not None and arr.shape[0] != T:
             raise self._fail(
