@@ -25,22 +25,14 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+from gymnasium.envs.toy_text.frozen_lake import MAPS
 
 ROOT = Path(__file__).resolve().parent.parent
 PAGE = ROOT / "docs" / "consistency-report.md"
 IMG = ROOT / "docs" / "img"
 PY = sys.executable
-#: The 8x8 FrozenLake map of the episode-end example (the same as tests/test_episode_ends.py).
-HOLES = [
-    "SFFFFFFF",
-    "FFFFFFFF",
-    "FFFHFFFF",
-    "FFFFFHFF",
-    "FFFHFFFF",
-    "FHHFFFHF",
-    "FHFFHFHF",
-    "FFFHFFFG",
-]
+#: gymnasium's 8x8 FrozenLake map, the episode-end example (as in tests/test_episode_ends.py).
+HOLES = MAPS["8x8"]
 
 
 def run(cmd: list[str], cwd: Path) -> subprocess.CompletedProcess:

@@ -16,6 +16,7 @@ import warnings
 import gymnasium as gym
 import numpy as np
 import pytest
+from gymnasium.envs.toy_text.frozen_lake import MAPS
 
 from factored_reco import (
     REQUEST,
@@ -41,16 +42,7 @@ from factored_reco.consistency import (
 from factored_reco.envs.tabular import TabularDynamics
 from factored_reco.persistence import load_agent, save_agent
 
-HOLES = [
-    "SFFFFFFF",
-    "FFFFFFFF",
-    "FFFHFFFF",
-    "FFFFFHFF",
-    "FFFHFFFF",
-    "FHHFFFHF",
-    "FHFFHFHF",
-    "FFFHFFFG",
-]
+HOLES = MAPS["8x8"]
 
 LAKE_TOML = """\
 [model]
