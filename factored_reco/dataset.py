@@ -49,6 +49,7 @@ import numpy as np
 
 from factored_reco._io import atomic_write, atomic_write_text, check_input_file, read_input_bytes
 from factored_reco._npz import MAX_ROWS, read_npz
+from factored_reco._unique import unique
 from factored_reco._validation import as_states
 from factored_reco.exceptions import DatasetError
 from factored_reco.model import FactoredModel, load_model, require_same_model
@@ -282,7 +283,7 @@ class Dataset:
     @property
     def n_episodes(self) -> int:
         """Number of distinct episode ids."""
-        return int(len(np.unique(self.episode)))
+        return int(len(unique(self.episode)))
 
     def episode_ids(self) -> np.ndarray:
         """Distinct episode ids in order of first appearance."""
@@ -345,7 +346,7 @@ class Dataset:
             )
         episodes, offset = [], 0
         for p in parts:
-            _, inv = np.unique(p.episode, return_inverse=True)
+            _, inv = unique(p.episode, return_inverse=True)
             episodes.append(inv + offset)
             offset += int(inv.max()) + 1 if len(inv) else 0
         has_r = all(p.rewards is not None for p in parts)
@@ -396,7 +397,7 @@ class Dataset:
     @cached_property
     def visited_ids(self) -> np.ndarray:
         """``S_D``: sorted distinct ids of the states actions were taken from."""
-        return np.unique(self.state_ids)
+        return unique(self.state_ids)
 
     @property
     def n_visited(self) -> int:
@@ -795,7 +796,7 @@ class AbstractData:
         n = self.n_abstract
         if self.n_actions * n * n < 2**62:  # one int64 key per transition
             key = (self.actions * n + self.states) * n + self.next_states
-            uniq, counts = np.unique(key, return_counts=True)
+            uniq, counts = unique(key, return_counts=True)
             nxt = uniq % n
             sa = uniq // n
             return sa % n, sa // n, nxt, counts

@@ -47,6 +47,7 @@ import scipy.sparse as sp
 from factored_reco._memory import available_memory, format_bytes
 from factored_reco._recovery_solve import _deterministic_recovery, _stochastic_recovery
 from factored_reco._solution_io import read_solution, write_solution
+from factored_reco._unique import unique
 from factored_reco._validation import (
     as_states,
     check_open_unit,
@@ -60,6 +61,23 @@ from factored_reco.model import FactoredModel, load_model, require_same_model
 from factored_reco.solvers import values_from_distances
 
 __all__ = ["RecoveryMDP", "RecoverySolution", "REQUEST"]
+
+
+def relevant_actions_of(abstract: AbstractData) -> list[int]:
+    """Recovery-relevant actions (Definition 4) of abstract data: those that change ``s_bar``.
+
+    :meth:`RecoveryMDP.relevant_actions` without building the MDP (from
+    ``Dataset.expert_steps().abstract(...)`` it is the same list).
+
+    Examples
+    --------
+    >>> from factored_reco.collection import collect
+    >>> data = collect("taxi", 5, seed=0)
+    >>> relevant_actions_of(data.abstract("xy")) == RecoveryMDP.build("taxi", data, "xy").relevant_actions()
+    True
+    """
+    moved = abstract.states != abstract.next_states
+    return sorted(set(unique(abstract.actions[moved]).tolist()))
 
 
 class RecoveryMDP:
@@ -184,8 +202,7 @@ class RecoveryMDP:
 
     def relevant_actions(self) -> list[int]:
         """Recovery-relevant actions (Definition 4): those that change ``s_bar`` in ``D_bar``."""
-        ab = self.abstract
-        return sorted(set(np.unique(ab.actions[ab.states != ab.next_states]).tolist()))
+        return relevant_actions_of(self.abstract)
 
     def action_priority(self) -> np.ndarray:
         """Per abstract state, actions from most to least taken by the expert (ties: lowest index)."""

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from factored_reco._unique import runs, stable_argsort, unique
 from factored_reco.consistency._records import (
     ContextViolation,
     DBNViolation,
@@ -101,13 +102,13 @@ def _outcome_ids(data: Dataset) -> np.ndarray:
         return np.zeros(0, dtype=np.int64)
     cols = [data.next_state_ids.astype(np.int64)]
     if data.rewards is not None:
-        cols.append(np.unique(data.rewards, return_inverse=True)[1].ravel().astype(np.int64))
+        cols.append(unique(data.rewards, return_inverse=True)[1].ravel().astype(np.int64))
     if data.terminated is not None:
         cols.append(data.terminated.astype(np.int64))
     codes = cols[0]
     for c in cols[1:]:  # lexicographic codes of the rows, without np.unique(axis=0)
-        codes = _pair_codes(np.unique(codes, return_inverse=True)[1].ravel(), c)[0]
-    return np.unique(codes, return_inverse=True)[1].ravel().astype(np.int64)
+        codes = _pair_codes(unique(codes, return_inverse=True)[1].ravel(), c)[0]
+    return unique(codes, return_inverse=True)[1].ravel().astype(np.int64)
 
 
 def _stochastic_actions(data: Dataset, outcome: np.ndarray) -> np.ndarray:
@@ -117,7 +118,7 @@ def _stochastic_actions(data: Dataset, outcome: np.ndarray) -> np.ndarray:
     if len(data) == 0:
         return out
     sa = _multi_outcome_groups(data.state_ids.astype(np.int64) * A + data.actions, outcome)
-    out[np.unique(sa % A)] = True
+    out[unique(sa % A)] = True
     return out
 
 
@@ -138,15 +139,15 @@ def _empirical(ctx: _Context, ab: AbstractData, relevant: list[int]):
     if len(rows) == 0:
         return [], stats
     g = ab.actions[rows] * n + ab.states[rows]
-    order = np.argsort(g, kind="stable")
+    order = stable_argsort(g)
     rows, g = rows[order], g[order]
-    groups, start, size = np.unique(g, return_index=True, return_counts=True)
+    groups, start, size = runs(g)
     # distinct contexts and outcomes per (s_bar, a) group, vectorized
     gi = np.repeat(np.arange(len(groups)), size)  # g is sorted: its group index
     ctx_codes, ctx_radix = _pair_codes(gi, ab.contexts[rows])
     out_codes, out_radix = _pair_codes(gi, ab.next_states[rows])
-    ctx_count = np.bincount(np.unique(ctx_codes) // ctx_radix, minlength=len(groups))
-    out_count = np.bincount(np.unique(out_codes) // out_radix, minlength=len(groups))
+    ctx_count = np.bincount(unique(ctx_codes) // ctx_radix, minlength=len(groups))
+    out_count = np.bincount(unique(out_codes) // out_radix, minlength=len(groups))
     multi = ctx_count >= 2
     stats["groups_single_context"] = int(np.count_nonzero(~multi))
     stats["groups_compared"] = int(np.count_nonzero(multi))
@@ -202,7 +203,7 @@ def _empirical_violation(
     decode = ab.index.abstract_space.decode
     s_bar, action = group % n, group // n
     nxt, ctxs = ab.next_states[rows], ab.contexts[rows]
-    outs, inv, counts = np.unique(nxt, return_inverse=True, return_counts=True)
+    outs, inv, counts = unique(nxt, return_inverse=True, return_counts=True)
     by_freq = np.argsort(-counts, kind="stable")
     outcomes = []
     for k in by_freq:
@@ -210,7 +211,7 @@ def _empirical_violation(
             {
                 "next": ctx.fmt_values(cols, decode(outs[k])),
                 "count": int(counts[k]),
-                "contexts": int(len(np.unique(ctxs[inv == k]))),
+                "contexts": int(len(unique(ctxs[inv == k]))),
             }
         )
     rest = [int(c) for c in ab.index.rest]
@@ -229,7 +230,7 @@ def _empirical_violation(
         decode_c = ab.index.context_space.decode
         label = lambda c: ctx.fmt_values(rest, decode_c(c))  # noqa: E731
     # the two values (contexts, or values of q) whose outcome shares differ most
-    cu, ci = np.unique(codes, return_inverse=True)
+    cu, ci = unique(codes, return_inverse=True)
     t = np.zeros((len(cu), len(outs)), dtype=np.int64)
     np.add.at(t, (ci, inv), 1)
     tot = t.sum(1)
@@ -257,7 +258,7 @@ def _empirical_violation(
         action=model.actions[int(action)],
         test="conflict" if test is None else test.method,
         transitions=int(len(rows)),
-        contexts=int(len(np.unique(ctxs))),
+        contexts=int(len(unique(ctxs))),
         outcomes=outcomes,
         examples=examples,
         varies_with=varies_with,
@@ -363,7 +364,7 @@ def _nodes(model: FactoredModel, data: Dataset) -> list[_Node]:
         for j in range(k)
     ]
     if data.rewards is not None:
-        values, codes = np.unique(data.rewards, return_inverse=True)
+        values, codes = unique(data.rewards, return_inverse=True)
         nodes.append(
             _Node(
                 "reward",
@@ -465,7 +466,7 @@ def _dbn_check(ctx: _Context) -> tuple[list[DBNViolation], int, int]:
                 continue
             pairs += 1
             out = node.out[rows]
-            if len(np.unique(out)) < 2:
+            if len(unique(out)) < 2:
                 continue
             # the "outcomes differ" rule only for an action deterministic in the data;
             # under a stochastic one a contradiction needs the homogeneity test
@@ -510,7 +511,7 @@ def _deterministic_dbn(ctx, a, node, parents, others, rows, S, out) -> list[DBNV
             if n_q < best_n:
                 best, best_n = q, n_q
         if best is None:  # no single variable helps (e.g. an XOR): name every one that varies
-            rest = [q for q in others if q not in selected and len(np.unique(S[conflict, q])) > 1]
+            rest = [q for q in others if q not in selected and len(unique(S[conflict, q])) > 1]
             for q in rest:
                 found.append(
                     _dbn_violation(
@@ -553,9 +554,9 @@ def _dbn_violation(
         in_s = np.flatnonzero(keys == s)
         given = ctx.fmt_values(held, S[in_s[0], held]) if held else "no declared parents"
         per_q = []
-        for qv in np.unique(S[in_s, q]):
+        for qv in unique(S[in_s, q]):
             sel = in_s[S[in_s, q] == qv]
-            vals, cnt = np.unique(out[sel], return_counts=True)
+            vals, cnt = unique(out[sel], return_counts=True)
             o = ", ".join(
                 f"{node.shown}={node.labels[int(v)]} ({int(c)})"
                 for v, c in sorted(zip(vals, cnt), key=lambda x: -x[1])
@@ -607,9 +608,9 @@ def _example_pair(S, out, in_s, q) -> tuple[int, int]:
     rest = S[in_s][:, others]
     _, ri = np.unique(rest, axis=0, return_inverse=True)
     ri = ri.ravel()
-    for g in np.unique(ri):
+    for g in unique(ri):
         m = in_s[ri == g]
-        if len(np.unique(out[m])) > 1 and len(np.unique(S[m, q])) > 1:
+        if len(unique(out[m])) > 1 and len(unique(S[m, q])) > 1:
             cand = partners(m[0], m)
             if cand:
                 return int(m[0]), int(cand[0])

@@ -16,6 +16,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from factored_reco._unique import runs, stable_argsort, unique
 from factored_reco.consistency._checks import _Context
 from factored_reco.consistency._records import TerminalViolation
 from factored_reco.consistency._stats import (
@@ -56,12 +57,12 @@ def _end_empirical(ctx: _Context, ab: AbstractData, relevant: list[int], solutio
     rest = [int(c) for c in ab.index.rest]
     decode = ab.index.abstract_space.decode
     g = ab.actions[rows] * n + ab.states[rows]
-    failing_groups = np.unique(g[flag[rows]])
+    failing_groups = unique(g[flag[rows]])
     keep = np.isin(g, failing_groups)
     rows, g = rows[keep], g[keep]
-    order = np.argsort(g, kind="stable")
+    order = stable_argsort(g)
     rows, g = rows[order], g[order]
-    groups, start, size = np.unique(g, return_index=True, return_counts=True)
+    groups, start, size = runs(g)
 
     def record(gid: int, r: np.ndarray, test: str, outside, t=None) -> TerminalViolation:
         out = flag[r]
@@ -73,7 +74,7 @@ def _end_empirical(ctx: _Context, ab: AbstractData, relevant: list[int], solutio
             abstract_state=ctx.fmt_values(cols, decode(gid % n)),
             transitions=int(len(r)),
             failures=int(np.count_nonzero(out)),
-            contexts=int(len(np.unique(ab.contexts[r]))),
+            contexts=int(len(unique(ab.contexts[r]))),
             examples=[ctx.end_example(x) for x in first],
             p_value=None if t is None else t.p_value,
             adjusted_p_value=None if t is None else t.adjusted,
@@ -99,7 +100,7 @@ def _end_empirical(ctx: _Context, ab: AbstractData, relevant: list[int], solutio
             v,
             transitions=int(len(r)),
             failures=int(np.count_nonzero(out)),
-            contexts=int(len(np.unique(ab.contexts[r]))),
+            contexts=int(len(unique(ab.contexts[r]))),
         )
     # stochastic actions: does the failure outcome depend on a dropped variable, given s_bar?
     units = []

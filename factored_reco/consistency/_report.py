@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from factored_reco._unique import unique
 from factored_reco._utils import as_rng
 from factored_reco.consistency import _stats
 from factored_reco.consistency._checks import (
@@ -320,7 +321,7 @@ def check_consistency(
     >>> report["xy"].relevant_actions
     ['south', 'north', 'east', 'west']
     """
-    from factored_reco.recovery import RecoveryMDP
+    from factored_reco.recovery import RecoveryMDP, relevant_actions_of
 
     model, data, ctx, settings = _setup(
         model,
@@ -344,6 +345,19 @@ def check_consistency(
             mdps[vs] = RecoveryMDP.build(model, data, list(vs))
         return mdps[vs]
 
+    relevant: dict[tuple, list[int]] = {}
+    expert = data.expert_steps()
+
+    def relevant_of(vs: tuple[str, ...]) -> list[int]:
+        """A candidate's relevant actions, without building its MDP (most are never checked)."""
+        if vs not in relevant:
+            relevant[vs] = (
+                mdps[vs].relevant_actions()
+                if vs in mdps
+                else relevant_actions_of(expert.abstract(list(vs)))
+            )
+        return relevant[vs]
+
     checks: dict[str, AbstractionCheck] = {}
     for vs in variable_sets:
         chk = _check_abstraction(ctx, mdp_of(vs), gamma, declared=True)
@@ -351,11 +365,8 @@ def check_consistency(
 
     # suggestions: closed sets under parents for their own relevant actions
     suggestions, not_suggested, extra = [], [], {}
-    for vs in _closed_candidates(
-        model, lambda v: [model.actions[a] for a in mdp_of(v).relevant_actions()]
-    ):
-        rel = mdp_of(vs).relevant_actions()
-        if not rel:
+    for vs in _closed_candidates(model, lambda v: [model.actions[a] for a in relevant_of(v)]):
+        if not relevant_of(vs):
             not_suggested.append(vs)
             continue
         name = model.abstraction_name(vs)
@@ -697,7 +708,7 @@ def _check_abstraction(
         recoverable_states=int(np.count_nonzero(distance > 0)),
         unrecoverable_states=int(np.count_nonzero(distance < 0)),
         request_share=int(np.count_nonzero(distance < 0)) / model.n_states,
-        abstract_states_seen=int(len(np.unique(ab.states))),
+        abstract_states_seen=int(len(unique(ab.states))),
         abstract_transitions=int(len(s)),
         terminal_violations=ends + found,
         solution=sol,

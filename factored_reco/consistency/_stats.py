@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from factored_reco._unique import unique
 from factored_reco.space import column_ids
 
 _MC_CHUNK = 20_000  # Monte Carlo tables drawn at once
@@ -51,7 +52,7 @@ def _pair_codes(major: np.ndarray, minor: np.ndarray) -> tuple[np.ndarray, int]:
         return major.copy(), 1
     radix = int(minor.max()) + 1
     if (int(major.max()) + 1) * radix >= 2**62:
-        minor = np.unique(minor, return_inverse=True)[1].ravel().astype(np.int64)
+        minor = unique(minor, return_inverse=True)[1].ravel().astype(np.int64)
         radix = int(minor.max()) + 1
     return major * radix + minor, radix
 
@@ -62,10 +63,18 @@ def _multi_outcome_groups(keys: np.ndarray, outcome: np.ndarray) -> np.ndarray:
     >>> _multi_outcome_groups(np.array([3, 3, 1, 1, 2]), np.array([0, 1, 4, 4, 0])).tolist()
     [3]
     """
-    ku, ki = np.unique(keys, return_inverse=True)
+    keys = np.asarray(keys, dtype=np.int64)
+    outcome = np.asarray(outcome, dtype=np.int64)
+    if len(keys) == 0:
+        return keys.copy()
+    if int(keys.min()) >= 0 and (int(keys.max()) + 1) * (int(outcome.max()) + 1) < 2**62:
+        ku, ki = None, keys  # the keys themselves are the major digit: no ranking pass
+    else:
+        ku, ki = unique(keys, return_inverse=True)
     codes, radix = _pair_codes(ki.ravel(), outcome)
-    g = np.unique(codes) // radix
-    return ku[np.unique(g[1:][g[1:] == g[:-1]])]
+    g = unique(codes) // radix
+    multi = unique(g[1:][g[1:] == g[:-1]])
+    return multi if ku is None else ku[multi]
 
 
 def _reduce_table(table: np.ndarray) -> np.ndarray | None:
@@ -143,16 +152,19 @@ def _rcont_module():
     return _RCONT[0]
 
 
-def _table_summaries(tables: list) -> tuple[list, np.ndarray, np.ndarray]:
-    """``(margins, G, smallest expected count)`` of each table, vectorized over tables of one shape.
+def _table_summaries(tables: list) -> tuple[list, np.ndarray, np.ndarray, np.ndarray]:
+    """``(margins, G, smallest expected count, total)`` of each table, vectorized over tables of one shape.
 
-    >>> m, g, e = _table_summaries([np.array([[2, 0], [1, 3]]), np.array([[1, 1, 2], [2, 2, 0]])])
+    >>> m, g, e, n = _table_summaries([np.array([[2, 0], [1, 3]]), np.array([[1, 1, 2], [2, 2, 0]])])
     >>> [r.tolist() for r, _ in m], bool(np.isclose(g[0], _g_statistic(np.array([[2, 0], [1, 3]]),
     ...     np.array([2, 4]), np.array([3, 3])))), e.round(2).tolist()
     ([[2, 4], [4, 4]], True, [1.0, 1.0])
+    >>> n.tolist()
+    [6, 8]
     """
     k = len(tables)
     margins: list = [None] * k
+    totals = np.zeros(k, dtype=np.int64)
     g = np.zeros(k)
     emin = np.zeros(k)
     groups: dict = {}
@@ -168,9 +180,10 @@ def _table_summaries(tables: list) -> tuple[list, np.ndarray, np.ndarray]:
             terms = np.where(Tf > 0, Tf * np.log(Tf / E), 0.0)
         g[idx] = 2.0 * terms.sum(axis=(1, 2))
         emin[idx] = E.min(axis=(1, 2))
+        totals[idx] = n
         for j, i in enumerate(idx):
             margins[i] = (R[j], C[j])
-    return margins, g, emin
+    return margins, g, emin, totals
 
 
 @dataclass
@@ -178,6 +191,8 @@ class _Test:
     """One homogeneity test: the sum of G statistics over independent tables."""
 
     tables: list
+    #: The tables have no empty row or column and at least 2 of each (as :func:`_strata_tables` makes them).
+    reduced: bool = False
     statistic: float = 0.0
     p_value: float = 1.0
     method: str = "none"
@@ -186,9 +201,14 @@ class _Test:
     # chi-square approximation, to rank tests tied at the Monte Carlo floor
     asymptotic_p: float = 1.0
 
+    #: Observations over the tables (set by :meth:`run`).
+    _n: int | None = None
+
     @property
     def n(self) -> int:
-        return int(sum(t.sum() for t in self.tables))
+        if self._n is None:
+            self._n = int(sum(t.sum() for t in self.tables))
+        return self._n
 
     @property
     def margins(self) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -218,13 +238,15 @@ class _Test:
         """
         from scipy.special import chdtrc
 
-        self.tables = [
-            t for t in (_reduce_table(np.asarray(t)) for t in self.tables) if t is not None
-        ]
+        if not self.reduced:
+            self.tables = [
+                t for t in (_reduce_table(np.asarray(t)) for t in self.tables) if t is not None
+            ]
         if not self.tables:
             self.statistic, self.p_value, self.method = 0.0, 1.0, "none"
             return self
-        margins, g, expected = _table_summaries(self.tables)
+        margins, g, expected, totals = _table_summaries(self.tables)
+        self._n = int(totals.sum())
         self.statistic = float(sum(g.tolist()))
         expected = expected.tolist()
         df = sum((t.shape[0] - 1) * (t.shape[1] - 1) for t in self.tables)
@@ -290,7 +312,7 @@ class _Test:
 
         if isinstance(rng, _Streams):
             gen, h = rng.generator(self.tables), _stop_count(rng.alpha, n_resamples)
-            batches = _batches(n_resamples)
+            batches = _batches(n_resamples, h)
         else:
             gen, h = rng, math.inf
             batches = [
@@ -343,7 +365,6 @@ class _Test:
 #: check's seed and the test's tables) and stops early (Besag & Clifford's
 #: sequential test); ``False``, one stream shared by every test, every draw made.
 SEQUENTIAL = True
-_FIRST_BATCH = 100  # first batch of the sequential test; each next one doubles
 
 
 def _stop_count(alpha: float, n_resamples: int) -> int:
@@ -362,9 +383,18 @@ def _stop_count(alpha: float, n_resamples: int) -> int:
     return max(10, math.ceil(alpha * (n_resamples + 1) - 1e-9))
 
 
-def _batches(n: int) -> list[tuple[int, int]]:
-    """``(start, size)`` of the sequential test's batches: 100, 200, 400, ... up to ``n`` draws."""
-    out, start, size = [], 0, _FIRST_BATCH
+def _batches(n: int, first: int) -> list[tuple[int, int]]:
+    """``(start, size)`` of the sequential test's batches: ``first``, twice that, ... up to ``n`` draws.
+
+    The first batch is the stop count ``h``: no test can stop before ``h``
+    draws, and a test that is clearly not significant stops within about
+    ``h`` (nearly every draw is as extreme as the observed), so it draws
+    little more than it needs.
+
+    >>> _batches(1999, 20)
+    [(0, 20), (20, 40), (60, 80), (140, 160), (300, 320), (620, 640), (1260, 739)]
+    """
+    out, start, size = [], 0, max(1, first)
     while start < n:
         size = min(size, n - start, _MC_CHUNK)
         out.append((start, size))
@@ -466,7 +496,7 @@ class _Unit:
         tables = _strata_tables(column_ids(self.S, held, ctx.model.sizes), codes, self.out)
         if not tables:
             return None
-        t = _Test(tables).run(_mc_rng(ctx), ctx.n_resamples, ctx.decisive, ctx.split)
+        t = _Test(tables, reduced=True).run(_mc_rng(ctx), ctx.n_resamples, ctx.decisive, ctx.split)
         if t.n < ctx.min_count:
             self.no_verdict += 1
             return None
@@ -522,12 +552,12 @@ def _unique_triples(strata: np.ndarray, rows: np.ndarray, cols: np.ndarray):
     """
     if len(strata) == 0:
         return np.zeros((0, 3), dtype=np.int64), np.zeros(0, dtype=np.int64)
-    su, si = np.unique(strata, return_inverse=True)
-    ru, ri = np.unique(rows, return_inverse=True)
-    cu, ci = np.unique(cols, return_inverse=True)
+    su, si = unique(strata, return_inverse=True)
+    ru, ri = unique(rows, return_inverse=True)
+    cu, ci = unique(cols, return_inverse=True)
     si, ri, ci = (x.ravel().astype(np.int64) for x in (si, ri, ci))
-    rc_u, rc = np.unique(ri * len(cu) + ci, return_inverse=True)
-    codes, counts = np.unique(si * len(rc_u) + rc.ravel(), return_counts=True)
+    rc_u, rc = unique(ri * len(cu) + ci, return_inverse=True)
+    codes, counts = unique(si * len(rc_u) + rc.ravel(), return_counts=True)
     rc_of = rc_u[codes % len(rc_u)]
     triples = np.stack(
         [su[codes // len(rc_u)], ru[rc_of // len(cu)], cu[rc_of % len(cu)]], axis=1
