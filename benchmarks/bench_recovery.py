@@ -505,13 +505,20 @@ def dynamic_reco(taxi: GridTaxi, data, n_queries: int, rng) -> str:
     )
 
 
-def pipeline(n_traj: int, rng_seed: int = 1) -> str:
+#: Trajectories of the user-path data sets: about 2 * 10^5 and 10^7 transitions.
+PIPELINE_TRAJECTORIES = (1000, 53000)
+
+
+def pipeline(n_traj: int, rng_seed: int = 1) -> tuple[str, dict]:
     """The user path on one data set: Dataset.load + check + RecoAgent fit, against solve alone.
 
     Stochastic grid taxi with 10^7 states; ``solve`` = build + solve of the
     two declared abstractions on the same data (what ``factored-reco solve``
     does per abstraction). The data set is saved to ``.npz`` first and loaded
-    back, as a user would.
+    back, as a user would. The agent is fitted with the check's solutions
+    (``RecoAgent.fit(data, solutions=report)``: the check builds the recovery
+    MDPs, the fit solves them). The check's traced peak memory is measured in
+    a second, untimed run. Returns the table row and the figures.
     """
     import tempfile
 
@@ -521,8 +528,10 @@ def pipeline(n_traj: int, rng_seed: int = 1) -> str:
     taxi = GridTaxi.random(W, H, P, G, slip=0.2, seed=0)
     model = taxi.model()
     data = collect_grid_taxi(taxi, n_traj, seed=rng_seed)
+    del taxi
     with tempfile.TemporaryDirectory() as tmp:
         path = data.save(Path(tmp) / "data.npz")
+        del data
         gc.collect()
         t0 = time.perf_counter()
         loaded = Dataset.load(path, model)
@@ -533,17 +542,50 @@ def pipeline(n_traj: int, rng_seed: int = 1) -> str:
     t_solve = time.perf_counter() - t0
     gc.collect()
     t0 = time.perf_counter()
-    check_consistency(model, loaded, warn=False)
+    report = check_consistency(model, loaded, warn=False)
     t_check = time.perf_counter() - t0
     gc.collect()
     t0 = time.perf_counter()
-    RecoAgent(model, loaded, abstractions=["xy", "xyp"], gamma=GAMMA)
+    RecoAgent(model, abstractions=["xy", "xyp"], gamma=GAMMA).fit(loaded, solutions=report)
     t_fit = time.perf_counter() - t0
+    del report
+    peak = peak_mb(lambda: check_consistency(model, loaded, warn=False))
     total = t_load + t_check + t_fit
-    return (
+    fig = {
+        "rows": len(loaded),
+        "check_ratio": t_check / t_solve,
+        "path_ratio": total / t_solve,
+        "peak_mb": peak,
+        "data_mb": sum(getattr(loaded, k).nbytes for k in ("states", "actions", "next_states"))
+        / 2**20,
+    }
+    row = (
         f"| {len(loaded):,} | {t_load:.2f} | {t_check:.1f} | {t_fit:.2f} | {t_solve:.2f} "
-        f"| {t_check / t_solve:.1f}x | {total / t_solve:.1f}x |"
+        f"| {t_check / t_solve:.2f}x | {total / t_solve:.2f}x | {peak:,.0f} "
+        f"({peak / fig['data_mb']:.1f}x the data) |"
     )
+    return row, fig
+
+
+def pipeline_targets(figs: list[dict]) -> list[str]:
+    """The issue targets on the largest user-path data set, and memory against the rows."""
+    if not figs:
+        return []
+    big = max(figs, key=lambda f: f["rows"])
+    out = [
+        f"- check <= 2x solve at {big['rows']:,} rows: "
+        f"{'met' if big['check_ratio'] <= 2 else 'missed'} ({big['check_ratio']:.2f}x)",
+        f"- load + check + fit <= 3x solve at {big['rows']:,} rows: "
+        f"{'met' if big['path_ratio'] <= 3 else 'missed'} ({big['path_ratio']:.2f}x)",
+    ]
+    if len(figs) > 1:
+        small = min(figs, key=lambda f: f["rows"])
+        out.append(
+            f"- check's traced peak per row: {small['peak_mb'] * 2**20 / small['rows']:.0f} bytes at "
+            f"{small['rows']:,} rows, {big['peak_mb'] * 2**20 / big['rows']:.0f} bytes at "
+            f"{big['rows']:,} rows (linear in the rows when these are about equal or falling)"
+        )
+    return out
 
 
 def main(argv=None) -> int:
@@ -560,7 +602,8 @@ def main(argv=None) -> int:
         type=int,
         nargs="*",
         default=None,
-        help="trajectories of the user-path data sets (default 300 1000; none with --quick)",
+        help="trajectories of the user-path data sets (default 1000 53000: about 2e5 and 1e7 "
+        "transitions; none with --quick)",
     )
     args = p.parse_args(argv)
     max_states = args.max_states or (1e5 if args.quick else 1e8)
@@ -660,9 +703,14 @@ def main(argv=None) -> int:
                 gc.collect()
     pipe_lines = []
     if max_states >= 10**7:
-        for n_traj in args.pipeline_trajectories or [300, 1000]:
-            pipe_lines.append(pipeline(n_traj))
-            print(pipe_lines[-1], flush=True)
+        pipe_figs = []
+        for n_traj in args.pipeline_trajectories or PIPELINE_TRAJECTORIES:
+            line, fig = pipeline(n_traj)
+            pipe_lines.append(line)
+            pipe_figs.append(fig)
+            print(line, flush=True)
+            gc.collect()
+        pipe_lines += ["", *pipeline_targets(pipe_figs)]
     unpatched = [(10**3, unpatched_constructor_seconds(10**3))]
     if not args.quick:
         unpatched.append((10**4, unpatched_constructor_seconds(10**4)))
@@ -752,12 +800,14 @@ def report(rows, dyn_lines, unpatched, total, maxrss, args, loads, bandwidth, pi
         "## The user path: load, check, fit against solve (stochastic grid taxi, 10^7 states)",
         "",
         "`Dataset.load` of the saved `.npz`, `check_consistency` (declared abstractions, default "
-        "settings), `RecoAgent` fit over `xy` and `xyp`, against build + solve of the same two "
+        "settings), `RecoAgent` fit over `xy` and `xyp` with the check's solutions "
+        "(`fit(data, solutions=report)`), against build + solve of the same two "
         "abstractions on the same data. Targets: check <= 2x solve (issue 12), load + check + fit "
-        "<= 3x solve (issue 13), at 10^7 rows.",
+        "<= 3x solve (issue 13), at 10^7 rows. Peak: the check's traced peak memory (tracemalloc, "
+        "a second run), against the data set's states, actions and next states.",
         "",
-        "| rows | load s | check s | fit s | solve s | check / solve | load+check+fit / solve |",
-        "|---|---|---|---|---|---|---|",
+        "| rows | load s | check s | fit s | solve s | check / solve | load+check+fit / solve | check peak MB |",
+        "|---|---|---|---|---|---|---|---|",
         *pipe_lines,
         "",
         "## pymdptoolbox",

@@ -68,7 +68,7 @@ def test_table_sampler_draws_what_scipy_random_table_draws(seed):
         col = np.bincount(rng.integers(0, m, size=row.sum()), minlength=m)
         a_rng, b_rng = np.random.default_rng(seed + 100), np.random.default_rng(seed + 100)
         want = random_table(row, col).rvs(size=30, random_state=a_rng)
-        got = _table_sampler(row, col)(30, b_rng)
+        got = _table_sampler(row, col)(30, b_rng).reshape(want.shape)  # (size, cells)
         np.testing.assert_array_equal(got, want)
         assert a_rng.random() == b_rng.random()  # the same state afterwards
 
@@ -155,7 +155,7 @@ def test_g_by_the_tlogt_table_equals_the_g_statistic():
         col = col[col > 0]
         if len(col) < 2:
             continue
-        draws = _table_sampler(row, col)(50, rng)
+        draws = _table_sampler(row, col)(50, rng).reshape(50, len(row), len(col))
         np.testing.assert_allclose(
             _g_null(draws, row, col), _g_statistic(draws, row, col), rtol=1e-10, atol=1e-9
         )

@@ -74,3 +74,34 @@ def test_runs_equal_unique_with_index():
     for a, b in ((v, wv), (first, wfirst), (n, wn)):
         np.testing.assert_array_equal(a, b)
     assert [len(a) for a in runs(np.array([], dtype=np.int64))] == [0, 0, 0]
+
+
+def test_unique_triples_equal_numpy_rows():
+    """The consistency check's triple grouping (codes or ranks) equals np.unique(axis=0)."""
+    from factored_reco.consistency._stats import _unique_triples
+
+    rng = np.random.default_rng(4)
+    for _ in range(100):
+        n = int(rng.integers(1, 300))
+        his = [int(rng.choice([2, 5, 1000, 10**9, 2**40])) for _ in range(3)]
+        s, r, c = (rng.integers(-(h // 3) if h < 2**40 else 0, h, n) for h in his)
+        got, counts = _unique_triples(s, r, c)
+        want, wcounts = np.unique(np.stack([s, r, c], 1), axis=0, return_counts=True)
+        np.testing.assert_array_equal(got, want)
+        np.testing.assert_array_equal(counts, wcounts)
+
+
+def test_multi_outcome_groups_brute_force():
+    """Keys with two or more distinct outcomes, against a dictionary, on small and huge keys."""
+    from factored_reco.consistency._stats import _multi_outcome_groups
+
+    rng = np.random.default_rng(5)
+    for hi in (4, 10**6, 2**61):
+        keys = rng.integers(0, hi, 400)
+        keys[::3] = keys[0]
+        outcome = rng.integers(0, 3, 400)
+        seen: dict = {}
+        for k, o in zip(keys.tolist(), outcome.tolist()):
+            seen.setdefault(k, set()).add(o)
+        want = sorted(k for k, v in seen.items() if len(v) >= 2)
+        assert _multi_outcome_groups(keys, outcome).tolist() == want

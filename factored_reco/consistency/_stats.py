@@ -111,30 +111,28 @@ def _g_null(tables: np.ndarray, row: np.ndarray, col: np.ndarray) -> np.ndarray:
     return 2.0 * (xlogx[tables].sum(axis=(-2, -1)) - const)
 
 
-def _table_sampler(row: np.ndarray, col: np.ndarray):
+def _table_sampler(row: np.ndarray, col: np.ndarray, n: int | None = None):
     """``draw(size, rng)``: random tables with these margins, as ``scipy.stats.random_table``.
 
     The same draws as ``random_table(row, col).rvs(size=size, random_state=rng)``
     (scipy's own method choice and generator, called directly: the
     per-call argument checks cost more than small tables take to draw).
+    ``n`` is the table's total when the caller knows it. The draws come as
+    ``(size, rows * columns)``.
     """
     r = np.asarray(row, dtype=np.int64)
     c = np.asarray(col, dtype=np.int64)
-    rcont = _rcont_module()
+    rcont = _RCONT[0] if _RCONT else _rcont_module()
     if rcont is None:  # another scipy: the public sampler
         from scipy.stats import random_table
 
         dist = random_table(r, c)
-        return lambda size, rng: dist.rvs(size=size, random_state=rng)
-    n = int(r.sum())
+        return lambda size, rng: dist.rvs(size=size, random_state=rng).reshape(size, -1)
+    n = int(r.sum()) if n is None else n
     # scipy's rule (random_table_gen._rvs_select): Patefield when n > log(n + 1) * cells
-    fast = rcont.rvs_rcont2 if n > math.log(n + 1) * (len(r) * len(c)) else rcont.rvs_rcont1
-    shape = (len(r), len(c))
-
-    def draw(size, rng):
-        return fast(r, c, n, size, rng).reshape((size,) + shape)
-
-    return draw
+    cells = len(r) * len(c)
+    fast = rcont.rvs_rcont2 if n > math.log(n + 1) * cells else rcont.rvs_rcont1
+    return lambda size, rng: fast(r, c, n, size, rng).reshape(size, cells)
 
 
 _RCONT = []
@@ -201,8 +199,9 @@ class _Test:
     # chi-square approximation, to rank tests tied at the Monte Carlo floor
     asymptotic_p: float = 1.0
 
-    #: Observations over the tables (set by :meth:`run`).
+    #: Observations over the tables, and per table (set by :meth:`run`).
     _n: int | None = None
+    _totals: list = field(default_factory=list)
 
     @property
     def n(self) -> int:
@@ -247,6 +246,7 @@ class _Test:
             return self
         margins, g, expected, totals = _table_summaries(self.tables)
         self._n = int(totals.sum())
+        self._totals = totals.tolist()
         self.statistic = float(sum(g.tolist()))
         expected = expected.tolist()
         df = sum((t.shape[0] - 1) * (t.shape[1] - 1) for t in self.tables)
@@ -290,8 +290,13 @@ class _Test:
         top = max((int(margins[i][0].sum()) for i in sparse), default=0)
         k = np.arange(top + 1, dtype=np.float64)
         xlogx = k * np.log(np.maximum(k, 1.0))  # t log t of every count up to the largest n
-        draws = [_table_sampler(*margins[i]) for i in sparse]
-        ones = [np.ones(margins[i][0].size * margins[i][1].size) for i in sparse]
+        totals = self._totals if len(self._totals) == len(margins) else [None] * len(margins)
+        draws = [_table_sampler(*margins[i], totals[i]) for i in sparse]
+        ones_of: dict = {}  # one vector of ones per cell count
+        ones = [
+            ones_of.setdefault(m, np.ones(m))
+            for m in (margins[i][0].size * margins[i][1].size for i in sparse)
+        ]
         observed = sum(
             float(np.take(xlogx, self.tables[i].ravel()) @ o) for i, o in zip(sparse, ones)
         )
@@ -324,15 +329,13 @@ class _Test:
             null = np.zeros(n_resamples)
             for draw, o in zip(draws, ones):
                 for start, size in batches:
-                    null[start : start + size] += (
-                        np.take(xlogx, draw(size, gen).reshape(size, -1)) @ o
-                    )
+                    null[start : start + size] += np.take(xlogx, draw(size, gen)) @ o
             exceed, made = exceedances(null), n_resamples
         else:
             for _, size in batches:
                 null = np.zeros(size)
                 for draw, o in zip(draws, ones):
-                    null += np.take(xlogx, draw(size, gen).reshape(size, -1)) @ o
+                    null += np.take(xlogx, draw(size, gen)) @ o
                 e = exceedances(null)
                 if exceed + e >= h:
                     # stop at the draw where the count reaches h
@@ -552,6 +555,20 @@ def _unique_triples(strata: np.ndarray, rows: np.ndarray, cols: np.ndarray):
     """
     if len(strata) == 0:
         return np.zeros((0, 3), dtype=np.int64), np.zeros(0, dtype=np.int64)
+    cols3 = [np.asarray(x, dtype=np.int64) for x in (strata, rows, cols)]
+    lows = [int(x.min()) for x in cols3]
+    spans = [int(x.max()) - lo + 1 for x, lo in zip(cols3, lows)]
+    if spans[0] * spans[1] * spans[2] < 2**62:
+        # mixed-radix codes of the triples themselves: one sort, decoded back
+        codes = cols3[0] - lows[0]
+        for x, lo, span in zip(cols3[1:], lows[1:], spans[1:]):
+            codes = codes * span + (x - lo)
+        codes, counts = unique(codes, return_counts=True)
+        c = codes % spans[2] + lows[2]
+        codes //= spans[2]
+        r = codes % spans[1] + lows[1]
+        codes //= spans[1]
+        return np.stack([codes + lows[0], r, c], axis=1), counts
     su, si = unique(strata, return_inverse=True)
     ru, ri = unique(rows, return_inverse=True)
     cu, ci = unique(cols, return_inverse=True)
