@@ -561,8 +561,7 @@ def pipeline(n_traj: int, rng_seed: int = 1) -> tuple[str, dict]:
     }
     row = (
         f"| {len(loaded):,} | {t_load:.2f} | {t_check:.1f} | {t_fit:.2f} | {t_solve:.2f} "
-        f"| {t_check / t_solve:.2f}x | {total / t_solve:.2f}x | {peak:,.0f} "
-        f"({peak / fig['data_mb']:.1f}x the data) |"
+        f"| {t_check / t_solve:.2f}x | {total / t_solve:.2f}x | {peak:,.0f} |"
     )
     return row, fig
 
@@ -578,12 +577,16 @@ def pipeline_targets(figs: list[dict]) -> list[str]:
         f"- load + check + fit <= 3x solve at {big['rows']:,} rows: "
         f"{'met' if big['path_ratio'] <= 3 else 'missed'} ({big['path_ratio']:.2f}x)",
     ]
-    if len(figs) > 1:
-        small = min(figs, key=lambda f: f["rows"])
+    small = min(figs, key=lambda f: f["rows"])
+    if big["rows"] > small["rows"]:
+        # peak = a + b * rows: a is the state space's arrays (goal sets, distances), b the rows'
+        per_row = (big["peak_mb"] - small["peak_mb"]) * 2**20 / (big["rows"] - small["rows"])
+        data_row = big["data_mb"] * 2**20 / big["rows"]
         out.append(
-            f"- check's traced peak per row: {small['peak_mb'] * 2**20 / small['rows']:.0f} bytes at "
-            f"{small['rows']:,} rows, {big['peak_mb'] * 2**20 / big['rows']:.0f} bytes at "
-            f"{big['rows']:,} rows (linear in the rows when these are about equal or falling)"
+            f"- check's traced peak: {small['peak_mb']:,.0f} MB at {small['rows']:,} rows, "
+            f"{big['peak_mb']:,.0f} MB at {big['rows']:,} rows: {per_row:.0f} bytes per added row "
+            f"({per_row / data_row:.1f}x the {data_row:.0f} bytes a row of the data set holds); "
+            "the rest is the state space's (goal sets and distances of each abstraction)"
         )
     return out
 
