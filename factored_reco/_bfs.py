@@ -23,8 +23,6 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from factored_reco._unique import unique
-
 _ALL_ONES = np.uint64(0xFFFFFFFFFFFFFFFF)
 
 
@@ -233,7 +231,7 @@ def _reverse_bfs(
         if W > 1:
             cand = cand * W + np.repeat(word_of[fw], cnt)
         if tot * 64 < size:
-            cand = unique(cand)
+            cand = np.unique(cand)
         else:
             mark[cand] = True
             cand = np.flatnonzero(mark)
@@ -350,7 +348,7 @@ def _frontier_bfs(A, G: np.ndarray, max_depth: int | None) -> np.ndarray:
         cand = cand[dist[cand] < 0]
         if len(cand) == 0:
             break
-        cand = unique(cand)
+        cand = np.unique(cand)
         dist[cand] = depth
         frontier = cand
     return dist.reshape(n, m)

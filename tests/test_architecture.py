@@ -30,6 +30,7 @@ LAYERS = (
             "factored_reco._memory",
             "factored_reco._validation",
             "factored_reco._utils",  # as_rng, moved_attribute
+            "factored_reco._unique",  # numpy.unique for integer arrays, by counting or one sort
             "factored_reco.base",  # the policy protocol: REQUEST, Policy, BasePolicy, BaseEstimator
         ),
     ),
