@@ -785,6 +785,18 @@ def report(rows, dyn_lines, unpatched, total, maxrss, args, loads, bandwidth, pi
         "",
         *target_lines(rows),
         "",
+        "Why a missed target is missed (measured, [docs/scaling.md](../docs/scaling.md)): the "
+        "stochastic solver's sweep count is set by the slowest mode of the optimal policy's "
+        "transition matrix in each context (eigenvalues 0.80-0.88 of `gamma P_pi` on trap regions of "
+        "30-70 abstract states), not by propagation, and each sweep is within a small factor of its "
+        "bandwidth floor (table below); Gauss-Seidel orders, policy iteration, exact evaluation by "
+        "SuperLU, macro actions, over-relaxation, Aitken, Anderson acceleration (per context, "
+        "safeguarded, type II; periodic), float32 sweeps were each measured against it and none is "
+        'faster on every cell (docs/scaling.md, "Why the sweep count stays in the hundreds"). The '
+        "deterministic rows are one bit-parallel reverse BFS with one level per recovery step (hundreds "
+        "at 10^7-10^8); their time is mostly that level loop (the build and solve columns of the table "
+        "split it).",
+        "",
         "## Cost of one settling sweep (stochastic solver, full width)",
         "",
         "Bytes touched: each stored entry of the self-loop-free matrices reads its successor's row of "
