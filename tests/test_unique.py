@@ -105,3 +105,67 @@ def test_multi_outcome_groups_brute_force():
             seen.setdefault(k, set()).add(o)
         want = sorted(k for k, v in seen.items() if len(v) >= 2)
         assert _multi_outcome_groups(keys, outcome).tolist() == want
+
+
+def _lake_with_a_wrong_dbn():
+    """gymnasium's FrozenLake-v1 8x8, slippery, declaring that episodes end by the column only."""
+    from factored_reco import FactoredModel
+
+    return FactoredModel.from_dict(
+        {
+            "model": {
+                "name": "lake_8x8_wrong_ends",
+                "env": "FrozenLake-v1",
+                "env_kwargs": {"map_name": "8x8", "is_slippery": True},
+            },
+            "variables": {"row": {"size": 8}, "col": {"size": 8}},
+            "actions": {"names": ["left", "down", "right", "up"]},
+            "dbn": {
+                "default": {"row": ["row"], "col": ["row", "col"]},
+                "terminal": ["col"],
+                "failure": ["col"],
+            },
+            "abstractions": {"row": ["row"], "col": ["col"]},
+        }
+    )
+
+
+def test_the_check_report_is_the_same_with_numpy_grouping(monkeypatch):
+    """The speed-up changes no report: the check with numpy's own unique / stable argsort, and
+    with the sorting path forced, gives the same JSON (a slippery domain with Monte Carlo
+    tests, DBN violations and unsafe abstractions, so every grouping is used)."""
+    import importlib
+
+    from factored_reco import check_consistency
+    from factored_reco.collection import collect
+
+    model = _lake_with_a_wrong_dbn()
+    data = collect(model, 30, seed=1)
+    fast = check_consistency(model, data, seed=0, warn=False)
+    assert fast.dbn_violations and any(v.test == "monte-carlo" for v in fast.dbn_violations)
+    want = fast.to_json()
+    with monkeypatch.context() as mp:  # the counting and sorting paths of _unique itself
+        mp.setattr(_unique, "_DENSE_MIN", 0)
+        mp.setattr(_unique, "_DENSE_FACTOR", 0)
+        assert check_consistency(model, data, seed=0, warn=False).to_json() == want
+    with monkeypatch.context() as mp:  # numpy's own functions everywhere they are used
+        for name in (
+            "factored_reco.dataset",
+            "factored_reco.recovery",
+            "factored_reco.consistency._report",
+            "factored_reco.consistency._checks",
+            "factored_reco.consistency._stats",
+            "factored_reco.consistency._ends",
+        ):
+            module = importlib.import_module(name)
+            mp.setattr(module, "unique", np.unique, raising=False)
+            mp.setattr(
+                module, "stable_argsort", lambda x: np.argsort(x, kind="stable"), raising=False
+            )
+            mp.setattr(
+                module,
+                "runs",
+                lambda x: np.unique(x, return_index=True, return_counts=True),
+                raising=False,
+            )
+        assert check_consistency(model, data, seed=0, warn=False).to_json() == want
