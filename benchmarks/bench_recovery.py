@@ -794,8 +794,9 @@ def report(rows, dyn_lines, unpatched, total, maxrss, args, loads, bandwidth, pi
         "safeguarded, type II; periodic), float32 sweeps were each measured against it and none is "
         'faster on every cell (docs/scaling.md, "Why the sweep count stays in the hundreds"). The '
         "deterministic rows are one bit-parallel reverse BFS with one level per recovery step (hundreds "
-        "at 10^7-10^8); their time is mostly that level loop (the build and solve columns of the table "
-        "split it).",
+        "at 10^7-10^8); their time is mostly that level loop (at 10^8, {y, x}, medium: 187 levels, "
+        "5.6 s of 7.3 s; decoding the bit planes into distances and policy the rest; docs/scaling.md, "
+        '"Results on this machine kind").',
         "",
         "## Cost of one settling sweep (stochastic solver, full width)",
         "",
