@@ -36,26 +36,58 @@ def _pack_columns(mask: np.ndarray) -> np.ndarray:
     return out.view(np.uint64)
 
 
+def _spread_bytes() -> np.ndarray:
+    """``table[b]``: the uint64 whose byte ``k`` is bit ``k`` of ``b`` (0 or 1), for every byte ``b``."""
+    b = np.arange(256, dtype=np.uint64)
+    table = np.zeros(256, dtype=np.uint64)
+    for k in range(8):
+        table |= ((b >> np.uint64(k)) & np.uint64(1)) << np.uint64(8 * k)
+    return table
+
+
+_SPREAD = _spread_bytes()
+
+
 def _unpack_planes(planes: list, m: int) -> np.ndarray:
-    """Bit planes (each ``(n, W)`` uint64) -> ``(n, m)`` codes ``sum_j bit_j << j`` (uint8/uint16)."""
+    """Bit planes (each ``(n, W)`` uint64) -> ``(n, m)`` codes ``sum_j bit_j << j`` (uint8/uint16/uint32).
+
+    Bit ``c`` of a row is pair ``c``; its code's bit ``j`` is in plane ``j``. Eight
+    planes at a time, each byte of a plane is spread by a 256-entry table into
+    the eight output bytes of its pairs (one look-up per 8 pairs and plane,
+    not one unpacked byte per pair and plane).
+
+    >>> p0 = np.array([[0b0101]], dtype=np.uint64)   # pairs 0 and 2 have bit 0
+    >>> p1 = np.array([[0b0110]], dtype=np.uint64)   # pairs 1 and 2 have bit 1
+    >>> _unpack_planes([p0, p1], 4).tolist()
+    [[1, 2, 3, 0]]
+    """
     n = planes[0].shape[0]
     nb = len(planes)
-
-    def bits(p):
-        return np.unpackbits(p.view(np.uint8).reshape(n, -1), axis=1, count=m, bitorder="little")
-
-    acc = bits(planes[0])
-    for j in range(1, min(nb, 8)):
-        u = bits(planes[j])
-        u <<= j
-        acc |= u
-    if nb <= 8:
-        return acc
-    out = acc.astype(np.uint16)
-    for j in range(8, nb):
-        u = bits(planes[j]).astype(np.uint16)
-        u <<= j
-        out |= u
+    dtype = np.uint8 if nb <= 8 else np.uint16 if nb <= 16 else np.uint32
+    out = np.zeros((n, m), dtype=dtype)
+    if n == 0 or m == 0:
+        return out
+    planes = [np.ascontiguousarray(p).view(np.uint8) for p in planes]  # (n, W * 8) bytes
+    # rows in chunks whose spread words (8 bytes per pair) stay in the cache
+    step = max(1, (1 << 17) // planes[0].shape[1])
+    acc = np.empty((min(step, n), planes[0].shape[1]), dtype=np.uint64)
+    v = np.empty_like(acc)
+    for r0 in range(0, n, step):
+        r1 = min(n, r0 + step)
+        a, t = acc[: r1 - r0], v[: r1 - r0]
+        for g in range(0, nb, 8):
+            for j, p in enumerate(planes[g : g + 8]):
+                np.take(_SPREAD, p[r0:r1], out=a if j == 0 else t)
+                if j:
+                    t <<= np.uint64(j)
+                    a |= t
+            byte = a.view(np.uint8).reshape(r1 - r0, -1)[:, :m]
+            if g == 0:
+                out[r0:r1] = byte
+            else:
+                part = byte.astype(dtype)
+                part <<= g
+                out[r0:r1] |= part
     return out
 
 
@@ -110,8 +142,7 @@ class _Reach:
 
     def distances(self, dtype) -> np.ndarray:
         """The full ``(n, m)`` distances in ``dtype``: fewest steps, ``-1`` where unreached."""
-        part = self.stored_levels().astype(dtype)
-        part -= 1
+        part = np.subtract(self.stored_levels(), 1, dtype=dtype)  # one pass: cast and shift
         return self.scatter(part, -1, dtype)
 
     def scatter(self, part: np.ndarray, fill, dtype) -> np.ndarray:
@@ -121,9 +152,18 @@ class _Reach:
         out = np.full((self.n, self.m), fill, dtype=dtype)
         if self.cols is None:
             out[self.rows] = part
-        else:  # np.ix_ is several times faster than out[:, cols] = part
-            rows = np.arange(self.n) if self.rows is None else self.rows
-            out[np.ix_(rows, self.cols)] = part
+            return out
+        # columns placed in row chunks that stay in the cache, then whole rows copied
+        # (about 2x faster than out[np.ix_(rows, cols)] = part, itself far faster than
+        # out[:, cols] = part)
+        rows = np.arange(self.n) if self.rows is None else self.rows
+        step = max(1, (1 << 18) // max(self.m, 1))
+        tmp = np.empty((min(step, len(rows)), self.m), dtype=dtype)
+        for r0 in range(0, len(rows), step):
+            t = tmp[: min(step, len(rows) - r0)]
+            t.fill(fill)
+            t[:, self.cols] = part[r0 : r0 + step]
+            out[rows[r0 : r0 + step]] = t
         return out
 
 
