@@ -273,3 +273,39 @@ def test_reco_agent_fit_with_the_checks_solutions_acts_as_a_fresh_fit(rainy_data
     assert all(s is report[s.mdp.name].solution for s in reused.solutions_)
     states = rainy_data.space.decode(np.arange(rainy_data.space.n))
     np.testing.assert_array_equal(reused.act_batch(states), fresh.act_batch(states))
+
+
+@pytest.mark.parametrize("n_planes", [1, 5, 8, 9, 16])
+def test_bit_plane_decoding_equals_unpackbits(n_planes):
+    """_unpack_planes (table look-ups in row chunks) equals decoding every bit with np.unpackbits."""
+    from factored_reco._bfs import _unpack_planes
+
+    rng = np.random.default_rng(n_planes)
+    for n, W, m in [(1, 1, 1), (5, 1, 64), (7, 2, 100), (3, 3, 192), (40_000, 1, 37)]:
+        planes = [rng.integers(0, 2**64, size=(n, W), dtype=np.uint64) for _ in range(n_planes)]
+        want = np.zeros((n, m), dtype=np.uint32)
+        for j, p in enumerate(planes):
+            bits = np.unpackbits(p.view(np.uint8).reshape(n, -1), axis=1, bitorder="little")
+            want |= bits[:, :m].astype(np.uint32) << j
+        got = _unpack_planes(planes, m)
+        assert got.dtype == (np.uint8 if n_planes <= 8 else np.uint16)
+        np.testing.assert_array_equal(got, want)
+
+
+def test_reach_scatter_equals_fancy_indexing():
+    """_Reach.scatter (columns placed in row chunks) equals out[np.ix_(rows, cols)] = part."""
+    from factored_reco._bfs import _Reach
+
+    rng = np.random.default_rng(0)
+    for n, m in [(3, 2), (50, 7), (400, 1000)]:
+        rows = np.sort(rng.choice(n, max(1, n - 2), replace=False))
+        cols = np.sort(rng.choice(m, max(1, m // 2), replace=False))
+        part = rng.integers(0, 100, size=(len(rows), len(cols))).astype(np.int16)
+        for r in (rows, None):
+            reach = _Reach(n, m, r, [], None, 0, cols=cols)
+            want = np.full((n, m), -1, dtype=np.int16)
+            want[np.ix_(np.arange(n) if r is None else r, cols)] = (
+                part if r is not None else rng.integers(0, 100, size=(n, len(cols)))
+            )
+            src = want[np.ix_(np.arange(n) if r is None else r, cols)]
+            np.testing.assert_array_equal(reach.scatter(src, -1, np.int16), want)
