@@ -798,6 +798,12 @@ def report(rows, dyn_lines, unpatched, total, maxrss, args, loads, bandwidth, pi
         "5.6 s of 7.3 s; decoding the bit planes into distances and policy the rest; docs/scaling.md, "
         '"Results on this machine kind").',
         "",
+        "## The paper-scale taxi experiment",
+        "",
+        "`make bench` runs `benchmarks/bench_taxi.py` after this benchmark and keeps its output in "
+        "[results_taxi.txt](results_taxi.txt): the full taxi grid (9 agents x 10 sizes x 200 trials "
+        "x 100 episodes) against a plain `env.step` loop; target (issue 13) <= 15 s on 2 cores.",
+        "",
         "## Cost of one settling sweep (stochastic solver, full width)",
         "",
         "Bytes touched: each stored entry of the self-loop-free matrices reads its successor's row of "
