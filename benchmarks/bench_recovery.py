@@ -795,7 +795,7 @@ def report(rows, dyn_lines, unpatched, total, maxrss, args, loads, bandwidth, pi
         'faster on every cell (docs/scaling.md, "Why the sweep count stays in the hundreds"). The '
         "deterministic rows are one bit-parallel reverse BFS with one level per recovery step (hundreds "
         "at 10^7-10^8); their time is mostly that level loop (at 10^8, {y, x}, medium: 187 levels, "
-        "5.6 s of 7.3 s; decoding the bit planes into distances and policy the rest; docs/scaling.md, "
+        "5.3-5.6 s; decoding the bit planes into distances and policy about 1 s; docs/scaling.md, "
         '"Results on this machine kind").',
         "",
         "## The paper-scale taxi experiment",
