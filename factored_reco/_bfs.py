@@ -149,10 +149,15 @@ class _Reach:
         """A full ``(n, m)`` array with ``part`` at ``(rows, cols)`` and ``fill`` elsewhere."""
         if self.rows is None and self.cols is None:
             return part.astype(dtype, copy=False)
-        out = np.full((self.n, self.m), fill, dtype=dtype)
         if self.cols is None:
+            out = np.full((self.n, self.m), fill, dtype=dtype)
             out[self.rows] = part
             return out
+        # when every row was searched each is written whole below: no fill first
+        if self.rows is None:
+            out = np.empty((self.n, self.m), dtype=dtype)
+        else:
+            out = np.full((self.n, self.m), fill, dtype=dtype)
         # columns placed in row chunks that stay in the cache, then whole rows copied
         # (about 2x faster than out[np.ix_(rows, cols)] = part, itself far faster than
         # out[:, cols] = part)

@@ -6,28 +6,5 @@ imports from :mod:`factored_reco.consistency.plots`.
 
 from __future__ import annotations
 
-from factored_reco.consistency.plots import (
-    FIGURE_NAMES,
-    action_displacements,
-    coverage_grid,
-    default_context,
-    parse_context,
-    plot_coverage,
-    plot_relevant_actions,
-    relevant_action_grid,
-    require_grid,
-    write_figures,
-)
-
-__all__ = [
-    "require_grid",
-    "parse_context",
-    "default_context",
-    "action_displacements",
-    "coverage_grid",
-    "relevant_action_grid",
-    "plot_coverage",
-    "plot_relevant_actions",
-    "write_figures",
-    "FIGURE_NAMES",
-]
+from factored_reco.consistency.plots import *  # noqa: F403 - the names of its __all__
+from factored_reco.consistency.plots import __all__  # noqa: F401 - one list, kept there

@@ -23,7 +23,6 @@ Examples
 
 from __future__ import annotations
 
-import json
 import math
 import warnings
 from dataclasses import dataclass, field
@@ -192,9 +191,6 @@ class ModelReport(_ChecksByName):
                 for s in self.suggestions
             ],
         }
-
-    def to_json(self, indent: int | None = 2) -> str:
-        return json.dumps(self.to_dict(), indent=indent) + "\n"
 
     def to_markdown(self) -> str:
         return _markdown(self)

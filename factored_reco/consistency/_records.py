@@ -8,6 +8,7 @@ there).
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 
 from factored_reco.exceptions import UnknownNameError
@@ -18,7 +19,7 @@ class ConsistencyWarning(UserWarning):
 
 
 class _ChecksByName:
-    """What the reports share: ``report[name]`` is an abstraction's check, iterating gives them all.
+    """What the reports share: ``report[name]`` (a check), iteration over the checks, ``to_json``.
 
     A report keeps its checks in a ``checks`` dict by abstraction name; an
     unknown name raises :class:`~factored_reco.exceptions.UnknownNameError`
@@ -37,6 +38,10 @@ class _ChecksByName:
 
     def __iter__(self):
         return iter(self.checks.values())
+
+    def to_json(self, indent: int | None = 2) -> str:
+        """:meth:`to_dict` as JSON text."""
+        return json.dumps(self.to_dict(), indent=indent) + "\n"
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,6 @@ per-abstraction verdicts alone. The method is described in the docstring of
 
 from __future__ import annotations
 
-import json
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -220,10 +219,6 @@ class ConsistencyReport(_ChecksByName):
             "dbn_tests": self.dbn_tests,
             "settings": dict(self.settings),
         }
-
-    def to_json(self, indent: int | None = 2) -> str:
-        """:meth:`to_dict` as JSON text."""
-        return json.dumps(self.to_dict(), indent=indent) + "\n"
 
     def to_markdown(self) -> str:
         """A report a person reads: the summary table first, then the evidence."""

@@ -122,7 +122,7 @@ def _table_sampler(row: np.ndarray, col: np.ndarray, n: int | None = None):
     """
     r = np.asarray(row, dtype=np.int64)
     c = np.asarray(col, dtype=np.int64)
-    rcont = _RCONT[0] if _RCONT else _rcont_module()
+    rcont = _rcont_module()
     if rcont is None:  # another scipy: the public sampler
         from scipy.stats import random_table
 

@@ -50,7 +50,6 @@ True
 
 from __future__ import annotations
 
-import json
 import warnings
 from dataclasses import dataclass, field
 
@@ -174,9 +173,6 @@ class ContinuousConsistencyReport(_ChecksByName):
             "dbn_violations": [],
             "settings": dict(self.settings),
         }
-
-    def to_json(self, indent: int | None = 2) -> str:
-        return json.dumps(self.to_dict(), indent=indent) + "\n"
 
     def to_markdown(self) -> str:
         m, d = self.model, self.data
