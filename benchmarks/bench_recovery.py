@@ -46,13 +46,9 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from factored_reco import RecoAgent, RecoveryMDP  # noqa: E402
-from factored_reco._recovery_solve import (  # noqa: E402
-    _eliminate_self_loops,
-    _gauss_seidel_sweep,
-    _row_blocks,
-)
-from factored_reco.collection import collect_grid_taxi  # noqa: E402
+from factored_reco.data.collection import collect_grid_taxi  # noqa: E402
 from factored_reco.envs.grid_taxi import GridTaxi  # noqa: E402
+from factored_reco.recovery.solve import _eliminate_self_loops, _gauss_seidel_sweep, _row_blocks  # noqa: E402
 from factored_reco.solvers import value_iteration  # noqa: E402
 
 GAMMA = 0.95

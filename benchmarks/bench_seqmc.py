@@ -1,6 +1,6 @@
 """Benchmark: sequential Monte Carlo (one stream per test) against the shared-stream full test.
 
-Two parts, both comparing ``factored_reco.consistency._stats.SEQUENTIAL`` off
+Two parts, both comparing ``factored_reco.consistency._statistics.SEQUENTIAL`` off
 (every Monte Carlo test draws all ``n_resamples`` tables from one stream shared
 by every test) and on (each test its own stream, Besag & Clifford's sequential
 stop):
@@ -25,8 +25,8 @@ import time
 import warnings
 
 from factored_reco import FactoredModel, check_consistency
-from factored_reco.collection import collect
-from factored_reco.consistency import _stats
+from factored_reco.consistency import _statistics as _stats
+from factored_reco.data.collection import collect
 
 _NUMBERS = {"p_value", "adjusted_p_value", "resamples", "settings"}
 
@@ -118,7 +118,7 @@ def timing(trajectories, modes=(True, False)) -> int:
     sys.path.insert(0, "benchmarks")
     from bench_recovery import SIZES
 
-    from factored_reco.collection import collect_grid_taxi
+    from factored_reco.data.collection import collect_grid_taxi
     from factored_reco.envs.grid_taxi import GridTaxi
 
     W, H, P, G = SIZES[10**7]

@@ -8,7 +8,7 @@ Measures, on this machine:
 2. the same work done the plain way: for every cell, the agents are fitted
    (the same core objects) and every test episode is played with
    ``env.step`` and per-state ``agent.act`` calls, requests answered by a
-   :class:`~factored_reco.policies.Supervisor`. This loop is timed on a subset
+   :class:`~factored_reco.agents.supervisors.Supervisor`. This loop is timed on a subset
    (one trial per data size, ``--loop-episodes`` episodes per agent) and
    extrapolated linearly to the full grid (fitting time x trials, episode time
    x trials x episodes / loop-episodes), on one core; the report divides it by
@@ -38,8 +38,10 @@ from factored_reco.experiments import taxi as T  # noqa: E402
 
 def plain_loop_subset(cfg: T.TaxiConfig, episodes: int) -> tuple[float, float, int]:
     """Fit and play one trial per data size the plain way; returns (fit seconds, episode seconds, steps)."""
+    from factored_reco.agents.imitation import ImitationPolicy
+    from factored_reco.agents.reco import RecoAgent
+    from factored_reco.agents.supervisors import SupervisedPolicy, Supervisor
     from factored_reco.baselines.nearest_neighbor import NearestNeighborPolicy
-    from factored_reco.policies import ImitationPolicy, RecoAgent, SupervisedPolicy, Supervisor
 
     model, dyn, expert, _, _ = TB._context(cfg.model)
     expert.bind(model)

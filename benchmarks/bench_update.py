@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from factored_reco import Dataset, RecoAgent, collect, load_model
-from factored_reco.generators import write_grid_taxi
+from factored_reco.data.generators import write_grid_taxi
 
 
 def _answers(model, data, agent):

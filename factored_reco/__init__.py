@@ -23,40 +23,40 @@ __version__ = "0.1.0"
 #: Public names of the base install -> the module defining each.
 _CORE = {
     # models and data
-    "FactoredModel": "factored_reco.model",
-    "Variable": "factored_reco.model",
-    "load_model": "factored_reco.model",
-    "bundled_models": "factored_reco.model",
-    "DBN": "factored_reco.dbn",
-    "FactoredSpace": "factored_reco.space",
-    "AbstractionIndex": "factored_reco.space",
-    "Dataset": "factored_reco.dataset",
-    "AbstractData": "factored_reco.dataset",
+    "FactoredModel": "factored_reco.model.factored_model",
+    "Variable": "factored_reco.model.factored_model",
+    "load_model": "factored_reco.model.factored_model",
+    "bundled_models": "factored_reco.model.factored_model",
+    "DBN": "factored_reco.model.dbn",
+    "FactoredSpace": "factored_reco.model.space",
+    "AbstractionIndex": "factored_reco.model.space",
+    "Dataset": "factored_reco.data.dataset",
+    "AbstractData": "factored_reco.data.abstract",
     # recovery
-    "RecoveryMDP": "factored_reco.recovery",
-    "RecoverySolution": "factored_reco.recovery",
+    "RecoveryMDP": "factored_reco.recovery.mdp",
+    "RecoverySolution": "factored_reco.recovery.mdp",
     "value_iteration": "factored_reco.solvers",
     "shortest_path_lengths": "factored_reco.solvers",
     # agents
     "REQUEST": "factored_reco.base",
     "Policy": "factored_reco.base",
-    "ImitationPolicy": "factored_reco.policies",
-    "RecoAgent": "factored_reco.policies",
-    "DynamicReco": "factored_reco.policies",
-    "Supervisor": "factored_reco.policies",
-    "SupervisedPolicy": "factored_reco.policies",
+    "ImitationPolicy": "factored_reco.agents.imitation",
+    "RecoAgent": "factored_reco.agents.reco",
+    "DynamicReco": "factored_reco.agents.reco",
+    "Supervisor": "factored_reco.agents.supervisors",
+    "SupervisedPolicy": "factored_reco.agents.supervisors",
     # baselines and environments
     "OptimalExpert": "factored_reco.experts",
-    "collect": "factored_reco.collection",
+    "collect": "factored_reco.data.collection",
     "FactoredBatchRL": "factored_reco.baselines.factored_batch_rl",
     "NearestNeighborPolicy": "factored_reco.baselines.nearest_neighbor",
     "NavigationEnv": "factored_reco.envs.navigation",
     "NavigationExpert": "factored_reco.experts",
     # persistence
-    "save_solution": "factored_reco.persistence",
-    "load_solution": "factored_reco.persistence",
-    "save_agent": "factored_reco.persistence",
-    "load_agent": "factored_reco.persistence",
+    "save_solution": "factored_reco.agents.persistence",
+    "load_solution": "factored_reco.agents.persistence",
+    "save_agent": "factored_reco.agents.persistence",
+    "load_agent": "factored_reco.agents.persistence",
     # learning the DBN
     "learn_dbn": "factored_reco.learn",
     "LearnedDBN": "factored_reco.learn",
@@ -96,8 +96,8 @@ _EXTRAS = {
     "WeightedL1": "factored_reco.continuous.distances",
     "DensityScore": "factored_reco.continuous.distances",
     # Minari data sets: the `minari` extra
-    "to_minari": "factored_reco.minari_io",
-    "from_minari": "factored_reco.minari_io",
+    "to_minari": "factored_reco.data.minari_io",
+    "from_minari": "factored_reco.data.minari_io",
 }
 
 _EXPORTS = {**_CORE, **_EXTRAS}

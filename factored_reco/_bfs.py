@@ -13,7 +13,7 @@ successors.
 
 Everything here is private: :func:`factored_reco.solvers.shortest_path_lengths`
 is the public entry point, and the recovery solvers
-(:mod:`factored_reco._recovery_solve`) use the engine directly.
+(:mod:`factored_reco.recovery.solve`) use the engine directly.
 """
 
 from __future__ import annotations

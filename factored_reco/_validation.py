@@ -1,4 +1,4 @@
-"""Argument checks at the public entry points: states and solver parameters.
+"""Argument checks at the public entry points: states, seeds and solver parameters.
 
 Every check raises :class:`~factored_reco.exceptions.ParameterError` (a
 ``ValueError`` and a ``TypeError``) naming the argument, what was found and
@@ -31,7 +31,13 @@ import numpy as np
 
 from factored_reco.exceptions import ParameterError
 
-__all__ = ["as_states", "check_open_unit", "check_positive_int", "check_positive_float"]
+__all__ = [
+    "as_rng",
+    "as_states",
+    "check_open_unit",
+    "check_positive_int",
+    "check_positive_float",
+]
 
 
 def _found(value) -> str:
@@ -156,3 +162,19 @@ def as_states(model, states, *, single: bool = False, name: str | None = None) -
             f"{label(r, c)} ({model.variables[c].name}) = {v} is outside the domain 0..{sizes[c] - 1}"
         )
     return np.ascontiguousarray(arr, dtype=np.int64)
+
+
+def as_rng(seed: int | np.random.Generator | None) -> np.random.Generator:
+    """Turn a seed argument into a ``numpy.random.Generator``.
+
+    A ``Generator`` is returned as it is (so that a caller's stream goes on);
+    an int or ``None`` seeds a new one (``numpy.random.default_rng``).
+
+    Examples
+    --------
+    >>> int(as_rng(1).integers(10)) == int(as_rng(1).integers(10))
+    True
+    """
+    if isinstance(seed, np.random.Generator):
+        return seed
+    return np.random.default_rng(seed)

@@ -100,7 +100,7 @@ class PersistenceError(FactoredRecoError, ValueError):
 class ModelMismatchError(DatasetError, PersistenceError):
     """Data, transitions or a saved file belong to another model (another content hash).
 
-    The one error of the one check, :func:`factored_reco.model.require_same_model`;
+    The one error of the one check, :func:`factored_reco.model.factored_model.require_same_model`;
     a :class:`DatasetError` (data in memory) and a :class:`PersistenceError`
     (a saved file) at once. The message names where, what, the model it belongs
     to and the model it was given to, e.g. ``d.npz: the data set belongs to model

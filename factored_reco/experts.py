@@ -14,9 +14,9 @@ One place for every expert the toolkit ships:
   controllers of gymnasium's classic-control tasks.
 
 Each answers ``act_batch(states)`` (the functions ``state -> action``), so
-:mod:`factored_reco.collection` rolls any of them out, and ``factored-reco
+:mod:`factored_reco.data.collection` rolls any of them out, and ``factored-reco
 collect MODEL --expert factored_reco.experts:NAME`` names one on the command
-line (the old path ``factored_reco.envs.experts:NAME`` still works).
+line (the old path ``factored_reco.experts:NAME`` still works).
 
 Examples
 --------
@@ -54,9 +54,9 @@ from factored_reco.envs.navigation import (
 )
 from factored_reco.envs.tabular import TabularDynamics
 from factored_reco.exceptions import ConfigError
-from factored_reco.model import FactoredModel, load_model
+from factored_reco.model.factored_model import FactoredModel, load_model
+from factored_reco.model.space import FactoredSpace
 from factored_reco.solvers import greedy_actions, value_iteration
-from factored_reco.space import FactoredSpace
 
 __all__ = [
     "OptimalExpert",

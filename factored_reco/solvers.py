@@ -9,8 +9,8 @@ of all contexts are solved at once.
 
 The exact shortest paths run on the bit-parallel reverse BFS engine of
 :mod:`factored_reco._bfs`; the solvers specific to recovery MDPs (what
-:meth:`RecoveryMDP.solve <factored_reco.recovery.RecoveryMDP.solve>` calls)
-are in :mod:`factored_reco._recovery_solve`.
+:meth:`RecoveryMDP.solve <factored_reco.recovery.mdp.RecoveryMDP.solve>` calls)
+are in :mod:`factored_reco.recovery.solve`.
 
 Examples
 --------

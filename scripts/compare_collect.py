@@ -35,7 +35,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 
 PRODUCER = r'''
-import hashlib, json, os, sys, warnings
+import hashlib, importlib, importlib.util, json, os, sys, warnings
 # the editable install's finder would serve modules missing from the tree under test
 sys.meta_path = [f for f in sys.meta_path if "editable" not in repr(f).lower()]
 import numpy as np
@@ -50,12 +50,12 @@ def first(*paths):
             continue
     raise ImportError(paths)
 
-collect = first(("factored_reco.collection", "collect"), ("factored_reco.baselines.expert", "collect"))
-collect_grid_taxi = first(("factored_reco.collection", "collect_grid_taxi"),
+collect = first(("factored_reco.data.collection", "collect"), ("factored_reco.collection", "collect"), ("factored_reco.baselines.expert", "collect"))
+collect_grid_taxi = first(("factored_reco.data.collection", "collect_grid_taxi"), ("factored_reco.collection", "collect_grid_taxi"),
                           ("factored_reco.envs.grid_taxi", "collect_grid_taxi"))
-collect_navigation = first(("factored_reco.collection", "collect_navigation"),
+collect_navigation = first(("factored_reco.data.collection", "collect_navigation"), ("factored_reco.collection", "collect_navigation"),
                            ("factored_reco.envs.navigation", "collect_navigation"))
-rollout_navigation = first(("factored_reco.collection", "rollout_navigation"),
+rollout_navigation = first(("factored_reco.data.collection", "rollout_navigation"), ("factored_reco.collection", "rollout_navigation"),
                            ("factored_reco.envs.navigation", "rollout_navigation"))
 NavigationExpert = first(("factored_reco.experts", "NavigationExpert"),
                          ("factored_reco.envs.navigation", "NavigationExpert"))
@@ -63,6 +63,11 @@ from factored_reco.continuous.collect import collect_continuous, load_expert
 from factored_reco.envs.grid_taxi import GridTaxi
 from factored_reco.envs.navigation import NavigationParams, sample_starts
 from factored_reco import FactoredModel
+
+#: The continuous-taxi expert's import path in this tree (it moved out of envs/).
+EXPERT_SPEC = ("factored_reco.experts:ContinuousTaxiExpert"
+               if importlib.util.find_spec("factored_reco.experts") else
+               "factored_reco.envs.experts:ContinuousTaxiExpert")
 
 def digest(arrays):
     out = {}
@@ -124,8 +129,7 @@ for spec in ("factored_reco.envs.experts:ContinuousTaxiExpert",
     d, summary = collect_continuous("continuous_taxi", expert, 6, seed=13)
     out["continuous_taxi " + spec] = data(d)
     out["continuous_taxi summary " + spec] = summary.describe()
-d, _ = collect_continuous("continuous_taxi", load_expert(
-    "factored_reco.envs.experts:ContinuousTaxiExpert"), 5, seed=14,
+d, _ = collect_continuous("continuous_taxi", load_expert(EXPERT_SPEC), 5, seed=14,
     reset_options={"start": "anywhere"})
 out["continuous_taxi_anywhere"] = data(d)
 # the command line: the same data sets as files (CSV bytes)
@@ -142,7 +146,7 @@ commands = {
                         "--start", "uniform", "--max-steps", "30"],
     "cli frozenlake": ["collect", str(tmp / "lake.toml"), "--trajectories", "20", "--seed", "4"],
     "cli continuous_taxi": ["collect", "continuous_taxi", "--trajectories", "4", "--seed", "6",
-                            "--expert", "factored_reco.envs.experts:ContinuousTaxiExpert",
+                            "--expert", EXPERT_SPEC,
                             "--reset-option", "start=anywhere"],
 }
 for key, argv in commands.items():

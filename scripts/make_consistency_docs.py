@@ -98,7 +98,7 @@ def planted_dynamics(dyn, model, column: int, value: int, action: int, p_fail: f
     The same planted domain as tests/test_consistency.py.
     """
     from factored_reco.envs.tabular import TabularDynamics
-    from factored_reco.space import FactoredSpace
+    from factored_reco.model.space import FactoredSpace
 
     states = FactoredSpace(model.sizes).all_states()
     S, A, _ = dyn.probs.shape

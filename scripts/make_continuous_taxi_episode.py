@@ -21,8 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from factored_reco.collection import rollout_navigation
 from factored_reco.continuous.agent import RECOVERY
+from factored_reco.data.collection import rollout_navigation
 from factored_reco.envs.continuous_taxi import taxi_params
 from factored_reco.envs.navigation import OUTCOME_GOAL, sample_starts
 from factored_reco.experiments.continuous import ContinuousConfig, fit_task
@@ -33,7 +33,7 @@ OUT = ROOT / "docs" / "img" / "continuous_taxi_episode.png"
 
 CONFIG = ContinuousConfig(
     model="continuous_taxi",
-    expert="factored_reco.envs.experts:ContinuousTaxiExpert",
+    expert="factored_reco.experts:ContinuousTaxiExpert",
     test_start="reset",
     test_reset_options="start=anywhere",
     abstractions=("xyv",),

@@ -31,7 +31,7 @@ sys.path.insert(0, str(ROOT))
 
 from factored_reco import collect, load_model  # noqa: E402
 from factored_reco.envs import dynamics_for  # noqa: E402
-from factored_reco.learn import learn_dbn  # noqa: E402
+from factored_reco.learn.learner import learn_dbn  # noqa: E402
 from tests.reference import true_dbn  # noqa: E402
 
 MODELS = ("taxi", "taxi_rainy", "hazard_grid")

@@ -3,7 +3,7 @@
 Every module's imports are read with :mod:`ast` (module-level, function-level
 and ``TYPE_CHECKING`` ones alike), ``from factored_reco import NAME`` resolved
 through the lazy export table of ``factored_reco/__init__.py``. The layers
-follow the layout of the redesign (issue 11): the library below, the CLI on
+follow the package layout (docs/architecture.md): the library below, the CLI on
 top. A module may import its own layer and the layers below it.
 """
 
@@ -20,81 +20,40 @@ PACKAGE = Path(__file__).resolve().parent.parent / "factored_reco"
 #: The layers, lowest first: (name, module patterns). A module matches exactly one.
 LAYERS = (
     (
-        "foundations",  # exceptions, names in messages, I/O, memory, validation, the policy protocol
+        "foundations",  # exceptions, names in messages, files, memory, validation, the policy protocol
         (
             "factored_reco",  # the package itself: __version__ and the lazy exports
             "factored_reco.exceptions",
             "factored_reco._names",
             "factored_reco._io",
-            "factored_reco._npz",
             "factored_reco._memory",
             "factored_reco._validation",
-            "factored_reco._utils",  # as_rng, moved_attribute
             "factored_reco._unique",  # numpy.unique for integer arrays, by counting or one sort
             "factored_reco.base",  # the policy protocol: REQUEST, Policy, BasePolicy, BaseEstimator
         ),
     ),
-    (
-        "model",  # the DBN, the state space, the model file (schema, writer)
-        (
-            "factored_reco.dbn",
-            "factored_reco.space",
-            "factored_reco.model",
-            "factored_reco._schema",
-            "factored_reco._toml",
-        ),
-    ),
-    # the data set, its Minari exchange, and the one file format (the archive)
-    ("data", ("factored_reco.dataset", "factored_reco.minari_io", "factored_reco._archive")),
-    ("envs", ("factored_reco.envs", "factored_reco.envs.*")),
+    ("model", ("factored_reco.model", "factored_reco.model.*")),
     # the sparse-MDP toolkit on its bit-parallel BFS engine; nothing recovery-specific
     ("solvers", ("factored_reco._bfs", "factored_reco.solvers")),
+    ("envs", ("factored_reco.envs", "factored_reco.envs.*")),
     (
-        "recovery",  # recovery MDPs, their solvers, the incremental update, their file format
-        (
-            "factored_reco._recovery_solve",
-            "factored_reco.recovery",
-            "factored_reco._recovery_update",
-            "factored_reco._solution_io",
-        ),
-    ),
-    (
-        "consistency",  # the consistency/ subpackage; factored_reco.plots re-exports its figures
-        ("factored_reco.consistency", "factored_reco.consistency.*", "factored_reco.plots"),
-    ),
-    ("policies", ("factored_reco.policies", "factored_reco._agent_io")),
-    # every expert, and the one collect loop with the collectors on it
-    ("experts", ("factored_reco.experts", "factored_reco.collection")),
-    (
-        "baselines",  # what builds on the policies and experts: persistence, learning, generators
-        (
-            "factored_reco.baselines",
-            "factored_reco.baselines.*",
-            "factored_reco.persistence",
-            "factored_reco.learn",
-            "factored_reco._learn_search",
-            "factored_reco.generators",  # model files of generated domains, with expert data
-        ),
-    ),
-    (
-        "applications",
-        ("factored_reco.continuous", "factored_reco.continuous.*", "factored_reco.deployment"),
-    ),
+        "experts",
+        ("factored_reco.experts",),
+    ),  # every bundled expert (``--expert factored_reco.experts:NAME``)
+    ("data", ("factored_reco.data", "factored_reco.data.*")),
+    ("recovery", ("factored_reco.recovery", "factored_reco.recovery.*")),
+    ("baselines", ("factored_reco.baselines", "factored_reco.baselines.*")),
+    ("consistency", ("factored_reco.consistency", "factored_reco.consistency.*")),
+    ("agents", ("factored_reco.agents", "factored_reco.agents.*")),
+    ("learn", ("factored_reco.learn", "factored_reco.learn.*")),
+    ("continuous", ("factored_reco.continuous", "factored_reco.continuous.*")),
     ("experiments", ("factored_reco.experiments", "factored_reco.experiments.*")),
     ("cli", ("factored_reco.cli", "factored_reco.cli.*", "factored_reco.__main__")),
 )
 
-#: Imports that break the order today, each with the redesign part that removes it
-#: (issue 11). An entry that no longer exists fails the test: delete it with the fix.
+#: Imports that break the order today. An entry that no longer exists fails the test:
+#: delete it with the fix.
 ALLOWED: dict[tuple[str, str], str] = {}
-
-
-#: Modules that only re-export names from their new home, so that an old import path
-#: keeps working; each sits in the layer of what it re-exports.
-RE_EXPORTS = {
-    "factored_reco.envs.experts": "experts",  # ``--expert factored_reco.envs.experts:NAME``
-    "factored_reco.baselines.expert": "baselines",  # ``from factored_reco.baselines.expert import``
-}
 
 
 def _module_name(path: Path) -> str:
@@ -168,8 +127,6 @@ GRAPH = {m: _imports(m) for m in MODULES}
 
 
 def _layer(module: str) -> int:
-    if module in RE_EXPORTS:
-        return [name for name, _ in LAYERS].index(RE_EXPORTS[module])
     hits = [
         i
         for i, (_, patterns) in enumerate(LAYERS)
@@ -200,56 +157,40 @@ def test_the_allow_list_holds_only_edges_that_exist():
     assert not stale, f"fixed: delete these from ALLOWED: {stale}"
 
 
-def test_envs_import_neither_policies_nor_solvers_nor_experts():
+def test_envs_import_neither_experts_nor_data_nor_agents():
     """``envs/`` holds environments and their registration; what acts in them lives above."""
     names = [name for name, _ in LAYERS]
-    above = {names.index(n) for n in ("solvers", "policies", "experts")}
+    above = {names.index(n) for n in ("experts", "data", "agents")}
     envs = [m for m in MODULES if _layer(m) == names.index("envs")]
-    assert "factored_reco.envs.navigation" in envs and "factored_reco.envs.experts" not in envs
+    assert "factored_reco.envs.navigation" in envs and "factored_reco.experts" not in envs
     offenders = {m: sorted(t for t in GRAPH[m] if _layer(t) in above) for m in envs}
     assert not {m: t for m, t in offenders.items() if t}
 
 
-def test_re_export_modules_hold_nothing_but_imports():
-    for module in RE_EXPORTS:
-        tree = ast.parse(MODULES[module].read_text())
-        body = tree.body[1:] if ast.get_docstring(tree) else tree.body
-        for node in body:
-            ok = isinstance(node, ast.ImportFrom) or (
-                isinstance(node, ast.Assign)
-                and [t.id for t in node.targets if isinstance(t, ast.Name)] == ["__all__"]
-            )
-            assert ok, f"{module} line {node.lineno}: a re-export module holds only imports"
-
-
-def _moved_tables() -> dict[str, dict[str, str]]:
-    """``_MOVED`` of every module that forwards the names it gave away (read, not run)."""
-    out = {}
+def test_no_module_forwards_names_it_gave_away():
+    """No compatibility shims: a module-level ``__getattr__`` only serves a lazy ``_EXPORTS`` table."""
+    offenders = []
     for module, path in MODULES.items():
-        for node in ast.parse(path.read_text()).body:
-            if isinstance(node, ast.Assign) and any(
-                isinstance(t, ast.Name) and t.id == "_MOVED" for t in node.targets
-            ):
-                out[module] = ast.literal_eval(node.value)
-    return out
+        body = ast.parse(path.read_text()).body
+        names = {
+            t.id
+            for n in body
+            if isinstance(n, ast.Assign)
+            for t in n.targets
+            if isinstance(t, ast.Name)
+        }
+        if any(isinstance(n, ast.FunctionDef) and n.name == "__getattr__" for n in body):
+            if "_EXPORTS" not in names:
+                offenders.append(module)
+    assert not offenders
 
 
-MOVED = _moved_tables()
-
-
-def test_moved_names_still_import_from_their_old_homes():
-    import importlib
-
-    assert {"factored_reco.envs.navigation", "factored_reco.envs.grid_taxi"} <= set(MOVED)
-    for module, table in MOVED.items():
-        old = importlib.import_module(module)
-        for name, target in table.items():
-            assert name not in vars(old), f"{module}.{name} is still defined there"
-            with pytest.warns(DeprecationWarning, match=f"{module}.{name} moved to {target}"):
-                value = getattr(old, name)
-            assert value is getattr(importlib.import_module(target), name)
-        with pytest.raises(AttributeError, match="no attribute 'nothing_here'"):
-            old.nothing_here  # noqa: B018
+def test_the_top_level_holds_the_public_faces_and_few_private_helpers():
+    top = [m for m in MODULES if m.count(".") == 1]
+    private = sorted(
+        m for m in top if m.rpartition(".")[2].startswith("_") and m != "factored_reco.__main__"
+    )
+    assert len(private) <= 6, private
 
 
 def test_no_library_module_imports_the_cli():
@@ -311,8 +252,8 @@ def test_the_cli_runs_every_preset_experiment():
 
 #: Modules that compare content hashes for another reason than "this data belongs to another model".
 HASH_COMPARISONS = {
-    "factored_reco.model": "require_same_model, the one check",
-    "factored_reco.generators": "a generated model file rebuilt from its env_kwargs (edited by hand?)",
+    "factored_reco.model.factored_model": "require_same_model, the one check",
+    "factored_reco.data.generators": "a generated model file rebuilt from its env_kwargs (edited by hand?)",
 }
 
 
@@ -332,7 +273,7 @@ def test_one_check_that_data_belongs_to_the_model():
 
 def test_require_same_model_raises_one_type_for_data_and_files():
     from factored_reco import DatasetError, ModelMismatchError, PersistenceError, load_model
-    from factored_reco.model import require_same_model
+    from factored_reco.model.factored_model import require_same_model
 
     taxi, rainy = load_model("taxi"), load_model("taxi_rainy")
     require_same_model(load_model("taxi"), taxi, where="d.npz")  # equal content, another object

@@ -1,4 +1,4 @@
-"""The one collect loop (factored_reco.collection) and its collectors: tabular, grid taxi, navigation."""
+"""The one collect loop (factored_reco.data.collection) and its collectors: tabular, grid taxi, navigation."""
 
 from __future__ import annotations
 
@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 
 from factored_reco import Dataset, NavigationExpert, OptimalExpert, collect
-from factored_reco.collection import collect_grid_taxi, collect_navigation
+from factored_reco.data.collection import collect_grid_taxi, collect_navigation
 from factored_reco.envs import dynamics_for
 from factored_reco.envs.grid_taxi import GridTaxi
 from factored_reco.envs.navigation import NavigationParams
 from factored_reco.envs.taxi import taxi_dynamics
-from factored_reco.space import FactoredSpace
+from factored_reco.model.space import FactoredSpace
 
 PARAMS = NavigationParams()
 
@@ -137,7 +137,7 @@ def test_a_policy_that_requests_is_refused_with_one_line():
     with pytest.raises(ConfigError, match="collect_grid_taxi: the policy returned action -1"):
         collect_grid_taxi(GridTaxi.standard(), 3, seed=0, expert=Asks())
     with pytest.raises(ConfigError, match="rollout_navigation: the policy returned action -1"):
-        from factored_reco.collection import rollout_navigation
+        from factored_reco.data.collection import rollout_navigation
 
         rollout_navigation(PARAMS, Asks(), np.array([[5.0, 5.0, 0.0, 0.0, 15.0, 48.0]]))
 
@@ -151,7 +151,7 @@ def test_no_trajectories_is_an_empty_data_set():
 
 def test_rollout_navigation_replays_the_gymnasium_env_episode_by_episode():
     """Transitions, timeout rewards, outcomes, returns and lengths equal NavigationEnv.step's."""
-    from factored_reco.collection import rollout_navigation
+    from factored_reco.data.collection import rollout_navigation
     from factored_reco.envs.navigation import NavigationEnv, sample_starts
 
     params = NavigationParams(max_steps=12)

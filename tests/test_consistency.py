@@ -19,12 +19,12 @@ from factored_reco.consistency import (
     ConsistencyWarning,
     check_consistency,
 )
-from factored_reco.consistency._stats import _holm
+from factored_reco.consistency._statistics import _holm
 from factored_reco.envs import dynamics_for
 from factored_reco.envs.tabular import TabularDynamics
 from factored_reco.envs.taxi import taxi_dynamics
 from factored_reco.exceptions import AbstractionError, ConfigError, DatasetError, ModelFileError
-from factored_reco.space import FactoredSpace
+from factored_reco.model.space import FactoredSpace
 
 ROOT = Path(__file__).resolve().parent.parent
 NO_WALL_MODEL = ROOT / "tests" / "data" / "consistency" / "taxi_no_wall_parent.toml"

@@ -7,7 +7,6 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from factored_reco import Dataset, NavigationExpert, load_model
-from factored_reco.collection import collect_navigation
 from factored_reco.continuous.agent import (
     FALLBACK,
     IMITATION,
@@ -20,6 +19,7 @@ from factored_reco.continuous.imitation import ContinuousImitation
 from factored_reco.continuous.recovery import PPORecovery
 from factored_reco.continuous.simulator import RecoveryEnv, RecoverySimulator, make_recovery_vec_env
 from factored_reco.continuous.transition import AbstractTransition
+from factored_reco.data.collection import collect_navigation
 from factored_reco.envs.navigation import ACTIONS, DIRECTIONS, NavigationParams, sample_starts
 from factored_reco.exceptions import ConfigError, NotFittedError, PersistenceError
 

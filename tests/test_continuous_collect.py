@@ -80,7 +80,7 @@ def test_experts_as_objects_and_bad_experts(mc):
     with pytest.raises(ConfigError, match=r"the expert returned action 7; expected 0\.\.2"):
         collect_continuous(mc, lambda s: 7, 1, seed=0)
     with pytest.raises(ConfigError, match="has no 'nope'"):
-        load_expert("factored_reco.envs.experts:nope")
+        load_expert("factored_reco.experts:nope")
     with pytest.raises(ConfigError, match="cannot import"):
         load_expert("no_such_module_xyz:f")
 

@@ -8,8 +8,8 @@ import numpy as np
 
 from factored_reco import Dataset, FactoredModel, NavigationExpert
 from factored_reco.cli import main
-from factored_reco.collection import collect_navigation
 from factored_reco.continuous.consistency import check_continuous_consistency
+from factored_reco.data.collection import collect_navigation
 
 
 def _model(parents_of_a):

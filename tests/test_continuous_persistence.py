@@ -16,14 +16,14 @@ import numpy as np
 import pytest
 
 from factored_reco import NavigationExpert, load_model
-from factored_reco.collection import collect_navigation
+from factored_reco.agents.persistence import META_KEY
 from factored_reco.continuous.agent import ContinuousReco, DynamicContinuousReco
 from factored_reco.continuous.imitation import ContinuousImitation
 from factored_reco.continuous.recovery import PPORecovery
 from factored_reco.continuous.transition import AbstractTransition
+from factored_reco.data.collection import collect_navigation
 from factored_reco.envs.navigation import NavigationParams, sample_starts
 from factored_reco.exceptions import PersistenceError
-from factored_reco.persistence import META_KEY
 
 
 @pytest.fixture(scope="module")
@@ -92,7 +92,7 @@ def test_the_saved_agent_carries_its_model_file(saved, tmp_path):
     text = load_model("navigation").to_toml().replace('name = "navigation"', 'name = "my_nav"')
     own = tmp_path / "my_nav.toml"
     own.write_text(text)
-    from factored_reco.collection import collect_navigation as collect
+    from factored_reco.data.collection import collect_navigation as collect
 
     data = collect(NavigationExpert(), 4, seed=0, model=str(own))
     mine = ContinuousReco(

@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from factored_reco import Dataset, FactoredModel, NavigationExpert
-from factored_reco.collection import collect_navigation
 from factored_reco.continuous.agent import (
     FALLBACK,
     IMITATION,
@@ -21,6 +20,7 @@ from factored_reco.continuous.distances import (
     heldout_nn_distances,
     scaled_weights,
 )
+from factored_reco.data.collection import collect_navigation
 from factored_reco.envs.navigation import NavigationParams, sample_starts
 
 SMALL = dict(

@@ -19,7 +19,7 @@ from factored_reco.envs.continuous_taxi import (
 from factored_reco.exceptions import ConfigError
 from factored_reco.experts import ContinuousTaxiExpert
 
-EXPERT = "factored_reco.envs.experts:ContinuousTaxiExpert"
+EXPERT = "factored_reco.experts:ContinuousTaxiExpert"
 
 
 def _crosses_wall(layout, a, b, n=200) -> bool:

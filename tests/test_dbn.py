@@ -6,7 +6,7 @@ import itertools
 
 import pytest
 
-from factored_reco.dbn import DBN
+from factored_reco.model.dbn import DBN
 
 
 def test_parents_and_overrides(taxi_model):

@@ -21,16 +21,11 @@ from factored_reco import (
     collect,
     load_model,
 )
+from factored_reco.agents.deployment import deploy, make_agent
+from factored_reco.agents.supervisors import RecordedSupervisor, SupervisorQuit, TerminalSupervisor
 from factored_reco.cli import main
-from factored_reco.deployment import (
-    RecordedSupervisor,
-    TerminalSupervisor,
-    deploy,
-    make_agent,
-)
 from factored_reco.envs import dynamics_for, make_env
 from factored_reco.exceptions import ConfigError, DatasetError
-from factored_reco.policies import SupervisorQuit
 
 
 @pytest.fixture(scope="module")

@@ -28,8 +28,8 @@ from factored_reco import (
     collect,
     load_model,
 )
+from factored_reco.agents.persistence import load_agent, save_agent
 from factored_reco.cli import main
-from factored_reco.collection import CollectWarning
 from factored_reco.consistency import (
     ABSTRACTION_KEYS,
     ConsistencyWarning,
@@ -39,8 +39,8 @@ from factored_reco.consistency import (
     failing_ends,
     possible_failures,
 )
+from factored_reco.data.collection import CollectWarning
 from factored_reco.envs.tabular import TabularDynamics
-from factored_reco.persistence import load_agent, save_agent
 
 HOLES = MAPS["8x8"]
 
@@ -325,7 +325,7 @@ def test_taxi_is_safe_with_its_honest_episode_end(taxi_model, taxi_data, conserv
         dropped = tuple(v for v in taxi_model.variable_names if v not in old[n].variables)
         assert {v.parents_outside for v in vs} == {dropped}
     # Safe Dynamic RECO equals Dynamic RECO on the honest model, falls back on the other
-    from factored_reco.space import FactoredSpace
+    from factored_reco.model.space import FactoredSpace
 
     states = FactoredSpace(taxi_model.sizes).all_states()
     safe = RecoAgent(taxi_model, taxi_data, abstractions="safe", greedy=True)

@@ -24,7 +24,7 @@ from factored_reco import (
     load_model,
 )
 from factored_reco.base import BaseEstimator
-from factored_reco.baselines.expert import dynamics_for
+from factored_reco.envs import dynamics_for
 from factored_reco.exceptions import ParameterError
 
 
@@ -180,8 +180,8 @@ def test_set_params_then_fit_equals_a_new_estimator(taxi_model, taxi_data):
 
 def test_continuous_set_params_is_checked_at_fit():
     pytest.importorskip("torch")
-    from factored_reco.collection import collect_navigation
     from factored_reco.continuous.agent import ContinuousReco
+    from factored_reco.data.collection import collect_navigation
     from factored_reco.exceptions import ConfigError
     from factored_reco.experts import NavigationExpert
 

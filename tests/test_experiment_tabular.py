@@ -10,13 +10,15 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
+from factored_reco.agents.imitation import ImitationPolicy
+from factored_reco.agents.reco import RecoAgent
+from factored_reco.agents.supervisors import SupervisedPolicy, Supervisor
 from factored_reco.cli import main
 from factored_reco.exceptions import ConfigError
 from factored_reco.experiments import tabular as TB
 from factored_reco.experiments import taxi as T
 from factored_reco.experiments.runner import read_results_csv
 from factored_reco.experiments.summary import summarize
-from factored_reco.policies import ImitationPolicy, RecoAgent, SupervisedPolicy, Supervisor
 from tests.domains import CLIFF, LAKE
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -321,7 +323,7 @@ def test_reco_safe_table_matches_the_core_agent(model, abstractions):
     """The tabulated reco_safe equals RecoAgent(..., abstractions="safe") in every state."""
     from factored_reco import collect
     from factored_reco.consistency import check_abstractions
-    from factored_reco.recovery import REQUEST
+    from factored_reco.recovery.mdp import REQUEST
 
     cfg = TB.TabularConfig(
         model=model,

@@ -13,13 +13,14 @@ import numpy as np
 import pytest
 
 from factored_reco import RecoAgent
+from factored_reco.agents.imitation import ImitationPolicy
+from factored_reco.agents.supervisors import SupervisedPolicy, Supervisor
 from factored_reco.exceptions import ConfigError
 from factored_reco.experiments import tabular as TB
 from factored_reco.experiments import taxi as T
 from factored_reco.experiments.runner import read_results_csv
 from factored_reco.experiments.summary import confidence_half_width, summarize
-from factored_reco.policies import ImitationPolicy, SupervisedPolicy, Supervisor
-from factored_reco.recovery import REQUEST
+from factored_reco.recovery.mdp import REQUEST
 
 ROOT = Path(__file__).resolve().parents[1]
 HAVE_FBRL = importlib.util.find_spec("factored_reco.baselines.factored_batch_rl") is not None
@@ -237,7 +238,7 @@ def test_tables_match_the_core_agents(taxi_model, taxi_data, abstractions):
 
 def test_rows_match_env_step_with_the_core_agents_and_a_supervisor():
     """One cell replayed through gymnasium's env.step with RecoAgent, ImitationPolicy and Supervisor."""
-    from factored_reco.model import load_model
+    from factored_reco.model.factored_model import load_model
 
     cfg = small(
         trajectories=(20,), trials=1, episodes=30, agents=("imitation", "reco_xy", "reco_dynamic")

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from factored_reco import NavigationExpert, OptimalExpert
-from factored_reco.collection import collect_grid_taxi, rollout_navigation
+from factored_reco.data.collection import collect_grid_taxi, rollout_navigation
 from factored_reco.envs.continuous_taxi import taxi_params
 from factored_reco.envs.grid_taxi import GridTaxi
 from factored_reco.envs.navigation import OUTCOME_GOAL, NavigationParams, sample_starts

@@ -11,8 +11,8 @@ from factored_reco import Dataset, FactoredModel, OptimalExpert, collect, load_m
 from factored_reco.baselines.factored_batch_rl import MAX_TRANSITION_ENTRIES, FactoredBatchRL
 from factored_reco.envs.taxi import taxi_dynamics
 from factored_reco.exceptions import ConfigError, DatasetError, ModelFileError, NotFittedError
-from factored_reco.recovery import REQUEST
-from factored_reco.space import FactoredSpace, radix_multipliers
+from factored_reco.model.space import FactoredSpace, radix_multipliers
+from factored_reco.recovery.mdp import REQUEST
 
 
 def random_action_data(model, dynamics, n: int, seed: int) -> Dataset:

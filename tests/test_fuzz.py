@@ -34,9 +34,7 @@ import pytest
 
 from factored_reco import Dataset, RecoveryMDP, load_model
 from factored_reco._names import one_line
-from factored_reco.cli import main
-from factored_reco.exceptions import PersistenceError
-from factored_reco.persistence import (
+from factored_reco.agents.persistence import (
     META_KEY,
     content_checksum,
     load_agent,
@@ -44,6 +42,8 @@ from factored_reco.persistence import (
     save_agent,
     save_solution,
 )
+from factored_reco.cli import main
+from factored_reco.exceptions import PersistenceError
 
 ROOT = Path(__file__).resolve().parent.parent
 MODELS = ROOT / "tests" / "data" / "models"

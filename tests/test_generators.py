@@ -6,8 +6,8 @@ import gymnasium as gym
 import numpy as np
 
 from factored_reco import Dataset, collect, load_model
+from factored_reco.data.generators import grid_taxi_from_model, write_grid_taxi
 from factored_reco.envs.grid_taxi import GRID_TAXI_ID
-from factored_reco.generators import grid_taxi_from_model, write_grid_taxi
 
 
 def test_model_file_round_trip_and_gymnasium_env(tmp_path):

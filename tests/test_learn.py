@@ -23,8 +23,9 @@ from factored_reco import Dataset, FactoredModel, check_consistency, collect, lo
 from factored_reco.cli import main
 from factored_reco.consistency import ConsistencyWarning
 from factored_reco.exceptions import ConfigError, DatasetError, ModelFileError
-from factored_reco.learn import dbn_differences, learn_dbn
-from factored_reco.recovery import RecoveryMDP
+from factored_reco.learn.learner import learn_dbn
+from factored_reco.learn.results import dbn_differences
+from factored_reco.recovery.mdp import RecoveryMDP
 from tests.reference import true_dbn
 
 DATA = Path(__file__).resolve().parent / "data"
@@ -558,7 +559,7 @@ def test_only_the_experts_steps_define_s_d(taxi):
     assert len(expert) == len(eps) - eps.n_explored
     mdp = RecoveryMDP.build(taxi, eps, "xy")
     assert mdp.goal.sum() == expert.n_visited < eps.n_visited
-    from factored_reco.policies import ImitationPolicy
+    from factored_reco.agents.imitation import ImitationPolicy
 
     pol = ImitationPolicy(greedy=True).fit(eps)
     assert pol.data_.n_visited == expert.n_visited

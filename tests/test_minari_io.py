@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from factored_reco import Dataset, FactoredModel, collect
+from factored_reco.data.minari_io import from_minari, minari_spaces, to_minari
 from factored_reco.exceptions import ConfigError, DatasetError, PersistenceError
-from factored_reco.minari_io import from_minari, minari_spaces, to_minari
 
 minari = pytest.importorskip("minari")
 

@@ -23,7 +23,7 @@ def test_bundled_models_round_trip_through_toml(name, tmp_path):
 
 
 def test_load_by_name_and_by_path(taxi_model):
-    from factored_reco.model import MODEL_DIRS
+    from factored_reco.model.factored_model import MODEL_DIRS
 
     path = next(d / "taxi.toml" for d in MODEL_DIRS if (d / "taxi.toml").exists())
     assert load_model(str(path)).content_hash == taxi_model.content_hash
@@ -156,7 +156,7 @@ def test_taxi_episode_end_matches_gymnasium_P(name):
     to decide, and it always pays the goal's reward: no end is a failure."""
     import gymnasium as gym
 
-    from factored_reco.space import FactoredSpace
+    from factored_reco.model.space import FactoredSpace
 
     m = load_model(name)
     env = gym.make(m.env, **m.env_kwargs)

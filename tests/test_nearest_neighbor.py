@@ -120,7 +120,7 @@ def test_sampling_follows_the_probabilities_and_the_seed(taxi_model):
 
 
 def test_never_requests_and_acts_like_imitation_on_the_data(taxi_model, taxi_data):
-    from factored_reco.policies import ImitationPolicy
+    from factored_reco.agents.imitation import ImitationPolicy
 
     nn = NearestNeighborPolicy(taxi_model, "xy", seed=1).fit(taxi_data)
     all_ids = np.arange(500)

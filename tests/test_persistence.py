@@ -1,4 +1,4 @@
-"""Saving and loading recovery solutions and fitted agents (factored_reco.persistence)."""
+"""Saving and loading recovery solutions and fitted agents (factored_reco.agents.persistence)."""
 
 from __future__ import annotations
 
@@ -22,9 +22,7 @@ from factored_reco import (
     RecoveryMDP,
     load_model,
 )
-from factored_reco.cli import main
-from factored_reco.exceptions import NotFittedError, PersistenceError
-from factored_reco.persistence import (
+from factored_reco.agents.persistence import (
     FORMAT_VERSION,
     META_KEY,
     load_agent,
@@ -33,6 +31,8 @@ from factored_reco.persistence import (
     save_agent,
     save_solution,
 )
+from factored_reco.cli import main
+from factored_reco.exceptions import NotFittedError, PersistenceError
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -159,7 +159,7 @@ def test_agent_acts_identically_after_loading(taxi_model, taxi_data, tmp_path):
 
 
 def taxi_model_states(model) -> np.ndarray:
-    from factored_reco.space import FactoredSpace
+    from factored_reco.model.space import FactoredSpace
 
     return FactoredSpace(model.sizes).all_states()
 
@@ -283,13 +283,13 @@ def test_files_that_are_not_saves(taxi_data, taxi_solution, tmp_path):
     data_path = taxi_data.save(tmp_path / "data.npz")
     with pytest.raises(
         PersistenceError,
-        match=r"data\.npz: has no __meta__ array, so it was not written by factored_reco\.persistence \(arrays: actions, episode, ",
+        match=r"data\.npz: has no __meta__ array, so it was not written by factored_reco \(arrays: actions, episode, ",
     ):
         load_solution(data_path, "taxi")
     (tmp_path / "text.npz").write_text("hello")
     with pytest.raises(
         PersistenceError,
-        match=r"text\.npz: not a file saved by factored_reco\.persistence \(expected an \.npz zip archive",
+        match=r"text\.npz: not a file saved by factored_reco \(expected an \.npz zip archive",
     ):
         load_agent(tmp_path / "text.npz", "taxi")
     good = save_solution(taxi_solution, tmp_path / "s.npz").read_bytes()

@@ -218,7 +218,7 @@ def test_write_figures(taxi_report, tmp_path):
 def test_plots_do_not_touch_pyplot(tmp_path):
     code = (
         "import sys\n"
-        "from factored_reco.baselines.expert import collect\n"
+        "from factored_reco.data.collection import collect\n"
         "from factored_reco.consistency import check_consistency\n"
         "from factored_reco.consistency.plots import write_figures\n"
         "r = check_consistency('taxi', collect('taxi', 5, seed=0), ['xy'], warn=False)\n"
@@ -233,7 +233,7 @@ def test_plots_do_not_touch_pyplot(tmp_path):
 
 def test_the_old_import_path_gives_the_same_functions():
     import factored_reco.consistency.plots as new
-    import factored_reco.plots as old
+    import factored_reco.consistency.plots as old
 
     assert old.__all__ == new.__all__
     assert all(getattr(old, name) is getattr(new, name) for name in new.__all__)

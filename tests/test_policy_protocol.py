@@ -28,7 +28,8 @@ from factored_reco import (
     Supervisor,
     load_model,
 )
-from factored_reco.baselines.expert import collect, dynamics_for
+from factored_reco.data.collection import collect
+from factored_reco.envs import dynamics_for
 
 DRAWS = 4000
 
@@ -121,7 +122,7 @@ def test_reco_agrees_with_its_decisions(domain):
 
 
 def test_supervised_policy_needs_a_scripted_supervisor(taxi_model, taxi_data):
-    from factored_reco.deployment import RecordedSupervisor
+    from factored_reco.agents.supervisors import RecordedSupervisor
     from factored_reco.exceptions import ConfigError
 
     answers = Dataset(
@@ -146,7 +147,7 @@ def test_nearest_neighbor_default_projects_on_every_variable():
 
 def test_the_scripted_experts_answer_the_protocol():
     """Deterministic experts: all the mass on ``act_batch``'s action, nothing on REQUEST."""
-    from factored_reco.collection import collect_navigation
+    from factored_reco.data.collection import collect_navigation
     from factored_reco.envs.grid_taxi import GridTaxi
     from factored_reco.experts import NavigationExpert, ShortestPathExpert
 

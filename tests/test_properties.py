@@ -24,7 +24,7 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from factored_reco import Dataset, FactoredModel, RecoAgent, RecoveryMDP
-from factored_reco.recovery import REQUEST
+from factored_reco.recovery.mdp import REQUEST
 from tests.reference import bfs_distances, dense_recovery_mdp
 
 PROPERTY = settings(

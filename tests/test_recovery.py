@@ -7,8 +7,8 @@ import pytest
 
 from factored_reco import Dataset, FactoredModel, RecoveryMDP, load_model
 from factored_reco.exceptions import ConfigError, DatasetError
-from factored_reco.recovery import REQUEST
-from factored_reco.space import FactoredSpace
+from factored_reco.model.space import FactoredSpace
+from factored_reco.recovery.mdp import REQUEST
 from tests.reference import bfs_distances, dense_recovery_mdp, dense_value_iteration, ground_states
 
 

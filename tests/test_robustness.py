@@ -25,6 +25,15 @@ import numpy as np
 import pytest
 
 from factored_reco import Dataset, FactoredModel, RecoAgent, RecoveryMDP, load_model
+from factored_reco.agents.persistence import (
+    META_KEY,
+    content_checksum,
+    load_agent,
+    load_solution,
+    read_metadata,
+    save_agent,
+    save_solution,
+)
 from factored_reco.cli import main
 from factored_reco.exceptions import (
     CapacityError,
@@ -35,15 +44,6 @@ from factored_reco.exceptions import (
     ParameterError,
     PathError,
     PersistenceError,
-)
-from factored_reco.persistence import (
-    META_KEY,
-    content_checksum,
-    load_agent,
-    load_solution,
-    read_metadata,
-    save_agent,
-    save_solution,
 )
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -864,7 +864,7 @@ def test_tampered_archives_checksum_catches_any_other_change(saved, tmp_path):
     mdp = sol.mdp
     # find a pair with two actions one step closer: swapping them keeps every invariant
     policy = sol.policy_table.copy()
-    from factored_reco._recovery_solve import _deterministic_successors
+    from factored_reco.recovery.solve import _deterministic_successors
 
     succ = _deterministic_successors(mdp.transitions, mdp.n_abstract)
     swapped = False
@@ -1168,11 +1168,11 @@ def test_security_no_continuous_loader_unpickles(tmp_path, monkeypatch):
     import torch
 
     from factored_reco import NavigationExpert
-    from factored_reco.collection import collect_navigation
     from factored_reco.continuous.agent import ContinuousReco
     from factored_reco.continuous.imitation import ContinuousImitation
     from factored_reco.continuous.recovery import PPORecovery
     from factored_reco.continuous.transition import AbstractTransition
+    from factored_reco.data.collection import collect_navigation
 
     data = collect_navigation(NavigationExpert(), 6, seed=3)
     agent = ContinuousReco(

@@ -1,9 +1,9 @@
-"""One persistence format behind ``save``/``load`` on every fitted object (factored_reco._archive).
+"""One persistence format behind ``save``/``load`` on every fitted object (factored_reco.data.archive).
 
 Each object saves itself to one ``.npz`` archive whose every member numpy
 reads with ``allow_pickle=False``; the loaded object answers as the original
 (the same actions for the same seed, the random stream going on where it
-was), and the module functions of ``factored_reco.persistence`` are the same
+was), and the module functions of ``factored_reco.agents.persistence`` are the same
 methods under their old names.
 """
 
@@ -21,10 +21,10 @@ from factored_reco import (
     RecoverySolution,
     load_model,
 )
-from factored_reco._archive import META_KEY, read_metadata
+from factored_reco.agents.persistence import load_agent, load_solution, save_agent, save_solution
 from factored_reco.base import probabilities_of_actions
+from factored_reco.data.archive import META_KEY, read_metadata
 from factored_reco.exceptions import PersistenceError
-from factored_reco.persistence import load_agent, load_solution, save_agent, save_solution
 
 
 def _members_without_pickle(path):
@@ -46,7 +46,7 @@ def _tabular_objects(model, data):
 @pytest.mark.parametrize("domain", ["taxi", "hazard_grid"])
 @pytest.mark.parametrize("name", ["solution", "imitation", "reco", "dynamic_reco"])
 def test_tabular_round_trip(domain, name, tmp_path):
-    from factored_reco.collection import collect
+    from factored_reco.data.collection import collect
 
     model = load_model(domain)
     data = collect(model, 15, seed=1)
@@ -102,9 +102,9 @@ def test_the_supervised_column_is_saved(taxi_model, taxi_data, tmp_path):
 
 def test_continuous_learners_round_trip(tmp_path):
     pytest.importorskip("torch")
-    from factored_reco.collection import collect_navigation
     from factored_reco.continuous.imitation import ContinuousImitation
     from factored_reco.continuous.transition import AbstractTransition
+    from factored_reco.data.collection import collect_navigation
     from factored_reco.experts import NavigationExpert
 
     data = collect_navigation(NavigationExpert(), n_trajectories=4, seed=0)

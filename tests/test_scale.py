@@ -15,9 +15,9 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import shortest_path
 
 from factored_reco import RecoveryMDP
-from factored_reco.collection import collect_grid_taxi
+from factored_reco.data.collection import collect_grid_taxi
 from factored_reco.envs.grid_taxi import GridTaxi
-from factored_reco.recovery import REQUEST
+from factored_reco.recovery.mdp import REQUEST
 
 GAMMA = 0.95
 
@@ -200,7 +200,7 @@ def test_stochastic_solver_with_heavy_self_loops_and_many_row_blocks(seed):
     700 goal columns so that the sweeps run over several row blocks, in a row order
     unrelated to the distances. Reference: plain synchronous value iteration.
     """
-    from factored_reco._recovery_solve import _stochastic_recovery
+    from factored_reco.recovery.solve import _stochastic_recovery
     from factored_reco.solvers import shortest_path_lengths, value_iteration
 
     rng = np.random.default_rng(seed)

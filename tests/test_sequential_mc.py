@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from scipy.stats import random_table
 
-from factored_reco.consistency import _stats
-from factored_reco.consistency._stats import _stop_count, _Streams, _Test
+from factored_reco.consistency import _statistics as _stats
+from factored_reco.consistency._statistics import _stop_count, _Streams, _Test
 
 ROW, COL = np.array([6, 9, 15]), np.array([5, 10, 7, 8])  # a sparse 3 x 4 table: Monte Carlo
 

@@ -8,7 +8,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from factored_reco.space import AbstractionIndex, FactoredSpace, column_ids, radix_multipliers
+from factored_reco.model.space import AbstractionIndex, FactoredSpace, column_ids, radix_multipliers
 
 
 def test_round_trip_every_taxi_state_and_gymnasium_encoding(taxi_model):

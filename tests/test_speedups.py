@@ -7,8 +7,8 @@ import pytest
 import scipy.sparse as sp
 from scipy.stats import random_table
 
-from factored_reco._recovery_solve import _stochastic_recovery
-from factored_reco.consistency._stats import _strata_tables, _table_sampler
+from factored_reco.consistency._statistics import _strata_tables, _table_sampler
+from factored_reco.recovery.solve import _stochastic_recovery
 from factored_reco.solvers import (
     discounted_reach_values,
     shortest_path_lengths,
@@ -126,7 +126,7 @@ def test_stochastic_solver_on_long_chains_equals_plain_value_iteration(p_stay):
 @pytest.mark.parametrize("seed", range(4))
 def test_pair_codes_order_and_multi_outcome_groups_equal_unique_axis0(seed):
     """1-D pair codes sort like the stacked pairs; groups with two outcomes by brute force."""
-    from factored_reco.consistency._stats import _multi_outcome_groups, _pair_codes
+    from factored_reco.consistency._statistics import _multi_outcome_groups, _pair_codes
 
     rng = np.random.default_rng(seed)
     hi = [5, 2**40][seed % 2]  # large minors take the ranks path (codes would overflow)
@@ -146,7 +146,7 @@ def test_pair_codes_order_and_multi_outcome_groups_equal_unique_axis0(seed):
 
 
 def test_g_by_the_tlogt_table_equals_the_g_statistic():
-    from factored_reco.consistency._stats import _g_null, _g_statistic
+    from factored_reco.consistency._statistics import _g_null, _g_statistic
 
     rng = np.random.default_rng(0)
     for _ in range(30):
@@ -174,7 +174,7 @@ def _mixed_tables(rng, shift: float):
 @pytest.mark.parametrize("shift", [0.0, 0.08, 0.2])
 def test_dense_tables_by_chi_square_agree_with_monte_carlo_over_every_table(shift):
     """Cochran's rule per table: the hybrid p-value is the all-Monte-Carlo one up to MC error."""
-    from factored_reco.consistency._stats import _Test
+    from factored_reco.consistency._statistics import _Test
 
     rng = np.random.default_rng(int(shift * 100))
     tables = _mixed_tables(rng, shift)
@@ -192,7 +192,7 @@ def test_dense_tables_by_chi_square_agree_with_monte_carlo_over_every_table(shif
 
 def test_a_test_without_dense_tables_draws_what_it_drew_before():
     """Only sparse tables: the same draws, p-value and generator state with and without split."""
-    from factored_reco.consistency._stats import _Test
+    from factored_reco.consistency._statistics import _Test
 
     rng = np.random.default_rng(5)
     tables = [
@@ -207,7 +207,7 @@ def test_a_test_without_dense_tables_draws_what_it_drew_before():
 
 @pytest.fixture(scope="module")
 def rainy_data():
-    from factored_reco.baselines.expert import collect
+    from factored_reco.data.collection import collect
 
     return collect("taxi_rainy", 400, seed=1, epsilon=0.2)
 
@@ -227,7 +227,7 @@ def test_check_verdicts_unchanged_by_the_dense_split(rainy_data, monkeypatch):
             for name, c in report.checks.items()
         }
 
-    from factored_reco.consistency._stats import _Test
+    from factored_reco.consistency._statistics import _Test
 
     mixed = []
     run = _Test.run
@@ -249,7 +249,7 @@ def test_check_verdicts_unchanged_by_the_dense_split(rainy_data, monkeypatch):
 def test_recoverable_counts_from_reachability_equal_the_solved_ones(rainy_data):
     """The check counts recoverable states without value iteration; the solution agrees."""
     from factored_reco import check_consistency
-    from factored_reco.recovery import RecoveryMDP
+    from factored_reco.recovery.mdp import RecoveryMDP
 
     report = check_consistency("taxi_rainy", rainy_data, warn=False)
     for name, c in report.checks.items():

@@ -11,11 +11,11 @@ import pytest
 import factored_reco.envs  # noqa: F401  (registers factored_reco/HazardGrid-v0)
 from factored_reco import OptimalExpert, collect, load_model
 from factored_reco.cli import main
-from factored_reco.collection import CollectWarning
+from factored_reco.data.collection import CollectWarning
 from factored_reco.envs import dynamics_for
 from factored_reco.envs.tabular import TabularDynamics
 from factored_reco.experiments import tabular as TB
-from factored_reco.space import FactoredSpace
+from factored_reco.model.space import FactoredSpace
 from tests.domains import CLIFF, LAKE
 
 ENVS = {

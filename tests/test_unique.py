@@ -78,7 +78,7 @@ def test_runs_equal_unique_with_index():
 
 def test_unique_triples_equal_numpy_rows():
     """The consistency check's triple grouping (codes or ranks) equals np.unique(axis=0)."""
-    from factored_reco.consistency._stats import _unique_triples
+    from factored_reco.consistency._statistics import _unique_triples
 
     rng = np.random.default_rng(4)
     for _ in range(100):
@@ -93,7 +93,7 @@ def test_unique_triples_equal_numpy_rows():
 
 def test_multi_outcome_groups_brute_force():
     """Keys with two or more distinct outcomes, against a dictionary, on small and huge keys."""
-    from factored_reco.consistency._stats import _multi_outcome_groups
+    from factored_reco.consistency._statistics import _multi_outcome_groups
 
     rng = np.random.default_rng(5)
     for hi in (4, 10**6, 2**61):
@@ -137,7 +137,7 @@ def test_the_check_report_is_the_same_with_numpy_grouping(monkeypatch):
     import importlib
 
     from factored_reco import check_consistency
-    from factored_reco.collection import collect
+    from factored_reco.data.collection import collect
 
     model = _lake_with_a_wrong_dbn()
     data = collect(model, 30, seed=1)
@@ -150,12 +150,12 @@ def test_the_check_report_is_the_same_with_numpy_grouping(monkeypatch):
         assert check_consistency(model, data, seed=0, warn=False).to_json() == want
     with monkeypatch.context() as mp:  # numpy's own functions everywhere they are used
         for name in (
-            "factored_reco.dataset",
-            "factored_reco.recovery",
+            "factored_reco.data.dataset",
+            "factored_reco.recovery.mdp",
             "factored_reco.consistency._report",
-            "factored_reco.consistency._checks",
-            "factored_reco.consistency._stats",
-            "factored_reco.consistency._ends",
+            "factored_reco.consistency._empirical",
+            "factored_reco.consistency._statistics",
+            "factored_reco.consistency._episode_ends",
         ):
             module = importlib.import_module(name)
             mp.setattr(module, "unique", np.unique, raising=False)

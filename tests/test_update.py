@@ -127,7 +127,7 @@ def test_update_kinds_on_taxi(taxi_model):
         if agent.solutions_[0].mdp.transitions[act][y * 5 + x].nnz == 0
     )
     from factored_reco.envs import dynamics_for
-    from factored_reco.space import FactoredSpace
+    from factored_reco.model.space import FactoredSpace
 
     space = FactoredSpace(taxi_model.sizes)
     sid = int(space.encode([move[0], move[1], 0, 1]))

@@ -53,11 +53,11 @@ import scipy.sparse as sp
 
 from factored_reco._validation import as_states
 from factored_reco.base import BasePolicy
-from factored_reco.dataset import Dataset
+from factored_reco.data.dataset import Dataset
 from factored_reco.exceptions import ConfigError, DatasetError
-from factored_reco.model import FactoredModel, load_model, require_same_model
+from factored_reco.model.factored_model import FactoredModel, load_model, require_same_model
+from factored_reco.model.space import FactoredSpace, radix_multipliers
 from factored_reco.solvers import evaluate_policy, greedy_actions, value_iteration
-from factored_reco.space import FactoredSpace, radix_multipliers
 
 __all__ = ["FactoredBatchRL", "UNSEEN_MODES", "ESTIMATORS", "MAX_TRANSITION_ENTRIES"]
 
@@ -578,7 +578,7 @@ class FactoredBatchRL(BasePolicy):
 
     # ----------------------------------------------------------------- acting
     def act_ids(self, ids) -> np.ndarray:
-        """Actions for flat ground state ids (never :data:`~factored_reco.recovery.REQUEST`)."""
+        """Actions for flat ground state ids (never :data:`~factored_reco.recovery.mdp.REQUEST`)."""
         self._check_fitted("actions_")
         return self.actions_[np.asarray(ids, dtype=np.int64)]
 

@@ -48,13 +48,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from factored_reco._utils import as_rng
-from factored_reco._validation import as_states
+from factored_reco._validation import as_rng, as_states
 from factored_reco.base import BasePolicy
-from factored_reco.dataset import Dataset
+from factored_reco.data.dataset import Dataset
 from factored_reco.exceptions import DatasetError
-from factored_reco.model import FactoredModel, load_model
-from factored_reco.space import AbstractionIndex
+from factored_reco.model.factored_model import FactoredModel, load_model
+from factored_reco.model.space import AbstractionIndex
 
 __all__ = ["NearestNeighborPolicy"]
 

@@ -3,7 +3,7 @@
 The offline-RL and behaviour-cloning library users compare against:
 `d3rlpy <https://github.com/takuseno/d3rlpy>`_ 2.8.1 (the optional extra
 ``peers``). :class:`D3rlpyPolicy` trains one of its discrete offline
-algorithms in this process on exactly a :class:`~factored_reco.dataset.Dataset`
+algorithms in this process on exactly a :class:`~factored_reco.data.dataset.Dataset`
 (the factored state one-hot encoded per variable) and acts greedily through
 the project's policy protocol. It never requests: where its data has nothing
 to say it acts anyway, which is what the experiments' ``frac_episodes_failed``
@@ -33,7 +33,7 @@ loads a d3rlpy file: models are trained in-process only.
 
 Examples
 --------
->>> from factored_reco.collection import collect
+>>> from factored_reco.data.collection import collect
 >>> if available():
 ...     pi = D3rlpyPolicy("taxi", "bc", n_steps=20, seed=0).fit(collect("taxi", 2, seed=0))
 ...     acts = pi.act_batch([[0, 0, 0, 1], [4, 4, 2, 0]])
@@ -56,8 +56,8 @@ import numpy as np
 
 from factored_reco.base import BasePolicy
 from factored_reco.exceptions import ConfigError, DatasetError
-from factored_reco.model import FactoredModel, load_model, require_same_model
-from factored_reco.space import FactoredSpace
+from factored_reco.model.factored_model import FactoredModel, load_model, require_same_model
+from factored_reco.model.space import FactoredSpace
 
 __all__ = [
     "D3rlpyPolicy",
@@ -315,7 +315,7 @@ class D3rlpyPolicy(BasePolicy):
         return self
 
     def act_batch(self, states) -> np.ndarray:
-        """Greedy actions (never :data:`~factored_reco.recovery.REQUEST`)."""
+        """Greedy actions (never :data:`~factored_reco.recovery.mdp.REQUEST`)."""
         self._check_fitted("algo_")
         import torch
 

@@ -17,9 +17,9 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from factored_reco._io import STDOUT, atomic_write_text, check_output_dir, check_output_file
-from factored_reco.dataset import Dataset
+from factored_reco.data.dataset import Dataset
 from factored_reco.exceptions import PathError
-from factored_reco.model import FactoredModel, load_model
+from factored_reco.model.factored_model import FactoredModel, load_model
 
 __all__ = [
     "OUTPUTS",

@@ -80,15 +80,8 @@ def _allow_env_module_option(c) -> None:
     )
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of ``factored-reco``."""
-    p = _Parser(
-        prog="factored-reco", description="RECO: behavior cloning that recovers (ICAPS 2021)."
-    )
-    p.add_argument("--version", action="version", version=f"factored-reco {__version__}")
-    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
-    sub.required = True
-
+def _add_check(sub) -> None:
+    """``factored-reco check``."""
     c = sub.add_parser(
         "check",
         help="validate a model file and report which abstractions are safe (with --data: on a data set)",
@@ -131,6 +124,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="assignment of the non-grid variables for --plot, e.g. passenger=R,destination=G",
     )
 
+
+def _add_collect(sub) -> None:
+    """``factored-reco collect``."""
     c = sub.add_parser("collect", help="collect an expert data set from the model's environment")
     c.add_argument(
         "model", metavar="MODEL", help="model file or bundled model name (its [model] env is used)"
@@ -191,6 +187,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _allow_env_module_option(c)
 
+
+def _add_solve(sub) -> None:
+    """``factored-reco solve``."""
     c = sub.add_parser(
         "solve",
         help="solve the recovery MDP of one abstraction (continuous models: fit continuous RECO "
@@ -231,6 +230,9 @@ def build_parser() -> argparse.ArgumentParser:
         "(ContinuousReco.load)",
     )
 
+
+def _add_experiment(sub) -> None:
+    """``factored-reco experiment``."""
     c = sub.add_parser(
         "experiment",
         help="the tabular experiment on a model file, or one of the paper's experiments",
@@ -288,6 +290,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _allow_env_module_option(c)
 
+
+def _add_learn_dbn(sub) -> None:
+    """``factored-reco learn-dbn``."""
     c = sub.add_parser(
         "learn-dbn",
         help="learn the DBN from transitions and write it as a model file, with the evidence",
@@ -354,6 +359,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     c.add_argument("--report", metavar="FILE.json", help="also write the evidence as JSON")
 
+
+def _add_play(sub) -> None:
+    """``factored-reco play``."""
     c = sub.add_parser(
         "play",
         help="deploy an agent in the model's environment and answer its requests at the terminal",
@@ -406,6 +414,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _allow_env_module_option(c)
 
+
+def _add_grid_taxi(sub) -> None:
+    """``factored-reco grid-taxi``."""
     c = sub.add_parser(
         "grid-taxi", help="generate a scalable grid-taxi model file (and expert data)"
     )
@@ -454,8 +465,29 @@ def build_parser() -> argparse.ArgumentParser:
     )
     c.add_argument("--data-seed", type=_nonneg_int, default=0, metavar="S")
 
+
+def _add_demo(sub) -> None:
+    """``factored-reco demo``."""
     c = sub.add_parser(
         "demo", help="run the main job on its defaults and print where the outputs are"
     )
     c.add_argument("--out", metavar="DIR", default="results/taxi")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``factored-reco``."""
+    p = _Parser(
+        prog="factored-reco", description="RECO: behavior cloning that recovers (ICAPS 2021)."
+    )
+    p.add_argument("--version", action="version", version=f"factored-reco {__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+    _add_check(sub)
+    _add_collect(sub)
+    _add_solve(sub)
+    _add_experiment(sub)
+    _add_learn_dbn(sub)
+    _add_play(sub)
+    _add_grid_taxi(sub)
+    _add_demo(sub)
     return p

@@ -24,9 +24,9 @@ from factored_reco.cli._common import (
 from factored_reco.consistency import ConsistencyWarning, check_consistency, check_model
 from factored_reco.consistency.plots import parse_context, require_grid, write_figures
 from factored_reco.continuous.consistency import check_continuous_consistency
-from factored_reco.dataset import Dataset
+from factored_reco.data.dataset import Dataset
 from factored_reco.exceptions import ConfigError
-from factored_reco.model import FactoredModel
+from factored_reco.model.factored_model import FactoredModel
 
 __all__ = ["run_check"]
 

@@ -1,10 +1,10 @@
 """``factored-reco collect`` (expert data from the model's environment) and ``grid-taxi``.
 
 A tabular model is rolled out by its optimal expert
-(:func:`~factored_reco.collection.collect`); a model with continuous
+(:func:`~factored_reco.data.collection.collect`); a model with continuous
 variables by the scripted expert ``--expert`` names
 (:func:`~factored_reco.continuous.collect.collect_continuous`). ``grid-taxi``
-generates a scalable taxi model file (:func:`~factored_reco.generators.write_grid_taxi`).
+generates a scalable taxi model file (:func:`~factored_reco.data.generators.write_grid_taxi`).
 """
 
 from __future__ import annotations
@@ -16,19 +16,19 @@ import numpy as np
 
 from factored_reco._io import STDOUT
 from factored_reco.cli._common import recorded_warnings, relay
-from factored_reco.collection import CollectWarning, collect, collect_grid_taxi
 from factored_reco.continuous.collect import (
     collect_continuous,
     load_expert,
     parse_reset_options,
     parse_start_box,
 )
+from factored_reco.data.collection import CollectWarning, collect, collect_grid_taxi
+from factored_reco.data.generators import write_grid_taxi
+from factored_reco.data.minari_io import to_minari
 from factored_reco.envs import dynamics_for
 from factored_reco.envs.grid_taxi import GridTaxi
 from factored_reco.exceptions import ConfigError
-from factored_reco.generators import write_grid_taxi
-from factored_reco.minari_io import to_minari
-from factored_reco.model import FactoredModel, load_model
+from factored_reco.model.factored_model import FactoredModel, load_model
 
 __all__ = ["run_collect", "run_grid_taxi"]
 

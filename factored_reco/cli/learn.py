@@ -1,8 +1,8 @@
 """``factored-reco learn-dbn``: learn the DBN from transitions, write it as a model file.
 
-The learning is :func:`~factored_reco.learn.learn_dbn`; the model file is
-:meth:`~factored_reco.learn.LearnedDBN.to_toml` (to a file or standard
-output), the evidence :meth:`~factored_reco.learn.LearnedDBN.to_json`
+The learning is :func:`~factored_reco.learn.learner.learn_dbn`; the model file is
+:meth:`~factored_reco.learn.results.LearnedDBN.to_toml` (to a file or standard
+output), the evidence :meth:`~factored_reco.learn.results.LearnedDBN.to_json`
 (``--report``). The output paths were checked before any work
 (``docs/robustness.md``, Output paths).
 """
@@ -12,8 +12,8 @@ from __future__ import annotations
 import sys
 
 from factored_reco._io import STDOUT, atomic_write_text
-from factored_reco.learn import learn_dbn
-from factored_reco.model import load_model
+from factored_reco.learn.learner import learn_dbn
+from factored_reco.model.factored_model import load_model
 
 __all__ = ["run_learn_dbn"]
 

@@ -1,25 +1,20 @@
 """``factored-reco play``: deploy an agent in the model's environment, a person answering.
 
-The agent is :func:`~factored_reco.deployment.make_agent`; the loop is
-:func:`~factored_reco.deployment.deploy` with a
-:class:`~factored_reco.deployment.TerminalSupervisor` (or a
-:class:`~factored_reco.deployment.RecordedSupervisor` with ``--replay``).
+The agent is :func:`~factored_reco.agents.deployment.make_agent`; the loop is
+:func:`~factored_reco.agents.deployment.deploy` with a
+:class:`~factored_reco.agents.supervisors.TerminalSupervisor` (or a
+:class:`~factored_reco.agents.supervisors.RecordedSupervisor` with ``--replay``).
 """
 
 from __future__ import annotations
 
 import sys
 
-from factored_reco.dataset import Dataset
-from factored_reco.deployment import (
-    RecordedSupervisor,
-    TerminalSupervisor,
-    deploy,
-    make_agent,
-)
+from factored_reco.agents.deployment import deploy, make_agent
+from factored_reco.agents.supervisors import BaseSupervisor, RecordedSupervisor, TerminalSupervisor
+from factored_reco.data.dataset import Dataset
 from factored_reco.envs import make_env
-from factored_reco.model import load_model
-from factored_reco.policies import BaseSupervisor
+from factored_reco.model.factored_model import load_model
 
 __all__ = ["run_play"]
 

@@ -1,9 +1,9 @@
 """``factored-reco solve``: the recovery MDP of one abstraction, solved and saved.
 
 For a tabular model the solution is
-:meth:`~factored_reco.recovery.RecoveryMDP.solve` of
-:meth:`~factored_reco.recovery.RecoveryMDP.build`, written by
-:func:`~factored_reco.persistence.save_solution`. For a model with continuous
+:meth:`~factored_reco.recovery.mdp.RecoveryMDP.solve` of
+:meth:`~factored_reco.recovery.mdp.RecoveryMDP.build`, written by
+:func:`~factored_reco.agents.persistence.save_solution`. For a model with continuous
 variables the recovery "solution" is the fitted
 :class:`~factored_reco.continuous.agent.ContinuousReco` (its PPO policy on
 the recovery simulator, with the imitation network, the distance measures
@@ -16,9 +16,9 @@ import sys
 import time
 
 from factored_reco.cli._common import abstraction_specs, recorded_warnings, relay
-from factored_reco.dataset import Dataset
+from factored_reco.data.dataset import Dataset
 from factored_reco.exceptions import ConfigError
-from factored_reco.model import load_model
+from factored_reco.model.factored_model import load_model
 
 __all__ = ["run_solve"]
 
@@ -40,8 +40,8 @@ def run_solve(args) -> int:
     (spec,) = abstraction_specs(model, [args.abstraction])
     if not model.is_discrete:
         return _continuous(args, model, data, spec)
-    from factored_reco.persistence import save_solution
-    from factored_reco.recovery import RecoveryMDP
+    from factored_reco.agents.persistence import save_solution
+    from factored_reco.recovery.mdp import RecoveryMDP
 
     gamma = 0.95 if args.gamma is None else args.gamma
     sol = RecoveryMDP.build(model, data, spec).solve(gamma, method=args.method)

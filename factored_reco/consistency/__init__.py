@@ -82,7 +82,7 @@ The report flows from the inputs to its renderings:
 
 - ``_report``: :func:`check_consistency` and :func:`check_abstractions`
   validate the inputs, build and solve each abstraction's recovery MDP
-  (:class:`~factored_reco.recovery.RecoveryMDP`), run the checks, search the
+  (:class:`~factored_reco.recovery.mdp.RecoveryMDP`), run the checks, search the
   closed variable sets for suggestions and assemble the
   :class:`ConsistencyReport`;
 - ``_checks``: the data-side checks (an abstraction's transitions, the
@@ -92,7 +92,7 @@ The report flows from the inputs to its renderings:
 - ``_ends``: the episode-end (failure) consistency of an abstraction;
 - ``_model``: the data-free report (:func:`check_model`, :class:`ModelReport`)
   and the closed variable sets of the DBN
-  (:meth:`DBN.closed_abstractions <factored_reco.dbn.DBN.closed_abstractions>`);
+  (:meth:`DBN.closed_abstractions <factored_reco.model.dbn.DBN.closed_abstractions>`);
 - ``_records``: the records every part returns (violations,
   :class:`AbstractionCheck`, :class:`Suggestion`) and
   :class:`ConsistencyWarning`;
@@ -106,9 +106,15 @@ Ponnambalam, Oliehoek, Spaan. "Abstraction-Guided Policy Recovery from Expert
 Demonstrations." ICAPS 2021 (Definitions 4 and 5).
 """
 
-from factored_reco.consistency._checks import failing_ends, possible_failures
-from factored_reco.consistency._model import ModelReport, check_model
-from factored_reco.consistency._records import (
+from factored_reco.consistency._empirical import failing_ends, possible_failures
+from factored_reco.consistency._report import (
+    ABSTRACTION_KEYS,
+    REPORT_KEYS,
+    ConsistencyReport,
+    check_abstractions,
+    check_consistency,
+)
+from factored_reco.consistency._results import (
     AbstractionCheck,
     ConsistencyWarning,
     ContextViolation,
@@ -119,13 +125,7 @@ from factored_reco.consistency._records import (
     Suggestion,
     TerminalViolation,
 )
-from factored_reco.consistency._report import (
-    ABSTRACTION_KEYS,
-    REPORT_KEYS,
-    ConsistencyReport,
-    check_abstractions,
-    check_consistency,
-)
+from factored_reco.consistency._structural import ModelReport, check_model
 
 __all__ = [
     "check_consistency",

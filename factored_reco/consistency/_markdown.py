@@ -7,8 +7,8 @@ method with the settings used.
 
 from __future__ import annotations
 
-from factored_reco.consistency._model import dbn_markdown
-from factored_reco.consistency._records import _example_text
+from factored_reco.consistency._results import _example_text
+from factored_reco.consistency._structural import dbn_markdown
 
 
 def _monte_carlo_text(s: dict) -> str:
@@ -18,7 +18,7 @@ def _monte_carlo_text(s: dict) -> str:
             f"{s['n_resamples']} Monte Carlo tables, more for p-values near the threshold; a Monte Carlo "
             f"p-value is (1 + tables as extreme) / (1 + tables), so with none as extreme it is an upper bound"
         )
-    from factored_reco.consistency._stats import _stop_count
+    from factored_reco.consistency._statistics import _stop_count
 
     h = _stop_count(s["alpha"], s["n_resamples"])
     return (

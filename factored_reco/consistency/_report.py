@@ -2,8 +2,8 @@
 
 :func:`check_consistency` validates the model, the expert data and the
 settings, builds and solves the recovery MDP of every abstraction asked for,
-runs the data-side checks of :mod:`factored_reco.consistency._checks` and
-:mod:`factored_reco.consistency._ends` on each, ranks the suggested
+runs the data-side checks of :mod:`factored_reco.consistency._empirical` and
+:mod:`factored_reco.consistency._episode_ends` on each, ranks the suggested
 abstractions (the variable sets closed under the DBN's parents for their own
 relevant actions) and returns a :class:`ConsistencyReport`, with a
 :class:`ConsistencyWarning` per finding. :func:`check_abstractions` gives the
@@ -20,19 +20,18 @@ from pathlib import Path
 import numpy as np
 
 from factored_reco._unique import unique
-from factored_reco._utils import as_rng
-from factored_reco.consistency import _stats
-from factored_reco.consistency._checks import (
+from factored_reco._validation import as_rng
+from factored_reco.consistency import _statistics as _stats
+from factored_reco.consistency._empirical import (
     _Context,
     _context_changes,
     _dbn_check,
     _empirical,
     _stochastic_actions,
 )
-from factored_reco.consistency._ends import _end_empirical
+from factored_reco.consistency._episode_ends import _end_empirical
 from factored_reco.consistency._markdown import _markdown
-from factored_reco.consistency._model import _closed_candidates, _variable_sets, dbn_table
-from factored_reco.consistency._records import (
+from factored_reco.consistency._results import (
     AbstractionCheck,
     ConsistencyWarning,
     StructuralContextWarning,
@@ -41,9 +40,11 @@ from factored_reco.consistency._records import (
     TerminalViolation,
     _ChecksByName,
 )
-from factored_reco.dataset import AbstractData, Dataset
+from factored_reco.consistency._structural import _closed_candidates, _variable_sets, dbn_table
+from factored_reco.data.abstract import AbstractData
+from factored_reco.data.dataset import Dataset
 from factored_reco.exceptions import ConfigError, DatasetError
-from factored_reco.model import FactoredModel, load_model, require_same_model
+from factored_reco.model.factored_model import FactoredModel, load_model, require_same_model
 
 __all__ = [
     "check_consistency",
@@ -309,14 +310,14 @@ def check_consistency(
 
     Examples
     --------
-    >>> from factored_reco.collection import collect
+    >>> from factored_reco.data.collection import collect
     >>> report = check_consistency("taxi", collect("taxi", 20, seed=0), warn=False)
     >>> [(c.name, c.consistent) for c in report]
     [('y', True), ('xy', True), ('xyp', True)]
     >>> report["xy"].relevant_actions
     ['south', 'north', 'east', 'west']
     """
-    from factored_reco.recovery import RecoveryMDP, relevant_actions_of
+    from factored_reco.recovery.mdp import RecoveryMDP, relevant_actions_of
 
     model, data, ctx, settings = _setup(
         model,
@@ -525,7 +526,7 @@ def check_abstractions(
 ) -> dict[str, AbstractionCheck]:
     """The per-abstraction verdicts of :func:`check_consistency`, and nothing else.
 
-    What :class:`~factored_reco.policies.RecoAgent` uses with
+    What :class:`~factored_reco.agents.reco.RecoAgent` uses with
     ``abstractions="safe"``: no DBN check, no suggestions, no warnings. Each
     check carries its solved recovery MDP (``check.solution``), solved with
     ``gamma`` and ``method`` (see :meth:`RecoveryMDP.solve`), so an agent
@@ -543,12 +544,12 @@ def check_abstractions(
 
     Examples
     --------
-    >>> from factored_reco.collection import collect
+    >>> from factored_reco.data.collection import collect
     >>> checks = check_abstractions("taxi", collect("taxi", 20, seed=0))
     >>> [(name, c.safe) for name, c in checks.items()]
     [('y', True), ('xy', True), ('xyp', True)]
     """
-    from factored_reco.recovery import RecoveryMDP
+    from factored_reco.recovery.mdp import RecoveryMDP
 
     model, data, ctx, _ = _setup(
         model, data, alpha, min_count, n_resamples, seed, gamma, max_examples, "check_abstractions"
@@ -674,7 +675,7 @@ def _check_abstraction(
     else:
         # the recoverable counts need only the exact reachability (the solution's
         # distances); value iteration runs when the policy is first needed
-        from factored_reco._recovery_solve import _support_reach
+        from factored_reco.recovery.solve import _support_reach
 
         distance = _support_reach(mdp.transitions, mdp.goal)
         sol = _Deferred(mdp, gamma, method)

@@ -15,7 +15,7 @@ the global pyplot state is left alone.
 
 Examples
 --------
->>> from factored_reco.collection import collect
+>>> from factored_reco.data.collection import collect
 >>> from factored_reco.consistency import check_consistency
 >>> report = check_consistency("taxi", collect("taxi", 20, seed=0), warn=False)
 >>> d = action_displacements(report.model, report.data)

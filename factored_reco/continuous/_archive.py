@@ -1,8 +1,8 @@
-"""Typed access to the one archive format (:mod:`factored_reco._archive`) for the continuous learners.
+"""Typed access to the one archive format (:mod:`factored_reco.data.archive`) for the continuous learners.
 
 Every continuous artefact (the imitation network, the transition model, the
 PPO recovery policy, a whole continuous agent) is one archive of
-:mod:`factored_reco._archive`: numeric ``.npy`` members plus a JSON
+:mod:`factored_reco.data.archive`: numeric ``.npy`` members plus a JSON
 metadata record, read with ``allow_pickle=False``. PPO's policy is stored as
 its ``state_dict`` tensors (float32 arrays) and the hyperparameters needed
 to rebuild it; nothing is unpickled on load (stable-baselines3's own
@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from factored_reco import __version__
-from factored_reco._archive import FORMAT, FORMAT_VERSION, _Archive, _header, _write_archive
+from factored_reco.data.archive import FORMAT, FORMAT_VERSION, _Archive, _header, _write_archive
 from factored_reco.exceptions import PersistenceError
 
 __all__ = ["write_archive", "read_archive", "ArchiveReader", "ArchivedPart"]
@@ -44,7 +44,7 @@ def write_archive(path, kind: str, model, meta: dict, arrays: dict) -> Path:
 
 
 class ArchiveReader:
-    """Checked access to the members of one archive (wraps ``factored_reco._archive.Archive``)."""
+    """Checked access to the members of one archive (wraps ``factored_reco.data.archive.Archive``)."""
 
     def __init__(self, path: str | os.PathLike, kind: str):
         try:

@@ -33,7 +33,7 @@ PPO's policy as its ``state_dict``) that also holds its model file, so
 
 Examples
 --------
->>> from factored_reco.collection import collect_navigation
+>>> from factored_reco.data.collection import collect_navigation
 >>> from factored_reco.experts import NavigationExpert
 >>> data = collect_navigation(NavigationExpert(), n_trajectories=10, seed=0)
 >>> agent = ContinuousReco("navigation", ppo_timesteps=2048, imitation_epochs=100,
@@ -70,9 +70,9 @@ from factored_reco.continuous.imitation import ContinuousImitation
 from factored_reco.continuous.recovery import PPORecovery
 from factored_reco.continuous.simulator import RecoverySimulator
 from factored_reco.continuous.transition import AbstractTransition
-from factored_reco.dataset import Dataset
+from factored_reco.data.dataset import Dataset
 from factored_reco.exceptions import ConfigError, FactoredRecoError, PersistenceError
-from factored_reco.model import FactoredModel, load_model, require_same_model
+from factored_reco.model.factored_model import FactoredModel, load_model, require_same_model
 
 __all__ = [
     "ContinuousReco",
@@ -620,7 +620,7 @@ class ContinuousReco(BasePolicy):
     def save(self, path: str | os.PathLike) -> Path:
         """Write the fitted agent to one archive file (conventionally ``.npz``).
 
-        The archive (the project's format, :mod:`factored_reco.persistence`;
+        The archive (the project's format, :mod:`factored_reco.agents.persistence`;
         no pickle) holds the model file, the parameters and thresholds, the
         training data, ``pi_D``, every ``phi_T`` and every PPO policy (its
         ``state_dict`` as arrays). The L1 and density measures are refit from
@@ -870,7 +870,7 @@ class DynamicContinuousReco(ContinuousReco):
 
     Examples
     --------
-    >>> from factored_reco.collection import collect_navigation
+    >>> from factored_reco.data.collection import collect_navigation
     >>> from factored_reco.experts import NavigationExpert
     >>> data = collect_navigation(NavigationExpert(), n_trajectories=10, seed=0)
     >>> agent = DynamicContinuousReco("navigation", [["x", "y"], "xyv"], ppo_timesteps=1024,

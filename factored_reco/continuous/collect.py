@@ -2,7 +2,7 @@
 
 :func:`collect_continuous` makes ``[model] env`` with ``gymnasium.make``
 (its ``TimeLimit`` included, or ``max_steps``), runs an expert from start
-states and returns a :class:`~factored_reco.dataset.Dataset` and a
+states and returns a :class:`~factored_reco.data.dataset.Dataset` and a
 :class:`CollectSummary`. The expert is any callable ``state -> action`` or
 any policy object (``act_batch``/``act``); on the command line it is named
 ``--expert package.module:function`` (:func:`load_expert`). That imports
@@ -58,9 +58,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from factored_reco.dataset import Dataset
+from factored_reco.data.dataset import Dataset
 from factored_reco.exceptions import ConfigError, DatasetError, ModelFileError
-from factored_reco.model import FactoredModel, load_model
+from factored_reco.model.factored_model import FactoredModel, load_model
 
 __all__ = [
     "collect_continuous",

@@ -6,13 +6,13 @@ in the data):
 
 - **structural** consistency from the declared DBN, as for tabular models:
   under every relevant action the parents of every kept variable lie inside
-  ``mu`` (:meth:`~factored_reco.dbn.DBN.violations`);
+  ``mu`` (:meth:`~factored_reco.model.dbn.DBN.violations`);
 - **context changes**: the recovery simulator keeps the dropped variables
   fixed, so a dropped variable that changes under a relevant action (outside
   the episode's last transition) contradicts it;
 - **episode-end** consistency from the declared DBN, as for tabular models:
   under every relevant action the parents of the *failure* end lie inside
-  ``mu`` (:meth:`~factored_reco.dbn.DBN.end_violations`; a model without a
+  ``mu`` (:meth:`~factored_reco.model.dbn.DBN.end_violations`; a model without a
   failure node counts every end as a possible failure). ``safe`` is
   consistent and episode-end consistent;
 - **empirical** consistency, a held-out-residual test: does a dropped
@@ -55,17 +55,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from factored_reco.consistency._model import _variable_sets
-from factored_reco.consistency._records import (
+from factored_reco.consistency._results import (
     ConsistencyWarning,
     TerminalViolation,
     _ChecksByName,
     _SafetyVerdicts,
 )
-from factored_reco.consistency._stats import _holm
-from factored_reco.dataset import Dataset
+from factored_reco.consistency._statistics import _holm
+from factored_reco.consistency._structural import _variable_sets
+from factored_reco.data.dataset import Dataset
 from factored_reco.exceptions import ConfigError, DatasetError
-from factored_reco.model import FactoredModel, load_model, require_same_model
+from factored_reco.model.factored_model import FactoredModel, load_model, require_same_model
 
 __all__ = [
     "check_continuous_consistency",
@@ -87,7 +87,7 @@ class ContinuousAbstractionCheck(_SafetyVerdicts):
     empirical_tests: list = field(default_factory=list)
     context_violations: list = field(default_factory=list)
     has_data: bool = True
-    #: Episode-end violations (:class:`~factored_reco.consistency._records.TerminalViolation`,
+    #: Episode-end violations (:class:`~factored_reco.consistency._results.TerminalViolation`,
     #: structural: the failure end's parents the abstraction drops).
     terminal_violations: list = field(default_factory=list)
     #: False for a model without a DBN: the structural verdicts are unknown (hence False).

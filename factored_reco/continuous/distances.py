@@ -168,7 +168,7 @@ class _Measure(BaseEstimator):
         return self
 
     def fit_dataset(self, data, columns=None, per_action: bool = False):
-        """Fit on a :class:`~factored_reco.dataset.Dataset`: its states (``columns`` of them).
+        """Fit on a :class:`~factored_reco.data.dataset.Dataset`: its states (``columns`` of them).
 
         With ``per_action``, one index per action (``d_a`` on ``D_bar``). Returns self.
         """
@@ -455,7 +455,7 @@ class EnsembleDisagreement(_Measure):
 
     Examples
     --------
-    >>> from factored_reco.collection import collect_navigation
+    >>> from factored_reco.data.collection import collect_navigation
     >>> from factored_reco.envs.navigation import NavigationParams, sample_starts
     >>> from factored_reco.experts import NavigationExpert
     >>> data = collect_navigation(NavigationExpert(), n_trajectories=30, seed=0)

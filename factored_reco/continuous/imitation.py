@@ -2,13 +2,13 @@
 
 As in the paper, a network with one hidden layer of 100 units maps a state
 (scaled to ``[-1, 1]`` by the model's bounds) to the expert's action. Unlike
-the tabular :class:`~factored_reco.policies.ImitationPolicy`, it answers in
+the tabular :class:`~factored_reco.agents.imitation.ImitationPolicy`, it answers in
 every state; whether the answer can be trusted is the distance measures' job
 (:mod:`factored_reco.continuous.distances`).
 
 Examples
 --------
->>> from factored_reco.collection import collect_navigation
+>>> from factored_reco.data.collection import collect_navigation
 >>> from factored_reco.experts import NavigationExpert
 >>> data = collect_navigation(NavigationExpert(), n_trajectories=20, seed=0)
 >>> pi = ContinuousImitation(epochs=300, seed=0).fit(data)
@@ -29,7 +29,7 @@ from factored_reco.continuous._mlp import (
     scale_to_unit,
     training_meta,
 )
-from factored_reco.dataset import Dataset
+from factored_reco.data.dataset import Dataset
 from factored_reco.exceptions import DatasetError
 
 __all__ = ["ContinuousImitation"]

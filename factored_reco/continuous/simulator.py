@@ -22,7 +22,7 @@ both views are the states scaled to ``[-1, 1]`` by the model's bounds.
 
 Examples
 --------
->>> from factored_reco.collection import collect_navigation
+>>> from factored_reco.data.collection import collect_navigation
 >>> from factored_reco.experts import NavigationExpert
 >>> from factored_reco.continuous.distances import WeightedL1
 >>> from factored_reco.continuous.transition import AbstractTransition
@@ -42,10 +42,10 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
-from factored_reco._utils import as_rng
+from factored_reco._validation import as_rng
 from factored_reco.continuous._mlp import scale_to_unit
 from factored_reco.continuous.distances import make_measure, scaled_weights
-from factored_reco.dataset import Dataset
+from factored_reco.data.dataset import Dataset
 from factored_reco.exceptions import ConfigError
 
 __all__ = ["RecoverySimulator", "RecoveryEnv", "make_recovery_vec_env"]

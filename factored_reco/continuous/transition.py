@@ -7,7 +7,7 @@ variables' bounds and a one-hot action, target the scaled change
 
 Examples
 --------
->>> from factored_reco.collection import collect_navigation
+>>> from factored_reco.data.collection import collect_navigation
 >>> from factored_reco.experts import NavigationExpert
 >>> data = collect_navigation(NavigationExpert(), n_trajectories=20, seed=0)
 >>> phi = AbstractTransition(["x", "y", "dx", "dy"], seed=0).fit(data)
@@ -29,7 +29,7 @@ from factored_reco.continuous._mlp import (
     scale_to_unit,
     training_meta,
 )
-from factored_reco.dataset import Dataset
+from factored_reco.data.dataset import Dataset
 from factored_reco.exceptions import DatasetError, NotFittedError
 
 __all__ = ["AbstractTransition"]

@@ -18,7 +18,7 @@ Examples
 'Taxi-v4'
 >>> doc = load_model("taxi").to_dict()
 >>> doc["model"]["env"] = "evil_module:Taxi-v4"
->>> from factored_reco.model import FactoredModel
+>>> from factored_reco.model.factored_model import FactoredModel
 >>> resolve_env_id(FactoredModel.from_dict(doc, source="m.toml"))
 Traceback (most recent call last):
 ...
@@ -35,7 +35,7 @@ import gymnasium as gym
 
 from factored_reco.envs.tabular import TabularDynamics
 from factored_reco.exceptions import ModelFileError, ParameterError
-from factored_reco.model import load_model
+from factored_reco.model.factored_model import load_model
 
 __all__ = ["PROJECT_ENV_MODULES", "allowed_modules", "resolve_env_id", "make_env", "dynamics_for"]
 

@@ -20,13 +20,13 @@ passenger. Everything is vectorized: :meth:`GridTaxi.step` moves many states
 at once, so :class:`~factored_reco.experts.ShortestPathExpert` acts on
 millions of states from one BFS per location
 (:attr:`GridTaxi.location_distances`) and
-:func:`~factored_reco.collection.collect_grid_taxi` rolls out thousands of
+:func:`~factored_reco.data.collection.collect_grid_taxi` rolls out thousands of
 episodes in parallel without enumerating the state space. For sizes where tables fit,
 :meth:`GridTaxi.dynamics` gives a
 :class:`~factored_reco.envs.tabular.TabularDynamics`. :meth:`GridTaxi.model`
-is the matching :class:`~factored_reco.model.FactoredModel` (DBN and the
+is the matching :class:`~factored_reco.model.factored_model.FactoredModel` (DBN and the
 abstractions ``xy = {y, x}`` and ``xyp = {y, x, passenger}``);
-:func:`factored_reco.generators.write_grid_taxi` writes it (and optionally
+:func:`factored_reco.data.generators.write_grid_taxi` writes it (and optionally
 expert data) to disk, and the registered gymnasium environment
 ``factored_reco/GridTaxi-v0`` rebuilds the domain from the model file's
 ``env_kwargs`` (:func:`grid_taxi_from_kwargs`).
@@ -52,10 +52,10 @@ from functools import cached_property
 
 import numpy as np
 
-from factored_reco._utils import as_rng, moved_attribute
+from factored_reco._validation import as_rng
 from factored_reco.exceptions import ConfigError
-from factored_reco.model import FactoredModel
-from factored_reco.space import FactoredSpace
+from factored_reco.model.factored_model import FactoredModel
+from factored_reco.model.space import FactoredSpace
 
 __all__ = [
     "GridTaxi",
@@ -64,17 +64,6 @@ __all__ = [
     "GRID_TAXI_ID",
     "ACTIONS",
 ]
-
-#: Names that moved out of this module (issue 11); the old import paths still work.
-_MOVED = {
-    "ShortestPathExpert": "factored_reco.experts",
-    "collect_grid_taxi": "factored_reco.collection",
-}
-
-
-def __getattr__(name: str):
-    return moved_attribute(__name__, name, _MOVED)
-
 
 #: The gymnasium id registered for :class:`GridTaxiEnv` (``gym.make`` imports this module
 #: when given the ``module:id`` form the generated model files use).
@@ -113,7 +102,7 @@ class GridTaxi:
     """A taxi domain on a grid with walls (see the module docstring).
 
     Build one with :meth:`standard` or :meth:`random` (or
-    :func:`factored_reco.generators.grid_taxi_from_model` from a model file).
+    :func:`factored_reco.data.generators.grid_taxi_from_model` from a model file).
 
     Parameters
     ----------
@@ -576,7 +565,7 @@ class GridTaxi:
         }
 
     def model(self) -> FactoredModel:
-        """The generated :class:`~factored_reco.model.FactoredModel` (cached).
+        """The generated :class:`~factored_reco.model.factored_model.FactoredModel` (cached).
 
         Examples
         --------

@@ -24,7 +24,7 @@ All dynamics are vectorized (:func:`navigation_step` steps many states at
 once); :class:`NavigationEnv` is the one-episode gymnasium view of them.
 :class:`~factored_reco.experts.NavigationExpert` is a planner (geodesic
 distance fields plus a short lookahead over the true dynamics) that solves
-the task, and :func:`~factored_reco.collection.rollout_navigation` rolls any
+the task, and :func:`~factored_reco.data.collection.rollout_navigation` rolls any
 policy out from many start states at once.
 
 Examples
@@ -45,7 +45,7 @@ from dataclasses import dataclass, field
 import gymnasium as gym
 import numpy as np
 
-from factored_reco._utils import as_rng, moved_attribute
+from factored_reco._validation import as_rng
 from factored_reco.exceptions import ConfigError
 
 __all__ = [
@@ -62,19 +62,6 @@ __all__ = [
     "OUTCOME_TIMEOUT",
     "OUTCOME_RUNNING",
 ]
-
-#: Names that moved out of this module (issue 11); the old import paths still work.
-_MOVED = {
-    "NavigationExpert": "factored_reco.experts",
-    "EpisodeBatch": "factored_reco.collection",
-    "rollout_navigation": "factored_reco.collection",
-    "collect_navigation": "factored_reco.collection",
-}
-
-
-def __getattr__(name: str):
-    return moved_attribute(__name__, name, _MOVED)
-
 
 #: Action names, in index order (as in ``models/navigation.toml``).
 ACTIONS = ("north", "south", "west", "east")

@@ -26,8 +26,8 @@ import numpy as np
 
 from factored_reco.envs.tabular import TabularDynamics
 from factored_reco.exceptions import ModelFileError
-from factored_reco.model import FactoredModel, load_model
-from factored_reco.space import FactoredSpace
+from factored_reco.model.factored_model import FactoredModel, load_model
+from factored_reco.model.space import FactoredSpace
 
 __all__ = ["FactoredObservation", "make_taxi", "taxi_dynamics", "taxi_model", "TAXI_ID"]
 

@@ -69,7 +69,7 @@ from factored_reco.experiments.config import ExperimentConfig
 from factored_reco.experiments.navigation import plot_figure6
 from factored_reco.experiments.runner import run_in_folder, task_seed, trial_tasks
 from factored_reco.experiments.summary import paired_markdown, summary_markdown
-from factored_reco.model import load_model
+from factored_reco.model.factored_model import load_model
 
 __all__ = [
     "ContinuousConfig",

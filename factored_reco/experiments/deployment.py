@@ -51,8 +51,10 @@ from pathlib import Path
 import numpy as np
 
 from factored_reco._io import atomic_write_text
+from factored_reco.agents.imitation import ImitationPolicy
+from factored_reco.agents.reco import RecoAgent
 from factored_reco.base import REQUEST
-from factored_reco.dataset import Dataset
+from factored_reco.data.dataset import Dataset
 from factored_reco.exceptions import ConfigError
 from factored_reco.experiments.config import ExperimentConfig
 from factored_reco.experiments.plots import plot_curves
@@ -66,7 +68,6 @@ from factored_reco.experiments.tabular import (
     cell_inputs,
     failure_threshold,
 )
-from factored_reco.policies import ImitationPolicy, RecoAgent
 
 __all__ = [
     "DeploymentConfig",

@@ -9,7 +9,7 @@
    These names win over a bundled model of the same name, so the bundled
    continuous model ``navigation`` still means the navigation experiment; a
    file of one of these names is reached as ``./NAME``.
-2. Anything else is a model file or a bundled model name (:func:`~factored_reco.model.load_model`):
+2. Anything else is a model file or a bundled model name (:func:`~factored_reco.model.factored_model.load_model`):
    a tabular model runs the generic tabular experiment
    (:mod:`factored_reco.experiments.tabular`); a model with a continuous
    variable runs the generic continuous experiment
@@ -32,7 +32,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from factored_reco.exceptions import ConfigError
-from factored_reco.model import bundled_models, load_model
+from factored_reco.model.factored_model import bundled_models, load_model
 
 __all__ = ["PRESETS", "experiment_for"]
 

@@ -48,7 +48,7 @@ from factored_reco.experiments.runner import (
     trial_tasks,
 )
 from factored_reco.experiments.summary import summarize, summary_markdown
-from factored_reco.model import load_model
+from factored_reco.model.factored_model import load_model
 
 __all__ = [
     "NavigationConfig",
@@ -241,8 +241,8 @@ def _seeds(cfg: NavigationConfig, n_trajectories: int, trial: int) -> dict:
 
 def fit_agents(cfg: NavigationConfig, n_trajectories: int, trial: int) -> tuple:
     """Data and fitted agents of one trial: ``(data, {agent name: policy}, seeds)``."""
-    from factored_reco.collection import collect_navigation
     from factored_reco.continuous.agent import ContinuousImitationAgent, ContinuousReco
+    from factored_reco.data.collection import collect_navigation
 
     model = load_model(cfg.model)
     seeds = _seeds(cfg, n_trajectories, trial)
@@ -295,8 +295,8 @@ def run_task(config: dict, task: dict) -> list[dict]:
     """The rows of one trial (a task ``{"n_trajectories": n, "trial": t}``)."""
     import torch
 
-    from factored_reco.collection import rollout_navigation
     from factored_reco.continuous.agent import FALLBACK, RECOVERY
+    from factored_reco.data.collection import rollout_navigation
     from factored_reco.envs.navigation import OUTCOME_CRASH, OUTCOME_GOAL, OUTCOME_TIMEOUT
 
     torch.set_num_threads(1)
@@ -375,8 +375,8 @@ def episode_trace(cfg: NavigationConfig, n_trajectories: int | None = None, tria
     first episode). Returns a dict with the demonstrations, RECO's episode
     (states and action sources) and Imitation's episode from the same start.
     """
-    from factored_reco.collection import rollout_navigation
     from factored_reco.continuous.agent import RECOVERY
+    from factored_reco.data.collection import rollout_navigation
     from factored_reco.envs.navigation import OUTCOME_GOAL
 
     n = int(n_trajectories if n_trajectories is not None else cfg.figure_trajectories)

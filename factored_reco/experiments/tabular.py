@@ -85,8 +85,8 @@ from factored_reco.experiments.plots import plot_results
 from factored_reco.experiments.rollouts import PolicyTable, episode_keys, rollout_tables
 from factored_reco.experiments.runner import run_in_folder, task_seed, trial_tasks
 from factored_reco.experiments.summary import compact_markdown, summary_markdown
-from factored_reco.model import load_model
-from factored_reco.space import FactoredSpace
+from factored_reco.model.factored_model import load_model
+from factored_reco.model.space import FactoredSpace
 
 __all__ = [
     "TabularConfig",
@@ -317,7 +317,7 @@ def cell_inputs(cfg: TabularConfig, n_trajectories: int, trial: int):
     roll_seed : numpy.random.SeedSequence
         Parent of the agents' rollout seeds (see :func:`agent_seed`).
     """
-    from factored_reco.collection import collect
+    from factored_reco.data.collection import collect
 
     cfg = cfg.validate()
     model, dyn, expert, _, _ = _context(cfg.model, cfg.allow_env_module)
@@ -344,7 +344,7 @@ def failure_threshold(data) -> float:
 
     Examples
     --------
-    >>> from factored_reco.collection import collect
+    >>> from factored_reco.data.collection import collect
     >>> failure_threshold(collect("taxi", 3, seed=0))   # taxi ends only on a delivery, +20
     20.0
     """
@@ -373,7 +373,8 @@ def run_cell_tables(
     ``{agent name: PolicyTable}`` in ``cfg.agents`` order. ``roll_seed`` (the
     cell's rollout seed) seeds the d3rlpy agents' training (default: seed 0).
     """
-    from factored_reco.policies import ImitationPolicy, RecoAgent
+    from factored_reco.agents.imitation import ImitationPolicy
+    from factored_reco.agents.reco import RecoAgent
 
     cfg = cfg.validate()
     model, dyn, expert, ids, states = _context(cfg.model, cfg.allow_env_module)
@@ -460,7 +461,7 @@ def _safe_solutions(cfg: TabularConfig, model, data, reco) -> list:
     RECO over the same abstractions) already holds; when none is safe, the full
     state (every variable), which recovers nothing: imitation with requests.
     """
-    from factored_reco.recovery import RecoveryMDP
+    from factored_reco.recovery.mdp import RecoveryMDP
 
     given = {tuple(s.mdp.variables): s for s in reco.solutions_}
     checks = check_abstractions(
@@ -620,5 +621,5 @@ def apply_overrides(cfg: TabularConfig, assignments) -> TabularConfig:
 
 
 def config_model(cfg: TabularConfig):
-    """The :class:`~factored_reco.model.FactoredModel` a configuration runs on (cached per process)."""
+    """The :class:`~factored_reco.model.factored_model.FactoredModel` a configuration runs on (cached per process)."""
     return _context(cfg.model, cfg.allow_env_module)[0]

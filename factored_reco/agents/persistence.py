@@ -1,7 +1,7 @@
 """Save and load recovery solutions and fitted tabular agents, without pickle: thin wrappers.
 
 Every fitted object saves and loads itself in the one file format of
-:mod:`factored_reco._archive` (``RecoverySolution.save/load``,
+:mod:`factored_reco.data.archive` (``RecoverySolution.save/load``,
 ``RecoAgent.save/load``, ``ImitationPolicy.save/load``,
 ``ContinuousReco.save/load``, ...); the functions here are those methods
 under the names of the first releases, and re-export the format's constants.
@@ -37,7 +37,7 @@ import os
 from pathlib import Path
 from typing import Any
 
-from factored_reco._archive import (
+from factored_reco.data.archive import (
     CHECKSUM_ALGORITHM,
     FORMAT,
     FORMAT_VERSION,
@@ -62,12 +62,12 @@ __all__ = [
 
 
 def save_solution(solution, path: str | os.PathLike) -> Path:
-    """Save a :class:`~factored_reco.recovery.RecoverySolution` (:meth:`RecoverySolution.save`).
+    """Save a :class:`~factored_reco.recovery.mdp.RecoverySolution` (:meth:`RecoverySolution.save`).
 
     The file holds the values, exact distances, recovery policy and goal set
     over all ground states, the abstract data and the abstract transition
     matrices, so that :func:`load_solution` rebuilds the same solution and its
-    :class:`~factored_reco.recovery.RecoveryMDP`.
+    :class:`~factored_reco.recovery.mdp.RecoveryMDP`.
 
     Parameters
     ----------
@@ -79,7 +79,7 @@ def save_solution(solution, path: str | os.PathLike) -> Path:
     -------
     Path
     """
-    from factored_reco.recovery import RecoverySolution
+    from factored_reco.recovery.mdp import RecoverySolution
 
     if not isinstance(solution, RecoverySolution):
         raise PersistenceError(
@@ -89,7 +89,7 @@ def save_solution(solution, path: str | os.PathLike) -> Path:
 
 
 def save_agent(agent, path: str | os.PathLike) -> Path:
-    """Save a fitted :class:`~factored_reco.policies.RecoAgent` (or ``DynamicReco``) or ``ImitationPolicy``.
+    """Save a fitted :class:`~factored_reco.agents.reco.RecoAgent` (or ``DynamicReco``) or ``ImitationPolicy``.
 
     The agent's own ``save``: the file holds the expert data, the imitation
     counts ``N(s, a)``, every recovery solution (as :func:`save_solution`
@@ -104,7 +104,8 @@ def save_agent(agent, path: str | os.PathLike) -> Path:
     PersistenceError
         Not a tabular agent of a supported class.
     """
-    from factored_reco.policies import ImitationPolicy, RecoAgent
+    from factored_reco.agents.imitation import ImitationPolicy
+    from factored_reco.agents.reco import RecoAgent
 
     if not isinstance(agent, (RecoAgent, ImitationPolicy)):
         raise PersistenceError(
@@ -139,7 +140,7 @@ def load_solution(path: str | os.PathLike, model) -> Any:
         different model (content hash), arrays that do not fit the model, a
         broken invariant, or a checksum that does not match.
     """
-    from factored_reco.recovery import RecoverySolution
+    from factored_reco.recovery.mdp import RecoverySolution
 
     return RecoverySolution.load(path, model, _loader="load_solution")
 
@@ -168,7 +169,7 @@ def load_agent(path: str | os.PathLike, model) -> Any:
     PersistenceError
         As :func:`load_solution`.
     """
-    from factored_reco._agent_io import AGENT_KINDS, read_agent
-    from factored_reco.policies import AGENT_CLASSES
+    from factored_reco.agents.archive import AGENT_KINDS, read_agent
+    from factored_reco.agents.reco import AGENT_CLASSES
 
     return read_agent(path, model, AGENT_CLASSES, AGENT_KINDS, "load_agent")

@@ -1,9 +1,9 @@
-"""Recovery solutions in the one file format (:mod:`factored_reco._archive`): writer and checked reader.
+"""Recovery solutions in the one file format (:mod:`factored_reco.data.archive`): writer and checked reader.
 
-The reader rebuilds the :class:`~factored_reco.recovery.RecoveryMDP` and its
+The reader rebuilds the :class:`~factored_reco.recovery.mdp.RecoveryMDP` and its
 solution and checks every invariant against the model; it is given the two
 classes (``RecoverySolution.load`` passes them), so that this module needs no
-import of :mod:`factored_reco.recovery`.
+import of :mod:`factored_reco.recovery.mdp`.
 """
 
 from __future__ import annotations
@@ -13,10 +13,10 @@ from typing import Any
 
 import numpy as np
 
-from factored_reco._archive import _Archive, _guarded, _header, _model, _write_archive
-from factored_reco.dataset import AbstractData
+from factored_reco.data.abstract import AbstractData
+from factored_reco.data.archive import _Archive, _guarded, _header, _model, _write_archive
 from factored_reco.exceptions import FactoredRecoError
-from factored_reco.space import AbstractionIndex, FactoredSpace
+from factored_reco.model.space import AbstractionIndex, FactoredSpace
 
 __all__ = ["write_solution", "read_solution"]
 

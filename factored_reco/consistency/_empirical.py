@@ -3,14 +3,14 @@
 - :class:`_Context`: the model, data, settings and random generator of one check;
 - the empirical check of one abstraction (:func:`_empirical`): conflicts under
   deterministic actions, homogeneity tests with forward selection
-  (:class:`~factored_reco.consistency._stats._Unit`) under stochastic ones;
+  (:class:`~factored_reco.consistency._statistics._Unit`) under stochastic ones;
 - dropped variables that change under a relevant action (:func:`_context_changes`);
 - the declared DBN against the data (:func:`_dbn_check`), and the ends of the
   data that are (possible) failures (:func:`failing_ends`, :func:`possible_failures`).
 
 Each finding comes back as an :class:`EmpiricalViolation`,
 :class:`ContextViolation` or :class:`DBNViolation` with readable evidence;
-the statistics are those of :mod:`factored_reco.consistency._stats`, and the
+the statistics are those of :mod:`factored_reco.consistency._statistics`, and the
 method is described in the docstring of :mod:`factored_reco.consistency`.
 """
 
@@ -21,13 +21,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from factored_reco._unique import runs, stable_argsort, unique
-from factored_reco.consistency._records import (
+from factored_reco.consistency._results import (
     ContextViolation,
     DBNViolation,
     EmpiricalViolation,
     _example_text,
 )
-from factored_reco.consistency._stats import (
+from factored_reco.consistency._statistics import (
     _conflicting_rows,
     _decide,
     _g_statistic,
@@ -37,9 +37,10 @@ from factored_reco.consistency._stats import (
     _Test,
     _Unit,
 )
-from factored_reco.dataset import AbstractData, Dataset
-from factored_reco.model import FactoredModel
-from factored_reco.space import column_ids
+from factored_reco.data.abstract import AbstractData
+from factored_reco.data.dataset import Dataset
+from factored_reco.model.factored_model import FactoredModel
+from factored_reco.model.space import column_ids
 
 
 @dataclass

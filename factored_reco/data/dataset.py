@@ -1,6 +1,6 @@
 """Expert data sets: transitions ``(s, a, s')`` with optional rewards, ends and episodes.
 
-A :class:`Dataset` is validated against its :class:`~factored_reco.model.FactoredModel`
+A :class:`Dataset` is validated against its :class:`~factored_reco.model.factored_model.FactoredModel`
 on construction (shapes, dtypes, domains, NaN); every error is a
 :class:`~factored_reco.exceptions.DatasetError` naming the array, the row and
 the column. Files are ``.npz`` (read with ``allow_pickle=False``) or ``.csv``
@@ -8,13 +8,13 @@ the column. Files are ``.npz`` (read with ``allow_pickle=False``) or ``.csv``
 optional ``reward``, ``terminated``, ``episode``, ``supervised``, ``explored``).
 
 The optional ``supervised`` flags say which transitions a supervisor labelled
-(the answers of ``factored-reco play``, :mod:`factored_reco.deployment`): the
+(the answers of ``factored-reco play``, :mod:`factored_reco.agents.deployment`): the
 action is the supervisor's, taken where the agent asked. A data set without
 the flags is the same as one with every flag false.
 
 A data set may also mark the steps on which its policy explored (``explored``,
 as ``collect --epsilon`` records): those transitions are true dynamics, and
-inform the DBN (:func:`~factored_reco.learn.learn_dbn`) and the consistency
+inform the DBN (:func:`~factored_reco.learn.learner.learn_dbn`) and the consistency
 tests, but they are not the expert's choices, so :meth:`Dataset.expert_steps`
 leaves them out of ``S_D`` and the imitation policy.
 
@@ -40,25 +40,36 @@ from __future__ import annotations
 import csv
 import io
 import os
-import re
-from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
 
 import numpy as np
 
 from factored_reco._io import atomic_write, atomic_write_text, check_input_file, read_input_bytes
-from factored_reco._npz import MAX_ROWS, read_npz
 from factored_reco._unique import unique
 from factored_reco._validation import as_states
+from factored_reco.data.abstract import AbstractData
+from factored_reco.data.csv_format import (
+    _ACTION_COLUMNS,
+    _BLANKS,
+    _Ambiguous,
+    _parse_bool,
+    _parse_float,
+    _parse_int,
+    _with_csv_line,
+)
+from factored_reco.data.npz import MAX_ROWS, read_npz
 from factored_reco.exceptions import DatasetError
-from factored_reco.model import FactoredModel, load_model, require_same_model
-from factored_reco.space import AbstractionIndex, FactoredSpace
+from factored_reco.model.factored_model import FactoredModel, load_model, require_same_model
+from factored_reco.model.space import AbstractionIndex, FactoredSpace
 
-__all__ = ["Dataset", "AbstractData", "DATASET_KEYS", "OPTIONAL_KEYS", "MAX_ROWS"]
+__all__ = ["Dataset", "DATASET_KEYS", "OPTIONAL_KEYS"]
+
 
 #: Required arrays of a data set file.
 DATASET_KEYS = ("states", "actions", "next_states")
+
+
 #: Optional arrays of a data set file.
 OPTIONAL_KEYS = ("rewards", "terminated", "episode", "supervised", "explored")
 
@@ -693,44 +704,6 @@ class Dataset:
             raise DatasetError(_with_csv_line(str(exc), lines)) from None
 
 
-_BLANKS = " \t\r\n"
-_ACTION_COLUMNS = ("action", "action_name", "action_index")
-_INT_RE = re.compile(r"[+-]?[0-9]{1,19}", re.ASCII)
-_FLOAT_RE = re.compile(
-    r"[+-]?(?:(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?|inf|infinity|nan)",
-    re.ASCII | re.IGNORECASE,
-)
-_INT64 = np.iinfo(np.int64)
-
-
-class _Ambiguous(Exception):
-    """A CSV action entry that names one action and indexes another."""
-
-
-def _parse_int(v: str) -> int:
-    if not _INT_RE.fullmatch(v):
-        raise ValueError(v)
-    i = int(v)
-    if not _INT64.min <= i <= _INT64.max:
-        raise ValueError(v)
-    return i
-
-
-def _parse_float(v: str) -> float:
-    if len(v) > 400 or not _FLOAT_RE.fullmatch(v):
-        raise ValueError(v)
-    return float(v)
-
-
-def _with_csv_line(msg: str, lines: list[int]) -> str:
-    """Add the CSV line to an array-row message (``states[3, 1]`` -> ``line 5``)."""
-    m = re.search(r"\b[a-z_]+\[(\d+)[,\]]", msg)
-    if m is None:
-        return msg
-    row = int(m.group(1))
-    if row >= len(lines):
-        return msg
-    return msg.replace(m.group(0), f"line {lines[row]}: {m.group(0)}", 1)
 
 
 def _read_npz(path: Path) -> dict[str, np.ndarray]:
@@ -749,68 +722,3 @@ def _read_npz(path: Path) -> dict[str, np.ndarray]:
             )
 
     return read_npz(path, DatasetError, "data set file", check_keys)
-
-
-def _parse_bool(v: str) -> bool:
-    low = v.lower()
-    if low in ("1", "true"):
-        return True
-    if low in ("0", "false"):
-        return False
-    raise ValueError(v)
-
-
-@dataclass(frozen=True)
-class AbstractData:
-    """The abstract data set of one abstraction, as flat ids.
-
-    Attributes
-    ----------
-    variables : tuple of str
-        The abstraction's variables (model order).
-    index : AbstractionIndex
-        Splits ground states into (abstract id, context id).
-    states, actions, next_states : ndarray of int64, shape (T,)
-        ``mu(s)``, ``a`` and ``mu(s')`` of every transition.
-    contexts : ndarray of int64, shape (T,)
-        Context id (the non-abstracted variables) of every ``s``.
-    """
-
-    variables: tuple[str, ...]
-    index: AbstractionIndex
-    n_actions: int
-    states: np.ndarray
-    actions: np.ndarray
-    next_states: np.ndarray
-    contexts: np.ndarray
-
-    @property
-    def n_abstract(self) -> int:
-        return self.index.n_abstract
-
-    def transition_counts(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Distinct ``(s_bar, a, s_bar')`` triples and their counts.
-
-        Returns ``(s_bar, a, s_bar_next, count)``, sorted by ``(a, s_bar, s_bar')``.
-        """
-        n = self.n_abstract
-        if self.n_actions * n * n < 2**62:  # one int64 key per transition
-            key = (self.actions * n + self.states) * n + self.next_states
-            uniq, counts = unique(key, return_counts=True)
-            nxt = uniq % n
-            sa = uniq // n
-            return sa % n, sa // n, nxt, counts
-        # the key would overflow int64: sort the triples instead
-        order = np.lexsort((self.next_states, self.states, self.actions))
-        a, s, s2 = self.actions[order], self.states[order], self.next_states[order]
-        new = np.ones(len(order), dtype=bool)
-        new[1:] = (a[1:] != a[:-1]) | (s[1:] != s[:-1]) | (s2[1:] != s2[:-1])
-        first = np.flatnonzero(new)
-        counts = np.diff(np.append(first, len(order)))
-        return s[first], a[first], s2[first], counts
-
-    def action_counts(self) -> np.ndarray:
-        """``N(s_bar, a)`` pooled over ground states: an ``(n_abstract, n_actions)`` array."""
-        counts = np.zeros((self.n_abstract, self.n_actions), dtype=np.int64)
-        np.add.at(counts, (self.states, self.actions), 1)
-        return counts

@@ -12,10 +12,10 @@
   tests redrawn where they could be rejected (:func:`_decide`), and forward
   selection of the variables an outcome depends on (:class:`_Unit`).
 
-The checks of :mod:`factored_reco.consistency._checks`,
-:mod:`factored_reco.consistency._ends` and :func:`factored_reco.learn.learn_dbn`
+The checks of :mod:`factored_reco.consistency._empirical`,
+:mod:`factored_reco.consistency._episode_ends` and :func:`factored_reco.learn.learner.learn_dbn`
 run these; the ``ctx`` they pass is a
-:class:`~factored_reco.consistency._checks._Context` (its random generator,
+:class:`~factored_reco.consistency._empirical._Context` (its random generator,
 ``alpha``, ``min_count``, ``n_resamples``, ``split`` and model). The method is
 described in the docstring of :mod:`factored_reco.consistency`.
 """
@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from factored_reco._unique import unique
-from factored_reco.space import column_ids
+from factored_reco.model.space import column_ids
 
 _MC_CHUNK = 20_000  # Monte Carlo tables drawn at once
 _MAX_RESAMPLES = 200_000

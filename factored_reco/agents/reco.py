@@ -1,11 +1,9 @@
-"""Agents: imitation, RECO and Dynamic RECO, and the supervisor.
+"""RECO and Dynamic RECO (Definition 3, Algorithm 1): imitation in S_D, recovery in S_P, a request elsewhere.
 
-Every agent answers the protocol of :mod:`factored_reco.base`:
-``act(state) -> action``, ``act_batch(states) -> actions`` and
-``action_probabilities(states)`` (the distribution they sample, with the
-request as the last column); an agent that cannot act returns
-:data:`REQUEST` (``-1``), and a :class:`Supervisor` supplies the action and
-counts the call.
+A :class:`RecoAgent` fits one recovery MDP per candidate abstraction on its
+data; with several it is Dynamic RECO (the largest abstraction whose
+recoverable set holds the state acts), with ``abstractions="safe"`` Safe
+Dynamic RECO (only the abstractions the consistency check calls safe).
 
 Examples
 --------
@@ -32,254 +30,21 @@ from pathlib import Path
 
 import numpy as np
 
-from factored_reco._agent_io import read_agent, write_agent
-from factored_reco._recovery_update import update_solution
-from factored_reco._utils import as_rng
 from factored_reco._validation import as_states
-from factored_reco.base import REQUEST, BasePolicy, Policy, probabilities_of_actions
-from factored_reco.dataset import Dataset
-from factored_reco.exceptions import ConfigError, DatasetError, ParameterError
-from factored_reco.model import FactoredModel, load_model, require_same_model
-from factored_reco.recovery import RecoveryMDP, RecoverySolution
+from factored_reco.agents.archive import read_agent, write_agent
+from factored_reco.agents.imitation import ImitationPolicy, _check_data, _same_model_data
+from factored_reco.base import REQUEST, BasePolicy
+from factored_reco.data.dataset import Dataset
+from factored_reco.exceptions import ConfigError
+from factored_reco.model.factored_model import FactoredModel, load_model
+from factored_reco.recovery.mdp import RecoveryMDP, RecoverySolution
+from factored_reco.recovery.update import update_solution
 
-__all__ = [
-    "REQUEST",
-    "Policy",
-    "BasePolicy",
-    "ImitationPolicy",
-    "RecoAgent",
-    "DynamicReco",
-    "BaseSupervisor",
-    "Supervisor",
-    "SupervisorQuit",
-    "SupervisedPolicy",
-    "as_rng",
-]
+__all__ = ["RecoAgent", "DynamicReco"]
 
 
 #: The words ``RecoAgent(abstractions=...)`` accepts besides abstraction names.
 SELECTIONS = ("declared", "safe")
-
-
-def _as_states(states) -> np.ndarray:
-    s = np.asarray(states)
-    return s[None, :] if s.ndim == 1 else s
-
-
-def _same_model_data(data: Dataset, transitions) -> Dataset:
-    """``transitions`` checked to be a Dataset of ``data``'s model."""
-
-    if not isinstance(transitions, Dataset):
-        raise DatasetError(
-            f"transitions must be a Dataset of model {data.model.name!r}; got {type(transitions).__name__}"
-        )
-    require_same_model(
-        transitions.model,
-        data.model,
-        where=transitions.source,
-        what="the transitions",
-        verb="belong to",
-        fix="the agent was fitted on data of the second",
-    )
-    return transitions
-
-
-def _merge_counts(ids, counts, new_ids, new_actions) -> tuple[np.ndarray, np.ndarray]:
-    """``(visited ids, N(s, a))`` of a count table with transitions ``(new_ids, new_actions)`` added."""
-    merged = np.union1d(ids, new_ids)
-    out = np.zeros((len(merged), counts.shape[1]), dtype=np.int64)
-    out[np.searchsorted(merged, ids)] = counts
-    np.add.at(out, (np.searchsorted(merged, new_ids), np.asarray(new_actions)), 1)
-    return merged, out
-
-
-def _check_data(data) -> Dataset:
-    if not isinstance(data, Dataset):
-        raise ParameterError(
-            f"data must be a Dataset (Dataset.load(path, model) reads a file); got "
-            f"{type(data).__name__}"
-        )
-    return data
-
-
-class ImitationPolicy(BasePolicy):
-    """The tabular imitation policy ``pi_D`` on ``S_D``.
-
-    In a state of the data it samples action ``a`` with probability
-    ``N(s, a) / N(s)`` (or, with ``greedy=True``, takes the most frequent
-    action, ties to the lowest index); elsewhere it returns :data:`REQUEST`.
-
-    Parameters
-    ----------
-    greedy : bool
-        Most frequent action instead of count-weighted sampling.
-    seed : int, Generator or None
-        Randomness of the sampling.
-
-    Examples
-    --------
-    >>> from factored_reco import load_model, Dataset
-    >>> data = Dataset("taxi", states=[[0, 0, 0, 1]] * 3, actions=[2, 2, 0],
-    ...                next_states=[[0, 1, 0, 1]] * 2 + [[1, 0, 0, 1]])
-    >>> pi = ImitationPolicy(greedy=True).fit(data)
-    >>> pi.act([0, 0, 0, 1]), pi.act([3, 3, 0, 1])
-    (2, -1)
-    >>> samples = ImitationPolicy(seed=0).fit(data).act_batch([[0, 0, 0, 1]] * 3000)
-    >>> round(float(np.mean(samples == 2)), 1)
-    0.7
-    """
-
-    def __init__(self, greedy: bool = False, seed: int | np.random.Generator | None = None):
-        self.greedy = greedy
-        self.seed = seed
-
-    def fit(self, data: Dataset) -> ImitationPolicy:
-        """Count ``N(s, a)`` on the expert's steps of ``data`` (explored ones left out); returns self."""
-        _check_data(data)
-        data = data.expert_steps()
-        self.data_ = data
-        self.space_ = data.space
-        counts = data.action_counts
-        self.cumulative_ = np.cumsum(counts, axis=1)
-        self.greedy_actions_ = (
-            np.argmax(counts, axis=1) if len(counts) else np.zeros(0, dtype=np.int64)
-        )
-        self.rng_ = as_rng(self.seed)
-        return self
-
-    def update(self, transitions: Dataset) -> ImitationPolicy:
-        """Add transitions (a supervisor's answers) to the data; returns self.
-
-        Equals :meth:`fit` on the union of the data and ``transitions``
-        (:meth:`Dataset.concatenate`), except that the sampling randomness
-        goes on where it was. Only the counts of the states in
-        ``transitions`` change; they are merged into the table, not counted
-        again.
-
-        Examples
-        --------
-        >>> from factored_reco import Dataset
-        >>> pi = ImitationPolicy(greedy=True).fit(
-        ...     Dataset("taxi", states=[[0, 0, 0, 1]], actions=[2], next_states=[[0, 1, 0, 1]]))
-        >>> pi.act([3, 3, 0, 1])
-        -1
-        >>> answer = Dataset("taxi", states=[[3, 3, 0, 1]], actions=[1], next_states=[[2, 3, 0, 1]])
-        >>> pi.update(answer).act([3, 3, 0, 1])
-        1
-        """
-        self._check_fitted("data_")
-        transitions = _same_model_data(self.data_, transitions)
-        if len(transitions) == 0:
-            return self
-        old = self.data_
-        data = Dataset.concatenate([old, transitions])
-        ids, counts = _merge_counts(
-            old.visited_ids, old.action_counts, transitions.state_ids, transitions.actions
-        )
-        # the merged tables are what the union data set would count
-        data.__dict__["visited_ids"] = ids
-        data.__dict__["action_counts"] = counts
-        self.data_ = data
-        self.cumulative_ = np.cumsum(counts, axis=1)
-        self.greedy_actions_ = np.argmax(counts, axis=1)
-        return self
-
-    def save(self, path) -> Path:
-        """Write the fitted policy (data, counts, random state) to one archive; returns the path.
-
-        The one file format of :mod:`factored_reco._archive` (``.npz``, no
-        pickle); :meth:`load` gives a policy that acts as this one would from
-        now on (same random stream).
-        """
-        self._check_fitted("data_")
-        return write_agent(self, path, "imitation_policy")
-
-    @classmethod
-    def load(cls, path, model) -> ImitationPolicy:
-        """Read a policy :meth:`save` wrote, for ``model`` (its content hash must match)."""
-        return read_agent(path, model, AGENT_CLASSES, ("imitation_policy",), f"{cls.__name__}.load")
-
-    def explain(self, state) -> str:
-        """Why the policy acts as it does in ``state``, in words."""
-        if bool(self.covers(state).ravel()[0]):
-            return "imitation (the state is in the data)"
-        return "request: the state is not in the data (imitation has no recovery)"
-
-    def _state_model(self):
-        return self.data_.model if hasattr(self, "data_") else None
-
-    def covers(self, states) -> np.ndarray:
-        """Whether states are in ``S_D``."""
-        self._check_fitted("data_")
-        return self.data_.contains(states)
-
-    @property
-    def stochastic(self) -> bool:
-        """Whether ``act`` samples (count-weighted imitation) rather than picks (greedy)."""
-        return not self.greedy
-
-    def probabilities_ids(self, ids) -> np.ndarray:
-        """The ``(n, n_actions + 1)`` distribution of flat ground ids; the last column is REQUEST.
-
-        In ``S_D``: ``N(s, a) / N(s)`` (greedy: all on the most frequent
-        action); elsewhere all on REQUEST.
-        """
-        self._check_fitted("data_")
-        ids = np.asarray(ids, dtype=np.int64).reshape(-1)
-        n_act = self.data_.model.n_actions
-        out = np.zeros((len(ids), n_act + 1))
-        out[:, n_act] = 1.0
-        sd = self.data_.visited_ids
-        if len(sd) == 0:
-            return out
-        pos = np.searchsorted(sd, ids).clip(max=len(sd) - 1)
-        hit = np.flatnonzero(sd[pos] == ids)
-        rows = pos[hit]
-        out[hit, n_act] = 0.0
-        if self.greedy:
-            out[hit, self.greedy_actions_[rows]] = 1.0
-        else:
-            cum = self.cumulative_[rows]
-            out[hit, :n_act] = np.diff(cum, axis=1, prepend=0) / cum[:, -1:]
-        return out
-
-    def action_probabilities(self, states) -> np.ndarray:
-        """The ``(n, n_actions + 1)`` distribution ``act`` samples; the last column is REQUEST.
-
-        Examples
-        --------
-        >>> from factored_reco import Dataset
-        >>> data = Dataset("taxi", states=[[0, 0, 0, 1]] * 2, actions=[2, 0],
-        ...                next_states=[[0, 1, 0, 1], [1, 0, 0, 1]])
-        >>> ImitationPolicy().fit(data).action_probabilities([[0, 0, 0, 1], [3, 3, 0, 1]])
-        array([[0.5, 0. , 0.5, 0. , 0. , 0. , 0. ],
-               [0. , 0. , 0. , 0. , 0. , 0. , 1. ]])
-        """
-        self._check_fitted("data_")
-        return self.probabilities_ids(self.space_.encode(as_states(self.data_.model, states)))
-
-    def act_ids(self, ids) -> np.ndarray:
-        """Actions for flat ground ids (REQUEST outside ``S_D``)."""
-        self._check_fitted("data_")
-        ids = np.asarray(ids, dtype=np.int64)
-        out = np.full(ids.shape, REQUEST, dtype=np.int64)
-        sd = self.data_.visited_ids
-        if len(sd) == 0:
-            return out
-        pos = np.searchsorted(sd, ids).clip(max=len(sd) - 1)
-        hit = sd[pos] == ids
-        rows = pos[hit]
-        if self.greedy:
-            out[hit] = self.greedy_actions_[rows]
-        else:
-            cum = self.cumulative_[rows]
-            u = self.rng_.random(len(rows)) * cum[:, -1]
-            out[hit] = np.argmax(cum > u[:, None], axis=1)
-        return out
-
-    def act_batch(self, states) -> np.ndarray:
-        self._check_fitted("data_")
-        return self.act_ids(self.space_.encode(as_states(self.data_.model, states)))
 
 
 def _given_solutions(solutions, gamma: float) -> dict:
@@ -440,13 +205,13 @@ class RecoAgent(BasePolicy):
             (its checks' solutions), a mapping of names to
             :class:`~factored_reco.consistency.AbstractionCheck`, or a mapping
             of variable tuples (model order) to
-            :class:`~factored_reco.recovery.RecoverySolution`. A solution with
+            :class:`~factored_reco.recovery.mdp.RecoverySolution`. A solution with
             another ``gamma`` is not used.
 
         Examples
         --------
         >>> from factored_reco import check_consistency
-        >>> from factored_reco.baselines.expert import collect
+        >>> from factored_reco.data.collection import collect
         >>> data = collect("taxi", 10, seed=0)
         >>> report = check_consistency("taxi", data, warn=False)
         >>> agent = RecoAgent("taxi", abstractions=["xy", "xyp"]).fit(data, solutions=report)
@@ -657,7 +422,7 @@ class RecoAgent(BasePolicy):
     def save(self, path) -> Path:
         """Write the fitted agent (data, imitation, every recovery solution, random state); returns the path.
 
-        The one file format of :mod:`factored_reco._archive` (``.npz``, no
+        The one file format of :mod:`factored_reco.data.archive` (``.npz``, no
         pickle); :meth:`load` gives an agent that acts as this one would from
         now on.
 
@@ -745,7 +510,7 @@ class DynamicReco(RecoAgent):
     """
 
 
-#: The classes a saved tabular agent file builds (:mod:`factored_reco._agent_io`).
+#: The classes a saved tabular agent file builds (:mod:`factored_reco.agents.archive`).
 AGENT_CLASSES = {
     "ImitationPolicy": ImitationPolicy,
     "RecoAgent": RecoAgent,
@@ -753,170 +518,3 @@ AGENT_CLASSES = {
     "RecoveryMDP": RecoveryMDP,
     "RecoverySolution": RecoverySolution,
 }
-
-
-class SupervisorQuit(Exception):
-    """Raised by a supervisor that stops answering (a person typed ``q``, a recording ran out).
-
-    Not an error: a deployment loop catches it and ends cleanly, keeping what
-    was recorded so far.
-    """
-
-
-class BaseSupervisor:
-    """What every supervisor answers: the action for a state the agent asked about.
-
-    Subclasses write :meth:`_answers`; the counting is shared. Supervisors:
-    :class:`Supervisor` (a scripted expert), and in :mod:`factored_reco.deployment`
-    ``TerminalSupervisor`` (a person at the terminal) and ``RecordedSupervisor``
-    (answers replayed from a file).
-
-    Attributes
-    ----------
-    calls : int
-        Total number of requests answered.
-    calls_per_episode : dict of int to int
-        Requests per episode id.
-    call_log : list of (episode, step)
-        When each request came.
-    """
-
-    def __init__(self):
-        self.reset()
-
-    def reset(self) -> None:
-        """Forget all counts."""
-        self.calls = 0
-        self.calls_per_episode: dict[int, int] = {}
-        self.call_log: list[tuple[int, int]] = []
-
-    def _answers(self, states: np.ndarray, requests) -> np.ndarray:  # pragma: no cover - abstract
-        """Actions for ``(n, k)`` requested states; ``requests`` holds their context or None."""
-        raise NotImplementedError
-
-    def answer_batch(self, states, episodes=None, steps=None, requests=None) -> np.ndarray:
-        """Actions for requested states; counts one call per state.
-
-        Parameters
-        ----------
-        states : array_like (n, k)
-        episodes, steps : array_like of int (n,), optional
-            Where the requests came from (for the counts and the log).
-        requests : sequence of Request, optional
-            What a person needs to answer (:class:`~factored_reco.deployment.Request`);
-            a scripted supervisor ignores it.
-
-        Raises
-        ------
-        SupervisorQuit
-            The supervisor stops answering; nothing is counted for the states.
-        """
-        states = _as_states(states)
-        n = len(states)
-        episodes = (
-            np.zeros(n, dtype=np.int64) if episodes is None else np.broadcast_to(episodes, (n,))
-        )
-        steps = np.full(n, -1, dtype=np.int64) if steps is None else np.broadcast_to(steps, (n,))
-        actions = (
-            np.asarray(self._answers(states, requests), dtype=np.int64)
-            if n
-            else np.zeros(0, dtype=np.int64)
-        )
-        self.calls += n
-        for e, t in zip(episodes.tolist(), steps.tolist()):
-            self.calls_per_episode[e] = self.calls_per_episode.get(e, 0) + 1
-            self.call_log.append((e, t))
-        return actions
-
-    def answer(self, state, episode: int = 0, step: int = -1, request=None) -> int:
-        """The action for one requested state (``request``: its context, for a person)."""
-        return int(
-            self.answer_batch(
-                np.asarray(state)[None, :],
-                [episode],
-                [step],
-                None if request is None else [request],
-            )[0]
-        )
-
-
-class Supervisor(BaseSupervisor):
-    """Answers requests with an expert's action (a scripted supervisor) and counts the calls.
-
-    Parameters
-    ----------
-    expert : Policy or callable
-        Supplies the action for a state (``expert.act_batch`` or
-        ``expert(states)`` over an ``(n, k)`` array).
-
-    Examples
-    --------
-    >>> sup = Supervisor(lambda states: np.full(len(states), 3))
-    >>> sup.answer([0, 0, 0, 1], episode=2, step=5), sup.calls, sup.call_log
-    (3, 1, [(2, 5)])
-    """
-
-    def __init__(self, expert):
-        self.expert = expert
-        super().__init__()
-
-    def _answers(self, states: np.ndarray, requests=None) -> np.ndarray:
-        if hasattr(self.expert, "act_batch"):
-            return np.asarray(self.expert.act_batch(states), dtype=np.int64)
-        return np.asarray(self.expert(states), dtype=np.int64)
-
-
-class SupervisedPolicy(BasePolicy):
-    """An agent whose requests are answered by a :class:`Supervisor`; never returns REQUEST."""
-
-    def __init__(self, agent: Policy, supervisor: BaseSupervisor):
-        self.agent = agent
-        self.supervisor = supervisor
-
-    @property
-    def stochastic(self) -> bool:
-        return bool(getattr(self.agent, "stochastic", True))
-
-    def _state_model(self):
-        return self.agent._state_model() if hasattr(self.agent, "_state_model") else None
-
-    def action_probabilities(self, states) -> np.ndarray:
-        """The agent's distribution with its REQUEST mass moved to the supervisor's answer.
-
-        Needs a :class:`Supervisor` (a scripted expert; its answers are not
-        counted here). The last column (REQUEST) is zero.
-
-        Raises
-        ------
-        ConfigError
-            The supervisor is not a scripted expert (a person, a recording).
-        """
-        if not isinstance(self.supervisor, Supervisor):
-            raise ConfigError(
-                f"SupervisedPolicy.action_probabilities needs a Supervisor (a scripted expert); "
-                f"{type(self.supervisor).__name__}'s answers have no distribution"
-            )
-        states = _as_states(states)
-        probs = np.array(self.agent.action_probabilities(states), dtype=np.float64)
-        ask = np.flatnonzero(probs[:, REQUEST] > 0)
-        if len(ask):
-            expert = self.supervisor.expert
-            if hasattr(expert, "action_probabilities"):
-                answer = np.asarray(expert.action_probabilities(states[ask]), dtype=np.float64)
-            else:
-                answer = probabilities_of_actions(
-                    self.supervisor._answers(states[ask]), probs.shape[1] - 1
-                )
-            probs[ask] += probs[ask, REQUEST][:, None] * answer
-            probs[ask, REQUEST] = 0.0
-        return probs
-
-    def act_batch(self, states, episodes=None, steps=None) -> np.ndarray:
-        states = _as_states(states)
-        actions = np.asarray(self.agent.act_batch(states), dtype=np.int64).copy()
-        ask = actions == REQUEST
-        if ask.any():
-            ep = None if episodes is None else np.broadcast_to(episodes, (len(states),))[ask]
-            st = None if steps is None else np.broadcast_to(steps, (len(states),))[ask]
-            actions[ask] = self.supervisor.answer_batch(states[ask], ep, st)
-        return actions

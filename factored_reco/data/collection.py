@@ -54,8 +54,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from factored_reco._utils import as_rng
-from factored_reco.dataset import Dataset
+from factored_reco._validation import as_rng
+from factored_reco.data.dataset import Dataset
 from factored_reco.envs import dynamics_for
 from factored_reco.envs.grid_taxi import ACTIONS as TAXI_ACTIONS
 from factored_reco.envs.grid_taxi import GridTaxi
@@ -71,8 +71,8 @@ from factored_reco.envs.navigation import (
 from factored_reco.envs.tabular import START_RULES, TabularDynamics
 from factored_reco.exceptions import ConfigError
 from factored_reco.experts import OptimalExpert, ShortestPathExpert
-from factored_reco.model import FactoredModel, load_model
-from factored_reco.space import FactoredSpace
+from factored_reco.model.factored_model import FactoredModel, load_model
+from factored_reco.model.space import FactoredSpace
 
 __all__ = [
     "CollectWarning",
@@ -147,7 +147,7 @@ def rollout_batch(
     ------
     ConfigError
         An action outside ``0 .. n_actions - 1`` (such as ``REQUEST``, which
-        needs a :class:`~factored_reco.policies.Supervisor` to answer it).
+        needs a :class:`~factored_reco.agents.supervisors.Supervisor` to answer it).
 
     Examples
     --------
@@ -305,7 +305,7 @@ def collect(
         Epsilon-greedy exploration, in [0, 1]: each step takes the expert's
         action with probability ``1 - epsilon`` and a uniformly drawn one
         otherwise; the data set's ``explored`` column marks the drawn steps
-        (they inform :func:`~factored_reco.learn.learn_dbn` and the consistency
+        (they inform :func:`~factored_reco.learn.learner.learn_dbn` and the consistency
         tests, never ``S_D``: :meth:`Dataset.expert_steps`).
 
     Returns
@@ -556,7 +556,7 @@ def rollout_navigation(params: NavigationParams, policy, starts) -> EpisodeBatch
 def collect_navigation(
     expert, n_trajectories: int, seed=None, start: str = "goal_half", model="navigation"
 ):
-    """Expert demonstrations as a :class:`~factored_reco.dataset.Dataset`.
+    """Expert demonstrations as a :class:`~factored_reco.data.dataset.Dataset`.
 
     Parameters
     ----------

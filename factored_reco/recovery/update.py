@@ -23,12 +23,12 @@ import time
 
 import numpy as np
 
-from factored_reco._recovery_solve import (
+from factored_reco.recovery.mdp import RecoveryMDP, RecoverySolution
+from factored_reco.recovery.solve import (
     _closer_actions,
     _deterministic_recovery,
     _stochastic_recovery,
 )
-from factored_reco.recovery import RecoveryMDP, RecoverySolution
 
 __all__ = ["update_solution", "UPDATE_KINDS"]
 

@@ -28,8 +28,8 @@ from typing import Any
 
 import numpy as np
 
-from factored_reco.dbn import END_NODES
 from factored_reco.exceptions import ParameterError
+from factored_reco.model.dbn import END_NODES
 
 __all__ = ["dumps"]
 

@@ -1,4 +1,4 @@
-"""The search behind :func:`factored_reco.learn.learn_dbn`: per ``(action, node)`` parent sets.
+"""The search behind :func:`factored_reco.learn.learner.learn_dbn`: per ``(action, node)`` parent sets.
 
 For every action and every next-slice node (a variable's next value, the
 reward, the episode end, the failure end) the smallest set of current-slice
@@ -13,7 +13,7 @@ variables the data needs:
   consistency check (the G statistic with a chi-square or Monte Carlo
   conditional p-value, Holm's correction over the first round of every
   stochastic node, Bonferroni with the same family size afterwards): forward
-  selection (:class:`~factored_reco.consistency._stats._Unit`), then backward
+  selection (:class:`~factored_reco.consistency._statistics._Unit`), then backward
   elimination of the parents that lost their significance given the others;
 - ``method="score"``: pgmpy's hill climbing on the two-slice data of one action
   (:func:`_score_search`), with every edge into the current slice and between
@@ -34,15 +34,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from factored_reco.consistency._checks import _Context
-from factored_reco.consistency._stats import (
-    _MC_CHUNK,
-    _holm,
-    _resamples_needed,
-    _Test,
-    _Unit,
-)
-from factored_reco.space import column_ids
+from factored_reco.consistency._empirical import _Context
+from factored_reco.consistency._statistics import _MC_CHUNK, _holm, _resamples_needed, _Test, _Unit
+from factored_reco.model.space import column_ids
 
 #: Configurations named in a reason at most.
 _MAX_SHOWN = 3
@@ -69,7 +63,7 @@ class _NodeSearch:
     """The result for one ``(action, node)``: learned parents and per-candidate evidence."""
 
     action: int
-    node: object  # a _Node of factored_reco.consistency._checks
+    node: object  # a _Node of factored_reco.consistency._empirical
     rows: np.ndarray
     stochastic: bool
     parents: list = field(default_factory=list)  # learned columns, model order

@@ -45,8 +45,6 @@ import numpy as np
 import scipy.sparse as sp
 
 from factored_reco._memory import available_memory, format_bytes
-from factored_reco._recovery_solve import _deterministic_recovery, _stochastic_recovery
-from factored_reco._solution_io import read_solution, write_solution
 from factored_reco._unique import unique
 from factored_reco._validation import (
     as_states,
@@ -55,9 +53,12 @@ from factored_reco._validation import (
     check_positive_int,
 )
 from factored_reco.base import REQUEST
-from factored_reco.dataset import AbstractData, Dataset
+from factored_reco.data.abstract import AbstractData
+from factored_reco.data.dataset import Dataset
 from factored_reco.exceptions import CapacityError, ConfigError, ConvergenceWarning, ParameterError
-from factored_reco.model import FactoredModel, load_model, require_same_model
+from factored_reco.model.factored_model import FactoredModel, load_model, require_same_model
+from factored_reco.recovery.solution_io import read_solution, write_solution
+from factored_reco.recovery.solve import _deterministic_recovery, _stochastic_recovery
 from factored_reco.solvers import values_from_distances
 
 __all__ = ["RecoveryMDP", "RecoverySolution", "REQUEST"]
@@ -71,7 +72,7 @@ def relevant_actions_of(abstract: AbstractData) -> list[int]:
 
     Examples
     --------
-    >>> from factored_reco.collection import collect
+    >>> from factored_reco.data.collection import collect
     >>> data = collect("taxi", 5, seed=0)
     >>> relevant_actions_of(data.abstract("xy")) == RecoveryMDP.build("taxi", data, "xy").relevant_actions()
     True
@@ -305,7 +306,7 @@ class RecoverySolution:
     """Values, recovery policy and recoverable set over all ground states.
 
     Arrays are in the ``(s_bar, context)`` layout of the MDP's
-    :class:`~factored_reco.space.AbstractionIndex`; the query methods take
+    :class:`~factored_reco.model.space.AbstractionIndex`; the query methods take
     ground states as ``(n, k)`` value-index arrays.
 
     Attributes
@@ -393,7 +394,7 @@ class RecoverySolution:
     def save(self, path) -> Path:
         """Write the solution and its MDP to one archive (``.npz``, no pickle); returns the path.
 
-        The one file format of :mod:`factored_reco._archive`; :meth:`load`
+        The one file format of :mod:`factored_reco.data.archive`; :meth:`load`
         rebuilds the same solution and its :class:`RecoveryMDP`.
 
         Examples

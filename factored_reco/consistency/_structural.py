@@ -27,14 +27,14 @@ import math
 import warnings
 from dataclasses import dataclass, field
 
-from factored_reco.consistency._records import (
+from factored_reco.consistency._results import (
     ConsistencyWarning,
     StructuralViolation,
     TerminalViolation,
     _ChecksByName,
 )
-from factored_reco.dbn import END_NODES
-from factored_reco.model import FactoredModel, load_model
+from factored_reco.model.dbn import END_NODES
+from factored_reco.model.factored_model import FactoredModel, load_model
 
 __all__ = ["check_model", "ModelReport", "ModelAbstractionCheck", "dbn_table"]
 
@@ -259,7 +259,7 @@ _MAX_CANDIDATES = 256
 def _closed_candidates(model: FactoredModel, actions) -> list[tuple[str, ...]]:
     """Every variable set closed under DBN parents for ``actions`` (or its own ``actions(set)``).
 
-    :meth:`DBN.closed_abstractions <factored_reco.dbn.DBN.closed_abstractions>`
+    :meth:`DBN.closed_abstractions <factored_reco.model.dbn.DBN.closed_abstractions>`
     with a cap of :data:`_MAX_CANDIDATES` sets and a warning when the cap is
     reached; none without a DBN (the suggestions are the DBN's closed sets).
     """

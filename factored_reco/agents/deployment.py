@@ -1,20 +1,20 @@
 """Deployment with a supervisor: answer an agent's requests, record the answers, learn from them.
 
 An agent deployed in its model's gymnasium environment acts by itself where
-it can and *requests* elsewhere (:data:`~factored_reco.recovery.REQUEST`); a
+it can and *requests* elsewhere (:data:`~factored_reco.recovery.mdp.REQUEST`); a
 supervisor answers with an action. :func:`deploy` runs that loop over a few
 episodes, records every step as a transition of the data-set format (the
 answered ones flagged ``supervised``), and, with ``learn="answer"`` or
 ``"episode"``, adds each answer to the agent's data (``agent.update``), so
 that it asks less and less (answers enlarge ``S_D``).
 
-Supervisors (one interface, :class:`~factored_reco.policies.BaseSupervisor`):
+Supervisors (:mod:`factored_reco.agents.supervisors`, one interface, :class:`~factored_reco.agents.supervisors.BaseSupervisor`):
 
-- :class:`~factored_reco.policies.Supervisor`: a scripted expert;
+- :class:`~factored_reco.agents.supervisors.Supervisor`: a scripted expert;
 - :class:`TerminalSupervisor`: a person at the terminal, shown the state (the
   environment's ``ansi`` render where it has one, always the factored state
   with value names), why the agent asks (:meth:`RecoAgent.explain
-  <factored_reco.policies.RecoAgent.explain>`) and the actions by name;
+  <factored_reco.agents.reco.RecoAgent.explain>`) and the actions by name;
 - :class:`RecordedSupervisor`: replays the answers of a recorded deployment.
 
 ``factored-reco play MODEL --data D`` is :func:`deploy` with a terminal (or
@@ -27,7 +27,7 @@ trajectory of the hazard grid, for five episodes; every answer is added to
 the agent's data at once, and the requests fall:
 
 >>> from factored_reco import RecoAgent, Supervisor, load_model
->>> from factored_reco.collection import collect
+>>> from factored_reco.data.collection import collect
 >>> from factored_reco.envs import dynamics_for, make_env
 >>> from factored_reco.experts import OptimalExpert
 >>> model = load_model("hazard_grid")
@@ -40,266 +40,29 @@ the agent's data at once, and the requests fall:
 
 from __future__ import annotations
 
-import sys
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from factored_reco.agents.imitation import ImitationPolicy
+from factored_reco.agents.reco import RecoAgent
+from factored_reco.agents.supervisors import BaseSupervisor, Request, SupervisorQuit
 from factored_reco.base import REQUEST
-from factored_reco.dataset import Dataset
-from factored_reco.exceptions import ConfigError, DatasetError
-from factored_reco.model import FactoredModel, load_model
-from factored_reco.policies import BaseSupervisor, ImitationPolicy, RecoAgent, SupervisorQuit
-from factored_reco.space import FactoredSpace
+from factored_reco.data.dataset import Dataset
+from factored_reco.exceptions import ConfigError
+from factored_reco.model.factored_model import FactoredModel, load_model
+from factored_reco.model.space import FactoredSpace
 
-__all__ = [
-    "Request",
-    "TerminalSupervisor",
-    "RecordedSupervisor",
-    "DeploymentResult",
-    "deploy",
-    "make_agent",
-    "LEARN_MODES",
-    "PLAY_AGENTS",
-]
+__all__ = ["DeploymentResult", "deploy", "make_agent", "LEARN_MODES", "PLAY_AGENTS"]
+
 
 #: When :func:`deploy` adds answers to the agent's data: after each answer, after
 #: each episode, or never.
 LEARN_MODES = ("answer", "episode", "none")
 
+
 #: Agents ``play`` deploys besides ``reco_<abstraction>``.
 PLAY_AGENTS = ("reco_safe", "reco_dynamic", "imitation")
-
-
-@dataclass(frozen=True)
-class Request:
-    """What a supervisor is shown for one request.
-
-    Attributes
-    ----------
-    model : FactoredModel
-    state : ndarray of int64 (k,)
-        The factored state the agent asked in.
-    episode, step : int
-        Where (0-based).
-    explanation : str
-        Why the agent asks (``agent.explain(state)``).
-    render : str or None
-        The environment's ``ansi`` render, where it has one.
-    """
-
-    model: FactoredModel
-    state: np.ndarray
-    episode: int
-    step: int
-    explanation: str = ""
-    render: str | None = None
-
-    def describe(self) -> str:
-        """The text a person reads: render, state, reason, actions."""
-        lines = []
-        if self.render:
-            lines.append(self.render.rstrip("\n"))
-        lines.append(f"state:   {self.model.format_state(self.state)}")
-        if self.explanation:
-            lines.append(f"why:     {self.explanation}")
-        lines.append("actions: " + "  ".join(f"{i} {a}" for i, a in enumerate(self.model.actions)))
-        return "\n".join(lines)
-
-
-_HELP = """\
-Answer with the action the agent should take here:
-  a number      the action's index (shown before its name)
-  a name        the action's name, or an unambiguous start of it
-  ?             this help
-  q             stop: end the deployment now (what was answered is kept)
-The agent takes your action, and (unless play runs with --learn none) adds the
-step to its data, so it will not ask in this state again."""
-
-
-class TerminalSupervisor(BaseSupervisor):
-    """A person answers the requests at a terminal (or a script on standard input).
-
-    For each request it prints the state, why the agent asks and the actions,
-    then reads a line: an action number or name (an unambiguous start of a
-    name is enough, case does not matter), ``?`` for help, ``q`` to stop.
-    Anything else is asked again. The end of input (Ctrl-D, the end of a
-    script) and Ctrl-C stop like ``q``: :class:`~factored_reco.policies.SupervisorQuit`.
-
-    Parameters
-    ----------
-    model : FactoredModel or str
-    input : text stream, optional
-        Where answers are read (default: standard input, with line editing
-        on a terminal).
-    output : text stream, optional
-        Where requests are shown (default: standard output).
-
-    Examples
-    --------
-    >>> import io
-    >>> out = io.StringIO()
-    >>> sup = TerminalSupervisor("hazard_grid", input=io.StringIO("jump\\n?\\nle\\n"), output=out)
-    >>> sup.answer([1, 0, 0])
-    3
-    >>> "'jump' is not an action" in out.getvalue(), "this help" in out.getvalue()
-    (True, True)
-    """
-
-    def __init__(self, model: FactoredModel | str, input=None, output=None):
-        self.model = load_model(model)
-        self.input = input
-        self.output = output
-        super().__init__()
-
-    def _out(self):
-        return self.output if self.output is not None else sys.stdout
-
-    def _readline(self, prompt: str) -> str | None:
-        """One line without its end, or None at the end of input."""
-        try:
-            if self.input is None:
-                return input(prompt)
-            out = self._out()
-            out.write(prompt)
-            out.flush()
-            line = self.input.readline()
-            if not line:
-                return None
-            return line.rstrip("\r\n")
-        except EOFError:
-            return None
-
-    def parse(self, text: str) -> int | str:
-        """An action index for ``text``, or the message to show (raises SupervisorQuit on ``q``)."""
-        t = text.strip()
-        low = t.lower()
-        if low in ("q", "quit", "exit"):
-            raise SupervisorQuit("quit")
-        if low in ("?", "h", "help"):
-            return _HELP
-        names = self.model.actions
-        allowed = f"0..{len(names) - 1} or a name: {', '.join(names)}; ? for help, q to stop"
-        if not t:
-            return f"type an action ({allowed})"
-        if t.lstrip("+-").isdigit():
-            i = int(t)
-            if 0 <= i < len(names):
-                return i
-            return f"{t} is not an action number ({allowed})"
-        exact = [i for i, a in enumerate(names) if a.lower() == low]
-        if exact:
-            return exact[0]
-        start = [i for i, a in enumerate(names) if a.lower().startswith(low)]
-        if len(start) == 1:
-            return start[0]
-        if start:
-            return f"{t!r} could be {', '.join(names[i] for i in start)}; type more of the name"
-        return f"{t!r} is not an action ({allowed})"
-
-    def _ask(self, state, request: Request | None) -> int:
-        out = self._out()
-        if request is None:
-            request = Request(self.model, np.asarray(state), 0, -1)
-        head = f"request {self.calls + 1}: episode {request.episode + 1}, step {request.step + 1}"
-        out.write(f"\n--- {head} ---\n{request.describe()}\n")
-        prompt = "action? (number or name; ? help, q stop) "
-        while True:
-            try:
-                line = self._readline(prompt)
-            except KeyboardInterrupt:
-                out.write("\n")
-                raise SupervisorQuit("interrupted") from None
-            if line is None:
-                out.write("\n")
-                raise SupervisorQuit("end of input")
-            got = self.parse(line)
-            if isinstance(got, int):
-                out.write(f"-> {got} {self.model.actions[got]}\n")
-                out.flush()
-                return got
-            out.write(got + "\n")
-
-    def _answers(self, states: np.ndarray, requests) -> np.ndarray:
-        reqs = list(requests) if requests is not None else [None] * len(states)
-        return np.array([self._ask(s, r) for s, r in zip(states, reqs)], dtype=np.int64)
-
-
-class RecordedSupervisor(BaseSupervisor):
-    """Replays the answers of a recorded deployment, in order.
-
-    The answers are the ``supervised`` transitions of a data set (every
-    transition, where it has no ``supervised`` flags). The ``i``-th request
-    gets the ``i``-th answer; its state must be the recorded one, else the
-    replay has diverged (another agent, data set, seed or model) and a
-    :class:`~factored_reco.exceptions.DatasetError` says where. When the
-    answers run out the supervisor stops (:class:`~factored_reco.policies.SupervisorQuit`),
-    as the recorded person did.
-
-    Parameters
-    ----------
-    answers : Dataset or path
-        A recording (``factored-reco play --record``) or any data set of answers.
-    model : FactoredModel or str, optional
-        Needed when ``answers`` is a path.
-    output : text stream, optional
-        Where to echo each replayed answer (default: nowhere).
-
-    Examples
-    --------
-    >>> from factored_reco import Dataset
-    >>> rec = Dataset("hazard_grid", states=[[1, 0, 0], [1, 1, 0]], actions=[2, 0],
-    ...               next_states=[[1, 1, 0], [2, 1, 0]], supervised=[True, False])
-    >>> sup = RecordedSupervisor(rec)
-    >>> sup.answer([1, 0, 0]), sup.remaining
-    (2, 0)
-    """
-
-    def __init__(
-        self, answers: Dataset | str, model: FactoredModel | str | None = None, output=None
-    ):
-        if not isinstance(answers, Dataset):
-            if model is None:
-                raise ConfigError("RecordedSupervisor needs the model to read a recording file")
-            answers = Dataset.load(answers, model)
-        self.model = answers.model
-        sel = (
-            np.ones(len(answers), dtype=bool) if answers.supervised is None else answers.supervised
-        )
-        self.source = answers.source
-        self.states = answers.states[sel]
-        self.actions = answers.actions[sel]
-        self.position = 0
-        self.output = output
-        super().__init__()
-
-    @property
-    def remaining(self) -> int:
-        """Answers not replayed yet."""
-        return len(self.actions) - self.position
-
-    def _answers(self, states: np.ndarray, requests=None) -> np.ndarray:
-        out = []
-        for s in states:
-            i = self.position
-            if i >= len(self.actions):
-                raise SupervisorQuit(f"the recording has no more answers ({i} replayed)")
-            if not np.array_equal(self.states[i], s):
-                raise DatasetError(
-                    f"{self.source}: answer {i + 1} was recorded in state "
-                    f"({self.model.format_state(self.states[i])}), but the agent asks in "
-                    f"({self.model.format_state(s)}); the replay diverged: replay with the "
-                    "model, data, agent, seed and episodes of the recording"
-                )
-            a = int(self.actions[i])
-            self.position += 1
-            if self.output is not None:
-                self.output.write(
-                    f"request {self.calls + len(out) + 1} in ({self.model.format_state(s)}): "
-                    f"replayed {a} {self.model.actions[a]}\n"
-                )
-            out.append(a)
-        return np.array(out, dtype=np.int64)
 
 
 @dataclass

@@ -4,7 +4,7 @@ A saved file is one ``.npz`` archive (read back with ``allow_pickle=False``)
 holding numeric arrays and a metadata record: the array ``__meta__``, a
 ``uint8`` vector of UTF-8 JSON. The metadata carries a format name and
 version, the kind of object, the name and
-:attr:`~factored_reco.model.FactoredModel.content_hash` of the model the object
+:attr:`~factored_reco.model.factored_model.FactoredModel.content_hash` of the model the object
 was fitted for (loading against another is a
 :class:`~factored_reco.exceptions.ModelMismatchError`) and a content checksum.
 Files are written atomically (a temporary file, then a rename) and byte for
@@ -36,9 +36,9 @@ import numpy as np
 
 from factored_reco import __version__
 from factored_reco._io import atomic_write, check_input_file, check_output_file, os_reason
-from factored_reco._npz import read_npz
+from factored_reco.data.npz import read_npz
 from factored_reco.exceptions import FactoredRecoError, ParameterError, PersistenceError
-from factored_reco.model import load_model, require_same_model
+from factored_reco.model.factored_model import load_model, require_same_model
 
 __all__ = [
     "FORMAT",
@@ -250,7 +250,7 @@ class _Archive:
             raise self.fail(f"cannot read the file: {os_reason(exc)}") from None
         if not magic.startswith(b"PK"):
             raise PersistenceError(
-                f"{self.path}: not a file saved by factored_reco.persistence (expected an .npz zip archive; "
+                f"{self.path}: not a file saved by factored_reco (expected an .npz zip archive; "
                 f"the file starts with {magic!r})"
             )
         self.arrays = read_npz(self.path, PersistenceError, "file")
@@ -263,7 +263,7 @@ class _Archive:
             )
         if META_KEY not in self.arrays:
             raise PersistenceError(
-                f"{self.path}: has no {META_KEY} array, so it was not written by factored_reco.persistence "
+                f"{self.path}: has no {META_KEY} array, so it was not written by factored_reco "
                 f"(arrays: {', '.join(sorted(self.arrays)) or 'none'}); a data set is read with Dataset.load"
             )
         raw = self.arrays.pop(META_KEY)

@@ -1,13 +1,13 @@
 """Episode-end consistency of one abstraction, from the data (:func:`_end_empirical`).
 
 The structural half (failure parents the abstraction drops) is
-:meth:`factored_reco.dbn.DBN.end_violations`; this module reads the data:
-failing ends (:func:`~factored_reco.consistency._checks.possible_failures`)
+:meth:`factored_reco.model.dbn.DBN.end_violations`; this module reads the data:
+failing ends (:func:`~factored_reco.consistency._empirical.possible_failures`)
 whose outcome changes with the context, under deterministic actions (a
 conflict) or stochastic ones (the homogeneity tests of
-:mod:`factored_reco.consistency._stats`), and failing moves that the
+:mod:`factored_reco.consistency._statistics`), and failing moves that the
 recovery policy would repeat outside the data. Findings are
-:class:`~factored_reco.consistency._records.TerminalViolation` records.
+:class:`~factored_reco.consistency._results.TerminalViolation` records.
 """
 
 from __future__ import annotations
@@ -17,16 +17,11 @@ from dataclasses import replace
 import numpy as np
 
 from factored_reco._unique import runs, stable_argsort, unique
-from factored_reco.consistency._checks import _Context
-from factored_reco.consistency._records import TerminalViolation
-from factored_reco.consistency._stats import (
-    _decide,
-    _g_statistic,
-    _strata_tables,
-    _Unit,
-)
-from factored_reco.dataset import AbstractData
-from factored_reco.space import column_ids
+from factored_reco.consistency._empirical import _Context
+from factored_reco.consistency._results import TerminalViolation
+from factored_reco.consistency._statistics import _decide, _g_statistic, _strata_tables, _Unit
+from factored_reco.data.abstract import AbstractData
+from factored_reco.model.space import column_ids
 
 
 def _end_empirical(ctx: _Context, ab: AbstractData, relevant: list[int], solution):

@@ -1,7 +1,7 @@
 """The solvers of recovery MDPs: ``V = 1`` on goal pairs, ``V = gamma max_a P_a V`` elsewhere.
 
-:meth:`RecoveryMDP.solve <factored_reco.recovery.RecoveryMDP.solve>` and the
-incremental update (:mod:`factored_reco._recovery_update`) call these; they
+:meth:`RecoveryMDP.solve <factored_reco.recovery.mdp.RecoveryMDP.solve>` and the
+incremental update (:mod:`factored_reco.recovery.update`) call these; they
 take the abstract matrices and the goal matrix ``G[s_bar, context]`` and
 never build a ground matrix.
 

@@ -3,10 +3,10 @@
 A model is declared in a TOML file (schema in ``docs/model-format.md``) and
 loaded with :func:`load_model`; :meth:`FactoredModel.from_dict` builds one
 from the same structure in Python, and :meth:`FactoredModel.to_toml` writes it
-back. The schema is checked by :mod:`factored_reco._schema` (every error a
+back. The schema is checked by :mod:`factored_reco.model.schema` (every error a
 :class:`~factored_reco.exceptions.ModelFileError` naming the file, the TOML
 key path, what was found and what is allowed); the text is written by
-:mod:`factored_reco._toml`.
+:mod:`factored_reco.model.toml_writer`.
 
 Examples
 --------
@@ -34,11 +34,11 @@ from typing import Any
 import numpy as np
 
 from factored_reco._io import atomic_write_text, check_input_file, read_input_bytes
-from factored_reco._schema import parse_toml, validate
-from factored_reco._toml import dumps
 from factored_reco._validation import as_states
-from factored_reco.dbn import DBN
 from factored_reco.exceptions import AbstractionError, ModelFileError, ModelMismatchError
+from factored_reco.model.dbn import DBN
+from factored_reco.model.schema import parse_toml, validate
+from factored_reco.model.toml_writer import dumps
 
 __all__ = [
     "Variable",
@@ -118,7 +118,7 @@ class FactoredModel:
     dbn : DBN or None
         Parents of every next-slice variable under every action; None when the
         model file declares no ``[dbn]`` (learn one with
-        :func:`~factored_reco.learn.learn_dbn`).
+        :func:`~factored_reco.learn.learner.learn_dbn`).
     abstractions : dict of str to tuple of str
         Named candidate abstractions, each a tuple of variable names in model order.
     description, env : str
@@ -548,7 +548,7 @@ def require_same_model(
 
 
 def _build(data: Any, source: str) -> FactoredModel:
-    """The model of a parsed TOML document, validated (:func:`~factored_reco._schema.validate`)."""
+    """The model of a parsed TOML document, validated (:func:`~factored_reco.model.schema.validate`)."""
     fields = validate(data, source)
     fields["variables"] = tuple(Variable(**v) for v in fields["variables"])
     model = FactoredModel(**fields)

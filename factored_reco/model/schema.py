@@ -2,7 +2,7 @@
 
 :func:`validate` checks every table, key and value of a model file's
 document and returns the fields of a
-:class:`~factored_reco.model.FactoredModel` as plain values (each variable a
+:class:`~factored_reco.model.factored_model.FactoredModel` as plain values (each variable a
 dict, the DBN built). Every error is a
 :class:`~factored_reco.exceptions.ModelFileError` naming the file, the TOML
 key path, what was found and what is allowed.
@@ -27,8 +27,8 @@ from typing import Any
 import tomllib
 
 from factored_reco._names import name_problem, quote
-from factored_reco.dbn import DBN, END_NODES
 from factored_reco.exceptions import ModelFileError
+from factored_reco.model.dbn import DBN, END_NODES
 
 __all__ = ["validate", "parse_toml", "NAME_RULES", "MAX_DOMAIN_SIZE", "MAX_STATES"]
 

@@ -1,6 +1,6 @@
 """Export and import of data sets as Minari datasets (offline, local storage only).
 
-:func:`to_minari` writes a :class:`~factored_reco.dataset.Dataset` as a local
+:func:`to_minari` writes a :class:`~factored_reco.data.dataset.Dataset` as a local
 Minari dataset (HDF5 storage); :func:`from_minari` reads one back, or any
 local Minari dataset whose observations are a model's value vectors (or
 its mixed-radix state ids, as gymnasium's toy-text environments give).
@@ -26,7 +26,7 @@ backend, h5py) a :class:`~factored_reco.exceptions.ConfigError` gives the
 Examples
 --------
 >>> import tempfile
->>> from factored_reco.collection import collect
+>>> from factored_reco.data.collection import collect
 >>> data = collect("taxi", n_trajectories=3, seed=0)
 >>> with tempfile.TemporaryDirectory() as root:
 ...     path = to_minari(data, "factored-reco/taxi-expert-v0", root=root)
@@ -44,10 +44,10 @@ from pathlib import Path
 
 import numpy as np
 
-from factored_reco.dataset import Dataset
+from factored_reco.data.dataset import Dataset
 from factored_reco.exceptions import ConfigError, DatasetError
-from factored_reco.model import FactoredModel, load_model, require_same_model
-from factored_reco.space import FactoredSpace
+from factored_reco.model.factored_model import FactoredModel, load_model, require_same_model
+from factored_reco.model.space import FactoredSpace
 
 __all__ = ["to_minari", "from_minari", "minari_spaces", "PIP_COMMAND"]
 
@@ -246,7 +246,7 @@ def _open(minari, minari_dataset, dataset_id_or_path):
 
 
 def from_minari(dataset_id_or_path, model: FactoredModel | str, *, root=None) -> Dataset:
-    """Read a local Minari dataset as a :class:`~factored_reco.dataset.Dataset` of ``model``.
+    """Read a local Minari dataset as a :class:`~factored_reco.data.dataset.Dataset` of ``model``.
 
     Parameters
     ----------

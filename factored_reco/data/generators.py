@@ -15,10 +15,10 @@ import os
 from pathlib import Path
 
 from factored_reco._io import check_output_file
-from factored_reco.collection import collect_grid_taxi
+from factored_reco.data.collection import collect_grid_taxi
 from factored_reco.envs.grid_taxi import GRID_TAXI_ID, GridTaxi, grid_taxi_from_kwargs
 from factored_reco.exceptions import ModelFileError
-from factored_reco.model import FactoredModel, load_model
+from factored_reco.model.factored_model import FactoredModel, load_model
 
 __all__ = ["write_grid_taxi", "grid_taxi_from_model"]
 

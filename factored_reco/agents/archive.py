@@ -1,18 +1,18 @@
 """Tabular agents (imitation, RECO, Dynamic RECO) in the one file format: writer and checked reader.
 
 The file holds the expert data, the imitation counts ``N(s, a)``, every
-recovery solution (:mod:`factored_reco._solution_io`) and the state of the
+recovery solution (:mod:`factored_reco.recovery.solution_io`) and the state of the
 imitation policy's random generator, so that a loaded agent acts exactly as
 the original would from the moment it was saved. The reader is given the
 agent classes (``ImitationPolicy.load`` and ``RecoAgent.load`` pass them), so
-that this module needs no import of :mod:`factored_reco.policies`.
+that this module needs no import of :mod:`factored_reco.agents.reco`.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from factored_reco._archive import (
+from factored_reco.data.archive import (
     _Archive,
     _dataset_arrays,
     _guarded,
@@ -24,9 +24,9 @@ from factored_reco._archive import (
     _seed_meta,
     _write_archive,
 )
-from factored_reco._solution_io import _load_solution_part, _solution_arrays
-from factored_reco.dataset import OPTIONAL_KEYS, Dataset
+from factored_reco.data.dataset import OPTIONAL_KEYS, Dataset
 from factored_reco.exceptions import FactoredRecoError
+from factored_reco.recovery.solution_io import _load_solution_part, _solution_arrays
 
 __all__ = ["write_agent", "read_agent", "AGENT_KINDS"]
 

@@ -1,0 +1,453 @@
+""":func:`learn_dbn`: per action and next-slice node, the smallest parent set the data supports.
+
+The method, the evidence kept for every edge and how failures are learned
+are described in :mod:`factored_reco.learn`; the searches themselves are in
+:mod:`factored_reco.learn.search`, the result in :mod:`factored_reco.learn.results`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+from factored_reco._validation import as_rng
+from factored_reco.consistency._empirical import _Context, _nodes
+from factored_reco.data.dataset import Dataset
+from factored_reco.exceptions import ConfigError, DatasetError, ModelMismatchError
+from factored_reco.learn.results import LearnedDBN, LearnedEdge
+from factored_reco.learn.search import (
+    _deterministic_node,
+    _edge_evidence,
+    _NodeSearch,
+    _score_search,
+    _stochastic_nodes,
+)
+from factored_reco.model.dbn import DBN, END_NODES
+from factored_reco.model.factored_model import FactoredModel, load_model
+
+__all__ = ["learn_dbn", "METHODS", "ASSUMPTIONS"]
+
+
+#: Structure-learning methods of :func:`learn_dbn`.
+METHODS = ("test", "score")
+
+
+#: What an untestable edge becomes: kept (conservative) or dropped (optimistic).
+ASSUMPTIONS = ("conservative", "optimistic")
+
+
+_SCORES = ("bic", "bdeu")
+
+
+_FAILURE_MODES = ("auto", "copy", "learn", "none")
+
+
+#: Chi-square p-values below this times alpha skip the Monte Carlo test (it could only give its floor).
+_DECISIVE = 1e-9
+
+
+def learn_dbn(
+    model: FactoredModel | str,
+    data: Dataset | str | os.PathLike,
+    explore=None,
+    *,
+    method: str = "test",
+    assume: str = "conservative",
+    score: str = "bic",
+    alpha: float = 0.01,
+    min_count: int = 10,
+    min_coverage: float = 1.0,
+    n_resamples: int = 1999,
+    seed: int | np.random.Generator | None = 0,
+    failure: str = "auto",
+) -> LearnedDBN:
+    """Learn, per action, the parents of every next-slice node from transitions.
+
+    Parameters
+    ----------
+    model : FactoredModel or str
+        A tabular model (a path or bundled name is loaded); its DBN, if it
+        declares one, is not used except to copy the nodes the data cannot
+        give (see ``failure``) and to compare with.
+    data : Dataset or path
+        The expert data.
+    explore : Dataset, path or a list of them, optional
+        More transitions of the same environment (e.g. ``collect --epsilon``):
+        they inform the DBN like the expert data.
+    method : {"test", "score"}
+        Conditional-independence tests with a forward-backward search, or
+        pgmpy's score-based hill climbing (module docstring).
+    assume : {"conservative", "optimistic"}
+        Keep or drop the untestable edges in the learned DBN.
+    score : {"bic", "bdeu"}
+        The structure score of ``method="score"``.
+    alpha : float
+        Family-wise level of the homogeneity tests (stochastic actions).
+    min_count : int
+        Fewest transitions in which a candidate varies (parents fixed) for its
+        absence to count as tested; also the fewest for a homogeneity test.
+    min_coverage : float
+        Share, in (0, 1], of the configurations of (parents, candidate) seen in
+        the states of the data that must be tried under the action for the
+        candidate's absence to count as tested (default 1: all of them).
+    n_resamples : int
+        Monte Carlo tables per test (redrawn with more when near the threshold).
+    seed : int, Generator or None
+        Randomness of the Monte Carlo tests.
+    failure : {"auto", "copy", "learn", "none"}
+        The failure node: copied from the input model, learned from the
+        reward rule (:func:`~factored_reco.consistency.failing_ends`), or left
+        undeclared; ``"auto"`` copies when the input declares one, learns when
+        the data has rewards and ends, else leaves it undeclared.
+
+    Returns
+    -------
+    LearnedDBN
+
+    Raises
+    ------
+    DatasetError
+        No transitions, or a data set of another model (other variables,
+        domains or actions).
+    ModelFileError
+        The model is not tabular.
+    ConfigError
+        An argument out of range, ``failure="copy"`` for a model without a
+        failure node, or ``failure="learn"`` without rewards and ends.
+
+    Examples
+    --------
+    >>> from factored_reco.data.collection import collect
+    >>> learned = learn_dbn("taxi", collect("taxi", 20, seed=0))
+    >>> learned.edge("south", "y", "y").status
+    'learned'
+    >>> e = learned.edge("east", "x", "y")          # the expert never drives into a wall
+    >>> e.status, e.kept
+    ('untestable', True)
+    >>> print(e.reason)
+    20 of 25 configurations of (y, x) seen in the data never tried under east (e.g. y=0, x=0; y=0, x=1; y=0, x=4 and 17 more)
+    """
+
+    model = load_model(model)
+    model.require_discrete("learn_dbn")
+    if method not in METHODS:
+        raise ConfigError(f"method must be one of {', '.join(METHODS)}; got {method!r}")
+    if assume not in ASSUMPTIONS:
+        raise ConfigError(f"assume must be one of {', '.join(ASSUMPTIONS)}; got {assume!r}")
+    if score not in _SCORES:
+        raise ConfigError(f"score must be one of {', '.join(_SCORES)}; got {score!r}")
+    if failure not in _FAILURE_MODES:
+        raise ConfigError(f"failure must be one of {', '.join(_FAILURE_MODES)}; got {failure!r}")
+    if not (isinstance(alpha, (int, float)) and 0.0 < alpha < 1.0):
+        raise ConfigError(f"alpha must satisfy 0 < alpha < 1; got {alpha!r}")
+    if not (isinstance(min_coverage, (int, float)) and 0.0 < min_coverage <= 1.0):
+        raise ConfigError(f"min_coverage must satisfy 0 < min_coverage <= 1; got {min_coverage!r}")
+    for name, value, low in (("min_count", min_count, 1), ("n_resamples", n_resamples, 99)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+            raise ConfigError(f"{name} must be an integer >= {low}; got {value!r}")
+
+    parts = [("data", _bind(model, data))]
+    if explore is not None:
+        if isinstance(explore, (Dataset, str, os.PathLike)):
+            explore = [explore]
+        parts += [("explore", _bind(model, e)) for e in explore]
+    sources = [_describe_source(role, d, original) for role, (d, original) in parts]
+    datasets = [d for _, (d, _) in parts]
+    if sum(len(d) for d in datasets) == 0:
+        raise DatasetError(
+            f"{', '.join(d.source for d in datasets)}: no transitions; nothing to learn a DBN from"
+        )
+    all_data = datasets[0] if len(datasets) == 1 else Dataset.concatenate(datasets)
+    if len(datasets) > 1:
+        all_data.source = " + ".join(d.source for d in datasets)
+
+    has_ends = all_data.rewards is not None and all_data.terminated is not None
+    declared_failure = model.dbn is not None and model.dbn.declares("failure")
+    if failure == "auto":
+        failure = "copy" if declared_failure else "learn" if has_ends else "none"
+    elif failure == "copy" and not declared_failure:
+        raise ConfigError(
+            f"{model.source}: failure='copy' (--failure copy) needs a failure node in the input "
+            "model ([dbn] failure or [dbn.ends.ACTION] failure); use learn or none"
+        )
+    elif failure == "learn" and not has_ends:
+        raise ConfigError(
+            f"{all_data.source}: failure='learn' (--failure learn) needs rewards and terminated "
+            "flags in every data set; use copy or none"
+        )
+
+    ctx = _Context(model, all_data, as_rng(seed), float(alpha), int(min_count), int(n_resamples), 3)
+    ctx.decisive = _DECISIVE * float(alpha)
+    targets = [n for n in _nodes(model, all_data) if n.kind != "failure" or failure == "learn"]
+    results = []
+    for a in range(model.n_actions):
+        rows = np.flatnonzero(all_data.actions == a)
+        for node in targets:
+            results.append(_NodeSearch(a, node, rows, bool(ctx.stochastic[a])))
+    if method == "score":
+        _score_search(ctx, results, score)
+    else:
+        for res in results:
+            if not res.stochastic:
+                _deterministic_node(ctx, res)
+        _stochastic_nodes(ctx, [r for r in results if r.stochastic and len(r.rows)])
+
+    edges, nodes, chosen, notes = [], [], {}, []
+    names = model.variable_names
+    for res in results:
+        absent = _edge_evidence(ctx, res, all_data.states, float(min_coverage))
+        for ev in absent:
+            t = res.absent_tests.get(ev.parent)
+            if t is not None:
+                ev.test, ev.statistic, ev.p_value = t.method, t.statistic, t.p_value
+                ev.adjusted_p_value = t.adjusted
+                ev.reason += (
+                    f"; {t.method} test: G = {t.statistic:.4g}, p = {t.p_value:.3g} "
+                    f"(adjusted {t.adjusted:.3g})"
+                )
+            elif res.stochastic and method == "test" and ev.status != "untestable":
+                ev.test = "none"
+            if ev.parent in res.absent_gains:
+                ev.test = score
+                ev.score_gain = res.absent_gains[ev.parent]
+                ev.reason += f"; {score.upper()} change {ev.score_gain:.4g} if added"
+        by_parent = {ev.parent: ev for ev in res.evidence + absent}
+        keep = [
+            q
+            for q in range(model.n_variables)
+            if by_parent[q].status == "learned"
+            or (by_parent[q].status == "untestable" and assume == "conservative")
+        ]
+        node = res.node
+        label = node.name if node.kind == "variable" else node.kind
+        action = model.actions[res.action]
+        if node.kind in ("terminal", "failure") and not keep and len(res.rows):
+            out = node.out[res.rows]
+            if out.min() == 1:  # always ends: [] would read "never ends"
+                keep = list(range(model.n_variables))
+                notes.append(
+                    f"{label} under {action} is true on every transition; it is written with "
+                    "every variable as a parent, since [] would mean it never happens"
+                )
+        for q in range(model.n_variables):
+            ev = by_parent[q]
+            edges.append(
+                LearnedEdge(
+                    action=action,
+                    node=label,
+                    kind=node.kind,
+                    parent=names[q],
+                    status=ev.status,
+                    kept=q in keep,
+                    test=ev.test,
+                    reason=ev.reason,
+                    transitions=int(ev.transitions),
+                    configurations=tuple(int(x) for x in ev.configurations),
+                    statistic=None if ev.statistic is None else float(ev.statistic),
+                    p_value=None if ev.p_value is None else float(ev.p_value),
+                    adjusted_p_value=None
+                    if ev.adjusted_p_value is None
+                    else float(ev.adjusted_p_value),
+                    score_gain=None if ev.score_gain is None else float(ev.score_gain),
+                )
+            )
+        chosen[(action, label)] = tuple(names[q] for q in keep)
+        nodes.append(
+            {
+                "action": action,
+                "node": label,
+                "kind": node.kind,
+                "transitions": int(len(res.rows)),
+                "stochastic": bool(res.stochastic),
+                "parents": list(chosen[(action, label)]),
+            }
+        )
+    for a in model.actions:
+        if not np.any(all_data.actions == model.action_index(a)):
+            notes.append(f"no transitions under {a}: every edge under it is untestable")
+
+    learned_nodes = {n.name if n.kind == "variable" else n.kind for n in targets}
+    copied = {}
+    for node in END_NODES:
+        if node in learned_nodes:
+            continue
+        if node == "failure":
+            copied[node] = {
+                "copy": "copied from the input model: the data has no failure flag, and what "
+                "counts as a failure is the model's declaration",
+                "none": "not declared: the data has no failure flag (and no rewards and ends to "
+                "apply the reward rule to), so every end counts as a possible failure",
+            }[failure]
+        elif model.dbn is not None and model.dbn.declares(node):
+            copied[node] = (
+                f"copied from the input model: the data has no "
+                f"{'rewards' if node == 'reward' else 'terminated flags'}"
+            )
+        else:
+            copied[node] = (
+                f"not declared (every variable a parent): the data has no "
+                f"{'rewards' if node == 'reward' else 'terminated flags'}"
+            )
+    dbn, dropped = _assemble(model, chosen, copied)
+    notes += dropped
+    doc = model.to_dict()
+    doc["dbn"] = dbn.to_dict()
+    doc["model"]["description"] = (
+        model.description + "; " if model.description else ""
+    ) + "DBN learned from data (factored-reco learn-dbn)"
+    learned_model = FactoredModel.from_dict(doc, source=f"<learned from {model.source}>")
+    settings = {
+        "method": method,
+        "score": score if method == "score" else None,
+        "assume": assume,
+        "alpha": float(alpha),
+        "min_count": int(min_count),
+        "min_coverage": float(min_coverage),
+        "n_resamples": int(n_resamples),
+        "seed": seed if isinstance(seed, (int, type(None))) else "Generator",
+        "failure": failure,
+    }
+    return LearnedDBN(
+        model=learned_model,
+        input_model=model,
+        edges=edges,
+        nodes=nodes,
+        copied=copied,
+        sources=sources,
+        settings=settings,
+        notes=notes,
+    )
+
+
+def _bind(model: FactoredModel, data) -> tuple[Dataset, object]:
+    """``data`` as a Dataset of ``model`` (loaded from a path, or re-validated); and the original."""
+    if isinstance(data, (str, os.PathLike)):
+        return Dataset.load(data, model), data
+    if not isinstance(data, Dataset):
+        raise DatasetError(f"data must be a Dataset or a data set path; got {type(data).__name__}")
+    other = data.model
+    same = (
+        other.variable_names == model.variable_names
+        and tuple(other.sizes) == tuple(model.sizes)
+        and other.actions == model.actions
+    )
+    if not same:  # another DBN is fine (that is what is learned); other variables are not
+        raise ModelMismatchError(
+            f"{data.source}: the data set belongs to model {other.name!r}, not {model.name!r}: "
+            f"its variables ({', '.join(v.describe() for v in other.variables)}) or actions "
+            f"({', '.join(other.actions)}) differ; load it with Dataset.load(path, model)"
+        )
+    if other is model:
+        return data, None
+    return (
+        Dataset(
+            model,
+            data.states,
+            data.actions,
+            data.next_states,
+            data.rewards,
+            data.terminated,
+            data.episode,
+            data.supervised,
+            data.explored,
+            source=data.source,
+        ),
+        None,
+    )
+
+
+def _array_hash(d: Dataset) -> str:
+    h = hashlib.sha256()
+    for name in ("states", "actions", "next_states", "rewards", "terminated", "episode"):
+        arr = getattr(d, name)
+        if arr is None:
+            continue
+        h.update(name.encode())
+        arr = np.ascontiguousarray(arr, dtype=np.float64 if arr.dtype.kind == "f" else np.int64)
+        h.update(str(arr.shape).encode())
+        h.update(arr.tobytes())
+    return h.hexdigest()
+
+
+def _describe_source(role: str, d: Dataset, original) -> dict:
+    out = {
+        "role": role,
+        "source": d.source,
+        "transitions": len(d),
+        "episodes": d.n_episodes,
+        "rewards": d.rewards is not None,
+        "terminated": d.terminated is not None,
+        "sha256": _array_hash(d),
+    }
+    if original is not None and Path(original).is_file():
+        out["file_sha256"] = hashlib.sha256(Path(original).read_bytes()).hexdigest()
+    return out
+
+
+def _mode(values: list[tuple], own: str | None = None) -> tuple:
+    """The most common parent tuple; ties to one holding ``own`` (the variable itself), then the first.
+
+    >>> _mode([("a",), ("b",)], own="b"), _mode([("a",), ("b",), ("a",)], own="b")
+    (('b',), ('a',))
+    """
+    count = Counter(values)
+    best = max(count.values())
+    tied = [v for v in values if count[v] == best]
+    return next((v for v in tied if own in v), tied[0])
+
+
+def _assemble(model: FactoredModel, chosen: dict, copied: dict) -> tuple[DBN, list[str]]:
+    """The learned per-action parents as ``[dbn.default]``/``[dbn.action]`` and ``[dbn]``/``[dbn.ends]``."""
+    acts = model.actions
+    default, overrides = {}, {}
+    for v in model.variable_names:
+        per = [chosen[(a, v)] for a in acts]
+        default[v] = _mode(per, v)
+        for a, ps in zip(acts, per):
+            if ps != default[v]:
+                overrides.setdefault(a, {})[v] = ps
+    top: dict[str, tuple | None] = {}
+    ends: dict[str, dict] = {}
+    notes = []
+    src = model.dbn
+    for node in END_NODES:
+        if node not in copied:
+            per = [chosen[(a, node)] for a in acts]
+            top[node] = _mode(per)
+            for a, ps in zip(acts, per):
+                if ps != top[node]:
+                    ends.setdefault(a, {})[node] = ps
+        elif src is not None and src.declares(node) and not copied[node].startswith("not "):
+            top[node] = getattr(src, node)
+            for a in acts:
+                if node in src.ends.get(a, {}):
+                    ends.setdefault(a, {})[node] = src.ends[a][node]
+        else:
+            top[node] = None
+    # a failure is an end: no failure parents under an action the learned DBN says never ends
+    probe = DBN(
+        model.variable_names, acts, default, overrides, top["reward"], top["terminal"], None, ends
+    )
+    for a in acts:
+        if ends.get(a, {}).get("failure") and not probe.terminal_parents(a):
+            del ends[a]["failure"]
+            notes.append(
+                f"[dbn.ends.{a}] failure of the input model dropped: the learned DBN says {a} "
+                "never ends an episode"
+            )
+    ends = {a: t for a, t in ends.items() if t}
+    dbn = DBN(
+        model.variable_names,
+        acts,
+        default,
+        overrides,
+        top["reward"],
+        top["terminal"],
+        top["failure"],
+        ends,
+    )
+    return dbn, notes
