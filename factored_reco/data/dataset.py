@@ -704,8 +704,6 @@ class Dataset:
             raise DatasetError(_with_csv_line(str(exc), lines)) from None
 
 
-
-
 def _read_npz(path: Path) -> dict[str, np.ndarray]:
     """The arrays of a data set ``.npz``, checked before they are read (see :meth:`Dataset.load`)."""
 
