@@ -43,3 +43,21 @@ def rainy_data(rainy_model):
 @pytest.fixture
 def rng():
     return np.random.default_rng(12345)
+
+
+@pytest.fixture(scope="session")
+def saved_archives(taxi_model, taxi_data, rainy_model, rainy_data, tmp_path_factory):
+    """A BFS solution (taxi, ``xy``), a value-iteration one (rainy taxi) and a RECO agent, saved."""
+    from factored_reco import RecoAgent, RecoveryMDP
+    from factored_reco.agents.persistence import save_agent, save_solution
+
+    folder = tmp_path_factory.mktemp("saved")
+    sol = RecoveryMDP.build(taxi_model, taxi_data, "xy").solve(0.95)
+    vi = RecoveryMDP.build(rainy_model, rainy_data, "xy").solve(0.95)
+    agent = RecoAgent(taxi_model, taxi_data, abstractions=["y", "xy", "xyp"], seed=0)
+    return {
+        "sol": save_solution(sol, folder / "sol.npz"),
+        "vi": save_solution(vi, folder / "vi.npz"),
+        "agent": save_agent(agent, folder / "agent.npz"),
+        "solution": sol,
+    }
