@@ -45,6 +45,9 @@ __all__ = [
     "check_input_file",
     "read_input_bytes",
     "os_reason",
+    "case_insensitive",
+    "same_file",
+    "check_distinct",
 ]
 
 #: The output name that means "write to standard output" on the command line.
@@ -158,9 +161,13 @@ def check_output_file(
         raise PathError(f"an empty path is not a {what} name")
     path = Path(path)
     try:
+        # the target as the rename will see it: ``new/../link`` is ``link`` once ``new`` exists
         st = os.lstat(path)
     except FileNotFoundError:
-        st = None
+        try:
+            st = os.lstat(Path(os.path.realpath(path.parent)) / path.name)
+        except OSError:
+            st = None
     except NotADirectoryError:
         st = None  # a parent is a file: reported below with its name
     except OSError as exc:
@@ -329,3 +336,179 @@ def read_input_bytes(path: str | os.PathLike, what: str, error=PathError) -> byt
         return path.read_bytes()
     except OSError as exc:
         raise error(f"{path}: cannot read the {what}: {os_reason(exc)}") from None
+
+
+# ------------------------------------------------------- inputs are never outputs
+
+_CASE_INSENSITIVE: dict[tuple[int, int], bool] = {}
+
+
+def _existing_ancestor(path: Path) -> Path:
+    """The nearest ancestor of ``path`` that exists (``path`` itself if it does)."""
+    p = path
+    while not os.path.isdir(p) and p.parent != p:
+        p = p.parent
+    return p
+
+
+def case_insensitive(folder: str | os.PathLike) -> bool:
+    """Whether the file system of ``folder`` (or of its nearest existing ancestor) ignores case.
+
+    Probed once per folder: a temporary file with a lower-case name is created
+    and looked up in upper case. A folder that cannot be written is probed
+    through its own name when that has letters, else taken as case-sensitive.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> case_insensitive(tempfile.mkdtemp()) in (True, False)
+    True
+    """
+    folder = _existing_ancestor(Path(os.path.abspath(folder)))
+    try:
+        st = os.stat(folder)
+    except OSError:
+        return False
+    key = (st.st_dev, st.st_ino)
+    if key in _CASE_INSENSITIVE:
+        return _CASE_INSENSITIVE[key]
+    answer = False
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".fr-case-probe-", dir=folder)
+        os.close(fd)
+        try:
+            twin = os.path.join(folder, os.path.basename(probe).upper())
+            answer = os.path.exists(twin) and os.path.samefile(twin, probe)
+        finally:
+            os.unlink(probe)
+    except OSError:
+        name = folder.name
+        if name.swapcase() != name:
+            twin = folder.with_name(name.swapcase())
+            try:
+                answer = os.path.samefile(twin, folder)
+            except OSError:
+                answer = False
+    _CASE_INSENSITIVE[key] = answer
+    return answer
+
+
+def _canonical(path: str | os.PathLike) -> str:
+    """``path`` with links followed and, where its file system ignores case, case-folded."""
+    real = os.path.realpath(path)
+    parent = os.path.dirname(real)
+    return os.path.normcase(real).casefold() if case_insensitive(parent) else real
+
+
+def same_file(a: str | os.PathLike, b: str | os.PathLike) -> bool:
+    """Whether the paths ``a`` and ``b`` name one file.
+
+    Two existing paths are one file when they are the same inode (symbolic
+    links followed, hard links, ``..``, and a case-insensitive file system's
+    other spellings included). Otherwise, when they resolve to the same name
+    (``new/../a`` is ``a`` once ``new`` is created); a name that exists and
+    another that does not are two files. Two new names are one file when they resolve to the same name,
+    case-folded where the file system ignores case (probed in the nearest
+    existing folder, which the caller is about to write into).
+
+    Examples
+    --------
+    >>> import os, tempfile
+    >>> d = tempfile.mkdtemp()
+    >>> same_file(os.path.join(d, "a.npz"), os.path.join(d, "x", "..", "a.npz"))
+    True
+    >>> same_file(os.path.join(d, "a.npz"), os.path.join(d, "b.npz"))
+    False
+    """
+    try:
+        # realpath first: ``new/../a`` is ``a`` once ``new`` is created
+        ra, rb = os.path.realpath(a), os.path.realpath(b)
+        exists = os.path.exists(ra), os.path.exists(rb)
+        if all(exists):
+            return os.path.samefile(ra, rb)
+        if ra == rb:
+            return True
+        if any(exists):  # a file that exists and a name that does not: two files
+            return False
+        return _canonical(ra) == _canonical(rb)
+    except (OSError, ValueError):
+        return False
+
+
+def _inside(path: str | os.PathLike, folder: str | os.PathLike, names) -> str | None:
+    """The name of ``names`` (a trailing ``/``: anything under that subfolder) that ``path`` is in ``folder``."""
+    for name in names:
+        target = os.path.join(folder, name.rstrip("/"))
+        if same_file(path, target):
+            return name
+        if name.endswith("/"):
+            try:
+                real, sub = _canonical(path), _canonical(target)
+            except (OSError, ValueError):
+                continue
+            if real.startswith(sub.rstrip(os.sep) + os.sep):
+                return name
+    return None
+
+
+def check_distinct(inputs, outputs) -> None:
+    """Refuse, before any work, an output that is an input or another output.
+
+    Parameters
+    ----------
+    inputs : sequence of (label, path)
+        The files a command reads (``label`` such as ``"--data"``).
+    outputs : sequence of (label, path, names)
+        The files and folders it writes; ``names`` is None for a file, and
+        for a folder the names written into it (``"parts/"``: a subfolder
+        and everything in it).
+
+    Raises
+    ------
+    PathError
+        Naming both paths and which is which.
+
+    Examples
+    --------
+    >>> check_distinct([("--data", "d.npz")], [("-o", "./d.npz", None)])
+    Traceback (most recent call last):
+    ...
+    factored_reco.exceptions.PathError: ./d.npz: -o names the input --data d.npz; writing it would replace the input (give another file name)
+    """
+    outs = [(label, path, names) for label, path, names in outputs if str(path) != STDOUT]
+    for i, (label, path, names) in enumerate(outs):
+        for in_label, in_path in inputs:
+            if names is None:
+                if same_file(path, in_path):
+                    raise PathError(
+                        f"{path}: {label} names the input {in_label} {in_path}; writing it "
+                        "would replace the input (give another file name)"
+                    )
+            else:
+                name = _inside(in_path, path, names)
+                if name is not None:
+                    raise PathError(
+                        f"{path}: {label} would write {name} over the input {in_label} {in_path} "
+                        "(give another folder, or move the input)"
+                    )
+        for other_label, other, other_names in outs[:i]:
+            _refuse_clash((label, path, names), (other_label, other, other_names))
+
+
+def _refuse_clash(one, two) -> None:
+    """Two outputs: the same file, or a file the other output writes into its folder."""
+    for (label, path, names), (other_label, other, other_names) in ((one, two), (two, one)):
+        if names is None and other_names is not None:
+            name = _inside(path, other, other_names)
+            if name is not None:
+                raise PathError(
+                    f"{path}: {label} names {name}, which {other_label} writes into {other}; "
+                    "each output needs a name of its own"
+                )
+    label, path, _ = one
+    other_label, other, _ = two
+    if same_file(path, other):
+        raise PathError(
+            f"{path}: {label} and {other_label} ({other}) name the same file; each output "
+            "needs a name of its own"
+        )

@@ -1,5 +1,6 @@
 """Output paths: only regular files are replaced, atomically; folders, special files,
-standard output and unwritable places each give one line and exit 2."""
+standard output and unwritable places each give one line and exit 2; no output may be an
+input or another output."""
 
 from __future__ import annotations
 
@@ -7,13 +8,12 @@ import os
 import stat
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from factored_reco import Dataset, FactoredModel
-from factored_reco.exceptions import (
-    PathError,
-)
-from tests.clitools import in_process, one_error_line
+from factored_reco.exceptions import PathError
+from tests.clitools import ROOT, in_process, one_error_line
 
 
 @pytest.fixture
@@ -129,3 +129,128 @@ def test_output_paths_atomic_write_in_the_target_folder(tmp_path):
     with pytest.raises(PathError, match=r"out\.txt: cannot write: No space left on device"):
         atomic_write(tmp_path / "out.txt", write)
     assert seen == [tmp_path] and list(tmp_path.iterdir()) == []
+
+
+# ------------------------------------------------------- inputs are never outputs
+
+
+@pytest.fixture
+def alias_world(tmp_path, taxi_data):
+    """A folder with a data set (and links to it), a model file named like a data set, and
+    an experiment folder holding a model file at one of the names the experiment writes."""
+    data = taxi_data.select(np.arange(60)).save(tmp_path / "in.npz")
+    (tmp_path / "link.npz").symlink_to(data)
+    os.link(data, tmp_path / "hard.npz")
+    model_text = (ROOT / "models" / "taxi.toml").read_bytes()
+    (tmp_path / "m.csv").write_bytes(model_text)
+    (tmp_path / "out").mkdir()
+    (tmp_path / "out" / "results.csv").write_bytes(model_text)
+    return tmp_path
+
+
+ALIASES = [
+    ("check", ["check", "taxi", "--data", "in.npz", "-o", "in.npz"], "-o names the input --data"),
+    ("check", ["check", "taxi", "--data", "link.npz", "-o", "./in.npz"], "names the input --data"),
+    (
+        "solve",
+        ["solve", "taxi", "--data", "in.npz", "--abstraction", "xy", "-o", "sub/../hard.npz"],
+        "names the input --data",
+    ),
+    ("collect", ["collect", "m.csv", "--trajectories", "2", "-o", "m.csv"], "the input MODEL"),
+    (
+        "learn-dbn",
+        ["learn-dbn", "taxi", "--data", "in.npz", "-o", "l.toml", "--report", "./l.toml"],
+        "--report and -o",
+    ),
+    (
+        "learn-dbn",
+        ["learn-dbn", "taxi", "--data", "in.npz", "--explore", "link.npz", "-o", "in.npz"],
+        "names the input --data",
+    ),
+    (
+        "play",
+        ["play", "taxi", "--data", "in.npz", "--record", "s.npz", "--save-data", "./s.npz"],
+        "--save-data and --record",
+    ),
+    (
+        "play",
+        ["play", "taxi", "--data", "in.npz", "--replay", "in.npz", "--record", "hard.npz"],
+        "",
+    ),
+    (
+        "grid-taxi",
+        ["grid-taxi", "g.npz", "--width", "3", "--height", "2", "--trajectories", "2"],
+        "name the same file",
+    ),
+    (
+        "experiment",
+        ["experiment", "out/results.csv", "--out", "out", "--trials", "1"],
+        "--out would write results.csv over the input MODEL",
+    ),
+    (
+        "experiment",
+        ["experiment", "taxi", "--set", "model=out/results.csv", "--out", "./out"],
+        "over the input --set model",
+    ),
+    (
+        "check",
+        ["check", "taxi", "--data", "in.npz", "--plot", "p", "-o", "p/consistency_coverage.png"],
+        "which --plot writes into p",
+    ),
+]
+
+
+@pytest.mark.parametrize(
+    "command,args,message", ALIASES, ids=[f"{a[0]}-{i}" for i, a in enumerate(ALIASES)]
+)
+def test_an_output_that_names_an_input_or_another_output_is_refused(
+    alias_world, capsys, monkeypatch, command, args, message
+):
+    """``check --data in.csv -o in.csv`` replaced the data with the report (exit 0), and
+    ``learn-dbn -o l.toml --report l.toml`` or ``play --record s.npz --save-data s.npz`` kept
+    only the last output. Every command resolves its paths first (links, ``..``, hard links)
+    and refuses the clash with one line, before any work: nothing changes."""
+    monkeypatch.chdir(alias_world)
+    before = {p: p.read_bytes() for p in alias_world.rglob("*") if p.is_file()}
+    code, _, err = in_process(capsys, *args)
+    assert code == 2, err
+    assert message in one_error_line(err, command)
+    after = {p: p.read_bytes() for p in alias_world.rglob("*") if p.is_file()}
+    assert after == before
+
+
+def test_every_command_declares_its_inputs_and_outputs():
+    """A new command is checked for clashes by default: it must say what it reads and writes."""
+    from factored_reco.cli import COMMANDS
+    from factored_reco.cli._common import INPUTS, OUTPUTS
+
+    assert set(COMMANDS) == set(INPUTS) == set(OUTPUTS)
+    from factored_reco.cli._common import FOLDER_NAMES
+    from factored_reco.consistency.plots import FIGURE_NAMES
+
+    assert FOLDER_NAMES[("check", "plot")] == FIGURE_NAMES
+
+
+def test_two_new_outputs_differing_in_case_clash_where_the_file_system_ignores_case(
+    tmp_path, monkeypatch
+):
+    """On a case-insensitive file system (macOS, Windows) ``-o A.npz --report a.npz`` is one
+    file; the comparison folds case exactly where the folder's file system does."""
+    from factored_reco import _io
+
+    pair = [("-o", tmp_path / "A.toml", None), ("--report", tmp_path / "a.toml", None)]
+    _io.check_distinct([], pair)  # this file system keeps case apart (probed)
+    monkeypatch.setattr(_io, "case_insensitive", lambda folder: True)
+    with pytest.raises(PathError, match=r"a\.toml: --report and -o .* name the same file"):
+        _io.check_distinct([], pair)
+
+
+def test_an_existing_minari_id_fails_before_the_data_set_is_written(tmp_path, capsys, monkeypatch):
+    """``collect --minari ID`` with an existing id failed only after ``-o`` was written."""
+    pytest.importorskip("minari")
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    args = ["collect", "taxi", "--trajectories", "2", "--minari", "taxi/expert-v0"]
+    assert in_process(capsys, *args, "-o", str(tmp_path / "a.npz"))[0] == 0
+    code, _, err = in_process(capsys, *args, "-o", str(tmp_path / "b.npz"))
+    assert code == 2 and "already exists" in one_error_line(err, "collect")
+    assert not (tmp_path / "b.npz").exists()

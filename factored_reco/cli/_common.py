@@ -16,14 +16,24 @@ import warnings
 from contextlib import contextmanager
 from pathlib import Path
 
-from factored_reco._io import STDOUT, atomic_write_text, check_output_dir, check_output_file
+from factored_reco._io import (
+    STDOUT,
+    atomic_write_text,
+    check_distinct,
+    check_output_dir,
+    check_output_file,
+)
 from factored_reco.data.dataset import Dataset
 from factored_reco.exceptions import PathError
 from factored_reco.model.factored_model import FactoredModel, load_model
 
 __all__ = [
     "OUTPUTS",
+    "INPUTS",
+    "FOLDER_NAMES",
     "check_outputs",
+    "input_paths",
+    "output_paths",
     "load_inputs",
     "write_or_print",
     "abstraction_specs",
@@ -43,9 +53,111 @@ OUTPUTS = {
     "learn-dbn": (("output", "file", "model file", True), ("report", "file", "report", False)),
 }
 
+#: Per command, its input arguments: (attribute, "model" or "file"); a list attribute
+#: (``--explore``, repeatable) is every file in it. A model argument is the file
+#: :func:`~factored_reco.model.factored_model.load_model` reads (a bundled model's too).
+INPUTS = {
+    "check": (("model", "model"), ("data", "file"), ("explore", "file")),
+    "collect": (("model", "model"),),
+    "solve": (("model", "model"), ("data", "file")),
+    "experiment": (("name", "model"), ("target", "model")),
+    "grid-taxi": (),
+    "demo": (),
+    "play": (("model", "model"), ("data", "file"), ("replay", "file")),
+    "learn-dbn": (("model", "model"), ("data", "file"), ("explore", "file")),
+}
+
+#: What a command writes into an output folder ("NAME/": a subfolder and everything in it).
+FOLDER_NAMES = {
+    ("check", "plot"): ("consistency_coverage.png", "consistency_relevant_actions.png"),
+    ("experiment", "out"): (
+        "results.csv",
+        "summary.md",
+        "figure.png",
+        "episode.png",
+        "config.json",
+        ".lock",
+        "parts/",
+    ),
+    ("demo", "out"): ("results.csv", "summary.md", "figure.png", "config.json", ".lock", "parts/"),
+}
+
+
+def _flag(attr: str) -> str:
+    return f"--{attr.replace('_', '-')}"
+
+
+#: Attributes given as positional arguments (their label is their metavar).
+_POSITIONAL = {"model": "MODEL", "name": "MODEL", "target": "MODEL2"}
+#: Attributes whose flag is ``-o``.
+_DASH_O = {"output"}
+
+
+def _label(command: str, attr: str) -> str:
+    if attr in _DASH_O:
+        return "OUT.toml" if command == "grid-taxi" else "-o"
+    return _POSITIONAL.get(attr) or _flag(attr)
+
+
+def _set_models(args) -> list[str]:
+    """Model files named by ``--set model=...`` (the experiment's own field)."""
+    out = []
+    for item in getattr(args, "set", None) or ():
+        name, sep, value = item.partition("=")
+        if sep and name.strip() == "model" and value.strip():
+            out.append(value.strip())
+    return out
+
+
+def input_paths(args) -> list[tuple[str, Path]]:
+    """Every file the command ``args.command`` reads, as (label, path)."""
+    from factored_reco.model.factored_model import model_file
+
+    found = []
+    for attr, kind in INPUTS.get(args.command, ()):
+        values = getattr(args, attr, None)
+        values = values if isinstance(values, list) else [values]
+        for v in values:
+            if v is None or v == STDOUT:
+                continue
+            path = model_file(v) if kind == "model" else Path(v)
+            if path is not None and path.is_file():
+                found.append((_label(args.command, attr), path))
+    if args.command == "experiment":
+        for v in _set_models(args):
+            path = model_file(v)
+            if path is not None:
+                found.append(("--set model", path))
+    return found
+
+
+def output_paths(args) -> list[tuple[str, Path, tuple | None]]:
+    """Every file and folder the command writes, as (label, path, names written in a folder)."""
+    found = []
+    for attr, kind, _, _ in OUTPUTS.get(args.command, ()):
+        path = getattr(args, attr, None)
+        if path is None or path == STDOUT:
+            continue
+        names = FOLDER_NAMES.get((args.command, attr), ()) if kind == "dir" else None
+        found.append((_label(args.command, attr), Path(path), names))
+    if args.command == "grid-taxi" and args.trajectories and args.data is None:
+        if args.output != STDOUT:
+            found.append(
+                (
+                    "the expert data (OUT with suffix .npz; or give --data)",
+                    Path(args.output).with_suffix(".npz"),
+                    None,
+                )
+            )
+    return found
+
 
 def check_outputs(args) -> None:
-    """Refuse a bad output path before any work (the rules of docs/robustness.md)."""
+    """Refuse a bad output path before any work (the rules of docs/robustness.md).
+
+    Besides each path's own checks, no output may be an input or another
+    output (:func:`~factored_reco._io.check_distinct`).
+    """
     for attr, kind, what, text in OUTPUTS.get(args.command, ()):
         path = getattr(args, attr, None)
         if path is None:
@@ -75,6 +187,7 @@ def check_outputs(args) -> None:
                     "-: with --trajectories and the model on standard output, give --data FILE"
                 )
             check_output_file(Path(args.output).with_suffix(".npz"), what="data set")
+    check_distinct(input_paths(args), output_paths(args))
 
 
 def load_inputs(

@@ -24,7 +24,7 @@ from factored_reco.continuous.collect import (
 )
 from factored_reco.data.collection import CollectWarning, collect, collect_grid_taxi
 from factored_reco.data.generators import write_grid_taxi
-from factored_reco.data.minari_io import to_minari
+from factored_reco.data.minari_io import check_minari_target, to_minari
 from factored_reco.envs import dynamics_for
 from factored_reco.envs.grid_taxi import GridTaxi
 from factored_reco.exceptions import ConfigError
@@ -39,6 +39,8 @@ _CONTINUOUS_ONLY = ("expert", "start_box", "reset_option")
 def run_collect(args) -> int:
     """Write an expert data set; returns 0."""
     model = load_model(args.model)
+    if args.minari:
+        check_minari_target(args.minari)  # before any work: an existing id fails at once
     if not model.is_discrete:
         return _continuous(args, model)
     for flag in _CONTINUOUS_ONLY:

@@ -49,7 +49,7 @@ from factored_reco.exceptions import ConfigError, DatasetError
 from factored_reco.model.factored_model import FactoredModel, load_model, require_same_model
 from factored_reco.model.space import FactoredSpace
 
-__all__ = ["to_minari", "from_minari", "minari_spaces", "PIP_COMMAND"]
+__all__ = ["to_minari", "check_minari_target", "from_minari", "minari_spaces", "PIP_COMMAND"]
 
 #: How to install what this module needs.
 PIP_COMMAND = "pip install 'minari[hdf5]>=0.5'"
@@ -131,6 +131,32 @@ def _episode_chunks(data: Dataset) -> list[np.ndarray]:
     return np.split(order, starts[1:])
 
 
+def check_minari_target(dataset_id: str, *, root=None) -> Path:
+    """Check, before any work, that :func:`to_minari` can create ``dataset_id``; returns its folder.
+
+    Raises
+    ------
+    ConfigError
+        Minari is not installed, the id is malformed, or a dataset of that id
+        already exists.
+    """
+    _, minari_dataset, roots, _ = _import_minari()
+    try:
+        minari_dataset.parse_dataset_id(dataset_id)
+    except (ValueError, TypeError, AttributeError):
+        raise ConfigError(
+            f"Minari dataset id {dataset_id!r} is malformed; use (namespace/)name(-vN), e.g. 'taxi/expert-v0'"
+        ) from None
+    with _datasets_root(root):
+        path = roots.get_dataset_path(dataset_id)
+    if path.exists():
+        raise ConfigError(
+            f"{path}: a Minari dataset {dataset_id!r} already exists; choose another id (or version) "
+            "or delete it with minari.delete_dataset"
+        )
+    return path
+
+
 def to_minari(data: Dataset, dataset_id: str, *, root=None) -> Path:
     """Write ``data`` as a local Minari dataset; returns its folder.
 
@@ -156,12 +182,7 @@ def to_minari(data: Dataset, dataset_id: str, *, root=None) -> Path:
     """
     minari, minari_dataset, roots, EpisodeBuffer = _import_minari()
     model = data.model
-    try:
-        minari_dataset.parse_dataset_id(dataset_id)
-    except ValueError:
-        raise ConfigError(
-            f"Minari dataset id {dataset_id!r} is malformed; use (namespace/)name(-vN), e.g. 'taxi/expert-v0'"
-        ) from None
+    check_minari_target(dataset_id, root=root)
     obs_space, act_space = minari_spaces(model)
     dtype = np.int64 if model.is_discrete else np.float64
     buffers = []

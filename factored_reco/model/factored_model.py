@@ -44,6 +44,7 @@ __all__ = [
     "Variable",
     "FactoredModel",
     "load_model",
+    "model_file",
     "bundled_models",
     "require_same_model",
     "MODEL_DIRS",
@@ -435,6 +436,30 @@ def bundled_models() -> list[str]:
     return sorted(names)
 
 
+def model_file(path_or_name: str | os.PathLike) -> Path | None:
+    """The file :func:`load_model` reads for ``path_or_name``: the file, else the bundled model's.
+
+    ``None`` when there is neither.
+
+    Examples
+    --------
+    >>> model_file("taxi").name
+    'taxi.toml'
+    >>> model_file("no_such_model") is None
+    True
+    """
+    path = Path(path_or_name)
+    if path.is_file():
+        return path
+    name = str(path_or_name)
+    if name and os.sep not in name:
+        for d in MODEL_DIRS:
+            candidate = d / f"{name}.toml"
+            if candidate.is_file():
+                return candidate
+    return None
+
+
 def load_model(path_or_name: str | os.PathLike | FactoredModel) -> FactoredModel:
     """Load a model file, or a bundled model by name (``"taxi"``).
 
@@ -463,17 +488,12 @@ def load_model(path_or_name: str | os.PathLike | FactoredModel) -> FactoredModel
     path = Path(path_or_name)
     if os.path.lexists(path) and not path.is_file():
         check_input_file(path, "model file", ModelFileError)
-    if not path.is_file():
-        for d in MODEL_DIRS:
-            candidate = d / f"{path_or_name}.toml"
-            if str(path_or_name) and os.sep not in str(path_or_name) and candidate.is_file():
-                path = candidate
-                break
-        else:
-            raise ModelFileError(
-                f"{path_or_name}: no such model file, and no bundled model of that name "
-                f"(bundled: {', '.join(bundled_models())})"
-            )
+    path = model_file(path_or_name)
+    if path is None:
+        raise ModelFileError(
+            f"{path_or_name}: no such model file, and no bundled model of that name "
+            f"(bundled: {', '.join(bundled_models())})"
+        )
     raw = read_input_bytes(path, "model file", ModelFileError)
     try:
         text = raw.decode("utf-8")
