@@ -41,7 +41,7 @@ CASES = {
     ),
     "play-episodes-zero": (
         ["play", "taxi", "--data", str(DATA), "--episodes", "0"],
-        r"argument --episodes: expected a positive integer; got 0",
+        r"argument --episodes: expected an integer in 1\.\.10000000; got 0",
     ),
     "bad-format": (
         ["check", "taxi", "--data", str(DATA), "--format", "xml"],
@@ -54,27 +54,27 @@ CASES = {
     ),
     "negative-trials": (
         ["experiment", "taxi", "--trials", "-3"],
-        r"argument --trials: expected a positive integer; got -3",
+        r"argument --trials: expected an integer in 1\.\.1000000; got -3",
     ),
     "zero-trials": (
         ["experiment", "taxi", "--trials", "0"],
-        r"argument --trials: expected a positive integer; got 0",
+        r"argument --trials: expected an integer in 1\.\.1000000; got 0",
     ),
     "text-trials": (
         ["experiment", "taxi", "--trials", "many"],
-        r"argument --trials: expected a positive integer; got 'many'",
+        r"argument --trials: expected an integer in 1\.\.1000000; got 'many'",
     ),
     "trajectories-not-numbers": (
         ["experiment", "taxi", "--trajectories", "1,x,10"],
-        r"argument --trajectories: expected comma-separated positive integers such as 1,5,10; got '1,x,10'",
+        r"argument --trajectories: expected comma-separated values, each an integer in 1\.\.10000000, such as 1,5,10; got '1,x,10'",
     ),
     "trajectories-zero": (
         ["experiment", "taxi", "--trajectories", "0,5"],
-        r"argument --trajectories: expected comma-separated positive integers such as 1,5,10; got '0,5'",
+        r"argument --trajectories: expected comma-separated values, each an integer in 1\.\.10000000, such as 1,5,10; got '0,5'",
     ),
     "trajectories-empty": (
         ["experiment", "taxi", "--trajectories", ","],
-        r"argument --trajectories: expected comma-separated positive integers such as 1,5,10; got ','",
+        r"argument --trajectories: expected comma-separated values, each an integer in 1\.\.10000000, such as 1,5,10; got ','",
     ),
     "trajectories-twice": (
         [
@@ -118,7 +118,7 @@ CASES = {
             "--gamma",
             "1",
         ],
-        r"argument --gamma: expected a number in \(0, 1\); got 1\.0",
+        r"argument --gamma: expected a number in \(0, 1\); got 1(\.0)?",
     ),
     "gamma-zero": (
         [
@@ -133,7 +133,7 @@ CASES = {
             "--gamma",
             "0",
         ],
-        r"argument --gamma: expected a number in \(0, 1\); got 0\.0",
+        r"argument --gamma: expected a number in \(0, 1\); got 0(\.0)?",
     ),
     "gamma-nan": (
         [
@@ -148,7 +148,7 @@ CASES = {
             "--gamma",
             "nan",
         ],
-        r"argument --gamma: expected a number in \(0, 1\); got nan",
+        r"argument --gamma: expected a number in \(0, 1\); got 'nan'",
     ),
     "gamma-text": (
         [
@@ -194,11 +194,11 @@ CASES = {
     ),
     "n-jobs-zero": (
         ["experiment", "taxi", "--n-jobs", "0", *TINY],
-        r"argument --n-jobs: expected -1 \(all cores\) or a positive integer; got 0",
+        r"argument --n-jobs: expected an integer in -1\.\.4096 except 0 \(-1: all cores\); got 0",
     ),
     "n-jobs-text": (
         ["experiment", "taxi", "--n-jobs", "all", *TINY],
-        r"argument --n-jobs: expected -1 \(all cores\) or a positive integer; got 'all'",
+        r"argument --n-jobs: expected an integer in -1\.\.4096 except 0 \(-1: all cores\); got 'all'",
     ),
     "set-unknown-field": (
         ["experiment", "taxi", "--set", "trails=3", *TINY],
@@ -206,19 +206,19 @@ CASES = {
     ),
     "set-bad-value": (
         ["experiment", "taxi", "--set", "trials=abc", *TINY],
-        r"--set trials=abc: expected int",
+        r"--set trials=abc: expected an integer in 1\.\.1000000; got 'abc'",
     ),
     "set-gamma-out-of-range": (
         ["experiment", "taxi", "--set", "gamma_o=2", *TINY],
-        r"gamma_o must satisfy 0 < gamma_o < 1; got 2\.0",
+        r"--set gamma_o=2: expected a number in \(0, 1\); got 2",
     ),
     "negative-seed": (
         ["collect", "taxi", "--trajectories", "3", "--seed", "-1", "-o", "x.npz"],
-        r"argument --seed: expected an integer >= 0; got -1",
+        r"argument --seed: expected an integer in 0\.\.4294967295; got -1",
     ),
     "collect-zero-trajectories": (
         ["collect", "taxi", "--trajectories", "0", "-o", "x.npz"],
-        r"argument --trajectories: expected a positive integer; got 0",
+        r"argument --trajectories: expected an integer in 1\.\.10000000; got 0",
     ),
     "bad-start": (
         ["collect", "taxi", "--trajectories", "3", "--start", "random", "-o", "x.npz"],

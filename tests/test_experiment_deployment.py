@@ -125,7 +125,7 @@ def test_bad_configs():
         match=r"unknown agent 'dqn\+aggregation' \(allowed: imitation, imitation\+aggregation",
     ):
         DeploymentConfig(model="hazard_grid", agents=("dqn+aggregation",)).validate()
-    with pytest.raises(ConfigError, match="episodes must be >= 1"):
+    with pytest.raises(ConfigError, match=r"episodes must be an integer in 1\.\.10000000"):
         DeploymentConfig(model="hazard_grid", episodes=0).validate()
 
 

@@ -102,8 +102,8 @@ def test_cli_rejects_an_unknown_field(tmp_path):
     "change, message",
     [
         ({"distances": ("l2",)}, r"unknown distance 'l2' \(allowed: l1, density, ensemble\)"),
-        ({"trials": 0}, "trials must be >= 1"),
-        ({"gamma": 1.0}, "0 < gamma < 1"),
+        ({"trials": 0}, r"trials must be an integer in 1\.\.1000000"),
+        ({"gamma": 1.0}, r"gamma must be a number in \(0, 1\)"),
         ({"test_start": "left"}, "test_start must be 'goal_half' or 'anywhere'"),
         ({"trajectories": (5, 5)}, "lists a size twice"),
         ({"model": "taxi"}, "needs the variables"),
@@ -113,7 +113,7 @@ def test_cli_rejects_an_unknown_field(tmp_path):
 def test_bad_configs_are_rejected(change, message):
     with pytest.raises(ConfigError, match=message):
         dataclasses.replace(tiny_config(), **change).validate()
-    with pytest.raises(ConfigError, match="expected int"):
+    with pytest.raises(ConfigError, match="expected an integer"):
         NV.apply_overrides(NV.NavigationConfig(), ["trials=many"])
 
 

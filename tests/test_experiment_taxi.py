@@ -97,7 +97,7 @@ def test_cli_rejects_bad_overrides(tmp_path):
     assert res.returncode == 2 and "FIELD one of: trajectories, trials" in res.stderr
     assert "Traceback" not in res.stderr
     res = run("--set", "episodes=many")
-    assert res.returncode == 2 and "episodes=many: expected int" in res.stderr
+    assert res.returncode == 2 and "episodes=many: expected an integer" in res.stderr
     res = run("--trials", "1", "--set", "agents=expert,oracle")
     assert (
         res.returncode == 2 and "unknown agent 'oracle' (allowed: expert, imitation" in res.stderr
@@ -155,9 +155,9 @@ def test_overrides_convert_types():
 @pytest.mark.parametrize(
     ("change", "match"),
     [
-        ({"trials": 0}, "trials must be >= 1"),
+        ({"trials": 0}, r"trials must be an integer in 1\.\.1000000; got int 0"),
         ({"start": "random"}, "start must be 'reset' or 'uniform'"),
-        ({"gamma_o": 1.0}, "gamma_o must satisfy"),
+        ({"gamma_o": 1.0}, r"gamma_o must be a number in \(0, 1\); got float 1\.0"),
         ({"trajectories": (5, 5)}, "lists a size twice"),
         ({"agents": ("reco_xy",), "abstractions": ("y",)}, "unknown agent 'reco_xy'"),
         ({"abstractions": ("nope",)}, "unknown abstraction 'nope'"),

@@ -163,7 +163,10 @@ def test_collect_cli_max_steps_overrides_the_limit(tmp_path, capsys):
     assert data.terminated.sum() == 20 and "0 cut at 200 steps (the environment's limit)" in printed
     with pytest.raises(SystemExit) as exc:
         main(["collect", "taxi", "--trajectories", "2", "--max-steps", "0", "-o", str(out)])
-    assert exc.value.code == 2 and "expected a positive integer; got 0" in capsys.readouterr().err
+    assert (
+        exc.value.code == 2
+        and "expected an integer in 1..10000000; got 0" in capsys.readouterr().err
+    )
 
 
 def test_experiment_caps_episodes_at_the_environments_limit(short_taxi_id, tmp_path):

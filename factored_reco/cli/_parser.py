@@ -1,9 +1,11 @@
 """The argument parser of ``factored-reco`` (standard library only, so ``--help`` is instant).
 
 :func:`build_parser` declares every subcommand and its options; the argument
-types check a value's form (a positive integer, a number in (0, 1), ...) and
-give one line naming the option and what is allowed. What the values mean is
-the library's to check.
+types read a number strictly and check it against its one declaration
+(:data:`~factored_reco._validation.FIELDS`, shared with the experiments'
+``--set`` fields and the Python arguments of the same name), giving one line
+naming the option and what is allowed. What the values mean is the library's
+to check.
 
 Examples
 --------
@@ -18,6 +20,8 @@ import argparse
 
 from factored_reco import __version__
 from factored_reco._names import one_line
+from factored_reco._validation import FIELDS
+from factored_reco.exceptions import ParameterError
 
 __all__ = ["build_parser", "EXPERIMENTS"]
 
@@ -32,41 +36,35 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, one_line(f"{self.prog}: error: {message} (see {self.prog} --help)") + "\n")
 
 
-def _checked(convert, ok, expected: str):
-    """An argparse type: ``convert(text)``, accepted when ``ok(value)``, else "expected ...; got ..."."""
+def _typed(name: str, **changes):
+    """An argparse type reading the setting ``name`` by its one declaration (:data:`FIELDS`).
+
+    ``changes`` narrow the declared bound for this flag (``low=1`` where 0 has
+    no meaning on the command line).
+    """
+    bound = FIELDS[name].replace(**changes) if changes else FIELDS[name]
 
     def parse(text: str):
         try:
-            v = convert(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected {expected}; got {text!r}") from None
-        if not ok(v):
-            raise argparse.ArgumentTypeError(f"expected {expected}; got {v}")
-        return v
+            return bound.parse(text)
+        except ParameterError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
 
+    parse.__name__ = name
     return parse
 
 
-_positive_int = _checked(int, lambda v: v >= 1, "a positive integer")
-_nonneg_int = _checked(int, lambda v: v >= 0, "an integer >= 0")
-_n_jobs = _checked(int, lambda v: v >= 1 or v == -1, "-1 (all cores) or a positive integer")
-_unit_interval = _checked(float, lambda v: 0.0 <= v <= 1.0, "a number in [0, 1]")
-_gamma = _checked(float, lambda v: 0.0 < v < 1.0, "a number in (0, 1)")
-_coverage = _checked(float, lambda v: 0.0 < v <= 1.0, "a number in (0, 1]")
+def _typed_list(name: str):
+    """An argparse type of comma-separated values of the setting ``name`` (``1,5,10``)."""
 
+    def parse(text: str):
+        try:
+            return list(FIELDS[name].parse_list(text))
+        except ParameterError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
 
-def _int_list(text: str) -> list[int]:
-    try:
-        vals = [int(x) for x in text.split(",") if x.strip()]
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected comma-separated positive integers such as 1,5,10; got {text!r}"
-        ) from None
-    if not vals or any(v < 1 for v in vals):
-        raise argparse.ArgumentTypeError(
-            f"expected comma-separated positive integers such as 1,5,10; got {text!r}"
-        )
-    return vals
+    parse.__name__ = name
+    return parse
 
 
 def _allow_env_module_option(c) -> None:
@@ -131,8 +129,8 @@ def _add_collect(sub) -> None:
     c.add_argument(
         "model", metavar="MODEL", help="model file or bundled model name (its [model] env is used)"
     )
-    c.add_argument("--trajectories", type=_positive_int, required=True, metavar="N")
-    c.add_argument("--seed", type=_nonneg_int, default=0, metavar="S")
+    c.add_argument("--trajectories", type=_typed("trajectories"), required=True, metavar="N")
+    c.add_argument("--seed", type=_typed("seed"), default=0, metavar="S")
     c.add_argument(
         "--start",
         choices=("reset", "uniform"),
@@ -142,14 +140,14 @@ def _add_collect(sub) -> None:
     )
     c.add_argument(
         "--max-steps",
-        type=_positive_int,
+        type=_typed("max_steps", low=1, note=""),
         metavar="K",
         help="episode cap (default: the environment's registered max_episode_steps, "
         "200 where it registers none)",
     )
     c.add_argument(
         "--epsilon",
-        type=_unit_interval,
+        type=_typed("epsilon"),
         default=0.0,
         metavar="E",
         help="epsilon-greedy exploration: a uniform action with probability E (the data set's "
@@ -204,7 +202,10 @@ def _add_solve(sub) -> None:
         help="declared name, or variables joined by commas",
     )
     c.add_argument(
-        "--gamma", type=_gamma, default=None, help="discount (default 0.95; continuous 0.99)"
+        "--gamma",
+        type=_typed("gamma"),
+        default=None,
+        help="discount (default 0.95; continuous 0.99)",
     )
     c.add_argument("--method", choices=("auto", "bfs", "vi"), default="auto")
     c.add_argument(
@@ -214,12 +215,12 @@ def _add_solve(sub) -> None:
     )
     c.add_argument(
         "--ppo-timesteps",
-        type=_positive_int,
+        type=_typed("ppo_timesteps"),
         metavar="N",
         help="continuous models: PPO steps on the recovery simulator (default 30000)",
     )
     c.add_argument(
-        "--seed", type=_nonneg_int, metavar="S", help="continuous models: seed of every learner"
+        "--seed", type=_typed("seed"), metavar="S", help="continuous models: seed of every learner"
     )
     c.add_argument(
         "-o",
@@ -252,21 +253,26 @@ def _add_experiment(sub) -> None:
     )
     c.add_argument(
         "--trials",
-        type=_positive_int,
+        type=_typed("trials"),
         metavar="T",
         help="trials per data size (default: the experiment's)",
     )
     c.add_argument(
-        "--trajectories", type=_int_list, metavar="N1,N2,...", help="data sizes to sweep"
+        "--trajectories",
+        type=_typed_list("trajectories"),
+        metavar="N1,N2,...",
+        help="data sizes to sweep",
     )
-    c.add_argument("--episodes", type=_positive_int, metavar="E", help="test episodes per trial")
-    c.add_argument("--seed", type=_nonneg_int, metavar="S", help="master seed")
+    c.add_argument(
+        "--episodes", type=_typed("episodes"), metavar="E", help="test episodes per trial"
+    )
+    c.add_argument("--seed", type=_typed("seed"), metavar="S", help="master seed")
     c.add_argument(
         "--out", metavar="DIR", help="output folder (default: results/NAME, the model's name)"
     )
     c.add_argument(
         "--n-jobs",
-        type=_n_jobs,
+        type=_typed("n_jobs"),
         default=1,
         metavar="J",
         help="parallel workers (joblib; -1: all cores)",
@@ -325,24 +331,24 @@ def _add_learn_dbn(sub) -> None:
         help="keep (default) or drop the edges the data cannot test",
     )
     c.add_argument(
-        "--alpha", type=_gamma, default=0.01, metavar="A", help="test level (default 0.01)"
+        "--alpha", type=_typed("alpha"), default=0.01, metavar="A", help="test level (default 0.01)"
     )
     c.add_argument(
         "--min-count",
-        type=_positive_int,
+        type=_typed("min_count"),
         default=10,
         metavar="N",
         help="fewest transitions that vary a candidate parent for a verdict (default 10)",
     )
     c.add_argument(
         "--min-coverage",
-        type=_coverage,
+        type=_typed("min_coverage"),
         default=1.0,
         metavar="F",
         help="share of the configurations seen in the data that must be tried under the "
         "action for an absent edge to count as tested (default 1)",
     )
-    c.add_argument("--seed", type=_nonneg_int, default=0, metavar="S")
+    c.add_argument("--seed", type=_typed("seed"), default=0, metavar="S")
     c.add_argument(
         "--failure",
         choices=("auto", "copy", "learn", "none"),
@@ -378,18 +384,25 @@ def _add_play(sub) -> None:
         metavar="AGENT",
         help="reco_safe (default), reco_dynamic, imitation or reco_<abstraction>",
     )
-    c.add_argument("--episodes", type=_positive_int, default=1, metavar="N")
+    c.add_argument("--episodes", type=_typed("episodes"), default=1, metavar="N")
     c.add_argument(
-        "--seed", type=_nonneg_int, default=0, metavar="S", help="seed of the first reset"
+        "--seed", type=_typed("seed"), default=0, metavar="S", help="seed of the first reset"
     )
-    c.add_argument("--max-steps", type=_positive_int, metavar="K", help="cap on an episode's steps")
+    c.add_argument(
+        "--max-steps",
+        type=_typed("max_steps", low=1, note=""),
+        metavar="K",
+        help="cap on an episode's steps",
+    )
     c.add_argument(
         "--learn",
         choices=("answer", "episode", "none"),
         default="answer",
         help="add each answer to the agent's data at once (default), after its episode, or never",
     )
-    c.add_argument("--gamma", type=_gamma, default=0.95, help="discount of the recovery MDPs")
+    c.add_argument(
+        "--gamma", type=_typed("gamma"), default=0.95, help="discount of the recovery MDPs"
+    )
     c.add_argument("--greedy", action="store_true", help="imitation takes the most frequent action")
     c.add_argument(
         "--record",
@@ -421,39 +434,39 @@ def _add_grid_taxi(sub) -> None:
         "grid-taxi", help="generate a scalable grid-taxi model file (and expert data)"
     )
     c.add_argument("output", metavar="OUT.toml", help="model file to write (- for stdout)")
-    c.add_argument("--width", type=_positive_int, required=True, metavar="W")
-    c.add_argument("--height", type=_positive_int, required=True, metavar="H")
+    c.add_argument("--width", type=_typed("width"), required=True, metavar="W")
+    c.add_argument("--height", type=_typed("height"), required=True, metavar="H")
     c.add_argument(
         "--locations",
-        type=_positive_int,
+        type=_typed("locations"),
         default=4,
         metavar="P",
         help="pickup locations (default: 4)",
     )
     c.add_argument(
         "--destinations",
-        type=_positive_int,
+        type=_typed("destinations"),
         metavar="G",
         help="destinations (default: the locations)",
     )
     c.add_argument(
         "--wall-density",
-        type=_unit_interval,
+        type=_typed("wall_density"),
         default=0.3,
         metavar="F",
         help="share of removable walls kept, in [0, 1] (default: 0.3)",
     )
     c.add_argument(
         "--slip",
-        type=_unit_interval,
+        type=_typed("slip"),
         default=0.0,
         metavar="P",
         help="slip probability of a move (default: 0)",
     )
-    c.add_argument("--seed", type=_nonneg_int, default=0, metavar="S", help="layout seed")
+    c.add_argument("--seed", type=_typed("seed"), default=0, metavar="S", help="layout seed")
     c.add_argument(
         "--trajectories",
-        type=_nonneg_int,
+        type=_typed("trajectories", low=0, note="0: none"),
         default=0,
         metavar="N",
         help="also collect N expert episodes",
@@ -463,7 +476,7 @@ def _add_grid_taxi(sub) -> None:
         metavar="OUT.npz",
         help="where the expert data goes (default: OUT with suffix .npz)",
     )
-    c.add_argument("--data-seed", type=_nonneg_int, default=0, metavar="S")
+    c.add_argument("--data-seed", type=_typed("data_seed"), default=0, metavar="S")
 
 
 def _add_demo(sub) -> None:

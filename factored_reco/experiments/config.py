@@ -4,7 +4,12 @@ An experiment's ``@dataclass`` config inherits :class:`ExperimentConfig` to get
 :meth:`~ExperimentConfig.field_names`, :meth:`~ExperimentConfig.to_dict` (what
 ``config.json`` records) and the checks common to all sweeps;
 :func:`apply_overrides` applies the CLI's ``--set FIELD=VALUE`` strings,
-converting each value by the field's annotated type.
+converting each value by the field's annotated type. A numeric field declared
+in :data:`~factored_reco._validation.FIELDS` is read and checked by that one
+declaration, as the command line's flag of the same name is (``--set
+trials=1_0`` and ``--trials 1_0`` are refused alike); the experiment's
+``validate`` checks every such field again (a config built in Python) and that
+its results fit in memory (:meth:`~ExperimentConfig.check_capacity`).
 
 Examples
 --------
@@ -21,6 +26,10 @@ Examples
 Traceback (most recent call last):
 ...
 factored_reco.exceptions.ConfigError: --set 'trails=3': expected FIELD=VALUE with FIELD one of: trajectories, trials, greedy
+>>> apply_overrides(Demo(), ["trials=99999999999999999999"])
+Traceback (most recent call last):
+...
+factored_reco.exceptions.ConfigError: --set trials=99999999999999999999: expected an integer in 1..1000000; got 99999999999999999999
 """
 
 from __future__ import annotations
@@ -28,9 +37,14 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Iterable, Sequence
 
-from factored_reco.exceptions import ConfigError
+from factored_reco._memory import available_memory, format_bytes
+from factored_reco._validation import FIELDS, Bound, _shown
+from factored_reco.exceptions import CapacityError, ConfigError, ParameterError
 
-__all__ = ["ExperimentConfig", "apply_overrides", "convert_field"]
+__all__ = ["ExperimentConfig", "apply_overrides", "convert_field", "ROW_BYTES"]
+
+#: Memory a results row takes while a run holds it (the row's dict, its task, its CSV line).
+ROW_BYTES = 2048
 
 _TRUE = ("1", "true", "yes")
 _FALSE = ("0", "false", "no")
@@ -40,16 +54,50 @@ class ExperimentConfig:
     """Mixin of experiment dataclasses (fields whose names start with ``_`` are private)."""
 
     def __post_init__(self):
-        """Sequence fields as tuples, whatever the caller passed (``tuple[int, ...]``: of ints)."""
+        """Sequence fields as tuples, whatever the caller passed; declared numbers checked."""
         for f in dataclasses.fields(self):
             ann = f.type if isinstance(f.type, str) else str(f.type)
             if ann.startswith("tuple[") and ann.endswith(", ...]"):
                 items = getattr(self, f.name)
-                setattr(
-                    self,
-                    f.name,
-                    tuple(int(n) for n in items) if ann == "tuple[int, ...]" else tuple(items),
-                )
+                if isinstance(items, (str, bytes)) or not hasattr(items, "__iter__"):
+                    raise ParameterError(
+                        f"{f.name} must be a sequence; got {type(items).__name__} {items!r}"
+                    )
+                items = tuple(items)
+                if ann == "tuple[int, ...]":
+                    bound = FIELDS.get(f.name, Bound("int"))
+                    items = tuple(bound.check(f"{f.name}[{i}]", n) for i, n in enumerate(items))
+                setattr(self, f.name, items)
+
+    def check_fields(self) -> None:
+        """Every numeric field declared in :data:`~factored_reco._validation.FIELDS`, checked.
+
+        Raises
+        ------
+        ParameterError
+            A field outside its declared range (also a :class:`ConfigError`).
+        """
+        for f in dataclasses.fields(self):
+            ann = f.type if isinstance(f.type, str) else str(f.type)
+            if f.name in FIELDS and ann in ("int", "float"):
+                setattr(self, f.name, FIELDS[f.name].check(f.name, getattr(self, f.name)))
+
+    def check_capacity(self, rows: int, what: str = "results rows") -> None:
+        """Refuse, before any work, a run whose ``rows`` results would not fit in memory.
+
+        Raises
+        ------
+        CapacityError
+            Saying how many rows, how much memory they need and how much is available.
+        """
+        need = int(rows) * ROW_BYTES
+        room = available_memory()
+        if room is not None and need > room:
+            raise CapacityError(
+                f"this run would hold {rows} {what} (about {format_bytes(need)} at "
+                f"{ROW_BYTES} bytes each), but {format_bytes(room)} of memory is available; "
+                "lower trials, episodes or the data sizes"
+            )
 
     @classmethod
     def field_names(cls) -> list[str]:
@@ -71,6 +119,7 @@ class ExperimentConfig:
         ------
         ConfigError
         """
+        self.check_fields()
         sizes = list(self.trajectories)
         if not sizes or any(n < 1 for n in sizes):
             raise ConfigError(
@@ -78,34 +127,36 @@ class ExperimentConfig:
             )
         if len(set(sizes)) != len(sizes):
             raise ConfigError(f"trajectories lists a size twice: {sizes}")
-        for name in positive:
-            if int(getattr(self, name)) < 1:
+        for name in positive:  # a field without a declared bound (the declared ones are checked)
+            if name not in FIELDS and int(getattr(self, name)) < 1:
                 raise ConfigError(f"{name} must be >= 1; got {getattr(self, name)}")
-        if self.seed < 0:
-            raise ConfigError(f"seed must be >= 0; got {self.seed}")
 
 
 def convert_field(cls, name: str, text: str):
-    """Convert ``--set`` text for field ``name`` of dataclass ``cls`` by its annotation."""
+    """Convert ``--set`` text for field ``name`` of dataclass ``cls`` by its annotation.
+
+    Numbers are read strictly (:meth:`~factored_reco._validation.Bound.parse`),
+    by the field's declared bound when :data:`~factored_reco._validation.FIELDS`
+    has one.
+    """
     ann = {f.name: f.type for f in dataclasses.fields(cls)}[name]
     ann = ann if isinstance(ann, str) else getattr(ann, "__name__", str(ann))
     try:
         if ann.startswith("tuple[int"):
-            return tuple(int(v) for v in text.split(",") if v.strip())
+            return FIELDS.get(name, Bound("int")).parse_list(text)
         if ann.startswith("tuple"):
             return tuple(v.strip() for v in text.split(",") if v.strip())
         if ann == "bool":
             low = text.strip().lower()
             if low not in _TRUE + _FALSE:
-                raise ValueError(text)
+                raise ParameterError(f"expected true or false (or 1/0, yes/no); got {_shown(text)}")
             return low in _TRUE
-        if ann == "int":
-            return int(text)
-        if ann == "float":
-            return float(text)
+        if ann in ("int", "float"):
+            return FIELDS.get(name, Bound(ann)).parse(text)
         return text.strip()
-    except ValueError:
-        raise ConfigError(f"--set {name}={text}: expected {ann}") from None
+    except ParameterError as exc:
+        shown = text if len(text) <= 40 else f"{text[:20]}... ({len(text)} characters)"
+        raise ConfigError(f"--set {name}={shown}: {exc}") from None
 
 
 def apply_overrides(cfg, assignments: Iterable[str] | None):

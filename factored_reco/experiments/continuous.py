@@ -220,8 +220,7 @@ class ContinuousConfig(ExperimentConfig):
             raise ConfigError(f"scale must be one of {', '.join(SCALES)}; got {self.scale!r}")
         if self.success not in ("auto", "terminated", "survived"):
             raise ConfigError(f"success must be auto, terminated or survived; got {self.success!r}")
-        if self.max_steps < 0:
-            raise ConfigError(f"max_steps must be >= 0; got {self.max_steps}")
+        self.check_capacity(len(self.trajectories) * self.trials * len(self.agent_names(model)))
         return self
 
 

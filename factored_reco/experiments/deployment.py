@@ -180,6 +180,7 @@ class DeploymentConfig(ExperimentConfig):
             raise ConfigError(
                 f"{model.source}: the RECO agents need declared abstractions ([abstractions])"
             )
+        self.check_capacity(len(self.trajectories) * self.trials * self.episodes * len(agents))
         return dataclasses.replace(self, agents=agents, max_steps=tab.max_steps)
 
 

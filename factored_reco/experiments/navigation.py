@@ -167,14 +167,6 @@ class NavigationConfig(ExperimentConfig):
             ),
             example="10,50",
         )
-        for name in ("zeta_d", "zeta_mu"):
-            if not getattr(self, name) > 0:
-                raise ConfigError(f"{name} must be > 0; got {getattr(self, name)}")
-        for name in ("quantile_d", "quantile_mu"):
-            if not 0.0 < getattr(self, name) < 1.0:
-                raise ConfigError(f"{name} must satisfy 0 < {name} < 1; got {getattr(self, name)}")
-        if not 0.0 < self.gamma < 1.0:
-            raise ConfigError(f"gamma must satisfy 0 < gamma < 1; got {self.gamma}")
         for name in ("demo_start", "test_start"):
             if getattr(self, name) not in ("goal_half", "anywhere"):
                 raise ConfigError(
@@ -196,6 +188,7 @@ class NavigationConfig(ExperimentConfig):
                 "goal_x, goal_y) as continuous variables and 4 actions (north, south, west, east)"
             )
         model.abstraction(self.abstraction)
+        self.check_capacity(len(self.trajectories) * self.trials * len(self.agent_names()))
         return self
 
 

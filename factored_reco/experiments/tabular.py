@@ -184,14 +184,6 @@ class TabularConfig(ExperimentConfig):
         ConfigError, AbstractionError, ModelFileError
         """
         self.check_sweep(("trials", "episodes", "trials_per_task"))
-        if self.max_steps < 0:
-            raise ConfigError(
-                f"max_steps must be >= 1 (or 0: the environment's limit); got {self.max_steps}"
-            )
-        if not 0.0 < self.gamma_o < 1.0:
-            raise ConfigError(f"gamma_o must satisfy 0 < gamma_o < 1; got {self.gamma_o}")
-        if not 0.0 < self.fbrl_gamma < 1.0:
-            raise ConfigError(f"fbrl_gamma must satisfy 0 < fbrl_gamma < 1; got {self.fbrl_gamma}")
         if self.start not in ("reset", "uniform"):
             raise ConfigError(f"start must be 'reset' or 'uniform'; got {self.start!r}")
         if not self.model:
@@ -224,8 +216,6 @@ class TabularConfig(ExperimentConfig):
             raise ConfigError(
                 f"agents must name at least one agent (allowed: {', '.join(allowed)})"
             )
-        if self.peer_steps < 0:
-            raise ConfigError(f"peer_steps must be >= 0 (0: the defaults); got {self.peer_steps}")
         for a in agents:
             if a in PEERS:
                 from factored_reco.baselines.peers import require
@@ -238,6 +228,7 @@ class TabularConfig(ExperimentConfig):
                 )
         if len(set(agents)) != len(agents):
             raise ConfigError(f"agents lists an agent twice: {list(agents)}")
+        self.check_capacity(len(self.trajectories) * self.trials * len(agents))
         return dataclasses.replace(
             self,
             abstractions=abstractions,
