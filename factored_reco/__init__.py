@@ -45,6 +45,8 @@ _CORE = {
     "DynamicReco": "factored_reco.agents.reco",
     "Supervisor": "factored_reco.agents.supervisors",
     "SupervisedPolicy": "factored_reco.agents.supervisors",
+    "check_policy": "factored_reco.agents.checks",
+    "PolicyCheck": "factored_reco.agents.checks",
     # baselines and environments
     "OptimalExpert": "factored_reco.experts",
     "collect": "factored_reco.data.collection",
@@ -78,6 +80,7 @@ _CORE = {
     "ParameterError": "factored_reco.exceptions",
     "PathError": "factored_reco.exceptions",
     "CapacityError": "factored_reco.exceptions",
+    "PolicyCheckError": "factored_reco.exceptions",
     "ConvergenceWarning": "factored_reco.exceptions",
 }
 

@@ -28,6 +28,7 @@ __all__ = [
     "PathError",
     "ParameterError",
     "CapacityError",
+    "PolicyCheckError",
     "ConvergenceWarning",
 ]
 
@@ -139,6 +140,10 @@ class CapacityError(FactoredRecoError, MemoryError):
     Raised before allocating (a recovery MDP over more ground states than fit,
     say); the message states the size, the memory available and what would fit.
     """
+
+
+class PolicyCheckError(FactoredRecoError, AssertionError):
+    """A policy breaks a clause of the policy protocol (:func:`~factored_reco.agents.checks.check_policy`)."""
 
 
 class ConvergenceWarning(RuntimeWarning):

@@ -53,7 +53,7 @@ from factored_reco.envs.navigation import (
     navigation_step,
 )
 from factored_reco.envs.tabular import TabularDynamics
-from factored_reco.exceptions import ConfigError
+from factored_reco.exceptions import ConfigError, ParameterError
 from factored_reco.model.factored_model import FactoredModel, load_model
 from factored_reco.model.space import FactoredSpace
 from factored_reco.solvers import greedy_actions, value_iteration
@@ -293,7 +293,13 @@ class NavigationExpert(BasePolicy):
         return len(ACTIONS)
 
     def act_batch(self, states) -> np.ndarray:
-        s = np.asarray(states, dtype=np.float64).reshape(-1, 6)
+        s = np.asarray(states, dtype=np.float64)
+        s = s[None, :] if s.ndim == 1 else s
+        if s.ndim != 2 or s.shape[1] != 6 or not np.isfinite(s).all():
+            raise ParameterError(
+                "NavigationExpert: states must be finite, of shape (n, 6) for x, y, dx, dy, goal_x, "
+                f"goal_y; got shape {s.shape}" + ("" if np.isfinite(s).all() else " with NaN or inf")
+            )
         n, k, depth = len(s), len(ACTIONS), self.depth
         if n == 0:
             return np.zeros(0, dtype=np.int64)

@@ -258,7 +258,7 @@ HASH_COMPARISONS = {
 
 
 def test_one_check_that_data_belongs_to_the_model():
-    """Issue 11.9: ``content_hash`` is compared in require_same_model only (one check, one type)."""
+    """``content_hash`` is compared in require_same_model only (one check, one type)."""
     found = set()
     for module, path in MODULES.items():
         for node in ast.walk(ast.parse(path.read_text())):
@@ -299,7 +299,7 @@ def test_require_same_model_raises_one_type_for_data_and_files():
 
 
 def test_docstrings_cite_the_docs_or_the_paper_only():
-    """Issue 11.10: no module cites a file outside the repository (the project's SPEC.md, DESIGN.md)."""
+    """No module cites a file outside the repository (the project's SPEC.md, DESIGN.md)."""
     cited = [
         m for m, p in MODULES.items() if "SPEC" in p.read_text() or "DESIGN.md" in p.read_text()
     ]

@@ -179,7 +179,7 @@ def test_rollout_navigation_replays_the_gymnasium_env_episode_by_episode():
     assert len(outcomes) >= 2  # some reach the goal within 12 steps, some time out
 
 
-#: The last commit before the one collect loop (issue 11, item 5): four near-copies of it.
+#: The last commit before the one collect loop replaced four near-copies of it.
 BEFORE_ONE_LOOP = "8fbda9453eb9fd5ab7e740916010af044a5e1c8e"
 
 

@@ -1041,7 +1041,7 @@ def _slippery_lake(terminal):
 
 
 def test_few_slippery_trajectories_give_no_false_contradiction():
-    """Regression (issue 10, item 8): with 3 slippery trajectories, a (s, left) seen once per
+    """Regression (a stratum seen once per context was called inconsistent): with 3 slippery trajectories, a (s, left) seen once per
     state looked deterministic for col', so "outcomes differ" declared "add row to
     [dbn.action.left] col" (seed 5) and contradicted {col}. The DBN is right: row' depends on
     row only, col' on col only. Left is stochastic in the data, so only a test may decide."""

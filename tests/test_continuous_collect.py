@@ -1,4 +1,4 @@
-"""Issue 16 item 1: collect on a continuous gymnasium env with a scripted expert (starts, TimeLimit, float32)."""
+"""Collect on a continuous gymnasium env with a scripted expert (starts, TimeLimit, float32)."""
 
 from __future__ import annotations
 
@@ -143,7 +143,7 @@ if "EvilCar-v0" not in gym.registry:
 
 
 def test_a_continuous_model_never_imports_the_module_its_env_names(tmp_path, monkeypatch, capsys):
-    """Issue 16 / 12: collect and the experiment make a continuous env only through the
+    """Collect and the experiment make a continuous env only through the
     registered-id helper; ``module:Env`` runs ``module`` only with ``--allow-env-module``."""
     import sys
 

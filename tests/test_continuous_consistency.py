@@ -1,4 +1,4 @@
-"""Issue 16 item 2: consistency of continuous abstractions, structural (DBN) and empirical (held-out residuals)."""
+"""Consistency of continuous abstractions, structural (DBN) and empirical (held-out residuals)."""
 
 from __future__ import annotations
 

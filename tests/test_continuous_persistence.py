@@ -1,6 +1,6 @@
 """Continuous artefacts save and load without pickle; damaged or edited files give one PersistenceError.
 
-Regression tests for issue 12 item 2: ``ContinuousReco.load`` used to unpickle
+Regression tests for a loader that unpickled: ``ContinuousReco.load`` used to unpickle
 stable-baselines3's zip (a crafted file ran code). Now the PPO policy is its
 ``state_dict`` as plain arrays in the project's archive format, rebuilt on load.
 """
@@ -87,7 +87,7 @@ def test_every_continuous_artefact_loads_without_unpickling(saved, monkeypatch):
 
 
 def test_the_saved_agent_carries_its_model_file(saved, tmp_path):
-    """Item 7 of issue 16: a user's model file need not be passed again (nor be on disk)."""
+    """A saved agent carries its model: a user's model file need not be passed again (nor be on disk)."""
     agent, paths = saved
     text = load_model("navigation").to_toml().replace('name = "navigation"', 'name = "my_nav"')
     own = tmp_path / "my_nav.toml"

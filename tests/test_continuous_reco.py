@@ -1,4 +1,4 @@
-"""Issue 16 items 3-5: data-relative thresholds, Dynamic continuous RECO, the ensemble distance."""
+"""Data-relative thresholds, Dynamic continuous RECO, the ensemble distance."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Issue 16 item 6: the continuous taxi task (gymnasium's Taxi map), its expert, starts and collect."""
+"""The continuous taxi task (gymnasium's Taxi map), its expert, starts and collect."""
 
 from __future__ import annotations
 

@@ -284,7 +284,7 @@ def test_a_failing_move_that_recovery_would_repeat_is_unsafe():
 
 @pytest.fixture(scope="module")
 def conservative_taxi(taxi_model):
-    """Taxi as it was declared before round 2: the end on all four variables, no failure node."""
+    """Taxi declared the old way: the end on all four variables, no failure node."""
     d = taxi_model.to_dict()
     d["dbn"]["terminal"] = list(taxi_model.variable_names)
     del d["dbn"]["failure"], d["dbn"]["ends"]

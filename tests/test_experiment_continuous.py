@@ -1,4 +1,4 @@
-"""Issue 16 item 6: the generic continuous experiment end to end on a small configuration."""
+"""The generic continuous experiment end to end on a small configuration."""
 
 from __future__ import annotations
 

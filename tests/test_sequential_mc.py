@@ -1,4 +1,4 @@
-"""Sequential Monte Carlo tests (Besag & Clifford 1991) with one random stream per test (issue 12/13)."""
+"""Sequential Monte Carlo tests (Besag & Clifford 1991) with one random stream per test."""
 
 from __future__ import annotations
 

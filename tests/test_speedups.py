@@ -1,4 +1,4 @@
-"""Speed-ups that must not change results (issue 13): same draws, same tables, same values."""
+"""Speed-ups that must not change results: same draws, same tables, same values."""
 
 from __future__ import annotations
 
@@ -120,7 +120,7 @@ def test_stochastic_solver_on_long_chains_equals_plain_value_iteration(p_stay):
     assert (pol[d_ref > 0] >= 0).all() and (pol[d_ref <= 0] == -1).all()
 
 
-# --- the consistency check's speed-ups (issue 13 / issue 12 item 10) ----------------------
+# --- the consistency check's speed-ups (linear in the data) ----------------------
 
 
 @pytest.mark.parametrize("seed", range(4))

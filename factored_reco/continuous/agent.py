@@ -55,6 +55,7 @@ from pathlib import Path
 
 import numpy as np
 
+from factored_reco._validation import as_states
 from factored_reco.base import BasePolicy
 from factored_reco.continuous._archive import read_archive, write_archive
 from factored_reco.continuous.distances import (
@@ -118,11 +119,15 @@ class ContinuousImitationAgent(BasePolicy):
         self.imitation_ = ContinuousImitation(
             self.hidden, self.epochs, self.lr, seed=self.seed
         ).fit(data)
+        self.model_ = data.model
         return self
+
+    def _state_model(self):
+        return getattr(self, "model_", None)
 
     def decide_batch(self, states):
         self._check_fitted("imitation_")
-        a = self.imitation_.act_batch(states)
+        a = self.imitation_.act_batch(as_states(self.model_, states))
         return a, np.full(len(a), IMITATION, dtype=np.int64)
 
     def act_batch(self, states) -> np.ndarray:
@@ -536,16 +541,13 @@ class ContinuousReco(BasePolicy):
         """Abstractions from the coarsest (most variables) to the finest; ties: given order."""
         return sorted(range(len(self.abstractions_)), key=lambda i: -len(self.abstractions_[i]))
 
+    def _state_model(self):
+        return self.model
+
     def decide_details(self, states) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Actions, sources and the abstraction that chose each recovery action (-1: none)."""
         self._check_fitted("recoveries_")
-        s = np.asarray(states, dtype=np.float64)
-        s = s[None, :] if s.ndim == 1 else s
-        if s.ndim != 2 or s.shape[1] != self.model.n_variables:
-            raise ConfigError(
-                f"ContinuousReco: states must have shape (n, {self.model.n_variables}) for the variables "
-                f"{', '.join(self.model.variable_names)}; got shape {np.shape(states)}"
-            )
+        s = as_states(self.model, states)
         actions = self.imitation_.act_batch(s)
         sources = np.full(len(s), IMITATION, dtype=np.int64)
         which = np.full(len(s), -1, dtype=np.int64)
