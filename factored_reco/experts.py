@@ -298,7 +298,8 @@ class NavigationExpert(BasePolicy):
         if s.ndim != 2 or s.shape[1] != 6 or not np.isfinite(s).all():
             raise ParameterError(
                 "NavigationExpert: states must be finite, of shape (n, 6) for x, y, dx, dy, goal_x, "
-                f"goal_y; got shape {s.shape}" + ("" if np.isfinite(s).all() else " with NaN or inf")
+                f"goal_y; got shape {s.shape}"
+                + ("" if np.isfinite(s).all() else " with NaN or inf")
             )
         n, k, depth = len(s), len(ACTIONS), self.depth
         if n == 0:

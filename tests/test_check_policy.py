@@ -92,7 +92,9 @@ class _Broken(BasePolicy):
     def __init__(self, model, how: str):
         self.model = model
         self.how = how
-        self.stochastic = how == "global_rng"  # it says it samples, and samples from the global stream
+        self.stochastic = (
+            how == "global_rng"
+        )  # it says it samples, and samples from the global stream
 
     def _state_model(self):
         return None if self.how == "no_validation" else self.model
