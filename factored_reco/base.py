@@ -155,13 +155,20 @@ class BasePolicy(BaseEstimator):
 
     def act(self, state) -> int:
         model = self._state_model()
-        if model is not None:
-            return int(self.act_batch(as_states(model, state, single=True))[0])
+        if model is not None:  # validated once, here
+            return int(self._act_checked(as_states(model, state, single=True))[0])
         return int(self.act_batch(np.asarray(state)[None, :])[0])
 
     def _state_model(self):
         """The model whose states this policy takes (for validation), or None."""
         return None
+
+    def _act_checked(self, states) -> np.ndarray:
+        """``act_batch`` on states already validated against ``_state_model()``.
+
+        A subclass whose ``act_batch`` validates writes this to skip a second check.
+        """
+        return self.act_batch(states)
 
     def _n_actions(self) -> int:
         """The action count: a fitted ``n_actions_``, else the model's (or the fitted imitation's)."""

@@ -241,3 +241,6 @@ class ImitationPolicy(BasePolicy):
     def act_batch(self, states) -> np.ndarray:
         self._check_fitted("data_")
         return self.act_ids(self.space_.encode(as_states(self.data_.model, states)))
+
+    def _act_checked(self, states) -> np.ndarray:
+        return self.act_ids(self.space_.encode(states))

@@ -351,8 +351,11 @@ class RecoAgent(BasePolicy):
         self._check_fitted("solutions_")
         return ["imitation"] + [s.mdp.name for s in self.solutions_]
 
-    def decide_batch(self, states) -> tuple[np.ndarray, np.ndarray]:
+    def decide_batch(self, states, check_input: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """Actions and their sources for an ``(n, k)`` array of states.
+
+        ``check_input=False`` skips the validation of ``states`` (the caller
+        checked them: an int64 ``(n, k)`` array of the model's domain).
 
         Returns
         -------
@@ -363,7 +366,8 @@ class RecoAgent(BasePolicy):
             ``-1`` a request.
         """
         self._check_fitted("solutions_")
-        states = as_states(self.model, states)
+        if check_input:
+            states = as_states(self.model, states)
         ids = self.data_.space.encode(states)
         actions = self.imitation_.act_ids(ids)
         sources = np.where(actions != REQUEST, self.IMITATION, -1)
@@ -371,7 +375,7 @@ class RecoAgent(BasePolicy):
         for i, sol in enumerate(self.solutions_):
             if len(todo) == 0:
                 break
-            acts = sol.policy(states[todo])
+            acts = sol.policy(states[todo], check_input=False)
             ok = acts != REQUEST
             actions[todo[ok]] = acts[ok]
             sources[todo[ok]] = i + 1
@@ -380,6 +384,9 @@ class RecoAgent(BasePolicy):
 
     def act_batch(self, states) -> np.ndarray:
         return self.decide_batch(states)[0]
+
+    def _act_checked(self, states) -> np.ndarray:
+        return self.decide_batch(states, check_input=False)[0]
 
     @property
     def stochastic(self) -> bool:
@@ -411,7 +418,7 @@ class RecoAgent(BasePolicy):
         for sol in self.solutions_:
             if len(todo) == 0:
                 break
-            acts = sol.policy(states[todo])
+            acts = sol.policy(states[todo], check_input=False)
             ok = acts != REQUEST
             rows = todo[ok]
             probs[rows] = 0.0

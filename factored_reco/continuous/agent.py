@@ -50,29 +50,23 @@ Examples
 from __future__ import annotations
 
 import os
-import warnings
 from pathlib import Path
 
 import numpy as np
 
 from factored_reco._validation import as_states
 from factored_reco.base import BasePolicy
-from factored_reco.continuous._archive import read_archive, write_archive
+from factored_reco.continuous.agent_archive import read_agent, write_agent
 from factored_reco.continuous.distances import (
     MEASURES,
     SCALES,
-    EnsembleDisagreement,
-    WeightedL1,
-    heldout_nn_distances,
-    make_measure,
-    scaled_weights,
 )
+from factored_reco.continuous.fitting import RecoveryFitting, ThresholdWarning
 from factored_reco.continuous.imitation import ContinuousImitation
 from factored_reco.continuous.recovery import PPORecovery
-from factored_reco.continuous.simulator import RecoverySimulator
 from factored_reco.continuous.transition import AbstractTransition
 from factored_reco.data.dataset import Dataset
-from factored_reco.exceptions import ConfigError, FactoredRecoError, PersistenceError
+from factored_reco.exceptions import ConfigError
 from factored_reco.model.factored_model import FactoredModel, load_model, require_same_model
 
 __all__ = [
@@ -91,13 +85,6 @@ __all__ = [
 IMITATION, RECOVERY, FALLBACK = 0, 1, 2
 #: Names of the decision sources, indexed by source.
 SOURCE_NAMES = ("imitation", "recovery", "fallback")
-
-_KIND = "continuous_reco"
-_UNIFORM_PROBES = 2000  # uniform states drawn to report how much of the box is "in distribution"
-
-
-class ThresholdWarning(UserWarning):
-    """The distance thresholds put (nearly) every state in distribution, or (nearly) none."""
 
 
 class ContinuousImitationAgent(BasePolicy):
@@ -148,7 +135,7 @@ def _check_threshold(name: str, value) -> float | str:
     return float(value)
 
 
-class ContinuousReco(BasePolicy):
+class ContinuousReco(RecoveryFitting, BasePolicy):
     """Continuous RECO with one abstraction (Definitions 6 and 7).
 
     Parameters
@@ -375,167 +362,6 @@ class ContinuousReco(BasePolicy):
             self._warn_thresholds()
         return self
 
-    def _weights(self) -> np.ndarray:
-        m = self.model
-        return scaled_weights(m.weights, m.lows, m.highs, self.scale)
-
-    def _measure_kwargs(self) -> dict:
-        kw = dict(self.measure_kwargs)
-        if self.distance == "ensemble":
-            kw.setdefault("hidden", self.hidden)
-            kw.setdefault("epochs", max(1, self.imitation_epochs // 2))
-        return kw
-
-    def _fit_measures(
-        self, data: Dataset, stored_zeta_d: float | None = None, measure=None
-    ) -> None:
-        """``d(s, D)`` with its threshold, and the threshold report (``thresholds_``)."""
-        w = self._weights()
-        report = {"scale": self.scale, "distance": self.distance}
-        heldout = None
-        if self.distance == "l1":
-            heldout = heldout_nn_distances(data.states, w, data.episode)
-            if stored_zeta_d is not None:
-                zeta, src = stored_zeta_d, "saved"
-            elif self.zeta_d == "auto":
-                finite = heldout[np.isfinite(heldout)]
-                zeta = float(np.quantile(finite, 1.0 - self.quantile_d)) if len(finite) else 0.0
-                if not zeta > 0:
-                    zeta = float(np.finfo(float).tiny)
-                src = f"auto: {1.0 - self.quantile_d:g} quantile of held-out nearest-neighbour distances in D"
-            else:
-                zeta, src = float(self.zeta_d), "given"
-            self.data_measure_ = WeightedL1(w, zeta).fit(data.states)
-            report.update(zeta_d=zeta, zeta_d_source=src)
-        else:
-            self.data_measure_ = (
-                measure
-                if measure is not None
-                else make_measure(
-                    self.distance,
-                    w,
-                    threshold=1.0,
-                    quantile=self.quantile_d,
-                    seed=self.seed,
-                    **self._measure_kwargs(),
-                ).fit_dataset(data)
-            )
-            report.update(
-                zeta_d=float(self.data_measure_.thresholds(None, 1)[0]),
-                zeta_d_source=f"{1.0 - self.quantile_d:g} quantile of the data's own {self.distance} scores",
-            )
-        rng = np.random.default_rng(int(self.seed))
-        m = self.model
-        probes = m.lows + rng.random((_UNIFORM_PROBES, m.n_variables)) * (m.highs - m.lows)
-        report["uniform_in_distribution"] = float(np.mean(self.data_measure_.near(probes)))
-        if heldout is not None:
-            report["heldout_in_distribution"] = float(np.mean(heldout < report["zeta_d"]))
-        else:
-            report["heldout_in_distribution"] = None
-        report["zeta_mu"] = {}
-        report["zeta_mu_source"] = {}
-        self.thresholds_ = report
-
-    def _build_part(
-        self, data: Dataset, vs, phi, stored_zeta_mu: float | None = None, measure=None
-    ) -> dict:
-        m = self.model
-        cols = np.array([m.variable_index(v) for v in vs], dtype=np.int64)
-        w = self._weights()[cols]
-        name = m.abstraction_name(tuple(vs))
-        if self.distance == "l1":
-            if stored_zeta_mu is not None:
-                zeta, src = stored_zeta_mu, "saved"
-            elif self.zeta_mu == "auto":
-                d = np.concatenate(
-                    [
-                        heldout_nn_distances(
-                            data.states[data.actions == a][:, cols],
-                            w,
-                            data.episode[data.actions == a],
-                        )
-                        for a in range(m.n_actions)
-                        if np.any(data.actions == a)
-                    ]
-                )
-                finite = d[np.isfinite(d)]
-                zeta = float(np.quantile(finite, 1.0 - self.quantile_mu)) if len(finite) else 0.0
-                src = f"auto: {1.0 - self.quantile_mu:g} quantile of held-out nearest-neighbour distances in D_bar per action"
-                whole = set(np.flatnonzero(self._weights() > 0)) <= set(cols.tolist())
-                if whole and zeta < 2.0 * self.thresholds_["zeta_d"]:
-                    zeta = 2.0 * self.thresholds_["zeta_d"]
-                    src += "; raised to 2 * zeta_d (the abstraction keeps the whole state)"
-                if not zeta > 0:
-                    zeta = float(np.finfo(float).tiny)
-            else:
-                zeta, src = float(self.zeta_mu), "given"
-            action_measure = WeightedL1(w, zeta).fit(
-                data.states[:, cols], actions=data.actions, n_actions=m.n_actions
-            )
-        else:
-            action_measure = (
-                measure
-                if measure is not None
-                else make_measure(
-                    self.distance,
-                    w,
-                    threshold=1.0,
-                    quantile=self.quantile_mu,
-                    seed=self.seed,
-                    **self._measure_kwargs(),
-                ).fit_dataset(data, cols, per_action=True)
-            )
-            taken = np.unique(data.actions)
-            zeta = float(np.median(action_measure.thresholds(taken, len(taken))))
-            src = f"{1.0 - self.quantile_mu:g} quantile of the data's own {self.distance} scores per action (median shown)"
-        self.thresholds_["zeta_mu"][name] = zeta
-        self.thresholds_["zeta_mu_source"][name] = src
-        simulator = RecoverySimulator.from_data(
-            data,
-            list(vs),
-            phi,
-            max_steps=self.sim_max_steps,
-            timeout_reward=self.timeout_reward,
-            data_measure=self.data_measure_,
-            action_measure=action_measure,
-        )
-        return {
-            "variables": tuple(vs),
-            "name": name,
-            "transition": phi,
-            "action_measure": action_measure,
-            "simulator": simulator,
-        }
-
-    def _alias_first(self) -> None:
-        first = self.recoveries_[0]
-        self.transition_ = first["transition"]
-        self.action_measure_ = first["action_measure"]
-        self.simulator_ = first["simulator"]
-        self.recovery_ = first["recovery"]
-
-    def _warn_thresholds(self) -> None:
-        t = self.thresholds_
-        what = "d(s, D)" if self.distance == "l1" else f"the {self.distance} score"
-        if t["uniform_in_distribution"] >= 0.95:
-            warnings.warn(
-                f"{self.model.source}: zeta_D = {t['zeta_d']:.4g} ({t['zeta_d_source']}) puts "
-                f"{t['uniform_in_distribution']:.0%} of the states drawn uniformly within the bounds in "
-                f"distribution ({what} < zeta_D): RECO will act as imitation almost everywhere; lower "
-                "zeta_d (or quantile_d), or check the variables' weights and bounds",
-                ThresholdWarning,
-                stacklevel=3,
-            )
-        held = t.get("heldout_in_distribution")
-        if held is not None and held <= 0.05:
-            warnings.warn(
-                f"{self.model.source}: zeta_D = {t['zeta_d']:.4g} ({t['zeta_d_source']}) puts only "
-                f"{held:.0%} of held-out demonstration states in distribution: even a new demonstration "
-                "of the expert would count as out of distribution; raise zeta_d or use zeta_d='auto'",
-                ThresholdWarning,
-                stacklevel=3,
-            )
-
     # ----------------------------------------------------------------- acting
     def _order(self) -> list[int]:
         """Abstractions from the coarsest (most variables) to the finest; ties: given order."""
@@ -622,57 +448,14 @@ class ContinuousReco(BasePolicy):
     def save(self, path: str | os.PathLike) -> Path:
         """Write the fitted agent to one archive file (conventionally ``.npz``).
 
-        The archive (the project's format, :mod:`factored_reco.agents.persistence`;
+        The archive (the project's format, :mod:`factored_reco.data.archive`;
         no pickle) holds the model file, the parameters and thresholds, the
         training data, ``pi_D``, every ``phi_T`` and every PPO policy (its
         ``state_dict`` as arrays). The L1 and density measures are refit from
         the saved data on :meth:`load`, deterministically; the ensemble's
-        members are saved.
+        members are saved (:mod:`factored_reco.continuous.agent_archive`).
         """
-
-        self._check_fitted("recoveries_")
-        path = Path(path)
-        if path.is_dir():
-            raise PersistenceError(
-                f"{path}: is a folder; ContinuousReco.save writes one archive file, e.g. {path / 'agent.npz'}"
-            )
-        imeta, arrays = self.imitation_.to_archive("imitation.")
-        parts = []
-        for i, part in enumerate(self.recoveries_):
-            tmeta, tarr = part["transition"].to_archive(f"transition{i}.")
-            rmeta, rarr = part["recovery"].to_archive(f"recovery{i}.")
-            arrays.update(tarr)
-            arrays.update(rarr)
-            pm = {"variables": list(part["variables"]), "transition": tmeta, "recovery": rmeta}
-            if self.distance == "ensemble":
-                pm["measure"], marr = _ensemble_to_archive(part["action_measure"], f"measure{i}.")
-                arrays.update(marr)
-            parts.append(pm)
-        if self.distance == "ensemble":
-            dm, darr = _ensemble_to_archive(self.data_measure_, "data_measure.")
-            arrays.update(darr)
-        else:
-            dm = None
-        arrays.update(
-            {
-                "data.states": self.data_states_,
-                "data.actions": self.data_actions_,
-                "data.episode": self.data_episodes_,
-                "data.next_states": self.data_next_states_,
-            }
-        )
-        params = self._params()
-        meta = {
-            "class": type(self).__name__,
-            "abstractions": [list(v) for v in self.abstractions_],
-            "params": params,
-            "thresholds": self.thresholds_,
-            "model_toml": self.model.to_toml(),
-            "imitation": imeta,
-            "parts": parts,
-            "data_measure": dm,
-        }
-        return write_archive(path, _KIND, self.model, meta, arrays)
+        return write_agent(self, path)
 
     @classmethod
     def load(cls, path: str | os.PathLike, model: FactoredModel | str | None = None):
@@ -682,155 +465,8 @@ class ContinuousReco(BasePolicy):
         be the same model (same content hash). Returns a
         :class:`ContinuousReco` or :class:`DynamicContinuousReco`.
         """
-        import tomllib
-
-        path = Path(path)
-        if path.is_dir():
-            if (path / "agent.json").is_file():
-                raise PersistenceError(
-                    f"{path}: a ContinuousReco folder of an earlier version (PPO in stable-baselines3's zip "
-                    "format, which cannot be read without unpickling); refit the agent and save it again"
-                )
-            raise PersistenceError(
-                f"{path}: is a folder; give the archive file ContinuousReco.save wrote"
-            )
-        reader = read_archive(path, _KIND)
-        meta = reader.meta
-        text = reader.get("model_toml", str)
-        try:
-            stored = FactoredModel.from_dict(tomllib.loads(text), source=f"{path} (stored model)")
-        except (tomllib.TOMLDecodeError, FactoredRecoError) as exc:
-            raise reader.fail(f"the stored model file is not valid: {exc}") from None
-        reader.ar.check_model(stored)
-        if model is not None:
-            model = load_model(model)
-            reader.ar.check_model(model)
-        else:
-            model = stored
-        klass = {
-            "ContinuousReco": ContinuousReco,
-            "DynamicContinuousReco": DynamicContinuousReco,
-        }.get(reader.get("class", str))
-        if klass is None:
-            raise reader.fail(
-                f"metadata {_KIND}.class is {meta.get('class')!r}; expected ContinuousReco or DynamicContinuousReco"
-            )
-        abstractions = reader.get("abstractions", list)
-        params = reader.get("params", dict)
-        unknown = sorted(set(params) - set(klass._saved_param_names()))
-        missing = sorted(set(klass._saved_param_names()) - set(params))
-        if unknown or missing:
-            raise reader.fail(
-                f"metadata {_KIND}.params: unknown keys {unknown}, missing keys {missing}"
-            )
-        try:
-            if klass is DynamicContinuousReco:
-                obj = klass(
-                    model, abstractions=[list(a) for a in abstractions], warn=False, **params
-                )
-            else:
-                if len(abstractions) != 1:
-                    raise ConfigError("a ContinuousReco has exactly one abstraction")
-                obj = klass(model, list(abstractions[0]), warn=False, **params)
-        except (FactoredRecoError, TypeError) as exc:
-            raise reader.fail(
-                f"metadata {_KIND} does not fit model {model.name!r}: {exc}"
-            ) from None
-        k = model.n_variables
-        states = reader.floats("data.states", ndim=2)
-        n = len(states)
-        try:
-            data = Dataset(
-                model,
-                states,
-                reader.ints("data.actions", 0, model.n_actions - 1, shape=(n,)),
-                reader.floats("data.next_states", shape=(n, k)),
-                episode=reader.ints("data.episode", -(2**62), 2**62, shape=(n,)),
-                source=f"{path} (saved data)",
-            )
-        except FactoredRecoError as exc:
-            if isinstance(exc, PersistenceError):
-                raise
-            raise reader.fail(
-                f"the saved data set does not fit model {model.name!r}: {exc}"
-            ) from None
-        if n == 0:
-            raise reader.fail("the saved data set is empty")
-        obj.data_states_ = np.array(data.states)
-        obj.data_actions_ = np.array(data.actions)
-        obj.data_episodes_ = np.array(data.episode)
-        obj.data_next_states_ = np.array(data.next_states)
-        obj.imitation_ = ContinuousImitation.from_archive(
-            reader, reader.get("imitation", dict), "imitation."
-        )
-        if obj.imitation_.n_actions_ != model.n_actions or len(obj.imitation_.lows_) != k:
-            raise reader.fail(
-                "the imitation network does not fit the model's variables and actions"
-            )
-        thresholds = reader.get("thresholds", dict)
-        zeta_d = reader.get("zeta_d", float, thresholds, "thresholds")
-        zeta_mu = reader.get("zeta_mu", dict, thresholds, "thresholds")
-        parts = reader.get("parts", list)
-        if len(parts) != len(obj.abstractions_):
-            raise reader.fail(f"metadata {_KIND}.parts must list one part per abstraction")
-        restored = None
-        if obj.distance == "ensemble":
-            restored = _ensemble_from_archive(
-                reader, meta.get("data_measure"), "data_measure.", obj._weights(), "data_measure"
-            )
-        obj._fit_measures(
-            data, stored_zeta_d=zeta_d if obj.distance == "l1" else None, measure=restored
-        )
-        obj.recoveries_ = []
-        for i, (vs, pm) in enumerate(zip(obj.abstractions_, parts)):
-            where = f"parts[{i}]"
-            if not isinstance(pm, dict) or list(pm.get("variables", [])) != list(vs):
-                raise reader.fail(f"metadata {where}.variables does not match the abstractions")
-            phi = AbstractTransition.from_archive(
-                reader, pm.get("transition"), f"transition{i}.", f"{where}.transition", n_columns=k
-            )
-            cols = [model.variable_index(v) for v in vs]
-            if (
-                tuple(phi.variables_) != tuple(vs)
-                or phi.columns_.tolist() != cols
-                or phi.n_actions_ != model.n_actions
-            ):
-                raise reader.fail(
-                    f"{where}.transition does not fit abstraction {list(vs)} of the model"
-                )
-            name = model.abstraction_name(tuple(vs))
-            if obj.distance == "ensemble":
-                am = _ensemble_from_archive(
-                    reader,
-                    pm.get("measure"),
-                    f"measure{i}.",
-                    obj._weights()[cols],
-                    f"{where}.measure",
-                )
-                part = obj._build_part(data, vs, phi, measure=am)
-            else:
-                stored = zeta_mu.get(name) if obj.distance == "l1" else None
-                if obj.distance == "l1" and not (
-                    isinstance(stored, (int, float)) and np.isfinite(stored) and stored > 0
-                ):
-                    raise reader.fail(
-                        f"metadata thresholds.zeta_mu has no positive value for {name!r}"
-                    )
-                part = obj._build_part(data, vs, phi, stored_zeta_mu=stored)
-            rec = PPORecovery.from_archive(
-                reader, pm.get("recovery"), f"recovery{i}.", f"{where}.recovery"
-            )
-            if len(rec.lows_) != k or rec.n_actions_ != model.n_actions:
-                raise reader.fail(
-                    f"{where}.recovery does not fit the model's variables and actions"
-                )
-            part["recovery"] = rec
-            obj.recoveries_.append(part)
-        obj._alias_first()
-        for key in ("zeta_d_source", "zeta_mu_source"):  # how the saved thresholds were chosen
-            if isinstance(thresholds.get(key), (str, dict)):
-                obj.thresholds_[key] = thresholds[key]
-        return obj
+        classes = {"ContinuousReco": ContinuousReco, "DynamicContinuousReco": DynamicContinuousReco}
+        return read_agent(path, model, classes)
 
     def __repr__(self) -> str:
         return (
@@ -965,64 +601,3 @@ class DynamicContinuousReco(ContinuousReco):
         self.recoveries_ = [a.recoveries_[0] for a in singles]
         self._alias_first()
         return self
-
-
-def _ensemble_to_archive(measure, prefix: str) -> tuple[dict, dict]:
-    meta = {
-        "kind": "EnsembleDisagreement",
-        "per_action": bool(measure.per_action_),
-        "n_members": len(measure.members_),
-        "quantile": float(measure.quantile),
-        "hidden": int(measure.hidden),
-        "columns": [int(c) for c in measure.columns_],
-        "n_actions": int(measure.n_actions_),
-    }
-    arrays = {f"{prefix}thresholds": np.asarray(measure.thresholds_, dtype=np.float64)}
-    arrays[f"{prefix}lows"] = np.asarray(measure.lows_, dtype=np.float64)
-    arrays[f"{prefix}highs"] = np.asarray(measure.highs_, dtype=np.float64)
-    if measure.per_action_:
-        arrays[f"{prefix}target_scale"] = np.asarray(measure.target_scale_, dtype=np.float64)
-    for m, net in enumerate(measure.members_):
-        for k, v in net.items():
-            arrays[f"{prefix}member{m}.{k}"] = v
-    return meta, arrays
-
-
-def _ensemble_from_archive(reader, meta, prefix: str, weights, where: str):
-    if not isinstance(meta, dict) or meta.get("kind") != "EnsembleDisagreement":
-        raise reader.fail(f"metadata {where} is not an EnsembleDisagreement table")
-    per_action = reader.get("per_action", bool, meta, where)
-    n_members = reader.positive_int("n_members", meta, where)
-    h = reader.positive_int("hidden", meta, where)
-    a = reader.positive_int("n_actions", meta, where)
-    cols = reader.get("columns", list, meta, where)
-    d = len(cols)
-    obj = EnsembleDisagreement(
-        weights, quantile=reader.get("quantile", float, meta, where), n_members=n_members, hidden=h
-    )
-    if len(np.atleast_1d(weights)) != d:
-        raise reader.fail(f"metadata {where}.columns does not fit the abstraction")
-    obj.per_action_ = per_action
-    obj.columns_ = np.asarray(cols, dtype=np.int64)
-    obj.n_actions_ = a
-    obj.lows_ = reader.floats(prefix + "lows", shape=(d,)).astype(np.float64)
-    obj.highs_ = reader.floats(prefix + "highs", shape=(d,)).astype(np.float64)
-    d_in = d + (a if per_action else 0)
-    d_out = d if per_action else a
-    if per_action:
-        obj.target_scale_ = reader.floats(prefix + "target_scale", shape=(d,)).astype(np.float64)
-    thr = reader.ar.arrays.get(prefix + "thresholds")
-    if (
-        thr is None
-        or thr.dtype.kind != "f"
-        or thr.shape != ((a,) if per_action else (1,))
-        or np.any(np.isnan(thr))
-    ):
-        raise reader.fail(f"array {prefix}thresholds is missing or does not fit the measure")
-    obj.thresholds_ = thr.astype(np.float64)
-    obj.members_ = [
-        reader.mlp_weights(f"{prefix}member{m}.", d_in, h, d_out) for m in range(n_members)
-    ]
-    obj.parts_ = obj.members_
-    obj.n_points_ = 0
-    return obj

@@ -28,6 +28,7 @@ import math
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -102,6 +103,11 @@ class Variable:
         return f"{self.name}: [{self.low}, {self.high}]"
 
 
+def _frozen(array: np.ndarray) -> np.ndarray:
+    array.setflags(write=False)
+    return array
+
+
 @dataclass(frozen=True, eq=False)
 class FactoredModel:
     """A factored MDP description: variables, actions, DBN and abstractions.
@@ -147,7 +153,8 @@ class FactoredModel:
     content_hash: str = ""
 
     # ------------------------------------------------------------------ queries
-    @property
+    # The model is immutable after load: derived values are computed once (arrays read-only).
+    @cached_property
     def variable_names(self) -> tuple[str, ...]:
         """Names of the variables in state-vector order."""
         return tuple(v.name for v in self.variables)
@@ -160,36 +167,42 @@ class FactoredModel:
     def n_actions(self) -> int:
         return len(self.actions)
 
-    @property
+    @cached_property
     def is_discrete(self) -> bool:
         """True when every variable is discrete (a tabular model)."""
         return all(v.is_discrete for v in self.variables)
 
-    @property
+    @cached_property
     def sizes(self) -> np.ndarray:
-        """Domain sizes as an int64 array (0 for continuous variables)."""
-        return np.array([v.size for v in self.variables], dtype=np.int64)
+        """Domain sizes as a read-only int64 array (0 for continuous variables)."""
+        return _frozen(np.array([v.size for v in self.variables], dtype=np.int64))
 
     @property
     def n_states(self) -> int:
         """Number of ground states of a tabular model."""
         self.require_discrete("n_states")
+        return self._n_states
+
+    @cached_property
+    def _n_states(self) -> int:
         return math.prod(v.size for v in self.variables)
 
-    @property
+    @cached_property
     def weights(self) -> np.ndarray:
-        """Distance weights of the variables, as a float64 array."""
-        return np.array([v.weight for v in self.variables], dtype=np.float64)
+        """Distance weights of the variables, as a read-only float64 array."""
+        return _frozen(np.array([v.weight for v in self.variables], dtype=np.float64))
 
-    @property
+    @cached_property
     def lows(self) -> np.ndarray:
-        """Lower bounds (0 for a discrete variable)."""
-        return np.array([0.0 if v.is_discrete else v.low for v in self.variables])
+        """Lower bounds (0 for a discrete variable), read-only."""
+        return _frozen(np.array([0.0 if v.is_discrete else v.low for v in self.variables]))
 
-    @property
+    @cached_property
     def highs(self) -> np.ndarray:
-        """Upper bounds (size - 1 for a discrete variable)."""
-        return np.array([v.size - 1.0 if v.is_discrete else v.high for v in self.variables])
+        """Upper bounds (size - 1 for a discrete variable), read-only."""
+        return _frozen(
+            np.array([v.size - 1.0 if v.is_discrete else v.high for v in self.variables])
+        )
 
     @property
     def has_dbn(self) -> bool:

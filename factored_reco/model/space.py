@@ -75,6 +75,10 @@ def _weighted_columns(states, columns, multipliers) -> np.ndarray:
     several times slower on millions of rows.
     """
     states = np.asarray(states)
+    columns = np.asarray(columns, dtype=np.int64)
+    if states.ndim == 2 and len(states) <= 64:  # a few states (act): one small product
+        mult = np.asarray(multipliers, dtype=np.int64)[: len(columns)]
+        return states[:, columns].astype(np.int64, copy=False) @ mult
     out = np.zeros(states.shape[:-1], dtype=np.int64)
     for c, m in zip(np.asarray(columns).tolist(), np.asarray(multipliers).tolist()):
         col = states[..., c]

@@ -347,26 +347,29 @@ class RecoverySolution:
     converged: bool = True
     _flat_cache: dict = field(default_factory=dict, repr=False)
 
-    def _flat(self, states) -> np.ndarray:
-        states = as_states(self.mdp.model, states)
+    def _flat(self, states, check_input: bool) -> np.ndarray:
+        if check_input:
+            states = as_states(self.mdp.model, states)
         a, c = self.mdp.index.split(states)
         return a * self.mdp.n_context + c
 
-    def value(self, states) -> np.ndarray:
+    # ``check_input=False`` (as scikit-learn's ``predict``): the caller validated the
+    # states (an int64 (n, k) array of the model's domain), as the agents do once per call.
+    def value(self, states, check_input: bool = True) -> np.ndarray:
         """Recovery values of ground states (``(n, k)`` value indices)."""
-        return self.values.ravel()[self._flat(states)]
+        return self.values.ravel()[self._flat(states, check_input)]
 
-    def policy(self, states) -> np.ndarray:
+    def policy(self, states, check_input: bool = True) -> np.ndarray:
         """``pi_O`` of ground states; :data:`REQUEST` outside ``S_P``."""
-        return self.policy_table.ravel()[self._flat(states)].astype(np.int64)
+        return self.policy_table.ravel()[self._flat(states, check_input)].astype(np.int64)
 
-    def recoverable(self, states) -> np.ndarray:
+    def recoverable(self, states, check_input: bool = True) -> np.ndarray:
         """Whether ground states are in ``S_P`` (not in ``S_D``, ``S_D`` reachable)."""
-        return self.distance.ravel()[self._flat(states)] > 0
+        return self.distance.ravel()[self._flat(states, check_input)] > 0
 
-    def steps_to_data(self, states) -> np.ndarray:
+    def steps_to_data(self, states, check_input: bool = True) -> np.ndarray:
         """Fewest recovery steps to ``S_D`` (0 on ``S_D``, -1 when unreachable)."""
-        return self.distance.ravel()[self._flat(states)].astype(np.int64)
+        return self.distance.ravel()[self._flat(states, check_input)].astype(np.int64)
 
     @property
     def recoverable_mask(self) -> np.ndarray:
