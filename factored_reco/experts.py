@@ -146,7 +146,7 @@ class OptimalExpert(BasePolicy):
             raise ConfigError(
                 "call bind(model) before act_batch on factored states, or use act_ids on state ids"
             )
-        return self.act_ids(self._space.encode(as_states(self._model, states)))
+        return self.act_ids(self._space.encode(as_states(self._model, states), check_input=False))
 
 
 class ShortestPathExpert(BasePolicy):
@@ -194,7 +194,7 @@ class ShortestPathExpert(BasePolicy):
 
     def act_ids(self, ids) -> np.ndarray:
         """Actions for flat state ids."""
-        return self.act_batch(self.taxi.space.decode(np.asarray(ids, dtype=np.int64)))
+        return self.act_batch(self.taxi.space.decode(ids))
 
 
 class NavigationExpert(BasePolicy):

@@ -47,7 +47,7 @@ def test_abstraction_split_and_recombine(keep):
 
 def test_multipliers_and_bad_sizes():
     np.testing.assert_array_equal(radix_multipliers([4]), [1])
-    with pytest.raises(ValueError, match="positive integers"):
+    with pytest.raises(ValueError, match="integers >= 1"):
         FactoredSpace([3, 0])
     with pytest.raises(ValueError, match="keep must name variables 0..1"):
         AbstractionIndex(FactoredSpace([2, 2]), [2])

@@ -97,7 +97,7 @@ class DeploymentResult:
 def _factored(obs, space: FactoredSpace, model: FactoredModel) -> np.ndarray:
     arr = np.asarray(obs)
     if arr.ndim == 0:
-        return space.decode(arr.astype(np.int64)).astype(np.int64)
+        return space.decode(arr).astype(np.int64)
     if arr.shape == (model.n_variables,):
         return arr.astype(np.int64)
     raise ConfigError(

@@ -217,7 +217,9 @@ class ImitationPolicy(BasePolicy):
                [0. , 0. , 0. , 0. , 0. , 0. , 1. ]])
         """
         self._check_fitted("data_")
-        return self.probabilities_ids(self.space_.encode(as_states(self.data_.model, states)))
+        return self.probabilities_ids(
+            self.space_.encode(as_states(self.data_.model, states), check_input=False)
+        )
 
     def act_ids(self, ids) -> np.ndarray:
         """Actions for flat ground ids (REQUEST outside ``S_D``)."""
@@ -240,7 +242,9 @@ class ImitationPolicy(BasePolicy):
 
     def act_batch(self, states) -> np.ndarray:
         self._check_fitted("data_")
-        return self.act_ids(self.space_.encode(as_states(self.data_.model, states)))
+        return self.act_ids(
+            self.space_.encode(as_states(self.data_.model, states), check_input=False)
+        )
 
     def _act_checked(self, states) -> np.ndarray:
-        return self.act_ids(self.space_.encode(states))
+        return self.act_ids(self.space_.encode(states, check_input=False))

@@ -368,7 +368,7 @@ class RecoAgent(BasePolicy):
         self._check_fitted("solutions_")
         if check_input:
             states = as_states(self.model, states)
-        ids = self.data_.space.encode(states)
+        ids = self.data_.space.encode(states, check_input=False)
         actions = self.imitation_.act_ids(ids)
         sources = np.where(actions != REQUEST, self.IMITATION, -1)
         todo = np.flatnonzero(actions == REQUEST)
@@ -413,7 +413,9 @@ class RecoAgent(BasePolicy):
         """
         self._check_fitted("solutions_")
         states = as_states(self.model, states)
-        probs = self.imitation_.probabilities_ids(self.data_.space.encode(states))
+        probs = self.imitation_.probabilities_ids(
+            self.data_.space.encode(states, check_input=False)
+        )
         todo = np.flatnonzero(probs[:, REQUEST] == 1.0)
         for sol in self.solutions_:
             if len(todo) == 0:

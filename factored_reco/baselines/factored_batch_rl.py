@@ -585,7 +585,7 @@ class FactoredBatchRL(BasePolicy):
     def act_batch(self, states) -> np.ndarray:
         """Actions for an ``(n, k)`` array of factored states (never REQUEST)."""
         self._check_fitted("actions_")
-        return self.actions_[self.space_.encode(as_states(self.model, states))]
+        return self.actions_[self.space_.encode(as_states(self.model, states), check_input=False)]
 
     def _state_model(self):
         return self.model

@@ -164,7 +164,7 @@ class NearestNeighborPolicy(BasePolicy):
         """
         self._check_fitted("data_")
         if ids is None:
-            ids = self.data_.space.encode(as_states(self.model, states))
+            ids = self.data_.space.encode(as_states(self.model, states), check_input=False)
         ids = np.asarray(ids, dtype=np.int64).reshape(-1)
         out = np.zeros((len(ids), self.model.n_actions + 1))
         out[:, :-1] = self.abstract_probabilities_[self.index_.split_ids(ids)[0]]
@@ -188,7 +188,9 @@ class NearestNeighborPolicy(BasePolicy):
 
     def act_batch(self, states) -> np.ndarray:
         self._check_fitted("data_")
-        return self.act_ids(self.data_.space.encode(as_states(self.model, states)))
+        return self.act_ids(
+            self.data_.space.encode(as_states(self.model, states), check_input=False)
+        )
 
     def __repr__(self) -> str:
         return (

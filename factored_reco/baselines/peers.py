@@ -325,7 +325,7 @@ class D3rlpyPolicy(BasePolicy):
 
     def act_ids(self, ids) -> np.ndarray:
         """Greedy actions of flat state ids."""
-        return self.act_batch(self.space_.decode(np.asarray(ids, dtype=np.int64)))
+        return self.act_batch(self.space_.decode(ids))
 
     def explain(self, state) -> str:
         """What the policy does: it always acts."""

@@ -151,7 +151,7 @@ def default_context(model, data, given: dict[str, int] | None = None) -> dict[st
     """
     others = _others(model)
     given = dict(given or {})
-    states = data.space.decode(data.visited_ids)
+    states = data.space.decode(data.visited_ids, check_input=False)
     fixed = [model.variable_index(n) for n in given]
     if fixed:
         match = np.all(
@@ -228,7 +228,7 @@ def relevant_action_grid(report, name: str, context: dict[str, int] | None = Non
     if len(pairs) == 0:
         return grid
     keep = [int(i) for i in ab.index.keep]
-    vals = ab.index.abstract_space.decode(pairs[:, 0])  # (p, |mu|) in keep order
+    vals = ab.index.abstract_space.decode(pairs[:, 0], check_input=False)  # (p, |mu|) in keep order
     ok = np.ones(len(pairs), dtype=bool)
     for name_, v in (context or {}).items():
         i = model.variable_index(name_)

@@ -374,9 +374,9 @@ def collect(
     space = FactoredSpace(model.sizes)
     return Dataset(
         model,
-        space.decode(out["states"]),
+        space.decode(out["states"], check_input=False),
         out["actions"],
-        space.decode(out["next_states"]),
+        space.decode(out["next_states"], check_input=False),
         out["rewards"],
         out["terminated"],
         out["episode"],
@@ -450,7 +450,9 @@ def collect_grid_taxi(
     if start == "reset":
         starts = taxi.sample_initial(n_trajectories, rng)
     else:
-        starts = taxi.space.decode(rng.integers(0, taxi.n_states, size=n_trajectories))
+        starts = taxi.space.decode(
+            rng.integers(0, taxi.n_states, size=n_trajectories), check_input=False
+        )
     out = rollout_batch(
         lambda s, a, t: taxi.step(s, a, rng),
         expert.act_batch,

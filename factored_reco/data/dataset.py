@@ -398,12 +398,12 @@ class Dataset:
     @cached_property
     def state_ids(self) -> np.ndarray:
         """Flat ids of ``states``."""
-        return self.space.encode(self.states)
+        return self.space.encode(self.states, check_input=False)
 
     @cached_property
     def next_state_ids(self) -> np.ndarray:
         """Flat ids of ``next_states``."""
-        return self.space.encode(self.next_states)
+        return self.space.encode(self.next_states, check_input=False)
 
     @cached_property
     def visited_ids(self) -> np.ndarray:
@@ -434,7 +434,9 @@ class Dataset:
     def contains(self, states) -> np.ndarray:
         """Whether states (``(n, k)`` value indices) are in ``S_D``."""
 
-        return self.contains_ids(self.space.encode(as_states(self.model, states)))
+        return self.contains_ids(
+            self.space.encode(as_states(self.model, states), check_input=False)
+        )
 
     def abstract(self, abstraction) -> AbstractData:
         """The abstract data set ``D_bar = {(mu(s), a, mu(s'))}`` for an abstraction.

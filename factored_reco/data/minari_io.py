@@ -45,7 +45,7 @@ from pathlib import Path
 import numpy as np
 
 from factored_reco.data.dataset import Dataset
-from factored_reco.exceptions import ConfigError, DatasetError
+from factored_reco.exceptions import ConfigError, DatasetError, ParameterError
 from factored_reco.model.factored_model import FactoredModel, load_model, require_same_model
 from factored_reco.model.space import FactoredSpace
 
@@ -319,7 +319,13 @@ def from_minari(dataset_id_or_path, model: FactoredModel | str, *, root=None) ->
                     raise DatasetError(
                         f"{source}: episode {ep.id}: scalar observations, but model {model.name!r} has continuous variables"
                     )
-                obs = FactoredSpace(model.sizes).decode(obs.astype(np.int64))
+                try:
+                    obs = FactoredSpace(model.sizes).decode(obs)
+                except ParameterError as exc:
+                    raise DatasetError(
+                        f"{source}: episode {ep.id}: observation {exc}; model {model.name!r} has "
+                        f"{FactoredSpace(model.sizes).n} states"
+                    ) from None
             if obs.ndim != 2 or len(obs) != n + 1:
                 raise DatasetError(
                     f"{source}: episode {ep.id}: observations have shape {obs.shape}; expected ({n + 1}, {model.n_variables})"

@@ -484,7 +484,7 @@ class GridTaxi:
         probs, nxt, rew, term = self.outcomes(states, actions)
         return TabularDynamics(
             probs=probs.reshape(S, A, K),
-            next_states=self.space.encode(nxt).reshape(S, A, K),
+            next_states=self.space.encode(nxt, check_input=False).reshape(S, A, K),
             rewards=rew.reshape(S, A, K),
             terminated=term.reshape(S, A, K),
             initial=self.initial_distribution(),
@@ -660,13 +660,17 @@ class GridTaxiEnv(gym.Env):
 
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
-        self.s = int(self.taxi.space.encode(self.taxi.sample_initial(1, self.np_random))[0])
+        self.s = int(
+            self.taxi.space.encode(self.taxi.sample_initial(1, self.np_random), check_input=False)[
+                0
+            ]
+        )
         return self.s, {"prob": 1.0}
 
     def step(self, action):
-        s = self.taxi.space.decode(np.array([self.s]))
+        s = self.taxi.space.decode(np.array([self.s]), check_input=False)
         s2, r, term = self.taxi.step(s, np.array([int(action)]), self.np_random)
-        self.s = int(self.taxi.space.encode(s2)[0])
+        self.s = int(self.taxi.space.encode(s2, check_input=False)[0])
         return self.s, float(r[0]), bool(term[0]), False, {}
 
 

@@ -279,7 +279,7 @@ def _context(model_name: str, allow_env_module: tuple[str, ...] = ()):
     expert = OptimalExpert(dyn)
     space = FactoredSpace(model.sizes)
     ids = np.arange(space.n, dtype=np.int64)
-    return model, dyn, expert, ids, space.decode(ids)
+    return model, dyn, expert, ids, space.decode(ids, check_input=False)
 
 
 def agent_seed(roll_seed: np.random.SeedSequence, agent: str) -> np.random.SeedSequence:

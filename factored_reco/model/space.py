@@ -16,6 +16,10 @@ Examples
 array([152, 499])
 >>> space.decode(np.array([152]))
 array([[1, 2, 3, 0]])
+>>> space.encode([[5, 0, 0, 0]])          # out of range: refused, never aliased
+Traceback (most recent call last):
+...
+factored_reco.exceptions.ParameterError: states[0, 0] = 5 is outside the domain 0..4
 >>> ab = AbstractionIndex(space, [0, 1])          # keep y and x
 >>> ab.n_abstract, ab.n_context
 (25, 20)
@@ -86,6 +90,73 @@ def _weighted_columns(states, columns, multipliers) -> np.ndarray:
     return out
 
 
+def _as_sizes(sizes) -> np.ndarray:
+    """Domain sizes as int64: integers >= 1 (integral floats accepted), a 1-D sequence."""
+    found = repr(sizes) if len(repr(sizes)) <= 80 else repr(sizes)[:77] + "..."
+    try:
+        arr = np.asarray(sizes)
+    except (ValueError, TypeError):
+        arr = None
+    ok = arr is not None and arr.ndim == 1 and (arr.dtype.kind in "iu" or arr.dtype.kind == "f")
+    if ok and arr.dtype.kind == "f":
+        ok = bool(np.all(np.isfinite(arr)) and np.all(arr == np.round(arr)))
+    if ok and arr.dtype.kind == "u":
+        ok = bool(np.all(arr <= np.iinfo(np.int64).max))
+    if ok:
+        ok = bool(np.all(arr >= 1)) and (arr.dtype.kind != "f" or bool(np.all(arr < 2**62)))
+    if not ok:
+        raise ParameterError(f"sizes must be a 1-D sequence of integers >= 1; got {found}")
+    return arr.astype(np.int64)
+
+
+def _integral(arr: np.ndarray, name: str) -> np.ndarray:
+    """``arr`` of integers or integral floats; refuses booleans, other dtypes, NaN, fractions."""
+    if arr.dtype.kind == "b" or arr.dtype.kind not in "iuf":
+        raise ParameterError(f"{name} must hold integers; got dtype {arr.dtype}")
+    if arr.dtype.kind == "f":
+        bad = ~np.isfinite(arr) | (arr != np.round(arr))
+        if bad.any():
+            i = tuple(int(x) for x in np.argwhere(bad)[0])
+            raise ParameterError(f"{name}[{', '.join(map(str, i))}] = {arr[i]} is not an integer")
+    return arr
+
+
+def _check_values(states, sizes: np.ndarray) -> np.ndarray:
+    """``states`` as value indices of ``sizes``: shape ``(n, k)`` or ``(k,)``, in their domains."""
+    k = len(sizes)
+    try:
+        arr = np.asarray(states)
+    except (ValueError, TypeError) as exc:
+        raise ParameterError(f"states is not a rectangular array ({exc})") from None
+    if arr.ndim not in (1, 2) or arr.shape[-1] != k:
+        raise ParameterError(f"states must have shape (n, {k}) or ({k},); got shape {arr.shape}")
+    arr = _integral(arr, "states")
+    bad = (arr < 0) | (arr >= sizes)  # on the original dtype: no wrap of big unsigned values
+    if bad.any():
+        i = tuple(int(x) for x in np.argwhere(bad)[0])
+        c = i[-1]
+        v = arr[i].item()
+        raise ParameterError(
+            f"states[{', '.join(map(str, i))}] = {int(v)} is outside the domain 0..{sizes[c] - 1}"
+        )
+    return arr.astype(np.int64, copy=False)
+
+
+def _check_ids(ids, n: int) -> np.ndarray:
+    """``ids`` as flat ids of a space of ``n`` states (``0..n-1``)."""
+    try:
+        arr = np.asarray(ids)
+    except (ValueError, TypeError) as exc:
+        raise ParameterError(f"ids is not a rectangular array ({exc})") from None
+    arr = _integral(arr, "ids")
+    bad = (arr < 0) | (arr >= n)
+    if bad.any():
+        i = tuple(int(x) for x in np.argwhere(bad)[0])
+        where = f"[{', '.join(map(str, i))}]" if i else ""
+        raise ParameterError(f"ids{where} = {int(arr[i])} is outside 0..{n - 1}")
+    return arr.astype(np.int64, copy=False)
+
+
 class FactoredSpace:
     """The product of finite domains, with vectorized encode/decode.
 
@@ -96,9 +167,7 @@ class FactoredSpace:
     """
 
     def __init__(self, sizes: Sequence[int]):
-        self.sizes = np.asarray(sizes, dtype=np.int64)
-        if self.sizes.ndim != 1 or np.any(self.sizes < 1):
-            raise ParameterError(f"sizes must be a 1-D array of positive integers; got {sizes!r}")
+        self.sizes = _as_sizes(sizes)
         self.multipliers = radix_multipliers(self.sizes)
         self.n = int(np.prod(self.sizes, dtype=object))
         if self.n >= 2**62:
@@ -111,18 +180,44 @@ class FactoredSpace:
         """Number of variables."""
         return len(self.sizes)
 
-    def encode(self, states) -> np.ndarray:
-        """Flat ids of an ``(n, k)`` array of value indices (or one state of shape ``(k,)``)."""
+    def encode(self, states, *, check_input: bool = True) -> np.ndarray:
+        """Flat ids of an ``(n, k)`` array of value indices (or one state of shape ``(k,)``).
+
+        Parameters
+        ----------
+        states : array_like
+        check_input : bool
+            Check the shape and that every value lies in its domain (a value
+            out of range would alias another state's id). ``False`` skips it
+            for states already checked (by a data set or
+            :func:`~factored_reco._validation.as_states`), as scikit-learn's
+            ``predict(check_input=False)``.
+
+        Raises
+        ------
+        ParameterError
+            A value outside its domain, a non-integral value, or the wrong shape.
+        """
+        if check_input:
+            states = _check_values(states, self.sizes)
         return _weighted_columns(states, np.arange(self.k), self.multipliers)
 
-    def decode(self, ids) -> np.ndarray:
-        """Value indices (``(n, k)`` int64) of flat ids."""
+    def decode(self, ids, *, check_input: bool = True) -> np.ndarray:
+        """Value indices (``(n, k)`` int64) of flat ids.
+
+        Raises
+        ------
+        ParameterError
+            With ``check_input``, an id outside ``0..n-1`` or not an integer.
+        """
+        if check_input:
+            ids = _check_ids(ids, self.n)
         ids = np.asarray(ids, dtype=np.int64)
         return (ids[..., None] // self.multipliers) % self.sizes
 
     def all_states(self) -> np.ndarray:
         """Every state, in id order, as an ``(n, k)`` array."""
-        return self.decode(np.arange(self.n, dtype=np.int64))
+        return self.decode(np.arange(self.n, dtype=np.int64), check_input=False)
 
     def __repr__(self) -> str:
         return f"FactoredSpace(sizes={self.sizes.tolist()})"
@@ -203,18 +298,27 @@ class AbstractionIndex:
 
     def ground_ids(self, abstract_ids, context_ids) -> np.ndarray:
         """Flat ground ids of ``(abstract id, context id)`` pairs (broadcasting)."""
-        abs_vals = self.abstract_space.decode(abstract_ids)
+        abs_vals = self.abstract_space.decode(abstract_ids, check_input=False)
         out = abs_vals @ self._abs_ground_mult
         if len(self.rest):
-            out = out + self.context_space.decode(context_ids) @ self._ctx_ground_mult
+            out = (
+                out
+                + self.context_space.decode(context_ids, check_input=False) @ self._ctx_ground_mult
+            )
         return out
 
     def ground_id_matrix(self) -> np.ndarray:
         """``G[s_bar, c]`` = ground id of the pair, an ``(n_abstract, n_context)`` array."""
-        a = self.abstract_space.decode(np.arange(self.n_abstract)) @ self._abs_ground_mult
+        a = (
+            self.abstract_space.decode(np.arange(self.n_abstract), check_input=False)
+            @ self._abs_ground_mult
+        )
         if len(self.rest) == 0:
             return a[:, None]
-        c = self.context_space.decode(np.arange(self.n_context)) @ self._ctx_ground_mult
+        c = (
+            self.context_space.decode(np.arange(self.n_context), check_input=False)
+            @ self._ctx_ground_mult
+        )
         return a[:, None] + c[None, :]
 
     def __repr__(self) -> str:
