@@ -33,9 +33,10 @@ An observation is mapped onto the model's variables in order (its length
 must be the number of variables). gymnasium's classic-control observations
 are float32, so a bound such as ``-1.2`` comes back as
 ``-1.2000000476837158``: a value within ``1e-6`` of the variable's range (or
-two float32 steps) beyond a bound is clipped to the bound and counted in the
-summary; a value farther out is an error naming the episode, step and
-variable.
+two float32 steps) beyond a bound is the bound, the rule data sets follow too
+(:func:`~factored_reco.data._arrays.bound_tolerance`); it is set to the bound
+and counted in the summary. A value farther out is an error naming the
+episode, step and variable.
 
 Examples
 --------
@@ -58,6 +59,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from factored_reco.data._arrays import bound_tolerance, snap_to_bounds
 from factored_reco.data.dataset import Dataset
 from factored_reco.exceptions import ConfigError, DatasetError, ModelFileError
 from factored_reco.model.factored_model import FactoredModel, load_model
@@ -347,14 +349,6 @@ class StartSetter:
         )
 
 
-def _tolerance(model: FactoredModel) -> np.ndarray:
-    lows, highs = model.lows, model.highs
-    ulp = np.maximum(
-        np.abs(np.spacing(lows.astype(np.float32))), np.abs(np.spacing(highs.astype(np.float32)))
-    )
-    return np.maximum(1e-6 * (highs - lows), 2.0 * ulp.astype(np.float64))
-
-
 def _map_obs(model, obs, tol, clipped, where: str) -> np.ndarray:
     x = np.asarray(obs, dtype=np.float64).ravel()
     if x.shape != (model.n_variables,):
@@ -364,7 +358,6 @@ def _map_obs(model, obs, tol, clipped, where: str) -> np.ndarray:
     if not np.all(np.isfinite(x)):
         raise DatasetError(f"{where}: observation {x.tolist()} is not finite")
     lows, highs = model.lows, model.highs
-    below, above = x < lows, x > highs
     bad = (x < lows - tol) | (x > highs + tol)
     if bad.any():
         c = int(np.flatnonzero(bad)[0])
@@ -373,9 +366,8 @@ def _map_obs(model, obs, tol, clipped, where: str) -> np.ndarray:
             f"{where}: observation {v.name} = {float(x[c])!r} is outside [{v.low}, {v.high}] by more than the "
             f"float32 tolerance ({tol[c]:.3g}); widen the bounds in {model.source}"
         )
-    if below.any() or above.any():
-        clipped += below | above
-        x = np.clip(x, lows, highs)
+    x, snapped = snap_to_bounds(model, x)
+    clipped += snapped
     return x
 
 
@@ -434,7 +426,7 @@ def collect_continuous(
     env = make_env(model, max_steps, allow_env_module=allow_env_module)
     limit = getattr(env.spec, "max_episode_steps", None) if env.spec is not None else None
     rng = np.random.default_rng(seed)
-    tol = _tolerance(model)
+    tol = bound_tolerance(model)
     clipped = np.zeros(model.n_variables, dtype=np.int64)
     setter = StartSetter(model)
     log = {k: [] for k in ("s", "a", "s2", "r", "t", "e")}

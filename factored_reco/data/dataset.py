@@ -48,6 +48,7 @@ import numpy as np
 from factored_reco._io import atomic_write, atomic_write_text, check_input_file, read_input_bytes
 from factored_reco._unique import unique
 from factored_reco._validation import as_states
+from factored_reco.data._arrays import ArrayChecker, selection
 from factored_reco.data.abstract import AbstractData
 from factored_reco.data.csv_format import (
     _ACTION_COLUMNS,
@@ -125,9 +126,10 @@ class Dataset:
     ):
         self.model = load_model(model)
         self.source = source
-        self.states = self._check_states("states", states)
+        check = ArrayChecker(self.model, source)
+        self.states = check.states("states", states)
         T = len(self.states)
-        self.actions = self._check_int_vector("actions", actions, T)
+        self.actions = check.int_vector("actions", actions, T)
         bad = np.flatnonzero((self.actions < 0) | (self.actions >= self.model.n_actions))
         if len(bad):
             r = int(bad[0])
@@ -135,10 +137,10 @@ class Dataset:
                 f"{source}: actions[{r}] = {self.actions[r]} is not an action index "
                 f"(0..{self.model.n_actions - 1}: {', '.join(self.model.actions)})"
             )
-        self.next_states = self._check_states("next_states", next_states, T)
-        self.rewards = None if rewards is None else self._check_float_vector("rewards", rewards, T)
+        self.next_states = check.states("next_states", next_states, T)
+        self.rewards = None if rewards is None else check.float_vector("rewards", rewards, T)
         self.terminated = (
-            None if terminated is None else self._check_bool_vector("terminated", terminated, T)
+            None if terminated is None else check.bool_vector("terminated", terminated, T)
         )
         if episode is None:
             if self.terminated is not None and T:
@@ -146,138 +148,15 @@ class Dataset:
                 episode = ends
             else:
                 episode = np.zeros(T, dtype=np.int64)
-        self.episode = self._check_int_vector("episode", episode, T)
+        self.episode = check.int_vector("episode", episode, T)
         self.supervised = (
-            None if supervised is None else self._check_bool_vector("supervised", supervised, T)
+            None if supervised is None else check.bool_vector("supervised", supervised, T)
         )
-        self.explored = (
-            None if explored is None else self._check_bool_vector("explored", explored, T)
-        )
+        self.explored = None if explored is None else check.bool_vector("explored", explored, T)
         for name in ("states", "actions", "next_states") + OPTIONAL_KEYS:
             arr = getattr(self, name)
             if arr is not None:
                 arr.flags.writeable = False
-
-    # ------------------------------------------------------------ validation
-    def _fail(self, msg: str) -> DatasetError:
-        return DatasetError(f"{self.source}: {msg}")
-
-    def _as_array(self, name: str, value) -> np.ndarray:
-        try:
-            arr = np.asarray(value)
-        except (ValueError, TypeError) as exc:
-            raise self._fail(f"{name} is not a rectangular numeric array ({exc})") from None
-        if arr.dtype == object:
-            raise self._fail(f"{name} has dtype object; give a numeric array (int or float)")
-        return arr
-
-    def _check_states(self, name: str, value, T: int | None = None) -> np.ndarray:
-        arr = self._as_array(name, value)
-        k = self.model.n_variables
-        if arr.ndim == 2 and arr.shape[0] == 0 and arr.shape[1] in (0, k):
-            arr = arr.reshape(0, k)
-        if arr.ndim != 2 or arr.shape[1] != k:
-            raise self._fail(
-                f"{name} must have shape (T, {k}) for the variables {', '.join(self.model.variable_names)}; "
-                f"got shape {arr.shape}"
-                + (
-                    f" (a data set of another model? read it with the model file it was collected "
-                    f"for, not {self.model.name!r})"
-                    if arr.ndim == 2 and arr.shape[0]
-                    else ""
-                )
-            )
-        if T is not None and arr.shape[0] != T:
-            raise self._fail(
-                f"{name} has {arr.shape[0]} rows but states has {T}; every array needs one row per transition"
-            )
-        if arr.dtype.kind == "b" or arr.dtype.kind not in "iuf":
-            raise self._fail(
-                f"{name} has dtype {arr.dtype}; expected integers (value indices) or floats (continuous values)"
-            )
-        if self.model.is_discrete:
-            if arr.dtype.kind == "f":
-                raise self._fail(
-                    f"{name} has dtype {arr.dtype} but every variable of model {self.model.name!r} is discrete; "
-                    "give value indices as integers (e.g. states.astype(int))"
-                )
-            # the domain check runs on the original dtype: a uint64 above 2**63 must not
-            # wrap to a negative number (in the check or in the message)
-            sizes = self.model.sizes
-            bad = (arr < 0) | (arr >= sizes)
-            if bad.any():
-                r, c = map(int, np.argwhere(bad)[0])
-                raise self._fail(
-                    f"{name}[{r}, {c}] ({self.model.variables[c].name}) = {arr[r, c]} is outside the domain 0..{sizes[c] - 1}"
-                )
-            return np.ascontiguousarray(arr.astype(np.int64, copy=False))
-        arr = arr.astype(np.float64, copy=False)
-        finite = np.isfinite(arr)
-        if not finite.all():
-            r, c = map(int, np.argwhere(~finite)[0])
-            raise self._fail(
-                f"{name}[{r}, {c}] ({self.model.variables[c].name}) is {arr[r, c]}; values must be finite"
-            )
-        lows, highs = self.model.lows, self.model.highs
-        for c, var in enumerate(self.model.variables):
-            col = arr[:, c]
-            if var.is_discrete:
-                bad = (col != np.round(col)) | (col < 0) | (col > var.size - 1)
-                what = f"a value index 0..{var.size - 1}"
-            else:
-                span = highs[c] - lows[c]
-                bad = (col < lows[c] - 1e-9 * span) | (col > highs[c] + 1e-9 * span)
-                what = f"within [{var.low}, {var.high}]"
-            if bad.any():
-                r = int(np.flatnonzero(bad)[0])
-                raise self._fail(f"{name}[{r}, {c}] ({var.name}) = {col[r]} is not {what}")
-        return np.ascontiguousarray(arr)
-
-    def _check_vector(self, name: str, value, T: int) -> np.ndarray:
-        arr = self._as_array(name, value)
-        if arr.ndim != 1 or arr.shape[0] != T:
-            raise self._fail(
-                f"{name} must have shape ({T},), one entry per transition; got shape {arr.shape}"
-            )
-        return arr
-
-    def _check_int_vector(self, name: str, value, T: int) -> np.ndarray:
-        arr = self._check_vector(name, value, T)
-        if arr.dtype.kind not in "iu" and not (arr.dtype.kind == "f" and T == 0):
-            raise self._fail(f"{name} has dtype {arr.dtype}; expected integers")
-        if arr.dtype.kind == "u" and arr.dtype.itemsize >= 8 and T:
-            big = np.flatnonzero(arr > np.iinfo(np.int64).max)
-            if len(big):
-                r = int(big[0])
-                raise self._fail(
-                    f"{name}[{r}] = {arr[r]} does not fit a 64-bit signed integer "
-                    f"(at most {np.iinfo(np.int64).max})"
-                )
-        return np.ascontiguousarray(arr.astype(np.int64))
-
-    def _check_float_vector(self, name: str, value, T: int) -> np.ndarray:
-        arr = self._check_vector(name, value, T)
-        if arr.dtype.kind not in "iuf" or arr.dtype.kind == "b":
-            raise self._fail(f"{name} has dtype {arr.dtype}; expected floats")
-        arr = arr.astype(np.float64)
-        bad = np.flatnonzero(~np.isfinite(arr))
-        if len(bad):
-            raise self._fail(f"{name}[{int(bad[0])}] is {arr[bad[0]]}; rewards must be finite")
-        return arr
-
-    def _check_bool_vector(self, name: str, value, T: int) -> np.ndarray:
-        arr = self._check_vector(name, value, T)
-        if arr.dtype.kind == "b":
-            return arr.copy()
-        if arr.dtype.kind in "iu":
-            bad = np.flatnonzero((arr != 0) & (arr != 1))
-            if len(bad) == 0:
-                return arr.astype(bool)
-            r = int(bad[0])
-            raise self._fail(
-                f"{name}[{r}] = {arr[r]} is not a boolean (allowed: true/false or 0/1)"
-            )
-        raise self._fail(f"{name} has dtype {arr.dtype}; expected booleans (or 0/1 integers)")
 
     # -------------------------------------------------------------- basics
     def __len__(self) -> int:
@@ -302,8 +181,31 @@ class Dataset:
         return self.episode[np.sort(first)]
 
     def select(self, mask_or_index) -> Dataset:
-        """The transitions picked by a boolean mask or an index array."""
-        idx = np.asarray(mask_or_index)
+        """The transitions picked by a boolean mask or an index array.
+
+        Parameters
+        ----------
+        mask_or_index : array_like
+            A boolean mask of ``len(self)`` entries, or integer indices in
+            ``-len(self)..len(self)-1`` (any order, repeats allowed).
+
+        Raises
+        ------
+        ParameterError
+            A mask of another length, an index out of range, or anything else
+            (floats, strings, a 2-D array).
+
+        Examples
+        --------
+        >>> d = Dataset("taxi", [[0, 0, 0, 1], [0, 1, 0, 1]], [2, 1], [[0, 1, 0, 1], [0, 0, 0, 1]])
+        >>> len(d.select([True, False])), len(d.select([1, 1, 0]))
+        (1, 3)
+        >>> d.select([True])
+        Traceback (most recent call last):
+        ...
+        factored_reco.exceptions.ParameterError: mask_or_index: a boolean mask needs one entry per transition (2); got 1
+        """
+        idx = selection(mask_or_index, len(self))
         return Dataset(
             self.model,
             self.states[idx],

@@ -53,7 +53,6 @@ from factored_reco._io import atomic_write_text
 from factored_reco.continuous.collect import (
     StartSetter,
     _map_obs,
-    _tolerance,
     as_policy,
     collect_continuous,
     load_expert,
@@ -64,6 +63,7 @@ from factored_reco.continuous.collect import (
 )
 from factored_reco.continuous.distances import MEASURES, SCALES
 from factored_reco.continuous.transition import AbstractTransition
+from factored_reco.data._arrays import bound_tolerance
 from factored_reco.exceptions import ConfigError
 from factored_reco.experiments.config import ExperimentConfig
 from factored_reco.experiments.navigation import plot_figure6
@@ -248,7 +248,7 @@ def rollout_env(
 
     envs = [make_env(model, max_steps, allow_env_module=allow_env_module) for _ in range(n)]
     setter = StartSetter(model)
-    tol = _tolerance(model)
+    tol = bound_tolerance(model)
     clipped = np.zeros(model.n_variables, dtype=np.int64)
     states = np.zeros((n, model.n_variables))
     for i, env in enumerate(envs):
