@@ -501,7 +501,7 @@ def test_learn_dbn_bad_input(tmp_path, capsys, taxi_expert):
     # an in-memory data set of another model is refused by name
     with pytest.raises(DatasetError, match="belongs to model 'frozen_lake'"):
         learn_dbn("taxi", cliff)
-    with pytest.raises(ConfigError, match="min_coverage must satisfy"):
+    with pytest.raises(ConfigError, match=r"min_coverage must be a number in \(0, 1\]"):
         learn_dbn("taxi", taxi_expert, min_coverage=0)
     code, _, err = _cli(
         capsys, "learn-dbn", "taxi", "--data", expert, "--method", "magic", "-o", tmp_path / "y"

@@ -113,6 +113,7 @@ def _continuous(args, model: FactoredModel) -> int:
         max_steps=args.max_steps,
         reset_options=parse_reset_options(args.reset_option or []),
         allow_env_module=args.allow_env_module,
+        epsilon=args.epsilon,
     )
     data.save(args.output)
     print(f"{summary.describe()}; wrote {args.output}")

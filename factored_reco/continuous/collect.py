@@ -59,7 +59,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from factored_reco._validation import as_rng
 from factored_reco.data._arrays import bound_tolerance, snap_to_bounds
+from factored_reco.data.collection import check_collect_arguments
 from factored_reco.data.dataset import Dataset
 from factored_reco.exceptions import ConfigError, DatasetError, ModelFileError
 from factored_reco.model.factored_model import FactoredModel, load_model
@@ -73,6 +75,7 @@ __all__ = [
     "parse_reset_options",
     "make_env",
     "reset_env",
+    "check_reset_options",
     "StartSetter",
 ]
 
@@ -101,6 +104,9 @@ class CollectSummary:
     clipped: dict = field(default_factory=dict)
     mean_return: float = float("nan")
     max_steps: int | None = None
+    #: Steps whose action was drawn uniformly (``epsilon``), and the epsilon.
+    explored: int = 0
+    epsilon: float = 0.0
 
     def describe(self) -> str:
         """One line for the command line."""
@@ -112,8 +118,9 @@ class CollectSummary:
             if clip
             else ""
         )
+        explored = f", {self.explored} explored: epsilon {self.epsilon:g}" if self.epsilon else ""
         return (
-            f"collected {self.episodes} trajectories, {self.transitions} transitions "
+            f"collected {self.episodes} trajectories, {self.transitions} transitions{explored} "
             f"({self.terminated} terminated, {self.truncated} cut by the time limit {self.max_steps}); "
             f"mean return {self.mean_return:.4g}{what}"
         )
@@ -286,17 +293,108 @@ def make_env(model: FactoredModel, max_steps: int | None = None, *, allow_env_mo
     return env
 
 
-def reset_env(env, seed: int, options: dict | None, model: FactoredModel):
-    """``env.reset(seed=seed, options=options)``; an environment that refuses the options is a ConfigError."""
+class _ReadOptions(dict):
+    """Reset options that remember which keys the environment looked up."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.read: set = set()
+
+    def __getitem__(self, key):
+        self.read.add(key)
+        return super().__getitem__(key)
+
+    def get(self, key, default=None):
+        self.read.add(key)
+        return super().get(key, default)
+
+    def __contains__(self, key):
+        self.read.add(key)
+        return super().__contains__(key)
+
+    def pop(self, key, *default):
+        self.read.add(key)
+        return super().pop(key, *default)
+
+    def setdefault(self, key, default=None):
+        self.read.add(key)
+        return super().setdefault(key, default)
+
+    def _all(self):
+        self.read.update(super().keys())
+
+    def __iter__(self):
+        self._all()
+        return super().__iter__()
+
+    def keys(self):
+        self._all()
+        return super().keys()
+
+    def items(self):
+        self._all()
+        return super().items()
+
+    def values(self):
+        self._all()
+        return super().values()
+
+    def copy(self):
+        self._all()
+        return dict(super().items())
+
+
+def reset_env(env, seed: int, options: dict | None, model: FactoredModel, *, check_read=False):
+    """``env.reset(seed=seed, options=options)``; an environment that refuses the options is a ConfigError.
+
+    With ``check_read`` (the first reset of a run), an option the environment's
+    reset never looks up is refused too: a mistyped key (``--reset-option
+    lwo=-1.0`` for MountainCar's ``low``) would otherwise be silently ignored.
+    An environment that reads its options in any way (``options.get(key)``,
+    ``key in options``, iterating them) reads the keys it uses.
+    """
     if not options:
         return env.reset(seed=seed)
+    tracked = _ReadOptions(options)
     try:
-        return env.reset(seed=seed, options=dict(options))
+        out = env.reset(seed=seed, options=tracked)
     except Exception as exc:  # the environment's own error for options it does not take
         raise ConfigError(
-            f"{model.source}: env {model.env!r} refuses the reset options {options}: "
+            f"{model.source}: env {model.env!r} refuses the reset options {dict(options)}: "
             f"{type(exc).__name__}: {exc}"
         ) from None
+    unread = [k for k in options if k not in tracked.read]
+    if check_read and unread:
+        seen = sorted(str(k) for k in tracked.read)
+        raise ConfigError(
+            f"--reset-option {', '.join(map(str, unread))}: env {model.env!r} did not read "
+            f"{'this option' if len(unread) == 1 else 'these options'} at reset (it looked up: "
+            f"{', '.join(seen) or 'no option'}); a mistyped key would be ignored"
+        )
+    return out
+
+
+def check_reset_options(model: FactoredModel, options, *, allow_env_module=None) -> dict:
+    """Parse ``options`` and check, with one reset, that the environment reads every key.
+
+    Examples
+    --------
+    >>> check_reset_options("mountain_car", ["low=-0.6", "high=-0.4"])
+    {'low': -0.6, 'high': -0.4}
+    >>> check_reset_options("mountain_car", ["lwo=-0.6"])
+    Traceback (most recent call last):
+    ...
+    factored_reco.exceptions.ConfigError: --reset-option lwo: env 'MountainCar-v0' did not read this option at reset (it looked up: high, low); a mistyped key would be ignored
+    """
+    model = load_model(model)
+    parsed = parse_reset_options(options) if options else {}
+    if parsed:
+        env = make_env(model, allow_env_module=allow_env_module)
+        try:
+            reset_env(env, 0, parsed, model, check_read=True)
+        finally:
+            env.close()
+    return parsed
 
 
 class StartSetter:
@@ -381,6 +479,7 @@ def collect_continuous(
     max_steps: int | None = None,
     reset_options: dict | None = None,
     allow_env_module=None,
+    epsilon: float = 0.0,
 ) -> tuple[Dataset, CollectSummary]:
     """Roll ``expert`` out for ``n_trajectories`` episodes of ``[model] env``.
 
@@ -403,10 +502,28 @@ def collect_continuous(
     allow_env_module : str or sequence of str, optional
         Modules you allow to be imported to register the environment
         (``--allow-env-module``).
+    epsilon : float
+        Epsilon-greedy exploration, in [0, 1], as for tabular models
+        (:func:`~factored_reco.data.collection.collect`): with probability
+        ``epsilon`` a step takes a uniformly drawn action instead of the
+        expert's, and the data set's ``explored`` column marks it. The draws
+        come from a stream of their own per episode, so the episodes' starts
+        are the same for every ``epsilon``.
 
     Returns
     -------
     (Dataset, CollectSummary)
+
+    Raises
+    ------
+    ParameterError
+        ``n_trajectories`` (0..10^7), ``max_steps`` (1..10^7), ``epsilon`` or
+        ``seed`` out of range.
+    CapacityError
+        Even one step per trajectory would not fit in memory.
+    ConfigError
+        A start, a reset option the environment does not read, or an action
+        outside the model's.
     """
     model = load_model(model)
     if model.is_discrete:
@@ -414,8 +531,7 @@ def collect_continuous(
             f"{model.source}: collect_continuous is for models with continuous variables; "
             "use factored_reco.collect for tabular ones"
         )
-    if isinstance(n_trajectories, bool) or int(n_trajectories) < 0:
-        raise ConfigError(f"n_trajectories must be an integer >= 0; got {n_trajectories!r}")
+    n_trajectories, max_steps, epsilon = check_collect_arguments(n_trajectories, max_steps, epsilon)
     if isinstance(start, str) and start not in ("reset", "uniform"):
         raise ConfigError(f"start must be 'reset', 'uniform' or a box of variables; got {start!r}")
     box = start if isinstance(start, dict) else None
@@ -425,17 +541,18 @@ def collect_continuous(
     options = parse_reset_options(reset_options) if reset_options else None
     env = make_env(model, max_steps, allow_env_module=allow_env_module)
     limit = getattr(env.spec, "max_episode_steps", None) if env.spec is not None else None
-    rng = np.random.default_rng(seed)
+    rng = as_rng(seed)
     tol = bound_tolerance(model)
     clipped = np.zeros(model.n_variables, dtype=np.int64)
     setter = StartSetter(model)
-    log = {k: [] for k in ("s", "a", "s2", "r", "t", "e")}
+    log = {k: [] for k in ("s", "a", "s2", "r", "t", "e", "x")}
     n_term = n_trunc = 0
     returns = []
     for ep in range(int(n_trajectories)):
         ep_seed = int(rng.integers(2**31 - 1))
-        obs, _ = reset_env(env, ep_seed, options, model)
+        obs, _ = reset_env(env, ep_seed, options, model, check_read=ep == 0)
         where = f"{model.env} episode {ep}"
+        explore = np.random.default_rng([ep_seed, 1]) if epsilon > 0 else None
         if start == "uniform" or box is not None:
             s0 = np.asarray(obs, dtype=np.float64).ravel().copy()
             if start == "uniform":
@@ -457,9 +574,12 @@ def collect_continuous(
                     f"{where}, step {t}: the expert returned action {a}; expected 0..{model.n_actions - 1} "
                     f"({', '.join(model.actions)})"
                 )
+            explored = explore is not None and explore.random() < epsilon
+            if explored:
+                a = int(explore.integers(model.n_actions))
             obs, r, term, trunc, _ = env.step(a)
             s2 = _map_obs(model, obs, tol, clipped, f"{where}, step {t}")
-            for k, v in zip(log, (s, a, s2, float(r), bool(term), ep)):
+            for k, v in zip(log, (s, a, s2, float(r), bool(term), ep, explored)):
                 log[k].append(v)
             total += float(r)
             s, t = s2, t + 1
@@ -478,7 +598,10 @@ def collect_continuous(
         np.array(log["r"], dtype=np.float64),
         np.array(log["t"], dtype=bool),
         np.array(log["e"], dtype=np.int64),
-        source=f"<collect {model.name} n={n_trajectories}>",
+        explored=np.array(log["x"], dtype=bool) if epsilon > 0 else None,
+        source=f"<collect {model.name} n={n_trajectories}"
+        + (f" epsilon={epsilon:g}" if epsilon else "")
+        + ">",
     )
     summary = CollectSummary(
         episodes=int(n_trajectories),
@@ -488,5 +611,7 @@ def collect_continuous(
         clipped={v: int(c) for v, c in zip(model.variable_names, clipped)},
         mean_return=float(np.mean(returns)) if returns else float("nan"),
         max_steps=limit,
+        explored=data.n_explored,
+        epsilon=epsilon,
     )
     return data, summary

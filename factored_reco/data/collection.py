@@ -54,7 +54,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from factored_reco._validation import as_rng
+from factored_reco._memory import available_memory, format_bytes
+from factored_reco._validation import FIELDS, as_rng
 from factored_reco.data.dataset import Dataset
 from factored_reco.envs import dynamics_for
 from factored_reco.envs.grid_taxi import ACTIONS as TAXI_ACTIONS
@@ -69,12 +70,13 @@ from factored_reco.envs.navigation import (
     sample_starts,
 )
 from factored_reco.envs.tabular import START_RULES, TabularDynamics
-from factored_reco.exceptions import ConfigError
+from factored_reco.exceptions import CapacityError, ConfigError
 from factored_reco.experts import OptimalExpert, ShortestPathExpert
 from factored_reco.model.factored_model import FactoredModel, load_model
 from factored_reco.model.space import FactoredSpace
 
 __all__ = [
+    "check_collect_arguments",
     "CollectWarning",
     "rollout_batch",
     "rollout",
@@ -261,6 +263,47 @@ def rollout(
     return out
 
 
+#: Memory one transition takes at least while it is collected (its arrays and the data set's).
+TRANSITION_BYTES = 160
+
+
+def check_collect_arguments(n_trajectories, max_steps=None, epsilon=0.0):
+    """``(n_trajectories, max_steps, epsilon)`` checked by their declared bounds, before any work.
+
+    ``n_trajectories`` an integer in 0..10^7, ``max_steps`` None or an integer
+    in 1..10^7, ``epsilon`` a number in [0, 1]; even one step per trajectory
+    must fit in the memory available (:data:`TRANSITION_BYTES` each).
+
+    Raises
+    ------
+    ParameterError
+        A value of the wrong type or out of its range.
+    CapacityError
+        The trajectories cannot fit in memory.
+
+    Examples
+    --------
+    >>> check_collect_arguments(5.0, None, 0)
+    (5, None, 0.0)
+    >>> check_collect_arguments(10**30)
+    Traceback (most recent call last):
+    ...
+    factored_reco.exceptions.ParameterError: n_trajectories must be an integer in 0..10000000; got int 1000000000000000000000000000000
+    """
+    n = FIELDS["trajectories"].replace(low=0).check("n_trajectories", n_trajectories)
+    if max_steps is not None:
+        max_steps = FIELDS["max_steps"].replace(low=1, note="").check("max_steps", max_steps)
+    epsilon = FIELDS["epsilon"].check("epsilon", epsilon)
+    room = available_memory()
+    if room is not None and n * TRANSITION_BYTES > room:
+        raise CapacityError(
+            f"{n} trajectories need at least {format_bytes(n * TRANSITION_BYTES)} (one step "
+            f"each, {TRANSITION_BYTES} bytes a step), but {format_bytes(room)} of memory is "
+            "available; collect fewer"
+        )
+    return n, max_steps, epsilon
+
+
 def collect(
     model: FactoredModel | str,
     n_trajectories: int,
@@ -346,16 +389,9 @@ def collect(
     (0.3, True)
     """
     model = load_model(model)
-    if start not in START_RULES:
+    if not isinstance(start, str) or start not in START_RULES:
         raise ConfigError(f"start must be 'reset' or 'uniform'; got {start!r}")
-    if n_trajectories < 0:
-        raise ConfigError(f"n_trajectories must be >= 0; got {n_trajectories}")
-    if max_steps is not None and max_steps < 1:
-        raise ConfigError(f"max_steps must be >= 1; got {max_steps}")
-    if isinstance(epsilon, bool) or not (
-        isinstance(epsilon, (int, float)) and 0.0 <= float(epsilon) <= 1.0
-    ):
-        raise ConfigError(f"epsilon must be a number in [0, 1]; got {epsilon!r}")
+    n_trajectories, max_steps, epsilon = check_collect_arguments(n_trajectories, max_steps, epsilon)
     dyn = (
         dynamics if dynamics is not None else dynamics_for(model, allow_env_module=allow_env_module)
     )
@@ -440,13 +476,12 @@ def collect_grid_taxi(
     Dataset
         Of :meth:`GridTaxi.model`, episode-major, with rewards, ends and episode ids.
     """
-    if n_trajectories < 0:
-        raise ConfigError(f"n_trajectories must be >= 0; got {n_trajectories}")
-    if start not in ("reset", "uniform"):
+    n_trajectories, max_steps, _ = check_collect_arguments(n_trajectories, max_steps)
+    if not isinstance(start, str) or start not in ("reset", "uniform"):
         raise ConfigError(f"start must be 'reset' or 'uniform'; got {start!r}")
     rng = as_rng(seed)
     expert = expert if expert is not None else ShortestPathExpert(taxi)
-    max_steps = taxi.default_max_steps if max_steps is None else int(max_steps)
+    max_steps = taxi.default_max_steps if max_steps is None else max_steps
     if start == "reset":
         starts = taxi.sample_initial(n_trajectories, rng)
     else:
@@ -573,7 +608,9 @@ def collect_navigation(
     """
     params = getattr(expert, "params", NavigationParams())
     batch = rollout_navigation(
-        params, expert, sample_starts(params, int(n_trajectories), seed, start)
+        params,
+        expert,
+        sample_starts(params, check_collect_arguments(n_trajectories)[0], seed, start),
     )
     return Dataset(
         model,

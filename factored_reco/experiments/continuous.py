@@ -54,6 +54,7 @@ from factored_reco.continuous.collect import (
     StartSetter,
     _map_obs,
     as_policy,
+    check_reset_options,
     collect_continuous,
     load_expert,
     make_env,
@@ -203,7 +204,7 @@ class ContinuousConfig(ExperimentConfig):
             if v not in ("reset", "uniform"):
                 parse_start_box(model, [x for x in v.split(",") if x.strip()])
         for name in ("demo_reset_options", "test_reset_options"):
-            parse_reset_options(getattr(self, name))
+            check_reset_options(model, getattr(self, name), allow_env_module=self.allow_env_module)
         for a in self.resolved_abstractions(model):
             if a not in model.abstractions:
                 raise ConfigError(

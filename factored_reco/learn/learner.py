@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from factored_reco._validation import as_rng
+from factored_reco._validation import Bound, as_rng, field
 from factored_reco.consistency._empirical import _Context, _nodes
 from factored_reco.data.dataset import Dataset
 from factored_reco.exceptions import ConfigError, DatasetError, ModelMismatchError
@@ -142,13 +142,10 @@ def learn_dbn(
         raise ConfigError(f"score must be one of {', '.join(_SCORES)}; got {score!r}")
     if failure not in _FAILURE_MODES:
         raise ConfigError(f"failure must be one of {', '.join(_FAILURE_MODES)}; got {failure!r}")
-    if not (isinstance(alpha, (int, float)) and 0.0 < alpha < 1.0):
-        raise ConfigError(f"alpha must satisfy 0 < alpha < 1; got {alpha!r}")
-    if not (isinstance(min_coverage, (int, float)) and 0.0 < min_coverage <= 1.0):
-        raise ConfigError(f"min_coverage must satisfy 0 < min_coverage <= 1; got {min_coverage!r}")
-    for name, value, low in (("min_count", min_count, 1), ("n_resamples", n_resamples, 99)):
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
-            raise ConfigError(f"{name} must be an integer >= {low}; got {value!r}")
+    alpha = field("alpha", alpha)
+    min_coverage = field("min_coverage", min_coverage)
+    min_count = field("min_count", min_count)
+    n_resamples = Bound("int", 99, 10**7).check("n_resamples", n_resamples)
 
     parts = [("data", _bind(model, data))]
     if explore is not None:

@@ -435,7 +435,7 @@ def _score_search(ctx: _Context, results: list[_NodeSearch], score: str) -> None
     cur = [f"0:{i}" for i in range(k)]
     for group in by_action.values():
         rows = group[0].rows
-        if len(rows) == 0:
+        if len(rows) < 2:  # pgmpy scores need two samples; fewer is no evidence (as none)
             continue
         S = ctx.data.states[rows]
         frame = {cur[i]: S[:, i] for i in range(k)}
