@@ -93,6 +93,33 @@ def test_terminal_answers_by_number_and_name_invalid_help_quit(
     assert d0.contains(data.states[~data.supervised]).all()
 
 
+@pytest.mark.parametrize(
+    "typed",
+    ["\u00b2", "+-1", "--2", "9" * 5000, "1_0", "\u0663", "0x1", "1e0", "\x1b[2J", "\ufffd"],
+    ids=["superscript", "two-signs", "double-minus", "5000-digits", "underscore", "arabic-indic",
+         "hex", "exponent", "escape-code", "replacement"],
+)  # fmt: skip
+def test_typed_answers_that_are_not_an_action_are_asked_again(typed):
+    """``play`` crashed on typed answers such as ``²`` (``isdigit`` but not ``int``), ``+-1``,
+    ``--2`` and a 5000-digit number (``int`` refuses more than 4300 digits); they are asked
+    again, and the next line answers."""
+    out = io.StringIO()
+    sup = TerminalSupervisor("hazard_grid", input=io.StringIO(f"{typed}\n2\n"), output=out)
+    assert sup.answer([1, 0, 0]) == 2
+    said = out.getvalue()
+    assert "is not an action" in said and "Traceback" not in said
+    assert all(line.isprintable() for line in said.splitlines()), said
+
+
+def test_bytes_that_are_not_text_are_asked_again():
+    """An answer line that is not UTF-8 (a terminal in another encoding) is not an action;
+    the supervisor never raises UnicodeDecodeError."""
+    stream = io.TextIOWrapper(io.BytesIO(b"\xff\xfe\n"), encoding="utf-8")
+    sup = TerminalSupervisor("hazard_grid", input=stream, output=io.StringIO())
+    with pytest.raises(SupervisorQuit, match="end of input"):
+        sup.answer([1, 0, 0])
+
+
 def test_end_of_input_stops_cleanly(monkeypatch, capsys, grid_data):
     rc, out, err = _play(
         monkeypatch,

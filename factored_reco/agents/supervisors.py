@@ -14,6 +14,7 @@ never requests.
 
 from __future__ import annotations
 
+import re
 import sys
 from dataclasses import dataclass
 
@@ -253,6 +254,10 @@ The agent takes your action, and (unless play runs with --learn none) adds the
 step to its data, so it will not ask in this state again."""
 
 
+#: An action typed as a number: an optional sign and ASCII digits.
+_ACTION_NUMBER = re.compile(r"[+-]?[0-9]+", re.ASCII)
+
+
 class TerminalSupervisor(BaseSupervisor):
     """A person answers the requests at a terminal (or a script on standard input).
 
@@ -292,9 +297,15 @@ class TerminalSupervisor(BaseSupervisor):
         return self.output if self.output is not None else sys.stdout
 
     def _readline(self, prompt: str) -> str | None:
-        """One line without its end, or None at the end of input."""
+        """One line without its end, or None at the end of input.
+
+        Bytes that are not text in the input's encoding are read as U+FFFD
+        (and so are not an action), never an error.
+        """
         try:
             if self.input is None:
+                if hasattr(sys.stdin, "reconfigure") and sys.stdin.errors == "strict":
+                    sys.stdin.reconfigure(errors="replace")
                 return input(prompt)
             out = self._out()
             out.write(prompt)
@@ -305,6 +316,8 @@ class TerminalSupervisor(BaseSupervisor):
             return line.rstrip("\r\n")
         except EOFError:
             return None
+        except UnicodeDecodeError:
+            return "\ufffd"
 
     def parse(self, text: str) -> int | str:
         """An action index for ``text``, or the message to show (raises SupervisorQuit on ``q``)."""
@@ -318,11 +331,12 @@ class TerminalSupervisor(BaseSupervisor):
         allowed = f"0..{len(names) - 1} or a name: {', '.join(names)}; ? for help, q to stop"
         if not t:
             return f"type an action ({allowed})"
-        if t.lstrip("+-").isdigit():
-            i = int(t)
+        if _ACTION_NUMBER.fullmatch(t):  # ASCII digits only: not '²', '٣', '+-1' or '1_0'
+            i = int(t) if len(t) <= 20 else -1
             if 0 <= i < len(names):
                 return i
-            return f"{t} is not an action number ({allowed})"
+            shown = t if len(t) <= 20 else f"{t[:12]}... ({len(t)} digits)"
+            return f"{shown} is not an action number ({allowed})"
         exact = [i for i, a in enumerate(names) if a.lower() == low]
         if exact:
             return exact[0]
