@@ -189,3 +189,103 @@ def test_the_unsafe_warning_names_the_failure_parents():
     with pytest.warns(ConsistencyWarning, match="'a_only' .* is not safe: the failure end under up "
                       r"has parents b, which it drops \(no failure end declared"):  # fmt: skip
         check_continuous_consistency(model, _episodes(model, 0, False))
+
+
+# ------------------------------------------------------------- no verdict without power
+
+
+def _pair_model():
+    """``a`` and a second variable ``c``; the abstraction ``a`` drops ``c``, a declared parent."""
+    return FactoredModel.from_dict(
+        {
+            "model": {"name": "pair"},
+            "variables": {v: {"low": 0.0, "high": 1.0} for v in ("a", "c")},
+            "actions": {"names": ["up", "down"]},
+            "dbn": {"default": {"a": ["a", "c"], "c": ["c"]}},
+            "abstractions": {"a": ["a"]},
+        }
+    )
+
+
+def _follower_data(model, seed, *, follows: bool, n_episodes=30, steps=12):
+    """``a`` moves by the action and by ``c``; ``c`` follows ``a`` (the data cannot separate
+    them) or stays at a value drawn on its own."""
+    rng = np.random.default_rng(seed)
+    S, A, S2, E = [], [], [], []
+    for e in range(n_episodes):
+        s = rng.random(2)
+        if follows:
+            s[1] = s[0]
+        for _ in range(steps):
+            a = int(rng.integers(2))
+            nxt = s.copy()
+            step = 0.04 * (1 if a == 0 else -1) + rng.normal(0, 0.01) + 0.15 * (s[1] - 0.5)
+            nxt[0] = np.clip(s[0] + step, 0.0, 1.0)
+            if follows:
+                nxt[1] = nxt[0]
+            S.append(s), A.append(a), S2.append(nxt), E.append(e)
+            s = nxt
+    return Dataset(model, np.array(S), np.array(A), np.array(S2), episode=np.array(E))
+
+
+def test_a_dropped_variable_the_kept_ones_predict_gives_no_verdict():
+    """The residual test called an abstraction empirically consistent where the expert made the
+    dropped variable a function of the kept one (p = 1: the data cannot separate them). Such a
+    test gives no verdict, with the R² in the note, in the JSON and in the summary line; where
+    the dropped variable varies on its own the same dependence is a violation."""
+    model = _pair_model()
+    for seed in range(3):
+        data = _follower_data(model, seed, follows=True)
+        chk = check_continuous_consistency(model, data, warn=False)["a"]
+        assert chk.empirically_consistent is None, seed
+        assert chk.tests_without_verdict == len(chk.empirical_tests) == 2
+        for t in chk.empirical_tests:
+            assert t["verdict"] == "no verdict" and t["dropped_r2"]["c"] > 0.95
+            assert "predicted by the kept ones in this data (c: R² = " in t["note"]
+        separable = _follower_data(model, seed, follows=False, n_episodes=60)
+        chk = check_continuous_consistency(model, separable, warn=False)["a"]
+        assert chk.empirically_consistent is False and chk.tests_without_verdict == 0
+    report = check_continuous_consistency(model, data, warn=False)
+    d = report.to_dict()["abstractions"]["a"]
+    assert d["empirically_consistent"] is None and d["tests_without_verdict"] == d["tests"] == 2
+    assert "| a | a | up, down | **no** | no verdict (2 tests) |" in report.to_markdown()
+    # the structural verdict still decides: c is a declared parent of a, so {a} is unsafe
+    assert not report["a"].consistent and not report["a"].safe
+
+
+def test_too_few_transitions_give_no_verdict():
+    model = _model(["a"])
+    data = _episodes(model, 0, False, n_episodes=8, steps=4)
+    chk = check_continuous_consistency(model, data, warn=False, min_transitions=50)["a_only"]
+    assert [t["note"] for t in chk.empirical_tests] == ["fewer than 50 transitions: no verdict"] * 2
+    assert chk.empirically_consistent is None and chk.structurally_consistent
+
+
+def test_acrobot_with_link_two_held_in_line_gives_no_verdict_for_link_one():
+    """gymnasium's Acrobot-v1 with an expert that holds link 2 in line with link 1: the
+    abstraction keeping link 1 only was reported consistent (held-out error lower without
+    link 2 than with it, p = 1). The data cannot separate the links: no verdict."""
+    from factored_reco.continuous.collect import collect_continuous
+
+    names = ["cos1", "sin1", "cos2", "sin2", "w1", "w2"]
+    bounds = [1.0, 1.0, 1.0, 1.0, 4 * np.pi, 9 * np.pi]
+    model = FactoredModel.from_dict(
+        {
+            "model": {"name": "acrobot", "env": "Acrobot-v1"},
+            "variables": {n: {"low": -b, "high": b} for n, b in zip(names, bounds)},
+            "actions": {"names": ["neg", "zero", "pos"]},
+            "dbn": {"default": {n: list(names) for n in names}},
+            "abstractions": {"link1": ["cos1", "sin1", "w1"]},
+        }
+    )
+
+    def in_line(s):  # a PD law on link 2's angle, nudged by link 1's velocity
+        u = -8.0 * np.arctan2(s[3], s[2]) - s[5] + 0.5 * np.sign(s[4])
+        return 2 if u > 0.3 else 0 if u < -0.3 else 1
+
+    data, _ = collect_continuous(model, in_line, 8, seed=0)
+    chk = check_continuous_consistency(model, data, warn=False)["link1"]
+    assert chk.empirically_consistent is None and chk.tests_without_verdict == len(
+        chk.empirical_tests
+    )
+    assert all(t["dropped_r2"]["w2"] > 0.95 for t in chk.empirical_tests)

@@ -28,6 +28,22 @@ in the data):
   its Holm-adjusted p-value is below ``alpha`` *and* the effect size is at
   least ``min_effect``; the dropped variable with the largest effect alone is
   named.
+- **no verdict without power**: a test whose data cannot separate the
+  hypotheses says so instead of a verdict. Fewer than ``min_episodes``
+  episodes or ``min_transitions`` transitions with the action; or a dropped
+  variable that the kept ones predict in this data (an expert that moves link 2
+  with link 1, a variable that hardly moves): its held-out k-NN prediction
+  from the kept variables leaves less than ``1 - max_r2`` of the variance of
+  a variable spread over its declared range (:func:`dropped_r2`), so a
+  dependence on it could not show. A test is ``no verdict`` when every
+  dropped variable is so predicted (a lower or higher held-out error then
+  comes from the k-NN metric, not the dynamics), or when one is and the test
+  finds no violation; a significant violation through a variable that does
+  vary on its own stands. Such tests are counted per abstraction
+  (``tests_without_verdict``). An
+  abstraction none of whose tests has a verdict is neither empirically
+  consistent nor inconsistent (``empirically_consistent`` is ``None``); the
+  structural (DBN) verdict still decides ``consistent`` and ``safe``.
 
 The report has the shape of the tabular one (``to_dict``/``to_json``/
 ``to_markdown``; keys of docs/consistency-report.md, with ``abstract_states`` and the
@@ -55,6 +71,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from factored_reco._validation import FIELDS, Bound
 from factored_reco.consistency._results import (
     ConsistencyWarning,
     TerminalViolation,
@@ -98,8 +115,20 @@ class ContinuousAbstractionCheck(_SafetyVerdicts):
         return self.dbn_declared and not self.structural_violations
 
     @property
+    def tests_without_verdict(self) -> int:
+        """Empirical tests that could not decide (too little data, or no power)."""
+        return sum(t.get("verdict") == "no verdict" for t in self.empirical_tests)
+
+    @property
     def empirically_consistent(self) -> bool | None:
-        return (not self.empirical_violations) if self.has_data else None
+        """False on a violation; None without data or when no test could decide; else True."""
+        if not self.has_data:
+            return None
+        if self.empirical_violations:
+            return False
+        if self.empirical_tests and self.tests_without_verdict == len(self.empirical_tests):
+            return None
+        return True
 
     @property
     def consistent(self) -> bool:
@@ -121,6 +150,8 @@ class ContinuousAbstractionCheck(_SafetyVerdicts):
             "empirically_consistent": self.empirically_consistent,
             "empirical_violations": list(self.empirical_violations),
             "empirical_tests": list(self.empirical_tests),
+            "tests": len(self.empirical_tests),
+            "tests_without_verdict": self.tests_without_verdict,
             "context_violations": list(self.context_violations),
             "structural_context_warnings": [],
             "recoverable_states": None,
@@ -194,10 +225,22 @@ class ContinuousConsistencyReport(_ChecksByName):
         def yes(v):
             return "n/a" if v is None else ("yes" if v else "**no**")
 
+        def empirical(c):
+            if not c.has_data:
+                return "n/a"
+            v = c.empirically_consistent
+            text = "no verdict" if v is None else yes(v)
+            n = c.tests_without_verdict
+            if n and v is not None:
+                text += f" ({n} of {len(c.empirical_tests)} tests without verdict)"
+            elif n:
+                text += f" ({n} test{'s' if n > 1 else ''})"
+            return text
+
         for c in self.checks.values():
             lines.append(
                 f"| {c.name} | {', '.join(c.variables)} | {', '.join(c.relevant_actions) or '-'} | "
-                f"{yes(c.structurally_consistent)} | {yes(c.empirically_consistent)} | "
+                f"{yes(c.structurally_consistent)} | {empirical(c)} | "
                 f"{yes(not c.context_violations) if c.has_data else 'n/a'} | {yes(c.consistent)} | "
                 f"{yes(c.terminal_consistent if c.dbn_declared else None)} | {yes(c.safe)} |"
             )
@@ -224,11 +267,7 @@ class ContinuousConsistencyReport(_ChecksByName):
                     f"{v['max_change']:.3g}); the recovery simulator keeps it fixed."
                 )
             for t in c.empirical_tests:
-                mark = (
-                    "**violation**"
-                    if t["violation"]
-                    else ("no verdict" if t["p_value"] is None else "ok")
-                )
+                mark = "**violation**" if t["violation"] else t["verdict"]
                 if t["p_value"] is None:
                     lines.append(
                         f"- `{t['action']}`: {t['transitions']} transitions in {t['episodes']} episodes; {t['note']}."
@@ -243,13 +282,15 @@ class ContinuousConsistencyReport(_ChecksByName):
                         if t["violation"]
                         else ""
                     )
+                    + (f": {t['note']}" if t["verdict"] == "no verdict" else "")
                 )
         s = self.settings
         lines += [
             "",
             f"Settings: alpha {s['alpha']} (Holm within each abstraction), minimum effect size "
             f"{s['min_effect']}, {s['folds']} folds of whole episodes, k = {s['k']} nearest neighbours, "
-            f"at least {s['min_episodes']} episodes per test.",
+            f"at least {s['min_episodes']} episodes and {s['min_transitions']} transitions per "
+            f"test; no verdict where the kept variables predict a dropped one (R² >= {s['max_r2']}).",
             "",
         ]
         return "\n".join(lines)
@@ -260,11 +301,11 @@ def _scaled(model: FactoredModel, x: np.ndarray, cols) -> np.ndarray:
     return (x - lo) / np.where(hi > lo, hi - lo, 1.0)
 
 
-def _knn_errors(x, y, folds, k):
-    """Held-out squared errors of k-NN regression, fold by fold."""
+def _knn_errors(x, y, folds, k, per_column: bool = False):
+    """Held-out squared errors of k-NN regression, fold by fold (summed over ``y``'s columns)."""
     from scipy.spatial import cKDTree
 
-    err = np.empty(len(x))
+    err = np.empty((len(x), y.shape[1]) if per_column else len(x))
     for f in np.unique(folds):
         test = folds == f
         train = ~test
@@ -273,8 +314,39 @@ def _knn_errors(x, y, folds, k):
         _, idx = tree.query(x[test], k=kk)
         idx = idx.reshape(int(test.sum()), kk)
         pred = y[train][idx].mean(axis=1)
-        err[test] = ((y[test] - pred) ** 2).sum(axis=1)
+        sq = (y[test] - pred) ** 2
+        err[test] = sq if per_column else sq.sum(axis=1)
     return err
+
+
+def dropped_r2(x_kept, x_dropped, episodes, *, folds: int = 5, k: int = 10) -> np.ndarray:
+    """How well the kept variables predict each dropped one in this data: an R² per dropped column.
+
+    ``1 - e / (1 / 12)``, where ``e`` is the held-out squared error of k-NN
+    regression of the dropped variable (scaled to its declared range) on the
+    kept ones (folds of whole episodes), and ``1 / 12`` the variance of a
+    variable spread uniformly over its range. 1: the data determines the
+    dropped variable from the kept ones (or it does not move), so no test can
+    tell whether the dynamics depend on it; 0 or less: it varies over its
+    range independently of them.
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(0)
+    >>> a = rng.random((400, 1))
+    >>> ep = np.repeat(np.arange(40), 10)
+    >>> r2 = dropped_r2(a, np.hstack([a ** 2, rng.random((400, 1))]), ep)
+    >>> bool(r2[0] > 0.95), bool(r2[1] < 0.2)
+    (True, True)
+    """
+    x_dropped = np.asarray(x_dropped, dtype=np.float64)
+    _, gid = np.unique(episodes, return_inverse=True)
+    n_groups = int(gid.max()) + 1 if len(gid) else 0
+    if n_groups < 2:
+        return np.ones(x_dropped.shape[1])
+    fold = gid % min(int(folds), n_groups)
+    err = _knn_errors(x_kept, x_dropped, fold, k, per_column=True)
+    return 1.0 - err.mean(axis=0) * 12.0
 
 
 def residual_test(x_kept, x_dropped, y, episodes, *, folds: int = 5, k: int = 10):
@@ -328,6 +400,8 @@ def check_continuous_consistency(
     min_episodes: int = 5,
     max_examples: int = 3,
     warn: bool = True,
+    min_transitions: int = 50,
+    max_r2: float = 0.95,
 ) -> ContinuousConsistencyReport:
     """Check abstractions of a continuous model: structurally (DBN) and, with data, empirically.
 
@@ -345,6 +419,12 @@ def check_continuous_consistency(
     folds, k, min_episodes : int
         Folds of whole episodes, neighbours of the k-NN regressions, fewest
         episodes with the action for a verdict.
+    min_transitions : int
+        Fewest transitions with the action for a verdict.
+    max_r2 : float
+        A test without violation gives no verdict when the kept variables
+        predict a dropped one with :func:`dropped_r2` at least this (the data
+        cannot separate them).
     max_examples : int
         Unused for continuous data (kept for the tabular signature).
     warn : bool
@@ -365,16 +445,18 @@ def check_continuous_consistency(
         )
         if len(data) == 0:
             raise DatasetError(f"{data.source}: the data set has no transitions; nothing to check")
-    if not 0.0 < alpha < 1.0:
-        raise ConfigError(f"alpha must satisfy 0 < alpha < 1; got {alpha!r}")
-    if not 0.0 <= min_effect < 1.0:
-        raise ConfigError(f"min_effect must satisfy 0 <= min_effect < 1; got {min_effect!r}")
-    for name, v, low in (("folds", folds, 2), ("k", k, 1), ("min_episodes", min_episodes, 2)):
-        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
-            raise ConfigError(f"{name} must be an integer >= {low}; got {v!r}")
+    alpha = FIELDS["alpha"].check("alpha", alpha)
+    min_effect = Bound("float", 0, 1, high_open=True).check("min_effect", min_effect)
+    max_r2 = Bound("float", 0, 1, low_open=True).check("max_r2", max_r2)
+    folds = Bound("int", 2, 1000).check("folds", folds)
+    k = Bound("int", 1, 10**4).check("k", k)
+    min_episodes = Bound("int", 2, 10**7).check("min_episodes", min_episodes)
+    min_transitions = Bound("int", 1, 10**9).check("min_transitions", min_transitions)
     checks = {}
     for vs in _variable_sets(model, abstractions):
-        chk = _check_one(model, data, vs, alpha, min_effect, folds, k, min_episodes)
+        chk = _check_one(
+            model, data, vs, alpha, min_effect, folds, k, (min_episodes, min_transitions, max_r2)
+        )
         checks[chk.name] = chk
     all_actions = list(model.actions)
     suggestions = sorted(
@@ -395,6 +477,8 @@ def check_continuous_consistency(
             "folds": int(folds),
             "k": int(k),
             "min_episodes": int(min_episodes),
+            "min_transitions": int(min_transitions),
+            "max_r2": float(max_r2),
             "correction": "holm",
             "statistic": "held-out squared error of k-NN regression of the scaled abstract change, "
             "without and with the dropped variables; one-sided t-test of per-episode mean differences",
@@ -445,9 +529,9 @@ def _closed_sets(model: FactoredModel, actions) -> list[frozenset]:
     return sorted(out, key=len)
 
 
-def _check_one(
-    model, data, vs, alpha, min_effect, folds, k, min_episodes
-) -> ContinuousAbstractionCheck:
+def _check_one(model, data, vs, alpha, min_effect, folds, k, power) -> ContinuousAbstractionCheck:
+    """The verdicts of the abstraction ``vs``; ``power``: (min_episodes, min_transitions, max_r2)."""
+    min_episodes, min_transitions, max_r2 = power
     cols = np.array([model.variable_index(v) for v in vs])
     dropped = np.array(
         [i for i in range(model.n_variables) if i not in set(cols.tolist())], dtype=int
@@ -506,14 +590,26 @@ def _check_one(
             sel = data.actions == a
             n_ep = int(len(np.unique(data.episode[sel])))
             entry = {"action": model.actions[a], "transitions": int(sel.sum()), "episodes": n_ep}
-            if n_ep < min_episodes:
+            few = (
+                f"fewer than {min_episodes} episodes"
+                if n_ep < min_episodes
+                else f"fewer than {min_transitions} transitions"
+                if int(sel.sum()) < min_transitions
+                else None
+            )
+            if few is not None:
                 entry.update(
                     p_value=None,
-                    note=f"fewer than {min_episodes} episodes: no verdict",
+                    note=f"{few}: no verdict",
                     violation=False,
+                    verdict="no verdict",
                 )
                 tests.append(entry)
                 continue
+            r2 = dropped_r2(xs[sel], xd[sel], data.episode[sel], folds=folds, k=k)
+            entry["dropped_r2"] = {
+                model.variable_names[j]: float(r) for j, r in zip(dropped.tolist(), r2.tolist())
+            }
             p, eff, mw, mf, _ = residual_test(
                 xs[sel], xd[sel], y[sel], data.episode[sel], folds=folds, k=k
             )
@@ -537,6 +633,19 @@ def _check_one(
         for t, adj in zip(done, _holm(np.array([t["p_value"] for t in done])).tolist()):
             t["p_adjusted"] = adj
             t["violation"] = bool(adj < alpha and t["effect_size"] >= min_effect)
+            predicted = {v: r for v, r in t["dropped_r2"].items() if r >= max_r2}
+            if len(predicted) == len(t["dropped_r2"]):
+                # nothing in the data varies apart from the kept variables: a change in the
+                # error (either way) comes from the k-NN metric, not from the dynamics
+                t["violation"] = False
+            t["verdict"] = "violation" if t["violation"] else "no contradiction"
+            if predicted and not t["violation"]:
+                t["verdict"] = "no verdict"
+                t["note"] = (
+                    "no verdict: the dropped variables are predicted by the kept ones in this data ("
+                    + ", ".join(f"{v}: R² = {r:.3f}" for v, r in predicted.items())
+                    + "), so a dependence on them could not show"
+                )
     empirical = [t for t in tests if t.get("violation")]
     return ContinuousAbstractionCheck(
         name,
