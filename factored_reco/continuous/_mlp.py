@@ -13,6 +13,7 @@ import importlib
 
 import numpy as np
 
+from factored_reco._validation import FIELDS, Bound
 from factored_reco.exceptions import ConfigError, ParameterError
 
 __all__ = [
@@ -140,9 +141,21 @@ def training_meta(est) -> dict:
 
 def read_training(reader, meta: dict, where: str) -> tuple[int, float, float, int]:
     """``epochs, lr, weight_decay, seed`` of :func:`training_meta`, checked by ``reader``."""
-    return (
+    values = (
         reader.get("epochs", int, meta, where),
         reader.get("lr", float, meta, where),
         reader.get("weight_decay", float, meta, where),
         reader.get("seed", int, meta, where),
     )
+    bounds = (
+        FIELDS["imitation_epochs"],
+        Bound("float", 0, None, low_open=True),
+        Bound("float", 0, None),
+        FIELDS["seed"],
+    )
+    for name, value, bound in zip(("epochs", "lr", "weight_decay", "seed"), values, bounds):
+        try:
+            bound.check(f"{where}.{name}", value)
+        except ParameterError as exc:
+            raise reader.fail(f"metadata {exc}") from None
+    return values

@@ -54,7 +54,7 @@ from pathlib import Path
 
 import numpy as np
 
-from factored_reco._validation import as_states
+from factored_reco._validation import FIELDS, as_states
 from factored_reco.base import BasePolicy
 from factored_reco.continuous.agent_archive import read_agent, write_agent
 from factored_reco.continuous.distances import (
@@ -63,7 +63,7 @@ from factored_reco.continuous.distances import (
 )
 from factored_reco.continuous.fitting import RecoveryFitting, ThresholdWarning
 from factored_reco.continuous.imitation import ContinuousImitation
-from factored_reco.continuous.recovery import PPORecovery
+from factored_reco.continuous.recovery import PPORecovery, check_ppo_params
 from factored_reco.continuous.transition import AbstractTransition
 from factored_reco.data.dataset import Dataset
 from factored_reco.exceptions import ConfigError
@@ -266,14 +266,31 @@ class ContinuousReco(RecoveryFitting, BasePolicy):
             )
         p["zeta_d"] = _check_threshold("zeta_d", p["zeta_d"])
         p["zeta_mu"] = _check_threshold("zeta_mu", p["zeta_mu"])
-        for q in ("quantile_d", "quantile_mu"):
-            if not (isinstance(p[q], (int, float)) and 0.0 < p[q] < 1.0):
-                raise ConfigError(f"ContinuousReco: {q} must satisfy 0 < {q} < 1; got {p[q]!r}")
-        if not (isinstance(p["gamma"], (int, float)) and 0.0 < p["gamma"] < 1.0):
+        for name in (
+            "quantile_d",
+            "quantile_mu",
+            "gamma",
+            "ppo_timesteps",
+            "sim_max_steps",
+            "timeout_reward",
+            "hidden",
+            "imitation_epochs",
+            "transition_epochs",
+        ):  # each by its one declaration (the experiments' fields of the same name)
+            p[name] = FIELDS[name].check(f"ContinuousReco: {name}", p[name])
+        p["seed"] = FIELDS["seed"].check("ContinuousReco: seed", p["seed"])
+        for name in ("ppo_kwargs", "measure_kwargs"):
+            if p[name] is not None and not isinstance(p[name], dict):
+                raise ConfigError(
+                    f"ContinuousReco: {name} must be a dict or None; got {type(p[name]).__name__}"
+                )
+        unknown = sorted(set(p["ppo_kwargs"] or {}) - set(PPORecovery().get_params()))
+        if unknown:
             raise ConfigError(
-                f"ContinuousReco: gamma must satisfy 0 < gamma < 1; got {p['gamma']!r}"
+                f"ContinuousReco: ppo_kwargs has unknown keys {unknown} (allowed: "
+                f"{', '.join(sorted(PPORecovery().get_params()))})"
             )
-        p["ppo_kwargs"] = dict(p["ppo_kwargs"] or {})
+        p["ppo_kwargs"] = check_ppo_params(dict(p["ppo_kwargs"] or {}))
         p["measure_kwargs"] = dict(p["measure_kwargs"] or {})
         for k, v in p.items():
             setattr(self, k, v)

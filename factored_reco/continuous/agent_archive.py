@@ -23,7 +23,12 @@ from factored_reco.continuous.imitation import ContinuousImitation
 from factored_reco.continuous.recovery import PPORecovery
 from factored_reco.continuous.transition import AbstractTransition
 from factored_reco.data.dataset import Dataset
-from factored_reco.exceptions import ConfigError, FactoredRecoError, PersistenceError
+from factored_reco.exceptions import (
+    CapacityError,
+    ConfigError,
+    FactoredRecoError,
+    PersistenceError,
+)
 from factored_reco.model.factored_model import FactoredModel, load_model
 
 __all__ = ["write_agent", "read_agent", "KIND"]
@@ -81,13 +86,44 @@ def write_agent(agent, path: str | os.PathLike) -> Path:
 
 
 def read_agent(path: str | os.PathLike, model, classes: dict):
-    """Read an agent :func:`write_agent` wrote; ``classes`` maps the class names to the classes."""
+    """Read an agent :func:`write_agent` wrote; ``classes`` maps the class names to the classes.
+
+    Raises
+    ------
+    PersistenceError
+        Anything wrong inside the archive, whatever the rebuilding code
+        raises on it (a ``TypeError`` from a metadata field of the wrong type,
+        a ``ValueError`` from numpy or torch, ...), naming the file.
+    """
     path = Path(path)
     reader, model = _open(path, model)
+    try:
+        return _rebuild(reader, model, path, classes)
+    except PersistenceError:
+        raise
+    except CapacityError:
+        raise
+    except Exception as exc:  # a damaged or edited archive: one error naming the file
+        reason = str(exc) if isinstance(exc, FactoredRecoError) else f"{type(exc).__name__}: {exc}"
+        raise reader.fail(
+            f"the archive's metadata or arrays do not rebuild an agent: {reason}"
+        ) from None
+
+
+def _rebuild(reader, model, path: Path, classes: dict):
+    """The agent of an opened archive (any error is the caller's to report)."""
     obj = _new_agent(reader, model, classes)
     data = _saved_data(reader, obj, model, path)
     thresholds = reader.get("thresholds", dict)
     zeta_d = reader.get("zeta_d", float, thresholds, "thresholds")
+    if not zeta_d > 0:
+        raise reader.fail(f"metadata thresholds.zeta_d is {zeta_d}; expected a number > 0")
+    for key, expected in (("distance", obj.distance), ("scale", obj.scale)):
+        if thresholds.get(key, expected) != expected:
+            raise reader.fail(
+                f"metadata thresholds.{key} is {thresholds.get(key)!r}; the agent's {key} is "
+                f"{expected!r}"
+            )
     zeta_mu = reader.get("zeta_mu", dict, thresholds, "thresholds")
     parts = reader.get("parts", list)
     if len(parts) != len(obj.abstractions_):
@@ -229,7 +265,10 @@ def _read_part(reader, obj, data: Dataset, i: int, vs, pm, zeta_mu: dict) -> dic
     else:
         stored = zeta_mu.get(name) if obj.distance == "l1" else None
         if obj.distance == "l1" and not (
-            isinstance(stored, (int, float)) and np.isfinite(stored) and stored > 0
+            isinstance(stored, (int, float))
+            and not isinstance(stored, bool)
+            and np.isfinite(stored)
+            and stored > 0
         ):
             raise reader.fail(f"metadata thresholds.zeta_mu has no positive value for {name!r}")
         part = obj._build_part(data, vs, phi, stored_zeta_mu=stored)

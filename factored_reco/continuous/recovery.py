@@ -14,13 +14,43 @@ from __future__ import annotations
 
 import numpy as np
 
+from factored_reco._validation import FIELDS, Bound
 from factored_reco.base import BasePolicy
 from factored_reco.continuous._archive import ArchivedPart
 from factored_reco.continuous._mlp import require, scale_to_unit
 from factored_reco.continuous.simulator import RecoverySimulator, make_recovery_vec_env
-from factored_reco.exceptions import ConfigError
 
-__all__ = ["PPORecovery"]
+__all__ = ["PPORecovery", "check_ppo_params", "PPO_BOUNDS"]
+
+
+#: The bounds of PPO's numeric hyperparameters (stable-baselines3 names).
+PPO_BOUNDS = {
+    "total_timesteps": FIELDS["ppo_timesteps"],
+    "gamma": FIELDS["gamma"],
+    "n_envs": Bound("int", 1, 4096),
+    "n_steps": Bound("int", 1, 10**7),
+    "batch_size": Bound("int", 1, 10**7),
+    "n_epochs": Bound("int", 1, 10**5),
+    "learning_rate": Bound("float", 0, None, low_open=True),
+    "ent_coef": Bound("float", 0, None),
+    "gae_lambda": Bound("float", 0, 1, low_open=True),
+    "seed": FIELDS["seed"],
+}
+
+
+def check_ppo_params(params: dict) -> dict:
+    """``params`` with every numeric hyperparameter checked by :data:`PPO_BOUNDS` (ParameterError).
+
+    Examples
+    --------
+    >>> check_ppo_params({"n_envs": 2, "gamma": 0.9})
+    {'n_envs': 2, 'gamma': 0.9}
+    """
+    out = dict(params)
+    for name, bound in PPO_BOUNDS.items():
+        if name in out and not (name == "seed" and out[name] is None):
+            out[name] = bound.check(f"PPORecovery: {name}", out[name])
+    return out
 
 
 class PPORecovery(ArchivedPart, BasePolicy):
@@ -98,10 +128,8 @@ class PPORecovery(ArchivedPart, BasePolicy):
         PPO = require("stable_baselines3").PPO
 
         torch.set_num_threads(1)
-        if int(self.total_timesteps) < 1:
-            raise ConfigError(
-                f"PPORecovery: total_timesteps must be >= 1; got {self.total_timesteps}"
-            )
+        for name, value in check_ppo_params(self.get_params()).items():
+            setattr(self, name, value)
         venv = make_recovery_vec_env(simulator, n_envs=self.n_envs, seed=self.seed)
         self.ppo_ = PPO(
             "MlpPolicy",
@@ -190,7 +218,7 @@ class PPORecovery(ArchivedPart, BasePolicy):
         if unknown:
             raise reader.fail(f"metadata {where}.params has unknown keys {unknown}")
         try:
-            obj = cls(**params)
+            obj = cls(**check_ppo_params(params))
             net_arch = [int(n) for n in obj.net_arch]
         except (TypeError, ValueError) as exc:
             raise reader.fail(f"metadata {where}.params: {exc}") from None
