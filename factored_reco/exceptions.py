@@ -25,6 +25,7 @@ __all__ = [
     "NotFittedError",
     "PersistenceError",
     "ConfigError",
+    "ExpertError",
     "PathError",
     "ParameterError",
     "CapacityError",
@@ -110,6 +111,17 @@ class ModelMismatchError(DatasetError, PersistenceError):
 
 class ConfigError(FactoredRecoError, ValueError):
     """An experiment configuration or CLI argument is out of range."""
+
+
+class ExpertError(ConfigError):
+    """A user's expert (``--expert MODULE:FUNCTION``) cannot be loaded, raised, or answered badly.
+
+    The message names the expert, the state it was asked about and what was
+    wrong (an answer that is not one action per state, or the exception it
+    raised). An exception raised by the user's code is chained as
+    ``__cause__``: its traceback is the user's, which the command line shows
+    with ``--debug``.
+    """
 
 
 class PathError(FactoredRecoError, OSError):

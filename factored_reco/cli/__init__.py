@@ -19,7 +19,8 @@ Subcommands (``factored-reco COMMAND --help`` for each):
 - ``demo``: the main job on its defaults (what ``make demo`` runs).
 
 Bad input (model files, data sets, arguments) exits with code 2 and one line
-on stderr, never a traceback. Only the standard library is imported at start
+on stderr, never a traceback; ``--debug`` (before or after the command) also
+prints the traceback, the one of your own code where an ``--expert`` raised. Only the standard library is imported at start
 (:mod:`factored_reco.cli._parser`), so ``--help`` is instant; each command's
 module (:data:`COMMANDS`) is imported when it runs. A command module reads the
 argparse namespace, resolves the model file once, calls the library with
@@ -62,6 +63,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from factored_reco.exceptions import FactoredRecoError
 
+    debug = bool(getattr(args, "debug", False))
+
     def fail(message: str) -> int:
         print(f"factored-reco {args.command}: error: {one_line(message)}", file=sys.stderr)
         return 2
@@ -74,6 +77,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         run = getattr(importlib.import_module(f"factored_reco.cli.{module}"), function)
         return int(run(args) or 0)
     except FactoredRecoError as exc:
+        from factored_reco.exceptions import ExpertError
+
+        if debug:
+            import traceback
+
+            traceback.print_exception(exc, file=sys.stderr)
+        elif isinstance(exc, ExpertError) and exc.__cause__ is not None:
+            return fail(f"{exc} (--debug shows its traceback)")
         return fail(str(exc))
     except OSError as exc:  # an input or output the command did not check itself
         from factored_reco._io import os_reason

@@ -138,7 +138,8 @@ def _add_collect(sub) -> None:
         choices=("reset", "uniform"),
         default="reset",
         help="start states: the environment's reset distribution, or uniform over the states "
-        "an episode can be in (no episode ends, nothing unreachable from the reset)",
+        "an episode can be in (tabular models: needs the transition table P; continuous: "
+        "uniform within the bounds)",
     )
     c.add_argument(
         "--max-steps",
@@ -168,8 +169,11 @@ def _add_collect(sub) -> None:
     c.add_argument(
         "--expert",
         metavar="MODULE:FUNCTION",
-        help="continuous models: the scripted expert, a callable state -> action imported from "
-        "package.module:function (code you name here runs; a model file never names code)",
+        help="the expert: a callable state -> action (on the value indices of a tabular model), "
+        "a class or an object with act_batch/act, imported from package.module:function (code "
+        "you name here runs; a model file never names code; the current directory is searched "
+        "too). Tabular models: default the optimal policy of the environment's transition table "
+        "P, needed where it has none; continuous models: required",
     )
     c.add_argument(
         "--start-box",
@@ -490,4 +494,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_play(sub)
     _add_grid_taxi(sub)
     _add_demo(sub)
+    debug = "on an error, also print the traceback (of your own code: --expert, --allow-env-module)"
+    p.add_argument("--debug", action="store_true", help=debug)
+    for c in sub.choices.values():  # also after the command; SUPPRESS keeps the top-level value
+        c.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=debug)
     return p

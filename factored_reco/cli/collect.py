@@ -1,7 +1,9 @@
 """``factored-reco collect`` (expert data from the model's environment) and ``grid-taxi``.
 
-A tabular model is rolled out by its optimal expert
-(:func:`~factored_reco.data.collection.collect`); a model with continuous
+A tabular model is rolled out by the expert ``--expert`` names, by default
+the optimal policy of the environment's ``P`` table
+(:func:`~factored_reco.data.collection.collect`; an environment without one
+is stepped by ``env.step`` and needs ``--expert``); a model with continuous
 variables by the scripted expert ``--expert`` names
 (:func:`~factored_reco.continuous.collect.collect_continuous`). ``grid-taxi``
 generates a scalable taxi model file (:func:`~factored_reco.data.generators.write_grid_taxi`).
@@ -18,22 +20,27 @@ from factored_reco._io import STDOUT
 from factored_reco.cli._common import recorded_warnings, relay
 from factored_reco.continuous.collect import (
     collect_continuous,
-    load_expert,
     parse_reset_options,
     parse_start_box,
 )
-from factored_reco.data.collection import CollectWarning, collect, collect_grid_taxi
+from factored_reco.data.collection import (
+    CollectWarning,
+    collect,
+    collect_grid_taxi,
+    require_table_or_expert,
+)
 from factored_reco.data.generators import write_grid_taxi
 from factored_reco.data.minari_io import to_minari
-from factored_reco.envs import dynamics_for
+from factored_reco.data.user_expert import CheckedExpert
 from factored_reco.envs.grid_taxi import GridTaxi
+from factored_reco.envs.stepping import EnvStepper
 from factored_reco.exceptions import ConfigError
 from factored_reco.model.factored_model import FactoredModel, load_model
 
 __all__ = ["run_collect", "run_grid_taxi"]
 
 #: Options of the continuous collect only.
-_CONTINUOUS_ONLY = ("expert", "start_box", "reset_option")
+_CONTINUOUS_ONLY = ("start_box", "reset_option")
 
 
 def run_collect(args) -> int:
@@ -45,10 +52,14 @@ def run_collect(args) -> int:
         if getattr(args, flag):
             raise ConfigError(
                 f"--{flag.replace('_', '-')} is for models with continuous variables; "
-                f"{args.model} is tabular (its expert is the optimal policy of the environment)"
+                f"{args.model} is tabular (--start reset or uniform)"
             )
-    dyn = dynamics_for(model, allow_env_module=args.allow_env_module)
-    cap = dyn.episode_limit(args.max_steps)
+    stepper = EnvStepper(model, max_steps=args.max_steps, allow_env_module=args.allow_env_module)
+    dyn = stepper.dynamics()
+    expert = CheckedExpert(args.expert, model) if args.expert else None
+    if dyn is None:
+        require_table_or_expert(model, expert is not None, args.start)
+    cap = stepper.limit
     with recorded_warnings(CollectWarning) as caught:
         data = collect(
             model,
@@ -57,7 +68,9 @@ def run_collect(args) -> int:
             start=args.start,
             max_steps=cap,
             dynamics=dyn,
+            expert=expert,
             epsilon=args.epsilon,
+            allow_env_module=args.allow_env_module,
         )
     relay("collect", caught, CollectWarning)
     to_stdout = args.output == STDOUT
@@ -71,7 +84,7 @@ def run_collect(args) -> int:
     truncated = int(np.count_nonzero(~data.terminated[ends])) if len(data) else 0
     if args.max_steps:
         where = ""
-    elif dyn.max_episode_steps:
+    elif stepper.registered_limit:
         where = " (the environment's limit)"
     else:
         where = " (the environment registers none)"
@@ -95,7 +108,7 @@ def _continuous(args, model: FactoredModel) -> int:
             f"{model.source}: a continuous model needs --expert package.module:function, a scripted "
             "expert state -> action (e.g. factored_reco.experts:mountain_car_expert)"
         )
-    expert = load_expert(args.expert)
+    expert = CheckedExpert(args.expert, model)
     if args.start_box:
         if args.start != "reset":
             raise ConfigError("--start-box replaces --start; give one of them")

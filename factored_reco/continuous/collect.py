@@ -53,13 +53,13 @@ Examples
 
 from __future__ import annotations
 
-import importlib
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from factored_reco.data.dataset import Dataset
-from factored_reco.exceptions import ConfigError, DatasetError, ModelFileError
+from factored_reco.data.user_expert import CheckedExpert, load_expert
+from factored_reco.exceptions import ConfigError, DatasetError, ExpertError, ModelFileError
 from factored_reco.model.factored_model import FactoredModel, load_model
 
 __all__ = [
@@ -117,44 +117,16 @@ class CollectSummary:
         )
 
 
-def load_expert(spec: str):
-    """The expert named ``package.module:attribute`` (imported: the user's explicit choice).
+def as_policy(expert, name: str = "expert", model=None):
+    """A function ``states (n, k) -> actions (n,)`` for a policy object or a callable.
 
-    A class is instantiated without arguments; the result must be callable or
-    have ``act_batch`` or ``act``.
-
-    Examples
-    --------
-    >>> load_expert("factored_reco.experts:mountain_car_expert")([-0.5, 0.01])
-    2
-    >>> load_expert("nomodule")
-    Traceback (most recent call last):
-    ...
-    factored_reco.exceptions.ConfigError: --expert 'nomodule': expected package.module:function, e.g. factored_reco.experts:mountain_car_expert
+    With ``model``, the answers are checked
+    (:class:`~factored_reco.data.user_expert.CheckedExpert`: one action per
+    state, in range); without, they are passed on as they come (the
+    toolkit's own agents, whose ``act_batch`` is checked by their tests).
     """
-    if not isinstance(spec, str) or spec.count(":") != 1 or not all(spec.split(":")):
-        raise ConfigError(
-            f"--expert {spec!r}: expected package.module:function, e.g. "
-            "factored_reco.experts:mountain_car_expert"
-        )
-    mod_name, attr = spec.split(":")
-    try:
-        module = importlib.import_module(mod_name)
-    except ImportError as exc:
-        raise ConfigError(f"--expert {spec!r}: cannot import {mod_name!r} ({exc})") from None
-    obj = module
-    for part in attr.split("."):
-        if not hasattr(obj, part):
-            raise ConfigError(f"--expert {spec!r}: module {mod_name!r} has no {attr!r}")
-        obj = getattr(obj, part)
-    if isinstance(obj, type):
-        obj = obj()
-    as_policy(obj, spec)
-    return obj
-
-
-def as_policy(expert, name: str = "expert"):
-    """A function ``states (n, k) -> actions (n,)`` for a policy object or a callable."""
+    if model is not None:
+        return CheckedExpert(expert, model, name).act_batch
     if hasattr(expert, "act_batch"):
         return lambda s: np.asarray(expert.act_batch(s))
     if hasattr(expert, "act"):
@@ -429,7 +401,7 @@ def collect_continuous(
     box = start if isinstance(start, dict) else None
     if box is not None:
         box = parse_start_box(model, [f"{k}={lo}:{hi}" for k, (lo, hi) in box.items()])
-    act = as_policy(expert)
+    expert = CheckedExpert(expert, model)
     options = parse_reset_options(reset_options) if reset_options else None
     env = make_env(model, max_steps, allow_env_module=allow_env_module)
     limit = getattr(env.spec, "max_episode_steps", None) if env.spec is not None else None
@@ -455,16 +427,10 @@ def collect_continuous(
         s = _map_obs(model, obs, tol, clipped, f"{where}, reset")
         total, t = 0.0, 0
         while True:
-            a = act(s[None, :])
-            a = a[0] if np.ndim(a) else a
-            if isinstance(a, str):
-                a = model.action_index(a)
-            a = int(a)
-            if not 0 <= a < model.n_actions:
-                raise ConfigError(
-                    f"{where}, step {t}: the expert returned action {a}; expected 0..{model.n_actions - 1} "
-                    f"({', '.join(model.actions)})"
-                )
+            try:
+                a = int(expert.act_batch(s[None, :])[0])
+            except ExpertError as exc:
+                raise ExpertError(f"{where}, step {t}: {exc}") from exc.__cause__
             obs, r, term, trunc, _ = env.step(a)
             s2 = _map_obs(model, obs, tol, clipped, f"{where}, step {t}")
             for k, v in zip(log, (s, a, s2, float(r), bool(term), ep)):

@@ -56,7 +56,7 @@ import numpy as np
 
 from factored_reco._validation import as_rng
 from factored_reco.data.dataset import Dataset
-from factored_reco.envs import dynamics_for
+from factored_reco.data.user_expert import checked_expert
 from factored_reco.envs.grid_taxi import ACTIONS as TAXI_ACTIONS
 from factored_reco.envs.grid_taxi import GridTaxi
 from factored_reco.envs.navigation import (
@@ -68,6 +68,7 @@ from factored_reco.envs.navigation import (
     navigation_step,
     sample_starts,
 )
+from factored_reco.envs.stepping import EnvStepper
 from factored_reco.envs.tabular import START_RULES, TabularDynamics
 from factored_reco.exceptions import ConfigError
 from factored_reco.experts import OptimalExpert, ShortestPathExpert
@@ -79,6 +80,7 @@ __all__ = [
     "rollout_batch",
     "rollout",
     "collect",
+    "require_table_or_expert",
     "identical_trajectories",
     "collect_grid_taxi",
     "EpisodeBatch",
@@ -267,7 +269,7 @@ def collect(
     seed: int | np.random.Generator | None = 0,
     *,
     start: str = "reset",
-    expert: OptimalExpert | None = None,
+    expert=None,
     max_steps: int | None = None,
     dynamics: TabularDynamics | None = None,
     warn: bool = True,
@@ -276,10 +278,15 @@ def collect(
 ) -> Dataset:
     """Collect expert trajectories from random start states.
 
+    Where the environment has a transition table ``P``, its numpy copy steps
+    every episode at once; elsewhere the environment itself does
+    (``env.step``, :class:`~factored_reco.envs.stepping.EnvStepper`), its
+    observations mapped onto the model's variables and checked first.
+
     Parameters
     ----------
     model : FactoredModel or str
-        A tabular model whose ``[model] env`` names a toy-text environment.
+        A tabular model whose ``[model] env`` names a gymnasium environment.
     n_trajectories : int
         Number of episodes.
     seed : int, Generator or None
@@ -288,14 +295,21 @@ def collect(
         states), or uniformly from the states an episode can be in
         (:meth:`~factored_reco.envs.tabular.TabularDynamics.start_states`: no
         episode end, nothing unreachable from the reset; Taxi: 400 states).
-    expert : OptimalExpert, optional
-        Default: the optimal expert of the environment.
+        ``"uniform"`` needs the ``P`` table (to know those states and start
+        there).
+    expert : optional
+        The demonstrator: a function ``state -> action`` on the value-index
+        vector, an object with ``act_batch``/``act``, a class (instantiated
+        without arguments) or its ``package.module:function`` name, every
+        answer checked (:class:`~factored_reco.data.user_expert.CheckedExpert`).
+        Default: the optimal policy of ``P`` (:class:`OptimalExpert`); an
+        environment without ``P`` needs one.
     max_steps : int, optional
         Episode cap; default: the environment's registered
         ``max_episode_steps`` (Taxi-v4: 200, FrozenLake-v1: 100), 200 where it
         registers none.
     dynamics : TabularDynamics, optional
-        Default: read from the environment.
+        Default: read from the environment (``None`` there: no ``P`` table).
     warn : bool
         Warn (:class:`CollectWarning`) when every trajectory is the same.
     allow_env_module : str or sequence of str, optional
@@ -313,6 +327,16 @@ def collect(
     Dataset
         ``terminated`` is true only where the task itself ended; an episode
         cut by ``max_steps`` ends on a transition with ``terminated == False``.
+
+    Raises
+    ------
+    ConfigError
+        No expert for an environment without ``P``; ``start="uniform"``
+        without ``P``; a bad count, cap or epsilon.
+    ExpertError
+        The expert raised, or answered something that is not one action per state.
+    ModelFileError
+        The environment cannot be made, or its spaces do not match the model.
 
     Warns
     -----
@@ -344,6 +368,17 @@ def collect(
     >>> e = collect("taxi", 20, seed=0, epsilon=0.3)
     >>> round(e.n_explored / len(e), 1), len(e.expert_steps()) == len(e) - e.n_explored
     (0.3, True)
+
+    Your own expert, on a task without ``P`` (gymnasium's Blackjack):
+
+    >>> cards = FactoredModel.from_dict({
+    ...     "model": {"name": "cards", "env": "Blackjack-v1"},
+    ...     "variables": {"total": {"size": 32}, "shown": {"size": 11}, "ace": {"size": 2}},
+    ...     "actions": {"names": ["stick", "hit"]},
+    ... })
+    >>> hands = collect(cards, 100, seed=0, expert=lambda s: "hit" if s[0] < 17 else "stick")
+    >>> bool(np.all((hands.states[:, 0] < 17) == (hands.actions == 1)))
+    True
     """
     model = load_model(model)
     if start not in START_RULES:
@@ -356,13 +391,34 @@ def collect(
         isinstance(epsilon, (int, float)) and 0.0 <= float(epsilon) <= 1.0
     ):
         raise ConfigError(f"epsilon must be a number in [0, 1]; got {epsilon!r}")
-    dyn = (
-        dynamics if dynamics is not None else dynamics_for(model, allow_env_module=allow_env_module)
-    )
-    expert = expert if expert is not None else OptimalExpert(dyn)
+    stepper = None
+    if dynamics is None:
+        stepper = EnvStepper(model, max_steps=max_steps, allow_env_module=allow_env_module)
+        dynamics = stepper.dynamics()
+    if dynamics is None:
+        require_table_or_expert(model, expert is not None, start)
     rng = as_rng(seed)
-    starts = dyn.sample_starts(n_trajectories, rng, start)
-    out = rollout(dyn, expert.act_ids, starts, rng, dyn.episode_limit(max_steps), float(epsilon))
+    if dynamics is not None:
+        dyn = dynamics
+        if expert is None:
+            act_ids = OptimalExpert(dyn).act_ids
+        elif hasattr(expert, "act_ids"):
+            act_ids = expert.act_ids
+        else:
+            checked, space = checked_expert(expert, model), FactoredSpace(model.sizes)
+            act_ids = lambda ids: checked.act_batch(space.decode(ids))  # noqa: E731
+        starts = dyn.sample_starts(n_trajectories, rng, start)
+        out = rollout(dyn, act_ids, starts, rng, dyn.episode_limit(max_steps), float(epsilon))
+        space = FactoredSpace(model.sizes)
+        out["states"], out["next_states"] = (
+            space.decode(out["states"]),
+            space.decode(out["next_states"]),
+        )
+    else:
+        stepper.check(seed=int(rng.integers(2**31 - 1)))
+        out = _collect_by_steps(
+            stepper, checked_expert(expert, model), n_trajectories, rng, epsilon
+        )
     if warn and identical_trajectories(out["states"], out["actions"], out["episode"]):
         warnings.warn(
             f"all {n_trajectories} trajectories are identical, so the data covers one path "
@@ -371,12 +427,11 @@ def collect(
             CollectWarning,
             stacklevel=2,
         )
-    space = FactoredSpace(model.sizes)
     return Dataset(
         model,
-        space.decode(out["states"]),
+        out["states"],
         out["actions"],
-        space.decode(out["next_states"]),
+        out["next_states"],
         out["rewards"],
         out["terminated"],
         out["episode"],
@@ -385,6 +440,53 @@ def collect(
         + (f" epsilon={float(epsilon):g}" if epsilon else "")
         + ">",
     )
+
+
+def require_table_or_expert(model: FactoredModel, has_expert: bool, start: str) -> None:
+    """What an environment without a ``P`` table cannot do: refused before any work.
+
+    Without ``P`` there is no optimal expert to compute (the user's expert is
+    needed) and no list of the states an episode can be in (``start="uniform"``
+    cannot start there).
+
+    Raises
+    ------
+    ConfigError
+    """
+    if not has_expert:
+        raise ConfigError(
+            f"{model.source}: [model] env {model.env!r} has no transition table P, so there is "
+            "no optimal expert to compute; pass your own: --expert package.module:function "
+            "(Python: expert=...), a function state -> action on the value indices"
+        )
+    if start == "uniform":
+        raise ConfigError(
+            f"{model.source}: start 'uniform' needs the environment's transition table P (to "
+            f"know the states an episode can be in and to start there); [model] env "
+            f"{model.env!r} has none: use start 'reset' (--start reset)"
+        )
+
+
+def _collect_by_steps(stepper, expert, n: int, rng: np.random.Generator, epsilon: float) -> dict:
+    """Expert episodes stepped by ``env.step``, each reset with its own seed drawn from ``rng``."""
+    seeds = rng.integers(0, 2**31 - 1, size=int(n))
+    n_actions = stepper.model.n_actions
+    explore = [np.random.default_rng([int(s), 1]) for s in seeds] if epsilon > 0 else None
+
+    def act(states, episodes, steps):
+        a = expert.act_batch(states)
+        if explore is None:
+            return a
+        gens = [explore[e] for e in episodes.tolist()]
+        drawn = np.array([g.random() < epsilon for g in gens], dtype=bool)
+        for j in np.flatnonzero(drawn):
+            a[j] = gens[j].integers(n_actions)
+        return a, drawn
+
+    out = stepper.rollout(act, seeds)
+    if epsilon > 0:
+        out["explored"] = out["flags"].astype(bool)
+    return out
 
 
 def identical_trajectories(states, actions, episode) -> bool:
