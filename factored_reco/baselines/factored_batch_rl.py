@@ -11,7 +11,8 @@ parameters are not. :class:`FactoredBatchRL` fits, for every action ``a``,
   expectation ``E[r | pa_r, a]`` (for maximum likelihood, the mean reward of
   the transitions with that parent configuration),
 - the terminal node ``P(terminated | pa_d, a)``, parents
-  ``model.dbn.terminal_parents()``,
+  ``model.dbn.terminal_parents()`` (an action declared ``terminal = "always"``
+  ends the episode with probability 1, whatever the data),
 
 (for the reward and terminal nodes, the parents the node has under some
 action, so one parent set serves every action; the action is a parent too),
@@ -536,6 +537,8 @@ class FactoredBatchRL(BasePolicy):
                 term = np.where(self._terminal_totals[a][t_cfg] > 0, term, 0.0)
                 r = np.where(self._reward_totals[a][r_cfg] > 0, r, self.r_min_)
                 r = np.where(unseen[a], self.r_min_ / (1.0 - self.gamma), r)
+            if model.dbn.ends_always(aname):  # declared: this action always ends the episode
+                term = np.ones_like(term)
             p = p * (1.0 - term[rows])
             live = p > 0
             rows, cols, p = rows[live], cols[live], p[live]

@@ -239,20 +239,42 @@ def _add_experiment(sub) -> None:
     """``factored-reco experiment``."""
     c = sub.add_parser(
         "experiment",
-        help="the tabular experiment on a model file, or one of the paper's experiments",
+        help="RECO against the baselines on any model file (tabular or continuous), or one of "
+        "the paper's experiments",
+        description="Tabular models: for every data size and trial, expert data from the "
+        "environment (stepped through its P table where it has one, else env.step), then every "
+        "agent tested from the same start states, a request answered by the expert. Continuous "
+        "models: the same with continuous RECO (PPO on the recovery simulator); they need "
+        "--expert. Every setting is checked against the model before any work.",
     )
     c.add_argument(
         "name",
         metavar="MODEL",
         help=f"the paper's experiments: {', '.join(EXPERIMENTS)}; deployment (then MODEL2); "
-        "otherwise a tabular model file or bundled model name whose [model] env has a "
-        "transition table P (a file of one of those names: write ./NAME)",
+        "otherwise a model file or bundled model name, tabular or continuous (a file of one of "
+        "those names: write ./NAME)",
     )
     c.add_argument(
         "target",
         nargs="?",
         metavar="MODEL2",
         help="with 'deployment': the tabular model to deploy on (experiment deployment MODEL)",
+    )
+    c.add_argument(
+        "--expert",
+        metavar="MODULE:FUNCTION",
+        help="the expert, demonstrator and supervisor (= --set expert=...): a callable state -> "
+        "action, a class or an object with act_batch/act (code you name here runs). Tabular: "
+        "default the optimal policy of the environment's P table, needed where it has none; "
+        "continuous: required",
+    )
+    c.add_argument(
+        "--start",
+        metavar="START",
+        help="start states of the test episodes: reset (the environment's), uniform (tabular: "
+        "over the states an episode can be in, needs P, for expert and test episodes, = --set "
+        "start=...; continuous: within the bounds, = --set test_start=...), or for continuous "
+        "models a box VAR=LOW:HIGH,... (default: tabular reset, continuous uniform)",
     )
     c.add_argument(
         "--trials",
@@ -282,7 +304,9 @@ def _add_experiment(sub) -> None:
     c.add_argument(
         "--quick",
         action="store_true",
-        help="a reduced grid that shows the shapes in well under a minute",
+        help="a reduced grid that shows the shapes in under a minute (tabular: 6 sizes x 30 "
+        "trials; continuous: 1 trial per size, PPO 2048 steps, 20 test episodes); the summary "
+        "says it is a quick run",
     )
     c.add_argument("--no-progress", action="store_true", help="no progress bar")
     c.add_argument(
@@ -290,7 +314,8 @@ def _add_experiment(sub) -> None:
         action="append",
         default=[],
         metavar="FIELD=VALUE",
-        help="override any field of the experiment's config (repeatable)",
+        help="override any field of the experiment's config (repeatable; the fields: "
+        "docs/reproducing-the-paper.md, docs/continuous.md)",
     )
     _allow_env_module_option(c)
 

@@ -3,15 +3,19 @@
 Which experiment a name means is :func:`~factored_reco.experiments.dispatch.experiment_for`;
 this module turns the command's options into that experiment's
 configuration (``--quick``, ``--trials``, ``--trajectories``, ``--episodes``,
-``--seed``, ``--allow-env-module``, then every ``--set FIELD=VALUE``), runs it
-into ``--out`` and prints the summary and the paths of the outputs.
+``--seed``, ``--allow-env-module``, ``--expert``, ``--start``, then every
+``--set FIELD=VALUE``), runs it into ``--out`` and prints the summary and the
+paths of the outputs. A flag and the ``--set`` field it stands for are checked
+by the same rule (:data:`~factored_reco.experiments.config.RULES`); the
+experiment's ``validate`` then checks every setting against the model (the
+environment, the start rule, the expert asked once) before any work.
 
 Examples
 --------
 >>> import argparse
 >>> from factored_reco.experiments.tabular import QUICK, TabularConfig
->>> args = argparse.Namespace(quick=True, trials=3, trajectories=None, episodes=None,
-...                           seed=None, allow_env_module=None, set=["gamma_o=0.9"])
+>>> args = argparse.Namespace(quick=True, trials=3, trajectories=None, episodes=None, seed=None,
+...                           allow_env_module=None, expert=None, start=None, set=["gamma_o=0.9"])
 >>> cfg = config_from_args(TabularConfig(model="hazard_grid"), args, quick=QUICK)
 >>> cfg.trials, cfg.trajectories, cfg.gamma_o
 (3, (1, 10, 20, 50, 80, 150), 0.9)
@@ -30,7 +34,7 @@ from factored_reco.experiments import continuous as continuous_experiment
 from factored_reco.experiments import deployment as deployment_experiment
 from factored_reco.experiments import navigation as navigation_experiment
 from factored_reco.experiments import tabular as tabular_experiment
-from factored_reco.experiments.config import apply_overrides
+from factored_reco.experiments.config import apply_overrides, check_field
 from factored_reco.experiments.dispatch import experiment_for
 from factored_reco.experiments.runner import folder_lock
 from factored_reco.experiments.summary import compact_markdown, summary_markdown
@@ -40,7 +44,10 @@ from factored_reco.experiments.taxi_rainy import rainy_config
 __all__ = ["run_experiment", "run_demo", "config_from_args", "command_line", "CLI_FIELDS"]
 
 #: The ``experiment`` command's options that set config fields of the same name.
-CLI_FIELDS = ("trials", "trajectories", "episodes", "seed", "allow_env_module")
+CLI_FIELDS = ("trials", "trajectories", "episodes", "seed", "allow_env_module", "expert", "start")
+
+#: Options whose field has another name in some experiments: the first field the config has.
+_FIELD_OF = {"start": ("start", "test_start")}
 
 #: Experiments that take a model as a second name (``experiment deployment MODEL``).
 WITH_MODEL = ("deployment",)
@@ -61,15 +68,19 @@ def config_from_args(cfg, args, quick: dict | None = None):
     """
     if quick is not None and args.quick:
         cfg = dataclasses.replace(cfg, **quick)
-    for name in CLI_FIELDS:
-        v = getattr(args, name, None)
-        if v is not None and name not in type(cfg).field_names():
+    fields = type(cfg).field_names()
+    for option in CLI_FIELDS:
+        v = getattr(args, option, None)
+        if v is None:
+            continue
+        name = next((f for f in _FIELD_OF.get(option, (option,)) if f in fields), None)
+        if name is None:
             raise ConfigError(
-                f"--{name.replace('_', '-')} does not apply to this experiment "
-                f"(its settings: {', '.join(type(cfg).field_names())})"
+                f"--{option.replace('_', '-')} does not apply to this experiment "
+                f"(its settings: {', '.join(fields)})"
             )
-        if v is not None:
-            cfg = dataclasses.replace(cfg, **{name: tuple(v) if isinstance(v, list) else v})
+        v = check_field(name, tuple(v) if isinstance(v, list) else v)
+        cfg = dataclasses.replace(cfg, **{name: v})
     return apply_overrides(cfg, args.set)
 
 
@@ -172,7 +183,7 @@ def _navigation(args) -> int:
 def _continuous(args, model: str) -> int:
     """The generic continuous experiment on a model with continuous variables."""
     cont = continuous_experiment
-    cfg = config_from_args(cont.ContinuousConfig(model=model), args).validate()
+    cfg = config_from_args(cont.ContinuousConfig(model=model), args, cont.QUICK).validate()
     out = Path(args.out or f"results/{Path(model).stem}")
     t0 = time.perf_counter()
     with folder_lock(out):  # held until the last output is written

@@ -494,7 +494,40 @@ def _dbn_check(ctx: _Context) -> tuple[list[DBNViolation], int, int]:
             names.index(v.parent),
         )
     )
-    return violations, pairs, len(tests)
+    return violations + _always_violations(ctx), pairs, len(tests)
+
+
+def _always_violations(ctx: _Context) -> list[DBNViolation]:
+    """Actions declared to always end the episode (``terminal = "always"``) that the data shows going on."""
+    model, data = ctx.model, ctx.data
+    if data.terminated is None:
+        return []
+    found = []
+    for name in model.dbn.always_ending():
+        a = model.action_index(name)
+        under = data.actions == a
+        rows = np.flatnonzero(under & ~data.terminated)
+        if len(rows) == 0:
+            continue
+        own = "terminal" in model.dbn.ends.get(name, {})
+        found.append(
+            DBNViolation(
+                action=name,
+                variable="terminal",
+                parent="",
+                declared_parents=(),
+                test="always",
+                evidence=[
+                    f'declared terminal = "always", but {len(rows)} of the '
+                    f"{int(np.count_nonzero(under))} transitions under {name} did not end the "
+                    "episode"
+                ]
+                + ["  " + ctx.example_line(int(r)) for r in rows[: ctx.max_examples]],
+                node="terminal",
+                key=f"[dbn.ends.{name}] terminal" if own else "[dbn] terminal",
+            )
+        )
+    return found
 
 
 def _deterministic_dbn(ctx, a, node, parents, others, rows, S, out) -> list[DBNViolation]:

@@ -263,6 +263,14 @@ def _markdown(r) -> str:
             f"({r.dbn_pairs_checked} (action, node) pairs, {r.dbn_tests} tests)."
         )
     for v in r.dbn_violations:
+        if v.test == "always":
+            add(
+                f"- **`{v.action}` is declared to always end the episode, but the data shows it "
+                f'going on** (`{v.model_key} = "always"`); drop the declaration if the data is right.'
+            )
+            for line in v.evidence:
+                add(f"    - `{line.strip()}`" if line.startswith("  row") else f"  - {line}")
+            continue
         add(
             f"- **`{v.shown}` under `{v.action}` varies with `{v.parent}`** (declared parents: "
             f"{', '.join(v.declared_parents) or 'none'}); add `{v.parent}` to `{v.model_key}` "

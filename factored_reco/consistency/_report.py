@@ -317,7 +317,7 @@ def check_consistency(
     >>> report["xy"].relevant_actions
     ['south', 'north', 'east', 'west']
     """
-    from factored_reco.recovery.mdp import RecoveryMDP, relevant_actions_of
+    from factored_reco.recovery.mdp import RecoveryMDP, always_ending, relevant_actions_of
 
     model, data, ctx, settings = _setup(
         model,
@@ -350,7 +350,7 @@ def check_consistency(
             relevant[vs] = (
                 mdps[vs].relevant_actions()
                 if vs in mdps
-                else relevant_actions_of(expert.abstract(list(vs)))
+                else relevant_actions_of(expert.abstract(list(vs)), always_ending(model))
             )
         return relevant[vs]
 
@@ -634,7 +634,10 @@ def _warn(report: ConsistencyReport) -> None:
         )
     if report.dbn_violations:
         parts = [
-            f"{v.shown} under {v.action} varies with {v.parent} (declared parents: "
+            f'{v.action} is declared to always end the episode ({v.model_key} = "always") but '
+            "did not in the data"
+            if v.test == "always"
+            else f"{v.shown} under {v.action} varies with {v.parent} (declared parents: "
             f"{', '.join(v.declared_parents) or 'none'})"
             for v in report.dbn_violations[:3]
         ]

@@ -133,7 +133,12 @@ def dbn_table(model: FactoredModel) -> dict:
     return {
         a: {
             "variables": {v: list(dbn.parents(v, a)) for v in model.variable_names},
-            "ends": {node: list(dbn.end_parents(node, a)) for node in END_NODES},
+            "ends": {
+                node: "always"
+                if node == "terminal" and dbn.ends_always(a)
+                else list(dbn.end_parents(node, a))
+                for node in END_NODES
+            },
         }
         for a in model.actions
     }
@@ -221,7 +226,8 @@ def _check(model: FactoredModel, variables, declared: bool) -> ModelAbstractionC
             terminal_violations=[],
             dbn_declared=False,
         )
-    acts = list(model.actions)
+    # an action that always ends the episode never moves a recovery MDP: never relevant
+    acts = [a for a in model.actions if not dbn.ends_always(a)]
     structural = [StructuralViolation(*t) for t in dbn.violations(variables, acts)]
     ends = [TerminalViolation(a, o) for a, o in dbn.end_violations(variables, acts)]
     bad = {v.action for v in structural} | {v.action for v in ends}
@@ -346,7 +352,9 @@ def dbn_markdown(model: FactoredModel, add) -> None:
     add("|---|" + "---|" * len(head))
     for a, row in table.items():
         cells = [_names(row["variables"][v]) for v in model.variable_names]
-        cells += [_names(row["ends"][n]) for n in END_NODES]
+        cells += [
+            "always" if row["ends"][n] == "always" else _names(row["ends"][n]) for n in END_NODES
+        ]
         add(f"| `{a}` | " + " | ".join(cells) + " |")
     dbn = model.dbn
     notes = []
@@ -378,9 +386,16 @@ def _markdown(r: ModelReport) -> str:
         f"Model `{m.source}` is valid: {m.n_variables} variables "
         f"({'; '.join(v.describe() for v in m.variables)}), {m.n_actions} actions{size}."
     )
+    always = m.dbn.always_ending() if m.dbn is not None else ()
     add(
-        "No data: every action counts as relevant to every abstraction (with `--data`, only the "
-        "actions that move the abstract state in the data do, and the data-driven checks are added)."
+        "No data: every action counts as relevant to every abstraction"
+        + (
+            f" except {', '.join(f'`{a}`' for a in always)}, which always ends the episode"
+            if always
+            else ""
+        )
+        + " (with `--data`, only the actions that move the abstract state in the data do, and "
+        "the data-driven checks are added)."
     )
     add("")
     add("## Declared DBN")

@@ -72,6 +72,8 @@ __all__ = [
     "make_env",
     "reset_env",
     "StartSetter",
+    "draw_start",
+    "probe_start",
 ]
 
 
@@ -319,6 +321,61 @@ class StartSetter:
         )
 
 
+def draw_start(model: FactoredModel, obs, start, rng: np.random.Generator) -> np.ndarray:
+    """The chosen start state of an episode whose reset observed ``obs`` (``start`` not ``"reset"``)."""
+    s0 = np.asarray(obs, dtype=np.float64).ravel().copy()
+    if start == "uniform":
+        return model.lows + rng.random(model.n_variables) * (model.highs - model.lows)
+    for name, (lo, hi) in start.items():
+        s0[model.variable_index(name)] = lo + rng.random() * (hi - lo)
+    return s0
+
+
+def probe_start(
+    model: FactoredModel,
+    expert,
+    start,
+    *,
+    reset_options: dict | None = None,
+    max_steps: int | None = None,
+    allow_env_module=None,
+    seed: int = 0,
+    setting: str = "--start",
+) -> None:
+    """Check, before any work, that episodes can start as asked and the expert answers there.
+
+    One environment is made, reset (with ``reset_options``), set to a start
+    state drawn by ``start`` (``reset``, ``uniform`` or a box), its
+    observation mapped onto the variables, and the expert asked once: the
+    errors collection would meet in its first episode, at once. ``setting``
+    names the option in the message (``--start``, ``test_start``).
+
+    Raises
+    ------
+    ConfigError
+        The environment refuses the reset options, or cannot start from a
+        chosen state (the message says to use ``reset``).
+    ExpertError, DatasetError, ModelFileError
+        As collection would.
+    """
+    env = make_env(model, max_steps, allow_env_module=allow_env_module)
+    try:
+        options = parse_reset_options(reset_options) if reset_options else None
+        obs, _ = reset_env(env, seed, options, model)
+        if start != "reset":
+            s0 = draw_start(model, obs, start, np.random.default_rng(seed))
+            try:
+                obs = StartSetter(model)(env, obs, s0, seed)
+            except ConfigError as exc:
+                shown = "a box" if isinstance(start, dict) else repr(start)
+                raise ConfigError(f"{setting} {shown}: {exc}") from None
+        clipped = np.zeros(model.n_variables, dtype=np.int64)
+        state = _map_obs(model, obs, _tolerance(model), clipped, f"{model.env}, reset")
+        CheckedExpert(expert, model).act_batch(state[None, :])
+    finally:
+        env.close()
+
+
 def _tolerance(model: FactoredModel) -> np.ndarray:
     lows, highs = model.lows, model.highs
     ulp = np.maximum(
@@ -417,13 +474,7 @@ def collect_continuous(
         obs, _ = reset_env(env, ep_seed, options, model)
         where = f"{model.env} episode {ep}"
         if start == "uniform" or box is not None:
-            s0 = np.asarray(obs, dtype=np.float64).ravel().copy()
-            if start == "uniform":
-                s0 = model.lows + rng.random(model.n_variables) * (model.highs - model.lows)
-            else:
-                for name, (lo, hi) in box.items():
-                    s0[model.variable_index(name)] = lo + rng.random() * (hi - lo)
-            obs = setter(env, obs, s0, ep_seed)
+            obs = setter(env, obs, draw_start(model, obs, box or start, rng), ep_seed)
         s = _map_obs(model, obs, tol, clipped, f"{where}, reset")
         total, t = 0.0, 0
         while True:

@@ -271,7 +271,7 @@ def collect(
     start: str = "reset",
     expert=None,
     max_steps: int | None = None,
-    dynamics: TabularDynamics | None = None,
+    dynamics: TabularDynamics | EnvStepper | None = None,
     warn: bool = True,
     allow_env_module: str | Sequence[str] | None = None,
     epsilon: float = 0.0,
@@ -308,8 +308,10 @@ def collect(
         Episode cap; default: the environment's registered
         ``max_episode_steps`` (Taxi-v4: 200, FrozenLake-v1: 100), 200 where it
         registers none.
-    dynamics : TabularDynamics, optional
-        Default: read from the environment (``None`` there: no ``P`` table).
+    dynamics : TabularDynamics or EnvStepper, optional
+        The ``P`` table's dynamics, or the environment to step
+        (:class:`~factored_reco.envs.stepping.EnvStepper`); default: read
+        from the environment (the table where it has one).
     warn : bool
         Warn (:class:`CollectWarning`) when every trajectory is the same.
     allow_env_module : str or sequence of str, optional
@@ -392,7 +394,9 @@ def collect(
     ):
         raise ConfigError(f"epsilon must be a number in [0, 1]; got {epsilon!r}")
     stepper = None
-    if dynamics is None:
+    if isinstance(dynamics, EnvStepper):
+        stepper, dynamics = dynamics, None
+    elif dynamics is None:
         stepper = EnvStepper(model, max_steps=max_steps, allow_env_module=allow_env_module)
         dynamics = stepper.dynamics()
     if dynamics is None:
@@ -404,6 +408,8 @@ def collect(
             act_ids = OptimalExpert(dyn).act_ids
         elif hasattr(expert, "act_ids"):
             act_ids = expert.act_ids
+        elif getattr(expert, "actions_", None) is not None:  # tabulated on every state
+            act_ids = expert.actions_.__getitem__
         else:
             checked, space = checked_expert(expert, model), FactoredSpace(model.sizes)
             act_ids = lambda ids: checked.act_batch(space.decode(ids))  # noqa: E731

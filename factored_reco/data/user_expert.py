@@ -74,7 +74,9 @@ def _found(value) -> str:
 
 
 def _spec_error(spec) -> ExpertError:
-    return ExpertError(f"--expert {spec!r}: expected package.module:function, e.g. {EXAMPLE_EXPERT}")
+    return ExpertError(
+        f"--expert {spec!r}: expected package.module:function, e.g. {EXAMPLE_EXPERT}"
+    )
 
 
 def load_expert(spec: str):

@@ -71,7 +71,8 @@ class ObservationMap:
         self.kind = kind
         self.start = start
         self.where = where
-        self._parts = parts  # components: [(kind, count)] per subspace of a Tuple, else None
+        self._parts = parts  # components: [(kind, count, shape)] per subspace of a Tuple, else None
+        self._flat = parts is not None and all(p[0] == "discrete" for p in parts)
         self._space = FactoredSpace(model.sizes)
         self._sizes = np.asarray(model.sizes, dtype=np.int64)
 
@@ -87,6 +88,11 @@ class ObservationMap:
         else:
             if not isinstance(obs, tuple) or len(obs) != len(self._parts):
                 raise self._shape_error(obs)
+            if self._flat:  # a Tuple of Discrete: one number per component
+                try:
+                    return np.array(obs, dtype=np.int64) - self.start
+                except (TypeError, ValueError):
+                    raise self._shape_error(obs) from None
             v = np.concatenate([np.asarray(x).reshape(-1) for x in obs])
         if v.dtype.kind not in "iub" or v.size != self.model.n_variables:
             raise self._shape_error(obs)
@@ -115,8 +121,8 @@ class ObservationMap:
                     f"{self.start}..{self.start + n - 1} of the model's {n} states"
                 )
             return self._space.decode(v)[0]
-        bad = (v < 0) | (v >= self._sizes)
-        if bad.any():
+        if v.min() < 0 or (v >= self._sizes).any():
+            bad = (v < 0) | (v >= self._sizes)
             c = int(np.flatnonzero(bad)[0])
             var = self.model.variables[c]
             raise DatasetError(

@@ -56,16 +56,18 @@ from factored_reco.continuous.collect import (
     _tolerance,
     as_policy,
     collect_continuous,
-    load_expert,
+    draw_start,
     make_env,
     parse_reset_options,
     parse_start_box,
+    probe_start,
     reset_env,
 )
 from factored_reco.continuous.distances import MEASURES, SCALES
 from factored_reco.continuous.transition import AbstractTransition
+from factored_reco.data.user_expert import CheckedExpert, expert_spec
 from factored_reco.exceptions import ConfigError
-from factored_reco.experiments.config import ExperimentConfig
+from factored_reco.experiments.config import ExperimentConfig, check_rows
 from factored_reco.experiments.navigation import plot_figure6
 from factored_reco.experiments.runner import run_in_folder, task_seed, trial_tasks
 from factored_reco.experiments.summary import paired_markdown, summary_markdown
@@ -73,6 +75,7 @@ from factored_reco.model.factored_model import load_model
 
 __all__ = [
     "ContinuousConfig",
+    "QUICK",
     "run",
     "run_task",
     "fit_task",
@@ -100,6 +103,17 @@ COLUMNS = (
 )
 
 
+#: The reduced grid of ``--quick``: one trial per size, short training, few test episodes.
+QUICK = {
+    "trials": 1,
+    "episodes": 20,
+    "ppo_timesteps": 2048,
+    "imitation_epochs": 200,
+    "transition_epochs": 200,
+    "quick": True,
+}
+
+
 @dataclass
 class ContinuousConfig(ExperimentConfig):
     """Configuration of the generic continuous experiment."""
@@ -107,7 +121,7 @@ class ContinuousConfig(ExperimentConfig):
     model: str = ""
     """Model file or bundled name (continuous variables, ``[model] env``)."""
     expert: str = ""
-    """Scripted expert ``package.module:function`` (a callable state -> action)."""
+    """The expert ``package.module:function`` (``--expert``): a callable state -> action, a class or an object with ``act_batch``/``act``."""
     trajectories: tuple[int, ...] = (5, 20)
     """Numbers of expert trajectories to sweep."""
     trials: int = 3
@@ -119,7 +133,7 @@ class ContinuousConfig(ExperimentConfig):
     demo_start: str = "reset"
     """Start states of demonstrations: ``reset``, ``uniform`` or ``VAR=LOW:HIGH,...``."""
     test_start: str = "uniform"
-    """Start states of test episodes (perturbed): ``reset``, ``uniform`` or ``VAR=LOW:HIGH,...``."""
+    """Start states of test episodes (perturbed; ``--start``): ``reset``, ``uniform`` or ``VAR=LOW:HIGH,...``."""
     demo_reset_options: str = ""
     """``KEY=VALUE,...`` passed to ``env.reset(options=...)`` of demonstrations."""
     test_reset_options: str = ""
@@ -156,6 +170,8 @@ class ContinuousConfig(ExperimentConfig):
     """``terminated``, ``survived`` or ``auto`` (what most demonstrations show)."""
     allow_env_module: tuple[str, ...] = ()
     """Modules allowed to be imported to register the model's environment (``--allow-env-module``)."""
+    quick: bool = False
+    """Whether this is ``--quick``'s reduced grid (a label: the summary says so)."""
 
     def resolved_abstractions(self, model) -> list[str]:
         return list(self.abstractions) or list(model.abstractions)
@@ -197,11 +213,9 @@ class ContinuousConfig(ExperimentConfig):
                 f"{model.source}: the continuous experiment needs a scripted expert: "
                 "--set expert=package.module:function (e.g. factored_reco.experts:mountain_car_expert)"
             )
-        load_expert(self.expert)
-        for name in ("demo_start", "test_start"):
-            v = getattr(self, name)
-            if v not in ("reset", "uniform"):
-                parse_start_box(model, [x for x in v.split(",") if x.strip()])
+        expert_spec(self.expert)
+        expert = CheckedExpert(self.expert, model)
+        starts = {name: _start(model, getattr(self, name)) for name in ("demo_start", "test_start")}
         for name in ("demo_reset_options", "test_reset_options"):
             parse_reset_options(getattr(self, name))
         for a in self.resolved_abstractions(model):
@@ -222,6 +236,25 @@ class ContinuousConfig(ExperimentConfig):
             raise ConfigError(f"success must be auto, terminated or survived; got {self.success!r}")
         if self.max_steps < 0:
             raise ConfigError(f"max_steps must be >= 0; got {self.max_steps}")
+        check_rows(
+            len(self.trajectories) * self.trials * len(self.agent_names(model)),
+            "this grid",
+        )
+        # before any work: the environment, the starts and the expert, once each (no torch yet)
+        for which, options in (
+            ("demo", self.demo_reset_options),
+            ("test", self.test_reset_options),
+        ):
+            probe_start(
+                model,
+                expert,
+                starts[f"{which}_start"],
+                reset_options=options,
+                max_steps=self.max_steps or None,
+                allow_env_module=self.allow_env_module,
+                seed=self.seed,
+                setting="test_start (--start)" if which == "test" else "demo_start",
+            )
         return self
 
 
@@ -256,13 +289,7 @@ def rollout_env(
         ep_seed = int(rng.integers(2**31 - 1))
         obs, _ = reset_env(env, ep_seed, reset_options, model)
         if start == "uniform" or isinstance(start, dict):
-            s0 = np.asarray(obs, dtype=np.float64).ravel().copy()
-            if start == "uniform":
-                s0 = model.lows + rng.random(model.n_variables) * (model.highs - model.lows)
-            else:
-                for name, (lo, hi) in start.items():
-                    s0[model.variable_index(name)] = lo + rng.random() * (hi - lo)
-            obs = setter(env, obs, s0, ep_seed)
+            obs = setter(env, obs, draw_start(model, obs, start, rng), ep_seed)
         states[i] = _map_obs(model, obs, tol, clipped, f"{model.env} test episode {i}")
     returns, lengths, last = np.zeros(n), np.zeros(n, dtype=np.int64), np.zeros(n)
     terminated = np.zeros(n, dtype=bool)
@@ -346,7 +373,7 @@ def fit_task(config: dict, n: int, trial: int) -> dict:
     n, trial = int(n), int(trial)
     data_ss, test_ss, learn_ss = task_seed(cfg.seed, n, trial).spawn(3)
     ls = int(learn_ss.generate_state(1)[0] % (2**31 - 1))
-    expert = load_expert(cfg.expert)
+    expert = CheckedExpert(cfg.expert, model)
     max_steps = cfg.max_steps or None
     data, _ = collect_continuous(
         model,
@@ -546,7 +573,14 @@ def write_outputs(rows, out_dir, cfg: ContinuousConfig, command=None, seconds=No
     }
     head = (
         f"# {Path(cfg.model).stem}: {cfg.trials} trials x {cfg.episodes} test episodes per data size\n\n"
-        f"Expert `{cfg.expert}`; demonstrations start `{_start_text(cfg.demo_start, cfg.demo_reset_options)}`, "
+        + (
+            "**A quick run** (`--quick`): one trial per data size and short training (PPO "
+            f"{cfg.ppo_timesteps} steps); it shows that the pipeline runs, not what the full "
+            "grid would show (run without `--quick` for it).\n\n"
+            if cfg.quick
+            else ""
+        )
+        + f"Expert `{cfg.expert}`; demonstrations start `{_start_text(cfg.demo_start, cfg.demo_reset_options)}`, "
         f"test episodes `{_start_text(cfg.test_start, cfg.test_reset_options)}`; "
         f"thresholds data-relative (quantiles {cfg.quantile_d}, {cfg.quantile_mu}, scale {cfg.scale}); "
         f"PPO {cfg.ppo_timesteps} steps; seed {cfg.seed}; the full configuration is in config.json.\n\n"

@@ -56,6 +56,7 @@ from factored_reco.agents.reco import RecoAgent
 from factored_reco.base import REQUEST
 from factored_reco.data.dataset import Dataset
 from factored_reco.exceptions import ConfigError
+from factored_reco.experiments._tabular_context import stepper as _stepper
 from factored_reco.experiments.config import ExperimentConfig
 from factored_reco.experiments.plots import plot_curves
 from factored_reco.experiments.rollouts import PolicyTable, episode_keys, rollout_tables
@@ -166,6 +167,13 @@ class DeploymentConfig(ExperimentConfig):
         """
 
         self.check_sweep(("trials", "episodes", "trials_per_task"))
+        if not _stepper(self.model, tuple(self.allow_env_module)).has_table:
+            model = _stepper(self.model, tuple(self.allow_env_module)).model
+            raise ConfigError(
+                f"{model.source}: experiment deployment steps the environment's transition table "
+                f"P (its supervisor is the optimal policy of P); [model] env {model.env!r} has "
+                "none: run experiment MODEL --expert package.module:function instead"
+            )
         tab = self.tabular().validate()
         model = _context(tab.model, tab.allow_env_module)[0]
         bases = list(BASE_AGENTS) + [f"reco_{a}" for a in model.abstractions]

@@ -50,7 +50,14 @@ from factored_reco.base import REQUEST
 from factored_reco.envs.tabular import TabularDynamics
 from factored_reco.exceptions import ConfigError
 
-__all__ = ["PolicyTable", "RolloutResult", "rollout_tables", "episode_keys", "counter_uniforms"]
+__all__ = [
+    "PolicyTable",
+    "RolloutResult",
+    "rollout_tables",
+    "rollout_env_tables",
+    "episode_keys",
+    "counter_uniforms",
+]
 
 _MASK64 = (1 << 64) - 1
 _GOLDEN = 0x9E3779B97F4A7C15
@@ -81,10 +88,27 @@ def episode_keys(seed, n: int) -> np.ndarray:
         return _mix64(base + np.arange(n, dtype=np.uint64) * np.uint64(_GOLDEN))
 
 
-def counter_uniforms(keys: np.ndarray, step: int, stream: int) -> np.ndarray:
-    """Uniforms in ``[0, 1)``, one per key, for one step and stream (53-bit precision)."""
-    offset = np.uint64(((2 * int(step) + int(stream) + 1) * _GOLDEN) & _MASK64)
-    z = _mix64(_mix64(keys + offset) ^ offset)
+def counter_uniforms(keys: np.ndarray, step, stream: int) -> np.ndarray:
+    """Uniforms in ``[0, 1)``, one per key, for one step (or one step per key) and stream.
+
+    53-bit precision. ``step`` is an int, or an array of one step per key
+    (episodes that are at different steps); the uniform of a key and a step
+    is the same either way.
+
+    Examples
+    --------
+    >>> k = episode_keys(0, 3)
+    >>> bool(np.all(counter_uniforms(k, np.array([4, 4, 4]), 0) == counter_uniforms(k, 4, 0)))
+    True
+    """
+    if np.ndim(step) == 0:
+        offset = np.uint64(((2 * int(step) + int(stream) + 1) * _GOLDEN) & _MASK64)
+    else:
+        count = 2 * np.asarray(step, dtype=np.int64) + int(stream) + 1
+        with np.errstate(over="ignore"):
+            offset = count.astype(np.uint64) * np.uint64(_GOLDEN)
+    with np.errstate(over="ignore"):
+        z = _mix64(_mix64(keys + offset) ^ offset)
     return (z >> _S11).astype(np.float64) * (1.0 / 9007199254740992.0)
 
 
@@ -339,3 +363,72 @@ def rollout_tables(
             for i, (k, dt) in enumerate(zip(names, dtypes))
         }
     return RolloutResult(returns, requests, steps, terminated, end_rewards, request_log)
+
+
+def rollout_env_tables(
+    stepper,
+    tables: Sequence[PolicyTable | None],
+    seeds,
+    *,
+    table_index,
+    keys,
+    supervisor,
+) -> RolloutResult:
+    """:func:`rollout_tables` in an environment without a ``P`` table: it steps itself.
+
+    Every episode resets with its seed (the same seeds for every agent: the
+    same start states) and steps its environment
+    (:meth:`~factored_reco.envs.stepping.EnvStepper.rollout`); an agent's
+    action is drawn from its table with the episode's counter-based uniforms
+    (stream 0, as :func:`rollout_tables`), and where it requests, the
+    ``supervisor`` answers (``act_batch`` on the factored states), counted as
+    a request. A table of ``None`` is the supervisor itself acting (the
+    expert agent; nothing counted).
+
+    Parameters
+    ----------
+    stepper : EnvStepper
+    tables : sequence of PolicyTable or None
+    seeds : int array (n,)
+        The reset seed of every episode.
+    table_index, keys : arrays (n,)
+        Which table each episode follows, and its 64-bit key (:func:`episode_keys`).
+    supervisor : object with ``act_batch``
+
+    Returns
+    -------
+    RolloutResult
+        Without ``request_log``.
+    """
+    from factored_reco.model.space import FactoredSpace
+
+    model = stepper.model
+    space = FactoredSpace(model.sizes)
+    S, A = space.n, model.n_actions
+    itself = np.array([t is None for t in tables], dtype=bool)
+    filler = PolicyTable.from_actions(np.zeros(S, dtype=np.int64), A)
+    cdf, request, det = _stack([filler if t is None else t for t in tables], S, A)
+    tix = np.asarray(table_index, dtype=np.int64)
+    keys = np.asarray(keys, dtype=np.uint64)
+    if tix.shape != (len(seeds),) or keys.shape != (len(seeds),):
+        raise ConfigError("table_index and keys must hold one entry per seed")
+
+    def act(states, episodes, steps):
+        t = tix[episodes]
+        row = t * S + space.encode(states)
+        a = det[row]
+        sto = np.flatnonzero(a < 0)
+        if len(sto):
+            u = counter_uniforms(keys[episodes[sto]], steps[sto], 0)
+            a[sto] = np.minimum((u[:, None] >= cdf[row[sto]]).sum(axis=1), A - 1)
+        by_sup = itself[t]
+        asked = request[row] & ~by_sup
+        ask = asked | by_sup
+        if ask.any():
+            a[ask] = supervisor.act_batch(states[ask])
+        return a, asked
+
+    out = stepper.rollout(act, seeds, transitions=False)
+    return RolloutResult(
+        out["returns"], out["flag_counts"], out["lengths"], out["ended"], out["end_rewards"]
+    )

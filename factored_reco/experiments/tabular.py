@@ -77,16 +77,21 @@ import numpy as np
 from factored_reco._io import atomic_write_text
 from factored_reco.base import REQUEST
 from factored_reco.consistency import check_abstractions
-from factored_reco.envs import dynamics_for
+from factored_reco.data.user_expert import expert_spec
 from factored_reco.exceptions import ConfigError
-from factored_reco.experiments.config import ExperimentConfig
+from factored_reco.experiments._tabular_context import check_task, context
+from factored_reco.experiments._tabular_context import stepper as _stepper
+from factored_reco.experiments.config import ExperimentConfig, check_rows
 from factored_reco.experiments.config import apply_overrides as _apply_overrides
 from factored_reco.experiments.plots import plot_results
-from factored_reco.experiments.rollouts import PolicyTable, episode_keys, rollout_tables
+from factored_reco.experiments.rollouts import (
+    PolicyTable,
+    episode_keys,
+    rollout_env_tables,
+    rollout_tables,
+)
 from factored_reco.experiments.runner import run_in_folder, task_seed, trial_tasks
 from factored_reco.experiments.summary import compact_markdown, summary_markdown
-from factored_reco.model.factored_model import load_model
-from factored_reco.model.space import FactoredSpace
 
 __all__ = [
     "TabularConfig",
@@ -154,7 +159,9 @@ class TabularConfig(ExperimentConfig):
     start: str = "reset"
     """Start states of expert and test episodes: ``reset`` (the environment's reset distribution) or ``uniform`` (the states an episode can be in)."""
     model: str = ""
-    """Model name or file; its ``[model] env`` must be a gymnasium environment with a ``P`` table."""
+    """Model name or file; its ``[model] env`` names the gymnasium environment (with or without a ``P`` table)."""
+    expert: str = ""
+    """The expert ``package.module:function`` (``--expert``): demonstrator and supervisor, asked on the value indices (empty: the optimal policy of the environment's ``P`` table, which an environment without one cannot give)."""
     abstractions: tuple[str, ...] = ()
     """Abstractions of the single-abstraction RECO agents; Dynamic RECO uses them all (empty: every declared one)."""
     nn_abstraction: str = ""
@@ -175,6 +182,8 @@ class TabularConfig(ExperimentConfig):
     """Training steps of the d3rlpy agents (0: each algorithm's documented default, :data:`factored_reco.baselines.peers.SETTINGS`)."""
     allow_env_module: tuple[str, ...] = ()
     """Modules allowed to be imported to register the model's environment (``--allow-env-module``; recorded, so a resumed run and every worker import the same)."""
+    quick: bool = False
+    """Whether this is ``--quick``'s reduced grid (a label: the summary says so)."""
 
     def validate(self) -> TabularConfig:
         """Check ranges and names; returns a copy with every empty field filled from the model.
@@ -199,7 +208,9 @@ class TabularConfig(ExperimentConfig):
                 "model must name a model file or a bundled model (--set model=... or "
                 "factored-reco experiment MODEL)"
             )
-        model, dyn = _context(self.model, self.allow_env_module)[:2]
+        if self.expert:
+            expert_spec(self.expert)
+        model, dyn = _context(self.model, self.allow_env_module, self.expert)[:2]
         abstractions = self.abstractions or tuple(model.abstractions)
         for a in abstractions:
             model.abstraction(a)
@@ -238,13 +249,16 @@ class TabularConfig(ExperimentConfig):
                 )
         if len(set(agents)) != len(agents):
             raise ConfigError(f"agents lists an agent twice: {list(agents)}")
-        return dataclasses.replace(
-            self,
-            abstractions=abstractions,
-            nn_abstraction=nn,
-            max_steps=dyn.episode_limit(self.max_steps or None),
-            agents=agents,
+        if dyn is not None:
+            limit = dyn.episode_limit(self.max_steps or None)
+        else:
+            limit = _stepper(self.model, self.allow_env_module, self.max_steps).limit
+        done = dataclasses.replace(
+            self, abstractions=abstractions, nn_abstraction=nn, max_steps=limit, agents=agents
         )
+        check_rows(len(self.trajectories) * self.trials * len(agents), "this grid")
+        check_task(done)
+        return done
 
 
 def _finest(model, abstractions) -> str:
@@ -267,7 +281,7 @@ def _nn_variables(model, spec: str) -> tuple[str, ...]:
 
 
 #: The reduced grid of ``--quick`` (and ``make demo``): 6 sizes x 30 trials.
-QUICK = {"trajectories": (1, 10, 20, 50, 80, 150), "trials": 30}
+QUICK = {"trajectories": (1, 10, 20, 50, 80, 150), "trials": 30, "quick": True}
 
 
 def quick_config(**overrides) -> TabularConfig:
@@ -278,17 +292,12 @@ def quick_config(**overrides) -> TabularConfig:
 # ------------------------------------------------------------ one process's context
 
 
-@functools.lru_cache(maxsize=8)
-def _context(model_name: str, allow_env_module: tuple[str, ...] = ()):
-    """Model, true dynamics, optimal expert and the enumerated states (cached per process)."""
-    from factored_reco.experts import OptimalExpert
+def _context(model_name: str, allow_env_module: tuple[str, ...] = (), expert: str = ""):
+    """Model, true dynamics (``None`` without ``P``), expert and the enumerated states (cached per process).
 
-    model = load_model(model_name)
-    dyn = dynamics_for(model, allow_env_module=allow_env_module)
-    expert = OptimalExpert(dyn)
-    space = FactoredSpace(model.sizes)
-    ids = np.arange(space.n, dtype=np.int64)
-    return model, dyn, expert, ids, space.decode(ids)
+    See :func:`factored_reco.experiments._tabular_context.context`.
+    """
+    return context(model_name, tuple(allow_env_module), expert)
 
 
 def agent_seed(roll_seed: np.random.SeedSequence, agent: str) -> np.random.SeedSequence:
@@ -313,26 +322,31 @@ def cell_inputs(cfg: TabularConfig, n_trajectories: int, trial: int):
     data : Dataset
         ``n`` expert trajectories.
     starts : int64 array (episodes,)
-        Test start state ids, shared by every agent.
+        Test start state ids, shared by every agent; without a ``P`` table,
+        the environment's reset seeds of the test episodes.
     roll_seed : numpy.random.SeedSequence
         Parent of the agents' rollout seeds (see :func:`agent_seed`).
     """
     from factored_reco.data.collection import collect
 
     cfg = cfg.validate()
-    model, dyn, expert, _, _ = _context(cfg.model, cfg.allow_env_module)
+    model, dyn, expert, _, _ = _context(cfg.model, cfg.allow_env_module, cfg.expert)
     data_ss, start_ss, roll_ss = task_seed(cfg.seed, n_trajectories, trial).spawn(3)
+    env = dyn if dyn is not None else _stepper(cfg.model, cfg.allow_env_module, cfg.max_steps)
     data = collect(
         model,
         n_trajectories,
         np.random.default_rng(data_ss),
         start=cfg.start,
         expert=expert,
-        dynamics=dyn,
+        dynamics=env,
         max_steps=cfg.max_steps,
         warn=False,
     )
-    starts = dyn.sample_starts(cfg.episodes, np.random.default_rng(start_ss), cfg.start)
+    if dyn is not None:
+        starts = dyn.sample_starts(cfg.episodes, np.random.default_rng(start_ss), cfg.start)
+    else:  # the environment's reset seeds: the same start states for every agent
+        starts = np.random.default_rng(start_ss).integers(0, 2**31 - 1, size=cfg.episodes)
     return data, starts, roll_ss
 
 
@@ -377,8 +391,13 @@ def run_cell_tables(
     from factored_reco.agents.reco import RecoAgent
 
     cfg = cfg.validate()
-    model, dyn, expert, ids, states = _context(cfg.model, cfg.allow_env_module)
-    sup = expert.actions_ if expert_actions is None else np.asarray(expert_actions)
+    model, dyn, expert, ids, states = _context(cfg.model, cfg.allow_env_module, cfg.expert)
+    if expert_actions is not None:
+        sup = np.asarray(expert_actions)
+    elif dyn is not None:
+        sup = expert.actions_
+    else:  # asked as the episodes run (rollout_env_tables): a placeholder in the tables
+        sup = np.zeros(len(ids), dtype=np.int64)
     S, A = len(ids), model.n_actions
     imit = ImitationPolicy(greedy=cfg.greedy_imitation).fit(data)
     sd = data.visited_ids
@@ -419,7 +438,8 @@ def run_cell_tables(
     tables: dict[str, PolicyTable] = {}
     for name in cfg.agents:
         if name == "expert":
-            tables[name] = PolicyTable.from_actions(expert.actions_, A)
+            # without P, the expert itself acts as the episodes run (rollout_env_tables: None)
+            tables[name] = None if dyn is None else PolicyTable.from_actions(expert.actions_, A)
         elif name == "imitation":
             tables[name] = PolicyTable.supervised(imit_probs, ~in_sd, sup)
         elif name == "nearest_neighbor":
@@ -477,7 +497,7 @@ def _safe_solutions(cfg: TabularConfig, model, data, reco) -> list:
 def _run_task(config: dict, task: dict) -> list[dict]:
     """One task: the cells ``(n, trial)`` for ``trial`` in ``[trial_start, trial_stop)``."""
     cfg = TabularConfig(**config)
-    model, dyn = _context(cfg.model, cfg.allow_env_module)[:2]
+    model, dyn, expert = _context(cfg.model, cfg.allow_env_module, cfg.expert)[:3]
     n = int(task["n_trajectories"])
     E = cfg.episodes
     trials = range(int(task["trial_start"]), int(task["trial_stop"]))
@@ -492,14 +512,24 @@ def _run_task(config: dict, task: dict) -> list[dict]:
             starts.append(st)
             keys.append(episode_keys(agent_seed(roll_ss, name), E))
             cells.append((trial, name, len(data), data.n_visited, threshold))
-    out = rollout_tables(
-        dyn,
-        tables,
-        np.concatenate(starts),
-        table_index=np.concatenate(tix),
-        keys=np.concatenate(keys),
-        max_steps=cfg.max_steps,
-    )
+    if dyn is not None:
+        out = rollout_tables(
+            dyn,
+            tables,
+            np.concatenate(starts),
+            table_index=np.concatenate(tix),
+            keys=np.concatenate(keys),
+            max_steps=cfg.max_steps,
+        )
+    else:
+        out = rollout_env_tables(
+            _stepper(cfg.model, cfg.allow_env_module, cfg.max_steps),
+            tables,
+            np.concatenate(starts),
+            table_index=np.concatenate(tix),
+            keys=np.concatenate(keys),
+            supervisor=expert,
+        )
     rows = []
     for i, (trial, name, n_tr, n_sd, threshold) in enumerate(cells):
         sl = slice(i * E, (i + 1) * E)
@@ -567,7 +597,7 @@ def run(
         backend=backend,
         scheduler=scheduler,
         progress=progress,
-        description=f"{_context(cfg.model, cfg.allow_env_module)[0].name} tasks",
+        description=f"{config_model(cfg).name} tasks",
         columns=COLUMNS,
     )
 
@@ -578,12 +608,20 @@ def write_outputs(
     """Write ``summary.md`` and ``figure.png`` from the rows; returns the paths of all four outputs."""
 
     cfg = cfg.validate()
-    name = _context(cfg.model, cfg.allow_env_module)[0].name
+    name = config_model(cfg).name
     out = Path(out_dir)
     trials = cfg.trials
+    expert = f"`{cfg.expert}`" if cfg.expert else "the optimal policy of the environment's P table"
     head = (
         f"# {name}: {trials} trials x {cfg.episodes} test episodes per data size\n\n"
-        f"Model: {cfg.model}; start states: {cfg.start}; gamma_O = {cfg.gamma_o}; "
+        + (
+            "**A quick run** (`--quick`): a reduced grid that shows the shapes, not the "
+            "confidence of the full one (run without `--quick` for it).\n\n"
+            if cfg.quick
+            else ""
+        )
+        + f"Model: {cfg.model}; expert (demonstrator and supervisor): {expert}; "
+        f"start states: {cfg.start}; gamma_O = {cfg.gamma_o}; "
         f"seed {cfg.seed}; episodes capped at {cfg.max_steps} steps; "
         "the full configuration is in config.json.\n\n"
         + (f"Command: `{command}`\n\n" if command else "")
@@ -622,4 +660,4 @@ def apply_overrides(cfg: TabularConfig, assignments) -> TabularConfig:
 
 def config_model(cfg: TabularConfig):
     """The :class:`~factored_reco.model.factored_model.FactoredModel` a configuration runs on (cached per process)."""
-    return _context(cfg.model, cfg.allow_env_module)[0]
+    return _context(cfg.model, cfg.allow_env_module, getattr(cfg, "expert", ""))[0]

@@ -26,7 +26,7 @@ from factored_reco.learn.search import (
     _score_search,
     _stochastic_nodes,
 )
-from factored_reco.model.dbn import DBN, END_NODES
+from factored_reco.model.dbn import ALWAYS, DBN, END_NODES
 from factored_reco.model.factored_model import FactoredModel, load_model
 
 __all__ = ["learn_dbn", "METHODS", "ASSUMPTIONS"]
@@ -422,10 +422,12 @@ def _assemble(model: FactoredModel, chosen: dict, copied: dict) -> tuple[DBN, li
                 if ps != top[node]:
                     ends.setdefault(a, {})[node] = ps
         elif src is not None and src.declares(node) and not copied[node].startswith("not "):
-            top[node] = getattr(src, node)
+            top[node] = ALWAYS if node == "terminal" and src.terminal_always else getattr(src, node)
             for a in acts:
                 if node in src.ends.get(a, {}):
-                    ends.setdefault(a, {})[node] = src.ends[a][node]
+                    own = src.ends[a][node]
+                    always = node == "terminal" and a in src.always_own
+                    ends.setdefault(a, {})[node] = ALWAYS if always else own
         else:
             top[node] = None
     # a failure is an end: no failure parents under an action the learned DBN says never ends
@@ -433,7 +435,11 @@ def _assemble(model: FactoredModel, chosen: dict, copied: dict) -> tuple[DBN, li
         model.variable_names, acts, default, overrides, top["reward"], top["terminal"], None, ends
     )
     for a in acts:
-        if ends.get(a, {}).get("failure") and not probe.terminal_parents(a):
+        if (
+            ends.get(a, {}).get("failure")
+            and not probe.terminal_parents(a)
+            and not probe.ends_always(a)
+        ):
             del ends[a]["failure"]
             notes.append(
                 f"[dbn.ends.{a}] failure of the input model dropped: the learned DBN says {a} "

@@ -33,10 +33,13 @@ from collections.abc import Callable, Iterable, Sequence
 
 from factored_reco.exceptions import UnknownNameError
 
-__all__ = ["DBN", "END_NODES"]
+__all__ = ["DBN", "END_NODES", "ALWAYS"]
 
 #: The nodes of a step's end, in report order: reward, episode end, failure end.
 END_NODES = ("reward", "terminal", "failure")
+
+#: ``terminal = "always"``: the action always ends the episode (its end depends on nothing).
+ALWAYS = "always"
 
 
 class DBN:
@@ -54,10 +57,12 @@ class DBN:
         ``overrides[action][variable]`` replaces the default parents under that action.
     reward, terminal, failure : tuple of str or None
         Parents of the reward, episode-end and failure-end nodes under every
-        action (``[dbn]`` of the model file); None: not declared.
+        action (``[dbn]`` of the model file); None: not declared. ``terminal``
+        may be :data:`ALWAYS` (``"always"``): every action ends the episode.
     ends : dict of str to dict, optional
         ``ends[action][node]`` (node one of :data:`END_NODES`) replaces the
-        parents of that node under that action (``[dbn.ends.ACTION]``).
+        parents of that node under that action (``[dbn.ends.ACTION]``);
+        ``ends[action]["terminal"]`` may be :data:`ALWAYS`.
 
     Notes
     -----
@@ -66,7 +71,20 @@ class DBN:
     the parents of the episode end under the same action, so that every end
     counts as a possible failure. A failure is an end: under an action whose
     episode end has no parents (``terminal = []``: the action never ends an
-    episode) the failure node has none either.
+    episode) the failure node has none either. An action declared to always
+    end the episode (``terminal = "always"``, :meth:`ends_always`) has an
+    episode end without parents that is always true; its failure end, when
+    not declared, depends on every variable. Such an action never moves a
+    recovery MDP (it ends the episode): it is never recovery-relevant.
+
+    Examples
+    --------
+    >>> dbn = DBN(["a"], ["go", "stop"], {"a": ("a",)}, terminal=(),
+    ...           ends={"stop": {"terminal": "always"}})
+    >>> dbn.ends_always("stop"), dbn.ends_always("go"), dbn.terminal_parents("stop")
+    (True, False, ())
+    >>> dbn.always_ending(), dbn.to_dict()["ends"]
+    (('stop',), {'stop': {'terminal': 'always'}})
     """
 
     def __init__(
@@ -85,9 +103,23 @@ class DBN:
         self.default = {v: tuple(default[v]) for v in self.variables}
         self.overrides = {a: dict(t) for a, t in (overrides or {}).items()}
         self.reward = tuple(reward) if reward is not None else None
-        self.terminal = tuple(terminal) if terminal is not None else None
+        #: Whether ``[dbn] terminal = "always"``: every action (unless overridden) ends the episode.
+        self.terminal_always = terminal == ALWAYS
+        self.terminal = (
+            () if self.terminal_always else (tuple(terminal) if terminal is not None else None)
+        )
         self.failure = tuple(failure) if failure is not None else None
-        self.ends = {a: {n: tuple(ps) for n, ps in t.items()} for a, t in (ends or {}).items() if t}
+        always = set()
+        for a, t in (ends or {}).items():
+            if t and t.get("terminal") == ALWAYS:
+                always.add(a)
+        #: The actions whose own ``[dbn.ends.ACTION] terminal`` is ``"always"``.
+        self.always_own = frozenset(always)
+        self.ends = {
+            a: {n: () if ps == ALWAYS else tuple(ps) for n, ps in t.items()}
+            for a, t in (ends or {}).items()
+            if t
+        }
         for a, t in self.ends.items():
             if a not in self.actions:
                 raise UnknownNameError(f"unknown action {a!r} (actions: {', '.join(self.actions)})")
@@ -98,6 +130,17 @@ class DBN:
                     )
 
     # ----------------------------------------------------------------- queries
+    def ends_always(self, action: str | int) -> bool:
+        """Whether ``action`` always ends the episode (``terminal = "always"``)."""
+        a = self._action_name(action)
+        if a in self.always_own:
+            return True
+        return self.terminal_always and "terminal" not in self.ends.get(a, {})
+
+    def always_ending(self) -> tuple[str, ...]:
+        """The actions that always end the episode, in action order."""
+        return tuple(a for a in self.actions if self.ends_always(a))
+
     def _action_name(self, action: str | int) -> str:
         if isinstance(action, str):
             known = self.__dict__.get("_action_set")
@@ -151,6 +194,8 @@ class DBN:
             return own[node]
         if node == "failure":
             terminal = self.end_parents("terminal", a)
+            if self.ends_always(a):  # it always ends: a failure or not, by every variable
+                return self.failure if self.failure is not None else self.variables
             if not terminal:
                 return ()
             return self.failure if self.failure is not None else terminal
@@ -383,7 +428,9 @@ class DBN:
         out: dict = {}
         if self.reward is not None:
             out["reward"] = list(self.reward)
-        if self.terminal is not None:
+        if self.terminal_always:
+            out["terminal"] = ALWAYS
+        elif self.terminal is not None:
             out["terminal"] = list(self.terminal)
         if self.failure is not None:
             out["failure"] = list(self.failure)
@@ -394,7 +441,11 @@ class DBN:
             }
         if self.ends:
             out["ends"] = {
-                a: {n: list(t[n]) for n in END_NODES if n in t}
+                a: {
+                    n: ALWAYS if n == "terminal" and a in self.always_own else list(t[n])
+                    for n in END_NODES
+                    if n in t
+                }
                 for a in self.actions
                 if (t := self.ends.get(a))
             }

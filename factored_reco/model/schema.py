@@ -28,7 +28,7 @@ import tomllib
 
 from factored_reco._names import name_problem, quote
 from factored_reco.exceptions import ModelFileError
-from factored_reco.model.dbn import DBN, END_NODES
+from factored_reco.model.dbn import ALWAYS, DBN, END_NODES
 
 __all__ = ["validate", "parse_toml", "NAME_RULES", "MAX_DOMAIN_SIZE", "MAX_STATES"]
 
@@ -474,10 +474,12 @@ def _parse_dbn(source: str, table: Any, var_names: tuple, actions: tuple) -> DBN
                     + _end_key_hint(var, act),
                 )
             overrides[act][var] = _parents(source, key, var, parents, var_names)
-    top: dict[str, tuple[str, ...] | None] = {}
+    top: dict[str, tuple[str, ...] | str | None] = {}
     for node in _END_KEYS:
         top[node] = (
-            _parents(source, "dbn", node, dbn_table[node], var_names) if node in dbn_table else None
+            _end_parents(source, "dbn", node, dbn_table[node], var_names)
+            if node in dbn_table
+            else None
         )
     ends: dict[str, dict[str, tuple[str, ...]]] = {}
     ends_t = _expect_table(source, "dbn.ends", dbn_table.get("ends", {}))
@@ -488,7 +490,7 @@ def _parse_dbn(source: str, table: Any, var_names: tuple, actions: tuple) -> DBN
         table = _expect_table(source, key, table)
         _check_unknown(source, key, table, _END_KEYS)
         ends[act] = {
-            node: _parents(source, key, node, table[node], var_names)
+            node: _end_parents(source, key, node, table[node], var_names)
             for node in _END_KEYS
             if node in table
         }
@@ -503,7 +505,7 @@ def _parse_dbn(source: str, table: Any, var_names: tuple, actions: tuple) -> DBN
         ends,
     )
     for act, table in ends.items():
-        if table.get("failure") and not dbn.terminal_parents(act):
+        if table.get("failure") and not dbn.terminal_parents(act) and not dbn.ends_always(act):
             where = f"[dbn.ends.{act}] terminal" if "terminal" in table else "[dbn] terminal"
             raise _err(
                 source,
@@ -514,6 +516,20 @@ def _parse_dbn(source: str, table: Any, var_names: tuple, actions: tuple) -> DBN
             )
 
     return dbn
+
+
+def _end_parents(source: str, key: str, node: str, parents: Any, var_names: tuple[str, ...]):
+    """An end node's parents; the episode end may also be ``"always"`` (the action always ends)."""
+    if node == "terminal" and parents == ALWAYS:
+        return ALWAYS
+    if isinstance(parents, str):
+        allowed = (
+            'an array of variable names, or "always" (the action always ends the episode)'
+            if node == "terminal"
+            else "an array of variable names"
+        )
+        raise _err(source, key, f"{node}: expected {allowed}; got string {parents!r}")
+    return _parents(source, key, node, parents, var_names)
 
 
 def _end_key_hint(key: str, action: str | None) -> str:

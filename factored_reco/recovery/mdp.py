@@ -64,11 +64,28 @@ from factored_reco.solvers import values_from_distances
 __all__ = ["RecoveryMDP", "RecoverySolution", "REQUEST"]
 
 
-def relevant_actions_of(abstract: AbstractData) -> list[int]:
+def always_ending(model: FactoredModel) -> list[int]:
+    """Indices of the actions the model declares to always end the episode (``terminal = "always"``).
+
+    A recovery MDP never follows them: such a step ends the episode (a move
+    to the sink), so they are never recovery-relevant.
+
+    Examples
+    --------
+    >>> always_ending(load_model("taxi"))
+    []
+    """
+    if model.dbn is None:
+        return []
+    return [model.action_index(a) for a in model.dbn.always_ending()]
+
+
+def relevant_actions_of(abstract: AbstractData, exclude=()) -> list[int]:
     """Recovery-relevant actions (Definition 4) of abstract data: those that change ``s_bar``.
 
     :meth:`RecoveryMDP.relevant_actions` without building the MDP (from
-    ``Dataset.expert_steps().abstract(...)`` it is the same list).
+    ``Dataset.expert_steps().abstract(...)`` with ``exclude`` the model's
+    :func:`always_ending` actions, it is the same list).
 
     Examples
     --------
@@ -78,7 +95,7 @@ def relevant_actions_of(abstract: AbstractData) -> list[int]:
     True
     """
     moved = abstract.states != abstract.next_states
-    return sorted(set(unique(abstract.actions[moved]).tolist()))
+    return sorted(set(unique(abstract.actions[moved]).tolist()) - set(exclude))
 
 
 class RecoveryMDP:
@@ -164,7 +181,9 @@ class RecoveryMDP:
         sa = a * n + s
         sa_tot = np.bincount(sa, weights=cnt, minlength=n * model.n_actions)
         prob = cnt / sa_tot[sa]
-        deterministic = bool(np.all(np.bincount(sa, minlength=n * model.n_actions) <= 1))
+        ends = set(always_ending(model))  # an action that always ends the episode moves to z
+        follows = ~np.isin(a, list(ends)) if ends else slice(None)
+        deterministic = bool(np.all(np.bincount(sa[follows], minlength=n * model.n_actions) <= 1))
         # transition_counts sorts by action: one slice per action (O(T + A), not O(T * A)),
         # and one shared empty matrix for every action the data never took
         bounds = np.searchsorted(a, np.arange(model.n_actions + 1))
@@ -173,7 +192,7 @@ class RecoveryMDP:
         s2 = s2.astype(np.int32 if n < 2**31 else np.int64, copy=False)
         for act in range(model.n_actions):
             lo, hi = bounds[act], bounds[act + 1]
-            if lo == hi:
+            if lo == hi or act in ends:
                 transitions.append(empty)
                 continue
             # sorted by (s_bar, s_bar') within the action: the CSR arrays directly
@@ -202,8 +221,11 @@ class RecoveryMDP:
         return self.model.abstraction_name(self.variables)
 
     def relevant_actions(self) -> list[int]:
-        """Recovery-relevant actions (Definition 4): those that change ``s_bar`` in ``D_bar``."""
-        return relevant_actions_of(self.abstract)
+        """Recovery-relevant actions (Definition 4): those that change ``s_bar`` in ``D_bar``.
+
+        An action the model declares to always end the episode is never one.
+        """
+        return relevant_actions_of(self.abstract, always_ending(self.model))
 
     def action_priority(self) -> np.ndarray:
         """Per abstract state, actions from most to least taken by the expert (ties: lowest index)."""
