@@ -391,19 +391,23 @@ def test_model_only_check_of_every_bundled_model(name, fmt, capsys):
             }
             assert row["ends"]["failure"] == list(model.dbn.failure_parents(a))
         assert set(j["abstractions"]) == set(model.abstractions)
+        # an action that always ends the episode is never recovery-relevant
+        moving = [a for a in model.actions if not model.dbn.ends_always(a)]
         for entry in j["abstractions"].values():
             vs = entry["variables"]
             want = [
                 {"action": a, "variable": v, "parent": p}
-                for a, v, p in model.dbn.violations(vs, model.actions)
+                for a, v, p in model.dbn.violations(vs, moving)
             ]
             assert entry["structural_violations"] == want
             assert entry["terminal_violations"] == [
                 {"action": a, "parents_outside": list(o), "kind": "structural", "test": "declared"}
-                for a, o in model.dbn.end_violations(vs, model.actions)
+                for a, o in model.dbn.end_violations(vs, moving)
             ]
-        # suggestions: every proper variable set closed under the parents of all actions
-        closed = {tuple(s) for s in model.dbn.closed_abstractions() if len(s) < model.n_variables}
+        # suggestions: every proper variable set closed under the parents of those actions
+        closed = {
+            tuple(s) for s in model.dbn.closed_abstractions(moving) if len(s) < model.n_variables
+        }
         assert {tuple(s) for s in j["suggested_abstractions"]} == closed
     else:
         assert out.startswith(f"# Model check: {model.name}\n")

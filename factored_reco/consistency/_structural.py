@@ -226,8 +226,7 @@ def _check(model: FactoredModel, variables, declared: bool) -> ModelAbstractionC
             terminal_violations=[],
             dbn_declared=False,
         )
-    # an action that always ends the episode never moves a recovery MDP: never relevant
-    acts = [a for a in model.actions if not dbn.ends_always(a)]
+    acts = _moving_actions(model)
     structural = [StructuralViolation(*t) for t in dbn.violations(variables, acts)]
     ends = [TerminalViolation(a, o) for a, o in dbn.end_violations(variables, acts)]
     bad = {v.action for v in structural} | {v.action for v in ends}
@@ -240,6 +239,13 @@ def _check(model: FactoredModel, variables, declared: bool) -> ModelAbstractionC
         terminal_violations=ends,
         safe_actions=[a for a in acts if a not in bad],
     )
+
+
+def _moving_actions(model: FactoredModel) -> list[str]:
+    """The actions that may be recovery-relevant: all but those that always end the episode."""
+    if model.dbn is None:
+        return list(model.actions)
+    return [a for a in model.actions if not model.dbn.ends_always(a)]
 
 
 def _variable_sets(model: FactoredModel, abstractions) -> list[tuple[str, ...]]:
@@ -312,7 +318,7 @@ def check_model(model: FactoredModel | str, abstractions=None) -> ModelReport:
     order = {v: i for i, v in enumerate(model.variable_names)}
     suggestions = [
         _check(model, vs, declared=False)
-        for vs in _closed_candidates(model, model.actions)
+        for vs in _closed_candidates(model, _moving_actions(model))
         if len(vs) < model.n_variables  # the full state recovers nothing
     ]
     suggestions.sort(
