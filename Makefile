@@ -42,6 +42,7 @@ format: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) benchmarks/bench_recovery.py
+	$(PY) benchmarks/bench_act.py
 	$(PY) benchmarks/bench_taxi.py > benchmarks/results_taxi.txt; rc=$$?; cat benchmarks/results_taxi.txt; exit $$rc
 
 clean:
