@@ -77,7 +77,10 @@ def test_experts_as_objects_and_bad_experts(mc):
     np.testing.assert_array_equal(a.actions, b.actions)
     names, _ = collect_continuous(mc, lambda s: "right" if s[1] >= 0 else "left", 2, seed=3)
     np.testing.assert_array_equal(names.actions, b.actions)
-    with pytest.raises(ConfigError, match=r"returned action 7, out of range .*expected one action per state: an index 0\.\.2"):
+    with pytest.raises(
+        ConfigError,
+        match=r"returned action 7 \(out of range\) .*expected one action per state: an index 0\.\.2",
+    ):
         collect_continuous(mc, lambda s: 7, 1, seed=0)
     with pytest.raises(ConfigError, match="has no 'nope'"):
         load_expert("factored_reco.experts:nope")

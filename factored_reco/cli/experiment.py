@@ -24,22 +24,33 @@ Examples
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import shlex
 import sys
 import time
 from pathlib import Path
 
 from factored_reco.exceptions import ConfigError
-from factored_reco.experiments import continuous as continuous_experiment
-from factored_reco.experiments import deployment as deployment_experiment
-from factored_reco.experiments import navigation as navigation_experiment
-from factored_reco.experiments import tabular as tabular_experiment
 from factored_reco.experiments.config import apply_overrides, check_field
 from factored_reco.experiments.dispatch import experiment_for
-from factored_reco.experiments.runner import folder_lock
-from factored_reco.experiments.summary import compact_markdown, summary_markdown
-from factored_reco.experiments.taxi import TaxiConfig, quick_config
-from factored_reco.experiments.taxi_rainy import rainy_config
+
+
+def _experiment(name: str):
+    """An experiment's module, imported when it runs (a bad setting is refused before the rest loads)."""
+    return importlib.import_module(f"factored_reco.experiments.{name}")
+
+
+def folder_lock(out):
+    return _experiment("runner").folder_lock(out)
+
+
+def summary_markdown(*args, **kwargs):
+    return _experiment("summary").summary_markdown(*args, **kwargs)
+
+
+def compact_markdown(*args, **kwargs):
+    return _experiment("summary").compact_markdown(*args, **kwargs)
+
 
 __all__ = ["run_experiment", "run_demo", "config_from_args", "command_line", "CLI_FIELDS"]
 
@@ -98,8 +109,13 @@ def _run_options(args) -> dict:
     }
 
 
-def _print_written(rows, elapsed: float, paths) -> None:
+def _print_written(rows, elapsed: float, paths, quick: bool = False) -> None:
     """The last lines of a run: how many rows in how long, and every file written."""
+    if quick:
+        print(
+            "A quick run (--quick): a reduced grid that shows the shapes; the same command "
+            "without --quick runs the full one."
+        )
     print(f"{len(rows)} rows in {elapsed:.1f} s")
     for p in paths:
         print(f"wrote {p}")
@@ -131,16 +147,16 @@ def run_experiment(args) -> int:
         return _PRESETS[args.name](args)
     if kind == "continuous":
         return _continuous(args, target)
-    return _tabular(args, tabular_experiment.TabularConfig(model=target))
+    return _tabular(args, _experiment("tabular").TabularConfig(model=target))
 
 
 def _tabular(args, base, default_out: str | None = None) -> int:
     """The tabular experiment from the preset ``base``; outputs to ``--out``, else ``default_out``."""
-    cfg = config_from_args(base, args, tabular_experiment.QUICK).validate()
-    name = tabular_experiment.config_model(cfg).name
+    cfg = config_from_args(base, args, _experiment("tabular").QUICK).validate()
+    name = _experiment("tabular").config_model(cfg).name
     out = Path(args.out or default_out or f"results/{name}")
     t0 = time.perf_counter()
-    rows = tabular_experiment.run(
+    rows = _experiment("tabular").run(
         cfg,
         out,
         **_run_options(args),
@@ -151,13 +167,13 @@ def _tabular(args, base, default_out: str | None = None) -> int:
     print()
     print(compact_markdown(rows))
     print()
-    _print_written(rows, elapsed, [out / f for f in _OUTPUTS])
+    _print_written(rows, elapsed, [out / f for f in _OUTPUTS], getattr(cfg, "quick", False))
     return 0
 
 
 def _navigation(args) -> int:
     """``experiment navigation``: the paper's continuous experiment (Figures 5 and 6)."""
-    nav = navigation_experiment
+    nav = _experiment("navigation")
     base = nav.quick_config() if args.quick else nav.NavigationConfig()
     cfg = config_from_args(base, args)
     if args.quick and cfg.figure_trajectories not in cfg.trajectories:
@@ -182,7 +198,7 @@ def _navigation(args) -> int:
 
 def _continuous(args, model: str) -> int:
     """The generic continuous experiment on a model with continuous variables."""
-    cont = continuous_experiment
+    cont = _experiment("continuous")
     cfg = config_from_args(cont.ContinuousConfig(model=model), args, cont.QUICK).validate()
     out = Path(args.out or f"results/{Path(model).stem}")
     t0 = time.perf_counter()
@@ -194,18 +210,18 @@ def _continuous(args, model: str) -> int:
         )
         elapsed = time.perf_counter() - t0
         paths = cont.write_outputs(rows, out, cfg, command_line(), elapsed)
-    print(navigation_experiment.summary_tables(rows, ["mean_reward", "success_rate"]))
+    print(_experiment("navigation").summary_tables(rows, ["mean_reward", "success_rate"]))
     print()
-    _print_written(rows, elapsed, paths.values())
+    _print_written(rows, elapsed, paths.values(), cfg.quick)
     return 0
 
 
 def _deployment(args, model: str) -> int:
     """``experiment deployment MODEL``: deployment episodes in sequence, agents learning."""
-    dep = deployment_experiment
+    dep = _experiment("deployment")
     base = dep.DeploymentConfig(model=model)
     cfg = config_from_args(base, args, dep.QUICK).validate()
-    name = tabular_experiment.config_model(cfg).name
+    name = _experiment("tabular").config_model(cfg).name
     out = Path(args.out or f"results/deployment-{name}")
     t0 = time.perf_counter()
     rows = dep.run(
@@ -234,8 +250,12 @@ def _deployment(args, model: str) -> int:
 
 #: The paper's experiments by name (:data:`~factored_reco.experiments.dispatch.PRESETS`).
 _PRESETS = {
-    "taxi": lambda args: _tabular(args, TaxiConfig(), default_out="results/taxi"),
-    "taxi-rainy": lambda args: _tabular(args, rainy_config(), default_out="results/taxi-rainy"),
+    "taxi": lambda args: _tabular(
+        args, _experiment("taxi").TaxiConfig(), default_out="results/taxi"
+    ),
+    "taxi-rainy": lambda args: _tabular(
+        args, _experiment("taxi_rainy").rainy_config(), default_out="results/taxi-rainy"
+    ),
     "navigation": _navigation,
 }
 
@@ -243,9 +263,9 @@ _PRESETS = {
 def run_demo(args) -> int:
     """``factored-reco demo``: the reduced taxi grid into ``--out``; prints the summary."""
     out = Path(args.out or "results/taxi")
-    cfg = quick_config()
+    cfg = _experiment("taxi").quick_config()
     t0 = time.perf_counter()
-    rows = tabular_experiment.run(cfg, out, n_jobs=1, progress=True)
+    rows = _experiment("tabular").run(cfg, out, n_jobs=1, progress=True)
     elapsed = time.perf_counter() - t0
     print(
         f"Taxi (gymnasium Taxi-v4), {cfg.trials} trials x {cfg.episodes} test episodes per data size, "

@@ -66,7 +66,10 @@ _LOCATE = 1000
 
 
 def _found(value) -> str:
-    """``type repr`` of a value, shortened."""
+    """``type repr`` of a value, shortened, on one line."""
+    if isinstance(value, np.ndarray) and value.ndim:
+        body = np.array2string(value, threshold=6, edgeitems=2, separator=", ")
+        return f"{value.dtype} array {' '.join(body.split())}"
     text = repr(value)
     if len(text) > 60:
         text = text[:57] + "..."
@@ -115,15 +118,21 @@ def load_expert(spec: str):
         if not hasattr(obj, part):
             raise ExpertError(f"--expert {spec!r}: module {mod_name!r} has no {attr!r}")
         obj = getattr(obj, part)
-    if isinstance(obj, type):
-        try:
-            obj = obj()
-        except Exception as exc:  # the user's constructor: any error it raises
-            raise ExpertError(
-                f"expert {spec}: constructing {attr}() raised {type(exc).__name__}: {exc}"
-            ) from exc
+    obj = _instance(obj, spec)
     _ask(obj, spec)
     return obj
+
+
+def _instance(obj, name: str):
+    """A class instantiated without arguments (the user's constructor may raise), else ``obj``."""
+    if not isinstance(obj, type):
+        return obj
+    try:
+        return obj()
+    except Exception as exc:  # the user's constructor: any error it raises
+        raise ExpertError(
+            f"expert {name}: constructing {obj.__qualname__}() raised {type(exc).__name__}: {exc}"
+        ) from exc
 
 
 def _import(spec: str, mod_name: str):
@@ -242,8 +251,9 @@ class CheckedExpert(BasePolicy):
         elif isinstance(expert, str):
             name = name or expert
             expert = load_expert(expert)
-        self.expert = expert
-        self.name = name or _describe(expert)
+        name = name or _describe(expert)
+        self.expert = expert = _instance(expert, name)
+        self.name = name
         how, self._fn = _ask(expert, self.name)
         self.batched = how == "batch"
         self._names = {a: i for i, a in enumerate(self.model.actions)}
@@ -324,6 +334,8 @@ class CheckedExpert(BasePolicy):
             raise self._bad(value, state, f"the unknown action name {str(value)!r}")
         if value is None or isinstance(value, (bool, np.bool_)):
             raise self._bad(value, state)
+        if isinstance(value, (int, np.integer)):  # Python ints of any size, numpy ints
+            return self._index(int(value), value, state)
         try:
             arr = np.asarray(value)
         except Exception:  # an object numpy cannot read: refused as it is
@@ -343,10 +355,13 @@ class CheckedExpert(BasePolicy):
             a = int(x)
         else:
             raise self._bad(value, state)
+        return self._index(a, value, state)
+
+    def _index(self, a: int, value, state) -> int:
         if a == REQUEST:
             raise self._bad(value, state, f"{a} (REQUEST: an expert answers every state itself)")
         if not 0 <= a < self.model.n_actions:
-            raise self._bad(value, state, f"action {a}, out of range")
+            raise self._bad(value, state, f"action {a} (out of range)")
         return a
 
     def _batch(self, raw, states) -> np.ndarray:
