@@ -90,9 +90,12 @@ class ObservationMap:
                 raise self._shape_error(obs)
             if self._flat:  # a Tuple of Discrete: one number per component
                 try:
-                    return np.array(obs, dtype=np.int64) - self.start
+                    v = np.array(obs)
                 except (TypeError, ValueError):
                     raise self._shape_error(obs) from None
+                if v.dtype.kind not in "iub" or v.shape != (len(self._parts),):
+                    raise self._shape_error(obs)
+                return v.astype(np.int64) - self.start
             v = np.concatenate([np.asarray(x).reshape(-1) for x in obs])
         if v.dtype.kind not in "iub" or v.size != self.model.n_variables:
             raise self._shape_error(obs)
@@ -139,7 +142,7 @@ class ObservationMap:
             return int(self._space.encode(s[None, :])[0]) + self.start
         values = s + self.start
         if self._parts is None:
-            return values.astype(self.space.dtype)
+            return values.reshape(self.space.shape).astype(self.space.dtype)
         out, at = [], 0
         for kind, count, shape in self._parts:
             chunk = values[at : at + count]
