@@ -225,9 +225,16 @@ def learn_dbn(
         node = res.node
         label = node.name if node.kind == "variable" else node.kind
         action = model.actions[res.action]
+        always = False
         if node.kind in ("terminal", "failure") and not keep and len(res.rows):
             out = node.out[res.rows]
-            if out.min() == 1:  # always ends: [] would read "never ends"
+            if out.min() == 1 and node.kind == "terminal":  # every step ends: "always"
+                always = True
+                notes.append(
+                    f"terminal under {action} is true on every transition; it is written as "
+                    'terminal = "always" ([] would mean it never happens)'
+                )
+            elif out.min() == 1:  # always ends: [] would read "never ends"
                 keep = list(range(model.n_variables))
                 notes.append(
                     f"{label} under {action} is true on every transition; it is written with "
@@ -255,7 +262,7 @@ def learn_dbn(
                     score_gain=None if ev.score_gain is None else float(ev.score_gain),
                 )
             )
-        chosen[(action, label)] = tuple(names[q] for q in keep)
+        chosen[(action, label)] = ALWAYS if always else tuple(names[q] for q in keep)
         nodes.append(
             {
                 "action": action,
@@ -263,7 +270,7 @@ def learn_dbn(
                 "kind": node.kind,
                 "transitions": int(len(res.rows)),
                 "stochastic": bool(res.stochastic),
-                "parents": list(chosen[(action, label)]),
+                "parents": ALWAYS if always else list(chosen[(action, label)]),
             }
         )
     for a in model.actions:
