@@ -76,6 +76,9 @@ def _same(a, b) -> bool:
 
 def _check_params(est: BaseEstimator):
     params = est.get_params()
+    # __init__ stores the parameters and nothing else (no fitted attribute, no other public state)
+    public = {a for a in vars(est) if not a.startswith("_") and not a.endswith("_")}
+    assert public == set(params), (type(est).__name__, sorted(public ^ set(params)))
     sig = inspect.signature(type(est))
     sig.bind(**params)  # every parameter is a constructor argument
     again = type(est)(**params).get_params()

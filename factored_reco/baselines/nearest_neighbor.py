@@ -100,7 +100,12 @@ class NearestNeighborPolicy(BasePolicy):
         self.model.require_discrete("NearestNeighborPolicy")
         self.abstraction = abstraction
         self.seed = seed
-        self.variables = self._resolve(abstraction)
+        self._resolve(abstraction)  # a bad abstraction fails here, at construction
+
+    @property
+    def variables(self) -> tuple[str, ...]:
+        """The variables the data is projected on (every variable for ``abstraction=None``)."""
+        return self._resolve(self.abstraction)
 
     def _resolve(self, abstraction) -> tuple[str, ...]:
         """The variables of the ``abstraction`` parameter (every variable for None)."""
@@ -120,10 +125,10 @@ class NearestNeighborPolicy(BasePolicy):
             raise DatasetError(
                 f"{data.source}: NearestNeighborPolicy needs at least one transition to fit"
             )
-        self.variables = self._resolve(self.abstraction)  # as set now (set_params)
+        variables = self.variables  # as set now (set_params)
         model = self.model
         space = data.space
-        index = AbstractionIndex(space, [model.variable_index(v) for v in self.variables])
+        index = AbstractionIndex(space, [model.variable_index(v) for v in variables])
         n_abs, n_act = index.n_abstract, model.n_actions
         # pooled counts N(s_bar, a) over the transitions of D (their states are S_D)
         sbar = index.split_ids(data.state_ids)[0]
@@ -145,7 +150,7 @@ class NearestNeighborPolicy(BasePolicy):
             probs[lo : lo + step] = (tie @ per_state) / tie.sum(axis=1, keepdims=True)
             nearest[lo : lo + step] = dmin
         self.index_ = index
-        self.variables_ = self.variables
+        self.variables_ = variables
         self.abstract_probabilities_ = probs
         self.abstract_cumulative_ = np.cumsum(probs, axis=1)
         self.nearest_distance_ = nearest

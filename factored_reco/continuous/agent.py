@@ -253,7 +253,11 @@ class ContinuousReco(RecoveryFitting, BasePolicy):
         )
         self.warn = warn
         self.abstractions_ = self._resolve_abstractions()
-        self.variables = self.abstractions_[0]
+
+    @property
+    def variables(self) -> tuple[str, ...]:
+        """The variables of the (first) abstraction."""
+        return self.abstractions_[0]
 
     def _set_params(self, **p) -> None:
         if p["distance"] not in MEASURES:
@@ -331,7 +335,6 @@ class ContinuousReco(RecoveryFitting, BasePolicy):
         # the parameters as they are now (set_params may have changed them since __init__)
         self._set_params(**{k: getattr(self, k) for k in self._saved_param_names()})
         self.abstractions_ = self._resolve_abstractions()
-        self.variables = self.abstractions_[0]
         self.data_states_ = np.array(data.states)
         self.data_actions_ = np.array(data.actions)
         self.data_episodes_ = np.array(data.episode)
@@ -527,6 +530,16 @@ class DynamicContinuousReco(ContinuousReco):
         self.abstractions = abstractions
         self._safe_abstractions = None
         super().__init__(model, None, **kwargs)
+
+    @property
+    def abstraction(self):
+        """None: a Dynamic agent has ``abstractions``."""
+        return None
+
+    @abstraction.setter
+    def abstraction(self, value) -> None:
+        if value is not None:
+            raise ConfigError("DynamicContinuousReco takes abstractions=[...], not abstraction")
 
     def fit(self, data: Dataset, **kwargs) -> DynamicContinuousReco:
         """As :meth:`ContinuousReco.fit`; with ``abstractions="safe"``, check the declared ones on ``data`` first."""
