@@ -1031,7 +1031,7 @@ def test_experiment_folders_two_runs_cannot_share_a_folder(tmp_path):
         and "another run is using this output folder" in second.stderr.read().decode()
     )
     assert first.wait(timeout=60) == 0
-    assert json.loads((out / "config.json").read_text()) == {"tag": "A"}
+    assert json.loads((out / "config.json").read_text())["tag"] == "A"
     assert (out / "results.csv").read_text().splitlines()[1].startswith("A,")
 
 

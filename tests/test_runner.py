@@ -217,6 +217,11 @@ def test_killed_run_resumes_to_the_same_results(script, tmp_path, uninterrupted,
 # --------------------------------------------------------------- run config
 
 
+def _settings(out: Path) -> dict:
+    """``config.json`` without the inputs it records."""
+    return {k: v for k, v in json.loads((out / CONFIG_FILE).read_text()).items() if k != "inputs"}
+
+
 def test_check_run_config_refuses_another_config(tmp_path):
     config = {"trials": 3, "trajectories": [1, 10], "seed": 0}
     check_run_config(tmp_path, config)
@@ -224,18 +229,18 @@ def test_check_run_config_refuses_another_config(tmp_path):
     run_tasks(noisy_task, TASKS[:2], out_dir=tmp_path, progress=False)
     with pytest.raises(
         ConfigError,
-        match=rf"{tmp_path}: holds a run with a different configuration \(.*{CONFIG_FILE}\); use another --out, or delete the folder",
+        match=rf"{tmp_path}: holds a run with a different configuration \(seed: 0 there, 1 here; .*{CONFIG_FILE}\); use another --out, or delete the folder",
     ):
         check_run_config(tmp_path, {**config, "seed": 1})
-    assert json.loads((tmp_path / CONFIG_FILE).read_text()) == config  # left as it was
+    assert _settings(tmp_path) == config  # left as it was
     check_run_config(tmp_path, {**config, "seed": 1}, resume=False)  # starting over is allowed
-    assert json.loads((tmp_path / CONFIG_FILE).read_text())["seed"] == 1
+    assert _settings(tmp_path)["seed"] == 1
 
 
 def test_check_run_config_without_finished_work_takes_the_new_config(tmp_path):
     check_run_config(tmp_path, {"seed": 0})
     check_run_config(tmp_path, {"seed": 1})  # no parts yet: nothing to protect
-    assert json.loads((tmp_path / CONFIG_FILE).read_text()) == {"seed": 1}
+    assert _settings(tmp_path) == {"seed": 1}
 
 
 # ---------------------------------------------------------- through the CLI

@@ -36,6 +36,7 @@ file name.
 from __future__ import annotations
 
 import importlib
+import signal
 import sys
 from collections.abc import Sequence
 
@@ -57,9 +58,31 @@ COMMANDS = {
 }
 
 
+class _Terminated(KeyboardInterrupt):
+    """``SIGTERM`` as an exception, so that a terminated command cleans up as after Ctrl-C."""
+
+
+def _terminate(signum, frame):
+    raise _Terminated()
+
+
+def _catch_sigterm() -> None:
+    """Turn ``SIGTERM`` into :class:`_Terminated` (only where nobody else handles it)."""
+    try:
+        if signal.getsignal(signal.SIGTERM) == signal.SIG_DFL:
+            signal.signal(signal.SIGTERM, _terminate)
+    except ValueError:  # not the main thread
+        pass
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the CLI; returns the exit code."""
+    """Run the CLI; returns the exit code.
+
+    ``SIGTERM`` ends a command as Ctrl-C does (exit 143, ``terminated``):
+    temporary files are removed, an experiment's lock file too.
+    """
     args = build_parser().parse_args(argv)
+    _catch_sigterm()
     from factored_reco.exceptions import FactoredRecoError
 
     def fail(message: str) -> int:
@@ -85,6 +108,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             "ran out of memory; the model or data set is too large for this machine "
             "(see docs/scaling.md)"
         )
+    except _Terminated:
+        print(f"factored-reco {args.command}: terminated", file=sys.stderr)
+        return 143
     except KeyboardInterrupt:
         print(f"factored-reco {args.command}: interrupted", file=sys.stderr)
         return 130

@@ -77,6 +77,11 @@ def config_from_args(cfg, args, quick: dict | None = None):
 _OUTPUTS = ("results.csv", "summary.md", "figure.png", "config.json")
 
 
+def _note(text: str) -> None:
+    """A note of the run (``reused 12 of 12 parts from DIR``, inputs that changed), on stdout."""
+    print(text, flush=True)
+
+
 def _run_options(args) -> dict:
     """How to run the tasks: ``--n-jobs``, ``--backend``, ``--scheduler``, ``--no-progress``."""
     return {
@@ -84,6 +89,7 @@ def _run_options(args) -> dict:
         "backend": args.backend,
         "scheduler": args.scheduler,
         "progress": not args.no_progress,
+        "log": _note,
     }
 
 
@@ -234,7 +240,7 @@ def run_demo(args) -> int:
     out = Path(args.out or "results/taxi")
     cfg = quick_config()
     t0 = time.perf_counter()
-    rows = tabular_experiment.run(cfg, out, n_jobs=1, progress=True)
+    rows = tabular_experiment.run(cfg, out, n_jobs=1, progress=True, log=_note)
     elapsed = time.perf_counter() - t0
     print(
         f"Taxi (gymnasium Taxi-v4), {cfg.trials} trials x {cfg.episodes} test episodes per data size, "

@@ -6,11 +6,19 @@ the ``results.csv`` of the other). :func:`folder_lock` takes an exclusive
 ``flock`` on ``OUT/.lock`` for as long as the run lasts and writes who holds
 it (process id, host, start time, command) into the file; a second run fails
 at once with a :class:`~factored_reco.exceptions.ConfigError` naming the
-holder. The kernel releases an ``flock`` when its process dies, so a lock
-left by a killed run is never stale: the next run takes it. Where ``flock``
+holder. The lock file is removed when the run ends, normally, on an error
+or on Ctrl-C (the command line turns ``SIGTERM`` into the same clean exit):
+no lock file outlives its run. The kernel releases an ``flock`` when its
+process dies, so the file a killed run (``SIGKILL``) leaves behind is never
+stale: the next run takes it, and removes it when it ends. Where ``flock``
 is not available (some network file systems, Windows) the lock is the file's
 creation (``O_EXCL``) and a lock whose process no longer runs on this host is
 taken over.
+
+Removing a locked file is safe because a run that takes the lock checks,
+once it holds the ``flock``, that the file it locked is still the one at
+``OUT/.lock`` (the same inode); if the previous holder removed it in
+between, it tries again on the new file.
 
 The lock is re-entrant within a process (an experiment's ``run`` and the
 ``run_tasks`` it calls both take it).
@@ -104,6 +112,15 @@ def _write_info(fd: int) -> None:
     os.fsync(fd)
 
 
+def _same_file(fd: int, path: Path) -> bool:
+    """Whether the open file ``fd`` is the file at ``path`` now."""
+    try:
+        a, b = os.fstat(fd), os.stat(path)
+    except OSError:
+        return False
+    return (a.st_dev, a.st_ino) == (b.st_dev, b.st_ino)
+
+
 def _acquire(out: Path):
     """Take the lock; returns ``(fd, mode)``."""
     path = out / LOCK_FILE
@@ -111,7 +128,7 @@ def _acquire(out: Path):
         import fcntl
     except ImportError:  # pragma: no cover - not on POSIX
         fcntl = None
-    if fcntl is not None:
+    for _ in range(8 if fcntl is not None else 0):
         fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -122,9 +139,12 @@ def _acquire(out: Path):
             os.close(fd)
             if exc.errno not in (errno.ENOLCK, errno.EOPNOTSUPP, errno.ENOSYS, errno.EINVAL):
                 raise
-        else:
-            _write_info(fd)
-            return fd, "flock"
+            break  # no flock here: the file's creation is the lock
+        if not _same_file(fd, path):
+            os.close(fd)  # the holder removed the file as we opened it: lock the new one
+            continue
+        _write_info(fd)
+        return fd, "flock"
     # fallback: the lock is the file's creation
     for _ in range(2):
         try:
@@ -173,7 +193,8 @@ def folder_lock(out_dir):
         yield out
     finally:
         del _HELD[key]
-        if mode == "excl":
+        # removed while still held (a run waiting on it then sees a new file): none outlives its run
+        if mode == "excl" or _same_file(fd, out / LOCK_FILE):
             with contextlib.suppress(OSError):
                 os.unlink(out / LOCK_FILE)
         os.close(fd)  # releases the flock

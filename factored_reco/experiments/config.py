@@ -64,6 +64,21 @@ class ExperimentConfig:
             out[name] = list(v) if isinstance(v, tuple) else v
         return out
 
+    @classmethod
+    def from_record(cls, record: dict):
+        """The configuration ``config.json`` recorded (its ``"inputs"``, the content digests, left out).
+
+        Examples
+        --------
+        >>> from dataclasses import dataclass
+        >>> @dataclass
+        ... class Demo(ExperimentConfig):
+        ...     trials: int = 3
+        >>> Demo.from_record({"trials": 5, "inputs": {"key": "ab12"}})
+        Demo(trials=5)
+        """
+        return cls(**{k: v for k, v in record.items() if k != "inputs"})
+
     def check_sweep(self, positive: Sequence[str], example: str = "1,5,10") -> None:
         """The checks every sweep needs: data sizes, positive counts, a seed >= 0.
 

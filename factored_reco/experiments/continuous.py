@@ -487,6 +487,7 @@ def run(
     backend: str = "loky",
     scheduler=None,
     progress: bool = True,
+    log=None,
 ) -> list[dict]:
     """Run every trial; returns the result rows (resumable with ``out_dir``)."""
     cfg = config.validate()
@@ -500,6 +501,7 @@ def run(
         backend=backend,
         scheduler=scheduler,
         progress=progress,
+        log=log,
         description=f"{Path(cfg.model).stem} trials",
         columns=COLUMNS,
     )

@@ -42,8 +42,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import hashlib
-import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -56,6 +54,7 @@ from factored_reco.agents.reco import RecoAgent
 from factored_reco.base import REQUEST
 from factored_reco.data.dataset import Dataset
 from factored_reco.exceptions import ConfigError
+from factored_reco.experiments._inputs import fingerprint
 from factored_reco.experiments.config import ExperimentConfig
 from factored_reco.experiments.plots import plot_curves
 from factored_reco.experiments.rollouts import PolicyTable, episode_keys, rollout_tables
@@ -189,9 +188,8 @@ def quick_config(**overrides) -> DeploymentConfig:
 
 
 def config_tag(cfg: DeploymentConfig) -> str:
-    """A short hash of the configuration (every task carries it)."""
-    text = json.dumps(cfg.to_dict(), sort_keys=True)
-    return hashlib.sha1(("deployment" + text).encode()).hexdigest()[:12]
+    """The content key of the configuration, every task carries it (:func:`~factored_reco.experiments._inputs.fingerprint`)."""
+    return fingerprint(cfg.validate().to_dict()).key
 
 
 # ------------------------------------------------------------------------ agents
@@ -310,21 +308,26 @@ def run(
     scheduler: str | None = None,
     progress: bool = True,
     command: str | None = None,
+    log=None,
 ) -> list[dict]:
     """Run the experiment; returns the rows (one per agent, data size, trial and episode).
 
     With ``out_dir``, writes ``results.csv``, ``summary.md``, ``figure.png`` and
     ``config.json`` there, and resumes an interrupted run of the same
-    configuration (:func:`~factored_reco.experiments.runner.run_tasks`).
+    configuration (:func:`~factored_reco.experiments.runner.run_in_folder`:
+    parts keyed by content, ``log`` gets the run's notes).
     """
 
     cfg = config.validate()
     conf = cfg.to_dict()
+    inputs = fingerprint(conf)
     return run_in_folder(
         functools.partial(_run_task, conf),
-        trial_tasks(cfg.trajectories, cfg.trials, cfg.trials_per_task, config_tag(cfg)),
+        trial_tasks(cfg.trajectories, cfg.trials, cfg.trials_per_task, inputs.key),
         conf,
         out_dir,
+        inputs=inputs,
+        log=log,
         write=lambda rows: write_outputs(rows, out_dir, cfg, command),
         n_jobs=n_jobs,
         backend=backend,

@@ -340,6 +340,7 @@ def run(
     backend: str = "loky",
     scheduler: str | None = None,
     progress: bool = True,
+    log=None,
 ) -> list[dict]:
     """Run every trial; returns the result rows (one per agent, data size and trial).
 
@@ -358,6 +359,7 @@ def run(
         backend=backend,
         scheduler=scheduler,
         progress=progress,
+        log=log,
         description="navigation trials",
         columns=COLUMNS,
     )
@@ -663,7 +665,7 @@ def remake_outputs(
     """
 
     out = Path(out_dir)
-    cfg = NavigationConfig(**json.loads((out / "config.json").read_text())).validate()
+    cfg = NavigationConfig.from_record(json.loads((out / "config.json").read_text())).validate()
     rows = read_results_csv(out / "results.csv")
     trace = episode_trace(cfg) if with_episode else None
     paths = write_outputs(rows, out, cfg, command, seconds, trace)

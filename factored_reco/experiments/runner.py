@@ -44,6 +44,7 @@ import numpy as np
 
 from factored_reco._io import atomic_write_text, ensure_output_dir
 from factored_reco.exceptions import ConfigError, ParameterError
+from factored_reco.experiments._inputs import Inputs, differing_settings, fingerprint
 from factored_reco.experiments._lock import folder_lock
 
 __all__ = [
@@ -57,10 +58,17 @@ __all__ = [
     "folder_lock",
     "run_in_folder",
     "trial_tasks",
+    "delete_parts_of",
+    "fingerprint",
+    "Inputs",
 ]
 
 CONFIG_FILE = "config.json"
 PARTS_DIR = "parts"
+#: The key of ``config.json`` under which the run's inputs are recorded.
+INPUTS_KEY = "inputs"
+#: The task field holding the content key of what determines the task's rows.
+TASK_KEY_FIELD = "config"
 
 
 def task_key(task: dict) -> str:
@@ -120,43 +128,119 @@ def read_results_csv(path: str | os.PathLike) -> list[dict]:
         return [{k: conv(v) for k, v in row.items()} for row in csv.DictReader(fh)]
 
 
-def check_run_config(out_dir: str | os.PathLike, config: dict, *, resume: bool = True) -> None:
-    """Record ``config`` in ``OUT/config.json``; refuse to resume a run with another config.
+def _notify(log, progress: bool = True):
+    """The function that prints a run's notes: ``log``, else stderr when ``progress`` is on."""
+    if log is not None:
+        return log
+    if not progress:
+        return lambda text: None
+    import sys
+
+    return lambda text: print(text, file=sys.stderr, flush=True)
+
+
+def check_run_config(
+    out_dir: str | os.PathLike,
+    config: dict,
+    *,
+    resume: bool = True,
+    inputs: Inputs | None = None,
+    log: Callable[[str], None] | None = None,
+) -> str | None:
+    """Record ``config`` and its inputs in ``OUT/config.json``; refuse to resume a run with other settings.
 
     Call it while holding :func:`folder_lock` (the experiments do), so that no
-    other run changes the folder in between.
+    other run changes the folder in between. ``config.json`` holds the
+    settings and, under ``"inputs"``, what :func:`~factored_reco.experiments._inputs.fingerprint`
+    found (the content digests of the files and code they name, the
+    packages' versions, and the ``key`` every part of the run carries).
+
+    Returns
+    -------
+    str or None
+        The key of the parts of the same settings computed from *other* inputs
+        (an edited model file, another expert source, another package
+        version), which can never be reused: the caller deletes them. ``log``
+        is told which inputs changed.
 
     Raises
     ------
     ConfigError
-        ``OUT`` holds parts of a run with a different configuration.
+        ``OUT`` holds parts of a run with different settings; the message
+        names each setting that differs.
     """
 
     out = ensure_output_dir(out_dir)
     path = out / CONFIG_FILE
-    text = json.dumps(config, sort_keys=True, indent=2, default=str) + "\n"
+    inputs = inputs if inputs is not None else fingerprint(config)
+    record = {**config, INPUTS_KEY: inputs.to_dict()}
+    text = json.dumps(record, sort_keys=True, indent=2, default=str) + "\n"
+    stale = None
     if path.exists() and resume:
         try:
-            old = path.read_bytes().decode("utf-8")
-        except (OSError, UnicodeDecodeError):
+            old = json.loads(path.read_bytes().decode("utf-8"))
+        except (OSError, UnicodeDecodeError, ValueError, RecursionError):
             old = None  # not ours: a run with an unknown configuration
-        if old != text and any((out / PARTS_DIR).glob("*.json")):
+        if not isinstance(old, dict):
+            old = None
+        old_inputs = Inputs.from_dict(old.get(INPUTS_KEY)) if old is not None else None
+        if old is None:
+            differ = ["it cannot be read"]
+        else:
+            before = {k: v for k, v in old.items() if k != INPUTS_KEY}
+            differ = differing_settings(before, config, old_inputs, inputs)
+        if differ and any((out / PARTS_DIR).glob("*.json")):
             raise ConfigError(
-                f"{out}: holds a run with a different configuration ({path}); "
-                "use another --out, or delete the folder to start over"
+                f"{out}: holds a run with a different configuration ({'; '.join(differ)}; "
+                f"{path}); use another --out, or delete the folder to start over"
+            )
+        if not differ and old_inputs is not None and old_inputs.key != inputs.key:
+            stale = old_inputs.key
+            _notify(log)(
+                f"{out}: the inputs changed since its parts were computed "
+                f"({'; '.join(inputs.changes(old_inputs))}): computing them again"
             )
     atomic_write_text(path, text)
+    return stale
 
 
-#: Version of the part files' layout (``{"format", "version", "task", "rows"}``).
-PART_VERSION = 1
+def delete_parts_of(out_dir: str | os.PathLike, key: str) -> int:
+    """Delete the parts in ``OUT/parts`` whose task carries the content key ``key``; returns how many."""
+    gone = 0
+    for p in sorted((Path(out_dir) / PARTS_DIR).glob("*.json")):
+        try:
+            doc = json.loads(p.read_bytes().decode("utf-8"))
+        except (OSError, UnicodeDecodeError, ValueError, RecursionError):
+            continue
+        task = doc.get("task") if isinstance(doc, dict) else None
+        if isinstance(task, dict) and task.get(TASK_KEY_FIELD) == key:
+            with contextlib.suppress(FileNotFoundError):
+                p.unlink()
+            gone += 1
+    return gone
+
+
+#: Version of the part files' layout (``{"format", "version", "task", "rows_sha256", "rows"}``).
+PART_VERSION = 2
 _PART_FORMAT = "factored_reco.part"
 _SCALARS = (str, int, float, bool, type(None))
 
 
+def _rows_sha256(rows) -> str:
+    return hashlib.sha256(
+        json.dumps(rows, sort_keys=True, default=_json_default).encode()
+    ).hexdigest()
+
+
 def _part_text(task: dict, rows: list[dict]) -> str:
     return json.dumps(
-        {"format": _PART_FORMAT, "version": PART_VERSION, "task": task, "rows": rows},
+        {
+            "format": _PART_FORMAT,
+            "version": PART_VERSION,
+            "task": task,
+            "rows_sha256": _rows_sha256(rows),
+            "rows": rows,
+        },
         default=_json_default,
     )
 
@@ -165,30 +249,42 @@ def _canonical(task) -> str:
     return json.dumps(task, sort_keys=True, default=str)
 
 
-def read_part(path: str | os.PathLike, task: dict, columns: Sequence[str] | None = None):
-    """The rows of a finished task's part file, or ``None`` when the file is not a valid part.
+def _row_of_task(row: dict, task: dict) -> bool:
+    """Whether ``row`` can be a row of ``task``: the fields they share agree, its trial is in range."""
+    for k, v in task.items():
+        if k in row and row[k] != v:
+            return False
+    if "trial" in row and "trial_start" in task and "trial_stop" in task:
+        trial = row["trial"]
+        if not isinstance(trial, int) or not task["trial_start"] <= trial < task["trial_stop"]:
+            return False
+    return True
 
-    A valid part is UTF-8 JSON ``{"format": "factored_reco.part", "version": 1,
-    "task": TASK, "rows": [ROW, ...]}`` whose task is ``task`` and whose rows
-    are objects of scalars holding every column of ``columns``. (A bare list
-    of such rows, as earlier versions wrote, is read too when it is not empty.)
+
+def read_part(path: str | os.PathLike, task: dict, columns: Sequence[str] | None = None):
+    """The rows of a finished task's part file, or ``None`` when the file is not a valid part of ``task``.
+
+    A valid part is UTF-8 JSON ``{"format": "factored_reco.part", "version": 2,
+    "task": TASK, "rows_sha256": HEX, "rows": [ROW, ...]}`` whose task is
+    ``task`` (its content key included), whose rows hash to ``rows_sha256``
+    (SHA-256 of their sorted JSON), are objects of scalars holding every
+    column of ``columns``, and agree with the task (the fields they share are
+    equal; a row's ``trial`` lies in ``[trial_start, trial_stop)``). Anything
+    else (an edited row, another task's rows, a part of an earlier layout)
+    is not reused.
     """
     try:
         doc = json.loads(Path(path).read_bytes().decode("utf-8"))
     except (OSError, UnicodeDecodeError, ValueError, RecursionError):
         return None
-    if isinstance(doc, dict):
-        if (
-            doc.get("format") != _PART_FORMAT
-            or doc.get("version") != PART_VERSION
-            or _canonical(doc.get("task")) != _canonical(task)
-        ):
-            return None
-        rows = doc.get("rows")
-    elif isinstance(doc, list) and doc:
-        rows = doc  # a part of an earlier version: rows only
-    else:
+    if (
+        not isinstance(doc, dict)
+        or doc.get("format") != _PART_FORMAT
+        or doc.get("version") != PART_VERSION
+        or _canonical(doc.get("task")) != _canonical(task)
+    ):
         return None
+    rows = doc.get("rows")
     if not isinstance(rows, list):
         return None
     need = set(columns or ())
@@ -197,6 +293,13 @@ def read_part(path: str | os.PathLike, task: dict, columns: Sequence[str] | None
             return None
         if not all(isinstance(k, str) and isinstance(v, _SCALARS) for k, v in row.items()):
             return None
+        if not _row_of_task(row, task):
+            return None
+    try:
+        if doc.get("rows_sha256") != _rows_sha256(rows):
+            return None
+    except (ParameterError, ValueError, RecursionError):
+        return None
     return rows
 
 
@@ -239,8 +342,12 @@ def run_tasks(
     progress: bool = True,
     description: str = "trials",
     columns: Sequence[str] | None = None,
+    log: Callable[[str], None] | None = None,
 ) -> list[dict]:
     """Run ``fn`` on every task; returns all rows in task order.
+
+    A task whose valid part (:func:`read_part`) is in ``OUT/parts`` is not run
+    again; the run then says ``reused K of N parts from OUT`` (through ``log``).
 
     Parameters
     ----------
@@ -260,6 +367,9 @@ def run_tasks(
         Show a tqdm bar over tasks.
     columns : sequence of str, optional
         Column order of ``results.csv`` (default: the first row's keys).
+    log : callable, optional
+        Called with each note of the run (the parts it reused); default:
+        printed to stderr when ``progress`` is on.
     """
     if not isinstance(n_jobs, int) or n_jobs == 0 or n_jobs < -1:
         raise ConfigError(f"n_jobs must be -1 (all cores) or a positive integer; got {n_jobs!r}")
@@ -268,9 +378,10 @@ def run_tasks(
     keys = [task_key(t) for t in tasks]
     if len(set(keys)) != len(keys):
         raise ConfigError("run_tasks: two tasks are identical; every task must be distinct")
+    note = _notify(log, progress)
     if out_dir is None:
         return _run_tasks(
-            fn, tasks, keys, None, n_jobs, backend, scheduler, progress, description, columns
+            fn, tasks, keys, None, n_jobs, backend, scheduler, progress, description, columns, note
         )
     with folder_lock(out_dir):
         return _run_tasks(
@@ -284,6 +395,7 @@ def run_tasks(
             progress,
             description,
             columns,
+            note,
         )
 
 
@@ -326,14 +438,22 @@ def run_in_folder(
     *,
     resume: bool = True,
     write: Callable[[list[dict]], object] | None = None,
+    inputs: Inputs | None = None,
+    log: Callable[[str], None] | None = None,
     **options,
 ) -> list[dict]:
-    """An experiment's run: :func:`run_tasks` in ``out_dir``, one run at a time.
+    """An experiment's run: :func:`run_tasks` in ``out_dir``, one run at a time, its parts keyed by content.
 
-    With ``out_dir``, :func:`folder_lock` is held from :func:`check_run_config`
-    (``config``, ``resume``) to the end of ``write(rows)`` (the experiment's
-    other outputs); without it, nothing is written. ``options`` go to
-    :func:`run_tasks`.
+    With ``out_dir``, every task carries the content key of ``config``
+    (``inputs``, default :func:`~factored_reco.experiments._inputs.fingerprint`
+    of ``config``: its settings, the content of the files and code they name,
+    the packages' versions) in its ``"config"`` field, so a part is reused
+    only for the same inputs. :func:`folder_lock` is held from
+    :func:`check_run_config` (``config``, ``resume``) to the end of
+    ``write(rows)`` (the experiment's other outputs); the parts of the same
+    settings computed from other inputs are deleted. Without ``out_dir``,
+    nothing is written. ``log`` gets the run's notes (what was reused, which
+    inputs changed); ``options`` go to :func:`run_tasks`.
 
     Examples
     --------
@@ -343,31 +463,45 @@ def run_in_folder(
     ...                      progress=False)
     >>> len(rows), (Path(out) / "config.json").exists(), (Path(out) / "results.csv").exists()
     (2, True, True)
+    >>> again = run_in_folder(lambda t: [dict(t)], trial_tasks((3,), 2), {"seed": 0}, out,
+    ...                       log=print)
+    reused 2 of 2 parts from ...
     """
-    with folder_lock(out_dir) if out_dir is not None else contextlib.nullcontext():
-        if out_dir is not None:
-            check_run_config(out_dir, config, resume=resume)
-        rows = run_tasks(fn, tasks, out_dir=out_dir, **options)
-        if out_dir is not None and write is not None:
+    if out_dir is None:
+        return run_tasks(fn, tasks, log=log, **options)
+    inputs = inputs if inputs is not None else fingerprint(config)
+    keyed = [{**t, TASK_KEY_FIELD: inputs.key} for t in tasks]
+    note = _notify(log, options.get("progress", True))
+    with folder_lock(out_dir):
+        stale = check_run_config(out_dir, config, resume=resume, inputs=inputs, log=note)
+        if stale is not None:
+            delete_parts_of(out_dir, stale)
+        rows = run_tasks(fn, keyed, out_dir=out_dir, log=note, **options)
+        if write is not None:
             write(rows)
     return rows
 
 
-def _run_tasks(fn, tasks, keys, out, n_jobs, backend, scheduler, progress, description, columns):
+def _run_tasks(
+    fn, tasks, keys, out, n_jobs, backend, scheduler, progress, description, columns, note
+):
     parts: Path | None = None
     done: dict[str, list[dict]] = {}
     if out is not None:
-        from factored_reco._io import ensure_output_dir
-
         parts = ensure_output_dir(out / PARTS_DIR)
+        had_parts = any(parts.glob("*.json"))
         for k, t in zip(keys, tasks):
             p = parts / f"{k}.json"
             if p.exists():
                 rows = read_part(p, t, columns)
                 if rows is None:
-                    p.unlink()  # not a valid part (parts are written atomically): run it again
+                    # not a valid part of this task (parts are written atomically): run it again
+                    with contextlib.suppress(FileNotFoundError):
+                        p.unlink()
                 else:
                     done[k] = rows
+        if had_parts:
+            note(f"reused {len(done)} of {len(tasks)} parts from {out}")
     todo = [(k, t) for k, t in zip(keys, tasks) if k not in done]
 
     bar = None

@@ -66,8 +66,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import hashlib
-import json
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
@@ -79,6 +77,7 @@ from factored_reco.base import REQUEST
 from factored_reco.consistency import check_abstractions
 from factored_reco.envs import dynamics_for
 from factored_reco.exceptions import ConfigError
+from factored_reco.experiments._inputs import fingerprint, named_file_sha256
 from factored_reco.experiments.config import ExperimentConfig
 from factored_reco.experiments.config import apply_overrides as _apply_overrides
 from factored_reco.experiments.plots import plot_results
@@ -278,9 +277,17 @@ def quick_config(**overrides) -> TabularConfig:
 # ------------------------------------------------------------ one process's context
 
 
-@functools.lru_cache(maxsize=8)
 def _context(model_name: str, allow_env_module: tuple[str, ...] = ()):
-    """Model, true dynamics, optimal expert and the enumerated states (cached per process)."""
+    """Model, true dynamics, optimal expert and the enumerated states (cached per process).
+
+    Cached by the model file's *content* as well as its name: a model file
+    edited while the process runs is read again.
+    """
+    return _context_of(model_name, tuple(allow_env_module), named_file_sha256(model_name))
+
+
+@functools.lru_cache(maxsize=8)
+def _context_of(model_name: str, allow_env_module: tuple[str, ...], _content: str | None):
     from factored_reco.experts import OptimalExpert
 
     model = load_model(model_name)
@@ -529,9 +536,13 @@ def _run_task(config: dict, task: dict) -> list[dict]:
 
 
 def config_tag(cfg: TabularConfig) -> str:
-    """A short hash of the configuration; every task carries it, so parts of two configs never mix."""
-    text = json.dumps(cfg.to_dict(), sort_keys=True)
-    return hashlib.sha1(text.encode()).hexdigest()[:12]
+    """The content key of the configuration; every task carries it, so parts of two configs never mix.
+
+    The key of :func:`~factored_reco.experiments._inputs.fingerprint`: the
+    resolved settings with the content of the model file and of any code
+    they name, and the packages' versions.
+    """
+    return fingerprint(cfg.validate().to_dict()).key
 
 
 def run(
@@ -543,6 +554,7 @@ def run(
     progress: bool = True,
     replace_config: bool = False,
     command: str | None = None,
+    log=None,
 ) -> list[dict]:
     """Run the experiment; returns the result rows (one per agent, data size and trial).
 
@@ -552,16 +564,22 @@ def run(
     A folder holding a run of another configuration is refused
     (:class:`~factored_reco.exceptions.ConfigError`), unless ``replace_config``:
     then the new configuration is recorded and runs beside the old parts, which
-    it never reads (each task carries :func:`config_tag`).
+    it reads only where they match. Parts are keyed by content (each task
+    carries :func:`config_tag`): a rerun after the model file, the expert's
+    code or a package changed computes them again. ``log`` gets the run's
+    notes (``reused K of N parts from OUT``).
     """
     cfg = config.validate()  # fails early (and warms the cache) before starting workers
     conf = cfg.to_dict()
+    inputs = fingerprint(conf)
     return run_in_folder(
         functools.partial(_run_task, conf),
-        trial_tasks(cfg.trajectories, cfg.trials, cfg.trials_per_task, config_tag(cfg)),
+        trial_tasks(cfg.trajectories, cfg.trials, cfg.trials_per_task, inputs.key),
         conf,
         out_dir,
         resume=not replace_config,
+        inputs=inputs,
+        log=log,
         write=lambda rows: write_outputs(rows, out_dir, cfg, command),
         n_jobs=n_jobs,
         backend=backend,
