@@ -131,7 +131,8 @@ def run_experiment(args) -> int:
 
 def _tabular(args, base, default_out: str | None = None) -> int:
     """The tabular experiment from the preset ``base``; outputs to ``--out``, else ``default_out``."""
-    cfg = config_from_args(base, args, tabular_experiment.QUICK).validate()
+    cfg = config_from_args(base, args, tabular_experiment.QUICK)
+    cfg.validate()  # before any output; run() gets the config as given, to know what it fills
     name = tabular_experiment.config_model(cfg).name
     out = Path(args.out or default_out or f"results/{name}")
     t0 = time.perf_counter()
@@ -199,7 +200,8 @@ def _deployment(args, model: str) -> int:
     """``experiment deployment MODEL``: deployment episodes in sequence, agents learning."""
     dep = deployment_experiment
     base = dep.DeploymentConfig(model=model)
-    cfg = config_from_args(base, args, dep.QUICK).validate()
+    cfg = config_from_args(base, args, dep.QUICK)
+    cfg.validate()  # before any output; run() gets the config as given, to know what it fills
     name = tabular_experiment.config_model(cfg).name
     out = Path(args.out or f"results/deployment-{name}")
     t0 = time.perf_counter()

@@ -190,7 +190,12 @@ def _input(text: str) -> tuple[str, dict] | None:
     if _MODULE.match(text) and text in sys.modules:
         path = getattr(sys.modules[text], "__file__", None)
         if path and os.path.isfile(path):
-            return "code", {"value": text, "module": text, "file": path, "sha256": file_sha256(path)}
+            return "code", {
+                "value": text,
+                "module": text,
+                "file": path,
+                "sha256": file_sha256(path),
+            }
     return None
 
 
@@ -208,16 +213,27 @@ class Inputs:
         SHA-256 of its content.
     packages : dict
         Name -> version of the toolkit (with its source digest) and the computing libraries.
+    derived : tuple of str
+        The settings that were left empty and filled from the inputs (the
+        model's abstractions, its episode limit): they follow the inputs, so a
+        changed value of theirs is a changed input, not a changed setting.
     """
 
     key: str
     files: dict = field(default_factory=dict)
     code: dict = field(default_factory=dict)
     packages: dict = field(default_factory=dict)
+    derived: tuple[str, ...] = ()
 
     def to_dict(self) -> dict:
         """What ``config.json`` records under ``"inputs"``."""
-        return {"key": self.key, "files": self.files, "code": self.code, "packages": self.packages}
+        return {
+            "key": self.key,
+            "files": self.files,
+            "code": self.code,
+            "packages": self.packages,
+            "derived": list(self.derived),
+        }
 
     @classmethod
     def from_dict(cls, doc) -> Inputs | None:
@@ -226,7 +242,8 @@ class Inputs:
             return None
         parts = [doc.get(k) if isinstance(doc.get(k), dict) else {} for k in ("files", "code")]
         packages = doc.get("packages") if isinstance(doc.get("packages"), dict) else {}
-        return cls(doc["key"], parts[0], parts[1], packages)
+        derived = doc.get("derived") if isinstance(doc.get("derived"), list) else []
+        return cls(doc["key"], parts[0], parts[1], packages, tuple(map(str, derived)))
 
     def digests(self) -> dict[str, str | None]:
         """Per setting that names an input: the SHA-256 of its content."""
@@ -268,13 +285,16 @@ def differing_settings(
     A setting naming an input (a file, code) is the same when it names the same
     path, whatever the content (a changed content is a changed *input*, see
     :meth:`Inputs.changes`), or when its content is the same under another path.
+    A setting both runs filled from their inputs (:attr:`Inputs.derived`) is
+    not compared: it follows the inputs.
     """
     then_digests = inputs_before.digests() if inputs_before is not None else {}
     now_digests = inputs_now.digests()
+    follow = set(inputs_now.derived) & set(inputs_before.derived if inputs_before else ())
     out = []
     for name in sorted(set(before) | set(now)):
         a, b = before.get(name, "<unset>"), now.get(name, "<unset>")
-        if a == b:
+        if a == b or name in follow:
             continue
         if (
             inputs_before is not None
@@ -287,7 +307,7 @@ def differing_settings(
     return out
 
 
-def fingerprint(settings: dict) -> Inputs:
+def fingerprint(settings: dict, given: dict | None = None) -> Inputs:
     """The :class:`Inputs` of a resolved experiment configuration (its ``config.json`` dict).
 
     Parameters
@@ -296,6 +316,9 @@ def fingerprint(settings: dict) -> Inputs:
         The configuration as JSON-ready values (``cfg.validate().to_dict()``),
         with every empty field already filled (the model's abstractions, its
         episode limit), so that two configurations that run the same are equal.
+    given : dict, optional
+        The configuration as given, before it was resolved: the fields where it
+        differs from ``settings`` were filled from the inputs (:attr:`Inputs.derived`).
     """
     found: dict[str, dict] = {"files": {}, "code": {}}
     for where, text in _strings(settings):
@@ -308,4 +331,7 @@ def fingerprint(settings: dict) -> Inputs:
     packages = _package_versions()
     text = json.dumps({"settings": keyed, "packages": packages}, sort_keys=True, default=str)
     key = hashlib.sha256(text.encode()).hexdigest()[:24]
-    return Inputs(key, found["files"], found["code"], dict(packages))
+    derived = tuple(
+        sorted(n for n in settings if given is not None and given.get(n) != settings[n])
+    )
+    return Inputs(key, found["files"], found["code"], dict(packages), derived)

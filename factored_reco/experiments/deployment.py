@@ -320,7 +320,7 @@ def run(
 
     cfg = config.validate()
     conf = cfg.to_dict()
-    inputs = fingerprint(conf)
+    inputs = fingerprint(conf, given=config.to_dict())
     return run_in_folder(
         functools.partial(_run_task, conf),
         trial_tasks(cfg.trajectories, cfg.trials, cfg.trials_per_task, inputs.key),

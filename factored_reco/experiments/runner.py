@@ -474,11 +474,13 @@ def run_in_folder(
     note = _notify(log, options.get("progress", True))
     with folder_lock(out_dir):
         stale = check_run_config(out_dir, config, resume=resume, inputs=inputs, log=note)
-        if stale is not None:
-            delete_parts_of(out_dir, stale)
-        rows = run_tasks(fn, keyed, out_dir=out_dir, log=note, **options)
-        if write is not None:
-            write(rows)
+        try:
+            rows = run_tasks(fn, keyed, out_dir=out_dir, log=note, **options)
+            if write is not None:
+                write(rows)
+        finally:
+            if stale is not None:  # never read (their tasks carry the old key): deleted after
+                delete_parts_of(out_dir, stale)
     return rows
 
 

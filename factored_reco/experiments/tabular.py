@@ -571,7 +571,7 @@ def run(
     """
     cfg = config.validate()  # fails early (and warms the cache) before starting workers
     conf = cfg.to_dict()
-    inputs = fingerprint(conf)
+    inputs = fingerprint(conf, given=config.to_dict())
     return run_in_folder(
         functools.partial(_run_task, conf),
         trial_tasks(cfg.trajectories, cfg.trials, cfg.trials_per_task, inputs.key),
