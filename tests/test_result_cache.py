@@ -122,6 +122,21 @@ def test_other_settings_in_the_same_folder_are_refused_naming_them(tmp_path, lak
     assert "use another --out, or delete the folder to start over" in err
 
 
+def test_more_trials_grow_the_same_run_reusing_its_parts(tmp_path, lake, capsys):
+    """The demo's grid is part of the full one: ``make demo`` then ``experiment taxi`` into the
+    same folder used to be refused (another configuration); now the full run reuses the demo's."""
+    out = tmp_path / "out"
+    assert _experiment(capsys, lake, out)[0] == 0
+    small = (out / "results.csv").read_bytes()
+    code, stdout, err = _experiment(capsys, lake, out, "--trials", "3")
+    assert code == 0, err
+    assert f"reused 2 of 3 parts from {out}" in stdout
+    assert (out / "results.csv").read_bytes().startswith(small)
+    code, stdout, err = _experiment(capsys, lake, out)  # and back: every part is still there
+    assert code == 0 and f"reused 2 of 2 parts from {out}" in stdout
+    assert (out / "results.csv").read_bytes() == small
+
+
 def test_the_same_content_under_another_path_is_the_same_run(tmp_path, lake, capsys):
     out = tmp_path / "out"
     assert _experiment(capsys, lake, out)[0] == 0

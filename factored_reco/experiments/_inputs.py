@@ -286,7 +286,9 @@ def differing_settings(
     path, whatever the content (a changed content is a changed *input*, see
     :meth:`Inputs.changes`), or when its content is the same under another path.
     A setting both runs filled from their inputs (:attr:`Inputs.derived`) is
-    not compared: it follows the inputs.
+    not compared: it follows the inputs. Nor is the sweep's extent
+    (:data:`SWEEP_FIELDS`): a run over more data sizes or trials grows the
+    same run (the parts of the sizes and trials it shares are the same).
     """
     then_digests = inputs_before.digests() if inputs_before is not None else {}
     now_digests = inputs_now.digests()
@@ -294,7 +296,7 @@ def differing_settings(
     out = []
     for name in sorted(set(before) | set(now)):
         a, b = before.get(name, "<unset>"), now.get(name, "<unset>")
-        if a == b or name in follow:
+        if a == b or name in follow or name in SWEEP_FIELDS:
             continue
         if (
             inputs_before is not None
