@@ -47,7 +47,6 @@ from __future__ import annotations
 
 import contextlib
 import importlib.util
-import io
 import logging
 import random
 import time
@@ -119,9 +118,13 @@ def require(what: str = "the d3rlpy agents"):
     """Import d3rlpy (quietly) or raise a ConfigError saying how to install it."""
     if not available():
         raise ConfigError(f"{what} need the optional extra 'peers': {_INSTALL}")
-    # gym_notices prints a banner on import; d3rlpy's own logging is silenced per fit
-    with contextlib.redirect_stderr(io.StringIO()), contextlib.redirect_stdout(io.StringIO()):
-        import d3rlpy
+    # d3rlpy imports gym, whose first import prints a banner: gym is imported quietly first
+    # (only its notice is silenced); d3rlpy's own logging is silenced per fit
+    from factored_reco.envs._make import quiet_legacy_gym
+
+    quiet_legacy_gym()
+    import d3rlpy
+
     return d3rlpy
 
 

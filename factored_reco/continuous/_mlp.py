@@ -28,6 +28,10 @@ __all__ = [
 
 def require(module: str):
     """Import an optional dependency of continuous RECO, or say how to install it."""
+    if module.startswith("stable_baselines3"):
+        from factored_reco.envs._make import quiet_legacy_gym
+
+        quiet_legacy_gym()
     try:
         return importlib.import_module(module)
     except ImportError:

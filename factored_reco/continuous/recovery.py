@@ -179,7 +179,8 @@ class PPORecovery(ArchivedPart, BasePolicy):
         """Rebuild the policy of :meth:`to_archive`: a fresh ``ActorCriticPolicy``, then its state."""
         torch = require("torch")
         from gymnasium import spaces
-        from stable_baselines3.common.policies import ActorCriticPolicy
+
+        ActorCriticPolicy = require("stable_baselines3.common.policies").ActorCriticPolicy
 
         torch.set_num_threads(1)
         if not isinstance(meta, dict) or meta.get("kind") != "PPORecovery":

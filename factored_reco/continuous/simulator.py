@@ -264,7 +264,9 @@ def make_recovery_vec_env(simulator: RecoverySimulator, n_envs: int = 8, seed: i
     SB3 expects). Reaching the step limit is a termination with
     ``timeout_reward``, not a truncation: the penalty is the point.
     """
-    from stable_baselines3.common.vec_env.base_vec_env import VecEnv
+    from factored_reco.continuous._mlp import require
+
+    VecEnv = require("stable_baselines3.common.vec_env.base_vec_env").VecEnv
 
     class _RecoveryVecEnv(VecEnv):
         def __init__(self):

@@ -29,6 +29,8 @@ from __future__ import annotations
 
 import difflib
 import importlib
+import importlib.util
+import sys
 from collections.abc import Iterable
 
 import gymnasium as gym
@@ -37,7 +39,45 @@ from factored_reco.envs.tabular import TabularDynamics
 from factored_reco.exceptions import ModelFileError, ParameterError
 from factored_reco.model.factored_model import load_model
 
-__all__ = ["PROJECT_ENV_MODULES", "allowed_modules", "resolve_env_id", "make_env", "dynamics_for"]
+__all__ = [
+    "PROJECT_ENV_MODULES",
+    "allowed_modules",
+    "resolve_env_id",
+    "make_env",
+    "dynamics_for",
+    "quiet_legacy_gym",
+]
+
+
+def quiet_legacy_gym() -> None:
+    """Import the legacy ``gym`` package, when it is installed, without its "unmaintained" banner.
+
+    The toolkit never uses ``gym``: it is installed only as a dependency of
+    d3rlpy (the ``peers`` extra). But stable-baselines3 and d3rlpy import it
+    whenever it is installed, and its first import prints a four-line banner
+    ("Gym has been unmaintained since 2022 ...", from ``gym_notices``) on
+    standard error, so every command that fits continuous RECO or a d3rlpy
+    agent printed it. Call this before importing either: ``gym`` is imported
+    once with that notice table empty (restored at once), so later imports
+    are silent; nothing else ``gym`` or anyone prints is hidden.
+    """
+    if "gym" in sys.modules or importlib.util.find_spec("gym") is None:
+        return
+    try:
+        import gym_notices.notices as table
+    except ImportError:
+        table = None
+    saved = dict(getattr(table, "notices", {}) or {})
+    if table is not None:
+        table.notices.clear()
+    try:
+        import gym  # noqa: F401 - imported here so that its banner is not printed later
+    except Exception:  # noqa: BLE001 - a broken gym install: stable-baselines3 copes without it
+        sys.modules.pop("gym", None)
+    finally:
+        if table is not None:
+            table.notices.update(saved)
+
 
 #: The toolkit's own modules that register gymnasium ids; a prefix naming one
 #: of them is accepted (generated grid-taxi model files use it).
