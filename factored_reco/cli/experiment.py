@@ -77,6 +77,11 @@ def config_from_args(cfg, args, quick: dict | None = None):
 _OUTPUTS = ("results.csv", "summary.md", "figure.png", "config.json")
 
 
+def _note(text: str) -> None:
+    """A note of the run (``reused 12 of 12 parts from DIR``, inputs that changed), on stdout."""
+    print(text, flush=True)
+
+
 def _run_options(args) -> dict:
     """How to run the tasks: ``--n-jobs``, ``--backend``, ``--scheduler``, ``--no-progress``."""
     return {
@@ -84,6 +89,7 @@ def _run_options(args) -> dict:
         "backend": args.backend,
         "scheduler": args.scheduler,
         "progress": not args.no_progress,
+        "log": _note,
     }
 
 
@@ -125,7 +131,8 @@ def run_experiment(args) -> int:
 
 def _tabular(args, base, default_out: str | None = None) -> int:
     """The tabular experiment from the preset ``base``; outputs to ``--out``, else ``default_out``."""
-    cfg = config_from_args(base, args, tabular_experiment.QUICK).validate()
+    cfg = config_from_args(base, args, tabular_experiment.QUICK)
+    cfg.validate()  # before any output; run() gets the config as given, to know what it fills
     name = tabular_experiment.config_model(cfg).name
     out = Path(args.out or default_out or f"results/{name}")
     t0 = time.perf_counter()
@@ -193,7 +200,8 @@ def _deployment(args, model: str) -> int:
     """``experiment deployment MODEL``: deployment episodes in sequence, agents learning."""
     dep = deployment_experiment
     base = dep.DeploymentConfig(model=model)
-    cfg = config_from_args(base, args, dep.QUICK).validate()
+    cfg = config_from_args(base, args, dep.QUICK)
+    cfg.validate()  # before any output; run() gets the config as given, to know what it fills
     name = tabular_experiment.config_model(cfg).name
     out = Path(args.out or f"results/deployment-{name}")
     t0 = time.perf_counter()
@@ -234,7 +242,7 @@ def run_demo(args) -> int:
     out = Path(args.out or "results/taxi")
     cfg = quick_config()
     t0 = time.perf_counter()
-    rows = tabular_experiment.run(cfg, out, n_jobs=1, progress=True)
+    rows = tabular_experiment.run(cfg, out, n_jobs=1, progress=True, log=_note)
     elapsed = time.perf_counter() - t0
     print(
         f"Taxi (gymnasium Taxi-v4), {cfg.trials} trials x {cfg.episodes} test episodes per data size, "
