@@ -4,7 +4,7 @@ PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
-EXTRAS := test,continuous,minari,dask,bench,dev,peers
+EXTRAS := test,continuous,minari,dask,bench,dev,peers,jit
 # d3rlpy pins gymnasium==1.0.0 (no Taxi-v4): installed without its dependencies, which the
 # `peers` extra lists (factored_reco/baselines/peers.py)
 D3RLPY := d3rlpy==2.8.1
@@ -18,6 +18,8 @@ $(STAMP): pyproject.toml constraints.txt
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -c constraints.txt -e '.[$(EXTRAS)]'
 	$(PY) -m pip install --quiet --no-deps $(D3RLPY)
+	# compile the numba kernels once, into their content-keyed cache (factored_reco/_jit.py)
+	$(PY) -m factored_reco._jit
 	touch $(STAMP)
 
 demo: $(STAMP)

@@ -27,6 +27,7 @@ from collections.abc import Sequence
 import numpy as np
 import scipy.sparse as sp
 
+from factored_reco import _jit
 from factored_reco._bfs import (
     _codes_to_values,
     _csr_slots,
@@ -40,6 +41,27 @@ try:  # scipy's in-place kernel Y += A @ X for CSR A and C-ordered X
     from scipy.sparse._sparsetools import csr_matvecs as _CSR_MATVECS
 except ImportError:  # a scipy without it: scipy's product instead
     _CSR_MATVECS = None
+
+
+#: Problems with fewer (abstract state, context) pairs take the numpy path even where the
+#: compiled kernels are available: they solve in milliseconds either way, and a process that
+#: only solves small problems never imports numba.
+JIT_MIN_PAIRS = 100_000
+
+#: The solver engines: "auto" (compiled where available and the problem is large enough),
+#: "numpy" (the reference) and "compiled" (numba; an error where it is missing).
+ENGINES = ("auto", "numpy", "compiled")
+
+
+def _compiled(engine: str, pairs: int) -> bool:
+    """Whether to run the compiled kernel for a problem of ``pairs`` pairs."""
+    if engine not in ENGINES:
+        raise ValueError(f"engine must be one of {', '.join(ENGINES)}; got {engine!r}")
+    if engine == "compiled":
+        if not _jit.available():
+            raise ImportError("the compiled solver needs numba: pip install 'factored_reco[jit]'")
+        return True
+    return engine == "auto" and pairs >= JIT_MIN_PAIRS and _jit.enabled()
 
 
 def _distance_dtype(levels: int):
@@ -361,6 +383,7 @@ def _stochastic_recovery(
     tol: float,
     max_iter: int,
     policy_dtype,
+    engine: str = "auto",
 ):
     """Values, distances and policy of a recovery MDP with stochastic abstract data.
 
@@ -371,11 +394,20 @@ def _stochastic_recovery(
     small to rank the actions (``best <= 10 tol``) or the greedy action cannot
     reach ``S_D``, the most preferred action that reaches a state one step
     closer is taken. Returns ``(values, distance, policy, sweeps, residual)``.
+
+    ``engine`` (one of :data:`ENGINES`) picks the compiled kernel of
+    :mod:`factored_reco._recovery_kernel` or this numpy/scipy path; both give
+    the same values (within ``tol`` of the fixed point), distances and policy.
     """
     n, m = goal.shape
     mats = _as_csr_list(transitions)
     A = len(mats)
     distance = _support_reach(mats, goal)
+    if _compiled(engine, n * m):
+        values, policy, sweeps, residual = _jit.kernel("_recovery_kernel").stochastic_recovery(
+            mats, goal, distance, priority, gamma, tol, max_iter, policy_dtype
+        )
+        return values, distance, policy, sweeps, residual
     keep = np.flatnonzero((distance >= 0).any(axis=1))  # rows that can reach S_D at all
     upd = np.flatnonzero((distance > 0).any(axis=1))  # rows with recoverable pairs
     values = np.zeros((n, m))

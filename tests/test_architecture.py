@@ -31,6 +31,7 @@ LAYERS = (
             "factored_reco._validation",
             "factored_reco._utils",  # as_rng, moved_attribute
             "factored_reco._unique",  # numpy.unique for integer arrays, by counting or one sort
+            "factored_reco._jit",  # the compiled kernels' loader (numba on demand, its cache)
             "factored_reco.base",  # the policy protocol: REQUEST, Policy, BasePolicy, BaseEstimator
         ),
     ),
@@ -53,6 +54,8 @@ LAYERS = (
         "recovery",  # recovery MDPs, their solvers, the incremental update, their file format
         (
             "factored_reco._recovery_solve",
+            "factored_reco._recovery_kernel",  # the compiled stochastic solver
+            "factored_reco._recovery_lanes",  # its generated row backup
             "factored_reco.recovery",
             "factored_reco._recovery_update",
             "factored_reco._solution_io",

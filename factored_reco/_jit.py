@@ -1,0 +1,223 @@
+"""The compiled kernels' loader: numba on demand, a cache keyed by content, and the thread count.
+
+numba is optional (the ``jit`` extra; pomegranate pulls it in too). Nothing
+here imports it until a kernel is asked for, so ``import factored_reco``
+stays light; where numba is missing, or ``FACTORED_RECO_NO_JIT=1`` is set,
+:func:`enabled` is False and the callers take their numpy/scipy path.
+
+The compiled code is cached on disk (numba's ``cache=True``) in the first
+writable directory of: ``FACTORED_RECO_CACHE_DIR``, ``NUMBA_CACHE_DIR``,
+``$XDG_CACHE_HOME/factored_reco`` (``~/.cache/factored_reco``), the system's
+temporary directory. With none writable the kernels compile in memory, once
+per process. Entries are keyed by the content of the kernel modules (a
+SHA-256 of their source) and numba's version, never by where the package
+lies: two checkouts of the same code share one cache, and an edited kernel
+never loads a stale one. ``python -m factored_reco._jit`` compiles every
+kernel once (``make venv`` runs it after installing), so that no user's
+first solve pays the compilation.
+
+Examples
+--------
+>>> import os
+>>> enabled() == (os.environ.get("FACTORED_RECO_NO_JIT", "") in ("", "0") and available())
+True
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import hashlib
+import importlib
+import importlib.util
+import os
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+#: Set to 1 (or any value but 0) to force the numpy/scipy paths.
+ENV_DISABLE = "FACTORED_RECO_NO_JIT"
+#: Where the compiled kernels are cached (first choice).
+ENV_CACHE = "FACTORED_RECO_CACHE_DIR"
+#: The modules that hold compiled kernels; their content keys the cache.
+KERNEL_MODULES = ("_jit", "_recovery_lanes", "_recovery_kernel", "_bfs_kernel")
+
+_PACKAGE_DIR = Path(__file__).resolve().parent
+#: One compiled call at a time: numba's default thread pool is not re-entrant.
+LOCK = threading.RLock()
+
+
+@functools.lru_cache(maxsize=1)
+def available() -> bool:
+    """Whether numba can be imported (looked up, not imported)."""
+    return importlib.util.find_spec("numba") is not None
+
+
+def enabled() -> bool:
+    """Whether the compiled kernels are to be used: numba present and not disabled by the environment."""
+    return os.environ.get(ENV_DISABLE, "") in ("", "0") and available()
+
+
+@functools.lru_cache(maxsize=1)
+def source_key() -> str:
+    """SHA-256 over the kernel modules' source and numba's version: the cache's key."""
+    import numba
+
+    h = hashlib.sha256(numba.__version__.encode())
+    for name in KERNEL_MODULES:
+        path = _PACKAGE_DIR / f"{name}.py"
+        h.update(name.encode())
+        h.update(path.read_bytes() if path.exists() else b"")
+    return h.hexdigest()
+
+
+def _writable(path: Path) -> bool:
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        tempfile.TemporaryFile(dir=path).close()
+    except OSError:
+        return False
+    return True
+
+
+@functools.lru_cache(maxsize=1)
+def cache_dir() -> Path | None:
+    """The first writable cache directory (see the module's docstring), or None."""
+    xdg = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    bases = [
+        os.environ.get(ENV_CACHE),
+        os.environ.get("NUMBA_CACHE_DIR"),
+        os.path.join(xdg, "factored_reco"),
+        os.path.join(
+            tempfile.gettempdir(), f"factored_reco-{os.getuid() if hasattr(os, 'getuid') else 0}"
+        ),
+    ]
+    for base in bases:
+        if base:
+            path = Path(base) / "kernels" / source_key()[:20]
+            if _writable(path):
+                return path
+    return None
+
+
+@functools.lru_cache(maxsize=1)
+def _install_locator() -> bool:
+    """Register the content-keyed cache locator with numba; False when no directory is writable."""
+    where = cache_dir()
+    if where is None:
+        return False
+    from numba.core import caching
+
+    class ContentLocator(caching._CacheLocator):
+        """numba cache locator for this package's kernel modules: one directory per source key."""
+
+        def __init__(self, py_func, py_file):
+            self._lineno = py_func.__code__.co_firstlineno
+
+        def ensure_cache_path(self):
+            where.mkdir(parents=True, exist_ok=True)
+
+        def get_cache_path(self):
+            return str(where)
+
+        def get_source_stamp(self):
+            return source_key()
+
+        def get_disambiguator(self):
+            return str(self._lineno)
+
+        @classmethod
+        def from_function(cls, py_func, py_file):
+            path = Path(py_file).resolve()
+            if path.parent != _PACKAGE_DIR or path.stem not in KERNEL_MODULES:
+                return None
+            return cls(py_func, py_file)
+
+    impl = getattr(caching, "CacheImpl", None) or getattr(caching, "_CacheImpl", None)
+    if impl is None:  # a numba whose caching machinery moved: compile in memory
+        return False
+    classes = impl._locator_classes
+    if not any(getattr(c, "__name__", "") == "ContentLocator" for c in classes):
+        classes.insert(0, ContentLocator)
+    return True
+
+
+def njit(fn=None, *, parallel: bool = False):
+    """numba's ``njit`` with this package's settings: cached when a directory is writable, nogil.
+
+    Imports numba: only the kernel modules call it, and only
+    :func:`kernel` imports those.
+    """
+    import numba
+
+    def wrap(f):
+        return numba.njit(cache=_install_locator(), nogil=True, parallel=parallel)(f)
+
+    return wrap if fn is None else wrap(fn)
+
+
+@contextlib.contextmanager
+def compiling():
+    """Compile with LLVM's SLP vectorizer on (numba leaves it off), under :data:`LOCK`.
+
+    The unrolled lanes of :mod:`factored_reco._recovery_lanes` become SIMD
+    code only with it. numba reads the setting whenever it builds its pass
+    pipeline, so it matters only while a kernel compiles; a cached kernel
+    is loaded as it was compiled.
+    """
+    from numba.core import config
+
+    with LOCK:
+        old = getattr(config, "SLP_VECTORIZE", None)
+        config.SLP_VECTORIZE = 1
+        try:
+            yield
+        finally:
+            if old is not None:
+                config.SLP_VECTORIZE = old
+
+
+def kernel(name: str):
+    """The kernel module ``factored_reco.<name>``, imported (with numba) on first use."""
+    return importlib.import_module(f"factored_reco.{name}")
+
+
+def threads(tasks: int, work: float, min_work: float = 2e5) -> int:
+    """Threads for a parallel kernel: numba's count, at most one per task, one per ``min_work`` units."""
+    import numba
+
+    return int(max(1, min(numba.config.NUMBA_NUM_THREADS, tasks, work // min_work)))
+
+
+def warm(verbose: bool = True) -> dict:
+    """Compile (or load from the cache) every kernel on tiny inputs; returns seconds per kernel."""
+    out = {}
+    t0 = time.perf_counter()
+    out["import numba"] = _timed(lambda: importlib.import_module("numba"))
+    for name in KERNEL_MODULES[2:]:
+        if (_PACKAGE_DIR / f"{name}.py").exists():
+            out[name] = _timed(kernel(name).warm)
+    out["total"] = time.perf_counter() - t0
+    if verbose:
+        where = cache_dir()
+        print(
+            "factored_reco kernels ready in "
+            + ", ".join(f"{k} {v:.2f} s" for k, v in out.items())
+            + f"; cache: {where if where else 'none writable (compiled in memory)'}"
+        )
+    return out
+
+
+def _timed(fn) -> float:
+    t0 = time.perf_counter()
+    fn()
+    return time.perf_counter() - t0
+
+
+if __name__ == "__main__":  # python -m factored_reco._jit
+    if not available():
+        print("numba is not installed: the numpy/scipy solvers are used")
+        sys.exit(0)
+    warm()

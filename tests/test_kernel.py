@@ -1,0 +1,262 @@
+"""The compiled recovery solvers against the numpy/scipy ones and dense brute-force references.
+
+Every case runs both engines on the same problem: the compiled kernel
+(numba; skipped where it is missing) and the numpy/scipy path, and a dense
+reference that enumerates every (state, context) pair. Values agree within
+1e-9 (both certify 1e-12 to the fixed point), distances, recoverable sets
+and policies are identical.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from factored_reco import _jit
+from factored_reco._recovery_solve import _deterministic_recovery, _stochastic_recovery
+from factored_reco.solvers import shortest_path_lengths
+
+ROOT = Path(__file__).resolve().parent.parent
+GAMMA = 0.95
+needs_numba = pytest.mark.skipif(not _jit.available(), reason="numba is not installed")
+
+
+def random_recovery(rng, n, m, A, *, substochastic=False, self_loops=True, max_out=3):
+    """A random abstract recovery MDP: sparse actions, some unseen rows, goals in a few pairs.
+
+    With ``substochastic``, part of each row's mass goes nowhere (to the value-0 sink), as a
+    failure outcome does.
+    """
+    mats = []
+    for _ in range(A):
+        k = rng.integers(1, max_out + 1, size=n)
+        rows = np.repeat(np.arange(n), k)
+        cols = rng.integers(0, n, size=len(rows))
+        if not self_loops:
+            cols = np.where(cols == rows, (cols + 1) % n, cols)
+        w = rng.random(len(rows)) + 0.05
+        M = sp.csr_matrix((w, (rows, cols)), shape=(n, n))
+        M.sum_duplicates()
+        tot = np.asarray(M.sum(axis=1)).ravel()
+        keep = np.where(substochastic, rng.uniform(0.6, 1.0, size=n), 1.0)
+        M = sp.csr_matrix(sp.diags(keep / tot) @ M)
+        M = sp.csr_matrix(sp.diags((rng.random(n) > 0.15).astype(float)) @ M)  # unseen rows
+        M.eliminate_zeros()
+        mats.append(M)
+    goal = rng.random((n, m)) < 0.08
+    goal[:, -1] = False  # one context without a goal
+    counts = rng.integers(0, 4, size=(n, A))
+    priority = np.argsort(-counts, axis=1, kind="stable")
+    return mats, goal, priority
+
+
+def dense_reference(mats, goal, gamma):
+    """Every pair by dense value iteration to machine precision, per context."""
+    n, m = goal.shape
+    P = np.stack([M.toarray() for M in mats])
+    V = np.zeros((n, m))
+    for c in range(m):
+        v = goal[:, c].astype(float)
+        for _ in range(20_000):
+            new = np.where(goal[:, c], 1.0, gamma * np.einsum("aij,j->ai", P, v).max(axis=0))
+            if np.max(np.abs(new - v)) < 1e-16:
+                break
+            v = new
+        V[:, c] = new
+    return V
+
+
+ENGINES = [
+    "numpy",
+    pytest.param("compiled", marks=needs_numba),
+]
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+@pytest.mark.parametrize(
+    "seed, substochastic",
+    [(0, False), (1, False), (2, True), (3, True), (4, False), (5, True)],
+    ids=[
+        "stochastic-0",
+        "stochastic-1",
+        "substochastic-2",
+        "substochastic-3",
+        "stochastic-4",
+        "substochastic-5",
+    ],
+)
+def test_stochastic_solvers_equal_dense_value_iteration(engine, seed, substochastic):
+    """Values within 1e-9 of dense value iteration; distances by BFS; recoverable set = V > 0."""
+    rng = np.random.default_rng(seed)
+    mats, goal, priority = random_recovery(rng, 40, 19, 3, substochastic=substochastic)
+    V, d, pol, sweeps, residual = _stochastic_recovery(
+        mats, goal, priority, GAMMA, 1e-12, 100_000, np.int8, engine=engine
+    )
+    ref = dense_reference(mats, goal, GAMMA)
+    np.testing.assert_allclose(V, ref, atol=1e-9, rtol=0)
+    np.testing.assert_array_equal(d, shortest_path_lengths(mats, goal))
+    np.testing.assert_array_equal(d >= 0, ref > 0)
+    assert residual * GAMMA / (1 - GAMMA) <= 1e-12
+    assert (pol[d <= 0] == -1).all() and (pol[d > 0] >= 0).all()
+
+
+@needs_numba
+@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("substochastic", [False, True], ids=["stochastic", "substochastic"])
+def test_compiled_stochastic_solver_equals_the_numpy_one(seed, substochastic):
+    """Same values (1e-9), distances, policy and recoverable set, over several blocks of lanes."""
+    rng = np.random.default_rng(100 + seed)
+    n, m, A = int(rng.integers(5, 80)), int(rng.integers(1, 40)), int(rng.integers(1, 6))
+    mats, goal, priority = random_recovery(rng, n, m, A, substochastic=substochastic)
+    args = (mats, goal, priority, GAMMA, 1e-12, 100_000, np.int8)
+    Vn, dn, pn, _, _ = _stochastic_recovery(*args, engine="numpy")
+    Vc, dc, pc, _, rc = _stochastic_recovery(*args, engine="compiled")
+    np.testing.assert_allclose(Vc, Vn, atol=1e-9, rtol=0)
+    np.testing.assert_array_equal(dc, dn)
+    np.testing.assert_array_equal(pc, pn)
+    np.testing.assert_array_equal(Vc > 0, Vn > 0)
+    assert rc * GAMMA / (1 - GAMMA) <= 1e-12
+    assert pc.dtype == pn.dtype == np.int8
+
+
+@needs_numba
+def test_compiled_solver_prefers_the_experts_action_among_ties():
+    """Two actions with the same outcome: the expert's preferred one wins, in every context."""
+    n, m = 3, 10
+    step = sp.csr_matrix(([0.5, 0.5, 1.0], ([0, 0, 1], [1, 0, 2])), shape=(n, n))
+    mats = [step, step.copy()]
+    goal = np.zeros((n, m), dtype=bool)
+    goal[2] = True
+    for first in (0, 1):
+        priority = np.tile([first, 1 - first], (n, 1))
+        _, _, pol, _, _ = _stochastic_recovery(
+            mats, goal, priority, GAMMA, 1e-12, 1000, np.int8, engine="compiled"
+        )
+        assert (pol[:2] == first).all()
+
+
+@needs_numba
+def test_compiled_solver_stops_at_max_iter_with_lower_bounds():
+    """A sweep cap below what certification needs: fewer sweeps, values below the fixed point."""
+    rng = np.random.default_rng(7)
+    mats, goal, priority = random_recovery(rng, 60, 9, 3)
+    full = _stochastic_recovery(
+        mats, goal, priority, GAMMA, 1e-12, 100_000, np.int8, engine="compiled"
+    )
+    capped = _stochastic_recovery(mats, goal, priority, GAMMA, 1e-12, 2, np.int8, engine="compiled")
+    assert capped[3] == 2 and full[3] > 2
+    assert (capped[0] <= full[0] + 1e-12).all()
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_substochastic_deterministic_rows_are_removed_edges(engine):
+    """A deterministic row whose only outcome failed is empty: the BFS and both solvers skip it."""
+    n = 4
+    # chain 0 -> 1 -> 2 -> 3 (goal); the edge 1 -> 2 failed (row 1 empty)
+    P = sp.csr_matrix(([1.0, 1.0, 1.0], ([0, 2, 3], [1, 3, 3])), shape=(n, n))
+    goal = np.zeros((n, 2), dtype=bool)
+    goal[3] = True
+    priority = np.zeros((n, 1), dtype=np.int64)
+    d, pol = _deterministic_recovery([P], goal, priority, np.int8)
+    assert d[:, 0].tolist() == [-1, -1, 1, 0] and pol[:, 0].tolist() == [-1, -1, 0, -1]
+    V, d2, pol2, _, _ = _stochastic_recovery(
+        [P], goal, priority, GAMMA, 1e-12, 100, np.int8, engine=engine
+    )
+    np.testing.assert_array_equal(d2, d)
+    np.testing.assert_array_equal(pol2, pol)
+    assert V[:, 0].tolist() == [0.0, 0.0, GAMMA, 1.0]
+
+
+def test_unknown_engine_is_rejected():
+    rng = np.random.default_rng(0)
+    mats, goal, priority = random_recovery(rng, 5, 2, 1)
+    with pytest.raises(ValueError, match="engine must be one of auto, numpy, compiled; got 'fast'"):
+        _stochastic_recovery(mats, goal, priority, GAMMA, 1e-12, 10, np.int8, engine="fast")
+
+
+def test_generated_lanes_module_is_what_the_generator_writes():
+    """factored_reco/_recovery_lanes.py is generated: it must match scripts/gen_recovery_lanes.py."""
+    sys.path.insert(0, str(ROOT / "scripts"))
+    try:
+        import gen_recovery_lanes
+    finally:
+        sys.path.pop(0)
+    assert (
+        ROOT / "factored_reco" / "_recovery_lanes.py"
+    ).read_text() == gen_recovery_lanes.source()
+
+
+def test_no_jit_environment_variable_disables_the_kernels(monkeypatch):
+    monkeypatch.setenv("FACTORED_RECO_NO_JIT", "1")
+    assert not _jit.enabled()
+    monkeypatch.setenv("FACTORED_RECO_NO_JIT", "0")
+    assert _jit.enabled() == _jit.available()
+
+
+def test_importing_the_package_does_not_import_numba():
+    """``import factored_reco`` and a small solve stay light: numba is imported only by the kernels."""
+    code = (
+        "import sys, factored_reco\n"
+        "from factored_reco import load_model, Dataset, RecoveryMDP\n"
+        "m = load_model('taxi')\n"
+        "d = Dataset(m, states=[[0, 0, 0, 1]], actions=[2], next_states=[[0, 1, 0, 1]])\n"
+        "RecoveryMDP.build(m, d, 'xy').solve()\n"
+        "print('numba' in sys.modules)\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True
+    ).stdout
+    assert out.strip() == "False"
+
+
+@needs_numba
+def test_kernel_cache_directory_is_keyed_by_content(tmp_path):
+    """The cache directory is named by the kernels' source hash, under FACTORED_RECO_CACHE_DIR."""
+    env = {**os.environ, "FACTORED_RECO_CACHE_DIR": str(tmp_path)}
+    code = "from factored_reco import _jit; print(_jit.cache_dir()); print(_jit.source_key())"
+    where, key = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+        env=env,
+    ).stdout.split()
+    assert Path(where) == tmp_path / "kernels" / key[:20]
+
+
+@needs_numba
+def test_unwritable_cache_directories_fall_back_to_the_next(tmp_path):
+    """A read-only first choice is skipped; the kernels still run (cached elsewhere or in memory)."""
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o500)
+    env = {**os.environ, "FACTORED_RECO_CACHE_DIR": str(ro / "x"), "NUMBA_CACHE_DIR": str(ro / "y")}
+    code = (
+        "from factored_reco import _jit; import numpy as np, scipy.sparse as sp\n"
+        "from factored_reco._recovery_solve import _stochastic_recovery\n"
+        "P = [sp.csr_matrix(np.array([[0.5, 0.5], [0.0, 1.0]]))]\n"
+        "g = np.array([[False], [True]])\n"
+        "V = _stochastic_recovery(P, g, np.zeros((2, 1), int), 0.9, 1e-12, 100, np.int8, engine='compiled')[0]\n"
+        "print(_jit.cache_dir(), round(float(V[0, 0]), 9))\n"
+    )
+    try:
+        out = subprocess.run(
+            [sys.executable, "-c", code],
+            capture_output=True,
+            text=True,
+            timeout=300,
+            check=True,
+            env=env,
+        ).stdout.split()
+    finally:
+        ro.chmod(0o700)
+    if os.geteuid() != 0:  # root writes anywhere
+        assert not out[0].startswith(str(ro))
+    assert out[1] == "0.818181818"
