@@ -82,24 +82,38 @@ def _writable(path: Path) -> bool:
     return True
 
 
-@functools.lru_cache(maxsize=1)
-def cache_dir() -> Path | None:
-    """The first writable cache directory (see the module's docstring), or None."""
+def cache_bases() -> list[str]:
+    """The candidate cache directories, first choice first (see the module's docstring)."""
     xdg = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    uid = os.getuid() if hasattr(os, "getuid") else 0
     bases = [
         os.environ.get(ENV_CACHE),
         os.environ.get("NUMBA_CACHE_DIR"),
         os.path.join(xdg, "factored_reco"),
-        os.path.join(
-            tempfile.gettempdir(), f"factored_reco-{os.getuid() if hasattr(os, 'getuid') else 0}"
-        ),
+        os.path.join(tempfile.gettempdir(), f"factored_reco-{uid}"),
     ]
+    return [b for b in bases if b]
+
+
+def first_writable(bases, key: str) -> Path | None:
+    """``base / "kernels" / key`` for the first base where that directory can be made and written.
+
+    >>> import tempfile
+    >>> with tempfile.NamedTemporaryFile() as f:   # a file: nothing can be made under it
+    ...     first_writable([f.name, tempfile.gettempdir()], "abc").name
+    'abc'
+    """
     for base in bases:
-        if base:
-            path = Path(base) / "kernels" / source_key()[:20]
-            if _writable(path):
-                return path
+        path = Path(base) / "kernels" / key
+        if _writable(path):
+            return path
     return None
+
+
+@functools.lru_cache(maxsize=1)
+def cache_dir() -> Path | None:
+    """Where the kernels are cached: the first writable of :func:`cache_bases`, or None."""
+    return first_writable(cache_bases(), source_key()[:20])
 
 
 @functools.lru_cache(maxsize=1)

@@ -81,17 +81,32 @@ def _deterministic_successors(transitions: Sequence, n: int) -> np.ndarray:
 
 
 def _deterministic_recovery(
-    transitions: Sequence, goal: np.ndarray, priority: np.ndarray, policy_dtype
+    transitions: Sequence,
+    goal: np.ndarray,
+    priority: np.ndarray,
+    policy_dtype,
+    engine: str = "auto",
 ) -> tuple[np.ndarray, np.ndarray]:
     """Exact distances ``d`` and policy of a deterministic recovery MDP (values are ``gamma ** d``).
 
     One bit-parallel reverse BFS gives ``d`` and, for every pair, the most
     preferred action (``priority[s]`` order) whose successor is one step
     closer. Returns ``(distance, policy)`` over ``goal``'s shape;
-    :func:`values_from_distances` turns ``d`` into the values.
+    :func:`values_from_distances` turns ``d`` into the values. ``engine``
+    (one of :data:`ENGINES`): the compiled search of
+    :mod:`factored_reco._bfs_kernel` or the numpy one, bit for bit the same.
     """
     n, m = goal.shape
     succ = _deterministic_successors(transitions, n)
+    if _compiled(engine, n * m):
+        ordered = np.take_along_axis(succ.T, priority.astype(np.int64), axis=1)  # (n, A)
+        valid = ordered < n
+        succ_ptr = np.zeros(n + 1, dtype=np.int64)
+        np.cumsum(valid.sum(axis=1), out=succ_ptr[1:])
+        distance, policy, levels = _jit.kernel("_bfs_kernel").reverse_bfs(
+            succ_ptr, ordered[valid], priority[valid], goal, _distance_dtype(n), policy_dtype
+        )
+        return distance.astype(_distance_dtype(levels), copy=False), policy
     ordered = np.take_along_axis(succ.T, priority.astype(np.int64), axis=1).T  # priority order
     slots, deg, pos = _successor_slots(np.ascontiguousarray(ordered), n)
     reach = _reverse_bfs(slots, deg, goal, record=True)
@@ -111,8 +126,17 @@ def _deterministic_recovery(
     return distance, reach.scatter(ppart, -1, policy_dtype)
 
 
-def _support_reach(transitions: Sequence, goal: np.ndarray) -> np.ndarray:
+def _support_reach(transitions: Sequence, goal: np.ndarray, engine: str = "auto") -> np.ndarray:
     """Exact fewest steps to a goal pair over positive-probability moves (int16/int32, -1 unreachable)."""
+    n, m = goal.shape
+    if _compiled(engine, n * m):
+        A = sp.csr_matrix(support_graph(transitions), copy=True)
+        A.setdiag(False)
+        A.eliminate_zeros()
+        distance, _, levels = _jit.kernel("_bfs_kernel").reverse_bfs(
+            A.indptr, A.indices, np.zeros(A.nnz, dtype=np.int8), goal, _distance_dtype(n)
+        )
+        return distance.astype(_distance_dtype(levels), copy=False)
     slots, deg = _csr_slots(support_graph(transitions))
     reach = _reverse_bfs(slots, deg, goal)
     return reach.distances(_distance_dtype(reach.levels))
@@ -402,7 +426,7 @@ def _stochastic_recovery(
     n, m = goal.shape
     mats = _as_csr_list(transitions)
     A = len(mats)
-    distance = _support_reach(mats, goal)
+    distance = _support_reach(mats, goal, engine)
     if _compiled(engine, n * m):
         values, policy, sweeps, residual = _jit.kernel("_recovery_kernel").stochastic_recovery(
             mats, goal, distance, priority, gamma, tol, max_iter, policy_dtype

@@ -49,7 +49,10 @@ LAYERS = (
     ("data", ("factored_reco.dataset", "factored_reco.minari_io", "factored_reco._archive")),
     ("envs", ("factored_reco.envs", "factored_reco.envs.*")),
     # the sparse-MDP toolkit on its bit-parallel BFS engine; nothing recovery-specific
-    ("solvers", ("factored_reco._bfs", "factored_reco.solvers")),
+    (
+        "solvers",
+        ("factored_reco._bfs", "factored_reco._bfs_kernel", "factored_reco.solvers"),
+    ),
     (
         "recovery",  # recovery MDPs, their solvers, the incremental update, their file format
         (

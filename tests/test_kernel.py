@@ -9,7 +9,6 @@ and policies are identical.
 
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -216,47 +215,64 @@ def test_importing_the_package_does_not_import_numba():
 
 
 @needs_numba
-def test_kernel_cache_directory_is_keyed_by_content(tmp_path):
+def test_kernel_cache_directory_is_keyed_by_content(monkeypatch, tmp_path):
     """The cache directory is named by the kernels' source hash, under FACTORED_RECO_CACHE_DIR."""
-    env = {**os.environ, "FACTORED_RECO_CACHE_DIR": str(tmp_path)}
-    code = "from factored_reco import _jit; print(_jit.cache_dir()); print(_jit.source_key())"
-    where, key = subprocess.run(
-        [sys.executable, "-c", code],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=True,
-        env=env,
-    ).stdout.split()
-    assert Path(where) == tmp_path / "kernels" / key[:20]
+    monkeypatch.setenv("FACTORED_RECO_CACHE_DIR", str(tmp_path))
+    assert _jit.cache_bases()[0] == str(tmp_path)
+    key = _jit.source_key()
+    assert len(key) == 64 and key == _jit.source_key()
+    assert _jit.first_writable(_jit.cache_bases(), key[:20]) == tmp_path / "kernels" / key[:20]
+
+
+def test_unwritable_cache_directories_fall_back_to_the_next(tmp_path):
+    """A first choice where nothing can be written is skipped; with none, no cache (None)."""
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    assert (
+        _jit.first_writable([str(blocker), str(tmp_path / "ok")], "k")
+        == tmp_path / "ok" / "kernels" / "k"
+    )
+    assert _jit.first_writable([str(blocker)], "k") is None
+
+
+def random_deterministic(rng, n, m, A):
+    """A random deterministic recovery MDP: one successor per seen (s_bar, a), some self-loops."""
+    mats = []
+    for _ in range(A):
+        seen = np.flatnonzero(rng.random(n) < 0.7)
+        mats.append(
+            sp.csr_matrix(
+                (np.ones(len(seen)), (seen, rng.integers(0, n, size=len(seen)))), shape=(n, n)
+            )
+        )
+    goal = rng.random((n, m)) < 0.05
+    goal[:, 0] = False
+    priority = np.argsort(-rng.integers(0, 3, size=(n, A)), axis=1, kind="stable")
+    return mats, goal, priority
 
 
 @needs_numba
-def test_unwritable_cache_directories_fall_back_to_the_next(tmp_path):
-    """A read-only first choice is skipped; the kernels still run (cached elsewhere or in memory)."""
-    ro = tmp_path / "ro"
-    ro.mkdir()
-    ro.chmod(0o500)
-    env = {**os.environ, "FACTORED_RECO_CACHE_DIR": str(ro / "x"), "NUMBA_CACHE_DIR": str(ro / "y")}
-    code = (
-        "from factored_reco import _jit; import numpy as np, scipy.sparse as sp\n"
-        "from factored_reco._recovery_solve import _stochastic_recovery\n"
-        "P = [sp.csr_matrix(np.array([[0.5, 0.5], [0.0, 1.0]]))]\n"
-        "g = np.array([[False], [True]])\n"
-        "V = _stochastic_recovery(P, g, np.zeros((2, 1), int), 0.9, 1e-12, 100, np.int8, engine='compiled')[0]\n"
-        "print(_jit.cache_dir(), round(float(V[0, 0]), 9))\n"
-    )
-    try:
-        out = subprocess.run(
-            [sys.executable, "-c", code],
-            capture_output=True,
-            text=True,
-            timeout=300,
-            check=True,
-            env=env,
-        ).stdout.split()
-    finally:
-        ro.chmod(0o700)
-    if os.geteuid() != 0:  # root writes anywhere
-        assert not out[0].startswith(str(ro))
-    assert out[1] == "0.818181818"
+@pytest.mark.parametrize("seed", range(6))
+def test_compiled_bfs_equals_the_numpy_bfs(seed):
+    """Distances, dtype and recorded policy bit for bit, over several words of 64 contexts."""
+    rng = np.random.default_rng(seed)
+    n, m, A = int(rng.integers(2, 120)), int(rng.integers(1, 200)), int(rng.integers(1, 7))
+    mats, goal, priority = random_deterministic(rng, n, m, A)
+    dn, pn = _deterministic_recovery(mats, goal, priority, np.int8, engine="numpy")
+    dc, pc = _deterministic_recovery(mats, goal, priority, np.int8, engine="compiled")
+    assert dc.dtype == dn.dtype and pc.dtype == pn.dtype
+    np.testing.assert_array_equal(dc, dn)
+    np.testing.assert_array_equal(pc, pn)
+    np.testing.assert_array_equal(dc, shortest_path_lengths(mats, goal))
+
+
+@needs_numba
+def test_compiled_bfs_records_the_most_preferred_closer_action():
+    """Actions 0 and 1 both lead one step closer: the expert's preference decides, per row."""
+    P = sp.csr_matrix(([1.0, 1.0], ([0, 1], [1, 1])), shape=(2, 2))
+    goal = np.array([[False], [True]])
+    for first in (0, 1):
+        priority = np.tile([first, 1 - first], (2, 1))
+        d, pol = _deterministic_recovery([P, P.copy()], goal, priority, np.int32, engine="compiled")
+        assert d.ravel().tolist() == [1, 0] and pol.ravel().tolist() == [first, -1]
+        assert pol.dtype == np.int32

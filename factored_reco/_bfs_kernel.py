@@ -1,0 +1,203 @@
+"""The compiled bit-parallel reverse BFS: fewest steps to a goal, and the recorded action, for 64 contexts a word.
+
+What :func:`factored_reco._recovery_solve._deterministic_recovery` (distances
+and policy) and the stochastic solver's reachability
+(:func:`factored_reco._recovery_solve._support_reach`) run when numba is
+there (:mod:`factored_reco._jit`); the same results as the numpy engine of
+:mod:`factored_reco._bfs`, bit for bit. Imported only on that path.
+
+The contexts are independent searches over one graph, 64 to a ``uint64``
+word; the words are searched in parallel (numba ``prange``). A level pulls,
+for every row next to the frontier, the frontier bits of its successors in
+slot order (the expert's preference order for a deterministic recovery
+MDP); the first slot that delivers a bit is that pair's recorded action.
+Distances and actions are written into the full ``(n, m)`` arrays as the
+bits arrive, so nothing is decoded afterwards.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import prange
+
+from factored_reco._jit import LOCK, compiling, njit, threads
+
+_ONE = np.uint64(1)
+
+
+@njit
+def _low_bit(x):
+    """Index of the lowest set bit of a non-zero uint64."""
+    i = 0
+    if x & np.uint64(0xFFFFFFFF) == 0:
+        x >>= np.uint64(32)
+        i += 32
+    if x & np.uint64(0xFFFF) == 0:
+        x >>= np.uint64(16)
+        i += 16
+    if x & np.uint64(0xFF) == 0:
+        x >>= np.uint64(8)
+        i += 8
+    if x & np.uint64(0xF) == 0:
+        x >>= np.uint64(4)
+        i += 4
+    if x & np.uint64(0x3) == 0:
+        x >>= np.uint64(2)
+        i += 2
+    if x & _ONE == 0:
+        i += 1
+    return i
+
+
+@njit
+def _search_word(w, goal, succ_ptr, succ_j, slot_act, pred_ptr, pred_j, record, distance, policy):
+    """Reverse BFS of the contexts ``64 w .. 64 w + 63``; returns the number of levels."""
+    n, m = goal.shape
+    c0 = w * 64
+    width = min(64, m - c0)
+    reached = np.zeros(n, dtype=np.uint64)
+    front = np.zeros(n, dtype=np.uint64)  # bits reached at the last level
+    new_front = np.zeros(n, dtype=np.uint64)
+    rows = np.empty(n, dtype=np.int64)
+    next_rows = np.empty(n, dtype=np.int64)
+    seen = np.full(n, -1, dtype=np.int64)  # level at which a row was last a candidate
+    n_rows = 0
+    for s in range(n):
+        bits = np.uint64(0)
+        for c in range(width):
+            if goal[s, c0 + c]:
+                bits |= _ONE << np.uint64(c)
+                distance[s, c0 + c] = 0
+        if bits:
+            reached[s] = bits
+            front[s] = bits
+            rows[n_rows] = s
+            n_rows += 1
+    level = 0
+    while n_rows:
+        level += 1
+        n_next = 0
+        for t in range(n_rows):
+            u = rows[t]
+            for q in range(pred_ptr[u], pred_ptr[u + 1]):
+                p = pred_j[q]
+                if seen[p] == level:
+                    continue
+                seen[p] = level
+                free = ~reached[p]
+                if width < 64:
+                    free &= (_ONE << np.uint64(width)) - _ONE
+                if free == 0:
+                    continue
+                new = np.uint64(0)
+                for k in range(succ_ptr[p], succ_ptr[p + 1]):
+                    g = front[succ_j[k]] & free
+                    if g:
+                        free ^= g
+                        new |= g
+                        while g:
+                            c = _low_bit(g)
+                            g &= g - _ONE
+                            distance[p, c0 + c] = level
+                            if record:
+                                policy[p, c0 + c] = slot_act[k]
+                if new:
+                    reached[p] |= new
+                    new_front[p] = new
+                    next_rows[n_next] = p
+                    n_next += 1
+        for t in range(n_rows):
+            front[rows[t]] = 0
+        for t in range(n_next):
+            u = next_rows[t]
+            front[u] = new_front[u]
+            new_front[u] = 0
+        rows, next_rows = next_rows, rows
+        n_rows = n_next
+    return level - 1 if level else 0
+
+
+@njit(parallel=True)
+def _search(goal, succ_ptr, succ_j, slot_act, pred_ptr, pred_j, record, distance, policy, levels):
+    """Every word of contexts (see :func:`_search_word`), in parallel."""
+    for w in prange(len(levels)):
+        levels[w] = _search_word(
+            w, goal, succ_ptr, succ_j, slot_act, pred_ptr, pred_j, record, distance, policy
+        )
+
+
+def reverse_bfs(succ_ptr, succ_j, slot_act, goal, distance_dtype, policy_dtype=None):
+    """Fewest steps to a goal per ``(row, context)`` (-1 unreached) and, optionally, the recorded action.
+
+    Parameters
+    ----------
+    succ_ptr, succ_j : CSR of the successors of each row, in slot order (no self-loops)
+    slot_act : int array, the action recorded for each slot (with ``policy_dtype``)
+    goal : bool ``(n, m)``
+    distance_dtype : int16 or int32
+    policy_dtype : None (no policy) or the policy's integer dtype
+
+    Returns
+    -------
+    distance, policy, levels : the policy is None without ``policy_dtype``;
+        pairs not reached and goal pairs have policy -1.
+
+    Examples
+    --------
+    A chain ``0 -> 1 -> 2`` with the goal at 2, in one context:
+
+    >>> d, pol, levels = reverse_bfs(np.array([0, 1, 2, 2]), np.array([1, 2], np.int32),
+    ...                              np.array([5, 7], np.int8), np.array([[False], [False], [True]]),
+    ...                              np.int16, np.int8)
+    >>> d.ravel().tolist(), pol.ravel().tolist(), levels
+    ([2, 1, 0], [5, 7, -1], 2)
+    """
+    n, m = goal.shape
+    record = policy_dtype is not None
+    distance = np.full((n, m), -1, dtype=distance_dtype)
+    policy = np.full((n, m) if record else (1, 1), -1, dtype=policy_dtype or np.int8)
+    n_words = -(-m // 64)
+    if n == 0 or m == 0:
+        return distance, (policy if record else None), 0
+    succ_ptr = np.ascontiguousarray(succ_ptr, dtype=np.int64)
+    succ_j = np.ascontiguousarray(succ_j, dtype=np.int32)
+    slot_act = np.ascontiguousarray(slot_act, dtype=policy.dtype)
+    src = np.repeat(np.arange(n, dtype=np.int32), np.diff(succ_ptr))
+    order = np.argsort(succ_j, kind="stable")
+    pred_ptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(np.bincount(succ_j, minlength=n), out=pred_ptr[1:])
+    pred_j = src[order]
+    levels = np.zeros(n_words, dtype=np.int64)
+    goal_u8 = np.ascontiguousarray(goal).view(np.uint8)
+    with compiling():
+        import numba
+
+        old = numba.get_num_threads()
+        numba.set_num_threads(threads(n_words, float(n) * m, 1e6))
+        try:
+            _search(
+                goal_u8,
+                succ_ptr,
+                succ_j,
+                slot_act,
+                pred_ptr,
+                pred_j,
+                record,
+                distance,
+                policy,
+                levels,
+            )
+        finally:
+            numba.set_num_threads(old)
+    return distance, (policy if record else None), int(levels.max())
+
+
+def warm() -> None:
+    """Compile (or load) the search for its common types: int16 distances, int8 or no policies."""
+    args = (np.array([0, 1, 1]), np.array([1], np.int32), np.array([0], np.int8))
+    goal = np.array([[False], [True]])
+    reverse_bfs(*args, goal, np.int16, np.int8)
+    reverse_bfs(*args, goal, np.int16, None)
+
+
+__all__ = ["reverse_bfs", "warm", "LOCK"]
