@@ -18,8 +18,8 @@ $(STAMP): pyproject.toml constraints.txt
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -c constraints.txt -e '.[$(EXTRAS)]'
 	$(PY) -m pip install --quiet --no-deps $(D3RLPY)
-	# compile the numba kernels once, into their content-keyed cache (factored_reco/_jit.py)
-	$(PY) -m factored_reco._jit
+	# compile the numba kernels once, into their content-keyed cache (factored_reco/recovery/_jit.py)
+	$(PY) -m factored_reco.recovery._jit
 	touch $(STAMP)
 
 demo: $(STAMP)

@@ -1,4 +1,4 @@
-"""Issue 16 item 1: collect on a continuous gymnasium env with a scripted expert (starts, TimeLimit, float32)."""
+"""Collect on a continuous gymnasium env with a scripted expert (starts, TimeLimit, float32)."""
 
 from __future__ import annotations
 
@@ -80,7 +80,7 @@ def test_experts_as_objects_and_bad_experts(mc):
     with pytest.raises(ConfigError, match=r"the expert returned action 7; expected 0\.\.2"):
         collect_continuous(mc, lambda s: 7, 1, seed=0)
     with pytest.raises(ConfigError, match="has no 'nope'"):
-        load_expert("factored_reco.envs.experts:nope")
+        load_expert("factored_reco.experts:nope")
     with pytest.raises(ConfigError, match="cannot import"):
         load_expert("no_such_module_xyz:f")
 
@@ -143,7 +143,7 @@ if "EvilCar-v0" not in gym.registry:
 
 
 def test_a_continuous_model_never_imports_the_module_its_env_names(tmp_path, monkeypatch, capsys):
-    """Issue 16 / 12: collect and the experiment make a continuous env only through the
+    """Collect and the experiment make a continuous env only through the
     registered-id helper; ``module:Env`` runs ``module`` only with ``--allow-env-module``."""
     import sys
 

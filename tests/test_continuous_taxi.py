@@ -1,4 +1,4 @@
-"""Issue 16 item 6: the continuous taxi task (gymnasium's Taxi map), its expert, starts and collect."""
+"""The continuous taxi task (gymnasium's Taxi map), its expert, starts and collect."""
 
 from __future__ import annotations
 
@@ -19,7 +19,7 @@ from factored_reco.envs.continuous_taxi import (
 from factored_reco.exceptions import ConfigError
 from factored_reco.experts import ContinuousTaxiExpert
 
-EXPERT = "factored_reco.envs.experts:ContinuousTaxiExpert"
+EXPERT = "factored_reco.experts:ContinuousTaxiExpert"
 
 
 def _crosses_wall(layout, a, b, n=200) -> bool:

@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from factored_reco import _jit
-from factored_reco._recovery_solve import _deterministic_recovery, _stochastic_recovery
+from factored_reco.recovery import _jit
+from factored_reco.recovery.solve import _deterministic_recovery, _stochastic_recovery
 from factored_reco.solvers import shortest_path_lengths
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -180,14 +180,14 @@ def test_unknown_engine_is_rejected():
 
 
 def test_generated_lanes_module_is_what_the_generator_writes():
-    """factored_reco/_recovery_lanes.py is generated: it must match scripts/gen_recovery_lanes.py."""
+    """factored_reco/recovery/_lanes.py is generated: it must match scripts/gen_recovery_lanes.py."""
     sys.path.insert(0, str(ROOT / "scripts"))
     try:
         import gen_recovery_lanes
     finally:
         sys.path.pop(0)
     assert (
-        ROOT / "factored_reco" / "_recovery_lanes.py"
+        ROOT / "factored_reco" / "recovery" / "_lanes.py"
     ).read_text() == gen_recovery_lanes.source()
 
 

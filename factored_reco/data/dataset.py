@@ -1,0 +1,722 @@
+"""Expert data sets: transitions ``(s, a, s')`` with optional rewards, ends and episodes.
+
+A :class:`Dataset` is validated against its :class:`~factored_reco.model.factored_model.FactoredModel`
+on construction (shapes, dtypes, domains, NaN); every error is a
+:class:`~factored_reco.exceptions.DatasetError` naming the array, the row and
+the column. Files are ``.npz`` (read with ``allow_pickle=False``) or ``.csv``
+(header: the variable names, ``action``, ``next_<variable>`` ..., then the
+optional ``reward``, ``terminated``, ``episode``, ``supervised``, ``explored``).
+
+The optional ``supervised`` flags say which transitions a supervisor labelled
+(the answers of ``factored-reco play``, :mod:`factored_reco.agents.deployment`): the
+action is the supervisor's, taken where the agent asked. A data set without
+the flags is the same as one with every flag false.
+
+A data set may also mark the steps on which its policy explored (``explored``,
+as ``collect --epsilon`` records): those transitions are true dynamics, and
+inform the DBN (:func:`~factored_reco.learn.learner.learn_dbn`) and the consistency
+tests, but they are not the expert's choices, so :meth:`Dataset.expert_steps`
+leaves them out of ``S_D`` and the imitation policy.
+
+Examples
+--------
+>>> import numpy as np
+>>> from factored_reco import load_model
+>>> model = load_model("taxi")
+>>> data = Dataset(model, states=[[0, 0, 1, 2], [1, 0, 1, 2]], actions=[0, 0],
+...                next_states=[[1, 0, 1, 2], [2, 0, 1, 2]])
+>>> len(data), data.n_visited
+(2, 2)
+>>> data.contains([[0, 0, 1, 2], [2, 0, 1, 2]])      # s' alone is not in S_D
+array([ True, False])
+>>> Dataset(model, states=[[0, 0, 9, 2]], actions=[0], next_states=[[1, 0, 1, 2]])
+Traceback (most recent call last):
+...
+factored_reco.exceptions.DatasetError: <arrays>: states[0, 2] (passenger) = 9 is outside the domain 0..4
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+
+from factored_reco._io import atomic_write, atomic_write_text, check_input_file, read_input_bytes
+from factored_reco._unique import unique
+from factored_reco._validation import as_states
+from factored_reco.data.abstract import AbstractData
+from factored_reco.data.csv_format import (
+    _ACTION_COLUMNS,
+    _BLANKS,
+    _Ambiguous,
+    _parse_bool,
+    _parse_float,
+    _parse_int,
+    _with_csv_line,
+)
+from factored_reco.data.npz import MAX_ROWS, read_npz
+from factored_reco.exceptions import DatasetError
+from factored_reco.model.factored_model import FactoredModel, load_model, require_same_model
+from factored_reco.model.space import AbstractionIndex, FactoredSpace
+
+__all__ = ["Dataset", "DATASET_KEYS", "OPTIONAL_KEYS"]
+
+
+#: Required arrays of a data set file.
+DATASET_KEYS = ("states", "actions", "next_states")
+
+
+#: Optional arrays of a data set file.
+OPTIONAL_KEYS = ("rewards", "terminated", "episode", "supervised", "explored")
+
+
+class Dataset:
+    """Expert transitions of a factored model.
+
+    Parameters
+    ----------
+    model : FactoredModel or str
+        The model the data belongs to (a path or bundled name is loaded).
+    states, next_states : array_like, shape (T, k)
+        Value indices (tabular models) or values (continuous models), in the
+        model's variable order.
+    actions : array_like of int, shape (T,)
+        Indices into ``model.actions``.
+    rewards : array_like of float, shape (T,), optional
+    terminated : array_like of bool, shape (T,), optional
+    episode : array_like of int, shape (T,), optional
+        Episode id of each transition. Without it, every transition forms an
+        episode with the ones before it until a ``terminated`` flag (or the data
+        is one episode).
+    supervised : array_like of bool, shape (T,), optional
+        Whether a supervisor labelled the transition (answered a request with
+        its action); absent means no transition was.
+    explored : array_like of bool, shape (T,), optional
+        True where the policy that collected the data explored (took an action
+        other than the expert's choice, e.g. an epsilon-greedy random action);
+        see :meth:`expert_steps`.
+    source : str
+        Named in error messages (the file path when loaded).
+
+    Raises
+    ------
+    DatasetError
+        Wrong shapes or dtypes, NaN/inf, values outside a variable's domain,
+        action ids out of range, or arrays of different lengths.
+    """
+
+    def __init__(
+        self,
+        model: FactoredModel | str,
+        states,
+        actions,
+        next_states,
+        rewards=None,
+        terminated=None,
+        episode=None,
+        supervised=None,
+        explored=None,
+        *,
+        source: str = "<arrays>",
+    ):
+        self.model = load_model(model)
+        self.source = source
+        self.states = self._check_states("states", states)
+        T = len(self.states)
+        self.actions = self._check_int_vector("actions", actions, T)
+        bad = np.flatnonzero((self.actions < 0) | (self.actions >= self.model.n_actions))
+        if len(bad):
+            r = int(bad[0])
+            raise DatasetError(
+                f"{source}: actions[{r}] = {self.actions[r]} is not an action index "
+                f"(0..{self.model.n_actions - 1}: {', '.join(self.model.actions)})"
+            )
+        self.next_states = self._check_states("next_states", next_states, T)
+        self.rewards = None if rewards is None else self._check_float_vector("rewards", rewards, T)
+        self.terminated = (
+            None if terminated is None else self._check_bool_vector("terminated", terminated, T)
+        )
+        if episode is None:
+            if self.terminated is not None and T:
+                ends = np.concatenate([[0], np.cumsum(self.terminated[:-1])])
+                episode = ends
+            else:
+                episode = np.zeros(T, dtype=np.int64)
+        self.episode = self._check_int_vector("episode", episode, T)
+        self.supervised = (
+            None if supervised is None else self._check_bool_vector("supervised", supervised, T)
+        )
+        self.explored = (
+            None if explored is None else self._check_bool_vector("explored", explored, T)
+        )
+        for name in ("states", "actions", "next_states") + OPTIONAL_KEYS:
+            arr = getattr(self, name)
+            if arr is not None:
+                arr.flags.writeable = False
+
+    # ------------------------------------------------------------ validation
+    def _fail(self, msg: str) -> DatasetError:
+        return DatasetError(f"{self.source}: {msg}")
+
+    def _as_array(self, name: str, value) -> np.ndarray:
+        try:
+            arr = np.asarray(value)
+        except (ValueError, TypeError) as exc:
+            raise self._fail(f"{name} is not a rectangular numeric array ({exc})") from None
+        if arr.dtype == object:
+            raise self._fail(f"{name} has dtype object; give a numeric array (int or float)")
+        return arr
+
+    def _check_states(self, name: str, value, T: int | None = None) -> np.ndarray:
+        arr = self._as_array(name, value)
+        k = self.model.n_variables
+        if arr.ndim == 2 and arr.shape[0] == 0 and arr.shape[1] in (0, k):
+            arr = arr.reshape(0, k)
+        if arr.ndim != 2 or arr.shape[1] != k:
+            raise self._fail(
+                f"{name} must have shape (T, {k}) for the variables {', '.join(self.model.variable_names)}; "
+                f"got shape {arr.shape}"
+                + (
+                    f" (a data set of another model? read it with the model file it was collected "
+                    f"for, not {self.model.name!r})"
+                    if arr.ndim == 2 and arr.shape[0]
+                    else ""
+                )
+            )
+        if T is not None and arr.shape[0] != T:
+            raise self._fail(
+                f"{name} has {arr.shape[0]} rows but states has {T}; every array needs one row per transition"
+            )
+        if arr.dtype.kind == "b" or arr.dtype.kind not in "iuf":
+            raise self._fail(
+                f"{name} has dtype {arr.dtype}; expected integers (value indices) or floats (continuous values)"
+            )
+        if self.model.is_discrete:
+            if arr.dtype.kind == "f":
+                raise self._fail(
+                    f"{name} has dtype {arr.dtype} but every variable of model {self.model.name!r} is discrete; "
+                    "give value indices as integers (e.g. states.astype(int))"
+                )
+            # the domain check runs on the original dtype: a uint64 above 2**63 must not
+            # wrap to a negative number (in the check or in the message)
+            sizes = self.model.sizes
+            bad = (arr < 0) | (arr >= sizes)
+            if bad.any():
+                r, c = map(int, np.argwhere(bad)[0])
+                raise self._fail(
+                    f"{name}[{r}, {c}] ({self.model.variables[c].name}) = {arr[r, c]} is outside the domain 0..{sizes[c] - 1}"
+                )
+            return np.ascontiguousarray(arr.astype(np.int64, copy=False))
+        arr = arr.astype(np.float64, copy=False)
+        finite = np.isfinite(arr)
+        if not finite.all():
+            r, c = map(int, np.argwhere(~finite)[0])
+            raise self._fail(
+                f"{name}[{r}, {c}] ({self.model.variables[c].name}) is {arr[r, c]}; values must be finite"
+            )
+        lows, highs = self.model.lows, self.model.highs
+        for c, var in enumerate(self.model.variables):
+            col = arr[:, c]
+            if var.is_discrete:
+                bad = (col != np.round(col)) | (col < 0) | (col > var.size - 1)
+                what = f"a value index 0..{var.size - 1}"
+            else:
+                span = highs[c] - lows[c]
+                bad = (col < lows[c] - 1e-9 * span) | (col > highs[c] + 1e-9 * span)
+                what = f"within [{var.low}, {var.high}]"
+            if bad.any():
+                r = int(np.flatnonzero(bad)[0])
+                raise self._fail(f"{name}[{r}, {c}] ({var.name}) = {col[r]} is not {what}")
+        return np.ascontiguousarray(arr)
+
+    def _check_vector(self, name: str, value, T: int) -> np.ndarray:
+        arr = self._as_array(name, value)
+        if arr.ndim != 1 or arr.shape[0] != T:
+            raise self._fail(
+                f"{name} must have shape ({T},), one entry per transition; got shape {arr.shape}"
+            )
+        return arr
+
+    def _check_int_vector(self, name: str, value, T: int) -> np.ndarray:
+        arr = self._check_vector(name, value, T)
+        if arr.dtype.kind not in "iu" and not (arr.dtype.kind == "f" and T == 0):
+            raise self._fail(f"{name} has dtype {arr.dtype}; expected integers")
+        if arr.dtype.kind == "u" and arr.dtype.itemsize >= 8 and T:
+            big = np.flatnonzero(arr > np.iinfo(np.int64).max)
+            if len(big):
+                r = int(big[0])
+                raise self._fail(
+                    f"{name}[{r}] = {arr[r]} does not fit a 64-bit signed integer "
+                    f"(at most {np.iinfo(np.int64).max})"
+                )
+        return np.ascontiguousarray(arr.astype(np.int64))
+
+    def _check_float_vector(self, name: str, value, T: int) -> np.ndarray:
+        arr = self._check_vector(name, value, T)
+        if arr.dtype.kind not in "iuf" or arr.dtype.kind == "b":
+            raise self._fail(f"{name} has dtype {arr.dtype}; expected floats")
+        arr = arr.astype(np.float64)
+        bad = np.flatnonzero(~np.isfinite(arr))
+        if len(bad):
+            raise self._fail(f"{name}[{int(bad[0])}] is {arr[bad[0]]}; rewards must be finite")
+        return arr
+
+    def _check_bool_vector(self, name: str, value, T: int) -> np.ndarray:
+        arr = self._check_vector(name, value, T)
+        if arr.dtype.kind == "b":
+            return arr.copy()
+        if arr.dtype.kind in "iu":
+            bad = np.flatnonzero((arr != 0) & (arr != 1))
+            if len(bad) == 0:
+                return arr.astype(bool)
+            r = int(bad[0])
+            raise self._fail(
+                f"{name}[{r}] = {arr[r]} is not a boolean (allowed: true/false or 0/1)"
+            )
+        raise self._fail(f"{name} has dtype {arr.dtype}; expected booleans (or 0/1 integers)")
+
+    # -------------------------------------------------------------- basics
+    def __len__(self) -> int:
+        return len(self.states)
+
+    def __repr__(self) -> str:
+        return f"Dataset(model={self.model.name!r}, transitions={len(self)}, episodes={self.n_episodes})"
+
+    @property
+    def n_supervised(self) -> int:
+        """Number of transitions a supervisor labelled (``supervised`` flags set)."""
+        return 0 if self.supervised is None else int(np.count_nonzero(self.supervised))
+
+    @property
+    def n_episodes(self) -> int:
+        """Number of distinct episode ids."""
+        return int(len(unique(self.episode)))
+
+    def episode_ids(self) -> np.ndarray:
+        """Distinct episode ids in order of first appearance."""
+        _, first = np.unique(self.episode, return_index=True)
+        return self.episode[np.sort(first)]
+
+    def select(self, mask_or_index) -> Dataset:
+        """The transitions picked by a boolean mask or an index array."""
+        idx = np.asarray(mask_or_index)
+        return Dataset(
+            self.model,
+            self.states[idx],
+            self.actions[idx],
+            self.next_states[idx],
+            None if self.rewards is None else self.rewards[idx],
+            None if self.terminated is None else self.terminated[idx],
+            self.episode[idx],
+            None if self.supervised is None else self.supervised[idx],
+            None if self.explored is None else self.explored[idx],
+            source=self.source,
+        )
+
+    @property
+    def n_explored(self) -> int:
+        """Transitions marked ``explored`` (0 without the column)."""
+        return 0 if self.explored is None else int(np.count_nonzero(self.explored))
+
+    def expert_steps(self) -> Dataset:
+        """The transitions on which the expert chose the action: all but the ``explored`` ones.
+
+        ``S_D``, the imitation policy and the recovery MDP's abstract data come
+        from these (the paper's D: the expert's transitions); the explored ones are
+        dynamics only. Without an ``explored`` column the data set itself.
+
+        Examples
+        --------
+        >>> d = Dataset("taxi", [[0, 0, 0, 1], [0, 1, 0, 1]], [2, 1], [[0, 1, 0, 1], [0, 1, 0, 1]],
+        ...             explored=[False, True])
+        >>> len(d.expert_steps()), d.expert_steps().n_visited, d.n_explored
+        (1, 1, 1)
+        """
+        if self.explored is None or not self.explored.any():
+            return self
+        return self.select(~self.explored)
+
+    def first_episodes(self, n: int) -> Dataset:
+        """The transitions of the first ``n`` episodes (in order of appearance)."""
+        keep = self.episode_ids()[: max(int(n), 0)]
+        return self.select(np.isin(self.episode, keep))
+
+    @classmethod
+    def concatenate(cls, parts: list[Dataset]) -> Dataset:
+        """Join data sets of the same model; episode ids are renumbered to stay distinct."""
+        if not parts:
+            raise DatasetError("concatenate needs at least one data set")
+        model = parts[0].model
+        for p in parts[1:]:
+            require_same_model(
+                p.model, model, where=p.source, fix="concatenate data sets of one model"
+            )
+        episodes, offset = [], 0
+        for p in parts:
+            _, inv = unique(p.episode, return_inverse=True)
+            episodes.append(inv + offset)
+            offset += int(inv.max()) + 1 if len(inv) else 0
+        has_r = all(p.rewards is not None for p in parts)
+        has_t = all(p.terminated is not None for p in parts)
+        # supervised flags: kept when any part has them (absent = none labelled)
+        sup = None
+        if any(p.supervised is not None for p in parts):
+            sup = np.concatenate(
+                [
+                    np.zeros(len(p), dtype=bool) if p.supervised is None else p.supervised
+                    for p in parts
+                ]
+            )
+        has_x = any(p.explored is not None for p in parts)
+        return cls(
+            model,
+            np.concatenate([p.states for p in parts]),
+            np.concatenate([p.actions for p in parts]),
+            np.concatenate([p.next_states for p in parts]),
+            np.concatenate([p.rewards for p in parts]) if has_r else None,
+            np.concatenate([p.terminated for p in parts]) if has_t else None,
+            np.concatenate(episodes),
+            sup,
+            np.concatenate(
+                [np.zeros(len(p), bool) if p.explored is None else p.explored for p in parts]
+            )
+            if has_x
+            else None,
+        )
+
+    # ------------------------------------------------------- tabular views
+    @cached_property
+    def space(self) -> FactoredSpace:
+        """The ground state space of the (tabular) model."""
+        self.model.require_discrete("Dataset.space")
+        return FactoredSpace(self.model.sizes)
+
+    @cached_property
+    def state_ids(self) -> np.ndarray:
+        """Flat ids of ``states``."""
+        return self.space.encode(self.states)
+
+    @cached_property
+    def next_state_ids(self) -> np.ndarray:
+        """Flat ids of ``next_states``."""
+        return self.space.encode(self.next_states)
+
+    @cached_property
+    def visited_ids(self) -> np.ndarray:
+        """``S_D``: sorted distinct ids of the states actions were taken from."""
+        return unique(self.state_ids)
+
+    @property
+    def n_visited(self) -> int:
+        """``|S_D|``."""
+        return len(self.visited_ids)
+
+    @cached_property
+    def action_counts(self) -> np.ndarray:
+        """``N(s, a)``: an ``(|S_D|, n_actions)`` int64 array, rows in ``visited_ids`` order."""
+        rows = np.searchsorted(self.visited_ids, self.state_ids)
+        counts = np.zeros((self.n_visited, self.model.n_actions), dtype=np.int64)
+        np.add.at(counts, (rows, self.actions), 1)
+        return counts
+
+    def contains_ids(self, ids) -> np.ndarray:
+        """Whether flat ground ids are in ``S_D``."""
+        ids = np.asarray(ids, dtype=np.int64)
+        if self.n_visited == 0:
+            return np.zeros(ids.shape, dtype=bool)
+        pos = np.searchsorted(self.visited_ids, ids).clip(max=self.n_visited - 1)
+        return self.visited_ids[pos] == ids
+
+    def contains(self, states) -> np.ndarray:
+        """Whether states (``(n, k)`` value indices) are in ``S_D``."""
+
+        return self.contains_ids(self.space.encode(as_states(self.model, states)))
+
+    def abstract(self, abstraction) -> AbstractData:
+        """The abstract data set ``D_bar = {(mu(s), a, mu(s'))}`` for an abstraction.
+
+        ``abstraction`` is a declared name or a list of variable names.
+        """
+        names = self.model.abstraction(abstraction)
+        index = AbstractionIndex(self.space, [self.model.variable_index(n) for n in names])
+        return AbstractData(
+            variables=names,
+            index=index,
+            n_actions=self.model.n_actions,
+            states=index.abstract_ids(self.states),
+            actions=self.actions,
+            next_states=index.abstract_ids(self.next_states),
+            contexts=index.context_ids(self.states),
+        )
+
+    # -------------------------------------------------------------- files
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the data set atomically as ``.npz`` or ``.csv`` (by extension)."""
+
+        path = Path(path)
+        if path.suffix == ".csv":
+            return atomic_write_text(path, self.to_csv())
+        if path.suffix != ".npz":
+            raise DatasetError(
+                f"{path}: unknown data set format {path.suffix!r} (allowed: .npz, .csv)"
+            )
+        arrays = {
+            k: getattr(self, k)
+            for k in DATASET_KEYS + OPTIONAL_KEYS
+            if getattr(self, k) is not None
+        }
+
+        def write(tmp: str) -> None:
+            with open(tmp, "wb") as fh:
+                np.savez_compressed(fh, **arrays)
+
+        return atomic_write(path, write)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, model: FactoredModel | str) -> Dataset:
+        """Read a ``.npz`` (``allow_pickle=False``) or ``.csv`` data set.
+
+        Before any array is read, the ``.npz`` members' declared shapes are
+        checked against the bytes the archive holds, against :data:`MAX_ROWS`
+        and against the memory available, so a damaged or hostile file fails
+        without allocating what it claims.
+
+        Raises
+        ------
+        DatasetError
+            The file is missing, unreadable or damaged, has unknown or missing
+            keys, or its arrays do not match the model.
+        """
+
+        model = load_model(model)
+        path = check_input_file(path, "data set file", DatasetError)
+        if path.suffix not in (".csv", ".npz"):
+            raise DatasetError(
+                f"{path}: unknown data set format {path.suffix!r} (allowed: .npz, .csv)"
+            )
+        if path.suffix == ".csv":
+            raw = read_input_bytes(path, "data set file", DatasetError)
+            try:
+                # utf-8-sig: spreadsheets put a byte-order mark before the header
+                text = raw.decode("utf-8-sig")
+            except UnicodeDecodeError as exc:
+                raise DatasetError(
+                    f"{path}: not UTF-8 text (byte 0x{exc.object[exc.start]:02x} at offset {exc.start}); "
+                    "save the file as UTF-8"
+                ) from None
+            return cls.from_csv(text, model, source=str(path))
+        arrays = _read_npz(path)
+        return cls(model, **arrays, source=str(path))
+
+    def csv_header(self) -> list[str]:
+        """The CSV columns :meth:`to_csv` writes: ``action_name`` holds action names."""
+        names = list(self.model.variable_names)
+        header = names + ["action_name"] + [f"next_{n}" for n in names]
+        for k, col in (("rewards", "reward"), ("terminated", "terminated")):
+            if getattr(self, k) is not None:
+                header.append(col)
+        header.append("episode")
+        header += ["supervised"] if self.supervised is not None else []
+        return header + (["explored"] if self.explored is not None else [])
+
+    def to_csv(self) -> str:
+        """The data set as CSV text: value indices, action names (column ``action_name``).
+
+        Examples
+        --------
+        >>> data = Dataset("taxi", states=[[0, 0, 1, 2]], actions=[2], next_states=[[0, 1, 1, 2]])
+        >>> print(data.to_csv().strip())
+        y,x,passenger,destination,action_name,next_y,next_x,next_passenger,next_destination,episode
+        0,0,1,2,east,0,1,1,2,0
+        """
+        buf = io.StringIO()
+        w = csv.writer(buf, lineterminator="\n")
+        w.writerow(self.csv_header())
+        fmt = (lambda v: str(int(v))) if self.model.is_discrete else (lambda v: repr(float(v)))
+        names = self.model.actions
+        for t in range(len(self)):
+            row = (
+                [fmt(v) for v in self.states[t]]
+                + [names[int(self.actions[t])]]
+                + [fmt(v) for v in self.next_states[t]]
+            )
+            if self.rewards is not None:
+                row.append(repr(float(self.rewards[t])))
+            if self.terminated is not None:
+                row.append("1" if self.terminated[t] else "0")
+            row.append(str(int(self.episode[t])))
+            if self.supervised is not None:
+                row.append("1" if self.supervised[t] else "0")
+            if self.explored is not None:
+                row.append("1" if self.explored[t] else "0")
+            w.writerow(row)
+        return buf.getvalue()
+
+    @classmethod
+    def from_csv(cls, text: str, model: FactoredModel | str, source: str = "<csv>") -> Dataset:
+        """Parse CSV text.
+
+        The action column is one of ``action_name`` (action names),
+        ``action_index`` (indices into ``model.actions``) or ``action`` (each
+        entry a name or an index; an entry that is the name of one action and
+        the index of another is refused as ambiguous). Numbers are ASCII:
+        integers are ``[+-]digits``, floats as Python writes them (``1.5``,
+        ``-2e-3``, ``inf``).
+
+        Examples
+        --------
+        >>> text = "y,x,passenger,destination,action,next_y,next_x,next_passenger,next_destination\\n"
+        >>> Dataset.from_csv(text + "0,0,1,2,east,0,1,1,2\\n", "taxi").actions
+        array([2])
+        >>> Dataset.from_csv(text + "0,0,1,2,٣,0,1,1,2\\n", "taxi")
+        Traceback (most recent call last):
+        ...
+        factored_reco.exceptions.DatasetError: <csv>: line 2, column action: '٣' is not an action index or name (south, north, east, west, pickup, dropoff)
+        """
+        model = load_model(model)
+        reader = csv.reader(io.StringIO(text, newline=""))
+        records: list[tuple[int, list[str]]] = []  # (first line of the record, fields)
+        line = 1
+        try:
+            for fields in reader:
+                records.append((line, fields))
+                line = reader.line_num + 1
+        except csv.Error as exc:
+            raise DatasetError(f"{source}: line {line}: not valid CSV ({exc})") from None
+        if not records:
+            raise DatasetError(f"{source}: empty CSV file; the first line must be the header")
+        header = [h.strip(_BLANKS) for h in records[0][1]]
+        names = list(model.variable_names)
+        action_cols = [h for h in _ACTION_COLUMNS if h in header]
+        action_col = action_cols[0] if len(action_cols) == 1 else "action"
+        required = names + [action_col] + [f"next_{n}" for n in names]
+        optional = ["reward", "terminated", "episode", "supervised", "explored"]
+        if len(action_cols) > 1:
+            raise DatasetError(
+                f"{source}: line 1: columns {' and '.join(action_cols)} both give the action; keep one"
+            )
+        for h in header:
+            if h not in required + optional:
+                raise DatasetError(
+                    f"{source}: line 1: unknown column {h!r} (columns: {', '.join(required)}, "
+                    f"optional {', '.join(optional)}); the action column may instead be "
+                    "action_name (names) or action_index (indices)"
+                )
+        for h in required:
+            if h not in header:
+                raise DatasetError(
+                    f"{source}: line 1: missing column {h!r} (required: {', '.join(required)})"
+                )
+        if len(set(header)) != len(header):
+            dup = next(h for h in header if header.count(h) > 1)
+            raise DatasetError(f"{source}: line 1: column {dup!r} appears twice")
+        body = [(n, r) for n, r in records[1:] if r and any(c.strip(_BLANKS) for c in r)]
+        if len(body) > MAX_ROWS:
+            raise DatasetError(f"{source}: {len(body)} rows; at most {MAX_ROWS} can be read")
+        for n, r in body:
+            if len(r) != len(header):
+                raise DatasetError(
+                    f"{source}: line {n}: {len(r)} fields, the header has {len(header)}"
+                )
+        lines = [n for n, _ in body]
+        col = {h: i for i, h in enumerate(header)}
+        by_name = {a: i for i, a in enumerate(model.actions)}
+        action_list = ", ".join(model.actions)
+
+        def action_index(v: str) -> int:
+            i = _parse_int(v)
+            if not 0 <= i < model.n_actions:
+                raise ValueError(v)
+            return i
+
+        def action_any(v: str) -> int:
+            named = by_name.get(v)
+            try:
+                indexed = action_index(v)
+            except ValueError:
+                indexed = None
+            if named is not None and indexed is not None and named != indexed:
+                raise _Ambiguous(
+                    f"{v!r} is the name of action {named} and the index of action {indexed} "
+                    f"({model.actions[indexed]}); name the column action_name (names) or "
+                    "action_index (indices)"
+                )
+            if named is None and indexed is None:
+                raise ValueError(v)
+            return named if named is not None else indexed
+
+        converters = {
+            "int": (_parse_int, np.int64, "an integer (ASCII digits)"),
+            "float": (_parse_float, np.float64, "a number"),
+            "bool": (_parse_bool, bool, "0/1 or true/false"),
+            "action_name": (lambda v: by_name[v], np.int64, f"an action name ({action_list})"),
+            "action_index": (
+                action_index,
+                np.int64,
+                f"an action index 0..{model.n_actions - 1} ({action_list})",
+            ),
+            "action": (action_any, np.int64, f"an action index or name ({action_list})"),
+        }
+
+        def column(h: str, kind: str) -> np.ndarray:
+            convert, dtype, expect = converters[kind]
+            j = col[h]
+            out = []
+            for n, r in body:
+                v = r[j].strip(_BLANKS)
+                try:
+                    out.append(convert(v))
+                except (ValueError, KeyError):
+                    raise DatasetError(
+                        f"{source}: line {n}, column {h}: {v[:100]!r} is not {expect}"
+                    ) from None
+                except _Ambiguous as exc:
+                    raise DatasetError(f"{source}: line {n}, column {h}: {exc}") from None
+            return np.array(out, dtype=dtype)
+
+        vkind = "int" if model.is_discrete else "float"
+        k = len(names)
+        if body:
+            states = np.stack([column(n, vkind) for n in names], axis=1)
+            nxt = np.stack([column(f"next_{n}", vkind) for n in names], axis=1)
+        else:
+            dt = np.int64 if model.is_discrete else np.float64
+            states, nxt = np.empty((0, k), dtype=dt), np.empty((0, k), dtype=dt)
+        try:
+            return cls(
+                model,
+                states,
+                column(action_col, action_col),
+                nxt,
+                column("reward", "float") if "reward" in col else None,
+                column("terminated", "bool") if "terminated" in col else None,
+                column("episode", "int") if "episode" in col else None,
+                column("supervised", "bool") if "supervised" in col else None,
+                column("explored", "bool") if "explored" in col else None,
+                source=source,
+            )
+        except DatasetError as exc:
+            # arrays report rows; a CSV reader wants the line too
+            raise DatasetError(_with_csv_line(str(exc), lines)) from None
+
+
+def _read_npz(path: Path) -> dict[str, np.ndarray]:
+    """The arrays of a data set ``.npz``, checked before they are read (see :meth:`Dataset.load`)."""
+
+    allowed = DATASET_KEYS + OPTIONAL_KEYS
+
+    def check_keys(keys: list[str]) -> None:
+        for key in keys:
+            if key not in allowed:
+                raise DatasetError(f"{path}: unknown array {key!r} (allowed: {', '.join(allowed)})")
+        missing = [k for k in DATASET_KEYS if k not in keys]
+        if missing:
+            raise DatasetError(
+                f"{path}: missing array {missing[0]!r} (required: {', '.join(DATASET_KEYS)})"
+            )
+
+    return read_npz(path, DatasetError, "data set file", check_keys)
