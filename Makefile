@@ -42,7 +42,9 @@ format: $(STAMP)
 	$(VENV)/bin/ruff format factored_reco tests benchmarks
 	$(VENV)/bin/ruff check --fix factored_reco tests benchmarks
 
+# BENCH_SIZES=1e6,1e7 runs a subset of bench_kernel.py (see its docstring)
 bench: $(STAMP)
+	$(PY) benchmarks/bench_kernel.py
 	$(PY) benchmarks/bench_recovery.py
 	$(PY) benchmarks/bench_taxi.py > benchmarks/results_taxi.txt; rc=$$?; cat benchmarks/results_taxi.txt; exit $$rc
 

@@ -248,7 +248,8 @@ def _solve_blocks(goal, dist, lay, rank, gamma, tol, quiet, max_iter, values, po
                 if d > 0:
                     live[s] = 1
                     key[s] = min(key[s], d)
-        order = np.argsort(key, kind="mergesort")[: int(live.sum())]
+        rows = np.flatnonzero(live)
+        order = rows[np.argsort(key[rows], kind="mergesort")]
         dirty = np.zeros(n, dtype=np.uint8)
         sweeps = _settle(
             vb,
