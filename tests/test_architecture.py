@@ -34,7 +34,10 @@ LAYERS = (
     ),
     ("model", ("factored_reco.model", "factored_reco.model.*")),
     # the sparse-MDP toolkit on its bit-parallel BFS engine; nothing recovery-specific
-    ("solvers", ("factored_reco._bfs", "factored_reco.solvers")),
+    (
+        "solvers",
+        ("factored_reco._bfs", "factored_reco.solvers"),
+    ),
     ("envs", ("factored_reco.envs", "factored_reco.envs.*")),
     (
         "experts",

@@ -30,7 +30,7 @@ from factored_reco.data.collection import (
     require_table_or_expert,
 )
 from factored_reco.data.generators import write_grid_taxi
-from factored_reco.data.minari_io import to_minari
+from factored_reco.data.minari_io import check_minari_target, to_minari
 from factored_reco.data.user_expert import CheckedExpert
 from factored_reco.envs.grid_taxi import GridTaxi
 from factored_reco.envs.stepping import EnvStepper
@@ -46,6 +46,8 @@ _CONTINUOUS_ONLY = ("start_box", "reset_option")
 def run_collect(args) -> int:
     """Write an expert data set; returns 0."""
     model = load_model(args.model)
+    if args.minari:
+        check_minari_target(args.minari)  # before any work: an existing id fails at once
     if not model.is_discrete:
         return _continuous(args, model)
     for flag in _CONTINUOUS_ONLY:

@@ -6,7 +6,7 @@ configuration (``--quick``, ``--trials``, ``--trajectories``, ``--episodes``,
 ``--seed``, ``--allow-env-module``, ``--expert``, ``--start``, then every
 ``--set FIELD=VALUE``), runs it into ``--out`` and prints the summary and the
 paths of the outputs. A flag and the ``--set`` field it stands for are checked
-by the same rule (:data:`~factored_reco.experiments.config.RULES`); the
+by the same declaration (:data:`~factored_reco._validation.FIELDS`); the
 experiment's ``validate`` then checks every setting against the model (the
 environment, the start rule, the expert asked once) before any work.
 
@@ -31,7 +31,7 @@ import time
 from pathlib import Path
 
 from factored_reco.exceptions import ConfigError
-from factored_reco.experiments.config import apply_overrides, check_field
+from factored_reco.experiments.config import apply_overrides
 from factored_reco.experiments.dispatch import experiment_for
 
 
@@ -90,13 +90,17 @@ def config_from_args(cfg, args, quick: dict | None = None):
                 f"--{option.replace('_', '-')} does not apply to this experiment "
                 f"(its settings: {', '.join(fields)})"
             )
-        v = check_field(name, tuple(v) if isinstance(v, list) else v)
-        cfg = dataclasses.replace(cfg, **{name: v})
+        cfg = dataclasses.replace(cfg, **{name: tuple(v) if isinstance(v, list) else v})
     return apply_overrides(cfg, args.set)
 
 
 #: What the tabular and deployment experiments write into ``--out``.
 _OUTPUTS = ("results.csv", "summary.md", "figure.png", "config.json")
+
+
+def _note(text: str) -> None:
+    """A note of the run (``reused 12 of 12 parts from DIR``, inputs that changed), on stdout."""
+    print(text, flush=True)
 
 
 def _run_options(args) -> dict:
@@ -106,6 +110,7 @@ def _run_options(args) -> dict:
         "backend": args.backend,
         "scheduler": args.scheduler,
         "progress": not args.no_progress,
+        "log": _note,
     }
 
 
@@ -152,7 +157,8 @@ def run_experiment(args) -> int:
 
 def _tabular(args, base, default_out: str | None = None) -> int:
     """The tabular experiment from the preset ``base``; outputs to ``--out``, else ``default_out``."""
-    cfg = config_from_args(base, args, _experiment("tabular").QUICK).validate()
+    cfg = config_from_args(base, args, _experiment("tabular").QUICK)
+    cfg.validate()  # before any output; run() gets the config as given, to know what it fills
     name = _experiment("tabular").config_model(cfg).name
     out = Path(args.out or default_out or f"results/{name}")
     t0 = time.perf_counter()
@@ -220,7 +226,8 @@ def _deployment(args, model: str) -> int:
     """``experiment deployment MODEL``: deployment episodes in sequence, agents learning."""
     dep = _experiment("deployment")
     base = dep.DeploymentConfig(model=model)
-    cfg = config_from_args(base, args, dep.QUICK).validate()
+    cfg = config_from_args(base, args, dep.QUICK)
+    cfg.validate()  # before any output; run() gets the config as given, to know what it fills
     name = _experiment("tabular").config_model(cfg).name
     out = Path(args.out or f"results/deployment-{name}")
     t0 = time.perf_counter()
@@ -265,7 +272,7 @@ def run_demo(args) -> int:
     out = Path(args.out or "results/taxi")
     cfg = _experiment("taxi").quick_config()
     t0 = time.perf_counter()
-    rows = _experiment("tabular").run(cfg, out, n_jobs=1, progress=True)
+    rows = _experiment("tabular").run(cfg, out, n_jobs=1, progress=True, log=_note)
     elapsed = time.perf_counter() - t0
     print(
         f"Taxi (gymnasium Taxi-v4), {cfg.trials} trials x {cfg.episodes} test episodes per data size, "

@@ -417,8 +417,8 @@ def collect(
         out = rollout(dyn, act_ids, starts, rng, dyn.episode_limit(max_steps), float(epsilon))
         space = FactoredSpace(model.sizes)
         out["states"], out["next_states"] = (
-            space.decode(out["states"]),
-            space.decode(out["next_states"]),
+            space.decode(out["states"], check_input=False),
+            space.decode(out["next_states"], check_input=False),
         )
     else:
         stepper.check(seed=int(rng.integers(2**31 - 1)))
@@ -558,7 +558,9 @@ def collect_grid_taxi(
     if start == "reset":
         starts = taxi.sample_initial(n_trajectories, rng)
     else:
-        starts = taxi.space.decode(rng.integers(0, taxi.n_states, size=n_trajectories))
+        starts = taxi.space.decode(
+            rng.integers(0, taxi.n_states, size=n_trajectories), check_input=False
+        )
     out = rollout_batch(
         lambda s, a, t: taxi.step(s, a, rng),
         expert.act_batch,

@@ -24,15 +24,22 @@ import numpy as np
 from factored_reco.data.collection import require_table_or_expert
 from factored_reco.data.user_expert import CheckedExpert
 from factored_reco.envs.stepping import EnvStepper
+from factored_reco.experiments._inputs import named_file_sha256
 from factored_reco.model.factored_model import load_model
 from factored_reco.model.space import FactoredSpace
 
 __all__ = ["context", "stepper", "check_task", "episode_states"]
 
 
-@functools.lru_cache(maxsize=8)
 def stepper(model_name: str, allow_env_module: tuple[str, ...] = (), max_steps: int = 0):
-    """The model's environment, checked (:class:`~factored_reco.envs.stepping.EnvStepper`; cached)."""
+    """The model's environment, checked (:class:`~factored_reco.envs.stepping.EnvStepper`; cached by content)."""
+    return _stepper_of(
+        model_name, tuple(allow_env_module), int(max_steps), named_file_sha256(model_name)
+    )
+
+
+@functools.lru_cache(maxsize=8)
+def _stepper_of(model_name: str, allow_env_module: tuple, max_steps: int, _content: str | None):
     return EnvStepper(
         model_name, max_steps=max_steps or None, allow_env_module=allow_env_module or None
     )
@@ -48,9 +55,10 @@ def episode_states(dyn) -> np.ndarray:
     return dyn.start_states() | (dyn.initial > 0) | dyn.absorbing_states()
 
 
-@functools.lru_cache(maxsize=8)
 def context(model_name: str, allow_env_module: tuple[str, ...] = (), expert: str = ""):
     """``(model, dynamics or None, expert, state ids, states)`` of a configuration (cached).
+
+    Cached by the model file's content as well as its name.
 
     ``expert`` has ``act_batch`` on factored states and, where ``P`` exists,
     ``actions_``: its action in every state (0 where no episode can be).
@@ -64,13 +72,18 @@ def context(model_name: str, allow_env_module: tuple[str, ...] = (), expert: str
     ModelFileError
         The environment's spaces or table do not match the model.
     """
+    return _context_of(model_name, tuple(allow_env_module), expert, named_file_sha256(model_name))
+
+
+@functools.lru_cache(maxsize=8)
+def _context_of(model_name: str, allow_env_module: tuple, expert: str, _content: str | None):
     from factored_reco.experts import OptimalExpert
 
     model = load_model(model_name)
     dyn = stepper(model_name, allow_env_module).dynamics()
     space = FactoredSpace(model.sizes)
     ids = np.arange(space.n, dtype=np.int64)
-    states = space.decode(ids)
+    states = space.decode(ids, check_input=False)
     if not expert:
         if dyn is None:
             require_table_or_expert(model, False, "reset")

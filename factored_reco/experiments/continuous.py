@@ -53,7 +53,6 @@ from factored_reco._io import atomic_write_text
 from factored_reco.continuous.collect import (
     StartSetter,
     _map_obs,
-    _tolerance,
     as_policy,
     collect_continuous,
     draw_start,
@@ -65,9 +64,10 @@ from factored_reco.continuous.collect import (
 )
 from factored_reco.continuous.distances import MEASURES, SCALES
 from factored_reco.continuous.transition import AbstractTransition
+from factored_reco.data._arrays import bound_tolerance
 from factored_reco.data.user_expert import CheckedExpert, expert_spec
 from factored_reco.exceptions import ConfigError
-from factored_reco.experiments.config import ExperimentConfig, check_rows
+from factored_reco.experiments.config import ExperimentConfig
 from factored_reco.experiments.navigation import plot_figure6
 from factored_reco.experiments.runner import run_in_folder, task_seed, trial_tasks
 from factored_reco.experiments.summary import paired_markdown, summary_markdown
@@ -234,12 +234,7 @@ class ContinuousConfig(ExperimentConfig):
             raise ConfigError(f"scale must be one of {', '.join(SCALES)}; got {self.scale!r}")
         if self.success not in ("auto", "terminated", "survived"):
             raise ConfigError(f"success must be auto, terminated or survived; got {self.success!r}")
-        if self.max_steps < 0:
-            raise ConfigError(f"max_steps must be >= 0; got {self.max_steps}")
-        check_rows(
-            len(self.trajectories) * self.trials * len(self.agent_names(model)),
-            "this grid",
-        )
+        self.check_capacity(len(self.trajectories) * self.trials * len(self.agent_names(model)))
         # before any work: the environment, the starts and the expert, once each (no torch yet)
         for which, options in (
             ("demo", self.demo_reset_options),
@@ -282,7 +277,7 @@ def rollout_env(
 
     envs = [make_env(model, max_steps, allow_env_module=allow_env_module) for _ in range(n)]
     setter = StartSetter(model)
-    tol = _tolerance(model)
+    tol = bound_tolerance(model)
     clipped = np.zeros(model.n_variables, dtype=np.int64)
     states = np.zeros((n, model.n_variables))
     for i, env in enumerate(envs):
@@ -514,6 +509,7 @@ def run(
     backend: str = "loky",
     scheduler=None,
     progress: bool = True,
+    log=None,
 ) -> list[dict]:
     """Run every trial; returns the result rows (resumable with ``out_dir``)."""
     cfg = config.validate()
@@ -527,6 +523,7 @@ def run(
         backend=backend,
         scheduler=scheduler,
         progress=progress,
+        log=log,
         description=f"{Path(cfg.model).stem} trials",
         columns=COLUMNS,
     )

@@ -66,8 +66,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import hashlib
-import json
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
@@ -79,9 +77,10 @@ from factored_reco.base import REQUEST
 from factored_reco.consistency import check_abstractions
 from factored_reco.data.user_expert import expert_spec
 from factored_reco.exceptions import ConfigError
+from factored_reco.experiments._inputs import fingerprint
 from factored_reco.experiments._tabular_context import check_task, context
 from factored_reco.experiments._tabular_context import stepper as _stepper
-from factored_reco.experiments.config import ExperimentConfig, check_rows
+from factored_reco.experiments.config import ExperimentConfig
 from factored_reco.experiments.config import apply_overrides as _apply_overrides
 from factored_reco.experiments.plots import plot_results
 from factored_reco.experiments.rollouts import (
@@ -193,14 +192,6 @@ class TabularConfig(ExperimentConfig):
         ConfigError, AbstractionError, ModelFileError
         """
         self.check_sweep(("trials", "episodes", "trials_per_task"))
-        if self.max_steps < 0:
-            raise ConfigError(
-                f"max_steps must be >= 1 (or 0: the environment's limit); got {self.max_steps}"
-            )
-        if not 0.0 < self.gamma_o < 1.0:
-            raise ConfigError(f"gamma_o must satisfy 0 < gamma_o < 1; got {self.gamma_o}")
-        if not 0.0 < self.fbrl_gamma < 1.0:
-            raise ConfigError(f"fbrl_gamma must satisfy 0 < fbrl_gamma < 1; got {self.fbrl_gamma}")
         if self.start not in ("reset", "uniform"):
             raise ConfigError(f"start must be 'reset' or 'uniform'; got {self.start!r}")
         if not self.model:
@@ -235,8 +226,6 @@ class TabularConfig(ExperimentConfig):
             raise ConfigError(
                 f"agents must name at least one agent (allowed: {', '.join(allowed)})"
             )
-        if self.peer_steps < 0:
-            raise ConfigError(f"peer_steps must be >= 0 (0: the defaults); got {self.peer_steps}")
         for a in agents:
             if a in PEERS:
                 from factored_reco.baselines.peers import require
@@ -249,6 +238,7 @@ class TabularConfig(ExperimentConfig):
                 )
         if len(set(agents)) != len(agents):
             raise ConfigError(f"agents lists an agent twice: {list(agents)}")
+        self.check_capacity(len(self.trajectories) * self.trials * len(agents))
         if dyn is not None:
             limit = dyn.episode_limit(self.max_steps or None)
         else:
@@ -256,7 +246,6 @@ class TabularConfig(ExperimentConfig):
         done = dataclasses.replace(
             self, abstractions=abstractions, nn_abstraction=nn, max_steps=limit, agents=agents
         )
-        check_rows(len(self.trajectories) * self.trials * len(agents), "this grid")
         check_task(done)
         return done
 
@@ -295,7 +284,9 @@ def quick_config(**overrides) -> TabularConfig:
 def _context(model_name: str, allow_env_module: tuple[str, ...] = (), expert: str = ""):
     """Model, true dynamics (``None`` without ``P``), expert and the enumerated states (cached per process).
 
-    See :func:`factored_reco.experiments._tabular_context.context`.
+    Cached by the model file's *content* as well as its name (a model file
+    edited while the process runs is read again); see
+    :func:`factored_reco.experiments._tabular_context.context`.
     """
     return context(model_name, tuple(allow_env_module), expert)
 
@@ -559,9 +550,13 @@ def _run_task(config: dict, task: dict) -> list[dict]:
 
 
 def config_tag(cfg: TabularConfig) -> str:
-    """A short hash of the configuration; every task carries it, so parts of two configs never mix."""
-    text = json.dumps(cfg.to_dict(), sort_keys=True)
-    return hashlib.sha1(text.encode()).hexdigest()[:12]
+    """The content key of the configuration; every task carries it, so parts of two configs never mix.
+
+    The key of :func:`~factored_reco.experiments._inputs.fingerprint`: the
+    resolved settings with the content of the model file and of any code
+    they name, and the packages' versions.
+    """
+    return fingerprint(cfg.validate().to_dict()).key
 
 
 def run(
@@ -573,6 +568,7 @@ def run(
     progress: bool = True,
     replace_config: bool = False,
     command: str | None = None,
+    log=None,
 ) -> list[dict]:
     """Run the experiment; returns the result rows (one per agent, data size and trial).
 
@@ -582,16 +578,22 @@ def run(
     A folder holding a run of another configuration is refused
     (:class:`~factored_reco.exceptions.ConfigError`), unless ``replace_config``:
     then the new configuration is recorded and runs beside the old parts, which
-    it never reads (each task carries :func:`config_tag`).
+    it reads only where they match. Parts are keyed by content (each task
+    carries :func:`config_tag`): a rerun after the model file, the expert's
+    code or a package changed computes them again. ``log`` gets the run's
+    notes (``reused K of N parts from OUT``).
     """
     cfg = config.validate()  # fails early (and warms the cache) before starting workers
     conf = cfg.to_dict()
+    inputs = fingerprint(conf, given=config.to_dict())
     return run_in_folder(
         functools.partial(_run_task, conf),
-        trial_tasks(cfg.trajectories, cfg.trials, cfg.trials_per_task, config_tag(cfg)),
+        trial_tasks(cfg.trajectories, cfg.trials, cfg.trials_per_task, inputs.key),
         conf,
         out_dir,
         resume=not replace_config,
+        inputs=inputs,
+        log=log,
         write=lambda rows: write_outputs(rows, out_dir, cfg, command),
         n_jobs=n_jobs,
         backend=backend,
