@@ -14,13 +14,13 @@ from pathlib import Path
 
 import pytest
 
+from factored_reco._validation import FIELDS, field
 from factored_reco.cli import main
 from factored_reco.cli._parser import build_parser
 from factored_reco.cli.experiment import config_from_args
 from factored_reco.exceptions import CapacityError, ConfigError
 from factored_reco.experiments import continuous as CE
 from factored_reco.experiments import tabular as TE
-from factored_reco.experiments.config import RULES, check_field
 from tests import user_experts as UE
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -29,22 +29,34 @@ MC = ["experiment", "mountain_car", "--expert", "factored_reco.experts:mountain_
 
 #: (arguments, what the one line says); each would run for minutes if it were not refused.
 WRONG = {
-    "trials-zero": (BJ + ["--trials", "0"], "expected a positive integer; got 0"),
+    "trials-zero": (
+        BJ + ["--trials", "0"],
+        r"argument --trials: expected an integer in 1\.\.\d+; got 0",
+    ),
     "trials-huge": (
         BJ + ["--trials", "99999999999999999999"],
-        r"trials must be >= 1 and <= 100000; got 99999999999999999999",
+        r"argument --trials: expected an integer in 1\.\.\d+; got 99999999999999999999",
     ),
     "set-trials-huge": (
         BJ + ["--set", "trials=99999999999999999999"],
-        r"trials must be >= 1 and <= 100000",
+        r"--set trials=99999999999999999999: expected an integer in 1\.\.\d+",
     ),
-    "set-underscore": (BJ + ["--set", "episodes=1_0"], r"--set episodes=1_0: expected int"),
-    "set-hex": (BJ + ["--set", "seed=0x10"], "--set seed=0x10: expected int"),
-    "set-digits": (BJ + ["--set", "max_steps=" + "9" * 5000], "expected int"),
-    "set-seed-negative": (BJ + ["--set", "seed=-1"], r"seed must be >= 0"),
-    "set-gamma": (BJ + ["--set", "gamma_o=1"], "gamma_o must satisfy 0 < gamma_o < 1; got 1.0"),
-    "set-gamma-nan": (BJ + ["--set", "gamma_o=nan"], "--set gamma_o=nan: expected float"),
-    "set-sizes": (BJ + ["--set", "trajectories=5,0"], r"a size in trajectories must be >= 1"),
+    "set-underscore": (BJ + ["--set", "episodes=1_0"], r"--set episodes=1_0: expected an integer"),
+    "set-hex": (BJ + ["--set", "seed=0x10"], "--set seed=0x10: expected an integer"),
+    "set-digits": (BJ + ["--set", "max_steps=" + "9" * 5000], r"\(5000 digits\)"),
+    "set-seed-negative": (
+        BJ + ["--set", "seed=-1"],
+        r"--set seed=-1: expected an integer in 0\.\.",
+    ),
+    "set-gamma": (BJ + ["--set", "gamma_o=1"], r"--set gamma_o=1: expected a number in \(0, 1\)"),
+    "set-gamma-nan": (
+        BJ + ["--set", "gamma_o=nan"],
+        r"--set gamma_o=nan: expected a number in \(0, 1\)",
+    ),
+    "set-sizes": (
+        BJ + ["--set", "trajectories=5,0"],
+        "--set trajectories=5,0: expected comma-separated values",
+    ),
     "start": (BJ + ["--start", "sideways"], "start must be 'reset' or 'uniform'; got 'sideways'"),
     "start-uniform-no-P": (
         BJ + ["--start", "uniform"],
@@ -68,7 +80,7 @@ WRONG = {
     ),
     "grid-too-big": (
         BJ + ["--trials", "100000", "--set", "trajectories=" + ",".join(map(str, range(1, 2001)))],
-        "result rows",
+        "results rows .* of memory is available",
     ),
     "c-start": (
         MC + ["--start", "position=-2:0"],
@@ -79,8 +91,11 @@ WRONG = {
         MC + ["--set", "test_reset_options=start"],
         "--reset-option 'start': expected KEY=VALUE",
     ),
-    "c-ppo": (MC + ["--set", "ppo_timesteps=0"], "ppo_timesteps must be >= 1"),
-    "c-quantile": (MC + ["--set", "quantile_d=1.5"], "quantile_d must satisfy 0 < quantile_d < 1"),
+    "c-ppo": (MC + ["--set", "ppo_timesteps=0"], "--set ppo_timesteps=0: expected an integer in 1"),
+    "c-quantile": (
+        MC + ["--set", "quantile_d=1.5"],
+        r"--set quantile_d=1.5: expected a number in \(0, 1\)",
+    ),
     "c-expert": (
         ["experiment", "mountain_car", "--expert", "tests.user_experts:BatchTwoD"],
         r"act_batch returned shape \(1, 2\)",
@@ -169,7 +184,7 @@ def test_a_flag_and_its_set_field_are_one_setting():
         config_from_args(NavigationConfig(), _args("navigation", "--expert", "m:f"))
 
 
-def test_every_numeric_field_of_every_experiment_has_a_rule():
+def test_every_numeric_field_of_every_experiment_has_a_declared_bound():
     from factored_reco.experiments.deployment import DeploymentConfig
     from factored_reco.experiments.navigation import NavigationConfig
 
@@ -177,16 +192,16 @@ def test_every_numeric_field_of_every_experiment_has_a_rule():
         for f in __import__("dataclasses").fields(cls):
             kind = f.type if isinstance(f.type, str) else f.type.__name__
             if kind in ("int", "tuple[int, ...]") or f.name in ("gamma", "gamma_o", "fbrl_gamma"):
-                assert f.name in RULES, (cls.__name__, f.name)
-    assert check_field("trials", 5.0) == 5
+                assert f.name in FIELDS, (cls.__name__, f.name)
+    assert field("trials", 5.0) == 5
     for bad in (True, "5", 2.5, float("inf"), None):
         with pytest.raises(ConfigError, match="trials must be an integer"):
-            check_field("trials", bad)
+            field("trials", bad)
 
 
 def test_a_grid_too_large_for_memory_is_a_capacity_error_before_work():
     cfg = TE.TabularConfig(model="hazard_grid", trials=100_000, trajectories=tuple(range(1, 5001)))
-    with pytest.raises(CapacityError, match=r"this grid gives \d+ result rows, about .* to hold"):
+    with pytest.raises(CapacityError, match=r"this run would hold \d+ results rows"):
         cfg.validate()
 
 
