@@ -77,6 +77,7 @@ _CORE = {
     "NotFittedError": "factored_reco.exceptions",
     "PersistenceError": "factored_reco.exceptions",
     "ConfigError": "factored_reco.exceptions",
+    "ExpertError": "factored_reco.exceptions",
     "ParameterError": "factored_reco.exceptions",
     "PathError": "factored_reco.exceptions",
     "CapacityError": "factored_reco.exceptions",

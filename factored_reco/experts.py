@@ -11,7 +11,10 @@ One place for every expert the toolkit ships:
   (:mod:`factored_reco.envs.navigation`), and :class:`ContinuousTaxiExpert`,
   the same planner on the continuous taxi's map;
 - :func:`mountain_car_expert`, :func:`cart_pole_expert`: scripted
-  controllers of gymnasium's classic-control tasks.
+  controllers of gymnasium's classic-control tasks, and
+  :func:`blackjack_expert`, the dealer's rule for Blackjack-v1 (a task
+  without a ``P`` table: docs/blackjack.md writes the same expert as a
+  user's module).
 
 Each answers ``act_batch(states)`` (the functions ``state -> action``), so
 :mod:`factored_reco.data.collection` rolls any of them out, and ``factored-reco
@@ -31,6 +34,8 @@ Examples
 (0, 2)
 >>> cart_pole_expert([0.0, 0.0, 0.05, 0.0])
 1
+>>> blackjack_expert([13, 10, 0]), blackjack_expert([18, 10, 0])
+('hit', 'stick')
 """
 
 from __future__ import annotations
@@ -65,6 +70,7 @@ __all__ = [
     "ContinuousTaxiExpert",
     "mountain_car_expert",
     "cart_pole_expert",
+    "blackjack_expert",
 ]
 
 
@@ -371,3 +377,11 @@ def cart_pole_expert(state) -> int:
     """CartPole-v1: a linear controller on ``(x, x_dot, theta, theta_dot)`` that balances for 500 steps."""
     s = np.asarray(state, dtype=float)
     return int(0.1 * s[0] + 0.3 * s[1] + 10.0 * s[2] + 1.5 * s[3] > 0.0)
+
+
+def blackjack_expert(state) -> str:
+    """Blackjack-v1 (model ``blackjack``): hit below 17, stick from 17 on, the dealer's own rule.
+
+    ``state`` is ``(player_sum, dealer, usable_ace)``; it answers by action name.
+    """
+    return "hit" if int(np.asarray(state)[0]) < 17 else "stick"

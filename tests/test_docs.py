@@ -122,3 +122,51 @@ def test_learning_the_dbn_page_runs_and_prints_what_it_shows(tmp_path):
     ).stdout
     assert out == shown
     assert (tmp_path / "learned.toml").is_file()
+
+
+# ------------------------------------------------------------------ docs/blackjack.md
+
+BLACKJACK = DOCS / "blackjack.md"
+
+
+def test_blackjack_page_shows_the_bundled_model_file():
+    toml = re.search(r"```toml\n(.*?)```", BLACKJACK.read_text(), flags=re.S).group(1)
+    assert toml == (ROOT / "models" / "blackjack.toml").read_text()
+
+
+def test_blackjack_commands_print_what_the_page_shows(tmp_path):
+    """The page's expert module, saved as it says; check, collect, check --data as shown; the experiment, small."""
+    expert = python_blocks(BLACKJACK)[0]
+    (tmp_path / "blackjack_expert.py").write_text(expert)
+    pairs = command_outputs(BLACKJACK)
+    assert [c.split()[1] for c, _ in pairs] == ["check", "collect", "check", "experiment"]
+    for command, shown in pairs:
+        if command.split()[1] == "experiment":
+            tiny = " --trajectories 5,20 --trials 2 --episodes 20 --no-progress"
+            code, printed = run_cli(
+                command.replace("--trajectories 10,50,100,200,400 --trials 100 ", "") + tiny,
+                tmp_path,
+            )
+            assert code == 0, printed
+            summary = (tmp_path / "results" / "blackjack" / "summary.md").read_text()
+            assert "expert (demonstrator and supervisor): `blackjack_expert:policy`" in summary
+            continue
+        code, printed = run_cli(command, tmp_path)
+        assert code == 0, printed
+        if shown is not None:
+            assert_excerpt(shown, printed)
+
+
+@pytest.mark.slow
+def test_blackjack_results_are_those_of_the_page_command(tmp_path):
+    """The page's experiment, rerun as shown: the generated table is its compact table."""
+    sys.path.insert(0, str(ROOT / "scripts"))
+    import make_blackjack_docs as make
+
+    out, _ = make.run_page_experiment(tmp_path)
+    text = BLACKJACK.read_text()
+    start = "<!-- generated:blackjack-experiment -->\n"
+    block = text[
+        text.index(start) + len(start) : text.index("<!-- /generated:blackjack-experiment -->")
+    ]
+    assert block == make.results_block(out)

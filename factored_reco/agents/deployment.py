@@ -49,9 +49,9 @@ from factored_reco.agents.reco import RecoAgent
 from factored_reco.agents.supervisors import BaseSupervisor, Request, SupervisorQuit
 from factored_reco.base import REQUEST
 from factored_reco.data.dataset import Dataset
+from factored_reco.envs.observations import observation_map
 from factored_reco.exceptions import ConfigError
 from factored_reco.model.factored_model import FactoredModel, load_model
-from factored_reco.model.space import FactoredSpace
 
 __all__ = ["DeploymentResult", "deploy", "make_agent", "LEARN_MODES", "PLAY_AGENTS"]
 
@@ -94,16 +94,15 @@ class DeploymentResult:
         return self.transitions.select(self.transitions.supervised)
 
 
-def _factored(obs, space: FactoredSpace, model: FactoredModel) -> np.ndarray:
-    arr = np.asarray(obs)
-    if arr.ndim == 0:
-        return space.decode(arr).astype(np.int64)
-    if arr.shape == (model.n_variables,):
-        return arr.astype(np.int64)
-    raise ConfigError(
-        f"{model.source}: the environment's observation has shape {arr.shape}; expected a state "
-        f"id (Discrete) or the {model.n_variables} value indices of the model's variables"
-    )
+def _observations(env, model: FactoredModel):
+    """``obs -> value indices`` for the environment's observation space (see :mod:`factored_reco.envs.observations`)."""
+    space = getattr(env, "observation_space", None)
+    if space is None:
+        raise ConfigError(
+            f"{model.source}: the environment has no observation_space to map onto the model's "
+            f"variables ({', '.join(model.variable_names)})"
+        )
+    return observation_map(model, space, where=f"{model.source}: the environment").decode
 
 
 def deploy(
@@ -126,9 +125,10 @@ def deploy(
     agent : RecoAgent or ImitationPolicy
         A fitted tabular agent (``act``, ``explain``, ``update``).
     env : gymnasium.Env
-        The model's environment (:func:`~factored_reco.envs.make_env`);
-        observations are state ids (the mixed-radix code of the model's
-        variables) or factored states.
+        The model's environment (:func:`~factored_reco.envs.make_env`); its
+        observations are mapped onto the variables (a ``Discrete`` state id,
+        the mixed-radix code of the variables, or one component per variable:
+        :mod:`factored_reco.envs.observations`).
     supervisor : BaseSupervisor
     model : FactoredModel or str, optional
         Default: the agent's.
@@ -165,7 +165,7 @@ def deploy(
     if takeover is None:
         takeover = learn != "none"
     imitation = getattr(agent, "imitation_", agent)
-    space = FactoredSpace(model.sizes)
+    decode = _observations(env, model)
     ansi = getattr(env, "render_mode", None) == "ansi"
     log = {k: [] for k in ("s", "a", "s2", "r", "t", "e", "sup")}
     result_episodes, updates = [], []
@@ -191,7 +191,7 @@ def deploy(
 
     for e in range(episodes):
         obs, _ = env.reset(seed=seed if e == 0 else None)
-        state = _factored(obs, space, model)
+        state = decode(obs)
         total, requests, t, terminated, truncated = 0.0, 0, 0, False, False
         answered: list[int] = []
         holding = False  # the supervisor has control (takeover)
@@ -217,7 +217,7 @@ def deploy(
                 requests += 1
                 holding = takeover
             obs, r, terminated, truncated, _ = env.step(action)
-            nxt = _factored(obs, space, model)
+            nxt = decode(obs)
             for k, v in zip(log, (state, action, nxt, float(r), bool(terminated), e, supervised)):
                 log[k].append(v)
             total += float(r)
