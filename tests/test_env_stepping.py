@@ -276,3 +276,24 @@ def test_a_second_domain_without_a_table_the_slippery_hidden_lake(hidden_lake):
     assert abs(mean - ref.mean()) < 3 * se, (mean, ref.mean(), se)
     assert {r["agent"] for r in rows} == set(cfg.agents)
     assert all(r["max_steps"] == 100 for r in rows)  # the wrapper's registered TimeLimit
+
+
+def test_a_users_expert_on_a_task_with_a_table_is_demonstrator_and_supervisor():
+    """The hazard grid's table steps the episodes; the user's expert (here: the optimal policy, handed over) acts."""
+    agents = ("expert", "imitation", "reco_cell", "reco_safe")
+    base = dict(model="hazard_grid", trajectories=(3,), trials=2, episodes=30, agents=agents)
+    default = run(TabularConfig(**base), progress=False)
+    mine = run(TabularConfig(**base, expert=UE.HazardOptimal), progress=False)
+    assert (
+        TabularConfig(**base, expert=UE.HazardOptimal).expert == "tests.user_experts:HazardOptimal"
+    )
+
+    def strip(rows):
+        return [
+            (r["agent"], r["trial"], r["mean_reward"], r["frac_episodes_with_request"])
+            for r in rows
+        ]
+
+    assert strip(mine) == strip(default)
+    data = collect("hazard_grid", 20, seed=0, expert="tests.user_experts:HazardOptimal")
+    np.testing.assert_array_equal(data.actions, UE.HazardOptimal().act_batch(data.states))

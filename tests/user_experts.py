@@ -221,3 +221,16 @@ def lake_expert(state):
     if col == 1 and row == 2:
         return "down"
     return "right"
+
+
+class HazardOptimal:
+    """The optimal policy of the hazard grid's P table, handed over as a user's own expert object."""
+
+    def __init__(self):
+        from factored_reco.envs import dynamics_for
+        from factored_reco.experts import OptimalExpert
+
+        self._expert = OptimalExpert(dynamics_for("hazard_grid")).bind("hazard_grid")
+
+    def act_batch(self, states):
+        return self._expert.act_batch(states)

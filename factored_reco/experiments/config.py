@@ -54,7 +54,11 @@ class ExperimentConfig:
     """Mixin of experiment dataclasses (fields whose names start with ``_`` are private)."""
 
     def __post_init__(self):
-        """Sequence fields as tuples, whatever the caller passed; declared numbers checked."""
+        """Sequence fields as tuples, whatever the caller passed; declared numbers checked.
+
+        An ``expert`` given as a function or class (defined at the top level
+        of a module) is recorded by its ``package.module:attribute`` name.
+        """
         for f in dataclasses.fields(self):
             ann = f.type if isinstance(f.type, str) else str(f.type)
             if ann.startswith("tuple[") and ann.endswith(", ...]"):
@@ -68,6 +72,11 @@ class ExperimentConfig:
                     bound = FIELDS.get(f.name, Bound("int"))
                     items = tuple(bound.check(f"{f.name}[{i}]", n) for i, n in enumerate(items))
                 setattr(self, f.name, items)
+            elif f.name == "expert" and not isinstance(getattr(self, f.name), str):
+                # an expert given as the function or class itself: recorded by its name
+                from factored_reco.data.user_expert import expert_spec
+
+                setattr(self, f.name, expert_spec(getattr(self, f.name)))
 
     def check_fields(self) -> None:
         """Every numeric field declared in :data:`~factored_reco._validation.FIELDS`, checked.
