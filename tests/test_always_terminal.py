@@ -113,19 +113,19 @@ def test_always_is_parsed_and_round_trips_through_the_model_file(tmp_path):
     [
         (
             _doc(jump_terminal="sometimes"),
-            r'\[dbn\.ends\.jump\] terminal: expected an array of variable names, or "always" \(the action always ends the episode\); got string \'sometimes\'',
+            r'\[dbn\.ends\.jump\] terminal: parents must be an array of variable names, or "always" \(the action always ends the episode\); got string \'sometimes\'',
         ),
         (
             _doc(top_terminal="Always"),
-            r'\[dbn\] terminal: expected .*"always".*got string \'Always\'',
+            r'\[dbn\] terminal: parents must be .*"always".*got string \'Always\'',
         ),
         (
             _doc(reward="always"),
-            r"\[dbn\.ends\.jump\] reward: expected an array of variable names; got string 'always'",
+            r"\[dbn\.ends\.jump\] reward: parents must be an array of variable names; got string 'always'",
         ),
         (
             _doc(failure="always"),
-            r"\[dbn\.ends\.jump\] failure: expected an array of variable names",
+            r"\[dbn\.ends\.jump\] failure: parents must be an array of variable names",
         ),
         (_doc(jump_terminal=[], failure=["x"]), "says jump never ends an episode"),
     ],

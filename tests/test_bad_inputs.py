@@ -108,7 +108,7 @@ MODEL_CASES = {
     "dbn_action_parent_not_variable": r"\[dbn\.action\.right\] a: parent 'z' is not a variable \(variables: a, b\)",
     "dbn_action_not_table": r"\[dbn\.action\.right\] must be a table; got integer 3",
     "dbn_reward_not_variable": r"\[dbn\] reward: parent 'z' is not a variable \(variables: a, b\)",
-    "dbn_terminal_not_array": r"\[dbn\] terminal: parents must be an array of variable names; got string 'a'",
+    "dbn_terminal_not_array": r"\[dbn\] terminal: parents must be an array of variable names, or \"always\" \(the action always ends the episode\); got string 'a'",
     "dbn_failure_not_variable": r"\[dbn\] failure: parent 'z' is not a variable \(variables: a, b\)",
     # [dbn.ends.ACTION]: per-action parents of the reward, episode end and failure end
     "dbn_ends_unknown_action": r"\[dbn\.ends\.jump\] unknown action 'jump' \(actions: left, right\)",
@@ -116,7 +116,7 @@ MODEL_CASES = {
     "dbn_ends_not_table": r"\[dbn\.ends\] must be a table; got integer 3",
     "dbn_ends_action_not_table": r"\[dbn\.ends\.right\] must be a table; got array \['a'\]",
     "dbn_ends_parent_not_variable": r"\[dbn\.ends\.right\] failure: parent 'z' is not a variable \(variables: a, b\)",
-    "dbn_ends_parents_not_array": r"\[dbn\.ends\.left\] terminal: parents must be an array of variable names; got string 'a'",
+    "dbn_ends_parents_not_array": r"\[dbn\.ends\.left\] terminal: parents must be an array of variable names, or \"always\" \(the action always ends the episode\); got string 'a'",
     "dbn_action_end_key": r"\[dbn\.action\.right\] 'terminal' is not a variable \(variables: a, b\); the parents of the episode end under right go in \[dbn\.ends\.right\] terminal",
     "dbn_default_end_key": r"\[dbn\.default\] 'failure' is not a variable \(variables: a, b\); the parents of a failure end under every action go in \[dbn\] failure",
     "dbn_ends_failure_never_ends": r"\[dbn\.ends\.right\] failure: a failure is an episode end, but \[dbn\.ends\.right\] terminal = \[\] says right never ends an episode; give the parents of right's episode end in \[dbn\.ends\.right\] terminal, or drop failure",

@@ -522,13 +522,13 @@ def _end_parents(source: str, key: str, node: str, parents: Any, var_names: tupl
     """An end node's parents; the episode end may also be ``"always"`` (the action always ends)."""
     if node == "terminal" and parents == ALWAYS:
         return ALWAYS
-    if isinstance(parents, str):
-        allowed = (
-            'an array of variable names, or "always" (the action always ends the episode)'
-            if node == "terminal"
-            else "an array of variable names"
+    if node == "terminal" and isinstance(parents, str):
+        raise _err(
+            source,
+            key,
+            f'{node}: parents must be an array of variable names, or "always" (the action always '
+            f"ends the episode); got string {parents!r}",
         )
-        raise _err(source, key, f"{node}: expected {allowed}; got string {parents!r}")
     return _parents(source, key, node, parents, var_names)
 
 
