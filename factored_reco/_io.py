@@ -181,10 +181,11 @@ def check_output_file(
             raise PathError(
                 f"{path}: is {_kind(st.st_mode)}, not a regular file; refusing to replace it ({hint})"
             )
-        folder = path.parent
+        # the folder the rename lands in (``new/..`` is that folder once ``new`` is made)
+        folder = Path(os.path.realpath(path.parent))
         if not os.access(folder, os.W_OK | os.X_OK):
             raise PathError(
-                f"{path}: cannot write the {what}: permission denied on folder {folder}"
+                f"{path}: cannot write the {what}: permission denied on folder {path.parent}"
             )
         return path
     _check_creatable(path, what)
