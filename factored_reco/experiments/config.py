@@ -54,7 +54,11 @@ class ExperimentConfig:
     """Mixin of experiment dataclasses (fields whose names start with ``_`` are private)."""
 
     def __post_init__(self):
-        """Sequence fields as tuples, whatever the caller passed; declared numbers checked."""
+        """Sequence fields as tuples, whatever the caller passed; declared numbers checked.
+
+        An ``expert`` given as a function or class (defined at the top level
+        of a module) is recorded by its ``package.module:attribute`` name.
+        """
         for f in dataclasses.fields(self):
             ann = f.type if isinstance(f.type, str) else str(f.type)
             if ann.startswith("tuple[") and ann.endswith(", ...]"):
@@ -68,6 +72,11 @@ class ExperimentConfig:
                     bound = FIELDS.get(f.name, Bound("int"))
                     items = tuple(bound.check(f"{f.name}[{i}]", n) for i, n in enumerate(items))
                 setattr(self, f.name, items)
+            elif f.name == "expert" and not isinstance(getattr(self, f.name), str):
+                # an expert given as the function or class itself: recorded by its name
+                from factored_reco.data.user_expert import expert_spec
+
+                setattr(self, f.name, expert_spec(getattr(self, f.name)))
 
     def check_fields(self) -> None:
         """Every numeric field declared in :data:`~factored_reco._validation.FIELDS`, checked.
@@ -111,6 +120,21 @@ class ExperimentConfig:
             v = getattr(self, name)
             out[name] = list(v) if isinstance(v, tuple) else v
         return out
+
+    @classmethod
+    def from_record(cls, record: dict):
+        """The configuration ``config.json`` recorded (its ``"inputs"``, the content digests, left out).
+
+        Examples
+        --------
+        >>> from dataclasses import dataclass
+        >>> @dataclass
+        ... class Demo(ExperimentConfig):
+        ...     trials: int = 3
+        >>> Demo.from_record({"trials": 5, "inputs": {"key": "ab12"}})
+        Demo(trials=5)
+        """
+        return cls(**{k: v for k, v in record.items() if k != "inputs"})
 
     def check_sweep(self, positive: Sequence[str], example: str = "1,5,10") -> None:
         """The checks every sweep needs: data sizes, positive counts, a seed >= 0.

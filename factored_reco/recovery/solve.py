@@ -34,12 +34,34 @@ from factored_reco._bfs import (
     _successor_slots,
     _unpack_planes,
 )
+from factored_reco.recovery import _jit
 from factored_reco.solvers import _as_csr_list, _greedy, support_graph
 
 try:  # scipy's in-place kernel Y += A @ X for CSR A and C-ordered X
     from scipy.sparse._sparsetools import csr_matvecs as _CSR_MATVECS
 except ImportError:  # a scipy without it: scipy's product instead
     _CSR_MATVECS = None
+
+
+#: Problems with fewer (abstract state, context) pairs take the numpy path even where the
+#: compiled kernels are available: they solve in milliseconds either way, and a process that
+#: only solves small problems never imports numba.
+JIT_MIN_PAIRS = 100_000
+
+#: The solver engines: "auto" (compiled where available and the problem is large enough),
+#: "numpy" (the reference) and "compiled" (numba; an error where it is missing).
+ENGINES = ("auto", "numpy", "compiled")
+
+
+def _compiled(engine: str, pairs: int) -> bool:
+    """Whether to run the compiled kernel for a problem of ``pairs`` pairs."""
+    if engine not in ENGINES:
+        raise ValueError(f"engine must be one of {', '.join(ENGINES)}; got {engine!r}")
+    if engine == "compiled":
+        if not _jit.available():
+            raise ImportError("the compiled solver needs numba: pip install 'factored_reco[jit]'")
+        return True
+    return engine == "auto" and pairs >= JIT_MIN_PAIRS and _jit.enabled()
 
 
 def _distance_dtype(levels: int):
@@ -59,17 +81,32 @@ def _deterministic_successors(transitions: Sequence, n: int) -> np.ndarray:
 
 
 def _deterministic_recovery(
-    transitions: Sequence, goal: np.ndarray, priority: np.ndarray, policy_dtype
+    transitions: Sequence,
+    goal: np.ndarray,
+    priority: np.ndarray,
+    policy_dtype,
+    engine: str = "auto",
 ) -> tuple[np.ndarray, np.ndarray]:
     """Exact distances ``d`` and policy of a deterministic recovery MDP (values are ``gamma ** d``).
 
     One bit-parallel reverse BFS gives ``d`` and, for every pair, the most
     preferred action (``priority[s]`` order) whose successor is one step
     closer. Returns ``(distance, policy)`` over ``goal``'s shape;
-    :func:`values_from_distances` turns ``d`` into the values.
+    :func:`values_from_distances` turns ``d`` into the values. ``engine``
+    (one of :data:`ENGINES`): the compiled search of
+    :mod:`factored_reco.recovery._bfs_kernel` or the numpy one, bit for bit the same.
     """
     n, m = goal.shape
     succ = _deterministic_successors(transitions, n)
+    if _compiled(engine, n * m):
+        ordered = np.take_along_axis(succ.T, priority.astype(np.int64), axis=1)  # (n, A)
+        valid = ordered < n
+        succ_ptr = np.zeros(n + 1, dtype=np.int64)
+        np.cumsum(valid.sum(axis=1), out=succ_ptr[1:])
+        distance, policy, levels = _jit.kernel("recovery._bfs_kernel").reverse_bfs(
+            succ_ptr, ordered[valid], priority[valid], goal, _distance_dtype(n), policy_dtype
+        )
+        return distance.astype(_distance_dtype(levels), copy=False), policy
     ordered = np.take_along_axis(succ.T, priority.astype(np.int64), axis=1).T  # priority order
     slots, deg, pos = _successor_slots(np.ascontiguousarray(ordered), n)
     reach = _reverse_bfs(slots, deg, goal, record=True)
@@ -89,8 +126,17 @@ def _deterministic_recovery(
     return distance, reach.scatter(ppart, -1, policy_dtype)
 
 
-def _support_reach(transitions: Sequence, goal: np.ndarray) -> np.ndarray:
+def _support_reach(transitions: Sequence, goal: np.ndarray, engine: str = "auto") -> np.ndarray:
     """Exact fewest steps to a goal pair over positive-probability moves (int16/int32, -1 unreachable)."""
+    n, m = goal.shape
+    if _compiled(engine, n * m):
+        A = sp.csr_matrix(support_graph(transitions), copy=True)
+        A.setdiag(False)
+        A.eliminate_zeros()
+        distance, _, levels = _jit.kernel("recovery._bfs_kernel").reverse_bfs(
+            A.indptr, A.indices, np.zeros(A.nnz, dtype=np.int8), goal, _distance_dtype(n)
+        )
+        return distance.astype(_distance_dtype(levels), copy=False)
     slots, deg = _csr_slots(support_graph(transitions))
     reach = _reverse_bfs(slots, deg, goal)
     return reach.distances(_distance_dtype(reach.levels))
@@ -361,6 +407,7 @@ def _stochastic_recovery(
     tol: float,
     max_iter: int,
     policy_dtype,
+    engine: str = "auto",
 ):
     """Values, distances and policy of a recovery MDP with stochastic abstract data.
 
@@ -371,11 +418,20 @@ def _stochastic_recovery(
     small to rank the actions (``best <= 10 tol``) or the greedy action cannot
     reach ``S_D``, the most preferred action that reaches a state one step
     closer is taken. Returns ``(values, distance, policy, sweeps, residual)``.
+
+    ``engine`` (one of :data:`ENGINES`) picks the compiled kernel of
+    :mod:`factored_reco.recovery._kernel` or this numpy/scipy path; both give
+    the same values (within ``tol`` of the fixed point), distances and policy.
     """
     n, m = goal.shape
     mats = _as_csr_list(transitions)
     A = len(mats)
-    distance = _support_reach(mats, goal)
+    distance = _support_reach(mats, goal, engine)
+    if _compiled(engine, n * m):
+        values, policy, sweeps, residual = _jit.kernel("recovery._kernel").stochastic_recovery(
+            mats, goal, distance, priority, gamma, tol, max_iter, policy_dtype
+        )
+        return values, distance, policy, sweeps, residual
     keep = np.flatnonzero((distance >= 0).any(axis=1))  # rows that can reach S_D at all
     upd = np.flatnonzero((distance > 0).any(axis=1))  # rows with recoverable pairs
     values = np.zeros((n, m))
