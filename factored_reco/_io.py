@@ -276,6 +276,11 @@ def check_output_dir(path: str | os.PathLike, *, what: str = "output folder") ->
             raise _os_error(path, f"use the {what}", exc) from None
         st = None
     if st is None:
+        if os.path.islink(path):  # a link to nothing: the folder cannot be created there
+            raise PathError(
+                f"{path}: is a symbolic link to {os.readlink(path)}, which does not exist; "
+                f"give a folder name for the {what} (or create the folder it names)"
+            )
         _check_creatable(path, what)
         return path
     if not stat.S_ISDIR(st.st_mode):

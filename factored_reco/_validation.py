@@ -377,8 +377,10 @@ class Bound:
         if not grammar.fullmatch(raw):
             raise ParameterError(f"expected {self.describe()}; got {_shown(raw)}")
         value = None
-        if len(raw) <= _MAX_DIGITS + 1:
-            value = int(raw) if self.kind == "int" else float(raw)
+        if self.kind == "float":
+            value = float(raw)
+        elif len(raw.lstrip("+-").lstrip("0")) <= _MAX_DIGITS:  # beyond: out of every range
+            value = int(raw)
         if value is None or not math.isfinite(value) or not self._inside(value):
             # a number out of range, shown as typed (unquoted)
             shown = raw if len(raw) <= 40 else f"{raw[:20]}... ({len(raw)} digits)"

@@ -152,6 +152,14 @@ def output_paths(args) -> list[tuple[str, Path, tuple | None]]:
     return found
 
 
+#: Per command, the outputs that are data sets (``.npz`` or ``.csv``, checked before any work).
+_DATA_SET_OUTPUTS = {
+    "collect": ("output",),
+    "play": ("record", "save_data"),
+    "grid-taxi": ("data",),
+}
+
+
 def check_outputs(args) -> None:
     """Refuse a bad output path before any work (the rules of docs/robustness.md).
 
@@ -174,11 +182,13 @@ def check_outputs(args) -> None:
             check_output_dir(path, what=what)
         else:
             check_output_file(path, what=what, stdout_ok=text)
-    if args.command == "collect" and args.output != STDOUT:
-        if Path(args.output).suffix not in (".npz", ".csv"):
+    for attr in _DATA_SET_OUTPUTS.get(args.command, ()):
+        path = getattr(args, attr, None)
+        if path is not None and path != STDOUT and Path(path).suffix not in (".npz", ".csv"):
+            to_stdout = ", or - for CSV on standard output" if args.command == "collect" else ""
             raise PathError(
-                f"{args.output}: unknown data set format {Path(args.output).suffix!r} "
-                "(allowed: .npz, .csv, or - for CSV on standard output)"
+                f"{path}: unknown data set format {Path(path).suffix!r} "
+                f"(allowed: .npz, .csv{to_stdout})"
             )
     if args.command == "grid-taxi" and args.trajectories:
         if args.data is None:

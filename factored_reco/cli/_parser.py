@@ -51,6 +51,7 @@ def _typed(name: str, **changes):
             raise argparse.ArgumentTypeError(str(exc)) from None
 
     parse.__name__ = name
+    parse.bound = bound  # what the flag accepts (the fuzz tests read it)
     return parse
 
 
@@ -64,6 +65,8 @@ def _typed_list(name: str):
             raise argparse.ArgumentTypeError(str(exc)) from None
 
     parse.__name__ = name
+    parse.bound = FIELDS[name]
+    parse.is_list = True
     return parse
 
 
