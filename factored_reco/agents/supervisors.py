@@ -331,8 +331,9 @@ class TerminalSupervisor(BaseSupervisor):
         allowed = f"0..{len(names) - 1} or a name: {', '.join(names)}; ? for help, q to stop"
         if not t:
             return f"type an action ({allowed})"
+        typed = repr(t) if len(t) <= 40 else f"{t[:30]!r}... ({len(t)} characters)"
         if _ACTION_NUMBER.fullmatch(t):  # ASCII digits only: not '²', '٣', '+-1' or '1_0'
-            i = int(t) if len(t) <= 20 else -1
+            i = int(t) if len(t.lstrip("+-").lstrip("0")) <= 20 else -1
             if 0 <= i < len(names):
                 return i
             shown = t if len(t) <= 20 else f"{t[:12]}... ({len(t)} digits)"
@@ -344,8 +345,8 @@ class TerminalSupervisor(BaseSupervisor):
         if len(start) == 1:
             return start[0]
         if start:
-            return f"{t!r} could be {', '.join(names[i] for i in start)}; type more of the name"
-        return f"{t!r} is not an action ({allowed})"
+            return f"{typed} could be {', '.join(names[i] for i in start)}; type more of the name"
+        return f"{typed} is not an action ({allowed})"
 
     def _ask(self, state, request: Request | None) -> int:
         out = self._out()
