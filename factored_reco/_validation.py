@@ -46,6 +46,7 @@ __all__ = [
     "check_positive_int",
     "check_positive_float",
     "check_seed",
+    "MAX_ITER",
     "Bound",
     "FIELDS",
     "field",
@@ -78,14 +79,19 @@ def check_positive_float(name: str, value) -> float:
     return float(value)
 
 
-def check_positive_int(name: str, value, *, minimum: int = 1) -> int:
-    """An integer ``>= minimum`` (integral floats such as ``2.0`` accepted), as an int."""
+#: The most sweeps or iterations an iterative solver may be asked for.
+MAX_ITER = 10**9
+
+
+def check_positive_int(name: str, value, *, minimum: int = 1, maximum: int | None = None) -> int:
+    """An integer ``>= minimum`` (and ``<= maximum``; integral floats such as ``2.0`` accepted)."""
     ok = _is_number(value)
     if ok and not isinstance(value, numbers.Integral):
         v = float(value)
         ok = math.isfinite(v) and v.is_integer()
-    if not ok or int(value) < minimum:
-        raise ParameterError(f"{name} must be an integer >= {minimum}; got {_found(value)}")
+    if not ok or int(value) < minimum or (maximum is not None and int(value) > maximum):
+        allowed = f">= {minimum}" if maximum is None else f"in {minimum}..{maximum}"
+        raise ParameterError(f"{name} must be an integer {allowed}; got {_found(value)}")
     return int(value)
 
 

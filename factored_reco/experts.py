@@ -45,7 +45,7 @@ from functools import cached_property
 
 import numpy as np
 
-from factored_reco._validation import as_states
+from factored_reco._validation import Bound, as_states, check_positive_float
 from factored_reco.base import BasePolicy
 from factored_reco.envs.continuous_taxi import taxi_params
 from factored_reco.envs.grid_taxi import ACTIONS as TAXI_ACTIONS
@@ -108,8 +108,8 @@ class OptimalExpert(BasePolicy):
         tol: float = 1e-10,
     ):
         self.dynamics = dynamics
-        self.gamma = gamma
-        self.tol = tol
+        self.gamma = Bound("float", 0, 1, high_open=True).check("OptimalExpert: gamma", gamma)
+        self.tol = check_positive_float("OptimalExpert: tol", tol)
         self._space = None
         if (
             dynamics is not None
@@ -239,9 +239,12 @@ class NavigationExpert(BasePolicy):
         clearance: float = 2.0,
     ):
         self.params = params if params is not None else NavigationParams()
-        self.depth = int(depth)
-        self.resolution = float(resolution)
-        self.clearance = float(clearance)
+        self.depth = Bound("int", 1, 8).check("NavigationExpert: depth", depth)
+        size = min(self.params.layout.width, self.params.layout.height)
+        self.resolution = Bound("float", 0, size / 2, low_open=True).check(
+            "NavigationExpert: resolution", resolution
+        )
+        self.clearance = Bound("float", 0, None).check("NavigationExpert: clearance", clearance)
 
     @cached_property
     def _fields(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -35,6 +35,13 @@ import numpy as np
 import scipy.sparse as sp
 
 from factored_reco._bfs import _csr_slots, _frontier_bfs, _reverse_bfs
+from factored_reco._validation import (
+    MAX_ITER,
+    Bound,
+    _is_number,
+    check_positive_float,
+    check_positive_int,
+)
 from factored_reco.exceptions import ParameterError
 
 __all__ = [
@@ -89,6 +96,21 @@ def _as_csr_list(transitions) -> list[sp.csr_matrix]:
     return mats
 
 
+def _check_finite_values(name: str, values) -> None:
+    """A finite number, or an array of finite numbers."""
+    if _is_number(values):
+        ok = bool(np.isfinite(values))
+    else:
+        try:
+            arr = np.asarray(values)
+        except (TypeError, ValueError):
+            arr = None
+        ok = arr is not None and arr.dtype.kind in "iuf" and arr.size > 0
+        ok = ok and bool(np.all(np.isfinite(arr)))
+    if not ok:
+        raise ParameterError(f"{name} must be a finite number or an array of them; got {values!r}")
+
+
 def value_iteration(
     transitions: Sequence,
     rewards=None,
@@ -129,8 +151,10 @@ def value_iteration(
     ValueIterationResult
     """
     mats = _as_csr_list(transitions)
-    if not 0.0 <= gamma < 1.0:
-        raise ParameterError(f"gamma must satisfy 0 <= gamma < 1; got {gamma}")
+    gamma = Bound("float", 0, 1, high_open=True).check("gamma", gamma)
+    tol = check_positive_float("tol", tol)
+    max_iter = check_positive_int("max_iter", max_iter, maximum=MAX_ITER)
+    _check_finite_values("fixed_values", fixed_values)
     n = mats[0].shape[0]
     if fixed is not None:
         fixed = np.asarray(fixed, dtype=bool)

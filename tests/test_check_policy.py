@@ -196,7 +196,7 @@ def test_arguments_are_checked():
     model = load_model("taxi")
     with pytest.raises(ParameterError, match=r"states must be a non-empty \(n, 4\) array"):
         check_policy(lambda s: 0, model, states=[[0, 0]])
-    with pytest.raises(ParameterError, match="n_states must be a positive integer"):
+    with pytest.raises(ParameterError, match=r"n_states must be an integer in 1\.\.1000000"):
         check_policy(lambda s: 0, model, n_states=0)
 
 

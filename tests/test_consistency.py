@@ -532,9 +532,9 @@ def test_bad_inputs_raise(taxi, taxi_data, rainy):
         check_consistency(taxi, taxi_data.select(np.zeros(len(taxi_data), dtype=bool)))
     with pytest.raises(AbstractionError, match="unknown abstraction 'nope'"):
         check_consistency(taxi, taxi_data, ["nope"])
-    with pytest.raises(ConfigError, match="alpha must satisfy"):
+    with pytest.raises(ConfigError, match=r"alpha must be a number in \[1e-12, 0\.5\]"):
         check_consistency(taxi, taxi_data, alpha=1.5)
-    with pytest.raises(ConfigError, match="min_count must be an integer >= 1"):
+    with pytest.raises(ConfigError, match=r"min_count must be an integer in 1\.\.1000000000"):
         check_consistency(taxi, taxi_data, min_count=0)
     with pytest.raises(DatasetError, match="no such data set file"):
         check_consistency(taxi, "no/such/file.npz")

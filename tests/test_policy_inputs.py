@@ -93,8 +93,8 @@ def test_api_misuse_solver_parameters(taxi_model, taxi_data, rainy_model, rainy_
     ran 100,000 sweeps, ``gamma="0.9"`` was a TypeError."""
     mdp = RecoveryMDP.build(taxi_model, taxi_data, "xy")
     for kwargs, message in (
-        ({"max_iter": 0}, r"max_iter must be an integer >= 1; got int 0"),
-        ({"max_iter": 2.5}, r"max_iter must be an integer >= 1; got float 2\.5"),
+        ({"max_iter": 0}, r"max_iter must be an integer in 1..1000000000; got int 0"),
+        ({"max_iter": 2.5}, r"max_iter must be an integer in 1..1000000000; got float 2\.5"),
         ({"tol": float("nan")}, r"tol must be a finite number > 0; got float nan"),
         ({"tol": -1.0}, r"tol must be a finite number > 0"),
         ({"gamma": "0.9"}, r"gamma must be a number with 0 < gamma < 1; got str '0\.9'"),

@@ -140,5 +140,5 @@ def test_shape_errors():
         ValueError, match=r"transitions\[1\] has shape \(2, 2\); every matrix must be \(3, 3\)"
     ):
         value_iteration([sp.eye(3), sp.eye(2)], gamma=0.5)
-    with pytest.raises(ValueError, match="gamma must satisfy 0 <= gamma < 1; got 1.5"):
+    with pytest.raises(ValueError, match=r"gamma must be a number in \[0, 1\); got float 1\.5"):
         value_iteration([sp.eye(3)], gamma=1.5)

@@ -58,6 +58,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from factored_reco._validation import FIELDS, Bound, as_rng
 from factored_reco.base import REQUEST, BasePolicy, probabilities_of_actions
 from factored_reco.exceptions import FactoredRecoError, ParameterError, PolicyCheckError
 from factored_reco.model.factored_model import FactoredModel, load_model
@@ -382,7 +383,7 @@ def _check_determinism(c: _Checker, passed, skipped) -> None:
     runs = []
     for i, twin in enumerate(twins):
         # a policy that draws from numpy's global stream answers differently after this
-        np.random.seed(c.seed + 1000 * (i + 1))  # noqa: NPY002
+        np.random.seed((c.seed + 1000 * (i + 1)) % 2**32)  # noqa: NPY002
         w = _Wrapped(twin)
         runs.append([np.asarray(w.act_batch(c.states)) for _ in range(3)])
     for r, (a, b) in enumerate(zip(*runs)):
@@ -435,11 +436,10 @@ def check_policy(
         Bad arguments (not a model, states of the wrong shape).
     """
     model = load_model(model)
-    if isinstance(n_states, bool) or not isinstance(n_states, (int, np.integer)) or n_states < 1:
-        raise ParameterError(f"n_states must be a positive integer; got {n_states!r}")
-    if isinstance(draws, bool) or not isinstance(draws, (int, np.integer)) or draws < 1:
-        raise ParameterError(f"draws must be a positive integer; got {draws!r}")
-    rng = np.random.default_rng(seed)
+    n_states = Bound("int", 1, 10**6).check("n_states", n_states)
+    draws = Bound("int", 1, 10**7).check("draws", draws)
+    seed = FIELDS["seed"].check("seed", seed)
+    rng = as_rng(seed)
     if states is None:
         states = _sample_states(policy, model, int(n_states), rng)
     else:

@@ -52,7 +52,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from factored_reco._validation import as_states
+from factored_reco._validation import _is_number, as_states
 from factored_reco.base import BasePolicy
 from factored_reco.data.dataset import Dataset
 from factored_reco.exceptions import ConfigError, DatasetError
@@ -299,15 +299,16 @@ class FactoredBatchRL(BasePolicy):
                 f"The estimator parameter of FactoredBatchRL must be one of {', '.join(map(repr, ESTIMATORS))}. "
                 f"Got {estimator!r} instead."
             )
-        if unseen == "prior" and not (
-            isinstance(prior, (int, float)) and prior > 0 and math.isfinite(prior)
-        ):
+        low = 0 if unseen != "prior" else None
+        if not (_is_number(prior) and math.isfinite(prior) and (prior > 0 or prior == low)):
+            need = "> 0 with unseen='prior'" if unseen == "prior" else ">= 0"
             raise ConfigError(
-                f"The prior parameter of FactoredBatchRL must be a finite number > 0 with unseen='prior'. Got {prior!r} instead."
+                f"The prior parameter of FactoredBatchRL must be a finite number {need}. "
+                f"Got {prior!r} instead."
             )
-        if not (isinstance(tol, (int, float)) and tol > 0):
+        if not (_is_number(tol) and math.isfinite(tol) and tol > 0):
             raise ConfigError(
-                f"The tol parameter of FactoredBatchRL must be > 0. Got {tol!r} instead."
+                f"The tol parameter of FactoredBatchRL must be a finite number > 0. Got {tol!r} instead."
             )
         self.gamma = float(gamma)
         self.unseen = unseen

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from factored_reco._unique import unique
-from factored_reco._validation import as_rng
+from factored_reco._validation import FIELDS, Bound, as_rng
 from factored_reco.consistency import _statistics as _stats
 from factored_reco.consistency._empirical import (
     _Context,
@@ -43,7 +43,7 @@ from factored_reco.consistency._results import (
 from factored_reco.consistency._structural import _closed_candidates, _variable_sets, dbn_table
 from factored_reco.data.abstract import AbstractData
 from factored_reco.data.dataset import Dataset
-from factored_reco.exceptions import ConfigError, DatasetError
+from factored_reco.exceptions import DatasetError
 from factored_reco.model.factored_model import FactoredModel, load_model, require_same_model
 
 __all__ = [
@@ -476,17 +476,11 @@ def _setup(
             f"{dynamics.source}: every step of the data is marked explored; S_D needs the "
             "expert's own steps (give them with --data and the exploration with --explore)"
         )
-    if not (isinstance(alpha, (int, float)) and 0.0 < alpha < 1.0):
-        raise ConfigError(f"alpha must satisfy 0 < alpha < 1; got {alpha!r}")
-    for name, value, low in (
-        ("min_count", min_count, 1),
-        ("n_resamples", n_resamples, 99),
-        ("max_examples", max_examples, 1),
-    ):
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
-            raise ConfigError(f"{name} must be an integer >= {low}; got {value!r}")
-    if not (isinstance(gamma, (int, float)) and 0.0 < gamma < 1.0):
-        raise ConfigError(f"gamma must satisfy 0 < gamma < 1; got {gamma!r}")
+    alpha = FIELDS["alpha"].check("alpha", alpha)
+    min_count = FIELDS["min_count"].check("min_count", min_count)
+    n_resamples = Bound("int", 99, 10**7).check("n_resamples", n_resamples)
+    max_examples = Bound("int", 1, 10**6).check("max_examples", max_examples)
+    gamma = FIELDS["gamma"].check("gamma", gamma)
     rng = as_rng(seed)
     settings = {
         "alpha": float(alpha),

@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from factored_reco._validation import check_positive_float
 from factored_reco.base import BaseEstimator
 from factored_reco.continuous._mlp import fit_mlp, mlp_forward, scale_to_unit
 from factored_reco.exceptions import ConfigError, NotFittedError
@@ -225,7 +226,7 @@ class WeightedL1(_Measure):
 
     def __init__(self, weights, threshold: float = 10.0):
         self.weights = weights
-        self.threshold = threshold
+        self.threshold = check_positive_float("WeightedL1: threshold", threshold)
 
     def _fit_part(self, pts: np.ndarray):
         from scipy.spatial import cKDTree

@@ -36,7 +36,12 @@ import numpy as np
 
 from factored_reco._io import atomic_write_text, check_input_file, read_input_bytes
 from factored_reco._validation import as_states
-from factored_reco.exceptions import AbstractionError, ModelFileError, ModelMismatchError
+from factored_reco.exceptions import (
+    AbstractionError,
+    ModelFileError,
+    ModelMismatchError,
+    ParameterError,
+)
 from factored_reco.model.dbn import DBN
 from factored_reco.model.schema import parse_toml, validate
 from factored_reco.model.toml_writer import dumps
@@ -86,6 +91,14 @@ class Variable:
     low: float | None = None
     high: float | None = None
     weight: float = 1.0
+
+    def __post_init__(self):
+        w = self.weight
+        ok = isinstance(w, (int, float, np.integer, np.floating)) and not isinstance(w, bool)
+        if not (ok and math.isfinite(w) and w >= 0):
+            raise ParameterError(
+                f"Variable {self.name!r}: weight must be a finite number >= 0; got {w!r}"
+            )
 
     @property
     def is_discrete(self) -> bool:

@@ -98,6 +98,8 @@ def _as_sizes(sizes) -> np.ndarray:
     except (ValueError, TypeError):
         arr = None
     ok = arr is not None and arr.ndim == 1 and (arr.dtype.kind in "iu" or arr.dtype.kind == "f")
+    if ok and not isinstance(sizes, np.ndarray):
+        ok = not any(isinstance(v, (bool, np.bool_)) for v in sizes)  # True is not a size
     if ok and arr.dtype.kind == "f":
         ok = bool(np.all(np.isfinite(arr)) and np.all(arr == np.round(arr)))
     if ok and arr.dtype.kind == "u":

@@ -47,6 +47,7 @@ import scipy.sparse as sp
 from factored_reco._memory import available_memory, format_bytes
 from factored_reco._unique import unique
 from factored_reco._validation import (
+    MAX_ITER,
     as_states,
     check_open_unit,
     check_positive_float,
@@ -270,7 +271,7 @@ class RecoveryMDP:
         """
         gamma = check_open_unit("gamma", gamma)
         tol = check_positive_float("tol", tol)
-        max_iter = check_positive_int("max_iter", max_iter)
+        max_iter = check_positive_int("max_iter", max_iter, maximum=MAX_ITER)
         if not isinstance(method, str) or method not in ("auto", "bfs", "vi"):
             raise ConfigError(f"method must be one of auto, bfs, vi; got {method!r}")
         if method == "bfs" and not self.deterministic:
