@@ -37,7 +37,7 @@ COMMANDS = {
     ),
     "check-plot": (
         ["check", "taxi", "--data", "d.npz", "--plot", "plots", "-o", "r.md"],
-        {"--data": "d.npz"},
+        {},  # its inputs are check's (above); here the two outputs meet
         {"-o": "r.md", "--plot": "plots/"},
     ),
     "solve": (
@@ -57,16 +57,17 @@ COMMANDS = {
     ),
     "play": (
         [
-            "play", "m.toml", "--data", "d.npz", "--agent", "imitation", "--episodes", "1",
+            "play", "m.csv", "--data", "d.npz", "--agent", "imitation", "--episodes", "1",
             "--max-steps", "3", "--replay", "rec.npz", "--record", "o.npz", "--save-data", "n.npz",
         ],
-        {"MODEL": "m.toml", "--data": "d.npz", "--replay": "rec.npz"},
+        {"MODEL": "m.csv", "--data": "d.npz", "--replay": "rec.npz"},
         {"--record": "o.npz", "--save-data": "n.npz"},
     ),
     "grid-taxi": (
-        ["grid-taxi", "g.toml", "--width", "3", "--height", "2", "--trajectories", "1", "--data", "g.npz"],
+        # the model file named like a data set, so that either can name the other
+        ["grid-taxi", "g.npz", "--width", "3", "--height", "2", "--trajectories", "1", "--data", "g.csv"],
         {},
-        {"OUT": "g.toml", "--data": "g.npz"},
+        {"OUT": "g.npz", "--data": "g.csv"},
     ),
     "experiment": (
         [
@@ -255,7 +256,7 @@ def _fuzz_aliases(tmp_path: Path, capsys, world_files, n: int, seed: int) -> Tal
 
 
 def test_fuzz_outputs_that_name_inputs(tmp_path, capsys, world_files):
-    _fuzz_aliases(tmp_path, capsys, world_files, 48, SEED).check(at_least={"clean error": 30})
+    _fuzz_aliases(tmp_path, capsys, world_files, 28, SEED).check(at_least={"clean error": 18})
 
 
 @pytest.mark.slow

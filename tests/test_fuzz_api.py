@@ -343,12 +343,13 @@ def test_fuzz_dataset_select(base):
 def continuous_archive(tmp_path_factory):
     pytest.importorskip("torch")
     from factored_reco.continuous.agent import ContinuousReco
-    from factored_reco.data.collection import collect_navigation
+    from factored_reco.continuous.collect import collect_continuous
+    from factored_reco.experts import mountain_car_expert
 
-    data = collect_navigation(fr.NavigationExpert(), 6, seed=3)
+    data, _ = collect_continuous("mountain_car", mountain_car_expert, 2, seed=0)
     agent = ContinuousReco(
-        "navigation", ["x", "y"], ppo_timesteps=128, imitation_epochs=5, transition_epochs=5,
-        ppo_kwargs={"n_envs": 2, "n_steps": 32, "batch_size": 32}, seed=1,
+        "mountain_car", ["position", "velocity"], ppo_timesteps=64, imitation_epochs=2,
+        transition_epochs=2, ppo_kwargs={"n_envs": 1, "n_steps": 32, "batch_size": 32}, seed=1,
     ).fit(data)  # fmt: skip
     return agent.save(tmp_path_factory.mktemp("carchive") / "agent.npz")
 

@@ -246,12 +246,12 @@ E2E_SCRIPT = textwrap.dedent(
         raise Hang()
 
     signal.signal(signal.SIGALRM, expire)
-    results = []
+    me = os.getpid()
+    out = os.fdopen(os.dup(1), "w")
     for line in sys.stdin:
-        args, cwd = json.loads(line)
+        k, args, cwd = json.loads(line)
         os.chdir(cwd)
         err = io.StringIO()
-        t0 = time.perf_counter()
         signal.setitimer(signal.ITIMER_REAL, seconds)
         try:
             with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
@@ -264,10 +264,42 @@ E2E_SCRIPT = textwrap.dedent(
             code = f"{type(exc).__name__}: {exc}"
         finally:
             signal.setitimer(signal.ITIMER_REAL, 0)
-        results.append([code, err.getvalue(), time.perf_counter() - t0, sorted(os.listdir(cwd))])
-    print(json.dumps(results))
+        if os.getpid() != me:  # a process a case forked: not ours to report
+            os._exit(0)
+        out.write("CASE " + json.dumps([k, code, err.getvalue(), sorted(os.listdir(cwd))]) + "\\n")
+        out.flush()
     """
 )
+
+
+def _run_cases(lines: list[str]) -> dict[int, list]:
+    """Run the cases in subprocesses; a case that kills its process is reported, the rest go on."""
+    results: dict[int, list] = {}
+    todo = list(range(len(lines)))
+    while todo:
+        res = subprocess.run(
+            [sys.executable, "-c", E2E_SCRIPT, str(4 * 2**30), "30"],
+            input="".join(lines[k] + "\n" for k in todo),
+            capture_output=True,
+            text=True,
+            timeout=1800,
+            cwd=ROOT,
+            env=ENV,
+        )
+        for line in res.stdout.splitlines():
+            if line.startswith("CASE "):
+                k, *rest = json.loads(line[5:])
+                results[k] = rest
+        left = [k for k in todo if k not in results]
+        if left:  # the process died in the first case without a result
+            results[left[0]] = [
+                f"the process died (exit {res.returncode}): {res.stderr[-300:]}",
+                "",
+                [],
+            ]
+        todo = [k for k in todo if k not in results]
+    return results
+
 
 #: Cheap invocations of each command; ``{V}`` is replaced by the value under test.
 BASES = {
@@ -352,20 +384,10 @@ def _fuzz_end_to_end(tmp_path, taxi_data, n: int | None, seed: int) -> Tally:
     for k, (_, args, _) in enumerate(cases):
         cwd = tmp_path / f"c{k}"
         cwd.mkdir()
-        lines.append(json.dumps([[a.replace("{DATA}", str(data)) for a in args], str(cwd)]))
-    res = subprocess.run(
-        [sys.executable, "-c", E2E_SCRIPT, str(4 * 2**30), "30"],
-        input="\n".join(lines) + "\n",
-        capture_output=True,
-        text=True,
-        timeout=1800,
-        cwd=ROOT,
-        env=ENV,
-    )
-    assert res.returncode == 0, res.stderr[-2000:]
-    for (case, args, what), (code, err, _seconds, files) in zip(
-        cases, json.loads(res.stdout), strict=True
-    ):
+        lines.append(json.dumps([k, [a.replace("{DATA}", str(data)) for a in args], str(cwd)]))
+    results = _run_cases(lines)
+    for k, (case, args, what) in enumerate(cases):
+        code, err, files = results[k]
         command = args[0]
         if code == "hang":
             tally.add("hang", case, "still running after 30 s")
