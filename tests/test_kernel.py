@@ -108,8 +108,15 @@ def test_stochastic_solvers_equal_dense_value_iteration(engine, seed, substochas
 @needs_numba
 @pytest.mark.parametrize("seed", range(6))
 @pytest.mark.parametrize("substochastic", [False, True], ids=["stochastic", "substochastic"])
-def test_compiled_stochastic_solver_equals_the_numpy_one(seed, substochastic):
-    """Same values (1e-9), distances, policy and recoverable set, over several blocks of lanes."""
+@pytest.mark.parametrize("relabel", [False, True], ids=["index-order", "relabelled"])
+def test_compiled_stochastic_solver_equals_the_numpy_one(seed, substochastic, relabel, monkeypatch):
+    """Same values (1e-9), distances, policy and recoverable set, over several blocks of lanes.
+
+    Blocks of 8 lanes (fewer than 16 contexts) and of 16; rows in their own order and
+    relabelled (reverse Cuthill-McKee, what large problems get).
+    """
+    if relabel:
+        monkeypatch.setattr(_jit.kernel("recovery._kernel"), "RELABEL_MIN_ROWS", 0)
     rng = np.random.default_rng(100 + seed)
     n, m, A = int(rng.integers(5, 80)), int(rng.integers(1, 40)), int(rng.integers(1, 6))
     mats, goal, priority = random_recovery(rng, n, m, A, substochastic=substochastic)

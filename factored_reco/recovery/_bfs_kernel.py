@@ -50,11 +50,13 @@ def _low_bit(x):
 
 
 @njit
-def _search_word(w, goal, succ_ptr, succ_j, slot_act, pred_ptr, pred_j, record, distance, policy):
-    """Reverse BFS of the contexts ``64 w .. 64 w + 63``; returns the number of levels."""
+def _search_word(
+    w, per_word, goal, succ_ptr, succ_j, slot_act, pred_ptr, pred_j, record, distance, policy
+):
+    """Reverse BFS of the contexts ``per_word * w ..`` (at most 64); returns the number of levels."""
     n, m = goal.shape
-    c0 = w * 64
-    width = min(64, m - c0)
+    c0 = w * per_word
+    width = min(per_word, m - c0)
     reached = np.zeros(n, dtype=np.uint64)
     front = np.zeros(n, dtype=np.uint64)  # bits reached at the last level
     new_front = np.zeros(n, dtype=np.uint64)
@@ -118,12 +120,49 @@ def _search_word(w, goal, succ_ptr, succ_j, slot_act, pred_ptr, pred_j, record, 
 
 
 @njit(parallel=True)
-def _search(goal, succ_ptr, succ_j, slot_act, pred_ptr, pred_j, record, distance, policy, levels):
+def _search(
+    per_word, goal, succ_ptr, succ_j, slot_act, pred_ptr, pred_j, record, distance, policy, levels
+):
     """Every word of contexts (see :func:`_search_word`), in parallel."""
     for w in prange(len(levels)):
         levels[w] = _search_word(
-            w, goal, succ_ptr, succ_j, slot_act, pred_ptr, pred_j, record, distance, policy
+            w,
+            per_word,
+            goal,
+            succ_ptr,
+            succ_j,
+            slot_act,
+            pred_ptr,
+            pred_j,
+            record,
+            distance,
+            policy,
         )
+
+
+@njit
+def deterministic_slots(succ, priority):
+    """Successor slots of a deterministic recovery MDP in the expert's preference order.
+
+    ``succ[a, s]`` is the successor of ``(s, a)`` (``n``: none); returns the CSR
+    ``(succ_ptr, succ_j, slot_act)`` of each row's valid successors, most
+    preferred action first, and the action of each slot.
+    """
+    A, n = succ.shape
+    succ_ptr = np.zeros(n + 1, dtype=np.int64)
+    succ_j = np.empty(A * n, dtype=np.int32)
+    slot_act = np.empty(A * n, dtype=np.int64)
+    k = 0
+    for s in range(n):
+        for r in range(A):
+            a = priority[s, r]
+            j = succ[a, s]
+            if j < n:
+                succ_j[k] = j
+                slot_act[k] = a
+                k += 1
+        succ_ptr[s + 1] = k
+    return succ_ptr, succ_j[:k], slot_act[:k]
 
 
 def reverse_bfs(succ_ptr, succ_j, slot_act, goal, distance_dtype, policy_dtype=None):
@@ -156,9 +195,12 @@ def reverse_bfs(succ_ptr, succ_j, slot_act, goal, distance_dtype, policy_dtype=N
     record = policy_dtype is not None
     distance = np.full((n, m), -1, dtype=distance_dtype)
     policy = np.full((n, m) if record else (1, 1), -1, dtype=policy_dtype or np.int8)
-    n_words = -(-m // 64)
     if n == 0 or m == 0:
         return distance, (policy if record else None), 0
+    # contexts split into words of at most 64; fewer per word when that gives every thread one
+    n_threads = threads(m, float(n) * m, 1e6)
+    per_word = max(1, min(64, -(-m // n_threads)))
+    n_words = -(-m // per_word)
     succ_ptr = np.ascontiguousarray(succ_ptr, dtype=np.int64)
     succ_j = np.ascontiguousarray(succ_j, dtype=np.int32)
     slot_act = np.ascontiguousarray(slot_act, dtype=policy.dtype)
@@ -173,9 +215,10 @@ def reverse_bfs(succ_ptr, succ_j, slot_act, goal, distance_dtype, policy_dtype=N
         import numba
 
         old = numba.get_num_threads()
-        numba.set_num_threads(threads(n_words, float(n) * m, 1e6))
+        numba.set_num_threads(min(n_threads, n_words))
         try:
             _search(
+                per_word,
                 goal_u8,
                 succ_ptr,
                 succ_j,
@@ -198,6 +241,8 @@ def warm() -> None:
     goal = np.array([[False], [True]])
     reverse_bfs(*args, goal, np.int16, np.int8)
     reverse_bfs(*args, goal, np.int16, None)
+    with compiling():
+        deterministic_slots(np.array([[1, 2]], dtype=np.int32), np.zeros((2, 1), dtype=np.int64))
 
 
-__all__ = ["reverse_bfs", "warm", "LOCK"]
+__all__ = ["reverse_bfs", "deterministic_slots", "warm", "LOCK"]

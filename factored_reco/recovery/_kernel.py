@@ -7,8 +7,8 @@ numba).
 
 Layout. The contexts (columns of ``V[s_bar, context]``) are independent
 problems over one abstract transition structure; they are solved in blocks
-of :data:`~factored_reco.recovery._lanes.LANES` contexts, the values of a
-block kept side by side per abstract state (``vb[s * LANES + lane]``), so
+of 8 or 16 contexts (16 where there are at least 16), the values of a
+block kept side by side per abstract state (``vb[s * lanes + lane]``), so
 that one pass over a row's transitions backs up every lane at once (SIMD).
 Blocks run in parallel (numba ``prange``), each on its own thread.
 
@@ -44,14 +44,14 @@ import scipy.sparse as sp
 from numba import prange
 
 from factored_reco.recovery._jit import LOCK, compiling, njit, threads
-from factored_reco.recovery._lanes import CHUNK, LANES, row_backup
+from factored_reco.recovery._lanes import CHUNK, WIDTHS, row_backup8, row_backup16
 
 #: ties in the greedy policy, as in :func:`factored_reco.solvers._greedy`
 TIE_TOL = 1e-12
 _BIG = np.int64(1) << 40
 
 
-def layout(mats: list, gamma: float) -> tuple:
+def layout(mats: list, gamma: float, perm=None) -> tuple:
     """The arrays the kernel reads, from the abstract matrices (one CSR ``(n, n)`` per action).
 
     Returns ``(seg_ptr, seg_chunk, cj, cw, pred_ptr, pred_j, pa_ptr, pa_j, pa_p)``:
@@ -66,6 +66,9 @@ def layout(mats: list, gamma: float) -> tuple:
     - the plain matrices, for certification and the policy: the entries of
       ``(s, a)`` are ``pa_ptr[s*A+a]:pa_ptr[s*A+a+1]`` in CSR order.
 
+    With ``perm`` (new row -> original row), every row and column is
+    relabelled: row ``s`` of the result is row ``perm[s]`` of ``mats``.
+
     Examples
     --------
     >>> P = [sp.csr_matrix(np.array([[0.5, 0.5], [0.0, 1.0]]))]
@@ -75,14 +78,17 @@ def layout(mats: list, gamma: float) -> tuple:
     """
     n = mats[0].shape[0]
     A = len(mats)
+    new = np.arange(n, dtype=np.int64)
+    if perm is not None:
+        new[perm] = np.arange(n, dtype=np.int64)  # original row -> new row
     rows_l, cols_l, w_l, act_l = [], [], [], []
     rows_p, cols_p, p_l, act_p = [], [], [], []
     for a, M in enumerate(mats):
         M = sp.csr_matrix(M, dtype=np.float64, copy=True)
         M.sum_duplicates()
         rows = np.repeat(np.arange(n, dtype=np.int64), np.diff(M.indptr))
-        rows_p.append(rows)
-        cols_p.append(M.indices.astype(np.int32))
+        rows_p.append(new[rows])
+        cols_p.append(new[M.indices].astype(np.int32))
         p_l.append(M.data)
         act_p.append(np.full(len(rows), a, dtype=np.int64))
         diag = M.indices == rows
@@ -90,8 +96,8 @@ def layout(mats: list, gamma: float) -> tuple:
         p_self[rows[diag]] = M.data[diag]
         off = ~diag & (M.data > 0)
         scale = gamma / (1.0 - gamma * p_self)
-        rows_l.append(rows[off])
-        cols_l.append(M.indices[off].astype(np.int32))
+        rows_l.append(new[rows[off]])
+        cols_l.append(new[M.indices[off]].astype(np.int32))
         w_l.append(M.data[off] * scale[rows[off]])
         act_l.append(np.full(int(off.sum()), a, dtype=np.int64))
     # the self-loop-free segments, ordered by (row, action), columns in CSR order
@@ -130,16 +136,27 @@ def layout(mats: list, gamma: float) -> tuple:
 
 
 @njit
-def _settle(
-    vb, order, live, dirty, seg_ptr, seg_chunk, cj, cw, pred_ptr, pred_j, quiet, full, budget
-):
-    """Gauss-Seidel sweeps in ``order`` (a first full one if ``full``), at most ``budget``; returns sweeps done."""
+def _backup(lanes, s, vb, seg_ptr, seg_chunk, cj, cw, quiet):
+    """The row backup of the block's width."""
+    if lanes == 16:
+        return row_backup16(s, vb, seg_ptr, seg_chunk, cj, cw, quiet)
+    return row_backup8(s, vb, seg_ptr, seg_chunk, cj, cw, quiet)
+
+
+@njit
+def _settle(lanes, vb, order, live, dirty, lay, quiet, full, budget, count):
+    """Gauss-Seidel sweeps in ``order`` (a first full one if ``full``), at most ``budget``; returns sweeps done.
+
+    ``count[0]`` accumulates the row backups done.
+    """
+    seg_ptr, seg_chunk, cj, cw, pred_ptr, pred_j, _, _, _ = lay
     done = 0
     if full and budget > 0:
+        count[0] += len(order)
         for t in range(len(order)):
             s = order[t]
             dirty[s] = 0
-            if row_backup(s, vb, seg_ptr, seg_chunk, cj, cw, quiet):
+            if _backup(lanes, s, vb, seg_ptr, seg_chunk, cj, cw, quiet):
                 for q in range(pred_ptr[s], pred_ptr[s + 1]):
                     dirty[pred_j[q]] = live[pred_j[q]]
         done = 1
@@ -150,7 +167,8 @@ def _settle(
             if dirty[s]:
                 dirty[s] = 0
                 active = True
-                if row_backup(s, vb, seg_ptr, seg_chunk, cj, cw, quiet):
+                count[0] += 1
+                if _backup(lanes, s, vb, seg_ptr, seg_chunk, cj, cw, quiet):
                     for q in range(pred_ptr[s], pred_ptr[s + 1]):
                         dirty[pred_j[q]] = live[pred_j[q]]
         if not active:
@@ -160,25 +178,25 @@ def _settle(
 
 
 @njit
-def _plain_backup(vb, out, order, goal, dist, c0, nl, pa_ptr, pa_j, pa_p, A, gamma):
+def _plain_backup(lanes, vb, out, order, goal, dist, c0, nl, pa_ptr, pa_j, pa_p, A, gamma):
     """``out = T vb`` on the rows of ``order`` (goal pairs 1, unreachable 0); returns ``max |out - vb|``."""
     residual = 0.0
-    acc = np.empty(LANES)
-    best = np.empty(LANES)
+    acc = np.empty(lanes)
+    best = np.empty(lanes)
     for t in range(len(order)):
         s = order[t]
-        o = s * LANES
-        for lane in range(LANES):
+        o = s * lanes
+        for lane in range(lanes):
             best[lane] = 0.0
         for a in range(A):
-            for lane in range(LANES):
+            for lane in range(lanes):
                 acc[lane] = 0.0
             for e in range(pa_ptr[s * A + a], pa_ptr[s * A + a + 1]):
                 p = pa_p[e]
-                jo = pa_j[e] * LANES
-                for lane in range(LANES):
+                jo = pa_j[e] * lanes
+                for lane in range(lanes):
                     acc[lane] += p * vb[jo + lane]
-            for lane in range(LANES):
+            for lane in range(lanes):
                 best[lane] = max(best[lane], acc[lane] * gamma)
         for lane in range(nl):
             v = best[lane]
@@ -192,7 +210,9 @@ def _plain_backup(vb, out, order, goal, dist, c0, nl, pa_ptr, pa_j, pa_p, A, gam
 
 
 @njit
-def _greedy_lanes(res, order, dist, c0, nl, pa_ptr, pa_j, pa_p, rank, A, gamma, tol, policy):
+def _greedy_lanes(
+    lanes, res, order, dist, ext, c0, nl, pa_ptr, pa_j, pa_p, rank, A, gamma, tol, policy
+):
     """The greedy policy on ``res`` for the recoverable pairs of the rows of ``order`` (see the module)."""
     for t in range(len(order)):
         s = order[t]
@@ -211,7 +231,7 @@ def _greedy_lanes(res, order, dist, c0, nl, pa_ptr, pa_j, pa_p, rank, A, gamma, 
                 near = _BIG
                 for e in range(pa_ptr[s * A + a], pa_ptr[s * A + a + 1]):
                     j = pa_j[e]
-                    acc += pa_p[e] * res[j * LANES + lane]
+                    acc += pa_p[e] * res[j * lanes + lane]
                     dj = dist[j, c0 + lane]
                     if 0 <= dj < near:
                         near = dj
@@ -223,27 +243,29 @@ def _greedy_lanes(res, order, dist, c0, nl, pa_ptr, pa_j, pa_p, rank, A, gamma, 
                     closer, closer_rank = a, r
             if best <= 10.0 * tol or chosen_near == _BIG:
                 chosen = closer
-            policy[s, c0 + lane] = chosen
+            policy[ext[s], c0 + lane] = chosen
 
 
 @njit(parallel=True)
-def _solve_blocks(goal, dist, lay, rank, gamma, tol, quiet, max_iter, values, policy, stats):
-    """Every block of :data:`LANES` contexts: settle, certify, greedy policy (see the module)."""
+def _solve_blocks(
+    lanes, goal, dist, ext, lay, rank, gamma, tol, quiet, max_iter, values, policy, stats
+):
+    """Every block of ``lanes`` contexts: settle, certify, greedy policy (see the module)."""
     seg_ptr, seg_chunk, cj, cw, pred_ptr, pred_j, pa_ptr, pa_j, pa_p = lay
     n, m = goal.shape
     A = rank.shape[1]
     bound = gamma / (1.0 - gamma)
-    n_blocks = (m + LANES - 1) // LANES
+    n_blocks = (m + lanes - 1) // lanes
     for b in prange(n_blocks):
-        c0 = b * LANES
-        nl = min(LANES, m - c0)
-        vb = np.zeros(n * LANES)
+        c0 = b * lanes
+        nl = min(lanes, m - c0)
+        vb = np.zeros(n * lanes)
         live = np.zeros(n, dtype=np.uint8)
         key = np.full(n, _BIG)
         for s in range(n):
             for lane in range(nl):
                 if goal[s, c0 + lane]:
-                    vb[s * LANES + lane] = 1.0
+                    vb[s * lanes + lane] = 1.0
                 d = dist[s, c0 + lane]
                 if d > 0:
                     live[s] = 1
@@ -251,21 +273,8 @@ def _solve_blocks(goal, dist, lay, rank, gamma, tol, quiet, max_iter, values, po
         rows = np.flatnonzero(live)
         order = rows[np.argsort(key[rows], kind="mergesort")]
         dirty = np.zeros(n, dtype=np.uint8)
-        sweeps = _settle(
-            vb,
-            order,
-            live,
-            dirty,
-            seg_ptr,
-            seg_chunk,
-            cj,
-            cw,
-            pred_ptr,
-            pred_j,
-            quiet,
-            True,
-            max_iter,
-        )
+        count = np.zeros(1, dtype=np.int64)
+        sweeps = _settle(lanes, vb, order, live, dirty, lay, quiet, True, max_iter, count)
         res = vb
         residual = 0.0 if len(order) == 0 else np.inf
         certified = len(order) == 0
@@ -273,7 +282,7 @@ def _solve_blocks(goal, dist, lay, rank, gamma, tol, quiet, max_iter, values, po
         while not certified and sweeps < max_iter:
             out[:] = vb
             residual = _plain_backup(
-                vb, out, order, goal, dist, c0, nl, pa_ptr, pa_j, pa_p, A, gamma
+                lanes, vb, out, order, goal, dist, c0, nl, pa_ptr, pa_j, pa_p, A, gamma
             )
             sweeps += 1
             res = out
@@ -284,28 +293,39 @@ def _solve_blocks(goal, dist, lay, rank, gamma, tol, quiet, max_iter, values, po
             for t in range(len(order)):
                 dirty[order[t]] = 1
             sweeps += _settle(
-                vb,
-                order,
-                live,
-                dirty,
-                seg_ptr,
-                seg_chunk,
-                cj,
-                cw,
-                pred_ptr,
-                pred_j,
-                quiet,
-                False,
-                max_iter - sweeps,
+                lanes, vb, order, live, dirty, lay, quiet, False, max_iter - sweeps, count
             )
             res = vb
-        _greedy_lanes(res, order, dist, c0, nl, pa_ptr, pa_j, pa_p, rank, A, gamma, tol, policy)
+        _greedy_lanes(
+            lanes, res, order, dist, ext, c0, nl, pa_ptr, pa_j, pa_p, rank, A, gamma, tol, policy
+        )
         for s in range(n):
             for lane in range(nl):
-                values[s, c0 + lane] = res[s * LANES + lane] if dist[s, c0 + lane] >= 0 else 0.0
+                values[ext[s], c0 + lane] = (
+                    res[s * lanes + lane] if dist[s, c0 + lane] >= 0 else 0.0
+                )
         stats[b, 0] = sweeps
         stats[b, 1] = residual
         stats[b, 2] = 1.0 if certified else 0.0
+        stats[b, 3] = count[0]
+        stats[b, 4] = len(order)
+
+
+#: per block of the last solve: sweeps, residual, certified, row backups, rows swept
+LAST_STATS = None
+
+
+#: Relabel the rows (reverse Cuthill-McKee) from this many abstract states: below it a block's
+#: values (8 or 16 contexts x 8 bytes a row) stay in the L2 cache whatever the order.
+RELABEL_MIN_ROWS = 1 << 15
+
+
+def _support(mats):
+    """Boolean pattern of every action's transitions (the relabelling's graph)."""
+    A = sp.csr_matrix(mats[0], dtype=bool)
+    for M in mats[1:]:
+        A = A + sp.csr_matrix(M, dtype=bool)
+    return A
 
 
 def stochastic_recovery(mats, goal, distance, priority, gamma, tol, max_iter, policy_dtype):
@@ -333,17 +353,29 @@ def stochastic_recovery(mats, goal, distance, priority, gamma, tol, max_iter, po
     policy = np.full((n, m), -1, dtype=policy_dtype)
     if n == 0 or m == 0:
         return values, policy, 0, 0.0
-    lay = layout(mats, gamma)
+    # rows relabelled so that a row's successors lie near it (reverse Cuthill-McKee) where a
+    # block's values outgrow the cache; the results are written back in the original order
+    perm = None
+    if n >= RELABEL_MIN_ROWS:
+        from scipy.sparse.csgraph import reverse_cuthill_mckee
+
+        perm = reverse_cuthill_mckee(sp.csr_matrix(_support(mats)), symmetric_mode=False)
+    lay = layout(mats, gamma, perm)
     rank = np.empty((n, A), dtype=np.int16)
     np.put_along_axis(
         rank, priority.astype(np.int64), np.arange(A, dtype=np.int16)[None, :], axis=1
     )
-    n_blocks = -(-m // LANES)
-    stats = np.zeros((n_blocks, 3))
+    lanes = WIDTHS[1] if m >= WIDTHS[1] else WIDTHS[0]
+    n_blocks = -(-m // lanes)
+    stats = np.zeros((n_blocks, 5))
     quiet = tol / (gamma / (1.0 - gamma)) * 1e-1
     work = float(np.count_nonzero(distance > 0)) * 50.0
     goal_u8 = np.ascontiguousarray(goal).view(np.uint8)
     dist = np.ascontiguousarray(distance)
+    ext = np.arange(n, dtype=np.int64)
+    if perm is not None:
+        ext = perm.astype(np.int64)
+        goal_u8, dist, rank = goal_u8[ext], dist[ext], rank[ext]
     with compiling():
         import numba
 
@@ -351,10 +383,24 @@ def stochastic_recovery(mats, goal, distance, priority, gamma, tol, max_iter, po
         numba.set_num_threads(threads(n_blocks, work))
         try:
             _solve_blocks(
-                goal_u8, dist, lay, rank, gamma, tol, quiet, max_iter, values, policy, stats
+                lanes,
+                goal_u8,
+                dist,
+                ext,
+                lay,
+                rank,
+                gamma,
+                tol,
+                quiet,
+                max_iter,
+                values,
+                policy,
+                stats,
             )
         finally:
             numba.set_num_threads(old)
+    global LAST_STATS
+    LAST_STATS = stats
     return values, policy, int(stats[:, 0].max()), float(stats[:, 1].max())
 
 

@@ -99,12 +99,11 @@ def _deterministic_recovery(
     n, m = goal.shape
     succ = _deterministic_successors(transitions, n)
     if _compiled(engine, n * m):
-        ordered = np.take_along_axis(succ.T, priority.astype(np.int64), axis=1)  # (n, A)
-        valid = ordered < n
-        succ_ptr = np.zeros(n + 1, dtype=np.int64)
-        np.cumsum(valid.sum(axis=1), out=succ_ptr[1:])
-        distance, policy, levels = _jit.kernel("recovery._bfs_kernel").reverse_bfs(
-            succ_ptr, ordered[valid], priority[valid], goal, _distance_dtype(n), policy_dtype
+        bfs = _jit.kernel("recovery._bfs_kernel")
+        with _jit.compiling():
+            succ_ptr, succ_j, slot_act = bfs.deterministic_slots(succ, priority.astype(np.int64))
+        distance, policy, levels = bfs.reverse_bfs(
+            succ_ptr, succ_j, slot_act, goal, _distance_dtype(n), policy_dtype
         )
         return distance.astype(_distance_dtype(levels), copy=False), policy
     ordered = np.take_along_axis(succ.T, priority.astype(np.int64), axis=1).T  # priority order
