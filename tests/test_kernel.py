@@ -9,6 +9,7 @@ and policies are identical.
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -283,3 +284,32 @@ def test_compiled_bfs_records_the_most_preferred_closer_action():
         d, pol = _deterministic_recovery([P, P.copy()], goal, priority, np.int32, engine="compiled")
         assert d.ravel().tolist() == [1, 0] and pol.ravel().tolist() == [first, -1]
         assert pol.dtype == np.int32
+
+
+@needs_numba
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="no fork on this platform")
+def test_compiled_solver_runs_in_a_process_forked_after_it_ran():
+    """A child forked after a parallel kernel ran can run it too (GNU OpenMP would kill it)."""
+    code = (
+        "import os, numpy as np, scipy.sparse as sp\n"
+        "from factored_reco.recovery.solve import _stochastic_recovery\n"
+        "P = [sp.csr_matrix(np.array([[0.5, 0.5], [0.0, 1.0]]))]\n"
+        "g = np.tile(np.array([[False], [True]]), (1, 40))\n"
+        "run = lambda: _stochastic_recovery(P, g, np.zeros((2, 1), int), 0.9, 1e-12, 100,"
+        " np.int8, engine='compiled')[0][0, 0]\n"
+        "run()\n"
+        "pid = os.fork()\n"
+        "if pid == 0:\n"
+        "    os._exit(0 if abs(run() - 0.9 * 0.5 / (1 - 0.45)) < 1e-12 else 3)\n"
+        "print(os.waitpid(pid, 0)[1])\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_THREADING_LAYER"}
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=True,
+        env=env,
+    )
+    assert out.stdout.strip() == "0", out.stderr

@@ -195,8 +195,24 @@ def compiling():
 
 
 def kernel(name: str):
-    """The kernel module ``factored_reco.<name>``, imported (with numba) on first use."""
+    """The kernel module ``factored_reco.<name>``, imported (with numba) on first use.
+
+    Unless ``NUMBA_THREADING_LAYER`` says otherwise, numba is asked for a
+    fork-safe thread pool (here its ``workqueue`` layer): with GNU OpenMP, a
+    process forked after a parallel kernel ran is terminated as soon as it
+    runs one itself (multiprocessing's default start method on Linux). The
+    workqueue pool is not re-entrant; :data:`LOCK` serializes the calls.
+    """
+    _fork_safe_threads()
     return importlib.import_module(f"factored_reco.{name}")
+
+
+@functools.lru_cache(maxsize=1)
+def _fork_safe_threads() -> None:
+    import numba
+
+    if not os.environ.get("NUMBA_THREADING_LAYER"):
+        numba.config.THREADING_LAYER = "forksafe"
 
 
 def threads(tasks: int, work: float, min_work: float = 2e5) -> int:
