@@ -133,7 +133,12 @@ def dbn_table(model: FactoredModel) -> dict:
     return {
         a: {
             "variables": {v: list(dbn.parents(v, a)) for v in model.variable_names},
-            "ends": {node: list(dbn.end_parents(node, a)) for node in END_NODES},
+            "ends": {
+                node: "always"
+                if node == "terminal" and dbn.ends_always(a)
+                else list(dbn.end_parents(node, a))
+                for node in END_NODES
+            },
         }
         for a in model.actions
     }
@@ -221,7 +226,7 @@ def _check(model: FactoredModel, variables, declared: bool) -> ModelAbstractionC
             terminal_violations=[],
             dbn_declared=False,
         )
-    acts = list(model.actions)
+    acts = _moving_actions(model)
     structural = [StructuralViolation(*t) for t in dbn.violations(variables, acts)]
     ends = [TerminalViolation(a, o) for a, o in dbn.end_violations(variables, acts)]
     bad = {v.action for v in structural} | {v.action for v in ends}
@@ -234,6 +239,13 @@ def _check(model: FactoredModel, variables, declared: bool) -> ModelAbstractionC
         terminal_violations=ends,
         safe_actions=[a for a in acts if a not in bad],
     )
+
+
+def _moving_actions(model: FactoredModel) -> list[str]:
+    """The actions that may be recovery-relevant: all but those that always end the episode."""
+    if model.dbn is None:
+        return list(model.actions)
+    return [a for a in model.actions if not model.dbn.ends_always(a)]
 
 
 def _variable_sets(model: FactoredModel, abstractions) -> list[tuple[str, ...]]:
@@ -306,7 +318,7 @@ def check_model(model: FactoredModel | str, abstractions=None) -> ModelReport:
     order = {v: i for i, v in enumerate(model.variable_names)}
     suggestions = [
         _check(model, vs, declared=False)
-        for vs in _closed_candidates(model, model.actions)
+        for vs in _closed_candidates(model, _moving_actions(model))
         if len(vs) < model.n_variables  # the full state recovers nothing
     ]
     suggestions.sort(
@@ -346,7 +358,9 @@ def dbn_markdown(model: FactoredModel, add) -> None:
     add("|---|" + "---|" * len(head))
     for a, row in table.items():
         cells = [_names(row["variables"][v]) for v in model.variable_names]
-        cells += [_names(row["ends"][n]) for n in END_NODES]
+        cells += [
+            "always" if row["ends"][n] == "always" else _names(row["ends"][n]) for n in END_NODES
+        ]
         add(f"| `{a}` | " + " | ".join(cells) + " |")
     dbn = model.dbn
     notes = []
@@ -378,9 +392,16 @@ def _markdown(r: ModelReport) -> str:
         f"Model `{m.source}` is valid: {m.n_variables} variables "
         f"({'; '.join(v.describe() for v in m.variables)}), {m.n_actions} actions{size}."
     )
+    always = m.dbn.always_ending() if m.dbn is not None else ()
     add(
-        "No data: every action counts as relevant to every abstraction (with `--data`, only the "
-        "actions that move the abstract state in the data do, and the data-driven checks are added)."
+        "No data: every action counts as relevant to every abstraction"
+        + (
+            f" except {', '.join(f'`{a}`' for a in always)}, which always ends the episode"
+            if always
+            else ""
+        )
+        + " (with `--data`, only the actions that move the abstract state in the data do, and "
+        "the data-driven checks are added)."
     )
     add("")
     add("## Declared DBN")

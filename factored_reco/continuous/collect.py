@@ -54,14 +54,14 @@ Examples
 
 from __future__ import annotations
 
-import importlib
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from factored_reco.data._arrays import bound_tolerance, snap_to_bounds
 from factored_reco.data.dataset import Dataset
-from factored_reco.exceptions import ConfigError, DatasetError, ModelFileError
+from factored_reco.data.user_expert import CheckedExpert, load_expert
+from factored_reco.exceptions import ConfigError, DatasetError, ExpertError, ModelFileError
 from factored_reco.model.factored_model import FactoredModel, load_model
 
 __all__ = [
@@ -74,6 +74,8 @@ __all__ = [
     "make_env",
     "reset_env",
     "StartSetter",
+    "draw_start",
+    "probe_start",
 ]
 
 
@@ -119,44 +121,16 @@ class CollectSummary:
         )
 
 
-def load_expert(spec: str):
-    """The expert named ``package.module:attribute`` (imported: the user's explicit choice).
+def as_policy(expert, name: str = "expert", model=None):
+    """A function ``states (n, k) -> actions (n,)`` for a policy object or a callable.
 
-    A class is instantiated without arguments; the result must be callable or
-    have ``act_batch`` or ``act``.
-
-    Examples
-    --------
-    >>> load_expert("factored_reco.experts:mountain_car_expert")([-0.5, 0.01])
-    2
-    >>> load_expert("nomodule")
-    Traceback (most recent call last):
-    ...
-    factored_reco.exceptions.ConfigError: --expert 'nomodule': expected package.module:function, e.g. factored_reco.experts:mountain_car_expert
+    With ``model``, the answers are checked
+    (:class:`~factored_reco.data.user_expert.CheckedExpert`: one action per
+    state, in range); without, they are passed on as they come (the
+    toolkit's own agents, whose ``act_batch`` is checked by their tests).
     """
-    if not isinstance(spec, str) or spec.count(":") != 1 or not all(spec.split(":")):
-        raise ConfigError(
-            f"--expert {spec!r}: expected package.module:function, e.g. "
-            "factored_reco.experts:mountain_car_expert"
-        )
-    mod_name, attr = spec.split(":")
-    try:
-        module = importlib.import_module(mod_name)
-    except ImportError as exc:
-        raise ConfigError(f"--expert {spec!r}: cannot import {mod_name!r} ({exc})") from None
-    obj = module
-    for part in attr.split("."):
-        if not hasattr(obj, part):
-            raise ConfigError(f"--expert {spec!r}: module {mod_name!r} has no {attr!r}")
-        obj = getattr(obj, part)
-    if isinstance(obj, type):
-        obj = obj()
-    as_policy(obj, spec)
-    return obj
-
-
-def as_policy(expert, name: str = "expert"):
-    """A function ``states (n, k) -> actions (n,)`` for a policy object or a callable."""
+    if model is not None:
+        return CheckedExpert(expert, model, name).act_batch
     if hasattr(expert, "act_batch"):
         return lambda s: np.asarray(expert.act_batch(s))
     if hasattr(expert, "act"):
@@ -349,6 +323,61 @@ class StartSetter:
         )
 
 
+def draw_start(model: FactoredModel, obs, start, rng: np.random.Generator) -> np.ndarray:
+    """The chosen start state of an episode whose reset observed ``obs`` (``start`` not ``"reset"``)."""
+    s0 = np.asarray(obs, dtype=np.float64).ravel().copy()
+    if start == "uniform":
+        return model.lows + rng.random(model.n_variables) * (model.highs - model.lows)
+    for name, (lo, hi) in start.items():
+        s0[model.variable_index(name)] = lo + rng.random() * (hi - lo)
+    return s0
+
+
+def probe_start(
+    model: FactoredModel,
+    expert,
+    start,
+    *,
+    reset_options: dict | None = None,
+    max_steps: int | None = None,
+    allow_env_module=None,
+    seed: int = 0,
+    setting: str = "--start",
+) -> None:
+    """Check, before any work, that episodes can start as asked and the expert answers there.
+
+    One environment is made, reset (with ``reset_options``), set to a start
+    state drawn by ``start`` (``reset``, ``uniform`` or a box), its
+    observation mapped onto the variables, and the expert asked once: the
+    errors collection would meet in its first episode, at once. ``setting``
+    names the option in the message (``--start``, ``test_start``).
+
+    Raises
+    ------
+    ConfigError
+        The environment refuses the reset options, or cannot start from a
+        chosen state (the message says to use ``reset``).
+    ExpertError, DatasetError, ModelFileError
+        As collection would.
+    """
+    env = make_env(model, max_steps, allow_env_module=allow_env_module)
+    try:
+        options = parse_reset_options(reset_options) if reset_options else None
+        obs, _ = reset_env(env, seed, options, model)
+        if start != "reset":
+            s0 = draw_start(model, obs, start, np.random.default_rng(seed))
+            try:
+                obs = StartSetter(model)(env, obs, s0, seed)
+            except ConfigError as exc:
+                shown = "a box" if isinstance(start, dict) else repr(start)
+                raise ConfigError(f"{setting} {shown}: {exc}") from None
+        clipped = np.zeros(model.n_variables, dtype=np.int64)
+        state = _map_obs(model, obs, bound_tolerance(model), clipped, f"{model.env}, reset")
+        CheckedExpert(expert, model).act_batch(state[None, :])
+    finally:
+        env.close()
+
+
 def _map_obs(model, obs, tol, clipped, where: str) -> np.ndarray:
     x = np.asarray(obs, dtype=np.float64).ravel()
     if x.shape != (model.n_variables,):
@@ -421,7 +450,7 @@ def collect_continuous(
     box = start if isinstance(start, dict) else None
     if box is not None:
         box = parse_start_box(model, [f"{k}={lo}:{hi}" for k, (lo, hi) in box.items()])
-    act = as_policy(expert)
+    expert = CheckedExpert(expert, model)
     options = parse_reset_options(reset_options) if reset_options else None
     env = make_env(model, max_steps, allow_env_module=allow_env_module)
     limit = getattr(env.spec, "max_episode_steps", None) if env.spec is not None else None
@@ -437,26 +466,14 @@ def collect_continuous(
         obs, _ = reset_env(env, ep_seed, options, model)
         where = f"{model.env} episode {ep}"
         if start == "uniform" or box is not None:
-            s0 = np.asarray(obs, dtype=np.float64).ravel().copy()
-            if start == "uniform":
-                s0 = model.lows + rng.random(model.n_variables) * (model.highs - model.lows)
-            else:
-                for name, (lo, hi) in box.items():
-                    s0[model.variable_index(name)] = lo + rng.random() * (hi - lo)
-            obs = setter(env, obs, s0, ep_seed)
+            obs = setter(env, obs, draw_start(model, obs, box or start, rng), ep_seed)
         s = _map_obs(model, obs, tol, clipped, f"{where}, reset")
         total, t = 0.0, 0
         while True:
-            a = act(s[None, :])
-            a = a[0] if np.ndim(a) else a
-            if isinstance(a, str):
-                a = model.action_index(a)
-            a = int(a)
-            if not 0 <= a < model.n_actions:
-                raise ConfigError(
-                    f"{where}, step {t}: the expert returned action {a}; expected 0..{model.n_actions - 1} "
-                    f"({', '.join(model.actions)})"
-                )
+            try:
+                a = int(expert.act_batch(s[None, :])[0])
+            except ExpertError as exc:
+                raise ExpertError(f"{where}, step {t}: {exc}") from exc.__cause__
             obs, r, term, trunc, _ = env.step(a)
             s2 = _map_obs(model, obs, tol, clipped, f"{where}, step {t}")
             for k, v in zip(log, (s, a, s2, float(r), bool(term), ep)):

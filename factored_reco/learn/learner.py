@@ -26,7 +26,7 @@ from factored_reco.learn.search import (
     _score_search,
     _stochastic_nodes,
 )
-from factored_reco.model.dbn import DBN, END_NODES
+from factored_reco.model.dbn import ALWAYS, DBN, END_NODES
 from factored_reco.model.factored_model import FactoredModel, load_model
 
 __all__ = ["learn_dbn", "METHODS", "ASSUMPTIONS"]
@@ -225,9 +225,16 @@ def learn_dbn(
         node = res.node
         label = node.name if node.kind == "variable" else node.kind
         action = model.actions[res.action]
+        always = False
         if node.kind in ("terminal", "failure") and not keep and len(res.rows):
             out = node.out[res.rows]
-            if out.min() == 1:  # always ends: [] would read "never ends"
+            if out.min() == 1 and node.kind == "terminal":  # every step ends: "always"
+                always = True
+                notes.append(
+                    f"terminal under {action} is true on every transition; it is written as "
+                    'terminal = "always" ([] would mean it never happens)'
+                )
+            elif out.min() == 1:  # always ends: [] would read "never ends"
                 keep = list(range(model.n_variables))
                 notes.append(
                     f"{label} under {action} is true on every transition; it is written with "
@@ -255,7 +262,7 @@ def learn_dbn(
                     score_gain=None if ev.score_gain is None else float(ev.score_gain),
                 )
             )
-        chosen[(action, label)] = tuple(names[q] for q in keep)
+        chosen[(action, label)] = ALWAYS if always else tuple(names[q] for q in keep)
         nodes.append(
             {
                 "action": action,
@@ -263,7 +270,7 @@ def learn_dbn(
                 "kind": node.kind,
                 "transitions": int(len(res.rows)),
                 "stochastic": bool(res.stochastic),
-                "parents": list(chosen[(action, label)]),
+                "parents": ALWAYS if always else list(chosen[(action, label)]),
             }
         )
     for a in model.actions:
@@ -422,10 +429,12 @@ def _assemble(model: FactoredModel, chosen: dict, copied: dict) -> tuple[DBN, li
                 if ps != top[node]:
                     ends.setdefault(a, {})[node] = ps
         elif src is not None and src.declares(node) and not copied[node].startswith("not "):
-            top[node] = getattr(src, node)
+            top[node] = ALWAYS if node == "terminal" and src.terminal_always else getattr(src, node)
             for a in acts:
                 if node in src.ends.get(a, {}):
-                    ends.setdefault(a, {})[node] = src.ends[a][node]
+                    own = src.ends[a][node]
+                    always = node == "terminal" and a in src.always_own
+                    ends.setdefault(a, {})[node] = ALWAYS if always else own
         else:
             top[node] = None
     # a failure is an end: no failure parents under an action the learned DBN says never ends
@@ -433,7 +442,11 @@ def _assemble(model: FactoredModel, chosen: dict, copied: dict) -> tuple[DBN, li
         model.variable_names, acts, default, overrides, top["reward"], top["terminal"], None, ends
     )
     for a in acts:
-        if ends.get(a, {}).get("failure") and not probe.terminal_parents(a):
+        if (
+            ends.get(a, {}).get("failure")
+            and not probe.terminal_parents(a)
+            and not probe.ends_always(a)
+        ):
             del ends[a]["failure"]
             notes.append(
                 f"[dbn.ends.{a}] failure of the input model dropped: the learned DBN says {a} "
