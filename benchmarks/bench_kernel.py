@@ -187,8 +187,9 @@ def report(rows, comp, numba, load0, total) -> str:
         f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python "
         f"{platform.python_version()}, numpy {np.__version__}, numba {numba.__version__}; "
         f"threads: numba {numba.config.NUMBA_NUM_THREADS} ({numba.threading_layer()} layer), one per block "
-        f"of 8 contexts (stochastic) or word of 64 (BFS), at most the core count. Load average "
-        f"{load0[0]:.2f} at the start, {os.getloadavg()[0]:.2f} at the end; total {total:.0f} s.",
+        f"of 8 or 16 contexts (stochastic) or word of up to 64 (BFS), at most the core count. Load average "
+        f"{load0[0]:.2f} at the start, {os.getloadavg()[0]:.2f} at the end (above 2 on these 2 cores: "
+        f"other jobs shared them, and every time is inflated); total {total:.0f} s.",
         "",
         "Kernels, each in a fresh process: `import numba` "
         f"{cold['import numba']:.2f} s; compile with an empty cache (cold) {cold['total']:.1f} s "
@@ -198,7 +199,7 @@ def report(rows, comp, numba, load0, total) -> str:
         "",
         "`RecoveryMDP.build` + `.solve(0.95)`, best of two for the compiled solvers (around one run of "
         "the numpy/scipy ones, `FACTORED_RECO_NO_JIT=1`, same process). `sweeps`: numpy / compiled "
-        "(the compiled count is the slowest block of 8 contexts). `max dV / policy diffs`: compiled "
+        "(the compiled count is the slowest block of contexts). `max dV / policy diffs`: compiled "
         "against numpy (distances are checked equal).",
         "",
         "| states | dynamics | abstraction | data | method | numpy/scipy | compiled | speed-up | sweeps | max dV / policy diffs | load |",
