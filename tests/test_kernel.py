@@ -313,3 +313,31 @@ def test_compiled_solver_runs_in_a_process_forked_after_it_ran():
         env=env,
     )
     assert out.stdout.strip() == "0", out.stderr
+
+
+def test_without_numba_the_solvers_fall_back_to_numpy_silently():
+    """numba unimportable: ``auto`` takes the numpy path without a word, ``compiled`` says how to fix it."""
+    code = (
+        "import sys, warnings\n"
+        "sys.modules['numba'] = None\n"
+        "warnings.simplefilter('error')\n"
+        "import numpy as np, scipy.sparse as sp\n"
+        "from factored_reco.recovery import solve, _jit\n"
+        "solve.JIT_MIN_PAIRS = 0\n"
+        "P = [sp.csr_matrix(np.array([[0.5, 0.5], [0.0, 1.0]]))]\n"
+        "g = np.array([[False], [True]])\n"
+        "V = solve._stochastic_recovery(P, g, np.zeros((2, 1), int), 0.9, 1e-12, 100, np.int8)[0]\n"
+        "D = [sp.csr_matrix(np.array([[0.0, 1.0], [0.0, 1.0]]))]\n"
+        "d, p = solve._deterministic_recovery(D, g, np.zeros((2, 1), int), np.int8)\n"
+        "print(_jit.available(), round(float(V[0, 0]), 9), d.ravel().tolist())\n"
+        "try:\n"
+        "    solve._stochastic_recovery(P, g, np.zeros((2, 1), int), 0.9, 1e-12, 100, np.int8,"
+        " engine='compiled')\n"
+        "except ImportError as e:\n"
+        "    print(e)\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True
+    ).stdout.splitlines()
+    assert out[0] == "False 0.818181818 [1, 0]"
+    assert out[1] == "the compiled solver needs numba: pip install 'factored_reco[jit]'"
