@@ -17,12 +17,14 @@ def ground_states(sizes):
     return list(itertools.product(*[range(int(n)) for n in sizes]))
 
 
-def dense_recovery_mdp(sizes, n_actions, keep, states, actions, next_states):
+def dense_recovery_mdp(sizes, n_actions, keep, states, actions, next_states, failed=None):
     """The ground recovery MDP of Definition 1 as dense arrays.
 
     Returns ``(P, R, goal)`` with ``P`` of shape ``(A, S + 1, S + 1)`` (the last
     state is the sink ``z``), ``R`` of shape ``(A, S + 1)`` and ``goal`` the
-    boolean ``S_D`` mask over the ``S`` ground states.
+    boolean ``S_D`` mask over the ``S`` ground states. With ``failed`` (one
+    flag per transition), a failure transition counts in ``N(s_bar, a)`` and
+    leads to ``z`` (SPEC.md, "Episode ends and failures").
     """
     all_states = ground_states(sizes)
     pos = {s: i for i, s in enumerate(all_states)}
@@ -31,9 +33,10 @@ def dense_recovery_mdp(sizes, n_actions, keep, states, actions, next_states):
     sd = {tuple(map(int, s)) for s in states}
     keep = list(keep)
     counts = defaultdict(Counter)
-    for s, a, s2 in zip(states, actions, next_states):
+    failed = [False] * len(states) if failed is None else [bool(f) for f in failed]
+    for s, a, s2, f in zip(states, actions, next_states, failed):
         sbar = tuple(int(s[i]) for i in keep)
-        sbar2 = tuple(int(s2[i]) for i in keep)
+        sbar2 = "fail" if f else tuple(int(s2[i]) for i in keep)
         counts[(sbar, int(a))][sbar2] += 1
     P = np.zeros((n_actions, S + 1, S + 1))
     R = np.zeros((n_actions, S + 1))
@@ -48,6 +51,9 @@ def dense_recovery_mdp(sizes, n_actions, keep, states, actions, next_states):
                 c = counts[(sbar, a)]
                 total = sum(c.values())
                 for sbar2, n in c.items():
+                    if sbar2 == "fail":
+                        P[a, i, z] += n / total
+                        continue
                     s2 = list(s)
                     for j, v in zip(keep, sbar2):
                         s2[j] = v

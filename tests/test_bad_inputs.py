@@ -38,11 +38,11 @@ MODEL_CASES = {
     "syntax_duplicate_variable": r"not valid TOML: Cannot overwrite a value \(at line 8",
     "syntax_duplicate_table": r"not valid TOML: Cannot declare \('dbn', 'default'\) twice",
     "not_utf8": r"cannot read the model file \(not UTF-8: byte 0xe9 at offset \d+\); save it as UTF-8",
-    "empty_file": r"missing table \[variables\] \(required: variables, actions; optional: model, dbn, abstractions\)",
+    "empty_file": r"missing table \[variables\] \(required: variables, actions; optional: model, dbn, failure, abstractions\)",
     # top-level tables
-    "missing_variables": r"missing table \[variables\] \(required: variables, actions; optional: model, dbn, abstractions\)",
-    "missing_actions": r"missing table \[actions\] \(required: variables, actions; optional: model, dbn, abstractions\)",
-    "unknown_table": r"unknown table \[rewards\] \(allowed: model, variables, actions, dbn, abstractions\)",
+    "missing_variables": r"missing table \[variables\] \(required: variables, actions; optional: model, dbn, failure, abstractions\)",
+    "missing_actions": r"missing table \[actions\] \(required: variables, actions; optional: model, dbn, failure, abstractions\)",
+    "unknown_table": r"unknown table \[rewards\] \(allowed: model, variables, actions, dbn, failure, abstractions\)",
     "variables_not_table": r"\[variables\] must be a table; got integer 3",
     "variables_empty": r"\[variables\] declares no variables; add one such as y = \{ size = 5 \}",
     "model_not_table": r"\[model\] must be a table; got string 'tiny'",
@@ -118,9 +118,15 @@ MODEL_CASES = {
     "dbn_ends_parent_not_variable": r"\[dbn\.ends\.right\] failure: parent 'z' is not a variable \(variables: a, b\)",
     "dbn_ends_parents_not_array": r"\[dbn\.ends\.left\] terminal: parents must be an array of variable names; got string 'a'",
     "dbn_action_end_key": r"\[dbn\.action\.right\] 'terminal' is not a variable \(variables: a, b\); the parents of the episode end under right go in \[dbn\.ends\.right\] terminal",
-    "dbn_default_end_key": r"\[dbn\.default\] 'failure' is not a variable \(variables: a, b\); the parents of a failure end under every action go in \[dbn\] failure",
-    "dbn_ends_failure_never_ends": r"\[dbn\.ends\.right\] failure: a failure is an episode end, but \[dbn\.ends\.right\] terminal = \[\] says right never ends an episode; give the parents of right's episode end in \[dbn\.ends\.right\] terminal, or drop failure",
-    "dbn_ends_failure_top_never_ends": r"\[dbn\.ends\.left\] failure: a failure is an episode end, but \[dbn\] terminal = \[\] says left never ends an episode",
+    "dbn_default_end_key": r"\[dbn\.default\] 'failure' is not a variable \(variables: a, b\); the parents of a failure under every action go in \[dbn\] failure",
+    "dbn_ends_failure_never_ends": r"\[dbn\.ends\.right\] failure: \[dbn\.ends\.right\] terminal = \[\] says right never ends an episode, and the model's failures are episode ends \(no \[failure\] reward_below\), so a failure cannot happen under right; declare \[failure\] reward_below = R when a step that does not end the episode can fail, give the parents of right's episode end in \[dbn\.ends\.right\] terminal, or drop failure",
+    "dbn_ends_failure_top_never_ends": r"\[dbn\.ends\.left\] failure: \[dbn\] terminal = \[\] says left never ends an episode, and the model's failures are episode ends",
+    # [failure]: what a failure is
+    "failure_not_table": r"\[failure\] must be a table; got string 'cliff'",
+    "failure_unknown_key": r"\[failure\] unknown key 'reward_bellow' \(allowed: reward_below, end_reward_below, every_end\)",
+    "failure_reward_below_not_number": r"\[failure\] reward_below must be a finite number \(a step whose reward is below it is a failure\); got string 'low'",
+    "failure_end_reward_below_infinite": r"\[failure\] end_reward_below must be a finite number \(an episode end whose reward is below it is a failure\); got float -inf",
+    "failure_every_end_not_boolean": r"\[failure\] every_end must be true or false \(true: every episode end is a failure\); got integer 1",
     # [abstractions]
     "abs_unknown_variable": r"\[abstractions\] ac: 'c' is not a variable \(variables: a, b\)",
     "abs_empty": r"\[abstractions\] nothing: must name at least one variable; got an empty array",
@@ -150,7 +156,7 @@ DATASET_CASES = {
     ),
     "unknown_key.npz": (
         _T,
-        r"unknown array 'reward' \(allowed: states, actions, next_states, rewards, terminated, episode, supervised, explored\)",
+        r"unknown array 'reward' \(allowed: states, actions, next_states, rewards, terminated, episode, supervised, explored, failed\)",
     ),
     # shapes
     "states_1d.npz": (
@@ -230,6 +236,10 @@ DATASET_CASES = {
         _T,
         r"terminated\[1\] = 2 is not a boolean \(allowed: true/false or 0/1\)",
     ),
+    "failed_not_boolean.npz": (
+        _T,
+        r"failed\[2\] = 3 is not a boolean \(allowed: true/false or 0/1\)",
+    ),
     # arrays that would need pickle, and files that are not .npz archives
     "object_states.npz": (
         _T,
@@ -263,7 +273,7 @@ DATASET_CASES = {
     "csv_empty.csv": (_T, r"empty CSV file; the first line must be the header"),
     "csv_unknown_column.csv": (
         _T,
-        r"line 1: unknown column 'row' \(columns: y, x, passenger, destination, action, next_y, .*optional reward, terminated, episode, supervised, explored\)",
+        r"line 1: unknown column 'row' \(columns: y, x, passenger, destination, action, next_y, .*optional reward, terminated, failed, episode, supervised, explored\)",
     ),
     "csv_missing_column.csv": (
         _T,
@@ -283,6 +293,7 @@ DATASET_CASES = {
     "csv_field_count.csv": (_T, r"line 3: 8 fields, the header has 9"),
     "csv_out_of_domain.csv": (_T, r"line 3: states\[1, 1\] \(x\) = 9 is outside the domain 0\.\.4"),
     "csv_bad_terminated.csv": (_T, r"line 2, column terminated: 'maybe' is not 0/1 or true/false"),
+    "csv_bad_failed.csv": (_T, r"line 2, column failed: 'cliff' is not 0/1 or true/false"),
     "csv_bad_reward.csv": (_T, r"line 3, column reward: 'lots' is not a number"),
     "csv_not_utf8.csv": (_T, r"not UTF-8 text .*byte 0xe9.*save the file as UTF-8"),
 }

@@ -49,6 +49,7 @@ from factored_reco.agents.reco import RecoAgent
 from factored_reco.agents.supervisors import BaseSupervisor, Request, SupervisorQuit
 from factored_reco.base import REQUEST
 from factored_reco.data.dataset import Dataset
+from factored_reco.data.failures import failure_judge
 from factored_reco.exceptions import ConfigError
 from factored_reco.model.factored_model import FactoredModel, load_model
 from factored_reco.model.space import FactoredSpace
@@ -76,7 +77,9 @@ class DeploymentResult:
         ``episode`` and ``supervised`` (the answered steps).
     episodes : list of dict
         Per episode: ``episode``, ``steps``, ``reward``, ``requests``,
-        ``terminated``, ``truncated`` (by the environment's limit or ``max_steps``).
+        ``terminated``, ``truncated`` (by the environment's limit or ``max_steps``),
+        ``failures`` (failure steps, :func:`~factored_reco.data.failures.failure_judge`
+        with the agent's data as the reference) and ``failed`` (at least one).
     stopped : str
         Why the supervisor stopped (``""`` when every episode ran).
     updates : list of dict
@@ -168,7 +171,9 @@ def deploy(
     space = FactoredSpace(model.sizes)
     ansi = getattr(env, "render_mode", None) == "ansi"
     log = {k: [] for k in ("s", "a", "s2", "r", "t", "e", "sup")}
+    judge = failure_judge(model, getattr(imitation, "data_", None))
     result_episodes, updates = [], []
+    fails: list[bool] = []  # per step: a failure (by the model's rule, or the default)
     stopped = ""
 
     def update(rows) -> None:
@@ -183,6 +188,7 @@ def deploy(
             np.array([log["t"][i] for i in rows], dtype=bool),
             np.array([log["e"][i] for i in rows], dtype=np.int64),
             np.ones(len(rows), dtype=bool),
+            failed=np.array([fails[i] for i in rows], dtype=bool),
             source="<answers>",
         )
         agent.update(chunk)
@@ -192,7 +198,7 @@ def deploy(
     for e in range(episodes):
         obs, _ = env.reset(seed=seed if e == 0 else None)
         state = _factored(obs, space, model)
-        total, requests, t, terminated, truncated = 0.0, 0, 0, False, False
+        total, requests, t, terminated, truncated, failures = 0.0, 0, 0, False, False, 0
         answered: list[int] = []
         holding = False  # the supervisor has control (takeover)
         while True:
@@ -220,6 +226,8 @@ def deploy(
             nxt = _factored(obs, space, model)
             for k, v in zip(log, (state, action, nxt, float(r), bool(terminated), e, supervised)):
                 log[k].append(v)
+            fails.append(bool(judge(np.array([float(r)]), np.array([bool(terminated)]))[0]))
+            failures += fails[-1]
             total += float(r)
             t += 1
             if supervised:
@@ -241,6 +249,8 @@ def deploy(
                 "requests": requests,
                 "terminated": bool(terminated),
                 "truncated": bool(truncated and not terminated),
+                "failures": int(failures),
+                "failed": failures > 0,
             }
             result_episodes.append(summary)
             if on_episode is not None:
@@ -257,6 +267,7 @@ def deploy(
         np.array(log["t"], dtype=bool),
         np.array(log["e"], dtype=np.int64),
         np.array(log["sup"], dtype=bool),
+        failed=np.array(fails, dtype=bool),
         source="<deployment>",
     )
     return DeploymentResult(data, result_episodes, stopped, updates)

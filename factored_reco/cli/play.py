@@ -13,6 +13,7 @@ import sys
 from factored_reco.agents.deployment import deploy, make_agent
 from factored_reco.agents.supervisors import BaseSupervisor, RecordedSupervisor, TerminalSupervisor
 from factored_reco.data.dataset import Dataset
+from factored_reco.data.failures import failure_definition
 from factored_reco.envs import make_env
 from factored_reco.model.factored_model import load_model
 
@@ -40,9 +41,10 @@ def run_play(args) -> int:
 
     def show(summary: dict) -> None:
         end = "ended" if summary["terminated"] else "cut" if summary["truncated"] else "stopped"
+        failed = f", {summary['failures']} failure(s)" if summary["failures"] else ""
         print(
             f"episode {summary['episode'] + 1}: {summary['steps']} steps, reward "
-            f"{summary['reward']:g}, {summary['requests']} request(s) ({end})"
+            f"{summary['reward']:g}, {summary['requests']} request(s){failed} ({end})"
         )
         sys.stdout.flush()
 
@@ -62,6 +64,15 @@ def run_play(args) -> int:
     rec = result.transitions
     if result.stopped:
         print(f"stopped by the supervisor ({result.stopped})")
+    n_ep = len(result.episodes)
+    if n_ep:
+        failed = sum(e["failed"] for e in result.episodes)
+        steps = sum(e["failures"] for e in result.episodes)
+        print(
+            f"failures: {failed} of {n_ep} episode(s) failed ({100 * failed / n_ep:.0f}%, "
+            f"{steps / n_ep:.2f} failure step(s) per episode; a failure: "
+            f"{failure_definition(model)})"
+        )
     print(
         f"{rec.n_supervised} answer(s) in {len(result.episodes)} episode(s); "
         f"{data.n_visited} -> {getattr(agent, 'data_', data).n_visited} states in the data"

@@ -39,7 +39,9 @@ from factored_reco.consistency._statistics import (
 )
 from factored_reco.data.abstract import AbstractData
 from factored_reco.data.dataset import Dataset
+from factored_reco.data.failures import failure_source, failure_steps
 from factored_reco.model.factored_model import FactoredModel
+from factored_reco.model.failure import default_failures
 from factored_reco.model.space import column_ids
 
 
@@ -129,7 +131,9 @@ def _empirical(ctx: _Context, ab: AbstractData, relevant: list[int]):
     # an action stochastic anywhere in the data (its whole outcome) gets the test, not
     # the "outcomes differ" rule, even where its s_bar' looks deterministic
     stochastic = ctx.stochastic | _stochastic_actions(ctx.data, ab.next_states)
-    rows = np.flatnonzero(np.isin(ab.actions, relevant))
+    # a failure leads to the recovery MDP's sink whatever s_bar' it showed: the failure
+    # check (consistency._episode_ends) compares failures, this one the other outcomes
+    rows = np.flatnonzero(np.isin(ab.actions, relevant) & ~ctx.failures)
     stats = {
         "groups_compared": 0,
         "groups_single_context": 0,
@@ -278,19 +282,20 @@ def _context_changes(
     The recovery MDP copies the abstract transition onto every context, so it
     assumes that under a relevant action the variables outside the abstraction
     keep their values; every transition with ``s[v] != s'[v]`` for such a ``v``
-    contradicts it. Transitions that end the episode (``terminated``) are left
-    out: the episode is over there, and no recovery continues from ``s'``.
+    contradicts it. Transitions that end the episode (``terminated``) or are
+    failures (absorbing in the recovery MDP: a cliff's teleport) are left
+    out: nothing follows them, and no recovery continues from ``s'``.
 
     Returns the violations (most transitions first), the transitions checked
-    and the terminal transitions skipped.
+    and the terminal (or failure) transitions skipped.
     """
     model, data = ctx.model, ctx.data
     rows = np.flatnonzero(np.isin(data.actions, relevant))
-    skipped = 0
+    ends = ctx.failures[rows].copy()
     if data.terminated is not None:
-        ends = data.terminated[rows]
-        skipped = int(np.count_nonzero(ends))
-        rows = rows[~ends]
+        ends |= data.terminated[rows]
+    skipped = int(np.count_nonzero(ends))
+    rows = rows[~ends]
     rest = [int(c) for c in ab.index.rest]
     if not rest or len(rows) == 0:
         return [], int(len(rows)), skipped
@@ -343,8 +348,9 @@ class _Node:
 def _nodes(model: FactoredModel, data: Dataset) -> list[_Node]:
     """The variables' next-slice nodes, then the reward, episode-end and failure nodes the data has.
 
-    The failure node needs both rewards and ``terminated``: its value is
-    :func:`failing_ends` (the data has no failure flag of its own).
+    The failure node's value is :func:`~factored_reco.data.failures.failure_steps`
+    (the data's ``failed`` column, the model's rule, or the default), where
+    the data holds what that needs (:func:`known_failures`).
     """
     names = model.variable_names
     k = model.n_variables
@@ -387,28 +393,29 @@ def _nodes(model: FactoredModel, data: Dataset) -> list[_Node]:
                 k + 1,
             )
         )
-        if data.rewards is not None:
-            nodes.append(
-                _Node(
-                    "failure",
-                    "failure",
-                    failing_ends(data).astype(np.int64),
-                    ("False", "True"),
-                    end_parents("failure"),
-                    k + 2,
-                )
+    if known_failures(data):
+        nodes.append(
+            _Node(
+                "failure",
+                "failure",
+                failure_steps(data).astype(np.int64),
+                ("False", "True"),
+                end_parents("failure"),
+                k + 2,
             )
+        )
     return nodes
 
 
 def failing_ends(data: Dataset) -> np.ndarray:
-    """Transitions of the data that end the episode as a (possible) failure, by their reward.
+    """The default rule on ``data``: ends whose reward is below the best end's in the data.
 
     An end (``terminated``) whose reward is below the highest reward of any
     end in the data: the best end seen is taken as the goal, and an end that
     pays less may be one the user does not want (a hole, a crash). Without
-    rewards every end counts; without ``terminated`` none does. The model's
-    declarations are not used here (see :func:`possible_failures`).
+    rewards every end counts; without ``terminated`` none does. Neither the
+    model's ``[failure]`` nor a ``failed`` column is read here: the one
+    definition is :func:`~factored_reco.data.failures.failure_steps`.
 
     >>> from factored_reco import load_model, Dataset
     >>> d = Dataset("taxi", [[0, 0, 0, 1]] * 3, [5, 5, 2], [[0, 0, 0, 1]] * 2 + [[0, 1, 0, 1]],
@@ -418,26 +425,48 @@ def failing_ends(data: Dataset) -> np.ndarray:
     """
     if data.terminated is None:
         return np.zeros(len(data), dtype=bool)
-    ends = data.terminated.astype(bool)
-    if data.rewards is None or not ends.any():
-        return ends.copy()
-    return ends & (data.rewards < data.rewards[ends].max())
+    return default_failures(data.rewards, data.terminated)
 
 
 def possible_failures(model: FactoredModel, data: Dataset) -> np.ndarray:
-    """:func:`failing_ends`, except under actions whose failure node has no parents.
+    """The failure steps the checks use: :func:`~factored_reco.data.failures.failure_steps`.
 
-    ``failure = []`` (or ``terminal = []``) for an action declares that no end
-    under it is a failure; the episode-end check believes the model there and
-    the DBN check (the failure node against the data) tests the declaration.
+    A ``failed`` column or a declared ``[failure]`` rule is taken as it is.
+    Under the default rule (a guess from the rewards), an action whose failure
+    node has no parents in the DBN (``failure = []``, or ``terminal = []``)
+    declares that no end under it is a failure: the checks believe the model
+    there, and the DBN check (the failure node against the data) tests the
+    declaration.
+
+    >>> from factored_reco import load_model, Dataset
+    >>> d = Dataset("hazard_grid", [[3, 0, 0]], [0], [[4, 0, 0]], rewards=[20.0], terminated=[True])
+    >>> possible_failures(d.model, d).tolist()        # [failure] end_reward_below = 0: the goal
+    [False]
     """
-    out = failing_ends(data)
-    if model.dbn is None:  # nothing declared: every end is a possible failure
+    out = failure_steps(data)
+    if model.dbn is None or failure_source(data) != "default":
         return out
     never = np.array([not model.dbn.failure_parents(a) for a in model.actions], dtype=bool)
     if len(data):
         out &= ~never[data.actions]
     return out
+
+
+def known_failures(data: Dataset) -> bool:
+    """Whether the data says which steps fail: a ``failed`` column, or the columns the rule reads.
+
+    The default rule needs rewards and ``terminated``; a declared rule the
+    columns it reads (``reward_below``: rewards; the end rules: ``terminated``,
+    and rewards for ``end_reward_below``).
+    """
+    if data.failed is not None:
+        return True
+    rule = data.model.failure
+    if rule is None:
+        return data.rewards is not None and data.terminated is not None
+    return (not rule.needs_rewards or data.rewards is not None) and (
+        not rule.needs_ends or data.terminated is not None
+    )
 
 
 def _dbn_check(ctx: _Context) -> tuple[list[DBNViolation], int, int]:

@@ -1,12 +1,19 @@
-"""Episode-end consistency of one abstraction, from the data (:func:`_end_empirical`).
+"""Failure consistency of one abstraction, from the data (:func:`_end_empirical`).
 
 The structural half (failure parents the abstraction drops) is
-:meth:`factored_reco.model.dbn.DBN.end_violations`; this module reads the data:
-failing ends (:func:`~factored_reco.consistency._empirical.possible_failures`)
-whose outcome changes with the context, under deterministic actions (a
-conflict) or stochastic ones (the homogeneity tests of
-:mod:`factored_reco.consistency._statistics`), and failing moves that the
-recovery policy would repeat outside the data. Findings are
+:meth:`factored_reco.model.dbn.DBN.end_violations`; this module reads the
+data: does the failure outcome of an ``(s_bar, a)`` (a failure step, by the
+one definition of :func:`~factored_reco.data.failures.failure_steps`) change
+with the dropped variables? Under an action deterministic in the data, two
+contexts that disagree contradict the abstraction (a conflict); under a
+stochastic one, a homogeneity test of the failure indicator against the
+dropped variables does (the tests of :mod:`factored_reco.consistency._statistics`,
+with the transition tests' family rules: Holm's adjustment, ``min_count``,
+Monte Carlo where a table is sparse; the failure tests of an abstraction are
+a family of their own). Equal failure rates in every context (busting on a
+hit whatever the dealer shows) are no violation; an ``(s_bar, a)`` seen in a
+single context has nothing to compare, and is judged by the structural check
+and by the recovery MDP, where its failures are absorbing. Findings are
 :class:`~factored_reco.consistency._results.TerminalViolation` records.
 """
 
@@ -24,28 +31,28 @@ from factored_reco.data.abstract import AbstractData
 from factored_reco.model.space import column_ids
 
 
-def _end_empirical(ctx: _Context, ab: AbstractData, relevant: list[int], solution):
-    """Empirical episode-end consistency of one abstraction (see :class:`TerminalViolation`).
+def _end_empirical(ctx: _Context, ab: AbstractData, relevant: list[int]):
+    """Empirical failure consistency of one abstraction (see :class:`TerminalViolation`).
 
-    ``solution``: the recovery solution, or a function returning it (called
-    only when a failing group is left to compare with the recovery policy).
-
-    Only ``(s_bar, a)`` groups of relevant actions with a failing end in the
-    data matter. Under an action deterministic in the data, a group with a
+    Only ``(s_bar, a)`` groups of relevant actions with a failure in the data
+    can disagree. Under an action deterministic in the data, a group with a
     failing and a non-failing context is a conflict; under a stochastic one,
-    the failure outcome is tested against the dropped variables (a family of
-    its own per abstraction, Holm-adjusted). A group with a failing end and no
-    contradiction is still a violation when the recovery policy takes its
-    action from its abstract state somewhere outside the data: recovery would
-    repeat a move the data saw fail.
+    the failure indicator is tested against each dropped variable and all of
+    them jointly, stratified by ``s_bar`` (a family of its own per
+    abstraction, Holm-adjusted; forward selection names the variables).
 
-    Returns the violations and ``{"failing_transitions", "terminal_tests"}``.
+    Returns the violations and ``{"failing_transitions", "terminal_tests",
+    "terminal_tests_without_verdict"}``.
     """
     model = ctx.model
     n = ab.n_abstract
     flag = ctx.failures
     rows = np.flatnonzero(np.isin(ab.actions, relevant))
-    stats = {"failing_transitions": int(np.count_nonzero(flag[rows])), "terminal_tests": 0}
+    stats = {
+        "failing_transitions": int(np.count_nonzero(flag[rows])),
+        "terminal_tests": 0,
+        "terminal_tests_without_verdict": 0,
+    }
     if stats["failing_transitions"] == 0:
         return [], stats
     cols = [model.variable_index(v) for v in ab.variables]
@@ -110,6 +117,7 @@ def _end_empirical(ctx: _Context, ab: AbstractData, relevant: list[int], solutio
         )
     tests = [t for u in units for t in u.run_first(ctx)]
     stats["terminal_tests"] = len(tests)
+    stats["terminal_tests_without_verdict"] = sum(u.no_verdict for u in units)
     _decide(tests, ctx)
     for u in units:
         for q, t, before in u.select(ctx, len(tests)):
@@ -127,25 +135,10 @@ def _end_empirical(ctx: _Context, ab: AbstractData, relevant: list[int], solutio
             if gid in found:
                 continue
             found[gid] = record(gid, in_s, t.method, outside, t)
-    # a failing end that recovery would repeat in contexts outside the data
-    if solution is not None and any(int(gid) not in found for gid in groups):
-        if callable(solution):  # a deferred solve (see consistency._report._Deferred)
-            solution = solution()
-        for i in range(len(groups)):
-            gid = int(groups[i])
-            if gid in found:
-                continue
-            sb, a = gid % n, gid // n
-            used = int(
-                np.count_nonzero((solution.policy_table[sb] == a) & (solution.distance[sb] > 0))
-            )
-            if used:
-                v = record(gid, rows[start[i] : start[i] + size[i]], "failing move", ())
-                found[gid] = replace(v, contexts_used=used)
     violations = sorted(
         found.values(),
         key=lambda v: (
-            v.test == "failing move",
+            v.test != "conflict",
             -v.failures,
             model.action_index(v.action),
             v.abstract_state,

@@ -63,7 +63,7 @@ def _empirical_cell(n_groups: int, n_context: int) -> str:
 
 
 def _end_cell(c) -> str:
-    """The *episode end* cell of the summary.
+    """The *failures* cell of the summary.
 
     >>> from types import SimpleNamespace as NS
     >>> _end_cell(NS(terminal_violations=[]))
@@ -116,6 +116,7 @@ def _markdown(r) -> str:
         )
     else:
         add("Every action is deterministic in the data (no `(s, a)` led to two different states).")
+    add(f"A failure is {r.settings.get('failure', 'as docs/model-format.md, Failures, says')}.")
     add("")
     add("## Summary")
     add("")
@@ -126,7 +127,7 @@ def _markdown(r) -> str:
         add("")
     add(
         "| abstraction | variables | abstract states | relevant actions | structural | empirical "
-        "| episode end | verdict | recoverable `S_P` | unrecoverable | requests (uniform states) |"
+        "| failures | verdict | recoverable `S_P` | unrecoverable | requests (uniform states) |"
     )
     add("|---|---|---:|---|---|---|---|---|---:|---:|---:|")
     for c in r.checks.values():
@@ -174,8 +175,8 @@ def _markdown(r) -> str:
         ends = [c.name for c in declared if c.consistent and not c.terminal_consistent]
         if ends:
             add(
-                f"Consistent for transitions but not for episode ends: {', '.join(f'`{n}`' for n in ends)}; "
-                "recovering with them may end episodes as failures the abstraction cannot see."
+                f"Consistent for transitions but not for failures: {', '.join(f'`{n}`' for n in ends)}; "
+                "recovering with them may fail in ways the abstraction cannot see."
             )
     hinted = [c for c in r.checks.values() if c.structural_context_warnings]
     if hinted:
@@ -185,7 +186,7 @@ def _markdown(r) -> str:
         )
     if m.dbn is None:
         add(
-            f"The model declares no DBN: the structural and episode-end verdicts, the DBN check and "
+            f"The model declares no DBN: the structural and failure verdicts, the DBN check and "
             f"the suggestions need one, so no abstraction is shown safe. Learn it from data: "
             f"`factored-reco learn-dbn {m.source} --data {d.source} -o learned.toml`, review it, "
             "and check `learned.toml` (see docs/learning-the-dbn.md)."
@@ -202,7 +203,7 @@ def _markdown(r) -> str:
     add(
         "| abstraction | abstract states seen | abstract transitions | (s_bar, a) groups compared "
         "| one context only | tests | tests without verdict | stochastic relevant actions "
-        "| checked for context changes (episode ends skipped) |"
+        "| checked for context changes (ends and failures skipped) |"
     )
     add("|---|---:|---:|---:|---:|---:|---:|---|---:|")
     for c in r.checks.values():
@@ -224,7 +225,7 @@ def _markdown(r) -> str:
         )
         add("")
         add(
-            "| rank | variables | abstract states | relevant actions | empirical | episode end "
+            "| rank | variables | abstract states | relevant actions | empirical | failures "
             "| recoverable `S_P` | requests (uniform states) |"
         )
         add("|---:|---|---:|---|---|---|---:|---:|")
@@ -385,41 +386,53 @@ def _markdown(r) -> str:
         f"end the episode are skipped (nothing follows them). The DBN cannot say that a variable keeps its "
         f"value, so a dropped variable whose parents under a relevant action include a kept one is only a hint. "
         f"Recoverable counts solve the recovery MDP with gamma = {s['gamma']}. "
-        f"Episode ends: an abstraction is episode-end consistent when, under every relevant action, the "
-        f"declared parents of the failure end (`[dbn] failure`, `[dbn.ends.ACTION] failure`; undeclared: "
-        f"the episode end's, so every end may be a failure) are kept, and the data shows no failing end "
-        f"(an end whose reward is below the best reward of any end in the data; every end without rewards; "
-        f"none under an action declared `failure = []`) from an (s_bar, a) whose outcome changes with the "
-        f"context (the same rules as above, the episode-end tests a family of their own), or that the "
-        f"recovery policy takes in a context outside the data. Safe = structurally, empirically, context "
-        f"and episode-end consistent."
+        f"Failures ({s.get('failure', 'see docs/model-format.md, Failures')}; a failure step is "
+        f"absorbing with value 0 in every recovery MDP): an abstraction is failure-consistent when, "
+        f"under every relevant action, the declared parents of the failure node (`[dbn] failure`, "
+        f"`[dbn.ends.ACTION] failure`; undeclared: those of the episode end, and of the reward where a "
+        f"step that does not end can fail) are kept, and the failure outcome of no (s_bar, a) of the "
+        f"data changes with the dropped variables: under a deterministic action two contexts that "
+        f"disagree, under a stochastic one a test of the failure indicator against each outside "
+        f"variable and all of them jointly (the same rules as above; the failure tests of an "
+        f"abstraction are a family of their own). Equal failure rates in every context are no "
+        f"violation. Safe = structurally, empirically, context and failure consistent."
     )
     add("")
     return "\n".join(L)
 
 
 def _episode_ends(c, add) -> None:
-    """The episode-end evidence of one abstraction."""
+    """The failure evidence of one abstraction."""
+    tests = (
+        f"; {_n(c.terminal_tests, 'failure test')}"
+        + (
+            f", {c.terminal_tests_without_verdict} without a verdict (too few transitions)"
+            if c.terminal_tests_without_verdict
+            else ""
+        )
+        if c.terminal_tests or c.terminal_tests_without_verdict
+        else ""
+    )
     if not c.dbn_declared and not c.terminal_violations:
         add(
-            f"Episode ends: no contradiction in the data ({_n(c.failing_transitions, 'failing end')} "
-            "under relevant actions); the failure end's parents are unknown without a DBN."
+            f"Failures: no contradiction in the data ({_n(c.failing_transitions, 'failure')} "
+            f"under relevant actions{tests}); the failure node's parents are unknown without a DBN."
         )
         add("")
         return
     if c.terminal_consistent:
         add(
-            f"Episode ends: consistent (the failure end's parents are kept under every relevant action; "
-            f"{_n(c.failing_transitions, 'failing end')} in the data under relevant actions, none that "
-            "changes with the context or that recovery would repeat)."
+            f"Failures: consistent (the failure node's parents are kept under every relevant action; "
+            f"{_n(c.failing_transitions, 'failure')} in the data under relevant actions{tests}, none "
+            "whose outcome changes with the context)."
         )
         add("")
         return
     declared = [v for v in c.terminal_violations if v.structural]
     data = [v for v in c.terminal_violations if not v.structural]
     add(
-        "Not episode-end consistent: the recovery MDP copies relevant actions onto contexts where they "
-        "may end the episode as a failure."
+        "Not failure-consistent: the recovery MDP copies relevant actions onto contexts where they "
+        "may fail in a way the abstraction cannot see."
     )
     add("")
     for v in declared:

@@ -43,6 +43,7 @@ from factored_reco.consistency._results import (
 from factored_reco.consistency._structural import _closed_candidates, _variable_sets, dbn_table
 from factored_reco.data.abstract import AbstractData
 from factored_reco.data.dataset import Dataset
+from factored_reco.data.failures import failure_definition
 from factored_reco.exceptions import ConfigError, DatasetError
 from factored_reco.model.factored_model import FactoredModel, load_model, require_same_model
 
@@ -187,6 +188,27 @@ class ConsistencyReport(_ChecksByName):
         """Names of the requested abstractions that are not safe."""
         return [c.name for c in self.checks.values() if c.declared and not c.safe]
 
+    def failures_summary(self) -> dict:
+        """What counts as a failure here, where the flags come from, and how many steps fail.
+
+        ``definition`` (in words), ``source`` (``"column"``: the data's
+        ``failed`` column, ``"rule"``: the model's ``[failure]``, ``"default"``),
+        ``failure_steps`` and ``episodes_with_failure`` (over every transition
+        the checks used).
+        """
+        from factored_reco.data.failures import episode_failures, failure_source, failure_steps
+
+        dyn = self.dynamics if self.dynamics is not None else self.data
+        flags = failure_steps(dyn)
+        return {
+            "definition": self.settings.get("failure", ""),
+            "source": failure_source(dyn),
+            "failure_steps": int(np.count_nonzero(flags)),
+            "episodes_with_failure": int(np.count_nonzero(episode_failures(flags, dyn.episode)))
+            if len(dyn)
+            else 0,
+        }
+
     # ------------------------------------------------------------ serialize
     def to_dict(self) -> dict:
         """The report as plain JSON types (keys: docs/consistency-report.md, "JSON")."""
@@ -204,6 +226,7 @@ class ConsistencyReport(_ChecksByName):
             "states_in_data": self.data.n_visited,
             "ground_states": self.n_states,
             "stochastic_actions": list(self.stochastic_actions),
+            "failures": self.failures_summary(),
             "coverage": {
                 "imitation_request_share_uniform": self.imitation_request_share,
                 "dynamic_request_share_uniform": dyn,
@@ -496,6 +519,7 @@ def _setup(
         "gamma": float(gamma),
         "correction": "holm",
         "max_examples": int(max_examples),
+        "failure": failure_definition(model, dynamics),
         "statistic": "G (log-likelihood ratio); chi-square p-value if every expected count >= 5, "
         + (
             "else a sequential Monte Carlo conditional test (Besag & Clifford; one random stream per test)"
@@ -619,13 +643,16 @@ def _warn(report: ConsistencyReport) -> None:
         more = len(c.terminal_violations) - 1
         if v.structural:
             why = (
-                f"the failure end under {v.action} has parents {', '.join(v.parents_outside)}, which "
+                f"the failure node under {v.action} has parents {', '.join(v.parents_outside)}, which "
                 "it drops"
             )
             if not report.model.dbn.declares("failure", v.action):
-                why += " (no failure end declared: every end counts as a possible failure)"
+                why += " (no failure parents declared: every end counts as a possible failure)"
         else:
-            why = f"the data shows failing ends under {v.action} from {v.abstract_state} ({v.test})"
+            why = (
+                f"in the data, whether {v.action} from {v.abstract_state} is a failure changes with "
+                f"{', '.join(v.parents_outside)} ({v.test})"
+            )
         warnings.warn(
             f"abstraction {c.name!r} ({', '.join(c.variables)}) is not safe: {why}"
             + (f"; and {more} more" if more else ""),
@@ -687,7 +714,7 @@ def _check_abstraction(
         if dbn is not None
         else []
     )
-    found, end_stats = _end_empirical(ctx, seen, relevant, sol)
+    found, end_stats = _end_empirical(ctx, seen, relevant)
     s, _, _, _ = ab.transition_counts()
     return AbstractionCheck(
         name=mdp.name,

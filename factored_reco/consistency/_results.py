@@ -121,22 +121,20 @@ class EmpiricalViolation:
 
 @dataclass(frozen=True)
 class TerminalViolation:
-    """An abstraction is not episode-end consistent under ``action``.
+    """An abstraction is not failure-consistent under ``action`` (SPEC.md, "Episode ends and failures").
 
-    Three kinds (``test``):
+    Two kinds (``test``):
 
     - ``"declared"`` (structural, from the DBN): the failure node's parents
       under ``action`` include ``parents_outside``, which the abstraction
       drops, so the recovery MDP copies ``action`` onto contexts where it may
-      end the episode as a failure that the abstraction cannot see;
+      fail in a way the abstraction cannot see;
     - ``"conflict"``, ``"chi2"`` or ``"monte-carlo"`` (empirical): in the data,
-      whether ``action`` from ``abstract_state`` ends in a failure depends on
-      the context (the dropped variables ``parents_outside``): a conflict
-      between two contexts under an action deterministic in the data, a
-      homogeneity test under a stochastic one;
-    - ``"failing move"`` (empirical): the data shows a failing end from
-      ``(abstract_state, action)``, and the recovery policy takes ``action``
-      from ``abstract_state`` in contexts outside the data (``contexts_used``).
+      whether ``action`` from ``abstract_state`` is a failure depends on the
+      context (the dropped variables ``parents_outside``): a conflict between
+      two contexts under an action deterministic in the data, a homogeneity
+      test of the failure rate under a stochastic one (equal rates in every
+      context are no violation).
 
     Attributes
     ----------
@@ -147,16 +145,13 @@ class TerminalViolation:
     abstract_state : str or None
         ``s_bar`` decoded (empirical kinds).
     transitions, failures, contexts : int
-        Transitions of the group, those ending in a failure, distinct contexts.
-    contexts_used : int
-        ``"failing move"``: ground states outside the data where the recovery
-        policy takes the action from this abstract state.
+        Transitions of the group, the failures among them, distinct contexts.
     examples : list of dict
         ``{"row", "state", "action", "next_state", "reward", "terminated"}``:
         data rows, a failing one first.
     p_value, adjusted_p_value : float or None
         For a homogeneity test (Holm-adjusted among the abstraction's
-        episode-end tests).
+        failure tests, a family of its own).
     """
 
     action: str
@@ -166,7 +161,6 @@ class TerminalViolation:
     transitions: int = 0
     failures: int = 0
     contexts: int = 0
-    contexts_used: int = 0
     examples: list = field(default_factory=list)
     p_value: float | None = None
     adjusted_p_value: float | None = None
@@ -190,7 +184,6 @@ class TerminalViolation:
                     "transitions": self.transitions,
                     "failures": self.failures,
                     "contexts": self.contexts,
-                    "contexts_used": self.contexts_used,
                     "p_value": self.p_value,
                     "adjusted_p_value": self.adjusted_p_value,
                     "evidence": list(self.examples),
@@ -202,15 +195,8 @@ class TerminalViolation:
         outside = ", ".join(f"`{v}`" for v in self.parents_outside)
         if self.structural:
             return (
-                f"under `{self.action}` the failure end has parents {outside}, which the "
+                f"under `{self.action}` the failure node has parents {outside}, which the "
                 "abstraction drops"
-            )
-        if self.test == "failing move":
-            return (
-                f"`{self.abstract_state}` under `{self.action}`: {self.failures} of "
-                f"{self.transitions} transitions of the data end in a failure, and the recovery "
-                f"policy takes `{self.action}` there in {self.contexts_used} ground states "
-                "outside the data"
             )
         how = (
             "in two contexts with different outcomes"
@@ -218,7 +204,7 @@ class TerminalViolation:
             else f"({self.test} test, p = {self.p_value:.3g}, Holm-adjusted {self.adjusted_p_value:.3g})"
         )
         return (
-            f"`{self.abstract_state}` under `{self.action}`: whether the episode ends in a failure "
+            f"`{self.abstract_state}` under `{self.action}`: whether the step is a failure "
             f"changes with {outside} {how}; {self.failures} of {self.transitions} transitions from "
             f"{self.contexts} contexts fail"
         )
@@ -362,18 +348,19 @@ class _SafetyVerdicts:
 
     @property
     def terminal_consistent(self) -> bool:
-        """Episode-end consistent: no failure end that depends on a dropped variable.
+        """Failure-consistent: no failure that depends on a dropped variable.
 
         Structurally (the failure node's parents under every relevant action
-        are kept) and empirically (no failing end of the data that changes with
-        the context, or that the recovery policy would repeat elsewhere); False
-        when the model has no DBN (the failure node's parents are unknown).
+        are kept) and empirically (no ``(s_bar, a)`` of the data whose failure
+        outcome changes with the context: a conflict, or a rejected
+        homogeneity test); False when the model has no DBN (the failure
+        node's parents are unknown).
         """
         return self.dbn_declared and not self.terminal_violations
 
     @property
     def safe(self) -> bool:
-        """Structurally, empirically, context and episode-end consistent: recover with it."""
+        """Structurally, empirically, context and failure consistent: recover with it."""
         return self.consistent and self.terminal_consistent
 
     @property
@@ -381,7 +368,7 @@ class _SafetyVerdicts:
         """One word for the summary: ``"safe"``, or what breaks first.
 
         ``"inconsistent"`` (transitions: DBN or data), ``"context changes"``,
-        ``"unsafe ends"`` (episode end only).
+        ``"unsafe ends"`` (failures only).
         """
         if self.safe:
             return "safe"
@@ -437,14 +424,16 @@ class AbstractionCheck(_SafetyVerdicts):
         Transitions under relevant actions checked for context changes, and
         those left out because they end the episode.
     terminal_violations : list of TerminalViolation
-        Why the abstraction is not episode-end consistent: declared failure
-        parents it drops under a relevant action, and failing ends of the data
-        that depend on the context or that the recovery policy would repeat.
+        Why the abstraction is not failure-consistent: declared failure
+        parents it drops under a relevant action, and ``(s_bar, a)`` of the
+        data whose failure outcome depends on the context.
     failing_transitions : int
-        Transitions of the data under relevant actions that end in a
-        (possible) failure (:func:`~factored_reco.consistency.possible_failures`).
-    terminal_tests : int
-        Homogeneity tests of the failure outcome (stochastic relevant actions).
+        Transitions of the data under relevant actions that are failures
+        (:func:`~factored_reco.consistency.possible_failures`).
+    terminal_tests, terminal_tests_without_verdict : int
+        Homogeneity tests of the failure outcome (stochastic relevant
+        actions; their own Holm family), and those skipped for having fewer
+        than ``min_count`` transitions.
     solution : RecoverySolution
         The solved recovery MDP (for plots and agents; not serialized). A check
         may hold a zero-argument function instead, which solves on first
@@ -475,6 +464,7 @@ class AbstractionCheck(_SafetyVerdicts):
     terminal_violations: list = field(default_factory=list)
     failing_transitions: int = 0
     terminal_tests: int = 0
+    terminal_tests_without_verdict: int = 0
     solution: object = field(default=None, repr=False)
     #: False for a model without a DBN: the structural verdicts are unknown (hence False).
     dbn_declared: bool = True
@@ -526,6 +516,7 @@ class AbstractionCheck(_SafetyVerdicts):
             "terminal_violations": [v.to_dict() for v in self.terminal_violations],
             "failing_transitions": self.failing_transitions,
             "terminal_tests": self.terminal_tests,
+            "terminal_tests_without_verdict": self.terminal_tests_without_verdict,
             "safe": self.safe,
             "verdict": self.verdict,
         }

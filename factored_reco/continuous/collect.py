@@ -59,6 +59,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from factored_reco.data.dataset import Dataset
+from factored_reco.data.failures import label_failures
 from factored_reco.exceptions import ConfigError, DatasetError, ModelFileError
 from factored_reco.model.factored_model import FactoredModel, load_model
 
@@ -488,6 +489,7 @@ def collect_continuous(
         np.array(log["e"], dtype=np.int64),
         source=f"<collect {model.name} n={n_trajectories}>",
     )
+    data = label_failures(data)
     summary = CollectSummary(
         episodes=int(n_trajectories),
         transitions=len(data),

@@ -10,6 +10,14 @@ The reward of ``(s_t, a_t, s_{t+1})`` is
   (``d_a((s_bar_t, a_t), D_bar) < zeta_mu``): a move the data supports;
 - ``-1`` otherwise; the episode ends.
 
+A step that is a failure in the data (a crash, a loss: by the one definition
+of :func:`~factored_reco.data.failures.failure_steps`) is absorbing: where the
+nearest abstract transition of the data under ``a_t`` (weighted L1 over the
+abstract variables, :class:`FailureLookup`) was a failure, the step gets
+``-1`` and ends the episode, as a move the data does not support does (the
+tabular recovery MDP's sink, value 0 there), so ``pi_O`` never plans through a
+hazard (SPEC.md, "Episode ends and failures").
+
 An episode starts from a state of ``D`` whose abstract variables are replaced
 by uniform random values within their bounds, and ends after ``max_steps``
 steps with ``timeout_reward``.
@@ -48,7 +56,67 @@ from factored_reco.continuous.distances import make_measure, scaled_weights
 from factored_reco.data.dataset import Dataset
 from factored_reco.exceptions import ConfigError
 
-__all__ = ["RecoverySimulator", "RecoveryEnv", "make_recovery_vec_env"]
+__all__ = ["RecoverySimulator", "RecoveryEnv", "make_recovery_vec_env", "FailureLookup"]
+
+
+class FailureLookup:
+    """Whether a step ``(s_bar, a)`` is a failure: the failure flag of its nearest data transition.
+
+    One weighted-L1 nearest-neighbour index per action over the abstract
+    states of the data's transitions (those taken with that action); an
+    action whose data holds no failure never fails (no index is queried).
+
+    Parameters
+    ----------
+    weights : array_like
+        One weight per abstract column (those of the action measure).
+
+    Examples
+    --------
+    >>> look = FailureLookup([1.0]).fit(np.array([[0.0], [5.0], [9.0]]), np.array([0, 0, 1]),
+    ...                                 np.array([False, True, True]), n_actions=2)
+    >>> look.fails(np.array([[1.0], [4.0], [1.0]]), np.array([0, 0, 1])).tolist()
+    [False, True, True]
+    """
+
+    def __init__(self, weights):
+        self.weights = np.asarray(weights, dtype=np.float64)
+
+    def fit(self, points, actions, failed, n_actions: int) -> FailureLookup:
+        """Index the abstract states ``points`` (``(n, d)``) by action, with their failure flags."""
+        from scipy.spatial import cKDTree
+
+        pts = np.asarray(points, dtype=np.float64)
+        acts = np.asarray(actions, dtype=np.int64)
+        failed = np.asarray(failed, dtype=bool)
+        self.parts_ = []
+        for a in range(int(n_actions)):
+            sel = acts == a
+            if not failed[sel].any():
+                self.parts_.append(None)  # never a failure under a
+                continue
+            self.parts_.append((cKDTree(pts[sel] * self.weights), failed[sel]))
+        return self
+
+    @property
+    def any(self) -> bool:
+        """Whether some action has a failure in the data."""
+        return any(p is not None for p in self.parts_)
+
+    def fails(self, abstract_states, actions) -> np.ndarray:
+        """Per step: is the nearest data transition under its action a failure?"""
+        pts = np.asarray(abstract_states, dtype=np.float64)
+        acts = np.broadcast_to(np.asarray(actions, dtype=np.int64), (len(pts),))
+        out = np.zeros(len(pts), dtype=bool)
+        for a, part in enumerate(self.parts_):
+            if part is None:
+                continue
+            sel = np.flatnonzero(acts == a)
+            if len(sel):
+                tree, flags = part
+                _, idx = tree.query(pts[sel] * self.weights, k=1, p=1)
+                out[sel] = flags[np.asarray(idx, dtype=np.int64)]
+        return out
 
 
 class RecoverySimulator:
@@ -73,6 +141,9 @@ class RecoverySimulator:
         Episode step limit.
     timeout_reward : float
         Reward of the step that reaches the limit (the "large penalty").
+    failure_lookup : FailureLookup, optional
+        ``fails(abstract_states, actions)``: the steps that are failures in the
+        data (absorbing: reward ``-1``, the episode ends); None: no step fails.
     """
 
     def __init__(
@@ -87,7 +158,11 @@ class RecoverySimulator:
         n_actions: int,
         max_steps: int = 50,
         timeout_reward: float = -1.0,
+        failure_lookup: FailureLookup | None = None,
     ):
+        self.failure_lookup = (
+            failure_lookup if failure_lookup is not None and failure_lookup.any else None
+        )
         self.start_states = np.asarray(start_states, dtype=np.float64)
         if len(self.start_states) == 0:
             raise ConfigError(
@@ -123,6 +198,7 @@ class RecoverySimulator:
         seed: int = 0,
         data_measure=None,
         action_measure=None,
+        failure_lookup: FailureLookup | None = None,
     ) -> RecoverySimulator:
         """Build the simulator of a data set: fit both distance measures on ``D`` and ``D_bar``.
 
@@ -131,7 +207,10 @@ class RecoverySimulator:
         ``quantile_d``, ``quantile_mu``); ``scale`` says how the model's
         weights apply (:func:`~factored_reco.continuous.distances.scaled_weights`).
         Measures already fit (``data_measure``, ``action_measure``) are used as
-        they are.
+        they are. The failures of ``data``
+        (:func:`~factored_reco.data.failures.failure_steps`) make a
+        :class:`FailureLookup` with the action measure's weights, unless
+        ``failure_lookup`` is given.
         """
 
         model = data.model
@@ -146,6 +225,16 @@ class RecoverySimulator:
             action_measure = make_measure(
                 distance, w[cols], threshold=zeta_mu, quantile=quantile_mu, seed=seed
             ).fit_dataset(data, cols, per_action=True)
+        if failure_lookup is None:
+            from factored_reco.data.failures import failure_steps
+
+            failed = failure_steps(data)
+            if failed.any():
+                weights = getattr(action_measure, "weights", None)
+                weights = w[cols] if weights is None else weights
+                failure_lookup = FailureLookup(weights).fit(
+                    data.states[:, cols], data.actions, failed, model.n_actions
+                )
         return cls(
             data.states,
             cols,
@@ -157,6 +246,7 @@ class RecoverySimulator:
             model.n_actions,
             max_steps=max_steps,
             timeout_reward=timeout_reward,
+            failure_lookup=failure_lookup,
         )
 
     @property
@@ -178,7 +268,7 @@ class RecoverySimulator:
         -------
         next_states : ndarray (n, k)
         rewards : ndarray (n,)
-            ``1``, ``0`` or ``-1`` as in Definition 6.
+            ``1``, ``0`` or ``-1`` as in Definition 6; ``-1`` for a failure.
         done : ndarray of bool (n,)
             The episode ended (reward ``1`` or ``-1``).
         """
@@ -191,6 +281,8 @@ class RecoverySimulator:
         back = self.data_measure.near(nxt)
         supported = self.action_measure.near(abstract, a)
         rewards = np.where(back, 1.0, np.where(supported, 0.0, -1.0))
+        if self.failure_lookup is not None:  # a failure of the data is absorbing
+            rewards[self.failure_lookup.fails(abstract, a)] = -1.0
         return nxt, rewards, rewards != 0.0
 
     def observe(self, states) -> np.ndarray:

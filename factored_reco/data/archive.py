@@ -175,7 +175,13 @@ def _dataset_arrays(data, prefix: str) -> tuple[dict, dict[str, np.ndarray]]:
         "next_states": data.next_states,
         "episode": data.episode,
     }
-    for key in ("rewards", "terminated", "supervised", "explored"):  # the optional columns
+    for key in (
+        "rewards",
+        "terminated",
+        "supervised",
+        "explored",
+        "failed",
+    ):  # the optional columns
         if getattr(data, key, None) is not None:
             arrays[key] = getattr(data, key)
     meta = {"source": str(data.source), "arrays": sorted(arrays)}

@@ -56,6 +56,7 @@ import numpy as np
 
 from factored_reco._validation import as_rng
 from factored_reco.data.dataset import Dataset
+from factored_reco.data.failures import label_failures
 from factored_reco.envs import dynamics_for
 from factored_reco.envs.grid_taxi import ACTIONS as TAXI_ACTIONS
 from factored_reco.envs.grid_taxi import GridTaxi
@@ -313,6 +314,9 @@ def collect(
     Dataset
         ``terminated`` is true only where the task itself ended; an episode
         cut by ``max_steps`` ends on a transition with ``terminated == False``.
+        Where the model declares ``[failure]``, the ``failed`` column marks
+        the failure steps by its rule
+        (:func:`~factored_reco.data.failures.label_failures`).
 
     Warns
     -----
@@ -372,7 +376,7 @@ def collect(
             stacklevel=2,
         )
     space = FactoredSpace(model.sizes)
-    return Dataset(
+    data = Dataset(
         model,
         space.decode(out["states"]),
         out["actions"],
@@ -385,6 +389,7 @@ def collect(
         + (f" epsilon={float(epsilon):g}" if epsilon else "")
         + ">",
     )
+    return label_failures(data)
 
 
 def identical_trajectories(states, actions, episode) -> bool:
@@ -459,7 +464,7 @@ def collect_grid_taxi(
         n_actions=len(TAXI_ACTIONS),
         who="collect_grid_taxi",
     )
-    return Dataset(
+    data = Dataset(
         taxi.model(),
         out["states"],
         out["actions"],
@@ -469,6 +474,7 @@ def collect_grid_taxi(
         out["episode"],
         source=f"<collect {taxi.name} n={n_trajectories}>",
     )
+    return label_failures(data)
 
 
 @dataclass
@@ -573,7 +579,7 @@ def collect_navigation(
     batch = rollout_navigation(
         params, expert, sample_starts(params, int(n_trajectories), seed, start)
     )
-    return Dataset(
+    data = Dataset(
         model,
         states=batch.states,
         actions=batch.actions,
@@ -583,3 +589,4 @@ def collect_navigation(
         episode=batch.episode,
         source=f"<navigation expert, {n_trajectories} trajectories>",
     )
+    return label_failures(data)

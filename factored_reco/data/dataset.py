@@ -5,7 +5,12 @@ on construction (shapes, dtypes, domains, NaN); every error is a
 :class:`~factored_reco.exceptions.DatasetError` naming the array, the row and
 the column. Files are ``.npz`` (read with ``allow_pickle=False``) or ``.csv``
 (header: the variable names, ``action``, ``next_<variable>`` ..., then the
-optional ``reward``, ``terminated``, ``episode``, ``supervised``, ``explored``).
+optional ``reward``, ``terminated``, ``failed``, ``episode``, ``supervised``,
+``explored``).
+
+The optional ``failed`` flags say which steps were failures (a hole, a loss,
+a cliff; ``collect`` writes them by the model's ``[failure]`` rule); where
+present they override the rule (:func:`~factored_reco.data.failures.failure_steps`).
 
 The optional ``supervised`` flags say which transitions a supervisor labelled
 (the answers of ``factored-reco play``, :mod:`factored_reco.agents.deployment`): the
@@ -37,8 +42,6 @@ factored_reco.exceptions.DatasetError: <arrays>: states[0, 2] (passenger) = 9 is
 
 from __future__ import annotations
 
-import csv
-import io
 import os
 from functools import cached_property
 from pathlib import Path
@@ -49,16 +52,8 @@ from factored_reco._io import atomic_write, atomic_write_text, check_input_file,
 from factored_reco._unique import unique
 from factored_reco._validation import as_states
 from factored_reco.data.abstract import AbstractData
-from factored_reco.data.csv_format import (
-    _ACTION_COLUMNS,
-    _BLANKS,
-    _Ambiguous,
-    _parse_bool,
-    _parse_float,
-    _parse_int,
-    _with_csv_line,
-)
-from factored_reco.data.npz import MAX_ROWS, read_npz
+from factored_reco.data.csv_format import csv_header, read_csv, write_csv
+from factored_reco.data.npz import read_npz
 from factored_reco.exceptions import DatasetError
 from factored_reco.model.factored_model import FactoredModel, load_model, require_same_model
 from factored_reco.model.space import AbstractionIndex, FactoredSpace
@@ -71,7 +66,7 @@ DATASET_KEYS = ("states", "actions", "next_states")
 
 
 #: Optional arrays of a data set file.
-OPTIONAL_KEYS = ("rewards", "terminated", "episode", "supervised", "explored")
+OPTIONAL_KEYS = ("rewards", "terminated", "episode", "supervised", "explored", "failed")
 
 
 class Dataset:
@@ -99,6 +94,9 @@ class Dataset:
         True where the policy that collected the data explored (took an action
         other than the expert's choice, e.g. an epsilon-greedy random action);
         see :meth:`expert_steps`.
+    failed : array_like of bool, shape (T,), optional
+        True where the step was a failure (overrides the model's ``[failure]``
+        rule; :func:`~factored_reco.data.failures.failure_steps`).
     source : str
         Named in error messages (the file path when loaded).
 
@@ -120,6 +118,7 @@ class Dataset:
         episode=None,
         supervised=None,
         explored=None,
+        failed=None,
         *,
         source: str = "<arrays>",
     ):
@@ -153,6 +152,7 @@ class Dataset:
         self.explored = (
             None if explored is None else self._check_bool_vector("explored", explored, T)
         )
+        self.failed = None if failed is None else self._check_bool_vector("failed", failed, T)
         for name in ("states", "actions", "next_states") + OPTIONAL_KEYS:
             arr = getattr(self, name)
             if arr is not None:
@@ -314,6 +314,7 @@ class Dataset:
             self.episode[idx],
             None if self.supervised is None else self.supervised[idx],
             None if self.explored is None else self.explored[idx],
+            None if self.failed is None else self.failed[idx],
             source=self.source,
         )
 
@@ -372,6 +373,13 @@ class Dataset:
                 ]
             )
         has_x = any(p.explored is not None for p in parts)
+        # failure flags: kept when any part has them; a part without them gets the flags
+        # the one definition gives it (failure_steps: the model's rule, or the default)
+        failed = None
+        if any(p.failed is not None for p in parts):
+            from factored_reco.data.failures import failure_steps
+
+            failed = np.concatenate([failure_steps(p) for p in parts])
         return cls(
             model,
             np.concatenate([p.states for p in parts]),
@@ -386,6 +394,7 @@ class Dataset:
             )
             if has_x
             else None,
+            failed,
         )
 
     # ------------------------------------------------------- tabular views
@@ -439,10 +448,15 @@ class Dataset:
     def abstract(self, abstraction) -> AbstractData:
         """The abstract data set ``D_bar = {(mu(s), a, mu(s'))}`` for an abstraction.
 
-        ``abstraction`` is a declared name or a list of variable names.
+        ``abstraction`` is a declared name or a list of variable names. The
+        failure flags of the transitions
+        (:func:`~factored_reco.data.failures.failure_steps`) come along.
         """
+        from factored_reco.data.failures import failure_steps
+
         names = self.model.abstraction(abstraction)
         index = AbstractionIndex(self.space, [self.model.variable_index(n) for n in names])
+        failed = failure_steps(self)
         return AbstractData(
             variables=names,
             index=index,
@@ -451,6 +465,7 @@ class Dataset:
             actions=self.actions,
             next_states=index.abstract_ids(self.next_states),
             contexts=index.context_ids(self.states),
+            failed=failed if failed.any() else None,
         )
 
     # -------------------------------------------------------------- files
@@ -514,14 +529,7 @@ class Dataset:
 
     def csv_header(self) -> list[str]:
         """The CSV columns :meth:`to_csv` writes: ``action_name`` holds action names."""
-        names = list(self.model.variable_names)
-        header = names + ["action_name"] + [f"next_{n}" for n in names]
-        for k, col in (("rewards", "reward"), ("terminated", "terminated")):
-            if getattr(self, k) is not None:
-                header.append(col)
-        header.append("episode")
-        header += ["supervised"] if self.supervised is not None else []
-        return header + (["explored"] if self.explored is not None else [])
+        return csv_header(self)
 
     def to_csv(self) -> str:
         """The data set as CSV text: value indices, action names (column ``action_name``).
@@ -533,28 +541,7 @@ class Dataset:
         y,x,passenger,destination,action_name,next_y,next_x,next_passenger,next_destination,episode
         0,0,1,2,east,0,1,1,2,0
         """
-        buf = io.StringIO()
-        w = csv.writer(buf, lineterminator="\n")
-        w.writerow(self.csv_header())
-        fmt = (lambda v: str(int(v))) if self.model.is_discrete else (lambda v: repr(float(v)))
-        names = self.model.actions
-        for t in range(len(self)):
-            row = (
-                [fmt(v) for v in self.states[t]]
-                + [names[int(self.actions[t])]]
-                + [fmt(v) for v in self.next_states[t]]
-            )
-            if self.rewards is not None:
-                row.append(repr(float(self.rewards[t])))
-            if self.terminated is not None:
-                row.append("1" if self.terminated[t] else "0")
-            row.append(str(int(self.episode[t])))
-            if self.supervised is not None:
-                row.append("1" if self.supervised[t] else "0")
-            if self.explored is not None:
-                row.append("1" if self.explored[t] else "0")
-            w.writerow(row)
-        return buf.getvalue()
+        return write_csv(self)
 
     @classmethod
     def from_csv(cls, text: str, model: FactoredModel | str, source: str = "<csv>") -> Dataset:
@@ -577,131 +564,7 @@ class Dataset:
         ...
         factored_reco.exceptions.DatasetError: <csv>: line 2, column action: '٣' is not an action index or name (south, north, east, west, pickup, dropoff)
         """
-        model = load_model(model)
-        reader = csv.reader(io.StringIO(text, newline=""))
-        records: list[tuple[int, list[str]]] = []  # (first line of the record, fields)
-        line = 1
-        try:
-            for fields in reader:
-                records.append((line, fields))
-                line = reader.line_num + 1
-        except csv.Error as exc:
-            raise DatasetError(f"{source}: line {line}: not valid CSV ({exc})") from None
-        if not records:
-            raise DatasetError(f"{source}: empty CSV file; the first line must be the header")
-        header = [h.strip(_BLANKS) for h in records[0][1]]
-        names = list(model.variable_names)
-        action_cols = [h for h in _ACTION_COLUMNS if h in header]
-        action_col = action_cols[0] if len(action_cols) == 1 else "action"
-        required = names + [action_col] + [f"next_{n}" for n in names]
-        optional = ["reward", "terminated", "episode", "supervised", "explored"]
-        if len(action_cols) > 1:
-            raise DatasetError(
-                f"{source}: line 1: columns {' and '.join(action_cols)} both give the action; keep one"
-            )
-        for h in header:
-            if h not in required + optional:
-                raise DatasetError(
-                    f"{source}: line 1: unknown column {h!r} (columns: {', '.join(required)}, "
-                    f"optional {', '.join(optional)}); the action column may instead be "
-                    "action_name (names) or action_index (indices)"
-                )
-        for h in required:
-            if h not in header:
-                raise DatasetError(
-                    f"{source}: line 1: missing column {h!r} (required: {', '.join(required)})"
-                )
-        if len(set(header)) != len(header):
-            dup = next(h for h in header if header.count(h) > 1)
-            raise DatasetError(f"{source}: line 1: column {dup!r} appears twice")
-        body = [(n, r) for n, r in records[1:] if r and any(c.strip(_BLANKS) for c in r)]
-        if len(body) > MAX_ROWS:
-            raise DatasetError(f"{source}: {len(body)} rows; at most {MAX_ROWS} can be read")
-        for n, r in body:
-            if len(r) != len(header):
-                raise DatasetError(
-                    f"{source}: line {n}: {len(r)} fields, the header has {len(header)}"
-                )
-        lines = [n for n, _ in body]
-        col = {h: i for i, h in enumerate(header)}
-        by_name = {a: i for i, a in enumerate(model.actions)}
-        action_list = ", ".join(model.actions)
-
-        def action_index(v: str) -> int:
-            i = _parse_int(v)
-            if not 0 <= i < model.n_actions:
-                raise ValueError(v)
-            return i
-
-        def action_any(v: str) -> int:
-            named = by_name.get(v)
-            try:
-                indexed = action_index(v)
-            except ValueError:
-                indexed = None
-            if named is not None and indexed is not None and named != indexed:
-                raise _Ambiguous(
-                    f"{v!r} is the name of action {named} and the index of action {indexed} "
-                    f"({model.actions[indexed]}); name the column action_name (names) or "
-                    "action_index (indices)"
-                )
-            if named is None and indexed is None:
-                raise ValueError(v)
-            return named if named is not None else indexed
-
-        converters = {
-            "int": (_parse_int, np.int64, "an integer (ASCII digits)"),
-            "float": (_parse_float, np.float64, "a number"),
-            "bool": (_parse_bool, bool, "0/1 or true/false"),
-            "action_name": (lambda v: by_name[v], np.int64, f"an action name ({action_list})"),
-            "action_index": (
-                action_index,
-                np.int64,
-                f"an action index 0..{model.n_actions - 1} ({action_list})",
-            ),
-            "action": (action_any, np.int64, f"an action index or name ({action_list})"),
-        }
-
-        def column(h: str, kind: str) -> np.ndarray:
-            convert, dtype, expect = converters[kind]
-            j = col[h]
-            out = []
-            for n, r in body:
-                v = r[j].strip(_BLANKS)
-                try:
-                    out.append(convert(v))
-                except (ValueError, KeyError):
-                    raise DatasetError(
-                        f"{source}: line {n}, column {h}: {v[:100]!r} is not {expect}"
-                    ) from None
-                except _Ambiguous as exc:
-                    raise DatasetError(f"{source}: line {n}, column {h}: {exc}") from None
-            return np.array(out, dtype=dtype)
-
-        vkind = "int" if model.is_discrete else "float"
-        k = len(names)
-        if body:
-            states = np.stack([column(n, vkind) for n in names], axis=1)
-            nxt = np.stack([column(f"next_{n}", vkind) for n in names], axis=1)
-        else:
-            dt = np.int64 if model.is_discrete else np.float64
-            states, nxt = np.empty((0, k), dtype=dt), np.empty((0, k), dtype=dt)
-        try:
-            return cls(
-                model,
-                states,
-                column(action_col, action_col),
-                nxt,
-                column("reward", "float") if "reward" in col else None,
-                column("terminated", "bool") if "terminated" in col else None,
-                column("episode", "int") if "episode" in col else None,
-                column("supervised", "bool") if "supervised" in col else None,
-                column("explored", "bool") if "explored" in col else None,
-                source=source,
-            )
-        except DatasetError as exc:
-            # arrays report rows; a CSV reader wants the line too
-            raise DatasetError(_with_csv_line(str(exc), lines)) from None
+        return read_csv(cls, text, load_model(model), source)
 
 
 def _read_npz(path: Path) -> dict[str, np.ndarray]:

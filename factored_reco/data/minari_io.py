@@ -14,6 +14,10 @@ Nothing is downloaded.
   transitions do not chain (``next_states[t] != states[t + 1]``), or that goes
   on after a ``terminated`` step, is split there. An episode that does not end
   in ``terminated`` ends in ``truncated``.
+- A data set's ``failed`` flags travel in the episodes' ``infos["failed"]``
+  (one entry per observation, Minari's layout: entry ``t + 1`` is step ``t``'s,
+  the reset's entry is false); a Minari dataset of another tool that has
+  ``infos["failed"]`` is read the same way.
 - The dataset's metadata records the model's name and content hash, and
   whether the data had rewards and terminal flags, so that the round trip
   gives the same arrays (episode ids renumbered ``0, 1, ...``) and a dataset
@@ -174,6 +178,9 @@ def to_minari(data: Dataset, dataset_id: str, *, root=None) -> Path:
         )
         trunc = np.zeros(len(rows), dtype=bool)
         trunc[-1] = not term[-1]
+        infos = None
+        if data.failed is not None:  # per observation: the reset's entry, then each step's
+            infos = {"failed": np.concatenate([[False], data.failed[rows]]).astype(bool)}
         buffers.append(
             EpisodeBuffer(
                 observations=obs,
@@ -183,6 +190,7 @@ def to_minari(data: Dataset, dataset_id: str, *, root=None) -> Path:
                 ).astype(np.float64),
                 terminations=term,
                 truncations=trunc,
+                infos=infos,
             )
         )
     with _datasets_root(root):
@@ -213,6 +221,7 @@ def to_minari(data: Dataset, dataset_id: str, *, root=None) -> Path:
                     "actions": list(model.actions),
                     "has_rewards": data.rewards is not None,
                     "has_terminated": data.terminated is not None,
+                    "has_failed": data.failed is not None,
                 }
             }
         )
@@ -289,7 +298,7 @@ def from_minari(dataset_id_or_path, model: FactoredModel | str, *, root=None) ->
                 fix="load it with the model it was saved for",
                 saved=True,
             )
-        parts = {k: [] for k in ("s", "a", "s2", "r", "t", "e")}
+        parts = {k: [] for k in ("s", "a", "s2", "r", "t", "e", "f")}
         for i, ep in enumerate(ds.iterate_episodes()):
             obs = np.asarray(ep.observations)
             n = len(ep.rewards)
@@ -309,6 +318,20 @@ def from_minari(dataset_id_or_path, model: FactoredModel | str, *, root=None) ->
             parts["r"].append(np.asarray(ep.rewards, dtype=np.float64))
             parts["t"].append(np.asarray(ep.terminations, dtype=bool))
             parts["e"].append(np.full(n, i, dtype=np.int64))
+            failed = (ep.infos or {}).get("failed")
+            if failed is not None:
+                failed = np.asarray(failed).reshape(-1)
+                if failed.dtype.kind not in "biu" or len(failed) != n + 1:
+                    raise DatasetError(
+                        f"{source}: episode {ep.id}: infos['failed'] has shape {failed.shape} and "
+                        f"dtype {failed.dtype}; expected {n + 1} booleans (one per observation)"
+                    )
+                parts["f"].append(failed[1:].astype(bool))
+    if parts["f"] and len(parts["f"]) != len(parts["e"]):
+        raise DatasetError(
+            f"{source}: only {len(parts['f'])} of {len(parts['e'])} episodes have infos['failed']; "
+            "give it for every episode or none"
+        )
     k = model.n_variables
     cat = {key: np.concatenate(v) if v else None for key, v in parts.items()}
     if cat["s"] is None:
@@ -329,5 +352,6 @@ def from_minari(dataset_id_or_path, model: FactoredModel | str, *, root=None) ->
         cat["r"] if has_r else None,
         cat["t"] if has_t else None,
         cat["e"],
+        failed=cat["f"],
         source=source,
     )

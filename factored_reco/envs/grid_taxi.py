@@ -555,6 +555,7 @@ class GridTaxi:
                 "destination": {"values": list(self.location_names[: self.n_destinations])},
             },
             "actions": {"names": list(ACTIONS)},
+            "failure": {},  # no step is a failure: the one end is the delivery
             "dbn": {
                 "reward": all_vars,
                 "terminal": all_vars,

@@ -24,8 +24,10 @@ The default layout (rows top to bottom, ``/`` between rows)::
 
 Every step costs ``step_reward`` (-1); reaching the episode's own goal cell
 gives ``goal_reward`` (+20) instead and ends the episode; a hazard gives
-``hazard_reward`` (-20) instead and ends it. Moves against the border stay in
-place. The transition table ``P`` (gymnasium's toy-text form) is exact, and the
+``hazard_reward`` (-20) instead and ends it, or, with ``hazard_ends=False``, a
+cliff as gymnasium's CliffWalking has: the penalty and a move back to the
+first start cell (in reading order), the episode going on. Moves against the
+border stay in place. The transition table ``P`` (gymnasium's toy-text form) is exact, and the
 environment is registered as ``factored_reco/HazardGrid-v0`` with a 50-step
 ``TimeLimit`` when :mod:`factored_reco.envs` is imported.
 
@@ -82,12 +84,24 @@ class HazardGrid:
         ordered alphabetically).
     step_reward, goal_reward, hazard_reward : float
         Reward of a step, of reaching the episode's goal, of stepping onto a hazard.
+    hazard_ends : bool
+        A hazard ends the episode (a pit); False: it sends the agent back to
+        the first start cell and the episode goes on (a cliff).
+
+    Examples
+    --------
+    >>> cliff = HazardGrid(hazard_ends=False)
+    >>> s = cliff.encode(1, 0, 0)
+    >>> d = cliff.dynamics
+    >>> cliff.decode(int(d.next_states[s, 0, 0])), float(d.rewards[s, 0, 0]), bool(d.terminated[s, 0, 0])
+    ((0, 0, 0), -20.0, False)
     """
 
     layout: str = DEFAULT_LAYOUT
     step_reward: float = -1.0
     goal_reward: float = 20.0
     hazard_reward: float = -20.0
+    hazard_ends: bool = True
 
     def __post_init__(self):
         rows = self.layout.split("/")
@@ -166,12 +180,17 @@ class HazardGrid:
             at_goal, self.goal_reward, np.where(hazard, self.hazard_reward, self.step_reward)
         )
         nxt = self.encode(r2, c2, g[:, None])
+        ends = at_goal | hazard
+        if not self.hazard_ends:  # a cliff: back to the first start cell, the episode goes on
+            sr, sc = np.argwhere(self._grid == "S")[0]
+            nxt = np.where(hazard & ~at_goal, self.encode(sr, sc, g[:, None]), nxt)
+            ends = at_goal
         start = (self._grid == "S")[r, c].astype(np.float64)
         return TabularDynamics(
             probs=np.ones((self.n_states, len(ACTIONS), 1)),
             next_states=nxt[..., None].astype(np.int64),
             rewards=reward[..., None].astype(np.float64),
-            terminated=(at_goal | hazard)[..., None],
+            terminated=ends[..., None],
             initial=start / start.sum(),
         )
 
@@ -181,14 +200,14 @@ class HazardGridEnv(gym.Env):
 
     Parameters
     ----------
-    layout, step_reward, goal_reward, hazard_reward
+    layout, step_reward, goal_reward, hazard_reward, hazard_ends
         As :class:`HazardGrid` (``env_kwargs`` of a model file may set them).
     """
 
     metadata = {"render_modes": []}
 
-    def __init__(self, layout: str = DEFAULT_LAYOUT, **rewards):
-        self.grid = HazardGrid(layout, **rewards)
+    def __init__(self, layout: str = DEFAULT_LAYOUT, **settings):
+        self.grid = HazardGrid(layout, **settings)
         dyn = self.grid.dynamics
         self.observation_space = gym.spaces.Discrete(self.grid.n_states)
         self.action_space = gym.spaces.Discrete(len(ACTIONS))

@@ -12,14 +12,18 @@ same perturbed test starts (``test_start``: ``reset``, ``uniform`` within the
 bounds, or a box ``VAR=LOW:HIGH,...``). A trial's randomness comes from
 ``task_seed(seed, n_trajectories, trial)``.
 
-An episode *succeeds* when it ends as the expert's demonstrations end:
-``success="terminated"`` (reaching a goal, as MountainCar: the episode
-terminates on a transition whose reward is at least the lowest reward of any
-terminating transition of the demonstrations, so a crash that also ends an
-episode is a *failure*, as the tabular rule of docs/reproducing-the-paper.md, "Results columns") or ``"survived"`` (not
-terminated before the time limit, as CartPole; a termination is a failure);
+A step is a *failure* by the model's ``[failure]`` rule (SPEC.md, "Episode
+ends and failures"; without the table, the default rule with the best end of
+one reference set of demonstrations drawn once per experiment from its seed,
+never each trial's own); an episode *fails* when one of its steps is a
+failure (``frac_episodes_failed``, also written as ``failure_rate``), and
+``failures_per_episode`` counts the failure steps, as in the tabular
+experiment. An episode *succeeds* when it ends as the expert's demonstrations
+end: ``success="terminated"`` (reaching a goal, as MountainCar: it
+terminates without a failure) or ``"survived"`` (not terminated before the
+time limit, as CartPole, whose model declares ``every_end = true``);
 ``"auto"`` picks the one most demonstrations show. Episodes cut by the time
-limit are neither.
+limit do not succeed under ``terminated``.
 
 The environment's own reset options vary its starts without a box:
 ``demo_reset_options`` and ``test_reset_options`` (``KEY=VALUE,...``) go to
@@ -64,6 +68,7 @@ from factored_reco.continuous.collect import (
 )
 from factored_reco.continuous.distances import MEASURES, SCALES
 from factored_reco.continuous.transition import AbstractTransition
+from factored_reco.data.failures import failure_definition, failure_judge
 from factored_reco.exceptions import ConfigError
 from factored_reco.experiments.config import ExperimentConfig
 from factored_reco.experiments.navigation import plot_figure6
@@ -78,6 +83,7 @@ __all__ = [
     "fit_task",
     "rollout_env",
     "episode_outcomes",
+    "failure_reference",
     "write_outputs",
     "COLUMNS",
 ]
@@ -90,6 +96,8 @@ COLUMNS = (
     "mean_reward",
     "success_rate",
     "failure_rate",
+    "frac_episodes_failed",
+    "failures_per_episode",
     "mean_length",
     "frac_imitation_steps",
     "frac_recovery_steps",
@@ -240,11 +248,14 @@ def rollout_env(
     max_steps: int | None,
     allow_env_module=(),
     reset_options: dict | None = None,
+    judge=None,
 ) -> dict:
     """Run ``n`` episodes of ``policy`` in ``[model] env`` at once (one env each, batched decisions).
 
-    Returns ``returns, lengths, terminated, last_rewards`` per episode and the
-    decision ``sources`` of every step.
+    Returns ``returns, lengths, terminated, last_rewards, failures`` per
+    episode (``failures``: the steps ``judge(rewards, terminated)`` flags,
+    :func:`~factored_reco.data.failures.failure_judge`; zeros without one) and
+    the decision ``sources`` of every step.
     """
 
     envs = [make_env(model, max_steps, allow_env_module=allow_env_module) for _ in range(n)]
@@ -266,6 +277,7 @@ def rollout_env(
         states[i] = _map_obs(model, obs, tol, clipped, f"{model.env} test episode {i}")
     returns, lengths, last = np.zeros(n), np.zeros(n, dtype=np.int64), np.zeros(n)
     terminated = np.zeros(n, dtype=bool)
+    failures = np.zeros(n, dtype=np.int64)
     alive = np.arange(n)
     sources = []
     decide = getattr(policy, "decide_batch", None)
@@ -286,6 +298,8 @@ def rollout_env(
             states[i] = _map_obs(model, obs, tol, clipped, f"{model.env} test episode {i}")
             if term:
                 terminated[i] = True
+            if judge is not None:
+                failures[i] += bool(judge(np.array([float(r)]), np.array([bool(term)]))[0])
             if not (term or trunc):
                 keep.append(i)
         alive = np.array(keep, dtype=np.int64)
@@ -296,31 +310,55 @@ def rollout_env(
         "lengths": lengths,
         "terminated": terminated,
         "last_rewards": last,
+        "failures": failures,
         "sources": np.concatenate(sources) if sources else np.zeros(0, dtype=np.int64),
     }
 
 
-def episode_outcomes(out: dict, success: str, floor: float) -> tuple[np.ndarray, np.ndarray]:
-    """Per episode of :func:`rollout_env`: (succeeded, failed); truncated episodes are neither.
+def episode_outcomes(out: dict, success: str) -> tuple[np.ndarray, np.ndarray]:
+    """Per episode of :func:`rollout_env`: (succeeded, failed).
 
-    ``success="terminated"``: an episode that terminates with a last reward
-    of at least ``floor`` (the lowest reward of a terminating demonstration
-    transition) succeeds, one that terminates lower fails.
-    ``"survived"``: an episode that was not terminated succeeds, one that was fails.
+    An episode fails when one of its steps is a failure (``out["failures"]``,
+    the one definition). ``success="terminated"``: an episode that terminates
+    without a failure succeeds; ``"survived"``: one that was not terminated
+    succeeds (it ran to the time limit).
 
     Examples
     --------
-    >>> out = {"terminated": np.array([True, True, False]), "last_rewards": np.array([100.0, -100.0, -1.0])}
-    >>> [v.tolist() for v in episode_outcomes(out, "terminated", 100.0)]
+    >>> out = {"terminated": np.array([True, True, False]), "failures": np.array([0, 1, 0])}
+    >>> [v.tolist() for v in episode_outcomes(out, "terminated")]
     [[True, False, False], [False, True, False]]
-    >>> [v.tolist() for v in episode_outcomes(out, "survived", 100.0)]
-    [[False, False, True], [True, True, False]]
+    >>> [v.tolist() for v in episode_outcomes(out, "survived")]
+    [[False, False, True], [False, True, False]]
     """
     term = np.asarray(out["terminated"], dtype=bool)
+    failed = np.asarray(out["failures"]) > 0
     if success == "survived":
-        return ~term, term
-    good = np.asarray(out["last_rewards"], dtype=np.float64) >= floor
-    return term & good, term & ~good
+        return ~term, failed
+    return term & ~failed, failed
+
+
+def failure_reference(cfg: ContinuousConfig):
+    """The data the default failure rule compares with: demonstrations drawn once per experiment.
+
+    ``max(cfg.trajectories)`` expert trajectories from ``demo_start``, from
+    the experiment's seed alone (never a trial's); None when the model
+    declares ``[failure]``.
+    """
+    model = load_model(cfg.model)
+    if model.failure is not None:
+        return None
+    data, _ = collect_continuous(
+        model,
+        load_expert(cfg.expert),
+        max(cfg.trajectories),
+        int(task_seed(cfg.seed, 0, 0, 0xFA11).generate_state(1)[0]),
+        start=_start(model, cfg.demo_start),
+        max_steps=cfg.max_steps or None,
+        reset_options=parse_reset_options(cfg.demo_reset_options),
+        allow_env_module=cfg.allow_env_module,
+    )
+    return data
 
 
 def fit_task(config: dict, n: int, trial: int) -> dict:
@@ -329,8 +367,9 @@ def fit_task(config: dict, n: int, trial: int) -> dict:
     Returns a dict: ``config`` (a :class:`ContinuousConfig`), ``model``,
     ``data``, ``agents`` (name -> policy, in :meth:`ContinuousConfig.agent_names`
     order), ``test_seed`` (the seed sequence of the test starts), ``success``
-    (the resolved rule) and ``floor`` (the lowest terminating reward of the
-    demonstrations).
+    (the resolved rule) and ``judge`` (the failure steps of test episodes:
+    :func:`~factored_reco.data.failures.failure_judge` with
+    :func:`failure_reference`).
     """
     import torch
 
@@ -362,8 +401,7 @@ def fit_task(config: dict, n: int, trial: int) -> dict:
     if success == "auto":
         ends = np.r_[data.episode[1:] != data.episode[:-1], True]
         success = "terminated" if np.mean(data.terminated[ends]) >= 0.5 else "survived"
-    # the tabular rule (docs/reproducing-the-paper.md, "Results columns"): a termination below every terminating reward of the demonstrations is a failure
-    floor = float(data.rewards[data.terminated].min()) if data.terminated.any() else -np.inf
+    judge = failure_judge(model, failure_reference(cfg))
     imitation = ContinuousImitationAgent(cfg.hidden, cfg.imitation_epochs, seed=ls).fit(data)
     agents = {"expert": expert, "imitation": imitation}
     names = cfg.resolved_abstractions(model)
@@ -428,7 +466,7 @@ def fit_task(config: dict, n: int, trial: int) -> dict:
         "agents": {name: agents[name] for name in cfg.agent_names(model)},
         "test_seed": test_ss,
         "success": success,
-        "floor": floor,
+        "judge": judge,
         "safe_abstractions": safe,
     }
 
@@ -440,7 +478,7 @@ def run_task(config: dict, task: dict) -> list[dict]:
     n, trial = int(task["n_trajectories"]), int(task["trial"])
     fit = fit_task(config, n, trial)
     cfg, model, data, agents = fit["config"], fit["model"], fit["data"], fit["agents"]
-    success, floor, test_ss = fit["success"], fit["floor"], fit["test_seed"]
+    success, judge, test_ss = fit["success"], fit["judge"], fit["test_seed"]
     max_steps = cfg.max_steps or None
     rows = []
     for name in cfg.agent_names(model):
@@ -453,8 +491,9 @@ def run_task(config: dict, task: dict) -> list[dict]:
             max_steps,
             cfg.allow_env_module,
             parse_reset_options(cfg.test_reset_options),
+            judge=judge,
         )
-        ok, failed = episode_outcomes(out, success, floor)
+        ok, failed = episode_outcomes(out, success)
         src = out["sources"]
         steps = max(len(src), 1)
         is_reco = name.startswith("reco")
@@ -466,6 +505,8 @@ def run_task(config: dict, task: dict) -> list[dict]:
                 "mean_reward": float(out["returns"].mean()),
                 "success_rate": float(ok.mean()),
                 "failure_rate": float(failed.mean()),
+                "frac_episodes_failed": float(failed.mean()),
+                "failures_per_episode": float(out["failures"].mean()),
                 "mean_length": float(out["lengths"].mean()),
                 "frac_imitation_steps": float(np.sum(src == IMITATION) / steps)
                 if name != "expert"
@@ -505,6 +546,16 @@ def run(
     )
 
 
+def _failure_words(cfg: ContinuousConfig) -> str:
+    model = load_model(cfg.model)
+    if model.failure is not None:
+        return failure_definition(model)
+    return (
+        "an episode end whose reward is below the best end's in the reference demonstrations "
+        f"({max(cfg.trajectories)} expert trajectories drawn once from the seed)"
+    )
+
+
 def _start_text(start: str, options: str) -> str:
     return f"{start} (reset options {options})" if options else start
 
@@ -517,6 +568,7 @@ def write_outputs(rows, out_dir, cfg: ContinuousConfig, command=None, seconds=No
         "mean_reward",
         "success_rate",
         "failure_rate",
+        "failures_per_episode",
         "mean_length",
         "frac_imitation_steps",
         "frac_recovery_steps",
@@ -526,11 +578,11 @@ def write_outputs(rows, out_dir, cfg: ContinuousConfig, command=None, seconds=No
         "mean_reward": ("Mean episode return", 1.0, "{:.1f}"),
         "success_rate": (f"Percent of test episodes that succeed ({cfg.success})", 100.0, "{:.1f}"),
         "failure_rate": (
-            "Percent of test episodes that fail (terminated below every terminating reward of the "
-            "demonstrations, or terminated at all when success is survival)",
+            "Percent of test episodes with a failure step",
             100.0,
             "{:.1f}",
         ),
+        "failures_per_episode": ("Failure steps per episode", 1.0, "{:.2f}"),
         "frac_imitation_steps": (
             "Percent of steps chosen by the imitation policy in distribution",
             100.0,
@@ -550,6 +602,8 @@ def write_outputs(rows, out_dir, cfg: ContinuousConfig, command=None, seconds=No
         f"test episodes `{_start_text(cfg.test_start, cfg.test_reset_options)}`; "
         f"thresholds data-relative (quantiles {cfg.quantile_d}, {cfg.quantile_mu}, scale {cfg.scale}); "
         f"PPO {cfg.ppo_timesteps} steps; seed {cfg.seed}; the full configuration is in config.json.\n\n"
+        f"A failure is {_failure_words(cfg)}; an episode fails when one of its steps does "
+        "(`failure_rate`, the same as `frac_episodes_failed`).\n\n"
         + (f"Command: `{command}`\n\n" if command else "")
         + (f"Wall time: {seconds:.0f} s\n\n" if seconds is not None else "")
     )

@@ -16,8 +16,10 @@ each alone or with ``+aggregation``; default: ``imitation``, ``reco_dynamic``
 and ``reco_safe``, with and without aggregation.
 
 Outputs (``--out DIR``): ``results.csv`` with one row per (agent, data size,
-trial, episode index): ``requests``, ``reward``, ``failed`` (the tabular
-experiment's rule, :func:`~factored_reco.experiments.tabular.failure_threshold`),
+trial, episode index): ``requests``, ``reward``, ``failed`` (at least one
+failure step, by the tabular experiment's definition:
+:func:`~factored_reco.experiments.tabular.failure_outcomes`), ``failures``
+(failure steps),
 ``steps``, the size of ``S_D`` after the episode, and how the agent was
 refitted (``refits_full``, ``refits_columns``, ``refits_unchanged``:
 recovery MDPs solved again, solved again on some contexts, reused;
@@ -64,9 +66,10 @@ from factored_reco.experiments.summary import summary_markdown
 from factored_reco.experiments.tabular import (
     TabularConfig,
     _context,
+    _failure_text,
     agent_seed,
     cell_inputs,
-    failure_threshold,
+    failure_outcomes,
 )
 
 __all__ = [
@@ -94,6 +97,7 @@ COLUMNS = (
     "requests",
     "reward",
     "failed",
+    "failures",
     "steps",
     "n_states_in_data",
     "refits_full",
@@ -225,14 +229,14 @@ def _run_task(config: dict, task: dict) -> list[dict]:
     n = int(task["n_trajectories"])
     K = cfg.episodes
     # one deployed agent per (trial, agent name)
-    runs = []  # (trial, name, agent, starts, keys, threshold, aggregate)
+    runs = []  # (trial, name, agent, starts, keys, aggregate)
+    failure = failure_outcomes(tab)
     for trial in range(int(task["trial_start"]), int(task["trial_stop"])):
         data, starts, roll_ss = cell_inputs(tab, n, trial)
-        threshold = failure_threshold(data)
         for name in cfg.agents:
             agent = _make(name, model, data, cfg)
             keys = episode_keys(agent_seed(roll_ss, name), K)
-            runs.append((trial, name, agent, starts, keys, threshold, name.endswith(AGGREGATION)))
+            runs.append((trial, name, agent, starts, keys, name.endswith(AGGREGATION)))
     rows = []
     for k in range(K):
         tables = [_table(r[2], states, expert.actions_, A) for r in runs]
@@ -247,12 +251,13 @@ def _run_task(config: dict, task: dict) -> list[dict]:
             keys=np.array([r[4][k] for r in runs], dtype=np.uint64),
             max_steps=cfg.max_steps,
             log_requests=True,
-            takeover=np.array([r[6] for r in runs], dtype=bool),
+            takeover=np.array([r[5] for r in runs], dtype=bool),
             covered=covered,
             supervisor_actions=expert.actions_,
+            failure=failure,
         )
         log = out.request_log
-        for i, (trial, name, agent, _, _, threshold, aggregate) in enumerate(runs):
+        for i, (trial, name, agent, _, _, aggregate) in enumerate(runs):
             kinds = {"full": 0, "columns": 0, "unchanged": 0}
             seconds = 0.0
             mine = log["episode"] == i
@@ -267,13 +272,14 @@ def _run_task(config: dict, task: dict) -> list[dict]:
                     log["terminated"][mine],
                     np.full(int(mine.sum()), k, dtype=np.int64),
                     np.ones(int(mine.sum()), dtype=bool),
+                    failed=log["failed"][mine],
                     source="<answers>",
                 )
                 agent.update(answers)
                 seconds = time.perf_counter() - t0
                 for info in getattr(agent, "last_update_", {}).get("abstractions", {}).values():
                     kinds[info["kind"]] += 1
-            failed = bool(out.terminated[i] and out.end_rewards[i] < threshold)
+            failures = int(out.failures[i])
             rows.append(
                 {
                     "agent": name,
@@ -282,7 +288,8 @@ def _run_task(config: dict, task: dict) -> list[dict]:
                     "episode": k,
                     "requests": int(out.requests[i]),
                     "reward": float(out.returns[i]),
-                    "failed": int(failed),
+                    "failed": int(failures > 0),
+                    "failures": failures,
                     "steps": int(out.steps[i]),
                     "n_states_in_data": int(getattr(agent, "imitation_", agent).data_.n_visited),
                     "refits_full": kinds["full"],
@@ -343,7 +350,7 @@ def first_last_tenth(rows, episodes: int) -> list[dict]:
 
     Returns rows with ``agent``, ``n_trajectories``, ``trial``,
     ``requests_first_tenth``, ``requests_last_tenth``, ``requests_total``,
-    ``reward_mean``, ``failed_share``, ``refits_full``, ``refits_columns``,
+    ``reward_mean``, ``failed_share``, ``failures_per_episode``, ``refits_full``, ``refits_columns``,
     ``update_ms`` (mean per update).
     """
     tenth = max(1, episodes // 10)
@@ -367,6 +374,10 @@ def first_last_tenth(rows, episodes: int) -> list[dict]:
                 "requests_total": float(req.sum()),
                 "reward_mean": float(np.mean([float(r["reward"]) for r in g])),
                 "failed_share": float(np.mean([float(r["failed"]) for r in g])),
+                # rows written before the failures column count as one failure per failed episode
+                "failures_per_episode": float(
+                    np.mean([float(r.get("failures", r["failed"])) for r in g])
+                ),
                 "refits_full": float(sum(int(r["refits_full"]) for r in g)),
                 "refits_columns": float(sum(int(r["refits_columns"]) for r in g)),
                 "update_ms": 1000.0 * sum(float(r["update_seconds"]) for r in g) / max(updates, 1),
@@ -382,6 +393,7 @@ SUMMARY_METRICS = {
     "requests_total": ("Requests in all episodes", 1.0, "{:.1f}"),
     "reward_mean": ("Mean episode reward", 1.0, "{:.2f}"),
     "failed_share": ("Percent of episodes that failed", 100.0, "{:.1f}"),
+    "failures_per_episode": ("Failure steps per episode", 1.0, "{:.2f}"),
     "refits_full": ("Recovery MDPs solved again in full (all episodes)", 1.0, "{:.1f}"),
     "refits_columns": (
         "Recovery MDPs re-solved on some contexts only (all episodes)",
@@ -422,7 +434,8 @@ def write_outputs(rows, out_dir, cfg: DeploymentConfig, command: str | None = No
     metrics = [
         m
         for m in SUMMARY_METRICS
-        if m != "failed_share" or any(r["failed_share"] for r in per_trial)
+        if m not in ("failed_share", "failures_per_episode")
+        or any(r["failed_share"] for r in per_trial)
     ]
     if not any(r["refits_full"] or r["refits_columns"] for r in per_trial):
         metrics = [m for m in metrics if not m.startswith("refits") and m != "update_ms"]
@@ -432,6 +445,8 @@ def write_outputs(rows, out_dir, cfg: DeploymentConfig, command: str | None = No
         f"{cfg.seed}; episodes capped at {cfg.max_steps} steps; the expert answers every "
         "request; `+aggregation`: the answers of each episode are added to the agent's data "
         "before the next (HG-DAgger). The full configuration is in config.json.\n\n"
+        f"A failure is {_failure_text(cfg.tabular())}; an episode fails when one of its steps "
+        "does.\n\n"
         + (f"Command: `{command}`\n\n" if command else "")
         + "Columns: expert trajectories the agents start from.\n\n"
         + summary_markdown(per_trial, metrics=metrics, labels=SUMMARY_METRICS)

@@ -37,6 +37,7 @@ import numpy as np
 from factored_reco._io import atomic_write_text
 from factored_reco.continuous.distances import MEASURES
 from factored_reco.continuous.transition import AbstractTransition
+from factored_reco.data.failures import failure_judge
 from factored_reco.exceptions import ConfigError
 from factored_reco.experiments.config import ExperimentConfig
 from factored_reco.experiments.config import apply_overrides as _apply_overrides
@@ -75,6 +76,8 @@ COLUMNS = (
     "success_rate",
     "crash_rate",
     "timeout_rate",
+    "frac_episodes_failed",
+    "failures_per_episode",
     "mean_length",
     "frac_recovery_steps",
     "frac_fallback_steps",
@@ -305,9 +308,13 @@ def run_task(config: dict, task: dict) -> list[dict]:
     data, agents, seeds = fit_agents(cfg, n, trial)
     starts = _test_starts(cfg, seeds)
     rows = []
+    judge = failure_judge(data.model)  # the model's [failure]: a crash
     for name in cfg.agent_names():
         batch = rollout_navigation(_expert().params, agents[name], starts)
         steps = max(len(batch.sources), 1)
+        fails = np.bincount(
+            batch.episode, weights=judge(batch.rewards, batch.terminated), minlength=len(starts)
+        )
         rows.append(
             {
                 "agent": name,
@@ -317,6 +324,8 @@ def run_task(config: dict, task: dict) -> list[dict]:
                 "success_rate": float(np.mean(batch.outcomes == OUTCOME_GOAL)),
                 "crash_rate": float(np.mean(batch.outcomes == OUTCOME_CRASH)),
                 "timeout_rate": float(np.mean(batch.outcomes == OUTCOME_TIMEOUT)),
+                "frac_episodes_failed": float(np.mean(fails > 0)),
+                "failures_per_episode": float(fails.mean()),
                 "mean_length": float(batch.lengths.mean()),
                 "frac_recovery_steps": float(np.sum(batch.sources == RECOVERY) / steps)
                 if name.startswith("reco")

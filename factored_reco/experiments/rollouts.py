@@ -157,8 +157,11 @@ class RolloutResult:
     request_log : dict of arrays, or None
         With ``log_requests=True``: every requested step, as arrays
         ``episode`` (index into the inputs), ``state``, ``action`` (the
-        supervisor's), ``next_state``, ``reward``, ``terminated``, in the order
-        the steps were taken (by step, then by episode).
+        supervisor's), ``next_state``, ``reward``, ``terminated``, ``failed``,
+        in the order the steps were taken (by step, then by episode).
+    failures : int64 (n,)
+        Failure steps of each episode (by the ``failure`` table given; zeros
+        without one).
     """
 
     returns: np.ndarray
@@ -167,6 +170,7 @@ class RolloutResult:
     terminated: np.ndarray
     end_rewards: np.ndarray
     request_log: dict | None = None
+    failures: np.ndarray | None = None
 
 
 def _stack(tables: Sequence[PolicyTable], n_states: int, n_actions: int):
@@ -197,6 +201,7 @@ def rollout_tables(
     takeover=None,
     covered=None,
     supervisor_actions=None,
+    failure=None,
 ) -> RolloutResult:
     """Roll out episodes of many supervised tabular agents in one vectorized loop.
 
@@ -229,6 +234,11 @@ def rollout_tables(
         Per table, the states where a takeover ends (the agent's ``S_D``).
     supervisor_actions : int array (S,), optional
         The supervisor's action in every state (during a takeover).
+    failure : bool array (S, A, K), optional
+        Which outcomes of the dynamics' tables are failure steps (the
+        model's rule on ``dynamics.rewards`` and ``dynamics.terminated``,
+        :func:`~factored_reco.data.failures.failure_judge`); counted per
+        episode in :attr:`RolloutResult.failures`.
 
     Returns
     -------
@@ -273,6 +283,13 @@ def rollout_tables(
     nxt = dynamics.next_states.reshape(S * A, K)
     rew = dynamics.rewards.reshape(S * A, K)
     term = dynamics.terminated.reshape(S * A, K)
+    fail = None
+    if failure is not None:
+        fail = np.asarray(failure, dtype=bool)
+        if fail.shape != (S, A, K):
+            raise ConfigError(f"failure must have shape ({S}, {A}, {K}); got {fail.shape}")
+        fail = fail.reshape(S * A, K)
+    failures = np.zeros(n, dtype=np.int64)
     outcome_cdf = np.cumsum(dynamics.probs.reshape(S * A, K), axis=1) if K > 1 else None
 
     def uniforms(live_keys, count, t, stream):
@@ -309,15 +326,27 @@ def rollout_tables(
             requests[live] += asked
             sa = s * A + a
             if K == 1:
-                s2, r, done = nxt[sa, 0], rew[sa, 0], term[sa, 0]
+                k = np.zeros(len(sa), dtype=np.int64)
             else:
                 u = uniforms(k_live, len(live), t, 1)
                 k = np.minimum((u[:, None] >= outcome_cdf[sa]).sum(axis=1), K - 1)
-                s2, r, done = nxt[sa, k], rew[sa, k], term[sa, k]
+            s2, r, done = nxt[sa, k], rew[sa, k], term[sa, k]
             returns[live] += r
+            f = fail[sa, k] if fail is not None else np.zeros(len(sa), dtype=bool)
+            failures[live] += f
             if log_requests:
                 if asked.any():
-                    log.append((live[asked], s[asked], a[asked], s2[asked], r[asked], done[asked]))
+                    log.append(
+                        (
+                            live[asked],
+                            s[asked],
+                            a[asked],
+                            s2[asked],
+                            r[asked],
+                            done[asked],
+                            f[asked],
+                        )
+                    )
             if done.any():
                 ended = live[done]
                 steps[ended] = t + 1
@@ -332,10 +361,10 @@ def rollout_tables(
             s = s2
     request_log = None
     if log_requests:
-        names = ("episode", "state", "action", "next_state", "reward", "terminated")
-        dtypes = (np.int64, np.int64, np.int64, np.int64, np.float64, bool)
+        names = ("episode", "state", "action", "next_state", "reward", "terminated", "failed")
+        dtypes = (np.int64, np.int64, np.int64, np.int64, np.float64, bool, bool)
         request_log = {
             k: (np.concatenate([e[i] for e in log]) if log else np.zeros(0, dtype=dt)).astype(dt)
             for i, (k, dt) in enumerate(zip(names, dtypes))
         }
-    return RolloutResult(returns, requests, steps, terminated, end_rewards, request_log)
+    return RolloutResult(returns, requests, steps, terminated, end_rewards, request_log, failures)

@@ -52,10 +52,11 @@ METRICS = {
     "requests_per_episode": ("Requests per episode", 1.0, "{:.2f}"),
     "mean_reward": ("Mean episode reward", 1.0, "{:.2f}"),
     "frac_episodes_failed": ("Percent of episodes that failed", 100.0, "{:.1f}"),
+    "failures_per_episode": ("Failure steps per episode", 1.0, "{:.2f}"),
 }
 
 #: Metrics shown only where some row has a nonzero value (no failures: no failure table).
-OPTIONAL_METRICS = ("frac_episodes_failed",)
+OPTIONAL_METRICS = ("frac_episodes_failed", "failures_per_episode")
 
 
 def shown_metrics(rows: Sequence[dict], metrics: Sequence[str] | None = None) -> list[str]:

@@ -22,11 +22,16 @@ abstraction (default: every declared one), ``reco_dynamic`` (Algorithm 1 over
 all of them) and ``reco_safe`` (Dynamic RECO over the abstractions the
 consistency report calls safe).
 
-Failed episodes. An episode *fails* when it terminates (is not cut by the
-step cap) on a transition whose reward is below the lowest reward of any
-terminating transition in that trial's expert data: the expert never ended an
-episode that way. Where the data has no terminating transition, no episode
-counts as failed.
+Failed episodes. A step is a *failure* by the model's ``[failure]`` rule
+(SPEC.md, "Episode ends and failures"; a cliff's ``reward_below`` fires on a
+step that does not end the episode); an episode *fails* when at least one of
+its steps is a failure (``frac_episodes_failed``), and ``failures_per_episode``
+counts the failure steps. Without a ``[failure]`` table the default rule
+applies, an end whose reward is below the best end's, with the best end of
+one fixed reference: the expert's demonstrations of the largest data size,
+drawn once per experiment from its seed (:func:`failure_reference`), never
+each trial's own data, so a fixed policy fails as often whatever the trial's
+data size.
 
 Start states and episode limits: ``start="reset"`` is the environment's own
 reset distribution; ``start="uniform"`` draws from the states an episode can be
@@ -98,7 +103,8 @@ __all__ = [
     "run_cell_tables",
     "cell_inputs",
     "agent_seed",
-    "failure_threshold",
+    "failure_reference",
+    "failure_outcomes",
     "quick_config",
     "QUICK",
     "write_outputs",
@@ -125,6 +131,7 @@ COLUMNS = (
     "frac_episodes_with_request",
     "requests_per_episode",
     "frac_episodes_failed",
+    "failures_per_episode",
     "mean_steps",
     "n_transitions",
     "n_states_in_data",
@@ -336,21 +343,79 @@ def cell_inputs(cfg: TabularConfig, n_trajectories: int, trial: int):
     return data, starts, roll_ss
 
 
-def failure_threshold(data) -> float:
-    """The lowest reward of a terminating transition in ``data`` (``-inf`` when there is none).
+#: Spawn key of the reference demonstrations (three parts: never a cell's two).
+_REFERENCE_KEY = (0, 0, 0xFA11)
 
-    An episode that terminates on a transition whose reward is below it has
-    failed: the expert never ended an episode that way.
+
+def failure_reference(cfg: TabularConfig):
+    """The fixed data the default failure rule compares with: one expert data set per experiment.
+
+    ``max(cfg.trajectories)`` expert trajectories from ``cfg.start``, drawn
+    from the experiment's seed alone (not from any cell's), so every trial
+    and data size judges its episodes against the same best end. None when
+    the model declares ``[failure]`` (its rule needs no reference).
 
     Examples
     --------
-    >>> from factored_reco.data.collection import collect
-    >>> failure_threshold(collect("taxi", 3, seed=0))   # taxi ends only on a delivery, +20
-    20.0
+    >>> failure_reference(TabularConfig(model="hazard_grid")) is None   # it declares [failure]
+    True
     """
-    if data.rewards is None or data.terminated is None or not data.terminated.any():
-        return float("-inf")
-    return float(data.rewards[data.terminated].min())
+    cfg = cfg.validate()
+    model = config_model(cfg)
+    if model.failure is not None:
+        return None
+    return _reference(
+        cfg.model, cfg.allow_env_module, max(cfg.trajectories), cfg.start, cfg.seed, cfg.max_steps
+    )
+
+
+@functools.lru_cache(maxsize=8)
+def _reference(model_name, allow_env_module, n, start, seed, max_steps):
+    from factored_reco.data.collection import collect
+
+    model, dyn, expert = _context(model_name, allow_env_module)[:3]
+    rng = np.random.default_rng(task_seed(seed, *_REFERENCE_KEY))
+    return collect(
+        model, n, rng, start=start, expert=expert, dynamics=dyn, max_steps=max_steps, warn=False
+    )
+
+
+def _failure_text(cfg: TabularConfig) -> str:
+    """What counts as a failure in this experiment, in words (for the summaries)."""
+    from factored_reco.data.failures import best_end_reward, failure_definition
+
+    model = config_model(cfg)
+    ref = failure_reference(cfg)
+    if ref is None:
+        return failure_definition(model)
+    best = best_end_reward(ref)
+    return (
+        "an episode end whose reward is below the best end's in the reference demonstrations "
+        f"({max(cfg.trajectories)} expert trajectories drawn once from the seed; best end "
+        + ("none: no step fails" if best is None else f"{best:g}")
+        + ")"
+    )
+
+
+def failure_outcomes(cfg: TabularConfig) -> np.ndarray:
+    """Which outcomes of the environment's tables are failure steps: bool ``(S, A, K)``.
+
+    The model's ``[failure]`` rule on the tables' rewards and ends, or the
+    default rule with the best end of :func:`failure_reference`
+    (:func:`~factored_reco.data.failures.failure_judge`).
+
+    Examples
+    --------
+    >>> out = failure_outcomes(TabularConfig(model="hazard_grid"))
+    >>> out.shape[:2], bool(out.any())                  # the hazards
+    ((70, 4), True)
+    """
+    from factored_reco.data.failures import failure_judge
+
+    cfg = cfg.validate()
+    model, dyn = _context(cfg.model, cfg.allow_env_module)[:2]
+    judge = failure_judge(model, failure_reference(cfg))
+    return np.asarray(judge(dyn.rewards, dyn.terminated), dtype=bool).reshape(dyn.rewards.shape)
 
 
 def _fbrl_class():
@@ -485,13 +550,12 @@ def _run_task(config: dict, task: dict) -> list[dict]:
     for trial in trials:
         data, st, roll_ss = cell_inputs(cfg, n, trial)
         cell_tables = run_cell_tables(cfg, data, roll_seed=roll_ss)
-        threshold = failure_threshold(data)
         for name, table in cell_tables.items():
             tix.append(np.full(E, len(tables)))
             tables.append(table)
             starts.append(st)
             keys.append(episode_keys(agent_seed(roll_ss, name), E))
-            cells.append((trial, name, len(data), data.n_visited, threshold))
+            cells.append((trial, name, len(data), data.n_visited))
     out = rollout_tables(
         dyn,
         tables,
@@ -499,12 +563,13 @@ def _run_task(config: dict, task: dict) -> list[dict]:
         table_index=np.concatenate(tix),
         keys=np.concatenate(keys),
         max_steps=cfg.max_steps,
+        failure=failure_outcomes(cfg),
     )
     rows = []
-    for i, (trial, name, n_tr, n_sd, threshold) in enumerate(cells):
+    for i, (trial, name, n_tr, n_sd) in enumerate(cells):
         sl = slice(i * E, (i + 1) * E)
         req = out.requests[sl]
-        failed = out.terminated[sl] & (out.end_rewards[sl] < threshold)
+        fails = out.failures[sl]
         rows.append(
             {
                 "agent": name,
@@ -513,7 +578,8 @@ def _run_task(config: dict, task: dict) -> list[dict]:
                 "mean_reward": float(out.returns[sl].mean()),
                 "frac_episodes_with_request": float(np.mean(req > 0)),
                 "requests_per_episode": float(req.mean()),
-                "frac_episodes_failed": float(np.mean(failed)),
+                "frac_episodes_failed": float(np.mean(fails > 0)),
+                "failures_per_episode": float(fails.mean()),
                 "mean_steps": float(out.steps[sl].mean()),
                 "n_transitions": n_tr,
                 "n_states_in_data": n_sd,
@@ -586,6 +652,7 @@ def write_outputs(
         f"Model: {cfg.model}; start states: {cfg.start}; gamma_O = {cfg.gamma_o}; "
         f"seed {cfg.seed}; episodes capped at {cfg.max_steps} steps; "
         "the full configuration is in config.json.\n\n"
+        f"A failure is {_failure_text(cfg)}; an episode fails when one of its steps does.\n\n"
         + (f"Command: `{command}`\n\n" if command else "")
     )
     text = (

@@ -36,12 +36,15 @@ edges in the written DBN, ``"optimistic"`` drops them.
 
 Failures
 --------
-The data has no failure flag. With ``failure="auto"`` the failure node is
-copied from the input model when it declares one (what counts as a failure is
-the user's knowledge), else learned from the reward rule of
-:func:`~factored_reco.consistency.failing_ends` (an end that pays less than
-the best end in the data) when the data has rewards and ends, else left
-undeclared (every end a possible failure). The reward and episode-end nodes
+A failure is a step (an end or not: a cliff) by the one definition of
+:func:`~factored_reco.data.failures.failure_steps`: the data's ``failed``
+column, else the model's ``[failure]`` rule, else the default rule (an end
+that pays less than the best end in the data). With ``failure="auto"`` the
+failure node's parents are learned per action from the ``failed`` column or
+the declared rule (facts the data holds); without either, they are copied
+from the input model when it declares them (what counts as a failure is the
+user's knowledge), else learned from the default rule when the data has
+rewards and ends, else left undeclared (every end a possible failure). The reward and episode-end nodes
 are learned when the data has rewards and ``terminated``; otherwise the input
 model's declarations are copied.
 

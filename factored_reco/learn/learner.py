@@ -15,8 +15,9 @@ from pathlib import Path
 import numpy as np
 
 from factored_reco._validation import as_rng
-from factored_reco.consistency._empirical import _Context, _nodes
+from factored_reco.consistency._empirical import _Context, _nodes, known_failures
 from factored_reco.data.dataset import Dataset
+from factored_reco.data.failures import failure_source
 from factored_reco.exceptions import ConfigError, DatasetError, ModelMismatchError
 from factored_reco.learn.results import LearnedDBN, LearnedEdge
 from factored_reco.learn.search import (
@@ -100,9 +101,13 @@ def learn_dbn(
         Randomness of the Monte Carlo tests.
     failure : {"auto", "copy", "learn", "none"}
         The failure node: copied from the input model, learned from the
-        reward rule (:func:`~factored_reco.consistency.failing_ends`), or left
-        undeclared; ``"auto"`` copies when the input declares one, learns when
-        the data has rewards and ends, else leaves it undeclared.
+        failure steps of the data (:func:`~factored_reco.data.failures.failure_steps`:
+        the data's ``failed`` column, the model's ``[failure]`` rule, or the
+        default rule), or left undeclared. ``"auto"`` learns it from the
+        ``failed`` column or the declared rule when the data holds what the
+        rule reads; else copies it when the input declares failure parents;
+        else learns it from the default rule when the data has rewards and
+        ends; else leaves it undeclared.
 
     Returns
     -------
@@ -117,7 +122,8 @@ def learn_dbn(
         The model is not tabular.
     ConfigError
         An argument out of range, ``failure="copy"`` for a model without a
-        failure node, or ``failure="learn"`` without rewards and ends.
+        failure node, or ``failure="learn"`` on data that does not say which
+        steps fail (no ``failed`` column, and not the columns the rule reads).
 
     Examples
     --------
@@ -165,19 +171,24 @@ def learn_dbn(
     if len(datasets) > 1:
         all_data.source = " + ".join(d.source for d in datasets)
 
-    has_ends = all_data.rewards is not None and all_data.terminated is not None
+    known = known_failures(all_data)
+    stated = all_data.failed is not None or model.failure is not None  # facts, not a guess
     declared_failure = model.dbn is not None and model.dbn.declares("failure")
     if failure == "auto":
-        failure = "copy" if declared_failure else "learn" if has_ends else "none"
+        if known and stated:
+            failure = "learn"
+        else:
+            failure = "copy" if declared_failure else "learn" if known else "none"
     elif failure == "copy" and not declared_failure:
         raise ConfigError(
             f"{model.source}: failure='copy' (--failure copy) needs a failure node in the input "
             "model ([dbn] failure or [dbn.ends.ACTION] failure); use learn or none"
         )
-    elif failure == "learn" and not has_ends:
+    elif failure == "learn" and not known:
         raise ConfigError(
-            f"{all_data.source}: failure='learn' (--failure learn) needs rewards and terminated "
-            "flags in every data set; use copy or none"
+            f"{all_data.source}: failure='learn' (--failure learn) needs data that says which "
+            "steps fail: a failed column in every data set, or the rewards and terminated flags "
+            "the failure rule reads; use copy or none"
         )
 
     ctx = _Context(model, all_data, as_rng(seed), float(alpha), int(min_count), int(n_resamples), 3)
@@ -279,8 +290,9 @@ def learn_dbn(
             copied[node] = {
                 "copy": "copied from the input model: the data has no failure flag, and what "
                 "counts as a failure is the model's declaration",
-                "none": "not declared: the data has no failure flag (and no rewards and ends to "
-                "apply the reward rule to), so every end counts as a possible failure",
+                "none": "not declared: the data does not say which steps fail (no failed column, "
+                "and not the rewards and ends the failure rule reads), so every end counts as a "
+                "possible failure",
             }[failure]
         elif model.dbn is not None and model.dbn.declares(node):
             copied[node] = (
@@ -293,6 +305,7 @@ def learn_dbn(
                 f"{'rewards' if node == 'reward' else 'terminated flags'}"
             )
     dbn, dropped = _assemble(model, chosen, copied)
+    settings_source = failure_source(all_data) if failure == "learn" else None
     notes += dropped
     doc = model.to_dict()
     doc["dbn"] = dbn.to_dict()
@@ -310,6 +323,7 @@ def learn_dbn(
         "n_resamples": int(n_resamples),
         "seed": seed if isinstance(seed, (int, type(None))) else "Generator",
         "failure": failure,
+        "failure_source": settings_source,
     }
     return LearnedDBN(
         model=learned_model,
@@ -354,6 +368,7 @@ def _bind(model: FactoredModel, data) -> tuple[Dataset, object]:
             data.episode,
             data.supervised,
             data.explored,
+            data.failed,
             source=data.source,
         ),
         None,
@@ -362,7 +377,7 @@ def _bind(model: FactoredModel, data) -> tuple[Dataset, object]:
 
 def _array_hash(d: Dataset) -> str:
     h = hashlib.sha256()
-    for name in ("states", "actions", "next_states", "rewards", "terminated", "episode"):
+    for name in ("states", "actions", "next_states", "rewards", "terminated", "episode", "failed"):
         arr = getattr(d, name)
         if arr is None:
             continue
@@ -428,16 +443,19 @@ def _assemble(model: FactoredModel, chosen: dict, copied: dict) -> tuple[DBN, li
                     ends.setdefault(a, {})[node] = src.ends[a][node]
         else:
             top[node] = None
-    # a failure is an end: no failure parents under an action the learned DBN says never ends
+    # where failures are ends (no [failure] reward_below), an action the learned DBN says
+    # never ends has no failure parents
+    step_failures = model.failure is not None and model.failure.fires_on_steps
     probe = DBN(
         model.variable_names, acts, default, overrides, top["reward"], top["terminal"], None, ends
     )
     for a in acts:
-        if ends.get(a, {}).get("failure") and not probe.terminal_parents(a):
+        if ends.get(a, {}).get("failure") and not probe.terminal_parents(a) and not step_failures:
             del ends[a]["failure"]
             notes.append(
-                f"[dbn.ends.{a}] failure of the input model dropped: the learned DBN says {a} "
-                "never ends an episode"
+                f"[dbn.ends.{a}] failure dropped: the learned DBN says {a} never ends an episode, "
+                "and the model's failures are episode ends; if a step under it that does not end "
+                "can fail, declare [failure] reward_below = R and learn again"
             )
     ends = {a: t for a, t in ends.items() if t}
     dbn = DBN(
@@ -449,5 +467,6 @@ def _assemble(model: FactoredModel, chosen: dict, copied: dict) -> tuple[DBN, li
         top["terminal"],
         top["failure"],
         ends,
+        step_failures=step_failures,
     )
     return dbn, notes

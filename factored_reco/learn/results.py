@@ -356,10 +356,18 @@ def _comments(learned: LearnedDBN) -> dict:
     for node, why in learned.copied.items():
         header.append(f"{node}: {why}")
     if s["failure"] == "learn":
-        header.append(
-            "failure: learned from the reward rule: an end whose reward is below the best end "
-            "reward in the data counts as a failure; review it"
-        )
+        source = s.get("failure_source")
+        if source == "column":
+            header.append("failure: learned from the data's failed column")
+        elif source == "rule":
+            header.append(
+                f"failure: learned from the model's [failure] rule ({learned.model.failure.describe()})"
+            )
+        else:
+            header.append(
+                "failure: learned from the default rule: an end whose reward is below the best end "
+                "reward in the data counts as a failure; review it, or declare [failure]"
+            )
     header += [f"note: {n}" for n in learned.notes]
     header += [
         "",

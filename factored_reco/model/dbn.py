@@ -5,8 +5,9 @@ abstractions (variable sets closed under parents), the Factored Batch RL
 baseline and the export to pgmpy. Nodes are ``(variable, 0)`` (current slice)
 and ``(variable, 1)`` (next slice); edges carry the actions under which they
 hold. Three more next-slice nodes describe how a step ends, per action: the
-reward, the episode end (``terminal``) and the *failure* end (an episode end
-the user does not want: a hole, a crash). In graphs they are the plain
+reward, the episode end (``terminal``) and the *failure* (a step the user does
+not want: a hole, a crash, a cliff; see :mod:`factored_reco.model.failure`).
+In graphs they are the plain
 strings ``"reward"``, ``"terminal"`` and ``"failure"``, which can never equal a
 variable's ``(name, slice)`` key, so a variable may have any of those names.
 
@@ -24,6 +25,10 @@ Examples
 ((), ('y', 'x', 'passenger', 'destination'))
 >>> dbn.failure_parents("dropoff")      # ... and that end is the goal, never a failure
 ()
+>>> cliff = DBN(["row", "col"], ["right"], {"row": ("row",), "col": ("col",)}, terminal=(),
+...             reward=("row", "col"), step_failures=True)
+>>> cliff.failure_parents("right")       # a cliff: a step that does not end can fail
+('row', 'col')
 """
 
 from __future__ import annotations
@@ -53,20 +58,25 @@ class DBN:
     overrides : dict of str to dict, optional
         ``overrides[action][variable]`` replaces the default parents under that action.
     reward, terminal, failure : tuple of str or None
-        Parents of the reward, episode-end and failure-end nodes under every
+        Parents of the reward, episode-end and failure nodes under every
         action (``[dbn]`` of the model file); None: not declared.
     ends : dict of str to dict, optional
         ``ends[action][node]`` (node one of :data:`END_NODES`) replaces the
         parents of that node under that action (``[dbn.ends.ACTION]``).
+    step_failures : bool
+        A step that does not end the episode can be a failure (the model's
+        ``[failure]`` declares ``reward_below``).
 
     Notes
     -----
     Undeclared end nodes are read conservatively (:meth:`end_parents`): the
-    reward and the episode end depend on every variable; a failure end has
-    the parents of the episode end under the same action, so that every end
-    counts as a possible failure. A failure is an end: under an action whose
-    episode end has no parents (``terminal = []``: the action never ends an
-    episode) the failure node has none either.
+    reward and the episode end depend on every variable. An undeclared
+    failure node has the parents of every step the failure rule can flag:
+    with ``step_failures``, those of the reward and the episode end under the
+    same action (a failure is a function of the step's reward and end);
+    otherwise the failures are ends, the node has the parents of the episode
+    end (every end counts as a possible failure), and under an action that
+    never ends an episode (``terminal = []``) it has none.
     """
 
     def __init__(
@@ -79,8 +89,11 @@ class DBN:
         terminal: tuple[str, ...] | None = None,
         failure: tuple[str, ...] | None = None,
         ends: dict[str, dict[str, tuple[str, ...]]] | None = None,
+        *,
+        step_failures: bool = False,
     ):
         self.variables = tuple(variables)
+        self.step_failures = bool(step_failures)
         self.actions = tuple(actions)
         self.default = {v: tuple(default[v]) for v in self.variables}
         self.overrides = {a: dict(t) for a, t in (overrides or {}).items()}
@@ -124,10 +137,12 @@ class DBN:
 
         The action's ``[dbn.ends.ACTION]`` entry, else the ``[dbn]`` one, else
         the conservative default: every variable for the reward and the
-        episode end, the episode end's parents for the failure end. Under an
-        action that never ends an episode (no terminal parents) the failure
-        node has no parents. Without ``action``: the union over all actions
-        (model order), the parents the node has under some action.
+        episode end; for the failure node, the episode end's parents (and the
+        reward's too when a step that does not end can fail, ``step_failures``).
+        When failures are ends only, under an action that never ends an episode
+        (no terminal parents) the failure node has no parents. Without
+        ``action``: the union over all actions (model order), the parents the
+        node has under some action.
 
         Examples
         --------
@@ -151,6 +166,11 @@ class DBN:
             return own[node]
         if node == "failure":
             terminal = self.end_parents("terminal", a)
+            if self.step_failures:
+                if self.failure is not None:
+                    return self.failure
+                both = set(terminal) | set(self.end_parents("reward", a))
+                return tuple(v for v in self.variables if v in both)
             if not terminal:
                 return ()
             return self.failure if self.failure is not None else terminal
@@ -166,7 +186,7 @@ class DBN:
         return self.end_parents("terminal", action)
 
     def failure_parents(self, action: str | int | None = None) -> tuple[str, ...]:
-        """Parents of the failure-end node under ``action`` (see :meth:`end_parents`)."""
+        """Parents of the failure node under ``action`` (see :meth:`end_parents`)."""
         return self.end_parents("failure", action)
 
     def declares(self, node: str, action: str | int | None = None) -> bool:

@@ -37,6 +37,7 @@ from factored_reco._io import atomic_write_text, check_input_file, read_input_by
 from factored_reco._validation import as_states
 from factored_reco.exceptions import AbstractionError, ModelFileError, ModelMismatchError
 from factored_reco.model.dbn import DBN
+from factored_reco.model.failure import FailureRule
 from factored_reco.model.schema import parse_toml, validate
 from factored_reco.model.toml_writer import dumps
 
@@ -127,6 +128,10 @@ class FactoredModel:
         Keyword arguments for ``gymnasium.make(env, **env_kwargs)``.
     grid : tuple of str or None
         Two variables ``(row, column)`` drawn as a grid in plots.
+    failure : FailureRule or None
+        What a failure is (``[failure]``); None: the default rule, an end
+        whose reward is below the best end's in the data
+        (:mod:`factored_reco.model.failure`).
     source : str
         The file it was read from, or ``"<dict>"``.
     content_hash : str
@@ -143,6 +148,7 @@ class FactoredModel:
     env: str = ""
     grid: tuple[str, ...] | None = None
     env_kwargs: dict = field(default_factory=dict)
+    failure: FailureRule | None = None
     source: str = "<dict>"
     content_hash: str = ""
 
@@ -397,6 +403,8 @@ class FactoredModel:
             "variables": variables,
             "actions": {"names": list(self.actions)},
         }
+        if self.failure is not None:
+            out["failure"] = self.failure.to_dict()
         if self.dbn is not None:
             out["dbn"] = self.dbn.to_dict()
         if self.abstractions:

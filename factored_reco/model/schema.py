@@ -29,10 +29,11 @@ import tomllib
 from factored_reco._names import name_problem, quote
 from factored_reco.exceptions import ModelFileError
 from factored_reco.model.dbn import DBN, END_NODES
+from factored_reco.model.failure import FAILURE_KEYS, FailureRule
 
 __all__ = ["validate", "parse_toml", "NAME_RULES", "MAX_DOMAIN_SIZE", "MAX_STATES"]
 
-_TOP_TABLES = ("model", "variables", "actions", "dbn", "abstractions")
+_TOP_TABLES = ("model", "variables", "actions", "dbn", "failure", "abstractions")
 _MODEL_KEYS = ("name", "description", "env", "env_kwargs", "grid")
 _DISCRETE_KEYS = ("size", "values")
 _CONTINUOUS_KEYS = ("low", "high", "weight")
@@ -280,7 +281,7 @@ def validate(data: Any, source: str) -> dict:
         if k not in data:
             raise ModelFileError(
                 f"{source}: missing table [{k}] (required: variables, actions; optional: "
-                "model, dbn, abstractions)"
+                "model, dbn, failure, abstractions)"
             )
 
     meta = _expect_table(source, "model", data.get("model", {}))
@@ -339,7 +340,8 @@ def validate(data: Any, source: str) -> dict:
         if not a.strip():
             raise _err(source, "actions", "action names must be non-empty strings")
 
-    dbn = _parse_dbn(source, data["dbn"], var_names, actions) if "dbn" in data else None
+    failure = _parse_failure(source, data["failure"]) if "failure" in data else None
+    dbn = _parse_dbn(source, data["dbn"], var_names, actions, failure) if "dbn" in data else None
 
     abs_table = _expect_table(source, "abstractions", data.get("abstractions", {}))
     abstractions: dict[str, tuple[str, ...]] = {}
@@ -421,6 +423,7 @@ def validate(data: Any, source: str) -> dict:
         "variables": variables,
         "actions": actions,
         "dbn": dbn,
+        "failure": failure,
         "abstractions": abstractions,
         "description": meta.get("description", ""),
         "env": meta.get("env", ""),
@@ -430,7 +433,46 @@ def validate(data: Any, source: str) -> dict:
     }
 
 
-def _parse_dbn(source: str, table: Any, var_names: tuple, actions: tuple) -> DBN:
+def _parse_failure(source: str, table: Any) -> FailureRule:
+    """The ``[failure]`` table: ``reward_below``, ``end_reward_below`` (finite numbers), ``every_end``.
+
+    >>> _parse_failure("m.toml", {"reward_below": -50})
+    FailureRule(reward_below=-50.0, end_reward_below=None, every_end=False)
+    >>> _parse_failure("m.toml", {"reward_below": "low"})
+    Traceback (most recent call last):
+    ...
+    factored_reco.exceptions.ModelFileError: m.toml: [failure] reward_below must be a finite number (a step whose reward is below it is a failure); got string 'low'
+    """
+    table = _expect_table(source, "failure", table)
+    _check_unknown(source, "failure", table, FAILURE_KEYS)
+    meaning = {
+        "reward_below": "a step whose reward is below it is a failure",
+        "end_reward_below": "an episode end whose reward is below it is a failure",
+    }
+    for key, what in meaning.items():
+        if key not in table:
+            continue
+        v = table[key]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise _err(
+                source,
+                "failure",
+                f"{key} must be a finite number ({what}); got {_type_name(v)} {v!r}",
+            )
+    if "every_end" in table and not isinstance(table["every_end"], bool):
+        v = table["every_end"]
+        raise _err(
+            source,
+            "failure",
+            f"every_end must be true or false (true: every episode end is a failure); got "
+            f"{_type_name(v)} {v!r}",
+        )
+    return FailureRule.from_table(table)
+
+
+def _parse_dbn(
+    source: str, table: Any, var_names: tuple, actions: tuple, failure: FailureRule | None = None
+) -> DBN:
     """The ``[dbn]`` tables of a model file (present: ``[dbn.default]`` names every variable)."""
     dbn_table = _expect_table(source, "dbn", table)
     _check_unknown(source, "dbn", dbn_table, _DBN_KEYS)
@@ -492,6 +534,7 @@ def _parse_dbn(source: str, table: Any, var_names: tuple, actions: tuple) -> DBN
             for node in _END_KEYS
             if node in table
         }
+    step_failures = failure is not None and failure.fires_on_steps
     dbn = DBN(
         var_names,
         actions,
@@ -501,16 +544,19 @@ def _parse_dbn(source: str, table: Any, var_names: tuple, actions: tuple) -> DBN
         top["terminal"],
         top["failure"],
         ends,
+        step_failures=step_failures,
     )
     for act, table in ends.items():
-        if table.get("failure") and not dbn.terminal_parents(act):
+        if table.get("failure") and not dbn.terminal_parents(act) and not step_failures:
             where = f"[dbn.ends.{act}] terminal" if "terminal" in table else "[dbn] terminal"
             raise _err(
                 source,
                 f"dbn.ends.{act}",
-                f"failure: a failure is an episode end, but {where} = [] says {act} never "
-                f"ends an episode; give the parents of {act}'s episode end in [dbn.ends.{act}] "
-                "terminal, or drop failure",
+                f"failure: {where} = [] says {act} never ends an episode, and the model's "
+                "failures are episode ends (no [failure] reward_below), so a failure cannot "
+                f"happen under {act}; declare [failure] reward_below = R when a step that does "
+                f"not end the episode can fail, give the parents of {act}'s episode end in "
+                f"[dbn.ends.{act}] terminal, or drop failure",
             )
 
     return dbn
@@ -520,7 +566,7 @@ def _end_key_hint(key: str, action: str | None) -> str:
     """For a DBN key named like an end node: where that node's parents go."""
     if key not in _END_KEYS:
         return ""
-    what = {"reward": "the reward", "terminal": "the episode end", "failure": "a failure end"}[key]
+    what = {"reward": "the reward", "terminal": "the episode end", "failure": "a failure"}[key]
     if action is None:
         return f"; the parents of {what} under every action go in [dbn] {key}"
     return f"; the parents of {what} under {action} go in [dbn.ends.{action}] {key}"

@@ -1,7 +1,7 @@
 """The model-file writer: a model's TOML structure (a dict) as TOML text.
 
 :func:`dumps` writes the tables of a model file in the schema's order
-(``[model]``, ``[variables]``, ``[actions]``, the ``[dbn]`` tables,
+(``[model]``, ``[variables]``, ``[actions]``, ``[failure]``, the ``[dbn]`` tables,
 ``[abstractions]``), with optional comment lines; ``tomllib`` reads it back.
 Keys that are not bare TOML keys are quoted, strings escaped.
 
@@ -92,7 +92,7 @@ def dumps(doc: dict, comments: dict | None = None) -> str:
     if ("", None) in comments:
         note("", None)
         lines.append("")
-    for name in ("model", "variables", "actions"):
+    for name in ("model", "variables", "actions", "failure"):
         if name in doc:
             table(name, name, doc[name].items())
     dbn = doc.get("dbn")

@@ -4,7 +4,10 @@ The recovery MDP of an abstraction ``mu`` has the ground states plus a sink
 ``z``. States of ``S_D`` earn 1 and move to ``z``; elsewhere an action seen
 from ``mu(s)`` in the data moves the abstracted variables as the abstract data
 says (maximum likelihood, pooled over ground states) and leaves every other
-variable as it is; an unseen ``(mu(s), a)`` leads to ``z``.
+variable as it is; an unseen ``(mu(s), a)`` leads to ``z``, and so does a
+transition that is a failure in the data (a hole, a cliff: absorbing with
+value 0, so recovery never plans through a hazard; SPEC.md, "Episode ends
+and failures").
 
 Because the non-abstracted variables never change, the ground MDP is one copy
 of the abstract MDP per *context* (assignment of the other variables), the
@@ -37,6 +40,7 @@ Examples
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -55,6 +59,7 @@ from factored_reco._validation import (
 from factored_reco.base import REQUEST
 from factored_reco.data.abstract import AbstractData
 from factored_reco.data.dataset import Dataset
+from factored_reco.data.failures import failure_steps
 from factored_reco.exceptions import CapacityError, ConfigError, ConvergenceWarning, ParameterError
 from factored_reco.model.factored_model import FactoredModel, load_model, require_same_model
 from factored_reco.recovery.solution_io import read_solution, write_solution
@@ -67,6 +72,8 @@ __all__ = ["RecoveryMDP", "RecoverySolution", "REQUEST"]
 def relevant_actions_of(abstract: AbstractData) -> list[int]:
     """Recovery-relevant actions (Definition 4) of abstract data: those that change ``s_bar``.
 
+    A transition that is a failure is a move to the sink in the recovery MDP
+    (moves to ``z`` are ignored), so it makes no action relevant.
     :meth:`RecoveryMDP.relevant_actions` without building the MDP (from
     ``Dataset.expert_steps().abstract(...)`` it is the same list).
 
@@ -78,6 +85,8 @@ def relevant_actions_of(abstract: AbstractData) -> list[int]:
     True
     """
     moved = abstract.states != abstract.next_states
+    if abstract.failed is not None:
+        moved &= ~abstract.failed
     return sorted(set(unique(abstract.actions[moved]).tolist()))
 
 
@@ -94,12 +103,16 @@ class RecoveryMDP:
     abstract : AbstractData
         The abstract data set ``D_bar``.
     transitions : list of scipy.sparse.csr_matrix
-        ``transitions[a][s_bar, s_bar']`` = MLE ``N(s_bar, a, s_bar') / N(s_bar, a)``;
-        a row of zeros where ``(s_bar, a)`` was never seen (the move to ``z``).
+        ``transitions[a][s_bar, s_bar']`` = MLE ``N(s_bar, a, s_bar') / N(s_bar, a)``
+        over the transitions that are not failures; a transition that is a
+        failure in the data leads to ``z`` (absorbing, value 0), so a row sums
+        to less than one where some of its transitions failed, and is a row of
+        zeros where ``(s_bar, a)`` was never seen or always failed (the move to ``z``).
     goal : ndarray of bool, shape (n_abstract, n_context)
         ``S_D`` in the ``(s_bar, context)`` layout.
     deterministic : bool
-        Whether every seen ``(s_bar, a)`` had a single outcome ``s_bar'``.
+        Whether every seen ``(s_bar, a)`` had a single outcome (one ``s_bar'``,
+        or a failure every time).
     expert_counts : ndarray of int64, shape (n_abstract, n_actions)
         ``N(s_bar, a)``: how often the expert took each action from each
         abstract state (used to break ties between recovery actions).
@@ -156,30 +169,16 @@ class RecoveryMDP:
         )
         model.require_discrete("RecoveryMDP.build")
         _check_capacity(model, model.abstraction(abstraction))
+        # failures by the one definition, judged on the whole data (explored steps too)
+        failed = failure_steps(data)
+        if data.explored is not None:
+            failed = failed[~data.explored]
         data = data.expert_steps()  # explored steps are dynamics, not the expert's D
-        abstract = data.abstract(abstraction)
+        abstract = dataclasses.replace(
+            data.abstract(abstraction), failed=failed if failed.any() else None
+        )
         n = abstract.n_abstract
-        s, a, s2, cnt = abstract.transition_counts()
-        # N(s_bar, a), for the maximum-likelihood probabilities
-        sa = a * n + s
-        sa_tot = np.bincount(sa, weights=cnt, minlength=n * model.n_actions)
-        prob = cnt / sa_tot[sa]
-        deterministic = bool(np.all(np.bincount(sa, minlength=n * model.n_actions) <= 1))
-        # transition_counts sorts by action: one slice per action (O(T + A), not O(T * A)),
-        # and one shared empty matrix for every action the data never took
-        bounds = np.searchsorted(a, np.arange(model.n_actions + 1))
-        empty = sp.csr_matrix((n, n), dtype=np.float64)
-        transitions = []
-        s2 = s2.astype(np.int32 if n < 2**31 else np.int64, copy=False)
-        for act in range(model.n_actions):
-            lo, hi = bounds[act], bounds[act + 1]
-            if lo == hi:
-                transitions.append(empty)
-                continue
-            # sorted by (s_bar, s_bar') within the action: the CSR arrays directly
-            indptr = np.zeros(n + 1, dtype=s2.dtype)
-            np.cumsum(np.bincount(s[lo:hi], minlength=n), out=indptr[1:])
-            transitions.append(sp.csr_matrix((prob[lo:hi], s2[lo:hi], indptr), shape=(n, n)))
+        transitions, deterministic = _transition_matrices(abstract, model.n_actions)
         goal = np.zeros((n, abstract.index.n_context), dtype=bool)
         sd = data.visited_ids
         sb, ctx = abstract.index.split_ids(sd)
@@ -437,6 +436,34 @@ BYTES_PER_GROUND_STATE = 8 + 4 + 1 + 1 + 16
 #: Bytes per (abstract state, action) pair: the counts N(s_bar, a) and their totals,
 #: the expert's action priority and the deterministic successor table.
 BYTES_PER_ABSTRACT_ACTION = 8 + 8 + 8 + 8 + 4
+
+
+def _transition_matrices(abstract: AbstractData, n_actions: int) -> tuple[list, bool]:
+    """One CSR matrix per action of the recovery MDP (failures absorbing), and whether it is deterministic.
+
+    ``transitions[a][s_bar, s_bar']`` is :meth:`AbstractData.recovery_transitions`'
+    probability; a row sums to less than one where some of its transitions were
+    failures (the rest is the move to the value-0 sink), and is all zeros
+    where ``(s_bar, a)`` was never seen or always failed.
+    """
+    n = abstract.n_abstract
+    s, a, s2, prob, deterministic = abstract.recovery_transitions()
+    # sorted by action: one slice per action (O(T + A), not O(T * A)), and one shared
+    # empty matrix for every action the data never took (or whose moves all failed)
+    bounds = np.searchsorted(a, np.arange(n_actions + 1))
+    empty = sp.csr_matrix((n, n), dtype=np.float64)
+    transitions = []
+    s2 = s2.astype(np.int32 if n < 2**31 else np.int64, copy=False)
+    for act in range(n_actions):
+        lo, hi = bounds[act], bounds[act + 1]
+        if lo == hi:
+            transitions.append(empty)
+            continue
+        # sorted by (s_bar, s_bar') within the action: the CSR arrays directly
+        indptr = np.zeros(n + 1, dtype=s2.dtype)
+        np.cumsum(np.bincount(s[lo:hi], minlength=n), out=indptr[1:])
+        transitions.append(sp.csr_matrix((prob[lo:hi], s2[lo:hi], indptr), shape=(n, n)))
+    return transitions, deterministic
 
 
 def _check_capacity(model: FactoredModel, variables: tuple[str, ...]) -> None:

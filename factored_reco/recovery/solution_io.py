@@ -54,6 +54,8 @@ def _solution_arrays(solution, prefix: str) -> tuple[dict, dict[str, np.ndarray]
         "transition_col": np.concatenate(cols),
         "transition_prob": np.concatenate(probs),
     }
+    if ab.failed is not None:  # failures of the data: absorbing in the recovery MDP
+        arrays["abstract_failed"] = np.asarray(ab.failed, dtype=bool)
     return meta, {prefix + k: v for k, v in arrays.items()}
 
 
@@ -226,6 +228,8 @@ def _load_solution_part(
     ):
         arr = ar.array(prefix + "abstract_" + key, "iu", 1)
         ab[key] = ar.ints_in(prefix + "abstract_" + key, arr, 0, high)
+    if prefix + "abstract_failed" in ar.arrays:
+        ab["failed"] = ar.array(prefix + "abstract_failed", "b", 1)
     if len({len(v) for v in ab.values()}) != 1:
         raise ar.fail(f"arrays {prefix}abstract_* have different lengths")
     t_act = ar.ints_in(
@@ -265,8 +269,7 @@ def _load_solution_part(
             f"arrays {prefix}transition_* are not the maximum-likelihood transitions of "
             f"{prefix}abstract_* (the file is damaged)"
         )
-    sa = rebuilt[0] * n + rebuilt[1]
-    if deterministic != bool(np.all(np.bincount(sa, minlength=1) <= 1)):
+    if deterministic != rebuilt[4]:
         raise ar.fail(
             f"metadata {where}.deterministic = {deterministic} does not match the transitions"
         )
@@ -303,13 +306,10 @@ def _load_solution_part(
 
 
 def _abstract_transitions(abstract, n: int, A: int):
-    """``(action, row, col, prob)`` of the MLE transitions, sorted, as RecoveryMDP.build makes them."""
-    s, a, s2, cnt = abstract.transition_counts()
-    sa = a * n + s
-    tot = np.bincount(sa, weights=cnt, minlength=n * A)
-    prob = cnt / tot[sa]
+    """``(action, row, col, prob, deterministic)`` of the MLE transitions, sorted, as RecoveryMDP.build makes them."""
+    s, a, s2, prob, deterministic = abstract.recovery_transitions()
     order = np.lexsort((s2, s, a))
-    return a[order], s[order], s2[order], prob[order]
+    return a[order], s[order], s2[order], prob[order], deterministic
 
 
 def write_solution(solution, path):

@@ -106,6 +106,7 @@ def npz_cases() -> dict[str, dict[str, np.ndarray]]:
         "rewards_nan": with_(rewards=np.array([-1.0, np.nan, -1.0])),
         "rewards_inf": with_(rewards=np.array([-1.0, -1.0, np.inf])),
         "terminated_not_boolean": with_(terminated=np.array([0, 2, 1])),
+        "failed_not_boolean": with_(failed=np.array([0, 0, 3])),
         # pickle
         "object_states": with_(
             states=np.array([[0, 0, 0, 1], [0, 1, 0, 1], [0, 2, 0, None]], dtype=object)
@@ -151,6 +152,7 @@ def csv_cases() -> dict[str, str]:
         "csv_field_count.csv": HEADER + "\n" + row + "\n0,1,0,1,2,0,2,0\n",
         "csv_out_of_domain.csv": HEADER + "\n" + row + "\n0,9,0,1,2,0,2,0,1\n",
         "csv_bad_terminated.csv": HEADER + ",terminated\n" + row + ",maybe\n",
+        "csv_bad_failed.csv": HEADER + ",failed\n" + row + ",cliff\n",
         "csv_bad_reward.csv": HEADER + ",reward\n" + row + ",-1\n" + row + ",lots\n",
         "continuous_csv_nan.csv": "px,py,action,next_px,next_py\n1.0,0.0,0,2.0,0.5\nnan,0.5,1,3.0,0.25\n",
     }
