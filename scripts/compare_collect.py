@@ -15,7 +15,10 @@ slippery random layout), the navigation task (``collect_navigation`` and
 (``collect_continuous`` with ``ContinuousTaxiExpert``), all at fixed seeds,
 and the files ``factored-reco collect`` and ``factored-reco grid-taxi`` write
 for the same domains (their CSV bytes; the navigation model names no
-gymnasium id, so the command line does not collect it).
+gymnasium id, so the command line does not collect it). The ``failed``
+column that collectors write by a model's ``[failure]`` rule (a column newer
+than the one loop) is left out of the CSV texts compared, so the old tree's
+data sets compare with the new ones; the arrays compared are the same.
 It imports each function from its current home when it exists there, else
 from its old one, so both trees run their own code. Exit status 1 on any
 difference.
@@ -79,12 +82,25 @@ def digest(arrays):
         out[k] = [str(v.dtype), list(v.shape), hashlib.sha256(v.tobytes()).hexdigest()]
     return out
 
+def without_failed(text):
+    """CSV text without its ``failed`` column (absent in trees older than failure declarations)."""
+    import csv as _csv, io as _io
+    rows = list(_csv.reader(_io.StringIO(text)))
+    if not rows or "failed" not in rows[0]:
+        return text
+    j = rows[0].index("failed")
+    buf = _io.StringIO()
+    w = _csv.writer(buf, lineterminator="\n")
+    for r in rows:
+        w.writerow(r[:j] + r[j + 1:])
+    return buf.getvalue()
+
 def data(d):
     cols = {k: getattr(d, k) for k in ("states", "actions", "next_states", "rewards",
                                          "terminated", "episode")}
     cols["explored"] = getattr(d, "explored", None)
     res = digest(cols)
-    res["csv"] = hashlib.sha256(d.to_csv().encode()).hexdigest()
+    res["csv"] = hashlib.sha256(without_failed(d.to_csv()).encode()).hexdigest()
     res["source"] = d.source
     return res
 
@@ -154,12 +170,15 @@ for key, argv in commands.items():
     err = io.StringIO()
     with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(err):
         rc = main(argv + ["-o", str(path)])
-    out[key] = [rc, hashlib.sha256(path.read_bytes()).hexdigest() if path.exists() else err.getvalue()]
+    out[key] = [rc, hashlib.sha256(without_failed(path.read_text()).encode()).hexdigest()
+                if path.exists() else err.getvalue()]
 with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
     rc = main(["grid-taxi", str(tmp / "g.toml"), "--width", "7", "--height", "6", "--slip", "0.2",
                "--seed", "3", "--trajectories", "25", "--data", str(tmp / "g.csv"), "--data-seed", "4"])
-out["cli grid-taxi"] = [rc, hashlib.sha256((tmp / "g.csv").read_bytes()).hexdigest(),
-                        hashlib.sha256((tmp / "g.toml").read_bytes()).hexdigest()]
+# the generated model file: without the [failure] table newer trees declare (no failure)
+toml = (tmp / "g.toml").read_text().replace("[failure]\n\n", "")
+out["cli grid-taxi"] = [rc, hashlib.sha256(without_failed((tmp / "g.csv").read_text()).encode()).hexdigest(),
+                        hashlib.sha256(toml.encode()).hexdigest()]
 
 root = os.path.realpath(os.environ["COMPARE_ROOT"])
 for name, mod in list(sys.modules.items()):
@@ -202,8 +221,10 @@ def main() -> int:
         if key not in old or key not in new:
             print(f"only in {'new' if key in new else ref}: {key}")
             continue
-        if isinstance(old[key], str) and " in identical_trajectories" not in key and (
-            old[key].split(":")[0].endswith("Error") and isinstance(new[key], dict)
+        if (
+            isinstance(old[key], str)
+            and " in identical_trajectories" not in key
+            and (old[key].split(":")[0].endswith("Error") and isinstance(new[key], dict))
         ):
             print(f"FIXED     {key}: {ref} raised {old[key]!r}, now a data set")
             continue

@@ -150,7 +150,7 @@ def test_an_abstraction_dropping_a_failure_parent_is_not_safe():
             assert d["safe_abstractions"] == report.safe
             assert {n for n, a in d["abstractions"].items() if a["safe"]} == safe
             md = report.to_markdown()
-            assert ("the failure end has parents" in md) == bool(unsafe), case
+            assert ("the failure node has parents" in md) == bool(unsafe), case
     chk = check_continuous_consistency(_ends_model({"failure": ["c"]}), None, warn=False)["a_only"]
     assert [(v.action, v.parents_outside) for v in chk.terminal_violations] == [
         ("up", ("c",)),

@@ -133,7 +133,7 @@ def test_dropping_a_failure_parent_is_not_episode_end_consistent(lake):
     md = report.to_markdown()
     assert "**unsafe** (" in md and "not safe (unsafe ends)" in md
     assert "No requested abstraction is safe" in md
-    assert "Consistent for transitions but not for episode ends: `row`, `col`" in md
+    assert "Consistent for transitions but not for failures: `row`, `col`" in md
 
 
 def _roll_out(agent, env, expert, starts, max_steps=100, worst_goal=1.0):
@@ -224,7 +224,9 @@ def test_a_wrong_failure_declaration_is_caught_in_the_data(lake):
         report = check_consistency(model, explore)
     said = [str(w.message) for w in caught]
     assert any(
-        "abstraction 'row' (row) is not safe: the data shows failing ends" in m for m in said
+        "abstraction 'row' (row) is not safe: in the data, whether down from" in m
+        and "is a failure changes with col (conflict)" in m
+        for m in said
     )
     assert any("failure under down varies with col" in m for m in said)
     chk = report["row"]
@@ -240,11 +242,12 @@ def test_a_wrong_failure_declaration_is_caught_in_the_data(lake):
     assert ("down", "failure", "col", "[dbn] failure") in got
 
 
-def test_a_failing_move_that_recovery_would_repeat_is_unsafe():
-    """The data shows `go` from pos 2 ending in a failure (colour 0); the recovery MDP of
-    {pos} copies that move to colour 1, where it leads to a state of the data: recovery would
-    take it. Nothing to compare (one context), nothing declared wrong: only the failing
-    move itself says it."""
+def test_recovery_does_not_repeat_a_move_the_data_saw_fail():
+    """The data shows `go` from pos 2 ending in a failure (colour 0). The recovery MDP of
+    {pos} treats that move as absorbing with value 0 in every context, so recovery never
+    takes it in colour 1 (regression: it used to plan through it, and a rule of its own,
+    the "failing move", then called the abstraction unsafe). Nothing to compare (one
+    context) and the failure parents (pos) are kept: {pos} is safe."""
     model = FactoredModel.from_dict(
         {
             "variables": {"pos": {"size": 4}, "colour": {"size": 2}},
@@ -267,16 +270,10 @@ def test_a_failing_move_that_recovery_would_repeat_is_unsafe():
     )
     checks = check_abstractions(model, data)
     chk = checks["pos"]
-    assert chk.consistent and not chk.safe
-    (v,) = chk.terminal_violations
-    assert (v.test, v.action, v.abstract_state, v.parents_outside) == (
-        "failing move",
-        "go",
-        "pos=2",
-        (),
-    )
-    assert v.contexts_used == 1 and v.failures == 1
-    assert chk.solution.policy([[2, 1]])[0] == 0  # recovery takes go there
+    assert chk.consistent and chk.safe and chk.terminal_violations == []
+    assert chk.failing_transitions == 1
+    assert chk.solution.policy([[2, 1]])[0] == REQUEST  # no recovery through the failing move
+    assert chk.solution.policy([[1, 1]])[0] == REQUEST  # nor towards it
     # without rewards every end may be a failure, the goal's too
     bare = Dataset(model, data.states, data.actions, data.next_states, terminated=data.terminated)
     assert failing_ends(bare).tolist() == [False, False, True, True]

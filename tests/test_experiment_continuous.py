@@ -113,8 +113,13 @@ def test_continuous_taxi_with_reset_options_and_failures(tmp_path, capsys):
     summary = (out / "summary.md").read_text()
     assert (
         "reset (reset options start=anywhere)" in summary
-        and "Percent of test episodes that fail" in summary
+        and "Percent of test episodes with a failure step" in summary
+        and "A failure is an episode end whose reward is below 0 ([failure] of the model)"
+        in summary
     )
+    for r in rows.values():  # the one definition: failure_rate is frac_episodes_failed
+        assert r["failure_rate"] == r["frac_episodes_failed"]
+        assert r["failures_per_episode"] >= r["frac_episodes_failed"]
     assert json.loads((out / "config.json").read_text())["test_reset_options"] == "start=anywhere"
     capsys.readouterr()
     bad = [*argv[:3], str(tmp_path / "y"), *argv[4:], "--set", "demo_reset_options=start"]

@@ -10,6 +10,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
+from factored_reco import FactoredModel, load_model
 from factored_reco.agents.imitation import ImitationPolicy
 from factored_reco.agents.reco import RecoAgent
 from factored_reco.agents.supervisors import SupervisedPolicy, Supervisor
@@ -25,7 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 REFERENCE = ROOT / "tests" / "data" / "reference"
 
 
-def _csv_without(path, drop=("frac_episodes_failed",)) -> list[list[str]]:
+def _csv_without(path, drop=("frac_episodes_failed", "failures_per_episode")) -> list[list[str]]:
     with open(path, newline="") as fh:
         table = list(csv.reader(fh))
     keep = [i for i, c in enumerate(table[0]) if c not in drop]
@@ -58,8 +59,8 @@ def test_figure4_numbers_did_not_move(tmp_path, model, reference, grid):
 
     The reference CSVs were written by that commit's ``experiment taxi`` code
     with these settings; the generic experiment must give the same rows, apart
-    from the new column ``frac_episodes_failed`` (all zero on taxi: it ends
-    only on a delivery). The rainy one was rewritten by the same code after
+    from the new columns ``frac_episodes_failed`` and ``failures_per_episode``
+    (all zero on taxi: it declares no failure). The rainy one was rewritten by the same code after
     ``models/taxi_rainy.toml`` lost its spurious parent ``x`` of ``y'`` under
     south and north (gymnasium's P table has none; ``learn_dbn`` found it), which
     changes the Factored Batch RL rows only.
@@ -256,11 +257,23 @@ def test_failed_episodes_match_env_step_with_the_core_agents(tmp_path):
     assert rows["imitation"]["frac_episodes_failed"] == 0.0 and total_failed > 0
 
 
-def test_failure_threshold_is_minus_infinity_without_terminating_transitions():
-    from factored_reco import collect
-
-    data = collect("hazard_grid", 3, seed=0, max_steps=2)  # cut before any goal
-    assert not data.terminated.any() and TB.failure_threshold(data) == float("-inf")
+def test_without_a_failure_table_episodes_are_judged_against_one_reference(tmp_path):
+    """The default rule in an experiment: the best end of one reference data set per
+    experiment (regression: each trial's own data, so a trial of one trajectory called a
+    third of the expert's episodes failed)."""
+    doc = load_model("hazard_grid").to_dict()
+    del doc["failure"]
+    path = tmp_path / "plain.toml"
+    path.write_text(FactoredModel.from_dict(doc).to_toml())
+    cfg = TB.TabularConfig(model=str(path), trajectories=(1, 5))
+    ref = TB.failure_reference(cfg)
+    assert ref is not None and ref.n_episodes == 5
+    assert TB.failure_reference(cfg) is ref  # drawn once per experiment (cached)
+    outcomes = TB.failure_outcomes(cfg)
+    dyn = TB._context(cfg.model)[1]
+    # the reference's best end is the goal (+20): the hazards' ends (-20) fail
+    np.testing.assert_array_equal(outcomes, dyn.terminated & (dyn.rewards < 20.0))
+    assert TB.failure_outcomes(TB.TabularConfig(model="hazard_grid")).any()
 
 
 # ------------------------------------------------------------------ the hazard domain: why `safe` exists

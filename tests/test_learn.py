@@ -94,9 +94,9 @@ def test_taxi_with_enough_exploration_learns_the_declared_dbn(taxi, taxi_learned
     assert taxi_learned.untestable == []
     assert taxi_learned.differences() == []
     assert dbn_differences(taxi_learned.dbn, taxi.dbn) == []
-    # every edge, every action, the reward and the episode end (the failure node is copied:
-    # the data has no failure flag and taxi declares failure = [])
-    assert len(taxi_learned.nodes) == 6 * (4 + 2) and "failure" in taxi_learned.copied
+    # every edge, every action, the reward, the episode end and the failure node (learned
+    # from taxi's [failure], which declares that no step fails: no parents anywhere)
+    assert len(taxi_learned.nodes) == 6 * (4 + 3) and "failure" not in taxi_learned.copied
     for a in taxi.actions:
         for node in taxi.variable_names + ("reward", "terminal", "failure"):
             assert set(_parents(taxi_learned.dbn, node, a)) == set(_parents(taxi.dbn, node, a))
@@ -106,7 +106,7 @@ def test_taxi_with_enough_exploration_learns_the_declared_dbn(taxi, taxi_learned
     north = taxi_learned.edge("north", "x", "y")
     assert north.status == "rejected" and not north.kept
     assert north.configurations[0] == north.configurations[1] == 25
-    assert taxi_learned.settings["failure"] == "copy"  # taxi declares failure = []
+    assert taxi_learned.settings["failure"] == "learn"  # from the declared rule
 
 
 def test_expert_only_taxi_leaves_the_walls_untestable(taxi, taxi_expert):
@@ -403,10 +403,13 @@ def test_same_seed_same_file(taxi, taxi_expert):
 def test_failure_node_copied_learned_or_left_undeclared(taxi, taxi_expert):
     hazard = load_model("hazard_grid")
     data = collect(hazard, 300, seed=0, start="uniform", epsilon=1.0)
-    copied = learn_dbn(hazard, data)
+    copied = learn_dbn(hazard, data, failure="copy")
     assert copied.settings["failure"] == "copy"
     assert copied.dbn.failure == ("row", "col") and "failure" in copied.copied
-    learned = learn_dbn(hazard, data, failure="learn")
+    # auto: the model declares [failure] (collect wrote its flags): learned from them
+    learned = learn_dbn(hazard, data)
+    assert learned.settings["failure"] == "learn"
+    assert learned.settings["failure_source"] == "column"
     # a hazard ends the episode with -20, below the goal's +20: where the move lands
     for a in hazard.actions:
         assert set(learned.dbn.failure_parents(a)) <= {"row", "col"}
@@ -414,15 +417,17 @@ def test_failure_node_copied_learned_or_left_undeclared(taxi, taxi_expert):
     none = learn_dbn(hazard, data, failure="none")
     assert not none.dbn.declares("failure")
     bare = Dataset(taxi, taxi_expert.states, taxi_expert.actions, taxi_expert.next_states)
-    with pytest.raises(ConfigError, match="needs rewards and terminated"):
-        learn_dbn(taxi, bare, failure="learn")
+    unsaid = Dataset(hazard, data.states, data.actions, data.next_states)  # no rewards, no ends
+    with pytest.raises(ConfigError, match="needs data that says which steps fail"):
+        learn_dbn(hazard, unsaid, failure="learn")
     no_dbn = load_model(DATA / "frozen_lake.toml")
     lake = collect(no_dbn, 5, seed=0)
     with pytest.raises(ConfigError, match="needs a failure node in the input model"):
         learn_dbn(no_dbn, lake, failure="copy")
     # without rewards and ends: the reward and end nodes are copied from the input model
+    # (taxi's [failure] declares no failure at all: that needs no column, so it is learned)
     r = learn_dbn(taxi, bare)
-    assert set(r.copied) == {"reward", "terminal", "failure"}
+    assert set(r.copied) == {"reward", "terminal"}
     assert r.dbn.end_parents("terminal", "dropoff") == taxi.dbn.end_parents("terminal", "dropoff")
 
 
@@ -682,7 +687,7 @@ def test_held_out_frozen_lake_whole_pipeline(tmp_path, capsys):
     assert code == 0, err
     learned = load_model(learned_path)
     assert dbn_differences(learned.dbn, declared.dbn) == []
-    assert "failure: learned from the reward rule" in learned_path.read_text()
+    assert "failure: learned from the default rule" in learned_path.read_text()
     code, out, _ = _cli(
         capsys, "check", learned_path, "--data", expert, "--explore", explore, "--format", "json"
     )

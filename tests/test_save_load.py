@@ -97,6 +97,7 @@ def test_the_supervised_column_is_saved(taxi_model, taxi_data, tmp_path):
     assert again.imitation_.data_.n_supervised == agent.imitation_.data_.n_supervised == 1
     assert read_metadata(path)["data"]["arrays"] == sorted(
         ["states", "actions", "next_states", "episode", "rewards", "terminated", "supervised"]
+        + ["failed"]  # taxi declares [failure]: collect and the answers carry the flags
     )
 
 

@@ -121,7 +121,7 @@ class EmpiricalViolation:
 
 @dataclass(frozen=True)
 class TerminalViolation:
-    """An abstraction is not failure-consistent under ``action`` (SPEC.md, "Episode ends and failures").
+    """An abstraction is not failure-consistent under ``action`` (docs/model-format.md, "Failures").
 
     Two kinds (``test``):
 

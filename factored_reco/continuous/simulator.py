@@ -16,7 +16,7 @@ nearest abstract transition of the data under ``a_t`` (weighted L1 over the
 abstract variables, :class:`FailureLookup`) was a failure, the step gets
 ``-1`` and ends the episode, as a move the data does not support does (the
 tabular recovery MDP's sink, value 0 there), so ``pi_O`` never plans through a
-hazard (SPEC.md, "Episode ends and failures").
+hazard (docs/model-format.md, "Failures").
 
 An episode starts from a state of ``D`` whose abstract variables are replaced
 by uniform random values within their bounds, and ends after ``max_steps``

@@ -70,7 +70,7 @@ class AbstractData:
         return s[first], a[first], s2[first], counts
 
     def recovery_transitions(self) -> tuple[np.ndarray, ...]:
-        """The recovery MDP's maximum-likelihood moves, failures absorbing (SPEC.md, Definition 1).
+        """The recovery MDP's maximum-likelihood moves, failures absorbing (Definition 1).
 
         ``P(s_bar' | s_bar, a) = N(s_bar, a, s_bar', not failed) / N(s_bar, a)``:
         a transition that is a failure in the data counts in ``N(s_bar, a)`` but

@@ -1,6 +1,6 @@
 """The one definition of a failure step, used by the check, the recovery MDP, every experiment and ``play``.
 
-A step of a data set is a *failure* (SPEC.md, "Episode ends and failures"):
+A step of a data set is a *failure* (docs/model-format.md, "Failures"):
 
 1. where the data set has a ``failed`` column: as that column says;
 2. else, where the model declares ``[failure]``: by its rule

@@ -12,8 +12,8 @@ same perturbed test starts (``test_start``: ``reset``, ``uniform`` within the
 bounds, or a box ``VAR=LOW:HIGH,...``). A trial's randomness comes from
 ``task_seed(seed, n_trajectories, trial)``.
 
-A step is a *failure* by the model's ``[failure]`` rule (SPEC.md, "Episode
-ends and failures"; without the table, the default rule with the best end of
+A step is a *failure* by the model's ``[failure]`` rule (docs/model-format.md,
+"Failures"; without the table, the default rule with the best end of
 one reference set of demonstrations drawn once per experiment from its seed,
 never each trial's own); an episode *fails* when one of its steps is a
 failure (``frac_episodes_failed``, also written as ``failure_rate``), and

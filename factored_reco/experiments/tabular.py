@@ -23,7 +23,7 @@ all of them) and ``reco_safe`` (Dynamic RECO over the abstractions the
 consistency report calls safe).
 
 Failed episodes. A step is a *failure* by the model's ``[failure]`` rule
-(SPEC.md, "Episode ends and failures"; a cliff's ``reward_below`` fires on a
+(docs/model-format.md, "Failures"; a cliff's ``reward_below`` fires on a
 step that does not end the episode); an episode *fails* when at least one of
 its steps is a failure (``frac_episodes_failed``), and ``failures_per_episode``
 counts the failure steps. Without a ``[failure]`` table the default rule

@@ -6,8 +6,8 @@ from ``mu(s)`` in the data moves the abstracted variables as the abstract data
 says (maximum likelihood, pooled over ground states) and leaves every other
 variable as it is; an unseen ``(mu(s), a)`` leads to ``z``, and so does a
 transition that is a failure in the data (a hole, a cliff: absorbing with
-value 0, so recovery never plans through a hazard; SPEC.md, "Episode ends
-and failures").
+value 0, so recovery never plans through a hazard; docs/model-format.md,
+"Failures").
 
 Because the non-abstracted variables never change, the ground MDP is one copy
 of the abstract MDP per *context* (assignment of the other variables), the
