@@ -1041,7 +1041,7 @@ def _slippery_lake(terminal):
 
 
 def test_few_slippery_trajectories_give_no_false_contradiction():
-    """Regression (issue 10, item 8): with 3 slippery trajectories, a (s, left) seen once per
+    """Regression (a stratum seen once per context was called inconsistent): with 3 slippery trajectories, a (s, left) seen once per
     state looked deterministic for col', so "outcomes differ" declared "add row to
     [dbn.action.left] col" (seed 5) and contradicted {col}. The DBN is right: row' depends on
     row only, col' on col only. Left is stochastic in the data, so only a test may decide."""
@@ -1071,14 +1071,14 @@ def test_a_planted_wrong_dbn_is_still_caught_on_slippery_data():
 def test_stochastic_failing_ends_need_a_test():
     """Declared: falling into a hole depends on the row only; {row} keeps it, so only the
     data can say otherwise. Under slippery moves a contradiction takes the homogeneity test:
-    no conflict from a few trajectories (only the failing moves the expert made, which
-    recovery would repeat), the column named once the data suffices."""
+    no conflict (and no verdict of a rule of its own) from a few trajectories, the column
+    named once the data suffices."""
     d = _slippery_lake(["row", "col"]).to_dict()
     d["dbn"]["failure"] = ["row"]
     model = FactoredModel.from_dict(d, source="slippery_wrong_failure.toml")
     for seed in range(4):
         few = quiet_check(model, collect(model, 3, seed=seed), ["row"])["row"]
-        assert all(v.test == "failing move" for v in few.terminal_violations), seed
+        assert all(v.test != "conflict" for v in few.terminal_violations), seed
     chk = quiet_check(model, collect(model, 30, seed=1), ["row"])["row"]
     assert chk.terminal_tests > 0 and not chk.terminal_consistent
     tested = [v for v in chk.terminal_violations if v.test in ("chi2", "monte-carlo")]

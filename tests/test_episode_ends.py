@@ -281,7 +281,7 @@ def test_recovery_does_not_repeat_a_move_the_data_saw_fail():
 
 @pytest.fixture(scope="module")
 def conservative_taxi(taxi_model):
-    """Taxi as it was declared before round 2: the end on all four variables, no failure node."""
+    """Taxi declared the old way: the end on all four variables, no failure node."""
     d = taxi_model.to_dict()
     d["dbn"]["terminal"] = list(taxi_model.variable_names)
     del d["dbn"]["failure"], d["dbn"]["ends"]

@@ -351,8 +351,11 @@ class RecoAgent(BasePolicy):
         self._check_fitted("solutions_")
         return ["imitation"] + [s.mdp.name for s in self.solutions_]
 
-    def decide_batch(self, states) -> tuple[np.ndarray, np.ndarray]:
+    def decide_batch(self, states, check_input: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """Actions and their sources for an ``(n, k)`` array of states.
+
+        ``check_input=False`` skips the validation of ``states`` (the caller
+        checked them: an int64 ``(n, k)`` array of the model's domain).
 
         Returns
         -------
@@ -363,15 +366,16 @@ class RecoAgent(BasePolicy):
             ``-1`` a request.
         """
         self._check_fitted("solutions_")
-        states = as_states(self.model, states)
-        ids = self.data_.space.encode(states)
+        if check_input:
+            states = as_states(self.model, states)
+        ids = self.data_.space.encode(states, check_input=False)
         actions = self.imitation_.act_ids(ids)
         sources = np.where(actions != REQUEST, self.IMITATION, -1)
         todo = np.flatnonzero(actions == REQUEST)
         for i, sol in enumerate(self.solutions_):
             if len(todo) == 0:
                 break
-            acts = sol.policy(states[todo])
+            acts = sol.policy(states[todo], check_input=False)
             ok = acts != REQUEST
             actions[todo[ok]] = acts[ok]
             sources[todo[ok]] = i + 1
@@ -380,6 +384,9 @@ class RecoAgent(BasePolicy):
 
     def act_batch(self, states) -> np.ndarray:
         return self.decide_batch(states)[0]
+
+    def _act_checked(self, states) -> np.ndarray:
+        return self.decide_batch(states, check_input=False)[0]
 
     @property
     def stochastic(self) -> bool:
@@ -406,12 +413,14 @@ class RecoAgent(BasePolicy):
         """
         self._check_fitted("solutions_")
         states = as_states(self.model, states)
-        probs = self.imitation_.probabilities_ids(self.data_.space.encode(states))
+        probs = self.imitation_.probabilities_ids(
+            self.data_.space.encode(states, check_input=False)
+        )
         todo = np.flatnonzero(probs[:, REQUEST] == 1.0)
         for sol in self.solutions_:
             if len(todo) == 0:
                 break
-            acts = sol.policy(states[todo])
+            acts = sol.policy(states[todo], check_input=False)
             ok = acts != REQUEST
             rows = todo[ok]
             probs[rows] = 0.0

@@ -57,7 +57,6 @@ from factored_reco._io import atomic_write_text
 from factored_reco.continuous.collect import (
     StartSetter,
     _map_obs,
-    _tolerance,
     as_policy,
     collect_continuous,
     load_expert,
@@ -68,6 +67,7 @@ from factored_reco.continuous.collect import (
 )
 from factored_reco.continuous.distances import MEASURES, SCALES
 from factored_reco.continuous.transition import AbstractTransition
+from factored_reco.data._arrays import bound_tolerance
 from factored_reco.data.failures import failure_definition, failure_judge
 from factored_reco.exceptions import ConfigError
 from factored_reco.experiments.config import ExperimentConfig
@@ -228,8 +228,7 @@ class ContinuousConfig(ExperimentConfig):
             raise ConfigError(f"scale must be one of {', '.join(SCALES)}; got {self.scale!r}")
         if self.success not in ("auto", "terminated", "survived"):
             raise ConfigError(f"success must be auto, terminated or survived; got {self.success!r}")
-        if self.max_steps < 0:
-            raise ConfigError(f"max_steps must be >= 0; got {self.max_steps}")
+        self.check_capacity(len(self.trajectories) * self.trials * len(self.agent_names(model)))
         return self
 
 
@@ -260,7 +259,7 @@ def rollout_env(
 
     envs = [make_env(model, max_steps, allow_env_module=allow_env_module) for _ in range(n)]
     setter = StartSetter(model)
-    tol = _tolerance(model)
+    tol = bound_tolerance(model)
     clipped = np.zeros(model.n_variables, dtype=np.int64)
     states = np.zeros((n, model.n_variables))
     for i, env in enumerate(envs):
@@ -528,6 +527,7 @@ def run(
     backend: str = "loky",
     scheduler=None,
     progress: bool = True,
+    log=None,
 ) -> list[dict]:
     """Run every trial; returns the result rows (resumable with ``out_dir``)."""
     cfg = config.validate()
@@ -541,6 +541,7 @@ def run(
         backend=backend,
         scheduler=scheduler,
         progress=progress,
+        log=log,
         description=f"{Path(cfg.model).stem} trials",
         columns=COLUMNS,
     )

@@ -28,6 +28,7 @@ import math
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -45,6 +46,7 @@ __all__ = [
     "Variable",
     "FactoredModel",
     "load_model",
+    "model_file",
     "bundled_models",
     "require_same_model",
     "MODEL_DIRS",
@@ -103,6 +105,11 @@ class Variable:
         return f"{self.name}: [{self.low}, {self.high}]"
 
 
+def _frozen(array: np.ndarray) -> np.ndarray:
+    array.setflags(write=False)
+    return array
+
+
 @dataclass(frozen=True, eq=False)
 class FactoredModel:
     """A factored MDP description: variables, actions, DBN and abstractions.
@@ -153,7 +160,8 @@ class FactoredModel:
     content_hash: str = ""
 
     # ------------------------------------------------------------------ queries
-    @property
+    # The model is immutable after load: derived values are computed once (arrays read-only).
+    @cached_property
     def variable_names(self) -> tuple[str, ...]:
         """Names of the variables in state-vector order."""
         return tuple(v.name for v in self.variables)
@@ -166,36 +174,42 @@ class FactoredModel:
     def n_actions(self) -> int:
         return len(self.actions)
 
-    @property
+    @cached_property
     def is_discrete(self) -> bool:
         """True when every variable is discrete (a tabular model)."""
         return all(v.is_discrete for v in self.variables)
 
-    @property
+    @cached_property
     def sizes(self) -> np.ndarray:
-        """Domain sizes as an int64 array (0 for continuous variables)."""
-        return np.array([v.size for v in self.variables], dtype=np.int64)
+        """Domain sizes as a read-only int64 array (0 for continuous variables)."""
+        return _frozen(np.array([v.size for v in self.variables], dtype=np.int64))
 
     @property
     def n_states(self) -> int:
         """Number of ground states of a tabular model."""
         self.require_discrete("n_states")
+        return self._n_states
+
+    @cached_property
+    def _n_states(self) -> int:
         return math.prod(v.size for v in self.variables)
 
-    @property
+    @cached_property
     def weights(self) -> np.ndarray:
-        """Distance weights of the variables, as a float64 array."""
-        return np.array([v.weight for v in self.variables], dtype=np.float64)
+        """Distance weights of the variables, as a read-only float64 array."""
+        return _frozen(np.array([v.weight for v in self.variables], dtype=np.float64))
 
-    @property
+    @cached_property
     def lows(self) -> np.ndarray:
-        """Lower bounds (0 for a discrete variable)."""
-        return np.array([0.0 if v.is_discrete else v.low for v in self.variables])
+        """Lower bounds (0 for a discrete variable), read-only."""
+        return _frozen(np.array([0.0 if v.is_discrete else v.low for v in self.variables]))
 
-    @property
+    @cached_property
     def highs(self) -> np.ndarray:
-        """Upper bounds (size - 1 for a discrete variable)."""
-        return np.array([v.size - 1.0 if v.is_discrete else v.high for v in self.variables])
+        """Upper bounds (size - 1 for a discrete variable), read-only."""
+        return _frozen(
+            np.array([v.size - 1.0 if v.is_discrete else v.high for v in self.variables])
+        )
 
     @property
     def has_dbn(self) -> bool:
@@ -443,6 +457,30 @@ def bundled_models() -> list[str]:
     return sorted(names)
 
 
+def model_file(path_or_name: str | os.PathLike) -> Path | None:
+    """The file :func:`load_model` reads for ``path_or_name``: the file, else the bundled model's.
+
+    ``None`` when there is neither.
+
+    Examples
+    --------
+    >>> model_file("taxi").name
+    'taxi.toml'
+    >>> model_file("no_such_model") is None
+    True
+    """
+    path = Path(path_or_name)
+    if path.is_file():
+        return path
+    name = str(path_or_name)
+    if name and os.sep not in name:
+        for d in MODEL_DIRS:
+            candidate = d / f"{name}.toml"
+            if candidate.is_file():
+                return candidate
+    return None
+
+
 def load_model(path_or_name: str | os.PathLike | FactoredModel) -> FactoredModel:
     """Load a model file, or a bundled model by name (``"taxi"``).
 
@@ -471,17 +509,12 @@ def load_model(path_or_name: str | os.PathLike | FactoredModel) -> FactoredModel
     path = Path(path_or_name)
     if os.path.lexists(path) and not path.is_file():
         check_input_file(path, "model file", ModelFileError)
-    if not path.is_file():
-        for d in MODEL_DIRS:
-            candidate = d / f"{path_or_name}.toml"
-            if str(path_or_name) and os.sep not in str(path_or_name) and candidate.is_file():
-                path = candidate
-                break
-        else:
-            raise ModelFileError(
-                f"{path_or_name}: no such model file, and no bundled model of that name "
-                f"(bundled: {', '.join(bundled_models())})"
-            )
+    path = model_file(path_or_name)
+    if path is None:
+        raise ModelFileError(
+            f"{path_or_name}: no such model file, and no bundled model of that name "
+            f"(bundled: {', '.join(bundled_models())})"
+        )
     raw = read_input_bytes(path, "model file", ModelFileError)
     try:
         text = raw.decode("utf-8")
