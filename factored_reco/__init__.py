@@ -32,6 +32,8 @@ _CORE = {
     "AbstractionIndex": "factored_reco.model.space",
     "Dataset": "factored_reco.data.dataset",
     "AbstractData": "factored_reco.data.abstract",
+    "FailureRule": "factored_reco.model.failure",
+    "failure_steps": "factored_reco.data.failures",
     # recovery
     "RecoveryMDP": "factored_reco.recovery.mdp",
     "RecoverySolution": "factored_reco.recovery.mdp",

@@ -333,6 +333,29 @@ def main() -> None:
         + section(lake_md, "### `row`", "### `col`")
     )
 
+    # failures in a stochastic task: gymnasium's Blackjack-v1, rolled out by env.step
+    sys.path.insert(0, str(ROOT / "scripts"))
+    from failure_numbers import BLACKJACK, basic_strategy, blackjack_episodes
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "blackjack.toml"
+        path.write_text(BLACKJACK)
+        cards = load_model(path)
+    cards = FactoredModel.from_dict(cards.to_dict(), source="blackjack.toml")
+    cards_data, _ = blackjack_episodes(cards, 2000, 0, basic_strategy)
+    cards_data.source = "blackjack2000.npz"
+    cards_md = check_consistency(cards, cards_data, ["hand", "sum"], warn=False).to_markdown()
+    blocks["blackjack"] = (
+        "```toml\n"
+        + BLACKJACK[BLACKJACK.index("[failure]") :]
+        + "```\n\n"
+        + section(cards_md, "A failure is", "## Summary")
+        + "\n"
+        + section(cards_md, "| abstraction | variables |", "Without recovery")
+        + "\n"
+        + section(cards_md, "### `hand`", "## Declared DBN")
+    )
+
     text = PAGE.read_text()
     for name, body in blocks.items():
         pattern = re.compile(

@@ -88,7 +88,7 @@ class RecoAgent(BasePolicy):
         gives RECO, several give Dynamic RECO. ``"safe"``: Safe Dynamic RECO,
         the declared abstractions that the consistency check calls *safe* on
         the data it is fitted on (structurally, empirically, context and
-        episode-end consistent; :func:`~factored_reco.consistency.check_abstractions`),
+        failure-consistent; :func:`~factored_reco.consistency.check_abstractions`),
         coarsest first; when none is, the full state (every variable), which
         recovers nothing: imitation with requests. The two words take
         precedence over abstraction names; pass ``["safe"]`` for an
@@ -122,7 +122,7 @@ class RecoAgent(BasePolicy):
     **Safe Dynamic RECO, the trade-off.** A model-consistent abstraction
     reaches the data from every state it calls recoverable (Definition 5),
     but only if nothing it drops decides where an episode ends: where a
-    dropped variable is a parent of the failure end, the recovery MDP copies
+    dropped variable is a parent of the failure node, the recovery MDP copies
     a move onto contexts where it ends the episode badly (a grid with holes:
     ``{row}`` copies "down from row r" onto the column whose cell below is a
     hole). ``"safe"`` recovers only with abstractions that cannot do that, so

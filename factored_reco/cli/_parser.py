@@ -353,8 +353,10 @@ def _add_learn_dbn(sub) -> None:
         "--failure",
         choices=("auto", "copy", "learn", "none"),
         default="auto",
-        help="the failure node: copy the input's, learn it from the reward rule, or leave it "
-        "undeclared (default auto: copy if declared, else learn if the data has rewards and ends)",
+        help="the failure node: copy the input's, learn it from the failure steps (the data's "
+        "failed column, the model's [failure], or the default rule), or leave it undeclared "
+        "(default auto: learn from the column or [failure]; else copy if declared; else learn "
+        "by the default rule if the data has rewards and ends)",
     )
     c.add_argument(
         "-o",

@@ -24,7 +24,13 @@ an expert data set and returns a :class:`ConsistencyReport`:
   model file is wrong; the same for the reward, the episode end and the
   failure end (``[dbn] reward``, ``terminal``, ``failure`` and their
   per-action ``[dbn.ends.ACTION]`` overrides) when the data has rewards and
-  ``terminated`` (the failure node's value: :func:`failing_ends`);
+  ``terminated`` (the failure node's value: the failure steps of
+  :func:`~factored_reco.data.failures.failure_steps`);
+- **failure** consistency: the failure node's declared parents are kept
+  under every relevant action, and the failure outcome of no ``(s_bar, a)``
+  changes with the dropped variables (a conflict under a deterministic
+  action, a homogeneity test under a stochastic one, a Holm family of its
+  own);
 - coverage: ``|S_D|``, recoverable and unrecoverable ground states, and the
   share of uniformly drawn states in which an agent would have to request;
 - suggested abstractions: every variable set closed under DBN parents for its
@@ -89,7 +95,8 @@ The report flows from the inputs to its renderings:
   dropped variables that change, the DBN against the data);
 - ``_stats``: their statistics (homogeneity tests on contingency tables,
   Holm's correction, forward selection);
-- ``_ends``: the episode-end (failure) consistency of an abstraction;
+- ``_episode_ends``: the failure consistency of an abstraction (conflicts
+  and homogeneity tests of the failure outcome across contexts);
 - ``_model``: the data-free report (:func:`check_model`, :class:`ModelReport`)
   and the closed variable sets of the DBN
   (:meth:`DBN.closed_abstractions <factored_reco.model.dbn.DBN.closed_abstractions>`);

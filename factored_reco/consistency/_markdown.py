@@ -163,7 +163,7 @@ def _markdown(r) -> str:
     if declared:
         if r.safe:
             add(
-                f"Safe (structurally, empirically, context and episode-end consistent): "
+                f"Safe (structurally, empirically, context and failure consistent): "
                 f"{', '.join(f'`{n}`' for n in r.safe)}; Safe Dynamic RECO (`reco_safe`) recovers with "
                 f"them and requests in {_pct(r.safe_request_share)}."
             )
@@ -379,8 +379,8 @@ def _markdown(r) -> str:
         f"The DBN check groups each action's transitions by a variable's declared parents and asks whether "
         f"its next value still changes with another variable (the same rules; when several do, forward "
         f"selection names the one that explains most, then re-tests the others with it held fixed), and "
-        f"does the same for the reward and episode-end nodes with their declared parents when the data has "
-        f"rewards and episode ends. "
+        f"does the same for the reward, episode-end and failure nodes with their declared parents when the "
+        f"data has rewards and episode ends (the failure node: when it says which steps fail). "
         f"Context changes: the recovery MDP keeps the dropped variables at their values (Definition 1), so "
         f"any transition under a relevant action in which one of them changes is reported; transitions that "
         f"end the episode are skipped (nothing follows them). The DBN cannot say that a variable keeps its "

@@ -13,7 +13,6 @@ per-abstraction verdicts alone. The method is described in the docstring of
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -33,7 +32,6 @@ from factored_reco.consistency._episode_ends import _end_empirical
 from factored_reco.consistency._markdown import _markdown
 from factored_reco.consistency._results import (
     AbstractionCheck,
-    ConsistencyWarning,
     StructuralContextWarning,
     StructuralViolation,
     Suggestion,
@@ -41,6 +39,7 @@ from factored_reco.consistency._results import (
     _ChecksByName,
 )
 from factored_reco.consistency._structural import _closed_candidates, _variable_sets, dbn_table
+from factored_reco.consistency._warnings import _warn
 from factored_reco.data.abstract import AbstractData
 from factored_reco.data.dataset import Dataset
 from factored_reco.data.failures import failure_definition
@@ -586,92 +585,6 @@ def check_abstractions(
         chk = _check_abstraction(ctx, mdp, gamma, declared=True, method=method, solution=sol)
         out[chk.name] = chk
     return out
-
-
-def _warn(report: ConsistencyReport) -> None:
-    if report.model.dbn is None:
-        warnings.warn(
-            f"{report.model.source}: the model declares no DBN, so no abstraction can be shown "
-            "structurally consistent or safe, and nothing is suggested; learn one with "
-            "`factored-reco learn-dbn` (learn_dbn in Python), then check the learned file",
-            ConsistencyWarning,
-            stacklevel=3,
-        )
-    for c in report.checks.values():
-        if not c.declared or c.consistent:
-            continue
-        why = []
-        if c.structural_violations:
-            why.append(
-                "DBN: "
-                + "; ".join(
-                    f"{v.variable}' under {v.action} has parent {v.parent}"
-                    for v in c.structural_violations[:3]
-                )
-            )
-        if c.empirical_violations:
-            why.append(
-                f"data: {len(c.empirical_violations)} contradicting (s_bar, a) group(s), e.g. "
-                f"{c.empirical_violations[0].abstract_state} under {c.empirical_violations[0].action}"
-            )
-        if c.context_violations:
-            why.append(
-                "data: dropped variables change under relevant actions (the recovery MDP keeps them "
-                "fixed): "
-                + "; ".join(
-                    f"{v.variable} under {v.action} in {v.transitions} of {v.action_transitions} "
-                    + ("transition" if v.action_transitions == 1 else "transitions")
-                    for v in c.context_violations[:3]
-                )
-                + (
-                    f"; and {len(c.context_violations) - 3} more"
-                    if len(c.context_violations) > 3
-                    else ""
-                )
-            )
-        if not why:  # only the missing DBN (warned above)
-            continue
-        warnings.warn(
-            f"abstraction {c.name!r} ({', '.join(c.variables)}) is not model-consistent: {'; '.join(why)}",
-            ConsistencyWarning,
-            stacklevel=3,
-        )
-    for c in report.checks.values():
-        if not c.declared or not c.terminal_violations:
-            continue
-        v = c.terminal_violations[0]
-        more = len(c.terminal_violations) - 1
-        if v.structural:
-            why = (
-                f"the failure node under {v.action} has parents {', '.join(v.parents_outside)}, which "
-                "it drops"
-            )
-            if not report.model.dbn.declares("failure", v.action):
-                why += " (no failure parents declared: every end counts as a possible failure)"
-        else:
-            why = (
-                f"in the data, whether {v.action} from {v.abstract_state} is a failure changes with "
-                f"{', '.join(v.parents_outside)} ({v.test})"
-            )
-        warnings.warn(
-            f"abstraction {c.name!r} ({', '.join(c.variables)}) is not safe: {why}"
-            + (f"; and {more} more" if more else ""),
-            ConsistencyWarning,
-            stacklevel=3,
-        )
-    if report.dbn_violations:
-        parts = [
-            f"{v.shown} under {v.action} varies with {v.parent} (declared parents: "
-            f"{', '.join(v.declared_parents) or 'none'})"
-            for v in report.dbn_violations[:3]
-        ]
-        more = len(report.dbn_violations) - len(parts)
-        warnings.warn(
-            f"{report.model.source}: the data contradicts the declared DBN: {'; '.join(parts)}"
-            + (f"; and {more} more" if more > 0 else ""),
-            ConsistencyWarning,
-            stacklevel=3,
-        )
 
 
 # ---------------------------------------------------------------------------

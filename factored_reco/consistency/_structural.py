@@ -4,7 +4,7 @@
 the file (loading it raises on any schema error), lays out the declared DBN
 per action, and gives the structural verdicts that need no data: for every
 abstraction and every action, the parents of the kept variables that lie
-outside it (transitions, Definition 5) and the failure end's parents that lie
+outside it (transitions, Definition 5) and the failure node's parents that lie
 outside it (episode end); and the variable sets closed under the DBN's
 parents. Without data every action counts as relevant: the data decides
 which actions are (Definition 4), so ``check MODEL --data DATA`` can only
@@ -54,7 +54,7 @@ class ModelAbstractionCheck:
     structural_violations : list of StructuralViolation
         Under some action, a kept variable has a parent the abstraction drops.
     terminal_violations : list of TerminalViolation
-        Under some action, the failure end has a parent the abstraction drops.
+        Under some action, the failure node has a parent the abstraction drops.
     safe_actions : list of str
         Actions under which neither happens: recovery may use them safely.
     """
@@ -111,6 +111,13 @@ class ModelAbstractionCheck:
             "structurally_safe": self.safe,
             "verdict": self.verdict,
         }
+
+
+def _failure_words(model) -> str:
+    """What a failure is for ``model`` (its ``[failure]`` rule, or the default), in words."""
+    from factored_reco.data.failures import failure_definition
+
+    return failure_definition(model)
 
 
 def dbn_table(model: FactoredModel) -> dict:
@@ -178,6 +185,8 @@ class ModelReport(_ChecksByName):
             "ground_states": m.n_states if m.is_discrete else None,
             "variables": variables,
             "actions": list(m.actions),
+            "failure": None if m.failure is None else m.failure.to_dict(),
+            "failure_definition": _failure_words(m),
             "dbn": dbn_table(m),
             "abstractions": {name: c.to_dict() for name, c in self.checks.items()},
             "suggested_abstractions": [list(s.variables) for s in self.suggestions],
@@ -357,7 +366,7 @@ def dbn_markdown(model: FactoredModel, add) -> None:
         )
     if not dbn.declares("failure"):
         notes.append(
-            "no failure end declared: every end counts as a possible failure, with the episode "
+            "no failure node declared: every end counts as a possible failure, with the episode "
             "end's parents (`[dbn] failure`, `[dbn.ends.ACTION] failure`; `failure = []` when no "
             "end under that action is one the user does not want)"
         )
@@ -383,6 +392,8 @@ def _markdown(r: ModelReport) -> str:
         "actions that move the abstract state in the data do, and the data-driven checks are added)."
     )
     add("")
+    add(f"A failure is {_failure_words(m)}.")
+    add("")
     add("## Declared DBN")
     add("")
     if m.dbn is None:
@@ -402,7 +413,7 @@ def _markdown(r: ModelReport) -> str:
     else:
         add(
             "| abstraction | variables | abstract states | transitions violated under | "
-            "failure end depends on a dropped variable under | safe under | verdict |"
+            "failure depends on a dropped variable under | safe under | verdict |"
         )
         add("|---|---|---:|---|---|---|---|")
         for c in r.checks.values():
@@ -443,7 +454,7 @@ def _markdown(r: ModelReport) -> str:
             "for transitions), failure-safe first, then larger `|S_bar|`:"
         )
         add("")
-        add("| rank | variables | abstract states | failure end |")
+        add("| rank | variables | abstract states | failures |")
         add("|---:|---|---:|---|")
         for i, s in enumerate(r.suggestions, 1):
             end = (

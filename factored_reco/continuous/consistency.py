@@ -10,11 +10,13 @@ in the data):
 - **context changes**: the recovery simulator keeps the dropped variables
   fixed, so a dropped variable that changes under a relevant action (outside
   the episode's last transition) contradicts it;
-- **episode-end** consistency from the declared DBN, as for tabular models:
+- **failure** consistency from the declared DBN, as for tabular models:
   under every relevant action the parents of the *failure* end lie inside
   ``mu`` (:meth:`~factored_reco.model.dbn.DBN.end_violations`; a model without a
   failure node counts every end as a possible failure). ``safe`` is
-  consistent and episode-end consistent;
+  consistent and failure-consistent (the data-side failure tests of the
+  tabular check are not run on continuous states; every recovery simulator
+  treats a failure of the data as absorbing);
 - **empirical** consistency, a held-out-residual test: does a dropped
   variable predict the abstract next state beyond what the abstraction
   explains? The change ``s_bar' - s_bar`` (scaled by the variables' ranges)
@@ -88,7 +90,7 @@ class ContinuousAbstractionCheck(_SafetyVerdicts):
     context_violations: list = field(default_factory=list)
     has_data: bool = True
     #: Episode-end violations (:class:`~factored_reco.consistency._results.TerminalViolation`,
-    #: structural: the failure end's parents the abstraction drops).
+    #: structural: the failure node's parents the abstraction drops).
     terminal_violations: list = field(default_factory=list)
     #: False for a model without a DBN: the structural verdicts are unknown (hence False).
     dbn_declared: bool = True
@@ -207,7 +209,7 @@ class ContinuousConsistencyReport(_ChecksByName):
             lines += ["", f"## {c.name}", ""]
             if not c.dbn_declared:
                 lines.append(
-                    f"- no DBN in `{m.source}`: the structural and episode-end verdicts are "
+                    f"- no DBN in `{m.source}`: the structural and failure verdicts are "
                     "unknown, so the abstraction is not called safe (declare `[dbn]`, or learn it "
                     "with `factored-reco learn-dbn`)."
                 )
@@ -404,12 +406,12 @@ def check_continuous_consistency(
         for c in report.checks.values():
             if c.consistent and not c.safe:
                 why = [
-                    f"the failure end under {v.action} has parents {', '.join(v.parents_outside)}, "
+                    f"the failure node under {v.action} has parents {', '.join(v.parents_outside)}, "
                     "which it drops"
                     + (
                         ""
                         if model.dbn.declares("failure", v.action)
-                        else " (no failure end declared: every end counts as a possible failure)"
+                        else " (no failure parents declared: every end counts as a possible failure)"
                     )
                     for v in c.terminal_violations[:3]
                 ] or ["the model declares no DBN"]

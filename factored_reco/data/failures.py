@@ -62,6 +62,10 @@ def failure_definition(model, data=None) -> str:
     an episode end whose reward is below 0 ([failure] of the model)
     """
     if data is not None and data.failed is not None:
+        if model.failure is not None:
+            return (
+                f"the data set's failed column (the model's [failure]: {model.failure.describe()})"
+            )
         return "the data set's failed column"
     if model.failure is not None:
         return f"{model.failure.describe()} ([failure] of the model)"

@@ -41,7 +41,7 @@ from factored_reco.data.failures import failure_judge
 from factored_reco.exceptions import ConfigError
 from factored_reco.experiments.config import ExperimentConfig
 from factored_reco.experiments.config import apply_overrides as _apply_overrides
-from factored_reco.experiments.plots import save_png
+from factored_reco.experiments.plots import plot_episode, save_png
 from factored_reco.experiments.runner import (
     read_results_csv,
     run_in_folder,
@@ -428,126 +428,6 @@ def episode_record(agent: str, n: int, trial: int, e: int, data, batch, imit, la
         "imitation_reward": float(imit.returns[0]),
         "layout": layout,
     }
-
-
-def plot_episode(trace: dict, path: str | os.PathLike, dpi: int = 110) -> Path:
-    """Figure 5: demonstrations translucent by goal, one RECO episode, X = recovery, o = imitation.
-
-    ``trace`` is what :func:`episode_trace` returns; an optional ``"split"``
-    (``"x"``, default, or ``"y"``) says which midline the demonstrations'
-    starts are cut at (drawn dotted).
-    """
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-    from matplotlib.patches import Rectangle
-
-    from factored_reco.continuous.agent import FALLBACK, IMITATION, RECOVERY
-    from factored_reco.envs.navigation import OUTCOME_CRASH, OUTCOME_GOAL
-
-    layout = trace["layout"]
-    goals = layout.goal_array
-    colors = ["tab:blue", "tab:orange", "tab:green", "tab:purple", "tab:brown", "tab:pink"]
-    fig, ax = plt.subplots(figsize=(6.4, 6.4))
-    for x0, y0, x1, y1 in layout.wall_array:
-        ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, color="0.35"))
-    ax.add_patch(
-        Rectangle((0, 0), layout.width, layout.height, fill=False, color="0.35", linewidth=2)
-    )
-    if trace.get("split", "x") == "y":  # where the demonstrations' start region is cut
-        ax.axhline(layout.height / 2, color="0.7", linewidth=0.8, linestyle=":")
-    else:
-        ax.axvline(layout.width / 2, color="0.7", linewidth=0.8, linestyle=":")
-
-    def goal_of(states):
-        return np.argmin(np.abs(states[:, None, 4:6] - goals[None]).sum(axis=2), axis=1)
-
-    ds, dn, de = trace["demo_states"], trace["demo_next_states"], trace["demo_episode"]
-    for e in np.unique(de):
-        sel = de == e
-        path_xy = np.vstack([ds[sel][:, :2], dn[sel][-1:, :2]])
-        g = int(goal_of(ds[sel][:1])[0])
-        ax.plot(
-            path_xy[:, 0], path_xy[:, 1], color=colors[g % len(colors)], alpha=0.18, linewidth=1.0
-        )
-    for g, (gx, gy) in enumerate(goals):
-        ax.scatter(
-            [gx],
-            [gy],
-            marker="*",
-            s=260,
-            color=colors[g % len(colors)],
-            edgecolor="black",
-            zorder=5,
-        )
-    ist, inx = trace["imitation_states"], trace["imitation_next_states"]
-    if len(ist):
-        ip = np.vstack([ist[:, :2], inx[-1:, :2]])
-        out = {OUTCOME_GOAL: "reached the goal", OUTCOME_CRASH: "crashed"}.get(
-            trace["imitation_outcome"], "timed out"
-        )
-        ax.plot(
-            ip[:, 0],
-            ip[:, 1],
-            color="tab:red",
-            linestyle="--",
-            linewidth=1.2,
-            label=f"Imitation from the same start ({out}, reward {trace['imitation_reward']:.0f})",
-        )
-    st, nx, src = trace["states"], trace["next_states"], trace["sources"]
-    g = int(goal_of(st[:1])[0]) if len(st) else 0
-    p = np.vstack([st[:, :2], nx[-1:, :2]]) if len(st) else np.zeros((0, 2))
-    c = colors[g % len(colors)]
-    ax.plot(p[:, 0], p[:, 1], color="black", linewidth=1.0, zorder=6)
-    if len(st):
-        ax.scatter(
-            st[:1, 0],
-            st[:1, 1],
-            s=260,
-            facecolor="none",
-            edgecolor="black",
-            linewidth=1.2,
-            zorder=8,
-            label="start",
-        )
-    for code, marker, label in (
-        (RECOVERY, "X", "recovery policy"),
-        (IMITATION, "o", "imitation policy (near D)"),
-        (FALLBACK, "s", "imitation policy (fallback)"),
-    ):
-        m = src == code
-        if m.any():
-            ax.scatter(
-                st[m, 0],
-                st[m, 1],
-                marker=marker,
-                s=60 if marker == "X" else 36,
-                color=c,
-                edgecolor="black",
-                linewidth=0.6,
-                zorder=7,
-                label=label,
-            )
-    out = {OUTCOME_GOAL: "reached the goal", OUTCOME_CRASH: "crashed"}.get(
-        trace["outcome"], "timed out"
-    )
-    ax.set_title(
-        f"One test episode of RECO ({trace['n_trajectories']} demonstrations): {out}, "
-        f"reward {trace['reward']:.0f}",
-        fontsize=10,
-    )
-    ax.set_xlim(-1, layout.width + 1)
-    ax.set_ylim(-1, layout.height + 1)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x")
-    ax.set_ylabel("y")
-    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.08), fontsize=8, ncol=2, frameon=False)
-    fig.tight_layout()
-    return save_png(fig, path, dpi)
-
-
-# ------------------------------------------------------------------ Figure 6 and summary
 
 
 def plot_figure6(

@@ -23,15 +23,11 @@ all of them) and ``reco_safe`` (Dynamic RECO over the abstractions the
 consistency report calls safe).
 
 Failed episodes. A step is a *failure* by the model's ``[failure]`` rule
-(docs/model-format.md, "Failures"; a cliff's ``reward_below`` fires on a
-step that does not end the episode); an episode *fails* when at least one of
-its steps is a failure (``frac_episodes_failed``), and ``failures_per_episode``
-counts the failure steps. Without a ``[failure]`` table the default rule
-applies, an end whose reward is below the best end's, with the best end of
-one fixed reference: the expert's demonstrations of the largest data size,
-drawn once per experiment from its seed (:func:`failure_reference`), never
-each trial's own data, so a fixed policy fails as often whatever the trial's
-data size.
+(docs/model-format.md, "Failures"); an episode *fails* when one of its steps
+is a failure (``frac_episodes_failed``), and ``failures_per_episode`` counts
+the failure steps. Without ``[failure]``, the default rule compares with the
+best end of one reference drawn once per experiment from its seed
+(:func:`failure_reference`), never with each trial's own data.
 
 Start states and episode limits: ``start="reset"`` is the environment's own
 reset distribution; ``start="uniform"`` draws from the states an episode can be

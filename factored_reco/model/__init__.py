@@ -7,6 +7,8 @@ What a model file declares, read, validated and indexed:
 - :mod:`~factored_reco.model.schema`: the model file's schema, checked key by key;
 - :mod:`~factored_reco.model.toml_writer`: a model written back as TOML;
 - :mod:`~factored_reco.model.dbn`: the DBN (parents per action and node);
+- :mod:`~factored_reco.model.failure`: what a failure is (``[failure]``,
+  :class:`FailureRule`, and the default rule);
 - :mod:`~factored_reco.model.space`: mixed-radix state indexing (:class:`FactoredSpace`,
   :class:`AbstractionIndex`).
 
@@ -30,6 +32,7 @@ from factored_reco.model.factored_model import (
     load_model,
     require_same_model,
 )
+from factored_reco.model.failure import FailureRule
 from factored_reco.model.space import AbstractionIndex, FactoredSpace
 
 __all__ = [
@@ -39,6 +42,7 @@ __all__ = [
     "bundled_models",
     "require_same_model",
     "DBN",
+    "FailureRule",
     "FactoredSpace",
     "AbstractionIndex",
 ]
