@@ -48,7 +48,7 @@ from factored_reco.experiments.runner import (
     task_seed,
     trial_tasks,
 )
-from factored_reco.experiments.summary import summarize, summary_markdown
+from factored_reco.experiments.summary import shown_metrics, summarize, summary_markdown
 from factored_reco.model.factored_model import load_model
 
 __all__ = [
@@ -437,17 +437,29 @@ def plot_figure6(
     confidence: float = 0.98,
     dpi: int = 110,
 ) -> Path:
-    """Figure 6 from result rows: mean reward (top) and success rate (bottom) against data size."""
+    """Figure 6 from result rows: mean reward (top) and success rate (bottom) against data size.
+
+    Where some episode failed (``frac_episodes_failed`` not all zero), a third
+    panel shows the percent of failed episodes.
+    """
     import matplotlib
 
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
-    summ = summarize(rows, ["mean_reward", "success_rate"], confidence)
+    failed = bool(shown_metrics(rows, ["frac_episodes_failed"]))
+    metrics = ["mean_reward", "success_rate"] + (["frac_episodes_failed"] if failed else [])
+    summ = summarize(rows, metrics, confidence)
     agents = list(dict.fromkeys(s["agent"] for s in summ))
-    fig, (top, bottom) = plt.subplots(
-        2, 1, figsize=(7.0, 6.8), sharex=True, gridspec_kw={"height_ratios": [2, 1]}
+    fig, axes = plt.subplots(
+        len(metrics),
+        1,
+        figsize=(7.0, 6.8 + 2.3 * failed),
+        sharex=True,
+        gridspec_kw={"height_ratios": [2, 1] + [1] * failed},
     )
+    top, bottom = axes[0], axes[-1]
+    panels = list(zip(axes, metrics, (1.0, 100.0, 100.0)))
     styles = ("-", "--", "-.", ":")
     unknown = [a for a in agents if a not in _AGENT_STYLE]
     for a in agents:
@@ -458,7 +470,7 @@ def plot_figure6(
         width = max(1.0, 2.6 - 0.5 * k) if a in unknown else 1.5
         recs = [s for s in summ if s["agent"] == a]
         x = [s["n_trajectories"] for s in recs]
-        for ax, m, scale in ((top, "mean_reward", 1.0), (bottom, "success_rate", 100.0)):
+        for ax, m, scale in panels:
             y = np.array([s[m] for s in recs]) * scale
             lo = np.array([s[f"{m}_low"] for s in recs]) * scale
             hi = np.array([s[f"{m}_high"] for s in recs]) * scale
@@ -481,11 +493,13 @@ def plot_figure6(
         bottom.set_xticklabels([str(n) for n in sizes])
         bottom.minorticks_off()
     top.set_ylabel("mean episode reward")
-    bottom.set_ylabel("% episodes at the goal")
+    axes[1].set_ylabel("% episodes at the goal")
+    if failed:
+        axes[2].set_ylabel("% episodes failed")
     bottom.set_xlabel("number of expert trajectories")
     top.legend(fontsize=8, loc="lower right")
-    top.grid(alpha=0.3)
-    bottom.grid(alpha=0.3)
+    for ax in axes:
+        ax.grid(alpha=0.3)
     if title:
         top.set_title(title, fontsize=10)
     fig.tight_layout()
@@ -498,6 +512,7 @@ SUMMARY_METRICS = {
     "success_rate": ("Percent of test episodes that reach the goal", 100.0, "{:.1f}"),
     "crash_rate": ("Percent of test episodes that hit a wall", 100.0, "{:.1f}"),
     "timeout_rate": ("Percent of test episodes that reach the step limit", 100.0, "{:.1f}"),
+    "frac_episodes_failed": ("Percent of test episodes with a failure step", 100.0, "{:.1f}"),
     "frac_recovery_steps": ("Percent of steps taken by the recovery policy", 100.0, "{:.1f}"),
 }
 

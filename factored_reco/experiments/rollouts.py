@@ -188,6 +188,52 @@ def _stack(tables: Sequence[PolicyTable], n_states: int, n_actions: int):
     return cdf, request, det
 
 
+def _checked_inputs(tables, starts, table_index, keys, rng, max_steps: int):
+    """``(starts, table_index, keys)`` of :func:`rollout_tables` as arrays, each checked."""
+    if (keys is None) == (rng is None):
+        raise ConfigError(
+            "rollout_tables needs exactly one source of randomness: keys=... or rng=..."
+        )
+    if max_steps < 1:
+        raise ConfigError(f"max_steps must be >= 1; got {max_steps}")
+    starts = np.asarray(starts, dtype=np.int64)
+    n = len(starts)
+    tix = (
+        np.zeros(n, dtype=np.int64)
+        if table_index is None
+        else np.asarray(table_index, dtype=np.int64)
+    )
+    if tix.shape != (n,) or (n and (tix.min() < 0 or tix.max() >= len(tables))):
+        raise ConfigError(
+            f"table_index must hold one index in 0..{len(tables) - 1} per start state"
+        )
+    if keys is not None:
+        keys = np.asarray(keys, dtype=np.uint64)
+        if keys.shape != (n,):
+            raise ConfigError(f"keys must have shape ({n},); got {keys.shape}")
+    return starts, tix, keys
+
+
+def _failure_table(failure, S: int, A: int, K: int):
+    """The ``(S * A, K)`` failure flags of the dynamics' outcomes, or None."""
+    if failure is None:
+        return None
+    fail = np.asarray(failure, dtype=bool)
+    if fail.shape != (S, A, K):
+        raise ConfigError(f"failure must have shape ({S}, {A}, {K}); got {fail.shape}")
+    return fail.reshape(S * A, K)
+
+
+def _request_log(log: list) -> dict:
+    """The requested steps of a rollout as arrays (:attr:`RolloutResult.request_log`)."""
+    names = ("episode", "state", "action", "next_state", "reward", "terminated", "failed")
+    dtypes = (np.int64, np.int64, np.int64, np.int64, np.float64, bool, bool)
+    return {
+        k: (np.concatenate([e[i] for e in log]) if log else np.zeros(0, dtype=dt)).astype(dt)
+        for i, (k, dt) in enumerate(zip(names, dtypes))
+    }
+
+
 def rollout_tables(
     dynamics: TabularDynamics,
     tables: Sequence[PolicyTable],
@@ -244,28 +290,9 @@ def rollout_tables(
     -------
     RolloutResult
     """
-    if (keys is None) == (rng is None):
-        raise ConfigError(
-            "rollout_tables needs exactly one source of randomness: keys=... or rng=..."
-        )
-    if max_steps < 1:
-        raise ConfigError(f"max_steps must be >= 1; got {max_steps}")
     S, A, K = dynamics.probs.shape
-    starts = np.asarray(starts, dtype=np.int64)
+    starts, tix, keys = _checked_inputs(tables, starts, table_index, keys, rng, max_steps)
     n = len(starts)
-    tix = (
-        np.zeros(n, dtype=np.int64)
-        if table_index is None
-        else np.asarray(table_index, dtype=np.int64)
-    )
-    if tix.shape != (n,) or (n and (tix.min() < 0 or tix.max() >= len(tables))):
-        raise ConfigError(
-            f"table_index must hold one index in 0..{len(tables) - 1} per start state"
-        )
-    if keys is not None:
-        keys = np.asarray(keys, dtype=np.uint64)
-        if keys.shape != (n,):
-            raise ConfigError(f"keys must have shape ({n},); got {keys.shape}")
     cdf, request, det = _stack(tables, S, A)
     if takeover is not None:
         takeover = np.asarray(takeover, dtype=bool)
@@ -283,12 +310,7 @@ def rollout_tables(
     nxt = dynamics.next_states.reshape(S * A, K)
     rew = dynamics.rewards.reshape(S * A, K)
     term = dynamics.terminated.reshape(S * A, K)
-    fail = None
-    if failure is not None:
-        fail = np.asarray(failure, dtype=bool)
-        if fail.shape != (S, A, K):
-            raise ConfigError(f"failure must have shape ({S}, {A}, {K}); got {fail.shape}")
-        fail = fail.reshape(S * A, K)
+    fail = _failure_table(failure, S, A, K)
     failures = np.zeros(n, dtype=np.int64)
     outcome_cdf = np.cumsum(dynamics.probs.reshape(S * A, K), axis=1) if K > 1 else None
 
@@ -359,12 +381,5 @@ def rollout_tables(
                 if takeover is not None:
                     taking, tk_live = taking[keep], tk_live[keep]
             s = s2
-    request_log = None
-    if log_requests:
-        names = ("episode", "state", "action", "next_state", "reward", "terminated", "failed")
-        dtypes = (np.int64, np.int64, np.int64, np.int64, np.float64, bool, bool)
-        request_log = {
-            k: (np.concatenate([e[i] for e in log]) if log else np.zeros(0, dtype=dt)).astype(dt)
-            for i, (k, dt) in enumerate(zip(names, dtypes))
-        }
+    request_log = _request_log(log) if log_requests else None
     return RolloutResult(returns, requests, steps, terminated, end_rewards, request_log, failures)
