@@ -267,7 +267,7 @@ def test_without_a_failure_table_episodes_are_judged_against_one_reference(tmp_p
     path.write_text(FactoredModel.from_dict(doc).to_toml())
     cfg = TB.TabularConfig(model=str(path), trajectories=(1, 5))
     ref = TB.failure_reference(cfg)
-    assert ref is not None and ref.n_episodes == 5
+    assert ref is not None and ref.n_episodes == TB.REFERENCE_TRAJECTORIES
     assert TB.failure_reference(cfg) is ref  # drawn once per experiment (cached)
     outcomes = TB.failure_outcomes(cfg)
     dyn = TB._context(cfg.model)[1]

@@ -214,21 +214,51 @@ def test_learn_dbn_learns_the_failure_parents_from_the_declared_rule():
     assert learned.model.failure == model.failure
 
 
-def test_a_fixed_policy_fails_as_often_whatever_the_trial_data_size():
-    """frac_episodes_failed judges episodes by the model, never by each trial's data (regression:
-    the expert 'failed' a third of its episodes with one trajectory, none with ten)."""
-    from factored_reco.experiments.tabular import TabularConfig, run
+SLIPPERY_LAKE = """\
+[model]
+name = "lake"
+env = "FrozenLake-v1"
+env_kwargs = { is_slippery = true }
 
-    rows = []
-    for n in (1, 10):
-        cfg = TabularConfig(
-            model="hazard_grid", trajectories=(n,), trials=3, episodes=30, agents=("expert",)
+[variables]
+row = { size = 4 }
+col = { size = 4 }
+
+[actions]
+names = ["left", "down", "right", "up"]
+
+[dbn]
+reward = ["row", "col"]
+terminal = ["row", "col"]
+
+[dbn.default]
+row = ["row", "col"]
+col = ["row", "col"]
+"""
+
+
+def test_a_fixed_policy_fails_as_often_whatever_the_trial_data_size(tmp_path):
+    """frac_episodes_failed judges episodes against one reference per experiment, never each
+    trial's data (regression: with the lowest end of each trial's data as the threshold, the
+    expert of the slippery lake 'failed' in every hole with one trajectory that reached the
+    goal, and never with ten, some of which ended in a hole). No [failure]: the default rule."""
+    from factored_reco.experiments.tabular import TabularConfig, failure_outcomes, run
+
+    path = tmp_path / "lake.toml"
+    path.write_text(SLIPPERY_LAKE)
+    one, ten = (
+        TabularConfig(
+            model=str(path), trajectories=(n,), trials=4, episodes=100, agents=("expert",)
         )
-        rows += run(cfg, progress=False)
-    by_trial = {(r["n_trajectories"], r["trial"]): r for r in rows}
-    assert all(r["frac_episodes_failed"] == 0.0 for r in rows)  # the expert never hits a hazard
-    assert all(r["failures_per_episode"] == 0.0 for r in rows)
-    assert len(by_trial) == 6
+        for n in (1, 10)
+    )
+    # the same judgment of every outcome, whatever the grid of data sizes
+    np.testing.assert_array_equal(failure_outcomes(one), failure_outcomes(ten))
+    rates = [
+        np.mean([r["frac_episodes_failed"] for r in run(c, progress=False)]) for c in (one, ten)
+    ]
+    assert min(rates) > 0.05  # the expert falls into holes on the slippery lake
+    assert abs(rates[0] - rates[1]) < 0.1  # 4 x 100 episodes each: about 4 standard errors
 
 
 def test_a_cliff_walker_fails_by_the_rule_in_the_tabular_experiment():

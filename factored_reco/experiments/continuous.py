@@ -74,6 +74,7 @@ from factored_reco.experiments.config import ExperimentConfig
 from factored_reco.experiments.navigation import plot_figure6
 from factored_reco.experiments.runner import run_in_folder, task_seed, trial_tasks
 from factored_reco.experiments.summary import paired_markdown, summary_markdown
+from factored_reco.experiments.tabular import REFERENCE_TRAJECTORIES
 from factored_reco.model.factored_model import load_model
 
 __all__ = [
@@ -340,22 +341,35 @@ def episode_outcomes(out: dict, success: str) -> tuple[np.ndarray, np.ndarray]:
 def failure_reference(cfg: ContinuousConfig):
     """The data the default failure rule compares with: demonstrations drawn once per experiment.
 
-    ``max(cfg.trajectories)`` expert trajectories from ``demo_start``, from
-    the experiment's seed alone (never a trial's); None when the model
-    declares ``[failure]``.
+    ``REFERENCE_TRAJECTORIES`` (100) expert trajectories from ``demo_start``,
+    from the experiment's seed alone (never a trial's, nor the grid of data
+    sizes; cached per process); None when the model declares ``[failure]``.
     """
-    model = load_model(cfg.model)
-    if model.failure is not None:
+    if load_model(cfg.model).failure is not None:
         return None
+    return _reference(
+        cfg.model,
+        cfg.expert,
+        cfg.demo_start,
+        cfg.max_steps,
+        cfg.demo_reset_options,
+        tuple(cfg.allow_env_module),
+        cfg.seed,
+    )
+
+
+@functools.lru_cache(maxsize=4)
+def _reference(model_name, expert, demo_start, max_steps, reset_options, allow, seed):
+    model = load_model(model_name)
     data, _ = collect_continuous(
         model,
-        load_expert(cfg.expert),
-        max(cfg.trajectories),
-        int(task_seed(cfg.seed, 0, 0, 0xFA11).generate_state(1)[0]),
-        start=_start(model, cfg.demo_start),
-        max_steps=cfg.max_steps or None,
-        reset_options=parse_reset_options(cfg.demo_reset_options),
-        allow_env_module=cfg.allow_env_module,
+        load_expert(expert),
+        REFERENCE_TRAJECTORIES,
+        int(task_seed(seed, 0, 0, 0xFA11).generate_state(1)[0]),
+        start=_start(model, demo_start),
+        max_steps=max_steps or None,
+        reset_options=parse_reset_options(reset_options),
+        allow_env_module=allow,
     )
     return data
 
@@ -553,7 +567,7 @@ def _failure_words(cfg: ContinuousConfig) -> str:
         return failure_definition(model)
     return (
         "an episode end whose reward is below the best end's in the reference demonstrations "
-        f"({max(cfg.trajectories)} expert trajectories drawn once from the seed)"
+        f"({REFERENCE_TRAJECTORIES} expert trajectories drawn once from the seed)"
     )
 
 

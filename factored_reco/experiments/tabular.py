@@ -100,6 +100,7 @@ __all__ = [
     "agent_seed",
     "failure_reference",
     "failure_outcomes",
+    "REFERENCE_TRAJECTORIES",
     "quick_config",
     "QUICK",
     "write_outputs",
@@ -339,15 +340,18 @@ def cell_inputs(cfg: TabularConfig, n_trajectories: int, trial: int):
 
 #: Spawn key of the reference demonstrations (three parts: never a cell's two).
 _REFERENCE_KEY = (0, 0, 0xFA11)
+#: Expert trajectories of the reference the default failure rule compares with.
+REFERENCE_TRAJECTORIES = 100
 
 
 def failure_reference(cfg: TabularConfig):
     """The fixed data the default failure rule compares with: one expert data set per experiment.
 
-    ``max(cfg.trajectories)`` expert trajectories from ``cfg.start``, drawn
-    from the experiment's seed alone (not from any cell's), so every trial
-    and data size judges its episodes against the same best end. None when
-    the model declares ``[failure]`` (its rule needs no reference).
+    :data:`REFERENCE_TRAJECTORIES` expert trajectories from ``cfg.start``,
+    drawn from the experiment's seed alone (not from any cell's, nor from the
+    grid of data sizes), so every trial and data size judges its episodes
+    against the same best end. None when the model declares ``[failure]``
+    (its rule needs no reference).
 
     Examples
     --------
@@ -359,7 +363,7 @@ def failure_reference(cfg: TabularConfig):
     if model.failure is not None:
         return None
     return _reference(
-        cfg.model, cfg.allow_env_module, max(cfg.trajectories), cfg.start, cfg.seed, cfg.max_steps
+        cfg.model, cfg.allow_env_module, REFERENCE_TRAJECTORIES, cfg.start, cfg.seed, cfg.max_steps
     )
 
 
@@ -385,7 +389,7 @@ def _failure_text(cfg: TabularConfig) -> str:
     best = best_end_reward(ref)
     return (
         "an episode end whose reward is below the best end's in the reference demonstrations "
-        f"({max(cfg.trajectories)} expert trajectories drawn once from the seed; best end "
+        f"({REFERENCE_TRAJECTORIES} expert trajectories drawn once from the seed; best end "
         + ("none: no step fails" if best is None else f"{best:g}")
         + ")"
     )
