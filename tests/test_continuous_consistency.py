@@ -186,6 +186,6 @@ def test_the_unsafe_warning_names_the_failure_parents():
     from factored_reco.consistency import ConsistencyWarning
 
     model = _ends_model({"terminal": ["a", "b"]})
-    with pytest.warns(ConsistencyWarning, match="'a_only' .* is not safe: the failure end under up "
-                      r"has parents b, which it drops \(no failure end declared"):  # fmt: skip
+    with pytest.warns(ConsistencyWarning, match="'a_only' .* is not safe: the failure node under up "
+                      r"has parents b, which it drops \(no failure parents declared"):  # fmt: skip
         check_continuous_consistency(model, _episodes(model, 0, False))
