@@ -339,7 +339,7 @@ def check_consistency(
     >>> report["xy"].relevant_actions
     ['south', 'north', 'east', 'west']
     """
-    from factored_reco.recovery.mdp import RecoveryMDP, relevant_actions_of
+    from factored_reco.recovery.mdp import RecoveryMDP, always_ending, relevant_actions_of
 
     model, data, ctx, settings = _setup(
         model,
@@ -372,7 +372,7 @@ def check_consistency(
             relevant[vs] = (
                 mdps[vs].relevant_actions()
                 if vs in mdps
-                else relevant_actions_of(expert.abstract(list(vs)))
+                else relevant_actions_of(expert.abstract(list(vs)), always_ending(model))
             )
         return relevant[vs]
 

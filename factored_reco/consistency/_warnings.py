@@ -87,7 +87,10 @@ def _warn(report) -> None:
         )
     if report.dbn_violations:
         parts = [
-            f"{v.shown} under {v.action} varies with {v.parent} (declared parents: "
+            f'{v.action} is declared to always end the episode ({v.model_key} = "always") but '
+            "did not in the data"
+            if v.test == "always"
+            else f"{v.shown} under {v.action} varies with {v.parent} (declared parents: "
             f"{', '.join(v.declared_parents) or 'none'})"
             for v in report.dbn_violations[:3]
         ]

@@ -69,7 +69,7 @@ class AbstractData:
         counts = np.diff(np.append(first, len(order)))
         return s[first], a[first], s2[first], counts
 
-    def recovery_transitions(self) -> tuple[np.ndarray, ...]:
+    def recovery_transitions(self, exclude=()) -> tuple[np.ndarray, ...]:
         """The recovery MDP's maximum-likelihood moves, failures absorbing (Definition 1).
 
         ``P(s_bar' | s_bar, a) = N(s_bar, a, s_bar', not failed) / N(s_bar, a)``:
@@ -78,7 +78,8 @@ class AbstractData:
         row's missing mass). Returns ``(s_bar, a, s_bar_next, prob, deterministic)``
         sorted by ``(a, s_bar, s_bar')``, with ``deterministic`` True when every
         seen ``(s_bar, a)`` has one outcome (one ``s_bar'`` always, or always a
-        failure).
+        failure). The actions in ``exclude`` (those that always end the
+        episode: a move to the sink) are left out.
 
         >>> import numpy as np
         >>> from factored_reco.model.space import AbstractionIndex, FactoredSpace
@@ -92,6 +93,20 @@ class AbstractData:
         """
         n = self.n_abstract
         A = self.n_actions
+        if len(exclude):
+            keep = ~np.isin(self.actions, list(exclude))
+            if not keep.all():
+                part = AbstractData(
+                    self.variables,
+                    self.index,
+                    A,
+                    self.states[keep],
+                    self.actions[keep],
+                    self.next_states[keep],
+                    self.contexts[keep],
+                    None if self.failed is None else self.failed[keep],
+                )
+                return part.recovery_transitions()
         sa_all = np.bincount(self.actions * n + self.states, minlength=n * A)
         if self.failed is None or not self.failed.any():
             s, a, s2, cnt = self.transition_counts()

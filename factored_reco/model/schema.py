@@ -28,7 +28,7 @@ import tomllib
 
 from factored_reco._names import name_problem, quote
 from factored_reco.exceptions import ModelFileError
-from factored_reco.model.dbn import DBN, END_NODES
+from factored_reco.model.dbn import ALWAYS, DBN, END_NODES
 from factored_reco.model.failure import FAILURE_KEYS, FailureRule
 
 __all__ = ["validate", "parse_toml", "NAME_RULES", "MAX_DOMAIN_SIZE", "MAX_STATES"]
@@ -516,10 +516,12 @@ def _parse_dbn(
                     + _end_key_hint(var, act),
                 )
             overrides[act][var] = _parents(source, key, var, parents, var_names)
-    top: dict[str, tuple[str, ...] | None] = {}
+    top: dict[str, tuple[str, ...] | str | None] = {}
     for node in _END_KEYS:
         top[node] = (
-            _parents(source, "dbn", node, dbn_table[node], var_names) if node in dbn_table else None
+            _end_parents(source, "dbn", node, dbn_table[node], var_names)
+            if node in dbn_table
+            else None
         )
     ends: dict[str, dict[str, tuple[str, ...]]] = {}
     ends_t = _expect_table(source, "dbn.ends", dbn_table.get("ends", {}))
@@ -530,7 +532,7 @@ def _parse_dbn(
         table = _expect_table(source, key, table)
         _check_unknown(source, key, table, _END_KEYS)
         ends[act] = {
-            node: _parents(source, key, node, table[node], var_names)
+            node: _end_parents(source, key, node, table[node], var_names)
             for node in _END_KEYS
             if node in table
         }
@@ -547,7 +549,12 @@ def _parse_dbn(
         step_failures=step_failures,
     )
     for act, table in ends.items():
-        if table.get("failure") and not dbn.terminal_parents(act) and not step_failures:
+        if (
+            table.get("failure")
+            and not dbn.terminal_parents(act)
+            and not dbn.ends_always(act)
+            and not step_failures
+        ):
             where = f"[dbn.ends.{act}] terminal" if "terminal" in table else "[dbn] terminal"
             raise _err(
                 source,
@@ -560,6 +567,20 @@ def _parse_dbn(
             )
 
     return dbn
+
+
+def _end_parents(source: str, key: str, node: str, parents: Any, var_names: tuple[str, ...]):
+    """An end node's parents; the episode end may also be ``"always"`` (the action always ends)."""
+    if node == "terminal" and parents == ALWAYS:
+        return ALWAYS
+    if node == "terminal" and isinstance(parents, str):
+        raise _err(
+            source,
+            key,
+            f'{node}: parents must be an array of variable names, or "always" (the action always '
+            f"ends the episode); got string {parents!r}",
+        )
+    return _parents(source, key, node, parents, var_names)
 
 
 def _end_key_hint(key: str, action: str | None) -> str:

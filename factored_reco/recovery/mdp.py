@@ -69,13 +69,30 @@ from factored_reco.solvers import values_from_distances
 __all__ = ["RecoveryMDP", "RecoverySolution", "REQUEST"]
 
 
-def relevant_actions_of(abstract: AbstractData) -> list[int]:
+def always_ending(model: FactoredModel) -> list[int]:
+    """Indices of the actions the model declares to always end the episode (``terminal = "always"``).
+
+    A recovery MDP never follows them: such a step ends the episode (a move
+    to the sink), so they are never recovery-relevant.
+
+    Examples
+    --------
+    >>> always_ending(load_model("taxi"))
+    []
+    """
+    if model.dbn is None:
+        return []
+    return [model.action_index(a) for a in model.dbn.always_ending()]
+
+
+def relevant_actions_of(abstract: AbstractData, exclude=()) -> list[int]:
     """Recovery-relevant actions (Definition 4) of abstract data: those that change ``s_bar``.
 
     A transition that is a failure is a move to the sink in the recovery MDP
     (moves to ``z`` are ignored), so it makes no action relevant.
     :meth:`RecoveryMDP.relevant_actions` without building the MDP (from
-    ``Dataset.expert_steps().abstract(...)`` it is the same list).
+    ``Dataset.expert_steps().abstract(...)`` with ``exclude`` the model's
+    :func:`always_ending` actions, it is the same list).
 
     Examples
     --------
@@ -87,7 +104,7 @@ def relevant_actions_of(abstract: AbstractData) -> list[int]:
     moved = abstract.states != abstract.next_states
     if abstract.failed is not None:
         moved &= ~abstract.failed
-    return sorted(set(unique(abstract.actions[moved]).tolist()))
+    return sorted(set(unique(abstract.actions[moved]).tolist()) - set(exclude))
 
 
 class RecoveryMDP:
@@ -178,7 +195,9 @@ class RecoveryMDP:
             data.abstract(abstraction), failed=failed if failed.any() else None
         )
         n = abstract.n_abstract
-        transitions, deterministic = _transition_matrices(abstract, model.n_actions)
+        # an action that always ends the episode moves to z: no transitions, never relevant
+        ends = always_ending(model)
+        transitions, deterministic = _transition_matrices(abstract, model.n_actions, ends)
         goal = np.zeros((n, abstract.index.n_context), dtype=bool)
         sd = data.visited_ids
         sb, ctx = abstract.index.split_ids(sd)
@@ -201,8 +220,11 @@ class RecoveryMDP:
         return self.model.abstraction_name(self.variables)
 
     def relevant_actions(self) -> list[int]:
-        """Recovery-relevant actions (Definition 4): those that change ``s_bar`` in ``D_bar``."""
-        return relevant_actions_of(self.abstract)
+        """Recovery-relevant actions (Definition 4): those that change ``s_bar`` in ``D_bar``.
+
+        An action the model declares to always end the episode is never one.
+        """
+        return relevant_actions_of(self.abstract, always_ending(self.model))
 
     def action_priority(self) -> np.ndarray:
         """Per abstract state, actions from most to least taken by the expert (ties: lowest index)."""
@@ -441,16 +463,17 @@ BYTES_PER_GROUND_STATE = 8 + 4 + 1 + 1 + 16
 BYTES_PER_ABSTRACT_ACTION = 8 + 8 + 8 + 8 + 4
 
 
-def _transition_matrices(abstract: AbstractData, n_actions: int) -> tuple[list, bool]:
+def _transition_matrices(abstract: AbstractData, n_actions: int, ends=()) -> tuple[list, bool]:
     """One CSR matrix per action of the recovery MDP (failures absorbing), and whether it is deterministic.
 
     ``transitions[a][s_bar, s_bar']`` is :meth:`AbstractData.recovery_transitions`'
     probability; a row sums to less than one where some of its transitions were
     failures (the rest is the move to the value-0 sink), and is all zeros
-    where ``(s_bar, a)`` was never seen or always failed.
+    where ``(s_bar, a)`` was never seen or always failed. The actions ``ends``
+    (declared to always end the episode) get empty matrices.
     """
     n = abstract.n_abstract
-    s, a, s2, prob, deterministic = abstract.recovery_transitions()
+    s, a, s2, prob, deterministic = abstract.recovery_transitions(exclude=ends)
     # sorted by action: one slice per action (O(T + A), not O(T * A)), and one shared
     # empty matrix for every action the data never took (or whose moves all failed)
     bounds = np.searchsorted(a, np.arange(n_actions + 1))

@@ -257,7 +257,7 @@ def _load_solution_part(
                 )
     abstract = AbstractData(variables=names, index=index, n_actions=A, **ab)
     # the transitions are the maximum-likelihood estimates of the abstract data (Definition 1)
-    rebuilt = _abstract_transitions(abstract, n, A)
+    rebuilt = _abstract_transitions(abstract, n, A, _always_ending(model))
     order = np.lexsort((t_col, t_row, t_act))
     stored = (t_act[order], t_row[order], t_col[order])
     if (
@@ -305,9 +305,16 @@ def _load_solution_part(
     return sol
 
 
-def _abstract_transitions(abstract, n: int, A: int):
+def _always_ending(model) -> list[int]:
+    """The actions the model declares to always end the episode (no transitions in a recovery MDP)."""
+    if model.dbn is None:
+        return []
+    return [model.action_index(a) for a in model.dbn.always_ending()]
+
+
+def _abstract_transitions(abstract, n: int, A: int, ends=()):
     """``(action, row, col, prob, deterministic)`` of the MLE transitions, sorted, as RecoveryMDP.build makes them."""
-    s, a, s2, prob, deterministic = abstract.recovery_transitions()
+    s, a, s2, prob, deterministic = abstract.recovery_transitions(exclude=ends)
     order = np.lexsort((s2, s, a))
     return a[order], s[order], s2[order], prob[order], deterministic
 
