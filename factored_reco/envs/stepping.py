@@ -14,7 +14,8 @@ where neither is set).
 environments: every live episode's state goes to one batched decision, each
 environment steps, an ended episode's environment resets for the next one.
 Each episode resets with its own seed, so its course depends only on that
-seed and the actions taken, never on the pool or the order of the episodes.
+seed and the actions taken, never on the pool or the order of the episodes;
+the pool's environments are made once and reused by every rollout.
 
 Examples
 --------
@@ -36,6 +37,7 @@ Examples
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable, Iterable, Sequence
 
 import numpy as np
@@ -121,6 +123,25 @@ class EnvStepper:
             self.model, allow_env_module=self.allow_env_module, max_episode_steps=self.limit
         )
 
+    def _pool(self, n: int) -> list:
+        """``n`` environments, made once per thread and reused (every episode resets with its own seed)."""
+        local = self.__dict__.setdefault("_local", threading.local())
+        pool = getattr(local, "envs", None)
+        if pool is None:
+            pool = local.envs = []
+            self.__dict__.setdefault("_all", []).append(pool)
+        while len(pool) < n:
+            pool.append(self.make())
+        return pool[:n]
+
+    def close(self) -> None:
+        """Close the environments made so far (in every thread)."""
+        for pool in self.__dict__.pop("_all", []):
+            for env in pool:
+                env.close()
+        self.__dict__.pop("_local", None)
+        self._probe.close()
+
     def dynamics(self) -> TabularDynamics | None:
         """The environment's ``P`` table as :class:`TabularDynamics` (``None`` without one).
 
@@ -146,8 +167,12 @@ class EnvStepper:
             An observation outside the model's domain.
         """
         self.observations.check(samples, seed)
-        obs, _ = self._reset(self._probe, seed, "the check")
-        return self.observations.decode(obs)
+        env = self.make()  # its own environment: a check may run beside rollouts (threads)
+        try:
+            obs, _ = self._reset(env, seed, "the check")
+            return self.observations.decode(obs)
+        finally:
+            env.close()
 
     def _reset(self, env, seed: int, what: str):
         try:
@@ -205,7 +230,7 @@ class EnvStepper:
         """
         seeds = [int(s) for s in seeds]
         n, k, A = len(seeds), self.model.n_variables, self.model.n_actions
-        envs = [self.make() for _ in range(min(max(int(pool), 1), n))]
+        envs = self._pool(min(max(int(pool), 1), n))
         decode = self.observations.decode
         slot_ep = np.full(len(envs), -1, dtype=np.int64)
         slot_t = np.zeros(len(envs), dtype=np.int64)
@@ -267,8 +292,6 @@ class EnvStepper:
             if transitions:
                 for key, v in zip(log, (states, actions, nexts, rewards, terms, eps, ts, flags)):
                     log[key].append(v)
-        for env in envs:
-            env.close()
         out = {
             "returns": returns,
             "lengths": lengths,

@@ -415,7 +415,7 @@ def rollout_env_tables(
 
     def act(states, episodes, steps):
         t = tix[episodes]
-        row = t * S + space.encode(states)
+        row = t * S + space.encode(states, check_input=False)
         a = det[row]
         sto = np.flatnonzero(a < 0)
         if len(sto):
