@@ -37,17 +37,18 @@ import numpy as np
 from factored_reco._io import atomic_write_text
 from factored_reco.continuous.distances import MEASURES
 from factored_reco.continuous.transition import AbstractTransition
+from factored_reco.data.failures import failure_judge
 from factored_reco.exceptions import ConfigError
 from factored_reco.experiments.config import ExperimentConfig
 from factored_reco.experiments.config import apply_overrides as _apply_overrides
-from factored_reco.experiments.plots import save_png
+from factored_reco.experiments.plots import plot_episode, save_png
 from factored_reco.experiments.runner import (
     read_results_csv,
     run_in_folder,
     task_seed,
     trial_tasks,
 )
-from factored_reco.experiments.summary import summarize, summary_markdown
+from factored_reco.experiments.summary import shown_metrics, summarize, summary_markdown
 from factored_reco.model.factored_model import load_model
 
 __all__ = [
@@ -75,6 +76,8 @@ COLUMNS = (
     "success_rate",
     "crash_rate",
     "timeout_rate",
+    "frac_episodes_failed",
+    "failures_per_episode",
     "mean_length",
     "frac_recovery_steps",
     "frac_fallback_steps",
@@ -298,9 +301,13 @@ def run_task(config: dict, task: dict) -> list[dict]:
     data, agents, seeds = fit_agents(cfg, n, trial)
     starts = _test_starts(cfg, seeds)
     rows = []
+    judge = failure_judge(data.model)  # the model's [failure]: a crash
     for name in cfg.agent_names():
         batch = rollout_navigation(_expert().params, agents[name], starts)
         steps = max(len(batch.sources), 1)
+        fails = np.bincount(
+            batch.episode, weights=judge(batch.rewards, batch.terminated), minlength=len(starts)
+        )
         rows.append(
             {
                 "agent": name,
@@ -310,6 +317,8 @@ def run_task(config: dict, task: dict) -> list[dict]:
                 "success_rate": float(np.mean(batch.outcomes == OUTCOME_GOAL)),
                 "crash_rate": float(np.mean(batch.outcomes == OUTCOME_CRASH)),
                 "timeout_rate": float(np.mean(batch.outcomes == OUTCOME_TIMEOUT)),
+                "frac_episodes_failed": float(np.mean(fails > 0)),
+                "failures_per_episode": float(fails.mean()),
                 "mean_length": float(batch.lengths.mean()),
                 "frac_recovery_steps": float(np.sum(batch.sources == RECOVERY) / steps)
                 if name.startswith("reco")
@@ -421,126 +430,6 @@ def episode_record(agent: str, n: int, trial: int, e: int, data, batch, imit, la
     }
 
 
-def plot_episode(trace: dict, path: str | os.PathLike, dpi: int = 110) -> Path:
-    """Figure 5: demonstrations translucent by goal, one RECO episode, X = recovery, o = imitation.
-
-    ``trace`` is what :func:`episode_trace` returns; an optional ``"split"``
-    (``"x"``, default, or ``"y"``) says which midline the demonstrations'
-    starts are cut at (drawn dotted).
-    """
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-    from matplotlib.patches import Rectangle
-
-    from factored_reco.continuous.agent import FALLBACK, IMITATION, RECOVERY
-    from factored_reco.envs.navigation import OUTCOME_CRASH, OUTCOME_GOAL
-
-    layout = trace["layout"]
-    goals = layout.goal_array
-    colors = ["tab:blue", "tab:orange", "tab:green", "tab:purple", "tab:brown", "tab:pink"]
-    fig, ax = plt.subplots(figsize=(6.4, 6.4))
-    for x0, y0, x1, y1 in layout.wall_array:
-        ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, color="0.35"))
-    ax.add_patch(
-        Rectangle((0, 0), layout.width, layout.height, fill=False, color="0.35", linewidth=2)
-    )
-    if trace.get("split", "x") == "y":  # where the demonstrations' start region is cut
-        ax.axhline(layout.height / 2, color="0.7", linewidth=0.8, linestyle=":")
-    else:
-        ax.axvline(layout.width / 2, color="0.7", linewidth=0.8, linestyle=":")
-
-    def goal_of(states):
-        return np.argmin(np.abs(states[:, None, 4:6] - goals[None]).sum(axis=2), axis=1)
-
-    ds, dn, de = trace["demo_states"], trace["demo_next_states"], trace["demo_episode"]
-    for e in np.unique(de):
-        sel = de == e
-        path_xy = np.vstack([ds[sel][:, :2], dn[sel][-1:, :2]])
-        g = int(goal_of(ds[sel][:1])[0])
-        ax.plot(
-            path_xy[:, 0], path_xy[:, 1], color=colors[g % len(colors)], alpha=0.18, linewidth=1.0
-        )
-    for g, (gx, gy) in enumerate(goals):
-        ax.scatter(
-            [gx],
-            [gy],
-            marker="*",
-            s=260,
-            color=colors[g % len(colors)],
-            edgecolor="black",
-            zorder=5,
-        )
-    ist, inx = trace["imitation_states"], trace["imitation_next_states"]
-    if len(ist):
-        ip = np.vstack([ist[:, :2], inx[-1:, :2]])
-        out = {OUTCOME_GOAL: "reached the goal", OUTCOME_CRASH: "crashed"}.get(
-            trace["imitation_outcome"], "timed out"
-        )
-        ax.plot(
-            ip[:, 0],
-            ip[:, 1],
-            color="tab:red",
-            linestyle="--",
-            linewidth=1.2,
-            label=f"Imitation from the same start ({out}, reward {trace['imitation_reward']:.0f})",
-        )
-    st, nx, src = trace["states"], trace["next_states"], trace["sources"]
-    g = int(goal_of(st[:1])[0]) if len(st) else 0
-    p = np.vstack([st[:, :2], nx[-1:, :2]]) if len(st) else np.zeros((0, 2))
-    c = colors[g % len(colors)]
-    ax.plot(p[:, 0], p[:, 1], color="black", linewidth=1.0, zorder=6)
-    if len(st):
-        ax.scatter(
-            st[:1, 0],
-            st[:1, 1],
-            s=260,
-            facecolor="none",
-            edgecolor="black",
-            linewidth=1.2,
-            zorder=8,
-            label="start",
-        )
-    for code, marker, label in (
-        (RECOVERY, "X", "recovery policy"),
-        (IMITATION, "o", "imitation policy (near D)"),
-        (FALLBACK, "s", "imitation policy (fallback)"),
-    ):
-        m = src == code
-        if m.any():
-            ax.scatter(
-                st[m, 0],
-                st[m, 1],
-                marker=marker,
-                s=60 if marker == "X" else 36,
-                color=c,
-                edgecolor="black",
-                linewidth=0.6,
-                zorder=7,
-                label=label,
-            )
-    out = {OUTCOME_GOAL: "reached the goal", OUTCOME_CRASH: "crashed"}.get(
-        trace["outcome"], "timed out"
-    )
-    ax.set_title(
-        f"One test episode of RECO ({trace['n_trajectories']} demonstrations): {out}, "
-        f"reward {trace['reward']:.0f}",
-        fontsize=10,
-    )
-    ax.set_xlim(-1, layout.width + 1)
-    ax.set_ylim(-1, layout.height + 1)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x")
-    ax.set_ylabel("y")
-    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.08), fontsize=8, ncol=2, frameon=False)
-    fig.tight_layout()
-    return save_png(fig, path, dpi)
-
-
-# ------------------------------------------------------------------ Figure 6 and summary
-
-
 def plot_figure6(
     rows,
     path: str | os.PathLike,
@@ -548,17 +437,29 @@ def plot_figure6(
     confidence: float = 0.98,
     dpi: int = 110,
 ) -> Path:
-    """Figure 6 from result rows: mean reward (top) and success rate (bottom) against data size."""
+    """Figure 6 from result rows: mean reward (top) and success rate (bottom) against data size.
+
+    Where some episode failed (``frac_episodes_failed`` not all zero), a third
+    panel shows the percent of failed episodes.
+    """
     import matplotlib
 
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
-    summ = summarize(rows, ["mean_reward", "success_rate"], confidence)
+    failed = bool(shown_metrics(rows, ["frac_episodes_failed"]))
+    metrics = ["mean_reward", "success_rate"] + (["frac_episodes_failed"] if failed else [])
+    summ = summarize(rows, metrics, confidence)
     agents = list(dict.fromkeys(s["agent"] for s in summ))
-    fig, (top, bottom) = plt.subplots(
-        2, 1, figsize=(7.0, 6.8), sharex=True, gridspec_kw={"height_ratios": [2, 1]}
+    fig, axes = plt.subplots(
+        len(metrics),
+        1,
+        figsize=(7.0, 6.8 + 2.3 * failed),
+        sharex=True,
+        gridspec_kw={"height_ratios": [2, 1] + [1] * failed},
     )
+    top, bottom = axes[0], axes[-1]
+    panels = list(zip(axes, metrics, (1.0, 100.0, 100.0)))
     styles = ("-", "--", "-.", ":")
     unknown = [a for a in agents if a not in _AGENT_STYLE]
     for a in agents:
@@ -569,7 +470,7 @@ def plot_figure6(
         width = max(1.0, 2.6 - 0.5 * k) if a in unknown else 1.5
         recs = [s for s in summ if s["agent"] == a]
         x = [s["n_trajectories"] for s in recs]
-        for ax, m, scale in ((top, "mean_reward", 1.0), (bottom, "success_rate", 100.0)):
+        for ax, m, scale in panels:
             y = np.array([s[m] for s in recs]) * scale
             lo = np.array([s[f"{m}_low"] for s in recs]) * scale
             hi = np.array([s[f"{m}_high"] for s in recs]) * scale
@@ -592,11 +493,13 @@ def plot_figure6(
         bottom.set_xticklabels([str(n) for n in sizes])
         bottom.minorticks_off()
     top.set_ylabel("mean episode reward")
-    bottom.set_ylabel("% episodes at the goal")
+    axes[1].set_ylabel("% episodes at the goal")
+    if failed:
+        axes[2].set_ylabel("% episodes failed")
     bottom.set_xlabel("number of expert trajectories")
     top.legend(fontsize=8, loc="lower right")
-    top.grid(alpha=0.3)
-    bottom.grid(alpha=0.3)
+    for ax in axes:
+        ax.grid(alpha=0.3)
     if title:
         top.set_title(title, fontsize=10)
     fig.tight_layout()
@@ -609,6 +512,7 @@ SUMMARY_METRICS = {
     "success_rate": ("Percent of test episodes that reach the goal", 100.0, "{:.1f}"),
     "crash_rate": ("Percent of test episodes that hit a wall", 100.0, "{:.1f}"),
     "timeout_rate": ("Percent of test episodes that reach the step limit", 100.0, "{:.1f}"),
+    "frac_episodes_failed": ("Percent of test episodes with a failure step", 100.0, "{:.1f}"),
     "frac_recovery_steps": ("Percent of steps taken by the recovery policy", 100.0, "{:.1f}"),
 }
 

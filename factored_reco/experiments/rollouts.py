@@ -181,8 +181,11 @@ class RolloutResult:
     request_log : dict of arrays, or None
         With ``log_requests=True``: every requested step, as arrays
         ``episode`` (index into the inputs), ``state``, ``action`` (the
-        supervisor's), ``next_state``, ``reward``, ``terminated``, in the order
-        the steps were taken (by step, then by episode).
+        supervisor's), ``next_state``, ``reward``, ``terminated``, ``failed``,
+        in the order the steps were taken (by step, then by episode).
+    failures : int64 (n,)
+        Failure steps of each episode (by the ``failure`` table given; zeros
+        without one).
     """
 
     returns: np.ndarray
@@ -191,6 +194,7 @@ class RolloutResult:
     terminated: np.ndarray
     end_rewards: np.ndarray
     request_log: dict | None = None
+    failures: np.ndarray | None = None
 
 
 def _stack(tables: Sequence[PolicyTable], n_states: int, n_actions: int):
@@ -208,6 +212,52 @@ def _stack(tables: Sequence[PolicyTable], n_states: int, n_actions: int):
     return cdf, request, det
 
 
+def _checked_inputs(tables, starts, table_index, keys, rng, max_steps: int):
+    """``(starts, table_index, keys)`` of :func:`rollout_tables` as arrays, each checked."""
+    if (keys is None) == (rng is None):
+        raise ConfigError(
+            "rollout_tables needs exactly one source of randomness: keys=... or rng=..."
+        )
+    if max_steps < 1:
+        raise ConfigError(f"max_steps must be >= 1; got {max_steps}")
+    starts = np.asarray(starts, dtype=np.int64)
+    n = len(starts)
+    tix = (
+        np.zeros(n, dtype=np.int64)
+        if table_index is None
+        else np.asarray(table_index, dtype=np.int64)
+    )
+    if tix.shape != (n,) or (n and (tix.min() < 0 or tix.max() >= len(tables))):
+        raise ConfigError(
+            f"table_index must hold one index in 0..{len(tables) - 1} per start state"
+        )
+    if keys is not None:
+        keys = np.asarray(keys, dtype=np.uint64)
+        if keys.shape != (n,):
+            raise ConfigError(f"keys must have shape ({n},); got {keys.shape}")
+    return starts, tix, keys
+
+
+def _failure_table(failure, S: int, A: int, K: int):
+    """The ``(S * A, K)`` failure flags of the dynamics' outcomes, or None."""
+    if failure is None:
+        return None
+    fail = np.asarray(failure, dtype=bool)
+    if fail.shape != (S, A, K):
+        raise ConfigError(f"failure must have shape ({S}, {A}, {K}); got {fail.shape}")
+    return fail.reshape(S * A, K)
+
+
+def _request_log(log: list) -> dict:
+    """The requested steps of a rollout as arrays (:attr:`RolloutResult.request_log`)."""
+    names = ("episode", "state", "action", "next_state", "reward", "terminated", "failed")
+    dtypes = (np.int64, np.int64, np.int64, np.int64, np.float64, bool, bool)
+    return {
+        k: (np.concatenate([e[i] for e in log]) if log else np.zeros(0, dtype=dt)).astype(dt)
+        for i, (k, dt) in enumerate(zip(names, dtypes))
+    }
+
+
 def rollout_tables(
     dynamics: TabularDynamics,
     tables: Sequence[PolicyTable],
@@ -221,6 +271,7 @@ def rollout_tables(
     takeover=None,
     covered=None,
     supervisor_actions=None,
+    failure=None,
 ) -> RolloutResult:
     """Roll out episodes of many supervised tabular agents in one vectorized loop.
 
@@ -253,33 +304,19 @@ def rollout_tables(
         Per table, the states where a takeover ends (the agent's ``S_D``).
     supervisor_actions : int array (S,), optional
         The supervisor's action in every state (during a takeover).
+    failure : bool array (S, A, K), optional
+        Which outcomes of the dynamics' tables are failure steps (the
+        model's rule on ``dynamics.rewards`` and ``dynamics.terminated``,
+        :func:`~factored_reco.data.failures.failure_judge`); counted per
+        episode in :attr:`RolloutResult.failures`.
 
     Returns
     -------
     RolloutResult
     """
-    if (keys is None) == (rng is None):
-        raise ConfigError(
-            "rollout_tables needs exactly one source of randomness: keys=... or rng=..."
-        )
-    if max_steps < 1:
-        raise ConfigError(f"max_steps must be >= 1; got {max_steps}")
     S, A, K = dynamics.probs.shape
-    starts = np.asarray(starts, dtype=np.int64)
+    starts, tix, keys = _checked_inputs(tables, starts, table_index, keys, rng, max_steps)
     n = len(starts)
-    tix = (
-        np.zeros(n, dtype=np.int64)
-        if table_index is None
-        else np.asarray(table_index, dtype=np.int64)
-    )
-    if tix.shape != (n,) or (n and (tix.min() < 0 or tix.max() >= len(tables))):
-        raise ConfigError(
-            f"table_index must hold one index in 0..{len(tables) - 1} per start state"
-        )
-    if keys is not None:
-        keys = np.asarray(keys, dtype=np.uint64)
-        if keys.shape != (n,):
-            raise ConfigError(f"keys must have shape ({n},); got {keys.shape}")
     cdf, request, det = _stack(tables, S, A)
     if takeover is not None:
         takeover = np.asarray(takeover, dtype=bool)
@@ -297,6 +334,8 @@ def rollout_tables(
     nxt = dynamics.next_states.reshape(S * A, K)
     rew = dynamics.rewards.reshape(S * A, K)
     term = dynamics.terminated.reshape(S * A, K)
+    fail = _failure_table(failure, S, A, K)
+    failures = np.zeros(n, dtype=np.int64)
     outcome_cdf = np.cumsum(dynamics.probs.reshape(S * A, K), axis=1) if K > 1 else None
 
     def uniforms(live_keys, count, t, stream):
@@ -333,15 +372,27 @@ def rollout_tables(
             requests[live] += asked
             sa = s * A + a
             if K == 1:
-                s2, r, done = nxt[sa, 0], rew[sa, 0], term[sa, 0]
+                k = np.zeros(len(sa), dtype=np.int64)
             else:
                 u = uniforms(k_live, len(live), t, 1)
                 k = np.minimum((u[:, None] >= outcome_cdf[sa]).sum(axis=1), K - 1)
-                s2, r, done = nxt[sa, k], rew[sa, k], term[sa, k]
+            s2, r, done = nxt[sa, k], rew[sa, k], term[sa, k]
             returns[live] += r
+            f = fail[sa, k] if fail is not None else np.zeros(len(sa), dtype=bool)
+            failures[live] += f
             if log_requests:
                 if asked.any():
-                    log.append((live[asked], s[asked], a[asked], s2[asked], r[asked], done[asked]))
+                    log.append(
+                        (
+                            live[asked],
+                            s[asked],
+                            a[asked],
+                            s2[asked],
+                            r[asked],
+                            done[asked],
+                            f[asked],
+                        )
+                    )
             if done.any():
                 ended = live[done]
                 steps[ended] = t + 1
@@ -354,15 +405,8 @@ def rollout_tables(
                 if takeover is not None:
                     taking, tk_live = taking[keep], tk_live[keep]
             s = s2
-    request_log = None
-    if log_requests:
-        names = ("episode", "state", "action", "next_state", "reward", "terminated")
-        dtypes = (np.int64, np.int64, np.int64, np.int64, np.float64, bool)
-        request_log = {
-            k: (np.concatenate([e[i] for e in log]) if log else np.zeros(0, dtype=dt)).astype(dt)
-            for i, (k, dt) in enumerate(zip(names, dtypes))
-        }
-    return RolloutResult(returns, requests, steps, terminated, end_rewards, request_log)
+    request_log = _request_log(log) if log_requests else None
+    return RolloutResult(returns, requests, steps, terminated, end_rewards, request_log, failures)
 
 
 def rollout_env_tables(
@@ -373,6 +417,7 @@ def rollout_env_tables(
     table_index,
     keys,
     supervisor,
+    judge=None,
 ) -> RolloutResult:
     """:func:`rollout_tables` in an environment without a ``P`` table: it steps itself.
 
@@ -394,6 +439,10 @@ def rollout_env_tables(
     table_index, keys : arrays (n,)
         Which table each episode follows, and its 64-bit key (:func:`episode_keys`).
     supervisor : object with ``act_batch``
+    judge : callable, optional
+        ``judge(rewards, terminated) -> bool array``: the failure steps
+        (:func:`~factored_reco.data.failures.failure_judge`), counted per
+        episode in :attr:`RolloutResult.failures`.
 
     Returns
     -------
@@ -415,7 +464,7 @@ def rollout_env_tables(
 
     def act(states, episodes, steps):
         t = tix[episodes]
-        row = t * S + space.encode(states)
+        row = t * S + space.encode(states, check_input=False)
         a = det[row]
         sto = np.flatnonzero(a < 0)
         if len(sto):
@@ -428,7 +477,12 @@ def rollout_env_tables(
             a[ask] = supervisor.act_batch(states[ask])
         return a, asked
 
-    out = stepper.rollout(act, seeds, transitions=False)
+    out = stepper.rollout(act, seeds, transitions=False, judge=judge)
     return RolloutResult(
-        out["returns"], out["flag_counts"], out["lengths"], out["ended"], out["end_rewards"]
+        out["returns"],
+        out["flag_counts"],
+        out["lengths"],
+        out["ended"],
+        out["end_rewards"],
+        failures=out["failure_counts"],
     )
