@@ -1084,3 +1084,72 @@ def test_stochastic_failing_ends_need_a_test():
     tested = [v for v in chk.terminal_violations if v.test in ("chi2", "monte-carlo")]
     assert tested and all(v.parents_outside == ("col",) for v in tested)
     assert all(v.adjusted_p_value <= 0.01 for v in tested)
+
+
+# ------------------------------------------------- p-values that are bounds
+
+STICKY = """\
+[model]
+name = "sticky"
+
+[variables]
+a = { size = 10 }
+b = { size = 2 }
+
+[actions]
+names = ["go"]
+
+[dbn.default]
+a = ["a"]
+b = ["b"]
+
+[abstractions]
+a = ["a"]
+"""
+
+
+def sticky_data(tmp_path, scale: int = 1) -> tuple[FactoredModel, Dataset]:
+    """``go`` moves ``a`` on with probability 1/4 when ``b = 0`` and always when ``b = 1``.
+
+    Ten strata of one sparse 2x2 table each (expected counts below 5 at
+    ``scale=1``): the Monte Carlo test, and no table of 1999 as extreme as the
+    data, so its p-value is the floor 1/2000, an upper bound.
+    """
+    path = tmp_path / "sticky.toml"
+    path.write_text(STICKY)
+    model = load_model(path)
+    states, nexts = [], []
+    for a in range(10):
+        for b, outcomes in ((0, [a, a, a, (a + 1) % 10]), (1, [(a + 1) % 10] * 4)):
+            for o in outcomes * scale:
+                states.append([a, b])
+                nexts.append([o, b])
+    states = np.array(states)
+    return model, Dataset(model, states, np.zeros(len(states), dtype=int), np.array(nexts))
+
+
+def test_a_monte_carlo_p_value_at_its_floor_is_reported_as_a_bound(tmp_path):
+    """The bug this guards: the floor ``1/(1 + tables)`` was printed as ``p = 0.0005``, a value."""
+    model, data = sticky_data(tmp_path)
+    report = quiet_check(model, data, ["a"], seed=0)
+    (v,) = report["a"].empirical_violations
+    assert v.test == "monte-carlo" and v.p_value_is_bound
+    assert v.p_value == pytest.approx(1 / 2001)  # no draw as extreme: (1 + 0) / (1 + 2000)
+    doc = json.loads(report.to_json())
+    (j,) = doc["abstractions"]["a"]["empirical_violations"]
+    assert j["p_value_is_bound"] is True and j["p_value"] == v.p_value
+    (dbn,) = doc["dbn_violations"]
+    assert dbn["p_value_is_bound"] is True
+    md = report.to_markdown()
+    assert "(monte-carlo test, p <= 1/2001, Holm-adjusted <= 1/2001); here:" in md
+    assert "statistic 60.9, p <= 1/2001 (Holm-adjusted <= 1/2001, alpha 0.01)" in md
+    assert "p = 0.0005" not in md and "p = 0.0004" not in md
+
+
+def test_a_chi_square_p_value_is_reported_as_a_value(tmp_path):
+    model, data = sticky_data(tmp_path, scale=5)  # expected counts >= 5: chi-square
+    report = quiet_check(model, data, ["a"], seed=0)
+    (v,) = report["a"].empirical_violations
+    assert v.test == "chi2" and not v.p_value_is_bound
+    assert json.loads(report.to_json())["dbn_violations"][0]["p_value_is_bound"] is False
+    assert f"(chi2 test, p = {v.p_value:.3g}, Holm-adjusted" in report.to_markdown()

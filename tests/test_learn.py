@@ -735,3 +735,21 @@ def test_learn_dbn_to_stdout(tmp_path, capsys, taxi_expert):
     assert code == 0 and out.startswith("# Learned by factored-reco learn-dbn")
     assert tomllib.loads(out)["model"]["name"] == "taxi"
     assert "wrote the model file to standard output" in err
+
+
+def test_learned_edges_report_a_monte_carlo_floor_as_a_bound(tmp_path):
+    """The same rule as the consistency report: a p-value no Monte Carlo table reached is ``p <= 1/N``."""
+    from tests.test_consistency import sticky_data
+
+    model, data = sticky_data(tmp_path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        learned = learn_dbn(model, data)
+    (edge,) = [e for e in learned.to_dict()["edges"] if (e["node"], e["parent"]) == ("a", "b")]
+    assert edge["status"] == "learned" and edge["test"] == "monte-carlo"
+    assert edge["p_value_is_bound"] is True
+    n = round(1 / edge["p_value"])
+    assert f"p <= 1/{n} (Bonferroni-adjusted <= " in edge["reason"]
+    assert not any(
+        e["p_value_is_bound"] for e in learned.to_dict()["edges"] if e["test"] in ("chi2", "none")
+    )

@@ -36,6 +36,7 @@ from factored_reco.consistency._statistics import (
     _strata_tables,
     _Test,
     _Unit,
+    p_text,
 )
 from factored_reco.data.abstract import AbstractData
 from factored_reco.data.dataset import Dataset
@@ -267,6 +268,7 @@ def _empirical_violation(
         adjusted_p_value=None if test is None else test.adjusted,
         statistic=None if test is None else test.statistic,
         context_outcomes=lines,
+        p_value_is_bound=test is not None and test.p_is_bound,
     )
 
 
@@ -549,7 +551,8 @@ def _dbn_violation(
         evidence.append(
             f"{test.method} test of {node.shown} against {qname} given "
             f"{', '.join(names[c] for c in held) or 'nothing'}: statistic {test.statistic:.3g}, "
-            f"p = {test.p_value:.3g} (Holm-adjusted {test.adjusted:.3g}, alpha {ctx.alpha})"
+            f"{test.p_text()} ({p_text(test.adjusted, test.p_is_bound, 'Holm-adjusted')}, "
+            f"alpha {ctx.alpha})"
         )
     for s in cand[: ctx.max_examples]:
         in_s = np.flatnonzero(keys == s)
@@ -582,6 +585,7 @@ def _dbn_violation(
         evidence=evidence,
         p_value=None if test is None else test.p_value,
         adjusted_p_value=None if test is None else test.adjusted,
+        p_value_is_bound=test is not None and test.p_is_bound,
         node=node.kind,
         key=_model_key(model, model.actions[a], node),
     )

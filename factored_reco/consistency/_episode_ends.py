@@ -73,6 +73,7 @@ def _end_empirical(ctx: _Context, ab: AbstractData, relevant: list[int], solutio
             examples=[ctx.end_example(x) for x in first],
             p_value=None if t is None else t.p_value,
             adjusted_p_value=None if t is None else t.adjusted,
+            p_value_is_bound=t is not None and t.p_is_bound,
         )
 
     found: dict[int, TerminalViolation] = {}

@@ -8,6 +8,7 @@ method with the settings used.
 from __future__ import annotations
 
 from factored_reco.consistency._results import _example_text
+from factored_reco.consistency._statistics import p_text
 from factored_reco.consistency._structural import dbn_markdown
 
 
@@ -320,7 +321,8 @@ def _markdown(r) -> str:
                 if v.p_value is not None:
                     add(
                         f"  The outcome changes with {v.varies_with} across all abstract states ({v.test} test, "
-                        f"p = {v.p_value:.3g}, Holm-adjusted {v.adjusted_p_value:.3g}); here:"
+                        f"{p_text(v.p_value, v.p_value_is_bound)}, "
+                        f"{p_text(v.adjusted_p_value, v.p_value_is_bound, 'Holm-adjusted')}); here:"
                     )
                 else:
                     add("  Outcomes of the two contexts that differ most:")

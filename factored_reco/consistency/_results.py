@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 
+from factored_reco.consistency._statistics import p_text
 from factored_reco.exceptions import UnknownNameError
 
 
@@ -85,6 +86,9 @@ class EmpiricalViolation:
         ``{"row", "state", "action", "next_state"}``: data rows, ground states decoded.
     p_value, adjusted_p_value, statistic : float or None
         For a homogeneity test (Holm-adjusted within the abstraction).
+    p_value_is_bound : bool
+        The p-values are upper bounds: no Monte Carlo table was as extreme as
+        the data (``p <= 1/(1 + tables)``); more tables would only lower them.
     context_outcomes : list of str
         For a test: the outcome counts of the contexts that differ most.
     """
@@ -101,6 +105,7 @@ class EmpiricalViolation:
     adjusted_p_value: float | None = None
     statistic: float | None = None
     context_outcomes: list = field(default_factory=list)
+    p_value_is_bound: bool = False
 
     def to_dict(self) -> dict:
         return {
@@ -113,6 +118,7 @@ class EmpiricalViolation:
             "outcomes": list(self.outcomes),
             "p_value": self.p_value,
             "adjusted_p_value": self.adjusted_p_value,
+            "p_value_is_bound": self.p_value_is_bound,
             "statistic": self.statistic,
             "context_outcomes": list(self.context_outcomes),
             "examples": list(self.examples),
@@ -157,6 +163,8 @@ class TerminalViolation:
     p_value, adjusted_p_value : float or None
         For a homogeneity test (Holm-adjusted among the abstraction's
         episode-end tests).
+    p_value_is_bound : bool
+        The p-values are upper bounds (no Monte Carlo table as extreme as the data).
     """
 
     action: str
@@ -170,6 +178,7 @@ class TerminalViolation:
     examples: list = field(default_factory=list)
     p_value: float | None = None
     adjusted_p_value: float | None = None
+    p_value_is_bound: bool = False
 
     @property
     def structural(self) -> bool:
@@ -193,6 +202,7 @@ class TerminalViolation:
                     "contexts_used": self.contexts_used,
                     "p_value": self.p_value,
                     "adjusted_p_value": self.adjusted_p_value,
+                    "p_value_is_bound": self.p_value_is_bound,
                     "evidence": list(self.examples),
                 }
             )
@@ -215,7 +225,8 @@ class TerminalViolation:
         how = (
             "in two contexts with different outcomes"
             if self.test == "conflict"
-            else f"({self.test} test, p = {self.p_value:.3g}, Holm-adjusted {self.adjusted_p_value:.3g})"
+            else f"({self.test} test, {p_text(self.p_value, self.p_value_is_bound)}, "
+            f"{p_text(self.adjusted_p_value, self.p_value_is_bound, 'Holm-adjusted')})"
         )
         return (
             f"`{self.abstract_state}` under `{self.action}`: whether the episode ends in a failure "
@@ -309,6 +320,8 @@ class DBNViolation:
     ``"variable"`` (a next-slice variable), ``"reward"``, ``"terminal"`` or
     ``"failure"`` (the end nodes, whose ``variable`` is the node's name).
     ``key`` is the model-file key that declares the parents in question.
+    ``p_value_is_bound``: the p-values are upper bounds (no Monte Carlo table
+    as extreme as the data).
     """
 
     action: str
@@ -321,6 +334,7 @@ class DBNViolation:
     adjusted_p_value: float | None = None
     node: str = "variable"
     key: str = ""
+    p_value_is_bound: bool = False
 
     @property
     def shown(self) -> str:
@@ -348,6 +362,7 @@ class DBNViolation:
             "test": self.test,
             "p_value": self.p_value,
             "adjusted_p_value": self.adjusted_p_value,
+            "p_value_is_bound": self.p_value_is_bound,
             "evidence": list(self.evidence),
         }
 

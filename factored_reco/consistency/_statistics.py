@@ -363,6 +363,20 @@ class _Test:
     exceed: float = 0.0
     stopped: bool = False
 
+    @property
+    def p_is_bound(self) -> bool:
+        """Whether :attr:`p_value` is an upper bound, not an estimate.
+
+        A Monte Carlo test none of whose tables (less than one, with dense
+        tables) was as extreme as the data reports its floor ``(1 + e) / (1 +
+        n)``: the p-value may be anything below it; more tables would only lower it.
+        """
+        return self.method == "monte-carlo" and not self.stopped and self.exceed < 1.0
+
+    def p_text(self) -> str:
+        """``p = 0.0123``, or ``p <= 1/6000`` for a bound (:func:`p_text`)."""
+        return p_text(self.p_value, self.p_is_bound)
+
 
 #: Monte Carlo tests: ``True``, each test draws from its own stream (from the
 #: check's seed and the test's tables) and stops early (Besag & Clifford's
@@ -438,6 +452,27 @@ def _mc_rng(ctx):
         streams = _Streams(int(ctx.rng.integers(2**63)), ctx.alpha)
         ctx.__dict__["_mc_streams"] = streams
     return streams
+
+
+def p_text(p: float, bound: bool = False, name: str = "p") -> str:
+    """A p-value for a report: ``p = 0.0123``; a bound as ``p <= 1/6000`` (``p <= 0.00065``).
+
+    A bound that is the floor of a Monte Carlo test, ``1 / (1 + tables)``, is
+    written as that fraction.
+
+    Examples
+    --------
+    >>> p_text(0.01234), p_text(1 / 6000, bound=True), p_text(1.3 / 2000, bound=True)
+    ('p = 0.0123', 'p <= 1/6000', 'p <= 0.00065')
+    >>> p_text(0.003, bound=True, name="Holm-adjusted")
+    'Holm-adjusted <= 0.003'
+    """
+    if not bound:
+        return f"{name} = {p:.3g}" if name == "p" else f"{name} {p:.3g}"
+    n = round(1.0 / p) if p > 0 else 0
+    if n > 1 and abs(n * p - 1.0) < 1e-9:
+        return f"{name} <= 1/{n}"
+    return f"{name} <= {p:.3g}"
 
 
 def _holm(p: np.ndarray) -> np.ndarray:

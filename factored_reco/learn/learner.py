@@ -16,6 +16,7 @@ import numpy as np
 
 from factored_reco._validation import as_rng
 from factored_reco.consistency._empirical import _Context, _nodes
+from factored_reco.consistency._statistics import p_text
 from factored_reco.data.dataset import Dataset
 from factored_reco.exceptions import ConfigError, DatasetError, ModelMismatchError
 from factored_reco.learn.results import LearnedDBN, LearnedEdge
@@ -204,10 +205,10 @@ def learn_dbn(
             t = res.absent_tests.get(ev.parent)
             if t is not None:
                 ev.test, ev.statistic, ev.p_value = t.method, t.statistic, t.p_value
-                ev.adjusted_p_value = t.adjusted
+                ev.adjusted_p_value, ev.p_value_is_bound = t.adjusted, t.p_is_bound
                 ev.reason += (
-                    f"; {t.method} test: G = {t.statistic:.4g}, p = {t.p_value:.3g} "
-                    f"(adjusted {t.adjusted:.3g})"
+                    f"; {t.method} test: G = {t.statistic:.4g}, {t.p_text()} "
+                    f"({p_text(t.adjusted, t.p_is_bound, 'adjusted')})"
                 )
             elif res.stochastic and method == "test" and ev.status != "untestable":
                 ev.test = "none"
@@ -253,6 +254,7 @@ def learn_dbn(
                     if ev.adjusted_p_value is None
                     else float(ev.adjusted_p_value),
                     score_gain=None if ev.score_gain is None else float(ev.score_gain),
+                    p_value_is_bound=bool(ev.p_value_is_bound),
                 )
             )
         chosen[(action, label)] = tuple(names[q] for q in keep)

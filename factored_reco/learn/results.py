@@ -59,6 +59,8 @@ class LearnedEdge:
     statistic, p_value, adjusted_p_value : float or None
         The test's G statistic (or, for ``"conflict"``, the transitions that
         disagree without the parent), p-value and Bonferroni/Holm-adjusted p-value.
+    p_value_is_bound : bool
+        The p-values are upper bounds: no Monte Carlo table was as extreme as the data.
     score_gain : float or None
         ``method="score"``: the local score with the edge minus without it.
     """
@@ -77,6 +79,7 @@ class LearnedEdge:
     p_value: float | None = None
     adjusted_p_value: float | None = None
     score_gain: float | None = None
+    p_value_is_bound: bool = False
 
     @property
     def shown(self) -> str:
@@ -98,6 +101,7 @@ class LearnedEdge:
             "statistic": self.statistic,
             "p_value": self.p_value,
             "adjusted_p_value": self.adjusted_p_value,
+            "p_value_is_bound": self.p_value_is_bound,
             "score_gain": self.score_gain,
         }
 

@@ -35,7 +35,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from factored_reco.consistency._empirical import _Context
-from factored_reco.consistency._statistics import _MC_CHUNK, _holm, _resamples_needed, _Test, _Unit
+from factored_reco.consistency._statistics import (
+    _MC_CHUNK,
+    _holm,
+    _resamples_needed,
+    _Test,
+    _Unit,
+    p_text,
+)
 from factored_reco.model.space import column_ids
 
 #: Configurations named in a reason at most.
@@ -56,6 +63,7 @@ class _Evidence:
     p_value: float | None = None
     adjusted_p_value: float | None = None
     score_gain: float | None = None
+    p_value_is_bound: bool = False  # no Monte Carlo table as extreme as the data
 
 
 @dataclass
@@ -297,7 +305,7 @@ def _resolve(ctx: _Context, t: _Test, threshold: float, most: int) -> None:
         e += probe.exceed
         n += extra
     t.p_value = (1 + e) / (n + 1)
-    t.resamples = n
+    t.resamples, t.exceed, t.stopped = n, e, False
 
 
 def _stochastic_nodes(ctx: _Context, results: list[_NodeSearch]) -> None:
@@ -399,11 +407,13 @@ def _stochastic_nodes(ctx: _Context, results: list[_NodeSearch]) -> None:
                     "learned",
                     t.method,
                     f"{t.method} test given {_names(ctx, rest)}: G = {t.statistic:.4g}, "
-                    f"p = {t.p_value:.3g} (Bonferroni-adjusted {t.adjusted:.3g}, alpha {ctx.alpha})",
+                    f"{t.p_text()} ({p_text(t.adjusted, t.p_is_bound, 'Bonferroni-adjusted')}, "
+                    f"alpha {ctx.alpha})",
                     _varying_rows(u.S, rest, p, sizes),
                     statistic=t.statistic,
                     p_value=t.p_value,
                     adjusted_p_value=t.adjusted,
+                    p_value_is_bound=t.p_is_bound,
                 )
             )
         res.absent_tests = {
