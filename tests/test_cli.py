@@ -107,3 +107,92 @@ def test_quick_start_prints_requests(tmp_path):
         for a in report["abstractions"].values()
     )
     assert np.isclose(report["states_in_data"], Dataset.load(data_path, "taxi").n_visited)
+
+
+# ------------------------------------------ solve says when check would not trust it
+
+NO_DBN = """\
+[model]
+name = "plain"
+env = "FrozenLake-v1"
+env_kwargs = { is_slippery = false }
+
+[variables]
+row = { size = 4 }
+col = { size = 4 }
+
+[actions]
+names = ["left", "down", "right", "up"]
+
+[abstractions]
+row = ["row"]
+"""
+
+
+def _solve(capsys, model, data, abstraction, out):
+    code = main(["solve", str(model), "--data", str(data), "--abstraction", abstraction,
+                 "-o", str(out)])  # fmt: skip
+    stdout, stderr = capsys.readouterr()
+    assert code == 0, stderr
+    assert "wrote" in stdout
+    return stderr
+
+
+def test_solve_warns_in_one_line_when_check_calls_the_abstraction_unsafe(tmp_path, capsys):
+    """Most users solve without checking first: solve names the reason and the command to see it."""
+    data = tmp_path / "hz.npz"
+    assert (
+        main(["collect", "hazard_grid", "--trajectories", "30", "--seed", "0", "-o", str(data)])
+        == 0
+    )
+    capsys.readouterr()
+    err = _solve(capsys, "hazard_grid", data, "row", tmp_path / "row.npz")
+    assert err.count("\n") == 1
+    assert err.startswith("factored-reco solve: warning: abstraction 'row' (row) is not safe")
+    assert "unsafe ends: the failure end under down depends on col" in err
+    assert err.strip().endswith(
+        f"the evidence: factored-reco check hazard_grid --data {data} --abstraction row"
+    )
+    assert _solve(capsys, "hazard_grid", data, "cell", tmp_path / "cell.npz") == ""  # safe
+    from factored_reco.consistency import check_abstractions
+
+    checks = check_abstractions("hazard_grid", Dataset.load(data, "hazard_grid"), ["row", "cell"])
+    assert not checks["row"].safe and checks["cell"].safe  # what check says, solve says
+
+
+def test_solve_warns_about_a_dbn_violation_on_taxi(tmp_path, capsys):
+    data = tmp_path / "t.npz"
+    assert main(["collect", "taxi", "--trajectories", "20", "--seed", "0", "-o", str(data)]) == 0
+    capsys.readouterr()
+    err = _solve(capsys, "taxi", data, "x", tmp_path / "x.npz")
+    assert (
+        "inconsistent with its DBN: x' under east has parent y, which it drops (and 1 more)" in err
+    )
+    assert _solve(capsys, "taxi", data, "xy", tmp_path / "xy.npz") == ""
+
+
+def test_solve_is_quiet_when_nothing_supports_a_verdict(tmp_path, capsys):
+    """No DBN and no contradiction in the data: the check cannot call it safe, nor unsafe."""
+    model = tmp_path / "plain.toml"
+    model.write_text(NO_DBN)
+    data = tmp_path / "lake.npz"
+    assert main(["collect", str(model), "--trajectories", "5", "--seed", "0", "-o", str(data)]) == 0
+    capsys.readouterr()
+    assert _solve(capsys, model, data, "row", tmp_path / "row.npz") == ""
+
+
+def test_a_continuous_check_names_why_an_abstraction_is_unsafe():
+    from factored_reco.continuous.collect import collect_continuous
+    from factored_reco.continuous.consistency import check_continuous_consistency
+    from factored_reco.experts import mountain_car_expert
+
+    data, _ = collect_continuous("mountain_car", mountain_car_expert, 5, 0, start="uniform")
+    report = check_continuous_consistency("mountain_car", data, ["velocity", "state"], warn=False)
+    assert (
+        report["velocity"]
+        .unsafe_reason()
+        .startswith(
+            "inconsistent with its DBN: velocity' under left has parent position, which it drops"
+        )
+    )
+    assert report["state"].safe and report["state"].unsafe_reason() is None

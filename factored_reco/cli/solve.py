@@ -12,6 +12,7 @@ and ``phi_T``), written by :meth:`~factored_reco.continuous.agent.ContinuousReco
 
 from __future__ import annotations
 
+import shlex
 import sys
 import time
 
@@ -50,7 +51,41 @@ def run_solve(args) -> int:
         f"{sol.mdp.name}: {sol.n_recoverable} recoverable, {sol.n_unrecoverable} unrecoverable, "
         f"{data.n_visited} in the data ({sol.method}); wrote {args.output}"
     )
+    sys.stdout.flush()
+    from factored_reco.consistency import check_abstractions
+
+    checks = check_abstractions(
+        model, data, [spec], gamma=gamma, solutions={sol.mdp.variables: sol}
+    )
+    _warn_unsafe(args, next(iter(checks.values())))
     return 0
+
+
+def _warn_unsafe(args, check) -> None:
+    """One line on stderr when ``check`` would call the abstraction unsafe, with the command to see why.
+
+    Silent when it is safe, and when the data and the model show nothing
+    either way (no DBN and no contradiction: the check's verdict is unknown).
+    """
+    reason = check.unsafe_reason()
+    if reason is None:
+        return
+    evidence = shlex.join(
+        [
+            "factored-reco",
+            "check",
+            args.model,
+            "--data",
+            args.data,
+            "--abstraction",
+            args.abstraction,
+        ]
+    )
+    print(
+        f"factored-reco solve: warning: abstraction {check.name!r} ({', '.join(check.variables)}) "
+        f"is not safe to recover with: {reason}; the evidence: {evidence}",
+        file=sys.stderr,
+    )
 
 
 def _continuous(args, model, data, spec) -> int:
@@ -73,6 +108,9 @@ def _continuous(args, model, data, spec) -> int:
     with recorded_warnings(ThresholdWarning) as caught:
         agent = ContinuousReco(model, spec, distance=args.distance or "l1", **kwargs).fit(data)
     relay("solve", caught, ThresholdWarning)
+    from factored_reco.continuous.consistency import check_continuous_consistency
+
+    report = check_continuous_consistency(model, data, [spec], warn=False)
     path = agent.save(args.output)
     t = agent.thresholds_
     name = agent.abstraction_names[0]
@@ -84,4 +122,5 @@ def _continuous(args, model, data, spec) -> int:
         f"wrote {path} (ContinuousReco.load)"
     )
     sys.stdout.flush()
+    _warn_unsafe(args, next(iter(report.checks.values())))
     return 0

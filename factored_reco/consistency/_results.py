@@ -367,6 +367,42 @@ class DBNViolation:
         }
 
 
+def _structural_phrase(v) -> str:
+    action, variable, parent = (v.action, v.variable, v.parent) if hasattr(v, "action") else v
+    return (
+        f"inconsistent with its DBN: {variable}' under {action} has parent {parent}, which it drops"
+    )
+
+
+def _empirical_phrase(v) -> str:
+    if isinstance(v, dict):  # the continuous residual test
+        return (
+            f"inconsistent with the data: {v['dropped_variable']} predicts the abstract change "
+            f"under {v['action']}"
+        )
+    with_ = f" with {v.varies_with}" if v.varies_with else " with the context"
+    return (
+        f"inconsistent with the data: from {v.abstract_state} under {v.action} the outcome "
+        f"changes{with_}"
+    )
+
+
+def _context_phrase(v) -> str:
+    if isinstance(v, dict):
+        return f"dropped variable {v['variable']} changes under {v['action']} in the data"
+    return (
+        f"dropped variable {v.variable} changes under {v.action} in {v.transitions} of "
+        f"{v.action_transitions} transitions of the data (recovery keeps it fixed)"
+    )
+
+
+def _terminal_phrase(v) -> str:
+    outside = ", ".join(v.parents_outside)
+    if v.structural:
+        return f"unsafe ends: the failure end under {v.action} depends on {outside}, which it drops"
+    return f"unsafe ends: the data shows failing ends under {v.action} from {v.abstract_state}"
+
+
 class _SafetyVerdicts:
     """``terminal_consistent``, ``safe`` and ``verdict`` of a tabular or continuous abstraction check.
 
@@ -390,6 +426,28 @@ class _SafetyVerdicts:
     def safe(self) -> bool:
         """Structurally, empirically, context and episode-end consistent: recover with it."""
         return self.consistent and self.terminal_consistent
+
+    def unsafe_reason(self) -> str | None:
+        """Why the check calls the abstraction unsafe, as one phrase; None when it shows nothing.
+
+        The first kind of evidence that breaks it (the DBN, the data's
+        transitions, dropped variables that change, failing ends), its first
+        instance and how many more. None when the abstraction is safe, and when
+        no evidence exists (a model without a DBN whose data contradicts
+        nothing: unknown, not shown unsafe).
+        """
+        if self.safe:
+            return None
+        for kinds, text in (
+            (self.structural_violations, _structural_phrase),
+            (self.empirical_violations, _empirical_phrase),
+            (self.context_violations, _context_phrase),
+            (self.terminal_violations, _terminal_phrase),
+        ):
+            if kinds:
+                more = len(kinds) - 1
+                return text(kinds[0]) + (f" (and {more} more)" if more else "")
+        return None
 
     @property
     def verdict(self) -> str:
