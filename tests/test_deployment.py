@@ -294,3 +294,88 @@ def test_play_at_a_real_terminal(tmp_path, grid_data):
     assert b"Traceback" not in seen
     data = Dataset.load(rec, "hazard_grid")
     np.testing.assert_array_equal(data.actions[data.supervised], [2])
+
+
+# ------------------------------------------------ every action name is an answer
+
+LAKE_NAMED = """\
+[model]
+name = "lake_named"
+env = "FrozenLake-v1"
+env_kwargs = {{ is_slippery = false }}
+
+[variables]
+row = {{ size = 4 }}
+col = {{ size = 4 }}
+
+[actions]
+names = {names}
+
+[dbn.default]
+row = ["row"]
+col = ["col"]
+
+[abstractions]
+row = ["row"]
+"""
+
+
+def _named_lake(tmp_path, names) -> tuple:
+    model = tmp_path / "lake.toml"
+    model.write_text(LAKE_NAMED.format(names="[" + ", ".join(f'"{n}"' for n in names) + "]"))
+    data = tmp_path / "lake.npz"
+    # one transition next to the goal: the agent asks from the start on
+    Dataset(load_model(model), [[3, 2]], [2], [[3, 3]], rewards=[1.0], terminated=[True]).save(data)
+    return model, data
+
+
+def test_play_takes_actions_named_like_commands(monkeypatch, capsys, tmp_path):
+    """The bug this guards: play reserved h, help, quit and exit, so a task whose actions are
+    named that way could not be answered. FrozenLake-v1 with its actions named h, quit, help, ?."""
+    model, data = _named_lake(tmp_path, ["h", "quit", "help", "?"])
+    rec = tmp_path / "rec.npz"
+    script = "quit\nh\n?\nhelp\n:help\nQUIT\n#3\n:quit\n"
+    argv = [str(model), "--data", str(data), "--agent", "imitation", "--learn", "none",
+            "--episodes", "20", "--record", str(rec)]  # fmt: skip
+    rc, out, err = _play(monkeypatch, capsys, script, *argv)
+    assert rc == 0 and err == "", err
+    assert "action? (name or number; :help, :quit) " in out
+    assert "-> 1 quit" in out and "-> 0 h" in out and "-> 3 ?" in out and "-> 2 help" in out
+    assert "this help" in out and "stopped by the supervisor (quit)" in out
+    recorded = Dataset.load(rec, model)
+    np.testing.assert_array_equal(recorded.actions[recorded.supervised], [1, 0, 3, 2, 1, 3])
+
+
+def test_a_bare_command_word_that_starts_an_action_name_is_asked_about(
+    monkeypatch, capsys, tmp_path
+):
+    """``q`` on a task with an action ``quack``: never a silent pick of the action or the command."""
+    model, data = _named_lake(tmp_path, ["quack", "hop", "right", "up"])
+    argv = [str(model), "--data", str(data), "--agent", "imitation", "--learn", "none"]
+    rc, out, err = _play(monkeypatch, capsys, "q\nh\nqu\n:q\n", *argv)
+    assert rc == 0 and err == "", err
+    assert (
+        "'q' could be the action quack or the command :quit; type more of the name, or :quit" in out
+    )
+    assert "'h' could be the action hop or the command :help" in out
+    assert "-> 0 quack" in out and "stopped by the supervisor (quit)" in out
+
+
+def test_a_command_spelling_taken_by_an_action_is_shown_by_its_next_spelling(tmp_path):
+    model = FactoredModel.from_dict(
+        {"variables": {"v": {"size": 2}}, "actions": {"names": [":quit", ":help", "go"]}}
+    )
+    sup = TerminalSupervisor(model, input=io.StringIO(), output=io.StringIO())
+    assert (sup.command("quit"), sup.command("help")) == (":q", ":h")
+    assert sup.parse(":quit") == 0 and sup.parse(":help") == 1
+    assert "this help" in sup.parse(":h")
+    with pytest.raises(SupervisorQuit):
+        sup.parse(":q")
+
+
+@pytest.mark.parametrize("text", ["²", "+-1", "--2", "9" * 5000, "٣", "-1", "#99"])
+def test_odd_numbers_are_asked_again(text):
+    """Typed answers that look like numbers but are not action indices: a message, never a traceback."""
+    sup = TerminalSupervisor("hazard_grid", input=io.StringIO(), output=io.StringIO())
+    got = sup.parse(text)
+    assert isinstance(got, str) and "not an action" in got and len(got) < 300

@@ -14,6 +14,7 @@ never requests.
 
 from __future__ import annotations
 
+import re
 import sys
 from dataclasses import dataclass
 
@@ -243,12 +244,22 @@ class Request:
         return "\n".join(lines)
 
 
+#: The commands of a terminal answer, each with its spellings; the first that is not an
+#: action name of the task is the one shown.
+COMMANDS = {"help": (":help", ":h", ":?"), "quit": (":quit", ":q", ":exit")}
+#: The bare spellings of earlier versions: commands only where no action name is or starts with them.
+_BARE = {"help": ("help", "h", "?"), "quit": ("quit", "q", "exit")}
+_INDEX = re.compile(r"#?[+-]?[0-9]+")  # ASCII digits only: "²" or "٣" are not numbers here
+
 _HELP = """\
 Answer with the action the agent should take here:
-  a number      the action's index (shown before its name)
-  a name        the action's name, or an unambiguous start of it
-  ?             this help
-  q             stop: end the deployment now (what was answered is kept)
+  a name        the action's name (any case), or an unambiguous start of it
+  a number      the action's index, shown before its name; #N is always index N
+  {help:<13} this help
+  {quit:<13} stop: end the deployment now (what was answered is kept); so do
+                Ctrl-D and Ctrl-C
+Every action name is an answer, even one spelled like a command (an action
+named "help" or "q" is typed as it is); a command never hides an action.
 The agent takes your action, and (unless play runs with --learn none) adds the
 step to its data, so it will not ask in this state again."""
 
@@ -257,10 +268,14 @@ class TerminalSupervisor(BaseSupervisor):
     """A person answers the requests at a terminal (or a script on standard input).
 
     For each request it prints the state, why the agent asks and the actions,
-    then reads a line: an action number or name (an unambiguous start of a
-    name is enough, case does not matter), ``?`` for help, ``q`` to stop.
-    Anything else is asked again. The end of input (Ctrl-D, the end of a
-    script) and Ctrl-C stop like ``q``: :class:`~factored_reco.agents.supervisors.SupervisorQuit`.
+    then reads a line (:meth:`parse`): an action's name (case does not
+    matter; an unambiguous start is enough) or index (``#N`` always means
+    index ``N``), ``:help`` for help, ``:quit`` to stop. Every action name is
+    an answer, whatever it is (``h``, ``help``, ``quit``, ``?``, ``3``): a
+    command is shown by the first of its spellings (:data:`COMMANDS`) that is
+    not an action name. Anything else is asked again. The end of input
+    (Ctrl-D, the end of a script) and Ctrl-C stop like ``:quit``:
+    :class:`~factored_reco.agents.supervisors.SupervisorQuit`.
 
     Parameters
     ----------
@@ -275,7 +290,7 @@ class TerminalSupervisor(BaseSupervisor):
     --------
     >>> import io
     >>> out = io.StringIO()
-    >>> sup = TerminalSupervisor("hazard_grid", input=io.StringIO("jump\\n?\\nle\\n"), output=out)
+    >>> sup = TerminalSupervisor("hazard_grid", input=io.StringIO("jump\\n:help\\nle\\n"), output=out)
     >>> sup.answer([1, 0, 0])
     3
     >>> "'jump' is not an action" in out.getvalue(), "this help" in out.getvalue()
@@ -306,27 +321,81 @@ class TerminalSupervisor(BaseSupervisor):
         except EOFError:
             return None
 
+    def command(self, name: str) -> str:
+        """How command ``name`` (``"help"``, ``"quit"``) is typed on this task: its first
+        spelling that is not an action name."""
+        taken = {a.lower() for a in self.model.actions}
+        spellings = COMMANDS[name]
+        return next((c for c in spellings if c not in taken), spellings[0])
+
+    def _command_of(self, low: str) -> str | None:
+        for name, spellings in COMMANDS.items():
+            if low in spellings:
+                return name
+        return None
+
     def parse(self, text: str) -> int | str:
-        """An action index for ``text``, or the message to show (raises SupervisorQuit on ``q``)."""
+        """An action index for ``text``, or the message to show (raises SupervisorQuit on ``:quit``).
+
+        In this order: an action's exact name (then the same name in any
+        case); ``#N``, index ``N``; a command (``:help``, ``:quit``, see
+        :data:`COMMANDS`); a number, the action of that index; an unambiguous
+        start of a name. The bare words of earlier versions (``?``, ``h``,
+        ``help``, ``q``, ``quit``, ``exit``) are commands too, unless an action
+        name is or starts with them: then the answer asks which was meant.
+
+        Examples
+        --------
+        >>> from factored_reco.model.factored_model import FactoredModel
+        >>> m = FactoredModel.from_dict({"variables": {"v": {"size": 2}},
+        ...                              "actions": {"names": ["h", "quit", "3", "help me"]}})
+        >>> sup = TerminalSupervisor(m)
+        >>> [sup.parse(t) for t in ("h", "QUIT", "3", "#3", "help m")]
+        [0, 1, 2, 3, 3]
+        >>> sup.parse("help")
+        "'help' could be the action help me or the command :help; type more of the name, or :help"
+        >>> sup.command("help"), sup.command("quit")
+        (':help', ':quit')
+        """
         t = text.strip()
         low = t.lower()
-        if low in ("q", "quit", "exit"):
-            raise SupervisorQuit("quit")
-        if low in ("?", "h", "help"):
-            return _HELP
         names = self.model.actions
-        allowed = f"0..{len(names) - 1} or a name: {', '.join(names)}; ? for help, q to stop"
+        helps, quits = self.command("help"), self.command("quit")
+        allowed = (
+            f"0..{len(names) - 1} or a name: {', '.join(names)}; {helps} for help, {quits} to stop"
+        )
         if not t:
             return f"type an action ({allowed})"
-        if t.lstrip("+-").isdigit():
-            i = int(t)
-            if 0 <= i < len(names):
-                return i
-            return f"{t} is not an action number ({allowed})"
-        exact = [i for i, a in enumerate(names) if a.lower() == low]
-        if exact:
-            return exact[0]
+        if t in names:
+            return names.index(t)
+        same = [i for i, a in enumerate(names) if a.lower() == low]
+        if len(same) == 1:
+            return same[0]
+        if same:
+            return f"{t!r} could be {', '.join(names[i] for i in same)}; type it in its case"
+        if _INDEX.fullmatch(t):
+            digits = t.lstrip("#")
+            if len(digits.lstrip("+-0")) <= 18 and 0 <= int(digits) < len(names):
+                return int(digits)
+            shown = t if len(t) <= 24 else f"{t[:20]}... ({len(t)} characters)"
+            return f"{shown} is not an action number ({allowed})"
+        command = self._command_of(low)
+        if command == "quit":
+            raise SupervisorQuit("quit")
+        if command == "help":
+            return _HELP.format(help=helps, quit=quits)
         start = [i for i, a in enumerate(names) if a.lower().startswith(low)]
+        bare = next((c for c, words in _BARE.items() if low in words), None)
+        if bare is not None:
+            if not start:
+                if bare == "quit":
+                    raise SupervisorQuit("quit")
+                return _HELP.format(help=helps, quit=quits)
+            spelled = self.command(bare)
+            return (
+                f"{t!r} could be the action {', '.join(names[i] for i in start)} or the command "
+                f"{spelled}; type more of the name, or {spelled}"
+            )
         if len(start) == 1:
             return start[0]
         if start:
@@ -339,7 +408,7 @@ class TerminalSupervisor(BaseSupervisor):
             request = Request(self.model, np.asarray(state), 0, -1)
         head = f"request {self.calls + 1}: episode {request.episode + 1}, step {request.step + 1}"
         out.write(f"\n--- {head} ---\n{request.describe()}\n")
-        prompt = "action? (number or name; ? help, q stop) "
+        prompt = f"action? (name or number; {self.command('help')}, {self.command('quit')}) "
         while True:
             try:
                 line = self._readline(prompt)

@@ -366,9 +366,11 @@ def _add_play(sub) -> None:
         "play",
         help="deploy an agent in the model's environment and answer its requests at the terminal",
         description="Run an agent in the model's gymnasium environment. Where it requests, you "
-        "are shown the state, why it asks and the actions, and type the action (a number or a "
-        "name; ? for help, q to stop). Each answer is added to the agent's data, so it asks "
-        "less and less.",
+        "are shown the state, why it asks and the actions, and type the action: its name (any "
+        "case, or an unambiguous start; every action name is an answer, even h, help or quit) "
+        "or its number (#N always means number N). Commands start with a colon, so they never "
+        "collide with an action: :help for help, :quit (or Ctrl-D) to stop. Each answer is "
+        "added to the agent's data, so it asks less and less.",
     )
     c.add_argument("model", metavar="MODEL", help="tabular model file or bundled model name")
     c.add_argument("--data", required=True, metavar="DATA", help="expert data set (.npz or .csv)")
