@@ -67,6 +67,90 @@ def node_block(text: str, node_line: str, action: str) -> str:
     return "\n".join(out)
 
 
+#: gymnasium's FrozenLake-v1 on its 8x8 map: the variables and the actions, no DBN.
+LAKE8 = """\
+[model]
+name = "frozen_lake8"
+env = "FrozenLake-v1"
+env_kwargs = { map_name = "8x8", is_slippery = false }
+
+[variables]
+row = { size = 8 }
+col = { size = 8 }
+
+[actions]
+names = ["left", "down", "right", "up"]
+"""
+
+#: The commands of the FrozenLake example, as the page shows them.
+LAKE_COMMANDS = [
+    [
+        "collect",
+        "frozen_lake8.toml",
+        "--trajectories",
+        "20",
+        "--seed",
+        "0",
+        "-o",
+        "lake_expert.npz",
+    ],
+    ["collect", "frozen_lake8.toml", "--trajectories", "2000", "--seed", "1", "--epsilon", "1"]
+    + ["--max-steps", "100", "-o", "lake_explore.npz"],
+    ["learn-dbn", "frozen_lake8.toml", "--data", "lake_expert.npz", "--explore"]
+    + ["lake_explore.npz", "-o", "lake_learned.toml"],
+]
+
+
+def lake_blocks(work: Path) -> dict[str, str]:
+    """The FrozenLake example: the commands, what learn-dbn prints, and the check against P."""
+    import gymnasium as gym
+
+    from factored_reco import load_model
+    from tests.reference import true_dbn
+
+    (work / "frozen_lake8.toml").write_text(LAKE8)
+    outputs = [run(cmd, work) for cmd in LAKE_COMMANDS]
+    strict = run([*LAKE_COMMANDS[-1][:-2], "--min-coverage", "1", "-o", "strict.toml"], work)
+    commands = "\n".join("factored-reco " + " ".join(cmd) for cmd in LAKE_COMMANDS)
+    learned = load_model(work / "lake_learned.toml")
+    env = gym.make("FrozenLake-v1", map_name="8x8", is_slippery=False)
+    desc = env.unwrapped.desc.ravel()
+    live = [i for i in range(len(desc)) if desc[i] in (b"S", b"F")]
+    ends = ("reward", "terminal", "failure")
+    nodes = list(range(learned.n_variables)) + list(ends)
+    truth = true_dbn(learned, env.unwrapped.P, live, nodes=nodes)
+
+    def parents(node, action):
+        dbn = learned.dbn
+        return dbn.end_parents(node, action) if node in ends else dbn.parents(node, action)
+
+    equal = [(a, n) for (a, n), ps in truth.items() if set(parents(n, a)) == set(ps)]
+    lines = [
+        f"{len(equal)} of {len(truth)} parent sets (per action: row', col', the reward, the "
+        f"episode end, the failure) equal gymnasium's P (over the {len(live)} cells an episode "
+        "can be in)"
+    ]
+    for (a, n), ps in sorted(truth.items()):
+        shown = n if n in ends else f"{n}'"
+        lines.append(
+            f"  {shown} under {a}: learned [{', '.join(parents(n, a))}], P [{', '.join(ps)}]"
+        )
+    if len(equal) != len(truth):
+        raise SystemExit(
+            "the FrozenLake example no longer recovers every parent set:\n" + "\n".join(lines)
+        )
+    return {
+        "lake-commands": "```sh\ncat > frozen_lake8.toml <<'EOF'\n"
+        + LAKE8
+        + "EOF\n"
+        + commands
+        + "\n```",
+        "lake-run": "```text\n" + outputs[-1].strip() + "\n```",
+        "lake-check": "```text\n" + "\n".join(lines) + "\n```",
+        "lake-strict": "```text\n" + "\n".join(strict.strip().splitlines()[:4]) + "\n...\n```",
+    }
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true")
@@ -130,6 +214,7 @@ def main() -> None:
             + ["rainy_explore.npz", "--assume", "optimistic", "-o", "rainy_learned.toml"],
             work,
         )
+        blocks.update(lake_blocks(work))
         rtext = (work / "rainy_learned.toml").read_text()
         blocks["rainy"] = (
             "```toml\n[dbn.default]\n# ...\n"

@@ -753,3 +753,92 @@ def test_learned_edges_report_a_monte_carlo_floor_as_a_bound(tmp_path):
     assert not any(
         e["p_value_is_bound"] for e in learned.to_dict()["edges"] if e["test"] in ("chi2", "none")
     )
+
+
+# -------------------------------------------- defaults that fit exploration data
+
+LAKE8 = """\
+[model]
+name = "lake8"
+env = "FrozenLake-v1"
+env_kwargs = { map_name = "8x8", is_slippery = false }
+
+[variables]
+row = { size = 8 }
+col = { size = 8 }
+
+[actions]
+names = ["left", "down", "right", "up"]
+"""
+
+
+def _live_truth(model, env):
+    """The true DBN of the variables (brute force over gymnasium's P) on the cells an episode can be in."""
+    desc = env.unwrapped.desc.ravel()
+    live = [i for i in range(len(desc)) if desc[i] in (b"S", b"F")]
+    nodes = list(range(model.n_variables)) + ["reward", "terminal", "failure"]
+    return true_dbn(model, env.unwrapped.P, live, nodes=nodes)
+
+
+def test_random_exploration_from_reset_recovers_every_parent_set_by_default(tmp_path):
+    """The bug this guards: min_coverage=1 left edges untestable after thousands of random
+    episodes on FrozenLake 8x8, because a few rarely visited cells near the goal had not
+    been tried under every action. Coverage counts the data's states: those few do not."""
+    path = tmp_path / "lake8.toml"
+    path.write_text(LAKE8)
+    model = load_model(path)
+    truth = _live_truth(model, gym.make("FrozenLake-v1", map_name="8x8", is_slippery=False))
+    expert = collect(model, 20, seed=0)
+    explore = collect(model, 2000, seed=1, epsilon=1.0, max_steps=100)  # from gymnasium's reset
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        learned = learn_dbn(model, expert, explore)
+        strict = learn_dbn(model, expert, explore, min_coverage=1.0)
+    assert learned.untestable == [] and learned.settings["min_coverage"] == 0.99
+    for (action, node), parents in truth.items():  # every variable, the reward and both ends
+        got = (
+            learned.dbn.end_parents(node, action)
+            if node in ("reward", "terminal", "failure")
+            else learned.dbn.parents(node, action)
+        )
+        assert set(got) == set(parents), (action, node)
+    assert strict.untestable  # every configuration tried: more than random walks give
+    untested = [e for e in learned.edges if e.status == "rejected" and e.untried]
+    assert untested, "the run leaves some cells untried: the report must name them"
+    for e in untested:
+        assert e.coverage >= 0.99 and e.untried[0] in e.reason
+        assert e.untried[0].startswith("row=") and ", col=" in e.untried[0]
+    assert "rejected edges tested without some states of the data" in learned.summary()
+
+
+CLIFF_BARE = """\
+[model]
+name = "cliff"
+env = "CliffWalking-v1"
+
+[variables]
+row = { size = 4 }
+col = { size = 12 }
+
+[actions]
+names = ["up", "right", "down", "left"]
+"""
+
+
+def test_a_cell_the_data_visits_often_but_never_tries_keeps_its_edge(tmp_path):
+    """Coverage by visits, not by configurations: the expert never steps right from the start
+    cell (the cliff), which the data visits in every episode; the one untried configuration is
+    where col' under right depends on row, so the edge must stay untestable (kept), never
+    rejected, as a share of configurations (36 of 37 tried) would have it."""
+    path = tmp_path / "cliff.toml"
+    path.write_text(CLIFF_BARE)
+    model = load_model(path)
+    expert = collect(model, 100, seed=0)
+    explore = collect(model, 250, seed=1, start="uniform", epsilon=0.1, max_steps=50)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        learned = learn_dbn(model, expert, explore)
+    e = learned.edge("right", "col", "row")
+    assert e.status == "untestable" and e.kept
+    assert e.configurations == (36, 37) and e.untried == ("row=3, col=0",)
+    assert "they hold" in e.reason and "min_coverage=0.99" in e.reason

@@ -343,10 +343,11 @@ def _add_learn_dbn(sub) -> None:
     c.add_argument(
         "--min-coverage",
         type=_typed("min_coverage"),
-        default=1.0,
+        default=0.99,
         metavar="F",
-        help="share of the configurations seen in the data that must be tried under the "
-        "action for an absent edge to count as tested (default 1)",
+        help="share of the data's states (each visit counted) whose configuration of the "
+        "parents and the candidate must be tried under the action for an absent edge to count "
+        "as tested (default 0.99; 1: every configuration seen)",
     )
     c.add_argument("--seed", type=_typed("seed"), default=0, metavar="S")
     c.add_argument(

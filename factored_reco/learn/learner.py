@@ -61,7 +61,7 @@ def learn_dbn(
     score: str = "bic",
     alpha: float = 0.01,
     min_count: int = 10,
-    min_coverage: float = 1.0,
+    min_coverage: float = 0.99,
     n_resamples: int = 1999,
     seed: int | np.random.Generator | None = 0,
     failure: str = "auto",
@@ -92,9 +92,14 @@ def learn_dbn(
         Fewest transitions in which a candidate varies (parents fixed) for its
         absence to count as tested; also the fewest for a homogeneity test.
     min_coverage : float
-        Share, in (0, 1], of the configurations of (parents, candidate) seen in
-        the states of the data that must be tried under the action for the
-        candidate's absence to count as tested (default 1: all of them).
+        For a candidate's absence to count as tested, the share, in (0, 1], of
+        the data's states (each visit counted) whose configuration of
+        (parents, candidate) must have been tried under the action. Default
+        0.99: a configuration the data visits often but never under the
+        action (an expert that never drives into a wall) keeps the edge
+        untestable, while the few rare states a random exploration leaves
+        untried do not; the report names them (``LearnedEdge.untried``). 1:
+        every configuration seen must be tried.
     n_resamples : int
         Monte Carlo tables per test (redrawn with more when near the threshold).
     seed : int, Generator or None
@@ -130,7 +135,7 @@ def learn_dbn(
     >>> e.status, e.kept
     ('untestable', True)
     >>> print(e.reason)
-    20 of 25 configurations of (y, x) seen in the data never tried under east (e.g. y=0, x=0; y=0, x=1; y=0, x=4 and 17 more)
+    20 of 25 configurations of (y, x) seen in the data never tried under east (e.g. y=3, x=0; y=2, x=3; y=0, x=4 and 17 more); they hold 171 of the data's 264 states, 64.8% (min_coverage=0.99 allows 1%)
     """
 
     model = load_model(model)
@@ -255,6 +260,8 @@ def learn_dbn(
                     else float(ev.adjusted_p_value),
                     score_gain=None if ev.score_gain is None else float(ev.score_gain),
                     p_value_is_bound=bool(ev.p_value_is_bound),
+                    coverage=None if ev.coverage is None else float(ev.coverage),
+                    untried=tuple(ev.untried),
                 )
             )
         chosen[(action, label)] = tuple(names[q] for q in keep)

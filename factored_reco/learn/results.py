@@ -61,6 +61,13 @@ class LearnedEdge:
         disagree without the parent), p-value and Bonferroni/Holm-adjusted p-value.
     p_value_is_bound : bool
         The p-values are upper bounds: no Monte Carlo table was as extreme as the data.
+    coverage : float or None
+        Absent edges: the share of the data's states (each visit counted) whose
+        configuration of (parents, candidate) was tried under the action.
+    untried : list of str
+        Absent edges: those configurations seen in the data but never tried
+        under the action, most visited first (at most 20; ``configurations``
+        gives the count).
     score_gain : float or None
         ``method="score"``: the local score with the edge minus without it.
     """
@@ -80,6 +87,8 @@ class LearnedEdge:
     adjusted_p_value: float | None = None
     score_gain: float | None = None
     p_value_is_bound: bool = False
+    coverage: float | None = None
+    untried: tuple = ()
 
     @property
     def shown(self) -> str:
@@ -102,6 +111,8 @@ class LearnedEdge:
             "p_value": self.p_value,
             "adjusted_p_value": self.adjusted_p_value,
             "p_value_is_bound": self.p_value_is_bound,
+            "coverage": self.coverage,
+            "untried": list(self.untried),
             "score_gain": self.score_gain,
         }
 
@@ -222,6 +233,15 @@ class LearnedDBN:
             lines.append(f"  untestable: {e.parent} -> {e.shown} under {e.action}: {e.reason}")
         if len(self.untestable) > len(shown):
             lines.append(f"  ... and {len(self.untestable) - len(shown)} more untestable edges")
+        partial = [e for e in self.edges if e.status == "rejected" and e.untried]
+        if partial:
+            worst = min(partial, key=lambda e: (e.coverage, e.action, e.node, e.parent))
+            lines.append(
+                f"  {_plural(len(partial), 'rejected edge')} tested without some states of the "
+                f"data, never tried under the action (at most {1 - worst.coverage:.2%} of the "
+                f"data's states; e.g. {worst.untried[0]} under {worst.action}): "
+                "the edge's comment names them (so does --report: untried)"
+            )
         diffs = self.differences()
         if self.input_model.dbn is not None:
             if diffs:
@@ -348,8 +368,8 @@ def _comments(learned: LearnedDBN) -> dict:
     header.append(how)
     header.append(
         f"an absent edge is tested when at least min_count={s['min_count']} transitions vary its "
-        f"parent (other parents fixed) and {s['min_coverage']:.0%} of the configurations the "
-        "data shows were tried under the action; otherwise untestable"
+        f"parent (other parents fixed) and the configurations tried under the action cover "
+        f"{s['min_coverage']:.0%} of the data's states (min_coverage); otherwise untestable"
     )
     n_unt = len(learned.untestable)
     header.append(

@@ -45,8 +45,9 @@ from factored_reco.consistency._statistics import (
 )
 from factored_reco.model.space import column_ids
 
-#: Configurations named in a reason at most.
+#: Configurations named in a reason at most, and listed in an edge's ``untried`` at most.
 _MAX_SHOWN = 3
+_MAX_LISTED = 20
 
 
 @dataclass
@@ -64,6 +65,8 @@ class _Evidence:
     adjusted_p_value: float | None = None
     score_gain: float | None = None
     p_value_is_bound: bool = False  # no Monte Carlo table as extreme as the data
+    coverage: float | None = None  # share of the data's states whose configuration was tried
+    untried: list = field(default_factory=list)  # configurations seen, never tried (decoded)
 
 
 @dataclass
@@ -113,11 +116,26 @@ def _varying_rows(S: np.ndarray, held: list, q: int, sizes) -> int:
 
 
 def _coverage(S_a: np.ndarray, S_all: np.ndarray, cols: list, sizes):
-    """Configurations of ``cols`` tried under the action, seen in all the data, and the first missing."""
-    seen = np.unique(column_ids(S_all, cols, sizes))
+    """How much of the data the action's transitions cover, in the configurations of ``cols``.
+
+    Returns ``(tried, seen, missing, untried_visits, visits)``: configurations
+    tried under the action, configurations seen in the states of all the
+    data, the seen ones never tried (codes, most visited first), the data's
+    states in those, and the data's states; the share of the data's states
+    whose configuration was tried is ``1 - untried_visits / visits``.
+
+    >>> S_all = np.array([[0], [0], [0], [1], [2]])
+    >>> tried, seen, missing, k, n = _coverage(np.array([[0], [1]]), S_all, [0], np.array([3]))
+    >>> tried, seen, missing.tolist(), k, n
+    (2, 3, [2], 1, 5)
+    """
+    ids_all = column_ids(S_all, cols, sizes)
+    seen, visits = np.unique(ids_all, return_counts=True)
     tried = np.unique(column_ids(S_a, cols, sizes)) if len(S_a) else np.zeros(0, dtype=np.int64)
-    missing = np.setdiff1d(seen, tried, assume_unique=True)
-    return len(seen) - len(missing), len(seen), missing
+    ok = np.isin(seen, tried, assume_unique=True)
+    order = np.argsort(-visits[~ok], kind="stable")
+    missing = seen[~ok][order]
+    return int(ok.sum()), len(seen), missing, int(visits[~ok].sum()), int(visits.sum())
 
 
 def _decode_key(key: int, cols: list, sizes) -> list[int]:
@@ -181,9 +199,19 @@ def _edge_evidence(ctx: _Context, res: _NodeSearch, S_all: np.ndarray, min_cover
             continue
         held = list(res.parents)
         n = _varying_rows(S, held, q, sizes)
-        tried, seen, missing = _coverage(S, S_all, sorted(held + [q]), sizes)
         cols = sorted(held + [q])
+        tried, seen, missing, untried_visits, visits = _coverage(S, S_all, cols, sizes)
+        share = 1.0 - untried_visits / visits if visits else 1.0
+        states = f"{untried_visits} of the data's {visits} states"
         ev = _Evidence(q, "rejected", "conflict", "", n, (tried, seen))
+        ev.coverage = share
+        ev.untried = [
+            ctx.fmt_values(cols, _decode_key(int(m), cols, sizes)) for m in missing[:_MAX_LISTED]
+        ]
+        shown = "; ".join(ev.untried[:_MAX_SHOWN]) + (
+            f" and {len(missing) - _MAX_SHOWN} more" if len(missing) > _MAX_SHOWN else ""
+        )
+        config = f"({', '.join(names[c] for c in cols)})"
         given = ", ".join(names[c] for c in held) or "nothing"
         if len(res.rows) == 0:
             ev.status, ev.test = "untestable", "none"
@@ -196,19 +224,17 @@ def _edge_evidence(ctx: _Context, res: _NodeSearch, S_all: np.ndarray, min_cover
                 else f"only {n} transitions in which {names[q]} varies given {given} "
                 f"(fewer than min_count={ctx.min_count})"
             )
-        elif seen and tried / seen < min_coverage:
+        elif seen and share < min_coverage:
             ev.status = "untestable"
-            shown = "; ".join(
-                ctx.fmt_values(cols, _decode_key(int(m), cols, sizes)) for m in missing[:_MAX_SHOWN]
-            )
-            more = f" and {len(missing) - _MAX_SHOWN} more" if len(missing) > _MAX_SHOWN else ""
             ev.reason = (
-                f"{seen - tried} of {seen} configurations of ({', '.join(names[c] for c in cols)}) "
-                f"seen in the data never tried under {model.actions[res.action]} "
-                f"(e.g. {shown}{more})"
+                f"{seen - tried} of {seen} configurations of {config} seen in the data never "
+                f"tried under {model.actions[res.action]} (e.g. {shown}); they hold {states}, "
+                f"{1 - share:.1%} (min_coverage={min_coverage:g} allows {100 * (1 - min_coverage):.3g}%)"
             )
         else:
             ev.reason = f"no effect on {n} transitions in which {names[q]} varies given {given}, {tried}/{seen} configurations"
+            if missing.size:
+                ev.reason += f" (never tried under {model.actions[res.action]}: {shown}; {states})"
         out.append(ev)
     return out
 
