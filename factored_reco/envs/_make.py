@@ -30,6 +30,7 @@ from __future__ import annotations
 import difflib
 import importlib
 import importlib.util
+import os
 import sys
 from collections.abc import Iterable
 
@@ -46,6 +47,7 @@ __all__ = [
     "make_env",
     "dynamics_for",
     "quiet_legacy_gym",
+    "import_allowed_module",
 ]
 
 
@@ -109,6 +111,30 @@ def allowed_modules(allow_env_module: str | Iterable[str] | None) -> tuple[str, 
     return tuple(dict.fromkeys(names))
 
 
+def import_allowed_module(name: str):
+    """Import a module the user allowed, found on the import path or in the current folder.
+
+    ``python -m factored_reco`` has the current folder on the import path,
+    the ``factored-reco`` script does not; a module of your own next to your
+    model file (``my_envs.py``) is found by both. The current folder is tried
+    last (appended to ``sys.path``), so it never shadows an installed module.
+    """
+    try:
+        return importlib.import_module(name)
+    except ModuleNotFoundError as exc:
+        top = name.split(".")[0]
+        here = os.getcwd()
+        if exc.name not in (top, name) or here in sys.path or "" in sys.path:
+            raise
+        if not (
+            os.path.isfile(os.path.join(here, f"{top}.py"))
+            or os.path.isdir(os.path.join(here, top))
+        ):
+            raise
+        sys.path.append(here)
+        return importlib.import_module(name)
+
+
 def _hint(module: str) -> str:
     return (
         f"If you trust that module, allow it: --allow-env-module {module} "
@@ -153,7 +179,7 @@ def resolve_env_id(model, allow_env_module: str | Iterable[str] | None = None) -
         )
     for name in allowed:
         try:
-            importlib.import_module(name)
+            import_allowed_module(name)
         except Exception as exc:  # the user's module: any error it raises
             raise ModelFileError(
                 f"{model.source}: --allow-env-module {name}: the module cannot be imported "
