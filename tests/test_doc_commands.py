@@ -80,7 +80,8 @@ def _quick_experiment(argv: list[str], folder: Path) -> list[str]:
     if name == "deployment":
         return argv + ["--trials", "1", "--trajectories", "2", "--episodes", "3", "--no-progress"]
     if name in ("taxi", "taxi-rainy") or not _continuous(name, folder):
-        return argv + _TABULAR_GRID
+        peers = ["--set", "peer_steps=100"] if "d3rlpy_" in " ".join(argv) else []
+        return argv + _TABULAR_GRID + peers
     grid = ["--trials", "1", "--trajectories", "2", "--episodes", "2", "--no-progress"]
     return argv + grid + _CONTINUOUS
 
@@ -152,12 +153,12 @@ def script_of(page: Path, used: set) -> list[tuple[str, int]]:
                 if not line.startswith("$ ") or line == "$ echo $?":
                     continue
                 command = line[2:]
-                nxt = lines[i + 1 : i + 4]
                 code = 0
-                for j, later in enumerate(nxt):
-                    if later.startswith("$ "):
-                        if later == "$ echo $?" and j + 1 < len(nxt) and nxt[j + 1].isdigit():
-                            code = int(nxt[j + 1])
+                for j in range(i + 1, len(lines)):  # its output, up to the next command
+                    if lines[j].startswith("$ "):
+                        shown = lines[j + 1] if j + 1 < len(lines) else ""
+                        if lines[j] == "$ echo $?" and shown.isdigit():
+                            code = int(shown)
                         break
                 if not _excluded(page, command, used):
                     out.append((command, code))
