@@ -32,6 +32,8 @@ _CORE = {
     "AbstractionIndex": "factored_reco.model.space",
     "Dataset": "factored_reco.data.dataset",
     "AbstractData": "factored_reco.data.abstract",
+    "FailureRule": "factored_reco.model.failure",
+    "failure_steps": "factored_reco.data.failures",
     # recovery
     "RecoveryMDP": "factored_reco.recovery.mdp",
     "RecoverySolution": "factored_reco.recovery.mdp",
@@ -77,6 +79,7 @@ _CORE = {
     "NotFittedError": "factored_reco.exceptions",
     "PersistenceError": "factored_reco.exceptions",
     "ConfigError": "factored_reco.exceptions",
+    "ExpertError": "factored_reco.exceptions",
     "ParameterError": "factored_reco.exceptions",
     "PathError": "factored_reco.exceptions",
     "CapacityError": "factored_reco.exceptions",

@@ -181,10 +181,11 @@ def check_output_file(
             raise PathError(
                 f"{path}: is {_kind(st.st_mode)}, not a regular file; refusing to replace it ({hint})"
             )
-        folder = path.parent
+        # the folder the rename lands in (``new/..`` is that folder once ``new`` is made)
+        folder = Path(os.path.realpath(path.parent))
         if not os.access(folder, os.W_OK | os.X_OK):
             raise PathError(
-                f"{path}: cannot write the {what}: permission denied on folder {folder}"
+                f"{path}: cannot write the {what}: permission denied on folder {path.parent}"
             )
         return path
     _check_creatable(path, what)
@@ -275,6 +276,11 @@ def check_output_dir(path: str | os.PathLike, *, what: str = "output folder") ->
             raise _os_error(path, f"use the {what}", exc) from None
         st = None
     if st is None:
+        if os.path.islink(path):  # a link to nothing: the folder cannot be created there
+            raise PathError(
+                f"{path}: is a symbolic link to {os.readlink(path)}, which does not exist; "
+                f"give a folder name for the {what} (or create the folder it names)"
+            )
         _check_creatable(path, what)
         return path
     if not stat.S_ISDIR(st.st_mode):

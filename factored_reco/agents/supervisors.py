@@ -249,7 +249,6 @@ class Request:
 COMMANDS = {"help": (":help", ":h", ":?"), "quit": (":quit", ":q", ":exit")}
 #: The bare spellings of earlier versions: commands only where no action name is or starts with them.
 _BARE = {"help": ("help", "h", "?"), "quit": ("quit", "q", "exit")}
-_INDEX = re.compile(r"#?[+-]?[0-9]+")  # ASCII digits only: "²" or "٣" are not numbers here
 
 _HELP = """\
 Answer with the action the agent should take here:
@@ -262,6 +261,11 @@ Every action name is an answer, even one spelled like a command (an action
 named "help" or "q" is typed as it is); a command never hides an action.
 The agent takes your action, and (unless play runs with --learn none) adds the
 step to its data, so it will not ask in this state again."""
+
+
+#: An action typed as a number: ``#`` (always a number), an optional sign and ASCII digits
+#: (not '²', '٣', '+-1' or '1_0').
+_ACTION_NUMBER = re.compile(r"#?[+-]?[0-9]+", re.ASCII)
 
 
 class TerminalSupervisor(BaseSupervisor):
@@ -307,9 +311,15 @@ class TerminalSupervisor(BaseSupervisor):
         return self.output if self.output is not None else sys.stdout
 
     def _readline(self, prompt: str) -> str | None:
-        """One line without its end, or None at the end of input."""
+        """One line without its end, or None at the end of input.
+
+        Bytes that are not text in the input's encoding are read as U+FFFD
+        (and so are not an action), never an error.
+        """
         try:
             if self.input is None:
+                if hasattr(sys.stdin, "reconfigure") and sys.stdin.errors == "strict":
+                    sys.stdin.reconfigure(errors="replace")
                 return input(prompt)
             out = self._out()
             out.write(prompt)
@@ -320,6 +330,8 @@ class TerminalSupervisor(BaseSupervisor):
             return line.rstrip("\r\n")
         except EOFError:
             return None
+        except UnicodeDecodeError:
+            return "\ufffd"
 
     def command(self, name: str) -> str:
         """How command ``name`` (``"help"``, ``"quit"``) is typed on this task: its first
@@ -366,18 +378,20 @@ class TerminalSupervisor(BaseSupervisor):
         )
         if not t:
             return f"type an action ({allowed})"
+        typed = repr(t) if len(t) <= 40 else f"{t[:30]!r}... ({len(t)} characters)"
         if t in names:
             return names.index(t)
         same = [i for i, a in enumerate(names) if a.lower() == low]
         if len(same) == 1:
             return same[0]
         if same:
-            return f"{t!r} could be {', '.join(names[i] for i in same)}; type it in its case"
-        if _INDEX.fullmatch(t):
+            return f"{typed} could be {', '.join(names[i] for i in same)}; type it in its case"
+        if _ACTION_NUMBER.fullmatch(t):
             digits = t.lstrip("#")
-            if len(digits.lstrip("+-0")) <= 18 and 0 <= int(digits) < len(names):
-                return int(digits)
-            shown = t if len(t) <= 24 else f"{t[:20]}... ({len(t)} characters)"
+            i = int(digits) if len(digits.lstrip("+-").lstrip("0")) <= 20 else -1
+            if 0 <= i < len(names):
+                return i
+            shown = t if len(t) <= 20 else f"{t[:12]}... ({len(t)} digits)"
             return f"{shown} is not an action number ({allowed})"
         command = self._command_of(low)
         if command == "quit":
@@ -393,14 +407,14 @@ class TerminalSupervisor(BaseSupervisor):
                 return _HELP.format(help=helps, quit=quits)
             spelled = self.command(bare)
             return (
-                f"{t!r} could be the action {', '.join(names[i] for i in start)} or the command "
-                f"{spelled}; type more of the name, or {spelled}"
+                f"{typed} could be the action {', '.join(names[i] for i in start)} or the "
+                f"command {spelled}; type more of the name, or {spelled}"
             )
         if len(start) == 1:
             return start[0]
         if start:
-            return f"{t!r} could be {', '.join(names[i] for i in start)}; type more of the name"
-        return f"{t!r} is not an action ({allowed})"
+            return f"{typed} could be {', '.join(names[i] for i in start)}; type more of the name"
+        return f"{typed} is not an action ({allowed})"
 
     def _ask(self, state, request: Request | None) -> int:
         out = self._out()

@@ -3,15 +3,19 @@
 Which experiment a name means is :func:`~factored_reco.experiments.dispatch.experiment_for`;
 this module turns the command's options into that experiment's
 configuration (``--quick``, ``--trials``, ``--trajectories``, ``--episodes``,
-``--seed``, ``--allow-env-module``, then every ``--set FIELD=VALUE``), runs it
-into ``--out`` and prints the summary and the paths of the outputs.
+``--seed``, ``--allow-env-module``, ``--expert``, ``--start``, then every
+``--set FIELD=VALUE``), runs it into ``--out`` and prints the summary and the
+paths of the outputs. A flag and the ``--set`` field it stands for are checked
+by the same declaration (:data:`~factored_reco._validation.FIELDS`); the
+experiment's ``validate`` then checks every setting against the model (the
+environment, the start rule, the expert asked once) before any work.
 
 Examples
 --------
 >>> import argparse
 >>> from factored_reco.experiments.tabular import QUICK, TabularConfig
->>> args = argparse.Namespace(quick=True, trials=3, trajectories=None, episodes=None,
-...                           seed=None, allow_env_module=None, set=["gamma_o=0.9"])
+>>> args = argparse.Namespace(quick=True, trials=3, trajectories=None, episodes=None, seed=None,
+...                           allow_env_module=None, expert=None, start=None, set=["gamma_o=0.9"])
 >>> cfg = config_from_args(TabularConfig(model="hazard_grid"), args, quick=QUICK)
 >>> cfg.trials, cfg.trajectories, cfg.gamma_o
 (3, (1, 10, 20, 50, 80, 150), 0.9)
@@ -20,27 +24,41 @@ Examples
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import shlex
 import sys
 import time
 from pathlib import Path
 
 from factored_reco.exceptions import ConfigError
-from factored_reco.experiments import continuous as continuous_experiment
-from factored_reco.experiments import deployment as deployment_experiment
-from factored_reco.experiments import navigation as navigation_experiment
-from factored_reco.experiments import tabular as tabular_experiment
 from factored_reco.experiments.config import apply_overrides
 from factored_reco.experiments.dispatch import experiment_for
-from factored_reco.experiments.runner import folder_lock
-from factored_reco.experiments.summary import compact_markdown, summary_markdown
-from factored_reco.experiments.taxi import TaxiConfig, quick_config
-from factored_reco.experiments.taxi_rainy import rainy_config
+
+
+def _experiment(name: str):
+    """An experiment's module, imported when it runs (a bad setting is refused before the rest loads)."""
+    return importlib.import_module(f"factored_reco.experiments.{name}")
+
+
+def folder_lock(out):
+    return _experiment("runner").folder_lock(out)
+
+
+def summary_markdown(*args, **kwargs):
+    return _experiment("summary").summary_markdown(*args, **kwargs)
+
+
+def compact_markdown(*args, **kwargs):
+    return _experiment("summary").compact_markdown(*args, **kwargs)
+
 
 __all__ = ["run_experiment", "run_demo", "config_from_args", "command_line", "CLI_FIELDS"]
 
 #: The ``experiment`` command's options that set config fields of the same name.
-CLI_FIELDS = ("trials", "trajectories", "episodes", "seed", "allow_env_module")
+CLI_FIELDS = ("trials", "trajectories", "episodes", "seed", "allow_env_module", "expert", "start")
+
+#: Options whose field has another name in some experiments: the first field the config has.
+_FIELD_OF = {"start": ("start", "test_start")}
 
 #: Experiments that take a model as a second name (``experiment deployment MODEL``).
 WITH_MODEL = ("deployment",)
@@ -61,15 +79,18 @@ def config_from_args(cfg, args, quick: dict | None = None):
     """
     if quick is not None and args.quick:
         cfg = dataclasses.replace(cfg, **quick)
-    for name in CLI_FIELDS:
-        v = getattr(args, name, None)
-        if v is not None and name not in type(cfg).field_names():
+    fields = type(cfg).field_names()
+    for option in CLI_FIELDS:
+        v = getattr(args, option, None)
+        if v is None:
+            continue
+        name = next((f for f in _FIELD_OF.get(option, (option,)) if f in fields), None)
+        if name is None:
             raise ConfigError(
-                f"--{name.replace('_', '-')} does not apply to this experiment "
-                f"(its settings: {', '.join(type(cfg).field_names())})"
+                f"--{option.replace('_', '-')} does not apply to this experiment "
+                f"(its settings: {', '.join(fields)})"
             )
-        if v is not None:
-            cfg = dataclasses.replace(cfg, **{name: tuple(v) if isinstance(v, list) else v})
+        cfg = dataclasses.replace(cfg, **{name: tuple(v) if isinstance(v, list) else v})
     return apply_overrides(cfg, args.set)
 
 
@@ -93,8 +114,13 @@ def _run_options(args) -> dict:
     }
 
 
-def _print_written(rows, elapsed: float, paths) -> None:
+def _print_written(rows, elapsed: float, paths, quick: bool = False) -> None:
     """The last lines of a run: how many rows in how long, and every file written."""
+    if quick:
+        print(
+            "A quick run (--quick): a reduced grid that shows the shapes; the same command "
+            "without --quick runs the full one."
+        )
     print(f"{len(rows)} rows in {elapsed:.1f} s")
     for p in paths:
         print(f"wrote {p}")
@@ -126,17 +152,17 @@ def run_experiment(args) -> int:
         return _PRESETS[args.name](args)
     if kind == "continuous":
         return _continuous(args, target)
-    return _tabular(args, tabular_experiment.TabularConfig(model=target))
+    return _tabular(args, _experiment("tabular").TabularConfig(model=target))
 
 
 def _tabular(args, base, default_out: str | None = None) -> int:
     """The tabular experiment from the preset ``base``; outputs to ``--out``, else ``default_out``."""
-    cfg = config_from_args(base, args, tabular_experiment.QUICK)
+    cfg = config_from_args(base, args, _experiment("tabular").QUICK)
     cfg.validate()  # before any output; run() gets the config as given, to know what it fills
-    name = tabular_experiment.config_model(cfg).name
+    name = _experiment("tabular").config_model(cfg).name
     out = Path(args.out or default_out or f"results/{name}")
     t0 = time.perf_counter()
-    rows = tabular_experiment.run(
+    rows = _experiment("tabular").run(
         cfg,
         out,
         **_run_options(args),
@@ -147,13 +173,13 @@ def _tabular(args, base, default_out: str | None = None) -> int:
     print()
     print(compact_markdown(rows))
     print()
-    _print_written(rows, elapsed, [out / f for f in _OUTPUTS])
+    _print_written(rows, elapsed, [out / f for f in _OUTPUTS], getattr(cfg, "quick", False))
     return 0
 
 
 def _navigation(args) -> int:
     """``experiment navigation``: the paper's continuous experiment (Figures 5 and 6)."""
-    nav = navigation_experiment
+    nav = _experiment("navigation")
     base = nav.quick_config() if args.quick else nav.NavigationConfig()
     cfg = config_from_args(base, args)
     if args.quick and cfg.figure_trajectories not in cfg.trajectories:
@@ -178,8 +204,8 @@ def _navigation(args) -> int:
 
 def _continuous(args, model: str) -> int:
     """The generic continuous experiment on a model with continuous variables."""
-    cont = continuous_experiment
-    cfg = config_from_args(cont.ContinuousConfig(model=model), args).validate()
+    cont = _experiment("continuous")
+    cfg = config_from_args(cont.ContinuousConfig(model=model), args, cont.QUICK).validate()
     out = Path(args.out or f"results/{Path(model).stem}")
     t0 = time.perf_counter()
     with folder_lock(out):  # held until the last output is written
@@ -190,19 +216,19 @@ def _continuous(args, model: str) -> int:
         )
         elapsed = time.perf_counter() - t0
         paths = cont.write_outputs(rows, out, cfg, command_line(), elapsed)
-    print(navigation_experiment.summary_tables(rows, ["mean_reward", "success_rate"]))
+    print(_experiment("navigation").summary_tables(rows, ["mean_reward", "success_rate"]))
     print()
-    _print_written(rows, elapsed, paths.values())
+    _print_written(rows, elapsed, paths.values(), cfg.quick)
     return 0
 
 
 def _deployment(args, model: str) -> int:
     """``experiment deployment MODEL``: deployment episodes in sequence, agents learning."""
-    dep = deployment_experiment
+    dep = _experiment("deployment")
     base = dep.DeploymentConfig(model=model)
     cfg = config_from_args(base, args, dep.QUICK)
     cfg.validate()  # before any output; run() gets the config as given, to know what it fills
-    name = tabular_experiment.config_model(cfg).name
+    name = _experiment("tabular").config_model(cfg).name
     out = Path(args.out or f"results/deployment-{name}")
     t0 = time.perf_counter()
     rows = dep.run(
@@ -231,8 +257,12 @@ def _deployment(args, model: str) -> int:
 
 #: The paper's experiments by name (:data:`~factored_reco.experiments.dispatch.PRESETS`).
 _PRESETS = {
-    "taxi": lambda args: _tabular(args, TaxiConfig(), default_out="results/taxi"),
-    "taxi-rainy": lambda args: _tabular(args, rainy_config(), default_out="results/taxi-rainy"),
+    "taxi": lambda args: _tabular(
+        args, _experiment("taxi").TaxiConfig(), default_out="results/taxi"
+    ),
+    "taxi-rainy": lambda args: _tabular(
+        args, _experiment("taxi_rainy").rainy_config(), default_out="results/taxi-rainy"
+    ),
     "navigation": _navigation,
 }
 
@@ -240,9 +270,9 @@ _PRESETS = {
 def run_demo(args) -> int:
     """``factored-reco demo``: the reduced taxi grid into ``--out``; prints the summary."""
     out = Path(args.out or "results/taxi")
-    cfg = quick_config()
+    cfg = _experiment("taxi").quick_config()
     t0 = time.perf_counter()
-    rows = tabular_experiment.run(cfg, out, n_jobs=1, progress=True, log=_note)
+    rows = _experiment("tabular").run(cfg, out, n_jobs=1, progress=True, log=_note)
     elapsed = time.perf_counter() - t0
     print(
         f"Taxi (gymnasium Taxi-v4), {cfg.trials} trials x {cfg.episodes} test episodes per data size, "

@@ -4,7 +4,7 @@
 the file (loading it raises on any schema error), lays out the declared DBN
 per action, and gives the structural verdicts that need no data: for every
 abstraction and every action, the parents of the kept variables that lie
-outside it (transitions, Definition 5) and the failure end's parents that lie
+outside it (transitions, Definition 5) and the failure node's parents that lie
 outside it (episode end); and the variable sets closed under the DBN's
 parents. Without data every action counts as relevant: the data decides
 which actions are (Definition 4), so ``check MODEL --data DATA`` can only
@@ -54,7 +54,7 @@ class ModelAbstractionCheck:
     structural_violations : list of StructuralViolation
         Under some action, a kept variable has a parent the abstraction drops.
     terminal_violations : list of TerminalViolation
-        Under some action, the failure end has a parent the abstraction drops.
+        Under some action, the failure node has a parent the abstraction drops.
     safe_actions : list of str
         Actions under which neither happens: recovery may use them safely.
     """
@@ -113,6 +113,13 @@ class ModelAbstractionCheck:
         }
 
 
+def _failure_words(model) -> str:
+    """What a failure is for ``model`` (its ``[failure]`` rule, or the default), in words."""
+    from factored_reco.data.failures import failure_definition
+
+    return failure_definition(model)
+
+
 def dbn_table(model: FactoredModel) -> dict:
     """The declared DBN per action, defaults applied: ``{action: {node: [parents]}}``.
 
@@ -133,7 +140,12 @@ def dbn_table(model: FactoredModel) -> dict:
     return {
         a: {
             "variables": {v: list(dbn.parents(v, a)) for v in model.variable_names},
-            "ends": {node: list(dbn.end_parents(node, a)) for node in END_NODES},
+            "ends": {
+                node: "always"
+                if node == "terminal" and dbn.ends_always(a)
+                else list(dbn.end_parents(node, a))
+                for node in END_NODES
+            },
         }
         for a in model.actions
     }
@@ -178,6 +190,8 @@ class ModelReport(_ChecksByName):
             "ground_states": m.n_states if m.is_discrete else None,
             "variables": variables,
             "actions": list(m.actions),
+            "failure": None if m.failure is None else m.failure.to_dict(),
+            "failure_definition": _failure_words(m),
             "dbn": dbn_table(m),
             "abstractions": {name: c.to_dict() for name, c in self.checks.items()},
             "suggested_abstractions": [list(s.variables) for s in self.suggestions],
@@ -221,7 +235,7 @@ def _check(model: FactoredModel, variables, declared: bool) -> ModelAbstractionC
             terminal_violations=[],
             dbn_declared=False,
         )
-    acts = list(model.actions)
+    acts = _moving_actions(model)
     structural = [StructuralViolation(*t) for t in dbn.violations(variables, acts)]
     ends = [TerminalViolation(a, o) for a, o in dbn.end_violations(variables, acts)]
     bad = {v.action for v in structural} | {v.action for v in ends}
@@ -234,6 +248,13 @@ def _check(model: FactoredModel, variables, declared: bool) -> ModelAbstractionC
         terminal_violations=ends,
         safe_actions=[a for a in acts if a not in bad],
     )
+
+
+def _moving_actions(model: FactoredModel) -> list[str]:
+    """The actions that may be recovery-relevant: all but those that always end the episode."""
+    if model.dbn is None:
+        return list(model.actions)
+    return [a for a in model.actions if not model.dbn.ends_always(a)]
 
 
 def _variable_sets(model: FactoredModel, abstractions) -> list[tuple[str, ...]]:
@@ -306,7 +327,7 @@ def check_model(model: FactoredModel | str, abstractions=None) -> ModelReport:
     order = {v: i for i, v in enumerate(model.variable_names)}
     suggestions = [
         _check(model, vs, declared=False)
-        for vs in _closed_candidates(model, model.actions)
+        for vs in _closed_candidates(model, _moving_actions(model))
         if len(vs) < model.n_variables  # the full state recovers nothing
     ]
     suggestions.sort(
@@ -346,7 +367,9 @@ def dbn_markdown(model: FactoredModel, add) -> None:
     add("|---|" + "---|" * len(head))
     for a, row in table.items():
         cells = [_names(row["variables"][v]) for v in model.variable_names]
-        cells += [_names(row["ends"][n]) for n in END_NODES]
+        cells += [
+            "always" if row["ends"][n] == "always" else _names(row["ends"][n]) for n in END_NODES
+        ]
         add(f"| `{a}` | " + " | ".join(cells) + " |")
     dbn = model.dbn
     notes = []
@@ -357,7 +380,7 @@ def dbn_markdown(model: FactoredModel, add) -> None:
         )
     if not dbn.declares("failure"):
         notes.append(
-            "no failure end declared: every end counts as a possible failure, with the episode "
+            "no failure node declared: every end counts as a possible failure, with the episode "
             "end's parents (`[dbn] failure`, `[dbn.ends.ACTION] failure`; `failure = []` when no "
             "end under that action is one the user does not want)"
         )
@@ -378,10 +401,19 @@ def _markdown(r: ModelReport) -> str:
         f"Model `{m.source}` is valid: {m.n_variables} variables "
         f"({'; '.join(v.describe() for v in m.variables)}), {m.n_actions} actions{size}."
     )
+    always = m.dbn.always_ending() if m.dbn is not None else ()
     add(
-        "No data: every action counts as relevant to every abstraction (with `--data`, only the "
-        "actions that move the abstract state in the data do, and the data-driven checks are added)."
+        "No data: every action counts as relevant to every abstraction"
+        + (
+            f" except {', '.join(f'`{a}`' for a in always)}, which always ends the episode"
+            if always
+            else ""
+        )
+        + " (with `--data`, only the actions that move the abstract state in the data do, and "
+        "the data-driven checks are added)."
     )
+    add("")
+    add(f"A failure is {_failure_words(m)}.")
     add("")
     add("## Declared DBN")
     add("")
@@ -402,7 +434,7 @@ def _markdown(r: ModelReport) -> str:
     else:
         add(
             "| abstraction | variables | abstract states | transitions violated under | "
-            "failure end depends on a dropped variable under | safe under | verdict |"
+            "failure depends on a dropped variable under | safe under | verdict |"
         )
         add("|---|---|---:|---|---|---|---|")
         for c in r.checks.values():
@@ -443,7 +475,7 @@ def _markdown(r: ModelReport) -> str:
             "for transitions), failure-safe first, then larger `|S_bar|`:"
         )
         add("")
-        add("| rank | variables | abstract states | failure end |")
+        add("| rank | variables | abstract states | failures |")
         add("|---:|---|---:|---|")
         for i, s in enumerate(r.suggestions, 1):
             end = (

@@ -54,9 +54,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from factored_reco._validation import as_rng
+from factored_reco._memory import available_memory, format_bytes
+from factored_reco._validation import FIELDS, as_rng
 from factored_reco.data.dataset import Dataset
-from factored_reco.envs import dynamics_for
+from factored_reco.data.failures import label_failures
+from factored_reco.data.user_expert import checked_expert
 from factored_reco.envs.grid_taxi import ACTIONS as TAXI_ACTIONS
 from factored_reco.envs.grid_taxi import GridTaxi
 from factored_reco.envs.navigation import (
@@ -68,17 +70,20 @@ from factored_reco.envs.navigation import (
     navigation_step,
     sample_starts,
 )
+from factored_reco.envs.stepping import EnvStepper
 from factored_reco.envs.tabular import START_RULES, TabularDynamics
-from factored_reco.exceptions import ConfigError
+from factored_reco.exceptions import CapacityError, ConfigError
 from factored_reco.experts import OptimalExpert, ShortestPathExpert
 from factored_reco.model.factored_model import FactoredModel, load_model
 from factored_reco.model.space import FactoredSpace
 
 __all__ = [
+    "check_collect_arguments",
     "CollectWarning",
     "rollout_batch",
     "rollout",
     "collect",
+    "require_table_or_expert",
     "identical_trajectories",
     "collect_grid_taxi",
     "EpisodeBatch",
@@ -261,25 +266,71 @@ def rollout(
     return out
 
 
+#: Memory one transition takes at least while it is collected (its arrays and the data set's).
+TRANSITION_BYTES = 160
+
+
+def check_collect_arguments(n_trajectories, max_steps=None, epsilon=0.0):
+    """``(n_trajectories, max_steps, epsilon)`` checked by their declared bounds, before any work.
+
+    ``n_trajectories`` an integer in 0..10^7, ``max_steps`` None or an integer
+    in 1..10^7, ``epsilon`` a number in [0, 1]; even one step per trajectory
+    must fit in the memory available (:data:`TRANSITION_BYTES` each).
+
+    Raises
+    ------
+    ParameterError
+        A value of the wrong type or out of its range.
+    CapacityError
+        The trajectories cannot fit in memory.
+
+    Examples
+    --------
+    >>> check_collect_arguments(5.0, None, 0)
+    (5, None, 0.0)
+    >>> check_collect_arguments(10**30)
+    Traceback (most recent call last):
+    ...
+    factored_reco.exceptions.ParameterError: n_trajectories must be an integer in 0..10000000; got int 1000000000000000000000000000000
+    """
+    n = FIELDS["trajectories"].replace(low=0).check("n_trajectories", n_trajectories)
+    if max_steps is not None:
+        max_steps = FIELDS["max_steps"].replace(low=1, note="").check("max_steps", max_steps)
+    epsilon = FIELDS["epsilon"].check("epsilon", epsilon)
+    room = available_memory()
+    if room is not None and n * TRANSITION_BYTES > room:
+        raise CapacityError(
+            f"{n} trajectories need at least {format_bytes(n * TRANSITION_BYTES)} (one step "
+            f"each, {TRANSITION_BYTES} bytes a step), but {format_bytes(room)} of memory is "
+            "available; collect fewer"
+        )
+    return n, max_steps, epsilon
+
+
 def collect(
     model: FactoredModel | str,
     n_trajectories: int,
     seed: int | np.random.Generator | None = 0,
     *,
     start: str = "reset",
-    expert: OptimalExpert | None = None,
+    expert=None,
     max_steps: int | None = None,
-    dynamics: TabularDynamics | None = None,
+    dynamics: TabularDynamics | EnvStepper | None = None,
     warn: bool = True,
     allow_env_module: str | Sequence[str] | None = None,
     epsilon: float = 0.0,
 ) -> Dataset:
     """Collect expert trajectories from random start states.
 
+    Where the environment has a transition table ``P``, its numpy copy steps
+    every episode at once; elsewhere the environment itself does
+    (``env.step``, :class:`~factored_reco.envs.stepping.EnvStepper`), its
+    observations mapped onto the model's variables and checked first.
+
     Parameters
     ----------
     model : FactoredModel or str
-        A tabular model whose ``[model] env`` names a toy-text environment.
+        A tabular model whose ``[model] env`` names a gymnasium environment.
     n_trajectories : int
         Number of episodes.
     seed : int, Generator or None
@@ -288,14 +339,23 @@ def collect(
         states), or uniformly from the states an episode can be in
         (:meth:`~factored_reco.envs.tabular.TabularDynamics.start_states`: no
         episode end, nothing unreachable from the reset; Taxi: 400 states).
-    expert : OptimalExpert, optional
-        Default: the optimal expert of the environment.
+        ``"uniform"`` needs the ``P`` table (to know those states and start
+        there).
+    expert : optional
+        The demonstrator: a function ``state -> action`` on the value-index
+        vector, an object with ``act_batch``/``act``, a class (instantiated
+        without arguments) or its ``package.module:function`` name, every
+        answer checked (:class:`~factored_reco.data.user_expert.CheckedExpert`).
+        Default: the optimal policy of ``P`` (:class:`OptimalExpert`); an
+        environment without ``P`` needs one.
     max_steps : int, optional
         Episode cap; default: the environment's registered
         ``max_episode_steps`` (Taxi-v4: 200, FrozenLake-v1: 100), 200 where it
         registers none.
-    dynamics : TabularDynamics, optional
-        Default: read from the environment.
+    dynamics : TabularDynamics or EnvStepper, optional
+        The ``P`` table's dynamics, or the environment to step
+        (:class:`~factored_reco.envs.stepping.EnvStepper`); default: read
+        from the environment (the table where it has one).
     warn : bool
         Warn (:class:`CollectWarning`) when every trajectory is the same.
     allow_env_module : str or sequence of str, optional
@@ -313,6 +373,19 @@ def collect(
     Dataset
         ``terminated`` is true only where the task itself ended; an episode
         cut by ``max_steps`` ends on a transition with ``terminated == False``.
+        Where the model declares ``[failure]``, the ``failed`` column marks
+        the failure steps by its rule
+        (:func:`~factored_reco.data.failures.label_failures`).
+
+    Raises
+    ------
+    ConfigError
+        No expert for an environment without ``P``; ``start="uniform"``
+        without ``P``; a bad count, cap or epsilon.
+    ExpertError
+        The expert raised, or answered something that is not one action per state.
+    ModelFileError
+        The environment cannot be made, or its spaces do not match the model.
 
     Warns
     -----
@@ -344,25 +417,54 @@ def collect(
     >>> e = collect("taxi", 20, seed=0, epsilon=0.3)
     >>> round(e.n_explored / len(e), 1), len(e.expert_steps()) == len(e) - e.n_explored
     (0.3, True)
+
+    Your own expert, on a task without ``P`` (gymnasium's Blackjack):
+
+    >>> cards = FactoredModel.from_dict({
+    ...     "model": {"name": "cards", "env": "Blackjack-v1"},
+    ...     "variables": {"total": {"size": 32}, "shown": {"size": 11}, "ace": {"size": 2}},
+    ...     "actions": {"names": ["stick", "hit"]},
+    ... })
+    >>> hands = collect(cards, 100, seed=0, expert=lambda s: "hit" if s[0] < 17 else "stick")
+    >>> bool(np.all((hands.states[:, 0] < 17) == (hands.actions == 1)))
+    True
     """
     model = load_model(model)
-    if start not in START_RULES:
+    if not isinstance(start, str) or start not in START_RULES:
         raise ConfigError(f"start must be 'reset' or 'uniform'; got {start!r}")
-    if n_trajectories < 0:
-        raise ConfigError(f"n_trajectories must be >= 0; got {n_trajectories}")
-    if max_steps is not None and max_steps < 1:
-        raise ConfigError(f"max_steps must be >= 1; got {max_steps}")
-    if isinstance(epsilon, bool) or not (
-        isinstance(epsilon, (int, float)) and 0.0 <= float(epsilon) <= 1.0
-    ):
-        raise ConfigError(f"epsilon must be a number in [0, 1]; got {epsilon!r}")
-    dyn = (
-        dynamics if dynamics is not None else dynamics_for(model, allow_env_module=allow_env_module)
-    )
-    expert = expert if expert is not None else OptimalExpert(dyn)
+    n_trajectories, max_steps, epsilon = check_collect_arguments(n_trajectories, max_steps, epsilon)
+    stepper = None
+    if isinstance(dynamics, EnvStepper):
+        stepper, dynamics = dynamics, None
+    elif dynamics is None:
+        stepper = EnvStepper(model, max_steps=max_steps, allow_env_module=allow_env_module)
+        dynamics = stepper.dynamics()
+    if dynamics is None:
+        require_table_or_expert(model, expert is not None, start)
     rng = as_rng(seed)
-    starts = dyn.sample_starts(n_trajectories, rng, start)
-    out = rollout(dyn, expert.act_ids, starts, rng, dyn.episode_limit(max_steps), float(epsilon))
+    if dynamics is not None:
+        dyn = dynamics
+        if expert is None:
+            act_ids = OptimalExpert(dyn).act_ids
+        elif hasattr(expert, "act_ids"):
+            act_ids = expert.act_ids
+        elif getattr(expert, "actions_", None) is not None:  # tabulated on every state
+            act_ids = expert.actions_.__getitem__
+        else:
+            checked, space = checked_expert(expert, model), FactoredSpace(model.sizes)
+            act_ids = lambda ids: checked.act_batch(space.decode(ids))  # noqa: E731
+        starts = dyn.sample_starts(n_trajectories, rng, start)
+        out = rollout(dyn, act_ids, starts, rng, dyn.episode_limit(max_steps), float(epsilon))
+        space = FactoredSpace(model.sizes)
+        out["states"], out["next_states"] = (
+            space.decode(out["states"], check_input=False),
+            space.decode(out["next_states"], check_input=False),
+        )
+    else:
+        stepper.check(seed=int(rng.integers(2**31 - 1)))
+        out = _collect_by_steps(
+            stepper, checked_expert(expert, model), n_trajectories, rng, epsilon
+        )
     if warn and identical_trajectories(out["states"], out["actions"], out["episode"]):
         warnings.warn(
             f"all {n_trajectories} trajectories are identical, so the data covers one path "
@@ -371,12 +473,11 @@ def collect(
             CollectWarning,
             stacklevel=2,
         )
-    space = FactoredSpace(model.sizes)
-    return Dataset(
+    data = Dataset(
         model,
-        space.decode(out["states"], check_input=False),
+        out["states"],
         out["actions"],
-        space.decode(out["next_states"], check_input=False),
+        out["next_states"],
         out["rewards"],
         out["terminated"],
         out["episode"],
@@ -385,6 +486,54 @@ def collect(
         + (f" epsilon={float(epsilon):g}" if epsilon else "")
         + ">",
     )
+    return label_failures(data)
+
+
+def require_table_or_expert(model: FactoredModel, has_expert: bool, start: str) -> None:
+    """What an environment without a ``P`` table cannot do: refused before any work.
+
+    Without ``P`` there is no optimal expert to compute (the user's expert is
+    needed) and no list of the states an episode can be in (``start="uniform"``
+    cannot start there).
+
+    Raises
+    ------
+    ConfigError
+    """
+    if not has_expert:
+        raise ConfigError(
+            f"{model.source}: [model] env {model.env!r} has no transition table P, so there is "
+            "no optimal expert to compute; pass your own: --expert package.module:function "
+            "(Python: expert=...), a function state -> action on the value indices"
+        )
+    if start == "uniform":
+        raise ConfigError(
+            f"{model.source}: start 'uniform' needs the environment's transition table P (to "
+            f"know the states an episode can be in and to start there); [model] env "
+            f"{model.env!r} has none: use start 'reset' (--start reset)"
+        )
+
+
+def _collect_by_steps(stepper, expert, n: int, rng: np.random.Generator, epsilon: float) -> dict:
+    """Expert episodes stepped by ``env.step``, each reset with its own seed drawn from ``rng``."""
+    seeds = rng.integers(0, 2**31 - 1, size=int(n))
+    n_actions = stepper.model.n_actions
+    explore = [np.random.default_rng([int(s), 1]) for s in seeds] if epsilon > 0 else None
+
+    def act(states, episodes, steps):
+        a = expert.act_batch(states)
+        if explore is None:
+            return a
+        gens = [explore[e] for e in episodes.tolist()]
+        drawn = np.array([g.random() < epsilon for g in gens], dtype=bool)
+        for j in np.flatnonzero(drawn):
+            a[j] = gens[j].integers(n_actions)
+        return a, drawn
+
+    out = stepper.rollout(act, seeds)
+    if epsilon > 0:
+        out["explored"] = out["flags"].astype(bool)
+    return out
 
 
 def identical_trajectories(states, actions, episode) -> bool:
@@ -440,13 +589,12 @@ def collect_grid_taxi(
     Dataset
         Of :meth:`GridTaxi.model`, episode-major, with rewards, ends and episode ids.
     """
-    if n_trajectories < 0:
-        raise ConfigError(f"n_trajectories must be >= 0; got {n_trajectories}")
-    if start not in ("reset", "uniform"):
+    n_trajectories, max_steps, _ = check_collect_arguments(n_trajectories, max_steps)
+    if not isinstance(start, str) or start not in ("reset", "uniform"):
         raise ConfigError(f"start must be 'reset' or 'uniform'; got {start!r}")
     rng = as_rng(seed)
     expert = expert if expert is not None else ShortestPathExpert(taxi)
-    max_steps = taxi.default_max_steps if max_steps is None else int(max_steps)
+    max_steps = taxi.default_max_steps if max_steps is None else max_steps
     if start == "reset":
         starts = taxi.sample_initial(n_trajectories, rng)
     else:
@@ -461,7 +609,7 @@ def collect_grid_taxi(
         n_actions=len(TAXI_ACTIONS),
         who="collect_grid_taxi",
     )
-    return Dataset(
+    data = Dataset(
         taxi.model(),
         out["states"],
         out["actions"],
@@ -471,6 +619,7 @@ def collect_grid_taxi(
         out["episode"],
         source=f"<collect {taxi.name} n={n_trajectories}>",
     )
+    return label_failures(data)
 
 
 @dataclass
@@ -573,9 +722,11 @@ def collect_navigation(
     """
     params = getattr(expert, "params", NavigationParams())
     batch = rollout_navigation(
-        params, expert, sample_starts(params, int(n_trajectories), seed, start)
+        params,
+        expert,
+        sample_starts(params, check_collect_arguments(n_trajectories)[0], seed, start),
     )
-    return Dataset(
+    data = Dataset(
         model,
         states=batch.states,
         actions=batch.actions,
@@ -585,3 +736,4 @@ def collect_navigation(
         episode=batch.episode,
         source=f"<navigation expert, {n_trajectories} trajectories>",
     )
+    return label_failures(data)

@@ -22,11 +22,12 @@ abstraction (default: every declared one), ``reco_dynamic`` (Algorithm 1 over
 all of them) and ``reco_safe`` (Dynamic RECO over the abstractions the
 consistency report calls safe).
 
-Failed episodes. An episode *fails* when it terminates (is not cut by the
-step cap) on a transition whose reward is below the lowest reward of any
-terminating transition in that trial's expert data: the expert never ended an
-episode that way. Where the data has no terminating transition, no episode
-counts as failed.
+Failed episodes. A step is a *failure* by the model's ``[failure]`` rule
+(docs/model-format.md, "Failures"); an episode *fails* when one of its steps
+is a failure (``frac_episodes_failed``), and ``failures_per_episode`` counts
+the failure steps. Without ``[failure]``, the default rule compares with the
+best end of one reference drawn once per experiment from its seed
+(:func:`failure_reference`), never with each trial's own data.
 
 Start states and episode limits: ``start="reset"`` is the environment's own
 reset distribution; ``start="uniform"`` draws from the states an episode can be
@@ -75,17 +76,22 @@ import numpy as np
 from factored_reco._io import atomic_write_text
 from factored_reco.base import REQUEST
 from factored_reco.consistency import check_abstractions
-from factored_reco.envs import dynamics_for
+from factored_reco.data.user_expert import expert_spec
 from factored_reco.exceptions import ConfigError
-from factored_reco.experiments._inputs import fingerprint, named_file_sha256
+from factored_reco.experiments._inputs import fingerprint
+from factored_reco.experiments._tabular_context import check_task, context
+from factored_reco.experiments._tabular_context import stepper as _stepper
 from factored_reco.experiments.config import ExperimentConfig
 from factored_reco.experiments.config import apply_overrides as _apply_overrides
 from factored_reco.experiments.plots import plot_results
-from factored_reco.experiments.rollouts import PolicyTable, episode_keys, rollout_tables
+from factored_reco.experiments.rollouts import (
+    PolicyTable,
+    episode_keys,
+    rollout_env_tables,
+    rollout_tables,
+)
 from factored_reco.experiments.runner import run_in_folder, task_seed, trial_tasks
 from factored_reco.experiments.summary import compact_markdown, summary_markdown
-from factored_reco.model.factored_model import load_model
-from factored_reco.model.space import FactoredSpace
 
 __all__ = [
     "TabularConfig",
@@ -97,7 +103,10 @@ __all__ = [
     "run_cell_tables",
     "cell_inputs",
     "agent_seed",
-    "failure_threshold",
+    "failure_reference",
+    "failure_judge_of",
+    "failure_outcomes",
+    "REFERENCE_TRAJECTORIES",
     "quick_config",
     "QUICK",
     "write_outputs",
@@ -124,6 +133,7 @@ COLUMNS = (
     "frac_episodes_with_request",
     "requests_per_episode",
     "frac_episodes_failed",
+    "failures_per_episode",
     "mean_steps",
     "n_transitions",
     "n_states_in_data",
@@ -153,7 +163,9 @@ class TabularConfig(ExperimentConfig):
     start: str = "reset"
     """Start states of expert and test episodes: ``reset`` (the environment's reset distribution) or ``uniform`` (the states an episode can be in)."""
     model: str = ""
-    """Model name or file; its ``[model] env`` must be a gymnasium environment with a ``P`` table."""
+    """Model name or file; its ``[model] env`` names the gymnasium environment (with or without a ``P`` table)."""
+    expert: str = ""
+    """The expert ``package.module:function`` (``--expert``): demonstrator and supervisor, asked on the value indices (empty: the optimal policy of the environment's ``P`` table, which an environment without one cannot give)."""
     abstractions: tuple[str, ...] = ()
     """Abstractions of the single-abstraction RECO agents; Dynamic RECO uses them all (empty: every declared one)."""
     nn_abstraction: str = ""
@@ -174,6 +186,8 @@ class TabularConfig(ExperimentConfig):
     """Training steps of the d3rlpy agents (0: each algorithm's documented default, :data:`factored_reco.baselines.peers.SETTINGS`)."""
     allow_env_module: tuple[str, ...] = ()
     """Modules allowed to be imported to register the model's environment (``--allow-env-module``; recorded, so a resumed run and every worker import the same)."""
+    quick: bool = False
+    """Whether this is ``--quick``'s reduced grid (a label: the summary says so)."""
 
     def validate(self) -> TabularConfig:
         """Check ranges and names; returns a copy with every empty field filled from the model.
@@ -190,7 +204,9 @@ class TabularConfig(ExperimentConfig):
                 "model must name a model file or a bundled model (--set model=... or "
                 "factored-reco experiment MODEL)"
             )
-        model, dyn = _context(self.model, self.allow_env_module)[:2]
+        if self.expert:
+            expert_spec(self.expert)
+        model, dyn = _context(self.model, self.allow_env_module, self.expert)[:2]
         abstractions = self.abstractions or tuple(model.abstractions)
         for a in abstractions:
             model.abstraction(a)
@@ -228,13 +244,15 @@ class TabularConfig(ExperimentConfig):
         if len(set(agents)) != len(agents):
             raise ConfigError(f"agents lists an agent twice: {list(agents)}")
         self.check_capacity(len(self.trajectories) * self.trials * len(agents))
-        return dataclasses.replace(
-            self,
-            abstractions=abstractions,
-            nn_abstraction=nn,
-            max_steps=dyn.episode_limit(self.max_steps or None),
-            agents=agents,
+        if dyn is not None:
+            limit = dyn.episode_limit(self.max_steps or None)
+        else:
+            limit = _stepper(self.model, self.allow_env_module, self.max_steps).limit
+        done = dataclasses.replace(
+            self, abstractions=abstractions, nn_abstraction=nn, max_steps=limit, agents=agents
         )
+        check_task(done)
+        return done
 
 
 def _finest(model, abstractions) -> str:
@@ -257,7 +275,7 @@ def _nn_variables(model, spec: str) -> tuple[str, ...]:
 
 
 #: The reduced grid of ``--quick`` (and ``make demo``): 6 sizes x 30 trials.
-QUICK = {"trajectories": (1, 10, 20, 50, 80, 150), "trials": 30}
+QUICK = {"trajectories": (1, 10, 20, 50, 80, 150), "trials": 30, "quick": True}
 
 
 def quick_config(**overrides) -> TabularConfig:
@@ -268,25 +286,14 @@ def quick_config(**overrides) -> TabularConfig:
 # ------------------------------------------------------------ one process's context
 
 
-def _context(model_name: str, allow_env_module: tuple[str, ...] = ()):
-    """Model, true dynamics, optimal expert and the enumerated states (cached per process).
+def _context(model_name: str, allow_env_module: tuple[str, ...] = (), expert: str = ""):
+    """Model, true dynamics (``None`` without ``P``), expert and the enumerated states (cached per process).
 
-    Cached by the model file's *content* as well as its name: a model file
-    edited while the process runs is read again.
+    Cached by the model file's *content* as well as its name (a model file
+    edited while the process runs is read again); see
+    :func:`factored_reco.experiments._tabular_context.context`.
     """
-    return _context_of(model_name, tuple(allow_env_module), named_file_sha256(model_name))
-
-
-@functools.lru_cache(maxsize=8)
-def _context_of(model_name: str, allow_env_module: tuple[str, ...], _content: str | None):
-    from factored_reco.experts import OptimalExpert
-
-    model = load_model(model_name)
-    dyn = dynamics_for(model, allow_env_module=allow_env_module)
-    expert = OptimalExpert(dyn)
-    space = FactoredSpace(model.sizes)
-    ids = np.arange(space.n, dtype=np.int64)
-    return model, dyn, expert, ids, space.decode(ids, check_input=False)
+    return context(model_name, tuple(allow_env_module), expert)
 
 
 def agent_seed(roll_seed: np.random.SeedSequence, agent: str) -> np.random.SeedSequence:
@@ -311,44 +318,128 @@ def cell_inputs(cfg: TabularConfig, n_trajectories: int, trial: int):
     data : Dataset
         ``n`` expert trajectories.
     starts : int64 array (episodes,)
-        Test start state ids, shared by every agent.
+        Test start state ids, shared by every agent; without a ``P`` table,
+        the environment's reset seeds of the test episodes.
     roll_seed : numpy.random.SeedSequence
         Parent of the agents' rollout seeds (see :func:`agent_seed`).
     """
     from factored_reco.data.collection import collect
 
     cfg = cfg.validate()
-    model, dyn, expert, _, _ = _context(cfg.model, cfg.allow_env_module)
+    model, dyn, expert, _, _ = _context(cfg.model, cfg.allow_env_module, cfg.expert)
     data_ss, start_ss, roll_ss = task_seed(cfg.seed, n_trajectories, trial).spawn(3)
+    env = dyn if dyn is not None else _stepper(cfg.model, cfg.allow_env_module, cfg.max_steps)
     data = collect(
         model,
         n_trajectories,
         np.random.default_rng(data_ss),
         start=cfg.start,
         expert=expert,
-        dynamics=dyn,
+        dynamics=env,
         max_steps=cfg.max_steps,
         warn=False,
     )
-    starts = dyn.sample_starts(cfg.episodes, np.random.default_rng(start_ss), cfg.start)
+    if dyn is not None:
+        starts = dyn.sample_starts(cfg.episodes, np.random.default_rng(start_ss), cfg.start)
+    else:  # the environment's reset seeds: the same start states for every agent
+        starts = np.random.default_rng(start_ss).integers(0, 2**31 - 1, size=cfg.episodes)
     return data, starts, roll_ss
 
 
-def failure_threshold(data) -> float:
-    """The lowest reward of a terminating transition in ``data`` (``-inf`` when there is none).
+#: Spawn key of the reference demonstrations (three parts: never a cell's two).
+_REFERENCE_KEY = (0, 0, 0xFA11)
+#: Expert trajectories of the reference the default failure rule compares with.
+REFERENCE_TRAJECTORIES = 100
 
-    An episode that terminates on a transition whose reward is below it has
-    failed: the expert never ended an episode that way.
+
+def failure_reference(cfg: TabularConfig):
+    """The fixed data the default failure rule compares with: one expert data set per experiment.
+
+    :data:`REFERENCE_TRAJECTORIES` expert trajectories from ``cfg.start``,
+    drawn from the experiment's seed alone (not from any cell's, nor from the
+    grid of data sizes), so every trial and data size judges its episodes
+    against the same best end. None when the model declares ``[failure]``
+    (its rule needs no reference).
 
     Examples
     --------
-    >>> from factored_reco.data.collection import collect
-    >>> failure_threshold(collect("taxi", 3, seed=0))   # taxi ends only on a delivery, +20
-    20.0
+    >>> failure_reference(TabularConfig(model="hazard_grid")) is None   # it declares [failure]
+    True
     """
-    if data.rewards is None or data.terminated is None or not data.terminated.any():
-        return float("-inf")
-    return float(data.rewards[data.terminated].min())
+    cfg = cfg.validate()
+    model = config_model(cfg)
+    if model.failure is not None:
+        return None
+    return _reference(
+        cfg.model,
+        tuple(cfg.allow_env_module),
+        cfg.expert,
+        REFERENCE_TRAJECTORIES,
+        cfg.start,
+        cfg.seed,
+        cfg.max_steps,
+    )
+
+
+@functools.lru_cache(maxsize=8)
+def _reference(model_name, allow_env_module, expert_spec, n, start, seed, max_steps):
+    from factored_reco.data.collection import collect
+
+    model, dyn, expert = _context(model_name, allow_env_module, expert_spec)[:3]
+    env = dyn if dyn is not None else _stepper(model_name, allow_env_module, max_steps)
+    rng = np.random.default_rng(task_seed(seed, *_REFERENCE_KEY))
+    return collect(
+        model, n, rng, start=start, expert=expert, dynamics=env, max_steps=max_steps, warn=False
+    )
+
+
+def _failure_text(cfg: TabularConfig) -> str:
+    """What counts as a failure in this experiment, in words (for the summaries)."""
+    from factored_reco.data.failures import best_end_reward, failure_definition
+
+    model = config_model(cfg)
+    ref = failure_reference(cfg)
+    if ref is None:
+        return failure_definition(model)
+    best = best_end_reward(ref)
+    return (
+        "an episode end whose reward is below the best end's in the reference demonstrations "
+        f"({REFERENCE_TRAJECTORIES} expert trajectories drawn once from the seed; best end "
+        + ("none: no step fails" if best is None else f"{best:g}")
+        + ")"
+    )
+
+
+def failure_judge_of(cfg: TabularConfig):
+    """``judge(rewards, terminated)``: the failure steps of the experiment's test episodes.
+
+    The model's ``[failure]`` rule, or the default rule with the best end of
+    :func:`failure_reference` (:func:`~factored_reco.data.failures.failure_judge`).
+    """
+    from factored_reco.data.failures import failure_judge
+
+    cfg = cfg.validate()
+    return failure_judge(config_model(cfg), failure_reference(cfg))
+
+
+def failure_outcomes(cfg: TabularConfig) -> np.ndarray | None:
+    """Which outcomes of the environment's tables are failure steps: bool ``(S, A, K)``.
+
+    :func:`failure_judge_of` on the tables' rewards and ends; None for an
+    environment without a ``P`` table (its episodes are judged step by step).
+
+    Examples
+    --------
+    >>> out = failure_outcomes(TabularConfig(model="hazard_grid"))
+    >>> out.shape[:2], bool(out.any())                  # the hazards
+    ((70, 4), True)
+    """
+    cfg = cfg.validate()
+    dyn = _context(cfg.model, cfg.allow_env_module, cfg.expert)[1]
+    if dyn is None:
+        return None
+    judge = failure_judge_of(cfg)
+    return np.asarray(judge(dyn.rewards, dyn.terminated), dtype=bool).reshape(dyn.rewards.shape)
 
 
 def _fbrl_class():
@@ -375,8 +466,13 @@ def run_cell_tables(
     from factored_reco.agents.reco import RecoAgent
 
     cfg = cfg.validate()
-    model, dyn, expert, ids, states = _context(cfg.model, cfg.allow_env_module)
-    sup = expert.actions_ if expert_actions is None else np.asarray(expert_actions)
+    model, dyn, expert, ids, states = _context(cfg.model, cfg.allow_env_module, cfg.expert)
+    if expert_actions is not None:
+        sup = np.asarray(expert_actions)
+    elif dyn is not None:
+        sup = expert.actions_
+    else:  # asked as the episodes run (rollout_env_tables): a placeholder in the tables
+        sup = np.zeros(len(ids), dtype=np.int64)
     S, A = len(ids), model.n_actions
     imit = ImitationPolicy(greedy=cfg.greedy_imitation).fit(data)
     sd = data.visited_ids
@@ -417,7 +513,8 @@ def run_cell_tables(
     tables: dict[str, PolicyTable] = {}
     for name in cfg.agents:
         if name == "expert":
-            tables[name] = PolicyTable.from_actions(expert.actions_, A)
+            # without P, the expert itself acts as the episodes run (rollout_env_tables: None)
+            tables[name] = None if dyn is None else PolicyTable.from_actions(expert.actions_, A)
         elif name == "imitation":
             tables[name] = PolicyTable.supervised(imit_probs, ~in_sd, sup)
         elif name == "nearest_neighbor":
@@ -475,7 +572,7 @@ def _safe_solutions(cfg: TabularConfig, model, data, reco) -> list:
 def _run_task(config: dict, task: dict) -> list[dict]:
     """One task: the cells ``(n, trial)`` for ``trial`` in ``[trial_start, trial_stop)``."""
     cfg = TabularConfig(**config)
-    model, dyn = _context(cfg.model, cfg.allow_env_module)[:2]
+    model, dyn, expert = _context(cfg.model, cfg.allow_env_module, cfg.expert)[:3]
     n = int(task["n_trajectories"])
     E = cfg.episodes
     trials = range(int(task["trial_start"]), int(task["trial_stop"]))
@@ -483,26 +580,37 @@ def _run_task(config: dict, task: dict) -> list[dict]:
     for trial in trials:
         data, st, roll_ss = cell_inputs(cfg, n, trial)
         cell_tables = run_cell_tables(cfg, data, roll_seed=roll_ss)
-        threshold = failure_threshold(data)
         for name, table in cell_tables.items():
             tix.append(np.full(E, len(tables)))
             tables.append(table)
             starts.append(st)
             keys.append(episode_keys(agent_seed(roll_ss, name), E))
-            cells.append((trial, name, len(data), data.n_visited, threshold))
-    out = rollout_tables(
-        dyn,
-        tables,
-        np.concatenate(starts),
-        table_index=np.concatenate(tix),
-        keys=np.concatenate(keys),
-        max_steps=cfg.max_steps,
-    )
+            cells.append((trial, name, len(data), data.n_visited))
+    if dyn is not None:
+        out = rollout_tables(
+            dyn,
+            tables,
+            np.concatenate(starts),
+            table_index=np.concatenate(tix),
+            keys=np.concatenate(keys),
+            max_steps=cfg.max_steps,
+            failure=failure_outcomes(cfg),
+        )
+    else:
+        out = rollout_env_tables(
+            _stepper(cfg.model, cfg.allow_env_module, cfg.max_steps),
+            tables,
+            np.concatenate(starts),
+            table_index=np.concatenate(tix),
+            keys=np.concatenate(keys),
+            supervisor=expert,
+            judge=failure_judge_of(cfg),
+        )
     rows = []
-    for i, (trial, name, n_tr, n_sd, threshold) in enumerate(cells):
+    for i, (trial, name, n_tr, n_sd) in enumerate(cells):
         sl = slice(i * E, (i + 1) * E)
         req = out.requests[sl]
-        failed = out.terminated[sl] & (out.end_rewards[sl] < threshold)
+        fails = out.failures[sl]
         rows.append(
             {
                 "agent": name,
@@ -511,7 +619,8 @@ def _run_task(config: dict, task: dict) -> list[dict]:
                 "mean_reward": float(out.returns[sl].mean()),
                 "frac_episodes_with_request": float(np.mean(req > 0)),
                 "requests_per_episode": float(req.mean()),
-                "frac_episodes_failed": float(np.mean(failed)),
+                "frac_episodes_failed": float(np.mean(fails > 0)),
+                "failures_per_episode": float(fails.mean()),
                 "mean_steps": float(out.steps[sl].mean()),
                 "n_transitions": n_tr,
                 "n_states_in_data": n_sd,
@@ -576,7 +685,7 @@ def run(
         backend=backend,
         scheduler=scheduler,
         progress=progress,
-        description=f"{_context(cfg.model, cfg.allow_env_module)[0].name} tasks",
+        description=f"{config_model(cfg).name} tasks",
         columns=COLUMNS,
     )
 
@@ -587,14 +696,23 @@ def write_outputs(
     """Write ``summary.md`` and ``figure.png`` from the rows; returns the paths of all four outputs."""
 
     cfg = cfg.validate()
-    name = _context(cfg.model, cfg.allow_env_module)[0].name
+    name = config_model(cfg).name
     out = Path(out_dir)
     trials = cfg.trials
+    expert = f"`{cfg.expert}`" if cfg.expert else "the optimal policy of the environment's P table"
     head = (
         f"# {name}: {trials} trials x {cfg.episodes} test episodes per data size\n\n"
-        f"Model: {cfg.model}; start states: {cfg.start}; gamma_O = {cfg.gamma_o}; "
+        + (
+            "**A quick run** (`--quick`): a reduced grid that shows the shapes, not the "
+            "confidence of the full one (run without `--quick` for it).\n\n"
+            if cfg.quick
+            else ""
+        )
+        + f"Model: {cfg.model}; expert (demonstrator and supervisor): {expert}; "
+        f"start states: {cfg.start}; gamma_O = {cfg.gamma_o}; "
         f"seed {cfg.seed}; episodes capped at {cfg.max_steps} steps; "
         "the full configuration is in config.json.\n\n"
+        f"A failure is {_failure_text(cfg)}; an episode fails when one of its steps does.\n\n"
         + (f"Command: `{command}`\n\n" if command else "")
     )
     text = (
@@ -631,4 +749,4 @@ def apply_overrides(cfg: TabularConfig, assignments) -> TabularConfig:
 
 def config_model(cfg: TabularConfig):
     """The :class:`~factored_reco.model.factored_model.FactoredModel` a configuration runs on (cached per process)."""
-    return _context(cfg.model, cfg.allow_env_module)[0]
+    return _context(cfg.model, cfg.allow_env_module, getattr(cfg, "expert", ""))[0]

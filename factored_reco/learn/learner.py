@@ -14,10 +14,11 @@ from pathlib import Path
 
 import numpy as np
 
-from factored_reco._validation import as_rng
-from factored_reco.consistency._empirical import _Context, _nodes
+from factored_reco._validation import Bound, as_rng, field
+from factored_reco.consistency._empirical import _Context, _nodes, known_failures
 from factored_reco.consistency._statistics import p_text
 from factored_reco.data.dataset import Dataset
+from factored_reco.data.failures import failure_source
 from factored_reco.exceptions import ConfigError, DatasetError, ModelMismatchError
 from factored_reco.learn.results import LearnedDBN, LearnedEdge
 from factored_reco.learn.search import (
@@ -27,7 +28,7 @@ from factored_reco.learn.search import (
     _score_search,
     _stochastic_nodes,
 )
-from factored_reco.model.dbn import DBN, END_NODES
+from factored_reco.model.dbn import ALWAYS, DBN, END_NODES
 from factored_reco.model.factored_model import FactoredModel, load_model
 
 __all__ = ["learn_dbn", "METHODS", "ASSUMPTIONS"]
@@ -106,9 +107,13 @@ def learn_dbn(
         Randomness of the Monte Carlo tests.
     failure : {"auto", "copy", "learn", "none"}
         The failure node: copied from the input model, learned from the
-        reward rule (:func:`~factored_reco.consistency.failing_ends`), or left
-        undeclared; ``"auto"`` copies when the input declares one, learns when
-        the data has rewards and ends, else leaves it undeclared.
+        failure steps of the data (:func:`~factored_reco.data.failures.failure_steps`:
+        the data's ``failed`` column, the model's ``[failure]`` rule, or the
+        default rule), or left undeclared. ``"auto"`` learns it from the
+        ``failed`` column or the declared rule when the data holds what the
+        rule reads; else copies it when the input declares failure parents;
+        else learns it from the default rule when the data has rewards and
+        ends; else leaves it undeclared.
 
     Returns
     -------
@@ -123,7 +128,8 @@ def learn_dbn(
         The model is not tabular.
     ConfigError
         An argument out of range, ``failure="copy"`` for a model without a
-        failure node, or ``failure="learn"`` without rewards and ends.
+        failure node, or ``failure="learn"`` on data that does not say which
+        steps fail (no ``failed`` column, and not the columns the rule reads).
 
     Examples
     --------
@@ -148,13 +154,10 @@ def learn_dbn(
         raise ConfigError(f"score must be one of {', '.join(_SCORES)}; got {score!r}")
     if failure not in _FAILURE_MODES:
         raise ConfigError(f"failure must be one of {', '.join(_FAILURE_MODES)}; got {failure!r}")
-    if not (isinstance(alpha, (int, float)) and 0.0 < alpha < 1.0):
-        raise ConfigError(f"alpha must satisfy 0 < alpha < 1; got {alpha!r}")
-    if not (isinstance(min_coverage, (int, float)) and 0.0 < min_coverage <= 1.0):
-        raise ConfigError(f"min_coverage must satisfy 0 < min_coverage <= 1; got {min_coverage!r}")
-    for name, value, low in (("min_count", min_count, 1), ("n_resamples", n_resamples, 99)):
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
-            raise ConfigError(f"{name} must be an integer >= {low}; got {value!r}")
+    alpha = field("alpha", alpha)
+    min_coverage = field("min_coverage", min_coverage)
+    min_count = field("min_count", min_count)
+    n_resamples = Bound("int", 99, 10**7).check("n_resamples", n_resamples)
 
     parts = [("data", _bind(model, data))]
     if explore is not None:
@@ -171,19 +174,24 @@ def learn_dbn(
     if len(datasets) > 1:
         all_data.source = " + ".join(d.source for d in datasets)
 
-    has_ends = all_data.rewards is not None and all_data.terminated is not None
+    known = known_failures(all_data)
+    stated = all_data.failed is not None or model.failure is not None  # facts, not a guess
     declared_failure = model.dbn is not None and model.dbn.declares("failure")
     if failure == "auto":
-        failure = "copy" if declared_failure else "learn" if has_ends else "none"
+        if known and stated:
+            failure = "learn"
+        else:
+            failure = "copy" if declared_failure else "learn" if known else "none"
     elif failure == "copy" and not declared_failure:
         raise ConfigError(
             f"{model.source}: failure='copy' (--failure copy) needs a failure node in the input "
             "model ([dbn] failure or [dbn.ends.ACTION] failure); use learn or none"
         )
-    elif failure == "learn" and not has_ends:
+    elif failure == "learn" and not known:
         raise ConfigError(
-            f"{all_data.source}: failure='learn' (--failure learn) needs rewards and terminated "
-            "flags in every data set; use copy or none"
+            f"{all_data.source}: failure='learn' (--failure learn) needs data that says which "
+            "steps fail: a failed column in every data set, or the rewards and terminated flags "
+            "the failure rule reads; use copy or none"
         )
 
     ctx = _Context(model, all_data, as_rng(seed), float(alpha), int(min_count), int(n_resamples), 3)
@@ -231,9 +239,16 @@ def learn_dbn(
         node = res.node
         label = node.name if node.kind == "variable" else node.kind
         action = model.actions[res.action]
+        always = False
         if node.kind in ("terminal", "failure") and not keep and len(res.rows):
             out = node.out[res.rows]
-            if out.min() == 1:  # always ends: [] would read "never ends"
+            if out.min() == 1 and node.kind == "terminal":  # every step ends: "always"
+                always = True
+                notes.append(
+                    f"terminal under {action} is true on every transition; it is written as "
+                    'terminal = "always" ([] would mean it never happens)'
+                )
+            elif out.min() == 1:  # always ends: [] would read "never ends"
                 keep = list(range(model.n_variables))
                 notes.append(
                     f"{label} under {action} is true on every transition; it is written with "
@@ -264,7 +279,7 @@ def learn_dbn(
                     untried=tuple(ev.untried),
                 )
             )
-        chosen[(action, label)] = tuple(names[q] for q in keep)
+        chosen[(action, label)] = ALWAYS if always else tuple(names[q] for q in keep)
         nodes.append(
             {
                 "action": action,
@@ -272,7 +287,7 @@ def learn_dbn(
                 "kind": node.kind,
                 "transitions": int(len(res.rows)),
                 "stochastic": bool(res.stochastic),
-                "parents": list(chosen[(action, label)]),
+                "parents": ALWAYS if always else list(chosen[(action, label)]),
             }
         )
     for a in model.actions:
@@ -288,8 +303,9 @@ def learn_dbn(
             copied[node] = {
                 "copy": "copied from the input model: the data has no failure flag, and what "
                 "counts as a failure is the model's declaration",
-                "none": "not declared: the data has no failure flag (and no rewards and ends to "
-                "apply the reward rule to), so every end counts as a possible failure",
+                "none": "not declared: the data does not say which steps fail (no failed column, "
+                "and not the rewards and ends the failure rule reads), so every end counts as a "
+                "possible failure",
             }[failure]
         elif model.dbn is not None and model.dbn.declares(node):
             copied[node] = (
@@ -302,6 +318,7 @@ def learn_dbn(
                 f"{'rewards' if node == 'reward' else 'terminated flags'}"
             )
     dbn, dropped = _assemble(model, chosen, copied)
+    settings_source = failure_source(all_data) if failure == "learn" else None
     notes += dropped
     doc = model.to_dict()
     doc["dbn"] = dbn.to_dict()
@@ -319,6 +336,7 @@ def learn_dbn(
         "n_resamples": int(n_resamples),
         "seed": seed if isinstance(seed, (int, type(None))) else "Generator",
         "failure": failure,
+        "failure_source": settings_source,
     }
     return LearnedDBN(
         model=learned_model,
@@ -363,6 +381,7 @@ def _bind(model: FactoredModel, data) -> tuple[Dataset, object]:
             data.episode,
             data.supervised,
             data.explored,
+            data.failed,
             source=data.source,
         ),
         None,
@@ -371,7 +390,7 @@ def _bind(model: FactoredModel, data) -> tuple[Dataset, object]:
 
 def _array_hash(d: Dataset) -> str:
     h = hashlib.sha256()
-    for name in ("states", "actions", "next_states", "rewards", "terminated", "episode"):
+    for name in ("states", "actions", "next_states", "rewards", "terminated", "episode", "failed"):
         arr = getattr(d, name)
         if arr is None:
             continue
@@ -431,22 +450,32 @@ def _assemble(model: FactoredModel, chosen: dict, copied: dict) -> tuple[DBN, li
                 if ps != top[node]:
                     ends.setdefault(a, {})[node] = ps
         elif src is not None and src.declares(node) and not copied[node].startswith("not "):
-            top[node] = getattr(src, node)
+            top[node] = ALWAYS if node == "terminal" and src.terminal_always else getattr(src, node)
             for a in acts:
                 if node in src.ends.get(a, {}):
-                    ends.setdefault(a, {})[node] = src.ends[a][node]
+                    own = src.ends[a][node]
+                    always = node == "terminal" and a in src.always_own
+                    ends.setdefault(a, {})[node] = ALWAYS if always else own
         else:
             top[node] = None
-    # a failure is an end: no failure parents under an action the learned DBN says never ends
+    # where failures are ends (no [failure] reward_below), an action the learned DBN says
+    # never ends has no failure parents
+    step_failures = model.failure is not None and model.failure.fires_on_steps
     probe = DBN(
         model.variable_names, acts, default, overrides, top["reward"], top["terminal"], None, ends
     )
     for a in acts:
-        if ends.get(a, {}).get("failure") and not probe.terminal_parents(a):
+        if (
+            ends.get(a, {}).get("failure")
+            and not probe.terminal_parents(a)
+            and not probe.ends_always(a)
+            and not step_failures
+        ):
             del ends[a]["failure"]
             notes.append(
-                f"[dbn.ends.{a}] failure of the input model dropped: the learned DBN says {a} "
-                "never ends an episode"
+                f"[dbn.ends.{a}] failure dropped: the learned DBN says {a} never ends an episode, "
+                "and the model's failures are episode ends; if a step under it that does not end "
+                "can fail, declare [failure] reward_below = R and learn again"
             )
     ends = {a: t for a, t in ends.items() if t}
     dbn = DBN(
@@ -458,5 +487,6 @@ def _assemble(model: FactoredModel, chosen: dict, copied: dict) -> tuple[DBN, li
         top["terminal"],
         top["failure"],
         ends,
+        step_failures=step_failures,
     )
     return dbn, notes

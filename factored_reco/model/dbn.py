@@ -5,8 +5,9 @@ abstractions (variable sets closed under parents), the Factored Batch RL
 baseline and the export to pgmpy. Nodes are ``(variable, 0)`` (current slice)
 and ``(variable, 1)`` (next slice); edges carry the actions under which they
 hold. Three more next-slice nodes describe how a step ends, per action: the
-reward, the episode end (``terminal``) and the *failure* end (an episode end
-the user does not want: a hole, a crash). In graphs they are the plain
+reward, the episode end (``terminal``) and the *failure* (a step the user does
+not want: a hole, a crash, a cliff; see :mod:`factored_reco.model.failure`).
+In graphs they are the plain
 strings ``"reward"``, ``"terminal"`` and ``"failure"``, which can never equal a
 variable's ``(name, slice)`` key, so a variable may have any of those names.
 
@@ -24,6 +25,10 @@ Examples
 ((), ('y', 'x', 'passenger', 'destination'))
 >>> dbn.failure_parents("dropoff")      # ... and that end is the goal, never a failure
 ()
+>>> cliff = DBN(["row", "col"], ["right"], {"row": ("row",), "col": ("col",)}, terminal=(),
+...             reward=("row", "col"), step_failures=True)
+>>> cliff.failure_parents("right")       # a cliff: a step that does not end can fail
+('row', 'col')
 """
 
 from __future__ import annotations
@@ -33,10 +38,13 @@ from collections.abc import Callable, Iterable, Sequence
 
 from factored_reco.exceptions import UnknownNameError
 
-__all__ = ["DBN", "END_NODES"]
+__all__ = ["DBN", "END_NODES", "ALWAYS"]
 
 #: The nodes of a step's end, in report order: reward, episode end, failure end.
 END_NODES = ("reward", "terminal", "failure")
+
+#: ``terminal = "always"``: the action always ends the episode (its end depends on nothing).
+ALWAYS = "always"
 
 
 class DBN:
@@ -53,20 +61,40 @@ class DBN:
     overrides : dict of str to dict, optional
         ``overrides[action][variable]`` replaces the default parents under that action.
     reward, terminal, failure : tuple of str or None
-        Parents of the reward, episode-end and failure-end nodes under every
-        action (``[dbn]`` of the model file); None: not declared.
+        Parents of the reward, episode-end and failure nodes under every
+        action (``[dbn]`` of the model file); None: not declared. ``terminal``
+        may be :data:`ALWAYS` (``"always"``): every action ends the episode.
     ends : dict of str to dict, optional
         ``ends[action][node]`` (node one of :data:`END_NODES`) replaces the
-        parents of that node under that action (``[dbn.ends.ACTION]``).
+        parents of that node under that action (``[dbn.ends.ACTION]``);
+        ``ends[action]["terminal"]`` may be :data:`ALWAYS`.
+    step_failures : bool
+        A step that does not end the episode can be a failure (the model's
+        ``[failure]`` declares ``reward_below``).
 
     Notes
     -----
     Undeclared end nodes are read conservatively (:meth:`end_parents`): the
-    reward and the episode end depend on every variable; a failure end has
-    the parents of the episode end under the same action, so that every end
-    counts as a possible failure. A failure is an end: under an action whose
-    episode end has no parents (``terminal = []``: the action never ends an
-    episode) the failure node has none either.
+    reward and the episode end depend on every variable. An undeclared
+    failure node has the parents of every step the failure rule can flag:
+    with ``step_failures``, those of the reward and the episode end under the
+    same action (a failure is a function of the step's reward and end);
+    otherwise the failures are ends, the node has the parents of the episode
+    end (every end counts as a possible failure), and under an action that
+    never ends an episode (``terminal = []``) it has none. An action declared
+    to always end the episode (``terminal = "always"``, :meth:`ends_always`)
+    has an episode end without parents that is always true; its failure
+    node, when not declared, depends on every variable. Such an action never
+    moves a recovery MDP (it ends the episode): it is never recovery-relevant.
+
+    Examples
+    --------
+    >>> dbn = DBN(["a"], ["go", "stop"], {"a": ("a",)}, terminal=(),
+    ...           ends={"stop": {"terminal": "always"}})
+    >>> dbn.ends_always("stop"), dbn.ends_always("go"), dbn.terminal_parents("stop")
+    (True, False, ())
+    >>> dbn.always_ending(), dbn.to_dict()["ends"]
+    (('stop',), {'stop': {'terminal': 'always'}})
     """
 
     def __init__(
@@ -79,15 +107,32 @@ class DBN:
         terminal: tuple[str, ...] | None = None,
         failure: tuple[str, ...] | None = None,
         ends: dict[str, dict[str, tuple[str, ...]]] | None = None,
+        *,
+        step_failures: bool = False,
     ):
         self.variables = tuple(variables)
+        self.step_failures = bool(step_failures)
         self.actions = tuple(actions)
         self.default = {v: tuple(default[v]) for v in self.variables}
         self.overrides = {a: dict(t) for a, t in (overrides or {}).items()}
         self.reward = tuple(reward) if reward is not None else None
-        self.terminal = tuple(terminal) if terminal is not None else None
+        #: Whether ``[dbn] terminal = "always"``: every action (unless overridden) ends the episode.
+        self.terminal_always = terminal == ALWAYS
+        self.terminal = (
+            () if self.terminal_always else (tuple(terminal) if terminal is not None else None)
+        )
         self.failure = tuple(failure) if failure is not None else None
-        self.ends = {a: {n: tuple(ps) for n, ps in t.items()} for a, t in (ends or {}).items() if t}
+        always = set()
+        for a, t in (ends or {}).items():
+            if t and t.get("terminal") == ALWAYS:
+                always.add(a)
+        #: The actions whose own ``[dbn.ends.ACTION] terminal`` is ``"always"``.
+        self.always_own = frozenset(always)
+        self.ends = {
+            a: {n: () if ps == ALWAYS else tuple(ps) for n, ps in t.items()}
+            for a, t in (ends or {}).items()
+            if t
+        }
         for a, t in self.ends.items():
             if a not in self.actions:
                 raise UnknownNameError(f"unknown action {a!r} (actions: {', '.join(self.actions)})")
@@ -98,6 +143,17 @@ class DBN:
                     )
 
     # ----------------------------------------------------------------- queries
+    def ends_always(self, action: str | int) -> bool:
+        """Whether ``action`` always ends the episode (``terminal = "always"``)."""
+        a = self._action_name(action)
+        if a in self.always_own:
+            return True
+        return self.terminal_always and "terminal" not in self.ends.get(a, {})
+
+    def always_ending(self) -> tuple[str, ...]:
+        """The actions that always end the episode, in action order."""
+        return tuple(a for a in self.actions if self.ends_always(a))
+
     def _action_name(self, action: str | int) -> str:
         if isinstance(action, str):
             known = self.__dict__.get("_action_set")
@@ -124,10 +180,12 @@ class DBN:
 
         The action's ``[dbn.ends.ACTION]`` entry, else the ``[dbn]`` one, else
         the conservative default: every variable for the reward and the
-        episode end, the episode end's parents for the failure end. Under an
-        action that never ends an episode (no terminal parents) the failure
-        node has no parents. Without ``action``: the union over all actions
-        (model order), the parents the node has under some action.
+        episode end; for the failure node, the episode end's parents (and the
+        reward's too when a step that does not end can fail, ``step_failures``).
+        When failures are ends only, under an action that never ends an episode
+        (no terminal parents) the failure node has no parents. Without
+        ``action``: the union over all actions (model order), the parents the
+        node has under some action.
 
         Examples
         --------
@@ -151,6 +209,13 @@ class DBN:
             return own[node]
         if node == "failure":
             terminal = self.end_parents("terminal", a)
+            if self.ends_always(a):  # it always ends: a failure or not, by every variable
+                return self.failure if self.failure is not None else self.variables
+            if self.step_failures:
+                if self.failure is not None:
+                    return self.failure
+                both = set(terminal) | set(self.end_parents("reward", a))
+                return tuple(v for v in self.variables if v in both)
             if not terminal:
                 return ()
             return self.failure if self.failure is not None else terminal
@@ -166,7 +231,7 @@ class DBN:
         return self.end_parents("terminal", action)
 
     def failure_parents(self, action: str | int | None = None) -> tuple[str, ...]:
-        """Parents of the failure-end node under ``action`` (see :meth:`end_parents`)."""
+        """Parents of the failure node under ``action`` (see :meth:`end_parents`)."""
         return self.end_parents("failure", action)
 
     def declares(self, node: str, action: str | int | None = None) -> bool:
@@ -383,7 +448,9 @@ class DBN:
         out: dict = {}
         if self.reward is not None:
             out["reward"] = list(self.reward)
-        if self.terminal is not None:
+        if self.terminal_always:
+            out["terminal"] = ALWAYS
+        elif self.terminal is not None:
             out["terminal"] = list(self.terminal)
         if self.failure is not None:
             out["failure"] = list(self.failure)
@@ -394,7 +461,11 @@ class DBN:
             }
         if self.ends:
             out["ends"] = {
-                a: {n: list(t[n]) for n in END_NODES if n in t}
+                a: {
+                    n: ALWAYS if n == "terminal" and a in self.always_own else list(t[n])
+                    for n in END_NODES
+                    if n in t
+                }
                 for a in self.actions
                 if (t := self.ends.get(a))
             }
