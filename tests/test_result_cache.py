@@ -358,3 +358,36 @@ def test_removing_the_lock_file_keeps_runs_mutually_exclusive(tmp_path):
         _, err = proc.communicate(timeout=240)
         assert proc.returncode == 0, err  # FileExistsError: two processes held the lock at once
     assert not (out / ".lock").exists()
+
+
+LAKE_EXPERT = textwrap.dedent(
+    """
+    def expert(state):
+        return {action}   # FrozenLake: 1 down, 2 right
+    """
+)
+
+
+def test_a_tabular_experiment_with_a_users_expert_recomputes_when_its_source_changes(
+    tmp_path, lake, capsys, monkeypatch
+):
+    """``experiment MODEL --expert MODULE:FUNCTION``: the expert is keyed by its module's source
+    (found through the resolved config alone, no special case for the field)."""
+    name = f"lake_expert_{os.getpid()}_{time.perf_counter_ns()}"
+    source = tmp_path / f"{name}.py"
+    source.write_text(LAKE_EXPERT.format(action=2))
+    monkeypatch.syspath_prepend(str(tmp_path))
+    out = tmp_path / "out"
+    argv = [*GRID_SET[:2], "--expert", f"{name}:expert"]
+    assert _experiment(capsys, lake, out, *argv)[0] == 0
+    recorded = json.loads((out / "config.json").read_text())["inputs"]["code"]["expert"]
+    assert recorded["file"] == str(source) and recorded["module"] == name
+    code, stdout, _ = _experiment(capsys, lake, out, *argv)
+    assert code == 0 and f"reused 2 of 2 parts from {out}" in stdout
+    source.write_text(LAKE_EXPERT.format(action=1))
+    sys.modules.pop(name, None)  # a new command is a new process: it imports the new source
+    code, stdout, err = _experiment(capsys, lake, out, *argv)
+    assert code == 0, err
+    assert f"expert {source}: its source changed" in stdout
+    assert f"reused 0 of 2 parts from {out}" in stdout
+    sys.modules.pop(name, None)
