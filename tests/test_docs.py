@@ -33,12 +33,17 @@ OWN = DOCS / "own-domain.md"
 
 
 def command_outputs(path: Path) -> list[tuple[str, str | None]]:
-    """Every ``sh`` block of one ``factored-reco`` command, with the ``text`` block after it (if any)."""
+    """Every ``sh`` block of one ``factored-reco`` command, with the ``text`` block after it (if any).
+
+    Blocks of several commands (a script: files written, then commands) are
+    left to tests/test_doc_commands.py, which runs every shell block.
+    """
     text = path.read_text()
     blocks = re.findall(r"```(sh|text|toml|python)\n(.*?)```", text, flags=re.S)
     pairs = []
     for i, (kind, body) in enumerate(blocks):
-        if kind == "sh":
+        one = body.strip().startswith("factored-reco ") and "\n" not in body.strip()
+        if kind == "sh" and one:
             after = blocks[i + 1] if i + 1 < len(blocks) else None
             pairs.append((body.strip(), after[1] if after and after[0] == "text" else None))
     return pairs

@@ -252,15 +252,13 @@ _BARE = {"help": ("help", "h", "?"), "quit": ("quit", "q", "exit")}
 
 _HELP = """\
 Answer with the action the agent should take here:
-  a name        the action's name (any case), or an unambiguous start of it
-  a number      the action's index, shown before its name; #N is always index N
-  {help:<13} this help
-  {quit:<13} stop: end the deployment now (what was answered is kept); so do
-                Ctrl-D and Ctrl-C
-Every action name is an answer, even one spelled like a command (an action
-named "help" or "q" is typed as it is); a command never hides an action.
-The agent takes your action, and (unless play runs with --learn none) adds the
-step to its data, so it will not ask in this state again."""
+  a name      the action's name (any case), or an unambiguous start of it
+  a number    the action's index, shown before its name (#N: always index N)
+  {help:<11} this help
+  {quit:<11} stop now (the answers are kept); so do Ctrl-D and Ctrl-C
+Every action name is an answer, even one spelled like a command.
+The agent takes your action and (unless --learn none) adds it to its data,
+so it will not ask in this state again."""
 
 
 #: An action typed as a number: ``#`` (always a number), an optional sign and ASCII digits
