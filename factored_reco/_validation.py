@@ -46,6 +46,7 @@ __all__ = [
     "check_positive_int",
     "check_positive_float",
     "check_seed",
+    "MAX_ITER",
     "Bound",
     "FIELDS",
     "field",
@@ -78,14 +79,19 @@ def check_positive_float(name: str, value) -> float:
     return float(value)
 
 
-def check_positive_int(name: str, value, *, minimum: int = 1) -> int:
-    """An integer ``>= minimum`` (integral floats such as ``2.0`` accepted), as an int."""
+#: The most sweeps or iterations an iterative solver may be asked for.
+MAX_ITER = 10**9
+
+
+def check_positive_int(name: str, value, *, minimum: int = 1, maximum: int | None = None) -> int:
+    """An integer ``>= minimum`` (and ``<= maximum``; integral floats such as ``2.0`` accepted)."""
     ok = _is_number(value)
     if ok and not isinstance(value, numbers.Integral):
         v = float(value)
         ok = math.isfinite(v) and v.is_integer()
-    if not ok or int(value) < minimum:
-        raise ParameterError(f"{name} must be an integer >= {minimum}; got {_found(value)}")
+    if not ok or int(value) < minimum or (maximum is not None and int(value) > maximum):
+        allowed = f">= {minimum}" if maximum is None else f"in {minimum}..{maximum}"
+        raise ParameterError(f"{name} must be an integer {allowed}; got {_found(value)}")
     return int(value)
 
 
@@ -377,8 +383,10 @@ class Bound:
         if not grammar.fullmatch(raw):
             raise ParameterError(f"expected {self.describe()}; got {_shown(raw)}")
         value = None
-        if len(raw) <= _MAX_DIGITS + 1:
-            value = int(raw) if self.kind == "int" else float(raw)
+        if self.kind == "float":
+            value = float(raw)
+        elif len(raw.lstrip("+-").lstrip("0")) <= _MAX_DIGITS:  # beyond: out of every range
+            value = int(raw)
         if value is None or not math.isfinite(value) or not self._inside(value):
             # a number out of range, shown as typed (unquoted)
             shown = raw if len(raw) <= 40 else f"{raw[:20]}... ({len(raw)} digits)"

@@ -93,6 +93,33 @@ def test_terminal_answers_by_number_and_name_invalid_help_quit(
     assert d0.contains(data.states[~data.supervised]).all()
 
 
+@pytest.mark.parametrize(
+    "typed",
+    ["\u00b2", "+-1", "--2", "9" * 5000, "1_0", "\u0663", "0x1", "1e0", "\x1b[2J", "\ufffd"],
+    ids=["superscript", "two-signs", "double-minus", "5000-digits", "underscore", "arabic-indic",
+         "hex", "exponent", "escape-code", "replacement"],
+)  # fmt: skip
+def test_typed_answers_that_are_not_an_action_are_asked_again(typed):
+    """``play`` crashed on typed answers such as ``²`` (``isdigit`` but not ``int``), ``+-1``,
+    ``--2`` and a 5000-digit number (``int`` refuses more than 4300 digits); they are asked
+    again, and the next line answers."""
+    out = io.StringIO()
+    sup = TerminalSupervisor("hazard_grid", input=io.StringIO(f"{typed}\n2\n"), output=out)
+    assert sup.answer([1, 0, 0]) == 2
+    said = out.getvalue()
+    assert "is not an action" in said and "Traceback" not in said
+    assert all(line.isprintable() for line in said.splitlines()), said
+
+
+def test_bytes_that_are_not_text_are_asked_again():
+    """An answer line that is not UTF-8 (a terminal in another encoding) is not an action;
+    the supervisor never raises UnicodeDecodeError."""
+    stream = io.TextIOWrapper(io.BytesIO(b"\xff\xfe\n"), encoding="utf-8")
+    sup = TerminalSupervisor("hazard_grid", input=stream, output=io.StringIO())
+    with pytest.raises(SupervisorQuit, match="end of input"):
+        sup.answer([1, 0, 0])
+
+
 def test_end_of_input_stops_cleanly(monkeypatch, capsys, grid_data):
     rc, out, err = _play(
         monkeypatch,
@@ -294,3 +321,88 @@ def test_play_at_a_real_terminal(tmp_path, grid_data):
     assert b"Traceback" not in seen
     data = Dataset.load(rec, "hazard_grid")
     np.testing.assert_array_equal(data.actions[data.supervised], [2])
+
+
+# ------------------------------------------------ every action name is an answer
+
+LAKE_NAMED = """\
+[model]
+name = "lake_named"
+env = "FrozenLake-v1"
+env_kwargs = {{ is_slippery = false }}
+
+[variables]
+row = {{ size = 4 }}
+col = {{ size = 4 }}
+
+[actions]
+names = {names}
+
+[dbn.default]
+row = ["row"]
+col = ["col"]
+
+[abstractions]
+row = ["row"]
+"""
+
+
+def _named_lake(tmp_path, names) -> tuple:
+    model = tmp_path / "lake.toml"
+    model.write_text(LAKE_NAMED.format(names="[" + ", ".join(f'"{n}"' for n in names) + "]"))
+    data = tmp_path / "lake.npz"
+    # one transition next to the goal: the agent asks from the start on
+    Dataset(load_model(model), [[3, 2]], [2], [[3, 3]], rewards=[1.0], terminated=[True]).save(data)
+    return model, data
+
+
+def test_play_takes_actions_named_like_commands(monkeypatch, capsys, tmp_path):
+    """The bug this guards: play reserved h, help, quit and exit, so a task whose actions are
+    named that way could not be answered. FrozenLake-v1 with its actions named h, quit, help, ?."""
+    model, data = _named_lake(tmp_path, ["h", "quit", "help", "?"])
+    rec = tmp_path / "rec.npz"
+    script = "quit\nh\n?\nhelp\n:help\nQUIT\n#3\n:quit\n"
+    argv = [str(model), "--data", str(data), "--agent", "imitation", "--learn", "none",
+            "--episodes", "20", "--record", str(rec)]  # fmt: skip
+    rc, out, err = _play(monkeypatch, capsys, script, *argv)
+    assert rc == 0 and err == "", err
+    assert "action? (name or number; :help, :quit) " in out
+    assert "-> 1 quit" in out and "-> 0 h" in out and "-> 3 ?" in out and "-> 2 help" in out
+    assert "this help" in out and "stopped by the supervisor (quit)" in out
+    recorded = Dataset.load(rec, model)
+    np.testing.assert_array_equal(recorded.actions[recorded.supervised], [1, 0, 3, 2, 1, 3])
+
+
+def test_a_bare_command_word_that_starts_an_action_name_is_asked_about(
+    monkeypatch, capsys, tmp_path
+):
+    """``q`` on a task with an action ``quack``: never a silent pick of the action or the command."""
+    model, data = _named_lake(tmp_path, ["quack", "hop", "right", "up"])
+    argv = [str(model), "--data", str(data), "--agent", "imitation", "--learn", "none"]
+    rc, out, err = _play(monkeypatch, capsys, "q\nh\nqu\n:q\n", *argv)
+    assert rc == 0 and err == "", err
+    assert (
+        "'q' could be the action quack or the command :quit; type more of the name, or :quit" in out
+    )
+    assert "'h' could be the action hop or the command :help" in out
+    assert "-> 0 quack" in out and "stopped by the supervisor (quit)" in out
+
+
+def test_a_command_spelling_taken_by_an_action_is_shown_by_its_next_spelling(tmp_path):
+    model = FactoredModel.from_dict(
+        {"variables": {"v": {"size": 2}}, "actions": {"names": [":quit", ":help", "go"]}}
+    )
+    sup = TerminalSupervisor(model, input=io.StringIO(), output=io.StringIO())
+    assert (sup.command("quit"), sup.command("help")) == (":q", ":h")
+    assert sup.parse(":quit") == 0 and sup.parse(":help") == 1
+    assert "this help" in sup.parse(":h")
+    with pytest.raises(SupervisorQuit):
+        sup.parse(":q")
+
+
+@pytest.mark.parametrize("text", ["²", "+-1", "--2", "9" * 5000, "٣", "-1", "#99"])
+def test_odd_numbers_are_asked_again(text):
+    """Typed answers that look like numbers but are not action indices: a message, never a traceback."""
+    sup = TerminalSupervisor("hazard_grid", input=io.StringIO(), output=io.StringIO())
+    got = sup.parse(text)
+    assert isinstance(got, str) and "not an action" in got and len(got) < 300

@@ -51,6 +51,7 @@ def _typed(name: str, **changes):
             raise argparse.ArgumentTypeError(str(exc)) from None
 
     parse.__name__ = name
+    parse.bound = bound  # what the flag accepts (the fuzz tests read it)
     return parse
 
 
@@ -64,6 +65,8 @@ def _typed_list(name: str):
             raise argparse.ArgumentTypeError(str(exc)) from None
 
     parse.__name__ = name
+    parse.bound = FIELDS[name]
+    parse.is_list = True
     return parse
 
 
@@ -372,10 +375,11 @@ def _add_learn_dbn(sub) -> None:
     c.add_argument(
         "--min-coverage",
         type=_typed("min_coverage"),
-        default=1.0,
+        default=0.99,
         metavar="F",
-        help="share of the configurations seen in the data that must be tried under the "
-        "action for an absent edge to count as tested (default 1)",
+        help="share of the data's states (each visit counted) whose configuration of the "
+        "parents and the candidate must be tried under the action for an absent edge to count "
+        "as tested (default 0.99; 1: every configuration seen)",
     )
     c.add_argument("--seed", type=_typed("seed"), default=0, metavar="S")
     c.add_argument(
@@ -403,9 +407,11 @@ def _add_play(sub) -> None:
         "play",
         help="deploy an agent in the model's environment and answer its requests at the terminal",
         description="Run an agent in the model's gymnasium environment. Where it requests, you "
-        "are shown the state, why it asks and the actions, and type the action (a number or a "
-        "name; ? for help, q to stop). Each answer is added to the agent's data, so it asks "
-        "less and less.",
+        "are shown the state, why it asks and the actions, and type the action: its name (any "
+        "case, or an unambiguous start; every action name is an answer, even h, help or quit) "
+        "or its number (#N always means number N). Commands start with a colon, so they never "
+        "collide with an action: :help for help, :quit (or Ctrl-D) to stop. Each answer is "
+        "added to the agent's data, so it asks less and less.",
     )
     c.add_argument("model", metavar="MODEL", help="tabular model file or bundled model name")
     c.add_argument("--data", required=True, metavar="DATA", help="expert data set (.npz or .csv)")

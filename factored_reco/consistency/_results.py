@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 
+from factored_reco.consistency._statistics import p_text
 from factored_reco.exceptions import UnknownNameError
 
 
@@ -85,6 +86,9 @@ class EmpiricalViolation:
         ``{"row", "state", "action", "next_state"}``: data rows, ground states decoded.
     p_value, adjusted_p_value, statistic : float or None
         For a homogeneity test (Holm-adjusted within the abstraction).
+    p_value_is_bound : bool
+        The p-values are upper bounds: no Monte Carlo table was as extreme as
+        the data (``p <= 1/(1 + tables)``); more tables would only lower them.
     context_outcomes : list of str
         For a test: the outcome counts of the contexts that differ most.
     """
@@ -101,6 +105,7 @@ class EmpiricalViolation:
     adjusted_p_value: float | None = None
     statistic: float | None = None
     context_outcomes: list = field(default_factory=list)
+    p_value_is_bound: bool = False
 
     def to_dict(self) -> dict:
         return {
@@ -113,6 +118,7 @@ class EmpiricalViolation:
             "outcomes": list(self.outcomes),
             "p_value": self.p_value,
             "adjusted_p_value": self.adjusted_p_value,
+            "p_value_is_bound": self.p_value_is_bound,
             "statistic": self.statistic,
             "context_outcomes": list(self.context_outcomes),
             "examples": list(self.examples),
@@ -152,6 +158,8 @@ class TerminalViolation:
     p_value, adjusted_p_value : float or None
         For a homogeneity test (Holm-adjusted among the abstraction's
         failure tests, a family of its own).
+    p_value_is_bound : bool
+        The p-values are upper bounds (no Monte Carlo table as extreme as the data).
     """
 
     action: str
@@ -164,6 +172,7 @@ class TerminalViolation:
     examples: list = field(default_factory=list)
     p_value: float | None = None
     adjusted_p_value: float | None = None
+    p_value_is_bound: bool = False
 
     @property
     def structural(self) -> bool:
@@ -186,6 +195,7 @@ class TerminalViolation:
                     "contexts": self.contexts,
                     "p_value": self.p_value,
                     "adjusted_p_value": self.adjusted_p_value,
+                    "p_value_is_bound": self.p_value_is_bound,
                     "evidence": list(self.examples),
                 }
             )
@@ -201,7 +211,8 @@ class TerminalViolation:
         how = (
             "in two contexts with different outcomes"
             if self.test == "conflict"
-            else f"({self.test} test, p = {self.p_value:.3g}, Holm-adjusted {self.adjusted_p_value:.3g})"
+            else f"({self.test} test, {p_text(self.p_value, self.p_value_is_bound)}, "
+            f"{p_text(self.adjusted_p_value, self.p_value_is_bound, 'Holm-adjusted')})"
         )
         return (
             f"`{self.abstract_state}` under `{self.action}`: whether the step is a failure "
@@ -295,6 +306,8 @@ class DBNViolation:
     ``"variable"`` (a next-slice variable), ``"reward"``, ``"terminal"`` or
     ``"failure"`` (the end nodes, whose ``variable`` is the node's name).
     ``key`` is the model-file key that declares the parents in question.
+    ``p_value_is_bound``: the p-values are upper bounds (no Monte Carlo table
+    as extreme as the data).
     """
 
     action: str
@@ -307,6 +320,7 @@ class DBNViolation:
     adjusted_p_value: float | None = None
     node: str = "variable"
     key: str = ""
+    p_value_is_bound: bool = False
 
     @property
     def shown(self) -> str:
@@ -334,8 +348,45 @@ class DBNViolation:
             "test": self.test,
             "p_value": self.p_value,
             "adjusted_p_value": self.adjusted_p_value,
+            "p_value_is_bound": self.p_value_is_bound,
             "evidence": list(self.evidence),
         }
+
+
+def _structural_phrase(v) -> str:
+    action, variable, parent = (v.action, v.variable, v.parent) if hasattr(v, "action") else v
+    return (
+        f"inconsistent with its DBN: {variable}' under {action} has parent {parent}, which it drops"
+    )
+
+
+def _empirical_phrase(v) -> str:
+    if isinstance(v, dict):  # the continuous residual test
+        return (
+            f"inconsistent with the data: {v['dropped_variable']} predicts the abstract change "
+            f"under {v['action']}"
+        )
+    with_ = f" with {v.varies_with}" if v.varies_with else " with the context"
+    return (
+        f"inconsistent with the data: from {v.abstract_state} under {v.action} the outcome "
+        f"changes{with_}"
+    )
+
+
+def _context_phrase(v) -> str:
+    if isinstance(v, dict):
+        return f"dropped variable {v['variable']} changes under {v['action']} in the data"
+    return (
+        f"dropped variable {v.variable} changes under {v.action} in {v.transitions} of "
+        f"{v.action_transitions} transitions of the data (recovery keeps it fixed)"
+    )
+
+
+def _terminal_phrase(v) -> str:
+    outside = ", ".join(v.parents_outside)
+    if v.structural:
+        return f"unsafe ends: the failure end under {v.action} depends on {outside}, which it drops"
+    return f"unsafe ends: the data shows failing ends under {v.action} from {v.abstract_state}"
 
 
 class _SafetyVerdicts:
@@ -362,6 +413,28 @@ class _SafetyVerdicts:
     def safe(self) -> bool:
         """Structurally, empirically, context and failure consistent: recover with it."""
         return self.consistent and self.terminal_consistent
+
+    def unsafe_reason(self) -> str | None:
+        """Why the check calls the abstraction unsafe, as one phrase; None when it shows nothing.
+
+        The first kind of evidence that breaks it (the DBN, the data's
+        transitions, dropped variables that change, failing ends), its first
+        instance and how many more. None when the abstraction is safe, and when
+        no evidence exists (a model without a DBN whose data contradicts
+        nothing: unknown, not shown unsafe).
+        """
+        if self.safe:
+            return None
+        for kinds, text in (
+            (self.structural_violations, _structural_phrase),
+            (self.empirical_violations, _empirical_phrase),
+            (self.context_violations, _context_phrase),
+            (self.terminal_violations, _terminal_phrase),
+        ):
+            if kinds:
+                more = len(kinds) - 1
+                return text(kinds[0]) + (f" (and {more} more)" if more else "")
+        return None
 
     @property
     def verdict(self) -> str:

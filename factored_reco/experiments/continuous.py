@@ -58,6 +58,7 @@ from factored_reco.continuous.collect import (
     StartSetter,
     _map_obs,
     as_policy,
+    check_reset_options,
     collect_continuous,
     draw_start,
     make_env,
@@ -226,7 +227,7 @@ class ContinuousConfig(ExperimentConfig):
         expert = CheckedExpert(self.expert, model)
         starts = {name: _start(model, getattr(self, name)) for name in ("demo_start", "test_start")}
         for name in ("demo_reset_options", "test_reset_options"):
-            parse_reset_options(getattr(self, name))
+            check_reset_options(model, getattr(self, name), allow_env_module=self.allow_env_module)
         for a in self.resolved_abstractions(model):
             if a not in model.abstractions:
                 raise ConfigError(

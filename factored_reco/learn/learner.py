@@ -14,8 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
-from factored_reco._validation import as_rng
+from factored_reco._validation import Bound, as_rng, field
 from factored_reco.consistency._empirical import _Context, _nodes, known_failures
+from factored_reco.consistency._statistics import p_text
 from factored_reco.data.dataset import Dataset
 from factored_reco.data.failures import failure_source
 from factored_reco.exceptions import ConfigError, DatasetError, ModelMismatchError
@@ -61,7 +62,7 @@ def learn_dbn(
     score: str = "bic",
     alpha: float = 0.01,
     min_count: int = 10,
-    min_coverage: float = 1.0,
+    min_coverage: float = 0.99,
     n_resamples: int = 1999,
     seed: int | np.random.Generator | None = 0,
     failure: str = "auto",
@@ -92,9 +93,14 @@ def learn_dbn(
         Fewest transitions in which a candidate varies (parents fixed) for its
         absence to count as tested; also the fewest for a homogeneity test.
     min_coverage : float
-        Share, in (0, 1], of the configurations of (parents, candidate) seen in
-        the states of the data that must be tried under the action for the
-        candidate's absence to count as tested (default 1: all of them).
+        For a candidate's absence to count as tested, the share, in (0, 1], of
+        the data's states (each visit counted) whose configuration of
+        (parents, candidate) must have been tried under the action. Default
+        0.99: a configuration the data visits often but never under the
+        action (an expert that never drives into a wall) keeps the edge
+        untestable, while the few rare states a random exploration leaves
+        untried do not; the report names them (``LearnedEdge.untried``). 1:
+        every configuration seen must be tried.
     n_resamples : int
         Monte Carlo tables per test (redrawn with more when near the threshold).
     seed : int, Generator or None
@@ -135,7 +141,7 @@ def learn_dbn(
     >>> e.status, e.kept
     ('untestable', True)
     >>> print(e.reason)
-    20 of 25 configurations of (y, x) seen in the data never tried under east (e.g. y=0, x=0; y=0, x=1; y=0, x=4 and 17 more)
+    20 of 25 configurations of (y, x) seen in the data never tried under east (e.g. y=3, x=0; y=2, x=3; y=0, x=4 and 17 more); they hold 171 of the data's 264 states, 64.8% (min_coverage=0.99 allows 1%)
     """
 
     model = load_model(model)
@@ -148,13 +154,10 @@ def learn_dbn(
         raise ConfigError(f"score must be one of {', '.join(_SCORES)}; got {score!r}")
     if failure not in _FAILURE_MODES:
         raise ConfigError(f"failure must be one of {', '.join(_FAILURE_MODES)}; got {failure!r}")
-    if not (isinstance(alpha, (int, float)) and 0.0 < alpha < 1.0):
-        raise ConfigError(f"alpha must satisfy 0 < alpha < 1; got {alpha!r}")
-    if not (isinstance(min_coverage, (int, float)) and 0.0 < min_coverage <= 1.0):
-        raise ConfigError(f"min_coverage must satisfy 0 < min_coverage <= 1; got {min_coverage!r}")
-    for name, value, low in (("min_count", min_count, 1), ("n_resamples", n_resamples, 99)):
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
-            raise ConfigError(f"{name} must be an integer >= {low}; got {value!r}")
+    alpha = field("alpha", alpha)
+    min_coverage = field("min_coverage", min_coverage)
+    min_count = field("min_count", min_count)
+    n_resamples = Bound("int", 99, 10**7).check("n_resamples", n_resamples)
 
     parts = [("data", _bind(model, data))]
     if explore is not None:
@@ -215,10 +218,10 @@ def learn_dbn(
             t = res.absent_tests.get(ev.parent)
             if t is not None:
                 ev.test, ev.statistic, ev.p_value = t.method, t.statistic, t.p_value
-                ev.adjusted_p_value = t.adjusted
+                ev.adjusted_p_value, ev.p_value_is_bound = t.adjusted, t.p_is_bound
                 ev.reason += (
-                    f"; {t.method} test: G = {t.statistic:.4g}, p = {t.p_value:.3g} "
-                    f"(adjusted {t.adjusted:.3g})"
+                    f"; {t.method} test: G = {t.statistic:.4g}, {t.p_text()} "
+                    f"({p_text(t.adjusted, t.p_is_bound, 'adjusted')})"
                 )
             elif res.stochastic and method == "test" and ev.status != "untestable":
                 ev.test = "none"
@@ -271,6 +274,9 @@ def learn_dbn(
                     if ev.adjusted_p_value is None
                     else float(ev.adjusted_p_value),
                     score_gain=None if ev.score_gain is None else float(ev.score_gain),
+                    p_value_is_bound=bool(ev.p_value_is_bound),
+                    coverage=None if ev.coverage is None else float(ev.coverage),
+                    untried=tuple(ev.untried),
                 )
             )
         chosen[(action, label)] = ALWAYS if always else tuple(names[q] for q in keep)
