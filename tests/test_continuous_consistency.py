@@ -150,7 +150,7 @@ def test_an_abstraction_dropping_a_failure_parent_is_not_safe():
             assert d["safe_abstractions"] == report.safe
             assert {n for n, a in d["abstractions"].items() if a["safe"]} == safe
             md = report.to_markdown()
-            assert ("the failure end has parents" in md) == bool(unsafe), case
+            assert ("the failure node has parents" in md) == bool(unsafe), case
     chk = check_continuous_consistency(_ends_model({"failure": ["c"]}), None, warn=False)["a_only"]
     assert [(v.action, v.parents_outside) for v in chk.terminal_violations] == [
         ("up", ("c",)),
@@ -186,8 +186,8 @@ def test_the_unsafe_warning_names_the_failure_parents():
     from factored_reco.consistency import ConsistencyWarning
 
     model = _ends_model({"terminal": ["a", "b"]})
-    with pytest.warns(ConsistencyWarning, match="'a_only' .* is not safe: the failure end under up "
-                      r"has parents b, which it drops \(no failure end declared"):  # fmt: skip
+    with pytest.warns(ConsistencyWarning, match="'a_only' .* is not safe: the failure node under up "
+                      r"has parents b, which it drops \(no failure parents declared"):  # fmt: skip
         check_continuous_consistency(model, _episodes(model, 0, False))
 
 

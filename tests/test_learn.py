@@ -94,9 +94,9 @@ def test_taxi_with_enough_exploration_learns_the_declared_dbn(taxi, taxi_learned
     assert taxi_learned.untestable == []
     assert taxi_learned.differences() == []
     assert dbn_differences(taxi_learned.dbn, taxi.dbn) == []
-    # every edge, every action, the reward and the episode end (the failure node is copied:
-    # the data has no failure flag and taxi declares failure = [])
-    assert len(taxi_learned.nodes) == 6 * (4 + 2) and "failure" in taxi_learned.copied
+    # every edge, every action, the reward, the episode end and the failure node (learned
+    # from taxi's [failure], which declares that no step fails: no parents anywhere)
+    assert len(taxi_learned.nodes) == 6 * (4 + 3) and "failure" not in taxi_learned.copied
     for a in taxi.actions:
         for node in taxi.variable_names + ("reward", "terminal", "failure"):
             assert set(_parents(taxi_learned.dbn, node, a)) == set(_parents(taxi.dbn, node, a))
@@ -106,7 +106,7 @@ def test_taxi_with_enough_exploration_learns_the_declared_dbn(taxi, taxi_learned
     north = taxi_learned.edge("north", "x", "y")
     assert north.status == "rejected" and not north.kept
     assert north.configurations[0] == north.configurations[1] == 25
-    assert taxi_learned.settings["failure"] == "copy"  # taxi declares failure = []
+    assert taxi_learned.settings["failure"] == "learn"  # from the declared rule
 
 
 def test_expert_only_taxi_leaves_the_walls_untestable(taxi, taxi_expert):
@@ -403,10 +403,13 @@ def test_same_seed_same_file(taxi, taxi_expert):
 def test_failure_node_copied_learned_or_left_undeclared(taxi, taxi_expert):
     hazard = load_model("hazard_grid")
     data = collect(hazard, 300, seed=0, start="uniform", epsilon=1.0)
-    copied = learn_dbn(hazard, data)
+    copied = learn_dbn(hazard, data, failure="copy")
     assert copied.settings["failure"] == "copy"
     assert copied.dbn.failure == ("row", "col") and "failure" in copied.copied
-    learned = learn_dbn(hazard, data, failure="learn")
+    # auto: the model declares [failure] (collect wrote its flags): learned from them
+    learned = learn_dbn(hazard, data)
+    assert learned.settings["failure"] == "learn"
+    assert learned.settings["failure_source"] == "column"
     # a hazard ends the episode with -20, below the goal's +20: where the move lands
     for a in hazard.actions:
         assert set(learned.dbn.failure_parents(a)) <= {"row", "col"}
@@ -414,15 +417,17 @@ def test_failure_node_copied_learned_or_left_undeclared(taxi, taxi_expert):
     none = learn_dbn(hazard, data, failure="none")
     assert not none.dbn.declares("failure")
     bare = Dataset(taxi, taxi_expert.states, taxi_expert.actions, taxi_expert.next_states)
-    with pytest.raises(ConfigError, match="needs rewards and terminated"):
-        learn_dbn(taxi, bare, failure="learn")
+    unsaid = Dataset(hazard, data.states, data.actions, data.next_states)  # no rewards, no ends
+    with pytest.raises(ConfigError, match="needs data that says which steps fail"):
+        learn_dbn(hazard, unsaid, failure="learn")
     no_dbn = load_model(DATA / "frozen_lake.toml")
     lake = collect(no_dbn, 5, seed=0)
     with pytest.raises(ConfigError, match="needs a failure node in the input model"):
         learn_dbn(no_dbn, lake, failure="copy")
     # without rewards and ends: the reward and end nodes are copied from the input model
+    # (taxi's [failure] declares no failure at all: that needs no column, so it is learned)
     r = learn_dbn(taxi, bare)
-    assert set(r.copied) == {"reward", "terminal", "failure"}
+    assert set(r.copied) == {"reward", "terminal"}
     assert r.dbn.end_parents("terminal", "dropoff") == taxi.dbn.end_parents("terminal", "dropoff")
 
 
@@ -682,7 +687,7 @@ def test_held_out_frozen_lake_whole_pipeline(tmp_path, capsys):
     assert code == 0, err
     learned = load_model(learned_path)
     assert dbn_differences(learned.dbn, declared.dbn) == []
-    assert "failure: learned from the reward rule" in learned_path.read_text()
+    assert "failure: learned from the default rule" in learned_path.read_text()
     code, out, _ = _cli(
         capsys, "check", learned_path, "--data", expert, "--explore", explore, "--format", "json"
     )
@@ -735,3 +740,110 @@ def test_learn_dbn_to_stdout(tmp_path, capsys, taxi_expert):
     assert code == 0 and out.startswith("# Learned by factored-reco learn-dbn")
     assert tomllib.loads(out)["model"]["name"] == "taxi"
     assert "wrote the model file to standard output" in err
+
+
+def test_learned_edges_report_a_monte_carlo_floor_as_a_bound(tmp_path):
+    """The same rule as the consistency report: a p-value no Monte Carlo table reached is ``p <= 1/N``."""
+    from tests.test_consistency import sticky_data
+
+    model, data = sticky_data(tmp_path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        learned = learn_dbn(model, data)
+    (edge,) = [e for e in learned.to_dict()["edges"] if (e["node"], e["parent"]) == ("a", "b")]
+    assert edge["status"] == "learned" and edge["test"] == "monte-carlo"
+    assert edge["p_value_is_bound"] is True
+    n = round(1 / edge["p_value"])
+    assert f"p <= 1/{n} (Bonferroni-adjusted <= " in edge["reason"]
+    assert not any(
+        e["p_value_is_bound"] for e in learned.to_dict()["edges"] if e["test"] in ("chi2", "none")
+    )
+
+
+# -------------------------------------------- defaults that fit exploration data
+
+LAKE8 = """\
+[model]
+name = "lake8"
+env = "FrozenLake-v1"
+env_kwargs = { map_name = "8x8", is_slippery = false }
+
+[variables]
+row = { size = 8 }
+col = { size = 8 }
+
+[actions]
+names = ["left", "down", "right", "up"]
+"""
+
+
+def _live_truth(model, env):
+    """The true DBN of the variables (brute force over gymnasium's P) on the cells an episode can be in."""
+    desc = env.unwrapped.desc.ravel()
+    live = [i for i in range(len(desc)) if desc[i] in (b"S", b"F")]
+    nodes = list(range(model.n_variables)) + ["reward", "terminal", "failure"]
+    return true_dbn(model, env.unwrapped.P, live, nodes=nodes)
+
+
+def test_random_exploration_from_reset_recovers_every_parent_set_by_default(tmp_path):
+    """The bug this guards: min_coverage=1 left edges untestable after thousands of random
+    episodes on FrozenLake 8x8, because a few rarely visited cells near the goal had not
+    been tried under every action. Coverage counts the data's states: those few do not."""
+    path = tmp_path / "lake8.toml"
+    path.write_text(LAKE8)
+    model = load_model(path)
+    truth = _live_truth(model, gym.make("FrozenLake-v1", map_name="8x8", is_slippery=False))
+    expert = collect(model, 20, seed=0)
+    explore = collect(model, 2000, seed=1, epsilon=1.0, max_steps=100)  # from gymnasium's reset
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        learned = learn_dbn(model, expert, explore)
+        strict = learn_dbn(model, expert, explore, min_coverage=1.0)
+    assert learned.untestable == [] and learned.settings["min_coverage"] == 0.99
+    for (action, node), parents in truth.items():  # every variable, the reward and both ends
+        got = (
+            learned.dbn.end_parents(node, action)
+            if node in ("reward", "terminal", "failure")
+            else learned.dbn.parents(node, action)
+        )
+        assert set(got) == set(parents), (action, node)
+    assert strict.untestable  # every configuration tried: more than random walks give
+    untested = [e for e in learned.edges if e.status == "rejected" and e.untried]
+    assert untested, "the run leaves some cells untried: the report must name them"
+    for e in untested:
+        assert e.coverage >= 0.99 and e.untried[0] in e.reason
+        assert e.untried[0].startswith("row=") and ", col=" in e.untried[0]
+    assert "rejected edges tested without some states of the data" in learned.summary()
+
+
+CLIFF_BARE = """\
+[model]
+name = "cliff"
+env = "CliffWalking-v1"
+
+[variables]
+row = { size = 4 }
+col = { size = 12 }
+
+[actions]
+names = ["up", "right", "down", "left"]
+"""
+
+
+def test_a_cell_the_data_visits_often_but_never_tries_keeps_its_edge(tmp_path):
+    """Coverage by visits, not by configurations: the expert never steps right from the start
+    cell (the cliff), which the data visits in every episode; the one untried configuration is
+    where col' under right depends on row, so the edge must stay untestable (kept), never
+    rejected, as a share of configurations (36 of 37 tried) would have it."""
+    path = tmp_path / "cliff.toml"
+    path.write_text(CLIFF_BARE)
+    model = load_model(path)
+    expert = collect(model, 100, seed=0)
+    explore = collect(model, 250, seed=1, start="uniform", epsilon=0.1, max_steps=50)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        learned = learn_dbn(model, expert, explore)
+    e = learned.edge("right", "col", "row")
+    assert e.status == "untestable" and e.kept
+    assert e.configurations == (36, 37) and e.untried == ("row=3, col=0",)
+    assert "they hold" in e.reason and "min_coverage=0.99" in e.reason

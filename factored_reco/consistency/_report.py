@@ -13,7 +13,6 @@ per-abstraction verdicts alone. The method is described in the docstring of
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -33,7 +32,6 @@ from factored_reco.consistency._episode_ends import _end_empirical
 from factored_reco.consistency._markdown import _markdown
 from factored_reco.consistency._results import (
     AbstractionCheck,
-    ConsistencyWarning,
     StructuralContextWarning,
     StructuralViolation,
     Suggestion,
@@ -41,8 +39,10 @@ from factored_reco.consistency._results import (
     _ChecksByName,
 )
 from factored_reco.consistency._structural import _closed_candidates, _variable_sets, dbn_table
+from factored_reco.consistency._warnings import _warn
 from factored_reco.data.abstract import AbstractData
 from factored_reco.data.dataset import Dataset
+from factored_reco.data.failures import failure_definition
 from factored_reco.exceptions import DatasetError
 from factored_reco.model.factored_model import FactoredModel, load_model, require_same_model
 
@@ -187,6 +187,27 @@ class ConsistencyReport(_ChecksByName):
         """Names of the requested abstractions that are not safe."""
         return [c.name for c in self.checks.values() if c.declared and not c.safe]
 
+    def failures_summary(self) -> dict:
+        """What counts as a failure here, where the flags come from, and how many steps fail.
+
+        ``definition`` (in words), ``source`` (``"column"``: the data's
+        ``failed`` column, ``"rule"``: the model's ``[failure]``, ``"default"``),
+        ``failure_steps`` and ``episodes_with_failure`` (over every transition
+        the checks used).
+        """
+        from factored_reco.data.failures import episode_failures, failure_source, failure_steps
+
+        dyn = self.dynamics if self.dynamics is not None else self.data
+        flags = failure_steps(dyn)
+        return {
+            "definition": self.settings.get("failure", ""),
+            "source": failure_source(dyn),
+            "failure_steps": int(np.count_nonzero(flags)),
+            "episodes_with_failure": int(np.count_nonzero(episode_failures(flags, dyn.episode)))
+            if len(dyn)
+            else 0,
+        }
+
     # ------------------------------------------------------------ serialize
     def to_dict(self) -> dict:
         """The report as plain JSON types (keys: docs/consistency-report.md, "JSON")."""
@@ -204,6 +225,7 @@ class ConsistencyReport(_ChecksByName):
             "states_in_data": self.data.n_visited,
             "ground_states": self.n_states,
             "stochastic_actions": list(self.stochastic_actions),
+            "failures": self.failures_summary(),
             "coverage": {
                 "imitation_request_share_uniform": self.imitation_request_share,
                 "dynamic_request_share_uniform": dyn,
@@ -490,6 +512,7 @@ def _setup(
         "gamma": float(gamma),
         "correction": "holm",
         "max_examples": int(max_examples),
+        "failure": failure_definition(model, dynamics),
         "statistic": "G (log-likelihood ratio); chi-square p-value if every expected count >= 5, "
         + (
             "else a sequential Monte Carlo conditional test (Besag & Clifford; one random stream per test)"
@@ -558,92 +581,6 @@ def check_abstractions(
     return out
 
 
-def _warn(report: ConsistencyReport) -> None:
-    if report.model.dbn is None:
-        warnings.warn(
-            f"{report.model.source}: the model declares no DBN, so no abstraction can be shown "
-            "structurally consistent or safe, and nothing is suggested; learn one with "
-            "`factored-reco learn-dbn` (learn_dbn in Python), then check the learned file",
-            ConsistencyWarning,
-            stacklevel=3,
-        )
-    for c in report.checks.values():
-        if not c.declared or c.consistent:
-            continue
-        why = []
-        if c.structural_violations:
-            why.append(
-                "DBN: "
-                + "; ".join(
-                    f"{v.variable}' under {v.action} has parent {v.parent}"
-                    for v in c.structural_violations[:3]
-                )
-            )
-        if c.empirical_violations:
-            why.append(
-                f"data: {len(c.empirical_violations)} contradicting (s_bar, a) group(s), e.g. "
-                f"{c.empirical_violations[0].abstract_state} under {c.empirical_violations[0].action}"
-            )
-        if c.context_violations:
-            why.append(
-                "data: dropped variables change under relevant actions (the recovery MDP keeps them "
-                "fixed): "
-                + "; ".join(
-                    f"{v.variable} under {v.action} in {v.transitions} of {v.action_transitions} "
-                    + ("transition" if v.action_transitions == 1 else "transitions")
-                    for v in c.context_violations[:3]
-                )
-                + (
-                    f"; and {len(c.context_violations) - 3} more"
-                    if len(c.context_violations) > 3
-                    else ""
-                )
-            )
-        if not why:  # only the missing DBN (warned above)
-            continue
-        warnings.warn(
-            f"abstraction {c.name!r} ({', '.join(c.variables)}) is not model-consistent: {'; '.join(why)}",
-            ConsistencyWarning,
-            stacklevel=3,
-        )
-    for c in report.checks.values():
-        if not c.declared or not c.terminal_violations:
-            continue
-        v = c.terminal_violations[0]
-        more = len(c.terminal_violations) - 1
-        if v.structural:
-            why = (
-                f"the failure end under {v.action} has parents {', '.join(v.parents_outside)}, which "
-                "it drops"
-            )
-            if not report.model.dbn.declares("failure", v.action):
-                why += " (no failure end declared: every end counts as a possible failure)"
-        else:
-            why = f"the data shows failing ends under {v.action} from {v.abstract_state} ({v.test})"
-        warnings.warn(
-            f"abstraction {c.name!r} ({', '.join(c.variables)}) is not safe: {why}"
-            + (f"; and {more} more" if more else ""),
-            ConsistencyWarning,
-            stacklevel=3,
-        )
-    if report.dbn_violations:
-        parts = [
-            f'{v.action} is declared to always end the episode ({v.model_key} = "always") but '
-            "did not in the data"
-            if v.test == "always"
-            else f"{v.shown} under {v.action} varies with {v.parent} (declared parents: "
-            f"{', '.join(v.declared_parents) or 'none'})"
-            for v in report.dbn_violations[:3]
-        ]
-        more = len(report.dbn_violations) - len(parts)
-        warnings.warn(
-            f"{report.model.source}: the data contradicts the declared DBN: {'; '.join(parts)}"
-            + (f"; and {more} more" if more > 0 else ""),
-            ConsistencyWarning,
-            stacklevel=3,
-        )
-
-
 # ---------------------------------------------------------------------------
 # Empirical check of one abstraction
 # ---------------------------------------------------------------------------
@@ -684,7 +621,7 @@ def _check_abstraction(
         if dbn is not None
         else []
     )
-    found, end_stats = _end_empirical(ctx, seen, relevant, sol)
+    found, end_stats = _end_empirical(ctx, seen, relevant)
     s, _, _, _ = ab.transition_counts()
     return AbstractionCheck(
         name=mdp.name,

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 
+from factored_reco.consistency._statistics import p_text
 from factored_reco.exceptions import UnknownNameError
 
 
@@ -85,6 +86,9 @@ class EmpiricalViolation:
         ``{"row", "state", "action", "next_state"}``: data rows, ground states decoded.
     p_value, adjusted_p_value, statistic : float or None
         For a homogeneity test (Holm-adjusted within the abstraction).
+    p_value_is_bound : bool
+        The p-values are upper bounds: no Monte Carlo table was as extreme as
+        the data (``p <= 1/(1 + tables)``); more tables would only lower them.
     context_outcomes : list of str
         For a test: the outcome counts of the contexts that differ most.
     """
@@ -101,6 +105,7 @@ class EmpiricalViolation:
     adjusted_p_value: float | None = None
     statistic: float | None = None
     context_outcomes: list = field(default_factory=list)
+    p_value_is_bound: bool = False
 
     def to_dict(self) -> dict:
         return {
@@ -113,6 +118,7 @@ class EmpiricalViolation:
             "outcomes": list(self.outcomes),
             "p_value": self.p_value,
             "adjusted_p_value": self.adjusted_p_value,
+            "p_value_is_bound": self.p_value_is_bound,
             "statistic": self.statistic,
             "context_outcomes": list(self.context_outcomes),
             "examples": list(self.examples),
@@ -121,22 +127,20 @@ class EmpiricalViolation:
 
 @dataclass(frozen=True)
 class TerminalViolation:
-    """An abstraction is not episode-end consistent under ``action``.
+    """An abstraction is not failure-consistent under ``action`` (docs/model-format.md, "Failures").
 
-    Three kinds (``test``):
+    Two kinds (``test``):
 
     - ``"declared"`` (structural, from the DBN): the failure node's parents
       under ``action`` include ``parents_outside``, which the abstraction
       drops, so the recovery MDP copies ``action`` onto contexts where it may
-      end the episode as a failure that the abstraction cannot see;
+      fail in a way the abstraction cannot see;
     - ``"conflict"``, ``"chi2"`` or ``"monte-carlo"`` (empirical): in the data,
-      whether ``action`` from ``abstract_state`` ends in a failure depends on
-      the context (the dropped variables ``parents_outside``): a conflict
-      between two contexts under an action deterministic in the data, a
-      homogeneity test under a stochastic one;
-    - ``"failing move"`` (empirical): the data shows a failing end from
-      ``(abstract_state, action)``, and the recovery policy takes ``action``
-      from ``abstract_state`` in contexts outside the data (``contexts_used``).
+      whether ``action`` from ``abstract_state`` is a failure depends on the
+      context (the dropped variables ``parents_outside``): a conflict between
+      two contexts under an action deterministic in the data, a homogeneity
+      test of the failure rate under a stochastic one (equal rates in every
+      context are no violation).
 
     Attributes
     ----------
@@ -147,16 +151,15 @@ class TerminalViolation:
     abstract_state : str or None
         ``s_bar`` decoded (empirical kinds).
     transitions, failures, contexts : int
-        Transitions of the group, those ending in a failure, distinct contexts.
-    contexts_used : int
-        ``"failing move"``: ground states outside the data where the recovery
-        policy takes the action from this abstract state.
+        Transitions of the group, the failures among them, distinct contexts.
     examples : list of dict
         ``{"row", "state", "action", "next_state", "reward", "terminated"}``:
         data rows, a failing one first.
     p_value, adjusted_p_value : float or None
         For a homogeneity test (Holm-adjusted among the abstraction's
-        episode-end tests).
+        failure tests, a family of its own).
+    p_value_is_bound : bool
+        The p-values are upper bounds (no Monte Carlo table as extreme as the data).
     """
 
     action: str
@@ -166,10 +169,10 @@ class TerminalViolation:
     transitions: int = 0
     failures: int = 0
     contexts: int = 0
-    contexts_used: int = 0
     examples: list = field(default_factory=list)
     p_value: float | None = None
     adjusted_p_value: float | None = None
+    p_value_is_bound: bool = False
 
     @property
     def structural(self) -> bool:
@@ -190,9 +193,9 @@ class TerminalViolation:
                     "transitions": self.transitions,
                     "failures": self.failures,
                     "contexts": self.contexts,
-                    "contexts_used": self.contexts_used,
                     "p_value": self.p_value,
                     "adjusted_p_value": self.adjusted_p_value,
+                    "p_value_is_bound": self.p_value_is_bound,
                     "evidence": list(self.examples),
                 }
             )
@@ -202,23 +205,17 @@ class TerminalViolation:
         outside = ", ".join(f"`{v}`" for v in self.parents_outside)
         if self.structural:
             return (
-                f"under `{self.action}` the failure end has parents {outside}, which the "
+                f"under `{self.action}` the failure node has parents {outside}, which the "
                 "abstraction drops"
-            )
-        if self.test == "failing move":
-            return (
-                f"`{self.abstract_state}` under `{self.action}`: {self.failures} of "
-                f"{self.transitions} transitions of the data end in a failure, and the recovery "
-                f"policy takes `{self.action}` there in {self.contexts_used} ground states "
-                "outside the data"
             )
         how = (
             "in two contexts with different outcomes"
             if self.test == "conflict"
-            else f"({self.test} test, p = {self.p_value:.3g}, Holm-adjusted {self.adjusted_p_value:.3g})"
+            else f"({self.test} test, {p_text(self.p_value, self.p_value_is_bound)}, "
+            f"{p_text(self.adjusted_p_value, self.p_value_is_bound, 'Holm-adjusted')})"
         )
         return (
-            f"`{self.abstract_state}` under `{self.action}`: whether the episode ends in a failure "
+            f"`{self.abstract_state}` under `{self.action}`: whether the step is a failure "
             f"changes with {outside} {how}; {self.failures} of {self.transitions} transitions from "
             f"{self.contexts} contexts fail"
         )
@@ -309,6 +306,8 @@ class DBNViolation:
     ``"variable"`` (a next-slice variable), ``"reward"``, ``"terminal"`` or
     ``"failure"`` (the end nodes, whose ``variable`` is the node's name).
     ``key`` is the model-file key that declares the parents in question.
+    ``p_value_is_bound``: the p-values are upper bounds (no Monte Carlo table
+    as extreme as the data).
     """
 
     action: str
@@ -321,6 +320,7 @@ class DBNViolation:
     adjusted_p_value: float | None = None
     node: str = "variable"
     key: str = ""
+    p_value_is_bound: bool = False
 
     @property
     def shown(self) -> str:
@@ -348,8 +348,45 @@ class DBNViolation:
             "test": self.test,
             "p_value": self.p_value,
             "adjusted_p_value": self.adjusted_p_value,
+            "p_value_is_bound": self.p_value_is_bound,
             "evidence": list(self.evidence),
         }
+
+
+def _structural_phrase(v) -> str:
+    action, variable, parent = (v.action, v.variable, v.parent) if hasattr(v, "action") else v
+    return (
+        f"inconsistent with its DBN: {variable}' under {action} has parent {parent}, which it drops"
+    )
+
+
+def _empirical_phrase(v) -> str:
+    if isinstance(v, dict):  # the continuous residual test
+        return (
+            f"inconsistent with the data: {v['dropped_variable']} predicts the abstract change "
+            f"under {v['action']}"
+        )
+    with_ = f" with {v.varies_with}" if v.varies_with else " with the context"
+    return (
+        f"inconsistent with the data: from {v.abstract_state} under {v.action} the outcome "
+        f"changes{with_}"
+    )
+
+
+def _context_phrase(v) -> str:
+    if isinstance(v, dict):
+        return f"dropped variable {v['variable']} changes under {v['action']} in the data"
+    return (
+        f"dropped variable {v.variable} changes under {v.action} in {v.transitions} of "
+        f"{v.action_transitions} transitions of the data (recovery keeps it fixed)"
+    )
+
+
+def _terminal_phrase(v) -> str:
+    outside = ", ".join(v.parents_outside)
+    if v.structural:
+        return f"unsafe ends: the failure end under {v.action} depends on {outside}, which it drops"
+    return f"unsafe ends: the data shows failing ends under {v.action} from {v.abstract_state}"
 
 
 class _SafetyVerdicts:
@@ -362,26 +399,49 @@ class _SafetyVerdicts:
 
     @property
     def terminal_consistent(self) -> bool:
-        """Episode-end consistent: no failure end that depends on a dropped variable.
+        """Failure-consistent: no failure that depends on a dropped variable.
 
         Structurally (the failure node's parents under every relevant action
-        are kept) and empirically (no failing end of the data that changes with
-        the context, or that the recovery policy would repeat elsewhere); False
-        when the model has no DBN (the failure node's parents are unknown).
+        are kept) and empirically (no ``(s_bar, a)`` of the data whose failure
+        outcome changes with the context: a conflict, or a rejected
+        homogeneity test); False when the model has no DBN (the failure
+        node's parents are unknown).
         """
         return self.dbn_declared and not self.terminal_violations
 
     @property
     def safe(self) -> bool:
-        """Structurally, empirically, context and episode-end consistent: recover with it."""
+        """Structurally, empirically, context and failure consistent: recover with it."""
         return self.consistent and self.terminal_consistent
+
+    def unsafe_reason(self) -> str | None:
+        """Why the check calls the abstraction unsafe, as one phrase; None when it shows nothing.
+
+        The first kind of evidence that breaks it (the DBN, the data's
+        transitions, dropped variables that change, failing ends), its first
+        instance and how many more. None when the abstraction is safe, and when
+        no evidence exists (a model without a DBN whose data contradicts
+        nothing: unknown, not shown unsafe).
+        """
+        if self.safe:
+            return None
+        for kinds, text in (
+            (self.structural_violations, _structural_phrase),
+            (self.empirical_violations, _empirical_phrase),
+            (self.context_violations, _context_phrase),
+            (self.terminal_violations, _terminal_phrase),
+        ):
+            if kinds:
+                more = len(kinds) - 1
+                return text(kinds[0]) + (f" (and {more} more)" if more else "")
+        return None
 
     @property
     def verdict(self) -> str:
         """One word for the summary: ``"safe"``, or what breaks first.
 
         ``"inconsistent"`` (transitions: DBN or data), ``"context changes"``,
-        ``"unsafe ends"`` (episode end only).
+        ``"unsafe ends"`` (failures only).
         """
         if self.safe:
             return "safe"
@@ -437,14 +497,16 @@ class AbstractionCheck(_SafetyVerdicts):
         Transitions under relevant actions checked for context changes, and
         those left out because they end the episode.
     terminal_violations : list of TerminalViolation
-        Why the abstraction is not episode-end consistent: declared failure
-        parents it drops under a relevant action, and failing ends of the data
-        that depend on the context or that the recovery policy would repeat.
+        Why the abstraction is not failure-consistent: declared failure
+        parents it drops under a relevant action, and ``(s_bar, a)`` of the
+        data whose failure outcome depends on the context.
     failing_transitions : int
-        Transitions of the data under relevant actions that end in a
-        (possible) failure (:func:`~factored_reco.consistency.possible_failures`).
-    terminal_tests : int
-        Homogeneity tests of the failure outcome (stochastic relevant actions).
+        Transitions of the data under relevant actions that are failures
+        (:func:`~factored_reco.consistency.possible_failures`).
+    terminal_tests, terminal_tests_without_verdict : int
+        Homogeneity tests of the failure outcome (stochastic relevant
+        actions; their own Holm family), and those skipped for having fewer
+        than ``min_count`` transitions.
     solution : RecoverySolution
         The solved recovery MDP (for plots and agents; not serialized). A check
         may hold a zero-argument function instead, which solves on first
@@ -475,6 +537,7 @@ class AbstractionCheck(_SafetyVerdicts):
     terminal_violations: list = field(default_factory=list)
     failing_transitions: int = 0
     terminal_tests: int = 0
+    terminal_tests_without_verdict: int = 0
     solution: object = field(default=None, repr=False)
     #: False for a model without a DBN: the structural verdicts are unknown (hence False).
     dbn_declared: bool = True
@@ -526,6 +589,7 @@ class AbstractionCheck(_SafetyVerdicts):
             "terminal_violations": [v.to_dict() for v in self.terminal_violations],
             "failing_transitions": self.failing_transitions,
             "terminal_tests": self.terminal_tests,
+            "terminal_tests_without_verdict": self.terminal_tests_without_verdict,
             "safe": self.safe,
             "verdict": self.verdict,
         }

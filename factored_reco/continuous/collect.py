@@ -62,6 +62,7 @@ from factored_reco._validation import as_rng
 from factored_reco.data._arrays import bound_tolerance, snap_to_bounds
 from factored_reco.data.collection import check_collect_arguments
 from factored_reco.data.dataset import Dataset
+from factored_reco.data.failures import label_failures
 from factored_reco.data.user_expert import CheckedExpert, load_expert
 from factored_reco.exceptions import ConfigError, DatasetError, ExpertError, ModelFileError
 from factored_reco.model.factored_model import FactoredModel, load_model
@@ -620,6 +621,7 @@ def collect_continuous(
         + (f" epsilon={epsilon:g}" if epsilon else "")
         + ">",
     )
+    data = label_failures(data)
     summary = CollectSummary(
         episodes=int(n_trajectories),
         transitions=len(data),

@@ -57,6 +57,7 @@ import numpy as np
 from factored_reco._memory import available_memory, format_bytes
 from factored_reco._validation import FIELDS, as_rng
 from factored_reco.data.dataset import Dataset
+from factored_reco.data.failures import label_failures
 from factored_reco.data.user_expert import checked_expert
 from factored_reco.envs.grid_taxi import ACTIONS as TAXI_ACTIONS
 from factored_reco.envs.grid_taxi import GridTaxi
@@ -372,6 +373,9 @@ def collect(
     Dataset
         ``terminated`` is true only where the task itself ended; an episode
         cut by ``max_steps`` ends on a transition with ``terminated == False``.
+        Where the model declares ``[failure]``, the ``failed`` column marks
+        the failure steps by its rule
+        (:func:`~factored_reco.data.failures.label_failures`).
 
     Raises
     ------
@@ -469,7 +473,7 @@ def collect(
             CollectWarning,
             stacklevel=2,
         )
-    return Dataset(
+    data = Dataset(
         model,
         out["states"],
         out["actions"],
@@ -482,6 +486,7 @@ def collect(
         + (f" epsilon={float(epsilon):g}" if epsilon else "")
         + ">",
     )
+    return label_failures(data)
 
 
 def require_table_or_expert(model: FactoredModel, has_expert: bool, start: str) -> None:
@@ -604,7 +609,7 @@ def collect_grid_taxi(
         n_actions=len(TAXI_ACTIONS),
         who="collect_grid_taxi",
     )
-    return Dataset(
+    data = Dataset(
         taxi.model(),
         out["states"],
         out["actions"],
@@ -614,6 +619,7 @@ def collect_grid_taxi(
         out["episode"],
         source=f"<collect {taxi.name} n={n_trajectories}>",
     )
+    return label_failures(data)
 
 
 @dataclass
@@ -720,7 +726,7 @@ def collect_navigation(
         expert,
         sample_starts(params, check_collect_arguments(n_trajectories)[0], seed, start),
     )
-    return Dataset(
+    data = Dataset(
         model,
         states=batch.states,
         actions=batch.actions,
@@ -730,3 +736,4 @@ def collect_navigation(
         episode=batch.episode,
         source=f"<navigation expert, {n_trajectories} trajectories>",
     )
+    return label_failures(data)

@@ -14,7 +14,8 @@ where neither is set).
 environments: every live episode's state goes to one batched decision, each
 environment steps, an ended episode's environment resets for the next one.
 Each episode resets with its own seed, so its course depends only on that
-seed and the actions taken, never on the pool or the order of the episodes.
+seed and the actions taken, never on the pool or the order of the episodes;
+the pool's environments are made once and reused by every rollout.
 
 Examples
 --------
@@ -36,6 +37,7 @@ Examples
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable, Iterable, Sequence
 
 import numpy as np
@@ -121,6 +123,25 @@ class EnvStepper:
             self.model, allow_env_module=self.allow_env_module, max_episode_steps=self.limit
         )
 
+    def _pool(self, n: int) -> list:
+        """``n`` environments, made once per thread and reused (every episode resets with its own seed)."""
+        local = self.__dict__.setdefault("_local", threading.local())
+        pool = getattr(local, "envs", None)
+        if pool is None:
+            pool = local.envs = []
+            self.__dict__.setdefault("_all", []).append(pool)
+        while len(pool) < n:
+            pool.append(self.make())
+        return pool[:n]
+
+    def close(self) -> None:
+        """Close the environments made so far (in every thread)."""
+        for pool in self.__dict__.pop("_all", []):
+            for env in pool:
+                env.close()
+        self.__dict__.pop("_local", None)
+        self._probe.close()
+
     def dynamics(self) -> TabularDynamics | None:
         """The environment's ``P`` table as :class:`TabularDynamics` (``None`` without one).
 
@@ -146,8 +167,12 @@ class EnvStepper:
             An observation outside the model's domain.
         """
         self.observations.check(samples, seed)
-        obs, _ = self._reset(self._probe, seed, "the check")
-        return self.observations.decode(obs)
+        env = self.make()  # its own environment: a check may run beside rollouts (threads)
+        try:
+            obs, _ = self._reset(env, seed, "the check")
+            return self.observations.decode(obs)
+        finally:
+            env.close()
 
     def _reset(self, env, seed: int, what: str):
         try:
@@ -175,6 +200,7 @@ class EnvStepper:
         *,
         pool: int = DEFAULT_POOL,
         transitions: bool = True,
+        judge: Callable | None = None,
     ) -> dict[str, np.ndarray]:
         """Run one episode per seed; ``act`` decides for every live episode at once.
 
@@ -193,19 +219,23 @@ class EnvStepper:
             Environments stepped side by side.
         transitions : bool
             Also return the transitions (else the per-episode outcomes only).
+        judge : callable, optional
+            ``judge(rewards, terminated) -> bool array``: which steps are
+            failures (the caller's definition), counted per episode as
+            ``failure_counts`` (zeros without it).
 
         Returns
         -------
         dict of arrays
             Per episode: ``returns``, ``lengths``, ``ended`` (terminated,
             not cut), ``end_rewards`` (the reward of the step that ended it,
-            ``nan`` when cut), ``flag_counts``. With ``transitions``, every
+            ``nan`` when cut), ``flag_counts``, ``failure_counts``. With ``transitions``, every
             step episode-major: ``states``, ``actions``, ``next_states``,
             ``rewards``, ``terminated``, ``episode``, ``step``, ``flags``.
         """
         seeds = [int(s) for s in seeds]
         n, k, A = len(seeds), self.model.n_variables, self.model.n_actions
-        envs = [self.make() for _ in range(min(max(int(pool), 1), n))]
+        envs = self._pool(min(max(int(pool), 1), n))
         decode = self.observations.decode
         slot_ep = np.full(len(envs), -1, dtype=np.int64)
         slot_t = np.zeros(len(envs), dtype=np.int64)
@@ -213,6 +243,7 @@ class EnvStepper:
         returns, lengths = np.zeros(n), np.zeros(n, dtype=np.int64)
         ended, end_rewards = np.zeros(n, dtype=bool), np.full(n, np.nan)
         counts = np.zeros(n, dtype=np.int64)
+        failures = np.zeros(n, dtype=np.int64)
         log: dict[str, list] = {
             key: []
             for key in ("states", "actions", "next_states", "rewards", "terminated", "episode")
@@ -264,17 +295,18 @@ class EnvStepper:
                     start(slot)
                 else:
                     slot_s[slot] = nexts[j]
+            if judge is not None:
+                np.add.at(failures, eps, np.asarray(judge(rewards, terms), dtype=np.int64))
             if transitions:
                 for key, v in zip(log, (states, actions, nexts, rewards, terms, eps, ts, flags)):
                     log[key].append(v)
-        for env in envs:
-            env.close()
         out = {
             "returns": returns,
             "lengths": lengths,
             "ended": ended,
             "end_rewards": end_rewards,
             "flag_counts": counts,
+            "failure_counts": failures,
         }
         if transitions:
             empty = {"states": np.zeros((0, k), dtype=np.int64)}

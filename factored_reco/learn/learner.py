@@ -15,8 +15,10 @@ from pathlib import Path
 import numpy as np
 
 from factored_reco._validation import Bound, as_rng, field
-from factored_reco.consistency._empirical import _Context, _nodes
+from factored_reco.consistency._empirical import _Context, _nodes, known_failures
+from factored_reco.consistency._statistics import p_text
 from factored_reco.data.dataset import Dataset
+from factored_reco.data.failures import failure_source
 from factored_reco.exceptions import ConfigError, DatasetError, ModelMismatchError
 from factored_reco.learn.results import LearnedDBN, LearnedEdge
 from factored_reco.learn.search import (
@@ -60,7 +62,7 @@ def learn_dbn(
     score: str = "bic",
     alpha: float = 0.01,
     min_count: int = 10,
-    min_coverage: float = 1.0,
+    min_coverage: float = 0.99,
     n_resamples: int = 1999,
     seed: int | np.random.Generator | None = 0,
     failure: str = "auto",
@@ -91,18 +93,27 @@ def learn_dbn(
         Fewest transitions in which a candidate varies (parents fixed) for its
         absence to count as tested; also the fewest for a homogeneity test.
     min_coverage : float
-        Share, in (0, 1], of the configurations of (parents, candidate) seen in
-        the states of the data that must be tried under the action for the
-        candidate's absence to count as tested (default 1: all of them).
+        For a candidate's absence to count as tested, the share, in (0, 1], of
+        the data's states (each visit counted) whose configuration of
+        (parents, candidate) must have been tried under the action. Default
+        0.99: a configuration the data visits often but never under the
+        action (an expert that never drives into a wall) keeps the edge
+        untestable, while the few rare states a random exploration leaves
+        untried do not; the report names them (``LearnedEdge.untried``). 1:
+        every configuration seen must be tried.
     n_resamples : int
         Monte Carlo tables per test (redrawn with more when near the threshold).
     seed : int, Generator or None
         Randomness of the Monte Carlo tests.
     failure : {"auto", "copy", "learn", "none"}
         The failure node: copied from the input model, learned from the
-        reward rule (:func:`~factored_reco.consistency.failing_ends`), or left
-        undeclared; ``"auto"`` copies when the input declares one, learns when
-        the data has rewards and ends, else leaves it undeclared.
+        failure steps of the data (:func:`~factored_reco.data.failures.failure_steps`:
+        the data's ``failed`` column, the model's ``[failure]`` rule, or the
+        default rule), or left undeclared. ``"auto"`` learns it from the
+        ``failed`` column or the declared rule when the data holds what the
+        rule reads; else copies it when the input declares failure parents;
+        else learns it from the default rule when the data has rewards and
+        ends; else leaves it undeclared.
 
     Returns
     -------
@@ -117,7 +128,8 @@ def learn_dbn(
         The model is not tabular.
     ConfigError
         An argument out of range, ``failure="copy"`` for a model without a
-        failure node, or ``failure="learn"`` without rewards and ends.
+        failure node, or ``failure="learn"`` on data that does not say which
+        steps fail (no ``failed`` column, and not the columns the rule reads).
 
     Examples
     --------
@@ -129,7 +141,7 @@ def learn_dbn(
     >>> e.status, e.kept
     ('untestable', True)
     >>> print(e.reason)
-    20 of 25 configurations of (y, x) seen in the data never tried under east (e.g. y=0, x=0; y=0, x=1; y=0, x=4 and 17 more)
+    20 of 25 configurations of (y, x) seen in the data never tried under east (e.g. y=3, x=0; y=2, x=3; y=0, x=4 and 17 more); they hold 171 of the data's 264 states, 64.8% (min_coverage=0.99 allows 1%)
     """
 
     model = load_model(model)
@@ -162,19 +174,24 @@ def learn_dbn(
     if len(datasets) > 1:
         all_data.source = " + ".join(d.source for d in datasets)
 
-    has_ends = all_data.rewards is not None and all_data.terminated is not None
+    known = known_failures(all_data)
+    stated = all_data.failed is not None or model.failure is not None  # facts, not a guess
     declared_failure = model.dbn is not None and model.dbn.declares("failure")
     if failure == "auto":
-        failure = "copy" if declared_failure else "learn" if has_ends else "none"
+        if known and stated:
+            failure = "learn"
+        else:
+            failure = "copy" if declared_failure else "learn" if known else "none"
     elif failure == "copy" and not declared_failure:
         raise ConfigError(
             f"{model.source}: failure='copy' (--failure copy) needs a failure node in the input "
             "model ([dbn] failure or [dbn.ends.ACTION] failure); use learn or none"
         )
-    elif failure == "learn" and not has_ends:
+    elif failure == "learn" and not known:
         raise ConfigError(
-            f"{all_data.source}: failure='learn' (--failure learn) needs rewards and terminated "
-            "flags in every data set; use copy or none"
+            f"{all_data.source}: failure='learn' (--failure learn) needs data that says which "
+            "steps fail: a failed column in every data set, or the rewards and terminated flags "
+            "the failure rule reads; use copy or none"
         )
 
     ctx = _Context(model, all_data, as_rng(seed), float(alpha), int(min_count), int(n_resamples), 3)
@@ -201,10 +218,10 @@ def learn_dbn(
             t = res.absent_tests.get(ev.parent)
             if t is not None:
                 ev.test, ev.statistic, ev.p_value = t.method, t.statistic, t.p_value
-                ev.adjusted_p_value = t.adjusted
+                ev.adjusted_p_value, ev.p_value_is_bound = t.adjusted, t.p_is_bound
                 ev.reason += (
-                    f"; {t.method} test: G = {t.statistic:.4g}, p = {t.p_value:.3g} "
-                    f"(adjusted {t.adjusted:.3g})"
+                    f"; {t.method} test: G = {t.statistic:.4g}, {t.p_text()} "
+                    f"({p_text(t.adjusted, t.p_is_bound, 'adjusted')})"
                 )
             elif res.stochastic and method == "test" and ev.status != "untestable":
                 ev.test = "none"
@@ -257,6 +274,9 @@ def learn_dbn(
                     if ev.adjusted_p_value is None
                     else float(ev.adjusted_p_value),
                     score_gain=None if ev.score_gain is None else float(ev.score_gain),
+                    p_value_is_bound=bool(ev.p_value_is_bound),
+                    coverage=None if ev.coverage is None else float(ev.coverage),
+                    untried=tuple(ev.untried),
                 )
             )
         chosen[(action, label)] = ALWAYS if always else tuple(names[q] for q in keep)
@@ -283,8 +303,9 @@ def learn_dbn(
             copied[node] = {
                 "copy": "copied from the input model: the data has no failure flag, and what "
                 "counts as a failure is the model's declaration",
-                "none": "not declared: the data has no failure flag (and no rewards and ends to "
-                "apply the reward rule to), so every end counts as a possible failure",
+                "none": "not declared: the data does not say which steps fail (no failed column, "
+                "and not the rewards and ends the failure rule reads), so every end counts as a "
+                "possible failure",
             }[failure]
         elif model.dbn is not None and model.dbn.declares(node):
             copied[node] = (
@@ -297,6 +318,7 @@ def learn_dbn(
                 f"{'rewards' if node == 'reward' else 'terminated flags'}"
             )
     dbn, dropped = _assemble(model, chosen, copied)
+    settings_source = failure_source(all_data) if failure == "learn" else None
     notes += dropped
     doc = model.to_dict()
     doc["dbn"] = dbn.to_dict()
@@ -314,6 +336,7 @@ def learn_dbn(
         "n_resamples": int(n_resamples),
         "seed": seed if isinstance(seed, (int, type(None))) else "Generator",
         "failure": failure,
+        "failure_source": settings_source,
     }
     return LearnedDBN(
         model=learned_model,
@@ -358,6 +381,7 @@ def _bind(model: FactoredModel, data) -> tuple[Dataset, object]:
             data.episode,
             data.supervised,
             data.explored,
+            data.failed,
             source=data.source,
         ),
         None,
@@ -366,7 +390,7 @@ def _bind(model: FactoredModel, data) -> tuple[Dataset, object]:
 
 def _array_hash(d: Dataset) -> str:
     h = hashlib.sha256()
-    for name in ("states", "actions", "next_states", "rewards", "terminated", "episode"):
+    for name in ("states", "actions", "next_states", "rewards", "terminated", "episode", "failed"):
         arr = getattr(d, name)
         if arr is None:
             continue
@@ -434,7 +458,9 @@ def _assemble(model: FactoredModel, chosen: dict, copied: dict) -> tuple[DBN, li
                     ends.setdefault(a, {})[node] = ALWAYS if always else own
         else:
             top[node] = None
-    # a failure is an end: no failure parents under an action the learned DBN says never ends
+    # where failures are ends (no [failure] reward_below), an action the learned DBN says
+    # never ends has no failure parents
+    step_failures = model.failure is not None and model.failure.fires_on_steps
     probe = DBN(
         model.variable_names, acts, default, overrides, top["reward"], top["terminal"], None, ends
     )
@@ -443,11 +469,13 @@ def _assemble(model: FactoredModel, chosen: dict, copied: dict) -> tuple[DBN, li
             ends.get(a, {}).get("failure")
             and not probe.terminal_parents(a)
             and not probe.ends_always(a)
+            and not step_failures
         ):
             del ends[a]["failure"]
             notes.append(
-                f"[dbn.ends.{a}] failure of the input model dropped: the learned DBN says {a} "
-                "never ends an episode"
+                f"[dbn.ends.{a}] failure dropped: the learned DBN says {a} never ends an episode, "
+                "and the model's failures are episode ends; if a step under it that does not end "
+                "can fail, declare [failure] reward_below = R and learn again"
             )
     ends = {a: t for a, t in ends.items() if t}
     dbn = DBN(
@@ -459,5 +487,6 @@ def _assemble(model: FactoredModel, chosen: dict, copied: dict) -> tuple[DBN, li
         top["terminal"],
         top["failure"],
         ends,
+        step_failures=step_failures,
     )
     return dbn, notes
