@@ -97,7 +97,12 @@ def _runners(b):
                 np.array([[10.0, 10.0, 0, 0, 55.0, 55.0]])
             ),
         ),
-        "Variable": (fr.Variable, lambda **kw: fr.Variable("v", low=0.0, high=1.0, **kw)),
+        "Variable": (fr.Variable, lambda **kw: fr.Variable("v", **{"low": 0.0, "high": 1.0, **kw})),
+        "FailureRule": (
+            fr.FailureRule,
+            lambda **kw: fr.FailureRule(**kw).flags(d.rewards, d.terminated),
+        ),
+        "failure_steps": (fr.failure_steps, lambda **kw: fr.failure_steps(d, **kw)),
         "FactoredSpace": (fr.FactoredSpace, None),  # by its own oracle below
         "Dataset": (fr.Dataset, None),  # the bad-input corpus and test_fuzz's data sets
     }
@@ -155,10 +160,13 @@ def test_every_public_name_is_fuzzed_or_says_why(base):
 
 
 def _numeric_params(target) -> list[tuple[str, object]]:
+    """Parameters with a number for default, or annotated as a number (``float | None``)."""
     out = []
     for p in inspect.signature(target).parameters.values():
         d = p.default
+        ann = str(p.annotation)
         numeric = isinstance(d, (int, float)) and not isinstance(d, bool)
+        numeric = numeric or (d is None and ("float" in ann or "int" in ann) and "bool" not in ann)
         if numeric or p.name == "seed" or p.name in ("n_trajectories", "max_steps"):
             out.append((p.name, d))
     return out

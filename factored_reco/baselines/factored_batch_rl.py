@@ -54,6 +54,7 @@ import scipy.sparse as sp
 
 from factored_reco._validation import _is_number, as_states
 from factored_reco.base import BasePolicy
+from factored_reco.baselines._pgmpy_tables import _fresh, _pgmpy_table, _tabular_cpd
 from factored_reco.data.dataset import Dataset
 from factored_reco.exceptions import ConfigError, DatasetError
 from factored_reco.model.factored_model import FactoredModel, load_model, require_same_model
@@ -686,36 +687,3 @@ class FactoredBatchRL(BasePolicy):
 _SWEEPS = 60
 #: Policy evaluations before value iteration is left to converge on its own.
 _MAX_EVALUATIONS = 20
-
-
-def _fresh(name: str, taken: set) -> str:
-    while name in taken:
-        name += "_"
-    return name
-
-
-def _tabular_cpd(node, node_states, table: np.ndarray, parents, labels: dict):
-    """A pgmpy ``TabularCPD`` from an ``(n_configs, card)`` table (parents in model order)."""
-    from pgmpy.factors.discrete import TabularCPD
-
-    evidence = [(p, 0) for p in parents]
-    state_names = {node: list(node_states)}
-    state_names.update({(p, 0): labels[p] for p in parents})
-    return TabularCPD(
-        node,
-        len(node_states),
-        np.ascontiguousarray(table.T),
-        evidence=evidence or None,
-        evidence_card=[len(labels[p]) for p in parents] or None,
-        state_names=state_names,
-    )
-
-
-def _pgmpy_table(cpd, order: dict) -> np.ndarray:
-    """A pgmpy CPD as an ``(n_configs, card)`` table with its parents in model order."""
-    # (card, *evidence cards), evidence in pgmpy's (sorted) order
-    values = np.asarray(cpd.values, dtype=np.float64)
-    evidence = list(cpd.variables[1:])
-    perm = [0] + [1 + evidence.index(e) for e in sorted(evidence, key=order.__getitem__)]
-    values = values.transpose(perm)
-    return values.reshape(values.shape[0], -1).T.copy()

@@ -59,8 +59,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from factored_reco._validation import as_rng
+from factored_reco.data._arguments import check_collect_arguments
 from factored_reco.data._arrays import bound_tolerance, snap_to_bounds
-from factored_reco.data.collection import check_collect_arguments
 from factored_reco.data.dataset import Dataset
 from factored_reco.data.failures import label_failures
 from factored_reco.data.user_expert import CheckedExpert, load_expert

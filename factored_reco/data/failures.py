@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from factored_reco.exceptions import ParameterError
 from factored_reco.model.failure import DEFAULT_RULE_TEXT, default_failures
 
 __all__ = [
@@ -93,6 +94,14 @@ def failure_steps(data, *, best_end: float | None = None) -> np.ndarray:
     -------
     ndarray of bool, shape (T,)
     """
+    if not (hasattr(data, "model") and hasattr(data, "failed") and hasattr(data, "terminated")):
+        raise ParameterError(f"data must be a Dataset; got {type(data).__name__}")
+    if best_end is not None and not (
+        isinstance(best_end, (int, float, np.integer, np.floating))
+        and not isinstance(best_end, (bool, np.bool_))
+        and np.isfinite(best_end)
+    ):
+        raise ParameterError(f"best_end must be None or a finite number; got {best_end!r}")
     if data.failed is not None:
         return np.array(data.failed, dtype=bool)
     rule = data.model.failure

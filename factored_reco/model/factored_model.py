@@ -100,6 +100,19 @@ class Variable:
             raise ParameterError(
                 f"Variable {self.name!r}: weight must be a finite number >= 0; got {w!r}"
             )
+        if self.values is None:  # continuous: an interval of finite numbers
+            ends = (self.low, self.high)
+            ok = all(
+                isinstance(v, (int, float, np.integer, np.floating))
+                and not isinstance(v, (bool, np.bool_))
+                and math.isfinite(v)
+                for v in ends
+            )
+            if not ok or not self.low < self.high:
+                raise ParameterError(
+                    f"Variable {self.name!r}: a continuous variable needs finite numbers low < "
+                    f"high (or values for a discrete one); got low={self.low!r}, high={self.high!r}"
+                )
 
     @property
     def is_discrete(self) -> bool:

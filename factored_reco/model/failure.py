@@ -40,6 +40,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from factored_reco.exceptions import ParameterError
+
 __all__ = ["FailureRule", "default_failures", "DEFAULT_RULE_TEXT", "FAILURE_KEYS"]
 
 #: Keys of the ``[failure]`` table.
@@ -72,6 +74,23 @@ class FailureRule:
     reward_below: float | None = None
     end_reward_below: float | None = None
     every_end: bool = False
+
+    def __post_init__(self):
+        for name in ("reward_below", "end_reward_below"):
+            v = getattr(self, name)
+            ok = v is None or (
+                isinstance(v, (int, float, np.integer, np.floating))
+                and not isinstance(v, (bool, np.bool_))
+                and bool(np.isfinite(v))
+            )
+            if not ok:
+                raise ParameterError(
+                    f"FailureRule: {name} must be None or a finite number; got {v!r}"
+                )
+        if not isinstance(self.every_end, (bool, np.bool_)):
+            raise ParameterError(
+                f"FailureRule: every_end must be true or false; got {self.every_end!r}"
+            )
 
     @property
     def fires_on_steps(self) -> bool:
