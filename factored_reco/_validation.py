@@ -50,6 +50,7 @@ __all__ = [
     "Bound",
     "FIELDS",
     "field",
+    "settings_table",
 ]
 
 
@@ -462,3 +463,14 @@ def field(name: str, value, *, where: str | None = None):
     (3, 0.9)
     """
     return FIELDS[name].check(where or name, value)
+
+
+def settings_table() -> str:
+    """The rows of docs/robustness.md's table of settings: each setting and what it allows.
+
+    Examples
+    --------
+    >>> settings_table().splitlines()[0]
+    '| `trajectories` | an integer in 1..10000000 |'
+    """
+    return "\n".join(f"| `{name}` | {bound.describe()} |" for name, bound in FIELDS.items())

@@ -474,3 +474,11 @@ def test_epsilon_explores_a_continuous_model_too(tmp_path, capsys):
     assert main(_with(args, "--epsilon", "0")[:-1] + [str(plain)]) == 0
     again = Dataset.load(plain, "mountain_car")
     np.testing.assert_array_equal(again.states[0], data.states[0])  # the same starts
+
+
+def test_the_documented_bounds_are_the_declared_ones():
+    """docs/robustness.md lists every setting with the range it is checked against."""
+    from factored_reco._validation import settings_table
+
+    text = (ROOT / "docs" / "robustness.md").read_text()
+    assert settings_table() in text
