@@ -68,3 +68,29 @@ def test_capacity_deep_nesting_is_a_clean_error(tmp_path):
         ModelFileError, match=r"deep\.toml: not valid for a model file: nested too deep"
     ):
         load_model(path)
+
+
+def test_capacity_a_grid_taxi_layout_too_big_fails_before_allocating(monkeypatch):
+    """``grid-taxi --width 10000 --height 10000`` allocated until MemoryError (28 GB); the
+    layout's memory is estimated first (300 bytes a cell, measured)."""
+    from factored_reco.envs import grid_taxi
+
+    monkeypatch.setattr(grid_taxi, "available_memory", lambda: 2**30)
+    with pytest.raises(
+        CapacityError, match=r"a 10000 x 10000 grid-taxi layout needs about 27\.9 GiB"
+    ):
+        grid_taxi.GridTaxi.random(10_000, 10_000)
+    assert grid_taxi.GridTaxi.random(5, 4).n_states > 0
+
+
+def test_capacity_a_collection_that_outgrows_memory_stops_with_one_error(monkeypatch):
+    """A tabular collect of 10^7 trajectories passed the one-step-each estimate and then ran
+    the machine out of memory; each step's transitions are counted before they are stored."""
+    from factored_reco import collect
+    from factored_reco.data import _arguments
+
+    monkeypatch.setattr(_arguments, "available_memory", lambda: 1000 * 160 * 3)
+    with pytest.raises(CapacityError, match=r"rollout: \d+ transitions after 4 steps would need"):
+        collect("taxi", 1000, seed=0)
+    with pytest.raises(CapacityError, match=r"1000000 trajectories need at least 153 MiB"):
+        collect("taxi", 10**6, seed=0)

@@ -12,7 +12,7 @@ from factored_reco._memory import available_memory, format_bytes
 from factored_reco._validation import FIELDS
 from factored_reco.exceptions import CapacityError
 
-__all__ = ["check_collect_arguments", "TRANSITION_BYTES"]
+__all__ = ["check_collect_arguments", "TRANSITION_BYTES", "TransitionBudget"]
 
 #: Memory one transition takes at least while it is collected (its arrays and the data set's).
 TRANSITION_BYTES = 160
@@ -53,3 +53,26 @@ def check_collect_arguments(n_trajectories, max_steps=None, epsilon=0.0):
             "available; collect fewer"
         )
     return n, max_steps, epsilon
+
+
+class TransitionBudget:
+    """The memory a rollout may fill: refuses the step that would take it past what is available.
+
+    Episodes end when they end, so a collection's size is known only as it
+    runs; each step's transitions are counted before they are stored, and
+    the step that would need more than the memory available at the start
+    raises a ``CapacityError`` instead of running the machine out of memory.
+    """
+
+    def __init__(self, who: str):
+        self.who, self.room, self.logged = who, available_memory(), 0
+
+    def add(self, n: int, step: int) -> None:
+        self.logged += int(n)
+        need = self.logged * TRANSITION_BYTES
+        if self.room is not None and need > self.room:
+            raise CapacityError(
+                f"{self.who}: {self.logged} transitions after {step + 1} steps would need about "
+                f"{format_bytes(need)}, more than the {format_bytes(self.room)} of memory "
+                "available; collect fewer trajectories or cap the steps (--max-steps)"
+            )

@@ -55,7 +55,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from factored_reco._validation import as_rng
-from factored_reco.data._arguments import check_collect_arguments
+from factored_reco.data._arguments import TransitionBudget, check_collect_arguments
 from factored_reco.data.dataset import Dataset
 from factored_reco.data.failures import label_failures
 from factored_reco.data.user_expert import checked_expert
@@ -172,9 +172,11 @@ def rollout_batch(
     live = np.arange(len(starts))
     names = ("states", "actions", "next_states", "rewards", "terminated", "episode", "step")
     log: dict[str, list] = {k: [] for k in (*names, "explored", "sources", "info")}
+    budget = TransitionBudget(who)
     for t in range(int(max_steps)):
         if len(live) == 0:
             break
+        budget.add(len(live), t)
         s = cur[live]
         res = act(s)
         src = None

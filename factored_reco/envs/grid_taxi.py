@@ -52,8 +52,9 @@ from functools import cached_property
 
 import numpy as np
 
+from factored_reco._memory import available_memory, format_bytes
 from factored_reco._validation import as_rng
-from factored_reco.exceptions import ConfigError
+from factored_reco.exceptions import CapacityError, ConfigError
 from factored_reco.model.factored_model import FactoredModel
 from factored_reco.model.space import FactoredSpace
 
@@ -95,6 +96,10 @@ _STANDARD_NAMES = ("R", "G", "Y", "B")
 
 #: Largest state count :meth:`GridTaxi.dynamics` builds tables for by default.
 MAX_TABLE_STATES = 1_000_000
+
+
+#: Peak memory of generating a layout, per cell (measured: 1.2 GB at 2000 x 2000).
+_LAYOUT_BYTES_PER_CELL = 300
 
 
 @dataclass(frozen=True, eq=False)
@@ -251,6 +256,13 @@ class GridTaxi:
         if not 2 <= n_locations <= W * H:
             raise ConfigError(
                 f"n_locations must be in 2..width*height ({W * H}); got {n_locations}"
+            )
+        need, room = W * H * _LAYOUT_BYTES_PER_CELL, available_memory()
+        if room is not None and need > room:
+            raise CapacityError(
+                f"a {W} x {H} grid-taxi layout needs about {format_bytes(need)} to generate "
+                f"({_LAYOUT_BYTES_PER_CELL} bytes a cell), but {format_bytes(room)} of memory is "
+                "available; choose a smaller grid"
             )
         rng = np.random.default_rng(seed)
         cells = np.arange(W * H).reshape(H, W)
