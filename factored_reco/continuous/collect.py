@@ -59,7 +59,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from factored_reco._validation import as_rng
-from factored_reco.data._arguments import check_collect_arguments
+from factored_reco.data._arguments import TransitionBudget, check_collect_arguments
 from factored_reco.data._arrays import bound_tolerance, snap_to_bounds
 from factored_reco.data.dataset import Dataset
 from factored_reco.data.failures import label_failures
@@ -81,6 +81,10 @@ __all__ = [
     "draw_start",
     "probe_start",
 ]
+
+
+#: Memory a logged transition takes (Python lists of arrays, then the data set's arrays).
+_LOGGED_BYTES = 600
 
 
 @dataclass
@@ -578,6 +582,7 @@ def collect_continuous(
     log = {k: [] for k in ("s", "a", "s2", "r", "t", "e", "x")}
     n_term = n_trunc = 0
     returns = []
+    budget = TransitionBudget(f"{model.env}", bytes_per_transition=_LOGGED_BYTES)
     for ep in range(int(n_trajectories)):
         ep_seed = int(rng.integers(2**31 - 1))
         obs, _ = reset_env(env, ep_seed, options, model, check_read=ep == 0)
@@ -592,6 +597,7 @@ def collect_continuous(
                 a = int(expert.act_batch(s[None, :])[0])
             except ExpertError as exc:
                 raise ExpertError(f"{where}, step {t}: {exc}") from exc.__cause__
+            budget.add(1, t)
             explored = explore is not None and explore.random() < epsilon
             if explored:
                 a = int(explore.integers(model.n_actions))

@@ -64,12 +64,13 @@ class TransitionBudget:
     raises a ``CapacityError`` instead of running the machine out of memory.
     """
 
-    def __init__(self, who: str):
+    def __init__(self, who: str, bytes_per_transition: int = TRANSITION_BYTES):
         self.who, self.room, self.logged = who, available_memory(), 0
+        self.bytes = int(bytes_per_transition)
 
     def add(self, n: int, step: int) -> None:
         self.logged += int(n)
-        need = self.logged * TRANSITION_BYTES
+        need = self.logged * self.bytes
         if self.room is not None and need > self.room:
             raise CapacityError(
                 f"{self.who}: {self.logged} transitions after {step + 1} steps would need about "
