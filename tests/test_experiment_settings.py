@@ -176,7 +176,7 @@ def test_a_flag_and_its_set_field_are_one_setting():
     c = config_from_args(cont, _args("mountain_car", "--start", "position=-0.6:-0.4"))
     assert c.test_start == "position=-0.6:-0.4" and c.demo_start == "reset"
     q = config_from_args(cont, _args("mountain_car", "--quick"), CE.QUICK)
-    assert q.quick and q.trials == 1 and q.ppo_timesteps == 2048
+    assert q.quick and q.trials == 1 and q.ppo_timesteps == 1024
     assert config_from_args(base, _args("blackjack", "--quick"), TE.QUICK).quick
     with pytest.raises(ConfigError, match="--expert does not apply to this experiment"):
         from factored_reco.experiments.navigation import NavigationConfig
@@ -233,3 +233,37 @@ def test_a_quick_run_says_so_in_its_summary(tmp_path, capsys):
     assert "**A quick run** (`--quick`)" in summary
     assert "expert (demonstrator and supervisor): `tests.user_experts:blackjack_policy`" in summary
     assert json.loads((out / "config.json").read_text())["quick"] is True
+
+
+@pytest.mark.slow
+def test_a_quick_run_on_a_users_continuous_task_finishes_and_says_so(tmp_path):
+    """Acrobot-v1 with a user's scripted expert: the reduced grid runs through (its time is measured in docs/continuous.md)."""
+    model = tmp_path / "acrobot.toml"
+    model.write_text(UE.ACROBOT)
+    out = tmp_path / "out"
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "factored_reco",
+            "experiment",
+            str(model),
+            "--quick",
+            "--start",
+            "reset",
+            "--expert",
+            "tests.user_experts:acrobot_expert",
+            "--no-progress",
+            "--out",
+            str(out),
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert res.returncode == 0, res.stderr
+    assert "A quick run (--quick)" in res.stdout
+    assert "**A quick run** (`--quick`)" in (out / "summary.md").read_text()
+    rows = (out / "results.csv").read_text().splitlines()
+    assert len(rows) == 1 + 2 * 4  # two data sizes, one trial, four agents

@@ -311,7 +311,7 @@ def _add_experiment(sub) -> None:
         "--quick",
         action="store_true",
         help="a reduced grid that shows the shapes in under a minute (tabular: 6 sizes x 30 "
-        "trials; continuous: 1 trial per size, PPO 2048 steps, 20 test episodes); the summary "
+        "trials; continuous: 1 trial per size, PPO 1024 steps, 10 test episodes); the summary "
         "says it is a quick run",
     )
     c.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -106,10 +106,10 @@ COLUMNS = (
 #: The reduced grid of ``--quick``: one trial per size, short training, few test episodes.
 QUICK = {
     "trials": 1,
-    "episodes": 20,
-    "ppo_timesteps": 2048,
-    "imitation_epochs": 200,
-    "transition_epochs": 200,
+    "episodes": 10,
+    "ppo_timesteps": 1024,
+    "imitation_epochs": 100,
+    "transition_epochs": 100,
     "quick": True,
 }
 
