@@ -51,6 +51,7 @@ def _typed(name: str, **changes):
             raise argparse.ArgumentTypeError(str(exc)) from None
 
     parse.__name__ = name
+    parse.bound = bound  # what the flag accepts (the fuzz tests read it)
     return parse
 
 
@@ -64,6 +65,8 @@ def _typed_list(name: str):
             raise argparse.ArgumentTypeError(str(exc)) from None
 
     parse.__name__ = name
+    parse.bound = FIELDS[name]
+    parse.is_list = True
     return parse
 
 
@@ -382,8 +385,10 @@ def _add_learn_dbn(sub) -> None:
         "--failure",
         choices=("auto", "copy", "learn", "none"),
         default="auto",
-        help="the failure node: copy the input's, learn it from the reward rule, or leave it "
-        "undeclared (default auto: copy if declared, else learn if the data has rewards and ends)",
+        help="the failure node: copy the input's, learn it from the failure steps (the data's "
+        "failed column, the model's [failure], or the default rule), or leave it undeclared "
+        "(default auto: learn from the column or [failure]; else copy if declared; else learn "
+        "by the default rule if the data has rewards and ends)",
     )
     c.add_argument(
         "-o",

@@ -200,6 +200,7 @@ class EnvStepper:
         *,
         pool: int = DEFAULT_POOL,
         transitions: bool = True,
+        judge: Callable | None = None,
     ) -> dict[str, np.ndarray]:
         """Run one episode per seed; ``act`` decides for every live episode at once.
 
@@ -218,13 +219,17 @@ class EnvStepper:
             Environments stepped side by side.
         transitions : bool
             Also return the transitions (else the per-episode outcomes only).
+        judge : callable, optional
+            ``judge(rewards, terminated) -> bool array``: which steps are
+            failures (the caller's definition), counted per episode as
+            ``failure_counts`` (zeros without it).
 
         Returns
         -------
         dict of arrays
             Per episode: ``returns``, ``lengths``, ``ended`` (terminated,
             not cut), ``end_rewards`` (the reward of the step that ended it,
-            ``nan`` when cut), ``flag_counts``. With ``transitions``, every
+            ``nan`` when cut), ``flag_counts``, ``failure_counts``. With ``transitions``, every
             step episode-major: ``states``, ``actions``, ``next_states``,
             ``rewards``, ``terminated``, ``episode``, ``step``, ``flags``.
         """
@@ -238,6 +243,7 @@ class EnvStepper:
         returns, lengths = np.zeros(n), np.zeros(n, dtype=np.int64)
         ended, end_rewards = np.zeros(n, dtype=bool), np.full(n, np.nan)
         counts = np.zeros(n, dtype=np.int64)
+        failures = np.zeros(n, dtype=np.int64)
         log: dict[str, list] = {
             key: []
             for key in ("states", "actions", "next_states", "rewards", "terminated", "episode")
@@ -289,6 +295,8 @@ class EnvStepper:
                     start(slot)
                 else:
                     slot_s[slot] = nexts[j]
+            if judge is not None:
+                np.add.at(failures, eps, np.asarray(judge(rewards, terms), dtype=np.int64))
             if transitions:
                 for key, v in zip(log, (states, actions, nexts, rewards, terms, eps, ts, flags)):
                     log[key].append(v)
@@ -298,6 +306,7 @@ class EnvStepper:
             "ended": ended,
             "end_rewards": end_rewards,
             "flag_counts": counts,
+            "failure_counts": failures,
         }
         if transitions:
             empty = {"states": np.zeros((0, k), dtype=np.int64)}
