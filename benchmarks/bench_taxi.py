@@ -34,6 +34,7 @@ import numpy as np  # noqa: E402
 
 from factored_reco.experiments import tabular as TB  # noqa: E402
 from factored_reco.experiments import taxi as T  # noqa: E402
+from factored_reco.experiments._tabular_agents import _fbrl_class  # noqa: E402
 
 
 def plain_loop_subset(cfg: T.TaxiConfig, episodes: int) -> tuple[float, float, int]:
@@ -57,7 +58,7 @@ def plain_loop_subset(cfg: T.TaxiConfig, episodes: int) -> tuple[float, float, i
             "nearest_neighbor": NearestNeighborPolicy(model, cfg.nn_abstraction, seed=0).fit(data),
         }
         if "factored_batch_rl" in cfg.agents:
-            agents["factored_batch_rl"] = TB._fbrl_class()(model).fit(data)
+            agents["factored_batch_rl"] = _fbrl_class()(model).fit(data)
         for a in cfg.abstractions:
             agents[f"reco_{a}"] = RecoAgent(model, data, [a], gamma=cfg.gamma_o, seed=0)
         agents["reco_dynamic"] = RecoAgent(

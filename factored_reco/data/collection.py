@@ -56,6 +56,12 @@ import numpy as np
 
 from factored_reco._memory import available_memory, format_bytes
 from factored_reco._validation import FIELDS, as_rng
+from factored_reco.data._stepping import (
+    collect_by_steps,
+    episode_source,
+    require_table_or_expert,
+    table_policy,
+)
 from factored_reco.data.dataset import Dataset
 from factored_reco.data.failures import label_failures
 from factored_reco.data.user_expert import checked_expert
@@ -73,7 +79,7 @@ from factored_reco.envs.navigation import (
 from factored_reco.envs.stepping import EnvStepper
 from factored_reco.envs.tabular import START_RULES, TabularDynamics
 from factored_reco.exceptions import CapacityError, ConfigError
-from factored_reco.experts import OptimalExpert, ShortestPathExpert
+from factored_reco.experts import ShortestPathExpert
 from factored_reco.model.factored_model import FactoredModel, load_model
 from factored_reco.model.space import FactoredSpace
 
@@ -322,10 +328,8 @@ def collect(
 ) -> Dataset:
     """Collect expert trajectories from random start states.
 
-    Where the environment has a transition table ``P``, its numpy copy steps
-    every episode at once; elsewhere the environment itself does
-    (``env.step``, :class:`~factored_reco.envs.stepping.EnvStepper`), its
-    observations mapped onto the model's variables and checked first.
+    A table ``P`` steps every episode at once; elsewhere ``env.step`` does
+    (:class:`~factored_reco.envs.stepping.EnvStepper`, observations checked first).
 
     Parameters
     ----------
@@ -335,38 +339,31 @@ def collect(
         Number of episodes.
     seed : int, Generator or None
     start : {"reset", "uniform"}
-        Start states from the environment's reset distribution (Taxi: 300
-        states), or uniformly from the states an episode can be in
-        (:meth:`~factored_reco.envs.tabular.TabularDynamics.start_states`: no
-        episode end, nothing unreachable from the reset; Taxi: 400 states).
-        ``"uniform"`` needs the ``P`` table (to know those states and start
-        there).
+        The environment's reset distribution (Taxi: 300 states), or uniform
+        over the states an episode can be in (needs ``P``:
+        :meth:`~factored_reco.envs.tabular.TabularDynamics.start_states`;
+        Taxi: 400 states).
     expert : optional
-        The demonstrator: a function ``state -> action`` on the value-index
-        vector, an object with ``act_batch``/``act``, a class (instantiated
-        without arguments) or its ``package.module:function`` name, every
-        answer checked (:class:`~factored_reco.data.user_expert.CheckedExpert`).
-        Default: the optimal policy of ``P`` (:class:`OptimalExpert`); an
-        environment without ``P`` needs one.
+        The demonstrator in any form :class:`~factored_reco.data.user_expert.CheckedExpert`
+        takes (a function ``state -> action`` on the value indices, ...), every
+        answer checked; default: the optimal policy of ``P``, which an
+        environment without ``P`` cannot give.
     max_steps : int, optional
-        Episode cap; default: the environment's registered
-        ``max_episode_steps`` (Taxi-v4: 200, FrozenLake-v1: 100), 200 where it
-        registers none.
+        Episode cap; default: the registered ``max_episode_steps`` (Taxi-v4:
+        200, FrozenLake-v1: 100), 200 where there is none.
     dynamics : TabularDynamics or EnvStepper, optional
-        The ``P`` table's dynamics, or the environment to step
-        (:class:`~factored_reco.envs.stepping.EnvStepper`); default: read
-        from the environment (the table where it has one).
+        The ``P`` table's dynamics or the environment to step; default: read
+        from the environment.
     warn : bool
         Warn (:class:`CollectWarning`) when every trajectory is the same.
     allow_env_module : str or sequence of str, optional
         Modules you allow to be imported to register the environment (see
         :func:`dynamics_for`).
     epsilon : float
-        Epsilon-greedy exploration, in [0, 1]: each step takes the expert's
-        action with probability ``1 - epsilon`` and a uniformly drawn one
-        otherwise; the data set's ``explored`` column marks the drawn steps
-        (they inform :func:`~factored_reco.learn.learner.learn_dbn` and the consistency
-        tests, never ``S_D``: :meth:`Dataset.expert_steps`).
+        Epsilon-greedy exploration, in [0, 1]: a uniformly drawn action with
+        probability ``epsilon``; the ``explored`` column marks those steps
+        (they inform :func:`~factored_reco.learn.learner.learn_dbn` and the
+        consistency tests, never ``S_D``: :meth:`Dataset.expert_steps`).
 
     Returns
     -------
@@ -380,10 +377,9 @@ def collect(
     Raises
     ------
     ConfigError
-        No expert for an environment without ``P``; ``start="uniform"``
-        without ``P``; a bad count, cap or epsilon.
-    ExpertError
-        The expert raised, or answered something that is not one action per state.
+        No ``P`` and no expert, or ``start="uniform"``; a bad count, cap or
+        epsilon; :class:`~factored_reco.exceptions.ExpertError`: the expert
+        raised or answered badly.
     ModelFileError
         The environment cannot be made, or its spaces do not match the model.
 
@@ -418,14 +414,9 @@ def collect(
     >>> round(e.n_explored / len(e), 1), len(e.expert_steps()) == len(e) - e.n_explored
     (0.3, True)
 
-    Your own expert, on a task without ``P`` (gymnasium's Blackjack):
+    Your own expert, on a task without ``P``:
 
-    >>> cards = FactoredModel.from_dict({
-    ...     "model": {"name": "cards", "env": "Blackjack-v1"},
-    ...     "variables": {"total": {"size": 32}, "shown": {"size": 11}, "ace": {"size": 2}},
-    ...     "actions": {"names": ["stick", "hit"]},
-    ... })
-    >>> hands = collect(cards, 100, seed=0, expert=lambda s: "hit" if s[0] < 17 else "stick")
+    >>> hands = collect("blackjack", 100, seed=0, expert=lambda s: "hit" if s[0] < 17 else "stick")
     >>> bool(np.all((hands.states[:, 0] < 17) == (hands.actions == 1)))
     True
     """
@@ -433,26 +424,12 @@ def collect(
     if not isinstance(start, str) or start not in START_RULES:
         raise ConfigError(f"start must be 'reset' or 'uniform'; got {start!r}")
     n_trajectories, max_steps, epsilon = check_collect_arguments(n_trajectories, max_steps, epsilon)
-    stepper = None
-    if isinstance(dynamics, EnvStepper):
-        stepper, dynamics = dynamics, None
-    elif dynamics is None:
-        stepper = EnvStepper(model, max_steps=max_steps, allow_env_module=allow_env_module)
-        dynamics = stepper.dynamics()
-    if dynamics is None:
+    dyn, stepper = episode_source(model, dynamics, max_steps, allow_env_module)
+    if dyn is None:
         require_table_or_expert(model, expert is not None, start)
     rng = as_rng(seed)
-    if dynamics is not None:
-        dyn = dynamics
-        if expert is None:
-            act_ids = OptimalExpert(dyn).act_ids
-        elif hasattr(expert, "act_ids"):
-            act_ids = expert.act_ids
-        elif getattr(expert, "actions_", None) is not None:  # tabulated on every state
-            act_ids = expert.actions_.__getitem__
-        else:
-            checked, space = checked_expert(expert, model), FactoredSpace(model.sizes)
-            act_ids = lambda ids: checked.act_batch(space.decode(ids))  # noqa: E731
+    if dyn is not None:
+        act_ids = table_policy(model, dyn, expert)
         starts = dyn.sample_starts(n_trajectories, rng, start)
         out = rollout(dyn, act_ids, starts, rng, dyn.episode_limit(max_steps), float(epsilon))
         space = FactoredSpace(model.sizes)
@@ -462,9 +439,8 @@ def collect(
         )
     else:
         stepper.check(seed=int(rng.integers(2**31 - 1)))
-        out = _collect_by_steps(
-            stepper, checked_expert(expert, model), n_trajectories, rng, epsilon
-        )
+        expert = checked_expert(expert, model)
+        out = collect_by_steps(stepper, expert, n_trajectories, rng, epsilon)
     if warn and identical_trajectories(out["states"], out["actions"], out["episode"]):
         warnings.warn(
             f"all {n_trajectories} trajectories are identical, so the data covers one path "
@@ -487,53 +463,6 @@ def collect(
         + ">",
     )
     return label_failures(data)
-
-
-def require_table_or_expert(model: FactoredModel, has_expert: bool, start: str) -> None:
-    """What an environment without a ``P`` table cannot do: refused before any work.
-
-    Without ``P`` there is no optimal expert to compute (the user's expert is
-    needed) and no list of the states an episode can be in (``start="uniform"``
-    cannot start there).
-
-    Raises
-    ------
-    ConfigError
-    """
-    if not has_expert:
-        raise ConfigError(
-            f"{model.source}: [model] env {model.env!r} has no transition table P, so there is "
-            "no optimal expert to compute; pass your own: --expert package.module:function "
-            "(Python: expert=...), a function state -> action on the value indices"
-        )
-    if start == "uniform":
-        raise ConfigError(
-            f"{model.source}: start 'uniform' needs the environment's transition table P (to "
-            f"know the states an episode can be in and to start there); [model] env "
-            f"{model.env!r} has none: use start 'reset' (--start reset)"
-        )
-
-
-def _collect_by_steps(stepper, expert, n: int, rng: np.random.Generator, epsilon: float) -> dict:
-    """Expert episodes stepped by ``env.step``, each reset with its own seed drawn from ``rng``."""
-    seeds = rng.integers(0, 2**31 - 1, size=int(n))
-    n_actions = stepper.model.n_actions
-    explore = [np.random.default_rng([int(s), 1]) for s in seeds] if epsilon > 0 else None
-
-    def act(states, episodes, steps):
-        a = expert.act_batch(states)
-        if explore is None:
-            return a
-        gens = [explore[e] for e in episodes.tolist()]
-        drawn = np.array([g.random() < epsilon for g in gens], dtype=bool)
-        for j in np.flatnonzero(drawn):
-            a[j] = gens[j].integers(n_actions)
-        return a, drawn
-
-    out = stepper.rollout(act, seeds)
-    if epsilon > 0:
-        out["explored"] = out["flags"].astype(bool)
-    return out
 
 
 def identical_trajectories(states, actions, episode) -> bool:
