@@ -77,7 +77,6 @@ def _runners(b):
             lambda **kw: fr.check_consistency(m, d, ["xy"], warn=False, **kw),
         ),
         "learn_dbn": (fr.learn_dbn, lambda **kw: fr.learn_dbn(m, d, **kw)),
-        "failure_steps": (fr.failure_steps, lambda **kw: fr.failure_steps(d, **kw)),
         "check_policy": (
             fr.check_policy,
             lambda **kw: fr.check_policy(fr.ImitationPolicy(seed=0).fit(d), m, **kw),
@@ -120,7 +119,6 @@ NOT_FUZZED = {
     "LearnedEdge": "a result, built by learn_dbn",
     "RecoverySolution": "a result, built by RecoveryMDP.solve and load_solution",
     "PolicyCheck": "a result, built by check_policy",
-    "FailureRule": "built from a model file's [failure] table (the model-file fuzzer)",
     "Policy": "a protocol",
     "REQUEST": "a constant",
     "__version__": "a constant",
