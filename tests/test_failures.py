@@ -70,6 +70,23 @@ def test_declared_rules_combine_with_or(table, rewards, terminated, expected):
     assert rule.flags(np.array(rewards, float), np.array(terminated)).tolist() == expected
 
 
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"reward_below": "low"}, "reward_below must be a finite number or None; got str 'low'"),
+        ({"end_reward_below": float("nan")}, "end_reward_below must be a finite number"),
+        ({"reward_below": True}, "reward_below must be a finite number or None; got bool"),
+        ({"every_end": 1}, "every_end must be True or False; got int 1"),
+    ],
+    ids=["text", "nan", "boolean", "every-end-number"],
+)
+def test_a_rule_built_in_python_is_checked(kwargs, match):
+    from factored_reco.exceptions import ParameterError
+
+    with pytest.raises(ParameterError, match=match):
+        FailureRule(**kwargs)
+
+
 def test_the_table_round_trips_through_the_model_file(tmp_path):
     model = _cliff(failure={"reward_below": -50.0, "every_end": True})
     path = model.save(tmp_path / "cliff.toml")

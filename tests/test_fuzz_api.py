@@ -100,6 +100,9 @@ def _runners(b):
         "Variable": (fr.Variable, lambda **kw: fr.Variable("v", low=0.0, high=1.0, **kw)),
         "FactoredSpace": (fr.FactoredSpace, None),  # by its own oracle below
         "Dataset": (fr.Dataset, None),  # the bad-input corpus and test_fuzz's data sets
+        # no numeric defaults to fuzz: their checks are tests/test_failures.py's
+        "FailureRule": (fr.FailureRule, lambda **kw: fr.FailureRule(**kw).flags(None, None)),
+        "failure_steps": (fr.failure_steps, lambda **kw: fr.failure_steps(d, **kw)),
     }
 
 

@@ -93,6 +93,14 @@ def failure_steps(data, *, best_end: float | None = None) -> np.ndarray:
     -------
     ndarray of bool, shape (T,)
     """
+    if best_end is not None and (
+        isinstance(best_end, bool)
+        or not isinstance(best_end, (int, float, np.number))
+        or not np.isfinite(best_end)
+    ):
+        from factored_reco.exceptions import ParameterError
+
+        raise ParameterError(f"best_end must be a finite number or None; got {best_end!r}")
     if data.failed is not None:
         return np.array(data.failed, dtype=bool)
     rule = data.model.failure

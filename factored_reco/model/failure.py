@@ -73,6 +73,27 @@ class FailureRule:
     end_reward_below: float | None = None
     every_end: bool = False
 
+    def __post_init__(self):
+        from factored_reco.exceptions import ParameterError
+
+        for name in ("reward_below", "end_reward_below"):
+            v = getattr(self, name)
+            if v is None:
+                continue
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.number)):
+                raise ParameterError(
+                    f"{name} must be a finite number or None; got {type(v).__name__} {v!r}"
+                )
+            if not math.isfinite(float(v)):
+                raise ParameterError(f"{name} must be a finite number or None; got {v!r}")
+            object.__setattr__(self, name, float(v))
+        if not isinstance(self.every_end, (bool, np.bool_)):
+            raise ParameterError(
+                f"every_end must be True or False; got {type(self.every_end).__name__} "
+                f"{self.every_end!r}"
+            )
+        object.__setattr__(self, "every_end", bool(self.every_end))
+
     @property
     def fires_on_steps(self) -> bool:
         """Whether a step that does not end the episode can be a failure (``reward_below``)."""
