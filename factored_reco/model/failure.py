@@ -78,19 +78,21 @@ class FailureRule:
     def __post_init__(self):
         for name in ("reward_below", "end_reward_below"):
             v = getattr(self, name)
-            ok = v is None or (
-                isinstance(v, (int, float, np.integer, np.floating))
-                and not isinstance(v, (bool, np.bool_))
-                and bool(np.isfinite(v))
-            )
-            if not ok:
+            if v is None:
+                continue
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.number)):
                 raise ParameterError(
-                    f"FailureRule: {name} must be None or a finite number; got {v!r}"
+                    f"{name} must be a finite number or None; got {type(v).__name__} {v!r}"
                 )
+            if not math.isfinite(float(v)):
+                raise ParameterError(f"{name} must be a finite number or None; got {v!r}")
+            object.__setattr__(self, name, float(v))
         if not isinstance(self.every_end, (bool, np.bool_)):
             raise ParameterError(
-                f"FailureRule: every_end must be true or false; got {self.every_end!r}"
+                f"every_end must be True or False; got {type(self.every_end).__name__} "
+                f"{self.every_end!r}"
             )
+        object.__setattr__(self, "every_end", bool(self.every_end))
 
     @property
     def fires_on_steps(self) -> bool:
