@@ -91,18 +91,19 @@ The report flows from the inputs to its renderings:
   (:class:`~factored_reco.recovery.mdp.RecoveryMDP`), run the checks, search the
   closed variable sets for suggestions and assemble the
   :class:`ConsistencyReport`;
-- ``_checks``: the data-side checks (an abstraction's transitions, the
+- ``_empirical``: the data-side checks (an abstraction's transitions, the
   dropped variables that change, the DBN against the data);
-- ``_stats``: their statistics (homogeneity tests on contingency tables,
+- ``_statistics``: their statistics (homogeneity tests on contingency tables,
   Holm's correction, forward selection);
 - ``_episode_ends``: the failure consistency of an abstraction (conflicts
   and homogeneity tests of the failure outcome across contexts);
-- ``_model``: the data-free report (:func:`check_model`, :class:`ModelReport`)
+- ``_structural``: the data-free report (:func:`check_model`, :class:`ModelReport`)
   and the closed variable sets of the DBN
   (:meth:`DBN.closed_abstractions <factored_reco.model.dbn.DBN.closed_abstractions>`);
-- ``_records``: the records every part returns (violations,
+- ``_results``: the records every part returns (violations,
   :class:`AbstractionCheck`, :class:`Suggestion`) and
   :class:`ConsistencyWarning`;
+- ``_warnings``: the one warning per unsafe or inconsistent abstraction;
 - ``_markdown``: :meth:`ConsistencyReport.to_markdown`;
 - :mod:`factored_reco.consistency.plots`: the grid figures (the paper's
   Figures 2 and 3).
