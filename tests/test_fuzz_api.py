@@ -105,9 +105,6 @@ def _runners(b):
         "failure_steps": (fr.failure_steps, lambda **kw: fr.failure_steps(d, **kw)),
         "FactoredSpace": (fr.FactoredSpace, None),  # by its own oracle below
         "Dataset": (fr.Dataset, None),  # the bad-input corpus and test_fuzz's data sets
-        # no numeric defaults to fuzz: their checks are tests/test_failures.py's
-        "FailureRule": (fr.FailureRule, lambda **kw: fr.FailureRule(**kw).flags(None, None)),
-        "failure_steps": (fr.failure_steps, lambda **kw: fr.failure_steps(d, **kw)),
     }
 
 
