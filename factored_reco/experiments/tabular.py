@@ -67,18 +67,16 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from factored_reco._io import atomic_write_text
-from factored_reco.base import REQUEST
-from factored_reco.consistency import check_abstractions
 from factored_reco.data.user_expert import expert_spec
 from factored_reco.exceptions import ConfigError
 from factored_reco.experiments._inputs import fingerprint
+from factored_reco.experiments._tabular_agents import PEERS, agent_seed, cell_tables, nn_variables
 from factored_reco.experiments._tabular_context import check_task, context
 from factored_reco.experiments._tabular_context import stepper as _stepper
 from factored_reco.experiments.config import ExperimentConfig
@@ -117,9 +115,6 @@ __all__ = [
 
 #: Baseline agents (RECO agents are ``reco_<abstraction>``, ``reco_dynamic`` and ``reco_safe``).
 BASELINES = ("expert", "imitation", "nearest_neighbor", "factored_batch_rl")
-
-#: Peer agents from d3rlpy (the optional extra ``peers``); evaluated only when named in ``agents``.
-PEERS = ("d3rlpy_bc", "d3rlpy_cql", "d3rlpy_bcq")
 
 #: RECO agents that are not ``reco_<abstraction>``: an abstraction may not be named after them.
 RESERVED_AGENTS = ("reco_dynamic", "reco_safe")
@@ -218,7 +213,7 @@ class TabularConfig(ExperimentConfig):
         if len(set(abstractions)) != len(abstractions):
             raise ConfigError(f"abstractions lists an abstraction twice: {list(abstractions)}")
         nn = self.nn_abstraction or _finest(model, abstractions)
-        _nn_variables(model, nn)
+        nn_variables(model, nn)
         # Factored Batch RL plans on the DBN: a model without one leaves it out
         baselines = [b for b in BASELINES if b != "factored_batch_rl" or model.dbn is not None]
         if model.dbn is None and "factored_batch_rl" in self.agents:
@@ -266,14 +261,6 @@ def _finest(model, abstractions) -> str:
     return abstractions[int(np.argmax(sizes))]
 
 
-def _nn_variables(model, spec: str) -> tuple[str, ...]:
-    """Variables of ``nn_abstraction``: a declared name, a variable, or names joined by ``+``/``,``."""
-    if spec in model.abstractions or spec in model.variable_names:
-        return model.abstraction(spec)
-    parts = [p.strip() for p in spec.replace(",", "+").split("+") if p.strip()]
-    return model.abstraction(parts if len(parts) > 1 else spec)
-
-
 #: The reduced grid of ``--quick`` (and ``make demo``): 6 sizes x 30 trials.
 QUICK = {"trajectories": (1, 10, 20, 50, 80, 150), "trials": 30, "quick": True}
 
@@ -296,17 +283,6 @@ def _context(model_name: str, allow_env_module: tuple[str, ...] = (), expert: st
     return context(model_name, tuple(allow_env_module), expert)
 
 
-def agent_seed(roll_seed: np.random.SeedSequence, agent: str) -> np.random.SeedSequence:
-    """The rollout seed of one agent in a cell: a child of the cell's keyed by the agent's name.
-
-    Keyed by name (CRC-32), not position, so an agent's numbers do not depend
-    on which other agents are evaluated.
-    """
-    return np.random.SeedSequence(
-        roll_seed.entropy, spawn_key=roll_seed.spawn_key + (zlib.crc32(agent.encode()),)
-    )
-
-
 def cell_inputs(cfg: TabularConfig, n_trajectories: int, trial: int):
     """The expert data set, the test start states and the rollout seed of cell ``(n, trial)``.
 
@@ -323,10 +299,17 @@ def cell_inputs(cfg: TabularConfig, n_trajectories: int, trial: int):
     roll_seed : numpy.random.SeedSequence
         Parent of the agents' rollout seeds (see :func:`agent_seed`).
     """
+    cfg = cfg.validate()
+    return _cell_inputs(
+        cfg, _context(cfg.model, cfg.allow_env_module, cfg.expert), n_trajectories, trial
+    )
+
+
+def _cell_inputs(cfg: TabularConfig, ctx, n_trajectories: int, trial: int):
+    """:func:`cell_inputs` of a validated configuration and its context."""
     from factored_reco.data.collection import collect
 
-    cfg = cfg.validate()
-    model, dyn, expert, _, _ = _context(cfg.model, cfg.allow_env_module, cfg.expert)
+    model, dyn, expert = ctx[:3]
     data_ss, start_ss, roll_ss = task_seed(cfg.seed, n_trajectories, trial).spawn(3)
     env = dyn if dyn is not None else _stepper(cfg.model, cfg.allow_env_module, cfg.max_steps)
     data = collect(
@@ -442,17 +425,6 @@ def failure_outcomes(cfg: TabularConfig) -> np.ndarray | None:
     return np.asarray(judge(dyn.rewards, dyn.terminated), dtype=bool).reshape(dyn.rewards.shape)
 
 
-def _fbrl_class():
-    try:
-        from factored_reco.baselines.factored_batch_rl import FactoredBatchRL
-    except ImportError as exc:
-        raise ConfigError(
-            f"agent 'factored_batch_rl' needs factored_reco.baselines.factored_batch_rl ({exc}); "
-            "leave it out with --set agents=..."
-        ) from None
-    return FactoredBatchRL
-
-
 def run_cell_tables(
     cfg: TabularConfig, data, expert_actions=None, roll_seed=None
 ) -> dict[str, PolicyTable]:
@@ -462,125 +434,23 @@ def run_cell_tables(
     ``{agent name: PolicyTable}`` in ``cfg.agents`` order. ``roll_seed`` (the
     cell's rollout seed) seeds the d3rlpy agents' training (default: seed 0).
     """
-    from factored_reco.agents.imitation import ImitationPolicy
-    from factored_reco.agents.reco import RecoAgent
-
     cfg = cfg.validate()
-    model, dyn, expert, ids, states = _context(cfg.model, cfg.allow_env_module, cfg.expert)
-    if expert_actions is not None:
-        sup = np.asarray(expert_actions)
-    elif dyn is not None:
-        sup = expert.actions_
-    else:  # asked as the episodes run (rollout_env_tables): a placeholder in the tables
-        sup = np.zeros(len(ids), dtype=np.int64)
-    S, A = len(ids), model.n_actions
-    imit = ImitationPolicy(greedy=cfg.greedy_imitation).fit(data)
-    sd = data.visited_ids
-    in_sd = np.zeros(S, dtype=bool)
-    in_sd[sd] = True
-    imit_probs = imit.action_probabilities(states)[:, :A]  # the policy protocol; REQUEST dropped
-
-    def recovering(actions, requested) -> PolicyTable:
-        """Imitation on S_D, the given deterministic actions elsewhere, the expert on requests."""
-        probs = imit_probs.copy()
-        out = ~in_sd & ~requested
-        probs[out] = 0.0
-        probs[np.flatnonzero(out), actions[out]] = 1.0
-        return PolicyTable.supervised(probs, requested, sup)
-
-    def reco_table(solutions) -> PolicyTable:
-        """Dynamic RECO (``RecoAgent.decide_batch``) with these solutions, coarsest first."""
-        acts = np.zeros(S, dtype=np.int64)
-        todo = ~in_sd
-        for sol in solutions:
-            pol = sol.by_ground_id("policy_table")
-            take = todo & (pol != REQUEST)
-            acts[take] = pol[take]
-            todo &= ~take
-        return recovering(acts, todo)
-
-    reco = None
-    if any(a.startswith("reco_") for a in cfg.agents):
-        # the recovery MDPs of every configured abstraction, solved once per cell and
-        # shared by reco_<abstraction>, reco_dynamic and the consistency check of reco_safe
-        reco = RecoAgent(
-            model,
-            data,
-            abstractions=list(cfg.abstractions),
-            gamma=cfg.gamma_o,
-            greedy=cfg.greedy_imitation,
-        )
-    tables: dict[str, PolicyTable] = {}
-    for name in cfg.agents:
-        if name == "expert":
-            # without P, the expert itself acts as the episodes run (rollout_env_tables: None)
-            tables[name] = None if dyn is None else PolicyTable.from_actions(expert.actions_, A)
-        elif name == "imitation":
-            tables[name] = PolicyTable.supervised(imit_probs, ~in_sd, sup)
-        elif name == "nearest_neighbor":
-            from factored_reco.baselines.nearest_neighbor import NearestNeighborPolicy
-
-            nn = NearestNeighborPolicy(model, _nn_variables(model, cfg.nn_abstraction)).fit(data)
-            tables[name] = PolicyTable(
-                nn.action_probabilities(ids=ids)[:, :A], np.zeros(S, dtype=bool)
-            )
-        elif name == "factored_batch_rl":
-            fbrl = _fbrl_class()(model, gamma=cfg.fbrl_gamma, unseen=cfg.fbrl_unseen).fit(data)
-            tables[name] = PolicyTable.from_actions(fbrl.act_ids(ids), A)
-        elif name == "reco_dynamic":
-            tables[name] = reco_table(reco.solutions_)
-        elif name == "reco_safe":
-            tables[name] = reco_table(_safe_solutions(cfg, model, data, reco))
-        elif name in PEERS:
-            from factored_reco.baselines.peers import PEER_AGENTS, D3rlpyPolicy
-
-            seed = 0 if roll_seed is None else int(agent_seed(roll_seed, name).generate_state(1)[0])
-            peer = D3rlpyPolicy(
-                model, PEER_AGENTS[name], n_steps=cfg.peer_steps or None, seed=seed
-            ).fit(data)
-            tables[name] = PolicyTable.from_actions(peer.act_ids(ids), A)
-        else:  # reco_<abstraction>: Definition 3 with that abstraction's recovery solution
-            variables = model.abstraction(name[len("reco_") :])
-            sol = next(s for s in reco.solutions_ if s.mdp.variables == variables)
-            pol = sol.by_ground_id("policy_table").astype(np.int64)
-            requested = ~in_sd & (pol == REQUEST)
-            tables[name] = recovering(np.where(pol == REQUEST, 0, pol), requested)
-    return tables
-
-
-def _safe_solutions(cfg: TabularConfig, model, data, reco) -> list:
-    """The recovery solutions of Safe Dynamic RECO (``RecoAgent(..., abstractions="safe")``).
-
-    The configured abstractions that :func:`~factored_reco.consistency.check_abstractions`
-    calls safe on this data, coarsest first, with the solutions ``reco`` (Dynamic
-    RECO over the same abstractions) already holds; when none is safe, the full
-    state (every variable), which recovers nothing: imitation with requests.
-    """
-    from factored_reco.recovery.mdp import RecoveryMDP
-
-    given = {tuple(s.mdp.variables): s for s in reco.solutions_}
-    checks = check_abstractions(
-        model, data, list(cfg.abstractions), gamma=cfg.gamma_o, solutions=given
-    )
-    safe = [c.solution for c in checks.values() if c.safe]
-    if not safe:
-        return [RecoveryMDP.build(model, data, list(model.variable_names)).solve(cfg.gamma_o)]
-    # coarsest first; Python's sort is stable, so ties keep the configured order
-    return sorted(safe, key=lambda s: -s.mdp.n_abstract)
+    ctx = _context(cfg.model, cfg.allow_env_module, cfg.expert)
+    return cell_tables(cfg, ctx, data, expert_actions, roll_seed)
 
 
 def _run_task(config: dict, task: dict) -> list[dict]:
     """One task: the cells ``(n, trial)`` for ``trial`` in ``[trial_start, trial_stop)``."""
-    cfg = TabularConfig(**config)
-    model, dyn, expert = _context(cfg.model, cfg.allow_env_module, cfg.expert)[:3]
+    cfg = TabularConfig(**config).validate()  # once per task: its cells share the result
+    ctx = _context(cfg.model, cfg.allow_env_module, cfg.expert)
+    model, dyn, expert = ctx[:3]
     n = int(task["n_trajectories"])
     E = cfg.episodes
     trials = range(int(task["trial_start"]), int(task["trial_stop"]))
     tables, starts, tix, keys, cells = [], [], [], [], []
     for trial in trials:
-        data, st, roll_ss = cell_inputs(cfg, n, trial)
-        cell_tables = run_cell_tables(cfg, data, roll_seed=roll_ss)
-        for name, table in cell_tables.items():
+        data, st, roll_ss = _cell_inputs(cfg, ctx, n, trial)
+        for name, table in cell_tables(cfg, ctx, data, roll_seed=roll_ss).items():
             tix.append(np.full(E, len(tables)))
             tables.append(table)
             starts.append(st)

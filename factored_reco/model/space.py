@@ -92,7 +92,9 @@ def _weighted_columns(states, columns, multipliers) -> np.ndarray:
 
 def _as_sizes(sizes) -> np.ndarray:
     """Domain sizes as int64: integers >= 1 (integral floats accepted), a 1-D sequence."""
-    found = repr(sizes) if len(repr(sizes)) <= 80 else repr(sizes)[:77] + "..."
+    if isinstance(sizes, np.ndarray) and sizes.dtype == np.int64 and sizes.ndim == 1:
+        if sizes.size == 0 or sizes.min() >= 1:  # already checked sizes (the common case)
+            return sizes.copy()
     try:
         arr = np.asarray(sizes)
     except (ValueError, TypeError):
@@ -107,6 +109,8 @@ def _as_sizes(sizes) -> np.ndarray:
     if ok:
         ok = bool(np.all(arr >= 1)) and (arr.dtype.kind != "f" or bool(np.all(arr < 2**62)))
     if not ok:
+        found = repr(sizes)
+        found = found if len(found) <= 80 else found[:77] + "..."
         raise ParameterError(f"sizes must be a 1-D sequence of integers >= 1; got {found}")
     return arr.astype(np.int64)
 

@@ -493,6 +493,11 @@ def _transition_matrices(abstract: AbstractData, n_actions: int, ends=()) -> tup
     return transitions, deterministic
 
 
+#: Tables at most this big are not checked against the available memory (reading it costs
+#: more than solving a small MDP; a process that cannot allocate 16 MiB fails anyway).
+_ALWAYS_FITS = 16 * 2**20
+
+
 def _check_capacity(model: FactoredModel, variables: tuple[str, ...]) -> None:
     """Refuse, before allocating, a recovery MDP whose ``(s_bar, context)`` tables do not fit."""
 
@@ -500,6 +505,8 @@ def _check_capacity(model: FactoredModel, variables: tuple[str, ...]) -> None:
     n_abstract = model.abstract_size(list(variables))
     per_action = n_abstract * model.n_actions * BYTES_PER_ABSTRACT_ACTION
     need = n_states * BYTES_PER_GROUND_STATE + per_action
+    if need <= _ALWAYS_FITS:
+        return
     room = available_memory()
     if room is None or need <= room:
         return
