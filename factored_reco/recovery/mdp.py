@@ -64,7 +64,11 @@ from factored_reco.data.failures import failure_steps
 from factored_reco.exceptions import CapacityError, ConfigError, ConvergenceWarning, ParameterError
 from factored_reco.model.factored_model import FactoredModel, load_model, require_same_model
 from factored_reco.recovery.solution_io import read_solution, write_solution
-from factored_reco.recovery.solve import _deterministic_recovery, _stochastic_recovery
+from factored_reco.recovery.solve import (
+    _deterministic_recovery,
+    _deterministic_successors,
+    _stochastic_recovery,
+)
 from factored_reco.solvers import values_from_distances
 
 __all__ = ["RecoveryMDP", "RecoverySolution", "REQUEST"]
@@ -149,7 +153,8 @@ class RecoveryMDP:
         self.variables = abstract.variables
         self.index = abstract.index
         self.goal = goal
-        self.transitions = transitions
+        self._transitions = transitions
+        self._moves = None  # (s_bar, a, s_bar', prob) of build: transitions made on first use
         self.deterministic = deterministic
         # N(s_bar, a) by one bincount (abstract.action_counts() without np.add.at)
         n_act = abstract.n_actions
@@ -198,12 +203,31 @@ class RecoveryMDP:
         n = abstract.n_abstract
         # an action that always ends the episode moves to z: no transitions, never relevant
         ends = always_ending(model)
-        transitions, deterministic = _transition_matrices(abstract, model.n_actions, ends)
+        *moves, deterministic = abstract.recovery_transitions(exclude=ends)
         goal = np.zeros((n, abstract.index.n_context), dtype=bool)
         sd = data.visited_ids
         sb, ctx = abstract.index.split_ids(sd)
         goal[sb, ctx] = True
-        return cls(model, abstract, goal, transitions, deterministic)
+        mdp = cls(model, abstract, goal, None, deterministic)
+        mdp._moves = tuple(moves)
+        return mdp
+
+    @property
+    def transitions(self) -> list:
+        """One CSR matrix per action (see the class attributes; made on first access)."""
+        if self._transitions is None:
+            self._transitions = _matrices_of(self._moves, self.n_abstract, self.model.n_actions)
+        return self._transitions
+
+    def _successors(self) -> np.ndarray:
+        """``succ[a, s_bar]``: the one successor of deterministic data; ``n_abstract`` when none or a self-loop."""
+        n = self.n_abstract
+        if self._moves is None:
+            return _deterministic_successors(self.transitions, n)
+        s, a, s2, _ = self._moves
+        succ = np.full((self.model.n_actions, n), n, dtype=np.int32)
+        succ[a, s] = np.where(s2 == s, n, s2)
+        return succ
 
     @property
     def n_abstract(self) -> int:
@@ -285,7 +309,9 @@ class RecoveryMDP:
         if use_bfs:
             # exact: one bit-parallel reverse BFS gives d, V = gamma ** d and, per pair,
             # the most preferred action that reaches a state one step closer to S_D
-            distance, policy = _deterministic_recovery(self.transitions, self.goal, priority, dtype)
+            distance, policy = _deterministic_recovery(
+                None, self.goal, priority, dtype, succ=self._successors()
+            )
             values = None  # gamma ** d, computed on first access
         else:
             # exact reachability first, then value iteration on the rows that can reach
@@ -464,17 +490,17 @@ BYTES_PER_GROUND_STATE = 8 + 4 + 1 + 1 + 16
 BYTES_PER_ABSTRACT_ACTION = 8 + 8 + 8 + 8 + 4
 
 
-def _transition_matrices(abstract: AbstractData, n_actions: int, ends=()) -> tuple[list, bool]:
-    """One CSR matrix per action of the recovery MDP (failures absorbing), and whether it is deterministic.
+def _matrices_of(moves, n: int, n_actions: int) -> list:
+    """One CSR matrix per action of the recovery MDP (failures absorbing), from its moves.
 
-    ``transitions[a][s_bar, s_bar']`` is :meth:`AbstractData.recovery_transitions`'
-    probability; a row sums to less than one where some of its transitions were
-    failures (the rest is the move to the value-0 sink), and is all zeros
-    where ``(s_bar, a)`` was never seen or always failed. The actions ``ends``
-    (declared to always end the episode) get empty matrices.
+    ``moves`` is ``(s_bar, a, s_bar', prob)`` of :meth:`AbstractData.recovery_transitions`
+    (sorted by action); ``transitions[a][s_bar, s_bar']`` is its probability. A
+    row sums to less than one where some of its transitions were failures (the
+    rest is the move to the value-0 sink), and is all zeros where ``(s_bar,
+    a)`` was never seen or always failed (and for the actions declared to
+    always end the episode, left out of the moves).
     """
-    n = abstract.n_abstract
-    s, a, s2, prob, deterministic = abstract.recovery_transitions(exclude=ends)
+    s, a, s2, prob = moves
     # sorted by action: one slice per action (O(T + A), not O(T * A)), and one shared
     # empty matrix for every action the data never took (or whose moves all failed)
     bounds = np.searchsorted(a, np.arange(n_actions + 1))
@@ -490,7 +516,7 @@ def _transition_matrices(abstract: AbstractData, n_actions: int, ends=()) -> tup
         indptr = np.zeros(n + 1, dtype=s2.dtype)
         np.cumsum(np.bincount(s[lo:hi], minlength=n), out=indptr[1:])
         transitions.append(sp.csr_matrix((prob[lo:hi], s2[lo:hi], indptr), shape=(n, n)))
-    return transitions, deterministic
+    return transitions
 
 
 #: Tables at most this big are not checked against the available memory (reading it costs

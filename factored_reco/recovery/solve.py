@@ -69,11 +69,18 @@ def _distance_dtype(levels: int):
     return np.int16 if levels < np.iinfo(np.int16).max - 1 else np.int32
 
 
+#: The dense search (:func:`_dense_deterministic_recovery`) serves deterministic problems with
+#: ``n_abstract ** 2 * n_context * n_actions`` at most this (its worst case, one level per
+#: abstract state, costs that many element operations; a few milliseconds).
+DENSE_MAX_WORK = 2**22
+
+
 def _deterministic_successors(transitions: Sequence, n: int) -> np.ndarray:
     """``succ[a, s]``: the one successor of ``(s, a)``; ``n`` when unseen or a self-loop."""
     succ = np.full((len(transitions), n), n, dtype=np.int32)
     for a, P in enumerate(transitions):
-        P = sp.csr_matrix(P)
+        if not sp.isspmatrix_csr(P):
+            P = sp.csr_matrix(P)
         rows = np.flatnonzero(np.diff(P.indptr))
         succ[a, rows] = P.indices[P.indptr[rows]]
     succ[succ == np.arange(n, dtype=np.int32)] = n  # a self-loop never brings S_D closer
@@ -86,6 +93,7 @@ def _deterministic_recovery(
     priority: np.ndarray,
     policy_dtype,
     engine: str = "auto",
+    succ: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Exact distances ``d`` and policy of a deterministic recovery MDP (values are ``gamma ** d``).
 
@@ -94,10 +102,16 @@ def _deterministic_recovery(
     closer. Returns ``(distance, policy)`` over ``goal``'s shape;
     :func:`values_from_distances` turns ``d`` into the values. ``engine``
     (one of :data:`ENGINES`): the compiled search of
-    :mod:`factored_reco.recovery._bfs_kernel` or the numpy one, bit for bit the same.
+    :mod:`factored_reco.recovery._bfs_kernel` or the numpy one, bit for bit the same;
+    ``"auto"`` takes :func:`_dense_deterministic_recovery` on small problems.
+    ``succ``: the successor table of ``transitions``
+    (:func:`_deterministic_successors`), when the caller has it.
     """
     n, m = goal.shape
-    succ = _deterministic_successors(transitions, n)
+    if succ is None:
+        succ = _deterministic_successors(transitions, n)
+    if engine == "auto" and n * n * m * len(succ) <= DENSE_MAX_WORK:
+        return _dense_deterministic_recovery(succ, goal, priority, policy_dtype)
     if _compiled(engine, n * m):
         bfs = _jit.kernel("recovery._bfs_kernel")
         with _jit.compiling():
@@ -123,6 +137,48 @@ def _deterministic_recovery(
         ppart = ppart.astype(policy_dtype)
     ppart -= 1  # 0 (no action: S_D or out of reach) becomes REQUEST = -1
     return distance, reach.scatter(ppart, -1, policy_dtype)
+
+
+def _dense_deterministic_recovery(
+    succ: np.ndarray, goal: np.ndarray, priority: np.ndarray, policy_dtype
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_deterministic_recovery` of a small problem, by level-synchronous BFS on dense arrays.
+
+    ``succ[a, s]`` is the successor of ``(s, a)`` (``n``: none or a
+    self-loop). Level ``k + 1`` is every unreached pair with a successor at
+    level ``k``: one gather of the ``(n_actions, n, m)`` successor distances
+    per level, where the bit-parallel search pays a fixed set-up that
+    dominates small problems. The policy of a pair at distance ``d > 0`` is
+    the first action in ``priority`` order whose successor is at ``d - 1``.
+    The same distances (and dtype), and the same policy, as the searches of
+    :func:`_deterministic_recovery`.
+    """
+    n, m = goal.shape
+    dist = np.full((n + 1, m), -1, dtype=np.int32)  # row n: no successor, never reached
+    inner = dist[:n]
+    inner[goal] = 0
+    levels = 0
+    if goal.any():
+        idx = succ.astype(np.intp)
+        while True:
+            at = dist[idx] == levels  # (A, n, m): the successor is at the frontier
+            new = at.any(axis=0)
+            new &= inner < 0
+            if not new.any():
+                break
+            levels += 1
+            inner[new] = levels
+        target = inner - 1  # a successor one step closer; -1 (no match) on S_D
+        closer = dist[idx] == target[None]  # (A, n, m)
+        closer &= (inner > 0)[None]
+        # in each row's preference order: ordered[r, s] = closer[priority[s, r], s]
+        ordered = closer[priority.T.astype(np.intp), np.arange(n)[None, :]]
+        first = ordered.argmax(axis=0)  # (n, m): the first preferred rank that is closer
+        policy = np.take_along_axis(priority, first, axis=1).astype(policy_dtype)
+        policy[~ordered.any(axis=0)] = -1
+    else:
+        policy = np.full((n, m), -1, dtype=policy_dtype)
+    return inner.astype(_distance_dtype(levels)), policy
 
 
 def _support_reach(transitions: Sequence, goal: np.ndarray, engine: str = "auto") -> np.ndarray:
