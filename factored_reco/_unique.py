@@ -23,9 +23,12 @@ import numpy as np
 
 __all__ = ["unique"]
 
-#: Count over a value range up to this many times the array's length (at least 2^22 values).
+#: Count over a value range up to this many times the array's length (at least 2^22 values,
+#: or :data:`_SMALL_FACTOR` times the length for short arrays: counting a range walks all of it,
+#: where sorting a few thousand values costs microseconds).
 _DENSE_FACTOR = 2
 _DENSE_MIN = 1 << 22
+_SMALL_FACTOR = 32
 
 
 def unique(x, return_inverse: bool = False, return_counts: bool = False):
@@ -59,7 +62,7 @@ def unique(x, return_inverse: bool = False, return_counts: bool = False):
     flat = a.ravel()
     lo, hi = int(flat.min()), int(flat.max())
     span = hi - lo + 1
-    if span <= max(_DENSE_MIN, _DENSE_FACTOR * flat.size):
+    if span <= max(min(_DENSE_MIN, _SMALL_FACTOR * flat.size), _DENSE_FACTOR * flat.size):
         if lo == 0:
             shifted = flat.astype(np.intp, copy=False)
         elif a.dtype == np.uint64:  # no wider type: subtract in it (the span is small)

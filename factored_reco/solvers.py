@@ -83,8 +83,48 @@ class ValueIterationResult:
 _STACKED_VI_ENTRIES = 1 << 22
 
 
+try:  # scipy's own kernels of CSR @ vector and CSR @ matrix, called without its per-call checks
+    from scipy.sparse._sparsetools import csr_matvec as _CSR_MATVEC
+    from scipy.sparse._sparsetools import csr_matvecs as _CSR_MATVECS
+except ImportError:  # a scipy without them: its product
+    _CSR_MATVEC = _CSR_MATVECS = None
+
+
+def _product(P, X: np.ndarray) -> np.ndarray:
+    """``P @ X`` for a float64 CSR matrix and a float64 vector or C-ordered matrix.
+
+    The kernel scipy's product runs (``csr_matvec``, ``csr_matvecs``) on a
+    zeroed result, so the same sums in the same order, bit for bit, without
+    the checks scipy repeats on every call (which dominate small problems);
+    scipy's product for anything else.
+    """
+    if (
+        _CSR_MATVEC is not None
+        and X.dtype == np.float64
+        and X.ndim in (1, 2)
+        and X.flags.c_contiguous
+        and P.format == "csr"
+        and P.dtype == np.float64
+    ):
+        M, N = P.shape
+        if X.shape[0] == N:
+            try:
+                if X.ndim == 1:
+                    out = np.zeros(M)
+                    _CSR_MATVEC(M, N, P.indptr, P.indices, P.data, X, out)
+                else:
+                    out = np.zeros((M, X.shape[1]))
+                    _CSR_MATVECS(
+                        M, N, X.shape[1], P.indptr, P.indices, P.data, X.ravel(), out.ravel()
+                    )
+                return out
+            except (TypeError, ValueError):  # index or value types the kernel does not take
+                pass
+    return P @ X
+
+
 def _as_csr_list(transitions) -> list[sp.csr_matrix]:
-    mats = [sp.csr_matrix(P) for P in transitions]
+    mats = [P if sp.isspmatrix_csr(P) else sp.csr_matrix(P) for P in transitions]
     if not mats:
         raise ParameterError("transitions must hold one matrix per action; got none")
     n = mats[0].shape[0]
@@ -186,7 +226,7 @@ def value_iteration(
         qshape = (len(mats),) + shape
 
         def sweep(V, new):
-            Q = (stacked @ V).reshape(qshape)
+            Q = _product(stacked, V).reshape(qshape)
             Q *= gamma
             if R is not None:
                 Q += R
@@ -198,7 +238,7 @@ def value_iteration(
         def sweep(V, new):
             nonlocal q  # the in-place operators below rebind it to itself
             for a, P in enumerate(mats):
-                q[...] = P @ V
+                q[...] = _product(P, V)
                 q *= gamma
                 if R is not None:
                     q += R[a] if R.shape[0] > 1 else R[0]
@@ -374,7 +414,7 @@ def _greedy(mats, V, gamma, R, rank, tie_tol, dtype=np.int64) -> tuple[np.ndarra
     tie = np.empty(shape, dtype=bool)
     lim = np.empty(shape)
     for a, P in enumerate(mats):
-        q = P @ V
+        q = _product(P, V)
         q *= gamma
         if R is not None:
             q += R[a] if R.shape[0] > 1 else R[0]

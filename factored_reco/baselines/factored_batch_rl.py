@@ -394,15 +394,14 @@ class FactoredBatchRL(BasePolicy):
                 groups.setdefault(st.var_sets[a][v], []).append(a)
             for j, group in groups.items():
                 ps = st.parent_sets[j]
-                if len(group) == A:
-                    counts = _count(acts, cfg(j), N[:, v], A, ps.n_configs, var.size)
-                else:
-                    rows = np.isin(acts, group)
-                    counts = _count(acts[rows], cfg(j)[rows], N[rows, v], A, ps.n_configs, var.size)
+                # every row counted under its own action: the slices of the group's actions
+                # are the counts of their rows alone
+                counts = _count(acts, cfg(j), N[:, v], A, ps.n_configs, var.size)
                 probs = _normalize(counts, prior)
+                totals = counts.sum(axis=2)
                 for a in group:
                     cpds[model.actions[a]][var.name] = probs[a]
-                    var_totals[a][v] = counts[a].sum(axis=1)
+                    var_totals[a][v] = totals[a]
         self.cpds_ = cpds
         self._var_totals = var_totals
 
@@ -488,6 +487,7 @@ class FactoredBatchRL(BasePolicy):
 
     # ----------------------------------------------------------------- tables
     def _build_tables(self, st: _Structure) -> None:
+        """The ground matrices and rewards, every action at once (one expansion per variable)."""
         model = self.model
         S = st.space.n
         A = model.n_actions
@@ -495,24 +495,25 @@ class FactoredBatchRL(BasePolicy):
         mult = st.space.multipliers
         r_cfg = st.parent_sets[st.reward_set].state_configs
         t_cfg = st.parent_sets[st.terminal_set].state_configs
-        rewards = np.empty((A, S))
         unseen = np.zeros((A, S), dtype=bool)
-        transitions = []
-        # entries per row before expansion, to refuse what would not fit in memory
-        plans = []
-        total_entries = 0.0
-        for a, aname in enumerate(model.actions):
-            tables, cfgs = [], []
-            width = np.ones(S)
-            for v, var in enumerate(model.variables):
-                c = st.parent_sets[st.var_sets[a][v]].state_configs
-                unseen[a] |= self._var_totals[a][v][c] == 0
-                tables.append(self.cpds_[aname][var.name])
-                cfgs.append(c)
-                width *= np.count_nonzero(tables[-1] > 0, axis=1)[c]
-            keep = ~unseen[a] if pessimistic else np.ones(S, dtype=bool)
-            total_entries += float(width[keep].sum())
-            plans.append((tables, cfgs, keep))
+        # per variable: the CPDs of every action stacked, and the row of every (a, s) in them
+        tables, rows_of = [], []
+        width = np.ones((A, S))  # entries per (a, s) row before expansion
+        for v, var in enumerate(model.variables):
+            table = np.concatenate([self.cpds_[a][var.name] for a in model.actions])
+            counts = np.concatenate([self._var_totals[a][v] for a in range(A)])
+            offset = 0
+            at = np.empty((A, S), dtype=np.int64)
+            for a in range(A):
+                ps = st.parent_sets[st.var_sets[a][v]]
+                at[a] = ps.state_configs + offset
+                offset += ps.n_configs
+            unseen |= counts[at] == 0
+            width *= np.count_nonzero(table > 0, axis=1)[at]
+            tables.append(table)
+            rows_of.append(at.ravel())
+        keep = ~unseen if pessimistic else np.ones((A, S), dtype=bool)
+        total_entries = float(width[keep].sum())
         if total_entries > MAX_TRANSITION_ENTRIES:
             hint = (
                 " (unseen='prior' makes every row dense; use unseen='pessimistic')"
@@ -523,32 +524,36 @@ class FactoredBatchRL(BasePolicy):
                 f"{model.source}: FactoredBatchRL would build ground transition matrices with {total_entries:.3g} "
                 f"entries for {S} states and {A} actions; at most {MAX_TRANSITION_ENTRIES:.3g} fit{hint}"
             )
-        for a, (tables, cfgs, keep) in enumerate(plans):
-            rows = np.flatnonzero(keep)
-            cols = np.zeros(len(rows), dtype=np.int64)
-            p = np.ones(len(rows))
-            for v in range(model.n_variables):
-                block = tables[v][cfgs[v][rows]]  # (entries, |v|)
-                i, x = np.nonzero(block)
-                p = p[i] * block[i, x]
-                rows, cols = rows[i], cols[i] + x * mult[v]
-            term = self.terminal_[a][t_cfg]
-            r = self.reward_[a][r_cfg]
-            if pessimistic:
-                term = np.where(self._terminal_totals[a][t_cfg] > 0, term, 0.0)
-                r = np.where(self._reward_totals[a][r_cfg] > 0, r, self.r_min_)
-                r = np.where(unseen[a], self.r_min_ / (1.0 - self.gamma), r)
+        # expand the product of the CPDs over the (a, s) rows kept, variable by variable
+        rows = np.flatnonzero(keep)  # a * S + s, sorted by action then state
+        cols = np.zeros(len(rows), dtype=np.int64)
+        p = np.ones(len(rows))
+        for v in range(model.n_variables):
+            block = tables[v][rows_of[v][rows]]  # (entries, |v|)
+            i, x = np.nonzero(block)
+            p = p[i] * block[i, x]
+            rows, cols = rows[i], cols[i] + x * mult[v]
+        term = self.terminal_[:, t_cfg]
+        r = self.reward_[:, r_cfg]
+        if pessimistic:
+            term = np.where(self._terminal_totals[:, t_cfg] > 0, term, 0.0)
+            r = np.where(self._reward_totals[:, r_cfg] > 0, r, self.r_min_)
+            r = np.where(unseen, self.r_min_ / (1.0 - self.gamma), r)
+        for a, aname in enumerate(model.actions):
             if model.dbn.ends_always(aname):  # declared: this action always ends the episode
-                term = np.ones_like(term)
-            p = p * (1.0 - term[rows])
-            live = p > 0
-            rows, cols, p = rows[live], cols[live], p[live]
+                term[a] = 1.0
+        p = p * (1.0 - term.ravel()[rows])
+        live = p > 0
+        rows, cols, p = rows[live], cols[live], p[live]
+        bounds = np.searchsorted(rows, np.arange(A + 1) * S)
+        transitions = []
+        for a in range(A):
+            lo, hi = bounds[a], bounds[a + 1]
             indptr = np.zeros(S + 1, dtype=np.int64)
-            np.cumsum(np.bincount(rows, minlength=S), out=indptr[1:])
-            transitions.append(sp.csr_matrix((p, cols, indptr), shape=(S, S)))
-            rewards[a] = r
+            np.cumsum(np.bincount(rows[lo:hi] - a * S, minlength=S), out=indptr[1:])
+            transitions.append(sp.csr_matrix((p[lo:hi], cols[lo:hi], indptr), shape=(S, S)))
         self.transitions_ = transitions
-        self.rewards_ = rewards
+        self.rewards_ = np.ascontiguousarray(r, dtype=np.float64)
         self.unseen_ = unseen
         self.space_ = st.space
 
