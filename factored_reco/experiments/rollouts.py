@@ -198,18 +198,40 @@ class RolloutResult:
 
 
 def _stack(tables: Sequence[PolicyTable], n_states: int, n_actions: int):
-    probs = np.stack([t.probs for t in tables]) if tables else np.zeros((0, n_states, n_actions))
-    if probs.shape[1:] != (n_states, n_actions):
-        raise ConfigError(
-            f"policy tables must have shape ({n_states}, {n_actions}); got {probs.shape[1:]}"
-        )
-    request = np.stack([t.request for t in tables]).reshape(-1)
-    probs = probs.reshape(-1, n_actions)
-    cdf = np.cumsum(probs, axis=1)
-    cdf /= cdf[:, -1:]
-    # a deterministic row needs no uniform: its action, or -1 for a stochastic row
-    det = np.where(probs.max(axis=1) >= 1.0, probs.argmax(axis=1), -1).astype(np.int64)
-    return cdf, request, det
+    """The stacked tables as ``(code, request, cdf)``, one row per (table, state).
+
+    ``code[row]`` is the action of a deterministic row, or ``-1 - j`` for a
+    stochastic one, whose normalized cumulative distribution is ``cdf[j]``
+    (only the stochastic rows get one: most rows of most agents hold one
+    action).
+    """
+    codes, requests, cdfs = [], [], []
+    n_sto = 0
+    for t in tables:
+        probs = t.probs
+        if probs.shape != (n_states, n_actions):
+            raise ConfigError(
+                f"policy tables must have shape ({n_states}, {n_actions}); got {probs.shape}"
+            )
+        # a deterministic row needs no uniform: its action; a stochastic one its cdf
+        code = np.argmax(probs, axis=1)
+        sto = np.flatnonzero(probs[np.arange(n_states), code] < 1.0)
+        if len(sto):
+            cdf = np.cumsum(probs[sto], axis=1)
+            cdf /= cdf[:, -1:]
+            code[sto] = -1 - (n_sto + np.arange(len(sto)))
+            n_sto += len(sto)
+            cdfs.append(cdf)
+        if np.shape(t.request) != (n_states,):
+            raise ConfigError(
+                f"policy tables' request flags must have shape ({n_states},); got {np.shape(t.request)}"
+            )
+        codes.append(code)
+        requests.append(t.request)
+    if not tables:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool), np.zeros((0, n_actions))
+    cdf = np.concatenate(cdfs) if cdfs else np.zeros((0, n_actions))
+    return np.concatenate(codes).astype(np.int64, copy=False), np.concatenate(requests), cdf
 
 
 def _checked_inputs(tables, starts, table_index, keys, rng, max_steps: int):
@@ -317,7 +339,7 @@ def rollout_tables(
     S, A, K = dynamics.probs.shape
     starts, tix, keys = _checked_inputs(tables, starts, table_index, keys, rng, max_steps)
     n = len(starts)
-    cdf, request, det = _stack(tables, S, A)
+    code, request, cdf = _stack(tables, S, A)
     if takeover is not None:
         takeover = np.asarray(takeover, dtype=bool)
         if covered is None or supervisor_actions is None or takeover.shape != (len(tables),):
@@ -331,11 +353,16 @@ def rollout_tables(
         sup = np.asarray(supervisor_actions, dtype=np.int64)
         taking = np.zeros(n, dtype=bool)
         tk_live = takeover[tix]
-    nxt = dynamics.next_states.reshape(S * A, K)
-    rew = dynamics.rewards.reshape(S * A, K)
-    term = dynamics.terminated.reshape(S * A, K)
     fail = _failure_table(failure, S, A, K)
-    failures = np.zeros(n, dtype=np.int64)
+    if K == 1:  # one outcome per (s, a): flat look-ups, no draw
+        nxt = dynamics.next_states.reshape(S * A)
+        rew = dynamics.rewards.reshape(S * A)
+        term = dynamics.terminated.reshape(S * A)
+        fail = None if fail is None else fail.reshape(S * A)
+    else:
+        nxt = dynamics.next_states.reshape(S * A, K)
+        rew = dynamics.rewards.reshape(S * A, K)
+        term = dynamics.terminated.reshape(S * A, K)
     outcome_cdf = np.cumsum(dynamics.probs.reshape(S * A, K), axis=1) if K > 1 else None
 
     def uniforms(live_keys, count, t, stream):
@@ -343,8 +370,11 @@ def rollout_tables(
             return rng.random(count)
         return counter_uniforms(live_keys, t, stream)
 
+    # per live episode, in step with `live`: its state, its table's first row, and what it
+    # has collected (totals in the same order as adding them step by step into the outputs)
     returns = np.zeros(n)
     requests = np.zeros(n, dtype=np.int64)
+    failures = np.zeros(n, dtype=np.int64)
     steps = np.full(n, max_steps, dtype=np.int64)
     terminated = np.zeros(n, dtype=bool)
     end_rewards = np.full(n, np.nan)
@@ -352,59 +382,64 @@ def rollout_tables(
     s = starts.copy()
     base = tix * S
     k_live = keys
+    got = np.zeros(n)  # reward so far
+    asked_n = np.zeros(n, dtype=np.int64)  # requests so far
+    failed_n = np.zeros(n, dtype=np.int64)  # failure steps so far
     log: list[tuple] = []
     with np.errstate(over="ignore"):
         for t in range(max_steps):
             if len(live) == 0:
                 break
             row = base + s
-            a = det[row]
+            a = code[row]
             sto = np.flatnonzero(a < 0)
             if len(sto):
                 u = uniforms(None if k_live is None else k_live[sto], len(sto), t, 0)
-                a[sto] = np.minimum((u[:, None] >= cdf[row[sto]]).sum(axis=1), A - 1)
+                a[sto] = np.minimum((u[:, None] >= cdf[-1 - a[sto]]).sum(axis=1), A - 1)
             asked = request[row]
             if takeover is not None:
                 hold = taking & ~cov[row]
                 a[hold] = sup[s[hold]]
                 asked = asked | hold
                 taking = hold | (request[row] & tk_live)
-            requests[live] += asked
+            asked_n += asked
             sa = s * A + a
             if K == 1:
-                k = np.zeros(len(sa), dtype=np.int64)
+                s2, r, done = nxt[sa], rew[sa], term[sa]
+                f = fail[sa] if fail is not None else None
             else:
                 u = uniforms(k_live, len(live), t, 1)
                 k = np.minimum((u[:, None] >= outcome_cdf[sa]).sum(axis=1), K - 1)
-            s2, r, done = nxt[sa, k], rew[sa, k], term[sa, k]
-            returns[live] += r
-            f = fail[sa, k] if fail is not None else np.zeros(len(sa), dtype=bool)
-            failures[live] += f
-            if log_requests:
-                if asked.any():
-                    log.append(
-                        (
-                            live[asked],
-                            s[asked],
-                            a[asked],
-                            s2[asked],
-                            r[asked],
-                            done[asked],
-                            f[asked],
-                        )
-                    )
+                s2, r, done = nxt[sa, k], rew[sa, k], term[sa, k]
+                f = fail[sa, k] if fail is not None else None
+            got += r
+            if f is not None:
+                failed_n += f
+            if log_requests and asked.any():
+                if f is None:
+                    f = np.zeros(len(sa), dtype=bool)
+                log.append(
+                    (live[asked], s[asked], a[asked], s2[asked], r[asked], done[asked], f[asked])
+                )
             if done.any():
-                ended = live[done]
-                steps[ended] = t + 1
-                terminated[ended] = True
-                end_rewards[ended] = r[done]
+                ended = np.flatnonzero(done)
+                out = live[ended]
+                steps[out] = t + 1
+                terminated[out] = True
+                end_rewards[out] = r[ended]
+                returns[out] = got[ended]
+                requests[out] = asked_n[ended]
+                failures[out] = failed_n[ended]
                 keep = ~done
                 live, s2, base = live[keep], s2[keep], base[keep]
+                got, asked_n, failed_n = got[keep], asked_n[keep], failed_n[keep]
                 if k_live is not None:
                     k_live = k_live[keep]
                 if takeover is not None:
                     taking, tk_live = taking[keep], tk_live[keep]
             s = s2
+    # the episodes cut by the cap
+    returns[live], requests[live], failures[live] = got, asked_n, failed_n
     request_log = _request_log(log) if log_requests else None
     return RolloutResult(returns, requests, steps, terminated, end_rewards, request_log, failures)
 
@@ -456,7 +491,7 @@ def rollout_env_tables(
     S, A = space.n, model.n_actions
     itself = np.array([t is None for t in tables], dtype=bool)
     filler = PolicyTable.from_actions(np.zeros(S, dtype=np.int64), A)
-    cdf, request, det = _stack([filler if t is None else t for t in tables], S, A)
+    code, request, cdf = _stack([filler if t is None else t for t in tables], S, A)
     tix = np.asarray(table_index, dtype=np.int64)
     keys = np.asarray(keys, dtype=np.uint64)
     if tix.shape != (len(seeds),) or keys.shape != (len(seeds),):
@@ -465,11 +500,11 @@ def rollout_env_tables(
     def act(states, episodes, steps):
         t = tix[episodes]
         row = t * S + space.encode(states, check_input=False)
-        a = det[row]
+        a = code[row]
         sto = np.flatnonzero(a < 0)
         if len(sto):
             u = counter_uniforms(keys[episodes[sto]], steps[sto], 0)
-            a[sto] = np.minimum((u[:, None] >= cdf[row[sto]]).sum(axis=1), A - 1)
+            a[sto] = np.minimum((u[:, None] >= cdf[-1 - a[sto]]).sum(axis=1), A - 1)
         by_sup = itself[t]
         asked = request[row] & ~by_sup
         ask = asked | by_sup
