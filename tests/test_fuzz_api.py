@@ -97,9 +97,17 @@ def _runners(b):
                 np.array([[10.0, 10.0, 0, 0, 55.0, 55.0]])
             ),
         ),
-        "Variable": (fr.Variable, lambda **kw: fr.Variable("v", low=0.0, high=1.0, **kw)),
+        "Variable": (fr.Variable, lambda **kw: fr.Variable("v", **{"low": 0.0, "high": 1.0, **kw})),
+        "FailureRule": (
+            fr.FailureRule,
+            lambda **kw: fr.FailureRule(**kw).flags(d.rewards, d.terminated),
+        ),
+        "failure_steps": (fr.failure_steps, lambda **kw: fr.failure_steps(d, **kw)),
         "FactoredSpace": (fr.FactoredSpace, None),  # by its own oracle below
         "Dataset": (fr.Dataset, None),  # the bad-input corpus and test_fuzz's data sets
+        # no numeric defaults to fuzz: their checks are tests/test_failures.py's
+        "FailureRule": (fr.FailureRule, lambda **kw: fr.FailureRule(**kw).flags(None, None)),
+        "failure_steps": (fr.failure_steps, lambda **kw: fr.failure_steps(d, **kw)),
     }
 
 
@@ -155,10 +163,13 @@ def test_every_public_name_is_fuzzed_or_says_why(base):
 
 
 def _numeric_params(target) -> list[tuple[str, object]]:
+    """Parameters with a number for default, or annotated as a number (``float | None``)."""
     out = []
     for p in inspect.signature(target).parameters.values():
         d = p.default
+        ann = str(p.annotation)
         numeric = isinstance(d, (int, float)) and not isinstance(d, bool)
+        numeric = numeric or (d is None and ("float" in ann or "int" in ann) and "bool" not in ann)
         if numeric or p.name == "seed" or p.name in ("n_trajectories", "max_steps"):
             out.append((p.name, d))
     return out
@@ -343,12 +354,13 @@ def test_fuzz_dataset_select(base):
 def continuous_archive(tmp_path_factory):
     pytest.importorskip("torch")
     from factored_reco.continuous.agent import ContinuousReco
-    from factored_reco.data.collection import collect_navigation
+    from factored_reco.continuous.collect import collect_continuous
+    from factored_reco.experts import mountain_car_expert
 
-    data = collect_navigation(fr.NavigationExpert(), 6, seed=3)
+    data, _ = collect_continuous("mountain_car", mountain_car_expert, 2, seed=0)
     agent = ContinuousReco(
-        "navigation", ["x", "y"], ppo_timesteps=128, imitation_epochs=5, transition_epochs=5,
-        ppo_kwargs={"n_envs": 2, "n_steps": 32, "batch_size": 32}, seed=1,
+        "mountain_car", ["position", "velocity"], ppo_timesteps=64, imitation_epochs=2,
+        transition_epochs=2, ppo_kwargs={"n_envs": 1, "n_steps": 32, "batch_size": 32}, seed=1,
     ).fit(data)  # fmt: skip
     return agent.save(tmp_path_factory.mktemp("carchive") / "agent.npz")
 
