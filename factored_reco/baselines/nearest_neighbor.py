@@ -53,7 +53,6 @@ from factored_reco.base import BasePolicy
 from factored_reco.data.dataset import Dataset
 from factored_reco.exceptions import DatasetError
 from factored_reco.model.factored_model import FactoredModel, load_model
-from factored_reco.model.space import AbstractionIndex
 
 __all__ = ["NearestNeighborPolicy"]
 
@@ -127,8 +126,7 @@ class NearestNeighborPolicy(BasePolicy):
             )
         variables = self.variables  # as set now (set_params)
         model = self.model
-        space = data.space
-        index = AbstractionIndex(space, [model.variable_index(v) for v in variables])
+        index = model.abstraction_index(list(variables))
         n_abs, n_act = index.n_abstract, model.n_actions
         # pooled counts N(s_bar, a) over the transitions of D (their states are S_D)
         sbar = index.split_ids(data.state_ids)[0]

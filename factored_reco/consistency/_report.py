@@ -13,6 +13,7 @@ per-abstraction verdicts alone. The method is described in the docstring of
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -597,9 +598,7 @@ def _check_abstraction(
     seen = ab if len(ctx.data) == len(ab.states) else ctx.data.abstract(list(vs))
     rel_names = [model.actions[a] for a in relevant]
     dbn = model.dbn
-    structural = (
-        [StructuralViolation(*t) for t in dbn.violations(vs, rel_names)] if dbn is not None else []
-    )
+    structural, ends, context_warnings = _declared_findings(model, tuple(vs), tuple(rel_names))
     empirical, stats = _empirical(ctx, seen, relevant)
     context, checked, skipped = _context_changes(ctx, seen, relevant)
     if solution is not None or mdp.deterministic or method == "bfs":
@@ -613,14 +612,6 @@ def _check_abstraction(
 
         distance = _support_reach(mdp.transitions, mdp.goal)
         sol = _Deferred(mdp, gamma, method)
-    ends = (
-        [
-            TerminalViolation(a, outside)
-            for a, outside in dbn.end_violations(vs, rel_names, node="failure")
-        ]
-        if dbn is not None
-        else []
-    )
     found, end_stats = _end_empirical(ctx, seen, relevant)
     s, _, _, _ = ab.transition_counts()
     return AbstractionCheck(
@@ -632,7 +623,7 @@ def _check_abstraction(
         structural_violations=structural,
         empirical_violations=empirical,
         context_violations=context,
-        structural_context_warnings=_structural_context_warnings(model, vs, rel_names),
+        structural_context_warnings=context_warnings,
         context_transitions_checked=checked,
         terminal_transitions_skipped=skipped,
         recoverable_states=int(np.count_nonzero(distance > 0)),
@@ -646,6 +637,38 @@ def _check_abstraction(
         **stats,
         **end_stats,
     )
+
+
+#: What the declared DBN says of an abstraction and its relevant actions, per model (the
+#: experiments check the same abstractions on thousands of data sets).
+_DECLARED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _declared_findings(model: FactoredModel, variables: tuple, actions: tuple) -> tuple:
+    """``(structural violations, failure-node violations, structural context warnings)``.
+
+    The findings of the declared DBN alone (no data) for the abstraction
+    ``variables`` under the relevant ``actions`` (names), each a new list of
+    frozen records; computed once per model and arguments.
+    """
+    cache = _DECLARED.setdefault(model, {})
+    key = (variables, actions)
+    found = cache.get(key)
+    if found is None:
+        dbn = model.dbn
+        if dbn is None:
+            found = ((), (), ())
+        else:
+            found = (
+                tuple(StructuralViolation(*t) for t in dbn.violations(variables, actions)),
+                tuple(
+                    TerminalViolation(a, outside)
+                    for a, outside in dbn.end_violations(variables, actions, node="failure")
+                ),
+                tuple(_structural_context_warnings(model, variables, list(actions))),
+            )
+        cache[key] = found
+    return [list(f) for f in found]
 
 
 class _Deferred:

@@ -57,7 +57,7 @@ from factored_reco.data.csv_format import csv_header, read_csv, write_csv
 from factored_reco.data.npz import read_npz
 from factored_reco.exceptions import DatasetError
 from factored_reco.model.factored_model import FactoredModel, load_model, require_same_model
-from factored_reco.model.space import AbstractionIndex, FactoredSpace
+from factored_reco.model.space import FactoredSpace
 
 __all__ = ["Dataset", "DATASET_KEYS", "OPTIONAL_KEYS"]
 
@@ -359,7 +359,7 @@ class Dataset:
         from factored_reco.data.failures import failure_steps
 
         names = self.model.abstraction(abstraction)
-        index = AbstractionIndex(self.space, [self.model.variable_index(n) for n in names])
+        index = self.model.abstraction_index(names)
         failed = failure_steps(self)
         return AbstractData(
             variables=names,

@@ -152,7 +152,12 @@ class DBN:
 
     def always_ending(self) -> tuple[str, ...]:
         """The actions that always end the episode, in action order."""
-        return tuple(a for a in self.actions if self.ends_always(a))
+        found = self.__dict__.get("_always_ending")
+        if found is None:  # asked by every recovery MDP: once per DBN, like _action_set
+            found = self.__dict__["_always_ending"] = tuple(
+                a for a in self.actions if self.ends_always(a)
+            )
+        return found
 
     def _action_name(self, action: str | int) -> str:
         if isinstance(action, str):

@@ -45,6 +45,7 @@ from factored_reco.exceptions import (
 from factored_reco.model.dbn import DBN
 from factored_reco.model.failure import FailureRule
 from factored_reco.model.schema import parse_toml, validate
+from factored_reco.model.space import AbstractionIndex, FactoredSpace
 from factored_reco.model.toml_writer import dumps
 
 __all__ = [
@@ -199,6 +200,28 @@ class FactoredModel:
     @property
     def n_actions(self) -> int:
         return len(self.actions)
+
+    def abstraction_index(self, abstraction) -> AbstractionIndex:
+        """The :class:`~factored_reco.model.space.AbstractionIndex` of an abstraction (made once per model).
+
+        ``abstraction``: a declared name or a list of variable names (see
+        :meth:`abstraction`). The index is shared: treat it as read-only.
+
+        Examples
+        --------
+        >>> m = load_model("taxi")
+        >>> m.abstraction_index("xy").n_abstract, m.abstraction_index(["x", "y"]) is m.abstraction_index("xy")
+        (25, True)
+        """
+        names = self.abstraction(abstraction)
+        cache = self.__dict__.setdefault("_abstraction_indices", {})
+        index = cache.get(names)
+        if index is None:
+            self.require_discrete("abstraction_index")
+            index = cache[names] = AbstractionIndex(
+                FactoredSpace(self.sizes), [self.variable_index(n) for n in names]
+            )
+        return index
 
     @cached_property
     def is_discrete(self) -> bool:

@@ -314,7 +314,14 @@ class AbstractionIndex:
         return out
 
     def ground_id_matrix(self) -> np.ndarray:
-        """``G[s_bar, c]`` = ground id of the pair, an ``(n_abstract, n_context)`` array."""
+        """``G[s_bar, c]`` = ground id of the pair, an ``(n_abstract, n_context)`` array (read-only, made once)."""
+        found = self.__dict__.get("_ground_ids")
+        if found is None:
+            found = self.__dict__["_ground_ids"] = self._ground_id_matrix()
+            found.flags.writeable = False
+        return found
+
+    def _ground_id_matrix(self) -> np.ndarray:
         a = (
             self.abstract_space.decode(np.arange(self.n_abstract), check_input=False)
             @ self._abs_ground_mult
