@@ -432,6 +432,77 @@ def _greedy(mats, V, gamma, R, rank, tie_tol, dtype=np.int64) -> tuple[np.ndarra
     return actions, best
 
 
+def _policy_matrix(P: list, policy: np.ndarray, n: int) -> sp.csr_matrix:
+    """``P_pi``: row ``s`` of ``P[policy[s]]``, every row's entries in the order of the masked sum.
+
+    The matrix ``sum_a diag(policy == a) @ P[a]`` (added up action by action
+    from an empty matrix) without its sparse products: scipy's product lists
+    a row's columns in the reverse order of their first appearance, and each
+    sum sorts every row (when both terms are canonical) or reverses it; the
+    order decides how ``P_pi @ v`` adds a row up, so it is kept as those
+    operations leave it. Duplicates are summed in order and zeros dropped,
+    as they do.
+    """
+    rows_all, cols_all, vals_all, key_all = [], [], [], []
+    steps = []  # per action used: (first entry, end) of its rows' entries
+    total = 0
+    for a, M in enumerate(P):
+        rows = np.flatnonzero(policy == a)
+        if len(rows) == 0:
+            continue
+        start, stop = M.indptr[rows].astype(np.int64), M.indptr[rows + 1].astype(np.int64)
+        cnt = stop - start
+        m = int(cnt.sum())
+        take = np.repeat(start - (np.cumsum(cnt) - cnt), cnt) + np.arange(m, dtype=np.int64)
+        r = np.repeat(rows, cnt)
+        c = M.indices[take].astype(np.int64)
+        v = M.data[take].astype(np.float64)
+        # duplicates of a row's column: summed in stored order at the first one's place
+        code = r * n + c
+        first = np.unique(code, return_index=True)[1] if m else np.zeros(0, dtype=np.int64)
+        if len(first) < m:
+            uniq, inv = np.unique(code, return_inverse=True)
+            sums = np.zeros(len(uniq))
+            np.add.at(sums, inv, v)
+            order = np.sort(first)
+            r, c, v = r[order], c[order], sums[inv[order]]
+        else:
+            v = v + 0.0  # the product's 0 + x (a -0.0 becomes 0.0, then dropped)
+        keep = v != 0
+        r, c, v = r[keep], c[keep], v[keep]
+        per_row = np.bincount(r, minlength=n)
+        pos = np.arange(len(r)) - (np.cumsum(per_row) - per_row)[r]  # place within its row
+        rows_all.append(r)
+        cols_all.append(c)
+        vals_all.append(v)
+        key_all.append(-pos)  # the product lists a row in the reverse order of appearance
+        steps.append((total, total + len(r)))
+        total += len(r)
+    if total == 0:
+        return sp.csr_matrix((n, n))
+    r, c, v = np.concatenate(rows_all), np.concatenate(cols_all), np.concatenate(vals_all)
+    key = np.concatenate(key_all)
+
+    def canonical(lo: int, hi: int) -> bool:
+        """Strictly increasing columns within every row of the entries ``lo:hi`` in key order."""
+        o = np.lexsort((key[lo:hi], r[lo:hi]))
+        rr, cc = r[lo:hi][o], c[lo:hi][o]
+        same = rr[1:] == rr[:-1]
+        return not bool(np.any(same & (cc[1:] <= cc[:-1])))
+
+    canonical_sum = True  # the empty matrix the sum starts from
+    for lo, hi in steps:
+        if canonical_sum and canonical(lo, hi):
+            key[:hi] = c[:hi]  # both canonical: merged, every row sorted
+        else:
+            key[:hi] = -key[:hi]  # otherwise every row comes out reversed
+        canonical_sum = canonical(0, hi)
+    o = np.lexsort((key, r))
+    indptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(np.bincount(r, minlength=n), out=indptr[1:])
+    return sp.csr_matrix((v[o], c[o], indptr), shape=(n, n))
+
+
 def evaluate_policy(transitions: Sequence, rewards, gamma: float, policy) -> np.ndarray:
     """Values of a deterministic policy: ``V`` solving ``V = R_pi + gamma P_pi V`` exactly.
 
@@ -469,11 +540,7 @@ def evaluate_policy(transitions: Sequence, rewards, gamma: float, policy) -> np.
     policy = np.asarray(policy)
     n = len(policy)
     R = np.asarray(rewards, dtype=np.float64)
-    P_pi = sp.csr_matrix((n, n))
-    for a, M in enumerate(P):
-        mask = policy == a
-        if mask.any():
-            P_pi = P_pi + sp.diags(mask.astype(np.float64)) @ M
+    P_pi = _policy_matrix(P, policy, n)
     r = R[policy, np.arange(n)]
     lu = splu(sp.csc_matrix(sp.identity(n) - gamma * P_pi))
     v = lu.solve(r)

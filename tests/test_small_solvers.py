@@ -1,9 +1,11 @@
-"""The small-problem paths of the recovery solvers give what the general ones give, bit for bit.
+"""The solvers' shortcuts for small problems give what the general paths give, bit for bit.
 
 A recovery MDP of a few hundred pairs (every cell of the taxi experiment
-solves three) is dominated by the fixed cost of the general searches; the
-solvers take dense shortcuts there. Each is checked against the general
-path, the compiled kernel where numba is installed, and brute force.
+solves three) is dominated by the fixed cost of the general searches, and a
+policy evaluation of a small MDP by scipy's per-call overhead; the solvers
+take shortcuts there. Each is checked against the general path (kept here
+as the reference), the compiled kernel where numba is installed, and brute
+force.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from factored_reco.recovery.solve import (
     _deterministic_recovery,
     _deterministic_successors,
 )
-from factored_reco.solvers import shortest_path_lengths
+from factored_reco.solvers import _policy_matrix, evaluate_policy, shortest_path_lengths
 from tests.reference import bfs_distances, dense_recovery_mdp
 from tests.test_kernel import random_deterministic
 
@@ -108,3 +110,62 @@ def test_successors_of_a_built_mdp_equal_those_of_its_matrices():
     succ = RecoveryMDP.build(model, one, "cell")._successors()
     assert succ[0, 3] == 10 and succ[1, 3] == 35
     assert (np.delete(succ[0], 3) == 35).all() and (succ[2:] == 35).all()
+
+
+def _masked_sum(P, policy):
+    """``sum_a diag(policy == a) @ P[a]``, added up action by action (how P_pi was always built)."""
+    n = len(policy)
+    P_pi = sp.csr_matrix((n, n))
+    for a, M in enumerate(P):
+        mask = policy == a
+        if mask.any():
+            P_pi = P_pi + sp.diags(mask.astype(np.float64)) @ M
+    return P_pi
+
+
+def _random_rows(rng, n, kind):
+    if kind == 0:  # at most one entry per row (deterministic data)
+        rows = np.flatnonzero(rng.random(n) < 0.7)
+        return sp.csr_matrix(
+            (rng.random(len(rows)), (rows, rng.integers(0, n, len(rows)))), shape=(n, n)
+        )
+    M = sp.random(n, n, density=rng.random(), random_state=int(rng.integers(1e9)), format="csr")
+    if kind == 1 or M.nnz < 2:
+        return M
+    # unsorted rows, an explicit zero and a duplicate column
+    idx, dat = M.indices.copy(), M.data.copy()
+    for i in range(n):
+        lo, hi = M.indptr[i], M.indptr[i + 1]
+        perm = rng.permutation(hi - lo)
+        idx[lo:hi], dat[lo:hi] = idx[lo:hi][perm], dat[lo:hi][perm]
+    dat[rng.integers(0, M.nnz)] = 0.0
+    if M.indptr[1] >= 2:
+        idx[1] = idx[0]
+    return sp.csr_matrix((dat, idx, M.indptr.copy()), shape=(n, n))
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_policy_matrix_is_the_masked_sum_entry_for_entry(seed):
+    """The rows of P_pi hold the masked sum's entries in its order (the order ``P_pi @ v``
+    adds them up in, so the policy evaluation is the same to the last bit)."""
+    rng = np.random.default_rng(seed)
+    for _ in range(60):
+        n, A = int(rng.integers(1, 14)), int(rng.integers(1, 5))
+        P = [_random_rows(rng, n, int(rng.integers(0, 3))) for _ in range(A)]
+        policy = rng.integers(0, A, size=n)
+        want, got = _masked_sum(P, policy), _policy_matrix(P, policy, n)
+        np.testing.assert_array_equal(got.indptr, want.indptr)
+        np.testing.assert_array_equal(got.indices, want.indices)
+        np.testing.assert_array_equal(got.data, want.data)
+
+
+def test_policy_evaluation_solves_the_bellman_equation_of_the_policy():
+    rng = np.random.default_rng(4)
+    n, A = 30, 3
+    P = [_random_rows(rng, n, 1) for _ in range(A)]
+    P = [sp.csr_matrix(sp.diags(1.0 / np.maximum(M.sum(axis=1).A.ravel(), 1.0)) @ M) for M in P]
+    R = rng.random((A, n))
+    policy = rng.integers(0, A, size=n)
+    v = evaluate_policy(P, R, 0.9, policy)
+    dense = np.stack([M.toarray() for M in P])[policy, np.arange(n)]
+    np.testing.assert_allclose(v, np.linalg.solve(np.eye(n) - 0.9 * dense, R[policy, np.arange(n)]))
