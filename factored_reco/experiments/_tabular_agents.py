@@ -1,10 +1,16 @@
-"""The agents of one cell of the tabular experiment, tabulated over every ground state.
+"""The agents of one cell of the tabular experiment, each tabulated over every ground state.
 
-:func:`run_cell_tables` fits every configured agent on the cell's data and
+:func:`cell_tables` fits every configured agent on a cell's expert data and
 turns it into a :class:`~factored_reco.experiments.rollouts.PolicyTable`
-(the action distribution and the request flag of every state), which the
-vectorized rollouts step; :func:`factored_reco.experiments.tabular.run_cell_tables`
-is this function.
+(the action distribution and the request flag of every ground state, a
+request answered by the expert), which the vectorized rollouts step.
+
+Work shared between agents of a cell: one :class:`~factored_reco.agents.reco.RecoAgent`
+over every configured abstraction solves each recovery MDP once; the
+single-abstraction agents (``reco_<abstraction>``) read its solutions, and
+the consistency check of Safe Dynamic RECO (``reco_safe``) is handed them
+instead of solving again. The imitation policy's probabilities over all
+states serve Imitation and every RECO agent (on ``S_D`` they all imitate).
 """
 
 from __future__ import annotations
@@ -18,18 +24,10 @@ from factored_reco.consistency import check_abstractions
 from factored_reco.exceptions import ConfigError
 from factored_reco.experiments.rollouts import PolicyTable
 
-__all__ = ["run_cell_tables", "agent_seed", "PEERS"]
+__all__ = ["PEERS", "agent_seed", "nn_variables", "fbrl_class", "cell_tables", "safe_solutions"]
 
 #: Peer agents from d3rlpy (the optional extra ``peers``); evaluated only when named in ``agents``.
 PEERS = ("d3rlpy_bc", "d3rlpy_cql", "d3rlpy_bcq")
-
-
-def _nn_variables(model, spec: str) -> tuple[str, ...]:
-    """Variables of ``nn_abstraction``: a declared name, a variable, or names joined by ``+``/``,``."""
-    if spec in model.abstractions or spec in model.variable_names:
-        return model.abstraction(spec)
-    parts = [p.strip() for p in spec.replace(",", "+").split("+") if p.strip()]
-    return model.abstraction(parts if len(parts) > 1 else spec)
 
 
 def agent_seed(roll_seed: np.random.SeedSequence, agent: str) -> np.random.SeedSequence:
@@ -37,13 +35,28 @@ def agent_seed(roll_seed: np.random.SeedSequence, agent: str) -> np.random.SeedS
 
     Keyed by name (CRC-32), not position, so an agent's numbers do not depend
     on which other agents are evaluated.
+
+    Examples
+    --------
+    >>> ss = np.random.SeedSequence(0, spawn_key=(5, 1, 2))
+    >>> agent_seed(ss, "imitation").spawn_key == (5, 1, 2, zlib.crc32(b"imitation"))
+    True
     """
     return np.random.SeedSequence(
         roll_seed.entropy, spawn_key=roll_seed.spawn_key + (zlib.crc32(agent.encode()),)
     )
 
 
-def _fbrl_class():
+def nn_variables(model, spec: str) -> tuple[str, ...]:
+    """Variables of ``nn_abstraction``: a declared name, a variable, or names joined by ``+``/``,``."""
+    if spec in model.abstractions or spec in model.variable_names:
+        return model.abstraction(spec)
+    parts = [p.strip() for p in spec.replace(",", "+").split("+") if p.strip()]
+    return model.abstraction(parts if len(parts) > 1 else spec)
+
+
+def fbrl_class():
+    """:class:`~factored_reco.baselines.factored_batch_rl.FactoredBatchRL`, or a ConfigError naming the fix."""
     try:
         from factored_reco.baselines.factored_batch_rl import FactoredBatchRL
     except ImportError as exc:
@@ -54,19 +67,22 @@ def _fbrl_class():
     return FactoredBatchRL
 
 
-def run_cell_tables(cfg, data, expert_actions=None, roll_seed=None) -> dict[str, PolicyTable]:
-    """Tabulate every configured agent, fitted on ``data``, over all ground states.
+def cell_tables(
+    cfg, context, data, expert_actions=None, roll_seed=None
+) -> dict[str, PolicyTable | None]:
+    """Tabulate every agent of ``cfg.agents``, fitted on ``data``, over all ground states.
 
-    Requests are answered by the expert. ``cfg`` is validated first. Returns
-    ``{agent name: PolicyTable}`` in ``cfg.agents`` order. ``roll_seed`` (the
-    cell's rollout seed) seeds the d3rlpy agents' training (default: seed 0).
+    ``cfg`` is a validated :class:`~factored_reco.experiments.tabular.TabularConfig`
+    and ``context`` its ``(model, dynamics, expert, ids, states)``
+    (:func:`~factored_reco.experiments._tabular_context.context`). Requests
+    are answered by ``expert_actions`` (default: the expert's action in every
+    state). Without a ``P`` table the expert agent is ``None``: the expert
+    itself acts as the episodes run.
     """
     from factored_reco.agents.imitation import ImitationPolicy
     from factored_reco.agents.reco import RecoAgent
-    from factored_reco.experiments._tabular_context import context
 
-    cfg = cfg.validate()
-    model, dyn, expert, ids, states = context(cfg.model, tuple(cfg.allow_env_module), cfg.expert)
+    model, dyn, expert, ids, states = context
     if expert_actions is not None:
         sup = np.asarray(expert_actions)
     elif dyn is not None:
@@ -110,7 +126,7 @@ def run_cell_tables(cfg, data, expert_actions=None, roll_seed=None) -> dict[str,
             gamma=cfg.gamma_o,
             greedy=cfg.greedy_imitation,
         )
-    tables: dict[str, PolicyTable] = {}
+    tables: dict[str, PolicyTable | None] = {}
     for name in cfg.agents:
         if name == "expert":
             # without P, the expert itself acts as the episodes run (rollout_env_tables: None)
@@ -120,17 +136,17 @@ def run_cell_tables(cfg, data, expert_actions=None, roll_seed=None) -> dict[str,
         elif name == "nearest_neighbor":
             from factored_reco.baselines.nearest_neighbor import NearestNeighborPolicy
 
-            nn = NearestNeighborPolicy(model, _nn_variables(model, cfg.nn_abstraction)).fit(data)
+            nn = NearestNeighborPolicy(model, nn_variables(model, cfg.nn_abstraction)).fit(data)
             tables[name] = PolicyTable(
                 nn.action_probabilities(ids=ids)[:, :A], np.zeros(S, dtype=bool)
             )
         elif name == "factored_batch_rl":
-            fbrl = _fbrl_class()(model, gamma=cfg.fbrl_gamma, unseen=cfg.fbrl_unseen).fit(data)
+            fbrl = fbrl_class()(model, gamma=cfg.fbrl_gamma, unseen=cfg.fbrl_unseen).fit(data)
             tables[name] = PolicyTable.from_actions(fbrl.act_ids(ids), A)
         elif name == "reco_dynamic":
             tables[name] = reco_table(reco.solutions_)
         elif name == "reco_safe":
-            tables[name] = reco_table(_safe_solutions(cfg, model, data, reco))
+            tables[name] = reco_table(safe_solutions(cfg, model, data, reco))
         elif name in PEERS:
             from factored_reco.baselines.peers import PEER_AGENTS, D3rlpyPolicy
 
@@ -148,7 +164,7 @@ def run_cell_tables(cfg, data, expert_actions=None, roll_seed=None) -> dict[str,
     return tables
 
 
-def _safe_solutions(cfg, model, data, reco) -> list:
+def safe_solutions(cfg, model, data, reco) -> list:
     """The recovery solutions of Safe Dynamic RECO (``RecoAgent(..., abstractions="safe")``).
 
     The configured abstractions that :func:`~factored_reco.consistency.check_abstractions`
