@@ -190,7 +190,7 @@ CASES = {
     ),
     "bad-backend": (
         ["experiment", "taxi", "--backend", "spark"],
-        r"argument --backend: invalid choice: 'spark' \(choose from 'loky', 'threading', 'dask'\)",
+        r"argument --backend: invalid choice: 'spark' \(choose from 'auto', 'fork', 'loky', 'threading', 'dask'\)",
     ),
     "n-jobs-zero": (
         ["experiment", "taxi", "--n-jobs", "0", *TINY],

@@ -306,7 +306,14 @@ def _add_experiment(sub) -> None:
         metavar="J",
         help="parallel workers (joblib; -1: all cores)",
     )
-    c.add_argument("--backend", choices=("loky", "threading", "dask"), default="loky")
+    c.add_argument(
+        "--backend",
+        choices=("auto", "fork", "loky", "threading", "dask"),
+        default="auto",
+        help="where the --n-jobs workers run: fork (forked from this process, start at once; "
+        "POSIX), loky (fresh interpreters), threading, dask; auto (default): fork where it "
+        "is safe, else loky",
+    )
     c.add_argument(
         "--scheduler", metavar="ADDRESS", help="Dask scheduler address (with --backend dask)"
     )

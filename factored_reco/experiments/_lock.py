@@ -56,6 +56,18 @@ LOCK_FILE = ".lock"
 _HELD: dict[str, list] = {}
 
 
+def _forget_in_child() -> None:
+    """In a forked child: the parent's locks are the parent's (closing the copies keeps them)."""
+    for fd, _, _ in _HELD.values():
+        with contextlib.suppress(OSError):
+            os.close(fd)
+    _HELD.clear()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_in_child)
+
+
 def _info() -> dict:
     return {
         "pid": os.getpid(),

@@ -562,7 +562,7 @@ def run(
     config: ContinuousConfig,
     out_dir=None,
     n_jobs: int = 1,
-    backend: str = "loky",
+    backend: str = "auto",
     scheduler=None,
     progress: bool = True,
     log=None,

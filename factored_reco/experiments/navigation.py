@@ -339,7 +339,7 @@ def run(
     config: NavigationConfig | None = None,
     out_dir=None,
     n_jobs: int = 1,
-    backend: str = "loky",
+    backend: str = "auto",
     scheduler: str | None = None,
     progress: bool = True,
     log=None,

@@ -31,12 +31,11 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import functools
 import hashlib
 import io
 import json
 import os
-import threading
-import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -46,6 +45,7 @@ from factored_reco._io import atomic_write_text, ensure_output_dir
 from factored_reco.exceptions import ConfigError, ParameterError
 from factored_reco.experiments._inputs import Inputs, differing_settings, fingerprint
 from factored_reco.experiments._lock import folder_lock
+from factored_reco.experiments._pool import BACKENDS, resolve_backend, run_forked, watch_parent
 
 __all__ = [
     "run_tasks",
@@ -315,29 +315,13 @@ def _json_default(v):
     raise ParameterError(f"cannot serialize {type(v).__name__} to JSON")
 
 
-def _watch_parent(parent_pid: int, interval: float = 0.5) -> None:
-    """Worker initializer: exit as soon as the process that started the run is gone.
-
-    loky workers otherwise outlive a killed run (they wait for work for
-    minutes); a worker whose parent died is re-parented, which this notices.
-    """
-
-    def watch():
-        while True:
-            time.sleep(interval)
-            if os.getppid() != parent_pid:
-                os._exit(1)
-
-    threading.Thread(target=watch, name="factored_reco-watch-parent", daemon=True).start()
-
-
 def run_tasks(
     fn: Callable[[dict], list[dict]],
     tasks: Sequence[dict],
     *,
     out_dir: str | os.PathLike | None = None,
     n_jobs: int = 1,
-    backend: str = "loky",
+    backend: str = "auto",
     scheduler: str | None = None,
     progress: bool = True,
     description: str = "trials",
@@ -360,8 +344,12 @@ def run_tasks(
         nothing is resumed.
     n_jobs : int
         joblib workers (1: run in this process; -1: all cores).
-    backend : {"loky", "threading", "dask"}
-        joblib backend; ``"dask"`` connects to ``scheduler`` (a
+    backend : {"auto", "fork", "loky", "threading", "dask"}
+        Where the workers run (:mod:`factored_reco.experiments._pool`):
+        ``"fork"`` forks them from this process (they start with what it
+        has imported and computed), ``"loky"`` starts fresh interpreters
+        (joblib), ``"auto"`` forks where that is safe and uses loky
+        elsewhere; ``"dask"`` connects to ``scheduler`` (a
         ``dask.distributed`` address) or starts a local cluster.
     progress : bool
         Show a tqdm bar over tasks.
@@ -373,8 +361,8 @@ def run_tasks(
     """
     if not isinstance(n_jobs, int) or n_jobs == 0 or n_jobs < -1:
         raise ConfigError(f"n_jobs must be -1 (all cores) or a positive integer; got {n_jobs!r}")
-    if backend not in ("loky", "threading", "dask"):
-        raise ConfigError(f"backend must be one of loky, threading, dask; got {backend!r}")
+    if backend not in BACKENDS:
+        raise ConfigError(f"backend must be one of {', '.join(BACKENDS)}; got {backend!r}")
     keys = [task_key(t) for t in tasks]
     if len(set(keys)) != len(keys):
         raise ConfigError("run_tasks: two tasks are identical; every task must be distinct")
@@ -507,66 +495,91 @@ def _run_tasks(
     todo = [(k, t) for k, t in zip(keys, tasks) if k not in done]
 
     bar = None
-    if progress and todo:
-        from tqdm.auto import tqdm
 
-        bar = tqdm(total=len(tasks), initial=len(tasks) - len(todo), desc=description, unit="task")
+    def start_bar():
+        nonlocal bar
+        if progress and todo:
+            from tqdm.auto import tqdm
+
+            bar = tqdm(
+                total=len(tasks), initial=len(tasks) - len(todo), desc=description, unit="task"
+            )
 
     def part_path(k: str) -> str:
         return str(parts / f"{k}.json") if parts is not None else os.devnull
 
-    if todo:
-        if n_jobs == 1 and backend != "dask":
-            for k, t in todo:
-                done[k] = _run_one(fn, t, part_path(k)) if parts is not None else fn(t)
+    how = resolve_backend(backend, n_jobs) if todo else "serial"
+    if how == "serial":
+        start_bar()
+        for k, t in todo:
+            done[k] = _run_one(fn, t, part_path(k)) if parts is not None else fn(t)
+            if bar is not None:
+                bar.update(1)
+    elif how == "fork":
+        # the workers are forked here, before the bar's thread starts
+        results = run_forked(
+            functools.partial(_run_keyed, fn), [(k, t, part_path(k)) for k, t in todo], n_jobs
+        )
+        try:
+            start_bar()
+            for k, rows in results:
+                done[k] = rows
                 if bar is not None:
                     bar.update(1)
-        else:
-            import joblib
-
-            client = None
-            if backend == "dask":
-                try:
-                    from dask.distributed import Client
-                except ImportError:
-                    raise ConfigError(
-                        "backend 'dask' needs dask[distributed]; pip install 'dask[distributed]'"
-                    ) from None
-                client = (
-                    Client(scheduler)
-                    if scheduler
-                    else Client(processes=True, n_workers=max(n_jobs, 1), threads_per_worker=1)
-                )
-            if backend == "dask":
-                context = joblib.parallel_backend("dask")
-            elif backend == "loky":
-                # workers exit when this process dies (SIGKILL included)
-                context = joblib.parallel_config(
-                    backend="loky", initializer=_watch_parent, initargs=(os.getpid(),)
-                )
-            else:
-                context = _nullcontext()
-            try:
-                with context:
-                    par = joblib.Parallel(
-                        n_jobs=n_jobs if backend != "dask" else -1,
-                        backend="threading" if backend == "threading" else None,
-                        return_as="generator_unordered",
-                    )
-                    jobs = (joblib.delayed(_run_keyed)(fn, k, t, part_path(k)) for k, t in todo)
-                    for k, rows in par(jobs):
-                        done[k] = rows
-                        if bar is not None:
-                            bar.update(1)
-            finally:
-                if client is not None:
-                    client.close()
+        finally:
+            results.close()
+    else:
+        start_bar()
+        _run_joblib([(k, t, part_path(k)) for k, t in todo], fn, done, how, n_jobs, scheduler, bar)
     if bar is not None:
         bar.close()
     rows = [r for k in keys for r in done[k]]
     if out is not None:
         atomic_write_text(out / "results.csv", rows_to_csv(rows, columns))
     return rows
+
+
+def _run_joblib(todo, fn, done, backend, n_jobs, scheduler, bar) -> None:
+    """The tasks ``todo`` (``(key, task, part path)``) through joblib: loky, threads or Dask."""
+    import joblib
+
+    client = None
+    if backend == "dask":
+        try:
+            from dask.distributed import Client
+        except ImportError:
+            raise ConfigError(
+                "backend 'dask' needs dask[distributed]; pip install 'dask[distributed]'"
+            ) from None
+        client = (
+            Client(scheduler)
+            if scheduler
+            else Client(processes=True, n_workers=max(n_jobs, 1), threads_per_worker=1)
+        )
+    if backend == "dask":
+        context = joblib.parallel_backend("dask")
+    elif backend == "loky":
+        # workers exit when this process dies (SIGKILL included)
+        context = joblib.parallel_config(
+            backend="loky", initializer=watch_parent, initargs=(os.getpid(),)
+        )
+    else:
+        context = _nullcontext()
+    try:
+        with context:
+            par = joblib.Parallel(
+                n_jobs=n_jobs if backend != "dask" else -1,
+                backend="threading" if backend == "threading" else None,
+                return_as="generator_unordered",
+            )
+            jobs = (joblib.delayed(_run_keyed)(fn, k, t, path) for k, t, path in todo)
+            for k, rows in par(jobs):
+                done[k] = rows
+                if bar is not None:
+                    bar.update(1)
+    finally:
+        if client is not None:
+            client.close()
 
 
 def _run_keyed(fn, k, task, part_path):

@@ -519,7 +519,7 @@ def run(
     config: TabularConfig,
     out_dir=None,
     n_jobs: int = 1,
-    backend: str = "loky",
+    backend: str = "auto",
     scheduler: str | None = None,
     progress: bool = True,
     replace_config: bool = False,
