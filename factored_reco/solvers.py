@@ -214,41 +214,57 @@ def value_iteration(
     R = None if rewards is None else np.asarray(rewards, dtype=np.float64)
     if R is not None and R.ndim == 2 and len(shape) == 2:
         R = R[:, :, None]
-    bound = gamma / (1.0 - gamma) if gamma > 0 else 0.0
-    new = np.empty_like(V)
-    residual = np.inf
-    it = 0
     stackable = R is None or (R.ndim >= 2 and R.shape[0] in (1, len(mats)))
     if stackable and V.size * len(mats) <= _STACKED_VI_ENTRIES:
         # small problems: one product with the stacked matrices per sweep (the same
         # row sums, so the same values bit for bit, without a sparse call per action)
         stacked = sp.vstack(mats, format="csr") if len(mats) > 1 else mats[0]
-        qshape = (len(mats),) + shape
-
-        def sweep(V, new):
-            Q = _product(stacked, V).reshape(qshape)
-            Q *= gamma
-            if R is not None:
-                Q += R
-            np.max(Q, axis=0, out=new)
-
-    else:
-        q = np.empty_like(V)
-
-        def sweep(V, new):
-            nonlocal q  # the in-place operators below rebind it to itself
-            for a, P in enumerate(mats):
-                q[...] = _product(P, V)
-                q *= gamma
-                if R is not None:
-                    q += R[a] if R.shape[0] > 1 else R[0]
-                if a == 0:
-                    new[...] = q
-                else:
-                    np.maximum(new, q, out=new)
-
+        fv_ = fv if fixed is not None else None
+        return _stacked_iteration(stacked, len(mats), V, R, gamma, tol, max_iter, fixed, fv_)
+    bound = gamma / (1.0 - gamma) if gamma > 0 else 0.0
+    new = np.empty_like(V)
+    q = np.empty_like(V)
+    residual = np.inf
+    it = 0
     for it in range(1, max_iter + 1):
-        sweep(V, new)
+        for a, P in enumerate(mats):  # one sparse product per action
+            q[...] = _product(P, V)
+            q *= gamma
+            if R is not None:
+                q += R[a] if R.shape[0] > 1 else R[0]
+            if a == 0:
+                new[...] = q
+            else:
+                np.maximum(new, q, out=new)
+        if fixed is not None:
+            new[fixed] = fv[fixed]
+        residual = float(np.max(np.abs(new - V))) if V.size else 0.0
+        V, new = new, V
+        if residual * bound <= tol:
+            return ValueIterationResult(V, it, residual, True)
+    return ValueIterationResult(V, it, residual, False)
+
+
+def _stacked_iteration(
+    stacked, n_actions: int, V, R, gamma: float, tol: float, max_iter: int, fixed=None, fv=None
+) -> ValueIterationResult:
+    """The sweeps of :func:`value_iteration` on the action matrices stacked in one CSR.
+
+    ``stacked`` holds action ``a``'s rows at ``a * n : (a + 1) * n``; ``V`` (the
+    start, overwritten) is ``(n,)`` or ``(n, m)``, ``R`` None or broadcastable
+    to ``(n_actions,) + V.shape``. Arguments are not checked (callers have).
+    """
+    qshape = (n_actions,) + V.shape
+    bound = gamma / (1.0 - gamma) if gamma > 0 else 0.0
+    new = np.empty_like(V)
+    residual = np.inf
+    it = 0
+    for it in range(1, max_iter + 1):
+        Q = _product(stacked, V).reshape(qshape)
+        Q *= gamma
+        if R is not None:
+            Q += R
+        np.max(Q, axis=0, out=new)
         if fixed is not None:
             new[fixed] = fv[fixed]
         residual = float(np.max(np.abs(new - V))) if V.size else 0.0
@@ -404,17 +420,22 @@ def _greedy(mats, V, gamma, R, rank, tie_tol, dtype=np.int64) -> tuple[np.ndarra
     the comparisons run in place, with no temporary per action beyond the
     product itself. Returns ``(actions, best)``.
     """
-    n_actions = len(mats)
     shape = (mats[0].shape[0],) + V.shape[1:]
-    extra = (slice(None),) + (None,) * (V.ndim - 1)
+    return _greedy_of(
+        (_product(P, V) for P in mats), len(mats), shape, gamma, R, rank, tie_tol, dtype
+    )
+
+
+def _greedy_of(products, n_actions, shape, gamma, R, rank, tie_tol, dtype=np.int64):
+    """:func:`_greedy` given the products ``P_a @ V`` one action after the other (each overwritten)."""
+    extra = (slice(None),) + (None,) * (len(shape) - 1)
     best = np.full(shape, -np.inf)
     best_rank = np.full(shape, n_actions, dtype=dtype)
     actions = np.zeros(shape, dtype=dtype)
     better = np.empty(shape, dtype=bool)
     tie = np.empty(shape, dtype=bool)
     lim = np.empty(shape)
-    for a, P in enumerate(mats):
-        q = _product(P, V)
+    for a, q in enumerate(products):
         q *= gamma
         if R is not None:
             q += R[a] if R.shape[0] > 1 else R[0]
@@ -430,6 +451,17 @@ def _greedy(mats, V, gamma, R, rank, tie_tol, dtype=np.int64) -> tuple[np.ndarra
         np.copyto(best_rank, r, where=better)
         np.copyto(actions, a, where=better)
     return actions, best
+
+
+def _stacked_greedy(stacked, n_actions: int, V, gamma: float, R, tie_tol: float):
+    """:func:`greedy_actions` (lowest action first among ties) on the action matrices stacked in one CSR.
+
+    One product for every action (the same row sums as one per action, so the
+    same actions and values bit for bit). Arguments are not checked.
+    """
+    Q = _product(stacked, V).reshape((n_actions,) + V.shape)
+    rank = np.broadcast_to(np.arange(n_actions), (V.shape[0], n_actions))
+    return _greedy_of(iter(Q), n_actions, V.shape, gamma, R, rank, tie_tol)
 
 
 def _policy_matrix(P: list, policy: np.ndarray, n: int) -> sp.csr_matrix:

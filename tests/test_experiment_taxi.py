@@ -302,6 +302,13 @@ def test_confidence_interval_matches_scipy():
     lo, hi = stats.t.interval(0.98, len(v) - 1, loc=v.mean(), scale=stats.sem(v))
     assert confidence_half_width(v) == pytest.approx((hi - lo) / 2)
     assert np.isnan(confidence_half_width([1.0]))
+    # bit for bit scipy.stats' quantile (the summary's numbers do not move without scipy.stats)
+    rng = np.random.default_rng(0)
+    for n in (2, 3, 30, 200, 1000):
+        for conf in (0.5, 0.9, 0.98, 0.999):
+            w = rng.normal(size=n)
+            t = stats.t.ppf(0.5 + conf / 2.0, n - 1)
+            assert confidence_half_width(w, conf) == float(t * w.std(ddof=1) / np.sqrt(n))
 
 
 def test_figure_can_be_remade_from_the_csv(tmp_path):

@@ -59,7 +59,7 @@ from factored_reco.data.dataset import Dataset
 from factored_reco.exceptions import ConfigError, DatasetError
 from factored_reco.model.factored_model import FactoredModel, load_model, require_same_model
 from factored_reco.model.space import FactoredSpace, radix_multipliers
-from factored_reco.solvers import evaluate_policy, greedy_actions, value_iteration
+from factored_reco.solvers import _stacked_greedy, _stacked_iteration, evaluate_policy
 
 __all__ = ["FactoredBatchRL", "UNSEEN_MODES", "ESTIMATORS", "MAX_TRANSITION_ENTRIES"]
 
@@ -123,6 +123,22 @@ class _Structure:
         ]
         self.reward_set = intern(model.dbn.reward_parents())
         self.terminal_set = intern(model.dbn.terminal_parents())
+        # per variable, its CPDs of every action stacked (action a's configurations at rows
+        # offsets[v][a]:offsets[v][a + 1]): the row of every (a, s), the distinct parent sets
+        # and which of them each action uses
+        A = model.n_actions
+        self.offsets, self.rows, self.sets, self.set_of = [], [], [], []
+        for v in range(model.n_variables):
+            used = [self.var_sets[a][v] for a in range(A)]
+            n_cfg = [self.parent_sets[j].n_configs for j in used]
+            off = np.concatenate([[0], np.cumsum(n_cfg)]).astype(np.int64)
+            self.offsets.append(off)
+            self.rows.append(
+                np.stack([self.parent_sets[j].state_configs + off[a] for a, j in enumerate(used)])
+            )
+            distinct = list(dict.fromkeys(used))
+            self.sets.append(distinct)
+            self.set_of.append(np.array([distinct.index(j) for j in used], dtype=np.int64))
 
 
 _STRUCTURES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
@@ -387,24 +403,25 @@ class FactoredBatchRL(BasePolicy):
                 data_cfg[j] = st.parent_sets[j].configs(X)
             return data_cfg[j]
 
+        # every variable's CPDs of all actions in one stacked table (cpds_ holds views of it)
         cpds = {a: {} for a in model.actions}
-        var_totals = [[None] * model.n_variables for _ in range(A)]
+        tables, totals = [], []
+        T = len(acts)
         for v, var in enumerate(model.variables):
-            groups: dict[int, list[int]] = {}
-            for a in range(A):
-                groups.setdefault(st.var_sets[a][v], []).append(a)
-            for j, group in groups.items():
-                ps = st.parent_sets[j]
-                # every row counted under its own action: the slices of the group's actions
-                # are the counts of their rows alone
-                counts = _count(acts, cfg(j), N[:, v], A, ps.n_configs, var.size)
-                probs = _normalize(counts, prior)
-                totals = counts.sum(axis=2)
-                for a in group:
-                    cpds[model.actions[a]][var.name] = probs[a]
-                    var_totals[a][v] = totals[a]
+            sets, off = st.sets[v], st.offsets[v]
+            if len(sets) == 1:
+                config = cfg(sets[0])
+            else:  # each row's configuration in the parent set of its own action
+                config = np.stack([cfg(j) for j in sets])[st.set_of[v][acts], np.arange(T)]
+            key = (off[acts] + config) * var.size + N[:, v]
+            counts = np.bincount(key, minlength=int(off[-1]) * var.size).reshape(-1, var.size)
+            probs = _normalize(counts, prior)
+            for a, aname in enumerate(model.actions):
+                cpds[aname][var.name] = probs[off[a] : off[a + 1]]
+            tables.append(probs)
+            totals.append(counts.sum(axis=1))
         self.cpds_ = cpds
-        self._var_totals = var_totals
+        self._tables, self._var_totals = tables, totals
 
         rvals, ridx = np.unique(data.rewards, return_inverse=True)
         ps_r = st.parent_sets[st.reward_set]
@@ -481,6 +498,7 @@ class FactoredBatchRL(BasePolicy):
                 self.cpds_[aname][v] = _pgmpy_table(fitted[nxt[i]], order)
             rewards.append(_pgmpy_table(fitted["reward"], order))
             terminals.append(_pgmpy_table(fitted["terminal"], order))
+        self._tables = [np.concatenate([self.cpds_[a][v] for a in model.actions]) for v in names]
         self.reward_cpds_ = dict(zip(model.actions, rewards))
         self.reward_ = np.stack(rewards) @ self.reward_values_
         self.terminal_cpds_ = dict(zip(model.actions, terminals))
@@ -498,20 +516,12 @@ class FactoredBatchRL(BasePolicy):
         t_cfg = st.parent_sets[st.terminal_set].state_configs
         unseen = np.zeros((A, S), dtype=bool)
         # per variable: the CPDs of every action stacked, and the row of every (a, s) in them
-        tables, rows_of = [], []
+        tables, rows_of = self._tables, []
         width = np.ones((A, S))  # entries per (a, s) row before expansion
-        for v, var in enumerate(model.variables):
-            table = np.concatenate([self.cpds_[a][var.name] for a in model.actions])
-            counts = np.concatenate([self._var_totals[a][v] for a in range(A)])
-            offset = 0
-            at = np.empty((A, S), dtype=np.int64)
-            for a in range(A):
-                ps = st.parent_sets[st.var_sets[a][v]]
-                at[a] = ps.state_configs + offset
-                offset += ps.n_configs
-            unseen |= counts[at] == 0
-            width *= np.count_nonzero(table > 0, axis=1)[at]
-            tables.append(table)
+        for v in range(model.n_variables):
+            at = st.rows[v]
+            unseen |= (self._var_totals[v] == 0)[at]
+            width *= np.count_nonzero(tables[v] > 0, axis=1)[at]
             rows_of.append(at.ravel())
         keep = ~unseen if pessimistic else np.ones((A, S), dtype=bool)
         total_entries = float(width[keep].sum())
@@ -546,14 +556,11 @@ class FactoredBatchRL(BasePolicy):
         p = p * (1.0 - term.ravel()[rows])
         live = p > 0
         rows, cols, p = rows[live], cols[live], p[live]
-        bounds = np.searchsorted(rows, np.arange(A + 1) * S)
-        transitions = []
-        for a in range(A):
-            lo, hi = bounds[a], bounds[a + 1]
-            indptr = np.zeros(S + 1, dtype=np.int64)
-            np.cumsum(np.bincount(rows[lo:hi] - a * S, minlength=S), out=indptr[1:])
-            transitions.append(sp.csr_matrix((p[lo:hi], cols[lo:hi], indptr), shape=(S, S)))
-        self.transitions_ = transitions
+        # every action's matrix stacked in one (A * S, S) CSR: action a's rows at a * S
+        indptr = np.zeros(A * S + 1, dtype=np.int64)
+        np.cumsum(np.bincount(rows, minlength=A * S), out=indptr[1:])
+        self._stacked = sp.csr_matrix((p, cols, indptr), shape=(A * S, S))
+        self._transitions = None
         self.rewards_ = np.ascontiguousarray(r, dtype=np.float64)
         self.unseen_ = unseen
         self.space_ = st.space
@@ -569,22 +576,52 @@ class FactoredBatchRL(BasePolicy):
         optimal the restart converges in one sweep. The values returned are
         always those of a converged value iteration.
         """
-        P, R, gamma = self.transitions_, self.rewards_, self.gamma
-        res = value_iteration(P, R, gamma, tol=self.tol, max_iter=_SWEEPS)
+        R, gamma, A = self.rewards_, self.gamma, self.model.n_actions
+        stacked = self._stacked
+        S = stacked.shape[1]
+        # value_iteration's and greedy_actions' own sweeps and comparisons, on the stacked matrix
+        res = _stacked_iteration(stacked, A, np.zeros(S), R, gamma, self.tol, _SWEEPS)
         sweeps, evaluations = res.iterations, 0
         while not res.converged and evaluations < _MAX_EVALUATIONS:
-            policy, _ = greedy_actions(P, res.values, gamma, R, tie_tol=0.0)
-            v0 = evaluate_policy(P, R, gamma, policy)
+            policy, _ = _stacked_greedy(stacked, A, res.values, gamma, R, 0.0)
+            v0 = evaluate_policy(self.transitions_, R, gamma, policy)
             evaluations += 1
             last = evaluations == _MAX_EVALUATIONS
-            res = value_iteration(
-                P, R, gamma, v0=v0, tol=self.tol, max_iter=10**6 if last else _SWEEPS
+            res = _stacked_iteration(
+                stacked,
+                A,
+                np.array(v0, dtype=np.float64),
+                R,
+                gamma,
+                self.tol,
+                10**6 if last else _SWEEPS,
             )
             sweeps += res.iterations
         self.values_ = res.values
         self.plan_iterations_ = sweeps
         self.plan_evaluations_ = evaluations
-        self.actions_, _ = greedy_actions(P, res.values, gamma, R, tie_tol=1e-9)
+        self.actions_, _ = _stacked_greedy(stacked, A, res.values, gamma, R, 1e-9)
+
+    @property
+    def transitions_(self) -> list:
+        """``transitions_[a]``: the ground matrix of action ``a`` (CSR, ``(S, S)``; see the class)."""
+        if "_stacked" not in self.__dict__:
+            raise AttributeError("transitions_")
+        if self._transitions is None:
+            M = self._stacked
+            S = M.shape[1]
+            self._transitions = [
+                sp.csr_matrix(
+                    (
+                        M.data[M.indptr[a * S] : M.indptr[(a + 1) * S]],
+                        M.indices[M.indptr[a * S] : M.indptr[(a + 1) * S]],
+                        M.indptr[a * S : (a + 1) * S + 1] - M.indptr[a * S],
+                    ),
+                    shape=(S, S),
+                )
+                for a in range(M.shape[0] // S)
+            ]
+        return self._transitions
 
     # ----------------------------------------------------------------- acting
     def act_ids(self, ids) -> np.ndarray:

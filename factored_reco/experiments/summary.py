@@ -114,14 +114,18 @@ def agent_label(name: str) -> str:
 
 
 def confidence_half_width(values, confidence: float = 0.98) -> float:
-    """Half-width of the t confidence interval of the mean (``nan`` for fewer than 2 values)."""
-    from scipy import stats
+    """Half-width of the t confidence interval of the mean (``nan`` for fewer than 2 values).
+
+    The quantile is ``scipy.stats.t.ppf``'s own function, ``scipy.special.stdtrit``
+    (without importing ``scipy.stats``: 0.7 s).
+    """
+    from scipy.special import stdtrit
 
     v = np.asarray(values, dtype=np.float64)
     if len(v) < 2:
         return float("nan")
     sd = v.std(ddof=1)
-    return float(stats.t.ppf(0.5 + confidence / 2.0, len(v) - 1) * sd / np.sqrt(len(v)))
+    return float(stdtrit(len(v) - 1, 0.5 + confidence / 2.0) * sd / np.sqrt(len(v)))
 
 
 def _groups(rows: Sequence[dict], x: str = "n_trajectories"):
