@@ -470,3 +470,42 @@ def test_refuses_ground_tables_that_do_not_fit():
         match=r"2e\+08 entries for 10000 states and 2 actions; at most 2e\+07 fit \(unseen='prior'",
     ):
         FactoredBatchRL(model, unseen="prior").fit(data)
+
+
+def _plan_by_the_public_solvers(fbrl):
+    """The planning of the docstring with value_iteration, greedy_actions and evaluate_policy."""
+    from factored_reco.baselines.factored_batch_rl import _MAX_EVALUATIONS, _SWEEPS
+    from factored_reco.solvers import evaluate_policy, greedy_actions, value_iteration
+
+    P, R, g = fbrl.transitions_, fbrl.rewards_, fbrl.gamma
+    res = value_iteration(P, R, g, tol=fbrl.tol, max_iter=_SWEEPS)
+    sweeps, evaluations = res.iterations, 0
+    while not res.converged and evaluations < _MAX_EVALUATIONS:
+        v0 = evaluate_policy(P, R, g, greedy_actions(P, res.values, g, R, tie_tol=0.0)[0])
+        evaluations += 1
+        last = evaluations == _MAX_EVALUATIONS
+        res = value_iteration(P, R, g, v0=v0, tol=fbrl.tol, max_iter=10**6 if last else _SWEEPS)
+        sweeps += res.iterations
+    return res.values, greedy_actions(P, res.values, g, R, tie_tol=1e-9)[0], sweeps, evaluations
+
+
+@pytest.mark.parametrize(
+    ("name", "n", "seed", "unseen"),
+    [
+        ("taxi", 3, 0, "pessimistic"),
+        ("taxi", 60, 1, "pessimistic"),
+        ("taxi", 20, 2, "prior"),
+        ("taxi_rainy", 40, 3, "pessimistic"),
+        ("hazard_grid", 10, 4, "pessimistic"),
+    ],
+    ids=["taxi-3", "taxi-60", "taxi-prior", "rainy", "hazard"],
+)
+def test_planning_on_the_stacked_matrices_is_the_public_solvers_bit_for_bit(name, n, seed, unseen):
+    """The stacked tables and sweeps change no bit of the values, actions or sweeps."""
+    model = load_model(name)
+    fbrl = FactoredBatchRL(model, unseen=unseen).fit(collect(model, n, seed=seed))
+    values, actions, sweeps, evaluations = _plan_by_the_public_solvers(fbrl)
+    assert (values == fbrl.values_).all() and (actions == fbrl.actions_).all()
+    assert (sweeps, evaluations) == (fbrl.plan_iterations_, fbrl.plan_evaluations_)
+    if name == "taxi_rainy":
+        assert evaluations >= 1  # the warm start from an exact policy evaluation ran
