@@ -11,6 +11,7 @@ collect_ignore = (
     else [
         "factored_reco/recovery/_kernel.py",
         "factored_reco/recovery/_bfs_kernel.py",
+        "factored_reco/experiments/_rollout_kernel.py",
         "factored_reco/recovery/_lanes.py",
     ]
 )

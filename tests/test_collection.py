@@ -210,3 +210,48 @@ def test_every_collector_gives_the_data_sets_of_the_four_loops_it_replaced():
     assert res.returncode == 0, res.stdout + res.stderr
     assert "DIFFERENT" not in res.stdout and " 0 differ" in res.stdout
     assert res.stdout.count("same") >= 20
+
+
+@pytest.mark.parametrize("model_name", ["taxi", "hazard_grid", "lake"])
+def test_cached_deterministic_episodes_are_the_stepped_ones(monkeypatch, tmp_path, model_name):
+    """Each start's episode rolled out once per process: the same data set, array for array."""
+    from factored_reco.data import _stepping, collection
+    from factored_reco.experts import OptimalExpert as Optimal
+    from factored_reco.model.factored_model import load_model
+    from tests.domains import LAKE
+
+    if model_name == "lake":
+        (tmp_path / "lake.toml").write_text(LAKE)
+        model_name = str(tmp_path / "lake.toml")
+    model = load_model(model_name)
+    dyn = dynamics_for(model)
+    expert = Optimal(dyn).bind(model)
+    cases = [
+        (n, seed, start, cap)
+        for n, seed, start, cap in [
+            (1, 0, "reset", None),
+            (40, 1, "uniform", None),
+            (120, 2, "reset", 4),
+            (40, 1, "uniform", None),
+        ]
+    ]
+
+    def collected(n, seed, start, cap):
+        return collect(
+            model, n, seed, expert=expert, dynamics=dyn, start=start, max_steps=cap, warn=False
+        )
+
+    cached = [collected(*c) for c in cases]
+    assert _stepping._CACHES[dyn]  # the episodes were kept
+    _stepping._CACHES.pop(dyn)
+    monkeypatch.setattr(_stepping.TrajectoryCache, "MAX_ROWS", 10)  # full: stepped, not kept
+    full = collected(*cases[1])
+    assert not next(iter(_stepping._CACHES[dyn].values())).rows
+    monkeypatch.setattr(collection, "table_actions", lambda dyn, expert: None)
+    stepped = [collected(*c) for c in cases]
+    for a, b in zip(cached + [full], stepped + [stepped[1]]):
+        for f in ("states", "actions", "next_states", "rewards", "terminated", "episode", "failed"):
+            x, y = getattr(a, f), getattr(b, f)
+            assert (x is None) == (y is None), f
+            if x is not None:
+                assert x.dtype == y.dtype and x.shape == y.shape and np.array_equal(x, y), f

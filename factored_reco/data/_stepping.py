@@ -9,6 +9,9 @@ an :class:`~factored_reco.envs.stepping.EnvStepper`, and
 
 from __future__ import annotations
 
+import hashlib
+import weakref
+
 import numpy as np
 
 from factored_reco.data.user_expert import checked_expert
@@ -17,7 +20,14 @@ from factored_reco.exceptions import ConfigError
 from factored_reco.model.factored_model import FactoredModel
 from factored_reco.model.space import FactoredSpace
 
-__all__ = ["episode_source", "table_policy", "collect_by_steps", "require_table_or_expert"]
+__all__ = [
+    "episode_source",
+    "table_policy",
+    "table_actions",
+    "TrajectoryCache",
+    "collect_by_steps",
+    "require_table_or_expert",
+]
 
 
 def episode_source(model: FactoredModel, dynamics, max_steps, allow_env_module):
@@ -52,6 +62,123 @@ def table_policy(model: FactoredModel, dyn, expert):
         return expert.actions_.__getitem__
     checked, space = checked_expert(expert, model), FactoredSpace(model.sizes)
     return lambda ids: checked.act_batch(space.decode(ids))
+
+
+def table_actions(dyn, expert) -> np.ndarray | None:
+    """The expert's action in every state when :func:`table_policy` looks it up in a table, else None.
+
+    The optimal expert's ``actions_`` (its ``act_ids`` is that look-up), or
+    the ``actions_`` table of an expert without ``act_ids``; None for any
+    other expert (asked as the episodes run).
+    """
+    from factored_reco.experts import OptimalExpert
+
+    if type(expert) is OptimalExpert or not hasattr(expert, "act_ids"):
+        actions = getattr(expert, "actions_", None)
+        if isinstance(actions, np.ndarray) and actions.shape == (dyn.n_states,):
+            return actions
+    return None
+
+
+class TrajectoryCache:
+    """Every start state's episode under a deterministic table policy in deterministic dynamics, rolled out once.
+
+    With one outcome per ``(s, a)`` and one action per state, the episode
+    from a start state is always the same; :meth:`rollout` steps the start
+    states it has not seen (through the one collect loop,
+    :func:`~factored_reco.data.collection.rollout_batch`) and copies the
+    others, so its result is :func:`~factored_reco.data.collection.rollout`'s
+    (which draws nothing from its generator there). At most
+    :data:`MAX_ROWS` transitions are kept per policy; beyond, episodes are
+    stepped and not kept.
+    """
+
+    #: Transitions kept per (dynamics, policy, cap).
+    MAX_ROWS = 2_000_000
+
+    def __init__(self, dyn, actions: np.ndarray, max_steps: int, space=None):
+        self.dyn, self.actions, self.max_steps = dyn, np.array(actions, dtype=np.int64), max_steps
+        self.space = space
+        self.first = np.full(dyn.n_states, -1, dtype=np.int64)
+        self.length = np.zeros(dyn.n_states, dtype=np.int64)
+        self.rows = {}
+
+    @classmethod
+    def of(cls, dyn, actions: np.ndarray, max_steps: int, space=None) -> TrajectoryCache:
+        """The cache of ``dyn``, ``actions`` (by content), ``max_steps`` and ``space``.
+
+        With a :class:`~factored_reco.model.space.FactoredSpace`, the states
+        come back as its value indices (``space.decode`` of the ids).
+        """
+        per_dyn = _CACHES.setdefault(dyn, {})
+        key = (
+            hashlib.blake2b(np.ascontiguousarray(actions).tobytes(), digest_size=16).digest(),
+            max_steps,
+            None if space is None else tuple(space.sizes.tolist()),
+        )
+        cache = per_dyn.get(key)
+        if cache is None:
+            if len(per_dyn) >= 8:  # a few policies per environment (an experiment has one)
+                per_dyn.pop(next(iter(per_dyn)))
+            cache = per_dyn[key] = cls(dyn, actions, max_steps, space)
+        return cache
+
+    def _step(self, starts: np.ndarray, who: str) -> dict:
+        from factored_reco.data.collection import rollout_batch
+
+        step = self.dyn.step
+        return rollout_batch(
+            lambda s, a, t: step(s, a),
+            self.actions.__getitem__,
+            starts,
+            self.max_steps,
+            n_actions=self.dyn.n_actions,
+            who=who,
+        )
+
+    def rollout(self, starts, who: str = "rollout") -> dict:
+        """``rollout``'s arrays (``states, actions, next_states, rewards, terminated, episode``) for ``starts``.
+
+        The states are ids, or value indices with the cache's ``space``.
+        """
+        from factored_reco.data._arguments import TransitionBudget
+
+        starts = np.asarray(starts, dtype=np.int64)
+        new = np.unique(starts[self.first[starts] < 0])
+        if len(new):
+            out = self._step(new, who)
+            lengths = np.bincount(out["episode"], minlength=len(new))
+            held = len(self.rows.get("actions", ()))
+            if held + len(out["actions"]) > self.MAX_ROWS:  # full: step these episodes anew
+                out = _renumbered(self._step(starts, who))
+                if self.space is not None:
+                    for k in ("states", "next_states"):
+                        out[k] = self.space.decode(out[k], check_input=False)
+                return out
+            self.first[new] = held + np.cumsum(lengths) - lengths
+            self.length[new] = lengths
+            if self.space is not None:  # kept as value indices: gathered rows, never decoded again
+                for k in ("states", "next_states"):
+                    out[k] = self.space.decode(out[k], check_input=False)
+            for k in ("states", "actions", "next_states", "rewards", "terminated"):
+                self.rows[k] = np.concatenate([self.rows[k], out[k]]) if k in self.rows else out[k]
+        lengths = self.length[starts]
+        total = int(lengths.sum())
+        TransitionBudget(who).add(total, int(lengths.max(initial=0)) - 1)
+        ends = np.cumsum(lengths)
+        idx = np.repeat(self.first[starts] - (ends - lengths), lengths) + np.arange(total)
+        out = {k: v[idx] for k, v in self.rows.items()}
+        out["episode"] = np.repeat(np.arange(len(starts), dtype=np.int64), lengths)
+        return out
+
+
+def _renumbered(out: dict) -> dict:
+    out.pop("step", None)
+    return out
+
+
+#: Per dynamics (weakly held), its trajectory caches by policy and cap.
+_CACHES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def require_table_or_expert(model: FactoredModel, has_expert: bool, start: str) -> None:

@@ -57,9 +57,11 @@ import numpy as np
 from factored_reco._validation import as_rng
 from factored_reco.data._arguments import TransitionBudget, check_collect_arguments
 from factored_reco.data._stepping import (
+    TrajectoryCache,
     collect_by_steps,
     episode_source,
     require_table_or_expert,
+    table_actions,
     table_policy,
 )
 from factored_reco.data.dataset import Dataset
@@ -392,12 +394,17 @@ def collect(
     if dyn is not None:
         act_ids = table_policy(model, dyn, expert)
         starts = dyn.sample_starts(n_trajectories, rng, start)
-        out = rollout(dyn, act_ids, starts, rng, dyn.episode_limit(max_steps), float(epsilon))
+        limit = dyn.episode_limit(max_steps)
+        table = table_actions(dyn, expert) if dyn.n_outcomes == 1 and not epsilon else None
         space = FactoredSpace(model.sizes)
-        out["states"], out["next_states"] = (
-            space.decode(out["states"], check_input=False),
-            space.decode(out["next_states"], check_input=False),
-        )
+        if table is not None:  # deterministic episodes: each start's rolled out once per process
+            out = TrajectoryCache.of(dyn, table, limit, space).rollout(starts)
+        else:
+            out = rollout(dyn, act_ids, starts, rng, limit, float(epsilon))
+            out["states"], out["next_states"] = (
+                space.decode(out["states"], check_input=False),
+                space.decode(out["next_states"], check_input=False),
+            )
     else:
         stepper.check(seed=int(rng.integers(2**31 - 1)))
         expert = checked_expert(expert, model)

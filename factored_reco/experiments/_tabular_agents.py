@@ -95,14 +95,15 @@ def cell_tables(
     in_sd = np.zeros(S, dtype=bool)
     in_sd[sd] = True
     imit_probs = imit.action_probabilities(states)[:, :A]  # the policy protocol; REQUEST dropped
+    # the imitation policy's choice on S_D (an action, or a draw from its stochastic rows),
+    # shared by Imitation and every RECO agent
+    imitation = PolicyTable.supervised(imit_probs, ~in_sd, sup)
+    on_sd, imit_sto = imitation.codes()  # the expert's action outside S_D
 
     def recovering(actions, requested) -> PolicyTable:
         """Imitation on S_D, the given deterministic actions elsewhere, the expert on requests."""
-        probs = imit_probs.copy()
-        out = ~in_sd & ~requested
-        probs[out] = 0.0
-        probs[np.flatnonzero(out), actions[out]] = 1.0
-        return PolicyTable.supervised(probs, requested, sup)
+        code = np.where(in_sd | requested, on_sd, actions)
+        return PolicyTable._coded(code, imit_sto, requested, A)
 
     def reco_table(solutions) -> PolicyTable:
         """Dynamic RECO (``RecoAgent.decide_batch``) with these solutions, coarsest first."""
@@ -132,7 +133,7 @@ def cell_tables(
             # without P, the expert itself acts as the episodes run (rollout_env_tables: None)
             tables[name] = None if dyn is None else PolicyTable.from_actions(expert.actions_, A)
         elif name == "imitation":
-            tables[name] = PolicyTable.supervised(imit_probs, ~in_sd, sup)
+            tables[name] = imitation
         elif name == "nearest_neighbor":
             from factored_reco.baselines.nearest_neighbor import NearestNeighborPolicy
 

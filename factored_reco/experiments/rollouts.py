@@ -49,6 +49,7 @@ import numpy as np
 from factored_reco.base import REQUEST
 from factored_reco.envs.tabular import TabularDynamics
 from factored_reco.exceptions import ConfigError
+from factored_reco.recovery import _jit
 
 __all__ = [
     "PolicyTable",
@@ -112,7 +113,6 @@ def counter_uniforms(keys: np.ndarray, step, stream: int) -> np.ndarray:
     return (z >> _S11).astype(np.float64) * (1.0 / 9007199254740992.0)
 
 
-@dataclass(frozen=True, eq=False)
 class PolicyTable:
     """A tabular agent under supervision: an action distribution and a request flag per state.
 
@@ -123,28 +123,77 @@ class PolicyTable:
         supervisor's (expert's) action.
     request : bool array (S,)
         Whether the agent asks the supervisor in that state.
+
+    Examples
+    --------
+    >>> t = PolicyTable.from_actions([1, 0, 2], 3, request=[False, True, False])
+    >>> t.probs
+    array([[0., 1., 0.],
+           [1., 0., 0.],
+           [0., 0., 1.]])
+    >>> code, sto = PolicyTable(np.array([[0.5, 0.5], [0.0, 1.0]]), [False, False]).codes()
+    >>> code.tolist(), sto.tolist()               # row 0 draws, row 1 takes action 1
+    ([-1, 1], [[0.5, 0.5]])
     """
 
-    probs: np.ndarray
-    request: np.ndarray
+    __slots__ = ("_probs", "request", "_codes", "_n_actions")
+
+    def __init__(self, probs, request):
+        self._probs = probs
+        self.request = request
+        self._codes = None
+
+    @classmethod
+    def _coded(cls, code, stochastic, request, n_actions: int) -> PolicyTable:
+        """A table given by :meth:`codes` (``probs`` made on first access)."""
+        table = cls.__new__(cls)
+        table._probs = None
+        table.request = request
+        table._codes = (code, stochastic)
+        table._n_actions = n_actions
+        return table
+
+    @property
+    def probs(self) -> np.ndarray:
+        if self._probs is None:
+            code, sto = self._codes
+            probs = np.zeros((len(code), self._n_actions))
+            det = code >= 0
+            probs[np.flatnonzero(det), code[det]] = 1.0
+            probs[~det] = sto[-1 - code[~det]]
+            self._probs = probs
+        return self._probs
+
+    def codes(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(code, stochastic)``: the action of every state, or ``-1 - j`` where it draws from ``stochastic[j]``.
+
+        A state whose largest probability is 1 takes that action (the first
+        such); the others draw from their row of ``probs``, kept in
+        ``stochastic`` in the order of the states.
+        """
+        if self._codes is None:
+            probs = np.asarray(self._probs)
+            code = np.argmax(probs, axis=1)
+            sto = np.flatnonzero(probs[np.arange(len(code)), code] < 1.0)
+            code[sto] = -1 - np.arange(len(sto))
+            self._codes = (code, probs[sto])
+        return self._codes
 
     @classmethod
     def from_actions(cls, actions, n_actions: int, request=None) -> PolicyTable:
         """A deterministic agent: one action per state (``request`` default: none)."""
-        actions = np.asarray(actions, dtype=np.int64)
+        actions = np.array(actions, dtype=np.int64)
         if np.any(actions < 0) or np.any(actions >= n_actions):
             raise ConfigError(
                 f"actions must lie in 0..{n_actions - 1}; replace REQUEST ({REQUEST}) rows with the "
                 "supervisor's action and flag them in request"
             )
-        probs = np.zeros((len(actions), n_actions))
-        probs[np.arange(len(actions)), actions] = 1.0
         req = (
             np.zeros(len(actions), dtype=bool)
             if request is None
             else np.asarray(request, dtype=bool)
         )
-        return cls(probs, req)
+        return cls._coded(actions, np.zeros((0, n_actions)), req, n_actions)
 
     @classmethod
     def supervised(cls, probs, requested, supervisor_actions) -> PolicyTable:
@@ -158,7 +207,7 @@ class PolicyTable:
 
     @property
     def n_states(self) -> int:
-        return self.probs.shape[0]
+        return len(self.request) if self._probs is None else self._probs.shape[0]
 
 
 @dataclass(frozen=True, eq=False)
@@ -208,18 +257,21 @@ def _stack(tables: Sequence[PolicyTable], n_states: int, n_actions: int):
     codes, requests, cdfs = [], [], []
     n_sto = 0
     for t in tables:
-        probs = t.probs
-        if probs.shape != (n_states, n_actions):
+        if t._probs is not None and np.shape(t._probs) != (n_states, n_actions):
             raise ConfigError(
-                f"policy tables must have shape ({n_states}, {n_actions}); got {probs.shape}"
+                f"policy tables must have shape ({n_states}, {n_actions}); got {np.shape(t._probs)}"
+            )
+        code, sto = t.codes()
+        if t._probs is None and (len(code) != n_states or t._n_actions != n_actions):
+            raise ConfigError(
+                f"policy tables must have shape ({n_states}, {n_actions}); got "
+                f"({len(code)}, {t._n_actions})"
             )
         # a deterministic row needs no uniform: its action; a stochastic one its cdf
-        code = np.argmax(probs, axis=1)
-        sto = np.flatnonzero(probs[np.arange(n_states), code] < 1.0)
         if len(sto):
-            cdf = np.cumsum(probs[sto], axis=1)
+            cdf = np.cumsum(sto, axis=1)
             cdf /= cdf[:, -1:]
-            code[sto] = -1 - (n_sto + np.arange(len(sto)))
+            code = np.where(code < 0, code - n_sto, code)
             n_sto += len(sto)
             cdfs.append(cdf)
         if np.shape(t.request) != (n_states,):
@@ -364,6 +416,10 @@ def rollout_tables(
         rew = dynamics.rewards.reshape(S * A, K)
         term = dynamics.terminated.reshape(S * A, K)
     outcome_cdf = np.cumsum(dynamics.probs.reshape(S * A, K), axis=1) if K > 1 else None
+    if keys is not None and takeover is None and not log_requests and _jit.enabled():
+        return _compiled_rollout(
+            code, request, cdf, starts, tix * S, keys, dynamics, fail, outcome_cdf, max_steps
+        )
 
     def uniforms(live_keys, count, t, stream):
         if rng is not None:
@@ -442,6 +498,30 @@ def rollout_tables(
     returns[live], requests[live], failures[live] = got, asked_n, failed_n
     request_log = _request_log(log) if log_requests else None
     return RolloutResult(returns, requests, steps, terminated, end_rewards, request_log, failures)
+
+
+def _compiled_rollout(
+    code, request, cdf, starts, base, keys, dynamics, fail, outcome_cdf, max_steps
+) -> RolloutResult:
+    """:func:`rollout_tables` by the compiled kernel (:mod:`factored_reco.experiments._rollout_kernel`)."""
+    S, A, K = dynamics.probs.shape
+    kern = _jit.kernel("experiments._rollout_kernel")
+    returns, requests, failures, steps, terminated, end_rewards = kern.rollout(
+        code,
+        np.ascontiguousarray(request, dtype=bool),
+        np.ascontiguousarray(cdf, dtype=np.float64).reshape(-1, A),
+        starts,
+        base.astype(np.int64, copy=False),
+        keys,
+        np.ascontiguousarray(dynamics.next_states.reshape(S * A, K), dtype=np.int64),
+        np.ascontiguousarray(dynamics.rewards.reshape(S * A, K), dtype=np.float64),
+        np.ascontiguousarray(dynamics.terminated.reshape(S * A, K), dtype=bool),
+        np.zeros((0, K), dtype=bool) if fail is None else fail.reshape(S * A, K),
+        np.ones((0, K)) if outcome_cdf is None else outcome_cdf,
+        A,
+        int(max_steps),
+    )
+    return RolloutResult(returns, requests, steps, terminated, end_rewards, None, failures)
 
 
 def rollout_env_tables(

@@ -42,7 +42,13 @@ ENV_DISABLE = "FACTORED_RECO_NO_JIT"
 #: Where the compiled kernels are cached (first choice).
 ENV_CACHE = "FACTORED_RECO_CACHE_DIR"
 #: The modules that hold compiled kernels; their content keys the cache.
-KERNEL_MODULES = ("recovery._jit", "recovery._lanes", "recovery._kernel", "recovery._bfs_kernel")
+KERNEL_MODULES = (
+    "recovery._jit",
+    "recovery._lanes",
+    "recovery._kernel",
+    "recovery._bfs_kernel",
+    "experiments._rollout_kernel",
+)
 
 _PACKAGE_DIR = Path(__file__).resolve().parent.parent  # factored_reco/
 _KERNEL_PATHS = {_PACKAGE_DIR / name.replace(".", "/") for name in KERNEL_MODULES}
