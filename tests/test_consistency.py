@@ -1153,3 +1153,28 @@ def test_a_chi_square_p_value_is_reported_as_a_value(tmp_path):
     assert v.test == "chi2" and not v.p_value_is_bound
     assert json.loads(report.to_json())["dbn_violations"][0]["p_value_is_bound"] is False
     assert f"(chi2 test, p = {v.p_value:.3g}, Holm-adjusted" in report.to_markdown()
+
+
+@pytest.mark.parametrize("rainy_or_not", [False, True], ids=["taxi", "rainy"])
+def test_an_abstract_outcome_varies_only_where_the_whole_outcome_does(rainy_or_not):
+    """Why the empirical check reads the data's stochastic actions once for every abstraction.
+
+    Two ``s_bar'`` after one ground ``(s, a)`` are two ``s'``: the actions whose
+    abstract outcome varies under some ``(s, a)`` are among those whose whole
+    outcome ``(s', r, terminated)`` does, on data with random actions too.
+    """
+    from factored_reco.consistency._empirical import _outcome_ids, _stochastic_actions
+
+    model = load_model("taxi_rainy" if rainy_or_not else "taxi")
+    dyn = taxi_dynamics(rainy_or_not)
+    rng = np.random.default_rng(4)
+    s = rng.integers(0, 500, size=3000)
+    a = rng.integers(0, 6, size=3000)
+    s2, r, term = dyn.step(s, a, rng)
+    space = FactoredSpace(model.sizes)
+    data = Dataset(model, space.decode(s), a, space.decode(s2), r, term)
+    whole = _stochastic_actions(data, _outcome_ids(data))
+    assert whole.any() == rainy_or_not
+    for vs in (["y"], ["x"], ["y", "x"], ["y", "x", "passenger"], ["destination"]):
+        abstract = _stochastic_actions(data, data.abstract(vs).next_states)
+        assert not np.any(abstract & ~whole), vs

@@ -126,15 +126,24 @@ def _stochastic_actions(data: Dataset, outcome: np.ndarray) -> np.ndarray:
     return out
 
 
+def _action_mask(n_actions: int, actions) -> np.ndarray:
+    """Bool ``(n_actions,)``: which actions are in ``actions`` (``mask[a]`` of an array: its ``isin``)."""
+    mask = np.zeros(n_actions, dtype=bool)
+    mask[np.asarray(actions, dtype=np.int64)] = True
+    return mask
+
+
 def _empirical(ctx: _Context, ab: AbstractData, relevant: list[int]):
     model = ctx.model
     n = ab.n_abstract
     # an action stochastic anywhere in the data (its whole outcome) gets the test, not
-    # the "outcomes differ" rule, even where its s_bar' looks deterministic
-    stochastic = ctx.stochastic | _stochastic_actions(ctx.data, ab.next_states)
+    # the "outcomes differ" rule, even where its s_bar' looks deterministic. (Two s_bar'
+    # after one ground (s, a) are two s', so ctx.stochastic already holds every action
+    # whose abstract outcome varies: ``ab`` abstracts ctx.data's own rows.)
+    stochastic = ctx.stochastic
     # a failure leads to the recovery MDP's sink whatever s_bar' it showed: the failure
     # check (consistency._episode_ends) compares failures, this one the other outcomes
-    rows = np.flatnonzero(np.isin(ab.actions, relevant) & ~ctx.failures)
+    rows = np.flatnonzero(_action_mask(ab.n_actions, relevant)[ab.actions] & ~ctx.failures)
     stats = {
         "groups_compared": 0,
         "groups_single_context": 0,
@@ -292,12 +301,12 @@ def _context_changes(
     and the terminal (or failure) transitions skipped.
     """
     model, data = ctx.model, ctx.data
-    rows = np.flatnonzero(np.isin(data.actions, relevant))
-    ends = ctx.failures[rows].copy()
+    taken = _action_mask(model.n_actions, relevant)[data.actions]
+    ends = ctx.failures & taken
     if data.terminated is not None:
-        ends |= data.terminated[rows]
+        ends |= data.terminated & taken
     skipped = int(np.count_nonzero(ends))
-    rows = rows[~ends]
+    rows = np.flatnonzero(taken & ~ends)
     rest = [int(c) for c in ab.index.rest]
     if not rest or len(rows) == 0:
         return [], int(len(rows)), skipped
@@ -305,8 +314,10 @@ def _context_changes(
     before, after = data.states[rows][:, rest], data.next_states[rows][:, rest]
     changed = before != after  # (rows, dropped variables)
     totals = np.bincount(acts, minlength=model.n_actions)
-    counts = np.zeros((model.n_actions, len(rest)), dtype=np.int64)
-    np.add.at(counts, acts, changed.astype(np.int64))
+    R = len(rest)
+    counts = np.bincount(
+        (acts[:, None] * R + np.arange(R))[changed], minlength=model.n_actions * R
+    ).reshape(model.n_actions, R)
     found = []
     for a, qi in zip(*np.nonzero(counts)):
         sel = np.flatnonzero((acts == a) & changed[:, qi])

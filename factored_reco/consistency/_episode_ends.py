@@ -24,7 +24,7 @@ from dataclasses import replace
 import numpy as np
 
 from factored_reco._unique import runs, stable_argsort, unique
-from factored_reco.consistency._empirical import _Context
+from factored_reco.consistency._empirical import _action_mask, _Context
 from factored_reco.consistency._results import TerminalViolation
 from factored_reco.consistency._statistics import _decide, _g_statistic, _strata_tables, _Unit
 from factored_reco.data.abstract import AbstractData
@@ -47,14 +47,15 @@ def _end_empirical(ctx: _Context, ab: AbstractData, relevant: list[int]):
     model = ctx.model
     n = ab.n_abstract
     flag = ctx.failures
-    rows = np.flatnonzero(np.isin(ab.actions, relevant))
+    taken = _action_mask(ab.n_actions, relevant)[ab.actions]
     stats = {
-        "failing_transitions": int(np.count_nonzero(flag[rows])),
+        "failing_transitions": int(np.count_nonzero(flag & taken)),
         "terminal_tests": 0,
         "terminal_tests_without_verdict": 0,
     }
     if stats["failing_transitions"] == 0:
         return [], stats
+    rows = np.flatnonzero(taken)
     cols = [model.variable_index(v) for v in ab.variables]
     rest = [int(c) for c in ab.index.rest]
     decode = ab.index.abstract_space.decode
