@@ -66,13 +66,28 @@ def test_cli_quick_writes_all_outputs(tmp_path):
         assert (out / name).stat().st_size > 0, name
     rows = read_results_csv(out / "results.csv")
     assert list(rows[0])[:4] == ["agent", "n_trajectories", "trial", "mean_reward"]
-    assert {r["agent"] for r in rows} == {"expert", "imitation", "reco", "reco_density"}
+    assert {r["agent"] for r in rows} == {"expert", "imitation", "reco"}  # the paper's measure
     assert {r["n_trajectories"] for r in rows} == set(NV.quick_config().trajectories)
     assert all(r["success_rate"] == 1.0 for r in rows if r["agent"] == "expert")
     conf = json.loads((out / "config.json").read_text())
-    assert conf["ppo_timesteps"] == 1024 and conf["episodes"] == 8
-    assert "98% confidence interval" in (out / "summary.md").read_text()
+    assert conf["ppo_timesteps"] == 1024 and conf["episodes"] == 8 and conf["quick"] is True
+    summary = (out / "summary.md").read_text()
+    assert "98% confidence interval" in summary
+    # a quick run says so, in its summary (with what it leaves out) and on the terminal
+    assert "**A quick run** (`--quick`)" in summary and "PPO 1024 steps" in summary
+    assert "`--set distances=l1,density` adds it" in summary
+    assert "A quick run (--quick)" in proc.stdout
     assert (out / "figure.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_a_full_run_does_not_say_quick_and_quick_keeps_the_full_runs_settings_apart():
+    full = NV.NavigationConfig()
+    assert not full.quick and full.distances == ("l1", "density") and full.ppo_timesteps == 30_000
+    rows = [{"agent": "reco", "n_trajectories": 10} | dict.fromkeys(NV.SUMMARY_METRICS, 1.0)]
+    assert "quick" not in NV.summary_text(rows, full)
+    quick = NV.quick_config(distances=("l1", "density"))
+    text = NV.summary_text(rows, quick)
+    assert "**A quick run**" in text and "without the measure" not in text
 
 
 def test_cli_rejects_an_unknown_field(tmp_path):
@@ -158,6 +173,18 @@ def test_figures_from_rows_and_trace(tmp_path):
     assert trace["states"].shape[1] == 6 and len(trace["sources"]) == len(trace["states"])
     paths = NV.write_outputs(rows, tmp_path, cfg, trace=trace)
     assert paths["episode"].stat().st_size > 10_000 and paths["figure"].stat().st_size > 10_000
+
+
+def test_the_figure_episode_after_a_run_reuses_its_trial_and_equals_a_refit():
+    cfg = tiny_config(distances=("l1",), trajectories=(5,), trials=1, figure_trajectories=5)
+    NV.run(cfg, progress=False)
+    assert NV._FIGURE_TRIAL  # the figure's trial, kept by the run
+    reused = NV.episode_trace(cfg)
+    NV._FIGURE_TRIAL.clear()
+    refit = NV.episode_trace(cfg)  # fitted again, as remake_outputs or another process does
+    assert reused.keys() == refit.keys()
+    for key, value in reused.items():
+        np.testing.assert_array_equal(value, refit[key], err_msg=key)
 
 
 @pytest.mark.slow

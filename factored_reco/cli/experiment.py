@@ -180,8 +180,7 @@ def _tabular(args, base, default_out: str | None = None) -> int:
 def _navigation(args) -> int:
     """``experiment navigation``: the paper's continuous experiment (Figures 5 and 6)."""
     nav = _experiment("navigation")
-    base = nav.quick_config() if args.quick else nav.NavigationConfig()
-    cfg = config_from_args(base, args)
+    cfg = config_from_args(nav.NavigationConfig(), args, nav.QUICK)
     if args.quick and cfg.figure_trajectories not in cfg.trajectories:
         cfg = dataclasses.replace(cfg, figure_trajectories=max(cfg.trajectories))
     cfg = cfg.validate()
@@ -198,7 +197,7 @@ def _navigation(args) -> int:
         paths = nav.write_outputs(rows, out, cfg, command_line(), elapsed, trace)
     print(nav.summary_tables(rows, ["mean_reward", "success_rate"]))
     print()
-    _print_written(rows, elapsed, paths.values())
+    _print_written(rows, elapsed, paths.values(), cfg.quick)
     return 0
 
 
@@ -216,7 +215,7 @@ def _continuous(args, model: str) -> int:
         )
         elapsed = time.perf_counter() - t0
         paths = cont.write_outputs(rows, out, cfg, command_line(), elapsed)
-    print(_experiment("navigation").summary_tables(rows, ["mean_reward", "success_rate"]))
+    print(_experiment("navigation_report").summary_tables(rows, ["mean_reward", "success_rate"]))
     print()
     _print_written(rows, elapsed, paths.values(), cfg.quick)
     return 0

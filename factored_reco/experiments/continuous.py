@@ -74,7 +74,7 @@ from factored_reco.data.failures import failure_definition, failure_judge
 from factored_reco.data.user_expert import CheckedExpert, expert_spec
 from factored_reco.exceptions import ConfigError
 from factored_reco.experiments.config import ExperimentConfig
-from factored_reco.experiments.navigation import plot_figure6
+from factored_reco.experiments.navigation_report import plot_figure6
 from factored_reco.experiments.runner import run_in_folder, task_seed, trial_tasks
 from factored_reco.experiments.summary import paired_markdown, summary_markdown
 from factored_reco.experiments.tabular import REFERENCE_TRAJECTORIES

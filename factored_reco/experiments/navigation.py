@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import functools
 import json
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -41,28 +40,39 @@ from factored_reco.data.failures import failure_judge
 from factored_reco.exceptions import ConfigError
 from factored_reco.experiments.config import ExperimentConfig
 from factored_reco.experiments.config import apply_overrides as _apply_overrides
-from factored_reco.experiments.plots import plot_episode, save_png
+from factored_reco.experiments.navigation_report import (
+    SUMMARY_METRICS,
+    episode_record,
+    plot_figure6,
+    quick_note,
+    summary_tables,
+    summary_text,
+)
+from factored_reco.experiments.plots import plot_episode
 from factored_reco.experiments.runner import (
     read_results_csv,
     run_in_folder,
     task_seed,
     trial_tasks,
 )
-from factored_reco.experiments.summary import shown_metrics, summarize, summary_markdown
 from factored_reco.model.factored_model import load_model
 
 __all__ = [
     "NavigationConfig",
+    "QUICK",
     "quick_config",
     "run",
     "run_task",
     "fit_agents",
     "episode_trace",
+    "episode_record",
     "write_outputs",
     "plot_figure6",
     "plot_episode",
     "summary_text",
     "summary_tables",
+    "quick_note",
+    "SUMMARY_METRICS",
     "remake_outputs",
     "COLUMNS",
 ]
@@ -86,14 +96,6 @@ COLUMNS = (
     "transitions",
     "seed",
 )
-
-_AGENT_STYLE = {
-    "expert": ("Expert", "black", "--"),
-    "imitation": ("Imitation", "tab:red", "-"),
-    "reco": ("RECO (weighted L1)", "tab:blue", "-"),
-    "reco_density": ("RECO (density)", "tab:green", "-"),
-    "reco_ensemble": ("RECO (ensemble disagreement)", "tab:purple", "-"),
-}
 
 
 @dataclass
@@ -144,6 +146,8 @@ class NavigationConfig(ExperimentConfig):
     """Full-batch Adam steps of the transition network."""
     figure_trajectories: int = 100
     """Data size of the Figure 5 episode (trial 0)."""
+    quick: bool = False
+    """Whether this is ``--quick``'s reduced grid (a label: the summary and the terminal say so)."""
 
     def agent_names(self) -> list[str]:
         """Agents in result order: expert, imitation, then one RECO per distance."""
@@ -195,18 +199,31 @@ class NavigationConfig(ExperimentConfig):
         return self
 
 
+#: The reduced grid of ``--quick``: 2 sizes x 1 trial, fewer test episodes, short training, and
+#: RECO with the paper's measure only (the density measure's import, fits and slower simulator
+#: were half of the run; ``--set distances=l1,density`` adds it back).
+QUICK = {
+    "trajectories": (25, 100),
+    "trials": 1,
+    "episodes": 50,
+    "ppo_timesteps": 8192,
+    "imitation_epochs": 400,
+    "transition_epochs": 400,
+    "distances": ("l1",),
+    "quick": True,
+}
+
+
 def quick_config(**overrides) -> NavigationConfig:
-    """The reduced grid of ``--quick``: 2 sizes x 1 trial, smaller training budgets."""
-    base = {
-        "trajectories": (25, 100),
-        "trials": 1,
-        "episodes": 50,
-        "ppo_timesteps": 8192,
-        "imitation_epochs": 400,
-        "transition_epochs": 400,
-    }
-    base.update(overrides)
-    return NavigationConfig(**base)
+    """A :class:`NavigationConfig` on the reduced grid of ``--quick`` (:data:`QUICK`).
+
+    Examples
+    --------
+    >>> cfg = quick_config()
+    >>> cfg.quick, cfg.trials, cfg.figure_trajectories in cfg.trajectories
+    (True, 1, True)
+    """
+    return NavigationConfig(**(QUICK | overrides))
 
 
 def _reco_name(distance: str) -> str:
@@ -287,23 +304,54 @@ def _test_starts(cfg: NavigationConfig, seeds: dict) -> np.ndarray:
     )
 
 
-def run_task(config: dict, task: dict) -> list[dict]:
-    """The rows of one trial (a task ``{"n_trajectories": n, "trial": t}``)."""
+#: The figure's trial (data size ``figure_trajectories``, trial 0) as this process last ran it.
+_FIGURE_TRIAL: dict = {}
+
+
+def _trial(cfg: NavigationConfig, n: int, trial: int) -> dict:
+    """One trial: its data, fitted agents, test start states and every agent's test episodes.
+
+    The trial Figure 5 draws (``n == cfg.figure_trajectories``, trial 0) is
+    kept in this process, so that :func:`episode_trace` after :func:`run`
+    reuses it instead of fitting the same agents again (fitting is
+    deterministic: a refit gives the same episodes, as in another process).
+    """
     import torch
 
-    from factored_reco.continuous.agent import FALLBACK, RECOVERY
     from factored_reco.data.collection import rollout_navigation
-    from factored_reco.envs.navigation import OUTCOME_CRASH, OUTCOME_GOAL, OUTCOME_TIMEOUT
 
+    key = (json.dumps(cfg.to_dict(), sort_keys=True), int(n), int(trial))
+    if _FIGURE_TRIAL.get("key") == key:
+        return _FIGURE_TRIAL["trial"]
     torch.set_num_threads(1)
-    cfg = NavigationConfig(**config)
-    n, trial = int(task["n_trajectories"]), int(task["trial"])
     data, agents, seeds = fit_agents(cfg, n, trial)
     starts = _test_starts(cfg, seeds)
+    params = _expert().params
+    out = {
+        "data": data,
+        "agents": agents,
+        "starts": starts,
+        "batches": {name: rollout_navigation(params, agents[name], starts) for name in agents},
+    }
+    if int(n) == cfg.figure_trajectories and int(trial) == 0:
+        _FIGURE_TRIAL.clear()
+        _FIGURE_TRIAL.update(key=key, trial=out)
+    return out
+
+
+def run_task(config: dict, task: dict) -> list[dict]:
+    """The rows of one trial (a task ``{"n_trajectories": n, "trial": t}``)."""
+    from factored_reco.continuous.agent import FALLBACK, RECOVERY
+    from factored_reco.envs.navigation import OUTCOME_CRASH, OUTCOME_GOAL, OUTCOME_TIMEOUT
+
+    cfg = NavigationConfig(**config)
+    n, trial = int(task["n_trajectories"]), int(task["trial"])
+    done = _trial(cfg, n, trial)
+    data, starts = done["data"], done["starts"]
     rows = []
     judge = failure_judge(data.model)  # the model's [failure]: a crash
     for name in cfg.agent_names():
-        batch = rollout_navigation(_expert().params, agents[name], starts)
+        batch = done["batches"][name]
         steps = max(len(batch.sources), 1)
         fails = np.bincount(
             batch.episode, weights=judge(batch.rewards, batch.terminated), minlength=len(starts)
@@ -371,7 +419,7 @@ def run(
 
 
 def episode_trace(cfg: NavigationConfig, n_trajectories: int | None = None, trial: int = 0) -> dict:
-    """Refit one trial's agents and pick a test episode of RECO for Figure 5.
+    """Pick a test episode of RECO in one trial for Figure 5 (the trial refitted, or reused after :func:`run`).
 
     The episode is the test episode that shows recovery best: RECO reached
     the goal where Imitation, from the same start, did not, with the most
@@ -384,12 +432,12 @@ def episode_trace(cfg: NavigationConfig, n_trajectories: int | None = None, tria
     from factored_reco.envs.navigation import OUTCOME_GOAL
 
     n = int(n_trajectories if n_trajectories is not None else cfg.figure_trajectories)
-    data, agents, seeds = fit_agents(cfg, n, trial)
-    starts = _test_starts(cfg, seeds)
+    done = _trial(cfg.validate(), n, trial)
+    data, agents, starts = done["data"], done["agents"], done["starts"]
     params = _expert().params
     name = _reco_name(cfg.distances[0]) if cfg.distances else "imitation"
-    batch = rollout_navigation(params, agents[name], starts)
-    imit_all = rollout_navigation(params, agents["imitation"], starts)
+    batch = done["batches"][name]
+    imit_all = done["batches"]["imitation"]
     n_rec = np.bincount(batch.episode[batch.sources == RECOVERY], minlength=len(starts))
     win = (batch.outcomes == OUTCOME_GOAL) & (imit_all.outcomes != OUTCOME_GOAL)
     score = (
@@ -400,156 +448,6 @@ def episode_trace(cfg: NavigationConfig, n_trajectories: int | None = None, tria
     e = int(np.argmax(score))
     imit = rollout_navigation(params, agents["imitation"], starts[e : e + 1])
     return episode_record(name, n, trial, e, data, batch, imit, params.layout)
-
-
-def episode_record(agent: str, n: int, trial: int, e: int, data, batch, imit, layout) -> dict:
-    """The dict :func:`plot_episode` draws: episode ``e`` of ``batch`` and Imitation's ``imit``.
-
-    ``data`` holds the demonstrations, ``batch`` the agent's rollouts (with
-    action sources), ``imit`` Imitation's one rollout from the same start.
-    """
-    sel = batch.episode == e
-    return {
-        "agent": agent,
-        "n_trajectories": n,
-        "trial": trial,
-        "episode": e,
-        "demo_states": data.states,
-        "demo_next_states": data.next_states,
-        "demo_episode": data.episode,
-        "states": batch.states[sel],
-        "next_states": batch.next_states[sel],
-        "sources": batch.sources[sel],
-        "outcome": int(batch.outcomes[e]),
-        "reward": float(batch.returns[e]),
-        "imitation_states": imit.states,
-        "imitation_next_states": imit.next_states,
-        "imitation_outcome": int(imit.outcomes[0]),
-        "imitation_reward": float(imit.returns[0]),
-        "layout": layout,
-    }
-
-
-def plot_figure6(
-    rows,
-    path: str | os.PathLike,
-    title: str | None = None,
-    confidence: float = 0.98,
-    dpi: int = 110,
-) -> Path:
-    """Figure 6 from result rows: mean reward (top) and success rate (bottom) against data size.
-
-    Where some episode failed (``frac_episodes_failed`` not all zero), a third
-    panel shows the percent of failed episodes.
-    """
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-
-    failed = bool(shown_metrics(rows, ["frac_episodes_failed"]))
-    metrics = ["mean_reward", "success_rate"] + (["frac_episodes_failed"] if failed else [])
-    summ = summarize(rows, metrics, confidence)
-    agents = list(dict.fromkeys(s["agent"] for s in summ))
-    fig, axes = plt.subplots(
-        len(metrics),
-        1,
-        figsize=(7.0, 6.8 + 2.3 * failed),
-        sharex=True,
-        gridspec_kw={"height_ratios": [2, 1] + [1] * failed},
-    )
-    top, bottom = axes[0], axes[-1]
-    panels = list(zip(axes, metrics, (1.0, 100.0, 100.0)))
-    styles = ("-", "--", "-.", ":")
-    unknown = [a for a in agents if a not in _AGENT_STYLE]
-    for a in agents:
-        # agents without a style (reco_<abstraction>, ...) cycle line styles and get thinner,
-        # so that two agents with identical results (e.g. Dynamic RECO = one abstraction) both show
-        k = unknown.index(a) if a in unknown else 0
-        label, color, ls = _AGENT_STYLE.get(a, (a, None, styles[k % len(styles)]))
-        width = max(1.0, 2.6 - 0.5 * k) if a in unknown else 1.5
-        recs = [s for s in summ if s["agent"] == a]
-        x = [s["n_trajectories"] for s in recs]
-        for ax, m, scale in panels:
-            y = np.array([s[m] for s in recs]) * scale
-            lo = np.array([s[f"{m}_low"] for s in recs]) * scale
-            hi = np.array([s[f"{m}_high"] for s in recs]) * scale
-            (line,) = ax.plot(
-                x,
-                y,
-                color=color,
-                linestyle=ls,
-                marker="o",
-                markersize=3,
-                linewidth=width,
-                label=label,
-            )
-            if np.isfinite(lo).all():
-                ax.fill_between(x, lo, hi, color=line.get_color(), alpha=0.18, linewidth=0)
-    sizes = sorted({s["n_trajectories"] for s in summ})
-    if len(sizes) > 1:
-        bottom.set_xscale("log")
-        bottom.set_xticks(sizes)
-        bottom.set_xticklabels([str(n) for n in sizes])
-        bottom.minorticks_off()
-    top.set_ylabel("mean episode reward")
-    axes[1].set_ylabel("% episodes at the goal")
-    if failed:
-        axes[2].set_ylabel("% episodes failed")
-    bottom.set_xlabel("number of expert trajectories")
-    top.legend(fontsize=8, loc="lower right")
-    for ax in axes:
-        ax.grid(alpha=0.3)
-    if title:
-        top.set_title(title, fontsize=10)
-    fig.tight_layout()
-    return save_png(fig, path, dpi)
-
-
-#: Metric column -> (title, scale, format) of ``summary.md``.
-SUMMARY_METRICS = {
-    "mean_reward": ("Mean episode reward", 1.0, "{:.1f}"),
-    "success_rate": ("Percent of test episodes that reach the goal", 100.0, "{:.1f}"),
-    "crash_rate": ("Percent of test episodes that hit a wall", 100.0, "{:.1f}"),
-    "timeout_rate": ("Percent of test episodes that reach the step limit", 100.0, "{:.1f}"),
-    "frac_episodes_failed": ("Percent of test episodes with a failure step", 100.0, "{:.1f}"),
-    "frac_recovery_steps": ("Percent of steps taken by the recovery policy", 100.0, "{:.1f}"),
-}
-
-
-def summary_tables(rows, metrics=None, confidence: float = 0.98) -> str:
-    """Markdown tables (agents x data sizes) of ``mean ± half-width`` of the confidence interval.
-
-    Examples
-    --------
-    >>> rows = [{"agent": "reco", "n_trajectories": 10, "mean_reward": r, "success_rate": 0.5} for r in (1.0, 3.0)]
-    >>> print(summary_tables(rows, ["mean_reward"]))
-    ### Mean episode reward
-    <BLANKLINE>
-    | agent | 10 |
-    |---|---|
-    | reco | 2.0 ± 31.8 |
-    <BLANKLINE>
-    Cells: mean ± half-width of the 98% confidence interval over 2 trials (Student's t).
-    """
-
-    metrics = list(SUMMARY_METRICS) if metrics is None else list(metrics)
-    return summary_markdown(rows, metrics, confidence, labels=SUMMARY_METRICS)
-
-
-def summary_text(
-    rows, cfg: NavigationConfig, command: str | None = None, seconds: float | None = None
-) -> str:
-    """``summary.md``: the experiment, then tables of means with 98% confidence intervals."""
-    head = (
-        f"# navigation: {cfg.trials} trials x {cfg.episodes} test episodes per data size\n\n"
-        f"Demonstrations start on the goal's half ({cfg.demo_start}), test episodes {cfg.test_start}; "
-        f"zeta_D = {cfg.zeta_d}, zeta_mu = {cfg.zeta_mu}, gamma = {cfg.gamma}, PPO {cfg.ppo_timesteps} steps; "
-        f"seed {cfg.seed}; the full configuration is in config.json.\n\n"
-        + (f"Command: `{command}`\n\n" if command else "")
-        + (f"Wall time: {seconds:.0f} s\n\n" if seconds is not None else "")
-    )
-    return head + summary_tables(rows) + "\n"
 
 
 def remake_outputs(
