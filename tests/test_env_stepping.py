@@ -97,6 +97,46 @@ def test_stepping_the_environment_gives_the_table_rollouts_episode_for_episode(h
     np.testing.assert_array_equal(out.terminated, ref.terminated)
 
 
+def test_stepped_takeovers_and_request_logs_equal_the_table_rollouts(hidden_lake):
+    """HG-DAgger's gating by env.step: the same requests, takeovers and logged answers as on P."""
+    lake = FactoredModel.from_dict(
+        {
+            "model": {"name": "lake", "env": "FrozenLake-v1", "env_kwargs": {"is_slippery": False}},
+            "variables": {"row": {"size": 4}, "col": {"size": 4}},
+            "actions": {"names": ["left", "down", "right", "up"]},
+        }
+    )
+    dyn = dynamics_for(lake)
+    doc = load_model(hidden_lake).to_dict()
+    doc["model"]["env_kwargs"] = {"is_slippery": False}
+    stepper = EnvStepper(FactoredModel.from_dict(doc), max_steps=40)
+    expert = CheckedExpert(UE.lake_expert, stepper.model)
+    sup = expert.act_batch(np.array([[s // 4, s % 4] for s in range(16)]))
+    rng = np.random.default_rng(1)
+    tables = [
+        PolicyTable.supervised(rng.dirichlet(np.ones(4), size=16), rng.random(16) < 0.4, sup)
+        for _ in range(4)
+    ]
+    covered = rng.random((4, 16)) < 0.5
+    takeover = np.array([True, False, True, True])
+    n = 160
+    tix, keys = np.arange(n) % 4, episode_keys(11, n)
+    common = dict(table_index=tix, keys=keys, log_requests=True, takeover=takeover, covered=covered)
+    ref = rollout_tables(
+        dyn, tables, np.zeros(n, dtype=np.int64), max_steps=40, supervisor_actions=sup, **common
+    )
+    out = rollout_env_tables(stepper, tables, np.arange(n), supervisor=expert, **common)
+    plain = rollout_tables(
+        dyn, tables, np.zeros(n, dtype=np.int64), table_index=tix, keys=keys, max_steps=40
+    )
+    assert ref.requests.sum() > plain.requests.sum()  # the supervisor kept control at times
+    for field in ("returns", "requests", "steps", "terminated"):
+        np.testing.assert_array_equal(getattr(out, field), getattr(ref, field), err_msg=field)
+    assert out.request_log.keys() == ref.request_log.keys()
+    for key, value in ref.request_log.items():
+        np.testing.assert_array_equal(out.request_log[key], value, err_msg=key)
+
+
 def test_an_episode_depends_only_on_its_seed_not_on_the_pool():
     stepper = EnvStepper("blackjack")
 

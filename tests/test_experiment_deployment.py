@@ -157,3 +157,139 @@ def test_cli(tmp_path, capsys):
     assert "experiment taxi takes one name" in capsys.readouterr().err
     assert main(["experiment", "deployment", "navigation"]) == 2
     assert "continuous variables" in capsys.readouterr().err
+
+
+# ------------------------------------------- the user's expert, tasks without a P table
+
+BLACKJACK_EXPERT = "tests.user_experts:blackjack_policy"
+
+
+def _raw_blackjack(seed: int) -> tuple[float, list[tuple[int, int, int]]]:
+    """The return and the states of the expert's game on the raw gymnasium env, reset with ``seed``."""
+    import gymnasium as gym
+
+    env = gym.make("Blackjack-v1")
+    obs, _ = env.reset(seed=int(seed))
+    total, seen = 0.0, []
+    while True:
+        seen.append(tuple(int(v) for v in obs))
+        obs, r, term, trunc, _ = env.step(int(obs[0] < 17))  # hit below 17
+        total += float(r)
+        if term or trunc:
+            return total, seen
+
+
+@pytest.fixture(scope="module")
+def blackjack_deployment():
+    cfg = DeploymentConfig(
+        model="blackjack",
+        expert=BLACKJACK_EXPERT,
+        trajectories=(10,),
+        trials=3,
+        episodes=40,
+        agents=("imitation", "imitation+aggregation", "reco_hand+aggregation", "reco_hand"),
+    )
+    return cfg, run(cfg, progress=False)
+
+
+def test_without_a_table_every_game_is_the_experts_game_on_the_raw_environment(
+    blackjack_deployment,
+):
+    """Episodes by env.step from the cell's reset seeds, the user's expert answering.
+
+    Every agent here takes the expert's action wherever it acts (its data is
+    the expert's, its recovery moves are hits below 17, and every request is
+    answered by the expert), so each game equals the expert's own game on the
+    raw gymnasium environment reset with the same seed; plain imitation asks
+    exactly in the states of that game outside its data.
+    """
+    from factored_reco.experiments.tabular import cell_inputs
+
+    cfg, rows = blackjack_deployment
+    tab = cfg.validate().tabular()
+    for trial in range(cfg.trials):
+        data, seeds, _ = cell_inputs(tab, 10, trial)
+        np.testing.assert_array_equal(
+            data.actions, (data.states[:, 0] < 17).astype(np.int64)
+        )  # the expert demonstrates
+        visited = {tuple(s) for s in data.states.tolist()}
+        mine = [r for r in rows if r["trial"] == trial]
+        for k, seed in enumerate(seeds):
+            reward, states = _raw_blackjack(seed)
+            for r in (r for r in mine if r["episode"] == k):
+                assert r["reward"] == reward and r["steps"] == len(states), (r, reward, states)
+                assert r["failed"] == int(reward < 0)  # blackjack.toml: a loss is a failure
+            plain = next(r for r in mine if r["episode"] == k and r["agent"] == "imitation")
+            assert plain["requests"] == sum(s not in visited for s in states)
+
+
+def test_without_a_table_answers_are_learned_and_reco_asks_less(blackjack_deployment):
+    cfg, rows = blackjack_deployment
+    means = _per_agent(rows, cfg.episodes)
+    for base in ("imitation", "reco_hand"):
+        assert means[base + "+aggregation"]["total"] < means[base]["total"], means
+        assert means[base + "+aggregation"]["last"] < means[base + "+aggregation"]["first"]
+    assert means["reco_hand"]["total"] < means["imitation"]["total"]
+    for trial in range(cfg.trials):
+        seq = [r for r in rows if r["trial"] == trial and r["agent"] == "imitation+aggregation"]
+        grown = np.diff([r["n_states_in_data"] for r in seq])
+        assert (grown >= 0).all() and (grown <= [r["requests"] for r in seq[1:]]).all()
+
+
+def test_without_a_table_on_a_second_domain_the_slippery_hidden_lake(tmp_path):
+    """MultiDiscrete observations, slipping moves, holes that fail: rows consistent, answers learned."""
+    from tests import user_experts as UE
+
+    path = tmp_path / "hidden_lake.toml"
+    path.write_text(UE.HIDDEN_LAKE)
+    cfg = DeploymentConfig(
+        model=str(path),
+        expert="tests.user_experts:lake_expert",
+        trajectories=(3,),
+        trials=3,
+        episodes=30,
+        agents=("imitation+aggregation", "imitation", "reco_dynamic+aggregation"),
+    )
+    rows = run(cfg, progress=False)
+    assert len(rows) == 3 * 3 * 30 and {r["max_steps"] for r in rows} == {100}
+    for r in rows:
+        assert r["reward"] in (0.0, 1.0) and 1 <= r["steps"] <= 100
+        assert r["requests"] <= r["steps"]
+    means = _per_agent(rows, cfg.episodes)
+    assert means["imitation+aggregation"]["total"] < means["imitation"]["total"]
+    # the same seeds give the same rows
+    again = run(dataclasses.replace(cfg, trials=1, agents=("imitation",)), progress=False)
+    assert again == [r for r in rows if r["trial"] == 0 and r["agent"] == "imitation"]
+
+
+def test_a_users_expert_on_a_task_with_a_table_deploys_as_the_optimal_one():
+    """The hazard grid's P steps the episodes; the optimal policy handed over as the user's gives the same rows."""
+    base = dict(model="hazard_grid", trajectories=(1,), trials=2, episodes=8)
+    default = run(DeploymentConfig(**base), progress=False)
+    mine = run(DeploymentConfig(**base, expert="tests.user_experts:HazardOptimal"), progress=False)
+    assert [{k: v for k, v in r.items() if k != "update_seconds"} for r in mine] == [
+        {k: v for k, v in r.items() if k != "update_seconds"} for r in default
+    ]
+
+
+def test_cli_deployment_with_the_users_expert_and_without_a_table(tmp_path, capsys):
+    out = tmp_path / "dep"
+    argv = ["experiment", "deployment", "blackjack", "--expert", BLACKJACK_EXPERT]
+    grid = ["--trials", "2", "--episodes", "6", "--trajectories", "3", "--no-progress"]
+    assert main(argv + grid + ["--quick", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "Requests in all episodes" in text and "A quick run (--quick)" in text
+    summary = (out / "summary.md").read_text()
+    assert f"`{BLACKJACK_EXPERT}`" in summary and "**A quick run**" in summary
+    # every setting checked before any work: nothing written, one line naming the fix
+    bad = tmp_path / "bad"
+    for extra, message in (
+        (["--start", "uniform"], "start 'uniform' needs the environment's transition table P"),
+        (["--expert", "nomodule"], "expected package.module:function"),
+        (["--expert", "tests.user_experts:answers_nan"], "expert tests.user_experts:answers_nan"),
+        (["--set", "agents=reco_total,dqn"], "unknown agent 'dqn'"),
+    ):
+        assert main(argv + grid + extra + ["--out", str(bad)]) == 2
+        err = capsys.readouterr().err
+        assert len(err.splitlines()) == 1 and message in err, err
+    assert not bad.exists()

@@ -262,7 +262,8 @@ def _add_experiment(sub) -> None:
         "target",
         nargs="?",
         metavar="MODEL2",
-        help="with 'deployment': the tabular model to deploy on (experiment deployment MODEL)",
+        help="with 'deployment': the tabular model to deploy on (experiment deployment MODEL; "
+        "--expert and --start as for a tabular model, with or without P)",
     )
     c.add_argument(
         "--expert",
@@ -314,8 +315,9 @@ def _add_experiment(sub) -> None:
         "--quick",
         action="store_true",
         help="a reduced grid that shows the shapes in under a minute (tabular: 6 sizes x 30 "
-        "trials; continuous: 1 trial per size, PPO 1024 steps, 10 test episodes); the summary "
-        "says it is a quick run",
+        "trials; continuous: 1 trial per size, PPO 1024 steps, 10 test episodes; navigation: "
+        "sizes 25 and 100, 1 trial, PPO 8192 steps, RECO with the L1 measure only; deployment: "
+        "10 trials x 40 episodes); the summary, like the terminal, says it is a quick run",
     )
     c.add_argument("--no-progress", action="store_true", help="no progress bar")
     c.add_argument(

@@ -250,7 +250,7 @@ def _deployment(args, model: str) -> int:
         )
     )
     print()
-    _print_written(rows, time.perf_counter() - t0, [out / f for f in _OUTPUTS])
+    _print_written(rows, time.perf_counter() - t0, [out / f for f in _OUTPUTS], cfg.quick)
     return 0
 
 
@@ -282,5 +282,8 @@ def run_demo(args) -> int:
     print(f"figure:  {out / 'figure.png'}")
     print(f"summary: {out / 'summary.md'}")
     print(f"results: {out / 'results.csv'}")
-    print("full grid (200 trials, 10 sizes): factored-reco experiment taxi")
+    print(
+        "A quick run (experiment taxi --quick): a reduced grid that shows the shapes; the full "
+        "grid (200 trials, 10 sizes): factored-reco experiment taxi"
+    )
     return 0

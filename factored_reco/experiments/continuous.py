@@ -221,7 +221,8 @@ class ContinuousConfig(ExperimentConfig):
         if not self.expert:
             raise ConfigError(
                 f"{model.source}: the continuous experiment needs a scripted expert: "
-                "--set expert=package.module:function (e.g. factored_reco.experts:mountain_car_expert)"
+                "--expert package.module:function (or --set expert=...; the toolkit's own are in "
+                "factored_reco.experts, e.g. factored_reco.experts:mountain_car_expert)"
             )
         expert_spec(self.expert)
         expert = CheckedExpert(self.expert, model)

@@ -1,11 +1,18 @@
 """The deployment experiment: K episodes in sequence, a scripted supervisor answering, agents learning from it.
 
-``factored-reco experiment deployment MODEL`` (any tabular model file whose
-``[model] env`` has a transition table). Per trial, an agent is fitted on
+``factored-reco experiment deployment MODEL [--expert MODULE:FUNCTION]`` (any
+tabular model file with an ``[model] env``). Per trial, an agent is fitted on
 ``n`` expert trajectories (the data set of cell ``(n, trial)`` of the tabular
 experiment, :func:`~factored_reco.experiments.tabular.cell_inputs`) and
 deployed for ``episodes`` episodes in sequence from the cell's test start
-states; the expert (the optimal policy) answers every request. With
+states; the expert answers every request. The expert is the tabular
+experiment's: the user's (``expert``, behind
+:class:`~factored_reco.data.user_expert.CheckedExpert`; it demonstrates and
+it answers), or where the environment has a transition table ``P`` and none
+is given, the optimal policy of ``P``. With ``P`` the episodes step its numpy
+copy; without it they step the environment itself (``env.step``, each
+episode reset with its seed:
+:func:`~factored_reco.experiments.rollouts.rollout_env_tables`). With
 *aggregation* (``<agent>+aggregation``) the answers of each episode are added
 to the agent's data before the next episode (``agent.update``): HG-DAgger's
 rule, labelling only the states where the learner asks. Without it, the agent
@@ -60,7 +67,12 @@ from factored_reco.experiments._inputs import fingerprint
 from factored_reco.experiments._tabular_context import stepper as _stepper
 from factored_reco.experiments.config import ExperimentConfig
 from factored_reco.experiments.plots import plot_curves
-from factored_reco.experiments.rollouts import PolicyTable, episode_keys, rollout_tables
+from factored_reco.experiments.rollouts import (
+    PolicyTable,
+    episode_keys,
+    rollout_env_tables,
+    rollout_tables,
+)
 from factored_reco.experiments.runner import run_in_folder, trial_tasks
 from factored_reco.experiments.summary import summary_markdown
 from factored_reco.experiments.tabular import (
@@ -69,6 +81,7 @@ from factored_reco.experiments.tabular import (
     _failure_text,
     agent_seed,
     cell_inputs,
+    failure_judge_of,
     failure_outcomes,
 )
 
@@ -112,7 +125,7 @@ COLUMNS = (
 )
 
 #: ``--quick``: 10 trials of 40 deployment episodes.
-QUICK = {"trials": 10, "episodes": 40}
+QUICK = {"trials": 10, "episodes": 40, "quick": True}
 
 
 @dataclass
@@ -120,7 +133,9 @@ class DeploymentConfig(ExperimentConfig):
     """Configuration of the deployment experiment (empty fields: from the model)."""
 
     model: str = ""
-    """Model name or file; its ``[model] env`` must be a gymnasium environment with a ``P`` table."""
+    """Model name or file; its ``[model] env`` names the gymnasium environment (with or without a ``P`` table)."""
+    expert: str = ""
+    """The expert ``package.module:function`` (``--expert``): demonstrator and the supervisor that answers, asked on the value indices (empty: the optimal policy of the environment's ``P`` table, which an environment without one cannot give)."""
     trajectories: tuple[int, ...] = (10,)
     """Expert trajectories the agents start from (one run of deployment episodes per size)."""
     trials: int = 30
@@ -134,7 +149,7 @@ class DeploymentConfig(ExperimentConfig):
     seed: int = 0
     """Master seed (the tabular experiment's: the same data sets and start states)."""
     start: str = "reset"
-    """Start states: ``reset`` (the environment's reset distribution) or ``uniform``."""
+    """Start states: ``reset`` (the environment's reset distribution) or ``uniform`` (needs ``P``)."""
     max_steps: int = 0
     """Episode cap (0: the environment's registered ``max_episode_steps``, 200 where it registers none)."""
     greedy_imitation: bool = False
@@ -143,12 +158,15 @@ class DeploymentConfig(ExperimentConfig):
     """Trials batched into one task (a speed setting; results do not depend on it)."""
     allow_env_module: tuple[str, ...] = ()
     """Modules allowed to be imported to register the model's environment (``--allow-env-module``)."""
+    quick: bool = False
+    """Whether this is ``--quick``'s reduced grid (a label: the summary and the terminal say so)."""
 
     def tabular(self):
         """The tabular experiment's configuration of the same cells (data sets, start states)."""
 
         return TabularConfig(
             model=self.model,
+            expert=self.expert,
             trajectories=self.trajectories,
             trials=self.trials,
             episodes=self.episodes,
@@ -170,15 +188,10 @@ class DeploymentConfig(ExperimentConfig):
         """
 
         self.check_sweep(("trials", "episodes", "trials_per_task"))
-        if not _stepper(self.model, tuple(self.allow_env_module)).has_table:
-            model = _stepper(self.model, tuple(self.allow_env_module)).model
-            raise ConfigError(
-                f"{model.source}: experiment deployment steps the environment's transition table "
-                f"P (its supervisor is the optimal policy of P); [model] env {model.env!r} has "
-                "none: run experiment MODEL --expert package.module:function instead"
-            )
+        # the tabular experiment's checks: the environment, the start rule against P, the
+        # expert (needed without P) asked once, before any work
         tab = self.tabular().validate()
-        model = _context(tab.model, tab.allow_env_module)[0]
+        model = _context(tab.model, tab.allow_env_module, tab.expert)[0]
         bases = list(BASE_AGENTS) + [f"reco_{a}" for a in model.abstractions]
         allowed = [a for b in bases for a in (b, b + AGGREGATION)]
         agents = self.agents or tuple(a for b in BASE_AGENTS for a in (b + AGGREGATION, b))
@@ -226,18 +239,75 @@ def _table(agent, states: np.ndarray, expert_actions: np.ndarray, n_actions: int
 # ------------------------------------------------------------------------ tasks
 
 
+def _supervisor_actions(dyn, expert, n_states: int) -> np.ndarray:
+    """The expert's action in every state where ``P`` tabulates it; without ``P`` a placeholder.
+
+    Without ``P`` the expert is asked as the episodes run
+    (:func:`~factored_reco.experiments.rollouts.rollout_env_tables`), so the
+    tables' requesting rows are never read.
+    """
+    if dyn is not None:
+        return expert.actions_
+    return np.zeros(n_states, dtype=np.int64)
+
+
+def _deployment_episode(cfg: DeploymentConfig, context: tuple, runs: list, k: int):
+    """Episode ``k`` of every deployed agent at once, the expert answering; logs the requests.
+
+    ``context`` is ``(model, dyn, expert, states, failure, judge)``: with ``P`` the
+    episodes step its tables (:func:`~factored_reco.experiments.rollouts.rollout_tables`),
+    without it the environment (:func:`~factored_reco.experiments.rollouts.rollout_env_tables`,
+    the cell's reset seeds as start states).
+    """
+    model, dyn, expert, states, failure, judge = context
+    sup = _supervisor_actions(dyn, expert, len(states))
+    tables = [_table(r[2], states, sup, model.n_actions) for r in runs]
+    covered = np.zeros((len(runs), len(states)), dtype=bool)
+    for i, r in enumerate(runs):
+        covered[i, getattr(r[2], "imitation_", r[2]).data_.visited_ids] = True
+    starts = np.array([r[3][k] for r in runs], dtype=np.int64)
+    keys = np.array([r[4][k] for r in runs], dtype=np.uint64)
+    takeover = np.array([r[5] for r in runs], dtype=bool)
+    if dyn is None:
+        return rollout_env_tables(
+            _stepper(cfg.model, tuple(cfg.allow_env_module), cfg.max_steps),
+            tables,
+            starts,
+            table_index=np.arange(len(runs)),
+            keys=keys,
+            supervisor=expert,
+            judge=judge,
+            log_requests=True,
+            takeover=takeover,
+            covered=covered,
+        )
+    return rollout_tables(
+        dyn,
+        tables,
+        starts,
+        table_index=np.arange(len(runs)),
+        keys=keys,
+        max_steps=cfg.max_steps,
+        log_requests=True,
+        takeover=takeover,
+        covered=covered,
+        supervisor_actions=sup,
+        failure=failure,
+    )
+
+
 def _run_task(config: dict, task: dict) -> list[dict]:
     """The trials ``[trial_start, trial_stop)`` of one data size, every agent, every episode."""
 
     cfg = DeploymentConfig(**config)
     tab = cfg.tabular()
-    model, dyn, expert, _, states = _context(cfg.model, cfg.allow_env_module)
-    A = model.n_actions
+    model, dyn, expert, _, states = _context(cfg.model, cfg.allow_env_module, cfg.expert)
     n = int(task["n_trajectories"])
     K = cfg.episodes
     # one deployed agent per (trial, agent name)
     runs = []  # (trial, name, agent, starts, keys, aggregate)
-    failure = failure_outcomes(tab)
+    judge = failure_judge_of(tab) if dyn is None else None  # with P: the outcomes' table
+    context = (model, dyn, expert, states, failure_outcomes(tab), judge)
     for trial in range(int(task["trial_start"]), int(task["trial_stop"])):
         data, starts, roll_ss = cell_inputs(tab, n, trial)
         for name in cfg.agents:
@@ -246,23 +316,7 @@ def _run_task(config: dict, task: dict) -> list[dict]:
             runs.append((trial, name, agent, starts, keys, name.endswith(AGGREGATION)))
     rows = []
     for k in range(K):
-        tables = [_table(r[2], states, expert.actions_, A) for r in runs]
-        covered = np.zeros((len(runs), len(states)), dtype=bool)
-        for i, r in enumerate(runs):
-            covered[i, getattr(r[2], "imitation_", r[2]).data_.visited_ids] = True
-        out = rollout_tables(
-            dyn,
-            tables,
-            np.array([r[3][k] for r in runs], dtype=np.int64),
-            table_index=np.arange(len(runs)),
-            keys=np.array([r[4][k] for r in runs], dtype=np.uint64),
-            max_steps=cfg.max_steps,
-            log_requests=True,
-            takeover=np.array([r[5] for r in runs], dtype=bool),
-            covered=covered,
-            supervisor_actions=expert.actions_,
-            failure=failure,
-        )
+        out = _deployment_episode(cfg, context, runs, k)
         log = out.request_log
         for i, (trial, name, agent, _, _, aggregate) in enumerate(runs):
             kinds = {"full": 0, "columns": 0, "unchanged": 0}
@@ -349,7 +403,7 @@ def run(
         backend=backend,
         scheduler=scheduler,
         progress=progress,
-        description=f"{_context(cfg.model, cfg.allow_env_module)[0].name} deployment tasks",
+        description=f"{_context(cfg.model, cfg.allow_env_module, cfg.expert)[0].name} deployment tasks",
         columns=COLUMNS,
     )
 
@@ -440,7 +494,7 @@ def write_outputs(rows, out_dir, cfg: DeploymentConfig, command: str | None = No
     """Write ``summary.md`` and ``figure.png`` from the rows; returns the paths of the four outputs."""
 
     cfg = cfg.validate()
-    name = _context(cfg.model, cfg.allow_env_module)[0].name
+    name = _context(cfg.model, cfg.allow_env_module, cfg.expert)[0].name
     out = Path(out_dir)
     per_trial = first_last_tenth(rows, cfg.episodes)
     metrics = [
@@ -451,12 +505,20 @@ def write_outputs(rows, out_dir, cfg: DeploymentConfig, command: str | None = No
     ]
     if not any(r["refits_full"] or r["refits_columns"] for r in per_trial):
         metrics = [m for m in metrics if not m.startswith("refits") and m != "update_ms"]
+    expert = f"`{cfg.expert}`" if cfg.expert else "the optimal policy of the environment's P table"
     text = (
         f"# {name}: deployment, {cfg.trials} trials x {cfg.episodes} episodes in sequence\n\n"
-        f"Model: {cfg.model}; start states: {cfg.start}; gamma_O = {cfg.gamma_o}; seed "
-        f"{cfg.seed}; episodes capped at {cfg.max_steps} steps; the expert answers every "
-        "request; `+aggregation`: the answers of each episode are added to the agent's data "
-        "before the next (HG-DAgger). The full configuration is in config.json.\n\n"
+        + (
+            "**A quick run** (`--quick`): fewer trials and episodes, which show the shapes, not "
+            "the confidence of the full run (run without `--quick` for it).\n\n"
+            if cfg.quick
+            else ""
+        )
+        + f"Model: {cfg.model}; expert (demonstrator, and the supervisor that answers every "
+        f"request): {expert}; start states: {cfg.start}; gamma_O = {cfg.gamma_o}; seed "
+        f"{cfg.seed}; episodes capped at {cfg.max_steps} steps; `+aggregation`: the answers of "
+        "each episode are added to the agent's data before the next (HG-DAgger). The full "
+        "configuration is in config.json.\n\n"
         f"A failure is {_failure_text(cfg.tabular())}; an episode fails when one of its steps "
         "does.\n\n"
         + (f"Command: `{command}`\n\n" if command else "")

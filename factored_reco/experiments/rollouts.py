@@ -418,6 +418,9 @@ def rollout_env_tables(
     keys,
     supervisor,
     judge=None,
+    log_requests: bool = False,
+    takeover=None,
+    covered=None,
 ) -> RolloutResult:
     """:func:`rollout_tables` in an environment without a ``P`` table: it steps itself.
 
@@ -442,12 +445,23 @@ def rollout_env_tables(
     judge : callable, optional
         ``judge(rewards, terminated) -> bool array``: the failure steps
         (:func:`~factored_reco.data.failures.failure_judge`), counted per
-        episode in :attr:`RolloutResult.failures`.
+        episode in :attr:`RolloutResult.failures` and flagged in the
+        request log.
+    log_requests : bool
+        Also return every requested step (:attr:`RolloutResult.request_log`,
+        states as ground state ids, by step then by episode as
+        :func:`rollout_tables` logs them).
+    takeover : bool array (n_tables,), optional
+        Tables whose requests hand control to the supervisor until the
+        episode is back in ``covered`` (HG-DAgger's gating, as in
+        :func:`rollout_tables`); every step under the supervisor's control
+        counts as a request and is answered by ``supervisor``.
+    covered : bool array (n_tables, S), optional
+        Per table, the states where a takeover ends (the agent's ``S_D``).
 
     Returns
     -------
     RolloutResult
-        Without ``request_log``.
     """
     from factored_reco.model.space import FactoredSpace
 
@@ -461,6 +475,7 @@ def rollout_env_tables(
     keys = np.asarray(keys, dtype=np.uint64)
     if tix.shape != (len(seeds),) or keys.shape != (len(seeds),):
         raise ConfigError("table_index and keys must hold one entry per seed")
+    gate = _gate(takeover, covered, len(tables), S, tix)
 
     def act(states, episodes, steps):
         t = tix[episodes]
@@ -472,17 +487,66 @@ def rollout_env_tables(
             a[sto] = np.minimum((u[:, None] >= cdf[row[sto]]).sum(axis=1), A - 1)
         by_sup = itself[t]
         asked = request[row] & ~by_sup
+        if gate is not None:
+            asked = gate(asked, row, episodes, steps)
         ask = asked | by_sup
         if ask.any():
             a[ask] = supervisor.act_batch(states[ask])
         return a, asked
 
-    out = stepper.rollout(act, seeds, transitions=False, judge=judge)
+    out = stepper.rollout(act, seeds, transitions=log_requests, judge=judge)
+    log = None
+    if log_requests:
+        asked = out["flags"] > 0
+        order = np.flatnonzero(asked)[np.lexsort((out["episode"][asked], out["step"][asked]))]
+        failed = (
+            np.asarray(judge(out["rewards"][order], out["terminated"][order]), dtype=bool)
+            if judge is not None
+            else np.zeros(len(order), dtype=bool)
+        )
+        log = {
+            "episode": out["episode"][order].astype(np.int64),
+            "state": space.encode(out["states"][order], check_input=False).astype(np.int64),
+            "action": out["actions"][order].astype(np.int64),
+            "next_state": space.encode(out["next_states"][order], check_input=False).astype(
+                np.int64
+            ),
+            "reward": out["rewards"][order].astype(np.float64),
+            "terminated": out["terminated"][order].astype(bool),
+            "failed": failed,
+        }
     return RolloutResult(
         out["returns"],
         out["flag_counts"],
         out["lengths"],
         out["ended"],
         out["end_rewards"],
+        request_log=log,
         failures=out["failure_counts"],
     )
+
+
+def _gate(takeover, covered, n_tables: int, S: int, tix: np.ndarray):
+    """HG-DAgger's gating for :func:`rollout_env_tables`: ``gate(asked, row, episodes, steps)``.
+
+    An episode of a ``takeover`` table that requests stays under the
+    supervisor's control until it reaches a ``covered`` state of its table
+    (the state it reaches is the agent's again); None without ``takeover``.
+    """
+    if takeover is None:
+        return None
+    takeover = np.asarray(takeover, dtype=bool)
+    if covered is None or takeover.shape != (n_tables,):
+        raise ConfigError("takeover needs one flag per table, with covered (n_tables, S)")
+    cov = np.asarray(covered, dtype=bool).reshape(-1)
+    if cov.shape != (n_tables * S,):
+        raise ConfigError(f"covered must have shape ({n_tables}, {S})")
+    taking = np.zeros(len(tix), dtype=bool)  # per episode (each starts under the agent's control)
+    tk = takeover[tix]
+
+    def gate(asked, row, episodes, steps):
+        hold = taking[episodes] & ~cov[row]
+        taking[episodes] = hold | (asked & tk[episodes])
+        return asked | hold
+
+    return gate
