@@ -77,7 +77,6 @@ def _runners(b):
             lambda **kw: fr.check_consistency(m, d, ["xy"], warn=False, **kw),
         ),
         "learn_dbn": (fr.learn_dbn, lambda **kw: fr.learn_dbn(m, d, **kw)),
-        "failure_steps": (fr.failure_steps, lambda **kw: fr.failure_steps(d, **kw)),
         "check_policy": (
             fr.check_policy,
             lambda **kw: fr.check_policy(fr.ImitationPolicy(seed=0).fit(d), m, **kw),
@@ -98,7 +97,12 @@ def _runners(b):
                 np.array([[10.0, 10.0, 0, 0, 55.0, 55.0]])
             ),
         ),
-        "Variable": (fr.Variable, lambda **kw: fr.Variable("v", low=0.0, high=1.0, **kw)),
+        "Variable": (fr.Variable, lambda **kw: fr.Variable("v", **{"low": 0.0, "high": 1.0, **kw})),
+        "FailureRule": (
+            fr.FailureRule,
+            lambda **kw: fr.FailureRule(**kw).flags(d.rewards, d.terminated),
+        ),
+        "failure_steps": (fr.failure_steps, lambda **kw: fr.failure_steps(d, **kw)),
         "FactoredSpace": (fr.FactoredSpace, None),  # by its own oracle below
         "Dataset": (fr.Dataset, None),  # the bad-input corpus and test_fuzz's data sets
     }
@@ -115,7 +119,6 @@ NOT_FUZZED = {
     "LearnedEdge": "a result, built by learn_dbn",
     "RecoverySolution": "a result, built by RecoveryMDP.solve and load_solution",
     "PolicyCheck": "a result, built by check_policy",
-    "FailureRule": "built from a model file's [failure] table (the model-file fuzzer)",
     "Policy": "a protocol",
     "REQUEST": "a constant",
     "__version__": "a constant",
@@ -157,10 +160,13 @@ def test_every_public_name_is_fuzzed_or_says_why(base):
 
 
 def _numeric_params(target) -> list[tuple[str, object]]:
+    """Parameters with a number for default, or annotated as a number (``float | None``)."""
     out = []
     for p in inspect.signature(target).parameters.values():
         d = p.default
+        ann = str(p.annotation)
         numeric = isinstance(d, (int, float)) and not isinstance(d, bool)
+        numeric = numeric or (d is None and ("float" in ann or "int" in ann) and "bool" not in ann)
         if numeric or p.name == "seed" or p.name in ("n_trajectories", "max_steps"):
             out.append((p.name, d))
     return out
@@ -345,12 +351,13 @@ def test_fuzz_dataset_select(base):
 def continuous_archive(tmp_path_factory):
     pytest.importorskip("torch")
     from factored_reco.continuous.agent import ContinuousReco
-    from factored_reco.data.collection import collect_navigation
+    from factored_reco.continuous.collect import collect_continuous
+    from factored_reco.experts import mountain_car_expert
 
-    data = collect_navigation(fr.NavigationExpert(), 6, seed=3)
+    data, _ = collect_continuous("mountain_car", mountain_car_expert, 2, seed=0)
     agent = ContinuousReco(
-        "navigation", ["x", "y"], ppo_timesteps=128, imitation_epochs=5, transition_epochs=5,
-        ppo_kwargs={"n_envs": 2, "n_steps": 32, "batch_size": 32}, seed=1,
+        "mountain_car", ["position", "velocity"], ppo_timesteps=64, imitation_epochs=2,
+        transition_epochs=2, ppo_kwargs={"n_envs": 1, "n_steps": 32, "batch_size": 32}, seed=1,
     ).fit(data)  # fmt: skip
     return agent.save(tmp_path_factory.mktemp("carchive") / "agent.npz")
 

@@ -76,18 +76,14 @@ from factored_reco._io import atomic_write_text
 from factored_reco.data.user_expert import expert_spec
 from factored_reco.exceptions import ConfigError
 from factored_reco.experiments._inputs import fingerprint
-from factored_reco.experiments._tabular_agents import (
-    PEERS,
-    _nn_variables,
-    agent_seed,
-    run_cell_tables,
-)
+from factored_reco.experiments._tabular_agents import PEERS, agent_seed, cell_tables, nn_variables
 from factored_reco.experiments._tabular_context import check_task, context
 from factored_reco.experiments._tabular_context import stepper as _stepper
 from factored_reco.experiments.config import ExperimentConfig
 from factored_reco.experiments.config import apply_overrides as _apply_overrides
 from factored_reco.experiments.plots import plot_results
 from factored_reco.experiments.rollouts import (
+    PolicyTable,
     episode_keys,
     rollout_env_tables,
     rollout_tables,
@@ -119,7 +115,6 @@ __all__ = [
 
 #: Baseline agents (RECO agents are ``reco_<abstraction>``, ``reco_dynamic`` and ``reco_safe``).
 BASELINES = ("expert", "imitation", "nearest_neighbor", "factored_batch_rl")
-
 
 #: RECO agents that are not ``reco_<abstraction>``: an abstraction may not be named after them.
 RESERVED_AGENTS = ("reco_dynamic", "reco_safe")
@@ -218,7 +213,7 @@ class TabularConfig(ExperimentConfig):
         if len(set(abstractions)) != len(abstractions):
             raise ConfigError(f"abstractions lists an abstraction twice: {list(abstractions)}")
         nn = self.nn_abstraction or _finest(model, abstractions)
-        _nn_variables(model, nn)
+        nn_variables(model, nn)
         # Factored Batch RL plans on the DBN: a model without one leaves it out
         baselines = [b for b in BASELINES if b != "factored_batch_rl" or model.dbn is not None]
         if model.dbn is None and "factored_batch_rl" in self.agents:
@@ -304,10 +299,17 @@ def cell_inputs(cfg: TabularConfig, n_trajectories: int, trial: int):
     roll_seed : numpy.random.SeedSequence
         Parent of the agents' rollout seeds (see :func:`agent_seed`).
     """
+    cfg = cfg.validate()
+    return _cell_inputs(
+        cfg, _context(cfg.model, cfg.allow_env_module, cfg.expert), n_trajectories, trial
+    )
+
+
+def _cell_inputs(cfg: TabularConfig, ctx, n_trajectories: int, trial: int):
+    """:func:`cell_inputs` of a validated configuration and its context."""
     from factored_reco.data.collection import collect
 
-    cfg = cfg.validate()
-    model, dyn, expert, _, _ = _context(cfg.model, cfg.allow_env_module, cfg.expert)
+    model, dyn, expert = ctx[:3]
     data_ss, start_ss, roll_ss = task_seed(cfg.seed, n_trajectories, trial).spawn(3)
     env = dyn if dyn is not None else _stepper(cfg.model, cfg.allow_env_module, cfg.max_steps)
     data = collect(
@@ -423,18 +425,32 @@ def failure_outcomes(cfg: TabularConfig) -> np.ndarray | None:
     return np.asarray(judge(dyn.rewards, dyn.terminated), dtype=bool).reshape(dyn.rewards.shape)
 
 
+def run_cell_tables(
+    cfg: TabularConfig, data, expert_actions=None, roll_seed=None
+) -> dict[str, PolicyTable]:
+    """Tabulate every configured agent, fitted on ``data``, over all ground states.
+
+    Requests are answered by the expert. ``cfg`` is validated first. Returns
+    ``{agent name: PolicyTable}`` in ``cfg.agents`` order. ``roll_seed`` (the
+    cell's rollout seed) seeds the d3rlpy agents' training (default: seed 0).
+    """
+    cfg = cfg.validate()
+    ctx = _context(cfg.model, cfg.allow_env_module, cfg.expert)
+    return cell_tables(cfg, ctx, data, expert_actions, roll_seed)
+
+
 def _run_task(config: dict, task: dict) -> list[dict]:
     """One task: the cells ``(n, trial)`` for ``trial`` in ``[trial_start, trial_stop)``."""
-    cfg = TabularConfig(**config)
-    model, dyn, expert = _context(cfg.model, cfg.allow_env_module, cfg.expert)[:3]
+    cfg = TabularConfig(**config).validate()  # once per task: its cells share the result
+    ctx = _context(cfg.model, cfg.allow_env_module, cfg.expert)
+    model, dyn, expert = ctx[:3]
     n = int(task["n_trajectories"])
     E = cfg.episodes
     trials = range(int(task["trial_start"]), int(task["trial_stop"]))
     tables, starts, tix, keys, cells = [], [], [], [], []
     for trial in trials:
-        data, st, roll_ss = cell_inputs(cfg, n, trial)
-        cell_tables = run_cell_tables(cfg, data, roll_seed=roll_ss)
-        for name, table in cell_tables.items():
+        data, st, roll_ss = _cell_inputs(cfg, ctx, n, trial)
+        for name, table in cell_tables(cfg, ctx, data, roll_seed=roll_ss).items():
             tix.append(np.full(E, len(tables)))
             tables.append(table)
             starts.append(st)
