@@ -123,18 +123,108 @@ def test_stepped_takeovers_and_request_logs_equal_the_table_rollouts(hidden_lake
     tix, keys = np.arange(n) % 4, episode_keys(11, n)
     common = dict(table_index=tix, keys=keys, log_requests=True, takeover=takeover, covered=covered)
     ref = rollout_tables(
-        dyn, tables, np.zeros(n, dtype=np.int64), max_steps=40, supervisor_actions=sup, **common
+        dyn,
+        tables,
+        np.zeros(n, dtype=np.int64),
+        max_steps=40,
+        supervisor_actions=sup,
+        failure=_in_a_hole(dyn.rewards, dyn.terminated),
+        **common,
     )
-    out = rollout_env_tables(stepper, tables, np.arange(n), supervisor=expert, **common)
+    out = rollout_env_tables(
+        stepper, tables, np.arange(n), supervisor=expert, judge=_in_a_hole, **common
+    )
     plain = rollout_tables(
         dyn, tables, np.zeros(n, dtype=np.int64), table_index=tix, keys=keys, max_steps=40
     )
     assert ref.requests.sum() > plain.requests.sum()  # the supervisor kept control at times
-    for field in ("returns", "requests", "steps", "terminated"):
+    assert ref.failures.sum() > 0 and ref.request_log["failed"].any()
+    for field in ("returns", "requests", "steps", "terminated", "failures"):
         np.testing.assert_array_equal(getattr(out, field), getattr(ref, field), err_msg=field)
     assert out.request_log.keys() == ref.request_log.keys()
     for key, value in ref.request_log.items():
         np.testing.assert_array_equal(out.request_log[key], value, err_msg=key)
+
+
+def _in_a_hole(rewards, terminated):
+    """FrozenLake's failure steps: an end without the goal's reward (a hole)."""
+    return np.asarray(terminated, dtype=bool) & (np.asarray(rewards) < 1)
+
+
+def _check_request_log(out, dyn, sup, tix, every):
+    """What a request log means, whichever path wrote it (``every``: tables that request everywhere).
+
+    One entry per request of its episode; each entry a transition the true
+    table ``P`` allows, from the supervisor's action, with ``P``'s reward and
+    end and the failure flag of that step; entries by step, then by episode
+    (pinned on the episodes whose every step requests: there the ``j``-th
+    entry of an episode is its step ``j``, and the entries chain).
+    """
+    log = out.request_log
+    np.testing.assert_array_equal(np.bincount(log["episode"], minlength=len(tix)), out.requests)
+    s, a, s2 = log["state"], log["action"], log["next_state"]
+    np.testing.assert_array_equal(a, sup[s])
+    hit = (dyn.next_states[s, a] == s2[:, None]) & (dyn.probs[s, a] > 0)
+    assert hit.any(axis=1).all()  # every logged move is one P allows
+    k = np.argmax(hit, axis=1)  # FrozenLake: an outcome's next state fixes its reward and end
+    np.testing.assert_array_equal(log["reward"], dyn.rewards[s, a, k])
+    np.testing.assert_array_equal(log["terminated"], dyn.terminated[s, a, k])
+    np.testing.assert_array_equal(log["failed"], _in_a_hole(log["reward"], log["terminated"]))
+    full = np.isin(tix[log["episode"]], every)
+    eps = log["episode"][full]
+    rank = np.zeros(len(eps), dtype=np.int64)  # the step of each entry of an always-asking episode
+    for e in np.unique(eps):
+        rank[eps == e] = np.arange(np.count_nonzero(eps == e))
+    np.testing.assert_array_equal(np.lexsort((eps, rank)), np.arange(len(eps)))
+    for e in np.unique(eps):
+        mine = np.flatnonzero(full)[eps == e]
+        np.testing.assert_array_equal(s2[mine[:-1]], s[mine[1:]])
+        assert len(mine) == out.steps[e]
+
+
+def test_a_stepped_request_log_means_what_the_table_rollouts_log_means(hidden_lake):
+    """The slippery lake, P hidden: its outcomes come from the environment's own generator, so
+    the episodes differ from the table rollouts' (whose outcomes are counter-based draws), but
+    the logged answers (what an aggregating agent learns) read the same in both paths."""
+    lake = FactoredModel.from_dict(
+        {
+            "model": {"name": "lake", "env": "FrozenLake-v1"},
+            "variables": {"row": {"size": 4}, "col": {"size": 4}},
+            "actions": {"names": ["left", "down", "right", "up"]},
+        }
+    )
+    dyn = dynamics_for(lake)
+    stepper = EnvStepper(hidden_lake, max_steps=30)
+    expert = CheckedExpert(UE.lake_expert, stepper.model)
+    sup = expert.act_batch(np.array([[s // 4, s % 4] for s in range(16)]))
+    rng = np.random.default_rng(2)
+    requests = [rng.random(16) < 0.4, rng.random(16) < 0.4, np.ones(16, dtype=bool)]
+    tables = [PolicyTable.supervised(rng.dirichlet(np.ones(4), size=16), r, sup) for r in requests]
+    n = 150
+    tix, keys = np.arange(n) % 3, episode_keys(5, n)
+    common = dict(
+        table_index=tix,
+        keys=keys,
+        log_requests=True,
+        takeover=np.array([True, False, False]),
+        covered=rng.random((3, 16)) < 0.5,
+    )
+    out = rollout_env_tables(
+        stepper, tables, np.arange(n), supervisor=expert, judge=_in_a_hole, **common
+    )
+    ref = rollout_tables(
+        dyn,
+        tables,
+        np.zeros(n, dtype=np.int64),
+        max_steps=30,
+        supervisor_actions=sup,
+        failure=_in_a_hole(dyn.rewards, dyn.terminated),
+        **common,
+    )
+    for result in (out, ref):
+        _check_request_log(result, dyn, sup, tix, every=[2])
+        assert result.request_log["failed"].any() and len(result.request_log["state"]) > 500
+    assert not np.array_equal(out.steps, ref.steps)  # two streams: not the same episodes
 
 
 def test_an_episode_depends_only_on_its_seed_not_on_the_pool():

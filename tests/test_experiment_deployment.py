@@ -293,3 +293,69 @@ def test_cli_deployment_with_the_users_expert_and_without_a_table(tmp_path, caps
         err = capsys.readouterr().err
         assert len(err.splitlines()) == 1 and message in err, err
     assert not bad.exists()
+
+
+def test_with_the_table_stepped_or_hidden_every_deployed_agent_learns_the_same_answers(tmp_path):
+    """FrozenLake without slipping, its P stepped (FrozenLake-v1) or hidden (env.step): equal rows.
+
+    The same agents (fitted on the same random moves, so that they wander off
+    their data and ask), the same expert answering, the same episode keys:
+    nothing else is random, so each episode's requests and takeovers, the
+    answers each aggregating agent learns (its ``S_D`` after every episode,
+    its refits), the rewards and the failure steps (the holes) agree episode
+    for episode in the two paths. (Where the lake slips, the outcomes come
+    from two generators, the environment's own and the table rollouts'
+    counter-based draws, so only what the request log means can be pinned,
+    in tests/test_env_stepping.py.)
+    """
+    from factored_reco import Dataset
+    from factored_reco.envs import dynamics_for
+    from factored_reco.experiments.deployment import _deploy_runs, _deployment_context, _make
+    from factored_reco.experiments.rollouts import episode_keys
+    from tests import user_experts as UE
+
+    shown, hidden = tmp_path / "lake.toml", tmp_path / "hidden_lake.toml"
+    shown.write_text(LAKE)
+    env_line = 'env = "user_experts/HiddenLake-v0"\n'
+    hidden.write_text(
+        UE.HIDDEN_LAKE.replace(env_line, env_line + "env_kwargs = { is_slippery = false }\n")
+    )
+    dyn = dynamics_for(str(shown))
+    rng = np.random.default_rng(10)  # random moves from frozen cells, some with two actions
+    s = rng.choice([i for i, c in enumerate("".join(UE.LAKE_MAP)) if c in "SF"], size=12)
+    a = rng.integers(0, 4, size=12)
+    moves = (s, a, dyn.next_states[s, a, 0], dyn.rewards[s, a, 0], dyn.terminated[s, a, 0])
+    agents = (
+        "imitation+aggregation",
+        "imitation",
+        "reco_row+aggregation",
+        "reco_dynamic+aggregation",
+        "reco_safe+aggregation",
+    )
+    K = 25
+    rows = {}
+    # starts: with P the start state ids, without it the reset seeds (the lake starts in cell 0)
+    for path, starts in ((shown, np.zeros(K, dtype=np.int64)), (hidden, np.arange(K))):
+        cfg = DeploymentConfig(
+            model=str(path), expert="tests.user_experts:lake_expert", episodes=K, agents=agents
+        ).validate()
+        context = _deployment_context(cfg)
+        assert (context[1] is None) == (path == hidden)
+        model = context[0]
+        grid = np.array([[i // 4, i % 4] for i in range(16)])
+        data = Dataset(
+            model, grid[moves[0]], moves[1], grid[moves[2]], moves[3], moves[4], np.arange(12)
+        )
+        runs = [
+            (0, name, _make(name, model, data, cfg), starts, episode_keys(j, K), "+" in name)
+            for j, name in enumerate(agents)
+        ]
+        rows[path] = [
+            {k: v for k, v in r.items() if k not in ("model", "update_seconds")}
+            for r in _deploy_runs(cfg, context, runs, 1)
+        ]
+    assert rows[hidden] == rows[shown]
+    learner = [r for r in rows[shown] if r["agent"] == "reco_dynamic+aggregation"]
+    assert sum(r["requests"] for r in rows[shown] if r["agent"] == "imitation") > K
+    assert learner[-1]["n_states_in_data"] > len(set(s.tolist()))  # the answers were learned
+    assert any(r["refits_full"] for r in learner) and any(r["failures"] for r in rows[shown])

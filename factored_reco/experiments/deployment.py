@@ -296,26 +296,72 @@ def _deployment_episode(cfg: DeploymentConfig, context: tuple, runs: list, k: in
     )
 
 
+def _deployment_context(cfg: DeploymentConfig) -> tuple:
+    """``(model, dynamics or None, expert, states, failure, judge)``: what every episode of ``cfg`` needs.
+
+    The tabular experiment's context (:func:`~factored_reco.experiments.tabular._context`:
+    the model, the environment's ``P`` table or None, the expert, every
+    ground state), with the model's failure rule in the form its rollouts
+    take: the outcomes' table with ``P``
+    (:func:`~factored_reco.experiments.tabular.failure_outcomes`), else a
+    judge of each step (:func:`~factored_reco.experiments.tabular.failure_judge_of`).
+    """
+    tab = cfg.tabular()
+    model, dyn, expert, _, states = _context(cfg.model, cfg.allow_env_module, cfg.expert)
+    judge = failure_judge_of(tab) if dyn is None else None
+    return model, dyn, expert, states, failure_outcomes(tab), judge
+
+
 def _run_task(config: dict, task: dict) -> list[dict]:
     """The trials ``[trial_start, trial_stop)`` of one data size, every agent, every episode."""
 
     cfg = DeploymentConfig(**config)
     tab = cfg.tabular()
-    model, dyn, expert, _, states = _context(cfg.model, cfg.allow_env_module, cfg.expert)
+    context = _deployment_context(cfg)
+    model = context[0]
     n = int(task["n_trajectories"])
-    K = cfg.episodes
     # one deployed agent per (trial, agent name)
     runs = []  # (trial, name, agent, starts, keys, aggregate)
-    judge = failure_judge_of(tab) if dyn is None else None  # with P: the outcomes' table
-    context = (model, dyn, expert, states, failure_outcomes(tab), judge)
     for trial in range(int(task["trial_start"]), int(task["trial_stop"])):
         data, starts, roll_ss = cell_inputs(tab, n, trial)
         for name in cfg.agents:
             agent = _make(name, model, data, cfg)
-            keys = episode_keys(agent_seed(roll_ss, name), K)
+            keys = episode_keys(agent_seed(roll_ss, name), cfg.episodes)
             runs.append((trial, name, agent, starts, keys, name.endswith(AGGREGATION)))
+    return _deploy_runs(cfg, context, runs, n)
+
+
+def _answers(model, states: np.ndarray, log: dict, mine: np.ndarray, k: int) -> Dataset:
+    """The supervisor's answers of episode ``k`` to one agent (its rows ``mine`` of the request log)."""
+    m = int(mine.sum())
+    return Dataset(
+        model,
+        states[log["state"][mine]],
+        log["action"][mine],
+        states[log["next_state"][mine]],
+        log["reward"][mine],
+        log["terminated"][mine],
+        np.full(m, k, dtype=np.int64),
+        np.ones(m, dtype=bool),
+        failed=log["failed"][mine],
+        source="<answers>",
+    )
+
+
+def _deploy_runs(cfg: DeploymentConfig, context: tuple, runs: list, n: int) -> list[dict]:
+    """The ``cfg.episodes`` episodes in sequence of every run, the expert answering; the rows.
+
+    ``runs`` holds ``(trial, agent name, fitted agent, start states, episode
+    keys, aggregate)`` per deployed agent: episode ``k`` of a run starts from
+    its ``k``-th start state (a state id with ``P``, a reset seed without)
+    and draws with its ``k``-th key; an aggregating agent learns the
+    answers of episode ``k`` (``agent.update``) before episode ``k + 1``.
+    ``context`` is :func:`_deployment_context`'s; ``n`` the data size the
+    rows name. Rows in (agent, trial, episode) order.
+    """
+    model, states = context[0], context[3]
     rows = []
-    for k in range(K):
+    for k in range(cfg.episodes):
         out = _deployment_episode(cfg, context, runs, k)
         log = out.request_log
         for i, (trial, name, agent, _, _, aggregate) in enumerate(runs):
@@ -324,19 +370,7 @@ def _run_task(config: dict, task: dict) -> list[dict]:
             mine = log["episode"] == i
             if aggregate and mine.any():
                 t0 = time.perf_counter()
-                answers = Dataset(
-                    model,
-                    states[log["state"][mine]],
-                    log["action"][mine],
-                    states[log["next_state"][mine]],
-                    log["reward"][mine],
-                    log["terminated"][mine],
-                    np.full(int(mine.sum()), k, dtype=np.int64),
-                    np.ones(int(mine.sum()), dtype=bool),
-                    failed=log["failed"][mine],
-                    source="<answers>",
-                )
-                agent.update(answers)
+                agent.update(_answers(model, states, log, mine, k))
                 seconds = time.perf_counter() - t0
                 for info in getattr(agent, "last_update_", {}).get("abstractions", {}).values():
                     kinds[info["kind"]] += 1
