@@ -274,15 +274,23 @@ def test_a_users_expert_on_a_task_with_a_table_deploys_as_the_optimal_one():
 
 def test_cli_deployment_with_the_users_expert_and_without_a_table(tmp_path, capsys):
     out = tmp_path / "dep"
-    argv = ["experiment", "deployment", "blackjack", "--expert", BLACKJACK_EXPERT]
+    bundled = "factored_reco.experts:blackjack_expert"
+    argv = ["experiment", "deployment", "blackjack", "--expert", bundled]
     grid = ["--trials", "2", "--episodes", "6", "--trajectories", "3", "--no-progress"]
     assert main(argv + grid + ["--quick", "--out", str(out)]) == 0
     text = capsys.readouterr().out
     assert "Requests in all episodes" in text and "A quick run (--quick)" in text
     summary = (out / "summary.md").read_text()
-    assert f"`{BLACKJACK_EXPERT}`" in summary and "**A quick run**" in summary
+    assert f"`{bundled}`" in summary and "**A quick run**" in summary
+    rows = read_results_csv(out / "results.csv")
+    assert {r["trial"] for r in rows} == {0, 1} and {r["episode"] for r in rows} == set(range(6))
     # every setting checked before any work: nothing written, one line naming the fix
     bad = tmp_path / "bad"
+    plain = ["experiment", "deployment", "blackjack"] + grid + ["--out", str(bad)]
+    assert main(plain) == 2
+    err = capsys.readouterr().err
+    assert len(err.splitlines()) == 1 and "has no transition table P" in err, err
+    assert "--expert package.module:function" in err
     for extra, message in (
         (["--start", "uniform"], "start 'uniform' needs the environment's transition table P"),
         (["--expert", "nomodule"], "expected package.module:function"),
