@@ -70,6 +70,22 @@ def test_rows_columns_and_refits(grid_rows):
         assert (grown <= np.array([r["requests"] for r in seq[1:]])).all()
 
 
+def test_milliseconds_per_update_count_every_update_imitations_too(grid_rows):
+    """Imitation has no recovery MDPs to refit: its updates were once not counted, so its
+    "milliseconds per update" summed every update of a trial instead of averaging them."""
+    for r in first_last_tenth(grid_rows, GRID.episodes):
+        g = [
+            x
+            for x in grid_rows
+            if (x["agent"], x["trial"]) == (r["agent"], r["trial"]) and x["requests"] > 0
+        ]
+        if r["agent"].endswith("+aggregation") and g:
+            mean = 1000.0 * np.mean([x["update_seconds"] for x in g])
+            assert r["update_ms"] == pytest.approx(mean), r
+        else:
+            assert r["update_ms"] == 0.0
+
+
 def test_rows_do_not_depend_on_batching_or_other_agents(grid_rows):
     cfg = dataclasses.replace(
         GRID, trials=3, trials_per_task=1, agents=("reco_dynamic+aggregation", "imitation")

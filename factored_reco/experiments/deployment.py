@@ -461,9 +461,9 @@ def first_last_tenth(rows, episodes: int) -> list[dict]:
     for (agent, n, trial), g in groups.items():
         g = sorted(g, key=lambda r: int(r["episode"]))
         req = np.array([float(r["requests"]) for r in g])
-        updates = sum(
-            1 for r in g if r["refits_full"] or r["refits_columns"] or r["refits_unchanged"]
-        )
+        # an aggregating agent updates after every episode in which it asked (imitation has
+        # no recovery MDPs, hence no refits to count its updates by)
+        updates = int(np.count_nonzero(req > 0)) if agent.endswith(AGGREGATION) else 0
         out.append(
             {
                 "agent": agent,
