@@ -249,7 +249,9 @@ def _add_experiment(sub) -> None:
         "environment (stepped through its P table where it has one, else env.step), then every "
         "agent tested from the same start states, a request answered by the expert. Continuous "
         "models: the same with continuous RECO (PPO on the recovery simulator); they need "
-        "--expert. Every setting is checked against the model before any work.",
+        "--expert. 'experiment deployment MODEL2' (tabular, with or without P): agents deployed "
+        "for episodes in sequence, the expert answering each request, the '+aggregation' agents "
+        "learning from its answers. Every setting is checked against the model before any work.",
     )
     c.add_argument(
         "name",
@@ -326,7 +328,7 @@ def _add_experiment(sub) -> None:
         default=[],
         metavar="FIELD=VALUE",
         help="override any field of the experiment's config (repeatable; the fields: "
-        "docs/reproducing-the-paper.md, docs/continuous.md)",
+        "docs/reproducing-the-paper.md, docs/continuous.md, docs/deployment.md)",
     )
     _allow_env_module_option(c)
 
