@@ -172,27 +172,12 @@ class _Reach:
         return out
 
 
-def _reverse_bfs(
-    slots: np.ndarray,
-    deg: np.ndarray,
-    goal: np.ndarray,
-    *,
-    max_depth: int | None = None,
-    record: bool = False,
-) -> _Reach:
-    """Multi-column reverse BFS: fewest steps from every (row, column) to a goal of its column.
+def _search_domain(slots: np.ndarray, deg: np.ndarray, goal: np.ndarray):
+    """The part of a reverse search that can be reached: its columns with a goal, rows that act or hold one.
 
-    Parameters
-    ----------
-    slots : int32 ``(q, n)``
-        ``slots[r, s]``: the ``r``-th successor of row ``s``, valid ones first,
-        ``n`` past the row's degree. With ``record``, slot order is the
-        preference order of the recorded choice.
-    deg : ``(n,)`` number of valid slots of each row.
-    goal : bool ``(n, m)``
-    record : bool
-        Also record, for every reached non-goal pair, ``1 +`` the first slot
-        whose successor lies one level closer.
+    Returns ``(slots, deg, goal, rows, origin, cols)``: the restricted inputs,
+    the kept rows (``None``: all), each kept slot's original slot index and
+    the kept columns (``None``: all).
     """
     n, m = goal.shape
     q = slots.shape[0]
@@ -216,8 +201,62 @@ def _reverse_bfs(
         deg = deg[rows]
         goal = goal[rows]
         # a successor outside `rows` can never be reached: drop it, keep the order
-        slots, deg, pos = _successor_slots(slots, len(rows))
-        origin = pos
+        slots, deg, origin = _successor_slots(slots, len(rows))
+    return slots, deg, goal, rows, origin, cols
+
+
+def _predecessors(S: np.ndarray, nn: int) -> tuple[np.ndarray, np.ndarray]:
+    """Predecessor lists (CSR by successor) of the successor table ``S`` (``nn`` past the end)."""
+
+    qq = S.shape[0]
+    src = np.broadcast_to(np.arange(nn, dtype=np.int32), (qq, nn)).ravel()
+    dst = S.ravel()
+    keep = dst < nn
+    src, dst = src[keep], dst[keep]
+    pred = src[np.argsort(dst, kind="stable")]
+    indptr = np.zeros(nn + 2, dtype=np.int64)
+    np.cumsum(np.bincount(dst, minlength=nn + 1), out=indptr[1:])
+    return pred, indptr
+
+
+def _record_codes(cplanes: list, codes: list, used: list, cand: np.ndarray) -> None:
+    """Add one level's recorded slot codes to their bit planes, at the words that have one."""
+
+    # most pairs take slot 0, which writes nothing: update the few other words
+    anyc = codes[0].copy()
+    for j in range(1, len(codes)):
+        anyc |= codes[j]
+    hit = np.flatnonzero(anyc)
+    at = cand[hit]
+    for j in range(len(codes)):
+        if used[j]:
+            cplanes[j][at] |= codes[j][hit]
+
+
+def _reverse_bfs(
+    slots: np.ndarray,
+    deg: np.ndarray,
+    goal: np.ndarray,
+    *,
+    max_depth: int | None = None,
+    record: bool = False,
+) -> _Reach:
+    """Multi-column reverse BFS: fewest steps from every (row, column) to a goal of its column.
+
+    Parameters
+    ----------
+    slots : int32 ``(q, n)``
+        ``slots[r, s]``: the ``r``-th successor of row ``s``, valid ones first,
+        ``n`` past the row's degree. With ``record``, slot order is the
+        preference order of the recorded choice.
+    deg : ``(n,)`` number of valid slots of each row.
+    goal : bool ``(n, m)``
+    record : bool
+        Also record, for every reached non-goal pair, ``1 +`` the first slot
+        whose successor lies one level closer.
+    """
+    n, m = goal.shape
+    slots, deg, goal, rows, origin, cols = _search_domain(slots, deg, goal)
     nn = len(deg)
     bits = _pack_columns(goal)
     W = bits.shape[1]
@@ -231,14 +270,7 @@ def _reverse_bfs(
     S = new_id[slots[:qq][:, order]].astype(np.int64)
     dsorted = deg[order]
     bound = [int(np.count_nonzero(dsorted > r)) for r in range(qq)]
-    # predecessors (CSR by successor), in new labels
-    src = np.broadcast_to(np.arange(nn, dtype=np.int32), (qq, nn)).ravel()
-    dst = S.ravel()
-    keep = dst < nn
-    src, dst = src[keep], dst[keep]
-    pred = src[np.argsort(dst, kind="stable")]
-    indptr = np.zeros(nn + 2, dtype=np.int64)
-    np.cumsum(np.bincount(dst, minlength=nn + 1), out=indptr[1:])
+    pred, indptr = _predecessors(S, nn)
     size = (nn + 1) * W
     widx = np.int32 if size < 2**31 - 1 else np.int64
     if W > 1:
@@ -325,17 +357,8 @@ def _reverse_bfs(
                     planes[j] |= F
                 else:
                     planes[j][at_new] |= new
-        if record:
-            if any(used):
-                # most pairs take slot 0, which writes nothing: update the few other words
-                anyc = codes[0].copy()
-                for j in range(1, ncb):
-                    anyc |= codes[j]
-                hit = np.flatnonzero(anyc)
-                at = cand[hit]
-                for j in range(ncb):
-                    if used[j]:
-                        cplanes[j][at] |= codes[j][hit]
+        if record and any(used):
+            _record_codes(cplanes, codes, used, cand)
         fw = at_new
     back = new_id[:nn]
     level_planes = [p.reshape(nn + 1, W)[back] for p in planes]

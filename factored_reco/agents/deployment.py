@@ -108,6 +108,44 @@ def _observations(env, model: FactoredModel):
     return observation_map(model, space, where=f"{model.source}: the environment").decode
 
 
+class _StepLog:
+    """The steps of a deployment, column by column; any subset of them as a :class:`Dataset`."""
+
+    _COLUMNS = ("s", "a", "s2", "r", "t", "e", "sup", "failed")
+
+    def __init__(self, model: FactoredModel) -> None:
+        self.model = model
+        self.columns: dict[str, list] = {k: [] for k in self._COLUMNS}
+
+    def __len__(self) -> int:
+        return len(self.columns["s"])
+
+    def append(self, *step) -> None:
+        """Add one step: state, action, next state, reward, terminated, episode, supervised, failed."""
+
+        for k, v in zip(self._COLUMNS, step):
+            self.columns[k].append(v)
+
+    def dataset(self, rows, *, source: str) -> Dataset:
+        """The steps ``rows`` (``None``: all) as a data set."""
+
+        c = self.columns
+        pick = (lambda k: c[k]) if rows is None else (lambda k: [c[k][i] for i in rows])
+        k = self.model.n_variables
+        return Dataset(
+            self.model,
+            np.array(pick("s"), dtype=np.int64).reshape(-1, k),
+            np.array(pick("a"), dtype=np.int64),
+            np.array(pick("s2"), dtype=np.int64).reshape(-1, k),
+            np.array(pick("r"), dtype=np.float64),
+            np.array(pick("t"), dtype=bool),
+            np.array(pick("e"), dtype=np.int64),
+            np.array(pick("sup"), dtype=bool),
+            failed=np.array(pick("failed"), dtype=bool),
+            source=source,
+        )
+
+
 def deploy(
     agent,
     env,
@@ -170,28 +208,15 @@ def deploy(
     imitation = getattr(agent, "imitation_", agent)
     decode = _observations(env, model)
     ansi = getattr(env, "render_mode", None) == "ansi"
-    log = {k: [] for k in ("s", "a", "s2", "r", "t", "e", "sup")}
+    log = _StepLog(model)
     judge = failure_judge(model, getattr(imitation, "data_", None))
     result_episodes, updates = [], []
-    fails: list[bool] = []  # per step: a failure (by the model's rule, or the default)
     stopped = ""
 
     def update(rows) -> None:
         if learn == "none" or not rows:
             return
-        chunk = Dataset(
-            model,
-            np.array([log["s"][i] for i in rows]),
-            np.array([log["a"][i] for i in rows]),
-            np.array([log["s2"][i] for i in rows]),
-            np.array([log["r"][i] for i in rows], dtype=np.float64),
-            np.array([log["t"][i] for i in rows], dtype=bool),
-            np.array([log["e"][i] for i in rows], dtype=np.int64),
-            np.ones(len(rows), dtype=bool),
-            failed=np.array([fails[i] for i in rows], dtype=bool),
-            source="<answers>",
-        )
-        agent.update(chunk)
+        agent.update(log.dataset(rows, source="<answers>"))
         if hasattr(agent, "last_update_"):
             updates.append(agent.last_update_)
 
@@ -224,14 +249,13 @@ def deploy(
                 holding = takeover
             obs, r, terminated, truncated, _ = env.step(action)
             nxt = decode(obs)
-            for k, v in zip(log, (state, action, nxt, float(r), bool(terminated), e, supervised)):
-                log[k].append(v)
-            fails.append(bool(judge(np.array([float(r)]), np.array([bool(terminated)]))[0]))
-            failures += fails[-1]
+            failed = bool(judge(np.array([float(r)]), np.array([bool(terminated)]))[0])
+            log.append(state, action, nxt, float(r), bool(terminated), e, supervised, failed)
+            failures += failed
             total += float(r)
             t += 1
             if supervised:
-                answered.append(len(log["s"]) - 1)
+                answered.append(len(log) - 1)
                 if learn == "answer":
                     update(answered[-1:])
             state = nxt
@@ -257,19 +281,7 @@ def deploy(
                 on_episode(summary)
         if stopped:
             break
-    k = model.n_variables
-    data = Dataset(
-        model,
-        np.array(log["s"], dtype=np.int64).reshape(-1, k),
-        np.array(log["a"], dtype=np.int64),
-        np.array(log["s2"], dtype=np.int64).reshape(-1, k),
-        np.array(log["r"], dtype=np.float64),
-        np.array(log["t"], dtype=bool),
-        np.array(log["e"], dtype=np.int64),
-        np.array(log["sup"], dtype=bool),
-        failed=np.array(fails, dtype=bool),
-        source="<deployment>",
-    )
+    data = log.dataset(None, source="<deployment>")
     return DeploymentResult(data, result_episodes, stopped, updates)
 
 

@@ -94,9 +94,21 @@ def _verdict_cell(c) -> str:
 
 def _markdown(r) -> str:
     """The Markdown text of ``r``, a :class:`~factored_reco.consistency.ConsistencyReport`."""
-    m, d = r.model, r.data
     L: list[str] = []
     add = L.append
+    for section in (_header, _summary, _coverage, _suggestions, _dbn_evidence):
+        section(r, add)
+    for c in r.checks.values():
+        _abstraction_evidence(r, c, add)
+    for section in (_declared_dbn, _method):
+        section(r, add)
+    return "\n".join(L)
+
+
+def _header(r, add) -> None:
+    """The title and what the report was made from."""
+
+    m, d = r.model, r.data
     add(f"# Consistency report: {m.name}")
     add("")
     add(
@@ -119,6 +131,12 @@ def _markdown(r) -> str:
         add("Every action is deterministic in the data (no `(s, a)` led to two different states).")
     add(f"A failure is {r.settings.get('failure', 'as docs/model-format.md, Failures, says')}.")
     add("")
+
+
+def _summary(r, add) -> None:
+    """The summary table and the verdicts in words."""
+
+    m, d = r.model, r.data
     add("## Summary")
     add("")
     if not r.checks:
@@ -199,6 +217,10 @@ def _markdown(r) -> str:
         )
     add("")
 
+
+def _coverage(r, add) -> None:
+    """How much of each abstraction the data shows."""
+
     add("## Coverage")
     add("")
     add(
@@ -216,6 +238,11 @@ def _markdown(r) -> str:
         )
     add("")
 
+
+def _suggestions(r, add) -> None:
+    """The suggested abstractions (closed under the DBN's parents), ranked."""
+
+    m = r.model
     add("## Suggested abstractions")
     add("")
     if r.suggestions:
@@ -252,6 +279,11 @@ def _markdown(r) -> str:
         )
     add("")
 
+
+def _dbn_evidence(r, add) -> None:
+    """The evidence section's start: the declared DBN against the data."""
+
+    m = r.model
     add("## Evidence")
     add("")
     add("### The DBN against the data")
@@ -281,91 +313,99 @@ def _markdown(r) -> str:
         for line in v.evidence:
             add(f"    - `{line.strip()}`" if line.startswith("  row") else f"  - {line}")
     add("")
-    for c in r.checks.values():
-        add(f"### `{c.name}` ({', '.join(c.variables)})")
-        add("")
-        if not c.dbn_declared and c.empirically_consistent:
-            add(
-                f"No contradiction in the data ({c.groups_compared} groups compared, "
-                f"{_n(c.context_transitions_checked, 'transition')} checked for context changes); "
-                "without a DBN that is not model-consistency: the contexts the data does not show "
-                "are unknown."
-            )
-            add("")
-            _episode_ends(c, add)
-            continue
-        if c.consistent:
-            add(
-                f"Model-consistent as far as the data shows: the DBN keeps every relevant action's parents inside the "
-                f"abstraction, no (s_bar, a) group of the data disagrees between contexts "
-                f"({c.groups_compared} groups compared), and no dropped variable changes under a relevant action "
-                f"({_n(c.context_transitions_checked, 'transition')} checked)."
-            )
-            add("")
-            _context_hints(c, add)
-            _episode_ends(c, add)
-            continue
-        if c.structural_violations:
-            add("Structural (declared DBN):")
-            add("")
-            for v in c.structural_violations:
-                add(f"- {v.describe()}.")
-            add("")
-        if c.empirical_violations:
-            add(
-                f"Empirical (data): {len(c.empirical_violations)} contradiction(s); each shows the (s_bar, a) "
-                "group where the outcome depends most on the context."
-            )
-            add("")
-            shown = max(1, 2 * r.settings.get("max_examples", 3))
-            for v in c.empirical_violations[:shown]:
-                outs = "; ".join(
-                    f"{o['next']} ({o['count']} times, {o['contexts']} contexts)"
-                    for o in v.outcomes
-                )
-                add(
-                    f"- `{v.abstract_state}` under `{v.action}`: {v.transitions} transitions from {v.contexts} "
-                    f"contexts lead to {outs}."
-                )
-                if v.p_value is not None:
-                    add(
-                        f"  The outcome changes with {v.varies_with} across all abstract states ({v.test} test, "
-                        f"{p_text(v.p_value, v.p_value_is_bound)}, "
-                        f"{p_text(v.adjusted_p_value, v.p_value_is_bound, 'Holm-adjusted')}); here:"
-                    )
-                else:
-                    add("  Outcomes of the two contexts that differ most:")
-                for line in v.context_outcomes:
-                    add(f"  - {line}")
-                for e in v.examples:
-                    add(f"    - `{_example_text(e)}`")
-            hidden = len(c.empirical_violations) - shown
-            if hidden > 0:
-                add(f"- ... and {hidden} more (all of them are in the JSON report).")
-            add("")
-        if c.context_violations:
-            add(
-                f"Context changes (data): the recovery MDP keeps the dropped variables at their values, but under "
-                f"these relevant actions they change ({_n(c.context_transitions_checked, 'transition')} "
-                f"checked, {c.terminal_transitions_skipped} that end the episode skipped); keep the variable in the "
-                "abstraction, or do not recover with it."
-            )
-            add("")
-            for v in c.context_violations:
-                add(f"- {v.describe()}:")
-                for e in v.examples:
-                    add(f"    - `{_example_text(e)}`")
-            add("")
-        _context_hints(c, add)
-        if c.structural_violations and c.empirically_consistent:
-            add(
-                f"The data does not contradict it ({c.groups_compared} groups compared): the contexts in which "
-                "the dropped parent changes the outcome of a relevant action do not occur in the data. The "
-                "declared DBN says they exist, so recovery may fail there in the real environment."
-            )
-            add("")
-        _episode_ends(c, add)
 
+
+def _abstraction_evidence(r, c, add) -> None:
+    """The evidence on one checked abstraction ``c``."""
+
+    add(f"### `{c.name}` ({', '.join(c.variables)})")
+    add("")
+    if not c.dbn_declared and c.empirically_consistent:
+        add(
+            f"No contradiction in the data ({c.groups_compared} groups compared, "
+            f"{_n(c.context_transitions_checked, 'transition')} checked for context changes); "
+            "without a DBN that is not model-consistency: the contexts the data does not show "
+            "are unknown."
+        )
+        add("")
+        _episode_ends(c, add)
+        return
+    if c.consistent:
+        add(
+            f"Model-consistent as far as the data shows: the DBN keeps every relevant action's parents inside the "
+            f"abstraction, no (s_bar, a) group of the data disagrees between contexts "
+            f"({c.groups_compared} groups compared), and no dropped variable changes under a relevant action "
+            f"({_n(c.context_transitions_checked, 'transition')} checked)."
+        )
+        add("")
+        _context_hints(c, add)
+        _episode_ends(c, add)
+        return
+    if c.structural_violations:
+        add("Structural (declared DBN):")
+        add("")
+        for v in c.structural_violations:
+            add(f"- {v.describe()}.")
+        add("")
+    if c.empirical_violations:
+        add(
+            f"Empirical (data): {len(c.empirical_violations)} contradiction(s); each shows the (s_bar, a) "
+            "group where the outcome depends most on the context."
+        )
+        add("")
+        shown = max(1, 2 * r.settings.get("max_examples", 3))
+        for v in c.empirical_violations[:shown]:
+            outs = "; ".join(
+                f"{o['next']} ({o['count']} times, {o['contexts']} contexts)" for o in v.outcomes
+            )
+            add(
+                f"- `{v.abstract_state}` under `{v.action}`: {v.transitions} transitions from {v.contexts} "
+                f"contexts lead to {outs}."
+            )
+            if v.p_value is not None:
+                add(
+                    f"  The outcome changes with {v.varies_with} across all abstract states ({v.test} test, "
+                    f"{p_text(v.p_value, v.p_value_is_bound)}, "
+                    f"{p_text(v.adjusted_p_value, v.p_value_is_bound, 'Holm-adjusted')}); here:"
+                )
+            else:
+                add("  Outcomes of the two contexts that differ most:")
+            for line in v.context_outcomes:
+                add(f"  - {line}")
+            for e in v.examples:
+                add(f"    - `{_example_text(e)}`")
+        hidden = len(c.empirical_violations) - shown
+        if hidden > 0:
+            add(f"- ... and {hidden} more (all of them are in the JSON report).")
+        add("")
+    if c.context_violations:
+        add(
+            f"Context changes (data): the recovery MDP keeps the dropped variables at their values, but under "
+            f"these relevant actions they change ({_n(c.context_transitions_checked, 'transition')} "
+            f"checked, {c.terminal_transitions_skipped} that end the episode skipped); keep the variable in the "
+            "abstraction, or do not recover with it."
+        )
+        add("")
+        for v in c.context_violations:
+            add(f"- {v.describe()}:")
+            for e in v.examples:
+                add(f"    - `{_example_text(e)}`")
+        add("")
+    _context_hints(c, add)
+    if c.structural_violations and c.empirically_consistent:
+        add(
+            f"The data does not contradict it ({c.groups_compared} groups compared): the contexts in which "
+            "the dropped parent changes the outcome of a relevant action do not occur in the data. The "
+            "declared DBN says they exist, so recovery may fail there in the real environment."
+        )
+        add("")
+    _episode_ends(c, add)
+
+
+def _declared_dbn(r, add) -> None:
+    """The declared DBN, node by node."""
+
+    m = r.model
     add("## Declared DBN")
     add("")
     if m.dbn is None:
@@ -373,6 +413,10 @@ def _markdown(r) -> str:
     else:
         dbn_markdown(m, add)
     add("")
+
+
+def _method(r, add) -> None:
+    """How every test of the report is made (settings from ``r.settings``)."""
 
     s = r.settings
     add("## Method")
@@ -408,7 +452,6 @@ def _markdown(r) -> str:
         f"violation. Safe = structurally, empirically, context and failure consistent."
     )
     add("")
-    return "\n".join(L)
 
 
 def _episode_ends(c, add) -> None:
