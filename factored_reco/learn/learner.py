@@ -159,41 +159,8 @@ def learn_dbn(
     min_count = field("min_count", min_count)
     n_resamples = Bound("int", 99, 10**7).check("n_resamples", n_resamples)
 
-    parts = [("data", _bind(model, data))]
-    if explore is not None:
-        if isinstance(explore, (Dataset, str, os.PathLike)):
-            explore = [explore]
-        parts += [("explore", _bind(model, e)) for e in explore]
-    sources = [_describe_source(role, d, original) for role, (d, original) in parts]
-    datasets = [d for _, (d, _) in parts]
-    if sum(len(d) for d in datasets) == 0:
-        raise DatasetError(
-            f"{', '.join(d.source for d in datasets)}: no transitions; nothing to learn a DBN from"
-        )
-    all_data = datasets[0] if len(datasets) == 1 else Dataset.concatenate(datasets)
-    if len(datasets) > 1:
-        all_data.source = " + ".join(d.source for d in datasets)
-
-    known = known_failures(all_data)
-    stated = all_data.failed is not None or model.failure is not None  # facts, not a guess
-    declared_failure = model.dbn is not None and model.dbn.declares("failure")
-    if failure == "auto":
-        if known and stated:
-            failure = "learn"
-        else:
-            failure = "copy" if declared_failure else "learn" if known else "none"
-    elif failure == "copy" and not declared_failure:
-        raise ConfigError(
-            f"{model.source}: failure='copy' (--failure copy) needs a failure node in the input "
-            "model ([dbn] failure or [dbn.ends.ACTION] failure); use learn or none"
-        )
-    elif failure == "learn" and not known:
-        raise ConfigError(
-            f"{all_data.source}: failure='learn' (--failure learn) needs data that says which "
-            "steps fail: a failed column in every data set, or the rewards and terminated flags "
-            "the failure rule reads; use copy or none"
-        )
-
+    sources, all_data = _combined_data(model, data, explore)
+    failure = _failure_mode(failure, model, all_data)
     ctx = _Context(model, all_data, as_rng(seed), float(alpha), int(min_count), int(n_resamples), 3)
     ctx.decisive = _DECISIVE * float(alpha)
     targets = [n for n in _nodes(model, all_data) if n.kind != "failure" or failure == "learn"]
@@ -211,112 +178,19 @@ def learn_dbn(
         _stochastic_nodes(ctx, [r for r in results if r.stochastic and len(r.rows)])
 
     edges, nodes, chosen, notes = [], [], {}, []
-    names = model.variable_names
     for res in results:
-        absent = _edge_evidence(ctx, res, all_data.states, float(min_coverage))
-        for ev in absent:
-            t = res.absent_tests.get(ev.parent)
-            if t is not None:
-                ev.test, ev.statistic, ev.p_value = t.method, t.statistic, t.p_value
-                ev.adjusted_p_value, ev.p_value_is_bound = t.adjusted, t.p_is_bound
-                ev.reason += (
-                    f"; {t.method} test: G = {t.statistic:.4g}, {t.p_text()} "
-                    f"({p_text(t.adjusted, t.p_is_bound, 'adjusted')})"
-                )
-            elif res.stochastic and method == "test" and ev.status != "untestable":
-                ev.test = "none"
-            if ev.parent in res.absent_gains:
-                ev.test = score
-                ev.score_gain = res.absent_gains[ev.parent]
-                ev.reason += f"; {score.upper()} change {ev.score_gain:.4g} if added"
-        by_parent = {ev.parent: ev for ev in res.evidence + absent}
-        keep = [
-            q
-            for q in range(model.n_variables)
-            if by_parent[q].status == "learned"
-            or (by_parent[q].status == "untestable" and assume == "conservative")
-        ]
-        node = res.node
-        label = node.name if node.kind == "variable" else node.kind
-        action = model.actions[res.action]
-        always = False
-        if node.kind in ("terminal", "failure") and not keep and len(res.rows):
-            out = node.out[res.rows]
-            if out.min() == 1 and node.kind == "terminal":  # every step ends: "always"
-                always = True
-                notes.append(
-                    f"terminal under {action} is true on every transition; it is written as "
-                    'terminal = "always" ([] would mean it never happens)'
-                )
-            elif out.min() == 1:  # always ends: [] would read "never ends"
-                keep = list(range(model.n_variables))
-                notes.append(
-                    f"{label} under {action} is true on every transition; it is written with "
-                    "every variable as a parent, since [] would mean it never happens"
-                )
-        for q in range(model.n_variables):
-            ev = by_parent[q]
-            edges.append(
-                LearnedEdge(
-                    action=action,
-                    node=label,
-                    kind=node.kind,
-                    parent=names[q],
-                    status=ev.status,
-                    kept=q in keep,
-                    test=ev.test,
-                    reason=ev.reason,
-                    transitions=int(ev.transitions),
-                    configurations=tuple(int(x) for x in ev.configurations),
-                    statistic=None if ev.statistic is None else float(ev.statistic),
-                    p_value=None if ev.p_value is None else float(ev.p_value),
-                    adjusted_p_value=None
-                    if ev.adjusted_p_value is None
-                    else float(ev.adjusted_p_value),
-                    score_gain=None if ev.score_gain is None else float(ev.score_gain),
-                    p_value_is_bound=bool(ev.p_value_is_bound),
-                    coverage=None if ev.coverage is None else float(ev.coverage),
-                    untried=tuple(ev.untried),
-                )
-            )
-        chosen[(action, label)] = ALWAYS if always else tuple(names[q] for q in keep)
-        nodes.append(
-            {
-                "action": action,
-                "node": label,
-                "kind": node.kind,
-                "transitions": int(len(res.rows)),
-                "stochastic": bool(res.stochastic),
-                "parents": ALWAYS if always else list(chosen[(action, label)]),
-            }
+        node_edges, parents, node_row = _node_result(
+            ctx, res, all_data, method, score, assume, min_coverage, notes
         )
+        edges += node_edges
+        chosen[(node_row["action"], node_row["node"])] = parents
+        nodes.append(node_row)
     for a in model.actions:
         if not np.any(all_data.actions == model.action_index(a)):
             notes.append(f"no transitions under {a}: every edge under it is untestable")
 
     learned_nodes = {n.name if n.kind == "variable" else n.kind for n in targets}
-    copied = {}
-    for node in END_NODES:
-        if node in learned_nodes:
-            continue
-        if node == "failure":
-            copied[node] = {
-                "copy": "copied from the input model: the data has no failure flag, and what "
-                "counts as a failure is the model's declaration",
-                "none": "not declared: the data does not say which steps fail (no failed column, "
-                "and not the rewards and ends the failure rule reads), so every end counts as a "
-                "possible failure",
-            }[failure]
-        elif model.dbn is not None and model.dbn.declares(node):
-            copied[node] = (
-                f"copied from the input model: the data has no "
-                f"{'rewards' if node == 'reward' else 'terminated flags'}"
-            )
-        else:
-            copied[node] = (
-                f"not declared (every variable a parent): the data has no "
-                f"{'rewards' if node == 'reward' else 'terminated flags'}"
-            )
+    copied = _copied_nodes(model, learned_nodes, failure)
     dbn, dropped = _assemble(model, chosen, copied)
     settings_source = failure_source(all_data) if failure == "learn" else None
     notes += dropped
@@ -348,6 +222,165 @@ def learn_dbn(
         settings=settings,
         notes=notes,
     )
+
+
+def _combined_data(model: FactoredModel, data, explore) -> tuple[list, Dataset]:
+    """The expert data and the exploration data bound to ``model``: their descriptions, and one data set."""
+
+    parts = [("data", _bind(model, data))]
+    if explore is not None:
+        if isinstance(explore, (Dataset, str, os.PathLike)):
+            explore = [explore]
+        parts += [("explore", _bind(model, e)) for e in explore]
+    sources = [_describe_source(role, d, original) for role, (d, original) in parts]
+    datasets = [d for _, (d, _) in parts]
+    if sum(len(d) for d in datasets) == 0:
+        raise DatasetError(
+            f"{', '.join(d.source for d in datasets)}: no transitions; nothing to learn a DBN from"
+        )
+    all_data = datasets[0] if len(datasets) == 1 else Dataset.concatenate(datasets)
+    if len(datasets) > 1:
+        all_data.source = " + ".join(d.source for d in datasets)
+
+    return sources, all_data
+
+
+def _failure_mode(failure: str, model: FactoredModel, all_data: Dataset) -> str:
+    """What ``failure="auto"`` means for this model and data; an explicit mode checked against them."""
+
+    known = known_failures(all_data)
+    stated = all_data.failed is not None or model.failure is not None  # facts, not a guess
+    declared_failure = model.dbn is not None and model.dbn.declares("failure")
+    if failure == "auto":
+        if known and stated:
+            failure = "learn"
+        else:
+            failure = "copy" if declared_failure else "learn" if known else "none"
+    elif failure == "copy" and not declared_failure:
+        raise ConfigError(
+            f"{model.source}: failure='copy' (--failure copy) needs a failure node in the input "
+            "model ([dbn] failure or [dbn.ends.ACTION] failure); use learn or none"
+        )
+    elif failure == "learn" and not known:
+        raise ConfigError(
+            f"{all_data.source}: failure='learn' (--failure learn) needs data that says which "
+            "steps fail: a failed column in every data set, or the rewards and terminated flags "
+            "the failure rule reads; use copy or none"
+        )
+
+    return failure
+
+
+def _node_result(ctx, res, all_data: Dataset, method, score, assume, min_coverage, notes: list):
+    """One searched node's edges, its chosen parents and its row of ``nodes`` (notes added to ``notes``)."""
+
+    model = ctx.model
+    names = model.variable_names
+    edges = []
+    absent = _edge_evidence(ctx, res, all_data.states, float(min_coverage))
+    for ev in absent:
+        t = res.absent_tests.get(ev.parent)
+        if t is not None:
+            ev.test, ev.statistic, ev.p_value = t.method, t.statistic, t.p_value
+            ev.adjusted_p_value, ev.p_value_is_bound = t.adjusted, t.p_is_bound
+            ev.reason += (
+                f"; {t.method} test: G = {t.statistic:.4g}, {t.p_text()} "
+                f"({p_text(t.adjusted, t.p_is_bound, 'adjusted')})"
+            )
+        elif res.stochastic and method == "test" and ev.status != "untestable":
+            ev.test = "none"
+        if ev.parent in res.absent_gains:
+            ev.test = score
+            ev.score_gain = res.absent_gains[ev.parent]
+            ev.reason += f"; {score.upper()} change {ev.score_gain:.4g} if added"
+    by_parent = {ev.parent: ev for ev in res.evidence + absent}
+    keep = [
+        q
+        for q in range(model.n_variables)
+        if by_parent[q].status == "learned"
+        or (by_parent[q].status == "untestable" and assume == "conservative")
+    ]
+    node = res.node
+    label = node.name if node.kind == "variable" else node.kind
+    action = model.actions[res.action]
+    always = False
+    if node.kind in ("terminal", "failure") and not keep and len(res.rows):
+        out = node.out[res.rows]
+        if out.min() == 1 and node.kind == "terminal":  # every step ends: "always"
+            always = True
+            notes.append(
+                f"terminal under {action} is true on every transition; it is written as "
+                'terminal = "always" ([] would mean it never happens)'
+            )
+        elif out.min() == 1:  # always ends: [] would read "never ends"
+            keep = list(range(model.n_variables))
+            notes.append(
+                f"{label} under {action} is true on every transition; it is written with "
+                "every variable as a parent, since [] would mean it never happens"
+            )
+    for q in range(model.n_variables):
+        ev = by_parent[q]
+        edges.append(
+            LearnedEdge(
+                action=action,
+                node=label,
+                kind=node.kind,
+                parent=names[q],
+                status=ev.status,
+                kept=q in keep,
+                test=ev.test,
+                reason=ev.reason,
+                transitions=int(ev.transitions),
+                configurations=tuple(int(x) for x in ev.configurations),
+                statistic=None if ev.statistic is None else float(ev.statistic),
+                p_value=None if ev.p_value is None else float(ev.p_value),
+                adjusted_p_value=None
+                if ev.adjusted_p_value is None
+                else float(ev.adjusted_p_value),
+                score_gain=None if ev.score_gain is None else float(ev.score_gain),
+                p_value_is_bound=bool(ev.p_value_is_bound),
+                coverage=None if ev.coverage is None else float(ev.coverage),
+                untried=tuple(ev.untried),
+            )
+        )
+    parents = ALWAYS if always else tuple(names[q] for q in keep)
+    row = {
+        "action": action,
+        "node": label,
+        "kind": node.kind,
+        "transitions": int(len(res.rows)),
+        "stochastic": bool(res.stochastic),
+        "parents": ALWAYS if always else list(parents),
+    }
+    return edges, parents, row
+
+
+def _copied_nodes(model: FactoredModel, learned_nodes: set, failure: str) -> dict:
+    """The episode-end nodes not learned from the data, each with why (copied or not declared)."""
+
+    copied = {}
+    for node in END_NODES:
+        if node in learned_nodes:
+            continue
+        if node == "failure":
+            copied[node] = {
+                "copy": "copied from the input model: the data has no failure flag, and what "
+                "counts as a failure is the model's declaration",
+                "none": "not declared: the data does not say which steps fail (no failed column, "
+                "and not the rewards and ends the failure rule reads), so every end counts as a "
+                "possible failure",
+            }[failure]
+        elif model.dbn is not None and model.dbn.declares(node):
+            copied[node] = (
+                f"copied from the input model: the data has no "
+                f"{'rewards' if node == 'reward' else 'terminated flags'}"
+            )
+        else:
+            copied[node] = (
+                f"not declared (every variable a parent): the data has no "
+                f"{'rewards' if node == 'reward' else 'terminated flags'}"
+            )
+    return copied
 
 
 def _bind(model: FactoredModel, data) -> tuple[Dataset, object]:
