@@ -267,7 +267,100 @@ def _first_twice(items: list):
     return next((v for v in items if items.count(v) > 1), None)
 
 
+def _parse_abstractions(source: str, table: Any, var_names: tuple) -> dict[str, tuple[str, ...]]:
+    """The ``[abstractions]`` table: each name's kept variables, in the model's order."""
+
+    abs_table = _expect_table(source, "abstractions", table)
+    abstractions: dict[str, tuple[str, ...]] = {}
+    for aname, vars_ in abs_table.items():
+        key = "abstractions"
+        _check_identifier(source, key, aname, "abstraction")
+        if not isinstance(vars_, list):
+            raise _err(
+                source,
+                key,
+                f"{aname}: must be an array of variable names; got {_type_name(vars_)} {vars_!r}",
+            )
+        if not vars_:
+            raise _err(source, key, f"{aname}: must name at least one variable; got an empty array")
+        for v in vars_:
+            if not isinstance(v, str):
+                raise _err(
+                    source,
+                    key,
+                    f"{aname}: must be an array of variable names (strings); got {_type_name(v)} {v!r}",
+                )
+            if v not in var_names:
+                raise _err(
+                    source,
+                    key,
+                    f"{aname}: {v!r} is not a variable (variables: {', '.join(var_names)})",
+                )
+        if (dup := _first_twice(vars_)) is not None:
+            raise _err(source, key, f"{aname}: names variable {dup!r} twice")
+        abstractions[aname] = tuple(v for v in var_names if v in vars_)
+        if aname in var_names and abstractions[aname] != (aname,):
+            raise _err(
+                source,
+                key,
+                f"{aname}: is named like the variable {aname!r} but keeps "
+                f"{', '.join(abstractions[aname])}; a name given to --abstraction would mean "
+                f"either, so rename the abstraction (or make it [{quote(aname)}])",
+            )
+    return abstractions
+
+
+def _parse_env_kwargs(source: str, meta: dict) -> dict:
+    """``[model] env_kwargs``: keyword arguments for ``gymnasium.make`` (strings, numbers, booleans)."""
+
+    env_kwargs = meta.get("env_kwargs", {})
+    if not isinstance(env_kwargs, dict):
+        raise _err(
+            source,
+            "model",
+            "env_kwargs must be a table of keyword arguments for gymnasium.make, such as "
+            f"{{ is_rainy = true }}; got {_type_name(env_kwargs)} {env_kwargs!r}",
+        )
+    for k, v in env_kwargs.items():
+        if not isinstance(v, (str, int, float, bool)):
+            raise _err(
+                source,
+                "model",
+                f"env_kwargs.{k}: must be a string, number or boolean; got {_type_name(v)}",
+            )
+    return env_kwargs
+
+
+def _parse_grid(source: str, meta: dict, variables: tuple, var_names: tuple) -> tuple | None:
+    """``[model] grid``: the [row, column] variables of a grid domain's plots, or ``None``."""
+
+    grid = None
+    if "grid" in meta:
+        g = meta["grid"]
+        if not isinstance(g, list) or len(g) != 2 or not all(isinstance(x, str) for x in g):
+            raise _err(
+                source,
+                "model",
+                f"grid must be an array of two variable names [row, column]; got {g!r}",
+            )
+        for gv in g:
+            if gv not in var_names:
+                raise _err(
+                    source,
+                    "model",
+                    f"grid: {gv!r} is not a variable (variables: {', '.join(var_names)})",
+                )
+            if "values" not in variables[var_names.index(gv)]:
+                raise _err(source, "model", f"grid: {gv!r} must be a discrete variable")
+        if g[0] == g[1]:
+            raise _err(source, "model", f"grid: needs two different variables; got {g!r}")
+        grid = tuple(g)
+    return grid
+
+
 def validate(data: Any, source: str) -> dict:
+    """Check a parsed model document and return its normalised parts (``ModelFileError`` naming the key)."""
+
     if not isinstance(data, dict):
         raise ModelFileError(
             f"{source}: the model must be a TOML document (a table); got {_type_name(data)}"
@@ -343,80 +436,10 @@ def validate(data: Any, source: str) -> dict:
     failure = _parse_failure(source, data["failure"]) if "failure" in data else None
     dbn = _parse_dbn(source, data["dbn"], var_names, actions, failure) if "dbn" in data else None
 
-    abs_table = _expect_table(source, "abstractions", data.get("abstractions", {}))
-    abstractions: dict[str, tuple[str, ...]] = {}
-    for aname, vars_ in abs_table.items():
-        key = "abstractions"
-        _check_identifier(source, key, aname, "abstraction")
-        if not isinstance(vars_, list):
-            raise _err(
-                source,
-                key,
-                f"{aname}: must be an array of variable names; got {_type_name(vars_)} {vars_!r}",
-            )
-        if not vars_:
-            raise _err(source, key, f"{aname}: must name at least one variable; got an empty array")
-        for v in vars_:
-            if not isinstance(v, str):
-                raise _err(
-                    source,
-                    key,
-                    f"{aname}: must be an array of variable names (strings); got {_type_name(v)} {v!r}",
-                )
-            if v not in var_names:
-                raise _err(
-                    source,
-                    key,
-                    f"{aname}: {v!r} is not a variable (variables: {', '.join(var_names)})",
-                )
-        if (dup := _first_twice(vars_)) is not None:
-            raise _err(source, key, f"{aname}: names variable {dup!r} twice")
-        abstractions[aname] = tuple(v for v in var_names if v in vars_)
-        if aname in var_names and abstractions[aname] != (aname,):
-            raise _err(
-                source,
-                key,
-                f"{aname}: is named like the variable {aname!r} but keeps "
-                f"{', '.join(abstractions[aname])}; a name given to --abstraction would mean "
-                f"either, so rename the abstraction (or make it [{quote(aname)}])",
-            )
+    abstractions = _parse_abstractions(source, data.get("abstractions", {}), var_names)
 
-    env_kwargs = meta.get("env_kwargs", {})
-    if not isinstance(env_kwargs, dict):
-        raise _err(
-            source,
-            "model",
-            "env_kwargs must be a table of keyword arguments for gymnasium.make, such as "
-            f"{{ is_rainy = true }}; got {_type_name(env_kwargs)} {env_kwargs!r}",
-        )
-    for k, v in env_kwargs.items():
-        if not isinstance(v, (str, int, float, bool)):
-            raise _err(
-                source,
-                "model",
-                f"env_kwargs.{k}: must be a string, number or boolean; got {_type_name(v)}",
-            )
-    grid = None
-    if "grid" in meta:
-        g = meta["grid"]
-        if not isinstance(g, list) or len(g) != 2 or not all(isinstance(x, str) for x in g):
-            raise _err(
-                source,
-                "model",
-                f"grid must be an array of two variable names [row, column]; got {g!r}",
-            )
-        for gv in g:
-            if gv not in var_names:
-                raise _err(
-                    source,
-                    "model",
-                    f"grid: {gv!r} is not a variable (variables: {', '.join(var_names)})",
-                )
-            if "values" not in variables[var_names.index(gv)]:
-                raise _err(source, "model", f"grid: {gv!r} must be a discrete variable")
-        if g[0] == g[1]:
-            raise _err(source, "model", f"grid: needs two different variables; got {g!r}")
-        grid = tuple(g)
+    env_kwargs = _parse_env_kwargs(source, meta)
+    grid = _parse_grid(source, meta, variables, var_names)
 
     return {
         "name": name,
