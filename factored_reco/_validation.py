@@ -28,7 +28,7 @@ factored_reco.exceptions.ParameterError: state[1] (x) = 5 is outside the domain 
 >>> check_open_unit("gamma", "0.9")
 Traceback (most recent call last):
 ...
-factored_reco.exceptions.ParameterError: gamma must be a number with 0 < gamma < 1; got str '0.9'
+factored_reco.exceptions.ParameterError: gamma must be a number in (0, 1); got str '0.9'
 """
 
 from __future__ import annotations
@@ -67,10 +67,8 @@ def _is_number(value) -> bool:
 
 
 def check_open_unit(name: str, value) -> float:
-    """A finite number in ``(0, 1)`` (a discount), as a float."""
-    if not _is_number(value) or not math.isfinite(float(value)) or not 0.0 < float(value) < 1.0:
-        raise ParameterError(f"{name} must be a number with 0 < {name} < 1; got {_found(value)}")
-    return float(value)
+    """A finite number in ``(0, 1)`` (a recovery discount, :data:`DISCOUNT`), as a float."""
+    return DISCOUNT.check(name, value)
 
 
 def check_positive_float(name: str, value) -> float:
@@ -408,7 +406,11 @@ class Bound:
             ) from None
 
 
-_DISCOUNT = Bound("float", 0, 1, low_open=True, high_open=True)
+#: A recovery discount ``gamma_O``: in ``(0, 1)`` (at 0 nothing outside the data is recoverable).
+DISCOUNT = Bound("float", 0, 1, low_open=True, high_open=True)
+#: A planning discount (value iteration, the optimal expert, Factored Batch RL): in ``[0, 1)``.
+PLANNING_DISCOUNT = Bound("float", 0, 1, high_open=True)
+_DISCOUNT = DISCOUNT
 _SHARE = Bound("float", 0, 1)
 _SEED = Bound("int", 0, 2**32 - 1)
 _COUNT = Bound("int", 1, 10**7)
@@ -438,7 +440,7 @@ FIELDS: dict[str, Bound] = {
     "destinations": Bound("int", 1, 10**4),
     "gamma": _DISCOUNT,
     "gamma_o": _DISCOUNT,
-    "fbrl_gamma": _DISCOUNT,
+    "fbrl_gamma": PLANNING_DISCOUNT,
     "epsilon": _SHARE,
     "wall_density": _SHARE,
     "slip": _SHARE,

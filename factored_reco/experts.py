@@ -45,7 +45,7 @@ from functools import cached_property
 
 import numpy as np
 
-from factored_reco._validation import Bound, as_states, check_positive_float
+from factored_reco._validation import PLANNING_DISCOUNT, Bound, as_states, check_positive_float
 from factored_reco.base import BasePolicy
 from factored_reco.envs.continuous_taxi import taxi_params
 from factored_reco.envs.grid_taxi import ACTIONS as TAXI_ACTIONS
@@ -108,7 +108,7 @@ class OptimalExpert(BasePolicy):
         tol: float = 1e-10,
     ):
         self.dynamics = dynamics
-        self.gamma = Bound("float", 0, 1, high_open=True).check("OptimalExpert: gamma", gamma)
+        self.gamma = PLANNING_DISCOUNT.check("OptimalExpert: gamma", gamma)
         self.tol = check_positive_float("OptimalExpert: tol", tol)
         self._space = None
         if (

@@ -37,7 +37,7 @@ import scipy.sparse as sp
 from factored_reco._bfs import _csr_slots, _frontier_bfs, _reverse_bfs
 from factored_reco._validation import (
     MAX_ITER,
-    Bound,
+    PLANNING_DISCOUNT,
     _is_number,
     check_positive_float,
     check_positive_int,
@@ -191,7 +191,7 @@ def value_iteration(
     ValueIterationResult
     """
     mats = _as_csr_list(transitions)
-    gamma = Bound("float", 0, 1, high_open=True).check("gamma", gamma)
+    gamma = PLANNING_DISCOUNT.check("gamma", gamma)
     tol = check_positive_float("tol", tol)
     max_iter = check_positive_int("max_iter", max_iter, maximum=MAX_ITER)
     _check_finite_values("fixed_values", fixed_values)
@@ -535,8 +535,7 @@ def evaluate_policy(transitions: Sequence, rewards, gamma: float, policy) -> np.
     from scipy.sparse.linalg import splu
 
     P = _as_csr_list(transitions)
-    if not 0.0 <= gamma < 1.0:
-        raise ParameterError(f"gamma must satisfy 0 <= gamma < 1; got {gamma}")
+    gamma = PLANNING_DISCOUNT.check("gamma", gamma)
     policy = np.asarray(policy)
     n = len(policy)
     R = np.asarray(rewards, dtype=np.float64)

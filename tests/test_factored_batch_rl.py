@@ -424,7 +424,7 @@ def test_not_fitted_and_bad_parameters(taxi_model, taxi_data):
         FactoredBatchRL(taxi_model, unseen="hopeful")
     with pytest.raises(ConfigError, match="estimator parameter .* 'counts', 'pgmpy'. Got 'em'"):
         FactoredBatchRL(taxi_model, estimator="em")
-    with pytest.raises(ConfigError, match=r"gamma parameter .* 0 <= gamma < 1. Got 1.0"):
+    with pytest.raises(ConfigError, match=r"gamma parameter .* a number in \[0, 1\)\. Got 1.0"):
         FactoredBatchRL(taxi_model, gamma=1.0)
     with pytest.raises(ConfigError, match="prior parameter .* > 0 with unseen='prior'. Got 0"):
         FactoredBatchRL(taxi_model, unseen="prior", prior=0)

@@ -97,8 +97,8 @@ def test_api_misuse_solver_parameters(taxi_model, taxi_data, rainy_model, rainy_
         ({"max_iter": 2.5}, r"max_iter must be an integer in 1..1000000000; got float 2\.5"),
         ({"tol": float("nan")}, r"tol must be a finite number > 0; got float nan"),
         ({"tol": -1.0}, r"tol must be a finite number > 0"),
-        ({"gamma": "0.9"}, r"gamma must be a number with 0 < gamma < 1; got str '0\.9'"),
-        ({"gamma": float("nan")}, r"gamma must be a number with 0 < gamma < 1; got float nan"),
+        ({"gamma": "0.9"}, r"gamma must be a number in \(0, 1\); got str '0\.9'"),
+        ({"gamma": float("nan")}, r"gamma must be a number in \(0, 1\); got float nan"),
         ({"gamma": True}, r"gamma must be a number"),
     ):
         with pytest.raises(ParameterError, match=message):

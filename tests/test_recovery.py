@@ -237,7 +237,7 @@ def test_relevant_actions_of_xy_are_the_moves(taxi_model, taxi_data):
 def test_bad_arguments(taxi_model, taxi_data, rainy_data):
     mdp = RecoveryMDP.build(taxi_model, taxi_data, "xy")
     with pytest.raises(
-        ConfigError, match=r"gamma must be a number with 0 < gamma < 1; got float 1.0"
+        ConfigError, match=r"gamma must be a number in \(0, 1\); got float 1.0"
     ):
         mdp.solve(1.0)
     with pytest.raises(ConfigError, match="method must be one of auto, bfs, vi; got 'fast'"):

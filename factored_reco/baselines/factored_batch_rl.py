@@ -52,11 +52,11 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from factored_reco._validation import _is_number, as_states
+from factored_reco._validation import PLANNING_DISCOUNT, _is_number, as_states
 from factored_reco.base import BasePolicy
 from factored_reco.baselines._pgmpy_tables import _fresh, _pgmpy_table, _tabular_cpd
 from factored_reco.data.dataset import Dataset
-from factored_reco.exceptions import ConfigError, DatasetError
+from factored_reco.exceptions import ConfigError, DatasetError, ParameterError
 from factored_reco.model.factored_model import FactoredModel, load_model, require_same_model
 from factored_reco.model.space import FactoredSpace, radix_multipliers
 from factored_reco.solvers import evaluate_policy, greedy_actions, value_iteration
@@ -286,10 +286,13 @@ class FactoredBatchRL(BasePolicy):
         self.model = load_model(model)
         self.model.require_discrete("FactoredBatchRL")
         self.model.require_dbn("Factored Batch RL (the DBN's parents of every CPD)")
-        if not (isinstance(gamma, (int, float)) and 0.0 <= float(gamma) < 1.0):
+        try:
+            gamma = PLANNING_DISCOUNT.check("gamma", gamma)
+        except ParameterError:
             raise ConfigError(
-                f"The gamma parameter of FactoredBatchRL must satisfy 0 <= gamma < 1. Got {gamma!r} instead."
-            )
+                f"The gamma parameter of FactoredBatchRL must be {PLANNING_DISCOUNT.describe()}. "
+                f"Got {gamma!r} instead."
+            ) from None
         if unseen not in UNSEEN_MODES:
             raise ConfigError(
                 f"The unseen parameter of FactoredBatchRL must be one of {', '.join(map(repr, UNSEEN_MODES))}. "

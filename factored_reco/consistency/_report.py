@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from factored_reco._unique import unique
-from factored_reco._validation import FIELDS, Bound, as_rng
+from factored_reco._validation import DISCOUNT, FIELDS, Bound, as_rng
 from factored_reco.consistency import _statistics as _stats
 from factored_reco.consistency._empirical import (
     _Context,
@@ -503,7 +503,7 @@ def _setup(
     min_count = FIELDS["min_count"].check("min_count", min_count)
     n_resamples = Bound("int", 99, 10**7).check("n_resamples", n_resamples)
     max_examples = Bound("int", 1, 10**6).check("max_examples", max_examples)
-    gamma = FIELDS["gamma"].check("gamma", gamma)
+    gamma = DISCOUNT.check("gamma", gamma)
     rng = as_rng(seed)
     settings = {
         "alpha": float(alpha),
