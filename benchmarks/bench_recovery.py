@@ -798,7 +798,7 @@ def report(rows, dyn_lines, unpatched, total, maxrss, args, loads, bandwidth, pi
         "",
         "`make bench` runs `benchmarks/bench_taxi.py` after this benchmark and keeps its output in "
         "[results_taxi.txt](results_taxi.txt): the full taxi grid (9 agents x 10 sizes x 200 trials "
-        "x 100 episodes) against a plain `env.step` loop; target (issue 13) <= 15 s on 2 cores.",
+        "x 100 episodes) against a plain `env.step` loop; target <= 8 s on 2 cores (it was <= 15 s before the compiled solvers).",
         "",
         "## Cost of one settling sweep (stochastic solver, full width)",
         "",
@@ -820,8 +820,8 @@ def report(rows, dyn_lines, unpatched, total, maxrss, args, loads, bandwidth, pi
         "`Dataset.load` of the saved `.npz`, `check_consistency` (declared abstractions, default "
         "settings), `RecoAgent` fit over `xy` and `xyp` with the check's solutions "
         "(`fit(data, solutions=report)`), against build + solve of the same two "
-        "abstractions on the same data. Targets: check <= 2x solve (issue 12), load + check + fit "
-        "<= 3x solve (issue 13), at 10^7 rows. Peak: the check's traced peak memory (tracemalloc, "
+        "abstractions on the same data. Targets: check <= 2x solve, load + check + fit "
+        "<= 3x solve, at 10^7 rows. Peak: the check's traced peak memory (tracemalloc, "
         "a second run), against the data set's states, actions and next states.",
         "",
         "| rows | load s | check s | fit s | solve s | check / solve | load+check+fit / solve | check peak MB |",

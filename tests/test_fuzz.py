@@ -1,4 +1,4 @@
-"""Seeded mutation fuzzers: model files, data sets, saved archives and CLI output paths (issue 12).
+"""Seeded mutation fuzzers: model files, data sets, saved archives and CLI output paths.
 
 Each fuzzer mutates valid inputs with a seeded generator and asserts the
 contract for every case:
