@@ -55,7 +55,7 @@ from factored_reco.data._arrays import ArrayChecker, selection
 from factored_reco.data.abstract import AbstractData
 from factored_reco.data.csv_format import csv_header, read_csv, write_csv
 from factored_reco.data.npz import read_npz
-from factored_reco.exceptions import DatasetError
+from factored_reco.exceptions import DatasetError, ParameterError
 from factored_reco.model.factored_model import FactoredModel, load_model, require_same_model
 from factored_reco.model.space import FactoredSpace
 
@@ -219,6 +219,33 @@ class Dataset:
             None if self.failed is None else self.failed[idx],
             source=self.source,
         )
+
+    def replace(self, *, model: FactoredModel | str | None = None, **columns) -> Dataset:
+        """A copy with some columns (or the model) replaced, checked like a new data set.
+
+        Parameters
+        ----------
+        model : FactoredModel or str, optional
+            Bind the same columns to another (equal) model.
+        **columns
+            New values of ``states``, ``actions``, ``next_states``, any optional
+            column (``None`` drops it) or ``source``.
+
+        Examples
+        --------
+        >>> d = Dataset("taxi", [[0, 0, 0, 1]], [2], [[0, 1, 0, 1]])
+        >>> d.replace(failed=[True]).failed.tolist(), d.failed
+        ([True], None)
+        """
+        names = ("states", "actions", "next_states") + OPTIONAL_KEYS
+        unknown = sorted(set(columns) - set(names) - {"source"})
+        if unknown:
+            raise ParameterError(
+                f"Dataset.replace: no column {unknown[0]!r} (columns: {', '.join(names)})"
+            )
+        source = columns.pop("source", self.source)
+        values = {k: columns.get(k, getattr(self, k)) for k in names}
+        return Dataset(self.model if model is None else model, **values, source=source)
 
     @property
     def n_explored(self) -> int:

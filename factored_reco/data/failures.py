@@ -136,19 +136,7 @@ def label_failures(data):
     """
     if data.failed is not None or data.model.failure is None:
         return data
-    return type(data)(
-        data.model,
-        data.states,
-        data.actions,
-        data.next_states,
-        data.rewards,
-        data.terminated,
-        data.episode,
-        data.supervised,
-        data.explored,
-        failure_steps(data),
-        source=data.source,
-    )
+    return data.replace(failed=failure_steps(data))
 
 
 def failure_judge(model, reference=None):

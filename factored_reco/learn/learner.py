@@ -403,22 +403,7 @@ def _bind(model: FactoredModel, data) -> tuple[Dataset, object]:
         )
     if other is model:
         return data, None
-    return (
-        Dataset(
-            model,
-            data.states,
-            data.actions,
-            data.next_states,
-            data.rewards,
-            data.terminated,
-            data.episode,
-            data.supervised,
-            data.explored,
-            data.failed,
-            source=data.source,
-        ),
-        None,
-    )
+    return data.replace(model=model), None
 
 
 def _array_hash(d: Dataset) -> str:
