@@ -71,6 +71,26 @@ def test_output_paths_folder_rules(taxi_files, capsys):
     assert sorted(p.name for p in folder.iterdir()) == ["afile", "d.npz"]
 
 
+def test_the_default_output_folder_is_checked_like_out(tmp_path, capsys, monkeypatch):
+    """Without ``--out`` the folder ``results/NAME`` gets the checks ``--out`` gets, before any work."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "results").mkdir()
+    (tmp_path / "results" / "taxi").write_text("x")
+    code, _, err = in_process(capsys, "experiment", "taxi", "--quick")
+    assert code == 2 and "results/taxi: is a regular file, not a folder" in one_error_line(
+        err, "experiment"
+    )
+    # a model file lying in the default folder under a name the experiment writes
+    (tmp_path / "results" / "taxi").unlink()
+    (tmp_path / "results" / "taxi").mkdir()
+    model = tmp_path / "results" / "taxi" / "summary.md"
+    model.write_bytes((ROOT / "factored_reco" / "models" / "taxi.toml").read_bytes())
+    code, _, err = in_process(capsys, "experiment", str(model), "--quick")
+    line = one_error_line(err, "experiment")
+    assert code == 2 and "the default output folder (no --out) would write summary.md" in line
+    assert sorted(p.name for p in model.parent.iterdir()) == ["summary.md"]
+
+
 def test_output_paths_stdout(taxi_files, capsys):
     """``-o -`` writes text to standard output (report, CSV data set, model
     file) and refuses binary outputs with one line."""

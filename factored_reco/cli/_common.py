@@ -32,6 +32,7 @@ __all__ = [
     "INPUTS",
     "FOLDER_NAMES",
     "check_outputs",
+    "output_folder",
     "input_paths",
     "output_paths",
     "load_inputs",
@@ -198,6 +199,25 @@ def check_outputs(args) -> None:
                 )
             check_output_file(Path(args.output).with_suffix(".npz"), what="data set")
     check_distinct(input_paths(args), output_paths(args))
+
+
+def output_folder(args, default: str) -> Path:
+    """``--out``, or else ``default`` checked before any work as ``--out`` would be.
+
+    ``--out`` was checked with the other outputs (:func:`check_outputs`); a
+    default folder is known only once the model is, so it is checked here:
+    a folder (not a file) that no input lies in under a name the command
+    writes (:func:`~factored_reco._io.check_distinct`).
+    """
+    if args.out is not None:
+        return Path(args.out)
+    what = next(w for attr, _, w, _ in OUTPUTS[args.command] if attr == "out")
+    check_output_dir(default, what=what)
+    names = FOLDER_NAMES[(args.command, "out")]
+    check_distinct(
+        input_paths(args), [("the default output folder (no --out)", Path(default), names)]
+    )
+    return Path(default)
 
 
 def load_inputs(

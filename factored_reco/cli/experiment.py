@@ -35,6 +35,13 @@ from factored_reco.experiments.config import apply_overrides
 from factored_reco.experiments.dispatch import experiment_for
 
 
+def _output_folder(args, default: str) -> Path:
+    """``--out``, else ``default`` checked as ``--out`` is (:func:`~factored_reco.cli._common.output_folder`)."""
+    from factored_reco.cli._common import output_folder
+
+    return output_folder(args, default)
+
+
 def _experiment(name: str):
     """An experiment's module, imported when it runs (a bad setting is refused before the rest loads)."""
     return importlib.import_module(f"factored_reco.experiments.{name}")
@@ -160,7 +167,7 @@ def _tabular(args, base, default_out: str | None = None) -> int:
     cfg = config_from_args(base, args, _experiment("tabular").QUICK)
     cfg.validate()  # before any output; run() gets the config as given, to know what it fills
     name = _experiment("tabular").config_model(cfg).name
-    out = Path(args.out or default_out or f"results/{name}")
+    out = _output_folder(args, default_out or f"results/{name}")
     t0 = time.perf_counter()
     rows = _experiment("tabular").run(
         cfg,
@@ -185,7 +192,7 @@ def _navigation(args) -> int:
     if args.quick and cfg.figure_trajectories not in cfg.trajectories:
         cfg = dataclasses.replace(cfg, figure_trajectories=max(cfg.trajectories))
     cfg = cfg.validate()
-    out = Path(args.out or "results/navigation")
+    out = _output_folder(args, "results/navigation")
     t0 = time.perf_counter()
     with folder_lock(out):  # held until the last output is written
         rows = nav.run(
@@ -206,7 +213,7 @@ def _continuous(args, model: str) -> int:
     """The generic continuous experiment on a model with continuous variables."""
     cont = _experiment("continuous")
     cfg = config_from_args(cont.ContinuousConfig(model=model), args, cont.QUICK).validate()
-    out = Path(args.out or f"results/{Path(model).stem}")
+    out = _output_folder(args, f"results/{Path(model).stem}")
     t0 = time.perf_counter()
     with folder_lock(out):  # held until the last output is written
         rows = cont.run(
@@ -229,7 +236,7 @@ def _deployment(args, model: str) -> int:
     cfg = config_from_args(base, args, dep.QUICK)
     cfg.validate()  # before any output; run() gets the config as given, to know what it fills
     name = _experiment("tabular").config_model(cfg).name
-    out = Path(args.out or f"results/deployment-{name}")
+    out = _output_folder(args, f"results/deployment-{name}")
     t0 = time.perf_counter()
     rows = dep.run(
         cfg,
@@ -269,7 +276,7 @@ _PRESETS = {
 
 def run_demo(args) -> int:
     """``factored-reco demo``: the reduced taxi grid into ``--out``; prints the summary."""
-    out = Path(args.out or "results/taxi")
+    out = _output_folder(args, "results/taxi")
     cfg = _experiment("taxi").quick_config()
     t0 = time.perf_counter()
     rows = _experiment("tabular").run(cfg, out, n_jobs=1, progress=True, log=_note)
