@@ -236,9 +236,7 @@ def test_relevant_actions_of_xy_are_the_moves(taxi_model, taxi_data):
 
 def test_bad_arguments(taxi_model, taxi_data, rainy_data):
     mdp = RecoveryMDP.build(taxi_model, taxi_data, "xy")
-    with pytest.raises(
-        ConfigError, match=r"gamma must be a number in \(0, 1\); got float 1.0"
-    ):
+    with pytest.raises(ConfigError, match=r"gamma must be a number in \(0, 1\); got float 1.0"):
         mdp.solve(1.0)
     with pytest.raises(ConfigError, match="method must be one of auto, bfs, vi; got 'fast'"):
         mdp.solve(method="fast")
