@@ -296,6 +296,7 @@ def test_cli_deployment_with_the_users_expert_and_without_a_table(tmp_path, caps
     assert main(argv + grid + ["--quick", "--out", str(out)]) == 0
     text = capsys.readouterr().out
     assert "Requests in all episodes" in text and "A quick run (--quick)" in text
+    assert "Percent of episodes that failed" in text  # lost games, by the model's [failure]
     summary = (out / "summary.md").read_text()
     assert f"`{bundled}`" in summary and "**A quick run**" in summary
     rows = read_results_csv(out / "results.csv")

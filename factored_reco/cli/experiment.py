@@ -244,15 +244,13 @@ def _deployment(args, model: str) -> int:
         command=command_line(),
     )
     per_trial = dep.first_last_tenth(rows, cfg.episodes)
+    metrics = ["requests_first_tenth", "requests_last_tenth", "requests_total", "reward_mean"]
+    if any(r["failed_share"] for r in per_trial):  # by the model's failure rule
+        metrics.append("failed_share")
     print(
         summary_markdown(
             per_trial,
-            metrics=[
-                "requests_first_tenth",
-                "requests_last_tenth",
-                "requests_total",
-                "reward_mean",
-            ],
+            metrics=metrics,
             labels=dep.SUMMARY_METRICS,
         )
     )
