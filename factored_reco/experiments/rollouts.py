@@ -340,19 +340,10 @@ def rollout_tables(
     starts, tix, keys = _checked_inputs(tables, starts, table_index, keys, rng, max_steps)
     n = len(starts)
     code, request, cdf = _stack(tables, S, A)
-    if takeover is not None:
-        takeover = np.asarray(takeover, dtype=bool)
-        if covered is None or supervisor_actions is None or takeover.shape != (len(tables),):
-            raise ConfigError(
-                "takeover needs one flag per table, with covered (n_tables, S) and "
-                "supervisor_actions (S,)"
-            )
-        cov = np.asarray(covered, dtype=bool).reshape(-1)
-        if cov.shape != (len(tables) * S,):
-            raise ConfigError(f"covered must have shape ({len(tables)}, {S})")
-        sup = np.asarray(supervisor_actions, dtype=np.int64)
-        taking = np.zeros(n, dtype=bool)
-        tk_live = takeover[tix]
+    if takeover is not None and supervisor_actions is None:
+        raise ConfigError("takeover needs supervisor_actions (S,): the supervisor's action")
+    gate = _gate(takeover, covered, len(tables), S, tix)
+    sup = None if gate is None else np.asarray(supervisor_actions, dtype=np.int64)
     fail = _failure_table(failure, S, A, K)
     if K == 1:  # one outcome per (s, a): flat look-ups, no draw
         nxt = dynamics.next_states.reshape(S * A)
@@ -397,11 +388,9 @@ def rollout_tables(
                 u = uniforms(None if k_live is None else k_live[sto], len(sto), t, 0)
                 a[sto] = np.minimum((u[:, None] >= cdf[-1 - a[sto]]).sum(axis=1), A - 1)
             asked = request[row]
-            if takeover is not None:
-                hold = taking & ~cov[row]
+            if gate is not None:
+                asked, hold = gate(asked, row, live)
                 a[hold] = sup[s[hold]]
-                asked = asked | hold
-                taking = hold | (request[row] & tk_live)
             asked_n += asked
             sa = s * A + a
             if K == 1:
@@ -435,8 +424,6 @@ def rollout_tables(
                 got, asked_n, failed_n = got[keep], asked_n[keep], failed_n[keep]
                 if k_live is not None:
                     k_live = k_live[keep]
-                if takeover is not None:
-                    taking, tk_live = taking[keep], tk_live[keep]
             s = s2
     # the episodes cut by the cap
     returns[live], requests[live], failures[live] = got, asked_n, failed_n
@@ -523,7 +510,7 @@ def rollout_env_tables(
         by_sup = itself[t]
         asked = request[row] & ~by_sup
         if gate is not None:
-            asked = gate(asked, row, episodes, steps)
+            asked = gate(asked, row, episodes)[0]
         ask = asked | by_sup
         if ask.any():
             a[ask] = supervisor.act_batch(states[ask])
@@ -562,11 +549,16 @@ def rollout_env_tables(
 
 
 def _gate(takeover, covered, n_tables: int, S: int, tix: np.ndarray):
-    """HG-DAgger's gating for :func:`rollout_env_tables`: ``gate(asked, row, episodes, steps)``.
+    """HG-DAgger's gating, one step at a time: ``gate(asked, row, episodes) -> (asked, held)``.
 
     An episode of a ``takeover`` table that requests stays under the
     supervisor's control until it reaches a ``covered`` state of its table
-    (the state it reaches is the agent's again); None without ``takeover``.
+    (the state it reaches is the agent's again). ``gate`` takes the live
+    episodes' requests, their rows of the stacked tables and their indices
+    into the inputs; it returns the steps the supervisor answers (the
+    requests and the held steps) and the held steps alone. The same for
+    :func:`rollout_tables` and :func:`rollout_env_tables`; None without
+    ``takeover``.
     """
     if takeover is None:
         return None
@@ -579,9 +571,9 @@ def _gate(takeover, covered, n_tables: int, S: int, tix: np.ndarray):
     taking = np.zeros(len(tix), dtype=bool)  # per episode (each starts under the agent's control)
     tk = takeover[tix]
 
-    def gate(asked, row, episodes, steps):
+    def gate(asked, row, episodes):
         hold = taking[episodes] & ~cov[row]
         taking[episodes] = hold | (asked & tk[episodes])
-        return asked | hold
+        return asked | hold, hold
 
     return gate
