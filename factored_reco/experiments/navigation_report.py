@@ -20,15 +20,11 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from factored_reco.experiments.plots import save_png
 from factored_reco.experiments.summary import shown_metrics, summarize, summary_markdown
-
-if TYPE_CHECKING:
-    from factored_reco.experiments.navigation import NavigationConfig
 
 __all__ = [
     "plot_figure6",
@@ -191,21 +187,17 @@ def quick_note(cfg) -> str:
 
     Examples
     --------
-    >>> from types import SimpleNamespace
-    >>> quick_note(SimpleNamespace(quick=False))
+    >>> from factored_reco.experiments.navigation import NavigationConfig, quick_config
+    >>> quick_note(NavigationConfig())
     ''
-    >>> print(quick_note(SimpleNamespace(quick=True, trials=1, episodes=50, ppo_timesteps=8192,
-    ...                                  imitation_epochs=400, transition_epochs=400,
-    ...                                  distances=("l1",))))
+    >>> print(quick_note(quick_config()))
     **A quick run** (`--quick`): 1 trial per data size of 50 test episodes, short training (PPO 8192 steps, 400 epochs of the imitation and 400 of the transition network), RECO without the measure density (`--set distances=l1,density` adds it); it shows that the pipeline runs and the rough shape, not the confidence of the full grid (run without `--quick` for it).
     <BLANKLINE>
     <BLANKLINE>
     """
     if not getattr(cfg, "quick", False):
         return ""
-    from factored_reco.experiments.navigation import NavigationConfig
-
-    full = NavigationConfig().distances
+    full = type(cfg)().distances  # the full run's measures: the configuration's defaults
     left = [d for d in full if d not in cfg.distances]
     both = ",".join(dict.fromkeys(tuple(cfg.distances) + full))
     return (
@@ -224,9 +216,7 @@ def quick_note(cfg) -> str:
     )
 
 
-def summary_text(
-    rows, cfg: NavigationConfig, command: str | None = None, seconds: float | None = None
-) -> str:
+def summary_text(rows, cfg, command: str | None = None, seconds: float | None = None) -> str:
     """``summary.md``: the experiment (a quick run says so), then tables of means with 98% confidence intervals."""
     head = (
         f"# navigation: {cfg.trials} trials x {cfg.episodes} test episodes per data size\n\n"
