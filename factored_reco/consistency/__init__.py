@@ -88,9 +88,10 @@ The report flows from the inputs to its renderings:
 
 - ``_report``: :func:`check_consistency` and :func:`check_abstractions`
   validate the inputs, build and solve each abstraction's recovery MDP
-  (:class:`~factored_reco.recovery.mdp.RecoveryMDP`), run the checks, search the
-  closed variable sets for suggestions and assemble the
-  :class:`ConsistencyReport`;
+  (:class:`~factored_reco.recovery.mdp.RecoveryMDP`), run the checks and
+  assemble the :class:`ConsistencyReport`;
+- ``_suggestions``: the closed variable sets that recover a state, checked
+  and ranked (the report's suggestions);
 - ``_empirical``: the data-side checks (an abstraction's transitions, the
   dropped variables that change, the DBN against the data);
 - ``_statistics``: their statistics (homogeneity tests on contingency tables,

@@ -35,11 +35,11 @@ from factored_reco.consistency._results import (
     AbstractionCheck,
     StructuralContextWarning,
     StructuralViolation,
-    Suggestion,
     TerminalViolation,
     _ChecksByName,
 )
-from factored_reco.consistency._structural import _closed_candidates, _variable_sets, dbn_table
+from factored_reco.consistency._structural import _variable_sets, dbn_table
+from factored_reco.consistency._suggestions import rank_suggestions
 from factored_reco.consistency._warnings import _warn
 from factored_reco.data.abstract import AbstractData
 from factored_reco.data.dataset import Dataset
@@ -382,57 +382,17 @@ def check_consistency(
         chk = _check_abstraction(ctx, mdp_of(vs), gamma, declared=True)
         checks[chk.name] = chk
 
-    # suggestions: closed sets under parents for their own relevant actions
-    suggestions, not_suggested, extra = [], [], {}
-    for vs in _closed_candidates(model, lambda v: [model.actions[a] for a in relevant_of(v)]):
-        if not relevant_of(vs):
-            not_suggested.append(vs)
-            continue
-        name = model.abstraction_name(vs)
-        chk = checks.get(name) if name in checks and checks[name].variables == vs else None
-        if chk is None:
-            chk = _check_abstraction(ctx, mdp_of(vs), gamma, declared=False)
-        if chk.recoverable_states == 0:
-            not_suggested.append(vs)
-            continue
-        suggestions.append(
-            Suggestion(
-                vs,
-                chk.abstract_states,
-                chk.relevant_actions,
-                chk.empirically_consistent,
-                chk.recoverable_states,
-                chk.unrecoverable_states,
-                context_violations=len(chk.context_violations),
-                terminal_consistent=chk.terminal_consistent,
-                safe=chk.safe,
-            )
-        )
-        if name not in checks:
-            extra[name] = chk
-    order = {v: i for i, v in enumerate(model.variable_names)}
-    suggestions.sort(
-        key=lambda s: (
-            not s.empirically_consistent,
-            not s.terminal_consistent,
-            -s.abstract_states,
-            -s.recoverable_states,
-            [order[v] for v in s.variables],
-        )
+    suggestions, not_suggested, extra = rank_suggestions(
+        model,
+        checks,
+        relevant_of,
+        lambda vs: _check_abstraction(ctx, mdp_of(vs), gamma, declared=False),
     )
     if suggest:
-        for s in suggestions:
-            name = model.abstraction_name(s.variables)
-            if name in extra:
-                checks[name] = extra[name]
-
-    dbn_violations, pairs_checked, dbn_tests = (
-        _dbn_check(ctx) if model.dbn is not None else ([], 0, 0)
-    )
-    stochastic = [
-        model.actions[a]
-        for a in np.flatnonzero(_stochastic_actions(dynamics, dynamics.next_state_ids))
-    ]
+        checks.update(extra)
+    dbn_violations, pairs_checked, dbn_tests = _dbn_check(ctx) if model.dbn else ([], 0, 0)
+    moves = _stochastic_actions(dynamics, dynamics.next_state_ids)
+    stochastic = [model.actions[a] for a in np.flatnonzero(moves)]
     report = ConsistencyReport(
         model=model,
         data=data,
