@@ -116,12 +116,9 @@ def planted_dynamics(dyn, model, column: int, value: int, action: int, p_fail: f
     return TabularDynamics(probs, nxt, rew, term, dyn.initial)
 
 
-def main() -> None:
-    from factored_reco import Dataset, FactoredModel, OptimalExpert, collect, load_model
-    from factored_reco.consistency import check_consistency
-    from factored_reco.envs import dynamics_for
+def _cli_blocks(blocks: dict[str, str]) -> None:
+    """The walk-through: the CLI run on taxi in a scratch folder, its report, JSON and figures."""
 
-    blocks: dict[str, str] = {}
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         (work / "models").symlink_to(ROOT / "models", target_is_directory=True)
@@ -186,7 +183,12 @@ def main() -> None:
         excerpt["dbn_violations"] = report_json["dbn_violations"]
         blocks["json"] = "```json\n" + json.dumps(excerpt, indent=2) + "\n```\n"
 
-    # the numbers quoted in the prose, from the same data
+
+def _prose_numbers(blocks: dict[str, str]) -> None:
+    """The numbers quoted in the prose, from the same data."""
+    from factored_reco import collect, load_model
+    from factored_reco.consistency import check_consistency
+
     model = load_model(ROOT / "models" / "taxi.toml")
     data = collect(model, 50, seed=0)
     report = check_consistency(model, data, ["y", "xy", "xyp", "x"], warn=False)
@@ -199,7 +201,16 @@ def main() -> None:
         "|---|---:|---:|---:|\n" + "\n".join(lines) + "\n"
     )
 
-    # a wrong model file, caught on data that hits walls
+
+def _wrong_model_block(blocks: dict[str, str]) -> None:
+    """A wrong model file, and a reward and episode end that forget the destination.
+
+    Both are caught on the same exploration data, which hits walls.
+    """
+    from factored_reco import Dataset, FactoredModel, collect, load_model
+    from factored_reco.consistency import check_consistency
+    from factored_reco.envs import dynamics_for
+
     bad = load_model(ROOT / "tests" / "data" / "consistency" / "taxi_no_wall_parent.toml")
     explore = collect("taxi", 60, seed=3, expert=EpsilonExpert(dynamics_for("taxi"), 0.3, seed=3))
     explore = Dataset(
@@ -215,19 +226,6 @@ def main() -> None:
     bad_md = check_consistency(bad, explore, warn=False).to_markdown()
     blocks["dbn"] = section(bad_md, "### The DBN against the data", "### `x`")
     blocks["dbn-x"] = section(bad_md, "### `x`", "### `xy`")
-
-    # stochastic: taxi is_rainy, and the same with a planted dependence
-    rainy = load_model(ROOT / "models" / "taxi_rainy.toml")
-    rainy_data = collect(rainy, 100, seed=0)
-    rainy_md = check_consistency(rainy, rainy_data, warn=False).to_markdown()
-    blocks["rainy"] = demote(section(rainy_md, "## Summary", "## Suggested abstractions"), 1)
-    dyn = dynamics_for(rainy)
-    planted = planted_dynamics(
-        dyn, rainy, rainy.variable_index("passenger"), 4, rainy.action_index("south")
-    )
-    planted_data = collect(rainy, 100, seed=0, expert=OptimalExpert(dyn), dynamics=planted)
-    planted_md = check_consistency(rainy, planted_data, ["xy"], warn=False).to_markdown()
-    blocks["planted"] = section(planted_md, "### `xy`", "## Declared DBN")
 
     # the reward and episode end, with parents that forget the destination
     d = load_model(ROOT / "models" / "taxi.toml").to_dict()
@@ -247,7 +245,32 @@ def main() -> None:
     reward_md = check_consistency(forgetful, explore_r, ["xy"], warn=False).to_markdown()
     blocks["dbn-reward"] = section(reward_md, "### The DBN against the data", "### `xy`")
 
-    # context changes: a1 sets v0 := 1 and toggles v1; {v0} is closed under the DBN
+
+def _stochastic_blocks(blocks: dict[str, str]) -> None:
+    """Stochastic: taxi is_rainy, and the same with a planted dependence."""
+    from factored_reco import OptimalExpert, collect, load_model
+    from factored_reco.consistency import check_consistency
+    from factored_reco.envs import dynamics_for
+
+    rainy = load_model(ROOT / "models" / "taxi_rainy.toml")
+    rainy_data = collect(rainy, 100, seed=0)
+    rainy_md = check_consistency(rainy, rainy_data, warn=False).to_markdown()
+    blocks["rainy"] = demote(section(rainy_md, "## Summary", "## Suggested abstractions"), 1)
+    blocks["rainy-y"] = section(rainy_md, "### `y`", "### `xy`")
+    dyn = dynamics_for(rainy)
+    planted = planted_dynamics(
+        dyn, rainy, rainy.variable_index("passenger"), 4, rainy.action_index("south")
+    )
+    planted_data = collect(rainy, 100, seed=0, expert=OptimalExpert(dyn), dynamics=planted)
+    planted_md = check_consistency(rainy, planted_data, ["xy"], warn=False).to_markdown()
+    blocks["planted"] = section(planted_md, "### `xy`", "## Declared DBN")
+
+
+def _context_block(blocks: dict[str, str]) -> None:
+    """Context changes: a1 sets v0 := 1 and toggles v1; {v0} is closed under the DBN."""
+    from factored_reco import Dataset, FactoredModel
+    from factored_reco.consistency import check_consistency
+
     toggle = FactoredModel.from_dict(
         {
             "model": {"name": "toggle"},
@@ -297,11 +320,14 @@ def main() -> None:
         f"a state of the data. In truth `{toggle.actions[a]}` leads to "
         f"`{toggle.format_state(truth)}`, which is neither in the data nor recoverable.\n"
     )
-    blocks["rainy-y"] = section(rainy_md, "### `y`", "### `xy`")
 
-    # episode ends: gymnasium's FrozenLake-v1 on an 8x8 map with holes, not slippery
+
+def _episode_end_block(blocks: dict[str, str]) -> None:
+    """Episode ends: gymnasium's FrozenLake-v1 on an 8x8 map with holes, not slippery."""
     import gymnasium as gym
 
+    from factored_reco import Dataset, FactoredModel, collect
+    from factored_reco.consistency import check_consistency
     from factored_reco.envs.tabular import TabularDynamics
 
     lake_env = gym.make("FrozenLake-v1", desc=HOLES, is_slippery=False)
@@ -333,7 +359,12 @@ def main() -> None:
         + section(lake_md, "### `row`", "### `col`")
     )
 
-    # failures in a stochastic task: gymnasium's Blackjack-v1, rolled out by env.step
+
+def _blackjack_block(blocks: dict[str, str]) -> None:
+    """Failures in a stochastic task: gymnasium's Blackjack-v1, rolled out by env.step."""
+    from factored_reco import FactoredModel, load_model
+    from factored_reco.consistency import check_consistency
+
     sys.path.insert(0, str(ROOT / "scripts"))
     from failure_numbers import BLACKJACK, basic_strategy, blackjack_episodes
 
@@ -356,6 +387,19 @@ def main() -> None:
         + section(cards_md, "### `hand`", "## Declared DBN")
     )
 
+
+def main() -> None:
+    blocks: dict[str, str] = {}
+    for part in (
+        _cli_blocks,
+        _prose_numbers,
+        _wrong_model_block,
+        _stochastic_blocks,
+        _context_block,
+        _episode_end_block,
+        _blackjack_block,
+    ):
+        part(blocks)
     text = PAGE.read_text()
     for name, body in blocks.items():
         pattern = re.compile(
