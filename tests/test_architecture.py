@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import ast
 import fnmatch
+import re
 from pathlib import Path
 
 import pytest
@@ -322,3 +323,62 @@ def test_the_cli_version_is_the_package_version(capsys):
 def test_the_bfs_engine_imports_nothing_of_the_package():
     """The reverse BFS engine works on arrays alone: the toolkit and the recovery solvers share it."""
     assert GRAPH["factored_reco._bfs"] == set()
+
+
+ROOT = PACKAGE.parent
+
+#: The most lines a module of the package may hold, and a function (its docstring included).
+MAX_MODULE_LINES = 700
+MAX_FUNCTION_LINES = 150
+
+
+def _package_sources():
+    return sorted(PACKAGE.rglob("*.py"))
+
+
+def test_every_module_and_function_is_a_unit_a_reader_can_hold():
+    """No module of the package over 700 lines, no function over 150 (split by concern)."""
+    long_modules, long_functions = [], []
+    for path in _package_sources():
+        text = path.read_text()
+        rel = path.relative_to(ROOT)
+        if text.count("\n") > MAX_MODULE_LINES:
+            long_modules.append(f"{rel} ({text.count(chr(10))} lines)")
+        for node in ast.walk(ast.parse(text)):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                n = node.end_lineno - node.lineno + 1
+                if n > MAX_FUNCTION_LINES:
+                    long_functions.append(f"{rel}:{node.lineno} {node.name} ({n} lines)")
+    assert not long_modules, "modules over 700 lines: " + ", ".join(long_modules)
+    assert not long_functions, "functions over 150 lines: " + ", ".join(long_functions)
+
+
+_TRACKER_REFERENCE = re.compile(r"\b[Ii]ssues? ?#?\d+\b|\(#\d+\)")
+
+
+def test_code_tests_and_docs_name_behaviours_not_issue_numbers():
+    """An issue number means nothing to a reader: comments, names and docs say what they mean."""
+    roots = ("factored_reco", "tests", "benchmarks", "scripts", "docs")
+    suffixes = {".py", ".md", ".toml", ".txt"}
+    found = []
+    for root in roots:
+        for path in sorted((ROOT / root).rglob("*")):
+            if path.suffix not in suffixes or not path.is_file():
+                continue
+            for i, line in enumerate(path.read_text(errors="replace").splitlines(), 1):
+                if _TRACKER_REFERENCE.search(line):
+                    found.append(f"{path.relative_to(ROOT)}:{i}")
+    for name in ("README.md", "Makefile", "pyproject.toml"):
+        for i, line in enumerate((ROOT / name).read_text().splitlines(), 1):
+            if _TRACKER_REFERENCE.search(line):
+                found.append(f"{name}:{i}")
+    assert not found, "issue numbers in: " + ", ".join(found)
+
+
+def test_the_issue_number_pattern_finds_one():
+    number = "1" + "2"  # spelt apart so that this file does not hold what it looks for
+    assert _TRACKER_REFERENCE.search("see issue " + number)
+    assert _TRACKER_REFERENCE.search("(#" + number + ")")
+    assert not _TRACKER_REFERENCE.search("issues a warning") and not _TRACKER_REFERENCE.search(
+        "x#1"
+    )

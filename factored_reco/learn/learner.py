@@ -146,14 +146,14 @@ def learn_dbn(
 
     model = load_model(model)
     model.require_discrete("learn_dbn")
-    if method not in METHODS:
-        raise ConfigError(f"method must be one of {', '.join(METHODS)}; got {method!r}")
-    if assume not in ASSUMPTIONS:
-        raise ConfigError(f"assume must be one of {', '.join(ASSUMPTIONS)}; got {assume!r}")
-    if score not in _SCORES:
-        raise ConfigError(f"score must be one of {', '.join(_SCORES)}; got {score!r}")
-    if failure not in _FAILURE_MODES:
-        raise ConfigError(f"failure must be one of {', '.join(_FAILURE_MODES)}; got {failure!r}")
+    for name, value, allowed in (
+        ("method", method, METHODS),
+        ("assume", assume, ASSUMPTIONS),
+        ("score", score, _SCORES),
+        ("failure", failure, _FAILURE_MODES),
+    ):
+        if value not in allowed:
+            raise ConfigError(f"{name} must be one of {', '.join(allowed)}; got {value!r}")
     alpha = field("alpha", alpha)
     min_coverage = field("min_coverage", min_coverage)
     min_count = field("min_count", min_count)
@@ -164,18 +164,7 @@ def learn_dbn(
     ctx = _Context(model, all_data, as_rng(seed), float(alpha), int(min_count), int(n_resamples), 3)
     ctx.decisive = _DECISIVE * float(alpha)
     targets = [n for n in _nodes(model, all_data) if n.kind != "failure" or failure == "learn"]
-    results = []
-    for a in range(model.n_actions):
-        rows = np.flatnonzero(all_data.actions == a)
-        for node in targets:
-            results.append(_NodeSearch(a, node, rows, bool(ctx.stochastic[a])))
-    if method == "score":
-        _score_search(ctx, results, score)
-    else:
-        for res in results:
-            if not res.stochastic:
-                _deterministic_node(ctx, res)
-        _stochastic_nodes(ctx, [r for r in results if r.stochastic and len(r.rows)])
+    results = _search_parents(ctx, targets, method, score)
 
     edges, nodes, chosen, notes = [], [], {}, []
     for res in results:
@@ -194,12 +183,7 @@ def learn_dbn(
     dbn, dropped = _assemble(model, chosen, copied)
     settings_source = failure_source(all_data) if failure == "learn" else None
     notes += dropped
-    doc = model.to_dict()
-    doc["dbn"] = dbn.to_dict()
-    doc["model"]["description"] = (
-        model.description + "; " if model.description else ""
-    ) + "DBN learned from data (factored-reco learn-dbn)"
-    learned_model = FactoredModel.from_dict(doc, source=f"<learned from {model.source}>")
+    learned_model = _with_dbn(model, dbn)
     settings = {
         "method": method,
         "score": score if method == "score" else None,
@@ -212,16 +196,36 @@ def learn_dbn(
         "failure": failure,
         "failure_source": settings_source,
     }
-    return LearnedDBN(
-        model=learned_model,
-        input_model=model,
-        edges=edges,
-        nodes=nodes,
-        copied=copied,
-        sources=sources,
-        settings=settings,
-        notes=notes,
-    )
+    return LearnedDBN(learned_model, model, edges, nodes, copied, sources, settings, notes)
+
+
+def _search_parents(ctx, targets: list, method: str, score: str) -> list:
+    """Search the parents of every (action, node): by tests (deterministic first) or by score."""
+
+    results = []
+    for a in range(ctx.model.n_actions):
+        rows = np.flatnonzero(ctx.data.actions == a)
+        for node in targets:
+            results.append(_NodeSearch(a, node, rows, bool(ctx.stochastic[a])))
+    if method == "score":
+        _score_search(ctx, results, score)
+    else:
+        for res in results:
+            if not res.stochastic:
+                _deterministic_node(ctx, res)
+        _stochastic_nodes(ctx, [r for r in results if r.stochastic and len(r.rows)])
+    return results
+
+
+def _with_dbn(model: FactoredModel, dbn) -> FactoredModel:
+    """``model`` with the learned ``dbn`` (its description says so)."""
+
+    doc = model.to_dict()
+    doc["dbn"] = dbn.to_dict()
+    doc["model"]["description"] = (
+        model.description + "; " if model.description else ""
+    ) + "DBN learned from data (factored-reco learn-dbn)"
+    return FactoredModel.from_dict(doc, source=f"<learned from {model.source}>")
 
 
 def _combined_data(model: FactoredModel, data, explore) -> tuple[list, Dataset]:
