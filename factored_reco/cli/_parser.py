@@ -249,7 +249,9 @@ def _add_experiment(sub) -> None:
         "environment (stepped through its P table where it has one, else env.step), then every "
         "agent tested from the same start states, a request answered by the expert. Continuous "
         "models: the same with continuous RECO (PPO on the recovery simulator); they need "
-        "--expert. Every setting is checked against the model before any work.",
+        "--expert. 'experiment deployment MODEL2' (tabular, with or without P): agents deployed "
+        "for episodes in sequence, the expert answering each request, the '+aggregation' agents "
+        "learning from its answers. Every setting is checked against the model before any work.",
     )
     c.add_argument(
         "name",
@@ -262,7 +264,8 @@ def _add_experiment(sub) -> None:
         "target",
         nargs="?",
         metavar="MODEL2",
-        help="with 'deployment': the tabular model to deploy on (experiment deployment MODEL)",
+        help="with 'deployment': the tabular model to deploy on (experiment deployment MODEL; "
+        "--expert and --start as for a tabular model, with or without P)",
     )
     c.add_argument(
         "--expert",
@@ -321,8 +324,9 @@ def _add_experiment(sub) -> None:
         "--quick",
         action="store_true",
         help="a reduced grid that shows the shapes in under a minute (tabular: 6 sizes x 30 "
-        "trials; continuous: 1 trial per size, PPO 1024 steps, 10 test episodes); the summary "
-        "says it is a quick run",
+        "trials; continuous: 1 trial per size, PPO 1024 steps, 10 test episodes; navigation: "
+        "sizes 25 and 100, 1 trial, PPO 8192 steps, RECO with the L1 measure only; deployment: "
+        "10 trials x 40 episodes); the summary, like the terminal, says it is a quick run",
     )
     c.add_argument("--no-progress", action="store_true", help="no progress bar")
     c.add_argument(
@@ -331,7 +335,7 @@ def _add_experiment(sub) -> None:
         default=[],
         metavar="FIELD=VALUE",
         help="override any field of the experiment's config (repeatable; the fields: "
-        "docs/reproducing-the-paper.md, docs/continuous.md)",
+        "docs/reproducing-the-paper.md, docs/continuous.md, docs/deployment.md)",
     )
     _allow_env_module_option(c)
 

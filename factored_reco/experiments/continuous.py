@@ -74,7 +74,7 @@ from factored_reco.data.failures import failure_definition, failure_judge
 from factored_reco.data.user_expert import CheckedExpert, expert_spec
 from factored_reco.exceptions import ConfigError
 from factored_reco.experiments.config import ExperimentConfig
-from factored_reco.experiments.navigation import plot_figure6
+from factored_reco.experiments.navigation_report import plot_figure6
 from factored_reco.experiments.runner import run_in_folder, task_seed, trial_tasks
 from factored_reco.experiments.summary import paired_markdown, summary_markdown
 from factored_reco.experiments.tabular import REFERENCE_TRAJECTORIES
@@ -221,7 +221,8 @@ class ContinuousConfig(ExperimentConfig):
         if not self.expert:
             raise ConfigError(
                 f"{model.source}: the continuous experiment needs a scripted expert: "
-                "--set expert=package.module:function (e.g. factored_reco.experts:mountain_car_expert)"
+                "--expert package.module:function (or --set expert=...; the toolkit's own are in "
+                "factored_reco.experts, e.g. factored_reco.experts:mountain_car_expert)"
             )
         expert_spec(self.expert)
         expert = CheckedExpert(self.expert, model)

@@ -392,19 +392,10 @@ def rollout_tables(
     starts, tix, keys = _checked_inputs(tables, starts, table_index, keys, rng, max_steps)
     n = len(starts)
     code, request, cdf = _stack(tables, S, A)
-    if takeover is not None:
-        takeover = np.asarray(takeover, dtype=bool)
-        if covered is None or supervisor_actions is None or takeover.shape != (len(tables),):
-            raise ConfigError(
-                "takeover needs one flag per table, with covered (n_tables, S) and "
-                "supervisor_actions (S,)"
-            )
-        cov = np.asarray(covered, dtype=bool).reshape(-1)
-        if cov.shape != (len(tables) * S,):
-            raise ConfigError(f"covered must have shape ({len(tables)}, {S})")
-        sup = np.asarray(supervisor_actions, dtype=np.int64)
-        taking = np.zeros(n, dtype=bool)
-        tk_live = takeover[tix]
+    if takeover is not None and supervisor_actions is None:
+        raise ConfigError("takeover needs supervisor_actions (S,): the supervisor's action")
+    gate = _gate(takeover, covered, len(tables), S, tix)
+    sup = None if gate is None else np.asarray(supervisor_actions, dtype=np.int64)
     fail = _failure_table(failure, S, A, K)
     if K == 1:  # one outcome per (s, a): flat look-ups, no draw
         nxt = dynamics.next_states.reshape(S * A)
@@ -453,11 +444,9 @@ def rollout_tables(
                 u = uniforms(None if k_live is None else k_live[sto], len(sto), t, 0)
                 a[sto] = np.minimum((u[:, None] >= cdf[-1 - a[sto]]).sum(axis=1), A - 1)
             asked = request[row]
-            if takeover is not None:
-                hold = taking & ~cov[row]
+            if gate is not None:
+                asked, hold = gate(asked, row, live)
                 a[hold] = sup[s[hold]]
-                asked = asked | hold
-                taking = hold | (request[row] & tk_live)
             asked_n += asked
             sa = s * A + a
             if K == 1:
@@ -491,8 +480,6 @@ def rollout_tables(
                 got, asked_n, failed_n = got[keep], asked_n[keep], failed_n[keep]
                 if k_live is not None:
                     k_live = k_live[keep]
-                if takeover is not None:
-                    taking, tk_live = taking[keep], tk_live[keep]
             s = s2
     # the episodes cut by the cap
     returns[live], requests[live], failures[live] = got, asked_n, failed_n
@@ -533,6 +520,9 @@ def rollout_env_tables(
     keys,
     supervisor,
     judge=None,
+    log_requests: bool = False,
+    takeover=None,
+    covered=None,
 ) -> RolloutResult:
     """:func:`rollout_tables` in an environment without a ``P`` table: it steps itself.
 
@@ -557,12 +547,23 @@ def rollout_env_tables(
     judge : callable, optional
         ``judge(rewards, terminated) -> bool array``: the failure steps
         (:func:`~factored_reco.data.failures.failure_judge`), counted per
-        episode in :attr:`RolloutResult.failures`.
+        episode in :attr:`RolloutResult.failures` and flagged in the
+        request log.
+    log_requests : bool
+        Also return every requested step (:attr:`RolloutResult.request_log`,
+        states as ground state ids, by step then by episode as
+        :func:`rollout_tables` logs them).
+    takeover : bool array (n_tables,), optional
+        Tables whose requests hand control to the supervisor until the
+        episode is back in ``covered`` (HG-DAgger's gating, as in
+        :func:`rollout_tables`); every step under the supervisor's control
+        counts as a request and is answered by ``supervisor``.
+    covered : bool array (n_tables, S), optional
+        Per table, the states where a takeover ends (the agent's ``S_D``).
 
     Returns
     -------
     RolloutResult
-        Without ``request_log``.
     """
     from factored_reco.model.space import FactoredSpace
 
@@ -576,6 +577,7 @@ def rollout_env_tables(
     keys = np.asarray(keys, dtype=np.uint64)
     if tix.shape != (len(seeds),) or keys.shape != (len(seeds),):
         raise ConfigError("table_index and keys must hold one entry per seed")
+    gate = _gate(takeover, covered, len(tables), S, tix)
 
     def act(states, episodes, steps):
         t = tix[episodes]
@@ -587,17 +589,71 @@ def rollout_env_tables(
             a[sto] = np.minimum((u[:, None] >= cdf[-1 - a[sto]]).sum(axis=1), A - 1)
         by_sup = itself[t]
         asked = request[row] & ~by_sup
+        if gate is not None:
+            asked = gate(asked, row, episodes)[0]
         ask = asked | by_sup
         if ask.any():
             a[ask] = supervisor.act_batch(states[ask])
         return a, asked
 
-    out = stepper.rollout(act, seeds, transitions=False, judge=judge)
+    out = stepper.rollout(act, seeds, transitions=log_requests, judge=judge)
+    log = None
+    if log_requests:
+        asked = out["flags"] > 0
+        order = np.flatnonzero(asked)[np.lexsort((out["episode"][asked], out["step"][asked]))]
+        failed = (
+            np.asarray(judge(out["rewards"][order], out["terminated"][order]), dtype=bool)
+            if judge is not None
+            else np.zeros(len(order), dtype=bool)
+        )
+        log = {
+            "episode": out["episode"][order].astype(np.int64),
+            "state": space.encode(out["states"][order], check_input=False).astype(np.int64),
+            "action": out["actions"][order].astype(np.int64),
+            "next_state": space.encode(out["next_states"][order], check_input=False).astype(
+                np.int64
+            ),
+            "reward": out["rewards"][order].astype(np.float64),
+            "terminated": out["terminated"][order].astype(bool),
+            "failed": failed,
+        }
     return RolloutResult(
         out["returns"],
         out["flag_counts"],
         out["lengths"],
         out["ended"],
         out["end_rewards"],
+        request_log=log,
         failures=out["failure_counts"],
     )
+
+
+def _gate(takeover, covered, n_tables: int, S: int, tix: np.ndarray):
+    """HG-DAgger's gating, one step at a time: ``gate(asked, row, episodes) -> (asked, held)``.
+
+    An episode of a ``takeover`` table that requests stays under the
+    supervisor's control until it reaches a ``covered`` state of its table
+    (the state it reaches is the agent's again). ``gate`` takes the live
+    episodes' requests, their rows of the stacked tables and their indices
+    into the inputs; it returns the steps the supervisor answers (the
+    requests and the held steps) and the held steps alone. The same for
+    :func:`rollout_tables` and :func:`rollout_env_tables`; None without
+    ``takeover``.
+    """
+    if takeover is None:
+        return None
+    takeover = np.asarray(takeover, dtype=bool)
+    if covered is None or takeover.shape != (n_tables,):
+        raise ConfigError("takeover needs one flag per table, with covered (n_tables, S)")
+    cov = np.asarray(covered, dtype=bool).reshape(-1)
+    if cov.shape != (n_tables * S,):
+        raise ConfigError(f"covered must have shape ({n_tables}, {S})")
+    taking = np.zeros(len(tix), dtype=bool)  # per episode (each starts under the agent's control)
+    tk = takeover[tix]
+
+    def gate(asked, row, episodes):
+        hold = taking[episodes] & ~cov[row]
+        taking[episodes] = hold | (asked & tk[episodes])
+        return asked | hold, hold
+
+    return gate

@@ -146,18 +146,90 @@ def learn_dbn(
 
     model = load_model(model)
     model.require_discrete("learn_dbn")
-    if method not in METHODS:
-        raise ConfigError(f"method must be one of {', '.join(METHODS)}; got {method!r}")
-    if assume not in ASSUMPTIONS:
-        raise ConfigError(f"assume must be one of {', '.join(ASSUMPTIONS)}; got {assume!r}")
-    if score not in _SCORES:
-        raise ConfigError(f"score must be one of {', '.join(_SCORES)}; got {score!r}")
-    if failure not in _FAILURE_MODES:
-        raise ConfigError(f"failure must be one of {', '.join(_FAILURE_MODES)}; got {failure!r}")
+    for name, value, allowed in (
+        ("method", method, METHODS),
+        ("assume", assume, ASSUMPTIONS),
+        ("score", score, _SCORES),
+        ("failure", failure, _FAILURE_MODES),
+    ):
+        if value not in allowed:
+            raise ConfigError(f"{name} must be one of {', '.join(allowed)}; got {value!r}")
     alpha = field("alpha", alpha)
     min_coverage = field("min_coverage", min_coverage)
     min_count = field("min_count", min_count)
     n_resamples = Bound("int", 99, 10**7).check("n_resamples", n_resamples)
+
+    sources, all_data = _combined_data(model, data, explore)
+    failure = _failure_mode(failure, model, all_data)
+    ctx = _Context(model, all_data, as_rng(seed), float(alpha), int(min_count), int(n_resamples), 3)
+    ctx.decisive = _DECISIVE * float(alpha)
+    targets = [n for n in _nodes(model, all_data) if n.kind != "failure" or failure == "learn"]
+    results = _search_parents(ctx, targets, method, score)
+
+    edges, nodes, chosen, notes = [], [], {}, []
+    for res in results:
+        node_edges, parents, node_row = _node_result(
+            ctx, res, all_data, method, score, assume, min_coverage, notes
+        )
+        edges += node_edges
+        chosen[(node_row["action"], node_row["node"])] = parents
+        nodes.append(node_row)
+    for a in model.actions:
+        if not np.any(all_data.actions == model.action_index(a)):
+            notes.append(f"no transitions under {a}: every edge under it is untestable")
+
+    learned_nodes = {n.name if n.kind == "variable" else n.kind for n in targets}
+    copied = _copied_nodes(model, learned_nodes, failure)
+    dbn, dropped = _assemble(model, chosen, copied)
+    settings_source = failure_source(all_data) if failure == "learn" else None
+    notes += dropped
+    learned_model = _with_dbn(model, dbn)
+    settings = {
+        "method": method,
+        "score": score if method == "score" else None,
+        "assume": assume,
+        "alpha": float(alpha),
+        "min_count": int(min_count),
+        "min_coverage": float(min_coverage),
+        "n_resamples": int(n_resamples),
+        "seed": seed if isinstance(seed, (int, type(None))) else "Generator",
+        "failure": failure,
+        "failure_source": settings_source,
+    }
+    return LearnedDBN(learned_model, model, edges, nodes, copied, sources, settings, notes)
+
+
+def _search_parents(ctx, targets: list, method: str, score: str) -> list:
+    """Search the parents of every (action, node): by tests (deterministic first) or by score."""
+
+    results = []
+    for a in range(ctx.model.n_actions):
+        rows = np.flatnonzero(ctx.data.actions == a)
+        for node in targets:
+            results.append(_NodeSearch(a, node, rows, bool(ctx.stochastic[a])))
+    if method == "score":
+        _score_search(ctx, results, score)
+    else:
+        for res in results:
+            if not res.stochastic:
+                _deterministic_node(ctx, res)
+        _stochastic_nodes(ctx, [r for r in results if r.stochastic and len(r.rows)])
+    return results
+
+
+def _with_dbn(model: FactoredModel, dbn) -> FactoredModel:
+    """``model`` with the learned ``dbn`` (its description says so)."""
+
+    doc = model.to_dict()
+    doc["dbn"] = dbn.to_dict()
+    doc["model"]["description"] = (
+        model.description + "; " if model.description else ""
+    ) + "DBN learned from data (factored-reco learn-dbn)"
+    return FactoredModel.from_dict(doc, source=f"<learned from {model.source}>")
+
+
+def _combined_data(model: FactoredModel, data, explore) -> tuple[list, Dataset]:
+    """The expert data and the exploration data bound to ``model``: their descriptions, and one data set."""
 
     parts = [("data", _bind(model, data))]
     if explore is not None:
@@ -173,6 +245,12 @@ def learn_dbn(
     all_data = datasets[0] if len(datasets) == 1 else Dataset.concatenate(datasets)
     if len(datasets) > 1:
         all_data.source = " + ".join(d.source for d in datasets)
+
+    return sources, all_data
+
+
+def _failure_mode(failure: str, model: FactoredModel, all_data: Dataset) -> str:
+    """What ``failure="auto"`` means for this model and data; an explicit mode checked against them."""
 
     known = known_failures(all_data)
     stated = all_data.failed is not None or model.failure is not None  # facts, not a guess
@@ -194,107 +272,96 @@ def learn_dbn(
             "the failure rule reads; use copy or none"
         )
 
-    ctx = _Context(model, all_data, as_rng(seed), float(alpha), int(min_count), int(n_resamples), 3)
-    ctx.decisive = _DECISIVE * float(alpha)
-    targets = [n for n in _nodes(model, all_data) if n.kind != "failure" or failure == "learn"]
-    results = []
-    for a in range(model.n_actions):
-        rows = np.flatnonzero(all_data.actions == a)
-        for node in targets:
-            results.append(_NodeSearch(a, node, rows, bool(ctx.stochastic[a])))
-    if method == "score":
-        _score_search(ctx, results, score)
-    else:
-        for res in results:
-            if not res.stochastic:
-                _deterministic_node(ctx, res)
-        _stochastic_nodes(ctx, [r for r in results if r.stochastic and len(r.rows)])
+    return failure
 
-    edges, nodes, chosen, notes = [], [], {}, []
+
+def _node_result(ctx, res, all_data: Dataset, method, score, assume, min_coverage, notes: list):
+    """One searched node's edges, its chosen parents and its row of ``nodes`` (notes added to ``notes``)."""
+
+    model = ctx.model
     names = model.variable_names
-    for res in results:
-        absent = _edge_evidence(ctx, res, all_data.states, float(min_coverage))
-        for ev in absent:
-            t = res.absent_tests.get(ev.parent)
-            if t is not None:
-                ev.test, ev.statistic, ev.p_value = t.method, t.statistic, t.p_value
-                ev.adjusted_p_value, ev.p_value_is_bound = t.adjusted, t.p_is_bound
-                ev.reason += (
-                    f"; {t.method} test: G = {t.statistic:.4g}, {t.p_text()} "
-                    f"({p_text(t.adjusted, t.p_is_bound, 'adjusted')})"
-                )
-            elif res.stochastic and method == "test" and ev.status != "untestable":
-                ev.test = "none"
-            if ev.parent in res.absent_gains:
-                ev.test = score
-                ev.score_gain = res.absent_gains[ev.parent]
-                ev.reason += f"; {score.upper()} change {ev.score_gain:.4g} if added"
-        by_parent = {ev.parent: ev for ev in res.evidence + absent}
-        keep = [
-            q
-            for q in range(model.n_variables)
-            if by_parent[q].status == "learned"
-            or (by_parent[q].status == "untestable" and assume == "conservative")
-        ]
-        node = res.node
-        label = node.name if node.kind == "variable" else node.kind
-        action = model.actions[res.action]
-        always = False
-        if node.kind in ("terminal", "failure") and not keep and len(res.rows):
-            out = node.out[res.rows]
-            if out.min() == 1 and node.kind == "terminal":  # every step ends: "always"
-                always = True
-                notes.append(
-                    f"terminal under {action} is true on every transition; it is written as "
-                    'terminal = "always" ([] would mean it never happens)'
-                )
-            elif out.min() == 1:  # always ends: [] would read "never ends"
-                keep = list(range(model.n_variables))
-                notes.append(
-                    f"{label} under {action} is true on every transition; it is written with "
-                    "every variable as a parent, since [] would mean it never happens"
-                )
-        for q in range(model.n_variables):
-            ev = by_parent[q]
-            edges.append(
-                LearnedEdge(
-                    action=action,
-                    node=label,
-                    kind=node.kind,
-                    parent=names[q],
-                    status=ev.status,
-                    kept=q in keep,
-                    test=ev.test,
-                    reason=ev.reason,
-                    transitions=int(ev.transitions),
-                    configurations=tuple(int(x) for x in ev.configurations),
-                    statistic=None if ev.statistic is None else float(ev.statistic),
-                    p_value=None if ev.p_value is None else float(ev.p_value),
-                    adjusted_p_value=None
-                    if ev.adjusted_p_value is None
-                    else float(ev.adjusted_p_value),
-                    score_gain=None if ev.score_gain is None else float(ev.score_gain),
-                    p_value_is_bound=bool(ev.p_value_is_bound),
-                    coverage=None if ev.coverage is None else float(ev.coverage),
-                    untried=tuple(ev.untried),
-                )
+    edges = []
+    absent = _edge_evidence(ctx, res, all_data.states, float(min_coverage))
+    for ev in absent:
+        t = res.absent_tests.get(ev.parent)
+        if t is not None:
+            ev.test, ev.statistic, ev.p_value = t.method, t.statistic, t.p_value
+            ev.adjusted_p_value, ev.p_value_is_bound = t.adjusted, t.p_is_bound
+            ev.reason += (
+                f"; {t.method} test: G = {t.statistic:.4g}, {t.p_text()} "
+                f"({p_text(t.adjusted, t.p_is_bound, 'adjusted')})"
             )
-        chosen[(action, label)] = ALWAYS if always else tuple(names[q] for q in keep)
-        nodes.append(
-            {
-                "action": action,
-                "node": label,
-                "kind": node.kind,
-                "transitions": int(len(res.rows)),
-                "stochastic": bool(res.stochastic),
-                "parents": ALWAYS if always else list(chosen[(action, label)]),
-            }
+        elif res.stochastic and method == "test" and ev.status != "untestable":
+            ev.test = "none"
+        if ev.parent in res.absent_gains:
+            ev.test = score
+            ev.score_gain = res.absent_gains[ev.parent]
+            ev.reason += f"; {score.upper()} change {ev.score_gain:.4g} if added"
+    by_parent = {ev.parent: ev for ev in res.evidence + absent}
+    keep = [
+        q
+        for q in range(model.n_variables)
+        if by_parent[q].status == "learned"
+        or (by_parent[q].status == "untestable" and assume == "conservative")
+    ]
+    node = res.node
+    label = node.name if node.kind == "variable" else node.kind
+    action = model.actions[res.action]
+    always = False
+    if node.kind in ("terminal", "failure") and not keep and len(res.rows):
+        out = node.out[res.rows]
+        if out.min() == 1 and node.kind == "terminal":  # every step ends: "always"
+            always = True
+            notes.append(
+                f"terminal under {action} is true on every transition; it is written as "
+                'terminal = "always" ([] would mean it never happens)'
+            )
+        elif out.min() == 1:  # always ends: [] would read "never ends"
+            keep = list(range(model.n_variables))
+            notes.append(
+                f"{label} under {action} is true on every transition; it is written with "
+                "every variable as a parent, since [] would mean it never happens"
+            )
+    for q in range(model.n_variables):
+        ev = by_parent[q]
+        edges.append(
+            LearnedEdge(
+                action=action,
+                node=label,
+                kind=node.kind,
+                parent=names[q],
+                status=ev.status,
+                kept=q in keep,
+                test=ev.test,
+                reason=ev.reason,
+                transitions=int(ev.transitions),
+                configurations=tuple(int(x) for x in ev.configurations),
+                statistic=None if ev.statistic is None else float(ev.statistic),
+                p_value=None if ev.p_value is None else float(ev.p_value),
+                adjusted_p_value=None
+                if ev.adjusted_p_value is None
+                else float(ev.adjusted_p_value),
+                score_gain=None if ev.score_gain is None else float(ev.score_gain),
+                p_value_is_bound=bool(ev.p_value_is_bound),
+                coverage=None if ev.coverage is None else float(ev.coverage),
+                untried=tuple(ev.untried),
+            )
         )
-    for a in model.actions:
-        if not np.any(all_data.actions == model.action_index(a)):
-            notes.append(f"no transitions under {a}: every edge under it is untestable")
+    parents = ALWAYS if always else tuple(names[q] for q in keep)
+    row = {
+        "action": action,
+        "node": label,
+        "kind": node.kind,
+        "transitions": int(len(res.rows)),
+        "stochastic": bool(res.stochastic),
+        "parents": ALWAYS if always else list(parents),
+    }
+    return edges, parents, row
 
-    learned_nodes = {n.name if n.kind == "variable" else n.kind for n in targets}
+
+def _copied_nodes(model: FactoredModel, learned_nodes: set, failure: str) -> dict:
+    """The episode-end nodes not learned from the data, each with why (copied or not declared)."""
+
     copied = {}
     for node in END_NODES:
         if node in learned_nodes:
@@ -317,37 +384,7 @@ def learn_dbn(
                 f"not declared (every variable a parent): the data has no "
                 f"{'rewards' if node == 'reward' else 'terminated flags'}"
             )
-    dbn, dropped = _assemble(model, chosen, copied)
-    settings_source = failure_source(all_data) if failure == "learn" else None
-    notes += dropped
-    doc = model.to_dict()
-    doc["dbn"] = dbn.to_dict()
-    doc["model"]["description"] = (
-        model.description + "; " if model.description else ""
-    ) + "DBN learned from data (factored-reco learn-dbn)"
-    learned_model = FactoredModel.from_dict(doc, source=f"<learned from {model.source}>")
-    settings = {
-        "method": method,
-        "score": score if method == "score" else None,
-        "assume": assume,
-        "alpha": float(alpha),
-        "min_count": int(min_count),
-        "min_coverage": float(min_coverage),
-        "n_resamples": int(n_resamples),
-        "seed": seed if isinstance(seed, (int, type(None))) else "Generator",
-        "failure": failure,
-        "failure_source": settings_source,
-    }
-    return LearnedDBN(
-        model=learned_model,
-        input_model=model,
-        edges=edges,
-        nodes=nodes,
-        copied=copied,
-        sources=sources,
-        settings=settings,
-        notes=notes,
-    )
+    return copied
 
 
 def _bind(model: FactoredModel, data) -> tuple[Dataset, object]:
@@ -370,22 +407,7 @@ def _bind(model: FactoredModel, data) -> tuple[Dataset, object]:
         )
     if other is model:
         return data, None
-    return (
-        Dataset(
-            model,
-            data.states,
-            data.actions,
-            data.next_states,
-            data.rewards,
-            data.terminated,
-            data.episode,
-            data.supervised,
-            data.explored,
-            data.failed,
-            source=data.source,
-        ),
-        None,
-    )
+    return data.replace(model=model), None
 
 
 def _array_hash(d: Dataset) -> str:
