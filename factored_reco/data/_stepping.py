@@ -96,19 +96,21 @@ class TrajectoryCache:
     #: Transitions kept per (dynamics, policy, cap).
     MAX_ROWS = 2_000_000
 
-    def __init__(self, dyn, actions: np.ndarray, max_steps: int, space=None):
+    def __init__(self, dyn, actions: np.ndarray, max_steps: int, space, roll):
         self.dyn, self.actions, self.max_steps = dyn, np.array(actions, dtype=np.int64), max_steps
-        self.space = space
+        self.space, self.roll = space, roll
         self.first = np.full(dyn.n_states, -1, dtype=np.int64)
         self.length = np.zeros(dyn.n_states, dtype=np.int64)
         self.rows = {}
 
     @classmethod
-    def of(cls, dyn, actions: np.ndarray, max_steps: int, space=None) -> TrajectoryCache:
+    def of(cls, dyn, actions: np.ndarray, max_steps: int, space, roll) -> TrajectoryCache:
         """The cache of ``dyn``, ``actions`` (by content), ``max_steps`` and ``space``.
 
         With a :class:`~factored_reco.model.space.FactoredSpace`, the states
-        come back as its value indices (``space.decode`` of the ids).
+        come back as its value indices (``space.decode`` of the ids), else as
+        ids. ``roll`` is the collect loop that steps new start states
+        (:func:`~factored_reco.data.collection.rollout_batch`).
         """
         per_dyn = _CACHES.setdefault(dyn, {})
         key = (
@@ -120,14 +122,12 @@ class TrajectoryCache:
         if cache is None:
             if len(per_dyn) >= 8:  # a few policies per environment (an experiment has one)
                 per_dyn.pop(next(iter(per_dyn)))
-            cache = per_dyn[key] = cls(dyn, actions, max_steps, space)
+            cache = per_dyn[key] = cls(dyn, actions, max_steps, space, roll)
         return cache
 
     def _step(self, starts: np.ndarray, who: str) -> dict:
-        from factored_reco.data.collection import rollout_batch
-
         step = self.dyn.step
-        return rollout_batch(
+        return self.roll(
             lambda s, a, t: step(s, a),
             self.actions.__getitem__,
             starts,

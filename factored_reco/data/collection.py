@@ -392,19 +392,7 @@ def collect(
         require_table_or_expert(model, expert is not None, start)
     rng = as_rng(seed)
     if dyn is not None:
-        act_ids = table_policy(model, dyn, expert)
-        starts = dyn.sample_starts(n_trajectories, rng, start)
-        limit = dyn.episode_limit(max_steps)
-        table = table_actions(dyn, expert) if dyn.n_outcomes == 1 and not epsilon else None
-        space = FactoredSpace(model.sizes)
-        if table is not None:  # deterministic episodes: each start's rolled out once per process
-            out = TrajectoryCache.of(dyn, table, limit, space).rollout(starts)
-        else:
-            out = rollout(dyn, act_ids, starts, rng, limit, float(epsilon))
-            out["states"], out["next_states"] = (
-                space.decode(out["states"], check_input=False),
-                space.decode(out["next_states"], check_input=False),
-            )
+        out = _table_episodes(model, dyn, expert, n_trajectories, rng, start, max_steps, epsilon)
     else:
         stepper.check(seed=int(rng.integers(2**31 - 1)))
         expert = checked_expert(expert, model)
@@ -431,6 +419,23 @@ def collect(
         + ">",
     )
     return label_failures(data)
+
+
+def _table_episodes(model, dyn, expert, n: int, rng, start: str, max_steps, epsilon) -> dict:
+    """:func:`collect`'s episodes stepped on the ``P`` table, states as value indices."""
+    act_ids = table_policy(model, dyn, expert)
+    starts = dyn.sample_starts(n, rng, start)
+    limit = dyn.episode_limit(max_steps)
+    table = table_actions(dyn, expert) if dyn.n_outcomes == 1 and not epsilon else None
+    space = FactoredSpace(model.sizes)
+    if table is not None:  # deterministic episodes: each start's rolled out once per process
+        return TrajectoryCache.of(dyn, table, limit, space, rollout_batch).rollout(starts)
+    out = rollout(dyn, act_ids, starts, rng, limit, float(epsilon))
+    out["states"], out["next_states"] = (
+        space.decode(out["states"], check_input=False),
+        space.decode(out["next_states"], check_input=False),
+    )
+    return out
 
 
 def identical_trajectories(states, actions, episode) -> bool:

@@ -397,20 +397,17 @@ def rollout_tables(
     gate = _gate(takeover, covered, len(tables), S, tix)
     sup = None if gate is None else np.asarray(supervisor_actions, dtype=np.int64)
     fail = _failure_table(failure, S, A, K)
-    if K == 1:  # one outcome per (s, a): flat look-ups, no draw
-        nxt = dynamics.next_states.reshape(S * A)
-        rew = dynamics.rewards.reshape(S * A)
-        term = dynamics.terminated.reshape(S * A)
-        fail = None if fail is None else fail.reshape(S * A)
-    else:
-        nxt = dynamics.next_states.reshape(S * A, K)
-        rew = dynamics.rewards.reshape(S * A, K)
-        term = dynamics.terminated.reshape(S * A, K)
     outcome_cdf = np.cumsum(dynamics.probs.reshape(S * A, K), axis=1) if K > 1 else None
     if keys is not None and takeover is None and not log_requests and _jit.enabled():
         return _compiled_rollout(
             code, request, cdf, starts, tix * S, keys, dynamics, fail, outcome_cdf, max_steps
         )
+    # one outcome per (s, a): flat look-ups, no draw
+    flat = (S * A,) if K == 1 else (S * A, K)
+    nxt, rew, term = (
+        x.reshape(flat) for x in (dynamics.next_states, dynamics.rewards, dynamics.terminated)
+    )
+    fail = None if fail is None else fail.reshape(flat)
 
     def uniforms(live_keys, count, t, stream):
         if rng is not None:
