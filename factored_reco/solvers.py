@@ -257,21 +257,58 @@ def _stacked_iteration(
     qshape = (n_actions,) + V.shape
     bound = gamma / (1.0 - gamma) if gamma > 0 else 0.0
     new = np.empty_like(V)
+    diff = np.empty_like(V)
     residual = np.inf
     it = 0
+    product = _product_into(stacked, V)
     for it in range(1, max_iter + 1):
-        Q = _product(stacked, V).reshape(qshape)
+        Q = product(V).reshape(qshape)
         Q *= gamma
         if R is not None:
             Q += R
         np.max(Q, axis=0, out=new)
         if fixed is not None:
             new[fixed] = fv[fixed]
-        residual = float(np.max(np.abs(new - V))) if V.size else 0.0
+        np.subtract(new, V, out=diff)
+        np.abs(diff, out=diff)
+        residual = float(diff.max()) if V.size else 0.0
         V, new = new, V
         if residual * bound <= tol:
             return ValueIterationResult(V, it, residual, True)
     return ValueIterationResult(V, it, residual, False)
+
+
+def _product_into(P, like: np.ndarray):
+    """``X -> P @ X`` for arrays shaped and typed as ``like``: :func:`_product`, into one reused buffer.
+
+    The kernel runs on the buffer zeroed first, so each product is
+    :func:`_product`'s bit for bit; the result is overwritten by the next call.
+    """
+    M, N = P.shape
+    if not (
+        _CSR_MATVEC is not None
+        and like.dtype == np.float64
+        and like.ndim == 1
+        and like.shape[0] == N
+        and P.format == "csr"
+        and P.dtype == np.float64
+    ):
+        return lambda X: _product(P, X)
+    out = np.zeros(M)
+    indptr, indices, data = P.indptr, P.indices, P.data
+
+    def product(X):
+        if not X.flags.c_contiguous:
+            return _product(P, X)
+        out.fill(0.0)
+        _CSR_MATVEC(M, N, indptr, indices, data, X, out)
+        return out
+
+    try:  # index or value types the kernel does not take: scipy's product
+        product(np.zeros(N))
+    except (TypeError, ValueError):
+        return lambda X: _product(P, X)
+    return product
 
 
 def support_graph(transitions: Sequence) -> sp.csr_matrix:

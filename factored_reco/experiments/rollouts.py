@@ -12,6 +12,12 @@ the number of steps, whether it ended by itself and the reward of the step
 that ended it; episodes are capped at ``max_steps`` (Taxi-v4's ``TimeLimit``
 is 200).
 
+Where numba is installed, the counter-based rollouts of a large batch (or of
+any batch once numba is loaded) run compiled
+(:mod:`factored_reco.experiments._rollout_kernel`): every episode steps alone
+with the same uniforms, look-ups and sums, so the results are the numpy
+loop's bit for bit (``FACTORED_RECO_NO_JIT=1`` forces the loop).
+
 Randomness (sampling a stochastic agent's action, a stochastic environment's
 outcome) comes from one of two sources:
 
@@ -398,7 +404,8 @@ def rollout_tables(
     sup = None if gate is None else np.asarray(supervisor_actions, dtype=np.int64)
     fail = _failure_table(failure, S, A, K)
     outcome_cdf = np.cumsum(dynamics.probs.reshape(S * A, K), axis=1) if K > 1 else None
-    if keys is not None and takeover is None and not log_requests and _jit.enabled():
+    compiled = _jit.worth(float(n) * max_steps, _JIT_MIN_STEPS)
+    if keys is not None and takeover is None and not log_requests and compiled:
         return _compiled_rollout(
             code, request, cdf, starts, tix * S, keys, dynamics, fail, outcome_cdf, max_steps
         )
@@ -482,6 +489,10 @@ def rollout_tables(
     returns[live], requests[live], failures[live] = got, asked_n, failed_n
     request_log = _request_log(log) if log_requests else None
     return RolloutResult(returns, requests, steps, terminated, end_rewards, request_log, failures)
+
+
+#: Episodes x cap from which the compiled rollout is worth loading numba for (about 0.1 s of numpy loop).
+_JIT_MIN_STEPS = 2_000_000
 
 
 def _compiled_rollout(

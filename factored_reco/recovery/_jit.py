@@ -67,6 +67,16 @@ def enabled() -> bool:
     return os.environ.get(ENV_DISABLE, "") in ("", "0") and available()
 
 
+def worth(work: float, min_work: float) -> bool:
+    """Whether to run a compiled kernel on ``work`` units: enabled, and numba already loaded or ``work >= min_work``.
+
+    Loading numba and a cached kernel takes most of a second once per
+    process; a small problem is not worth it, unless this process paid it
+    already.
+    """
+    return enabled() and ("numba" in sys.modules or work >= min_work)
+
+
 @functools.lru_cache(maxsize=1)
 def source_key() -> str:
     """SHA-256 over the kernel modules' source and numba's version: the cache's key."""
