@@ -115,7 +115,7 @@ def _normalize(counts: np.ndarray, prior: float) -> np.ndarray:
     """
     c = counts.astype(np.float64) + prior
     tot = c.sum(axis=-1, keepdims=True)
-    n = c.shape[-1]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        out = np.where(tot > 0, c / np.where(tot > 0, tot, 1.0), 1.0 / n)
+    seen = tot > 0
+    out = c / np.where(seen, tot, 1.0)  # c / tot where seen (no division by zero to silence)
+    out[~seen[..., 0]] = 1.0 / c.shape[-1]
     return out

@@ -63,6 +63,7 @@ __all__ = [
     "rollout_tables",
     "rollout_env_tables",
     "episode_keys",
+    "episode_keys_of",
     "counter_uniforms",
 ]
 
@@ -93,6 +94,19 @@ def episode_keys(seed, n: int) -> np.ndarray:
     base = np.uint64(int(ss.generate_state(1, dtype=np.uint64)[0]))
     with np.errstate(over="ignore"):
         return _mix64(base + np.arange(n, dtype=np.uint64) * np.uint64(_GOLDEN))
+
+
+def episode_keys_of(seeds, n: int) -> np.ndarray:
+    """:func:`episode_keys` of several seeds at once: ``(len(seeds), n)``, row ``i`` that of ``seeds[i]``.
+
+    Examples
+    --------
+    >>> ss = [np.random.SeedSequence(1), np.random.SeedSequence(2)]
+    >>> bool((episode_keys_of(ss, 3)[1] == episode_keys(ss[1], 3)).all())
+    True
+    """
+    base = np.array([int(s.generate_state(1, dtype=np.uint64)[0]) for s in seeds], dtype=np.uint64)
+    return _mix64(base[:, None] + np.arange(n, dtype=np.uint64) * np.uint64(_GOLDEN))
 
 
 def counter_uniforms(keys: np.ndarray, step, stream: int) -> np.ndarray:

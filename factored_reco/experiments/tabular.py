@@ -84,7 +84,7 @@ from factored_reco.experiments.config import apply_overrides as _apply_overrides
 from factored_reco.experiments.plots import plot_results
 from factored_reco.experiments.rollouts import (
     PolicyTable,
-    episode_keys,
+    episode_keys_of,
     rollout_env_tables,
     rollout_tables,
 )
@@ -447,22 +447,23 @@ def _run_task(config: dict, task: dict) -> list[dict]:
     n = int(task["n_trajectories"])
     E = cfg.episodes
     trials = range(int(task["trial_start"]), int(task["trial_stop"]))
-    tables, starts, tix, keys, cells = [], [], [], [], []
+    tables, starts, seeds, cells = [], [], [], []
     for trial in trials:
         data, st, roll_ss = _cell_inputs(cfg, ctx, n, trial)
         for name, table in cell_tables(cfg, ctx, data, roll_seed=roll_ss).items():
-            tix.append(np.full(E, len(tables)))
             tables.append(table)
             starts.append(st)
-            keys.append(episode_keys(agent_seed(roll_ss, name), E))
+            seeds.append(agent_seed(roll_ss, name))
             cells.append((trial, name, len(data), data.n_visited))
+    tix = np.repeat(np.arange(len(tables)), E)
+    keys = episode_keys_of(seeds, E).ravel()  # episode_keys(seed, E) of each, in order
     if dyn is not None:
         out = rollout_tables(
             dyn,
             tables,
             np.concatenate(starts),
-            table_index=np.concatenate(tix),
-            keys=np.concatenate(keys),
+            table_index=tix,
+            keys=keys,
             max_steps=cfg.max_steps,
             failure=failure_outcomes(cfg),
         )
@@ -471,27 +472,38 @@ def _run_task(config: dict, task: dict) -> list[dict]:
             _stepper(cfg.model, cfg.allow_env_module, cfg.max_steps),
             tables,
             np.concatenate(starts),
-            table_index=np.concatenate(tix),
-            keys=np.concatenate(keys),
+            table_index=tix,
+            keys=keys,
             supervisor=expert,
             judge=failure_judge_of(cfg),
         )
+    # every cell's means at once: each row of a (cells, episodes) array is reduced as its
+    # slice alone would be (the same pairwise sums), so the same numbers
+    per = (len(cells), E)
+    req, fails = out.requests.reshape(per), out.failures.reshape(per)
+    metrics = zip(
+        out.returns.reshape(per).mean(axis=1).tolist(),
+        (req > 0).mean(axis=1).tolist(),
+        req.mean(axis=1).tolist(),
+        (fails > 0).mean(axis=1).tolist(),
+        fails.mean(axis=1).tolist(),
+        out.steps.reshape(per).mean(axis=1).tolist(),
+    )
     rows = []
-    for i, (trial, name, n_tr, n_sd) in enumerate(cells):
-        sl = slice(i * E, (i + 1) * E)
-        req = out.requests[sl]
-        fails = out.failures[sl]
+    for (trial, name, n_tr, n_sd), (ret, with_req, n_req, failed, n_fail, steps) in zip(
+        cells, metrics
+    ):
         rows.append(
             {
                 "agent": name,
                 "n_trajectories": n,
                 "trial": trial,
-                "mean_reward": float(out.returns[sl].mean()),
-                "frac_episodes_with_request": float(np.mean(req > 0)),
-                "requests_per_episode": float(req.mean()),
-                "frac_episodes_failed": float(np.mean(fails > 0)),
-                "failures_per_episode": float(fails.mean()),
-                "mean_steps": float(out.steps[sl].mean()),
+                "mean_reward": ret,
+                "frac_episodes_with_request": with_req,
+                "requests_per_episode": n_req,
+                "frac_episodes_failed": failed,
+                "failures_per_episode": n_fail,
+                "mean_steps": steps,
                 "n_transitions": n_tr,
                 "n_states_in_data": n_sd,
                 "episodes": E,
