@@ -12,6 +12,7 @@ collect_ignore = (
         "factored_reco/recovery/_kernel.py",
         "factored_reco/recovery/_bfs_kernel.py",
         "factored_reco/experiments/_rollout_kernel.py",
+        "factored_reco/baselines/_fbrl_kernel.py",
         "factored_reco/recovery/_lanes.py",
     ]
 )

@@ -500,8 +500,16 @@ def _plan_by_the_public_solvers(fbrl):
     ],
     ids=["taxi-3", "taxi-60", "taxi-prior", "rainy", "hazard"],
 )
-def test_planning_on_the_stacked_matrices_is_the_public_solvers_bit_for_bit(name, n, seed, unseen):
-    """The stacked tables and sweeps change no bit of the values, actions or sweeps."""
+@pytest.mark.parametrize("path", ["numpy", "compiled"])
+def test_planning_on_the_stacked_matrices_is_the_public_solvers_bit_for_bit(
+    monkeypatch, name, n, seed, unseen, path
+):
+    """The stacked tables and sweeps, numpy's or compiled, change no bit of the values, actions or sweeps."""
+    if path == "compiled":
+        pytest.importorskip("numba")  # loaded: the planning runs compiled
+        monkeypatch.setenv("FACTORED_RECO_NO_JIT", "0")
+    else:
+        monkeypatch.setenv("FACTORED_RECO_NO_JIT", "1")
     model = load_model(name)
     fbrl = FactoredBatchRL(model, unseen=unseen).fit(collect(model, n, seed=seed))
     values, actions, sweeps, evaluations = _plan_by_the_public_solvers(fbrl)

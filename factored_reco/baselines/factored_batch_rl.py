@@ -57,7 +57,13 @@ from factored_reco.baselines._pgmpy_tables import _fresh, _pgmpy_table, _tabular
 from factored_reco.data.dataset import Dataset
 from factored_reco.exceptions import ConfigError, DatasetError, ParameterError
 from factored_reco.model.factored_model import FactoredModel, load_model, require_same_model
-from factored_reco.solvers import _stacked_greedy, _stacked_iteration, evaluate_policy
+from factored_reco.recovery import _jit
+from factored_reco.solvers import (
+    ValueIterationResult,
+    _stacked_greedy,
+    _stacked_iteration,
+    evaluate_policy,
+)
 
 __all__ = ["FactoredBatchRL", "UNSEEN_MODES", "ESTIMATORS", "MAX_TRANSITION_ENTRIES"]
 
@@ -476,31 +482,25 @@ class FactoredBatchRL(BasePolicy):
         optimal the restart converges in one sweep. The values returned are
         always those of a converged value iteration.
         """
-        R, gamma, A = self.rewards_, self.gamma, self.model.n_actions
+        R, gamma = self.rewards_, self.gamma
         stacked = self._stacked
         S = stacked.shape[1]
-        # value_iteration's and greedy_actions' own sweeps and comparisons, on the stacked matrix
-        res = _stacked_iteration(stacked, A, np.zeros(S), R, gamma, self.tol, _SWEEPS)
+        # value_iteration's and greedy_actions' own sweeps and comparisons, on the stacked
+        # matrix: compiled where numba is loaded (the same numbers), else numpy's
+        iterate, greedy = _planners(stacked, R, gamma, self.tol)
+        res = iterate(np.zeros(S), _SWEEPS)
         sweeps, evaluations = res.iterations, 0
         while not res.converged and evaluations < _MAX_EVALUATIONS:
-            policy, _ = _stacked_greedy(stacked, A, res.values, gamma, R, 0.0)
+            policy = greedy(res.values, 0.0)
             v0 = evaluate_policy(self.transitions_, R, gamma, policy)
             evaluations += 1
             last = evaluations == _MAX_EVALUATIONS
-            res = _stacked_iteration(
-                stacked,
-                A,
-                np.array(v0, dtype=np.float64),
-                R,
-                gamma,
-                self.tol,
-                10**6 if last else _SWEEPS,
-            )
+            res = iterate(np.array(v0, dtype=np.float64), 10**6 if last else _SWEEPS)
             sweeps += res.iterations
         self.values_ = res.values
         self.plan_iterations_ = sweeps
         self.plan_evaluations_ = evaluations
-        self.actions_, _ = _stacked_greedy(stacked, A, res.values, gamma, R, 1e-9)
+        self.actions_ = greedy(res.values, 1e-9)
 
     @property
     def transitions_(self) -> list:
@@ -625,6 +625,42 @@ class FactoredBatchRL(BasePolicy):
         }
 
 
+def _planners(stacked, R: np.ndarray, gamma: float, tol: float):
+    """``(iterate(V0, max_iter) -> ValueIterationResult, greedy(V, tie_tol) -> actions)`` on ``stacked``.
+
+    The compiled ones (:mod:`factored_reco.baselines._fbrl_kernel`) where
+    they pay (numba already loaded, or a very large model), numpy's
+    (:func:`~factored_reco.solvers._stacked_iteration`, ``_stacked_greedy``)
+    elsewhere; both give the same numbers bit for bit.
+    """
+    A = R.shape[0]
+    if _jit.worth(float(stacked.nnz) * _SWEEPS, _JIT_MIN_WORK):
+        kern = _jit.kernel("baselines._fbrl_kernel")
+        M = stacked
+        Rc = np.ascontiguousarray(R, dtype=np.float64)
+
+        def iterate(V0, max_iter):
+            V, it, residual, done = kern.sweeps(
+                M.indptr, M.indices, M.data, Rc, gamma, tol, int(max_iter), V0
+            )
+            return ValueIterationResult(V, int(it), float(residual), bool(done))
+
+        def greedy(V, tie_tol):
+            return kern.greedy(M.indptr, M.indices, M.data, Rc, gamma, V, tie_tol)[0]
+
+        return iterate, greedy
+
+    def iterate(V0, max_iter):
+        return _stacked_iteration(stacked, A, V0, R, gamma, tol, max_iter)
+
+    def greedy(V, tie_tol):
+        return _stacked_greedy(stacked, A, V, gamma, R, tie_tol)[0]
+
+    return iterate, greedy
+
+
+#: Entry-sweeps (stored entries x sweeps) from which compiling the planning is worth loading numba.
+_JIT_MIN_WORK = 3e8
 #: Value-iteration sweeps before a policy-evaluation warm start.
 _SWEEPS = 60
 #: Policy evaluations before value iteration is left to converge on its own.

@@ -48,6 +48,7 @@ KERNEL_MODULES = (
     "recovery._kernel",
     "recovery._bfs_kernel",
     "experiments._rollout_kernel",
+    "baselines._fbrl_kernel",
 )
 
 _PACKAGE_DIR = Path(__file__).resolve().parent.parent  # factored_reco/
