@@ -83,11 +83,12 @@ def import_seconds() -> float:
 
 def parts(trials: int) -> tuple[dict, float, int]:
     """CPU seconds of each part of the cells, in this process, for ``trials`` trials of every size."""
-    from factored_reco.agents import imitation, reco
+    from factored_reco.agents import imitation
     from factored_reco.baselines import factored_batch_rl, nearest_neighbor
     from factored_reco.experiments import _tabular_agents as agents
     from factored_reco.experiments import tabular
     from factored_reco.experiments import taxi as T
+    from factored_reco.recovery import mdp
 
     cfg = T.TaxiConfig(trials=trials).validate()
     conf = cfg.to_dict()
@@ -96,6 +97,7 @@ def parts(trials: int) -> tuple[dict, float, int]:
 
     def timed(owner, name: str, label: str):
         fn = getattr(owner, name)
+        original = vars(owner).get(name, fn)  # a classmethod stays one when put back
 
         def wrapper(*a, **k):
             if depth[0]:
@@ -109,13 +111,14 @@ def parts(trials: int) -> tuple[dict, float, int]:
                 depth[0] -= 1
 
         setattr(owner, name, wrapper)
-        return owner, name, fn
+        return owner, name, original
 
     saved = [
         timed(tabular, "_cell_inputs", "data collection and test starts"),
         timed(factored_batch_rl.FactoredBatchRL, "fit", "factored_batch_rl: fit and plan"),
         timed(agents, "safe_solutions", "reco_safe: consistency check"),
-        timed(reco.RecoAgent, "__init__", "reco_*: recovery MDPs built and solved"),
+        timed(mdp.RecoveryMDP, "build", "reco_*: recovery MDPs built and solved"),
+        timed(mdp.RecoveryMDP, "solve", "reco_*: recovery MDPs built and solved"),
         timed(nearest_neighbor.NearestNeighborPolicy, "fit", "nearest_neighbor: fit and table"),
         timed(
             nearest_neighbor.NearestNeighborPolicy,

@@ -5,12 +5,14 @@ turns it into a :class:`~factored_reco.experiments.rollouts.PolicyTable`
 (the action distribution and the request flag of every ground state, a
 request answered by the expert), which the vectorized rollouts step.
 
-Work shared between agents of a cell: one :class:`~factored_reco.agents.reco.RecoAgent`
-over every configured abstraction solves each recovery MDP once; the
-single-abstraction agents (``reco_<abstraction>``) read its solutions, and
-the consistency check of Safe Dynamic RECO (``reco_safe``) is handed them
-instead of solving again. The imitation policy's probabilities over all
-states serve Imitation and every RECO agent (on ``S_D`` they all imitate).
+Work shared between agents of a cell: each configured abstraction's
+recovery MDP is built and solved once (what a
+:class:`~factored_reco.agents.reco.RecoAgent` over all of them holds);
+Dynamic RECO and the single-abstraction agents (``reco_<abstraction>``) read
+the solutions, and the consistency check of Safe Dynamic RECO
+(``reco_safe``) is handed them instead of solving again. The imitation
+policy's choice in every state (an action, or a draw) serves Imitation and
+every RECO agent (on ``S_D`` they all imitate).
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from factored_reco.base import REQUEST
 from factored_reco.consistency import check_abstractions
 from factored_reco.exceptions import ConfigError
 from factored_reco.experiments.rollouts import PolicyTable
+from factored_reco.recovery.mdp import RecoveryMDP
 
 __all__ = ["PEERS", "agent_seed", "nn_variables", "fbrl_class", "cell_tables", "safe_solutions"]
 
@@ -80,7 +83,6 @@ def cell_tables(
     itself acts as the episodes run.
     """
     from factored_reco.agents.imitation import ImitationPolicy
-    from factored_reco.agents.reco import RecoAgent
 
     model, dyn, expert, ids, states = context
     if expert_actions is not None:
@@ -94,7 +96,7 @@ def cell_tables(
     sd = data.visited_ids
     in_sd = np.zeros(S, dtype=bool)
     in_sd[sd] = True
-    imit_probs = imit.action_probabilities(states)[:, :A]  # the policy protocol; REQUEST dropped
+    imit_probs = imit.probabilities_ids(ids)[:, :A]  # the policy protocol; REQUEST dropped
     # the imitation policy's choice on S_D (an action, or a draw from its stochastic rows),
     # shared by Imitation and every RECO agent
     imitation = PolicyTable.supervised(imit_probs, ~in_sd, sup)
@@ -116,17 +118,17 @@ def cell_tables(
             todo &= ~take
         return recovering(acts, todo)
 
-    reco = None
+    solutions = None
     if any(a.startswith("reco_") for a in cfg.agents):
         # the recovery MDPs of every configured abstraction, solved once per cell and
-        # shared by reco_<abstraction>, reco_dynamic and the consistency check of reco_safe
-        reco = RecoAgent(
-            model,
-            data,
-            abstractions=list(cfg.abstractions),
-            gamma=cfg.gamma_o,
-            greedy=cfg.greedy_imitation,
-        )
+        # shared by reco_<abstraction>, reco_dynamic and the consistency check of reco_safe:
+        # RecoAgent(model, data, cfg.abstractions, gamma).solutions_ (coarsest first, the
+        # configured order among ties), without its imitation policy (the one above)
+        solved = [
+            RecoveryMDP.build(model, data, list(model.abstraction(a))).solve(cfg.gamma_o)
+            for a in cfg.abstractions
+        ]
+        solutions = sorted(solved, key=lambda sol: -sol.mdp.n_abstract)
     tables: dict[str, PolicyTable | None] = {}
     for name in cfg.agents:
         if name == "expert":
@@ -145,9 +147,9 @@ def cell_tables(
             fbrl = fbrl_class()(model, gamma=cfg.fbrl_gamma, unseen=cfg.fbrl_unseen).fit(data)
             tables[name] = PolicyTable.from_actions(fbrl.act_ids(ids), A)
         elif name == "reco_dynamic":
-            tables[name] = reco_table(reco.solutions_)
+            tables[name] = reco_table(solutions)
         elif name == "reco_safe":
-            tables[name] = reco_table(safe_solutions(cfg, model, data, reco))
+            tables[name] = reco_table(safe_solutions(cfg, model, data, solutions))
         elif name in PEERS:
             from factored_reco.baselines.peers import PEER_AGENTS, D3rlpyPolicy
 
@@ -158,24 +160,25 @@ def cell_tables(
             tables[name] = PolicyTable.from_actions(peer.act_ids(ids), A)
         else:  # reco_<abstraction>: Definition 3 with that abstraction's recovery solution
             variables = model.abstraction(name[len("reco_") :])
-            sol = next(s for s in reco.solutions_ if s.mdp.variables == variables)
+            sol = next(s for s in solutions if s.mdp.variables == variables)
             pol = sol.by_ground_id("policy_table").astype(np.int64)
             requested = ~in_sd & (pol == REQUEST)
             tables[name] = recovering(np.where(pol == REQUEST, 0, pol), requested)
     return tables
 
 
-def safe_solutions(cfg, model, data, reco) -> list:
+def safe_solutions(cfg, model, data, solutions) -> list:
     """The recovery solutions of Safe Dynamic RECO (``RecoAgent(..., abstractions="safe")``).
 
     The configured abstractions that :func:`~factored_reco.consistency.check_abstractions`
-    calls safe on this data, coarsest first, with the solutions ``reco`` (Dynamic
-    RECO over the same abstractions) already holds; when none is safe, the full
-    state (every variable), which recovers nothing: imitation with requests.
+    calls safe on this data, coarsest first, with the ``solutions`` already
+    solved (those of Dynamic RECO over the same abstractions, or a
+    :class:`~factored_reco.agents.reco.RecoAgent` holding them); when none is
+    safe, the full state (every variable), which recovers nothing: imitation
+    with requests.
     """
-    from factored_reco.recovery.mdp import RecoveryMDP
-
-    given = {tuple(s.mdp.variables): s for s in reco.solutions_}
+    solutions = getattr(solutions, "solutions_", solutions)
+    given = {tuple(s.mdp.variables): s for s in solutions}
     checks = check_abstractions(
         model, data, list(cfg.abstractions), gamma=cfg.gamma_o, solutions=given
     )
