@@ -23,6 +23,7 @@ import numpy as np
 
 from factored_reco.base import REQUEST
 from factored_reco.consistency import check_abstractions
+from factored_reco.consistency._verdicts import safe_verdicts
 from factored_reco.exceptions import ConfigError
 from factored_reco.experiments.rollouts import PolicyTable
 from factored_reco.recovery.mdp import RecoveryMDP
@@ -179,10 +180,15 @@ def safe_solutions(cfg, model, data, solutions) -> list:
     """
     solutions = getattr(solutions, "solutions_", solutions)
     given = {tuple(s.mdp.variables): s for s in solutions}
-    checks = check_abstractions(
-        model, data, list(cfg.abstractions), gamma=cfg.gamma_o, solutions=given
-    )
-    safe = [c.solution for c in checks.values() if c.safe]
+    ordered = [given[tuple(model.abstraction(a))] for a in cfg.abstractions]
+    # the check's verdicts (the short way where the data allow it: the same verdicts)
+    verdicts = safe_verdicts(model, data, [s.mdp for s in ordered])
+    if verdicts is None:
+        checks = check_abstractions(
+            model, data, list(cfg.abstractions), gamma=cfg.gamma_o, solutions=given
+        )
+        verdicts = [c.safe for c in checks.values()]
+    safe = [sol for sol, ok in zip(ordered, verdicts) if ok]
     if not safe:
         return [RecoveryMDP.build(model, data, list(model.variable_names)).solve(cfg.gamma_o)]
     # coarsest first; Python's sort is stable, so ties keep the configured order

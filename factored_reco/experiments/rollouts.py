@@ -418,8 +418,7 @@ def rollout_tables(
     sup = None if gate is None else np.asarray(supervisor_actions, dtype=np.int64)
     fail = _failure_table(failure, S, A, K)
     outcome_cdf = np.cumsum(dynamics.probs.reshape(S * A, K), axis=1) if K > 1 else None
-    compiled = _jit.worth(float(n) * max_steps, _JIT_MIN_STEPS)
-    if keys is not None and takeover is None and not log_requests and compiled:
+    if keys is not None and gate is None and not log_requests and _worth_compiling(n, max_steps):
         return _compiled_rollout(
             code, request, cdf, starts, tix * S, keys, dynamics, fail, outcome_cdf, max_steps
         )
@@ -507,6 +506,10 @@ def rollout_tables(
 
 #: Episodes x cap from which the compiled rollout is worth loading numba for (about 0.1 s of numpy loop).
 _JIT_MIN_STEPS = 2_000_000
+
+
+def _worth_compiling(n_episodes: int, max_steps: int) -> bool:
+    return _jit.worth(float(n_episodes) * max_steps, _JIT_MIN_STEPS)
 
 
 def _compiled_rollout(
