@@ -99,22 +99,29 @@ def _structure(model: FactoredModel) -> _Structure:
     return s
 
 
-def _count(actions, configs, values, n_actions: int, n_configs: int, n_values: int) -> np.ndarray:
-    """``N[a, c, x]``: how often value ``x`` follows configuration ``c`` under action ``a``."""
-    key = (actions * n_configs + configs) * n_values + values
-    return np.bincount(key, minlength=n_actions * n_configs * n_values).reshape(
-        n_actions, n_configs, n_values
-    )
+def _count(actions, configs, values, n_actions: int, n_configs: int, n_values: int):
+    """``(N[a, c, x], N[a, c])``: how often value ``x`` follows configuration ``c`` under action ``a``, and in all."""
+    rows = actions * n_configs + configs
+    counts = np.bincount(rows * n_values + values, minlength=n_actions * n_configs * n_values)
+    totals = np.bincount(rows, minlength=n_actions * n_configs)
+    return counts.reshape(n_actions, n_configs, n_values), totals.reshape(n_actions, n_configs)
 
 
-def _normalize(counts: np.ndarray, prior: float) -> np.ndarray:
+def _normalize(counts: np.ndarray, prior: float, totals: np.ndarray | None = None) -> np.ndarray:
     """Rows of ``counts + prior`` divided by their sums; an all-zero row becomes uniform.
 
     Maximum likelihood (``prior=0``) follows pgmpy's convention for a parent
-    configuration never seen: a uniform distribution.
+    configuration never seen: a uniform distribution. ``totals``: the rows'
+    sums of ``counts`` when the caller has them (integers, so their float
+    is the row's float sum exactly; used without a prior).
     """
-    c = counts.astype(np.float64) + prior
-    tot = c.sum(axis=-1, keepdims=True)
+    c = counts.astype(np.float64)
+    if prior:  # (counts + 0.0 is counts)
+        c += prior
+    if prior or totals is None:
+        tot = c.sum(axis=-1, keepdims=True)
+    else:
+        tot = totals.astype(np.float64)[..., None]
     seen = tot > 0
     out = c / np.where(seen, tot, 1.0)  # c / tot where seen (no division by zero to silence)
     out[~seen[..., 0]] = 1.0 / c.shape[-1]

@@ -300,43 +300,43 @@ class FactoredBatchRL(BasePolicy):
         """Counts of every node; CPDs by counting (overwritten by pgmpy's when asked)."""
         model = self.model
         A = model.n_actions
-        X, N, acts = data.states, data.next_states, data.actions
+        N, acts = data.next_states, data.actions
+        sid = data.state_ids  # a row's parent configurations: the structure's, of its state
         prior = self.prior if self.unseen == "prior" else 0.0
-        data_cfg = {}
 
         def cfg(j: int) -> np.ndarray:
-            if j not in data_cfg:
-                data_cfg[j] = st.parent_sets[j].configs(X)
-            return data_cfg[j]
+            return st.parent_sets[j].state_configs[sid]
 
         # every variable's CPDs of all actions in one stacked table (cpds_ holds views of it)
         cpds = {a: {} for a in model.actions}
         tables, totals = [], []
-        T = len(acts)
         for v, var in enumerate(model.variables):
-            sets, off = st.sets[v], st.offsets[v]
-            if len(sets) == 1:
-                config = cfg(sets[0])
-            else:  # each row's configuration in the parent set of its own action
-                config = np.stack([cfg(j) for j in sets])[st.set_of[v][acts], np.arange(T)]
-            key = (off[acts] + config) * var.size + N[:, v]
-            counts = np.bincount(key, minlength=int(off[-1]) * var.size).reshape(-1, var.size)
-            probs = _normalize(counts, prior)
+            off = st.offsets[v]
+            # each row's place in the stacked table: its action's block, the configuration
+            # of its state in the parent set of that action
+            row = st.rows[v][acts, sid]
+            n_rows = int(off[-1])
+            counts = np.bincount(row * var.size + N[:, v], minlength=n_rows * var.size)
+            counts = counts.reshape(n_rows, var.size)
+            total = np.bincount(row, minlength=n_rows)  # the rows' sums, by counting
+            probs = _normalize(counts, prior, total)
             for a, aname in enumerate(model.actions):
                 cpds[aname][var.name] = probs[off[a] : off[a + 1]]
             tables.append(probs)
-            totals.append(counts.sum(axis=1))
+            totals.append(total)
         self.cpds_ = cpds
         self._tables, self._var_totals = tables, totals
 
         rvals, ridx = np.unique(data.rewards, return_inverse=True)
         ps_r = st.parent_sets[st.reward_set]
-        rcounts = _count(acts, cfg(st.reward_set), ridx.ravel(), A, ps_r.n_configs, len(rvals))
-        rprobs = _normalize(rcounts, prior)
+        rcounts, rtotals = _count(
+            acts, cfg(st.reward_set), ridx.ravel(), A, ps_r.n_configs, len(rvals)
+        )
+        rprobs = _normalize(rcounts, prior, rtotals)
         self.reward_values_ = rvals
         self.reward_cpds_ = {a: rprobs[i] for i, a in enumerate(model.actions)}
         self.reward_ = rprobs @ rvals
-        self._reward_totals = rcounts.sum(axis=2)
+        self._reward_totals = rtotals
         self.r_min_ = float(rvals[0])
 
         term = (
@@ -345,11 +345,11 @@ class FactoredBatchRL(BasePolicy):
             else data.terminated.astype(np.int64)
         )
         ps_t = st.parent_sets[st.terminal_set]
-        tcounts = _count(acts, cfg(st.terminal_set), term, A, ps_t.n_configs, 2)
-        tprobs = _normalize(tcounts, prior)
+        tcounts, ttotals = _count(acts, cfg(st.terminal_set), term, A, ps_t.n_configs, 2)
+        tprobs = _normalize(tcounts, prior, ttotals)
         self.terminal_cpds_ = {a: tprobs[i] for i, a in enumerate(model.actions)}
         self.terminal_ = tprobs[:, :, 1]
-        self._terminal_totals = tcounts.sum(axis=2)
+        self._terminal_totals = ttotals
 
     def _fit_pgmpy(self, data: Dataset) -> None:
         """Refit every CPD with pgmpy (``DiscreteMLE`` or ``DiscreteBayesianEstimator``)."""
