@@ -47,6 +47,26 @@ def test_dense_bfs_equals_the_bit_parallel_bfs(seed):
         np.testing.assert_array_equal(pd, pc)
 
 
+@pytest.mark.parametrize("seed", range(25))
+def test_compiled_small_search_equals_the_dense_bfs(seed):
+    """Where numba is loaded, small problems run compiled: the same distances, dtype and policy."""
+    pytest.importorskip("numba")
+    bfs = _jit.kernel("recovery._bfs_kernel")
+    rng = np.random.default_rng(seed)
+    n, m, A = int(rng.integers(1, 60)), int(rng.integers(1, 90)), int(rng.integers(1, 7))
+    mats, goal, priority = random_deterministic(rng, n, m, A)
+    if seed % 5 == 0:
+        goal[:] = False  # nothing reachable
+    succ = _deterministic_successors(mats, n)
+    for dtype in (np.int8, np.int32):
+        dd, pd = _dense_deterministic_recovery(succ, goal, priority, dtype)
+        dc, pc = _deterministic_recovery(None, goal, priority, dtype, succ=succ)  # numba loaded
+        assert dc.dtype == dd.dtype and pc.dtype == pd.dtype
+        np.testing.assert_array_equal(dc, dd)
+        np.testing.assert_array_equal(pc, pd)
+        assert bfs.small_recovery(succ, goal, priority, dtype)[1] == max(int(dd.max()), 0)
+
+
 def test_dense_bfs_follows_the_experts_preference_among_closer_actions():
     """Actions 0 and 1 both lead one step closer: each row's priority decides."""
     P = sp.csr_matrix(([1.0, 1.0], ([0, 1], [1, 1])), shape=(2, 2))

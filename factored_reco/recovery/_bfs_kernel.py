@@ -235,6 +235,92 @@ def reverse_bfs(succ_ptr, succ_j, slot_act, goal, distance_dtype, policy_dtype=N
     return distance, (policy if record else None), int(levels.max())
 
 
+@njit
+def _small_recovery(succ, goal, priority, policy):
+    """:func:`small_recovery`'s search: distances (int32) and levels; ``policy`` filled in place."""
+    A, n = succ.shape
+    m = goal.shape[1]
+    # predecessors of every state over all actions (succ == n: no successor, or a self-loop)
+    count = np.zeros(n + 2, dtype=np.int64)
+    for a in range(A):
+        for s in range(n):
+            count[succ[a, s] + 2] += 1
+    for t in range(n + 1):
+        count[t + 1] += count[t]
+    preds = np.empty(A * n, dtype=np.int64)
+    for a in range(A):
+        for s in range(n):
+            t = succ[a, s] + 1
+            preds[count[t]] = s
+            count[t] += 1
+    # bucket t + 1 holds t's predecessors: they now lie at count[t] .. count[t + 1]
+    distance = np.full((n, m), -1, dtype=np.int32)
+    queue = np.empty(n, dtype=np.int64)
+    levels = 0
+    for c in range(m):
+        head = 0
+        tail = 0
+        for s in range(n):
+            if goal[s, c]:
+                distance[s, c] = 0
+                queue[tail] = s
+                tail += 1
+        while head < tail:
+            t = queue[head]
+            head += 1
+            d = distance[t, c] + 1
+            for k in range(count[t], count[t + 1]):
+                s = preds[k]
+                if distance[s, c] < 0:
+                    distance[s, c] = d
+                    if d > levels:
+                        levels = d
+                    queue[tail] = s
+                    tail += 1
+    # a pair's action: the first in its state's priority order whose successor is one closer
+    for s in range(n):
+        for c in range(m):
+            d = distance[s, c]
+            if d > 0:
+                for r in range(A):
+                    a = priority[s, r]
+                    t = succ[a, s]
+                    if t < n and distance[t, c] == d - 1:
+                        policy[s, c] = a
+                        break
+    return distance, levels
+
+
+def small_recovery(succ, goal, priority, policy_dtype):
+    """Distances and policy of a small deterministic recovery MDP, compiled: the dense search's, bit for bit.
+
+    What :func:`factored_reco.recovery.solve._dense_deterministic_recovery`
+    computes (``succ[a, s]`` the successor, ``n`` for none or a self-loop;
+    ``priority[s]`` the actions from most to least preferred): fewest steps
+    to a goal pair per context by one breadth-first search each, then the
+    first action in priority order whose successor is one step closer.
+    Returns ``(distance, levels, policy)``, the distances int32 (the caller
+    narrows them as the dense search does).
+
+    Examples
+    --------
+    >>> succ = np.array([[1, 2, 3]], dtype=np.int32)   # 0 -> 1 -> 2, nothing from 2
+    >>> d, levels, pol = small_recovery(succ, np.array([[False], [False], [True]]),
+    ...                                 np.zeros((3, 1), dtype=np.int64), np.int8)
+    >>> d.ravel().tolist(), levels, pol.ravel().tolist()
+    ([2, 1, 0], 2, [0, 0, -1])
+    """
+    n, m = goal.shape
+    policy = np.full((n, m), -1, dtype=policy_dtype)
+    distance, levels = _small_recovery(
+        np.ascontiguousarray(succ, dtype=np.int64),
+        np.ascontiguousarray(goal, dtype=np.bool_),
+        np.ascontiguousarray(priority, dtype=np.int64),
+        policy,
+    )
+    return distance, int(levels), policy
+
+
 def warm() -> None:
     """Compile (or load) the search for its common types: int16 distances, int8 or no policies."""
     args = (np.array([0, 1, 1]), np.array([1], np.int32), np.array([0], np.int8))
@@ -243,6 +329,8 @@ def warm() -> None:
     reverse_bfs(*args, goal, np.int16, None)
     with compiling():
         deterministic_slots(np.array([[1, 2]], dtype=np.int32), np.zeros((2, 1), dtype=np.int64))
+    for dtype in (np.int8, np.int32):
+        small_recovery(np.array([[1, 2]], dtype=np.int32), goal, np.zeros((2, 1), np.int64), dtype)
 
 
-__all__ = ["reverse_bfs", "deterministic_slots", "warm", "LOCK"]
+__all__ = ["reverse_bfs", "deterministic_slots", "small_recovery", "warm", "LOCK"]

@@ -111,6 +111,10 @@ def _deterministic_recovery(
     if succ is None:
         succ = _deterministic_successors(transitions, n)
     if engine == "auto" and n * n * m * len(succ) <= DENSE_MAX_WORK:
+        if _jit.worth(0.0, float("inf")):  # numba already loaded: the same search, compiled
+            bfs = _jit.kernel("recovery._bfs_kernel")
+            distance, levels, policy = bfs.small_recovery(succ, goal, priority, policy_dtype)
+            return distance.astype(_distance_dtype(levels)), policy
         return _dense_deterministic_recovery(succ, goal, priority, policy_dtype)
     if _compiled(engine, n * m):
         bfs = _jit.kernel("recovery._bfs_kernel")
