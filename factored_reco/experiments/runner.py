@@ -36,6 +36,7 @@ import hashlib
 import io
 import json
 import os
+import threading
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -327,6 +328,7 @@ def run_tasks(
     description: str = "trials",
     columns: Sequence[str] | None = None,
     log: Callable[[str], None] | None = None,
+    meanwhile: Callable[[], object] | None = None,
 ) -> list[dict]:
     """Run ``fn`` on every task; returns all rows in task order.
 
@@ -358,6 +360,10 @@ def run_tasks(
     log : callable, optional
         Called with each note of the run (the parts it reused); default:
         printed to stderr when ``progress`` is on.
+    meanwhile : callable, optional
+        Called once in a thread of this process while forked workers run
+        (its result and errors ignored): work this process would otherwise
+        do after them, such as importing what writing the outputs needs.
     """
     if not isinstance(n_jobs, int) or n_jobs == 0 or n_jobs < -1:
         raise ConfigError(f"n_jobs must be -1 (all cores) or a positive integer; got {n_jobs!r}")
@@ -369,7 +375,18 @@ def run_tasks(
     note = _notify(log, progress)
     if out_dir is None:
         return _run_tasks(
-            fn, tasks, keys, None, n_jobs, backend, scheduler, progress, description, columns, note
+            fn,
+            tasks,
+            keys,
+            None,
+            n_jobs,
+            backend,
+            scheduler,
+            progress,
+            description,
+            columns,
+            note,
+            meanwhile,
         )
     with folder_lock(out_dir):
         return _run_tasks(
@@ -384,6 +401,7 @@ def run_tasks(
             description,
             columns,
             note,
+            meanwhile,
         )
 
 
@@ -473,7 +491,18 @@ def run_in_folder(
 
 
 def _run_tasks(
-    fn, tasks, keys, out, n_jobs, backend, scheduler, progress, description, columns, note
+    fn,
+    tasks,
+    keys,
+    out,
+    n_jobs,
+    backend,
+    scheduler,
+    progress,
+    description,
+    columns,
+    note,
+    meanwhile=None,
 ):
     parts: Path | None = None
     done: dict[str, list[dict]] = {}
@@ -520,6 +549,8 @@ def _run_tasks(
         results = run_forked(
             functools.partial(_run_keyed, fn), [(k, t, part_path(k)) for k, t in todo], n_jobs
         )
+        if meanwhile is not None:  # the workers are forked: this process has a core to spare
+            threading.Thread(target=_quietly, args=(meanwhile,), daemon=True).start()
         try:
             start_bar()
             for k, rows in results:
@@ -537,6 +568,11 @@ def _run_tasks(
     if out is not None:
         atomic_write_text(out / "results.csv", rows_to_csv(rows, columns))
     return rows
+
+
+def _quietly(fn) -> None:
+    with contextlib.suppress(Exception):
+        fn()
 
 
 def _run_joblib(todo, fn, done, backend, n_jobs, scheduler, bar) -> None:

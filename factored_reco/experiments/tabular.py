@@ -569,7 +569,17 @@ def run(
         progress=progress,
         description=f"{config_model(cfg).name} tasks",
         columns=COLUMNS,
+        meanwhile=None if out_dir is None else _output_imports,
     )
+
+
+def _output_imports() -> None:
+    """What :func:`write_outputs` imports (matplotlib, scipy's t quantile), imported ahead."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot  # noqa: F401
+    import scipy.special  # noqa: F401
 
 
 def write_outputs(
