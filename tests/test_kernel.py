@@ -341,3 +341,13 @@ def test_without_numba_the_solvers_fall_back_to_numpy_silently():
     ).stdout.splitlines()
     assert out[0] == "False 0.818181818 [1, 0]"
     assert out[1] == "the compiled solver needs numba: pip install 'factored_reco[jit]'"
+
+
+def test_make_recompiles_the_kernels_when_any_kernel_module_changes():
+    """The Makefile's kernel stamp depends on exactly the modules whose content keys the cache."""
+    import re
+
+    text = (Path(__file__).resolve().parent.parent / "Makefile").read_text()
+    block = re.search(r"^KERNELS := (.*?)\n(?!\t)", text, re.S | re.M).group(1)
+    listed = set(block.replace("\\", " ").split())
+    assert listed == {f"factored_reco/{m.replace('.', '/')}.py" for m in _jit.KERNEL_MODULES}
