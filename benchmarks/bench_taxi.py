@@ -116,6 +116,7 @@ def parts(trials: int) -> tuple[dict, float, int]:
     saved = [
         timed(tabular, "_cell_inputs", "data collection and test starts"),
         timed(factored_batch_rl.FactoredBatchRL, "fit", "factored_batch_rl: fit and plan"),
+        timed(factored_batch_rl.FactoredBatchRL, "fit_many", "factored_batch_rl: fit and plan"),
         timed(agents, "safe_solutions", "reco_safe: consistency check"),
         timed(mdp.RecoveryMDP, "build", "reco_*: recovery MDPs built and solved"),
         timed(mdp.RecoveryMDP, "solve", "reco_*: recovery MDPs built and solved"),

@@ -517,3 +517,50 @@ def test_planning_on_the_stacked_matrices_is_the_public_solvers_bit_for_bit(
     assert (sweeps, evaluations) == (fbrl.plan_iterations_, fbrl.plan_evaluations_)
     if name == "taxi_rainy":
         assert evaluations >= 1  # the warm start from an exact policy evaluation ran
+
+
+@pytest.mark.parametrize(
+    ("name", "unseen"),
+    [
+        ("taxi", "pessimistic"),
+        ("taxi_rainy", "pessimistic"),
+        ("hazard_grid", "pessimistic"),
+        ("hazard_grid", "prior"),
+    ],
+)
+def test_fitting_many_data_sets_at_once_is_fitting_each(name, unseen):
+    """fit_many gives every data set what fit gives it: tables, matrices, values and actions, bit for bit."""
+    model = load_model(name)
+    data = [collect(model, n, seed=s, warn=False) for s, n in enumerate((1, 4, 12, 30))]
+    many = FactoredBatchRL(model, unseen=unseen).fit_many(data)
+    for d, m in zip(data, many):
+        one = FactoredBatchRL(model, unseen=unseen).fit(d)
+        for a in model.actions:
+            for v in model.variable_names:
+                assert np.array_equal(m.cpds_[a][v], one.cpds_[a][v]), (a, v)
+            assert np.array_equal(m.reward_cpds_[a], one.reward_cpds_[a])
+        for attr in ("rewards_", "unseen_", "values_", "actions_", "terminal_", "reward_"):
+            x, y = getattr(m, attr), getattr(one, attr)
+            assert x.dtype == y.dtype and np.array_equal(x, y), attr
+        assert (m.plan_iterations_, m.plan_evaluations_) == (
+            one.plan_iterations_,
+            one.plan_evaluations_,
+        )
+        for P, Q in zip(m.transitions_, one.transitions_):
+            assert np.array_equal(P.indptr, Q.indptr) and np.array_equal(P.indices, Q.indices)
+            assert np.array_equal(P.data, Q.data)
+
+
+def test_fitting_many_refuses_what_one_fit_refuses():
+    names = [f"v{i}" for i in range(4)]
+    model = FactoredModel.from_dict(
+        {
+            "variables": {n: {"size": 10} for n in names},
+            "actions": {"names": ["a", "b"]},
+            "dbn": {"default": {n: [n] for n in names}},
+        }
+    )
+    data = Dataset(model, [[0, 0, 0, 0]], [0], [[1, 1, 1, 1]], rewards=[1.0])
+    assert len(FactoredBatchRL(model).fit_many([data, data])) == 2
+    with pytest.raises(ConfigError, match=r"2e\+08 entries for 10000 states and 2 actions"):
+        FactoredBatchRL(model, unseen="prior").fit_many([data, data])

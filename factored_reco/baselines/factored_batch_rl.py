@@ -276,6 +276,25 @@ class FactoredBatchRL(BasePolicy):
         self._plan()
         return self
 
+    def fit_many(self, datasets) -> list[FactoredBatchRL]:
+        """One fitted copy of this learner per data set, each what ``fit`` gives on it.
+
+        The counts and the ground tables of all the data sets are made
+        together (the same numbers, bit for bit, as one fit each: what the
+        experiments' trials need); the planning runs per data set.
+
+        Examples
+        --------
+        >>> from factored_reco.data.collection import collect
+        >>> data = [collect("taxi", n, seed=n) for n in (3, 8)]
+        >>> many = FactoredBatchRL("taxi").fit_many(data)
+        >>> all((m.actions_ == FactoredBatchRL("taxi").fit(d).actions_).all() for m, d in zip(many, data))
+        True
+        """
+        from factored_reco.baselines._fbrl_batch import fit_batch
+
+        return fit_batch(self, list(datasets))
+
     def _check_data(self, data: Dataset) -> None:
         if not isinstance(data, Dataset):
             raise DatasetError(f"FactoredBatchRL.fit needs a Dataset; got {type(data).__name__}")
@@ -299,14 +318,9 @@ class FactoredBatchRL(BasePolicy):
     def _fit_counts(self, data: Dataset, st: _Structure) -> None:
         """Counts of every node; CPDs by counting (overwritten by pgmpy's when asked)."""
         model = self.model
-        A = model.n_actions
         N, acts = data.next_states, data.actions
         sid = data.state_ids  # a row's parent configurations: the structure's, of its state
         prior = self.prior if self.unseen == "prior" else 0.0
-
-        def cfg(j: int) -> np.ndarray:
-            return st.parent_sets[j].state_configs[sid]
-
         # every variable's CPDs of all actions in one stacked table (cpds_ holds views of it)
         cpds = {a: {} for a in model.actions}
         tables, totals = [], []
@@ -326,6 +340,17 @@ class FactoredBatchRL(BasePolicy):
             totals.append(total)
         self.cpds_ = cpds
         self._tables, self._var_totals = tables, totals
+        self._fit_ends(data, st)
+
+    def _fit_ends(self, data: Dataset, st: _Structure) -> None:
+        """The reward and terminal nodes' counts and CPDs (see :meth:`_fit_counts`)."""
+        model = self.model
+        A = model.n_actions
+        acts, sid = data.actions, data.state_ids
+        prior = self.prior if self.unseen == "prior" else 0.0
+
+        def cfg(j: int) -> np.ndarray:
+            return st.parent_sets[j].state_configs[sid]
 
         rvals, ridx = np.unique(data.rewards, return_inverse=True)
         ps_r = st.parent_sets[st.reward_set]

@@ -72,7 +72,7 @@ def fbrl_class():
 
 
 def cell_tables(
-    cfg, context, data, expert_actions=None, roll_seed=None
+    cfg, context, data, expert_actions=None, roll_seed=None, fbrl=None
 ) -> dict[str, PolicyTable | None]:
     """Tabulate every agent of ``cfg.agents``, fitted on ``data``, over all ground states.
 
@@ -81,7 +81,9 @@ def cell_tables(
     (:func:`~factored_reco.experiments._tabular_context.context`). Requests
     are answered by ``expert_actions`` (default: the expert's action in every
     state). Without a ``P`` table the expert agent is ``None``: the expert
-    itself acts as the episodes run.
+    itself acts as the episodes run. ``fbrl``: the Factored Batch RL agent
+    already fitted on ``data`` with the configuration's settings (default:
+    fitted here).
     """
     from factored_reco.agents.imitation import ImitationPolicy
 
@@ -145,7 +147,8 @@ def cell_tables(
                 nn.action_probabilities(ids=ids)[:, :A], np.zeros(S, dtype=bool)
             )
         elif name == "factored_batch_rl":
-            fbrl = fbrl_class()(model, gamma=cfg.fbrl_gamma, unseen=cfg.fbrl_unseen).fit(data)
+            if fbrl is None:
+                fbrl = fbrl_class()(model, gamma=cfg.fbrl_gamma, unseen=cfg.fbrl_unseen).fit(data)
             tables[name] = PolicyTable.from_actions(fbrl.act_ids(ids), A)
         elif name == "reco_dynamic":
             tables[name] = reco_table(solutions)

@@ -76,7 +76,13 @@ from factored_reco._io import atomic_write_text
 from factored_reco.data.user_expert import expert_spec
 from factored_reco.exceptions import ConfigError
 from factored_reco.experiments._inputs import fingerprint
-from factored_reco.experiments._tabular_agents import PEERS, agent_seed, cell_tables, nn_variables
+from factored_reco.experiments._tabular_agents import (
+    PEERS,
+    agent_seed,
+    cell_tables,
+    fbrl_class,
+    nn_variables,
+)
 from factored_reco.experiments._tabular_context import check_task, context
 from factored_reco.experiments._tabular_context import stepper as _stepper
 from factored_reco.experiments.config import ExperimentConfig
@@ -447,10 +453,16 @@ def _run_task(config: dict, task: dict) -> list[dict]:
     n = int(task["n_trajectories"])
     E = cfg.episodes
     trials = range(int(task["trial_start"]), int(task["trial_stop"]))
+    inputs = [_cell_inputs(cfg, ctx, n, trial) for trial in trials]
+    # Factored Batch RL on every trial's data at once (fit_many: each fit's numbers)
+    fbrl = [None] * len(inputs)
+    if "factored_batch_rl" in cfg.agents:
+        fbrl = fbrl_class()(model, gamma=cfg.fbrl_gamma, unseen=cfg.fbrl_unseen).fit_many(
+            [data for data, _, _ in inputs]
+        )
     tables, starts, seeds, cells = [], [], [], []
-    for trial in trials:
-        data, st, roll_ss = _cell_inputs(cfg, ctx, n, trial)
-        for name, table in cell_tables(cfg, ctx, data, roll_seed=roll_ss).items():
+    for trial, (data, st, roll_ss), fitted in zip(trials, inputs, fbrl):
+        for name, table in cell_tables(cfg, ctx, data, roll_seed=roll_ss, fbrl=fitted).items():
             tables.append(table)
             starts.append(st)
             seeds.append(agent_seed(roll_ss, name))
