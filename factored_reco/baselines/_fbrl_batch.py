@@ -34,8 +34,12 @@ def _copy(template):
     )
 
 
-def fit_batch(template, datasets: list) -> list:
-    """``[copy of template fitted on d for d in datasets]``, the counts and tables made together."""
+def fit_batch(template, datasets: list, max_entries: float) -> list:
+    """``[copy of template fitted on d for d in datasets]``, the counts and tables made together.
+
+    ``max_entries``: the ground matrices' limit (``MAX_TRANSITION_ENTRIES``);
+    a data set past it gets its own fit's error.
+    """
     if template.estimator != "counts" or len(datasets) < 2:
         return [_copy(template).fit(d) for d in datasets]
     model = template.model
@@ -70,16 +74,14 @@ def fit_batch(template, datasets: list) -> list:
             for a, aname in enumerate(model.actions)
         }
         f._fit_ends(d, st)
-    _build_tables(fitted, st)
+    _build_tables(fitted, st, max_entries)
     for f in fitted:
         f._plan()
     return fitted
 
 
-def _build_tables(fitted: list, st) -> None:
+def _build_tables(fitted: list, st, max_entries: float) -> None:
     """Every copy's ground matrices and rewards (its ``_build_tables``), expanded together."""
-    from factored_reco.baselines.factored_batch_rl import MAX_TRANSITION_ENTRIES
-
     first = fitted[0]
     model, B = first.model, len(fitted)
     S, A = st.space.n, model.n_actions
@@ -97,7 +99,7 @@ def _build_tables(fitted: list, st) -> None:
     keep = ~unseen if pessimistic else np.ones((B, A, S), dtype=bool)
     for b in range(B):  # each fit's own refusal, in the order the fits would run
         total_entries = float(width[b][keep[b]].sum())
-        if total_entries > MAX_TRANSITION_ENTRIES:
+        if total_entries > max_entries:
             fitted[b]._build_tables(st)  # raises its ConfigError
             raise ConfigError("FactoredBatchRL: the ground matrices do not fit")  # pragma: no cover
     rows = np.flatnonzero(keep)  # (b * A + a) * S + s, sorted

@@ -293,7 +293,7 @@ class FactoredBatchRL(BasePolicy):
         """
         from factored_reco.baselines._fbrl_batch import fit_batch
 
-        return fit_batch(self, list(datasets))
+        return fit_batch(self, list(datasets), MAX_TRANSITION_ENTRIES)
 
     def _check_data(self, data: Dataset) -> None:
         if not isinstance(data, Dataset):
