@@ -329,6 +329,7 @@ def run_tasks(
     columns: Sequence[str] | None = None,
     log: Callable[[str], None] | None = None,
     meanwhile: Callable[[], object] | None = None,
+    before_fork: Callable[[], object] | None = None,
 ) -> list[dict]:
     """Run ``fn`` on every task; returns all rows in task order.
 
@@ -364,6 +365,10 @@ def run_tasks(
         Called once in a thread of this process while forked workers run
         (its result and errors ignored): work this process would otherwise
         do after them, such as importing what writing the outputs needs.
+    before_fork : callable, optional
+        Called in this process right before workers are forked from it: what
+        every worker would otherwise load on its own (compiled kernels), loaded
+        once.
     """
     if not isinstance(n_jobs, int) or n_jobs == 0 or n_jobs < -1:
         raise ConfigError(f"n_jobs must be -1 (all cores) or a positive integer; got {n_jobs!r}")
@@ -387,6 +392,7 @@ def run_tasks(
             columns,
             note,
             meanwhile,
+            before_fork,
         )
     with folder_lock(out_dir):
         return _run_tasks(
@@ -402,6 +408,7 @@ def run_tasks(
             columns,
             note,
             meanwhile,
+            before_fork,
         )
 
 
@@ -503,6 +510,7 @@ def _run_tasks(
     columns,
     note,
     meanwhile=None,
+    before_fork=None,
 ):
     parts: Path | None = None
     done: dict[str, list[dict]] = {}
@@ -545,6 +553,8 @@ def _run_tasks(
             if bar is not None:
                 bar.update(1)
     elif how == "fork":
+        if before_fork is not None:
+            before_fork()
         # the workers are forked here, before the bar's thread starts
         results = run_forked(
             functools.partial(_run_keyed, fn), [(k, t, part_path(k)) for k, t in todo], n_jobs

@@ -582,6 +582,29 @@ def run(
         description=f"{config_model(cfg).name} tasks",
         columns=COLUMNS,
         meanwhile=None if out_dir is None else _output_imports,
+        before_fork=_worker_imports,
+    )
+
+
+def _worker_imports() -> None:
+    """What every worker of a tabular run loads (compiled kernels, scipy's LU), loaded once before the fork.
+
+    Loading numba and a cached kernel takes most of a second; in the parent
+    it is paid once for all forked workers. Only kernels that start no
+    thread pool run here, so the fork stays safe.
+    """
+    import scipy.sparse.linalg  # noqa: F401  (Factored Batch RL's policy evaluation)
+
+    from factored_reco.recovery import _jit
+
+    if not _jit.enabled():
+        return
+    for name in ("experiments._rollout_kernel", "baselines._fbrl_kernel"):
+        _jit.kernel(name).warm()
+    bfs = _jit.kernel("recovery._bfs_kernel")
+    goal = np.array([[False], [True]])
+    bfs.small_recovery(
+        np.array([[1, 2]], dtype=np.int32), goal, np.zeros((2, 1), np.int64), np.int8
     )
 
 
