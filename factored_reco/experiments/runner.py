@@ -106,11 +106,15 @@ def rows_to_csv(rows: Sequence[dict], columns: Sequence[str] | None = None) -> s
     """Rows as CSV text (floats written with ``repr``, so they read back exactly)."""
     if columns is None:
         columns = list(rows[0]) if rows else []
+    return _csv_lines([list(columns)], None) + _csv_lines(rows, columns)
+
+
+def _csv_lines(rows, columns) -> str:
+    """The CSV lines of ``rows`` (by ``columns``; None: rows are lists of values already)."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(columns)
     for r in rows:
-        w.writerow([_format(r[c]) for c in columns])
+        w.writerow(r if columns is None else [_format(r[c]) for c in columns])
     return buf.getvalue()
 
 
@@ -546,6 +550,7 @@ def _run_tasks(
         return str(parts / f"{k}.json") if parts is not None else os.devnull
 
     how = resolve_backend(backend, n_jobs) if todo else "serial"
+    lines: dict[str, str] = {}  # CSV lines of the parts, where made ahead
     if how == "serial":
         start_bar()
         for k, t in todo:
@@ -565,6 +570,8 @@ def _run_tasks(
             start_bar()
             for k, rows in results:
                 done[k] = rows
+                if columns is not None and out is not None:  # while the workers compute
+                    lines[k] = _csv_lines(rows, columns)
                 if bar is not None:
                     bar.update(1)
         finally:
@@ -576,7 +583,11 @@ def _run_tasks(
         bar.close()
     rows = [r for k in keys for r in done[k]]
     if out is not None:
-        atomic_write_text(out / "results.csv", rows_to_csv(rows, columns))
+        if columns is not None and len(lines) == len(done):  # formatted as they came: rows_to_csv
+            text = _csv_lines([list(columns)], None) + "".join(lines[k] for k in keys)
+        else:
+            text = rows_to_csv(rows, columns)
+        atomic_write_text(out / "results.csv", text)
     return rows
 
 
