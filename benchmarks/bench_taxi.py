@@ -96,7 +96,9 @@ def parts(trials: int) -> tuple[dict, float, int]:
     depth = [0]
 
     def timed(owner, name: str, label: str):
-        fn = getattr(owner, name)
+        fn = getattr(owner, name, None)
+        if fn is None:  # (a name an older version of the code does not have)
+            return owner, name, None
         original = vars(owner).get(name, fn)  # a classmethod stays one when put back
 
         def wrapper(*a, **k):
@@ -130,6 +132,7 @@ def parts(trials: int) -> tuple[dict, float, int]:
         timed(imitation.ImitationPolicy, "action_probabilities", "imitation: fit and table"),
         timed(tabular, "rollout_tables", "rollouts (all agents)"),
         timed(tabular, "episode_keys_of", "episode keys"),
+        timed(tabular, "episode_keys", "episode keys"),
         timed(tabular, "agent_seed", "episode keys"),
     ]
     tasks = [{"n_trajectories": 5, "trial_start": 0, "trial_stop": 1}]
@@ -149,7 +152,8 @@ def parts(trials: int) -> tuple[dict, float, int]:
         if best_total is None or total < best_total:
             best_total, best = total, dict(acc)
     for owner, name, fn in saved:
-        setattr(owner, name, fn)
+        if fn is not None:
+            setattr(owner, name, fn)
     best["tables, rows and the rest of a task"] = best_total - sum(best.values())
     with tempfile.TemporaryDirectory() as out:
         t = time.process_time()
