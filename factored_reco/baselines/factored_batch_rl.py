@@ -46,20 +46,24 @@ array([ True,  True, False,  True,  True,  True])
 from __future__ import annotations
 
 import math
-import weakref
-from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
 
 from factored_reco._validation import PLANNING_DISCOUNT, _is_number, as_states
 from factored_reco.base import BasePolicy
+from factored_reco.baselines._fbrl_structure import _count, _normalize, _Structure, _structure
 from factored_reco.baselines._pgmpy_tables import _fresh, _pgmpy_table, _tabular_cpd
 from factored_reco.data.dataset import Dataset
 from factored_reco.exceptions import ConfigError, DatasetError, ParameterError
 from factored_reco.model.factored_model import FactoredModel, load_model, require_same_model
-from factored_reco.model.space import FactoredSpace, radix_multipliers
-from factored_reco.solvers import evaluate_policy, greedy_actions, value_iteration
+from factored_reco.recovery import _jit
+from factored_reco.solvers import (
+    ValueIterationResult,
+    _stacked_greedy,
+    _stacked_iteration,
+    evaluate_policy,
+)
 
 __all__ = ["FactoredBatchRL", "UNSEEN_MODES", "ESTIMATORS", "MAX_TRANSITION_ENTRIES"]
 
@@ -70,91 +74,6 @@ ESTIMATORS = ("counts", "pgmpy")
 #: Largest number of nonzero entries, over all actions, of the ground transition
 #: matrices :class:`FactoredBatchRL` builds (about 0.3 GB while building).
 MAX_TRANSITION_ENTRIES = 20_000_000
-
-
-# --------------------------------------------------------------------- structure
-@dataclass(frozen=True)
-class _ParentSet:
-    """One distinct tuple of parent variables and its configuration indexing."""
-
-    indices: tuple[int, ...]  # variable indices, model order
-    multipliers: np.ndarray  # mixed radix over the parents' sizes (first most significant)
-    n_configs: int
-    state_configs: np.ndarray  # configuration id of every ground state, (S,)
-
-    def configs(self, states: np.ndarray) -> np.ndarray:
-        if not self.indices:
-            return np.zeros(len(states), dtype=np.int64)
-        return states[:, list(self.indices)] @ self.multipliers
-
-
-class _Structure:
-    """Parent sets of every (action, variable) and of the reward and terminal nodes.
-
-    Built once per model (cached): the parent configuration of every ground
-    state for every distinct parent set, which both fitting and the ground
-    tables use.
-    """
-
-    def __init__(self, model: FactoredModel):
-        model.require_discrete("FactoredBatchRL")
-        self.sizes = model.sizes
-        self.space = FactoredSpace(self.sizes)
-        all_states = self.space.all_states()
-        order = {v: i for i, v in enumerate(model.variable_names)}
-        sets: dict[tuple[int, ...], int] = {}
-        self.parent_sets: list[_ParentSet] = []
-
-        def intern(names) -> int:
-            idx = tuple(sorted(order[n] for n in names))
-            if idx not in sets:
-                sizes = self.sizes[list(idx)] if idx else np.zeros(0, dtype=np.int64)
-                mult = radix_multipliers(sizes) if idx else np.zeros(0, dtype=np.int64)
-                n_cfg = math.prod(int(s) for s in sizes) if idx else 1
-                ps = _ParentSet(idx, mult, n_cfg, np.zeros(0, dtype=np.int64))
-                ps = _ParentSet(idx, mult, n_cfg, ps.configs(all_states))
-                sets[idx] = len(self.parent_sets)
-                self.parent_sets.append(ps)
-            return sets[idx]
-
-        # var_sets[a][v]: index into parent_sets of the parents of v' under a
-        self.var_sets = [
-            [intern(model.dbn.parents(v, a)) for v in model.variable_names] for a in model.actions
-        ]
-        self.reward_set = intern(model.dbn.reward_parents())
-        self.terminal_set = intern(model.dbn.terminal_parents())
-
-
-_STRUCTURES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-
-
-def _structure(model: FactoredModel) -> _Structure:
-    s = _STRUCTURES.get(model)
-    if s is None:
-        s = _STRUCTURES[model] = _Structure(model)
-    return s
-
-
-def _count(actions, configs, values, n_actions: int, n_configs: int, n_values: int) -> np.ndarray:
-    """``N[a, c, x]``: how often value ``x`` follows configuration ``c`` under action ``a``."""
-    key = (actions * n_configs + configs) * n_values + values
-    return np.bincount(key, minlength=n_actions * n_configs * n_values).reshape(
-        n_actions, n_configs, n_values
-    )
-
-
-def _normalize(counts: np.ndarray, prior: float) -> np.ndarray:
-    """Rows of ``counts + prior`` divided by their sums; an all-zero row becomes uniform.
-
-    Maximum likelihood (``prior=0``) follows pgmpy's convention for a parent
-    configuration never seen: a uniform distribution.
-    """
-    c = counts.astype(np.float64) + prior
-    tot = c.sum(axis=-1, keepdims=True)
-    n = c.shape[-1]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        out = np.where(tot > 0, c / np.where(tot > 0, tot, 1.0), 1.0 / n)
-    return out
 
 
 # ------------------------------------------------------------------------ policy
@@ -357,6 +276,25 @@ class FactoredBatchRL(BasePolicy):
         self._plan()
         return self
 
+    def fit_many(self, datasets) -> list[FactoredBatchRL]:
+        """One fitted copy of this learner per data set, each what ``fit`` gives on it.
+
+        The counts and the ground tables of all the data sets are made
+        together (the same numbers, bit for bit, as one fit each: what the
+        experiments' trials need); the planning runs per data set.
+
+        Examples
+        --------
+        >>> from factored_reco.data.collection import collect
+        >>> data = [collect("taxi", n, seed=n) for n in (3, 8)]
+        >>> many = FactoredBatchRL("taxi").fit_many(data)
+        >>> all((m.actions_ == FactoredBatchRL("taxi").fit(d).actions_).all() for m, d in zip(many, data))
+        True
+        """
+        from factored_reco.baselines._fbrl_batch import fit_batch
+
+        return fit_batch(self, list(datasets), MAX_TRANSITION_ENTRIES)
+
     def _check_data(self, data: Dataset) -> None:
         if not isinstance(data, Dataset):
             raise DatasetError(f"FactoredBatchRL.fit needs a Dataset; got {type(data).__name__}")
@@ -380,43 +318,50 @@ class FactoredBatchRL(BasePolicy):
     def _fit_counts(self, data: Dataset, st: _Structure) -> None:
         """Counts of every node; CPDs by counting (overwritten by pgmpy's when asked)."""
         model = self.model
-        A = model.n_actions
-        X, N, acts = data.states, data.next_states, data.actions
+        N, acts = data.next_states, data.actions
+        sid = data.state_ids  # a row's parent configurations: the structure's, of its state
         prior = self.prior if self.unseen == "prior" else 0.0
-        data_cfg = {}
+        # every variable's CPDs of all actions in one stacked table (cpds_ holds views of it)
+        cpds = {a: {} for a in model.actions}
+        tables, totals = [], []
+        for v, var in enumerate(model.variables):
+            off = st.offsets[v]
+            # each row's place in the stacked table: its action's block, the configuration
+            # of its state in the parent set of that action
+            row = st.rows[v][acts, sid]
+            n_rows = int(off[-1])
+            counts = np.bincount(row * var.size + N[:, v], minlength=n_rows * var.size)
+            counts = counts.reshape(n_rows, var.size)
+            total = np.bincount(row, minlength=n_rows)  # the rows' sums, by counting
+            probs = _normalize(counts, prior, total)
+            for a, aname in enumerate(model.actions):
+                cpds[aname][var.name] = probs[off[a] : off[a + 1]]
+            tables.append(probs)
+            totals.append(total)
+        self.cpds_ = cpds
+        self._tables, self._var_totals = tables, totals
+        self._fit_ends(data, st)
+
+    def _fit_ends(self, data: Dataset, st: _Structure) -> None:
+        """The reward and terminal nodes' counts and CPDs (see :meth:`_fit_counts`)."""
+        model = self.model
+        A = model.n_actions
+        acts, sid = data.actions, data.state_ids
+        prior = self.prior if self.unseen == "prior" else 0.0
 
         def cfg(j: int) -> np.ndarray:
-            if j not in data_cfg:
-                data_cfg[j] = st.parent_sets[j].configs(X)
-            return data_cfg[j]
-
-        cpds = {a: {} for a in model.actions}
-        var_totals = [[None] * model.n_variables for _ in range(A)]
-        for v, var in enumerate(model.variables):
-            groups: dict[int, list[int]] = {}
-            for a in range(A):
-                groups.setdefault(st.var_sets[a][v], []).append(a)
-            for j, group in groups.items():
-                ps = st.parent_sets[j]
-                # every row counted under its own action: the slices of the group's actions
-                # are the counts of their rows alone
-                counts = _count(acts, cfg(j), N[:, v], A, ps.n_configs, var.size)
-                probs = _normalize(counts, prior)
-                totals = counts.sum(axis=2)
-                for a in group:
-                    cpds[model.actions[a]][var.name] = probs[a]
-                    var_totals[a][v] = totals[a]
-        self.cpds_ = cpds
-        self._var_totals = var_totals
+            return st.parent_sets[j].state_configs[sid]
 
         rvals, ridx = np.unique(data.rewards, return_inverse=True)
         ps_r = st.parent_sets[st.reward_set]
-        rcounts = _count(acts, cfg(st.reward_set), ridx.ravel(), A, ps_r.n_configs, len(rvals))
-        rprobs = _normalize(rcounts, prior)
+        rcounts, rtotals = _count(
+            acts, cfg(st.reward_set), ridx.ravel(), A, ps_r.n_configs, len(rvals)
+        )
+        rprobs = _normalize(rcounts, prior, rtotals)
         self.reward_values_ = rvals
         self.reward_cpds_ = {a: rprobs[i] for i, a in enumerate(model.actions)}
         self.reward_ = rprobs @ rvals
-        self._reward_totals = rcounts.sum(axis=2)
+        self._reward_totals = rtotals
         self.r_min_ = float(rvals[0])
 
         term = (
@@ -425,11 +370,11 @@ class FactoredBatchRL(BasePolicy):
             else data.terminated.astype(np.int64)
         )
         ps_t = st.parent_sets[st.terminal_set]
-        tcounts = _count(acts, cfg(st.terminal_set), term, A, ps_t.n_configs, 2)
-        tprobs = _normalize(tcounts, prior)
+        tcounts, ttotals = _count(acts, cfg(st.terminal_set), term, A, ps_t.n_configs, 2)
+        tprobs = _normalize(tcounts, prior, ttotals)
         self.terminal_cpds_ = {a: tprobs[i] for i, a in enumerate(model.actions)}
         self.terminal_ = tprobs[:, :, 1]
-        self._terminal_totals = tcounts.sum(axis=2)
+        self._terminal_totals = ttotals
 
     def _fit_pgmpy(self, data: Dataset) -> None:
         """Refit every CPD with pgmpy (``DiscreteMLE`` or ``DiscreteBayesianEstimator``)."""
@@ -484,6 +429,7 @@ class FactoredBatchRL(BasePolicy):
                 self.cpds_[aname][v] = _pgmpy_table(fitted[nxt[i]], order)
             rewards.append(_pgmpy_table(fitted["reward"], order))
             terminals.append(_pgmpy_table(fitted["terminal"], order))
+        self._tables = [np.concatenate([self.cpds_[a][v] for a in model.actions]) for v in names]
         self.reward_cpds_ = dict(zip(model.actions, rewards))
         self.reward_ = np.stack(rewards) @ self.reward_values_
         self.terminal_cpds_ = dict(zip(model.actions, terminals))
@@ -501,20 +447,12 @@ class FactoredBatchRL(BasePolicy):
         t_cfg = st.parent_sets[st.terminal_set].state_configs
         unseen = np.zeros((A, S), dtype=bool)
         # per variable: the CPDs of every action stacked, and the row of every (a, s) in them
-        tables, rows_of = [], []
+        tables, rows_of = self._tables, []
         width = np.ones((A, S))  # entries per (a, s) row before expansion
-        for v, var in enumerate(model.variables):
-            table = np.concatenate([self.cpds_[a][var.name] for a in model.actions])
-            counts = np.concatenate([self._var_totals[a][v] for a in range(A)])
-            offset = 0
-            at = np.empty((A, S), dtype=np.int64)
-            for a in range(A):
-                ps = st.parent_sets[st.var_sets[a][v]]
-                at[a] = ps.state_configs + offset
-                offset += ps.n_configs
-            unseen |= counts[at] == 0
-            width *= np.count_nonzero(table > 0, axis=1)[at]
-            tables.append(table)
+        for v in range(model.n_variables):
+            at = st.rows[v]
+            unseen |= (self._var_totals[v] == 0)[at]
+            width *= np.count_nonzero(tables[v] > 0, axis=1)[at]
             rows_of.append(at.ravel())
         keep = ~unseen if pessimistic else np.ones((A, S), dtype=bool)
         total_entries = float(width[keep].sum())
@@ -549,14 +487,11 @@ class FactoredBatchRL(BasePolicy):
         p = p * (1.0 - term.ravel()[rows])
         live = p > 0
         rows, cols, p = rows[live], cols[live], p[live]
-        bounds = np.searchsorted(rows, np.arange(A + 1) * S)
-        transitions = []
-        for a in range(A):
-            lo, hi = bounds[a], bounds[a + 1]
-            indptr = np.zeros(S + 1, dtype=np.int64)
-            np.cumsum(np.bincount(rows[lo:hi] - a * S, minlength=S), out=indptr[1:])
-            transitions.append(sp.csr_matrix((p[lo:hi], cols[lo:hi], indptr), shape=(S, S)))
-        self.transitions_ = transitions
+        # every action's matrix stacked in one (A * S, S) CSR: action a's rows at a * S
+        indptr = np.zeros(A * S + 1, dtype=np.int64)
+        np.cumsum(np.bincount(rows, minlength=A * S), out=indptr[1:])
+        self._stacked = sp.csr_matrix((p, cols, indptr), shape=(A * S, S))
+        self._transitions = None
         self.rewards_ = np.ascontiguousarray(r, dtype=np.float64)
         self.unseen_ = unseen
         self.space_ = st.space
@@ -572,22 +507,46 @@ class FactoredBatchRL(BasePolicy):
         optimal the restart converges in one sweep. The values returned are
         always those of a converged value iteration.
         """
-        P, R, gamma = self.transitions_, self.rewards_, self.gamma
-        res = value_iteration(P, R, gamma, tol=self.tol, max_iter=_SWEEPS)
+        R, gamma = self.rewards_, self.gamma
+        stacked = self._stacked
+        S = stacked.shape[1]
+        # value_iteration's and greedy_actions' own sweeps and comparisons, on the stacked
+        # matrix: compiled where numba is loaded (the same numbers), else numpy's
+        iterate, greedy = _planners(stacked, R, gamma, self.tol)
+        res = iterate(np.zeros(S), _SWEEPS)
         sweeps, evaluations = res.iterations, 0
         while not res.converged and evaluations < _MAX_EVALUATIONS:
-            policy, _ = greedy_actions(P, res.values, gamma, R, tie_tol=0.0)
-            v0 = evaluate_policy(P, R, gamma, policy)
+            policy = greedy(res.values, 0.0)
+            v0 = evaluate_policy(self.transitions_, R, gamma, policy)
             evaluations += 1
             last = evaluations == _MAX_EVALUATIONS
-            res = value_iteration(
-                P, R, gamma, v0=v0, tol=self.tol, max_iter=10**6 if last else _SWEEPS
-            )
+            res = iterate(np.array(v0, dtype=np.float64), 10**6 if last else _SWEEPS)
             sweeps += res.iterations
         self.values_ = res.values
         self.plan_iterations_ = sweeps
         self.plan_evaluations_ = evaluations
-        self.actions_, _ = greedy_actions(P, res.values, gamma, R, tie_tol=1e-9)
+        self.actions_ = greedy(res.values, 1e-9)
+
+    @property
+    def transitions_(self) -> list:
+        """``transitions_[a]``: the ground matrix of action ``a`` (CSR, ``(S, S)``; see the class)."""
+        if "_stacked" not in self.__dict__:
+            raise AttributeError("transitions_")
+        if self._transitions is None:
+            M = self._stacked
+            S = M.shape[1]
+            self._transitions = [
+                sp.csr_matrix(
+                    (
+                        M.data[M.indptr[a * S] : M.indptr[(a + 1) * S]],
+                        M.indices[M.indptr[a * S] : M.indptr[(a + 1) * S]],
+                        M.indptr[a * S : (a + 1) * S + 1] - M.indptr[a * S],
+                    ),
+                    shape=(S, S),
+                )
+                for a in range(M.shape[0] // S)
+            ]
+        return self._transitions
 
     # ----------------------------------------------------------------- acting
     def act_ids(self, ids) -> np.ndarray:
@@ -691,6 +650,42 @@ class FactoredBatchRL(BasePolicy):
         }
 
 
+def _planners(stacked, R: np.ndarray, gamma: float, tol: float):
+    """``(iterate(V0, max_iter) -> ValueIterationResult, greedy(V, tie_tol) -> actions)`` on ``stacked``.
+
+    The compiled ones (:mod:`factored_reco.baselines._fbrl_kernel`) where
+    they pay (numba already loaded, or a very large model), numpy's
+    (:func:`~factored_reco.solvers._stacked_iteration`, ``_stacked_greedy``)
+    elsewhere; both give the same numbers bit for bit.
+    """
+    A = R.shape[0]
+    if _jit.worth(float(stacked.nnz) * _SWEEPS, _JIT_MIN_WORK):
+        kern = _jit.kernel("baselines._fbrl_kernel")
+        M = stacked
+        Rc = np.ascontiguousarray(R, dtype=np.float64)
+
+        def iterate(V0, max_iter):
+            V, it, residual, done = kern.sweeps(
+                M.indptr, M.indices, M.data, Rc, gamma, tol, int(max_iter), V0
+            )
+            return ValueIterationResult(V, int(it), float(residual), bool(done))
+
+        def greedy(V, tie_tol):
+            return kern.greedy(M.indptr, M.indices, M.data, Rc, gamma, V, tie_tol)[0]
+
+        return iterate, greedy
+
+    def iterate(V0, max_iter):
+        return _stacked_iteration(stacked, A, V0, R, gamma, tol, max_iter)
+
+    def greedy(V, tie_tol):
+        return _stacked_greedy(stacked, A, V, gamma, R, tie_tol)[0]
+
+    return iterate, greedy
+
+
+#: Entry-sweeps (stored entries x sweeps) from which compiling the planning is worth loading numba.
+_JIT_MIN_WORK = 3e8
 #: Value-iteration sweeps before a policy-evaluation warm start.
 _SWEEPS = 60
 #: Policy evaluations before value iteration is left to converge on its own.

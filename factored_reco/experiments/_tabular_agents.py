@@ -5,12 +5,14 @@ turns it into a :class:`~factored_reco.experiments.rollouts.PolicyTable`
 (the action distribution and the request flag of every ground state, a
 request answered by the expert), which the vectorized rollouts step.
 
-Work shared between agents of a cell: one :class:`~factored_reco.agents.reco.RecoAgent`
-over every configured abstraction solves each recovery MDP once; the
-single-abstraction agents (``reco_<abstraction>``) read its solutions, and
-the consistency check of Safe Dynamic RECO (``reco_safe``) is handed them
-instead of solving again. The imitation policy's probabilities over all
-states serve Imitation and every RECO agent (on ``S_D`` they all imitate).
+Work shared between agents of a cell: each configured abstraction's
+recovery MDP is built and solved once (what a
+:class:`~factored_reco.agents.reco.RecoAgent` over all of them holds);
+Dynamic RECO and the single-abstraction agents (``reco_<abstraction>``) read
+the solutions, and the consistency check of Safe Dynamic RECO
+(``reco_safe``) is handed them instead of solving again. The imitation
+policy's choice in every state (an action, or a draw) serves Imitation and
+every RECO agent (on ``S_D`` they all imitate).
 """
 
 from __future__ import annotations
@@ -21,8 +23,10 @@ import numpy as np
 
 from factored_reco.base import REQUEST
 from factored_reco.consistency import check_abstractions
+from factored_reco.consistency._verdicts import safe_verdicts
 from factored_reco.exceptions import ConfigError
 from factored_reco.experiments.rollouts import PolicyTable
+from factored_reco.recovery.mdp import RecoveryMDP
 
 __all__ = ["PEERS", "agent_seed", "nn_variables", "fbrl_class", "cell_tables", "safe_solutions"]
 
@@ -68,7 +72,7 @@ def fbrl_class():
 
 
 def cell_tables(
-    cfg, context, data, expert_actions=None, roll_seed=None
+    cfg, context, data, expert_actions=None, roll_seed=None, fbrl=None
 ) -> dict[str, PolicyTable | None]:
     """Tabulate every agent of ``cfg.agents``, fitted on ``data``, over all ground states.
 
@@ -77,10 +81,11 @@ def cell_tables(
     (:func:`~factored_reco.experiments._tabular_context.context`). Requests
     are answered by ``expert_actions`` (default: the expert's action in every
     state). Without a ``P`` table the expert agent is ``None``: the expert
-    itself acts as the episodes run.
+    itself acts as the episodes run. ``fbrl``: the Factored Batch RL agent
+    already fitted on ``data`` with the configuration's settings (default:
+    fitted here).
     """
     from factored_reco.agents.imitation import ImitationPolicy
-    from factored_reco.agents.reco import RecoAgent
 
     model, dyn, expert, ids, states = context
     if expert_actions is not None:
@@ -94,15 +99,16 @@ def cell_tables(
     sd = data.visited_ids
     in_sd = np.zeros(S, dtype=bool)
     in_sd[sd] = True
-    imit_probs = imit.action_probabilities(states)[:, :A]  # the policy protocol; REQUEST dropped
+    imit_probs = imit.probabilities_ids(ids)[:, :A]  # the policy protocol; REQUEST dropped
+    # the imitation policy's choice on S_D (an action, or a draw from its stochastic rows),
+    # shared by Imitation and every RECO agent
+    imitation = PolicyTable.supervised(imit_probs, ~in_sd, sup)
+    on_sd, imit_sto = imitation.codes()  # the expert's action outside S_D
 
     def recovering(actions, requested) -> PolicyTable:
         """Imitation on S_D, the given deterministic actions elsewhere, the expert on requests."""
-        probs = imit_probs.copy()
-        out = ~in_sd & ~requested
-        probs[out] = 0.0
-        probs[np.flatnonzero(out), actions[out]] = 1.0
-        return PolicyTable.supervised(probs, requested, sup)
+        code = np.where(in_sd | requested, on_sd, actions)
+        return PolicyTable._coded(code, imit_sto, requested, A)
 
     def reco_table(solutions) -> PolicyTable:
         """Dynamic RECO (``RecoAgent.decide_batch``) with these solutions, coarsest first."""
@@ -115,24 +121,24 @@ def cell_tables(
             todo &= ~take
         return recovering(acts, todo)
 
-    reco = None
+    solutions = None
     if any(a.startswith("reco_") for a in cfg.agents):
         # the recovery MDPs of every configured abstraction, solved once per cell and
-        # shared by reco_<abstraction>, reco_dynamic and the consistency check of reco_safe
-        reco = RecoAgent(
-            model,
-            data,
-            abstractions=list(cfg.abstractions),
-            gamma=cfg.gamma_o,
-            greedy=cfg.greedy_imitation,
-        )
+        # shared by reco_<abstraction>, reco_dynamic and the consistency check of reco_safe:
+        # RecoAgent(model, data, cfg.abstractions, gamma).solutions_ (coarsest first, the
+        # configured order among ties), without its imitation policy (the one above)
+        solved = [
+            RecoveryMDP.build(model, data, list(model.abstraction(a))).solve(cfg.gamma_o)
+            for a in cfg.abstractions
+        ]
+        solutions = sorted(solved, key=lambda sol: -sol.mdp.n_abstract)
     tables: dict[str, PolicyTable | None] = {}
     for name in cfg.agents:
         if name == "expert":
             # without P, the expert itself acts as the episodes run (rollout_env_tables: None)
             tables[name] = None if dyn is None else PolicyTable.from_actions(expert.actions_, A)
         elif name == "imitation":
-            tables[name] = PolicyTable.supervised(imit_probs, ~in_sd, sup)
+            tables[name] = imitation
         elif name == "nearest_neighbor":
             from factored_reco.baselines.nearest_neighbor import NearestNeighborPolicy
 
@@ -141,12 +147,13 @@ def cell_tables(
                 nn.action_probabilities(ids=ids)[:, :A], np.zeros(S, dtype=bool)
             )
         elif name == "factored_batch_rl":
-            fbrl = fbrl_class()(model, gamma=cfg.fbrl_gamma, unseen=cfg.fbrl_unseen).fit(data)
+            if fbrl is None:
+                fbrl = fbrl_class()(model, gamma=cfg.fbrl_gamma, unseen=cfg.fbrl_unseen).fit(data)
             tables[name] = PolicyTable.from_actions(fbrl.act_ids(ids), A)
         elif name == "reco_dynamic":
-            tables[name] = reco_table(reco.solutions_)
+            tables[name] = reco_table(solutions)
         elif name == "reco_safe":
-            tables[name] = reco_table(safe_solutions(cfg, model, data, reco))
+            tables[name] = reco_table(safe_solutions(cfg, model, data, solutions))
         elif name in PEERS:
             from factored_reco.baselines.peers import PEER_AGENTS, D3rlpyPolicy
 
@@ -157,28 +164,34 @@ def cell_tables(
             tables[name] = PolicyTable.from_actions(peer.act_ids(ids), A)
         else:  # reco_<abstraction>: Definition 3 with that abstraction's recovery solution
             variables = model.abstraction(name[len("reco_") :])
-            sol = next(s for s in reco.solutions_ if s.mdp.variables == variables)
+            sol = next(s for s in solutions if s.mdp.variables == variables)
             pol = sol.by_ground_id("policy_table").astype(np.int64)
             requested = ~in_sd & (pol == REQUEST)
             tables[name] = recovering(np.where(pol == REQUEST, 0, pol), requested)
     return tables
 
 
-def safe_solutions(cfg, model, data, reco) -> list:
+def safe_solutions(cfg, model, data, solutions) -> list:
     """The recovery solutions of Safe Dynamic RECO (``RecoAgent(..., abstractions="safe")``).
 
     The configured abstractions that :func:`~factored_reco.consistency.check_abstractions`
-    calls safe on this data, coarsest first, with the solutions ``reco`` (Dynamic
-    RECO over the same abstractions) already holds; when none is safe, the full
-    state (every variable), which recovers nothing: imitation with requests.
+    calls safe on this data, coarsest first, with the ``solutions`` already
+    solved (those of Dynamic RECO over the same abstractions, or a
+    :class:`~factored_reco.agents.reco.RecoAgent` holding them); when none is
+    safe, the full state (every variable), which recovers nothing: imitation
+    with requests.
     """
-    from factored_reco.recovery.mdp import RecoveryMDP
-
-    given = {tuple(s.mdp.variables): s for s in reco.solutions_}
-    checks = check_abstractions(
-        model, data, list(cfg.abstractions), gamma=cfg.gamma_o, solutions=given
-    )
-    safe = [c.solution for c in checks.values() if c.safe]
+    solutions = getattr(solutions, "solutions_", solutions)
+    given = {tuple(s.mdp.variables): s for s in solutions}
+    ordered = [given[tuple(model.abstraction(a))] for a in cfg.abstractions]
+    # the check's verdicts (the short way where the data allow it: the same verdicts)
+    verdicts = safe_verdicts(model, data, [s.mdp for s in ordered])
+    if verdicts is None:
+        checks = check_abstractions(
+            model, data, list(cfg.abstractions), gamma=cfg.gamma_o, solutions=given
+        )
+        verdicts = [c.safe for c in checks.values()]
+    safe = [sol for sol, ok in zip(ordered, verdicts) if ok]
     if not safe:
         return [RecoveryMDP.build(model, data, list(model.variable_names)).solve(cfg.gamma_o)]
     # coarsest first; Python's sort is stable, so ties keep the configured order

@@ -31,12 +31,12 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import functools
 import hashlib
 import io
 import json
 import os
 import threading
-import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -46,6 +46,7 @@ from factored_reco._io import atomic_write_text, ensure_output_dir
 from factored_reco.exceptions import ConfigError, ParameterError
 from factored_reco.experiments._inputs import Inputs, differing_settings, fingerprint
 from factored_reco.experiments._lock import folder_lock
+from factored_reco.experiments._pool import BACKENDS, resolve_backend, run_forked, watch_parent
 
 __all__ = [
     "run_tasks",
@@ -105,11 +106,15 @@ def rows_to_csv(rows: Sequence[dict], columns: Sequence[str] | None = None) -> s
     """Rows as CSV text (floats written with ``repr``, so they read back exactly)."""
     if columns is None:
         columns = list(rows[0]) if rows else []
+    return _csv_lines([list(columns)], None) + _csv_lines(rows, columns)
+
+
+def _csv_lines(rows, columns) -> str:
+    """The CSV lines of ``rows`` (by ``columns``; None: rows are lists of values already)."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(columns)
     for r in rows:
-        w.writerow([_format(r[c]) for c in columns])
+        w.writerow(r if columns is None else [_format(r[c]) for c in columns])
     return buf.getvalue()
 
 
@@ -315,34 +320,20 @@ def _json_default(v):
     raise ParameterError(f"cannot serialize {type(v).__name__} to JSON")
 
 
-def _watch_parent(parent_pid: int, interval: float = 0.5) -> None:
-    """Worker initializer: exit as soon as the process that started the run is gone.
-
-    loky workers otherwise outlive a killed run (they wait for work for
-    minutes); a worker whose parent died is re-parented, which this notices.
-    """
-
-    def watch():
-        while True:
-            time.sleep(interval)
-            if os.getppid() != parent_pid:
-                os._exit(1)
-
-    threading.Thread(target=watch, name="factored_reco-watch-parent", daemon=True).start()
-
-
 def run_tasks(
     fn: Callable[[dict], list[dict]],
     tasks: Sequence[dict],
     *,
     out_dir: str | os.PathLike | None = None,
     n_jobs: int = 1,
-    backend: str = "loky",
+    backend: str = "auto",
     scheduler: str | None = None,
     progress: bool = True,
     description: str = "trials",
     columns: Sequence[str] | None = None,
     log: Callable[[str], None] | None = None,
+    meanwhile: Callable[[], object] | None = None,
+    before_fork: Callable[[], object] | None = None,
 ) -> list[dict]:
     """Run ``fn`` on every task; returns all rows in task order.
 
@@ -360,8 +351,12 @@ def run_tasks(
         nothing is resumed.
     n_jobs : int
         joblib workers (1: run in this process; -1: all cores).
-    backend : {"loky", "threading", "dask"}
-        joblib backend; ``"dask"`` connects to ``scheduler`` (a
+    backend : {"auto", "fork", "loky", "threading", "dask"}
+        Where the workers run (:mod:`factored_reco.experiments._pool`):
+        ``"fork"`` forks them from this process (they start with what it
+        has imported and computed), ``"loky"`` starts fresh interpreters
+        (joblib), ``"auto"`` forks where that is safe and uses loky
+        elsewhere; ``"dask"`` connects to ``scheduler`` (a
         ``dask.distributed`` address) or starts a local cluster.
     progress : bool
         Show a tqdm bar over tasks.
@@ -370,18 +365,38 @@ def run_tasks(
     log : callable, optional
         Called with each note of the run (the parts it reused); default:
         printed to stderr when ``progress`` is on.
+    meanwhile : callable, optional
+        Called once in a thread of this process while forked workers run
+        (its result and errors ignored): work this process would otherwise
+        do after them, such as importing what writing the outputs needs.
+    before_fork : callable, optional
+        Called in this process right before workers are forked from it: what
+        every worker would otherwise load on its own (compiled kernels), loaded
+        once.
     """
     if not isinstance(n_jobs, int) or n_jobs == 0 or n_jobs < -1:
         raise ConfigError(f"n_jobs must be -1 (all cores) or a positive integer; got {n_jobs!r}")
-    if backend not in ("loky", "threading", "dask"):
-        raise ConfigError(f"backend must be one of loky, threading, dask; got {backend!r}")
+    if backend not in BACKENDS:
+        raise ConfigError(f"backend must be one of {', '.join(BACKENDS)}; got {backend!r}")
     keys = [task_key(t) for t in tasks]
     if len(set(keys)) != len(keys):
         raise ConfigError("run_tasks: two tasks are identical; every task must be distinct")
     note = _notify(log, progress)
     if out_dir is None:
         return _run_tasks(
-            fn, tasks, keys, None, n_jobs, backend, scheduler, progress, description, columns, note
+            fn,
+            tasks,
+            keys,
+            None,
+            n_jobs,
+            backend,
+            scheduler,
+            progress,
+            description,
+            columns,
+            note,
+            meanwhile,
+            before_fork,
         )
     with folder_lock(out_dir):
         return _run_tasks(
@@ -396,6 +411,8 @@ def run_tasks(
             description,
             columns,
             note,
+            meanwhile,
+            before_fork,
         )
 
 
@@ -485,7 +502,19 @@ def run_in_folder(
 
 
 def _run_tasks(
-    fn, tasks, keys, out, n_jobs, backend, scheduler, progress, description, columns, note
+    fn,
+    tasks,
+    keys,
+    out,
+    n_jobs,
+    backend,
+    scheduler,
+    progress,
+    description,
+    columns,
+    note,
+    meanwhile=None,
+    before_fork=None,
 ):
     parts: Path | None = None
     done: dict[str, list[dict]] = {}
@@ -507,66 +536,107 @@ def _run_tasks(
     todo = [(k, t) for k, t in zip(keys, tasks) if k not in done]
 
     bar = None
-    if progress and todo:
-        from tqdm.auto import tqdm
 
-        bar = tqdm(total=len(tasks), initial=len(tasks) - len(todo), desc=description, unit="task")
+    def start_bar():
+        nonlocal bar
+        if progress and todo:
+            from tqdm.auto import tqdm
+
+            bar = tqdm(
+                total=len(tasks), initial=len(tasks) - len(todo), desc=description, unit="task"
+            )
 
     def part_path(k: str) -> str:
         return str(parts / f"{k}.json") if parts is not None else os.devnull
 
-    if todo:
-        if n_jobs == 1 and backend != "dask":
-            for k, t in todo:
-                done[k] = _run_one(fn, t, part_path(k)) if parts is not None else fn(t)
+    how = resolve_backend(backend, n_jobs) if todo else "serial"
+    lines: dict[str, str] = {}  # CSV lines of the parts, where made ahead
+    if how == "serial":
+        start_bar()
+        for k, t in todo:
+            done[k] = _run_one(fn, t, part_path(k)) if parts is not None else fn(t)
+            if bar is not None:
+                bar.update(1)
+    elif how == "fork":
+        if before_fork is not None:
+            before_fork()
+        # the workers are forked here, before the bar's thread starts
+        results = run_forked(
+            functools.partial(_run_keyed, fn), [(k, t, part_path(k)) for k, t in todo], n_jobs
+        )
+        if meanwhile is not None:  # the workers are forked: this process has a core to spare
+            threading.Thread(target=_quietly, args=(meanwhile,), daemon=True).start()
+        try:
+            start_bar()
+            for k, rows in results:
+                done[k] = rows
+                if columns is not None and out is not None:  # while the workers compute
+                    lines[k] = _csv_lines(rows, columns)
                 if bar is not None:
                     bar.update(1)
-        else:
-            import joblib
-
-            client = None
-            if backend == "dask":
-                try:
-                    from dask.distributed import Client
-                except ImportError:
-                    raise ConfigError(
-                        "backend 'dask' needs dask[distributed]; pip install 'dask[distributed]'"
-                    ) from None
-                client = (
-                    Client(scheduler)
-                    if scheduler
-                    else Client(processes=True, n_workers=max(n_jobs, 1), threads_per_worker=1)
-                )
-            if backend == "dask":
-                context = joblib.parallel_backend("dask")
-            elif backend == "loky":
-                # workers exit when this process dies (SIGKILL included)
-                context = joblib.parallel_config(
-                    backend="loky", initializer=_watch_parent, initargs=(os.getpid(),)
-                )
-            else:
-                context = _nullcontext()
-            try:
-                with context:
-                    par = joblib.Parallel(
-                        n_jobs=n_jobs if backend != "dask" else -1,
-                        backend="threading" if backend == "threading" else None,
-                        return_as="generator_unordered",
-                    )
-                    jobs = (joblib.delayed(_run_keyed)(fn, k, t, part_path(k)) for k, t in todo)
-                    for k, rows in par(jobs):
-                        done[k] = rows
-                        if bar is not None:
-                            bar.update(1)
-            finally:
-                if client is not None:
-                    client.close()
+        finally:
+            results.close()
+    else:
+        start_bar()
+        _run_joblib([(k, t, part_path(k)) for k, t in todo], fn, done, how, n_jobs, scheduler, bar)
     if bar is not None:
         bar.close()
     rows = [r for k in keys for r in done[k]]
     if out is not None:
-        atomic_write_text(out / "results.csv", rows_to_csv(rows, columns))
+        if columns is not None and len(lines) == len(done):  # formatted as they came: rows_to_csv
+            text = _csv_lines([list(columns)], None) + "".join(lines[k] for k in keys)
+        else:
+            text = rows_to_csv(rows, columns)
+        atomic_write_text(out / "results.csv", text)
     return rows
+
+
+def _quietly(fn) -> None:
+    with contextlib.suppress(Exception):
+        fn()
+
+
+def _run_joblib(todo, fn, done, backend, n_jobs, scheduler, bar) -> None:
+    """The tasks ``todo`` (``(key, task, part path)``) through joblib: loky, threads or Dask."""
+    import joblib
+
+    client = None
+    if backend == "dask":
+        try:
+            from dask.distributed import Client
+        except ImportError:
+            raise ConfigError(
+                "backend 'dask' needs dask[distributed]; pip install 'dask[distributed]'"
+            ) from None
+        client = (
+            Client(scheduler)
+            if scheduler
+            else Client(processes=True, n_workers=max(n_jobs, 1), threads_per_worker=1)
+        )
+    if backend == "dask":
+        context = joblib.parallel_backend("dask")
+    elif backend == "loky":
+        # workers exit when this process dies (SIGKILL included)
+        context = joblib.parallel_config(
+            backend="loky", initializer=watch_parent, initargs=(os.getpid(),)
+        )
+    else:
+        context = _nullcontext()
+    try:
+        with context:
+            par = joblib.Parallel(
+                n_jobs=n_jobs if backend != "dask" else -1,
+                backend="threading" if backend == "threading" else None,
+                return_as="generator_unordered",
+            )
+            jobs = (joblib.delayed(_run_keyed)(fn, k, t, path) for k, t, path in todo)
+            for k, rows in par(jobs):
+                done[k] = rows
+                if bar is not None:
+                    bar.update(1)
+    finally:
+        if client is not None:
+            client.close()
 
 
 def _run_keyed(fn, k, task, part_path):

@@ -76,7 +76,13 @@ from factored_reco._io import atomic_write_text
 from factored_reco.data.user_expert import expert_spec
 from factored_reco.exceptions import ConfigError
 from factored_reco.experiments._inputs import fingerprint
-from factored_reco.experiments._tabular_agents import PEERS, agent_seed, cell_tables, nn_variables
+from factored_reco.experiments._tabular_agents import (
+    PEERS,
+    agent_seed,
+    cell_tables,
+    fbrl_class,
+    nn_variables,
+)
 from factored_reco.experiments._tabular_context import check_task, context
 from factored_reco.experiments._tabular_context import stepper as _stepper
 from factored_reco.experiments.config import ExperimentConfig
@@ -84,7 +90,7 @@ from factored_reco.experiments.config import apply_overrides as _apply_overrides
 from factored_reco.experiments.plots import plot_results
 from factored_reco.experiments.rollouts import (
     PolicyTable,
-    episode_keys,
+    episode_keys_of,
     rollout_env_tables,
     rollout_tables,
 )
@@ -447,22 +453,29 @@ def _run_task(config: dict, task: dict) -> list[dict]:
     n = int(task["n_trajectories"])
     E = cfg.episodes
     trials = range(int(task["trial_start"]), int(task["trial_stop"]))
-    tables, starts, tix, keys, cells = [], [], [], [], []
-    for trial in trials:
-        data, st, roll_ss = _cell_inputs(cfg, ctx, n, trial)
-        for name, table in cell_tables(cfg, ctx, data, roll_seed=roll_ss).items():
-            tix.append(np.full(E, len(tables)))
+    inputs = [_cell_inputs(cfg, ctx, n, trial) for trial in trials]
+    # Factored Batch RL on every trial's data at once (fit_many: each fit's numbers)
+    fbrl = [None] * len(inputs)
+    if "factored_batch_rl" in cfg.agents:
+        fbrl = fbrl_class()(model, gamma=cfg.fbrl_gamma, unseen=cfg.fbrl_unseen).fit_many(
+            [data for data, _, _ in inputs]
+        )
+    tables, starts, seeds, cells = [], [], [], []
+    for trial, (data, st, roll_ss), fitted in zip(trials, inputs, fbrl):
+        for name, table in cell_tables(cfg, ctx, data, roll_seed=roll_ss, fbrl=fitted).items():
             tables.append(table)
             starts.append(st)
-            keys.append(episode_keys(agent_seed(roll_ss, name), E))
+            seeds.append(agent_seed(roll_ss, name))
             cells.append((trial, name, len(data), data.n_visited))
+    tix = np.repeat(np.arange(len(tables)), E)
+    keys = episode_keys_of(seeds, E).ravel()  # episode_keys(seed, E) of each, in order
     if dyn is not None:
         out = rollout_tables(
             dyn,
             tables,
             np.concatenate(starts),
-            table_index=np.concatenate(tix),
-            keys=np.concatenate(keys),
+            table_index=tix,
+            keys=keys,
             max_steps=cfg.max_steps,
             failure=failure_outcomes(cfg),
         )
@@ -471,27 +484,38 @@ def _run_task(config: dict, task: dict) -> list[dict]:
             _stepper(cfg.model, cfg.allow_env_module, cfg.max_steps),
             tables,
             np.concatenate(starts),
-            table_index=np.concatenate(tix),
-            keys=np.concatenate(keys),
+            table_index=tix,
+            keys=keys,
             supervisor=expert,
             judge=failure_judge_of(cfg),
         )
+    # every cell's means at once: each row of a (cells, episodes) array is reduced as its
+    # slice alone would be (the same pairwise sums), so the same numbers
+    per = (len(cells), E)
+    req, fails = out.requests.reshape(per), out.failures.reshape(per)
+    metrics = zip(
+        out.returns.reshape(per).mean(axis=1).tolist(),
+        (req > 0).mean(axis=1).tolist(),
+        req.mean(axis=1).tolist(),
+        (fails > 0).mean(axis=1).tolist(),
+        fails.mean(axis=1).tolist(),
+        out.steps.reshape(per).mean(axis=1).tolist(),
+    )
     rows = []
-    for i, (trial, name, n_tr, n_sd) in enumerate(cells):
-        sl = slice(i * E, (i + 1) * E)
-        req = out.requests[sl]
-        fails = out.failures[sl]
+    for (trial, name, n_tr, n_sd), (ret, with_req, n_req, failed, n_fail, steps) in zip(
+        cells, metrics
+    ):
         rows.append(
             {
                 "agent": name,
                 "n_trajectories": n,
                 "trial": trial,
-                "mean_reward": float(out.returns[sl].mean()),
-                "frac_episodes_with_request": float(np.mean(req > 0)),
-                "requests_per_episode": float(req.mean()),
-                "frac_episodes_failed": float(np.mean(fails > 0)),
-                "failures_per_episode": float(fails.mean()),
-                "mean_steps": float(out.steps[sl].mean()),
+                "mean_reward": ret,
+                "frac_episodes_with_request": with_req,
+                "requests_per_episode": n_req,
+                "frac_episodes_failed": failed,
+                "failures_per_episode": n_fail,
+                "mean_steps": steps,
                 "n_transitions": n_tr,
                 "n_states_in_data": n_sd,
                 "episodes": E,
@@ -519,7 +543,7 @@ def run(
     config: TabularConfig,
     out_dir=None,
     n_jobs: int = 1,
-    backend: str = "loky",
+    backend: str = "auto",
     scheduler: str | None = None,
     progress: bool = True,
     replace_config: bool = False,
@@ -557,7 +581,40 @@ def run(
         progress=progress,
         description=f"{config_model(cfg).name} tasks",
         columns=COLUMNS,
+        meanwhile=None if out_dir is None else _output_imports,
+        before_fork=_worker_imports,
     )
+
+
+def _worker_imports() -> None:
+    """What every worker of a tabular run loads (compiled kernels, scipy's LU), loaded once before the fork.
+
+    Loading numba and a cached kernel takes most of a second; in the parent
+    it is paid once for all forked workers. Only kernels that start no
+    thread pool run here, so the fork stays safe.
+    """
+    import scipy.sparse.linalg  # noqa: F401  (Factored Batch RL's policy evaluation)
+
+    from factored_reco.recovery import _jit
+
+    if not _jit.enabled():
+        return
+    for name in ("experiments._rollout_kernel", "baselines._fbrl_kernel"):
+        _jit.kernel(name).warm()
+    bfs = _jit.kernel("recovery._bfs_kernel")
+    goal = np.array([[False], [True]])
+    bfs.small_recovery(
+        np.array([[1, 2]], dtype=np.int32), goal, np.zeros((2, 1), np.int64), np.int8
+    )
+
+
+def _output_imports() -> None:
+    """What :func:`write_outputs` imports (matplotlib, scipy's t quantile), imported ahead."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot  # noqa: F401
+    import scipy.special  # noqa: F401
 
 
 def write_outputs(

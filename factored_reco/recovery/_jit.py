@@ -42,7 +42,14 @@ ENV_DISABLE = "FACTORED_RECO_NO_JIT"
 #: Where the compiled kernels are cached (first choice).
 ENV_CACHE = "FACTORED_RECO_CACHE_DIR"
 #: The modules that hold compiled kernels; their content keys the cache.
-KERNEL_MODULES = ("recovery._jit", "recovery._lanes", "recovery._kernel", "recovery._bfs_kernel")
+KERNEL_MODULES = (
+    "recovery._jit",
+    "recovery._lanes",
+    "recovery._kernel",
+    "recovery._bfs_kernel",
+    "experiments._rollout_kernel",
+    "baselines._fbrl_kernel",
+)
 
 _PACKAGE_DIR = Path(__file__).resolve().parent.parent  # factored_reco/
 _KERNEL_PATHS = {_PACKAGE_DIR / name.replace(".", "/") for name in KERNEL_MODULES}
@@ -59,6 +66,16 @@ def available() -> bool:
 def enabled() -> bool:
     """Whether the compiled kernels are to be used: numba present and not disabled by the environment."""
     return os.environ.get(ENV_DISABLE, "") in ("", "0") and available()
+
+
+def worth(work: float, min_work: float) -> bool:
+    """Whether to run a compiled kernel on ``work`` units: enabled, and numba already loaded or ``work >= min_work``.
+
+    Loading numba and a cached kernel takes most of a second once per
+    process; a small problem is not worth it, unless this process paid it
+    already.
+    """
+    return enabled() and ("numba" in sys.modules or work >= min_work)
 
 
 @functools.lru_cache(maxsize=1)
