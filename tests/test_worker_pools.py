@@ -113,3 +113,18 @@ def test_auto_does_not_fork_once_an_openmp_runtime_is_loaded():
     before, after, chosen, why = out.stdout.split(maxsplit=3)
     assert (before, after, chosen) == ("True", "False", "loky")
     assert "OpenMP runtime" in why and "gomp" in why
+
+
+def _frozen(_):
+    import gc
+
+    return gc.get_freeze_count()
+
+
+def test_forked_workers_leave_the_inherited_heap_to_the_collector_and_the_parent_keeps_its_own():
+    import gc
+
+    assert gc.get_freeze_count() == 0
+    counts = list(run_forked(_frozen, [(i,) for i in range(2)], n_jobs=2))
+    assert min(counts) > 1000  # the modules and tables the workers were forked with
+    assert gc.get_freeze_count() == 0  # the parent's heap is collected as before

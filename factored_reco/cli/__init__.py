@@ -82,6 +82,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     ``SIGTERM`` ends a command as Ctrl-C does (exit 143, ``terminated``):
     temporary files are removed, an experiment's lock file too.
     """
+    try:
+        return _main(argv)
+    finally:
+        if argv is None:  # the program itself (not a call with arguments): it ends now
+            # its last garbage collection need not walk every object it holds
+            # (about 0.4 s after an experiment, with numba and matplotlib loaded);
+            # objects freed by their reference counts still are
+            import gc
+
+            gc.freeze()
+
+
+def _main(argv: Sequence[str] | None) -> int:
     args = build_parser().parse_args(argv)
     _catch_sigterm()
     from factored_reco.exceptions import FactoredRecoError

@@ -26,7 +26,11 @@ on the backend: every task draws its randomness from itself.
 A forked worker ignores ``SIGINT`` (the run's own process handles Ctrl-C and
 stops the workers), exits when the process that started it is gone
 (``SIGKILL`` included), and runs BLAS on ``cpu_count // n_jobs`` threads
-when threadpoolctl is installed (what joblib does for its workers).
+when threadpoolctl is installed (what joblib does for its workers). The
+workers are forked with the heap frozen (``gc.freeze()``, Python's advice
+for forking servers): their garbage collections never walk the objects they
+inherited (the modules, the model, the tables), which would cost time and
+copy the parent's memory pages; the parent unfreezes its own heap at once.
 
 Examples
 --------
@@ -40,6 +44,7 @@ Examples
 
 from __future__ import annotations
 
+import gc
 import os
 import re
 import signal
@@ -180,11 +185,15 @@ def run_forked(fn: Callable, jobs: Sequence[tuple], n_jobs: int) -> Iterator:
         initializer=_forked_worker,
         initargs=(fn, os.getpid(), blas),
     )
+    gc.collect()
+    gc.freeze()  # the workers inherit the objects alive now as frozen: see below
     try:
         pending = {pool.submit(_call, *job) for job in jobs}  # forks the workers
     except BaseException:
         _stop(pool)
         raise
+    finally:
+        gc.unfreeze()  # in this process only
     return _Results(pool, pending)
 
 
