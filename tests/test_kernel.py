@@ -351,3 +351,30 @@ def test_make_recompiles_the_kernels_when_any_kernel_module_changes():
     block = re.search(r"^KERNELS := (.*?)\n(?!\t)", text, re.S | re.M).group(1)
     listed = set(block.replace("\\", " ").split())
     assert listed == {f"factored_reco/{m.replace('.', '/')}.py" for m in _jit.KERNEL_MODULES}
+
+
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")  # the dropped one
+def test_a_signal_while_numba_loads_a_kernel_is_delivered_after_the_load():
+    """SIGTERM (or Ctrl-C) during numba's load of a cached kernel was dropped: llvmlite calls back
+    into Python through ctypes, which prints an exception raised there and goes on, so the
+    terminated command ran to its end and exited 0. The load holds the signals and delivers
+    them after it."""
+    import ctypes
+    import signal
+
+    class Stop(Exception):
+        pass
+
+    def handler(signum, frame):
+        raise Stop()
+
+    callback = ctypes.CFUNCTYPE(None)(lambda: signal.raise_signal(signal.SIGTERM))
+    old = signal.signal(signal.SIGTERM, handler)
+    try:
+        callback()  # the handler's exception is raised inside the callback, and dropped there
+        with pytest.raises(Stop):
+            with _jit.signals_deferred():
+                callback()  # noted, not raised inside
+            pytest.fail("the signal was not delivered after the block")  # pragma: no cover
+    finally:
+        signal.signal(signal.SIGTERM, old)

@@ -334,6 +334,7 @@ def run_tasks(
     log: Callable[[str], None] | None = None,
     meanwhile: Callable[[], object] | None = None,
     before_fork: Callable[[], object] | None = None,
+    before_serial: Callable[[], object] | None = None,
 ) -> list[dict]:
     """Run ``fn`` on every task; returns all rows in task order.
 
@@ -373,6 +374,8 @@ def run_tasks(
         Called in this process right before workers are forked from it: what
         every worker would otherwise load on its own (compiled kernels), loaded
         once.
+    before_serial : callable, optional
+        Called before the tasks when they run in this process (``n_jobs=1``).
     """
     if not isinstance(n_jobs, int) or n_jobs == 0 or n_jobs < -1:
         raise ConfigError(f"n_jobs must be -1 (all cores) or a positive integer; got {n_jobs!r}")
@@ -397,6 +400,7 @@ def run_tasks(
             note,
             meanwhile,
             before_fork,
+            before_serial,
         )
     with folder_lock(out_dir):
         return _run_tasks(
@@ -413,6 +417,7 @@ def run_tasks(
             note,
             meanwhile,
             before_fork,
+            before_serial,
         )
 
 
@@ -515,6 +520,7 @@ def _run_tasks(
     note,
     meanwhile=None,
     before_fork=None,
+    before_serial=None,
 ):
     parts: Path | None = None
     done: dict[str, list[dict]] = {}
@@ -552,6 +558,8 @@ def _run_tasks(
     how = resolve_backend(backend, n_jobs) if todo else "serial"
     lines: dict[str, str] = {}  # CSV lines of the parts, where made ahead
     if how == "serial":
+        if before_serial is not None:
+            before_serial()
         start_bar()
         for k, t in todo:
             done[k] = _run_one(fn, t, part_path(k)) if parts is not None else fn(t)

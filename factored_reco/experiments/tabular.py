@@ -565,6 +565,7 @@ def run(
     """
     cfg = config.validate()  # fails early (and warms the cache) before starting workers
     conf = cfg.to_dict()
+    preload = _worker_imports if _loads_kernels(cfg) else None
     inputs = fingerprint(conf, given=config.to_dict())
     return run_in_folder(
         functools.partial(_run_task, conf),
@@ -582,7 +583,8 @@ def run(
         description=f"{config_model(cfg).name} tasks",
         columns=COLUMNS,
         meanwhile=None if out_dir is None else _output_imports,
-        before_fork=_worker_imports,
+        before_fork=preload,
+        before_serial=preload,
     )
 
 
@@ -590,8 +592,11 @@ def _worker_imports() -> None:
     """What every worker of a tabular run loads (compiled kernels, scipy's LU), loaded once before the fork.
 
     Loading numba and a cached kernel takes most of a second; in the parent
-    it is paid once for all forked workers. Only kernels that start no
-    thread pool run here, so the fork stays safe.
+    it is paid once for all forked workers (and a single-process run pays it
+    here, before its tasks). Only kernels that start no thread pool run
+    here, so the fork stays safe; Ctrl-C and ``SIGTERM`` wait for the load to
+    end (:func:`~factored_reco.recovery._jit.signals_deferred`: a signal
+    during numba's load would otherwise be dropped).
     """
     import scipy.sparse.linalg  # noqa: F401  (Factored Batch RL's policy evaluation)
 
@@ -599,13 +604,22 @@ def _worker_imports() -> None:
 
     if not _jit.enabled():
         return
-    for name in ("experiments._rollout_kernel", "baselines._fbrl_kernel"):
-        _jit.kernel(name).warm()
-    bfs = _jit.kernel("recovery._bfs_kernel")
-    goal = np.array([[False], [True]])
-    bfs.small_recovery(
-        np.array([[1, 2]], dtype=np.int32), goal, np.zeros((2, 1), np.int64), np.int8
-    )
+    with _jit.signals_deferred():
+        for name in ("experiments._rollout_kernel", "baselines._fbrl_kernel"):
+            _jit.kernel(name).warm()
+        bfs = _jit.kernel("recovery._bfs_kernel")
+        goal = np.array([[False], [True]])
+        tiny = np.array([[1, 2]], dtype=np.int32)
+        bfs.small_recovery(tiny, goal, np.zeros((2, 1), np.int64), np.int8)
+
+
+def _loads_kernels(cfg: TabularConfig) -> bool:
+    """Whether a task's rollouts will run compiled (then the kernels are loaded before the tasks)."""
+    from factored_reco.experiments.rollouts import _worth_compiling
+
+    dyn = _context(cfg.model, cfg.allow_env_module, cfg.expert)[1]
+    per_task = min(cfg.trials, cfg.trials_per_task) * len(cfg.agents) * cfg.episodes
+    return dyn is not None and _worth_compiling(per_task, cfg.max_steps)
 
 
 def _output_imports() -> None:

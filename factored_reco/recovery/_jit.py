@@ -219,9 +219,55 @@ def kernel(name: str):
     process forked after a parallel kernel ran is terminated as soon as it
     runs one itself (multiprocessing's default start method on Linux). The
     workqueue pool is not re-entrant; :data:`LOCK` serializes the calls.
+    The first import holds Ctrl-C and ``SIGTERM`` (:func:`signals_deferred`).
     """
-    _fork_safe_threads()
-    return importlib.import_module(f"factored_reco.{name}")
+    module = sys.modules.get(f"factored_reco.{name}")
+    if module is not None:
+        return module
+    with signals_deferred():
+        _fork_safe_threads()
+        return importlib.import_module(f"factored_reco.{name}")
+
+
+@contextlib.contextmanager
+def signals_deferred():
+    """Hold ``SIGINT`` and ``SIGTERM`` while numba loads or compiles; deliver them after.
+
+    numba loads a kernel through callbacks that llvmlite calls from C
+    (ctypes): an exception raised there by a signal handler (Ctrl-C's
+    ``KeyboardInterrupt``, the command line's ``SIGTERM``) is printed and
+    dropped, and the interrupted command would run on to its end. Inside
+    this block the signals are only noted; on exit the handlers are put
+    back and each noted signal is raised again, in ordinary code. Outside
+    the main thread (where handlers cannot be set) it does nothing.
+
+    Examples
+    --------
+    >>> import signal
+    >>> caught = []
+    >>> old = signal.signal(signal.SIGTERM, lambda s, f: caught.append("now"))
+    >>> with signals_deferred():
+    ...     signal.raise_signal(signal.SIGTERM)
+    ...     caught.append("inside")
+    >>> caught
+    ['inside', 'now']
+    >>> _ = signal.signal(signal.SIGTERM, old)
+    """
+    import signal
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    noted: list[int] = []
+    held = (signal.SIGINT, signal.SIGTERM)
+    old = {sig: signal.signal(sig, lambda s, f: noted.append(s)) for sig in held}
+    try:
+        yield
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+        for sig in dict.fromkeys(noted):
+            signal.raise_signal(sig)
 
 
 @functools.lru_cache(maxsize=1)
