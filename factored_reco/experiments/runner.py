@@ -385,40 +385,12 @@ def run_tasks(
     if len(set(keys)) != len(keys):
         raise ConfigError("run_tasks: two tasks are identical; every task must be distinct")
     note = _notify(log, progress)
+    args = (n_jobs, backend, scheduler, progress, description, columns, note)
+    hooks = (meanwhile, before_fork, before_serial)
     if out_dir is None:
-        return _run_tasks(
-            fn,
-            tasks,
-            keys,
-            None,
-            n_jobs,
-            backend,
-            scheduler,
-            progress,
-            description,
-            columns,
-            note,
-            meanwhile,
-            before_fork,
-            before_serial,
-        )
+        return _run_tasks(fn, tasks, keys, None, *args, *hooks)
     with folder_lock(out_dir):
-        return _run_tasks(
-            fn,
-            tasks,
-            keys,
-            Path(out_dir),
-            n_jobs,
-            backend,
-            scheduler,
-            progress,
-            description,
-            columns,
-            note,
-            meanwhile,
-            before_fork,
-            before_serial,
-        )
+        return _run_tasks(fn, tasks, keys, Path(out_dir), *args, *hooks)
 
 
 def trial_tasks(
