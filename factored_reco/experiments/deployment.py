@@ -408,7 +408,7 @@ def run(
     config: DeploymentConfig,
     out_dir=None,
     n_jobs: int = 1,
-    backend: str = "loky",
+    backend: str = "auto",
     scheduler: str | None = None,
     progress: bool = True,
     command: str | None = None,
