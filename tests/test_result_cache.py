@@ -291,10 +291,12 @@ def test_no_lock_file_is_left_after_a_run(tmp_path):
 def test_no_lock_file_outlives_an_interrupted_run(tmp_path, sig, code, word):
     out = tmp_path / "out"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "factored_reco", "experiment", "taxi", "--trials", "2000"]
+        [sys.executable, "-m", "factored_reco", "experiment", "taxi", "--trials", "400"]
         + ["--episodes", "100", "--no-progress", "--out", str(out)],
         cwd=ROOT,
-        env=ENV,
+        # the lock's clean-up on the numpy path; a signal during numba's work is
+        # tests/test_kernel.py's (its load holds signals; docs/scaling.md)
+        env=dict(ENV, FACTORED_RECO_NO_JIT="1"),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -306,14 +308,7 @@ def test_no_lock_file_outlives_an_interrupted_run(tmp_path, sig, code, word):
         time.sleep(0.05)
     time.sleep(0.5)
     proc.send_signal(sig)
-    try:
-        _, err = proc.communicate(timeout=15)
-    except subprocess.TimeoutExpired:
-        # a signal that lands while numba compiles a kernel's new specialization (a fresh
-        # cache) can still be lost inside llvmlite's callbacks (docs/scaling.md); a second
-        # one, as a user would press Ctrl-C again, must end the run as the first would have
-        proc.send_signal(sig)
-        _, err = proc.communicate(timeout=120)
+    _, err = proc.communicate(timeout=120)
     assert proc.returncode == code, err
     assert err.strip().endswith(f"factored-reco experiment: {word}")
     assert "Traceback" not in err
