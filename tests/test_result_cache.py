@@ -294,9 +294,10 @@ def test_no_lock_file_outlives_an_interrupted_run(tmp_path, sig, code, word):
         [sys.executable, "-m", "factored_reco", "experiment", "taxi", "--trials", "400"]
         + ["--episodes", "100", "--no-progress", "--out", str(out)],
         cwd=ROOT,
-        # the lock's clean-up on the numpy path; a signal during numba's work is
-        # tests/test_kernel.py's (its load holds signals; docs/scaling.md)
-        env=dict(ENV, FACTORED_RECO_NO_JIT="1"),
+        env=ENV,
+        # a shell's background job inherits Ctrl-C ignored, and Python then keeps it ignored:
+        # the run must see Ctrl-C as a user's foreground command does
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
