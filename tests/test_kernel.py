@@ -378,3 +378,40 @@ def test_a_signal_while_numba_loads_a_kernel_is_delivered_after_the_load():
             pytest.fail("the signal was not delivered after the block")  # pragma: no cover
     finally:
         signal.signal(signal.SIGTERM, old)
+
+
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
+@pytest.mark.parametrize("name", _jit.KERNEL_MODULES[2:])
+def test_every_kernel_call_holds_signals_until_it_returns(name, monkeypatch):
+    """A kernel's first call with a new signature makes numba load (or compile) it through
+    callbacks from C; Ctrl-C there became a ``SystemError`` traceback (seen as exit 1 instead of
+    130 on an interrupted experiment). Every function reached through ``_jit.kernel`` runs with
+    the signals held and gets them the moment it returns."""
+    import ctypes
+    import signal
+
+    class Stop(Exception):
+        pass
+
+    def handler(signum, frame):
+        raise Stop()
+
+    kernels = _jit.kernel(name)
+    module = sys.modules[f"factored_reco.{name}"]
+    assert kernels.warm.__wrapped__ is module.warm
+    callback = ctypes.CFUNCTYPE(None)(lambda: signal.raise_signal(signal.SIGTERM))
+    trace = []
+
+    def loads():  # stands for numba's load: a C callback that runs the signal's handler
+        callback()
+        trace.append("returned")
+
+    monkeypatch.setattr(kernels, "_probe", loads, raising=False)
+    assert module._probe is loads  # written through to the module
+    old = signal.signal(signal.SIGTERM, handler)
+    try:
+        with pytest.raises(Stop):
+            kernels._probe()
+        assert trace == ["returned"]  # the call ran to its end; the signal came after it
+    finally:
+        signal.signal(signal.SIGTERM, old)

@@ -212,21 +212,94 @@ def compiling():
 
 
 def kernel(name: str):
-    """The kernel module ``factored_reco.<name>``, imported (with numba) on first use.
+    """The kernel module ``factored_reco.<name>``, imported (with numba) on first use, its calls guarded.
 
     Unless ``NUMBA_THREADING_LAYER`` says otherwise, numba is asked for a
     fork-safe thread pool (here its ``workqueue`` layer): with GNU OpenMP, a
     process forked after a parallel kernel ran is terminated as soon as it
     runs one itself (multiprocessing's default start method on Linux). The
     workqueue pool is not re-entrant; :data:`LOCK` serializes the calls.
-    The first import holds Ctrl-C and ``SIGTERM`` (:func:`signals_deferred`).
+
+    The module comes wrapped (:class:`GuardedKernels`): the import and every
+    call of a function reached through it hold Ctrl-C and ``SIGTERM``
+    (:func:`signals_deferred`), since any call may make numba load or
+    compile a specialization it has not seen in this process.
     """
+    guarded = _GUARDED.get(name)
+    if guarded is not None:
+        return guarded
     module = sys.modules.get(f"factored_reco.{name}")
-    if module is not None:
-        return module
-    with signals_deferred():
-        _fork_safe_threads()
-        return importlib.import_module(f"factored_reco.{name}")
+    if module is None:
+        with signals_deferred():
+            _fork_safe_threads()
+            module = importlib.import_module(f"factored_reco.{name}")
+    return _GUARDED.setdefault(name, GuardedKernels(module))
+
+
+class GuardedKernels:
+    """A kernel module whose functions run with Ctrl-C and ``SIGTERM`` held until they return.
+
+    A call of a compiled function can make numba load a specialization from
+    its cache, or compile one, through callbacks from C in which a signal's
+    exception is dropped or turned into a ``SystemError``; and compiled
+    code never sees a signal until it returns anyway. So every function
+    reached through this wrapper runs inside :func:`signals_deferred`, and a
+    Ctrl-C during it is delivered, as an ordinary ``KeyboardInterrupt``, the
+    moment it returns. Other attributes (constants, arrays) read and write
+    through to the module.
+
+    Examples
+    --------
+    >>> import types
+    >>> mod = types.ModuleType("demo")
+    >>> mod.double = lambda x: 2 * x
+    >>> mod.SIZE = 3
+    >>> g = GuardedKernels(mod)
+    >>> g.double(g.SIZE), g.double.__wrapped__ is mod.double
+    (6, True)
+    >>> g.SIZE = 4
+    >>> mod.SIZE
+    4
+    """
+
+    __slots__ = ("_module", "_calls")
+
+    def __init__(self, module) -> None:
+        object.__setattr__(self, "_module", module)
+        object.__setattr__(self, "_calls", {})
+
+    def __getattr__(self, name: str):
+        value = getattr(self._module, name)
+        if not callable(value) or isinstance(value, type):
+            return value
+        call = self._calls.get(name)
+        if call is None or call.__wrapped__ is not value:
+            call = self._calls[name] = _held(value)
+        return call
+
+    def __setattr__(self, name: str, value) -> None:
+        setattr(self._module, name, value)
+
+    def __delattr__(self, name: str) -> None:
+        delattr(self._module, name)
+
+    def __repr__(self) -> str:
+        return f"<guarded kernels of {self._module.__name__}>"
+
+
+def _held(fn):
+    """``fn`` run inside :func:`signals_deferred`."""
+
+    @functools.wraps(fn, updated=())  # not a Dispatcher's __dict__
+    def call(*args, **kwargs):
+        with signals_deferred():
+            return fn(*args, **kwargs)
+
+    return call
+
+
+#: kernel name -> its :class:`GuardedKernels`
+_GUARDED: dict = {}
 
 
 @contextlib.contextmanager
