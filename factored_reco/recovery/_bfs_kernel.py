@@ -7,10 +7,15 @@ there (:mod:`factored_reco.recovery._jit`); the same results as the numpy engine
 :mod:`factored_reco._bfs`, bit for bit. Imported only on that path.
 
 The contexts are independent searches over one graph, 64 to a ``uint64``
-word; the words are searched in parallel (numba ``prange``). A level pulls,
-for every row next to the frontier, the frontier bits of its successors in
-slot order (the expert's preference order for a deterministic recovery
-MDP); the first slot that delivers a bit is that pair's recorded action.
+word; the words are searched in parallel (numba ``prange``). A level pushes
+each frontier row's new bits to its predecessors (a predecessor keeps those
+it has not reached), then resolves each predecessor that gained bits by
+reading its successors' frontier bits in slot order (the expert's
+preference order for a deterministic recovery MDP): the first slot that
+delivers a bit is that pair's recorded action. (Pulling instead, every row
+next to the frontier scanning all its successors whether or not it gains a
+bit, took 1.2-1.3x the time at 10^7 states: 0.28 s against 0.21 s on the
+grid taxi's ``{y, x, passenger}`` with covering data.)
 Distances and actions are written into the full ``(n, m)`` arrays as the
 bits arrive, so nothing is decoded afterwards.
 """
@@ -79,35 +84,39 @@ def _search_word(
     while n_rows:
         level += 1
         n_next = 0
+        # push: each frontier row offers its new bits to its predecessors; a predecessor
+        # keeps the ones it has not reached (bits arriving at this level)
         for t in range(n_rows):
             u = rows[t]
+            f = front[u]
             for q in range(pred_ptr[u], pred_ptr[u + 1]):
                 p = pred_j[q]
-                if seen[p] == level:
-                    continue
-                seen[p] = level
-                free = ~reached[p]
-                if width < 64:
-                    free &= (_ONE << np.uint64(width)) - _ONE
-                if free == 0:
-                    continue
-                new = np.uint64(0)
-                for k in range(succ_ptr[p], succ_ptr[p + 1]):
-                    g = front[succ_j[k]] & free
-                    if g:
-                        free ^= g
-                        new |= g
-                        while g:
-                            c = _low_bit(g)
-                            g &= g - _ONE
-                            distance[p, c0 + c] = level
-                            if record:
-                                policy[p, c0 + c] = slot_act[k]
-                if new:
-                    reached[p] |= new
-                    new_front[p] = new
-                    next_rows[n_next] = p
-                    n_next += 1
+                g = f & ~reached[p]
+                if g:
+                    if seen[p] != level:
+                        seen[p] = level
+                        new_front[p] = g
+                        next_rows[n_next] = p
+                        n_next += 1
+                    else:
+                        new_front[p] |= g
+        # resolve: each bit's action is the first slot (preference order) that delivers it
+        for t in range(n_next):
+            p = next_rows[t]
+            free = new_front[p]
+            reached[p] |= free
+            for k in range(succ_ptr[p], succ_ptr[p + 1]):
+                g = front[succ_j[k]] & free
+                if g:
+                    free ^= g
+                    while g:
+                        c = _low_bit(g)
+                        g &= g - _ONE
+                        distance[p, c0 + c] = level
+                        if record:
+                            policy[p, c0 + c] = slot_act[k]
+                    if free == 0:
+                        break
         for t in range(n_rows):
             front[rows[t]] = 0
         for t in range(n_next):
@@ -322,11 +331,17 @@ def small_recovery(succ, goal, priority, policy_dtype):
 
 
 def warm() -> None:
-    """Compile (or load) the search for its common types: int16 distances, int8 or no policies."""
+    """Compile (or load) the search for its common types: int16 or int32 distances, int8 or no policies.
+
+    The distances are int32 from 32765 abstract states on (the most levels a
+    search may need), so both are common; int32 policies (127 actions or
+    more) compile on first use.
+    """
     args = (np.array([0, 1, 1]), np.array([1], np.int32), np.array([0], np.int8))
     goal = np.array([[False], [True]])
-    reverse_bfs(*args, goal, np.int16, np.int8)
-    reverse_bfs(*args, goal, np.int16, None)
+    for distance_dtype in (np.int16, np.int32):
+        reverse_bfs(*args, goal, distance_dtype, np.int8)
+        reverse_bfs(*args, goal, distance_dtype, None)
     with compiling():
         deterministic_slots(np.array([[1, 2]], dtype=np.int32), np.zeros((2, 1), dtype=np.int64))
     for dtype in (np.int8, np.int32):
