@@ -736,6 +736,7 @@ def main(argv=None) -> int:
 def report(rows, dyn_lines, unpatched, total, maxrss, args, loads, bandwidth, pipe_lines) -> str:
     import mdptoolbox  # noqa: F401 - version probe
 
+    targets = target_lines(rows)
     cpu = platform.processor() or platform.machine()
     try:
         with open("/proc/cpuinfo") as fh:
@@ -779,21 +780,27 @@ def report(rows, dyn_lines, unpatched, total, maxrss, args, loads, bandwidth, pi
         "",
         "## Targets",
         "",
-        *target_lines(rows),
+        *targets,
         "",
-        "Why a missed target is missed (measured, [docs/scaling.md](../docs/scaling.md)): the "
-        "stochastic solver's sweep count is set by the slowest mode of the optimal policy's "
-        "transition matrix in each context (eigenvalues 0.80-0.88 of `gamma P_pi` on trap regions of "
-        "30-70 abstract states), not by propagation, and each sweep is within a small factor of its "
-        "bandwidth floor (table below); Gauss-Seidel orders, policy iteration, exact evaluation by "
-        "SuperLU, macro actions, over-relaxation, Aitken, Anderson acceleration (per context, "
-        "safeguarded, type II; periodic), float32 sweeps were each measured against it and none is "
-        'faster on every cell (docs/scaling.md, "Why the sweep count stays in the hundreds"). The '
-        "deterministic rows are one bit-parallel reverse BFS with one level per recovery step (hundreds "
-        "at 10^7-10^8); their time is mostly that level loop (at 10^8, {y, x}, medium: 187 levels, "
-        "5.3-5.6 s; decoding the bit planes into distances and policy about 1 s; docs/scaling.md, "
-        '"Results on this machine kind").',
-        "",
+        *(
+            [
+                "Why a missed target is missed (measured, [docs/scaling.md](../docs/scaling.md)): the "
+                "stochastic solver's sweep count is set by the slowest mode of the optimal policy's "
+                "transition matrix in each context (eigenvalues 0.80-0.88 of `gamma P_pi` on trap regions of "
+                "30-70 abstract states), not by propagation, and each sweep is within a small factor of its "
+                "bandwidth floor (table below); Gauss-Seidel orders, policy iteration, exact evaluation by "
+                "SuperLU, macro actions, over-relaxation, Aitken, Anderson acceleration (per context, "
+                "safeguarded, type II; periodic), float32 sweeps were each measured against it and none is "
+                'faster on every cell (docs/scaling.md, "Why the sweep count stays in the hundreds"). The '
+                "deterministic rows are one bit-parallel reverse BFS with one level per recovery step (hundreds "
+                "at 10^7-10^8); their time is mostly that level loop (at 10^8, {y, x}, medium: 187 levels, "
+                "5.3-5.6 s; decoding the bit planes into distances and policy about 1 s; docs/scaling.md, "
+                '"Results on this machine kind").',
+                "",
+            ]
+            if any("missed" in line for line in targets)
+            else []
+        ),
         "## The paper-scale taxi experiment",
         "",
         "`make bench` runs `benchmarks/bench_taxi.py` after this benchmark and keeps its output in "

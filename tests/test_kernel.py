@@ -275,6 +275,22 @@ def test_compiled_bfs_equals_the_numpy_bfs(seed):
 
 
 @needs_numba
+@pytest.mark.parametrize("m", [3, 100])
+def test_compiled_bfs_equals_the_numpy_bfs_with_words_split_across_threads(m):
+    """Large enough for one thread per core: the contexts split into words of fewer than 64
+    (``per_word = ceil(m / threads)``), and over 32765 rows, so the distances start as int32."""
+    rng = np.random.default_rng(m)
+    n, A = 40_000, 4
+    mats, goal, priority = random_deterministic(rng, n, m, A)
+    goal = rng.random((n, m)) < 0.002
+    dn, pn = _deterministic_recovery(mats, goal, priority, np.int8, engine="numpy")
+    dc, pc = _deterministic_recovery(mats, goal, priority, np.int8, engine="compiled")
+    assert dc.dtype == dn.dtype and pc.dtype == pn.dtype
+    np.testing.assert_array_equal(dc, dn)
+    np.testing.assert_array_equal(pc, pn)
+
+
+@needs_numba
 def test_compiled_bfs_records_the_most_preferred_closer_action():
     """Actions 0 and 1 both lead one step closer: the expert's preference decides, per row."""
     P = sp.csr_matrix(([1.0, 1.0], ([0, 1], [1, 1])), shape=(2, 2))
