@@ -235,12 +235,16 @@ def main(argv=None) -> int:
             f"  run {i + 1}: {r['wall']:6.2f} s wall, {r['cpu']:6.2f} CPU-s (command and workers), "
             f"load {r['load']:.2f} before"
         )
-    loaded = best["load"] > QUIET
+    # the one-minute load average before the first run; it still counts whatever ran in the
+    # minute before (under make bench, the other benchmarks), and later runs' readings count
+    # the earlier runs themselves
+    loaded = runs[0]["load"] > QUIET
     print(
         f"best: {best['wall']:.2f} s wall, {best['cpu']:.2f} CPU-s; target <= {TARGET:g} s wall "
         f"on 2 cores: {'met' if best['wall'] <= TARGET else 'NOT met'}"
         + (
-            f" (measured under load {best['load']:.2f}: other processes shared the cores)"
+            f" (load average {runs[0]['load']:.2f} before the first run: it counts the minute "
+            "before, e.g. the benchmarks make bench ran just before, and any other process)"
             if loaded
             else ""
         )
