@@ -47,7 +47,7 @@ import scipy.sparse as sp
 from numba import prange
 
 from factored_reco.recovery._jit import LOCK, compiling, njit, threads
-from factored_reco.recovery._lanes import CHUNK, WIDTHS, row_backup8, row_backup16
+from factored_reco.recovery._lanes import CHUNK, WIDTHS, settle8, settle16
 
 #: ties in the greedy policy, as in :func:`factored_reco.solvers._greedy`
 TIE_TOL = 1e-12
@@ -139,46 +139,12 @@ def layout(mats: list, gamma: float, perm=None) -> tuple:
 
 
 @njit
-def _backup(lanes, s, vb, seg_ptr, seg_chunk, cj, cw, quiet):
-    """The row backup of the block's width."""
+def _settle_lanes(lanes, vb, order, later, live, dirty, lay, quiet, full, budget, count):
+    """The settling sweeps of the block's width (:func:`~factored_reco.recovery._lanes.settle16`
+    or ``settle8``), chosen once per call; returns the sweeps done."""
     if lanes == 16:
-        return row_backup16(s, vb, seg_ptr, seg_chunk, cj, cw, quiet)
-    return row_backup8(s, vb, seg_ptr, seg_chunk, cj, cw, quiet)
-
-
-@njit
-def _settle(lanes, vb, order, later, live, dirty, lay, quiet, full, budget, count):
-    """Gauss-Seidel sweeps (a first full one in ``order`` if ``full``), at most ``budget``; returns sweeps done.
-
-    Later sweeps visit the dirty rows in the order ``later``. ``count[0]``
-    accumulates the row backups done.
-    """
-    seg_ptr, seg_chunk, cj, cw, pred_ptr, pred_j, _, _, _ = lay
-    done = 0
-    if full and budget > 0:
-        count[0] += len(order)
-        for t in range(len(order)):
-            s = order[t]
-            dirty[s] = 0
-            if _backup(lanes, s, vb, seg_ptr, seg_chunk, cj, cw, quiet):
-                for q in range(pred_ptr[s], pred_ptr[s + 1]):
-                    dirty[pred_j[q]] = live[pred_j[q]]
-        done = 1
-    while done < budget:
-        active = False
-        for t in range(len(later)):
-            s = later[t]
-            if dirty[s]:
-                dirty[s] = 0
-                active = True
-                count[0] += 1
-                if _backup(lanes, s, vb, seg_ptr, seg_chunk, cj, cw, quiet):
-                    for q in range(pred_ptr[s], pred_ptr[s + 1]):
-                        dirty[pred_j[q]] = live[pred_j[q]]
-        if not active:
-            break
-        done += 1
-    return done
+        return settle16(vb, order, later, live, dirty, lay, quiet, full, budget, count)
+    return settle8(vb, order, later, live, dirty, lay, quiet, full, budget, count)
 
 
 @njit
@@ -291,7 +257,9 @@ def _solve_blocks(
         later = rows  # later sweeps in index order: fewer cache misses, though more backups
         dirty = np.zeros(n, dtype=np.uint8)
         count = np.zeros(1, dtype=np.int64)
-        sweeps = _settle(lanes, vb, order, later, live, dirty, lay, quiet, True, max_iter, count)
+        sweeps = _settle_lanes(
+            lanes, vb, order, later, live, dirty, lay, quiet, True, max_iter, count
+        )
         res = vb
         residual = 0.0 if len(order) == 0 else np.inf
         certified = len(order) == 0
@@ -309,7 +277,7 @@ def _solve_blocks(
             vb[:] = out  # settle again from T V (a lower bound above V)
             for t in range(len(order)):
                 dirty[order[t]] = 1
-            sweeps += _settle(
+            sweeps += _settle_lanes(
                 lanes,
                 vb,
                 order,
