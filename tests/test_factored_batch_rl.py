@@ -451,7 +451,8 @@ def test_continuous_model_is_refused():
         FactoredBatchRL(model)
 
 
-def test_refuses_ground_tables_that_do_not_fit():
+def four_variables_of_ten():
+    """A model of 10**4 states and 2 actions (too large for dense prior rows), one transition."""
     names = [f"v{i}" for i in range(4)]
     model = FactoredModel.from_dict(
         {
@@ -460,7 +461,11 @@ def test_refuses_ground_tables_that_do_not_fit():
             "dbn": {"default": {n: [n] for n in names}},
         }
     )
-    data = Dataset(model, [[0, 0, 0, 0]], [0], [[1, 1, 1, 1]], rewards=[1.0])
+    return model, Dataset(model, [[0, 0, 0, 0]], [0], [[1, 1, 1, 1]], rewards=[1.0])
+
+
+def test_refuses_ground_tables_that_do_not_fit():
+    model, data = four_variables_of_ten()
     # pessimistic: only the seen rows are built
     assert FactoredBatchRL(model).fit(data).transitions_[0].nnz == 1
     # prior: 10**4 dense rows per action = 2 * 10**8 entries
@@ -552,15 +557,7 @@ def test_fitting_many_data_sets_at_once_is_fitting_each(name, unseen):
 
 
 def test_fitting_many_refuses_what_one_fit_refuses():
-    names = [f"v{i}" for i in range(4)]
-    model = FactoredModel.from_dict(
-        {
-            "variables": {n: {"size": 10} for n in names},
-            "actions": {"names": ["a", "b"]},
-            "dbn": {"default": {n: [n] for n in names}},
-        }
-    )
-    data = Dataset(model, [[0, 0, 0, 0]], [0], [[1, 1, 1, 1]], rewards=[1.0])
+    model, data = four_variables_of_ten()
     assert len(FactoredBatchRL(model).fit_many([data, data])) == 2
     with pytest.raises(ConfigError, match=r"2e\+08 entries for 10000 states and 2 actions"):
         FactoredBatchRL(model, unseen="prior").fit_many([data, data])

@@ -17,21 +17,15 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from factored_reco.baselines._fbrl_structure import _normalize, _structure
+from factored_reco.baselines._fbrl_structure import _cpd_views, _normalize, _structure
 from factored_reco.exceptions import ConfigError
 
 __all__ = ["fit_batch"]
 
 
 def _copy(template):
-    return type(template)(
-        template.model,
-        gamma=template.gamma,
-        unseen=template.unseen,
-        prior=template.prior,
-        estimator=template.estimator,
-        tol=template.tol,
-    )
+    """An unfitted learner with ``template``'s parameters."""
+    return type(template)(**template.get_params())
 
 
 def fit_batch(template, datasets: list, max_entries: float) -> list:
@@ -66,13 +60,7 @@ def fit_batch(template, datasets: list, max_entries: float) -> list:
     for b, (f, d) in enumerate(zip(fitted, datasets)):
         f._tables = [t[b] for t in tables]
         f._var_totals = [t[b] for t in totals]
-        f.cpds_ = {
-            aname: {
-                var.name: f._tables[v][st.offsets[v][a] : st.offsets[v][a + 1]]
-                for v, var in enumerate(model.variables)
-            }
-            for a, aname in enumerate(model.actions)
-        }
+        f.cpds_ = _cpd_views(model, st, f._tables)
         f._fit_ends(d, st)
     _build_tables(fitted, st, max_entries)
     for f in fitted:

@@ -107,6 +107,17 @@ def _count(actions, configs, values, n_actions: int, n_configs: int, n_values: i
     return counts.reshape(n_actions, n_configs, n_values), totals.reshape(n_actions, n_configs)
 
 
+def _cpd_views(model, st: _Structure, tables: list) -> dict:
+    """``cpds_[action][variable]``: views of each variable's stacked table (all actions' rows)."""
+    return {
+        aname: {
+            var.name: tables[v][st.offsets[v][a] : st.offsets[v][a + 1]]
+            for v, var in enumerate(model.variables)
+        }
+        for a, aname in enumerate(model.actions)
+    }
+
+
 def _normalize(counts: np.ndarray, prior: float, totals: np.ndarray | None = None) -> np.ndarray:
     """Rows of ``counts + prior`` divided by their sums; an all-zero row becomes uniform.
 

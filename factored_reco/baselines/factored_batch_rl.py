@@ -52,7 +52,13 @@ import scipy.sparse as sp
 
 from factored_reco._validation import PLANNING_DISCOUNT, _is_number, as_states
 from factored_reco.base import BasePolicy
-from factored_reco.baselines._fbrl_structure import _count, _normalize, _Structure, _structure
+from factored_reco.baselines._fbrl_structure import (
+    _count,
+    _cpd_views,
+    _normalize,
+    _Structure,
+    _structure,
+)
 from factored_reco.baselines._pgmpy_tables import _fresh, _pgmpy_table, _tabular_cpd
 from factored_reco.data.dataset import Dataset
 from factored_reco.exceptions import ConfigError, DatasetError, ParameterError
@@ -322,23 +328,18 @@ class FactoredBatchRL(BasePolicy):
         sid = data.state_ids  # a row's parent configurations: the structure's, of its state
         prior = self.prior if self.unseen == "prior" else 0.0
         # every variable's CPDs of all actions in one stacked table (cpds_ holds views of it)
-        cpds = {a: {} for a in model.actions}
         tables, totals = [], []
         for v, var in enumerate(model.variables):
-            off = st.offsets[v]
             # each row's place in the stacked table: its action's block, the configuration
             # of its state in the parent set of that action
             row = st.rows[v][acts, sid]
-            n_rows = int(off[-1])
+            n_rows = int(st.offsets[v][-1])
             counts = np.bincount(row * var.size + N[:, v], minlength=n_rows * var.size)
             counts = counts.reshape(n_rows, var.size)
             total = np.bincount(row, minlength=n_rows)  # the rows' sums, by counting
-            probs = _normalize(counts, prior, total)
-            for a, aname in enumerate(model.actions):
-                cpds[aname][var.name] = probs[off[a] : off[a + 1]]
-            tables.append(probs)
+            tables.append(_normalize(counts, prior, total))
             totals.append(total)
-        self.cpds_ = cpds
+        self.cpds_ = _cpd_views(model, st, tables)
         self._tables, self._var_totals = tables, totals
         self._fit_ends(data, st)
 

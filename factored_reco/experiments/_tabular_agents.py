@@ -176,12 +176,10 @@ def safe_solutions(cfg, model, data, solutions) -> list:
 
     The configured abstractions that :func:`~factored_reco.consistency.check_abstractions`
     calls safe on this data, coarsest first, with the ``solutions`` already
-    solved (those of Dynamic RECO over the same abstractions, or a
-    :class:`~factored_reco.agents.reco.RecoAgent` holding them); when none is
+    solved (those of Dynamic RECO over the same abstractions); when none is
     safe, the full state (every variable), which recovers nothing: imitation
     with requests.
     """
-    solutions = getattr(solutions, "solutions_", solutions)
     given = {tuple(s.mdp.variables): s for s in solutions}
     ordered = [given[tuple(model.abstraction(a))] for a in cfg.abstractions]
     # the check's verdicts (the short way where the data allow it: the same verdicts)

@@ -594,9 +594,8 @@ def _worker_imports() -> None:
     Loading numba and a cached kernel takes most of a second; in the parent
     it is paid once for all forked workers (and a single-process run pays it
     here, before its tasks). Only kernels that start no thread pool run
-    here, so the fork stays safe; Ctrl-C and ``SIGTERM`` wait for the load to
-    end (:func:`~factored_reco.recovery._jit.signals_deferred`: a signal
-    during numba's load would otherwise be dropped).
+    here, so the fork stays safe. (Ctrl-C and ``SIGTERM`` wait for each load
+    to end, as for every kernel call: :func:`~factored_reco.recovery._jit.kernel`.)
     """
     import scipy.sparse.linalg  # noqa: F401  (Factored Batch RL's policy evaluation)
 
@@ -604,13 +603,9 @@ def _worker_imports() -> None:
 
     if not _jit.enabled():
         return
-    with _jit.signals_deferred():
-        for name in ("experiments._rollout_kernel", "baselines._fbrl_kernel"):
-            _jit.kernel(name).warm()
-        bfs = _jit.kernel("recovery._bfs_kernel")
-        goal = np.array([[False], [True]])
-        tiny = np.array([[1, 2]], dtype=np.int32)
-        bfs.small_recovery(tiny, goal, np.zeros((2, 1), np.int64), np.int8)
+    for name in ("experiments._rollout_kernel", "baselines._fbrl_kernel"):
+        _jit.kernel(name).warm()
+    _jit.kernel("recovery._bfs_kernel").warm_small()
 
 
 def _loads_kernels(cfg: TabularConfig) -> bool:

@@ -344,8 +344,14 @@ def warm() -> None:
         reverse_bfs(*args, goal, distance_dtype, None)
     with compiling():
         deterministic_slots(np.array([[1, 2]], dtype=np.int32), np.zeros((2, 1), dtype=np.int64))
-    for dtype in (np.int8, np.int32):
+    warm_small((np.int8, np.int32))
+
+
+def warm_small(policy_dtypes=(np.int8,)) -> None:
+    """Compile (or load) :func:`small_recovery` alone (it starts no thread pool: safe before a fork)."""
+    goal = np.array([[False], [True]])
+    for dtype in policy_dtypes:
         small_recovery(np.array([[1, 2]], dtype=np.int32), goal, np.zeros((2, 1), np.int64), dtype)
 
 
-__all__ = ["reverse_bfs", "deterministic_slots", "small_recovery", "warm", "LOCK"]
+__all__ = ["reverse_bfs", "deterministic_slots", "small_recovery", "warm", "warm_small", "LOCK"]

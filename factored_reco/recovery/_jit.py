@@ -75,7 +75,12 @@ def worth(work: float, min_work: float) -> bool:
     process; a small problem is not worth it, unless this process paid it
     already.
     """
-    return enabled() and ("numba" in sys.modules or work >= min_work)
+    return loaded() or (enabled() and work >= min_work)
+
+
+def loaded() -> bool:
+    """Whether the kernels are enabled and this process has loaded numba already (a kernel is then nearly free)."""
+    return enabled() and "numba" in sys.modules
 
 
 @functools.lru_cache(maxsize=1)

@@ -111,7 +111,7 @@ def _deterministic_recovery(
     if succ is None:
         succ = _deterministic_successors(transitions, n)
     if engine == "auto" and n * n * m * len(succ) <= DENSE_MAX_WORK:
-        if _jit.worth(0.0, float("inf")):  # numba already loaded: the same search, compiled
+        if _jit.loaded():  # the same search, compiled, where numba is loaded anyway
             bfs = _jit.kernel("recovery._bfs_kernel")
             distance, levels, policy = bfs.small_recovery(succ, goal, priority, policy_dtype)
             return distance.astype(_distance_dtype(levels)), policy
